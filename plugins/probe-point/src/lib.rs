@@ -1,0 +1,256 @@
+//! `probe-point`: the fixed-point criterion of the seed paper (Yukhimets & Gubankov 2023).
+//!
+//! The probe tip is placed on the same fixed point in many orientations; with the right
+//! parameters all computed tool points of one series coincide. The criterion (eq. 8) is
+//! `J = sum_i sum_{j<s} |x_j - x_s|^2`. By the identity
+//! `sum_{j<s} |x_j - x_s|^2 = m * sum_j |x_j - mean|^2` the same `J`, the same gradient and
+//! the same Gauss-Newton matrix come from `m` centroid residuals `sqrt(m) (x_j - mean)` per
+//! series (the default, `criterion: centroid`) instead of the `m (m - 1) / 2` pairwise
+//! differences of eq. 10 (`criterion: pairwise`).
+#![warn(missing_docs)]
+
+use kincal_plugin_sdk::{
+    Gauge, Measurement, MeasurementFactory, Output, PluginError, Poses, ResidualGroup, Table,
+    config_str,
+};
+
+/// Which residual form of the criterion to use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Criterion {
+    /// `sqrt(m) (x_j - mean)`: `m` residual points per series.
+    Centroid,
+    /// `x_j - x_s` for every pair `j < s` (eq. 10).
+    Pairwise,
+}
+
+/// The probe-point measurement: one series per fixed point.
+#[derive(Debug, Clone)]
+pub struct ProbePoint {
+    criterion: Criterion,
+    series: Vec<(String, Vec<usize>)>,
+    offsets: Vec<usize>,
+    count: usize,
+}
+
+impl ProbePoint {
+    /// Build from series (label, rows). Each series needs at least two rows.
+    pub fn new(criterion: Criterion, series: Vec<(String, Vec<usize>)>) -> Result<Self, PluginError> {
+        if series.is_empty() {
+            return Err(PluginError::Data("no series: probe-point data needs at least one series of poses".into()));
+        }
+        let mut offsets = Vec::with_capacity(series.len());
+        let mut count = 0;
+        for (name, rows) in &series {
+            if rows.len() < 2 {
+                return Err(PluginError::Data(format!(
+                    "series `{name}` has {} pose(s); a fixed point needs at least 2 (better 10 or more) in different orientations",
+                    rows.len()
+                )));
+            }
+            offsets.push(count);
+            count += 3 * match criterion {
+                Criterion::Centroid => rows.len(),
+                Criterion::Pairwise => rows.len() * (rows.len() - 1) / 2,
+            };
+        }
+        Ok(ProbePoint { criterion, series, offsets, count })
+    }
+
+    /// The series (label, rows).
+    pub fn series(&self) -> &[(String, Vec<usize>)] {
+        &self.series
+    }
+}
+
+/// Largest angle (rad) between the tool orientation of any pose of a series and its first
+/// pose: the pivot (TCP) needs orientation spread.
+fn orientation_spread(poses: &Poses<'_>, rows: &[usize]) -> f64 {
+    let r0 = &poses.rotation[rows[0]];
+    let mut worst: f64 = 0.0;
+    for &r in rows {
+        let r1 = &poses.rotation[r];
+        // trace(R0^T R1) = sum of elementwise products (column-major both)
+        let tr: f64 = r0.iter().zip(r1.iter()).map(|(a, b)| a * b).sum();
+        let c = ((tr - 1.0) / 2.0).clamp(-1.0, 1.0);
+        worst = worst.max(c.acos());
+    }
+    worst
+}
+
+impl Measurement for ProbePoint {
+    fn gauge(&self) -> Gauge {
+        Gauge::SIMILARITY
+    }
+
+    fn residual_count(&self) -> usize {
+        self.count
+    }
+
+    fn groups(&self) -> Vec<ResidualGroup> {
+        self.series
+            .iter()
+            .enumerate()
+            .map(|(i, (name, rows))| {
+                let end = self.offsets.get(i + 1).copied().unwrap_or(self.count);
+                ResidualGroup { name: name.clone(), rows: rows.clone(), residuals: self.offsets[i]..end, stride: 3 }
+            })
+            .collect()
+    }
+
+    fn check(&self, poses: &Poses<'_>) -> Result<(), PluginError> {
+        for (name, rows) in &self.series {
+            let spread = orientation_spread(poses, rows);
+            if spread < 1e-3 {
+                return Err(PluginError::Data(format!(
+                    "series `{name}`: all {} poses have the same tool orientation (spread {:.2e} rad); \
+                     the probe tip (TCP) is unidentifiable from it: record the point in varied orientations",
+                    rows.len(),
+                    spread
+                )));
+            }
+        }
+        Ok(())
+    }
+
+    fn evaluate(&self, poses: &Poses<'_>, _own: &[f64], mut out: Output<'_>) -> Result<(), PluginError> {
+        let nk = poses.n_kin;
+        let want_jac = out.jac_kin.is_some() && !poses.dpos.is_empty();
+        let mut mean_d = vec![0.0; 3 * nk];
+        for (si, (_, rows)) in self.series.iter().enumerate() {
+            let base = self.offsets[si];
+            let m = rows.len();
+            match self.criterion {
+                Criterion::Centroid => {
+                    let w = (m as f64).sqrt();
+                    let mut mean = [0.0; 3];
+                    for &r in rows {
+                        for c in 0..3 {
+                            mean[c] += poses.position[r][c] / m as f64;
+                        }
+                    }
+                    for (j, &r) in rows.iter().enumerate() {
+                        for c in 0..3 {
+                            out.residuals[base + 3 * j + c] = w * (poses.position[r][c] - mean[c]);
+                        }
+                    }
+                    if want_jac {
+                        let jac = out.jac_kin.as_deref_mut().unwrap_or_default();
+                        mean_d.iter_mut().for_each(|v| *v = 0.0);
+                        for &r in rows {
+                            let src = &poses.dpos[r * 3 * nk..(r + 1) * 3 * nk];
+                            for (a, b) in mean_d.iter_mut().zip(src) {
+                                *a += b / m as f64;
+                            }
+                        }
+                        for (j, &r) in rows.iter().enumerate() {
+                            let src = &poses.dpos[r * 3 * nk..(r + 1) * 3 * nk];
+                            let dst = &mut jac[(base + 3 * j) * nk..(base + 3 * j + 3) * nk];
+                            for ((d, s), mu) in dst.iter_mut().zip(src).zip(&mean_d) {
+                                *d = w * (s - mu);
+                            }
+                        }
+                    }
+                }
+                Criterion::Pairwise => {
+                    let mut k = base;
+                    for a in 0..m {
+                        for b in a + 1..m {
+                            let (ra, rb) = (rows[a], rows[b]);
+                            for c in 0..3 {
+                                out.residuals[k + c] = poses.position[ra][c] - poses.position[rb][c];
+                            }
+                            if want_jac {
+                                let jac = out.jac_kin.as_deref_mut().unwrap_or_default();
+                                let sa = &poses.dpos[ra * 3 * nk..(ra + 1) * 3 * nk];
+                                let sb = &poses.dpos[rb * 3 * nk..(rb + 1) * 3 * nk];
+                                let dst = &mut jac[k * nk..(k + 3) * nk];
+                                for ((d, x), y) in dst.iter_mut().zip(sa).zip(sb) {
+                                    *d = x - y;
+                                }
+                            }
+                            k += 3;
+                        }
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Factory of the built-in `probe-point` type.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct ProbePointFactory;
+
+impl MeasurementFactory for ProbePointFactory {
+    fn type_name(&self) -> &str {
+        "probe-point"
+    }
+
+    fn version(&self) -> &str {
+        env!("CARGO_PKG_VERSION")
+    }
+
+    fn config_keys(&self) -> &[&str] {
+        &["criterion"]
+    }
+
+    fn create(&self, config: &serde_json::Value, table: &Table) -> Result<Box<dyn Measurement>, PluginError> {
+        let criterion = match config_str(config, "criterion")? {
+            None | Some("centroid") => Criterion::Centroid,
+            Some("pairwise") => Criterion::Pairwise,
+            Some(other) => {
+                return Err(PluginError::Config(format!(
+                    "`criterion: {other}` is unknown; use `centroid` (default) or `pairwise`"
+                )));
+            }
+        };
+        if table.series.len() != table.rows {
+            return Err(PluginError::Data(
+                "probe-point data needs a series label per row (a `series` column, or `series:` files)".into(),
+            ));
+        }
+        Ok(Box::new(ProbePoint::new(criterion, table.groups())?))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn poses_of(points: &[[f64; 3]]) -> (Vec<[f64; 3]>, Vec<[f64; 9]>) {
+        let rot = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
+        (points.to_vec(), vec![rot; points.len()])
+    }
+
+    #[test]
+    fn centroid_and_pairwise_give_the_same_criterion() {
+        let pts = [[0.1, 0.2, 0.3], [0.11, 0.19, 0.31], [0.09, 0.22, 0.28], [0.1, 0.2, 0.33]];
+        let (p, r) = poses_of(&pts);
+        let poses = Poses { rows: 4, n_kin: 0, position: &p, rotation: &r, dpos: &[], drot: &[] };
+        let series = vec![("a".to_string(), vec![0, 1, 2, 3])];
+        let mut js = Vec::new();
+        for c in [Criterion::Centroid, Criterion::Pairwise] {
+            let m = ProbePoint::new(c, series.clone()).unwrap();
+            let mut res = vec![0.0; m.residual_count()];
+            m.evaluate(&poses, &[], Output { residuals: &mut res, jac_kin: None, jac_own: None }).unwrap();
+            js.push(m.criterion(&res));
+        }
+        // direct eq. 8
+        let mut direct = 0.0;
+        for a in 0..4 {
+            for b in a + 1..4 {
+                for c in 0..3 {
+                    direct += (pts[a][c] - pts[b][c]) * (pts[a][c] - pts[b][c]);
+                }
+            }
+        }
+        assert!((js[0] - direct).abs() < 1e-15 && (js[1] - direct).abs() < 1e-15, "{js:?} vs {direct}");
+    }
+
+    #[test]
+    fn a_series_with_one_pose_is_refused() {
+        let err = ProbePoint::new(Criterion::Centroid, vec![("p0".into(), vec![0])]).unwrap_err();
+        assert!(err.to_string().contains("`p0` has 1 pose"), "{err}");
+    }
+}

@@ -1,0 +1,266 @@
+//! The measurement-plugin SDK of kincal.
+//!
+//! A *measurement* turns rows of data plus the modelled tool pose of every row (and the
+//! Jacobian of that pose with respect to the kinematic parameters) into residuals and their
+//! Jacobians. It may add parameters of its own (e.g. a tracker frame) and declares the
+//! transformations of the whole robot it is blind to (its *gauge*).
+//!
+//! This is the only trait a plugin author has to learn: [`Measurement`], created by a
+//! [`MeasurementFactory`] from the plugin's own config block and its data table.
+//!
+//! Everything crossing this interface is plain data (slices of `f64`, strings), so the same
+//! trait is served through the versioned C ABI for dynamic plugins.
+#![warn(missing_docs)]
+
+use std::collections::BTreeMap;
+
+/// Major version of the plugin interface. A plugin built against another major is refused.
+pub const ABI_MAJOR: u32 = 1;
+/// Minor version of the plugin interface (additions only).
+pub const ABI_MINOR: u32 = 0;
+
+/// Errors a measurement reports to the host.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PluginError {
+    /// The measurement's config block is wrong (the key is named in the message).
+    #[error("config: {0}")]
+    Config(String),
+    /// The data cannot be used (the row or series is named in the message).
+    #[error("data: {0}")]
+    Data(String),
+    /// Anything else.
+    #[error("{0}")]
+    Other(String),
+}
+
+/// Rigid transformations of the whole robot (and of everything it measures) to which a
+/// measurement type is blind. A freedom is a gauge of a run only if every measurement of
+/// the run is blind to it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Gauge {
+    /// Blind to a translation of the base.
+    pub translation: bool,
+    /// Blind to a rotation of the base.
+    pub rotation: bool,
+    /// Blind to a uniform scale of all lengths.
+    pub scale: bool,
+}
+
+impl Gauge {
+    /// No blindness at all (e.g. a measurement in a known external frame).
+    pub const NONE: Gauge = Gauge { translation: false, rotation: false, scale: false };
+    /// Blind to any rigid motion of the base (e.g. a distance between points).
+    pub const RIGID: Gauge = Gauge { translation: true, rotation: true, scale: false };
+    /// Blind to rigid motion and to uniform scale (a pure point-coincidence constraint).
+    pub const SIMILARITY: Gauge = Gauge { translation: true, rotation: true, scale: true };
+
+    /// The freedoms both measurements are blind to.
+    pub fn intersect(self, other: Gauge) -> Gauge {
+        Gauge {
+            translation: self.translation && other.translation,
+            rotation: self.rotation && other.rotation,
+            scale: self.scale && other.scale,
+        }
+    }
+}
+
+/// Physical unit of a parameter (internally everything is SI).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Unit {
+    /// Metre.
+    Metre,
+    /// Radian.
+    Radian,
+    /// Radian per newton-metre (joint compliance).
+    RadianPerNewtonMetre,
+    /// Dimensionless.
+    One,
+}
+
+impl Unit {
+    /// The unit's symbol as written in reports.
+    pub fn symbol(self) -> &'static str {
+        match self {
+            Unit::Metre => "m",
+            Unit::Radian => "rad",
+            Unit::RadianPerNewtonMetre => "rad/(N*m)",
+            Unit::One => "1",
+        }
+    }
+}
+
+/// A parameter a measurement adds to the run (named `<measurement>.<name>` by the host).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ParamSpec {
+    /// Name inside the measurement, e.g. `x` or `plane.nx`.
+    pub name: String,
+    /// Unit.
+    pub unit: Unit,
+    /// Nominal (starting) value.
+    pub nominal: f64,
+    /// Optional bounds `[lo, hi]` the parameter must stay within.
+    pub bounds: Option<(f64, f64)>,
+}
+
+/// The data rows of one measurement, as the host read them.
+///
+/// `joints` are in the model's joint order (SI units); numeric extra columns (e.g. `x`, `y`,
+/// `z`, `payload`) are converted to SI by the host where their unit is known; `series` holds
+/// the series label of each row (empty when the file has none).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Table {
+    /// Number of rows.
+    pub rows: usize,
+    /// Row provenance for messages, e.g. `data/probe.csv:12`.
+    pub origin: Vec<String>,
+    /// Series label of every row (empty if not given).
+    pub series: Vec<String>,
+    /// Other numeric columns by name.
+    pub columns: BTreeMap<String, Vec<f64>>,
+}
+
+impl Table {
+    /// The distinct series labels in order of first appearance, with the rows of each.
+    pub fn groups(&self) -> Vec<(String, Vec<usize>)> {
+        let mut out: Vec<(String, Vec<usize>)> = Vec::new();
+        for (i, s) in self.series.iter().enumerate() {
+            match out.iter_mut().find(|(n, _)| n == s) {
+                Some((_, rows)) => rows.push(i),
+                None => out.push((s.clone(), vec![i])),
+            }
+        }
+        out
+    }
+
+    /// A numeric column, or a data error naming it.
+    pub fn column(&self, name: &str) -> Result<&[f64], PluginError> {
+        self.columns
+            .get(name)
+            .map(|v| v.as_slice())
+            .ok_or_else(|| PluginError::Data(format!("column `{name}` is missing")))
+    }
+}
+
+/// The modelled tool pose of every row of a measurement, with its Jacobian with respect to
+/// the `n_kin` kinematic parameters of the run.
+///
+/// Layouts: `position[r]` is the tool point of row `r` in the base frame; `rotation[r]` the
+/// tool orientation, column-major 3x3; `dpos[(r * 3 + c) * n_kin + k]` = d position_c / d p_k;
+/// `drot` likewise, the angular Jacobian (world-frame rotation vector) of the tool frame.
+#[derive(Debug, Clone, Copy)]
+pub struct Poses<'a> {
+    /// Number of rows.
+    pub rows: usize,
+    /// Number of kinematic parameters (columns of the pose Jacobians).
+    pub n_kin: usize,
+    /// Tool points.
+    pub position: &'a [[f64; 3]],
+    /// Tool orientations, column-major.
+    pub rotation: &'a [[f64; 9]],
+    /// Position Jacobians (empty when not requested).
+    pub dpos: &'a [f64],
+    /// Angular Jacobians (empty when not requested).
+    pub drot: &'a [f64],
+}
+
+/// Where a measurement writes residuals and Jacobians.
+///
+/// `jac_kin` is `residual_count x n_kin` row-major and `jac_own` is
+/// `residual_count x own_params().len()` row-major; both are `None` when only residuals are
+/// wanted. The buffers arrive zeroed.
+pub struct Output<'a> {
+    /// Residuals.
+    pub residuals: &'a mut [f64],
+    /// Jacobian with respect to the kinematic parameters.
+    pub jac_kin: Option<&'a mut [f64]>,
+    /// Jacobian with respect to the measurement's own parameters.
+    pub jac_own: Option<&'a mut [f64]>,
+}
+
+/// A group of residuals reported together (one series, one distance...).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ResidualGroup {
+    /// Label, e.g. the series name.
+    pub name: String,
+    /// The data rows of the group.
+    pub rows: Vec<usize>,
+    /// The residual indices of the group, `start..end`.
+    pub residuals: std::ops::Range<usize>,
+    /// How many residuals make one "point" (3 for point residuals, 1 for scalars).
+    pub stride: usize,
+}
+
+/// A configured measurement: its data, its parameters, its residuals.
+pub trait Measurement: Send + Sync {
+    /// Transformations of the robot this measurement cannot see.
+    fn gauge(&self) -> Gauge;
+
+    /// Parameters this measurement adds (may be empty).
+    fn own_params(&self) -> Vec<ParamSpec> {
+        Vec::new()
+    }
+
+    /// Number of residuals.
+    fn residual_count(&self) -> usize;
+
+    /// Residual groups for reports (default: one group with everything).
+    fn groups(&self) -> Vec<ResidualGroup> {
+        Vec::new()
+    }
+
+    /// Starting values of the own parameters from the modelled poses (closed-form
+    /// initialisation); the default keeps the nominal values.
+    fn initial_own(&self, _poses: &Poses<'_>, nominal: &[f64]) -> Result<Vec<f64>, PluginError> {
+        Ok(nominal.to_vec())
+    }
+
+    /// Check that the data can determine what this measurement needs at the given poses
+    /// (e.g. varied orientations); the default accepts everything.
+    fn check(&self, _poses: &Poses<'_>) -> Result<(), PluginError> {
+        Ok(())
+    }
+
+    /// Evaluate residuals (and, where asked, Jacobians) at the given poses and own parameters.
+    fn evaluate(&self, poses: &Poses<'_>, own: &[f64], out: Output<'_>) -> Result<(), PluginError>;
+
+    /// The criterion of this measurement from its residuals (default: sum of squares).
+    fn criterion(&self, residuals: &[f64]) -> f64 {
+        residuals.iter().map(|r| r * r).sum()
+    }
+}
+
+/// Creates measurements of one type from their config block and data.
+pub trait MeasurementFactory: Send + Sync {
+    /// Type name used in configs (`type: probe-point`).
+    fn type_name(&self) -> &str;
+    /// Version of the plugin.
+    fn version(&self) -> &str;
+    /// Config keys the plugin accepts in its block, beyond the host's own
+    /// (`name`, `type`, `file`, `series`, `angle_unit`, `length_unit`, ...).
+    fn config_keys(&self) -> &[&str];
+    /// Build a measurement from its config block (a JSON object) and its rows.
+    fn create(&self, config: &serde_json::Value, table: &Table) -> Result<Box<dyn Measurement>, PluginError>;
+}
+
+/// Read a number from a config block, with a clear error naming the key.
+pub fn config_f64(config: &serde_json::Value, key: &str) -> Result<Option<f64>, PluginError> {
+    match config.get(key) {
+        None | Some(serde_json::Value::Null) => Ok(None),
+        Some(v) => v
+            .as_f64()
+            .filter(|x| x.is_finite())
+            .map(Some)
+            .ok_or_else(|| PluginError::Config(format!("`{key}` must be a finite number, got {v}"))),
+    }
+}
+
+/// Read a string from a config block, with a clear error naming the key.
+pub fn config_str<'a>(config: &'a serde_json::Value, key: &str) -> Result<Option<&'a str>, PluginError> {
+    match config.get(key) {
+        None | Some(serde_json::Value::Null) => Ok(None),
+        Some(v) => v
+            .as_str()
+            .map(Some)
+            .ok_or_else(|| PluginError::Config(format!("`{key}` must be a string, got {v}"))),
+    }
+}

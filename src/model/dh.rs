@@ -1,0 +1,336 @@
+//! Denavit-Hartenberg tables (`*.dh.yaml`): standard DH as the seed paper's eq. (2),
+//! `T_k = Rz(q_k + theta_k) Tz(d_k) Tx(a_k) Rx(alpha_k)`, and modified DH (Craig),
+//! `T_k = Rx(alpha_k) Tx(a_k) Rz(q_k + theta_k) Tz(d_k)`. Prismatic joints add q to d.
+//! Units are converted to SI at load and back at save.
+
+use super::chain::{Chain, Joint, JointKind, iso_from_xyz_rpy, xyz_rpy_of};
+use super::ModelError;
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// DH convention.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Convention {
+    /// Standard DH (seed eq. 2).
+    Dh,
+    /// Modified DH (Craig).
+    Mdh,
+}
+
+/// One row of a DH table (SI units).
+#[derive(Debug, Clone, PartialEq)]
+pub struct DhRow {
+    /// Joint name.
+    pub name: String,
+    /// Revolute or prismatic.
+    pub kind: JointKind,
+    /// Joint angle offset (rad).
+    pub theta: f64,
+    /// Offset along z (m).
+    pub d: f64,
+    /// Length along x (m).
+    pub a: f64,
+    /// Twist about x (rad).
+    pub alpha: f64,
+    /// Lower limit (rad or m).
+    pub lower: Option<f64>,
+    /// Upper limit (rad or m).
+    pub upper: Option<f64>,
+}
+
+/// Units a DH file is written in.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Units {
+    /// Metres per file length unit.
+    pub length: f64,
+    /// Radians per file angle unit.
+    pub angle: f64,
+    /// Name of the length unit.
+    pub length_name: &'static str,
+    /// Name of the angle unit.
+    pub angle_name: &'static str,
+}
+
+impl Default for Units {
+    fn default() -> Self {
+        Units { length: 1.0, angle: 1.0, length_name: "m", angle_name: "rad" }
+    }
+}
+
+impl Units {
+    /// Parse unit names (`m`, `mm`, `cm`; `rad`, `deg`).
+    pub fn parse(length: Option<&str>, angle: Option<&str>) -> Result<Units, String> {
+        let (l, ln) = match length.unwrap_or("m") {
+            "m" => (1.0, "m"),
+            "mm" => (1e-3, "mm"),
+            "cm" => (1e-2, "cm"),
+            other => return Err(format!("units.length: unknown unit `{other}` (use m, cm or mm)")),
+        };
+        let (a, an) = match angle.unwrap_or("rad") {
+            "rad" => (1.0, "rad"),
+            "deg" => (std::f64::consts::PI / 180.0, "deg"),
+            other => return Err(format!("units.angle: unknown unit `{other}` (use rad or deg)")),
+        };
+        Ok(Units { length: l, angle: a, length_name: ln, angle_name: an })
+    }
+}
+
+/// A DH robot model (SI units inside).
+#[derive(Debug, Clone, PartialEq)]
+pub struct DhModel {
+    /// Robot name.
+    pub name: String,
+    /// Convention.
+    pub convention: Convention,
+    /// Units of the file it came from (used when saving).
+    pub units: Units,
+    /// The table.
+    pub rows: Vec<DhRow>,
+    /// Tool point in the flange (last DH) frame.
+    pub tool: Option<Vector3<f64>>,
+    /// Pose of DH frame 0 in the robot's base frame (extension; identity if absent).
+    pub base: Isometry3<f64>,
+}
+
+#[derive(Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FileUnits {
+    length: Option<String>,
+    angle: Option<String>,
+}
+
+#[derive(Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FileRow {
+    name: String,
+    #[serde(rename = "type", default, skip_serializing_if = "Option::is_none")]
+    kind: Option<String>,
+    theta: f64,
+    d: f64,
+    a: f64,
+    alpha: f64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    lower: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    upper: Option<f64>,
+}
+
+#[derive(Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FileTool {
+    xyz: [f64; 3],
+}
+
+#[derive(Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FileBase {
+    #[serde(default)]
+    xyz: [f64; 3],
+    #[serde(default)]
+    rpy: [f64; 3],
+}
+
+#[derive(Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FileModel {
+    name: String,
+    convention: Convention,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    units: Option<FileUnits>,
+    joints: Vec<FileRow>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    tool: Option<FileTool>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    base: Option<FileBase>,
+}
+
+impl DhModel {
+    /// Load a `*.dh.yaml` file.
+    pub fn load(path: &Path) -> Result<DhModel, ModelError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| ModelError::Io { file: path.display().to_string(), source })?;
+        Self::parse(&text, &path.display().to_string())
+    }
+
+    /// Parse the text of a `*.dh.yaml` file; `file` names it in errors.
+    pub fn parse(text: &str, file: &str) -> Result<DhModel, ModelError> {
+        let parsed: FileModel = serde_yaml::from_str(text)
+            .map_err(|e| ModelError::Parse { file: file.to_string(), message: e.to_string() })?;
+        let invalid = |element: String, message: String| ModelError::Invalid { file: file.to_string(), element, message };
+        let units = Units::parse(
+            parsed.units.as_ref().and_then(|u| u.length.as_deref()),
+            parsed.units.as_ref().and_then(|u| u.angle.as_deref()),
+        )
+        .map_err(|m| invalid("units".into(), m))?;
+        if parsed.joints.is_empty() {
+            return Err(invalid("joints".into(), "the table has no joints".into()));
+        }
+        let mut rows = Vec::with_capacity(parsed.joints.len());
+        for (i, r) in parsed.joints.iter().enumerate() {
+            let kind = match r.kind.as_deref() {
+                None | Some("revolute") => JointKind::Revolute,
+                Some("prismatic") => JointKind::Prismatic,
+                Some(other) => {
+                    return Err(invalid(
+                        format!("joints[{i}].type"),
+                        format!("unknown joint type `{other}` (use revolute or prismatic)"),
+                    ));
+                }
+            };
+            for (key, v) in [("theta", r.theta), ("d", r.d), ("a", r.a), ("alpha", r.alpha)] {
+                if !v.is_finite() {
+                    return Err(invalid(format!("joints[{i}].{key}"), format!("value {v} is not a finite number")));
+                }
+            }
+            if rows.iter().any(|x: &DhRow| x.name == r.name) {
+                return Err(invalid(format!("joints[{i}].name"), format!("duplicate joint name `{}`", r.name)));
+            }
+            let lim = match kind {
+                JointKind::Revolute => units.angle,
+                JointKind::Prismatic => units.length,
+            };
+            for (key, v) in [("lower", r.lower), ("upper", r.upper)] {
+                if let Some(v) = v.filter(|v| !v.is_finite()) {
+                    return Err(invalid(format!("joints[{i}].{key}"), format!("value {v} is not a finite number")));
+                }
+            }
+            rows.push(DhRow {
+                name: r.name.clone(),
+                kind,
+                theta: r.theta * units.angle,
+                d: r.d * units.length,
+                a: r.a * units.length,
+                alpha: r.alpha * units.angle,
+                lower: r.lower.map(|v| v * lim),
+                upper: r.upper.map(|v| v * lim),
+            });
+        }
+        let tool = match &parsed.tool {
+            Some(t) => {
+                if t.xyz.iter().any(|v| !v.is_finite()) {
+                    return Err(invalid("tool.xyz".into(), "values must be finite numbers".into()));
+                }
+                Some(Vector3::from(t.xyz) * units.length)
+            }
+            None => None,
+        };
+        let base = match &parsed.base {
+            Some(b) => {
+                if b.xyz.iter().chain(&b.rpy).any(|v| !v.is_finite()) {
+                    return Err(invalid("base".into(), "values must be finite numbers".into()));
+                }
+                iso_from_xyz_rpy((Vector3::from(b.xyz) * units.length).into(), (Vector3::from(b.rpy) * units.angle).into())
+            }
+            None => Isometry3::identity(),
+        };
+        Ok(DhModel { name: parsed.name, convention: parsed.convention, units, rows, tool, base })
+    }
+
+    /// Serialise to `*.dh.yaml` text in the model's own units.
+    pub fn to_yaml(&self) -> String {
+        let u = self.units;
+        let r6 = |v: f64| (v * 1e9).round() / 1e9;
+        let mut out = String::new();
+        out.push_str(&format!("name: {}\nconvention: {}\n", self.name, match self.convention {
+            Convention::Dh => "dh",
+            Convention::Mdh => "mdh",
+        }));
+        out.push_str(&format!("units: {{length: {}, angle: {}}}\njoints:\n", u.length_name, u.angle_name));
+        for r in &self.rows {
+            let lim = match r.kind {
+                JointKind::Revolute => u.angle,
+                JointKind::Prismatic => u.length,
+            };
+            out.push_str(&format!(
+                "  - {{name: {}, type: {}, theta: {}, d: {}, a: {}, alpha: {}",
+                r.name,
+                match r.kind {
+                    JointKind::Revolute => "revolute",
+                    JointKind::Prismatic => "prismatic",
+                },
+                fmt_num(r.theta / u.angle),
+                fmt_num(r.d / u.length),
+                fmt_num(r.a / u.length),
+                fmt_num(r.alpha / u.angle),
+            ));
+            if let Some(l) = r.lower {
+                out.push_str(&format!(", lower: {}", fmt_num(r6(l / lim))));
+            }
+            if let Some(l) = r.upper {
+                out.push_str(&format!(", upper: {}", fmt_num(r6(l / lim))));
+            }
+            out.push_str("}\n");
+        }
+        if let Some(t) = self.tool {
+            out.push_str(&format!(
+                "tool: {{xyz: [{}, {}, {}]}}\n",
+                fmt_num(t.x / u.length),
+                fmt_num(t.y / u.length),
+                fmt_num(t.z / u.length)
+            ));
+        }
+        if self.base != Isometry3::identity() {
+            let (xyz, rpy) = xyz_rpy_of(&self.base);
+            out.push_str(&format!(
+                "base: {{xyz: [{}, {}, {}], rpy: [{}, {}, {}]}}\n",
+                fmt_num(xyz[0] / u.length),
+                fmt_num(xyz[1] / u.length),
+                fmt_num(xyz[2] / u.length),
+                fmt_num(rpy[0] / u.angle),
+                fmt_num(rpy[1] / u.angle),
+                fmt_num(rpy[2] / u.angle)
+            ));
+        }
+        out
+    }
+
+    /// The serial chain of this table (see [`Chain`] for the frame conventions).
+    pub fn to_chain(&self) -> Chain {
+        let z = Vector3::z();
+        let mut joints = Vec::with_capacity(self.rows.len());
+        let mut pending = self.base;
+        for r in &self.rows {
+            let (origin, after) = match self.convention {
+                // Rz(q + theta) Tz(d) Tx(a) Rx(alpha) = [Rz(q)] Rz(theta) Tz(d) Tx(a) Rx(alpha)
+                Convention::Dh => (pending, dh_constant(r.theta, r.d, r.a, r.alpha)),
+                // Rx(alpha) Tx(a) Rz(theta) Tz(d) [Rz(q)]
+                Convention::Mdh => (pending * mdh_constant(r.theta, r.d, r.a, r.alpha), Isometry3::identity()),
+            };
+            joints.push(Joint { name: r.name.clone(), kind: r.kind, axis: z, origin, lower: r.lower, upper: r.upper });
+            pending = after;
+        }
+        Chain {
+            name: self.name.clone(),
+            base_link: "base_link".into(),
+            tip_link: format!("link_{}", self.rows.len()),
+            joints,
+            tip: pending,
+            tool: self.tool,
+        }
+    }
+}
+
+/// `Rz(theta) Tz(d) Tx(a) Rx(alpha)`.
+pub fn dh_constant(theta: f64, d: f64, a: f64, alpha: f64) -> Isometry3<f64> {
+    let rz = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), theta);
+    let rx = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), alpha);
+    Isometry3::from_parts(Translation3::from(rz * Vector3::new(a, 0.0, d)), rz * rx)
+}
+
+/// `Rx(alpha) Tx(a) Rz(theta) Tz(d)`.
+pub fn mdh_constant(theta: f64, d: f64, a: f64, alpha: f64) -> Isometry3<f64> {
+    let rz = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), theta);
+    let rx = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), alpha);
+    Isometry3::from_parts(Translation3::from(Vector3::new(a, 0.0, 0.0) + rx * Vector3::new(0.0, 0.0, d)), rx * rz)
+}
+
+/// Shortest decimal that round-trips the f64, so saved files reload bit-exactly.
+pub fn fmt_num(v: f64) -> String {
+    if v == 0.0 {
+        return "0".into();
+    }
+    let s = format!("{v}");
+    if s.contains('e') || s.contains('.') { s } else { format!("{s}.0") }
+}

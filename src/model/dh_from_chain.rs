@@ -1,0 +1,1 @@
+//! The standard DH form of a chain (placeholder; filled in by the URDF work).

@@ -1,0 +1,1 @@
+//! URDF robot models (placeholder; filled in by the URDF work).

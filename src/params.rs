@@ -1,0 +1,228 @@
+//! The parameter graph: every quantity calibration may change is a named parameter with a
+//! nominal value, a current value, a unit and a status.
+
+use globset::GlobBuilder;
+pub use kincal_plugin_sdk::Unit;
+use serde::Deserialize;
+
+/// What the solver may do with a parameter.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Status {
+    /// Estimated, unbounded.
+    Identify,
+    /// Held at its current value.
+    Fixed,
+    /// Estimated within `[lo, hi]` (SI units).
+    Bounded(f64, f64),
+}
+
+/// One named parameter.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Param {
+    /// Name as in DESIGN.md, e.g. `shoulder_lift_joint.a`, `tool.z`.
+    pub name: String,
+    /// Unit.
+    pub unit: Unit,
+    /// Nominal value (SI).
+    pub nominal: f64,
+    /// Current value (SI).
+    pub value: f64,
+    /// Status requested by the user (rules).
+    pub status: Status,
+}
+
+/// An ordered list of parameters; kinematic parameters first, then plugin parameters.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ParamSet {
+    /// The parameters.
+    pub params: Vec<Param>,
+}
+
+/// A rule of the run config: `{match: glob, status: identify|fixed}` or
+/// `{match: glob, bounds: [lo, hi], relative: bool}`, applied in order.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Rule {
+    /// Glob on parameter names (`*`, `?`, `[..]`, `{a,b}`).
+    #[serde(rename = "match")]
+    pub pattern: String,
+    /// `identify` or `fixed`.
+    #[serde(default)]
+    pub status: Option<String>,
+    /// Bounds (in the config's units); with `relative: true`, relative to the nominal value.
+    #[serde(default)]
+    pub bounds: Option<[f64; 2]>,
+    /// Bounds relative to nominal.
+    #[serde(default)]
+    pub relative: bool,
+    /// Set the current (starting) value.
+    #[serde(default)]
+    pub value: Option<f64>,
+}
+
+/// Errors of rule application.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum RuleError {
+    /// The glob does not parse.
+    #[error("parameters[{index}].match: invalid pattern `{pattern}`: {message}")]
+    BadPattern {
+        /// Rule index.
+        index: usize,
+        /// The pattern.
+        pattern: String,
+        /// Why.
+        message: String,
+    },
+    /// No parameter matches the rule.
+    #[error("parameters[{index}].match: `{pattern}` matches no parameter (known: {known})")]
+    NoMatch {
+        /// Rule index.
+        index: usize,
+        /// The pattern.
+        pattern: String,
+        /// A few known names.
+        known: String,
+    },
+    /// The rule itself is inconsistent.
+    #[error("parameters[{index}]: {message}")]
+    Invalid {
+        /// Rule index.
+        index: usize,
+        /// Why.
+        message: String,
+    },
+}
+
+impl ParamSet {
+    /// Add a parameter with status `identify` and value = nominal; returns its index.
+    pub fn push(&mut self, name: impl Into<String>, unit: Unit, nominal: f64) -> usize {
+        self.params.push(Param { name: name.into(), unit, nominal, value: nominal, status: Status::Identify });
+        self.params.len() - 1
+    }
+
+    /// Number of parameters.
+    pub fn len(&self) -> usize {
+        self.params.len()
+    }
+
+    /// True if there is no parameter.
+    pub fn is_empty(&self) -> bool {
+        self.params.is_empty()
+    }
+
+    /// Index of a parameter by name.
+    pub fn index(&self, name: &str) -> Option<usize> {
+        self.params.iter().position(|p| p.name == name)
+    }
+
+    /// Current values.
+    pub fn values(&self) -> Vec<f64> {
+        self.params.iter().map(|p| p.value).collect()
+    }
+
+    /// Nominal values.
+    pub fn nominals(&self) -> Vec<f64> {
+        self.params.iter().map(|p| p.nominal).collect()
+    }
+
+    /// Apply rules in order. `length_scale` and `angle_scale` convert config units to SI
+    /// (1.0 when the config declares none).
+    pub fn apply_rules(&mut self, rules: &[Rule], length_scale: f64, angle_scale: f64) -> Result<(), RuleError> {
+        for (index, rule) in rules.iter().enumerate() {
+            let glob = GlobBuilder::new(&rule.pattern)
+                .literal_separator(false)
+                .build()
+                .map_err(|e| RuleError::BadPattern { index, pattern: rule.pattern.clone(), message: e.to_string() })?
+                .compile_matcher();
+            let status = match (rule.status.as_deref(), rule.bounds) {
+                (Some(_), Some(_)) => {
+                    return Err(RuleError::Invalid { index, message: "give either `status` or `bounds`, not both".into() });
+                }
+                (Some("identify"), None) => Some(Status::Identify),
+                (Some("fixed"), None) => Some(Status::Fixed),
+                (Some(other), None) => {
+                    return Err(RuleError::Invalid {
+                        index,
+                        message: format!("status: unknown status `{other}` (use identify or fixed, or give bounds)"),
+                    });
+                }
+                (None, Some([lo, hi])) => {
+                    if !(lo.is_finite() && hi.is_finite() && lo <= hi) {
+                        return Err(RuleError::Invalid { index, message: format!("bounds: [{lo}, {hi}] is not an interval") });
+                    }
+                    Some(Status::Bounded(lo, hi))
+                }
+                (None, None) => None,
+            };
+            if rule.value.is_some_and(|v| !v.is_finite()) {
+                return Err(RuleError::Invalid { index, message: "value: must be a finite number".into() });
+            }
+            let mut hits = 0;
+            for p in self.params.iter_mut().filter(|p| glob.is_match(&p.name)) {
+                hits += 1;
+                let scale = match p.unit {
+                    Unit::Metre => length_scale,
+                    Unit::Radian => angle_scale,
+                    _ => 1.0,
+                };
+                if let Some(v) = rule.value {
+                    p.value = v * scale;
+                }
+                p.status = match status {
+                    Some(Status::Bounded(lo, hi)) => {
+                        let (lo, hi) = (lo * scale, hi * scale);
+                        if rule.relative { Status::Bounded(p.nominal + lo, p.nominal + hi) } else { Status::Bounded(lo, hi) }
+                    }
+                    Some(s) => s,
+                    None => p.status,
+                };
+                if let Status::Bounded(lo, hi) = p.status {
+                    p.value = p.value.clamp(lo, hi);
+                }
+            }
+            if hits == 0 {
+                let known: Vec<&str> = self.params.iter().take(6).map(|p| p.name.as_str()).collect();
+                return Err(RuleError::NoMatch {
+                    index,
+                    pattern: rule.pattern.clone(),
+                    known: format!("{}, ... ({} in all)", known.join(", "), self.params.len()),
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn set() -> ParamSet {
+        let mut s = ParamSet::default();
+        s.push("j1.theta", Unit::Radian, 0.0);
+        s.push("j1.d", Unit::Metre, 0.18);
+        s.push("tool.x", Unit::Metre, 0.0);
+        s
+    }
+
+    #[test]
+    fn rules_apply_in_order_with_units() {
+        let mut s = set();
+        let rules = vec![
+            Rule { pattern: "*".into(), status: Some("fixed".into()), bounds: None, relative: false, value: None },
+            Rule { pattern: "j1.*".into(), status: None, bounds: Some([-1.0, 1.0]), relative: true, value: None },
+        ];
+        s.apply_rules(&rules, 1e-3, 1.0).unwrap();
+        assert_eq!(s.params[1].status, Status::Bounded(0.18 - 1e-3, 0.18 + 1e-3));
+        assert_eq!(s.params[0].status, Status::Bounded(-1.0, 1.0));
+        assert_eq!(s.params[2].status, Status::Fixed);
+    }
+
+    #[test]
+    fn a_rule_matching_nothing_is_an_error() {
+        let mut s = set();
+        let rules = vec![Rule { pattern: "elbow.*".into(), status: Some("fixed".into()), bounds: None, relative: false, value: None }];
+        let e = s.apply_rules(&rules, 1.0, 1.0).unwrap_err();
+        assert!(e.to_string().contains("`elbow.*` matches no parameter"), "{e}");
+    }
+}
