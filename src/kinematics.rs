@@ -26,17 +26,6 @@ pub enum Axis {
     Unit(Vector3<f64>),
 }
 
-impl Axis {
-    fn vector(&self) -> Vector3<f64> {
-        match *self {
-            Axis::X => Vector3::x(),
-            Axis::Y => Vector3::y(),
-            Axis::Z => Vector3::z(),
-            Axis::Unit(v) => v,
-        }
-    }
-}
-
 /// One elementary transform.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Op {

@@ -9,3 +9,7 @@
 pub mod kinematics;
 pub mod model;
 pub mod params;
+pub mod identify;
+pub mod pivot;
+pub mod problem;
+pub mod solver;

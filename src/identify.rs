@@ -1,0 +1,331 @@
+//! Identifiability: which parameters the data of a run can determine (DESIGN.md).
+//!
+//! Two exact rank tests, each a pivoted Gram-Schmidt QR on unit-scaled analytic Jacobian
+//! columns:
+//! 1. *Point space*: the tool-point Jacobian of every row, with the gauge directions of the
+//!    run (the base motions and, for pure point constraints, the uniform scale the
+//!    measurements are blind to) entered first. A parameter whose point motion lies in the
+//!    span of the gauge and of the parameters already chosen is unidentifiable. Gauges vanish
+//!    from the residual Jacobian only at zero residual; in point space they are exact at any
+//!    data, so the verdict does not depend on noise.
+//! 2. *Residual space*: the survivors and the measurements' own parameters on the stacked
+//!    residual Jacobian (catches redundancies between plugin frames and the robot).
+
+use crate::params::{Status, Unit};
+use crate::problem::Problem;
+use nalgebra::DMatrix;
+
+/// Verdict for one parameter.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Verdict {
+    /// Estimated by the solver.
+    Estimated,
+    /// Fixed by the user's rules.
+    Fixed,
+    /// The data cannot determine it; held at its current value.
+    Unidentifiable(String),
+}
+
+/// The identifiability analysis of a run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Identifiability {
+    /// Verdict per parameter (same order as the problem's parameters).
+    pub verdicts: Vec<Verdict>,
+    /// Indices of the estimated parameters.
+    pub free: Vec<usize>,
+    /// The parameter held to fix the scale, if the run has a scale gauge.
+    pub scale_param: Option<usize>,
+    /// Human-readable notes (gauges of the run).
+    pub notes: Vec<String>,
+}
+
+/// Relative tolerance of the rank decisions on unit columns. Structural redundancies and
+/// gauges are exact (residual norm ~1e-14); weakly excited but real parameters are far above.
+pub const RANK_TOL: f64 = 1e-8;
+
+/// Options of the analysis.
+#[derive(Debug, Clone, Default)]
+pub struct Options {
+    /// Name of the length to hold for the scale gauge (default: the longest nominal length).
+    pub scale_length: Option<String>,
+}
+
+/// Pivoted Gram-Schmidt QR. `forced` columns enter first (dependent ones are skipped), then
+/// candidates are chosen greedily by largest residual norm (ties to the lowest index).
+/// Returns, per candidate, `Some(rank position)` if chosen or `None` if dependent.
+fn pivoted_qr(forced: &[Vec<f64>], cand: &[Vec<f64>], tol: f64) -> Vec<Option<usize>> {
+    let mut basis: Vec<Vec<f64>> = Vec::new();
+    let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
+    let orth = |v: &mut Vec<f64>, basis: &[Vec<f64>]| {
+        for _ in 0..2 {
+            for q in basis {
+                let d = dot(v, q);
+                v.iter_mut().zip(q).for_each(|(x, y)| *x -= d * y);
+            }
+        }
+    };
+    for f in forced {
+        let n0 = dot(f, f).sqrt();
+        if n0 == 0.0 {
+            continue;
+        }
+        let mut v: Vec<f64> = f.iter().map(|x| x / n0).collect();
+        orth(&mut v, &basis);
+        let n = dot(&v, &v).sqrt();
+        if n > tol {
+            v.iter_mut().for_each(|x| *x /= n);
+            basis.push(v);
+        }
+    }
+    let mut rest: Vec<Option<Vec<f64>>> = cand
+        .iter()
+        .map(|c| {
+            let n0 = dot(c, c).sqrt();
+            (n0 > 0.0).then(|| {
+                let mut v: Vec<f64> = c.iter().map(|x| x / n0).collect();
+                orth(&mut v, &basis);
+                v
+            })
+        })
+        .collect();
+    let mut out = vec![None; cand.len()];
+    let mut rank = 0;
+    loop {
+        let mut best: Option<(usize, f64)> = None;
+        for (i, v) in rest.iter().enumerate() {
+            if let Some(v) = v {
+                let n = dot(v, v).sqrt();
+                // near-ties (within 1e-6 relative) go to the lowest index, for determinism
+                if best.is_none_or(|(_, b)| n > b * (1.0 + 1e-6)) {
+                    best = Some((i, n));
+                }
+            }
+        }
+        let Some((i, n)) = best else { break };
+        if n <= tol {
+            break;
+        }
+        let mut q = rest[i].take().unwrap_or_default();
+        q.iter_mut().for_each(|x| *x /= n);
+        for v in rest.iter_mut().flatten() {
+            let d = dot(v, &q);
+            v.iter_mut().zip(&q).for_each(|(x, y)| *x -= d * y);
+        }
+        basis.push(q);
+        out[i] = Some(rank);
+        rank += 1;
+    }
+    out
+}
+
+/// Least-squares coefficients of `target` on `columns` (for explaining a redundancy).
+fn explain(columns: &[&[f64]], target: &[f64]) -> Vec<f64> {
+    if columns.is_empty() {
+        return Vec::new();
+    }
+    let rows = target.len();
+    let a = DMatrix::from_fn(rows, columns.len(), |r, c| columns[c][r]);
+    let b = nalgebra::DVector::from_column_slice(target);
+    let svd = a.svd(true, true);
+    svd.solve(&b, 1e-10).map(|x| x.iter().copied().collect()).unwrap_or_else(|_| vec![0.0; columns.len()])
+}
+
+fn column(m: &DMatrix<f64>, k: usize) -> Vec<f64> {
+    m.column(k).iter().copied().collect()
+}
+
+fn unit(v: &[f64]) -> Vec<f64> {
+    let n = v.iter().map(|x| x * x).sum::<f64>().sqrt();
+    if n == 0.0 { v.to_vec() } else { v.iter().map(|x| x / n).collect() }
+}
+
+/// Analyse a problem at its current parameter values.
+pub fn analyse(problem: &Problem, opts: &Options) -> Result<Identifiability, String> {
+    let np = problem.params.len();
+    let nk = problem.n_kin();
+    let x = problem.params.values();
+    let mut verdicts: Vec<Verdict> = problem
+        .params
+        .params
+        .iter()
+        .map(|p| if p.status == Status::Fixed { Verdict::Fixed } else { Verdict::Estimated })
+        .collect();
+    let gauge = problem.gauge();
+    let mut notes = Vec::new();
+    let (jp, pts) = problem.point_jacobian(&x[..nk]);
+    let rows = pts.len();
+    // Gauge generators in point space.
+    let mut forced: Vec<Vec<f64>> = Vec::new();
+    let mut names_g: Vec<&str> = Vec::new();
+    if gauge.translation {
+        for a in 0..3 {
+            let mut v = vec![0.0; 3 * rows];
+            for r in 0..rows {
+                v[3 * r + a] = 1.0;
+            }
+            forced.push(v);
+            names_g.push("base translation");
+        }
+    }
+    if gauge.rotation {
+        for a in 0..3 {
+            let mut v = vec![0.0; 3 * rows];
+            for (r, p) in pts.iter().enumerate() {
+                let mut w = [0.0; 3];
+                w[a] = 1.0;
+                let c = [w[1] * p[2] - w[2] * p[1], w[2] * p[0] - w[0] * p[2], w[0] * p[1] - w[1] * p[0]];
+                v[3 * r..3 * r + 3].copy_from_slice(&c);
+            }
+            forced.push(v);
+            names_g.push("base rotation");
+        }
+    }
+    let mut scale_param = None;
+    if gauge.scale {
+        let mut v = vec![0.0; 3 * rows];
+        for (r, p) in pts.iter().enumerate() {
+            v[3 * r..3 * r + 3].copy_from_slice(p);
+        }
+        forced.push(v);
+        names_g.push("scale");
+        let chosen = match &opts.scale_length {
+            Some(name) => {
+                let i = problem
+                    .params
+                    .index(name)
+                    .filter(|&i| i < nk && problem.params.params[i].unit == Unit::Metre)
+                    .ok_or_else(|| format!("identifiability.scale_length: `{name}` is not a length parameter of the model"))?;
+                Some(i)
+            }
+            None => (0..nk)
+                .filter(|&i| verdicts[i] == Verdict::Estimated && problem.params.params[i].unit == Unit::Metre)
+                .filter(|&i| !problem.params.params[i].name.starts_with("tool."))
+                .max_by(|&a, &b| {
+                    let (va, vb) = (problem.params.params[a].nominal.abs(), problem.params.params[b].nominal.abs());
+                    va.partial_cmp(&vb).unwrap_or(std::cmp::Ordering::Equal).then(b.cmp(&a))
+                }),
+        };
+        if let Some(i) = chosen {
+            if verdicts[i] == Verdict::Estimated {
+                verdicts[i] = Verdict::Unidentifiable(
+                    "scale gauge: point constraints cannot see a uniform scale of all lengths; held at its value \
+                     to fix the scale (add a `distance` or tracker measurement to identify it)"
+                        .into(),
+                );
+            }
+            scale_param = Some(i);
+        }
+        notes.push(match chosen {
+            Some(i) => format!("scale gauge: held by `{}`", problem.params.params[i].name),
+            None => "scale gauge: no length parameter to hold it".into(),
+        });
+    }
+    if gauge.translation || gauge.rotation {
+        notes.push(format!(
+            "base gauge: the measurements are blind to {} of the base",
+            match (gauge.translation, gauge.rotation) {
+                (true, true) => "any rigid motion",
+                (true, false) => "translations",
+                _ => "rotations",
+            }
+        ));
+    }
+    // Stage 1: point space, kinematic candidates.
+    let cand1: Vec<usize> = (0..nk).filter(|&i| verdicts[i] == Verdict::Estimated).collect();
+    let cols1: Vec<Vec<f64>> = cand1.iter().map(|&k| column(&jp, k)).collect();
+    let chosen1 = pivoted_qr(&forced, &cols1, RANK_TOL);
+    let kept1: Vec<usize> = cand1.iter().zip(&chosen1).filter(|(_, c)| c.is_some()).map(|(&k, _)| k).collect();
+    let forced_unit: Vec<Vec<f64>> = forced.iter().map(|f| unit(f)).collect();
+    for (idx, &k) in cand1.iter().enumerate() {
+        if chosen1[idx].is_some() {
+            continue;
+        }
+        let target = unit(&cols1[idx]);
+        if target.iter().all(|v| *v == 0.0) {
+            verdicts[k] = Verdict::Unidentifiable("no effect on any tool point of the data".into());
+            continue;
+        }
+        let mut cols: Vec<&[f64]> = forced_unit.iter().map(|v| v.as_slice()).collect();
+        let kept_cols: Vec<Vec<f64>> = kept1.iter().map(|&j| unit(&column(&jp, j))).collect();
+        cols.extend(kept_cols.iter().map(|v| v.as_slice()));
+        let coef = explain(&cols, &target);
+        let mut gauges: Vec<&str> = Vec::new();
+        for (g, c) in names_g.iter().zip(&coef) {
+            if c.abs() > 1e-6 && !gauges.contains(g) {
+                gauges.push(g);
+            }
+        }
+        let mut partners: Vec<(f64, &str)> = kept1
+            .iter()
+            .zip(&coef[forced_unit.len()..])
+            .filter(|(_, c)| c.abs() > 1e-6)
+            .map(|(&j, c)| (c.abs(), problem.params.params[j].name.as_str()))
+            .collect();
+        partners.sort_by(|a, b| b.0.partial_cmp(&a.0).unwrap_or(std::cmp::Ordering::Equal));
+        let partners: Vec<&str> = partners.iter().map(|p| p.1).collect();
+        let reason = match (gauges.is_empty(), partners.is_empty()) {
+            (false, true) => format!("{} gauge: its effect is a {} of the whole robot, which the measurements cannot see", gauges.join(" + "), gauges.join(" + ")),
+            (true, false) => format!("structural redundancy: its effect equals a combination of {}", partners.join(", ")),
+            (false, false) => format!(
+                "redundant with {} up to a {} of the whole robot ({} gauge)",
+                partners.join(", "),
+                gauges.join(" + "),
+                gauges.join(" + ")
+            ),
+            (true, true) => "its effect cannot be separated from the parameters kept".into(),
+        };
+        verdicts[k] = Verdict::Unidentifiable(reason);
+    }
+    // Stage 2: residual space: kept kinematic + own parameters.
+    let cand2: Vec<usize> = kept1.iter().copied().chain((nk..np).filter(|&i| verdicts[i] == Verdict::Estimated)).collect();
+    if !cand2.is_empty() {
+        let mut r = vec![0.0; problem.n_residuals];
+        let mut g = DMatrix::zeros(problem.n_residuals, np);
+        problem.evaluate(&x, &mut r, Some(&mut g)).map_err(|e| e.to_string())?;
+        let cols2: Vec<Vec<f64>> = cand2.iter().map(|&k| column(&g, k)).collect();
+        let chosen2 = pivoted_qr(&[], &cols2, RANK_TOL);
+        let kept2: Vec<usize> = cand2.iter().zip(&chosen2).filter(|(_, c)| c.is_some()).map(|(&k, _)| k).collect();
+        for (idx, &k) in cand2.iter().enumerate() {
+            if chosen2[idx].is_some() {
+                continue;
+            }
+            let target = unit(&cols2[idx]);
+            if target.iter().all(|v| *v == 0.0) {
+                verdicts[k] = Verdict::Unidentifiable("no effect on any residual of the run".into());
+                continue;
+            }
+            let kept_cols: Vec<Vec<f64>> = kept2.iter().map(|&j| unit(&column(&g, j))).collect();
+            let cols: Vec<&[f64]> = kept_cols.iter().map(|v| v.as_slice()).collect();
+            let coef = explain(&cols, &target);
+            let partners: Vec<&str> = kept2
+                .iter()
+                .zip(&coef)
+                .filter(|(_, c)| c.abs() > 1e-6)
+                .map(|(&j, _)| problem.params.params[j].name.as_str())
+                .collect();
+            verdicts[k] = Verdict::Unidentifiable(format!(
+                "the residuals cannot separate it from {}",
+                if partners.is_empty() { "the other parameters".to_string() } else { partners.join(", ") }
+            ));
+        }
+    }
+    let free = (0..np).filter(|&i| verdicts[i] == Verdict::Estimated).collect();
+    Ok(Identifiability { verdicts, free, scale_param, notes })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pivoted_qr_finds_exact_dependence_and_respects_forced_columns() {
+        let a = vec![1.0, 0.0, 0.0];
+        let b = vec![0.0, 1.0, 0.0];
+        let c = vec![1.0, 1.0, 0.0];
+        let d = vec![0.0, 0.0, 2.0];
+        let out = pivoted_qr(&[a.clone()], &[a.clone(), b.clone(), c, d], RANK_TOL);
+        assert_eq!(out[0], None, "a is in the span of the forced column");
+        assert!(out[1].is_some() && out[3].is_some());
+        assert_eq!(out[2], None, "c = a + b");
+    }
+}

@@ -1,0 +1,83 @@
+//! Pivot calibration: the starting TCP of the seed paper, eqs. (12)-(16).
+//!
+//! Every pose of a series satisfies `X_f + R_f X_TCP = X_probe` (eq. 12), so each series is
+//! the linear least-squares problem `[R_f  -I] [X_TCP; X_probe] = -X_f` (eq. 13-15); the
+//! starting TCP is the mean of the per-series estimates (eq. 16).
+
+use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
+
+/// Result of a pivot calibration.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Pivot {
+    /// TCP in the flange frame (mean over series, eq. 16).
+    pub tcp: Vector3<f64>,
+    /// Per series: its own TCP estimate and fixed point, in the base frame.
+    pub series: Vec<(Vector3<f64>, Vector3<f64>)>,
+}
+
+/// Solve eqs. (13)-(15) for one series of flange poses `(R_f, X_f)`.
+pub fn pivot_series(poses: &[(Matrix3<f64>, Vector3<f64>)]) -> Result<(Vector3<f64>, Vector3<f64>), String> {
+    let m = poses.len();
+    if m < 2 {
+        return Err(format!("pivot calibration needs at least 2 poses, got {m}"));
+    }
+    let mut a = DMatrix::zeros(3 * m, 6);
+    let mut b = DVector::zeros(3 * m);
+    for (i, (r, x)) in poses.iter().enumerate() {
+        for row in 0..3 {
+            for col in 0..3 {
+                a[(3 * i + row, col)] = r[(row, col)];
+            }
+            a[(3 * i + row, 3 + row)] = -1.0;
+            b[3 * i + row] = -x[row];
+        }
+    }
+    let svd = a.svd(true, true);
+    let smax = svd.singular_values.max();
+    let smin = svd.singular_values.min();
+    if smin <= 1e-9 * smax {
+        return Err("the tool orientations do not vary enough: the TCP (pivot) is unidentifiable".into());
+    }
+    let sol = svd.solve(&b, 0.0)?;
+    Ok((Vector3::new(sol[0], sol[1], sol[2]), Vector3::new(sol[3], sol[4], sol[5])))
+}
+
+/// Eq. (16): pivot-calibrate every series and average the TCP estimates.
+pub fn pivot_calibration(series: &[Vec<(Matrix3<f64>, Vector3<f64>)>]) -> Result<Pivot, String> {
+    if series.is_empty() {
+        return Err("pivot calibration needs at least one probe-point series".into());
+    }
+    let mut out = Vec::with_capacity(series.len());
+    for (i, s) in series.iter().enumerate() {
+        out.push(pivot_series(s).map_err(|e| format!("series {i}: {e}"))?);
+    }
+    let tcp = out.iter().map(|(t, _)| t).sum::<Vector3<f64>>() / out.len() as f64;
+    Ok(Pivot { tcp, series: out })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Rotation3, Vector3};
+
+    #[test]
+    fn pivot_recovers_a_known_tip() {
+        let tcp = Vector3::new(0.01, -0.02, 0.15);
+        let point = Vector3::new(0.5, 0.1, 0.3);
+        let poses: Vec<_> = (0..8)
+            .map(|k| {
+                let r = Rotation3::from_euler_angles(0.3 * k as f64, -0.2 * k as f64, 0.5 + 0.1 * k as f64).into_inner();
+                (r, point - r * tcp)
+            })
+            .collect();
+        let (t, p) = pivot_series(&poses).unwrap();
+        assert!((t - tcp).norm() < 1e-12 && (p - point).norm() < 1e-12);
+    }
+
+    #[test]
+    fn constant_orientation_is_refused() {
+        let r = Matrix3::identity();
+        let poses = vec![(r, Vector3::new(0.1, 0.0, 0.0)), (r, Vector3::new(0.1, 0.0, 0.0)), (r, Vector3::new(0.1, 0.0, 0.0))];
+        assert!(pivot_series(&poses).unwrap_err().contains("unidentifiable"));
+    }
+}

@@ -1,0 +1,241 @@
+//! A calibration problem: a kinematic model, its parameters and the measurements of a run,
+//! evaluated into one stacked residual vector and its Jacobian.
+
+use crate::kinematics::{KinematicModel, Prepared};
+use crate::params::ParamSet;
+use kincal_plugin_sdk::{Gauge, Measurement, Output, PluginError, Poses, ResidualGroup};
+use nalgebra::DMatrix;
+
+/// One measurement of a run with its data rows.
+pub struct Instance {
+    /// Name from the config (`name:`), prefix of its own parameters.
+    pub name: String,
+    /// Type (`probe-point`, `distance`, ...).
+    pub type_name: String,
+    /// The measurement.
+    pub measurement: Box<dyn Measurement>,
+    /// Joint vectors of its rows (model joint order, SI).
+    pub q: Vec<Vec<f64>>,
+    /// Index of its first own parameter in the run's parameter set.
+    pub own_start: usize,
+    /// Number of own parameters.
+    pub own_len: usize,
+    /// Offset of its residuals in the stacked vector.
+    pub res_start: usize,
+}
+
+/// Errors while evaluating a problem.
+#[derive(Debug, thiserror::Error)]
+pub enum ProblemError {
+    /// A measurement failed.
+    #[error("measurement `{name}`: {source}")]
+    Measurement {
+        /// Measurement name.
+        name: String,
+        /// Cause.
+        source: PluginError,
+    },
+    /// A residual or Jacobian entry is not finite.
+    #[error("measurement `{name}` produced a non-finite residual or Jacobian")]
+    NonFinite {
+        /// Measurement name.
+        name: String,
+    },
+}
+
+/// The poses of a set of rows with their Jacobians, in the SDK layout.
+#[derive(Debug, Default, Clone)]
+pub struct PoseBuffers {
+    /// Tool points.
+    pub position: Vec<[f64; 3]>,
+    /// Tool orientations (column-major).
+    pub rotation: Vec<[f64; 9]>,
+    /// Position Jacobians, `rows x 3 x n_kin`.
+    pub dpos: Vec<f64>,
+    /// Angular Jacobians, `rows x 3 x n_kin`.
+    pub drot: Vec<f64>,
+}
+
+impl PoseBuffers {
+    /// Evaluate the poses (and Jacobians if `jac`) of `q` rows.
+    pub fn fill(&mut self, prep: &Prepared, q: &[Vec<f64>], jac: bool) {
+        let n = q.len();
+        let nk = prep.n_params;
+        self.position.resize(n, [0.0; 3]);
+        self.rotation.resize(n, [0.0; 9]);
+        if jac {
+            self.dpos.resize(n * 3 * nk, 0.0);
+            self.drot.resize(n * 3 * nk, 0.0);
+        } else {
+            self.dpos.clear();
+            self.drot.clear();
+        }
+        for (r, qr) in q.iter().enumerate() {
+            let pose = if jac {
+                let (dp, dr) = (&mut self.dpos[r * 3 * nk..(r + 1) * 3 * nk], &mut self.drot[r * 3 * nk..(r + 1) * 3 * nk]);
+                prep.pose_jacobian(qr, dp, dr, &mut [], &mut [])
+            } else {
+                prep.pose(qr)
+            };
+            self.position[r] = pose.position.into();
+            let mut rot = [0.0; 9];
+            rot.copy_from_slice(pose.rotation.as_slice());
+            self.rotation[r] = rot;
+        }
+    }
+
+    /// The SDK view.
+    pub fn view(&self, n_kin: usize) -> Poses<'_> {
+        Poses {
+            rows: self.position.len(),
+            n_kin,
+            position: &self.position,
+            rotation: &self.rotation,
+            dpos: &self.dpos,
+            drot: &self.drot,
+        }
+    }
+}
+
+/// A calibration problem.
+pub struct Problem {
+    /// The kinematic model (its parameters are the first `n_kin` of `params`).
+    pub model: KinematicModel,
+    /// All parameters: kinematic, then each measurement's own.
+    pub params: ParamSet,
+    /// The measurements.
+    pub instances: Vec<Instance>,
+    /// Total residual count.
+    pub n_residuals: usize,
+}
+
+impl Problem {
+    /// Assemble a problem; own parameters of the instances are appended to `params`
+    /// (which must start with the model's parameters).
+    pub fn new(model: KinematicModel, mut params: ParamSet, mut instances: Vec<Instance>) -> Problem {
+        let mut res = 0;
+        for inst in &mut instances {
+            inst.own_start = params.len();
+            let own = inst.measurement.own_params();
+            inst.own_len = own.len();
+            for spec in own {
+                let i = params.push(format!("{}.{}", inst.name, spec.name), spec.unit, spec.nominal);
+                if let Some((lo, hi)) = spec.bounds {
+                    params.params[i].status = crate::params::Status::Bounded(lo, hi);
+                }
+            }
+            inst.res_start = res;
+            res += inst.measurement.residual_count();
+        }
+        Problem { model, params, instances, n_residuals: res }
+    }
+
+    /// Number of kinematic parameters.
+    pub fn n_kin(&self) -> usize {
+        self.model.n_params()
+    }
+
+    /// The gauge of the run: what every measurement is blind to.
+    pub fn gauge(&self) -> Gauge {
+        self.instances.iter().fold(Gauge::SIMILARITY, |g, i| g.intersect(i.measurement.gauge()))
+    }
+
+    /// Residual groups of all measurements, with residual ranges in the stacked vector and
+    /// the measurement index.
+    pub fn groups(&self) -> Vec<(usize, ResidualGroup)> {
+        let mut out = Vec::new();
+        for (k, inst) in self.instances.iter().enumerate() {
+            for mut g in inst.measurement.groups() {
+                g.residuals = g.residuals.start + inst.res_start..g.residuals.end + inst.res_start;
+                out.push((k, g));
+            }
+        }
+        out
+    }
+
+    /// Evaluate residuals `r` (and the Jacobian `jac`, `n_residuals x n_params`, if given) at
+    /// the full parameter vector `x`.
+    pub fn evaluate(&self, x: &[f64], r: &mut [f64], mut jac: Option<&mut DMatrix<f64>>) -> Result<(), ProblemError> {
+        let nk = self.n_kin();
+        let np = self.params.len();
+        let prep = self.model.prepare(&x[..nk]);
+        let mut poses = PoseBuffers::default();
+        let mut jk = Vec::new();
+        let mut jo = Vec::new();
+        if let Some(j) = jac.as_deref_mut() {
+            j.fill(0.0);
+        }
+        for inst in &self.instances {
+            let m = inst.measurement.residual_count();
+            poses.fill(&prep, &inst.q, jac.is_some());
+            let own = &x[inst.own_start..inst.own_start + inst.own_len];
+            let rr = &mut r[inst.res_start..inst.res_start + m];
+            rr.iter_mut().for_each(|v| *v = 0.0);
+            let err = |source| ProblemError::Measurement { name: inst.name.clone(), source };
+            if let Some(j) = jac.as_deref_mut() {
+                jk.clear();
+                jk.resize(m * nk, 0.0);
+                jo.clear();
+                jo.resize(m * inst.own_len, 0.0);
+                inst.measurement
+                    .evaluate(&poses.view(nk), own, Output { residuals: rr, jac_kin: Some(&mut jk), jac_own: Some(&mut jo) })
+                    .map_err(err)?;
+                for i in 0..m {
+                    for k in 0..nk {
+                        j[(inst.res_start + i, k)] = jk[i * nk + k];
+                    }
+                    for k in 0..inst.own_len {
+                        j[(inst.res_start + i, inst.own_start + k)] = jo[i * inst.own_len + k];
+                    }
+                }
+                debug_assert_eq!(j.ncols(), np);
+            } else {
+                inst.measurement.evaluate(&poses.view(nk), own, Output { residuals: rr, jac_kin: None, jac_own: None }).map_err(err)?;
+            }
+            if rr.iter().any(|v| !v.is_finite()) {
+                return Err(ProblemError::NonFinite { name: inst.name.clone() });
+            }
+        }
+        Ok(())
+    }
+
+    /// The criterion J (m^2 for point criteria): sum of each measurement's criterion.
+    pub fn cost_of(&self, r: &[f64]) -> f64 {
+        self.instances
+            .iter()
+            .map(|i| i.measurement.criterion(&r[i.res_start..i.res_start + i.measurement.residual_count()]))
+            .sum()
+    }
+
+    /// The stacked tool-point Jacobian of every row of every measurement
+    /// (`3 * rows x n_kin`) and the tool points, at kinematic parameters `p`.
+    pub fn point_jacobian(&self, p: &[f64]) -> (DMatrix<f64>, Vec<[f64; 3]>) {
+        let nk = self.n_kin();
+        let prep = self.model.prepare(p);
+        let rows: usize = self.instances.iter().map(|i| i.q.len()).sum();
+        let mut j = DMatrix::zeros(3 * rows, nk);
+        let mut pts = Vec::with_capacity(rows);
+        let mut dp = vec![0.0; 3 * nk];
+        let mut dr = vec![0.0; 3 * nk];
+        let mut row = 0;
+        for inst in &self.instances {
+            for q in &inst.q {
+                let pose = prep.pose_jacobian(q, &mut dp, &mut dr, &mut [], &mut []);
+                for c in 0..3 {
+                    for k in 0..nk {
+                        j[(3 * row + c, k)] = dp[c * nk + k];
+                    }
+                }
+                pts.push(pose.position.into());
+                row += 1;
+            }
+        }
+        (j, pts)
+    }
+
+    /// Tool points of every row of measurement `k` at full parameters `x`.
+    pub fn points_of(&self, k: usize, x: &[f64]) -> Vec<[f64; 3]> {
+        let prep = self.model.prepare(&x[..self.n_kin()]);
+        self.instances[k].q.iter().map(|q| prep.pose(q).position.into()).collect()
+    }
+}

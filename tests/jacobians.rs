@@ -1,0 +1,124 @@
+//! Analytic Jacobians against central finite differences, for every parameter of every
+//! robot and both error models, over random q and random parameter perturbations.
+
+mod common;
+
+use common::{PRISMATIC_DH, SKEWED7_MDH, UR10E_DH, dh};
+use kincal::kinematics::KinematicModel;
+use proptest::prelude::*;
+
+fn models() -> Vec<KinematicModel> {
+    let mut out = Vec::new();
+    for text in [UR10E_DH, SKEWED7_MDH, PRISMATIC_DH] {
+        let m = dh(text);
+        out.push(KinematicModel::from_dh(&m));
+        out.push(KinematicModel::full(&m.to_chain()));
+    }
+    out
+}
+
+/// Max relative error between analytic and central-difference Jacobians (position and
+/// orientation, parameters and q), relative to the Jacobian's scale.
+fn check(model: &KinematicModel, p: &[f64], q: &[f64]) -> Result<(), String> {
+    let np = model.n_params();
+    let nj = model.dof();
+    let prep = model.prepare(p);
+    let mut dp = vec![0.0; 3 * np];
+    let mut dr = vec![0.0; 3 * np];
+    let mut qp = vec![0.0; 3 * nj];
+    let mut qr = vec![0.0; 3 * nj];
+    let pose = prep.pose_jacobian(q, &mut dp, &mut dr, &mut qp, &mut qr);
+    let fk = prep.pose(q);
+    if (pose.position - fk.position).norm() > 1e-14 || (pose.rotation - fk.rotation).norm() > 1e-14 {
+        return Err("pose_jacobian and pose disagree".into());
+    }
+    let h = 1e-6;
+    let numeric = |k: usize, is_q: bool| {
+        let (mut pp, mut pm) = (p.to_vec(), p.to_vec());
+        let (mut qq, mut qm) = (q.to_vec(), q.to_vec());
+        if is_q {
+            qq[k] += h;
+            qm[k] -= h;
+        } else {
+            pp[k] += h;
+            pm[k] -= h;
+        }
+        let a = model.prepare(&pp).pose(&qq);
+        let b = model.prepare(&pm).pose(&qm);
+        let dpos = (a.position - b.position) / (2.0 * h);
+        // angular: skew part of dR R^T
+        let dr = (a.rotation - b.rotation) / (2.0 * h) * fk.rotation.transpose();
+        let w = nalgebra::Vector3::new(dr[(2, 1)] - dr[(1, 2)], dr[(0, 2)] - dr[(2, 0)], dr[(1, 0)] - dr[(0, 1)]) / 2.0;
+        (dpos, w)
+    };
+    for (is_q, n, pos, rot) in [(false, np, &dp, &dr), (true, nj, &qp, &qr)] {
+        for k in 0..n {
+            let (num_p, num_w) = numeric(k, is_q);
+            for c in 0..3 {
+                let (ap, aw) = (pos[c * n + k], rot[c * n + k]);
+                let scale = 1.0 + num_p.norm().max(num_w.norm());
+                if (ap - num_p[c]).abs() > 1e-6 * scale || (aw - num_w[c]).abs() > 1e-6 * scale {
+                    return Err(format!(
+                        "{} column {k} ({}), coord {c}: analytic ({ap}, {aw}) vs numeric ({}, {})",
+                        if is_q { "q" } else { "param" },
+                        if is_q { model.joint_names[k].clone() } else { model.params.params[k].name.clone() },
+                        num_p[c],
+                        num_w[c]
+                    ));
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(48))]
+    #[test]
+    fn analytic_jacobians_match_finite_differences(which in 0usize..6, seed in 0u64..u64::MAX, scale in 0.0f64..1.0) {
+        let models = models();
+        let model = &models[which];
+        let mut rng = common::Rng(seed | 1);
+        let q: Vec<f64> = (0..model.dof()).map(|_| rng.range(-3.0, 3.0)).collect();
+        let p: Vec<f64> = model.params.params.iter().map(|par| {
+            let d = match par.unit { kincal::params::Unit::Metre => 0.01, _ => 0.02 };
+            par.nominal + scale * d * rng.range(-1.0, 1.0)
+        }).collect();
+        prop_assert!(check(model, &p, &q).is_ok(), "{}", check(model, &p, &q).unwrap_err());
+    }
+
+    #[test]
+    fn calibrated_chain_reproduces_the_model(which in 0usize..6, seed in 0u64..u64::MAX) {
+        let models = models();
+        let model = &models[which];
+        let mut rng = common::Rng(seed | 1);
+        let p: Vec<f64> = model.params.params.iter().map(|par| par.nominal + 0.01 * rng.range(-1.0, 1.0)).collect();
+        let chain = model.calibrated_chain(&p);
+        for _ in 0..5 {
+            let q: Vec<f64> = (0..model.dof()).map(|_| rng.range(-3.0, 3.0)).collect();
+            let a = model.prepare(&p).pose(&q).position;
+            let b = chain.tool_point(&q);
+            prop_assert!((a - b).norm() < 1e-12, "{} vs {}", a, b);
+        }
+    }
+}
+
+#[test]
+fn ur10e_dh_fk_matches_hand_computed_poses() {
+    let model = KinematicModel::from_dh(&dh(UR10E_DH));
+    let p = model.params.nominals();
+    let prep = model.prepare(&p);
+    // Worked by hand from eq. (2). q = 0: the arm lies stretched along -x:
+    // x = a2 + a3, y = -(d4 + d6) (z1 = z2 = z3 = z5 = -y0), z = d1 - d5 (z4 = -z0).
+    let pose = prep.pose(&[0.0; 6]);
+    let expect = nalgebra::Vector3::new(-0.6127 - 0.5715, -0.1741 - 0.1165, 0.1807 - 0.1198);
+    assert!((pose.position - expect).norm() < 1e-12, "{}", pose.position);
+    // q2 = -90 deg: x2 = -z0, so a2 + a3 point up; z4 = -x0 so d5 goes to -x.
+    let pose = prep.pose(&[0.0, -std::f64::consts::FRAC_PI_2, 0.0, 0.0, 0.0, 0.0]);
+    let expect = nalgebra::Vector3::new(-0.1198, -0.1741 - 0.1165, 0.1807 + 0.6127 + 0.5715);
+    assert!((pose.position - expect).norm() < 1e-12, "{}", pose.position);
+    // q1 = 90 deg turns the q = 0 pose about z0: (x, y) -> (-y, x).
+    let pose = prep.pose(&[std::f64::consts::FRAC_PI_2, 0.0, 0.0, 0.0, 0.0, 0.0]);
+    let expect = nalgebra::Vector3::new(0.1741 + 0.1165, -0.6127 - 0.5715, 0.1807 - 0.1198);
+    assert!((pose.position - expect).norm() < 1e-12, "{}", pose.position);
+}
