@@ -594,3 +594,12 @@ fn axis_of(v: &Vector3<f64>) -> Axis {
 pub fn point_of(iso: &Isometry3<f64>, tool: &Vector3<f64>) -> Vector3<f64> {
     (iso * Point3::from(*tool)).coords
 }
+
+impl KinematicModel {
+    /// The DH error model of an arbitrary chain: its standard-DH form (from the joint axes),
+    /// with fixed base and flange transforms so the FK is the chain's.
+    pub fn dh_of_chain(chain: &Chain) -> Result<KinematicModel, crate::model::ModelError> {
+        let (dh, flange, notes) = crate::model::dh_from_chain::dh_of_chain(chain)?;
+        Ok(Self::from_dh_with_frames(&dh, Some((chain.clone(), flange, notes))))
+    }
+}

@@ -13,3 +13,14 @@ pub mod identify;
 pub mod pivot;
 pub mod problem;
 pub mod solver;
+pub mod config;
+pub mod calibrate;
+
+/// Whether progress bars may be drawn (stderr is a terminal and not `--quiet`).
+pub fn progress_enabled() -> bool {
+    use std::io::IsTerminal;
+    std::io::stderr().is_terminal() && std::env::var_os("KINCAL_QUIET").is_none()
+}
+pub mod ik;
+pub mod simulate;
+pub mod report;

@@ -1,1 +1,313 @@
-fn main() {}
+//! The `kincal` command-line tool.
+
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand, ValueEnum};
+use kincal::calibrate::{self, Run};
+use kincal::report;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(name = "kincal", version, about = "Kinematic calibration of serial robot arms (fixed-point probe method and more)")]
+struct Cli {
+    /// No progress or tables on the terminal (errors still go to stderr).
+    #[arg(long, global = true)]
+    quiet: bool,
+    /// Print a machine-readable JSON summary on stdout.
+    #[arg(long, global = true)]
+    json: bool,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run a calibration from a YAML config and write the corrected model and reports.
+    Calibrate {
+        /// Run config (`configs/*.yaml`).
+        config: PathBuf,
+        /// Output directory (overrides `output.dir`).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Load and validate a config and its data and report identifiability; no solve.
+    Check {
+        /// Run config.
+        config: PathBuf,
+    },
+    /// Generate a synthetic experiment with a known truth: data, true model and a ready config.
+    Simulate {
+        /// Simulation spec (YAML).
+        spec: PathBuf,
+        /// Output directory.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Convert a robot model: DH YAML <-> URDF.
+    Convert {
+        /// Input (`*.dh.yaml` or `*.urdf`).
+        input: PathBuf,
+        /// Target format.
+        #[arg(long)]
+        to: Format,
+        /// Output file.
+        #[arg(short, long)]
+        output: PathBuf,
+        /// Base link (URDF input).
+        #[arg(long)]
+        base: Option<String>,
+        /// Tip link (URDF input).
+        #[arg(long)]
+        tip: Option<String>,
+    },
+    /// List the available measurement plugins.
+    Plugins,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum Format {
+    Urdf,
+    Dh,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    if cli.quiet {
+        // SAFETY-free: read by kincal::progress_enabled; set before any thread starts.
+        unsafe { std::env::set_var("KINCAL_QUIET", "1") };
+    }
+    match run(&cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(cli: &Cli) -> Result<()> {
+    match &cli.command {
+        Command::Calibrate { config, out } => cmd_calibrate(cli, config, out.as_deref()),
+        Command::Check { config } => cmd_check(cli, config),
+        Command::Simulate { spec, out } => cmd_simulate(cli, spec, out),
+        Command::Convert { input, to, output, base, tip } => cmd_convert(input, *to, output, base.as_deref(), tip.as_deref()),
+        Command::Plugins => cmd_plugins(cli),
+    }
+}
+
+fn identifiability_table(run: &Run) -> String {
+    let mut s = String::new();
+    let p = &run.problem.params.params;
+    s.push_str(&format!("identifiability: {} of {} parameters estimated\n", run.ident.free.len(), p.len()));
+    for n in &run.ident.notes {
+        s.push_str(&format!("  note: {n}\n"));
+    }
+    for (i, v) in run.ident.verdicts.iter().enumerate() {
+        match v {
+            kincal::identify::Verdict::Estimated => {}
+            kincal::identify::Verdict::Fixed => s.push_str(&format!("  fixed           {:<28} (by the config)\n", p[i].name)),
+            kincal::identify::Verdict::Unidentifiable(r) => s.push_str(&format!("  unidentifiable  {:<28} {r}\n", p[i].name)),
+        }
+    }
+    s
+}
+
+fn cmd_check(cli: &Cli, config: &Path) -> Result<()> {
+    let run = calibrate::prepare(config, None)?;
+    if cli.json {
+        let rows: Vec<_> = run
+            .problem
+            .params
+            .params
+            .iter()
+            .enumerate()
+            .map(|(i, p)| {
+                let (status, reason) = calibrate::status_label(&run, i, &run.problem.params.values());
+                serde_json::json!({"name": p.name, "unit": p.unit.symbol(), "value": p.value, "status": status, "reason": reason})
+            })
+            .collect();
+        println!("{}", serde_json::to_string_pretty(&serde_json::json!({"estimated": run.ident.free.len(), "parameters": rows, "notes": run.ident.notes}))?);
+    } else if !cli.quiet {
+        let rows: usize = run.problem.instances.iter().map(|i| i.q.len()).sum();
+        println!("{}: {} joints, {} measurements, {} rows, {} residuals", config.display(), run.problem.model.dof(), run.problem.instances.len(), rows, run.problem.n_residuals);
+        print!("{}", identifiability_table(&run));
+        for w in &run.warnings {
+            println!("  warning: {w}");
+        }
+    }
+    Ok(())
+}
+
+fn cmd_calibrate(cli: &Cli, config: &Path, out: Option<&Path>) -> Result<()> {
+    let run = calibrate::prepare(config, out)?;
+    let quiet = cli.quiet || cli.json;
+    if !quiet {
+        print!("{}", identifiability_table(&run));
+    }
+    let bar = (kincal::progress_enabled() && !quiet).then(|| {
+        let b = indicatif::ProgressBar::new(run.lm.max_iterations as u64);
+        b.set_style(indicatif::ProgressStyle::with_template("{spinner} LM {pos}/{len} {msg}").unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()));
+        b
+    });
+    let outcome = calibrate::solve(&run, |it| {
+        if let Some(b) = &bar {
+            b.set_position(it.iteration as u64);
+            b.set_message(format!("J = {:.6} mm^2", it.cost * 1e6));
+        }
+    })?;
+    if let Some(b) = bar {
+        b.finish_and_clear();
+    }
+    // Refuse to export a non-finite model.
+    if outcome.x.iter().any(|v| !v.is_finite()) {
+        bail!("the solve produced non-finite parameters (status {}); nothing written", outcome.solution.status.as_str());
+    }
+    let written = report::write_outputs(&run, &outcome, &run.out_dir).map_err(anyhow::Error::msg)?;
+    let rep = report::build(&run, &outcome);
+    if cli.json {
+        println!("{}", serde_json::to_string_pretty(&serde_json::json!({
+            "initial_cost": rep.initial_cost, "final_cost": rep.final_cost, "iterations": rep.iterations,
+            "status": rep.status, "estimated": rep.estimated, "out_dir": run.out_dir.display().to_string(),
+            "files": written.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
+        }))?);
+    } else if !cli.quiet {
+        println!(
+            "J: {:.6} mm^2 -> {:.6} mm^2 ({:.1}x lower) in {} iterations, status {}",
+            rep.initial_cost * 1e6,
+            rep.final_cost * 1e6,
+            rep.initial_cost / rep.final_cost.max(1e-300),
+            rep.iterations,
+            rep.status
+        );
+        println!("{:<28} {:>14} {:>14} {:>11} {:>10}  status", "parameter", "nominal", "estimate", "change", "std");
+        for p in &rep.parameters {
+            let (n, u) = report::human(p.nominal, &p.unit);
+            let (e, _) = report::human(p.estimate, &p.unit);
+            let sd = p.std.map(|v| format!("{:.4}", report::human(v, &p.unit).0)).unwrap_or_else(|| "-".into());
+            println!("{:<28} {:>10.4} {u:<3} {:>10.4} {u:<3} {:>+11.4} {:>10}  {}", p.name, n, e, e - n, sd, p.status);
+        }
+        for s in &rep.series {
+            println!("series {}/{}: {} poses, RMS distance from mean {:.4} mm -> {:.4} mm", s.measurement, s.series, s.poses, s.rms_before * 1e3, s.rms_after * 1e3);
+        }
+        println!("wrote {}", written.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "));
+    }
+    if !outcome.solution.status.is_converged() {
+        bail!("the solve did not converge (status {}); outputs written for inspection", outcome.solution.status.as_str());
+    }
+    Ok(())
+}
+
+fn cmd_simulate(cli: &Cli, spec_path: &Path, out: &Path) -> Result<()> {
+    use kincal::simulate;
+    let text = std::fs::read_to_string(spec_path).with_context(|| format!("{}: cannot read", spec_path.display()))?;
+    let spec: simulate::Spec = serde_yaml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", spec_path.display()))?;
+    let dir = spec_path.parent().map(Path::to_path_buf).unwrap_or_default();
+    let dir = if dir.as_os_str().is_empty() { PathBuf::from(".") } else { dir };
+    let exp = simulate::generate(&spec, &dir).map_err(|e| anyhow::anyhow!("{}: {e}", spec_path.display()))?;
+    kincal::io::ensure_writable_dir(&out.join("data")).with_context(|| format!("output dir {}", out.display()))?;
+    let mut files: Vec<(PathBuf, Vec<u8>)> = vec![
+        (out.join("data/probe.csv"), simulate::data_csv(&exp).into_bytes()),
+        (out.join("truth.json"), serde_json::to_string_pretty(&simulate::truth_json(&exp))?.into_bytes()),
+    ];
+    // The nominal robot travels with the data so the config is self-contained.
+    let robot_line = match (&spec.robot.dh, &spec.robot.urdf) {
+        (Some(p), _) => {
+            let src = if p.is_absolute() { p.clone() } else { dir.join(p) };
+            files.push((out.join("robot.dh.yaml"), std::fs::read(&src).with_context(|| format!("{}", src.display()))?));
+            "robot: {dh: robot.dh.yaml}".to_string()
+        }
+        (None, Some(p)) => {
+            let src = if p.is_absolute() { p.clone() } else { dir.join(p) };
+            files.push((out.join("robot.urdf"), std::fs::read(&src).with_context(|| format!("{}", src.display()))?));
+            let mut s = "robot: {urdf: robot.urdf".to_string();
+            if let Some(b) = &spec.robot.base {
+                s.push_str(&format!(", base: {b}"));
+            }
+            if let Some(t) = &spec.robot.tip {
+                s.push_str(&format!(", tip: {t}"));
+            }
+            s + "}"
+        }
+        _ => bail!("{}: robot: needs `dh` or `urdf`", spec_path.display()),
+    };
+    if let (Some(true_dh), Some(nominal)) = (spec.truth.dh.is_none().then_some(()).and(exp.model.calibrated_dh(&exp.truth)), &exp.nominal_dh) {
+        let mut t = true_dh;
+        t.units = nominal.units;
+        t.name = format!("{}-truth", nominal.name);
+        files.push((out.join("truth.dh.yaml"), t.to_yaml().into_bytes()));
+    }
+    let model = match exp.model.error_model {
+        kincal::kinematics::ErrorModel::Dh => "dh",
+        kincal::kinematics::ErrorModel::Full => "full",
+    };
+    let mut cfg = format!(
+        "# Generated by `kincal simulate {}`: a ready-to-run calibration of the simulated data.\n{robot_line}\nmodel: {model}\ntool: {{init: pivot}}\nparameters:\n  - {{match: \"*\", status: identify}}\nmeasurements:\n  - {{name: points, type: probe-point, file: data/probe.csv}}\n",
+        spec_path.display()
+    );
+    if let Some(d) = &spec.distance {
+        let [a, b] = d.between;
+        if a >= exp.points.len() || b >= exp.points.len() || a == b {
+            bail!("{}: distance.between: point indices must be two different points below {}", spec_path.display(), exp.points.len());
+        }
+        let len = (exp.points[a] - exp.points[b]).norm();
+        cfg.push_str(&format!("  - {{name: bar, type: distance, between: [points/p{a}, points/p{b}], length: {len}}}\n"));
+    }
+    cfg.push_str("solver: {method: lm, max_iterations: 100}\noutput: {dir: out}\n");
+    files.push((out.join("config.yaml"), cfg.into_bytes()));
+    for (p, b) in &files {
+        kincal::io::write_atomic(p, b).with_context(|| format!("{}", p.display()))?;
+    }
+    if !cli.quiet {
+        let rows: usize = exp.series.iter().map(|s| s.len()).sum();
+        println!("simulated {} points x {} poses ({} rows) -> {}", exp.series.len(), spec.poses_per_point, rows, out.display());
+        println!("run it: kincal calibrate {}", out.join("config.yaml").display());
+    }
+    Ok(())
+}
+
+fn cmd_convert(input: &Path, to: Format, output: &Path, base: Option<&str>, tip: Option<&str>) -> Result<()> {
+    let name = input.to_string_lossy();
+    let is_urdf = name.ends_with(".urdf") || name.ends_with(".xml");
+    let text = match (is_urdf, to) {
+        (false, Format::Urdf) => {
+            let dh = kincal::model::DhModel::load(input)?;
+            kincal::model::urdf::chain_to_urdf(&dh.to_chain(), &dh.name)
+        }
+        (true, Format::Dh) => {
+            let src = kincal::model::urdf::load_urdf(input, base, tip)?;
+            let (dh, flange, notes) = kincal::model::dh_from_chain::dh_of_chain(&src.chain)?;
+            for n in &notes {
+                eprintln!("note: {n}");
+            }
+            let mut dh = dh;
+            // The flange rotation is not part of a DH table; its translation becomes the tool.
+            let t = flange.translation.vector;
+            if flange.rotation.angle() > 1e-12 {
+                eprintln!("note: the tip frame is rotated by {:.6} rad from DH frame n; the DH table keeps the tip point (as `tool`), not its orientation", flange.rotation.angle());
+            }
+            if t.norm() > 0.0 || dh.tool.is_some() {
+                let tool = dh.tool.map(|tc| flange * nalgebra::Point3::from(tc)).map(|p| p.coords).unwrap_or(t);
+                dh.tool = Some(tool);
+            }
+            dh.to_yaml()
+        }
+        (false, Format::Dh) => bail!("{}: already a DH table", input.display()),
+        (true, Format::Urdf) => bail!("{}: already a URDF", input.display()),
+    };
+    kincal::io::write_atomic(output, text.as_bytes()).with_context(|| format!("{}", output.display()))?;
+    Ok(())
+}
+
+fn cmd_plugins(cli: &Cli) -> Result<()> {
+    let f = calibrate::builtin_factories();
+    if cli.json {
+        let v: Vec<_> = f.iter().map(|f| serde_json::json!({"name": f.type_name(), "version": f.version(), "from": "built-in", "config_keys": f.config_keys()})).collect();
+        println!("{}", serde_json::to_string_pretty(&v)?);
+    } else {
+        println!("{:<14} {:<8} {:<10} config keys", "name", "version", "from");
+        for f in &f {
+            println!("{:<14} {:<8} {:<10} {}", f.type_name(), f.version(), "built-in", f.config_keys().join(", "));
+        }
+    }
+    Ok(())
+}

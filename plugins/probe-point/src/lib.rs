@@ -86,6 +86,12 @@ impl Measurement for ProbePoint {
         self.count
     }
 
+    fn dof(&self) -> usize {
+        // centroid residuals of a series sum to zero: 3 (m - 1) independent values; the
+        // pairwise form carries the same information (same normal matrix)
+        self.series.iter().map(|(_, rows)| 3 * (rows.len() - 1)).sum()
+    }
+
     fn groups(&self) -> Vec<ResidualGroup> {
         self.series
             .iter()

@@ -203,6 +203,12 @@ pub trait Measurement: Send + Sync {
     /// Number of residuals.
     fn residual_count(&self) -> usize;
 
+    /// Number of statistically independent residuals (degrees of freedom before fitting),
+    /// used for the residual variance; default: the residual count.
+    fn dof(&self) -> usize {
+        self.residual_count()
+    }
+
     /// Residual groups for reports (default: one group with everything).
     fn groups(&self) -> Vec<ResidualGroup> {
         Vec::new()

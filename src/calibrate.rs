@@ -1,0 +1,564 @@
+//! A calibration run end to end: config -> robot model -> measurements -> parameters ->
+//! TCP start -> identifiability -> solve. Used by `kincal calibrate` and `kincal check`.
+
+use crate::config::{Config, ConfigError};
+use crate::data::csv::{CsvOptions, JointData, load_csv, load_series_files};
+use crate::identify::{self, Identifiability, Verdict};
+use crate::kinematics::{ErrorModel, KinematicModel};
+use crate::model::{DhModel, ModelError, urdf::UrdfSource};
+use crate::params::{ParamSet, Status};
+use crate::pivot::pivot_calibration;
+use crate::problem::{Instance, Problem};
+use crate::solver::{self, LeastSquares, Solution, lm};
+use kincal_plugin_sdk::{MeasurementFactory, Table};
+use nalgebra::{DMatrix, Matrix3, Vector3};
+use std::path::{Path, PathBuf};
+
+/// Errors of a run; each names the file and key or element at fault.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// Config problem.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// Robot model problem.
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    /// Data problem.
+    #[error(transparent)]
+    Data(#[from] crate::data::csv::DataError),
+    /// MCAP import problem.
+    #[error(transparent)]
+    Mcap(#[from] crate::data::mcap::McapError),
+    /// Anything else, with its context in the message.
+    #[error("{0}")]
+    Other(String),
+}
+
+/// Where the robot came from (for export).
+#[derive(Debug, Clone)]
+pub enum RobotSource {
+    /// A DH table.
+    Dh(DhModel),
+    /// A URDF.
+    Urdf(Box<UrdfSource>),
+}
+
+/// How the TCP start was obtained.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ToolStart {
+    /// Given in the config or the model file.
+    Given(Vector3<f64>),
+    /// Pivot calibration (eqs. 12-16) with the per-series estimates.
+    Pivot {
+        /// Mean TCP.
+        tcp: Vector3<f64>,
+        /// Per series (TCP, fixed point).
+        series: Vec<(Vector3<f64>, Vector3<f64>)>,
+    },
+}
+
+/// A prepared run (everything before the solve).
+pub struct Run {
+    /// The config.
+    pub config: Config,
+    /// Robot source.
+    pub robot: RobotSource,
+    /// The problem.
+    pub problem: Problem,
+    /// The identifiability analysis.
+    pub ident: Identifiability,
+    /// TCP start.
+    pub tool_start: ToolStart,
+    /// Warnings collected while loading.
+    pub warnings: Vec<String>,
+    /// Solver method (`lm` or `trust-region`).
+    pub method: String,
+    /// LM settings.
+    pub lm: lm::Settings,
+    /// Output directory (resolved).
+    pub out_dir: PathBuf,
+}
+
+/// Host keys of a measurement block (the plugin adds its own).
+pub const HOST_KEYS: &[&str] = &[
+    "name", "type", "file", "series", "angle_unit", "length_unit", "skip_invalid", "topic", "label_topic", "dwell",
+    "cluster_distance",
+];
+
+/// The built-in measurement factories.
+pub fn builtin_factories() -> Vec<Box<dyn MeasurementFactory>> {
+    vec![Box::new(kincal_probe_point::ProbePointFactory), Box::new(kincal_distance::DistanceFactory)]
+}
+
+fn yaml_to_json(v: &serde_yaml::Value) -> serde_json::Value {
+    serde_json::to_value(v).unwrap_or(serde_json::Value::Null)
+}
+
+fn unit_scale(name: Option<&str>, key: &str, angle: bool) -> Result<f64, String> {
+    match (name, angle) {
+        (None, _) => Ok(1.0),
+        (Some("rad"), true) => Ok(1.0),
+        (Some("deg"), true) => Ok(std::f64::consts::PI / 180.0),
+        (Some("m"), false) => Ok(1.0),
+        (Some("mm"), false) => Ok(1e-3),
+        (Some("cm"), false) => Ok(1e-2),
+        (Some(other), true) => Err(format!("{key}: unknown angle unit `{other}` (use rad or deg)")),
+        (Some(other), false) => Err(format!("{key}: unknown length unit `{other}` (use m, cm or mm)")),
+    }
+}
+
+/// Load the robot of a config and build the kinematic model.
+pub fn load_robot(cfg: &Config) -> Result<(RobotSource, KinematicModel), RunError> {
+    let r = &cfg.raw.robot;
+    let model_kind = match cfg.raw.model.as_deref() {
+        None => None,
+        Some("dh") => Some(ErrorModel::Dh),
+        Some("full") => Some(ErrorModel::Full),
+        Some(other) => return Err(cfg.invalid(format!("model: unknown error model `{other}` (use dh or full)")).into()),
+    };
+    if let Some(dh) = &r.dh {
+        let path = cfg.resolve(dh);
+        let m = DhModel::load(&path)?;
+        let model = match model_kind.unwrap_or(ErrorModel::Dh) {
+            ErrorModel::Dh => KinematicModel::from_dh(&m),
+            ErrorModel::Full => KinematicModel::full(&m.to_chain()),
+        };
+        Ok((RobotSource::Dh(m), model))
+    } else if let Some(urdf) = &r.urdf {
+        let path = cfg.resolve(urdf);
+        let src = crate::model::urdf::load_urdf(&path, r.base.as_deref(), r.tip.as_deref())?;
+        let model = match model_kind.unwrap_or(ErrorModel::Full) {
+            ErrorModel::Full => KinematicModel::full(&src.chain),
+            ErrorModel::Dh => KinematicModel::dh_of_chain(&src.chain)?,
+        };
+        Ok((RobotSource::Urdf(Box::new(src)), model))
+    } else {
+        Err(cfg.invalid("robot: needs `dh` or `urdf`").into())
+    }
+}
+
+struct LoadedMeasurement {
+    name: String,
+    type_name: String,
+    block: serde_json::Value,
+    data: JointData,
+}
+
+fn load_measurement_data(
+    cfg: &Config,
+    idx: usize,
+    block: &serde_yaml::Mapping,
+    model: &KinematicModel,
+    previous: &[LoadedMeasurement],
+) -> Result<LoadedMeasurement, RunError> {
+    let key = |k: &str| format!("measurements[{idx}].{k}");
+    let get_str = |k: &str| -> Result<Option<String>, RunError> {
+        match block.get(k) {
+            None => Ok(None),
+            Some(serde_yaml::Value::String(s)) => Ok(Some(s.clone())),
+            Some(v) => Err(cfg.invalid(format!("{}: must be a string, got {v:?}", key(k))).into()),
+        }
+    };
+    let name = get_str("name")?.ok_or_else(|| cfg.invalid(format!("{}: is required", key("name"))))?;
+    if previous.iter().any(|m| m.name == name) {
+        return Err(cfg.invalid(format!("{}: duplicate measurement name `{name}`", key("name"))).into());
+    }
+    let type_name = get_str("type")?.unwrap_or_else(|| "probe-point".into());
+    let angle = unit_scale(get_str("angle_unit")?.as_deref(), &key("angle_unit"), true).map_err(|m| cfg.invalid(m))?;
+    let length = unit_scale(get_str("length_unit")?.as_deref(), &key("length_unit"), false).map_err(|m| cfg.invalid(m))?;
+    let skip_invalid = match block.get("skip_invalid") {
+        None => false,
+        Some(serde_yaml::Value::Bool(b)) => *b,
+        Some(v) => return Err(cfg.invalid(format!("{}: must be true or false, got {v:?}", key("skip_invalid"))).into()),
+    };
+    let opts = CsvOptions { angle_unit: angle, length_unit: length, skip_invalid };
+    let names = &model.joint_names;
+    let data = if let Some(file) = get_str("file")? {
+        let path = cfg.resolve(Path::new(&file));
+        if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("mcap")) {
+            load_mcap(cfg, idx, block, model, &path)?
+        } else {
+            load_csv(&path, names, &model.limits, &opts)?
+        }
+    } else if let Some(series) = block.get("series") {
+        let list = series
+            .as_sequence()
+            .ok_or_else(|| cfg.invalid(format!("{}: must be a list of {{name, file}}", key("series"))))?;
+        let mut files = Vec::new();
+        for (k, s) in list.iter().enumerate() {
+            let n = s.get("name").and_then(|v| v.as_str());
+            let f = s.get("file").and_then(|v| v.as_str());
+            match (n, f) {
+                (Some(n), Some(f)) => files.push((n.to_string(), cfg.resolve(Path::new(f)))),
+                _ => return Err(cfg.invalid(format!("{}[{k}]: needs `name` and `file`", key("series"))).into()),
+            }
+        }
+        load_series_files(&files, names, &model.limits, &opts)?
+    } else if let Some(between) = block.get("between") {
+        between_table(cfg, idx, between, previous)?
+    } else {
+        return Err(cfg.invalid(format!("{}: needs `file`, `series` or `between`", key("file"))).into());
+    };
+    Ok(LoadedMeasurement { name, type_name, block: yaml_to_json(&serde_yaml::Value::Mapping(block.clone())), data })
+}
+
+fn load_mcap(
+    cfg: &Config,
+    idx: usize,
+    block: &serde_yaml::Mapping,
+    model: &KinematicModel,
+    path: &Path,
+) -> Result<JointData, RunError> {
+    use crate::data::mcap::{DwellOptions, cluster_series, read_dwells};
+    let key = |k: &str| format!("measurements[{idx}].{k}");
+    let topic = block.get("topic").and_then(|v| v.as_str()).unwrap_or("/joint_states").to_string();
+    let label_topic = block.get("label_topic").and_then(|v| v.as_str()).map(str::to_string);
+    let mut opts = DwellOptions::default();
+    if let Some(d) = block.get("dwell") {
+        let m = d.as_mapping().ok_or_else(|| cfg.invalid(format!("{}: must be a mapping", key("dwell"))))?;
+        for (k, v) in m {
+            let k = k.as_str().unwrap_or_default();
+            let v = v.as_f64().filter(|v| v.is_finite() && *v >= 0.0).ok_or_else(|| {
+                cfg.invalid(format!("{}.{k}: must be a non-negative number", key("dwell")))
+            })?;
+            match k {
+                "speed_threshold" => opts.speed_threshold = v,
+                "min_duration" => opts.min_duration = v,
+                "trim" => opts.trim = v,
+                other => {
+                    return Err(cfg
+                        .invalid(format!("{}.{other}: unknown key (use speed_threshold, min_duration, trim)", key("dwell")))
+                        .into());
+                }
+            }
+        }
+    }
+    let cluster = match block.get("cluster_distance") {
+        None => 0.05,
+        Some(v) => v.as_f64().filter(|v| *v > 0.0).ok_or_else(|| cfg.invalid(format!("{}: must be a positive number of metres", key("cluster_distance"))))?,
+    };
+    let imp = read_dwells(path, &topic, &model.joint_names, &opts, label_topic.as_deref(), crate::progress_enabled())?;
+    let prep = model.prepare(&model.params.nominals());
+    let series: Vec<String> = if label_topic.is_some() {
+        imp.dwells.iter().map(|d| d.label.clone().unwrap_or_default()).collect()
+    } else {
+        let pts: Vec<[f64; 3]> = imp.dwells.iter().map(|d| prep.pose(&d.q).position.into()).collect();
+        cluster_series(&pts, cluster).iter().map(|s| s.to_string()).collect()
+    };
+    let rows = imp.dwells.len();
+    let table = Table {
+        rows,
+        origin: imp.dwells.iter().map(|d| format!("{}: dwell {:.3}-{:.3} s ({} samples)", path.display(), d.start, d.end, d.samples)).collect(),
+        series,
+        columns: Default::default(),
+    };
+    Ok(JointData { q: imp.dwells.iter().map(|d| d.q.clone()).collect(), table, warnings: Vec::new() })
+}
+
+/// Rows of two series of earlier measurements, for `between: [points/0, points/1]`.
+fn between_table(cfg: &Config, idx: usize, between: &serde_yaml::Value, previous: &[LoadedMeasurement]) -> Result<JointData, RunError> {
+    let key = format!("measurements[{idx}].between");
+    let refs: Vec<&str> = between
+        .as_sequence()
+        .map(|s| s.iter().filter_map(|v| v.as_str()).collect())
+        .unwrap_or_default();
+    if refs.len() != 2 {
+        return Err(cfg.invalid(format!("{key}: must name two series as `measurement/series`")).into());
+    }
+    let mut out = JointData { q: Vec::new(), table: Table::default(), warnings: Vec::new() };
+    for r in refs {
+        let (m, s) = r
+            .split_once('/')
+            .ok_or_else(|| cfg.invalid(format!("{key}: `{r}` is not `measurement/series`")))?;
+        let src = previous
+            .iter()
+            .find(|p| p.name == m)
+            .ok_or_else(|| cfg.invalid(format!("{key}: no earlier measurement named `{m}`")))?;
+        let groups = src.data.table.groups();
+        let rows = groups
+            .iter()
+            .find(|g| g.0 == s)
+            .or_else(|| s.parse::<usize>().ok().and_then(|i| groups.get(i)))
+            .map(|g| g.1.clone())
+            .ok_or_else(|| {
+                let names: Vec<&str> = groups.iter().map(|g| g.0.as_str()).collect();
+                cfg.invalid(format!("{key}: measurement `{m}` has no series `{s}` (series: {})", names.join(", ")))
+            })?;
+        for row in rows {
+            out.q.push(src.data.q[row].clone());
+            out.table.origin.push(src.data.table.origin[row].clone());
+            out.table.series.push(r.to_string());
+        }
+    }
+    out.table.rows = out.q.len();
+    Ok(out)
+}
+
+/// Flange poses (TCP = 0) of rows, for the pivot calibration.
+fn flange_poses(model: &KinematicModel, p: &[f64], q: &[Vec<f64>]) -> Vec<(Matrix3<f64>, Vector3<f64>)> {
+    let mut p0 = p.to_vec();
+    for &k in &model.tool_params {
+        p0[k] = 0.0;
+    }
+    let prep = model.prepare(&p0);
+    q.iter().map(|q| {
+        let pose = prep.pose(q);
+        (pose.rotation, pose.position)
+    }).collect()
+}
+
+/// Load everything a run needs, decide the TCP start and the identifiability.
+pub fn prepare(config_path: &Path, out_override: Option<&Path>) -> Result<Run, RunError> {
+    let cfg = Config::load(config_path)?;
+    let (robot, model) = load_robot(&cfg)?;
+    let mut warnings: Vec<String> = model.notes.clone();
+    // Measurements.
+    let factories = builtin_factories();
+    if cfg.raw.measurements.is_empty() {
+        return Err(cfg.invalid("measurements: at least one measurement is needed").into());
+    }
+    let mut loaded: Vec<LoadedMeasurement> = Vec::new();
+    for (i, block) in cfg.raw.measurements.iter().enumerate() {
+        let m = load_measurement_data(&cfg, i, block, &model, &loaded)?;
+        warnings.extend(m.data.warnings.iter().cloned());
+        loaded.push(m);
+    }
+    let mut instances = Vec::new();
+    for (i, m) in loaded.iter().enumerate() {
+        let factory = factories.iter().find(|f| f.type_name() == m.type_name).ok_or_else(|| {
+            let known: Vec<&str> = factories.iter().map(|f| f.type_name()).collect();
+            cfg.invalid(format!("measurements[{i}].type: unknown measurement type `{}` (available: {})", m.type_name, known.join(", ")))
+        })?;
+        if let Some(obj) = m.block.as_object() {
+            for k in obj.keys() {
+                if !HOST_KEYS.contains(&k.as_str()) && !factory.config_keys().contains(&k.as_str()) && k != "between" {
+                    let mut all: Vec<&str> = HOST_KEYS.to_vec();
+                    all.extend(factory.config_keys());
+                    return Err(cfg.invalid(format!("measurements[{i}].{k}: unknown key for a `{}` measurement (known: {})", m.type_name, all.join(", "))).into());
+                }
+            }
+        }
+        let measurement = factory
+            .create(&m.block, &m.data.table)
+            .map_err(|e| cfg.invalid(format!("measurements[{i}] (`{}`): {e}", m.name)))?;
+        instances.push(Instance {
+            name: m.name.clone(),
+            type_name: m.type_name.clone(),
+            measurement,
+            q: m.data.q.clone(),
+            own_start: 0,
+            own_len: 0,
+            res_start: 0,
+        });
+    }
+    // Parameters: TCP start, then rules.
+    let mut params: ParamSet = model.params.clone();
+    let tool_cfg = cfg.raw.tool.clone().unwrap_or_default();
+    let given = tool_cfg.xyz.map(|x| Vector3::from(x) * cfg.units.length);
+    if given.is_some_and(|g| g.iter().any(|v| !v.is_finite())) {
+        return Err(cfg.invalid("tool.xyz: values must be finite numbers").into());
+    }
+    let init = match tool_cfg.init.as_deref() {
+        None => if given.is_some() { "given" } else { "pivot" },
+        Some("pivot") => "pivot",
+        Some("given") => "given",
+        Some(other) => return Err(cfg.invalid(format!("tool.init: unknown `{other}` (use pivot or given)")).into()),
+    };
+    let tp = model.tool_params;
+    let tool_start = if init == "pivot" && loaded.iter().any(|m| m.type_name == "probe-point") {
+        let mut series = Vec::new();
+        for m in loaded.iter().filter(|m| m.type_name == "probe-point") {
+            for (_, rows) in m.data.table.groups() {
+                let q: Vec<Vec<f64>> = rows.iter().map(|&r| m.data.q[r].clone()).collect();
+                series.push(flange_poses(&model, &params.values(), &q));
+            }
+        }
+        let pivot = pivot_calibration(&series).map_err(|e| RunError::Other(format!("{}: tool.init: pivot: {e}", cfg.file.display())))?;
+        ToolStart::Pivot { tcp: pivot.tcp, series: pivot.series }
+    } else {
+        let t = given.unwrap_or_else(|| Vector3::new(params.params[tp[0]].value, params.params[tp[1]].value, params.params[tp[2]].value));
+        ToolStart::Given(t)
+    };
+    let tcp = match &tool_start {
+        ToolStart::Given(t) => *t,
+        ToolStart::Pivot { tcp, .. } => *tcp,
+    };
+    for c in 0..3 {
+        params.params[tp[c]].value = tcp[c];
+        params.params[tp[c]].nominal = tcp[c];
+    }
+    let mut problem = Problem::new(model, params, instances);
+    // Closed-form starts of the plugins' own parameters.
+    let x0 = problem.params.values();
+    for k in 0..problem.instances.len() {
+        let inst = &problem.instances[k];
+        let prep = problem.model.prepare(&x0[..problem.n_kin()]);
+        let mut buf = crate::problem::PoseBuffers::default();
+        buf.fill(&prep, &inst.q, false);
+        let view = buf.view(problem.n_kin());
+        inst.measurement.check(&view).map_err(|e| RunError::Other(format!("{}: measurement `{}`: {e}", cfg.file.display(), inst.name)))?;
+        let nominal: Vec<f64> = x0[inst.own_start..inst.own_start + inst.own_len].to_vec();
+        let init = inst.measurement.initial_own(&view, &nominal).map_err(|e| RunError::Other(format!("{}: measurement `{}`: {e}", cfg.file.display(), inst.name)))?;
+        let (s, l) = (inst.own_start, inst.own_len);
+        for (i, v) in init.into_iter().enumerate().take(l) {
+            problem.params.params[s + i].value = v;
+            problem.params.params[s + i].nominal = v;
+        }
+    }
+    problem
+        .params
+        .apply_rules(&cfg.raw.parameters, cfg.units.length, cfg.units.angle)
+        .map_err(|e| cfg.invalid(e.to_string()))?;
+    let opts = identify::Options { scale_length: cfg.raw.identifiability.as_ref().and_then(|i| i.scale_length.clone()) };
+    let ident = identify::analyse(&problem, &opts).map_err(|e| cfg.invalid(e))?;
+    let s = cfg.raw.solver.clone().unwrap_or_default();
+    let method = s.method.clone().unwrap_or_else(|| "lm".into());
+    if method != "lm" && method != "trust-region" {
+        return Err(cfg.invalid(format!("solver.method: unknown method `{method}` (use lm or trust-region)")).into());
+    }
+    let d = lm::Settings::default();
+    let lm = lm::Settings {
+        mu: s.mu.unwrap_or(d.mu),
+        eta: s.eta.unwrap_or(d.eta),
+        delta: s.delta.unwrap_or(d.delta),
+        x_tol: s.x_tol.unwrap_or(d.x_tol),
+        max_iterations: s.max_iterations.unwrap_or(d.max_iterations),
+    };
+    lm.validate().map_err(|m| cfg.invalid(m))?;
+    let out_dir = match out_override {
+        Some(p) => p.to_path_buf(),
+        None => cfg
+            .raw
+            .output
+            .as_ref()
+            .and_then(|o| o.dir.as_ref())
+            .map(|d| cfg.resolve(d))
+            .unwrap_or_else(|| PathBuf::from("out")),
+    };
+    Ok(Run { config: cfg, robot, problem, ident, tool_start, warnings, method, lm, out_dir })
+}
+
+/// The problem restricted to the estimated parameters (the others held at their values).
+pub struct FreeProblem<'a> {
+    /// The full problem.
+    pub problem: &'a Problem,
+    /// Estimated parameter indices.
+    pub free: &'a [usize],
+    /// Full parameter vector (values of the held ones).
+    pub base: Vec<f64>,
+}
+
+impl FreeProblem<'_> {
+    /// Full parameter vector for free values `z`.
+    pub fn expand(&self, z: &[f64]) -> Vec<f64> {
+        let mut x = self.base.clone();
+        for (&i, &v) in self.free.iter().zip(z) {
+            x[i] = v;
+        }
+        x
+    }
+}
+
+impl LeastSquares for FreeProblem<'_> {
+    fn n_params(&self) -> usize {
+        self.free.len()
+    }
+    fn n_residuals(&self) -> usize {
+        self.problem.n_residuals
+    }
+    fn residuals(&self, z: &[f64], r: &mut [f64]) -> Result<(), String> {
+        self.problem.evaluate(&self.expand(z), r, None).map_err(|e| e.to_string())
+    }
+    fn jacobian(&self, z: &[f64], r: &mut [f64], j: &mut DMatrix<f64>) -> Result<(), String> {
+        let mut full = DMatrix::zeros(self.problem.n_residuals, self.problem.params.len());
+        self.problem.evaluate(&self.expand(z), r, Some(&mut full)).map_err(|e| e.to_string())?;
+        for (c, &i) in self.free.iter().enumerate() {
+            j.set_column(c, &full.column(i));
+        }
+        Ok(())
+    }
+    fn cost(&self, r: &[f64]) -> f64 {
+        self.problem.cost_of(r)
+    }
+}
+
+/// The outcome of a solve.
+pub struct Outcome {
+    /// Solver result (over the free parameters).
+    pub solution: Solution,
+    /// Full parameter vector at the start.
+    pub x0: Vec<f64>,
+    /// Full parameter vector at the estimate.
+    pub x: Vec<f64>,
+    /// Standard deviation per parameter (NaN where not estimated).
+    pub std: Vec<f64>,
+    /// Most correlated estimated pairs (i, j, correlation), strongest first.
+    pub correlations: Vec<(usize, usize, f64)>,
+    /// Condition number of the column-scaled Jacobian at the estimate.
+    pub condition: f64,
+}
+
+/// Solve a prepared run.
+pub fn solve(run: &Run, mut observe: impl FnMut(&solver::Iteration)) -> Result<Outcome, RunError> {
+    let problem = &run.problem;
+    let x0 = problem.params.values();
+    let fp = FreeProblem { problem, free: &run.ident.free, base: x0.clone() };
+    let z0: Vec<f64> = run.ident.free.iter().map(|&i| x0[i]).collect();
+    if run.method == "trust-region" || run.ident.free.iter().any(|&i| matches!(problem.params.params[i].status, Status::Bounded(..))) {
+        return Err(RunError::Other(format!(
+            "{}: bounded parameters and `solver.method: trust-region` are not available yet",
+            run.config.file.display()
+        )));
+    }
+    let solution = lm::solve(&fp, &z0, &run.lm, &mut observe);
+    let x = fp.expand(&solution.x);
+    let (std, correlations, condition) = uncertainty(problem, &run.ident.free, &solution);
+    Ok(Outcome { solution, x0, x, std, correlations, condition })
+}
+
+/// Standard deviations sigma^2 (G^T G)^-1, the worst correlations, and the condition number
+/// of the column-scaled Jacobian.
+pub fn uncertainty(problem: &Problem, free: &[usize], sol: &Solution) -> (Vec<f64>, Vec<(usize, usize, f64)>, f64) {
+    let np = problem.params.len();
+    let mut std = vec![f64::NAN; np];
+    let n = free.len();
+    if n == 0 {
+        return (std, Vec::new(), 1.0);
+    }
+    let j = &sol.jacobian;
+    let scale = solver::column_norms(j);
+    let js = DMatrix::from_fn(j.nrows(), n, |r, c| j[(r, c)] / scale[c]);
+    let sv = js.clone().svd(false, false).singular_values;
+    let condition = sv.max() / sv.min();
+    let dof: usize = problem.instances.iter().map(|i| i.measurement.dof()).sum();
+    let sigma2 = if dof > n { sol.residuals.iter().map(|r| r * r).sum::<f64>() / (dof - n) as f64 } else { f64::NAN };
+    let jtj = js.tr_mul(&js);
+    let Some(inv) = jtj.try_inverse() else {
+        return (std, Vec::new(), condition);
+    };
+    for (c, &i) in free.iter().enumerate() {
+        std[i] = (sigma2 * inv[(c, c)]).sqrt() / scale[c];
+    }
+    let mut corr = Vec::new();
+    for a in 0..n {
+        for b in a + 1..n {
+            let r = inv[(a, b)] / (inv[(a, a)] * inv[(b, b)]).sqrt();
+            corr.push((free[a], free[b], r));
+        }
+    }
+    corr.sort_by(|x, y| y.2.abs().partial_cmp(&x.2.abs()).unwrap_or(std::cmp::Ordering::Equal));
+    corr.truncate(10);
+    (std, corr, condition)
+}
+
+/// Verdict labels for reports.
+pub fn status_label(run: &Run, i: usize, x: &[f64]) -> (&'static str, String) {
+    match &run.ident.verdicts[i] {
+        Verdict::Fixed => ("fixed", "fixed by the config".into()),
+        Verdict::Unidentifiable(r) => ("unidentifiable", r.clone()),
+        Verdict::Estimated => match run.problem.params.params[i].status {
+            Status::Bounded(lo, hi) if x[i] <= lo || x[i] >= hi => ("bounded-active", format!("at its bound [{lo}, {hi}]")),
+            _ => ("estimated", String::new()),
+        },
+    }
+}

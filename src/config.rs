@@ -1,0 +1,199 @@
+//! The run config (`configs/*.yaml`, DESIGN.md): loaded with unknown keys refused, every
+//! path resolved relative to the config file.
+
+use crate::model::dh::Units;
+use crate::params::Rule;
+use serde::Deserialize;
+use std::path::{Path, PathBuf};
+
+/// Errors of config loading; every message names the file and the key.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// Cannot read.
+    #[error("{file}: cannot read: {source}")]
+    Io {
+        /// File.
+        file: String,
+        /// Cause.
+        source: std::io::Error,
+    },
+    /// Not valid YAML or not the schema (serde names the key, line and column).
+    #[error("{file}: {message}")]
+    Invalid {
+        /// File.
+        file: String,
+        /// What is wrong.
+        message: String,
+    },
+}
+
+/// `robot:`.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RobotConfig {
+    /// A DH table.
+    #[serde(default)]
+    pub dh: Option<PathBuf>,
+    /// A URDF.
+    #[serde(default)]
+    pub urdf: Option<PathBuf>,
+    /// Base link (URDF).
+    #[serde(default)]
+    pub base: Option<String>,
+    /// Tip link (URDF).
+    #[serde(default)]
+    pub tip: Option<String>,
+}
+
+/// `units:` of the config's own numbers (tool xyz, bounds, rule values).
+#[derive(Debug, Clone, Deserialize, PartialEq, Default)]
+#[serde(deny_unknown_fields)]
+pub struct UnitsConfig {
+    /// `m`, `cm` or `mm`.
+    #[serde(default)]
+    pub length: Option<String>,
+    /// `rad` or `deg`.
+    #[serde(default)]
+    pub angle: Option<String>,
+}
+
+/// `tool:`.
+#[derive(Debug, Clone, Deserialize, PartialEq, Default)]
+#[serde(deny_unknown_fields)]
+pub struct ToolConfig {
+    /// TCP in the flange frame (config length units).
+    #[serde(default)]
+    pub xyz: Option<[f64; 3]>,
+    /// `pivot` (eqs. 12-16) or `given`.
+    #[serde(default)]
+    pub init: Option<String>,
+}
+
+/// `identifiability:`.
+#[derive(Debug, Clone, Deserialize, PartialEq, Default)]
+#[serde(deny_unknown_fields)]
+pub struct IdentifiabilityConfig {
+    /// The length held for the scale gauge.
+    #[serde(default)]
+    pub scale_length: Option<String>,
+}
+
+/// `solver:`.
+#[derive(Debug, Clone, Deserialize, PartialEq, Default)]
+#[serde(deny_unknown_fields)]
+pub struct SolverConfig {
+    /// `lm` (default) or `trust-region`.
+    #[serde(default)]
+    pub method: Option<String>,
+    /// Iteration limit.
+    #[serde(default)]
+    pub max_iterations: Option<usize>,
+    /// Stop when an accepted step changes J by less (m^2).
+    #[serde(default)]
+    pub delta: Option<f64>,
+    /// Initial damping.
+    #[serde(default)]
+    pub mu: Option<f64>,
+    /// Damping factor.
+    #[serde(default)]
+    pub eta: Option<f64>,
+    /// Relative step tolerance.
+    #[serde(default)]
+    pub x_tol: Option<f64>,
+}
+
+/// `output:`.
+#[derive(Debug, Clone, Deserialize, PartialEq, Default)]
+#[serde(deny_unknown_fields)]
+pub struct OutputConfig {
+    /// Output directory.
+    #[serde(default)]
+    pub dir: Option<PathBuf>,
+}
+
+/// The whole run config.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RawConfig {
+    /// Robot model.
+    pub robot: RobotConfig,
+    /// `dh` or `full`.
+    #[serde(default)]
+    pub model: Option<String>,
+    /// Units of the config's numbers.
+    #[serde(default)]
+    pub units: Option<UnitsConfig>,
+    /// TCP.
+    #[serde(default)]
+    pub tool: Option<ToolConfig>,
+    /// Parameter rules, in order.
+    #[serde(default)]
+    pub parameters: Vec<Rule>,
+    /// Identifiability options.
+    #[serde(default)]
+    pub identifiability: Option<IdentifiabilityConfig>,
+    /// Measurement blocks (host keys + plugin keys; checked later against the plugin).
+    pub measurements: Vec<serde_yaml::Mapping>,
+    /// Solver.
+    #[serde(default)]
+    pub solver: Option<SolverConfig>,
+    /// Output.
+    #[serde(default)]
+    pub output: Option<OutputConfig>,
+    /// Dynamic plugin libraries.
+    #[serde(default)]
+    pub plugins: Vec<PathBuf>,
+}
+
+/// A loaded config with resolved paths.
+#[derive(Debug, Clone)]
+pub struct Config {
+    /// The config file.
+    pub file: PathBuf,
+    /// Its directory (paths are relative to it).
+    pub dir: PathBuf,
+    /// The parsed content.
+    pub raw: RawConfig,
+    /// Units of the config's numbers.
+    pub units: Units,
+}
+
+impl Config {
+    /// Load and validate the schema.
+    pub fn load(path: &Path) -> Result<Config, ConfigError> {
+        let file = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io { file: file.clone(), source })?;
+        let raw: RawConfig =
+            serde_yaml::from_str(&text).map_err(|e| ConfigError::Invalid { file: file.clone(), message: e.to_string() })?;
+        let u = raw.units.clone().unwrap_or_default();
+        let units = Units::parse(u.length.as_deref(), u.angle.as_deref())
+            .map_err(|m| ConfigError::Invalid { file: file.clone(), message: m })?;
+        let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
+        let dir = if dir.as_os_str().is_empty() { PathBuf::from(".") } else { dir };
+        let cfg = Config { file: path.to_path_buf(), dir, raw, units };
+        cfg.check_robot()?;
+        Ok(cfg)
+    }
+
+    fn check_robot(&self) -> Result<(), ConfigError> {
+        let r = &self.raw.robot;
+        match (&r.dh, &r.urdf) {
+            (Some(_), Some(_)) => Err(self.invalid("robot: give either `dh` or `urdf`, not both")),
+            (None, None) => Err(self.invalid("robot: needs `dh: <file>` or `urdf: <file>`")),
+            (Some(_), None) if r.base.is_some() || r.tip.is_some() => {
+                Err(self.invalid("robot.base/robot.tip: only for `urdf` robots"))
+            }
+            _ => Ok(()),
+        }
+    }
+
+    /// An error naming this config file.
+    pub fn invalid(&self, message: impl Into<String>) -> ConfigError {
+        ConfigError::Invalid { file: self.file.display().to_string(), message: message.into() }
+    }
+
+    /// A path relative to the config's directory.
+    pub fn resolve(&self, p: &Path) -> PathBuf {
+        if p.is_absolute() { p.to_path_buf() } else { self.dir.join(p) }
+    }
+}

@@ -1,0 +1,336 @@
+//! Reports and exported models of a calibration: `report.json` (SI), `report.md`, SVG plots,
+//! `calibrated.urdf`, `calibrated.dh.yaml`. Every file is written atomically.
+
+use crate::calibrate::{Outcome, RobotSource, Run, ToolStart, status_label};
+use crate::io::{ensure_writable_dir, write_atomic};
+use serde::Serialize;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+/// One parameter row of the report.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct ParamRow {
+    /// Name.
+    pub name: String,
+    /// Unit (SI).
+    pub unit: String,
+    /// Nominal value.
+    pub nominal: f64,
+    /// Estimate.
+    pub estimate: f64,
+    /// Standard deviation (null where not estimated).
+    pub std: Option<f64>,
+    /// `estimated`, `fixed`, `unidentifiable`, `bounded-active`.
+    pub status: String,
+    /// Why (for fixed and unidentifiable).
+    pub reason: String,
+}
+
+/// Residual statistics of one series (point distances from the series mean, m).
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct SeriesStats {
+    /// Measurement name.
+    pub measurement: String,
+    /// Series label.
+    pub series: String,
+    /// Poses.
+    pub poses: usize,
+    /// RMS distance from the series mean before (m).
+    pub rms_before: f64,
+    /// RMS distance from the series mean after (m).
+    pub rms_after: f64,
+    /// Largest distance from the series mean after (m).
+    pub max_after: f64,
+    /// Mean point of the series after (m, base frame).
+    pub mean_after: [f64; 3],
+}
+
+/// Scalar residual groups (e.g. distances).
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct ScalarStats {
+    /// Measurement name.
+    pub measurement: String,
+    /// Group label.
+    pub group: String,
+    /// Residual before (in the measurement's own unit and weight).
+    pub before: Vec<f64>,
+    /// Residual after.
+    pub after: Vec<f64>,
+}
+
+/// The machine-readable report (SI units).
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct Report {
+    /// kincal version.
+    pub kincal_version: String,
+    /// Config file.
+    pub config: String,
+    /// Error model.
+    pub model: String,
+    /// Solver method.
+    pub solver: String,
+    /// Criterion J at the start (m^2 for point criteria).
+    pub initial_cost: f64,
+    /// Criterion J at the estimate.
+    pub final_cost: f64,
+    /// Iterations.
+    pub iterations: usize,
+    /// Status of the solve.
+    pub status: String,
+    /// How the TCP start was found.
+    pub tool_start: serde_json::Value,
+    /// Estimated parameter count.
+    pub estimated: usize,
+    /// Parameters.
+    pub parameters: Vec<ParamRow>,
+    /// Per-series residual statistics.
+    pub series: Vec<SeriesStats>,
+    /// Scalar residual groups.
+    pub scalars: Vec<ScalarStats>,
+    /// Most correlated estimated pairs.
+    pub correlations: Vec<(String, String, f64)>,
+    /// Condition number of the column-scaled Jacobian at the estimate.
+    pub condition_number: f64,
+    /// Gauge notes and warnings.
+    pub notes: Vec<String>,
+    /// Iteration history (J per iteration).
+    pub history: Vec<serde_json::Value>,
+}
+
+fn dist(a: &[f64; 3], b: &[f64; 3]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+}
+
+fn mean(pts: &[[f64; 3]]) -> [f64; 3] {
+    let mut m = [0.0; 3];
+    for p in pts {
+        for c in 0..3 {
+            m[c] += p[c] / pts.len() as f64;
+        }
+    }
+    m
+}
+
+/// Points of one series at parameters `x`.
+fn series_points(run: &Run, k: usize, rows: &[usize], x: &[f64]) -> Vec<[f64; 3]> {
+    let all = run.problem.points_of(k, x);
+    rows.iter().map(|&r| all[r]).collect()
+}
+
+/// Build the report of a solved run.
+pub fn build(run: &Run, out: &Outcome) -> Report {
+    let p = &run.problem.params.params;
+    let parameters = p
+        .iter()
+        .enumerate()
+        .map(|(i, par)| {
+            let (status, reason) = status_label(run, i, &out.x);
+            ParamRow {
+                name: par.name.clone(),
+                unit: par.unit.symbol().into(),
+                nominal: par.nominal,
+                estimate: out.x[i],
+                std: out.std[i].is_finite().then_some(out.std[i]),
+                status: status.into(),
+                reason,
+            }
+        })
+        .collect();
+    let mut series = Vec::new();
+    let mut scalars = Vec::new();
+    for (k, g) in run.problem.groups() {
+        let inst = &run.problem.instances[k];
+        if g.stride == 3 {
+            let before = series_points(run, k, &g.rows, &out.x0);
+            let after = series_points(run, k, &g.rows, &out.x);
+            let (mb, ma) = (mean(&before), mean(&after));
+            let rms = |pts: &[[f64; 3]], m: &[f64; 3]| (pts.iter().map(|p| dist(p, m).powi(2)).sum::<f64>() / pts.len() as f64).sqrt();
+            series.push(SeriesStats {
+                measurement: inst.name.clone(),
+                series: g.name.clone(),
+                poses: g.rows.len(),
+                rms_before: rms(&before, &mb),
+                rms_after: rms(&after, &ma),
+                max_after: after.iter().map(|p| dist(p, &ma)).fold(0.0, f64::max),
+                mean_after: ma,
+            });
+        } else {
+            let mut r0 = vec![0.0; run.problem.n_residuals];
+            let _ = run.problem.evaluate(&out.x0, &mut r0, None);
+            let r1 = &out.solution.residuals;
+            scalars.push(ScalarStats {
+                measurement: inst.name.clone(),
+                group: g.name.clone(),
+                before: r0[g.residuals.clone()].to_vec(),
+                after: r1[g.residuals.clone()].to_vec(),
+            });
+        }
+    }
+    let tool_start = match &run.tool_start {
+        ToolStart::Given(t) => serde_json::json!({"method": "given", "tcp": [t.x, t.y, t.z]}),
+        ToolStart::Pivot { tcp, series } => serde_json::json!({
+            "method": "pivot (eqs. 12-16)",
+            "tcp": [tcp.x, tcp.y, tcp.z],
+            "per_series_tcp": series.iter().map(|(t, _)| [t.x, t.y, t.z]).collect::<Vec<_>>(),
+            "per_series_point": series.iter().map(|(_, q)| [q.x, q.y, q.z]).collect::<Vec<_>>(),
+        }),
+    };
+    let mut notes = run.ident.notes.clone();
+    notes.extend(run.warnings.iter().cloned());
+    Report {
+        kincal_version: env!("CARGO_PKG_VERSION").into(),
+        config: run.config.file.display().to_string(),
+        model: match run.problem.model.error_model {
+            crate::kinematics::ErrorModel::Dh => "dh".into(),
+            crate::kinematics::ErrorModel::Full => "full".into(),
+        },
+        solver: run.method.clone(),
+        initial_cost: out.solution.initial_cost,
+        final_cost: out.solution.final_cost,
+        iterations: out.solution.iterations,
+        status: out.solution.status.as_str().into(),
+        tool_start,
+        estimated: run.ident.free.len(),
+        parameters,
+        series,
+        scalars,
+        correlations: out
+            .correlations
+            .iter()
+            .map(|&(a, b, c)| (p[a].name.clone(), p[b].name.clone(), c))
+            .collect(),
+        condition_number: out.condition,
+        notes,
+        history: out
+            .solution
+            .history
+            .iter()
+            .map(|h| serde_json::json!({"iteration": h.iteration, "trial_cost": h.trial_cost, "cost": h.cost, "damping": h.damping, "accepted": h.accepted}))
+            .collect(),
+    }
+}
+
+/// Value and unit for humans: lengths in mm, angles in deg.
+pub fn human(v: f64, unit: &str) -> (f64, &'static str) {
+    match unit {
+        "m" => (v * 1e3, "mm"),
+        "rad" => (v.to_degrees(), "deg"),
+        _ => (v, ""),
+    }
+}
+
+/// The Markdown report.
+pub fn markdown(r: &Report) -> String {
+    let mut s = String::new();
+    let _ = writeln!(s, "# kincal calibration report\n");
+    let _ = writeln!(s, "- config: `{}`\n- error model: `{}`, solver: `{}`", r.config, r.model, r.solver);
+    let _ = writeln!(
+        s,
+        "- criterion J: {:.6} mm^2 -> {:.6} mm^2 ({:.1}x lower), {} iterations, status `{}`",
+        r.initial_cost * 1e6,
+        r.final_cost * 1e6,
+        r.initial_cost / r.final_cost.max(1e-300),
+        r.iterations,
+        r.status
+    );
+    let _ = writeln!(s, "- estimated parameters: {} of {}; condition number of the scaled Jacobian: {:.3e}", r.estimated, r.parameters.len(), r.condition_number);
+    let _ = writeln!(s, "\n## Parameters\n\n| name | nominal | estimate | change | std | status | reason |\n|---|---:|---:|---:|---:|---|---|");
+    for p in &r.parameters {
+        let (n, u) = human(p.nominal, &p.unit);
+        let (e, _) = human(p.estimate, &p.unit);
+        let sd = p.std.map(|v| format!("{:.4}", human(v, &p.unit).0)).unwrap_or_default();
+        let _ = writeln!(s, "| {} | {:.4} {u} | {:.4} {u} | {:+.4} | {sd} | {} | {} |", p.name, n, e, e - n, p.status, p.reason);
+    }
+    let _ = writeln!(s, "\n## Series (distance of each pose's tool point from the series mean)\n\n| measurement | series | poses | RMS before (mm) | RMS after (mm) | max after (mm) |\n|---|---|---:|---:|---:|---:|");
+    for x in &r.series {
+        let _ = writeln!(s, "| {} | {} | {} | {:.4} | {:.4} | {:.4} |", x.measurement, x.series, x.poses, x.rms_before * 1e3, x.rms_after * 1e3, x.max_after * 1e3);
+    }
+    if !r.scalars.is_empty() {
+        let _ = writeln!(s, "\n## Other residuals\n\n| measurement | group | before | after |\n|---|---|---|---|");
+        for x in &r.scalars {
+            let _ = writeln!(s, "| {} | {} | {:?} | {:?} |", x.measurement, x.group, x.before, x.after);
+        }
+    }
+    if !r.correlations.is_empty() {
+        let _ = writeln!(s, "\n## Most correlated estimates\n");
+        for (a, b, c) in r.correlations.iter().take(5) {
+            let _ = writeln!(s, "- {a} ~ {b}: {c:+.4}");
+        }
+    }
+    if !r.notes.is_empty() {
+        let _ = writeln!(s, "\n## Notes\n");
+        for n in &r.notes {
+            let _ = writeln!(s, "- {n}");
+        }
+    }
+    s
+}
+
+/// Pairwise distances (mm) within every probe series at `x`, for the Fig. 4 plot.
+pub fn pair_distances_mm(run: &Run, x: &[f64]) -> Vec<f64> {
+    let mut out = Vec::new();
+    for (k, g) in run.problem.groups() {
+        if g.stride != 3 {
+            continue;
+        }
+        let pts = series_points(run, k, &g.rows, x);
+        for a in 0..pts.len() {
+            for b in a + 1..pts.len() {
+                out.push(dist(&pts[a], &pts[b]) * 1e3);
+            }
+        }
+    }
+    out
+}
+
+/// Write every output of a run into its output directory; returns the files written.
+pub fn write_outputs(run: &Run, out: &Outcome, dir: &Path) -> Result<Vec<PathBuf>, String> {
+    ensure_writable_dir(dir).map_err(|e| format!("output dir {}: {e}", dir.display()))?;
+    // Render everything first, then write: a rendering error leaves nothing half-done.
+    let report = build(run, out);
+    let mut files: Vec<(PathBuf, Vec<u8>)> = Vec::new();
+    let json = serde_json::to_string_pretty(&report).map_err(|e| e.to_string())?;
+    files.push((dir.join("report.json"), json.into_bytes()));
+    files.push((dir.join("report.md"), markdown(&report).into_bytes()));
+    let model = &run.problem.model;
+    let kin = &out.x[..run.problem.n_kin()];
+    let chain = model.calibrated_chain(kin);
+    let tcp = chain.tool;
+    let urdf = match &run.robot {
+        RobotSource::Urdf(src) => crate::model::urdf::patch_urdf(src, &chain, tcp).map_err(|e| e.to_string())?,
+        RobotSource::Dh(dh) => crate::model::urdf::chain_to_urdf(&chain, &dh.name),
+    };
+    files.push((dir.join("calibrated.urdf"), urdf.into_bytes()));
+    if let Some(dh) = model.calibrated_dh(kin) {
+        files.push((dir.join("calibrated.dh.yaml"), dh.to_yaml().into_bytes()));
+    }
+    let before = pair_distances_mm(run, &out.x0);
+    let after = pair_distances_mm(run, &out.x);
+    if !before.is_empty() {
+        let svg = crate::plot::distances_svg("Distances between the computed tool points of each pair (seed Fig. 4)", &before, &after)
+            .map_err(|e| e.to_string())?;
+        files.push((dir.join("distances.svg"), svg.into_bytes()));
+        let mut per = Vec::new();
+        for (k, g) in run.problem.groups() {
+            if g.stride != 3 {
+                continue;
+            }
+            let b = series_points(run, k, &g.rows, &out.x0);
+            let a = series_points(run, k, &g.rows, &out.x);
+            let (mb, ma) = (mean(&b), mean(&a));
+            per.push((
+                format!("{}/{}", run.problem.instances[k].name, g.name),
+                b.iter().map(|p| dist(p, &mb) * 1e3).collect(),
+                a.iter().map(|p| dist(p, &ma) * 1e3).collect(),
+            ));
+        }
+        let svg = crate::plot::residuals_svg("Distance of each pose from its series mean", &per).map_err(|e| e.to_string())?;
+        files.push((dir.join("residuals.svg"), svg.into_bytes()));
+    }
+    let mut written = Vec::new();
+    for (path, bytes) in files {
+        write_atomic(&path, &bytes).map_err(|e| format!("{}: {e}", path.display()))?;
+        written.push(path);
+    }
+    Ok(written)
+}

@@ -1,0 +1,323 @@
+//! `kincal simulate`: synthetic fixed-point experiments with a known truth.
+//!
+//! A spec names the nominal robot, how the true robot differs (an explicit true DH table or
+//! a random perturbation of every parameter), the true probe tip, the fixed points, the
+//! poses per point and their orientation spread, and the pointing and encoder noise. The
+//! joint vectors are found by inverse kinematics on the *true* model, so a calibration of the
+//! nominal model should recover the truth.
+
+use crate::config::{RobotConfig, UnitsConfig};
+use crate::ik::{self, Target};
+use crate::kinematics::{ErrorModel, KinematicModel};
+use crate::model::DhModel;
+use crate::model::dh::Units;
+use nalgebra::{Rotation3, Vector3};
+use serde::Deserialize;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+/// `truth:` of a spec.
+#[derive(Debug, Clone, Deserialize, PartialEq, Default)]
+#[serde(deny_unknown_fields)]
+pub struct TruthSpec {
+    /// An explicit true DH table (same joints as the nominal one).
+    #[serde(default)]
+    pub dh: Option<PathBuf>,
+    /// Standard deviation of the length perturbation (spec length units).
+    #[serde(default)]
+    pub length: Option<f64>,
+    /// Standard deviation of the angle perturbation (spec angle units).
+    #[serde(default)]
+    pub angle: Option<f64>,
+}
+
+/// An optional known distance between two points of the simulated tool.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct DistanceSpec {
+    /// Indices of the two points.
+    pub between: [usize; 2],
+}
+
+/// A simulation spec.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Spec {
+    /// Nominal robot (what the generated config calibrates).
+    pub robot: RobotConfig,
+    /// Error model of the truth perturbation and the generated config.
+    #[serde(default)]
+    pub model: Option<String>,
+    /// Units of the spec's numbers.
+    #[serde(default)]
+    pub units: Option<UnitsConfig>,
+    /// How the true robot differs.
+    #[serde(default)]
+    pub truth: TruthSpec,
+    /// True probe tip in the flange frame.
+    pub tool: [f64; 3],
+    /// Number of fixed points, placed at random reachable spots.
+    #[serde(default)]
+    pub points: Option<usize>,
+    /// Explicit fixed points in the base frame (instead of `points`).
+    #[serde(default)]
+    pub point_list: Option<Vec<[f64; 3]>>,
+    /// Poses per point.
+    pub poses_per_point: usize,
+    /// Largest tilt of the tool orientation around each point's mean orientation (angle units).
+    pub orientation_spread: f64,
+    /// Pointing noise: standard deviation per axis of the tip position (length units).
+    #[serde(default)]
+    pub pointing_noise: f64,
+    /// Encoder noise: standard deviation per joint (angle units; length units for prismatic).
+    #[serde(default)]
+    pub encoder_noise: f64,
+    /// Seed of the random generator.
+    #[serde(default)]
+    pub seed: u64,
+    /// Add a known distance between two of the points to the generated config.
+    #[serde(default)]
+    pub distance: Option<DistanceSpec>,
+}
+
+/// A deterministic random generator (SplitMix64 + Box-Muller): experiments are reproducible
+/// from the seed on every platform.
+#[derive(Debug, Clone)]
+pub struct Rng(u64);
+
+impl Rng {
+    /// From a seed.
+    pub fn new(seed: u64) -> Rng {
+        Rng(seed ^ 0x9E37_79B9_7F4A_7C15)
+    }
+    /// Next 64 random bits.
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+    /// Uniform in [0, 1).
+    pub fn uniform(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+    }
+    /// Uniform in [lo, hi).
+    pub fn range(&mut self, lo: f64, hi: f64) -> f64 {
+        lo + (hi - lo) * self.uniform()
+    }
+    /// Standard normal.
+    pub fn normal(&mut self) -> f64 {
+        let u1 = self.uniform().max(1e-300);
+        let u2 = self.uniform();
+        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+    }
+    /// Uniform random unit vector.
+    pub fn unit(&mut self) -> Vector3<f64> {
+        loop {
+            let v = Vector3::new(self.normal(), self.normal(), self.normal());
+            if v.norm() > 1e-9 {
+                return v.normalize();
+            }
+        }
+    }
+}
+
+/// A generated experiment.
+#[derive(Debug, Clone)]
+pub struct Experiment {
+    /// The nominal model.
+    pub model: KinematicModel,
+    /// True kinematic parameters (tool included).
+    pub truth: Vec<f64>,
+    /// Recorded joint vectors per series.
+    pub series: Vec<Vec<Vec<f64>>>,
+    /// The true fixed points.
+    pub points: Vec<Vector3<f64>>,
+    /// The nominal DH table, if the robot is DH.
+    pub nominal_dh: Option<DhModel>,
+}
+
+/// Generate an experiment from a spec (paths relative to `dir`).
+pub fn generate(spec: &Spec, dir: &Path) -> Result<Experiment, String> {
+    let u = spec.units.clone().unwrap_or_default();
+    let units = Units::parse(u.length.as_deref(), u.angle.as_deref())?;
+    let (l, a) = (units.length, units.angle);
+    let resolve = |p: &Path| if p.is_absolute() { p.to_path_buf() } else { dir.join(p) };
+    let kind = match spec.model.as_deref() {
+        None => None,
+        Some("dh") => Some(ErrorModel::Dh),
+        Some("full") => Some(ErrorModel::Full),
+        Some(o) => return Err(format!("model: unknown error model `{o}` (use dh or full)")),
+    };
+    let (model, nominal_dh) = match (&spec.robot.dh, &spec.robot.urdf) {
+        (Some(p), None) => {
+            let dh = DhModel::load(&resolve(p)).map_err(|e| e.to_string())?;
+            let m = match kind.unwrap_or(ErrorModel::Dh) {
+                ErrorModel::Dh => KinematicModel::from_dh(&dh),
+                ErrorModel::Full => KinematicModel::full(&dh.to_chain()),
+            };
+            (m, Some(dh))
+        }
+        (None, Some(p)) => {
+            let src = crate::model::urdf::load_urdf(&resolve(p), spec.robot.base.as_deref(), spec.robot.tip.as_deref())
+                .map_err(|e| e.to_string())?;
+            let m = match kind.unwrap_or(ErrorModel::Full) {
+                ErrorModel::Full => KinematicModel::full(&src.chain),
+                ErrorModel::Dh => KinematicModel::dh_of_chain(&src.chain).map_err(|e| e.to_string())?,
+            };
+            (m, None)
+        }
+        _ => return Err("robot: needs exactly one of `dh` or `urdf`".into()),
+    };
+    if spec.poses_per_point < 2 {
+        return Err("poses_per_point: needs at least 2".into());
+    }
+    for (k, v) in [("pointing_noise", spec.pointing_noise), ("encoder_noise", spec.encoder_noise), ("orientation_spread", spec.orientation_spread)] {
+        if !(v.is_finite() && v >= 0.0) {
+            return Err(format!("{k}: must be a non-negative number"));
+        }
+    }
+    let mut rng = Rng::new(spec.seed);
+    // The truth.
+    let mut truth = model.params.nominals();
+    if let Some(p) = &spec.truth.dh {
+        let t = DhModel::load(&resolve(p)).map_err(|e| e.to_string())?;
+        let (_, idx) = model.dh.as_ref().ok_or("truth.dh: needs a DH robot and `model: dh`")?;
+        if t.rows.len() != idx.len() {
+            return Err(format!("truth.dh: {} joints, the robot has {}", t.rows.len(), idx.len()));
+        }
+        for (row, i) in t.rows.iter().zip(idx) {
+            truth[i[0]] = row.theta;
+            truth[i[1]] = row.d;
+            truth[i[2]] = row.a;
+            truth[i[3]] = row.alpha;
+        }
+    }
+    let (sl, sa) = (spec.truth.length.unwrap_or(0.0) * l, spec.truth.angle.unwrap_or(0.0) * a);
+    for (i, p) in model.params.params.iter().enumerate() {
+        let s = match p.unit {
+            crate::params::Unit::Metre => sl,
+            crate::params::Unit::Radian => sa,
+            _ => 0.0,
+        };
+        truth[i] += s * rng.normal();
+    }
+    for c in 0..3 {
+        truth[model.tool_params[c]] = spec.tool[c] * l;
+    }
+    let prep = model.prepare(&truth);
+    let n = model.dof();
+    let axis_only = n < 6;
+    let random_q = |rng: &mut Rng| -> Vec<f64> {
+        model
+            .limits
+            .iter()
+            .map(|(lo, hi)| {
+                let lo = lo.unwrap_or(-std::f64::consts::PI).max(-2.5);
+                let hi = hi.unwrap_or(std::f64::consts::PI).min(2.5);
+                rng.range(lo + 0.2 * (hi - lo), hi - 0.2 * (hi - lo))
+            })
+            .collect()
+    };
+    // Fixed points: explicit, or centres of random reachable poses.
+    let mut centres: Vec<(Vector3<f64>, nalgebra::Matrix3<f64>, Vec<f64>)> = Vec::new();
+    let reach: f64 = {
+        let mut r: f64 = 0.0;
+        for _ in 0..200 {
+            r = r.max(prep.pose(&random_q(&mut rng)).position.norm());
+        }
+        r
+    };
+    if let Some(list) = &spec.point_list {
+        for p in list {
+            let target = Vector3::from(*p) * l;
+            let mut found = None;
+            for _ in 0..200 {
+                let q = random_q(&mut rng);
+                let pose = prep.pose(&q);
+                let t = Target { position: target, rotation: pose.rotation, axis_only: true };
+                if let Ok(qs) = ik::solve(&prep, &model.limits, &t, &q) {
+                    found = Some((target, prep.pose(&qs).rotation, qs));
+                    break;
+                }
+            }
+            centres.push(found.ok_or_else(|| format!("point_list: {p:?} is not reachable by the true robot"))?);
+        }
+    } else {
+        let k = spec.points.unwrap_or(3);
+        let mut tries = 0;
+        while centres.len() < k {
+            tries += 1;
+            if tries > 10_000 {
+                return Err("points: could not place the fixed points (robot too small?)".into());
+            }
+            let q = random_q(&mut rng);
+            let pose = prep.pose(&q);
+            let p = pose.position;
+            let radial = (p.x * p.x + p.y * p.y).sqrt();
+            if radial < 0.25 * reach || p.norm() > 0.85 * reach {
+                continue;
+            }
+            if centres.iter().any(|c| (c.0 - p).norm() < 0.15 * reach) {
+                continue;
+            }
+            centres.push((p, pose.rotation, q));
+        }
+    }
+    let spread = spec.orientation_spread * a;
+    let mut series = Vec::new();
+    for (p, r0, q0) in &centres {
+        let mut rows = Vec::new();
+        let mut tries = 0;
+        while rows.len() < spec.poses_per_point {
+            tries += 1;
+            if tries > 200 * spec.poses_per_point {
+                return Err(format!("could not reach the point {p:?} in enough orientations; lower orientation_spread"));
+            }
+            // random tilt: axis uniform on the sphere, angle uniform in [spread/3, spread]
+            let ang = rng.range(spread / 3.0, spread.max(1e-9));
+            let r = Rotation3::from_scaled_axis(rng.unit() * ang).into_inner() * r0;
+            let noise = Vector3::new(rng.normal(), rng.normal(), rng.normal()) * spec.pointing_noise * l;
+            let t = Target { position: p + noise, rotation: r, axis_only };
+            let Ok(q) = ik::solve(&prep, &model.limits, &t, q0) else { continue };
+            let qn: Vec<f64> = q.iter().map(|v| v + spec.encoder_noise * a * rng.normal()).collect();
+            let inside = qn.iter().zip(&model.limits).all(|(v, (lo, hi))| lo.is_none_or(|lo| *v >= lo) && hi.is_none_or(|hi| *v <= hi));
+            if inside {
+                rows.push(qn);
+            }
+        }
+        series.push(rows);
+    }
+    Ok(Experiment { model, truth, series, points: centres.iter().map(|c| c.0).collect(), nominal_dh })
+}
+
+/// CSV text of an experiment's data: `series` then the joint columns (rad).
+pub fn data_csv(exp: &Experiment) -> String {
+    let mut s = String::from("series");
+    for n in &exp.model.joint_names {
+        s.push(',');
+        s.push_str(n);
+    }
+    s.push('\n');
+    for (i, rows) in exp.series.iter().enumerate() {
+        for q in rows {
+            let _ = write!(s, "p{i}");
+            for v in q {
+                let _ = write!(s, ",{v}");
+            }
+            s.push('\n');
+        }
+    }
+    s
+}
+
+/// The true parameters as JSON.
+pub fn truth_json(exp: &Experiment) -> serde_json::Value {
+    serde_json::json!({
+        "parameters": exp.model.params.params.iter().zip(&exp.truth).map(|(p, v)| serde_json::json!({
+            "name": p.name, "unit": p.unit.symbol(), "nominal": p.nominal, "truth": v,
+        })).collect::<Vec<_>>(),
+        "points": exp.points.iter().map(|p| [p.x, p.y, p.z]).collect::<Vec<_>>(),
+    })
+}
