@@ -1,0 +1,118 @@
+//! Safe output: atomic file writes and output-directory checks.
+
+use std::io::Write;
+use std::path::Path;
+
+fn named(path: &Path, what: &str, e: std::io::Error) -> std::io::Error {
+    std::io::Error::new(e.kind(), format!("{what} `{}`: {e}", path.display()))
+}
+
+/// Write `bytes` to `path` atomically: the data go to a temporary file in the same directory,
+/// which is flushed to disk and then renamed over `path`. Readers see either the old file or the
+/// complete new one, never a half-written file; on failure `path` is left untouched and the
+/// temporary file is removed. The error message names the path.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    if path.file_name().is_none() {
+        return Err(std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            format!("cannot write `{}`: not a file path", path.display()),
+        ));
+    }
+    let mut tmp = tempfile::NamedTempFile::new_in(dir).map_err(|e| named(path, "cannot write", e))?;
+    tmp.write_all(bytes).map_err(|e| named(path, "cannot write", e))?;
+    tmp.as_file().sync_all().map_err(|e| named(path, "cannot write", e))?;
+    tmp.persist(path).map_err(|e| named(path, "cannot write", e.error))?;
+    // Make the rename itself durable where the platform allows opening a directory.
+    #[cfg(unix)]
+    if let Ok(d) = std::fs::File::open(dir) {
+        let _ = d.sync_all();
+    }
+    Ok(())
+}
+
+/// Make sure `dir` exists (creating it and its parents if needed) and that files can be created
+/// in it, by creating and removing a temporary file. The error message names the directory.
+pub fn ensure_writable_dir(dir: &Path) -> std::io::Result<()> {
+    std::fs::create_dir_all(dir).map_err(|e| named(dir, "cannot create output directory", e))?;
+    if !dir.is_dir() {
+        return Err(std::io::Error::new(
+            std::io::ErrorKind::NotADirectory,
+            format!("output directory `{}` is not a directory", dir.display()),
+        ));
+    }
+    let tmp = tempfile::NamedTempFile::new_in(dir).map_err(|e| named(dir, "output directory is not writable:", e))?;
+    tmp.close().map_err(|e| named(dir, "output directory: cannot remove a test file in", e))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn entries(dir: &Path) -> Vec<String> {
+        let mut v: Vec<String> =
+            std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+        v.sort();
+        v
+    }
+
+    #[test]
+    fn write_atomic_writes_and_replaces() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("report.json");
+        write_atomic(&p, b"first").unwrap();
+        assert_eq!(std::fs::read(&p).unwrap(), b"first");
+        write_atomic(&p, b"second, longer").unwrap();
+        assert_eq!(std::fs::read(&p).unwrap(), b"second, longer");
+        assert_eq!(entries(dir.path()), vec!["report.json"]);
+    }
+
+    #[test]
+    fn write_atomic_failure_leaves_nothing_and_names_path() {
+        let dir = tempfile::tempdir().unwrap();
+        let not_dir = dir.path().join("plain-file");
+        std::fs::write(&not_dir, b"keep").unwrap();
+        let target = not_dir.join("out.svg");
+        let e = write_atomic(&target, b"data").unwrap_err();
+        assert!(e.to_string().contains(&target.display().to_string()), "{e}");
+        assert_eq!(entries(dir.path()), vec!["plain-file"]);
+        assert_eq!(std::fs::read(&not_dir).unwrap(), b"keep");
+    }
+
+    #[test]
+    fn write_atomic_onto_a_directory_keeps_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let target = dir.path().join("sub");
+        std::fs::create_dir(&target).unwrap();
+        std::fs::write(target.join("inside"), b"x").unwrap();
+        let e = write_atomic(&target, b"data").unwrap_err();
+        assert!(e.to_string().contains(&target.display().to_string()), "{e}");
+        assert!(target.is_dir());
+        assert_eq!(entries(dir.path()), vec!["sub"]);
+    }
+
+    #[test]
+    fn ensure_writable_dir_creates_and_checks() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("a/b/c");
+        ensure_writable_dir(&out).unwrap();
+        assert!(out.is_dir());
+        assert!(entries(&out).is_empty());
+        ensure_writable_dir(&out).unwrap();
+    }
+
+    #[test]
+    fn ensure_writable_dir_under_a_file_fails_naming_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let f = dir.path().join("file");
+        std::fs::write(&f, b"").unwrap();
+        for bad in [f.join("out"), f.clone()] {
+            let e = ensure_writable_dir(&bad).unwrap_err();
+            assert!(e.to_string().contains(&bad.display().to_string()), "{e}");
+        }
+        assert_eq!(entries(dir.path()), vec!["file"]);
+    }
+}
