@@ -171,7 +171,8 @@ fn load_measurement_data(
         Some(serde_yaml::Value::Bool(b)) => *b,
         Some(v) => return Err(cfg.invalid(format!("{}: must be true or false, got {v:?}", key("skip_invalid"))).into()),
     };
-    let opts = CsvOptions { angle_unit: angle, length_unit: length, skip_invalid };
+    let prismatic = model.joint_kinds.iter().map(|k| *k == crate::model::JointKind::Prismatic).collect();
+    let opts = CsvOptions { angle_unit: angle, length_unit: length, skip_invalid, prismatic };
     let names = &model.joint_names;
     let data = if let Some(file) = get_str("file")? {
         let path = cfg.resolve(Path::new(&file));

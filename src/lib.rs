@@ -1,26 +1,30 @@
 //! kincal: kinematic calibration of serial robot arms.
 //!
-//! The method of the seed paper (Yukhimets & Gubankov 2023) in one hop:
-//! the criterion is [`kincal_probe_point`] (eq. 7-10), the pivot initialisation is
-//! [`pivot::pivot_calibration`] (eq. 12-16), and the Levenberg-Marquardt update is
-//! [`solver::lm`] (eq. 17). Kinematics (eq. 1, 2, 6) are in [`kinematics`].
+//! The method of the seed paper (Yukhimets & Gubankov 2023) in one hop: the criterion is
+//! the `probe-point` measurement (crate `kincal_probe_point`, eq. 7-10), the pivot
+//! initialisation is [`pivot::pivot_calibration`] (eq. 12-16), and the Levenberg-Marquardt
+//! update is [`solver::lm::lm_step`] (eq. 17). Kinematics (eq. 1, 2, 6) are in
+//! [`kinematics`].
 #![warn(missing_docs)]
 
+pub mod calibrate;
+pub mod config;
+pub mod data;
+pub mod identify;
+pub mod ik;
+pub mod io;
 pub mod kinematics;
 pub mod model;
 pub mod params;
-pub mod identify;
 pub mod pivot;
+pub mod plot;
 pub mod problem;
+pub mod report;
+pub mod simulate;
 pub mod solver;
-pub mod config;
-pub mod calibrate;
 
 /// Whether progress bars may be drawn (stderr is a terminal and not `--quiet`).
 pub fn progress_enabled() -> bool {
     use std::io::IsTerminal;
     std::io::stderr().is_terminal() && std::env::var_os("KINCAL_QUIET").is_none()
 }
-pub mod ik;
-pub mod simulate;
-pub mod report;
