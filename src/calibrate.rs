@@ -563,3 +563,22 @@ pub fn status_label(run: &Run, i: usize, x: &[f64]) -> (&'static str, String) {
         },
     }
 }
+
+/// A probe-point problem from in-memory series of joint vectors (one measurement `points`),
+/// with the model's current parameter values as start. For tests, benchmarks and embedding.
+pub fn probe_problem(model: &KinematicModel, params: ParamSet, series: &[Vec<Vec<f64>>], pairwise: bool) -> Result<Problem, RunError> {
+    let mut table = Table::default();
+    let mut q = Vec::new();
+    for (i, s) in series.iter().enumerate() {
+        for row in s {
+            q.push(row.clone());
+            table.series.push(format!("p{i}"));
+            table.origin.push(format!("series {i}"));
+        }
+    }
+    table.rows = q.len();
+    let cfg = serde_json::json!({"criterion": if pairwise { "pairwise" } else { "centroid" }});
+    let measurement = kincal_probe_point::ProbePointFactory.create(&cfg, &table).map_err(|e| RunError::Other(e.to_string()))?;
+    let inst = Instance { name: "points".into(), type_name: "probe-point".into(), measurement, q, own_start: 0, own_len: 0, res_start: 0 };
+    Ok(Problem::new(model.clone(), params, vec![inst]))
+}

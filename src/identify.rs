@@ -50,70 +50,47 @@ pub struct Options {
     pub scale_length: Option<String>,
 }
 
-/// Pivoted Gram-Schmidt QR. `forced` columns enter first (dependent ones are skipped), then
-/// candidates are chosen greedily by largest residual norm (ties to the lowest index).
-/// Returns, per candidate, `Some(rank position)` if chosen or `None` if dependent.
+/// Greedy Gram-Schmidt rank selection. `forced` columns enter first (dependent ones are
+/// skipped), then candidates are taken in the given priority order, each kept if its residual
+/// after projection on everything kept before is above `tol` (columns are unit-scaled, so the
+/// decision does not depend on units). Redundancies and gauges are exact, so the order only
+/// decides *which* member of a redundant group is kept, never how many.
+/// Returns, per candidate, `Some(rank position)` if kept or `None` if dependent.
 fn pivoted_qr(forced: &[Vec<f64>], cand: &[Vec<f64>], tol: f64) -> Vec<Option<usize>> {
-    let mut basis: Vec<Vec<f64>> = Vec::new();
     let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
-    let orth = |v: &mut Vec<f64>, basis: &[Vec<f64>]| {
+    let mut basis: Vec<Vec<f64>> = Vec::new();
+    // A column far below the largest one is zero up to roundoff (e.g. a rotation about an
+    // axis through the tool point): it carries no information, whatever its direction.
+    let largest = forced.iter().chain(cand).map(|c| dot(c, c).sqrt()).fold(0.0, f64::max);
+    // Returns the normalised residual if `col` is independent of the basis.
+    let reduce = |col: &[f64], basis: &[Vec<f64>]| -> Option<Vec<f64>> {
+        let n0 = dot(col, col).sqrt();
+        if n0 <= tol * largest {
+            return None;
+        }
+        let mut v: Vec<f64> = col.iter().map(|x| x / n0).collect();
         for _ in 0..2 {
             for q in basis {
-                let d = dot(v, q);
+                let d = dot(&v, q);
                 v.iter_mut().zip(q).for_each(|(x, y)| *x -= d * y);
             }
         }
+        let n = dot(&v, &v).sqrt();
+        (n > tol).then(|| v.iter().map(|x| x / n).collect())
     };
     for f in forced {
-        let n0 = dot(f, f).sqrt();
-        if n0 == 0.0 {
-            continue;
-        }
-        let mut v: Vec<f64> = f.iter().map(|x| x / n0).collect();
-        orth(&mut v, &basis);
-        let n = dot(&v, &v).sqrt();
-        if n > tol {
-            v.iter_mut().for_each(|x| *x /= n);
+        if let Some(v) = reduce(f, &basis) {
             basis.push(v);
         }
     }
-    let mut rest: Vec<Option<Vec<f64>>> = cand
-        .iter()
-        .map(|c| {
-            let n0 = dot(c, c).sqrt();
-            (n0 > 0.0).then(|| {
-                let mut v: Vec<f64> = c.iter().map(|x| x / n0).collect();
-                orth(&mut v, &basis);
-                v
-            })
-        })
-        .collect();
     let mut out = vec![None; cand.len()];
     let mut rank = 0;
-    loop {
-        let mut best: Option<(usize, f64)> = None;
-        for (i, v) in rest.iter().enumerate() {
-            if let Some(v) = v {
-                let n = dot(v, v).sqrt();
-                // near-ties (within 1e-6 relative) go to the lowest index, for determinism
-                if best.is_none_or(|(_, b)| n > b * (1.0 + 1e-6)) {
-                    best = Some((i, n));
-                }
-            }
+    for (i, c) in cand.iter().enumerate() {
+        if let Some(v) = reduce(c, &basis) {
+            basis.push(v);
+            out[i] = Some(rank);
+            rank += 1;
         }
-        let Some((i, n)) = best else { break };
-        if n <= tol {
-            break;
-        }
-        let mut q = rest[i].take().unwrap_or_default();
-        q.iter_mut().for_each(|x| *x /= n);
-        for v in rest.iter_mut().flatten() {
-            let d = dot(v, &q);
-            v.iter_mut().zip(&q).for_each(|(x, y)| *x -= d * y);
-        }
-        basis.push(q);
-        out[i] = Some(rank);
-        rank += 1;
     }
     out
 }
@@ -132,6 +109,10 @@ fn explain(columns: &[&[f64]], target: &[f64]) -> Vec<f64> {
 
 fn column(m: &DMatrix<f64>, k: usize) -> Vec<f64> {
     m.column(k).iter().copied().collect()
+}
+
+fn norm(v: &[f64]) -> f64 {
+    v.iter().map(|x| x * x).sum::<f64>().sqrt()
 }
 
 fn unit(v: &[f64]) -> Vec<f64> {
@@ -230,10 +211,19 @@ pub fn analyse(problem: &Problem, opts: &Options) -> Result<Identifiability, Str
             }
         ));
     }
-    // Stage 1: point space, kinematic candidates.
-    let cand1: Vec<usize> = (0..nk).filter(|&i| verdicts[i] == Verdict::Estimated).collect();
+    // Stage 1: point space, kinematic candidates; the TCP first (a user re-identifies the
+    // probe tip with every new tool, so where the tip and the last link are redundant the
+    // tip is kept), then the chain from base to tip.
+    let tool = problem.model.tool_params;
+    let cand1: Vec<usize> = tool
+        .iter()
+        .copied()
+        .chain((0..nk).filter(|i| !tool.contains(i)))
+        .filter(|&i| verdicts[i] == Verdict::Estimated)
+        .collect();
     let cols1: Vec<Vec<f64>> = cand1.iter().map(|&k| column(&jp, k)).collect();
     let chosen1 = pivoted_qr(&forced, &cols1, RANK_TOL);
+    let largest1 = forced.iter().chain(&cols1).map(|c| norm(c)).fold(0.0, f64::max);
     let kept1: Vec<usize> = cand1.iter().zip(&chosen1).filter(|(_, c)| c.is_some()).map(|(&k, _)| k).collect();
     let forced_unit: Vec<Vec<f64>> = forced.iter().map(|f| unit(f)).collect();
     for (idx, &k) in cand1.iter().enumerate() {
@@ -241,7 +231,7 @@ pub fn analyse(problem: &Problem, opts: &Options) -> Result<Identifiability, Str
             continue;
         }
         let target = unit(&cols1[idx]);
-        if target.iter().all(|v| *v == 0.0) {
+        if norm(&cols1[idx]) <= RANK_TOL * largest1 {
             verdicts[k] = Verdict::Unidentifiable("no effect on any tool point of the data".into());
             continue;
         }
@@ -290,7 +280,7 @@ pub fn analyse(problem: &Problem, opts: &Options) -> Result<Identifiability, Str
                 continue;
             }
             let target = unit(&cols2[idx]);
-            if target.iter().all(|v| *v == 0.0) {
+            if norm(&cols2[idx]) <= RANK_TOL * cols2.iter().map(|c| norm(c)).fold(0.0, f64::max) {
                 verdicts[k] = Verdict::Unidentifiable("no effect on any residual of the run".into());
                 continue;
             }

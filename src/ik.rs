@@ -36,8 +36,13 @@ fn errors(prep: &Prepared, q: &[f64], t: &Target) -> (DVector<f64>, f64, f64) {
         let ang = z.cross(&zt).norm().atan2(z.dot(&zt));
         (e, dp.norm(), ang)
     } else {
-        let r = Rotation3::from_matrix_unchecked(t.rotation * pose.rotation.transpose());
-        let w = r.scaled_axis();
+        let m = t.rotation * pose.rotation.transpose();
+        // Small angles from the skew part (accurate to roundoff); large ones via the log map.
+        let w = if m.trace() > 2.9 {
+            Vector3::new(m[(2, 1)] - m[(1, 2)], m[(0, 2)] - m[(2, 0)], m[(1, 0)] - m[(0, 1)]) / 2.0
+        } else {
+            Rotation3::from_matrix_unchecked(m).scaled_axis()
+        };
         (DVector::from_vec(vec![dp.x, dp.y, dp.z, w.x, w.y, w.z]), dp.norm(), w.norm())
     }
 }
@@ -62,7 +67,7 @@ pub fn solve(prep: &Prepared, limits: &[(Option<f64>, Option<f64>)], target: &Ta
     let (mut e, mut ep, mut ea) = errors(prep, &q, target);
     let mut lambda = 1e-3;
     for _ in 0..300 {
-        if ep < 1e-13 && ea < 1e-12 {
+        if ep < 1e-15 && ea < 1e-15 {
             return Ok(q);
         }
         let pose = prep.pose_jacobian(&q, &mut [], &mut [], &mut dqp, &mut dqr);

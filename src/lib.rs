@@ -10,6 +10,7 @@
 pub mod calibrate;
 pub mod config;
 pub mod data;
+pub mod geometry;
 pub mod identify;
 pub mod ik;
 pub mod io;

@@ -206,7 +206,22 @@ pub fn generate(spec: &Spec, dir: &Path) -> Result<Experiment, String> {
     for c in 0..3 {
         truth[model.tool_params[c]] = spec.tool[c] * l;
     }
-    let prep = model.prepare(&truth);
+    let (series, points) = generate_poses(spec, &model, &truth, &mut rng)?;
+    Ok(Experiment { model, truth, series, points, nominal_dh })
+}
+
+/// Joint vectors of a fixed-point experiment on the true parameters `truth` of `model`:
+/// per series the recorded joint vectors, and the true fixed points.
+pub fn generate_poses(
+    spec: &Spec,
+    model: &KinematicModel,
+    truth: &[f64],
+    rng: &mut Rng,
+) -> Result<(Vec<Vec<Vec<f64>>>, Vec<Vector3<f64>>), String> {
+    let u = spec.units.clone().unwrap_or_default();
+    let units = Units::parse(u.length.as_deref(), u.angle.as_deref())?;
+    let (l, a) = (units.length, units.angle);
+    let prep = model.prepare(truth);
     let n = model.dof();
     let axis_only = n < 6;
     let random_q = |rng: &mut Rng| -> Vec<f64> {
@@ -225,7 +240,7 @@ pub fn generate(spec: &Spec, dir: &Path) -> Result<Experiment, String> {
     let reach: f64 = {
         let mut r: f64 = 0.0;
         for _ in 0..200 {
-            r = r.max(prep.pose(&random_q(&mut rng)).position.norm());
+            r = r.max(prep.pose(&random_q(rng)).position.norm());
         }
         r
     };
@@ -234,7 +249,7 @@ pub fn generate(spec: &Spec, dir: &Path) -> Result<Experiment, String> {
             let target = Vector3::from(*p) * l;
             let mut found = None;
             for _ in 0..200 {
-                let q = random_q(&mut rng);
+                let q = random_q(rng);
                 let pose = prep.pose(&q);
                 let t = Target { position: target, rotation: pose.rotation, axis_only: true };
                 if let Ok(qs) = ik::solve(&prep, &model.limits, &t, &q) {
@@ -252,7 +267,7 @@ pub fn generate(spec: &Spec, dir: &Path) -> Result<Experiment, String> {
             if tries > 10_000 {
                 return Err("points: could not place the fixed points (robot too small?)".into());
             }
-            let q = random_q(&mut rng);
+            let q = random_q(rng);
             let pose = prep.pose(&q);
             let p = pose.position;
             let radial = (p.x * p.x + p.y * p.y).sqrt();
@@ -289,7 +304,8 @@ pub fn generate(spec: &Spec, dir: &Path) -> Result<Experiment, String> {
         }
         series.push(rows);
     }
-    Ok(Experiment { model, truth, series, points: centres.iter().map(|c| c.0).collect(), nominal_dh })
+    Ok((series, centres.iter().map(|c| c.0).collect()))
+
 }
 
 /// CSV text of an experiment's data: `series` then the joint columns (rad).
