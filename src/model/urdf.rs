@@ -1,1 +1,844 @@
-//! URDF robot models (placeholder; filled in by the URDF work).
+//! URDF robot models: loading the serial chain between a base and a tip link
+//! ([`load_urdf`], [`parse_urdf`]), writing a calibrated URDF that keeps the user's file byte
+//! for byte except for the calibrated numbers ([`patch_urdf`]), and generating a URDF for a
+//! chain that has none, e.g. one from a DH table ([`chain_to_urdf`]).
+//!
+//! The semantic parse goes through `urdf-rs`; `roxmltree` is used on the same text to check
+//! each element (so that errors name the file, the element and its line) and to find the
+//! byte positions of the numbers [`patch_urdf`] rewrites.
+
+use super::ModelError;
+use super::chain::{Chain, Joint, JointKind};
+use nalgebra::{Isometry3, Matrix3, Translation3, UnitQuaternion, Vector3};
+use roxmltree::{Document, Node};
+use std::collections::{HashMap, HashSet};
+use std::ops::Range;
+use std::path::Path;
+
+/// Where a movable joint of the chain comes from in the URDF.
+#[derive(Debug, Clone, PartialEq)]
+pub struct JointSource {
+    /// Name of the URDF joint.
+    pub name: String,
+    /// Product of the origins of the fixed joints between the previous movable joint (or the
+    /// base link) and this joint (identity if there are none).
+    pub pre_fixed: Isometry3<f64>,
+    /// This joint's own `<origin>` (identity if the element is missing).
+    pub own_origin: Isometry3<f64>,
+}
+
+/// A serial chain loaded from a URDF, with what is needed to write it back.
+#[derive(Debug, Clone, PartialEq)]
+pub struct UrdfSource {
+    /// File name (used in error messages).
+    pub file: String,
+    /// The full URDF text as read.
+    pub text: String,
+    /// `<robot name>`.
+    pub robot_name: String,
+    /// The chain between the base and the tip link (`tool` is `None`).
+    pub chain: Chain,
+    /// One per chain joint, same order: `chain.joints[k].origin == pre_fixed * own_origin`.
+    pub movable: Vec<JointSource>,
+    /// Names of the fixed joints after the last movable joint, in order, up to the tip link
+    /// (their product is `chain.tip`).
+    pub tip_fixed: Vec<String>,
+}
+
+/// Differences below this (m, rad) are treated as "unchanged" by [`patch_urdf`].
+const UNCHANGED: f64 = 1e-15;
+
+/// Load the serial chain of a URDF file between the `base` and `tip` links.
+///
+/// Defaults: the root link, and the only leaf link below the base (an error lists the
+/// candidates if there are several). See [`parse_urdf`].
+pub fn load_urdf(path: &Path, base: Option<&str>, tip: Option<&str>) -> Result<UrdfSource, ModelError> {
+    let file = path.display().to_string();
+    let text = std::fs::read_to_string(path).map_err(|source| ModelError::Io { file: file.clone(), source })?;
+    parse_urdf(&text, &file, base, tip)
+}
+
+/// Parse URDF text (`file` names it in errors) and extract the serial chain between the
+/// `base` and `tip` links.
+///
+/// Joint types revolute, continuous (no limits), prismatic and fixed are supported; any axis
+/// (normalised; a missing `<axis>` is (1, 0, 0)), any origin (a missing `<origin>` is the
+/// identity). Consecutive fixed joints are folded into the next movable joint's origin, or
+/// into `chain.tip` after the last one. `<limit lower upper>` of revolute and prismatic joints
+/// become the joint limits (an attribute that is absent gives no limit). Every error names
+/// the file and the joint or link (with its line).
+pub fn parse_urdf(text: &str, file: &str, base: Option<&str>, tip: Option<&str>) -> Result<UrdfSource, ModelError> {
+    let doc = parse_doc(text, file)?;
+    let x = XmlRobot::read(&doc, file)?;
+    let invalid = |element: String, message: String| ModelError::Invalid { file: file.to_string(), element, message };
+
+    // The semantic parse through urdf-rs (after the checks above, so that most problems are
+    // already reported with the element's name and line).
+    let robot = std::panic::catch_unwind(|| urdf_rs::read_from_string(text))
+        .map_err(|_| ModelError::Parse { file: file.into(), message: "the URDF parser (urdf-rs) failed on this file".into() })?
+        .map_err(|e| ModelError::Parse { file: file.into(), message: format!("invalid URDF: {e}") })?;
+    let rjoints: HashMap<&str, &urdf_rs::Joint> = robot.joints.iter().map(|j| (j.name.as_str(), j)).collect();
+
+    // Tree structure: the joint whose child each link is, and the children of each link.
+    let mut parent_joint: HashMap<&str, usize> = HashMap::new();
+    let mut child_joints: HashMap<&str, Vec<usize>> = HashMap::new();
+    for (i, j) in x.joints.iter().enumerate() {
+        if let Some(&other) = parent_joint.get(j.child.as_str()) {
+            return Err(invalid(
+                x.link_elem(&j.child),
+                format!(
+                    "is the child of two joints ('{}' and '{}'): the URDF is not a tree",
+                    x.joints[other].name, j.name
+                ),
+            ));
+        }
+        parent_joint.insert(j.child.as_str(), i);
+        child_joints.entry(j.parent.as_str()).or_default().push(i);
+    }
+
+    let base = match base {
+        Some(b) => {
+            if !x.link_line.contains_key(b) {
+                return Err(invalid(format!("link '{b}'"), format!("unknown base link; links are: {}", x.link_list())));
+            }
+            b.to_string()
+        }
+        None => {
+            let roots: Vec<&str> =
+                x.links.iter().map(|s| s.as_str()).filter(|l| !parent_joint.contains_key(l)).collect();
+            match roots.as_slice() {
+                [r] => r.to_string(),
+                [] => return Err(invalid(x.robot_elem(), "has no root link (the joints form a cycle)".into())),
+                _ => {
+                    return Err(invalid(
+                        x.robot_elem(),
+                        format!("has several root links ({}): the URDF is not a tree; choose the base link", roots.join(", ")),
+                    ));
+                }
+            }
+        }
+    };
+
+    let tip = match tip {
+        Some(t) => {
+            if !x.link_line.contains_key(t) {
+                return Err(invalid(format!("link '{t}'"), format!("unknown tip link; links are: {}", x.link_list())));
+            }
+            t.to_string()
+        }
+        None => {
+            // Leaves of the subtree below the base, in document order.
+            let mut seen = HashSet::new();
+            let mut stack = vec![base.as_str()];
+            let mut below = HashSet::new();
+            while let Some(l) = stack.pop() {
+                if !seen.insert(l) {
+                    continue;
+                }
+                below.insert(l);
+                for &ji in child_joints.get(l).map(|v| v.as_slice()).unwrap_or(&[]) {
+                    stack.push(x.joints[ji].child.as_str());
+                }
+            }
+            let leaves: Vec<&str> = x
+                .links
+                .iter()
+                .map(|s| s.as_str())
+                .filter(|l| below.contains(l) && child_joints.get(l).is_none_or(|v| v.is_empty()))
+                .collect();
+            match leaves.as_slice() {
+                [l] => l.to_string(),
+                [] => return Err(invalid(format!("link '{base}'"), "has no leaf link below it".into())),
+                _ => {
+                    return Err(invalid(
+                        x.robot_elem(),
+                        format!(
+                            "several leaf links below base link '{base}' could be the tip: {}; choose the tip link",
+                            leaves.join(", ")
+                        ),
+                    ));
+                }
+            }
+        }
+    };
+
+    // Walk up from the tip to the base.
+    let mut path = Vec::new();
+    let mut link = tip.as_str();
+    let mut visited = HashSet::new();
+    while link != base {
+        if !visited.insert(link) {
+            return Err(invalid(x.link_elem(link), "lies on a cycle of joints".into()));
+        }
+        match parent_joint.get(link) {
+            Some(&ji) => {
+                path.push(ji);
+                link = x.joints[ji].parent.as_str();
+            }
+            None => {
+                return Err(invalid(
+                    x.link_elem(&tip),
+                    format!(
+                        "tip link '{tip}' is not reachable from base link '{base}': going up from the tip ends at root link '{link}'"
+                    ),
+                ));
+            }
+        }
+    }
+    path.reverse();
+
+    let mut joints = Vec::new();
+    let mut movable = Vec::new();
+    let mut tip_fixed = Vec::new();
+    let mut pending = Isometry3::identity();
+    for &ji in &path {
+        let xj = &x.joints[ji];
+        let elem = xj.elem();
+        let Some(rj) = rjoints.get(xj.name.as_str()) else {
+            return Err(invalid(elem, "not found by the URDF parser (urdf-rs)".into()));
+        };
+        let origin = pose_iso(&rj.origin);
+        if !iso_finite(&origin) {
+            return Err(invalid(elem, "<origin> has values that are not finite numbers".into()));
+        }
+        let kind = match rj.joint_type {
+            urdf_rs::JointType::Fixed => {
+                pending *= origin;
+                tip_fixed.push(xj.name.clone());
+                continue;
+            }
+            urdf_rs::JointType::Revolute | urdf_rs::JointType::Continuous => JointKind::Revolute,
+            urdf_rs::JointType::Prismatic => JointKind::Prismatic,
+            _ => {
+                return Err(invalid(
+                    elem,
+                    format!(
+                        "joint type `{}` is not supported in a serial chain (use revolute, continuous, prismatic or fixed)",
+                        xj.kind
+                    ),
+                ));
+            }
+        };
+        if xj.mimic {
+            return Err(invalid(elem, "mimic joints are not supported in the calibrated chain".into()));
+        }
+        let axis = Vector3::from(rj.axis.xyz.0);
+        let norm = axis.norm();
+        if !norm.is_finite() {
+            return Err(invalid(elem, "<axis> has values that are not finite numbers".into()));
+        }
+        if norm < 1e-12 {
+            return Err(invalid(elem, "<axis xyz> is the zero vector".into()));
+        }
+        let (lower, upper) = match rj.joint_type {
+            urdf_rs::JointType::Continuous => (None, None),
+            _ => (xj.has_lower.then_some(rj.limit.lower), xj.has_upper.then_some(rj.limit.upper)),
+        };
+        for (key, v) in [("lower", lower), ("upper", upper)] {
+            if let Some(v) = v.filter(|v| !v.is_finite()) {
+                return Err(invalid(elem, format!("<limit {key}> value {v} is not a finite number")));
+            }
+        }
+        if let (Some(l), Some(u)) = (lower, upper)
+            && l > u
+        {
+            return Err(invalid(elem, format!("<limit> lower ({l}) is greater than upper ({u})")));
+        }
+        movable.push(JointSource { name: xj.name.clone(), pre_fixed: pending, own_origin: origin });
+        joints.push(Joint { name: xj.name.clone(), kind, axis: axis / norm, origin: pending * origin, lower, upper });
+        pending = Isometry3::identity();
+        tip_fixed.clear();
+    }
+    if joints.is_empty() {
+        return Err(invalid(
+            x.link_elem(&tip),
+            format!("there is no movable joint between base link '{base}' and tip link '{tip}'"),
+        ));
+    }
+    let chain =
+        Chain { name: x.robot_name.clone(), base_link: base, tip_link: tip, joints, tip: pending, tool: None };
+    Ok(UrdfSource {
+        file: file.to_string(),
+        text: text.to_string(),
+        robot_name: x.robot_name.clone(),
+        chain,
+        movable,
+        tip_fixed,
+    })
+}
+
+/// The user's URDF with the calibrated numbers written in, and nothing else changed.
+///
+/// `calibrated` has the joints of `src.chain` (same names, same order) with new origins and
+/// possibly a new `tip`. For movable joint `k` the new own origin is
+/// `pre_fixed_k⁻¹ * calibrated.joints[k].origin`; the `xyz` and `rpy` attribute values of
+/// its `<origin>` are rewritten (an `<origin>` element is inserted if the joint had none;
+/// values that did not change by more than 1e-15 are left as written). If the tip transform
+/// changed, the origin of the first fixed joint after the last movable joint is rewritten so
+/// that the tip pose is reproduced; if there is no such joint this is an error (the change
+/// cannot be represented without adding a joint). With `add_tcp = Some(p)`, a fixed joint
+/// `<tip>_tcp_joint` from the tip link to a new link `<tip>_tcp` at `p` is inserted before
+/// `</robot>` (or, if the file already has exactly that joint, its `xyz` is rewritten).
+///
+/// Numbers are written as the shortest decimal that round-trips the f64.
+pub fn patch_urdf(src: &UrdfSource, calibrated: &Chain, add_tcp: Option<Vector3<f64>>) -> Result<String, ModelError> {
+    let file = src.file.as_str();
+    let invalid = |element: String, message: String| ModelError::Invalid { file: file.to_string(), element, message };
+    let text = src.text.as_str();
+    let doc = parse_doc(text, file)?;
+    let x = XmlRobot::read(&doc, file)?;
+
+    if calibrated.joints.len() != src.movable.len() {
+        return Err(invalid(
+            "calibrated chain".into(),
+            format!("has {} joints, the URDF chain has {}", calibrated.joints.len(), src.movable.len()),
+        ));
+    }
+    for (j, m) in calibrated.joints.iter().zip(&src.movable) {
+        if j.name != m.name {
+            return Err(invalid(
+                format!("joint '{}'", m.name),
+                format!("the calibrated chain has joint '{}' in its place", j.name),
+            ));
+        }
+        if !iso_finite(&j.origin) {
+            return Err(invalid(format!("joint '{}'", m.name), "the calibrated origin is not finite".into()));
+        }
+    }
+    if !iso_finite(&calibrated.tip) {
+        return Err(invalid(format!("link '{}'", src.chain.tip_link), "the calibrated tip transform is not finite".into()));
+    }
+
+    let mut edits: Vec<Edit> = Vec::new();
+    for (j, m) in calibrated.joints.iter().zip(&src.movable) {
+        let xj = x.joint(&m.name).ok_or_else(|| invalid(format!("joint '{}'", m.name), "not found in the URDF text".into()))?;
+        let new_own = m.pre_fixed.inverse() * j.origin;
+        origin_edits(&x, xj, &m.own_origin, &new_own, &mut edits)?;
+    }
+
+    if changed(&src.chain.tip, &calibrated.tip) {
+        let Some(first) = src.tip_fixed.first() else {
+            let last = src.movable.last().map(|m| m.name.as_str()).unwrap_or("");
+            return Err(invalid(
+                format!("link '{}'", src.chain.tip_link),
+                format!(
+                    "the calibrated flange (tip) transform differs from the nominal one, but there is no fixed joint \
+                     after the last movable joint '{last}' to hold it: the change cannot be represented in this URDF"
+                ),
+            ));
+        };
+        let xj = x.joint(first).ok_or_else(|| invalid(format!("joint '{first}'"), "not found in the URDF text".into()))?;
+        let mut rest = Isometry3::identity();
+        for name in &src.tip_fixed[1..] {
+            let r = x.joint(name).ok_or_else(|| invalid(format!("joint '{name}'"), "not found in the URDF text".into()))?;
+            rest *= r.origin;
+        }
+        let new_first = calibrated.tip * rest.inverse();
+        origin_edits(&x, xj, &xj.origin, &new_first, &mut edits)?;
+    }
+
+    if let Some(p) = add_tcp {
+        if !p.iter().all(|v| v.is_finite()) {
+            return Err(invalid("tcp".into(), "the TCP is not finite".into()));
+        }
+        let tip = src.chain.tip_link.as_str();
+        let jname = format!("{tip}_tcp_joint");
+        let lname = format!("{tip}_tcp");
+        if let Some(xj) = x.joint(&jname) {
+            if xj.parent != tip || xj.child != lname || xj.kind != "fixed" {
+                return Err(invalid(
+                    xj.elem(),
+                    format!("exists but is not a fixed joint from link '{tip}' to link '{lname}'; cannot add the TCP"),
+                ));
+            }
+            let new = Isometry3::from_parts(Translation3::from(p), xj.origin.rotation);
+            origin_edits(&x, xj, &xj.origin, &new, &mut edits)?;
+        } else {
+            if x.link_line.contains_key(lname.as_str()) {
+                return Err(invalid(x.link_elem(&lname), "already exists; cannot add the TCP link".into()));
+            }
+            edits.push(tcp_insert(text, &x, tip, &jname, &lname, &p)?);
+        }
+    }
+    apply_edits(text, edits).map_err(|m| invalid("URDF text".into(), m))
+}
+
+/// A URDF generated for a chain (e.g. one from a DH table): links `base_link`, `link_1` ..
+/// `link_n`, one revolute/prismatic joint per chain joint with the chain's joint names
+/// (`continuous` for a revolute joint without limits; effort and velocity are placeholders),
+/// then a fixed joint `flange_joint` to a link `flange` if the chain's `tip` is not the
+/// identity, then a fixed joint `tcp_joint` to a link `tcp` at `chain.tool` if there is one.
+///
+/// [`parse_urdf`] of the result gives the chain's FK (to rounding, 1e-15).
+pub fn chain_to_urdf(chain: &Chain, robot_name: &str) -> String {
+    let mut out = String::new();
+    out.push_str("<?xml version=\"1.0\"?>\n");
+    out.push_str(&format!(
+        "<!-- Generated by kincal from the kinematic chain of '{}'. Only the kinematics are meaningful: \
+         effort and velocity limits are placeholders. -->\n",
+        xml_escape(&chain.name).replace("--", "- -")
+    ));
+    out.push_str(&format!("<robot name=\"{}\">\n", xml_escape(robot_name)));
+    out.push_str("  <link name=\"base_link\"/>\n");
+    let mut prev = "base_link".to_string();
+    for (k, j) in chain.joints.iter().enumerate() {
+        let link = format!("link_{}", k + 1);
+        let (kind, limit) = match j.kind {
+            JointKind::Revolute if j.lower.is_none() && j.upper.is_none() => ("continuous", false),
+            JointKind::Revolute => ("revolute", true),
+            JointKind::Prismatic => ("prismatic", true),
+        };
+        out.push_str(&format!("  <joint name=\"{}\" type=\"{kind}\">\n", xml_escape(&j.name)));
+        out.push_str(&format!("    <parent link=\"{prev}\"/>\n    <child link=\"{link}\"/>\n"));
+        out.push_str(&format!("    {}\n", origin_element(&j.origin)));
+        out.push_str(&format!("    <axis xyz=\"{}\"/>\n", vec3_text(&j.axis)));
+        if limit {
+            let mut l = String::from("    <limit");
+            if let Some(v) = j.lower {
+                l.push_str(&format!(" lower=\"{}\"", num(v)));
+            }
+            if let Some(v) = j.upper {
+                l.push_str(&format!(" upper=\"{}\"", num(v)));
+            }
+            l.push_str(" effort=\"0\" velocity=\"0\"/>\n");
+            out.push_str(&l);
+        }
+        out.push_str("  </joint>\n");
+        out.push_str(&format!("  <link name=\"{link}\"/>\n"));
+        prev = link;
+    }
+    if changed(&Isometry3::identity(), &chain.tip) {
+        out.push_str("  <joint name=\"flange_joint\" type=\"fixed\">\n");
+        out.push_str(&format!("    <parent link=\"{prev}\"/>\n    <child link=\"flange\"/>\n"));
+        out.push_str(&format!("    {}\n", origin_element(&chain.tip)));
+        out.push_str("  </joint>\n  <link name=\"flange\"/>\n");
+        prev = "flange".into();
+    }
+    if let Some(t) = chain.tool {
+        out.push_str("  <joint name=\"tcp_joint\" type=\"fixed\">\n");
+        out.push_str(&format!("    <parent link=\"{prev}\"/>\n    <child link=\"tcp\"/>\n"));
+        out.push_str(&format!("    <origin xyz=\"{}\" rpy=\"0 0 0\"/>\n", vec3_text(&t)));
+        out.push_str("  </joint>\n  <link name=\"tcp\"/>\n");
+    }
+    out.push_str("</robot>\n");
+    out
+}
+
+/// URDF `rpy` (R = Rz(yaw) Ry(pitch) Rx(roll)) of a rotation, accurate everywhere including
+/// near pitch = ±90° (the reconstruction error stays at rounding level).
+pub fn rpy_of(rot: &UnitQuaternion<f64>) -> [f64; 3] {
+    let m: Matrix3<f64> = rot.to_rotation_matrix().into_inner();
+    let c = m[(0, 0)].hypot(m[(1, 0)]);
+    let pitch = (-m[(2, 0)]).atan2(c);
+    let yaw = if c > 1e-300 { m[(1, 0)].atan2(m[(0, 0)]) } else { 0.0 };
+    // Solve roll from the residual so that yaw/pitch rounding is compensated.
+    let zy = UnitQuaternion::from_euler_angles(0.0, pitch, yaw);
+    let res: Matrix3<f64> = (zy.inverse() * rot).to_rotation_matrix().into_inner();
+    let roll = res[(2, 1)].atan2(res[(2, 2)]);
+    [roll, pitch, yaw]
+}
+
+/// The shortest decimal text that round-trips the f64 (`0` for ±0; exponent form when it is
+/// shorter, e.g. `1e-17`).
+pub fn num(v: f64) -> String {
+    if v == 0.0 {
+        return "0".into();
+    }
+    let plain = format!("{v}");
+    let exp = format!("{v:e}");
+    if exp.len() < plain.len() { exp } else { plain }
+}
+
+// ---------------------------------------------------------------------------------------
+// XML side: checks with names and lines, positions for patching.
+
+fn parse_doc<'a>(text: &'a str, file: &str) -> Result<Document<'a>, ModelError> {
+    let opt = roxmltree::ParsingOptions { allow_dtd: true, ..Default::default() };
+    Document::parse_with_options(text, opt).map_err(|e| {
+        let p = e.pos();
+        ModelError::Parse { file: file.to_string(), message: format!("malformed XML at line {}, column {}: {e}", p.row, p.col) }
+    })
+}
+
+/// A `<joint>` element of the robot, checked.
+struct XmlJoint<'a, 'i> {
+    node: Node<'a, 'i>,
+    name: String,
+    kind: String,
+    parent: String,
+    child: String,
+    line: u32,
+    origin: Isometry3<f64>,
+    has_lower: bool,
+    has_upper: bool,
+    mimic: bool,
+}
+
+impl XmlJoint<'_, '_> {
+    fn elem(&self) -> String {
+        format!("joint '{}' (line {})", self.name, self.line)
+    }
+}
+
+struct XmlRobot<'a, 'i> {
+    file: String,
+    robot_name: String,
+    robot_line: u32,
+    version_1_1: bool,
+    links: Vec<String>,
+    link_line: HashMap<String, u32>,
+    joints: Vec<XmlJoint<'a, 'i>>,
+    root: Node<'a, 'i>,
+}
+
+impl<'a, 'i> XmlRobot<'a, 'i> {
+    fn read(doc: &'a Document<'i>, file: &str) -> Result<XmlRobot<'a, 'i>, ModelError> {
+        let invalid = |element: String, message: String| ModelError::Invalid { file: file.to_string(), element, message };
+        let line = |n: &Node| doc.text_pos_at(n.range().start).row;
+        let root = doc.root_element();
+        if root.tag_name().name() != "robot" {
+            return Err(ModelError::Parse {
+                file: file.into(),
+                message: format!("the root element is <{}>, expected <robot>", root.tag_name().name()),
+            });
+        }
+        let robot_name = root.attribute("name").unwrap_or("").to_string();
+        let robot_line = line(&root);
+        if let Some(n) = root.descendants().find(|n| n.is_element() && n.tag_name().namespace().is_some_and(|ns| ns.contains("xacro"))) {
+            return Err(invalid(
+                format!("<{}> (line {})", n.tag_name().name(), line(&n)),
+                "this is a xacro file: expand it first (`xacro robot.urdf.xacro > robot.urdf`)".into(),
+            ));
+        }
+        let version_1_1 = root
+            .attribute("version")
+            .and_then(|v| {
+                let (a, b) = v.trim().split_once('.')?;
+                Some((a.parse::<u32>().ok()?, b.parse::<u32>().ok()?))
+            })
+            .is_some_and(|v| v >= (1, 1));
+        let mut links = Vec::new();
+        let mut link_line = HashMap::new();
+        let mut joints: Vec<XmlJoint> = Vec::new();
+        let mut joint_names = HashSet::new();
+        for n in root.children().filter(|n| n.is_element()) {
+            let ln = line(&n);
+            match n.tag_name().name() {
+                "link" => {
+                    let Some(name) = n.attribute("name") else {
+                        return Err(invalid(format!("<link> (line {ln})"), "has no `name` attribute".into()));
+                    };
+                    if link_line.insert(name.to_string(), ln).is_some() {
+                        return Err(invalid(format!("link '{name}' (line {ln})"), "duplicate link name".into()));
+                    }
+                    links.push(name.to_string());
+                }
+                "joint" => {
+                    let Some(name) = n.attribute("name") else {
+                        return Err(invalid(format!("<joint> (line {ln})"), "has no `name` attribute".into()));
+                    };
+                    let elem = format!("joint '{name}' (line {ln})");
+                    if !joint_names.insert(name.to_string()) {
+                        return Err(invalid(elem, "duplicate joint name".into()));
+                    }
+                    let Some(kind) = n.attribute("type") else {
+                        return Err(invalid(elem, "has no `type` attribute".into()));
+                    };
+                    let link_of = |tag: &str| -> Result<String, ModelError> {
+                        let c = child_elements(n, tag);
+                        match c.as_slice() {
+                            [c] => c.attribute("link").map(str::to_string).ok_or_else(|| {
+                                invalid(elem.clone(), format!("<{tag}> has no `link` attribute"))
+                            }),
+                            [] => Err(invalid(elem.clone(), format!("has no <{tag} link=...> element"))),
+                            _ => Err(invalid(elem.clone(), format!("has several <{tag}> elements"))),
+                        }
+                    };
+                    let parent = link_of("parent")?;
+                    let child = link_of("child")?;
+                    let origins = child_elements(n, "origin");
+                    if origins.len() > 1 {
+                        return Err(invalid(elem, "has several <origin> elements".into()));
+                    }
+                    let origin = match origins.first() {
+                        Some(o) => origin_of(o, version_1_1).map_err(|m| invalid(elem.clone(), m))?,
+                        None => Isometry3::identity(),
+                    };
+                    let axes = child_elements(n, "axis");
+                    if axes.len() > 1 {
+                        return Err(invalid(elem, "has several <axis> elements".into()));
+                    }
+                    if let Some(a) = axes.first() {
+                        match a.attribute("xyz") {
+                            Some(v) => {
+                                vec3_of(v).map_err(|m| invalid(elem.clone(), format!("<axis xyz>: {m}")))?;
+                            }
+                            None => return Err(invalid(elem, "<axis> has no `xyz` attribute".into())),
+                        }
+                    }
+                    let limits = child_elements(n, "limit");
+                    if limits.len() > 1 {
+                        return Err(invalid(elem, "has several <limit> elements".into()));
+                    }
+                    let (mut has_lower, mut has_upper) = (false, false);
+                    if let Some(l) = limits.first() {
+                        for (key, has) in [("lower", &mut has_lower), ("upper", &mut has_upper)] {
+                            if let Some(v) = l.attribute(key) {
+                                match v.trim().parse::<f64>() {
+                                    Ok(f) if f.is_finite() => *has = true,
+                                    _ => return Err(invalid(elem, format!("<limit {key}=\"{v}\">: not a finite number"))),
+                                }
+                            }
+                        }
+                    }
+                    let mimic = !child_elements(n, "mimic").is_empty();
+                    joints.push(XmlJoint {
+                        node: n,
+                        name: name.to_string(),
+                        kind: kind.to_string(),
+                        parent,
+                        child,
+                        line: ln,
+                        origin,
+                        has_lower,
+                        has_upper,
+                        mimic,
+                    });
+                }
+                _ => {}
+            }
+        }
+        for j in &joints {
+            for (role, l) in [("parent", &j.parent), ("child", &j.child)] {
+                if !link_line.contains_key(l.as_str()) {
+                    return Err(invalid(j.elem(), format!("{role} link '{l}' is not defined (no <link name=\"{l}\">)")));
+                }
+            }
+            if j.parent == j.child {
+                return Err(invalid(j.elem(), format!("parent and child are the same link '{}'", j.parent)));
+            }
+        }
+        Ok(XmlRobot { file: file.to_string(), robot_name, robot_line, version_1_1, links, link_line, joints, root })
+    }
+
+    fn joint(&self, name: &str) -> Option<&XmlJoint<'a, 'i>> {
+        self.joints.iter().find(|j| j.name == name)
+    }
+
+    fn robot_elem(&self) -> String {
+        format!("robot '{}' (line {})", self.robot_name, self.robot_line)
+    }
+
+    fn link_elem(&self, name: &str) -> String {
+        match self.link_line.get(name) {
+            Some(l) => format!("link '{name}' (line {l})"),
+            None => format!("link '{name}'"),
+        }
+    }
+
+    fn link_list(&self) -> String {
+        let mut s = self.links.iter().take(30).cloned().collect::<Vec<_>>().join(", ");
+        if self.links.len() > 30 {
+            s.push_str(", ...");
+        }
+        s
+    }
+}
+
+fn child_elements<'a, 'i>(n: Node<'a, 'i>, tag: &str) -> Vec<Node<'a, 'i>> {
+    n.children().filter(|c| c.is_element() && c.tag_name().name() == tag).collect()
+}
+
+fn vec3_of(s: &str) -> Result<[f64; 3], String> {
+    let toks: Vec<&str> = s.split_whitespace().collect();
+    if toks.len() != 3 {
+        return Err(format!("expected 3 numbers, found {} in \"{s}\"", toks.len()));
+    }
+    let mut v = [0.0; 3];
+    for (o, t) in v.iter_mut().zip(&toks) {
+        match t.parse::<f64>() {
+            Ok(f) if f.is_finite() => *o = f,
+            Ok(_) => return Err(format!("`{t}` is not a finite number")),
+            Err(_) => return Err(format!("`{t}` is not a number")),
+        }
+    }
+    Ok(v)
+}
+
+/// The isometry of an `<origin>` element (checked: three finite numbers each).
+fn origin_of(o: &Node, version_1_1: bool) -> Result<Isometry3<f64>, String> {
+    let xyz = match o.attribute("xyz") {
+        Some(v) => vec3_of(v).map_err(|m| format!("<origin xyz>: {m}"))?,
+        None => [0.0; 3],
+    };
+    let quat = o.attribute("quat_xyzw").filter(|_| version_1_1);
+    let rot = match (o.attribute("rpy"), quat) {
+        (Some(_), Some(_)) => return Err("<origin> has both `rpy` and `quat_xyzw`".into()),
+        (Some(v), None) => {
+            let r = vec3_of(v).map_err(|m| format!("<origin rpy>: {m}"))?;
+            UnitQuaternion::from_euler_angles(r[0], r[1], r[2])
+        }
+        (None, Some(q)) => {
+            let v: Vec<f64> = q.split_whitespace().filter_map(|t| t.parse().ok()).collect();
+            match v.as_slice() {
+                [x, y, z, w] if v.iter().all(|f| f.is_finite()) => {
+                    let q = nalgebra::Quaternion::new(*w, *x, *y, *z);
+                    if q.norm() > 0.0 { UnitQuaternion::from_quaternion(q) } else { UnitQuaternion::identity() }
+                }
+                _ => return Err(format!("<origin quat_xyzw=\"{q}\">: expected 4 finite numbers")),
+            }
+        }
+        (None, None) => UnitQuaternion::identity(),
+    };
+    Ok(Isometry3::from_parts(Translation3::new(xyz[0], xyz[1], xyz[2]), rot))
+}
+
+fn pose_iso(p: &urdf_rs::Pose) -> Isometry3<f64> {
+    let (t, r) = (p.xyz.0, p.rpy.0);
+    Isometry3::from_parts(Translation3::new(t[0], t[1], t[2]), UnitQuaternion::from_euler_angles(r[0], r[1], r[2]))
+}
+
+fn iso_finite(i: &Isometry3<f64>) -> bool {
+    i.translation.vector.iter().chain(i.rotation.coords.iter()).all(|v| v.is_finite())
+}
+
+/// Whether two isometries differ by more than [`UNCHANGED`] (m or rad).
+fn changed(a: &Isometry3<f64>, b: &Isometry3<f64>) -> bool {
+    (a.translation.vector - b.translation.vector).norm() > UNCHANGED || a.rotation.angle_to(&b.rotation) > UNCHANGED
+}
+
+fn vec3_text(v: &Vector3<f64>) -> String {
+    format!("{} {} {}", num(v.x), num(v.y), num(v.z))
+}
+
+fn rpy_text(r: &UnitQuaternion<f64>) -> String {
+    let [a, b, c] = rpy_of(r);
+    format!("{} {} {}", num(a), num(b), num(c))
+}
+
+fn origin_element(iso: &Isometry3<f64>) -> String {
+    format!("<origin xyz=\"{}\" rpy=\"{}\"/>", vec3_text(&iso.translation.vector), rpy_text(&iso.rotation))
+}
+
+fn xml_escape(s: &str) -> String {
+    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;").replace('\'', "&apos;")
+}
+
+/// Replace `range` of the text with `text`.
+struct Edit {
+    range: Range<usize>,
+    text: String,
+}
+
+fn apply_edits(text: &str, mut edits: Vec<Edit>) -> Result<String, String> {
+    edits.sort_by_key(|e| (e.range.start, e.range.end));
+    let mut out = String::with_capacity(text.len() + 256);
+    let mut at = 0;
+    for e in &edits {
+        if e.range.start < at || e.range.end > text.len() || e.range.start > e.range.end {
+            return Err("internal error: overlapping edits".into());
+        }
+        out.push_str(text.get(at..e.range.start).ok_or("internal error: edit not on a character boundary")?);
+        out.push_str(&e.text);
+        at = e.range.end;
+    }
+    out.push_str(&text[at..]);
+    Ok(out)
+}
+
+/// Leading whitespace of the line `pos` is on, if only whitespace precedes `pos` on it.
+fn indent_before(text: &str, pos: usize) -> Option<&str> {
+    let line_start = text[..pos].rfind('\n').map_or(0, |i| i + 1);
+    let s = &text[line_start..pos];
+    s.chars().all(|c| c == ' ' || c == '\t').then_some(s)
+}
+
+/// Edits rewriting the origin of joint `xj` from `old` to `new` (only the parts that changed).
+fn origin_edits(x: &XmlRobot, xj: &XmlJoint, old: &Isometry3<f64>, new: &Isometry3<f64>, edits: &mut Vec<Edit>) -> Result<(), ModelError> {
+    let text = xj.node.document().input_text();
+    let dt = (new.translation.vector - old.translation.vector).norm() > UNCHANGED;
+    let dr = old.rotation.angle_to(&new.rotation) > UNCHANGED;
+    if !dt && !dr {
+        return Ok(());
+    }
+    let xyz = vec3_text(&new.translation.vector);
+    let Some(o) = child_elements(xj.node, "origin").into_iter().next() else {
+        // Insert a full <origin> before the joint's first child element.
+        let Some(first) = xj.node.children().find(|c| c.is_element()) else {
+            return Err(ModelError::Invalid {
+                file: x.file.clone(),
+                element: xj.elem(),
+                message: "has no child elements to place an <origin> next to".into(),
+            });
+        };
+        let at = first.range().start;
+        let sep = match indent_before(text, at) {
+            Some(ind) => format!("\n{ind}"),
+            None => " ".into(),
+        };
+        edits.push(Edit { range: at..at, text: format!("{}{sep}", origin_element(new)) });
+        return Ok(());
+    };
+    let mut add = String::new();
+    if dt {
+        match o.attribute_node("xyz") {
+            Some(a) => edits.push(Edit { range: a.range_value(), text: xyz }),
+            None => add.push_str(&format!(" xyz=\"{xyz}\"")),
+        }
+    }
+    if dr {
+        let quat = o.attribute_node("quat_xyzw").filter(|_| x.version_1_1 && o.attribute("rpy").is_none());
+        match (quat, o.attribute_node("rpy")) {
+            (Some(a), _) => {
+                let q = new.rotation.coords; // (x, y, z, w)
+                edits.push(Edit { range: a.range_value(), text: format!("{} {} {} {}", num(q.x), num(q.y), num(q.z), num(q.w)) });
+            }
+            (None, Some(a)) => edits.push(Edit { range: a.range_value(), text: rpy_text(&new.rotation) }),
+            (None, None) => add.push_str(&format!(" rpy=\"{}\"", rpy_text(&new.rotation))),
+        }
+    }
+    if !add.is_empty() {
+        let start = o.range().start;
+        let tag = "<origin";
+        if !text[start..].starts_with(tag) {
+            return Err(ModelError::Invalid {
+                file: x.file.clone(),
+                element: xj.elem(),
+                message: "cannot locate the <origin> tag in the text".into(),
+            });
+        }
+        let at = start + tag.len();
+        edits.push(Edit { range: at..at, text: add });
+    }
+    Ok(())
+}
+
+/// The insertion of the TCP joint and link before `</robot>`.
+fn tcp_insert(text: &str, x: &XmlRobot, tip: &str, jname: &str, lname: &str, p: &Vector3<f64>) -> Result<Edit, ModelError> {
+    let r = x.root.range();
+    let err = |m: &str| ModelError::Invalid { file: x.file.clone(), element: x.robot_elem(), message: m.into() };
+    let close = text[r.clone()].rfind("</").map(|i| r.start + i).ok_or_else(|| err("cannot locate </robot>"))?;
+    let ind = x
+        .root
+        .children()
+        .find(|c| c.is_element())
+        .and_then(|c| indent_before(text, c.range().start))
+        .filter(|s| !s.is_empty())
+        .unwrap_or("  ");
+    let inner = format!("{ind}{ind}");
+    let block = format!(
+        "{ind}<joint name=\"{j}\" type=\"fixed\">\n{inner}<parent link=\"{t}\"/>\n{inner}<child link=\"{l}\"/>\n\
+         {inner}<origin xyz=\"{xyz}\" rpy=\"0 0 0\"/>\n{ind}</joint>\n{ind}<link name=\"{l}\"/>\n",
+        j = xml_escape(jname),
+        t = xml_escape(tip),
+        l = xml_escape(lname),
+        xyz = vec3_text(p),
+    );
+    Ok(match indent_before(text, close) {
+        Some(s) => {
+            let at = close - s.len();
+            Edit { range: at..at, text: block }
+        }
+        None => Edit { range: close..close, text: format!("\n{block}") },
+    })
+}
