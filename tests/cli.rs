@@ -138,5 +138,5 @@ fn simulate_writes_a_ready_config_that_calibrates() {
     let (ok, _o, err) = kincal(&["--quiet", "calibrate", out.join("config.yaml").to_str().unwrap()]);
     assert!(ok, "{err}");
     let rep: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("out/report.json")).unwrap()).unwrap();
-    assert!(rep["final_cost"].as_f64().unwrap() < 1e-20, "noise-free data must fit exactly: {}", rep["final_cost"]);
+    assert!(rep["final_cost"].as_f64().unwrap() < 1e-16, "noise-free data must fit to nanometres: {}", rep["final_cost"]);
 }

@@ -1,0 +1,96 @@
+//! The whole fixed-point calibration (identifiability + LM solve) of a UR10e: 3 points x 21
+//! poses (the seed paper's size) and 7 points x 200 poses; the same problem solved with a
+//! central finite-difference Jacobian is the in-run baseline.
+
+use criterion::{Criterion, black_box, criterion_group, criterion_main};
+use kincal::calibrate::{FreeProblem, probe_problem};
+use kincal::identify;
+use kincal::kinematics::KinematicModel;
+use kincal::model::DhModel;
+use kincal::problem::Problem;
+use kincal::simulate::{Rng, Spec, generate_poses};
+use kincal::solver::{LeastSquares, lm};
+use nalgebra::DMatrix;
+use std::path::Path;
+
+/// A problem whose Jacobian is taken by central differences of the residuals.
+struct FiniteDifference<'a>(FreeProblem<'a>);
+
+impl LeastSquares for FiniteDifference<'_> {
+    fn n_params(&self) -> usize {
+        self.0.n_params()
+    }
+    fn n_residuals(&self) -> usize {
+        self.0.n_residuals()
+    }
+    fn residuals(&self, x: &[f64], r: &mut [f64]) -> Result<(), String> {
+        self.0.residuals(x, r)
+    }
+    fn jacobian(&self, x: &[f64], r: &mut [f64], j: &mut DMatrix<f64>) -> Result<(), String> {
+        self.0.residuals(x, r)?;
+        let m = r.len();
+        let (mut a, mut b) = (vec![0.0; m], vec![0.0; m]);
+        let mut xp = x.to_vec();
+        for k in 0..x.len() {
+            let h = 1e-7 * (1.0 + x[k].abs());
+            xp[k] = x[k] + h;
+            self.0.residuals(&xp, &mut a)?;
+            xp[k] = x[k] - h;
+            self.0.residuals(&xp, &mut b)?;
+            xp[k] = x[k];
+            for i in 0..m {
+                j[(i, k)] = (a[i] - b[i]) / (2.0 * h);
+            }
+        }
+        Ok(())
+    }
+    fn cost(&self, r: &[f64]) -> f64 {
+        self.0.cost(r)
+    }
+}
+
+fn setup(points: usize, poses: usize) -> (KinematicModel, Vec<f64>, Vec<Vec<Vec<f64>>>) {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let model = KinematicModel::from_dh(&DhModel::load(&root.join("robots/ur10e.dh.yaml")).expect("ur10e"));
+    let truth_model = KinematicModel::from_dh(&DhModel::load(&root.join("configs/sim/ur10e-paper-identified.dh.yaml")).expect("truth"));
+    let mut truth = truth_model.params.nominals();
+    let mut start = model.params.nominals();
+    for (c, v) in [0.002, -0.003, 0.15].into_iter().enumerate() {
+        truth[model.tool_params[c]] = v;
+        start[model.tool_params[c]] = if c == 2 { 0.149 } else { 0.0 };
+    }
+    let spec: Spec = serde_yaml::from_str(&format!(
+        "robot: {{}}\nunits: {{length: mm, angle: deg}}\ntool: [2, -3, 150]\npoints: {points}\nposes_per_point: {poses}\norientation_spread: 60\npointing_noise: 0.08\nseed: 9\n"
+    ))
+    .expect("spec");
+    let (series, _) = generate_poses(&spec, &model, &truth, &mut Rng::new(9)).expect("poses");
+    (model, start, series)
+}
+
+fn calibrate(problem: &Problem, fd: bool) -> f64 {
+    let id = identify::analyse(problem, &identify::Options::default()).expect("identifiability");
+    let x0 = problem.params.values();
+    let fp = FreeProblem { problem, free: &id.free, base: x0.clone() };
+    let z0: Vec<f64> = id.free.iter().map(|&i| x0[i]).collect();
+    let s = lm::Settings::default();
+    if fd { lm::solve(&FiniteDifference(fp), &z0, &s, |_| {}).final_cost } else { lm::solve(&fp, &z0, &s, |_| {}).final_cost }
+}
+
+fn bench(c: &mut Criterion) {
+    for (name, points, poses) in [("ur10e_3x21", 3, 21), ("ur10e_7x200", 7, 200)] {
+        let (model, start, series) = setup(points, poses);
+        let mut params = model.params.clone();
+        for (p, v) in params.params.iter_mut().zip(&start) {
+            p.value = *v;
+        }
+        let problem = probe_problem(&model, params, &series, false).expect("problem");
+        let mut g = c.benchmark_group(name);
+        g.sample_size(if poses > 100 { 20 } else { 100 });
+        g.bench_function("identify_and_solve_analytic", |b| b.iter(|| black_box(calibrate(&problem, false))));
+        g.bench_function("identify_and_solve_finite_difference_baseline", |b| b.iter(|| black_box(calibrate(&problem, true))));
+        g.finish();
+    }
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);
