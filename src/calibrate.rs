@@ -77,6 +77,55 @@ pub struct Run {
     pub lm: lm::Settings,
     /// Output directory (resolved).
     pub out_dir: PathBuf,
+    /// Held-out evaluation sets.
+    pub evaluate: Vec<EvalSet>,
+}
+
+/// A held-out set of fixed-point series (`evaluate:` in the config).
+#[derive(Debug, Clone)]
+pub struct EvalSet {
+    /// Name.
+    pub name: String,
+    /// Series: label and joint vectors.
+    pub series: Vec<(String, Vec<Vec<f64>>)>,
+    /// Known distance between the means of the first two series (m).
+    pub length: Option<f64>,
+}
+
+/// Fixed-point figures of merit of a model on held-out series (the MUKCa protocol).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct EvalMetrics {
+    /// Mean over all poses of the distance of each tool point from its series mean (m).
+    pub consistency: f64,
+    /// RMS over all poses of that distance (m).
+    pub rms: f64,
+    /// `| |mean_0 - mean_1| - length |` (m), where a length is known.
+    pub distance_error: Option<f64>,
+}
+
+/// Evaluate kinematic parameters `p` of `model` on a held-out set.
+pub fn evaluate_set(model: &KinematicModel, p: &[f64], set: &EvalSet) -> EvalMetrics {
+    let prep = model.prepare(p);
+    let mut sum = 0.0;
+    let mut sum2 = 0.0;
+    let mut n = 0usize;
+    let mut means = Vec::new();
+    for (_, rows) in &set.series {
+        let pts: Vec<Vector3<f64>> = rows.iter().map(|q| prep.pose(q).position).collect();
+        let mean = pts.iter().sum::<Vector3<f64>>() / pts.len().max(1) as f64;
+        for p in &pts {
+            let d = (p - mean).norm();
+            sum += d;
+            sum2 += d * d;
+            n += 1;
+        }
+        means.push(mean);
+    }
+    let distance_error = match (set.length, means.as_slice()) {
+        (Some(l), [a, b, ..]) => Some(((a - b).norm() - l).abs()),
+        _ => None,
+    };
+    EvalMetrics { consistency: sum / n.max(1) as f64, rms: (sum2 / n.max(1) as f64).sqrt(), distance_error }
 }
 
 /// Host keys of a measurement block (the plugin adds its own).
@@ -436,7 +485,28 @@ pub fn prepare(config_path: &Path, out_override: Option<&Path>) -> Result<Run, R
             .map(|d| cfg.resolve(d))
             .unwrap_or_else(|| PathBuf::from("out")),
     };
-    Ok(Run { config: cfg, robot, problem, ident, tool_start, warnings, method, lm, out_dir })
+    let mut evaluate = Vec::new();
+    for (i, block) in cfg.raw.evaluate.iter().enumerate() {
+        let length = match block.get("length") {
+            None => None,
+            Some(v) => Some(v.as_f64().filter(|l| l.is_finite() && *l > 0.0).ok_or_else(|| cfg.invalid(format!("evaluate[{i}].length: must be a positive number of metres")))?),
+        };
+        for k in block.keys() {
+            let k = k.as_str().unwrap_or_default();
+            if !["name", "file", "series", "angle_unit", "length_unit", "skip_invalid", "length"].contains(&k) {
+                return Err(cfg.invalid(format!("evaluate[{i}].{k}: unknown key (known: name, file, series, angle_unit, length_unit, skip_invalid, length)")).into());
+            }
+        }
+        let mut b = block.clone();
+        b.remove("length");
+        let m = load_measurement_data(&cfg, i, &b, &problem.model, &[]).map_err(|e| match e {
+            RunError::Config(ConfigError::Invalid { file, message }) => RunError::Config(ConfigError::Invalid { file, message: message.replace("measurements[", "evaluate[") }),
+            other => other,
+        })?;
+        let series = m.data.table.groups().into_iter().map(|(name, rows)| (name, rows.iter().map(|&r| m.data.q[r].clone()).collect())).collect();
+        evaluate.push(EvalSet { name: m.name, series, length });
+    }
+    Ok(Run { config: cfg, robot, problem, ident, tool_start, warnings, method, lm, out_dir, evaluate })
 }
 
 /// The problem restricted to the estimated parameters (the others held at their values).

@@ -143,6 +143,11 @@ pub struct RawConfig {
     /// Dynamic plugin libraries.
     #[serde(default)]
     pub plugins: Vec<PathBuf>,
+    /// Held-out fixed-point data to evaluate the nominal and calibrated models on (not used in
+    /// the fit): blocks with `name`, `file` or `series`, unit keys, and optional `length` (a
+    /// known distance between the means of its two series, m).
+    #[serde(default)]
+    pub evaluate: Vec<serde_yaml::Mapping>,
 }
 
 /// A loaded config with resolved paths.

@@ -189,6 +189,13 @@ fn cmd_calibrate(cli: &Cli, config: &Path, out: Option<&Path>) -> Result<()> {
         for s in &rep.series {
             println!("series {}/{}: {} poses, RMS distance from mean {:.4} mm -> {:.4} mm", s.measurement, s.series, s.poses, s.rms_before * 1e3, s.rms_after * 1e3);
         }
+        for e in &rep.evaluation {
+            let f = |v: Option<f64>| v.map(|v| format!("{:.4} mm", v * 1e3)).unwrap_or_else(|| "-".into());
+            println!(
+                "held-out {}: {} poses, consistency {:.4} mm -> {:.4} mm, distance error {} -> {}",
+                e.name, e.poses, e.nominal.consistency * 1e3, e.calibrated.consistency * 1e3, f(e.nominal.distance_error), f(e.calibrated.distance_error)
+            );
+        }
         println!("wrote {}", written.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "));
     }
     if !outcome.solution.status.is_converged() {

@@ -95,6 +95,21 @@ pub struct Report {
     pub notes: Vec<String>,
     /// Iteration history (J per iteration).
     pub history: Vec<serde_json::Value>,
+    /// Held-out evaluation: per set, the metrics of the start (nominal) and calibrated models.
+    pub evaluation: Vec<EvalRow>,
+}
+
+/// One held-out evaluation set in the report.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct EvalRow {
+    /// Set name.
+    pub name: String,
+    /// Poses in the set.
+    pub poses: usize,
+    /// Metrics with the starting (nominal) parameters.
+    pub nominal: crate::calibrate::EvalMetrics,
+    /// Metrics with the calibrated parameters.
+    pub calibrated: crate::calibrate::EvalMetrics,
 }
 
 fn dist(a: &[f64; 3], b: &[f64; 3]) -> f64 {
@@ -201,6 +216,19 @@ pub fn build(run: &Run, out: &Outcome) -> Report {
             .collect(),
         condition_number: out.condition,
         notes,
+        evaluation: run
+            .evaluate
+            .iter()
+            .map(|set| {
+                let nk = run.problem.n_kin();
+                EvalRow {
+                    name: set.name.clone(),
+                    poses: set.series.iter().map(|s| s.1.len()).sum(),
+                    nominal: crate::calibrate::evaluate_set(&run.problem.model, &out.x0[..nk], set),
+                    calibrated: crate::calibrate::evaluate_set(&run.problem.model, &out.x[..nk], set),
+                }
+            })
+            .collect(),
         history: out
             .solution
             .history
@@ -249,6 +277,13 @@ pub fn markdown(r: &Report) -> String {
         let _ = writeln!(s, "\n## Other residuals\n\n| measurement | group | before | after |\n|---|---|---|---|");
         for x in &r.scalars {
             let _ = writeln!(s, "| {} | {} | {:?} | {:?} |", x.measurement, x.group, x.before, x.after);
+        }
+    }
+    if !r.evaluation.is_empty() {
+        let _ = writeln!(s, "\n## Held-out evaluation (not used in the fit)\n\n| set | poses | consistency nominal (mm) | consistency calibrated (mm) | distance error nominal (mm) | distance error calibrated (mm) |\n|---|---:|---:|---:|---:|---:|");
+        let f = |v: Option<f64>| v.map(|v| format!("{:.4}", v * 1e3)).unwrap_or_else(|| "-".into());
+        for e in &r.evaluation {
+            let _ = writeln!(s, "| {} | {} | {:.4} | {:.4} | {} | {} |", e.name, e.poses, e.nominal.consistency * 1e3, e.calibrated.consistency * 1e3, f(e.nominal.distance_error), f(e.calibrated.distance_error));
         }
     }
     if !r.correlations.is_empty() {
