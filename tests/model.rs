@@ -10,7 +10,9 @@ use proptest::prelude::*;
 use std::path::PathBuf;
 
 fn robot(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("robots").join(name)
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("robots")
+        .join(name)
 }
 
 const DH_ROBOTS: [&str; 2] = ["ur10e.dh.yaml", "prismatic.dh.yaml"];
@@ -47,7 +49,10 @@ fn err_of(r: Result<UrdfSource, ModelError>) -> String {
 
 fn assert_names(msg: &str, parts: &[&str]) {
     for p in parts {
-        assert!(msg.contains(p), "error message `{msg}` should contain `{p}`");
+        assert!(
+            msg.contains(p),
+            "error message `{msg}` should contain `{p}`"
+        );
     }
 }
 
@@ -67,14 +72,29 @@ fn two_joint(j1: &str, j1_type: &str, j2: &str, j2_type: &str) -> String {
 
 #[test]
 fn urdf_continuous_joint_is_revolute_without_limits() {
-    let t = two_joint(r#"<axis xyz="0 0 1"/>"#, "continuous", r#"<axis xyz="0 1 0"/><limit lower="-1" upper="2" effort="1" velocity="1"/>"#, "revolute");
+    let t = two_joint(
+        r#"<axis xyz="0 0 1"/>"#,
+        "continuous",
+        r#"<axis xyz="0 1 0"/><limit lower="-1" upper="2" effort="1" velocity="1"/>"#,
+        "revolute",
+    );
     let s = parse_urdf(&t, "c.urdf", None, None).unwrap();
     assert_eq!(s.chain.dof(), 2);
     let j = &s.chain.joints[0];
-    assert_eq!((j.kind, j.lower, j.upper), (JointKind::Revolute, None, None));
+    assert_eq!(
+        (j.kind, j.lower, j.upper),
+        (JointKind::Revolute, None, None)
+    );
     let j = &s.chain.joints[1];
     assert_eq!((j.lower, j.upper), (Some(-1.0), Some(2.0)));
-    assert_eq!((s.chain.base_link.as_str(), s.chain.tip_link.as_str(), s.chain.name.as_str()), ("a", "c", "t"));
+    assert_eq!(
+        (
+            s.chain.base_link.as_str(),
+            s.chain.tip_link.as_str(),
+            s.chain.name.as_str()
+        ),
+        ("a", "c", "t")
+    );
     assert_eq!(s.chain.tool, None);
     assert_eq!(s.robot_name, "t");
 }
@@ -89,9 +109,15 @@ fn urdf_prismatic_limits_and_kind() {
     );
     let s = parse_urdf(&t, "p.urdf", None, None).unwrap();
     assert_eq!(s.chain.joints[0].kind, JointKind::Prismatic);
-    assert_eq!((s.chain.joints[0].lower, s.chain.joints[0].upper), (Some(0.0), Some(0.3)));
+    assert_eq!(
+        (s.chain.joints[0].lower, s.chain.joints[0].upper),
+        (Some(0.0), Some(0.3))
+    );
     // Limit attributes that are absent give no limit.
-    assert_eq!((s.chain.joints[1].lower, s.chain.joints[1].upper), (None, None));
+    assert_eq!(
+        (s.chain.joints[1].lower, s.chain.joints[1].upper),
+        (None, None)
+    );
     let p = s.chain.tip_pose(&[0.25, 0.0]).translation.vector;
     assert!((p - Vector3::new(0.25, 0.0, 0.0)).norm() < 1e-15);
 }
@@ -137,7 +163,7 @@ fn urdf_floating_and_planar_joints_are_errors() {
 fn urdf_unknown_joint_type_is_an_error() {
     let t = two_joint(r#"<axis xyz="0 0 1"/>"#, "continuous", "", "hinge");
     let m = err_of(parse_urdf(&t, "u.urdf", None, None));
-    assert_names(&m, &["u.urdf"]);
+    assert_names(&m, &["u.urdf", "joint 'j2'", "hinge"]);
 }
 
 const TREE: &str = r#"<robot name="tree">
@@ -164,13 +190,21 @@ fn urdf_tree_with_several_leaves_lists_candidates() {
 fn urdf_explicit_base_and_tip_in_a_tree() {
     let s = parse_urdf(TREE, "tree.urdf", Some("base_link"), Some("tool0")).unwrap();
     assert_eq!(s.chain.joint_names(), vec!["q1", "q2"]);
-    assert_eq!((s.chain.base_link.as_str(), s.chain.tip_link.as_str()), ("base_link", "tool0"));
-    assert!((s.chain.tip_pose(&[0.0, 0.0]).translation.vector - Vector3::new(0.0, 0.0, 0.8)).norm() < 1e-15);
+    assert_eq!(
+        (s.chain.base_link.as_str(), s.chain.tip_link.as_str()),
+        ("base_link", "tool0")
+    );
+    assert!(
+        (s.chain.tip_pose(&[0.0, 0.0]).translation.vector - Vector3::new(0.0, 0.0, 0.8)).norm()
+            < 1e-15
+    );
     // From the root, the fixed world joint is folded into q1's origin.
     let s = parse_urdf(TREE, "tree.urdf", None, Some("tool0")).unwrap();
     assert_eq!(s.chain.base_link, "world");
     assert!((s.movable[0].pre_fixed.translation.vector - Vector3::x()).norm() < 1e-15);
-    assert!((s.chain.joints[0].origin.translation.vector - Vector3::new(1.0, 0.0, 0.3)).norm() < 1e-15);
+    assert!(
+        (s.chain.joints[0].origin.translation.vector - Vector3::new(1.0, 0.0, 0.3)).norm() < 1e-15
+    );
     // The camera branch as the tip.
     let s = parse_urdf(TREE, "tree.urdf", Some("base_link"), Some("camera")).unwrap();
     assert_eq!(s.chain.joint_names(), vec!["q1"]);
@@ -212,9 +246,20 @@ fn urdf_nan_in_origin_is_an_error() {
         assert_names(&m, &["nan.urdf", "joint 'j1'", "line 3", what]);
     }
     let t = two_joint(r#"<axis xyz="0 0 NaN"/>"#, "continuous", "", "fixed");
-    assert_names(&err_of(parse_urdf(&t, "nan.urdf", None, None)), &["nan.urdf", "joint 'j1'", "axis"]);
-    let t = two_joint(r#"<axis xyz="0 0 1"/><limit lower="nan" upper="1" effort="1" velocity="1"/>"#, "revolute", "", "fixed");
-    assert_names(&err_of(parse_urdf(&t, "nan.urdf", None, None)), &["nan.urdf", "joint 'j1'", "lower"]);
+    assert_names(
+        &err_of(parse_urdf(&t, "nan.urdf", None, None)),
+        &["nan.urdf", "joint 'j1'", "axis"],
+    );
+    let t = two_joint(
+        r#"<axis xyz="0 0 1"/><limit lower="nan" upper="1" effort="1" velocity="1"/>"#,
+        "revolute",
+        "",
+        "fixed",
+    );
+    assert_names(
+        &err_of(parse_urdf(&t, "nan.urdf", None, None)),
+        &["nan.urdf", "joint 'j1'", "lower"],
+    );
 }
 
 #[test]
@@ -224,7 +269,12 @@ fn urdf_malformed_xml_names_the_line() {
     assert_names(&m, &["bad.urdf", "malformed XML", "line 4"]);
     let m = err_of(parse_urdf("", "empty.urdf", None, None));
     assert_names(&m, &["empty.urdf"]);
-    let m = err_of(parse_urdf("<sdf version=\"1.6\"/>", "model.sdf", None, None));
+    let m = err_of(parse_urdf(
+        "<sdf version=\"1.6\"/>",
+        "model.sdf",
+        None,
+        None,
+    ));
     assert_names(&m, &["model.sdf", "<robot>"]);
     let m = err_of(load_urdf(&robot("no_such_file.urdf"), None, None));
     assert_names(&m, &["no_such_file.urdf", "cannot read"]);
@@ -232,16 +282,45 @@ fn urdf_malformed_xml_names_the_line() {
 
 #[test]
 fn urdf_structure_errors_name_the_element() {
-    let t = TREE.replace(r#"<joint name="cam" type="fixed"><parent link="l1"/>"#, r#"<joint name="q1" type="fixed"><parent link="l1"/>"#);
-    assert_names(&err_of(parse_urdf(&t, "dup.urdf", None, None)), &["dup.urdf", "joint 'q1'", "duplicate"]);
-    let t = TREE.replace(r#"<joint name="cam" type="fixed"><parent link="l1"/><child link="camera"/>"#, r#"<joint name="cam" type="fixed"><parent link="l1"/><child link="l2"/>"#);
-    assert_names(&err_of(parse_urdf(&t, "two.urdf", None, Some("tool0"))), &["two.urdf", "link 'l2'", "two joints"]);
-    let t = TREE.replace(r#"<parent link="l1"/><child link="l2"/>"#, r#"<child link="l2"/>"#);
-    assert_names(&err_of(parse_urdf(&t, "np.urdf", None, Some("tool0"))), &["np.urdf", "joint 'q2'", "<parent"]);
+    let t = TREE.replace(
+        r#"<joint name="cam" type="fixed"><parent link="l1"/>"#,
+        r#"<joint name="q1" type="fixed"><parent link="l1"/>"#,
+    );
+    assert_names(
+        &err_of(parse_urdf(&t, "dup.urdf", None, None)),
+        &["dup.urdf", "joint 'q1'", "duplicate"],
+    );
+    let t = TREE.replace(
+        r#"<joint name="cam" type="fixed"><parent link="l1"/><child link="camera"/>"#,
+        r#"<joint name="cam" type="fixed"><parent link="l1"/><child link="l2"/>"#,
+    );
+    assert_names(
+        &err_of(parse_urdf(&t, "two.urdf", None, Some("tool0"))),
+        &["two.urdf", "link 'l2'", "two joints"],
+    );
+    let t = TREE.replace(
+        r#"<parent link="l1"/><child link="l2"/>"#,
+        r#"<child link="l2"/>"#,
+    );
+    assert_names(
+        &err_of(parse_urdf(&t, "np.urdf", None, Some("tool0"))),
+        &["np.urdf", "joint 'q2'", "<parent"],
+    );
     let x = r#"<robot name="x" xmlns:xacro="http://www.ros.org/wiki/xacro"><xacro:include filename="a.xacro"/></robot>"#;
-    assert_names(&err_of(parse_urdf(x, "r.urdf.xacro", None, None)), &["r.urdf.xacro", "xacro"]);
-    let t = two_joint(r#"<axis xyz="0 0 1"/><mimic joint="j2"/>"#, "continuous", r#"<axis xyz="0 0 1"/>"#, "continuous");
-    assert_names(&err_of(parse_urdf(&t, "mimic.urdf", None, None)), &["mimic.urdf", "joint 'j1'", "mimic"]);
+    assert_names(
+        &err_of(parse_urdf(x, "r.urdf.xacro", None, None)),
+        &["r.urdf.xacro", "xacro"],
+    );
+    let t = two_joint(
+        r#"<axis xyz="0 0 1"/><mimic joint="j2"/>"#,
+        "continuous",
+        r#"<axis xyz="0 0 1"/>"#,
+        "continuous",
+    );
+    assert_names(
+        &err_of(parse_urdf(&t, "mimic.urdf", None, None)),
+        &["mimic.urdf", "joint 'j1'", "mimic"],
+    );
 }
 
 #[test]
@@ -258,9 +337,16 @@ fn urdf_fixed_joints_collapse() {
     assert_eq!(s.chain.dof(), 1);
     assert_eq!(s.tip_fixed, vec!["f3".to_string(), "f4".to_string()]);
     // f1 * f2: z up 1, then 1 m along the rotated x (= world y).
-    assert!((s.movable[0].pre_fixed.translation.vector - Vector3::new(0.0, 1.0, 1.0)).norm() < 1e-15);
-    assert!((s.chain.joints[0].origin.translation.vector - Vector3::new(0.0, 1.0, 1.5)).norm() < 1e-15);
-    assert_eq!(s.chain.joints[0].origin, s.movable[0].pre_fixed * s.movable[0].own_origin);
+    assert!(
+        (s.movable[0].pre_fixed.translation.vector - Vector3::new(0.0, 1.0, 1.0)).norm() < 1e-15
+    );
+    assert!(
+        (s.chain.joints[0].origin.translation.vector - Vector3::new(0.0, 1.0, 1.5)).norm() < 1e-15
+    );
+    assert_eq!(
+        s.chain.joints[0].origin,
+        s.movable[0].pre_fixed * s.movable[0].own_origin
+    );
     assert!((s.chain.tip.translation.vector - Vector3::new(0.1, 0.2, 0.0)).norm() < 1e-15);
     assert!((s.chain.tip.rotation.angle() - 0.3).abs() < 1e-15);
 }
@@ -277,10 +363,19 @@ fn shipped_urdfs_load() {
     }
     let s = load_urdf(&robot("ur10e.urdf"), None, None).unwrap();
     assert_eq!(s.chain.tip_link, "tool0");
-    assert_eq!(s.tip_fixed, vec!["wrist_3_flange_joint".to_string(), "flange_tool0_joint".to_string()]);
+    assert_eq!(
+        s.tip_fixed,
+        vec![
+            "wrist_3_flange_joint".to_string(),
+            "flange_tool0_joint".to_string()
+        ]
+    );
     let s = load_urdf(&robot("skewed7.urdf"), None, None).unwrap();
     assert_eq!(s.chain.dof(), 7);
-    assert_eq!((s.chain.joints[6].lower, s.chain.joints[6].upper), (None, None));
+    assert_eq!(
+        (s.chain.joints[6].lower, s.chain.joints[6].upper),
+        (None, None)
+    );
     assert!(s.movable[3].pre_fixed != Isometry3::identity());
 }
 
@@ -292,15 +387,35 @@ fn dh_yaml_bad_input_names_file_and_key() {
     let good = "name: r\nconvention: dh\nunits: {length: mm, angle: deg}\njoints:\n  - {name: j1, theta: 0, d: 1, a: 2, alpha: 90}\n  - {name: j2, theta: 0, d: 0, a: 3, alpha: 0}\n";
     assert!(DhModel::parse(good, "r.dh.yaml").is_ok());
     let cases: [(String, &[&str]); 6] = [
-        ("name: r\nconvention: dh\njoints: [ {name: j1, theta: 0\n".into(), &["bad.dh.yaml"]),
-        (good.replace("{name: j2,", "{name: j2, type: helical,"), &["bad.dh.yaml", "joints[1].type", "helical"]),
-        (good.replace("a: 3", "a: .nan"), &["bad.dh.yaml", "joints[1].a"]),
-        (good.replace("length: mm", "length: inch"), &["bad.dh.yaml", "units.length", "inch"]),
-        (good.replace("d: 1,", "d: 1, dd: 2,"), &["bad.dh.yaml", "dd"]),
-        (good.replace("convention: dh", "convention: xyz"), &["bad.dh.yaml", "convention"]),
+        (
+            "name: r\nconvention: dh\njoints: [ {name: j1, theta: 0\n".into(),
+            &["bad.dh.yaml"],
+        ),
+        (
+            good.replace("{name: j2,", "{name: j2, type: helical,"),
+            &["bad.dh.yaml", "joints[1].type", "helical"],
+        ),
+        (
+            good.replace("a: 3", "a: .nan"),
+            &["bad.dh.yaml", "joints[1].a"],
+        ),
+        (
+            good.replace("length: mm", "length: inch"),
+            &["bad.dh.yaml", "units.length", "inch"],
+        ),
+        (
+            good.replace("d: 1,", "d: 1, dd: 2,"),
+            &["bad.dh.yaml", "dd"],
+        ),
+        (
+            good.replace("convention: dh", "convention: xyz"),
+            &["bad.dh.yaml", "convention"],
+        ),
     ];
     for (text, parts) in cases.iter() {
-        let e = DhModel::parse(text, "bad.dh.yaml").expect_err(text).to_string();
+        let e = DhModel::parse(text, "bad.dh.yaml")
+            .expect_err(text)
+            .to_string();
         assert_names(&e, parts);
     }
 }
@@ -316,7 +431,17 @@ fn dh_tables_load_in_si() {
     assert!((dh.rows[0].alpha - std::f64::consts::FRAC_PI_2).abs() < 1e-15);
     assert_eq!(dh.tool, None);
     let names: Vec<&str> = dh.rows.iter().map(|r| r.name.as_str()).collect();
-    assert_eq!(names, ["shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint", "wrist_2_joint", "wrist_3_joint"]);
+    assert_eq!(
+        names,
+        [
+            "shoulder_pan_joint",
+            "shoulder_lift_joint",
+            "elbow_joint",
+            "wrist_1_joint",
+            "wrist_2_joint",
+            "wrist_3_joint"
+        ]
+    );
     let p = DhModel::load(&robot("prismatic.dh.yaml")).unwrap();
     assert_eq!(p.rows[2].kind, JointKind::Prismatic);
     assert_eq!(p.rows[2].upper, Some(0.15));
@@ -429,12 +554,24 @@ fn dh_of_chain_ur10e_is_the_paper_table() {
     let chain = load_urdf(&robot("ur10e.urdf"), None, None).unwrap().chain;
     let (dh, flange, notes) = dh_of_chain(&chain).unwrap();
     let table = DhModel::load(&robot("ur10e.dh.yaml")).unwrap();
-    assert!(pose_err(&dh.base, &Isometry3::identity()) < 1e-12, "{:?}", dh.base);
-    assert!(pose_err(&flange, &Isometry3::identity()) < 1e-12, "{flange:?}");
+    assert!(
+        pose_err(&dh.base, &Isometry3::identity()) < 1e-12,
+        "{:?}",
+        dh.base
+    );
+    assert!(
+        pose_err(&flange, &Isometry3::identity()) < 1e-12,
+        "{flange:?}"
+    );
     // Joints 2-3-4 are parallel: d is not unique (the paper puts it all in d4, as does this).
     assert!(notes.iter().any(|n| n.contains("parallel")), "{notes:?}");
     for (a, b) in dh.rows.iter().zip(&table.rows) {
-        for (x, y, what) in [(a.theta, b.theta, "theta"), (a.d, b.d, "d"), (a.a, b.a, "a"), (a.alpha, b.alpha, "alpha")] {
+        for (x, y, what) in [
+            (a.theta, b.theta, "theta"),
+            (a.d, b.d, "d"),
+            (a.a, b.a, "a"),
+            (a.alpha, b.alpha, "alpha"),
+        ] {
             assert!((x - y).abs() < 1e-12, "{} {what}: {x} vs {y}", a.name);
         }
     }
@@ -448,7 +585,14 @@ fn chain_of(joints: &[(Isometry3<f64>, Vector3<f64>, JointKind)], tip: Isometry3
         joints: joints
             .iter()
             .enumerate()
-            .map(|(i, (o, a, k))| kincal::model::Joint { name: format!("j{i}"), kind: *k, axis: *a, origin: *o, lower: None, upper: None })
+            .map(|(i, (o, a, k))| kincal::model::Joint {
+                name: format!("j{i}"),
+                kind: *k,
+                axis: *a,
+                origin: *o,
+                lower: None,
+                upper: None,
+            })
             .collect(),
         tip,
         tool: Some(Vector3::new(0.0, 0.0, 0.1)),
@@ -457,21 +601,77 @@ fn chain_of(joints: &[(Isometry3<f64>, Vector3<f64>, JointKind)], tip: Isometry3
 
 #[test]
 fn dh_of_chain_special_geometries() {
-    let iso = |x: f64, y: f64, z: f64, r: f64, p: f64, w: f64| Isometry3::from_parts(Translation3::new(x, y, z), UnitQuaternion::from_euler_angles(r, p, w));
+    let iso = |x: f64, y: f64, z: f64, r: f64, p: f64, w: f64| {
+        Isometry3::from_parts(
+            Translation3::new(x, y, z),
+            UnitQuaternion::from_euler_angles(r, p, w),
+        )
+    };
     let (rv, pr) = (JointKind::Revolute, JointKind::Prismatic);
     let cases: Vec<(&str, Chain)> = vec![
         // Coincident axes, then intersecting axes, off-base first axis.
-        ("coincident", chain_of(&[(iso(0.3, 0.2, 0.1, 0.2, 0.0, 0.0), Vector3::z(), rv), (iso(0.0, 0.0, 0.4, 0.0, 0.0, 0.7), Vector3::z(), rv), (iso(0.0, 0.0, 0.2, 0.0, 1.0, 0.0), Vector3::z(), rv)], iso(0.1, 0.0, 0.0, 0.0, 0.0, 0.0))),
+        (
+            "coincident",
+            chain_of(
+                &[
+                    (iso(0.3, 0.2, 0.1, 0.2, 0.0, 0.0), Vector3::z(), rv),
+                    (iso(0.0, 0.0, 0.4, 0.0, 0.0, 0.7), Vector3::z(), rv),
+                    (iso(0.0, 0.0, 0.2, 0.0, 1.0, 0.0), Vector3::z(), rv),
+                ],
+                iso(0.1, 0.0, 0.0, 0.0, 0.0, 0.0),
+            ),
+        ),
         // Anti-parallel axes and a non-principal axis.
-        ("antiparallel", chain_of(&[(iso(0.0, 0.0, 0.0, 0.0, 0.0, 0.0), Vector3::y(), rv), (iso(0.5, 0.0, 0.0, 3.141592653589793, 0.0, 0.0), Vector3::y(), rv), (iso(0.0, 0.1, 0.3, 0.0, 0.0, 0.0), Vector3::new(0.0, 0.6, 0.8), rv)], iso(0.0, 0.0, 0.2, 0.5, 0.2, 0.1))),
+        (
+            "antiparallel",
+            chain_of(
+                &[
+                    (iso(0.0, 0.0, 0.0, 0.0, 0.0, 0.0), Vector3::y(), rv),
+                    (
+                        iso(0.5, 0.0, 0.0, std::f64::consts::PI, 0.0, 0.0),
+                        Vector3::y(),
+                        rv,
+                    ),
+                    (
+                        iso(0.0, 0.1, 0.3, 0.0, 0.0, 0.0),
+                        Vector3::new(0.0, 0.6, 0.8),
+                        rv,
+                    ),
+                ],
+                iso(0.0, 0.0, 0.2, 0.5, 0.2, 0.1),
+            ),
+        ),
         // Prismatic first, prismatic parallel to the previous axis, prismatic last.
-        ("prismatic", chain_of(&[(iso(0.2, 0.1, 0.0, 0.0, 0.0, 0.0), Vector3::x(), pr), (iso(0.0, 0.0, 0.3, 0.0, 0.0, 0.0), Vector3::x(), pr), (iso(0.0, 0.2, 0.1, 0.3, 0.0, 0.0), Vector3::z(), rv), (iso(0.1, 0.0, 0.0, 0.0, 0.0, 0.0), Vector3::y(), pr)], iso(0.0, 0.0, 0.0, 0.0, 0.0, 0.0))),
+        (
+            "prismatic",
+            chain_of(
+                &[
+                    (iso(0.2, 0.1, 0.0, 0.0, 0.0, 0.0), Vector3::x(), pr),
+                    (iso(0.0, 0.0, 0.3, 0.0, 0.0, 0.0), Vector3::x(), pr),
+                    (iso(0.0, 0.2, 0.1, 0.3, 0.0, 0.0), Vector3::z(), rv),
+                    (iso(0.1, 0.0, 0.0, 0.0, 0.0, 0.0), Vector3::y(), pr),
+                ],
+                iso(0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+            ),
+        ),
         // Tip z normal to the last axis; single joint.
-        ("single", chain_of(&[(iso(0.0, 0.0, 0.5, 0.4, 0.0, 0.0), Vector3::new(1.0, 1.0, 0.0).normalize(), rv)], iso(0.1, 0.2, 0.3, 0.0, 1.5707963267948966, 0.0))),
+        (
+            "single",
+            chain_of(
+                &[(
+                    iso(0.0, 0.0, 0.5, 0.4, 0.0, 0.0),
+                    Vector3::new(1.0, 1.0, 0.0).normalize(),
+                    rv,
+                )],
+                iso(0.1, 0.2, 0.3, 0.0, std::f64::consts::FRAC_PI_2, 0.0),
+            ),
+        ),
     ];
     let mut rng = 1u64;
     let mut next = move || {
-        rng = rng.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        rng = rng
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         ((rng >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
     };
     for (name, chain) in cases {
@@ -525,19 +725,29 @@ fn outside<'a>(text: &'a str, ranges: &[std::ops::Range<usize>]) -> Vec<&'a str>
 
 /// Remove the TCP block `patch_urdf` inserts, asserting its shape.
 fn strip_tcp_block(text: &str, tip: &str) -> String {
-    let start = text.find(&format!("<joint name=\"{tip}_tcp_joint\"")).expect("tcp joint");
+    let start = text
+        .find(&format!("<joint name=\"{tip}_tcp_joint\""))
+        .expect("tcp joint");
     let line_start = text[..start].rfind('\n').unwrap() + 1;
     let end_tag = format!("<link name=\"{tip}_tcp\"/>\n");
     let end = text[start..].find(&end_tag).unwrap() + start + end_tag.len();
     let block = &text[line_start..end];
-    assert!(block.contains(&format!("<parent link=\"{tip}\"/>")), "{block}");
-    assert!(block.contains(&format!("<child link=\"{tip}_tcp\"/>")), "{block}");
+    assert!(
+        block.contains(&format!("<parent link=\"{tip}\"/>")),
+        "{block}"
+    );
+    assert!(
+        block.contains(&format!("<child link=\"{tip}_tcp\"/>")),
+        "{block}"
+    );
     format!("{}{}", &text[..line_start], &text[end..])
 }
 
 fn small(seed: &mut u64, t: f64, r: f64) -> Isometry3<f64> {
     let mut next = || {
-        *seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        *seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         ((*seed >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
     };
     let v = Vector3::new(next(), next(), next()) * t;
@@ -564,11 +774,22 @@ fn patch_urdf_changes_only_origin_values() {
         let b = outside(&stripped, &origin_value_ranges(&stripped));
         assert_eq!(a, b, "{name}");
         // Reload reproduces the calibrated FK, at the tip and at the TCP.
-        let back = parse_urdf(&out, &src.file, Some(&src.chain.base_link), Some(&src.chain.tip_link)).unwrap();
+        let back = parse_urdf(
+            &out,
+            &src.file,
+            Some(&src.chain.base_link),
+            Some(&src.chain.tip_link),
+        )
+        .unwrap();
         let tcp_back = parse_urdf(&out, &src.file, None, None).unwrap();
-        assert_eq!(tcp_back.chain.tip_link, format!("{}_tcp", src.chain.tip_link));
+        assert_eq!(
+            tcp_back.chain.tip_link,
+            format!("{}_tcp", src.chain.tip_link)
+        );
         for _ in 0..100 {
-            let raw: Vec<f64> = (0..cal.dof()).map(|_| small(&mut seed, 1.0, 0.0).translation.x).collect();
+            let raw: Vec<f64> = (0..cal.dof())
+                .map(|_| small(&mut seed, 1.0, 0.0).translation.x)
+                .collect();
             let q = q_for(&cal, &raw);
             let e = pose_err(&back.chain.tip_pose(&q), &cal.tip_pose(&q));
             assert!(e < 1e-12, "{name}: {e:e}");
@@ -577,7 +798,11 @@ fn patch_urdf_changes_only_origin_values() {
             assert!(e < 1e-12, "{name} tcp: {e:e}");
         }
         // Patching with the nominal chain and no TCP changes nothing.
-        assert_eq!(patch_urdf(&src, &src.chain, None).unwrap(), src.text, "{name}");
+        assert_eq!(
+            patch_urdf(&src, &src.chain, None).unwrap(),
+            src.text,
+            "{name}"
+        );
     }
 }
 
@@ -595,13 +820,22 @@ fn patch_urdf_of_full_model_calibration_reproduces_the_model() {
         p[tp[0]] = 0.02;
         p[tp[1]] = -0.01;
         p[tp[2]] = 0.12;
+        // At the nominal parameters the file is reproduced byte for byte.
+        let nominal = model.calibrated_chain(&model.params.nominals());
+        assert_eq!(
+            patch_urdf(&src, &nominal, None).unwrap(),
+            src.text,
+            "{name}"
+        );
         let cal = model.calibrated_chain(&p);
         let out = patch_urdf(&src, &cal, cal.tool).unwrap();
         let back = parse_urdf(&out, "calibrated.urdf", None, None).unwrap();
         assert_eq!(back.chain.tip_link, format!("{}_tcp", src.chain.tip_link));
         let prep = model.prepare(&p);
         for _ in 0..100 {
-            let raw: Vec<f64> = (0..cal.dof()).map(|_| small(&mut seed, 1.0, 0.0).translation.x).collect();
+            let raw: Vec<f64> = (0..cal.dof())
+                .map(|_| small(&mut seed, 1.0, 0.0).translation.x)
+                .collect();
             let q = q_for(&cal, &raw);
             let want = prep.pose(&q).position;
             let e = (back.chain.tip_pose(&q).translation.vector - want).norm();
@@ -623,19 +857,30 @@ fn patch_urdf_inserts_a_missing_origin() {
     let t = "<robot name=\"t\">\n  <link name=\"a\"/>\n  <link name=\"b\"/>\n  <joint name=\"j\" type=\"continuous\">\n    <parent link=\"a\"/>\n    <child link=\"b\"/>\n    <axis xyz=\"0 0 1\"/>\n  </joint>\n  <joint name=\"f\" type=\"fixed\">\n    <parent link=\"b\"/>\n    <child link=\"c\"/>\n    <origin rpy=\"0 0 0.5\"/>\n  </joint>\n  <link name=\"c\"/>\n</robot>\n";
     let src = parse_urdf(t, "m.urdf", None, None).unwrap();
     let mut cal = src.chain.clone();
-    cal.joints[0].origin = Isometry3::from_parts(Translation3::new(0.1, 0.0, 0.2), UnitQuaternion::from_euler_angles(0.01, 0.0, 0.0));
+    cal.joints[0].origin = Isometry3::from_parts(
+        Translation3::new(0.1, 0.0, 0.2),
+        UnitQuaternion::from_euler_angles(0.01, 0.0, 0.0),
+    );
     cal.tip = Isometry3::from_parts(Translation3::new(0.0, 0.05, 0.0), cal.tip.rotation);
     let out = patch_urdf(&src, &cal, None).unwrap();
     assert!(out.contains("  <joint name=\"j\" type=\"continuous\">\n    <origin xyz=\"0.1 0 0.2\" rpy=\"0.01 0 0\"/>\n    <parent link=\"a\"/>"), "{out}");
     // The fixed joint had rpy only: xyz is added, rpy kept.
-    assert!(out.contains("<origin xyz=\"0 0.05 0\" rpy=\"0 0 0.5\"/>"), "{out}");
+    assert!(
+        out.contains("<origin xyz=\"0 0.05 0\" rpy=\"0 0 0.5\"/>"),
+        "{out}"
+    );
     let back = parse_urdf(&out, "m.urdf", None, None).unwrap();
     assert!(pose_err(&back.chain.tip_pose(&[0.4]), &cal.tip_pose(&[0.4])) < 1e-12);
 }
 
 #[test]
 fn patch_urdf_flange_change_without_fixed_joint_is_an_error() {
-    let t = two_joint(r#"<axis xyz="0 0 1"/>"#, "continuous", r#"<axis xyz="0 1 0"/>"#, "continuous");
+    let t = two_joint(
+        r#"<axis xyz="0 0 1"/>"#,
+        "continuous",
+        r#"<axis xyz="0 1 0"/>"#,
+        "continuous",
+    );
     let src = parse_urdf(&t, "nf.urdf", None, None).unwrap();
     assert!(src.tip_fixed.is_empty());
     let mut cal = src.chain.clone();

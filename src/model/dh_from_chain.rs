@@ -21,6 +21,8 @@ use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vect
 const PARALLEL: f64 = 1e-12;
 /// Distance (m) below which two parallel lines are taken as coincident.
 const COINCIDENT: f64 = 1e-12;
+/// DH values (m, rad) below this are rounding noise and are written as 0.
+const SNAP: f64 = 1e-15;
 /// Cross-product norm below which non-parallel axes give a note about ill-conditioning.
 const NEARLY_PARALLEL: f64 = 1e-3;
 
@@ -32,7 +34,11 @@ const NEARLY_PARALLEL: f64 = 1e-3;
 /// choices the DH form does not fix (parallel or coincident axes, prismatic lines). For all q,
 /// `dh.to_chain().tip_pose(q) * flange == chain.tip_pose(q)` (to rounding).
 pub fn dh_of_chain(chain: &Chain) -> Result<(DhModel, Isometry3<f64>, Vec<String>), ModelError> {
-    let invalid = |element: String, message: String| ModelError::Invalid { file: format!("chain '{}'", chain.name), element, message };
+    let invalid = |element: String, message: String| ModelError::Invalid {
+        file: format!("chain '{}'", chain.name),
+        element,
+        message,
+    };
     let n = chain.joints.len();
     if n == 0 {
         return Err(invalid("joints".into(), "the chain has no joints".into()));
@@ -42,20 +48,38 @@ pub fn dh_of_chain(chain: &Chain) -> Result<(DhModel, Isometry3<f64>, Vec<String
     let mut points = Vec::with_capacity(n);
     let mut dirs = Vec::with_capacity(n);
     for j in &chain.joints {
-        let finite = j.origin.translation.vector.iter().chain(j.origin.rotation.coords.iter()).all(|v| v.is_finite());
+        let finite = j
+            .origin
+            .translation
+            .vector
+            .iter()
+            .chain(j.origin.rotation.coords.iter())
+            .all(|v| v.is_finite());
         if !finite {
-            return Err(invalid(format!("joint '{}'", j.name), "origin is not finite".into()));
+            return Err(invalid(
+                format!("joint '{}'", j.name),
+                "origin is not finite".into(),
+            ));
         }
         let norm = j.axis.norm();
         if !norm.is_finite() || norm < 1e-12 {
-            return Err(invalid(format!("joint '{}'", j.name), "axis is zero or not finite".into()));
+            return Err(invalid(
+                format!("joint '{}'", j.name),
+                "axis is zero or not finite".into(),
+            ));
         }
         t *= j.origin;
         points.push(t.translation.vector);
         dirs.push((t.rotation * j.axis / norm).normalize());
     }
     let tip_world = t * chain.tip;
-    if !tip_world.translation.vector.iter().chain(tip_world.rotation.coords.iter()).all(|v| v.is_finite()) {
+    if !tip_world
+        .translation
+        .vector
+        .iter()
+        .chain(tip_world.rotation.coords.iter())
+        .all(|v| v.is_finite())
+    {
         return Err(invalid("tip".into(), "tip transform is not finite".into()));
     }
     let name = |k: usize| chain.joints[k].name.as_str();
@@ -71,7 +95,9 @@ pub fn dh_of_chain(chain: &Chain) -> Result<(DhModel, Isometry3<f64>, Vec<String
         }
     };
     let o0 = p1 - z1 * p1.dot(&z1);
-    let x0 = perp_unit(&Vector3::x(), &z1).or_else(|| perp_unit(&Vector3::y(), &z1)).unwrap_or_else(Vector3::x);
+    let x0 = perp_unit(&Vector3::x(), &z1)
+        .or_else(|| perp_unit(&Vector3::y(), &z1))
+        .unwrap_or_else(Vector3::x);
     let base = frame(&o0, &x0, &z1);
 
     let mut prev = base; // DH frame k-1 as the product of the DH transforms so far
@@ -145,7 +171,9 @@ pub fn dh_of_chain(chain: &Chain) -> Result<(DhModel, Isometry3<f64>, Vec<String
         } else {
             // Last frame: z along the last axis, x from the tip's x (or y), origin nearest the tip.
             let tr = tip_world.rotation;
-            let x = perp_unit(&(tr * Vector3::x()), &z).or_else(|| perp_unit(&(tr * Vector3::y()), &z)).unwrap_or(xp);
+            let x = perp_unit(&(tr * Vector3::x()), &z)
+                .or_else(|| perp_unit(&(tr * Vector3::y()), &z))
+                .unwrap_or(xp);
             let v = tip_world.translation.vector - o;
             frame(&(o + z * v.dot(&z) + x * v.dot(&x)), &x, &z)
         };
@@ -156,6 +184,9 @@ pub fn dh_of_chain(chain: &Chain) -> Result<(DhModel, Isometry3<f64>, Vec<String
         let tv = rel.translation.vector;
         let d = tv.z;
         let a = tv.x * theta.cos() + tv.y * theta.sin();
+        // Rounding noise reads badly in exported tables; snapping it changes FK by < 1e-14.
+        let [theta, d, a, alpha] =
+            [theta, d, a, alpha].map(|v| if v.abs() < SNAP { 0.0 } else { v });
         let step = dh_constant(theta, d, a, alpha);
         let err_t = (step.translation.vector - tv).norm();
         let err_r = step.rotation.angle_to(&rel.rotation);
@@ -163,11 +194,22 @@ pub fn dh_of_chain(chain: &Chain) -> Result<(DhModel, Isometry3<f64>, Vec<String
         if !(err_t <= 1e-9 * scale && err_r <= 1e-9) {
             return Err(invalid(
                 format!("joint '{}'", name(k)),
-                format!("internal error: DH frame not representable (residual {err_t:.3e} m, {err_r:.3e} rad)"),
+                format!(
+                    "internal error: DH frame not representable (residual {err_t:.3e} m, {err_r:.3e} rad)"
+                ),
             ));
         }
         let j = &chain.joints[k];
-        rows.push(DhRow { name: j.name.clone(), kind: j.kind, theta, d, a, alpha, lower: j.lower, upper: j.upper });
+        rows.push(DhRow {
+            name: j.name.clone(),
+            kind: j.kind,
+            theta,
+            d,
+            a,
+            alpha,
+            lower: j.lower,
+            upper: j.upper,
+        });
         prev *= step;
     }
     let flange = prev.inverse() * tip_world;
@@ -195,5 +237,8 @@ fn frame(o: &Vector3<f64>, x: &Vector3<f64>, z: &Vector3<f64>) -> Isometry3<f64>
     let x = (x - z * x.dot(&z)).normalize();
     let y = z.cross(&x);
     let m = Matrix3::from_columns(&[x, y, z]);
-    Isometry3::from_parts(Translation3::from(*o), UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(m)))
+    Isometry3::from_parts(
+        Translation3::from(*o),
+        UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(m)),
+    )
 }

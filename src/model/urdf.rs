@@ -45,16 +45,24 @@ pub struct UrdfSource {
     pub tip_fixed: Vec<String>,
 }
 
-/// Differences below this (m, rad) are treated as "unchanged" by [`patch_urdf`].
-const UNCHANGED: f64 = 1e-15;
+/// Differences below this (m, rad) are treated as "unchanged" by [`patch_urdf`]: well above
+/// the rounding noise of recomputed origins (< 1e-15), well below any physical change.
+const UNCHANGED: f64 = 1e-14;
 
 /// Load the serial chain of a URDF file between the `base` and `tip` links.
 ///
 /// Defaults: the root link, and the only leaf link below the base (an error lists the
 /// candidates if there are several). See [`parse_urdf`].
-pub fn load_urdf(path: &Path, base: Option<&str>, tip: Option<&str>) -> Result<UrdfSource, ModelError> {
+pub fn load_urdf(
+    path: &Path,
+    base: Option<&str>,
+    tip: Option<&str>,
+) -> Result<UrdfSource, ModelError> {
     let file = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|source| ModelError::Io { file: file.clone(), source })?;
+    let text = std::fs::read_to_string(path).map_err(|source| ModelError::Io {
+        file: file.clone(),
+        source,
+    })?;
     parse_urdf(&text, &file, base, tip)
 }
 
@@ -67,17 +75,33 @@ pub fn load_urdf(path: &Path, base: Option<&str>, tip: Option<&str>) -> Result<U
 /// into `chain.tip` after the last one. `<limit lower upper>` of revolute and prismatic joints
 /// become the joint limits (an attribute that is absent gives no limit). Every error names
 /// the file and the joint or link (with its line).
-pub fn parse_urdf(text: &str, file: &str, base: Option<&str>, tip: Option<&str>) -> Result<UrdfSource, ModelError> {
+pub fn parse_urdf(
+    text: &str,
+    file: &str,
+    base: Option<&str>,
+    tip: Option<&str>,
+) -> Result<UrdfSource, ModelError> {
     let doc = parse_doc(text, file)?;
     let x = XmlRobot::read(&doc, file)?;
-    let invalid = |element: String, message: String| ModelError::Invalid { file: file.to_string(), element, message };
+    let invalid = |element: String, message: String| ModelError::Invalid {
+        file: file.to_string(),
+        element,
+        message,
+    };
 
     // The semantic parse through urdf-rs (after the checks above, so that most problems are
     // already reported with the element's name and line).
     let robot = std::panic::catch_unwind(|| urdf_rs::read_from_string(text))
-        .map_err(|_| ModelError::Parse { file: file.into(), message: "the URDF parser (urdf-rs) failed on this file".into() })?
-        .map_err(|e| ModelError::Parse { file: file.into(), message: format!("invalid URDF: {e}") })?;
-    let rjoints: HashMap<&str, &urdf_rs::Joint> = robot.joints.iter().map(|j| (j.name.as_str(), j)).collect();
+        .map_err(|_| ModelError::Parse {
+            file: file.into(),
+            message: "the URDF parser (urdf-rs) failed on this file".into(),
+        })?
+        .map_err(|e| ModelError::Parse {
+            file: file.into(),
+            message: format!("invalid URDF: {e}"),
+        })?;
+    let rjoints: HashMap<&str, &urdf_rs::Joint> =
+        robot.joints.iter().map(|j| (j.name.as_str(), j)).collect();
 
     // Tree structure: the joint whose child each link is, and the children of each link.
     let mut parent_joint: HashMap<&str, usize> = HashMap::new();
@@ -99,20 +123,35 @@ pub fn parse_urdf(text: &str, file: &str, base: Option<&str>, tip: Option<&str>)
     let base = match base {
         Some(b) => {
             if !x.link_line.contains_key(b) {
-                return Err(invalid(format!("link '{b}'"), format!("unknown base link; links are: {}", x.link_list())));
+                return Err(invalid(
+                    format!("link '{b}'"),
+                    format!("unknown base link; links are: {}", x.link_list()),
+                ));
             }
             b.to_string()
         }
         None => {
-            let roots: Vec<&str> =
-                x.links.iter().map(|s| s.as_str()).filter(|l| !parent_joint.contains_key(l)).collect();
+            let roots: Vec<&str> = x
+                .links
+                .iter()
+                .map(|s| s.as_str())
+                .filter(|l| !parent_joint.contains_key(l))
+                .collect();
             match roots.as_slice() {
                 [r] => r.to_string(),
-                [] => return Err(invalid(x.robot_elem(), "has no root link (the joints form a cycle)".into())),
+                [] => {
+                    return Err(invalid(
+                        x.robot_elem(),
+                        "has no root link (the joints form a cycle)".into(),
+                    ));
+                }
                 _ => {
                     return Err(invalid(
                         x.robot_elem(),
-                        format!("has several root links ({}): the URDF is not a tree; choose the base link", roots.join(", ")),
+                        format!(
+                            "has several root links ({}): the URDF is not a tree; choose the base link",
+                            roots.join(", ")
+                        ),
                     ));
                 }
             }
@@ -122,7 +161,10 @@ pub fn parse_urdf(text: &str, file: &str, base: Option<&str>, tip: Option<&str>)
     let tip = match tip {
         Some(t) => {
             if !x.link_line.contains_key(t) {
-                return Err(invalid(format!("link '{t}'"), format!("unknown tip link; links are: {}", x.link_list())));
+                return Err(invalid(
+                    format!("link '{t}'"),
+                    format!("unknown tip link; links are: {}", x.link_list()),
+                ));
             }
             t.to_string()
         }
@@ -148,7 +190,12 @@ pub fn parse_urdf(text: &str, file: &str, base: Option<&str>, tip: Option<&str>)
                 .collect();
             match leaves.as_slice() {
                 [l] => l.to_string(),
-                [] => return Err(invalid(format!("link '{base}'"), "has no leaf link below it".into())),
+                [] => {
+                    return Err(invalid(
+                        format!("link '{base}'"),
+                        "has no leaf link below it".into(),
+                    ));
+                }
                 _ => {
                     return Err(invalid(
                         x.robot_elem(),
@@ -168,7 +215,10 @@ pub fn parse_urdf(text: &str, file: &str, base: Option<&str>, tip: Option<&str>)
     let mut visited = HashSet::new();
     while link != base {
         if !visited.insert(link) {
-            return Err(invalid(x.link_elem(link), "lies on a cycle of joints".into()));
+            return Err(invalid(
+                x.link_elem(link),
+                "lies on a cycle of joints".into(),
+            ));
         }
         match parent_joint.get(link) {
             Some(&ji) => {
@@ -195,11 +245,17 @@ pub fn parse_urdf(text: &str, file: &str, base: Option<&str>, tip: Option<&str>)
         let xj = &x.joints[ji];
         let elem = xj.elem();
         let Some(rj) = rjoints.get(xj.name.as_str()) else {
-            return Err(invalid(elem, "not found by the URDF parser (urdf-rs)".into()));
+            return Err(invalid(
+                elem,
+                "not found by the URDF parser (urdf-rs)".into(),
+            ));
         };
         let origin = pose_iso(&rj.origin);
         if !iso_finite(&origin) {
-            return Err(invalid(elem, "<origin> has values that are not finite numbers".into()));
+            return Err(invalid(
+                elem,
+                "<origin> has values that are not finite numbers".into(),
+            ));
         }
         let kind = match rj.joint_type {
             urdf_rs::JointType::Fixed => {
@@ -220,32 +276,58 @@ pub fn parse_urdf(text: &str, file: &str, base: Option<&str>, tip: Option<&str>)
             }
         };
         if xj.mimic {
-            return Err(invalid(elem, "mimic joints are not supported in the calibrated chain".into()));
+            return Err(invalid(
+                elem,
+                "mimic joints are not supported in the calibrated chain".into(),
+            ));
         }
         let axis = Vector3::from(rj.axis.xyz.0);
         let norm = axis.norm();
         if !norm.is_finite() {
-            return Err(invalid(elem, "<axis> has values that are not finite numbers".into()));
+            return Err(invalid(
+                elem,
+                "<axis> has values that are not finite numbers".into(),
+            ));
         }
         if norm < 1e-12 {
             return Err(invalid(elem, "<axis xyz> is the zero vector".into()));
         }
         let (lower, upper) = match rj.joint_type {
             urdf_rs::JointType::Continuous => (None, None),
-            _ => (xj.has_lower.then_some(rj.limit.lower), xj.has_upper.then_some(rj.limit.upper)),
+            _ => (
+                xj.has_lower.then_some(rj.limit.lower),
+                xj.has_upper.then_some(rj.limit.upper),
+            ),
         };
         for (key, v) in [("lower", lower), ("upper", upper)] {
             if let Some(v) = v.filter(|v| !v.is_finite()) {
-                return Err(invalid(elem, format!("<limit {key}> value {v} is not a finite number")));
+                return Err(invalid(
+                    elem,
+                    format!("<limit {key}> value {v} is not a finite number"),
+                ));
             }
         }
         if let (Some(l), Some(u)) = (lower, upper)
             && l > u
         {
-            return Err(invalid(elem, format!("<limit> lower ({l}) is greater than upper ({u})")));
+            return Err(invalid(
+                elem,
+                format!("<limit> lower ({l}) is greater than upper ({u})"),
+            ));
         }
-        movable.push(JointSource { name: xj.name.clone(), pre_fixed: pending, own_origin: origin });
-        joints.push(Joint { name: xj.name.clone(), kind, axis: axis / norm, origin: pending * origin, lower, upper });
+        movable.push(JointSource {
+            name: xj.name.clone(),
+            pre_fixed: pending,
+            own_origin: origin,
+        });
+        joints.push(Joint {
+            name: xj.name.clone(),
+            kind,
+            axis: axis / norm,
+            origin: pending * origin,
+            lower,
+            upper,
+        });
         pending = Isometry3::identity();
         tip_fixed.clear();
     }
@@ -255,8 +337,14 @@ pub fn parse_urdf(text: &str, file: &str, base: Option<&str>, tip: Option<&str>)
             format!("there is no movable joint between base link '{base}' and tip link '{tip}'"),
         ));
     }
-    let chain =
-        Chain { name: x.robot_name.clone(), base_link: base, tip_link: tip, joints, tip: pending, tool: None };
+    let chain = Chain {
+        name: x.robot_name.clone(),
+        base_link: base,
+        tip_link: tip,
+        joints,
+        tip: pending,
+        tool: None,
+    };
     Ok(UrdfSource {
         file: file.to_string(),
         text: text.to_string(),
@@ -273,7 +361,7 @@ pub fn parse_urdf(text: &str, file: &str, base: Option<&str>, tip: Option<&str>)
 /// possibly a new `tip`. For movable joint `k` the new own origin is
 /// `pre_fixed_k⁻¹ * calibrated.joints[k].origin`; the `xyz` and `rpy` attribute values of
 /// its `<origin>` are rewritten (an `<origin>` element is inserted if the joint had none;
-/// values that did not change by more than 1e-15 are left as written). If the tip transform
+/// values that did not change by more than 1e-14 m or rad are left as written). If the tip transform
 /// changed, the origin of the first fixed joint after the last movable joint is rewritten so
 /// that the tip pose is reproduced; if there is no such joint this is an error (the change
 /// cannot be represented without adding a joint). With `add_tcp = Some(p)`, a fixed joint
@@ -281,9 +369,17 @@ pub fn parse_urdf(text: &str, file: &str, base: Option<&str>, tip: Option<&str>)
 /// `</robot>` (or, if the file already has exactly that joint, its `xyz` is rewritten).
 ///
 /// Numbers are written as the shortest decimal that round-trips the f64.
-pub fn patch_urdf(src: &UrdfSource, calibrated: &Chain, add_tcp: Option<Vector3<f64>>) -> Result<String, ModelError> {
+pub fn patch_urdf(
+    src: &UrdfSource,
+    calibrated: &Chain,
+    add_tcp: Option<Vector3<f64>>,
+) -> Result<String, ModelError> {
     let file = src.file.as_str();
-    let invalid = |element: String, message: String| ModelError::Invalid { file: file.to_string(), element, message };
+    let invalid = |element: String, message: String| ModelError::Invalid {
+        file: file.to_string(),
+        element,
+        message,
+    };
     let text = src.text.as_str();
     let doc = parse_doc(text, file)?;
     let x = XmlRobot::read(&doc, file)?;
@@ -291,7 +387,11 @@ pub fn patch_urdf(src: &UrdfSource, calibrated: &Chain, add_tcp: Option<Vector3<
     if calibrated.joints.len() != src.movable.len() {
         return Err(invalid(
             "calibrated chain".into(),
-            format!("has {} joints, the URDF chain has {}", calibrated.joints.len(), src.movable.len()),
+            format!(
+                "has {} joints, the URDF chain has {}",
+                calibrated.joints.len(),
+                src.movable.len()
+            ),
         ));
     }
     for (j, m) in calibrated.joints.iter().zip(&src.movable) {
@@ -302,16 +402,27 @@ pub fn patch_urdf(src: &UrdfSource, calibrated: &Chain, add_tcp: Option<Vector3<
             ));
         }
         if !iso_finite(&j.origin) {
-            return Err(invalid(format!("joint '{}'", m.name), "the calibrated origin is not finite".into()));
+            return Err(invalid(
+                format!("joint '{}'", m.name),
+                "the calibrated origin is not finite".into(),
+            ));
         }
     }
     if !iso_finite(&calibrated.tip) {
-        return Err(invalid(format!("link '{}'", src.chain.tip_link), "the calibrated tip transform is not finite".into()));
+        return Err(invalid(
+            format!("link '{}'", src.chain.tip_link),
+            "the calibrated tip transform is not finite".into(),
+        ));
     }
 
     let mut edits: Vec<Edit> = Vec::new();
     for (j, m) in calibrated.joints.iter().zip(&src.movable) {
-        let xj = x.joint(&m.name).ok_or_else(|| invalid(format!("joint '{}'", m.name), "not found in the URDF text".into()))?;
+        let xj = x.joint(&m.name).ok_or_else(|| {
+            invalid(
+                format!("joint '{}'", m.name),
+                "not found in the URDF text".into(),
+            )
+        })?;
         let new_own = m.pre_fixed.inverse() * j.origin;
         origin_edits(&x, xj, &m.own_origin, &new_own, &mut edits)?;
     }
@@ -327,10 +438,20 @@ pub fn patch_urdf(src: &UrdfSource, calibrated: &Chain, add_tcp: Option<Vector3<
                 ),
             ));
         };
-        let xj = x.joint(first).ok_or_else(|| invalid(format!("joint '{first}'"), "not found in the URDF text".into()))?;
+        let xj = x.joint(first).ok_or_else(|| {
+            invalid(
+                format!("joint '{first}'"),
+                "not found in the URDF text".into(),
+            )
+        })?;
         let mut rest = Isometry3::identity();
         for name in &src.tip_fixed[1..] {
-            let r = x.joint(name).ok_or_else(|| invalid(format!("joint '{name}'"), "not found in the URDF text".into()))?;
+            let r = x.joint(name).ok_or_else(|| {
+                invalid(
+                    format!("joint '{name}'"),
+                    "not found in the URDF text".into(),
+                )
+            })?;
             rest *= r.origin;
         }
         let new_first = calibrated.tip * rest.inverse();
@@ -348,14 +469,19 @@ pub fn patch_urdf(src: &UrdfSource, calibrated: &Chain, add_tcp: Option<Vector3<
             if xj.parent != tip || xj.child != lname || xj.kind != "fixed" {
                 return Err(invalid(
                     xj.elem(),
-                    format!("exists but is not a fixed joint from link '{tip}' to link '{lname}'; cannot add the TCP"),
+                    format!(
+                        "exists but is not a fixed joint from link '{tip}' to link '{lname}'; cannot add the TCP"
+                    ),
                 ));
             }
             let new = Isometry3::from_parts(Translation3::from(p), xj.origin.rotation);
             origin_edits(&x, xj, &xj.origin, &new, &mut edits)?;
         } else {
             if x.link_line.contains_key(lname.as_str()) {
-                return Err(invalid(x.link_elem(&lname), "already exists; cannot add the TCP link".into()));
+                return Err(invalid(
+                    x.link_elem(&lname),
+                    "already exists; cannot add the TCP link".into(),
+                ));
             }
             edits.push(tcp_insert(text, &x, tip, &jname, &lname, &p)?);
         }
@@ -388,8 +514,13 @@ pub fn chain_to_urdf(chain: &Chain, robot_name: &str) -> String {
             JointKind::Revolute => ("revolute", true),
             JointKind::Prismatic => ("prismatic", true),
         };
-        out.push_str(&format!("  <joint name=\"{}\" type=\"{kind}\">\n", xml_escape(&j.name)));
-        out.push_str(&format!("    <parent link=\"{prev}\"/>\n    <child link=\"{link}\"/>\n"));
+        out.push_str(&format!(
+            "  <joint name=\"{}\" type=\"{kind}\">\n",
+            xml_escape(&j.name)
+        ));
+        out.push_str(&format!(
+            "    <parent link=\"{prev}\"/>\n    <child link=\"{link}\"/>\n"
+        ));
         out.push_str(&format!("    {}\n", origin_element(&j.origin)));
         out.push_str(&format!("    <axis xyz=\"{}\"/>\n", vec3_text(&j.axis)));
         if limit {
@@ -409,15 +540,22 @@ pub fn chain_to_urdf(chain: &Chain, robot_name: &str) -> String {
     }
     if changed(&Isometry3::identity(), &chain.tip) {
         out.push_str("  <joint name=\"flange_joint\" type=\"fixed\">\n");
-        out.push_str(&format!("    <parent link=\"{prev}\"/>\n    <child link=\"flange\"/>\n"));
+        out.push_str(&format!(
+            "    <parent link=\"{prev}\"/>\n    <child link=\"flange\"/>\n"
+        ));
         out.push_str(&format!("    {}\n", origin_element(&chain.tip)));
         out.push_str("  </joint>\n  <link name=\"flange\"/>\n");
         prev = "flange".into();
     }
     if let Some(t) = chain.tool {
         out.push_str("  <joint name=\"tcp_joint\" type=\"fixed\">\n");
-        out.push_str(&format!("    <parent link=\"{prev}\"/>\n    <child link=\"tcp\"/>\n"));
-        out.push_str(&format!("    <origin xyz=\"{}\" rpy=\"0 0 0\"/>\n", vec3_text(&t)));
+        out.push_str(&format!(
+            "    <parent link=\"{prev}\"/>\n    <child link=\"tcp\"/>\n"
+        ));
+        out.push_str(&format!(
+            "    <origin xyz=\"{}\" rpy=\"0 0 0\"/>\n",
+            vec3_text(&t)
+        ));
         out.push_str("  </joint>\n  <link name=\"tcp\"/>\n");
     }
     out.push_str("</robot>\n");
@@ -430,7 +568,11 @@ pub fn rpy_of(rot: &UnitQuaternion<f64>) -> [f64; 3] {
     let m: Matrix3<f64> = rot.to_rotation_matrix().into_inner();
     let c = m[(0, 0)].hypot(m[(1, 0)]);
     let pitch = (-m[(2, 0)]).atan2(c);
-    let yaw = if c > 1e-300 { m[(1, 0)].atan2(m[(0, 0)]) } else { 0.0 };
+    let yaw = if c > 1e-300 {
+        m[(1, 0)].atan2(m[(0, 0)])
+    } else {
+        0.0
+    };
     // Solve roll from the residual so that yaw/pitch rounding is compensated.
     let zy = UnitQuaternion::from_euler_angles(0.0, pitch, yaw);
     let res: Matrix3<f64> = (zy.inverse() * rot).to_rotation_matrix().into_inner();
@@ -438,25 +580,35 @@ pub fn rpy_of(rot: &UnitQuaternion<f64>) -> [f64; 3] {
     [roll, pitch, yaw]
 }
 
-/// The shortest decimal text that round-trips the f64 (`0` for ±0; exponent form when it is
-/// shorter, e.g. `1e-17`).
+/// The shortest decimal text that round-trips the f64 (`0` for ±0; exponent form only when it
+/// is much shorter, e.g. `1e-17` but `0.001`).
 pub fn num(v: f64) -> String {
     if v == 0.0 {
         return "0".into();
     }
     let plain = format!("{v}");
     let exp = format!("{v:e}");
-    if exp.len() < plain.len() { exp } else { plain }
+    if exp.len() + 4 < plain.len() {
+        exp
+    } else {
+        plain
+    }
 }
 
 // ---------------------------------------------------------------------------------------
 // XML side: checks with names and lines, positions for patching.
 
 fn parse_doc<'a>(text: &'a str, file: &str) -> Result<Document<'a>, ModelError> {
-    let opt = roxmltree::ParsingOptions { allow_dtd: true, ..Default::default() };
+    let opt = roxmltree::ParsingOptions {
+        allow_dtd: true,
+        ..Default::default()
+    };
     Document::parse_with_options(text, opt).map_err(|e| {
         let p = e.pos();
-        ModelError::Parse { file: file.to_string(), message: format!("malformed XML at line {}, column {}: {e}", p.row, p.col) }
+        ModelError::Parse {
+            file: file.to_string(),
+            message: format!("malformed XML at line {}, column {}: {e}", p.row, p.col),
+        }
     })
 }
 
@@ -493,21 +645,34 @@ struct XmlRobot<'a, 'i> {
 
 impl<'a, 'i> XmlRobot<'a, 'i> {
     fn read(doc: &'a Document<'i>, file: &str) -> Result<XmlRobot<'a, 'i>, ModelError> {
-        let invalid = |element: String, message: String| ModelError::Invalid { file: file.to_string(), element, message };
+        let invalid = |element: String, message: String| ModelError::Invalid {
+            file: file.to_string(),
+            element,
+            message,
+        };
         let line = |n: &Node| doc.text_pos_at(n.range().start).row;
         let root = doc.root_element();
         if root.tag_name().name() != "robot" {
             return Err(ModelError::Parse {
                 file: file.into(),
-                message: format!("the root element is <{}>, expected <robot>", root.tag_name().name()),
+                message: format!(
+                    "the root element is <{}>, expected <robot>",
+                    root.tag_name().name()
+                ),
             });
         }
         let robot_name = root.attribute("name").unwrap_or("").to_string();
         let robot_line = line(&root);
-        if let Some(n) = root.descendants().find(|n| n.is_element() && n.tag_name().namespace().is_some_and(|ns| ns.contains("xacro"))) {
+        if let Some(n) = root.descendants().find(|n| {
+            n.is_element()
+                && n.tag_name()
+                    .namespace()
+                    .is_some_and(|ns| ns.contains("xacro"))
+        }) {
             return Err(invalid(
                 format!("<{}> (line {})", n.tag_name().name(), line(&n)),
-                "this is a xacro file: expand it first (`xacro robot.urdf.xacro > robot.urdf`)".into(),
+                "this is a xacro file: expand it first (`xacro robot.urdf.xacro > robot.urdf`)"
+                    .into(),
             ));
         }
         let version_1_1 = root
@@ -526,16 +691,25 @@ impl<'a, 'i> XmlRobot<'a, 'i> {
             match n.tag_name().name() {
                 "link" => {
                     let Some(name) = n.attribute("name") else {
-                        return Err(invalid(format!("<link> (line {ln})"), "has no `name` attribute".into()));
+                        return Err(invalid(
+                            format!("<link> (line {ln})"),
+                            "has no `name` attribute".into(),
+                        ));
                     };
                     if link_line.insert(name.to_string(), ln).is_some() {
-                        return Err(invalid(format!("link '{name}' (line {ln})"), "duplicate link name".into()));
+                        return Err(invalid(
+                            format!("link '{name}' (line {ln})"),
+                            "duplicate link name".into(),
+                        ));
                     }
                     links.push(name.to_string());
                 }
                 "joint" => {
                     let Some(name) = n.attribute("name") else {
-                        return Err(invalid(format!("<joint> (line {ln})"), "has no `name` attribute".into()));
+                        return Err(invalid(
+                            format!("<joint> (line {ln})"),
+                            "has no `name` attribute".into(),
+                        ));
                     };
                     let elem = format!("joint '{name}' (line {ln})");
                     if !joint_names.insert(name.to_string()) {
@@ -544,14 +718,37 @@ impl<'a, 'i> XmlRobot<'a, 'i> {
                     let Some(kind) = n.attribute("type") else {
                         return Err(invalid(elem, "has no `type` attribute".into()));
                     };
+                    const TYPES: [&str; 7] = [
+                        "revolute",
+                        "continuous",
+                        "prismatic",
+                        "fixed",
+                        "floating",
+                        "planar",
+                        "spherical",
+                    ];
+                    if !TYPES.contains(&kind) {
+                        return Err(invalid(
+                            elem,
+                            format!(
+                                "unknown joint type `{kind}` (use revolute, continuous, prismatic or fixed)"
+                            ),
+                        ));
+                    }
                     let link_of = |tag: &str| -> Result<String, ModelError> {
                         let c = child_elements(n, tag);
                         match c.as_slice() {
                             [c] => c.attribute("link").map(str::to_string).ok_or_else(|| {
                                 invalid(elem.clone(), format!("<{tag}> has no `link` attribute"))
                             }),
-                            [] => Err(invalid(elem.clone(), format!("has no <{tag} link=...> element"))),
-                            _ => Err(invalid(elem.clone(), format!("has several <{tag}> elements"))),
+                            [] => Err(invalid(
+                                elem.clone(),
+                                format!("has no <{tag} link=...> element"),
+                            )),
+                            _ => Err(invalid(
+                                elem.clone(),
+                                format!("has several <{tag}> elements"),
+                            )),
                         }
                     };
                     let parent = link_of("parent")?;
@@ -561,7 +758,9 @@ impl<'a, 'i> XmlRobot<'a, 'i> {
                         return Err(invalid(elem, "has several <origin> elements".into()));
                     }
                     let origin = match origins.first() {
-                        Some(o) => origin_of(o, version_1_1).map_err(|m| invalid(elem.clone(), m))?,
+                        Some(o) => {
+                            origin_of(o, version_1_1).map_err(|m| invalid(elem.clone(), m))?
+                        }
                         None => Isometry3::identity(),
                     };
                     let axes = child_elements(n, "axis");
@@ -571,9 +770,13 @@ impl<'a, 'i> XmlRobot<'a, 'i> {
                     if let Some(a) = axes.first() {
                         match a.attribute("xyz") {
                             Some(v) => {
-                                vec3_of(v).map_err(|m| invalid(elem.clone(), format!("<axis xyz>: {m}")))?;
+                                vec3_of(v).map_err(|m| {
+                                    invalid(elem.clone(), format!("<axis xyz>: {m}"))
+                                })?;
                             }
-                            None => return Err(invalid(elem, "<axis> has no `xyz` attribute".into())),
+                            None => {
+                                return Err(invalid(elem, "<axis> has no `xyz` attribute".into()));
+                            }
                         }
                     }
                     let limits = child_elements(n, "limit");
@@ -586,7 +789,12 @@ impl<'a, 'i> XmlRobot<'a, 'i> {
                             if let Some(v) = l.attribute(key) {
                                 match v.trim().parse::<f64>() {
                                     Ok(f) if f.is_finite() => *has = true,
-                                    _ => return Err(invalid(elem, format!("<limit {key}=\"{v}\">: not a finite number"))),
+                                    _ => {
+                                        return Err(invalid(
+                                            elem,
+                                            format!("<limit {key}=\"{v}\">: not a finite number"),
+                                        ));
+                                    }
                                 }
                             }
                         }
@@ -611,14 +819,29 @@ impl<'a, 'i> XmlRobot<'a, 'i> {
         for j in &joints {
             for (role, l) in [("parent", &j.parent), ("child", &j.child)] {
                 if !link_line.contains_key(l.as_str()) {
-                    return Err(invalid(j.elem(), format!("{role} link '{l}' is not defined (no <link name=\"{l}\">)")));
+                    return Err(invalid(
+                        j.elem(),
+                        format!("{role} link '{l}' is not defined (no <link name=\"{l}\">)"),
+                    ));
                 }
             }
             if j.parent == j.child {
-                return Err(invalid(j.elem(), format!("parent and child are the same link '{}'", j.parent)));
+                return Err(invalid(
+                    j.elem(),
+                    format!("parent and child are the same link '{}'", j.parent),
+                ));
             }
         }
-        Ok(XmlRobot { file: file.to_string(), robot_name, robot_line, version_1_1, links, link_line, joints, root })
+        Ok(XmlRobot {
+            file: file.to_string(),
+            robot_name,
+            robot_line,
+            version_1_1,
+            links,
+            link_line,
+            joints,
+            root,
+        })
     }
 
     fn joint(&self, name: &str) -> Option<&XmlJoint<'a, 'i>> {
@@ -637,7 +860,13 @@ impl<'a, 'i> XmlRobot<'a, 'i> {
     }
 
     fn link_list(&self) -> String {
-        let mut s = self.links.iter().take(30).cloned().collect::<Vec<_>>().join(", ");
+        let mut s = self
+            .links
+            .iter()
+            .take(30)
+            .cloned()
+            .collect::<Vec<_>>()
+            .join(", ");
         if self.links.len() > 30 {
             s.push_str(", ...");
         }
@@ -646,13 +875,18 @@ impl<'a, 'i> XmlRobot<'a, 'i> {
 }
 
 fn child_elements<'a, 'i>(n: Node<'a, 'i>, tag: &str) -> Vec<Node<'a, 'i>> {
-    n.children().filter(|c| c.is_element() && c.tag_name().name() == tag).collect()
+    n.children()
+        .filter(|c| c.is_element() && c.tag_name().name() == tag)
+        .collect()
 }
 
 fn vec3_of(s: &str) -> Result<[f64; 3], String> {
     let toks: Vec<&str> = s.split_whitespace().collect();
     if toks.len() != 3 {
-        return Err(format!("expected 3 numbers, found {} in \"{s}\"", toks.len()));
+        return Err(format!(
+            "expected 3 numbers, found {} in \"{s}\"",
+            toks.len()
+        ));
     }
     let mut v = [0.0; 3];
     for (o, t) in v.iter_mut().zip(&toks) {
@@ -679,32 +913,54 @@ fn origin_of(o: &Node, version_1_1: bool) -> Result<Isometry3<f64>, String> {
             UnitQuaternion::from_euler_angles(r[0], r[1], r[2])
         }
         (None, Some(q)) => {
-            let v: Vec<f64> = q.split_whitespace().filter_map(|t| t.parse().ok()).collect();
+            let v: Vec<f64> = q
+                .split_whitespace()
+                .filter_map(|t| t.parse().ok())
+                .collect();
             match v.as_slice() {
                 [x, y, z, w] if v.iter().all(|f| f.is_finite()) => {
                     let q = nalgebra::Quaternion::new(*w, *x, *y, *z);
-                    if q.norm() > 0.0 { UnitQuaternion::from_quaternion(q) } else { UnitQuaternion::identity() }
+                    if q.norm() > 0.0 {
+                        UnitQuaternion::from_quaternion(q)
+                    } else {
+                        UnitQuaternion::identity()
+                    }
                 }
-                _ => return Err(format!("<origin quat_xyzw=\"{q}\">: expected 4 finite numbers")),
+                _ => {
+                    return Err(format!(
+                        "<origin quat_xyzw=\"{q}\">: expected 4 finite numbers"
+                    ));
+                }
             }
         }
         (None, None) => UnitQuaternion::identity(),
     };
-    Ok(Isometry3::from_parts(Translation3::new(xyz[0], xyz[1], xyz[2]), rot))
+    Ok(Isometry3::from_parts(
+        Translation3::new(xyz[0], xyz[1], xyz[2]),
+        rot,
+    ))
 }
 
 fn pose_iso(p: &urdf_rs::Pose) -> Isometry3<f64> {
     let (t, r) = (p.xyz.0, p.rpy.0);
-    Isometry3::from_parts(Translation3::new(t[0], t[1], t[2]), UnitQuaternion::from_euler_angles(r[0], r[1], r[2]))
+    Isometry3::from_parts(
+        Translation3::new(t[0], t[1], t[2]),
+        UnitQuaternion::from_euler_angles(r[0], r[1], r[2]),
+    )
 }
 
 fn iso_finite(i: &Isometry3<f64>) -> bool {
-    i.translation.vector.iter().chain(i.rotation.coords.iter()).all(|v| v.is_finite())
+    i.translation
+        .vector
+        .iter()
+        .chain(i.rotation.coords.iter())
+        .all(|v| v.is_finite())
 }
 
 /// Whether two isometries differ by more than [`UNCHANGED`] (m or rad).
 fn changed(a: &Isometry3<f64>, b: &Isometry3<f64>) -> bool {
-    (a.translation.vector - b.translation.vector).norm() > UNCHANGED || a.rotation.angle_to(&b.rotation) > UNCHANGED
+    (a.translation.vector - b.translation.vector).norm() > UNCHANGED
+        || a.rotation.angle_to(&b.rotation) > UNCHANGED
 }
 
 fn vec3_text(v: &Vector3<f64>) -> String {
@@ -717,11 +973,19 @@ fn rpy_text(r: &UnitQuaternion<f64>) -> String {
 }
 
 fn origin_element(iso: &Isometry3<f64>) -> String {
-    format!("<origin xyz=\"{}\" rpy=\"{}\"/>", vec3_text(&iso.translation.vector), rpy_text(&iso.rotation))
+    format!(
+        "<origin xyz=\"{}\" rpy=\"{}\"/>",
+        vec3_text(&iso.translation.vector),
+        rpy_text(&iso.rotation)
+    )
 }
 
 fn xml_escape(s: &str) -> String {
-    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;").replace('\'', "&apos;")
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+        .replace('"', "&quot;")
+        .replace('\'', "&apos;")
 }
 
 /// Replace `range` of the text with `text`.
@@ -738,7 +1002,10 @@ fn apply_edits(text: &str, mut edits: Vec<Edit>) -> Result<String, String> {
         if e.range.start < at || e.range.end > text.len() || e.range.start > e.range.end {
             return Err("internal error: overlapping edits".into());
         }
-        out.push_str(text.get(at..e.range.start).ok_or("internal error: edit not on a character boundary")?);
+        out.push_str(
+            text.get(at..e.range.start)
+                .ok_or("internal error: edit not on a character boundary")?,
+        );
         out.push_str(&e.text);
         at = e.range.end;
     }
@@ -754,7 +1021,13 @@ fn indent_before(text: &str, pos: usize) -> Option<&str> {
 }
 
 /// Edits rewriting the origin of joint `xj` from `old` to `new` (only the parts that changed).
-fn origin_edits(x: &XmlRobot, xj: &XmlJoint, old: &Isometry3<f64>, new: &Isometry3<f64>, edits: &mut Vec<Edit>) -> Result<(), ModelError> {
+fn origin_edits(
+    x: &XmlRobot,
+    xj: &XmlJoint,
+    old: &Isometry3<f64>,
+    new: &Isometry3<f64>,
+    edits: &mut Vec<Edit>,
+) -> Result<(), ModelError> {
     let text = xj.node.document().input_text();
     let dt = (new.translation.vector - old.translation.vector).norm() > UNCHANGED;
     let dr = old.rotation.angle_to(&new.rotation) > UNCHANGED;
@@ -776,24 +1049,38 @@ fn origin_edits(x: &XmlRobot, xj: &XmlJoint, old: &Isometry3<f64>, new: &Isometr
             Some(ind) => format!("\n{ind}"),
             None => " ".into(),
         };
-        edits.push(Edit { range: at..at, text: format!("{}{sep}", origin_element(new)) });
+        edits.push(Edit {
+            range: at..at,
+            text: format!("{}{sep}", origin_element(new)),
+        });
         return Ok(());
     };
     let mut add = String::new();
     if dt {
         match o.attribute_node("xyz") {
-            Some(a) => edits.push(Edit { range: a.range_value(), text: xyz }),
+            Some(a) => edits.push(Edit {
+                range: a.range_value(),
+                text: xyz,
+            }),
             None => add.push_str(&format!(" xyz=\"{xyz}\"")),
         }
     }
     if dr {
-        let quat = o.attribute_node("quat_xyzw").filter(|_| x.version_1_1 && o.attribute("rpy").is_none());
+        let quat = o
+            .attribute_node("quat_xyzw")
+            .filter(|_| x.version_1_1 && o.attribute("rpy").is_none());
         match (quat, o.attribute_node("rpy")) {
             (Some(a), _) => {
                 let q = new.rotation.coords; // (x, y, z, w)
-                edits.push(Edit { range: a.range_value(), text: format!("{} {} {} {}", num(q.x), num(q.y), num(q.z), num(q.w)) });
+                edits.push(Edit {
+                    range: a.range_value(),
+                    text: format!("{} {} {} {}", num(q.x), num(q.y), num(q.z), num(q.w)),
+                });
             }
-            (None, Some(a)) => edits.push(Edit { range: a.range_value(), text: rpy_text(&new.rotation) }),
+            (None, Some(a)) => edits.push(Edit {
+                range: a.range_value(),
+                text: rpy_text(&new.rotation),
+            }),
             (None, None) => add.push_str(&format!(" rpy=\"{}\"", rpy_text(&new.rotation))),
         }
     }
@@ -808,16 +1095,33 @@ fn origin_edits(x: &XmlRobot, xj: &XmlJoint, old: &Isometry3<f64>, new: &Isometr
             });
         }
         let at = start + tag.len();
-        edits.push(Edit { range: at..at, text: add });
+        edits.push(Edit {
+            range: at..at,
+            text: add,
+        });
     }
     Ok(())
 }
 
 /// The insertion of the TCP joint and link before `</robot>`.
-fn tcp_insert(text: &str, x: &XmlRobot, tip: &str, jname: &str, lname: &str, p: &Vector3<f64>) -> Result<Edit, ModelError> {
+fn tcp_insert(
+    text: &str,
+    x: &XmlRobot,
+    tip: &str,
+    jname: &str,
+    lname: &str,
+    p: &Vector3<f64>,
+) -> Result<Edit, ModelError> {
     let r = x.root.range();
-    let err = |m: &str| ModelError::Invalid { file: x.file.clone(), element: x.robot_elem(), message: m.into() };
-    let close = text[r.clone()].rfind("</").map(|i| r.start + i).ok_or_else(|| err("cannot locate </robot>"))?;
+    let err = |m: &str| ModelError::Invalid {
+        file: x.file.clone(),
+        element: x.robot_elem(),
+        message: m.into(),
+    };
+    let close = text[r.clone()]
+        .rfind("</")
+        .map(|i| r.start + i)
+        .ok_or_else(|| err("cannot locate </robot>"))?;
     let ind = x
         .root
         .children()
@@ -837,8 +1141,14 @@ fn tcp_insert(text: &str, x: &XmlRobot, tip: &str, jname: &str, lname: &str, p: 
     Ok(match indent_before(text, close) {
         Some(s) => {
             let at = close - s.len();
-            Edit { range: at..at, text: block }
+            Edit {
+                range: at..at,
+                text: block,
+            }
         }
-        None => Edit { range: close..close, text: format!("\n{block}") },
+        None => Edit {
+            range: close..close,
+            text: format!("\n{block}"),
+        },
     })
 }
