@@ -899,3 +899,23 @@ fn patch_urdf_flange_change_without_fixed_joint_is_an_error() {
     cal.joints[0].origin.translation.x = f64::NAN;
     assert!(patch_urdf(&src, &cal, None).is_err());
 }
+
+#[test]
+fn urdf_quat_xyzw_origin_is_read_and_patched() {
+    let h = std::f64::consts::FRAC_1_SQRT_2;
+    let t = format!(
+        "<robot name=\"q\" version=\"1.1\">\n  <link name=\"a\"/><link name=\"b\"/>\n  <joint name=\"j\" type=\"continuous\">\n    <parent link=\"a\"/><child link=\"b\"/>\n    <origin xyz=\"0 0 1\" quat_xyzw=\"{h} 0 0 {h}\"/>\n    <axis xyz=\"0 0 1\"/>\n  </joint>\n</robot>\n"
+    );
+    let src = parse_urdf(&t, "q.urdf", None, None).unwrap();
+    let want = UnitQuaternion::from_euler_angles(std::f64::consts::FRAC_PI_2, 0.0, 0.0);
+    assert!(src.chain.joints[0].origin.rotation.angle_to(&want) < 1e-12);
+    let mut cal = src.chain.clone();
+    cal.joints[0].origin.rotation = UnitQuaternion::from_euler_angles(0.2, 0.1, 0.0);
+    let out = patch_urdf(&src, &cal, None).unwrap();
+    assert!(
+        out.contains("quat_xyzw=\"") && !out.contains("rpy="),
+        "{out}"
+    );
+    let back = parse_urdf(&out, "q.urdf", None, None).unwrap();
+    assert!(pose_err(&back.chain.tip_pose(&[0.3]), &cal.tip_pose(&[0.3])) < 1e-12);
+}
