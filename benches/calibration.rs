@@ -51,8 +51,11 @@ impl LeastSquares for FiniteDifference<'_> {
 
 fn setup(points: usize, poses: usize) -> (KinematicModel, Vec<f64>, Vec<Vec<Vec<f64>>>) {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let model = KinematicModel::from_dh(&DhModel::load(&root.join("robots/ur10e.dh.yaml")).expect("ur10e"));
-    let truth_model = KinematicModel::from_dh(&DhModel::load(&root.join("configs/sim/ur10e-paper-identified.dh.yaml")).expect("truth"));
+    let model =
+        KinematicModel::from_dh(&DhModel::load(&root.join("robots/ur10e.dh.yaml")).expect("ur10e"));
+    let truth_model = KinematicModel::from_dh(
+        &DhModel::load(&root.join("configs/sim/ur10e-paper-identified.dh.yaml")).expect("truth"),
+    );
     let mut truth = truth_model.params.nominals();
     let mut start = model.params.nominals();
     for (c, v) in [0.002, -0.003, 0.15].into_iter().enumerate() {
@@ -70,10 +73,18 @@ fn setup(points: usize, poses: usize) -> (KinematicModel, Vec<f64>, Vec<Vec<Vec<
 fn calibrate(problem: &Problem, fd: bool) -> f64 {
     let id = identify::analyse(problem, &identify::Options::default()).expect("identifiability");
     let x0 = problem.params.values();
-    let fp = FreeProblem { problem, free: &id.free, base: x0.clone() };
+    let fp = FreeProblem {
+        problem,
+        free: &id.free,
+        base: x0.clone(),
+    };
     let z0: Vec<f64> = id.free.iter().map(|&i| x0[i]).collect();
     let s = lm::Settings::default();
-    if fd { lm::solve(&FiniteDifference(fp), &z0, &s, |_| {}).final_cost } else { lm::solve(&fp, &z0, &s, |_| {}).final_cost }
+    if fd {
+        lm::solve(&FiniteDifference(fp), &z0, &s, |_| {}).final_cost
+    } else {
+        lm::solve(&fp, &z0, &s, |_| {}).final_cost
+    }
 }
 
 fn bench(c: &mut Criterion) {
@@ -86,8 +97,12 @@ fn bench(c: &mut Criterion) {
         let problem = probe_problem(&model, params, &series, false).expect("problem");
         let mut g = c.benchmark_group(name);
         g.sample_size(if poses > 100 { 20 } else { 100 });
-        g.bench_function("identify_and_solve_analytic", |b| b.iter(|| black_box(calibrate(&problem, false))));
-        g.bench_function("identify_and_solve_finite_difference_baseline", |b| b.iter(|| black_box(calibrate(&problem, true))));
+        g.bench_function("identify_and_solve_analytic", |b| {
+            b.iter(|| black_box(calibrate(&problem, false)))
+        });
+        g.bench_function("identify_and_solve_finite_difference_baseline", |b| {
+            b.iter(|| black_box(calibrate(&problem, true)))
+        });
         g.finish();
     }
 }

@@ -8,18 +8,28 @@ use kincal::model::DhModel;
 use kincal::simulate::Rng;
 
 fn ur10e() -> KinematicModel {
-    let dh = DhModel::load(std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/robots/ur10e.dh.yaml"))).expect("robots/ur10e.dh.yaml");
+    let dh = DhModel::load(std::path::Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/robots/ur10e.dh.yaml"
+    )))
+    .expect("robots/ur10e.dh.yaml");
     KinematicModel::from_dh(&dh)
 }
 
 fn arm7() -> KinematicModel {
-    let src = kincal::model::urdf::load_urdf(std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/robots/skewed7.urdf")), None, None)
-        .expect("robots/skewed7.urdf");
+    let src = kincal::model::urdf::load_urdf(
+        std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/robots/skewed7.urdf")),
+        None,
+        None,
+    )
+    .expect("robots/skewed7.urdf");
     KinematicModel::full(&src.chain)
 }
 
 fn qs(n: usize, rng: &mut Rng) -> Vec<Vec<f64>> {
-    (0..256).map(|_| (0..n).map(|_| rng.range(-3.0, 3.0)).collect()).collect()
+    (0..256)
+        .map(|_| (0..n).map(|_| rng.range(-3.0, 3.0)).collect())
+        .collect()
 }
 
 /// Central-difference position Jacobian (the baseline the analytic one is compared with).

@@ -22,16 +22,34 @@ pub enum RunError {
     Config(#[from] ConfigError),
     /// Robot model problem.
     #[error(transparent)]
-    Model(#[from] ModelError),
+    Model(Box<ModelError>),
     /// Data problem.
     #[error(transparent)]
-    Data(#[from] crate::data::csv::DataError),
+    Data(Box<crate::data::csv::DataError>),
     /// MCAP import problem.
     #[error(transparent)]
-    Mcap(#[from] crate::data::mcap::McapError),
+    Mcap(Box<crate::data::mcap::McapError>),
     /// Anything else, with its context in the message.
     #[error("{0}")]
     Other(String),
+}
+
+impl From<ModelError> for RunError {
+    fn from(e: ModelError) -> Self {
+        RunError::Model(Box::new(e))
+    }
+}
+
+impl From<crate::data::csv::DataError> for RunError {
+    fn from(e: crate::data::csv::DataError) -> Self {
+        RunError::Data(Box::new(e))
+    }
+}
+
+impl From<crate::data::mcap::McapError> for RunError {
+    fn from(e: crate::data::mcap::McapError) -> Self {
+        RunError::Mcap(Box::new(e))
+    }
 }
 
 /// Where the robot came from (for export).
@@ -125,18 +143,34 @@ pub fn evaluate_set(model: &KinematicModel, p: &[f64], set: &EvalSet) -> EvalMet
         (Some(l), [a, b, ..]) => Some(((a - b).norm() - l).abs()),
         _ => None,
     };
-    EvalMetrics { consistency: sum / n.max(1) as f64, rms: (sum2 / n.max(1) as f64).sqrt(), distance_error }
+    EvalMetrics {
+        consistency: sum / n.max(1) as f64,
+        rms: (sum2 / n.max(1) as f64).sqrt(),
+        distance_error,
+    }
 }
 
 /// Host keys of a measurement block (the plugin adds its own).
 pub const HOST_KEYS: &[&str] = &[
-    "name", "type", "file", "series", "angle_unit", "length_unit", "skip_invalid", "topic", "label_topic", "dwell",
+    "name",
+    "type",
+    "file",
+    "series",
+    "angle_unit",
+    "length_unit",
+    "skip_invalid",
+    "topic",
+    "label_topic",
+    "dwell",
     "cluster_distance",
 ];
 
 /// The built-in measurement factories.
 pub fn builtin_factories() -> Vec<Box<dyn MeasurementFactory>> {
-    vec![Box::new(kincal_probe_point::ProbePointFactory), Box::new(kincal_distance::DistanceFactory)]
+    vec![
+        Box::new(kincal_probe_point::ProbePointFactory),
+        Box::new(kincal_distance::DistanceFactory),
+    ]
 }
 
 fn yaml_to_json(v: &serde_yaml::Value) -> serde_json::Value {
@@ -151,8 +185,12 @@ fn unit_scale(name: Option<&str>, key: &str, angle: bool) -> Result<f64, String>
         (Some("m"), false) => Ok(1.0),
         (Some("mm"), false) => Ok(1e-3),
         (Some("cm"), false) => Ok(1e-2),
-        (Some(other), true) => Err(format!("{key}: unknown angle unit `{other}` (use rad or deg)")),
-        (Some(other), false) => Err(format!("{key}: unknown length unit `{other}` (use m, cm or mm)")),
+        (Some(other), true) => Err(format!(
+            "{key}: unknown angle unit `{other}` (use rad or deg)"
+        )),
+        (Some(other), false) => Err(format!(
+            "{key}: unknown length unit `{other}` (use m, cm or mm)"
+        )),
     }
 }
 
@@ -163,7 +201,13 @@ pub fn load_robot(cfg: &Config) -> Result<(RobotSource, KinematicModel), RunErro
         None => None,
         Some("dh") => Some(ErrorModel::Dh),
         Some("full") => Some(ErrorModel::Full),
-        Some(other) => return Err(cfg.invalid(format!("model: unknown error model `{other}` (use dh or full)")).into()),
+        Some(other) => {
+            return Err(cfg
+                .invalid(format!(
+                    "model: unknown error model `{other}` (use dh or full)"
+                ))
+                .into());
+        }
     };
     if let Some(dh) = &r.dh {
         let path = cfg.resolve(dh);
@@ -205,51 +249,101 @@ fn load_measurement_data(
         match block.get(k) {
             None => Ok(None),
             Some(serde_yaml::Value::String(s)) => Ok(Some(s.clone())),
-            Some(v) => Err(cfg.invalid(format!("{}: must be a string, got {v:?}", key(k))).into()),
+            Some(v) => Err(cfg
+                .invalid(format!("{}: must be a string, got {v:?}", key(k)))
+                .into()),
         }
     };
-    let name = get_str("name")?.ok_or_else(|| cfg.invalid(format!("{}: is required", key("name"))))?;
+    let name =
+        get_str("name")?.ok_or_else(|| cfg.invalid(format!("{}: is required", key("name"))))?;
     if previous.iter().any(|m| m.name == name) {
-        return Err(cfg.invalid(format!("{}: duplicate measurement name `{name}`", key("name"))).into());
+        return Err(cfg
+            .invalid(format!(
+                "{}: duplicate measurement name `{name}`",
+                key("name")
+            ))
+            .into());
     }
     let type_name = get_str("type")?.unwrap_or_else(|| "probe-point".into());
-    let angle = unit_scale(get_str("angle_unit")?.as_deref(), &key("angle_unit"), true).map_err(|m| cfg.invalid(m))?;
-    let length = unit_scale(get_str("length_unit")?.as_deref(), &key("length_unit"), false).map_err(|m| cfg.invalid(m))?;
+    let angle = unit_scale(get_str("angle_unit")?.as_deref(), &key("angle_unit"), true)
+        .map_err(|m| cfg.invalid(m))?;
+    let length = unit_scale(
+        get_str("length_unit")?.as_deref(),
+        &key("length_unit"),
+        false,
+    )
+    .map_err(|m| cfg.invalid(m))?;
     let skip_invalid = match block.get("skip_invalid") {
         None => false,
         Some(serde_yaml::Value::Bool(b)) => *b,
-        Some(v) => return Err(cfg.invalid(format!("{}: must be true or false, got {v:?}", key("skip_invalid"))).into()),
+        Some(v) => {
+            return Err(cfg
+                .invalid(format!(
+                    "{}: must be true or false, got {v:?}",
+                    key("skip_invalid")
+                ))
+                .into());
+        }
     };
-    let prismatic = model.joint_kinds.iter().map(|k| *k == crate::model::JointKind::Prismatic).collect();
-    let opts = CsvOptions { angle_unit: angle, length_unit: length, skip_invalid, prismatic };
+    let prismatic = model
+        .joint_kinds
+        .iter()
+        .map(|k| *k == crate::model::JointKind::Prismatic)
+        .collect();
+    let opts = CsvOptions {
+        angle_unit: angle,
+        length_unit: length,
+        skip_invalid,
+        prismatic,
+    };
     let names = &model.joint_names;
     let data = if let Some(file) = get_str("file")? {
         let path = cfg.resolve(Path::new(&file));
-        if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("mcap")) {
+        if path
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("mcap"))
+        {
             load_mcap(cfg, idx, block, model, &path)?
         } else {
             load_csv(&path, names, &model.limits, &opts)?
         }
     } else if let Some(series) = block.get("series") {
-        let list = series
-            .as_sequence()
-            .ok_or_else(|| cfg.invalid(format!("{}: must be a list of {{name, file}}", key("series"))))?;
+        let list = series.as_sequence().ok_or_else(|| {
+            cfg.invalid(format!(
+                "{}: must be a list of {{name, file}}",
+                key("series")
+            ))
+        })?;
         let mut files = Vec::new();
         for (k, s) in list.iter().enumerate() {
             let n = s.get("name").and_then(|v| v.as_str());
             let f = s.get("file").and_then(|v| v.as_str());
             match (n, f) {
                 (Some(n), Some(f)) => files.push((n.to_string(), cfg.resolve(Path::new(f)))),
-                _ => return Err(cfg.invalid(format!("{}[{k}]: needs `name` and `file`", key("series"))).into()),
+                _ => {
+                    return Err(cfg
+                        .invalid(format!("{}[{k}]: needs `name` and `file`", key("series")))
+                        .into());
+                }
             }
         }
         load_series_files(&files, names, &model.limits, &opts)?
     } else if let Some(between) = block.get("between") {
         between_table(cfg, idx, between, previous)?
     } else {
-        return Err(cfg.invalid(format!("{}: needs `file`, `series` or `between`", key("file"))).into());
+        return Err(cfg
+            .invalid(format!(
+                "{}: needs `file`, `series` or `between`",
+                key("file")
+            ))
+            .into());
     };
-    Ok(LoadedMeasurement { name, type_name, block: yaml_to_json(&serde_yaml::Value::Mapping(block.clone())), data })
+    Ok(LoadedMeasurement {
+        name,
+        type_name,
+        block: yaml_to_json(&serde_yaml::Value::Mapping(block.clone())),
+        data,
+    })
 }
 
 fn load_mcap(
@@ -261,23 +355,41 @@ fn load_mcap(
 ) -> Result<JointData, RunError> {
     use crate::data::mcap::{DwellOptions, cluster_series, read_dwells};
     let key = |k: &str| format!("measurements[{idx}].{k}");
-    let topic = block.get("topic").and_then(|v| v.as_str()).unwrap_or("/joint_states").to_string();
-    let label_topic = block.get("label_topic").and_then(|v| v.as_str()).map(str::to_string);
+    let topic = block
+        .get("topic")
+        .and_then(|v| v.as_str())
+        .unwrap_or("/joint_states")
+        .to_string();
+    let label_topic = block
+        .get("label_topic")
+        .and_then(|v| v.as_str())
+        .map(str::to_string);
     let mut opts = DwellOptions::default();
     if let Some(d) = block.get("dwell") {
-        let m = d.as_mapping().ok_or_else(|| cfg.invalid(format!("{}: must be a mapping", key("dwell"))))?;
+        let m = d
+            .as_mapping()
+            .ok_or_else(|| cfg.invalid(format!("{}: must be a mapping", key("dwell"))))?;
         for (k, v) in m {
             let k = k.as_str().unwrap_or_default();
-            let v = v.as_f64().filter(|v| v.is_finite() && *v >= 0.0).ok_or_else(|| {
-                cfg.invalid(format!("{}.{k}: must be a non-negative number", key("dwell")))
-            })?;
+            let v = v
+                .as_f64()
+                .filter(|v| v.is_finite() && *v >= 0.0)
+                .ok_or_else(|| {
+                    cfg.invalid(format!(
+                        "{}.{k}: must be a non-negative number",
+                        key("dwell")
+                    ))
+                })?;
             match k {
                 "speed_threshold" => opts.speed_threshold = v,
                 "min_duration" => opts.min_duration = v,
                 "trim" => opts.trim = v,
                 other => {
                     return Err(cfg
-                        .invalid(format!("{}.{other}: unknown key (use speed_threshold, min_duration, trim)", key("dwell")))
+                        .invalid(format!(
+                            "{}.{other}: unknown key (use speed_threshold, min_duration, trim)",
+                            key("dwell")
+                        ))
                         .into());
                 }
             }
@@ -285,37 +397,88 @@ fn load_mcap(
     }
     let cluster = match block.get("cluster_distance") {
         None => 0.05,
-        Some(v) => v.as_f64().filter(|v| *v > 0.0).ok_or_else(|| cfg.invalid(format!("{}: must be a positive number of metres", key("cluster_distance"))))?,
+        Some(v) => v.as_f64().filter(|v| *v > 0.0).ok_or_else(|| {
+            cfg.invalid(format!(
+                "{}: must be a positive number of metres",
+                key("cluster_distance")
+            ))
+        })?,
     };
-    let imp = read_dwells(path, &topic, &model.joint_names, &opts, label_topic.as_deref(), crate::progress_enabled())?;
+    let imp = read_dwells(
+        path,
+        &topic,
+        &model.joint_names,
+        &opts,
+        label_topic.as_deref(),
+        crate::progress_enabled(),
+    )?;
     let prep = model.prepare(&model.params.nominals());
     let series: Vec<String> = if label_topic.is_some() {
-        imp.dwells.iter().map(|d| d.label.clone().unwrap_or_default()).collect()
+        imp.dwells
+            .iter()
+            .map(|d| d.label.clone().unwrap_or_default())
+            .collect()
     } else {
-        let pts: Vec<[f64; 3]> = imp.dwells.iter().map(|d| prep.pose(&d.q).position.into()).collect();
-        cluster_series(&pts, cluster).iter().map(|s| s.to_string()).collect()
+        let pts: Vec<[f64; 3]> = imp
+            .dwells
+            .iter()
+            .map(|d| prep.pose(&d.q).position.into())
+            .collect();
+        cluster_series(&pts, cluster)
+            .iter()
+            .map(|s| s.to_string())
+            .collect()
     };
     let rows = imp.dwells.len();
     let table = Table {
         rows,
-        origin: imp.dwells.iter().map(|d| format!("{}: dwell {:.3}-{:.3} s ({} samples)", path.display(), d.start, d.end, d.samples)).collect(),
+        origin: imp
+            .dwells
+            .iter()
+            .map(|d| {
+                format!(
+                    "{}: dwell {:.3}-{:.3} s ({} samples)",
+                    path.display(),
+                    d.start,
+                    d.end,
+                    d.samples
+                )
+            })
+            .collect(),
         series,
         columns: Default::default(),
     };
-    Ok(JointData { q: imp.dwells.iter().map(|d| d.q.clone()).collect(), table, warnings: Vec::new() })
+    Ok(JointData {
+        q: imp.dwells.iter().map(|d| d.q.clone()).collect(),
+        table,
+        warnings: Vec::new(),
+    })
 }
 
 /// Rows of two series of earlier measurements, for `between: [points/0, points/1]`.
-fn between_table(cfg: &Config, idx: usize, between: &serde_yaml::Value, previous: &[LoadedMeasurement]) -> Result<JointData, RunError> {
+fn between_table(
+    cfg: &Config,
+    idx: usize,
+    between: &serde_yaml::Value,
+    previous: &[LoadedMeasurement],
+) -> Result<JointData, RunError> {
     let key = format!("measurements[{idx}].between");
     let refs: Vec<&str> = between
         .as_sequence()
         .map(|s| s.iter().filter_map(|v| v.as_str()).collect())
         .unwrap_or_default();
     if refs.len() != 2 {
-        return Err(cfg.invalid(format!("{key}: must name two series as `measurement/series`")).into());
+        return Err(cfg
+            .invalid(format!(
+                "{key}: must name two series as `measurement/series`"
+            ))
+            .into());
     }
-    let mut out = JointData { q: Vec::new(), table: Table::default(), warnings: Vec::new() };
+    let mut out = JointData {
+        q: Vec::new(),
+        table: Table::default(),
+        warnings: Vec::new(),
+    };
     for r in refs {
         let (m, s) = r
             .split_once('/')
@@ -332,7 +495,10 @@ fn between_table(cfg: &Config, idx: usize, between: &serde_yaml::Value, previous
             .map(|g| g.1.clone())
             .ok_or_else(|| {
                 let names: Vec<&str> = groups.iter().map(|g| g.0.as_str()).collect();
-                cfg.invalid(format!("{key}: measurement `{m}` has no series `{s}` (series: {})", names.join(", ")))
+                cfg.invalid(format!(
+                    "{key}: measurement `{m}` has no series `{s}` (series: {})",
+                    names.join(", ")
+                ))
             })?;
         for row in rows {
             out.q.push(src.data.q[row].clone());
@@ -345,16 +511,22 @@ fn between_table(cfg: &Config, idx: usize, between: &serde_yaml::Value, previous
 }
 
 /// Flange poses (TCP = 0) of rows, for the pivot calibration.
-fn flange_poses(model: &KinematicModel, p: &[f64], q: &[Vec<f64>]) -> Vec<(Matrix3<f64>, Vector3<f64>)> {
+fn flange_poses(
+    model: &KinematicModel,
+    p: &[f64],
+    q: &[Vec<f64>],
+) -> Vec<(Matrix3<f64>, Vector3<f64>)> {
     let mut p0 = p.to_vec();
     for &k in &model.tool_params {
         p0[k] = 0.0;
     }
     let prep = model.prepare(&p0);
-    q.iter().map(|q| {
-        let pose = prep.pose(q);
-        (pose.rotation, pose.position)
-    }).collect()
+    q.iter()
+        .map(|q| {
+            let pose = prep.pose(q);
+            (pose.rotation, pose.position)
+        })
+        .collect()
 }
 
 /// Load everything a run needs, decide the TCP start and the identifiability.
@@ -365,7 +537,9 @@ pub fn prepare(config_path: &Path, out_override: Option<&Path>) -> Result<Run, R
     // Measurements.
     let factories = builtin_factories();
     if cfg.raw.measurements.is_empty() {
-        return Err(cfg.invalid("measurements: at least one measurement is needed").into());
+        return Err(cfg
+            .invalid("measurements: at least one measurement is needed")
+            .into());
     }
     let mut loaded: Vec<LoadedMeasurement> = Vec::new();
     for (i, block) in cfg.raw.measurements.iter().enumerate() {
@@ -375,16 +549,32 @@ pub fn prepare(config_path: &Path, out_override: Option<&Path>) -> Result<Run, R
     }
     let mut instances = Vec::new();
     for (i, m) in loaded.iter().enumerate() {
-        let factory = factories.iter().find(|f| f.type_name() == m.type_name).ok_or_else(|| {
-            let known: Vec<&str> = factories.iter().map(|f| f.type_name()).collect();
-            cfg.invalid(format!("measurements[{i}].type: unknown measurement type `{}` (available: {})", m.type_name, known.join(", ")))
-        })?;
+        let factory = factories
+            .iter()
+            .find(|f| f.type_name() == m.type_name)
+            .ok_or_else(|| {
+                let known: Vec<&str> = factories.iter().map(|f| f.type_name()).collect();
+                cfg.invalid(format!(
+                    "measurements[{i}].type: unknown measurement type `{}` (available: {})",
+                    m.type_name,
+                    known.join(", ")
+                ))
+            })?;
         if let Some(obj) = m.block.as_object() {
             for k in obj.keys() {
-                if !HOST_KEYS.contains(&k.as_str()) && !factory.config_keys().contains(&k.as_str()) && k != "between" {
+                if !HOST_KEYS.contains(&k.as_str())
+                    && !factory.config_keys().contains(&k.as_str())
+                    && k != "between"
+                {
                     let mut all: Vec<&str> = HOST_KEYS.to_vec();
                     all.extend(factory.config_keys());
-                    return Err(cfg.invalid(format!("measurements[{i}].{k}: unknown key for a `{}` measurement (known: {})", m.type_name, all.join(", "))).into());
+                    return Err(cfg
+                        .invalid(format!(
+                            "measurements[{i}].{k}: unknown key for a `{}` measurement (known: {})",
+                            m.type_name,
+                            all.join(", ")
+                        ))
+                        .into());
                 }
             }
         }
@@ -406,13 +596,25 @@ pub fn prepare(config_path: &Path, out_override: Option<&Path>) -> Result<Run, R
     let tool_cfg = cfg.raw.tool.clone().unwrap_or_default();
     let given = tool_cfg.xyz.map(|x| Vector3::from(x) * cfg.units.length);
     if given.is_some_and(|g| g.iter().any(|v| !v.is_finite())) {
-        return Err(cfg.invalid("tool.xyz: values must be finite numbers").into());
+        return Err(cfg
+            .invalid("tool.xyz: values must be finite numbers")
+            .into());
     }
     let init = match tool_cfg.init.as_deref() {
-        None => if given.is_some() { "given" } else { "pivot" },
+        None => {
+            if given.is_some() {
+                "given"
+            } else {
+                "pivot"
+            }
+        }
         Some("pivot") => "pivot",
         Some("given") => "given",
-        Some(other) => return Err(cfg.invalid(format!("tool.init: unknown `{other}` (use pivot or given)")).into()),
+        Some(other) => {
+            return Err(cfg
+                .invalid(format!("tool.init: unknown `{other}` (use pivot or given)"))
+                .into());
+        }
     };
     let tp = model.tool_params;
     let tool_start = if init == "pivot" && loaded.iter().any(|m| m.type_name == "probe-point") {
@@ -423,10 +625,21 @@ pub fn prepare(config_path: &Path, out_override: Option<&Path>) -> Result<Run, R
                 series.push(flange_poses(&model, &params.values(), &q));
             }
         }
-        let pivot = pivot_calibration(&series).map_err(|e| RunError::Other(format!("{}: tool.init: pivot: {e}", cfg.file.display())))?;
-        ToolStart::Pivot { tcp: pivot.tcp, series: pivot.series }
+        let pivot = pivot_calibration(&series).map_err(|e| {
+            RunError::Other(format!("{}: tool.init: pivot: {e}", cfg.file.display()))
+        })?;
+        ToolStart::Pivot {
+            tcp: pivot.tcp,
+            series: pivot.series,
+        }
     } else {
-        let t = given.unwrap_or_else(|| Vector3::new(params.params[tp[0]].value, params.params[tp[1]].value, params.params[tp[2]].value));
+        let t = given.unwrap_or_else(|| {
+            Vector3::new(
+                params.params[tp[0]].value,
+                params.params[tp[1]].value,
+                params.params[tp[2]].value,
+            )
+        });
         ToolStart::Given(t)
     };
     let tcp = match &tool_start {
@@ -446,9 +659,21 @@ pub fn prepare(config_path: &Path, out_override: Option<&Path>) -> Result<Run, R
         let mut buf = crate::problem::PoseBuffers::default();
         buf.fill(&prep, &inst.q, false);
         let view = buf.view(problem.n_kin());
-        inst.measurement.check(&view).map_err(|e| RunError::Other(format!("{}: measurement `{}`: {e}", cfg.file.display(), inst.name)))?;
+        inst.measurement.check(&view).map_err(|e| {
+            RunError::Other(format!(
+                "{}: measurement `{}`: {e}",
+                cfg.file.display(),
+                inst.name
+            ))
+        })?;
         let nominal: Vec<f64> = x0[inst.own_start..inst.own_start + inst.own_len].to_vec();
-        let init = inst.measurement.initial_own(&view, &nominal).map_err(|e| RunError::Other(format!("{}: measurement `{}`: {e}", cfg.file.display(), inst.name)))?;
+        let init = inst.measurement.initial_own(&view, &nominal).map_err(|e| {
+            RunError::Other(format!(
+                "{}: measurement `{}`: {e}",
+                cfg.file.display(),
+                inst.name
+            ))
+        })?;
         let (s, l) = (inst.own_start, inst.own_len);
         for (i, v) in init.into_iter().enumerate().take(l) {
             problem.params.params[s + i].value = v;
@@ -459,12 +684,22 @@ pub fn prepare(config_path: &Path, out_override: Option<&Path>) -> Result<Run, R
         .params
         .apply_rules(&cfg.raw.parameters, cfg.units.length, cfg.units.angle)
         .map_err(|e| cfg.invalid(e.to_string()))?;
-    let opts = identify::Options { scale_length: cfg.raw.identifiability.as_ref().and_then(|i| i.scale_length.clone()) };
+    let opts = identify::Options {
+        scale_length: cfg
+            .raw
+            .identifiability
+            .as_ref()
+            .and_then(|i| i.scale_length.clone()),
+    };
     let ident = identify::analyse(&problem, &opts).map_err(|e| cfg.invalid(e))?;
     let s = cfg.raw.solver.clone().unwrap_or_default();
     let method = s.method.clone().unwrap_or_else(|| "lm".into());
     if method != "lm" && method != "trust-region" {
-        return Err(cfg.invalid(format!("solver.method: unknown method `{method}` (use lm or trust-region)")).into());
+        return Err(cfg
+            .invalid(format!(
+                "solver.method: unknown method `{method}` (use lm or trust-region)"
+            ))
+            .into());
     }
     let d = lm::Settings::default();
     let lm = lm::Settings {
@@ -489,24 +724,68 @@ pub fn prepare(config_path: &Path, out_override: Option<&Path>) -> Result<Run, R
     for (i, block) in cfg.raw.evaluate.iter().enumerate() {
         let length = match block.get("length") {
             None => None,
-            Some(v) => Some(v.as_f64().filter(|l| l.is_finite() && *l > 0.0).ok_or_else(|| cfg.invalid(format!("evaluate[{i}].length: must be a positive number of metres")))?),
+            Some(v) => Some(
+                v.as_f64()
+                    .filter(|l| l.is_finite() && *l > 0.0)
+                    .ok_or_else(|| {
+                        cfg.invalid(format!(
+                            "evaluate[{i}].length: must be a positive number of metres"
+                        ))
+                    })?,
+            ),
         };
         for k in block.keys() {
             let k = k.as_str().unwrap_or_default();
-            if !["name", "file", "series", "angle_unit", "length_unit", "skip_invalid", "length"].contains(&k) {
+            if ![
+                "name",
+                "file",
+                "series",
+                "angle_unit",
+                "length_unit",
+                "skip_invalid",
+                "length",
+            ]
+            .contains(&k)
+            {
                 return Err(cfg.invalid(format!("evaluate[{i}].{k}: unknown key (known: name, file, series, angle_unit, length_unit, skip_invalid, length)")).into());
             }
         }
         let mut b = block.clone();
         b.remove("length");
         let m = load_measurement_data(&cfg, i, &b, &problem.model, &[]).map_err(|e| match e {
-            RunError::Config(ConfigError::Invalid { file, message }) => RunError::Config(ConfigError::Invalid { file, message: message.replace("measurements[", "evaluate[") }),
+            RunError::Config(ConfigError::Invalid { file, message }) => {
+                RunError::Config(ConfigError::Invalid {
+                    file,
+                    message: message.replace("measurements[", "evaluate["),
+                })
+            }
             other => other,
         })?;
-        let series = m.data.table.groups().into_iter().map(|(name, rows)| (name, rows.iter().map(|&r| m.data.q[r].clone()).collect())).collect();
-        evaluate.push(EvalSet { name: m.name, series, length });
+        let series = m
+            .data
+            .table
+            .groups()
+            .into_iter()
+            .map(|(name, rows)| (name, rows.iter().map(|&r| m.data.q[r].clone()).collect()))
+            .collect();
+        evaluate.push(EvalSet {
+            name: m.name,
+            series,
+            length,
+        });
     }
-    Ok(Run { config: cfg, robot, problem, ident, tool_start, warnings, method, lm, out_dir, evaluate })
+    Ok(Run {
+        config: cfg,
+        robot,
+        problem,
+        ident,
+        tool_start,
+        warnings,
+        method,
+        lm,
+        out_dir,
+        evaluate,
+    })
 }
 
 /// The problem restricted to the estimated parameters (the others held at their values).
@@ -538,11 +817,15 @@ impl LeastSquares for FreeProblem<'_> {
         self.problem.n_residuals
     }
     fn residuals(&self, z: &[f64], r: &mut [f64]) -> Result<(), String> {
-        self.problem.evaluate(&self.expand(z), r, None).map_err(|e| e.to_string())
+        self.problem
+            .evaluate(&self.expand(z), r, None)
+            .map_err(|e| e.to_string())
     }
     fn jacobian(&self, z: &[f64], r: &mut [f64], j: &mut DMatrix<f64>) -> Result<(), String> {
         let mut full = DMatrix::zeros(self.problem.n_residuals, self.problem.params.len());
-        self.problem.evaluate(&self.expand(z), r, Some(&mut full)).map_err(|e| e.to_string())?;
+        self.problem
+            .evaluate(&self.expand(z), r, Some(&mut full))
+            .map_err(|e| e.to_string())?;
         for (c, &i) in self.free.iter().enumerate() {
             j.set_column(c, &full.column(i));
         }
@@ -573,9 +856,19 @@ pub struct Outcome {
 pub fn solve(run: &Run, mut observe: impl FnMut(&solver::Iteration)) -> Result<Outcome, RunError> {
     let problem = &run.problem;
     let x0 = problem.params.values();
-    let fp = FreeProblem { problem, free: &run.ident.free, base: x0.clone() };
+    let fp = FreeProblem {
+        problem,
+        free: &run.ident.free,
+        base: x0.clone(),
+    };
     let z0: Vec<f64> = run.ident.free.iter().map(|&i| x0[i]).collect();
-    if run.method == "trust-region" || run.ident.free.iter().any(|&i| matches!(problem.params.params[i].status, Status::Bounded(..))) {
+    if run.method == "trust-region"
+        || run
+            .ident
+            .free
+            .iter()
+            .any(|&i| matches!(problem.params.params[i].status, Status::Bounded(..)))
+    {
         return Err(RunError::Other(format!(
             "{}: bounded parameters and `solver.method: trust-region` are not available yet",
             run.config.file.display()
@@ -584,12 +877,23 @@ pub fn solve(run: &Run, mut observe: impl FnMut(&solver::Iteration)) -> Result<O
     let solution = lm::solve(&fp, &z0, &run.lm, &mut observe);
     let x = fp.expand(&solution.x);
     let (std, correlations, condition) = uncertainty(problem, &run.ident.free, &solution);
-    Ok(Outcome { solution, x0, x, std, correlations, condition })
+    Ok(Outcome {
+        solution,
+        x0,
+        x,
+        std,
+        correlations,
+        condition,
+    })
 }
 
 /// Standard deviations sigma^2 (G^T G)^-1, the worst correlations, and the condition number
 /// of the column-scaled Jacobian.
-pub fn uncertainty(problem: &Problem, free: &[usize], sol: &Solution) -> (Vec<f64>, Vec<(usize, usize, f64)>, f64) {
+pub fn uncertainty(
+    problem: &Problem,
+    free: &[usize],
+    sol: &Solution,
+) -> (Vec<f64>, Vec<(usize, usize, f64)>, f64) {
     let np = problem.params.len();
     let mut std = vec![f64::NAN; np];
     let n = free.len();
@@ -602,7 +906,11 @@ pub fn uncertainty(problem: &Problem, free: &[usize], sol: &Solution) -> (Vec<f6
     let sv = js.clone().svd(false, false).singular_values;
     let condition = sv.max() / sv.min();
     let dof: usize = problem.instances.iter().map(|i| i.measurement.dof()).sum();
-    let sigma2 = if dof > n { sol.residuals.iter().map(|r| r * r).sum::<f64>() / (dof - n) as f64 } else { f64::NAN };
+    let sigma2 = if dof > n {
+        sol.residuals.iter().map(|r| r * r).sum::<f64>() / (dof - n) as f64
+    } else {
+        f64::NAN
+    };
     let jtj = js.tr_mul(&js);
     let Some(inv) = jtj.try_inverse() else {
         return (std, Vec::new(), condition);
@@ -617,7 +925,11 @@ pub fn uncertainty(problem: &Problem, free: &[usize], sol: &Solution) -> (Vec<f6
             corr.push((free[a], free[b], r));
         }
     }
-    corr.sort_by(|x, y| y.2.abs().partial_cmp(&x.2.abs()).unwrap_or(std::cmp::Ordering::Equal));
+    corr.sort_by(|x, y| {
+        y.2.abs()
+            .partial_cmp(&x.2.abs())
+            .unwrap_or(std::cmp::Ordering::Equal)
+    });
     corr.truncate(10);
     (std, corr, condition)
 }
@@ -628,7 +940,9 @@ pub fn status_label(run: &Run, i: usize, x: &[f64]) -> (&'static str, String) {
         Verdict::Fixed => ("fixed", "fixed by the config".into()),
         Verdict::Unidentifiable(r) => ("unidentifiable", r.clone()),
         Verdict::Estimated => match run.problem.params.params[i].status {
-            Status::Bounded(lo, hi) if x[i] <= lo || x[i] >= hi => ("bounded-active", format!("at its bound [{lo}, {hi}]")),
+            Status::Bounded(lo, hi) if x[i] <= lo || x[i] >= hi => {
+                ("bounded-active", format!("at its bound [{lo}, {hi}]"))
+            }
             _ => ("estimated", String::new()),
         },
     }
@@ -636,7 +950,12 @@ pub fn status_label(run: &Run, i: usize, x: &[f64]) -> (&'static str, String) {
 
 /// A probe-point problem from in-memory series of joint vectors (one measurement `points`),
 /// with the model's current parameter values as start. For tests, benchmarks and embedding.
-pub fn probe_problem(model: &KinematicModel, params: ParamSet, series: &[Vec<Vec<f64>>], pairwise: bool) -> Result<Problem, RunError> {
+pub fn probe_problem(
+    model: &KinematicModel,
+    params: ParamSet,
+    series: &[Vec<Vec<f64>>],
+    pairwise: bool,
+) -> Result<Problem, RunError> {
     let mut table = Table::default();
     let mut q = Vec::new();
     for (i, s) in series.iter().enumerate() {
@@ -648,7 +967,17 @@ pub fn probe_problem(model: &KinematicModel, params: ParamSet, series: &[Vec<Vec
     }
     table.rows = q.len();
     let cfg = serde_json::json!({"criterion": if pairwise { "pairwise" } else { "centroid" }});
-    let measurement = kincal_probe_point::ProbePointFactory.create(&cfg, &table).map_err(|e| RunError::Other(e.to_string()))?;
-    let inst = Instance { name: "points".into(), type_name: "probe-point".into(), measurement, q, own_start: 0, own_len: 0, res_start: 0 };
+    let measurement = kincal_probe_point::ProbePointFactory
+        .create(&cfg, &table)
+        .map_err(|e| RunError::Other(e.to_string()))?;
+    let inst = Instance {
+        name: "points".into(),
+        type_name: "probe-point".into(),
+        measurement,
+        q,
+        own_start: 0,
+        own_len: 0,
+        res_start: 0,
+    };
     Ok(Problem::new(model.clone(), params, vec![inst]))
 }

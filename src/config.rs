@@ -167,15 +167,33 @@ impl Config {
     /// Load and validate the schema.
     pub fn load(path: &Path) -> Result<Config, ConfigError> {
         let file = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io { file: file.clone(), source })?;
-        let raw: RawConfig =
-            serde_yaml::from_str(&text).map_err(|e| ConfigError::Invalid { file: file.clone(), message: e.to_string() })?;
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            file: file.clone(),
+            source,
+        })?;
+        let raw: RawConfig = serde_yaml::from_str(&text).map_err(|e| ConfigError::Invalid {
+            file: file.clone(),
+            message: e.to_string(),
+        })?;
         let u = raw.units.clone().unwrap_or_default();
-        let units = Units::parse(u.length.as_deref(), u.angle.as_deref())
-            .map_err(|m| ConfigError::Invalid { file: file.clone(), message: m })?;
+        let units = Units::parse(u.length.as_deref(), u.angle.as_deref()).map_err(|m| {
+            ConfigError::Invalid {
+                file: file.clone(),
+                message: m,
+            }
+        })?;
         let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
-        let dir = if dir.as_os_str().is_empty() { PathBuf::from(".") } else { dir };
-        let cfg = Config { file: path.to_path_buf(), dir, raw, units };
+        let dir = if dir.as_os_str().is_empty() {
+            PathBuf::from(".")
+        } else {
+            dir
+        };
+        let cfg = Config {
+            file: path.to_path_buf(),
+            dir,
+            raw,
+            units,
+        };
         cfg.check_robot()?;
         Ok(cfg)
     }
@@ -194,11 +212,18 @@ impl Config {
 
     /// An error naming this config file.
     pub fn invalid(&self, message: impl Into<String>) -> ConfigError {
-        ConfigError::Invalid { file: self.file.display().to_string(), message: message.into() }
+        ConfigError::Invalid {
+            file: self.file.display().to_string(),
+            message: message.into(),
+        }
     }
 
     /// A path relative to the config's directory.
     pub fn resolve(&self, p: &Path) -> PathBuf {
-        if p.is_absolute() { p.to_path_buf() } else { self.dir.join(p) }
+        if p.is_absolute() {
+            p.to_path_buf()
+        } else {
+            self.dir.join(p)
+        }
     }
 }

@@ -33,8 +33,18 @@ pub fn rigid_align(a: &[Vector3<f64>], b: &[Vector3<f64>]) -> Option<Alignment> 
     let d = (vt.transpose() * u.transpose()).determinant().signum();
     let r = vt.transpose() * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, d)) * u.transpose();
     let t = cb - r * ca;
-    let rms = (a.iter().zip(b).map(|(p, q)| (r * p + t - q).norm_squared()).sum::<f64>() / n).sqrt();
-    Some(Alignment { rotation: r, translation: t, rms })
+    let rms = (a
+        .iter()
+        .zip(b)
+        .map(|(p, q)| (r * p + t - q).norm_squared())
+        .sum::<f64>()
+        / n)
+        .sqrt();
+    Some(Alignment {
+        rotation: r,
+        translation: t,
+        rms,
+    })
 }
 
 #[cfg(test)]
@@ -46,9 +56,15 @@ mod tests {
     fn recovers_a_known_transform() {
         let r = Rotation3::from_euler_angles(0.3, -0.7, 1.1).into_inner();
         let t = Vector3::new(0.1, -2.0, 0.5);
-        let a: Vec<_> = (0..6).map(|i| Vector3::new(i as f64, (i * i) as f64 * 0.1, (i as f64).sin())).collect();
+        let a: Vec<_> = (0..6)
+            .map(|i| Vector3::new(i as f64, (i * i) as f64 * 0.1, (i as f64).sin()))
+            .collect();
         let b: Vec<_> = a.iter().map(|p| r * p + t).collect();
         let al = rigid_align(&a, &b).unwrap();
-        assert!((al.rotation - r).norm() < 1e-12 && (al.translation - t).norm() < 1e-12 && al.rms < 1e-12);
+        assert!(
+            (al.rotation - r).norm() < 1e-12
+                && (al.translation - t).norm() < 1e-12
+                && al.rms < 1e-12
+        );
     }
 }

@@ -61,7 +61,11 @@ fn pivoted_qr(forced: &[Vec<f64>], cand: &[Vec<f64>], tol: f64) -> Vec<Option<us
     let mut basis: Vec<Vec<f64>> = Vec::new();
     // A column far below the largest one is zero up to roundoff (e.g. a rotation about an
     // axis through the tool point): it carries no information, whatever its direction.
-    let largest = forced.iter().chain(cand).map(|c| dot(c, c).sqrt()).fold(0.0, f64::max);
+    let largest = forced
+        .iter()
+        .chain(cand)
+        .map(|c| dot(c, c).sqrt())
+        .fold(0.0, f64::max);
     // Returns the normalised residual if `col` is independent of the basis.
     let reduce = |col: &[f64], basis: &[Vec<f64>]| -> Option<Vec<f64>> {
         let n0 = dot(col, col).sqrt();
@@ -104,7 +108,9 @@ fn explain(columns: &[&[f64]], target: &[f64]) -> Vec<f64> {
     let a = DMatrix::from_fn(rows, columns.len(), |r, c| columns[c][r]);
     let b = nalgebra::DVector::from_column_slice(target);
     let svd = a.svd(true, true);
-    svd.solve(&b, 1e-10).map(|x| x.iter().copied().collect()).unwrap_or_else(|_| vec![0.0; columns.len()])
+    svd.solve(&b, 1e-10)
+        .map(|x| x.iter().copied().collect())
+        .unwrap_or_else(|_| vec![0.0; columns.len()])
 }
 
 fn column(m: &DMatrix<f64>, k: usize) -> Vec<f64> {
@@ -117,7 +123,11 @@ fn norm(v: &[f64]) -> f64 {
 
 fn unit(v: &[f64]) -> Vec<f64> {
     let n = v.iter().map(|x| x * x).sum::<f64>().sqrt();
-    if n == 0.0 { v.to_vec() } else { v.iter().map(|x| x / n).collect() }
+    if n == 0.0 {
+        v.to_vec()
+    } else {
+        v.iter().map(|x| x / n).collect()
+    }
 }
 
 /// Analyse a problem at its current parameter values.
@@ -129,7 +139,13 @@ pub fn analyse(problem: &Problem, opts: &Options) -> Result<Identifiability, Str
         .params
         .params
         .iter()
-        .map(|p| if p.status == Status::Fixed { Verdict::Fixed } else { Verdict::Estimated })
+        .map(|p| {
+            if p.status == Status::Fixed {
+                Verdict::Fixed
+            } else {
+                Verdict::Estimated
+            }
+        })
         .collect();
     let gauge = problem.gauge();
     let mut notes = Vec::new();
@@ -154,7 +170,11 @@ pub fn analyse(problem: &Problem, opts: &Options) -> Result<Identifiability, Str
             for (r, p) in pts.iter().enumerate() {
                 let mut w = [0.0; 3];
                 w[a] = 1.0;
-                let c = [w[1] * p[2] - w[2] * p[1], w[2] * p[0] - w[0] * p[2], w[0] * p[1] - w[1] * p[0]];
+                let c = [
+                    w[1] * p[2] - w[2] * p[1],
+                    w[2] * p[0] - w[0] * p[2],
+                    w[0] * p[1] - w[1] * p[0],
+                ];
                 v[3 * r..3 * r + 3].copy_from_slice(&c);
             }
             forced.push(v);
@@ -179,11 +199,19 @@ pub fn analyse(problem: &Problem, opts: &Options) -> Result<Identifiability, Str
                 Some(i)
             }
             None => (0..nk)
-                .filter(|&i| verdicts[i] == Verdict::Estimated && problem.params.params[i].unit == Unit::Metre)
+                .filter(|&i| {
+                    verdicts[i] == Verdict::Estimated
+                        && problem.params.params[i].unit == Unit::Metre
+                })
                 .filter(|&i| !problem.params.params[i].name.starts_with("tool."))
                 .max_by(|&a, &b| {
-                    let (va, vb) = (problem.params.params[a].nominal.abs(), problem.params.params[b].nominal.abs());
-                    va.partial_cmp(&vb).unwrap_or(std::cmp::Ordering::Equal).then(b.cmp(&a))
+                    let (va, vb) = (
+                        problem.params.params[a].nominal.abs(),
+                        problem.params.params[b].nominal.abs(),
+                    );
+                    va.partial_cmp(&vb)
+                        .unwrap_or(std::cmp::Ordering::Equal)
+                        .then(b.cmp(&a))
                 }),
         };
         if let Some(i) = chosen {
@@ -223,8 +251,17 @@ pub fn analyse(problem: &Problem, opts: &Options) -> Result<Identifiability, Str
         .collect();
     let cols1: Vec<Vec<f64>> = cand1.iter().map(|&k| column(&jp, k)).collect();
     let chosen1 = pivoted_qr(&forced, &cols1, RANK_TOL);
-    let largest1 = forced.iter().chain(&cols1).map(|c| norm(c)).fold(0.0, f64::max);
-    let kept1: Vec<usize> = cand1.iter().zip(&chosen1).filter(|(_, c)| c.is_some()).map(|(&k, _)| k).collect();
+    let largest1 = forced
+        .iter()
+        .chain(&cols1)
+        .map(|c| norm(c))
+        .fold(0.0, f64::max);
+    let kept1: Vec<usize> = cand1
+        .iter()
+        .zip(&chosen1)
+        .filter(|(_, c)| c.is_some())
+        .map(|(&k, _)| k)
+        .collect();
     let forced_unit: Vec<Vec<f64>> = forced.iter().map(|f| unit(f)).collect();
     for (idx, &k) in cand1.iter().enumerate() {
         if chosen1[idx].is_some() {
@@ -254,8 +291,15 @@ pub fn analyse(problem: &Problem, opts: &Options) -> Result<Identifiability, Str
         partners.sort_by(|a, b| b.0.partial_cmp(&a.0).unwrap_or(std::cmp::Ordering::Equal));
         let partners: Vec<&str> = partners.iter().map(|p| p.1).collect();
         let reason = match (gauges.is_empty(), partners.is_empty()) {
-            (false, true) => format!("{} gauge: its effect is a {} of the whole robot, which the measurements cannot see", gauges.join(" + "), gauges.join(" + ")),
-            (true, false) => format!("structural redundancy: its effect equals a combination of {}", partners.join(", ")),
+            (false, true) => format!(
+                "{} gauge: its effect is a {} of the whole robot, which the measurements cannot see",
+                gauges.join(" + "),
+                gauges.join(" + ")
+            ),
+            (true, false) => format!(
+                "structural redundancy: its effect equals a combination of {}",
+                partners.join(", ")
+            ),
             (false, false) => format!(
                 "redundant with {} up to a {} of the whole robot ({} gauge)",
                 partners.join(", "),
@@ -267,21 +311,33 @@ pub fn analyse(problem: &Problem, opts: &Options) -> Result<Identifiability, Str
         verdicts[k] = Verdict::Unidentifiable(reason);
     }
     // Stage 2: residual space: kept kinematic + own parameters.
-    let cand2: Vec<usize> = kept1.iter().copied().chain((nk..np).filter(|&i| verdicts[i] == Verdict::Estimated)).collect();
+    let cand2: Vec<usize> = kept1
+        .iter()
+        .copied()
+        .chain((nk..np).filter(|&i| verdicts[i] == Verdict::Estimated))
+        .collect();
     if !cand2.is_empty() {
         let mut r = vec![0.0; problem.n_residuals];
         let mut g = DMatrix::zeros(problem.n_residuals, np);
-        problem.evaluate(&x, &mut r, Some(&mut g)).map_err(|e| e.to_string())?;
+        problem
+            .evaluate(&x, &mut r, Some(&mut g))
+            .map_err(|e| e.to_string())?;
         let cols2: Vec<Vec<f64>> = cand2.iter().map(|&k| column(&g, k)).collect();
         let chosen2 = pivoted_qr(&[], &cols2, RANK_TOL);
-        let kept2: Vec<usize> = cand2.iter().zip(&chosen2).filter(|(_, c)| c.is_some()).map(|(&k, _)| k).collect();
+        let kept2: Vec<usize> = cand2
+            .iter()
+            .zip(&chosen2)
+            .filter(|(_, c)| c.is_some())
+            .map(|(&k, _)| k)
+            .collect();
         for (idx, &k) in cand2.iter().enumerate() {
             if chosen2[idx].is_some() {
                 continue;
             }
             let target = unit(&cols2[idx]);
             if norm(&cols2[idx]) <= RANK_TOL * cols2.iter().map(|c| norm(c)).fold(0.0, f64::max) {
-                verdicts[k] = Verdict::Unidentifiable("no effect on any residual of the run".into());
+                verdicts[k] =
+                    Verdict::Unidentifiable("no effect on any residual of the run".into());
                 continue;
             }
             let kept_cols: Vec<Vec<f64>> = kept2.iter().map(|&j| unit(&column(&g, j))).collect();
@@ -295,12 +351,23 @@ pub fn analyse(problem: &Problem, opts: &Options) -> Result<Identifiability, Str
                 .collect();
             verdicts[k] = Verdict::Unidentifiable(format!(
                 "the residuals cannot separate it from {}",
-                if partners.is_empty() { "the other parameters".to_string() } else { partners.join(", ") }
+                if partners.is_empty() {
+                    "the other parameters".to_string()
+                } else {
+                    partners.join(", ")
+                }
             ));
         }
     }
-    let free = (0..np).filter(|&i| verdicts[i] == Verdict::Estimated).collect();
-    Ok(Identifiability { verdicts, free, scale_param, notes })
+    let free = (0..np)
+        .filter(|&i| verdicts[i] == Verdict::Estimated)
+        .collect();
+    Ok(Identifiability {
+        verdicts,
+        free,
+        scale_param,
+        notes,
+    })
 }
 
 #[cfg(test)]
@@ -313,7 +380,7 @@ mod tests {
         let b = vec![0.0, 1.0, 0.0];
         let c = vec![1.0, 1.0, 0.0];
         let d = vec![0.0, 0.0, 2.0];
-        let out = pivoted_qr(&[a.clone()], &[a.clone(), b.clone(), c, d], RANK_TOL);
+        let out = pivoted_qr(std::slice::from_ref(&a), &[a.clone(), b, c, d], RANK_TOL);
         assert_eq!(out[0], None, "a is in the span of the forced column");
         assert!(out[1].is_some() && out[3].is_some());
         assert_eq!(out[2], None, "c = a + b");

@@ -18,7 +18,9 @@ pub struct Target {
 
 /// IK failure.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("inverse kinematics did not converge (position error {position:.3e} m, orientation error {angle:.3e} rad)")]
+#[error(
+    "inverse kinematics did not converge (position error {position:.3e} m, orientation error {angle:.3e} rad)"
+)]
 pub struct IkError {
     /// Remaining position error.
     pub position: f64,
@@ -39,16 +41,29 @@ fn errors(prep: &Prepared, q: &[f64], t: &Target) -> (DVector<f64>, f64, f64) {
         let m = t.rotation * pose.rotation.transpose();
         // Small angles from the skew part (accurate to roundoff); large ones via the log map.
         let w = if m.trace() > 2.9 {
-            Vector3::new(m[(2, 1)] - m[(1, 2)], m[(0, 2)] - m[(2, 0)], m[(1, 0)] - m[(0, 1)]) / 2.0
+            Vector3::new(
+                m[(2, 1)] - m[(1, 2)],
+                m[(0, 2)] - m[(2, 0)],
+                m[(1, 0)] - m[(0, 1)],
+            ) / 2.0
         } else {
             Rotation3::from_matrix_unchecked(m).scaled_axis()
         };
-        (DVector::from_vec(vec![dp.x, dp.y, dp.z, w.x, w.y, w.z]), dp.norm(), w.norm())
+        (
+            DVector::from_vec(vec![dp.x, dp.y, dp.z, w.x, w.y, w.z]),
+            dp.norm(),
+            w.norm(),
+        )
     }
 }
 
 /// Solve IK from `seed`, keeping joints within `limits`.
-pub fn solve(prep: &Prepared, limits: &[(Option<f64>, Option<f64>)], target: &Target, seed: &[f64]) -> Result<Vec<f64>, IkError> {
+pub fn solve(
+    prep: &Prepared,
+    limits: &[(Option<f64>, Option<f64>)],
+    target: &Target,
+    seed: &[f64],
+) -> Result<Vec<f64>, IkError> {
     let n = seed.len();
     let mut q = seed.to_vec();
     let clamp = |q: &mut [f64]| {
@@ -114,5 +129,12 @@ pub fn solve(prep: &Prepared, limits: &[(Option<f64>, Option<f64>)], target: &Ta
             break;
         }
     }
-    if ep < 1e-11 && ea < 1e-10 { Ok(q) } else { Err(IkError { position: ep, angle: ea }) }
+    if ep < 1e-11 && ea < 1e-10 {
+        Ok(q)
+    } else {
+        Err(IkError {
+            position: ep,
+            angle: ea,
+        })
+    }
 }

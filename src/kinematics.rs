@@ -99,7 +99,10 @@ struct Frame {
 
 impl Frame {
     fn identity() -> Frame {
-        Frame { r: Matrix3::identity(), t: Vector3::zeros() }
+        Frame {
+            r: Matrix3::identity(),
+            t: Vector3::zeros(),
+        }
     }
 
     #[inline(always)]
@@ -172,11 +175,29 @@ fn rodrigues(a: &Vector3<f64>, c: f64, s: f64) -> Matrix3<f64> {
 /// vector (sin/cos included), joint transforms keep their offset.
 #[derive(Debug, Clone, Copy)]
 enum Step {
-    Fixed { r: Matrix3<f64>, t: Vector3<f64> },
-    Rot { axis: Axis, c: f64, s: f64 },
-    Trans { axis: Axis, v: f64 },
-    JointRot { axis: Axis, offset: f64, joint: usize },
-    JointTrans { axis: Axis, offset: f64, joint: usize },
+    Fixed {
+        r: Matrix3<f64>,
+        t: Vector3<f64>,
+    },
+    Rot {
+        axis: Axis,
+        c: f64,
+        s: f64,
+    },
+    Trans {
+        axis: Axis,
+        v: f64,
+    },
+    JointRot {
+        axis: Axis,
+        offset: f64,
+        joint: usize,
+    },
+    JointTrans {
+        axis: Axis,
+        offset: f64,
+        joint: usize,
+    },
 }
 
 /// A model evaluated at one parameter vector, ready for fast FK and Jacobians of many q.
@@ -209,7 +230,10 @@ impl Prepared {
         for s in &self.fk {
             apply(&mut f, s, q);
         }
-        ToolPose { position: f.t, rotation: f.r }
+        ToolPose {
+            position: f.t,
+            rotation: f.r,
+        }
     }
 
     /// Tool pose and Jacobians. `dpos` and `drot` are `3 x n_params` row-major
@@ -244,10 +268,20 @@ impl Prepared {
         let p = f.t;
         finish_cross(dpos, drot, self.n_params, &p);
         finish_cross(dq_pos, dq_rot, self.n_joints, &p);
-        ToolPose { position: f.t, rotation: f.r }
+        ToolPose {
+            position: f.t,
+            rotation: f.r,
+        }
     }
 
-    fn jacobian_pass(&self, q: &[f64], dpos: &mut [f64], drot: &mut [f64], dq_pos: &mut [f64], dq_rot: &mut [f64]) -> Frame {
+    fn jacobian_pass(
+        &self,
+        q: &[f64],
+        dpos: &mut [f64],
+        drot: &mut [f64],
+        dq_pos: &mut [f64],
+        dq_rot: &mut [f64],
+    ) -> Frame {
         let np = self.n_params;
         let nj = self.n_joints;
         for buf in [&mut *dpos, &mut *drot, &mut *dq_pos, &mut *dq_rot] {
@@ -272,7 +306,10 @@ impl Prepared {
                 Axis::Unit(a) => f.r * a,
             };
             let lin = if is_rot { -w.cross(&f.t) } else { w };
-            for (k, n, pos, rot) in [(*param, np, &mut *dpos, &mut *drot), (joint, nj, &mut *dq_pos, &mut *dq_rot)] {
+            for (k, n, pos, rot) in [
+                (*param, np, &mut *dpos, &mut *drot),
+                (joint, nj, &mut *dq_pos, &mut *dq_rot),
+            ] {
                 let Some(k) = k else { continue };
                 if !pos.is_empty() {
                     for c in 0..3 {
@@ -311,16 +348,27 @@ fn apply(f: &mut Frame, s: &Step, q: &[f64]) {
         Step::Fixed { r, t } => f.fixed(r, t),
         Step::Rot { axis, c, s } => f.rot_elem(axis, *c, *s),
         Step::Trans { axis, v } => f.trans_elem(axis, *v),
-        Step::JointRot { axis, offset, joint } => {
+        Step::JointRot {
+            axis,
+            offset,
+            joint,
+        } => {
             let (s, c) = (offset + q[*joint]).sin_cos();
             f.rot_elem(axis, c, s)
         }
-        Step::JointTrans { axis, offset, joint } => f.trans_elem(axis, offset + q[*joint]),
+        Step::JointTrans {
+            axis,
+            offset,
+            joint,
+        } => f.trans_elem(axis, offset + q[*joint]),
     }
 }
 
 fn iso_parts(iso: &Isometry3<f64>) -> (Matrix3<f64>, Vector3<f64>) {
-    (iso.rotation.to_rotation_matrix().into_inner(), iso.translation.vector)
+    (
+        iso.rotation.to_rotation_matrix().into_inner(),
+        iso.translation.vector,
+    )
 }
 
 impl KinematicModel {
@@ -332,12 +380,20 @@ impl KinematicModel {
 
     /// DH error model with an explicit chain it represents (URDF input: the DH form of the
     /// chain, with fixed base and flange transforms).
-    pub(crate) fn from_dh_with_frames(dh: &DhModel, chain: Option<(Chain, Isometry3<f64>, Vec<String>)>) -> KinematicModel {
+    pub(crate) fn from_dh_with_frames(
+        dh: &DhModel,
+        chain: Option<(Chain, Isometry3<f64>, Vec<String>)>,
+    ) -> KinematicModel {
         let mut params = ParamSet::default();
         let mut ets = Vec::new();
         let mut idx = Vec::new();
         if dh.base != Isometry3::identity() {
-            ets.push(Et { op: Op::Fixed(dh.base), constant: 0.0, param: None, joint: None });
+            ets.push(Et {
+                op: Op::Fixed(dh.base),
+                constant: 0.0,
+                param: None,
+                joint: None,
+            });
         }
         for (j, r) in dh.rows.iter().enumerate() {
             let it = params.push(format!("{}.theta", r.name), Unit::Radian, r.theta);
@@ -349,10 +405,30 @@ impl KinematicModel {
                 JointKind::Revolute => (Some(j), None),
                 JointKind::Prismatic => (None, Some(j)),
             };
-            let rz = Et { op: Op::Rot(Axis::Z), constant: 0.0, param: Some(it), joint: jr };
-            let tz = Et { op: Op::Trans(Axis::Z), constant: 0.0, param: Some(id), joint: jp };
-            let tx = Et { op: Op::Trans(Axis::X), constant: 0.0, param: Some(ia), joint: None };
-            let rx = Et { op: Op::Rot(Axis::X), constant: 0.0, param: Some(ial), joint: None };
+            let rz = Et {
+                op: Op::Rot(Axis::Z),
+                constant: 0.0,
+                param: Some(it),
+                joint: jr,
+            };
+            let tz = Et {
+                op: Op::Trans(Axis::Z),
+                constant: 0.0,
+                param: Some(id),
+                joint: jp,
+            };
+            let tx = Et {
+                op: Op::Trans(Axis::X),
+                constant: 0.0,
+                param: Some(ia),
+                joint: None,
+            };
+            let rx = Et {
+                op: Op::Rot(Axis::X),
+                constant: 0.0,
+                param: Some(ial),
+                joint: None,
+            };
             match dh.convention {
                 Convention::Dh => ets.extend([rz, tz, tx, rx]),
                 Convention::Mdh => ets.extend([rx, tx, rz, tz]),
@@ -363,9 +439,17 @@ impl KinematicModel {
             None => (dh.to_chain(), Isometry3::identity(), Vec::new()),
         };
         if flange != Isometry3::identity() {
-            ets.push(Et { op: Op::Fixed(flange), constant: 0.0, param: None, joint: None });
+            ets.push(Et {
+                op: Op::Fixed(flange),
+                constant: 0.0,
+                param: None,
+                joint: None,
+            });
         }
-        let tool = dh.tool.or(nominal_chain.tool).unwrap_or_else(Vector3::zeros);
+        let tool = dh
+            .tool
+            .or(nominal_chain.tool)
+            .unwrap_or_else(Vector3::zeros);
         let mut model = KinematicModel {
             ets,
             params,
@@ -395,29 +479,58 @@ impl KinematicModel {
         let correction = |params: &mut ParamSet, ets: &mut Vec<Et>, prefix: &str| {
             for (n, ax) in [("x", Axis::X), ("y", Axis::Y), ("z", Axis::Z)] {
                 let i = params.push(format!("{prefix}.{n}"), Unit::Metre, 0.0);
-                ets.push(Et { op: Op::Trans(ax), constant: 0.0, param: Some(i), joint: None });
+                ets.push(Et {
+                    op: Op::Trans(ax),
+                    constant: 0.0,
+                    param: Some(i),
+                    joint: None,
+                });
             }
             for (n, ax) in [("yaw", Axis::Z), ("pitch", Axis::Y), ("roll", Axis::X)] {
                 let i = params.push(format!("{prefix}.{n}"), Unit::Radian, 0.0);
-                ets.push(Et { op: Op::Rot(ax), constant: 0.0, param: Some(i), joint: None });
+                ets.push(Et {
+                    op: Op::Rot(ax),
+                    constant: 0.0,
+                    param: Some(i),
+                    joint: None,
+                });
             }
         };
         correction(&mut params, &mut ets, "base");
         for (j, joint) in chain.joints.iter().enumerate() {
-            ets.push(Et { op: Op::Fixed(joint.origin), constant: 0.0, param: None, joint: None });
+            ets.push(Et {
+                op: Op::Fixed(joint.origin),
+                constant: 0.0,
+                param: None,
+                joint: None,
+            });
             correction(&mut params, &mut ets, &joint.name);
-            let off = params.push(format!("{}.offset", joint.name), match joint.kind {
-                JointKind::Revolute => Unit::Radian,
-                JointKind::Prismatic => Unit::Metre,
-            }, 0.0);
+            let off = params.push(
+                format!("{}.offset", joint.name),
+                match joint.kind {
+                    JointKind::Revolute => Unit::Radian,
+                    JointKind::Prismatic => Unit::Metre,
+                },
+                0.0,
+            );
             let axis = axis_of(&joint.axis);
             let op = match joint.kind {
                 JointKind::Revolute => Op::Rot(axis),
                 JointKind::Prismatic => Op::Trans(axis),
             };
-            ets.push(Et { op, constant: 0.0, param: Some(off), joint: Some(j) });
+            ets.push(Et {
+                op,
+                constant: 0.0,
+                param: Some(off),
+                joint: Some(j),
+            });
         }
-        ets.push(Et { op: Op::Fixed(chain.tip), constant: 0.0, param: None, joint: None });
+        ets.push(Et {
+            op: Op::Fixed(chain.tip),
+            constant: 0.0,
+            param: None,
+            joint: None,
+        });
         let mut model = KinematicModel {
             ets,
             params,
@@ -439,10 +552,18 @@ impl KinematicModel {
 
     fn push_tool(&mut self, tool: Vector3<f64>) {
         self.tool_start = self.ets.len();
-        for (c, (n, ax)) in [("x", Axis::X), ("y", Axis::Y), ("z", Axis::Z)].into_iter().enumerate() {
+        for (c, (n, ax)) in [("x", Axis::X), ("y", Axis::Y), ("z", Axis::Z)]
+            .into_iter()
+            .enumerate()
+        {
             let i = self.params.push(format!("tool.{n}"), Unit::Metre, tool[c]);
             self.tool_params[c] = i;
-            self.ets.push(Et { op: Op::Trans(ax), constant: 0.0, param: Some(i), joint: None });
+            self.ets.push(Et {
+                op: Op::Trans(ax),
+                constant: 0.0,
+                param: Some(i),
+                joint: None,
+            });
         }
     }
 
@@ -472,8 +593,16 @@ impl KinematicModel {
                     Step::Rot { axis, c, s }
                 }
                 (Op::Trans(axis), None) => Step::Trans { axis, v },
-                (Op::Rot(axis), Some(joint)) => Step::JointRot { axis, offset: v, joint },
-                (Op::Trans(axis), Some(joint)) => Step::JointTrans { axis, offset: v, joint },
+                (Op::Rot(axis), Some(joint)) => Step::JointRot {
+                    axis,
+                    offset: v,
+                    joint,
+                },
+                (Op::Trans(axis), Some(joint)) => Step::JointTrans {
+                    axis,
+                    offset: v,
+                    joint,
+                },
             };
             jac.push((step, et.param));
         }
@@ -497,7 +626,12 @@ impl KinematicModel {
         if let Some(f) = acc.take() {
             fk.push(Step::Fixed { r: f.r, t: f.t });
         }
-        Prepared { fk, jac, n_params: self.n_params(), n_joints: self.dof() }
+        Prepared {
+            fk,
+            jac,
+            n_params: self.n_params(),
+            n_joints: self.dof(),
+        }
     }
 
     /// World frames at joint values `q` just *after* each joint's motion, and the frame just
@@ -524,7 +658,8 @@ impl KinematicModel {
         let zeros = vec![0.0; self.dof()];
         let (jf, flange) = self.frames(&p, &zeros);
         let (wf, wtip) = chain_frames(&self.nominal_chain);
-        let mut links: Vec<Isometry3<f64>> = jf.iter().zip(&wf).map(|(j, w)| j.inverse() * w).collect();
+        let mut links: Vec<Isometry3<f64>> =
+            jf.iter().zip(&wf).map(|(j, w)| j.inverse() * w).collect();
         links.push(flange.inverse() * wtip);
         self.frame_links = links;
     }
@@ -538,7 +673,11 @@ impl KinematicModel {
         // the fixed links map them onto chain frames, whose motion is zero at q = 0.
         let (jf, flange) = self.frames(p, &vec![0.0; n]);
         let mut chain = self.nominal_chain.clone();
-        let w: Vec<Isometry3<f64>> = jf.iter().zip(&self.frame_links).map(|(j, l)| j * l).collect();
+        let w: Vec<Isometry3<f64>> = jf
+            .iter()
+            .zip(&self.frame_links)
+            .map(|(j, l)| j * l)
+            .collect();
         let wtip = flange * self.frame_links[n];
         let mut prev = Isometry3::identity();
         for (k, joint) in chain.joints.iter_mut().enumerate() {
@@ -600,6 +739,9 @@ impl KinematicModel {
     /// with fixed base and flange transforms so the FK is the chain's.
     pub fn dh_of_chain(chain: &Chain) -> Result<KinematicModel, crate::model::ModelError> {
         let (dh, flange, notes) = crate::model::dh_from_chain::dh_of_chain(chain)?;
-        Ok(Self::from_dh_with_frames(&dh, Some((chain.clone(), flange, notes))))
+        Ok(Self::from_dh_with_frames(
+            &dh,
+            Some((chain.clone(), flange, notes)),
+        ))
     }
 }

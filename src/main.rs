@@ -8,7 +8,11 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 #[derive(Parser)]
-#[command(name = "kincal", version, about = "Kinematic calibration of serial robot arms (fixed-point probe method and more)")]
+#[command(
+    name = "kincal",
+    version,
+    about = "Kinematic calibration of serial robot arms (fixed-point probe method and more)"
+)]
 struct Cli {
     /// No progress or tables on the terminal (errors still go to stderr).
     #[arg(long, global = true)]
@@ -90,7 +94,13 @@ fn run(cli: &Cli) -> Result<()> {
         Command::Calibrate { config, out } => cmd_calibrate(cli, config, out.as_deref()),
         Command::Check { config } => cmd_check(cli, config),
         Command::Simulate { spec, out } => cmd_simulate(cli, spec, out),
-        Command::Convert { input, to, output, base, tip } => cmd_convert(input, *to, output, base.as_deref(), tip.as_deref()),
+        Command::Convert {
+            input,
+            to,
+            output,
+            base,
+            tip,
+        } => cmd_convert(input, *to, output, base.as_deref(), tip.as_deref()),
         Command::Plugins => cmd_plugins(cli),
     }
 }
@@ -98,15 +108,24 @@ fn run(cli: &Cli) -> Result<()> {
 fn identifiability_table(run: &Run) -> String {
     let mut s = String::new();
     let p = &run.problem.params.params;
-    s.push_str(&format!("identifiability: {} of {} parameters estimated\n", run.ident.free.len(), p.len()));
+    s.push_str(&format!(
+        "identifiability: {} of {} parameters estimated\n",
+        run.ident.free.len(),
+        p.len()
+    ));
     for n in &run.ident.notes {
         s.push_str(&format!("  note: {n}\n"));
     }
     for (i, v) in run.ident.verdicts.iter().enumerate() {
         match v {
             kincal::identify::Verdict::Estimated => {}
-            kincal::identify::Verdict::Fixed => s.push_str(&format!("  fixed           {:<28} (by the config)\n", p[i].name)),
-            kincal::identify::Verdict::Unidentifiable(r) => s.push_str(&format!("  unidentifiable  {:<28} {r}\n", p[i].name)),
+            kincal::identify::Verdict::Fixed => s.push_str(&format!(
+                "  fixed           {:<28} (by the config)\n",
+                p[i].name
+            )),
+            kincal::identify::Verdict::Unidentifiable(r) => {
+                s.push_str(&format!("  unidentifiable  {:<28} {r}\n", p[i].name))
+            }
         }
     }
     s
@@ -126,10 +145,22 @@ fn cmd_check(cli: &Cli, config: &Path) -> Result<()> {
                 serde_json::json!({"name": p.name, "unit": p.unit.symbol(), "value": p.value, "status": status, "reason": reason})
             })
             .collect();
-        println!("{}", serde_json::to_string_pretty(&serde_json::json!({"estimated": run.ident.free.len(), "parameters": rows, "notes": run.ident.notes}))?);
+        println!(
+            "{}",
+            serde_json::to_string_pretty(
+                &serde_json::json!({"estimated": run.ident.free.len(), "parameters": rows, "notes": run.ident.notes})
+            )?
+        );
     } else if !cli.quiet {
         let rows: usize = run.problem.instances.iter().map(|i| i.q.len()).sum();
-        println!("{}: {} joints, {} measurements, {} rows, {} residuals", config.display(), run.problem.model.dof(), run.problem.instances.len(), rows, run.problem.n_residuals);
+        println!(
+            "{}: {} joints, {} measurements, {} rows, {} residuals",
+            config.display(),
+            run.problem.model.dof(),
+            run.problem.instances.len(),
+            rows,
+            run.problem.n_residuals
+        );
         print!("{}", identifiability_table(&run));
         for w in &run.warnings {
             println!("  warning: {w}");
@@ -146,7 +177,10 @@ fn cmd_calibrate(cli: &Cli, config: &Path, out: Option<&Path>) -> Result<()> {
     }
     let bar = (kincal::progress_enabled() && !quiet).then(|| {
         let b = indicatif::ProgressBar::new(run.lm.max_iterations as u64);
-        b.set_style(indicatif::ProgressStyle::with_template("{spinner} LM {pos}/{len} {msg}").unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()));
+        b.set_style(
+            indicatif::ProgressStyle::with_template("{spinner} LM {pos}/{len} {msg}")
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        );
         b
     });
     let outcome = calibrate::solve(&run, |it| {
@@ -160,16 +194,23 @@ fn cmd_calibrate(cli: &Cli, config: &Path, out: Option<&Path>) -> Result<()> {
     }
     // Refuse to export a non-finite model.
     if outcome.x.iter().any(|v| !v.is_finite()) {
-        bail!("the solve produced non-finite parameters (status {}); nothing written", outcome.solution.status.as_str());
+        bail!(
+            "the solve produced non-finite parameters (status {}); nothing written",
+            outcome.solution.status.as_str()
+        );
     }
-    let written = report::write_outputs(&run, &outcome, &run.out_dir).map_err(anyhow::Error::msg)?;
+    let written =
+        report::write_outputs(&run, &outcome, &run.out_dir).map_err(anyhow::Error::msg)?;
     let rep = report::build(&run, &outcome);
     if cli.json {
-        println!("{}", serde_json::to_string_pretty(&serde_json::json!({
-            "initial_cost": rep.initial_cost, "final_cost": rep.final_cost, "iterations": rep.iterations,
-            "status": rep.status, "estimated": rep.estimated, "out_dir": run.out_dir.display().to_string(),
-            "files": written.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
-        }))?);
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&serde_json::json!({
+                "initial_cost": rep.initial_cost, "final_cost": rep.final_cost, "iterations": rep.iterations,
+                "status": rep.status, "estimated": rep.estimated, "out_dir": run.out_dir.display().to_string(),
+                "files": written.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
+            }))?
+        );
     } else if !cli.quiet {
         println!(
             "J: {:.6} mm^2 -> {:.6} mm^2 ({:.1}x lower) in {} iterations, status {}",
@@ -179,53 +220,123 @@ fn cmd_calibrate(cli: &Cli, config: &Path, out: Option<&Path>) -> Result<()> {
             rep.iterations,
             rep.status
         );
-        println!("{:<28} {:>14} {:>14} {:>11} {:>10}  status", "parameter", "nominal", "estimate", "change", "std");
+        println!(
+            "{:<28} {:>14} {:>14} {:>11} {:>10}  status",
+            "parameter", "nominal", "estimate", "change", "std"
+        );
         for p in &rep.parameters {
             let (n, u) = report::human(p.nominal, &p.unit);
             let (e, _) = report::human(p.estimate, &p.unit);
-            let sd = p.std.map(|v| format!("{:.4}", report::human(v, &p.unit).0)).unwrap_or_else(|| "-".into());
-            println!("{:<28} {:>10.4} {u:<3} {:>10.4} {u:<3} {:>+11.4} {:>10}  {}", p.name, n, e, e - n, sd, p.status);
-        }
-        for s in &rep.series {
-            println!("series {}/{}: {} poses, RMS distance from mean {:.4} mm -> {:.4} mm", s.measurement, s.series, s.poses, s.rms_before * 1e3, s.rms_after * 1e3);
-        }
-        for e in &rep.evaluation {
-            let f = |v: Option<f64>| v.map(|v| format!("{:.4} mm", v * 1e3)).unwrap_or_else(|| "-".into());
+            let sd = p
+                .std
+                .map(|v| format!("{:.4}", report::human(v, &p.unit).0))
+                .unwrap_or_else(|| "-".into());
             println!(
-                "held-out {}: {} poses, consistency {:.4} mm -> {:.4} mm, distance error {} -> {}",
-                e.name, e.poses, e.nominal.consistency * 1e3, e.calibrated.consistency * 1e3, f(e.nominal.distance_error), f(e.calibrated.distance_error)
+                "{:<28} {:>10.4} {u:<3} {:>10.4} {u:<3} {:>+11.4} {:>10}  {}",
+                p.name,
+                n,
+                e,
+                e - n,
+                sd,
+                p.status
             );
         }
-        println!("wrote {}", written.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "));
+        for s in &rep.series {
+            println!(
+                "series {}/{}: {} poses, RMS distance from mean {:.4} mm -> {:.4} mm",
+                s.measurement,
+                s.series,
+                s.poses,
+                s.rms_before * 1e3,
+                s.rms_after * 1e3
+            );
+        }
+        for e in &rep.evaluation {
+            let f = |v: Option<f64>| {
+                v.map(|v| format!("{:.4} mm", v * 1e3))
+                    .unwrap_or_else(|| "-".into())
+            };
+            println!(
+                "held-out {}: {} poses, consistency {:.4} mm -> {:.4} mm, distance error {} -> {}",
+                e.name,
+                e.poses,
+                e.nominal.consistency * 1e3,
+                e.calibrated.consistency * 1e3,
+                f(e.nominal.distance_error),
+                f(e.calibrated.distance_error)
+            );
+        }
+        println!(
+            "wrote {}",
+            written
+                .iter()
+                .map(|p| p.display().to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
     }
     if !outcome.solution.status.is_converged() {
-        bail!("the solve did not converge (status {}); outputs written for inspection", outcome.solution.status.as_str());
+        bail!(
+            "the solve did not converge (status {}); outputs written for inspection",
+            outcome.solution.status.as_str()
+        );
     }
     Ok(())
 }
 
 fn cmd_simulate(cli: &Cli, spec_path: &Path, out: &Path) -> Result<()> {
     use kincal::simulate;
-    let text = std::fs::read_to_string(spec_path).with_context(|| format!("{}: cannot read", spec_path.display()))?;
-    let spec: simulate::Spec = serde_yaml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", spec_path.display()))?;
-    let dir = spec_path.parent().map(Path::to_path_buf).unwrap_or_default();
-    let dir = if dir.as_os_str().is_empty() { PathBuf::from(".") } else { dir };
-    let exp = simulate::generate(&spec, &dir).map_err(|e| anyhow::anyhow!("{}: {e}", spec_path.display()))?;
-    kincal::io::ensure_writable_dir(&out.join("data")).with_context(|| format!("output dir {}", out.display()))?;
+    let text = std::fs::read_to_string(spec_path)
+        .with_context(|| format!("{}: cannot read", spec_path.display()))?;
+    let spec: simulate::Spec =
+        serde_yaml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", spec_path.display()))?;
+    let dir = spec_path
+        .parent()
+        .map(Path::to_path_buf)
+        .unwrap_or_default();
+    let dir = if dir.as_os_str().is_empty() {
+        PathBuf::from(".")
+    } else {
+        dir
+    };
+    let exp = simulate::generate(&spec, &dir)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", spec_path.display()))?;
+    kincal::io::ensure_writable_dir(&out.join("data"))
+        .with_context(|| format!("output dir {}", out.display()))?;
     let mut files: Vec<(PathBuf, Vec<u8>)> = vec![
-        (out.join("data/probe.csv"), simulate::data_csv(&exp).into_bytes()),
-        (out.join("truth.json"), serde_json::to_string_pretty(&simulate::truth_json(&exp))?.into_bytes()),
+        (
+            out.join("data/probe.csv"),
+            simulate::data_csv(&exp).into_bytes(),
+        ),
+        (
+            out.join("truth.json"),
+            serde_json::to_string_pretty(&simulate::truth_json(&exp))?.into_bytes(),
+        ),
     ];
     // The nominal robot travels with the data so the config is self-contained.
     let robot_line = match (&spec.robot.dh, &spec.robot.urdf) {
         (Some(p), _) => {
-            let src = if p.is_absolute() { p.clone() } else { dir.join(p) };
-            files.push((out.join("robot.dh.yaml"), std::fs::read(&src).with_context(|| format!("{}", src.display()))?));
+            let src = if p.is_absolute() {
+                p.clone()
+            } else {
+                dir.join(p)
+            };
+            files.push((
+                out.join("robot.dh.yaml"),
+                std::fs::read(&src).with_context(|| format!("{}", src.display()))?,
+            ));
             "robot: {dh: robot.dh.yaml}".to_string()
         }
         (None, Some(p)) => {
-            let src = if p.is_absolute() { p.clone() } else { dir.join(p) };
-            files.push((out.join("robot.urdf"), std::fs::read(&src).with_context(|| format!("{}", src.display()))?));
+            let src = if p.is_absolute() {
+                p.clone()
+            } else {
+                dir.join(p)
+            };
+            files.push((
+                out.join("robot.urdf"),
+                std::fs::read(&src).with_context(|| format!("{}", src.display()))?,
+            ));
             let mut s = "robot: {urdf: robot.urdf".to_string();
             if let Some(b) = &spec.robot.base {
                 s.push_str(&format!(", base: {b}"));
@@ -237,7 +348,14 @@ fn cmd_simulate(cli: &Cli, spec_path: &Path, out: &Path) -> Result<()> {
         }
         _ => bail!("{}: robot: needs `dh` or `urdf`", spec_path.display()),
     };
-    if let (Some(true_dh), Some(nominal)) = (spec.truth.dh.is_none().then_some(()).and(exp.model.calibrated_dh(&exp.truth)), &exp.nominal_dh) {
+    if let (Some(true_dh), Some(nominal)) = (
+        spec.truth
+            .dh
+            .is_none()
+            .then_some(())
+            .and(exp.model.calibrated_dh(&exp.truth)),
+        &exp.nominal_dh,
+    ) {
         let mut t = true_dh;
         t.units = nominal.units;
         t.name = format!("{}-truth", nominal.name);
@@ -254,7 +372,11 @@ fn cmd_simulate(cli: &Cli, spec_path: &Path, out: &Path) -> Result<()> {
     if let Some(d) = &spec.distance {
         let [a, b] = d.between;
         if a >= exp.points.len() || b >= exp.points.len() || a == b {
-            bail!("{}: distance.between: point indices must be two different points below {}", spec_path.display(), exp.points.len());
+            bail!(
+                "{}: distance.between: point indices must be two different points below {}",
+                spec_path.display(),
+                exp.points.len()
+            );
         }
         let len = (exp.points[a] - exp.points[b]).norm();
         cfg.push_str(&format!("  - {{name: bar, type: distance, between: [points/p{a}, points/p{b}], length: {len}}}\n"));
@@ -266,13 +388,28 @@ fn cmd_simulate(cli: &Cli, spec_path: &Path, out: &Path) -> Result<()> {
     }
     if !cli.quiet {
         let rows: usize = exp.series.iter().map(|s| s.len()).sum();
-        println!("simulated {} points x {} poses ({} rows) -> {}", exp.series.len(), spec.poses_per_point, rows, out.display());
-        println!("run it: kincal calibrate {}", out.join("config.yaml").display());
+        println!(
+            "simulated {} points x {} poses ({} rows) -> {}",
+            exp.series.len(),
+            spec.poses_per_point,
+            rows,
+            out.display()
+        );
+        println!(
+            "run it: kincal calibrate {}",
+            out.join("config.yaml").display()
+        );
     }
     Ok(())
 }
 
-fn cmd_convert(input: &Path, to: Format, output: &Path, base: Option<&str>, tip: Option<&str>) -> Result<()> {
+fn cmd_convert(
+    input: &Path,
+    to: Format,
+    output: &Path,
+    base: Option<&str>,
+    tip: Option<&str>,
+) -> Result<()> {
     let name = input.to_string_lossy();
     let is_urdf = name.ends_with(".urdf") || name.ends_with(".xml");
     let text = match (is_urdf, to) {
@@ -290,10 +427,17 @@ fn cmd_convert(input: &Path, to: Format, output: &Path, base: Option<&str>, tip:
             // The flange rotation is not part of a DH table; its translation becomes the tool.
             let t = flange.translation.vector;
             if flange.rotation.angle() > 1e-12 {
-                eprintln!("note: the tip frame is rotated by {:.6} rad from DH frame n; the DH table keeps the tip point (as `tool`), not its orientation", flange.rotation.angle());
+                eprintln!(
+                    "note: the tip frame is rotated by {:.6} rad from DH frame n; the DH table keeps the tip point (as `tool`), not its orientation",
+                    flange.rotation.angle()
+                );
             }
             if t.norm() > 0.0 || dh.tool.is_some() {
-                let tool = dh.tool.map(|tc| flange * nalgebra::Point3::from(tc)).map(|p| p.coords).unwrap_or(t);
+                let tool = dh
+                    .tool
+                    .map(|tc| flange * nalgebra::Point3::from(tc))
+                    .map(|p| p.coords)
+                    .unwrap_or(t);
                 dh.tool = Some(tool);
             }
             dh.to_yaml()
@@ -301,7 +445,8 @@ fn cmd_convert(input: &Path, to: Format, output: &Path, base: Option<&str>, tip:
         (false, Format::Dh) => bail!("{}: already a DH table", input.display()),
         (true, Format::Urdf) => bail!("{}: already a URDF", input.display()),
     };
-    kincal::io::write_atomic(output, text.as_bytes()).with_context(|| format!("{}", output.display()))?;
+    kincal::io::write_atomic(output, text.as_bytes())
+        .with_context(|| format!("{}", output.display()))?;
     Ok(())
 }
 
@@ -313,7 +458,13 @@ fn cmd_plugins(cli: &Cli) -> Result<()> {
     } else {
         println!("{:<14} {:<8} {:<10} config keys", "name", "version", "from");
         for f in &f {
-            println!("{:<14} {:<8} {:<10} {}", f.type_name(), f.version(), "built-in", f.config_keys().join(", "));
+            println!(
+                "{:<14} {:<8} {:<10} {}",
+                f.type_name(),
+                f.version(),
+                "built-in",
+                f.config_keys().join(", ")
+            );
         }
     }
     Ok(())

@@ -96,7 +96,13 @@ pub enum RuleError {
 impl ParamSet {
     /// Add a parameter with status `identify` and value = nominal; returns its index.
     pub fn push(&mut self, name: impl Into<String>, unit: Unit, nominal: f64) -> usize {
-        self.params.push(Param { name: name.into(), unit, nominal, value: nominal, status: Status::Identify });
+        self.params.push(Param {
+            name: name.into(),
+            unit,
+            nominal,
+            value: nominal,
+            status: Status::Identify,
+        });
         self.params.len() - 1
     }
 
@@ -127,35 +133,55 @@ impl ParamSet {
 
     /// Apply rules in order. `length_scale` and `angle_scale` convert config units to SI
     /// (1.0 when the config declares none).
-    pub fn apply_rules(&mut self, rules: &[Rule], length_scale: f64, angle_scale: f64) -> Result<(), RuleError> {
+    pub fn apply_rules(
+        &mut self,
+        rules: &[Rule],
+        length_scale: f64,
+        angle_scale: f64,
+    ) -> Result<(), RuleError> {
         for (index, rule) in rules.iter().enumerate() {
             let glob = GlobBuilder::new(&rule.pattern)
                 .literal_separator(false)
                 .build()
-                .map_err(|e| RuleError::BadPattern { index, pattern: rule.pattern.clone(), message: e.to_string() })?
+                .map_err(|e| RuleError::BadPattern {
+                    index,
+                    pattern: rule.pattern.clone(),
+                    message: e.to_string(),
+                })?
                 .compile_matcher();
             let status = match (rule.status.as_deref(), rule.bounds) {
                 (Some(_), Some(_)) => {
-                    return Err(RuleError::Invalid { index, message: "give either `status` or `bounds`, not both".into() });
+                    return Err(RuleError::Invalid {
+                        index,
+                        message: "give either `status` or `bounds`, not both".into(),
+                    });
                 }
                 (Some("identify"), None) => Some(Status::Identify),
                 (Some("fixed"), None) => Some(Status::Fixed),
                 (Some(other), None) => {
                     return Err(RuleError::Invalid {
                         index,
-                        message: format!("status: unknown status `{other}` (use identify or fixed, or give bounds)"),
+                        message: format!(
+                            "status: unknown status `{other}` (use identify or fixed, or give bounds)"
+                        ),
                     });
                 }
                 (None, Some([lo, hi])) => {
                     if !(lo.is_finite() && hi.is_finite() && lo <= hi) {
-                        return Err(RuleError::Invalid { index, message: format!("bounds: [{lo}, {hi}] is not an interval") });
+                        return Err(RuleError::Invalid {
+                            index,
+                            message: format!("bounds: [{lo}, {hi}] is not an interval"),
+                        });
                     }
                     Some(Status::Bounded(lo, hi))
                 }
                 (None, None) => None,
             };
             if rule.value.is_some_and(|v| !v.is_finite()) {
-                return Err(RuleError::Invalid { index, message: "value: must be a finite number".into() });
+                return Err(RuleError::Invalid {
+                    index,
+                    message: "value: must be a finite number".into(),
+                });
             }
             let mut hits = 0;
             for p in self.params.iter_mut().filter(|p| glob.is_match(&p.name)) {
@@ -171,7 +197,11 @@ impl ParamSet {
                 p.status = match status {
                     Some(Status::Bounded(lo, hi)) => {
                         let (lo, hi) = (lo * scale, hi * scale);
-                        if rule.relative { Status::Bounded(p.nominal + lo, p.nominal + hi) } else { Status::Bounded(lo, hi) }
+                        if rule.relative {
+                            Status::Bounded(p.nominal + lo, p.nominal + hi)
+                        } else {
+                            Status::Bounded(lo, hi)
+                        }
                     }
                     Some(s) => s,
                     None => p.status,
@@ -181,7 +211,12 @@ impl ParamSet {
                 }
             }
             if hits == 0 {
-                let known: Vec<&str> = self.params.iter().take(6).map(|p| p.name.as_str()).collect();
+                let known: Vec<&str> = self
+                    .params
+                    .iter()
+                    .take(6)
+                    .map(|p| p.name.as_str())
+                    .collect();
                 return Err(RuleError::NoMatch {
                     index,
                     pattern: rule.pattern.clone(),
@@ -209,11 +244,26 @@ mod tests {
     fn rules_apply_in_order_with_units() {
         let mut s = set();
         let rules = vec![
-            Rule { pattern: "*".into(), status: Some("fixed".into()), bounds: None, relative: false, value: None },
-            Rule { pattern: "j1.*".into(), status: None, bounds: Some([-1.0, 1.0]), relative: true, value: None },
+            Rule {
+                pattern: "*".into(),
+                status: Some("fixed".into()),
+                bounds: None,
+                relative: false,
+                value: None,
+            },
+            Rule {
+                pattern: "j1.*".into(),
+                status: None,
+                bounds: Some([-1.0, 1.0]),
+                relative: true,
+                value: None,
+            },
         ];
         s.apply_rules(&rules, 1e-3, 1.0).unwrap();
-        assert_eq!(s.params[1].status, Status::Bounded(0.18 - 1e-3, 0.18 + 1e-3));
+        assert_eq!(
+            s.params[1].status,
+            Status::Bounded(0.18 - 1e-3, 0.18 + 1e-3)
+        );
         assert_eq!(s.params[0].status, Status::Bounded(-1.0, 1.0));
         assert_eq!(s.params[2].status, Status::Fixed);
     }
@@ -221,8 +271,17 @@ mod tests {
     #[test]
     fn a_rule_matching_nothing_is_an_error() {
         let mut s = set();
-        let rules = vec![Rule { pattern: "elbow.*".into(), status: Some("fixed".into()), bounds: None, relative: false, value: None }];
+        let rules = vec![Rule {
+            pattern: "elbow.*".into(),
+            status: Some("fixed".into()),
+            bounds: None,
+            relative: false,
+            value: None,
+        }];
         let e = s.apply_rules(&rules, 1.0, 1.0).unwrap_err();
-        assert!(e.to_string().contains("`elbow.*` matches no parameter"), "{e}");
+        assert!(
+            e.to_string().contains("`elbow.*` matches no parameter"),
+            "{e}"
+        );
     }
 }

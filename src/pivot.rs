@@ -16,7 +16,9 @@ pub struct Pivot {
 }
 
 /// Solve eqs. (13)-(15) for one series of flange poses `(R_f, X_f)`.
-pub fn pivot_series(poses: &[(Matrix3<f64>, Vector3<f64>)]) -> Result<(Vector3<f64>, Vector3<f64>), String> {
+pub fn pivot_series(
+    poses: &[(Matrix3<f64>, Vector3<f64>)],
+) -> Result<(Vector3<f64>, Vector3<f64>), String> {
     let m = poses.len();
     if m < 2 {
         return Err(format!("pivot calibration needs at least 2 poses, got {m}"));
@@ -36,10 +38,15 @@ pub fn pivot_series(poses: &[(Matrix3<f64>, Vector3<f64>)]) -> Result<(Vector3<f
     let smax = svd.singular_values.max();
     let smin = svd.singular_values.min();
     if smin <= 1e-9 * smax {
-        return Err("the tool orientations do not vary enough: the TCP (pivot) is unidentifiable".into());
+        return Err(
+            "the tool orientations do not vary enough: the TCP (pivot) is unidentifiable".into(),
+        );
     }
     let sol = svd.solve(&b, 0.0)?;
-    Ok((Vector3::new(sol[0], sol[1], sol[2]), Vector3::new(sol[3], sol[4], sol[5])))
+    Ok((
+        Vector3::new(sol[0], sol[1], sol[2]),
+        Vector3::new(sol[3], sol[4], sol[5]),
+    ))
 }
 
 /// Eq. (16): pivot-calibrate every series and average the TCP estimates.
@@ -66,7 +73,12 @@ mod tests {
         let point = Vector3::new(0.5, 0.1, 0.3);
         let poses: Vec<_> = (0..8)
             .map(|k| {
-                let r = Rotation3::from_euler_angles(0.3 * k as f64, -0.2 * k as f64, 0.5 + 0.1 * k as f64).into_inner();
+                let r = Rotation3::from_euler_angles(
+                    0.3 * k as f64,
+                    -0.2 * k as f64,
+                    0.5 + 0.1 * k as f64,
+                )
+                .into_inner();
                 (r, point - r * tcp)
             })
             .collect();
@@ -77,7 +89,11 @@ mod tests {
     #[test]
     fn constant_orientation_is_refused() {
         let r = Matrix3::identity();
-        let poses = vec![(r, Vector3::new(0.1, 0.0, 0.0)), (r, Vector3::new(0.1, 0.0, 0.0)), (r, Vector3::new(0.1, 0.0, 0.0))];
+        let poses = vec![
+            (r, Vector3::new(0.1, 0.0, 0.0)),
+            (r, Vector3::new(0.1, 0.0, 0.0)),
+            (r, Vector3::new(0.1, 0.0, 0.0)),
+        ];
         assert!(pivot_series(&poses).unwrap_err().contains("unidentifiable"));
     }
 }

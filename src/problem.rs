@@ -72,7 +72,10 @@ impl PoseBuffers {
         }
         for (r, qr) in q.iter().enumerate() {
             let pose = if jac {
-                let (dp, dr) = (&mut self.dpos[r * 3 * nk..(r + 1) * 3 * nk], &mut self.drot[r * 3 * nk..(r + 1) * 3 * nk]);
+                let (dp, dr) = (
+                    &mut self.dpos[r * 3 * nk..(r + 1) * 3 * nk],
+                    &mut self.drot[r * 3 * nk..(r + 1) * 3 * nk],
+                );
                 prep.pose_jacobian(qr, dp, dr, &mut [], &mut [])
             } else {
                 prep.pose(qr)
@@ -112,14 +115,22 @@ pub struct Problem {
 impl Problem {
     /// Assemble a problem; own parameters of the instances are appended to `params`
     /// (which must start with the model's parameters).
-    pub fn new(model: KinematicModel, mut params: ParamSet, mut instances: Vec<Instance>) -> Problem {
+    pub fn new(
+        model: KinematicModel,
+        mut params: ParamSet,
+        mut instances: Vec<Instance>,
+    ) -> Problem {
         let mut res = 0;
         for inst in &mut instances {
             inst.own_start = params.len();
             let own = inst.measurement.own_params();
             inst.own_len = own.len();
             for spec in own {
-                let i = params.push(format!("{}.{}", inst.name, spec.name), spec.unit, spec.nominal);
+                let i = params.push(
+                    format!("{}.{}", inst.name, spec.name),
+                    spec.unit,
+                    spec.nominal,
+                );
                 if let Some((lo, hi)) = spec.bounds {
                     params.params[i].status = crate::params::Status::Bounded(lo, hi);
                 }
@@ -127,7 +138,12 @@ impl Problem {
             inst.res_start = res;
             res += inst.measurement.residual_count();
         }
-        Problem { model, params, instances, n_residuals: res }
+        Problem {
+            model,
+            params,
+            instances,
+            n_residuals: res,
+        }
     }
 
     /// Number of kinematic parameters.
@@ -137,7 +153,9 @@ impl Problem {
 
     /// The gauge of the run: what every measurement is blind to.
     pub fn gauge(&self) -> Gauge {
-        self.instances.iter().fold(Gauge::SIMILARITY, |g, i| g.intersect(i.measurement.gauge()))
+        self.instances
+            .iter()
+            .fold(Gauge::SIMILARITY, |g, i| g.intersect(i.measurement.gauge()))
     }
 
     /// Residual groups of all measurements, with residual ranges in the stacked vector and
@@ -155,7 +173,12 @@ impl Problem {
 
     /// Evaluate residuals `r` (and the Jacobian `jac`, `n_residuals x n_params`, if given) at
     /// the full parameter vector `x`.
-    pub fn evaluate(&self, x: &[f64], r: &mut [f64], mut jac: Option<&mut DMatrix<f64>>) -> Result<(), ProblemError> {
+    pub fn evaluate(
+        &self,
+        x: &[f64],
+        r: &mut [f64],
+        mut jac: Option<&mut DMatrix<f64>>,
+    ) -> Result<(), ProblemError> {
         let nk = self.n_kin();
         let np = self.params.len();
         let prep = self.model.prepare(&x[..nk]);
@@ -171,14 +194,25 @@ impl Problem {
             let own = &x[inst.own_start..inst.own_start + inst.own_len];
             let rr = &mut r[inst.res_start..inst.res_start + m];
             rr.iter_mut().for_each(|v| *v = 0.0);
-            let err = |source| ProblemError::Measurement { name: inst.name.clone(), source };
+            let err = |source| ProblemError::Measurement {
+                name: inst.name.clone(),
+                source,
+            };
             if let Some(j) = jac.as_deref_mut() {
                 jk.clear();
                 jk.resize(m * nk, 0.0);
                 jo.clear();
                 jo.resize(m * inst.own_len, 0.0);
                 inst.measurement
-                    .evaluate(&poses.view(nk), own, Output { residuals: rr, jac_kin: Some(&mut jk), jac_own: Some(&mut jo) })
+                    .evaluate(
+                        &poses.view(nk),
+                        own,
+                        Output {
+                            residuals: rr,
+                            jac_kin: Some(&mut jk),
+                            jac_own: Some(&mut jo),
+                        },
+                    )
                     .map_err(err)?;
                 for i in 0..m {
                     for k in 0..nk {
@@ -190,10 +224,22 @@ impl Problem {
                 }
                 debug_assert_eq!(j.ncols(), np);
             } else {
-                inst.measurement.evaluate(&poses.view(nk), own, Output { residuals: rr, jac_kin: None, jac_own: None }).map_err(err)?;
+                inst.measurement
+                    .evaluate(
+                        &poses.view(nk),
+                        own,
+                        Output {
+                            residuals: rr,
+                            jac_kin: None,
+                            jac_own: None,
+                        },
+                    )
+                    .map_err(err)?;
             }
             if rr.iter().any(|v| !v.is_finite()) {
-                return Err(ProblemError::NonFinite { name: inst.name.clone() });
+                return Err(ProblemError::NonFinite {
+                    name: inst.name.clone(),
+                });
             }
         }
         Ok(())
@@ -203,7 +249,10 @@ impl Problem {
     pub fn cost_of(&self, r: &[f64]) -> f64 {
         self.instances
             .iter()
-            .map(|i| i.measurement.criterion(&r[i.res_start..i.res_start + i.measurement.residual_count()]))
+            .map(|i| {
+                i.measurement
+                    .criterion(&r[i.res_start..i.res_start + i.measurement.residual_count()])
+            })
             .sum()
     }
 
@@ -236,6 +285,10 @@ impl Problem {
     /// Tool points of every row of measurement `k` at full parameters `x`.
     pub fn points_of(&self, k: usize, x: &[f64]) -> Vec<[f64; 3]> {
         let prep = self.model.prepare(&x[..self.n_kin()]);
-        self.instances[k].q.iter().map(|q| prep.pose(q).position.into()).collect()
+        self.instances[k]
+            .q
+            .iter()
+            .map(|q| prep.pose(q).position.into())
+            .collect()
     }
 }

@@ -159,7 +159,9 @@ pub fn build(run: &Run, out: &Outcome) -> Report {
             let before = series_points(run, k, &g.rows, &out.x0);
             let after = series_points(run, k, &g.rows, &out.x);
             let (mb, ma) = (mean(&before), mean(&after));
-            let rms = |pts: &[[f64; 3]], m: &[f64; 3]| (pts.iter().map(|p| dist(p, m).powi(2)).sum::<f64>() / pts.len() as f64).sqrt();
+            let rms = |pts: &[[f64; 3]], m: &[f64; 3]| {
+                (pts.iter().map(|p| dist(p, m).powi(2)).sum::<f64>() / pts.len() as f64).sqrt()
+            };
             series.push(SeriesStats {
                 measurement: inst.name.clone(),
                 series: g.name.clone(),
@@ -251,7 +253,11 @@ pub fn human(v: f64, unit: &str) -> (f64, &'static str) {
 pub fn markdown(r: &Report) -> String {
     let mut s = String::new();
     let _ = writeln!(s, "# kincal calibration report\n");
-    let _ = writeln!(s, "- config: `{}`\n- error model: `{}`, solver: `{}`", r.config, r.model, r.solver);
+    let _ = writeln!(
+        s,
+        "- config: `{}`\n- error model: `{}`, solver: `{}`",
+        r.config, r.model, r.solver
+    );
     let _ = writeln!(
         s,
         "- criterion J: {:.6} mm^2 -> {:.6} mm^2 ({:.1}x lower), {} iterations, status `{}`",
@@ -261,29 +267,84 @@ pub fn markdown(r: &Report) -> String {
         r.iterations,
         r.status
     );
-    let _ = writeln!(s, "- estimated parameters: {} of {}; condition number of the scaled Jacobian: {:.3e}", r.estimated, r.parameters.len(), r.condition_number);
-    let _ = writeln!(s, "\n## Parameters\n\n| name | nominal | estimate | change | std | status | reason |\n|---|---:|---:|---:|---:|---|---|");
+    let _ = writeln!(
+        s,
+        "- estimated parameters: {} of {}; condition number of the scaled Jacobian: {:.3e}",
+        r.estimated,
+        r.parameters.len(),
+        r.condition_number
+    );
+    let _ = writeln!(
+        s,
+        "\n## Parameters\n\n| name | nominal | estimate | change | std | status | reason |\n|---|---:|---:|---:|---:|---|---|"
+    );
     for p in &r.parameters {
         let (n, u) = human(p.nominal, &p.unit);
         let (e, _) = human(p.estimate, &p.unit);
-        let sd = p.std.map(|v| format!("{:.4}", human(v, &p.unit).0)).unwrap_or_default();
-        let _ = writeln!(s, "| {} | {:.4} {u} | {:.4} {u} | {:+.4} | {sd} | {} | {} |", p.name, n, e, e - n, p.status, p.reason);
+        let sd = p
+            .std
+            .map(|v| format!("{:.4}", human(v, &p.unit).0))
+            .unwrap_or_default();
+        let _ = writeln!(
+            s,
+            "| {} | {:.4} {u} | {:.4} {u} | {:+.4} | {sd} | {} | {} |",
+            p.name,
+            n,
+            e,
+            e - n,
+            p.status,
+            p.reason
+        );
     }
-    let _ = writeln!(s, "\n## Series (distance of each pose's tool point from the series mean)\n\n| measurement | series | poses | RMS before (mm) | RMS after (mm) | max after (mm) |\n|---|---|---:|---:|---:|---:|");
+    let _ = writeln!(
+        s,
+        "\n## Series (distance of each pose's tool point from the series mean)\n\n| measurement | series | poses | RMS before (mm) | RMS after (mm) | max after (mm) |\n|---|---|---:|---:|---:|---:|"
+    );
     for x in &r.series {
-        let _ = writeln!(s, "| {} | {} | {} | {:.4} | {:.4} | {:.4} |", x.measurement, x.series, x.poses, x.rms_before * 1e3, x.rms_after * 1e3, x.max_after * 1e3);
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {:.4} | {:.4} | {:.4} |",
+            x.measurement,
+            x.series,
+            x.poses,
+            x.rms_before * 1e3,
+            x.rms_after * 1e3,
+            x.max_after * 1e3
+        );
     }
     if !r.scalars.is_empty() {
-        let _ = writeln!(s, "\n## Other residuals\n\n| measurement | group | before | after |\n|---|---|---|---|");
+        let _ = writeln!(
+            s,
+            "\n## Other residuals\n\n| measurement | group | before | after |\n|---|---|---|---|"
+        );
         for x in &r.scalars {
-            let _ = writeln!(s, "| {} | {} | {:?} | {:?} |", x.measurement, x.group, x.before, x.after);
+            let _ = writeln!(
+                s,
+                "| {} | {} | {:?} | {:?} |",
+                x.measurement, x.group, x.before, x.after
+            );
         }
     }
     if !r.evaluation.is_empty() {
-        let _ = writeln!(s, "\n## Held-out evaluation (not used in the fit)\n\n| set | poses | consistency nominal (mm) | consistency calibrated (mm) | distance error nominal (mm) | distance error calibrated (mm) |\n|---|---:|---:|---:|---:|---:|");
-        let f = |v: Option<f64>| v.map(|v| format!("{:.4}", v * 1e3)).unwrap_or_else(|| "-".into());
+        let _ = writeln!(
+            s,
+            "\n## Held-out evaluation (not used in the fit)\n\n| set | poses | consistency nominal (mm) | consistency calibrated (mm) | distance error nominal (mm) | distance error calibrated (mm) |\n|---|---:|---:|---:|---:|---:|"
+        );
+        let f = |v: Option<f64>| {
+            v.map(|v| format!("{:.4}", v * 1e3))
+                .unwrap_or_else(|| "-".into())
+        };
         for e in &r.evaluation {
-            let _ = writeln!(s, "| {} | {} | {:.4} | {:.4} | {} | {} |", e.name, e.poses, e.nominal.consistency * 1e3, e.calibrated.consistency * 1e3, f(e.nominal.distance_error), f(e.calibrated.distance_error));
+            let _ = writeln!(
+                s,
+                "| {} | {} | {:.4} | {:.4} | {} | {} |",
+                e.name,
+                e.poses,
+                e.nominal.consistency * 1e3,
+                e.calibrated.consistency * 1e3,
+                f(e.nominal.distance_error),
+                f(e.calibrated.distance_error)
+            );
         }
     }
     if !r.correlations.is_empty() {
@@ -332,7 +393,9 @@ pub fn write_outputs(run: &Run, out: &Outcome, dir: &Path) -> Result<Vec<PathBuf
     let chain = model.calibrated_chain(kin);
     let tcp = chain.tool;
     let urdf = match &run.robot {
-        RobotSource::Urdf(src) => crate::model::urdf::patch_urdf(src, &chain, tcp).map_err(|e| e.to_string())?,
+        RobotSource::Urdf(src) => {
+            crate::model::urdf::patch_urdf(src, &chain, tcp).map_err(|e| e.to_string())?
+        }
         RobotSource::Dh(dh) => crate::model::urdf::chain_to_urdf(&chain, &dh.name),
     };
     files.push((dir.join("calibrated.urdf"), urdf.into_bytes()));
@@ -342,8 +405,12 @@ pub fn write_outputs(run: &Run, out: &Outcome, dir: &Path) -> Result<Vec<PathBuf
     let before = pair_distances_mm(run, &out.x0);
     let after = pair_distances_mm(run, &out.x);
     if !before.is_empty() {
-        let svg = crate::plot::distances_svg("Distances between the computed tool points of each pair (seed Fig. 4)", &before, &after)
-            .map_err(|e| e.to_string())?;
+        let svg = crate::plot::distances_svg(
+            "Distances between the computed tool points of each pair (seed Fig. 4)",
+            &before,
+            &after,
+        )
+        .map_err(|e| e.to_string())?;
         files.push((dir.join("distances.svg"), svg.into_bytes()));
         let mut per = Vec::new();
         for (k, g) in run.problem.groups() {
@@ -359,7 +426,8 @@ pub fn write_outputs(run: &Run, out: &Outcome, dir: &Path) -> Result<Vec<PathBuf
                 a.iter().map(|p| dist(p, &ma) * 1e3).collect(),
             ));
         }
-        let svg = crate::plot::residuals_svg("Distance of each pose from its series mean", &per).map_err(|e| e.to_string())?;
+        let svg = crate::plot::residuals_svg("Distance of each pose from its series mean", &per)
+            .map_err(|e| e.to_string())?;
         files.push((dir.join("residuals.svg"), svg.into_bytes()));
     }
     let mut written = Vec::new();

@@ -123,6 +123,9 @@ impl Rng {
     }
 }
 
+/// Recorded joint vectors: per series, per pose.
+pub type SeriesData = Vec<Vec<Vec<f64>>>;
+
 /// A generated experiment.
 #[derive(Debug, Clone)]
 pub struct Experiment {
@@ -131,7 +134,7 @@ pub struct Experiment {
     /// True kinematic parameters (tool included).
     pub truth: Vec<f64>,
     /// Recorded joint vectors per series.
-    pub series: Vec<Vec<Vec<f64>>>,
+    pub series: SeriesData,
     /// The true fixed points.
     pub points: Vec<Vector3<f64>>,
     /// The nominal DH table, if the robot is DH.
@@ -143,7 +146,13 @@ pub fn generate(spec: &Spec, dir: &Path) -> Result<Experiment, String> {
     let u = spec.units.clone().unwrap_or_default();
     let units = Units::parse(u.length.as_deref(), u.angle.as_deref())?;
     let (l, a) = (units.length, units.angle);
-    let resolve = |p: &Path| if p.is_absolute() { p.to_path_buf() } else { dir.join(p) };
+    let resolve = |p: &Path| {
+        if p.is_absolute() {
+            p.to_path_buf()
+        } else {
+            dir.join(p)
+        }
+    };
     let kind = match spec.model.as_deref() {
         None => None,
         Some("dh") => Some(ErrorModel::Dh),
@@ -160,11 +169,17 @@ pub fn generate(spec: &Spec, dir: &Path) -> Result<Experiment, String> {
             (m, Some(dh))
         }
         (None, Some(p)) => {
-            let src = crate::model::urdf::load_urdf(&resolve(p), spec.robot.base.as_deref(), spec.robot.tip.as_deref())
-                .map_err(|e| e.to_string())?;
+            let src = crate::model::urdf::load_urdf(
+                &resolve(p),
+                spec.robot.base.as_deref(),
+                spec.robot.tip.as_deref(),
+            )
+            .map_err(|e| e.to_string())?;
             let m = match kind.unwrap_or(ErrorModel::Full) {
                 ErrorModel::Full => KinematicModel::full(&src.chain),
-                ErrorModel::Dh => KinematicModel::dh_of_chain(&src.chain).map_err(|e| e.to_string())?,
+                ErrorModel::Dh => {
+                    KinematicModel::dh_of_chain(&src.chain).map_err(|e| e.to_string())?
+                }
             };
             (m, None)
         }
@@ -173,7 +188,11 @@ pub fn generate(spec: &Spec, dir: &Path) -> Result<Experiment, String> {
     if spec.poses_per_point < 2 {
         return Err("poses_per_point: needs at least 2".into());
     }
-    for (k, v) in [("pointing_noise", spec.pointing_noise), ("encoder_noise", spec.encoder_noise), ("orientation_spread", spec.orientation_spread)] {
+    for (k, v) in [
+        ("pointing_noise", spec.pointing_noise),
+        ("encoder_noise", spec.encoder_noise),
+        ("orientation_spread", spec.orientation_spread),
+    ] {
         if !(v.is_finite() && v >= 0.0) {
             return Err(format!("{k}: must be a non-negative number"));
         }
@@ -183,9 +202,16 @@ pub fn generate(spec: &Spec, dir: &Path) -> Result<Experiment, String> {
     let mut truth = model.params.nominals();
     if let Some(p) = &spec.truth.dh {
         let t = DhModel::load(&resolve(p)).map_err(|e| e.to_string())?;
-        let (_, idx) = model.dh.as_ref().ok_or("truth.dh: needs a DH robot and `model: dh`")?;
+        let (_, idx) = model
+            .dh
+            .as_ref()
+            .ok_or("truth.dh: needs a DH robot and `model: dh`")?;
         if t.rows.len() != idx.len() {
-            return Err(format!("truth.dh: {} joints, the robot has {}", t.rows.len(), idx.len()));
+            return Err(format!(
+                "truth.dh: {} joints, the robot has {}",
+                t.rows.len(),
+                idx.len()
+            ));
         }
         for (row, i) in t.rows.iter().zip(idx) {
             truth[i[0]] = row.theta;
@@ -194,7 +220,10 @@ pub fn generate(spec: &Spec, dir: &Path) -> Result<Experiment, String> {
             truth[i[3]] = row.alpha;
         }
     }
-    let (sl, sa) = (spec.truth.length.unwrap_or(0.0) * l, spec.truth.angle.unwrap_or(0.0) * a);
+    let (sl, sa) = (
+        spec.truth.length.unwrap_or(0.0) * l,
+        spec.truth.angle.unwrap_or(0.0) * a,
+    );
     for (i, p) in model.params.params.iter().enumerate() {
         let s = match p.unit {
             crate::params::Unit::Metre => sl,
@@ -207,7 +236,13 @@ pub fn generate(spec: &Spec, dir: &Path) -> Result<Experiment, String> {
         truth[model.tool_params[c]] = spec.tool[c] * l;
     }
     let (series, points) = generate_poses(spec, &model, &truth, &mut rng)?;
-    Ok(Experiment { model, truth, series, points, nominal_dh })
+    Ok(Experiment {
+        model,
+        truth,
+        series,
+        points,
+        nominal_dh,
+    })
 }
 
 /// Joint vectors of a fixed-point experiment on the true parameters `truth` of `model`:
@@ -217,7 +252,7 @@ pub fn generate_poses(
     model: &KinematicModel,
     truth: &[f64],
     rng: &mut Rng,
-) -> Result<(Vec<Vec<Vec<f64>>>, Vec<Vector3<f64>>), String> {
+) -> Result<(SeriesData, Vec<Vector3<f64>>), String> {
     let u = spec.units.clone().unwrap_or_default();
     let units = Units::parse(u.length.as_deref(), u.angle.as_deref())?;
     let (l, a) = (units.length, units.angle);
@@ -251,13 +286,21 @@ pub fn generate_poses(
             for _ in 0..200 {
                 let q = random_q(rng);
                 let pose = prep.pose(&q);
-                let t = Target { position: target, rotation: pose.rotation, axis_only: true };
+                let t = Target {
+                    position: target,
+                    rotation: pose.rotation,
+                    axis_only: true,
+                };
                 if let Ok(qs) = ik::solve(&prep, &model.limits, &t, &q) {
                     found = Some((target, prep.pose(&qs).rotation, qs));
                     break;
                 }
             }
-            centres.push(found.ok_or_else(|| format!("point_list: {p:?} is not reachable by the true robot"))?);
+            centres.push(
+                found.ok_or_else(|| {
+                    format!("point_list: {p:?} is not reachable by the true robot")
+                })?,
+            );
         }
     } else {
         let k = spec.points.unwrap_or(3);
@@ -288,16 +331,31 @@ pub fn generate_poses(
         while rows.len() < spec.poses_per_point {
             tries += 1;
             if tries > 200 * spec.poses_per_point {
-                return Err(format!("could not reach the point {p:?} in enough orientations; lower orientation_spread"));
+                return Err(format!(
+                    "could not reach the point {p:?} in enough orientations; lower orientation_spread"
+                ));
             }
             // random tilt: axis uniform on the sphere, angle uniform in [spread/3, spread]
             let ang = rng.range(spread / 3.0, spread.max(1e-9));
             let r = Rotation3::from_scaled_axis(rng.unit() * ang).into_inner() * r0;
-            let noise = Vector3::new(rng.normal(), rng.normal(), rng.normal()) * spec.pointing_noise * l;
-            let t = Target { position: p + noise, rotation: r, axis_only };
-            let Ok(q) = ik::solve(&prep, &model.limits, &t, q0) else { continue };
-            let qn: Vec<f64> = q.iter().map(|v| v + spec.encoder_noise * a * rng.normal()).collect();
-            let inside = qn.iter().zip(&model.limits).all(|(v, (lo, hi))| lo.is_none_or(|lo| *v >= lo) && hi.is_none_or(|hi| *v <= hi));
+            let noise =
+                Vector3::new(rng.normal(), rng.normal(), rng.normal()) * spec.pointing_noise * l;
+            let t = Target {
+                position: p + noise,
+                rotation: r,
+                axis_only,
+            };
+            let Ok(q) = ik::solve(&prep, &model.limits, &t, q0) else {
+                continue;
+            };
+            let qn: Vec<f64> = q
+                .iter()
+                .map(|v| v + spec.encoder_noise * a * rng.normal())
+                .collect();
+            let inside = qn
+                .iter()
+                .zip(&model.limits)
+                .all(|(v, (lo, hi))| lo.is_none_or(|lo| *v >= lo) && hi.is_none_or(|hi| *v <= hi));
             if inside {
                 rows.push(qn);
             }
@@ -305,7 +363,6 @@ pub fn generate_poses(
         series.push(rows);
     }
     Ok((series, centres.iter().map(|c| c.0).collect()))
-
 }
 
 /// CSV text of an experiment's data: `series` then the joint columns (rad).

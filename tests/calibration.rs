@@ -38,13 +38,28 @@ fn params_with(model: &KinematicModel, values: &[f64]) -> ParamSet {
     ps
 }
 
-fn verdicts(model: &KinematicModel, series: &[Vec<Vec<f64>>], start: &[f64]) -> identify::Identifiability {
+fn verdicts(
+    model: &KinematicModel,
+    series: &[Vec<Vec<f64>>],
+    start: &[f64],
+) -> identify::Identifiability {
     let problem = probe_problem(model, params_with(model, start), series, false).unwrap();
     identify::analyse(&problem, &identify::Options::default()).unwrap()
 }
 
-fn names_where(model: &KinematicModel, id: &identify::Identifiability, f: impl Fn(&Verdict) -> bool) -> Vec<String> {
-    model.params.params.iter().zip(&id.verdicts).filter(|(_, v)| f(v)).map(|(p, _)| p.name.clone()).collect()
+fn names_where(
+    model: &KinematicModel,
+    id: &identify::Identifiability,
+    f: impl Fn(&Verdict) -> bool,
+) -> Vec<String> {
+    model
+        .params
+        .params
+        .iter()
+        .zip(&id.verdicts)
+        .filter(|(_, v)| f(v))
+        .map(|(p, _)| p.name.clone())
+        .collect()
 }
 
 #[test]
@@ -60,16 +75,47 @@ fn ur10e_dh_with_tcp_has_exactly_18_identifiable_parameters_with_and_without_noi
         assert_eq!(id.free.len(), 18, "noise {noise}: {:?}", id.verdicts);
         results.push(id.verdicts.clone());
         let un = names_where(&model, &id, |v| matches!(v, Verdict::Unidentifiable(_)));
-        assert!(un.contains(&"shoulder_pan_joint.theta".into()) && un.contains(&"shoulder_pan_joint.d".into()), "{un:?}");
-        let scale: Vec<_> = names_where(&model, &id, |v| matches!(v, Verdict::Unidentifiable(r) if r.starts_with("scale gauge")));
-        assert_eq!(scale, vec!["shoulder_lift_joint.a".to_string()], "the longest nominal length holds the scale");
+        assert!(
+            un.contains(&"shoulder_pan_joint.theta".into())
+                && un.contains(&"shoulder_pan_joint.d".into()),
+            "{un:?}"
+        );
+        let scale: Vec<_> = names_where(
+            &model,
+            &id,
+            |v| matches!(v, Verdict::Unidentifiable(r) if r.starts_with("scale gauge")),
+        );
+        assert_eq!(
+            scale,
+            vec!["shoulder_lift_joint.a".to_string()],
+            "the longest nominal length holds the scale"
+        );
         let ds = ["shoulder_lift_joint.d", "elbow_joint.d", "wrist_1_joint.d"];
-        assert_eq!(un.iter().filter(|n| ds.contains(&n.as_str())).count(), 2, "{un:?}");
-        let last = ["wrist_3_joint.theta", "wrist_3_joint.d", "wrist_3_joint.a", "wrist_3_joint.alpha", "tool.x", "tool.y", "tool.z"];
-        assert_eq!(un.iter().filter(|n| last.contains(&n.as_str())).count(), 4, "{un:?}");
+        assert_eq!(
+            un.iter().filter(|n| ds.contains(&n.as_str())).count(),
+            2,
+            "{un:?}"
+        );
+        let last = [
+            "wrist_3_joint.theta",
+            "wrist_3_joint.d",
+            "wrist_3_joint.a",
+            "wrist_3_joint.alpha",
+            "tool.x",
+            "tool.y",
+            "tool.z",
+        ];
+        assert_eq!(
+            un.iter().filter(|n| last.contains(&n.as_str())).count(),
+            4,
+            "{un:?}"
+        );
         assert_eq!(un.len(), 9);
     }
-    assert_eq!(results[0], results[1], "the verdict must not depend on the noise");
+    assert_eq!(
+        results[0], results[1],
+        "the verdict must not depend on the noise"
+    );
 }
 
 #[test]
@@ -79,20 +125,35 @@ fn centroid_and_pairwise_criteria_give_the_same_cost_and_the_same_lm_steps() {
     let truth_model = KinematicModel::from_dh(&truth_dh);
     let mut truth = truth_model.params.nominals();
     with_tool(&model, &mut truth, [0.002, -0.003, 0.15]);
-    let (series, _) = generate_poses(&spec(3, 21, 50.0, 0.08, 3), &model, &truth, &mut Rng::new(3)).unwrap();
+    let (series, _) = generate_poses(
+        &spec(3, 21, 50.0, 0.08, 3),
+        &model,
+        &truth,
+        &mut Rng::new(3),
+    )
+    .unwrap();
     let mut start = model.params.nominals();
     with_tool(&model, &mut start, [0.0, 0.0, 0.15]);
     let mut sols = Vec::new();
     let mut costs = Vec::new();
     for pairwise in [false, true] {
-        let problem = probe_problem(&model, params_with(&model, &start), &series, pairwise).unwrap();
+        let problem =
+            probe_problem(&model, params_with(&model, &start), &series, pairwise).unwrap();
         let id = identify::analyse(&problem, &identify::Options::default()).unwrap();
-        let fp = FreeProblem { problem: &problem, free: &id.free, base: start.clone() };
+        let fp = FreeProblem {
+            problem: &problem,
+            free: &id.free,
+            base: start.clone(),
+        };
         let z0: Vec<f64> = id.free.iter().map(|&i| start[i]).collect();
         let mut r = vec![0.0; fp.n_residuals()];
         fp.residuals(&z0, &mut r).unwrap();
         costs.push(fp.cost(&r));
-        let s = lm::Settings { max_iterations: 3, delta: 0.0, ..Default::default() };
+        let s = lm::Settings {
+            max_iterations: 3,
+            delta: 0.0,
+            ..Default::default()
+        };
         sols.push(lm::solve(&fp, &z0, &s, |_| {}));
     }
     // Direct eq. 8 from the points.
@@ -106,13 +167,19 @@ fn centroid_and_pairwise_criteria_give_the_same_cost_and_the_same_lm_steps() {
             }
         }
     }
-    assert!(((costs[0] - direct) / direct).abs() < 1e-9 && ((costs[1] - direct) / direct).abs() < 1e-9, "{costs:?} vs {direct}");
+    assert!(
+        ((costs[0] - direct) / direct).abs() < 1e-9 && ((costs[1] - direct) / direct).abs() < 1e-9,
+        "{costs:?} vs {direct}"
+    );
     let (c, p) = (&sols[0], &sols[1]);
     assert_eq!(c.history.len(), p.history.len());
     // 3 iterations reach the optimum; a 4th would compare J values equal to roundoff, where
     // acceptance is decided by the last bit.
     for (a, b) in c.history.iter().zip(&p.history) {
-        assert!(((a.cost - b.cost) / a.cost).abs() < 1e-9 && a.accepted == b.accepted, "{a:?} vs {b:?}");
+        assert!(
+            ((a.cost - b.cost) / a.cost).abs() < 1e-9 && a.accepted == b.accepted,
+            "{a:?} vs {b:?}"
+        );
     }
     for (a, b) in c.x.iter().zip(&p.x) {
         assert!((a - b).abs() <= 1e-9 * (1.0 + a.abs()), "{a} vs {b}");
@@ -154,20 +221,41 @@ fn recover_noise_free(model: &KinematicModel, seed: u64) {
     let problem = probe_problem(model, params_with(model, &nominal), &series, false).unwrap();
     let id2 = identify::analyse(&problem, &identify::Options::default()).unwrap();
     assert_eq!(id2.free, id.free);
-    let fp = FreeProblem { problem: &problem, free: &id.free, base: nominal.clone() };
+    let fp = FreeProblem {
+        problem: &problem,
+        free: &id.free,
+        base: nominal.clone(),
+    };
     let z0: Vec<f64> = id.free.iter().map(|&i| nominal[i]).collect();
     let zt: Vec<f64> = id.free.iter().map(|&i| truth[i]).collect();
     let mut rt = vec![0.0; fp.n_residuals()];
     fp.residuals(&zt, &mut rt).unwrap();
     eprintln!("J at truth {:e}", fp.cost(&rt));
-    let st = lm::Settings { delta: 0.0, x_tol: 1e-16, max_iterations: 200, ..Default::default() };
+    let st = lm::Settings {
+        delta: 0.0,
+        x_tol: 1e-16,
+        max_iterations: 200,
+        ..Default::default()
+    };
     let sol = lm::solve(&fp, &z0, &st, |_| {});
     assert!(sol.status.is_converged(), "{:?}", sol.status);
     let x = fp.expand(&sol.x);
     let (_, _, cond) = kincal::calibrate::uncertainty(&problem, &id.free, &sol);
-    eprintln!("free {} iterations {} status {:?} J {:e} cond {cond:e}", id.free.len(), sol.iterations, sol.status, sol.final_cost);
+    eprintln!(
+        "free {} iterations {} status {:?} J {:e} cond {cond:e}",
+        id.free.len(),
+        sol.iterations,
+        sol.status,
+        sol.final_cost
+    );
     for &i in &id.free {
-        assert!((x[i] - truth[i]).abs() < 1e-9, "{}: {} vs truth {}", model.params.params[i].name, x[i], truth[i]);
+        assert!(
+            (x[i] - truth[i]).abs() < 1e-9,
+            "{}: {} vs truth {}",
+            model.params.params[i].name,
+            x[i],
+            truth[i]
+        );
     }
     let rms = prediction_rms(model, &x, &truth, &mut rng);
     assert!(rms < 1e-9, "prediction RMS {rms} m on new poses");
@@ -199,27 +287,53 @@ fn paper_like_noise_lowers_j_tenfold_and_predicts_new_poses_5x_better() {
         let mut rng = Rng::new(seed);
         let mut truth = truth_model.params.nominals();
         with_tool(&model, &mut truth, [0.002, -0.003, 0.15]);
-        let (series, _) = generate_poses(&spec(3, 21, 60.0, 0.08, seed), &model, &truth, &mut rng).unwrap();
+        let (series, _) =
+            generate_poses(&spec(3, 21, 60.0, 0.08, seed), &model, &truth, &mut rng).unwrap();
         // Nominal robot with the pivot TCP as the start (what a user has before calibrating).
         let mut start = model.params.nominals();
         let flange: Vec<Vec<_>> = {
             let mut p0 = start.clone();
             with_tool(&model, &mut p0, [0.0; 3]);
             let prep = model.prepare(&p0);
-            series.iter().map(|s| s.iter().map(|q| { let p = prep.pose(q); (p.rotation, p.position) }).collect()).collect()
+            series
+                .iter()
+                .map(|s| {
+                    s.iter()
+                        .map(|q| {
+                            let p = prep.pose(q);
+                            (p.rotation, p.position)
+                        })
+                        .collect()
+                })
+                .collect()
         };
         let tcp = kincal::pivot::pivot_calibration(&flange).unwrap().tcp;
         with_tool(&model, &mut start, [tcp.x, tcp.y, tcp.z]);
         let problem = probe_problem(&model, params_with(&model, &start), &series, false).unwrap();
         let id = identify::analyse(&problem, &identify::Options::default()).unwrap();
-        let fp = FreeProblem { problem: &problem, free: &id.free, base: start.clone() };
+        let fp = FreeProblem {
+            problem: &problem,
+            free: &id.free,
+            base: start.clone(),
+        };
         let z0: Vec<f64> = id.free.iter().map(|&i| start[i]).collect();
         let sol = lm::solve(&fp, &z0, &lm::Settings::default(), |_| {});
         assert!(sol.status.is_converged(), "{:?}", sol.status);
-        assert!(sol.initial_cost > 10.0 * sol.final_cost, "J {} -> {}", sol.initial_cost, sol.final_cost);
+        assert!(
+            sol.initial_cost > 10.0 * sol.final_cost,
+            "J {} -> {}",
+            sol.initial_cost,
+            sol.final_cost
+        );
         let x = fp.expand(&sol.x);
         // New poses near the calibration poses (same workspace, same orientation spread).
-        let (fresh, _) = generate_poses(&spec(3, 10, 60.0, 0.0, seed + 100), &model, &truth, &mut rng).unwrap();
+        let (fresh, _) = generate_poses(
+            &spec(3, 10, 60.0, 0.0, seed + 100),
+            &model,
+            &truth,
+            &mut rng,
+        )
+        .unwrap();
         let qs: Vec<&Vec<f64>> = fresh.iter().flatten().collect();
         let rms = |p: &[f64]| {
             let (pe, pt) = (model.prepare(p), model.prepare(&truth));
@@ -228,7 +342,13 @@ fn paper_like_noise_lowers_j_tenfold_and_predicts_new_poses_5x_better() {
             rigid_align(&a, &b).unwrap().rms
         };
         let (before, after) = (rms(&start), rms(&x));
-        eprintln!("seed {seed}: J {:.3} -> {:.3} mm^2, prediction RMS {:.4} -> {:.4} mm", sol.initial_cost * 1e6, sol.final_cost * 1e6, before * 1e3, after * 1e3);
+        eprintln!(
+            "seed {seed}: J {:.3} -> {:.3} mm^2, prediction RMS {:.4} -> {:.4} mm",
+            sol.initial_cost * 1e6,
+            sol.final_cost * 1e6,
+            before * 1e3,
+            after * 1e3
+        );
         assert!(after * 5.0 < before, "prediction {before} -> {after}");
     }
 }

@@ -7,17 +7,30 @@ use std::process::Command;
 const ROOT: &str = env!("CARGO_MANIFEST_DIR");
 
 fn kincal(args: &[&str]) -> (bool, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_kincal")).args(args).output().expect("runs");
-    (out.status.success(), String::from_utf8_lossy(&out.stdout).into(), String::from_utf8_lossy(&out.stderr).into())
+    let out = Command::new(env!("CARGO_BIN_EXE_kincal"))
+        .args(args)
+        .output()
+        .expect("runs");
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into(),
+        String::from_utf8_lossy(&out.stderr).into(),
+    )
 }
 
 /// A temp dir with the UR10e robot, the example data and a config built from `config`.
 fn fixture(config: &str, data: Option<&str>) -> (tempfile::TempDir, PathBuf) {
     let dir = tempfile::tempdir().unwrap();
-    std::fs::copy(Path::new(ROOT).join("robots/ur10e.dh.yaml"), dir.path().join("ur10e.dh.yaml")).unwrap();
+    std::fs::copy(
+        Path::new(ROOT).join("robots/ur10e.dh.yaml"),
+        dir.path().join("ur10e.dh.yaml"),
+    )
+    .unwrap();
     let csv = match data {
         Some(d) => d.to_string(),
-        None => std::fs::read_to_string(Path::new(ROOT).join("configs/data/ur10e-probe.csv")).unwrap(),
+        None => {
+            std::fs::read_to_string(Path::new(ROOT).join("configs/data/ur10e-probe.csv")).unwrap()
+        }
     };
     std::fs::write(dir.path().join("probe.csv"), csv).unwrap();
     let path = dir.path().join("run.yaml");
@@ -43,28 +56,65 @@ fn assert_fails_cleanly(config: &str, data: Option<&str>, needles: &[&str]) {
         assert!(err.contains(n), "stderr should mention `{n}`:\n{err}");
     }
     assert!(!err.contains("panicked"), "{err}");
-    assert!(!dir.path().join("out").exists(), "nothing may be written on bad input");
+    assert!(
+        !dir.path().join("out").exists(),
+        "nothing may be written on bad input"
+    );
 }
 
 #[test]
 fn the_shipped_example_calibrates_and_writes_every_output() {
     let out = tempfile::tempdir().unwrap();
     let cfg = Path::new(ROOT).join("configs/ur10e-fixed-point.yaml");
-    let (ok, stdout, err) = kincal(&["calibrate", cfg.to_str().unwrap(), "--out", out.path().to_str().unwrap()]);
+    let (ok, stdout, err) = kincal(&[
+        "calibrate",
+        cfg.to_str().unwrap(),
+        "--out",
+        out.path().to_str().unwrap(),
+    ]);
     assert!(ok, "{err}");
-    assert!(stdout.contains("J:") && stdout.contains("iterations"), "{stdout}");
-    for f in ["report.json", "report.md", "calibrated.urdf", "calibrated.dh.yaml", "distances.svg", "residuals.svg"] {
+    assert!(
+        stdout.contains("J:") && stdout.contains("iterations"),
+        "{stdout}"
+    );
+    for f in [
+        "report.json",
+        "report.md",
+        "calibrated.urdf",
+        "calibrated.dh.yaml",
+        "distances.svg",
+        "residuals.svg",
+    ] {
         assert!(out.path().join(f).exists(), "{f} missing");
     }
-    let rep: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.path().join("report.json")).unwrap()).unwrap();
-    let (j0, j1) = (rep["initial_cost"].as_f64().unwrap(), rep["final_cost"].as_f64().unwrap());
+    let rep: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.path().join("report.json")).unwrap())
+            .unwrap();
+    let (j0, j1) = (
+        rep["initial_cost"].as_f64().unwrap(),
+        rep["final_cost"].as_f64().unwrap(),
+    );
     assert!(j0 > 10.0 * j1, "J {j0} -> {j1}");
-    assert_eq!(rep["parameters"].as_array().unwrap().iter().filter(|p| p["status"] == "estimated").count(), 18);
+    assert_eq!(
+        rep["parameters"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|p| p["status"] == "estimated")
+            .count(),
+        18
+    );
     // The exported DH table reloads and reproduces the estimate.
     let dh = kincal::model::DhModel::load(&out.path().join("calibrated.dh.yaml")).unwrap();
     let est = rep["parameters"].as_array().unwrap();
-    let a3 = est.iter().find(|p| p["name"] == "elbow_joint.a").unwrap()["estimate"].as_f64().unwrap();
-    assert!((dh.rows[2].a - a3).abs() < 1e-12, "{} vs {a3}", dh.rows[2].a);
+    let a3 = est.iter().find(|p| p["name"] == "elbow_joint.a").unwrap()["estimate"]
+        .as_f64()
+        .unwrap();
+    assert!(
+        (dh.rows[2].a - a3).abs() < 1e-12,
+        "{} vs {a3}",
+        dh.rows[2].a
+    );
 }
 
 #[test]
@@ -72,7 +122,10 @@ fn check_reports_identifiability_without_solving() {
     let (_dir, path) = fixture(GOOD, None);
     let (ok, out, err) = kincal(&["check", path.to_str().unwrap()]);
     assert!(ok, "{err}");
-    assert!(out.contains("18 of 27 parameters estimated") && out.contains("scale gauge"), "{out}");
+    assert!(
+        out.contains("18 of 27 parameters estimated") && out.contains("scale gauge"),
+        "{out}"
+    );
 }
 
 #[test]
@@ -84,7 +137,9 @@ fn a_series_with_one_pose_is_refused() {
 #[test]
 fn a_series_in_one_orientation_says_the_tcp_is_unidentifiable() {
     let row = "0.1,-1,1,0.5,1,0";
-    let data = format!("series,shoulder_pan_joint,shoulder_lift_joint,elbow_joint,wrist_1_joint,wrist_2_joint,wrist_3_joint\na,{row}\na,{row}\na,{row}\n");
+    let data = format!(
+        "series,shoulder_pan_joint,shoulder_lift_joint,elbow_joint,wrist_1_joint,wrist_2_joint,wrist_3_joint\na,{row}\na,{row}\na,{row}\n"
+    );
     assert_fails_cleanly(GOOD, Some(&data), &["unidentifiable"]);
 }
 
@@ -102,19 +157,34 @@ fn nan_in_the_data_names_file_and_line() {
 
 #[test]
 fn a_misspelt_config_key_is_named() {
-    assert_fails_cleanly(&GOOD.replace("parameters:", "paramters:"), None, &["run.yaml", "paramters"]);
-    assert_fails_cleanly(&GOOD.replace("file: probe.csv", "file: probe.csv, critrion: pairwise"), None, &["run.yaml", "critrion"]);
+    assert_fails_cleanly(
+        &GOOD.replace("parameters:", "paramters:"),
+        None,
+        &["run.yaml", "paramters"],
+    );
+    assert_fails_cleanly(
+        &GOOD.replace("file: probe.csv", "file: probe.csv, critrion: pairwise"),
+        None,
+        &["run.yaml", "critrion"],
+    );
 }
 
 #[test]
 fn a_rule_matching_nothing_is_an_error() {
-    let cfg = GOOD.replace("status: identify}", "status: identify}\n  - {match: \"elbow.*\", status: fixed}");
+    let cfg = GOOD.replace(
+        "status: identify}",
+        "status: identify}\n  - {match: \"elbow.*\", status: fixed}",
+    );
     assert_fails_cleanly(&cfg, None, &["run.yaml", "elbow.*", "matches no parameter"]);
 }
 
 #[test]
 fn a_missing_data_file_is_named() {
-    assert_fails_cleanly(&GOOD.replace("file: probe.csv", "file: nothere.csv"), None, &["nothere.csv"]);
+    assert_fails_cleanly(
+        &GOOD.replace("file: probe.csv", "file: nothere.csv"),
+        None,
+        &["nothere.csv"],
+    );
 }
 
 #[test]
@@ -130,13 +200,32 @@ fn an_unwritable_output_dir_is_an_error_and_nothing_is_written() {
 fn simulate_writes_a_ready_config_that_calibrates() {
     let dir = tempfile::tempdir().unwrap();
     let spec = dir.path().join("spec.yaml");
-    std::fs::copy(Path::new(ROOT).join("robots/ur10e.dh.yaml"), dir.path().join("ur10e.dh.yaml")).unwrap();
+    std::fs::copy(
+        Path::new(ROOT).join("robots/ur10e.dh.yaml"),
+        dir.path().join("ur10e.dh.yaml"),
+    )
+    .unwrap();
     std::fs::write(&spec, "robot: {dh: ur10e.dh.yaml}\nunits: {length: mm, angle: deg}\ntruth: {length: 0.5, angle: 0.05}\ntool: [0, 0, 120]\npoints: 3\nposes_per_point: 12\norientation_spread: 50\npointing_noise: 0.0\nseed: 5\n").unwrap();
     let out = dir.path().join("sim");
-    let (ok, _o, err) = kincal(&["simulate", spec.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    let (ok, _o, err) = kincal(&[
+        "simulate",
+        spec.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
     assert!(ok, "{err}");
-    let (ok, _o, err) = kincal(&["--quiet", "calibrate", out.join("config.yaml").to_str().unwrap()]);
+    let (ok, _o, err) = kincal(&[
+        "--quiet",
+        "calibrate",
+        out.join("config.yaml").to_str().unwrap(),
+    ]);
     assert!(ok, "{err}");
-    let rep: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("out/report.json")).unwrap()).unwrap();
-    assert!(rep["final_cost"].as_f64().unwrap() < 1e-16, "noise-free data must fit to nanometres: {}", rep["final_cost"]);
+    let rep: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("out/report.json")).unwrap())
+            .unwrap();
+    assert!(
+        rep["final_cost"].as_f64().unwrap() < 1e-16,
+        "noise-free data must fit to nanometres: {}",
+        rep["final_cost"]
+    );
 }

@@ -29,7 +29,8 @@ fn check(model: &KinematicModel, p: &[f64], q: &[f64]) -> Result<(), String> {
     let mut qr = vec![0.0; 3 * nj];
     let pose = prep.pose_jacobian(q, &mut dp, &mut dr, &mut qp, &mut qr);
     let fk = prep.pose(q);
-    if (pose.position - fk.position).norm() > 1e-14 || (pose.rotation - fk.rotation).norm() > 1e-14 {
+    if (pose.position - fk.position).norm() > 1e-14 || (pose.rotation - fk.rotation).norm() > 1e-14
+    {
         return Err("pose_jacobian and pose disagree".into());
     }
     let h = 1e-6;
@@ -48,7 +49,11 @@ fn check(model: &KinematicModel, p: &[f64], q: &[f64]) -> Result<(), String> {
         let dpos = (a.position - b.position) / (2.0 * h);
         // angular: skew part of dR R^T
         let dr = (a.rotation - b.rotation) / (2.0 * h) * fk.rotation.transpose();
-        let w = nalgebra::Vector3::new(dr[(2, 1)] - dr[(1, 2)], dr[(0, 2)] - dr[(2, 0)], dr[(1, 0)] - dr[(0, 1)]) / 2.0;
+        let w = nalgebra::Vector3::new(
+            dr[(2, 1)] - dr[(1, 2)],
+            dr[(0, 2)] - dr[(2, 0)],
+            dr[(1, 0)] - dr[(0, 1)],
+        ) / 2.0;
         (dpos, w)
     };
     for (is_q, n, pos, rot) in [(false, np, &dp, &dr), (true, nj, &qp, &qr)] {
@@ -61,7 +66,11 @@ fn check(model: &KinematicModel, p: &[f64], q: &[f64]) -> Result<(), String> {
                     return Err(format!(
                         "{} column {k} ({}), coord {c}: analytic ({ap}, {aw}) vs numeric ({}, {})",
                         if is_q { "q" } else { "param" },
-                        if is_q { model.joint_names[k].clone() } else { model.params.params[k].name.clone() },
+                        if is_q {
+                            model.joint_names[k].clone()
+                        } else {
+                            model.params.params[k].name.clone()
+                        },
                         num_p[c],
                         num_w[c]
                     ));

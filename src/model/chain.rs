@@ -87,7 +87,9 @@ pub fn joint_motion(kind: JointKind, axis: &Vector3<f64>, q: f64) -> Isometry3<f
             Translation3::identity(),
             UnitQuaternion::from_scaled_axis(axis * q),
         ),
-        JointKind::Prismatic => Isometry3::from_parts(Translation3::from(axis * q), UnitQuaternion::identity()),
+        JointKind::Prismatic => {
+            Isometry3::from_parts(Translation3::from(axis * q), UnitQuaternion::identity())
+        }
     }
 }
 

@@ -3,8 +3,8 @@
 //! `T_k = Rx(alpha_k) Tx(a_k) Rz(q_k + theta_k) Tz(d_k)`. Prismatic joints add q to d.
 //! Units are converted to SI at load and back at save.
 
-use super::chain::{Chain, Joint, JointKind, iso_from_xyz_rpy, xyz_rpy_of};
 use super::ModelError;
+use super::chain::{Chain, Joint, JointKind, iso_from_xyz_rpy, xyz_rpy_of};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -55,7 +55,12 @@ pub struct Units {
 
 impl Default for Units {
     fn default() -> Self {
-        Units { length: 1.0, angle: 1.0, length_name: "m", angle_name: "rad" }
+        Units {
+            length: 1.0,
+            angle: 1.0,
+            length_name: "m",
+            angle_name: "rad",
+        }
     }
 }
 
@@ -66,14 +71,27 @@ impl Units {
             "m" => (1.0, "m"),
             "mm" => (1e-3, "mm"),
             "cm" => (1e-2, "cm"),
-            other => return Err(format!("units.length: unknown unit `{other}` (use m, cm or mm)")),
+            other => {
+                return Err(format!(
+                    "units.length: unknown unit `{other}` (use m, cm or mm)"
+                ));
+            }
         };
         let (a, an) = match angle.unwrap_or("rad") {
             "rad" => (1.0, "rad"),
             "deg" => (std::f64::consts::PI / 180.0, "deg"),
-            other => return Err(format!("units.angle: unknown unit `{other}` (use rad or deg)")),
+            other => {
+                return Err(format!(
+                    "units.angle: unknown unit `{other}` (use rad or deg)"
+                ));
+            }
         };
-        Ok(Units { length: l, angle: a, length_name: ln, angle_name: an })
+        Ok(Units {
+            length: l,
+            angle: a,
+            length_name: ln,
+            angle_name: an,
+        })
     }
 }
 
@@ -149,16 +167,24 @@ struct FileModel {
 impl DhModel {
     /// Load a `*.dh.yaml` file.
     pub fn load(path: &Path) -> Result<DhModel, ModelError> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|source| ModelError::Io { file: path.display().to_string(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| ModelError::Io {
+            file: path.display().to_string(),
+            source,
+        })?;
         Self::parse(&text, &path.display().to_string())
     }
 
     /// Parse the text of a `*.dh.yaml` file; `file` names it in errors.
     pub fn parse(text: &str, file: &str) -> Result<DhModel, ModelError> {
-        let parsed: FileModel = serde_yaml::from_str(text)
-            .map_err(|e| ModelError::Parse { file: file.to_string(), message: e.to_string() })?;
-        let invalid = |element: String, message: String| ModelError::Invalid { file: file.to_string(), element, message };
+        let parsed: FileModel = serde_yaml::from_str(text).map_err(|e| ModelError::Parse {
+            file: file.to_string(),
+            message: e.to_string(),
+        })?;
+        let invalid = |element: String, message: String| ModelError::Invalid {
+            file: file.to_string(),
+            element,
+            message,
+        };
         let units = Units::parse(
             parsed.units.as_ref().and_then(|u| u.length.as_deref()),
             parsed.units.as_ref().and_then(|u| u.angle.as_deref()),
@@ -179,13 +205,24 @@ impl DhModel {
                     ));
                 }
             };
-            for (key, v) in [("theta", r.theta), ("d", r.d), ("a", r.a), ("alpha", r.alpha)] {
+            for (key, v) in [
+                ("theta", r.theta),
+                ("d", r.d),
+                ("a", r.a),
+                ("alpha", r.alpha),
+            ] {
                 if !v.is_finite() {
-                    return Err(invalid(format!("joints[{i}].{key}"), format!("value {v} is not a finite number")));
+                    return Err(invalid(
+                        format!("joints[{i}].{key}"),
+                        format!("value {v} is not a finite number"),
+                    ));
                 }
             }
             if rows.iter().any(|x: &DhRow| x.name == r.name) {
-                return Err(invalid(format!("joints[{i}].name"), format!("duplicate joint name `{}`", r.name)));
+                return Err(invalid(
+                    format!("joints[{i}].name"),
+                    format!("duplicate joint name `{}`", r.name),
+                ));
             }
             let lim = match kind {
                 JointKind::Revolute => units.angle,
@@ -193,7 +230,10 @@ impl DhModel {
             };
             for (key, v) in [("lower", r.lower), ("upper", r.upper)] {
                 if let Some(v) = v.filter(|v| !v.is_finite()) {
-                    return Err(invalid(format!("joints[{i}].{key}"), format!("value {v} is not a finite number")));
+                    return Err(invalid(
+                        format!("joints[{i}].{key}"),
+                        format!("value {v} is not a finite number"),
+                    ));
                 }
             }
             rows.push(DhRow {
@@ -210,7 +250,10 @@ impl DhModel {
         let tool = match &parsed.tool {
             Some(t) => {
                 if t.xyz.iter().any(|v| !v.is_finite()) {
-                    return Err(invalid("tool.xyz".into(), "values must be finite numbers".into()));
+                    return Err(invalid(
+                        "tool.xyz".into(),
+                        "values must be finite numbers".into(),
+                    ));
                 }
                 Some(Vector3::from(t.xyz) * units.length)
             }
@@ -219,13 +262,26 @@ impl DhModel {
         let base = match &parsed.base {
             Some(b) => {
                 if b.xyz.iter().chain(&b.rpy).any(|v| !v.is_finite()) {
-                    return Err(invalid("base".into(), "values must be finite numbers".into()));
+                    return Err(invalid(
+                        "base".into(),
+                        "values must be finite numbers".into(),
+                    ));
                 }
-                iso_from_xyz_rpy((Vector3::from(b.xyz) * units.length).into(), (Vector3::from(b.rpy) * units.angle).into())
+                iso_from_xyz_rpy(
+                    (Vector3::from(b.xyz) * units.length).into(),
+                    (Vector3::from(b.rpy) * units.angle).into(),
+                )
             }
             None => Isometry3::identity(),
         };
-        Ok(DhModel { name: parsed.name, convention: parsed.convention, units, rows, tool, base })
+        Ok(DhModel {
+            name: parsed.name,
+            convention: parsed.convention,
+            units,
+            rows,
+            tool,
+            base,
+        })
     }
 
     /// Serialise to `*.dh.yaml` text in the model's own units.
@@ -233,11 +289,18 @@ impl DhModel {
         let u = self.units;
         let r6 = |v: f64| (v * 1e9).round() / 1e9;
         let mut out = String::new();
-        out.push_str(&format!("name: {}\nconvention: {}\n", self.name, match self.convention {
-            Convention::Dh => "dh",
-            Convention::Mdh => "mdh",
-        }));
-        out.push_str(&format!("units: {{length: {}, angle: {}}}\njoints:\n", u.length_name, u.angle_name));
+        out.push_str(&format!(
+            "name: {}\nconvention: {}\n",
+            self.name,
+            match self.convention {
+                Convention::Dh => "dh",
+                Convention::Mdh => "mdh",
+            }
+        ));
+        out.push_str(&format!(
+            "units: {{length: {}, angle: {}}}\njoints:\n",
+            u.length_name, u.angle_name
+        ));
         for r in &self.rows {
             let lim = match r.kind {
                 JointKind::Revolute => u.angle,
@@ -296,9 +359,19 @@ impl DhModel {
                 // Rz(q + theta) Tz(d) Tx(a) Rx(alpha) = [Rz(q)] Rz(theta) Tz(d) Tx(a) Rx(alpha)
                 Convention::Dh => (pending, dh_constant(r.theta, r.d, r.a, r.alpha)),
                 // Rx(alpha) Tx(a) Rz(theta) Tz(d) [Rz(q)]
-                Convention::Mdh => (pending * mdh_constant(r.theta, r.d, r.a, r.alpha), Isometry3::identity()),
+                Convention::Mdh => (
+                    pending * mdh_constant(r.theta, r.d, r.a, r.alpha),
+                    Isometry3::identity(),
+                ),
             };
-            joints.push(Joint { name: r.name.clone(), kind: r.kind, axis: z, origin, lower: r.lower, upper: r.upper });
+            joints.push(Joint {
+                name: r.name.clone(),
+                kind: r.kind,
+                axis: z,
+                origin,
+                lower: r.lower,
+                upper: r.upper,
+            });
             pending = after;
         }
         Chain {
@@ -323,7 +396,10 @@ pub fn dh_constant(theta: f64, d: f64, a: f64, alpha: f64) -> Isometry3<f64> {
 pub fn mdh_constant(theta: f64, d: f64, a: f64, alpha: f64) -> Isometry3<f64> {
     let rz = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), theta);
     let rx = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), alpha);
-    Isometry3::from_parts(Translation3::from(Vector3::new(a, 0.0, 0.0) + rx * Vector3::new(0.0, 0.0, d)), rx * rz)
+    Isometry3::from_parts(
+        Translation3::from(Vector3::new(a, 0.0, 0.0) + rx * Vector3::new(0.0, 0.0, d)),
+        rx * rz,
+    )
 }
 
 /// Shortest decimal that round-trips the f64, so saved files reload bit-exactly.
@@ -332,5 +408,9 @@ pub fn fmt_num(v: f64) -> String {
         return "0".into();
     }
     let s = format!("{v}");
-    if s.contains('e') || s.contains('.') { s } else { format!("{s}.0") }
+    if s.contains('e') || s.contains('.') {
+        s
+    } else {
+        format!("{s}.0")
+    }
 }

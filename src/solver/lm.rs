@@ -24,7 +24,13 @@ pub struct Settings {
 
 impl Default for Settings {
     fn default() -> Self {
-        Settings { mu: 1e-3, eta: 10.0, delta: 1e-15, x_tol: 1e-14, max_iterations: 100 }
+        Settings {
+            mu: 1e-3,
+            eta: 10.0,
+            delta: 1e-15,
+            x_tol: 1e-14,
+            max_iterations: 100,
+        }
     }
 }
 
@@ -48,7 +54,12 @@ impl Settings {
 }
 
 /// One damped Gauss-Newton step of eq. (17) in scaled variables: returns `dx`.
-pub fn lm_step(jtj: &DMatrix<f64>, jtr: &DVector<f64>, scale: &[f64], mu: f64) -> Option<DVector<f64>> {
+pub fn lm_step(
+    jtj: &DMatrix<f64>,
+    jtr: &DVector<f64>,
+    scale: &[f64],
+    mu: f64,
+) -> Option<DVector<f64>> {
     let n = jtr.len();
     let mut a = DMatrix::from_fn(n, n, |i, k| jtj[(i, k)] / (scale[i] * scale[k]));
     for i in 0..n {
@@ -60,14 +71,25 @@ pub fn lm_step(jtj: &DMatrix<f64>, jtr: &DVector<f64>, scale: &[f64], mu: f64) -
 }
 
 /// Minimise `problem` from `x0`; `observe` sees every iteration (for progress bars).
-pub fn solve(problem: &dyn LeastSquares, x0: &[f64], s: &Settings, mut observe: impl FnMut(&Iteration)) -> Solution {
+pub fn solve(
+    problem: &dyn LeastSquares,
+    x0: &[f64],
+    s: &Settings,
+    mut observe: impl FnMut(&Iteration),
+) -> Solution {
     let n = problem.n_params();
     let m = problem.n_residuals();
     let mut x = x0.to_vec();
     let mut r = vec![0.0; m];
     let mut j = DMatrix::zeros(m, n);
     let mut evaluations = 1;
-    let fail = |x: Vec<f64>, r: Vec<f64>, j: DMatrix<f64>, c: f64, it: usize, h: Vec<Iteration>, e: usize| Solution {
+    let fail = |x: Vec<f64>,
+                r: Vec<f64>,
+                j: DMatrix<f64>,
+                c: f64,
+                it: usize,
+                h: Vec<Iteration>,
+                e: usize| Solution {
         x,
         status: Status::NumericalFailure,
         iterations: it,
@@ -95,7 +117,9 @@ pub fn solve(problem: &dyn LeastSquares, x0: &[f64], s: &Settings, mut observe: 
     while iterations < s.max_iterations && n > 0 {
         let jtj = j.tr_mul(&j);
         let jtr = j.tr_mul(&DVector::from_column_slice(&r));
-        let gnorm = (0..n).map(|i| (jtr[i] / scale[i]).abs()).fold(0.0, f64::max);
+        let gnorm = (0..n)
+            .map(|i| (jtr[i] / scale[i]).abs())
+            .fold(0.0, f64::max);
         if gnorm == 0.0 {
             status = Status::SmallGradient;
             break;
@@ -120,10 +144,32 @@ pub fn solve(problem: &dyn LeastSquares, x0: &[f64], s: &Settings, mut observe: 
         } else {
             mu *= s.eta;
         }
-        observe(&Iteration { iteration: iterations, trial_cost, cost, damping: mu, accepted });
-        history.push(Iteration { iteration: iterations, trial_cost, cost, damping: mu, accepted });
-        let zx: f64 = x.iter().zip(&scale).map(|(a, d)| (a * d) * (a * d)).sum::<f64>().sqrt();
-        let dz: f64 = dx.iter().zip(&scale).map(|(a, d)| (a * d) * (a * d)).sum::<f64>().sqrt();
+        observe(&Iteration {
+            iteration: iterations,
+            trial_cost,
+            cost,
+            damping: mu,
+            accepted,
+        });
+        history.push(Iteration {
+            iteration: iterations,
+            trial_cost,
+            cost,
+            damping: mu,
+            accepted,
+        });
+        let zx: f64 = x
+            .iter()
+            .zip(&scale)
+            .map(|(a, d)| (a * d) * (a * d))
+            .sum::<f64>()
+            .sqrt();
+        let dz: f64 = dx
+            .iter()
+            .zip(&scale)
+            .map(|(a, d)| (a * d) * (a * d))
+            .sum::<f64>()
+            .sqrt();
         if accepted {
             evaluations += 1;
             if problem.jacobian(&x, &mut r, &mut j).is_err() {
@@ -147,7 +193,17 @@ pub fn solve(problem: &dyn LeastSquares, x0: &[f64], s: &Settings, mut observe: 
             break;
         }
     }
-    Solution { x, status, iterations, initial_cost, final_cost: cost, history, residuals: r, jacobian: j, evaluations }
+    Solution {
+        x,
+        status,
+        iterations,
+        initial_cost,
+        final_cost: cost,
+        history,
+        residuals: r,
+        jacobian: j,
+        evaluations,
+    }
 }
 
 #[cfg(test)]
@@ -180,9 +236,16 @@ mod tests {
 
     #[test]
     fn lm_solves_rosenbrock() {
-        let s = Settings { delta: 0.0, ..Settings::default() };
+        let s = Settings {
+            delta: 0.0,
+            ..Settings::default()
+        };
         let sol = solve(&Rosen, &[-1.2, 1.0], &s, |_| {});
         assert!(sol.status.is_converged(), "{:?}", sol.status);
-        assert!((sol.x[0] - 1.0).abs() < 1e-10 && (sol.x[1] - 1.0).abs() < 1e-10, "{:?}", sol.x);
+        assert!(
+            (sol.x[0] - 1.0).abs() < 1e-10 && (sol.x[1] - 1.0).abs() < 1e-10,
+            "{:?}",
+            sol.x
+        );
     }
 }

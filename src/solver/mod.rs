@@ -54,7 +54,10 @@ impl Status {
 
     /// True for the converged variants.
     pub fn is_converged(self) -> bool {
-        matches!(self, Status::Converged | Status::SmallStep | Status::SmallGradient)
+        matches!(
+            self,
+            Status::Converged | Status::SmallStep | Status::SmallGradient
+        )
     }
 }
 

@@ -23,19 +23,37 @@ impl Distance {
     /// weight (`None`) gives the residual the same weight per unit of pointing noise as the
     /// centroid residuals of probe-point series of the same size:
     /// `sqrt(mean m) / sqrt(1/m_a + 1/m_b)`.
-    pub fn new(label: String, a: Vec<usize>, b: Vec<usize>, length: f64, weight: Option<f64>) -> Result<Self, PluginError> {
+    pub fn new(
+        label: String,
+        a: Vec<usize>,
+        b: Vec<usize>,
+        length: f64,
+        weight: Option<f64>,
+    ) -> Result<Self, PluginError> {
         if a.is_empty() || b.is_empty() {
-            return Err(PluginError::Data(format!("distance `{label}`: both series need at least one pose")));
+            return Err(PluginError::Data(format!(
+                "distance `{label}`: both series need at least one pose"
+            )));
         }
         if !(length.is_finite() && length > 0.0) {
-            return Err(PluginError::Config(format!("`length` must be a positive number of metres, got {length}")));
+            return Err(PluginError::Config(format!(
+                "`length` must be a positive number of metres, got {length}"
+            )));
         }
         let (ma, mb) = (a.len() as f64, b.len() as f64);
         let weight = weight.unwrap_or(((ma + mb) / 2.0).sqrt() / (1.0 / ma + 1.0 / mb).sqrt());
         if !(weight.is_finite() && weight > 0.0) {
-            return Err(PluginError::Config(format!("`weight` must be positive, got {weight}")));
+            return Err(PluginError::Config(format!(
+                "`weight` must be positive, got {weight}"
+            )));
         }
-        Ok(Distance { a, b, length, weight, label })
+        Ok(Distance {
+            a,
+            b,
+            length,
+            weight,
+            label,
+        })
     }
 }
 
@@ -61,10 +79,20 @@ impl Measurement for Distance {
     fn groups(&self) -> Vec<ResidualGroup> {
         let mut rows = self.a.clone();
         rows.extend(&self.b);
-        vec![ResidualGroup { name: self.label.clone(), rows, residuals: 0..1, stride: 1 }]
+        vec![ResidualGroup {
+            name: self.label.clone(),
+            rows,
+            residuals: 0..1,
+            stride: 1,
+        }]
     }
 
-    fn evaluate(&self, poses: &Poses<'_>, _own: &[f64], out: Output<'_>) -> Result<(), PluginError> {
+    fn evaluate(
+        &self,
+        poses: &Poses<'_>,
+        _own: &[f64],
+        out: Output<'_>,
+    ) -> Result<(), PluginError> {
         let (ma, mb) = (mean_of(poses, &self.a), mean_of(poses, &self.b));
         let d = [ma[0] - mb[0], ma[1] - mb[1], ma[2] - mb[2]];
         let len = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
@@ -109,7 +137,11 @@ impl MeasurementFactory for DistanceFactory {
         &["between", "length", "weight"]
     }
 
-    fn create(&self, config: &serde_json::Value, table: &Table) -> Result<Box<dyn Measurement>, PluginError> {
+    fn create(
+        &self,
+        config: &serde_json::Value,
+        table: &Table,
+    ) -> Result<Box<dyn Measurement>, PluginError> {
         let length = config_f64(config, "length")?
             .ok_or_else(|| PluginError::Config("`length` (metres) is required".into()))?;
         let weight = config_f64(config, "weight")?;
@@ -122,7 +154,10 @@ impl MeasurementFactory for DistanceFactory {
         }
         let label = format!("{}-{}", groups[0].0, groups[1].0);
         let mut it = groups.into_iter();
-        let (a, b) = (it.next().map(|g| g.1).unwrap_or_default(), it.next().map(|g| g.1).unwrap_or_default());
+        let (a, b) = (
+            it.next().map(|g| g.1).unwrap_or_default(),
+            it.next().map(|g| g.1).unwrap_or_default(),
+        );
         Ok(Box::new(Distance::new(label, a, b, length, weight)?))
     }
 }

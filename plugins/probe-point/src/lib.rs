@@ -34,9 +34,14 @@ pub struct ProbePoint {
 
 impl ProbePoint {
     /// Build from series (label, rows). Each series needs at least two rows.
-    pub fn new(criterion: Criterion, series: Vec<(String, Vec<usize>)>) -> Result<Self, PluginError> {
+    pub fn new(
+        criterion: Criterion,
+        series: Vec<(String, Vec<usize>)>,
+    ) -> Result<Self, PluginError> {
         if series.is_empty() {
-            return Err(PluginError::Data("no series: probe-point data needs at least one series of poses".into()));
+            return Err(PluginError::Data(
+                "no series: probe-point data needs at least one series of poses".into(),
+            ));
         }
         let mut offsets = Vec::with_capacity(series.len());
         let mut count = 0;
@@ -53,7 +58,12 @@ impl ProbePoint {
                 Criterion::Pairwise => rows.len() * (rows.len() - 1) / 2,
             };
         }
-        Ok(ProbePoint { criterion, series, offsets, count })
+        Ok(ProbePoint {
+            criterion,
+            series,
+            offsets,
+            count,
+        })
     }
 
     /// The series (label, rows).
@@ -89,7 +99,10 @@ impl Measurement for ProbePoint {
     fn dof(&self) -> usize {
         // centroid residuals of a series sum to zero: 3 (m - 1) independent values; the
         // pairwise form carries the same information (same normal matrix)
-        self.series.iter().map(|(_, rows)| 3 * (rows.len() - 1)).sum()
+        self.series
+            .iter()
+            .map(|(_, rows)| 3 * (rows.len() - 1))
+            .sum()
     }
 
     fn groups(&self) -> Vec<ResidualGroup> {
@@ -98,7 +111,12 @@ impl Measurement for ProbePoint {
             .enumerate()
             .map(|(i, (name, rows))| {
                 let end = self.offsets.get(i + 1).copied().unwrap_or(self.count);
-                ResidualGroup { name: name.clone(), rows: rows.clone(), residuals: self.offsets[i]..end, stride: 3 }
+                ResidualGroup {
+                    name: name.clone(),
+                    rows: rows.clone(),
+                    residuals: self.offsets[i]..end,
+                    stride: 3,
+                }
             })
             .collect()
     }
@@ -118,7 +136,12 @@ impl Measurement for ProbePoint {
         Ok(())
     }
 
-    fn evaluate(&self, poses: &Poses<'_>, _own: &[f64], mut out: Output<'_>) -> Result<(), PluginError> {
+    fn evaluate(
+        &self,
+        poses: &Poses<'_>,
+        _own: &[f64],
+        mut out: Output<'_>,
+    ) -> Result<(), PluginError> {
         let nk = poses.n_kin;
         let want_jac = out.jac_kin.is_some() && !poses.dpos.is_empty();
         let mut mean_d = vec![0.0; 3 * nk];
@@ -163,7 +186,8 @@ impl Measurement for ProbePoint {
                         for b in a + 1..m {
                             let (ra, rb) = (rows[a], rows[b]);
                             for c in 0..3 {
-                                out.residuals[k + c] = poses.position[ra][c] - poses.position[rb][c];
+                                out.residuals[k + c] =
+                                    poses.position[ra][c] - poses.position[rb][c];
                             }
                             if want_jac {
                                 let jac = out.jac_kin.as_deref_mut().unwrap_or_default();
@@ -201,7 +225,11 @@ impl MeasurementFactory for ProbePointFactory {
         &["criterion"]
     }
 
-    fn create(&self, config: &serde_json::Value, table: &Table) -> Result<Box<dyn Measurement>, PluginError> {
+    fn create(
+        &self,
+        config: &serde_json::Value,
+        table: &Table,
+    ) -> Result<Box<dyn Measurement>, PluginError> {
         let criterion = match config_str(config, "criterion")? {
             None | Some("centroid") => Criterion::Centroid,
             Some("pairwise") => Criterion::Pairwise,
@@ -231,15 +259,36 @@ mod tests {
 
     #[test]
     fn centroid_and_pairwise_give_the_same_criterion() {
-        let pts = [[0.1, 0.2, 0.3], [0.11, 0.19, 0.31], [0.09, 0.22, 0.28], [0.1, 0.2, 0.33]];
+        let pts = [
+            [0.1, 0.2, 0.3],
+            [0.11, 0.19, 0.31],
+            [0.09, 0.22, 0.28],
+            [0.1, 0.2, 0.33],
+        ];
         let (p, r) = poses_of(&pts);
-        let poses = Poses { rows: 4, n_kin: 0, position: &p, rotation: &r, dpos: &[], drot: &[] };
+        let poses = Poses {
+            rows: 4,
+            n_kin: 0,
+            position: &p,
+            rotation: &r,
+            dpos: &[],
+            drot: &[],
+        };
         let series = vec![("a".to_string(), vec![0, 1, 2, 3])];
         let mut js = Vec::new();
         for c in [Criterion::Centroid, Criterion::Pairwise] {
             let m = ProbePoint::new(c, series.clone()).unwrap();
             let mut res = vec![0.0; m.residual_count()];
-            m.evaluate(&poses, &[], Output { residuals: &mut res, jac_kin: None, jac_own: None }).unwrap();
+            m.evaluate(
+                &poses,
+                &[],
+                Output {
+                    residuals: &mut res,
+                    jac_kin: None,
+                    jac_own: None,
+                },
+            )
+            .unwrap();
             js.push(m.criterion(&res));
         }
         // direct eq. 8
@@ -251,7 +300,10 @@ mod tests {
                 }
             }
         }
-        assert!((js[0] - direct).abs() < 1e-15 && (js[1] - direct).abs() < 1e-15, "{js:?} vs {direct}");
+        assert!(
+            (js[0] - direct).abs() < 1e-15 && (js[1] - direct).abs() < 1e-15,
+            "{js:?} vs {direct}"
+        );
     }
 
     #[test]

@@ -48,11 +48,23 @@ pub struct Gauge {
 
 impl Gauge {
     /// No blindness at all (e.g. a measurement in a known external frame).
-    pub const NONE: Gauge = Gauge { translation: false, rotation: false, scale: false };
+    pub const NONE: Gauge = Gauge {
+        translation: false,
+        rotation: false,
+        scale: false,
+    };
     /// Blind to any rigid motion of the base (e.g. a distance between points).
-    pub const RIGID: Gauge = Gauge { translation: true, rotation: true, scale: false };
+    pub const RIGID: Gauge = Gauge {
+        translation: true,
+        rotation: true,
+        scale: false,
+    };
     /// Blind to rigid motion and to uniform scale (a pure point-coincidence constraint).
-    pub const SIMILARITY: Gauge = Gauge { translation: true, rotation: true, scale: true };
+    pub const SIMILARITY: Gauge = Gauge {
+        translation: true,
+        rotation: true,
+        scale: true,
+    };
 
     /// The freedoms both measurements are blind to.
     pub fn intersect(self, other: Gauge) -> Gauge {
@@ -245,7 +257,11 @@ pub trait MeasurementFactory: Send + Sync {
     /// (`name`, `type`, `file`, `series`, `angle_unit`, `length_unit`, ...).
     fn config_keys(&self) -> &[&str];
     /// Build a measurement from its config block (a JSON object) and its rows.
-    fn create(&self, config: &serde_json::Value, table: &Table) -> Result<Box<dyn Measurement>, PluginError>;
+    fn create(
+        &self,
+        config: &serde_json::Value,
+        table: &Table,
+    ) -> Result<Box<dyn Measurement>, PluginError>;
 }
 
 /// Read a number from a config block, with a clear error naming the key.
@@ -256,12 +272,17 @@ pub fn config_f64(config: &serde_json::Value, key: &str) -> Result<Option<f64>, 
             .as_f64()
             .filter(|x| x.is_finite())
             .map(Some)
-            .ok_or_else(|| PluginError::Config(format!("`{key}` must be a finite number, got {v}"))),
+            .ok_or_else(|| {
+                PluginError::Config(format!("`{key}` must be a finite number, got {v}"))
+            }),
     }
 }
 
 /// Read a string from a config block, with a clear error naming the key.
-pub fn config_str<'a>(config: &'a serde_json::Value, key: &str) -> Result<Option<&'a str>, PluginError> {
+pub fn config_str<'a>(
+    config: &'a serde_json::Value,
+    key: &str,
+) -> Result<Option<&'a str>, PluginError> {
     match config.get(key) {
         None | Some(serde_json::Value::Null) => Ok(None),
         Some(v) => v
