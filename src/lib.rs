@@ -6,6 +6,7 @@
 //! [`solver::lm`] (eq. 17). Kinematics (eq. 1, 2, 6) are in [`kinematics`].
 #![warn(missing_docs)]
 
+pub mod data;
 pub mod kinematics;
 pub mod model;
 pub mod params;

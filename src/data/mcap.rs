@@ -1,0 +1,1675 @@
+//! MCAP import (ROS 2 joint states → stationary dwells) and MCAP export of calibrated points.
+//!
+//! # Import: [`read_dwells`]
+//!
+//! The file is streamed with the `mcap` crate's sans-io [`LinearReader`] fed from fixed-size
+//! reads ([`READ_SIZE`] bytes), so memory stays bounded by the largest chunk record plus a small
+//! window of samples, whatever the file size. Records of other topics are skipped without
+//! decoding. Chunk CRCs and the data-section CRC are checked when the file has them.
+//!
+//! Supported messages on the joint topic:
+//! - message encoding `cdr`, schema `sensor_msgs/msg/JointState` (schema encoding `ros2msg`):
+//!   XCDR1 with its 4-byte encapsulation header (little or big endian), decoded by hand
+//!   (`header`, `name[]`, `position[]`, `velocity[]`, `effort[]`);
+//! - message encoding `json`: an object with `name` and `position` arrays (`velocity` and
+//!   `effort` optional), as written by Foxglove and `mcap-ros2-support`'s JSON mode.
+//!
+//! Joints are matched by name, so the driver's publishing order does not matter; joints the
+//! caller did not ask for are ignored. Every message must name every requested joint, and its
+//! `position` array (and `velocity`/`effort` unless empty) must have as many values as `name`.
+//!
+//! **Time base.** All times are MCAP *log times*, in seconds. Messages on the joint topic must
+//! be in non-decreasing log-time order (as written by rosbag2 and the `mcap` tools).
+//!
+//! **Dwell detection.** The joint speed at each sample is a central difference of the
+//! positions over a window of ±[`speed_half_window`] (±50 ms by default, at least one
+//! neighbour on each side), maximised over joints: with encoder noise of 2e-6 rad this gives
+//! an apparent speed of about 3e-5 rad/s, far below the default threshold, and the velocity
+//! field of the messages is never used. A dwell is a maximal run of samples whose speed is
+//! below [`DwellOptions::speed_threshold`] that lasts at least [`DwellOptions::min_duration`]
+//! (last minus first sample time). Its joint vector is the mean of the samples at least
+//! [`DwellOptions::trim`] away from both ends of the run (the slow tails of the moves and the
+//! window smear are cut off); a run that keeps no sample after trimming is not a dwell.
+//!
+//! **Labels.** With a label topic (`std_msgs/msg/String` or `std_msgs/msg/Int32` in CDR, or a
+//! JSON object with a `data` field), [`Dwell::label`] is the latest label whose log time is at
+//! or before the middle of the dwell's averaged samples (`None` for a dwell before the first
+//! label).
+//!
+//! # Export: [`write_result_mcap`]
+//!
+//! Writes a Foxglove-ready MCAP (JSON message encoding, `jsonschema` schemas, zstd chunks),
+//! every point in the robot base frame `base_link`, metres, all messages at log time 0:
+//! - `/kincal/points`, schema `foxglove.SceneUpdate`: one entity per series, `id` = series
+//!   name, with one sphere per nominal point (blue), one per calibrated point (orange),
+//!   [`SPHERE_DIAMETER`] in diameter, and a text label with the series name at the centroid
+//!   of its calibrated points;
+//! - `/kincal/cloud`, schema `foxglove.PointCloud`: all points in one cloud, stride 32 bytes:
+//!   `x`, `y`, `z` (FLOAT64 at offsets 0, 8, 16), `series` (UINT32 at 24: index in the
+//!   `series` slice), `calibrated` (UINT32 at 28: 0 nominal, 1 calibrated); colour by either
+//!   field in Foxglove's 3D panel.
+//!
+//! The file is written to a temporary file in the target directory and renamed over the target
+//! only when complete, so a failure never leaves a half-written file.
+
+use std::collections::{BTreeSet, VecDeque};
+use std::fs::File;
+use std::io::{self, BufWriter, Read, Write};
+use std::ops::Range;
+use std::path::Path;
+
+use mcap::records::op;
+use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
+
+/// Bytes requested from the file per read while streaming an MCAP.
+pub const READ_SIZE: usize = 256 * 1024;
+
+/// Diameter of the spheres written by [`write_result_mcap`], m.
+pub const SPHERE_DIAMETER: f64 = 0.004;
+
+/// Schema name of ROS 2 joint states.
+const JOINT_STATE_SCHEMA: &str = "sensor_msgs/msg/JointState";
+
+/// How stationary dwells are found in a joint-state stream (see the module documentation).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DwellOptions {
+    /// Largest joint speed still counted as stationary, rad/s (m/s for prismatic joints).
+    /// Default 0.01.
+    pub speed_threshold: f64,
+    /// Shortest stationary interval that is a dwell, s. Default 0.5.
+    pub min_duration: f64,
+    /// Time cut at both ends of a dwell before averaging, s. Default 0.1. Must be less than
+    /// half of `min_duration`.
+    pub trim: f64,
+}
+
+impl Default for DwellOptions {
+    fn default() -> Self {
+        DwellOptions { speed_threshold: 0.01, min_duration: 0.5, trim: 0.1 }
+    }
+}
+
+/// Half width of the central-difference window used for the joint speed, s:
+/// `min(0.05, min_duration / 4)`.
+pub fn speed_half_window(opts: &DwellOptions) -> f64 {
+    (0.05f64).min(opts.min_duration / 4.0)
+}
+
+/// One stationary interval of the robot.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Dwell {
+    /// Log time of the first stationary sample of the interval, s.
+    pub start: f64,
+    /// Log time of the last stationary sample of the interval, s.
+    pub end: f64,
+    /// Number of samples averaged into `q` (those in `[start + trim, end - trim]`).
+    pub samples: usize,
+    /// Mean joint vector, in the caller's joint order (rad, or m for prismatic joints).
+    pub q: Vec<f64>,
+    /// The label active at the dwell (see the module documentation), if a label topic was given.
+    pub label: Option<String>,
+}
+
+/// What [`read_dwells`] found in a file.
+#[derive(Debug, Clone, PartialEq)]
+pub struct McapImport {
+    /// Dwells in time order.
+    pub dwells: Vec<Dwell>,
+    /// Number of messages decoded on the joint topic.
+    pub messages: u64,
+    /// The joint topic.
+    pub topic: String,
+}
+
+/// The points of one series, for [`write_result_mcap`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct SeriesPoints {
+    /// Series name (entity id in Foxglove).
+    pub name: String,
+    /// Tool points from the nominal model, base frame, m.
+    pub nominal: Vec<[f64; 3]>,
+    /// Tool points from the calibrated model, base frame, m.
+    pub calibrated: Vec<[f64; 3]>,
+}
+
+/// Errors of MCAP import and export. Every message names the file, and the topic, joint,
+/// message or threshold concerned.
+#[derive(Debug, thiserror::Error)]
+pub enum McapError {
+    /// The file cannot be opened or read.
+    #[error("{file}: cannot read: {source}")]
+    Io {
+        /// File.
+        file: String,
+        /// Cause.
+        source: io::Error,
+    },
+    /// The file does not start with the MCAP magic.
+    #[error("{file}: not an MCAP file (it does not start with the MCAP magic bytes \\x89MCAP0\\r\\n)")]
+    NotMcap {
+        /// File.
+        file: String,
+    },
+    /// The file ends in the middle of a record or before its footer.
+    #[error(
+        "{file}: truncated MCAP file: it ends in the middle of a record or before the footer, \
+         after {offset} bytes (was the recording interrupted? `mcap recover` can repair it)"
+    )]
+    Truncated {
+        /// File.
+        file: String,
+        /// Bytes read when the end was reached.
+        offset: u64,
+    },
+    /// The MCAP structure is invalid (bad record, CRC mismatch, unknown compression...).
+    #[error("{file}: invalid MCAP data (within the first {offset} bytes): {source}")]
+    Corrupt {
+        /// File.
+        file: String,
+        /// Bytes read when the problem was found.
+        offset: u64,
+        /// What the mcap reader reported.
+        source: mcap::McapError,
+    },
+    /// No channel has the requested topic.
+    #[error("{file}: topic `{topic}` not found; topics in the file: {}", list(.topics))]
+    TopicNotFound {
+        /// File.
+        file: String,
+        /// Requested topic.
+        topic: String,
+        /// Topics present in the file.
+        topics: Vec<String>,
+    },
+    /// The topic exists but has no messages.
+    #[error("{file}: topic `{topic}` has no messages")]
+    NoMessages {
+        /// File.
+        file: String,
+        /// Topic.
+        topic: String,
+    },
+    /// The topic's message encoding is not supported.
+    #[error(
+        "{file}: topic `{topic}` has message encoding `{encoding}` (schema `{schema}`); \
+         supported encodings: `cdr` (ROS 2) and `json`"
+    )]
+    UnsupportedEncoding {
+        /// File.
+        file: String,
+        /// Topic.
+        topic: String,
+        /// Message encoding of the channel.
+        encoding: String,
+        /// Schema name of the channel (empty if none).
+        schema: String,
+    },
+    /// The topic carries another message type than expected.
+    #[error("{file}: topic `{topic}` carries `{schema}`, expected {expected}")]
+    UnexpectedSchema {
+        /// File.
+        file: String,
+        /// Topic.
+        topic: String,
+        /// Schema name found.
+        schema: String,
+        /// What was expected.
+        expected: String,
+    },
+    /// A message cannot be decoded (truncated CDR, bad JSON...).
+    #[error("{file}: topic `{topic}`, message {index} (log time {time:.6} s): cannot decode: {reason}")]
+    Decode {
+        /// File.
+        file: String,
+        /// Topic.
+        topic: String,
+        /// Index of the message on its topic, from 0.
+        index: u64,
+        /// Log time of the message, s.
+        time: f64,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A requested joint is not named in a message.
+    #[error(
+        "{file}: topic `{topic}`, message {index} (log time {time:.6} s): joint `{joint}` is \
+         missing; the message names {}", list(.names)
+    )]
+    MissingJoint {
+        /// File.
+        file: String,
+        /// Topic.
+        topic: String,
+        /// The missing joint.
+        joint: String,
+        /// Index of the message on its topic, from 0.
+        index: u64,
+        /// Log time of the message, s.
+        time: f64,
+        /// Joint names in the message.
+        names: Vec<String>,
+    },
+    /// An array of a message has a different length from `name`.
+    #[error(
+        "{file}: topic `{topic}`, message {index} (log time {time:.6} s): `{field}` has {len} \
+         values but `name` has {names}"
+    )]
+    LengthMismatch {
+        /// File.
+        file: String,
+        /// Topic.
+        topic: String,
+        /// Index of the message on its topic, from 0.
+        index: u64,
+        /// Log time of the message, s.
+        time: f64,
+        /// `position`, `velocity` or `effort`.
+        field: String,
+        /// Its length.
+        len: usize,
+        /// Length of `name`.
+        names: usize,
+    },
+    /// A joint position is NaN or infinite.
+    #[error("{file}: topic `{topic}`, message {index} (log time {time:.6} s): position of joint `{joint}` is {value}")]
+    NonFinite {
+        /// File.
+        file: String,
+        /// Topic.
+        topic: String,
+        /// Index of the message on its topic, from 0.
+        index: u64,
+        /// Log time of the message, s.
+        time: f64,
+        /// Joint.
+        joint: String,
+        /// The value.
+        value: f64,
+    },
+    /// Log times on the joint topic go backwards.
+    #[error(
+        "{file}: topic `{topic}`, message {index}: log time {time:.6} s is before the previous \
+         message's {previous:.6} s; the importer needs the topic in log-time order (rewrite the \
+         file sorted by log time)"
+    )]
+    TimeBackwards {
+        /// File.
+        file: String,
+        /// Topic.
+        topic: String,
+        /// Index of the message on its topic, from 0.
+        index: u64,
+        /// Its log time, s.
+        time: f64,
+        /// Log time of the previous message, s.
+        previous: f64,
+    },
+    /// No stationary interval satisfies the options.
+    #[error(
+        "{file}: topic `{topic}`: no dwell found in {messages} messages spanning {span:.3} s \
+         (a dwell needs the joint speed below speed_threshold = {speed_threshold} rad/s for at \
+         least min_duration = {min_duration} s). {}",
+        no_dwell_advice(*.speed_threshold, *.min_duration, *.trim, *.quietest_peak, *.longest_still, *.min_speed, *.too_short_after_trim)
+    )]
+    NoDwell {
+        /// File.
+        file: String,
+        /// Topic.
+        topic: String,
+        /// Messages on the topic.
+        messages: u64,
+        /// Time from first to last message, s.
+        span: f64,
+        /// The threshold used, rad/s.
+        speed_threshold: f64,
+        /// The minimum duration used, s.
+        min_duration: f64,
+        /// The trim used, s.
+        trim: f64,
+        /// Lowest peak speed over any stretch of `min_duration`, rad/s (infinite if the
+        /// recording is shorter than `min_duration`).
+        quietest_peak: f64,
+        /// Longest stretch below the threshold, s.
+        longest_still: f64,
+        /// Lowest speed seen at any sample, rad/s.
+        min_speed: f64,
+        /// Stationary intervals long enough but left with no sample after trimming.
+        too_short_after_trim: usize,
+    },
+    /// The options or joint names cannot be used.
+    #[error("{file}: invalid import options: {reason}")]
+    InvalidOptions {
+        /// File.
+        file: String,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A point to export is NaN or infinite.
+    #[error("{file}: series `{series}`: {kind} point {index} is not finite: {point:?}")]
+    InvalidPoint {
+        /// File.
+        file: String,
+        /// Series name.
+        series: String,
+        /// `nominal` or `calibrated`.
+        kind: String,
+        /// Index of the point in its list.
+        index: usize,
+        /// The point.
+        point: [f64; 3],
+    },
+    /// Writing the result file failed.
+    #[error("{file}: cannot write: {source}")]
+    WriteIo {
+        /// File.
+        file: String,
+        /// Cause.
+        source: io::Error,
+    },
+    /// The MCAP writer failed.
+    #[error("{file}: cannot write MCAP: {source}")]
+    Write {
+        /// File.
+        file: String,
+        /// What the mcap writer reported.
+        source: mcap::McapError,
+    },
+}
+
+fn list(items: &[String]) -> String {
+    if items.is_empty() {
+        "(none)".to_string()
+    } else {
+        items.iter().map(|s| format!("`{s}`")).collect::<Vec<_>>().join(", ")
+    }
+}
+
+fn no_dwell_advice(
+    threshold: f64,
+    min_duration: f64,
+    trim: f64,
+    quietest_peak: f64,
+    longest_still: f64,
+    min_speed: f64,
+    too_short_after_trim: usize,
+) -> String {
+    if too_short_after_trim > 0 {
+        return format!(
+            "{too_short_after_trim} stationary interval(s) were long enough but kept no sample after \
+             trimming trim = {trim} s at both ends (the sample rate is too low): lower trim or raise \
+             min_duration"
+        );
+    }
+    if !quietest_peak.is_finite() {
+        return format!(
+            "The recording is shorter than min_duration (lowest speed seen {min_speed:.3e} rad/s): \
+             lower min_duration"
+        );
+    }
+    let mut s = format!(
+        "Speeds seen: the quietest {min_duration} s stretch peaked at {quietest_peak:.3e} rad/s and \
+         the lowest speed was {min_speed:.3e} rad/s; the longest stretch below the threshold lasted \
+         {longest_still:.3} s."
+    );
+    if quietest_peak >= threshold {
+        s.push_str(&format!(" Raise speed_threshold above {quietest_peak:.3e} rad/s"));
+        if longest_still > 0.0 {
+            s.push_str(&format!(" or lower min_duration below {longest_still:.3} s"));
+        }
+        s.push('.');
+    }
+    s
+}
+
+// ---------------------------------------------------------------------------------------------
+// CDR (XCDR1) decoding
+
+/// What is wrong with a CDR buffer.
+#[derive(Debug, Clone, PartialEq)]
+enum CdrError {
+    /// Shorter than the encapsulation header.
+    NoHeader(usize),
+    /// Encapsulation other than plain XCDR1.
+    Representation(u16),
+    /// A field runs past the end of the buffer.
+    Truncated { field: &'static str, offset: usize, need: usize, len: usize },
+    /// A sequence claims more elements than the buffer can hold.
+    TooManyElements { field: &'static str, count: usize, offset: usize },
+}
+
+impl std::fmt::Display for CdrError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            CdrError::NoHeader(len) => {
+                write!(f, "CDR message of {len} bytes is shorter than the 4-byte encapsulation header")
+            }
+            CdrError::Representation(id) => write!(
+                f,
+                "unsupported CDR representation 0x{id:04x} (supported: 0x0000 CDR big endian, 0x0001 CDR little endian)"
+            ),
+            CdrError::Truncated { field, offset, need, len } => write!(
+                f,
+                "truncated CDR: field `{field}` needs {need} bytes at offset {offset} but the message has {len}"
+            ),
+            CdrError::TooManyElements { field, count, offset } => write!(
+                f,
+                "corrupt CDR: sequence `{field}` at offset {offset} claims {count} elements, more than the message holds"
+            ),
+        }
+    }
+}
+
+/// A cursor over an XCDR1 buffer. Alignment is relative to the end of the encapsulation header.
+struct Cdr<'a> {
+    data: &'a [u8],
+    pos: usize,
+    le: bool,
+}
+
+impl<'a> Cdr<'a> {
+    fn new(data: &'a [u8]) -> Result<Self, CdrError> {
+        if data.len() < 4 {
+            return Err(CdrError::NoHeader(data.len()));
+        }
+        let le = match u16::from_be_bytes([data[0], data[1]]) {
+            0x0000 => false,
+            0x0001 => true,
+            other => return Err(CdrError::Representation(other)),
+        };
+        Ok(Cdr { data, pos: 4, le })
+    }
+
+    fn remaining(&self) -> usize {
+        self.data.len().saturating_sub(self.pos)
+    }
+
+    fn align(&mut self, n: usize) {
+        let rel = self.pos - 4;
+        self.pos += (n - rel % n) % n;
+    }
+
+    fn take(&mut self, n: usize, field: &'static str) -> Result<&'a [u8], CdrError> {
+        match self.pos.checked_add(n) {
+            Some(end) if end <= self.data.len() => {
+                let s = &self.data[self.pos..end];
+                self.pos = end;
+                Ok(s)
+            }
+            _ => Err(CdrError::Truncated { field, offset: self.pos, need: n, len: self.data.len() }),
+        }
+    }
+
+    fn u32(&mut self, field: &'static str) -> Result<u32, CdrError> {
+        self.align(4);
+        let b: [u8; 4] = self.take(4, field)?.try_into().expect("4 bytes");
+        Ok(if self.le { u32::from_le_bytes(b) } else { u32::from_be_bytes(b) })
+    }
+
+    fn i32(&mut self, field: &'static str) -> Result<i32, CdrError> {
+        Ok(self.u32(field)? as i32)
+    }
+
+    fn f64_from(&self, b: &[u8]) -> f64 {
+        let b: [u8; 8] = b.try_into().expect("8 bytes");
+        if self.le { f64::from_le_bytes(b) } else { f64::from_be_bytes(b) }
+    }
+
+    /// A string: u32 length (including the terminating NUL), then the bytes. Returns the byte
+    /// range without the NUL.
+    fn string(&mut self, field: &'static str) -> Result<Range<usize>, CdrError> {
+        let len = self.u32(field)? as usize;
+        let start = self.pos;
+        let bytes = self.take(len, field)?;
+        let end = if bytes.last() == Some(&0) { start + len - 1 } else { start + len };
+        Ok(start..end)
+    }
+
+    /// Sequence length, checked against the bytes left (`min_size` bytes per element).
+    fn seq_len(&mut self, field: &'static str, min_size: usize) -> Result<usize, CdrError> {
+        let count = self.u32(field)? as usize;
+        if count.saturating_mul(min_size) > self.remaining() {
+            return Err(CdrError::TooManyElements { field, count, offset: self.pos - 4 });
+        }
+        Ok(count)
+    }
+
+    /// A `float64[]` appended to `out`; returns its length.
+    fn f64_seq(&mut self, field: &'static str, out: Option<&mut Vec<f64>>) -> Result<usize, CdrError> {
+        let count = self.seq_len(field, 8)?;
+        if count == 0 {
+            return Ok(0);
+        }
+        self.align(8);
+        let bytes = self.take(count * 8, field)?;
+        if let Some(out) = out {
+            out.extend(bytes.chunks_exact(8).map(|b| self.f64_from(b)));
+        }
+        Ok(count)
+    }
+}
+
+/// A decoded `sensor_msgs/msg/JointState`, reusing its buffers between messages. Names are byte
+/// ranges into the message data.
+#[derive(Debug, Default)]
+struct JointStateCdr {
+    names: Vec<Range<usize>>,
+    position: Vec<f64>,
+    velocity_len: usize,
+    effort_len: usize,
+}
+
+/// Decode a CDR `sensor_msgs/msg/JointState` into `out`.
+fn decode_joint_state_cdr(data: &[u8], out: &mut JointStateCdr) -> Result<(), CdrError> {
+    out.names.clear();
+    out.position.clear();
+    let mut c = Cdr::new(data)?;
+    c.i32("header.stamp.sec")?;
+    c.u32("header.stamp.nanosec")?;
+    c.string("header.frame_id")?;
+    let n = c.seq_len("name", 4)?;
+    for _ in 0..n {
+        let r = c.string("name")?;
+        out.names.push(r);
+    }
+    c.f64_seq("position", Some(&mut out.position))?;
+    out.velocity_len = c.f64_seq("velocity", None)?;
+    out.effort_len = c.f64_seq("effort", None)?;
+    Ok(())
+}
+
+/// A JSON `sensor_msgs/msg/JointState`.
+#[derive(Debug, serde::Deserialize)]
+struct JointStateJson {
+    name: Vec<String>,
+    position: Vec<f64>,
+    #[serde(default)]
+    velocity: Vec<f64>,
+    #[serde(default)]
+    effort: Vec<f64>,
+}
+
+/// How label messages are decoded.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum LabelKind {
+    CdrString,
+    CdrInt32,
+    Json,
+}
+
+fn decode_label(kind: LabelKind, data: &[u8]) -> Result<String, String> {
+    match kind {
+        LabelKind::CdrString => {
+            let mut c = Cdr::new(data).map_err(|e| e.to_string())?;
+            let r = c.string("data").map_err(|e| e.to_string())?;
+            Ok(String::from_utf8_lossy(&data[r]).into_owned())
+        }
+        LabelKind::CdrInt32 => {
+            let mut c = Cdr::new(data).map_err(|e| e.to_string())?;
+            Ok(c.i32("data").map_err(|e| e.to_string())?.to_string())
+        }
+        LabelKind::Json => {
+            let v: serde_json::Value = serde_json::from_slice(data).map_err(|e| format!("invalid JSON: {e}"))?;
+            match v.get("data") {
+                Some(serde_json::Value::String(s)) => Ok(s.clone()),
+                Some(serde_json::Value::Null) | None => Err("the JSON object has no `data` field".into()),
+                Some(other) => Ok(other.to_string()),
+            }
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Dwell detection
+
+/// Samples (time + joint vector) in a FIFO without per-sample allocation.
+#[derive(Debug, Default)]
+struct Ring {
+    n: usize,
+    t: VecDeque<f64>,
+    q: VecDeque<f64>,
+}
+
+impl Ring {
+    fn new(n: usize) -> Self {
+        Ring { n, t: VecDeque::new(), q: VecDeque::new() }
+    }
+    fn len(&self) -> usize {
+        self.t.len()
+    }
+    fn push(&mut self, t: f64, q: &[f64]) {
+        self.t.push_back(t);
+        self.q.extend(q.iter().copied());
+    }
+    fn pop_front(&mut self) {
+        self.t.pop_front();
+        self.q.drain(..self.n);
+    }
+    fn t(&self, i: usize) -> f64 {
+        self.t[i]
+    }
+    fn q(&self, i: usize, j: usize) -> f64 {
+        self.q[i * self.n + j]
+    }
+    fn clear(&mut self) {
+        self.t.clear();
+        self.q.clear();
+    }
+}
+
+/// A stationary run being accumulated.
+#[derive(Debug)]
+struct Candidate {
+    start: f64,
+    last: f64,
+    /// Samples past `start + trim` not yet known to be `trim` before the end.
+    pending: Ring,
+    reference: Vec<f64>,
+    sum: Vec<f64>,
+    count: usize,
+    first_avg: f64,
+    last_avg: f64,
+}
+
+/// A finished dwell in relative time.
+#[derive(Debug, Clone, PartialEq)]
+struct RawDwell {
+    start: f64,
+    end: f64,
+    /// Middle of the averaged samples.
+    mid: f64,
+    samples: usize,
+    q: Vec<f64>,
+}
+
+/// Streaming dwell detector (see the module documentation).
+#[derive(Debug)]
+struct Detector {
+    n: usize,
+    threshold: f64,
+    min_duration: f64,
+    trim: f64,
+    half_window: f64,
+    /// Samples around the next one to evaluate.
+    win: Ring,
+    /// Index in `win` of the next sample to evaluate.
+    center: usize,
+    last_speed: Option<f64>,
+    candidate: Option<Candidate>,
+    spare: Option<Candidate>,
+    dwells: Vec<RawDwell>,
+    // Statistics for the no-dwell error.
+    first_t: Option<f64>,
+    last_t: f64,
+    recent_t: VecDeque<f64>,
+    peak: VecDeque<(f64, f64)>,
+    quietest_peak: f64,
+    longest_still: f64,
+    min_speed: f64,
+    too_short_after_trim: usize,
+}
+
+impl Detector {
+    fn new(n: usize, opts: &DwellOptions) -> Self {
+        Detector {
+            n,
+            threshold: opts.speed_threshold,
+            min_duration: opts.min_duration,
+            trim: opts.trim,
+            half_window: speed_half_window(opts),
+            win: Ring::new(n),
+            center: 0,
+            last_speed: None,
+            candidate: None,
+            spare: None,
+            dwells: Vec::new(),
+            first_t: None,
+            last_t: 0.0,
+            recent_t: VecDeque::new(),
+            peak: VecDeque::new(),
+            quietest_peak: f64::INFINITY,
+            longest_still: 0.0,
+            min_speed: f64::INFINITY,
+            too_short_after_trim: 0,
+        }
+    }
+
+    /// Add a sample; times must be non-decreasing.
+    fn push(&mut self, t: f64, q: &[f64]) {
+        debug_assert_eq!(q.len(), self.n);
+        self.first_t.get_or_insert(t);
+        self.last_t = t;
+        self.win.push(t, q);
+        while self.center + 1 < self.win.len() && t > self.win.t(self.center) + self.half_window {
+            self.evaluate();
+        }
+    }
+
+    /// Evaluate all remaining samples and close the last run.
+    fn finish(&mut self) {
+        while self.center < self.win.len() {
+            self.evaluate();
+        }
+        self.close();
+    }
+
+    /// Speed of the sample at `center`, then hand it to the run logic.
+    fn evaluate(&mut self) {
+        let c = self.center;
+        let w = &self.win;
+        let tc = w.t(c);
+        let mut l = 0;
+        while l < c && w.t(l) < tc - self.half_window {
+            l += 1;
+        }
+        if l == c && c > 0 {
+            l = c - 1;
+        }
+        let mut r = c;
+        while r + 1 < w.len() && w.t(r + 1) <= tc + self.half_window {
+            r += 1;
+        }
+        if r == c && r + 1 < w.len() {
+            r += 1;
+        }
+        let dt = w.t(r) - w.t(l);
+        let speed = if r > l && dt > 0.0 {
+            let mut m = 0.0f64;
+            for j in 0..self.n {
+                m = m.max((w.q(r, j) - w.q(l, j)).abs());
+            }
+            m / dt
+        } else {
+            self.last_speed.unwrap_or(f64::INFINITY)
+        };
+        self.last_speed = Some(speed);
+        let q: Vec<f64> = (0..self.n).map(|j| w.q(c, j)).collect::<Vec<_>>();
+        self.feed(tc, &q, speed);
+        self.center += 1;
+        // Drop context no longer needed by later samples.
+        while self.center >= 2 && self.win.t(0) < self.win.t(self.center) - self.half_window {
+            self.win.pop_front();
+            self.center -= 1;
+        }
+    }
+
+    fn feed(&mut self, t: f64, q: &[f64], speed: f64) {
+        self.statistics(t, speed);
+        if speed < self.threshold {
+            if self.candidate.is_none() {
+                let mut cand = self.spare.take().unwrap_or_else(|| Candidate {
+                    start: 0.0,
+                    last: 0.0,
+                    pending: Ring::new(self.n),
+                    reference: Vec::new(),
+                    sum: vec![0.0; self.n],
+                    count: 0,
+                    first_avg: 0.0,
+                    last_avg: 0.0,
+                });
+                cand.start = t;
+                cand.last = t;
+                cand.pending.clear();
+                cand.reference.clear();
+                cand.sum.iter_mut().for_each(|s| *s = 0.0);
+                cand.count = 0;
+                self.candidate = Some(cand);
+            }
+            let trim = self.trim;
+            let cand = self.candidate.as_mut().expect("candidate just set");
+            cand.last = t;
+            if t >= cand.start + trim {
+                cand.pending.push(t, q);
+            }
+            while cand.pending.len() > 0 && cand.pending.t(0) <= t - trim {
+                let tt = cand.pending.t(0);
+                if cand.count == 0 {
+                    cand.reference.extend((0..cand.pending.n).map(|j| cand.pending.q(0, j)));
+                    cand.first_avg = tt;
+                }
+                for j in 0..cand.pending.n {
+                    cand.sum[j] += cand.pending.q(0, j) - cand.reference[j];
+                }
+                cand.count += 1;
+                cand.last_avg = tt;
+                cand.pending.pop_front();
+            }
+        } else {
+            self.close();
+        }
+    }
+
+    /// Close the current stationary run, keeping it if it is a dwell.
+    fn close(&mut self) {
+        let Some(cand) = self.candidate.take() else { return };
+        let duration = cand.last - cand.start;
+        self.longest_still = self.longest_still.max(duration);
+        if duration >= self.min_duration {
+            if cand.count == 0 {
+                self.too_short_after_trim += 1;
+            } else {
+                let k = cand.count as f64;
+                let q = cand.reference.iter().zip(&cand.sum).map(|(r, s)| r + s / k).collect();
+                self.dwells.push(RawDwell {
+                    start: cand.start,
+                    end: cand.last,
+                    mid: 0.5 * (cand.first_avg + cand.last_avg),
+                    samples: cand.count,
+                    q,
+                });
+            }
+        }
+        self.spare = Some(cand);
+    }
+
+    /// Track the speeds seen, for the no-dwell error: lowest speed and lowest peak speed over
+    /// any stretch of `min_duration` (sliding maximum with a monotonic queue).
+    fn statistics(&mut self, t: f64, speed: f64) {
+        self.min_speed = self.min_speed.min(speed);
+        let d = self.min_duration;
+        self.recent_t.push_back(t);
+        while self.recent_t.len() >= 2 && self.recent_t[1] <= t - d {
+            self.recent_t.pop_front();
+        }
+        while self.peak.back().is_some_and(|&(_, s)| s <= speed) {
+            self.peak.pop_back();
+        }
+        self.peak.push_back((t, speed));
+        let window_start = self.recent_t[0];
+        while self.peak.front().is_some_and(|&(tt, _)| tt < window_start) {
+            self.peak.pop_front();
+        }
+        if window_start <= t - d {
+            if let Some(&(_, s)) = self.peak.front() {
+                self.quietest_peak = self.quietest_peak.min(s);
+            }
+        }
+    }
+
+    /// Earliest time a future dwell's averaged samples can have.
+    fn earliest_future(&self) -> f64 {
+        match &self.candidate {
+            Some(c) => c.start,
+            None => {
+                if self.win.len() > 0 {
+                    self.win.t(0)
+                } else {
+                    self.last_t
+                }
+            }
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Reading
+
+/// Decoding role of a channel.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Role {
+    Ignore,
+    JointCdr,
+    JointJson,
+    Label(LabelKind),
+}
+
+/// Maps message name lists to the caller's joint order, caching the last list.
+#[derive(Debug, Default)]
+struct JointMatcher {
+    cached: Vec<Vec<u8>>,
+    perm: Vec<usize>,
+    valid: bool,
+}
+
+impl JointMatcher {
+    /// `perm[j]` = index in the message of the caller's joint `j`, or the missing joint's index.
+    fn map<'n>(
+        &mut self,
+        joint_names: &[String],
+        names: impl ExactSizeIterator<Item = &'n [u8]> + Clone,
+    ) -> Result<&[usize], usize> {
+        let same = self.valid
+            && names.len() == self.cached.len()
+            && names.clone().zip(&self.cached).all(|(a, b)| a == b.as_slice());
+        if !same {
+            self.valid = false;
+            self.cached.clear();
+            self.cached.extend(names.map(|n| n.to_vec()));
+            self.perm.clear();
+            for (j, want) in joint_names.iter().enumerate() {
+                match self.cached.iter().position(|n| n.as_slice() == want.as_bytes()) {
+                    Some(i) => self.perm.push(i),
+                    None => return Err(j),
+                }
+            }
+            self.valid = true;
+        }
+        Ok(&self.perm)
+    }
+}
+
+/// State of one import.
+struct Import<'a> {
+    file: String,
+    topic: &'a str,
+    label_topic: Option<&'a str>,
+    joint_names: &'a [String],
+    detector: Detector,
+    matcher: JointMatcher,
+    cdr: JointStateCdr,
+    q: Vec<f64>,
+    messages: u64,
+    t0: Option<u64>,
+    previous: u64,
+    label_messages: u64,
+    /// (log time ns, label), time-ordered as read, consecutive duplicates collapsed.
+    labels: VecDeque<(u64, String)>,
+    /// Label of each finished dwell.
+    dwell_labels: Vec<Option<String>>,
+}
+
+fn secs(ns: u64) -> f64 {
+    ns as f64 * 1e-9
+}
+
+impl Import<'_> {
+    fn joint_message(&mut self, role: Role, log_time: u64, data: &[u8]) -> Result<(), McapError> {
+        let index = self.messages;
+        self.messages += 1;
+        let time = secs(log_time);
+        let t0 = *self.t0.get_or_insert(log_time);
+        if index > 0 && log_time < self.previous {
+            return Err(McapError::TimeBackwards {
+                file: self.file.clone(),
+                topic: self.topic.to_string(),
+                index,
+                time,
+                previous: secs(self.previous),
+            });
+        }
+        self.previous = log_time;
+        let decode_err = |reason: String| McapError::Decode {
+            file: self.file.clone(),
+            topic: self.topic.to_string(),
+            index,
+            time,
+            reason,
+        };
+        let json;
+        let (perm, position, velocity_len, effort_len, names_len) = match role {
+            Role::JointCdr => {
+                decode_joint_state_cdr(data, &mut self.cdr).map_err(|e| decode_err(e.to_string()))?;
+                let names = self.cdr.names.iter().map(|r| &data[r.clone()]);
+                let perm = self.matcher.map(self.joint_names, names);
+                (perm, &self.cdr.position, self.cdr.velocity_len, self.cdr.effort_len, self.cdr.names.len())
+            }
+            _ => {
+                json = serde_json::from_slice::<JointStateJson>(data)
+                    .map_err(|e| decode_err(format!("invalid JSON JointState: {e}")))?;
+                let perm = self.matcher.map(self.joint_names, json.name.iter().map(|n| n.as_bytes()));
+                (perm, &json.position, json.velocity.len(), json.effort.len(), json.name.len())
+            }
+        };
+        let perm = match perm {
+            Ok(p) => p,
+            Err(j) => {
+                return Err(McapError::MissingJoint {
+                    file: self.file.clone(),
+                    topic: self.topic.to_string(),
+                    joint: self.joint_names[j].clone(),
+                    index,
+                    time,
+                    names: self.matcher.cached.iter().map(|n| String::from_utf8_lossy(n).into_owned()).collect(),
+                });
+            }
+        };
+        for (field, len, required) in
+            [("position", position.len(), true), ("velocity", velocity_len, false), ("effort", effort_len, false)]
+        {
+            if len != names_len && (required || len != 0) {
+                return Err(McapError::LengthMismatch {
+                    file: self.file.clone(),
+                    topic: self.topic.to_string(),
+                    index,
+                    time,
+                    field: field.to_string(),
+                    len,
+                    names: names_len,
+                });
+            }
+        }
+        self.q.clear();
+        for (j, &i) in perm.iter().enumerate() {
+            let v = position[i];
+            if !v.is_finite() {
+                return Err(McapError::NonFinite {
+                    file: self.file.clone(),
+                    topic: self.topic.to_string(),
+                    index,
+                    time,
+                    joint: self.joint_names[j].clone(),
+                    value: v,
+                });
+            }
+            self.q.push(v);
+        }
+        let before = self.detector.dwells.len();
+        self.detector.push((log_time - t0) as f64 * 1e-9, &self.q);
+        self.label_new_dwells(before);
+        Ok(())
+    }
+
+    fn label_message(&mut self, kind: LabelKind, log_time: u64, data: &[u8]) -> Result<(), McapError> {
+        let index = self.label_messages;
+        self.label_messages += 1;
+        let label = decode_label(kind, data).map_err(|reason| McapError::Decode {
+            file: self.file.clone(),
+            topic: self.label_topic.unwrap_or_default().to_string(),
+            index,
+            time: secs(log_time),
+            reason,
+        })?;
+        if self.labels.back().is_none_or(|(_, l)| *l != label) {
+            self.labels.push_back((log_time, label));
+        }
+        if self.labels.len() > 4096 {
+            if let Some(t0) = self.t0 {
+                let safe = t0 + (self.detector.earliest_future().max(0.0) * 1e9) as u64;
+                self.prune_labels(safe);
+            }
+        }
+        Ok(())
+    }
+
+    /// Drop labels that can no longer be the latest label at or before any time >= `t`.
+    fn prune_labels(&mut self, t: u64) {
+        while self.labels.len() >= 2 && self.labels[1].0 <= t {
+            self.labels.pop_front();
+        }
+    }
+
+    fn label_new_dwells(&mut self, before: usize) {
+        if self.label_topic.is_none() {
+            return;
+        }
+        let t0 = self.t0.unwrap_or(0);
+        for k in before..self.detector.dwells.len() {
+            let mid = t0 + (self.detector.dwells[k].mid.max(0.0) * 1e9).round() as u64;
+            self.prune_labels(mid);
+            let label = self.labels.front().filter(|(t, _)| *t <= mid).map(|(_, l)| l.clone());
+            self.dwell_labels.push(label);
+        }
+    }
+}
+
+fn read_fully(f: &mut File, buf: &mut [u8]) -> io::Result<usize> {
+    let mut done = 0;
+    while done < buf.len() {
+        match f.read(&mut buf[done..]) {
+            Ok(0) => break,
+            Ok(n) => done += n,
+            Err(e) if e.kind() == io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(e),
+        }
+    }
+    Ok(done)
+}
+
+fn read_some(f: &mut File, buf: &mut [u8]) -> io::Result<usize> {
+    loop {
+        match f.read(buf) {
+            Err(e) if e.kind() == io::ErrorKind::Interrupted => {}
+            other => return other,
+        }
+    }
+}
+
+fn check_options(file: &str, joint_names: &[String], opts: &DwellOptions, topic: &str, label: Option<&str>) -> Result<(), McapError> {
+    let bad = |reason: String| Err(McapError::InvalidOptions { file: file.to_string(), reason });
+    if !(opts.speed_threshold.is_finite() && opts.speed_threshold > 0.0) {
+        return bad(format!("speed_threshold = {} must be a positive number (rad/s)", opts.speed_threshold));
+    }
+    if !(opts.min_duration.is_finite() && opts.min_duration > 0.0) {
+        return bad(format!("min_duration = {} must be a positive number (s)", opts.min_duration));
+    }
+    if !(opts.trim.is_finite() && opts.trim >= 0.0) {
+        return bad(format!("trim = {} must be a non-negative number (s)", opts.trim));
+    }
+    if 2.0 * opts.trim >= opts.min_duration {
+        return bad(format!(
+            "trim = {} s at both ends leaves nothing of a min_duration = {} s dwell: trim must be less than min_duration / 2",
+            opts.trim, opts.min_duration
+        ));
+    }
+    if joint_names.is_empty() {
+        return bad("no joint names given".to_string());
+    }
+    for (i, n) in joint_names.iter().enumerate() {
+        if joint_names[..i].contains(n) {
+            return bad(format!("joint `{n}` is listed twice"));
+        }
+    }
+    if label == Some(topic) {
+        return bad(format!("the label topic `{topic}` is the joint topic"));
+    }
+    Ok(())
+}
+
+/// Read the joint states of `topic` from the MCAP file at `path` and return its stationary
+/// dwells, each with the mean joint vector in the order of `joint_names`.
+///
+/// `label_topic`, if given, labels each dwell (see the module documentation). With `progress`,
+/// an `indicatif` bar of the bytes read is drawn on stderr (hidden when stderr is not a
+/// terminal). The file is streamed with bounded memory.
+///
+/// Errors (all naming the file): unreadable or non-MCAP file, truncated or corrupt MCAP, topic
+/// not found (listing the topics present) or without messages, unsupported encoding or
+/// schema, undecodable message, missing joint, mismatched array lengths, non-finite position,
+/// log time going backwards, no dwell (saying which thresholds to relax), invalid options.
+pub fn read_dwells(
+    path: &Path,
+    topic: &str,
+    joint_names: &[String],
+    opts: &DwellOptions,
+    label_topic: Option<&str>,
+    progress: bool,
+) -> Result<McapImport, McapError> {
+    let file = path.display().to_string();
+    check_options(&file, joint_names, opts, topic, label_topic)?;
+    let io_err = |source| McapError::Io { file: file.clone(), source };
+    let mut f = File::open(path).map_err(io_err)?;
+    let file_len = f.metadata().map_err(io_err)?.len();
+
+    let mut magic = [0u8; 8];
+    let got = read_fully(&mut f, &mut magic).map_err(io_err)?;
+    if got < magic.len() || magic != mcap::MAGIC {
+        return Err(McapError::NotMcap { file });
+    }
+    let mut reader = LinearReader::new_with_options(
+        LinearReaderOptions::default().with_validate_chunk_crcs(true).with_validate_data_section_crc(true),
+    );
+    reader.insert(magic.len()).copy_from_slice(&magic);
+    reader.notify_read(magic.len());
+    let mut offset = magic.len() as u64;
+
+    let bar = progress.then(|| {
+        let bar = indicatif::ProgressBar::new(file_len);
+        if let Ok(style) = indicatif::ProgressStyle::with_template(
+            "{msg} [{bar:40}] {bytes}/{total_bytes} ({bytes_per_sec}, {eta})",
+        ) {
+            bar.set_style(style.progress_chars("=> "));
+        }
+        bar.set_message(path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default());
+        bar
+    });
+
+    let mut import = Import {
+        file: file.clone(),
+        topic,
+        label_topic,
+        joint_names,
+        detector: Detector::new(joint_names.len(), opts),
+        matcher: JointMatcher::default(),
+        cdr: JointStateCdr::default(),
+        q: Vec::with_capacity(joint_names.len()),
+        messages: 0,
+        t0: None,
+        previous: 0,
+        label_messages: 0,
+        labels: VecDeque::new(),
+        dwell_labels: Vec::new(),
+    };
+    // Schema id -> (name, encoding); channel id -> role; all topics.
+    let mut schemas: Vec<Option<(String, String)>> = Vec::new();
+    let mut roles: Vec<Option<Role>> = Vec::new();
+    let mut topics: BTreeSet<String> = BTreeSet::new();
+    let (mut joint_seen, mut label_seen) = (false, false);
+    let mut past_data_end = false;
+    let corrupt = |offset: u64, source: mcap::McapError| match source {
+        mcap::McapError::UnexpectedEof => McapError::Truncated { file: file.clone(), offset },
+        source => McapError::Corrupt { file: file.clone(), offset, source },
+    };
+
+    while let Some(event) = reader.next_event() {
+        match event.map_err(|e| corrupt(offset, e))? {
+            LinearReadEvent::ReadRequest(need) => {
+                let n = read_some(&mut f, reader.insert(need.max(READ_SIZE))).map_err(io_err)?;
+                reader.notify_read(n);
+                offset += n as u64;
+                if let Some(bar) = &bar {
+                    bar.set_position(offset);
+                }
+            }
+            LinearReadEvent::Record { opcode, data } => match opcode {
+                op::MESSAGE if !past_data_end => {
+                    if data.len() < 22 {
+                        return Err(corrupt(offset, mcap::McapError::UnexpectedEoc));
+                    }
+                    let channel = u16::from_le_bytes([data[0], data[1]]);
+                    let sequence = u32::from_le_bytes(data[2..6].try_into().expect("4 bytes"));
+                    let log_time = u64::from_le_bytes(data[6..14].try_into().expect("8 bytes"));
+                    let payload = &data[22..];
+                    let Some(role) = roles.get(channel as usize).copied().flatten() else {
+                        return Err(corrupt(offset, mcap::McapError::UnknownChannel(sequence, channel)));
+                    };
+                    match role {
+                        Role::Ignore => {}
+                        Role::JointCdr | Role::JointJson => import.joint_message(role, log_time, payload)?,
+                        Role::Label(kind) => import.label_message(kind, log_time, payload)?,
+                    }
+                }
+                op::SCHEMA | op::CHANNEL => {
+                    let record = mcap::parse_record(opcode, data).map_err(|e| corrupt(offset, e))?;
+                    match record {
+                        mcap::records::Record::Schema { header, .. } => {
+                            let id = header.id as usize;
+                            if schemas.len() <= id {
+                                schemas.resize(id + 1, None);
+                            }
+                            schemas[id] = Some((header.name, header.encoding));
+                        }
+                        mcap::records::Record::Channel(ch) => {
+                            topics.insert(ch.topic.clone());
+                            if past_data_end {
+                                continue;
+                            }
+                            let schema = schemas
+                                .get(ch.schema_id as usize)
+                                .and_then(|s| s.as_ref())
+                                .map(|(n, _)| n.clone())
+                                .unwrap_or_default();
+                            let role = if ch.topic == topic {
+                                joint_seen = true;
+                                joint_role(&file, topic, &ch.message_encoding, &schema)?
+                            } else if Some(ch.topic.as_str()) == label_topic {
+                                label_seen = true;
+                                label_role(&file, &ch.topic, &ch.message_encoding, &schema)?
+                            } else {
+                                Role::Ignore
+                            };
+                            let id = ch.id as usize;
+                            if roles.len() <= id {
+                                roles.resize(id + 1, None);
+                            }
+                            roles[id] = Some(role);
+                        }
+                        _ => {}
+                    }
+                }
+                op::DATA_END => past_data_end = true,
+                _ => {}
+            },
+        }
+    }
+    if let Some(bar) = &bar {
+        bar.finish_and_clear();
+    }
+
+    let topic_list = || topics.iter().cloned().collect::<Vec<_>>();
+    if !joint_seen {
+        return Err(McapError::TopicNotFound { file, topic: topic.to_string(), topics: topic_list() });
+    }
+    if let Some(lt) = label_topic {
+        if !label_seen {
+            return Err(McapError::TopicNotFound { file, topic: lt.to_string(), topics: topic_list() });
+        }
+        if import.label_messages == 0 {
+            return Err(McapError::NoMessages { file, topic: lt.to_string() });
+        }
+    }
+    if import.messages == 0 {
+        return Err(McapError::NoMessages { file, topic: topic.to_string() });
+    }
+    let before = import.detector.dwells.len();
+    import.detector.finish();
+    import.label_new_dwells(before);
+    let t0 = import.t0.unwrap_or(0);
+    let det = &import.detector;
+    if det.dwells.is_empty() {
+        return Err(McapError::NoDwell {
+            file,
+            topic: topic.to_string(),
+            messages: import.messages,
+            span: det.last_t - det.first_t.unwrap_or(0.0),
+            speed_threshold: opts.speed_threshold,
+            min_duration: opts.min_duration,
+            trim: opts.trim,
+            quietest_peak: det.quietest_peak,
+            longest_still: det.longest_still,
+            min_speed: det.min_speed,
+            too_short_after_trim: det.too_short_after_trim,
+        });
+    }
+    let base = secs(t0);
+    let mut labels = import.dwell_labels.into_iter();
+    let dwells = import
+        .detector
+        .dwells
+        .into_iter()
+        .map(|d| Dwell {
+            start: base + d.start,
+            end: base + d.end,
+            samples: d.samples,
+            q: d.q,
+            label: labels.next().flatten(),
+        })
+        .collect();
+    Ok(McapImport { dwells, messages: import.messages, topic: topic.to_string() })
+}
+
+fn joint_role(file: &str, topic: &str, encoding: &str, schema: &str) -> Result<Role, McapError> {
+    match encoding {
+        "cdr" => {
+            if schema == JOINT_STATE_SCHEMA {
+                Ok(Role::JointCdr)
+            } else {
+                Err(McapError::UnexpectedSchema {
+                    file: file.to_string(),
+                    topic: topic.to_string(),
+                    schema: schema.to_string(),
+                    expected: format!("`{JOINT_STATE_SCHEMA}`"),
+                })
+            }
+        }
+        "json" => Ok(Role::JointJson),
+        other => Err(McapError::UnsupportedEncoding {
+            file: file.to_string(),
+            topic: topic.to_string(),
+            encoding: other.to_string(),
+            schema: schema.to_string(),
+        }),
+    }
+}
+
+fn label_role(file: &str, topic: &str, encoding: &str, schema: &str) -> Result<Role, McapError> {
+    match encoding {
+        "cdr" => match schema {
+            "std_msgs/msg/String" => Ok(Role::Label(LabelKind::CdrString)),
+            "std_msgs/msg/Int32" => Ok(Role::Label(LabelKind::CdrInt32)),
+            _ => Err(McapError::UnexpectedSchema {
+                file: file.to_string(),
+                topic: topic.to_string(),
+                schema: schema.to_string(),
+                expected: "`std_msgs/msg/String` or `std_msgs/msg/Int32` for a label topic".to_string(),
+            }),
+        },
+        "json" => Ok(Role::Label(LabelKind::Json)),
+        other => Err(McapError::UnsupportedEncoding {
+            file: file.to_string(),
+            topic: topic.to_string(),
+            encoding: other.to_string(),
+            schema: schema.to_string(),
+        }),
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Series clustering
+
+/// Group dwells into series by their nominal tool points: single-linkage clustering, two
+/// points are linked when they are at most `threshold` metres apart. Returns the series index
+/// of every point, series numbered in order of first appearance. A point with a non-finite
+/// coordinate is linked to nothing and forms its own series.
+pub fn cluster_series(points: &[[f64; 3]], threshold: f64) -> Vec<usize> {
+    let n = points.len();
+    let mut parent: Vec<usize> = (0..n).collect();
+    fn root(parent: &mut [usize], mut i: usize) -> usize {
+        while parent[i] != i {
+            parent[i] = parent[parent[i]];
+            i = parent[i];
+        }
+        i
+    }
+    let t2 = threshold * threshold;
+    for i in 0..n {
+        for j in (i + 1)..n {
+            let d2: f64 = (0..3).map(|k| (points[i][k] - points[j][k]).powi(2)).sum();
+            if d2 <= t2 {
+                let (a, b) = (root(&mut parent, i), root(&mut parent, j));
+                if a != b {
+                    // The earlier point stays the root, so roots are first appearances.
+                    parent[a.max(b)] = a.min(b);
+                }
+            }
+        }
+    }
+    let mut label = vec![usize::MAX; n];
+    let mut next = 0;
+    (0..n)
+        .map(|i| {
+            let r = root(&mut parent, i);
+            if label[r] == usize::MAX {
+                label[r] = next;
+                next += 1;
+            }
+            label[r]
+        })
+        .collect()
+}
+
+// ---------------------------------------------------------------------------------------------
+// Writing
+
+/// JSON schema of the parts of `foxglove.SceneUpdate` that [`write_result_mcap`] writes.
+fn scene_update_schema() -> serde_json::Value {
+    use serde_json::json;
+    let num = json!({"type": "number"});
+    let vec3 = json!({"type": "object", "title": "foxglove.Vector3",
+        "properties": {"x": num, "y": num, "z": num}, "required": ["x", "y", "z"]});
+    let quat = json!({"type": "object", "title": "foxglove.Quaternion",
+        "properties": {"x": num, "y": num, "z": num, "w": num}, "required": ["x", "y", "z", "w"]});
+    let pose = json!({"type": "object", "title": "foxglove.Pose",
+        "properties": {"position": vec3, "orientation": quat}, "required": ["position", "orientation"]});
+    let color = json!({"type": "object", "title": "foxglove.Color",
+        "properties": {"r": num, "g": num, "b": num, "a": num}, "required": ["r", "g", "b", "a"]});
+    let time = json!({"type": "object", "title": "time",
+        "properties": {"sec": {"type": "integer", "minimum": 0},
+                       "nsec": {"type": "integer", "minimum": 0, "maximum": 999_999_999}}});
+    let duration = json!({"type": "object", "title": "duration",
+        "properties": {"sec": {"type": "integer"},
+                       "nsec": {"type": "integer", "minimum": 0, "maximum": 999_999_999}}});
+    let sphere = json!({"type": "object", "title": "foxglove.SpherePrimitive",
+        "properties": {"pose": pose, "size": vec3, "color": color}, "required": ["pose", "size", "color"]});
+    let text = json!({"type": "object", "title": "foxglove.TextPrimitive",
+        "properties": {"pose": pose, "billboard": {"type": "boolean"}, "font_size": num,
+                       "scale_invariant": {"type": "boolean"}, "color": color, "text": {"type": "string"}},
+        "required": ["pose", "billboard", "font_size", "scale_invariant", "color", "text"]});
+    let kv = json!({"type": "object", "title": "foxglove.KeyValuePair",
+        "properties": {"key": {"type": "string"}, "value": {"type": "string"}}, "required": ["key", "value"]});
+    let any_array = json!({"type": "array", "items": {"type": "object"}});
+    let entity = json!({"type": "object", "title": "foxglove.SceneEntity",
+        "properties": {
+            "timestamp": time, "frame_id": {"type": "string"}, "id": {"type": "string"},
+            "lifetime": duration, "frame_locked": {"type": "boolean"},
+            "metadata": {"type": "array", "items": kv},
+            "arrows": any_array, "cubes": any_array,
+            "spheres": {"type": "array", "items": sphere},
+            "cylinders": any_array, "lines": any_array, "triangles": any_array,
+            "texts": {"type": "array", "items": text},
+            "models": any_array
+        }});
+    json!({
+        "title": "foxglove.SceneUpdate",
+        "description": "An update to the entities displayed in a 3D scene (subset written by kincal)",
+        "type": "object",
+        "properties": {
+            "deletions": any_array,
+            "entities": {"type": "array", "items": entity}
+        }
+    })
+}
+
+/// JSON schema of `foxglove.PointCloud`.
+fn point_cloud_schema() -> serde_json::Value {
+    use serde_json::json;
+    let num = json!({"type": "number"});
+    let vec3 = json!({"type": "object", "properties": {"x": num, "y": num, "z": num}, "required": ["x", "y", "z"]});
+    let quat = json!({"type": "object",
+        "properties": {"x": num, "y": num, "z": num, "w": num}, "required": ["x", "y", "z", "w"]});
+    json!({
+        "title": "foxglove.PointCloud",
+        "description": "A collection of N-dimensional points",
+        "type": "object",
+        "properties": {
+            "timestamp": {"type": "object", "title": "time",
+                "properties": {"sec": {"type": "integer", "minimum": 0},
+                               "nsec": {"type": "integer", "minimum": 0, "maximum": 999_999_999}}},
+            "frame_id": {"type": "string"},
+            "pose": {"type": "object", "properties": {"position": vec3, "orientation": quat},
+                     "required": ["position", "orientation"]},
+            "point_stride": {"type": "integer", "minimum": 0},
+            "fields": {"type": "array", "items": {"type": "object",
+                "properties": {"name": {"type": "string"}, "offset": {"type": "integer", "minimum": 0},
+                               "type": {"type": "integer", "minimum": 0, "maximum": 8}},
+                "required": ["name", "offset", "type"]}},
+            "data": {"type": "string", "contentEncoding": "base64"}
+        },
+        "required": ["timestamp", "frame_id", "pose", "point_stride", "fields", "data"]
+    })
+}
+
+/// Standard base64 with padding.
+fn base64(bytes: &[u8]) -> String {
+    const A: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+    let mut out = String::with_capacity(bytes.len().div_ceil(3) * 4);
+    for c in bytes.chunks(3) {
+        let b = [c[0], *c.get(1).unwrap_or(&0), *c.get(2).unwrap_or(&0)];
+        let v = (u32::from(b[0]) << 16) | (u32::from(b[1]) << 8) | u32::from(b[2]);
+        for k in 0..4 {
+            if k <= c.len() {
+                out.push(A[((v >> (18 - 6 * k)) & 63) as usize] as char);
+            } else {
+                out.push('=');
+            }
+        }
+    }
+    out
+}
+
+/// Frame of every exported point.
+const FRAME: &str = "base_link";
+const NOMINAL_COLOR: [f64; 4] = [0.2, 0.45, 1.0, 1.0];
+const CALIBRATED_COLOR: [f64; 4] = [1.0, 0.55, 0.1, 1.0];
+
+fn scene_update(series: &[SeriesPoints]) -> serde_json::Value {
+    use serde_json::json;
+    let zero = json!({"sec": 0, "nsec": 0});
+    let identity = json!({"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0});
+    let color = |c: [f64; 4]| json!({"r": c[0], "g": c[1], "b": c[2], "a": c[3]});
+    let sphere = |p: &[f64; 3], c: [f64; 4]| {
+        json!({
+            "pose": {"position": {"x": p[0], "y": p[1], "z": p[2]}, "orientation": identity},
+            "size": {"x": SPHERE_DIAMETER, "y": SPHERE_DIAMETER, "z": SPHERE_DIAMETER},
+            "color": color(c)
+        })
+    };
+    let entities: Vec<_> = series
+        .iter()
+        .map(|s| {
+            let mut spheres: Vec<_> = s.nominal.iter().map(|p| sphere(p, NOMINAL_COLOR)).collect();
+            spheres.extend(s.calibrated.iter().map(|p| sphere(p, CALIBRATED_COLOR)));
+            let pts = if s.calibrated.is_empty() { &s.nominal } else { &s.calibrated };
+            let mut texts = Vec::new();
+            if !pts.is_empty() {
+                let k = pts.len() as f64;
+                let c: Vec<f64> = (0..3).map(|i| pts.iter().map(|p| p[i]).sum::<f64>() / k).collect();
+                texts.push(json!({
+                    "pose": {"position": {"x": c[0], "y": c[1], "z": c[2] + 2.0 * SPHERE_DIAMETER},
+                             "orientation": identity},
+                    "billboard": true, "font_size": 14.0, "scale_invariant": true,
+                    "color": color([1.0, 1.0, 1.0, 1.0]), "text": s.name
+                }));
+            }
+            json!({
+                "timestamp": zero, "frame_id": FRAME, "id": s.name, "lifetime": zero,
+                "frame_locked": false,
+                "metadata": [
+                    {"key": "nominal_points", "value": s.nominal.len().to_string()},
+                    {"key": "calibrated_points", "value": s.calibrated.len().to_string()}
+                ],
+                "arrows": [], "cubes": [], "spheres": spheres, "cylinders": [], "lines": [],
+                "triangles": [], "texts": texts, "models": []
+            })
+        })
+        .collect();
+    json!({"deletions": [], "entities": entities})
+}
+
+fn point_cloud(series: &[SeriesPoints]) -> serde_json::Value {
+    use serde_json::json;
+    let mut data = Vec::new();
+    for (i, s) in series.iter().enumerate() {
+        for (kind, pts) in [(0u32, &s.nominal), (1u32, &s.calibrated)] {
+            for p in pts {
+                for v in p {
+                    data.extend_from_slice(&v.to_le_bytes());
+                }
+                data.extend_from_slice(&(i as u32).to_le_bytes());
+                data.extend_from_slice(&kind.to_le_bytes());
+            }
+        }
+    }
+    json!({
+        "timestamp": {"sec": 0, "nsec": 0},
+        "frame_id": FRAME,
+        "pose": {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}},
+        "point_stride": 32,
+        "fields": [
+            {"name": "x", "offset": 0, "type": 8},
+            {"name": "y", "offset": 8, "type": 8},
+            {"name": "z", "offset": 16, "type": 8},
+            {"name": "series", "offset": 24, "type": 5},
+            {"name": "calibrated", "offset": 28, "type": 5}
+        ],
+        "data": base64(&data)
+    })
+}
+
+/// Write the nominal and calibrated tool points of each series to a Foxglove-ready MCAP at
+/// `path` (channels and layout in the module documentation), atomically: through a temporary
+/// file in the same directory renamed over `path` when complete.
+pub fn write_result_mcap(path: &Path, series: &[SeriesPoints]) -> Result<(), McapError> {
+    let file = path.display().to_string();
+    for s in series {
+        for (kind, pts) in [("nominal", &s.nominal), ("calibrated", &s.calibrated)] {
+            if let Some((index, p)) = pts.iter().enumerate().find(|(_, p)| p.iter().any(|v| !v.is_finite())) {
+                return Err(McapError::InvalidPoint {
+                    file,
+                    series: s.name.clone(),
+                    kind: kind.to_string(),
+                    index,
+                    point: *p,
+                });
+            }
+        }
+    }
+    let io_err = |source| McapError::WriteIo { file: file.clone(), source };
+    let mcap_err = |source| McapError::Write { file: file.clone(), source };
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let tmp = tempfile::Builder::new().prefix(&format!(".{name}.")).suffix(".tmp").tempfile_in(dir).map_err(io_err)?;
+    {
+        let out = BufWriter::new(tmp.as_file());
+        let mut w = mcap::WriteOptions::new().library(format!("kincal {}", env!("CARGO_PKG_VERSION"))).create(out).map_err(mcap_err)?;
+        let scene_schema = serde_json::to_vec(&scene_update_schema()).expect("JSON value serialises");
+        let cloud_schema = serde_json::to_vec(&point_cloud_schema()).expect("JSON value serialises");
+        let s1 = w.add_schema("foxglove.SceneUpdate", "jsonschema", &scene_schema).map_err(mcap_err)?;
+        let s2 = w.add_schema("foxglove.PointCloud", "jsonschema", &cloud_schema).map_err(mcap_err)?;
+        let meta = std::collections::BTreeMap::new();
+        let c1 = w.add_channel(s1, "/kincal/points", "json", &meta).map_err(mcap_err)?;
+        let c2 = w.add_channel(s2, "/kincal/cloud", "json", &meta).map_err(mcap_err)?;
+        for (channel_id, msg) in [(c1, scene_update(series)), (c2, point_cloud(series))] {
+            let data = serde_json::to_vec(&msg).expect("JSON value serialises");
+            let header = mcap::records::MessageHeader { channel_id, sequence: 0, log_time: 0, publish_time: 0 };
+            w.write_to_known_channel(&header, &data).map_err(mcap_err)?;
+        }
+        w.finish().map_err(mcap_err)?;
+        let mut out = w.into_inner();
+        out.flush().map_err(io_err)?;
+    }
+    tmp.as_file().sync_all().map_err(io_err)?;
+    tmp.persist(path).map_err(|e| io_err(e.error))?;
+    Ok(())
+}

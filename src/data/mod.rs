@@ -1,0 +1,3 @@
+//! Data import: joint-state recordings turned into measurement rows.
+
+pub mod mcap;
