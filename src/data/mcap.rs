@@ -786,7 +786,10 @@ impl Detector {
         self.feed(tc, &q, speed);
         self.center += 1;
         // Drop context no longer needed by later samples.
-        while self.center >= 2 && self.win.t(0) < self.win.t(self.center) - self.half_window {
+        while self.center >= 2
+            && self.center < self.win.len()
+            && self.win.t(0) < self.win.t(self.center) - self.half_window
+        {
             self.win.pop_front();
             self.center -= 1;
         }
