@@ -35,21 +35,32 @@ struct CdrOut {
 
 impl CdrOut {
     fn new(le: bool) -> Self {
-        CdrOut { buf: vec![0, if le { 1 } else { 0 }, 0, 0], le }
+        CdrOut {
+            buf: vec![0, if le { 1 } else { 0 }, 0, 0],
+            le,
+        }
     }
     fn align(&mut self, n: usize) {
-        while (self.buf.len() - 4) % n != 0 {
+        while !(self.buf.len() - 4).is_multiple_of(n) {
             self.buf.push(0);
         }
     }
     fn u32(&mut self, v: u32) {
         self.align(4);
-        let b = if self.le { v.to_le_bytes() } else { v.to_be_bytes() };
+        let b = if self.le {
+            v.to_le_bytes()
+        } else {
+            v.to_be_bytes()
+        };
         self.buf.extend_from_slice(&b);
     }
     fn f64(&mut self, v: f64) {
         self.align(8);
-        let b = if self.le { v.to_le_bytes() } else { v.to_be_bytes() };
+        let b = if self.le {
+            v.to_le_bytes()
+        } else {
+            v.to_be_bytes()
+        };
         self.buf.extend_from_slice(&b);
     }
     fn string(&mut self, s: &str) {
@@ -65,7 +76,13 @@ impl CdrOut {
     }
 }
 
-fn joint_state_cdr(stamp_ns: u64, names: &[&str], pos: &[f64], vel: &[f64], eff: &[f64]) -> Vec<u8> {
+fn joint_state_cdr(
+    stamp_ns: u64,
+    names: &[&str],
+    pos: &[f64],
+    vel: &[f64],
+    eff: &[f64],
+) -> Vec<u8> {
     let mut c = CdrOut::new(true);
     c.u32((stamp_ns / 1_000_000_000) as u32);
     c.u32((stamp_ns % 1_000_000_000) as u32);
@@ -113,7 +130,10 @@ const NOISE: f64 = 2e-6;
 struct Lcg(u64);
 impl Lcg {
     fn next(&mut self) -> f64 {
-        self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         ((self.0 >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
     }
 }
@@ -167,7 +187,12 @@ struct Fixture {
 
 impl Default for Fixture {
     fn default() -> Self {
-        Fixture { encoding: Encoding::Cdr, labels: Labels::None, short_position_at: None, compression: true }
+        Fixture {
+            encoding: Encoding::Cdr,
+            labels: Labels::None,
+            short_position_at: None,
+            compression: true,
+        }
     }
 }
 
@@ -176,26 +201,47 @@ fn write_fixture(path: &Path, fx: &Fixture, traj: &dyn Fn(f64) -> [f64; 6], dura
     let opts = mcap::WriteOptions::new()
         .profile("ros2")
         .chunk_size(Some(16 * 1024))
-        .compression(if fx.compression { Some(mcap::Compression::Zstd) } else { None });
+        .compression(if fx.compression {
+            Some(mcap::Compression::Zstd)
+        } else {
+            None
+        });
     let mut w = opts.create(f).unwrap();
     let meta = BTreeMap::new();
     let joints = match fx.encoding {
         Encoding::Cdr => {
-            let s = w.add_schema("sensor_msgs/msg/JointState", "ros2msg", b"# (schema text)").unwrap();
+            let s = w
+                .add_schema("sensor_msgs/msg/JointState", "ros2msg", b"# (schema text)")
+                .unwrap();
             w.add_channel(s, "/joint_states", "cdr", &meta).unwrap()
         }
         Encoding::Json => {
-            let s = w.add_schema("sensor_msgs/msg/JointState", "jsonschema", br#"{"type":"object"}"#).unwrap();
+            let s = w
+                .add_schema(
+                    "sensor_msgs/msg/JointState",
+                    "jsonschema",
+                    br#"{"type":"object"}"#,
+                )
+                .unwrap();
             w.add_channel(s, "/joint_states", "json", &meta).unwrap()
         }
     };
-    let text_schema = w.add_schema("std_msgs/msg/String", "ros2msg", b"string data").unwrap();
-    let rosout = w.add_channel(text_schema, "/rosout_text", "cdr", &meta).unwrap();
+    let text_schema = w
+        .add_schema("std_msgs/msg/String", "ros2msg", b"string data")
+        .unwrap();
+    let rosout = w
+        .add_channel(text_schema, "/rosout_text", "cdr", &meta)
+        .unwrap();
     let label = match fx.labels {
         Labels::None => None,
-        Labels::String => Some(w.add_channel(text_schema, "/pose_label", "cdr", &meta).unwrap()),
+        Labels::String => Some(
+            w.add_channel(text_schema, "/pose_label", "cdr", &meta)
+                .unwrap(),
+        ),
         Labels::Int32 => {
-            let s = w.add_schema("std_msgs/msg/Int32", "ros2msg", b"int32 data").unwrap();
+            let s = w
+                .add_schema("std_msgs/msg/Int32", "ros2msg", b"int32 data")
+                .unwrap();
             Some(w.add_channel(s, "/pose_label", "cdr", &meta).unwrap())
         }
     };
@@ -207,16 +253,22 @@ fn write_fixture(path: &Path, fx: &Fixture, traj: &dyn Fn(f64) -> [f64; 6], dura
         let t = i as f64 / RATE;
         let ns = T0 + (t * 1e9).round() as u64;
         // A label 0.3 s before each dwell starts (the first at the first message).
-        if let Some(ch) = label {
-            if next_label < 3 && t >= (DWELLS[next_label].0 - 0.3).max(0.0) {
-                let data = match fx.labels {
-                    Labels::Int32 => int32_cdr(10 + next_label as i32),
-                    _ => string_cdr(&format!("point-{next_label}")),
-                };
-                let h = MessageHeader { channel_id: ch, sequence: next_label as u32, log_time: ns, publish_time: ns };
-                w.write_to_known_channel(&h, &data).unwrap();
-                next_label += 1;
-            }
+        if let Some(ch) = label
+            && next_label < 3
+            && t >= (DWELLS[next_label].0 - 0.3).max(0.0)
+        {
+            let data = match fx.labels {
+                Labels::Int32 => int32_cdr(10 + next_label as i32),
+                _ => string_cdr(&format!("point-{next_label}")),
+            };
+            let h = MessageHeader {
+                channel_id: ch,
+                sequence: next_label as u32,
+                log_time: ns,
+                publish_time: ns,
+            };
+            w.write_to_known_channel(&h, &data).unwrap();
+            next_label += 1;
         }
         let q = traj(t);
         let mut pos: Vec<f64> = PUBLISH.iter().map(|&k| q[k] + NOISE * rng.next()).collect();
@@ -232,11 +284,21 @@ fn write_fixture(path: &Path, fx: &Fixture, traj: &dyn Fn(f64) -> [f64; 6], dura
             }))
             .unwrap(),
         };
-        let h = MessageHeader { channel_id: joints, sequence: i as u32, log_time: ns, publish_time: ns };
+        let h = MessageHeader {
+            channel_id: joints,
+            sequence: i as u32,
+            log_time: ns,
+            publish_time: ns,
+        };
         w.write_to_known_channel(&h, &data).unwrap();
         if i % 12 == 0 {
             let data = string_cdr(&format!("log line {i}"));
-            let h = MessageHeader { channel_id: rosout, sequence: i as u32, log_time: ns, publish_time: ns };
+            let h = MessageHeader {
+                channel_id: rosout,
+                sequence: i as u32,
+                log_time: ns,
+                publish_time: ns,
+            };
             w.write_to_known_channel(&h, &data).unwrap();
         }
     }
@@ -254,7 +316,15 @@ fn fixture(dir: &Path, name: &str, fx: &Fixture) -> PathBuf {
 }
 
 fn check_three_dwells(path: &Path, label_topic: Option<&str>) -> Vec<Option<String>> {
-    let imp = read_dwells(path, "/joint_states", &names(), &DwellOptions::default(), label_topic, false).unwrap();
+    let imp = read_dwells(
+        path,
+        "/joint_states",
+        &names(),
+        &DwellOptions::default(),
+        label_topic,
+        false,
+    )
+    .unwrap();
     assert_eq!(imp.topic, "/joint_states");
     assert_eq!(imp.messages, (DURATION * RATE) as u64);
     assert_eq!(imp.dwells.len(), 3, "{:?}", imp.dwells);
@@ -263,10 +333,22 @@ fn check_three_dwells(path: &Path, label_topic: Option<&str>) -> Vec<Option<Stri
         let (s, e) = DWELLS[k];
         // The speed window (±50 ms) and the slow ends of the quintic moves shift the detected
         // boundaries inwards by a few tens of ms.
-        assert!((d.start - base - s).abs() < 0.12, "dwell {k} start {}", d.start - base);
-        assert!((d.end - base - e).abs() < 0.12, "dwell {k} end {}", d.end - base);
+        assert!(
+            (d.start - base - s).abs() < 0.12,
+            "dwell {k} start {}",
+            d.start - base
+        );
+        assert!(
+            (d.end - base - e).abs() < 0.12,
+            "dwell {k} end {}",
+            d.end - base
+        );
         let expected_samples = ((d.end - d.start - 2.0 * 0.1) * RATE).round() as i64;
-        assert!((d.samples as i64 - expected_samples).abs() <= 2, "dwell {k}: {} samples", d.samples);
+        assert!(
+            (d.samples as i64 - expected_samples).abs() <= 2,
+            "dwell {k}: {} samples",
+            d.samples
+        );
         for j in 0..6 {
             let err = (d.q[j] - poses()[k][j]).abs();
             assert!(err < 1e-6, "dwell {k} joint {j}: error {err}");
@@ -286,37 +368,85 @@ fn cdr_recording_with_shuffled_joints_gives_three_dwells() {
 #[test]
 fn uncompressed_chunks_read_the_same() {
     let dir = tmp();
-    let p = fixture(dir.path(), "s.mcap", &Fixture { compression: false, ..Default::default() });
+    let p = fixture(
+        dir.path(),
+        "s.mcap",
+        &Fixture {
+            compression: false,
+            ..Default::default()
+        },
+    );
     check_three_dwells(&p, None);
 }
 
 #[test]
 fn json_recording_gives_three_dwells() {
     let dir = tmp();
-    let p = fixture(dir.path(), "j.mcap", &Fixture { encoding: Encoding::Json, ..Default::default() });
+    let p = fixture(
+        dir.path(),
+        "j.mcap",
+        &Fixture {
+            encoding: Encoding::Json,
+            ..Default::default()
+        },
+    );
     check_three_dwells(&p, None);
 }
 
 #[test]
 fn string_labels_are_attached_to_dwells() {
     let dir = tmp();
-    let p = fixture(dir.path(), "l.mcap", &Fixture { labels: Labels::String, ..Default::default() });
+    let p = fixture(
+        dir.path(),
+        "l.mcap",
+        &Fixture {
+            labels: Labels::String,
+            ..Default::default()
+        },
+    );
     let labels = check_three_dwells(&p, Some("/pose_label"));
-    assert_eq!(labels, vec![Some("point-0".into()), Some("point-1".into()), Some("point-2".into())]);
+    assert_eq!(
+        labels,
+        vec![
+            Some("point-0".into()),
+            Some("point-1".into()),
+            Some("point-2".into())
+        ]
+    );
 }
 
 #[test]
 fn int32_labels_are_attached_to_dwells() {
     let dir = tmp();
-    let p = fixture(dir.path(), "l.mcap", &Fixture { labels: Labels::Int32, ..Default::default() });
+    let p = fixture(
+        dir.path(),
+        "l.mcap",
+        &Fixture {
+            labels: Labels::Int32,
+            ..Default::default()
+        },
+    );
     let labels = check_three_dwells(&p, Some("/pose_label"));
-    assert_eq!(labels, vec![Some("10".into()), Some("11".into()), Some("12".into())]);
+    assert_eq!(
+        labels,
+        vec![Some("10".into()), Some("11".into()), Some("12".into())]
+    );
 }
 
-fn err_of(path: &Path, topic: &str, joints: &[String], opts: &DwellOptions, label: Option<&str>) -> (McapError, String) {
+fn err_of(
+    path: &Path,
+    topic: &str,
+    joints: &[String],
+    opts: &DwellOptions,
+    label: Option<&str>,
+) -> (McapError, String) {
     let e = read_dwells(path, topic, joints, opts, label, false).expect_err("must fail");
     let msg = e.to_string();
-    assert!(msg.contains(&path.display().to_string()), "message does not name the file: {msg}");
+    eprintln!("error: {msg}");
+    assert!(
+        msg.contains(&path.display().to_string()),
+        "message does not name the file: {msg}"
+    );
     (e, msg)
 }
 
@@ -329,43 +459,97 @@ fn truncated_file_is_an_error_at_every_cut() {
     for frac in [0.1, 0.5, 0.9, 0.999] {
         let n = (bytes.len() as f64 * frac) as usize;
         std::fs::write(&cut, &bytes[..n]).unwrap();
-        let (e, msg) = err_of(&cut, "/joint_states", &names(), &DwellOptions::default(), None);
-        assert!(matches!(e, McapError::Truncated { .. }), "cut at {n}: {msg}");
+        let (e, msg) = err_of(
+            &cut,
+            "/joint_states",
+            &names(),
+            &DwellOptions::default(),
+            None,
+        );
+        assert!(
+            matches!(e, McapError::Truncated { .. }),
+            "cut at {n}: {msg}"
+        );
         assert!(msg.contains("truncated"), "{msg}");
     }
     // Only the magic.
     std::fs::write(&cut, &bytes[..8]).unwrap();
-    let (e, _) = err_of(&cut, "/joint_states", &names(), &DwellOptions::default(), None);
+    let (e, _) = err_of(
+        &cut,
+        "/joint_states",
+        &names(),
+        &DwellOptions::default(),
+        None,
+    );
     assert!(matches!(e, McapError::Truncated { .. }));
 }
 
 #[test]
 fn non_mcap_files_are_rejected() {
     let dir = tmp();
-    for (name, content) in [("a.csv", &b"q1,q2\n0.1,0.2\n"[..]), ("empty.mcap", &b""[..]), ("short.mcap", &b"\x89MC"[..])] {
+    for (name, content) in [
+        ("a.csv", &b"q1,q2\n0.1,0.2\n"[..]),
+        ("empty.mcap", &b""[..]),
+        ("short.mcap", &b"\x89MC"[..]),
+    ] {
         let p = dir.path().join(name);
         std::fs::write(&p, content).unwrap();
-        let (e, msg) = err_of(&p, "/joint_states", &names(), &DwellOptions::default(), None);
+        let (e, msg) = err_of(
+            &p,
+            "/joint_states",
+            &names(),
+            &DwellOptions::default(),
+            None,
+        );
         assert!(matches!(e, McapError::NotMcap { .. }), "{msg}");
         assert!(msg.contains("not an MCAP file"), "{msg}");
     }
-    let (e, msg) = err_of(Path::new("/nonexistent/x.mcap"), "/joint_states", &names(), &DwellOptions::default(), None);
+    let (e, msg) = err_of(
+        Path::new("/nonexistent/x.mcap"),
+        "/joint_states",
+        &names(),
+        &DwellOptions::default(),
+        None,
+    );
     assert!(matches!(e, McapError::Io { .. }), "{msg}");
 }
 
 #[test]
 fn mismatched_array_lengths_name_the_message() {
     let dir = tmp();
-    let p = fixture(dir.path(), "m.mcap", &Fixture { short_position_at: Some(300), ..Default::default() });
-    let (e, msg) = err_of(&p, "/joint_states", &names(), &DwellOptions::default(), None);
+    let p = fixture(
+        dir.path(),
+        "m.mcap",
+        &Fixture {
+            short_position_at: Some(300),
+            ..Default::default()
+        },
+    );
+    let (e, msg) = err_of(
+        &p,
+        "/joint_states",
+        &names(),
+        &DwellOptions::default(),
+        None,
+    );
     match e {
-        McapError::LengthMismatch { index, len, names, ref field, time, .. } => {
+        McapError::LengthMismatch {
+            index,
+            len,
+            names,
+            ref field,
+            time,
+            ..
+        } => {
             assert_eq!((index, len, names, field.as_str()), (300, 5, 6, "position"));
             assert!((time - (T0 as f64 * 1e-9 + 300.0 / RATE)).abs() < 1e-6);
         }
         other => panic!("{other}"),
     }
-    assert!(msg.contains("message 300") && msg.contains("`position` has 5 values"), "{msg}");
+    assert!(
+        msg.contains("message 300") && msg.contains("`position` has 5 values"),
+        "{msg}"
+    );
 }
 
 #[test]
@@ -375,8 +559,14 @@ fn missing_joint_is_named() {
     let mut joints = names();
     joints.push("gripper_joint".into());
     let (e, msg) = err_of(&p, "/joint_states", &joints, &DwellOptions::default(), None);
-    assert!(matches!(e, McapError::MissingJoint { ref joint, index: 0, .. } if joint == "gripper_joint"), "{msg}");
-    assert!(msg.contains("`gripper_joint`") && msg.contains("`wrist_2_joint`"), "{msg}");
+    assert!(
+        matches!(e, McapError::MissingJoint { ref joint, index: 0, .. } if joint == "gripper_joint"),
+        "{msg}"
+    );
+    assert!(
+        msg.contains("`gripper_joint`") && msg.contains("`wrist_2_joint`"),
+        "{msg}"
+    );
 }
 
 #[test]
@@ -385,10 +575,24 @@ fn topic_not_found_lists_the_topics() {
     let p = fixture(dir.path(), "s.mcap", &Fixture::default());
     let (e, msg) = err_of(&p, "/joint_state", &names(), &DwellOptions::default(), None);
     assert!(matches!(e, McapError::TopicNotFound { .. }), "{msg}");
-    assert!(msg.contains("`/joint_state`") && msg.contains("`/joint_states`") && msg.contains("`/rosout_text`"), "{msg}");
+    assert!(
+        msg.contains("`/joint_state`")
+            && msg.contains("`/joint_states`")
+            && msg.contains("`/rosout_text`"),
+        "{msg}"
+    );
     // A missing label topic too.
-    let (e, msg) = err_of(&p, "/joint_states", &names(), &DwellOptions::default(), Some("/labels"));
-    assert!(matches!(e, McapError::TopicNotFound { ref topic, .. } if topic == "/labels"), "{msg}");
+    let (e, msg) = err_of(
+        &p,
+        "/joint_states",
+        &names(),
+        &DwellOptions::default(),
+        Some("/labels"),
+    );
+    assert!(
+        matches!(e, McapError::TopicNotFound { ref topic, .. } if topic == "/labels"),
+        "{msg}"
+    );
 }
 
 #[test]
@@ -396,9 +600,21 @@ fn rosout_text_works_as_a_string_label_topic() {
     // `/rosout_text` is a std_msgs/msg/String topic, so it is a valid (if odd) label topic.
     let dir = tmp();
     let p = fixture(dir.path(), "s.mcap", &Fixture::default());
-    let imp = read_dwells(&p, "/joint_states", &names(), &DwellOptions::default(), Some("/rosout_text"), false).unwrap();
+    let imp = read_dwells(
+        &p,
+        "/joint_states",
+        &names(),
+        &DwellOptions::default(),
+        Some("/rosout_text"),
+        false,
+    )
+    .unwrap();
     assert_eq!(imp.dwells.len(), 3);
-    assert!(imp.dwells.iter().all(|d| d.label.as_deref().is_some_and(|l| l.starts_with("log line "))));
+    assert!(imp.dwells.iter().all(|d| {
+        d.label
+            .as_deref()
+            .is_some_and(|l| l.starts_with("log line "))
+    }));
 }
 
 #[test]
@@ -406,21 +622,43 @@ fn unsupported_encoding_and_schema_are_named() {
     let dir = tmp();
     let p = dir.path().join("proto.mcap");
     {
-        let mut w = mcap::Writer::new(std::io::BufWriter::new(std::fs::File::create(&p).unwrap())).unwrap();
-        let s = w.add_schema("sensor_msgs.JointState", "protobuf", b"").unwrap();
-        let c = w.add_channel(s, "/joint_states", "protobuf", &BTreeMap::new()).unwrap();
-        let h = MessageHeader { channel_id: c, sequence: 0, log_time: 1, publish_time: 1 };
+        let mut w =
+            mcap::Writer::new(std::io::BufWriter::new(std::fs::File::create(&p).unwrap())).unwrap();
+        let s = w
+            .add_schema("sensor_msgs.JointState", "protobuf", b"")
+            .unwrap();
+        let c = w
+            .add_channel(s, "/joint_states", "protobuf", &BTreeMap::new())
+            .unwrap();
+        let h = MessageHeader {
+            channel_id: c,
+            sequence: 0,
+            log_time: 1,
+            publish_time: 1,
+        };
         w.write_to_known_channel(&h, b"\x01\x02").unwrap();
         w.finish().unwrap();
     }
-    let (e, msg) = err_of(&p, "/joint_states", &names(), &DwellOptions::default(), None);
+    let (e, msg) = err_of(
+        &p,
+        "/joint_states",
+        &names(),
+        &DwellOptions::default(),
+        None,
+    );
     assert!(matches!(e, McapError::UnsupportedEncoding { .. }), "{msg}");
-    assert!(msg.contains("`protobuf`") && msg.contains("/joint_states"), "{msg}");
+    assert!(
+        msg.contains("`protobuf`") && msg.contains("/joint_states"),
+        "{msg}"
+    );
 
     let p = fixture(dir.path(), "s.mcap", &Fixture::default());
     let (e, msg) = err_of(&p, "/rosout_text", &names(), &DwellOptions::default(), None);
     assert!(matches!(e, McapError::UnexpectedSchema { .. }), "{msg}");
-    assert!(msg.contains("std_msgs/msg/String") && msg.contains("sensor_msgs/msg/JointState"), "{msg}");
+    assert!(
+        msg.contains("std_msgs/msg/String") && msg.contains("sensor_msgs/msg/JointState"),
+        "{msg}"
+    );
 }
 
 #[test]
@@ -440,18 +678,34 @@ fn no_dwell_error_says_which_threshold_to_relax() {
         q
     };
     write_fixture(&p, &Fixture::default(), &traj, 3.0);
-    let (e, msg) = err_of(&p, "/joint_states", &names(), &DwellOptions::default(), None);
+    let (e, msg) = err_of(
+        &p,
+        "/joint_states",
+        &names(),
+        &DwellOptions::default(),
+        None,
+    );
     match e {
-        McapError::NoDwell { quietest_peak, longest_still, .. } => {
+        McapError::NoDwell {
+            quietest_peak,
+            longest_still,
+            ..
+        } => {
             assert!((quietest_peak - 0.02).abs() < 1e-3, "{quietest_peak}");
             assert_eq!(longest_still, 0.0);
         }
         other => panic!("{other}"),
     }
-    assert!(msg.contains("speed_threshold = 0.01") && msg.contains("min_duration = 0.5"), "{msg}");
+    assert!(
+        msg.contains("speed_threshold = 0.01") && msg.contains("min_duration = 0.5"),
+        "{msg}"
+    );
     assert!(msg.contains("Raise speed_threshold above 2.0"), "{msg}");
     // Relaxing as advised finds the slow stretch.
-    let opts = DwellOptions { speed_threshold: 0.025, ..Default::default() };
+    let opts = DwellOptions {
+        speed_threshold: 0.025,
+        ..Default::default()
+    };
     let imp = read_dwells(&p, "/joint_states", &names(), &opts, None, false).unwrap();
     assert_eq!(imp.dwells.len(), 1);
     assert!((imp.dwells[0].q[0] - (poses()[0][0] + 0.06)).abs() < 2e-3);
@@ -462,9 +716,18 @@ fn invalid_options_are_rejected() {
     let dir = tmp();
     let p = fixture(dir.path(), "s.mcap", &Fixture::default());
     for opts in [
-        DwellOptions { speed_threshold: 0.0, ..Default::default() },
-        DwellOptions { min_duration: f64::NAN, ..Default::default() },
-        DwellOptions { trim: 0.3, ..Default::default() },
+        DwellOptions {
+            speed_threshold: 0.0,
+            ..Default::default()
+        },
+        DwellOptions {
+            min_duration: f64::NAN,
+            ..Default::default()
+        },
+        DwellOptions {
+            trim: 0.3,
+            ..Default::default()
+        },
     ] {
         let (e, _) = err_of(&p, "/joint_states", &names(), &opts, None);
         assert!(matches!(e, McapError::InvalidOptions { .. }));
@@ -478,8 +741,19 @@ fn invalid_options_are_rejected() {
 fn a_subset_of_joints_in_any_order_is_matched_by_name() {
     let dir = tmp();
     let p = fixture(dir.path(), "s.mcap", &Fixture::default());
-    let joints = vec!["wrist_3_joint".to_string(), "shoulder_pan_joint".to_string()];
-    let imp = read_dwells(&p, "/joint_states", &joints, &DwellOptions::default(), None, true).unwrap();
+    let joints = vec![
+        "wrist_3_joint".to_string(),
+        "shoulder_pan_joint".to_string(),
+    ];
+    let imp = read_dwells(
+        &p,
+        "/joint_states",
+        &joints,
+        &DwellOptions::default(),
+        None,
+        true,
+    )
+    .unwrap();
     assert_eq!(imp.dwells.len(), 3);
     for (k, d) in imp.dwells.iter().enumerate() {
         assert!((d.q[0] - poses()[k][5]).abs() < 1e-6 && (d.q[1] - poses()[k][0]).abs() < 1e-6);
@@ -515,11 +789,23 @@ fn shared_ros2_recording_gives_36_dwells_matching_the_truth() {
     let path = root.join("../shared/data/ros2/ur10e-probe-session.mcap");
     let truth_path = root.join("../shared/data/ros2/ur10e-probe-session.mcap.truth.json");
     if !path.exists() || !truth_path.exists() {
-        eprintln!("SKIP shared_ros2_recording: {} not found (reference data is not in a user's clone)", path.display());
+        eprintln!(
+            "SKIP shared_ros2_recording: {} not found (reference data is not in a user's clone)",
+            path.display()
+        );
         return;
     }
-    let truth: Truth = serde_json::from_str(&std::fs::read_to_string(&truth_path).unwrap()).unwrap();
-    let imp = read_dwells(&path, "/joint_states", &truth.names, &DwellOptions::default(), None, false).unwrap();
+    let truth: Truth =
+        serde_json::from_str(&std::fs::read_to_string(&truth_path).unwrap()).unwrap();
+    let imp = read_dwells(
+        &path,
+        "/joint_states",
+        &truth.names,
+        &DwellOptions::default(),
+        None,
+        false,
+    )
+    .unwrap();
     assert_eq!(imp.dwells.len(), 36);
     assert_eq!(truth.q.len(), 36);
     let mut worst = 0.0f64;
@@ -529,10 +815,15 @@ fn shared_ros2_recording_gives_36_dwells_matching_the_truth() {
         }
         assert!(d.end - d.start >= 0.5 && d.samples > 40, "{d:?}");
     }
-    eprintln!("shared recording: {} messages, 36 dwells, max joint error {worst:.3e} rad", imp.messages);
+    eprintln!(
+        "shared recording: {} messages, 36 dwells, max joint error {worst:.3e} rad",
+        imp.messages
+    );
     assert!(worst < 1e-5, "max joint error {worst}");
 
-    let chain = kincal::model::DhModel::parse(UR10E_NOMINAL, "ur10e-nominal").unwrap().to_chain();
+    let chain = kincal::model::DhModel::parse(UR10E_NOMINAL, "ur10e-nominal")
+        .unwrap()
+        .to_chain();
     assert_eq!(chain.joint_names(), truth.names);
     let points: Vec<[f64; 3]> = imp
         .dwells
@@ -561,13 +852,24 @@ fn result_mcap_has_the_expected_channels_and_entities() {
     let series: Vec<SeriesPoints> = (0..3)
         .map(|i| SeriesPoints {
             name: format!("point-{i}"),
-            nominal: (0..12).map(|k| [0.7 + 0.1 * i as f64, 0.001 * k as f64, 0.05]).collect(),
-            calibrated: (0..12).map(|k| [0.7 + 0.1 * i as f64, 0.0001 * k as f64, 0.05]).collect(),
+            nominal: (0..12)
+                .map(|k| [0.7 + 0.1 * i as f64, 0.001 * k as f64, 0.05])
+                .collect(),
+            calibrated: (0..12)
+                .map(|k| [0.7 + 0.1 * i as f64, 0.0001 * k as f64, 0.05])
+                .collect(),
         })
         .collect();
     write_result_mcap(&out, &series).unwrap();
-    let leftovers: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
-    assert_eq!(leftovers, vec![std::ffi::OsString::from("result.mcap")], "temporary file left behind");
+    let leftovers: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert_eq!(
+        leftovers,
+        vec![std::ffi::OsString::from("result.mcap")],
+        "temporary file left behind"
+    );
 
     let bytes = std::fs::read(&out).unwrap();
     let mut by_topic = BTreeMap::new();
@@ -580,7 +882,10 @@ fn result_mcap_has_the_expected_channels_and_entities() {
         let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
         by_topic.insert(m.channel.topic.clone(), (schema.name.clone(), v));
     }
-    assert_eq!(by_topic.keys().collect::<Vec<_>>(), ["/kincal/cloud", "/kincal/points"]);
+    assert_eq!(
+        by_topic.keys().collect::<Vec<_>>(),
+        ["/kincal/cloud", "/kincal/points"]
+    );
     let (schema, scene) = &by_topic["/kincal/points"];
     assert_eq!(schema, "foxglove.SceneUpdate");
     let entities = scene["entities"].as_array().unwrap();
@@ -590,14 +895,24 @@ fn result_mcap_has_the_expected_channels_and_entities() {
         assert_eq!(e["frame_id"], "base_link");
         let spheres = e["spheres"].as_array().unwrap();
         assert_eq!(spheres.len(), 24);
-        assert_eq!(spheres[13]["pose"]["position"]["y"].as_f64().unwrap(), 0.0001);
-        assert_ne!(spheres[0]["color"], spheres[12]["color"], "nominal and calibrated colours differ");
+        assert_eq!(
+            spheres[13]["pose"]["position"]["y"].as_f64().unwrap(),
+            0.0001
+        );
+        assert_ne!(
+            spheres[0]["color"], spheres[12]["color"],
+            "nominal and calibrated colours differ"
+        );
     }
     let (schema, cloud) = &by_topic["/kincal/cloud"];
     assert_eq!(schema, "foxglove.PointCloud");
     assert_eq!(cloud["point_stride"], 32);
     let data = cloud["data"].as_str().unwrap();
-    assert_eq!(data.len(), (72 * 32usize).div_ceil(3) * 4, "72 points of 32 bytes, base64");
+    assert_eq!(
+        data.len(),
+        (72 * 32usize).div_ceil(3) * 4,
+        "72 points of 32 bytes, base64"
+    );
 }
 
 #[test]
@@ -605,12 +920,19 @@ fn result_mcap_failures_leave_nothing_behind() {
     let dir = tmp();
     let out = dir.path().join("result.mcap");
     std::fs::write(&out, b"previous result").unwrap();
-    let bad = vec![SeriesPoints { name: "s".into(), nominal: vec![[0.0, f64::NAN, 0.0]], calibrated: vec![] }];
+    let bad = vec![SeriesPoints {
+        name: "s".into(),
+        nominal: vec![[0.0, f64::NAN, 0.0]],
+        calibrated: vec![],
+    }];
     let e = write_result_mcap(&out, &bad).unwrap_err();
     assert!(matches!(e, McapError::InvalidPoint { index: 0, .. }), "{e}");
     assert!(e.to_string().contains("result.mcap") && e.to_string().contains("series `s`"));
     assert_eq!(std::fs::read(&out).unwrap(), b"previous result");
     assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
     let e = write_result_mcap(&dir.path().join("missing/result.mcap"), &[]).unwrap_err();
-    assert!(matches!(e, McapError::WriteIo { .. }) && e.to_string().contains("missing/result.mcap"), "{e}");
+    assert!(
+        matches!(e, McapError::WriteIo { .. }) && e.to_string().contains("missing/result.mcap"),
+        "{e}"
+    );
 }

@@ -64,6 +64,9 @@ use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 /// Bytes requested from the file per read while streaming an MCAP.
 pub const READ_SIZE: usize = 256 * 1024;
 
+/// Smallest record-length limit given to the reader, bytes (see [`read_dwells`]).
+const MIN_RECORD_LIMIT: u64 = 256 * 1024 * 1024;
+
 /// Diameter of the spheres written by [`write_result_mcap`], m.
 pub const SPHERE_DIAMETER: f64 = 0.004;
 
@@ -85,7 +88,11 @@ pub struct DwellOptions {
 
 impl Default for DwellOptions {
     fn default() -> Self {
-        DwellOptions { speed_threshold: 0.01, min_duration: 0.5, trim: 0.1 }
+        DwellOptions {
+            speed_threshold: 0.01,
+            min_duration: 0.5,
+            trim: 0.1,
+        }
     }
 }
 
@@ -145,7 +152,9 @@ pub enum McapError {
         source: io::Error,
     },
     /// The file does not start with the MCAP magic.
-    #[error("{file}: not an MCAP file (it does not start with the MCAP magic bytes \\x89MCAP0\\r\\n)")]
+    #[error(
+        "{file}: not an MCAP file (it does not start with the MCAP magic bytes \\x89MCAP0\\r\\n)"
+    )]
     NotMcap {
         /// File.
         file: String,
@@ -217,7 +226,9 @@ pub enum McapError {
         expected: String,
     },
     /// A message cannot be decoded (truncated CDR, bad JSON...).
-    #[error("{file}: topic `{topic}`, message {index} (log time {time:.6} s): cannot decode: {reason}")]
+    #[error(
+        "{file}: topic `{topic}`, message {index} (log time {time:.6} s): cannot decode: {reason}"
+    )]
     Decode {
         /// File.
         file: String,
@@ -271,7 +282,9 @@ pub enum McapError {
         names: usize,
     },
     /// A joint position is NaN or infinite.
-    #[error("{file}: topic `{topic}`, message {index} (log time {time:.6} s): position of joint `{joint}` is {value}")]
+    #[error(
+        "{file}: topic `{topic}`, message {index} (log time {time:.6} s): position of joint `{joint}` is {value}"
+    )]
     NonFinite {
         /// File.
         file: String,
@@ -380,7 +393,11 @@ fn list(items: &[String]) -> String {
     if items.is_empty() {
         "(none)".to_string()
     } else {
-        items.iter().map(|s| format!("`{s}`")).collect::<Vec<_>>().join(", ")
+        items
+            .iter()
+            .map(|s| format!("`{s}`"))
+            .collect::<Vec<_>>()
+            .join(", ")
     }
 }
 
@@ -412,9 +429,13 @@ fn no_dwell_advice(
          {longest_still:.3} s."
     );
     if quietest_peak >= threshold {
-        s.push_str(&format!(" Raise speed_threshold above {quietest_peak:.3e} rad/s"));
+        s.push_str(&format!(
+            " Raise speed_threshold above {quietest_peak:.3e} rad/s"
+        ));
         if longest_still > 0.0 {
-            s.push_str(&format!(" or lower min_duration below {longest_still:.3} s"));
+            s.push_str(&format!(
+                " or lower min_duration below {longest_still:.3} s"
+            ));
         }
         s.push('.');
     }
@@ -432,26 +453,47 @@ enum CdrError {
     /// Encapsulation other than plain XCDR1.
     Representation(u16),
     /// A field runs past the end of the buffer.
-    Truncated { field: &'static str, offset: usize, need: usize, len: usize },
+    Truncated {
+        field: &'static str,
+        offset: usize,
+        need: usize,
+        len: usize,
+    },
     /// A sequence claims more elements than the buffer can hold.
-    TooManyElements { field: &'static str, count: usize, offset: usize },
+    TooManyElements {
+        field: &'static str,
+        count: usize,
+        offset: usize,
+    },
 }
 
 impl std::fmt::Display for CdrError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             CdrError::NoHeader(len) => {
-                write!(f, "CDR message of {len} bytes is shorter than the 4-byte encapsulation header")
+                write!(
+                    f,
+                    "CDR message of {len} bytes is shorter than the 4-byte encapsulation header"
+                )
             }
             CdrError::Representation(id) => write!(
                 f,
                 "unsupported CDR representation 0x{id:04x} (supported: 0x0000 CDR big endian, 0x0001 CDR little endian)"
             ),
-            CdrError::Truncated { field, offset, need, len } => write!(
+            CdrError::Truncated {
+                field,
+                offset,
+                need,
+                len,
+            } => write!(
                 f,
                 "truncated CDR: field `{field}` needs {need} bytes at offset {offset} but the message has {len}"
             ),
-            CdrError::TooManyElements { field, count, offset } => write!(
+            CdrError::TooManyElements {
+                field,
+                count,
+                offset,
+            } => write!(
                 f,
                 "corrupt CDR: sequence `{field}` at offset {offset} claims {count} elements, more than the message holds"
             ),
@@ -495,14 +537,23 @@ impl<'a> Cdr<'a> {
                 self.pos = end;
                 Ok(s)
             }
-            _ => Err(CdrError::Truncated { field, offset: self.pos, need: n, len: self.data.len() }),
+            _ => Err(CdrError::Truncated {
+                field,
+                offset: self.pos,
+                need: n,
+                len: self.data.len(),
+            }),
         }
     }
 
     fn u32(&mut self, field: &'static str) -> Result<u32, CdrError> {
         self.align(4);
         let b: [u8; 4] = self.take(4, field)?.try_into().expect("4 bytes");
-        Ok(if self.le { u32::from_le_bytes(b) } else { u32::from_be_bytes(b) })
+        Ok(if self.le {
+            u32::from_le_bytes(b)
+        } else {
+            u32::from_be_bytes(b)
+        })
     }
 
     fn i32(&mut self, field: &'static str) -> Result<i32, CdrError> {
@@ -511,7 +562,11 @@ impl<'a> Cdr<'a> {
 
     fn f64_from(&self, b: &[u8]) -> f64 {
         let b: [u8; 8] = b.try_into().expect("8 bytes");
-        if self.le { f64::from_le_bytes(b) } else { f64::from_be_bytes(b) }
+        if self.le {
+            f64::from_le_bytes(b)
+        } else {
+            f64::from_be_bytes(b)
+        }
     }
 
     /// A string: u32 length (including the terminating NUL), then the bytes. Returns the byte
@@ -520,7 +575,11 @@ impl<'a> Cdr<'a> {
         let len = self.u32(field)? as usize;
         let start = self.pos;
         let bytes = self.take(len, field)?;
-        let end = if bytes.last() == Some(&0) { start + len - 1 } else { start + len };
+        let end = if bytes.last() == Some(&0) {
+            start + len - 1
+        } else {
+            start + len
+        };
         Ok(start..end)
     }
 
@@ -528,13 +587,21 @@ impl<'a> Cdr<'a> {
     fn seq_len(&mut self, field: &'static str, min_size: usize) -> Result<usize, CdrError> {
         let count = self.u32(field)? as usize;
         if count.saturating_mul(min_size) > self.remaining() {
-            return Err(CdrError::TooManyElements { field, count, offset: self.pos - 4 });
+            return Err(CdrError::TooManyElements {
+                field,
+                count,
+                offset: self.pos - 4,
+            });
         }
         Ok(count)
     }
 
     /// A `float64[]` appended to `out`; returns its length.
-    fn f64_seq(&mut self, field: &'static str, out: Option<&mut Vec<f64>>) -> Result<usize, CdrError> {
+    fn f64_seq(
+        &mut self,
+        field: &'static str,
+        out: Option<&mut Vec<f64>>,
+    ) -> Result<usize, CdrError> {
         let count = self.seq_len(field, 8)?;
         if count == 0 {
             return Ok(0);
@@ -608,10 +675,13 @@ fn decode_label(kind: LabelKind, data: &[u8]) -> Result<String, String> {
             Ok(c.i32("data").map_err(|e| e.to_string())?.to_string())
         }
         LabelKind::Json => {
-            let v: serde_json::Value = serde_json::from_slice(data).map_err(|e| format!("invalid JSON: {e}"))?;
+            let v: serde_json::Value =
+                serde_json::from_slice(data).map_err(|e| format!("invalid JSON: {e}"))?;
             match v.get("data") {
                 Some(serde_json::Value::String(s)) => Ok(s.clone()),
-                Some(serde_json::Value::Null) | None => Err("the JSON object has no `data` field".into()),
+                Some(serde_json::Value::Null) | None => {
+                    Err("the JSON object has no `data` field".into())
+                }
                 Some(other) => Ok(other.to_string()),
             }
         }
@@ -631,7 +701,11 @@ struct Ring {
 
 impl Ring {
     fn new(n: usize) -> Self {
-        Ring { n, t: VecDeque::new(), q: VecDeque::new() }
+        Ring {
+            n,
+            t: VecDeque::new(),
+            q: VecDeque::new(),
+        }
     }
     fn len(&self) -> usize {
         self.t.len()
@@ -826,7 +900,8 @@ impl Detector {
             while cand.pending.len() > 0 && cand.pending.t(0) <= t - trim {
                 let tt = cand.pending.t(0);
                 if cand.count == 0 {
-                    cand.reference.extend((0..cand.pending.n).map(|j| cand.pending.q(0, j)));
+                    cand.reference
+                        .extend((0..cand.pending.n).map(|j| cand.pending.q(0, j)));
                     cand.first_avg = tt;
                 }
                 for j in 0..cand.pending.n {
@@ -843,7 +918,9 @@ impl Detector {
 
     /// Close the current stationary run, keeping it if it is a dwell.
     fn close(&mut self) {
-        let Some(cand) = self.candidate.take() else { return };
+        let Some(cand) = self.candidate.take() else {
+            return;
+        };
         let duration = cand.last - cand.start;
         self.longest_still = self.longest_still.max(duration);
         if duration >= self.min_duration {
@@ -851,7 +928,12 @@ impl Detector {
                 self.too_short_after_trim += 1;
             } else {
                 let k = cand.count as f64;
-                let q = cand.reference.iter().zip(&cand.sum).map(|(r, s)| r + s / k).collect();
+                let q = cand
+                    .reference
+                    .iter()
+                    .zip(&cand.sum)
+                    .map(|(r, s)| r + s / k)
+                    .collect();
                 self.dwells.push(RawDwell {
                     start: cand.start,
                     end: cand.last,
@@ -881,10 +963,10 @@ impl Detector {
         while self.peak.front().is_some_and(|&(tt, _)| tt < window_start) {
             self.peak.pop_front();
         }
-        if window_start <= t - d {
-            if let Some(&(_, s)) = self.peak.front() {
-                self.quietest_peak = self.quietest_peak.min(s);
-            }
+        if window_start <= t - d
+            && let Some(&(_, s)) = self.peak.front()
+        {
+            self.quietest_peak = self.quietest_peak.min(s);
         }
     }
 
@@ -932,14 +1014,21 @@ impl JointMatcher {
     ) -> Result<&[usize], usize> {
         let same = self.valid
             && names.len() == self.cached.len()
-            && names.clone().zip(&self.cached).all(|(a, b)| a == b.as_slice());
+            && names
+                .clone()
+                .zip(&self.cached)
+                .all(|(a, b)| a == b.as_slice());
         if !same {
             self.valid = false;
             self.cached.clear();
             self.cached.extend(names.map(|n| n.to_vec()));
             self.perm.clear();
             for (j, want) in joint_names.iter().enumerate() {
-                match self.cached.iter().position(|n| n.as_slice() == want.as_bytes()) {
+                match self
+                    .cached
+                    .iter()
+                    .position(|n| n.as_slice() == want.as_bytes())
+                {
                     Some(i) => self.perm.push(i),
                     None => return Err(j),
                 }
@@ -1000,16 +1089,31 @@ impl Import<'_> {
         let json;
         let (perm, position, velocity_len, effort_len, names_len) = match role {
             Role::JointCdr => {
-                decode_joint_state_cdr(data, &mut self.cdr).map_err(|e| decode_err(e.to_string()))?;
+                decode_joint_state_cdr(data, &mut self.cdr)
+                    .map_err(|e| decode_err(e.to_string()))?;
                 let names = self.cdr.names.iter().map(|r| &data[r.clone()]);
                 let perm = self.matcher.map(self.joint_names, names);
-                (perm, &self.cdr.position, self.cdr.velocity_len, self.cdr.effort_len, self.cdr.names.len())
+                (
+                    perm,
+                    &self.cdr.position,
+                    self.cdr.velocity_len,
+                    self.cdr.effort_len,
+                    self.cdr.names.len(),
+                )
             }
             _ => {
                 json = serde_json::from_slice::<JointStateJson>(data)
                     .map_err(|e| decode_err(format!("invalid JSON JointState: {e}")))?;
-                let perm = self.matcher.map(self.joint_names, json.name.iter().map(|n| n.as_bytes()));
-                (perm, &json.position, json.velocity.len(), json.effort.len(), json.name.len())
+                let perm = self
+                    .matcher
+                    .map(self.joint_names, json.name.iter().map(|n| n.as_bytes()));
+                (
+                    perm,
+                    &json.position,
+                    json.velocity.len(),
+                    json.effort.len(),
+                    json.name.len(),
+                )
             }
         };
         let perm = match perm {
@@ -1021,13 +1125,20 @@ impl Import<'_> {
                     joint: self.joint_names[j].clone(),
                     index,
                     time,
-                    names: self.matcher.cached.iter().map(|n| String::from_utf8_lossy(n).into_owned()).collect(),
+                    names: self
+                        .matcher
+                        .cached
+                        .iter()
+                        .map(|n| String::from_utf8_lossy(n).into_owned())
+                        .collect(),
                 });
             }
         };
-        for (field, len, required) in
-            [("position", position.len(), true), ("velocity", velocity_len, false), ("effort", effort_len, false)]
-        {
+        for (field, len, required) in [
+            ("position", position.len(), true),
+            ("velocity", velocity_len, false),
+            ("effort", effort_len, false),
+        ] {
             if len != names_len && (required || len != 0) {
                 return Err(McapError::LengthMismatch {
                     file: self.file.clone(),
@@ -1061,7 +1172,12 @@ impl Import<'_> {
         Ok(())
     }
 
-    fn label_message(&mut self, kind: LabelKind, log_time: u64, data: &[u8]) -> Result<(), McapError> {
+    fn label_message(
+        &mut self,
+        kind: LabelKind,
+        log_time: u64,
+        data: &[u8],
+    ) -> Result<(), McapError> {
         let index = self.label_messages;
         self.label_messages += 1;
         let label = decode_label(kind, data).map_err(|reason| McapError::Decode {
@@ -1074,11 +1190,11 @@ impl Import<'_> {
         if self.labels.back().is_none_or(|(_, l)| *l != label) {
             self.labels.push_back((log_time, label));
         }
-        if self.labels.len() > 4096 {
-            if let Some(t0) = self.t0 {
-                let safe = t0 + (self.detector.earliest_future().max(0.0) * 1e9) as u64;
-                self.prune_labels(safe);
-            }
+        if self.labels.len() > 4096
+            && let Some(t0) = self.t0
+        {
+            let safe = t0 + (self.detector.earliest_future().max(0.0) * 1e9) as u64;
+            self.prune_labels(safe);
         }
         Ok(())
     }
@@ -1098,7 +1214,11 @@ impl Import<'_> {
         for k in before..self.detector.dwells.len() {
             let mid = t0 + (self.detector.dwells[k].mid.max(0.0) * 1e9).round() as u64;
             self.prune_labels(mid);
-            let label = self.labels.front().filter(|(t, _)| *t <= mid).map(|(_, l)| l.clone());
+            let label = self
+                .labels
+                .front()
+                .filter(|(t, _)| *t <= mid)
+                .map(|(_, l)| l.clone());
             self.dwell_labels.push(label);
         }
     }
@@ -1126,16 +1246,36 @@ fn read_some(f: &mut File, buf: &mut [u8]) -> io::Result<usize> {
     }
 }
 
-fn check_options(file: &str, joint_names: &[String], opts: &DwellOptions, topic: &str, label: Option<&str>) -> Result<(), McapError> {
-    let bad = |reason: String| Err(McapError::InvalidOptions { file: file.to_string(), reason });
+fn check_options(
+    file: &str,
+    joint_names: &[String],
+    opts: &DwellOptions,
+    topic: &str,
+    label: Option<&str>,
+) -> Result<(), McapError> {
+    let bad = |reason: String| {
+        Err(McapError::InvalidOptions {
+            file: file.to_string(),
+            reason,
+        })
+    };
     if !(opts.speed_threshold.is_finite() && opts.speed_threshold > 0.0) {
-        return bad(format!("speed_threshold = {} must be a positive number (rad/s)", opts.speed_threshold));
+        return bad(format!(
+            "speed_threshold = {} must be a positive number (rad/s)",
+            opts.speed_threshold
+        ));
     }
     if !(opts.min_duration.is_finite() && opts.min_duration > 0.0) {
-        return bad(format!("min_duration = {} must be a positive number (s)", opts.min_duration));
+        return bad(format!(
+            "min_duration = {} must be a positive number (s)",
+            opts.min_duration
+        ));
     }
     if !(opts.trim.is_finite() && opts.trim >= 0.0) {
-        return bad(format!("trim = {} must be a non-negative number (s)", opts.trim));
+        return bad(format!(
+            "trim = {} must be a non-negative number (s)",
+            opts.trim
+        ));
     }
     if 2.0 * opts.trim >= opts.min_duration {
         return bad(format!(
@@ -1178,7 +1318,10 @@ pub fn read_dwells(
 ) -> Result<McapImport, McapError> {
     let file = path.display().to_string();
     check_options(&file, joint_names, opts, topic, label_topic)?;
-    let io_err = |source| McapError::Io { file: file.clone(), source };
+    let io_err = |source| McapError::Io {
+        file: file.clone(),
+        source,
+    };
     let mut f = File::open(path).map_err(io_err)?;
     let file_len = f.metadata().map_err(io_err)?.len();
 
@@ -1187,8 +1330,15 @@ pub fn read_dwells(
     if got < magic.len() || magic != mcap::MAGIC {
         return Err(McapError::NotMcap { file });
     }
+    // No record can be longer than the file, nor (inside a compressed chunk) absurdly longer:
+    // the limit turns a corrupt length into an error instead of a huge allocation.
+    let record_limit =
+        usize::try_from(file_len.saturating_mul(8).max(MIN_RECORD_LIMIT)).unwrap_or(usize::MAX);
     let mut reader = LinearReader::new_with_options(
-        LinearReaderOptions::default().with_validate_chunk_crcs(true).with_validate_data_section_crc(true),
+        LinearReaderOptions::default()
+            .with_validate_chunk_crcs(true)
+            .with_validate_data_section_crc(true)
+            .with_record_length_limit(record_limit),
     );
     reader.insert(magic.len()).copy_from_slice(&magic);
     reader.notify_read(magic.len());
@@ -1201,7 +1351,11 @@ pub fn read_dwells(
         ) {
             bar.set_style(style.progress_chars("=> "));
         }
-        bar.set_message(path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default());
+        bar.set_message(
+            path.file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default(),
+        );
         bar
     });
 
@@ -1228,14 +1382,33 @@ pub fn read_dwells(
     let (mut joint_seen, mut label_seen) = (false, false);
     let mut past_data_end = false;
     let corrupt = |offset: u64, source: mcap::McapError| match source {
-        mcap::McapError::UnexpectedEof => McapError::Truncated { file: file.clone(), offset },
-        source => McapError::Corrupt { file: file.clone(), offset, source },
+        mcap::McapError::UnexpectedEof => McapError::Truncated {
+            file: file.clone(),
+            offset,
+        },
+        source => McapError::Corrupt {
+            file: file.clone(),
+            offset,
+            source,
+        },
     };
 
     while let Some(event) = reader.next_event() {
         match event.map_err(|e| corrupt(offset, e))? {
             LinearReadEvent::ReadRequest(need) => {
-                let n = read_some(&mut f, reader.insert(need.max(READ_SIZE))).map_err(io_err)?;
+                let left = file_len.saturating_sub(offset);
+                if need as u64 > left {
+                    // The record claims bytes past the end of the file.
+                    return Err(McapError::Truncated {
+                        file,
+                        offset: file_len,
+                    });
+                }
+                let want = need
+                    .max(READ_SIZE)
+                    .min(usize::try_from(left).unwrap_or(usize::MAX))
+                    .max(1);
+                let n = read_some(&mut f, reader.insert(want)).map_err(io_err)?;
                 reader.notify_read(n);
                 offset += n as u64;
                 if let Some(bar) = &bar {
@@ -1252,16 +1425,22 @@ pub fn read_dwells(
                     let log_time = u64::from_le_bytes(data[6..14].try_into().expect("8 bytes"));
                     let payload = &data[22..];
                     let Some(role) = roles.get(channel as usize).copied().flatten() else {
-                        return Err(corrupt(offset, mcap::McapError::UnknownChannel(sequence, channel)));
+                        return Err(corrupt(
+                            offset,
+                            mcap::McapError::UnknownChannel(sequence, channel),
+                        ));
                     };
                     match role {
                         Role::Ignore => {}
-                        Role::JointCdr | Role::JointJson => import.joint_message(role, log_time, payload)?,
+                        Role::JointCdr | Role::JointJson => {
+                            import.joint_message(role, log_time, payload)?
+                        }
                         Role::Label(kind) => import.label_message(kind, log_time, payload)?,
                     }
                 }
                 op::SCHEMA | op::CHANNEL => {
-                    let record = mcap::parse_record(opcode, data).map_err(|e| corrupt(offset, e))?;
+                    let record =
+                        mcap::parse_record(opcode, data).map_err(|e| corrupt(offset, e))?;
                     match record {
                         mcap::records::Record::Schema { header, .. } => {
                             let id = header.id as usize;
@@ -1309,18 +1488,32 @@ pub fn read_dwells(
 
     let topic_list = || topics.iter().cloned().collect::<Vec<_>>();
     if !joint_seen {
-        return Err(McapError::TopicNotFound { file, topic: topic.to_string(), topics: topic_list() });
+        return Err(McapError::TopicNotFound {
+            file,
+            topic: topic.to_string(),
+            topics: topic_list(),
+        });
     }
     if let Some(lt) = label_topic {
         if !label_seen {
-            return Err(McapError::TopicNotFound { file, topic: lt.to_string(), topics: topic_list() });
+            return Err(McapError::TopicNotFound {
+                file,
+                topic: lt.to_string(),
+                topics: topic_list(),
+            });
         }
         if import.label_messages == 0 {
-            return Err(McapError::NoMessages { file, topic: lt.to_string() });
+            return Err(McapError::NoMessages {
+                file,
+                topic: lt.to_string(),
+            });
         }
     }
     if import.messages == 0 {
-        return Err(McapError::NoMessages { file, topic: topic.to_string() });
+        return Err(McapError::NoMessages {
+            file,
+            topic: topic.to_string(),
+        });
     }
     let before = import.detector.dwells.len();
     import.detector.finish();
@@ -1356,7 +1549,11 @@ pub fn read_dwells(
             label: labels.next().flatten(),
         })
         .collect();
-    Ok(McapImport { dwells, messages: import.messages, topic: topic.to_string() })
+    Ok(McapImport {
+        dwells,
+        messages: import.messages,
+        topic: topic.to_string(),
+    })
 }
 
 fn joint_role(file: &str, topic: &str, encoding: &str, schema: &str) -> Result<Role, McapError> {
@@ -1392,7 +1589,8 @@ fn label_role(file: &str, topic: &str, encoding: &str, schema: &str) -> Result<R
                 file: file.to_string(),
                 topic: topic.to_string(),
                 schema: schema.to_string(),
-                expected: "`std_msgs/msg/String` or `std_msgs/msg/Int32` for a label topic".to_string(),
+                expected: "`std_msgs/msg/String` or `std_msgs/msg/Int32` for a label topic"
+                    .to_string(),
             }),
         },
         "json" => Ok(Role::Label(LabelKind::Json)),
@@ -1480,16 +1678,16 @@ fn scene_update_schema() -> serde_json::Value {
         "properties": {"key": {"type": "string"}, "value": {"type": "string"}}, "required": ["key", "value"]});
     let any_array = json!({"type": "array", "items": {"type": "object"}});
     let entity = json!({"type": "object", "title": "foxglove.SceneEntity",
-        "properties": {
-            "timestamp": time, "frame_id": {"type": "string"}, "id": {"type": "string"},
-            "lifetime": duration, "frame_locked": {"type": "boolean"},
-            "metadata": {"type": "array", "items": kv},
-            "arrows": any_array, "cubes": any_array,
-            "spheres": {"type": "array", "items": sphere},
-            "cylinders": any_array, "lines": any_array, "triangles": any_array,
-            "texts": {"type": "array", "items": text},
-            "models": any_array
-        }});
+    "properties": {
+        "timestamp": time, "frame_id": {"type": "string"}, "id": {"type": "string"},
+        "lifetime": duration, "frame_locked": {"type": "boolean"},
+        "metadata": {"type": "array", "items": kv},
+        "arrows": any_array, "cubes": any_array,
+        "spheres": {"type": "array", "items": sphere},
+        "cylinders": any_array, "lines": any_array, "triangles": any_array,
+        "texts": {"type": "array", "items": text},
+        "models": any_array
+    }});
     json!({
         "title": "foxglove.SceneUpdate",
         "description": "An update to the entities displayed in a 3D scene (subset written by kincal)",
@@ -1570,11 +1768,17 @@ fn scene_update(series: &[SeriesPoints]) -> serde_json::Value {
         .map(|s| {
             let mut spheres: Vec<_> = s.nominal.iter().map(|p| sphere(p, NOMINAL_COLOR)).collect();
             spheres.extend(s.calibrated.iter().map(|p| sphere(p, CALIBRATED_COLOR)));
-            let pts = if s.calibrated.is_empty() { &s.nominal } else { &s.calibrated };
+            let pts = if s.calibrated.is_empty() {
+                &s.nominal
+            } else {
+                &s.calibrated
+            };
             let mut texts = Vec::new();
             if !pts.is_empty() {
                 let k = pts.len() as f64;
-                let c: Vec<f64> = (0..3).map(|i| pts.iter().map(|p| p[i]).sum::<f64>() / k).collect();
+                let c: Vec<f64> = (0..3)
+                    .map(|i| pts.iter().map(|p| p[i]).sum::<f64>() / k)
+                    .collect();
                 texts.push(json!({
                     "pose": {"position": {"x": c[0], "y": c[1], "z": c[2] + 2.0 * SPHERE_DIAMETER},
                              "orientation": identity},
@@ -1634,7 +1838,11 @@ pub fn write_result_mcap(path: &Path, series: &[SeriesPoints]) -> Result<(), Mca
     let file = path.display().to_string();
     for s in series {
         for (kind, pts) in [("nominal", &s.nominal), ("calibrated", &s.calibrated)] {
-            if let Some((index, p)) = pts.iter().enumerate().find(|(_, p)| p.iter().any(|v| !v.is_finite())) {
+            if let Some((index, p)) = pts
+                .iter()
+                .enumerate()
+                .find(|(_, p)| p.iter().any(|v| !v.is_finite()))
+            {
                 return Err(McapError::InvalidPoint {
                     file,
                     series: s.name.clone(),
@@ -1645,27 +1853,58 @@ pub fn write_result_mcap(path: &Path, series: &[SeriesPoints]) -> Result<(), Mca
             }
         }
     }
-    let io_err = |source| McapError::WriteIo { file: file.clone(), source };
-    let mcap_err = |source| McapError::Write { file: file.clone(), source };
+    let io_err = |source| McapError::WriteIo {
+        file: file.clone(),
+        source,
+    };
+    let mcap_err = |source| McapError::Write {
+        file: file.clone(),
+        source,
+    };
     let dir = match path.parent() {
         Some(d) if !d.as_os_str().is_empty() => d,
         _ => Path::new("."),
     };
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    let tmp = tempfile::Builder::new().prefix(&format!(".{name}.")).suffix(".tmp").tempfile_in(dir).map_err(io_err)?;
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let tmp = tempfile::Builder::new()
+        .prefix(&format!(".{name}."))
+        .suffix(".tmp")
+        .tempfile_in(dir)
+        .map_err(io_err)?;
     {
         let out = BufWriter::new(tmp.as_file());
-        let mut w = mcap::WriteOptions::new().library(format!("kincal {}", env!("CARGO_PKG_VERSION"))).create(out).map_err(mcap_err)?;
-        let scene_schema = serde_json::to_vec(&scene_update_schema()).expect("JSON value serialises");
-        let cloud_schema = serde_json::to_vec(&point_cloud_schema()).expect("JSON value serialises");
-        let s1 = w.add_schema("foxglove.SceneUpdate", "jsonschema", &scene_schema).map_err(mcap_err)?;
-        let s2 = w.add_schema("foxglove.PointCloud", "jsonschema", &cloud_schema).map_err(mcap_err)?;
+        let mut w = mcap::WriteOptions::new()
+            .library(format!("kincal {}", env!("CARGO_PKG_VERSION")))
+            .create(out)
+            .map_err(mcap_err)?;
+        let scene_schema =
+            serde_json::to_vec(&scene_update_schema()).expect("JSON value serialises");
+        let cloud_schema =
+            serde_json::to_vec(&point_cloud_schema()).expect("JSON value serialises");
+        let s1 = w
+            .add_schema("foxglove.SceneUpdate", "jsonschema", &scene_schema)
+            .map_err(mcap_err)?;
+        let s2 = w
+            .add_schema("foxglove.PointCloud", "jsonschema", &cloud_schema)
+            .map_err(mcap_err)?;
         let meta = std::collections::BTreeMap::new();
-        let c1 = w.add_channel(s1, "/kincal/points", "json", &meta).map_err(mcap_err)?;
-        let c2 = w.add_channel(s2, "/kincal/cloud", "json", &meta).map_err(mcap_err)?;
+        let c1 = w
+            .add_channel(s1, "/kincal/points", "json", &meta)
+            .map_err(mcap_err)?;
+        let c2 = w
+            .add_channel(s2, "/kincal/cloud", "json", &meta)
+            .map_err(mcap_err)?;
         for (channel_id, msg) in [(c1, scene_update(series)), (c2, point_cloud(series))] {
             let data = serde_json::to_vec(&msg).expect("JSON value serialises");
-            let header = mcap::records::MessageHeader { channel_id, sequence: 0, log_time: 0, publish_time: 0 };
+            let header = mcap::records::MessageHeader {
+                channel_id,
+                sequence: 0,
+                log_time: 0,
+                publish_time: 0,
+            };
             w.write_to_known_channel(&header, &data).map_err(mcap_err)?;
         }
         w.finish().map_err(mcap_err)?;
@@ -1675,4 +1914,390 @@ pub fn write_result_mcap(path: &Path, series: &[SeriesPoints]) -> Result<(), Mca
     tmp.as_file().sync_all().map_err(io_err)?;
     tmp.persist(path).map_err(|e| io_err(e.error))?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Minimal XCDR1 writer for the tests.
+    struct Out {
+        b: Vec<u8>,
+        le: bool,
+    }
+    impl Out {
+        fn new(le: bool) -> Self {
+            Out {
+                b: vec![0, le as u8, 0, 0],
+                le,
+            }
+        }
+        fn pad(&mut self, n: usize) {
+            while !(self.b.len() - 4).is_multiple_of(n) {
+                self.b.push(0xAA); // padding content must not matter
+            }
+        }
+        fn u32(&mut self, v: u32) {
+            self.pad(4);
+            self.b.extend(if self.le {
+                v.to_le_bytes()
+            } else {
+                v.to_be_bytes()
+            });
+        }
+        fn f64(&mut self, v: f64) {
+            self.pad(8);
+            self.b.extend(if self.le {
+                v.to_le_bytes()
+            } else {
+                v.to_be_bytes()
+            });
+        }
+        fn str(&mut self, s: &str) {
+            self.u32(s.len() as u32 + 1);
+            self.b.extend(s.as_bytes());
+            self.b.push(0);
+        }
+        fn f64s(&mut self, v: &[f64]) {
+            self.u32(v.len() as u32);
+            v.iter().for_each(|&x| self.f64(x));
+        }
+    }
+
+    fn joint_state(
+        le: bool,
+        frame: &str,
+        names: &[&str],
+        pos: &[f64],
+        vel: &[f64],
+        eff: &[f64],
+    ) -> Vec<u8> {
+        let mut o = Out::new(le);
+        o.u32(1_700_000_000);
+        o.u32(123_456_789);
+        o.str(frame);
+        o.u32(names.len() as u32);
+        names.iter().for_each(|n| o.str(n));
+        o.f64s(pos);
+        o.f64s(vel);
+        o.f64s(eff);
+        o.b
+    }
+
+    fn decode(data: &[u8]) -> Result<(Vec<String>, Vec<f64>, usize, usize), CdrError> {
+        let mut js = JointStateCdr::default();
+        decode_joint_state_cdr(data, &mut js)?;
+        let names = js
+            .names
+            .iter()
+            .map(|r| String::from_utf8(data[r.clone()].to_vec()).unwrap())
+            .collect();
+        Ok((names, js.position, js.velocity_len, js.effort_len))
+    }
+
+    #[test]
+    fn cdr_joint_state_decodes_in_both_byte_orders_and_any_padding() {
+        // Frame ids of 0..8 characters move every later field through all alignments.
+        for le in [true, false] {
+            for frame in [
+                "",
+                "a",
+                "ab",
+                "abc",
+                "abcd",
+                "abcde",
+                "base_link",
+                "tool0_frame",
+            ] {
+                let data = joint_state(
+                    le,
+                    frame,
+                    &["j_b", "j_a", "elbow"],
+                    &[0.5, -1.25, 3.0],
+                    &[0.1, 0.2, 0.3],
+                    &[],
+                );
+                let (names, pos, nv, ne) = decode(&data).unwrap();
+                assert_eq!(names, ["j_b", "j_a", "elbow"]);
+                assert_eq!(pos, [0.5, -1.25, 3.0]);
+                assert_eq!((nv, ne), (3, 0));
+            }
+        }
+    }
+
+    #[test]
+    fn cdr_truncation_at_every_length_is_an_error_never_a_panic() {
+        let data = joint_state(
+            true,
+            "base",
+            &["shoulder_pan_joint", "elbow_joint"],
+            &[1.0, 2.0],
+            &[0.0, 0.0],
+            &[0.0, 0.0],
+        );
+        assert!(decode(&data).is_ok());
+        for n in 0..data.len() {
+            let e = decode(&data[..n]).expect_err("truncated");
+            if n >= 4 {
+                assert!(
+                    matches!(
+                        e,
+                        CdrError::Truncated { .. } | CdrError::TooManyElements { .. }
+                    ),
+                    "{n}: {e}"
+                );
+                assert!(e.to_string().contains("CDR"));
+            }
+        }
+    }
+
+    #[test]
+    fn cdr_garbage_is_rejected() {
+        assert_eq!(decode(&[0, 1]).unwrap_err(), CdrError::NoHeader(2));
+        let mut data = joint_state(true, "", &["a"], &[1.0], &[], &[]);
+        data[1] = 0x07; // XCDR2
+        assert_eq!(decode(&data).unwrap_err(), CdrError::Representation(7));
+        assert!(decode(&data).unwrap_err().to_string().contains("0x0007"));
+        // A name count of 2^32-1 must not allocate or loop forever.
+        let mut o = Out::new(true);
+        o.u32(0);
+        o.u32(0);
+        o.str("");
+        o.u32(u32::MAX);
+        assert!(matches!(
+            decode(&o.b).unwrap_err(),
+            CdrError::TooManyElements { field: "name", .. }
+        ));
+        // A string length past the end.
+        let mut o = Out::new(true);
+        o.u32(0);
+        o.u32(0);
+        o.u32(1000);
+        assert!(matches!(
+            decode(&o.b).unwrap_err(),
+            CdrError::Truncated {
+                field: "header.frame_id",
+                ..
+            }
+        ));
+        // Random bytes never panic.
+        let mut x = 12345u64;
+        for len in 0..400 {
+            let bytes: Vec<u8> = (0..len)
+                .map(|i| {
+                    x = x
+                        .wrapping_mul(6364136223846793005)
+                        .wrapping_add(1442695040888963407);
+                    if i == 0 {
+                        0
+                    } else if i == 1 {
+                        1
+                    } else {
+                        (x >> 56) as u8
+                    }
+                })
+                .collect();
+            let _ = decode(&bytes);
+        }
+    }
+
+    #[test]
+    fn labels_decode_from_cdr_and_json() {
+        let mut o = Out::new(true);
+        o.str("hole_1");
+        assert_eq!(decode_label(LabelKind::CdrString, &o.b).unwrap(), "hole_1");
+        let mut o = Out::new(false);
+        o.u32((-7i32) as u32);
+        assert_eq!(decode_label(LabelKind::CdrInt32, &o.b).unwrap(), "-7");
+        assert_eq!(
+            decode_label(LabelKind::Json, br#"{"data": "p2"}"#).unwrap(),
+            "p2"
+        );
+        assert_eq!(
+            decode_label(LabelKind::Json, br#"{"data": 3}"#).unwrap(),
+            "3"
+        );
+        assert!(
+            decode_label(LabelKind::Json, br#"{"x": 3}"#)
+                .unwrap_err()
+                .contains("`data`")
+        );
+        assert!(decode_label(LabelKind::CdrString, &[0, 1, 0, 0, 9]).is_err());
+    }
+
+    #[test]
+    fn matcher_maps_by_name_and_reports_the_missing_joint() {
+        let want: Vec<String> = ["a", "b", "c"].iter().map(|s| s.to_string()).collect();
+        let mut m = JointMatcher::default();
+        let msg: [&[u8]; 4] = [b"c", b"x", b"a", b"b"];
+        assert_eq!(m.map(&want, msg.iter().copied()).unwrap(), &[2, 3, 0]);
+        assert_eq!(m.map(&want, msg.iter().copied()).unwrap(), &[2, 3, 0]);
+        let msg: [&[u8]; 2] = [b"b", b"a"];
+        assert_eq!(m.map(&want, msg.iter().copied()).unwrap_err(), 2);
+        // The failed list is not cached as valid.
+        assert_eq!(m.map(&want, msg.iter().copied()).unwrap_err(), 2);
+    }
+
+    /// Run the detector over `(t, q)` samples.
+    fn detect(samples: &[(f64, Vec<f64>)], opts: &DwellOptions) -> Detector {
+        let mut d = Detector::new(samples[0].1.len(), opts);
+        for (t, q) in samples {
+            d.push(*t, q);
+        }
+        d.finish();
+        d
+    }
+
+    fn noisy(t: f64, k: u64, q: f64) -> f64 {
+        // Deterministic ±2e-6 noise.
+        let h = (t.to_bits() ^ k).wrapping_mul(0x9E3779B97F4A7C15);
+        q + 2e-6 * ((h >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0)
+    }
+
+    #[test]
+    fn detector_finds_dwells_at_both_ends_and_averages_after_trimming() {
+        // 0-1 s still at 0, 1-2 s ramp to 1 rad (1 rad/s), 2-3 s still at 1 (to the end).
+        let samples: Vec<_> = (0..375)
+            .map(|i| {
+                let t = i as f64 / 125.0;
+                let q = if t < 1.0 {
+                    0.0
+                } else if t < 2.0 {
+                    t - 1.0
+                } else {
+                    1.0
+                };
+                (t, vec![noisy(t, 1, q), noisy(t, 2, -q)])
+            })
+            .collect();
+        let d = detect(&samples, &DwellOptions::default());
+        assert_eq!(d.dwells.len(), 2, "{:?}", d.dwells);
+        let (a, b) = (&d.dwells[0], &d.dwells[1]);
+        assert_eq!(a.start, 0.0);
+        // The ±50 ms speed window smears the ramp start by up to 50 ms.
+        assert!(a.end > 0.94 && a.end < 1.0, "{}", a.end);
+        assert!(b.start > 2.0 && b.start < 2.06, "{}", b.start);
+        assert!((b.end - 2.992).abs() < 1e-9);
+        for dw in [a, b] {
+            let expected = ((dw.end - dw.start - 0.2) * 125.0).round() as usize + 1;
+            assert!(
+                dw.samples.abs_diff(expected) <= 1,
+                "{} vs {expected}",
+                dw.samples
+            );
+        }
+        assert!(a.q[0].abs() < 1e-6 && a.q[1].abs() < 1e-6);
+        assert!((b.q[0] - 1.0).abs() < 1e-6 && (b.q[1] + 1.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn detector_ignores_short_pauses_and_reports_speeds() {
+        // Moving at 0.1 rad/s with a 0.3 s pause: no dwell with min_duration 0.5.
+        let samples: Vec<_> = (0..500)
+            .map(|i| {
+                let t = i as f64 / 125.0;
+                let q = if t < 2.0 {
+                    0.1 * t
+                } else if t < 2.3 {
+                    0.2
+                } else {
+                    0.2 + 0.1 * (t - 2.3)
+                };
+                (t, vec![q])
+            })
+            .collect();
+        let d = detect(&samples, &DwellOptions::default());
+        assert!(d.dwells.is_empty());
+        assert!(
+            d.longest_still > 0.15 && d.longest_still < 0.3,
+            "{}",
+            d.longest_still
+        );
+        assert!((d.quietest_peak - 0.1).abs() < 1e-9, "{}", d.quietest_peak);
+        assert!(d.min_speed < 1e-12);
+        // Accepted with a shorter min_duration.
+        let opts = DwellOptions {
+            min_duration: 0.2,
+            trim: 0.05,
+            ..Default::default()
+        };
+        let d = detect(&samples, &opts);
+        assert_eq!(d.dwells.len(), 1);
+        assert!((d.dwells[0].q[0] - 0.2).abs() < 1e-12);
+    }
+
+    #[test]
+    fn detector_handles_low_rates_and_repeated_timestamps() {
+        // 2 Hz: a 3 s dwell keeps samples after trimming 0.1 s.
+        let samples: Vec<_> = (0..12)
+            .map(|i| {
+                (
+                    i as f64 * 0.5,
+                    vec![if i < 7 { 1.0 } else { 1.0 + i as f64 }],
+                )
+            })
+            .collect();
+        let d = detect(&samples, &DwellOptions::default());
+        assert_eq!(d.dwells.len(), 1);
+        assert_eq!(d.dwells[0].q, vec![1.0]);
+        // Duplicated timestamps do not break a dwell.
+        let samples: Vec<_> = (0..200)
+            .map(|i| ((i / 2) as f64 / 125.0, vec![0.3]))
+            .collect();
+        let d = detect(&samples, &DwellOptions::default());
+        assert_eq!(d.dwells.len(), 1);
+        // A single sample is no dwell.
+        let d = detect(&[(0.0, vec![0.0])], &DwellOptions::default());
+        assert!(d.dwells.is_empty());
+    }
+
+    #[test]
+    fn cluster_series_links_within_threshold_in_order_of_appearance() {
+        let p = [
+            [1.0, 0.0, 0.0],
+            [0.0, 0.0, 0.0],
+            [1.005, 0.0, 0.0],
+            [0.0, 0.009, 0.0],
+            [0.0, 0.018, 0.0],
+            [5.0, 5.0, 5.0],
+        ];
+        // Single linkage chains [1] - [3] - [4] (9 mm steps) at 1 cm.
+        assert_eq!(cluster_series(&p, 0.01), vec![0, 1, 0, 1, 1, 2]);
+        assert_eq!(cluster_series(&p, 0.001), vec![0, 1, 2, 3, 4, 5]);
+        assert_eq!(cluster_series(&p, 100.0), vec![0; 6]);
+        assert!(cluster_series(&[], 0.01).is_empty());
+        assert_eq!(
+            cluster_series(&[[f64::NAN, 0.0, 0.0], [0.0; 3], [0.0; 3]], 0.01),
+            vec![0, 1, 1]
+        );
+    }
+
+    #[test]
+    fn base64_matches_rfc4648_vectors() {
+        for (a, b) in [
+            ("", ""),
+            ("f", "Zg=="),
+            ("fo", "Zm8="),
+            ("foo", "Zm9v"),
+            ("foob", "Zm9vYg=="),
+            ("foobar", "Zm9vYmFy"),
+        ] {
+            assert_eq!(base64(a.as_bytes()), b);
+        }
+        assert_eq!(base64(&[0xff, 0xfe, 0x00]), "//4A");
+    }
+
+    #[test]
+    fn no_dwell_advice_names_the_thresholds() {
+        let s = no_dwell_advice(0.01, 0.5, 0.1, 0.02, 0.3, 1e-5, 0);
+        assert!(
+            s.contains("Raise speed_threshold above 2.000e-2")
+                && s.contains("lower min_duration below 0.300"),
+            "{s}"
+        );
+        let s = no_dwell_advice(0.01, 0.5, 0.1, f64::INFINITY, 0.0, 1e-5, 0);
+        assert!(s.contains("shorter than min_duration"), "{s}");
+        let s = no_dwell_advice(0.01, 0.5, 0.2, 0.001, 3.0, 1e-5, 2);
+        assert!(s.contains("lower trim"), "{s}");
+    }
 }
