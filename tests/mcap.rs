@@ -936,3 +936,52 @@ fn result_mcap_failures_leave_nothing_behind() {
         "{e}"
     );
 }
+
+/// A flipped byte is either reported or provably harmless (outside what the import uses, e.g.
+/// in a message index or a chunk's time range): never a silently different result.
+#[test]
+fn flipped_bytes_are_errors_or_harmless() {
+    let dir = tmp();
+    let p = fixture(
+        dir.path(),
+        "s.mcap",
+        &Fixture {
+            compression: false,
+            ..Default::default()
+        },
+    );
+    let read = |p: &Path| {
+        read_dwells(
+            p,
+            "/joint_states",
+            &names(),
+            &DwellOptions::default(),
+            None,
+            false,
+        )
+    };
+    let good = read(&p).unwrap();
+    let bytes = std::fs::read(&p).unwrap();
+    let bad = dir.path().join("bad.mcap");
+    let (mut crc_errors, mut other_errors, mut harmless) = (0, 0, 0);
+    for k in 0..200 {
+        let at = 8 + k * (bytes.len() - 16) / 200;
+        let mut b = bytes.clone();
+        b[at] ^= 0x10;
+        std::fs::write(&bad, &b).unwrap();
+        match read(&bad) {
+            Ok(imp) => {
+                assert_eq!(imp, good, "flip at byte {at} changed the result silently");
+                harmless += 1;
+            }
+            Err(e) if e.to_string().contains("CRC") => crc_errors += 1,
+            Err(_) => other_errors += 1,
+        }
+    }
+    eprintln!("{crc_errors} CRC errors, {other_errors} other errors, {harmless} harmless");
+    // Flips that make a message undecodable are reported by the decoder before the chunk ends.
+    assert!(
+        crc_errors >= 20 && other_errors >= 20,
+        "{crc_errors} CRC errors, {other_errors} others"
+    );
+}

@@ -5,7 +5,8 @@
 //! The file is streamed with the `mcap` crate's sans-io [`LinearReader`] fed from fixed-size
 //! reads ([`READ_SIZE`] bytes), so memory stays bounded by the largest chunk record plus a small
 //! window of samples, whatever the file size. Records of other topics are skipped without
-//! decoding. Chunk CRCs and the data-section CRC are checked when the file has them.
+//! decoding. Chunk CRCs are checked when the file has them (the data-section CRC, which hashes
+//! the same bytes a second time, is not).
 //!
 //! Supported messages on the joint topic:
 //! - message encoding `cdr`, schema `sensor_msgs/msg/JointState` (schema encoding `ros2msg`):
@@ -768,6 +769,8 @@ struct Detector {
     /// Index in `win` of the next sample to evaluate.
     center: usize,
     last_speed: Option<f64>,
+    /// Reused buffer for the sample being evaluated.
+    scratch: Vec<f64>,
     candidate: Option<Candidate>,
     spare: Option<Candidate>,
     dwells: Vec<RawDwell>,
@@ -793,6 +796,7 @@ impl Detector {
             win: Ring::new(n),
             center: 0,
             last_speed: None,
+            scratch: Vec::new(),
             candidate: None,
             spare: None,
             dwells: Vec::new(),
@@ -838,12 +842,11 @@ impl Detector {
         if l == c && c > 0 {
             l = c - 1;
         }
-        let mut r = c;
-        while r + 1 < w.len() && w.t(r + 1) <= tc + self.half_window {
-            r += 1;
-        }
-        if r == c && r + 1 < w.len() {
-            r += 1;
+        // The last sample within +half_window (at least the next one); scanning from the newest
+        // sample is O(1) while streaming, as `push` evaluates as soon as a sample passes it.
+        let mut r = w.len() - 1;
+        while r > c + 1 && w.t(r) > tc + self.half_window {
+            r -= 1;
         }
         let dt = w.t(r) - w.t(l);
         let speed = if r > l && dt > 0.0 {
@@ -856,8 +859,11 @@ impl Detector {
             self.last_speed.unwrap_or(f64::INFINITY)
         };
         self.last_speed = Some(speed);
-        let q: Vec<f64> = (0..self.n).map(|j| w.q(c, j)).collect::<Vec<_>>();
+        let mut q = std::mem::take(&mut self.scratch);
+        q.clear();
+        q.extend((0..self.n).map(|j| self.win.q(c, j)));
         self.feed(tc, &q, speed);
+        self.scratch = q;
         self.center += 1;
         // Drop context no longer needed by later samples.
         while self.center >= 2
@@ -1337,7 +1343,6 @@ pub fn read_dwells(
     let mut reader = LinearReader::new_with_options(
         LinearReaderOptions::default()
             .with_validate_chunk_crcs(true)
-            .with_validate_data_section_crc(true)
             .with_record_length_limit(record_limit),
     );
     reader.insert(magic.len()).copy_from_slice(&magic);
