@@ -815,9 +815,12 @@ fn shared_ros2_recording_gives_36_dwells_matching_the_truth() {
         }
         assert!(d.end - d.start >= 0.5 && d.samples > 40, "{d:?}");
     }
+    let durations: Vec<f64> = imp.dwells.iter().map(|d| d.end - d.start).collect();
     eprintln!(
-        "shared recording: {} messages, 36 dwells, max joint error {worst:.3e} rad",
-        imp.messages
+        "shared recording: {} messages, 36 dwells of {:.2}-{:.2} s, max joint error {worst:.3e} rad",
+        imp.messages,
+        durations.iter().cloned().fold(f64::INFINITY, f64::min),
+        durations.iter().cloned().fold(0.0, f64::max),
     );
     assert!(worst < 1e-5, "max joint error {worst}");
 

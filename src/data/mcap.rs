@@ -1230,6 +1230,17 @@ impl Import<'_> {
     }
 }
 
+/// Clears the progress bar however the import ends.
+struct ClearOnDrop(Option<indicatif::ProgressBar>);
+
+impl Drop for ClearOnDrop {
+    fn drop(&mut self) {
+        if let Some(bar) = &self.0 {
+            bar.finish_and_clear();
+        }
+    }
+}
+
 fn read_fully(f: &mut File, buf: &mut [u8]) -> io::Result<usize> {
     let mut done = 0;
     while done < buf.len() {
@@ -1349,7 +1360,7 @@ pub fn read_dwells(
     reader.notify_read(magic.len());
     let mut offset = magic.len() as u64;
 
-    let bar = progress.then(|| {
+    let bar = ClearOnDrop(progress.then(|| {
         let bar = indicatif::ProgressBar::new(file_len);
         if let Ok(style) = indicatif::ProgressStyle::with_template(
             "{msg} [{bar:40}] {bytes}/{total_bytes} ({bytes_per_sec}, {eta})",
@@ -1362,7 +1373,7 @@ pub fn read_dwells(
                 .unwrap_or_default(),
         );
         bar
-    });
+    }));
 
     let mut import = Import {
         file: file.clone(),
@@ -1416,7 +1427,7 @@ pub fn read_dwells(
                 let n = read_some(&mut f, reader.insert(want)).map_err(io_err)?;
                 reader.notify_read(n);
                 offset += n as u64;
-                if let Some(bar) = &bar {
+                if let Some(bar) = &bar.0 {
                     bar.set_position(offset);
                 }
             }
@@ -1487,9 +1498,7 @@ pub fn read_dwells(
             },
         }
     }
-    if let Some(bar) = &bar {
-        bar.finish_and_clear();
-    }
+    drop(bar);
 
     let topic_list = || topics.iter().cloned().collect::<Vec<_>>();
     if !joint_seen {
