@@ -1,4 +1,5 @@
-//! Data import: joint data from files, converted to SI and checked against the model.
+//! Data import: joint data from files (CSV, MCAP recordings), converted to SI and checked
+//! against the model.
 
 pub mod csv;
 pub mod mcap;
