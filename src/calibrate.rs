@@ -412,7 +412,30 @@ fn load_mcap(
         label_topic.as_deref(),
         crate::progress_enabled(),
     )?;
-    let prep = model.prepare(&model.params.nominals());
+    // Clustering needs tool points: the configured TCP (or the model file's), else say so.
+    let mut p = model.params.nominals();
+    let given = cfg
+        .raw
+        .tool
+        .as_ref()
+        .and_then(|t| t.xyz)
+        .map(|x| Vector3::from(x) * cfg.units.length);
+    let has_tool = given.is_some() || model.nominal_chain.tool.is_some();
+    if let Some(t) = given {
+        for c in 0..3 {
+            p[model.tool_params[c]] = t[c];
+        }
+    }
+    if label_topic.is_none() && !has_tool {
+        return Err(cfg
+            .invalid(format!(
+                "{}: grouping the dwells of an MCAP into series clusters the tool points, which needs an approximate \
+                 TCP: give `tool: {{xyz: [x, y, z], init: pivot}}` (the pivot still refines it), or a `label_topic`",
+                key("file")
+            ))
+            .into());
+    }
+    let prep = model.prepare(&p);
     let series: Vec<String> = if label_topic.is_some() {
         imp.dwells
             .iter()
@@ -586,6 +609,7 @@ pub fn prepare(config_path: &Path, out_override: Option<&Path>) -> Result<Run, R
             type_name: m.type_name.clone(),
             measurement,
             q: m.data.q.clone(),
+            origin: m.data.table.origin.clone(),
             own_start: 0,
             own_len: 0,
             res_start: 0,
@@ -975,6 +999,7 @@ pub fn probe_problem(
         type_name: "probe-point".into(),
         measurement,
         q,
+        origin: table.origin.clone(),
         own_start: 0,
         own_len: 0,
         res_start: 0,

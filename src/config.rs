@@ -109,6 +109,9 @@ pub struct OutputConfig {
     /// Output directory.
     #[serde(default)]
     pub dir: Option<PathBuf>,
+    /// Also write `result.mcap` (Foxglove scene of nominal and calibrated tool points).
+    #[serde(default)]
+    pub mcap: bool,
 }
 
 /// The whole run config.

@@ -16,6 +16,8 @@ pub struct Instance {
     pub measurement: Box<dyn Measurement>,
     /// Joint vectors of its rows (model joint order, SI).
     pub q: Vec<Vec<f64>>,
+    /// Provenance of each row (`file:line`, or an MCAP dwell), for reports.
+    pub origin: Vec<String>,
     /// Index of its first own parameter in the run's parameter set.
     pub own_start: usize,
     /// Number of own parameters.

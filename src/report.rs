@@ -95,8 +95,23 @@ pub struct Report {
     pub notes: Vec<String>,
     /// Iteration history (J per iteration).
     pub history: Vec<serde_json::Value>,
+    /// Every data row: measurement, row index, series and provenance (file:line or dwell).
+    pub rows: Vec<RowInfo>,
     /// Held-out evaluation: per set, the metrics of the start (nominal) and calibrated models.
     pub evaluation: Vec<EvalRow>,
+}
+
+/// One data row in the report.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct RowInfo {
+    /// Measurement name.
+    pub measurement: String,
+    /// Row index within the measurement.
+    pub row: usize,
+    /// Series label.
+    pub series: String,
+    /// Where it came from.
+    pub origin: String,
 }
 
 /// One held-out evaluation set in the report.
@@ -218,6 +233,24 @@ pub fn build(run: &Run, out: &Outcome) -> Report {
             .collect(),
         condition_number: out.condition,
         notes,
+        rows: {
+            let mut rows = Vec::new();
+            for (k, g) in run.problem.groups() {
+                let inst = &run.problem.instances[k];
+                if g.stride != 3 {
+                    continue;
+                }
+                for &r in &g.rows {
+                    rows.push(RowInfo {
+                        measurement: inst.name.clone(),
+                        row: r,
+                        series: g.name.clone(),
+                        origin: inst.origin.get(r).cloned().unwrap_or_default(),
+                    });
+                }
+            }
+            rows
+        },
         evaluation: run
             .evaluate
             .iter()
@@ -433,6 +466,23 @@ pub fn write_outputs(run: &Run, out: &Outcome, dir: &Path) -> Result<Vec<PathBuf
     let mut written = Vec::new();
     for (path, bytes) in files {
         write_atomic(&path, &bytes).map_err(|e| format!("{}: {e}", path.display()))?;
+        written.push(path);
+    }
+    let want_mcap = run.config.raw.output.as_ref().is_some_and(|o| o.mcap);
+    if want_mcap {
+        let mut series = Vec::new();
+        for (k, g) in run.problem.groups() {
+            if g.stride != 3 {
+                continue;
+            }
+            series.push(crate::data::mcap::SeriesPoints {
+                name: format!("{}/{}", run.problem.instances[k].name, g.name),
+                nominal: series_points(run, k, &g.rows, &out.x0),
+                calibrated: series_points(run, k, &g.rows, &out.x),
+            });
+        }
+        let path = dir.join("result.mcap");
+        crate::data::mcap::write_result_mcap(&path, &series).map_err(|e| e.to_string())?;
         written.push(path);
     }
     Ok(written)
