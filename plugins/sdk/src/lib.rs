@@ -9,8 +9,12 @@
 //! [`MeasurementFactory`] from the plugin's own config block and its data table.
 //!
 //! Everything crossing this interface is plain data (slices of `f64`, strings), so the same
-//! trait is served through the versioned C ABI for dynamic plugins.
+//! trait is served through the versioned C ABI for dynamic plugins ([`abi`]): a third-party
+//! plugin is a `cdylib` that implements these traits and calls [`export_plugin!`] once.
 #![warn(missing_docs)]
+#![deny(unsafe_code)]
+
+pub mod abi;
 
 use std::collections::BTreeMap;
 
@@ -256,6 +260,11 @@ pub trait MeasurementFactory: Send + Sync {
     /// Config keys the plugin accepts in its block, beyond the host's own
     /// (`name`, `type`, `file`, `series`, `angle_unit`, `length_unit`, ...).
     fn config_keys(&self) -> &[&str];
+    /// Names of the parameters a measurement of this type adds (inside the measurement's
+    /// prefix; patterns like `<joint>.compliance` allowed), for listings (`kincal plugins`).
+    fn parameters(&self) -> &[&str] {
+        &[]
+    }
     /// Build a measurement from its config block (a JSON object) and its rows.
     fn create(
         &self,

@@ -1,0 +1,286 @@
+//! `tracker`: measured 3D positions of a target on the tool in an external frame (a laser
+//! tracker, a motion-capture system).
+//!
+//! Data: one row per pose with the joint vector and the measured target position `x, y, z`
+//! (columns of the [`Table`], metres after the host's `length_unit` conversion) in the
+//! tracker frame. The target is the TCP: its offset on the flange is `tool.x|y|z`, already a
+//! kinematic parameter.
+//!
+//! Own parameters (named `<measurement>.x|y|z|roll|pitch|yaw` by the host): the pose of the
+//! robot base in the tracker frame, `T = (R, t)`, with `t = (x, y, z)` and
+//! `R = Rz(yaw) Ry(pitch) Rx(roll)` (URDF rpy convention). The residual of a row is, in the
+//! tracker frame,
+//!
+//! `r = R p + t - m`   (m)
+//!
+//! with `p` the modelled tool point in the base frame and `m` the measured point. The
+//! parameterisation is minimal (6 numbers) with an exact analytic Jacobian; like every
+//! Euler-angle set it is singular at `pitch = +-90 deg` (the tracker's z axis lying in the
+//! base's xy plane). `initial_own` starts from the closed-form best rigid alignment
+//! (Kabsch/Umeyama without scale) of the nominal tool points onto the measured points.
+//!
+//! Gauge: [`Gauge::NONE`]. Lengths are measured, so the scale is observable; a rigid motion
+//! of the base is absorbed *exactly* by the frame parameters, which the identifiability
+//! analysis sees as an exact redundancy (stage 2) and reports.
+#![warn(missing_docs)]
+
+use kincal_plugin_sdk::{
+    Gauge, Measurement, MeasurementFactory, Output, ParamSpec, PluginError, Poses, ResidualGroup,
+    Table, Unit, config_f64,
+};
+use nalgebra::{Matrix3, Rotation3, Vector3};
+
+/// Names of the own parameters, in order.
+pub const PARAMS: [&str; 6] = ["x", "y", "z", "roll", "pitch", "yaw"];
+
+/// The tracker measurement.
+#[derive(Debug, Clone)]
+pub struct Tracker {
+    measured: Vec<Vector3<f64>>,
+    weight: f64,
+}
+
+/// `R = Rz(yaw) Ry(pitch) Rx(roll)` and its derivatives with respect to roll, pitch, yaw.
+pub fn rotation_rpy(roll: f64, pitch: f64, yaw: f64) -> [Matrix3<f64>; 4] {
+    let (sr, cr) = roll.sin_cos();
+    let (sp, cp) = pitch.sin_cos();
+    let (sy, cy) = yaw.sin_cos();
+    let rx = Matrix3::new(1.0, 0.0, 0.0, 0.0, cr, -sr, 0.0, sr, cr);
+    let ry = Matrix3::new(cp, 0.0, sp, 0.0, 1.0, 0.0, -sp, 0.0, cp);
+    let rz = Matrix3::new(cy, -sy, 0.0, sy, cy, 0.0, 0.0, 0.0, 1.0);
+    let drx = Matrix3::new(0.0, 0.0, 0.0, 0.0, -sr, -cr, 0.0, cr, -sr);
+    let dry = Matrix3::new(-sp, 0.0, cp, 0.0, 0.0, 0.0, -cp, 0.0, -sp);
+    let drz = Matrix3::new(-sy, -cy, 0.0, cy, -sy, 0.0, 0.0, 0.0, 0.0);
+    [rz * ry * rx, rz * ry * drx, rz * dry * rx, drz * ry * rx]
+}
+
+/// Best rigid alignment `b ~ R a + t` of corresponding points (Kabsch with the reflection
+/// guard); `None` for fewer than 3 points or a degenerate (collinear) set.
+pub fn kabsch(a: &[Vector3<f64>], b: &[Vector3<f64>]) -> Option<(Matrix3<f64>, Vector3<f64>)> {
+    if a.len() != b.len() || a.len() < 3 {
+        return None;
+    }
+    let n = a.len() as f64;
+    let ca = a.iter().sum::<Vector3<f64>>() / n;
+    let cb = b.iter().sum::<Vector3<f64>>() / n;
+    let mut h = Matrix3::zeros();
+    for (p, q) in a.iter().zip(b) {
+        h += (p - ca) * (q - cb).transpose();
+    }
+    let svd = h.svd(true, true);
+    let sv = svd.singular_values;
+    if sv[1] <= 1e-12 * sv[0].max(1e-300) {
+        return None;
+    }
+    let (u, vt) = (svd.u?, svd.v_t?);
+    let d = (vt.transpose() * u.transpose()).determinant().signum();
+    let r = vt.transpose() * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, d)) * u.transpose();
+    Some((r, cb - r * ca))
+}
+
+impl Tracker {
+    /// Measured points (tracker frame, m) and the residual weight (1 = residuals in metres).
+    pub fn new(measured: Vec<Vector3<f64>>, weight: f64) -> Result<Self, PluginError> {
+        if measured.len() < 3 {
+            return Err(PluginError::Data(format!(
+                "tracker data needs at least 3 measured points (better 30 or more), got {}",
+                measured.len()
+            )));
+        }
+        if !(weight.is_finite() && weight > 0.0) {
+            return Err(PluginError::Config(format!(
+                "`weight` must be positive, got {weight}"
+            )));
+        }
+        Ok(Tracker { measured, weight })
+    }
+
+    /// The measured points.
+    pub fn measured(&self) -> &[Vector3<f64>] {
+        &self.measured
+    }
+}
+
+impl Measurement for Tracker {
+    fn gauge(&self) -> Gauge {
+        Gauge::NONE
+    }
+
+    fn own_params(&self) -> Vec<ParamSpec> {
+        PARAMS
+            .iter()
+            .enumerate()
+            .map(|(i, n)| ParamSpec {
+                name: (*n).into(),
+                unit: if i < 3 { Unit::Metre } else { Unit::Radian },
+                nominal: 0.0,
+                bounds: None,
+            })
+            .collect()
+    }
+
+    fn residual_count(&self) -> usize {
+        3 * self.measured.len()
+    }
+
+    fn groups(&self) -> Vec<ResidualGroup> {
+        // scalar residual components (stride 1): the report lists them before/after
+        vec![ResidualGroup {
+            name: "tracker".into(),
+            rows: (0..self.measured.len()).collect(),
+            residuals: 0..self.residual_count(),
+            stride: 1,
+        }]
+    }
+
+    fn initial_own(&self, poses: &Poses<'_>, _nominal: &[f64]) -> Result<Vec<f64>, PluginError> {
+        let a: Vec<Vector3<f64>> = poses.position.iter().map(|p| Vector3::from(*p)).collect();
+        let (r, t) = kabsch(&a, &self.measured).ok_or_else(|| {
+            PluginError::Data(
+                "the measured points are (nearly) collinear: they do not fix the tracker frame"
+                    .into(),
+            )
+        })?;
+        let (roll, pitch, yaw) = Rotation3::from_matrix_unchecked(r).euler_angles();
+        Ok(vec![t.x, t.y, t.z, roll, pitch, yaw])
+    }
+
+    fn evaluate(&self, poses: &Poses<'_>, own: &[f64], out: Output<'_>) -> Result<(), PluginError> {
+        let t = Vector3::new(own[0], own[1], own[2]);
+        let [r, dr_roll, dr_pitch, dr_yaw] = rotation_rpy(own[3], own[4], own[5]);
+        let w = self.weight;
+        for (i, (p, m)) in poses.position.iter().zip(&self.measured).enumerate() {
+            let p = Vector3::from(*p);
+            let res = (r * p + t - m) * w;
+            out.residuals[3 * i..3 * i + 3].copy_from_slice(res.as_slice());
+        }
+        if let Some(jk) = out.jac_kin
+            && !poses.dpos.is_empty()
+        {
+            let nk = poses.n_kin;
+            for i in 0..poses.rows {
+                let src = &poses.dpos[i * 3 * nk..(i + 1) * 3 * nk];
+                for c in 0..3 {
+                    let dst = &mut jk[(3 * i + c) * nk..(3 * i + c + 1) * nk];
+                    for j in 0..3 {
+                        let f = w * r[(c, j)];
+                        for (d, s) in dst.iter_mut().zip(&src[j * nk..(j + 1) * nk]) {
+                            *d += f * s;
+                        }
+                    }
+                }
+            }
+        }
+        if let Some(jo) = out.jac_own {
+            for (i, p) in poses.position.iter().enumerate() {
+                let p = Vector3::from(*p);
+                let cols = [dr_roll * p, dr_pitch * p, dr_yaw * p];
+                for c in 0..3 {
+                    let row = &mut jo[(3 * i + c) * 6..(3 * i + c + 1) * 6];
+                    row[c] = w;
+                    for (k, col) in cols.iter().enumerate() {
+                        row[3 + k] = w * col[c];
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Factory of the built-in `tracker` type.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct TrackerFactory;
+
+impl MeasurementFactory for TrackerFactory {
+    fn type_name(&self) -> &str {
+        "tracker"
+    }
+
+    fn version(&self) -> &str {
+        env!("CARGO_PKG_VERSION")
+    }
+
+    fn config_keys(&self) -> &[&str] {
+        &["weight"]
+    }
+
+    fn parameters(&self) -> &[&str] {
+        &PARAMS
+    }
+
+    fn create(
+        &self,
+        config: &serde_json::Value,
+        table: &Table,
+    ) -> Result<Box<dyn Measurement>, PluginError> {
+        let weight = config_f64(config, "weight")?.unwrap_or(1.0);
+        let (x, y, z) = (table.column("x")?, table.column("y")?, table.column("z")?);
+        let measured = (0..table.rows)
+            .map(|i| Vector3::new(x[i], y[i], z[i]))
+            .collect();
+        Ok(Box::new(Tracker::new(measured, weight)?))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rotation_matches_nalgebra_and_its_derivatives_match_differences() {
+        let (r, p, y) = (0.3, -0.4, 1.2);
+        let [m, dr, dp, dy] = rotation_rpy(r, p, y);
+        let na = Rotation3::from_euler_angles(r, p, y).into_inner();
+        assert!((m - na).norm() < 1e-14);
+        let h = 1e-7;
+        let fd = |k: usize| {
+            let mut a = [r, p, y];
+            a[k] += h;
+            (rotation_rpy(a[0], a[1], a[2])[0] - m) / h
+        };
+        for (k, d) in [dr, dp, dy].iter().enumerate() {
+            assert!((fd(k) - d).norm() < 1e-6, "angle {k}");
+        }
+    }
+
+    #[test]
+    fn initial_frame_is_the_exact_pose_for_exact_data() {
+        let truth = [0.5, -1.0, 0.2, 0.1, -0.2, 2.5];
+        let [r, ..] = rotation_rpy(truth[3], truth[4], truth[5]);
+        let t = Vector3::new(truth[0], truth[1], truth[2]);
+        let pts: Vec<[f64; 3]> = (0..8)
+            .map(|i| {
+                let f = i as f64;
+                [0.3 * f.cos(), 0.5 * (f * 0.7).sin(), 0.1 * f]
+            })
+            .collect();
+        let measured = pts.iter().map(|p| r * Vector3::from(*p) + t).collect();
+        let tr = Tracker::new(measured, 1.0).unwrap();
+        let rot = vec![[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]; 8];
+        let poses = Poses {
+            rows: 8,
+            n_kin: 0,
+            position: &pts,
+            rotation: &rot,
+            dpos: &[],
+            drot: &[],
+        };
+        let x0 = tr.initial_own(&poses, &[0.0; 6]).unwrap();
+        for (a, b) in x0.iter().zip(truth) {
+            assert!((a - b).abs() < 1e-12, "{x0:?}");
+        }
+        let mut res = vec![1.0; 24];
+        tr.evaluate(
+            &poses,
+            &x0,
+            Output {
+                residuals: &mut res,
+                jac_kin: None,
+                jac_own: None,
+            },
+        )
+        .unwrap();
+        assert!(res.iter().all(|v| v.abs() < 1e-12));
+    }
+}
