@@ -321,7 +321,9 @@ fn read_records(path: &Path, file: &str) -> Result<Vec<Record>, DataError> {
                 return Err(DataError::Format { file: file.to_string(), line, column: "-".into(), message: e.to_string() });
             }
         }
-        let line = record.position().map(|p| p.line()).unwrap_or(0);
+        // The reader's position is where the previous record ended, before any skipped comment
+        // or blank lines: move on to the line where this record starts.
+        let line = record.position().map(|p| start_line(bytes, p.byte(), p.line())).unwrap_or(0);
         if record.iter().all(|f| f.is_empty()) || record.get(0).is_some_and(|f| f.starts_with(b"#")) {
             continue;
         }
@@ -342,6 +344,25 @@ fn read_records(path: &Path, file: &str) -> Result<Vec<Record>, DataError> {
         out.push(Record { line, fields });
     }
     Ok(out)
+}
+
+/// The line at which a record starts, given where the previous one ended: skip the empty lines
+/// and `#` comment lines the CSV reader skips.
+fn start_line(bytes: &[u8], byte: u64, mut line: u64) -> u64 {
+    let mut at = usize::try_from(byte).unwrap_or(usize::MAX);
+    while let Some(&first) = bytes.get(at) {
+        if !matches!(first, b'\n' | b'\r' | b'#') {
+            break;
+        }
+        match bytes[at..].iter().position(|&b| b == b'\n') {
+            Some(i) => {
+                at += i + 1;
+                line += 1;
+            }
+            None => break,
+        }
+    }
+    line
 }
 
 /// A parsed row.
