@@ -22,10 +22,15 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
             format!("cannot write `{}`: not a file path", path.display()),
         ));
     }
-    let mut tmp = tempfile::NamedTempFile::new_in(dir).map_err(|e| named(path, "cannot write", e))?;
-    tmp.write_all(bytes).map_err(|e| named(path, "cannot write", e))?;
-    tmp.as_file().sync_all().map_err(|e| named(path, "cannot write", e))?;
-    tmp.persist(path).map_err(|e| named(path, "cannot write", e.error))?;
+    let mut tmp =
+        tempfile::NamedTempFile::new_in(dir).map_err(|e| named(path, "cannot write", e))?;
+    tmp.write_all(bytes)
+        .map_err(|e| named(path, "cannot write", e))?;
+    tmp.as_file()
+        .sync_all()
+        .map_err(|e| named(path, "cannot write", e))?;
+    tmp.persist(path)
+        .map_err(|e| named(path, "cannot write", e.error))?;
     // Make the rename itself durable where the platform allows opening a directory.
     #[cfg(unix)]
     if let Ok(d) = std::fs::File::open(dir) {
@@ -44,8 +49,10 @@ pub fn ensure_writable_dir(dir: &Path) -> std::io::Result<()> {
             format!("output directory `{}` is not a directory", dir.display()),
         ));
     }
-    let tmp = tempfile::NamedTempFile::new_in(dir).map_err(|e| named(dir, "output directory is not writable:", e))?;
-    tmp.close().map_err(|e| named(dir, "output directory: cannot remove a test file in", e))
+    let tmp = tempfile::NamedTempFile::new_in(dir)
+        .map_err(|e| named(dir, "output directory is not writable:", e))?;
+    tmp.close()
+        .map_err(|e| named(dir, "output directory: cannot remove a test file in", e))
 }
 
 #[cfg(test)]
@@ -53,8 +60,10 @@ mod tests {
     use super::*;
 
     fn entries(dir: &Path) -> Vec<String> {
-        let mut v: Vec<String> =
-            std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+        let mut v: Vec<String> = std::fs::read_dir(dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
         v.sort();
         v
     }

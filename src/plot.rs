@@ -112,11 +112,19 @@ fn mm(v: f64) -> String {
 
 fn legend(name: &str, v: &[f64]) -> String {
     let (n, mean, max) = stats(v);
-    if n == 0 { format!("{name} (no values to show)") } else { format!("{name}: mean {} mm, max {} mm", mm(mean), mm(max)) }
+    if n == 0 {
+        format!("{name} (no values to show)")
+    } else {
+        format!("{name}: mean {} mm, max {} mm", mm(mean), mm(max))
+    }
 }
 
 fn skipped_note(count: usize) -> String {
-    if count == 0 { String::new() } else { format!("   ({count} non-finite or huge value(s) not shown)") }
+    if count == 0 {
+        String::new()
+    } else {
+        format!("   ({count} non-finite or huge value(s) not shown)")
+    }
 }
 
 fn non_finite(v: &[f64]) -> usize {
@@ -125,18 +133,31 @@ fn non_finite(v: &[f64]) -> usize {
 
 /// Points `(index + 1, value)` of the finite values.
 fn indexed(v: &[f64]) -> Vec<(f64, f64)> {
-    v.iter().enumerate().filter(|(_, y)| drawable(**y)).map(|(i, &y)| ((i + 1) as f64, y)).collect()
+    v.iter()
+        .enumerate()
+        .filter(|(_, y)| drawable(**y))
+        .map(|(i, &y)| ((i + 1) as f64, y))
+        .collect()
 }
 
 fn render(spec: &Spec<'_>) -> Result<String, PlotError> {
-    let ys: Vec<f64> = spec.series.iter().flat_map(|s| s.points.iter().map(|p| p.1)).collect();
+    let ys: Vec<f64> = spec
+        .series
+        .iter()
+        .flat_map(|s| s.points.iter().map(|p| p.1))
+        .collect();
     if ys.is_empty() {
-        return Err(PlotError::NoData { title: spec.title.to_string() });
+        return Err(PlotError::NoData {
+            title: spec.title.to_string(),
+        });
     }
     let max = ys.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     let min = ys.iter().copied().fold(f64::INFINITY, f64::min);
     let log = min > 0.0 && max / min > LOG_RATIO && max / min <= MAX_LOG_RATIO;
-    let fail = |message: String| PlotError::Drawing { title: spec.title.to_string(), message };
+    let fail = |message: String| PlotError::Drawing {
+        title: spec.title.to_string(),
+        message,
+    };
     let mut svg = String::new();
     {
         let root = SVGBackend::with_string(&mut svg, (WIDTH, HEIGHT)).into_drawing_area();
@@ -147,7 +168,12 @@ fn render(spec: &Spec<'_>) -> Result<String, PlotError> {
         } else {
             let (lo, hi) = (min.min(0.0), max.max(0.0));
             let span = if hi > lo { hi - lo } else { 1.0 };
-            draw(&root, spec, lo - 0.02 * span * f64::from(u8::from(lo < 0.0))..hi + 0.3 * span).map_err(fail)?;
+            draw(
+                &root,
+                spec,
+                lo - 0.02 * span * f64::from(u8::from(lo < 0.0))..hi + 0.3 * span,
+            )
+            .map_err(fail)?;
         }
         root.present().map_err(|e| fail(e.to_string()))?;
     }
@@ -168,7 +194,13 @@ where
         .y_label_area_size(70)
         .build_cartesian_2d(spec.x.0..spec.x.1, y)
         .map_err(e)?;
-    let x_fmt = |x: &f64| if (x - x.round()).abs() < 1e-9 { format!("{}", x.round() as i64) } else { String::new() };
+    let x_fmt = |x: &f64| {
+        if (x - x.round()).abs() < 1e-9 {
+            format!("{}", x.round() as i64)
+        } else {
+            String::new()
+        }
+    };
     let mut mesh = chart.configure_mesh();
     mesh.x_desc(spec.x_desc.as_str())
         .y_desc(spec.y_desc)
@@ -187,30 +219,59 @@ where
 
     for &x in &spec.separators {
         let (top, bottom) = (chart.y_range().end, chart.y_range().start);
-        chart.draw_series(std::iter::once(PathElement::new(vec![(x, bottom), (x, top)], RGBColor(190, 190, 190)))).map_err(e)?;
+        chart
+            .draw_series(std::iter::once(PathElement::new(
+                vec![(x, bottom), (x, top)],
+                RGBColor(190, 190, 190),
+            )))
+            .map_err(e)?;
     }
-    let many = spec.series.iter().map(|s| s.points.len()).max().unwrap_or(0) > 200;
+    let many = spec
+        .series
+        .iter()
+        .map(|s| s.points.len())
+        .max()
+        .unwrap_or(0)
+        > 200;
     let radius = if many { 2 } else { 3 };
     for s in &spec.series {
         let color = s.color;
         if s.line && s.points.len() > 1 {
-            chart.draw_series(LineSeries::new(s.points.iter().copied(), color.stroke_width(1))).map_err(e)?;
+            chart
+                .draw_series(LineSeries::new(
+                    s.points.iter().copied(),
+                    color.stroke_width(1),
+                ))
+                .map_err(e)?;
         }
-        let style = if s.filled { color.filled() } else { color.stroke_width(1) };
+        let style = if s.filled {
+            color.filled()
+        } else {
+            color.stroke_width(1)
+        };
         let filled = s.filled;
         chart
             .draw_series(s.points.iter().map(|&p| Circle::new(p, radius, style)))
             .map_err(e)?
             .label(s.label.as_str())
             .legend(move |(x, y)| {
-                let mark = if filled { color.filled() } else { color.stroke_width(1) };
+                let mark = if filled {
+                    color.filled()
+                } else {
+                    color.stroke_width(1)
+                };
                 EmptyElement::at((x, y))
                     + PathElement::new(vec![(-8, 0), (8, 0)], color.stroke_width(2))
                     + Circle::new((0, 0), 3, mark)
             });
     }
     for &(x0, x1, yv, color) in &spec.bars {
-        chart.draw_series(std::iter::once(PathElement::new(vec![(x0, yv), (x1, yv)], color.stroke_width(3)))).map_err(e)?;
+        chart
+            .draw_series(std::iter::once(PathElement::new(
+                vec![(x0, yv), (x1, yv)],
+                color.stroke_width(3),
+            )))
+            .map_err(e)?;
     }
     chart
         .configure_series_labels()
@@ -233,12 +294,20 @@ where
         for (x, name) in &spec.groups {
             let (px, py) = chart.backend_coord(&(*x, bottom));
             let shown = if name.chars().count() > max_chars {
-                let keep: String = name.chars().rev().take(max_chars.saturating_sub(1)).collect::<Vec<_>>().into_iter().rev().collect();
+                let keep: String = name
+                    .chars()
+                    .rev()
+                    .take(max_chars.saturating_sub(1))
+                    .collect::<Vec<_>>()
+                    .into_iter()
+                    .rev()
+                    .collect();
                 format!("…{keep}")
             } else {
                 name.clone()
             };
-            root.draw(&Text::new(shown, (px, py + 8), style.clone())).map_err(e)?;
+            root.draw(&Text::new(shown, (px, py + 8), style.clone()))
+                .map_err(e)?;
         }
     }
     Ok(())
@@ -248,18 +317,37 @@ where
 /// after (`calibrated`, blue) calibration, in index order, in mm; the y axis is logarithmic if the
 /// values span a ratio above 20. The legend gives the mean and the maximum of each.
 /// Error if neither input has a finite value.
-pub fn distances_svg(title: &str, before_mm: &[f64], after_mm: &[f64]) -> Result<String, PlotError> {
+pub fn distances_svg(
+    title: &str,
+    before_mm: &[f64],
+    after_mm: &[f64],
+) -> Result<String, PlotError> {
     let n = before_mm.len().max(after_mm.len()).max(1);
     let spec = Spec {
         title,
-        x_desc: format!("pair / pose index{}", skipped_note(non_finite(before_mm) + non_finite(after_mm))),
+        x_desc: format!(
+            "pair / pose index{}",
+            skipped_note(non_finite(before_mm) + non_finite(after_mm))
+        ),
         y_desc: "distance (mm)",
         x: (0.0, n as f64 + 1.0),
         groups: Vec::new(),
         separators: Vec::new(),
         series: vec![
-            Series { label: legend("nominal", before_mm), color: NOMINAL, points: indexed(before_mm), line: true, filled: false },
-            Series { label: legend("calibrated", after_mm), color: CALIBRATED, points: indexed(after_mm), line: true, filled: true },
+            Series {
+                label: legend("nominal", before_mm),
+                color: NOMINAL,
+                points: indexed(before_mm),
+                line: true,
+                filled: false,
+            },
+            Series {
+                label: legend("calibrated", after_mm),
+                color: CALIBRATED,
+                points: indexed(after_mm),
+                line: true,
+                filled: true,
+            },
         ],
         bars: Vec::new(),
     };
@@ -270,9 +358,24 @@ pub fn distances_svg(title: &str, before_mm: &[f64], after_mm: &[f64]) -> Result
 /// holding the residual of each pose (distance of its tool point from the series mean, mm) with
 /// the nominal model (grey, left half) and the calibrated one (blue, right half), and a bar at
 /// each mean. Error if there is no finite value at all.
-pub fn residuals_svg(title: &str, series: &[(String, Vec<f64>, Vec<f64>)]) -> Result<String, PlotError> {
-    let mut before = Series { label: String::new(), color: NOMINAL, points: Vec::new(), line: false, filled: false };
-    let mut after = Series { label: String::new(), color: CALIBRATED, points: Vec::new(), line: false, filled: true };
+pub fn residuals_svg(
+    title: &str,
+    series: &[(String, Vec<f64>, Vec<f64>)],
+) -> Result<String, PlotError> {
+    let mut before = Series {
+        label: String::new(),
+        color: NOMINAL,
+        points: Vec::new(),
+        line: false,
+        filled: false,
+    };
+    let mut after = Series {
+        label: String::new(),
+        color: CALIBRATED,
+        points: Vec::new(),
+        line: false,
+        filled: true,
+    };
     let mut groups = Vec::new();
     let mut bars = Vec::new();
     let mut skipped = 0;
@@ -280,20 +383,35 @@ pub fn residuals_svg(title: &str, series: &[(String, Vec<f64>, Vec<f64>)]) -> Re
     for (g, (name, b, a)) in series.iter().enumerate() {
         let centre = g as f64;
         groups.push((centre, name.clone()));
-        for (vals, side, out, color) in [(b, -1.0, &mut before, NOMINAL), (a, 1.0, &mut after, CALIBRATED)] {
+        for (vals, side, out, color) in [
+            (b, -1.0, &mut before, NOMINAL),
+            (a, 1.0, &mut after, CALIBRATED),
+        ] {
             skipped += non_finite(vals);
             let m = vals.len().max(1) as f64;
             // Spread the poses in order over each half of the group (0.04 to 0.40 from its centre).
             for (i, &v) in vals.iter().enumerate() {
                 if drawable(v) {
-                    let t = if vals.len() > 1 { i as f64 / (m - 1.0) } else { 0.5 };
-                    let x0 = if side < 0.0 { centre - 0.40 } else { centre + 0.04 };
+                    let t = if vals.len() > 1 {
+                        i as f64 / (m - 1.0)
+                    } else {
+                        0.5
+                    };
+                    let x0 = if side < 0.0 {
+                        centre - 0.40
+                    } else {
+                        centre + 0.04
+                    };
                     out.points.push((x0 + 0.36 * t, v));
                 }
             }
             let (n, mean, _) = stats(vals);
             if n > 0 {
-                let (x0, x1) = if side < 0.0 { (centre - 0.42, centre - 0.02) } else { (centre + 0.02, centre + 0.42) };
+                let (x0, x1) = if side < 0.0 {
+                    (centre - 0.42, centre - 0.02)
+                } else {
+                    (centre + 0.02, centre + 0.42)
+                };
                 bars.push((x0, x1, mean, color));
             }
         }
@@ -351,7 +469,11 @@ mod tests {
     use super::*;
 
     fn check(svg: &str, needles: &[&str]) {
-        assert!(svg.trim_start().starts_with("<svg"), "{}", &svg[..svg.len().min(200)]);
+        assert!(
+            svg.trim_start().starts_with("<svg"),
+            "{}",
+            &svg[..svg.len().min(200)]
+        );
         assert!(svg.trim_end().ends_with("</svg>"));
         for n in needles {
             assert!(svg.contains(n), "missing `{n}`");
@@ -360,10 +482,23 @@ mod tests {
 
     #[test]
     fn distances_plot_is_svg_with_title_and_legend() {
-        let before: Vec<f64> = (0..630).map(|i| 3.0 + 5.0 * ((i as f64) * 0.37).sin().abs()).collect();
-        let after: Vec<f64> = (0..630).map(|i| 0.1 + 0.2 * ((i as f64) * 0.91).cos().abs()).collect();
+        let before: Vec<f64> = (0..630)
+            .map(|i| 3.0 + 5.0 * ((i as f64) * 0.37).sin().abs())
+            .collect();
+        let after: Vec<f64> = (0..630)
+            .map(|i| 0.1 + 0.2 * ((i as f64) * 0.91).cos().abs())
+            .collect();
         let svg = distances_svg("UR10e: distances in all pairs", &before, &after).unwrap();
-        check(&svg, &["UR10e: distances in all pairs", "nominal", "calibrated", "distance (mm)", "pair / pose index"]);
+        check(
+            &svg,
+            &[
+                "UR10e: distances in all pairs",
+                "nominal",
+                "calibrated",
+                "distance (mm)",
+                "pair / pose index",
+            ],
+        );
         // small ratio: linear axis works too
         let svg = distances_svg("lin", &[1.0, 2.0], &[0.5, 0.9]).unwrap();
         check(&svg, &["lin", "nominal", "calibrated"]);
@@ -371,10 +506,22 @@ mod tests {
 
     #[test]
     fn empty_and_non_finite_inputs_do_not_panic() {
-        assert!(matches!(distances_svg("t", &[], &[]), Err(PlotError::NoData { .. })));
-        assert!(matches!(distances_svg("t", &[f64::NAN], &[f64::INFINITY]), Err(PlotError::NoData { .. })));
+        assert!(matches!(
+            distances_svg("t", &[], &[]),
+            Err(PlotError::NoData { .. })
+        ));
+        assert!(matches!(
+            distances_svg("t", &[f64::NAN], &[f64::INFINITY]),
+            Err(PlotError::NoData { .. })
+        ));
         let svg = distances_svg("t", &[1.0, f64::NAN, 2.0], &[]).unwrap();
-        check(&svg, &["1 non-finite or huge value(s) not shown", "calibrated (no values to show)"]);
+        check(
+            &svg,
+            &[
+                "1 non-finite or huge value(s) not shown",
+                "calibrated (no values to show)",
+            ],
+        );
         let svg = distances_svg("t", &[0.0, 0.0], &[0.0]).unwrap();
         check(&svg, &["nominal"]);
         for (b, a) in [
@@ -402,18 +549,46 @@ mod tests {
     #[test]
     fn residuals_plot_groups_series() {
         let s = vec![
-            ("panda_1/front/hole_0".to_string(), vec![5.0, 7.5, 11.0, 6.0], vec![0.1, 0.2, 0.15, 0.3]),
-            ("panda_1/front/hole_1".to_string(), vec![4.0, 9.0], vec![0.25, 0.12]),
+            (
+                "panda_1/front/hole_0".to_string(),
+                vec![5.0, 7.5, 11.0, 6.0],
+                vec![0.1, 0.2, 0.15, 0.3],
+            ),
+            (
+                "panda_1/front/hole_1".to_string(),
+                vec![4.0, 9.0],
+                vec![0.25, 0.12],
+            ),
             ("single".to_string(), vec![3.0], vec![]),
         ];
         let svg = residuals_svg("Residuals per series", &s).unwrap();
-        check(&svg, &["Residuals per series", "nominal", "calibrated", "hole_0", "hole_1", "single"]);
+        check(
+            &svg,
+            &[
+                "Residuals per series",
+                "nominal",
+                "calibrated",
+                "hole_0",
+                "hole_1",
+                "single",
+            ],
+        );
     }
 
     #[test]
     fn deviations_plot_has_one_entry_per_model() {
-        let models: Vec<(String, Vec<f64>)> = (0..12).map(|k| (format!("model{k}"), vec![1.0 + k as f64, 2.0, 1.5])).collect();
+        let models: Vec<(String, Vec<f64>)> = (0..12)
+            .map(|k| (format!("model{k}"), vec![1.0 + k as f64, 2.0, 1.5]))
+            .collect();
         let svg = deviations_svg("Validation <FARO>", &models).unwrap();
-        check(&svg, &["Validation &lt;FARO&gt;", "model0", "model11", "deviation (mm)"]);
+        check(
+            &svg,
+            &[
+                "Validation &lt;FARO&gt;",
+                "model0",
+                "model11",
+                "deviation (mm)",
+            ],
+        );
     }
 }

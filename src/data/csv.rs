@@ -35,7 +35,12 @@ pub struct CsvOptions {
 impl Default for CsvOptions {
     /// SI units (rad, m), invalid rows are errors, all joints revolute.
     fn default() -> Self {
-        CsvOptions { angle_unit: 1.0, length_unit: 1.0, skip_invalid: false, prismatic: Vec::new() }
+        CsvOptions {
+            angle_unit: 1.0,
+            length_unit: 1.0,
+            skip_invalid: false,
+            prismatic: Vec::new(),
+        }
     }
 }
 
@@ -65,7 +70,9 @@ pub enum DataError {
         source: std::io::Error,
     },
     /// The file holds no data rows (only blank lines, comments or a header).
-    #[error("`{file}`: no data rows (the file is empty or holds only a header, comments and blank lines)")]
+    #[error(
+        "`{file}`: no data rows (the file is empty or holds only a header, comments and blank lines)"
+    )]
     Empty {
         /// The file.
         file: String,
@@ -155,7 +162,9 @@ pub enum DataError {
         line: u64,
     },
     /// A joint value is outside the joint's limits.
-    #[error("{file}:{line}: column {column}: joint `{joint}` = {value} {unit} is {side} its {bound} limit {limit} {unit}")]
+    #[error(
+        "{file}:{line}: column {column}: joint `{joint}` = {value} {unit} is {side} its {bound} limit {limit} {unit}"
+    )]
     OutOfLimits {
         /// The file.
         file: String,
@@ -217,7 +226,11 @@ fn list(columns: &[String]) -> String {
     if columns.is_empty() {
         return "(none)".into();
     }
-    columns.iter().map(|c| format!("`{c}`")).collect::<Vec<_>>().join(", ")
+    columns
+        .iter()
+        .map(|c| format!("`{c}`"))
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 /// Which column of a record holds what.
@@ -243,14 +256,21 @@ struct Ctx<'a> {
 
 impl Ctx<'_> {
     fn joint_scale(&self, j: usize) -> f64 {
-        if self.opts.prismatic.get(j).copied().unwrap_or(false) { self.opts.length_unit } else { self.opts.angle_unit }
+        if self.opts.prismatic.get(j).copied().unwrap_or(false) {
+            self.opts.length_unit
+        } else {
+            self.opts.angle_unit
+        }
     }
 
     fn joint_unit_name(&self, j: usize) -> String {
         if self.opts.prismatic.get(j).copied().unwrap_or(false) {
             unit_name(self.opts.length_unit, &[(1.0, "m"), (1e-3, "mm")])
         } else {
-            unit_name(self.opts.angle_unit, &[(1.0, "rad"), (std::f64::consts::PI / 180.0, "deg")])
+            unit_name(
+                self.opts.angle_unit,
+                &[(1.0, "rad"), (std::f64::consts::PI / 180.0, "deg")],
+            )
         }
     }
 }
@@ -270,17 +290,33 @@ fn check_args(
     limits: &[(Option<f64>, Option<f64>)],
     opts: &CsvOptions,
 ) -> Result<(), DataError> {
-    let bad = |message: String| Err(DataError::Options { file: file.clone(), message });
+    let bad = |message: String| {
+        Err(DataError::Options {
+            file: file.clone(),
+            message,
+        })
+    };
     if joint_names.is_empty() {
         return bad("the model has no joints to read".into());
     }
     if !limits.is_empty() && limits.len() != joint_names.len() {
-        return bad(format!("{} joint limits given for {} joints", limits.len(), joint_names.len()));
+        return bad(format!(
+            "{} joint limits given for {} joints",
+            limits.len(),
+            joint_names.len()
+        ));
     }
     if !opts.prismatic.is_empty() && opts.prismatic.len() != joint_names.len() {
-        return bad(format!("{} joint kinds given for {} joints", opts.prismatic.len(), joint_names.len()));
+        return bad(format!(
+            "{} joint kinds given for {} joints",
+            opts.prismatic.len(),
+            joint_names.len()
+        ));
     }
-    for (name, v) in [("angle_unit", opts.angle_unit), ("length_unit", opts.length_unit)] {
+    for (name, v) in [
+        ("angle_unit", opts.angle_unit),
+        ("length_unit", opts.length_unit),
+    ] {
         if !(v.is_finite() && v > 0.0) {
             return bad(format!("{name} must be a positive finite number, got {v}"));
         }
@@ -302,7 +338,10 @@ struct Record {
 /// Read the significant records of a file: comments (`#`, also indented) and blank lines are
 /// skipped, fields are trimmed.
 fn read_records(path: &Path, file: &str) -> Result<Vec<Record>, DataError> {
-    let bytes = std::fs::read(path).map_err(|source| DataError::Io { file: file.to_string(), source })?;
+    let bytes = std::fs::read(path).map_err(|source| DataError::Io {
+        file: file.to_string(),
+        source,
+    })?;
     let bytes = bytes.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(&bytes);
     let mut reader = ::csv::ReaderBuilder::new()
         .has_headers(false)
@@ -318,13 +357,22 @@ fn read_records(path: &Path, file: &str) -> Result<Vec<Record>, DataError> {
             Ok(true) => {}
             Err(e) => {
                 let line = e.position().map(|p| p.line()).unwrap_or(0);
-                return Err(DataError::Format { file: file.to_string(), line, column: "-".into(), message: e.to_string() });
+                return Err(DataError::Format {
+                    file: file.to_string(),
+                    line,
+                    column: "-".into(),
+                    message: e.to_string(),
+                });
             }
         }
         // The reader's position is where the previous record ended, before any skipped comment
         // or blank lines: move on to the line where this record starts.
-        let line = record.position().map(|p| start_line(bytes, p.byte(), p.line())).unwrap_or(0);
-        if record.iter().all(|f| f.is_empty()) || record.get(0).is_some_and(|f| f.starts_with(b"#")) {
+        let line = record
+            .position()
+            .map(|p| start_line(bytes, p.byte(), p.line()))
+            .unwrap_or(0);
+        if record.iter().all(|f| f.is_empty()) || record.get(0).is_some_and(|f| f.starts_with(b"#"))
+        {
             continue;
         }
         let mut fields = Vec::with_capacity(record.len());
@@ -375,16 +423,33 @@ struct Row {
 
 fn number(ctx: &Ctx<'_>, rec: &Record, layout: &Layout, col: usize) -> Result<f64, DataError> {
     let text = &rec.fields[col];
-    let err_ctx = || (ctx.file.clone(), rec.line, layout.names[col].clone(), text.clone());
+    let err_ctx = || {
+        (
+            ctx.file.clone(),
+            rec.line,
+            layout.names[col].clone(),
+            text.clone(),
+        )
+    };
     match text.parse::<f64>() {
         Ok(v) if v.is_finite() => Ok(v),
         Ok(_) => {
             let (file, line, column, value) = err_ctx();
-            Err(DataError::NonFinite { file, line, column, value })
+            Err(DataError::NonFinite {
+                file,
+                line,
+                column,
+                value,
+            })
         }
         Err(_) => {
             let (file, line, column, value) = err_ctx();
-            Err(DataError::NotNumeric { file, line, column, value })
+            Err(DataError::NotNumeric {
+                file,
+                line,
+                column,
+                value,
+            })
         }
     }
 }
@@ -434,7 +499,10 @@ fn parse_row(ctx: &Ctx<'_>, rec: &Record, layout: &Layout) -> Result<Row, DataEr
     }
     let series = match layout.series {
         Some(col) if rec.fields[col].is_empty() => {
-            return Err(DataError::EmptySeries { file: ctx.file.clone(), line: rec.line });
+            return Err(DataError::EmptySeries {
+                file: ctx.file.clone(),
+                line: rec.line,
+            });
         }
         Some(col) => Some(rec.fields[col].clone()),
         None => None,
@@ -449,8 +517,16 @@ fn parse_row(ctx: &Ctx<'_>, rec: &Record, layout: &Layout) -> Result<Row, DataEr
         }
         None => None,
     };
-    let payload = layout.payload.map(|c| number(ctx, rec, layout, c)).transpose()?;
-    Ok(Row { q, series, xyz, payload })
+    let payload = layout
+        .payload
+        .map(|c| number(ctx, rec, layout, c))
+        .transpose()?;
+    Ok(Row {
+        q,
+        series,
+        xyz,
+        payload,
+    })
 }
 
 /// Parse all data records of one file into `data`, honouring `skip_invalid`.
@@ -462,7 +538,9 @@ fn parse_rows(
     data: &mut JointData,
 ) -> Result<(), DataError> {
     if records.is_empty() {
-        return Err(DataError::Empty { file: ctx.file.clone() });
+        return Err(DataError::Empty {
+            file: ctx.file.clone(),
+        });
     }
     let mut skipped = 0;
     let mut xyz: [Vec<f64>; 3] = Default::default();
@@ -494,7 +572,10 @@ fn parse_rows(
         }
     }
     if skipped == records.len() {
-        return Err(DataError::NoValidRows { file: ctx.file.clone(), skipped });
+        return Err(DataError::NoValidRows {
+            file: ctx.file.clone(),
+            skipped,
+        });
     }
     data.table.rows = data.q.len();
     if layout.xyz.is_some() {
@@ -530,10 +611,18 @@ pub fn load_csv(
     };
     let names: Vec<String> = header.fields.clone();
     let find = |want: &str| -> Result<Option<usize>, DataError> {
-        let mut hits = names.iter().enumerate().filter(|(_, n)| *n == want).map(|(i, _)| i);
+        let mut hits = names
+            .iter()
+            .enumerate()
+            .filter(|(_, n)| *n == want)
+            .map(|(i, _)| i);
         let first = hits.next();
         if hits.next().is_some() {
-            return Err(DataError::DuplicateColumn { file: file.clone(), line: header.line, column: want.to_string() });
+            return Err(DataError::DuplicateColumn {
+                file: file.clone(),
+                line: header.line,
+                column: want.to_string(),
+            });
         }
         Ok(first)
     };
@@ -557,12 +646,19 @@ pub fn load_csv(
         [Some(a), Some(b), Some(c)] => Some([a, b, c]),
         [None, None, None] => None,
         _ => {
-            let missing: Vec<String> =
-                ["x", "y", "z"].iter().zip(x).filter(|(_, i)| i.is_none()).map(|(n, _)| n.to_string()).collect();
+            let missing: Vec<String> = ["x", "y", "z"]
+                .iter()
+                .zip(x)
+                .filter(|(_, i)| i.is_none())
+                .map(|(n, _)| n.to_string())
+                .collect();
             return Err(DataError::Header {
                 file,
                 line: header.line,
-                message: format!("columns `x`, `y`, `z` go together; missing {}", list(&missing)),
+                message: format!(
+                    "columns `x`, `y`, `z` go together; missing {}",
+                    list(&missing)
+                ),
             });
         }
     };
@@ -575,7 +671,13 @@ pub fn load_csv(
         .iter()
         .enumerate()
         .filter(|(i, _)| !used.contains(i))
-        .map(|(i, n)| if n.is_empty() { format!("(unnamed column {})", i + 1) } else { n.clone() })
+        .map(|(i, n)| {
+            if n.is_empty() {
+                format!("(unnamed column {})", i + 1)
+            } else {
+                n.clone()
+            }
+        })
         .collect();
     let mut data = JointData::default();
     if !ignored.is_empty() {
@@ -588,10 +690,28 @@ pub fn load_csv(
     let shown: Vec<String> = names
         .iter()
         .enumerate()
-        .map(|(i, n)| if n.is_empty() { format!("{} (unnamed)", i + 1) } else { format!("`{n}`") })
+        .map(|(i, n)| {
+            if n.is_empty() {
+                format!("{} (unnamed)", i + 1)
+            } else {
+                format!("`{n}`")
+            }
+        })
         .collect();
-    let layout = Layout { joints, series, xyz, payload, width: names.len(), names: shown };
-    let ctx = Ctx { file: file.clone(), joint_names, limits, opts };
+    let layout = Layout {
+        joints,
+        series,
+        xyz,
+        payload,
+        width: names.len(),
+        names: shown,
+    };
+    let ctx = Ctx {
+        file: file.clone(),
+        joint_names,
+        limits,
+        opts,
+    };
     parse_rows(&ctx, rows, &layout, None, &mut data)?;
     Ok(data)
 }
@@ -606,14 +726,20 @@ pub fn load_series_files(
     opts: &CsvOptions,
 ) -> Result<JointData, DataError> {
     if files.is_empty() {
-        return Err(DataError::Options { file: "(no files)".into(), message: "no series files given".into() });
+        return Err(DataError::Options {
+            file: "(no files)".into(),
+            message: "no series files given".into(),
+        });
     }
     let mut parts = Vec::with_capacity(files.len());
     for (k, (name, path)) in files.iter().enumerate() {
         let file = path.display().to_string();
         check_args(file.clone(), joint_names, limits, opts)?;
         if name.is_empty() {
-            return Err(DataError::Options { file, message: "the series name is empty".into() });
+            return Err(DataError::Options {
+                file,
+                message: "the series name is empty".into(),
+            });
         }
         let records = read_records(path, &file)?;
         let layout = Layout {
@@ -622,13 +748,22 @@ pub fn load_series_files(
             xyz: None,
             payload: None,
             width: joint_names.len(),
-            names: joint_names.iter().enumerate().map(|(i, n)| format!("{} (`{n}`)", i + 1)).collect(),
+            names: joint_names
+                .iter()
+                .enumerate()
+                .map(|(i, n)| format!("{} (`{n}`)", i + 1))
+                .collect(),
         };
         let mut data = JointData::default();
         if files[..k].iter().any(|(n, _)| n == name) {
             data.warnings.push(format!("`{file}`: series `{name}` is also given by an earlier file; their rows form one series"));
         }
-        let ctx = Ctx { file, joint_names, limits, opts };
+        let ctx = Ctx {
+            file,
+            joint_names,
+            limits,
+            opts,
+        };
         parse_rows(&ctx, &records, &layout, Some(name), &mut data)?;
         parts.push(data);
     }
@@ -660,7 +795,8 @@ pub fn concat(parts: Vec<JointData>) -> JointData {
     }
     let any_series = parts.iter().any(|p| !p.table.series.is_empty());
     let mut unlabelled = Vec::new();
-    let mut columns: BTreeMap<String, Vec<f64>> = common.iter().map(|k| (k.clone(), Vec::new())).collect();
+    let mut columns: BTreeMap<String, Vec<f64>> =
+        common.iter().map(|k| (k.clone(), Vec::new())).collect();
     for p in parts {
         let JointData { q, table, warnings } = p;
         out.warnings.extend(warnings);
@@ -671,7 +807,9 @@ pub fn concat(parts: Vec<JointData>) -> JointData {
                 if let Some(o) = table.origin.first() {
                     unlabelled.push(o.clone());
                 }
-                out.table.series.extend(std::iter::repeat_n(String::new(), table.rows));
+                out.table
+                    .series
+                    .extend(std::iter::repeat_n(String::new(), table.rows));
             }
         }
         for (k, v) in table.columns {
@@ -684,10 +822,15 @@ pub fn concat(parts: Vec<JointData>) -> JointData {
         out.table.rows += table.rows;
     }
     if !dropped.is_empty() {
-        out.warnings.push(format!("column(s) {} are not in every file and were dropped", list(&dropped)));
+        out.warnings.push(format!(
+            "column(s) {} are not in every file and were dropped",
+            list(&dropped)
+        ));
     }
     if !unlabelled.is_empty() {
-        let mut w = String::from("rows without a series label get an empty label; first rows of such parts:");
+        let mut w = String::from(
+            "rows without a series label get an empty label; first rows of such parts:",
+        );
         for o in &unlabelled {
             let _ = write!(w, " {o}");
         }
@@ -714,14 +857,23 @@ mod tests {
         f
     }
 
-    fn load(text: &str, n: usize, limits: &[(Option<f64>, Option<f64>)], opts: &CsvOptions) -> Result<JointData, DataError> {
+    fn load(
+        text: &str,
+        n: usize,
+        limits: &[(Option<f64>, Option<f64>)],
+        opts: &CsvOptions,
+    ) -> Result<JointData, DataError> {
         let f = file(text);
         load_csv(f.path(), &joints(n), limits, opts)
     }
 
     #[test]
     fn header_any_order_series_and_units() {
-        let opts = CsvOptions { angle_unit: PI / 180.0, length_unit: 1e-3, ..Default::default() };
+        let opts = CsvOptions {
+            angle_unit: PI / 180.0,
+            length_unit: 1e-3,
+            ..Default::default()
+        };
         let d = load("# comment\n\nseries, j2 ,j1,x,y,z,payload,note\nA,90,180,1,2,3,1.5,hi\n  \n7,0,-90,4,5,6,0,\n", 2, &[], &opts)
             .unwrap();
         assert_eq!(d.table.rows, 2);
@@ -733,7 +885,35 @@ mod tests {
         assert_eq!(d.table.columns["x"], vec![0.001, 0.004]);
         assert_eq!(d.table.columns["payload"], vec![1.5, 0.0]);
         assert_eq!(d.warnings.len(), 1);
-        assert!(d.warnings[0].contains("`note`") && d.warnings[0].contains(":3:"), "{:?}", d.warnings);
+        assert!(
+            d.warnings[0].contains("`note`") && d.warnings[0].contains(":3:"),
+            "{:?}",
+            d.warnings
+        );
+    }
+
+    #[test]
+    fn line_numbers_with_crlf_comments_whitespace_and_quotes() {
+        let text = "# c\r\n\r\nj1,j2\r\n  # indented comment\r\n   \r\n1,2\r\n\"3\",\"4\"\r\n\r\n# end\r\n5,x\r\n";
+        let opts = CsvOptions {
+            skip_invalid: true,
+            ..Default::default()
+        };
+        let d = load(text, 2, &[], &opts).unwrap();
+        let lines: Vec<&str> = d
+            .table
+            .origin
+            .iter()
+            .map(|o| o.rsplit(':').next().unwrap())
+            .collect();
+        assert_eq!(lines, vec!["6", "7"]);
+        assert_eq!(d.q[1], vec![3.0, 4.0]);
+        assert_eq!(d.warnings.len(), 1);
+        assert!(
+            d.warnings[0].contains(":10: column `j2`: `x` is not a number"),
+            "{:?}",
+            d.warnings
+        );
     }
 
     #[test]
@@ -746,19 +926,29 @@ mod tests {
 
     #[test]
     fn missing_joint_names_joint_and_columns() {
-        let e = load("j1,foo\n1,2\n", 2, &[], &CsvOptions::default()).unwrap_err().to_string();
-        assert!(e.contains(":1:") && e.contains("`j2`") && e.contains("`j1`, `foo`"), "{e}");
+        let e = load("j1,foo\n1,2\n", 2, &[], &CsvOptions::default())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains(":1:") && e.contains("`j2`") && e.contains("`j1`, `foo`"),
+            "{e}"
+        );
     }
 
     #[test]
     fn duplicate_column() {
         let e = load("j1,j1\n1,2\n", 1, &[], &CsvOptions::default()).unwrap_err();
-        assert!(matches!(e, DataError::DuplicateColumn { ref column, .. } if column == "j1"), "{e}");
+        assert!(
+            matches!(e, DataError::DuplicateColumn { ref column, .. } if column == "j1"),
+            "{e}"
+        );
     }
 
     #[test]
     fn partial_xyz_is_an_error() {
-        let e = load("j1,x,y\n1,2,3\n", 1, &[], &CsvOptions::default()).unwrap_err().to_string();
+        let e = load("j1,x,y\n1,2,3\n", 1, &[], &CsvOptions::default())
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("missing `z`"), "{e}");
     }
 
@@ -782,29 +972,50 @@ mod tests {
 
     #[test]
     fn limits_in_file_units() {
-        let opts = CsvOptions { angle_unit: PI / 180.0, ..Default::default() };
+        let opts = CsvOptions {
+            angle_unit: PI / 180.0,
+            ..Default::default()
+        };
         let lim = [(Some(-PI / 2.0), Some(PI / 2.0))];
         // exactly at the limit passes despite rounding
         assert!(load("j1\n90\n-90\n", 1, &lim, &opts).is_ok());
-        let e = load("j1\n0\n95.5\n", 1, &lim, &opts).unwrap_err().to_string();
-        assert!(e.contains(":3: column `j1`: joint `j1` = 95.5 deg is above its upper limit 90 deg"), "{e}");
+        let e = load("j1\n0\n95.5\n", 1, &lim, &opts)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains(":3: column `j1`: joint `j1` = 95.5 deg is above its upper limit 90 deg"),
+            "{e}"
+        );
         let e = load("j1\n-100\n", 1, &lim, &opts).unwrap_err().to_string();
         assert!(e.contains("below its lower limit -90 deg"), "{e}");
     }
 
     #[test]
     fn prismatic_joint_uses_length_unit() {
-        let opts = CsvOptions { angle_unit: PI / 180.0, length_unit: 1e-3, prismatic: vec![false, true], ..Default::default() };
+        let opts = CsvOptions {
+            angle_unit: PI / 180.0,
+            length_unit: 1e-3,
+            prismatic: vec![false, true],
+            ..Default::default()
+        };
         let lim = [(None, None), (Some(0.0), Some(0.2))];
         let d = load("j1,j2\n180,150\n", 2, &lim, &opts).unwrap();
         assert!((d.q[0][0] - PI).abs() < 1e-12 && (d.q[0][1] - 0.15).abs() < 1e-12);
-        let e = load("j1,j2\n0,250\n", 2, &lim, &opts).unwrap_err().to_string();
-        assert!(e.contains("= 250 mm is above its upper limit 200 mm"), "{e}");
+        let e = load("j1,j2\n0,250\n", 2, &lim, &opts)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("= 250 mm is above its upper limit 200 mm"),
+            "{e}"
+        );
     }
 
     #[test]
     fn skip_invalid_records_warnings() {
-        let opts = CsvOptions { skip_invalid: true, ..Default::default() };
+        let opts = CsvOptions {
+            skip_invalid: true,
+            ..Default::default()
+        };
         let lim = [(Some(-1.0), Some(1.0)), (None, None)];
         let d = load("j1,j2\n0,0\n5,0\nx,1\n0.5,0.5\n1,2,3\n", 2, &lim, &opts).unwrap();
         assert_eq!(d.table.rows, 2);
@@ -813,7 +1024,10 @@ mod tests {
             assert!(w.contains(l) && w.ends_with("row skipped"), "{w}");
         }
         let e = load("j1,j2\nx,1\n", 2, &lim, &opts).unwrap_err();
-        assert!(matches!(e, DataError::NoValidRows { skipped: 1, .. }), "{e}");
+        assert!(
+            matches!(e, DataError::NoValidRows { skipped: 1, .. }),
+            "{e}"
+        );
         // header errors are never skipped
         assert!(load("j1\n1\n", 2, &lim, &opts).is_err());
     }
@@ -825,23 +1039,47 @@ mod tests {
             let e = load(text, 1, &[], &o).unwrap_err();
             assert!(matches!(e, DataError::Empty { .. }), "{text:?}: {e}");
         }
-        let e = load_csv(Path::new("/nonexistent/dir/x.csv"), &joints(1), &[], &o).unwrap_err().to_string();
+        let e = load_csv(Path::new("/nonexistent/dir/x.csv"), &joints(1), &[], &o)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("/nonexistent/dir/x.csv"), "{e}");
     }
 
     #[test]
     fn bad_options_are_errors() {
-        let o = CsvOptions { angle_unit: 0.0, ..Default::default() };
-        assert!(matches!(load("j1\n1\n", 1, &[], &o), Err(DataError::Options { .. })));
+        let o = CsvOptions {
+            angle_unit: 0.0,
+            ..Default::default()
+        };
+        assert!(matches!(
+            load("j1\n1\n", 1, &[], &o),
+            Err(DataError::Options { .. })
+        ));
         let o = CsvOptions::default();
-        assert!(matches!(load("j1\n1\n", 1, &[(None, None); 2], &o), Err(DataError::Options { .. })));
-        assert!(matches!(load("j1\n1\n", 0, &[], &o), Err(DataError::Options { .. })));
+        assert!(matches!(
+            load("j1\n1\n", 1, &[(None, None); 2], &o),
+            Err(DataError::Options { .. })
+        ));
+        assert!(matches!(
+            load("j1\n1\n", 0, &[], &o),
+            Err(DataError::Options { .. })
+        ));
     }
 
     #[test]
     fn garbage_does_not_panic() {
-        let o = CsvOptions { skip_invalid: true, ..Default::default() };
-        let inputs: [&[u8]; 6] = [b"\xff\xfe\x00j1\n1\n", b"j1\n\"unterminated\n", b"\"j1\"\n\"1\"\n", b",,,\n,,,\n", b"j1\r\n1\r\n", b"\xEF\xBB\xBFj1\n1\n"];
+        let o = CsvOptions {
+            skip_invalid: true,
+            ..Default::default()
+        };
+        let inputs: [&[u8]; 6] = [
+            b"\xff\xfe\x00j1\n1\n",
+            b"j1\n\"unterminated\n",
+            b"\"j1\"\n\"1\"\n",
+            b",,,\n,,,\n",
+            b"j1\r\n1\r\n",
+            b"\xEF\xBB\xBFj1\n1\n",
+        ];
         for bytes in inputs {
             let mut f = tempfile::NamedTempFile::new().unwrap();
             f.write_all(bytes).unwrap();
@@ -849,7 +1087,11 @@ mod tests {
             let _ = load_series_files(&[("s".into(), f.path().to_path_buf())], &joints(1), &[], &o);
         }
         // quoted header and CRLF and BOM are fine
-        for bytes in [&b"\"j1\"\n\"1\"\n"[..], b"j1\r\n1\r\n", b"\xEF\xBB\xBFj1\n1\n"] {
+        for bytes in [
+            &b"\"j1\"\n\"1\"\n"[..],
+            b"j1\r\n1\r\n",
+            b"\xEF\xBB\xBFj1\n1\n",
+        ] {
             let mut f = tempfile::NamedTempFile::new().unwrap();
             f.write_all(bytes).unwrap();
             let d = load_csv(f.path(), &joints(1), &[], &CsvOptions::default()).unwrap();
@@ -861,20 +1103,38 @@ mod tests {
     fn series_files_and_concat() {
         let a = file("0.1,0.2\n# c\n0.3,0.4\n");
         let b = file("\n1,2\n");
-        let files = vec![("a".to_string(), a.path().to_path_buf()), ("b".to_string(), b.path().to_path_buf())];
+        let files = vec![
+            ("a".to_string(), a.path().to_path_buf()),
+            ("b".to_string(), b.path().to_path_buf()),
+        ];
         let d = load_series_files(&files, &joints(2), &[], &CsvOptions::default()).unwrap();
         assert_eq!(d.table.rows, 3);
         assert_eq!(d.table.series, vec!["a", "a", "b"]);
         assert!(d.table.origin[1].ends_with(":3") && d.table.origin[2].ends_with(":2"));
         assert_eq!(d.table.groups().len(), 2);
-        let e = load_series_files(&[("a".into(), a.path().to_path_buf())], &joints(3), &[], &CsvOptions::default())
-            .unwrap_err()
-            .to_string();
+        let e = load_series_files(
+            &[("a".into(), a.path().to_path_buf())],
+            &joints(3),
+            &[],
+            &CsvOptions::default(),
+        )
+        .unwrap_err()
+        .to_string();
         assert!(e.contains(":1: expected 3 columns, got 2"), "{e}");
-        let e = load_series_files(&[("a".into(), a.path().to_path_buf())], &joints(2), &[(None, Some(0.25)), (None, None)], &CsvOptions::default())
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains(":3: column 1 (`j1`): joint `j1` = 0.3 rad is above its upper limit 0.25 rad"), "{e}");
+        let e = load_series_files(
+            &[("a".into(), a.path().to_path_buf())],
+            &joints(2),
+            &[(None, Some(0.25)), (None, None)],
+            &CsvOptions::default(),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains(
+                ":3: column 1 (`j1`): joint `j1` = 0.3 rad is above its upper limit 0.25 rad"
+            ),
+            "{e}"
+        );
     }
 
     #[test]
