@@ -163,7 +163,9 @@ fn mukca(rel: &str) -> Option<PathBuf> {
     }
 }
 
-fn panda() -> (Vec<String>, Vec<(Option<f64>, Option<f64>)>) {
+type Limits = Vec<(Option<f64>, Option<f64>)>;
+
+fn panda() -> (Vec<String>, Limits) {
     let names = (1..=7).map(|i| format!("panda_joint{i}")).collect();
     // Limits of panda.urdf.
     let lim = [
@@ -207,7 +209,10 @@ fn mukca_panda_1_front_hole_0_loads_7_joints_per_row() {
     assert!(d.table.origin[0].ends_with("hole_0.csv:1"));
     assert!(d.warnings.is_empty(), "{:?}", d.warnings);
     // first value of the file, as written
-    assert!((d.q[0][0] - 1.785763899444913205).abs() < 1e-15);
+    assert_eq!(
+        d.q[0][0],
+        "1.785763899444913205e+00".parse::<f64>().unwrap()
+    );
 }
 
 #[test]

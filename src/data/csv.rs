@@ -163,7 +163,10 @@ pub enum DataError {
     },
     /// A joint value is outside the joint's limits.
     #[error(
-        "{file}:{line}: column {column}: joint `{joint}` = {value} {unit} is {side} its {bound} limit {limit} {unit}"
+        "{file}:{line}: column {column}: joint `{joint}` = {value} {unit} is {} its {} limit {} {unit}",
+        if *.upper { "above" } else { "below" },
+        if *.upper { "upper" } else { "lower" },
+        fmt_num(*.limit)
     )]
     OutOfLimits {
         /// The file.
@@ -174,16 +177,14 @@ pub enum DataError {
         column: String,
         /// The joint.
         joint: String,
-        /// The value as written in the file.
-        value: String,
+        /// The value, in the file's unit.
+        value: f64,
         /// The limit, in the file's unit.
-        limit: String,
-        /// The file's unit for this joint.
-        unit: String,
-        /// `below` or `above`.
-        side: &'static str,
-        /// `lower` or `upper`.
-        bound: &'static str,
+        limit: f64,
+        /// The file's unit for this joint (`rad`, `deg`, `m`, `mm` or `file units`).
+        unit: &'static str,
+        /// True if the upper limit is exceeded, false for the lower one.
+        upper: bool,
     },
     /// The file is not valid CSV or not valid UTF-8.
     #[error("{file}:{line}: column {column}: {message}")]
@@ -263,7 +264,7 @@ impl Ctx<'_> {
         }
     }
 
-    fn joint_unit_name(&self, j: usize) -> String {
+    fn joint_unit_name(&self, j: usize) -> &'static str {
         if self.opts.prismatic.get(j).copied().unwrap_or(false) {
             unit_name(self.opts.length_unit, &[(1.0, "m"), (1e-3, "mm")])
         } else {
@@ -275,13 +276,13 @@ impl Ctx<'_> {
     }
 }
 
-fn unit_name(scale: f64, known: &[(f64, &str)]) -> String {
-    for (s, n) in known {
+fn unit_name(scale: f64, known: &[(f64, &'static str)]) -> &'static str {
+    for &(s, n) in known {
         if (scale - s).abs() <= 1e-12 * s.abs() {
-            return (*n).to_string();
+            return n;
         }
     }
-    format!("file units (x{scale} SI)")
+    "file units"
 }
 
 fn check_args(
@@ -477,21 +478,20 @@ fn parse_row(ctx: &Ctx<'_>, rec: &Record, layout: &Layout) -> Result<Row, DataEr
         if let Some(&(lo, hi)) = ctx.limits.get(j) {
             let tol = |l: f64| 1e-9 * l.abs().max(1.0);
             let out = match (lo, hi) {
-                (Some(l), _) if v < l - tol(l) => Some(("below", "lower", l)),
-                (_, Some(h)) if v > h + tol(h) => Some(("above", "upper", h)),
+                (Some(l), _) if v < l - tol(l) => Some((false, l)),
+                (_, Some(h)) if v > h + tol(h) => Some((true, h)),
                 _ => None,
             };
-            if let Some((side, bound, limit)) = out {
+            if let Some((upper, limit)) = out {
                 return Err(DataError::OutOfLimits {
                     file: ctx.file.clone(),
                     line: rec.line,
                     column: layout.names[col].clone(),
                     joint: ctx.joint_names[j].clone(),
-                    value: rec.fields[col].clone(),
-                    limit: fmt_num(limit / scale),
+                    value: raw,
+                    limit: limit / scale,
                     unit: ctx.joint_unit_name(j),
-                    side,
-                    bound,
+                    upper,
                 });
             }
         }
