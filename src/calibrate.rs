@@ -846,14 +846,13 @@ impl LeastSquares for FreeProblem<'_> {
             .map_err(|e| e.to_string())
     }
     fn jacobian(&self, z: &[f64], r: &mut [f64], j: &mut DMatrix<f64>) -> Result<(), String> {
-        let mut full = DMatrix::zeros(self.problem.n_residuals, self.problem.params.len());
-        self.problem
-            .evaluate(&self.expand(z), r, Some(&mut full))
-            .map_err(|e| e.to_string())?;
+        let mut cols = vec![None; self.problem.params.len()];
         for (c, &i) in self.free.iter().enumerate() {
-            j.set_column(c, &full.column(i));
+            cols[i] = Some(c);
         }
-        Ok(())
+        self.problem
+            .evaluate_columns(&self.expand(z), r, Some((j, &cols)))
+            .map_err(|e| e.to_string())
     }
     fn cost(&self, r: &[f64]) -> f64 {
         self.problem.cost_of(r)

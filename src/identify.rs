@@ -57,7 +57,6 @@ pub struct Options {
 /// decides *which* member of a redundant group is kept, never how many.
 /// Returns, per candidate, `Some(rank position)` if kept or `None` if dependent.
 fn pivoted_qr(forced: &[Vec<f64>], cand: &[Vec<f64>], tol: f64) -> Vec<Option<usize>> {
-    let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
     let mut basis: Vec<Vec<f64>> = Vec::new();
     // A column far below the largest one is zero up to roundoff (e.g. a rotation about an
     // axis through the tool point): it carries no information, whatever its direction.
@@ -73,11 +72,19 @@ fn pivoted_qr(forced: &[Vec<f64>], cand: &[Vec<f64>], tol: f64) -> Vec<Option<us
             return None;
         }
         let mut v: Vec<f64> = col.iter().map(|x| x / n0).collect();
-        for _ in 0..2 {
+        // Classical Gram-Schmidt, repeated when the column lost most of its norm ("twice is
+        // enough"): dependent columns are reduced to roundoff, independent ones cost one pass.
+        let mut before = 1.0;
+        for _ in 0..3 {
             for q in basis {
                 let d = dot(&v, q);
                 v.iter_mut().zip(q).for_each(|(x, y)| *x -= d * y);
             }
+            let after = dot(&v, &v).sqrt();
+            if after > 0.5 * before {
+                break;
+            }
+            before = after;
         }
         let n = dot(&v, &v).sqrt();
         (n > tol).then(|| v.iter().map(|x| x / n).collect())
@@ -99,18 +106,39 @@ fn pivoted_qr(forced: &[Vec<f64>], cand: &[Vec<f64>], tol: f64) -> Vec<Option<us
     out
 }
 
-/// Least-squares coefficients of `target` on `columns` (for explaining a redundancy).
-fn explain(columns: &[&[f64]], target: &[f64]) -> Vec<f64> {
-    if columns.is_empty() {
-        return Vec::new();
+/// Least-squares coefficients of targets on a fixed set of unit columns (for explaining a
+/// redundancy): the small Gram matrix and its pseudo-inverse, computed once.
+struct Explainer<'a> {
+    columns: Vec<&'a [f64]>,
+    pinv: DMatrix<f64>,
+}
+
+impl<'a> Explainer<'a> {
+    fn new(columns: Vec<&'a [f64]>) -> Explainer<'a> {
+        let k = columns.len();
+        let g = DMatrix::from_fn(k, k, |i, j| dot(columns[i], columns[j]));
+        // Independent columns: Cholesky inverse; otherwise (a forced gauge column dependent on
+        // another) the pseudo-inverse.
+        let pinv = match g.clone().cholesky() {
+            Some(c) => c.inverse(),
+            None => g
+                .pseudo_inverse(1e-10)
+                .unwrap_or_else(|_| DMatrix::zeros(k, k)),
+        };
+        Explainer { columns, pinv }
     }
-    let rows = target.len();
-    let a = DMatrix::from_fn(rows, columns.len(), |r, c| columns[c][r]);
-    let b = nalgebra::DVector::from_column_slice(target);
-    let svd = a.svd(true, true);
-    svd.solve(&b, 1e-10)
-        .map(|x| x.iter().copied().collect())
-        .unwrap_or_else(|_| vec![0.0; columns.len()])
+
+    fn coefficients(&self, target: &[f64]) -> Vec<f64> {
+        let rhs = nalgebra::DVector::from_iterator(
+            self.columns.len(),
+            self.columns.iter().map(|c| dot(c, target)),
+        );
+        (&self.pinv * rhs).iter().copied().collect()
+    }
+}
+
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
 fn column(m: &DMatrix<f64>, k: usize) -> Vec<f64> {
@@ -263,6 +291,14 @@ pub fn analyse(problem: &Problem, opts: &Options) -> Result<Identifiability, Str
         .map(|(&k, _)| k)
         .collect();
     let forced_unit: Vec<Vec<f64>> = forced.iter().map(|f| unit(f)).collect();
+    let kept_cols1: Vec<Vec<f64>> = kept1.iter().map(|&j| unit(&column(&jp, j))).collect();
+    let explainer1 = Explainer::new(
+        forced_unit
+            .iter()
+            .chain(&kept_cols1)
+            .map(|v| v.as_slice())
+            .collect(),
+    );
     for (idx, &k) in cand1.iter().enumerate() {
         if chosen1[idx].is_some() {
             continue;
@@ -272,10 +308,7 @@ pub fn analyse(problem: &Problem, opts: &Options) -> Result<Identifiability, Str
             verdicts[k] = Verdict::Unidentifiable("no effect on any tool point of the data".into());
             continue;
         }
-        let mut cols: Vec<&[f64]> = forced_unit.iter().map(|v| v.as_slice()).collect();
-        let kept_cols: Vec<Vec<f64>> = kept1.iter().map(|&j| unit(&column(&jp, j))).collect();
-        cols.extend(kept_cols.iter().map(|v| v.as_slice()));
-        let coef = explain(&cols, &target);
+        let coef = explainer1.coefficients(&target);
         let mut gauges: Vec<&str> = Vec::new();
         for (g, c) in names_g.iter().zip(&coef) {
             if c.abs() > 1e-6 && !gauges.contains(g) {
@@ -330,19 +363,20 @@ pub fn analyse(problem: &Problem, opts: &Options) -> Result<Identifiability, Str
             .filter(|(_, c)| c.is_some())
             .map(|(&k, _)| k)
             .collect();
+        let largest2 = cols2.iter().map(|c| norm(c)).fold(0.0, f64::max);
+        let kept_cols2: Vec<Vec<f64>> = kept2.iter().map(|&j| unit(&column(&g, j))).collect();
+        let explainer2 = Explainer::new(kept_cols2.iter().map(|v| v.as_slice()).collect());
         for (idx, &k) in cand2.iter().enumerate() {
             if chosen2[idx].is_some() {
                 continue;
             }
             let target = unit(&cols2[idx]);
-            if norm(&cols2[idx]) <= RANK_TOL * cols2.iter().map(|c| norm(c)).fold(0.0, f64::max) {
+            if norm(&cols2[idx]) <= RANK_TOL * largest2 {
                 verdicts[k] =
                     Verdict::Unidentifiable("no effect on any residual of the run".into());
                 continue;
             }
-            let kept_cols: Vec<Vec<f64>> = kept2.iter().map(|&j| unit(&column(&g, j))).collect();
-            let cols: Vec<&[f64]> = kept_cols.iter().map(|v| v.as_slice()).collect();
-            let coef = explain(&cols, &target);
+            let coef = explainer2.coefficients(&target);
             let partners: Vec<&str> = kept2
                 .iter()
                 .zip(&coef)

@@ -179,15 +179,31 @@ impl Problem {
         &self,
         x: &[f64],
         r: &mut [f64],
-        mut jac: Option<&mut DMatrix<f64>>,
+        jac: Option<&mut DMatrix<f64>>,
+    ) -> Result<(), ProblemError> {
+        match jac {
+            Some(j) => {
+                let cols: Vec<Option<usize>> = (0..self.params.len()).map(Some).collect();
+                self.evaluate_columns(x, r, Some((j, &cols)))
+            }
+            None => self.evaluate_columns(x, r, None),
+        }
+    }
+
+    /// Like [`Problem::evaluate`], but the Jacobian holds only some parameters: column
+    /// `cols[k]` of `jac` receives parameter `k` (`None`: not wanted).
+    pub fn evaluate_columns(
+        &self,
+        x: &[f64],
+        r: &mut [f64],
+        mut jac: Option<(&mut DMatrix<f64>, &[Option<usize>])>,
     ) -> Result<(), ProblemError> {
         let nk = self.n_kin();
-        let np = self.params.len();
         let prep = self.model.prepare(&x[..nk]);
         let mut poses = PoseBuffers::default();
         let mut jk = Vec::new();
         let mut jo = Vec::new();
-        if let Some(j) = jac.as_deref_mut() {
+        if let Some((j, _)) = jac.as_mut() {
             j.fill(0.0);
         }
         for inst in &self.instances {
@@ -200,7 +216,7 @@ impl Problem {
                 name: inst.name.clone(),
                 source,
             };
-            if let Some(j) = jac.as_deref_mut() {
+            if let Some((j, cols)) = jac.as_mut() {
                 jk.clear();
                 jk.resize(m * nk, 0.0);
                 jo.clear();
@@ -216,15 +232,21 @@ impl Problem {
                         },
                     )
                     .map_err(err)?;
-                for i in 0..m {
-                    for k in 0..nk {
-                        j[(inst.res_start + i, k)] = jk[i * nk + k];
+                let nrows = j.nrows();
+                let data = j.as_mut_slice();
+                // row-major blocks into the column-major matrix
+                let mut scatter = |src: &[f64], width: usize, first: usize| {
+                    for k in 0..width {
+                        let Some(c) = cols[first + k] else { continue };
+                        let col =
+                            &mut data[c * nrows + inst.res_start..c * nrows + inst.res_start + m];
+                        for (i, v) in col.iter_mut().enumerate() {
+                            *v = src[i * width + k];
+                        }
                     }
-                    for k in 0..inst.own_len {
-                        j[(inst.res_start + i, inst.own_start + k)] = jo[i * inst.own_len + k];
-                    }
-                }
-                debug_assert_eq!(j.ncols(), np);
+                };
+                scatter(&jk, nk, 0);
+                scatter(&jo, inst.own_len, inst.own_start);
             } else {
                 inst.measurement
                     .evaluate(
