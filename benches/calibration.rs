@@ -2,7 +2,8 @@
 //! poses (the seed paper's size) and 7 points x 200 poses; the same problem solved with a
 //! central finite-difference Jacobian is the in-run baseline.
 
-use criterion::{Criterion, black_box, criterion_group, criterion_main};
+use criterion::{Criterion, criterion_group, criterion_main};
+use std::hint::black_box;
 use kincal::calibrate::{FreeProblem, probe_problem};
 use kincal::identify;
 use kincal::kinematics::KinematicModel;

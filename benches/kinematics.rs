@@ -2,7 +2,8 @@
 //! 7-joint URDF arm (full model), with a central finite-difference Jacobian as the in-run
 //! baseline. Seeded random joint vectors.
 
-use criterion::{Criterion, black_box, criterion_group, criterion_main};
+use criterion::{Criterion, criterion_group, criterion_main};
+use std::hint::black_box;
 use kincal::kinematics::KinematicModel;
 use kincal::model::DhModel;
 use kincal::simulate::Rng;
