@@ -3,7 +3,6 @@
 //! central finite-difference Jacobian is the in-run baseline.
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use std::hint::black_box;
 use kincal::calibrate::{FreeProblem, probe_problem};
 use kincal::identify;
 use kincal::kinematics::KinematicModel;
@@ -12,6 +11,7 @@ use kincal::problem::Problem;
 use kincal::simulate::{Rng, Spec, generate_poses};
 use kincal::solver::{LeastSquares, lm};
 use nalgebra::DMatrix;
+use std::hint::black_box;
 use std::path::Path;
 
 /// A problem whose Jacobian is taken by central differences of the residuals.

@@ -3,10 +3,10 @@
 //! baseline. Seeded random joint vectors.
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use std::hint::black_box;
 use kincal::kinematics::KinematicModel;
 use kincal::model::DhModel;
 use kincal::simulate::Rng;
+use std::hint::black_box;
 
 fn ur10e() -> KinematicModel {
     let dh = DhModel::load(std::path::Path::new(concat!(

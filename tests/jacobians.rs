@@ -7,12 +7,25 @@ use common::{PRISMATIC_DH, SKEWED7_MDH, UR10E_DH, dh};
 use kincal::kinematics::KinematicModel;
 use proptest::prelude::*;
 
+/// Every shipped robot (and the inline test arms) with both error models: 16 models.
 fn models() -> Vec<KinematicModel> {
     let mut out = Vec::new();
-    for text in [UR10E_DH, SKEWED7_MDH, PRISMATIC_DH] {
-        let m = dh(text);
-        out.push(KinematicModel::from_dh(&m));
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("robots");
+    let mut tables: Vec<kincal::model::DhModel> = [UR10E_DH, SKEWED7_MDH, PRISMATIC_DH]
+        .iter()
+        .map(|t| dh(t))
+        .collect();
+    for f in ["ur10e.dh.yaml", "prismatic.dh.yaml"] {
+        tables.push(kincal::model::DhModel::load(&root.join(f)).expect(f));
+    }
+    for m in &tables {
+        out.push(KinematicModel::from_dh(m));
         out.push(KinematicModel::full(&m.to_chain()));
+    }
+    for f in ["ur10e.urdf", "skewed7.urdf", "prismatic.urdf"] {
+        let src = kincal::model::urdf::load_urdf(&root.join(f), None, None).expect(f);
+        out.push(KinematicModel::full(&src.chain));
+        out.push(KinematicModel::dh_of_chain(&src.chain).expect(f));
     }
     out
 }
@@ -81,12 +94,21 @@ fn check(model: &KinematicModel, p: &[f64], q: &[f64]) -> Result<(), String> {
     Ok(())
 }
 
+thread_local! {
+    static MODELS: Vec<KinematicModel> = models();
+}
+
+#[test]
+fn every_model_is_covered() {
+    assert_eq!(models().len(), 16);
+}
+
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(48))]
+    #![proptest_config(ProptestConfig::with_cases(32))]
     #[test]
-    fn analytic_jacobians_match_finite_differences(which in 0usize..6, seed in 0u64..u64::MAX, scale in 0.0f64..1.0) {
-        let models = models();
-        let model = &models[which];
+    fn analytic_jacobians_match_finite_differences(seed in 0u64..u64::MAX, scale in 0.0f64..1.0) {
+        let models = MODELS.with(|m| m.clone());
+        for model in &models {
         let mut rng = common::Rng(seed | 1);
         let q: Vec<f64> = (0..model.dof()).map(|_| rng.range(-3.0, 3.0)).collect();
         let p: Vec<f64> = model.params.params.iter().map(|par| {
@@ -94,12 +116,13 @@ proptest! {
             par.nominal + scale * d * rng.range(-1.0, 1.0)
         }).collect();
         prop_assert!(check(model, &p, &q).is_ok(), "{}", check(model, &p, &q).unwrap_err());
+        }
     }
 
     #[test]
-    fn calibrated_chain_reproduces_the_model(which in 0usize..6, seed in 0u64..u64::MAX) {
-        let models = models();
-        let model = &models[which];
+    fn calibrated_chain_reproduces_the_model(seed in 0u64..u64::MAX) {
+        let models = MODELS.with(|m| m.clone());
+        for model in &models {
         let mut rng = common::Rng(seed | 1);
         let p: Vec<f64> = model.params.params.iter().map(|par| par.nominal + 0.01 * rng.range(-1.0, 1.0)).collect();
         let chain = model.calibrated_chain(&p);
@@ -108,6 +131,7 @@ proptest! {
             let a = model.prepare(&p).pose(&q).position;
             let b = chain.tool_point(&q);
             prop_assert!((a - b).norm() < 1e-12, "{} vs {}", a, b);
+        }
         }
     }
 }
