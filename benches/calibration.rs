@@ -2,7 +2,7 @@
 //! poses (the seed paper's size) and 7 points x 200 poses; the same problem solved with a
 //! central finite-difference Jacobian is the in-run baseline.
 
-use criterion::{Criterion, black_box, criterion_group, criterion_main};
+use criterion::{Criterion, criterion_group, criterion_main};
 use kincal::calibrate::{FreeProblem, probe_problem};
 use kincal::identify;
 use kincal::kinematics::KinematicModel;
@@ -11,6 +11,7 @@ use kincal::problem::Problem;
 use kincal::simulate::{Rng, Spec, generate_poses};
 use kincal::solver::{LeastSquares, lm};
 use nalgebra::DMatrix;
+use std::hint::black_box;
 use std::path::Path;
 
 /// A problem whose Jacobian is taken by central differences of the residuals.

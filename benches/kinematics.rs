@@ -2,10 +2,11 @@
 //! 7-joint URDF arm (full model), with a central finite-difference Jacobian as the in-run
 //! baseline. Seeded random joint vectors.
 
-use criterion::{Criterion, black_box, criterion_group, criterion_main};
+use criterion::{Criterion, criterion_group, criterion_main};
 use kincal::kinematics::KinematicModel;
 use kincal::model::DhModel;
 use kincal::simulate::Rng;
+use std::hint::black_box;
 
 fn ur10e() -> KinematicModel {
     let dh = DhModel::load(std::path::Path::new(concat!(
