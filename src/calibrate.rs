@@ -170,6 +170,8 @@ pub fn builtin_factories() -> Vec<Box<dyn MeasurementFactory>> {
     vec![
         Box::new(kincal_probe_point::ProbePointFactory),
         Box::new(kincal_distance::DistanceFactory),
+        Box::new(kincal_tracker::TrackerFactory),
+        Box::new(crate::elastic::ElastostaticFactory),
     ]
 }
 
@@ -533,6 +535,40 @@ fn between_table(
     Ok(out)
 }
 
+/// An `elastostatic` block: no data of its own (it deflects the other measurements' rows);
+/// `joints` defaults to every revolute joint.
+fn elastic_block(
+    cfg: &Config,
+    idx: usize,
+    block: &serde_yaml::Mapping,
+    model: &KinematicModel,
+    previous: &[LoadedMeasurement],
+) -> Result<LoadedMeasurement, RunError> {
+    let name = block
+        .get("name")
+        .and_then(|v| v.as_str())
+        .ok_or_else(|| cfg.invalid(format!("measurements[{idx}].name: is required (a string)")))?;
+    if previous.iter().any(|m| m.name == name) {
+        return Err(cfg
+            .invalid(format!(
+                "measurements[{idx}].name: duplicate measurement name `{name}`"
+            ))
+            .into());
+    }
+    let mut json = yaml_to_json(&serde_yaml::Value::Mapping(block.clone()));
+    crate::elastic::with_default_joints(&mut json, model);
+    Ok(LoadedMeasurement {
+        name: name.to_string(),
+        type_name: crate::elastic::TYPE_NAME.into(),
+        block: json,
+        data: JointData {
+            q: Vec::new(),
+            table: Table::default(),
+            warnings: Vec::new(),
+        },
+    })
+}
+
 /// Flange poses (TCP = 0) of rows, for the pivot calibration.
 fn flange_poses(
     model: &KinematicModel,
@@ -558,7 +594,8 @@ pub fn prepare(config_path: &Path, out_override: Option<&Path>) -> Result<Run, R
     let (robot, model) = load_robot(&cfg)?;
     let mut warnings: Vec<String> = model.notes.clone();
     // Measurements.
-    let factories = builtin_factories();
+    let mut factories = builtin_factories();
+    factories.extend(crate::plugin_host::factories_for(&cfg, &mut warnings)?);
     if cfg.raw.measurements.is_empty() {
         return Err(cfg
             .invalid("measurements: at least one measurement is needed")
@@ -566,7 +603,10 @@ pub fn prepare(config_path: &Path, out_override: Option<&Path>) -> Result<Run, R
     }
     let mut loaded: Vec<LoadedMeasurement> = Vec::new();
     for (i, block) in cfg.raw.measurements.iter().enumerate() {
-        let m = load_measurement_data(&cfg, i, block, &model, &loaded)?;
+        let m = match block.get("type").and_then(|v| v.as_str()) {
+            Some(crate::elastic::TYPE_NAME) => elastic_block(&cfg, i, block, &model, &loaded)?,
+            _ => load_measurement_data(&cfg, i, block, &model, &loaded)?,
+        };
         warnings.extend(m.data.warnings.iter().cloned());
         loaded.push(m);
     }
@@ -675,13 +715,24 @@ pub fn prepare(config_path: &Path, out_override: Option<&Path>) -> Result<Run, R
         params.params[tp[c]].nominal = tcp[c];
     }
     let mut problem = Problem::new(model, params, instances);
+    let data: Vec<_> = (loaded.iter())
+        .map(|m| crate::elastic::MeasurementData {
+            block: &m.block,
+            table: &m.data.table,
+        })
+        .collect();
+    let urdf = match &robot {
+        RobotSource::Urdf(src) => Some(src.as_ref()),
+        RobotSource::Dh(_) => None,
+    };
+    crate::elastic::attach(&mut problem, &data, urdf).map_err(|e| cfg.invalid(e))?;
     // Closed-form starts of the plugins' own parameters.
     let x0 = problem.params.values();
     for k in 0..problem.instances.len() {
         let inst = &problem.instances[k];
         let prep = problem.model.prepare(&x0[..problem.n_kin()]);
         let mut buf = crate::problem::PoseBuffers::default();
-        buf.fill(&prep, &inst.q, false);
+        problem.fill_poses(k, &prep, &x0, false, &mut buf);
         let view = buf.view(problem.n_kin());
         inst.measurement.check(&view).map_err(|e| {
             RunError::Other(format!(

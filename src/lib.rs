@@ -10,6 +10,7 @@
 pub mod calibrate;
 pub mod config;
 pub mod data;
+pub mod elastic;
 pub mod geometry;
 pub mod identify;
 pub mod ik;
@@ -19,10 +20,12 @@ pub mod model;
 pub mod params;
 pub mod pivot;
 pub mod plot;
+pub mod plugin_host;
 pub mod problem;
 pub mod report;
 pub mod simulate;
 pub mod solver;
+pub mod validate;
 
 /// Whether progress bars may be drawn (stderr is a terminal and not `--quiet`).
 pub fn progress_enabled() -> bool {

@@ -64,8 +64,48 @@ enum Command {
         #[arg(long)]
         tip: Option<String>,
     },
-    /// List the available measurement plugins.
-    Plugins,
+    /// List the available measurement types: built-ins, `KINCAL_PLUGIN_PATH`, and the given
+    /// plugin libraries or those of a config's `plugins:`.
+    Plugins {
+        /// Plugin libraries to load (`*.so`, `*.dylib`, `*.dll`).
+        libraries: Vec<PathBuf>,
+        /// Also load the `plugins:` of this run config.
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
+    /// The seed paper's validation: predict the measured points with each model, align each
+    /// prediction rigidly onto the measurement, report the RMS and per-point deviations.
+    Validate {
+        /// CSV with one column per joint and the measured points `x`, `y`, `z`.
+        #[arg(long)]
+        data: PathBuf,
+        /// A model as NAME=PATH (`*.dh.yaml` or `*.urdf`); repeat for several.
+        #[arg(long = "model", required = true)]
+        models: Vec<kincal::validate::ModelSpec>,
+        /// TCP `x,y,z` (data length unit) for models whose file defines none.
+        #[arg(
+            long,
+            value_delimiter = ',',
+            num_args = 3,
+            allow_negative_numbers = true
+        )]
+        tool: Option<Vec<f64>>,
+        /// Base link of URDF models.
+        #[arg(long)]
+        base: Option<String>,
+        /// Tip link of URDF models.
+        #[arg(long)]
+        tip: Option<String>,
+        /// Length unit of `x, y, z` and `--tool`: m, cm or mm.
+        #[arg(long, default_value = "m")]
+        length_unit: String,
+        /// Angle unit of the joint columns: rad or deg.
+        #[arg(long, default_value = "rad")]
+        angle_unit: String,
+        /// Write `validation.json` and `deviations.svg` here.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -101,7 +141,25 @@ fn run(cli: &Cli) -> Result<()> {
             base,
             tip,
         } => cmd_convert(input, *to, output, base.as_deref(), tip.as_deref()),
-        Command::Plugins => cmd_plugins(cli),
+        Command::Plugins { libraries, config } => cmd_plugins(cli, libraries, config.as_deref()),
+        Command::Validate {
+            data,
+            models,
+            tool,
+            base,
+            tip,
+            length_unit,
+            angle_unit,
+            out,
+        } => cmd_validate(
+            cli,
+            data,
+            models,
+            tool.as_deref(),
+            (base.clone(), tip.clone()),
+            (length_unit, angle_unit),
+            out.as_deref(),
+        ),
     }
 }
 
@@ -450,20 +508,108 @@ fn cmd_convert(
     Ok(())
 }
 
-fn cmd_plugins(cli: &Cli) -> Result<()> {
-    let f = calibrate::builtin_factories();
+fn cmd_plugins(cli: &Cli, libraries: &[PathBuf], config: Option<&Path>) -> Result<()> {
+    use kincal_plugin_sdk::MeasurementFactory;
+    let mut rows: Vec<(Box<dyn MeasurementFactory>, String)> = calibrate::builtin_factories()
+        .into_iter()
+        .map(|f| (f, "built-in".to_string()))
+        .collect();
+    let mut explicit = libraries.to_vec();
+    if let Some(c) = config {
+        let cfg = kincal::config::Config::load(c)?;
+        explicit.extend(cfg.raw.plugins.iter().map(|p| cfg.resolve(p)));
+    }
+    let builtin: Vec<String> = rows.iter().map(|r| r.0.type_name().to_string()).collect();
+    let names: Vec<&str> = builtin.iter().map(String::as_str).collect();
+    let (found, problems) = kincal::plugin_host::load_plugins(&explicit, &names)?;
+    for f in found {
+        let from = f.path().display().to_string();
+        rows.push((Box::new(f), from));
+    }
     if cli.json {
-        let v: Vec<_> = f.iter().map(|f| serde_json::json!({"name": f.type_name(), "version": f.version(), "from": "built-in", "config_keys": f.config_keys()})).collect();
-        println!("{}", serde_json::to_string_pretty(&v)?);
+        let v: Vec<_> = rows
+            .iter()
+            .map(|(f, from)| {
+                serde_json::json!({"name": f.type_name(), "version": f.version(), "from": from,
+                    "config_keys": f.config_keys(), "parameters": f.parameters()})
+            })
+            .collect();
+        let errors: Vec<String> = problems.iter().map(|e| e.to_string()).collect();
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&serde_json::json!({"plugins": v, "errors": errors}))?
+        );
     } else {
-        println!("{:<14} {:<8} {:<10} config keys", "name", "version", "from");
-        for f in &f {
+        println!(
+            "{:<14} {:<8} {:<24} {:<40} parameters",
+            "name", "version", "from", "config keys"
+        );
+        for (f, from) in &rows {
+            let params: Vec<String> = f
+                .parameters()
+                .iter()
+                .map(|p| format!("<name>.{p}"))
+                .collect();
             println!(
-                "{:<14} {:<8} {:<10} {}",
+                "{:<14} {:<8} {:<24} {:<40} {}",
                 f.type_name(),
                 f.version(),
-                "built-in",
-                f.config_keys().join(", ")
+                from,
+                f.config_keys().join(", "),
+                params.join(", ")
+            );
+        }
+        for e in &problems {
+            eprintln!("warning: {e} (skipped)");
+        }
+    }
+    Ok(())
+}
+
+fn cmd_validate(
+    cli: &Cli,
+    data: &Path,
+    models: &[kincal::validate::ModelSpec],
+    tool: Option<&[f64]>,
+    (base, tip): (Option<String>, Option<String>),
+    (length_unit, angle_unit): (&str, &str),
+    out: Option<&Path>,
+) -> Result<()> {
+    let length = match length_unit {
+        "m" => 1.0,
+        "cm" => 1e-2,
+        "mm" => 1e-3,
+        other => bail!("--length-unit: unknown unit `{other}` (use m, cm or mm)"),
+    };
+    let angle = match angle_unit {
+        "rad" => 1.0,
+        "deg" => std::f64::consts::PI / 180.0,
+        other => bail!("--angle-unit: unknown unit `{other}` (use rad or deg)"),
+    };
+    let opts = kincal::validate::Options {
+        tool: tool.map(|t| nalgebra::Vector3::new(t[0], t[1], t[2]) * length),
+        base,
+        tip,
+        length_unit: length,
+        angle_unit: angle,
+    };
+    let v = kincal::validate::validate(data, models, &opts)?;
+    let written = match out {
+        Some(dir) => kincal::validate::write_outputs(&v, dir).map_err(anyhow::Error::msg)?,
+        None => Vec::new(),
+    };
+    if cli.json {
+        println!("{}", serde_json::to_string_pretty(&v)?);
+    } else if !cli.quiet {
+        print!("{}", kincal::validate::table(&v));
+        if !written.is_empty() {
+            println!(
+                "wrote {}",
+                written
+                    .iter()
+                    .map(|p| p.display().to_string())
+                    .collect::<Vec<_>>()
+                    .join(", ")
             );
         }
     }

@@ -226,11 +226,10 @@ pub fn load(path: &Path) -> Result<DynamicFactory, HostError> {
             path: name.clone(),
             message: format!("describe failed: {e}"),
         })?;
-    let desc: serde_json::Value =
-        serde_json::from_str(&text).map_err(|e| HostError::Invalid {
-            path: name.clone(),
-            message: format!("malformed description: {e}"),
-        })?;
+    let desc: serde_json::Value = serde_json::from_str(&text).map_err(|e| HostError::Invalid {
+        path: name.clone(),
+        message: format!("malformed description: {e}"),
+    })?;
     let field = |k: &str| {
         desc.get(k)
             .and_then(|v| v.as_str())
@@ -359,6 +358,24 @@ pub fn load_plugins(
     Ok((out, warnings))
 }
 
+/// The dynamic factories of a run: the config's `plugins:` (relative to the config file; a
+/// failure is an error naming the key) and `KINCAL_PLUGIN_PATH` (failures become warnings).
+pub fn factories_for(
+    cfg: &crate::config::Config,
+    warnings: &mut Vec<String>,
+) -> Result<Vec<Box<dyn MeasurementFactory>>, crate::config::ConfigError> {
+    let explicit: Vec<PathBuf> = cfg.raw.plugins.iter().map(|p| cfg.resolve(p)).collect();
+    let builtin = crate::calibrate::builtin_factories();
+    let names: Vec<&str> = builtin.iter().map(|f| f.type_name()).collect();
+    let (found, skipped) =
+        load_plugins(&explicit, &names).map_err(|e| cfg.invalid(format!("plugins: {e}")))?;
+    warnings.extend(skipped.iter().map(|e| format!("{e} (skipped)")));
+    Ok(found
+        .into_iter()
+        .map(|f| Box::new(f) as Box<dyn MeasurementFactory>)
+        .collect())
+}
+
 fn same_file(a: &Path, b: &Path) -> bool {
     match (a.canonicalize(), b.canonicalize()) {
         (Ok(x), Ok(y)) => x == y,
@@ -419,9 +436,8 @@ impl MeasurementFactory for DynamicFactory {
         let lib = &self.lib;
         // SAFETY: every pointer refers to live local buffers of the stated lengths for the
         // duration of the call; the vtable was validated at load.
-        let status = unsafe {
-            (lib.vt().create)(cfg.as_ptr(), cfg.len(), &t, &mut handle, &mut err)
-        };
+        let status =
+            unsafe { (lib.vt().create)(cfg.as_ptr(), cfg.len(), &t, &mut handle, &mut err) };
         lib.result("create", status, err)?;
         if handle.is_null() {
             return Err(PluginError::Other(format!(
@@ -530,7 +546,9 @@ impl Measurement for DynamicMeasurement {
     fn check(&self, poses: &Poses<'_>) -> Result<(), PluginError> {
         let p = PosesRef::new(poses);
         // SAFETY: the poses are live buffers of the stated lengths.
-        self.call("check", |vt, err| unsafe { (vt.check)(self.handle, &p, err) })
+        self.call("check", |vt, err| unsafe {
+            (vt.check)(self.handle, &p, err)
+        })
     }
 
     fn evaluate(&self, poses: &Poses<'_>, own: &[f64], out: Output<'_>) -> Result<(), PluginError> {
@@ -562,7 +580,15 @@ impl Measurement for DynamicMeasurement {
         let mut v = f64::NAN;
         let r = self.call("criterion", |vt, err| {
             // SAFETY: the residuals are live; `v` is writable.
-            unsafe { (vt.criterion)(self.handle, residuals.as_ptr(), residuals.len(), &mut v, err) }
+            unsafe {
+                (vt.criterion)(
+                    self.handle,
+                    residuals.as_ptr(),
+                    residuals.len(),
+                    &mut v,
+                    err,
+                )
+            }
         });
         // The trait's criterion cannot fail: an error becomes NaN, which the solver reports.
         if r.is_err() { f64::NAN } else { v }

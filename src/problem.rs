@@ -112,6 +112,9 @@ pub struct Problem {
     pub instances: Vec<Instance>,
     /// Total residual count.
     pub n_residuals: usize,
+    /// Joint deflection of the rows (the elastostatic hook, [`crate::elastic`]): poses are
+    /// evaluated at `q + C tau` and get extra Jacobian columns for the compliances.
+    pub deflection: Option<crate::elastic::Deflection>,
 }
 
 impl Problem {
@@ -145,6 +148,37 @@ impl Problem {
             params,
             instances,
             n_residuals: res,
+            deflection: None,
+        }
+    }
+
+    /// Poses of measurement `k` at full parameters `x` (deflected by the elastostatic hook if
+    /// any) into `buf`; returns the width of the pose Jacobians (`n_kin`, plus the compliances
+    /// when deflected).
+    pub fn fill_poses(
+        &self,
+        k: usize,
+        prep: &Prepared,
+        x: &[f64],
+        jac: bool,
+        buf: &mut PoseBuffers,
+    ) -> usize {
+        let q = &self.instances[k].q;
+        match self.deflection.as_ref().filter(|d| d.applies(k)) {
+            Some(d) => d.fill(k, prep, q, x, jac, buf),
+            None => {
+                buf.fill(prep, q, jac);
+                self.n_kin()
+            }
+        }
+    }
+
+    /// Joint vectors of measurement `k` as the kinematics sees them at full parameters `x`.
+    pub fn effective_q(&self, k: usize, x: &[f64]) -> std::borrow::Cow<'_, [Vec<f64>]> {
+        let q = &self.instances[k].q;
+        match self.deflection.as_ref().filter(|d| d.applies(k)) {
+            Some(d) => std::borrow::Cow::Owned(d.effective_q(k, q, x)),
+            None => std::borrow::Cow::Borrowed(q),
         }
     }
 
@@ -206,9 +240,10 @@ impl Problem {
         if let Some((j, _)) = jac.as_mut() {
             j.fill(0.0);
         }
-        for inst in &self.instances {
+        for (ki, inst) in self.instances.iter().enumerate() {
             let m = inst.measurement.residual_count();
-            poses.fill(&prep, &inst.q, jac.is_some());
+            // `nke > nk`: compliance columns of the elastostatic hook after the kinematic ones
+            let nke = self.fill_poses(ki, &prep, x, jac.is_some(), &mut poses);
             let own = &x[inst.own_start..inst.own_start + inst.own_len];
             let rr = &mut r[inst.res_start..inst.res_start + m];
             rr.iter_mut().for_each(|v| *v = 0.0);
@@ -218,12 +253,12 @@ impl Problem {
             };
             if let Some((j, cols)) = jac.as_mut() {
                 jk.clear();
-                jk.resize(m * nk, 0.0);
+                jk.resize(m * nke, 0.0);
                 jo.clear();
                 jo.resize(m * inst.own_len, 0.0);
                 inst.measurement
                     .evaluate(
-                        &poses.view(nk),
+                        &poses.view(nke),
                         own,
                         Output {
                             residuals: rr,
@@ -235,22 +270,27 @@ impl Problem {
                 let nrows = j.nrows();
                 let data = j.as_mut_slice();
                 // row-major blocks into the column-major matrix
-                let mut scatter = |src: &[f64], width: usize, first: usize| {
-                    for k in 0..width {
-                        let Some(c) = cols[first + k] else { continue };
-                        let col =
-                            &mut data[c * nrows + inst.res_start..c * nrows + inst.res_start + m];
-                        for (i, v) in col.iter_mut().enumerate() {
-                            *v = src[i * width + k];
+                // source columns `from..from + count` of `src` go to parameters `first..`
+                let mut scatter =
+                    |src: &[f64], width: usize, from: usize, count: usize, first: usize| {
+                        for k in 0..count {
+                            let Some(c) = cols[first + k] else { continue };
+                            let col = &mut data
+                                [c * nrows + inst.res_start..c * nrows + inst.res_start + m];
+                            for (i, v) in col.iter_mut().enumerate() {
+                                *v = src[i * width + from + k];
+                            }
                         }
-                    }
-                };
-                scatter(&jk, nk, 0);
-                scatter(&jo, inst.own_len, inst.own_start);
+                    };
+                scatter(&jk, nke, 0, nk, 0);
+                if let Some(d) = self.deflection.as_ref().filter(|_| nke > nk) {
+                    scatter(&jk, nke, nk, nke - nk, d.own_start);
+                }
+                scatter(&jo, inst.own_len, 0, inst.own_len, inst.own_start);
             } else {
                 inst.measurement
                     .evaluate(
-                        &poses.view(nk),
+                        &poses.view(nke),
                         own,
                         Output {
                             residuals: rr,
@@ -291,8 +331,9 @@ impl Problem {
         let mut dp = vec![0.0; 3 * nk];
         let mut dr = vec![0.0; 3 * nk];
         let mut row = 0;
-        for inst in &self.instances {
-            for q in &inst.q {
+        let x = self.params.values();
+        for k in 0..self.instances.len() {
+            for q in self.effective_q(k, &x).iter() {
                 let pose = prep.pose_jacobian(q, &mut dp, &mut dr, &mut [], &mut []);
                 for c in 0..3 {
                     for k in 0..nk {
@@ -309,8 +350,7 @@ impl Problem {
     /// Tool points of every row of measurement `k` at full parameters `x`.
     pub fn points_of(&self, k: usize, x: &[f64]) -> Vec<[f64; 3]> {
         let prep = self.model.prepare(&x[..self.n_kin()]);
-        self.instances[k]
-            .q
+        self.effective_q(k, x)
             .iter()
             .map(|q| prep.pose(q).position.into())
             .collect()

@@ -153,7 +153,9 @@ impl PlaneContact {
     /// A measurement of `rows` contacts with the normal hint `normal` (any length).
     pub fn new(rows: usize, normal: V3) -> Result<Self, PluginError> {
         let n0 = normalize(&normal).ok_or_else(|| {
-            PluginError::Config(format!("`normal` must be a non-zero vector, got {normal:?}"))
+            PluginError::Config(format!(
+                "`normal` must be a non-zero vector, got {normal:?}"
+            ))
         })?;
         if rows < 4 {
             return Err(PluginError::Data(format!(
@@ -344,16 +346,23 @@ mod tests {
         let (a, b, off) = (0.2, -0.3, 0.4);
         let n = m.normal(a, b);
         let f = reference_frame(&n);
-        let pts: Vec<V3> = [(0.1, 0.2), (-0.3, 0.5), (0.7, -0.1), (0.0, 0.0), (1.0, 1.0), (-1.0, 0.3)]
-            .iter()
-            .map(|&(x, y)| {
-                let mut p = [n[0] * off, n[1] * off, n[2] * off];
-                for k in 0..3 {
-                    p[k] += x * f[0][k] + y * f[1][k];
-                }
-                p
-            })
-            .collect();
+        let pts: Vec<V3> = [
+            (0.1, 0.2),
+            (-0.3, 0.5),
+            (0.7, -0.1),
+            (0.0, 0.0),
+            (1.0, 1.0),
+            (-1.0, 0.3),
+        ]
+        .iter()
+        .map(|&(x, y)| {
+            let mut p = [n[0] * off, n[1] * off, n[2] * off];
+            for k in 0..3 {
+                p[k] += x * f[0][k] + y * f[1][k];
+            }
+            p
+        })
+        .collect();
         let rot = vec![[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]; 6];
         let poses = Poses {
             rows: 6,
@@ -396,7 +405,11 @@ mod tests {
             .unwrap();
             for i in 0..6 {
                 let fd = (r2[i] - r[i]) / 1e-7;
-                assert!((fd - jo[3 * i + k]).abs() < 1e-6, "param {k} row {i}: {fd} vs {}", jo[3 * i + k]);
+                assert!(
+                    (fd - jo[3 * i + k]).abs() < 1e-6,
+                    "param {k} row {i}: {fd} vs {}",
+                    jo[3 * i + k]
+                );
             }
         }
     }

@@ -45,7 +45,10 @@ pub const ENTRY_SYMBOL: &str = "kincal_plugin_entry_v1";
 /// Prefix of the entry symbol of every ABI major (`kincal_plugin_entry_v<major>`).
 pub const ENTRY_SYMBOL_PREFIX: &str = "kincal_plugin_entry_v";
 // The entry symbol carries the major: bumping ABI_MAJOR must rename it (and the macro).
-const _: () = assert!(ABI_MAJOR == 1, "rename ENTRY_SYMBOL and export_plugin! with the major");
+const _: () = assert!(
+    ABI_MAJOR == 1,
+    "rename ENTRY_SYMBOL and export_plugin! with the major"
+);
 
 /// Success.
 pub const STATUS_OK: i32 = 0;
@@ -209,7 +212,8 @@ pub struct PluginVTable {
         err: *mut *mut c_char,
     ) -> i32,
     /// Check the data at the given poses.
-    pub check: unsafe extern "C" fn(m: Handle, poses: *const PosesRef, err: *mut *mut c_char) -> i32,
+    pub check:
+        unsafe extern "C" fn(m: Handle, poses: *const PosesRef, err: *mut *mut c_char) -> i32,
     /// Residuals and Jacobians into the caller's buffers.
     pub evaluate: unsafe extern "C" fn(
         m: Handle,
@@ -386,7 +390,11 @@ pub fn parse_info(v: &serde_json::Value) -> Result<Info, String> {
                 b[0].as_f64().unwrap_or(f64::NEG_INFINITY),
                 b[1].as_f64().unwrap_or(f64::INFINITY),
             )),
-            Some(_) => return Err(format!("info: own parameter `{name}`: bounds need 2 values")),
+            Some(_) => {
+                return Err(format!(
+                    "info: own parameter `{name}`: bounds need 2 values"
+                ));
+            }
         };
         own_params.push(ParamSpec {
             name,
@@ -410,7 +418,12 @@ pub fn parse_info(v: &serde_json::Value) -> Result<Info, String> {
             rows: g
                 .get("rows")
                 .and_then(|x| x.as_array())
-                .map(|r| r.iter().filter_map(|x| x.as_u64()).map(|x| x as usize).collect())
+                .map(|r| {
+                    r.iter()
+                        .filter_map(|x| x.as_u64())
+                        .map(|x| x as usize)
+                        .collect()
+                })
                 .unwrap_or_default(),
             residuals: usize_of(g, "start")?..usize_of(g, "end")?,
             stride: usize_of(g, "stride")?,

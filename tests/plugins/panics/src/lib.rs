@@ -27,7 +27,12 @@ impl Measurement for Panicky {
         }
         Ok(nominal.to_vec())
     }
-    fn evaluate(&self, poses: &Poses<'_>, _own: &[f64], out: Output<'_>) -> Result<(), PluginError> {
+    fn evaluate(
+        &self,
+        poses: &Poses<'_>,
+        _own: &[f64],
+        out: Output<'_>,
+    ) -> Result<(), PluginError> {
         if self.panic_in == "evaluate" {
             let v: Vec<f64> = Vec::new();
             // an index out of bounds, the typical bug
@@ -55,7 +60,9 @@ impl MeasurementFactory for PanickyFactory {
         config: &serde_json::Value,
         table: &Table,
     ) -> Result<Box<dyn Measurement>, PluginError> {
-        let panic_in = config_str(config, "panic_in")?.unwrap_or("evaluate").to_string();
+        let panic_in = config_str(config, "panic_in")?
+            .unwrap_or("evaluate")
+            .to_string();
         if panic_in == "create" {
             panic!("deliberate panic in create");
         }
