@@ -1,0 +1,437 @@
+//! The `elastostatic` measurement: joint compliances under a payload (q_eff = q + C tau(q))
+//! identified alongside the kinematic parameters, from laser-tracker data and from
+//! probe-point data; the hook's Jacobian against finite differences; config errors.
+
+mod common;
+
+use common::{UR10E_DH, dh};
+use kincal::calibrate::{self, Run};
+use kincal::elastic::{Load, gravity_torques};
+use kincal::identify::Verdict;
+use kincal::kinematics::KinematicModel;
+use kincal::params::Unit;
+use kincal::simulate::{Rng, Spec, generate_poses};
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+const NOISE: f64 = 0.015e-3;
+const TCP: [f64; 3] = [0.002, -0.003, 0.15];
+/// True compliances (rad/(N*m)) of the compliant joints (the gravity-loaded ones: the
+/// deflection of wrist 2 and 3 under 10 kg moves the tool by a few micrometres only).
+const COMPLIANCE: [(&str, f64); 3] = [
+    ("shoulder_lift_joint", 1.0e-6),
+    ("elbow_joint", 2.5e-6),
+    ("wrist_1_joint", 5.0e-6),
+];
+const PAYLOADS: [f64; 3] = [0.0, 5.0, 10.0];
+/// Tracker poses, each measured with every payload.
+const POSES: usize = 2000;
+
+fn model() -> KinematicModel {
+    KinematicModel::from_dh(&dh(UR10E_DH))
+}
+
+fn joints_yaml() -> String {
+    let names: Vec<&str> = COMPLIANCE.iter().map(|c| c.0).collect();
+    format!("[{}]", names.join(", "))
+}
+
+/// Encoder readings of a robot whose links really are at `q_act` under `mass` kg: the
+/// solution of `q + C tau(q) = q_act` (fixed-point iteration; the truth's geometry).
+fn encoder_reading(model: &KinematicModel, truth: &[f64], q_act: &[f64], mass: f64) -> Vec<f64> {
+    let load = Load {
+        gravity: Vector3::new(0.0, 0.0, -9.81),
+        payload_com: Vector3::from(TCP),
+        links: Vec::new(),
+        chain: None,
+    };
+    let mut q = q_act.to_vec();
+    for _ in 0..5 {
+        let tau = gravity_torques(model, truth, &q, mass, &load);
+        for (j, c) in COMPLIANCE.iter() {
+            let k = model.joint_names.iter().position(|n| n == j).unwrap();
+            q[k] = q_act[k] - c * tau[k];
+        }
+    }
+    q
+}
+
+fn perturb_free(model: &KinematicModel, run: &Run, truth: &mut [f64], rng: &mut Rng) {
+    for &i in run.ident.free.iter().filter(|&&i| i < model.n_params()) {
+        truth[i] += match model.params.params[i].unit {
+            Unit::Metre => 1e-3,
+            _ => 0.1f64.to_radians(),
+        } * rng.normal();
+    }
+}
+
+fn nominal_with_tcp(model: &KinematicModel) -> Vec<f64> {
+    let mut p = model.params.nominals();
+    for c in 0..3 {
+        p[model.tool_params[c]] = TCP[c];
+    }
+    p
+}
+
+fn base_in_tracker() -> Isometry3<f64> {
+    Isometry3::from_parts(
+        Translation3::new(1.7, 0.6, -0.4),
+        UnitQuaternion::from_euler_angles(-0.01, 0.015, -0.9),
+    )
+}
+
+/// Link angles of a robot holding encoder readings `q` under `mass` kg: the solution of
+/// `q_act = q + C tau(q_act)` (fixed-point iteration; the truth's geometry).
+fn actual_angles(model: &KinematicModel, truth: &[f64], q: &[f64], mass: f64) -> Vec<f64> {
+    let load = Load {
+        gravity: Vector3::new(0.0, 0.0, -9.81),
+        payload_com: Vector3::from(TCP),
+        links: Vec::new(),
+        chain: None,
+    };
+    let mut q_act = q.to_vec();
+    for _ in 0..5 {
+        let tau = gravity_torques(model, truth, &q_act, mass, &load);
+        for (j, c) in COMPLIANCE.iter() {
+            let k = model.joint_names.iter().position(|n| n == j).unwrap();
+            q_act[k] = q[k] + c * tau[k];
+        }
+    }
+    q_act
+}
+
+/// Tracker CSV (joints rad, x y z mm, payload kg) for the true parameters `truth` (with the
+/// compliances of `COMPLIANCE` when `elastic`): `n` poses, each held with 0, 5 and 10 kg.
+fn write_tracker_data(
+    path: &Path,
+    model: &KinematicModel,
+    truth: &[f64],
+    n: usize,
+    elastic: bool,
+    rng: &mut Rng,
+) {
+    let prep = model.prepare(truth);
+    let mut s = model.joint_names.join(",");
+    s.push_str(",x,y,z,payload\n");
+    for _ in 0..n {
+        let q: Vec<f64> = (0..6).map(|_| rng.range(-2.5, 2.5)).collect();
+        for mass in PAYLOADS {
+            let q_act = if elastic {
+                actual_angles(model, truth, &q, mass)
+            } else {
+                q.clone()
+            };
+            let p = base_in_tracker() * Point3::from(prep.pose(&q_act).position);
+            let m = p.coords + Vector3::new(rng.normal(), rng.normal(), rng.normal()) * NOISE;
+            for v in &q {
+                let _ = write!(s, "{v:e},");
+            }
+            let _ = writeln!(s, "{:e},{:e},{:e},{mass}", m.x * 1e3, m.y * 1e3, m.z * 1e3);
+        }
+    }
+    std::fs::write(path, s).unwrap();
+}
+
+fn write_config(dir: &Path, measurements: &str) -> PathBuf {
+    std::fs::write(dir.join("robot.dh.yaml"), UR10E_DH).unwrap();
+    let cfg = format!(
+        "robot: {{dh: robot.dh.yaml}}\nunits: {{length: mm}}\ntool: {{xyz: [2, -3, 150], init: given}}\nparameters:\n  - {{match: \"*\", status: identify}}\nmeasurements:\n{measurements}solver: {{method: lm, max_iterations: 100}}\n"
+    );
+    let path = dir.join("run.yaml");
+    std::fs::write(&path, cfg).unwrap();
+    path
+}
+
+/// Check the compliance estimates: all physical (>= 0), each within `tol` (relative) of the
+/// truth, or (`tol` infinite) within 4 standard deviations.
+fn check_compliances(run: &Run, x: &[f64], std: &[f64], tol: f64) -> f64 {
+    let mut worst: f64 = 0.0;
+    for (j, c) in COMPLIANCE {
+        let i = run
+            .problem
+            .params
+            .index(&format!("elastic.{j}.compliance"))
+            .unwrap();
+        assert!(run.ident.free.contains(&i), "{j} compliance estimated");
+        let rel = (x[i] - c) / c;
+        eprintln!(
+            "  {j:<20} truth {c:.2e} estimate {:.4e} ({:+.2} %, std {:.2} %)",
+            x[i],
+            100.0 * rel,
+            100.0 * std[i] / c
+        );
+        assert!(x[i] >= 0.0, "{j}: unphysical compliance {}", x[i]);
+        assert!(rel.abs() < tol, "{j}: {} vs truth {c}", x[i]);
+        if tol.is_infinite() {
+            assert!(
+                (x[i] - c).abs() < 4.0 * std[i],
+                "{j}: {} vs truth {c}",
+                x[i]
+            );
+        }
+        worst = worst.max(rel.abs());
+    }
+    worst
+}
+
+#[test]
+fn compliances_are_recovered_within_5_percent_from_tracker_data_with_payloads() {
+    let model = model();
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = write_config(
+        dir.path(),
+        &format!(
+            "  - {{name: tracker, type: tracker, file: tracker.csv, length_unit: mm}}\n  - {{name: elastic, type: elastostatic, joints: {}}}\n",
+            joints_yaml()
+        ),
+    );
+    let mut rng = Rng::new(11);
+    let mut truth = nominal_with_tcp(&model);
+    write_tracker_data(
+        &dir.path().join("tracker.csv"),
+        &model,
+        &truth,
+        POSES,
+        false,
+        &mut rng,
+    );
+    let run0 = calibrate::prepare(&cfg, None).unwrap();
+    perturb_free(&model, &run0, &mut truth, &mut rng);
+    write_tracker_data(
+        &dir.path().join("tracker.csv"),
+        &model,
+        &truth,
+        POSES,
+        true,
+        &mut rng,
+    );
+    let run = calibrate::prepare(&cfg, None).unwrap();
+    assert_eq!(run.ident.free, run0.ident.free);
+    let out = calibrate::solve(&run, |_| {}).unwrap();
+    assert!(
+        out.solution.status.is_converged(),
+        "{:?}",
+        out.solution.status
+    );
+    let sigma =
+        (out.solution.final_cost / (run.problem.n_residuals - run.ident.free.len()) as f64).sqrt();
+    eprintln!(
+        "tracker, {POSES} poses x payloads 0/5/10 kg: J {:.4e} -> {:.4e} m^2 in {} iterations ({:?}), {} estimated, residual sigma {:.4} mm",
+        out.solution.initial_cost,
+        out.solution.final_cost,
+        out.solution.iterations,
+        out.solution.status,
+        run.ident.free.len(),
+        sigma * 1e3
+    );
+    let worst = check_compliances(&run, &out.x, &out.std, 0.05);
+    eprintln!("worst compliance error {:.2} %", 100.0 * worst);
+    // ... alongside the kinematic parameters (theta_1, d_1 trade with the tracker frame)
+    let p = &run.problem.params.params;
+    let mut worst_len: f64 = 0.0;
+    for &i in run.ident.free.iter().filter(|&&i| i < model.n_params()) {
+        if p[i].name.starts_with("shoulder_pan_joint.") {
+            continue;
+        }
+        let e = out.x[i] - truth[i];
+        assert!(
+            e.abs() < 5.0 * out.std[i],
+            "{}: {e:e} (std {:e})",
+            p[i].name,
+            out.std[i]
+        );
+        if p[i].unit == Unit::Metre {
+            worst_len = worst_len.max(e.abs());
+        }
+    }
+    eprintln!("worst length error {:.4} mm", worst_len * 1e3);
+    // Without the elastostatic block, the same data leave a systematic residual.
+    let cfg_rigid = write_config(
+        dir.path(),
+        "  - {name: tracker, type: tracker, file: tracker.csv, length_unit: mm}\n",
+    );
+    let rigid = calibrate::solve(&calibrate::prepare(&cfg_rigid, None).unwrap(), |_| {}).unwrap();
+    eprintln!(
+        "rigid model on the same data: J {:.4e} m^2 (elastic {:.4e})",
+        rigid.solution.final_cost, out.solution.final_cost
+    );
+    assert!(rigid.solution.final_cost > 3.0 * out.solution.final_cost);
+}
+
+#[test]
+fn compliances_are_recovered_from_probe_point_series_with_payload_per_series() {
+    let model = model();
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = write_config(
+        dir.path(),
+        &format!(
+            "  - {{name: points, type: probe-point, file: probe.csv}}\n  - {{name: elastic, type: elastostatic, joints: {}, series_payload: {{a0: 0, a1: 5, a2: 10, b0: 0, b1: 5, b2: 10, c0: 0, c1: 5, c2: 10}}}}\n",
+            joints_yaml()
+        ),
+    );
+    let spec: Spec = serde_yaml::from_str(
+        "robot: {}\nunits: {length: mm, angle: deg}\ntool: [2, -3, 150]\npoints: 3\nposes_per_point: 25\norientation_spread: 60\npointing_noise: 0.0\nseed: 3\n",
+    )
+    .unwrap();
+    // Each fixed point probed three times, with 0, 5 and 10 kg.
+    let write = |truth: &[f64], elastic: bool, noise: f64| {
+        let mut s = format!("series,{}\n", model.joint_names.join(","));
+        for (k, mass) in PAYLOADS.iter().enumerate() {
+            let mut sp = spec.clone();
+            sp.seed = 3;
+            sp.pointing_noise = noise * 1e3;
+            let (series, _) =
+                generate_poses(&sp, &model, truth, &mut Rng::new(3 + k as u64)).unwrap();
+            for (i, rows) in series.iter().enumerate() {
+                for q_act in rows {
+                    let q = if elastic {
+                        encoder_reading(&model, truth, q_act, *mass)
+                    } else {
+                        q_act.clone()
+                    };
+                    let v: Vec<String> = q.iter().map(|v| format!("{v:e}")).collect();
+                    let _ = writeln!(s, "{}{k},{}", ["a", "b", "c"][i], v.join(","));
+                }
+            }
+        }
+        std::fs::write(dir.path().join("probe.csv"), s).unwrap();
+    };
+    let mut rng = Rng::new(12);
+    let mut truth = nominal_with_tcp(&model);
+    write(&truth, false, 0.0);
+    let run0 = calibrate::prepare(&cfg, None).unwrap();
+    perturb_free(&model, &run0, &mut truth, &mut rng);
+    for noise in [0.0, 0.005e-3] {
+        write(&truth, true, noise);
+        let run = calibrate::prepare(&cfg, None).unwrap();
+        assert_eq!(run.ident.free, run0.ident.free);
+        let out = calibrate::solve(&run, |_| {}).unwrap();
+        assert!(
+            out.solution.status.is_converged(),
+            "{:?}",
+            out.solution.status
+        );
+        eprintln!(
+            "probe-point, pointing noise {:.3} mm: J {:.4e} -> {:.4e} m^2",
+            noise * 1e3,
+            out.solution.initial_cost,
+            out.solution.final_cost
+        );
+        // noise-free: exact up to the torques' second-order geometry dependence; with noise:
+        // consistent with the reported standard deviations
+        let tol = if noise == 0.0 { 1e-2 } else { f64::INFINITY };
+        check_compliances(&run, &out.x, &out.std, tol);
+    }
+}
+
+#[test]
+fn the_compliance_jacobian_matches_finite_differences_and_j1_is_unidentifiable() {
+    let model = model();
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = write_config(
+        dir.path(),
+        "  - {name: tracker, type: tracker, file: tracker.csv, length_unit: mm}\n  - {name: elastic, type: elastostatic, payload_com: [0.05, 0.02, 0.1], compliance: 3.0e-6}\n",
+    );
+    let mut rng = Rng::new(13);
+    write_tracker_data(
+        &dir.path().join("tracker.csv"),
+        &model,
+        &nominal_with_tcp(&model),
+        20,
+        false,
+        &mut rng,
+    );
+    let run = calibrate::prepare(&cfg, None).unwrap();
+    let pr = &run.problem;
+    // default joints: every revolute joint; the vertical first axis carries no gravity torque
+    let names: Vec<String> = model
+        .joint_names
+        .iter()
+        .map(|j| format!("elastic.{j}.compliance"))
+        .collect();
+    for n in &names {
+        assert!(pr.params.index(n).is_some(), "{n}");
+    }
+    let j1 = pr.params.index(&names[0]).unwrap();
+    assert!(
+        matches!(&run.ident.verdicts[j1], Verdict::Unidentifiable(r) if r.contains("no effect")),
+        "{:?}",
+        run.ident.verdicts[j1]
+    );
+    let x = pr.params.values();
+    let mut r = vec![0.0; pr.n_residuals];
+    let mut g = nalgebra::DMatrix::zeros(pr.n_residuals, pr.params.len());
+    pr.evaluate(&x, &mut r, Some(&mut g)).unwrap();
+    let mut worst: f64 = 0.0;
+    for n in names.iter().skip(1) {
+        let i = pr.params.index(n).unwrap();
+        let h = 1e-7;
+        let (mut xp, mut xm) = (x.clone(), x.clone());
+        xp[i] += h;
+        xm[i] -= h;
+        let (mut rp, mut rm) = (r.clone(), r.clone());
+        pr.evaluate(&xp, &mut rp, None).unwrap();
+        pr.evaluate(&xm, &mut rm, None).unwrap();
+        let scale = g.column(i).amax().max(1e-12);
+        for k in 0..r.len() {
+            let fd = (rp[k] - rm[k]) / (2.0 * h);
+            worst = worst.max((fd - g[(k, i)]).abs() / scale);
+        }
+    }
+    eprintln!("compliance Jacobian vs central differences: worst relative error {worst:.2e}");
+    assert!(worst < 1e-6, "{worst}");
+    // The deflection moves the tool points the kinematics sees.
+    let i2 = pr.params.index(&names[1]).unwrap();
+    assert!(g.column(i2).amax() > 1.0, "d r / d c in m per rad/(N m)");
+}
+
+#[test]
+fn elastostatic_config_errors_name_the_key() {
+    let model = model();
+    let dir = tempfile::tempdir().unwrap();
+    let mut rng = Rng::new(14);
+    write_tracker_data(
+        &dir.path().join("tracker.csv"),
+        &model,
+        &nominal_with_tcp(&model),
+        10,
+        false,
+        &mut rng,
+    );
+    for (block, expect) in [
+        (
+            "{name: elastic, type: elastostatic, joints: [knee]}",
+            "`knee` is not a joint",
+        ),
+        (
+            "{name: elastic, type: elastostatic, apply_to: [nothing]}",
+            "no measurement named `nothing`",
+        ),
+        (
+            "{name: elastic, type: elastostatic, gravity: [0, 1]}",
+            "gravity",
+        ),
+        (
+            "{name: elastic, type: elastostatic, link_masses: true}",
+            "no link inertials",
+        ),
+        (
+            "{name: elastic, type: elastostatic, stiffness: 3}",
+            "unknown key",
+        ),
+        (
+            "{name: elastic, type: elastostatic, compliance: -1}",
+            "compliance",
+        ),
+    ] {
+        let cfg = write_config(
+            dir.path(),
+            &format!(
+                "  - {{name: tracker, type: tracker, file: tracker.csv, length_unit: mm}}\n  - {block}\n"
+            ),
+        );
+        let e = calibrate::prepare(&cfg, None).err().unwrap().to_string();
+        assert!(e.contains(expect) && e.contains("run.yaml"), "{block}: {e}");
+    }
+}
