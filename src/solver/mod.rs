@@ -1,8 +1,12 @@
 //! Solvers, separate from the problems they solve: a [`LeastSquares`] problem is anything
 //! that gives residuals and a Jacobian; [`lm`] is the seed paper's Levenberg-Marquardt
-//! (eq. 17). Convergence is a [`Status`], never an error.
+//! (eq. 17), [`trust_region`] the bounded trust-region method (clarabel subproblems), and
+//! [`robust`] the robust losses (IRLS around either). Convergence is a [`Status`], never an
+//! error.
 
 pub mod lm;
+pub mod robust;
+pub mod trust_region;
 
 use nalgebra::DMatrix;
 

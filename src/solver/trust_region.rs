@@ -1,0 +1,456 @@
+//! Bounded trust-region Gauss-Newton: each step minimises the quadratic model of J in
+//! column-scaled variables `z = D x` (`D` = column norms of the Jacobian, as in [`super::lm`]),
+//!
+//! `min_s 1/2 s^T (Gs^T Gs) s + (Gs^T r)^T s`  subject to  `l <= s <= u`,
+//!
+//! where the box `[l, u]` is the parameter bounds (shifted to the current point and scaled)
+//! intersected with the trust region `|s_i| <= radius`. The subproblem is a convex QP solved
+//! with clarabel (`A s + slack = b`, `slack >= 0`, `A = [I; -I]`). One clarabel solver is
+//! built at the first step and reused: the sparsity of `P` (dense upper triangle) and `A`
+//! never changes, so later steps only overwrite the numbers (`update_P`, `update_q`,
+//! `update_b`; presolve and zero dropping are disabled so clarabel allows these updates) and
+//! keep clarabel's symbolic KKT factorisation.
+//!
+//! Step acceptance is the usual ratio test `rho = (J - J_trial) / predicted`; the radius
+//! shrinks to a quarter of the step taken when `rho < 0.25` (or the step is rejected) and
+//! doubles when `rho > 0.75` and the step hit the trust-region box. Every trial point is
+//! clamped into the bounds (interior-point solutions may overshoot by ~1e-9), and a
+//! component that reaches a bound within the QP tolerance is set exactly on it, so every
+//! iterate lies within `[lower, upper]` and an active bound is met exactly.
+//!
+//! Termination and [`Status`] as in [`super::lm`]: `|dJ| < delta` on an accepted step
+//! (`Converged`), scaled step below `x_tol * (1 + |D x|)` (`SmallStep`), projected scaled
+//! gradient below `g_tol * |r|` or no model decrease left (`SmallGradient`), 50 rejected steps
+//! in a row (`Stalled`), the iteration limit (`MaxIterations`), non-finite values or a failed
+//! subproblem (`NumericalFailure`).
+
+use super::{Iteration, LeastSquares, Solution, Status, column_norms, lm};
+use clarabel::algebra::CscMatrix;
+use clarabel::solver::{DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT};
+use nalgebra::{DMatrix, DVector};
+
+/// Settings of the trust-region solver.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Settings {
+    /// Initial radius of the box trust region in scaled variables (residual units);
+    /// 0 picks `max(|D x0|, 1e-3 |r0|)`.
+    pub radius: f64,
+    /// Stop when an accepted step changes J by less than this (m^2 for point criteria).
+    pub delta: f64,
+    /// Stop when the scaled step is below `x_tol * (1 + |D x|)`.
+    pub x_tol: f64,
+    /// Stop when the largest projected scaled gradient is below `g_tol * |r|`.
+    pub g_tol: f64,
+    /// Iteration limit.
+    pub max_iterations: usize,
+}
+
+impl Default for Settings {
+    fn default() -> Self {
+        Settings::from(&lm::Settings::default())
+    }
+}
+
+impl From<&lm::Settings> for Settings {
+    /// The shared stopping rules of an LM configuration (`delta`, `x_tol`, `max_iterations`).
+    fn from(s: &lm::Settings) -> Self {
+        Settings { radius: 0.0, delta: s.delta, x_tol: s.x_tol, g_tol: 1e-14, max_iterations: s.max_iterations }
+    }
+}
+
+impl Settings {
+    /// Check the settings; the message names the key.
+    pub fn validate(&self) -> Result<(), String> {
+        for (k, v) in [("radius", self.radius), ("delta", self.delta), ("x_tol", self.x_tol), ("g_tol", self.g_tol)] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(format!("solver.{k}: must be >= 0, got {v}"));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Relative tolerance (of the step scale) within which a QP solution component counts as
+/// lying on its box bound.
+const SNAP: f64 = 1e-8;
+/// The QP box is at most this many Newton-step lengths wide (keeps the subproblem well scaled
+/// when the radius is far larger than any useful step).
+const BOX_CAP: f64 = 1e3;
+
+/// The box-constrained QP of one step, with its reusable clarabel solver.
+struct BoxQp {
+    k: usize,
+    a: CscMatrix<f64>,
+    solver: Option<DefaultSolver<f64>>,
+    /// Steps solved with updated data instead of a new solver.
+    reused: usize,
+}
+
+fn qp_settings() -> DefaultSettings<f64> {
+    DefaultSettingsBuilder::default()
+        .verbose(false)
+        .presolve_enable(false)
+        .input_sparse_dropzeros(false)
+        .tol_gap_abs(1e-11)
+        .tol_gap_rel(1e-11)
+        .tol_feas(1e-11)
+        .tol_ktratio(1e-9)
+        .max_iter(200)
+        .build()
+        .unwrap_or_default()
+}
+
+impl BoxQp {
+    fn new(k: usize) -> BoxQp {
+        // A = [I; -I]: column j has +1 in row j and -1 in row k + j.
+        let colptr = (0..=k).map(|j| 2 * j).collect();
+        let rowval = (0..k).flat_map(|j| [j, k + j]).collect();
+        let nzval = (0..k).flat_map(|_| [1.0, -1.0]).collect();
+        BoxQp { k, a: CscMatrix::new(2 * k, k, colptr, rowval, nzval), solver: None, reused: 0 }
+    }
+
+    /// `min 1/2 t^T P t + q^T t` s.t. `lo <= t <= hi`, `P` dense symmetric (`k x k`);
+    /// returns `t`, or None if clarabel fails.
+    fn solve(&mut self, p: &DMatrix<f64>, q: &[f64], lo: &[f64], hi: &[f64]) -> Option<Vec<f64>> {
+        let k = self.k;
+        // Upper triangle, column by column.
+        let nz: Vec<f64> = (0..k).flat_map(|j| (0..=j).map(move |i| (i, j))).map(|(i, j)| p[(i, j)]).collect();
+        let b: Vec<f64> = hi.iter().copied().chain(lo.iter().map(|v| -v)).collect();
+        let updated = match self.solver.as_mut() {
+            Some(s) => s.update_P(&nz).is_ok() && s.update_q(&q.to_vec()).is_ok() && s.update_b(&b).is_ok(),
+            None => false,
+        };
+        if updated {
+            self.reused += 1;
+        } else {
+            let colptr = (0..=k).map(|j| j * (j + 1) / 2).collect();
+            let rowval = (0..k).flat_map(|j| 0..=j).collect();
+            let pm = CscMatrix::new(k, k, colptr, rowval, nz);
+            let cones = [SupportedConeT::NonnegativeConeT(2 * k)];
+            self.solver = Some(DefaultSolver::new(&pm, q, &self.a, &b, &cones, qp_settings()).ok()?);
+        }
+        let s = self.solver.as_mut()?;
+        s.solve();
+        match s.solution.status {
+            SolverStatus::Solved | SolverStatus::AlmostSolved => {
+                let t = s.solution.x.clone();
+                t.iter().all(|v| v.is_finite()).then_some(t)
+            }
+            _ => None,
+        }
+    }
+}
+
+/// Gauss-Newton step `-H_FF^-1 g_F` of the components not `fixed` (these get 0).
+fn reduced_newton(h: &DMatrix<f64>, g: &[f64], fixed: &[bool]) -> Option<Vec<f64>> {
+    let free: Vec<usize> = (0..g.len()).filter(|&a| !fixed[a]).collect();
+    let mut out = vec![0.0; g.len()];
+    if free.is_empty() {
+        return Some(out);
+    }
+    let hf = DMatrix::from_fn(free.len(), free.len(), |a, b| h[(free[a], free[b])]);
+    let gf = DVector::from_fn(free.len(), |a, _| -g[free[a]]);
+    let sf = hf.cholesky()?.solve(&gf);
+    for (a, &i) in free.iter().enumerate() {
+        out[i] = sf[a];
+    }
+    Some(out)
+}
+
+/// Active-set polish of an approximate solution `s` of `min 1/2 s^T H s + g^T s`,
+/// `l <= s <= u`: components within `1e-6 sigma` of a side are held on it, the others solve
+/// the reduced Newton system exactly. Returns the polished step if it is feasible and the
+/// multipliers of the held components have the right sign (the KKT conditions hold), else
+/// None.
+fn polish(h: &DMatrix<f64>, g: &[f64], l: &[f64], u: &[f64], s: &[f64], sigma: f64) -> Option<Vec<f64>> {
+    let k = g.len();
+    let tol = 1e-6 * sigma;
+    let at: Vec<Option<f64>> = (0..k)
+        .map(|a| {
+            if u[a] - s[a] <= tol {
+                Some(u[a])
+            } else if s[a] - l[a] <= tol {
+                Some(l[a])
+            } else {
+                None
+            }
+        })
+        .collect();
+    let fixed: Vec<bool> = at.iter().map(Option::is_some).collect();
+    // g_F + H_FA s_A moves into the gradient of the reduced system.
+    let sa: Vec<f64> = at.iter().map(|v| v.unwrap_or(0.0)).collect();
+    let hsa = h * DVector::from_column_slice(&sa);
+    let gr: Vec<f64> = (0..k).map(|a| g[a] + hsa[a]).collect();
+    let sf = reduced_newton(h, &gr, &fixed)?;
+    let out: Vec<f64> = (0..k).map(|a| at[a].unwrap_or(sf[a])).collect();
+    let feas = 1e-9 * sigma;
+    if (0..k).any(|a| !fixed[a] && (out[a] < l[a] - feas || out[a] > u[a] + feas)) {
+        return None;
+    }
+    let out: Vec<f64> = (0..k).map(|a| out[a].clamp(l[a], u[a])).collect();
+    // Model gradient at the polished step: pushes outward at every held side.
+    let q = h * DVector::from_column_slice(&out);
+    let qtol = 1e-9 * g.iter().fold(0.0f64, |acc, v| acc.max(v.abs()));
+    for a in 0..k {
+        let qa = q[a] + g[a];
+        match at[a] {
+            Some(b) if b == u[a] && qa > qtol => return None,
+            Some(b) if b == l[a] && b != u[a] && qa < -qtol => return None,
+            _ => {}
+        }
+    }
+    out.iter().all(|v| v.is_finite()).then_some(out)
+}
+
+/// Minimise `problem` from `x0` within `lower <= x <= upper` (use `-inf`/`+inf` for unbounded
+/// parameters; `x0` is clamped into the bounds); `observe` sees every iteration. The
+/// `damping` of each [`Iteration`] is the trust-region radius after the iteration.
+pub fn solve(
+    problem: &dyn LeastSquares,
+    x0: &[f64],
+    lower: &[f64],
+    upper: &[f64],
+    s: &Settings,
+    mut observe: impl FnMut(&Iteration),
+) -> Solution {
+    let n = problem.n_params();
+    let m = problem.n_residuals();
+    assert!(lower.len() == n && upper.len() == n && x0.len() == n, "trust_region::solve: bounds and x0 need one entry per parameter");
+    let mut x: Vec<f64> = (0..n).map(|i| x0[i].max(lower[i]).min(upper[i])).collect();
+    let mut r = vec![0.0; m];
+    let mut j = DMatrix::zeros(m, n);
+    let mut evaluations = 1;
+    if problem.jacobian(&x, &mut r, &mut j).is_err() {
+        return Solution {
+            x,
+            status: Status::NumericalFailure,
+            iterations: 0,
+            initial_cost: f64::NAN,
+            final_cost: f64::NAN,
+            history: Vec::new(),
+            residuals: r,
+            jacobian: j,
+            evaluations,
+        };
+    }
+    let initial_cost = problem.cost(&r);
+    let mut cost = initial_cost;
+    let mut scale = column_norms(&j);
+    // Parameters that can move at all (lower < upper); the others stay where they are.
+    let movable: Vec<usize> = (0..n).filter(|&i| upper[i] > lower[i]).collect();
+    let k = movable.len();
+    let norm = |v: &[f64]| v.iter().map(|a| a * a).sum::<f64>().sqrt();
+    let mut radius = if s.radius > 0.0 {
+        s.radius
+    } else {
+        let zx: Vec<f64> = x.iter().zip(&scale).map(|(a, d)| a * d).collect();
+        norm(&zx).max(1e-3 * norm(&r)).max(f64::MIN_POSITIVE)
+    };
+    let mut qp = BoxQp::new(k);
+    let mut history = Vec::new();
+    let mut status = Status::MaxIterations;
+    let mut r_trial = vec![0.0; m];
+    let mut iterations = 0;
+    let mut rejected = 0;
+    if k == 0 {
+        status = Status::SmallGradient;
+    }
+    while iterations < s.max_iterations && k > 0 {
+        let jtj = j.tr_mul(&j);
+        let jtr = j.tr_mul(&DVector::from_column_slice(&r));
+        // Scaled model on the movable parameters.
+        let h = DMatrix::from_fn(k, k, |a, b| {
+            let (ia, ib) = (movable[a], movable[b]);
+            jtj[(ia, ib)] / (scale[ia] * scale[ib])
+        });
+        let g: Vec<f64> = movable.iter().map(|&i| jtr[i] / scale[i]).collect();
+        // Distance to the bounds in scaled variables (lo <= 0 <= hi).
+        let lo: Vec<f64> = movable.iter().map(|&i| (scale[i] * (lower[i] - x[i])).min(0.0)).collect();
+        let hi: Vec<f64> = movable.iter().map(|&i| (scale[i] * (upper[i] - x[i])).max(0.0)).collect();
+        let pg = (0..k).map(|a| (-g[a]).clamp(lo[a], hi[a]).abs()).fold(0.0, f64::max);
+        if !pg.is_finite() {
+            status = Status::NumericalFailure;
+            break;
+        }
+        if pg == 0.0 || pg <= s.g_tol * norm(&r) {
+            status = Status::SmallGradient;
+            break;
+        }
+        iterations += 1;
+        // Scale of the subproblem: the Gauss-Newton step of the parameters that are not
+        // pressed against a bound by the gradient.
+        let blocked: Vec<bool> = (0..k).map(|a| (hi[a] == 0.0 && g[a] < 0.0) || (lo[a] == 0.0 && g[a] > 0.0)).collect();
+        let sigma = reduced_newton(&h, &g, &blocked)
+            .map(|v| v.iter().fold(0.0f64, |acc, x| acc.max(x.abs())))
+            .filter(|v| v.is_finite() && *v > 0.0)
+            .map_or(radius, |v| v.min(radius));
+        let eff = radius.min(BOX_CAP * sigma);
+        let l: Vec<f64> = lo.iter().map(|v| v.max(-eff)).collect();
+        let u: Vec<f64> = hi.iter().map(|v| v.min(eff)).collect();
+        // In t = s / sigma, objective divided by c: the numbers that matter are O(1) for
+        // clarabel's absolute tolerances.
+        let free_max = |f: &dyn Fn(usize) -> f64| (0..k).filter(|&a| !blocked[a]).map(f).fold(0.0, f64::max);
+        let hmax = free_max(&|a| h[(a, a)]);
+        let gmax = free_max(&|a| g[a].abs());
+        let c = (sigma * sigma * hmax).max(sigma * gmax).max(f64::MIN_POSITIVE);
+        let pt = h.map(|v| v * sigma * sigma / c);
+        let qt: Vec<f64> = g.iter().map(|v| v * sigma / c).collect();
+        let lt: Vec<f64> = l.iter().map(|v| v / sigma).collect();
+        let ut: Vec<f64> = u.iter().map(|v| v / sigma).collect();
+        let Some(t) = qp.solve(&pt, &qt, &lt, &ut) else {
+            status = Status::NumericalFailure;
+            break;
+        };
+        // Step in scaled variables, clamped into the box, then polished on the active set
+        // clarabel found (exact to roundoff when the KKT conditions confirm that set).
+        let raw: Vec<f64> = (0..k).map(|a| (sigma * t[a]).clamp(l[a], u[a])).collect();
+        let v_all = polish(&h, &g, &l, &u, &raw, sigma).unwrap_or_else(|| {
+            (0..k)
+                .map(|a| {
+                    let tol = SNAP * sigma;
+                    if u[a] - raw[a] <= tol {
+                        u[a]
+                    } else if raw[a] - l[a] <= tol {
+                        l[a]
+                    } else {
+                        raw[a]
+                    }
+                })
+                .collect()
+        });
+        let mut step = vec![0.0; k];
+        let mut hit_box = false;
+        let mut trial = x.clone();
+        for a in 0..k {
+            let i = movable[a];
+            let v = v_all[a];
+            trial[i] = if v == hi[a] && hi[a] < eff {
+                upper[i]
+            } else if v == lo[a] && -lo[a] < eff {
+                lower[i]
+            } else {
+                (x[i] + v / scale[i]).clamp(lower[i], upper[i])
+            };
+            hit_box |= (v == u[a] && u[a] == eff && hi[a] > eff) || (v == l[a] && l[a] == -eff && lo[a] < -eff);
+            step[a] = (trial[i] - x[i]) * scale[i];
+        }
+        // Predicted decrease of J = |r|^2 for the step actually taken.
+        let hs = &h * DVector::from_column_slice(&step);
+        let pred = -(2.0 * step.iter().zip(&g).map(|(a, b)| a * b).sum::<f64>() + step.iter().zip(hs.iter()).map(|(a, b)| a * b).sum::<f64>());
+        let dz = norm(&step);
+        if !(pred > 0.0) {
+            // The model cannot be lowered within the bounds: a stationary point to the
+            // accuracy of the subproblem.
+            status = if pred.is_nan() { Status::NumericalFailure } else { Status::SmallGradient };
+            break;
+        }
+        evaluations += 1;
+        let trial_cost = match problem.residuals(&trial, &mut r_trial) {
+            Ok(()) => problem.cost(&r_trial),
+            Err(_) => f64::INFINITY,
+        };
+        let rho = (cost - trial_cost) / pred;
+        let accepted = trial_cost.is_finite() && trial_cost < cost && rho > 1e-4;
+        let old = cost;
+        let smax = step.iter().fold(0.0f64, |acc, v| acc.max(v.abs()));
+        if !accepted || rho < 0.25 {
+            radius = 0.25 * smax;
+        } else if rho > 0.75 && hit_box {
+            radius = radius.max(2.0 * eff);
+        }
+        if accepted {
+            x = trial;
+            cost = trial_cost;
+            rejected = 0;
+        } else {
+            rejected += 1;
+        }
+        let it = Iteration { iteration: iterations, trial_cost, cost, damping: radius, accepted };
+        observe(&it);
+        history.push(it);
+        let zx = x.iter().zip(&scale).map(|(a, d)| (a * d) * (a * d)).sum::<f64>().sqrt();
+        if accepted {
+            evaluations += 1;
+            if problem.jacobian(&x, &mut r, &mut j).is_err() {
+                status = Status::NumericalFailure;
+                break;
+            }
+            for (d, c) in scale.iter_mut().zip(column_norms(&j)) {
+                *d = d.max(c);
+            }
+            if (old - cost).abs() < s.delta {
+                status = Status::Converged;
+                break;
+            }
+        }
+        if dz <= s.x_tol * (1.0 + zx) {
+            status = Status::SmallStep;
+            break;
+        }
+        if rejected >= 50 || !(radius > 0.0) {
+            status = Status::Stalled;
+            break;
+        }
+    }
+    Solution { x, status, iterations, initial_cost, final_cost: cost, history, residuals: r, jacobian: j, evaluations }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Rosenbrock as least squares: r = (10 (y - x^2), 1 - x); minimum at (1, 1).
+    struct Rosen;
+    impl LeastSquares for Rosen {
+        fn n_params(&self) -> usize {
+            2
+        }
+        fn n_residuals(&self) -> usize {
+            2
+        }
+        fn residuals(&self, x: &[f64], r: &mut [f64]) -> Result<(), String> {
+            r[0] = 10.0 * (x[1] - x[0] * x[0]);
+            r[1] = 1.0 - x[0];
+            Ok(())
+        }
+        fn jacobian(&self, x: &[f64], r: &mut [f64], j: &mut DMatrix<f64>) -> Result<(), String> {
+            self.residuals(x, r)?;
+            j[(0, 0)] = -20.0 * x[0];
+            j[(0, 1)] = 10.0;
+            j[(1, 0)] = -1.0;
+            j[(1, 1)] = 0.0;
+            Ok(())
+        }
+    }
+
+    #[test]
+    fn unbounded_rosenbrock_reaches_the_minimum() {
+        let s = Settings { delta: 0.0, ..Settings::default() };
+        let inf = f64::INFINITY;
+        let sol = solve(&Rosen, &[-1.2, 1.0], &[-inf; 2], &[inf; 2], &s, |_| {});
+        assert!(sol.status.is_converged(), "{:?}", sol.status);
+        assert!((sol.x[0] - 1.0).abs() < 1e-10 && (sol.x[1] - 1.0).abs() < 1e-10, "{:?}", sol.x);
+    }
+
+    #[test]
+    fn bounded_rosenbrock_stops_exactly_on_the_bound() {
+        // With x <= 0.5 the minimum is at (0.5, 0.25): on the bound, y free.
+        let s = Settings { delta: 0.0, ..Settings::default() };
+        let inf = f64::INFINITY;
+        let sol = solve(&Rosen, &[-1.2, 1.0], &[-inf, -inf], &[0.5, inf], &s, |_| {});
+        assert!(sol.status.is_converged(), "{:?}", sol.status);
+        eprintln!("{:?} {:?}", sol.status, sol.history);
+        assert_eq!(sol.x[0], 0.5);
+        assert!((sol.x[1] - 0.25).abs() < 1e-12, "{:?}", sol.x);
+    }
+
+    #[test]
+    fn a_parameter_with_equal_bounds_does_not_move() {
+        let s = Settings { delta: 0.0, ..Settings::default() };
+        let inf = f64::INFINITY;
+        let sol = solve(&Rosen, &[0.3, 1.0], &[0.3, -inf], &[0.3, inf], &s, |_| {});
+        assert!(sol.status.is_converged(), "{:?}", sol.status);
+        assert_eq!(sol.x[0], 0.3);
+        assert!((sol.x[1] - 0.09).abs() < 1e-12, "{:?}", sol.x);
+    }
+}
