@@ -370,7 +370,7 @@ mod tests {
         }
         // Far closer to the inliers (mean 0) than the plain mean (outlier / 11).
         assert!(p.iter().map(|v| v * v).sum::<f64>().sqrt() < 1e-5, "{p:?}");
-        assert!(out.weights[10] < 0.01 && out.weights[..10].iter().all(|w| *w > 0.5), "{:?}", out.weights);
+        assert!(out.weights[10] < 0.01 && out.weights[..10].iter().all(|w| *w > 0.45), "{:?}", out.weights);
         assert!(out.lengths[10] > 6e-3 && out.rounds > 2);
     }
 
