@@ -9,7 +9,7 @@ use crate::model::{DhModel, ModelError, urdf::UrdfSource};
 use crate::params::{ParamSet, Status};
 use crate::pivot::pivot_calibration;
 use crate::problem::{Instance, Problem};
-use crate::solver::{self, LeastSquares, Solution, lm};
+use crate::solver::{self, LeastSquares, Solution, lm, robust, trust_region};
 use kincal_plugin_sdk::{MeasurementFactory, Table};
 use nalgebra::{DMatrix, Matrix3, Vector3};
 use std::path::{Path, PathBuf};
@@ -73,8 +73,12 @@ pub struct Run {
     pub warnings: Vec<String>,
     /// Solver method (`lm` or `trust-region`).
     pub method: String,
-    /// LM settings.
+    /// LM settings (the trust region shares `delta`, `x_tol`, `max_iterations`).
     pub lm: lm::Settings,
+    /// Robust loss (`solver.loss`, `solver.loss_scale`), if any.
+    pub loss: Option<robust::Loss>,
+    /// Origin (file and line, or dwell) of every data row, per measurement.
+    pub origins: Vec<Vec<String>>,
     /// Output directory (resolved).
     pub out_dir: PathBuf,
 }
@@ -426,6 +430,12 @@ pub fn prepare(config_path: &Path, out_override: Option<&Path>) -> Result<Run, R
         max_iterations: s.max_iterations.unwrap_or(d.max_iterations),
     };
     lm.validate().map_err(|m| cfg.invalid(m))?;
+    let loss = match (&s.loss, s.loss_scale) {
+        (None, None) => None,
+        (None, Some(_)) => return Err(cfg.invalid("solver.loss_scale: needs `solver.loss` (huber or cauchy)").into()),
+        (Some(name), scale) => Some(robust::Loss::parse(name, scale.map(|v| v * cfg.units.length)).map_err(|m| cfg.invalid(m))?),
+    };
+    let origins = loaded.iter().map(|m| m.data.table.origin.clone()).collect();
     let out_dir = match out_override {
         Some(p) => p.to_path_buf(),
         None => cfg
@@ -436,7 +446,7 @@ pub fn prepare(config_path: &Path, out_override: Option<&Path>) -> Result<Run, R
             .map(|d| cfg.resolve(d))
             .unwrap_or_else(|| PathBuf::from("out")),
     };
-    Ok(Run { config: cfg, robot, problem, ident, tool_start, warnings, method, lm, out_dir })
+    Ok(Run { config: cfg, robot, problem, ident, tool_start, warnings, method, lm, loss, origins, out_dir })
 }
 
 /// The problem restricted to the estimated parameters (the others held at their values).
@@ -497,46 +507,108 @@ pub struct Outcome {
     pub correlations: Vec<(usize, usize, f64)>,
     /// Condition number of the column-scaled Jacobian at the estimate.
     pub condition: f64,
+    /// Residual points longer than the robust loss scale (empty without a robust loss).
+    pub outliers: Vec<crate::outliers::Outlier>,
 }
 
-/// Solve a prepared run.
+/// Whether a run uses the trust region: `solver.method: trust-region`, or any estimated
+/// parameter is bounded.
+pub fn uses_trust_region(run: &Run) -> bool {
+    run.method == "trust-region" || run.ident.free.iter().any(|&i| matches!(run.problem.params.params[i].status, Status::Bounded(..)))
+}
+
+/// Bounds `(lower, upper)` of parameters `free` (`-inf`/`+inf` where unbounded).
+pub fn bounds_of(params: &ParamSet, free: &[usize]) -> (Vec<f64>, Vec<f64>) {
+    free.iter()
+        .map(|&i| match params.params[i].status {
+            Status::Bounded(lo, hi) => (lo, hi),
+            _ => (f64::NEG_INFINITY, f64::INFINITY),
+        })
+        .unzip()
+}
+
+/// Whether `x` is on a bound of `[lo, hi]`: within `1e-12` relative of it (or beyond).
+pub fn at_bound(x: f64, lo: f64, hi: f64) -> bool {
+    let tol = 1e-12 * lo.abs().max(hi.abs());
+    x <= lo + tol || x >= hi - tol
+}
+
+/// Solve a prepared run: LM, or the trust region when [`uses_trust_region`]; with a robust
+/// loss, IRLS around either ([`robust::solve`]). The returned solution's residuals, Jacobian
+/// and costs are those of the plain criterion at the estimate (the history keeps the
+/// weighted costs of the IRLS rounds); the uncertainty is that of the final weighted problem
+/// over the estimated parameters that are not on a bound.
 pub fn solve(run: &Run, mut observe: impl FnMut(&solver::Iteration)) -> Result<Outcome, RunError> {
     let problem = &run.problem;
     let x0 = problem.params.values();
-    let fp = FreeProblem { problem, free: &run.ident.free, base: x0.clone() };
-    let z0: Vec<f64> = run.ident.free.iter().map(|&i| x0[i]).collect();
-    if run.method == "trust-region" || run.ident.free.iter().any(|&i| matches!(problem.params.params[i].status, Status::Bounded(..))) {
-        return Err(RunError::Other(format!(
-            "{}: bounded parameters and `solver.method: trust-region` are not available yet",
-            run.config.file.display()
-        )));
-    }
-    let solution = lm::solve(&fp, &z0, &run.lm, &mut observe);
+    let free = &run.ident.free;
+    let fp = FreeProblem { problem, free, base: x0.clone() };
+    let z0: Vec<f64> = free.iter().map(|&i| x0[i]).collect();
+    let bounded = uses_trust_region(run);
+    let (lower, upper) = bounds_of(&problem.params, free);
+    let tr = trust_region::Settings::from(&run.lm);
+    let mut inner = |p: &dyn LeastSquares, z: &[f64]| {
+        if bounded { trust_region::solve(p, z, &lower, &upper, &tr, &mut observe) } else { lm::solve(p, z, &run.lm, &mut observe) }
+    };
+    let (solution, weighted, outliers) = match &run.loss {
+        None => (inner(&fp, &z0), None, Vec::new()),
+        Some(loss) => {
+            let layout = crate::outliers::layout(problem, &x0);
+            let rob = robust::solve(&fp, &layout, loss, &z0, &robust::IrlsSettings::default(), &mut inner);
+            let flagged = crate::outliers::flagged(problem, &x0, &rob, loss, &run.origins);
+            let mut plain = rob.solution.clone();
+            let mut r = vec![0.0; fp.n_residuals()];
+            if fp.jacobian(&plain.x, &mut r, &mut plain.jacobian).is_ok() {
+                plain.final_cost = fp.cost(&r);
+                plain.residuals = r;
+            }
+            let mut r0 = vec![0.0; fp.n_residuals()];
+            if fp.residuals(&z0, &mut r0).is_ok() {
+                plain.initial_cost = fp.cost(&r0);
+            }
+            (plain, Some(rob.solution), flagged)
+        }
+    };
     let x = fp.expand(&solution.x);
-    let (std, correlations, condition) = uncertainty(problem, &run.ident.free, &solution);
-    Ok(Outcome { solution, x0, x, std, correlations, condition })
+    // Parameters on a bound are held there: the covariance is that of the others.
+    let keep: Vec<usize> = (0..free.len()).filter(|&c| !(lower[c].is_finite() || upper[c].is_finite()) || !at_bound(solution.x[c], lower[c], upper[c])).collect();
+    let basis = weighted.as_ref().unwrap_or(&solution);
+    let jk = DMatrix::from_fn(basis.jacobian.nrows(), keep.len(), |r, c| basis.jacobian[(r, keep[c])]);
+    let kept: Vec<usize> = keep.iter().map(|&c| free[c]).collect();
+    let (std, correlations, condition) = uncertainty_of(problem, &kept, &jk, &basis.residuals);
+    Ok(Outcome { solution, x0, x, std, correlations, condition, outliers })
 }
 
 /// Standard deviations sigma^2 (G^T G)^-1, the worst correlations, and the condition number
-/// of the column-scaled Jacobian.
+/// of the column-scaled Jacobian, from a solution over parameters `free` (its Jacobian has
+/// one column per entry of `free`).
 pub fn uncertainty(problem: &Problem, free: &[usize], sol: &Solution) -> (Vec<f64>, Vec<(usize, usize, f64)>, f64) {
+    uncertainty_of(problem, free, &sol.jacobian, &sol.residuals)
+}
+
+/// [`uncertainty`] from a Jacobian `j` (one column per entry of `free`) and residuals `r`:
+/// `sigma^2 = |r|^2 / (dof - n)` with `dof` the sum of [`kincal_plugin_sdk::Measurement::dof`]
+/// (independent residuals) and `n` the estimated count; `(G^T G)^-1` from the SVD of the
+/// column-scaled `G` (no squaring of its condition number).
+pub fn uncertainty_of(problem: &Problem, free: &[usize], j: &DMatrix<f64>, r: &[f64]) -> (Vec<f64>, Vec<(usize, usize, f64)>, f64) {
     let np = problem.params.len();
     let mut std = vec![f64::NAN; np];
     let n = free.len();
-    if n == 0 {
+    if n == 0 || j.ncols() != n || j.nrows() < n {
         return (std, Vec::new(), 1.0);
     }
-    let j = &sol.jacobian;
     let scale = solver::column_norms(j);
     let js = DMatrix::from_fn(j.nrows(), n, |r, c| j[(r, c)] / scale[c]);
-    let sv = js.clone().svd(false, false).singular_values;
+    let svd = js.svd(false, true);
+    let sv = &svd.singular_values;
     let condition = sv.max() / sv.min();
     let dof: usize = problem.instances.iter().map(|i| i.measurement.dof()).sum();
-    let sigma2 = if dof > n { sol.residuals.iter().map(|r| r * r).sum::<f64>() / (dof - n) as f64 } else { f64::NAN };
-    let jtj = js.tr_mul(&js);
-    let Some(inv) = jtj.try_inverse() else {
+    let sigma2 = if dof > n { r.iter().map(|r| r * r).sum::<f64>() / (dof - n) as f64 } else { f64::NAN };
+    let Some(vt) = svd.v_t.filter(|_| sv.min() > 0.0 && condition.is_finite()) else {
         return (std, Vec::new(), condition);
     };
+    // (Js^T Js)^-1 = V S^-2 V^T
+    let inv = DMatrix::from_fn(n, n, |a, b| (0..n).map(|k| vt[(k, a)] * vt[(k, b)] / (sv[k] * sv[k])).sum::<f64>());
     for (c, &i) in free.iter().enumerate() {
         std[i] = (sigma2 * inv[(c, c)]).sqrt() / scale[c];
     }
@@ -558,7 +630,7 @@ pub fn status_label(run: &Run, i: usize, x: &[f64]) -> (&'static str, String) {
         Verdict::Fixed => ("fixed", "fixed by the config".into()),
         Verdict::Unidentifiable(r) => ("unidentifiable", r.clone()),
         Verdict::Estimated => match run.problem.params.params[i].status {
-            Status::Bounded(lo, hi) if x[i] <= lo || x[i] >= hi => ("bounded-active", format!("at its bound [{lo}, {hi}]")),
+            Status::Bounded(lo, hi) if at_bound(x[i], lo, hi) => ("bounded-active", format!("at its bound [{lo}, {hi}]")),
             _ => ("estimated", String::new()),
         },
     }

@@ -100,6 +100,13 @@ pub struct SolverConfig {
     /// Relative step tolerance.
     #[serde(default)]
     pub x_tol: Option<f64>,
+    /// Robust loss: `huber` or `cauchy` (default: none, plain least squares).
+    #[serde(default)]
+    pub loss: Option<String>,
+    /// Scale of the robust loss (config length units): residual points longer than this are
+    /// down-weighted and reported as outliers. Required with `loss`.
+    #[serde(default)]
+    pub loss_scale: Option<f64>,
 }
 
 /// `output:`.

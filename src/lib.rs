@@ -16,6 +16,7 @@ pub mod ik;
 pub mod io;
 pub mod kinematics;
 pub mod model;
+pub mod outliers;
 pub mod params;
 pub mod pivot;
 pub mod plot;

@@ -93,8 +93,13 @@ pub struct Report {
     pub condition_number: f64,
     /// Gauge notes and warnings.
     pub notes: Vec<String>,
-    /// Iteration history (J per iteration).
+    /// Iteration history (J per iteration; the weighted criterion with a robust loss).
     pub history: Vec<serde_json::Value>,
+    /// Robust loss `{loss, scale}` (scale in m), null without one.
+    pub robust: Option<serde_json::Value>,
+    /// Residual points longer than the robust loss scale, per data row where a point is one
+    /// row: `{measurement, series, row, origin, point, distance, weight}` (distance in m).
+    pub outliers: Vec<crate::outliers::Outlier>,
 }
 
 fn dist(a: &[f64; 3], b: &[f64; 3]) -> f64 {
@@ -207,6 +212,8 @@ pub fn build(run: &Run, out: &Outcome) -> Report {
             .iter()
             .map(|h| serde_json::json!({"iteration": h.iteration, "trial_cost": h.trial_cost, "cost": h.cost, "damping": h.damping, "accepted": h.accepted}))
             .collect(),
+        robust: run.loss.map(|l| serde_json::json!({"loss": l.as_str(), "scale": l.scale})),
+        outliers: out.outliers.clone(),
     }
 }
 
@@ -255,6 +262,19 @@ pub fn markdown(r: &Report) -> String {
         let _ = writeln!(s, "\n## Most correlated estimates\n");
         for (a, b, c) in r.correlations.iter().take(5) {
             let _ = writeln!(s, "- {a} ~ {b}: {c:+.4}");
+        }
+    }
+    if let Some(rb) = &r.robust {
+        let scale = rb["scale"].as_f64().unwrap_or(f64::NAN) * 1e3;
+        let _ = writeln!(s, "\n## Outliers (robust loss `{}`, scale {scale:.4} mm)\n", rb["loss"].as_str().unwrap_or("?"));
+        if r.outliers.is_empty() {
+            let _ = writeln!(s, "No residual point is longer than the loss scale.");
+        } else {
+            let _ = writeln!(s, "| measurement | series | row | origin | distance (mm) | weight |\n|---|---|---:|---|---:|---:|");
+            for o in &r.outliers {
+                let row = o.row.map(|v| v.to_string()).unwrap_or_else(|| format!("point {}", o.point));
+                let _ = writeln!(s, "| {} | {} | {row} | {} | {:.4} | {:.4} |", o.measurement, o.series, o.origin.as_deref().unwrap_or(""), o.distance * 1e3, o.weight);
+            }
         }
     }
     if !r.notes.is_empty() {
