@@ -507,7 +507,7 @@ pub struct Outcome {
     pub correlations: Vec<(usize, usize, f64)>,
     /// Condition number of the column-scaled Jacobian at the estimate.
     pub condition: f64,
-    /// Residual points longer than the robust loss scale (empty without a robust loss).
+    /// Residual points the robust loss down-weighted below 1/2 (empty without a robust loss).
     pub outliers: Vec<crate::outliers::Outlier>,
 }
 
@@ -555,7 +555,7 @@ pub fn solve(run: &Run, mut observe: impl FnMut(&solver::Iteration)) -> Result<O
         Some(loss) => {
             let layout = crate::outliers::layout(problem, &x0);
             let rob = robust::solve(&fp, &layout, loss, &z0, &robust::IrlsSettings::default(), &mut inner);
-            let flagged = crate::outliers::flagged(problem, &x0, &rob, loss, &run.origins);
+            let flagged = crate::outliers::flagged(problem, &x0, &rob, &run.origins);
             let mut plain = rob.solution.clone();
             let mut r = vec![0.0; fp.n_residuals()];
             if fp.jacobian(&plain.x, &mut r, &mut plain.jacobian).is_ok() {

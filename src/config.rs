@@ -104,7 +104,8 @@ pub struct SolverConfig {
     #[serde(default)]
     pub loss: Option<String>,
     /// Scale of the robust loss (config length units): residual points longer than this are
-    /// down-weighted and reported as outliers. Required with `loss`.
+    /// down-weighted; points whose weight falls below 1/2 are reported as outliers.
+    /// Required with `loss`.
     #[serde(default)]
     pub loss_scale: Option<f64>,
 }

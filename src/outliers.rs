@@ -9,10 +9,10 @@
 //! point lengths in metres.
 
 use crate::problem::Problem;
-use crate::solver::robust::{Loss, PointGroup, Robust};
+use crate::solver::robust::{PointGroup, Robust};
 use serde::Serialize;
 
-/// A residual point flagged as an outlier (length above the loss scale).
+/// A residual point flagged as an outlier: its final IRLS weight is below [`FLAG_WEIGHT`].
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct Outlier {
     /// Measurement name.
@@ -31,6 +31,10 @@ pub struct Outlier {
     /// Final IRLS weight.
     pub weight: f64,
 }
+
+/// A point whose final IRLS weight is below this counts less than half: it is reported as an
+/// outlier (Cauchy: longer than the loss scale; Huber: longer than twice the scale).
+pub const FLAG_WEIGHT: f64 = 0.5;
 
 /// Where each point of a layout came from: (measurement index, group label, rows of the
 /// group if one point per row).
@@ -54,30 +58,60 @@ fn build(problem: &Problem, x: &[f64]) -> (Vec<PointGroup>, Vec<PointOrigin>) {
         let points = g.residuals.len() / stride;
         let one_per_row = points == g.rows.len();
         // Centroid form: one point per row and the points sum to zero.
-        let centred = problem.instances[k].type_name == "probe-point" && stride == 3 && one_per_row && have_r && {
-            let mut sum = [0.0; 3];
-            let mut mag = 0.0;
-            for p in 0..points {
-                for c in 0..3 {
-                    let v = r[g.residuals.start + 3 * p + c];
-                    sum[c] += v;
-                    mag += v.abs();
+        let centred = problem.instances[k].type_name == "probe-point"
+            && stride == 3
+            && one_per_row
+            && have_r
+            && {
+                let mut sum = [0.0; 3];
+                let mut mag = 0.0;
+                for p in 0..points {
+                    for c in 0..3 {
+                        let v = r[g.residuals.start + 3 * p + c];
+                        sum[c] += v;
+                        mag += v.abs();
+                    }
                 }
-            }
-            sum.iter().all(|s| s.abs() <= 1e-9 * mag + 1e-300)
-        };
+                sum.iter().all(|s| s.abs() <= 1e-9 * mag + 1e-300)
+            };
         for i in g.residuals.clone() {
             covered[i] = true;
         }
-        let norm = if centred { (g.rows.len() as f64).sqrt() } else { 1.0 };
-        layout.push(PointGroup { residuals: g.residuals.clone(), stride, centred, norm });
-        origin.push(PointOrigin { measurement: k, series: g.name.clone(), rows: one_per_row.then(|| g.rows.clone()) });
+        let norm = if centred {
+            (g.rows.len() as f64).sqrt()
+        } else {
+            1.0
+        };
+        layout.push(PointGroup {
+            residuals: g.residuals.clone(),
+            stride,
+            centred,
+            norm,
+        });
+        origin.push(PointOrigin {
+            measurement: k,
+            series: g.name.clone(),
+            rows: one_per_row.then(|| g.rows.clone()),
+        });
     }
     for (i, c) in covered.iter().enumerate() {
         if !c {
-            let k = problem.instances.iter().rposition(|inst| inst.res_start <= i).unwrap_or(0);
-            layout.push(PointGroup { residuals: i..i + 1, stride: 1, centred: false, norm: 1.0 });
-            origin.push(PointOrigin { measurement: k, series: format!("residual {i}"), rows: None });
+            let k = problem
+                .instances
+                .iter()
+                .rposition(|inst| inst.res_start <= i)
+                .unwrap_or(0);
+            layout.push(PointGroup {
+                residuals: i..i + 1,
+                stride: 1,
+                centred: false,
+                norm: 1.0,
+            });
+            origin.push(PointOrigin {
+                measurement: k,
+                series: format!("residual {i}"),
+                rows: None,
+            });
         }
     }
     (layout, origin)
@@ -88,23 +122,29 @@ pub fn layout(problem: &Problem, x: &[f64]) -> Vec<PointGroup> {
     build(problem, x).0
 }
 
-/// The points of a robust solve longer than the loss scale, with their rows and origins
+/// The points of a robust solve with a weight below [`FLAG_WEIGHT`], with their rows and origins
 /// (`origins[k][row]` for measurement `k`, may be empty). `x` must be the point the layout
 /// was built at (the start).
-pub fn flagged(problem: &Problem, x: &[f64], robust: &Robust, loss: &Loss, origins: &[Vec<String>]) -> Vec<Outlier> {
+pub fn flagged(
+    problem: &Problem,
+    x: &[f64],
+    robust: &Robust,
+    origins: &[Vec<String>],
+) -> Vec<Outlier> {
     let (layout, from) = build(problem, x);
     let mut out = Vec::new();
     let mut p0 = 0;
     for (g, o) in layout.iter().zip(&from) {
         for p in 0..g.points() {
             let (e, w) = (robust.lengths[p0 + p], robust.weights[p0 + p]);
-            if e > loss.scale {
+            if w < FLAG_WEIGHT {
                 let row = o.rows.as_ref().map(|rows| rows[p]);
                 out.push(Outlier {
                     measurement: problem.instances[o.measurement].name.clone(),
                     series: o.series.clone(),
                     row,
-                    origin: row.and_then(|r| origins.get(o.measurement).and_then(|v| v.get(r)).cloned()),
+                    origin: row
+                        .and_then(|r| origins.get(o.measurement).and_then(|v| v.get(r)).cloned()),
                     point: p,
                     distance: e,
                     weight: w,

@@ -97,8 +97,8 @@ pub struct Report {
     pub history: Vec<serde_json::Value>,
     /// Robust loss `{loss, scale}` (scale in m), null without one.
     pub robust: Option<serde_json::Value>,
-    /// Residual points longer than the robust loss scale, per data row where a point is one
-    /// row: `{measurement, series, row, origin, point, distance, weight}` (distance in m).
+    /// Residual points the robust loss down-weighted below 1/2, per data row where a point is
+    /// one row: `{measurement, series, row, origin, point, distance, weight}` (distance in m).
     pub outliers: Vec<crate::outliers::Outlier>,
 }
 
@@ -266,9 +266,9 @@ pub fn markdown(r: &Report) -> String {
     }
     if let Some(rb) = &r.robust {
         let scale = rb["scale"].as_f64().unwrap_or(f64::NAN) * 1e3;
-        let _ = writeln!(s, "\n## Outliers (robust loss `{}`, scale {scale:.4} mm)\n", rb["loss"].as_str().unwrap_or("?"));
+        let _ = writeln!(s, "\n## Outliers (robust loss `{}`, scale {scale:.4} mm; points with weight < 0.5)\n", rb["loss"].as_str().unwrap_or("?"));
         if r.outliers.is_empty() {
-            let _ = writeln!(s, "No residual point is longer than the loss scale.");
+            let _ = writeln!(s, "No residual point was down-weighted below 1/2.");
         } else {
             let _ = writeln!(s, "| measurement | series | row | origin | distance (mm) | weight |\n|---|---|---:|---|---:|---:|");
             for o in &r.outliers {

@@ -38,8 +38,7 @@ pub enum LossKind {
 pub struct Loss {
     /// Which loss.
     pub kind: LossKind,
-    /// Scale `c` (m): residual point lengths above it are down-weighted (and reported as
-    /// outliers).
+    /// Scale `c` (m): residual point lengths above it are down-weighted.
     pub scale: f64,
 }
 
@@ -49,11 +48,17 @@ impl Loss {
         let kind = match name {
             "huber" => LossKind::Huber,
             "cauchy" => LossKind::Cauchy,
-            other => return Err(format!("solver.loss: unknown loss `{other}` (use huber or cauchy)")),
+            other => {
+                return Err(format!(
+                    "solver.loss: unknown loss `{other}` (use huber or cauchy)"
+                ));
+            }
         };
         let scale = scale.ok_or("solver.loss_scale: is required with solver.loss (a residual distance, in the config's length unit, above which a point counts as an outlier)")?;
         if !(scale.is_finite() && scale > 0.0) {
-            return Err(format!("solver.loss_scale: must be a positive length, got {scale}"));
+            return Err(format!(
+                "solver.loss_scale: must be a positive length, got {scale}"
+            ));
         }
         Ok(Loss { kind, scale })
     }
@@ -127,7 +132,11 @@ pub fn point_lengths(layout: &[PointGroup], r: &[f64], w: &[f64]) -> Vec<f64> {
     let mut p0 = 0;
     for g in layout {
         let np = g.points();
-        let mean = if g.centred { weighted_mean(g, r, &w[p0..p0 + np]) } else { vec![0.0; g.stride] };
+        let mean = if g.centred {
+            weighted_mean(g, r, &w[p0..p0 + np])
+        } else {
+            vec![0.0; g.stride]
+        };
         for p in 0..np {
             let base = g.residuals.start + p * g.stride;
             let s: f64 = (0..g.stride).map(|c| (r[base + c] - mean[c]).powi(2)).sum();
@@ -234,7 +243,10 @@ pub struct IrlsSettings {
 
 impl Default for IrlsSettings {
     fn default() -> Self {
-        IrlsSettings { max_rounds: 50, weight_tol: 1e-6 }
+        IrlsSettings {
+            max_rounds: 50,
+            weight_tol: 1e-6,
+        }
     }
 }
 
@@ -275,12 +287,22 @@ pub fn solve(
     let mut sol;
     loop {
         rounds += 1;
-        sol = inner(&Reweighted { inner: problem, layout, weights: &w }, &x);
+        sol = inner(
+            &Reweighted {
+                inner: problem,
+                layout,
+                weights: &w,
+            },
+            &x,
+        );
         if rounds == 1 {
             initial_cost = sol.initial_cost;
         }
         for h in &sol.history {
-            history.push(Iteration { iteration: iterations + h.iteration, ..*h });
+            history.push(Iteration {
+                iteration: iterations + h.iteration,
+                ..*h
+            });
         }
         iterations += sol.iterations;
         evaluations += sol.evaluations + 1;
@@ -294,7 +316,11 @@ pub fn solve(
         }
         let e = point_lengths(layout, &r, &w);
         let next: Vec<f64> = e.iter().map(|&v| loss.weight(v)).collect();
-        let change = next.iter().zip(&w).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+        let change = next
+            .iter()
+            .zip(&w)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
         w = next;
         if change <= settings.weight_tol {
             break;
@@ -312,7 +338,12 @@ pub fn solve(
     sol.iterations = iterations;
     sol.evaluations = evaluations;
     sol.initial_cost = initial_cost;
-    Robust { solution: sol, weights: w, lengths, rounds }
+    Robust {
+        solution: sol,
+        weights: w,
+        lengths,
+        rounds,
+    }
 }
 
 #[cfg(test)]
@@ -352,25 +383,62 @@ mod tests {
 
     #[test]
     fn cauchy_irls_reaches_the_m_estimate_and_downweights_a_gross_outlier() {
-        let mut pts: Vec<[f64; 3]> = (0..10).map(|k| [1e-4 * (k as f64 - 4.5), 2e-4 * ((k * 7 % 10) as f64 - 4.5) / 4.5, 0.0]).collect();
+        let mut pts: Vec<[f64; 3]> = (0..10)
+            .map(|k| {
+                [
+                    1e-4 * (k as f64 - 4.5),
+                    2e-4 * ((k * 7 % 10) as f64 - 4.5) / 4.5,
+                    0.0,
+                ]
+            })
+            .collect();
         pts.push([5e-3, -4e-3, 3e-3]);
         let prob = Location(pts.clone());
-        let layout = [PointGroup { residuals: 0..3 * pts.len(), stride: 3, centred: false, norm: 1.0 }];
+        let layout = [PointGroup {
+            residuals: 0..3 * pts.len(),
+            stride: 3,
+            centred: false,
+            norm: 1.0,
+        }];
         let loss = Loss::parse("cauchy", Some(5e-4)).unwrap();
-        let s = lm::Settings { delta: 0.0, ..Default::default() };
-        let out = solve(&prob, &layout, &loss, &[0.0; 3], &IrlsSettings::default(), |p, x| lm::solve(p, x, &s, |_| {}));
-        assert!(out.solution.status.is_converged(), "{:?}", out.solution.status);
+        let s = lm::Settings {
+            delta: 0.0,
+            ..Default::default()
+        };
+        let out = solve(
+            &prob,
+            &layout,
+            &loss,
+            &[0.0; 3],
+            &IrlsSettings::default(),
+            |p, x| lm::solve(p, x, &s, |_| {}),
+        );
+        assert!(
+            out.solution.status.is_converged(),
+            "{:?}",
+            out.solution.status
+        );
         let p = &out.solution.x;
         // The M-estimate is the weighted mean with its own weights (stationarity of sum rho).
-        let w: Vec<f64> = pts.iter().map(|x| loss.weight(((0..3).map(|c| (x[c] - p[c]).powi(2)).sum::<f64>()).sqrt())).collect();
+        let w: Vec<f64> = pts
+            .iter()
+            .map(|x| loss.weight(((0..3).map(|c| (x[c] - p[c]).powi(2)).sum::<f64>()).sqrt()))
+            .collect();
         let total: f64 = w.iter().sum();
         for c in 0..3 {
             let m = pts.iter().zip(&w).map(|(x, w)| w * x[c]).sum::<f64>() / total;
-            assert!((p[c] - m).abs() < 1e-9, "{p:?}: component {c} vs weighted mean {m}");
+            assert!(
+                (p[c] - m).abs() < 1e-9,
+                "{p:?}: component {c} vs weighted mean {m}"
+            );
         }
         // Far closer to the inliers (mean 0) than the plain mean (outlier / 11).
         assert!(p.iter().map(|v| v * v).sum::<f64>().sqrt() < 1e-5, "{p:?}");
-        assert!(out.weights[10] < 0.01 && out.weights[..10].iter().all(|w| *w > 0.45), "{:?}", out.weights);
+        assert!(
+            out.weights[10] < 0.01 && out.weights[..10].iter().all(|w| *w > 0.45),
+            "{:?}",
+            out.weights
+        );
         assert!(out.lengths[10] > 6e-3 && out.rounds > 2);
     }
 
@@ -381,15 +449,32 @@ mod tests {
         let pts = [[0.0, 0.0, 0.0], [2.0, 0.0, 0.0], [10.0, 0.0, 0.0]];
         let mean = 4.0;
         let r: Vec<f64> = pts.iter().flat_map(|p| [p[0] - mean, p[1], p[2]]).collect();
-        let layout = [PointGroup { residuals: 0..9, stride: 3, centred: true, norm: 2.0 }];
+        let layout = [PointGroup {
+            residuals: 0..9,
+            stride: 3,
+            centred: true,
+            norm: 2.0,
+        }];
         let e = point_lengths(&layout, &r, &[1.0, 1.0, 0.0]);
         assert_eq!(e, vec![0.5, 0.5, 4.5]);
     }
 
     #[test]
     fn unknown_loss_and_missing_scale_are_errors_naming_the_key() {
-        assert!(Loss::parse("tukey", Some(1.0)).unwrap_err().contains("solver.loss: unknown loss `tukey`"));
-        assert!(Loss::parse("huber", None).unwrap_err().contains("solver.loss_scale"));
-        assert!(Loss::parse("huber", Some(-1.0)).unwrap_err().contains("solver.loss_scale"));
+        assert!(
+            Loss::parse("tukey", Some(1.0))
+                .unwrap_err()
+                .contains("solver.loss: unknown loss `tukey`")
+        );
+        assert!(
+            Loss::parse("huber", None)
+                .unwrap_err()
+                .contains("solver.loss_scale")
+        );
+        assert!(
+            Loss::parse("huber", Some(-1.0))
+                .unwrap_err()
+                .contains("solver.loss_scale")
+        );
     }
 }

@@ -11,9 +11,19 @@
 //! `update_b`; presolve and zero dropping are disabled so clarabel allows these updates) and
 //! keep clarabel's symbolic KKT factorisation.
 //!
+//! The QP is posed in units of the Gauss-Newton step of the parameters not pressed against a
+//! bound (so clarabel's tolerances are relative to the step), parameters pressed outward
+//! against a bound are held there (and released if the model gradient at the step turns),
+//! and the interior-point solution is polished on its active set (exact reduced Newton
+//! solve, accepted when the KKT conditions confirm the set): with no active bound and the
+//! trust box inactive a step is exactly the Gauss-Newton step.
+//!
 //! Step acceptance is the usual ratio test `rho = (J - J_trial) / predicted`; the radius
 //! shrinks to a quarter of the step taken when `rho < 0.25` (or the step is rejected) and
-//! doubles when `rho > 0.75` and the step hit the trust-region box. Every trial point is
+//! doubles when `rho > 0.75` and the step hit the trust-region box. A step is
+//! accepted when `rho > 1e-4`; when both the predicted and the actual change are below the
+//! resolution of J (`1e-10 J`: residuals are small differences of large coordinates), the
+//! step is accepted if it lowers the projected gradient instead. Every trial point is
 //! clamped into the bounds (interior-point solutions may overshoot by ~1e-9), and a
 //! component that reaches a bound within the QP tolerance is set exactly on it, so every
 //! iterate lies within `[lower, upper]` and an active bound is met exactly.
@@ -26,7 +36,9 @@
 
 use super::{Iteration, LeastSquares, Solution, Status, column_norms, lm};
 use clarabel::algebra::CscMatrix;
-use clarabel::solver::{DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT};
+use clarabel::solver::{
+    DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
+};
 use nalgebra::{DMatrix, DVector};
 
 /// Settings of the trust-region solver.
@@ -54,14 +66,25 @@ impl Default for Settings {
 impl From<&lm::Settings> for Settings {
     /// The shared stopping rules of an LM configuration (`delta`, `x_tol`, `max_iterations`).
     fn from(s: &lm::Settings) -> Self {
-        Settings { radius: 0.0, delta: s.delta, x_tol: s.x_tol, g_tol: 1e-14, max_iterations: s.max_iterations }
+        Settings {
+            radius: 0.0,
+            delta: s.delta,
+            x_tol: s.x_tol,
+            g_tol: 1e-14,
+            max_iterations: s.max_iterations,
+        }
     }
 }
 
 impl Settings {
     /// Check the settings; the message names the key.
     pub fn validate(&self) -> Result<(), String> {
-        for (k, v) in [("radius", self.radius), ("delta", self.delta), ("x_tol", self.x_tol), ("g_tol", self.g_tol)] {
+        for (k, v) in [
+            ("radius", self.radius),
+            ("delta", self.delta),
+            ("x_tol", self.x_tol),
+            ("g_tol", self.g_tol),
+        ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(format!("solver.{k}: must be >= 0, got {v}"));
             }
@@ -106,7 +129,12 @@ impl BoxQp {
         let colptr = (0..=k).map(|j| 2 * j).collect();
         let rowval = (0..k).flat_map(|j| [j, k + j]).collect();
         let nzval = (0..k).flat_map(|_| [1.0, -1.0]).collect();
-        BoxQp { k, a: CscMatrix::new(2 * k, k, colptr, rowval, nzval), solver: None, reused: 0 }
+        BoxQp {
+            k,
+            a: CscMatrix::new(2 * k, k, colptr, rowval, nzval),
+            solver: None,
+            reused: 0,
+        }
     }
 
     /// `min 1/2 t^T P t + q^T t` s.t. `lo <= t <= hi`, `P` dense symmetric (`k x k`);
@@ -114,10 +142,15 @@ impl BoxQp {
     fn solve(&mut self, p: &DMatrix<f64>, q: &[f64], lo: &[f64], hi: &[f64]) -> Option<Vec<f64>> {
         let k = self.k;
         // Upper triangle, column by column.
-        let nz: Vec<f64> = (0..k).flat_map(|j| (0..=j).map(move |i| (i, j))).map(|(i, j)| p[(i, j)]).collect();
+        let nz: Vec<f64> = (0..k)
+            .flat_map(|j| (0..=j).map(move |i| (i, j)))
+            .map(|(i, j)| p[(i, j)])
+            .collect();
         let b: Vec<f64> = hi.iter().copied().chain(lo.iter().map(|v| -v)).collect();
         let updated = match self.solver.as_mut() {
-            Some(s) => s.update_P(&nz).is_ok() && s.update_q(&q.to_vec()).is_ok() && s.update_b(&b).is_ok(),
+            Some(s) => {
+                s.update_P(&nz).is_ok() && s.update_q(&q.to_vec()).is_ok() && s.update_b(&b).is_ok()
+            }
             None => false,
         };
         if updated {
@@ -127,7 +160,8 @@ impl BoxQp {
             let rowval = (0..k).flat_map(|j| 0..=j).collect();
             let pm = CscMatrix::new(k, k, colptr, rowval, nz);
             let cones = [SupportedConeT::NonnegativeConeT(2 * k)];
-            self.solver = Some(DefaultSolver::new(&pm, q, &self.a, &b, &cones, qp_settings()).ok()?);
+            self.solver =
+                Some(DefaultSolver::new(&pm, q, &self.a, &b, &cones, qp_settings()).ok()?);
         }
         let s = self.solver.as_mut()?;
         s.solve();
@@ -139,6 +173,34 @@ impl BoxQp {
             _ => None,
         }
     }
+}
+
+/// Relative resolution of J below which cost comparisons are left to the projected gradient.
+const NOISE: f64 = 1e-10;
+
+/// Largest scaled projected gradient `|clamp(-g_i, D(lower - x), D(upper - x))|` of the
+/// movable parameters, `g = D^-1 G^T r`.
+fn projected_gradient(
+    j: &DMatrix<f64>,
+    r: &[f64],
+    x: &[f64],
+    lower: &[f64],
+    upper: &[f64],
+    scale: &[f64],
+    movable: &[usize],
+) -> f64 {
+    let jtr = j.tr_mul(&DVector::from_column_slice(r));
+    movable
+        .iter()
+        .map(|&i| {
+            (-jtr[i] / scale[i])
+                .clamp(
+                    (scale[i] * (lower[i] - x[i])).min(0.0),
+                    (scale[i] * (upper[i] - x[i])).max(0.0),
+                )
+                .abs()
+        })
+        .fold(0.0, f64::max)
 }
 
 /// Gauss-Newton step `-H_FF^-1 g_F` of the components not `fixed` (these get 0).
@@ -160,9 +222,17 @@ fn reduced_newton(h: &DMatrix<f64>, g: &[f64], fixed: &[bool]) -> Option<Vec<f64
 /// Active-set polish of an approximate solution `s` of `min 1/2 s^T H s + g^T s`,
 /// `l <= s <= u`: components within `1e-6 sigma` of a side are held on it, the others solve
 /// the reduced Newton system exactly. Returns the polished step if it is feasible and the
-/// multipliers of the held components have the right sign (the KKT conditions hold), else
-/// None.
-fn polish(h: &DMatrix<f64>, g: &[f64], l: &[f64], u: &[f64], s: &[f64], sigma: f64) -> Option<Vec<f64>> {
+/// multipliers of the held components have the right sign (the KKT conditions hold, to
+/// `1e-9 gscale`), else None.
+fn polish(
+    h: &DMatrix<f64>,
+    g: &[f64],
+    l: &[f64],
+    u: &[f64],
+    s: &[f64],
+    sigma: f64,
+    gscale: f64,
+) -> Option<Vec<f64>> {
     let k = g.len();
     let tol = 1e-6 * sigma;
     let at: Vec<Option<f64>> = (0..k)
@@ -190,7 +260,7 @@ fn polish(h: &DMatrix<f64>, g: &[f64], l: &[f64], u: &[f64], s: &[f64], sigma: f
     let out: Vec<f64> = (0..k).map(|a| out[a].clamp(l[a], u[a])).collect();
     // Model gradient at the polished step: pushes outward at every held side.
     let q = h * DVector::from_column_slice(&out);
-    let qtol = 1e-9 * g.iter().fold(0.0f64, |acc, v| acc.max(v.abs()));
+    let qtol = 1e-9 * gscale;
     for a in 0..k {
         let qa = q[a] + g[a];
         match at[a] {
@@ -200,6 +270,95 @@ fn polish(h: &DMatrix<f64>, g: &[f64], l: &[f64], u: &[f64], s: &[f64], sigma: f
         }
     }
     out.iter().all(|v| v.is_finite()).then_some(out)
+}
+
+/// One trust-region step in scaled variables: minimise the model `1/2 s^T H s + g^T s` over
+/// `[max(lo, -eff), min(hi, eff)]` (`lo <= 0 <= hi` the distances to the parameter bounds,
+/// `eff <= radius` the trust box). Parameters on a bound that the gradient presses outward
+/// are held there (decoupled in the QP, so their huge multipliers do not swamp clarabel's
+/// tolerances) and released, and the QP solved again, if the model gradient at the step no
+/// longer presses them outward. Returns the step, the box `(l, u)` and `eff`.
+fn model_step(
+    qp: &mut BoxQp,
+    h: &DMatrix<f64>,
+    g: &[f64],
+    lo: &[f64],
+    hi: &[f64],
+    radius: f64,
+) -> Option<(Vec<f64>, Vec<f64>, Vec<f64>, f64)> {
+    let k = g.len();
+    let mut blocked: Vec<bool> = (0..k)
+        .map(|a| (hi[a] == 0.0 && g[a] < 0.0) || (lo[a] == 0.0 && g[a] > 0.0))
+        .collect();
+    loop {
+        // Scale of the subproblem: the Gauss-Newton step of the parameters not held.
+        let sigma = reduced_newton(h, g, &blocked)
+            .map(|v| v.iter().fold(0.0f64, |acc, x| acc.max(x.abs())))
+            .filter(|v| v.is_finite() && *v > 0.0)
+            .map_or(radius, |v| v.min(radius));
+        let eff = radius.min(BOX_CAP * sigma);
+        let l: Vec<f64> = lo.iter().map(|v| v.max(-eff)).collect();
+        let u: Vec<f64> = hi.iter().map(|v| v.min(eff)).collect();
+        // In t = s / sigma, objective divided by c: the numbers are O(1) for clarabel's
+        // absolute tolerances.
+        let free_max =
+            |f: &dyn Fn(usize) -> f64| (0..k).filter(|&a| !blocked[a]).map(f).fold(0.0, f64::max);
+        let hmax = free_max(&|a| h[(a, a)]);
+        let gmax = free_max(&|a| g[a].abs());
+        let c = (sigma * sigma * hmax)
+            .max(sigma * gmax)
+            .max(f64::MIN_POSITIVE);
+        let pt = DMatrix::from_fn(k, k, |a, b| match (blocked[a], blocked[b]) {
+            (false, false) => h[(a, b)] * sigma * sigma / c,
+            _ if a == b => 1.0,
+            _ => 0.0,
+        });
+        let qt: Vec<f64> = (0..k)
+            .map(|a| if blocked[a] { 0.0 } else { g[a] * sigma / c })
+            .collect();
+        let lt: Vec<f64> = l.iter().map(|v| v / sigma).collect();
+        let ut: Vec<f64> = u.iter().map(|v| v / sigma).collect();
+        let t = qp.solve(&pt, &qt, &lt, &ut)?;
+        // Clamped into the box, then polished on the active set clarabel found (exact to
+        // roundoff when the KKT conditions confirm it); else components within the QP
+        // tolerance of a side are put on it.
+        let raw: Vec<f64> = (0..k)
+            .map(|a| {
+                if blocked[a] {
+                    0.0
+                } else {
+                    (sigma * t[a]).clamp(l[a], u[a])
+                }
+            })
+            .collect();
+        let step = polish(h, g, &l, &u, &raw, sigma, gmax).unwrap_or_else(|| {
+            (0..k)
+                .map(|a| {
+                    let tol = SNAP * sigma;
+                    if u[a] - raw[a] <= tol {
+                        u[a]
+                    } else if raw[a] - l[a] <= tol {
+                        l[a]
+                    } else {
+                        raw[a]
+                    }
+                })
+                .collect()
+        });
+        let q = h * DVector::from_column_slice(&step);
+        let release: Vec<usize> = (0..k)
+            .filter(|&a| {
+                blocked[a]
+                    && ((hi[a] == 0.0 && q[a] + g[a] > 0.0) || (lo[a] == 0.0 && q[a] + g[a] < 0.0))
+            })
+            .collect();
+        if release.is_empty() {
+            return Some((step, l, u, eff));
+        }
+        for a in release {
+            blocked[a] = false;
+        }
+    }
 }
 
 /// Minimise `problem` from `x0` within `lower <= x <= upper` (use `-inf`/`+inf` for unbounded
@@ -215,7 +374,10 @@ pub fn solve(
 ) -> Solution {
     let n = problem.n_params();
     let m = problem.n_residuals();
-    assert!(lower.len() == n && upper.len() == n && x0.len() == n, "trust_region::solve: bounds and x0 need one entry per parameter");
+    assert!(
+        lower.len() == n && upper.len() == n && x0.len() == n,
+        "trust_region::solve: bounds and x0 need one entry per parameter"
+    );
     let mut x: Vec<f64> = (0..n).map(|i| x0[i].max(lower[i]).min(upper[i])).collect();
     let mut r = vec![0.0; m];
     let mut j = DMatrix::zeros(m, n);
@@ -250,6 +412,7 @@ pub fn solve(
     let mut history = Vec::new();
     let mut status = Status::MaxIterations;
     let mut r_trial = vec![0.0; m];
+    let mut j_trial = DMatrix::zeros(m, n);
     let mut iterations = 0;
     let mut rejected = 0;
     if k == 0 {
@@ -265,9 +428,15 @@ pub fn solve(
         });
         let g: Vec<f64> = movable.iter().map(|&i| jtr[i] / scale[i]).collect();
         // Distance to the bounds in scaled variables (lo <= 0 <= hi).
-        let lo: Vec<f64> = movable.iter().map(|&i| (scale[i] * (lower[i] - x[i])).min(0.0)).collect();
-        let hi: Vec<f64> = movable.iter().map(|&i| (scale[i] * (upper[i] - x[i])).max(0.0)).collect();
-        let pg = (0..k).map(|a| (-g[a]).clamp(lo[a], hi[a]).abs()).fold(0.0, f64::max);
+        let lo: Vec<f64> = movable
+            .iter()
+            .map(|&i| (scale[i] * (lower[i] - x[i])).min(0.0))
+            .collect();
+        let hi: Vec<f64> = movable
+            .iter()
+            .map(|&i| (scale[i] * (upper[i] - x[i])).max(0.0))
+            .collect();
+        let pg = projected_gradient(&j, &r, &x, lower, upper, &scale, &movable);
         if !pg.is_finite() {
             status = Status::NumericalFailure;
             break;
@@ -277,47 +446,10 @@ pub fn solve(
             break;
         }
         iterations += 1;
-        // Scale of the subproblem: the Gauss-Newton step of the parameters that are not
-        // pressed against a bound by the gradient.
-        let blocked: Vec<bool> = (0..k).map(|a| (hi[a] == 0.0 && g[a] < 0.0) || (lo[a] == 0.0 && g[a] > 0.0)).collect();
-        let sigma = reduced_newton(&h, &g, &blocked)
-            .map(|v| v.iter().fold(0.0f64, |acc, x| acc.max(x.abs())))
-            .filter(|v| v.is_finite() && *v > 0.0)
-            .map_or(radius, |v| v.min(radius));
-        let eff = radius.min(BOX_CAP * sigma);
-        let l: Vec<f64> = lo.iter().map(|v| v.max(-eff)).collect();
-        let u: Vec<f64> = hi.iter().map(|v| v.min(eff)).collect();
-        // In t = s / sigma, objective divided by c: the numbers that matter are O(1) for
-        // clarabel's absolute tolerances.
-        let free_max = |f: &dyn Fn(usize) -> f64| (0..k).filter(|&a| !blocked[a]).map(f).fold(0.0, f64::max);
-        let hmax = free_max(&|a| h[(a, a)]);
-        let gmax = free_max(&|a| g[a].abs());
-        let c = (sigma * sigma * hmax).max(sigma * gmax).max(f64::MIN_POSITIVE);
-        let pt = h.map(|v| v * sigma * sigma / c);
-        let qt: Vec<f64> = g.iter().map(|v| v * sigma / c).collect();
-        let lt: Vec<f64> = l.iter().map(|v| v / sigma).collect();
-        let ut: Vec<f64> = u.iter().map(|v| v / sigma).collect();
-        let Some(t) = qp.solve(&pt, &qt, &lt, &ut) else {
+        let Some((v_all, l, u, eff)) = model_step(&mut qp, &h, &g, &lo, &hi, radius) else {
             status = Status::NumericalFailure;
             break;
         };
-        // Step in scaled variables, clamped into the box, then polished on the active set
-        // clarabel found (exact to roundoff when the KKT conditions confirm that set).
-        let raw: Vec<f64> = (0..k).map(|a| (sigma * t[a]).clamp(l[a], u[a])).collect();
-        let v_all = polish(&h, &g, &l, &u, &raw, sigma).unwrap_or_else(|| {
-            (0..k)
-                .map(|a| {
-                    let tol = SNAP * sigma;
-                    if u[a] - raw[a] <= tol {
-                        u[a]
-                    } else if raw[a] - l[a] <= tol {
-                        l[a]
-                    } else {
-                        raw[a]
-                    }
-                })
-                .collect()
-        });
         let mut step = vec![0.0; k];
         let mut hit_box = false;
         let mut trial = x.clone();
@@ -331,17 +463,23 @@ pub fn solve(
             } else {
                 (x[i] + v / scale[i]).clamp(lower[i], upper[i])
             };
-            hit_box |= (v == u[a] && u[a] == eff && hi[a] > eff) || (v == l[a] && l[a] == -eff && lo[a] < -eff);
+            hit_box |= (v == u[a] && u[a] == eff && hi[a] > eff)
+                || (v == l[a] && l[a] == -eff && lo[a] < -eff);
             step[a] = (trial[i] - x[i]) * scale[i];
         }
         // Predicted decrease of J = |r|^2 for the step actually taken.
         let hs = &h * DVector::from_column_slice(&step);
-        let pred = -(2.0 * step.iter().zip(&g).map(|(a, b)| a * b).sum::<f64>() + step.iter().zip(hs.iter()).map(|(a, b)| a * b).sum::<f64>());
+        let pred = -(2.0 * step.iter().zip(&g).map(|(a, b)| a * b).sum::<f64>()
+            + step.iter().zip(hs.iter()).map(|(a, b)| a * b).sum::<f64>());
         let dz = norm(&step);
         if !(pred > 0.0) {
             // The model cannot be lowered within the bounds: a stationary point to the
             // accuracy of the subproblem.
-            status = if pred.is_nan() { Status::NumericalFailure } else { Status::SmallGradient };
+            status = if pred.is_nan() {
+                Status::NumericalFailure
+            } else {
+                Status::SmallGradient
+            };
             break;
         }
         evaluations += 1;
@@ -350,12 +488,27 @@ pub fn solve(
             Err(_) => f64::INFINITY,
         };
         let rho = (cost - trial_cost) / pred;
-        let accepted = trial_cost.is_finite() && trial_cost < cost && rho > 1e-4;
+        let by_cost = trial_cost.is_finite() && trial_cost < cost && rho > 1e-4;
+        // Below the resolution of J (roundoff of residuals that are small differences of
+        // large coordinates), J cannot rank the points: compare projected gradients instead.
+        let noise = NOISE * cost;
+        let by_gradient = !by_cost
+            && trial_cost.is_finite()
+            && pred <= noise
+            && (trial_cost - cost).abs() <= noise
+            && {
+                evaluations += 1;
+                problem.jacobian(&trial, &mut r_trial, &mut j_trial).is_ok()
+                    && projected_gradient(
+                        &j_trial, &r_trial, &trial, lower, upper, &scale, &movable,
+                    ) < pg
+            };
+        let accepted = by_cost || by_gradient;
         let old = cost;
         let smax = step.iter().fold(0.0f64, |acc, v| acc.max(v.abs()));
-        if !accepted || rho < 0.25 {
+        if !accepted || (by_cost && rho < 0.25) {
             radius = 0.25 * smax;
-        } else if rho > 0.75 && hit_box {
+        } else if by_cost && rho > 0.75 && hit_box {
             radius = radius.max(2.0 * eff);
         }
         if accepted {
@@ -365,16 +518,32 @@ pub fn solve(
         } else {
             rejected += 1;
         }
-        let it = Iteration { iteration: iterations, trial_cost, cost, damping: radius, accepted };
+        let it = Iteration {
+            iteration: iterations,
+            trial_cost,
+            cost,
+            damping: radius,
+            accepted,
+        };
         observe(&it);
         history.push(it);
-        let zx = x.iter().zip(&scale).map(|(a, d)| (a * d) * (a * d)).sum::<f64>().sqrt();
-        if accepted {
+        let zx = x
+            .iter()
+            .zip(&scale)
+            .map(|(a, d)| (a * d) * (a * d))
+            .sum::<f64>()
+            .sqrt();
+        if by_gradient {
+            std::mem::swap(&mut r, &mut r_trial);
+            std::mem::swap(&mut j, &mut j_trial);
+        } else if accepted {
             evaluations += 1;
             if problem.jacobian(&x, &mut r, &mut j).is_err() {
                 status = Status::NumericalFailure;
                 break;
             }
+        }
+        if accepted {
             for (d, c) in scale.iter_mut().zip(column_norms(&j)) {
                 *d = d.max(c);
             }
@@ -392,7 +561,17 @@ pub fn solve(
             break;
         }
     }
-    Solution { x, status, iterations, initial_cost, final_cost: cost, history, residuals: r, jacobian: j, evaluations }
+    Solution {
+        x,
+        status,
+        iterations,
+        initial_cost,
+        final_cost: cost,
+        history,
+        residuals: r,
+        jacobian: j,
+        evaluations,
+    }
 }
 
 #[cfg(test)]
@@ -425,17 +604,27 @@ mod tests {
 
     #[test]
     fn unbounded_rosenbrock_reaches_the_minimum() {
-        let s = Settings { delta: 0.0, ..Settings::default() };
+        let s = Settings {
+            delta: 0.0,
+            ..Settings::default()
+        };
         let inf = f64::INFINITY;
         let sol = solve(&Rosen, &[-1.2, 1.0], &[-inf; 2], &[inf; 2], &s, |_| {});
         assert!(sol.status.is_converged(), "{:?}", sol.status);
-        assert!((sol.x[0] - 1.0).abs() < 1e-10 && (sol.x[1] - 1.0).abs() < 1e-10, "{:?}", sol.x);
+        assert!(
+            (sol.x[0] - 1.0).abs() < 1e-10 && (sol.x[1] - 1.0).abs() < 1e-10,
+            "{:?}",
+            sol.x
+        );
     }
 
     #[test]
     fn bounded_rosenbrock_stops_exactly_on_the_bound() {
         // With x <= 0.5 the minimum is at (0.5, 0.25): on the bound, y free.
-        let s = Settings { delta: 0.0, ..Settings::default() };
+        let s = Settings {
+            delta: 0.0,
+            ..Settings::default()
+        };
         let inf = f64::INFINITY;
         let sol = solve(&Rosen, &[-1.2, 1.0], &[-inf, -inf], &[0.5, inf], &s, |_| {});
         assert!(sol.status.is_converged(), "{:?}", sol.status);
@@ -446,11 +635,37 @@ mod tests {
 
     #[test]
     fn a_parameter_with_equal_bounds_does_not_move() {
-        let s = Settings { delta: 0.0, ..Settings::default() };
+        let s = Settings {
+            delta: 0.0,
+            ..Settings::default()
+        };
         let inf = f64::INFINITY;
         let sol = solve(&Rosen, &[0.3, 1.0], &[0.3, -inf], &[0.3, inf], &s, |_| {});
         assert!(sol.status.is_converged(), "{:?}", sol.status);
         assert_eq!(sol.x[0], 0.3);
         assert!((sol.x[1] - 0.09).abs() < 1e-12, "{:?}", sol.x);
+    }
+
+    #[test]
+    fn the_clarabel_solver_is_reused_with_updated_data() {
+        let mut qp = BoxQp::new(2);
+        let p = DMatrix::from_row_slice(2, 2, &[2.0, 0.5, 0.5, 2.0]);
+        // min x^2 + y^2 + x y / 2 - 2 x - 8 y in [-1, 1]^2: y on its upper side, x = (2 - 0.5) / 2.
+        let t = qp
+            .solve(&p, &[-2.0, -8.0], &[-1.0, -1.0], &[1.0, 1.0])
+            .unwrap();
+        assert!(
+            (t[0] - 0.75).abs() < 1e-8 && (t[1] - 1.0).abs() < 1e-8,
+            "{t:?}"
+        );
+        let t = qp
+            .solve(&(p * 2.0), &[4.0, 0.0], &[-0.5, -1.0], &[1.0, 1.0])
+            .unwrap();
+        // 2 x^2 + 2 y^2 + x y + 4 x: x on its lower side -0.5, y = 0.5 / 4.
+        assert!(
+            (t[0] + 0.5).abs() < 1e-8 && (t[1] - 0.125).abs() < 1e-8,
+            "{t:?}"
+        );
+        assert_eq!(qp.reused, 1, "the second solve reused the first solver");
     }
 }
