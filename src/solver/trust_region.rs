@@ -272,6 +272,18 @@ fn polish(
     out.iter().all(|v| v.is_finite()).then_some(out)
 }
 
+/// A step of [`model_step`] with the box it was taken in.
+struct ModelStep {
+    /// The step (scaled variables).
+    step: Vec<f64>,
+    /// Lower side of the box.
+    l: Vec<f64>,
+    /// Upper side of the box.
+    u: Vec<f64>,
+    /// Half-width of the trust box used.
+    eff: f64,
+}
+
 /// One trust-region step in scaled variables: minimise the model `1/2 s^T H s + g^T s` over
 /// `[max(lo, -eff), min(hi, eff)]` (`lo <= 0 <= hi` the distances to the parameter bounds,
 /// `eff <= radius` the trust box). Parameters on a bound that the gradient presses outward
@@ -285,7 +297,7 @@ fn model_step(
     lo: &[f64],
     hi: &[f64],
     radius: f64,
-) -> Option<(Vec<f64>, Vec<f64>, Vec<f64>, f64)> {
+) -> Option<ModelStep> {
     let k = g.len();
     let mut blocked: Vec<bool> = (0..k)
         .map(|a| (hi[a] == 0.0 && g[a] < 0.0) || (lo[a] == 0.0 && g[a] > 0.0))
@@ -353,7 +365,7 @@ fn model_step(
             })
             .collect();
         if release.is_empty() {
-            return Some((step, l, u, eff));
+            return Some(ModelStep { step, l, u, eff });
         }
         for a in release {
             blocked[a] = false;
@@ -446,7 +458,13 @@ pub fn solve(
             break;
         }
         iterations += 1;
-        let Some((v_all, l, u, eff)) = model_step(&mut qp, &h, &g, &lo, &hi, radius) else {
+        let Some(ModelStep {
+            step: v_all,
+            l,
+            u,
+            eff,
+        }) = model_step(&mut qp, &h, &g, &lo, &hi, radius)
+        else {
             status = Status::NumericalFailure;
             break;
         };
@@ -472,7 +490,7 @@ pub fn solve(
         let pred = -(2.0 * step.iter().zip(&g).map(|(a, b)| a * b).sum::<f64>()
             + step.iter().zip(hs.iter()).map(|(a, b)| a * b).sum::<f64>());
         let dz = norm(&step);
-        if !(pred > 0.0) {
+        if pred.is_nan() || pred <= 0.0 {
             // The model cannot be lowered within the bounds: a stationary point to the
             // accuracy of the subproblem.
             status = if pred.is_nan() {
@@ -556,7 +574,7 @@ pub fn solve(
             status = Status::SmallStep;
             break;
         }
-        if rejected >= 50 || !(radius > 0.0) {
+        if rejected >= 50 || radius.is_nan() || radius <= 0.0 {
             status = Status::Stalled;
             break;
         }
