@@ -527,10 +527,11 @@ pub fn bounds_of(params: &ParamSet, free: &[usize]) -> (Vec<f64>, Vec<f64>) {
         .unzip()
 }
 
-/// Whether `x` is on a bound of `[lo, hi]`: within `1e-12` relative of it (or beyond).
+/// Whether `x` is on a finite bound of `[lo, hi]`: within `1e-12` relative of it (or beyond).
 pub fn at_bound(x: f64, lo: f64, hi: f64) -> bool {
-    let tol = 1e-12 * lo.abs().max(hi.abs());
-    x <= lo + tol || x >= hi - tol
+    let finite = [lo, hi].into_iter().filter(|v| v.is_finite());
+    let tol = 1e-12 * finite.map(f64::abs).fold(0.0, f64::max);
+    (lo.is_finite() && x <= lo + tol) || (hi.is_finite() && x >= hi - tol)
 }
 
 /// Solve a prepared run: LM, or the trust region when [`uses_trust_region`]; with a robust
@@ -571,7 +572,7 @@ pub fn solve(run: &Run, mut observe: impl FnMut(&solver::Iteration)) -> Result<O
     };
     let x = fp.expand(&solution.x);
     // Parameters on a bound are held there: the covariance is that of the others.
-    let keep: Vec<usize> = (0..free.len()).filter(|&c| !(lower[c].is_finite() || upper[c].is_finite()) || !at_bound(solution.x[c], lower[c], upper[c])).collect();
+    let keep: Vec<usize> = (0..free.len()).filter(|&c| !at_bound(solution.x[c], lower[c], upper[c])).collect();
     let basis = weighted.as_ref().unwrap_or(&solution);
     let jk = DMatrix::from_fn(basis.jacobian.nrows(), keep.len(), |r, c| basis.jacobian[(r, keep[c])]);
     let kept: Vec<usize> = keep.iter().map(|&c| free[c]).collect();

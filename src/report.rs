@@ -67,7 +67,7 @@ pub struct Report {
     pub config: String,
     /// Error model.
     pub model: String,
-    /// Solver method.
+    /// Solver method used (`trust-region` whenever a parameter is bounded).
     pub solver: String,
     /// Criterion J at the start (m^2 for point criteria).
     pub initial_cost: f64,
@@ -189,7 +189,7 @@ pub fn build(run: &Run, out: &Outcome) -> Report {
             crate::kinematics::ErrorModel::Dh => "dh".into(),
             crate::kinematics::ErrorModel::Full => "full".into(),
         },
-        solver: run.method.clone(),
+        solver: if crate::calibrate::uses_trust_region(run) { "trust-region".into() } else { run.method.clone() },
         initial_cost: out.solution.initial_cost,
         final_cost: out.solution.final_cost,
         iterations: out.solution.iterations,

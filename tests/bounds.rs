@@ -502,8 +502,8 @@ fn the_report_marks_the_bound_active_with_std_correlations_and_condition() {
     assert!(rep.condition_number.is_finite() && rep.condition_number > 1.0);
     let json: serde_json::Value = serde_json::to_value(&rep).unwrap();
     assert_eq!(
-        json["solver"], "lm",
-        "the config method; the bound switched the solver"
+        json["solver"], "trust-region",
+        "a bounded parameter switches the solver"
     );
     assert!(
         json["parameters"]
@@ -736,11 +736,56 @@ fn a_robust_run_from_a_config_reports_the_corrupted_rows_with_their_file_lines()
             "## Outliers (robust loss `cauchy`, scale 0.5000 mm; points with weight < 0.5)"
         )
     );
-    // The plain criterion J is reported (not the weighted one): J > the inlier-only level.
+    // The plain criterion J is reported (not the weighted one): the 6 outliers (2-5 mm,
+    // 21 m |e|^2 each in the centroid form) dominate it, far above the ~2e-5 m^2 of the inliers.
     assert!(
-        out.solution.final_cost > 1e-6,
+        out.solution.final_cost > 5e-4,
         "J {}",
         out.solution.final_cost
+    );
+    // With a bound as well: the trust region inside the IRLS, the same rows flagged.
+    let cfg = write_run(
+        dir.path(),
+        &e.model,
+        &bad,
+        "parameters:\n  - {match: elbow_joint.a, bounds: [-0.1, 0.1], relative: true}\nsolver: {loss: cauchy, loss_scale: 0.5}\n",
+    );
+    let run = calibrate::prepare(&cfg, None).unwrap();
+    let out = calibrate::solve(&run, |_| {}).unwrap();
+    assert!(
+        out.solution.status.is_converged(),
+        "{:?}",
+        out.solution.status
+    );
+    let rep = kincal::report::build(&run, &out);
+    assert_eq!(rep.solver, "trust-region");
+    assert_eq!(
+        rep.outliers
+            .iter()
+            .filter_map(|o| o.row)
+            .collect::<Vec<_>>(),
+        rows
+    );
+    let a = rep
+        .parameters
+        .iter()
+        .find(|p| p.name == "elbow_joint.a")
+        .unwrap();
+    assert!(a.estimate >= -0.5716 && a.estimate <= -0.5714, "{a:?}");
+}
+
+#[test]
+fn at_bound_is_relative_and_ignores_infinite_sides() {
+    let inf = f64::INFINITY;
+    assert!(calibrate::at_bound(0.0, 0.0, inf) && !calibrate::at_bound(1e-300, 0.0, inf));
+    assert!(
+        calibrate::at_bound(-0.5714 - 1e-13, -0.5716, -0.5714)
+            && !calibrate::at_bound(-0.5714 - 1e-11, -0.5716, -0.5714)
+    );
+    assert!(
+        !calibrate::at_bound(1.0, -inf, inf)
+            && !calibrate::at_bound(5.0, 0.0, inf)
+            && calibrate::at_bound(2.0, -inf, 2.0)
     );
 }
 
