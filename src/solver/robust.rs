@@ -477,4 +477,98 @@ mod tests {
                 .contains("solver.loss_scale")
         );
     }
+
+    /// Centroid-form residuals `sqrt(m) (y_j - mean)` of nonlinear points `y_j(x)`.
+    struct Centroid;
+    impl Centroid {
+        fn points(x: &[f64]) -> Vec<[f64; 3]> {
+            (0..4)
+                .map(|j| {
+                    let t = j as f64;
+                    [(x[0] + t).sin(), x[1] * x[1] * t, x[0] * x[1] + t * t]
+                })
+                .collect()
+        }
+    }
+    impl LeastSquares for Centroid {
+        fn n_params(&self) -> usize {
+            2
+        }
+        fn n_residuals(&self) -> usize {
+            12
+        }
+        fn residuals(&self, x: &[f64], r: &mut [f64]) -> Result<(), String> {
+            let y = Self::points(x);
+            for c in 0..3 {
+                let mean = y.iter().map(|p| p[c]).sum::<f64>() / 4.0;
+                for j in 0..4 {
+                    r[3 * j + c] = 2.0 * (y[j][c] - mean);
+                }
+            }
+            Ok(())
+        }
+        fn jacobian(&self, x: &[f64], r: &mut [f64], jac: &mut DMatrix<f64>) -> Result<(), String> {
+            self.residuals(x, r)?;
+            let dy = |j: usize| {
+                let t = j as f64;
+                [[(x[0] + t).cos(), 0.0], [0.0, 2.0 * x[1] * t], [x[1], x[0]]]
+            };
+            for c in 0..3 {
+                for k in 0..2 {
+                    let mean = (0..4).map(|j| dy(j)[c][k]).sum::<f64>() / 4.0;
+                    for j in 0..4 {
+                        jac[(3 * j + c, k)] = 2.0 * (dy(j)[c][k] - mean);
+                    }
+                }
+            }
+            Ok(())
+        }
+    }
+
+    #[test]
+    fn the_reweighted_jacobian_of_a_centred_group_matches_finite_differences() {
+        let layout = [PointGroup {
+            residuals: 0..12,
+            stride: 3,
+            centred: true,
+            norm: 2.0,
+        }];
+        let weights = [1.0, 0.3, 0.05, 0.8];
+        let p = Reweighted {
+            inner: &Centroid,
+            layout: &layout,
+            weights: &weights,
+        };
+        let x = [0.4, -1.3];
+        let mut r = vec![0.0; 12];
+        let mut j = DMatrix::zeros(12, 2);
+        p.jacobian(&x, &mut r, &mut j).unwrap();
+        for k in 0..2 {
+            let h = 1e-6;
+            let (mut a, mut b) = (x, x);
+            a[k] += h;
+            b[k] -= h;
+            let (mut ra, mut rb) = (vec![0.0; 12], vec![0.0; 12]);
+            p.residuals(&a, &mut ra).unwrap();
+            p.residuals(&b, &mut rb).unwrap();
+            for i in 0..12 {
+                let fd = (ra[i] - rb[i]) / (2.0 * h);
+                assert!(
+                    (fd - j[(i, k)]).abs() < 1e-8,
+                    "residual {i}, parameter {k}: {fd} vs {}",
+                    j[(i, k)]
+                );
+            }
+        }
+        // Weighted residuals: sqrt(w_j) times the deviation from the weighted mean.
+        let mut plain = vec![0.0; 12];
+        Centroid.residuals(&x, &mut plain).unwrap();
+        let total: f64 = weights.iter().sum();
+        for c in 0..3 {
+            let m = (0..4).map(|q| weights[q] * plain[3 * q + c]).sum::<f64>() / total;
+            for q in 0..4 {
+                assert!((r[3 * q + c] - weights[q].sqrt() * (plain[3 * q + c] - m)).abs() < 1e-15);
+            }
+        }
+    }
 }
