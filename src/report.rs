@@ -67,7 +67,7 @@ pub struct Report {
     pub config: String,
     /// Error model.
     pub model: String,
-    /// Solver method.
+    /// Solver method used (`trust-region` whenever a parameter is bounded).
     pub solver: String,
     /// Criterion J at the start (m^2 for point criteria).
     pub initial_cost: f64,
@@ -93,12 +93,17 @@ pub struct Report {
     pub condition_number: f64,
     /// Gauge notes and warnings.
     pub notes: Vec<String>,
-    /// Iteration history (J per iteration).
+    /// Iteration history (J per iteration; the weighted criterion with a robust loss).
     pub history: Vec<serde_json::Value>,
     /// Every data row: measurement, row index, series and provenance (file:line or dwell).
     pub rows: Vec<RowInfo>,
     /// Held-out evaluation: per set, the metrics of the start (nominal) and calibrated models.
     pub evaluation: Vec<EvalRow>,
+    /// Robust loss `{loss, scale}` (scale in m), null without one.
+    pub robust: Option<serde_json::Value>,
+    /// Residual points the robust loss down-weighted below 1/2, per data row where a point is
+    /// one row: `{measurement, series, row, origin, point, distance, weight}` (distance in m).
+    pub outliers: Vec<crate::outliers::Outlier>,
 }
 
 /// One data row in the report.
@@ -216,7 +221,7 @@ pub fn build(run: &Run, out: &Outcome) -> Report {
             crate::kinematics::ErrorModel::Dh => "dh".into(),
             crate::kinematics::ErrorModel::Full => "full".into(),
         },
-        solver: run.method.clone(),
+        solver: if crate::calibrate::uses_trust_region(run) { "trust-region".into() } else { run.method.clone() },
         initial_cost: out.solution.initial_cost,
         final_cost: out.solution.final_cost,
         iterations: out.solution.iterations,
@@ -270,6 +275,8 @@ pub fn build(run: &Run, out: &Outcome) -> Report {
             .iter()
             .map(|h| serde_json::json!({"iteration": h.iteration, "trial_cost": h.trial_cost, "cost": h.cost, "damping": h.damping, "accepted": h.accepted}))
             .collect(),
+        robust: run.loss.map(|l| serde_json::json!({"loss": l.as_str(), "scale": l.scale})),
+        outliers: out.outliers.clone(),
     }
 }
 
@@ -384,6 +391,37 @@ pub fn markdown(r: &Report) -> String {
         let _ = writeln!(s, "\n## Most correlated estimates\n");
         for (a, b, c) in r.correlations.iter().take(5) {
             let _ = writeln!(s, "- {a} ~ {b}: {c:+.4}");
+        }
+    }
+    if let Some(rb) = &r.robust {
+        let scale = rb["scale"].as_f64().unwrap_or(f64::NAN) * 1e3;
+        let _ = writeln!(
+            s,
+            "\n## Outliers (robust loss `{}`, scale {scale:.4} mm; points with weight < 0.5)\n",
+            rb["loss"].as_str().unwrap_or("?")
+        );
+        if r.outliers.is_empty() {
+            let _ = writeln!(s, "No residual point was down-weighted below 1/2.");
+        } else {
+            let _ = writeln!(
+                s,
+                "| measurement | series | row | origin | distance (mm) | weight |\n|---|---|---:|---|---:|---:|"
+            );
+            for o in &r.outliers {
+                let row = o
+                    .row
+                    .map(|v| v.to_string())
+                    .unwrap_or_else(|| format!("point {}", o.point));
+                let _ = writeln!(
+                    s,
+                    "| {} | {} | {row} | {} | {:.4} | {:.4} |",
+                    o.measurement,
+                    o.series,
+                    o.origin.as_deref().unwrap_or(""),
+                    o.distance * 1e3,
+                    o.weight
+                );
+            }
         }
     }
     if !r.notes.is_empty() {
