@@ -246,6 +246,35 @@ fn compliances_are_recovered_within_5_percent_from_tracker_data_with_payloads() 
         }
     }
     eprintln!("worst length error {:.4} mm", worst_len * 1e3);
+    // With the compliances' own bounds [0, 1e-2] kept (no `identify` rule): the trust-region
+    // solver is used and gives the same (interior) estimate.
+    let cfg_bounded = dir.path().join("bounded.yaml");
+    let text = std::fs::read_to_string(&cfg)
+        .unwrap()
+        .replace("parameters:\n  - {match: \"*\", status: identify}\n", "");
+    std::fs::write(&cfg_bounded, text).unwrap();
+    let run_b = calibrate::prepare(&cfg_bounded, None).unwrap();
+    assert!(calibrate::uses_trust_region(&run_b));
+    let out_b = calibrate::solve(&run_b, |_| {}).unwrap();
+    assert!(
+        out_b.solution.status.is_converged(),
+        "{:?}",
+        out_b.solution.status
+    );
+    for (j, _) in COMPLIANCE {
+        let i = run
+            .problem
+            .params
+            .index(&format!("elastic.{j}.compliance"))
+            .unwrap();
+        let rel = (out_b.x[i] - out.x[i]) / out.x[i];
+        assert!(
+            rel.abs() < 1e-3,
+            "{j}: trust region {} vs LM {}",
+            out_b.x[i],
+            out.x[i]
+        );
+    }
     // Without the elastostatic block, the same data leave a systematic residual.
     let cfg_rigid = write_config(
         dir.path(),
