@@ -1,6 +1,7 @@
 //! Overhead of a dynamic plugin call (through the C ABI) versus the same model built in:
 //! the `plane-contact` example evaluated on UR10e poses, residuals and Jacobians, for a
-//! large batch (per-row cost) and a single row (fixed cost per call). The plugin is built in
+//! large batch (256 rows: per-row cost) and the smallest one (4 rows: fixed cost per call, FFI +
+//! `catch_unwind` + slice checks). The plugin is built in
 //! release into `target/plugin-bench` first. Seeded random joint vectors.
 
 #[path = "../tests/common/build_plugins.rs"]
@@ -34,8 +35,8 @@ fn bench(c: &mut Criterion) {
     let mut rng = Rng::new(7);
     let cfg = serde_json::json!({"normal": [0.0, 0.0, 1.0]});
     let mut group = c.benchmark_group("plane_contact_evaluate");
-    for rows in [1usize, 256] {
-        let q: Vec<Vec<f64>> = (0..rows.max(4))
+    for rows in [4usize, 256] {
+        let q: Vec<Vec<f64>> = (0..rows)
             .map(|_| (0..6).map(|_| rng.range(-2.5, 2.5)).collect())
             .collect();
         let table = Table {

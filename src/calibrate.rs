@@ -573,6 +573,47 @@ fn elastic_block(
     })
 }
 
+/// The TCP start from the first measurement with a closed form for it
+/// ([`kincal_plugin_sdk::Measurement::initial_tool`]), else `t`.
+fn tool_from_measurements(
+    problem: &mut Problem,
+    t: Vector3<f64>,
+    cfg: &Config,
+    warnings: &mut Vec<String>,
+) -> Result<ToolStart, RunError> {
+    let x0 = problem.params.values();
+    let prep = problem.model.prepare(&x0[..problem.n_kin()]);
+    for k in 0..problem.instances.len() {
+        let mut buf = crate::problem::PoseBuffers::default();
+        problem.fill_poses(k, &prep, &x0, false, &mut buf);
+        let inst = &problem.instances[k];
+        let d = inst
+            .measurement
+            .initial_tool(&buf.view(problem.n_kin()))
+            .map_err(|e| {
+                RunError::Other(format!(
+                    "{}: measurement `{}`: {e}",
+                    cfg.file.display(),
+                    inst.name
+                ))
+            })?;
+        if let Some(d) = d {
+            let tcp = t + Vector3::from(d);
+            warnings.push(format!(
+                "tool.init: TCP start [{:.6}, {:.6}, {:.6}] m from the closed form of measurement `{}`",
+                tcp.x, tcp.y, tcp.z, inst.name
+            ));
+            let tp = problem.model.tool_params;
+            for c in 0..3 {
+                problem.params.params[tp[c]].value = tcp[c];
+                problem.params.params[tp[c]].nominal = tcp[c];
+            }
+            return Ok(ToolStart::Given(tcp));
+        }
+    }
+    Ok(ToolStart::Given(t))
+}
+
 /// Flange poses (TCP = 0) of rows, for the pivot calibration.
 fn flange_poses(
     model: &KinematicModel,
@@ -719,6 +760,13 @@ pub fn prepare(config_path: &Path, out_override: Option<&Path>) -> Result<Run, R
         params.params[tp[c]].nominal = tcp[c];
     }
     let mut problem = Problem::new(model, params, instances);
+    // Measurements that see the target offset (a tracker) start the TCP where no pivot can.
+    let tool_start = match tool_start {
+        ToolStart::Given(t) if init == "pivot" => {
+            tool_from_measurements(&mut problem, t, &cfg, &mut warnings)?
+        }
+        other => other,
+    };
     let data: Vec<_> = (loaded.iter())
         .map(|m| crate::elastic::MeasurementData {
             block: &m.block,

@@ -543,6 +543,17 @@ impl Measurement for DynamicMeasurement {
         Ok(out)
     }
 
+    fn initial_tool(&self, poses: &Poses<'_>) -> Result<Option<[f64; 3]>, PluginError> {
+        let p = PosesRef::new(poses);
+        let mut out = [0.0; 3];
+        let mut found = 0u32;
+        self.call("initial_tool", |vt, err| {
+            // SAFETY: poses are live; `out` holds 3 values; `found` is writable.
+            unsafe { (vt.initial_tool)(self.handle, &p, out.as_mut_ptr(), &mut found, err) }
+        })?;
+        Ok((found != 0).then_some(out))
+    }
+
     fn check(&self, poses: &Poses<'_>) -> Result<(), PluginError> {
         let p = PosesRef::new(poses);
         // SAFETY: the poses are live buffers of the stated lengths.

@@ -464,3 +464,63 @@ fn elastostatic_config_errors_name_the_key() {
         assert!(e.contains(expect) && e.contains("run.yaml"), "{block}: {e}");
     }
 }
+
+const TWO_LINK_URDF: &str = r#"<?xml version="1.0"?>
+<robot name="two_link">
+  <link name="base"/>
+  <joint name="j1" type="revolute">
+    <parent link="base"/><child link="l1"/><axis xyz="0 1 0"/>
+    <limit lower="-3" upper="3" effort="100" velocity="1"/>
+  </joint>
+  <link name="l1">
+    <inertial><origin xyz="0.25 0 0"/><mass value="4"/>
+      <inertia ixx="0.1" ixy="0" ixz="0" iyy="0.1" iyz="0" izz="0.1"/></inertial>
+  </link>
+  <joint name="j2" type="revolute">
+    <parent link="l1"/><child link="l2"/><origin xyz="0.5 0 0"/><axis xyz="0 1 0"/>
+    <limit lower="-3" upper="3" effort="100" velocity="1"/>
+  </joint>
+  <link name="l2">
+    <inertial><origin xyz="0.2 0 0"/><mass value="2"/>
+      <inertia ixx="0.1" ixy="0" ixz="0" iyy="0.1" iyz="0" izz="0.1"/></inertial>
+  </link>
+  <joint name="flange" type="fixed"><parent link="l2"/><child link="tip"/><origin xyz="0.4 0 0"/></joint>
+  <link name="tip">
+    <inertial><mass value="1"/><inertia ixx="0.1" ixy="0" ixz="0" iyy="0.1" iyz="0" izz="0.1"/></inertial>
+  </link>
+</robot>
+"#;
+
+#[test]
+fn gravity_torques_of_payload_and_urdf_link_masses_match_a_hand_computation() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("two.urdf");
+    std::fs::write(&path, TWO_LINK_URDF).unwrap();
+    let src = kincal::model::urdf::load_urdf(&path, None, None).unwrap();
+    let links = kincal::elastic::urdf_link_masses(&src).unwrap();
+    assert_eq!(links.iter().map(|l| l.mass).sum::<f64>(), 7.0, "{links:?}");
+    let model = KinematicModel::full(&src.chain);
+    let g = 9.81;
+    let load = Load {
+        gravity: Vector3::new(0.0, 0.0, -g),
+        payload_com: Vector3::zeros(), // the tip origin, 0.9 m from joint 1
+        links,
+        chain: Some(src.chain.clone()),
+    };
+    let p = model.params.nominals();
+    // Horizontal arm: tau = sum of m * g * lever (the axes are +y, gravity -z).
+    let tau = gravity_torques(&model, &p, &[0.0, 0.0], 3.0, &load);
+    let expect = [
+        g * (4.0 * 0.25 + 2.0 * 0.7 + 1.0 * 0.9 + 3.0 * 0.9),
+        g * (2.0 * 0.2 + 1.0 * 0.4 + 3.0 * 0.4),
+    ];
+    for (t, e) in tau.iter().zip(expect) {
+        assert!((t - e).abs() < 1e-9, "{tau:?} vs {expect:?}");
+    }
+    // Second link hanging straight down (Ry(+90 deg) turns x into -z): no torque on joint 2.
+    let tau = gravity_torques(&model, &p, &[0.0, std::f64::consts::FRAC_PI_2], 3.0, &load);
+    let expect = [g * (4.0 * 0.25 + (2.0 + 1.0 + 3.0) * 0.5), 0.0];
+    for (t, e) in tau.iter().zip(expect) {
+        assert!((t - e).abs() < 1e-9, "{tau:?} vs {expect:?}");
+    }
+}

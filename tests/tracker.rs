@@ -451,3 +451,59 @@ fn validate_reproduces_the_papers_procedure_nominal_vs_calibrated() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("missing.dh.yaml"));
 }
+
+#[test]
+fn the_tcp_starts_in_closed_form_from_tracker_data() {
+    let dir = tempfile::tempdir().unwrap();
+    let (run, truth, _) = experiment(dir.path(), 60, 7);
+    let good = calibrate::solve(&run, |_| {}).unwrap();
+    // Target offset unknown (`tool.init: pivot`, nothing given): the tracker's closed form
+    // (frame and offset together) starts it from the flange.
+    let cfg = dir.path().join("run.yaml");
+    let text = std::fs::read_to_string(&cfg).unwrap().replace(
+        "tool: {xyz: [2, -3, 150], init: given}",
+        "tool: {init: pivot}",
+    );
+    std::fs::write(&cfg, text).unwrap();
+    let run2 = calibrate::prepare(&cfg, None).unwrap();
+    let tp = run2.problem.model.tool_params;
+    let start: Vec<f64> = tp
+        .iter()
+        .map(|&i| run2.problem.params.params[i].value)
+        .collect();
+    let err0: f64 = tp
+        .iter()
+        .zip(&start)
+        .map(|(&i, s)| (s - truth.p[i]).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    eprintln!(
+        "TCP start {:?} mm, {:.3} mm from the truth; {}",
+        start.iter().map(|v| v * 1e3).collect::<Vec<_>>(),
+        err0 * 1e3,
+        run2.warnings.join("; ")
+    );
+    assert!(err0 < 5e-3, "closed-form TCP start {err0} m off");
+    assert!(
+        run2.warnings
+            .iter()
+            .any(|w| w.contains("closed form of measurement `tracker`"))
+    );
+    assert_eq!(
+        run2.ident.free, run.ident.free,
+        "same verdicts as with a good start"
+    );
+    let out = calibrate::solve(&run2, |_| {}).unwrap();
+    assert!(out.solution.status.is_converged());
+    eprintln!(
+        "J {:.3e} -> {:.6e} in {} iterations (TCP given: {:.6e})",
+        out.solution.initial_cost,
+        out.solution.final_cost,
+        out.solution.iterations,
+        good.solution.final_cost
+    );
+    assert!((out.solution.final_cost / good.solution.final_cost - 1.0).abs() < 1e-6);
+    for &i in &tp {
+        assert!((out.x[i] - good.x[i]).abs() < 1e-8);
+    }
+}

@@ -211,6 +211,14 @@ pub struct PluginVTable {
         out: *mut f64,
         err: *mut *mut c_char,
     ) -> i32,
+    /// Closed-form TCP correction: writes 3 values to `out` and 1 (found) or 0 to `*found`.
+    pub initial_tool: unsafe extern "C" fn(
+        m: Handle,
+        poses: *const PosesRef,
+        out: *mut f64,
+        found: *mut u32,
+        err: *mut *mut c_char,
+    ) -> i32,
     /// Check the data at the given poses.
     pub check:
         unsafe extern "C" fn(m: Handle, poses: *const PosesRef, err: *mut *mut c_char) -> i32,
@@ -595,6 +603,7 @@ impl<F: MeasurementFactory + Default + 'static> Exports<F> {
         destroy: destroy_impl,
         info: info_impl,
         initial_own: initial_own_impl,
+        initial_tool: initial_tool_impl,
         check: check_impl,
         evaluate: evaluate_impl,
         criterion: criterion_impl,
@@ -695,6 +704,32 @@ unsafe extern "C" fn initial_own_impl(
                 )));
             }
             slice_mut(out, n).copy_from_slice(&v);
+            Ok(())
+        })
+    }
+}
+
+unsafe extern "C" fn initial_tool_impl(
+    m: Handle,
+    poses: *const PosesRef,
+    out: *mut f64,
+    found: *mut u32,
+    err: *mut *mut c_char,
+) -> i32 {
+    // SAFETY: handle alive, `out` holds 3 values and `found` is writable per the ABI contract.
+    unsafe {
+        guard(err, || {
+            let m = measurement(m)?;
+            if out.is_null() || found.is_null() {
+                return Err(PluginError::Other("null output".into()));
+            }
+            match m.initial_tool(&poses_of(poses)?)? {
+                Some(d) => {
+                    slice_mut(out, 3).copy_from_slice(&d);
+                    *found = 1;
+                }
+                None => *found = 0,
+            }
             Ok(())
         })
     }

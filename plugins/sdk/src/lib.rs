@@ -236,6 +236,14 @@ pub trait Measurement: Send + Sync {
         Ok(nominal.to_vec())
     }
 
+    /// Closed-form correction of the TCP start, for measurements that see the target offset
+    /// (e.g. a tracker): the offset (m, in the tool frame) to add to the modelled TCP, or
+    /// `None` (the default) if this measurement cannot tell. The host asks when the config's
+    /// `tool.init` is `pivot` (the default without `tool.xyz`) and no probe-point data exist.
+    fn initial_tool(&self, _poses: &Poses<'_>) -> Result<Option<[f64; 3]>, PluginError> {
+        Ok(None)
+    }
+
     /// Check that the data can determine what this measurement needs at the given poses
     /// (e.g. varied orientations); the default accepts everything.
     fn check(&self, _poses: &Poses<'_>) -> Result<(), PluginError> {

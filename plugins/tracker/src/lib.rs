@@ -78,6 +78,61 @@ pub fn kabsch(a: &[Vector3<f64>], b: &[Vector3<f64>]) -> Option<(Matrix3<f64>, V
     Some((r, cb - r * ca))
 }
 
+/// Closed-form start of the tracker frame: Kabsch of the modelled tool points onto the
+/// measured ones, alternated a few times with the least-squares correction `d` of the target
+/// offset in the tool frame (`m ~ R (p + R_tool d) + t`, linear in `d` and `t` for fixed `R`),
+/// so a rough TCP start does not bias the frame. Returns the frame and the offset correction
+/// (`None` when the tool orientations do not vary: then the offset is not observable apart from
+/// the frame translation).
+pub fn initial_frame(
+    poses: &Poses<'_>,
+    measured: &[Vector3<f64>],
+) -> Option<((Matrix3<f64>, Vector3<f64>), Option<Vector3<f64>>)> {
+    let p: Vec<Vector3<f64>> = poses.position.iter().map(|x| Vector3::from(*x)).collect();
+    let rt: Vec<Matrix3<f64>> = poses
+        .rotation
+        .iter()
+        .map(|r| Matrix3::from_column_slice(r))
+        .collect();
+    let mut d = Vector3::zeros();
+    let mut frame = kabsch(&p, measured)?;
+    let mut observable = true;
+    for _ in 0..50 {
+        let a: Vec<Vector3<f64>> = p.iter().zip(&rt).map(|(p, r)| p + r * d).collect();
+        frame = kabsch(&a, measured)?;
+        let r = frame.0;
+        // (t, d) for this R: least squares of  t + (R R_i) d = m_i - R p_i
+        let mut n = nalgebra::Matrix6::<f64>::zeros();
+        let mut g = nalgebra::Vector6::<f64>::zeros();
+        for ((p, ri), m) in p.iter().zip(&rt).zip(measured) {
+            let ai = r * ri;
+            let bi = m - r * p;
+            let mut j = nalgebra::Matrix3x6::<f64>::zeros();
+            j.fixed_view_mut::<3, 3>(0, 0)
+                .copy_from(&Matrix3::identity());
+            j.fixed_view_mut::<3, 3>(0, 3).copy_from(&ai);
+            n += j.transpose() * j;
+            g += j.transpose() * bi;
+        }
+        // singular when the orientations do not vary: then keep d (t absorbs it)
+        let ev = n.symmetric_eigenvalues();
+        if ev.min() <= 1e-9 * ev.max() {
+            observable = false;
+            break;
+        }
+        let Some(x) = n.try_inverse().map(|inv| inv * g) else {
+            break;
+        };
+        let nd = Vector3::new(x[3], x[4], x[5]);
+        let done = (nd - d).norm() < 1e-13;
+        d = nd;
+        if done {
+            break;
+        }
+    }
+    Some((frame, observable.then_some(d)))
+}
+
 impl Tracker {
     /// Measured points (tracker frame, m) and the residual weight (1 = residuals in metres).
     pub fn new(measured: Vec<Vector3<f64>>, weight: f64) -> Result<Self, PluginError> {
@@ -134,8 +189,7 @@ impl Measurement for Tracker {
     }
 
     fn initial_own(&self, poses: &Poses<'_>, _nominal: &[f64]) -> Result<Vec<f64>, PluginError> {
-        let a: Vec<Vector3<f64>> = poses.position.iter().map(|p| Vector3::from(*p)).collect();
-        let (r, t) = kabsch(&a, &self.measured).ok_or_else(|| {
+        let ((r, t), _) = initial_frame(poses, &self.measured).ok_or_else(|| {
             PluginError::Data(
                 "the measured points are (nearly) collinear: they do not fix the tracker frame"
                     .into(),
@@ -143,6 +197,12 @@ impl Measurement for Tracker {
         })?;
         let (roll, pitch, yaw) = Rotation3::from_matrix_unchecked(r).euler_angles();
         Ok(vec![t.x, t.y, t.z, roll, pitch, yaw])
+    }
+
+    fn initial_tool(&self, poses: &Poses<'_>) -> Result<Option<[f64; 3]>, PluginError> {
+        Ok(initial_frame(poses, &self.measured)
+            .and_then(|(_, d)| d)
+            .map(|d| [d.x, d.y, d.z]))
     }
 
     fn evaluate(&self, poses: &Poses<'_>, own: &[f64], out: Output<'_>) -> Result<(), PluginError> {
@@ -282,5 +342,55 @@ mod tests {
         )
         .unwrap();
         assert!(res.iter().all(|v| v.abs() < 1e-12));
+    }
+
+    #[test]
+    fn initial_frame_is_unbiased_by_a_wrong_tcp_start() {
+        // true target 0.15 m out along the tool z axis; the modelled points use TCP = 0
+        let truth = [0.5, -1.0, 0.2, 0.1, -0.2, 2.5];
+        let [r, ..] = rotation_rpy(truth[3], truth[4], truth[5]);
+        let t = Vector3::new(truth[0], truth[1], truth[2]);
+        let d = Vector3::new(0.01, -0.02, 0.15);
+        let mut flange = Vec::new();
+        let mut rots = Vec::new();
+        for i in 0..12 {
+            let f = i as f64;
+            flange.push([0.4 * f.cos(), 0.6 * (f * 0.7).sin(), 0.3 + 0.05 * f]);
+            let ri = Rotation3::from_euler_angles(0.5 * f.sin(), 0.7 * (1.3 * f).cos(), f);
+            let mut c = [0.0; 9];
+            c.copy_from_slice(ri.matrix().as_slice());
+            rots.push(c);
+        }
+        let measured: Vec<Vector3<f64>> = flange
+            .iter()
+            .zip(&rots)
+            .map(|(p, c)| r * (Vector3::from(*p) + Matrix3::from_column_slice(c) * d) + t)
+            .collect();
+        let poses = Poses {
+            rows: 12,
+            n_kin: 0,
+            position: &flange,
+            rotation: &rots,
+            dpos: &[],
+            drot: &[],
+        };
+        let (r0, t0) = kabsch(
+            &flange.iter().map(|p| Vector3::from(*p)).collect::<Vec<_>>(),
+            &measured,
+        )
+        .unwrap();
+        let ((r1, t1), d1) = initial_frame(&poses, &measured).unwrap();
+        assert!((d1.unwrap() - d).norm() < 1e-9, "{d1:?}");
+        let tr = Tracker::new(measured.clone(), 1.0).unwrap();
+        let dt = tr.initial_tool(&poses).unwrap().unwrap();
+        assert!((Vector3::from(dt) - d).norm() < 1e-9);
+        assert!(
+            (r1 - r).norm() < 1e-9 && (t1 - t).norm() < 1e-9,
+            "{r1} {t1}"
+        );
+        assert!(
+            (r0 - r).norm() > 1e-3 || (t0 - t).norm() > 1e-3,
+            "plain Kabsch is biased"
+        );
     }
 }
