@@ -56,7 +56,7 @@ pub fn rotation_rpy(roll: f64, pitch: f64, yaw: f64) -> [Matrix3<f64>; 4] {
 
 /// Best rigid alignment `b ~ R a + t` of corresponding points (Kabsch with the reflection
 /// guard); `None` for fewer than 3 points or a degenerate (collinear) set.
-pub fn kabsch(a: &[Vector3<f64>], b: &[Vector3<f64>]) -> Option<(Matrix3<f64>, Vector3<f64>)> {
+pub fn kabsch(a: &[Vector3<f64>], b: &[Vector3<f64>]) -> Option<Frame> {
     if a.len() != b.len() || a.len() < 3 {
         return None;
     }
@@ -78,6 +78,9 @@ pub fn kabsch(a: &[Vector3<f64>], b: &[Vector3<f64>]) -> Option<(Matrix3<f64>, V
     Some((r, cb - r * ca))
 }
 
+/// A rigid transform `(R, t)`: `x -> R x + t`.
+pub type Frame = (Matrix3<f64>, Vector3<f64>);
+
 /// Closed-form start of the tracker frame: Kabsch of the modelled tool points onto the
 /// measured ones, alternated a few times with the least-squares correction `d` of the target
 /// offset in the tool frame (`m ~ R (p + R_tool d) + t`, linear in `d` and `t` for fixed `R`),
@@ -87,7 +90,7 @@ pub fn kabsch(a: &[Vector3<f64>], b: &[Vector3<f64>]) -> Option<(Matrix3<f64>, V
 pub fn initial_frame(
     poses: &Poses<'_>,
     measured: &[Vector3<f64>],
-) -> Option<((Matrix3<f64>, Vector3<f64>), Option<Vector3<f64>>)> {
+) -> Option<(Frame, Option<Vector3<f64>>)> {
     let p: Vec<Vector3<f64>> = poses.position.iter().map(|x| Vector3::from(*x)).collect();
     let rt: Vec<Matrix3<f64>> = poses
         .rotation
