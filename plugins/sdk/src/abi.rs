@@ -264,7 +264,7 @@ pub unsafe fn slice<'a, T>(ptr: *const T, len: usize) -> &'a [T] {
 /// A mutable slice from a pointer and a length; empty when `len == 0` or the pointer is null.
 ///
 /// # Safety
-/// As [`slice`], and nothing else may access the memory for `'a`.
+/// As [`slice()`], and nothing else may access the memory for `'a`.
 pub unsafe fn slice_mut<'a, T>(ptr: *mut T, len: usize) -> &'a mut [T] {
     if len == 0 || ptr.is_null() {
         &mut []
@@ -277,7 +277,7 @@ pub unsafe fn slice_mut<'a, T>(ptr: *mut T, len: usize) -> &'a mut [T] {
 /// A string from a [`StrRef`] (invalid UTF-8 is replaced).
 ///
 /// # Safety
-/// As [`slice`] for the bytes of `s`.
+/// As [`slice()`] for the bytes of `s`.
 pub unsafe fn str_of(s: &StrRef) -> String {
     // SAFETY: forwarded to the caller.
     String::from_utf8_lossy(unsafe { slice(s.ptr, s.len) }).into_owned()
