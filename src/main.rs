@@ -85,8 +85,8 @@ enum Command {
         /// TCP `x,y,z` (data length unit) for models whose file defines none.
         #[arg(
             long,
+            value_name = "X,Y,Z",
             value_delimiter = ',',
-            num_args = 3,
             allow_negative_numbers = true
         )]
         tool: Option<Vec<f64>>,
@@ -540,23 +540,44 @@ fn cmd_plugins(cli: &Cli, libraries: &[PathBuf], config: Option<&Path>) -> Resul
             serde_json::to_string_pretty(&serde_json::json!({"plugins": v, "errors": errors}))?
         );
     } else {
-        println!(
-            "{:<14} {:<8} {:<24} {:<40} parameters",
-            "name", "version", "from", "config keys"
-        );
-        for (f, from) in &rows {
-            let params: Vec<String> = f
-                .parameters()
-                .iter()
-                .map(|p| format!("<name>.{p}"))
-                .collect();
+        let table: Vec<[String; 5]> = rows
+            .iter()
+            .map(|(f, from)| {
+                let params: Vec<String> = f
+                    .parameters()
+                    .iter()
+                    .map(|p| format!("<name>.{p}"))
+                    .collect();
+                [
+                    f.type_name().to_string(),
+                    f.version().to_string(),
+                    from.clone(),
+                    f.config_keys().join(", "),
+                    params.join(", "),
+                ]
+            })
+            .collect();
+        let head = ["name", "version", "from", "config keys", "parameters"];
+        let w: Vec<usize> = (0..4)
+            .map(|c| {
+                table
+                    .iter()
+                    .map(|r| r[c].len())
+                    .fold(head[c].len(), usize::max)
+            })
+            .collect();
+        for r in std::iter::once(head.map(String::from)).chain(table) {
             println!(
-                "{:<14} {:<8} {:<24} {:<40} {}",
-                f.type_name(),
-                f.version(),
-                from,
-                f.config_keys().join(", "),
-                params.join(", ")
+                "{:<w0$}  {:<w1$}  {:<w2$}  {:<w3$}  {}",
+                r[0],
+                r[1],
+                r[2],
+                r[3],
+                r[4],
+                w0 = w[0],
+                w1 = w[1],
+                w2 = w[2],
+                w3 = w[3]
             );
         }
         for e in &problems {
@@ -586,6 +607,11 @@ fn cmd_validate(
         "deg" => std::f64::consts::PI / 180.0,
         other => bail!("--angle-unit: unknown unit `{other}` (use rad or deg)"),
     };
+    if let Some(t) = tool
+        && t.len() != 3
+    {
+        bail!("--tool: give three numbers x,y,z, got {}", t.len());
+    }
     let opts = kincal::validate::Options {
         tool: tool.map(|t| nalgebra::Vector3::new(t[0], t[1], t[2]) * length),
         base,
