@@ -137,8 +137,21 @@ impl<'a> Explainer<'a> {
     }
 }
 
+/// Dot product with four independent partial sums (vectorisable; a plain iterator sum is a
+/// serial chain of dependent additions).
 fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let mut acc = [0.0f64; 4];
+    let (ca, cb) = (a.chunks_exact(4), b.chunks_exact(4));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for k in 0..4 {
+            acc[k] += x[k] * y[k];
+        }
+    }
+    let tail: f64 = ra.iter().zip(rb).map(|(x, y)| x * y).sum();
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
 }
 
 fn column(m: &DMatrix<f64>, k: usize) -> Vec<f64> {
@@ -146,7 +159,7 @@ fn column(m: &DMatrix<f64>, k: usize) -> Vec<f64> {
 }
 
 fn norm(v: &[f64]) -> f64 {
-    v.iter().map(|x| x * x).sum::<f64>().sqrt()
+    dot(v, v).sqrt()
 }
 
 fn unit(v: &[f64]) -> Vec<f64> {
