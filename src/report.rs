@@ -173,6 +173,7 @@ pub fn build(run: &Run, out: &Outcome) -> Report {
         .collect();
     let mut series = Vec::new();
     let mut scalars = Vec::new();
+    let mut r0: Option<Vec<f64>> = None;
     for (k, g) in run.problem.groups() {
         let inst = &run.problem.instances[k];
         if g.stride == 3 {
@@ -192,8 +193,12 @@ pub fn build(run: &Run, out: &Outcome) -> Report {
                 mean_after: ma,
             });
         } else {
-            let mut r0 = vec![0.0; run.problem.n_residuals];
-            let _ = run.problem.evaluate(&out.x0, &mut r0, None);
+            // The starting residuals, evaluated once for all scalar groups.
+            let r0 = r0.get_or_insert_with(|| {
+                let mut r = vec![0.0; run.problem.n_residuals];
+                let _ = run.problem.evaluate(&out.x0, &mut r, None);
+                r
+            });
             let r1 = &out.solution.residuals;
             scalars.push(ScalarStats {
                 measurement: inst.name.clone(),
