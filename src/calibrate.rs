@@ -202,37 +202,54 @@ fn unit_scale(name: Option<&str>, key: &str, angle: bool) -> Result<f64, String>
 
 /// Load the robot of a config and build the kinematic model.
 pub fn load_robot(cfg: &Config) -> Result<(RobotSource, KinematicModel), RunError> {
-    let r = &cfg.raw.robot;
-    let model_kind = match cfg.raw.model.as_deref() {
+    build_robot(&cfg.raw.robot, cfg.raw.model.as_deref(), |p| cfg.resolve(p)).map_err(|e| match e {
+        RunError::Other(m) => cfg.invalid(m).into(),
+        other => other,
+    })
+}
+
+/// Load a robot (`dh` or `urdf`, paths through `resolve`) and build the error model named
+/// by `model` (`dh`, default for DH input, or `full`, default for URDF input). Shared by runs
+/// and by the simulator; config-level mistakes come back as [`RunError::Other`].
+pub fn build_robot(
+    robot: &crate::config::RobotConfig,
+    model: Option<&str>,
+    resolve: impl Fn(&Path) -> PathBuf,
+) -> Result<(RobotSource, KinematicModel), RunError> {
+    let model_kind = match model {
         None => None,
         Some("dh") => Some(ErrorModel::Dh),
         Some("full") => Some(ErrorModel::Full),
         Some(other) => {
-            return Err(cfg
-                .invalid(format!(
-                    "model: unknown error model `{other}` (use dh or full)"
-                ))
-                .into());
+            return Err(RunError::Other(format!(
+                "model: unknown error model `{other}` (use dh or full)"
+            )));
         }
     };
-    if let Some(dh) = &r.dh {
-        let path = cfg.resolve(dh);
-        let m = DhModel::load(&path)?;
-        let model = match model_kind.unwrap_or(ErrorModel::Dh) {
-            ErrorModel::Dh => KinematicModel::from_dh(&m),
-            ErrorModel::Full => KinematicModel::full(&m.to_chain()),
-        };
-        Ok((RobotSource::Dh(m), model))
-    } else if let Some(urdf) = &r.urdf {
-        let path = cfg.resolve(urdf);
-        let src = crate::model::urdf::load_urdf(&path, r.base.as_deref(), r.tip.as_deref())?;
-        let model = match model_kind.unwrap_or(ErrorModel::Full) {
-            ErrorModel::Full => KinematicModel::full(&src.chain),
-            ErrorModel::Dh => KinematicModel::dh_of_chain(&src.chain)?,
-        };
-        Ok((RobotSource::Urdf(Box::new(src)), model))
-    } else {
-        Err(cfg.invalid("robot: needs `dh` or `urdf`").into())
+    match (&robot.dh, &robot.urdf) {
+        (Some(dh), None) => {
+            let m = DhModel::load(&resolve(dh))?;
+            let model = match model_kind.unwrap_or(ErrorModel::Dh) {
+                ErrorModel::Dh => KinematicModel::from_dh(&m),
+                ErrorModel::Full => KinematicModel::full(&m.to_chain()),
+            };
+            Ok((RobotSource::Dh(m), model))
+        }
+        (None, Some(urdf)) => {
+            let src = crate::model::urdf::load_urdf(
+                &resolve(urdf),
+                robot.base.as_deref(),
+                robot.tip.as_deref(),
+            )?;
+            let model = match model_kind.unwrap_or(ErrorModel::Full) {
+                ErrorModel::Full => KinematicModel::full(&src.chain),
+                ErrorModel::Dh => KinematicModel::dh_of_chain(&src.chain)?,
+            };
+            Ok((RobotSource::Urdf(Box::new(src)), model))
+        }
+        _ => Err(RunError::Other(
+            "robot: needs exactly one of `dh` or `urdf`".into(),
+        )),
     }
 }
 

@@ -8,7 +8,7 @@
 
 use crate::config::{RobotConfig, UnitsConfig};
 use crate::ik::{self, Target};
-use crate::kinematics::{ErrorModel, KinematicModel};
+use crate::kinematics::KinematicModel;
 use crate::model::DhModel;
 use crate::model::dh::Units;
 use nalgebra::{Rotation3, Vector3};
@@ -153,37 +153,12 @@ pub fn generate(spec: &Spec, dir: &Path) -> Result<Experiment, String> {
             dir.join(p)
         }
     };
-    let kind = match spec.model.as_deref() {
-        None => None,
-        Some("dh") => Some(ErrorModel::Dh),
-        Some("full") => Some(ErrorModel::Full),
-        Some(o) => return Err(format!("model: unknown error model `{o}` (use dh or full)")),
-    };
-    let (model, nominal_dh) = match (&spec.robot.dh, &spec.robot.urdf) {
-        (Some(p), None) => {
-            let dh = DhModel::load(&resolve(p)).map_err(|e| e.to_string())?;
-            let m = match kind.unwrap_or(ErrorModel::Dh) {
-                ErrorModel::Dh => KinematicModel::from_dh(&dh),
-                ErrorModel::Full => KinematicModel::full(&dh.to_chain()),
-            };
-            (m, Some(dh))
-        }
-        (None, Some(p)) => {
-            let src = crate::model::urdf::load_urdf(
-                &resolve(p),
-                spec.robot.base.as_deref(),
-                spec.robot.tip.as_deref(),
-            )
+    let (source, model) =
+        crate::calibrate::build_robot(&spec.robot, spec.model.as_deref(), resolve)
             .map_err(|e| e.to_string())?;
-            let m = match kind.unwrap_or(ErrorModel::Full) {
-                ErrorModel::Full => KinematicModel::full(&src.chain),
-                ErrorModel::Dh => {
-                    KinematicModel::dh_of_chain(&src.chain).map_err(|e| e.to_string())?
-                }
-            };
-            (m, None)
-        }
-        _ => return Err("robot: needs exactly one of `dh` or `urdf`".into()),
+    let nominal_dh = match source {
+        crate::calibrate::RobotSource::Dh(dh) => Some(dh),
+        crate::calibrate::RobotSource::Urdf(_) => None,
     };
     if spec.poses_per_point < 2 {
         return Err("poses_per_point: needs at least 2".into());
