@@ -88,6 +88,51 @@ fn calibrate(problem: &Problem, fd: bool) -> f64 {
     }
 }
 
+/// Identify, solve, then the numerical identifiability (weak parameters, `kincal::weak`):
+/// residual variance of the fit, normal matrix at the start, greedy selection. With `refit`,
+/// also the fit without the weak parameters (what `calibrate::solve` does when some are weak).
+fn calibrate_with_weak(problem: &Problem, refit: bool) -> f64 {
+    let id = identify::analyse(problem, &identify::Options::default()).expect("identifiability");
+    let x0 = problem.params.values();
+    let fp = FreeProblem {
+        problem,
+        free: &id.free,
+        base: x0.clone(),
+    };
+    let z0: Vec<f64> = id.free.iter().map(|&i| x0[i]).collect();
+    let s = lm::Settings::default();
+    let sol = lm::solve(&fp, &z0, &s, |_| {});
+    let dof: usize = problem.instances.iter().map(|i| i.measurement.dof()).sum();
+    let sigma2 = sol.residuals.iter().map(|r| r * r).sum::<f64>() / (dof - id.free.len()) as f64;
+    let mut r = vec![0.0; fp.n_residuals()];
+    let mut j = DMatrix::zeros(fp.n_residuals(), id.free.len());
+    fp.jacobian(&z0, &mut r, &mut j).expect("jacobian");
+    let jtj = j.tr_mul(&j);
+    let nk = problem.n_kin();
+    let (jp, pts) = problem.point_jacobian(&x0[..nk]);
+    let rows = pts.len() as f64;
+    let lever: Vec<f64> = (0..nk)
+        .map(|k| (jp.column(k).norm_squared() / rows).sqrt())
+        .collect();
+    let weak = kincal::weak::select(&jtj, &id.free, sigma2, |i| (i < nk).then(|| lever[i]), 1e-3);
+    if !refit || weak.is_empty() {
+        return sol.final_cost + weak.len() as f64;
+    }
+    let free: Vec<usize> = id
+        .free
+        .iter()
+        .copied()
+        .filter(|i| !weak.iter().any(|w| w.index == *i))
+        .collect();
+    let fp2 = FreeProblem {
+        problem,
+        free: &free,
+        base: x0.clone(),
+    };
+    let z2: Vec<f64> = free.iter().map(|&i| x0[i]).collect();
+    lm::solve(&fp2, &z2, &s, |_| {}).final_cost
+}
+
 fn bench(c: &mut Criterion) {
     for (name, points, poses) in [("ur10e_3x21", 3, 21), ("ur10e_7x200", 7, 200)] {
         let (model, start, series) = setup(points, poses);
@@ -100,6 +145,12 @@ fn bench(c: &mut Criterion) {
         g.sample_size(if poses > 100 { 20 } else { 100 });
         g.bench_function("identify_and_solve_analytic", |b| {
             b.iter(|| black_box(calibrate(&problem, false)))
+        });
+        g.bench_function("identify_solve_and_weak_analysis", |b| {
+            b.iter(|| black_box(calibrate_with_weak(&problem, false)))
+        });
+        g.bench_function("identify_solve_weak_analysis_and_refit", |b| {
+            b.iter(|| black_box(calibrate_with_weak(&problem, true)))
         });
         g.bench_function("identify_and_solve_finite_difference_baseline", |b| {
             b.iter(|| black_box(calibrate(&problem, true)))

@@ -101,6 +101,10 @@ pub struct Run {
     pub out_dir: PathBuf,
     /// Held-out evaluation sets.
     pub evaluate: Vec<EvalSet>,
+    /// Weak-parameter analysis settings (`identifiability.weak`, `weak_tolerance`).
+    pub weak: crate::weak::Settings,
+    /// Expected pointing noise (m; `identifiability.noise`).
+    pub noise: f64,
 }
 
 /// A held-out set of fixed-point series (`evaluate:` in the config).
@@ -320,7 +324,16 @@ fn load_measurement_data(
         prismatic,
     };
     let names = &model.joint_names;
-    let data = if let Some(file) = get_str("file")? {
+    // Joint limits are planning limits: readings beyond them are facts, warned about (below),
+    // unless the config says `joint_limits: error`.
+    let limits_error = cfg.raw.joint_limits.as_deref() == Some("error");
+    let no_limits = vec![(None, None); model.limits.len()];
+    let limits: &[(Option<f64>, Option<f64>)] = if limits_error {
+        &model.limits
+    } else {
+        &no_limits
+    };
+    let mut data = if let Some(file) = get_str("file")? {
         let path = cfg.resolve(Path::new(&file));
         if path
             .extension()
@@ -328,7 +341,7 @@ fn load_measurement_data(
         {
             load_mcap(cfg, idx, block, model, &path)?
         } else {
-            load_csv(&path, names, &model.limits, &opts)?
+            load_csv(&path, names, limits, &opts)?
         }
     } else if let Some(series) = block.get("series") {
         let list = series.as_sequence().ok_or_else(|| {
@@ -350,7 +363,7 @@ fn load_measurement_data(
                 }
             }
         }
-        load_series_files(&files, names, &model.limits, &opts)?
+        load_series_files(&files, names, limits, &opts)?
     } else if let Some(between) = block.get("between") {
         between_table(cfg, idx, between, previous)?
     } else {
@@ -361,12 +374,64 @@ fn load_measurement_data(
             ))
             .into());
     };
+    let beyond = limit_warnings(model, &data.q, &data.table.origin, &name);
+    if limits_error && !beyond.is_empty() {
+        // MCAP dwells (the CSV readers refuse such rows themselves).
+        return Err(cfg
+            .invalid(format!(
+                "{}: {} (joint_limits: error)",
+                key("file"),
+                beyond.join("; ")
+            ))
+            .into());
+    }
+    data.warnings.extend(beyond);
     Ok(LoadedMeasurement {
         name,
         type_name,
         block: yaml_to_json(&serde_yaml::Value::Mapping(block.clone())),
         data,
     })
+}
+
+/// One warning per joint whose readings in `q` lie beyond the model's limits: the count, the
+/// worst excess and where it is.
+pub fn limit_warnings(
+    model: &KinematicModel,
+    q: &[Vec<f64>],
+    origin: &[String],
+    measurement: &str,
+) -> Vec<String> {
+    let mut out = Vec::new();
+    for (j, &(lo, hi)) in model.limits.iter().enumerate() {
+        let mut count = 0;
+        let mut worst = (0.0f64, 0usize);
+        for (r, row) in q.iter().enumerate() {
+            let Some(&v) = row.get(j) else { continue };
+            let excess = lo.map_or(0.0, |l| l - v).max(hi.map_or(0.0, |h| v - h));
+            if excess > 1e-9 {
+                count += 1;
+                if excess > worst.0 {
+                    worst = (excess, r);
+                }
+            }
+        }
+        if count > 0 {
+            let prismatic = model.joint_kinds.get(j) == Some(&crate::model::JointKind::Prismatic);
+            let (v, u) = if prismatic {
+                (worst.0 * 1e3, "mm")
+            } else {
+                (worst.0.to_degrees(), "deg")
+            };
+            let at = origin.get(worst.1).map(String::as_str).unwrap_or("?");
+            out.push(format!(
+                "measurement `{measurement}`: {count} of {} readings of joint `{}` lie beyond its model limits (worst by {v:.3} {u}, at {at}); they are used as recorded (`joint_limits: error` refuses them)",
+                q.len(),
+                model.joint_names.get(j).map(String::as_str).unwrap_or("?")
+            ));
+        }
+    }
+    out
 }
 
 fn load_mcap(
@@ -650,6 +715,36 @@ fn flange_poses(
         .collect()
 }
 
+/// Largest plausible probe length from the flange (m).
+const MAX_TCP: f64 = 1.0;
+/// Largest plausible disagreement of the per-series pivot TCPs (m).
+const MAX_PIVOT_SPREAD: f64 = 0.02;
+
+/// Why a pivot TCP start is not plausible, if it is not: farther than [`MAX_TCP`] from the
+/// flange, or per-series estimates that disagree by more than [`MAX_PIVOT_SPREAD`] (the
+/// orientations of a series do not vary enough for a well-posed pivot).
+fn implausible_pivot(p: &crate::pivot::Pivot) -> Option<String> {
+    if p.tcp.norm().is_nan() || p.tcp.norm() > MAX_TCP {
+        return Some(format!(
+            "the pivot TCP is {:.0} mm from the flange (more than {:.0} mm)",
+            p.tcp.norm() * 1e3,
+            MAX_TCP * 1e3
+        ));
+    }
+    let spread = p
+        .series
+        .iter()
+        .map(|(t, _)| (t - p.tcp).norm())
+        .fold(0.0, f64::max);
+    (spread > MAX_PIVOT_SPREAD).then(|| {
+        format!(
+            "the per-series pivot TCPs disagree by up to {:.1} mm (more than {:.0} mm): the probe orientations of a series vary too little for a well-posed pivot",
+            spread * 1e3,
+            MAX_PIVOT_SPREAD * 1e3
+        )
+    })
+}
+
 /// Load everything a run needs, decide the TCP start and the identifiability.
 pub fn prepare(config_path: &Path, out_override: Option<&Path>) -> Result<Run, RunError> {
     let cfg = Config::load(config_path)?;
@@ -754,9 +849,24 @@ pub fn prepare(config_path: &Path, out_override: Option<&Path>) -> Result<Run, R
         let pivot = pivot_calibration(&series).map_err(|e| {
             RunError::Other(format!("{}: tool.init: pivot: {e}", cfg.file.display()))
         })?;
-        ToolStart::Pivot {
-            tcp: pivot.tcp,
-            series: pivot.series,
+        match implausible_pivot(&pivot) {
+            None => ToolStart::Pivot {
+                tcp: pivot.tcp,
+                series: pivot.series,
+            },
+            Some(why) => {
+                // An ill-posed pivot start sends the solver far away: start from the given
+                // TCP or the flange instead, and say so.
+                let t = given.unwrap_or_else(Vector3::zeros);
+                warnings.push(format!(
+                    "tool.init: pivot: {why}; starting from the {} TCP ({:.1}, {:.1}, {:.1}) mm instead",
+                    if given.is_some() { "given" } else { "flange (zero)" },
+                    t.x * 1e3,
+                    t.y * 1e3,
+                    t.z * 1e3
+                ));
+                ToolStart::Given(t)
+            }
         }
     } else {
         let t = given.unwrap_or_else(|| {
@@ -836,6 +946,18 @@ pub fn prepare(config_path: &Path, out_override: Option<&Path>) -> Result<Run, R
             .and_then(|i| i.scale_length.clone()),
     };
     let ident = identify::analyse(&problem, &opts).map_err(|e| cfg.invalid(e))?;
+    let weak = weak_settings(&cfg)?;
+    let noise = match cfg.raw.identifiability.as_ref().and_then(|i| i.noise) {
+        None => crate::diagnose::DEFAULT_NOISE,
+        Some(v) if v.is_finite() && v > 0.0 => v * cfg.units.length,
+        Some(v) => {
+            return Err(cfg
+                .invalid(format!(
+                    "identifiability.noise: must be a positive length, got {v}"
+                ))
+                .into());
+        }
+    };
     let s = cfg.raw.solver.clone().unwrap_or_default();
     let method = s.method.clone().unwrap_or_else(|| "lm".into());
     if method != "lm" && method != "trust-region" {
@@ -944,7 +1066,43 @@ pub fn prepare(config_path: &Path, out_override: Option<&Path>) -> Result<Run, R
         origins,
         out_dir,
         evaluate,
+        weak,
+        noise,
     })
+}
+
+fn weak_settings(cfg: &Config) -> Result<crate::weak::Settings, RunError> {
+    let mut w = crate::weak::Settings::default();
+    let Some(id) = cfg.raw.identifiability.as_ref() else {
+        return Ok(w);
+    };
+    match id.weak.as_deref() {
+        None | Some("hold") => {}
+        Some("estimate") => w.policy = crate::weak::Policy::Estimate,
+        Some("prior") => {
+            return Err(cfg
+                .invalid("identifiability.weak: `prior` needs parameter priors, which kincal does not have yet; use `hold` (default) or `estimate`")
+                .into());
+        }
+        Some(other) => {
+            return Err(cfg
+                .invalid(format!(
+                    "identifiability.weak: unknown policy `{other}` (use hold or estimate)"
+                ))
+                .into());
+        }
+    }
+    if let Some(t) = id.weak_tolerance {
+        if !(t.is_finite() && t > 0.0) {
+            return Err(cfg
+                .invalid(format!(
+                    "identifiability.weak_tolerance: must be a positive length, got {t}"
+                ))
+                .into());
+        }
+        w.tolerance = t * cfg.units.length;
+    }
+    Ok(w)
 }
 
 /// The problem restricted to the estimated parameters (the others held at their values).
@@ -1010,6 +1168,17 @@ pub struct Outcome {
     pub condition: f64,
     /// Residual points the robust loss down-weighted below 1/2 (empty without a robust loss).
     pub outliers: Vec<crate::outliers::Outlier>,
+    /// Final verdict per parameter: the structural ones of [`Run::ident`] plus `weak`.
+    pub verdicts: Vec<Verdict>,
+    /// Indices of the parameters the final solve estimated (`solution.x` is over these): the
+    /// structurally identifiable ones of [`Run::ident`] less the weak ones held.
+    pub free: Vec<usize>,
+    /// The weak parameters found (held or estimated according to the policy).
+    pub weak: Vec<crate::weak::WeakParam>,
+    /// Warnings and diagnostics of the solve (for the terminal and the reports).
+    pub warnings: Vec<String>,
+    /// Why this result must not be used as a calibration (see [`crate::diagnose`]), if so.
+    pub refusal: Option<String>,
 }
 
 /// Whether a run uses the trust region: `solver.method: trust-region`, or any estimated
@@ -1045,24 +1214,155 @@ pub fn at_bound(x: f64, lo: f64, hi: f64) -> bool {
 /// and costs are those of the plain criterion at the estimate (the history keeps the
 /// weighted costs of the IRLS rounds); the uncertainty is that of the final weighted problem
 /// over the estimated parameters that are not on a bound.
-pub fn solve(run: &Run, mut observe: impl FnMut(&solver::Iteration)) -> Result<Outcome, RunError> {
+pub fn solve(run: &Run, observe: impl FnMut(&solver::Iteration)) -> Result<Outcome, RunError> {
+    let mut out = solve_holding_weak(run, observe)?;
+    let d = crate::diagnose::diagnose(run, &out, run.noise);
+    out.warnings.extend(d.warnings);
+    out.refusal = d.refusal;
+    Ok(out)
+}
+
+/// [`solve`] without the diagnostics: a first fit over the structurally identifiable
+/// parameters, then, if some are weak and the policy holds them, the fit without them.
+fn solve_holding_weak(
+    run: &Run,
+    mut observe: impl FnMut(&solver::Iteration),
+) -> Result<Outcome, RunError> {
+    let first = solve_free(run, &run.ident.free, &mut observe)?;
+    let weak = find_weak(run, &first);
+    if weak.is_empty() {
+        return Ok(first);
+    }
+    let params = &run.problem.params.params;
+    let hold = run.weak.policy == crate::weak::Policy::Hold;
+    let tool = run.problem.model.tool_params;
+    if hold
+        && matches!(run.tool_start, ToolStart::Pivot { .. })
+        && weak.iter().any(|w| tool.contains(&w.index))
+    {
+        let list: Vec<String> = weak
+            .iter()
+            .filter(|w| tool.contains(&w.index))
+            .map(|w| format!("`{}` ±{:.3} mm", params[w.index].name, w.std * 1e3))
+            .collect();
+        return Err(RunError::Other(format!(
+            "{}: the data cannot determine the TCP (probe tip): {} (tolerance {:.3} mm). The probe orientations of each series vary too little; record poses whose tool orientations differ by tens of degrees, or give the TCP as `tool: {{xyz: [...]}}` with `{{match: \"tool.*\", status: fixed}}`. Nothing written.",
+            run.config.file.display(),
+            list.join(", "),
+            run.weak.tolerance * 1e3
+        )));
+    }
+    let mut verdicts = run.ident.verdicts.clone();
+    for w in &weak {
+        let partner = w
+            .partner
+            .filter(|p| p.1.abs() > 0.9)
+            .map(|(j, r)| format!("; correlation {r:+.4} with `{}`", params[j].name))
+            .unwrap_or_default();
+        let (v, u) = crate::report::human(w.std, params[w.index].unit.symbol());
+        verdicts[w.index] = Verdict::Weak(format!(
+            "the data determines it only to ±{v:.4} {u} (moves the tool by ±{:.3} mm; tolerance {:.3} mm){partner}; {}",
+            w.effect * 1e3,
+            run.weak.tolerance * 1e3,
+            if hold {
+                "held at its start value (identifiability.weak: estimate to estimate it anyway)"
+            } else {
+                "estimated anyway (identifiability.weak: estimate)"
+            }
+        ));
+    }
+    let mut out = if hold {
+        let free: Vec<usize> = run
+            .ident
+            .free
+            .iter()
+            .copied()
+            .filter(|i| !weak.iter().any(|w| w.index == *i))
+            .collect();
+        solve_free(run, &free, &mut observe)?
+    } else {
+        first
+    };
+    out.warnings.push(format!(
+        "{} weak parameter(s) {}: {} (the data determines them worse than the tolerance of {:.3} mm at the tool; see their reasons)",
+        weak.len(),
+        if hold { "held at their start values" } else { "estimated anyway" },
+        weak.iter()
+            .map(|w| format!("`{}`", params[w.index].name))
+            .collect::<Vec<_>>()
+            .join(", "),
+        run.weak.tolerance * 1e3
+    ));
+    out.verdicts = verdicts;
+    out.weak = weak;
+    Ok(out)
+}
+
+/// The weak parameters of a run (see [`crate::weak`]): the residual variance of a first fit
+/// over the structurally identifiable parameters, the Jacobian at the start.
+pub fn find_weak(run: &Run, first: &Outcome) -> Vec<crate::weak::WeakParam> {
+    let problem = &run.problem;
+    let free = &run.ident.free;
+    let nk = problem.n_kin();
+    if free.is_empty() {
+        return Vec::new();
+    }
+    let dof: usize = problem.instances.iter().map(|i| i.measurement.dof()).sum();
+    if dof <= free.len() {
+        return Vec::new();
+    }
+    let sigma2 =
+        first.solution.residuals.iter().map(|r| r * r).sum::<f64>() / (dof - free.len()) as f64;
+    let fp = FreeProblem {
+        problem,
+        free,
+        base: first.x0.clone(),
+    };
+    let z0: Vec<f64> = free.iter().map(|&i| first.x0[i]).collect();
+    let mut r = vec![0.0; fp.n_residuals()];
+    let mut j = DMatrix::zeros(fp.n_residuals(), free.len());
+    if fp.jacobian(&z0, &mut r, &mut j).is_err() {
+        return Vec::new();
+    }
+    let jtj = j.tr_mul(&j);
+    let (jp, pts) = problem.point_jacobian(&first.x0[..nk]);
+    let rows = pts.len().max(1) as f64;
+    let lever: Vec<f64> = (0..nk)
+        .map(|k| (jp.column(k).norm_squared() / rows).sqrt())
+        .collect();
+    crate::weak::select(
+        &jtj,
+        free,
+        sigma2,
+        |i| (i < nk).then(|| lever[i]),
+        run.weak.tolerance,
+    )
+}
+
+fn solve_free(
+    run: &Run,
+    free: &[usize],
+    observe: &mut dyn FnMut(&solver::Iteration),
+) -> Result<Outcome, RunError> {
     let problem = &run.problem;
     let x0 = problem.params.values();
-    let free = &run.ident.free;
     let fp = FreeProblem {
         problem,
         free,
         base: x0.clone(),
     };
     let z0: Vec<f64> = free.iter().map(|&i| x0[i]).collect();
-    let bounded = uses_trust_region(run);
+    let bounded = run.method == "trust-region"
+        || free
+            .iter()
+            .any(|&i| matches!(problem.params.params[i].status, Status::Bounded(..)));
     let (lower, upper) = bounds_of(&problem.params, free);
     let tr = trust_region::Settings::from(&run.lm);
     let mut inner = |p: &dyn LeastSquares, z: &[f64]| {
         if bounded {
-            trust_region::solve(p, z, &lower, &upper, &tr, &mut observe)
+            trust_region::solve(p, z, &lower, &upper, &tr, &mut *observe)
         } else {
-            lm::solve(p, z, &run.lm, &mut observe)
+            lm::solve(p, z, &run.lm, &mut *observe)
         }
     };
     let (solution, weighted, outliers) = match &run.loss {
@@ -1088,6 +1388,10 @@ pub fn solve(run: &Run, mut observe: impl FnMut(&solver::Iteration)) -> Result<O
             if fp.residuals(&z0, &mut r0).is_ok() {
                 plain.initial_cost = fp.cost(&r0);
             }
+            // The robust fit must not be worse than the start on the plain criterion.
+            if plain.final_cost.is_nan() || plain.final_cost > plain.initial_cost {
+                plain.status = solver::Status::CostIncreased;
+            }
             (plain, Some(rob.solution), flagged)
         }
     };
@@ -1110,6 +1414,11 @@ pub fn solve(run: &Run, mut observe: impl FnMut(&solver::Iteration)) -> Result<O
         correlations,
         condition,
         outliers,
+        verdicts: run.ident.verdicts.clone(),
+        free: free.to_vec(),
+        weak: Vec::new(),
+        warnings: Vec::new(),
+        refusal: None,
     })
 }
 
@@ -1180,10 +1489,16 @@ pub fn uncertainty_of(
 }
 
 /// Verdict labels for reports.
-pub fn status_label(run: &Run, i: usize, x: &[f64]) -> (&'static str, String) {
-    match &run.ident.verdicts[i] {
+pub fn status_label(
+    run: &Run,
+    verdicts: &[Verdict],
+    i: usize,
+    x: &[f64],
+) -> (&'static str, String) {
+    match &verdicts[i] {
         Verdict::Fixed => ("fixed", "fixed by the config".into()),
         Verdict::Unidentifiable(r) => ("unidentifiable", r.clone()),
+        Verdict::Weak(r) => ("weak", r.clone()),
         Verdict::Estimated => match run.problem.params.params[i].status {
             Status::Bounded(lo, hi) if at_bound(x[i], lo, hi) => {
                 ("bounded-active", format!("at its bound [{lo}, {hi}]"))

@@ -76,6 +76,17 @@ pub struct IdentifiabilityConfig {
     /// The length held for the scale gauge.
     #[serde(default)]
     pub scale_length: Option<String>,
+    /// What to do with weak parameters: `hold` (default) or `estimate`.
+    #[serde(default)]
+    pub weak: Option<String>,
+    /// Tolerance on the tool-point effect of a parameter's uncertainty (config length units;
+    /// default 0.5 mm): parameters above it are `weak`.
+    #[serde(default)]
+    pub weak_tolerance: Option<f64>,
+    /// Expected pointing noise: RMS distance of a recorded tool point from its fixed point
+    /// (config length units; default 0.5 mm), for the fit-vs-noise test.
+    #[serde(default)]
+    pub noise: Option<f64>,
 }
 
 /// `solver:`.
@@ -143,6 +154,10 @@ pub struct RawConfig {
     /// Identifiability options.
     #[serde(default)]
     pub identifiability: Option<IdentifiabilityConfig>,
+    /// Readings beyond the model's joint limits: `warn` (default; used as recorded) or
+    /// `error` (refused, naming the file and line).
+    #[serde(default)]
+    pub joint_limits: Option<String>,
     /// Measurement blocks (host keys + plugin keys; checked later against the plugin).
     pub measurements: Vec<serde_yaml::Mapping>,
     /// Solver.
@@ -206,6 +221,12 @@ impl Config {
             units,
         };
         cfg.check_robot()?;
+        if let Some(j) = cfg.raw.joint_limits.as_deref()
+            && j != "warn"
+            && j != "error"
+        {
+            return Err(cfg.invalid(format!("joint_limits: unknown `{j}` (use warn or error)")));
+        }
         Ok(cfg)
     }
 

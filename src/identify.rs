@@ -24,6 +24,9 @@ pub enum Verdict {
     Fixed,
     /// The data cannot determine it; held at its current value.
     Unidentifiable(String),
+    /// Structurally identifiable, but the data determines it far worse than the tolerance
+    /// (see [`crate::weak`]); held at its start value unless `identifiability.weak: estimate`.
+    Weak(String),
 }
 
 /// The identifiability analysis of a run.
@@ -171,6 +174,141 @@ fn unit(v: &[f64]) -> Vec<f64> {
     }
 }
 
+/// The parameter that holds the scale gauge of a pure point constraint.
+///
+/// A uniform scaling of all lengths moves every tool point `p` (base frame) by `e p`: the point-
+/// space vector `scale`. Its parameter-space direction `v` is the least-squares solution of
+/// `[base gauges, J_lengths] [b; v] = scale` over the estimated length parameters (DH `d`/`a`,
+/// origin translations, prismatic offsets, the TCP). The length with the largest share
+/// `|v_i| |J_i|` of that motion is held (never a correction whose nominal is 0 just because it
+/// happens to be first, and not the TCP unless nothing else scales); `scale_length` names it
+/// explicitly and must have a share. `None` when the estimated lengths cannot scale the robot
+/// (the scale is then held by fixed lengths already).
+fn scale_holder(
+    problem: &Problem,
+    verdicts: &[Verdict],
+    base: &[Vec<f64>],
+    jp: &DMatrix<f64>,
+    scale: &[f64],
+    opts: &Options,
+) -> Result<Option<usize>, String> {
+    let nk = problem.n_kin();
+    let params = &problem.params.params;
+    let lengths: Vec<usize> = (0..nk)
+        .filter(|&i| verdicts[i] == Verdict::Estimated && params[i].unit == Unit::Metre)
+        .collect();
+    let share = scale_shares(base, jp, scale, &lengths);
+    let largest = share.iter().copied().fold(0.0, f64::max);
+    if let Some(name) = &opts.scale_length {
+        let i = problem
+            .params
+            .index(name)
+            .filter(|&i| i < nk && params[i].unit == Unit::Metre)
+            .ok_or_else(|| {
+                format!(
+                    "identifiability.scale_length: `{name}` is not a length parameter of the model"
+                )
+            })?;
+        if verdicts[i] == Verdict::Fixed {
+            return Ok(Some(i));
+        }
+        let Some(pos) = lengths.iter().position(|&k| k == i) else {
+            return Err(format!(
+                "identifiability.scale_length: `{name}` is not estimated (its status is fixed or it is held by a rule), so it cannot hold the scale"
+            ));
+        };
+        if share[pos].is_nan() || share[pos] <= 1e-3 * largest {
+            let best = (0..lengths.len())
+                .max_by(|&a, &b| share[a].total_cmp(&share[b]))
+                .map(|k| params[lengths[k]].name.as_str())
+                .unwrap_or("-");
+            return Err(format!(
+                "identifiability.scale_length: `{name}` has no component along a uniform scaling of the robot (nominal length {} m), so holding it would not fix the scale; name a real length of the robot, e.g. `{best}`",
+                params[i].nominal
+            ));
+        }
+        return Ok(Some(i));
+    }
+    if largest.is_nan() || largest <= 0.0 {
+        return Ok(None);
+    }
+    let pick = |allow_tool: bool| {
+        (0..lengths.len())
+            .filter(|&k| allow_tool || !params[lengths[k]].name.starts_with("tool."))
+            .filter(|&k| share[k] > 1e-3 * largest)
+            .max_by(|&a, &b| share[a].total_cmp(&share[b]).then(b.cmp(&a)))
+            .map(|k| lengths[k])
+    };
+    Ok(pick(false).or_else(|| pick(true)))
+}
+
+/// Share `|v_i| |J_i|` of each length parameter in a uniform scaling of the robot (see
+/// [`scale_holder`]); all zero when the lengths cannot produce it (relative misfit > 1e-6).
+fn scale_shares(
+    base: &[Vec<f64>],
+    jp: &DMatrix<f64>,
+    scale: &[f64],
+    lengths: &[usize],
+) -> Vec<f64> {
+    let cols: Vec<Vec<f64>> = base
+        .iter()
+        .cloned()
+        .chain(lengths.iter().map(|&k| column(jp, k)))
+        .collect();
+    let norms: Vec<f64> = cols.iter().map(|c| norm(c)).collect();
+    let units: Vec<Vec<f64>> = cols
+        .iter()
+        .zip(&norms)
+        .map(|(c, &n)| {
+            if n > 0.0 {
+                c.iter().map(|x| x / n).collect()
+            } else {
+                c.clone()
+            }
+        })
+        .collect();
+    let k = units.len();
+    let gram = DMatrix::from_fn(k, k, |a, b| dot(&units[a], &units[b]));
+    let rhs = nalgebra::DVector::from_iterator(k, units.iter().map(|c| dot(c, scale)));
+    let Ok(pinv) = gram.pseudo_inverse(1e-10) else {
+        return vec![0.0; lengths.len()];
+    };
+    let coef = pinv * rhs;
+    let mut fit = vec![0.0; scale.len()];
+    for (c, u) in coef.iter().zip(&units) {
+        fit.iter_mut().zip(u).for_each(|(f, x)| *f += c * x);
+    }
+    let misfit: f64 = fit
+        .iter()
+        .zip(scale)
+        .map(|(f, s)| (f - s) * (f - s))
+        .sum::<f64>()
+        .sqrt();
+    if misfit.is_nan() || misfit > 1e-6 * norm(scale) {
+        return vec![0.0; lengths.len()];
+    }
+    // `coef` multiplies unit columns: that is already the share |v_i| |J_i|.
+    coef.iter().skip(base.len()).map(|c| c.abs()).collect()
+}
+
+/// The length (m) a parameter carries in a uniform scaling of the robot: `|v_i|` of
+/// [`scale_holder`] (the DH `a` or `d` itself, or the origin translation a correction
+/// parameter lies along).
+fn scale_carried(
+    base: &[Vec<f64>],
+    jp: &DMatrix<f64>,
+    scale: &[f64],
+    lengths: &[usize],
+    i: usize,
+) -> f64 {
+    let Some(pos) = lengths.iter().position(|&k| k == i) else {
+        return 0.0;
+    };
+    let share = scale_shares(base, jp, scale, lengths)[pos];
+    let n = norm(&column(jp, i));
+    if n > 0.0 { share / n } else { 0.0 }
+}
+
 /// Analyse a problem at its current parameter values.
 pub fn analyse(problem: &Problem, opts: &Options) -> Result<Identifiability, String> {
     let np = problem.params.len();
@@ -228,33 +366,18 @@ pub fn analyse(problem: &Problem, opts: &Options) -> Result<Identifiability, Str
         for (r, p) in pts.iter().enumerate() {
             v[3 * r..3 * r + 3].copy_from_slice(p);
         }
+        let chosen = scale_holder(problem, &verdicts, &forced, &jp, &v, opts)?;
+        let carried = chosen.map(|i| {
+            let lengths: Vec<usize> = (0..problem.n_kin())
+                .filter(|&k| {
+                    verdicts[k] == Verdict::Estimated
+                        && problem.params.params[k].unit == Unit::Metre
+                })
+                .collect();
+            scale_carried(&forced, &jp, &v, &lengths, i)
+        });
         forced.push(v);
         names_g.push("scale");
-        let chosen = match &opts.scale_length {
-            Some(name) => {
-                let i = problem
-                    .params
-                    .index(name)
-                    .filter(|&i| i < nk && problem.params.params[i].unit == Unit::Metre)
-                    .ok_or_else(|| format!("identifiability.scale_length: `{name}` is not a length parameter of the model"))?;
-                Some(i)
-            }
-            None => (0..nk)
-                .filter(|&i| {
-                    verdicts[i] == Verdict::Estimated
-                        && problem.params.params[i].unit == Unit::Metre
-                })
-                .filter(|&i| !problem.params.params[i].name.starts_with("tool."))
-                .max_by(|&a, &b| {
-                    let (va, vb) = (
-                        problem.params.params[a].nominal.abs(),
-                        problem.params.params[b].nominal.abs(),
-                    );
-                    va.partial_cmp(&vb)
-                        .unwrap_or(std::cmp::Ordering::Equal)
-                        .then(b.cmp(&a))
-                }),
-        };
         if let Some(i) = chosen {
             if verdicts[i] == Verdict::Estimated {
                 verdicts[i] = Verdict::Unidentifiable(
@@ -266,8 +389,12 @@ pub fn analyse(problem: &Problem, opts: &Options) -> Result<Identifiability, Str
             scale_param = Some(i);
         }
         notes.push(match chosen {
-            Some(i) => format!("scale gauge: held by `{}`", problem.params.params[i].name),
-            None => "scale gauge: no length parameter to hold it".into(),
+            Some(i) => format!(
+                "scale gauge: held by `{}`, which carries {:.1} mm of the robot's size (the largest share of a uniform scaling of all lengths); add a `distance` or tracker measurement to identify the scale",
+                problem.params.params[i].name,
+                carried.unwrap_or(0.0) * 1e3
+            ),
+            None => "scale gauge: held by the fixed lengths (the estimated lengths cannot scale the robot uniformly)".into(),
         });
     }
     if gauge.translation || gauge.rotation {

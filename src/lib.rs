@@ -10,6 +10,7 @@
 pub mod calibrate;
 pub mod config;
 pub mod data;
+pub mod diagnose;
 pub mod elastic;
 pub mod geometry;
 pub mod identify;
@@ -27,6 +28,7 @@ pub mod report;
 pub mod simulate;
 pub mod solver;
 pub mod validate;
+pub mod weak;
 
 /// Whether progress bars may be drawn (stderr is a terminal and not `--quiet`).
 pub fn progress_enabled() -> bool {

@@ -163,18 +163,22 @@ fn run(cli: &Cli) -> Result<()> {
     }
 }
 
-fn identifiability_table(run: &Run) -> String {
+fn identifiability_table(run: &Run, verdicts: &[kincal::identify::Verdict]) -> String {
     let mut s = String::new();
     let p = &run.problem.params.params;
+    let estimated = verdicts
+        .iter()
+        .filter(|v| matches!(v, kincal::identify::Verdict::Estimated))
+        .count();
     s.push_str(&format!(
         "identifiability: {} of {} parameters estimated\n",
-        run.ident.free.len(),
+        estimated,
         p.len()
     ));
     for n in &run.ident.notes {
         s.push_str(&format!("  note: {n}\n"));
     }
-    for (i, v) in run.ident.verdicts.iter().enumerate() {
+    for (i, v) in verdicts.iter().enumerate() {
         match v {
             kincal::identify::Verdict::Estimated => {}
             kincal::identify::Verdict::Fixed => s.push_str(&format!(
@@ -184,6 +188,9 @@ fn identifiability_table(run: &Run) -> String {
             kincal::identify::Verdict::Unidentifiable(r) => {
                 s.push_str(&format!("  unidentifiable  {:<28} {r}\n", p[i].name))
             }
+            kincal::identify::Verdict::Weak(r) => {
+                s.push_str(&format!("  weak            {:<28} {r}\n", p[i].name))
+            }
         }
     }
     s
@@ -191,6 +198,10 @@ fn identifiability_table(run: &Run) -> String {
 
 fn cmd_check(cli: &Cli, config: &Path) -> Result<()> {
     let run = calibrate::prepare(config, None)?;
+    // A trial fit (nothing is written) gives the noise level that decides which parameters are
+    // weak.
+    let trial = calibrate::solve(&run, |_| {})?;
+    let verdicts = &trial.verdicts;
     if cli.json {
         let rows: Vec<_> = run
             .problem
@@ -199,14 +210,14 @@ fn cmd_check(cli: &Cli, config: &Path) -> Result<()> {
             .iter()
             .enumerate()
             .map(|(i, p)| {
-                let (status, reason) = calibrate::status_label(&run, i, &run.problem.params.values());
+                let (status, reason) = calibrate::status_label(&run, verdicts, i, &run.problem.params.values());
                 serde_json::json!({"name": p.name, "unit": p.unit.symbol(), "value": p.value, "status": status, "reason": reason})
             })
             .collect();
         println!(
             "{}",
             serde_json::to_string_pretty(
-                &serde_json::json!({"estimated": run.ident.free.len(), "parameters": rows, "notes": run.ident.notes})
+                &serde_json::json!({"estimated": verdicts.iter().filter(|v| matches!(v, kincal::identify::Verdict::Estimated)).count(), "parameters": rows, "notes": run.ident.notes, "warnings": run.warnings.iter().chain(&trial.warnings).collect::<Vec<_>>()})
             )?
         );
     } else if !cli.quiet {
@@ -219,8 +230,8 @@ fn cmd_check(cli: &Cli, config: &Path) -> Result<()> {
             rows,
             run.problem.n_residuals
         );
-        print!("{}", identifiability_table(&run));
-        for w in &run.warnings {
+        print!("{}", identifiability_table(&run, verdicts));
+        for w in run.warnings.iter().chain(&trial.warnings) {
             println!("  warning: {w}");
         }
     }
@@ -230,9 +241,6 @@ fn cmd_check(cli: &Cli, config: &Path) -> Result<()> {
 fn cmd_calibrate(cli: &Cli, config: &Path, out: Option<&Path>) -> Result<()> {
     let run = calibrate::prepare(config, out)?;
     let quiet = cli.quiet || cli.json;
-    if !quiet {
-        print!("{}", identifiability_table(&run));
-    }
     let bar = (kincal::progress_enabled() && !quiet).then(|| {
         let b = indicatif::ProgressBar::new(run.lm.max_iterations as u64);
         b.set_style(
@@ -249,6 +257,12 @@ fn cmd_calibrate(cli: &Cli, config: &Path, out: Option<&Path>) -> Result<()> {
     })?;
     if let Some(b) = bar {
         b.finish_and_clear();
+    }
+    if !quiet {
+        print!("{}", identifiability_table(&run, &outcome.verdicts));
+    }
+    for w in &outcome.warnings {
+        eprintln!("warning: {w}");
     }
     // Refuse to export a non-finite model.
     if outcome.x.iter().any(|v| !v.is_finite()) {
@@ -332,6 +346,9 @@ fn cmd_calibrate(cli: &Cli, config: &Path, out: Option<&Path>) -> Result<()> {
                 .collect::<Vec<_>>()
                 .join(", ")
         );
+    }
+    if let Some(why) = &outcome.refusal {
+        bail!("{why}; the outputs are for inspection only");
     }
     if !outcome.solution.status.is_converged() {
         bail!(

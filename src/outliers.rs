@@ -87,6 +87,7 @@ fn build(problem: &Problem, x: &[f64]) -> (Vec<PointGroup>, Vec<PointOrigin>) {
             stride,
             centred,
             norm,
+            robust: down_weightable(problem, k),
         });
         origin.push(PointOrigin {
             measurement: k,
@@ -106,6 +107,7 @@ fn build(problem: &Problem, x: &[f64]) -> (Vec<PointGroup>, Vec<PointOrigin>) {
                 stride: 1,
                 centred: false,
                 norm: 1.0,
+                robust: down_weightable(problem, k),
             });
             origin.push(PointOrigin {
                 measurement: k,
@@ -115,6 +117,16 @@ fn build(problem: &Problem, x: &[f64]) -> (Vec<PointGroup>, Vec<PointOrigin>) {
         }
     }
     (layout, origin)
+}
+
+/// Whether the robust loss may down-weight the rows of measurement `k`: only measurements
+/// blind to every gauge of a point constraint (probe points: base motion and scale). A
+/// measurement that fixes a gauge (a known distance fixes the scale, a tracker the base and
+/// the scale) is never down-weighted, or the loss could remove exactly the rows that hold
+/// the robot's size and let it collapse.
+pub fn down_weightable(problem: &Problem, k: usize) -> bool {
+    let g = problem.instances[k].measurement.gauge();
+    g.translation && g.rotation && g.scale
 }
 
 /// The residual points of `problem` at full parameters `x` (every residual covered once).

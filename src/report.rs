@@ -93,6 +93,13 @@ pub struct Report {
     pub condition_number: f64,
     /// Gauge notes and warnings.
     pub notes: Vec<String>,
+    /// Warnings: data beyond limits, weak parameters, diagnostics (fit vs noise, large
+    /// corrections, likely outliers, strong correlations). Each says why and what to do.
+    pub warnings: Vec<String>,
+    /// Why this result must not be used as a calibration (null when it may).
+    pub refusal: Option<String>,
+    /// Parameters found weak (see `parameters[].reason`).
+    pub weak: usize,
     /// Iteration history (J per iteration; the weighted criterion with a robust loss).
     pub history: Vec<serde_json::Value>,
     /// Every data row: measurement, row index, series and provenance (file:line or dwell).
@@ -159,7 +166,7 @@ pub fn build(run: &Run, out: &Outcome) -> Report {
         .iter()
         .enumerate()
         .map(|(i, par)| {
-            let (status, reason) = status_label(run, i, &out.x);
+            let (status, reason) = status_label(run, &out.verdicts, i, &out.x);
             ParamRow {
                 name: par.name.clone(),
                 unit: par.unit.symbol().into(),
@@ -232,7 +239,14 @@ pub fn build(run: &Run, out: &Outcome) -> Report {
         iterations: out.solution.iterations,
         status: out.solution.status.as_str().into(),
         tool_start,
-        estimated: run.ident.free.len(),
+        estimated: out
+            .verdicts
+            .iter()
+            .filter(|v| **v == crate::identify::Verdict::Estimated)
+            .count(),
+        weak: out.weak.len(),
+        warnings: run.warnings.iter().chain(&out.warnings).cloned().collect(),
+        refusal: out.refusal.clone(),
         parameters,
         series,
         scalars,
@@ -319,6 +333,18 @@ pub fn markdown(r: &Report) -> String {
         r.parameters.len(),
         r.condition_number
     );
+    if let Some(why) = &r.refusal {
+        let _ = writeln!(
+            s,
+            "\n**Not a calibration to use:** {why}. These outputs are for inspection only."
+        );
+    }
+    if !r.warnings.is_empty() {
+        let _ = writeln!(s, "\n## Warnings\n");
+        for w in &r.warnings {
+            let _ = writeln!(s, "- {w}");
+        }
+    }
     let _ = writeln!(
         s,
         "\n## Parameters\n\n| name | nominal | estimate | change | std | status | reason |\n|---|---:|---:|---:|---:|---|---|"

@@ -492,7 +492,21 @@ fn the_report_marks_the_bound_active_with_std_correlations_and_condition() {
         .iter()
         .filter(|p| p.status == "estimated")
         .collect();
-    assert_eq!(est.len(), 17);
+    // 17 structurally identifiable besides the bound; the weakly determined ones (the wrist-2
+    // pair of this experiment) are held and say why.
+    let weak: Vec<_> = rep
+        .parameters
+        .iter()
+        .filter(|p| p.status == "weak")
+        .collect();
+    assert_eq!(est.len() + weak.len(), 17, "{weak:?}");
+    assert!(weak.len() <= 3, "{weak:?}");
+    assert!(
+        weak.iter()
+            .all(|p| p.name.starts_with("wrist_2_joint.")
+                && p.reason.contains("determines it only to")),
+        "{weak:?}"
+    );
     assert!(
         est.iter()
             .all(|p| p.std.is_some_and(|s| s > 0.0 && s < 0.1)),
@@ -512,11 +526,11 @@ fn the_report_marks_the_bound_active_with_std_correlations_and_condition() {
             .iter()
             .any(|p| p["status"] == "bounded-active")
     );
-    // The KKT conditions again, on the run's own problem.
-    let (lower, upper) = bounds_of(&run.problem.params, &run.ident.free);
+    // The KKT conditions again, on the run's own problem (over the parameters estimated).
+    let (lower, upper) = bounds_of(&run.problem.params, &out.free);
     let fp = FreeProblem {
         problem: &run.problem,
-        free: &run.ident.free,
+        free: &out.free,
         base: out.x0.clone(),
     };
     assert_eq!(assert_kkt(&fp, &out.solution.x, &lower, &upper).len(), 1);

@@ -100,9 +100,10 @@ fn the_shipped_example_calibrates_and_writes_every_output() {
             .as_array()
             .unwrap()
             .iter()
-            .filter(|p| p["status"] == "estimated")
+            .filter(|p| p["status"] == "estimated" || p["status"] == "weak")
             .count(),
-        18
+        18,
+        "18 structurally identifiable, of which the weak ones are held"
     );
     // The exported DH table reloads and reproduces the estimate.
     let dh = kincal::model::DhModel::load(&out.path().join("calibrated.dh.yaml")).unwrap();
@@ -123,7 +124,14 @@ fn check_reports_identifiability_without_solving() {
     let (ok, out, err) = kincal(&["check", path.to_str().unwrap()]);
     assert!(ok, "{err}");
     assert!(
-        out.contains("18 of 27 parameters estimated") && out.contains("scale gauge"),
+        out.contains("parameters estimated") && out.contains("scale gauge"),
+        "{out}"
+    );
+    // The structural verdicts: exactly 9 unidentifiable (DESIGN.md ground truth), and the weak
+    // ones named before anything is calibrated.
+    assert_eq!(out.matches("  unidentifiable  ").count(), 9, "{out}");
+    assert!(
+        out.contains("  weak  ") && out.contains("wrist_2_joint.d"),
         "{out}"
     );
 }

@@ -192,6 +192,10 @@ fn line_count(p: &Path) -> usize {
 }
 
 #[test]
+#[cfg_attr(
+    not(kincal_shared_data),
+    ignore = "needs ../shared/data/mukca beside the project"
+)]
 fn mukca_panda_1_front_hole_0_loads_7_joints_per_row() {
     let Some(p) = mukca("panda_1/front/hole_0.csv") else {
         return;
@@ -216,6 +220,10 @@ fn mukca_panda_1_front_hole_0_loads_7_joints_per_row() {
 }
 
 #[test]
+#[cfg_attr(
+    not(kincal_shared_data),
+    ignore = "needs ../shared/data/mukca beside the project"
+)]
 fn mukca_panda_1_front_both_holes_are_two_series() {
     let (Some(h0), Some(h1)) = (
         mukca("panda_1/front/hole_0.csv"),

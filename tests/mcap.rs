@@ -784,6 +784,10 @@ struct Truth {
 }
 
 #[test]
+#[cfg_attr(
+    not(kincal_shared_ros2),
+    ignore = "needs ../shared/data/ros2 beside the project"
+)]
 fn shared_ros2_recording_gives_36_dwells_matching_the_truth() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let path = root.join("../shared/data/ros2/ur10e-probe-session.mcap");

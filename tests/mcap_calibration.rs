@@ -6,6 +6,10 @@ use kincal::data::mcap::{DwellOptions, cluster_series, read_dwells};
 use std::path::Path;
 
 #[test]
+#[cfg_attr(
+    not(kincal_shared_ros2),
+    ignore = "needs ../shared/data/ros2 beside the project"
+)]
 fn mcap_and_csv_of_the_same_dwells_calibrate_identically() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let mcap = root.join("../shared/data/ros2/ur10e-probe-session.mcap");

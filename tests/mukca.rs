@@ -5,15 +5,12 @@ use kincal::calibrate::{self, evaluate_set};
 use std::path::Path;
 
 #[test]
+#[cfg_attr(
+    not(kincal_shared_data),
+    ignore = "needs ../shared/data/mukca beside the project"
+)]
 fn panda_1_front_calibration_generalises_to_held_out_placements() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    if !root
-        .join("../shared/data/mukca/panda_1/front/hole_0.csv")
-        .exists()
-    {
-        eprintln!("SKIP: ../shared/data/mukca is absent");
-        return;
-    }
     let run = calibrate::prepare(
         &root.join("configs/mukca-panda1-front.yaml"),
         Some(Path::new("/nonexistent-not-written")),
@@ -50,4 +47,169 @@ fn panda_1_front_calibration_generalises_to_held_out_placements() {
             set.name
         );
     }
+}
+
+fn shared() -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/mukca")
+}
+
+fn placements(robot: &str) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(shared().join(robot))
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.path().join("hole_0.csv").exists())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .collect();
+    v.sort();
+    v
+}
+
+/// A config training on `train` placements of `robot` (one probe-point measurement and one
+/// 50 mm distance per placement), evaluating on `eval`, with `extra` config lines.
+fn config(robot: &str, train: &[&str], eval: &[&str], extra: &str) -> String {
+    let d = shared();
+    let d = d.display();
+    let mut s = format!(
+        "robot: {{urdf: {d}/urdf/panda.urdf, base: panda_link0, tip: ball_link}}\ntool: {{xyz: [0, 0, 0]}}\n{extra}\nmeasurements:\n"
+    );
+    for (i, p) in train.iter().enumerate() {
+        s.push_str(&format!(
+            "  - name: t{i}\n    type: probe-point\n    series:\n      - {{name: hole_0, file: {d}/{robot}/{p}/hole_0.csv}}\n      - {{name: hole_1, file: {d}/{robot}/{p}/hole_1.csv}}\n  - {{name: bar{i}, type: distance, between: [t{i}/hole_0, t{i}/hole_1], length: 0.050}}\n"
+        ));
+    }
+    s.push_str("evaluate:\n");
+    for p in eval {
+        s.push_str(&format!(
+            "  - name: {p}\n    series:\n      - {{name: hole_0, file: {d}/{robot}/{p}/hole_0.csv}}\n      - {{name: hole_1, file: {d}/{robot}/{p}/hole_1.csv}}\n    length: 0.050\n"
+        ));
+    }
+    s
+}
+
+fn run_config(text: &str) -> (calibrate::Run, calibrate::Outcome) {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("run.yaml");
+    std::fs::write(&path, text).unwrap();
+    let run = calibrate::prepare(&path, None).unwrap();
+    let out = calibrate::solve(&run, |_| {}).unwrap();
+    (run, out)
+}
+
+/// Largest translation (m) and rotation (rad, small-angle norm) of any joint-origin
+/// correction of a `full`-model estimate.
+fn largest_origin_change(run: &calibrate::Run, out: &calibrate::Outcome) -> (f64, f64, String) {
+    let p = &run.problem.params.params;
+    let mut worst = (0.0f64, 0.0f64, String::new());
+    for j in &run.problem.model.joint_names {
+        let get = |s: &str| {
+            run.problem
+                .params
+                .index(&format!("{j}.{s}"))
+                .map(|i| out.x[i] - p[i].nominal)
+                .unwrap_or(0.0)
+        };
+        let t = (get("x").powi(2) + get("y").powi(2) + get("z").powi(2)).sqrt();
+        let r = (get("roll").powi(2) + get("pitch").powi(2) + get("yaw").powi(2)).sqrt();
+        if t > worst.0 || r > worst.1 {
+            worst = (worst.0.max(t), worst.1.max(r), j.clone());
+        }
+    }
+    worst
+}
+
+#[test]
+#[cfg_attr(
+    not(kincal_shared_data),
+    ignore = "needs ../shared/data/mukca beside the project"
+)]
+fn every_single_placement_converges_sanely_and_improves_every_other() {
+    for robot in ["panda_1", "panda_2"] {
+        let all = placements(robot);
+        for train in &all {
+            let eval: Vec<&str> = all
+                .iter()
+                .map(String::as_str)
+                .filter(|p| p != train)
+                .collect();
+            let (run, out) = run_config(&config(robot, &[train], &eval, ""));
+            assert!(
+                out.solution.status.is_converged(),
+                "{robot}/{train}: {:?} after {} iterations",
+                out.solution.status,
+                out.solution.iterations
+            );
+            assert!(out.refusal.is_none(), "{robot}/{train}: {:?}", out.refusal);
+            let (t, r, j) = largest_origin_change(&run, &out);
+            eprintln!(
+                "{robot}/{train}: {} iterations, {} weak, largest origin change {:.2} mm / {:.2} deg ({j})",
+                out.solution.iterations,
+                out.weak.len(),
+                t * 1e3,
+                r.to_degrees()
+            );
+            assert!(t < 30e-3 && r < 5f64.to_radians(), "{robot}/{train}: {j}");
+            let nk = run.problem.n_kin();
+            let nominal = run.problem.model.params.nominals();
+            for set in &run.evaluate {
+                let before = evaluate_set(&run.problem.model, &nominal[..nk], set);
+                let after = evaluate_set(&run.problem.model, &out.x[..nk], set);
+                assert!(
+                    after.consistency < before.consistency,
+                    "{robot}/{train} -> {}: {after:?} vs nominal {before:?}",
+                    set.name
+                );
+            }
+        }
+    }
+}
+
+#[test]
+#[cfg_attr(
+    not(kincal_shared_data),
+    ignore = "needs ../shared/data/mukca beside the project"
+)]
+fn multi_placement_training_with_cauchy_keeps_the_distance_and_the_consistency() {
+    let all = placements("panda_2");
+    let train: Vec<&str> = all.iter().map(String::as_str).step_by(2).collect();
+    let eval: Vec<&str> = all.iter().map(String::as_str).skip(1).step_by(2).collect();
+    let score = |extra: &str| {
+        let (run, out) = run_config(&config("panda_2", &train, &eval, extra));
+        assert!(
+            out.solution.status.is_converged(),
+            "{extra}: {:?}",
+            out.solution.status
+        );
+        assert!(
+            out.solution.final_cost <= out.solution.initial_cost,
+            "{extra}"
+        );
+        let nk = run.problem.n_kin();
+        let m: Vec<_> = run
+            .evaluate
+            .iter()
+            .map(|s| evaluate_set(&run.problem.model, &out.x[..nk], s))
+            .collect();
+        let gmean = (m.iter().map(|m| m.consistency.ln()).sum::<f64>() / m.len() as f64).exp();
+        let dist = m
+            .iter()
+            .map(|m| m.distance_error.unwrap())
+            .fold(0.0, f64::max);
+        assert!(
+            out.outliers.iter().all(|o| o.measurement.starts_with('t')),
+            "distance rows are never outliers: {:?}",
+            out.outliers
+        );
+        (gmean, dist)
+    };
+    let (plain, plain_d) = score("");
+    let (cauchy, cauchy_d) = score("solver: {loss: cauchy, loss_scale: 0.0005}");
+    eprintln!(
+        "panda_2 train {train:?}: held-out consistency (geometric mean) plain {:.4} mm, cauchy {:.4} mm; worst distance error plain {:.4} mm, cauchy {:.4} mm",
+        plain * 1e3,
+        cauchy * 1e3,
+        plain_d * 1e3,
+        cauchy_d * 1e3
+    );
+    assert!(cauchy_d <= 0.6e-3, "distance error {cauchy_d}");
+    assert!(cauchy <= 1.25 * plain, "{cauchy} vs {plain}");
 }

@@ -29,7 +29,7 @@ impl Default for Settings {
             eta: 10.0,
             delta: 1e-15,
             x_tol: 1e-14,
-            max_iterations: 100,
+            max_iterations: 300,
         }
     }
 }

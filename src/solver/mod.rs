@@ -41,6 +41,9 @@ pub enum Status {
     MaxIterations,
     /// The problem produced non-finite values or a singular system.
     NumericalFailure,
+    /// The plain criterion at the estimate is above its value at the start (a robust loss
+    /// that traded the fit for down-weighted rows): not a result to export.
+    CostIncreased,
 }
 
 impl Status {
@@ -53,6 +56,7 @@ impl Status {
             Status::Stalled => "stalled",
             Status::MaxIterations => "max-iterations",
             Status::NumericalFailure => "numerical-failure",
+            Status::CostIncreased => "cost-increased",
         }
     }
 

@@ -96,6 +96,10 @@ pub struct PointGroup {
     pub stride: usize,
     /// The points are deviations from their (unweighted) mean: re-centre on the weighted one.
     pub centred: bool,
+    /// The loss may down-weight these points. `false` for measurements that fix a gauge of
+    /// the others (a known distance, a tracker): down-weighting them would let the robot
+    /// collapse (every length shrinking toward zero makes the probe points coincide).
+    pub robust: bool,
     /// Divisor from a point's residual norm to its length in metres.
     pub norm: f64,
 }
@@ -277,6 +281,10 @@ pub fn solve(
 ) -> Robust {
     let np = point_count(layout);
     let mut w = vec![1.0; np];
+    let robust_point: Vec<bool> = layout
+        .iter()
+        .flat_map(|g| std::iter::repeat_n(g.robust, g.points()))
+        .collect();
     let mut x = x0.to_vec();
     let mut history: Vec<Iteration> = Vec::new();
     let mut iterations = 0;
@@ -315,7 +323,11 @@ pub fn solve(
             break;
         }
         let e = point_lengths(layout, &r, &w);
-        let next: Vec<f64> = e.iter().map(|&v| loss.weight(v)).collect();
+        let next: Vec<f64> = e
+            .iter()
+            .zip(&robust_point)
+            .map(|(&v, &rb)| if rb { loss.weight(v) } else { 1.0 })
+            .collect();
         let change = next
             .iter()
             .zip(&w)
@@ -399,6 +411,7 @@ mod tests {
             stride: 3,
             centred: false,
             norm: 1.0,
+            robust: true,
         }];
         let loss = Loss::parse("cauchy", Some(5e-4)).unwrap();
         let s = lm::Settings {
@@ -454,6 +467,7 @@ mod tests {
             stride: 3,
             centred: true,
             norm: 2.0,
+            robust: true,
         }];
         let e = point_lengths(&layout, &r, &[1.0, 1.0, 0.0]);
         assert_eq!(e, vec![0.5, 0.5, 4.5]);
@@ -532,6 +546,7 @@ mod tests {
             stride: 3,
             centred: true,
             norm: 2.0,
+            robust: true,
         }];
         let weights = [1.0, 0.3, 0.05, 0.8];
         let p = Reweighted {

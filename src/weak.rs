@@ -1,0 +1,189 @@
+//! Numerical identifiability: parameters that are structurally identifiable but that the data
+//! determines far worse than a physical tolerance (DESIGN.md, status `weak`).
+//!
+//! The structural analysis ([`crate::identify`]) is exact and noise-free. Here the question is
+//! quantitative: with the noise level of the run (estimated from a first fit), how far could
+//! each parameter be off, and how far would that move the tool? A parameter whose predicted
+//! standard deviation moves the tool point by more than the tolerance (`std * lever > tol`, the
+//! lever being the RMS tool-point motion per unit of the parameter over the data's poses) is
+//! *weak*. Subset selection is greedy: the worst parameter is taken out, the covariance of the
+//! others is recomputed without it (a parameter that was weak only through its correlation with
+//! the one taken out, such as DH `d` with `alpha` of a nearly parallel pair, becomes well
+//! determined), and so on until every remaining parameter meets the tolerance.
+
+use nalgebra::DMatrix;
+
+/// What to do with weak parameters (`identifiability.weak`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Policy {
+    /// Hold them at their start values (default): no exported change the data does not support.
+    #[default]
+    Hold,
+    /// Estimate them anyway (they are reported as `weak`, with a warning).
+    Estimate,
+}
+
+/// Settings of the weak-parameter analysis.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Settings {
+    /// Policy.
+    pub policy: Policy,
+    /// Tolerance on the tool-point effect of a parameter's uncertainty (m).
+    pub tolerance: f64,
+}
+
+/// Default tolerance: 1 mm at the tool.
+pub const DEFAULT_TOLERANCE: f64 = 1.0e-3;
+
+impl Default for Settings {
+    fn default() -> Self {
+        Settings {
+            policy: Policy::Hold,
+            tolerance: DEFAULT_TOLERANCE,
+        }
+    }
+}
+
+/// One weak parameter.
+#[derive(Debug, Clone, PartialEq)]
+pub struct WeakParam {
+    /// Parameter index (in the problem's parameter set).
+    pub index: usize,
+    /// Predicted standard deviation when it was found weak (parameter units, SI).
+    pub std: f64,
+    /// `std * lever`: the tool-point effect of that uncertainty (m).
+    pub effect: f64,
+    /// The estimated parameter it was most correlated with at that point, and the correlation.
+    pub partner: Option<(usize, f64)>,
+}
+
+/// Greedy weak-parameter selection.
+///
+/// `jtj` is the normal matrix `G^T G` of the residual Jacobian over the parameters `free`
+/// (same order), `sigma2` the residual variance, `lever[i]` the RMS tool-point motion per unit
+/// of parameter `i` (`None` for parameters that do not move the tool, which are never weak).
+/// Returns the weak parameters in the order they were taken out.
+pub fn select(
+    jtj: &DMatrix<f64>,
+    free: &[usize],
+    sigma2: f64,
+    lever: impl Fn(usize) -> Option<f64>,
+    tolerance: f64,
+) -> Vec<WeakParam> {
+    let n = free.len();
+    let mut out = Vec::new();
+    if n == 0 || jtj.nrows() != n || !(sigma2.is_finite() && sigma2 >= 0.0) {
+        return out;
+    }
+    let scale: Vec<f64> = (0..n).map(|c| jtj[(c, c)].max(0.0).sqrt()).collect();
+    let mut set: Vec<usize> = (0..n).filter(|&c| scale[c] > 0.0).collect();
+    while !set.is_empty() {
+        let k = set.len();
+        let a = DMatrix::from_fn(k, k, |i, j| {
+            jtj[(set[i], set[j])] / (scale[set[i]] * scale[set[j]])
+        });
+        let eig = a.symmetric_eigen();
+        let top = eig.eigenvalues.iter().copied().fold(0.0, f64::max);
+        // Inverse on the well-conditioned part; a direction below 1e-14 of the largest is a
+        // numerical null direction: its members get an infinite std.
+        let inv = DMatrix::from_fn(k, k, |i, j| {
+            (0..k)
+                .filter(|&e| eig.eigenvalues[e] > 1e-14 * top)
+                .map(|e| eig.eigenvectors[(i, e)] * eig.eigenvectors[(j, e)] / eig.eigenvalues[e])
+                .sum::<f64>()
+        });
+        let null_part = |i: usize| -> f64 {
+            (0..k)
+                .filter(|&e| eig.eigenvalues[e] <= 1e-14 * top)
+                .map(|e| eig.eigenvectors[(i, e)].powi(2))
+                .sum()
+        };
+        let mut worst: Option<(usize, f64, f64, f64)> = None;
+        for i in 0..k {
+            let c = set[i];
+            let Some(l) = lever(free[c]) else { continue };
+            let std = if null_part(i) > 1e-6 {
+                f64::INFINITY
+            } else {
+                (sigma2 * inv[(i, i)].max(0.0)).sqrt() / scale[c]
+            };
+            let effect = std * l;
+            let ratio = effect / tolerance;
+            if ratio > 1.0 && worst.is_none_or(|w| ratio > w.1) {
+                worst = Some((i, ratio, std, effect));
+            }
+        }
+        let Some((i, _, std, effect)) = worst else {
+            break;
+        };
+        let partner = (0..k)
+            .filter(|&j| j != i)
+            .map(|j| {
+                let d = (inv[(i, i)] * inv[(j, j)]).sqrt();
+                (j, if d > 0.0 { inv[(i, j)] / d } else { 0.0 })
+            })
+            .max_by(|x, y| x.1.abs().total_cmp(&y.1.abs()))
+            .map(|(j, r)| (free[set[j]], r));
+        out.push(WeakParam {
+            index: free[set[i]],
+            std,
+            effect,
+            partner,
+        });
+        set.remove(i);
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Two nearly collinear columns and a clean one: the worst of the pair is taken out, after
+    /// which the other member of the pair is well determined.
+    #[test]
+    fn collinear_pair_loses_one_member_and_keeps_the_other() {
+        let g = DMatrix::from_row_slice(
+            4,
+            3,
+            &[
+                1.0, 1.0, 0.0, //
+                1.0, 1.0001, 0.0, //
+                1.0, 0.9999, 1.0, //
+                1.0, 1.0, -1.0,
+            ],
+        );
+        let jtj = g.tr_mul(&g);
+        let weak = select(&jtj, &[10, 11, 12], 1e-6, |_| Some(1.0), 1e-2);
+        assert_eq!(weak.len(), 1, "{weak:?}");
+        assert!(weak[0].index == 10 || weak[0].index == 11);
+        let partner = weak[0].partner.expect("partner");
+        assert!(partner.1.abs() > 0.99, "{partner:?}");
+        // Well-determined columns only: nothing is weak.
+        let weak = select(
+            &jtj,
+            &[10, 11, 12],
+            1e-6,
+            |i| (i == 12).then_some(1.0),
+            1e-2,
+        );
+        assert!(weak.is_empty(), "{weak:?}");
+    }
+
+    /// The predicted std equals sigma sqrt((G^T G)^-1)_ii of an independent computation.
+    #[test]
+    fn std_matches_the_inverse_normal_matrix() {
+        let g = DMatrix::from_row_slice(3, 2, &[2.0, 0.0, 0.0, 0.5, 1.0, 1.0]);
+        let jtj = g.tr_mul(&g);
+        let inv = jtj.clone().try_inverse().unwrap();
+        let sigma2: f64 = 4.0;
+        let tol = 1e-9;
+        let weak = select(&jtj, &[0, 1], sigma2, |_| Some(1.0), tol);
+        let first = &weak[0];
+        let expect = (sigma2 * inv[(first.index, first.index)]).sqrt();
+        assert!(
+            (first.std - expect).abs() < 1e-12 * expect,
+            "{first:?} vs {expect}"
+        );
+    }
+}
