@@ -934,6 +934,7 @@ pub fn prepare(config_path: &Path, out_override: Option<&Path>) -> Result<Run, R
             problem.params.params[s + i].nominal = v;
         }
     }
+    default_priors(&cfg, &mut problem)?;
     problem
         .params
         .apply_rules(&cfg.raw.parameters, cfg.units.length, cfg.units.angle)
@@ -1071,6 +1072,52 @@ pub fn prepare(config_path: &Path, out_override: Option<&Path>) -> Result<Run, R
     })
 }
 
+/// Default prior of the `full` error model: manufacturing tolerances of the joint origins
+/// (translation [`PRIOR_LENGTH`], rotation and zero offset [`PRIOR_ANGLE`]), pulling each
+/// correction toward 0 with that standard deviation; not on the TCP (a new tool every time) nor
+/// the base. Off for `dh`, so the seed paper's method stays exactly eq. (17).
+/// `identifiability.priors: none` turns it off; rules with `prior:` override it per parameter.
+pub const PRIOR_LENGTH: f64 = 1.0e-3;
+/// See [`PRIOR_LENGTH`] (rad, 0.5 deg).
+pub const PRIOR_ANGLE: f64 = 0.5 * std::f64::consts::PI / 180.0;
+
+fn default_priors(cfg: &Config, problem: &mut Problem) -> Result<(), RunError> {
+    let choice = cfg
+        .raw
+        .identifiability
+        .as_ref()
+        .and_then(|i| i.priors.clone());
+    let on = match choice.as_deref() {
+        None => problem.model.error_model == ErrorModel::Full,
+        Some("tolerance") => true,
+        Some("none") => false,
+        Some(other) => {
+            return Err(cfg
+                .invalid(format!(
+                    "identifiability.priors: unknown `{other}` (use tolerance or none)"
+                ))
+                .into());
+        }
+    };
+    if !on {
+        return Ok(());
+    }
+    let nk = problem.n_kin();
+    let tool = problem.model.tool_params;
+    for (i, p) in problem.params.params.iter_mut().enumerate().take(nk) {
+        if tool.contains(&i) || p.name.starts_with("base.") {
+            continue;
+        }
+        let sigma = match p.unit {
+            crate::params::Unit::Metre => PRIOR_LENGTH,
+            crate::params::Unit::Radian => PRIOR_ANGLE,
+            _ => continue,
+        };
+        p.prior = Some((p.nominal, sigma));
+    }
+    Ok(())
+}
+
 fn weak_settings(cfg: &Config) -> Result<crate::weak::Settings, RunError> {
     let mut w = crate::weak::Settings::default();
     let Some(id) = cfg.raw.identifiability.as_ref() else {
@@ -1079,15 +1126,11 @@ fn weak_settings(cfg: &Config) -> Result<crate::weak::Settings, RunError> {
     match id.weak.as_deref() {
         None | Some("hold") => {}
         Some("estimate") => w.policy = crate::weak::Policy::Estimate,
-        Some("prior") => {
-            return Err(cfg
-                .invalid("identifiability.weak: `prior` needs parameter priors, which kincal does not have yet; use `hold` (default) or `estimate`")
-                .into());
-        }
+        Some("prior") => w.policy = crate::weak::Policy::Prior,
         Some(other) => {
             return Err(cfg
                 .invalid(format!(
-                    "identifiability.weak: unknown policy `{other}` (use hold or estimate)"
+                    "identifiability.weak: unknown policy `{other}` (use hold, prior or estimate)"
                 ))
                 .into());
         }
@@ -1152,6 +1195,50 @@ impl LeastSquares for FreeProblem<'_> {
     }
 }
 
+/// A least-squares problem with prior rows appended (MAP): `w_k (z[col_k] - mean_k)` per prior,
+/// `w_k = s / sigma_k` with `s` the residual noise of the measurements, so that a prior of
+/// standard deviation `sigma_k` weighs like a measurement of that precision.
+pub struct Priored<'a> {
+    /// The data problem.
+    pub inner: &'a dyn LeastSquares,
+    /// `(column, mean, weight)` per prior.
+    pub priors: Vec<(usize, f64, f64)>,
+}
+
+impl LeastSquares for Priored<'_> {
+    fn n_params(&self) -> usize {
+        self.inner.n_params()
+    }
+    fn n_residuals(&self) -> usize {
+        self.inner.n_residuals() + self.priors.len()
+    }
+    fn residuals(&self, z: &[f64], r: &mut [f64]) -> Result<(), String> {
+        let n = self.inner.n_residuals();
+        self.inner.residuals(z, &mut r[..n])?;
+        for (k, &(c, mean, w)) in self.priors.iter().enumerate() {
+            r[n + k] = w * (z[c] - mean);
+        }
+        Ok(())
+    }
+    fn jacobian(&self, z: &[f64], r: &mut [f64], j: &mut DMatrix<f64>) -> Result<(), String> {
+        let n = self.inner.n_residuals();
+        // The data rows fill the first `n` rows of each column (column-major layout with
+        // `nrows` stride), the prior rows are written after.
+        self.inner.jacobian(z, &mut r[..n], j)?;
+        for (k, &(c, mean, w)) in self.priors.iter().enumerate() {
+            r[n + k] = w * (z[c] - mean);
+            for col in 0..j.ncols() {
+                j[(n + k, col)] = if col == c { w } else { 0.0 };
+            }
+        }
+        Ok(())
+    }
+    fn cost(&self, r: &[f64]) -> f64 {
+        let n = self.inner.n_residuals();
+        self.inner.cost(&r[..n]) + r[n..].iter().map(|v| v * v).sum::<f64>()
+    }
+}
+
 /// The outcome of a solve.
 pub struct Outcome {
     /// Solver result (over the free parameters).
@@ -1175,6 +1262,8 @@ pub struct Outcome {
     pub free: Vec<usize>,
     /// The weak parameters found (held or estimated according to the policy).
     pub weak: Vec<crate::weak::WeakParam>,
+    /// Prior rows in the final fit (user priors and `weak: prior`).
+    pub priors: usize,
     /// Warnings and diagnostics of the solve (for the terminal and the reports).
     pub warnings: Vec<String>,
     /// Why this result must not be used as a calibration (see [`crate::diagnose`]), if so.
@@ -1223,18 +1312,32 @@ pub fn solve(run: &Run, observe: impl FnMut(&solver::Iteration)) -> Result<Outco
 }
 
 /// [`solve`] without the diagnostics: a first fit over the structurally identifiable
-/// parameters, then, if some are weak and the policy holds them, the fit without them.
+/// parameters (without priors) gives the noise level; then the weak parameters are found
+/// (taking the priors into account) and, if some are weak or priors are given, the final fit:
+/// without the weak ones (`weak: hold`), with a prior on them (`weak: prior`), or with them
+/// (`weak: estimate`), the priors as MAP rows weighted against that noise.
 fn solve_holding_weak(
     run: &Run,
     mut observe: impl FnMut(&solver::Iteration),
 ) -> Result<Outcome, RunError> {
-    let first = solve_free(run, &run.ident.free, &mut observe)?;
-    let weak = find_weak(run, &first);
-    if weak.is_empty() {
+    let first = solve_free(run, &run.ident.free, &[], &mut observe)?;
+    let params = &run.problem.params.params;
+    let Some((sigma2, levers)) = noise_and_levers(run, &first) else {
+        return Ok(first);
+    };
+    let lever = |i: usize| levers.get(i).copied();
+    let user_priors: Vec<(usize, f64, f64)> = run
+        .ident
+        .free
+        .iter()
+        .filter_map(|&i| params[i].prior.map(|(m, s)| (i, m, s)))
+        .collect();
+    let weak = find_weak_with(run, &first, sigma2, &lever, &user_priors);
+    if weak.is_empty() && user_priors.is_empty() {
         return Ok(first);
     }
-    let params = &run.problem.params.params;
-    let hold = run.weak.policy == crate::weak::Policy::Hold;
+    let policy = run.weak.policy;
+    let hold = policy == crate::weak::Policy::Hold;
     let tool = run.problem.model.tool_params;
     if hold
         && matches!(run.tool_start, ToolStart::Pivot { .. })
@@ -1264,55 +1367,103 @@ fn solve_holding_weak(
             "the data determines it only to ±{v:.4} {u} (moves the tool by ±{:.3} mm; tolerance {:.3} mm){partner}; {}",
             w.effect * 1e3,
             run.weak.tolerance * 1e3,
-            if hold {
-                "held at its start value (identifiability.weak: estimate to estimate it anyway)"
-            } else {
-                "estimated anyway (identifiability.weak: estimate)"
+            match policy {
+                crate::weak::Policy::Hold =>
+                    "held at its start value (identifiability.weak: prior or estimate to use it)",
+                crate::weak::Policy::Prior =>
+                    "estimated with a prior at its start value of std tolerance / lever (identifiability.weak: prior)",
+                crate::weak::Policy::Estimate =>
+                    "estimated anyway (identifiability.weak: estimate)",
             }
         ));
     }
-    let mut out = if hold {
-        let free: Vec<usize> = run
-            .ident
-            .free
-            .iter()
-            .copied()
-            .filter(|i| !weak.iter().any(|w| w.index == *i))
-            .collect();
-        solve_free(run, &free, &mut observe)?
-    } else {
-        first
-    };
-    out.warnings.push(format!(
-        "{} weak parameter(s) {}: {} (the data determines them worse than the tolerance of {:.3} mm at the tool; see their reasons)",
-        weak.len(),
-        if hold { "held at their start values" } else { "estimated anyway" },
-        weak.iter()
-            .map(|w| format!("`{}`", params[w.index].name))
-            .collect::<Vec<_>>()
-            .join(", "),
-        run.weak.tolerance * 1e3
-    ));
+    let is_weak = |i: usize| weak.iter().any(|w| w.index == i);
+    let free: Vec<usize> = run
+        .ident
+        .free
+        .iter()
+        .copied()
+        .filter(|&i| !(hold && is_weak(i)))
+        .collect();
+    // Prior rows: the user's, plus (weak: prior) one per weak parameter with std tolerance /
+    // lever at its start value.
+    let s = sigma2.sqrt();
+    let x0 = run.problem.params.values();
+    let mut rows = Vec::new();
+    for (c, &i) in free.iter().enumerate() {
+        if let Some((mean, sigma)) = params[i].prior {
+            rows.push((c, mean, s / sigma));
+        } else if policy == crate::weak::Policy::Prior && is_weak(i) {
+            let sigma = run.weak.tolerance / lever(i).unwrap_or(1.0).max(1e-12);
+            rows.push((c, x0[i], s / sigma));
+        }
+    }
+    let mut out = solve_free(run, &free, &rows, &mut observe)?;
+    if !weak.is_empty() {
+        out.warnings.push(format!(
+            "{} weak parameter(s) {}: {} (the data determines them worse than the tolerance of {:.3} mm at the tool; see their reasons)",
+            weak.len(),
+            match policy {
+                crate::weak::Policy::Hold => "held at their start values",
+                crate::weak::Policy::Prior => "estimated with priors at their start values",
+                crate::weak::Policy::Estimate => "estimated anyway",
+            },
+            weak.iter()
+                .map(|w| format!("`{}`", params[w.index].name))
+                .collect::<Vec<_>>()
+                .join(", "),
+            run.weak.tolerance * 1e3
+        ));
+    }
     out.verdicts = verdicts;
     out.weak = weak;
+    out.priors = rows.len();
     Ok(out)
 }
 
-/// The weak parameters of a run (see [`crate::weak`]): the residual variance of a first fit
-/// over the structurally identifiable parameters, the Jacobian at the start.
-pub fn find_weak(run: &Run, first: &Outcome) -> Vec<crate::weak::WeakParam> {
+/// The residual variance of a first fit (`|r|^2 / (dof - n)`) and the lever of every
+/// kinematic parameter (RMS tool-point motion per unit, at the start); `None` without
+/// redundancy.
+fn noise_and_levers(run: &Run, first: &Outcome) -> Option<(f64, Vec<f64>)> {
     let problem = &run.problem;
     let free = &run.ident.free;
     let nk = problem.n_kin();
-    if free.is_empty() {
-        return Vec::new();
-    }
     let dof: usize = problem.instances.iter().map(|i| i.measurement.dof()).sum();
-    if dof <= free.len() {
-        return Vec::new();
+    if free.is_empty() || dof <= free.len() {
+        return None;
     }
     let sigma2 =
         first.solution.residuals.iter().map(|r| r * r).sum::<f64>() / (dof - free.len()) as f64;
+    let (jp, pts) = problem.point_jacobian(&first.x0[..nk]);
+    let rows = pts.len().max(1) as f64;
+    let lever: Vec<f64> = (0..nk)
+        .map(|k| (jp.column(k).norm_squared() / rows).sqrt())
+        .collect();
+    Some((sigma2, lever))
+}
+
+/// The weak parameters of a run (see [`crate::weak`]) with the noise of a first fit and no
+/// priors.
+pub fn find_weak(run: &Run, first: &Outcome) -> Vec<crate::weak::WeakParam> {
+    match noise_and_levers(run, first) {
+        Some((sigma2, levers)) => {
+            find_weak_with(run, first, sigma2, &|i| levers.get(i).copied(), &[])
+        }
+        None => Vec::new(),
+    }
+}
+
+/// [`find_weak`] with residual variance `sigma2`, levers and priors `(param, mean, sigma)`:
+/// the normal matrix at the start plus `sigma2 / sigma^2` on the diagonal of each prior.
+fn find_weak_with(
+    run: &Run,
+    first: &Outcome,
+    sigma2: f64,
+    lever: &dyn Fn(usize) -> Option<f64>,
+    priors: &[(usize, f64, f64)],
+) -> Vec<crate::weak::WeakParam> {
+    let problem = &run.problem;
+    let free = &run.ident.free;
     let fp = FreeProblem {
         problem,
         free,
@@ -1324,33 +1475,34 @@ pub fn find_weak(run: &Run, first: &Outcome) -> Vec<crate::weak::WeakParam> {
     if fp.jacobian(&z0, &mut r, &mut j).is_err() {
         return Vec::new();
     }
-    let jtj = j.tr_mul(&j);
-    let (jp, pts) = problem.point_jacobian(&first.x0[..nk]);
-    let rows = pts.len().max(1) as f64;
-    let lever: Vec<f64> = (0..nk)
-        .map(|k| (jp.column(k).norm_squared() / rows).sqrt())
-        .collect();
-    crate::weak::select(
-        &jtj,
-        free,
-        sigma2,
-        |i| (i < nk).then(|| lever[i]),
-        run.weak.tolerance,
-    )
+    let mut jtj = j.tr_mul(&j);
+    for &(i, _, sigma) in priors {
+        if let Some(c) = free.iter().position(|&k| k == i) {
+            jtj[(c, c)] += sigma2 / (sigma * sigma);
+        }
+    }
+    crate::weak::select(&jtj, free, sigma2, lever, run.weak.tolerance)
 }
 
 fn solve_free(
     run: &Run,
     free: &[usize],
+    priors: &[(usize, f64, f64)],
     observe: &mut dyn FnMut(&solver::Iteration),
 ) -> Result<Outcome, RunError> {
     let problem = &run.problem;
     let x0 = problem.params.values();
-    let fp = FreeProblem {
+    let data = FreeProblem {
         problem,
         free,
         base: x0.clone(),
     };
+    // Prior rows `(column in free, mean, weight)`; without any the data problem itself.
+    let pri = Priored {
+        inner: &data,
+        priors: priors.to_vec(),
+    };
+    let fp: &dyn LeastSquares = if priors.is_empty() { &data } else { &pri };
     let z0: Vec<f64> = free.iter().map(|&i| x0[i]).collect();
     let bounded = run.method == "trust-region"
         || free
@@ -1366,11 +1518,11 @@ fn solve_free(
         }
     };
     let (solution, weighted, outliers) = match &run.loss {
-        None => (inner(&fp, &z0), None, Vec::new()),
+        None => (inner(fp, &z0), None, Vec::new()),
         Some(loss) => {
             let layout = crate::outliers::layout(problem, &x0);
             let rob = robust::solve(
-                &fp,
+                fp,
                 &layout,
                 loss,
                 &z0,
@@ -1379,14 +1531,14 @@ fn solve_free(
             );
             let flagged = crate::outliers::flagged(problem, &x0, &rob, &run.origins);
             let mut plain = rob.solution.clone();
-            let mut r = vec![0.0; fp.n_residuals()];
-            if fp.jacobian(&plain.x, &mut r, &mut plain.jacobian).is_ok() {
-                plain.final_cost = fp.cost(&r);
+            let mut r = vec![0.0; data.n_residuals()];
+            if data.jacobian(&plain.x, &mut r, &mut plain.jacobian).is_ok() {
+                plain.final_cost = data.cost(&r);
                 plain.residuals = r;
             }
-            let mut r0 = vec![0.0; fp.n_residuals()];
-            if fp.residuals(&z0, &mut r0).is_ok() {
-                plain.initial_cost = fp.cost(&r0);
+            let mut r0 = vec![0.0; data.n_residuals()];
+            if data.residuals(&z0, &mut r0).is_ok() {
+                plain.initial_cost = data.cost(&r0);
             }
             // The robust fit must not be worse than the start on the plain criterion.
             if plain.final_cost.is_nan() || plain.final_cost > plain.initial_cost {
@@ -1395,7 +1547,21 @@ fn solve_free(
             (plain, Some(rob.solution), flagged)
         }
     };
-    let x = fp.expand(&solution.x);
+    let mut solution = solution;
+    if !priors.is_empty() && weighted.is_none() {
+        // Report the data criterion (the prior rows only shape the estimate); the Jacobian
+        // keeps the prior rows, so the covariance below is the posterior one.
+        let mut r = vec![0.0; data.n_residuals()];
+        if data.residuals(&solution.x, &mut r).is_ok() {
+            solution.final_cost = data.cost(&r);
+            solution.residuals = r;
+        }
+        let mut r0 = vec![0.0; data.n_residuals()];
+        if data.residuals(&z0, &mut r0).is_ok() {
+            solution.initial_cost = data.cost(&r0);
+        }
+    }
+    let x = data.expand(&solution.x);
     // Parameters on a bound are held there: the covariance is that of the others.
     let keep: Vec<usize> = (0..free.len())
         .filter(|&c| !at_bound(solution.x[c], lower[c], upper[c]))
@@ -1417,6 +1583,7 @@ fn solve_free(
         verdicts: run.ident.verdicts.clone(),
         free: free.to_vec(),
         weak: Vec::new(),
+        priors: 0,
         warnings: Vec::new(),
         refusal: None,
     })

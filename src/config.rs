@@ -87,6 +87,10 @@ pub struct IdentifiabilityConfig {
     /// (config length units; default 0.5 mm), for the fit-vs-noise test.
     #[serde(default)]
     pub noise: Option<f64>,
+    /// Default priors: `tolerance` (manufacturing tolerances of the joint origins; default of
+    /// the `full` model) or `none` (default of the `dh` model).
+    #[serde(default)]
+    pub priors: Option<String>,
 }
 
 /// `solver:`.

@@ -29,6 +29,9 @@ pub struct Param {
     pub value: f64,
     /// Status requested by the user (rules).
     pub status: Status,
+    /// Prior knowledge `(mean, sigma)` (SI): the estimate is pulled toward `mean` with the
+    /// weight of a measurement of standard deviation `sigma` (MAP), or `None`.
+    pub prior: Option<(f64, f64)>,
 }
 
 /// An ordered list of parameters; kinematic parameters first, then plugin parameters.
@@ -58,6 +61,20 @@ pub struct Rule {
     /// Set the current (starting) value.
     #[serde(default)]
     pub value: Option<f64>,
+    /// Prior knowledge (config units): `{sigma: S}` (mean = nominal) or `{sigma: S, mean: M}`.
+    #[serde(default)]
+    pub prior: Option<PriorSpec>,
+}
+
+/// `prior:` of a parameter rule, in the config's units.
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct PriorSpec {
+    /// Standard deviation of the prior (> 0).
+    pub sigma: f64,
+    /// Mean (default: the nominal value).
+    #[serde(default)]
+    pub mean: Option<f64>,
 }
 
 /// Errors of rule application.
@@ -102,6 +119,7 @@ impl ParamSet {
             nominal,
             value: nominal,
             status: Status::Identify,
+            prior: None,
         });
         self.params.len() - 1
     }
@@ -177,6 +195,14 @@ impl ParamSet {
                 }
                 (None, None) => None,
             };
+            if let Some(pr) = rule.prior
+                && !(pr.sigma.is_finite() && pr.sigma > 0.0 && pr.mean.is_none_or(f64::is_finite))
+            {
+                return Err(RuleError::Invalid {
+                    index,
+                    message: "prior: sigma must be a positive number and mean finite".into(),
+                });
+            }
             if rule.value.is_some_and(|v| !v.is_finite()) {
                 return Err(RuleError::Invalid {
                     index,
@@ -193,6 +219,9 @@ impl ParamSet {
                 };
                 if let Some(v) = rule.value {
                     p.value = v * scale;
+                }
+                if let Some(pr) = rule.prior {
+                    p.prior = Some((pr.mean.map_or(p.nominal, |m| m * scale), pr.sigma * scale));
                 }
                 p.status = match status {
                     Some(Status::Bounded(lo, hi)) => {
@@ -250,6 +279,7 @@ mod tests {
                 bounds: None,
                 relative: false,
                 value: None,
+                prior: None,
             },
             Rule {
                 pattern: "j1.*".into(),
@@ -257,6 +287,7 @@ mod tests {
                 bounds: Some([-1.0, 1.0]),
                 relative: true,
                 value: None,
+                prior: None,
             },
         ];
         s.apply_rules(&rules, 1e-3, 1.0).unwrap();
@@ -277,6 +308,7 @@ mod tests {
             bounds: None,
             relative: false,
             value: None,
+            prior: None,
         }];
         let e = s.apply_rules(&rules, 1.0, 1.0).unwrap_err();
         assert!(

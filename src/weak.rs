@@ -19,6 +19,9 @@ pub enum Policy {
     /// Hold them at their start values (default): no exported change the data does not support.
     #[default]
     Hold,
+    /// Estimate them with a prior at their start value whose std moves the tool by the
+    /// tolerance (`tolerance / lever`).
+    Prior,
     /// Estimate them anyway (they are reported as `weak`, with a warning).
     Estimate,
 }
