@@ -22,8 +22,14 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
             format!("cannot write `{}`: not a file path", path.display()),
         ));
     }
-    let mut tmp =
-        tempfile::NamedTempFile::new_in(dir).map_err(|e| named(path, "cannot write", e))?;
+    let mut builder = tempfile::Builder::new();
+    // Mode 0666 minus the umask (0644 with umask 022), like any file a program creates; the
+    // mode goes to open(2), which applies the umask.
+    #[cfg(unix)]
+    builder.permissions(std::os::unix::fs::PermissionsExt::from_mode(0o666));
+    let mut tmp = builder
+        .tempfile_in(dir)
+        .map_err(|e| named(path, "cannot write", e))?;
     tmp.write_all(bytes)
         .map_err(|e| named(path, "cannot write", e))?;
     tmp.as_file()

@@ -18,6 +18,7 @@ pub mod io;
 pub mod kinematics;
 pub mod model;
 pub mod outliers;
+pub mod outset;
 pub mod params;
 pub mod pivot;
 pub mod plot;

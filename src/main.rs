@@ -257,15 +257,15 @@ fn cmd_calibrate(cli: &Cli, config: &Path, out: Option<&Path>) -> Result<()> {
             outcome.solution.status.as_str()
         );
     }
-    let written =
-        report::write_outputs(&run, &outcome, &run.out_dir).map_err(anyhow::Error::msg)?;
-    let rep = report::build(&run, &outcome);
+    let converged = outcome.solution.status.is_converged();
+    let (rep, written, out_dir) = publish_run(&run, &outcome, converged)?;
     if cli.json {
         println!(
             "{}",
             serde_json::to_string_pretty(&serde_json::json!({
                 "initial_cost": rep.initial_cost, "final_cost": rep.final_cost, "iterations": rep.iterations,
-                "status": rep.status, "estimated": rep.estimated, "out_dir": run.out_dir.display().to_string(),
+                "status": rep.status, "estimated": rep.estimated, "out_dir": out_dir.display().to_string(),
+                "run_id": rep.run_id,
                 "files": written.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
             }))?
         );
@@ -333,13 +333,34 @@ fn cmd_calibrate(cli: &Cli, config: &Path, out: Option<&Path>) -> Result<()> {
                 .join(", ")
         );
     }
-    if !outcome.solution.status.is_converged() {
+    if !converged {
         bail!(
-            "the solve did not converge (status {}); outputs written for inspection",
-            outcome.solution.status.as_str()
+            "the solve did not converge (status {}); outputs for inspection written to {} ({} untouched)",
+            outcome.solution.status.as_str(),
+            out_dir.display(),
+            run.out_dir.display()
         );
     }
     Ok(())
+}
+
+/// Write the outputs of a run as one set: into the output directory if the solve converged,
+/// else into the sibling `<out>.failed` (the last good set stays untouched). Returns the
+/// report, the files and the directory written.
+fn publish_run(
+    run: &Run,
+    outcome: &calibrate::Outcome,
+    converged: bool,
+) -> Result<(report::Report, Vec<PathBuf>, PathBuf)> {
+    let dir = if converged {
+        run.out_dir.clone()
+    } else {
+        let mut name = run.out_dir.file_name().unwrap_or_default().to_os_string();
+        name.push(".failed");
+        run.out_dir.with_file_name(name)
+    };
+    let (rep, written) = report::publish_outputs(run, outcome, &dir).map_err(anyhow::Error::msg)?;
+    Ok((rep, written, dir))
 }
 
 fn cmd_simulate(cli: &Cli, spec_path: &Path, out: &Path) -> Result<()> {

@@ -3,7 +3,10 @@
 //! All values are in millimetres. The y axis is logarithmic when the data span a large ratio
 //! (more than 20 between the largest and smallest value, all values positive), linear from zero
 //! otherwise. Non-finite values are not drawn; how many were left out is said under the x axis.
-//! The nominal model is drawn in grey and the calibrated one in blue, as in the seed paper's Fig. 4.
+//! The nominal model is drawn in grey and the calibrated one in blue, as in the seed paper's Fig. 4,
+//! in every plot. Sizes are bounded whatever the row count: at most about [`MAX_POINTS`] drawn
+//! points per curve, chosen deterministically (quantiles of sorted values, or the largest value
+//! of each run of consecutive rows); the axis description says when values were thinned.
 
 use plotters::coord::Shift;
 use plotters::coord::ranged1d::{AsRangedCoord, Ranged, ValueFormatter};
@@ -53,6 +56,10 @@ const PALETTE: [RGBColor; 10] = [
 const LOG_RATIO: f64 = 20.0;
 /// ... unless the ratio is beyond this (then a linear axis shows the large values).
 const MAX_LOG_RATIO: f64 = 1e9;
+/// Most points drawn per curve.
+pub const MAX_POINTS: usize = 2000;
+/// Most series drawn as blocks of their own; more are pooled.
+pub const MAX_BLOCKS: usize = 24;
 /// Values beyond this magnitude (mm) are not drawn (they are reported as not shown).
 const MAX_ABS: f64 = 1e12;
 
@@ -68,6 +75,8 @@ struct Series {
     points: Vec<(f64, f64)>,
     line: bool,
     filled: bool,
+    /// Where the line breaks: the points are joined within each range only (empty: one line).
+    segments: Vec<std::ops::Range<usize>>,
 }
 
 /// Everything a plot shows, independent of the y scale.
@@ -85,14 +94,59 @@ struct Spec<'a> {
     bars: Vec<(f64, f64, f64, RGBColor)>,
 }
 
-fn stats(v: &[f64]) -> (usize, f64, f64) {
+/// Count, mean, max and RMS of the drawable values.
+fn stats(v: &[f64]) -> (usize, f64, f64, f64) {
     let f: Vec<f64> = v.iter().copied().filter(|&x| drawable(x)).collect();
     if f.is_empty() {
-        return (0, f64::NAN, f64::NAN);
+        return (0, f64::NAN, f64::NAN, f64::NAN);
     }
     let mean = f.iter().sum::<f64>() / f.len() as f64;
     let max = f.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    (f.len(), mean, max)
+    let rms = (f.iter().map(|x| x * x).sum::<f64>() / f.len() as f64).sqrt();
+    (f.len(), mean, max, rms)
+}
+
+/// Up to `k` values of `v` sorted ascending, at evenly spaced ranks (smallest and largest
+/// included): the quantile curve of `v`, with their rank fraction in [0, 1].
+fn quantiles(v: &[f64], k: usize) -> Vec<(f64, f64)> {
+    let mut f: Vec<f64> = v.iter().copied().filter(|&x| drawable(x)).collect();
+    f.sort_by(f64::total_cmp);
+    let n = f.len();
+    if n == 0 {
+        return Vec::new();
+    }
+    let k = k.clamp(2, n.max(2)).min(n);
+    if n == 1 {
+        return vec![(0.5, f[0])];
+    }
+    (0..k)
+        .map(|i| {
+            let t = i as f64 / (k - 1) as f64;
+            let idx = ((n - 1) as f64 * t).round() as usize;
+            (idx as f64 / (n - 1) as f64, f[idx])
+        })
+        .collect()
+}
+
+/// Points `(index + 1, value)` of `v`, at most `k`: runs of consecutive values are replaced by
+/// their largest (at the run's centre). Returns the points and the run length.
+fn thinned(v: &[f64], k: usize) -> (Vec<(f64, f64)>, usize) {
+    let run = v.len().div_ceil(k.max(1)).max(1);
+    if run == 1 {
+        return (indexed(v), 1);
+    }
+    let mut out = Vec::new();
+    for (c, chunk) in v.chunks(run).enumerate() {
+        if let Some(m) = chunk
+            .iter()
+            .copied()
+            .filter(|&x| drawable(x))
+            .max_by(f64::total_cmp)
+        {
+            out.push(((c * run) as f64 + (chunk.len() as f64 + 1.0) / 2.0, m));
+        }
+    }
+    (out, run)
 }
 
 fn mm(v: f64) -> String {
@@ -110,12 +164,13 @@ fn mm(v: f64) -> String {
     }
 }
 
-fn legend(name: &str, v: &[f64]) -> String {
-    let (n, mean, max) = stats(v);
+/// Legend with the RMS (the statistic the terminal prints) and the maximum.
+fn legend_rms(name: &str, v: &[f64]) -> String {
+    let (n, _, max, rms) = stats(v);
     if n == 0 {
         format!("{name} (no values to show)")
     } else {
-        format!("{name}: mean {} mm, max {} mm", mm(mean), mm(max))
+        format!("{name}: RMS {} mm, max {} mm", mm(rms), mm(max))
     }
 }
 
@@ -233,16 +288,27 @@ where
         .max()
         .unwrap_or(0)
         > 200;
-    let radius = if many { 2 } else { 3 };
+    let radius = if many { 1 } else { 3 };
     for s in &spec.series {
         let color = s.color;
         if s.line && s.points.len() > 1 {
-            chart
-                .draw_series(LineSeries::new(
-                    s.points.iter().copied(),
-                    color.stroke_width(1),
-                ))
-                .map_err(e)?;
+            let whole = [0..s.points.len()];
+            let segments = if s.segments.is_empty() {
+                &whole[..]
+            } else {
+                &s.segments[..]
+            };
+            for seg in segments {
+                let pts = s.points.get(seg.clone()).unwrap_or_default();
+                if pts.len() > 1 {
+                    chart
+                        .draw_series(LineSeries::new(
+                            pts.iter().copied(),
+                            color.stroke_width(if s.filled { 2 } else { 1 }),
+                        ))
+                        .map_err(e)?;
+                }
+            }
         }
         let style = if s.filled {
             color.filled()
@@ -313,40 +379,182 @@ where
     Ok(())
 }
 
-/// The seed paper's Fig. 4: the distance of every pair (or pose) before (`nominal`, grey) and
-/// after (`calibrated`, blue) calibration, in index order, in mm; the y axis is logarithmic if the
-/// values span a ratio above 20. The legend gives the mean and the maximum of each.
-/// Error if neither input has a finite value.
-pub fn distances_svg(
-    title: &str,
-    before_mm: &[f64],
-    after_mm: &[f64],
-) -> Result<String, PlotError> {
-    let n = before_mm.len().max(after_mm.len()).max(1);
+/// The pair distances of one series for [`distances_svg`] (mm).
+#[derive(Debug, Clone, Default)]
+pub struct PairBlock {
+    /// Series name.
+    pub name: String,
+    /// Pair distances with the nominal (start) model: every pair, or a sample.
+    pub before_mm: Vec<f64>,
+    /// The same pairs with the calibrated model.
+    pub after_mm: Vec<f64>,
+    /// RMS over all pairs with the nominal model (exact, from moments).
+    pub rms_before_mm: f64,
+    /// RMS over all pairs with the calibrated model.
+    pub rms_after_mm: f64,
+    /// Number of pairs of the series.
+    pub pairs: usize,
+    /// Whether `before_mm`/`after_mm` are a sample of the pairs.
+    pub sampled: bool,
+}
+
+/// The seed paper's Fig. 4 as distributions: for every series (a block between separators,
+/// named under the axis) its pair distances sorted from smallest to largest, with the nominal
+/// model (grey) and the calibrated one (blue); no line joins unrelated pairs. More than
+/// [`MAX_BLOCKS`] series are pooled into one block. At most [`MAX_POINTS`] points per curve
+/// (quantiles). The legend gives the RMS over all pairs and the largest distance shown.
+/// Error if there is no finite value.
+pub fn distances_svg(title: &str, blocks: &[PairBlock]) -> Result<String, PlotError> {
+    let pooled;
+    let blocks: &[PairBlock] = if blocks.len() > MAX_BLOCKS {
+        let pairs: usize = blocks.iter().map(|b| b.pairs).sum();
+        let ms = |f: fn(&PairBlock) -> f64| {
+            (blocks.iter().map(|b| b.pairs as f64 * f(b).powi(2)).sum::<f64>()
+                / pairs.max(1) as f64)
+                .sqrt()
+        };
+        pooled = [PairBlock {
+            name: format!("all {} series pooled", blocks.len()),
+            before_mm: blocks.iter().flat_map(|b| b.before_mm.iter().copied()).collect(),
+            after_mm: blocks.iter().flat_map(|b| b.after_mm.iter().copied()).collect(),
+            rms_before_mm: ms(|b| b.rms_before_mm),
+            rms_after_mm: ms(|b| b.rms_after_mm),
+            pairs,
+            sampled: blocks.iter().any(|b| b.sampled),
+        }];
+        &pooled
+    } else {
+        blocks
+    };
+    let n = blocks.len();
+    let per = (MAX_POINTS / n.max(1)).max(2);
+    let mut series = Vec::new();
+    let mut skipped = 0;
+    for (name, color, filled, pick, rms) in [
+        (
+            "nominal",
+            NOMINAL,
+            false,
+            (|b: &PairBlock| &b.before_mm) as fn(&PairBlock) -> &Vec<f64>,
+            (|b: &PairBlock| b.rms_before_mm) as fn(&PairBlock) -> f64,
+        ),
+        (
+            "calibrated",
+            CALIBRATED,
+            true,
+            |b: &PairBlock| &b.after_mm,
+            |b: &PairBlock| b.rms_after_mm,
+        ),
+    ] {
+        let mut points = Vec::new();
+        let mut segments = Vec::new();
+        let mut max = f64::NEG_INFINITY;
+        for (i, b) in blocks.iter().enumerate() {
+            let v = pick(b);
+            skipped += non_finite(v);
+            let start = points.len();
+            for (t, y) in quantiles(v, per) {
+                points.push((i as f64 + 0.06 + 0.88 * t, y));
+                max = max.max(y);
+            }
+            segments.push(start..points.len());
+        }
+        let pairs: usize = blocks.iter().map(|b| b.pairs).sum();
+        let rms = (blocks
+            .iter()
+            .map(|b| b.pairs as f64 * rms(b).powi(2))
+            .sum::<f64>()
+            / pairs.max(1) as f64)
+            .sqrt();
+        let label = if points.is_empty() {
+            format!("{name} (no values to show)")
+        } else {
+            format!("{name}: RMS {} mm over all pairs, max {} mm", mm(rms), mm(max))
+        };
+        series.push(Series {
+            label,
+            color,
+            points,
+            line: true,
+            filled,
+            segments,
+        });
+    }
+    let sampled: Vec<String> = blocks
+        .iter()
+        .filter(|b| b.sampled)
+        .map(|b| format!("{} of {}", b.before_mm.len(), b.pairs))
+        .collect();
+    let sample_note = if sampled.is_empty() {
+        String::new()
+    } else {
+        format!("; random pair sample ({})", sampled[0])
+    };
     let spec = Spec {
         title,
         x_desc: format!(
-            "pair / pose index{}",
-            skipped_note(non_finite(before_mm) + non_finite(after_mm))
+            "series: pair distances sorted, smallest to largest{sample_note}{}",
+            skipped_note(skipped)
         ),
-        y_desc: "distance (mm)",
+        y_desc: "distance between the tool points of a pair (mm)",
+        x: (0.0, n.max(1) as f64),
+        groups: blocks
+            .iter()
+            .enumerate()
+            .map(|(i, b)| (i as f64 + 0.5, b.name.clone()))
+            .collect(),
+        separators: (1..n).map(|g| g as f64).collect(),
+        series,
+        bars: Vec::new(),
+    };
+    render(&spec)
+}
+
+/// Residual of every row (mm), before (`nominal`, grey) and after (`calibrated`, blue), against
+/// the row index; more than [`MAX_POINTS`] rows are thinned to the largest |value| of each run
+/// of consecutive rows. The legend gives the RMS and the largest |value|.
+pub fn rows_svg(
+    title: &str,
+    y_desc: &str,
+    before_mm: &[f64],
+    after_mm: &[f64],
+) -> Result<String, PlotError> {
+    let abs = |v: &[f64]| v.iter().map(|x| x.abs()).collect::<Vec<f64>>();
+    let (b, a) = (abs(before_mm), abs(after_mm));
+    let n = b.len().max(a.len()).max(1);
+    let (pb, run) = thinned(&b, MAX_POINTS);
+    let (pa, _) = thinned(&a, MAX_POINTS);
+    let run_note = if run > 1 {
+        format!(" (each point: the largest of {run} consecutive rows)")
+    } else {
+        String::new()
+    };
+    let spec = Spec {
+        title,
+        x_desc: format!(
+            "row / residual index{run_note}{}",
+            skipped_note(non_finite(&b) + non_finite(&a))
+        ),
+        y_desc,
         x: (0.0, n as f64 + 1.0),
         groups: Vec::new(),
         separators: Vec::new(),
         series: vec![
             Series {
-                label: legend("nominal", before_mm),
+                label: legend_rms("nominal |residual|", &b),
                 color: NOMINAL,
-                points: indexed(before_mm),
-                line: true,
+                points: pb,
+                line: false,
                 filled: false,
+                segments: Vec::new(),
             },
             Series {
-                label: legend("calibrated", after_mm),
+                label: legend_rms("calibrated |residual|", &a),
                 color: CALIBRATED,
-                points: indexed(after_mm),
-                line: true,
+                points: pa,
+                line: false,
                 filled: true,
+                segments: Vec::new(),
             },
         ],
         bars: Vec::new(),
@@ -357,29 +565,83 @@ pub fn distances_svg(
 /// Residuals per series: for every series `(name, before_mm, after_mm)` one group on the x axis,
 /// holding the residual of each pose (distance of its tool point from the series mean, mm) with
 /// the nominal model (grey, left half) and the calibrated one (blue, right half), and a bar at
-/// each mean. Error if there is no finite value at all.
+/// each series' RMS (the figure the terminal prints). A series with more poses than its share
+/// of [`MAX_POINTS`] shows its sorted quantiles instead of every pose. More than [`MAX_BLOCKS`]
+/// series: one point per series, its RMS, against the series index. Error if there is no
+/// finite value at all.
 pub fn residuals_svg(
     title: &str,
     series: &[(String, Vec<f64>, Vec<f64>)],
 ) -> Result<String, PlotError> {
-    let mut before = Series {
+    let (mut all_before, mut all_after) = (Vec::new(), Vec::new());
+    let mut skipped = 0;
+    for (_, b, a) in series {
+        skipped += non_finite(b) + non_finite(a);
+        all_before.extend_from_slice(b);
+        all_after.extend_from_slice(a);
+    }
+    if series.len() > MAX_BLOCKS {
+        let rms = |v: &[f64]| stats(v).3;
+        let rb: Vec<f64> = series.iter().map(|s| rms(&s.1)).collect();
+        let ra: Vec<f64> = series.iter().map(|s| rms(&s.2)).collect();
+        let (pb, run) = thinned(&rb, MAX_POINTS);
+        let (pa, _) = thinned(&ra, MAX_POINTS);
+        let run_note = if run > 1 {
+            format!(", each point the largest of {run} consecutive series")
+        } else {
+            String::new()
+        };
+        let spec = Spec {
+            title,
+            x_desc: format!(
+                "series index ({} series{run_note}){}",
+                series.len(),
+                skipped_note(skipped)
+            ),
+            y_desc: "RMS distance of a series' poses from its mean (mm)",
+            x: (0.0, series.len() as f64 + 1.0),
+            groups: Vec::new(),
+            separators: Vec::new(),
+            series: vec![
+                Series {
+                    label: legend_rms("nominal, all poses", &all_before),
+                    color: NOMINAL,
+                    points: pb,
+                    line: false,
+                    filled: false,
+                    segments: Vec::new(),
+                },
+                Series {
+                    label: legend_rms("calibrated, all poses", &all_after),
+                    color: CALIBRATED,
+                    points: pa,
+                    line: false,
+                    filled: true,
+                    segments: Vec::new(),
+                },
+            ],
+            bars: Vec::new(),
+        };
+        return render(&spec);
+    }
+    let empty = || Series {
         label: String::new(),
         color: NOMINAL,
         points: Vec::new(),
         line: false,
         filled: false,
+        segments: Vec::new(),
     };
+    let mut before = empty();
     let mut after = Series {
-        label: String::new(),
         color: CALIBRATED,
-        points: Vec::new(),
-        line: false,
         filled: true,
+        ..empty()
     };
     let mut groups = Vec::new();
     let mut bars = Vec::new();
-    let mut skipped = 0;
-    let (mut all_before, mut all_after) = (Vec::new(), Vec::new());
+    let per = (MAX_POINTS / series.len().max(1)).max(2);
+    let mut thinned_any = false;
     for (g, (name, b, a)) in series.iter().enumerate() {
         let centre = g as f64;
         groups.push((centre, name.clone()));
@@ -387,44 +649,57 @@ pub fn residuals_svg(
             (b, -1.0, &mut before, NOMINAL),
             (a, 1.0, &mut after, CALIBRATED),
         ] {
-            skipped += non_finite(vals);
-            let m = vals.len().max(1) as f64;
-            // Spread the poses in order over each half of the group (0.04 to 0.40 from its centre).
-            for (i, &v) in vals.iter().enumerate() {
-                if drawable(v) {
-                    let t = if vals.len() > 1 {
-                        i as f64 / (m - 1.0)
-                    } else {
-                        0.5
-                    };
-                    let x0 = if side < 0.0 {
-                        centre - 0.40
-                    } else {
-                        centre + 0.04
-                    };
+            let x0 = if side < 0.0 {
+                centre - 0.40
+            } else {
+                centre + 0.04
+            };
+            if vals.len() > per {
+                // too many poses: the sorted quantiles
+                thinned_any = true;
+                for (t, v) in quantiles(vals, per) {
                     out.points.push((x0 + 0.36 * t, v));
                 }
+            } else {
+                // every pose in order over its half of the group (0.04 to 0.40 from the centre)
+                let m = vals.len().max(1) as f64;
+                for (i, &v) in vals.iter().enumerate() {
+                    if drawable(v) {
+                        let t = if vals.len() > 1 {
+                            i as f64 / (m - 1.0)
+                        } else {
+                            0.5
+                        };
+                        out.points.push((x0 + 0.36 * t, v));
+                    }
+                }
             }
-            let (n, mean, _) = stats(vals);
+            let (n, _, _, rms) = stats(vals);
             if n > 0 {
                 let (x0, x1) = if side < 0.0 {
                     (centre - 0.42, centre - 0.02)
                 } else {
                     (centre + 0.02, centre + 0.42)
                 };
-                bars.push((x0, x1, mean, color));
+                bars.push((x0, x1, rms, color));
             }
         }
-        all_before.extend_from_slice(b);
-        all_after.extend_from_slice(a);
     }
-    before.label = legend("nominal", &all_before);
-    after.label = legend("calibrated", &all_after);
+    before.label = legend_rms("nominal", &all_before);
+    after.label = legend_rms("calibrated", &all_after);
     let n = series.len();
     let spec = Spec {
         title,
-        x_desc: format!("series (bars: series mean){}", skipped_note(skipped)),
-        y_desc: "residual from series mean (mm)",
+        x_desc: format!(
+            "series (bars: RMS of the series){}{}",
+            if thinned_any {
+                "; poses sorted (quantiles) where a series has many"
+            } else {
+                ""
+            },
+            skipped_note(skipped)
+        ),
+        y_desc: "distance of a pose from its series mean (mm)",
         x: (-0.5, n.max(1) as f64 - 0.5),
         groups,
         separators: (1..n).map(|g| g as f64 - 0.5).collect(),
@@ -432,6 +707,24 @@ pub fn residuals_svg(
         bars,
     };
     render(&spec)
+}
+
+/// The colour of a model by name: `nominal`/`start` grey and `calibrated` blue as in every
+/// other plot, other models from the palette (without grey and blue).
+fn model_color(name: &str, k: usize) -> RGBColor {
+    let l = name.to_ascii_lowercase();
+    if l.contains("nominal") || l.contains("start") {
+        NOMINAL
+    } else if l.contains("calibrated") {
+        CALIBRATED
+    } else {
+        let others: Vec<RGBColor> = PALETTE
+            .iter()
+            .copied()
+            .filter(|&c| c != NOMINAL && c != CALIBRATED && c != RGBColor(127, 127, 127))
+            .collect();
+        others[k % others.len()]
+    }
 }
 
 /// Validation: the deviation (mm) of every point for several models `(name, deviations)`, one
@@ -442,12 +735,16 @@ pub fn deviations_svg(title: &str, models: &[(String, Vec<f64>)]) -> Result<Stri
     let series = models
         .iter()
         .enumerate()
-        .map(|(k, (name, v))| Series {
-            label: legend(name, v),
-            color: PALETTE[k % PALETTE.len()],
-            points: indexed(v),
-            line: true,
-            filled: k < PALETTE.len(),
+        .map(|(k, (name, v))| {
+            let (points, _) = thinned(v, MAX_POINTS);
+            Series {
+                label: legend_rms(name, v),
+                color: model_color(name, k),
+                points,
+                line: true,
+                filled: !name.to_ascii_lowercase().contains("nominal"),
+                segments: Vec::new(),
+            }
         })
         .collect();
     let skipped = models.iter().map(|m| non_finite(&m.1)).sum();
@@ -480,6 +777,24 @@ mod tests {
         }
     }
 
+    fn block(name: &str, before: Vec<f64>, after: Vec<f64>) -> PairBlock {
+        let rms = |v: &[f64]| (v.iter().map(|x| x * x).sum::<f64>() / v.len().max(1) as f64).sqrt();
+        PairBlock {
+            name: name.into(),
+            rms_before_mm: rms(&before),
+            rms_after_mm: rms(&after),
+            pairs: before.len(),
+            sampled: false,
+            before_mm: before,
+            after_mm: after,
+        }
+    }
+
+    /// Number of drawn markers and polylines in an SVG.
+    fn elements(svg: &str) -> (usize, usize) {
+        (svg.matches("<circle").count(), svg.matches("<polyline").count())
+    }
+
     #[test]
     fn distances_plot_is_svg_with_title_and_legend() {
         let before: Vec<f64> = (0..630)
@@ -488,33 +803,119 @@ mod tests {
         let after: Vec<f64> = (0..630)
             .map(|i| 0.1 + 0.2 * ((i as f64) * 0.91).cos().abs())
             .collect();
-        let svg = distances_svg("UR10e: distances in all pairs", &before, &after).unwrap();
+        let svg = distances_svg(
+            "UR10e: distances in all pairs",
+            &[block("points/p0", before.clone(), after.clone()), block("points/p1", after, before)],
+        )
+        .unwrap();
         check(
             &svg,
             &[
                 "UR10e: distances in all pairs",
-                "nominal",
-                "calibrated",
-                "distance (mm)",
-                "pair / pose index",
+                "nominal: RMS",
+                "calibrated: RMS",
+                "over all pairs",
+                "points/p0",
+                "points/p1",
+                "pair distances sorted",
             ],
         );
         // small ratio: linear axis works too
-        let svg = distances_svg("lin", &[1.0, 2.0], &[0.5, 0.9]).unwrap();
+        let svg = distances_svg("lin", &[block("a", vec![1.0, 2.0], vec![0.5, 0.9])]).unwrap();
         check(&svg, &["lin", "nominal", "calibrated"]);
+    }
+
+    #[test]
+    fn distance_curves_are_sorted_per_series_and_not_joined_across_series() {
+        let b0 = vec![5.0, 1.0, 3.0];
+        let b1 = vec![9.0, 7.0];
+        let svg = distances_svg("t", &[block("s0", b0, vec![0.1; 3]), block("s1", b1, vec![0.2; 2])]).unwrap();
+        // one polyline per series and model: 2 x 2
+        assert_eq!(elements(&svg).1, 4, "one line per series per model");
+        // the quantile curve of s0 is sorted
+        let q = quantiles(&[5.0, 1.0, 3.0], 10);
+        assert_eq!(q, vec![(0.0, 1.0), (0.5, 3.0), (1.0, 5.0)]);
+        let q = quantiles(&(0..10_000).rev().map(f64::from).collect::<Vec<_>>(), 5);
+        assert_eq!(q.iter().map(|p| p.1).collect::<Vec<_>>(), [0.0, 2500.0, 5000.0, 7500.0, 9999.0]);
+    }
+
+    #[test]
+    fn plots_are_bounded_whatever_the_row_count() {
+        // 3 series of 500k pairs each (a sample would be smaller, but the plot must cope)
+        let big: Vec<PairBlock> = (0..3)
+            .map(|k| {
+                block(
+                    &format!("s{k}"),
+                    (0..500_000).map(|i| 1.0 + (i % 977) as f64).collect(),
+                    (0..500_000).map(|i| 0.01 + (i % 13) as f64 * 0.01).collect(),
+                )
+            })
+            .collect();
+        let svg = distances_svg("big", &big).unwrap();
+        let (circles, _) = elements(&svg);
+        assert!(circles <= 2 * MAX_POINTS + 10, "{circles} markers");
+        assert!(svg.len() < 1_000_000, "{} bytes", svg.len());
+        // 5000 series are pooled into one block
+        let many: Vec<PairBlock> = (0..5000)
+            .map(|k| block(&format!("s{k}"), vec![1.0 + k as f64; 210], vec![0.1; 210]))
+            .collect();
+        let svg = distances_svg("many", &many).unwrap();
+        check(&svg, &["all 5000 series pooled"]);
+        assert!(elements(&svg).0 <= 2 * MAX_POINTS + 10);
+        assert!(svg.len() < 1_000_000, "{} bytes", svg.len());
+        // residuals: 3 series x 40k poses, and 5000 series x 21 poses
+        let r3: Vec<(String, Vec<f64>, Vec<f64>)> = (0..3)
+            .map(|k| (format!("s{k}"), (0..40_000).map(|i| (i % 101) as f64).collect(), vec![0.1; 40_000]))
+            .collect();
+        let svg = residuals_svg("r", &r3).unwrap();
+        assert!(elements(&svg).0 <= 2 * MAX_POINTS + 10, "{}", elements(&svg).0);
+        check(&svg, &["quantiles"]);
+        let r5k: Vec<(String, Vec<f64>, Vec<f64>)> =
+            (0..5000).map(|k| (format!("s{k}"), vec![k as f64 + 1.0; 21], vec![0.1; 21])).collect();
+        let svg = residuals_svg("r", &r5k).unwrap();
+        assert!(elements(&svg).0 <= 2 * MAX_POINTS + 10, "{}", elements(&svg).0);
+        check(&svg, &["5000 series", "each point the largest of 3 consecutive series"]);
+        // per-row residuals
+        let rows: Vec<f64> = (0..100_000).map(|i| (i % 7) as f64 - 3.0).collect();
+        let svg = rows_svg("rows", "residual (mm)", &rows, &rows).unwrap();
+        assert!(elements(&svg).0 <= 2 * MAX_POINTS + 10);
+        check(&svg, &["largest of 50 consecutive rows", "RMS 2.00 mm, max 3.00 mm"]);
+    }
+
+    #[test]
+    fn thinning_keeps_the_largest_of_each_run() {
+        let v: Vec<f64> = (0..10).map(f64::from).collect();
+        let (p, run) = thinned(&v, 3);
+        assert_eq!(run, 4);
+        assert_eq!(p.iter().map(|p| p.1).collect::<Vec<_>>(), [3.0, 7.0, 9.0]);
+        let (p, run) = thinned(&v, 100);
+        assert_eq!((p.len(), run), (10, 1));
+    }
+
+    #[test]
+    fn nominal_and_calibrated_keep_their_colours_in_every_plot() {
+        assert_eq!(model_color("nominal", 1), NOMINAL);
+        assert_eq!(model_color("calibrated", 0), CALIBRATED);
+        let o = model_color("other", 0);
+        assert!(o != NOMINAL && o != CALIBRATED);
+        let svg = deviations_svg("v", &[("calibrated".into(), vec![1.0, 2.0]), ("nominal".into(), vec![3.0, 4.0])]).unwrap();
+        let grey = "#808080";
+        let blue = "#1F77B4";
+        let (gi, bi) = (svg.find(grey).map(|i| i), svg.find(blue));
+        assert!(gi.is_some() && bi.is_some(), "both colours used");
     }
 
     #[test]
     fn empty_and_non_finite_inputs_do_not_panic() {
         assert!(matches!(
-            distances_svg("t", &[], &[]),
+            distances_svg("t", &[]),
             Err(PlotError::NoData { .. })
         ));
         assert!(matches!(
-            distances_svg("t", &[f64::NAN], &[f64::INFINITY]),
+            distances_svg("t", &[block("a", vec![f64::NAN], vec![f64::INFINITY])]),
             Err(PlotError::NoData { .. })
         ));
-        let svg = distances_svg("t", &[1.0, f64::NAN, 2.0], &[]).unwrap();
+        let svg = distances_svg("t", &[block("a", vec![1.0, f64::NAN, 2.0], vec![])]).unwrap();
         check(
             &svg,
             &[
@@ -522,7 +923,7 @@ mod tests {
                 "calibrated (no values to show)",
             ],
         );
-        let svg = distances_svg("t", &[0.0, 0.0], &[0.0]).unwrap();
+        let svg = distances_svg("t", &[block("a", vec![0.0, 0.0], vec![0.0])]).unwrap();
         check(&svg, &["nominal"]);
         for (b, a) in [
             (vec![-1.0, 1e300], vec![f64::MIN_POSITIVE]),
@@ -535,15 +936,18 @@ mod tests {
             (vec![1e-300, 2e-300], vec![5e-324]),
             (vec![1.0, 1.0 + 1e-15], vec![1.0]),
         ] {
-            let svg = distances_svg("t", &b, &a).unwrap();
+            let svg = distances_svg("t", &[block("a", b.clone(), a.clone())]).unwrap();
+            check(&svg, &["nominal"]);
+            let svg = rows_svg("t", "r", &b, &a).unwrap();
             check(&svg, &["nominal"]);
         }
+        assert!(rows_svg("t", "r", &[], &[]).is_err());
         assert!(residuals_svg("t", &[]).is_err());
         assert!(residuals_svg("t", &[("a".into(), vec![], vec![f64::NAN])]).is_err());
         assert!(deviations_svg("t", &[]).is_err());
         assert!(deviations_svg("t", &[("m".into(), vec![])]).is_err());
         let svg = deviations_svg("t", &[("m".into(), vec![f64::NAN, 1.0])]).unwrap();
-        check(&svg, &["m: mean 1.00 mm"]);
+        check(&svg, &["m: RMS 1.00 mm"]);
     }
 
     #[test]

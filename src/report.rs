@@ -1,8 +1,13 @@
 //! Reports and exported models of a calibration: `report.json` (SI), `report.md`, SVG plots,
-//! `calibrated.urdf`, `calibrated.dh.yaml`. Every file is written atomically.
+//! `calibrated.urdf`, `calibrated.dh.yaml`. The files of a run are written as one set
+//! ([`crate::outset::publish`]).
+//!
+//! Cost is linear in the rows: the tool points of every row are computed once per parameter
+//! vector ([`group_points`]) and shared by the statistics, the plots and `result.mcap`; pair
+//! statistics come from moments (exact) and bounded deterministic pair samples (plots).
 
 use crate::calibrate::{Outcome, RobotSource, Run, ToolStart, status_label};
-use crate::io::{ensure_writable_dir, write_atomic};
+use kincal_plugin_sdk::ResidualGroup;
 use serde::Serialize;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -63,6 +68,9 @@ pub struct ScalarStats {
 pub struct Report {
     /// kincal version.
     pub kincal_version: String,
+    /// Id of the run that wrote this set (UTC time, pid, random); the same in every file of
+    /// the set. Empty until the set is written.
+    pub run_id: String,
     /// Config file.
     pub config: String,
     /// Error model.
@@ -95,8 +103,11 @@ pub struct Report {
     pub notes: Vec<String>,
     /// Iteration history (J per iteration; the weighted criterion with a robust loss).
     pub history: Vec<serde_json::Value>,
-    /// Every data row: measurement, row index, series and provenance (file:line or dwell).
+    /// Every data row: measurement, row index, series and provenance (file:line or dwell);
+    /// empty when the run has more than [`ROWS_INLINE`] point rows (see `rows_total`).
     pub rows: Vec<RowInfo>,
+    /// Number of point rows of the run (listed in `rows` up to [`ROWS_INLINE`]).
+    pub rows_total: usize,
     /// Held-out evaluation: per set, the metrics of the start (nominal) and calibrated models.
     pub evaluation: Vec<EvalRow>,
     /// Robust loss `{loss, scale}` (scale in m), null without one.
@@ -146,14 +157,121 @@ fn mean(pts: &[[f64; 3]]) -> [f64; 3] {
     m
 }
 
-/// Points of one series at parameters `x`.
-fn series_points(run: &Run, k: usize, rows: &[usize], x: &[f64]) -> Vec<[f64; 3]> {
-    let all = run.problem.points_of(k, x);
-    rows.iter().map(|&r| all[r]).collect()
+/// Most rows listed one by one in `report.json` (`rows`); above, only `rows_total`.
+pub const ROWS_INLINE: usize = 10_000;
+
+/// The tool points of one point group (stride 3) at the start and at the estimate.
+#[derive(Debug, Clone)]
+pub struct GroupPoints {
+    /// Measurement index.
+    pub k: usize,
+    /// The group (residual range in the stacked vector).
+    pub group: ResidualGroup,
+    /// Tool points with the start parameters, one per valid row of the group (m).
+    pub before: Vec<[f64; 3]>,
+    /// Tool points at the estimate (m).
+    pub after: Vec<[f64; 3]>,
+}
+
+/// The tool points of every point group, each measurement's rows evaluated once per parameter
+/// vector (linear in the rows). Rows a plugin names that do not exist are left out.
+pub fn group_points(run: &Run, out: &Outcome) -> Vec<GroupPoints> {
+    let groups = run.problem.groups();
+    let mut res = Vec::new();
+    let mut cache: Option<(usize, Vec<[f64; 3]>, Vec<[f64; 3]>)> = None;
+    for (k, g) in groups {
+        if g.stride != 3 {
+            continue;
+        }
+        if cache.as_ref().is_none_or(|c| c.0 != k) {
+            cache = Some((
+                k,
+                run.problem.points_of(k, &out.x0),
+                run.problem.points_of(k, &out.x),
+            ));
+        }
+        let Some((_, b, a)) = cache.as_ref() else {
+            continue;
+        };
+        let pick = |all: &[[f64; 3]]| -> Vec<[f64; 3]> {
+            g.rows.iter().filter_map(|&r| all.get(r).copied()).collect()
+        };
+        let (before, after) = (pick(b), pick(a));
+        res.push(GroupPoints {
+            k,
+            group: g,
+            before,
+            after,
+        });
+    }
+    res
+}
+
+/// RMS distance (m) of points from their mean.
+fn rms_from_mean(pts: &[[f64; 3]]) -> f64 {
+    if pts.is_empty() {
+        return 0.0;
+    }
+    let m = mean(pts);
+    (pts.iter().map(|p| dist(p, &m).powi(2)).sum::<f64>() / pts.len() as f64).sqrt()
+}
+
+/// RMS distance (m) over all `m (m - 1) / 2` pairs of points, exactly, in O(m):
+/// `mean |x_a - x_b|^2 = 2 m / (m - 1) * mean |x - mean|^2`.
+pub fn rms_pair_distance(pts: &[[f64; 3]]) -> f64 {
+    let m = pts.len();
+    if m < 2 {
+        return 0.0;
+    }
+    let r = rms_from_mean(pts);
+    (2.0 * m as f64 / (m as f64 - 1.0)).sqrt() * r
+}
+
+/// Most pairs of a series whose distances are computed for the plots; above, a deterministic
+/// random sample of this many pairs.
+pub const PAIR_SAMPLE: usize = 20_000;
+
+/// Pair distances (mm) of a series, all pairs while there are at most `cap`, else `cap`
+/// pairs drawn deterministically (seeded by `seed`); the flag says whether it is a sample.
+/// The same pair indices serve `before` and `after`.
+pub fn pair_distances_mm(
+    before: &[[f64; 3]],
+    after: &[[f64; 3]],
+    cap: usize,
+    seed: u64,
+) -> (Vec<f64>, Vec<f64>, bool) {
+    let m = before.len().min(after.len());
+    let total = m * m.saturating_sub(1) / 2;
+    let (mut b, mut a) = (Vec::new(), Vec::new());
+    if total <= cap {
+        for i in 0..m {
+            for j in i + 1..m {
+                b.push(dist(&before[i], &before[j]) * 1e3);
+                a.push(dist(&after[i], &after[j]) * 1e3);
+            }
+        }
+        return (b, a, false);
+    }
+    let mut rng = crate::simulate::Rng::new(seed);
+    for _ in 0..cap {
+        let i = (rng.next_u64() % m as u64) as usize;
+        let mut j = (rng.next_u64() % (m as u64 - 1)) as usize;
+        if j >= i {
+            j += 1;
+        }
+        b.push(dist(&before[i], &before[j]) * 1e3);
+        a.push(dist(&after[i], &after[j]) * 1e3);
+    }
+    (b, a, true)
 }
 
 /// Build the report of a solved run.
 pub fn build(run: &Run, out: &Outcome) -> Report {
+    build_with(run, out, &group_points(run, out))
+}
+
+/// Build the report of a solved run from its tool points ([`group_points`]).
+pub fn build_with(run: &Run, out: &Outcome, points: &[GroupPoints]) -> Report {
     let p = &run.problem.params.params;
     let parameters = p
         .iter()
@@ -171,42 +289,42 @@ pub fn build(run: &Run, out: &Outcome) -> Report {
             }
         })
         .collect();
-    let mut series = Vec::new();
+    let series = points
+        .iter()
+        .map(|gp| {
+            let ma = mean(&gp.after);
+            SeriesStats {
+                measurement: run.problem.instances[gp.k].name.clone(),
+                series: gp.group.name.clone(),
+                poses: gp.group.rows.len(),
+                rms_before: rms_from_mean(&gp.before),
+                rms_after: rms_from_mean(&gp.after),
+                max_after: gp.after.iter().map(|p| dist(p, &ma)).fold(0.0, f64::max),
+                mean_after: ma,
+            }
+        })
+        .collect();
     let mut scalars = Vec::new();
     let mut r0: Option<Vec<f64>> = None;
     for (k, g) in run.problem.groups() {
-        let inst = &run.problem.instances[k];
         if g.stride == 3 {
-            let before = series_points(run, k, &g.rows, &out.x0);
-            let after = series_points(run, k, &g.rows, &out.x);
-            let (mb, ma) = (mean(&before), mean(&after));
-            let rms = |pts: &[[f64; 3]], m: &[f64; 3]| {
-                (pts.iter().map(|p| dist(p, m).powi(2)).sum::<f64>() / pts.len() as f64).sqrt()
-            };
-            series.push(SeriesStats {
-                measurement: inst.name.clone(),
-                series: g.name.clone(),
-                poses: g.rows.len(),
-                rms_before: rms(&before, &mb),
-                rms_after: rms(&after, &ma),
-                max_after: after.iter().map(|p| dist(p, &ma)).fold(0.0, f64::max),
-                mean_after: ma,
-            });
-        } else {
-            // The starting residuals, evaluated once for all scalar groups.
-            let r0 = r0.get_or_insert_with(|| {
-                let mut r = vec![0.0; run.problem.n_residuals];
-                let _ = run.problem.evaluate(&out.x0, &mut r, None);
-                r
-            });
-            let r1 = &out.solution.residuals;
-            scalars.push(ScalarStats {
-                measurement: inst.name.clone(),
-                group: g.name.clone(),
-                before: r0[g.residuals.clone()].to_vec(),
-                after: r1[g.residuals.clone()].to_vec(),
-            });
+            continue;
         }
+        let inst = &run.problem.instances[k];
+        // The starting residuals, evaluated once for all scalar groups.
+        let r0 = r0.get_or_insert_with(|| {
+            let mut r = vec![0.0; run.problem.n_residuals];
+            let _ = run.problem.evaluate(&out.x0, &mut r, None);
+            r
+        });
+        let r1 = &out.solution.residuals;
+        let range = |r: &[f64]| r.get(g.residuals.clone()).unwrap_or_default().to_vec();
+        scalars.push(ScalarStats {
+            measurement: inst.name.clone(),
+            group: g.name.clone(),
+            before: range(r0),
+            after: range(r1),
+        });
     }
     let tool_start = match &run.tool_start {
         ToolStart::Given(t) => serde_json::json!({"method": "given", "tcp": [t.x, t.y, t.z]}),
@@ -221,6 +339,7 @@ pub fn build(run: &Run, out: &Outcome) -> Report {
     notes.extend(run.warnings.iter().cloned());
     Report {
         kincal_version: env!("CARGO_PKG_VERSION").into(),
+        run_id: String::new(),
         config: run.config.file.display().to_string(),
         model: match run.problem.model.error_model {
             crate::kinematics::ErrorModel::Dh => "dh".into(),
@@ -243,18 +362,17 @@ pub fn build(run: &Run, out: &Outcome) -> Report {
             .collect(),
         condition_number: out.condition,
         notes,
+        rows_total: points.iter().map(|gp| gp.group.rows.len()).sum(),
         rows: {
+            let total: usize = points.iter().map(|gp| gp.group.rows.len()).sum();
             let mut rows = Vec::new();
-            for (k, g) in run.problem.groups() {
-                let inst = &run.problem.instances[k];
-                if g.stride != 3 {
-                    continue;
-                }
-                for &r in &g.rows {
+            for gp in points.iter().filter(|_| total <= ROWS_INLINE) {
+                let inst = &run.problem.instances[gp.k];
+                for &r in &gp.group.rows {
                     rows.push(RowInfo {
                         measurement: inst.name.clone(),
                         row: r,
-                        series: g.name.clone(),
+                        series: gp.group.name.clone(),
                         origin: inst.origin.get(r).cloned().unwrap_or_default(),
                     });
                 }
@@ -298,6 +416,9 @@ pub fn human(v: f64, unit: &str) -> (f64, &'static str) {
 pub fn markdown(r: &Report) -> String {
     let mut s = String::new();
     let _ = writeln!(s, "# kincal calibration report\n");
+    if !r.run_id.is_empty() {
+        let _ = writeln!(s, "- run: `{}`", r.run_id);
+    }
     let _ = writeln!(
         s,
         "- config: `{}`\n- error model: `{}`, solver: `{}`",
@@ -438,32 +559,33 @@ pub fn markdown(r: &Report) -> String {
     s
 }
 
-/// Pairwise distances (mm) within every probe series at `x`, for the Fig. 4 plot.
-pub fn pair_distances_mm(run: &Run, x: &[f64]) -> Vec<f64> {
-    let mut out = Vec::new();
-    for (k, g) in run.problem.groups() {
-        if g.stride != 3 {
-            continue;
-        }
-        let pts = series_points(run, k, &g.rows, x);
-        for a in 0..pts.len() {
-            for b in a + 1..pts.len() {
-                out.push(dist(&pts[a], &pts[b]) * 1e3);
-            }
-        }
-    }
-    out
+/// The files of a run rendered in memory, before anything is written.
+pub struct Rendered {
+    /// The report (with its run id).
+    pub report: Report,
+    /// File name and content.
+    pub files: Vec<(String, Vec<u8>)>,
+    /// Points for `result.mcap` (when `output.mcap` is set).
+    mcap: Option<Vec<crate::data::mcap::SeriesPoints>>,
 }
 
-/// Write every output of a run into its output directory; returns the files written.
-pub fn write_outputs(run: &Run, out: &Outcome, dir: &Path) -> Result<Vec<PathBuf>, String> {
-    ensure_writable_dir(dir).map_err(|e| format!("output dir {}: {e}", dir.display()))?;
-    // Render everything first, then write: a rendering error leaves nothing half-done.
-    let report = build(run, out);
-    let mut files: Vec<(PathBuf, Vec<u8>)> = Vec::new();
+/// Put the run id into an SVG as a comment before its root element.
+fn tag_svg(svg: String, run_id: &str) -> Vec<u8> {
+    format!("<!-- kincal run {run_id} -->\n{svg}").into_bytes()
+}
+
+/// Most series drawn one by one in the plots; more are pooled.
+pub const PLOT_SERIES: usize = 24;
+
+/// Render every output of a run (report, models, plots), tagged with `run_id`.
+pub fn render(run: &Run, out: &Outcome, run_id: &str) -> Result<Rendered, String> {
+    let points = group_points(run, out);
+    let mut report = build_with(run, out, &points);
+    report.run_id = run_id.to_string();
+    let mut files: Vec<(String, Vec<u8>)> = Vec::new();
     let json = serde_json::to_string_pretty(&report).map_err(|e| e.to_string())?;
-    files.push((dir.join("report.json"), json.into_bytes()));
-    files.push((dir.join("report.md"), markdown(&report).into_bytes()));
+    files.push(("report.json".into(), json.into_bytes()));
+    files.push(("report.md".into(), markdown(&report).into_bytes()));
     let model = &run.problem.model;
     let kin = &out.x[..run.problem.n_kin()];
     let chain = model.calibrated_chain(kin);
@@ -474,59 +596,141 @@ pub fn write_outputs(run: &Run, out: &Outcome, dir: &Path) -> Result<Vec<PathBuf
         }
         RobotSource::Dh(dh) => crate::model::urdf::chain_to_urdf(&chain, &dh.name),
     };
-    files.push((dir.join("calibrated.urdf"), urdf.into_bytes()));
+    files.push(("calibrated.urdf".into(), urdf.into_bytes()));
     if let Some(dh) = model.calibrated_dh(kin) {
-        files.push((dir.join("calibrated.dh.yaml"), dh.to_yaml().into_bytes()));
+        files.push(("calibrated.dh.yaml".into(), dh.to_yaml().into_bytes()));
     }
-    let before = pair_distances_mm(run, &out.x0);
-    let after = pair_distances_mm(run, &out.x);
-    if !before.is_empty() {
+    let name_of = |gp: &GroupPoints| format!("{}/{}", run.problem.instances[gp.k].name, gp.group.name);
+    if !points.is_empty() {
+        let blocks: Vec<crate::plot::PairBlock> = points
+            .iter()
+            .enumerate()
+            .map(|(i, gp)| {
+                let (b, a, sampled) =
+                    pair_distances_mm(&gp.before, &gp.after, PAIR_SAMPLE, 0x6b69_6e63 + i as u64);
+                let m = gp.before.len();
+                crate::plot::PairBlock {
+                    name: name_of(gp),
+                    before_mm: b,
+                    after_mm: a,
+                    rms_before_mm: rms_pair_distance(&gp.before) * 1e3,
+                    rms_after_mm: rms_pair_distance(&gp.after) * 1e3,
+                    pairs: m * m.saturating_sub(1) / 2,
+                    sampled,
+                }
+            })
+            .collect();
         let svg = crate::plot::distances_svg(
             "Distances between the computed tool points of each pair (seed Fig. 4)",
-            &before,
-            &after,
+            &blocks,
         )
         .map_err(|e| e.to_string())?;
-        files.push((dir.join("distances.svg"), svg.into_bytes()));
-        let mut per = Vec::new();
-        for (k, g) in run.problem.groups() {
-            if g.stride != 3 {
-                continue;
-            }
-            let b = series_points(run, k, &g.rows, &out.x0);
-            let a = series_points(run, k, &g.rows, &out.x);
-            let (mb, ma) = (mean(&b), mean(&a));
-            per.push((
-                format!("{}/{}", run.problem.instances[k].name, g.name),
-                b.iter().map(|p| dist(p, &mb) * 1e3).collect(),
-                a.iter().map(|p| dist(p, &ma) * 1e3).collect(),
-            ));
-        }
+        files.push(("distances.svg".into(), tag_svg(svg, run_id)));
+        let per: Vec<(String, Vec<f64>, Vec<f64>)> = points
+            .iter()
+            .map(|gp| {
+                let (mb, ma) = (mean(&gp.before), mean(&gp.after));
+                (
+                    name_of(gp),
+                    gp.before.iter().map(|p| dist(p, &mb) * 1e3).collect(),
+                    gp.after.iter().map(|p| dist(p, &ma) * 1e3).collect(),
+                )
+            })
+            .collect();
         let svg = crate::plot::residuals_svg("Distance of each pose from its series mean", &per)
             .map_err(|e| e.to_string())?;
-        files.push((dir.join("residuals.svg"), svg.into_bytes()));
+        files.push(("residuals.svg".into(), tag_svg(svg, run_id)));
     }
-    let mut written = Vec::new();
-    for (path, bytes) in files {
-        write_atomic(&path, &bytes).map_err(|e| format!("{}: {e}", path.display()))?;
-        written.push(path);
+    for (name, svg) in scalar_plots(&report)? {
+        files.push((name, tag_svg(svg, run_id)));
     }
     let want_mcap = run.config.raw.output.as_ref().is_some_and(|o| o.mcap);
-    if want_mcap {
-        let mut series = Vec::new();
-        for (k, g) in run.problem.groups() {
-            if g.stride != 3 {
-                continue;
-            }
-            series.push(crate::data::mcap::SeriesPoints {
-                name: format!("{}/{}", run.problem.instances[k].name, g.name),
-                nominal: series_points(run, k, &g.rows, &out.x0),
-                calibrated: series_points(run, k, &g.rows, &out.x),
-            });
+    let mcap = want_mcap.then(|| {
+        points
+            .iter()
+            .map(|gp| crate::data::mcap::SeriesPoints {
+                name: name_of(gp),
+                nominal: gp.before.clone(),
+                calibrated: gp.after.clone(),
+            })
+            .collect()
+    });
+    Ok(Rendered {
+        report,
+        files,
+        mcap,
+    })
+}
+
+/// A file-name-safe form of a measurement name.
+fn file_safe(name: &str) -> String {
+    let s: String = name
+        .chars()
+        .map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '_' { c } else { '_' })
+        .take(64)
+        .collect();
+    if s.is_empty() { "_".into() } else { s }
+}
+
+/// `residuals-<measurement>.svg` for every measurement with scalar residuals (distance,
+/// tracker, plugins): each residual before and after, in its order, in units of 1e-3 of the
+/// measurement's unit (mm for the built-ins, whose residuals are metres).
+fn scalar_plots(r: &Report) -> Result<Vec<(String, String)>, String> {
+    let mut names: Vec<&str> = Vec::new();
+    for s in &r.scalars {
+        if !names.contains(&s.measurement.as_str()) {
+            names.push(&s.measurement);
         }
-        let path = dir.join("result.mcap");
-        crate::data::mcap::write_result_mcap(&path, &series).map_err(|e| e.to_string())?;
-        written.push(path);
     }
-    Ok(written)
+    let mut used = std::collections::HashSet::new();
+    let mut out = Vec::new();
+    for name in names {
+        let (mut b, mut a) = (Vec::new(), Vec::new());
+        for s in r.scalars.iter().filter(|s| s.measurement == name) {
+            b.extend(s.before.iter().map(|v| v * 1e3));
+            a.extend(s.after.iter().map(|v| v * 1e3));
+        }
+        let mut file = format!("residuals-{}.svg", file_safe(name));
+        let mut n = 2;
+        while !used.insert(file.clone()) {
+            file = format!("residuals-{}-{n}.svg", file_safe(name));
+            n += 1;
+        }
+        let svg = crate::plot::rows_svg(
+            &format!("Residuals of measurement `{name}`"),
+            "residual (mm; x 1e-3 of the residual unit)",
+            &b,
+            &a,
+        )
+        .map_err(|e| e.to_string())?;
+        out.push((file, svg));
+    }
+    Ok(out)
+}
+
+/// Write every output of a run into `dir` as one set ([`crate::outset::publish`]); returns the
+/// files written.
+pub fn write_outputs(run: &Run, out: &Outcome, dir: &Path) -> Result<Vec<PathBuf>, String> {
+    publish_outputs(run, out, dir).map(|(_, files)| files)
+}
+
+/// Render and write every output of a run into `dir` as one set; returns the report and the
+/// files written. Nothing under `dir` changes on error.
+pub fn publish_outputs(
+    run: &Run,
+    out: &Outcome,
+    dir: &Path,
+) -> Result<(Report, Vec<PathBuf>), String> {
+    let run_id = crate::outset::new_run_id();
+    let rendered = render(run, out, &run_id)?;
+    let files = crate::outset::publish(dir, &rendered.files, |staging| match &rendered.mcap {
+        None => Ok(Vec::new()),
+        Some(series) => {
+            crate::data::mcap::write_result_mcap(&staging.join("result.mcap"), series)
+                .map_err(|e| e.to_string())?;
+            Ok(vec!["result.mcap".to_string()])
+        }
+    })
+    .map_err(|e| e.to_string())?;
+    Ok((rendered.report, files))
 }
