@@ -284,14 +284,15 @@ impl DhModel {
         })
     }
 
-    /// Serialise to `*.dh.yaml` text in the model's own units.
+    /// Serialise to `*.dh.yaml` text in the model's own units (names quoted where YAML needs
+    /// it, [`yaml_str`]).
     pub fn to_yaml(&self) -> String {
         let u = self.units;
         let r6 = |v: f64| (v * 1e9).round() / 1e9;
         let mut out = String::new();
         out.push_str(&format!(
             "name: {}\nconvention: {}\n",
-            self.name,
+            yaml_str(&self.name),
             match self.convention {
                 Convention::Dh => "dh",
                 Convention::Mdh => "mdh",
@@ -308,7 +309,7 @@ impl DhModel {
             };
             out.push_str(&format!(
                 "  - {{name: {}, type: {}, theta: {}, d: {}, a: {}, alpha: {}",
-                r.name,
+                yaml_str(&r.name),
                 match r.kind {
                     JointKind::Revolute => "revolute",
                     JointKind::Prismatic => "prismatic",
@@ -413,4 +414,43 @@ pub fn fmt_num(v: f64) -> String {
     } else {
         format!("{s}.0")
     }
+}
+
+/// A string as a YAML scalar that reads back as exactly this string, in flow and block
+/// context: plain when it is a simple identifier that YAML reads as a string (`ur10e`,
+/// `shoulder_pan_joint`), else double-quoted with `\`, `"` and every non-printable or
+/// line-breaking character escaped.
+pub fn yaml_str(s: &str) -> String {
+    let plain = s
+        .chars()
+        .next()
+        .is_some_and(|c| c.is_ascii_alphabetic() || c == '_')
+        && s.chars()
+            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | '-' | '.' | '/'))
+        && !matches!(
+            s.to_ascii_lowercase().as_str(),
+            "y" | "n" | "yes" | "no" | "on" | "off" | "true" | "false" | "null" | "nan" | "inf"
+        );
+    if plain {
+        return s.to_string();
+    }
+    let mut out = String::with_capacity(s.len() + 2);
+    out.push('"');
+    for c in s.chars() {
+        match c {
+            '"' => out.push_str("\\\""),
+            '\\' => out.push_str("\\\\"),
+            '\n' => out.push_str("\\n"),
+            '\t' => out.push_str("\\t"),
+            c if (c as u32) < 0x20
+                || (0x7f..=0xa0).contains(&(c as u32))
+                || matches!(c, '\u{2028}' | '\u{2029}' | '\u{feff}') =>
+            {
+                out.push_str(&format!("\\u{:04x}", c as u32))
+            }
+            c => out.push(c),
+        }
+    }
+    out.push('"');
+    out
 }

@@ -138,11 +138,16 @@ pub struct Table {
 impl Table {
     /// The distinct series labels in order of first appearance, with the rows of each.
     pub fn groups(&self) -> Vec<(String, Vec<usize>)> {
+        // label -> index in `out`: linear in the rows, whatever the number of series
+        let mut index: std::collections::HashMap<&str, usize> = std::collections::HashMap::new();
         let mut out: Vec<(String, Vec<usize>)> = Vec::new();
         for (i, s) in self.series.iter().enumerate() {
-            match out.iter_mut().find(|(n, _)| n == s) {
-                Some((_, rows)) => rows.push(i),
-                None => out.push((s.clone(), vec![i])),
+            match index.get(s.as_str()) {
+                Some(&g) => out[g].1.push(i),
+                None => {
+                    index.insert(s, out.len());
+                    out.push((s.clone(), vec![i]));
+                }
             }
         }
         out
@@ -306,5 +311,38 @@ pub fn config_str<'a>(
             .as_str()
             .map(Some)
             .ok_or_else(|| PluginError::Config(format!("`{key}` must be a string, got {v}"))),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn groups_keep_first_appearance_order_and_every_row() {
+        let labels = ["b", "a", "b", "c", "a", "b"];
+        let t = Table {
+            rows: labels.len(),
+            series: labels.iter().map(|s| s.to_string()).collect(),
+            ..Table::default()
+        };
+        assert_eq!(
+            t.groups(),
+            vec![
+                ("b".to_string(), vec![0, 2, 5]),
+                ("a".to_string(), vec![1, 4]),
+                ("c".to_string(), vec![3]),
+            ]
+        );
+        // many series: linear (this would take minutes with a linear search per row)
+        let n = 200_000;
+        let t = Table {
+            rows: n,
+            series: (0..n).map(|i| format!("s{}", i / 2)).collect(),
+            ..Table::default()
+        };
+        let g = t.groups();
+        assert_eq!(g.len(), n / 2);
+        assert_eq!(g[n / 2 - 1], (format!("s{}", n / 2 - 1), vec![n - 2, n - 1]));
     }
 }
