@@ -158,7 +158,10 @@ pub fn publish(
         .truncate(false)
         .write(true)
         .open(&lock_path)
-        .map_err(io(format!("cannot open the lock `{}`", lock_path.display())))?;
+        .map_err(io(format!(
+            "cannot open the lock `{}`",
+            lock_path.display()
+        )))?;
     match lock.try_lock() {
         Ok(()) => {}
         Err(fs::TryLockError::WouldBlock) => {
@@ -403,7 +406,10 @@ mod tests {
         let a = new_run_id();
         let b = new_run_id();
         assert_ne!(a, b);
-        assert!(a.starts_with("20") && a.contains('T') && a.contains('Z'), "{a}");
+        assert!(
+            a.starts_with("20") && a.contains('T') && a.contains('Z'),
+            "{a}"
+        );
         assert_eq!(civil_from_days(0), (1970, 1, 1));
         assert_eq!(civil_from_days(19_723), (2024, 1, 1));
     }

@@ -292,11 +292,11 @@ where
     for s in &spec.series {
         let color = s.color;
         if s.line && s.points.len() > 1 {
-            let whole = [0..s.points.len()];
+            let whole = std::iter::once(0..s.points.len()).collect::<Vec<_>>();
             let segments = if s.segments.is_empty() {
-                &whole[..]
+                &whole
             } else {
-                &s.segments[..]
+                &s.segments
             };
             for seg in segments {
                 let pts = s.points.get(seg.clone()).unwrap_or_default();
@@ -409,14 +409,23 @@ pub fn distances_svg(title: &str, blocks: &[PairBlock]) -> Result<String, PlotEr
     let blocks: &[PairBlock] = if blocks.len() > MAX_BLOCKS {
         let pairs: usize = blocks.iter().map(|b| b.pairs).sum();
         let ms = |f: fn(&PairBlock) -> f64| {
-            (blocks.iter().map(|b| b.pairs as f64 * f(b).powi(2)).sum::<f64>()
+            (blocks
+                .iter()
+                .map(|b| b.pairs as f64 * f(b).powi(2))
+                .sum::<f64>()
                 / pairs.max(1) as f64)
                 .sqrt()
         };
         pooled = [PairBlock {
             name: format!("all {} series pooled", blocks.len()),
-            before_mm: blocks.iter().flat_map(|b| b.before_mm.iter().copied()).collect(),
-            after_mm: blocks.iter().flat_map(|b| b.after_mm.iter().copied()).collect(),
+            before_mm: blocks
+                .iter()
+                .flat_map(|b| b.before_mm.iter().copied())
+                .collect(),
+            after_mm: blocks
+                .iter()
+                .flat_map(|b| b.after_mm.iter().copied())
+                .collect(),
             rms_before_mm: ms(|b| b.rms_before_mm),
             rms_after_mm: ms(|b| b.rms_after_mm),
             pairs,
@@ -469,7 +478,11 @@ pub fn distances_svg(title: &str, blocks: &[PairBlock]) -> Result<String, PlotEr
         let label = if points.is_empty() {
             format!("{name} (no values to show)")
         } else {
-            format!("{name}: RMS {} mm over all pairs, max {} mm", mm(rms), mm(max))
+            format!(
+                "{name}: RMS {} mm over all pairs, max {} mm",
+                mm(rms),
+                mm(max)
+            )
         };
         series.push(Series {
             label,
@@ -792,7 +805,10 @@ mod tests {
 
     /// Number of drawn markers and polylines in an SVG.
     fn elements(svg: &str) -> (usize, usize) {
-        (svg.matches("<circle").count(), svg.matches("<polyline").count())
+        (
+            svg.matches("<circle").count(),
+            svg.matches("<polyline").count(),
+        )
     }
 
     #[test]
@@ -805,7 +821,10 @@ mod tests {
             .collect();
         let svg = distances_svg(
             "UR10e: distances in all pairs",
-            &[block("points/p0", before.clone(), after.clone()), block("points/p1", after, before)],
+            &[
+                block("points/p0", before.clone(), after.clone()),
+                block("points/p1", after, before),
+            ],
         )
         .unwrap();
         check(
@@ -829,14 +848,21 @@ mod tests {
     fn distance_curves_are_sorted_per_series_and_not_joined_across_series() {
         let b0 = vec![5.0, 1.0, 3.0];
         let b1 = vec![9.0, 7.0];
-        let svg = distances_svg("t", &[block("s0", b0, vec![0.1; 3]), block("s1", b1, vec![0.2; 2])]).unwrap();
+        let svg = distances_svg(
+            "t",
+            &[block("s0", b0, vec![0.1; 3]), block("s1", b1, vec![0.2; 2])],
+        )
+        .unwrap();
         // one polyline per series and model: 2 x 2
         assert_eq!(elements(&svg).1, 4, "one line per series per model");
         // the quantile curve of s0 is sorted
         let q = quantiles(&[5.0, 1.0, 3.0], 10);
         assert_eq!(q, vec![(0.0, 1.0), (0.5, 3.0), (1.0, 5.0)]);
         let q = quantiles(&(0..10_000).rev().map(f64::from).collect::<Vec<_>>(), 5);
-        assert_eq!(q.iter().map(|p| p.1).collect::<Vec<_>>(), [0.0, 2500.0, 5000.0, 7500.0, 9999.0]);
+        assert_eq!(
+            q.iter().map(|p| p.1).collect::<Vec<_>>(),
+            [0.0, 2500.0, 5000.0, 7500.0, 9999.0]
+        );
     }
 
     #[test]
@@ -847,7 +873,9 @@ mod tests {
                 block(
                     &format!("s{k}"),
                     (0..500_000).map(|i| 1.0 + (i % 977) as f64).collect(),
-                    (0..500_000).map(|i| 0.01 + (i % 13) as f64 * 0.01).collect(),
+                    (0..500_000)
+                        .map(|i| 0.01 + (i % 13) as f64 * 0.01)
+                        .collect(),
                 )
             })
             .collect();
@@ -865,21 +893,45 @@ mod tests {
         assert!(svg.len() < 1_000_000, "{} bytes", svg.len());
         // residuals: 3 series x 40k poses, and 5000 series x 21 poses
         let r3: Vec<(String, Vec<f64>, Vec<f64>)> = (0..3)
-            .map(|k| (format!("s{k}"), (0..40_000).map(|i| (i % 101) as f64).collect(), vec![0.1; 40_000]))
+            .map(|k| {
+                (
+                    format!("s{k}"),
+                    (0..40_000).map(|i| (i % 101) as f64).collect(),
+                    vec![0.1; 40_000],
+                )
+            })
             .collect();
         let svg = residuals_svg("r", &r3).unwrap();
-        assert!(elements(&svg).0 <= 2 * MAX_POINTS + 10, "{}", elements(&svg).0);
+        assert!(
+            elements(&svg).0 <= 2 * MAX_POINTS + 10,
+            "{}",
+            elements(&svg).0
+        );
         check(&svg, &["quantiles"]);
-        let r5k: Vec<(String, Vec<f64>, Vec<f64>)> =
-            (0..5000).map(|k| (format!("s{k}"), vec![k as f64 + 1.0; 21], vec![0.1; 21])).collect();
+        let r5k: Vec<(String, Vec<f64>, Vec<f64>)> = (0..5000)
+            .map(|k| (format!("s{k}"), vec![k as f64 + 1.0; 21], vec![0.1; 21]))
+            .collect();
         let svg = residuals_svg("r", &r5k).unwrap();
-        assert!(elements(&svg).0 <= 2 * MAX_POINTS + 10, "{}", elements(&svg).0);
-        check(&svg, &["5000 series", "each point the largest of 3 consecutive series"]);
+        assert!(
+            elements(&svg).0 <= 2 * MAX_POINTS + 10,
+            "{}",
+            elements(&svg).0
+        );
+        check(
+            &svg,
+            &[
+                "5000 series",
+                "each point the largest of 3 consecutive series",
+            ],
+        );
         // per-row residuals
         let rows: Vec<f64> = (0..100_000).map(|i| (i % 7) as f64 - 3.0).collect();
         let svg = rows_svg("rows", "residual (mm)", &rows, &rows).unwrap();
         assert!(elements(&svg).0 <= 2 * MAX_POINTS + 10);
-        check(&svg, &["largest of 50 consecutive rows", "RMS 2.00 mm, max 3.00 mm"]);
+        check(
+            &svg,
+            &["largest of 50 consecutive rows", "RMS 2.00 mm, max 3.00 mm"],
+        );
     }
 
     #[test]
@@ -898,10 +950,17 @@ mod tests {
         assert_eq!(model_color("calibrated", 0), CALIBRATED);
         let o = model_color("other", 0);
         assert!(o != NOMINAL && o != CALIBRATED);
-        let svg = deviations_svg("v", &[("calibrated".into(), vec![1.0, 2.0]), ("nominal".into(), vec![3.0, 4.0])]).unwrap();
+        let svg = deviations_svg(
+            "v",
+            &[
+                ("calibrated".into(), vec![1.0, 2.0]),
+                ("nominal".into(), vec![3.0, 4.0]),
+            ],
+        )
+        .unwrap();
         let grey = "#808080";
         let blue = "#1F77B4";
-        let (gi, bi) = (svg.find(grey).map(|i| i), svg.find(blue));
+        let (gi, bi) = (svg.find(grey), svg.find(blue));
         assert!(gi.is_some() && bi.is_some(), "both colours used");
     }
 

@@ -178,7 +178,8 @@ pub struct GroupPoints {
 pub fn group_points(run: &Run, out: &Outcome) -> Vec<GroupPoints> {
     let groups = run.problem.groups();
     let mut res = Vec::new();
-    let mut cache: Option<(usize, Vec<[f64; 3]>, Vec<[f64; 3]>)> = None;
+    type Cached = (usize, Vec<[f64; 3]>, Vec<[f64; 3]>);
+    let mut cache: Option<Cached> = None;
     for (k, g) in groups {
         if g.stride != 3 {
             continue;
@@ -600,7 +601,8 @@ pub fn render(run: &Run, out: &Outcome, run_id: &str) -> Result<Rendered, String
     if let Some(dh) = model.calibrated_dh(kin) {
         files.push(("calibrated.dh.yaml".into(), dh.to_yaml().into_bytes()));
     }
-    let name_of = |gp: &GroupPoints| format!("{}/{}", run.problem.instances[gp.k].name, gp.group.name);
+    let name_of =
+        |gp: &GroupPoints| format!("{}/{}", run.problem.instances[gp.k].name, gp.group.name);
     if !points.is_empty() {
         let blocks: Vec<crate::plot::PairBlock> = points
             .iter()
@@ -666,7 +668,13 @@ pub fn render(run: &Run, out: &Outcome, run_id: &str) -> Result<Rendered, String
 fn file_safe(name: &str) -> String {
     let s: String = name
         .chars()
-        .map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '_' { c } else { '_' })
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '-' || c == '_' {
+                c
+            } else {
+                '_'
+            }
+        })
         .take(64)
         .collect();
     if s.is_empty() { "_".into() } else { s }

@@ -67,12 +67,14 @@ fn whole_set(out: &Path) -> String {
     let want: BTreeSet<String> = SET.iter().map(|s| s.to_string()).collect();
     assert_eq!(names(out), want, "{}: not one complete set", out.display());
     let rep: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap())
-            .unwrap();
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
     let id = rep["run_id"].as_str().unwrap().to_string();
     assert!(!id.is_empty());
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
-    assert!(md.contains(&format!("run: `{id}`")), "report.md of another run");
+    assert!(
+        md.contains(&format!("run: `{id}`")),
+        "report.md of another run"
+    );
     for svg in ["distances.svg", "residuals.svg"] {
         let s = std::fs::read_to_string(out.join(svg)).unwrap();
         assert!(

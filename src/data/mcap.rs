@@ -1889,9 +1889,7 @@ pub fn write_result_mcap(path: &Path, series: &[SeriesPoints]) -> Result<(), Mca
     // mode 0666 minus the umask, like any file a user's program creates
     #[cfg(unix)]
     builder.permissions(std::os::unix::fs::PermissionsExt::from_mode(0o666));
-    let tmp = builder
-        .tempfile_in(dir)
-        .map_err(io_err)?;
+    let tmp = builder.tempfile_in(dir).map_err(io_err)?;
     {
         let out = BufWriter::new(tmp.as_file());
         let mut w = mcap::WriteOptions::new()

@@ -343,6 +343,9 @@ mod tests {
         };
         let g = t.groups();
         assert_eq!(g.len(), n / 2);
-        assert_eq!(g[n / 2 - 1], (format!("s{}", n / 2 - 1), vec![n - 2, n - 1]));
+        assert_eq!(
+            g[n / 2 - 1],
+            (format!("s{}", n / 2 - 1), vec![n - 2, n - 1])
+        );
     }
 }
