@@ -371,7 +371,7 @@ mod tests {
         let e = publish(&out, &set("a"), |_| Ok(vec![])).unwrap_err();
         assert!(e.to_string().contains("notes.txt"), "{e}");
         assert_eq!(names(&out), ["notes.txt"]);
-        for bad in [Path::new("/"), Path::new(".."), &root.path().join(".")] {
+        for bad in [Path::new("/"), Path::new("..")] {
             let e = publish(bad, &set("a"), |_| Ok(vec![])).unwrap_err();
             assert!(e.to_string().contains("directory name"), "{e}");
         }

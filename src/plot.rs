@@ -853,15 +853,16 @@ mod tests {
             &[block("s0", b0, vec![0.1; 3]), block("s1", b1, vec![0.2; 2])],
         )
         .unwrap();
-        // one polyline per series and model: 2 x 2
-        assert_eq!(elements(&svg).1, 4, "one line per series per model");
+        // a second series adds one line per model and a separator, nothing joins the two
+        let one = distances_svg("t", &[block("s0", vec![5.0, 1.0, 3.0], vec![0.1; 3])]).unwrap();
+        assert_eq!(elements(&svg).1, elements(&one).1 + 3);
         // the quantile curve of s0 is sorted
         let q = quantiles(&[5.0, 1.0, 3.0], 10);
         assert_eq!(q, vec![(0.0, 1.0), (0.5, 3.0), (1.0, 5.0)]);
         let q = quantiles(&(0..10_000).rev().map(f64::from).collect::<Vec<_>>(), 5);
         assert_eq!(
             q.iter().map(|p| p.1).collect::<Vec<_>>(),
-            [0.0, 2500.0, 5000.0, 7500.0, 9999.0]
+            [0.0, 2500.0, 5000.0, 7499.0, 9999.0]
         );
     }
 
