@@ -178,14 +178,17 @@ impl Config {
     /// Load and validate the schema.
     pub fn load(path: &Path) -> Result<Config, ConfigError> {
         let file = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
-            file: file.clone(),
-            source,
-        })?;
-        let raw: RawConfig = serde_yaml::from_str(&text).map_err(|e| ConfigError::Invalid {
-            file: file.clone(),
-            message: e.to_string(),
-        })?;
+        let text = crate::input::read_text_bounded(path, crate::input::MAX_YAML_BYTES).map_err(
+            |source| ConfigError::Io {
+                file: file.clone(),
+                source,
+            },
+        )?;
+        let raw: RawConfig =
+            crate::input::from_yaml_str(&text).map_err(|message| ConfigError::Invalid {
+                file: file.clone(),
+                message,
+            })?;
         let u = raw.units.clone().unwrap_or_default();
         let units = Units::parse(u.length.as_deref(), u.angle.as_deref()).map_err(|m| {
             ConfigError::Invalid {

@@ -14,6 +14,7 @@ pub mod elastic;
 pub mod geometry;
 pub mod identify;
 pub mod ik;
+pub mod input;
 pub mod io;
 pub mod kinematics;
 pub mod model;

@@ -344,10 +344,10 @@ fn cmd_calibrate(cli: &Cli, config: &Path, out: Option<&Path>) -> Result<()> {
 
 fn cmd_simulate(cli: &Cli, spec_path: &Path, out: &Path) -> Result<()> {
     use kincal::simulate;
-    let text = std::fs::read_to_string(spec_path)
+    let text = kincal::input::read_text_bounded(spec_path, kincal::input::MAX_YAML_BYTES)
         .with_context(|| format!("{}: cannot read", spec_path.display()))?;
-    let spec: simulate::Spec =
-        serde_yaml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", spec_path.display()))?;
+    let spec: simulate::Spec = kincal::input::from_yaml_str(&text)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", spec_path.display()))?;
     let dir = spec_path
         .parent()
         .map(Path::to_path_buf)

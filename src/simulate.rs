@@ -160,6 +160,25 @@ pub fn generate(spec: &Spec, dir: &Path) -> Result<Experiment, String> {
         crate::calibrate::RobotSource::Dh(dh) => Some(dh),
         crate::calibrate::RobotSource::Urdf(_) => None,
     };
+    match (spec.points, &spec.point_list) {
+        (Some(0), _) => return Err("points: needs at least 1 fixed point (0 would write no data)".into()),
+        (_, Some(l)) if l.is_empty() => {
+            return Err("point_list: is empty (it would write no data)".into());
+        }
+        (Some(_), Some(_)) => {
+            return Err("points/point_list: give one of them, not both".into());
+        }
+        (Some(k), None) if k > 10_000 => {
+            return Err(format!("points: {k} fixed points is more than the 10000 supported"));
+        }
+        _ => {}
+    }
+    if spec.poses_per_point > 100_000 {
+        return Err(format!(
+            "poses_per_point: {} is more than the 100000 supported",
+            spec.poses_per_point
+        ));
+    }
     if spec.poses_per_point < 2 {
         return Err("poses_per_point: needs at least 2".into());
     }

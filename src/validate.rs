@@ -214,6 +214,33 @@ pub fn align_and_measure(
     })
 }
 
+/// Why a point cloud cannot fix a rigid alignment (all points coincide or lie on one line,
+/// to 1 nm), if it cannot.
+pub fn degenerate(points: &[Vector3<f64>]) -> Option<String> {
+    if points.is_empty() {
+        return Some("are missing".into());
+    }
+    let n = points.len() as f64;
+    let c = points.iter().sum::<Vector3<f64>>() / n;
+    let mut m = nalgebra::Matrix3::zeros();
+    for p in points {
+        let d = p - c;
+        m += d * d.transpose();
+    }
+    let mut sv: Vec<f64> = m.symmetric_eigenvalues().iter().map(|v| v.max(0.0).sqrt()).collect();
+    sv.sort_by(|a, b| b.total_cmp(a));
+    let tol = 1e-9 * n.sqrt();
+    if !sv[0].is_finite() {
+        Some("are not finite".into())
+    } else if sv[0] <= tol {
+        Some(format!("all coincide ({} rows)", points.len()))
+    } else if sv[1] <= tol.max(1e-9 * sv[0]) {
+        Some(format!("all lie on one line ({} rows)", points.len()))
+    } else {
+        None
+    }
+}
+
 /// Validate every model on the data file (joint columns named by the models' joints, `x, y, z`).
 pub fn validate(
     data: &Path,
@@ -253,6 +280,11 @@ pub fn validate(
     let measured: Vec<Vector3<f64>> = (0..jd.q.len())
         .map(|i| Vector3::new(x[i], y[i], z[i]))
         .collect();
+    if let Some(why) = degenerate(&measured) {
+        return Err(ValidateError::Invalid(format!(
+            "{file}: the measured points {why}: a rigid alignment is not determined (degenerate data)"
+        )));
+    }
     let mut results = Vec::new();
     for (spec, lm) in models.iter().zip(&loaded) {
         // joint order of this model, by name
@@ -287,6 +319,12 @@ pub fn validate(
                     prep.pose(&qm).position
                 })
                 .collect();
+        if let Some(why) = degenerate(&predicted) {
+            return Err(ValidateError::Invalid(format!(
+                "{file}: the points model `{}` predicts from the joint columns {why}: a rigid alignment is not determined (degenerate data)",
+                spec.name
+            )));
+        }
         results.push(align_and_measure(
             &spec.name,
             &spec.path.display().to_string(),

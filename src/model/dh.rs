@@ -167,19 +167,22 @@ struct FileModel {
 impl DhModel {
     /// Load a `*.dh.yaml` file.
     pub fn load(path: &Path) -> Result<DhModel, ModelError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ModelError::Io {
-            file: path.display().to_string(),
-            source,
-        })?;
+        let text = crate::input::read_text_bounded(path, crate::input::MAX_YAML_BYTES).map_err(
+            |source| ModelError::Io {
+                file: path.display().to_string(),
+                source,
+            },
+        )?;
         Self::parse(&text, &path.display().to_string())
     }
 
     /// Parse the text of a `*.dh.yaml` file; `file` names it in errors.
     pub fn parse(text: &str, file: &str) -> Result<DhModel, ModelError> {
-        let parsed: FileModel = serde_yaml::from_str(text).map_err(|e| ModelError::Parse {
-            file: file.to_string(),
-            message: e.to_string(),
-        })?;
+        let parsed: FileModel =
+            crate::input::from_yaml_str(text).map_err(|message| ModelError::Parse {
+                file: file.to_string(),
+                message,
+            })?;
         let invalid = |element: String, message: String| ModelError::Invalid {
             file: file.to_string(),
             element,
@@ -194,6 +197,7 @@ impl DhModel {
             return Err(invalid("joints".into(), "the table has no joints".into()));
         }
         let mut rows = Vec::with_capacity(parsed.joints.len());
+        let mut seen = std::collections::HashSet::new();
         for (i, r) in parsed.joints.iter().enumerate() {
             let kind = match r.kind.as_deref() {
                 None | Some("revolute") => JointKind::Revolute,
@@ -217,11 +221,27 @@ impl DhModel {
                         format!("value {v} is not a finite number"),
                     ));
                 }
+                let plausible = match key {
+                    "theta" | "alpha" => crate::input::check_angle(v * units.angle),
+                    _ => crate::input::check_length(v * units.length),
+                };
+                if let Err(m) = plausible {
+                    return Err(invalid(
+                        format!("joints[{i}].{key} (joint `{}`)", crate::input::shorten(&r.name)),
+                        m,
+                    ));
+                }
             }
-            if rows.iter().any(|x: &DhRow| x.name == r.name) {
+            if r.name.trim().is_empty() {
                 return Err(invalid(
                     format!("joints[{i}].name"),
-                    format!("duplicate joint name `{}`", r.name),
+                    "the joint name is empty".into(),
+                ));
+            }
+            if !seen.insert(r.name.as_str()) {
+                return Err(invalid(
+                    format!("joints[{i}].name"),
+                    format!("duplicate joint name `{}`", crate::input::shorten(&r.name)),
                 ));
             }
             let lim = match kind {
@@ -255,6 +275,10 @@ impl DhModel {
                         "values must be finite numbers".into(),
                     ));
                 }
+                for v in t.xyz {
+                    crate::input::check_length(v * units.length)
+                        .map_err(|m| invalid("tool.xyz".into(), m))?;
+                }
                 Some(Vector3::from(t.xyz) * units.length)
             }
             None => None,
@@ -266,6 +290,14 @@ impl DhModel {
                         "base".into(),
                         "values must be finite numbers".into(),
                     ));
+                }
+                for v in b.xyz {
+                    crate::input::check_length(v * units.length)
+                        .map_err(|m| invalid("base.xyz".into(), m))?;
+                }
+                for v in b.rpy {
+                    crate::input::check_angle(v * units.angle)
+                        .map_err(|m| invalid("base.rpy".into(), m))?;
                 }
                 iso_from_xyz_rpy(
                     (Vector3::from(b.xyz) * units.length).into(),

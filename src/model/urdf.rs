@@ -150,7 +150,7 @@ pub fn parse_urdf(
                         x.robot_elem(),
                         format!(
                             "has several root links ({}): the URDF is not a tree; choose the base link",
-                            roots.join(", ")
+                            crate::input::short_list(&roots, 30)
                         ),
                     ));
                 }
@@ -201,7 +201,7 @@ pub fn parse_urdf(
                         x.robot_elem(),
                         format!(
                             "several leaf links below base link '{base}' could be the tip: {}; choose the tip link",
-                            leaves.join(", ")
+                            crate::input::short_list(&leaves, 30)
                         ),
                     ));
                 }
@@ -209,6 +209,27 @@ pub fn parse_urdf(
         }
     };
 
+    // A base link that lies on a cycle of joints (a joint leads back to it): the chain
+    // walked up from the tip would stop at the base and hide the cycle.
+    {
+        let mut link = base.as_str();
+        let mut seen = HashSet::new();
+        while let Some(&ji) = parent_joint.get(link) {
+            if !seen.insert(link) {
+                break;
+            }
+            link = x.joints[ji].parent.as_str();
+            if link == base {
+                return Err(invalid(
+                    x.link_elem(&base),
+                    format!(
+                        "base link '{base}' lies on a cycle of joints (joint '{}' leads back to it): the URDF is not a tree",
+                        x.joints[parent_joint[base.as_str()]].name
+                    ),
+                ));
+            }
+        }
+    }
     // Walk up from the tip to the base.
     let mut path = Vec::new();
     let mut link = tip.as_str();
@@ -598,18 +619,154 @@ pub fn num(v: f64) -> String {
 // ---------------------------------------------------------------------------------------
 // XML side: checks with names and lines, positions for patching.
 
+/// Largest URDF text accepted (bytes): far above any real robot description (meshes are
+/// separate files), small enough to parse in well under a second.
+pub const MAX_URDF_BYTES: usize = 64 << 20;
+
+/// Deepest element nesting accepted: a URDF needs about 5 levels (robot, link, visual,
+/// geometry, mesh); vendor extensions (`<gazebo>`, `<ros2_control>`) add a few. The limit is
+/// checked before urdf-rs (whose recursive parser would overflow the stack) sees the text.
+pub const MAX_URDF_DEPTH: usize = 64;
+
+/// Most XML nodes accepted (elements, attributes' text, comments...).
+pub const MAX_URDF_NODES: u32 = 4_000_000;
+
 fn parse_doc<'a>(text: &'a str, file: &str) -> Result<Document<'a>, ModelError> {
+    let parse_err = |message: String| ModelError::Parse {
+        file: file.to_string(),
+        message,
+    };
+    if text.len() > MAX_URDF_BYTES {
+        return Err(parse_err(format!(
+            "the file has {} bytes, more than the {} MiB a URDF may have",
+            text.len(),
+            MAX_URDF_BYTES >> 20
+        )));
+    }
+    // roxmltree builds its tree without recursion, but the depth is checked on the raw text
+    // first anyway: cheap, and it bounds everything that comes after.
+    if let Some(line) = too_deep(text, MAX_URDF_DEPTH) {
+        return Err(parse_err(format!(
+            "elements are nested more than {MAX_URDF_DEPTH} deep (at line {line}): not a URDF"
+        )));
+    }
     let opt = roxmltree::ParsingOptions {
         allow_dtd: true,
+        nodes_limit: MAX_URDF_NODES,
         ..Default::default()
     };
-    Document::parse_with_options(text, opt).map_err(|e| {
+    let doc = Document::parse_with_options(text, opt).map_err(|e| {
         let p = e.pos();
-        ModelError::Parse {
-            file: file.to_string(),
-            message: format!("malformed XML at line {}, column {}: {e}", p.row, p.col),
+        parse_err(format!(
+            "malformed XML at line {}, column {}: {e}",
+            p.row, p.col
+        ))
+    })?;
+    // The exact depth on the tree (the raw scan above is conservative about comments, CDATA
+    // and processing instructions, which it skips).
+    let mut depth = vec![0u16; doc.descendants().count() + 1];
+    for n in doc.descendants() {
+        let d = n.parent().map_or(0, |p| depth[p.id().get_usize()]) + 1;
+        depth[n.id().get_usize()] = d;
+        if usize::from(d) > MAX_URDF_DEPTH + 1 {
+            return Err(parse_err(format!(
+                "elements are nested more than {MAX_URDF_DEPTH} deep: not a URDF"
+            )));
         }
-    })
+    }
+    Ok(doc)
+}
+
+/// The line at which element nesting first exceeds `max`, scanning tags in the raw text
+/// (comments, CDATA, processing instructions and declarations are skipped; quoted attribute
+/// values may contain `>`). Linear, no allocation.
+fn too_deep(text: &str, max: usize) -> Option<usize> {
+    let b = text.as_bytes();
+    let mut depth = 0usize;
+    let mut i = 0;
+    let skip_to = |from: usize, pat: &[u8]| -> usize {
+        b[from..]
+            .windows(pat.len())
+            .position(|w| w == pat)
+            .map_or(b.len(), |p| from + p + pat.len())
+    };
+    while let Some(p) = b[i..].iter().position(|&c| c == b'<') {
+        let at = i + p;
+        let rest = &b[at..];
+        if rest.starts_with(b"<!--") {
+            i = skip_to(at + 4, b"-->");
+        } else if rest.starts_with(b"<![CDATA[") {
+            i = skip_to(at + 9, b"]]>");
+        } else if rest.starts_with(b"<?") {
+            i = skip_to(at + 2, b"?>");
+        } else if rest.starts_with(b"<!") {
+            // DOCTYPE (possibly with an internal subset in brackets).
+            let mut k = at + 2;
+            let mut brackets = 0i32;
+            while k < b.len() {
+                match b[k] {
+                    b'[' => brackets += 1,
+                    b']' => brackets -= 1,
+                    b'>' if brackets <= 0 => break,
+                    _ => {}
+                }
+                k += 1;
+            }
+            i = k + 1;
+        } else if rest.starts_with(b"</") {
+            depth = depth.saturating_sub(1);
+            i = skip_to(at + 2, b">");
+        } else {
+            // A start tag: find its end outside quotes; `/>` closes it at once.
+            let mut k = at + 1;
+            let mut quote = 0u8;
+            while k < b.len() {
+                let c = b[k];
+                if quote != 0 {
+                    if c == quote {
+                        quote = 0;
+                    }
+                } else if c == b'"' || c == b'\'' {
+                    quote = c;
+                } else if c == b'>' {
+                    break;
+                }
+                k += 1;
+            }
+            let empty = k > at + 1 && k < b.len() && b[k - 1] == b'/';
+            if !empty {
+                depth += 1;
+                if depth > max {
+                    return Some(1 + b[..at].iter().filter(|&&c| c == b'\n').count());
+                }
+            }
+            i = k + 1;
+        }
+        if i >= b.len() {
+            break;
+        }
+    }
+    None
+}
+
+/// Line numbers of byte offsets in O(log n) each (roxmltree's `text_pos_at` rescans the
+/// text from the start on every call, which made loading quadratic in the file size).
+struct Lines(Vec<usize>);
+
+impl Lines {
+    fn new(text: &str) -> Lines {
+        let mut starts = vec![0];
+        starts.extend(
+            text.bytes()
+                .enumerate()
+                .filter(|&(_, c)| c == b'\n')
+                .map(|(i, _)| i + 1),
+        );
+        Lines(starts)
+    }
+    fn line(&self, pos: usize) -> u32 {
+        u32::try_from(self.0.partition_point(|&s| s <= pos)).unwrap_or(u32::MAX)
+    }
 }
 
 /// A `<joint>` element of the robot, checked.
@@ -640,6 +797,7 @@ struct XmlRobot<'a, 'i> {
     links: Vec<String>,
     link_line: HashMap<String, u32>,
     joints: Vec<XmlJoint<'a, 'i>>,
+    joint_index: HashMap<String, usize>,
     root: Node<'a, 'i>,
 }
 
@@ -650,7 +808,8 @@ impl<'a, 'i> XmlRobot<'a, 'i> {
             element,
             message,
         };
-        let line = |n: &Node| doc.text_pos_at(n.range().start).row;
+        let lines = Lines::new(doc.input_text());
+        let line = |n: &Node| lines.line(n.range().start);
         let root = doc.root_element();
         if root.tag_name().name() != "robot" {
             return Err(ModelError::Parse {
@@ -832,7 +991,13 @@ impl<'a, 'i> XmlRobot<'a, 'i> {
                 ));
             }
         }
+        let joint_index = joints
+            .iter()
+            .enumerate()
+            .map(|(i, j)| (j.name.clone(), i))
+            .collect();
         Ok(XmlRobot {
+            joint_index,
             file: file.to_string(),
             robot_name,
             robot_line,
@@ -845,7 +1010,7 @@ impl<'a, 'i> XmlRobot<'a, 'i> {
     }
 
     fn joint(&self, name: &str) -> Option<&XmlJoint<'a, 'i>> {
-        self.joints.iter().find(|j| j.name == name)
+        self.joint_index.get(name).map(|&i| &self.joints[i])
     }
 
     fn robot_elem(&self) -> String {
@@ -935,6 +1100,14 @@ fn origin_of(o: &Node, version_1_1: bool) -> Result<Isometry3<f64>, String> {
         }
         (None, None) => UnitQuaternion::identity(),
     };
+    for v in xyz {
+        crate::input::check_length(v).map_err(|m| format!("<origin xyz>: {m}"))?;
+    }
+    if let Some(v) = o.attribute("rpy") {
+        for a in vec3_of(v).map_err(|m| format!("<origin rpy>: {m}"))? {
+            crate::input::check_angle(a).map_err(|m| format!("<origin rpy>: {m}"))?;
+        }
+    }
     Ok(Isometry3::from_parts(
         Translation3::new(xyz[0], xyz[1], xyz[2]),
         rot,

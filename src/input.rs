@@ -1,0 +1,321 @@
+//! Hostile-input helpers shared by every loader: bounded, quoted values in messages
+//! ([`shorten`]), "did you mean" suggestions for unknown keys ([`suggest`],
+//! [`improve_message`]), strict YAML reading ([`from_yaml_str`]: no tags, no strings where
+//! numbers are expected, a size bound) and plausibility bounds of physical values.
+
+use serde::de::DeserializeOwned;
+
+/// Longest value echoed in a message (characters); longer ones are cut with `...`.
+pub const MAX_ECHO: usize = 80;
+
+/// Largest YAML file read (config, DH table, sim spec): 16 MiB.
+pub const MAX_YAML_BYTES: u64 = 16 << 20;
+
+/// Largest plausible length in a robot model (an origin, a DH `d`/`a`, a TCP): 1 km.
+pub const MAX_LENGTH_M: f64 = 1e3;
+
+/// Largest plausible angle in a robot model (rad): anything beyond is a unit mistake or junk.
+pub const MAX_ANGLE_RAD: f64 = 1e3;
+
+/// `s` cut to [`MAX_ECHO`] characters (on a character boundary) followed by `...` and the
+/// total length when it is longer; control characters are shown escaped.
+pub fn shorten(s: &str) -> String {
+    let n = s.chars().count();
+    let mut out: String = s
+        .chars()
+        .take(MAX_ECHO)
+        .flat_map(|c| {
+            if c.is_control() {
+                c.escape_default().collect::<Vec<_>>()
+            } else {
+                vec![c]
+            }
+        })
+        .collect();
+    if n > MAX_ECHO {
+        out.push_str(&format!("... ({n} characters)"));
+    }
+    out
+}
+
+/// A list of names for a message: at most `max` of them, then `... (N in all)`.
+pub fn short_list<S: AsRef<str>>(items: &[S], max: usize) -> String {
+    let mut s: Vec<String> = items
+        .iter()
+        .take(max)
+        .map(|x| shorten(x.as_ref()))
+        .collect();
+    if items.len() > max {
+        s.push(format!("... ({} in all)", items.len()));
+    }
+    s.join(", ")
+}
+
+/// The known key closest to `unknown` if it is plausibly a typo of it.
+pub fn suggest<'a>(unknown: &str, known: &[&'a str]) -> Option<&'a str> {
+    let u = unknown.to_ascii_lowercase();
+    let mut best: Option<(&str, usize)> = None;
+    for k in known {
+        let d = strsim::damerau_levenshtein(&u, &k.to_ascii_lowercase());
+        if best.is_none_or(|(_, b)| d < b) {
+            best = Some((k, d));
+        }
+    }
+    let (k, d) = best?;
+    let limit = (k.chars().count().max(unknown.chars().count()) / 3).max(1) + 1;
+    (d <= limit && d < k.chars().count().max(2)).then_some(k)
+}
+
+/// ` (did you mean `x`?)` or nothing.
+pub fn did_you_mean(unknown: &str, known: &[&str]) -> String {
+    match suggest(unknown, known) {
+        Some(k) => format!(" (did you mean `{k}`?)"),
+        None => String::new(),
+    }
+}
+
+/// A serde message made more helpful: an `unknown field `x`, expected ...` gets the nearest
+/// known field as a suggestion; very long quoted values are shortened.
+pub fn improve_message(msg: &str) -> String {
+    let mut out = shorten_quoted(msg);
+    for marker in ["unknown field `", "unknown variant `"] {
+        let Some(at) = msg.find(marker) else {
+            continue;
+        };
+        let rest = &msg[at + marker.len()..];
+        let Some(end) = rest.find('`') else { continue };
+        let unknown = &rest[..end];
+        let Some(exp) = rest.find("expected") else {
+            continue;
+        };
+        // Candidates are the backticked words after "expected".
+        let tail = &rest[exp..];
+        let tail = tail.split(" at line ").next().unwrap_or(tail);
+        let known: Vec<&str> = tail.split('`').skip(1).step_by(2).collect();
+        if let Some(k) = suggest(unknown, &known) {
+            out.push_str(&format!(" (did you mean `{k}`?)"));
+        }
+        break;
+    }
+    out
+}
+
+/// Shorten every run of more than [`MAX_ECHO`] characters between quotes or backticks.
+fn shorten_quoted(msg: &str) -> String {
+    if msg.len() <= 4 * MAX_ECHO {
+        return msg.to_string();
+    }
+    // Cut every long run without whitespace or quotes: values, not prose.
+    let mut out = String::with_capacity(4 * MAX_ECHO);
+    let mut word = String::new();
+    let flush = |word: &mut String, out: &mut String| {
+        if word.chars().count() > MAX_ECHO {
+            out.push_str(&shorten(word));
+        } else {
+            out.push_str(word);
+        }
+        word.clear();
+    };
+    for c in msg.chars() {
+        if c.is_whitespace() || c == '`' || c == '"' || c == '\'' {
+            flush(&mut word, &mut out);
+            out.push(c);
+        } else {
+            word.push(c);
+        }
+    }
+    flush(&mut word, &mut out);
+    out
+}
+
+/// Read a small text file (YAML) with a size bound; errors are plain messages.
+pub fn read_text_bounded(path: &std::path::Path, max: u64) -> Result<String, std::io::Error> {
+    use std::io::Read;
+    let f = std::fs::File::open(path)?;
+    let meta = f.metadata()?;
+    if meta.is_dir() {
+        return Err(std::io::Error::other("is a directory"));
+    }
+    let mut text = String::new();
+    let n = f.take(max + 1).read_to_string(&mut text)?;
+    if n as u64 > max {
+        return Err(std::io::Error::other(format!(
+            "larger than {} MiB: not a kincal input file",
+            max >> 20
+        )));
+    }
+    Ok(text)
+}
+
+/// Deserialize YAML strictly: the text must be at most [`MAX_YAML_BYTES`], carry no tags
+/// (`!!str 180.7`, `!custom`), and every value must have its schema type as written (a quoted
+/// or tagged string is never read as a number). Messages name the key (and the line where
+/// serde knows it) and suggest the nearest key for a typo.
+pub fn from_yaml_str<T: DeserializeOwned>(text: &str) -> Result<T, String> {
+    if text.len() as u64 > MAX_YAML_BYTES {
+        return Err(format!(
+            "larger than {} MiB: not a kincal YAML file",
+            MAX_YAML_BYTES >> 20
+        ));
+    }
+    let direct = serde_yaml::from_str::<T>(text);
+    let value: serde_yaml::Value = match serde_yaml::from_str(text) {
+        Ok(v) => v,
+        Err(e) => {
+            return Err(improve_message(
+                &direct.err().map(|d| d.to_string()).unwrap_or(e.to_string()),
+            ));
+        }
+    };
+    if let Some((path, tag)) = find_tag(&value, String::new()) {
+        let at = if path.is_empty() { "document" } else { &path };
+        return Err(format!(
+            "{at}: YAML tag `{}` is not supported: write the plain value",
+            shorten(&tag)
+        ));
+    }
+    if let Err(e) = direct {
+        return Err(improve_message(&e.to_string()));
+    }
+    serde_yaml::from_value::<T>(value.clone()).map_err(|e| {
+        let m = improve_message(&e.to_string());
+        if m.contains("invalid type: string") {
+            let at = find_numeric_string(&value, String::new())
+                .map(|p| format!("{p}: "))
+                .unwrap_or_default();
+            format!(
+                "{at}{m} (a quoted or tagged value is text, not a number: write the plain number)"
+            )
+        } else {
+            m
+        }
+    })
+}
+
+/// The key path of the first string that reads as a number.
+fn find_numeric_string(v: &serde_yaml::Value, path: String) -> Option<String> {
+    use serde_yaml::Value;
+    match v {
+        Value::String(s) if s.trim().parse::<f64>().is_ok() => Some(path),
+        Value::Sequence(s) => s
+            .iter()
+            .enumerate()
+            .find_map(|(i, x)| find_numeric_string(x, format!("{path}[{i}]"))),
+        Value::Mapping(m) => m.iter().find_map(|(k, x)| {
+            let key = k.as_str().map(shorten).unwrap_or_default();
+            let p = if path.is_empty() {
+                key
+            } else {
+                format!("{path}.{key}")
+            };
+            find_numeric_string(x, p)
+        }),
+        _ => None,
+    }
+}
+
+/// The first tagged node, as (key path, tag).
+fn find_tag(v: &serde_yaml::Value, path: String) -> Option<(String, String)> {
+    use serde_yaml::Value;
+    match v {
+        Value::Tagged(t) => Some((path, t.tag.to_string())),
+        Value::Sequence(s) => s
+            .iter()
+            .enumerate()
+            .find_map(|(i, x)| find_tag(x, format!("{path}[{i}]"))),
+        Value::Mapping(m) => m.iter().find_map(|(k, x)| {
+            if let Value::Tagged(t) = k {
+                return Some((path.clone(), t.tag.to_string()));
+            }
+            let key = match k {
+                Value::String(s) => shorten(s),
+                other => shorten(&format!("{other:?}")),
+            };
+            let p = if path.is_empty() {
+                key
+            } else {
+                format!("{path}.{key}")
+            };
+            find_tag(x, p)
+        }),
+        _ => None,
+    }
+}
+
+/// An error message if a length (m) is not finite or beyond [`MAX_LENGTH_M`].
+pub fn check_length(v: f64) -> Result<(), String> {
+    if !v.is_finite() {
+        Err(format!("{v} is not a finite number"))
+    } else if v.abs() > MAX_LENGTH_M {
+        Err(format!(
+            "{v} m is beyond {MAX_LENGTH_M} m (1 km): not a plausible robot dimension (wrong unit?)"
+        ))
+    } else {
+        Ok(())
+    }
+}
+
+/// An error message if an angle (rad) is not finite or beyond [`MAX_ANGLE_RAD`].
+pub fn check_angle(v: f64) -> Result<(), String> {
+    if !v.is_finite() {
+        Err(format!("{v} is not a finite number"))
+    } else if v.abs() > MAX_ANGLE_RAD {
+        Err(format!(
+            "{v} rad is beyond {MAX_ANGLE_RAD} rad: not a plausible angle (wrong unit?)"
+        ))
+    } else {
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn typos_get_the_nearest_key_and_unrelated_words_nothing() {
+        assert_eq!(suggest("nmae", &["name", "type", "file"]), Some("name"));
+        assert_eq!(suggest("serise", &["series", "file"]), Some("series"));
+        assert_eq!(suggest("fiel", &["name", "file"]), Some("file"));
+        assert_eq!(suggest("banana", &["name", "type", "file"]), None);
+        let m = improve_message(
+            "unknown field `nmae`, expected one of `name`, `convention` at line 1 column 1",
+        );
+        assert!(m.ends_with("(did you mean `name`?)"), "{m}");
+    }
+
+    #[test]
+    fn long_values_are_cut() {
+        let long = "x".repeat(10_000);
+        let s = shorten(&long);
+        assert!(s.len() < 120 && s.contains("10000 characters"), "{s}");
+        let m = improve_message(&format!("bad value `{long}` here and more words to pad the message out enough to be long {}", "y ".repeat(200)));
+        assert!(m.len() < 1000, "{}", m.len());
+        assert_eq!(shorten("é\u{7}"), "é\\u{7}");
+    }
+
+    #[derive(Debug, serde::Deserialize)]
+    #[serde(deny_unknown_fields)]
+    #[allow(dead_code)]
+    struct S {
+        d: f64,
+        name: String,
+    }
+
+    #[test]
+    fn tags_and_quoted_numbers_are_refused_plain_values_pass() {
+        let ok: S = from_yaml_str("d: 180.7\nname: a\n").unwrap();
+        assert_eq!(ok.d, 180.7);
+        for bad in [
+            "d: !!str 180.7\nname: a\n",
+            "d: !custom 180.7\nname: a\n",
+            "d: '180.7'\nname: a\n",
+            "d: 1\nname: !foo a\n",
+        ] {
+            let e = from_yaml_str::<S>(bad).unwrap_err();
+            assert!(e.contains("d") || e.contains("name"), "{bad}: {e}");
+        }
+        let e = from_yaml_str::<S>("d: 1\nnmae: a\n").unwrap_err();
+        assert!(e.contains("did you mean `name`"), "{e}");
+    }
+}
