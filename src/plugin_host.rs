@@ -117,14 +117,35 @@ impl Library {
 
     /// Take a plugin-allocated string and release it through the plugin.
     fn take_string(&self, s: *mut c_char) -> String {
+        self.take_bytes(s).map_or_else(
+            |b| String::from_utf8_lossy(&b).into_owned(),
+            |t| t,
+        )
+    }
+
+    /// Take a plugin-allocated string that must be UTF-8 and at most [`MAX_PLUGIN_JSON`]
+    /// bytes (descriptions, infos); the error says which.
+    fn take_json(&self, s: *mut c_char, what: &str) -> Result<String, String> {
+        match self.take_bytes(s) {
+            Ok(t) if t.len() <= MAX_PLUGIN_JSON => Ok(t),
+            Ok(t) => Err(format!(
+                "its {what} has {} bytes, more than {MAX_PLUGIN_JSON}",
+                t.len()
+            )),
+            Err(_) => Err(format!("its {what} is not valid UTF-8")),
+        }
+    }
+
+    /// The bytes of a plugin-allocated string (`Err` with them if not UTF-8), released.
+    fn take_bytes(&self, s: *mut c_char) -> Result<String, Vec<u8>> {
         if s.is_null() {
-            return String::new();
+            return Ok(String::new());
         }
         // SAFETY: a non-null string returned by this plugin is NUL-terminated (CString).
-        let text = unsafe { CStr::from_ptr(s) }.to_string_lossy().into_owned();
+        let bytes = unsafe { CStr::from_ptr(s) }.to_bytes().to_vec();
         // SAFETY: the plugin allocated it; it is released exactly once, here.
         unsafe { (self.vt().free_string)(s) };
-        text
+        String::from_utf8(bytes).map_err(|e| e.into_bytes())
     }
 
     /// Turn a status and error string into a result; panics name the library and the call.
@@ -180,14 +201,302 @@ impl DynamicFactory {
     }
 }
 
+/// Smallest file that can be a shared library (an ELF header alone is 64 bytes).
+pub const MIN_LIBRARY_BYTES: u64 = 256;
+/// Largest plugin library accepted (1 GiB).
+pub const MAX_LIBRARY_BYTES: u64 = 1 << 30;
+/// Residuals a plugin may declare per data row (plus [`RESIDUALS_SLACK`] for row-less ones).
+pub const MAX_RESIDUALS_PER_ROW: usize = 64;
+/// Residuals a plugin may declare beyond `rows x MAX_RESIDUALS_PER_ROW`.
+pub const RESIDUALS_SLACK: usize = 1024;
+/// Largest description or info text a plugin may return (bytes).
+pub const MAX_PLUGIN_JSON: usize = 16 << 20;
+/// Longest name (type, key, parameter, group) a plugin may report.
+pub const MAX_PLUGIN_NAME: usize = 256;
+
+/// `path` as the loader should see it: a bare file name means the file in the current
+/// directory (as every user expects), not a search of the system library path.
+pub fn library_path(path: &Path) -> PathBuf {
+    let mut c = path.components();
+    match (c.next(), c.next()) {
+        (Some(std::path::Component::Normal(_)), None) => Path::new(".").join(path),
+        _ => path.to_path_buf(),
+    }
+}
+
+/// Checks of a plugin file before it is handed to the dynamic loader, which maps it into the
+/// process: a truncated or foreign file must be an error, not a SIGBUS. The file must be a
+/// regular file of plausible size with the object-file magic of this platform (ELF, Mach-O
+/// or PE); for ELF, the program and section header tables and every loadable segment must
+/// lie within the file, and the type must be a shared object.
+pub fn check_library_file(path: &Path) -> Result<(), String> {
+    use std::io::{Read, Seek, SeekFrom};
+    let meta = std::fs::metadata(path).map_err(|e| format!("cannot read the file: {e}"))?;
+    if !meta.is_file() {
+        return Err("not a regular file".into());
+    }
+    let size = meta.len();
+    if size < MIN_LIBRARY_BYTES {
+        return Err(format!(
+            "only {size} bytes: too small to be a shared library"
+        ));
+    }
+    if size > MAX_LIBRARY_BYTES {
+        return Err(format!(
+            "{size} bytes: larger than the {} MiB a plugin may have",
+            MAX_LIBRARY_BYTES >> 20
+        ));
+    }
+    let mut f = std::fs::File::open(path).map_err(|e| format!("cannot open the file: {e}"))?;
+    let mut head = [0u8; 64];
+    f.read_exact(&mut head)
+        .map_err(|e| format!("cannot read the header: {e}"))?;
+    if head.starts_with(b"\x7fELF") {
+        let mut read_at = |off: u64, len: usize| -> Result<Vec<u8>, String> {
+            let mut buf = vec![0u8; len];
+            f.seek(SeekFrom::Start(off))
+                .and_then(|_| f.read_exact(&mut buf))
+                .map_err(|e| format!("cannot read the file: {e}"))?;
+            Ok(buf)
+        };
+        return check_elf(&head, size, &mut read_at);
+    }
+    let magic = u32::from_be_bytes([head[0], head[1], head[2], head[3]]);
+    let mach_o = [0xfeed_face, 0xfeed_facf, 0xcefa_edfe, 0xcffa_edfe, 0xcafe_babe];
+    if mach_o.contains(&magic) {
+        return if cfg!(target_vendor = "apple") {
+            Ok(())
+        } else {
+            Err("a Mach-O (macOS) library: it cannot be loaded on this platform".into())
+        };
+    }
+    if head.starts_with(b"MZ") {
+        return if cfg!(windows) {
+            Ok(())
+        } else {
+            Err("a Windows (PE) library: it cannot be loaded on this platform".into())
+        };
+    }
+    Err("not a shared library (no ELF, Mach-O or PE header)".into())
+}
+
+/// The ELF checks of [`check_library_file`] on the 64-byte header `h` of a file of `size`
+/// bytes; `read_at(offset, len)` reads the header tables.
+pub fn check_elf(
+    h: &[u8; 64],
+    size: u64,
+    read_at: &mut dyn FnMut(u64, usize) -> Result<Vec<u8>, String>,
+) -> Result<(), String> {
+    let class64 = match h[4] {
+        1 => false,
+        2 => true,
+        c => return Err(format!("ELF: unknown class {c}")),
+    };
+    let le = match h[5] {
+        1 => true,
+        2 => false,
+        d => return Err(format!("ELF: unknown data encoding {d}")),
+    };
+    let u16_at = |b: &[u8], o: usize| -> u64 {
+        let v = [b[o], b[o + 1]];
+        u64::from(if le {
+            u16::from_le_bytes(v)
+        } else {
+            u16::from_be_bytes(v)
+        })
+    };
+    let u32_at = |b: &[u8], o: usize| -> u64 {
+        let v = [b[o], b[o + 1], b[o + 2], b[o + 3]];
+        u64::from(if le {
+            u32::from_le_bytes(v)
+        } else {
+            u32::from_be_bytes(v)
+        })
+    };
+    let u64_at = |b: &[u8], o: usize| -> u64 {
+        let mut v = [0u8; 8];
+        v.copy_from_slice(&b[o..o + 8]);
+        if le {
+            u64::from_le_bytes(v)
+        } else {
+            u64::from_be_bytes(v)
+        }
+    };
+    let word = |b: &[u8], o64: usize, o32: usize| {
+        if class64 {
+            u64_at(b, o64)
+        } else {
+            u32_at(b, o32)
+        }
+    };
+    let e_type = u16_at(h, 16);
+    if e_type != 3 {
+        return Err(format!(
+            "ELF type {e_type} is not a shared object (ET_DYN): build the plugin as a `cdylib`"
+        ));
+    }
+    let (phoff, shoff) = (word(h, 32, 28), word(h, 40, 32));
+    let (phentsize, phnum) = if class64 {
+        (u16_at(h, 54), u16_at(h, 56))
+    } else {
+        (u16_at(h, 42), u16_at(h, 44))
+    };
+    let (shentsize, shnum) = if class64 {
+        (u16_at(h, 58), u16_at(h, 60))
+    } else {
+        (u16_at(h, 46), u16_at(h, 48))
+    };
+    let within = |what: &str, off: u64, len: u64| -> Result<(), String> {
+        match off.checked_add(len) {
+            Some(end) if end <= size => Ok(()),
+            _ => Err(format!(
+                "ELF: the {what} (bytes {off}..{}) lies beyond the end of the {size}-byte file: the file is truncated or corrupt",
+                off.saturating_add(len)
+            )),
+        }
+    };
+    let min_ph = if class64 { 56 } else { 32 };
+    if phnum == 0 || phentsize < min_ph {
+        return Err("ELF: no program headers: not a loadable library".into());
+    }
+    within("program header table", phoff, phentsize * phnum)?;
+    if shnum > 0 {
+        within("section header table", shoff, shentsize * shnum)?;
+    }
+    let table = read_at(phoff, usize::try_from(phentsize * phnum).unwrap_or(usize::MAX))?;
+    for k in 0..usize::try_from(phnum).unwrap_or(0) {
+        let e = &table[k * phentsize as usize..];
+        let p_type = u32_at(e, 0);
+        let (off, filesz) = if class64 {
+            (u64_at(e, 8), u64_at(e, 32))
+        } else {
+            (u32_at(e, 4), u32_at(e, 16))
+        };
+        // PT_LOAD and PT_DYNAMIC are mapped / read by the loader.
+        if p_type == 1 || p_type == 2 {
+            within(&format!("segment {k}"), off, filesz)?;
+        }
+    }
+    Ok(())
+}
+
+/// The checks of a plugin's self-description: non-empty, bounded, unique names.
+pub fn check_names(what: &str, names: &[&str]) -> Result<(), String> {
+    let mut seen = std::collections::HashSet::new();
+    for n in names {
+        if n.trim().is_empty() {
+            return Err(format!("{what}: an empty name"));
+        }
+        if n.len() > MAX_PLUGIN_NAME || n.chars().any(char::is_control) {
+            return Err(format!(
+                "{what}: name `{}` is longer than {MAX_PLUGIN_NAME} bytes or has control characters",
+                crate::input::shorten(n)
+            ));
+        }
+        if !seen.insert(*n) {
+            return Err(format!(
+                "{what}: `{}` appears twice",
+                crate::input::shorten(n)
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Everything a plugin reports about a measurement, checked against the table it was made
+/// from (`rows` data rows): residual count bounded by `rows x MAX_RESIDUALS_PER_ROW +
+/// RESIDUALS_SLACK`, dof at most the residual count, own parameters with unique non-empty
+/// names, finite nominals and ordered bounds, groups with residual ranges inside the count
+/// (a whole number of `stride`s) and rows inside the table.
+pub fn check_info(info: &abi::Info, rows: usize) -> Result<(), String> {
+    let max = rows
+        .saturating_mul(MAX_RESIDUALS_PER_ROW)
+        .saturating_add(RESIDUALS_SLACK);
+    let n = info.residual_count;
+    if n > max {
+        return Err(format!(
+            "info: residual count {n} is implausible for {rows} data rows (at most {max})"
+        ));
+    }
+    if info.dof > n {
+        return Err(format!(
+            "info: dof {} is larger than the residual count {n}",
+            info.dof
+        ));
+    }
+    if info.own_params.len() > 10_000 {
+        return Err(format!(
+            "info: {} own parameters is implausible",
+            info.own_params.len()
+        ));
+    }
+    let names: Vec<&str> = info.own_params.iter().map(|p| p.name.as_str()).collect();
+    check_names("info: own parameters", &names)?;
+    for p in &info.own_params {
+        let name = crate::input::shorten(&p.name);
+        if !p.nominal.is_finite() {
+            return Err(format!(
+                "info: own parameter `{name}` has a non-finite nominal {}",
+                p.nominal
+            ));
+        }
+        if let Some((lo, hi)) = p.bounds
+            && (lo.is_nan() || hi.is_nan() || lo > hi)
+        {
+            return Err(format!(
+                "info: own parameter `{name}` has bounds [{lo}, {hi}] that are not ordered"
+            ));
+        }
+    }
+    if info.groups.len() > n.max(1).saturating_add(rows) {
+        return Err(format!(
+            "info: {} residual groups for {n} residuals",
+            info.groups.len()
+        ));
+    }
+    for (k, g) in info.groups.iter().enumerate() {
+        let name = crate::input::shorten(&g.name);
+        let r = &g.residuals;
+        if r.start > r.end || r.end > n {
+            return Err(format!(
+                "info: group {k} (`{name}`) has residuals {}..{} outside 0..{n}",
+                r.start, r.end
+            ));
+        }
+        if g.stride == 0 || (r.end - r.start) % g.stride != 0 {
+            return Err(format!(
+                "info: group {k} (`{name}`) has stride {} that does not divide its {} residuals",
+                g.stride,
+                r.end - r.start
+            ));
+        }
+        if let Some(bad) = g.rows.iter().find(|&&i| i >= rows) {
+            return Err(format!(
+                "info: group {k} (`{name}`) names row {bad}, the table has {rows} rows"
+            ));
+        }
+    }
+    Ok(())
+}
+
 /// Load one plugin library.
+///
+/// A bare file name means the file in the current directory; the file is checked by
+/// [`check_library_file`] before the dynamic loader sees it; the loader's own reason is kept
+/// in the error.
 pub fn load(path: &Path) -> Result<DynamicFactory, HostError> {
     let name = path.display().to_string();
+    let path = library_path(path);
+    let path = path.as_path();
+    check_library_file(path).map_err(|message| HostError::Load {
+        path: name.clone(),
+        message,
+    })?;
     // SAFETY: loading a library runs its initialisers; the user named this file as a kincal
     // plugin (config or plugin directory), which is the trust decision of any plugin system.
     let lib = unsafe { libloading::Library::new(path) }.map_err(|e| HostError::Load {
         path: name.clone(),
-        message: e.to_string(),
+        message: error_chain(&e),
     })?;
     type Entry = unsafe extern "C" fn() -> *const PluginVTable;
     // SAFETY: the symbol, if present, is the entry of ABI 1 with exactly this signature.
@@ -220,12 +529,16 @@ pub fn load(path: &Path) -> Result<DynamicFactory, HostError> {
     let mut err: *mut c_char = std::ptr::null_mut();
     // SAFETY: header checked: the vtable has every ABI 1.0 function; out-pointers are valid.
     let status = unsafe { (lib.vt().describe)(&mut out, &mut err) };
-    let text = lib.take_string(out);
+    let text = lib.take_json(out, "description");
     lib.result("describe", status, err)
         .map_err(|e| HostError::Invalid {
             path: name.clone(),
             message: format!("describe failed: {e}"),
         })?;
+    let text = text.map_err(|message| HostError::Invalid {
+        path: name.clone(),
+        message,
+    })?;
     let desc: serde_json::Value = serde_json::from_str(&text).map_err(|e| HostError::Invalid {
         path: name.clone(),
         message: format!("malformed description: {e}"),
@@ -246,13 +559,49 @@ pub fn load(path: &Path) -> Result<DynamicFactory, HostError> {
             message: "empty measurement type name".into(),
         });
     }
+    let version = field("version")?;
+    let bad = |message: String| HostError::Invalid {
+        path: name.clone(),
+        message,
+    };
+    check_names("measurement type", &[type_name.as_str()]).map_err(bad)?;
+    if version.len() > MAX_PLUGIN_NAME {
+        return Err(bad("version: longer than 256 bytes".into()));
+    }
+    for key in ["config_keys", "parameters"] {
+        let list = match desc.get(key) {
+            None | Some(serde_json::Value::Null) => Vec::new(),
+            Some(serde_json::Value::Array(a)) => a
+                .iter()
+                .map(|v| {
+                    v.as_str()
+                        .ok_or_else(|| bad(format!("description: `{key}` has a non-string entry")))
+                })
+                .collect::<Result<Vec<&str>, _>>()?,
+            Some(_) => return Err(bad(format!("description: `{key}` is not a list"))),
+        };
+        check_names(&format!("description: `{key}`"), &list).map_err(bad)?;
+    }
     Ok(DynamicFactory {
         type_name,
-        version: field("version")?,
+        version,
         config_keys: leak_strs(&desc["config_keys"]),
         parameters: leak_strs(&desc["parameters"]),
         lib,
     })
+}
+
+/// An error and its sources (libloading's `dlopen failed` keeps dlopen's reason in its
+/// source).
+fn error_chain(e: &dyn std::error::Error) -> String {
+    let mut s = e.to_string();
+    let mut src = e.source();
+    while let Some(c) = src {
+        s.push_str(": ");
+        s.push_str(&c.to_string());
+        src = c.source();
+    }
+    s
 }
 
 /// Check the header of a vtable pointer returned by an entry point.
@@ -461,13 +810,17 @@ impl MeasurementFactory for DynamicFactory {
         let mut err: *mut c_char = std::ptr::null_mut();
         // SAFETY: the handle is alive; out-pointers are valid.
         let status = unsafe { (lib.vt().info)(handle, &mut out, &mut err) };
-        let text = lib.take_string(out);
+        let text = lib.take_json(out, "info");
         lib.result("info", status, err)?;
+        let text = text.map_err(|e| PluginError::Other(format!("plugin {}: {e}", lib.name())))?;
         let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| {
             PluginError::Other(format!("plugin {}: malformed info: {e}", lib.name()))
         })?;
-        m.info = abi::parse_info(&v)
+        let info = abi::parse_info(&v)
             .map_err(|e| PluginError::Other(format!("plugin {}: {e}", lib.name())))?;
+        check_info(&info, table.rows)
+            .map_err(|e| PluginError::Other(format!("plugin {}: {e}", lib.name())))?;
+        m.info = info;
         Ok(Box::new(m))
     }
 }
