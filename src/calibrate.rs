@@ -273,12 +273,25 @@ fn load_measurement_data(
             None => Ok(None),
             Some(serde_yaml::Value::String(s)) => Ok(Some(s.clone())),
             Some(v) => Err(cfg
-                .invalid(format!("{}: must be a string, got {v:?}", key(k)))
+                .invalid(format!("{}: must be a string, got {}", key(k), crate::input::shorten(&format!("{v:?}"))))
                 .into()),
         }
     };
     let name =
         get_str("name")?.ok_or_else(|| cfg.invalid(format!("{}: is required", key("name"))))?;
+    let sources: Vec<&str> = ["file", "series", "between"]
+        .into_iter()
+        .filter(|k| block.contains_key(*k))
+        .collect();
+    if sources.len() > 1 {
+        return Err(cfg
+            .invalid(format!(
+                "{}: give one of `file`, `series` or `between`, not {}",
+                key(sources[1]),
+                sources.join(" and ")
+            ))
+            .into());
+    }
     if previous.iter().any(|m| m.name == name) {
         return Err(cfg
             .invalid(format!(
@@ -410,8 +423,13 @@ fn load_mcap(
                 other => {
                     return Err(cfg
                         .invalid(format!(
-                            "{}.{other}: unknown key (use speed_threshold, min_duration, trim)",
-                            key("dwell")
+                            "{}.{}: unknown key{} (use speed_threshold, min_duration, trim)",
+                            key("dwell"),
+                            crate::input::shorten(other),
+                            crate::input::did_you_mean(
+                                other,
+                                &["speed_threshold", "min_duration", "trim"]
+                            )
                         ))
                         .into());
                 }
@@ -499,6 +517,96 @@ fn load_mcap(
         table,
         warnings: Vec::new(),
     })
+}
+
+/// Every key of measurement block `idx` must be a host key or a key of its type's plugin
+/// (all plugins' keys if the type is unknown: that error comes later, naming the type); an
+/// unknown key names the nearest known one, so a typo like `nmae:` is not reported as a
+/// missing `name`.
+fn check_block_keys(
+    cfg: &Config,
+    idx: usize,
+    block: &serde_yaml::Mapping,
+    factories: &[Box<dyn MeasurementFactory>],
+) -> Result<(), RunError> {
+    let type_name = block
+        .get("type")
+        .and_then(|v| v.as_str())
+        .unwrap_or("probe-point");
+    let of_type: Vec<&dyn MeasurementFactory> = match factories
+        .iter()
+        .find(|f| f.type_name() == type_name)
+    {
+        Some(f) => vec![f.as_ref()],
+        None => factories.iter().map(|f| f.as_ref()).collect(),
+    };
+    let mut known: Vec<&str> = HOST_KEYS.to_vec();
+    known.push("between");
+    for f in &of_type {
+        known.extend(f.config_keys());
+    }
+    for k in block.keys() {
+        let Some(k) = k.as_str() else {
+            return Err(cfg
+                .invalid(format!(
+                    "measurements[{idx}]: key {} is not a name",
+                    crate::input::shorten(&format!("{k:?}"))
+                ))
+                .into());
+        };
+        if !known.contains(&k) {
+            return Err(cfg
+                .invalid(format!(
+                    "measurements[{idx}].{}: unknown key for a `{}` measurement{} (known: {})",
+                    crate::input::shorten(k),
+                    crate::input::shorten(type_name),
+                    crate::input::did_you_mean(k, &known),
+                    known.join(", ")
+                ))
+                .into());
+        }
+    }
+    Ok(())
+}
+
+/// A warning for every data file that more than one measurement or series (or an `evaluate:`
+/// set) reads: the same rows counted twice make the residual statistics look better than the
+/// data are (the standard deviations shrink), and held-out rows that were fitted are not
+/// held out.
+fn warn_repeated_files(cfg: &Config, warnings: &mut Vec<String>) {
+    let mut seen: Vec<(PathBuf, String)> = Vec::new();
+    let blocks = (cfg.raw.measurements.iter().enumerate())
+        .map(|(i, b)| (format!("measurements[{i}]"), b))
+        .chain(
+            (cfg.raw.evaluate.iter().enumerate()).map(|(i, b)| (format!("evaluate[{i}]"), b)),
+        );
+    for (at, b) in blocks {
+        let mut files: Vec<(String, &str)> = Vec::new();
+        if let Some(f) = b.get("file").and_then(|v| v.as_str()) {
+            files.push((format!("{at}.file"), f));
+        }
+        if let Some(list) = b.get("series").and_then(|v| v.as_sequence()) {
+            for (k, s) in list.iter().enumerate() {
+                if let Some(f) = s.get("file").and_then(|v| v.as_str()) {
+                    files.push((format!("{at}.series[{k}].file"), f));
+                }
+            }
+        }
+        for (key, f) in files {
+            let p = cfg.resolve(Path::new(f));
+            let p = p.canonicalize().unwrap_or(p);
+            if let Some((_, first)) = seen.iter().find(|(q, _)| *q == p) {
+                warnings.push(format!(
+                    "{}: {key}: `{}` is also read by {first}: its rows count twice (the standard \
+                     deviations shrink as if there were more data)",
+                    cfg.file.display(),
+                    crate::input::shorten(f)
+                ));
+            } else {
+                seen.push((p, key));
+            }
+        }
+    }
 }
 
 /// Rows of two series of earlier measurements, for `between: [points/0, points/1]`.
@@ -665,6 +773,7 @@ pub fn prepare(config_path: &Path, out_override: Option<&Path>) -> Result<Run, R
     }
     let mut loaded: Vec<LoadedMeasurement> = Vec::new();
     for (i, block) in cfg.raw.measurements.iter().enumerate() {
+        check_block_keys(&cfg, i, block, &factories)?;
         let m = match block.get("type").and_then(|v| v.as_str()) {
             Some(crate::elastic::TYPE_NAME) => elastic_block(&cfg, i, block, &model, &loaded)?,
             _ => load_measurement_data(&cfg, i, block, &model, &loaded)?,
@@ -672,6 +781,7 @@ pub fn prepare(config_path: &Path, out_override: Option<&Path>) -> Result<Run, R
         warnings.extend(m.data.warnings.iter().cloned());
         loaded.push(m);
     }
+    warn_repeated_files(&cfg, &mut warnings);
     let mut instances = Vec::new();
     for (i, m) in loaded.iter().enumerate() {
         let factory = factories
@@ -695,8 +805,9 @@ pub fn prepare(config_path: &Path, out_override: Option<&Path>) -> Result<Run, R
                     all.extend(factory.config_keys());
                     return Err(cfg
                         .invalid(format!(
-                            "measurements[{i}].{k}: unknown key for a `{}` measurement (known: {})",
+                            "measurements[{i}].{k}: unknown key for a `{}` measurement{} (known: {})",
                             m.type_name,
+                            crate::input::did_you_mean(k, &all),
                             all.join(", ")
                         ))
                         .into());
@@ -904,7 +1015,23 @@ pub fn prepare(config_path: &Path, out_override: Option<&Path>) -> Result<Run, R
             ]
             .contains(&k)
             {
-                return Err(cfg.invalid(format!("evaluate[{i}].{k}: unknown key (known: name, file, series, angle_unit, length_unit, skip_invalid, length)")).into());
+                let known = [
+                    "name",
+                    "file",
+                    "series",
+                    "angle_unit",
+                    "length_unit",
+                    "skip_invalid",
+                    "length",
+                ];
+                return Err(cfg
+                    .invalid(format!(
+                        "evaluate[{i}].{}: unknown key{} (known: {})",
+                        crate::input::shorten(k),
+                        crate::input::did_you_mean(k, &known),
+                        known.join(", ")
+                    ))
+                    .into());
             }
         }
         let mut b = block.clone();
@@ -931,6 +1058,9 @@ pub fn prepare(config_path: &Path, out_override: Option<&Path>) -> Result<Run, R
             length,
         });
     }
+    let warnings = (warnings.iter())
+        .map(|w| crate::input::bound_message(w))
+        .collect();
     Ok(Run {
         config: cfg,
         robot,

@@ -100,16 +100,40 @@ pub fn improve_message(msg: &str) -> String {
     out
 }
 
-/// Shorten every run of more than [`MAX_ECHO`] characters between quotes or backticks.
+/// Longest word (run without whitespace or quotes) [`bound_message`] leaves whole: longer
+/// than any path or name a person would write.
+pub const MAX_WORD: usize = 256;
+
+/// A message safe to print: every word (run without whitespace or quotes) longer than
+/// [`MAX_WORD`] characters is cut to [`MAX_ECHO`] with `...` (a 10 MB series label or value
+/// echoed from a file), and the whole message to 64 KiB.
+pub fn bound_message(msg: &str) -> String {
+    let mut out = shorten_words(msg, MAX_WORD);
+    if out.len() > 64 * 1024 {
+        let mut cut = 64 * 1024;
+        while !out.is_char_boundary(cut) {
+            cut -= 1;
+        }
+        out.truncate(cut);
+        out.push_str("... (message cut)");
+    }
+    out
+}
+
+/// Shorten every word of more than [`MAX_ECHO`] characters.
 fn shorten_quoted(msg: &str) -> String {
-    if msg.len() <= 4 * MAX_ECHO {
+    shorten_words(msg, MAX_ECHO)
+}
+
+fn shorten_words(msg: &str, max_word: usize) -> String {
+    if msg.len() <= max_word {
         return msg.to_string();
     }
     // Cut every long run without whitespace or quotes: values, not prose.
     let mut out = String::with_capacity(4 * MAX_ECHO);
     let mut word = String::new();
     let flush = |word: &mut String, out: &mut String| {
-        if word.chars().count() > MAX_ECHO {
+        if word.chars().count() > max_word {
             out.push_str(&shorten(word));
         } else {
             out.push_str(word);

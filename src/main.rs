@@ -123,7 +123,7 @@ fn main() -> ExitCode {
     match run(&cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", kincal::input::bound_message(&format!("{e:#}")));
             ExitCode::FAILURE
         }
     }

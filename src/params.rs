@@ -175,8 +175,26 @@ impl ParamSet {
                     }
                     Some(Status::Bounded(lo, hi))
                 }
-                (None, None) => None,
+                (None, None) => {
+                    if rule.value.is_none() {
+                        return Err(RuleError::Invalid {
+                            index,
+                            message: format!(
+                                "the rule for `{}` has no `status`, `bounds` or `value`: it would do nothing \
+                                 (add `status: identify` or `status: fixed`)",
+                                crate::input::shorten(&rule.pattern)
+                            ),
+                        });
+                    }
+                    None
+                }
             };
+            if rule.relative && rule.bounds.is_none() {
+                return Err(RuleError::Invalid {
+                    index,
+                    message: "relative: applies to `bounds`, and the rule has none".into(),
+                });
+            }
             if rule.value.is_some_and(|v| !v.is_finite()) {
                 return Err(RuleError::Invalid {
                     index,
@@ -217,10 +235,16 @@ impl ParamSet {
                     .take(6)
                     .map(|p| p.name.as_str())
                     .collect();
+                let all: Vec<&str> = self.params.iter().map(|p| p.name.as_str()).collect();
                 return Err(RuleError::NoMatch {
                     index,
-                    pattern: rule.pattern.clone(),
-                    known: format!("{}, ... ({} in all)", known.join(", "), self.params.len()),
+                    pattern: crate::input::shorten(&rule.pattern),
+                    known: format!(
+                        "{}, ... ({} in all){}",
+                        known.join(", "),
+                        self.params.len(),
+                        crate::input::did_you_mean(&rule.pattern, &all)
+                    ),
                 });
             }
         }

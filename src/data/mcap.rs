@@ -5,8 +5,8 @@
 //! The file is streamed with the `mcap` crate's sans-io [`LinearReader`] fed from fixed-size
 //! reads ([`READ_SIZE`] bytes), so memory stays bounded by the largest chunk record plus a small
 //! window of samples, whatever the file size. Records of other topics are skipped without
-//! decoding. Chunk CRCs are checked when the file has them (the data-section CRC, which hashes
-//! the same bytes a second time, is not).
+//! decoding. Chunk CRCs and the data-section CRC are checked when the file has them (a
+//! mismatch is an error naming the file).
 //!
 //! Supported messages on the joint topic:
 //! - message encoding `cdr`, schema `sensor_msgs/msg/JointState` (schema encoding `ros2msg`):
@@ -26,8 +26,9 @@
 //! positions over a window of ±[`speed_half_window`] (±50 ms by default, at least one
 //! neighbour on each side), maximised over joints: with encoder noise of 2e-6 rad this gives
 //! an apparent speed of about 3e-5 rad/s, far below the default threshold, and the velocity
-//! field of the messages is never used. A dwell is a maximal run of samples whose speed is
-//! below [`DwellOptions::speed_threshold`] that lasts at least [`DwellOptions::min_duration`]
+//! field of the messages is never used. The positions first go through a 3-sample median
+//! filter per joint, so a single corrupt sample cannot split a dwell. A dwell is a maximal
+//! run of samples whose speed is below [`DwellOptions::speed_threshold`] that lasts at least [`DwellOptions::min_duration`]
 //! (last minus first sample time). Its joint vector is the mean of the samples at least
 //! [`DwellOptions::trim`] away from both ends of the run (the slow tails of the moves and the
 //! window smear are cut off); a run that keeps no sample after trimming is not a dwell.
@@ -783,6 +784,10 @@ struct Detector {
     longest_still: f64,
     min_speed: f64,
     too_short_after_trim: usize,
+    /// The last raw samples (time, joints) for the 3-sample median filter, oldest first.
+    raw: VecDeque<(f64, Vec<f64>)>,
+    /// Reused buffer of the median sample.
+    median: Vec<f64>,
 }
 
 impl Detector {
@@ -808,11 +813,41 @@ impl Detector {
             longest_still: 0.0,
             min_speed: f64::INFINITY,
             too_short_after_trim: 0,
+            raw: VecDeque::with_capacity(3),
+            median: Vec::new(),
         }
     }
 
-    /// Add a sample; times must be non-decreasing.
+    /// Add a raw sample; times must be non-decreasing. Each joint goes through a 3-sample
+    /// median filter first (the first and last samples pass unchanged), so one corrupt
+    /// sample (a flipped bit, an encoder glitch) neither splits a dwell nor shifts its mean.
     fn push(&mut self, t: f64, q: &[f64]) {
+        debug_assert_eq!(q.len(), self.n);
+        let mut buf = if self.raw.len() == 3 {
+            self.raw.pop_front().map(|(_, b)| b).unwrap_or_default()
+        } else {
+            Vec::with_capacity(self.n)
+        };
+        buf.clear();
+        buf.extend_from_slice(q);
+        self.raw.push_back((t, buf));
+        match self.raw.len() {
+            1 => self.push_filtered(t, q),
+            3 => {
+                let mut m = std::mem::take(&mut self.median);
+                m.clear();
+                let (a, b, c) = (&self.raw[0].1, &self.raw[1].1, &self.raw[2].1);
+                m.extend((0..self.n).map(|j| median3(a[j], b[j], c[j])));
+                let tm = self.raw[1].0;
+                self.push_filtered(tm, &m);
+                self.median = m;
+            }
+            _ => {}
+        }
+    }
+
+    /// Add a filtered sample.
+    fn push_filtered(&mut self, t: f64, q: &[f64]) {
         debug_assert_eq!(q.len(), self.n);
         self.first_t.get_or_insert(t);
         self.last_t = t;
@@ -824,6 +859,13 @@ impl Detector {
 
     /// Evaluate all remaining samples and close the last run.
     fn finish(&mut self) {
+        // The last raw sample (not yet passed on unless it was the only one).
+        if self.raw.len() >= 2
+            && let Some((t, q)) = self.raw.pop_back()
+        {
+            self.push_filtered(t, &q);
+        }
+        self.raw.clear();
         while self.center < self.win.len() {
             self.evaluate();
         }
@@ -989,6 +1031,11 @@ impl Detector {
             }
         }
     }
+}
+
+/// The median of three numbers.
+fn median3(a: f64, b: f64, c: f64) -> f64 {
+    a.max(b).min(a.min(b).max(c))
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -1354,6 +1401,7 @@ pub fn read_dwells(
     let mut reader = LinearReader::new_with_options(
         LinearReaderOptions::default()
             .with_validate_chunk_crcs(true)
+            .with_validate_data_section_crc(true)
             .with_record_length_limit(record_limit),
     );
     reader.insert(magic.len()).copy_from_slice(&magic);
