@@ -182,6 +182,11 @@ pub fn from_yaml_str<T: DeserializeOwned>(text: &str) -> Result<T, String> {
             MAX_YAML_BYTES >> 20
         ));
     }
+    if let Some(line) = yaml_too_deep(text, MAX_YAML_DEPTH) {
+        return Err(format!(
+            "line {line}: values are nested more than {MAX_YAML_DEPTH} deep: not a kincal YAML file"
+        ));
+    }
     let direct = serde_yaml::from_str::<T>(text);
     let value: serde_yaml::Value = match serde_yaml::from_str(text) {
         Ok(v) => v,
@@ -236,6 +241,49 @@ fn find_numeric_string(v: &serde_yaml::Value, path: String) -> Option<String> {
         }),
         _ => None,
     }
+}
+
+/// Deepest nesting of YAML collections accepted (kincal files need fewer than 10 levels).
+pub const MAX_YAML_DEPTH: usize = 64;
+
+/// The line at which YAML nesting first exceeds `max`: flow collections (`[`, `{`) outside
+/// quotes and comments, block nesting by indentation (more than `2 max` columns) or by
+/// compact `- - -` sequences. Linear; the YAML parser is slow on deep nesting.
+fn yaml_too_deep(text: &str, max: usize) -> Option<usize> {
+    let mut depth = 0usize;
+    for (i, line) in text.lines().enumerate() {
+        let indent = line.len() - line.trim_start_matches([' ', '-']).len();
+        if indent > 2 * max {
+            return Some(i + 1);
+        }
+        let mut quote: Option<char> = None;
+        let mut prev = ' ';
+        for c in line.chars() {
+            match quote {
+                Some(q) => {
+                    if c == q {
+                        quote = None;
+                    }
+                }
+                None => match c {
+                    '"' | '\'' if prev.is_whitespace() || "[{,:".contains(prev) => {
+                        quote = Some(c)
+                    }
+                    '#' if prev.is_whitespace() => break,
+                    '[' | '{' => {
+                        depth += 1;
+                        if depth > max {
+                            return Some(i + 1);
+                        }
+                    }
+                    ']' | '}' => depth = depth.saturating_sub(1),
+                    _ => {}
+                },
+            }
+            prev = c;
+        }
+    }
+    None
 }
 
 /// The first tagged node, as (key path, tag).

@@ -429,7 +429,7 @@ fn number(ctx: &Ctx<'_>, rec: &Record, layout: &Layout, col: usize) -> Result<f6
             ctx.file.clone(),
             rec.line,
             layout.names[col].clone(),
-            text.clone(),
+            crate::input::shorten(text),
         )
     };
     match text.parse::<f64>() {

@@ -951,7 +951,10 @@ impl<'a, 'i> XmlRobot<'a, 'i> {
                                     _ => {
                                         return Err(invalid(
                                             elem,
-                                            format!("<limit {key}=\"{v}\">: not a finite number"),
+                                            format!(
+                                                "<limit {key}=\"{}\">: not a finite number",
+                                                crate::input::shorten(v)
+                                            ),
                                         ));
                                     }
                                 }
@@ -1049,16 +1052,18 @@ fn vec3_of(s: &str) -> Result<[f64; 3], String> {
     let toks: Vec<&str> = s.split_whitespace().collect();
     if toks.len() != 3 {
         return Err(format!(
-            "expected 3 numbers, found {} in \"{s}\"",
-            toks.len()
+            "expected 3 numbers, found {} in \"{}\"",
+            toks.len(),
+            crate::input::shorten(s)
         ));
     }
     let mut v = [0.0; 3];
     for (o, t) in v.iter_mut().zip(&toks) {
+        let shown = crate::input::shorten(t);
         match t.parse::<f64>() {
             Ok(f) if f.is_finite() => *o = f,
-            Ok(_) => return Err(format!("`{t}` is not a finite number")),
-            Err(_) => return Err(format!("`{t}` is not a number")),
+            Ok(_) => return Err(format!("`{shown}` is not a finite number")),
+            Err(_) => return Err(format!("`{shown}` is not a number")),
         }
     }
     Ok(v)
