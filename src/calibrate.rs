@@ -273,7 +273,11 @@ fn load_measurement_data(
             None => Ok(None),
             Some(serde_yaml::Value::String(s)) => Ok(Some(s.clone())),
             Some(v) => Err(cfg
-                .invalid(format!("{}: must be a string, got {}", key(k), crate::input::shorten(&format!("{v:?}"))))
+                .invalid(format!(
+                    "{}: must be a string, got {}",
+                    key(k),
+                    crate::input::shorten(&format!("{v:?}"))
+                ))
                 .into()),
         }
     };
@@ -533,13 +537,11 @@ fn check_block_keys(
         .get("type")
         .and_then(|v| v.as_str())
         .unwrap_or("probe-point");
-    let of_type: Vec<&dyn MeasurementFactory> = match factories
-        .iter()
-        .find(|f| f.type_name() == type_name)
-    {
-        Some(f) => vec![f.as_ref()],
-        None => factories.iter().map(|f| f.as_ref()).collect(),
-    };
+    let of_type: Vec<&dyn MeasurementFactory> =
+        match factories.iter().find(|f| f.type_name() == type_name) {
+            Some(f) => vec![f.as_ref()],
+            None => factories.iter().map(|f| f.as_ref()).collect(),
+        };
     let mut known: Vec<&str> = HOST_KEYS.to_vec();
     known.push("between");
     for f in &of_type {
@@ -577,9 +579,7 @@ fn warn_repeated_files(cfg: &Config, warnings: &mut Vec<String>) {
     let mut seen: Vec<(PathBuf, String)> = Vec::new();
     let blocks = (cfg.raw.measurements.iter().enumerate())
         .map(|(i, b)| (format!("measurements[{i}]"), b))
-        .chain(
-            (cfg.raw.evaluate.iter().enumerate()).map(|(i, b)| (format!("evaluate[{i}]"), b)),
-        );
+        .chain((cfg.raw.evaluate.iter().enumerate()).map(|(i, b)| (format!("evaluate[{i}]"), b)));
     for (at, b) in blocks {
         let mut files: Vec<(String, &str)> = Vec::new();
         if let Some(f) = b.get("file").and_then(|v| v.as_str()) {

@@ -266,9 +266,7 @@ fn yaml_too_deep(text: &str, max: usize) -> Option<usize> {
                     }
                 }
                 None => match c {
-                    '"' | '\'' if prev.is_whitespace() || "[{,:".contains(prev) => {
-                        quote = Some(c)
-                    }
+                    '"' | '\'' if prev.is_whitespace() || "[{,:".contains(prev) => quote = Some(c),
                     '#' if prev.is_whitespace() => break,
                     '[' | '{' => {
                         depth += 1;
@@ -361,7 +359,10 @@ mod tests {
         let long = "x".repeat(10_000);
         let s = shorten(&long);
         assert!(s.len() < 120 && s.contains("10000 characters"), "{s}");
-        let m = improve_message(&format!("bad value `{long}` here and more words to pad the message out enough to be long {}", "y ".repeat(200)));
+        let m = improve_message(&format!(
+            "bad value `{long}` here and more words to pad the message out enough to be long {}",
+            "y ".repeat(200)
+        ));
         assert!(m.len() < 1000, "{}", m.len());
         assert_eq!(shorten("é\u{7}"), "é\\u{7}");
     }

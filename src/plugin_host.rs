@@ -117,10 +117,8 @@ impl Library {
 
     /// Take a plugin-allocated string and release it through the plugin.
     fn take_string(&self, s: *mut c_char) -> String {
-        self.take_bytes(s).map_or_else(
-            |b| String::from_utf8_lossy(&b).into_owned(),
-            |t| t,
-        )
+        self.take_bytes(s)
+            .map_or_else(|b| String::from_utf8_lossy(&b).into_owned(), |t| t)
     }
 
     /// Take a plugin-allocated string that must be UTF-8 and at most [`MAX_PLUGIN_JSON`]
@@ -262,7 +260,13 @@ pub fn check_library_file(path: &Path) -> Result<(), String> {
         return check_elf(&head, size, &mut read_at);
     }
     let magic = u32::from_be_bytes([head[0], head[1], head[2], head[3]]);
-    let mach_o = [0xfeed_face, 0xfeed_facf, 0xcefa_edfe, 0xcffa_edfe, 0xcafe_babe];
+    let mach_o = [
+        0xfeed_face,
+        0xfeed_facf,
+        0xcefa_edfe,
+        0xcffa_edfe,
+        0xcafe_babe,
+    ];
     if mach_o.contains(&magic) {
         return if cfg!(target_vendor = "apple") {
             Ok(())
@@ -363,7 +367,10 @@ pub fn check_elf(
     if shnum > 0 {
         within("section header table", shoff, shentsize * shnum)?;
     }
-    let table = read_at(phoff, usize::try_from(phentsize * phnum).unwrap_or(usize::MAX))?;
+    let table = read_at(
+        phoff,
+        usize::try_from(phentsize * phnum).unwrap_or(usize::MAX),
+    )?;
     for k in 0..usize::try_from(phnum).unwrap_or(0) {
         let e = &table[k * phentsize as usize..];
         let p_type = u32_at(e, 0);

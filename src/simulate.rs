@@ -161,7 +161,9 @@ pub fn generate(spec: &Spec, dir: &Path) -> Result<Experiment, String> {
         crate::calibrate::RobotSource::Urdf(_) => None,
     };
     match (spec.points, &spec.point_list) {
-        (Some(0), _) => return Err("points: needs at least 1 fixed point (0 would write no data)".into()),
+        (Some(0), _) => {
+            return Err("points: needs at least 1 fixed point (0 would write no data)".into());
+        }
         (_, Some(l)) if l.is_empty() => {
             return Err("point_list: is empty (it would write no data)".into());
         }
@@ -169,7 +171,9 @@ pub fn generate(spec: &Spec, dir: &Path) -> Result<Experiment, String> {
             return Err("points/point_list: give one of them, not both".into());
         }
         (Some(k), None) if k > 10_000 => {
-            return Err(format!("points: {k} fixed points is more than the 10000 supported"));
+            return Err(format!(
+                "points: {k} fixed points is more than the 10000 supported"
+            ));
         }
         _ => {}
     }

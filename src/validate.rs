@@ -227,7 +227,11 @@ pub fn degenerate(points: &[Vector3<f64>]) -> Option<String> {
         let d = p - c;
         m += d * d.transpose();
     }
-    let mut sv: Vec<f64> = m.symmetric_eigenvalues().iter().map(|v| v.max(0.0).sqrt()).collect();
+    let mut sv: Vec<f64> = m
+        .symmetric_eigenvalues()
+        .iter()
+        .map(|v| v.max(0.0).sqrt())
+        .collect();
     sv.sort_by(|a, b| b.total_cmp(a));
     let tol = 1e-9 * n.sqrt();
     if !sv[0].is_finite() {

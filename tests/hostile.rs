@@ -20,7 +20,7 @@ use kincal::model::urdf::load_urdf;
 const ROOT: &str = env!("CARGO_MANIFEST_DIR");
 
 /// Mutated cases per seed file (the same every run: the generator is seeded).
-const CASES_PER_SEED: usize = 60;
+const CASES_PER_SEED: usize = 120;
 /// Wall time after which a family stops early (slow CI machines), and the bound of one case.
 const FAMILY_BUDGET: Duration = Duration::from_secs(6);
 const CASE_BOUND: Duration = Duration::from_secs(5);
@@ -55,7 +55,11 @@ impl Rng {
         z ^ (z >> 31)
     }
     fn below(&mut self, n: usize) -> usize {
-        if n == 0 { 0 } else { (self.next() % n as u64) as usize }
+        if n == 0 {
+            0
+        } else {
+            (self.next() % n as u64) as usize
+        }
     }
 }
 
@@ -82,7 +86,14 @@ fn mutate(seed: &[u8], rng: &mut Rng, nest: (&str, &str)) -> Vec<u8> {
                 }
             }
             3 => {
-                let huge = ["1e308", "-1e309", "1e15", "9999999999999999999999", "0x10", "-0"];
+                let huge = [
+                    "1e308",
+                    "-1e309",
+                    "1e15",
+                    "9999999999999999999999",
+                    "0x10",
+                    "-0",
+                ];
                 let s = huge[rng.below(huge.len())];
                 replace_number(&mut b, at, s);
             }
@@ -111,7 +122,10 @@ fn mutate(seed: &[u8], rng: &mut Rng, nest: (&str, &str)) -> Vec<u8> {
             }
             9 => {
                 // Duplicate a whole line (duplicate keys, joints, rows).
-                let start = b[..at].iter().rposition(|&c| c == b'\n').map_or(0, |i| i + 1);
+                let start = b[..at]
+                    .iter()
+                    .rposition(|&c| c == b'\n')
+                    .map_or(0, |i| i + 1);
                 let end = b[at..]
                     .iter()
                     .position(|&c| c == b'\n')
@@ -204,7 +218,10 @@ fn family(
             }
         }
     }
-    eprintln!("{label}: {cases} cases, {errors} errors, {:?}", started.elapsed());
+    eprintln!(
+        "{label}: {cases} cases, {errors} errors, {:?}",
+        started.elapsed()
+    );
     assert!(cases >= 20, "{label}: only {cases} cases ran");
     (cases, errors)
 }
@@ -221,12 +238,21 @@ fn fuzz_urdf_loader() {
         read("robots/skewed7.urdf"),
         read("robots/prismatic.urdf"),
     ];
-    family("urdf", &seeds, dir.path(), "robot.urdf", ("<a>", "</a>"), &|p| {
-        load_urdf(p, None, None).map(drop).map_err(|e| e.to_string())?;
-        load_urdf(p, Some("base_link"), None)
-            .map(drop)
-            .map_err(|e| e.to_string())
-    });
+    family(
+        "urdf",
+        &seeds,
+        dir.path(),
+        "robot.urdf",
+        ("<a>", "</a>"),
+        &|p| {
+            load_urdf(p, None, None)
+                .map(drop)
+                .map_err(|e| e.to_string())?;
+            load_urdf(p, Some("base_link"), None)
+                .map(drop)
+                .map_err(|e| e.to_string())
+        },
+    );
 }
 
 #[test]
@@ -237,22 +263,34 @@ fn fuzz_dh_yaml_loader() {
         read("robots/prismatic.dh.yaml"),
         read("configs/sim/ur10e-paper-identified.dh.yaml"),
     ];
-    family("dh", &seeds, dir.path(), "robot.dh.yaml", ("[", "]"), &|p| {
-        let m = DhModel::load(p).map_err(|e| e.to_string())?;
-        // What loads must export and reload.
-        let again = DhModel::parse(&m.to_yaml(), "again").map_err(|e| format!("{}: {e}", p.display()));
-        if let Err(e) = again {
-            // Names are the other engineer's YAML writer; only numbers must survive here.
-            assert!(!e.contains("not a finite"), "{e}");
-        }
-        Ok(())
-    });
+    family(
+        "dh",
+        &seeds,
+        dir.path(),
+        "robot.dh.yaml",
+        ("[", "]"),
+        &|p| {
+            let m = DhModel::load(p).map_err(|e| e.to_string())?;
+            // What loads must export and reload.
+            let again =
+                DhModel::parse(&m.to_yaml(), "again").map_err(|e| format!("{}: {e}", p.display()));
+            if let Err(e) = again {
+                // Names are the other engineer's YAML writer; only numbers must survive here.
+                assert!(!e.contains("not a finite"), "{e}");
+            }
+            Ok(())
+        },
+    );
 }
 
 #[test]
 fn fuzz_run_config_through_prepare() {
     let dir = tempfile::tempdir().unwrap();
-    std::fs::copy(root("robots/ur10e.dh.yaml"), dir.path().join("ur10e.dh.yaml")).unwrap();
+    std::fs::copy(
+        root("robots/ur10e.dh.yaml"),
+        dir.path().join("ur10e.dh.yaml"),
+    )
+    .unwrap();
     std::fs::copy(
         root("configs/data/ur10e-probe.csv"),
         dir.path().join("probe.csv"),
@@ -307,7 +345,10 @@ fn fuzz_csv_loaders() {
     let j3: Vec<String> = ["j1", "j2", "j3"].iter().map(|s| s.to_string()).collect();
     family(
         "csv-series",
-        &[read("tests/fixtures/hole_a.csv"), read("tests/fixtures/hole_b_bad.csv")],
+        &[
+            read("tests/fixtures/hole_a.csv"),
+            read("tests/fixtures/hole_b_bad.csv"),
+        ],
         dir.path(),
         "hole.csv",
         ("\"", "\""),
@@ -336,7 +377,11 @@ fn write_mcap(path: &Path, samples: &[(f64, [f64; 6])], chunked: bool) {
         .create(f)
         .unwrap();
     let s = w
-        .add_schema("sensor_msgs/msg/JointState", "jsonschema", br#"{"type":"object"}"#)
+        .add_schema(
+            "sensor_msgs/msg/JointState",
+            "jsonschema",
+            br#"{"type":"object"}"#,
+        )
         .unwrap();
     let ch = w
         .add_channel(s, "/joint_states", "json", &BTreeMap::new())
@@ -395,9 +440,14 @@ fn fuzz_mcap_reader() {
         write_mcap(&p, &two_dwells(), chunked);
         seeds.push(std::fs::read(&p).unwrap());
     }
-    family("mcap", &seeds, dir.path(), "session.mcap", ("[", "]"), &|p| {
-        dwells(p).map(drop)
-    });
+    family(
+        "mcap",
+        &seeds,
+        dir.path(),
+        "session.mcap",
+        ("[", "]"),
+        &|p| dwells(p).map(drop),
+    );
 }
 
 #[test]
@@ -418,7 +468,10 @@ fn mcap_one_flipped_bit_in_one_sample_does_not_split_a_dwell() {
     assert_eq!(d.len(), 2, "one corrupt sample split a dwell: {d:?}");
     for (x, y) in d.iter().zip(&base) {
         for j in 0..6 {
-            assert!((x.q[j] - y.q[j]).abs() < 1e-9, "dwell mean moved: {x:?} vs {y:?}");
+            assert!(
+                (x.q[j] - y.q[j]).abs() < 1e-9,
+                "dwell mean moved: {x:?} vs {y:?}"
+            );
         }
     }
 }
@@ -436,11 +489,16 @@ fn mcap_data_section_crc_mismatch_is_an_error_naming_the_file() {
         .position(|w| w == b"\"position\":[")
         .expect("a JSON message")
         + 14;
-    let d = (at..b.len()).find(|&i| b[i].is_ascii_digit() && b[i] != b'9').unwrap();
+    let d = (at..b.len())
+        .find(|&i| b[i].is_ascii_digit() && b[i] != b'9')
+        .unwrap();
     b[d] += 1;
     std::fs::write(&p, &b).unwrap();
     let e = dwells(&p).unwrap_err();
-    assert!(e.contains("unchunked.mcap") && e.to_lowercase().contains("crc"), "{e}");
+    assert!(
+        e.contains("unchunked.mcap") && e.to_lowercase().contains("crc"),
+        "{e}"
+    );
 }
 
 // ----- URDF regressions -----
@@ -455,10 +513,20 @@ fn ur10e_urdf_with(extra: &str) -> String {
 fn urdf_20k_nested_elements_is_an_error_not_a_crash() {
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("nested.urdf");
-    std::fs::write(&p, ur10e_urdf_with(&format!("{}{}", "<a>".repeat(20_000), "</a>".repeat(20_000))))
-        .unwrap();
+    std::fs::write(
+        &p,
+        ur10e_urdf_with(&format!(
+            "{}{}",
+            "<a>".repeat(20_000),
+            "</a>".repeat(20_000)
+        )),
+    )
+    .unwrap();
     let e = load_urdf(&p, None, None).unwrap_err().to_string();
-    assert!(e.contains("nested.urdf") && e.contains("nested more than"), "{e}");
+    assert!(
+        e.contains("nested.urdf") && e.contains("nested more than"),
+        "{e}"
+    );
 }
 
 #[test]
@@ -466,7 +534,9 @@ fn urdf_300k_extra_links_and_10k_fixed_joints_load_without_a_hang() {
     // A hang guard (the speed itself is not claimed here): these took 120+ s and 11 s.
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("links.urdf");
-    let links: String = (0..300_000).map(|k| format!("<link name=\"x{k}\"/>\n")).collect();
+    let links: String = (0..300_000)
+        .map(|k| format!("<link name=\"x{k}\"/>\n"))
+        .collect();
     std::fs::write(&p, ur10e_urdf_with(&links)).unwrap();
     let t = Instant::now();
     let src = load_urdf(&p, Some("base_link"), Some("tool0")).unwrap();
@@ -504,7 +574,10 @@ fn urdf_cycle_back_to_the_given_base_is_an_error() {
     let e = load_urdf(&p, Some("base_link"), Some("tool0"))
         .unwrap_err()
         .to_string();
-    assert!(e.contains("cycle.urdf") && e.contains("cycle") && e.contains("back"), "{e}");
+    assert!(
+        e.contains("cycle.urdf") && e.contains("cycle") && e.contains("back"),
+        "{e}"
+    );
 }
 
 #[test]
@@ -518,7 +591,10 @@ fn urdf_origin_beyond_1_km_names_the_joint_and_the_file() {
     let p = dir.path().join("far.urdf");
     std::fs::write(&p, text).unwrap();
     let e = load_urdf(&p, None, None).unwrap_err().to_string();
-    assert!(e.contains("far.urdf") && e.contains("elbow_joint") && e.contains("1 km"), "{e}");
+    assert!(
+        e.contains("far.urdf") && e.contains("elbow_joint") && e.contains("1 km"),
+        "{e}"
+    );
 }
 
 // ----- DH YAML and configs -----
@@ -537,14 +613,25 @@ fn yaml_tags_and_quoted_numbers_are_errors_naming_the_key() {
     let e = DhModel::parse(&t.replacen("d: 180.7", "d: 1.807e6", 1), "r.dh.yaml")
         .unwrap_err()
         .to_string();
-    assert!(e.contains("shoulder_pan_joint") && e.contains("1 km"), "{e}");
+    assert!(
+        e.contains("shoulder_pan_joint") && e.contains("1 km"),
+        "{e}"
+    );
 }
 
 /// A temp dir with the UR10e DH robot and the example data, and a config.
 fn run_dir(config: &str) -> (tempfile::TempDir, PathBuf) {
     let dir = tempfile::tempdir().unwrap();
-    std::fs::copy(root("robots/ur10e.dh.yaml"), dir.path().join("ur10e.dh.yaml")).unwrap();
-    std::fs::copy(root("configs/data/ur10e-probe.csv"), dir.path().join("probe.csv")).unwrap();
+    std::fs::copy(
+        root("robots/ur10e.dh.yaml"),
+        dir.path().join("ur10e.dh.yaml"),
+    )
+    .unwrap();
+    std::fs::copy(
+        root("configs/data/ur10e-probe.csv"),
+        dir.path().join("probe.csv"),
+    )
+    .unwrap();
     let p = dir.path().join("run.yaml");
     std::fs::write(&p, config).unwrap();
     (dir, p)
@@ -558,18 +645,25 @@ fn prepare_err(config: &str) -> String {
     }
 }
 
-const HEAD: &str = "robot: {dh: ur10e.dh.yaml}\nparameters:\n  - {match: \"*\", status: identify}\n";
+const HEAD: &str =
+    "robot: {dh: ur10e.dh.yaml}\nparameters:\n  - {match: \"*\", status: identify}\n";
 
 #[test]
 fn a_key_typo_names_the_key_and_the_nearest_known_one() {
     let e = prepare_err(&format!(
         "{HEAD}measurements:\n  - {{nmae: points, type: probe-point, file: probe.csv}}\n"
     ));
-    assert!(e.contains("run.yaml") && e.contains("nmae") && e.contains("did you mean `name`"), "{e}");
+    assert!(
+        e.contains("run.yaml") && e.contains("nmae") && e.contains("did you mean `name`"),
+        "{e}"
+    );
     let e = prepare_err(&format!(
         "{HEAD}measurements:\n  - {{name: points, file: probe.csv}}\nsolvr: {{method: lm}}\n"
     ));
-    assert!(e.contains("solvr") && e.contains("did you mean `solver`"), "{e}");
+    assert!(
+        e.contains("solvr") && e.contains("did you mean `solver`"),
+        "{e}"
+    );
     let t = std::fs::read_to_string(root("robots/ur10e.dh.yaml")).unwrap();
     let e = DhModel::parse(&t.replacen("convention:", "conventoin:", 1), "r.dh.yaml")
         .unwrap_err()
@@ -582,7 +676,10 @@ fn a_measurement_with_file_and_series_is_an_error() {
     let e = prepare_err(&format!(
         "{HEAD}measurements:\n  - {{name: points, file: probe.csv, series: [{{name: a, file: probe.csv}}]}}\n"
     ));
-    assert!(e.contains("run.yaml") && e.contains("file") && e.contains("series"), "{e}");
+    assert!(
+        e.contains("run.yaml") && e.contains("file") && e.contains("series"),
+        "{e}"
+    );
 }
 
 #[test]
@@ -590,7 +687,10 @@ fn a_rule_without_status_bounds_or_value_is_an_error() {
     let e = prepare_err(
         "robot: {dh: ur10e.dh.yaml}\nparameters:\n  - {match: \"*\"}\nmeasurements:\n  - {name: points, file: probe.csv}\n",
     );
-    assert!(e.contains("run.yaml") && e.contains("parameters[0]") && e.contains("status"), "{e}");
+    assert!(
+        e.contains("run.yaml") && e.contains("parameters[0]") && e.contains("status"),
+        "{e}"
+    );
 }
 
 #[test]
@@ -600,7 +700,9 @@ fn the_same_data_file_twice_is_warned_about() {
     ));
     let run = kincal::calibrate::prepare(&p, Some(&dir.path().join("out"))).unwrap();
     assert!(
-        run.warnings.iter().any(|w| w.contains("probe.csv") && w.contains("measurements[0]")),
+        run.warnings
+            .iter()
+            .any(|w| w.contains("probe.csv") && w.contains("measurements[0]")),
         "{:?}",
         run.warnings
     );
@@ -618,7 +720,11 @@ fn a_10_mb_series_label_is_not_echoed_whole() {
         .unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success());
-    assert!(err.contains("run.yaml") && err.len() < 20_000, "{} bytes", err.len());
+    assert!(
+        err.contains("run.yaml") && err.len() < 20_000,
+        "{} bytes",
+        err.len()
+    );
     drop(dir);
 }
 
@@ -630,8 +736,16 @@ fn plugin_files_are_checked_before_dlopen() {
     let dir = tempfile::tempdir().unwrap();
     let text = dir.path().join("libtext.so");
     std::fs::write(&text, "not a library ".repeat(100)).unwrap();
-    assert!(check_library_file(&text).unwrap_err().contains("not a shared library"));
-    assert!(check_library_file(dir.path()).unwrap_err().contains("regular file"));
+    assert!(
+        check_library_file(&text)
+            .unwrap_err()
+            .contains("not a shared library")
+    );
+    assert!(
+        check_library_file(dir.path())
+            .unwrap_err()
+            .contains("regular file")
+    );
     let tiny = dir.path().join("libtiny.so");
     std::fs::write(&tiny, b"\x7fELF").unwrap();
     assert!(check_library_file(&tiny).unwrap_err().contains("too small"));
@@ -641,14 +755,19 @@ fn plugin_files_are_checked_before_dlopen() {
     let cut = dir.path().join("libcut.so");
     std::fs::write(&cut, &std::fs::read(&so).unwrap()[..4096]).unwrap();
     let e = check_library_file(&cut).unwrap_err();
-    assert!(e.contains("beyond the end") && e.contains("truncated"), "{e}");
+    assert!(
+        e.contains("beyond the end") && e.contains("truncated"),
+        "{e}"
+    );
     let e = kincal::plugin_host::load(&cut).unwrap_err().to_string();
     assert!(e.contains("libcut.so"), "{e}");
 }
 
 fn kincal_in(dir: &Path, args: &[&str], env: &[(&str, &Path)]) -> (bool, String, String) {
     let mut c = Command::new(env!("CARGO_BIN_EXE_kincal"));
-    c.current_dir(dir).args(args).env_remove("KINCAL_PLUGIN_PATH");
+    c.current_dir(dir)
+        .args(args)
+        .env_remove("KINCAL_PLUGIN_PATH");
     for (k, v) in env {
         c.env(k, v);
     }
@@ -666,23 +785,42 @@ fn a_truncated_plugin_is_an_error_and_in_the_plugin_path_a_warning() {
     let dir = tempfile::tempdir().unwrap();
     let plugdir = dir.path().join("plugins");
     std::fs::create_dir(&plugdir).unwrap();
-    std::fs::write(plugdir.join("libcut.so"), &std::fs::read(&so).unwrap()[..4096]).unwrap();
+    std::fs::write(
+        plugdir.join("libcut.so"),
+        &std::fs::read(&so).unwrap()[..4096],
+    )
+    .unwrap();
     // Named explicitly: an error naming it.
     let (ok, _, err) = kincal_in(dir.path(), &["plugins", "plugins/libcut.so"], &[]);
-    assert!(!ok && err.contains("libcut.so") && err.contains("truncated"), "{err}");
+    assert!(
+        !ok && err.contains("libcut.so") && err.contains("truncated"),
+        "{err}"
+    );
     // In KINCAL_PLUGIN_PATH: the run goes on, with a warning naming it.
-    let (ok, out, err) = kincal_in(dir.path(), &["plugins"], &[("KINCAL_PLUGIN_PATH", &plugdir)]);
+    let (ok, out, err) = kincal_in(
+        dir.path(),
+        &["plugins"],
+        &[("KINCAL_PLUGIN_PATH", &plugdir)],
+    );
     assert!(ok && out.contains("probe-point"), "{out}{err}");
-    assert!(err.contains("libcut.so") && err.contains("skipped"), "{err}");
+    assert!(
+        err.contains("libcut.so") && err.contains("skipped"),
+        "{err}"
+    );
     // A calibration with the broken file in the plugin path still runs (check is enough).
-    let (rd, cfg) = run_dir(&format!("{HEAD}measurements:\n  - {{name: points, file: probe.csv}}\n"));
+    let (rd, cfg) = run_dir(&format!(
+        "{HEAD}measurements:\n  - {{name: points, file: probe.csv}}\n"
+    ));
     let (ok, out, err) = kincal_in(
         rd.path(),
         &["check", cfg.to_str().unwrap()],
         &[("KINCAL_PLUGIN_PATH", &plugdir)],
     );
     assert!(ok, "{err}");
-    assert!(out.contains("libcut.so") || err.contains("libcut.so"), "{out}{err}");
+    assert!(
+        out.contains("libcut.so") || err.contains("libcut.so"),
+        "{out}{err}"
+    );
 }
 
 #[test]
@@ -698,7 +836,11 @@ fn a_bare_plugin_file_name_means_the_current_directory() {
     std::fs::write(dir.path().join("libY.so"), &b).unwrap();
     let (ok, _, err) = kincal_in(dir.path(), &["plugins", "libY.so"], &[]);
     assert!(!ok && err.contains("libY.so"), "{err}");
-    assert!(err.trim_end().len() > "error: plugin libY.so: cannot load the library: dlopen failed".len(), "{err}");
+    assert!(
+        err.trim_end().len()
+            > "error: plugin libY.so: cannot load the library: dlopen failed".len(),
+        "{err}"
+    );
 }
 
 #[test]
@@ -725,7 +867,11 @@ fn what_a_plugin_reports_is_validated() {
     check_info(&ok, 10).unwrap();
     let mut huge = ok.clone();
     huge.residual_count = 1_000_000_000_000_000_000;
-    assert!(check_info(&huge, 10).unwrap_err().contains("residual count"));
+    assert!(
+        check_info(&huge, 10)
+            .unwrap_err()
+            .contains("residual count")
+    );
     let mut range = ok.clone();
     range.groups[0].residuals = 0..31;
     assert!(check_info(&range, 10).unwrap_err().contains("outside"));
@@ -751,12 +897,22 @@ fn simulate_with_zero_points_is_an_error() {
         .unwrap()
         .replace("points: 3", "points: 0")
         .replace("../../robots/", &format!("{}/robots/", ROOT))
-        .replace("ur10e-paper-identified", &format!("{ROOT}/configs/sim/ur10e-paper-identified"));
+        .replace(
+            "ur10e-paper-identified",
+            &format!("{ROOT}/configs/sim/ur10e-paper-identified"),
+        );
     let p = dir.path().join("sim.yaml");
     std::fs::write(&p, spec).unwrap();
     let out = dir.path().join("out");
-    let (ok, _, err) = kincal_in(dir.path(), &["simulate", "sim.yaml", "--out", out.to_str().unwrap()], &[]);
-    assert!(!ok && err.contains("sim.yaml") && err.contains("points"), "{err}");
+    let (ok, _, err) = kincal_in(
+        dir.path(),
+        &["simulate", "sim.yaml", "--out", out.to_str().unwrap()],
+        &[],
+    );
+    assert!(
+        !ok && err.contains("sim.yaml") && err.contains("points"),
+        "{err}"
+    );
     assert!(!out.exists());
 }
 
@@ -773,28 +929,58 @@ fn validate_on_identical_rows_is_an_error_not_0_mm() {
     let model = format!("nominal={ROOT}/robots/ur10e.dh.yaml");
     let (ok, out, err) = kincal_in(
         dir.path(),
-        &["validate", "--data", "same.csv", "--model", &model, "--length-unit", "mm"],
+        &[
+            "validate",
+            "--data",
+            "same.csv",
+            "--model",
+            &model,
+            "--length-unit",
+            "mm",
+        ],
         &[],
     );
     assert!(!ok, "{out}");
-    assert!(err.contains("same.csv") && err.contains("degenerate"), "{err}");
+    assert!(
+        err.contains("same.csv") && err.contains("degenerate"),
+        "{err}"
+    );
 }
 
 #[test]
 fn cli_hostile_inputs_fail_cleanly_and_leave_the_output_untouched() {
     let dir = tempfile::tempdir().unwrap();
-    std::fs::copy(root("configs/data/ur10e-probe.csv"), dir.path().join("probe.csv")).unwrap();
-    let nested = ur10e_urdf_with(&format!("{}{}", "<g>".repeat(20_000), "</g>".repeat(20_000)));
+    std::fs::copy(
+        root("configs/data/ur10e-probe.csv"),
+        dir.path().join("probe.csv"),
+    )
+    .unwrap();
+    let nested = ur10e_urdf_with(&format!(
+        "{}{}",
+        "<g>".repeat(20_000),
+        "</g>".repeat(20_000)
+    ));
     std::fs::write(dir.path().join("deep.urdf"), nested).unwrap();
     std::fs::write(dir.path().join("cut.urdf"), &ur10e_urdf_with("")[..3000]).unwrap();
     let t = std::fs::read_to_string(root("robots/ur10e.dh.yaml")).unwrap();
-    std::fs::write(dir.path().join("far.dh.yaml"), t.replacen("d: 180.7", "d: 1e18", 1)).unwrap();
-    std::fs::write(dir.path().join("tag.dh.yaml"), t.replacen("d: 180.7", "d: !!str 180.7", 1)).unwrap();
+    std::fs::write(
+        dir.path().join("far.dh.yaml"),
+        t.replacen("d: 180.7", "d: 1e18", 1),
+    )
+    .unwrap();
+    std::fs::write(
+        dir.path().join("tag.dh.yaml"),
+        t.replacen("d: 180.7", "d: !!str 180.7", 1),
+    )
+    .unwrap();
     let out = dir.path().join("out");
     std::fs::create_dir(&out).unwrap();
     std::fs::write(out.join("calibrated.urdf"), "the last good result").unwrap();
     for (robot, file) in [
-        ("{urdf: deep.urdf, base: base_link, tip: tool0}", "deep.urdf"),
+        (
+            "{urdf: deep.urdf, base: base_link, tip: tool0}",
+            "deep.urdf",
+        ),
         ("{urdf: cut.urdf}", "cut.urdf"),
         ("{dh: far.dh.yaml}", "far.dh.yaml"),
         ("{dh: tag.dh.yaml}", "tag.dh.yaml"),
@@ -805,8 +991,14 @@ fn cli_hostile_inputs_fail_cleanly_and_leave_the_output_untouched() {
         std::fs::write(dir.path().join("run.yaml"), cfg).unwrap();
         let (ok, _, err) = kincal_in(dir.path(), &["calibrate", "run.yaml"], &[]);
         assert!(!ok, "{file} must fail");
-        assert!(err.contains(file) && !err.contains("panicked"), "{file}: {err}");
-        let names: Vec<_> = std::fs::read_dir(&out).unwrap().map(|e| e.unwrap().file_name()).collect();
+        assert!(
+            err.contains(file) && !err.contains("panicked"),
+            "{file}: {err}"
+        );
+        let names: Vec<_> = std::fs::read_dir(&out)
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
         assert_eq!(names.len(), 1, "{file}: {names:?}");
         assert_eq!(
             std::fs::read_to_string(out.join("calibrated.urdf")).unwrap(),

@@ -227,7 +227,10 @@ impl DhModel {
                 };
                 if let Err(m) = plausible {
                     return Err(invalid(
-                        format!("joints[{i}].{key} (joint `{}`)", crate::input::shorten(&r.name)),
+                        format!(
+                            "joints[{i}].{key} (joint `{}`)",
+                            crate::input::shorten(&r.name)
+                        ),
                         m,
                     ));
                 }
