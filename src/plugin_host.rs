@@ -118,7 +118,7 @@ impl Library {
     /// Take a plugin-allocated string and release it through the plugin.
     fn take_string(&self, s: *mut c_char) -> String {
         self.take_bytes(s)
-            .map_or_else(|b| String::from_utf8_lossy(&b).into_owned(), |t| t)
+            .unwrap_or_else(|b| String::from_utf8_lossy(&b).into_owned())
     }
 
     /// Take a plugin-allocated string that must be UTF-8 and at most [`MAX_PLUGIN_JSON`]

@@ -186,10 +186,11 @@ fn family(
             let r = catch_unwind(AssertUnwindSafe(|| load(&path)));
             let took = t.elapsed();
             let show = || String::from_utf8_lossy(&bytes[..bytes.len().min(300)]).into_owned();
-            if took >= CASE_BOUND || r.is_err() {
-                if let Some(d) = std::env::var_os("KINCAL_HOSTILE_DUMP") {
-                    std::fs::write(Path::new(&d).join(format!("{label}.case")), &bytes).unwrap();
-                }
+            // Debugging aid: KINCAL_HOSTILE_DUMP=dir keeps the latest failing case there.
+            if (took >= CASE_BOUND || r.is_err())
+                && let Some(d) = std::env::var_os("KINCAL_HOSTILE_DUMP")
+            {
+                std::fs::write(Path::new(&d).join(format!("{label}.case")), &bytes).unwrap();
             }
             let r = r.unwrap_or_else(|_| panic!("{label}: the loader panicked on:\n{}", show()));
             assert!(
