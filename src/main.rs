@@ -123,7 +123,7 @@ fn main() -> ExitCode {
     match run(&cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", kincal::input::bound_message(&format!("{e:#}")));
             ExitCode::FAILURE
         }
     }
@@ -388,10 +388,10 @@ fn publish_run(
 
 fn cmd_simulate(cli: &Cli, spec_path: &Path, out: &Path) -> Result<()> {
     use kincal::simulate;
-    let text = std::fs::read_to_string(spec_path)
+    let text = kincal::input::read_text_bounded(spec_path, kincal::input::MAX_YAML_BYTES)
         .with_context(|| format!("{}: cannot read", spec_path.display()))?;
-    let spec: simulate::Spec =
-        serde_yaml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", spec_path.display()))?;
+    let spec: simulate::Spec = kincal::input::from_yaml_str(&text)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", spec_path.display()))?;
     let dir = spec_path
         .parent()
         .map(Path::to_path_buf)
