@@ -855,7 +855,11 @@ fn implausible_pivot(p: &crate::pivot::Pivot) -> Option<String> {
 
 /// Load everything a run needs, decide the TCP start and the identifiability.
 pub fn prepare(config_path: &Path, out_override: Option<&Path>) -> Result<Run, RunError> {
-    let cfg = Config::load(config_path)?;
+    prepare_config(Config::load(config_path)?, out_override)
+}
+
+/// [`prepare`] from a loaded (possibly edited, e.g. by cross-validation) config.
+pub fn prepare_config(cfg: Config, out_override: Option<&Path>) -> Result<Run, RunError> {
     let (robot, model) = load_robot(&cfg)?;
     let mut warnings: Vec<String> = model.notes.clone();
     // Measurements.
@@ -1229,7 +1233,20 @@ fn default_priors(cfg: &Config, problem: &mut Problem) -> Result<(), RunError> {
                 .into());
         }
     };
-    if !on {
+    let scale = cfg
+        .raw
+        .identifiability
+        .as_ref()
+        .and_then(|i| i.prior_scale)
+        .unwrap_or(1.0);
+    if !(scale.is_finite() && scale >= 0.0) {
+        return Err(cfg
+            .invalid(format!(
+                "identifiability.prior_scale: must be >= 0, got {scale}"
+            ))
+            .into());
+    }
+    if !on || scale == 0.0 {
         return Ok(());
     }
     let nk = problem.n_kin();
@@ -1243,7 +1260,7 @@ fn default_priors(cfg: &Config, problem: &mut Problem) -> Result<(), RunError> {
             crate::params::Unit::Radian => PRIOR_ANGLE,
             _ => continue,
         };
-        p.prior = Some((p.nominal, sigma));
+        p.prior = Some((p.nominal, sigma * scale));
     }
     Ok(())
 }

@@ -91,6 +91,9 @@ pub struct IdentifiabilityConfig {
     /// the `full` model) or `none` (default of the `dh` model).
     #[serde(default)]
     pub priors: Option<String>,
+    /// Multiplier of the default tolerance model's sigmas (default 1; 0 turns it off).
+    #[serde(default)]
+    pub prior_scale: Option<f64>,
 }
 
 /// `solver:`.

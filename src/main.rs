@@ -73,6 +73,22 @@ enum Command {
         #[arg(long)]
         config: Option<PathBuf>,
     },
+    /// Refit leaving each placement (probe-point measurement), series or fold out, score the
+    /// left-out data (consistency, distance error); with --sweep, for each setting, and name
+    /// the best. Writes crossval.json into --out (default: the config's output dir).
+    CrossValidate {
+        /// Run config.
+        config: PathBuf,
+        /// measurement (default), series, or folds=K.
+        #[arg(long, default_value = "measurement")]
+        by: kincal::crossval::Split,
+        /// KEY=a,b,c with KEY prior.scale (or prior.sigma) or weak_tolerance.
+        #[arg(long)]
+        sweep: Option<kincal::crossval::Sweep>,
+        /// Output directory for crossval.json.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// The seed paper's validation: predict the measured points with each model, align each
     /// prediction rigidly onto the measurement, report the RMS and per-point deviations.
     Validate {
@@ -142,6 +158,12 @@ fn run(cli: &Cli) -> Result<()> {
             tip,
         } => cmd_convert(input, *to, output, base.as_deref(), tip.as_deref()),
         Command::Plugins { libraries, config } => cmd_plugins(cli, libraries, config.as_deref()),
+        Command::CrossValidate {
+            config,
+            by,
+            sweep,
+            out,
+        } => cmd_cross_validate(cli, config, *by, sweep.as_ref(), out.as_deref()),
         Command::Validate {
             data,
             models,
@@ -384,6 +406,35 @@ fn publish_run(
     };
     let (rep, written) = report::publish_outputs(run, outcome, &dir).map_err(anyhow::Error::msg)?;
     Ok((rep, written, dir))
+}
+
+fn cmd_cross_validate(
+    cli: &Cli,
+    config: &Path,
+    by: kincal::crossval::Split,
+    sweep: Option<&kincal::crossval::Sweep>,
+    out: Option<&Path>,
+) -> Result<()> {
+    let cv = kincal::crossval::run(config, by, sweep)?;
+    let dir = match out {
+        Some(d) => d.to_path_buf(),
+        None => calibrate::prepare(config, None)?.out_dir,
+    };
+    kincal::io::ensure_writable_dir(&dir)
+        .with_context(|| format!("output dir {}", dir.display()))?;
+    let path = dir.join("crossval.json");
+    kincal::io::write_atomic(&path, serde_json::to_string_pretty(&cv)?.as_bytes())
+        .with_context(|| format!("{}: cannot write", path.display()))?;
+    let svg = dir.join("crossval.svg");
+    kincal::io::write_atomic(&svg, kincal::plot::crossval_svg(&cv).as_bytes())
+        .with_context(|| format!("{}: cannot write", svg.display()))?;
+    if cli.json {
+        println!("{}", serde_json::to_string_pretty(&cv)?);
+    } else if !cli.quiet {
+        print!("{}", kincal::crossval::table(&cv));
+        println!("wrote {}, {}", path.display(), svg.display());
+    }
+    Ok(())
 }
 
 fn cmd_simulate(cli: &Cli, spec_path: &Path, out: &Path) -> Result<()> {

@@ -774,6 +774,74 @@ pub fn deviations_svg(title: &str, models: &[(String, Vec<f64>)]) -> Result<Stri
     render(&spec)
 }
 
+/// Cross-validation: for every setting, the left-out consistency of each fold (mm) against the
+/// fold index, the start model (grey) and each setting's refit; the legend gives each
+/// setting's geometric mean, the best marked with `*`. Returns an SVG (or a short error text
+/// as SVG comment if nothing is finite).
+pub fn crossval_svg(cv: &crate::crossval::CrossValidation) -> String {
+    const PALETTE: [RGBColor; 5] = [
+        CALIBRATED,
+        RGBColor(214, 39, 40),
+        RGBColor(44, 160, 44),
+        RGBColor(148, 103, 189),
+        RGBColor(255, 127, 14),
+    ];
+    let n = cv.settings.first().map_or(0, |s| s.folds.len()).max(1);
+    let idx = |v: Vec<f64>| -> Vec<(f64, f64)> {
+        v.into_iter()
+            .enumerate()
+            .map(|(i, y)| (i as f64 + 1.0, y))
+            .collect()
+    };
+    let mut series = Vec::new();
+    if let Some(first) = cv.settings.first() {
+        series.push(Series {
+            label: "start model".into(),
+            color: NOMINAL,
+            points: idx(first
+                .folds
+                .iter()
+                .map(|f| f.nominal.consistency * 1e3)
+                .collect()),
+            line: false,
+            filled: false,
+            segments: Vec::new(),
+        });
+    }
+    for (k, s) in cv.settings.iter().enumerate() {
+        series.push(Series {
+            label: format!(
+                "{}{}: geometric mean {:.4} mm",
+                if k == cv.best { "* " } else { "" },
+                s.setting,
+                s.consistency_gmean * 1e3
+            ),
+            color: PALETTE[k % PALETTE.len()],
+            points: idx(s
+                .folds
+                .iter()
+                .map(|f| f.calibrated.consistency * 1e3)
+                .collect()),
+            line: true,
+            filled: true,
+            segments: Vec::new(),
+        });
+    }
+    let title = format!("cross-validation by {}: left-out consistency", cv.by);
+    let spec = Spec {
+        title: &title,
+        x_desc: "left-out group (see crossval.json for names)".into(),
+        y_desc: "consistency (mean distance from the series mean), mm",
+        x: (0.0, n as f64 + 1.0),
+        groups: Vec::new(),
+        separators: Vec::new(),
+        series,
+        bars: Vec::new(),
+    };
+    render(&spec)
+        .unwrap_or_else(|e| format!("<svg xmlns=\"http://www.w3.org/2000/svg\"><!-- {e} --></svg>"))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

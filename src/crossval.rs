@@ -1,0 +1,437 @@
+//! Cross-validation (`kincal cross-validate`): refit a run leaving each group of data out, score
+//! the left-out group with the fixed-point figures of merit (consistency of each series about
+//! its mean, and the error of a known distance), optionally for several settings of a sweep.
+//!
+//! Groups:
+//! - `measurement` (default): each probe-point measurement (one placement of the fixed points)
+//!   in turn, together with the `distance` measurements that refer to it;
+//! - `series`: each probe series in turn (a measurement with one series left is dropped whole);
+//! - `folds=K`: the probe-point measurements in K interleaved folds.
+//!
+//! Sweeps change one setting of the config: `prior.scale=a,b,c` (multiplier of the default
+//! tolerance prior of the `full` model, 0 = none; `prior.sigma` is the same key),
+//! `weak_tolerance=a,b,c` (config length units). The best setting is the one with the smallest
+//! geometric mean of the left-out consistency.
+
+use crate::calibrate::{self, EvalMetrics, RunError, evaluate_set};
+use crate::config::{Config, IdentifiabilityConfig};
+use serde::Serialize;
+
+/// How the data is split.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Split {
+    /// One probe-point measurement (and its distances) out at a time.
+    Measurement,
+    /// One probe series out at a time.
+    Series,
+    /// K interleaved folds of probe-point measurements.
+    Folds(usize),
+}
+
+impl std::str::FromStr for Split {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Split, String> {
+        match s {
+            "measurement" => Ok(Split::Measurement),
+            "series" => Ok(Split::Series),
+            _ => match s.strip_prefix("folds=").map(str::parse::<usize>) {
+                Some(Ok(k)) if k >= 2 => Ok(Split::Folds(k)),
+                _ => Err(format!(
+                    "--by: `{s}` is not measurement, series or folds=K (K >= 2)"
+                )),
+            },
+        }
+    }
+}
+
+/// A sweep: a config key and its values.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Sweep {
+    /// `prior.scale` or `weak_tolerance`.
+    pub key: String,
+    /// Values to try.
+    pub values: Vec<f64>,
+}
+
+impl std::str::FromStr for Sweep {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Sweep, String> {
+        let (k, v) = s
+            .split_once('=')
+            .ok_or_else(|| format!("--sweep: `{s}` is not KEY=a,b,c"))?;
+        let key = match k {
+            "prior.scale" | "prior.sigma" => "prior.scale",
+            "weak_tolerance" => "weak_tolerance",
+            other => {
+                return Err(format!(
+                    "--sweep: unknown key `{other}` (use prior.scale or weak_tolerance)"
+                ));
+            }
+        };
+        let values = v
+            .split(',')
+            .map(|x| {
+                x.trim()
+                    .parse::<f64>()
+                    .ok()
+                    .filter(|v| v.is_finite() && *v >= 0.0)
+                    .ok_or_else(|| format!("--sweep {key}: `{x}` is not a number >= 0"))
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        if values.is_empty() {
+            return Err(format!("--sweep {key}: no values"));
+        }
+        Ok(Sweep {
+            key: key.into(),
+            values,
+        })
+    }
+}
+
+/// The score of one left-out group.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct Fold {
+    /// What was left out.
+    pub left_out: String,
+    /// Figures of merit of the start model on it.
+    pub nominal: EvalMetrics,
+    /// Figures of merit of the refit on it.
+    pub calibrated: EvalMetrics,
+    /// Status of the refit.
+    pub status: String,
+}
+
+/// All folds of one setting.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct Setting {
+    /// `key=value`, or `config` for the config as written.
+    pub setting: String,
+    /// The value (NaN for the config as written).
+    pub value: f64,
+    /// Per left-out group.
+    pub folds: Vec<Fold>,
+    /// Geometric mean of the left-out consistency (m).
+    pub consistency_gmean: f64,
+    /// Largest left-out distance error (m), where distances are known.
+    pub distance_error_max: Option<f64>,
+}
+
+/// The result of a cross-validation.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct CrossValidation {
+    /// Config file.
+    pub config: String,
+    /// `measurement`, `series` or `folds=K`.
+    pub by: String,
+    /// Every setting tried.
+    pub settings: Vec<Setting>,
+    /// Index of the best setting (smallest consistency geometric mean).
+    pub best: usize,
+}
+
+fn invalid(cfg: &Config, m: impl Into<String>) -> RunError {
+    RunError::Config(cfg.invalid(m))
+}
+
+/// The evaluate blocks of a probe-point measurement block (`file` or `series`), with the length
+/// of a distance measurement between its series, if any.
+fn as_evaluate(
+    block: &serde_yaml::Mapping,
+    series_only: Option<&str>,
+    length: Option<f64>,
+) -> serde_yaml::Mapping {
+    let mut e = serde_yaml::Mapping::new();
+    for k in [
+        "name",
+        "file",
+        "series",
+        "angle_unit",
+        "length_unit",
+        "skip_invalid",
+    ] {
+        if let Some(v) = block.get(k) {
+            e.insert(k.into(), v.clone());
+        }
+    }
+    if let (Some(name), Some(serde_yaml::Value::Sequence(list))) =
+        (series_only, block.get("series"))
+    {
+        let kept: Vec<serde_yaml::Value> = list
+            .iter()
+            .filter(|s| s.get("name").and_then(|v| v.as_str()) == Some(name))
+            .cloned()
+            .collect();
+        e.insert("series".into(), serde_yaml::Value::Sequence(kept));
+    }
+    if let Some(l) = length {
+        e.insert("length".into(), l.into());
+    }
+    e
+}
+
+fn block_name(b: &serde_yaml::Mapping) -> String {
+    b.get("name")
+        .and_then(|v| v.as_str())
+        .unwrap_or_default()
+        .to_string()
+}
+
+fn is_probe(b: &serde_yaml::Mapping) -> bool {
+    b.get("type")
+        .and_then(|v| v.as_str())
+        .unwrap_or("probe-point")
+        == "probe-point"
+        && b.get("between").is_none()
+}
+
+/// The measurement names a `distance` block refers to (`between: [m/s, m/s]`).
+fn refers_to(b: &serde_yaml::Mapping) -> Vec<String> {
+    b.get("between")
+        .and_then(|v| v.as_sequence())
+        .map(|l| {
+            l.iter()
+                .filter_map(|v| v.as_str())
+                .map(|s| s.split('/').next().unwrap_or(s).to_string())
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+/// The known length of a distance block between series of `meas`, if any (m).
+fn length_of(blocks: &[serde_yaml::Mapping], meas: &str) -> Option<f64> {
+    blocks
+        .iter()
+        .filter(|b| refers_to(b).iter().all(|m| m == meas) && !refers_to(b).is_empty())
+        .find_map(|b| b.get("length").and_then(|v| v.as_f64()))
+}
+
+/// The folds of a config: (label, training blocks, left-out evaluate blocks).
+type Plan = Vec<(String, Vec<serde_yaml::Mapping>, Vec<serde_yaml::Mapping>)>;
+
+fn plan(cfg: &Config, by: Split) -> Result<Plan, RunError> {
+    let blocks = &cfg.raw.measurements;
+    let probes: Vec<usize> = (0..blocks.len())
+        .filter(|&i| is_probe(&blocks[i]))
+        .collect();
+    let mut out = Vec::new();
+    let drop_with = |left: &[String]| -> Vec<serde_yaml::Mapping> {
+        blocks
+            .iter()
+            .filter(|b| {
+                let n = block_name(b);
+                !left.contains(&n) && !refers_to(b).iter().any(|m| left.contains(m))
+            })
+            .cloned()
+            .collect()
+    };
+    match by {
+        Split::Measurement | Split::Folds(_) => {
+            let k = match by {
+                Split::Folds(k) => k,
+                _ => probes.len(),
+            };
+            if probes.len() < 2 || k > probes.len() {
+                return Err(invalid(
+                    cfg,
+                    format!(
+                        "cross-validate: needs at least {} probe-point measurements to leave one out (the config has {}); use --by series",
+                        k.max(2),
+                        probes.len()
+                    ),
+                ));
+            }
+            for f in 0..k {
+                let left: Vec<usize> = probes.iter().copied().skip(f).step_by(k).collect();
+                let names: Vec<String> = left.iter().map(|&i| block_name(&blocks[i])).collect();
+                let eval = left
+                    .iter()
+                    .zip(&names)
+                    .map(|(&i, n)| as_evaluate(&blocks[i], None, length_of(blocks, n)))
+                    .collect();
+                out.push((names.join("+"), drop_with(&names), eval));
+            }
+        }
+        Split::Series => {
+            for &i in &probes {
+                let b = &blocks[i];
+                let name = block_name(b);
+                let Some(list) = b.get("series").and_then(|v| v.as_sequence()) else {
+                    return Err(invalid(
+                        cfg,
+                        format!(
+                            "cross-validate --by series: measurement `{name}` has no `series:` list (series of one `file:` cannot be left out one by one)"
+                        ),
+                    ));
+                };
+                for s in list {
+                    let sn = s.get("name").and_then(|v| v.as_str()).unwrap_or_default();
+                    let mut train: Vec<serde_yaml::Mapping> = Vec::new();
+                    for (j, o) in blocks.iter().enumerate() {
+                        if j == i {
+                            let rest: Vec<serde_yaml::Value> = list
+                                .iter()
+                                .filter(|x| x.get("name").and_then(|v| v.as_str()) != Some(sn))
+                                .cloned()
+                                .collect();
+                            if !rest.is_empty() {
+                                let mut m = o.clone();
+                                m.insert("series".into(), serde_yaml::Value::Sequence(rest));
+                                train.push(m);
+                            }
+                        } else if !refers_to(o).contains(&name) {
+                            train.push(o.clone());
+                        }
+                    }
+                    let eval = vec![as_evaluate(b, Some(sn), None)];
+                    out.push((format!("{name}/{sn}"), train, eval));
+                }
+            }
+        }
+    }
+    Ok(out)
+}
+
+fn apply(cfg: &mut Config, key: &str, value: f64) {
+    let id = cfg
+        .raw
+        .identifiability
+        .get_or_insert_with(IdentifiabilityConfig::default);
+    match key {
+        "prior.scale" => {
+            id.prior_scale = Some(value);
+            if value > 0.0 && id.priors.is_none() {
+                id.priors = Some("tolerance".into());
+            }
+        }
+        _ => id.weak_tolerance = Some(value),
+    }
+}
+
+/// Run a cross-validation of `config`.
+pub fn run(
+    config: &std::path::Path,
+    by: Split,
+    sweep: Option<&Sweep>,
+) -> Result<CrossValidation, RunError> {
+    let base = Config::load(config)?;
+    let folds = plan(&base, by)?;
+    let settings: Vec<(String, f64)> = match sweep {
+        None => vec![("config".into(), f64::NAN)],
+        Some(s) => s
+            .values
+            .iter()
+            .map(|&v| (format!("{}={v}", s.key), v))
+            .collect(),
+    };
+    let mut out = Vec::new();
+    for (label, value) in settings {
+        let mut scored = Vec::new();
+        for (left, train, eval) in &folds {
+            let mut cfg = base.clone();
+            cfg.raw.measurements = train.clone();
+            cfg.raw.evaluate = eval.clone();
+            if let Some(s) = sweep {
+                apply(&mut cfg, &s.key, value);
+            }
+            let run = calibrate::prepare_config(cfg, None)?;
+            let sol = calibrate::solve(&run, |_| {})?;
+            let nk = run.problem.n_kin();
+            // The start model: nominal geometry with the run's TCP start.
+            let nominal: Vec<f64> = run
+                .problem
+                .params
+                .params
+                .iter()
+                .map(|p| p.nominal)
+                .collect();
+            for set in &run.evaluate {
+                scored.push(Fold {
+                    left_out: if run.evaluate.len() > 1 {
+                        format!("{left}:{}", set.name)
+                    } else {
+                        left.clone()
+                    },
+                    nominal: evaluate_set(&run.problem.model, &nominal[..nk], set),
+                    calibrated: evaluate_set(&run.problem.model, &sol.x[..nk], set),
+                    status: sol.solution.status.as_str().into(),
+                });
+            }
+        }
+        let gmean = (scored
+            .iter()
+            .map(|f| f.calibrated.consistency.max(1e-300).ln())
+            .sum::<f64>()
+            / scored.len().max(1) as f64)
+            .exp();
+        let dmax = scored
+            .iter()
+            .filter_map(|f| f.calibrated.distance_error)
+            .reduce(f64::max);
+        out.push(Setting {
+            setting: label,
+            value,
+            folds: scored,
+            consistency_gmean: gmean,
+            distance_error_max: dmax,
+        });
+    }
+    let best = (0..out.len())
+        .min_by(|&a, &b| {
+            out[a]
+                .consistency_gmean
+                .total_cmp(&out[b].consistency_gmean)
+        })
+        .unwrap_or(0);
+    Ok(CrossValidation {
+        config: config.display().to_string(),
+        by: match by {
+            Split::Measurement => "measurement".into(),
+            Split::Series => "series".into(),
+            Split::Folds(k) => format!("folds={k}"),
+        },
+        settings: out,
+        best,
+    })
+}
+
+/// A plain-text table of a cross-validation (mm).
+pub fn table(cv: &CrossValidation) -> String {
+    use std::fmt::Write;
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "cross-validation by {} of {}: left-out consistency (mean distance from the series mean) and distance error, mm",
+        cv.by, cv.config
+    );
+    for (i, st) in cv.settings.iter().enumerate() {
+        let _ = writeln!(
+            s,
+            "{} {}: geometric mean consistency {:.4} mm, worst distance error {}",
+            if i == cv.best { "*" } else { " " },
+            st.setting,
+            st.consistency_gmean * 1e3,
+            st.distance_error_max
+                .map(|d| format!("{:.4} mm", d * 1e3))
+                .unwrap_or_else(|| "-".into())
+        );
+        for f in &st.folds {
+            let _ = writeln!(
+                s,
+                "    {:<28} nominal {:>8.4} -> {:>8.4} mm{}  ({})",
+                f.left_out,
+                f.nominal.consistency * 1e3,
+                f.calibrated.consistency * 1e3,
+                match (f.nominal.distance_error, f.calibrated.distance_error) {
+                    (Some(a), Some(b)) =>
+                        format!(", distance error {:.4} -> {:.4} mm", a * 1e3, b * 1e3),
+                    _ => String::new(),
+                },
+                f.status
+            );
+        }
+    }
+    if cv.settings.len() > 1 {
+        let _ = writeln!(s, "best: {}", cv.settings[cv.best].setting);
+    }
+    s
+}
