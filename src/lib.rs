@@ -28,6 +28,7 @@ pub mod plot;
 pub mod plugin_host;
 pub mod problem;
 pub mod report;
+pub mod score;
 pub mod simulate;
 pub mod solver;
 pub mod validate;

@@ -89,6 +89,16 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Score robot files (URDF or DH YAML) side by side on the fixed-point data of a run config:
+    /// socket consistency and distance error per placement (its probe-point measurements and
+    /// `evaluate:` sets). Base, tip and TCP come from the config.
+    Score {
+        /// Run config whose data is used.
+        config: PathBuf,
+        /// A model as NAME=PATH; repeat for several.
+        #[arg(long = "model", required = true)]
+        models: Vec<kincal::validate::ModelSpec>,
+    },
     /// The seed paper's validation: predict the measured points with each model, align each
     /// prediction rigidly onto the measurement, report the RMS and per-point deviations.
     Validate {
@@ -158,6 +168,15 @@ fn run(cli: &Cli) -> Result<()> {
             tip,
         } => cmd_convert(input, *to, output, base.as_deref(), tip.as_deref()),
         Command::Plugins { libraries, config } => cmd_plugins(cli, libraries, config.as_deref()),
+        Command::Score { config, models } => {
+            let s = kincal::score::run(config, models).map_err(anyhow::Error::msg)?;
+            if cli.json {
+                println!("{}", serde_json::to_string_pretty(&s)?);
+            } else {
+                print!("{}", kincal::score::table(&s));
+            }
+            Ok(())
+        }
         Command::CrossValidate {
             config,
             by,

@@ -1,0 +1,218 @@
+//! `kincal score`: any robot file (URDF or DH YAML: a nominal model, a factory or published
+//! calibration, a kincal result) evaluated on the fixed-point data of a run config, side by side.
+//!
+//! The data sets are the config's probe-point measurements (each one placement; the known
+//! length of a `distance` measurement between its series is used) and its `evaluate:` sets.
+//! Figures of merit as in the MUKCa protocol ([`crate::calibrate::evaluate_set`]): socket
+//! consistency (mean distance of each tool point from its series mean) and distance error.
+
+use crate::calibrate::{self, EvalMetrics, EvalSet, evaluate_set};
+use crate::validate::{ModelSpec, Options, load_model};
+use nalgebra::Vector3;
+use serde::Serialize;
+use std::path::Path;
+
+/// One model on one data set.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct ScoreRow {
+    /// Model name.
+    pub model: String,
+    /// Data set name.
+    pub set: String,
+    /// Poses in the set.
+    pub poses: usize,
+    /// Figures of merit (m).
+    pub metrics: EvalMetrics,
+}
+
+/// A score table.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct Score {
+    /// Config file.
+    pub config: String,
+    /// Model names, in order.
+    pub models: Vec<String>,
+    /// Data set names, in order.
+    pub sets: Vec<String>,
+    /// One row per model and set.
+    pub rows: Vec<ScoreRow>,
+}
+
+/// The fixed-point data sets of a prepared run: its probe-point measurements (with the length
+/// of a distance measurement between two of their series, if any) and its `evaluate:` sets.
+pub fn data_sets(run: &calibrate::Run) -> Vec<EvalSet> {
+    let mut out = Vec::new();
+    let blocks = &run.config.raw.measurements;
+    for inst in run.problem.instances.iter() {
+        if inst.type_name != "probe-point" {
+            continue;
+        }
+        let mut series: Vec<(String, Vec<Vec<f64>>)> = Vec::new();
+        for g in inst.measurement.groups() {
+            if g.stride != 3 {
+                continue;
+            }
+            if series.iter().any(|(n, _)| *n == g.name) {
+                continue;
+            }
+            let mut rows = g.rows.clone();
+            rows.sort_unstable();
+            rows.dedup();
+            series.push((
+                g.name.clone(),
+                rows.iter()
+                    .filter_map(|&r| inst.q.get(r).cloned())
+                    .collect(),
+            ));
+        }
+        let length = blocks.iter().find_map(|b| {
+            let between = b.get("between")?.as_sequence()?;
+            let all_here = between.iter().all(|v| {
+                v.as_str()
+                    .is_some_and(|s| s.split('/').next() == Some(inst.name.as_str()))
+            });
+            if all_here && !between.is_empty() {
+                b.get("length")?.as_f64()
+            } else {
+                None
+            }
+        });
+        out.push(EvalSet {
+            name: inst.name.clone(),
+            series,
+            length,
+        });
+    }
+    out.extend(run.evaluate.iter().cloned());
+    out
+}
+
+/// Score `models` on the data of `config`.
+pub fn run(config: &Path, models: &[ModelSpec]) -> Result<Score, String> {
+    let run = calibrate::prepare(config, None).map_err(|e| e.to_string())?;
+    let sets = data_sets(&run);
+    if sets.is_empty() {
+        return Err(format!(
+            "{}: no probe-point measurement or evaluate: set to score on",
+            config.display()
+        ));
+    }
+    let names = &run.problem.model.joint_names;
+    let (base, tip) = match &run.robot {
+        calibrate::RobotSource::Urdf(src) => (
+            Some(src.chain.base_link.clone()),
+            Some(src.chain.tip_link.clone()),
+        ),
+        calibrate::RobotSource::Dh(_) => (None, None),
+    };
+    let tool = run
+        .config
+        .raw
+        .tool
+        .as_ref()
+        .and_then(|t| t.xyz)
+        .map(|x| Vector3::from(x) * run.config.units.length);
+    let mut rows = Vec::new();
+    for spec in models {
+        let mut opts = Options {
+            tool: Some(tool.unwrap_or_else(Vector3::zeros)),
+            base: base.clone(),
+            tip: tip.as_ref().map(|t| format!("{t}_tcp")),
+            ..Options::default()
+        };
+        // A kincal result carries its TCP as `<tip>_tcp`; other files end at the tip.
+        let loaded = match load_model(&spec.path, &opts) {
+            Ok(m) => m,
+            Err(_) => {
+                opts.tip = tip.clone();
+                load_model(&spec.path, &opts).map_err(|e| format!("model `{}`: {e}", spec.name))?
+            }
+        };
+        // The data's joint order is the config robot's; map by name.
+        let order: Vec<usize> = names
+            .iter()
+            .map(|n| {
+                loaded
+                    .model
+                    .joint_names
+                    .iter()
+                    .position(|m| m == n)
+                    .ok_or_else(|| {
+                        format!(
+                            "model `{}` ({}): has no joint `{n}` of the data",
+                            spec.name,
+                            spec.path.display()
+                        )
+                    })
+            })
+            .collect::<Result<_, _>>()?;
+        let nk = loaded.model.params.len();
+        for set in &sets {
+            let mapped = EvalSet {
+                name: set.name.clone(),
+                series: set
+                    .series
+                    .iter()
+                    .map(|(n, qs)| {
+                        let qs = qs
+                            .iter()
+                            .map(|q| {
+                                let mut m = vec![0.0; order.len()];
+                                for (i, &k) in order.iter().enumerate() {
+                                    m[k] = q[i];
+                                }
+                                m
+                            })
+                            .collect();
+                        (n.clone(), qs)
+                    })
+                    .collect(),
+                length: set.length,
+            };
+            rows.push(ScoreRow {
+                model: spec.name.clone(),
+                set: set.name.clone(),
+                poses: set.series.iter().map(|(_, q)| q.len()).sum(),
+                metrics: evaluate_set(&loaded.model, &loaded.params[..nk], &mapped),
+            });
+        }
+    }
+    Ok(Score {
+        config: config.display().to_string(),
+        models: models.iter().map(|m| m.name.clone()).collect(),
+        sets: sets.iter().map(|s| s.name.clone()).collect(),
+        rows,
+    })
+}
+
+/// The side-by-side table (mm): one line per data set, consistency and distance error per model.
+pub fn table(s: &Score) -> String {
+    use std::fmt::Write;
+    let mut out = String::new();
+    let _ = write!(out, "{:<24}", "set (consistency / distance error, mm)");
+    for m in &s.models {
+        let _ = write!(out, " {:>22}", m);
+    }
+    let _ = writeln!(out);
+    for set in &s.sets {
+        let _ = write!(out, "{set:<24}");
+        for m in &s.models {
+            let r = s.rows.iter().find(|r| &r.model == m && &r.set == set);
+            let cell = r
+                .map(|r| {
+                    format!(
+                        "{:.4} / {}",
+                        r.metrics.consistency * 1e3,
+                        r.metrics
+                            .distance_error
+                            .map(|d| format!("{:.4}", d * 1e3))
+                            .unwrap_or_else(|| "-".into())
+                    )
+                })
+                .unwrap_or_default();
+            let _ = write!(out, " {cell:>22}");
+        }
+        let _ = writeln!(out);
+    }
+    out
+}
