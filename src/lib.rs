@@ -23,6 +23,7 @@ pub mod outliers;
 pub mod outset;
 pub mod params;
 pub mod pivot;
+pub mod plan;
 pub mod plot;
 pub mod plugin_host;
 pub mod problem;

@@ -47,6 +47,15 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Plan a fixed-point experiment: choose the probe orientations (D-optimal) and predict
+    /// the accuracy; writes poses.csv, plan.json, plan.md and plan-std.svg.
+    Plan {
+        /// Plan file (YAML, see README).
+        spec: PathBuf,
+        /// Output directory (default `plan` in the current directory).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// Convert a robot model: DH YAML <-> URDF.
     Convert {
         /// Input (`*.dh.yaml` or `*.urdf`).
@@ -134,6 +143,7 @@ fn run(cli: &Cli) -> Result<()> {
         Command::Calibrate { config, out } => cmd_calibrate(cli, config, out.as_deref()),
         Command::Check { config } => cmd_check(cli, config),
         Command::Simulate { spec, out } => cmd_simulate(cli, spec, out),
+        Command::Plan { spec, out } => cmd_plan(cli, spec, out.as_deref()),
         Command::Convert {
             input,
             to,
@@ -384,6 +394,40 @@ fn publish_run(
     };
     let (rep, written) = report::publish_outputs(run, outcome, &dir).map_err(anyhow::Error::msg)?;
     Ok((rep, written, dir))
+}
+
+fn cmd_plan(cli: &Cli, spec: &Path, out: Option<&Path>) -> Result<()> {
+    use kincal::plan;
+    let file = plan::PlanFile::load(spec)?;
+    let p = plan::run(&file)?;
+    let out = out.unwrap_or(Path::new("plan"));
+    kincal::io::ensure_writable_dir(out)
+        .with_context(|| format!("output dir {}", out.display()))?;
+    let svg = plan::std_svg(&p).map_err(anyhow::Error::msg)?;
+    let json = serde_json::to_string_pretty(&plan::plan_json(&p))?;
+    for (name, bytes) in [
+        ("poses.csv", plan::poses_csv(&p).into_bytes()),
+        ("plan.json", json.into_bytes()),
+        ("plan.md", plan::plan_md(&p).into_bytes()),
+        ("plan-std.svg", svg.into_bytes()),
+    ] {
+        kincal::io::write_atomic(&out.join(name), &bytes)?;
+    }
+    if cli.json {
+        println!("{}", serde_json::to_string(&plan::plan_json(&p))?);
+    } else if !cli.quiet {
+        println!(
+            "planned {} x {} poses: predicted new-pose RMS {:.4} mm (random orientations {:.4} mm), observability index {:.3e} ({:.3e}); wrote {}",
+            p.series.len(),
+            p.series.first().map_or(0, Vec::len),
+            p.planned.new_pose_rms * 1e3,
+            p.random.new_pose_rms * 1e3,
+            p.planned.observability,
+            p.random.observability,
+            out.display()
+        );
+    }
+    Ok(())
 }
 
 fn cmd_simulate(cli: &Cli, spec_path: &Path, out: &Path) -> Result<()> {

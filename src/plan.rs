@@ -1,0 +1,984 @@
+//! Experiment design (`kincal plan PLAN.yaml`): choose the probe orientations of a fixed-point
+//! experiment and predict its accuracy before anyone touches the robot.
+//!
+//! Method:
+//! 1. *Candidates*: per fixed point, tool axes sampled uniformly on the spherical cap of half
+//!    angle `approach.cone` around `approach.axis` (and a uniform roll about the tool axis for
+//!    6+ joint arms), each solved by [`crate::ik::solve`] on the nominal model from several
+//!    seeds (IK branches); solutions outside the joint limits or with a joint origin (or the
+//!    flange) below `keep_out.z_min` are dropped.
+//! 2. *Identifiable set*: [`crate::identify::analyse`] on the probe problem of all candidates
+//!    (gauges and scale held exactly as in `calibrate`).
+//! 3. *Information matrix* of the probe criterion on the identifiable parameters: with the
+//!    fixed points as nuisance parameters eliminated, `M = sum_points sum_j (J_j - mean J)^T
+//!    (J_j - mean J)` (`J_j` the 3 x n tool-point Jacobian of pose `j`); with pointing noise of
+//!    standard deviation `noise` per axis the estimate's covariance is `noise^2 M^-1`.
+//! 4. *Selection*: D-optimal (maximise `log det M` on unit-scaled columns): greedy add-one
+//!    (rank-3 updates, a tiny ridge until `M` is regular), then Fedorov exchange passes within
+//!    each point until no swap improves `log det M`.
+//! 5. *Predictions* for the planned and for as many random orientations from the same cone:
+//!    per-parameter std, the observability index `O1 = (prod sigma_i)^(1/n) / sqrt(poses)` of
+//!    the unit-scaled centred Jacobian, and the predicted new-pose RMS: the expected RMS tool
+//!    point error on 60 random joint vectors after the best rigid alignment (linearised:
+//!    rigid motions projected out), `sqrt(trace(P J C J^T P) / 60)`.
+
+use crate::config::{RobotConfig, UnitsConfig};
+use crate::identify::{self, Verdict};
+use crate::ik::{self, Target};
+use crate::kinematics::KinematicModel;
+use crate::model::dh::Units;
+use crate::params::{ParamSet, Unit};
+use crate::simulate::Rng;
+use nalgebra::{DMatrix, Isometry3, Matrix3, Translation3, UnitQuaternion, Vector3};
+use serde::Deserialize;
+use std::path::{Path, PathBuf};
+
+/// Errors of planning; every message names the plan file and the key.
+#[derive(Debug, thiserror::Error)]
+pub enum PlanError {
+    /// Cannot read the plan file.
+    #[error("{file}: cannot read: {source}")]
+    Io {
+        /// File.
+        file: String,
+        /// Cause.
+        source: std::io::Error,
+    },
+    /// Invalid plan, or a request that cannot be met.
+    #[error("{file}: {message}")]
+    Invalid {
+        /// File.
+        file: String,
+        /// What is wrong (names the key).
+        message: String,
+    },
+}
+
+/// `tool:` of a plan.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct PlanTool {
+    /// Approximate TCP in the flange frame (plan length units).
+    pub xyz: [f64; 3],
+}
+
+/// `approach:`.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Approach {
+    /// Central tool-axis direction (base frame).
+    pub axis: [f64; 3],
+    /// Half angle of the cone of allowed tool axes (plan angle units).
+    pub cone: f64,
+}
+
+/// `keep_out:`.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct KeepOut {
+    /// Every joint origin and the flange must stay above this height (plan length units).
+    pub z_min: f64,
+}
+
+/// A plan file (`kincal plan PLAN.yaml`).
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct PlanSpec {
+    /// Robot model, as in run configs.
+    pub robot: RobotConfig,
+    /// Error model to plan for (`dh` or `full`).
+    #[serde(default)]
+    pub model: Option<String>,
+    /// Units of the plan's numbers.
+    #[serde(default)]
+    pub units: Option<UnitsConfig>,
+    /// Approximate TCP.
+    pub tool: PlanTool,
+    /// Fixed points in the base frame.
+    pub points: Vec<[f64; 3]>,
+    /// Orientations per point.
+    pub poses_per_point: usize,
+    /// Allowed tool axes.
+    pub approach: Approach,
+    /// Expected pointing noise: standard deviation per axis of a recorded tool point about its
+    /// fixed point (plan length units; as `pointing_noise` of `kincal simulate`).
+    pub noise: f64,
+    /// Optional keep-out plane.
+    #[serde(default)]
+    pub keep_out: Option<KeepOut>,
+    /// Random seed (default 1).
+    #[serde(default)]
+    pub seed: Option<u64>,
+}
+
+/// A loaded plan file.
+#[derive(Debug, Clone)]
+pub struct PlanFile {
+    /// The file (for messages).
+    pub file: PathBuf,
+    /// Directory the robot paths are relative to.
+    pub dir: PathBuf,
+    /// Content.
+    pub spec: PlanSpec,
+}
+
+impl PlanFile {
+    /// Read and parse (unknown keys refused, naming the key).
+    pub fn load(path: &Path) -> Result<PlanFile, PlanError> {
+        let text = crate::input::read_text_bounded(path, crate::input::MAX_YAML_BYTES).map_err(
+            |source| PlanError::Io {
+                file: path.display().to_string(),
+                source,
+            },
+        )?;
+        Self::parse(&text, path)
+    }
+
+    /// Parse `text` as the plan file `path`.
+    pub fn parse(text: &str, path: &Path) -> Result<PlanFile, PlanError> {
+        let spec: PlanSpec =
+            crate::input::from_yaml_str(text).map_err(|message| PlanError::Invalid {
+                file: path.display().to_string(),
+                message,
+            })?;
+        let dir = match path.parent() {
+            Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+            _ => PathBuf::from("."),
+        };
+        Ok(PlanFile {
+            file: path.to_path_buf(),
+            dir,
+            spec,
+        })
+    }
+
+    fn invalid(&self, message: impl Into<String>) -> PlanError {
+        PlanError::Invalid {
+            file: self.file.display().to_string(),
+            message: message.into(),
+        }
+    }
+}
+
+/// Predictions for one set of poses.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Design {
+    /// Predicted standard deviation per parameter (SI; NaN when not estimated, infinite when
+    /// these poses cannot determine it).
+    pub std: Vec<f64>,
+    /// `log det` of the unit-scaled information matrix (`-inf` if singular).
+    pub log_det: f64,
+    /// Observability index O1 of the unit-scaled centred Jacobian.
+    pub observability: f64,
+    /// Predicted new-pose RMS (m) at the plan's noise.
+    pub new_pose_rms: f64,
+}
+
+/// The result of planning.
+#[derive(Debug, Clone)]
+pub struct Plan {
+    /// Nominal kinematic model.
+    pub model: KinematicModel,
+    /// Nominal parameters with the plan's TCP.
+    pub nominal: Vec<f64>,
+    /// Fixed points (m).
+    pub points: Vec<Vector3<f64>>,
+    /// Planned joint vectors per point (nominal-model targets, rad / m).
+    pub series: Vec<Vec<Vec<f64>>>,
+    /// The random baseline: the same count of random orientations from the cone.
+    pub random_series: Vec<Vec<Vec<f64>>>,
+    /// Candidates per point (after limits and keep-out).
+    pub candidates: Vec<usize>,
+    /// Identifiability verdict per parameter.
+    pub verdicts: Vec<Verdict>,
+    /// Estimated (structurally identifiable) parameters.
+    pub free: Vec<usize>,
+    /// Pointing noise (m, per axis).
+    pub noise: f64,
+    /// Predictions for the planned poses.
+    pub planned: Design,
+    /// Predictions for the random baseline.
+    pub random: Design,
+    /// Units of the plan file (for reports).
+    pub units: Units,
+}
+
+#[derive(Debug, Clone)]
+struct Candidate {
+    orient: usize,
+    q: Vec<f64>,
+}
+
+fn random_q(model: &KinematicModel, rng: &mut Rng) -> Vec<f64> {
+    model
+        .limits
+        .iter()
+        .map(|(lo, hi)| {
+            let lo = lo.unwrap_or(-std::f64::consts::PI).max(-2.8);
+            let hi = hi.unwrap_or(std::f64::consts::PI).min(2.8);
+            rng.range(lo, hi)
+        })
+        .collect()
+}
+
+/// World positions of every joint origin and of the flange at `q` (nominal chain).
+pub fn joint_origins(model: &KinematicModel, q: &[f64]) -> Vec<Vector3<f64>> {
+    let chain = &model.nominal_chain;
+    let mut t = Isometry3::identity();
+    let mut out = Vec::with_capacity(chain.joints.len() + 1);
+    for (j, &v) in chain.joints.iter().zip(q) {
+        t *= j.origin;
+        out.push(t.translation.vector);
+        let motion = match j.kind {
+            crate::model::JointKind::Revolute => Isometry3::from_parts(
+                Translation3::identity(),
+                UnitQuaternion::from_scaled_axis(j.axis * v),
+            ),
+            crate::model::JointKind::Prismatic => {
+                Isometry3::from_parts(Translation3::from(j.axis * v), UnitQuaternion::identity())
+            }
+        };
+        t *= motion;
+    }
+    t *= chain.tip;
+    out.push(t.translation.vector);
+    out
+}
+
+fn within_limits(model: &KinematicModel, q: &[f64]) -> bool {
+    q.iter()
+        .zip(&model.limits)
+        .all(|(v, (lo, hi))| lo.is_none_or(|lo| *v >= lo) && hi.is_none_or(|hi| *v <= hi))
+}
+
+/// A rotation whose z column is `z` (unit), rolled by `roll` about it.
+fn frame_with_z(z: &Vector3<f64>, roll: f64) -> Matrix3<f64> {
+    let helper = if z.x.abs() < 0.9 {
+        Vector3::x()
+    } else {
+        Vector3::y()
+    };
+    let x = (helper - z * z.dot(&helper)).normalize();
+    let y = z.cross(&x);
+    let (s, c) = roll.sin_cos();
+    let xr = x * c + y * s;
+    let yr = z.cross(&xr);
+    Matrix3::from_columns(&[xr, yr, *z])
+}
+
+/// Uniform direction on the cap of half angle `cone` (rad) around unit `axis`.
+fn cap_direction(axis: &Vector3<f64>, cone: f64, rng: &mut Rng) -> Vector3<f64> {
+    let cz = 1.0 - rng.uniform() * (1.0 - cone.cos());
+    let sz = (1.0 - cz * cz).max(0.0).sqrt();
+    let phi = rng.range(0.0, std::f64::consts::TAU);
+    let f = frame_with_z(axis, 0.0);
+    f * Vector3::new(sz * phi.cos(), sz * phi.sin(), cz)
+}
+
+/// Tool-point Jacobian rows (3 x free.len()) of `q` at parameters `p`.
+fn point_jacobian(
+    prep: &crate::kinematics::Prepared,
+    q: &[f64],
+    free: &[usize],
+) -> (Vector3<f64>, DMatrix<f64>) {
+    let np = prep.n_params;
+    let mut dp = vec![0.0; 3 * np];
+    let mut dr = vec![0.0; 3 * np];
+    let pose = prep.pose_jacobian(q, &mut dp, &mut dr, &mut [], &mut []);
+    let j = DMatrix::from_fn(3, free.len(), |c, k| dp[c * np + free[k]]);
+    (pose.position, j)
+}
+
+/// The information matrix of the probe criterion on parameters `free` (unscaled, SI): the
+/// fixed points eliminated, `sum_series sum_j (J_j - mean J)^T (J_j - mean J)`.
+pub fn information(
+    model: &KinematicModel,
+    p: &[f64],
+    series: &[Vec<Vec<f64>>],
+    free: &[usize],
+) -> DMatrix<f64> {
+    let prep = model.prepare(p);
+    let n = free.len();
+    let mut m = DMatrix::zeros(n, n);
+    for s in series {
+        if s.is_empty() {
+            continue;
+        }
+        let js: Vec<DMatrix<f64>> = s.iter().map(|q| point_jacobian(&prep, q, free).1).collect();
+        let mean = js.iter().fold(DMatrix::zeros(3, n), |a, b| a + b) / js.len() as f64;
+        for j in &js {
+            let d = j - &mean;
+            m += d.tr_mul(&d);
+        }
+    }
+    m
+}
+
+fn log_det(m: &DMatrix<f64>) -> f64 {
+    match m.clone().cholesky() {
+        Some(ch) => 2.0 * ch.l().diagonal().iter().map(|d| d.ln()).sum::<f64>(),
+        None => f64::NEG_INFINITY,
+    }
+}
+
+/// Predictions for the poses `series` (see the module doc). `scale` are the column scales of
+/// the unit scaling (shared between designs so their indices compare), `new_q` the joint
+/// vectors of the new-pose RMS.
+pub fn evaluate_design(
+    model: &KinematicModel,
+    p: &[f64],
+    series: &[Vec<Vec<f64>>],
+    free: &[usize],
+    noise: f64,
+    scale: &[f64],
+    new_q: &[Vec<f64>],
+) -> Design {
+    let np = model.n_params();
+    let n = free.len();
+    let m = information(model, p, series, free);
+    let ms = DMatrix::from_fn(n, n, |a, b| m[(a, b)] / (scale[a] * scale[b]));
+    let ld = log_det(&ms);
+    let poses: usize = series.iter().map(Vec::len).sum();
+    let observability = if ld.is_finite() && n > 0 {
+        (ld / (2.0 * n as f64)).exp() / (poses.max(1) as f64).sqrt()
+    } else {
+        0.0
+    };
+    let mut std = vec![f64::NAN; np];
+    // Covariance from the eigen-decomposition of the scaled matrix (singular => infinite).
+    let eig = ms.clone().symmetric_eigen();
+    let top = eig.eigenvalues.max();
+    let regular = n > 0 && eig.eigenvalues.min() > 1e-13 * top.max(0.0) && top > 0.0;
+    let cov = if regular {
+        let inv = DMatrix::from_fn(n, n, |a, b| {
+            (0..n)
+                .map(|k| eig.eigenvectors[(a, k)] * eig.eigenvectors[(b, k)] / eig.eigenvalues[k])
+                .sum::<f64>()
+        });
+        Some(DMatrix::from_fn(n, n, |a, b| {
+            noise * noise * inv[(a, b)] / (scale[a] * scale[b])
+        }))
+    } else {
+        None
+    };
+    for (c, &i) in free.iter().enumerate() {
+        std[i] = cov.as_ref().map_or(f64::INFINITY, |c2| c2[(c, c)].sqrt());
+    }
+    let new_pose_rms = match &cov {
+        Some(cov) => new_pose_rms(model, p, free, cov, new_q),
+        None => f64::INFINITY,
+    };
+    Design {
+        std,
+        log_det: ld,
+        observability,
+        new_pose_rms,
+    }
+}
+
+/// Expected RMS (m) of the tool-point error on `new_q` for a parameter covariance `cov` over
+/// `free`, after the best (linearised) rigid alignment.
+pub fn new_pose_rms(
+    model: &KinematicModel,
+    p: &[f64],
+    free: &[usize],
+    cov: &DMatrix<f64>,
+    new_q: &[Vec<f64>],
+) -> f64 {
+    let prep = model.prepare(p);
+    let n = free.len();
+    let rows = 3 * new_q.len();
+    if rows == 0 {
+        return 0.0;
+    }
+    let mut j = DMatrix::zeros(rows, n);
+    let mut b = DMatrix::zeros(rows, 6);
+    for (r, q) in new_q.iter().enumerate() {
+        let (x, jr) = point_jacobian(&prep, q, free);
+        j.view_mut((3 * r, 0), (3, n)).copy_from(&jr);
+        for c in 0..3 {
+            b[(3 * r + c, c)] = 1.0;
+        }
+        // rotation w: w x x
+        for (k, e) in [Vector3::x(), Vector3::y(), Vector3::z()]
+            .iter()
+            .enumerate()
+        {
+            let v = e.cross(&x);
+            for c in 0..3 {
+                b[(3 * r + c, 3 + k)] = v[c];
+            }
+        }
+    }
+    // Project the rigid motions out: A = J - B (B^T B)^-1 B^T J.
+    let btb = b.tr_mul(&b);
+    let Some(ch) = btb.cholesky() else {
+        return f64::NAN;
+    };
+    let a = &j - &b * ch.solve(&b.tr_mul(&j));
+    let ac = &a * cov;
+    (ac.component_mul(&a).sum() / new_q.len() as f64).sqrt()
+}
+
+/// Per-point running sums of the unit-scaled Jacobians of the chosen poses.
+struct Sums {
+    s1: Vec<DMatrix<f64>>,
+    s2: Vec<DMatrix<f64>>,
+    count: Vec<usize>,
+}
+
+impl Sums {
+    fn scatter(&self, s: usize) -> DMatrix<f64> {
+        if self.count[s] == 0 {
+            return DMatrix::zeros(self.s2[s].nrows(), self.s2[s].ncols());
+        }
+        &self.s2[s] - self.s1[s].tr_mul(&self.s1[s]) / self.count[s] as f64
+    }
+}
+
+/// D-optimal selection of `per_point` candidates of each point: greedy add-one, then
+/// exchange passes. `jac[s][c]` is the unit-scaled 3 x n Jacobian of candidate `c` of point
+/// `s`. Returns the chosen candidate indices per point.
+fn select(jac: &[Vec<DMatrix<f64>>], per_point: usize, n: usize) -> Vec<Vec<usize>> {
+    let k = jac.len();
+    let mut sums = Sums {
+        s1: vec![DMatrix::zeros(3, n); k],
+        s2: vec![DMatrix::zeros(n, n); k],
+        count: vec![0; k],
+    };
+    // Ridge: a millionth of the mean information of one candidate per parameter.
+    let total: usize = jac.iter().map(Vec::len).sum();
+    let trace: f64 = jac
+        .iter()
+        .flatten()
+        .map(|j| j.iter().map(|v| v * v).sum::<f64>())
+        .sum();
+    let ridge = 1e-6 * trace / (total.max(1) * n.max(1)) as f64;
+    let base = DMatrix::<f64>::identity(n, n) * ridge;
+    let mut chosen: Vec<Vec<usize>> = vec![Vec::new(); k];
+    let mut m = base.clone();
+    for _ in 0..per_point * k {
+        let Some(minv) = m.clone().try_inverse() else {
+            break;
+        };
+        let mut best: Option<(f64, usize, usize)> = None;
+        for s in 0..k {
+            if chosen[s].len() >= per_point {
+                continue;
+            }
+            let cnt = sums.count[s] as f64;
+            let mean = if cnt > 0.0 {
+                &sums.s1[s] / cnt
+            } else {
+                DMatrix::zeros(3, n)
+            };
+            let w = (cnt / (cnt + 1.0)).sqrt();
+            for (c, j) in jac[s].iter().enumerate() {
+                if chosen[s].contains(&c) {
+                    continue;
+                }
+                let u = (j - &mean) * w; // 3 x n
+                let g = DMatrix::<f64>::identity(3, 3) + &u * &minv * u.transpose();
+                let gain = g.determinant().max(1e-300).ln();
+                if best.is_none_or(|b| gain > b.0) {
+                    best = Some((gain, s, c));
+                }
+            }
+        }
+        let Some((_, s, c)) = best else { break };
+        let old = sums.scatter(s);
+        sums.s1[s] += &jac[s][c];
+        sums.s2[s] += jac[s][c].tr_mul(&jac[s][c]);
+        sums.count[s] += 1;
+        m += sums.scatter(s) - old;
+        chosen[s].push(c);
+    }
+    // Exchange passes on the exact log det (still with the tiny ridge for regularity).
+    let mut current = log_det(&m);
+    for _ in 0..4 {
+        let mut improved = false;
+        for s in 0..k {
+            for slot in 0..chosen[s].len() {
+                let a = chosen[s][slot];
+                let old = sums.scatter(s);
+                let rest = &m - &old;
+                let mut best: Option<(f64, usize)> = None;
+                for (b, jb) in jac[s].iter().enumerate() {
+                    if chosen[s].contains(&b) {
+                        continue;
+                    }
+                    let s1 = &sums.s1[s] - &jac[s][a] + jb;
+                    let s2 = &sums.s2[s] - jac[s][a].tr_mul(&jac[s][a]) + jb.tr_mul(jb);
+                    let sc = s2 - s1.tr_mul(&s1) / sums.count[s] as f64;
+                    let ld = log_det(&(&rest + sc));
+                    if ld > current + 1e-9 && best.is_none_or(|x| ld > x.0) {
+                        best = Some((ld, b));
+                    }
+                }
+                if let Some((ld, b)) = best {
+                    sums.s1[s] = &sums.s1[s] - &jac[s][a] + &jac[s][b];
+                    sums.s2[s] =
+                        &sums.s2[s] - jac[s][a].tr_mul(&jac[s][a]) + jac[s][b].tr_mul(&jac[s][b]);
+                    m = &rest + sums.scatter(s);
+                    chosen[s][slot] = b;
+                    current = ld;
+                    improved = true;
+                }
+            }
+        }
+        if !improved {
+            break;
+        }
+    }
+    chosen
+}
+
+/// Parameters for a problem: the model's parameters with `values` as value and nominal.
+pub fn params_with(model: &KinematicModel, values: &[f64]) -> ParamSet {
+    let mut ps = model.params.clone();
+    for (p, v) in ps.params.iter_mut().zip(values) {
+        p.value = *v;
+        p.nominal = *v;
+    }
+    ps
+}
+
+/// Number of orientations sampled per point.
+fn orientations_per_point(per_point: usize) -> usize {
+    (6 * per_point).clamp(60, 400)
+}
+
+/// Plan the experiment of `file` (see the module doc).
+pub fn run(file: &PlanFile) -> Result<Plan, PlanError> {
+    let spec = &file.spec;
+    let u = spec.units.clone().unwrap_or_default();
+    let units =
+        Units::parse(u.length.as_deref(), u.angle.as_deref()).map_err(|m| file.invalid(m))?;
+    let (l, a) = (units.length, units.angle);
+    let (_, model) =
+        crate::calibrate::build_robot(&spec.robot, spec.model.as_deref(), |p| file.dir.join(p))
+            .map_err(|e| match e {
+                crate::calibrate::RunError::Other(m) => file.invalid(m),
+                other => file.invalid(other.to_string()),
+            })?;
+    // Checks of the request.
+    if spec.points.is_empty() {
+        return Err(file.invalid("points: give at least one fixed point"));
+    }
+    if spec.points.len() > 100 {
+        return Err(file.invalid("points: at most 100 fixed points"));
+    }
+    if spec.poses_per_point < 2 || spec.poses_per_point > 500 {
+        return Err(file.invalid(format!(
+            "poses_per_point: must be 2..=500, got {}",
+            spec.poses_per_point
+        )));
+    }
+    let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
+    if !(spec.noise.is_finite() && spec.noise > 0.0) {
+        return Err(file.invalid(format!(
+            "noise: must be a positive length, got {}",
+            spec.noise
+        )));
+    }
+    let cone = spec.approach.cone * a;
+    if !(cone.is_finite() && cone > 0.0 && cone <= std::f64::consts::PI) {
+        return Err(file.invalid(format!(
+            "approach.cone: the cone is empty or invalid: must be in (0, 180] deg, got {}",
+            spec.approach.cone
+        )));
+    }
+    let axis = Vector3::from(spec.approach.axis);
+    if !finite(&spec.approach.axis) || axis.norm() < 1e-9 {
+        return Err(file.invalid("approach.axis: must be a non-zero finite vector"));
+    }
+    let axis = axis.normalize();
+    if !finite(&spec.tool.xyz) {
+        return Err(file.invalid("tool.xyz: must be finite"));
+    }
+    let z_min = match &spec.keep_out {
+        Some(k) if !k.z_min.is_finite() => {
+            return Err(file.invalid("keep_out.z_min: must be finite"));
+        }
+        Some(k) => Some(k.z_min * l),
+        None => None,
+    };
+    let mut nominal = model.params.nominals();
+    for c in 0..3 {
+        nominal[model.tool_params[c]] = spec.tool.xyz[c] * l;
+    }
+    let prep = model.prepare(&nominal);
+    let axis_only = model.dof() < 6;
+    let per_point = spec.poses_per_point;
+    let mut rng = Rng::new(spec.seed.unwrap_or(1));
+    let keep = |q: &[f64]| {
+        within_limits(&model, q)
+            && z_min.is_none_or(|z| joint_origins(&model, q).iter().all(|o| o.z > z))
+    };
+    // 1. Candidates.
+    let mut cands: Vec<Vec<Candidate>> = Vec::new();
+    let mut points = Vec::new();
+    for (k, pt) in spec.points.iter().enumerate() {
+        if !finite(pt) {
+            return Err(file.invalid(format!("points[{k}]: must be finite")));
+        }
+        let target_p = Vector3::from(*pt) * l;
+        points.push(target_p);
+        // A first solution with the central axis, from random seeds.
+        let mut seeds: Vec<Vec<f64>> = Vec::new();
+        for _ in 0..60 {
+            let q0 = random_q(&model, &mut rng);
+            let t = Target {
+                position: target_p,
+                rotation: frame_with_z(&axis, rng.range(0.0, std::f64::consts::TAU)),
+                axis_only: true,
+            };
+            if let Ok(q) = ik::solve(&prep, &model.limits, &t, &q0) {
+                seeds.push(q);
+                if seeds.len() >= 2 {
+                    break;
+                }
+            }
+        }
+        if seeds.is_empty() {
+            return Err(file.invalid(format!(
+                "points[{k}]: {pt:?} is not reachable by the robot with the tool axis near approach.axis (within the joint limits)"
+            )));
+        }
+        let mut list: Vec<Candidate> = Vec::new();
+        for o in 0..orientations_per_point(per_point) {
+            let d = cap_direction(&axis, cone, &mut rng);
+            let t = Target {
+                position: target_p,
+                rotation: frame_with_z(&d, rng.range(0.0, std::f64::consts::TAU)),
+                axis_only,
+            };
+            let mut tries: Vec<Vec<f64>> = seeds.clone();
+            tries.push(random_q(&model, &mut rng));
+            let mut found: Vec<Vec<f64>> = Vec::new();
+            for s in &tries {
+                let Ok(q) = ik::solve(&prep, &model.limits, &t, s) else {
+                    continue;
+                };
+                let distinct = found
+                    .iter()
+                    .all(|f| f.iter().zip(&q).any(|(x, y)| (x - y).abs() > 0.2));
+                if distinct && keep(&q) {
+                    found.push(q);
+                }
+            }
+            for q in found {
+                list.push(Candidate { orient: o, q });
+            }
+        }
+        let orients = {
+            let mut v: Vec<usize> = list.iter().map(|c| c.orient).collect();
+            v.dedup();
+            v.len()
+        };
+        if orients < per_point {
+            return Err(file.invalid(format!(
+                "points[{k}]: only {orients} of {} sampled orientations within approach.cone are reachable{} (need poses_per_point = {per_point}); widen approach.cone, move the point or lower poses_per_point",
+                orientations_per_point(per_point),
+                if z_min.is_some() { " and above keep_out.z_min" } else { "" }
+            )));
+        }
+        cands.push(list);
+    }
+    // 2. Identifiable set from all candidates.
+    let all: Vec<Vec<Vec<f64>>> = cands
+        .iter()
+        .map(|l| l.iter().map(|c| c.q.clone()).collect())
+        .collect();
+    let problem =
+        crate::calibrate::probe_problem(&model, params_with(&model, &nominal), &all, false)
+            .map_err(|e| file.invalid(e.to_string()))?;
+    let id =
+        identify::analyse(&problem, &identify::Options::default()).map_err(|m| file.invalid(m))?;
+    let free = id.free.clone();
+    let n = free.len();
+    if n == 0 {
+        return Err(file.invalid("no parameter is identifiable from these points"));
+    }
+    // 3. Unit-scaled candidate Jacobians (centred per point over all candidates).
+    let raw: Vec<Vec<DMatrix<f64>>> = all
+        .iter()
+        .map(|s| {
+            s.iter()
+                .map(|q| point_jacobian(&prep, q, &free).1)
+                .collect()
+        })
+        .collect();
+    let m_all = information(&model, &nominal, &all, &free);
+    let scale: Vec<f64> = (0..n)
+        .map(|c| {
+            let v = m_all[(c, c)].sqrt();
+            if v > 0.0 { v } else { 1.0 }
+        })
+        .collect();
+    let jac: Vec<Vec<DMatrix<f64>>> = raw
+        .iter()
+        .map(|s| {
+            s.iter()
+                .map(|j| DMatrix::from_fn(3, n, |r, c| j[(r, c)] / scale[c]))
+                .collect()
+        })
+        .collect();
+    // 4. Selection.
+    let chosen = select(&jac, per_point, n);
+    let series: Vec<Vec<Vec<f64>>> = chosen
+        .iter()
+        .zip(&cands)
+        .map(|(ch, l)| ch.iter().map(|&c| l[c].q.clone()).collect())
+        .collect();
+    // Random baseline: distinct random orientations, the first branch of each.
+    let random_series: Vec<Vec<Vec<f64>>> = cands
+        .iter()
+        .map(|l| {
+            let mut orients: Vec<usize> = l.iter().map(|c| c.orient).collect();
+            orients.dedup();
+            for i in (1..orients.len()).rev() {
+                let j = (rng.next_u64() % (i as u64 + 1)) as usize;
+                orients.swap(i, j);
+            }
+            orients
+                .iter()
+                .take(per_point)
+                .filter_map(|o| l.iter().find(|c| c.orient == *o).map(|c| c.q.clone()))
+                .collect()
+        })
+        .collect();
+    // 5. Predictions.
+    let mut new_rng = Rng::new(spec.seed.unwrap_or(1) ^ 0x5eed);
+    let new_q: Vec<Vec<f64>> = (0..60).map(|_| random_q(&model, &mut new_rng)).collect();
+    let noise = spec.noise * l;
+    let planned = evaluate_design(&model, &nominal, &series, &free, noise, &scale, &new_q);
+    let random = evaluate_design(
+        &model,
+        &nominal,
+        &random_series,
+        &free,
+        noise,
+        &scale,
+        &new_q,
+    );
+    Ok(Plan {
+        candidates: cands.iter().map(Vec::len).collect(),
+        model,
+        nominal,
+        points,
+        series,
+        random_series,
+        verdicts: id.verdicts,
+        free,
+        noise,
+        planned,
+        random,
+        units,
+    })
+}
+
+/// Length or angle value in display units (mm, deg) with its unit name.
+fn display(unit: Unit, v: f64) -> (f64, &'static str) {
+    match unit {
+        Unit::Metre => (v * 1e3, "mm"),
+        Unit::Radian => (v.to_degrees(), "deg"),
+        _ => (v, ""),
+    }
+}
+
+/// Status label of a parameter in the plan.
+fn status(v: &Verdict) -> (&'static str, String) {
+    match v {
+        Verdict::Estimated => ("estimated", String::new()),
+        Verdict::Fixed => ("fixed", String::new()),
+        Verdict::Unidentifiable(r) => ("unidentifiable", r.clone()),
+        Verdict::Weak(r) => ("weak", r.clone()),
+    }
+}
+
+/// `poses.csv`: `series` + joint-name columns, radians (metres for prismatic joints).
+pub fn poses_csv(plan: &Plan) -> String {
+    let mut out = String::from("series");
+    for n in &plan.model.joint_names {
+        out.push(',');
+        out.push_str(n);
+    }
+    out.push('\n');
+    for (k, s) in plan.series.iter().enumerate() {
+        for q in s {
+            out.push_str(&format!("p{k}"));
+            for v in q {
+                out.push_str(&format!(",{v}"));
+            }
+            out.push('\n');
+        }
+    }
+    out
+}
+
+fn num(v: f64) -> serde_json::Value {
+    if v.is_finite() {
+        serde_json::json!(v)
+    } else {
+        serde_json::Value::Null
+    }
+}
+
+/// `plan.json`.
+pub fn plan_json(plan: &Plan) -> serde_json::Value {
+    let params: Vec<serde_json::Value> = plan
+        .model
+        .params
+        .params
+        .iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let (st, reason) = status(&plan.verdicts[i]);
+            let (planned, unit) = display(p.unit, plan.planned.std[i]);
+            let (random, _) = display(p.unit, plan.random.std[i]);
+            serde_json::json!({
+                "name": p.name, "status": st, "reason": reason, "unit": unit,
+                "std_planned": num(planned), "std_random": num(random),
+            })
+        })
+        .collect();
+    let design = |d: &Design| {
+        serde_json::json!({
+            "log_det": num(d.log_det),
+            "observability_index": num(d.observability),
+            "new_pose_rms_mm": num(d.new_pose_rms * 1e3),
+        })
+    };
+    serde_json::json!({
+        "points": plan.points.iter().map(|p| [p.x * 1e3, p.y * 1e3, p.z * 1e3]).collect::<Vec<_>>(),
+        "poses_per_point": plan.series.first().map_or(0, Vec::len),
+        "candidates_per_point": plan.candidates,
+        "noise_mm": plan.noise * 1e3,
+        "identifiable": plan.free.len(),
+        "planned": design(&plan.planned),
+        "random": design(&plan.random),
+        "parameters": params,
+    })
+}
+
+/// `plan.md`.
+pub fn plan_md(plan: &Plan) -> String {
+    let mut s = String::from("# kincal plan\n\n");
+    s.push_str(&format!(
+        "{} fixed points x {} orientations (from {:?} candidates), pointing noise {:.3} mm per axis, {} identifiable parameters.\n\n",
+        plan.points.len(),
+        plan.series.first().map_or(0, Vec::len),
+        plan.candidates,
+        plan.noise * 1e3,
+        plan.free.len()
+    ));
+    s.push_str("| | planned | random (same count) |\n|---|---|---|\n");
+    s.push_str(&format!(
+        "| predicted new-pose RMS (mm) | {:.4} | {:.4} |\n| observability index O1 | {:.4e} | {:.4e} |\n| log det (unit-scaled) | {:.2} | {:.2} |\n\n",
+        plan.planned.new_pose_rms * 1e3,
+        plan.random.new_pose_rms * 1e3,
+        plan.planned.observability,
+        plan.random.observability,
+        plan.planned.log_det,
+        plan.random.log_det
+    ));
+    s.push_str("| parameter | status | std planned | std random | unit |\n|---|---|---|---|---|\n");
+    for (i, p) in plan.model.params.params.iter().enumerate() {
+        let (st, _) = status(&plan.verdicts[i]);
+        let (a, unit) = display(p.unit, plan.planned.std[i]);
+        let (b, _) = display(p.unit, plan.random.std[i]);
+        let f = |v: f64| {
+            if v.is_nan() {
+                "-".to_string()
+            } else {
+                format!("{v:.4}")
+            }
+        };
+        s.push_str(&format!(
+            "| {} | {st} | {} | {} | {unit} |\n",
+            p.name,
+            f(a),
+            f(b)
+        ));
+    }
+    s
+}
+
+/// SVG of the predicted std per estimated parameter (mm for lengths, mrad for angles; log
+/// axis), planned (blue) next to random (orange).
+pub fn std_svg(plan: &Plan) -> Result<String, String> {
+    use plotters::prelude::*;
+    let vals = |d: &Design| -> Vec<f64> {
+        plan.free
+            .iter()
+            .map(|&i| d.std[i] * 1e3)
+            .map(|v| if v.is_finite() { v } else { f64::NAN })
+            .collect()
+    };
+    let (pl, ra) = (vals(&plan.planned), vals(&plan.random));
+    let finite: Vec<f64> = pl
+        .iter()
+        .chain(&ra)
+        .copied()
+        .filter(|v| v.is_finite() && *v > 0.0)
+        .collect();
+    if finite.is_empty() {
+        return Err("plan std plot: no finite values".into());
+    }
+    let lo = finite.iter().copied().fold(f64::INFINITY, f64::min) / 2.0;
+    let hi = finite.iter().copied().fold(0.0, f64::max) * 2.0;
+    let names: Vec<String> = plan
+        .free
+        .iter()
+        .map(|&i| plan.model.params.params[i].name.clone())
+        .collect();
+    let n = names.len();
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, (1100, 600)).into_drawing_area();
+        let e = |e: &dyn std::fmt::Display| e.to_string();
+        root.fill(&WHITE).map_err(|x| e(&x))?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(
+                "predicted std per parameter: planned (blue) vs random (orange)",
+                ("sans-serif", 18),
+            )
+            .margin(10)
+            .x_label_area_size(170)
+            .y_label_area_size(70)
+            .build_cartesian_2d(0f64..n as f64, (lo..hi).log_scale())
+            .map_err(|x| e(&x))?;
+        chart
+            .configure_mesh()
+            .y_desc("std (mm | mrad)")
+            .x_labels(n.max(1))
+            .x_label_formatter(&|x| {
+                let k = x.floor() as usize;
+                names.get(k).cloned().unwrap_or_default()
+            })
+            .x_label_style(
+                ("sans-serif", 10)
+                    .into_font()
+                    .transform(FontTransform::Rotate90),
+            )
+            .draw()
+            .map_err(|x| e(&x))?;
+        let blue = RGBColor(31, 119, 180);
+        let orange = RGBColor(255, 127, 14);
+        for (vals, off, col) in [(&pl, 0.1, blue), (&ra, 0.5, orange)] {
+            chart
+                .draw_series(vals.iter().enumerate().filter(|(_, v)| v.is_finite()).map(
+                    |(k, v)| {
+                        Rectangle::new(
+                            [(k as f64 + off, lo), (k as f64 + off + 0.4, *v)],
+                            col.filled(),
+                        )
+                    },
+                ))
+                .map_err(|x| e(&x))?;
+        }
+        root.present().map_err(|x| e(&x))?;
+    }
+    Ok(svg)
+}
