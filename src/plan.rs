@@ -6,7 +6,8 @@
 //!    angle `approach.cone` around `approach.axis` (and a uniform roll about the tool axis for
 //!    6+ joint arms), each solved by [`crate::ik::solve`] on the nominal model from several
 //!    seeds (IK branches); solutions outside the joint limits or with a joint origin (or the
-//!    flange) below `keep_out.z_min` are dropped.
+//!    flange) below `keep_out.z_min` are dropped (the first joint's origin is fixed to the
+//!    base whatever the pose and is not checked).
 //! 2. *Identifiable set*: [`crate::identify::analyse`] on the probe problem of all candidates
 //!    (gauges and scale held exactly as in `calibrate`).
 //! 3. *Information matrix* of the probe criterion on the identifiable parameters: with the
@@ -221,7 +222,8 @@ fn random_q(model: &KinematicModel, rng: &mut Rng) -> Vec<f64> {
         .collect()
 }
 
-/// World positions of every joint origin and of the flange at `q` (nominal chain).
+/// World positions of every joint origin and of the flange at `q` (nominal chain); the first
+/// is the first joint's origin, fixed to the base.
 pub fn joint_origins(model: &KinematicModel, q: &[f64]) -> Vec<Vector3<f64>> {
     let chain = &model.nominal_chain;
     let mut t = Isometry3::identity();
@@ -613,7 +615,7 @@ pub fn run(file: &PlanFile) -> Result<Plan, PlanError> {
     let mut rng = Rng::new(spec.seed.unwrap_or(1));
     let keep = |q: &[f64]| {
         within_limits(&model, q)
-            && z_min.is_none_or(|z| joint_origins(&model, q).iter().all(|o| o.z > z))
+            && z_min.is_none_or(|z| joint_origins(&model, q).iter().skip(1).all(|o| o.z > z))
     };
     // 1. Candidates.
     let mut cands: Vec<Vec<Candidate>> = Vec::new();

@@ -1,0 +1,324 @@
+//! `kincal plan`: D-optimal probe orientations, predicted stds checked against simulated
+//! calibrations, the information matrix against finite differences, refusals.
+
+use kincal::calibrate::{FreeProblem, probe_problem};
+use kincal::geometry::rigid_align;
+use kincal::ik::{self, Target};
+use kincal::kinematics::KinematicModel;
+use kincal::params::Unit;
+use kincal::plan::{self, Plan, PlanFile};
+use kincal::simulate::Rng;
+use kincal::solver::lm;
+use nalgebra::Vector3;
+use std::path::{Path, PathBuf};
+
+const UR10E_PLAN: &str = include_str!("../configs/plan-ur10e.yaml");
+
+fn configs() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("configs")
+}
+
+/// The shipped UR10e plan with `edit` applied to its text.
+fn plan_text(text: &str) -> Result<Plan, String> {
+    let f = PlanFile::parse(text, &configs().join("test-plan.yaml")).map_err(|e| e.to_string())?;
+    plan::run(&f).map_err(|e| e.to_string())
+}
+
+fn with_seed(seed: u64, ppp: usize) -> String {
+    UR10E_PLAN
+        .replace("seed: 1", &format!("seed: {seed}"))
+        .replace("poses_per_point: 12", &format!("poses_per_point: {ppp}"))
+}
+
+#[test]
+fn planned_orientations_predict_smaller_stds_and_new_pose_rms_than_random_ones() {
+    for seed in [1, 2, 3] {
+        let p = plan_text(&with_seed(seed, 12)).unwrap();
+        assert_eq!(p.series.iter().map(Vec::len).collect::<Vec<_>>(), [12; 3]);
+        assert_eq!(
+            p.random_series.iter().map(Vec::len).collect::<Vec<_>>(),
+            [12; 3]
+        );
+        assert!(
+            p.planned.log_det > p.random.log_det,
+            "seed {seed}: {} vs {}",
+            p.planned.log_det,
+            p.random.log_det
+        );
+        assert!(p.planned.observability > p.random.observability);
+        let ratio = p.planned.new_pose_rms / p.random.new_pose_rms;
+        eprintln!(
+            "seed {seed}: predicted new-pose RMS planned {:.4} mm, random {:.4} mm (ratio {ratio:.3})",
+            p.planned.new_pose_rms * 1e3,
+            p.random.new_pose_rms * 1e3
+        );
+        assert!(ratio < 0.9, "seed {seed}: ratio {ratio}");
+        // Most parameters are better determined (D-optimality trades a few).
+        let better = p
+            .free
+            .iter()
+            .filter(|&&i| p.planned.std[i] < p.random.std[i])
+            .count();
+        assert!(
+            better * 4 >= p.free.len() * 3,
+            "{better} of {}",
+            p.free.len()
+        );
+    }
+}
+
+#[test]
+fn information_matrix_matches_finite_differences() {
+    let p = plan_text(&with_seed(4, 6)).unwrap();
+    let m = plan::information(&p.model, &p.nominal, &p.series, &p.free);
+    // Finite-difference tool-point Jacobians, centred per point.
+    let h = 1e-6;
+    let n = p.free.len();
+    let mut fd = nalgebra::DMatrix::zeros(n, n);
+    for s in &p.series {
+        let jac: Vec<nalgebra::DMatrix<f64>> = s
+            .iter()
+            .map(|q| {
+                nalgebra::DMatrix::from_fn(3, n, |r, c| {
+                    let mut a = p.nominal.clone();
+                    let mut b = p.nominal.clone();
+                    a[p.free[c]] += h;
+                    b[p.free[c]] -= h;
+                    let pa = p.model.prepare(&a).pose(q).position;
+                    let pb = p.model.prepare(&b).pose(q).position;
+                    (pa[r] - pb[r]) / (2.0 * h)
+                })
+            })
+            .collect();
+        let mean = jac
+            .iter()
+            .fold(nalgebra::DMatrix::zeros(3, n), |a, b| a + b)
+            / jac.len() as f64;
+        for j in &jac {
+            let d = j - &mean;
+            fd += d.tr_mul(&d);
+        }
+    }
+    for a in 0..n {
+        for b in 0..n {
+            let tol = 1e-6 * (m[(a, a)] * m[(b, b)]).sqrt();
+            assert!(
+                (m[(a, b)] - fd[(a, b)]).abs() < tol,
+                "M[{a},{b}] {} vs fd {}",
+                m[(a, b)],
+                fd[(a, b)]
+            );
+        }
+    }
+}
+
+/// Simulate the planned (or random) experiment on a true robot: at every planned pose the true
+/// robot puts the tool at the fixed point (plus pointing noise) in the planned orientation.
+fn simulate(
+    p: &Plan,
+    series: &[Vec<Vec<f64>>],
+    truth: &[f64],
+    rng: &mut Rng,
+) -> Vec<Vec<Vec<f64>>> {
+    let nominal = p.model.prepare(&p.nominal);
+    let tp = p.model.prepare(truth);
+    series
+        .iter()
+        .zip(&p.points)
+        .map(|(s, pt)| {
+            s.iter()
+                .map(|q| {
+                    let noise = Vector3::new(rng.normal(), rng.normal(), rng.normal()) * p.noise;
+                    let t = Target {
+                        position: pt + noise,
+                        rotation: nominal.pose(q).rotation,
+                        axis_only: false,
+                    };
+                    ik::solve(&tp, &p.model.limits, &t, q).unwrap()
+                })
+                .collect()
+        })
+        .collect()
+}
+
+/// Calibrate the plan's identifiable parameters from the nominal start.
+fn calibrate(p: &Plan, data: &[Vec<Vec<f64>>]) -> Vec<f64> {
+    let problem = probe_problem(
+        &p.model,
+        plan::params_with(&p.model, &p.nominal),
+        data,
+        false,
+    )
+    .unwrap();
+    let fp = FreeProblem {
+        problem: &problem,
+        free: &p.free,
+        base: p.nominal.clone(),
+    };
+    let z0: Vec<f64> = p.free.iter().map(|&i| p.nominal[i]).collect();
+    let st = lm::Settings {
+        delta: 0.0,
+        x_tol: 1e-14,
+        max_iterations: 100,
+        ..Default::default()
+    };
+    let sol = lm::solve(&fp, &z0, &st, |_| {});
+    assert!(sol.status.is_converged(), "{:?}", sol.status);
+    fp.expand(&sol.x)
+}
+
+fn truth_of(p: &Plan, rng: &mut Rng) -> Vec<f64> {
+    let mut truth = p.nominal.clone();
+    for &i in &p.free {
+        truth[i] += match p.model.params.params[i].unit {
+            Unit::Metre => 0.5e-3,
+            _ => 0.05f64.to_radians(),
+        } * rng.normal();
+    }
+    truth
+}
+
+#[test]
+fn predicted_stds_match_the_scatter_of_simulated_calibrations() {
+    let p = plan_text(&with_seed(1, 12)).unwrap();
+    let mut rng = Rng::new(99);
+    let truth = truth_of(&p, &mut rng);
+    let draws = 40;
+    let mut est: Vec<Vec<f64>> = Vec::new();
+    for _ in 0..draws {
+        let data = simulate(&p, &p.series, &truth, &mut rng);
+        est.push(calibrate(&p, &data));
+    }
+    let mut ratios = Vec::new();
+    for &i in &p.free {
+        let mean = est.iter().map(|x| x[i]).sum::<f64>() / draws as f64;
+        let var = est.iter().map(|x| (x[i] - mean).powi(2)).sum::<f64>() / (draws - 1) as f64;
+        let ratio = var.sqrt() / p.planned.std[i];
+        eprintln!(
+            "{}: scatter / predicted = {ratio:.3}",
+            p.model.params.params[i].name
+        );
+        ratios.push(ratio);
+    }
+    for (r, &i) in ratios.iter().zip(&p.free) {
+        assert!(
+            (0.7..=1.4).contains(r),
+            "{}: scatter / predicted std {r}",
+            p.model.params.params[i].name
+        );
+    }
+    let mean = ratios.iter().sum::<f64>() / ratios.len() as f64;
+    assert!((0.85..=1.15).contains(&mean), "mean ratio {mean}");
+}
+
+/// RMS (m) of the estimate's tool points against the truth's on new random poses, after the
+/// best rigid alignment.
+fn new_pose_rms(model: &KinematicModel, est: &[f64], truth: &[f64], rng: &mut Rng) -> f64 {
+    let (pe, pt) = (model.prepare(est), model.prepare(truth));
+    let (mut a, mut b) = (Vec::new(), Vec::new());
+    for _ in 0..60 {
+        let q: Vec<f64> = (0..model.dof()).map(|_| rng.range(-2.8, 2.8)).collect();
+        a.push(pe.pose(&q).position);
+        b.push(pt.pose(&q).position);
+    }
+    rigid_align(&a, &b).unwrap().rms
+}
+
+#[test]
+fn calibrating_from_planned_poses_predicts_new_poses_better_than_random_orientations() {
+    let mut ratios = Vec::new();
+    for seed in [1, 2, 3, 4, 5] {
+        let p = plan_text(&with_seed(seed, 12)).unwrap();
+        let mut rng = Rng::new(100 + seed);
+        let truth = truth_of(&p, &mut rng);
+        let (mut sp, mut sr) = (0.0, 0.0);
+        for _ in 0..5 {
+            let ep = calibrate(&p, &simulate(&p, &p.series, &truth, &mut rng));
+            let er = calibrate(&p, &simulate(&p, &p.random_series, &truth, &mut rng));
+            let mut r2 = Rng::new(7);
+            sp += new_pose_rms(&p.model, &ep, &truth, &mut r2).powi(2);
+            let mut r2 = Rng::new(7);
+            sr += new_pose_rms(&p.model, &er, &truth, &mut r2).powi(2);
+        }
+        let ratio = (sp / sr).sqrt();
+        eprintln!("seed {seed}: actual new-pose RMS planned / random = {ratio:.3}");
+        ratios.push(ratio);
+    }
+    ratios.sort_by(f64::total_cmp);
+    assert!(ratios[2] <= 0.7, "median ratio {}", ratios[2]);
+}
+
+#[test]
+fn every_planned_pose_is_within_the_limits_and_above_the_keep_out_plane_and_loads_as_csv() {
+    let text = with_seed(2, 8).replace("z_min: -50", "z_min: 20");
+    let p = plan_text(&text).unwrap();
+    for q in p.series.iter().flatten() {
+        for (v, (lo, hi)) in q.iter().zip(&p.model.limits) {
+            assert!(lo.is_none_or(|lo| *v >= lo) && hi.is_none_or(|hi| *v <= hi));
+        }
+        // Every joint origin that moves (the first is fixed to the base) and the flange.
+        for o in plan::joint_origins(&p.model, q).iter().skip(1) {
+            assert!(o.z > 0.020, "joint origin at z {} m", o.z);
+        }
+    }
+    // Every planned pose reaches its point on the nominal model.
+    for (s, pt) in p.series.iter().zip(&p.points) {
+        let prep = p.model.prepare(&p.nominal);
+        for q in s {
+            assert!((prep.pose(q).position - pt).norm() < 1e-9);
+        }
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("poses.csv");
+    std::fs::write(&path, plan::poses_csv(&p)).unwrap();
+    let data = kincal::data::csv::load_csv(
+        &path,
+        &p.model.joint_names,
+        &p.model.limits,
+        &Default::default(),
+    )
+    .unwrap();
+    let flat: Vec<Vec<f64>> = p.series.iter().flatten().cloned().collect();
+    assert_eq!(data.q, flat);
+    assert!(plan::std_svg(&p).unwrap().contains("<svg"));
+    let md = plan::plan_md(&p);
+    assert!(md.contains("predicted new-pose RMS") && md.contains("wrist_1_joint.theta"));
+}
+
+#[test]
+fn impossible_requests_are_refused_with_clear_errors() {
+    let cases = [
+        (
+            UR10E_PLAN.replace("[700, -200, 0]", "[5000, 0, 0]"),
+            vec!["points[0]", "not reachable"],
+        ),
+        (
+            UR10E_PLAN.replace("cone: 45", "cone: 0"),
+            vec!["approach.cone", "empty"],
+        ),
+        (
+            // Tool axis pointing up at points on the table: the flange would be below the plane.
+            UR10E_PLAN.replace("axis: [0, 0, -1], cone: 45", "axis: [0, 0, 1], cone: 10"),
+            vec!["points[0]", "keep_out.z_min"],
+        ),
+        (
+            UR10E_PLAN.replace("poses_per_point: 12", "poses_per_point: 12\nposes: 3"),
+            vec!["poses"],
+        ),
+        (
+            UR10E_PLAN.replace("noise: 0.08", "noise: -1"),
+            vec!["noise"],
+        ),
+        (
+            UR10E_PLAN.replace("poses_per_point: 12", "poses_per_point: 1"),
+            vec!["poses_per_point"],
+        ),
+    ];
+    for (text, needles) in cases {
+        let err = plan_text(&text).unwrap_err();
+        assert!(err.contains("test-plan.yaml"), "{err}");
+        for n in needles {
+            assert!(err.contains(n), "`{n}` missing in: {err}");
+        }
+    }
+}
