@@ -133,6 +133,24 @@ fn calibrate_with_weak(problem: &Problem, refit: bool) -> f64 {
     lm::solve(&fp2, &z2, &s, |_| {}).final_cost
 }
 
+/// Identify and solve with a prior row on every estimated parameter (MAP, as the default
+/// tolerance model of the `full` error model does): the cost of priors against `calibrate`.
+fn calibrate_with_priors(problem: &Problem) -> f64 {
+    let id = identify::analyse(problem, &identify::Options::default()).expect("identifiability");
+    let x0 = problem.params.values();
+    let fp = FreeProblem {
+        problem,
+        free: &id.free,
+        base: x0.clone(),
+    };
+    let z0: Vec<f64> = id.free.iter().map(|&i| x0[i]).collect();
+    let pri = kincal::calibrate::Priored {
+        inner: &fp,
+        priors: (0..z0.len()).map(|c| (c, z0[c], 0.1)).collect(),
+    };
+    lm::solve(&pri, &z0, &lm::Settings::default(), |_| {}).final_cost
+}
+
 fn bench(c: &mut Criterion) {
     for (name, points, poses) in [("ur10e_3x21", 3, 21), ("ur10e_7x200", 7, 200)] {
         let (model, start, series) = setup(points, poses);
@@ -145,6 +163,9 @@ fn bench(c: &mut Criterion) {
         g.sample_size(if poses > 100 { 20 } else { 100 });
         g.bench_function("identify_and_solve_analytic", |b| {
             b.iter(|| black_box(calibrate(&problem, false)))
+        });
+        g.bench_function("identify_and_solve_with_priors", |b| {
+            b.iter(|| black_box(calibrate_with_priors(&problem)))
         });
         g.bench_function("identify_solve_and_weak_analysis", |b| {
             b.iter(|| black_box(calibrate_with_weak(&problem, false)))
