@@ -1,8 +1,8 @@
 //! Overhead of a dynamic plugin call (through the C ABI) versus the same model built in:
 //! the `plane-contact` example evaluated on UR10e poses, residuals and Jacobians, for a
 //! large batch (256 rows: per-row cost) and the smallest one (4 rows: fixed cost per call, FFI +
-//! `catch_unwind` + slice checks). The plugin is built in
-//! release into `target/plugin-bench` first. Seeded random joint vectors.
+//! `catch_unwind` + slice checks). The plugin is a dev-dependency, so `cargo bench` has built its
+//! cdylib beside the bench binary. Seeded random joint vectors.
 
 #[path = "../tests/common/build_plugins.rs"]
 mod build_plugins;
@@ -25,7 +25,7 @@ fn ur10e() -> KinematicModel {
 }
 
 fn bench(c: &mut Criterion) {
-    let dir = build_plugins::build(&["kincal-plane-contact"], true, "plugin-bench");
+    let dir = build_plugins::deps_dir();
     let dynamic = kincal::plugin_host::load(&build_plugins::lib_file(&dir, "kincal-plane-contact"))
         .expect("the example plugin loads");
     let model = ur10e();
@@ -95,7 +95,7 @@ fn bench(c: &mut Criterion) {
 
 fn check_same_numbers(_: &mut Criterion) {
     // Not a timing: the two paths must compute the same residuals (guards the bench itself).
-    let dir = build_plugins::build(&["kincal-plane-contact"], true, "plugin-bench");
+    let dir = build_plugins::deps_dir();
     let dynamic =
         kincal::plugin_host::load(&build_plugins::lib_file(&dir, "kincal-plane-contact")).unwrap();
     let model = ur10e();

@@ -1,7 +1,7 @@
 //! Dynamic plugins through the C ABI: the example `plane-contact` cdylib loaded and used in a
 //! simulated calibration end to end (truth recovered), and faulty libraries (no entry symbol,
 //! another ABI major, a panic inside a call) giving clear errors while the host lives.
-//! The cdylibs are built by the test into `target/plugin-tests`.
+//! The cdylibs are dev-dependencies, built by the same `cargo test` (tests/common/build_plugins.rs).
 
 #[path = "common/build_plugins.rs"]
 mod build_plugins;

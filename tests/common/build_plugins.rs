@@ -1,9 +1,10 @@
-//! Build plugin `cdylib`s of the workspace from a test or bench, into a separate target
-//! directory under `target/` (no lock contention with the running `cargo test`).
+//! The plugin `cdylib`s used by tests and benches. They are dev-dependencies of `kincal`, so the
+//! `cargo test` / `cargo bench` that builds the test binary has already built them, with the same
+//! profile, into the same target directory (`CARGO_TARGET_DIR` respected): no nested cargo run.
+//! They are found from the running binary's own path, `<target>/<profile>/deps/<test>-<hash>`.
 #![allow(dead_code)]
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 use std::sync::OnceLock;
 
 /// The plugin crates used by the tests: the example and the faulty fixtures.
@@ -14,34 +15,43 @@ pub const TEST_PLUGINS: &[&str] = &[
     "kincal-test-panics",
 ];
 
-/// Build `packages` into `target/<dir>` (release or the dev profile); returns the output
-/// directory of the libraries. Panics with cargo's output on failure.
-pub fn build(packages: &[&str], release: bool, dir: &str) -> PathBuf {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let target = root.join("target").join(dir);
-    let mut cmd = Command::new(env!("CARGO"));
-    cmd.current_dir(root)
-        .args(["build", "--quiet", "--target-dir"])
-        .arg(&target);
-    if release {
-        cmd.arg("--release");
-    }
-    for p in packages {
-        cmd.args(["-p", p]);
-    }
-    let out = cmd.output().expect("cargo can be run");
-    assert!(
-        out.status.success(),
-        "building {packages:?} failed:\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    target.join(if release { "release" } else { "debug" })
+/// `<target>/<profile>/deps`, where cargo puts the running test binary and the cdylibs of its
+/// dependencies.
+pub fn deps_dir() -> PathBuf {
+    let exe = std::env::current_exe().expect("the test binary knows its path");
+    exe.parent()
+        .expect("the test binary lives in <target>/<profile>/deps")
+        .to_path_buf()
 }
 
-/// The test plugins, built once per test binary (dev profile, `target/plugin-tests`).
+/// A directory holding exactly the test plugins (copied from [`deps_dir`] into
+/// `<target>/<profile>/plugin-tests`, once per test binary), so it can serve as
+/// `KINCAL_PLUGIN_PATH` without the proc-macro libraries that share `deps/`.
 pub fn test_plugins_dir() -> &'static Path {
     static DIR: OnceLock<PathBuf> = OnceLock::new();
-    DIR.get_or_init(|| build(TEST_PLUGINS, false, "plugin-tests"))
+    DIR.get_or_init(|| {
+        let deps = deps_dir();
+        let dir = deps
+            .parent()
+            .expect("<target>/<profile>")
+            .join("plugin-tests");
+        std::fs::create_dir_all(&dir).expect("create <target>/<profile>/plugin-tests");
+        for name in TEST_PLUGINS {
+            let from = lib_file(&deps, name);
+            assert!(
+                from.is_file(),
+                "{} is missing: {name} is a dev-dependency of kincal, so `cargo test` builds it; \
+                 run the tests through cargo",
+                from.display()
+            );
+            let to = lib_file(&dir, name);
+            // copy then rename: a library another process has loaded is never overwritten in place
+            let tmp = dir.join(format!(".{name}.{}.tmp", std::process::id()));
+            std::fs::copy(&from, &tmp).expect("copy a test plugin");
+            std::fs::rename(&tmp, &to).expect("move a test plugin into place");
+        }
+        dir
+    })
 }
 
 /// File name of the cdylib of crate `name` in `dir` (`libkincal_x.so`, `kincal_x.dll`, ...).
