@@ -868,7 +868,7 @@ pub fn prepare(config_path: &Path, out_override: Option<&Path>) -> Result<Run, R
     };
     let origins = loaded.iter().map(|m| m.data.table.origin.clone()).collect();
     let out_dir = match out_override {
-        Some(p) => p.to_path_buf(),
+        Some(p) => crate::io::normalize_path(p),
         None => cfg
             .raw
             .output

@@ -229,12 +229,13 @@ impl Config {
         }
     }
 
-    /// A path relative to the config's directory.
+    /// A path relative to the config's directory, normalised (`configs/../out` -> `out`,
+    /// [`crate::io::normalize_path`]).
     pub fn resolve(&self, p: &Path) -> PathBuf {
-        if p.is_absolute() {
+        crate::io::normalize_path(&if p.is_absolute() {
             p.to_path_buf()
         } else {
             self.dir.join(p)
-        }
+        })
     }
 }

@@ -1,7 +1,45 @@
 //! Safe output: atomic file writes and output-directory checks.
 
 use std::io::Write;
-use std::path::Path;
+use std::path::{Component, Path, PathBuf};
+
+/// `path` with `.` components dropped and every `dir/..` pair removed where that is the same
+/// place on disk: `configs/../out/x` -> `out/x`. A `..` after a symbolic link (whose parent is
+/// elsewhere) or after another `..` is kept, so the result always names the same file; an empty
+/// result is `.`. Used for every path kincal resolves from a config and prints.
+pub fn normalize_path(path: &Path) -> PathBuf {
+    let mut out = PathBuf::new();
+    let mut normals = 0usize; // trailing Normal components of `out` that a `..` may cancel
+    for c in path.components() {
+        match c {
+            Component::CurDir => {}
+            Component::ParentDir
+                if normals > 0 && !out.symlink_metadata().is_ok_and(|m| m.is_symlink()) =>
+            {
+                out.pop();
+                normals -= 1;
+            }
+            Component::ParentDir => {
+                // `/..` is `/`
+                if !matches!(out.components().next_back(), Some(Component::RootDir)) {
+                    out.push("..");
+                }
+            }
+            Component::Normal(n) => {
+                out.push(n);
+                normals += 1;
+            }
+            other => {
+                out.push(other.as_os_str());
+                normals = 0;
+            }
+        }
+    }
+    if out.as_os_str().is_empty() {
+        out.push(".");
+    }
+    out
+}
 
 fn named(path: &Path, what: &str, e: std::io::Error) -> std::io::Error {
     std::io::Error::new(e.kind(), format!("{what} `{}`: {e}", path.display()))
@@ -101,6 +139,34 @@ mod tests {
         assert!(e.to_string().contains(&target.display().to_string()), "{e}");
         assert!(target.is_dir());
         assert_eq!(entries(dir.path()), vec!["sub"]);
+    }
+
+    #[test]
+    fn paths_are_normalised_lexically() {
+        for (given, want) in [
+            ("configs/../out/x", "out/x"),
+            ("./configs/./data/a.csv", "configs/data/a.csv"),
+            ("configs/../../shared/data", "../shared/data"),
+            ("a/b/../../..", ".."),
+            ("a/..", "."),
+            ("../../x", "../../x"),
+            ("/a/../b", "/b"),
+            ("/..", "/"),
+        ] {
+            assert_eq!(normalize_path(Path::new(given)), Path::new(want), "{given}");
+        }
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn a_dotdot_after_a_symlink_is_kept() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::create_dir_all(dir.path().join("real/deep")).unwrap();
+        std::os::unix::fs::symlink(dir.path().join("real/deep"), dir.path().join("link")).unwrap();
+        let p = dir.path().join("link/../x");
+        assert_eq!(normalize_path(&p), p);
+        let q = dir.path().join("real/deep/../x");
+        assert_eq!(normalize_path(&q), dir.path().join("real/x"));
     }
 
     #[test]

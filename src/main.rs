@@ -14,7 +14,7 @@ use std::process::ExitCode;
     about = "Kinematic calibration of serial robot arms (fixed-point probe method and more)"
 )]
 struct Cli {
-    /// No progress or tables on the terminal (errors still go to stderr).
+    /// Print only warnings and errors (on stderr): no progress, notes or tables.
     #[arg(long, global = true)]
     quiet: bool,
     /// Print a machine-readable JSON summary on stdout.
@@ -140,7 +140,7 @@ fn run(cli: &Cli) -> Result<()> {
             output,
             base,
             tip,
-        } => cmd_convert(input, *to, output, base.as_deref(), tip.as_deref()),
+        } => cmd_convert(cli, input, *to, output, base.as_deref(), tip.as_deref()),
         Command::Plugins { libraries, config } => cmd_plugins(cli, libraries, config.as_deref()),
         Command::Validate {
             data,
@@ -223,8 +223,52 @@ fn cmd_check(cli: &Cli, config: &Path) -> Result<()> {
         for w in &run.warnings {
             println!("  warning: {w}");
         }
+    } else {
+        print_warnings(&run);
     }
     Ok(())
+}
+
+/// The run's loading warnings on stderr (what `--quiet` and `--json` still show).
+fn print_warnings(run: &Run) {
+    for w in &run.warnings {
+        eprintln!("warning: {w}");
+    }
+}
+
+/// Left-aligned first column, the others right-aligned except the last; widths from the content.
+fn print_table(head: &[&str], rows: &[Vec<String>]) {
+    let n = head.len();
+    let w: Vec<usize> = (0..n)
+        .map(|c| {
+            rows.iter()
+                .map(|r| r.get(c).map_or(0, |v| v.chars().count()))
+                .fold(head[c].len(), usize::max)
+        })
+        .collect();
+    let line = |cells: Vec<&str>| {
+        let mut s = String::new();
+        for (c, v) in cells.iter().enumerate() {
+            let pad = w[c].saturating_sub(v.chars().count());
+            if c == 0 || c + 1 == n {
+                s.push_str(v);
+                if c + 1 < n {
+                    s.push_str(&" ".repeat(pad));
+                }
+            } else {
+                s.push_str(&" ".repeat(pad));
+                s.push_str(v);
+            }
+            if c + 1 < n {
+                s.push_str("  ");
+            }
+        }
+        println!("{}", s.trim_end());
+    };
+    line(head.to_vec());
+    for r in rows {
+        line(r.iter().map(String::as_str).collect());
+    }
 }
 
 fn cmd_calibrate(cli: &Cli, config: &Path, out: Option<&Path>) -> Result<()> {
@@ -232,6 +276,11 @@ fn cmd_calibrate(cli: &Cli, config: &Path, out: Option<&Path>) -> Result<()> {
     let quiet = cli.quiet || cli.json;
     if !quiet {
         print!("{}", identifiability_table(&run));
+        for w in &run.warnings {
+            println!("  warning: {w}");
+        }
+    } else {
+        print_warnings(&run);
     }
     let bar = (kincal::progress_enabled() && !quiet).then(|| {
         let b = indicatif::ProgressBar::new(run.lm.max_iterations as u64);
@@ -271,33 +320,15 @@ fn cmd_calibrate(cli: &Cli, config: &Path, out: Option<&Path>) -> Result<()> {
         );
     } else if !cli.quiet {
         println!(
-            "J: {:.6} mm^2 -> {:.6} mm^2 ({:.1}x lower) in {} iterations, status {}",
-            rep.initial_cost * 1e6,
-            rep.final_cost * 1e6,
-            rep.initial_cost / rep.final_cost.max(1e-300),
+            "J: {} in {} iterations, status {}",
+            report::cost_summary(rep.initial_cost, rep.final_cost),
             rep.iterations,
             rep.status
         );
-        println!(
-            "{:<28} {:>14} {:>14} {:>11} {:>10}  status",
-            "parameter", "nominal", "estimate", "change", "std"
-        );
-        for p in &rep.parameters {
-            let (n, u) = report::human(p.nominal, &p.unit);
-            let (e, _) = report::human(p.estimate, &p.unit);
-            let sd = p
-                .std
-                .map(|v| format!("{:.4}", report::human(v, &p.unit).0))
-                .unwrap_or_else(|| "-".into());
-            println!(
-                "{:<28} {:>10.4} {u:<3} {:>10.4} {u:<3} {:>+11.4} {:>10}  {}",
-                p.name,
-                n,
-                e,
-                e - n,
-                sd,
-                p.status
-            );
+        let (head, rows) = report::parameter_table(&rep);
+        print_table(&head, &rows);
+        if head.contains(&"start") {
+            println!("({})", report::PARAMETER_TABLE_NOTE);
         }
         for s in &rep.series {
             println!(
@@ -314,14 +345,36 @@ fn cmd_calibrate(cli: &Cli, config: &Path, out: Option<&Path>) -> Result<()> {
                 v.map(|v| format!("{:.4} mm", v * 1e3))
                     .unwrap_or_else(|| "-".into())
             };
+            // nominal model -> [start of the solve, if different] -> calibrated
+            let chain = |a: f64, b: f64, c: f64| {
+                if a == b {
+                    format!("{:.4} mm -> {:.4} mm", a * 1e3, c * 1e3)
+                } else {
+                    format!(
+                        "{:.4} mm (start {:.4} mm) -> {:.4} mm",
+                        a * 1e3,
+                        b * 1e3,
+                        c * 1e3
+                    )
+                }
+            };
+            let d = match (
+                e.nominal.distance_error,
+                e.start.distance_error,
+                e.calibrated.distance_error,
+            ) {
+                (Some(a), Some(b), Some(c)) => chain(a, b, c),
+                (a, _, c) => format!("{} -> {}", f(a), f(c)),
+            };
             println!(
-                "held-out {}: {} poses, consistency {:.4} mm -> {:.4} mm, distance error {} -> {}",
+                "held-out {}: {} poses, consistency (nominal model -> calibrated) {}, distance error {d}",
                 e.name,
                 e.poses,
-                e.nominal.consistency * 1e3,
-                e.calibrated.consistency * 1e3,
-                f(e.nominal.distance_error),
-                f(e.calibrated.distance_error)
+                chain(
+                    e.nominal.consistency,
+                    e.start.consistency,
+                    e.calibrated.consistency
+                ),
             );
         }
         println!(
@@ -462,6 +515,7 @@ fn cmd_simulate(cli: &Cli, spec_path: &Path, out: &Path) -> Result<()> {
 }
 
 fn cmd_convert(
+    cli: &Cli,
     input: &Path,
     to: Format,
     output: &Path,
@@ -478,13 +532,13 @@ fn cmd_convert(
         (true, Format::Dh) => {
             let src = kincal::model::urdf::load_urdf(input, base, tip)?;
             let (dh, flange, notes) = kincal::model::dh_from_chain::dh_of_chain(&src.chain)?;
-            for n in &notes {
+            for n in notes.iter().filter(|_| !cli.quiet) {
                 eprintln!("note: {n}");
             }
             let mut dh = dh;
             // The flange rotation is not part of a DH table; its translation becomes the tool.
             let t = flange.translation.vector;
-            if flange.rotation.angle() > 1e-12 {
+            if flange.rotation.angle() > 1e-12 && !cli.quiet {
                 eprintln!(
                     "note: the tip frame is rotated by {:.6} rad from DH frame n; the DH table keeps the tip point (as `tool`), not its orientation",
                     flange.rotation.angle()

@@ -14,8 +14,13 @@ pub struct ParamRow {
     pub name: String,
     /// Unit (SI).
     pub unit: String,
-    /// Nominal value.
+    /// Nominal value: the robot model file's (0 for a TCP the file does not give, a plugin's
+    /// declared nominal for its own parameters).
     pub nominal: f64,
+    /// The value the solve started from: the nominal, unless the run started it elsewhere (TCP
+    /// by pivot calibration or given in the config, a plugin's closed-form start, a rule's
+    /// `value`).
+    pub start: f64,
     /// Estimate.
     pub estimate: f64,
     /// Standard deviation (null where not estimated).
@@ -126,8 +131,10 @@ pub struct EvalRow {
     pub name: String,
     /// Poses in the set.
     pub poses: usize,
-    /// Metrics with the starting (nominal) parameters.
+    /// Metrics with the plain nominal model (the robot file, its TCP or none).
     pub nominal: crate::calibrate::EvalMetrics,
+    /// Metrics with the start of the solve (nominal model with the TCP start, e.g. by pivot).
+    pub start: crate::calibrate::EvalMetrics,
     /// Metrics with the calibrated parameters.
     pub calibrated: crate::calibrate::EvalMetrics,
 }
@@ -152,9 +159,30 @@ fn series_points(run: &Run, k: usize, rows: &[usize], x: &[f64]) -> Vec<[f64; 3]
     rows.iter().map(|&r| all[r]).collect()
 }
 
+/// The nominal value of every parameter of a run, as the robot model and the plugins define it
+/// (the run's parameter set carries the start values in `nominal`: pivot TCP, closed-form
+/// plugin starts): the model's own parameters from the model, each measurement's own
+/// parameters from its declared specs, the rest (compliances) as the run has them.
+pub fn model_nominals(run: &Run) -> Vec<f64> {
+    let pr = &run.problem;
+    let mut v = pr.params.nominals();
+    let kin = pr.model.params.nominals();
+    let nk = kin.len().min(v.len());
+    v[..nk].copy_from_slice(&kin[..nk]);
+    for inst in &pr.instances {
+        for (j, spec) in inst.measurement.own_params().iter().enumerate() {
+            if let Some(x) = v.get_mut(inst.own_start + j) {
+                *x = spec.nominal;
+            }
+        }
+    }
+    v
+}
+
 /// Build the report of a solved run.
 pub fn build(run: &Run, out: &Outcome) -> Report {
     let p = &run.problem.params.params;
+    let nominals = model_nominals(run);
     let parameters = p
         .iter()
         .enumerate()
@@ -163,7 +191,8 @@ pub fn build(run: &Run, out: &Outcome) -> Report {
             ParamRow {
                 name: par.name.clone(),
                 unit: par.unit.symbol().into(),
-                nominal: par.nominal,
+                nominal: nominals[i],
+                start: out.x0[i],
                 estimate: out.x[i],
                 std: out.std[i].is_finite().then_some(out.std[i]),
                 status: status.into(),
@@ -269,7 +298,8 @@ pub fn build(run: &Run, out: &Outcome) -> Report {
                 EvalRow {
                     name: set.name.clone(),
                     poses: set.series.iter().map(|s| s.1.len()).sum(),
-                    nominal: crate::calibrate::evaluate_set(&run.problem.model, &out.x0[..nk], set),
+                    nominal: crate::calibrate::evaluate_set(&run.problem.model, &nominals[..nk], set),
+                    start: crate::calibrate::evaluate_set(&run.problem.model, &out.x0[..nk], set),
                     calibrated: crate::calibrate::evaluate_set(&run.problem.model, &out.x[..nk], set),
                 }
             })
@@ -285,14 +315,99 @@ pub fn build(run: &Run, out: &Outcome) -> Report {
     }
 }
 
-/// Value and unit for humans: lengths in mm, angles in deg.
-pub fn human(v: f64, unit: &str) -> (f64, &'static str) {
+/// Value and unit for humans: lengths in mm, angles in deg, other units as they are
+/// (dimensionless `1` without a symbol).
+pub fn human(v: f64, unit: &str) -> (f64, &str) {
     match unit {
         "m" => (v * 1e3, "mm"),
         "rad" => (v.to_degrees(), "deg"),
-        _ => (v, ""),
+        "1" => (v, ""),
+        other => (v, other),
     }
 }
+
+/// A value with its unit for humans ([`human`]): 4 decimals in mm and deg, scientific notation
+/// in other units (compliances are ~1e-6); `+` sign if `signed`.
+pub fn human_value(v: f64, unit: &str, signed: bool) -> String {
+    let (x, u) = human(v, unit);
+    let num = match (unit, signed) {
+        ("m" | "rad", true) => format!("{x:+.4}"),
+        ("m" | "rad", false) => format!("{x:.4}"),
+        (_, true) => format!("{x:+.4e}"),
+        (_, false) => format!("{x:.4e}"),
+    };
+    if u.is_empty() {
+        num
+    } else {
+        format!("{num} {u}")
+    }
+}
+
+/// A criterion value J for humans: mm^2, 6 decimals, scientific below 1e-3 mm^2.
+fn cost_mm2(j: f64) -> String {
+    let v = j * 1e6;
+    if v != 0.0 && v.abs() < 1e-3 {
+        format!("{v:.3e} mm^2")
+    } else {
+        format!("{v:.6} mm^2")
+    }
+}
+
+/// J at the start and at the estimate, and how much lower: `a mm^2 -> b mm^2 (20.2x lower)`;
+/// "to numerical zero" when the final J is below 1e-20 m^2 or the ratio above 1e12 (a noise-free
+/// run), "higher" if it rose.
+pub fn cost_summary(initial: f64, fin: f64) -> String {
+    let how = if !(initial.is_finite() && fin.is_finite()) {
+        "not finite".to_string()
+    } else if fin < 1e-20 || initial > 1e12 * fin {
+        "to numerical zero".to_string()
+    } else if fin <= initial {
+        format!("{:.1}x lower", initial / fin)
+    } else {
+        format!("{:.1}x higher", fin / initial)
+    };
+    format!("{} -> {} ({how})", cost_mm2(initial), cost_mm2(fin))
+}
+
+/// The parameter table for humans (terminal and `report.md`): header and one row of cells per
+/// parameter, every number with its unit. The `start` column is there only when some start
+/// differs from its nominal (then it is blank where they agree); `change` is estimate - start.
+pub fn parameter_table(r: &Report) -> (Vec<&'static str>, Vec<Vec<String>>) {
+    let starts = r.parameters.iter().any(|p| p.start != p.nominal);
+    let mut head = vec!["parameter", "nominal"];
+    if starts {
+        head.push("start");
+    }
+    head.extend(["estimate", "change", "std", "status"]);
+    let rows = r
+        .parameters
+        .iter()
+        .map(|p| {
+            let mut row = vec![p.name.clone(), human_value(p.nominal, &p.unit, false)];
+            if starts {
+                row.push(if p.start != p.nominal {
+                    human_value(p.start, &p.unit, false)
+                } else {
+                    String::new()
+                });
+            }
+            row.push(human_value(p.estimate, &p.unit, false));
+            row.push(human_value(p.estimate - p.start, &p.unit, true));
+            row.push(
+                p.std
+                    .map(|v| human_value(v, &p.unit, false))
+                    .unwrap_or_else(|| "-".into()),
+            );
+            row.push(p.status.clone());
+            row
+        })
+        .collect();
+    (head, rows)
+}
+
+/// What the `start` column and `change` mean, for a table from [`parameter_table`].
+pub const PARAMETER_TABLE_NOTE: &str = "start: where the solve started, if not at the model's nominal (TCP by pivot calibration or \
+     given, plugin closed-form starts, rule values); change = estimate - start";
 
 /// The Markdown report.
 pub fn markdown(r: &Report) -> String {
@@ -305,10 +420,8 @@ pub fn markdown(r: &Report) -> String {
     );
     let _ = writeln!(
         s,
-        "- criterion J: {:.6} mm^2 -> {:.6} mm^2 ({:.1}x lower), {} iterations, status `{}`",
-        r.initial_cost * 1e6,
-        r.final_cost * 1e6,
-        r.initial_cost / r.final_cost.max(1e-300),
+        "- criterion J: {}, {} iterations, status `{}`",
+        cost_summary(r.initial_cost, r.final_cost),
         r.iterations,
         r.status
     );
@@ -319,27 +432,15 @@ pub fn markdown(r: &Report) -> String {
         r.parameters.len(),
         r.condition_number
     );
+    let (head, rows) = parameter_table(r);
     let _ = writeln!(
         s,
-        "\n## Parameters\n\n| name | nominal | estimate | change | std | status | reason |\n|---|---:|---:|---:|---:|---|---|"
+        "\n## Parameters\n\n{PARAMETER_TABLE_NOTE}.\n\n| {} | reason |\n|---|{}---|---|",
+        head.join(" | "),
+        "---:|".repeat(head.len() - 2)
     );
-    for p in &r.parameters {
-        let (n, u) = human(p.nominal, &p.unit);
-        let (e, _) = human(p.estimate, &p.unit);
-        let sd = p
-            .std
-            .map(|v| format!("{:.4}", human(v, &p.unit).0))
-            .unwrap_or_default();
-        let _ = writeln!(
-            s,
-            "| {} | {:.4} {u} | {:.4} {u} | {:+.4} | {sd} | {} | {} |",
-            p.name,
-            n,
-            e,
-            e - n,
-            p.status,
-            p.reason
-        );
+    for (row, p) in rows.iter().zip(&r.parameters) {
+        let _ = writeln!(s, "| {} | {} |", row.join(" | "), p.reason);
     }
     let _ = writeln!(
         s,
@@ -373,22 +474,27 @@ pub fn markdown(r: &Report) -> String {
     if !r.evaluation.is_empty() {
         let _ = writeln!(
             s,
-            "\n## Held-out evaluation (not used in the fit)\n\n| set | poses | consistency nominal (mm) | consistency calibrated (mm) | distance error nominal (mm) | distance error calibrated (mm) |\n|---|---:|---:|---:|---:|---:|"
+            "\n## Held-out evaluation (not used in the fit)\n\nMean distance of each pose's tool point from its series mean (consistency) and error of \
+             the known distance, with the nominal model, the start of the solve (nominal model, TCP start) \
+             and the calibrated model.\n\n| set | poses | consistency nominal | start | calibrated | distance error nominal | start | calibrated |\n|---|---:|---:|---:|---:|---:|---:|---:|"
         );
         let f = |v: Option<f64>| {
-            v.map(|v| format!("{:.4}", v * 1e3))
+            v.map(|v| format!("{:.4} mm", v * 1e3))
                 .unwrap_or_else(|| "-".into())
         };
         for e in &r.evaluation {
+            let m = [&e.nominal, &e.start, &e.calibrated];
             let _ = writeln!(
                 s,
-                "| {} | {} | {:.4} | {:.4} | {} | {} |",
+                "| {} | {} | {} | {} | {} | {} | {} | {} |",
                 e.name,
                 e.poses,
-                e.nominal.consistency * 1e3,
-                e.calibrated.consistency * 1e3,
-                f(e.nominal.distance_error),
-                f(e.calibrated.distance_error)
+                f(Some(m[0].consistency)),
+                f(Some(m[1].consistency)),
+                f(Some(m[2].consistency)),
+                f(m[0].distance_error),
+                f(m[1].distance_error),
+                f(m[2].distance_error)
             );
         }
     }
