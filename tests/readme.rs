@@ -417,7 +417,12 @@ fn main() {
     ];
     for (i, (cmd, plan)) in commands.iter().enumerate() {
         let skip = matches!(plan, Plan::Kincal(a) if needs_shared(a)) && !shared_present();
-        let mut name = format!("readme_line_{:03}: {}", cmd.line, cmd.text);
+        let short: String = if cmd.text.chars().count() > 64 {
+            cmd.text.chars().take(61).collect::<String>() + "..."
+        } else {
+            cmd.text.clone()
+        };
+        let mut name = format!("readme_line_{:03}: {short}", cmd.line);
         if skip {
             name.push_str(" [needs ../shared/data, absent]");
         }
