@@ -257,3 +257,20 @@ fn the_report_names_nominal_and_start_and_gives_units() {
     assert!(json["evaluation"][0]["start"]["consistency"].is_number());
     assert!(json["parameters"][0]["start"].is_number());
 }
+
+#[test]
+fn an_error_names_its_cause_once() {
+    let dir = project_copy();
+    let (ok, stdout, stderr) = kincal(dir.path(), &["check", "configs/missing.yaml"]);
+    assert!(!ok);
+    assert_eq!(stdout, "");
+    assert!(
+        stderr.starts_with("error: configs/missing.yaml: cannot read"),
+        "{stderr}"
+    );
+    assert_eq!(
+        stderr.matches("(os error").count(),
+        1,
+        "cause repeated: {stderr}"
+    );
+}
