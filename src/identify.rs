@@ -309,6 +309,145 @@ fn scale_carried(
     if n > 0.0 { share / n } else { 0.0 }
 }
 
+/// Rows per chunk of the streamed QR factorisations: fixed, so the result does not depend on
+/// the number of threads.
+const CHUNK_ROWS: usize = 1024;
+
+/// Chunks processed in parallel only above this many rows (thread start-up costs more than
+/// the work of a small problem).
+const PARALLEL_ROWS: usize = 2000;
+
+/// The `n x n` upper-triangular factor `R` of a tall matrix `A = Q R` given as row chunks:
+/// Householder QR of each chunk, then the chunk factors stacked pairwise in chunk order
+/// (`[R_1; R_2] = Q' R_12`, ...). `A^T A = R^T R`, so the columns of `R` have the norms, dot
+/// products and projections of the columns of `A` (to roundoff of each column's own size,
+/// Householder being column-wise backward stable). Deterministic: fixed chunks, ordered
+/// combination, whatever the number of threads.
+fn stacked_r(n: usize, chunks: Vec<DMatrix<f64>>) -> DMatrix<f64> {
+    let mut acc: Option<DMatrix<f64>> = None;
+    for c in chunks {
+        acc = Some(match acc {
+            None => c,
+            Some(a) => {
+                let mut m = DMatrix::zeros(a.nrows() + c.nrows(), n);
+                m.rows_mut(0, a.nrows()).copy_from(&a);
+                m.rows_mut(a.nrows(), c.nrows()).copy_from(&c);
+                r_of(m)
+            }
+        });
+    }
+    let a = acc.unwrap_or_else(|| DMatrix::zeros(0, n));
+    // pad to n x n (fewer rows than columns: the missing rows are zero)
+    let mut r = DMatrix::zeros(n, n);
+    let k = a.nrows().min(n);
+    r.rows_mut(0, k).copy_from(&a.rows(0, k));
+    r
+}
+
+/// The R factor (`min(m, n) x n`) of one block.
+fn r_of(m: DMatrix<f64>) -> DMatrix<f64> {
+    if m.nrows() <= m.ncols() {
+        // already short: QR would only rotate it; keep the rows (same Gram matrix)
+        return m;
+    }
+    m.qr().r()
+}
+
+/// Columns of the R factor of the point-space matrix `[gauges | J_points]` at parameters
+/// `x`: the gauge generators (base translations, base rotations, uniform scale, as the run
+/// has them, in that order) and the kinematic columns (`n x n_kin`). See [`stacked_r`].
+fn point_space_factor(
+    problem: &Problem,
+    x: &[f64],
+    gauge: &kincal_plugin_sdk::Gauge,
+) -> (Vec<Vec<f64>>, DMatrix<f64>) {
+    use rayon::prelude::*;
+    let nk = problem.n_kin();
+    let ng = 3 * usize::from(gauge.translation)
+        + 3 * usize::from(gauge.rotation)
+        + usize::from(gauge.scale);
+    let n = ng + nk;
+    let prep = problem.model.prepare(&x[..nk]);
+    let qs: Vec<std::borrow::Cow<'_, [Vec<f64>]>> = (0..problem.instances.len())
+        .map(|k| problem.effective_q(k, x))
+        .collect();
+    let rows: Vec<&[f64]> = qs
+        .iter()
+        .flat_map(|q| q.iter().map(|v| v.as_slice()))
+        .collect();
+    let chunk = |rows: &[&[f64]]| -> DMatrix<f64> {
+        let mut m = DMatrix::zeros(3 * rows.len(), n);
+        let mut dp = vec![0.0; 3 * nk];
+        let mut dr = vec![0.0; 3 * nk];
+        for (r, q) in rows.iter().enumerate() {
+            let p: [f64; 3] = prep
+                .pose_jacobian(q, &mut dp, &mut dr, &mut [], &mut [])
+                .position
+                .into();
+            for c in 0..3 {
+                let row = 3 * r + c;
+                let mut col = 0;
+                if gauge.translation {
+                    m[(row, c)] = 1.0;
+                    col += 3;
+                }
+                if gauge.rotation {
+                    // e_a x p, component c
+                    for a in 0..3 {
+                        let v = match (a, c) {
+                            (0, 1) => -p[2],
+                            (0, 2) => p[1],
+                            (1, 0) => p[2],
+                            (1, 2) => -p[0],
+                            (2, 0) => -p[1],
+                            (2, 1) => p[0],
+                            _ => 0.0,
+                        };
+                        m[(row, col + a)] = v;
+                    }
+                    col += 3;
+                }
+                if gauge.scale {
+                    m[(row, col)] = p[c];
+                    col += 1;
+                }
+                for k in 0..nk {
+                    m[(row, col + k)] = dp[c * nk + k];
+                }
+            }
+        }
+        r_of(m)
+    };
+    let parts: Vec<DMatrix<f64>> = if rows.len() > PARALLEL_ROWS {
+        rows.par_chunks(CHUNK_ROWS).map(chunk).collect()
+    } else {
+        rows.chunks(CHUNK_ROWS).map(chunk).collect()
+    };
+    let r = stacked_r(n, parts);
+    let forced = (0..ng).map(|k| column(&r, k)).collect();
+    let jp = r.columns(ng, nk).into_owned();
+    (forced, jp)
+}
+
+/// Columns `cols` of `g` as columns of the R factor of `g[:, cols]` (see [`stacked_r`]).
+fn factor_columns(g: &DMatrix<f64>, cols: &[usize]) -> Vec<Vec<f64>> {
+    use rayon::prelude::*;
+    let n = cols.len();
+    let m = g.nrows();
+    let chunk = |start: usize| -> DMatrix<f64> {
+        let len = (3 * CHUNK_ROWS).min(m - start);
+        r_of(DMatrix::from_fn(len, n, |i, k| g[(start + i, cols[k])]))
+    };
+    let starts: Vec<usize> = (0..m).step_by(3 * CHUNK_ROWS).collect();
+    let parts: Vec<DMatrix<f64>> = if m > 3 * PARALLEL_ROWS {
+        starts.par_iter().map(|&s| chunk(s)).collect()
+    } else {
+        starts.iter().map(|&s| chunk(s)).collect()
+    };
+    let r = stacked_r(n, parts);
+    (0..n).map(|k| column(&r, k)).collect()
+}
+
 /// Analyse a problem at its current parameter values.
 pub fn analyse(problem: &Problem, opts: &Options) -> Result<Identifiability, String> {
     let np = problem.params.len();
@@ -328,44 +467,23 @@ pub fn analyse(problem: &Problem, opts: &Options) -> Result<Identifiability, Str
         .collect();
     let gauge = problem.gauge();
     let mut notes = Vec::new();
-    let (jp, pts) = problem.point_jacobian(&x[..nk]);
-    let rows = pts.len();
-    // Gauge generators in point space.
-    let mut forced: Vec<Vec<f64>> = Vec::new();
+    // Every 3N-long point-space vector (gauges, parameter columns) is replaced by its
+    // coordinates in an orthonormal basis of their joint span: the columns of the R factor
+    // of `[gauges | J_points]`, streamed over chunks of rows (see [`point_space_factor`]).
+    // Norms, dot products and projections are preserved, so every decision below is the one
+    // the full columns would give, with memory independent of the row count.
+    let (forced, jp) = point_space_factor(problem, &x, &gauge);
+    let mut forced: Vec<Vec<f64>> = forced;
     let mut names_g: Vec<&str> = Vec::new();
     if gauge.translation {
-        for a in 0..3 {
-            let mut v = vec![0.0; 3 * rows];
-            for r in 0..rows {
-                v[3 * r + a] = 1.0;
-            }
-            forced.push(v);
-            names_g.push("base translation");
-        }
+        names_g.extend(["base translation"; 3]);
     }
     if gauge.rotation {
-        for a in 0..3 {
-            let mut v = vec![0.0; 3 * rows];
-            for (r, p) in pts.iter().enumerate() {
-                let mut w = [0.0; 3];
-                w[a] = 1.0;
-                let c = [
-                    w[1] * p[2] - w[2] * p[1],
-                    w[2] * p[0] - w[0] * p[2],
-                    w[0] * p[1] - w[1] * p[0],
-                ];
-                v[3 * r..3 * r + 3].copy_from_slice(&c);
-            }
-            forced.push(v);
-            names_g.push("base rotation");
-        }
+        names_g.extend(["base rotation"; 3]);
     }
+    let scale_vec = gauge.scale.then(|| forced.pop()).flatten();
     let mut scale_param = None;
-    if gauge.scale {
-        let mut v = vec![0.0; 3 * rows];
-        for (r, p) in pts.iter().enumerate() {
-            v[3 * r..3 * r + 3].copy_from_slice(p);
-        }
+    if let Some(v) = scale_vec {
         let chosen = scale_holder(problem, &verdicts, &forced, &jp, &v, opts)?;
         let carried = chosen.map(|i| {
             let lengths: Vec<usize> = (0..problem.n_kin())
@@ -495,7 +613,9 @@ pub fn analyse(problem: &Problem, opts: &Options) -> Result<Identifiability, Str
         problem
             .evaluate(&x, &mut r, Some(&mut g))
             .map_err(|e| e.to_string())?;
-        let cols2: Vec<Vec<f64>> = cand2.iter().map(|&k| column(&g, k)).collect();
+        // the R factor's columns stand for the residual columns (same geometry, short)
+        let cols2 = factor_columns(&g, &cand2);
+        drop(g);
         let chosen2 = pivoted_qr(&[], &cols2, RANK_TOL);
         let kept2: Vec<usize> = cand2
             .iter()
@@ -504,7 +624,13 @@ pub fn analyse(problem: &Problem, opts: &Options) -> Result<Identifiability, Str
             .map(|(&k, _)| k)
             .collect();
         let largest2 = cols2.iter().map(|c| norm(c)).fold(0.0, f64::max);
-        let kept_cols2: Vec<Vec<f64>> = kept2.iter().map(|&j| unit(&column(&g, j))).collect();
+        let kept_cols2: Vec<Vec<f64>> = cand2
+            .iter()
+            .zip(&chosen2)
+            .zip(&cols2)
+            .filter(|((_, c), _)| c.is_some())
+            .map(|(_, col)| unit(col))
+            .collect();
         let explainer2 = Explainer::new(kept_cols2.iter().map(|v| v.as_slice()).collect());
         for (idx, &k) in cand2.iter().enumerate() {
             if chosen2[idx].is_some() {
@@ -558,5 +684,42 @@ mod tests {
         assert_eq!(out[0], None, "a is in the span of the forced column");
         assert!(out[1].is_some() && out[3].is_some());
         assert_eq!(out[2], None, "c = a + b");
+    }
+
+    /// The rank decisions on the streamed R factor (several chunks, stacked) equal those on
+    /// the full columns, dependent columns included.
+    #[test]
+    fn factor_columns_keep_the_rank_decisions_of_the_full_columns() {
+        let m = 3 * CHUNK_ROWS * 2 + 7; // three chunks, the last one short
+        // deterministic pseudo-random columns
+        let mut seed = 12345u64;
+        let mut next = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        let mut g = DMatrix::from_fn(m, 6, |_, _| next());
+        for i in 0..m {
+            g[(i, 2)] = 2.0 * g[(i, 0)] - 0.5 * g[(i, 1)]; // exact dependence
+            g[(i, 4)] = 1e-18 * g[(i, 3)]; // no effect
+        }
+        let cols: Vec<usize> = (0..6).collect();
+        let full: Vec<Vec<f64>> = cols.iter().map(|&k| column(&g, k)).collect();
+        let short = factor_columns(&g, &cols);
+        assert_eq!(short[0].len(), 6);
+        let a = pivoted_qr(&[], &full, RANK_TOL);
+        let b = pivoted_qr(&[], &short, RANK_TOL);
+        assert_eq!(a, b);
+        assert_eq!(a, vec![Some(0), Some(1), None, Some(2), None, Some(3)]);
+        for i in 0..6 {
+            for j in 0..6 {
+                let (x, y) = (dot(&full[i], &full[j]), dot(&short[i], &short[j]));
+                assert!(
+                    (x - y).abs() <= 1e-10 * (1.0 + x.abs()),
+                    "{i},{j}: {x} vs {y}"
+                );
+            }
+        }
     }
 }

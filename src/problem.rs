@@ -72,21 +72,38 @@ impl PoseBuffers {
             self.dpos.clear();
             self.drot.clear();
         }
-        for (r, qr) in q.iter().enumerate() {
-            let pose = if jac {
-                let (dp, dr) = (
-                    &mut self.dpos[r * 3 * nk..(r + 1) * 3 * nk],
-                    &mut self.drot[r * 3 * nk..(r + 1) * 3 * nk],
-                );
-                prep.pose_jacobian(qr, dp, dr, &mut [], &mut [])
-            } else {
-                prep.pose(qr)
-            };
-            self.position[r] = pose.position.into();
-            let mut rot = [0.0; 9];
-            rot.copy_from_slice(pose.rotation.as_slice());
-            self.rotation[r] = rot;
+        let w = if jac { 3 * nk } else { 0 };
+        if n <= PARALLEL_ROWS {
+            fill_block(
+                prep,
+                q,
+                &mut self.position,
+                &mut self.rotation,
+                &mut self.dpos,
+                &mut self.drot,
+                w,
+            );
+            return;
         }
+        // Fixed blocks of rows, filled in parallel: every row is independent, so the
+        // buffers hold the same bits for any number of threads.
+        use rayon::prelude::*;
+        let mut blocks = Vec::with_capacity(n.div_ceil(POSE_BLOCK));
+        let (mut qs, mut pos, mut rot) = (q, &mut self.position[..], &mut self.rotation[..]);
+        let (mut dp, mut dr) = (&mut self.dpos[..], &mut self.drot[..]);
+        while !qs.is_empty() {
+            let b = POSE_BLOCK.min(qs.len());
+            let (q0, q1) = qs.split_at(b);
+            let (p0, p1) = std::mem::take(&mut pos).split_at_mut(b);
+            let (r0, r1) = std::mem::take(&mut rot).split_at_mut(b);
+            let (d0, d1) = std::mem::take(&mut dp).split_at_mut(b * w);
+            let (e0, e1) = std::mem::take(&mut dr).split_at_mut(b * w);
+            blocks.push((q0, p0, r0, d0, e0));
+            (qs, pos, rot, dp, dr) = (q1, p1, r1, d1, e1);
+        }
+        blocks
+            .into_par_iter()
+            .for_each(|(q, p, r, d, e)| fill_block(prep, q, p, r, d, e, w));
     }
 
     /// The SDK view.
@@ -99,6 +116,35 @@ impl PoseBuffers {
             dpos: &self.dpos,
             drot: &self.drot,
         }
+    }
+}
+
+/// Rows above which [`PoseBuffers::fill`] evaluates blocks of rows in parallel (rayon,
+/// `RAYON_NUM_THREADS`); small problems do not pay for threads.
+pub const PARALLEL_ROWS: usize = 2000;
+
+/// Rows per parallel block of [`PoseBuffers::fill`].
+const POSE_BLOCK: usize = 512;
+
+/// Poses (and, if `w = 3 n_kin > 0`, Jacobians) of the rows `q` into the given slices.
+fn fill_block(
+    prep: &Prepared,
+    q: &[Vec<f64>],
+    position: &mut [[f64; 3]],
+    rotation: &mut [[f64; 9]],
+    dpos: &mut [f64],
+    drot: &mut [f64],
+    w: usize,
+) {
+    for (r, qr) in q.iter().enumerate() {
+        let pose = if w > 0 {
+            let (dp, dr) = (&mut dpos[r * w..(r + 1) * w], &mut drot[r * w..(r + 1) * w]);
+            prep.pose_jacobian(qr, dp, dr, &mut [], &mut [])
+        } else {
+            prep.pose(qr)
+        };
+        position[r] = pose.position.into();
+        rotation[r].copy_from_slice(pose.rotation.as_slice());
     }
 }
 

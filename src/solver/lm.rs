@@ -2,10 +2,21 @@
 //! `dz = -(Gs^T Gs + mu E)^-1 Gs^T P`, `Gs = G D^-1`, `dx = D^-1 dz`; a step is accepted if
 //! it lowers J, then `mu <- mu / eta`, else it is rejected and `mu <- mu * eta`
 //! (the paper's intent: less damping after a success, more after a failure); stop when
-//! `|J(x + dx) - J(x)| < delta` on an accepted step.
+//! `|J(x + dx) - J(x)| < delta` on an accepted step, or when that change is below
+//! [`REL_DELTA`] `* J` (relative test: `delta` is absolute, m^2, and J grows with the number
+//! of rows, so without it large data sets would iterate on roundoff; `delta: 0` switches both
+//! off).
+//!
+//! `J^T J` and `J^T r` are formed once per Jacobian ([`super::normal_equations`]) and reused
+//! by the steps that follow a rejected one; the trial buffers are reused across iterations.
 
 use super::{Iteration, LeastSquares, Solution, Status, column_norms};
 use nalgebra::{DMatrix, DVector};
+
+/// Relative stopping tolerance: an accepted step that changes J by less than `REL_DELTA * J`
+/// converges (status `converged`, like the absolute `delta` test). `delta: 0` switches both
+/// J-change tests off (iterate until the step or damping tests stop).
+pub const REL_DELTA: f64 = 1e-12;
 
 /// Settings of the LM solver.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -14,7 +25,8 @@ pub struct Settings {
     pub mu: f64,
     /// Damping factor eta (> 1).
     pub eta: f64,
-    /// Stop when an accepted step changes J by less than this (m^2 for point criteria).
+    /// Stop when an accepted step changes J by less than this (m^2 for point criteria), or by
+    /// less than [`REL_DELTA`] times J.
     pub delta: f64,
     /// Stop when the scaled step is below `x_tol * (1 + |D x|)`.
     pub x_tol: f64,
@@ -110,13 +122,14 @@ pub fn solve(
     let mut history = Vec::new();
     let mut status = Status::MaxIterations;
     let mut r_trial = vec![0.0; m];
+    let mut trial = vec![0.0; n];
     let mut iterations = 0;
     if n == 0 {
         status = Status::SmallGradient;
     }
+    // normal equations of the current Jacobian; recomputed only when it changes
+    let (mut jtj, mut jtr) = super::normal_equations(&j, &r);
     while iterations < s.max_iterations && n > 0 {
-        let jtj = j.tr_mul(&j);
-        let jtr = j.tr_mul(&DVector::from_column_slice(&r));
         let gnorm = (0..n)
             .map(|i| (jtr[i] / scale[i]).abs())
             .fold(0.0, f64::max);
@@ -129,7 +142,9 @@ pub fn solve(
             status = Status::NumericalFailure;
             break;
         };
-        let trial: Vec<f64> = x.iter().zip(dx.iter()).map(|(a, b)| a + b).collect();
+        for ((t, a), b) in trial.iter_mut().zip(&x).zip(dx.iter()) {
+            *t = a + b;
+        }
         evaluations += 1;
         let trial_cost = match problem.residuals(&trial, &mut r_trial) {
             Ok(()) => problem.cost(&r_trial),
@@ -138,7 +153,7 @@ pub fn solve(
         let accepted = trial_cost.is_finite() && trial_cost < cost;
         let old = cost;
         if accepted {
-            x = trial;
+            std::mem::swap(&mut x, &mut trial);
             cost = trial_cost;
             mu /= s.eta;
         } else {
@@ -179,7 +194,9 @@ pub fn solve(
             for (d, c) in scale.iter_mut().zip(column_norms(&j)) {
                 *d = d.max(c);
             }
-            if (old - cost).abs() < s.delta {
+            (jtj, jtr) = super::normal_equations(&j, &r);
+            let change = (old - cost).abs();
+            if change < s.delta || (s.delta > 0.0 && change < REL_DELTA * cost) {
                 status = Status::Converged;
                 break;
             }
@@ -247,5 +264,58 @@ mod tests {
             "{:?}",
             sol.x
         );
+    }
+
+    /// Straight-line fit with a large misfit: J ~ 5e6, so its roundoff (~1e-9) is far above
+    /// the absolute `delta`; the relative test stops it as converged in a few iterations.
+    struct Line(Vec<(f64, f64)>);
+    impl LeastSquares for Line {
+        fn n_params(&self) -> usize {
+            2
+        }
+        fn n_residuals(&self) -> usize {
+            self.0.len()
+        }
+        fn residuals(&self, x: &[f64], r: &mut [f64]) -> Result<(), String> {
+            for (v, (t, y)) in r.iter_mut().zip(&self.0) {
+                *v = x[0] + x[1] * t - y;
+            }
+            Ok(())
+        }
+        fn jacobian(&self, x: &[f64], r: &mut [f64], j: &mut DMatrix<f64>) -> Result<(), String> {
+            self.residuals(x, r)?;
+            for (i, (t, _)) in self.0.iter().enumerate() {
+                j[(i, 0)] = 1.0;
+                j[(i, 1)] = *t;
+            }
+            Ok(())
+        }
+    }
+
+    #[test]
+    fn relative_stopping_test_converges_on_large_costs() {
+        let data: Vec<(f64, f64)> = (0..1000)
+            .map(|i| {
+                let t = i as f64 / 100.0;
+                (t, 1.0 + 2.0 * t + 100.0 * (i as f64).sin())
+            })
+            .collect();
+        let p = Line(data);
+        let sol = solve(&p, &[0.0, 0.0], &Settings::default(), |_| {});
+        assert!(sol.final_cost > 1e6, "{}", sol.final_cost);
+        assert_eq!(sol.status, Status::Converged, "{:?}", sol.history);
+        assert!(sol.iterations <= 10, "{} iterations", sol.iterations);
+        // the relative test alone decided: the last accepted change is above `delta`
+        let last = sol.history.iter().rev().find(|h| h.accepted).unwrap();
+        let before = sol
+            .history
+            .iter()
+            .rev()
+            .filter(|h| h.accepted)
+            .nth(1)
+            .map_or(sol.initial_cost, |h| h.cost);
+        let change = (before - last.cost).abs();
+        assert!(change >= Settings::default().delta, "{change}");
+        assert!(change < REL_DELTA * last.cost, "{change}");
     }
 }

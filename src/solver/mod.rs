@@ -8,7 +8,7 @@ pub mod lm;
 pub mod robust;
 pub mod trust_region;
 
-use nalgebra::DMatrix;
+use nalgebra::{DMatrix, DVector};
 
 /// A nonlinear least-squares problem `min J(x)`, `J = cost(r(x))`.
 pub trait LeastSquares {
@@ -115,4 +115,111 @@ pub fn column_norms(j: &DMatrix<f64>) -> Vec<f64> {
             if n > 0.0 && n.is_finite() { n } else { 1.0 }
         })
         .collect()
+}
+
+/// Residual rows above which [`normal_equations`] works on row blocks in parallel.
+pub const PARALLEL_RESIDUALS: usize = 6000;
+
+/// Rows per block of [`normal_equations`] (fixed: the sums do not depend on the thread count).
+const NORMAL_BLOCK: usize = 4096;
+
+/// `(J^T J, J^T r)`. Up to [`PARALLEL_RESIDUALS`] rows exactly nalgebra's `tr_mul`; above,
+/// the rows are cut into fixed blocks whose partial products (upper triangle, mirrored) are
+/// computed in parallel (rayon, `RAYON_NUM_THREADS`) and added in block order, so the result
+/// has the same bits for any number of threads.
+pub fn normal_equations(j: &DMatrix<f64>, r: &[f64]) -> (DMatrix<f64>, DVector<f64>) {
+    use rayon::prelude::*;
+    let (m, n) = j.shape();
+    if m <= PARALLEL_RESIDUALS {
+        return (j.tr_mul(j), j.tr_mul(&DVector::from_column_slice(r)));
+    }
+    let data = j.as_slice();
+    let starts: Vec<usize> = (0..m).step_by(NORMAL_BLOCK).collect();
+    let parts: Vec<(Vec<f64>, Vec<f64>)> = starts
+        .par_iter()
+        .map(|&s| {
+            let e = (s + NORMAL_BLOCK).min(m);
+            let col = |k: usize| &data[k * m + s..k * m + e];
+            let mut a = vec![0.0; n * n];
+            let mut b = vec![0.0; n];
+            for p in 0..n {
+                let cp = col(p);
+                for q in p..n {
+                    a[p * n + q] = dot4(cp, col(q));
+                }
+                b[p] = dot4(cp, &r[s..e]);
+            }
+            (a, b)
+        })
+        .collect();
+    let mut a = vec![0.0; n * n];
+    let mut b = vec![0.0; n];
+    for (pa, pb) in &parts {
+        a.iter_mut().zip(pa).for_each(|(x, y)| *x += y);
+        b.iter_mut().zip(pb).for_each(|(x, y)| *x += y);
+    }
+    let jtj = DMatrix::from_fn(
+        n,
+        n,
+        |p, q| {
+            if p <= q { a[p * n + q] } else { a[q * n + p] }
+        },
+    );
+    (jtj, DVector::from_vec(b))
+}
+
+/// Dot product with four independent partial sums (fixed order).
+fn dot4(a: &[f64], b: &[f64]) -> f64 {
+    let mut acc = [0.0f64; 4];
+    let (ca, cb) = (a.chunks_exact(4), b.chunks_exact(4));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for k in 0..4 {
+            acc[k] += x[k] * y[k];
+        }
+    }
+    let tail: f64 = ra.iter().zip(rb).map(|(x, y)| x * y).sum();
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tall(m: usize, n: usize) -> (DMatrix<f64>, Vec<f64>) {
+        let mut seed = 7u64;
+        let mut next = move || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        let j = DMatrix::from_fn(m, n, |_, _| next());
+        let r = (0..m).map(|_| next()).collect();
+        (j, r)
+    }
+
+    #[test]
+    fn blocked_normal_equations_match_tr_mul_and_ignore_thread_count() {
+        let (j, r) = tall(3 * PARALLEL_RESIDUALS + 17, 5);
+        let (a, b) = normal_equations(&j, &r);
+        let (a0, b0) = (j.tr_mul(&j), j.tr_mul(&DVector::from_column_slice(&r)));
+        assert!((&a - &a0).abs().max() < 1e-10 * a0.abs().max());
+        assert!((&b - &b0).abs().max() < 1e-10 * b0.abs().max());
+        assert_eq!(a, a.transpose());
+        for threads in [1, 2, 3] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            let (at, bt) = pool.install(|| normal_equations(&j, &r));
+            assert_eq!(at, a, "{threads} threads");
+            assert_eq!(bt, b, "{threads} threads");
+        }
+        // small problems: exactly tr_mul
+        let (js, rs) = tall(100, 4);
+        let (a, b) = normal_equations(&js, &rs);
+        assert_eq!(a, js.tr_mul(&js));
+        assert_eq!(b, js.tr_mul(&DVector::from_column_slice(&rs)));
+    }
 }
