@@ -641,10 +641,25 @@ fn check_block_keys(
 /// data are (the standard deviations shrink), and held-out rows that were fitted are not
 /// held out.
 fn warn_repeated_files(cfg: &Config, warnings: &mut Vec<String>) {
-    let mut seen: Vec<(PathBuf, String)> = Vec::new();
-    let blocks = (cfg.raw.measurements.iter().enumerate())
+    // Training data read twice counts twice; an `evaluate:` set may re-read training data on
+    // purpose (the training placement's own figures), so the two lists are checked apart.
+    let training = (cfg.raw.measurements.iter().enumerate())
         .map(|(i, b)| (format!("measurements[{i}]"), b))
-        .chain((cfg.raw.evaluate.iter().enumerate()).map(|(i, b)| (format!("evaluate[{i}]"), b)));
+        .collect::<Vec<_>>();
+    let held_out = (cfg.raw.evaluate.iter().enumerate())
+        .map(|(i, b)| (format!("evaluate[{i}]"), b))
+        .collect::<Vec<_>>();
+    for list in [training, held_out] {
+        warn_repeated_in(cfg, list, warnings);
+    }
+}
+
+fn warn_repeated_in(
+    cfg: &Config,
+    blocks: Vec<(String, &serde_yaml::Mapping)>,
+    warnings: &mut Vec<String>,
+) {
+    let mut seen: Vec<(PathBuf, String)> = Vec::new();
     for (at, b) in blocks {
         let mut files: Vec<(String, &str)> = Vec::new();
         if let Some(f) = b.get("file").and_then(|v| v.as_str()) {

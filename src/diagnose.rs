@@ -121,6 +121,7 @@ pub fn diagnose(run: &Run, out: &Outcome, expected_noise: f64) -> Diagnosis {
             continue;
         }
         let pts = problem.points_of(k, &out.x);
+        let mut pooled: Vec<(f64, usize, String)> = Vec::new();
         for g in inst.measurement.groups() {
             if g.stride != 3 || g.rows.len() < 2 {
                 continue;
@@ -151,41 +152,46 @@ pub fn diagnose(run: &Run, out: &Outcome, expected_noise: f64) -> Diagnosis {
             sum_sq += e.iter().map(|v| v * v).sum::<f64>();
             points += sel.len();
             series_count += 1;
-            let mut sorted = e.clone();
+            for (j, &v) in e.iter().enumerate() {
+                pooled.push((v, rows[j], g.name.clone()));
+            }
+        }
+        // One robust spread for the whole measurement (the median of a few points of one
+        // series is too noisy a yardstick), and a threshold that grows with the point count
+        // so that Gaussian data flags nothing (chance < 1e-3 over all points).
+        if pooled.len() >= 5 {
+            let mut sorted: Vec<f64> = pooled.iter().map(|p| p.0).collect();
             sorted.sort_by(f64::total_cmp);
             let median = sorted[sorted.len() / 2];
             // Median of a chi distribution with 3 dof is 1.538 sigma (per coordinate).
             let sigma = median / 1.538;
-            if sel.len() >= 5 && sigma > 0.0 {
-                for (j, &v) in e.iter().enumerate() {
-                    let ratio = v / sigma;
-                    if ratio > OUTLIER_SIGMAS && worst.as_ref().is_none_or(|w| ratio > w.0) {
-                        let row = rows[j];
-                        let at = run
-                            .origins
-                            .get(k)
-                            .and_then(|o| o.get(row))
-                            .cloned()
-                            .unwrap_or_else(|| format!("row {row}"));
-                        worst = Some((
-                            ratio,
-                            at,
-                            format!(
-                                "{:.3} mm from the mean of series `{}/{}` whose median is {:.3} mm",
-                                v * 1e3,
-                                inst.name,
-                                g.name,
-                                median * 1e3
-                            ),
-                        ));
-                    }
+            let limit = OUTLIER_SIGMAS.max((2.0 * (pooled.len() as f64 * 1e3).ln()).sqrt());
+            for (v, row, series) in &pooled {
+                let ratio = v / sigma;
+                if sigma > 0.0 && ratio > limit && worst.as_ref().is_none_or(|w| ratio > w.0) {
+                    let at = run
+                        .origins
+                        .get(k)
+                        .and_then(|o| o.get(*row))
+                        .cloned()
+                        .unwrap_or_else(|| format!("row {row}"));
+                    worst = Some((
+                        ratio,
+                        at,
+                        format!(
+                            "{:.3} mm from the mean of series `{}/{series}`, where the median over the measurement is {:.3} mm",
+                            v * 1e3,
+                            inst.name,
+                            median * 1e3
+                        ),
+                    ));
                 }
             }
         }
     }
     if let Some((ratio, at, what)) = worst {
         d.warnings.push(format!(
-            "likely outlier at {at}: the calibrated tool point is {what} ({ratio:.0}x the series' robust spread){}",
+            "likely outlier at {at}: the calibrated tool point is {what} ({ratio:.0}x the measurement's robust spread){}",
             if robust_loss {
                 ""
             } else {
