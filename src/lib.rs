@@ -9,6 +9,7 @@
 
 pub mod calibrate;
 pub mod config;
+pub mod convert;
 pub mod data;
 pub mod diagnose;
 pub mod elastic;

@@ -54,7 +54,7 @@ enum Command {
         /// Target format.
         #[arg(long)]
         to: Format,
-        /// Output file.
+        /// Output file (`-`: stdout).
         #[arg(short, long)]
         output: PathBuf,
         /// Base link (URDF input).
@@ -140,7 +140,7 @@ fn run(cli: &Cli) -> Result<()> {
             output,
             base,
             tip,
-        } => cmd_convert(input, *to, output, base.as_deref(), tip.as_deref()),
+        } => cmd_convert(cli, input, *to, output, base.as_deref(), tip.as_deref()),
         Command::Plugins { libraries, config } => cmd_plugins(cli, libraries, config.as_deref()),
         Command::Validate {
             data,
@@ -488,7 +488,20 @@ fn cmd_simulate(cli: &Cli, spec_path: &Path, out: &Path) -> Result<()> {
     for (p, b) in &files {
         kincal::io::write_atomic(p, b).with_context(|| format!("{}", p.display()))?;
     }
-    if !cli.quiet {
+    if cli.json {
+        let rows: usize = exp.series.iter().map(|s| s.len()).sum();
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&serde_json::json!({
+                "out": out.display().to_string(),
+                "points": exp.series.len(),
+                "poses_per_point": spec.poses_per_point,
+                "rows": rows,
+                "config": out.join("config.yaml").display().to_string(),
+                "files": files.iter().map(|(p, _)| p.display().to_string()).collect::<Vec<_>>(),
+            }))?
+        );
+    } else if !cli.quiet {
         let rows: usize = exp.series.iter().map(|s| s.len()).sum();
         println!(
             "simulated {} points x {} poses ({} rows) -> {}",
@@ -506,49 +519,50 @@ fn cmd_simulate(cli: &Cli, spec_path: &Path, out: &Path) -> Result<()> {
 }
 
 fn cmd_convert(
+    cli: &Cli,
     input: &Path,
     to: Format,
     output: &Path,
     base: Option<&str>,
     tip: Option<&str>,
 ) -> Result<()> {
-    let name = input.to_string_lossy();
-    let is_urdf = name.ends_with(".urdf") || name.ends_with(".xml");
-    let text = match (is_urdf, to) {
-        (false, Format::Urdf) => {
-            let dh = kincal::model::DhModel::load(input)?;
-            kincal::model::urdf::chain_to_urdf(&dh.to_chain(), &dh.name)
-        }
-        (true, Format::Dh) => {
-            let src = kincal::model::urdf::load_urdf(input, base, tip)?;
-            let (dh, flange, notes) = kincal::model::dh_from_chain::dh_of_chain(&src.chain)?;
-            for n in &notes {
-                eprintln!("note: {n}");
-            }
-            let mut dh = dh;
-            // The flange rotation is not part of a DH table; its translation becomes the tool.
-            let t = flange.translation.vector;
-            if flange.rotation.angle() > 1e-12 {
-                eprintln!(
-                    "note: the tip frame is rotated by {:.6} rad from DH frame n; the DH table keeps the tip point (as `tool`), not its orientation",
-                    flange.rotation.angle()
-                );
-            }
-            if t.norm() > 0.0 || dh.tool.is_some() {
-                let tool = dh
-                    .tool
-                    .map(|tc| flange * nalgebra::Point3::from(tc))
-                    .map(|p| p.coords)
-                    .unwrap_or(t);
-                dh.tool = Some(tool);
-            }
-            dh.to_yaml()
-        }
-        (false, Format::Dh) => bail!("{}: already a DH table", input.display()),
-        (true, Format::Urdf) => bail!("{}: already a URDF", input.display()),
+    let target = match to {
+        Format::Urdf => kincal::convert::Target::Urdf,
+        Format::Dh => kincal::convert::Target::Dh,
     };
-    kincal::io::write_atomic(output, text.as_bytes())
-        .with_context(|| format!("{}", output.display()))?;
+    let c = kincal::convert::convert(input, target, base, tip)?;
+    let to_stdout = output.as_os_str() == "-";
+    if to_stdout {
+        if cli.json {
+            bail!(
+                "convert: `-o -` writes the model to stdout, which `--json` would also use; give a file"
+            );
+        }
+        use std::io::Write;
+        std::io::stdout()
+            .write_all(c.text.as_bytes())
+            .context("stdout")?;
+    } else {
+        kincal::io::write_atomic(output, c.text.as_bytes())
+            .with_context(|| format!("{}", output.display()))?;
+    }
+    if cli.json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&serde_json::json!({
+                "input": input.display().to_string(),
+                "output": output.display().to_string(),
+                "to": match to { Format::Urdf => "urdf", Format::Dh => "dh" },
+                "joints": c.joints,
+                "units": {"length": c.units.0, "angle": c.units.1},
+                "notes": c.notes,
+            }))?
+        );
+    } else if !cli.quiet {
+        for n in &c.notes {
+            eprintln!("note: {n}");
+        }
+    }
     Ok(())
 }
 

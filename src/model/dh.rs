@@ -38,6 +38,10 @@ pub struct DhRow {
     pub lower: Option<f64>,
     /// Upper limit (rad or m).
     pub upper: Option<f64>,
+    /// Effort limit (N·m or N), written to URDF `<limit effort>`; optional in the file.
+    pub effort: Option<f64>,
+    /// Velocity limit (rad/s or m/s), written to URDF `<limit velocity>`; optional in the file.
+    pub velocity: Option<f64>,
 }
 
 /// Units a DH file is written in.
@@ -133,6 +137,10 @@ struct FileRow {
     lower: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     upper: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    effort: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    velocity: Option<f64>,
 }
 
 #[derive(Debug, Serialize, Deserialize)]
@@ -251,6 +259,14 @@ impl DhModel {
                 JointKind::Revolute => units.angle,
                 JointKind::Prismatic => units.length,
             };
+            for (key, v) in [("effort", r.effort), ("velocity", r.velocity)] {
+                if let Some(v) = v.filter(|v| !v.is_finite() || *v < 0.0 || *v > 1e9) {
+                    return Err(invalid(
+                        format!("joints[{i}].{key}"),
+                        format!("value {v} is not a finite number in [0, 1e9]"),
+                    ));
+                }
+            }
             for (key, v) in [("lower", r.lower), ("upper", r.upper)] {
                 if let Some(v) = v.filter(|v| !v.is_finite()) {
                     return Err(invalid(
@@ -268,6 +284,8 @@ impl DhModel {
                 alpha: r.alpha * units.angle,
                 lower: r.lower.map(|v| v * lim),
                 upper: r.upper.map(|v| v * lim),
+                effort: r.effort,
+                velocity: r.velocity,
             });
         }
         let tool = match &parsed.tool {
@@ -322,6 +340,23 @@ impl DhModel {
     /// Serialise to `*.dh.yaml` text in the model's own units (names quoted where YAML needs
     /// it, [`yaml_str`]).
     pub fn to_yaml(&self) -> String {
+        self.to_yaml_with(&|v, unit| fmt_num(v / unit), &|v, unit| fmt_num(v / unit))
+    }
+
+    /// Like [`DhModel::to_yaml`], but every number is rounded to 12 significant digits in the
+    /// file's units and values below 1e-12 (m or rad) are written as 0, so a table computed by
+    /// [`crate::model::dh_from_chain`] reads `-0.5715`, not `-0.5715000000000001` (for `convert`).
+    pub fn to_yaml_tidy(&self) -> String {
+        self.to_yaml_with(&|v, unit| fmt_num(tidy_length(v, unit)), &|v, unit| {
+            fmt_num(tidy_angle(v, unit))
+        })
+    }
+
+    fn to_yaml_with(
+        &self,
+        len: &dyn Fn(f64, f64) -> String,
+        ang: &dyn Fn(f64, f64) -> String,
+    ) -> String {
         let u = self.units;
         let r6 = |v: f64| (v * 1e9).round() / 1e9;
         let mut out = String::new();
@@ -349,10 +384,10 @@ impl DhModel {
                     JointKind::Revolute => "revolute",
                     JointKind::Prismatic => "prismatic",
                 },
-                fmt_num(r.theta / u.angle),
-                fmt_num(r.d / u.length),
-                fmt_num(r.a / u.length),
-                fmt_num(r.alpha / u.angle),
+                ang(r.theta, u.angle),
+                len(r.d, u.length),
+                len(r.a, u.length),
+                ang(r.alpha, u.angle),
             ));
             if let Some(l) = r.lower {
                 out.push_str(&format!(", lower: {}", fmt_num(r6(l / lim))));
@@ -360,26 +395,32 @@ impl DhModel {
             if let Some(l) = r.upper {
                 out.push_str(&format!(", upper: {}", fmt_num(r6(l / lim))));
             }
+            if let Some(e) = r.effort {
+                out.push_str(&format!(", effort: {}", fmt_num(e)));
+            }
+            if let Some(v) = r.velocity {
+                out.push_str(&format!(", velocity: {}", fmt_num(v)));
+            }
             out.push_str("}\n");
         }
         if let Some(t) = self.tool {
             out.push_str(&format!(
                 "tool: {{xyz: [{}, {}, {}]}}\n",
-                fmt_num(t.x / u.length),
-                fmt_num(t.y / u.length),
-                fmt_num(t.z / u.length)
+                len(t.x, u.length),
+                len(t.y, u.length),
+                len(t.z, u.length)
             ));
         }
         if self.base != Isometry3::identity() {
             let (xyz, rpy) = xyz_rpy_of(&self.base);
             out.push_str(&format!(
                 "base: {{xyz: [{}, {}, {}], rpy: [{}, {}, {}]}}\n",
-                fmt_num(xyz[0] / u.length),
-                fmt_num(xyz[1] / u.length),
-                fmt_num(xyz[2] / u.length),
-                fmt_num(rpy[0] / u.angle),
-                fmt_num(rpy[1] / u.angle),
-                fmt_num(rpy[2] / u.angle)
+                len(xyz[0], u.length),
+                len(xyz[1], u.length),
+                len(xyz[2], u.length),
+                ang(rpy[0], u.angle),
+                ang(rpy[1], u.angle),
+                ang(rpy[2], u.angle)
             ));
         }
         out
@@ -436,6 +477,45 @@ pub fn mdh_constant(theta: f64, d: f64, a: f64, alpha: f64) -> Isometry3<f64> {
         Translation3::from(Vector3::new(a, 0.0, 0.0) + rx * Vector3::new(0.0, 0.0, d)),
         rx * rz,
     )
+}
+
+/// Round to 12 significant digits (float noise of computed values goes, every digit a file
+/// carries stays).
+pub fn round_sig12(v: f64) -> f64 {
+    if v == 0.0 || !v.is_finite() {
+        return v;
+    }
+    let text = format!("{v:.11e}");
+    text.parse().unwrap_or(v)
+}
+
+/// A length `v` (m) in a unit of `unit` metres, float noise removed: 0 below 1e-12 m, else
+/// rounded to 12 significant digits.
+pub fn tidy_length(v: f64, unit: f64) -> f64 {
+    if v.abs() < 1e-12 {
+        0.0
+    } else {
+        round_sig12(v / unit)
+    }
+}
+
+/// An angle `v` (rad) in a unit of `unit` radians, float noise removed: 0 below 1e-12 rad, a
+/// multiple of pi/4 within 1e-12 rad written as exactly that multiple, else 12 significant digits.
+pub fn tidy_angle(v: f64, unit: f64) -> f64 {
+    if v.abs() < 1e-12 {
+        return 0.0;
+    }
+    let q = std::f64::consts::FRAC_PI_4;
+    let k = (v / q).round();
+    if k.abs() <= 64.0 && (v - k * q).abs() < 1e-12 {
+        let exact = k * q;
+        return if unit == 1.0 {
+            exact
+        } else {
+            round_sig12(exact / unit)
+        };
+    }
+    round_sig12(v / unit)
 }
 
 /// Shortest decimal that round-trips the f64, so saved files reload bit-exactly.

@@ -209,6 +209,8 @@ pub fn dh_of_chain(chain: &Chain) -> Result<(DhModel, Isometry3<f64>, Vec<String
             alpha,
             lower: j.lower,
             upper: j.upper,
+            effort: None,
+            velocity: None,
         });
         prev *= step;
     }
