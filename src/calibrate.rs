@@ -230,6 +230,14 @@ pub fn build_robot(
             )));
         }
     };
+    if let Some(k) = &robot.ur_kinematics {
+        let src = load_ur_kinematics_robot(robot, k, &resolve)?;
+        let model = match model_kind.unwrap_or(ErrorModel::Full) {
+            ErrorModel::Full => KinematicModel::full(&src.chain),
+            ErrorModel::Dh => KinematicModel::dh_of_chain(&src.chain)?,
+        };
+        return Ok((RobotSource::Urdf(Box::new(src)), model));
+    }
     match (&robot.dh, &robot.urdf) {
         (Some(dh), None) => {
             let m = DhModel::load(&resolve(dh))?;
@@ -254,6 +262,41 @@ pub fn build_robot(
         _ => Err(RunError::Other(
             "robot: needs exactly one of `dh` or `urdf`".into(),
         )),
+    }
+}
+
+/// `robot: {ur_kinematics: FILE}` (the UR chain of the file) or `{urdf: U, ur_kinematics:
+/// FILE}` (the file applied to the URDF's joint origins).
+fn load_ur_kinematics_robot(
+    robot: &crate::config::RobotConfig,
+    file: &Path,
+    resolve: &impl Fn(&Path) -> PathBuf,
+) -> Result<UrdfSource, RunError> {
+    use crate::model::ur_kinematics::UrKinematics;
+    if robot.dh.is_some() {
+        return Err(RunError::Other(
+            "robot: `ur_kinematics` goes with `urdf` (or alone), not with `dh`".into(),
+        ));
+    }
+    let path = resolve(file);
+    let k = UrKinematics::load(&path)?;
+    match &robot.urdf {
+        Some(u) => {
+            let src = crate::model::urdf::load_urdf(
+                &resolve(u),
+                robot.base.as_deref(),
+                robot.tip.as_deref(),
+            )?;
+            Ok(k.apply(&src)?)
+        }
+        None => {
+            if robot.base.is_some() || robot.tip.is_some() {
+                return Err(RunError::Other(
+                    "robot: `base`/`tip` need a `urdf`; the chain of a UR kinematics file alone is base_link_inertia -> tool0".into(),
+                ));
+            }
+            Ok(k.to_urdf_source(&path.display().to_string())?)
+        }
     }
 }
 

@@ -43,6 +43,10 @@ pub struct RobotConfig {
     /// Tip link (URDF).
     #[serde(default)]
     pub tip: Option<String>,
+    /// A Universal Robots kinematics file: applied to the joint origins of `urdf`, or alone
+    /// the robot itself (`base_link_inertia -> tool0`).
+    #[serde(default)]
+    pub ur_kinematics: Option<PathBuf>,
 }
 
 /// `units:` of the config's own numbers (tool xyz, bounds, rule values).

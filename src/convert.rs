@@ -3,6 +3,7 @@
 //! Numbers are written without float noise ([`crate::model::dh::tidy_length`]); a DH table
 //! computed from a URDF is written in mm/deg, a URDF in m/rad (its only units).
 
+use crate::model::ur_kinematics::UrKinematics;
 use crate::model::urdf;
 use crate::model::{DhModel, ModelError};
 use std::path::Path;
@@ -14,6 +15,9 @@ pub enum Target {
     Urdf,
     /// `*.dh.yaml` (from a URDF).
     Dh,
+    /// A Universal Robots kinematics file (from a UR URDF), see
+    /// [`crate::model::ur_kinematics`].
+    UrKinematics,
 }
 
 /// A conversion's result: the file text, notes for the user and facts for `--json`.
@@ -38,6 +42,13 @@ pub fn is_urdf_name(path: &Path) -> bool {
     name.ends_with(".urdf") || name.ends_with(".xml")
 }
 
+/// Does `path` hold a UR kinematics file (a top-level `kinematics:` key)?
+pub fn is_ur_kinematics_file(path: &Path) -> bool {
+    crate::input::read_text_bounded(path, crate::input::MAX_YAML_BYTES)
+        .map(|t| t.lines().any(|l| l.trim_end().starts_with("kinematics:")))
+        .unwrap_or(false)
+}
+
 /// Convert `input` (a `*.dh.yaml` or a URDF) to `to`.
 pub fn convert(
     input: &Path,
@@ -51,10 +62,35 @@ pub fn convert(
         message: m.into(),
     };
     match (is_urdf_name(input), to) {
+        (false, Target::Urdf) if is_ur_kinematics_file(input) => {
+            let k = UrKinematics::load(input)?;
+            Ok(Converted {
+                text: k.to_urdf("ur"),
+                notes: vec![format!(
+                    "a URDF of the kinematics only (base_link_inertia -> tool0, limits +-2pi, elbow +-pi, default effort/velocity {} N*m, {} rad/s); for meshes and real limits give the file to the ROS 2 ur_description",
+                    urdf::DEFAULT_EFFORT_REVOLUTE,
+                    urdf::DEFAULT_VELOCITY_REVOLUTE
+                )],
+                joints: 6,
+                units: ("m", "rad"),
+            })
+        }
         (false, Target::Urdf) => {
             let dh = DhModel::load(input)?;
             Ok(dh_to_urdf(&dh))
         }
+        (true, Target::UrKinematics) => {
+            let src = urdf::load_urdf(input, base, tip)?;
+            Ok(Converted {
+                text: UrKinematics::from_urdf(&src)?.to_yaml(),
+                notes: Vec::new(),
+                joints: 6,
+                units: ("m", "rad"),
+            })
+        }
+        (false, Target::UrKinematics) => Err(refuse(
+            "a UR kinematics file is written from a UR URDF (its joint origins); convert the DH table to URDF first only if it is a UR description",
+        )),
         (true, Target::Dh) => {
             let src = urdf::load_urdf(input, base, tip)?;
             urdf_to_dh(&src)

@@ -47,7 +47,7 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
-    /// Convert a robot model: DH YAML <-> URDF.
+    /// Convert a robot model: DH YAML <-> URDF, UR URDF -> UR kinematics file (and back).
     Convert {
         /// Input (`*.dh.yaml` or `*.urdf`).
         input: PathBuf,
@@ -112,6 +112,8 @@ enum Command {
 enum Format {
     Urdf,
     Dh,
+    /// Universal Robots' ROS 2 description kinematics file (from a UR URDF).
+    UrKinematics,
 }
 
 fn main() -> ExitCode {
@@ -529,6 +531,7 @@ fn cmd_convert(
     let target = match to {
         Format::Urdf => kincal::convert::Target::Urdf,
         Format::Dh => kincal::convert::Target::Dh,
+        Format::UrKinematics => kincal::convert::Target::UrKinematics,
     };
     let c = kincal::convert::convert(input, target, base, tip)?;
     let to_stdout = output.as_os_str() == "-";
@@ -552,7 +555,7 @@ fn cmd_convert(
             serde_json::to_string_pretty(&serde_json::json!({
                 "input": input.display().to_string(),
                 "output": output.display().to_string(),
-                "to": match to { Format::Urdf => "urdf", Format::Dh => "dh" },
+                "to": match to { Format::Urdf => "urdf", Format::Dh => "dh", Format::UrKinematics => "ur-kinematics" },
                 "joints": c.joints,
                 "units": {"length": c.units.0, "angle": c.units.1},
                 "notes": c.notes,

@@ -4,6 +4,7 @@
 pub mod chain;
 pub mod dh;
 pub mod dh_from_chain;
+pub mod ur_kinematics;
 pub mod urdf;
 
 pub use chain::{Chain, Joint, JointKind};
