@@ -139,6 +139,11 @@ pub struct OutputConfig {
     /// Also write `result.mcap` (Foxglove scene of nominal and calibrated tool points).
     #[serde(default)]
     pub mcap: bool,
+    /// `ur_kinematics.yaml` (Universal Robots' kinematics file of the calibrated robot):
+    /// `true` requires it (a UR description), `false` never; unset: written whenever the robot
+    /// is a UR description.
+    #[serde(default)]
+    pub ur_kinematics: Option<bool>,
 }
 
 /// The whole run config.

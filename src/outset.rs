@@ -95,6 +95,7 @@ pub fn is_output_name(name: &str) -> bool {
             | "distances.svg"
             | "residuals.svg"
             | "result.mcap"
+            | "ur_kinematics.yaml"
     ) || (name.starts_with("residuals-") && name.ends_with(".svg"))
 }
 

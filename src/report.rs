@@ -624,6 +624,10 @@ pub fn render(run: &Run, out: &Outcome, run_id: &str) -> Result<Rendered, String
         RobotSource::Dh(dh) => crate::model::urdf::chain_to_urdf(&chain, &dh.name),
     };
     files.push(("calibrated.urdf".into(), urdf.into_bytes()));
+    let want_ur = run.config.raw.output.as_ref().and_then(|o| o.ur_kinematics);
+    if let Some(k) = crate::model::ur_kinematics::output_for(&run.robot, &chain, want_ur)? {
+        files.push(("ur_kinematics.yaml".into(), k.into_bytes()));
+    }
     if let Some(dh) = model.calibrated_dh(kin) {
         files.push(("calibrated.dh.yaml".into(), dh.to_yaml().into_bytes()));
     }

@@ -168,3 +168,52 @@ fn bad_files_and_non_ur_robots_are_errors_with_names() {
     assert!(e.contains("not a Universal Robots description"), "{e}");
     assert!(k.apply(&iiwa).is_err());
 }
+
+/// A calibration of the UR10e URDF (simulated data, `model: full`): the `ur_kinematics.yaml`
+/// it writes, applied by the description's rule (computed here), reproduces the calibrated
+/// URDF's FK to 1e-9 m; `output: {ur_kinematics: false}` writes none.
+#[test]
+fn a_calibration_writes_a_ur_kinematics_file_with_the_calibrated_fk() {
+    let dir = tempfile::tempdir().unwrap();
+    let spec = format!(
+        "robot: {{urdf: {}}}\nmodel: full\nunits: {{length: mm, angle: deg}}\ntruth: {{length: 0.5, angle: 0.05}}\ntool: [2, -3, 150]\npoints: 3\nposes_per_point: 21\norientation_spread: 60\npointing_noise: 0.02\nencoder_noise: 0\nseed: 7\ndistance: {{between: [0, 1]}}\n",
+        root("robots/ur10e.urdf").display()
+    );
+    std::fs::write(dir.path().join("spec.yaml"), spec).unwrap();
+    let kincal = |args: &[&str]| {
+        let o = Command::new(env!("CARGO_BIN_EXE_kincal"))
+            .current_dir(dir.path())
+            .args(args)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    };
+    kincal(&["simulate", "spec.yaml", "--out", "sim", "--quiet"]);
+    kincal(&["calibrate", "sim/config.yaml", "--out", "out", "--quiet"]);
+    let k = UrKinematics::load(&dir.path().join("out/ur_kinematics.yaml")).unwrap();
+    let nominal =
+        UrKinematics::from_urdf(&load_urdf(&root("robots/ur10e.urdf"), None, None).unwrap())
+            .unwrap();
+    assert_ne!(k.hash, nominal.hash, "a new hash for new numbers");
+    assert!(
+        k.origins[1] != nominal.origins[1],
+        "the calibration changed the upper arm"
+    );
+    let cal = load_urdf(&dir.path().join("out/calibrated.urdf"), None, Some("tool0"))
+        .unwrap()
+        .chain;
+    for q in qs() {
+        let d =
+            (cal.tip_pose(&q).translation.vector - fk_of_file(&k, &q).translation.vector).norm();
+        assert!(d < 1e-9, "FK differs by {d} m");
+    }
+    let cfg = std::fs::read_to_string(dir.path().join("sim/config.yaml")).unwrap();
+    let cfg = cfg.replace(
+        "output: {dir: out}",
+        "output: {dir: out2, ur_kinematics: false}",
+    );
+    std::fs::write(dir.path().join("sim/config.yaml"), cfg).unwrap();
+    kincal(&["calibrate", "sim/config.yaml", "--quiet"]);
+    assert!(dir.path().join("sim/out2/report.json").exists());
+    assert!(!dir.path().join("sim/out2/ur_kinematics.yaml").exists());
+}
