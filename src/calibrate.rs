@@ -395,9 +395,10 @@ fn load_measurement_data(
     };
     let mut data = if let Some(file) = get_str("file")? {
         let path = cfg.resolve(Path::new(&file));
-        if path
-            .extension()
-            .is_some_and(|e| e.eq_ignore_ascii_case("mcap"))
+        if crate::data::bag::is_bag_dir(&path)
+            || path
+                .extension()
+                .is_some_and(|e| e.eq_ignore_ascii_case("mcap"))
         {
             load_mcap(cfg, idx, block, model, &path)?
         } else {
@@ -557,14 +558,29 @@ fn load_mcap(
             ))
         })?,
     };
-    let imp = read_dwells(
-        path,
-        &topic,
-        &model.joint_names,
-        &opts,
-        label_topic.as_deref(),
-        crate::progress_enabled(),
-    )?;
+    let imp = if path.is_dir() {
+        // A rosbag2 directory: its files in order, one recording.
+        let files =
+            crate::data::bag::bag_files(path).map_err(|e| RunError::Other(e.to_string()))?;
+        crate::data::mcap::read_dwells_files(
+            &path.display().to_string(),
+            &files,
+            &topic,
+            &model.joint_names,
+            &opts,
+            label_topic.as_deref(),
+            crate::progress_enabled(),
+        )?
+    } else {
+        read_dwells(
+            path,
+            &topic,
+            &model.joint_names,
+            &opts,
+            label_topic.as_deref(),
+            crate::progress_enabled(),
+        )?
+    };
     // Clustering needs tool points: the configured TCP (or the model file's), else say so.
     let mut p = model.params.nominals();
     let given = cfg

@@ -197,6 +197,18 @@ impl Default for Fixture {
 }
 
 fn write_fixture(path: &Path, fx: &Fixture, traj: &dyn Fn(f64) -> [f64; 6], duration: f64) {
+    write_fixture_part(path, fx, traj, duration, 0..usize::MAX);
+}
+
+/// The messages with index in `part` of the recording [`write_fixture`] writes (one file of a
+/// split bag).
+fn write_fixture_part(
+    path: &Path,
+    fx: &Fixture,
+    traj: &dyn Fn(f64) -> [f64; 6],
+    duration: f64,
+    part: std::ops::Range<usize>,
+) {
     let f = std::io::BufWriter::new(std::fs::File::create(path).unwrap());
     let opts = mcap::WriteOptions::new()
         .profile("ros2")
@@ -252,6 +264,16 @@ fn write_fixture(path: &Path, fx: &Fixture, traj: &dyn Fn(f64) -> [f64; 6], dura
     for i in 0..n {
         let t = i as f64 / RATE;
         let ns = T0 + (t * 1e9).round() as u64;
+        if !part.contains(&i) {
+            // The noise of the skipped message, so every part continues the same sequence.
+            for _ in 0..6 {
+                rng.next();
+            }
+            if label.is_some() && next_label < 3 && t >= (DWELLS[next_label].0 - 0.3).max(0.0) {
+                next_label += 1;
+            }
+            continue;
+        }
         // A label 0.3 s before each dwell starts (the first at the first message).
         if let Some(ch) = label
             && next_label < 3
@@ -991,4 +1013,92 @@ fn flipped_bytes_are_errors_or_harmless() {
         crc_errors >= 20 && other_errors >= 20,
         "{crc_errors} CRC errors, {other_errors} others"
     );
+}
+
+/// A rosbag2 directory split into 3 MCAP files (cuts inside the recording, one just after a
+/// dwell starts) reads as the single file: the same dwells bit for bit, and a config whose
+/// `file:` is the directory gives the same poses.
+#[test]
+fn split_bag_directory_reads_as_the_single_file() {
+    let dir = tmp();
+    let single = fixture(dir.path(), "whole.mcap", &Fixture::default());
+    let bag = dir.path().join("bag");
+    std::fs::create_dir(&bag).unwrap();
+    let n = (DURATION * RATE) as usize;
+    let cuts = [0, n / 3, 2 * n / 3, n];
+    let mut meta = String::from(
+        "rosbag2_bagfile_information:\n  version: 8\n  storage_identifier: mcap\n  relative_file_paths:\n",
+    );
+    for k in 0..3 {
+        let name = format!("bag_{k}.mcap");
+        write_fixture_part(
+            &bag.join(&name),
+            &Fixture::default(),
+            &trajectory,
+            DURATION,
+            cuts[k]..cuts[k + 1],
+        );
+        meta.push_str(&format!("    - {name}\n"));
+    }
+    std::fs::write(bag.join("metadata.yaml"), &meta).unwrap();
+    let files = kincal::data::bag::bag_files(&bag).unwrap();
+    assert_eq!(files.len(), 3);
+    let opts = DwellOptions::default();
+    let a = read_dwells(&single, "/joint_states", &names(), &opts, None, false).unwrap();
+    let b = kincal::data::mcap::read_dwells_files(
+        "bag",
+        &files,
+        "/joint_states",
+        &names(),
+        &opts,
+        None,
+        false,
+    )
+    .unwrap();
+    assert_eq!(a.messages, b.messages);
+    assert_eq!(a.dwells.len(), 3);
+    assert_eq!(a.dwells.len(), b.dwells.len());
+    for (x, y) in a.dwells.iter().zip(&b.dwells) {
+        assert_eq!(x.q, y.q);
+        assert_eq!((x.start, x.end, x.samples), (y.start, y.end, y.samples));
+    }
+    // Through a run config: `file:` the directory.
+    std::fs::copy(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("robots/ur10e.dh.yaml"),
+        dir.path().join("ur10e.dh.yaml"),
+    )
+    .unwrap();
+    let cfg = |file: &str| {
+        format!(
+            "robot: {{dh: ur10e.dh.yaml}}\nunits: {{length: mm, angle: deg}}\ntool: {{xyz: [0, 0, 150]}}\nparameters:\n  - {{match: \"*\", status: identify}}\nmeasurements:\n  - {{name: s, type: probe-point, file: {file}, cluster_distance: 10}}\n"
+        )
+    };
+    let poses = |file: &str| {
+        let p = dir.path().join(format!("{}.yaml", file.replace('.', "_")));
+        std::fs::write(&p, cfg(file)).unwrap();
+        let run = kincal::calibrate::prepare(&p, None).unwrap();
+        run.problem.instances[0].q.clone()
+    };
+    assert_eq!(poses("whole.mcap"), poses("bag"));
+    // Hostile metadata: a path out of the directory, other storage.
+    std::fs::write(
+        bag.join("metadata.yaml"),
+        meta.replace("bag_0.mcap", "../whole.mcap"),
+    )
+    .unwrap();
+    let e = kincal::data::bag::bag_files(&bag).unwrap_err().to_string();
+    assert!(
+        e.contains("metadata.yaml") && e.contains("relative_file_paths[0]"),
+        "{e}"
+    );
+    std::fs::write(
+        bag.join("metadata.yaml"),
+        meta.replace("storage_identifier: mcap", "storage_identifier: sqlite3"),
+    )
+    .unwrap();
+    let e = kincal::data::bag::bag_files(&bag).unwrap_err().to_string();
+    assert!(e.contains("sqlite3"), "{e}");
+    std::fs::remove_file(bag.join("metadata.yaml")).unwrap();
+    let e = kincal::data::bag::bag_files(&bag).unwrap_err().to_string();
+    assert!(e.contains("without metadata.yaml"), "{e}");
 }

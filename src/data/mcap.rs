@@ -1380,49 +1380,32 @@ pub fn read_dwells(
     label_topic: Option<&str>,
     progress: bool,
 ) -> Result<McapImport, McapError> {
-    let file = path.display().to_string();
+    read_dwells_files(
+        &path.display().to_string(),
+        &[path.to_path_buf()],
+        topic,
+        joint_names,
+        opts,
+        label_topic,
+        progress,
+    )
+}
+
+/// [`read_dwells`] over several MCAP files read in order as one recording (the files of a
+/// split rosbag2 recording): dwells may span files, log times must not go backwards across
+/// them. `name` names the recording in errors that concern it as a whole (no topic, no dwell);
+/// errors inside a file name that file.
+pub fn read_dwells_files(
+    name: &str,
+    paths: &[std::path::PathBuf],
+    topic: &str,
+    joint_names: &[String],
+    opts: &DwellOptions,
+    label_topic: Option<&str>,
+    progress: bool,
+) -> Result<McapImport, McapError> {
+    let file = name.to_string();
     check_options(&file, joint_names, opts, topic, label_topic)?;
-    let io_err = |source| McapError::Io {
-        file: file.clone(),
-        source,
-    };
-    let mut f = File::open(path).map_err(io_err)?;
-    let file_len = f.metadata().map_err(io_err)?.len();
-
-    let mut magic = [0u8; 8];
-    let got = read_fully(&mut f, &mut magic).map_err(io_err)?;
-    if got < magic.len() || magic != mcap::MAGIC {
-        return Err(McapError::NotMcap { file });
-    }
-    // No record can be longer than the file, nor (inside a compressed chunk) absurdly longer:
-    // the limit turns a corrupt length into an error instead of a huge allocation.
-    let record_limit =
-        usize::try_from(file_len.saturating_mul(8).max(MIN_RECORD_LIMIT)).unwrap_or(usize::MAX);
-    let mut reader = LinearReader::new_with_options(
-        LinearReaderOptions::default()
-            .with_validate_chunk_crcs(true)
-            .with_validate_data_section_crc(true)
-            .with_record_length_limit(record_limit),
-    );
-    reader.insert(magic.len()).copy_from_slice(&magic);
-    reader.notify_read(magic.len());
-    let mut offset = magic.len() as u64;
-
-    let bar = ClearOnDrop(progress.then(|| {
-        let bar = indicatif::ProgressBar::new(file_len);
-        if let Ok(style) = indicatif::ProgressStyle::with_template(
-            "{msg} [{bar:40}] {bytes}/{total_bytes} ({bytes_per_sec}, {eta})",
-        ) {
-            bar.set_style(style.progress_chars("=> "));
-        }
-        bar.set_message(
-            path.file_name()
-                .map(|n| n.to_string_lossy().into_owned())
-                .unwrap_or_default(),
-        );
-        bar
-    }));
-
     let mut import = Import {
         file: file.clone(),
         topic,
@@ -1439,115 +1422,160 @@ pub fn read_dwells(
         labels: VecDeque::new(),
         dwell_labels: Vec::new(),
     };
-    // Schema id -> (name, encoding); channel id -> role; all topics.
-    let mut schemas: Vec<Option<(String, String)>> = Vec::new();
-    let mut roles: Vec<Option<Role>> = Vec::new();
     let mut topics: BTreeSet<String> = BTreeSet::new();
     let (mut joint_seen, mut label_seen) = (false, false);
-    let mut past_data_end = false;
-    let corrupt = |offset: u64, source: mcap::McapError| match source {
-        mcap::McapError::UnexpectedEof => McapError::Truncated {
+    for path in paths {
+        let file = path.display().to_string();
+        import.file = file.clone();
+        let io_err = |source| McapError::Io {
             file: file.clone(),
-            offset,
-        },
-        source => McapError::Corrupt {
-            file: file.clone(),
-            offset,
             source,
-        },
-    };
+        };
+        let mut f = File::open(path).map_err(io_err)?;
+        let file_len = f.metadata().map_err(io_err)?.len();
 
-    while let Some(event) = reader.next_event() {
-        match event.map_err(|e| corrupt(offset, e))? {
-            LinearReadEvent::ReadRequest(need) => {
-                let left = file_len.saturating_sub(offset);
-                if need as u64 > left {
-                    // The record claims bytes past the end of the file.
-                    return Err(McapError::Truncated {
-                        file,
-                        offset: file_len,
-                    });
-                }
-                let want = need
-                    .max(READ_SIZE)
-                    .min(usize::try_from(left).unwrap_or(usize::MAX))
-                    .max(1);
-                let n = read_some(&mut f, reader.insert(want)).map_err(io_err)?;
-                reader.notify_read(n);
-                offset += n as u64;
-                if let Some(bar) = &bar.0 {
-                    bar.set_position(offset);
-                }
-            }
-            LinearReadEvent::Record { opcode, data } => match opcode {
-                op::MESSAGE if !past_data_end => {
-                    if data.len() < 22 {
-                        return Err(corrupt(offset, mcap::McapError::UnexpectedEoc));
-                    }
-                    let channel = u16::from_le_bytes([data[0], data[1]]);
-                    let sequence = u32::from_le_bytes(data[2..6].try_into().expect("4 bytes"));
-                    let log_time = u64::from_le_bytes(data[6..14].try_into().expect("8 bytes"));
-                    let payload = &data[22..];
-                    let Some(role) = roles.get(channel as usize).copied().flatten() else {
-                        return Err(corrupt(
-                            offset,
-                            mcap::McapError::UnknownChannel(sequence, channel),
-                        ));
-                    };
-                    match role {
-                        Role::Ignore => {}
-                        Role::JointCdr | Role::JointJson => {
-                            import.joint_message(role, log_time, payload)?
-                        }
-                        Role::Label(kind) => import.label_message(kind, log_time, payload)?,
-                    }
-                }
-                op::SCHEMA | op::CHANNEL => {
-                    let record =
-                        mcap::parse_record(opcode, data).map_err(|e| corrupt(offset, e))?;
-                    match record {
-                        mcap::records::Record::Schema { header, .. } => {
-                            let id = header.id as usize;
-                            if schemas.len() <= id {
-                                schemas.resize(id + 1, None);
-                            }
-                            schemas[id] = Some((header.name, header.encoding));
-                        }
-                        mcap::records::Record::Channel(ch) => {
-                            topics.insert(ch.topic.clone());
-                            if past_data_end {
-                                continue;
-                            }
-                            let schema = schemas
-                                .get(ch.schema_id as usize)
-                                .and_then(|s| s.as_ref())
-                                .map(|(n, _)| n.clone())
-                                .unwrap_or_default();
-                            let role = if ch.topic == topic {
-                                joint_seen = true;
-                                joint_role(&file, topic, &ch.message_encoding, &schema)?
-                            } else if Some(ch.topic.as_str()) == label_topic {
-                                label_seen = true;
-                                label_role(&file, &ch.topic, &ch.message_encoding, &schema)?
-                            } else {
-                                Role::Ignore
-                            };
-                            let id = ch.id as usize;
-                            if roles.len() <= id {
-                                roles.resize(id + 1, None);
-                            }
-                            roles[id] = Some(role);
-                        }
-                        _ => {}
-                    }
-                }
-                op::DATA_END => past_data_end = true,
-                _ => {}
-            },
+        let mut magic = [0u8; 8];
+        let got = read_fully(&mut f, &mut magic).map_err(io_err)?;
+        if got < magic.len() || magic != mcap::MAGIC {
+            return Err(McapError::NotMcap { file });
         }
-    }
-    drop(bar);
+        // No record can be longer than the file, nor (inside a compressed chunk) absurdly longer:
+        // the limit turns a corrupt length into an error instead of a huge allocation.
+        let record_limit =
+            usize::try_from(file_len.saturating_mul(8).max(MIN_RECORD_LIMIT)).unwrap_or(usize::MAX);
+        let mut reader = LinearReader::new_with_options(
+            LinearReaderOptions::default()
+                .with_validate_chunk_crcs(true)
+                .with_validate_data_section_crc(true)
+                .with_record_length_limit(record_limit),
+        );
+        reader.insert(magic.len()).copy_from_slice(&magic);
+        reader.notify_read(magic.len());
+        let mut offset = magic.len() as u64;
 
+        let bar = ClearOnDrop(progress.then(|| {
+            let bar = indicatif::ProgressBar::new(file_len);
+            if let Ok(style) = indicatif::ProgressStyle::with_template(
+                "{msg} [{bar:40}] {bytes}/{total_bytes} ({bytes_per_sec}, {eta})",
+            ) {
+                bar.set_style(style.progress_chars("=> "));
+            }
+            bar.set_message(
+                path.file_name()
+                    .map(|n| n.to_string_lossy().into_owned())
+                    .unwrap_or_default(),
+            );
+            bar
+        }));
+
+        // Schema id -> (name, encoding); channel id -> role; all topics.
+        let mut schemas: Vec<Option<(String, String)>> = Vec::new();
+        let mut roles: Vec<Option<Role>> = Vec::new();
+        let mut past_data_end = false;
+        let corrupt = |offset: u64, source: mcap::McapError| match source {
+            mcap::McapError::UnexpectedEof => McapError::Truncated {
+                file: file.clone(),
+                offset,
+            },
+            source => McapError::Corrupt {
+                file: file.clone(),
+                offset,
+                source,
+            },
+        };
+
+        while let Some(event) = reader.next_event() {
+            match event.map_err(|e| corrupt(offset, e))? {
+                LinearReadEvent::ReadRequest(need) => {
+                    let left = file_len.saturating_sub(offset);
+                    if need as u64 > left {
+                        // The record claims bytes past the end of the file.
+                        return Err(McapError::Truncated {
+                            file,
+                            offset: file_len,
+                        });
+                    }
+                    let want = need
+                        .max(READ_SIZE)
+                        .min(usize::try_from(left).unwrap_or(usize::MAX))
+                        .max(1);
+                    let n = read_some(&mut f, reader.insert(want)).map_err(io_err)?;
+                    reader.notify_read(n);
+                    offset += n as u64;
+                    if let Some(bar) = &bar.0 {
+                        bar.set_position(offset);
+                    }
+                }
+                LinearReadEvent::Record { opcode, data } => match opcode {
+                    op::MESSAGE if !past_data_end => {
+                        if data.len() < 22 {
+                            return Err(corrupt(offset, mcap::McapError::UnexpectedEoc));
+                        }
+                        let channel = u16::from_le_bytes([data[0], data[1]]);
+                        let sequence = u32::from_le_bytes(data[2..6].try_into().expect("4 bytes"));
+                        let log_time = u64::from_le_bytes(data[6..14].try_into().expect("8 bytes"));
+                        let payload = &data[22..];
+                        let Some(role) = roles.get(channel as usize).copied().flatten() else {
+                            return Err(corrupt(
+                                offset,
+                                mcap::McapError::UnknownChannel(sequence, channel),
+                            ));
+                        };
+                        match role {
+                            Role::Ignore => {}
+                            Role::JointCdr | Role::JointJson => {
+                                import.joint_message(role, log_time, payload)?
+                            }
+                            Role::Label(kind) => import.label_message(kind, log_time, payload)?,
+                        }
+                    }
+                    op::SCHEMA | op::CHANNEL => {
+                        let record =
+                            mcap::parse_record(opcode, data).map_err(|e| corrupt(offset, e))?;
+                        match record {
+                            mcap::records::Record::Schema { header, .. } => {
+                                let id = header.id as usize;
+                                if schemas.len() <= id {
+                                    schemas.resize(id + 1, None);
+                                }
+                                schemas[id] = Some((header.name, header.encoding));
+                            }
+                            mcap::records::Record::Channel(ch) => {
+                                topics.insert(ch.topic.clone());
+                                if past_data_end {
+                                    continue;
+                                }
+                                let schema = schemas
+                                    .get(ch.schema_id as usize)
+                                    .and_then(|s| s.as_ref())
+                                    .map(|(n, _)| n.clone())
+                                    .unwrap_or_default();
+                                let role = if ch.topic == topic {
+                                    joint_seen = true;
+                                    joint_role(&file, topic, &ch.message_encoding, &schema)?
+                                } else if Some(ch.topic.as_str()) == label_topic {
+                                    label_seen = true;
+                                    label_role(&file, &ch.topic, &ch.message_encoding, &schema)?
+                                } else {
+                                    Role::Ignore
+                                };
+                                let id = ch.id as usize;
+                                if roles.len() <= id {
+                                    roles.resize(id + 1, None);
+                                }
+                                roles[id] = Some(role);
+                            }
+                            _ => {}
+                        }
+                    }
+                    op::DATA_END => past_data_end = true,
+                    _ => {}
+                },
+            }
+        }
+        drop(bar);
+    }
+    let file = name.to_string();
     let topic_list = || topics.iter().cloned().collect::<Vec<_>>();
     if !joint_seen {
         return Err(McapError::TopicNotFound {

@@ -1,5 +1,6 @@
 //! Data import: joint data from files (CSV, MCAP recordings), converted to SI and checked
 //! against the model.
 
+pub mod bag;
 pub mod csv;
 pub mod mcap;
