@@ -918,8 +918,25 @@ fn result_mcap_has_the_expected_channels_and_entities() {
     let (schema, scene) = &by_topic["/kincal/points"];
     assert_eq!(schema, "foxglove.SceneUpdate");
     let entities = scene["entities"].as_array().unwrap();
-    assert_eq!(entities.len(), 3);
-    for (i, e) in entities.iter().enumerate() {
+    assert_eq!(entities.len(), 4, "3 series and the legend");
+    let legend = &entities[3];
+    assert_eq!(legend["id"], "legend");
+    let text = legend["texts"][0]["text"].as_str().unwrap();
+    assert!(
+        text.contains("nominal") && text.contains("calibrated"),
+        "{text}"
+    );
+    for (i, e) in entities[..3].iter().enumerate() {
+        // Spheres scaled to the spread: calibrated points 0.1 mm apart, RMS spread 0.345 mm.
+        let d = e["spheres"][0]["size"]["x"].as_f64().unwrap();
+        assert!(
+            (d - 0.5 * 0.0001 * (143.0f64 / 12.0).sqrt()).abs() < 1e-12,
+            "diameter {d}"
+        );
+        assert!(
+            e["timestamp"]["sec"].as_u64().unwrap() > 1_600_000_000,
+            "wall-clock time"
+        );
         assert_eq!(e["id"], format!("point-{i}"));
         assert_eq!(e["frame_id"], "base_link");
         let spheres = e["spheres"].as_array().unwrap();
@@ -1101,4 +1118,37 @@ fn split_bag_directory_reads_as_the_single_file() {
     std::fs::remove_file(bag.join("metadata.yaml")).unwrap();
     let e = kincal::data::bag::bag_files(&bag).unwrap_err().to_string();
     assert!(e.contains("without metadata.yaml"), "{e}");
+}
+
+/// `write_result_mcap_at` puts every message at the given log time (the source recording's),
+/// and the file carries a `kincal` metadata record naming the colours.
+#[test]
+fn result_mcap_at_a_given_time_with_a_legend_record() {
+    let dir = tmp();
+    let out = dir.path().join("result.mcap");
+    let series = vec![SeriesPoints {
+        name: "p".into(),
+        nominal: vec![[0.5, 0.0, 0.1], [0.51, 0.0, 0.1]],
+        calibrated: vec![[0.5, 0.0, 0.1], [0.5, 0.001, 0.1]],
+    }];
+    kincal::data::mcap::write_result_mcap_at(&out, &series, T0 + 123).unwrap();
+    let bytes = std::fs::read(&out).unwrap();
+    let mut n = 0;
+    for m in mcap::io::MessageReader::new(Cursor::new(&bytes)) {
+        let m = m.unwrap();
+        assert_eq!(m.log_time, T0 + 123);
+        n += 1;
+    }
+    assert_eq!(n, 2);
+    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    let idx = summary
+        .metadata_indexes
+        .iter()
+        .find(|i| i.name == "kincal")
+        .expect("metadata record");
+    let meta = mcap::read::metadata(&bytes, idx).unwrap();
+    assert_eq!(meta.metadata["nominal_color"], "blue");
+    assert_eq!(meta.metadata["calibrated_color"], "orange");
+    // Spread 0.5 mm (RMS) -> 0.25 mm spheres.
+    assert!((kincal::data::mcap::sphere_diameter(&series[0]) - 0.00025).abs() < 1e-12);
 }

@@ -41,11 +41,14 @@
 //! # Export: [`write_result_mcap`]
 //!
 //! Writes a Foxglove-ready MCAP (JSON message encoding, `jsonschema` schemas, zstd chunks),
-//! every point in the robot base frame `base_link`, metres, all messages at log time 0:
+//! every point in the robot base frame `base_link`, metres, every message at the run's wall-clock
+//! time ([`write_result_mcap_at`] takes another, e.g. the source recording's), a metadata record
+//! `kincal` naming the colours:
 //! - `/kincal/points`, schema `foxglove.SceneUpdate`: one entity per series, `id` = series
 //!   name, with one sphere per nominal point (blue), one per calibrated point (orange),
-//!   [`SPHERE_DIAMETER`] in diameter, and a text label with the series name at the centroid
-//!   of its calibrated points;
+//!   of a diameter scaled to the series' spread ([`sphere_diameter`], at most
+//!   [`SPHERE_DIAMETER`]), a text label with the series name at the centroid of its calibrated
+//!   points, and an entity `legend` saying which colour is nominal and which calibrated;
 //! - `/kincal/cloud`, schema `foxglove.PointCloud`: all points in one cloud, stride 32 bytes:
 //!   `x`, `y`, `z` (FLOAT64 at offsets 0, 8, 16), `series` (UINT32 at 24: index in the
 //!   `series` slice), `calibrated` (UINT32 at 28: 0 nominal, 1 calibrated); colour by either
@@ -69,8 +72,38 @@ pub const READ_SIZE: usize = 256 * 1024;
 /// Smallest record-length limit given to the reader, bytes (see [`read_dwells`]).
 const MIN_RECORD_LIMIT: u64 = 256 * 1024 * 1024;
 
-/// Diameter of the spheres written by [`write_result_mcap`], m.
+/// Largest diameter of the spheres written by [`write_result_mcap`], m.
 pub const SPHERE_DIAMETER: f64 = 0.004;
+
+/// Smallest diameter of the spheres written by [`write_result_mcap`], m.
+pub const SPHERE_DIAMETER_MIN: f64 = 0.0001;
+
+/// Sphere diameter for a series: half the RMS distance of its points (calibrated, else
+/// nominal) from their centroid, within [`SPHERE_DIAMETER_MIN`]..[`SPHERE_DIAMETER`], so a
+/// cluster of 1 mm is not hidden under 4 mm spheres.
+pub fn sphere_diameter(s: &SeriesPoints) -> f64 {
+    let pts = if s.calibrated.is_empty() {
+        &s.nominal
+    } else {
+        &s.calibrated
+    };
+    if pts.len() < 2 {
+        return SPHERE_DIAMETER;
+    }
+    let k = pts.len() as f64;
+    let c: Vec<f64> = (0..3)
+        .map(|i| pts.iter().map(|p| p[i]).sum::<f64>() / k)
+        .collect();
+    let ms = pts
+        .iter()
+        .map(|p| (0..3).map(|i| (p[i] - c[i]).powi(2)).sum::<f64>())
+        .sum::<f64>()
+        / k;
+    (0.5 * ms.sqrt()).clamp(SPHERE_DIAMETER_MIN, SPHERE_DIAMETER)
+}
+
+/// What the colours of `result.mcap` mean (metadata and legend text).
+pub const LEGEND: &str = "blue spheres: tool points of the nominal model; orange spheres: tool points of the calibrated model";
 
 /// Schema name of ROS 2 joint states.
 const JOINT_STATE_SCHEMA: &str = "sensor_msgs/msg/JointState";
@@ -1841,23 +1874,29 @@ const FRAME: &str = "base_link";
 const NOMINAL_COLOR: [f64; 4] = [0.2, 0.45, 1.0, 1.0];
 const CALIBRATED_COLOR: [f64; 4] = [1.0, 0.55, 0.1, 1.0];
 
-fn scene_update(series: &[SeriesPoints]) -> serde_json::Value {
+fn scene_update(series: &[SeriesPoints], log_time_ns: u64) -> serde_json::Value {
     use serde_json::json;
     let zero = json!({"sec": 0, "nsec": 0});
+    let stamp = json!({"sec": log_time_ns / 1_000_000_000, "nsec": log_time_ns % 1_000_000_000});
     let identity = json!({"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0});
     let color = |c: [f64; 4]| json!({"r": c[0], "g": c[1], "b": c[2], "a": c[3]});
-    let sphere = |p: &[f64; 3], c: [f64; 4]| {
+    let sphere = |p: &[f64; 3], c: [f64; 4], d: f64| {
         json!({
             "pose": {"position": {"x": p[0], "y": p[1], "z": p[2]}, "orientation": identity},
-            "size": {"x": SPHERE_DIAMETER, "y": SPHERE_DIAMETER, "z": SPHERE_DIAMETER},
+            "size": {"x": d, "y": d, "z": d},
             "color": color(c)
         })
     };
     let entities: Vec<_> = series
         .iter()
         .map(|s| {
-            let mut spheres: Vec<_> = s.nominal.iter().map(|p| sphere(p, NOMINAL_COLOR)).collect();
-            spheres.extend(s.calibrated.iter().map(|p| sphere(p, CALIBRATED_COLOR)));
+            let d = sphere_diameter(s);
+            let mut spheres: Vec<_> = s
+                .nominal
+                .iter()
+                .map(|p| sphere(p, NOMINAL_COLOR, d))
+                .collect();
+            spheres.extend(s.calibrated.iter().map(|p| sphere(p, CALIBRATED_COLOR, d)));
             let pts = if s.calibrated.is_empty() {
                 &s.nominal
             } else {
@@ -1870,14 +1909,14 @@ fn scene_update(series: &[SeriesPoints]) -> serde_json::Value {
                     .map(|i| pts.iter().map(|p| p[i]).sum::<f64>() / k)
                     .collect();
                 texts.push(json!({
-                    "pose": {"position": {"x": c[0], "y": c[1], "z": c[2] + 2.0 * SPHERE_DIAMETER},
+                    "pose": {"position": {"x": c[0], "y": c[1], "z": c[2] + 2.0 * d},
                              "orientation": identity},
                     "billboard": true, "font_size": 14.0, "scale_invariant": true,
                     "color": color([1.0, 1.0, 1.0, 1.0]), "text": s.name
                 }));
             }
             json!({
-                "timestamp": zero, "frame_id": FRAME, "id": s.name, "lifetime": zero,
+                "timestamp": stamp, "frame_id": FRAME, "id": s.name, "lifetime": zero,
                 "frame_locked": false,
                 "metadata": [
                     {"key": "nominal_points", "value": s.nominal.len().to_string()},
@@ -1888,10 +1927,35 @@ fn scene_update(series: &[SeriesPoints]) -> serde_json::Value {
             })
         })
         .collect();
+    let mut entities = entities;
+    // The legend, above the highest point.
+    let top = series
+        .iter()
+        .flat_map(|s| s.nominal.iter().chain(&s.calibrated))
+        .fold(None::<[f64; 3]>, |m, p| match m {
+            Some(m) if m[2] >= p[2] => Some(m),
+            _ => Some(*p),
+        })
+        .unwrap_or([0.0; 3]);
+    entities.push(json!({
+        "timestamp": stamp, "frame_id": FRAME, "id": "legend", "lifetime": zero,
+        "frame_locked": false,
+        "metadata": [
+            {"key": "nominal_color", "value": "blue"},
+            {"key": "calibrated_color", "value": "orange"}
+        ],
+        "arrows": [], "cubes": [], "spheres": [], "cylinders": [], "lines": [], "triangles": [],
+        "texts": [{
+            "pose": {"position": {"x": top[0], "y": top[1], "z": top[2] + 0.05}, "orientation": identity},
+            "billboard": true, "font_size": 14.0, "scale_invariant": true,
+            "color": color([1.0, 1.0, 1.0, 1.0]), "text": LEGEND
+        }],
+        "models": []
+    }));
     json!({"deletions": [], "entities": entities})
 }
 
-fn point_cloud(series: &[SeriesPoints]) -> serde_json::Value {
+fn point_cloud(series: &[SeriesPoints], log_time_ns: u64) -> serde_json::Value {
     use serde_json::json;
     let mut data = Vec::new();
     for (i, s) in series.iter().enumerate() {
@@ -1906,7 +1970,7 @@ fn point_cloud(series: &[SeriesPoints]) -> serde_json::Value {
         }
     }
     json!({
-        "timestamp": {"sec": 0, "nsec": 0},
+        "timestamp": {"sec": log_time_ns / 1_000_000_000, "nsec": log_time_ns % 1_000_000_000},
         "frame_id": FRAME,
         "pose": {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}},
         "point_stride": 32,
@@ -1925,6 +1989,20 @@ fn point_cloud(series: &[SeriesPoints]) -> serde_json::Value {
 /// `path` (channels and layout in the module documentation), atomically: through a temporary
 /// file in the same directory renamed over `path` when complete.
 pub fn write_result_mcap(path: &Path, series: &[SeriesPoints]) -> Result<(), McapError> {
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
+        .unwrap_or(1);
+    write_result_mcap_at(path, series, now.max(1))
+}
+
+/// [`write_result_mcap`] with every message (and entity timestamp) at `log_time_ns` (ns since
+/// the Unix epoch).
+pub fn write_result_mcap_at(
+    path: &Path,
+    series: &[SeriesPoints],
+    log_time_ns: u64,
+) -> Result<(), McapError> {
     let file = path.display().to_string();
     for s in series {
         for (kind, pts) in [("nominal", &s.nominal), ("calibrated", &s.calibrated)] {
@@ -1989,13 +2067,25 @@ pub fn write_result_mcap(path: &Path, series: &[SeriesPoints]) -> Result<(), Mca
         let c2 = w
             .add_channel(s2, "/kincal/cloud", "json", &meta)
             .map_err(mcap_err)?;
-        for (channel_id, msg) in [(c1, scene_update(series)), (c2, point_cloud(series))] {
+        let mut legend = std::collections::BTreeMap::new();
+        legend.insert("legend".to_string(), LEGEND.to_string());
+        legend.insert("nominal_color".to_string(), "blue".to_string());
+        legend.insert("calibrated_color".to_string(), "orange".to_string());
+        w.write_metadata(&mcap::records::Metadata {
+            name: "kincal".into(),
+            metadata: legend,
+        })
+        .map_err(mcap_err)?;
+        for (channel_id, msg) in [
+            (c1, scene_update(series, log_time_ns)),
+            (c2, point_cloud(series, log_time_ns)),
+        ] {
             let data = serde_json::to_vec(&msg).expect("JSON value serialises");
             let header = mcap::records::MessageHeader {
                 channel_id,
                 sequence: 0,
-                log_time: 0,
-                publish_time: 0,
+                log_time: log_time_ns,
+                publish_time: log_time_ns,
             };
             w.write_to_known_channel(&header, &data).map_err(mcap_err)?;
         }
