@@ -63,7 +63,7 @@ fn convert_dh_to_urdf_on_stdout_is_the_same_robot_with_limits() {
         "`-o -` wrote a file named -"
     );
     assert!(!out.contains("effort=\"0\"") && !out.contains("velocity=\"0\""));
-    assert!(out.contains("effort=\"150\" velocity=\"3.14\""), "{out}");
+    assert!(out.contains("effort=\"150\" velocity=\"3\""), "{out}");
     assert!(
         err.contains("effort/velocity"),
         "the defaults are noted: {err}"

@@ -524,7 +524,7 @@ pub fn chain_to_urdf(chain: &Chain, robot_name: &str) -> String {
 /// Effort (N·m) written for a revolute joint whose limits carry none (UR10e-class arm).
 pub const DEFAULT_EFFORT_REVOLUTE: f64 = 150.0;
 /// Velocity (rad/s) written for a revolute joint whose limits carry none.
-pub const DEFAULT_VELOCITY_REVOLUTE: f64 = 3.14;
+pub const DEFAULT_VELOCITY_REVOLUTE: f64 = 3.0;
 /// Effort (N) written for a prismatic joint whose limits carry none.
 pub const DEFAULT_EFFORT_PRISMATIC: f64 = 1000.0;
 /// Velocity (m/s) written for a prismatic joint whose limits carry none.
