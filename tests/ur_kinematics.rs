@@ -163,6 +163,13 @@ fn bad_files_and_non_ur_robots_are_errors_with_names() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("kinematics.shoulder.z"), "{e}");
+    // A hash that is not a plain word is quoted, so the file still reads back.
+    let mut odd = k.clone();
+    odd.hash = "a: b\n# c".into();
+    assert_eq!(
+        UrKinematics::parse(&odd.to_yaml(), "odd.yaml").unwrap(),
+        odd
+    );
     let iiwa = load_urdf(&root("robots/iiwa14.urdf"), None, None).unwrap();
     let e = UrKinematics::from_urdf(&iiwa).unwrap_err().to_string();
     assert!(e.contains("not a Universal Robots description"), "{e}");

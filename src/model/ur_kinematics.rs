@@ -189,7 +189,7 @@ impl UrKinematics {
                 out.push_str(&format!("    {name}: {}\n", super::urdf::num(*v)));
             }
         }
-        out.push_str(&format!("  hash: {}\n", self.hash));
+        out.push_str(&format!("  hash: {}\n", super::dh::yaml_str(&self.hash)));
         out
     }
 
