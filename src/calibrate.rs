@@ -105,6 +105,9 @@ pub struct Run {
     pub weak: crate::weak::Settings,
     /// Expected pointing noise (m; `identifiability.noise`).
     pub noise: f64,
+    /// End of the last dwell of the run's MCAP data (ns since the epoch): the time of
+    /// `result.mcap`'s messages, so the scene lines up with the source recording.
+    pub source_time_ns: Option<u64>,
 }
 
 /// A held-out set of fixed-point series (`evaluate:` in the config).
@@ -638,7 +641,13 @@ fn load_mcap(
             })
             .collect(),
         series,
-        columns: Default::default(),
+        // The end of each dwell in the source recording (s since the epoch), for `result.mcap`.
+        columns: [(
+            LOG_TIME_COLUMN.to_string(),
+            imp.dwells.iter().map(|d| d.end).collect(),
+        )]
+        .into_iter()
+        .collect(),
     };
     Ok(JointData {
         q: imp.dwells.iter().map(|d| d.q.clone()).collect(),
@@ -1243,6 +1252,7 @@ pub fn prepare(config_path: &Path, out_override: Option<&Path>) -> Result<Run, R
     let warnings = (warnings.iter())
         .map(|w| crate::input::bound_message(w))
         .collect();
+    let source_time_ns = source_time_ns(&loaded);
     Ok(Run {
         config: cfg,
         robot,
@@ -1258,7 +1268,23 @@ pub fn prepare(config_path: &Path, out_override: Option<&Path>) -> Result<Run, R
         evaluate,
         weak,
         noise,
+        source_time_ns,
     })
+}
+
+/// Table column of MCAP data: the end of each dwell in the recording (s since the epoch).
+pub const LOG_TIME_COLUMN: &str = "log_time";
+
+/// The end of the last dwell of the MCAP data of a run (ns since the epoch), if any.
+fn source_time_ns(loaded: &[LoadedMeasurement]) -> Option<u64> {
+    loaded
+        .iter()
+        .filter_map(|m| m.data.table.columns.get(LOG_TIME_COLUMN))
+        .flatten()
+        .copied()
+        .filter(|t| t.is_finite() && *t > 0.0)
+        .fold(None, |m: Option<f64>, t| Some(m.map_or(t, |m| m.max(t))))
+        .map(|t| (t * 1e9).round().min(u64::MAX as f64) as u64)
 }
 
 /// Default prior of the `full` error model: manufacturing tolerances of the joint origins

@@ -764,8 +764,12 @@ pub fn publish_outputs(
     let files = crate::outset::publish(dir, &rendered.files, |staging| match &rendered.mcap {
         None => Ok(Vec::new()),
         Some(series) => {
-            crate::data::mcap::write_result_mcap(&staging.join("result.mcap"), series)
-                .map_err(|e| e.to_string())?;
+            let path = staging.join("result.mcap");
+            match run.source_time_ns {
+                Some(t) => crate::data::mcap::write_result_mcap_at(&path, series, t),
+                None => crate::data::mcap::write_result_mcap(&path, series),
+            }
+            .map_err(|e| e.to_string())?;
             Ok(vec!["result.mcap".to_string()])
         }
     })

@@ -1094,9 +1094,16 @@ fn split_bag_directory_reads_as_the_single_file() {
         let p = dir.path().join(format!("{}.yaml", file.replace('.', "_")));
         std::fs::write(&p, cfg(file)).unwrap();
         let run = kincal::calibrate::prepare(&p, None).unwrap();
-        run.problem.instances[0].q.clone()
+        (run.problem.instances[0].q.clone(), run.source_time_ns)
     };
-    assert_eq!(poses("whole.mcap"), poses("bag"));
+    let (whole, t_whole) = poses("whole.mcap");
+    let (split, t_split) = poses("bag");
+    assert_eq!(whole, split);
+    // result.mcap's time: the end of the last dwell of the source recording.
+    let last_end = a.dwells.last().unwrap().end;
+    assert!(last_end > T0 as f64 * 1e-9 + 6.0);
+    assert_eq!(t_whole, Some((last_end * 1e9).round() as u64));
+    assert_eq!(t_whole, t_split);
     // Hostile metadata: a path out of the directory, other storage.
     std::fs::write(
         bag.join("metadata.yaml"),
