@@ -105,6 +105,9 @@ pub struct Run {
     pub weak: crate::weak::Settings,
     /// Expected pointing noise (m; `identifiability.noise`).
     pub noise: f64,
+    /// End of the last dwell of the run's MCAP data (ns since the epoch): the time of
+    /// `result.mcap`'s messages, so the scene lines up with the source recording.
+    pub source_time_ns: Option<u64>,
 }
 
 /// A held-out set of fixed-point series (`evaluate:` in the config).
@@ -230,6 +233,14 @@ pub fn build_robot(
             )));
         }
     };
+    if let Some(k) = &robot.ur_kinematics {
+        let src = load_ur_kinematics_robot(robot, k, &resolve)?;
+        let model = match model_kind.unwrap_or(ErrorModel::Full) {
+            ErrorModel::Full => KinematicModel::full(&src.chain),
+            ErrorModel::Dh => KinematicModel::dh_of_chain(&src.chain)?,
+        };
+        return Ok((RobotSource::Urdf(Box::new(src)), model));
+    }
     match (&robot.dh, &robot.urdf) {
         (Some(dh), None) => {
             let m = DhModel::load(&resolve(dh))?;
@@ -254,6 +265,41 @@ pub fn build_robot(
         _ => Err(RunError::Other(
             "robot: needs exactly one of `dh` or `urdf`".into(),
         )),
+    }
+}
+
+/// `robot: {ur_kinematics: FILE}` (the UR chain of the file) or `{urdf: U, ur_kinematics:
+/// FILE}` (the file applied to the URDF's joint origins).
+fn load_ur_kinematics_robot(
+    robot: &crate::config::RobotConfig,
+    file: &Path,
+    resolve: &impl Fn(&Path) -> PathBuf,
+) -> Result<UrdfSource, RunError> {
+    use crate::model::ur_kinematics::UrKinematics;
+    if robot.dh.is_some() {
+        return Err(RunError::Other(
+            "robot: `ur_kinematics` goes with `urdf` (or alone), not with `dh`".into(),
+        ));
+    }
+    let path = resolve(file);
+    let k = UrKinematics::load(&path)?;
+    match &robot.urdf {
+        Some(u) => {
+            let src = crate::model::urdf::load_urdf(
+                &resolve(u),
+                robot.base.as_deref(),
+                robot.tip.as_deref(),
+            )?;
+            Ok(k.apply(&src)?)
+        }
+        None => {
+            if robot.base.is_some() || robot.tip.is_some() {
+                return Err(RunError::Other(
+                    "robot: `base`/`tip` need a `urdf`; the chain of a UR kinematics file alone is base_link_inertia -> tool0".into(),
+                ));
+            }
+            Ok(k.to_urdf_source(&path.display().to_string())?)
+        }
     }
 }
 
@@ -352,9 +398,10 @@ fn load_measurement_data(
     };
     let mut data = if let Some(file) = get_str("file")? {
         let path = cfg.resolve(Path::new(&file));
-        if path
-            .extension()
-            .is_some_and(|e| e.eq_ignore_ascii_case("mcap"))
+        if crate::data::bag::is_bag_dir(&path)
+            || path
+                .extension()
+                .is_some_and(|e| e.eq_ignore_ascii_case("mcap"))
         {
             load_mcap(cfg, idx, block, model, &path)?
         } else {
@@ -514,14 +561,29 @@ fn load_mcap(
             ))
         })?,
     };
-    let imp = read_dwells(
-        path,
-        &topic,
-        &model.joint_names,
-        &opts,
-        label_topic.as_deref(),
-        crate::progress_enabled(),
-    )?;
+    let imp = if path.is_dir() {
+        // A rosbag2 directory: its files in order, one recording.
+        let files =
+            crate::data::bag::bag_files(path).map_err(|e| RunError::Other(e.to_string()))?;
+        crate::data::mcap::read_dwells_files(
+            &path.display().to_string(),
+            &files,
+            &topic,
+            &model.joint_names,
+            &opts,
+            label_topic.as_deref(),
+            crate::progress_enabled(),
+        )?
+    } else {
+        read_dwells(
+            path,
+            &topic,
+            &model.joint_names,
+            &opts,
+            label_topic.as_deref(),
+            crate::progress_enabled(),
+        )?
+    };
     // Clustering needs tool points: the configured TCP (or the model file's), else say so.
     let mut p = model.params.nominals();
     let given = cfg
@@ -579,7 +641,13 @@ fn load_mcap(
             })
             .collect(),
         series,
-        columns: Default::default(),
+        // The end of each dwell in the source recording (s since the epoch), for `result.mcap`.
+        columns: [(
+            LOG_TIME_COLUMN.to_string(),
+            imp.dwells.iter().map(|d| d.end).collect(),
+        )]
+        .into_iter()
+        .collect(),
     };
     Ok(JointData {
         q: imp.dwells.iter().map(|d| d.q.clone()).collect(),
@@ -1203,6 +1271,7 @@ pub fn prepare_config(cfg: Config, out_override: Option<&Path>) -> Result<Run, R
     let warnings = (warnings.iter())
         .map(|w| crate::input::bound_message(w))
         .collect();
+    let source_time_ns = source_time_ns(&loaded);
     Ok(Run {
         config: cfg,
         robot,
@@ -1218,7 +1287,23 @@ pub fn prepare_config(cfg: Config, out_override: Option<&Path>) -> Result<Run, R
         evaluate,
         weak,
         noise,
+        source_time_ns,
     })
+}
+
+/// Table column of MCAP data: the end of each dwell in the recording (s since the epoch).
+pub const LOG_TIME_COLUMN: &str = "log_time";
+
+/// The end of the last dwell of the MCAP data of a run (ns since the epoch), if any.
+fn source_time_ns(loaded: &[LoadedMeasurement]) -> Option<u64> {
+    loaded
+        .iter()
+        .filter_map(|m| m.data.table.columns.get(LOG_TIME_COLUMN))
+        .flatten()
+        .copied()
+        .filter(|t| t.is_finite() && *t > 0.0)
+        .fold(None, |m: Option<f64>, t| Some(m.map_or(t, |m| m.max(t))))
+        .map(|t| (t * 1e9).round().min(u64::MAX as f64) as u64)
 }
 
 /// Default prior of the `full` error model: manufacturing tolerances of the joint origins

@@ -43,6 +43,10 @@ pub struct RobotConfig {
     /// Tip link (URDF).
     #[serde(default)]
     pub tip: Option<String>,
+    /// A Universal Robots kinematics file: applied to the joint origins of `urdf`, or alone
+    /// the robot itself (`base_link_inertia -> tool0`).
+    #[serde(default)]
+    pub ur_kinematics: Option<PathBuf>,
 }
 
 /// `units:` of the config's own numbers (tool xyz, bounds, rule values).
@@ -138,6 +142,11 @@ pub struct OutputConfig {
     /// Also write `result.mcap` (Foxglove scene of nominal and calibrated tool points).
     #[serde(default)]
     pub mcap: bool,
+    /// `ur_kinematics.yaml` (Universal Robots' kinematics file of the calibrated robot):
+    /// `true` requires it (a UR description), `false` never; unset: written whenever the robot
+    /// is a UR description.
+    #[serde(default)]
+    pub ur_kinematics: Option<bool>,
 }
 
 /// The whole run config.

@@ -730,6 +730,10 @@ pub fn render(run: &Run, out: &Outcome, run_id: &str) -> Result<Rendered, String
         RobotSource::Dh(dh) => crate::model::urdf::chain_to_urdf(&chain, &dh.name),
     };
     files.push(("calibrated.urdf".into(), urdf.into_bytes()));
+    let want_ur = run.config.raw.output.as_ref().and_then(|o| o.ur_kinematics);
+    if let Some(k) = crate::model::ur_kinematics::output_for(&run.robot, &chain, want_ur)? {
+        files.push(("ur_kinematics.yaml".into(), k.into_bytes()));
+    }
     if let Some(dh) = model.calibrated_dh(kin) {
         files.push(("calibrated.dh.yaml".into(), dh.to_yaml().into_bytes()));
     }
@@ -866,8 +870,12 @@ pub fn publish_outputs(
     let files = crate::outset::publish(dir, &rendered.files, |staging| match &rendered.mcap {
         None => Ok(Vec::new()),
         Some(series) => {
-            crate::data::mcap::write_result_mcap(&staging.join("result.mcap"), series)
-                .map_err(|e| e.to_string())?;
+            let path = staging.join("result.mcap");
+            match run.source_time_ns {
+                Some(t) => crate::data::mcap::write_result_mcap_at(&path, series, t),
+                None => crate::data::mcap::write_result_mcap(&path, series),
+            }
+            .map_err(|e| e.to_string())?;
             Ok(vec!["result.mcap".to_string()])
         }
     })

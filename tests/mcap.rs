@@ -197,6 +197,18 @@ impl Default for Fixture {
 }
 
 fn write_fixture(path: &Path, fx: &Fixture, traj: &dyn Fn(f64) -> [f64; 6], duration: f64) {
+    write_fixture_part(path, fx, traj, duration, 0..usize::MAX);
+}
+
+/// The messages with index in `part` of the recording [`write_fixture`] writes (one file of a
+/// split bag).
+fn write_fixture_part(
+    path: &Path,
+    fx: &Fixture,
+    traj: &dyn Fn(f64) -> [f64; 6],
+    duration: f64,
+    part: std::ops::Range<usize>,
+) {
     let f = std::io::BufWriter::new(std::fs::File::create(path).unwrap());
     let opts = mcap::WriteOptions::new()
         .profile("ros2")
@@ -252,6 +264,16 @@ fn write_fixture(path: &Path, fx: &Fixture, traj: &dyn Fn(f64) -> [f64; 6], dura
     for i in 0..n {
         let t = i as f64 / RATE;
         let ns = T0 + (t * 1e9).round() as u64;
+        if !part.contains(&i) {
+            // The noise of the skipped message, so every part continues the same sequence.
+            for _ in 0..6 {
+                rng.next();
+            }
+            if label.is_some() && next_label < 3 && t >= (DWELLS[next_label].0 - 0.3).max(0.0) {
+                next_label += 1;
+            }
+            continue;
+        }
         // A label 0.3 s before each dwell starts (the first at the first message).
         if let Some(ch) = label
             && next_label < 3
@@ -896,8 +918,25 @@ fn result_mcap_has_the_expected_channels_and_entities() {
     let (schema, scene) = &by_topic["/kincal/points"];
     assert_eq!(schema, "foxglove.SceneUpdate");
     let entities = scene["entities"].as_array().unwrap();
-    assert_eq!(entities.len(), 3);
-    for (i, e) in entities.iter().enumerate() {
+    assert_eq!(entities.len(), 4, "3 series and the legend");
+    let legend = &entities[3];
+    assert_eq!(legend["id"], "legend");
+    let text = legend["texts"][0]["text"].as_str().unwrap();
+    assert!(
+        text.contains("nominal") && text.contains("calibrated"),
+        "{text}"
+    );
+    for (i, e) in entities[..3].iter().enumerate() {
+        // Spheres scaled to the spread: calibrated points 0.1 mm apart, RMS spread 0.345 mm.
+        let d = e["spheres"][0]["size"]["x"].as_f64().unwrap();
+        assert!(
+            (d - 0.5 * 0.0001 * (143.0f64 / 12.0).sqrt()).abs() < 1e-12,
+            "diameter {d}"
+        );
+        assert!(
+            e["timestamp"]["sec"].as_u64().unwrap() > 1_600_000_000,
+            "wall-clock time"
+        );
         assert_eq!(e["id"], format!("point-{i}"));
         assert_eq!(e["frame_id"], "base_link");
         let spheres = e["spheres"].as_array().unwrap();
@@ -991,4 +1030,132 @@ fn flipped_bytes_are_errors_or_harmless() {
         crc_errors >= 20 && other_errors >= 20,
         "{crc_errors} CRC errors, {other_errors} others"
     );
+}
+
+/// A rosbag2 directory split into 3 MCAP files (cuts inside the recording, one just after a
+/// dwell starts) reads as the single file: the same dwells bit for bit, and a config whose
+/// `file:` is the directory gives the same poses.
+#[test]
+fn split_bag_directory_reads_as_the_single_file() {
+    let dir = tmp();
+    let single = fixture(dir.path(), "whole.mcap", &Fixture::default());
+    let bag = dir.path().join("bag");
+    std::fs::create_dir(&bag).unwrap();
+    let n = (DURATION * RATE) as usize;
+    let cuts = [0, n / 3, 2 * n / 3, n];
+    let mut meta = String::from(
+        "rosbag2_bagfile_information:\n  version: 8\n  storage_identifier: mcap\n  relative_file_paths:\n",
+    );
+    for k in 0..3 {
+        let name = format!("bag_{k}.mcap");
+        write_fixture_part(
+            &bag.join(&name),
+            &Fixture::default(),
+            &trajectory,
+            DURATION,
+            cuts[k]..cuts[k + 1],
+        );
+        meta.push_str(&format!("    - {name}\n"));
+    }
+    std::fs::write(bag.join("metadata.yaml"), &meta).unwrap();
+    let files = kincal::data::bag::bag_files(&bag).unwrap();
+    assert_eq!(files.len(), 3);
+    let opts = DwellOptions::default();
+    let a = read_dwells(&single, "/joint_states", &names(), &opts, None, false).unwrap();
+    let b = kincal::data::mcap::read_dwells_files(
+        "bag",
+        &files,
+        "/joint_states",
+        &names(),
+        &opts,
+        None,
+        false,
+    )
+    .unwrap();
+    assert_eq!(a.messages, b.messages);
+    assert_eq!(a.dwells.len(), 3);
+    assert_eq!(a.dwells.len(), b.dwells.len());
+    for (x, y) in a.dwells.iter().zip(&b.dwells) {
+        assert_eq!(x.q, y.q);
+        assert_eq!((x.start, x.end, x.samples), (y.start, y.end, y.samples));
+    }
+    // Through a run config: `file:` the directory.
+    std::fs::copy(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("robots/ur10e.dh.yaml"),
+        dir.path().join("ur10e.dh.yaml"),
+    )
+    .unwrap();
+    let cfg = |file: &str| {
+        format!(
+            "robot: {{dh: ur10e.dh.yaml}}\nunits: {{length: mm, angle: deg}}\ntool: {{xyz: [0, 0, 150]}}\nparameters:\n  - {{match: \"*\", status: identify}}\nmeasurements:\n  - {{name: s, type: probe-point, file: {file}, cluster_distance: 10}}\n"
+        )
+    };
+    let poses = |file: &str| {
+        let p = dir.path().join(format!("{}.yaml", file.replace('.', "_")));
+        std::fs::write(&p, cfg(file)).unwrap();
+        let run = kincal::calibrate::prepare(&p, None).unwrap();
+        (run.problem.instances[0].q.clone(), run.source_time_ns)
+    };
+    let (whole, t_whole) = poses("whole.mcap");
+    let (split, t_split) = poses("bag");
+    assert_eq!(whole, split);
+    // result.mcap's time: the end of the last dwell of the source recording.
+    let last_end = a.dwells.last().unwrap().end;
+    assert!(last_end > T0 as f64 * 1e-9 + 6.0);
+    assert_eq!(t_whole, Some((last_end * 1e9).round() as u64));
+    assert_eq!(t_whole, t_split);
+    // Hostile metadata: a path out of the directory, other storage.
+    std::fs::write(
+        bag.join("metadata.yaml"),
+        meta.replace("bag_0.mcap", "../whole.mcap"),
+    )
+    .unwrap();
+    let e = kincal::data::bag::bag_files(&bag).unwrap_err().to_string();
+    assert!(
+        e.contains("metadata.yaml") && e.contains("relative_file_paths[0]"),
+        "{e}"
+    );
+    std::fs::write(
+        bag.join("metadata.yaml"),
+        meta.replace("storage_identifier: mcap", "storage_identifier: sqlite3"),
+    )
+    .unwrap();
+    let e = kincal::data::bag::bag_files(&bag).unwrap_err().to_string();
+    assert!(e.contains("sqlite3"), "{e}");
+    std::fs::remove_file(bag.join("metadata.yaml")).unwrap();
+    let e = kincal::data::bag::bag_files(&bag).unwrap_err().to_string();
+    assert!(e.contains("without metadata.yaml"), "{e}");
+}
+
+/// `write_result_mcap_at` puts every message at the given log time (the source recording's),
+/// and the file carries a `kincal` metadata record naming the colours.
+#[test]
+fn result_mcap_at_a_given_time_with_a_legend_record() {
+    let dir = tmp();
+    let out = dir.path().join("result.mcap");
+    let series = vec![SeriesPoints {
+        name: "p".into(),
+        nominal: vec![[0.5, 0.0, 0.1], [0.51, 0.0, 0.1]],
+        calibrated: vec![[0.5, 0.0, 0.1], [0.5, 0.001, 0.1]],
+    }];
+    kincal::data::mcap::write_result_mcap_at(&out, &series, T0 + 123).unwrap();
+    let bytes = std::fs::read(&out).unwrap();
+    let mut n = 0;
+    for m in mcap::io::MessageReader::new(Cursor::new(&bytes)) {
+        let m = m.unwrap();
+        assert_eq!(m.log_time, T0 + 123);
+        n += 1;
+    }
+    assert_eq!(n, 2);
+    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    let idx = summary
+        .metadata_indexes
+        .iter()
+        .find(|i| i.name == "kincal")
+        .expect("metadata record");
+    let meta = mcap::read::metadata(&bytes, idx).unwrap();
+    assert_eq!(meta.metadata["nominal_color"], "blue");
+    assert_eq!(meta.metadata["calibrated_color"], "orange");
+    // Spread 0.5 mm (RMS) -> 0.25 mm spheres.
+    assert!((kincal::data::mcap::sphere_diameter(&series[0]) - 0.00025).abs() < 1e-12);
 }

@@ -41,11 +41,14 @@
 //! # Export: [`write_result_mcap`]
 //!
 //! Writes a Foxglove-ready MCAP (JSON message encoding, `jsonschema` schemas, zstd chunks),
-//! every point in the robot base frame `base_link`, metres, all messages at log time 0:
+//! every point in the robot base frame `base_link`, metres, every message at the run's wall-clock
+//! time ([`write_result_mcap_at`] takes another, e.g. the source recording's), a metadata record
+//! `kincal` naming the colours:
 //! - `/kincal/points`, schema `foxglove.SceneUpdate`: one entity per series, `id` = series
 //!   name, with one sphere per nominal point (blue), one per calibrated point (orange),
-//!   [`SPHERE_DIAMETER`] in diameter, and a text label with the series name at the centroid
-//!   of its calibrated points;
+//!   of a diameter scaled to the series' spread ([`sphere_diameter`], at most
+//!   [`SPHERE_DIAMETER`]), a text label with the series name at the centroid of its calibrated
+//!   points, and an entity `legend` saying which colour is nominal and which calibrated;
 //! - `/kincal/cloud`, schema `foxglove.PointCloud`: all points in one cloud, stride 32 bytes:
 //!   `x`, `y`, `z` (FLOAT64 at offsets 0, 8, 16), `series` (UINT32 at 24: index in the
 //!   `series` slice), `calibrated` (UINT32 at 28: 0 nominal, 1 calibrated); colour by either
@@ -69,8 +72,38 @@ pub const READ_SIZE: usize = 256 * 1024;
 /// Smallest record-length limit given to the reader, bytes (see [`read_dwells`]).
 const MIN_RECORD_LIMIT: u64 = 256 * 1024 * 1024;
 
-/// Diameter of the spheres written by [`write_result_mcap`], m.
+/// Largest diameter of the spheres written by [`write_result_mcap`], m.
 pub const SPHERE_DIAMETER: f64 = 0.004;
+
+/// Smallest diameter of the spheres written by [`write_result_mcap`], m.
+pub const SPHERE_DIAMETER_MIN: f64 = 0.0001;
+
+/// Sphere diameter for a series: half the RMS distance of its points (calibrated, else
+/// nominal) from their centroid, within [`SPHERE_DIAMETER_MIN`]..[`SPHERE_DIAMETER`], so a
+/// cluster of 1 mm is not hidden under 4 mm spheres.
+pub fn sphere_diameter(s: &SeriesPoints) -> f64 {
+    let pts = if s.calibrated.is_empty() {
+        &s.nominal
+    } else {
+        &s.calibrated
+    };
+    if pts.len() < 2 {
+        return SPHERE_DIAMETER;
+    }
+    let k = pts.len() as f64;
+    let c: Vec<f64> = (0..3)
+        .map(|i| pts.iter().map(|p| p[i]).sum::<f64>() / k)
+        .collect();
+    let ms = pts
+        .iter()
+        .map(|p| (0..3).map(|i| (p[i] - c[i]).powi(2)).sum::<f64>())
+        .sum::<f64>()
+        / k;
+    (0.5 * ms.sqrt()).clamp(SPHERE_DIAMETER_MIN, SPHERE_DIAMETER)
+}
+
+/// What the colours of `result.mcap` mean (metadata and legend text).
+pub const LEGEND: &str = "blue spheres: tool points of the nominal model; orange spheres: tool points of the calibrated model";
 
 /// Schema name of ROS 2 joint states.
 const JOINT_STATE_SCHEMA: &str = "sensor_msgs/msg/JointState";
@@ -1380,49 +1413,32 @@ pub fn read_dwells(
     label_topic: Option<&str>,
     progress: bool,
 ) -> Result<McapImport, McapError> {
-    let file = path.display().to_string();
+    read_dwells_files(
+        &path.display().to_string(),
+        &[path.to_path_buf()],
+        topic,
+        joint_names,
+        opts,
+        label_topic,
+        progress,
+    )
+}
+
+/// [`read_dwells`] over several MCAP files read in order as one recording (the files of a
+/// split rosbag2 recording): dwells may span files, log times must not go backwards across
+/// them. `name` names the recording in errors that concern it as a whole (no topic, no dwell);
+/// errors inside a file name that file.
+pub fn read_dwells_files(
+    name: &str,
+    paths: &[std::path::PathBuf],
+    topic: &str,
+    joint_names: &[String],
+    opts: &DwellOptions,
+    label_topic: Option<&str>,
+    progress: bool,
+) -> Result<McapImport, McapError> {
+    let file = name.to_string();
     check_options(&file, joint_names, opts, topic, label_topic)?;
-    let io_err = |source| McapError::Io {
-        file: file.clone(),
-        source,
-    };
-    let mut f = File::open(path).map_err(io_err)?;
-    let file_len = f.metadata().map_err(io_err)?.len();
-
-    let mut magic = [0u8; 8];
-    let got = read_fully(&mut f, &mut magic).map_err(io_err)?;
-    if got < magic.len() || magic != mcap::MAGIC {
-        return Err(McapError::NotMcap { file });
-    }
-    // No record can be longer than the file, nor (inside a compressed chunk) absurdly longer:
-    // the limit turns a corrupt length into an error instead of a huge allocation.
-    let record_limit =
-        usize::try_from(file_len.saturating_mul(8).max(MIN_RECORD_LIMIT)).unwrap_or(usize::MAX);
-    let mut reader = LinearReader::new_with_options(
-        LinearReaderOptions::default()
-            .with_validate_chunk_crcs(true)
-            .with_validate_data_section_crc(true)
-            .with_record_length_limit(record_limit),
-    );
-    reader.insert(magic.len()).copy_from_slice(&magic);
-    reader.notify_read(magic.len());
-    let mut offset = magic.len() as u64;
-
-    let bar = ClearOnDrop(progress.then(|| {
-        let bar = indicatif::ProgressBar::new(file_len);
-        if let Ok(style) = indicatif::ProgressStyle::with_template(
-            "{msg} [{bar:40}] {bytes}/{total_bytes} ({bytes_per_sec}, {eta})",
-        ) {
-            bar.set_style(style.progress_chars("=> "));
-        }
-        bar.set_message(
-            path.file_name()
-                .map(|n| n.to_string_lossy().into_owned())
-                .unwrap_or_default(),
-        );
-        bar
-    }));
-
     let mut import = Import {
         file: file.clone(),
         topic,
@@ -1439,115 +1455,160 @@ pub fn read_dwells(
         labels: VecDeque::new(),
         dwell_labels: Vec::new(),
     };
-    // Schema id -> (name, encoding); channel id -> role; all topics.
-    let mut schemas: Vec<Option<(String, String)>> = Vec::new();
-    let mut roles: Vec<Option<Role>> = Vec::new();
     let mut topics: BTreeSet<String> = BTreeSet::new();
     let (mut joint_seen, mut label_seen) = (false, false);
-    let mut past_data_end = false;
-    let corrupt = |offset: u64, source: mcap::McapError| match source {
-        mcap::McapError::UnexpectedEof => McapError::Truncated {
+    for path in paths {
+        let file = path.display().to_string();
+        import.file = file.clone();
+        let io_err = |source| McapError::Io {
             file: file.clone(),
-            offset,
-        },
-        source => McapError::Corrupt {
-            file: file.clone(),
-            offset,
             source,
-        },
-    };
+        };
+        let mut f = File::open(path).map_err(io_err)?;
+        let file_len = f.metadata().map_err(io_err)?.len();
 
-    while let Some(event) = reader.next_event() {
-        match event.map_err(|e| corrupt(offset, e))? {
-            LinearReadEvent::ReadRequest(need) => {
-                let left = file_len.saturating_sub(offset);
-                if need as u64 > left {
-                    // The record claims bytes past the end of the file.
-                    return Err(McapError::Truncated {
-                        file,
-                        offset: file_len,
-                    });
-                }
-                let want = need
-                    .max(READ_SIZE)
-                    .min(usize::try_from(left).unwrap_or(usize::MAX))
-                    .max(1);
-                let n = read_some(&mut f, reader.insert(want)).map_err(io_err)?;
-                reader.notify_read(n);
-                offset += n as u64;
-                if let Some(bar) = &bar.0 {
-                    bar.set_position(offset);
-                }
-            }
-            LinearReadEvent::Record { opcode, data } => match opcode {
-                op::MESSAGE if !past_data_end => {
-                    if data.len() < 22 {
-                        return Err(corrupt(offset, mcap::McapError::UnexpectedEoc));
-                    }
-                    let channel = u16::from_le_bytes([data[0], data[1]]);
-                    let sequence = u32::from_le_bytes(data[2..6].try_into().expect("4 bytes"));
-                    let log_time = u64::from_le_bytes(data[6..14].try_into().expect("8 bytes"));
-                    let payload = &data[22..];
-                    let Some(role) = roles.get(channel as usize).copied().flatten() else {
-                        return Err(corrupt(
-                            offset,
-                            mcap::McapError::UnknownChannel(sequence, channel),
-                        ));
-                    };
-                    match role {
-                        Role::Ignore => {}
-                        Role::JointCdr | Role::JointJson => {
-                            import.joint_message(role, log_time, payload)?
-                        }
-                        Role::Label(kind) => import.label_message(kind, log_time, payload)?,
-                    }
-                }
-                op::SCHEMA | op::CHANNEL => {
-                    let record =
-                        mcap::parse_record(opcode, data).map_err(|e| corrupt(offset, e))?;
-                    match record {
-                        mcap::records::Record::Schema { header, .. } => {
-                            let id = header.id as usize;
-                            if schemas.len() <= id {
-                                schemas.resize(id + 1, None);
-                            }
-                            schemas[id] = Some((header.name, header.encoding));
-                        }
-                        mcap::records::Record::Channel(ch) => {
-                            topics.insert(ch.topic.clone());
-                            if past_data_end {
-                                continue;
-                            }
-                            let schema = schemas
-                                .get(ch.schema_id as usize)
-                                .and_then(|s| s.as_ref())
-                                .map(|(n, _)| n.clone())
-                                .unwrap_or_default();
-                            let role = if ch.topic == topic {
-                                joint_seen = true;
-                                joint_role(&file, topic, &ch.message_encoding, &schema)?
-                            } else if Some(ch.topic.as_str()) == label_topic {
-                                label_seen = true;
-                                label_role(&file, &ch.topic, &ch.message_encoding, &schema)?
-                            } else {
-                                Role::Ignore
-                            };
-                            let id = ch.id as usize;
-                            if roles.len() <= id {
-                                roles.resize(id + 1, None);
-                            }
-                            roles[id] = Some(role);
-                        }
-                        _ => {}
-                    }
-                }
-                op::DATA_END => past_data_end = true,
-                _ => {}
-            },
+        let mut magic = [0u8; 8];
+        let got = read_fully(&mut f, &mut magic).map_err(io_err)?;
+        if got < magic.len() || magic != mcap::MAGIC {
+            return Err(McapError::NotMcap { file });
         }
-    }
-    drop(bar);
+        // No record can be longer than the file, nor (inside a compressed chunk) absurdly longer:
+        // the limit turns a corrupt length into an error instead of a huge allocation.
+        let record_limit =
+            usize::try_from(file_len.saturating_mul(8).max(MIN_RECORD_LIMIT)).unwrap_or(usize::MAX);
+        let mut reader = LinearReader::new_with_options(
+            LinearReaderOptions::default()
+                .with_validate_chunk_crcs(true)
+                .with_validate_data_section_crc(true)
+                .with_record_length_limit(record_limit),
+        );
+        reader.insert(magic.len()).copy_from_slice(&magic);
+        reader.notify_read(magic.len());
+        let mut offset = magic.len() as u64;
 
+        let bar = ClearOnDrop(progress.then(|| {
+            let bar = indicatif::ProgressBar::new(file_len);
+            if let Ok(style) = indicatif::ProgressStyle::with_template(
+                "{msg} [{bar:40}] {bytes}/{total_bytes} ({bytes_per_sec}, {eta})",
+            ) {
+                bar.set_style(style.progress_chars("=> "));
+            }
+            bar.set_message(
+                path.file_name()
+                    .map(|n| n.to_string_lossy().into_owned())
+                    .unwrap_or_default(),
+            );
+            bar
+        }));
+
+        // Schema id -> (name, encoding); channel id -> role; all topics.
+        let mut schemas: Vec<Option<(String, String)>> = Vec::new();
+        let mut roles: Vec<Option<Role>> = Vec::new();
+        let mut past_data_end = false;
+        let corrupt = |offset: u64, source: mcap::McapError| match source {
+            mcap::McapError::UnexpectedEof => McapError::Truncated {
+                file: file.clone(),
+                offset,
+            },
+            source => McapError::Corrupt {
+                file: file.clone(),
+                offset,
+                source,
+            },
+        };
+
+        while let Some(event) = reader.next_event() {
+            match event.map_err(|e| corrupt(offset, e))? {
+                LinearReadEvent::ReadRequest(need) => {
+                    let left = file_len.saturating_sub(offset);
+                    if need as u64 > left {
+                        // The record claims bytes past the end of the file.
+                        return Err(McapError::Truncated {
+                            file,
+                            offset: file_len,
+                        });
+                    }
+                    let want = need
+                        .max(READ_SIZE)
+                        .min(usize::try_from(left).unwrap_or(usize::MAX))
+                        .max(1);
+                    let n = read_some(&mut f, reader.insert(want)).map_err(io_err)?;
+                    reader.notify_read(n);
+                    offset += n as u64;
+                    if let Some(bar) = &bar.0 {
+                        bar.set_position(offset);
+                    }
+                }
+                LinearReadEvent::Record { opcode, data } => match opcode {
+                    op::MESSAGE if !past_data_end => {
+                        if data.len() < 22 {
+                            return Err(corrupt(offset, mcap::McapError::UnexpectedEoc));
+                        }
+                        let channel = u16::from_le_bytes([data[0], data[1]]);
+                        let sequence = u32::from_le_bytes(data[2..6].try_into().expect("4 bytes"));
+                        let log_time = u64::from_le_bytes(data[6..14].try_into().expect("8 bytes"));
+                        let payload = &data[22..];
+                        let Some(role) = roles.get(channel as usize).copied().flatten() else {
+                            return Err(corrupt(
+                                offset,
+                                mcap::McapError::UnknownChannel(sequence, channel),
+                            ));
+                        };
+                        match role {
+                            Role::Ignore => {}
+                            Role::JointCdr | Role::JointJson => {
+                                import.joint_message(role, log_time, payload)?
+                            }
+                            Role::Label(kind) => import.label_message(kind, log_time, payload)?,
+                        }
+                    }
+                    op::SCHEMA | op::CHANNEL => {
+                        let record =
+                            mcap::parse_record(opcode, data).map_err(|e| corrupt(offset, e))?;
+                        match record {
+                            mcap::records::Record::Schema { header, .. } => {
+                                let id = header.id as usize;
+                                if schemas.len() <= id {
+                                    schemas.resize(id + 1, None);
+                                }
+                                schemas[id] = Some((header.name, header.encoding));
+                            }
+                            mcap::records::Record::Channel(ch) => {
+                                topics.insert(ch.topic.clone());
+                                if past_data_end {
+                                    continue;
+                                }
+                                let schema = schemas
+                                    .get(ch.schema_id as usize)
+                                    .and_then(|s| s.as_ref())
+                                    .map(|(n, _)| n.clone())
+                                    .unwrap_or_default();
+                                let role = if ch.topic == topic {
+                                    joint_seen = true;
+                                    joint_role(&file, topic, &ch.message_encoding, &schema)?
+                                } else if Some(ch.topic.as_str()) == label_topic {
+                                    label_seen = true;
+                                    label_role(&file, &ch.topic, &ch.message_encoding, &schema)?
+                                } else {
+                                    Role::Ignore
+                                };
+                                let id = ch.id as usize;
+                                if roles.len() <= id {
+                                    roles.resize(id + 1, None);
+                                }
+                                roles[id] = Some(role);
+                            }
+                            _ => {}
+                        }
+                    }
+                    op::DATA_END => past_data_end = true,
+                    _ => {}
+                },
+            }
+        }
+        drop(bar);
+    }
+    let file = name.to_string();
     let topic_list = || topics.iter().cloned().collect::<Vec<_>>();
     if !joint_seen {
         return Err(McapError::TopicNotFound {
@@ -1813,23 +1874,29 @@ const FRAME: &str = "base_link";
 const NOMINAL_COLOR: [f64; 4] = [0.2, 0.45, 1.0, 1.0];
 const CALIBRATED_COLOR: [f64; 4] = [1.0, 0.55, 0.1, 1.0];
 
-fn scene_update(series: &[SeriesPoints]) -> serde_json::Value {
+fn scene_update(series: &[SeriesPoints], log_time_ns: u64) -> serde_json::Value {
     use serde_json::json;
     let zero = json!({"sec": 0, "nsec": 0});
+    let stamp = json!({"sec": log_time_ns / 1_000_000_000, "nsec": log_time_ns % 1_000_000_000});
     let identity = json!({"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0});
     let color = |c: [f64; 4]| json!({"r": c[0], "g": c[1], "b": c[2], "a": c[3]});
-    let sphere = |p: &[f64; 3], c: [f64; 4]| {
+    let sphere = |p: &[f64; 3], c: [f64; 4], d: f64| {
         json!({
             "pose": {"position": {"x": p[0], "y": p[1], "z": p[2]}, "orientation": identity},
-            "size": {"x": SPHERE_DIAMETER, "y": SPHERE_DIAMETER, "z": SPHERE_DIAMETER},
+            "size": {"x": d, "y": d, "z": d},
             "color": color(c)
         })
     };
     let entities: Vec<_> = series
         .iter()
         .map(|s| {
-            let mut spheres: Vec<_> = s.nominal.iter().map(|p| sphere(p, NOMINAL_COLOR)).collect();
-            spheres.extend(s.calibrated.iter().map(|p| sphere(p, CALIBRATED_COLOR)));
+            let d = sphere_diameter(s);
+            let mut spheres: Vec<_> = s
+                .nominal
+                .iter()
+                .map(|p| sphere(p, NOMINAL_COLOR, d))
+                .collect();
+            spheres.extend(s.calibrated.iter().map(|p| sphere(p, CALIBRATED_COLOR, d)));
             let pts = if s.calibrated.is_empty() {
                 &s.nominal
             } else {
@@ -1842,14 +1909,14 @@ fn scene_update(series: &[SeriesPoints]) -> serde_json::Value {
                     .map(|i| pts.iter().map(|p| p[i]).sum::<f64>() / k)
                     .collect();
                 texts.push(json!({
-                    "pose": {"position": {"x": c[0], "y": c[1], "z": c[2] + 2.0 * SPHERE_DIAMETER},
+                    "pose": {"position": {"x": c[0], "y": c[1], "z": c[2] + 2.0 * d},
                              "orientation": identity},
                     "billboard": true, "font_size": 14.0, "scale_invariant": true,
                     "color": color([1.0, 1.0, 1.0, 1.0]), "text": s.name
                 }));
             }
             json!({
-                "timestamp": zero, "frame_id": FRAME, "id": s.name, "lifetime": zero,
+                "timestamp": stamp, "frame_id": FRAME, "id": s.name, "lifetime": zero,
                 "frame_locked": false,
                 "metadata": [
                     {"key": "nominal_points", "value": s.nominal.len().to_string()},
@@ -1860,10 +1927,35 @@ fn scene_update(series: &[SeriesPoints]) -> serde_json::Value {
             })
         })
         .collect();
+    let mut entities = entities;
+    // The legend, above the highest point.
+    let top = series
+        .iter()
+        .flat_map(|s| s.nominal.iter().chain(&s.calibrated))
+        .fold(None::<[f64; 3]>, |m, p| match m {
+            Some(m) if m[2] >= p[2] => Some(m),
+            _ => Some(*p),
+        })
+        .unwrap_or([0.0; 3]);
+    entities.push(json!({
+        "timestamp": stamp, "frame_id": FRAME, "id": "legend", "lifetime": zero,
+        "frame_locked": false,
+        "metadata": [
+            {"key": "nominal_color", "value": "blue"},
+            {"key": "calibrated_color", "value": "orange"}
+        ],
+        "arrows": [], "cubes": [], "spheres": [], "cylinders": [], "lines": [], "triangles": [],
+        "texts": [{
+            "pose": {"position": {"x": top[0], "y": top[1], "z": top[2] + 0.05}, "orientation": identity},
+            "billboard": true, "font_size": 14.0, "scale_invariant": true,
+            "color": color([1.0, 1.0, 1.0, 1.0]), "text": LEGEND
+        }],
+        "models": []
+    }));
     json!({"deletions": [], "entities": entities})
 }
 
-fn point_cloud(series: &[SeriesPoints]) -> serde_json::Value {
+fn point_cloud(series: &[SeriesPoints], log_time_ns: u64) -> serde_json::Value {
     use serde_json::json;
     let mut data = Vec::new();
     for (i, s) in series.iter().enumerate() {
@@ -1878,7 +1970,7 @@ fn point_cloud(series: &[SeriesPoints]) -> serde_json::Value {
         }
     }
     json!({
-        "timestamp": {"sec": 0, "nsec": 0},
+        "timestamp": {"sec": log_time_ns / 1_000_000_000, "nsec": log_time_ns % 1_000_000_000},
         "frame_id": FRAME,
         "pose": {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}},
         "point_stride": 32,
@@ -1897,6 +1989,20 @@ fn point_cloud(series: &[SeriesPoints]) -> serde_json::Value {
 /// `path` (channels and layout in the module documentation), atomically: through a temporary
 /// file in the same directory renamed over `path` when complete.
 pub fn write_result_mcap(path: &Path, series: &[SeriesPoints]) -> Result<(), McapError> {
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
+        .unwrap_or(1);
+    write_result_mcap_at(path, series, now.max(1))
+}
+
+/// [`write_result_mcap`] with every message (and entity timestamp) at `log_time_ns` (ns since
+/// the Unix epoch).
+pub fn write_result_mcap_at(
+    path: &Path,
+    series: &[SeriesPoints],
+    log_time_ns: u64,
+) -> Result<(), McapError> {
     let file = path.display().to_string();
     for s in series {
         for (kind, pts) in [("nominal", &s.nominal), ("calibrated", &s.calibrated)] {
@@ -1961,13 +2067,25 @@ pub fn write_result_mcap(path: &Path, series: &[SeriesPoints]) -> Result<(), Mca
         let c2 = w
             .add_channel(s2, "/kincal/cloud", "json", &meta)
             .map_err(mcap_err)?;
-        for (channel_id, msg) in [(c1, scene_update(series)), (c2, point_cloud(series))] {
+        let mut legend = std::collections::BTreeMap::new();
+        legend.insert("legend".to_string(), LEGEND.to_string());
+        legend.insert("nominal_color".to_string(), "blue".to_string());
+        legend.insert("calibrated_color".to_string(), "orange".to_string());
+        w.write_metadata(&mcap::records::Metadata {
+            name: "kincal".into(),
+            metadata: legend,
+        })
+        .map_err(mcap_err)?;
+        for (channel_id, msg) in [
+            (c1, scene_update(series, log_time_ns)),
+            (c2, point_cloud(series, log_time_ns)),
+        ] {
             let data = serde_json::to_vec(&msg).expect("JSON value serialises");
             let header = mcap::records::MessageHeader {
                 channel_id,
                 sequence: 0,
-                log_time: 0,
-                publish_time: 0,
+                log_time: log_time_ns,
+                publish_time: log_time_ns,
             };
             w.write_to_known_channel(&header, &data).map_err(mcap_err)?;
         }
