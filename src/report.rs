@@ -34,6 +34,11 @@ pub struct ParamRow {
     pub status: String,
     /// Why (for fixed and unidentifiable).
     pub reason: String,
+    /// Prior `[mean, sigma]` (SI) when the final fit used one on this parameter.
+    pub prior: Option<[f64; 2]>,
+    /// How much of the parameter the data determined rather than the prior:
+    /// `1 - (posterior std / prior sigma)^2` (1 = all data, 0 = all prior).
+    pub data_share: Option<f64>,
 }
 
 /// Residual statistics of one series (point distances from the series mean, m).
@@ -314,6 +319,27 @@ pub fn build_with(run: &Run, out: &Outcome, points: &[GroupPoints]) -> Report {
         .enumerate()
         .map(|(i, par)| {
             let (status, reason) = status_label(run, &out.verdicts, i, &out.x);
+            let prior = par
+                .prior
+                .filter(|_| out.priors > 0 && out.free.contains(&i))
+                .map(|(m, s)| [m, s]);
+            let data_share = prior
+                .zip(out.std[i].is_finite().then_some(out.std[i]))
+                .map(|(p, sd)| (1.0 - (sd / p[1]).powi(2)).clamp(0.0, 1.0));
+            let mut reason = reason;
+            if let (Some([m, sg]), Some(share)) = (prior, data_share) {
+                let (hm, u) = human(m, par.unit.symbol());
+                let (hs, _) = human(sg, par.unit.symbol());
+                let note = format!(
+                    "prior {hm:.4} ± {hs:.4} {u}; the data determined {:.0} % of it",
+                    share * 100.0
+                );
+                reason = if reason.is_empty() {
+                    note
+                } else {
+                    format!("{reason}; {note}")
+                };
+            }
             ParamRow {
                 name: par.name.clone(),
                 unit: par.unit.symbol().into(),
@@ -323,6 +349,8 @@ pub fn build_with(run: &Run, out: &Outcome, points: &[GroupPoints]) -> Report {
                 std: out.std[i].is_finite().then_some(out.std[i]),
                 status: status.into(),
                 reason,
+                prior,
+                data_share,
             }
         })
         .collect();
