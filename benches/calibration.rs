@@ -71,15 +71,21 @@ fn setup(points: usize, poses: usize) -> (KinematicModel, Vec<f64>, Vec<Vec<Vec<
     (model, start, series)
 }
 
-fn calibrate(problem: &Problem, fd: bool) -> f64 {
+/// The identifiability of `problem`, its start values and the start of the estimated ones.
+fn identified(problem: &Problem) -> (identify::Identifiability, Vec<f64>, Vec<f64>) {
     let id = identify::analyse(problem, &identify::Options::default()).expect("identifiability");
     let x0 = problem.params.values();
+    let z0: Vec<f64> = id.free.iter().map(|&i| x0[i]).collect();
+    (id, x0, z0)
+}
+
+fn calibrate(problem: &Problem, fd: bool) -> f64 {
+    let (id, x0, z0) = identified(problem);
     let fp = FreeProblem {
         problem,
         free: &id.free,
         base: x0.clone(),
     };
-    let z0: Vec<f64> = id.free.iter().map(|&i| x0[i]).collect();
     let s = lm::Settings::default();
     if fd {
         lm::solve(&FiniteDifference(fp), &z0, &s, |_| {}).final_cost
@@ -92,14 +98,12 @@ fn calibrate(problem: &Problem, fd: bool) -> f64 {
 /// residual variance of the fit, normal matrix at the start, greedy selection. With `refit`,
 /// also the fit without the weak parameters (what `calibrate::solve` does when some are weak).
 fn calibrate_with_weak(problem: &Problem, refit: bool) -> f64 {
-    let id = identify::analyse(problem, &identify::Options::default()).expect("identifiability");
-    let x0 = problem.params.values();
+    let (id, x0, z0) = identified(problem);
     let fp = FreeProblem {
         problem,
         free: &id.free,
         base: x0.clone(),
     };
-    let z0: Vec<f64> = id.free.iter().map(|&i| x0[i]).collect();
     let s = lm::Settings::default();
     let sol = lm::solve(&fp, &z0, &s, |_| {});
     let dof: usize = problem.instances.iter().map(|i| i.measurement.dof()).sum();
@@ -136,14 +140,12 @@ fn calibrate_with_weak(problem: &Problem, refit: bool) -> f64 {
 /// Identify and solve with a prior row on every estimated parameter (MAP, as the default
 /// tolerance model of the `full` error model does): the cost of priors against `calibrate`.
 fn calibrate_with_priors(problem: &Problem) -> f64 {
-    let id = identify::analyse(problem, &identify::Options::default()).expect("identifiability");
-    let x0 = problem.params.values();
+    let (id, x0, z0) = identified(problem);
     let fp = FreeProblem {
         problem,
         free: &id.free,
         base: x0.clone(),
     };
-    let z0: Vec<f64> = id.free.iter().map(|&i| x0[i]).collect();
     let pri = kincal::calibrate::Priored {
         inner: &fp,
         priors: (0..z0.len()).map(|c| (c, z0[c], 0.1)).collect(),

@@ -1689,18 +1689,8 @@ fn noise_and_levers(run: &Run, first: &Outcome) -> Option<(f64, Vec<f64>)> {
     Some((sigma2, lever))
 }
 
-/// The weak parameters of a run (see [`crate::weak`]) with the noise of a first fit and no
-/// priors.
-pub fn find_weak(run: &Run, first: &Outcome) -> Vec<crate::weak::WeakParam> {
-    match noise_and_levers(run, first) {
-        Some((sigma2, levers)) => {
-            find_weak_with(run, first, sigma2, &|i| levers.get(i).copied(), &[])
-        }
-        None => Vec::new(),
-    }
-}
-
-/// [`find_weak`] with residual variance `sigma2`, levers and priors `(param, mean, sigma)`:
+/// The weak parameters of a run (see [`crate::weak`]) with residual variance `sigma2` (of a
+/// first fit), levers and priors `(param, mean, sigma)`:
 /// the normal matrix at the start plus `sigma2 / sigma^2` on the diagonal of each prior.
 fn find_weak_with(
     run: &Run,

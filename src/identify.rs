@@ -191,7 +191,7 @@ fn scale_holder(
     jp: &DMatrix<f64>,
     scale: &[f64],
     opts: &Options,
-) -> Result<Option<usize>, String> {
+) -> Result<Option<(usize, f64)>, String> {
     let nk = problem.n_kin();
     let params = &problem.params.params;
     let lengths: Vec<usize> = (0..nk)
@@ -199,6 +199,12 @@ fn scale_holder(
         .collect();
     let share = scale_shares(base, jp, scale, &lengths);
     let largest = share.iter().copied().fold(0.0, f64::max);
+    // The length (m) parameter `lengths[k]` carries in the scaling: `|v_i|` = share / |J_i|
+    // (the DH `a` or `d` itself, or the origin translation a correction lies along).
+    let carried = |k: usize| {
+        let n = norm(&column(jp, lengths[k]));
+        (lengths[k], if n > 0.0 { share[k] / n } else { 0.0 })
+    };
     if let Some(name) = &opts.scale_length {
         let i = problem
             .params
@@ -210,7 +216,7 @@ fn scale_holder(
                 )
             })?;
         if verdicts[i] == Verdict::Fixed {
-            return Ok(Some(i));
+            return Ok(Some((i, 0.0)));
         }
         let Some(pos) = lengths.iter().position(|&k| k == i) else {
             return Err(format!(
@@ -227,7 +233,7 @@ fn scale_holder(
                 params[i].nominal
             ));
         }
-        return Ok(Some(i));
+        return Ok(Some(carried(pos)));
     }
     if largest.is_nan() || largest <= 0.0 {
         return Ok(None);
@@ -237,7 +243,7 @@ fn scale_holder(
             .filter(|&k| allow_tool || !params[lengths[k]].name.starts_with("tool."))
             .filter(|&k| share[k] > 1e-3 * largest)
             .max_by(|&a, &b| share[a].total_cmp(&share[b]).then(b.cmp(&a)))
-            .map(|k| lengths[k])
+            .map(carried)
     };
     Ok(pick(false).or_else(|| pick(true)))
 }
@@ -289,24 +295,6 @@ fn scale_shares(
     }
     // `coef` multiplies unit columns: that is already the share |v_i| |J_i|.
     coef.iter().skip(base.len()).map(|c| c.abs()).collect()
-}
-
-/// The length (m) a parameter carries in a uniform scaling of the robot: `|v_i|` of
-/// [`scale_holder`] (the DH `a` or `d` itself, or the origin translation a correction
-/// parameter lies along).
-fn scale_carried(
-    base: &[Vec<f64>],
-    jp: &DMatrix<f64>,
-    scale: &[f64],
-    lengths: &[usize],
-    i: usize,
-) -> f64 {
-    let Some(pos) = lengths.iter().position(|&k| k == i) else {
-        return 0.0;
-    };
-    let share = scale_shares(base, jp, scale, lengths)[pos];
-    let n = norm(&column(jp, i));
-    if n > 0.0 { share / n } else { 0.0 }
 }
 
 /// Rows per chunk of the streamed QR factorisations: fixed, so the result does not depend on
@@ -484,16 +472,9 @@ pub fn analyse(problem: &Problem, opts: &Options) -> Result<Identifiability, Str
     let scale_vec = gauge.scale.then(|| forced.pop()).flatten();
     let mut scale_param = None;
     if let Some(v) = scale_vec {
-        let chosen = scale_holder(problem, &verdicts, &forced, &jp, &v, opts)?;
-        let carried = chosen.map(|i| {
-            let lengths: Vec<usize> = (0..problem.n_kin())
-                .filter(|&k| {
-                    verdicts[k] == Verdict::Estimated
-                        && problem.params.params[k].unit == Unit::Metre
-                })
-                .collect();
-            scale_carried(&forced, &jp, &v, &lengths, i)
-        });
+        let held = scale_holder(problem, &verdicts, &forced, &jp, &v, opts)?;
+        let chosen = held.map(|h| h.0);
+        let carried = held.map(|h| h.1);
         forced.push(v);
         names_g.push("scale");
         if let Some(i) = chosen {
