@@ -209,7 +209,8 @@ fn unit_scale(name: Option<&str>, key: &str, angle: bool) -> Result<f64, String>
 
 /// Load the robot of a config and build the kinematic model.
 pub fn load_robot(cfg: &Config) -> Result<(RobotSource, KinematicModel), RunError> {
-    build_robot(&cfg.raw.robot, cfg.raw.model.as_deref(), |p| cfg.resolve(p)).map_err(|e| match e {
+    let robot = with_default_bag(cfg);
+    build_robot(&robot, cfg.raw.model.as_deref(), |p| cfg.resolve(p)).map_err(|e| match e {
         RunError::Other(m) => cfg.invalid(m).into(),
         other => other,
     })
@@ -233,6 +234,18 @@ pub fn build_robot(
             )));
         }
     };
+    if let Some(topic) = robot
+        .from_bag
+        .as_deref()
+        .filter(|_| robot.ur_kinematics.is_none())
+    {
+        let src = urdf_from_bag(robot, topic, &resolve)?;
+        let model = match model_kind.unwrap_or(ErrorModel::Full) {
+            ErrorModel::Full => KinematicModel::full(&src.chain),
+            ErrorModel::Dh => KinematicModel::dh_of_chain(&src.chain)?,
+        };
+        return Ok((RobotSource::Urdf(Box::new(src)), model));
+    }
     if let Some(k) = &robot.ur_kinematics {
         let src = load_ur_kinematics_robot(robot, k, &resolve)?;
         let model = match model_kind.unwrap_or(ErrorModel::Full) {
@@ -268,6 +281,53 @@ pub fn build_robot(
     }
 }
 
+/// `robot: {from_bag: TOPIC}` without `bag:`: the first measurement `file:` that is a
+/// recording (`.mcap`, `.db3`, bag directory).
+fn with_default_bag(cfg: &Config) -> crate::config::RobotConfig {
+    let mut robot = cfg.raw.robot.clone();
+    if robot.from_bag.is_some() && robot.bag.is_none() {
+        robot.bag = cfg
+            .raw
+            .measurements
+            .iter()
+            .filter_map(|m| m.get("file").and_then(|f| f.as_str()))
+            .map(|f| cfg.resolve(Path::new(f)))
+            .find(|p| crate::data::bag::is_recording(p));
+    }
+    robot
+}
+
+/// The URDF of `robot: {from_bag: TOPIC}`: the first message on `TOPIC` of the recording
+/// `robot.bag`, parsed like a URDF file (errors name `<recording>:<topic>`).
+fn urdf_from_bag(
+    robot: &crate::config::RobotConfig,
+    topic: &str,
+    resolve: &impl Fn(&Path) -> PathBuf,
+) -> Result<UrdfSource, RunError> {
+    let bag = robot.bag.as_ref().ok_or_else(|| {
+        RunError::Other(format!(
+            "robot.from_bag: no recording to take `{topic}` from: give `bag: <file>` in `robot:`, \
+             or a measurement whose `file:` is an .mcap, a .db3 or a rosbag2 directory"
+        ))
+    })?;
+    let path = resolve(bag);
+    let name = path.display().to_string();
+    let files =
+        crate::data::bag::recording_files(&path).map_err(|e| RunError::Other(e.to_string()))?;
+    let text = crate::data::mcap::read_first_string(&name, &files, topic).map_err(|e| {
+        RunError::Other(format!(
+            "robot.from_bag: {e} (record the URDF with the joints, e.g. `ros2 bag record \
+             /joint_states {topic}`, or give `robot: {{urdf: <file>}}`)"
+        ))
+    })?;
+    Ok(crate::model::urdf::parse_urdf(
+        &text,
+        &format!("{name}:{topic}"),
+        robot.base.as_deref(),
+        robot.tip.as_deref(),
+    )?)
+}
+
 /// `robot: {ur_kinematics: FILE}` (the UR chain of the file) or `{urdf: U, ur_kinematics:
 /// FILE}` (the file applied to the URDF's joint origins).
 fn load_ur_kinematics_robot(
@@ -291,6 +351,10 @@ fn load_ur_kinematics_robot(
                 robot.tip.as_deref(),
             )?;
             Ok(k.apply(&src)?)
+        }
+        None if robot.from_bag.is_some() => {
+            let topic = robot.from_bag.as_deref().unwrap_or_default();
+            Ok(k.apply(&urdf_from_bag(robot, topic, resolve)?)?)
         }
         None => {
             if robot.base.is_some() || robot.tip.is_some() {
@@ -398,11 +462,7 @@ fn load_measurement_data(
     };
     let mut data = if let Some(file) = get_str("file")? {
         let path = cfg.resolve(Path::new(&file));
-        if crate::data::bag::is_bag_dir(&path)
-            || path
-                .extension()
-                .is_some_and(|e| e.eq_ignore_ascii_case("mcap"))
-        {
+        if crate::data::bag::is_recording(&path) {
             load_mcap(cfg, idx, block, model, &path)?
         } else {
             load_csv(&path, names, limits, &opts)?

@@ -47,6 +47,14 @@ pub struct RobotConfig {
     /// the robot itself (`base_link_inertia -> tool0`).
     #[serde(default)]
     pub ur_kinematics: Option<PathBuf>,
+    /// Take the URDF from the recording: the topic (`std_msgs/msg/String`, first message),
+    /// e.g. `/robot_description`.
+    #[serde(default)]
+    pub from_bag: Option<String>,
+    /// The recording of `from_bag` (an `.mcap`, `.db3` or bag directory); default: the first
+    /// measurement's `file:` that is a recording.
+    #[serde(default)]
+    pub bag: Option<PathBuf>,
 }
 
 /// `units:` of the config's own numbers (tool xyz, bounds, rule values).
@@ -251,12 +259,24 @@ impl Config {
 
     fn check_robot(&self) -> Result<(), ConfigError> {
         let r = &self.raw.robot;
-        match (&r.dh, &r.urdf) {
-            (Some(_), Some(_)) => Err(self.invalid("robot: give either `dh` or `urdf`, not both")),
-            (None, None) => Err(self.invalid("robot: needs `dh: <file>` or `urdf: <file>`")),
-            (Some(_), None) if r.base.is_some() || r.tip.is_some() => {
-                Err(self.invalid("robot.base/robot.tip: only for `urdf` robots"))
+        if r.bag.is_some() && r.from_bag.is_none() {
+            return Err(self.invalid(
+                "robot.bag: goes with `from_bag: <topic>` (the URDF topic of that recording)",
+            ));
+        }
+        match (&r.dh, &r.urdf, &r.from_bag) {
+            (Some(_), Some(_), _) => {
+                Err(self.invalid("robot: give either `dh` or `urdf`, not both"))
             }
+            (_, Some(_), Some(_)) | (Some(_), _, Some(_)) => Err(self.invalid(
+                "robot.from_bag: takes the URDF from the recording: give it instead of `dh`/`urdf`, not with them",
+            )),
+            (None, None, None) if r.ur_kinematics.is_none() => Err(self.invalid(
+                "robot: needs `dh: <file>`, `urdf: <file>`, `from_bag: <topic>` or `ur_kinematics: <file>`",
+            )),
+            (Some(_), None, None) if r.base.is_some() || r.tip.is_some() => Err(
+                self.invalid("robot.base/robot.tip: only for `urdf` (or `from_bag`) robots"),
+            ),
             _ => Ok(()),
         }
     }

@@ -1,6 +1,7 @@
 //! rosbag2 directories (what `ros2 bag record` writes): `metadata.yaml` and the storage files
 //! it lists (`relative_file_paths`), read in order as one recording by
-//! [`crate::data::mcap::read_dwells_files`]. MCAP storage only.
+//! [`crate::data::mcap::read_dwells_files`]. Storage `mcap` or `sqlite3` (`.db3` files, see
+//! [`crate::data::db3`]); each file is read by its magic bytes.
 
 use std::path::{Component, Path, PathBuf};
 
@@ -14,13 +15,33 @@ pub struct BagError {
     pub message: String,
 }
 
+/// Is `path` a recording kincal reads as joint data: a rosbag2 directory, an `.mcap` or a
+/// `.db3` file (by extension, case-insensitive)?
+pub fn is_recording(path: &Path) -> bool {
+    is_bag_dir(path)
+        || path
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("mcap") || e.eq_ignore_ascii_case("db3"))
+}
+
+/// The storage files of a recording: those of a bag directory ([`bag_files`]), or the file
+/// itself.
+pub fn recording_files(path: &Path) -> Result<Vec<PathBuf>, BagError> {
+    if path.is_dir() {
+        bag_files(path)
+    } else {
+        Ok(vec![path.to_path_buf()])
+    }
+}
+
 /// Is `path` a rosbag2 directory (a directory with a `metadata.yaml`)?
 pub fn is_bag_dir(path: &Path) -> bool {
     path.is_dir() && path.join("metadata.yaml").is_file()
 }
 
 /// The storage files of the bag directory `dir`, in recording order: `relative_file_paths` of
-/// `metadata.yaml` (`rosbag2_bagfile_information`), each inside `dir`; MCAP storage only.
+/// `metadata.yaml` (`rosbag2_bagfile_information`), each inside `dir`; storage `mcap` or
+/// `sqlite3`.
 pub fn bag_files(dir: &Path) -> Result<Vec<PathBuf>, BagError> {
     let meta = dir.join("metadata.yaml");
     let err = |message: String| BagError {
@@ -43,9 +64,9 @@ pub fn bag_files(dir: &Path) -> Result<Vec<PathBuf>, BagError> {
         .get("storage_identifier")
         .and_then(|s| s.as_str())
         .unwrap_or("mcap");
-    if storage != "mcap" {
+    if storage != "mcap" && storage != "sqlite3" {
         return Err(err(format!(
-            "storage_identifier `{}`: only mcap bags are read (convert with `ros2 bag convert` to mcap storage)",
+            "storage_identifier `{}`: only mcap and sqlite3 bags are read (convert with `ros2 bag convert` to mcap storage)",
             crate::input::shorten(storage)
         )));
     }

@@ -2,6 +2,9 @@
 //!
 //! # Import: [`read_dwells`]
 //!
+//! The same for rosbag2's sqlite3 storage: a `.db3` file (told by its magic bytes) is read
+//! through [`crate::data::db3`], message by message in time order, and decoded alike.
+//!
 //! The file is streamed with the `mcap` crate's sans-io [`LinearReader`] fed from fixed-size
 //! reads ([`READ_SIZE`] bytes), so memory stays bounded by the largest chunk record plus a small
 //! window of samples, whatever the file size. Records of other topics are skipped without
@@ -405,6 +408,15 @@ pub enum McapError {
         index: usize,
         /// The point.
         point: [f64; 3],
+    },
+    /// A rosbag2 sqlite3 file (`.db3`) cannot be read: not a database, corrupt, missing
+    /// tables or columns, an invalid row.
+    #[error("{file}: rosbag2 sqlite3 storage (.db3): {message}")]
+    Db3 {
+        /// File.
+        file: String,
+        /// What is wrong (what SQLite reported, or the table, column and row at fault).
+        message: String,
     },
     /// Writing the result file failed.
     #[error("{file}: cannot write: {source}")]
@@ -1077,7 +1089,6 @@ fn median3(a: f64, b: f64, c: f64) -> f64 {
 /// Decoding role of a channel.
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Role {
-    Ignore,
     JointCdr,
     JointJson,
     Label(LabelKind),
@@ -1458,155 +1469,32 @@ pub fn read_dwells_files(
     let mut topics: BTreeSet<String> = BTreeSet::new();
     let (mut joint_seen, mut label_seen) = (false, false);
     for path in paths {
-        let file = path.display().to_string();
-        import.file = file.clone();
-        let io_err = |source| McapError::Io {
-            file: file.clone(),
-            source,
-        };
-        let mut f = File::open(path).map_err(io_err)?;
-        let file_len = f.metadata().map_err(io_err)?.len();
-
-        let mut magic = [0u8; 8];
-        let got = read_fully(&mut f, &mut magic).map_err(io_err)?;
-        if got < magic.len() || magic != mcap::MAGIC {
-            return Err(McapError::NotMcap { file });
-        }
-        // No record can be longer than the file, nor (inside a compressed chunk) absurdly longer:
-        // the limit turns a corrupt length into an error instead of a huge allocation.
-        let record_limit =
-            usize::try_from(file_len.saturating_mul(8).max(MIN_RECORD_LIMIT)).unwrap_or(usize::MAX);
-        let mut reader = LinearReader::new_with_options(
-            LinearReaderOptions::default()
-                .with_validate_chunk_crcs(true)
-                .with_validate_data_section_crc(true)
-                .with_record_length_limit(record_limit),
-        );
-        reader.insert(magic.len()).copy_from_slice(&magic);
-        reader.notify_read(magic.len());
-        let mut offset = magic.len() as u64;
-
-        let bar = ClearOnDrop(progress.then(|| {
-            let bar = indicatif::ProgressBar::new(file_len);
-            if let Ok(style) = indicatif::ProgressStyle::with_template(
-                "{msg} [{bar:40}] {bytes}/{total_bytes} ({bytes_per_sec}, {eta})",
-            ) {
-                bar.set_style(style.progress_chars("=> "));
-            }
-            bar.set_message(
-                path.file_name()
-                    .map(|n| n.to_string_lossy().into_owned())
-                    .unwrap_or_default(),
-            );
-            bar
-        }));
-
-        // Schema id -> (name, encoding); channel id -> role; all topics.
-        let mut schemas: Vec<Option<(String, String)>> = Vec::new();
-        let mut roles: Vec<Option<Role>> = Vec::new();
-        let mut past_data_end = false;
-        let corrupt = |offset: u64, source: mcap::McapError| match source {
-            mcap::McapError::UnexpectedEof => McapError::Truncated {
-                file: file.clone(),
-                offset,
-            },
-            source => McapError::Corrupt {
-                file: file.clone(),
-                offset,
-                source,
-            },
-        };
-
-        while let Some(event) = reader.next_event() {
-            match event.map_err(|e| corrupt(offset, e))? {
-                LinearReadEvent::ReadRequest(need) => {
-                    let left = file_len.saturating_sub(offset);
-                    if need as u64 > left {
-                        // The record claims bytes past the end of the file.
-                        return Err(McapError::Truncated {
-                            file,
-                            offset: file_len,
-                        });
-                    }
-                    let want = need
-                        .max(READ_SIZE)
-                        .min(usize::try_from(left).unwrap_or(usize::MAX))
-                        .max(1);
-                    let n = read_some(&mut f, reader.insert(want)).map_err(io_err)?;
-                    reader.notify_read(n);
-                    offset += n as u64;
-                    if let Some(bar) = &bar.0 {
-                        bar.set_position(offset);
-                    }
+        import.file = path.display().to_string();
+        visit_file(
+            path,
+            progress,
+            &mut topics,
+            |file, t, encoding, schema| {
+                if t == topic {
+                    joint_seen = true;
+                    joint_role(file, topic, encoding, schema).map(Some)
+                } else if Some(t) == label_topic {
+                    label_seen = true;
+                    label_role(file, t, encoding, schema).map(Some)
+                } else {
+                    Ok(None)
                 }
-                LinearReadEvent::Record { opcode, data } => match opcode {
-                    op::MESSAGE if !past_data_end => {
-                        if data.len() < 22 {
-                            return Err(corrupt(offset, mcap::McapError::UnexpectedEoc));
-                        }
-                        let channel = u16::from_le_bytes([data[0], data[1]]);
-                        let sequence = u32::from_le_bytes(data[2..6].try_into().expect("4 bytes"));
-                        let log_time = u64::from_le_bytes(data[6..14].try_into().expect("8 bytes"));
-                        let payload = &data[22..];
-                        let Some(role) = roles.get(channel as usize).copied().flatten() else {
-                            return Err(corrupt(
-                                offset,
-                                mcap::McapError::UnknownChannel(sequence, channel),
-                            ));
-                        };
-                        match role {
-                            Role::Ignore => {}
-                            Role::JointCdr | Role::JointJson => {
-                                import.joint_message(role, log_time, payload)?
-                            }
-                            Role::Label(kind) => import.label_message(kind, log_time, payload)?,
-                        }
+            },
+            |role, log_time, payload| {
+                match role {
+                    Role::JointCdr | Role::JointJson => {
+                        import.joint_message(role, log_time, payload)?
                     }
-                    op::SCHEMA | op::CHANNEL => {
-                        let record =
-                            mcap::parse_record(opcode, data).map_err(|e| corrupt(offset, e))?;
-                        match record {
-                            mcap::records::Record::Schema { header, .. } => {
-                                let id = header.id as usize;
-                                if schemas.len() <= id {
-                                    schemas.resize(id + 1, None);
-                                }
-                                schemas[id] = Some((header.name, header.encoding));
-                            }
-                            mcap::records::Record::Channel(ch) => {
-                                topics.insert(ch.topic.clone());
-                                if past_data_end {
-                                    continue;
-                                }
-                                let schema = schemas
-                                    .get(ch.schema_id as usize)
-                                    .and_then(|s| s.as_ref())
-                                    .map(|(n, _)| n.clone())
-                                    .unwrap_or_default();
-                                let role = if ch.topic == topic {
-                                    joint_seen = true;
-                                    joint_role(&file, topic, &ch.message_encoding, &schema)?
-                                } else if Some(ch.topic.as_str()) == label_topic {
-                                    label_seen = true;
-                                    label_role(&file, &ch.topic, &ch.message_encoding, &schema)?
-                                } else {
-                                    Role::Ignore
-                                };
-                                let id = ch.id as usize;
-                                if roles.len() <= id {
-                                    roles.resize(id + 1, None);
-                                }
-                                roles[id] = Some(role);
-                            }
-                            _ => {}
-                        }
-                    }
-                    op::DATA_END => past_data_end = true,
-                    _ => {}
-                },
-            }
-        }
-        drop(bar);
+                    Role::Label(kind) => import.label_message(kind, log_time, payload)?,
+                }
+                Ok(true)
+            },
+        )?;
     }
     let file = name.to_string();
     let topic_list = || topics.iter().cloned().collect::<Vec<_>>();
@@ -1677,6 +1565,262 @@ pub fn read_dwells_files(
         messages: import.messages,
         topic: topic.to_string(),
     })
+}
+
+/// The first message on `topic` of a recording (the storage files `paths` in order, MCAP or
+/// `.db3`; `name` names the recording), a `std_msgs/msg/String` in CDR or a JSON object with a
+/// string `data` field: e.g. the URDF a `robot_state_publisher` latches on
+/// `/robot_description`. Reading stops at that message.
+///
+/// Errors (naming the recording or file): the topic is absent (listing the topics present),
+/// has no messages, or carries another type; the message cannot be decoded.
+pub fn read_first_string(
+    name: &str,
+    paths: &[std::path::PathBuf],
+    topic: &str,
+) -> Result<String, McapError> {
+    let mut topics = BTreeSet::new();
+    let mut seen = false;
+    let mut found: Option<Result<String, McapError>> = None;
+    for path in paths {
+        let file = path.display().to_string();
+        visit_file(
+            path,
+            false,
+            &mut topics,
+            |file, t, encoding, schema| {
+                if t != topic {
+                    return Ok(None);
+                }
+                seen = true;
+                match (encoding, schema) {
+                    ("cdr", "std_msgs/msg/String") => Ok(Some(LabelKind::CdrString)),
+                    ("json", _) => Ok(Some(LabelKind::Json)),
+                    ("cdr", _) => Err(McapError::UnexpectedSchema {
+                        file: file.to_string(),
+                        topic: topic.to_string(),
+                        schema: schema.to_string(),
+                        expected: "`std_msgs/msg/String`".to_string(),
+                    }),
+                    (other, _) => Err(McapError::UnsupportedEncoding {
+                        file: file.to_string(),
+                        topic: topic.to_string(),
+                        encoding: other.to_string(),
+                        schema: schema.to_string(),
+                    }),
+                }
+            },
+            |kind, log_time, payload| {
+                found = Some(
+                    decode_label(kind, payload).map_err(|reason| McapError::Decode {
+                        file: file.clone(),
+                        topic: topic.to_string(),
+                        index: 0,
+                        time: secs(log_time),
+                        reason,
+                    }),
+                );
+                Ok(false)
+            },
+        )?;
+        if let Some(r) = found {
+            return r;
+        }
+    }
+    if !seen {
+        return Err(McapError::TopicNotFound {
+            file: name.to_string(),
+            topic: topic.to_string(),
+            topics: topics.into_iter().collect(),
+        });
+    }
+    Err(McapError::NoMessages {
+        file: name.to_string(),
+        topic: topic.to_string(),
+    })
+}
+
+/// The first bytes of an SQLite database (rosbag2's `sqlite3` storage, `.db3`).
+pub const SQLITE_MAGIC: &[u8; 16] = b"SQLite format 3\0";
+
+/// Does the file at `path` start with the SQLite magic (a `.db3` bag file)?
+pub fn is_sqlite_file(path: &Path) -> bool {
+    let mut head = [0u8; 16];
+    File::open(path)
+        .and_then(|mut f| read_fully(&mut f, &mut head))
+        .is_ok_and(|n| n == head.len() && &head == SQLITE_MAGIC)
+}
+
+/// Stream the messages of one storage file of a recording, MCAP or rosbag2 sqlite3 (`.db3`,
+/// told apart by the file's magic bytes), in log-time order.
+///
+/// `role_of(file, topic, message_encoding, schema_name)` decides for every topic (MCAP channel,
+/// `.db3` `topics` row) whether its messages are wanted (`Some(role)`); `on_message(role,
+/// log_time_ns, payload)` gets each wanted message and returns `false` to stop reading. Every
+/// topic name is added to `topics`. Errors name the file.
+pub(crate) fn visit_file<R: Copy>(
+    path: &Path,
+    progress: bool,
+    topics: &mut BTreeSet<String>,
+    role_of: impl FnMut(&str, &str, &str, &str) -> Result<Option<R>, McapError>,
+    on_message: impl FnMut(R, u64, &[u8]) -> Result<bool, McapError>,
+) -> Result<(), McapError> {
+    if is_sqlite_file(path) {
+        crate::data::db3::visit_db3(path, topics, role_of, on_message)
+    } else {
+        visit_mcap(path, progress, topics, role_of, on_message)
+    }
+}
+
+/// [`visit_file`] for an MCAP file: streamed with bounded memory, chunk and data-section CRCs
+/// checked.
+fn visit_mcap<R: Copy>(
+    path: &Path,
+    progress: bool,
+    topics: &mut BTreeSet<String>,
+    mut role_of: impl FnMut(&str, &str, &str, &str) -> Result<Option<R>, McapError>,
+    mut on_message: impl FnMut(R, u64, &[u8]) -> Result<bool, McapError>,
+) -> Result<(), McapError> {
+    let file = path.display().to_string();
+    let io_err = |source| McapError::Io {
+        file: file.clone(),
+        source,
+    };
+    let mut f = File::open(path).map_err(io_err)?;
+    let file_len = f.metadata().map_err(io_err)?.len();
+
+    let mut magic = [0u8; 8];
+    let got = read_fully(&mut f, &mut magic).map_err(io_err)?;
+    if got < magic.len() || magic != mcap::MAGIC {
+        return Err(McapError::NotMcap { file });
+    }
+    // No record can be longer than the file, nor (inside a compressed chunk) absurdly longer:
+    // the limit turns a corrupt length into an error instead of a huge allocation.
+    let record_limit =
+        usize::try_from(file_len.saturating_mul(8).max(MIN_RECORD_LIMIT)).unwrap_or(usize::MAX);
+    let mut reader = LinearReader::new_with_options(
+        LinearReaderOptions::default()
+            .with_validate_chunk_crcs(true)
+            .with_validate_data_section_crc(true)
+            .with_record_length_limit(record_limit),
+    );
+    reader.insert(magic.len()).copy_from_slice(&magic);
+    reader.notify_read(magic.len());
+    let mut offset = magic.len() as u64;
+
+    let bar = ClearOnDrop(progress.then(|| {
+        let bar = indicatif::ProgressBar::new(file_len);
+        if let Ok(style) = indicatif::ProgressStyle::with_template(
+            "{msg} [{bar:40}] {bytes}/{total_bytes} ({bytes_per_sec}, {eta})",
+        ) {
+            bar.set_style(style.progress_chars("=> "));
+        }
+        bar.set_message(
+            path.file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default(),
+        );
+        bar
+    }));
+
+    // Schema id -> (name, encoding); channel id -> role (`Some(None)`: a known channel whose
+    // messages are not wanted).
+    let mut schemas: Vec<Option<(String, String)>> = Vec::new();
+    let mut roles: Vec<Option<Option<R>>> = Vec::new();
+    let mut past_data_end = false;
+    let corrupt = |offset: u64, source: mcap::McapError| match source {
+        mcap::McapError::UnexpectedEof => McapError::Truncated {
+            file: file.clone(),
+            offset,
+        },
+        source => McapError::Corrupt {
+            file: file.clone(),
+            offset,
+            source,
+        },
+    };
+
+    while let Some(event) = reader.next_event() {
+        match event.map_err(|e| corrupt(offset, e))? {
+            LinearReadEvent::ReadRequest(need) => {
+                let left = file_len.saturating_sub(offset);
+                if need as u64 > left {
+                    // The record claims bytes past the end of the file.
+                    return Err(McapError::Truncated {
+                        file,
+                        offset: file_len,
+                    });
+                }
+                let want = need
+                    .max(READ_SIZE)
+                    .min(usize::try_from(left).unwrap_or(usize::MAX))
+                    .max(1);
+                let n = read_some(&mut f, reader.insert(want)).map_err(io_err)?;
+                reader.notify_read(n);
+                offset += n as u64;
+                if let Some(bar) = &bar.0 {
+                    bar.set_position(offset);
+                }
+            }
+            LinearReadEvent::Record { opcode, data } => match opcode {
+                op::MESSAGE if !past_data_end => {
+                    if data.len() < 22 {
+                        return Err(corrupt(offset, mcap::McapError::UnexpectedEoc));
+                    }
+                    let channel = u16::from_le_bytes([data[0], data[1]]);
+                    let sequence = u32::from_le_bytes(data[2..6].try_into().expect("4 bytes"));
+                    let log_time = u64::from_le_bytes(data[6..14].try_into().expect("8 bytes"));
+                    let payload = &data[22..];
+                    let Some(role) = roles.get(channel as usize).copied().flatten() else {
+                        return Err(corrupt(
+                            offset,
+                            mcap::McapError::UnknownChannel(sequence, channel),
+                        ));
+                    };
+                    if let Some(role) = role
+                        && !on_message(role, log_time, payload)?
+                    {
+                        return Ok(());
+                    }
+                }
+                op::SCHEMA | op::CHANNEL => {
+                    let record =
+                        mcap::parse_record(opcode, data).map_err(|e| corrupt(offset, e))?;
+                    match record {
+                        mcap::records::Record::Schema { header, .. } => {
+                            let id = header.id as usize;
+                            if schemas.len() <= id {
+                                schemas.resize(id + 1, None);
+                            }
+                            schemas[id] = Some((header.name, header.encoding));
+                        }
+                        mcap::records::Record::Channel(ch) => {
+                            topics.insert(ch.topic.clone());
+                            if past_data_end {
+                                continue;
+                            }
+                            let schema = schemas
+                                .get(ch.schema_id as usize)
+                                .and_then(|s| s.as_ref())
+                                .map(|(n, _)| n.clone())
+                                .unwrap_or_default();
+                            let role = role_of(&file, &ch.topic, &ch.message_encoding, &schema)?;
+                            let id = ch.id as usize;
+                            if roles.len() <= id {
+                                roles.resize(id + 1, None);
+                            }
+                            roles[id] = Some(role);
+                        }
+                        _ => {}
+                    }
+                }
+                op::DATA_END => past_data_end = true,
+                _ => {}
+            },
+        }
+    }
+    drop(bar);
+    Ok(())
 }
 
 fn joint_role(file: &str, topic: &str, encoding: &str, schema: &str) -> Result<Role, McapError> {

@@ -3,4 +3,5 @@
 
 pub mod bag;
 pub mod csv;
+pub mod db3;
 pub mod mcap;
