@@ -1117,11 +1117,14 @@ fn split_bag_directory_reads_as_the_single_file() {
     );
     std::fs::write(
         bag.join("metadata.yaml"),
-        meta.replace("storage_identifier: mcap", "storage_identifier: sqlite3"),
+        meta.replace("storage_identifier: mcap", "storage_identifier: rosbag_v2"),
     )
     .unwrap();
     let e = kincal::data::bag::bag_files(&bag).unwrap_err().to_string();
-    assert!(e.contains("sqlite3"), "{e}");
+    assert!(
+        e.contains("rosbag_v2") && e.contains("mcap and sqlite3"),
+        "{e}"
+    );
     std::fs::remove_file(bag.join("metadata.yaml")).unwrap();
     let e = kincal::data::bag::bag_files(&bag).unwrap_err().to_string();
     assert!(e.contains("without metadata.yaml"), "{e}");

@@ -458,11 +458,13 @@ fn robot_description_is_taken_from_the_recording() {
         None,
     )
     .unwrap();
-    assert_eq!(
-        run.problem.model.params.nominals(),
-        r2.problem.model.params.nominals()
-    );
-    assert_ne!(r2.problem.model.params.nominals(), nominal);
+    let tip_joints = |r: &kincal::calibrate::Run| match &r.robot {
+        kincal::calibrate::RobotSource::Urdf(src) => (src.tip_fixed.clone(), src.chain.tip),
+        _ => panic!("not a URDF robot"),
+    };
+    assert_eq!(tip_joints(&run), tip_joints(&r2));
+    assert_eq!(tip_joints(&run).0, ["wrist_3_flange_joint"]);
+    assert_eq!(tip_joints(&reference).0.len(), 2);
 
     // A recording without the topic: the error names the topic and the recording.
     let bare = tempfile::tempdir().unwrap();
@@ -481,9 +483,21 @@ fn robot_description_is_taken_from_the_recording() {
     .unwrap()
     .to_string();
     assert!(
-        e.contains("`/robot_description` not found")
+        e.contains("`/robot_description` has no messages")
             && e.contains("bare.db3")
             && e.contains("c.yaml"),
+        "{e}"
+    );
+    rusqlite::Connection::open(bare.path().join("bare.db3"))
+        .unwrap()
+        .execute("DELETE FROM topics WHERE name = '/robot_description'", [])
+        .unwrap();
+    let e = kincal::calibrate::prepare(&bare.path().join("c.yaml"), None)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        e.contains("`/robot_description` not found") && e.contains("bare.db3"),
         "{e}"
     );
     assert!(e.contains("/joint_states"), "lists the topics present: {e}");
