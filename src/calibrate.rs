@@ -264,10 +264,11 @@ pub fn build_robot(
             Ok((RobotSource::Dh(m), model))
         }
         (None, Some(urdf)) => {
-            let src = crate::model::urdf::load_urdf(
+            let src = crate::model::urdf::load_urdf_args(
                 &resolve(urdf),
                 robot.base.as_deref(),
                 robot.tip.as_deref(),
+                &robot.xacro_arg_list().map_err(RunError::Other)?,
             )?;
             let model = match model_kind.unwrap_or(ErrorModel::Full) {
                 ErrorModel::Full => KinematicModel::full(&src.chain),
@@ -345,10 +346,11 @@ fn load_ur_kinematics_robot(
     let k = UrKinematics::load(&path)?;
     match &robot.urdf {
         Some(u) => {
-            let src = crate::model::urdf::load_urdf(
+            let src = crate::model::urdf::load_urdf_args(
                 &resolve(u),
                 robot.base.as_deref(),
                 robot.tip.as_deref(),
+                &robot.xacro_arg_list().map_err(RunError::Other)?,
             )?;
             Ok(k.apply(&src)?)
         }

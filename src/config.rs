@@ -55,6 +55,31 @@ pub struct RobotConfig {
     /// measurement's `file:` that is a recording.
     #[serde(default)]
     pub bag: Option<PathBuf>,
+    /// Arguments of a xacro `urdf:` (`name:=value`), e.g. `{ur_type: ur10e, name: ur}`.
+    #[serde(default)]
+    pub xacro_args: Option<std::collections::BTreeMap<String, serde_yaml::Value>>,
+}
+
+impl RobotConfig {
+    /// `xacro_args` as `(name, value)` text pairs (scalars only).
+    pub fn xacro_arg_list(&self) -> Result<Vec<(String, String)>, String> {
+        let mut out = Vec::new();
+        for (k, v) in self.xacro_args.iter().flatten() {
+            let text = match v {
+                serde_yaml::Value::String(s) => s.clone(),
+                serde_yaml::Value::Bool(b) => b.to_string(),
+                serde_yaml::Value::Number(n) => n.to_string(),
+                _ => {
+                    return Err(format!(
+                        "robot.xacro_args.{}: must be a string, number or boolean",
+                        crate::input::shorten(k)
+                    ));
+                }
+            };
+            out.push((k.clone(), text));
+        }
+        Ok(out)
+    }
 }
 
 /// `units:` of the config's own numbers (tool xyz, bounds, rule values).
@@ -259,6 +284,11 @@ impl Config {
 
     fn check_robot(&self) -> Result<(), ConfigError> {
         let r = &self.raw.robot;
+        if r.xacro_args.is_some() && r.urdf.is_none() {
+            return Err(
+                self.invalid("robot.xacro_args: goes with a xacro `urdf: <file>.urdf.xacro`")
+            );
+        }
         if r.bag.is_some() && r.from_bag.is_none() {
             return Err(self.invalid(
                 "robot.bag: goes with `from_bag: <topic>` (the URDF topic of that recording)",

@@ -6,6 +6,7 @@ pub mod dh;
 pub mod dh_from_chain;
 pub mod ur_kinematics;
 pub mod urdf;
+pub mod xacro;
 
 pub use chain::{Chain, Joint, JointKind};
 pub use dh::{Convention, DhModel, DhRow};

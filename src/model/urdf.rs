@@ -53,12 +53,41 @@ const UNCHANGED: f64 = 1e-14;
 ///
 /// Defaults: the root link, and the only leaf link below the base (an error lists the
 /// candidates if there are several). See [`parse_urdf`].
+///
+/// A xacro file (`*.xacro`) is expanded first by the `xacro` command ([`crate::model::xacro`]).
 pub fn load_urdf(
     path: &Path,
     base: Option<&str>,
     tip: Option<&str>,
 ) -> Result<UrdfSource, ModelError> {
+    load_urdf_args(path, base, tip, &[])
+}
+
+/// [`load_urdf`] with xacro arguments (`name:=value`) for a xacro file; for a plain URDF they
+/// are an error.
+pub fn load_urdf_args(
+    path: &Path,
+    base: Option<&str>,
+    tip: Option<&str>,
+    xacro_args: &[(String, String)],
+) -> Result<UrdfSource, ModelError> {
     let file = path.display().to_string();
+    if crate::model::xacro::is_xacro(path) {
+        if !path.is_file() {
+            return Err(ModelError::Io {
+                file,
+                source: std::io::Error::new(std::io::ErrorKind::NotFound, "no such file"),
+            });
+        }
+        let text = crate::model::xacro::expand(path, xacro_args)?;
+        return parse_urdf(&text, &format!("{file} (expanded by xacro)"), base, tip);
+    }
+    if !xacro_args.is_empty() {
+        return Err(ModelError::Parse {
+            file,
+            message: "xacro arguments are given, but this is not a `.xacro` file".into(),
+        });
+    }
     let text = std::fs::read_to_string(path).map_err(|source| ModelError::Io {
         file: file.clone(),
         source,
@@ -897,7 +926,7 @@ impl<'a, 'i> XmlRobot<'a, 'i> {
         }) {
             return Err(invalid(
                 format!("<{}> (line {})", n.tag_name().name(), line(&n)),
-                "this is a xacro file: expand it first (`xacro robot.urdf.xacro > robot.urdf`)"
+                "this is a xacro file: name it `*.urdf.xacro` (kincal then expands it with the `xacro` command), or expand it first (`xacro robot.urdf.xacro > robot.urdf`)"
                     .into(),
             ));
         }
