@@ -36,10 +36,10 @@ pub struct Converted {
 /// Rotations of the tip frame below this (rad) are not worth a note.
 pub const ROTATION_NOTE_THRESHOLD: f64 = 1e-9;
 
-/// Is `path` a URDF by its name (`.urdf`, `.xml`)?
+/// Is `path` a URDF by its name (`.urdf`, `.xml`, or a xacro file)?
 pub fn is_urdf_name(path: &Path) -> bool {
     let name = path.to_string_lossy();
-    name.ends_with(".urdf") || name.ends_with(".xml")
+    name.ends_with(".urdf") || name.ends_with(".xml") || crate::model::xacro::is_xacro(path)
 }
 
 /// Does `path` hold a UR kinematics file (a top-level `kinematics:` key)?

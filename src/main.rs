@@ -58,7 +58,7 @@ enum Command {
     },
     /// Convert a robot model: DH YAML <-> URDF, UR URDF -> UR kinematics file (and back).
     Convert {
-        /// Input (`*.dh.yaml` or `*.urdf`).
+        /// Input (`*.dh.yaml`, `*.urdf`, `*.urdf.xacro`, a UR kinematics file; `-`: stdin).
         input: PathBuf,
         /// Target format.
         #[arg(long)]
@@ -716,7 +716,17 @@ fn cmd_convert(
         Format::Dh => kincal::convert::Target::Dh,
         Format::UrKinematics => kincal::convert::Target::UrKinematics,
     };
-    let c = kincal::convert::convert(input, target, base, tip)?;
+    let stdin = (input.as_os_str() == "-").then(stdin_model).transpose()?;
+    let c = match &stdin {
+        Some((_dir, file)) => kincal::convert::convert(file, target, base, tip).map_err(|e| {
+            anyhow::anyhow!(
+                "{}",
+                e.to_string()
+                    .replace(&file.display().to_string(), "<stdin>")
+            )
+        }),
+        None => kincal::convert::convert(input, target, base, tip).map_err(Into::into),
+    }?;
     let to_stdout = output.as_os_str() == "-";
     if to_stdout {
         if cli.json {
@@ -750,6 +760,32 @@ fn cmd_convert(
         }
     }
     Ok(())
+}
+
+/// `convert -` : the model on stdin (at most 64 MiB) in a temporary file named by its content
+/// (`<` first: a URDF; a top-level `kinematics:` key: a UR kinematics file; else a DH table).
+fn stdin_model() -> Result<(tempfile::TempDir, PathBuf)> {
+    use std::io::Read;
+    let mut text = Vec::new();
+    std::io::stdin()
+        .take((64 << 20) + 1)
+        .read_to_end(&mut text)
+        .context("<stdin>")?;
+    if text.len() > 64 << 20 {
+        bail!("<stdin>: more than 64 MiB: not a robot model");
+    }
+    let s = String::from_utf8_lossy(&text);
+    let name = if s.trim_start().starts_with('<') {
+        "stdin.urdf"
+    } else if s.lines().any(|l| l.trim_end().starts_with("kinematics:")) {
+        "stdin.yaml"
+    } else {
+        "stdin.dh.yaml"
+    };
+    let dir = tempfile::tempdir().context("a temporary directory for <stdin>")?;
+    let file = dir.path().join(name);
+    std::fs::write(&file, &text).with_context(|| file.display().to_string())?;
+    Ok((dir, file))
 }
 
 fn cmd_plugins(cli: &Cli, libraries: &[PathBuf], config: Option<&Path>) -> Result<()> {
