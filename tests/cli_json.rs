@@ -170,6 +170,28 @@ fn json_on_every_command_is_one_json_document() {
     let dir = workspace();
     let out = |p: &str| dir.path().join(p).display().to_string();
     let calibrated = out("out/cal/calibrated.dh.yaml");
+    // cross-validate: the shipped data as three placements (one probe-point measurement each).
+    let csv = std::fs::read_to_string(dir.path().join("configs/data/ur10e-probe.csv")).unwrap();
+    let header = csv.lines().next().unwrap();
+    let mut cv = String::from(
+        "robot: {dh: ../robots/ur10e.dh.yaml}\nunits: {length: mm, angle: deg}\ntool: {init: pivot}\nmeasurements:\n",
+    );
+    for k in 0..3 {
+        let rows: Vec<&str> = csv
+            .lines()
+            .filter(|l| l.starts_with(&format!("p{k},")))
+            .collect();
+        assert!(rows.len() > 10);
+        std::fs::write(
+            dir.path().join(format!("configs/data/p{k}.csv")),
+            format!("{header}\n{}\n", rows.join("\n")),
+        )
+        .unwrap();
+        cv.push_str(&format!(
+            "  - {{name: m{k}, type: probe-point, file: data/p{k}.csv}}\n"
+        ));
+    }
+    std::fs::write(dir.path().join("configs/cv.yaml"), cv).unwrap();
     let commands: Vec<Vec<String>> = vec![
         vec!["check".into(), "configs/ur10e-fixed-point.yaml".into()],
         vec![
@@ -201,9 +223,7 @@ fn json_on_every_command_is_one_json_document() {
         vec!["plugins".into()],
         vec![
             "cross-validate".into(),
-            "configs/ur10e-fixed-point.yaml".into(),
-            "--by".into(),
-            "series".into(),
+            "configs/cv.yaml".into(),
             "--out".into(),
             out("out/cv"),
         ],
