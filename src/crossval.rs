@@ -323,15 +323,21 @@ pub fn run(
             .map(|&v| (format!("{}={v}", s.key), v))
             .collect(),
     };
-    let mut out = Vec::new();
-    for (label, value) in settings {
-        let mut scored = Vec::new();
-        for (left, train, eval) in &folds {
+    // Every (setting, fold) refit is independent: run them on every core (rayon), collected
+    // in order, so the result does not depend on the thread count.
+    use rayon::prelude::*;
+    let jobs: Vec<(usize, usize)> = (0..settings.len())
+        .flat_map(|s| (0..folds.len()).map(move |f| (s, f)))
+        .collect();
+    let results: Vec<Vec<Fold>> = jobs
+        .par_iter()
+        .map(|&(s, f)| {
+            let (left, train, eval) = &folds[f];
             let mut cfg = base.clone();
             cfg.raw.measurements = train.clone();
             cfg.raw.evaluate = eval.clone();
-            if let Some(s) = sweep {
-                apply(&mut cfg, &s.key, value);
+            if let Some(sw) = sweep {
+                apply(&mut cfg, &sw.key, settings[s].1);
             }
             let run = calibrate::prepare_config(cfg, None)?;
             let sol = calibrate::solve(&run, |_| {})?;
@@ -344,8 +350,10 @@ pub fn run(
                 .iter()
                 .map(|p| p.nominal)
                 .collect();
-            for set in &run.evaluate {
-                scored.push(Fold {
+            Ok(run
+                .evaluate
+                .iter()
+                .map(|set| Fold {
                     left_out: if run.evaluate.len() > 1 {
                         format!("{left}:{}", set.name)
                     } else {
@@ -354,9 +362,14 @@ pub fn run(
                     nominal: evaluate_set(&run.problem.model, &nominal[..nk], set),
                     calibrated: evaluate_set(&run.problem.model, &sol.x[..nk], set),
                     status: sol.solution.status.as_str().into(),
-                });
-            }
-        }
+                })
+                .collect())
+        })
+        .collect::<Result<_, RunError>>()?;
+    let mut results = results.into_iter();
+    let mut out = Vec::new();
+    for (label, value) in settings {
+        let scored: Vec<Fold> = results.by_ref().take(folds.len()).flatten().collect();
         let gmean = (scored
             .iter()
             .map(|f| f.calibrated.consistency.max(1e-300).ln())
