@@ -105,6 +105,8 @@ pub struct Run {
     pub weak: crate::weak::Settings,
     /// Expected pointing noise (m; `identifiability.noise`).
     pub noise: f64,
+    /// Each measurement's configured `noise:` (m, see [`crate::noise`]), per instance.
+    pub measurement_noise: Vec<Option<f64>>,
     /// End of the last dwell of the run's MCAP data (ns since the epoch): the time of
     /// `result.mcap`'s messages, so the scene lines up with the source recording.
     pub source_time_ns: Option<u64>,
@@ -174,6 +176,7 @@ pub const HOST_KEYS: &[&str] = &[
     "label_topic",
     "dwell",
     "cluster_distance",
+    "noise",
 ];
 
 /// The built-in measurement factories.
@@ -965,6 +968,7 @@ pub fn prepare_config(cfg: Config, out_override: Option<&Path>) -> Result<Run, R
     }
     warn_repeated_files(&cfg, &mut warnings);
     let mut instances = Vec::new();
+    let mut measurement_noise = Vec::new();
     for (i, m) in loaded.iter().enumerate() {
         let factory = factories
             .iter()
@@ -999,6 +1003,30 @@ pub fn prepare_config(cfg: Config, out_override: Option<&Path>) -> Result<Run, R
         let measurement = factory
             .create(&m.block, &m.data.table)
             .map_err(|e| cfg.invalid(format!("measurements[{i}] (`{}`): {e}", m.name)))?;
+        measurement_noise.push(match m.block.get("noise") {
+            None => None,
+            Some(v) => match v.as_f64() {
+                Some(x) if x.is_finite() && x > 0.0 && measurement.residual_count() > 0 => {
+                    Some(x * cfg.units.length)
+                }
+                Some(x) if x.is_finite() && x > 0.0 => {
+                    return Err(cfg
+                        .invalid(format!(
+                            "measurements[{i}].noise: `{}` has no residuals of its own to weigh; remove `noise:`",
+                            m.name
+                        ))
+                        .into());
+                }
+                _ => {
+                    return Err(cfg
+                        .invalid(format!(
+                            "measurements[{i}].noise: must be a positive length (config units), got {}",
+                            crate::input::shorten(&v.to_string())
+                        ))
+                        .into());
+                }
+            },
+        });
         instances.push(Instance {
             name: m.name.clone(),
             type_name: m.type_name.clone(),
@@ -1187,6 +1215,17 @@ pub fn prepare_config(cfg: Config, out_override: Option<&Path>) -> Result<Run, R
                 .map_err(|m| cfg.invalid(m))?,
         ),
     };
+    if loss.is_some() && measurement_noise.iter().any(Option::is_some) {
+        let i = measurement_noise
+            .iter()
+            .position(Option::is_some)
+            .unwrap_or(0);
+        return Err(cfg
+            .invalid(format!(
+                "measurements[{i}].noise: cannot be combined with solver.loss (the robust loss measures residual lengths unweighted); remove one of them"
+            ))
+            .into());
+    }
     let origins = loaded.iter().map(|m| m.data.table.origin.clone()).collect();
     let out_dir = match out_override {
         Some(p) => crate::io::normalize_path(p),
@@ -1287,6 +1326,7 @@ pub fn prepare_config(cfg: Config, out_override: Option<&Path>) -> Result<Run, R
         evaluate,
         weak,
         noise,
+        measurement_noise,
         source_time_ns,
     })
 }
@@ -1515,6 +1555,9 @@ pub struct Outcome {
     pub warnings: Vec<String>,
     /// Why this result must not be used as a calibration (see [`crate::diagnose`]), if so.
     pub refusal: Option<String>,
+    /// Each measurement's noise where the config gives one to some measurement (the run is
+    /// then weighted by them, see [`crate::noise`]); empty otherwise.
+    pub noise: Vec<crate::noise::MeasurementNoise>,
 }
 
 /// Whether a run uses the trust region: `solver.method: trust-region`, or any estimated
@@ -1567,9 +1610,37 @@ fn solve_holding_weak(
     run: &Run,
     mut observe: impl FnMut(&solver::Iteration),
 ) -> Result<Outcome, RunError> {
-    let first = solve_free(run, &run.ident.free, &[], &mut observe)?;
+    // Measurements of different precision (`noise:`): weights from the given noises, the
+    // others estimated from an unweighted first fit (see [`crate::noise`]).
+    let weights = if run.measurement_noise.iter().any(Option::is_some) {
+        let unweighted = if run.measurement_noise.iter().all(Option::is_some) {
+            None
+        } else {
+            Some(solve_free(run, &run.ident.free, &[], None, &mut observe)?)
+        };
+        let w = crate::noise::weights(
+            &run.problem,
+            &run.measurement_noise,
+            unweighted.as_ref().map(|o| o.solution.residuals.as_slice()),
+            run.ident.free.len(),
+        );
+        if w.is_none() {
+            if let Some(o) = unweighted {
+                let mut o = o;
+                o.warnings.push(
+                    "measurement noise: the noise of the measurements without `noise:` cannot be estimated (no redundant data); the measurements were weighted alike".into(),
+                );
+                return Ok(o);
+            }
+        }
+        w
+    } else {
+        None
+    };
+    let weights = weights.as_ref();
+    let first = solve_free(run, &run.ident.free, &[], weights, &mut observe)?;
     let params = &run.problem.params.params;
-    let Some((sigma2, levers)) = noise_and_levers(run, &first) else {
+    let Some((sigma2, levers)) = noise_and_levers(run, &first, weights) else {
         return Ok(first);
     };
     let lever = |i: usize| levers.get(i).copied();
@@ -1579,7 +1650,14 @@ fn solve_holding_weak(
         .iter()
         .filter_map(|&i| params[i].prior.map(|(m, s)| (i, m, s)))
         .collect();
-    let weak = find_weak_with(run, &first, sigma2, &lever, &user_priors);
+    // The residual noise the prior rows are weighed against: the estimate of the first fit,
+    // or with given measurement noises the noise of a weighted residual.
+    let s = weights.map_or(sigma2.sqrt(), |w| w.s_ref);
+    let user_priors: Vec<(usize, f64, f64)> = user_priors
+        .into_iter()
+        .map(|(i, m, sigma)| (i, m, s / sigma))
+        .collect();
+    let weak = find_weak_with(run, &first, sigma2, &lever, &user_priors, weights);
     if weak.is_empty() && user_priors.is_empty() {
         return Ok(first);
     }
@@ -1634,7 +1712,6 @@ fn solve_holding_weak(
         .collect();
     // Prior rows: the user's, plus (weak: prior) one per weak parameter with std tolerance /
     // lever at its start value.
-    let s = sigma2.sqrt();
     let x0 = run.problem.params.values();
     let mut rows = Vec::new();
     for (c, &i) in free.iter().enumerate() {
@@ -1645,7 +1722,7 @@ fn solve_holding_weak(
             rows.push((c, x0[i], s / sigma));
         }
     }
-    let mut out = solve_free(run, &free, &rows, &mut observe)?;
+    let mut out = solve_free(run, &free, &rows, weights, &mut observe)?;
     if !weak.is_empty() {
         out.warnings.push(format!(
             "{} weak parameter(s) {}: {} (the data determines them worse than the tolerance of {:.3} mm at the tool; see their reasons)",
@@ -1671,7 +1748,11 @@ fn solve_holding_weak(
 /// The residual variance of a first fit (`|r|^2 / (dof - n)`) and the lever of every
 /// kinematic parameter (RMS tool-point motion per unit, at the start); `None` without
 /// redundancy.
-fn noise_and_levers(run: &Run, first: &Outcome) -> Option<(f64, Vec<f64>)> {
+fn noise_and_levers(
+    run: &Run,
+    first: &Outcome,
+    weights: Option<&crate::noise::Weights>,
+) -> Option<(f64, Vec<f64>)> {
     let problem = &run.problem;
     let free = &run.ident.free;
     let nk = problem.n_kin();
@@ -1679,8 +1760,15 @@ fn noise_and_levers(run: &Run, first: &Outcome) -> Option<(f64, Vec<f64>)> {
     if free.is_empty() || dof <= free.len() {
         return None;
     }
-    let sigma2 =
-        first.solution.residuals.iter().map(|r| r * r).sum::<f64>() / (dof - free.len()) as f64;
+    let r = &first.solution.residuals;
+    let sigma2 = match weights {
+        None => r.iter().map(|r| r * r).sum::<f64>(),
+        Some(w) => r
+            .iter()
+            .zip(&w.w)
+            .map(|(r, w)| (r * w).powi(2))
+            .sum::<f64>(),
+    } / (dof - free.len()) as f64;
     let (jp, pts) = problem.point_jacobian(&first.x0[..nk]);
     let rows = pts.len().max(1) as f64;
     let lever: Vec<f64> = (0..nk)
@@ -1690,14 +1778,15 @@ fn noise_and_levers(run: &Run, first: &Outcome) -> Option<(f64, Vec<f64>)> {
 }
 
 /// The weak parameters of a run (see [`crate::weak`]) with residual variance `sigma2` (of a
-/// first fit), levers and priors `(param, mean, sigma)`:
-/// the normal matrix at the start plus `sigma2 / sigma^2` on the diagonal of each prior.
+/// first fit), levers, priors `(param, mean, weight)` and residual weights:
+/// the (weighted) normal matrix at the start plus `weight^2` on the diagonal of each prior.
 fn find_weak_with(
     run: &Run,
     first: &Outcome,
     sigma2: f64,
     lever: &dyn Fn(usize) -> Option<f64>,
     priors: &[(usize, f64, f64)],
+    weights: Option<&crate::noise::Weights>,
 ) -> Vec<crate::weak::WeakParam> {
     let problem = &run.problem;
     let free = &run.ident.free;
@@ -1707,15 +1796,26 @@ fn find_weak_with(
         base: first.x0.clone(),
     };
     let z0: Vec<f64> = free.iter().map(|&i| first.x0[i]).collect();
-    let mut r = vec![0.0; fp.n_residuals()];
-    let mut j = DMatrix::zeros(fp.n_residuals(), free.len());
-    if fp.jacobian(&z0, &mut r, &mut j).is_err() {
+    let wfp;
+    let lsq: &dyn LeastSquares = match weights {
+        None => &fp,
+        Some(w) => {
+            wfp = crate::noise::Weighted {
+                inner: &fp,
+                w: &w.w,
+            };
+            &wfp
+        }
+    };
+    let mut r = vec![0.0; lsq.n_residuals()];
+    let mut j = DMatrix::zeros(lsq.n_residuals(), free.len());
+    if lsq.jacobian(&z0, &mut r, &mut j).is_err() {
         return Vec::new();
     }
     let mut jtj = j.tr_mul(&j);
-    for &(i, _, sigma) in priors {
+    for &(i, _, weight) in priors {
         if let Some(c) = free.iter().position(|&k| k == i) {
-            jtj[(c, c)] += sigma2 / (sigma * sigma);
+            jtj[(c, c)] += weight * weight;
         }
     }
     crate::weak::select(&jtj, free, sigma2, lever, run.weak.tolerance)
@@ -1725,6 +1825,7 @@ fn solve_free(
     run: &Run,
     free: &[usize],
     priors: &[(usize, f64, f64)],
+    weights: Option<&crate::noise::Weights>,
     observe: &mut dyn FnMut(&solver::Iteration),
 ) -> Result<Outcome, RunError> {
     let problem = &run.problem;
@@ -1734,12 +1835,24 @@ fn solve_free(
         free,
         base: x0.clone(),
     };
+    // Residuals weighted by the measurements' noise (`noise:`), if any.
+    let weighted_data;
+    let data_w: &dyn LeastSquares = match weights {
+        None => &data,
+        Some(w) => {
+            weighted_data = crate::noise::Weighted {
+                inner: &data,
+                w: &w.w,
+            };
+            &weighted_data
+        }
+    };
     // Prior rows `(column in free, mean, weight)`; without any the data problem itself.
     let pri = Priored {
-        inner: &data,
+        inner: data_w,
         priors: priors.to_vec(),
     };
-    let fp: &dyn LeastSquares = if priors.is_empty() { &data } else { &pri };
+    let fp: &dyn LeastSquares = if priors.is_empty() { data_w } else { &pri };
     let z0: Vec<f64> = free.iter().map(|&i| x0[i]).collect();
     let bounded = run.method == "trust-region"
         || free
@@ -1785,7 +1898,7 @@ fn solve_free(
         }
     };
     let mut solution = solution;
-    if !priors.is_empty() && weighted.is_none() {
+    if (!priors.is_empty() || weights.is_some()) && weighted.is_none() {
         // Report the data criterion (the prior rows only shape the estimate); the Jacobian
         // keeps the prior rows, so the covariance below is the posterior one.
         let mut r = vec![0.0; data.n_residuals()];
@@ -1808,7 +1921,14 @@ fn solve_free(
         basis.jacobian[(r, keep[c])]
     });
     let kept: Vec<usize> = keep.iter().map(|&c| free[c]).collect();
-    let (std, correlations, condition) = uncertainty_of(problem, &kept, &jk, &basis.residuals);
+    // The covariance from the residuals the Jacobian belongs to (weighted, if so).
+    let rw: Vec<f64> = match weights {
+        Some(w) if weighted.is_none() => (basis.residuals.iter().zip(&w.w))
+            .map(|(r, w)| r * w)
+            .collect(),
+        _ => basis.residuals.clone(),
+    };
+    let (std, correlations, condition) = uncertainty_of(problem, &kept, &jk, &rw);
     Ok(Outcome {
         solution,
         x0,
@@ -1823,6 +1943,7 @@ fn solve_free(
         priors: 0,
         warnings: Vec::new(),
         refusal: None,
+        noise: weights.map(|w| w.noise.clone()).unwrap_or_default(),
     })
 }
 

@@ -112,6 +112,9 @@ pub fn diagnose(run: &Run, out: &Outcome, expected_noise: f64) -> Diagnosis {
     }
     // Probe-point series: fit vs noise, likely outliers.
     let mut sum_sq = 0.0;
+    // Sum of squared deviations over the per-coordinate noise variance of each measurement
+    // (its `noise:`, or the expected pointing noise).
+    let mut x2 = 0.0;
     let mut points = 0usize;
     let mut series_count = 0usize;
     let mut worst: Option<(f64, String, String)> = None;
@@ -149,7 +152,15 @@ pub fn diagnose(run: &Run, out: &Outcome, expected_noise: f64) -> Diagnosis {
                         .sqrt()
                 })
                 .collect();
-            sum_sq += e.iter().map(|v| v * v).sum::<f64>();
+            let ss = e.iter().map(|v| v * v).sum::<f64>();
+            let noise = run
+                .measurement_noise
+                .get(k)
+                .copied()
+                .flatten()
+                .unwrap_or(expected_noise);
+            sum_sq += ss;
+            x2 += ss / (noise * noise / 3.0);
             points += sel.len();
             series_count += 1;
             for (j, &v) in e.iter().enumerate() {
@@ -207,15 +218,23 @@ pub fn diagnose(run: &Run, out: &Outcome, expected_noise: f64) -> Diagnosis {
             .count() as f64;
         // Per coordinate: sum of squared deviations from the series means ~ sigma^2 chi2(dof).
         let dof = (3 * (points - series_count)) as f64 - n_free;
-        let sigma_c = expected_noise / 3f64.sqrt();
+        let own = run.measurement_noise.iter().any(Option::is_some);
         if dof >= 1.0 {
-            let x2 = sum_sq / (sigma_c * sigma_c);
             let rms = (sum_sq / points as f64).sqrt();
             if x2 > chi2_upper(dof) {
                 d.warnings.push(format!(
-                    "the model does not fit the data: after calibration the probe points lie {:.3} mm (RMS) from their series means, more than the expected pointing noise of {:.3} mm allows (chi-square {x2:.0} for {dof:.0} degrees of freedom, p < 0.001). Wrong robot model, swapped joint columns, wrong units, a probe that slipped — or set `identifiability.noise` if your pointing is noisier",
+                    "the model does not fit the data: after calibration the probe points lie {:.3} mm (RMS) from their series means, more than the expected pointing noise of {} allows (chi-square {x2:.0} for {dof:.0} degrees of freedom, p < 0.001). Wrong robot model, swapped joint columns, wrong units, a probe that slipped — or set {} if your pointing is noisier",
                     rms * 1e3,
-                    expected_noise * 1e3
+                    if own {
+                        "the measurements' `noise:`".to_string()
+                    } else {
+                        format!("{:.3} mm", expected_noise * 1e3)
+                    },
+                    if own {
+                        "the measurements' `noise:`"
+                    } else {
+                        "`identifiability.noise`"
+                    }
                 ));
             }
         }

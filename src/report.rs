@@ -118,6 +118,10 @@ pub struct Report {
     pub refusal: Option<String>,
     /// Parameters found weak (see `parameters[].reason`).
     pub weak: usize,
+    /// Each measurement's noise `{measurement, noise, source}` (m; `given` or `estimated`)
+    /// when the config gives `noise:` to some measurement and the run is weighted by them;
+    /// empty otherwise (one noise for all, estimated from the fit).
+    pub noise: Vec<crate::noise::MeasurementNoise>,
     /// Iteration history (J per iteration; the weighted criterion with a robust loss).
     pub history: Vec<serde_json::Value>,
     /// Every data row: measurement, row index, series and provenance (file:line or dwell);
@@ -422,6 +426,7 @@ pub fn build_with(run: &Run, out: &Outcome, points: &[GroupPoints]) -> Report {
             .filter(|v| **v == crate::identify::Verdict::Estimated)
             .count(),
         weak: out.weak.len(),
+        noise: out.noise.clone(),
         warnings: run.warnings.iter().chain(&out.warnings).cloned().collect(),
         refusal: out.refusal.clone(),
         parameters,
@@ -596,6 +601,18 @@ pub fn markdown(r: &Report) -> String {
         r.parameters.len(),
         r.condition_number
     );
+    if !r.noise.is_empty() {
+        let list: Vec<String> = r
+            .noise
+            .iter()
+            .map(|n| format!("`{}` {:.4} mm ({})", n.measurement, n.noise * 1e3, n.source))
+            .collect();
+        let _ = writeln!(
+            s,
+            "- measurements weighted by their noise: {}",
+            list.join(", ")
+        );
+    }
     if let Some(why) = &r.refusal {
         let _ = writeln!(
             s,

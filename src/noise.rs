@@ -1,0 +1,169 @@
+//! Measurement noise and the weights of a run with measurements of different precision.
+//!
+//! Without any `noise:` in the config every measurement counts alike and one residual noise is
+//! estimated from the fit (the seed paper's criterion, unchanged). A measurement block may give
+//! `noise:` (config length units): for point measurements (`probe-point`, `tracker`) the RMS
+//! 3D distance of a measured point from where it should be (the same quantity as
+//! `identifiability.noise`), for every other type the standard deviation of one residual. Then
+//! every measurement is weighted by its noise (maximum likelihood for Gaussian noise), the
+//! noise of measurements without `noise:` is estimated from the residuals of a first,
+//! unweighted fit, and the report lists each measurement's noise and where it came from.
+//!
+//! Residual `i` of measurement `m` gets the weight `s_ref / (c_i sigma_m)`: `sigma_m` the
+//! per-coordinate noise (`noise / sqrt(3)` for point measurements), `c_i` the scale of the
+//! measurement's residual form (`sqrt(n)` for a probe-point series of `n` poses: its residuals
+//! are `sqrt(n) (x_j - mean)` or the pairwise differences, whose normal matrix is `n` times
+//! the likelihood's), `s_ref` the smallest `sigma_m` of the run, so that weighted residuals
+//! stay lengths and a prior of standard deviation `S` is the row `s_ref / S (p - mean)`.
+
+use crate::problem::Problem;
+use crate::solver::LeastSquares;
+use nalgebra::DMatrix;
+
+/// The noise of one measurement of a run.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct MeasurementNoise {
+    /// Measurement name.
+    pub measurement: String,
+    /// Noise in the config's sense (m): RMS 3D point error for point measurements, the
+    /// standard deviation of a residual otherwise; NaN if it could not be estimated.
+    pub noise: f64,
+    /// `given` (config `noise:`) or `estimated` (from the residuals of an unweighted fit).
+    pub source: &'static str,
+}
+
+/// The weights of a run's residuals.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Weights {
+    /// One weight per residual of the stacked data vector.
+    pub w: Vec<f64>,
+    /// The per-coordinate noise a weighted residual has (m).
+    pub s_ref: f64,
+    /// Each measurement's noise.
+    pub noise: Vec<MeasurementNoise>,
+}
+
+/// Whether a measurement type measures points (noise given as RMS 3D distance).
+pub fn is_point_type(type_name: &str) -> bool {
+    matches!(type_name, "probe-point" | "tracker")
+}
+
+/// Per residual: the scale `c_i` of its measurement's residual form (`sqrt(n)` for a
+/// probe-point series of `n` rows, 1 otherwise).
+fn residual_scales(problem: &Problem) -> Vec<f64> {
+    let mut c = vec![1.0; problem.n_residuals];
+    for (k, g) in problem.groups() {
+        if problem.instances[k].type_name == "probe-point" && !g.rows.is_empty() {
+            let s = (g.rows.len() as f64).sqrt();
+            if let Some(slice) = c.get_mut(g.residuals.clone()) {
+                slice.iter_mut().for_each(|v| *v = s);
+            }
+        }
+    }
+    c
+}
+
+/// The weights of a run: `given[m]` the configured noise of each measurement (m, in the
+/// config's sense), `first` the residuals of an unweighted fit over `n_free` parameters (needed
+/// only when some noise is not given). `None` when no measurement gives a noise, or when a
+/// noise that must be estimated cannot be (no redundancy).
+pub fn weights(
+    problem: &Problem,
+    given: &[Option<f64>],
+    first: Option<&[f64]>,
+    n_free: usize,
+) -> Option<Weights> {
+    if given.iter().all(Option::is_none) {
+        return None;
+    }
+    let c = residual_scales(problem);
+    let dof_total: usize = problem.instances.iter().map(|i| i.measurement.dof()).sum();
+    let mut sigma = Vec::with_capacity(problem.instances.len());
+    let mut noise = Vec::with_capacity(problem.instances.len());
+    for (k, inst) in problem.instances.iter().enumerate() {
+        let point = is_point_type(&inst.type_name);
+        let per_coord = if point { 3f64.sqrt() } else { 1.0 };
+        let n_res = inst.measurement.residual_count();
+        let (s, source) = match given.get(k).copied().flatten() {
+            Some(v) => (v / per_coord, "given"),
+            None if n_res == 0 => (f64::NAN, "estimated"),
+            None => {
+                let r = first?;
+                let range = inst.res_start..inst.res_start + n_res;
+                let ss: f64 = range
+                    .clone()
+                    .map(|i| (r.get(i).copied().unwrap_or(0.0) / c[i]).powi(2))
+                    .sum();
+                // This measurement's share of the estimated parameters.
+                let dof = inst.measurement.dof() as f64;
+                let share = n_free as f64 * dof / dof_total.max(1) as f64;
+                let s2 = ss / (dof - share);
+                if !(dof > share) || !s2.is_finite() || s2 <= 0.0 {
+                    return None;
+                }
+                (s2.sqrt(), "estimated")
+            }
+        };
+        sigma.push(s);
+        noise.push(MeasurementNoise {
+            measurement: inst.name.clone(),
+            noise: s * per_coord,
+            source,
+        });
+    }
+    let s_ref = sigma
+        .iter()
+        .copied()
+        .filter(|s| s.is_finite() && *s > 0.0)
+        .reduce(f64::min)?;
+    let mut w = vec![1.0; problem.n_residuals];
+    for (k, inst) in problem.instances.iter().enumerate() {
+        let n_res = inst.measurement.residual_count();
+        for i in inst.res_start..(inst.res_start + n_res).min(w.len()) {
+            w[i] = if sigma[k].is_finite() && sigma[k] > 0.0 {
+                s_ref / (c[i] * sigma[k])
+            } else {
+                1.0
+            };
+        }
+    }
+    Some(Weights { w, s_ref, noise })
+}
+
+/// A least-squares problem with its residuals (and Jacobian rows) multiplied by weights.
+pub struct Weighted<'a> {
+    /// The data problem.
+    pub inner: &'a dyn LeastSquares,
+    /// One weight per residual of `inner`.
+    pub w: &'a [f64],
+}
+
+impl LeastSquares for Weighted<'_> {
+    fn n_params(&self) -> usize {
+        self.inner.n_params()
+    }
+    fn n_residuals(&self) -> usize {
+        self.inner.n_residuals()
+    }
+    fn residuals(&self, z: &[f64], r: &mut [f64]) -> Result<(), String> {
+        self.inner.residuals(z, r)?;
+        r.iter_mut().zip(self.w).for_each(|(r, w)| *r *= w);
+        Ok(())
+    }
+    fn jacobian(&self, z: &[f64], r: &mut [f64], j: &mut DMatrix<f64>) -> Result<(), String> {
+        self.inner.jacobian(z, r, j)?;
+        let n = self.w.len().min(r.len());
+        for (i, &w) in self.w.iter().enumerate().take(n) {
+            r[i] *= w;
+        }
+        for mut col in j.column_iter_mut() {
+            for (i, &w) in self.w.iter().enumerate().take(n.min(col.len())) {
+                col[i] *= w;
+            }
+        }
+        Ok(())
+    }
+    fn cost(&self, r: &[f64]) -> f64 {
+        r.iter().map(|v| v * v).sum()
+    }
+}
