@@ -1624,14 +1624,13 @@ fn solve_holding_weak(
             unweighted.as_ref().map(|o| o.solution.residuals.as_slice()),
             run.ident.free.len(),
         );
-        if w.is_none() {
-            if let Some(o) = unweighted {
-                let mut o = o;
-                o.warnings.push(
-                    "measurement noise: the noise of the measurements without `noise:` cannot be estimated (no redundant data); the measurements were weighted alike".into(),
-                );
-                return Ok(o);
-            }
+        if w.is_none()
+            && let Some(mut o) = unweighted
+        {
+            o.warnings.push(
+                "measurement noise: the noise of the measurements without `noise:` cannot be estimated (no redundant data); the measurements were weighted alike".into(),
+            );
+            return Ok(o);
         }
         w
     } else {

@@ -98,7 +98,7 @@ pub fn weights(
                 let dof = inst.measurement.dof() as f64;
                 let share = n_free as f64 * dof / dof_total.max(1) as f64;
                 let s2 = ss / (dof - share);
-                if !(dof > share) || !s2.is_finite() || s2 <= 0.0 {
+                if dof <= share || !s2.is_finite() || s2 <= 0.0 {
                     return None;
                 }
                 (s2.sqrt(), "estimated")
