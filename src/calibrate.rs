@@ -107,6 +107,9 @@ pub struct Run {
     pub noise: f64,
     /// Each measurement's configured `noise:` (m, see [`crate::noise`]), per instance.
     pub measurement_noise: Vec<Option<f64>>,
+    /// `identifiability.prior_scale: auto`: the parameters with the tolerance prior and its
+    /// sigma at scale 1; the solve scales them by the evidence of the data.
+    pub auto_prior: Vec<(usize, f64)>,
     /// End of the last dwell of the run's MCAP data (ns since the epoch): the time of
     /// `result.mcap`'s messages, so the scene lines up with the source recording.
     pub source_time_ns: Option<u64>,
@@ -1160,11 +1163,19 @@ pub fn prepare_config(cfg: Config, out_override: Option<&Path>) -> Result<Run, R
             problem.params.params[s + i].nominal = v;
         }
     }
-    default_priors(&cfg, &mut problem)?;
+    let auto_prior = default_priors(&cfg, &mut problem)?;
     problem
         .params
         .apply_rules(&cfg.raw.parameters, cfg.units.length, cfg.units.angle)
         .map_err(|e| cfg.invalid(e.to_string()))?;
+    // Rules with their own `prior:` keep it.
+    let auto_prior: Vec<(usize, f64)> = auto_prior
+        .into_iter()
+        .filter(|&(i, s0)| {
+            let p = &problem.params.params[i];
+            p.prior == Some((p.nominal, s0))
+        })
+        .collect();
     let opts = identify::Options {
         scale_length: cfg
             .raw
@@ -1327,6 +1338,7 @@ pub fn prepare_config(cfg: Config, out_override: Option<&Path>) -> Result<Run, R
         weak,
         noise,
         measurement_noise,
+        auto_prior,
         source_time_ns,
     })
 }
@@ -1355,7 +1367,9 @@ pub const PRIOR_LENGTH: f64 = 1.0e-3;
 /// See [`PRIOR_LENGTH`] (rad, 0.5 deg).
 pub const PRIOR_ANGLE: f64 = 0.5 * std::f64::consts::PI / 180.0;
 
-fn default_priors(cfg: &Config, problem: &mut Problem) -> Result<(), RunError> {
+/// Returns, for `prior_scale: auto`, the parameters given the tolerance prior (with its sigma
+/// at scale 1), whose scale the solve chooses.
+fn default_priors(cfg: &Config, problem: &mut Problem) -> Result<Vec<(usize, f64)>, RunError> {
     let choice = cfg
         .raw
         .identifiability
@@ -1373,21 +1387,38 @@ fn default_priors(cfg: &Config, problem: &mut Problem) -> Result<(), RunError> {
                 .into());
         }
     };
-    let scale = cfg
+    let scale = match cfg
         .raw
         .identifiability
         .as_ref()
-        .and_then(|i| i.prior_scale)
-        .unwrap_or(1.0);
-    if !(scale.is_finite() && scale >= 0.0) {
+        .and_then(|i| i.prior_scale.clone())
+    {
+        None => 1.0,
+        Some(crate::config::PriorScale::Value(v)) => v,
+        // `auto`: the tolerance model as the shape; its scale chosen by the evidence of the
+        // data at solve time (see [`evidence_scale`]).
+        Some(crate::config::PriorScale::Word(w)) if w == "auto" => f64::INFINITY,
+        Some(crate::config::PriorScale::Word(w)) => {
+            return Err(cfg
+                .invalid(format!(
+                    "identifiability.prior_scale: must be a number >= 0 or `auto`, got `{}`",
+                    crate::input::shorten(&w)
+                ))
+                .into());
+        }
+    };
+    let auto = scale == f64::INFINITY;
+    if !(auto || scale.is_finite() && scale >= 0.0) {
         return Err(cfg
             .invalid(format!(
                 "identifiability.prior_scale: must be >= 0, got {scale}"
             ))
             .into());
     }
+    let scale = if auto { 1.0 } else { scale };
+    let mut set = Vec::new();
     if !on || scale == 0.0 {
-        return Ok(());
+        return Ok(set);
     }
     let nk = problem.n_kin();
     let tool = problem.model.tool_params;
@@ -1401,8 +1432,11 @@ fn default_priors(cfg: &Config, problem: &mut Problem) -> Result<(), RunError> {
             _ => continue,
         };
         p.prior = Some((p.nominal, sigma * scale));
+        if auto {
+            set.push((i, sigma));
+        }
     }
-    Ok(())
+    Ok(set)
 }
 
 fn weak_settings(cfg: &Config) -> Result<crate::weak::Settings, RunError> {
@@ -1558,6 +1592,8 @@ pub struct Outcome {
     /// Each measurement's noise where the config gives one to some measurement (the run is
     /// then weighted by them, see [`crate::noise`]); empty otherwise.
     pub noise: Vec<crate::noise::MeasurementNoise>,
+    /// `identifiability.prior_scale: auto`: the scale the evidence chose.
+    pub prior_scale: Option<f64>,
 }
 
 /// Whether a run uses the trust region: `solver.method: trust-region`, or any estimated
@@ -1643,15 +1679,26 @@ fn solve_holding_weak(
         return Ok(first);
     };
     let lever = |i: usize| levers.get(i).copied();
+    // `prior_scale: auto`: the tolerance prior's scale by the evidence of the data.
+    let s_noise = weights.map_or(sigma2.sqrt(), |w| w.s_ref);
+    let auto = (!run.auto_prior.is_empty())
+        .then(|| evidence_scale(run, weights, s_noise))
+        .flatten();
     let user_priors: Vec<(usize, f64, f64)> = run
         .ident
         .free
         .iter()
-        .filter_map(|&i| params[i].prior.map(|(m, s)| (i, m, s)))
+        .filter_map(|&i| {
+            let (m, s) = params[i].prior?;
+            match (auto, run.auto_prior.iter().find(|a| a.0 == i)) {
+                (Some(k), Some(&(_, s0))) => Some((i, m, k * s0)),
+                _ => Some((i, m, s)),
+            }
+        })
         .collect();
     // The residual noise the prior rows are weighed against: the estimate of the first fit,
     // or with given measurement noises the noise of a weighted residual.
-    let s = weights.map_or(sigma2.sqrt(), |w| w.s_ref);
+    let s = s_noise;
     let user_priors: Vec<(usize, f64, f64)> = user_priors
         .into_iter()
         .map(|(i, m, sigma)| (i, m, s / sigma))
@@ -1714,8 +1761,8 @@ fn solve_holding_weak(
     let x0 = run.problem.params.values();
     let mut rows = Vec::new();
     for (c, &i) in free.iter().enumerate() {
-        if let Some((mean, sigma)) = params[i].prior {
-            rows.push((c, mean, s / sigma));
+        if let Some(&(_, mean, weight)) = user_priors.iter().find(|u| u.0 == i) {
+            rows.push((c, mean, weight));
         } else if policy == crate::weak::Policy::Prior && is_weak(i) {
             let sigma = run.weak.tolerance / lever(i).unwrap_or(1.0).max(1e-12);
             rows.push((c, x0[i], s / sigma));
@@ -1741,7 +1788,79 @@ fn solve_holding_weak(
     out.verdicts = verdicts;
     out.weak = weak;
     out.priors = rows.len();
+    out.prior_scale = auto;
     Ok(out)
+}
+
+/// `identifiability.prior_scale: auto`: the scale `k` of the tolerance prior (sigmas
+/// `k sigma_0`) that maximises the evidence of the data (type-II maximum likelihood, the
+/// model linearised at the start): with `G = J^T J`, `g = J^T r_0` of the (weighted) data at
+/// the start over the structurally identifiable parameters, `L = diag(s^2 / (k sigma_0)^2)` on
+/// the prior's parameters and `s` the residual noise,
+/// `-2 log p(data | k) = (r_0^T r_0 - g^T (G + L)^-1 g) / s^2 + log det (G + L) - log det L`
+/// (+ const). `k` from a log grid 1/16 .. 4 (quarter octaves). `None` if it cannot be
+/// evaluated.
+pub fn evidence_scale(run: &Run, weights: Option<&crate::noise::Weights>, s: f64) -> Option<f64> {
+    let free = &run.ident.free;
+    let x0 = run.problem.params.values();
+    let fp = FreeProblem {
+        problem: &run.problem,
+        free,
+        base: x0.clone(),
+    };
+    let wfp;
+    let lsq: &dyn LeastSquares = match weights {
+        None => &fp,
+        Some(w) => {
+            wfp = crate::noise::Weighted {
+                inner: &fp,
+                w: &w.w,
+            };
+            &wfp
+        }
+    };
+    let z0: Vec<f64> = free.iter().map(|&i| x0[i]).collect();
+    let mut r = vec![0.0; lsq.n_residuals()];
+    let mut j = DMatrix::zeros(lsq.n_residuals(), free.len());
+    lsq.jacobian(&z0, &mut r, &mut j).ok()?;
+    let n = free.len();
+    let scale = solver::column_norms(&j);
+    if scale.iter().any(|v| !(v.is_finite() && *v > 0.0)) || !(s.is_finite() && s > 0.0) {
+        return None;
+    }
+    let js = DMatrix::from_fn(j.nrows(), n, |a, b| j[(a, b)] / scale[b]);
+    let g_mat = js.tr_mul(&js);
+    let rv = nalgebra::DVector::from_column_slice(&r);
+    let g = js.tr_mul(&rv);
+    let rr = rv.norm_squared();
+    let prior_cols: Vec<(usize, f64)> = free
+        .iter()
+        .enumerate()
+        .filter_map(|(c, &i)| run.auto_prior.iter().find(|a| a.0 == i).map(|a| (c, a.1)))
+        .collect();
+    if prior_cols.is_empty() {
+        return None;
+    }
+    let minus2l = |k: f64| -> Option<f64> {
+        let mut a = g_mat.clone();
+        let mut logdet_l = 0.0;
+        for &(c, s0) in &prior_cols {
+            // In the scaled columns: lambda / scale^2.
+            let l = (s / (k * s0)).powi(2) / (scale[c] * scale[c]);
+            a[(c, c)] += l;
+            logdet_l += l.ln();
+        }
+        let ch = a.cholesky()?;
+        let logdet_a: f64 = 2.0 * ch.l().diagonal().iter().map(|d| d.ln()).sum::<f64>();
+        let sol = ch.solve(&g);
+        let min = (rr - g.dot(&sol)) / (s * s);
+        Some(min + logdet_a - logdet_l)
+    };
+    (-16..=8)
+        .map(|q| 2f64.powf(q as f64 / 4.0))
+        .filter_map(|k| minus2l(k).filter(|v| v.is_finite()).map(|v| (k, v)))
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+        .map(|(k, _)| k)
 }
 
 /// The residual variance of a first fit (`|r|^2 / (dof - n)`) and the lever of every
@@ -1943,6 +2062,7 @@ fn solve_free(
         warnings: Vec::new(),
         refusal: None,
         noise: weights.map(|w| w.noise.clone()).unwrap_or_default(),
+        prior_scale: None,
     })
 }
 

@@ -95,9 +95,20 @@ pub struct IdentifiabilityConfig {
     /// the `full` model) or `none` (default of the `dh` model).
     #[serde(default)]
     pub priors: Option<String>,
-    /// Multiplier of the default tolerance model's sigmas (default 1; 0 turns it off).
+    /// Multiplier of the default tolerance model's sigmas (default 1; 0 turns it off), or
+    /// `auto`: chosen by the evidence of the data (type-II maximum likelihood).
     #[serde(default)]
-    pub prior_scale: Option<f64>,
+    pub prior_scale: Option<PriorScale>,
+}
+
+/// `identifiability.prior_scale`: a number, or `auto`.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(untagged)]
+pub enum PriorScale {
+    /// A multiplier.
+    Value(f64),
+    /// A word (`auto`).
+    Word(String),
 }
 
 /// `solver:`.

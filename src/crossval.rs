@@ -298,7 +298,7 @@ fn apply(cfg: &mut Config, key: &str, value: f64) {
         .get_or_insert_with(IdentifiabilityConfig::default);
     match key {
         "prior.scale" => {
-            id.prior_scale = Some(value);
+            id.prior_scale = Some(crate::config::PriorScale::Value(value));
             if value > 0.0 && id.priors.is_none() {
                 id.priors = Some("tolerance".into());
             }

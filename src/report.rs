@@ -122,6 +122,9 @@ pub struct Report {
     /// when the config gives `noise:` to some measurement and the run is weighted by them;
     /// empty otherwise (one noise for all, estimated from the fit).
     pub noise: Vec<crate::noise::MeasurementNoise>,
+    /// `identifiability.prior_scale: auto`: the scale of the tolerance prior the evidence of
+    /// the data chose (null otherwise).
+    pub prior_scale: Option<f64>,
     /// Iteration history (J per iteration; the weighted criterion with a robust loss).
     pub history: Vec<serde_json::Value>,
     /// Every data row: measurement, row index, series and provenance (file:line or dwell);
@@ -427,6 +430,7 @@ pub fn build_with(run: &Run, out: &Outcome, points: &[GroupPoints]) -> Report {
             .count(),
         weak: out.weak.len(),
         noise: out.noise.clone(),
+        prior_scale: out.prior_scale,
         warnings: run.warnings.iter().chain(&out.warnings).cloned().collect(),
         refusal: out.refusal.clone(),
         parameters,
@@ -601,6 +605,12 @@ pub fn markdown(r: &Report) -> String {
         r.parameters.len(),
         r.condition_number
     );
+    if let Some(k) = r.prior_scale {
+        let _ = writeln!(
+            s,
+            "- tolerance prior scaled by {k:.3} (chosen by the evidence of the data, `prior_scale: auto`)"
+        );
+    }
     if !r.noise.is_empty() {
         let list: Vec<String> = r
             .noise

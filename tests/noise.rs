@@ -236,3 +236,60 @@ fn a_bad_noise_is_refused_naming_the_key() {
         .to_string();
     assert!(err.contains("solver.loss"), "{err}");
 }
+
+/// `prior_scale: auto` (type-II maximum likelihood): on a 7-joint arm whose joint origins are
+/// off by draws of the tolerance model scaled by `k`, the evidence picks a scale near `k`.
+#[test]
+fn the_evidence_picks_the_scale_of_the_true_errors() {
+    use kincal::params::Unit;
+    let path = root().join("robots/iiwa14.urdf");
+    let src = kincal::model::urdf::load_urdf(&path, Some("base_link"), Some("flange")).unwrap();
+    let nominal = KinematicModel::full(&src.chain);
+    let mut picked = Vec::new();
+    for (k_true, seed) in [(0.2, 31u64), (1.0, 32)] {
+        let mut truth = nominal.params.nominals();
+        let mut rng = Rng::new(seed);
+        for (i, p) in nominal.params.params.iter().enumerate() {
+            if p.name.starts_with("tool.") || p.name.starts_with("base.") {
+                continue;
+            }
+            truth[i] += k_true
+                * match p.unit {
+                    Unit::Metre => calibrate::PRIOR_LENGTH,
+                    _ => calibrate::PRIOR_ANGLE,
+                }
+                * rng.normal();
+        }
+        for (c, v) in [0.01, -0.01, 0.15].into_iter().enumerate() {
+            truth[nominal.tool_params[c]] = v;
+        }
+        let mut wide = nominal.clone();
+        wide.limits.iter_mut().for_each(|l| *l = (None, None));
+        let sp: Spec = serde_yaml::from_str(&format!(
+            "robot: {{}}\nunits: {{length: mm, angle: deg}}\ntool: [10, -10, 150]\npoints: 4\nposes_per_point: 20\norientation_spread: 50\npointing_noise: 0.02\nseed: {seed}\n"
+        ))
+        .unwrap();
+        let series = generate_poses(&sp, &wide, &truth, &mut rng).unwrap().0;
+        let dir = tempfile::tempdir().unwrap();
+        write_csv(&dir.path().join("data.csv"), &nominal.joint_names, &series);
+        let cfg = dir.path().join("run.yaml");
+        std::fs::write(
+            &cfg,
+            format!(
+                "robot: {{urdf: {}, base: base_link, tip: flange}}\nmodel: full\ntool: {{xyz: [0.01, -0.01, 0.15]}}\nidentifiability: {{prior_scale: auto}}\njoint_limits: warn\nmeasurements:\n  - {{name: points, type: probe-point, file: data.csv}}\noutput: {{dir: out}}\n",
+                path.display()
+            ),
+        )
+        .unwrap();
+        let (run, out) = solve(&cfg);
+        let k = out.prior_scale.expect("a scale is chosen");
+        assert_eq!(kincal::report::build(&run, &out).prior_scale, Some(k));
+        eprintln!("true scale {k_true}: evidence picks {k:.3}");
+        assert!(
+            k > k_true / 2.5 && k < k_true * 2.5,
+            "true {k_true}, picked {k}"
+        );
+        picked.push(k);
+    }
+    assert!(picked[0] < picked[1], "{picked:?}");
+}
