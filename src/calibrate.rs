@@ -1808,21 +1808,8 @@ pub fn evidence_scale(run: &Run, weights: Option<&crate::noise::Weights>, s: f64
         free,
         base: x0.clone(),
     };
-    let wfp;
-    let lsq: &dyn LeastSquares = match weights {
-        None => &fp,
-        Some(w) => {
-            wfp = crate::noise::Weighted {
-                inner: &fp,
-                w: &w.w,
-            };
-            &wfp
-        }
-    };
     let z0: Vec<f64> = free.iter().map(|&i| x0[i]).collect();
-    let mut r = vec![0.0; lsq.n_residuals()];
-    let mut j = DMatrix::zeros(lsq.n_residuals(), free.len());
-    lsq.jacobian(&z0, &mut r, &mut j).ok()?;
+    let (r, j) = crate::noise::Weighted::new(&fp, weights).jacobian_at(&z0)?;
     let n = free.len();
     let scale = solver::column_norms(&j);
     if scale.iter().any(|v| !(v.is_finite() && *v > 0.0)) || !(s.is_finite() && s > 0.0) {
@@ -1914,22 +1901,9 @@ fn find_weak_with(
         base: first.x0.clone(),
     };
     let z0: Vec<f64> = free.iter().map(|&i| first.x0[i]).collect();
-    let wfp;
-    let lsq: &dyn LeastSquares = match weights {
-        None => &fp,
-        Some(w) => {
-            wfp = crate::noise::Weighted {
-                inner: &fp,
-                w: &w.w,
-            };
-            &wfp
-        }
-    };
-    let mut r = vec![0.0; lsq.n_residuals()];
-    let mut j = DMatrix::zeros(lsq.n_residuals(), free.len());
-    if lsq.jacobian(&z0, &mut r, &mut j).is_err() {
+    let Some((_, j)) = crate::noise::Weighted::new(&fp, weights).jacobian_at(&z0) else {
         return Vec::new();
-    }
+    };
     let mut jtj = j.tr_mul(&j);
     for &(i, _, weight) in priors {
         if let Some(c) = free.iter().position(|&k| k == i) {
@@ -1954,16 +1928,11 @@ fn solve_free(
         base: x0.clone(),
     };
     // Residuals weighted by the measurements' noise (`noise:`), if any.
-    let weighted_data;
-    let data_w: &dyn LeastSquares = match weights {
-        None => &data,
-        Some(w) => {
-            weighted_data = crate::noise::Weighted {
-                inner: &data,
-                w: &w.w,
-            };
-            &weighted_data
-        }
+    let weighted_data = crate::noise::Weighted::new(&data, weights);
+    let data_w: &dyn LeastSquares = if weights.is_some() {
+        &weighted_data
+    } else {
+        &data
     };
     // Prior rows `(column in free, mean, weight)`; without any the data problem itself.
     let pri = Priored {

@@ -134,8 +134,26 @@ pub fn weights(
 pub struct Weighted<'a> {
     /// The data problem.
     pub inner: &'a dyn LeastSquares,
-    /// One weight per residual of `inner`.
+    /// One weight per residual of `inner`; empty: `inner` unchanged.
     pub w: &'a [f64],
+}
+
+impl<'a> Weighted<'a> {
+    /// `inner` weighted by `weights` (unchanged without).
+    pub fn new(inner: &'a dyn LeastSquares, weights: Option<&'a Weights>) -> Weighted<'a> {
+        Weighted {
+            inner,
+            w: weights.map_or(&[][..], |w| &w.w),
+        }
+    }
+
+    /// Residuals and Jacobian at `z`.
+    pub fn jacobian_at(&self, z: &[f64]) -> Option<(Vec<f64>, DMatrix<f64>)> {
+        let mut r = vec![0.0; self.n_residuals()];
+        let mut j = DMatrix::zeros(self.n_residuals(), self.n_params());
+        self.jacobian(z, &mut r, &mut j).ok()?;
+        Some((r, j))
+    }
 }
 
 impl LeastSquares for Weighted<'_> {
@@ -164,6 +182,6 @@ impl LeastSquares for Weighted<'_> {
         Ok(())
     }
     fn cost(&self, r: &[f64]) -> f64 {
-        r.iter().map(|v| v * v).sum()
+        self.inner.cost(r)
     }
 }

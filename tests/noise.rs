@@ -2,6 +2,8 @@
 //! by their noise, the noise of the others estimated and reported; equal noises change
 //! nothing. Simulated with a hidden truth (UR10e, the seed paper's identified table).
 
+mod common;
+use common::write_series_csv as write_csv;
 use kincal::calibrate::{self, Outcome, Run};
 use kincal::geometry::rigid_align;
 use kincal::kinematics::KinematicModel;
@@ -49,17 +51,6 @@ fn series(s: &Sim, poses: usize, noise_mm: f64, seed: u64) -> Vec<Vec<Vec<f64>>>
     generate_poses(&spec(poses, noise_mm, seed), &s.model, &s.truth, &mut rng)
         .unwrap()
         .0
-}
-
-fn write_csv(path: &Path, names: &[String], series: &[Vec<Vec<f64>>]) {
-    let mut csv = format!("series,{}\n", names.join(","));
-    for (i, s) in series.iter().enumerate() {
-        for q in s {
-            let row: Vec<String> = q.iter().map(|v| format!("{v:.17e}")).collect();
-            csv.push_str(&format!("p{i},{}\n", row.join(",")));
-        }
-    }
-    std::fs::write(path, csv).unwrap();
 }
 
 /// A run with two probe-point measurements `fine` and `coarse` (per-coordinate noise 0.01 mm

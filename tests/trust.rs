@@ -4,6 +4,8 @@
 //! the robot, and arms of other makes converge from poor starts with data beyond their limits.
 //! Everything is simulated with a hidden truth and checked against it.
 
+mod common;
+use common::write_series_csv as write_csv;
 use kincal::calibrate::{self, Outcome, Run, evaluate_set};
 use kincal::geometry::rigid_align;
 use kincal::identify::Verdict;
@@ -60,17 +62,6 @@ fn ur10e(seed: u64, poses: usize, spread_deg: f64, noise_mm: f64) -> Sim {
         truth,
         series,
     }
-}
-
-fn write_csv(path: &Path, names: &[String], series: &[Vec<Vec<f64>>]) {
-    let mut csv = format!("series,{}\n", names.join(","));
-    for (i, s) in series.iter().enumerate() {
-        for q in s {
-            let row: Vec<String> = q.iter().map(|v| format!("{v:.17e}")).collect();
-            csv.push_str(&format!("p{i},{}\n", row.join(",")));
-        }
-    }
-    std::fs::write(path, csv).unwrap();
 }
 
 /// Write `data.csv` and `run.yaml` (probe-point measurement `points`) into `dir`.

@@ -72,3 +72,16 @@ impl Rng {
         (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
     }
 }
+
+/// Write probe series as the project's CSV (`series` column `p0`, `p1`, ... + joint columns,
+/// full precision).
+pub fn write_series_csv(path: &std::path::Path, names: &[String], series: &[Vec<Vec<f64>>]) {
+    let mut csv = format!("series,{}\n", names.join(","));
+    for (i, s) in series.iter().enumerate() {
+        for q in s {
+            let row: Vec<String> = q.iter().map(|v| format!("{v:.17e}")).collect();
+            csv.push_str(&format!("p{i},{}\n", row.join(",")));
+        }
+    }
+    std::fs::write(path, csv).unwrap();
+}
