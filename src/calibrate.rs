@@ -105,6 +105,11 @@ pub struct Run {
     pub weak: crate::weak::Settings,
     /// Expected pointing noise (m; `identifiability.noise`).
     pub noise: f64,
+    /// Each measurement's configured `noise:` (m, see [`crate::noise`]), per instance.
+    pub measurement_noise: Vec<Option<f64>>,
+    /// `identifiability.prior_scale: auto`: the parameters with the tolerance prior and its
+    /// sigma at scale 1; the solve scales them by the evidence of the data.
+    pub auto_prior: Vec<(usize, f64)>,
     /// End of the last dwell of the run's MCAP data (ns since the epoch): the time of
     /// `result.mcap`'s messages, so the scene lines up with the source recording.
     pub source_time_ns: Option<u64>,
@@ -174,6 +179,7 @@ pub const HOST_KEYS: &[&str] = &[
     "label_topic",
     "dwell",
     "cluster_distance",
+    "noise",
 ];
 
 /// The built-in measurement factories.
@@ -1027,6 +1033,7 @@ pub fn prepare_config(cfg: Config, out_override: Option<&Path>) -> Result<Run, R
     }
     warn_repeated_files(&cfg, &mut warnings);
     let mut instances = Vec::new();
+    let mut measurement_noise = Vec::new();
     for (i, m) in loaded.iter().enumerate() {
         let factory = factories
             .iter()
@@ -1061,6 +1068,30 @@ pub fn prepare_config(cfg: Config, out_override: Option<&Path>) -> Result<Run, R
         let measurement = factory
             .create(&m.block, &m.data.table)
             .map_err(|e| cfg.invalid(format!("measurements[{i}] (`{}`): {e}", m.name)))?;
+        measurement_noise.push(match m.block.get("noise") {
+            None => None,
+            Some(v) => match v.as_f64() {
+                Some(x) if x.is_finite() && x > 0.0 && measurement.residual_count() > 0 => {
+                    Some(x * cfg.units.length)
+                }
+                Some(x) if x.is_finite() && x > 0.0 => {
+                    return Err(cfg
+                        .invalid(format!(
+                            "measurements[{i}].noise: `{}` has no residuals of its own to weigh; remove `noise:`",
+                            m.name
+                        ))
+                        .into());
+                }
+                _ => {
+                    return Err(cfg
+                        .invalid(format!(
+                            "measurements[{i}].noise: must be a positive length (config units), got {}",
+                            crate::input::shorten(&v.to_string())
+                        ))
+                        .into());
+                }
+            },
+        });
         instances.push(Instance {
             name: m.name.clone(),
             type_name: m.type_name.clone(),
@@ -1194,11 +1225,19 @@ pub fn prepare_config(cfg: Config, out_override: Option<&Path>) -> Result<Run, R
             problem.params.params[s + i].nominal = v;
         }
     }
-    default_priors(&cfg, &mut problem)?;
+    let auto_prior = default_priors(&cfg, &mut problem)?;
     problem
         .params
         .apply_rules(&cfg.raw.parameters, cfg.units.length, cfg.units.angle)
         .map_err(|e| cfg.invalid(e.to_string()))?;
+    // Rules with their own `prior:` keep it.
+    let auto_prior: Vec<(usize, f64)> = auto_prior
+        .into_iter()
+        .filter(|&(i, s0)| {
+            let p = &problem.params.params[i];
+            p.prior == Some((p.nominal, s0))
+        })
+        .collect();
     let opts = identify::Options {
         scale_length: cfg
             .raw
@@ -1249,6 +1288,17 @@ pub fn prepare_config(cfg: Config, out_override: Option<&Path>) -> Result<Run, R
                 .map_err(|m| cfg.invalid(m))?,
         ),
     };
+    if loss.is_some() && measurement_noise.iter().any(Option::is_some) {
+        let i = measurement_noise
+            .iter()
+            .position(Option::is_some)
+            .unwrap_or(0);
+        return Err(cfg
+            .invalid(format!(
+                "measurements[{i}].noise: cannot be combined with solver.loss (the robust loss measures residual lengths unweighted); remove one of them"
+            ))
+            .into());
+    }
     let origins = loaded.iter().map(|m| m.data.table.origin.clone()).collect();
     let out_dir = match out_override {
         Some(p) => crate::io::normalize_path(p),
@@ -1349,6 +1399,8 @@ pub fn prepare_config(cfg: Config, out_override: Option<&Path>) -> Result<Run, R
         evaluate,
         weak,
         noise,
+        measurement_noise,
+        auto_prior,
         source_time_ns,
     })
 }
@@ -1377,7 +1429,9 @@ pub const PRIOR_LENGTH: f64 = 1.0e-3;
 /// See [`PRIOR_LENGTH`] (rad, 0.5 deg).
 pub const PRIOR_ANGLE: f64 = 0.5 * std::f64::consts::PI / 180.0;
 
-fn default_priors(cfg: &Config, problem: &mut Problem) -> Result<(), RunError> {
+/// Returns, for `prior_scale: auto`, the parameters given the tolerance prior (with its sigma
+/// at scale 1), whose scale the solve chooses.
+fn default_priors(cfg: &Config, problem: &mut Problem) -> Result<Vec<(usize, f64)>, RunError> {
     let choice = cfg
         .raw
         .identifiability
@@ -1395,21 +1449,38 @@ fn default_priors(cfg: &Config, problem: &mut Problem) -> Result<(), RunError> {
                 .into());
         }
     };
-    let scale = cfg
+    let scale = match cfg
         .raw
         .identifiability
         .as_ref()
-        .and_then(|i| i.prior_scale)
-        .unwrap_or(1.0);
-    if !(scale.is_finite() && scale >= 0.0) {
+        .and_then(|i| i.prior_scale.clone())
+    {
+        None => 1.0,
+        Some(crate::config::PriorScale::Value(v)) => v,
+        // `auto`: the tolerance model as the shape; its scale chosen by the evidence of the
+        // data at solve time (see [`evidence_scale`]).
+        Some(crate::config::PriorScale::Word(w)) if w == "auto" => f64::INFINITY,
+        Some(crate::config::PriorScale::Word(w)) => {
+            return Err(cfg
+                .invalid(format!(
+                    "identifiability.prior_scale: must be a number >= 0 or `auto`, got `{}`",
+                    crate::input::shorten(&w)
+                ))
+                .into());
+        }
+    };
+    let auto = scale == f64::INFINITY;
+    if !(auto || scale.is_finite() && scale >= 0.0) {
         return Err(cfg
             .invalid(format!(
                 "identifiability.prior_scale: must be >= 0, got {scale}"
             ))
             .into());
     }
+    let scale = if auto { 1.0 } else { scale };
+    let mut set = Vec::new();
     if !on || scale == 0.0 {
-        return Ok(());
+        return Ok(set);
     }
     let nk = problem.n_kin();
     let tool = problem.model.tool_params;
@@ -1423,8 +1494,11 @@ fn default_priors(cfg: &Config, problem: &mut Problem) -> Result<(), RunError> {
             _ => continue,
         };
         p.prior = Some((p.nominal, sigma * scale));
+        if auto {
+            set.push((i, sigma));
+        }
     }
-    Ok(())
+    Ok(set)
 }
 
 fn weak_settings(cfg: &Config) -> Result<crate::weak::Settings, RunError> {
@@ -1577,6 +1651,11 @@ pub struct Outcome {
     pub warnings: Vec<String>,
     /// Why this result must not be used as a calibration (see [`crate::diagnose`]), if so.
     pub refusal: Option<String>,
+    /// Each measurement's noise where the config gives one to some measurement (the run is
+    /// then weighted by them, see [`crate::noise`]); empty otherwise.
+    pub noise: Vec<crate::noise::MeasurementNoise>,
+    /// `identifiability.prior_scale: auto`: the scale the evidence chose.
+    pub prior_scale: Option<f64>,
 }
 
 /// Whether a run uses the trust region: `solver.method: trust-region`, or any estimated
@@ -1629,19 +1708,64 @@ fn solve_holding_weak(
     run: &Run,
     mut observe: impl FnMut(&solver::Iteration),
 ) -> Result<Outcome, RunError> {
-    let first = solve_free(run, &run.ident.free, &[], &mut observe)?;
+    // Measurements of different precision (`noise:`): weights from the given noises, the
+    // others estimated from an unweighted first fit (see [`crate::noise`]).
+    let weights = if run.measurement_noise.iter().any(Option::is_some) {
+        let unweighted = if run.measurement_noise.iter().all(Option::is_some) {
+            None
+        } else {
+            Some(solve_free(run, &run.ident.free, &[], None, &mut observe)?)
+        };
+        let w = crate::noise::weights(
+            &run.problem,
+            &run.measurement_noise,
+            unweighted.as_ref().map(|o| o.solution.residuals.as_slice()),
+            run.ident.free.len(),
+        );
+        if w.is_none()
+            && let Some(mut o) = unweighted
+        {
+            o.warnings.push(
+                "measurement noise: the noise of the measurements without `noise:` cannot be estimated (no redundant data); the measurements were weighted alike".into(),
+            );
+            return Ok(o);
+        }
+        w
+    } else {
+        None
+    };
+    let weights = weights.as_ref();
+    let first = solve_free(run, &run.ident.free, &[], weights, &mut observe)?;
     let params = &run.problem.params.params;
-    let Some((sigma2, levers)) = noise_and_levers(run, &first) else {
+    let Some((sigma2, levers)) = noise_and_levers(run, &first, weights) else {
         return Ok(first);
     };
     let lever = |i: usize| levers.get(i).copied();
+    // `prior_scale: auto`: the tolerance prior's scale by the evidence of the data.
+    let s_noise = weights.map_or(sigma2.sqrt(), |w| w.s_ref);
+    let auto = (!run.auto_prior.is_empty())
+        .then(|| evidence_scale(run, weights, s_noise))
+        .flatten();
     let user_priors: Vec<(usize, f64, f64)> = run
         .ident
         .free
         .iter()
-        .filter_map(|&i| params[i].prior.map(|(m, s)| (i, m, s)))
+        .filter_map(|&i| {
+            let (m, s) = params[i].prior?;
+            match (auto, run.auto_prior.iter().find(|a| a.0 == i)) {
+                (Some(k), Some(&(_, s0))) => Some((i, m, k * s0)),
+                _ => Some((i, m, s)),
+            }
+        })
         .collect();
-    let weak = find_weak_with(run, &first, sigma2, &lever, &user_priors);
+    // The residual noise the prior rows are weighed against: the estimate of the first fit,
+    // or with given measurement noises the noise of a weighted residual.
+    let s = s_noise;
+    let user_priors: Vec<(usize, f64, f64)> = user_priors
+        .into_iter()
+        .map(|(i, m, sigma)| (i, m, s / sigma))
+        .collect();
+    let weak = find_weak_with(run, &first, sigma2, &lever, &user_priors, weights);
     if weak.is_empty() && user_priors.is_empty() {
         return Ok(first);
     }
@@ -1696,18 +1820,17 @@ fn solve_holding_weak(
         .collect();
     // Prior rows: the user's, plus (weak: prior) one per weak parameter with std tolerance /
     // lever at its start value.
-    let s = sigma2.sqrt();
     let x0 = run.problem.params.values();
     let mut rows = Vec::new();
     for (c, &i) in free.iter().enumerate() {
-        if let Some((mean, sigma)) = params[i].prior {
-            rows.push((c, mean, s / sigma));
+        if let Some(&(_, mean, weight)) = user_priors.iter().find(|u| u.0 == i) {
+            rows.push((c, mean, weight));
         } else if policy == crate::weak::Policy::Prior && is_weak(i) {
             let sigma = run.weak.tolerance / lever(i).unwrap_or(1.0).max(1e-12);
             rows.push((c, x0[i], s / sigma));
         }
     }
-    let mut out = solve_free(run, &free, &rows, &mut observe)?;
+    let mut out = solve_free(run, &free, &rows, weights, &mut observe)?;
     if !weak.is_empty() {
         out.warnings.push(format!(
             "{} weak parameter(s) {}: {} (the data determines them worse than the tolerance of {:.3} mm at the tool; see their reasons)",
@@ -1727,13 +1850,76 @@ fn solve_holding_weak(
     out.verdicts = verdicts;
     out.weak = weak;
     out.priors = rows.len();
+    out.prior_scale = auto;
     Ok(out)
+}
+
+/// `identifiability.prior_scale: auto`: the scale `k` of the tolerance prior (sigmas
+/// `k sigma_0`) that maximises the evidence of the data (type-II maximum likelihood, the
+/// model linearised at the start): with `G = J^T J`, `g = J^T r_0` of the (weighted) data at
+/// the start over the structurally identifiable parameters, `L = diag(s^2 / (k sigma_0)^2)` on
+/// the prior's parameters and `s` the residual noise,
+/// `-2 log p(data | k) = (r_0^T r_0 - g^T (G + L)^-1 g) / s^2 + log det (G + L) - log det L`
+/// (+ const). `k` from a log grid 1/16 .. 4 (quarter octaves). `None` if it cannot be
+/// evaluated.
+pub fn evidence_scale(run: &Run, weights: Option<&crate::noise::Weights>, s: f64) -> Option<f64> {
+    let free = &run.ident.free;
+    let x0 = run.problem.params.values();
+    let fp = FreeProblem {
+        problem: &run.problem,
+        free,
+        base: x0.clone(),
+    };
+    let z0: Vec<f64> = free.iter().map(|&i| x0[i]).collect();
+    let (r, j) = crate::noise::Weighted::new(&fp, weights).jacobian_at(&z0)?;
+    let n = free.len();
+    let scale = solver::column_norms(&j);
+    if scale.iter().any(|v| !(v.is_finite() && *v > 0.0)) || !(s.is_finite() && s > 0.0) {
+        return None;
+    }
+    let js = DMatrix::from_fn(j.nrows(), n, |a, b| j[(a, b)] / scale[b]);
+    let g_mat = js.tr_mul(&js);
+    let rv = nalgebra::DVector::from_column_slice(&r);
+    let g = js.tr_mul(&rv);
+    let rr = rv.norm_squared();
+    let prior_cols: Vec<(usize, f64)> = free
+        .iter()
+        .enumerate()
+        .filter_map(|(c, &i)| run.auto_prior.iter().find(|a| a.0 == i).map(|a| (c, a.1)))
+        .collect();
+    if prior_cols.is_empty() {
+        return None;
+    }
+    let minus2l = |k: f64| -> Option<f64> {
+        let mut a = g_mat.clone();
+        let mut logdet_l = 0.0;
+        for &(c, s0) in &prior_cols {
+            // In the scaled columns: lambda / scale^2.
+            let l = (s / (k * s0)).powi(2) / (scale[c] * scale[c]);
+            a[(c, c)] += l;
+            logdet_l += l.ln();
+        }
+        let ch = a.cholesky()?;
+        let logdet_a: f64 = 2.0 * ch.l().diagonal().iter().map(|d| d.ln()).sum::<f64>();
+        let sol = ch.solve(&g);
+        let min = (rr - g.dot(&sol)) / (s * s);
+        Some(min + logdet_a - logdet_l)
+    };
+    (-16..=8)
+        .map(|q| 2f64.powf(q as f64 / 4.0))
+        .filter_map(|k| minus2l(k).filter(|v| v.is_finite()).map(|v| (k, v)))
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+        .map(|(k, _)| k)
 }
 
 /// The residual variance of a first fit (`|r|^2 / (dof - n)`) and the lever of every
 /// kinematic parameter (RMS tool-point motion per unit, at the start); `None` without
 /// redundancy.
-fn noise_and_levers(run: &Run, first: &Outcome) -> Option<(f64, Vec<f64>)> {
+fn noise_and_levers(
+    run: &Run,
+    first: &Outcome,
+    weights: Option<&crate::noise::Weights>,
+) -> Option<(f64, Vec<f64>)> {
     let problem = &run.problem;
     let free = &run.ident.free;
     let nk = problem.n_kin();
@@ -1741,8 +1927,15 @@ fn noise_and_levers(run: &Run, first: &Outcome) -> Option<(f64, Vec<f64>)> {
     if free.is_empty() || dof <= free.len() {
         return None;
     }
-    let sigma2 =
-        first.solution.residuals.iter().map(|r| r * r).sum::<f64>() / (dof - free.len()) as f64;
+    let r = &first.solution.residuals;
+    let sigma2 = match weights {
+        None => r.iter().map(|r| r * r).sum::<f64>(),
+        Some(w) => r
+            .iter()
+            .zip(&w.w)
+            .map(|(r, w)| (r * w).powi(2))
+            .sum::<f64>(),
+    } / (dof - free.len()) as f64;
     let (jp, pts) = problem.point_jacobian(&first.x0[..nk]);
     let rows = pts.len().max(1) as f64;
     let lever: Vec<f64> = (0..nk)
@@ -1752,14 +1945,15 @@ fn noise_and_levers(run: &Run, first: &Outcome) -> Option<(f64, Vec<f64>)> {
 }
 
 /// The weak parameters of a run (see [`crate::weak`]) with residual variance `sigma2` (of a
-/// first fit), levers and priors `(param, mean, sigma)`:
-/// the normal matrix at the start plus `sigma2 / sigma^2` on the diagonal of each prior.
+/// first fit), levers, priors `(param, mean, weight)` and residual weights:
+/// the (weighted) normal matrix at the start plus `weight^2` on the diagonal of each prior.
 fn find_weak_with(
     run: &Run,
     first: &Outcome,
     sigma2: f64,
     lever: &dyn Fn(usize) -> Option<f64>,
     priors: &[(usize, f64, f64)],
+    weights: Option<&crate::noise::Weights>,
 ) -> Vec<crate::weak::WeakParam> {
     let problem = &run.problem;
     let free = &run.ident.free;
@@ -1769,15 +1963,13 @@ fn find_weak_with(
         base: first.x0.clone(),
     };
     let z0: Vec<f64> = free.iter().map(|&i| first.x0[i]).collect();
-    let mut r = vec![0.0; fp.n_residuals()];
-    let mut j = DMatrix::zeros(fp.n_residuals(), free.len());
-    if fp.jacobian(&z0, &mut r, &mut j).is_err() {
+    let Some((_, j)) = crate::noise::Weighted::new(&fp, weights).jacobian_at(&z0) else {
         return Vec::new();
-    }
+    };
     let mut jtj = j.tr_mul(&j);
-    for &(i, _, sigma) in priors {
+    for &(i, _, weight) in priors {
         if let Some(c) = free.iter().position(|&k| k == i) {
-            jtj[(c, c)] += sigma2 / (sigma * sigma);
+            jtj[(c, c)] += weight * weight;
         }
     }
     crate::weak::select(&jtj, free, sigma2, lever, run.weak.tolerance)
@@ -1787,6 +1979,7 @@ fn solve_free(
     run: &Run,
     free: &[usize],
     priors: &[(usize, f64, f64)],
+    weights: Option<&crate::noise::Weights>,
     observe: &mut dyn FnMut(&solver::Iteration),
 ) -> Result<Outcome, RunError> {
     let problem = &run.problem;
@@ -1796,12 +1989,19 @@ fn solve_free(
         free,
         base: x0.clone(),
     };
+    // Residuals weighted by the measurements' noise (`noise:`), if any.
+    let weighted_data = crate::noise::Weighted::new(&data, weights);
+    let data_w: &dyn LeastSquares = if weights.is_some() {
+        &weighted_data
+    } else {
+        &data
+    };
     // Prior rows `(column in free, mean, weight)`; without any the data problem itself.
     let pri = Priored {
-        inner: &data,
+        inner: data_w,
         priors: priors.to_vec(),
     };
-    let fp: &dyn LeastSquares = if priors.is_empty() { &data } else { &pri };
+    let fp: &dyn LeastSquares = if priors.is_empty() { data_w } else { &pri };
     let z0: Vec<f64> = free.iter().map(|&i| x0[i]).collect();
     let bounded = run.method == "trust-region"
         || free
@@ -1847,7 +2047,7 @@ fn solve_free(
         }
     };
     let mut solution = solution;
-    if !priors.is_empty() && weighted.is_none() {
+    if (!priors.is_empty() || weights.is_some()) && weighted.is_none() {
         // Report the data criterion (the prior rows only shape the estimate); the Jacobian
         // keeps the prior rows, so the covariance below is the posterior one.
         let mut r = vec![0.0; data.n_residuals()];
@@ -1870,7 +2070,14 @@ fn solve_free(
         basis.jacobian[(r, keep[c])]
     });
     let kept: Vec<usize> = keep.iter().map(|&c| free[c]).collect();
-    let (std, correlations, condition) = uncertainty_of(problem, &kept, &jk, &basis.residuals);
+    // The covariance from the residuals the Jacobian belongs to (weighted, if so).
+    let rw: Vec<f64> = match weights {
+        Some(w) if weighted.is_none() => (basis.residuals.iter().zip(&w.w))
+            .map(|(r, w)| r * w)
+            .collect(),
+        _ => basis.residuals.clone(),
+    };
+    let (std, correlations, condition) = uncertainty_of(problem, &kept, &jk, &rw);
     Ok(Outcome {
         solution,
         x0,
@@ -1885,6 +2092,8 @@ fn solve_free(
         priors: 0,
         warnings: Vec::new(),
         refusal: None,
+        noise: weights.map(|w| w.noise.clone()).unwrap_or_default(),
+        prior_scale: None,
     })
 }
 
