@@ -110,6 +110,14 @@ pub struct PlanSpec {
     /// Random seed (default 1).
     #[serde(default)]
     pub seed: Option<u64>,
+    /// Poses the user already has (CSV in the project's format, radians, relative to the plan
+    /// file): the selection starts from them and adds `poses_per_point` per point.
+    #[serde(default)]
+    pub existing: Option<String>,
+    /// Tool-point effect above which a parameter is weak, as `identifiability.weak_tolerance`
+    /// of run configs (plan length units; default 1 mm).
+    #[serde(default)]
+    pub weak_tolerance: Option<f64>,
 }
 
 /// A loaded plan file.
@@ -171,8 +179,12 @@ pub struct Design {
     pub log_det: f64,
     /// Observability index O1 of the unit-scaled centred Jacobian.
     pub observability: f64,
-    /// Predicted new-pose RMS (m) at the plan's noise.
+    /// Predicted new-pose RMS (m) at the plan's noise (of the parameters `calibrate` would
+    /// estimate: the weak ones held).
     pub new_pose_rms: f64,
+    /// Parameters `calibrate` would find weak on these poses and hold (their `std` is the one
+    /// they were found weak with).
+    pub weak: Vec<crate::weak::WeakParam>,
 }
 
 /// The result of planning.
@@ -188,6 +200,13 @@ pub struct Plan {
     pub series: Vec<Vec<Vec<f64>>>,
     /// The random baseline: the same count of random orientations from the cone.
     pub random_series: Vec<Vec<Vec<f64>>>,
+    /// Poses the user already has per point (`existing:`; empty without), part of every
+    /// prediction; `series` are the poses to add.
+    pub existing: Vec<Vec<Vec<f64>>>,
+    /// Predictions for the existing poses alone (with `existing:`).
+    pub existing_design: Option<Design>,
+    /// Weak tolerance (m): the tool-point effect above which `calibrate` holds a parameter.
+    pub tolerance: f64,
     /// Candidates per point (after limits and keep-out).
     pub candidates: Vec<usize>,
     /// Identifiability verdict per parameter.
@@ -323,51 +342,130 @@ fn log_det(m: &DMatrix<f64>) -> f64 {
     }
 }
 
-/// Predictions for the poses `series` (see the module doc). `scale` are the column scales of
-/// the unit scaling (shared between designs so their indices compare), `new_q` the joint
-/// vectors of the new-pose RMS.
+/// The length (m) that turns an angle parameter into a tool-point motion in the observability
+/// index: the sum of the chain's link offsets, the flange and the TCP offset `p`'s tool.
+pub fn reach(model: &KinematicModel, p: &[f64]) -> f64 {
+    let chain = &model.nominal_chain;
+    let links: f64 = chain
+        .joints
+        .iter()
+        .map(|j| j.origin.translation.vector.norm())
+        .sum::<f64>()
+        + chain.tip.translation.vector.norm();
+    let tool = Vector3::from_fn(|c, _| p.get(model.tool_params[c]).copied().unwrap_or(0.0));
+    (links + tool.norm()).max(1e-3)
+}
+
+/// Physical column scales of the observability index: 1 for lengths, [`reach`] for angles (so
+/// every column is a tool-point motion in metres and the index does not depend on the
+/// candidates or on the parameter units).
+fn physical_scale(model: &KinematicModel, p: &[f64], free: &[usize]) -> Vec<f64> {
+    let r = reach(model, p);
+    free.iter()
+        .map(|&i| match model.params.params[i].unit {
+            Unit::Radian => r,
+            _ => 1.0,
+        })
+        .collect()
+}
+
+/// The effective information `F` of the estimator `calibrate` uses and the normal matrix it
+/// sees. The probe-point criterion (eq. 8) weights series `s` of `m_s` poses by `m_s`
+/// (residuals `sqrt(m_s) (x_j - mean)`), so with `M_s` the per-series information its normal
+/// matrix is `A = sum m_s M_s` and its covariance `noise^2 A^-1 B A^-1`, `B = sum m_s^2 M_s`:
+/// `F = A B^-1 A` (= `M` when every series has the same count). Also returns `A` and the
+/// factor `w = sum m_s (m_s - 1) / sum (m_s - 1)` of calibrate's residual variance
+/// (`noise^2 w`), which decide its weak parameters.
+fn effective_information(
+    model: &KinematicModel,
+    p: &[f64],
+    series: &[Vec<Vec<f64>>],
+    free: &[usize],
+) -> (DMatrix<f64>, DMatrix<f64>, f64) {
+    let n = free.len();
+    let mut a = DMatrix::zeros(n, n);
+    let mut b = DMatrix::zeros(n, n);
+    let (mut num, mut den) = (0.0, 0.0);
+    let counts: Vec<usize> = series.iter().map(Vec::len).collect();
+    let equal = counts
+        .iter()
+        .filter(|&&c| c > 0)
+        .all(|&c| Some(c) == counts.iter().copied().find(|&c| c > 0));
+    for s in series {
+        if s.is_empty() {
+            continue;
+        }
+        let ms = information(model, p, std::slice::from_ref(s), free);
+        let m = s.len() as f64;
+        a += &ms * m;
+        b += &ms * (m * m);
+        num += m * (m - 1.0);
+        den += m - 1.0;
+    }
+    let w = if den > 0.0 { num / den } else { 1.0 };
+    if equal {
+        // A B^-1 A = M exactly; avoid the round trip.
+        let m = counts.iter().copied().find(|&c| c > 0).unwrap_or(1) as f64;
+        return (&a / m, a, w);
+    }
+    let f = match b.clone().cholesky() {
+        Some(ch) => a.transpose() * ch.solve(&a),
+        None => &a / w.max(1.0),
+    };
+    (f, a, w)
+}
+
+/// Predictions for the poses `series` (see the module doc) at pointing noise `noise` (m):
+/// parameters whose predicted std moves the tool by more than `tolerance` (m) are `weak` and
+/// held, exactly as `calibrate` finds them ([`crate::weak::select`] on the normal matrix of
+/// its criterion, levers over these poses); `new_q` are the joint vectors of the new-pose RMS.
 pub fn evaluate_design(
     model: &KinematicModel,
     p: &[f64],
     series: &[Vec<Vec<f64>>],
     free: &[usize],
     noise: f64,
-    scale: &[f64],
+    tolerance: f64,
     new_q: &[Vec<f64>],
 ) -> Design {
     let np = model.n_params();
     let n = free.len();
-    let m = information(model, p, series, free);
-    let ms = DMatrix::from_fn(n, n, |a, b| m[(a, b)] / (scale[a] * scale[b]));
-    let ld = log_det(&ms);
+    let (f, a, w) = effective_information(model, p, series, free);
+    let scale = physical_scale(model, p, free);
+    let fs = DMatrix::from_fn(n, n, |i, j| f[(i, j)] * scale[i] * scale[j]);
+    let ld = log_det(&fs);
     let poses: usize = series.iter().map(Vec::len).sum();
     let observability = if ld.is_finite() && n > 0 {
         (ld / (2.0 * n as f64)).exp() / (poses.max(1) as f64).sqrt()
     } else {
         0.0
     };
-    let mut std = vec![f64::NAN; np];
-    // Covariance from the eigen-decomposition of the scaled matrix (singular => infinite).
-    let eig = ms.clone().symmetric_eigen();
-    let top = eig.eigenvalues.max();
-    let regular = n > 0 && eig.eigenvalues.min() > 1e-13 * top.max(0.0) && top > 0.0;
-    let cov = if regular {
-        let inv = DMatrix::from_fn(n, n, |a, b| {
-            (0..n)
-                .map(|k| eig.eigenvectors[(a, k)] * eig.eigenvectors[(b, k)] / eig.eigenvalues[k])
-                .sum::<f64>()
-        });
-        Some(DMatrix::from_fn(n, n, |a, b| {
-            noise * noise * inv[(a, b)] / (scale[a] * scale[b])
-        }))
+    let levers = levers(model, p, series, free);
+    let weak = if tolerance.is_finite() && tolerance > 0.0 {
+        crate::weak::select(
+            &a,
+            free,
+            noise * noise * w,
+            |i| free.iter().position(|&k| k == i).map(|c| levers[c]),
+            tolerance,
+        )
     } else {
-        None
+        Vec::new()
     };
-    for (c, &i) in free.iter().enumerate() {
-        std[i] = cov.as_ref().map_or(f64::INFINITY, |c2| c2[(c, c)].sqrt());
+    let kept: Vec<usize> = (0..n)
+        .filter(|&c| !weak.iter().any(|x| x.index == free[c]))
+        .collect();
+    let mut std = vec![f64::NAN; np];
+    for x in &weak {
+        std[x.index] = x.std;
     }
+    let cov = covariance(&f, &kept, noise);
+    for (c, &k) in kept.iter().enumerate() {
+        std[free[k]] = cov.as_ref().map_or(f64::INFINITY, |m| m[(c, c)].sqrt());
+    }
+    let kept_free: Vec<usize> = kept.iter().map(|&k| free[k]).collect();
     let new_pose_rms = match &cov {
-        Some(cov) => new_pose_rms(model, p, free, cov, new_q),
+        Some(cov) => new_pose_rms(model, p, &kept_free, cov, new_q),
         None => f64::INFINITY,
     };
     Design {
@@ -375,7 +473,58 @@ pub fn evaluate_design(
         log_det: ld,
         observability,
         new_pose_rms,
+        weak,
     }
+}
+
+/// `noise^2 F_kk^-1` over the columns `kept` of the information `f` (unit-scaled eigen
+/// inverse), `None` if singular.
+fn covariance(f: &DMatrix<f64>, kept: &[usize], noise: f64) -> Option<DMatrix<f64>> {
+    let n = kept.len();
+    if n == 0 {
+        return None;
+    }
+    let scale: Vec<f64> = kept
+        .iter()
+        .map(|&k| f[(k, k)].max(0.0).sqrt().max(1e-300))
+        .collect();
+    let ms = DMatrix::from_fn(n, n, |a, b| f[(kept[a], kept[b])] / (scale[a] * scale[b]));
+    let eig = ms.symmetric_eigen();
+    let top = eig.eigenvalues.max();
+    if !(top > 0.0 && eig.eigenvalues.min() > 1e-13 * top) {
+        return None;
+    }
+    Some(DMatrix::from_fn(n, n, |a, b| {
+        (0..n)
+            .map(|k| eig.eigenvectors[(a, k)] * eig.eigenvectors[(b, k)] / eig.eigenvalues[k])
+            .sum::<f64>()
+            * noise
+            * noise
+            / (scale[a] * scale[b])
+    }))
+}
+
+/// Lever of every parameter of `free` as `calibrate` computes it: the RMS tool-point motion
+/// per unit of the parameter over the poses (m per parameter unit).
+pub fn levers(
+    model: &KinematicModel,
+    p: &[f64],
+    series: &[Vec<Vec<f64>>],
+    free: &[usize],
+) -> Vec<f64> {
+    let prep = model.prepare(p);
+    let mut sum = vec![0.0; free.len()];
+    let mut rows = 0usize;
+    for q in series.iter().flatten() {
+        let j = point_jacobian(&prep, q, free).1;
+        for (c, s) in sum.iter_mut().enumerate() {
+            *s += j.column(c).norm_squared();
+        }
+        rows += 1;
+    }
+    sum.iter()
+        .map(|s| (s / rows.max(1) as f64).sqrt())
+        .collect()
 }
 
 /// Expected RMS (m) of the tool-point error on `new_q` for a parameter covariance `cov` over
@@ -438,16 +587,144 @@ impl Sums {
     }
 }
 
-/// D-optimal selection of `per_point` candidates of each point: greedy add-one, then
-/// exchange passes. `jac[s][c]` is the unit-scaled 3 x n Jacobian of candidate `c` of point
-/// `s`. Returns the chosen candidate indices per point.
-fn select(jac: &[Vec<DMatrix<f64>>], per_point: usize, n: usize) -> Vec<Vec<usize>> {
-    let k = jac.len();
+/// Running sums of the fixed (existing) poses' Jacobians per point.
+fn fixed_sums(fixed: &[Vec<DMatrix<f64>>], k: usize, n: usize) -> Sums {
     let mut sums = Sums {
         s1: vec![DMatrix::zeros(3, n); k],
         s2: vec![DMatrix::zeros(n, n); k],
         count: vec![0; k],
     };
+    for (s, list) in fixed.iter().enumerate().take(k) {
+        for j in list {
+            sums.s1[s] += j;
+            sums.s2[s] += j.tr_mul(j);
+            sums.count[s] += 1;
+        }
+    }
+    sums
+}
+
+/// The weakest parameter of a design: `(column, tool-point effect std * lever in m)`.
+fn worst_effect(minv: &DMatrix<f64>, scale: &[f64], levers: &[f64], noise: f64) -> (usize, f64) {
+    (0..scale.len())
+        .map(|c| {
+            (
+                c,
+                noise * minv[(c, c)].max(0.0).sqrt() / scale[c] * levers[c],
+            )
+        })
+        .fold((0, f64::NEG_INFINITY), |a, b| if b.1 > a.1 { b } else { a })
+}
+
+/// Result of [`extend`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct Extension {
+    /// Candidates added per point, in the order chosen.
+    pub added: Vec<Vec<usize>>,
+    /// The weakest parameter before (column of `free`, tool-point effect in m).
+    pub before: (usize, f64),
+    /// The weakest parameter after the additions.
+    pub after: (usize, f64),
+    /// Whether the target was reached.
+    pub reached: bool,
+}
+
+/// Greedy additions to the `fixed` poses, one candidate at a time (the one that lowers the
+/// weakest parameter's tool-point effect `noise * std * lever` most, rank-3 updates), until
+/// every parameter's effect is at most `target` (m) or `max_add` poses are added. `jac` and
+/// `fixed` are unit-scaled 3 x n Jacobians (scale `scale`), `levers` per column (m per unit).
+pub fn extend(
+    jac: &[Vec<DMatrix<f64>>],
+    fixed: &[Vec<DMatrix<f64>>],
+    scale: &[f64],
+    levers: &[f64],
+    noise: f64,
+    target: f64,
+    max_add: usize,
+) -> Extension {
+    let n = scale.len();
+    let k = jac.len();
+    let mut sums = fixed_sums(fixed, k, n);
+    let total: usize = jac.iter().map(Vec::len).sum();
+    let trace: f64 = jac
+        .iter()
+        .flatten()
+        .map(|j| j.iter().map(|v| v * v).sum::<f64>())
+        .sum();
+    let ridge = 1e-9 * trace / (total.max(1) * n.max(1)) as f64;
+    let mut m = DMatrix::<f64>::identity(n, n) * ridge;
+    for s in 0..k {
+        m += sums.scatter(s);
+    }
+    let inv = |m: &DMatrix<f64>| {
+        m.clone()
+            .try_inverse()
+            .unwrap_or_else(|| DMatrix::identity(n, n) / ridge)
+    };
+    let mut minv = inv(&m);
+    let before = worst_effect(&minv, scale, levers, noise);
+    let mut current = before;
+    let mut added: Vec<Vec<usize>> = vec![Vec::new(); k];
+    while current.1 > target && added.iter().map(Vec::len).sum::<usize>() < max_add {
+        let mut best: Option<(f64, usize, usize)> = None;
+        for s in 0..k {
+            let cnt = sums.count[s] as f64;
+            let mean = if cnt > 0.0 {
+                &sums.s1[s] / cnt
+            } else {
+                DMatrix::zeros(3, n)
+            };
+            let w = (cnt / (cnt + 1.0)).sqrt();
+            for (c, j) in jac[s].iter().enumerate() {
+                if added[s].contains(&c) {
+                    continue;
+                }
+                let u = (j - &mean) * w; // 3 x n
+                let v = &minv * u.transpose(); // n x 3
+                let g = DMatrix::<f64>::identity(3, 3) + &u * &v;
+                let Some(gi) = g.try_inverse() else { continue };
+                let vg = &v * gi;
+                let worst = (0..n)
+                    .map(|c2| {
+                        let d =
+                            minv[(c2, c2)] - (0..3).map(|a| vg[(c2, a)] * v[(c2, a)]).sum::<f64>();
+                        noise * d.max(0.0).sqrt() / scale[c2] * levers[c2]
+                    })
+                    .fold(f64::NEG_INFINITY, f64::max);
+                if best.is_none_or(|b| worst < b.0) {
+                    best = Some((worst, s, c));
+                }
+            }
+        }
+        let Some((_, s, c)) = best else { break };
+        let old = sums.scatter(s);
+        sums.s1[s] += &jac[s][c];
+        sums.s2[s] += jac[s][c].tr_mul(&jac[s][c]);
+        sums.count[s] += 1;
+        m += sums.scatter(s) - old;
+        added[s].push(c);
+        minv = inv(&m);
+        current = worst_effect(&minv, scale, levers, noise);
+    }
+    Extension {
+        added,
+        before,
+        after: current,
+        reached: current.1 <= target,
+    }
+}
+
+/// D-optimal selection of `per_point` candidates of each point: greedy add-one, then
+/// exchange passes. `jac[s][c]` is the unit-scaled 3 x n Jacobian of candidate `c` of point
+/// `s`. Returns the chosen candidate indices per point.
+fn select(
+    jac: &[Vec<DMatrix<f64>>],
+    fixed: &[Vec<DMatrix<f64>>],
+    per_point: usize,
+    n: usize,
+) -> Vec<Vec<usize>> {
+    let k = jac.len();
+    let mut sums = fixed_sums(fixed, k, n);
     // Ridge: a millionth of the mean information of one candidate per parameter.
     let total: usize = jac.iter().map(Vec::len).sum();
     let trace: f64 = jac
@@ -459,6 +736,9 @@ fn select(jac: &[Vec<DMatrix<f64>>], per_point: usize, n: usize) -> Vec<Vec<usiz
     let base = DMatrix::<f64>::identity(n, n) * ridge;
     let mut chosen: Vec<Vec<usize>> = vec![Vec::new(); k];
     let mut m = base.clone();
+    for s in 0..k {
+        m += sums.scatter(s);
+    }
     for _ in 0..per_point * k {
         let Some(minv) = m.clone().try_inverse() else {
             break;
@@ -550,6 +830,162 @@ fn orientations_per_point(per_point: usize) -> usize {
     (6 * per_point).clamp(60, 400)
 }
 
+/// Where candidate poses are sampled: fixed points, the cone of tool axes, the keep-out plane.
+#[derive(Debug, Clone)]
+pub struct CandidateSettings {
+    /// Fixed points (m, base frame).
+    pub points: Vec<Vector3<f64>>,
+    /// Central tool axis (unit).
+    pub axis: Vector3<f64>,
+    /// Half angle of the cone (rad).
+    pub cone: f64,
+    /// Keep-out plane (m), if any.
+    pub z_min: Option<f64>,
+    /// Orientations sampled per point.
+    pub orientations: usize,
+    /// Metres per display length unit and its name (for messages).
+    pub unit: (f64, &'static str),
+}
+
+/// Candidate poses per point: IK on `prep` over orientations sampled in the cone (several
+/// branches each), within the joint limits and above the keep-out plane. Errors name the
+/// point (`points[k]`).
+fn candidates(
+    model: &KinematicModel,
+    prep: &crate::kinematics::Prepared,
+    set: &CandidateSettings,
+    rng: &mut Rng,
+) -> Result<Vec<Vec<Candidate>>, String> {
+    let axis_only = model.dof() < 6;
+    let keep = |q: &[f64]| {
+        within_limits(model, q)
+            && set
+                .z_min
+                .is_none_or(|z| joint_origins(model, q).iter().skip(1).all(|o| o.z > z))
+    };
+    let mut cands: Vec<Vec<Candidate>> = Vec::new();
+    for (k, target_p) in set.points.iter().enumerate() {
+        let target_p = *target_p;
+        // A first solution with the central axis, from random seeds.
+        let mut seeds: Vec<Vec<f64>> = Vec::new();
+        for _ in 0..60 {
+            let q0 = random_q(model, rng);
+            let t = Target {
+                position: target_p,
+                rotation: frame_with_z(&set.axis, rng.range(0.0, std::f64::consts::TAU)),
+                axis_only: true,
+            };
+            if let Ok(q) = ik::solve(prep, &model.limits, &t, &q0) {
+                seeds.push(q);
+                if seeds.len() >= 2 {
+                    break;
+                }
+            }
+        }
+        if seeds.is_empty() {
+            let pt = target_p / set.unit.0;
+            return Err(format!(
+                "points[{k}]: [{}, {}, {}] {} is not reachable by the robot with the tool axis near approach.axis (within the joint limits)",
+                pt.x, pt.y, pt.z, set.unit.1
+            ));
+        }
+        let mut list: Vec<Candidate> = Vec::new();
+        for o in 0..set.orientations {
+            let d = cap_direction(&set.axis, set.cone, rng);
+            let t = Target {
+                position: target_p,
+                rotation: frame_with_z(&d, rng.range(0.0, std::f64::consts::TAU)),
+                axis_only,
+            };
+            let mut tries: Vec<Vec<f64>> = seeds.clone();
+            tries.push(random_q(model, rng));
+            let mut found: Vec<Vec<f64>> = Vec::new();
+            for s in &tries {
+                let Ok(q) = ik::solve(prep, &model.limits, &t, s) else {
+                    continue;
+                };
+                let distinct = found
+                    .iter()
+                    .all(|f| f.iter().zip(&q).any(|(x, y)| (x - y).abs() > 0.2));
+                if distinct && keep(&q) {
+                    found.push(q);
+                }
+            }
+            for q in found {
+                list.push(Candidate { orient: o, q });
+            }
+        }
+        cands.push(list);
+    }
+    Ok(cands)
+}
+
+/// Number of distinct orientations among candidates.
+fn orientation_count(list: &[Candidate]) -> usize {
+    let mut v: Vec<usize> = list.iter().map(|c| c.orient).collect();
+    v.dedup();
+    v.len()
+}
+
+/// The series of `existing` (a CSV in the project's format, radians) as poses per fixed point:
+/// series labelled `p<k>` (as `poses.csv` writes them) go to point `k`; otherwise the series in
+/// order of first appearance, one per point.
+pub fn load_existing(
+    path: &Path,
+    model: &KinematicModel,
+    n_points: usize,
+) -> Result<Vec<Vec<Vec<f64>>>, String> {
+    let no_limits = vec![(None, None); model.limits.len()];
+    let opts = crate::data::csv::CsvOptions {
+        prismatic: model
+            .joint_kinds
+            .iter()
+            .map(|k| *k == crate::model::JointKind::Prismatic)
+            .collect(),
+        ..Default::default()
+    };
+    let data = crate::data::csv::load_csv(path, &model.joint_names, &no_limits, &opts)
+        .map_err(|e| format!("existing: {e}"))?;
+    let groups = data.table.groups();
+    let f = path.display();
+    if data.table.series.is_empty() || data.table.series.iter().all(String::is_empty) {
+        return Err(format!(
+            "existing: {f}: needs a `series` column naming the fixed point of every row (p0, p1, ... or one series per point, in order)"
+        ));
+    }
+    let index = |name: &str| -> Option<usize> {
+        name.strip_prefix('p')
+            .and_then(|d| d.parse::<usize>().ok())
+            .filter(|&k| k < n_points)
+    };
+    let mut out = vec![Vec::new(); n_points];
+    if groups.iter().all(|(name, _)| index(name).is_some()) {
+        for (name, rows) in &groups {
+            if let Some(k) = index(name) {
+                out[k].extend(rows.iter().map(|&r| data.q[r].clone()));
+            }
+        }
+    } else if groups.len() == n_points {
+        for (k, (_, rows)) in groups.iter().enumerate() {
+            out[k] = rows.iter().map(|&r| data.q[r].clone()).collect();
+        }
+    } else {
+        return Err(format!(
+            "existing: {f}: {} series ({}) for {n_points} points: label the rows p0..p{} (the point's index in `points`) or give one series per point in `points` order",
+            groups.len(),
+            crate::input::shorten(
+                &groups
+                    .iter()
+                    .map(|(n, _)| n.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+            n_points.saturating_sub(1)
+        ));
+    }
+    Ok(out)
+}
+
 /// Plan the experiment of `file` (see the module doc).
 pub fn run(file: &PlanFile) -> Result<Plan, PlanError> {
     let spec = &file.spec;
@@ -570,9 +1006,10 @@ pub fn run(file: &PlanFile) -> Result<Plan, PlanError> {
     if spec.points.len() > 100 {
         return Err(file.invalid("points: at most 100 fixed points"));
     }
-    if spec.poses_per_point < 2 || spec.poses_per_point > 500 {
+    let min_ppp = if spec.existing.is_some() { 1 } else { 2 };
+    if spec.poses_per_point < min_ppp || spec.poses_per_point > 500 {
         return Err(file.invalid(format!(
-            "poses_per_point: must be 2..=500, got {}",
+            "poses_per_point: must be {min_ppp}..=500, got {}",
             spec.poses_per_point
         )));
     }
@@ -609,88 +1046,60 @@ pub fn run(file: &PlanFile) -> Result<Plan, PlanError> {
     for c in 0..3 {
         nominal[model.tool_params[c]] = spec.tool.xyz[c] * l;
     }
-    let prep = model.prepare(&nominal);
-    let axis_only = model.dof() < 6;
-    let per_point = spec.poses_per_point;
-    let mut rng = Rng::new(spec.seed.unwrap_or(1));
-    let keep = |q: &[f64]| {
-        within_limits(&model, q)
-            && z_min.is_none_or(|z| joint_origins(&model, q).iter().skip(1).all(|o| o.z > z))
+    let tolerance = match spec.weak_tolerance {
+        None => crate::weak::DEFAULT_TOLERANCE,
+        Some(t) if t.is_finite() && t > 0.0 => t * l,
+        Some(t) => {
+            return Err(file.invalid(format!(
+                "weak_tolerance: must be a positive length, got {t}"
+            )));
+        }
     };
-    // 1. Candidates.
-    let mut cands: Vec<Vec<Candidate>> = Vec::new();
-    let mut points = Vec::new();
     for (k, pt) in spec.points.iter().enumerate() {
         if !finite(pt) {
             return Err(file.invalid(format!("points[{k}]: must be finite")));
         }
-        let target_p = Vector3::from(*pt) * l;
-        points.push(target_p);
-        // A first solution with the central axis, from random seeds.
-        let mut seeds: Vec<Vec<f64>> = Vec::new();
-        for _ in 0..60 {
-            let q0 = random_q(&model, &mut rng);
-            let t = Target {
-                position: target_p,
-                rotation: frame_with_z(&axis, rng.range(0.0, std::f64::consts::TAU)),
-                axis_only: true,
-            };
-            if let Ok(q) = ik::solve(&prep, &model.limits, &t, &q0) {
-                seeds.push(q);
-                if seeds.len() >= 2 {
-                    break;
-                }
-            }
+    }
+    let points: Vec<Vector3<f64>> = spec.points.iter().map(|p| Vector3::from(*p) * l).collect();
+    let existing = match &spec.existing {
+        Some(e) => {
+            load_existing(&file.dir.join(e), &model, points.len()).map_err(|m| file.invalid(m))?
         }
-        if seeds.is_empty() {
-            return Err(file.invalid(format!(
-                "points[{k}]: {pt:?} is not reachable by the robot with the tool axis near approach.axis (within the joint limits)"
-            )));
-        }
-        let mut list: Vec<Candidate> = Vec::new();
-        for o in 0..orientations_per_point(per_point) {
-            let d = cap_direction(&axis, cone, &mut rng);
-            let t = Target {
-                position: target_p,
-                rotation: frame_with_z(&d, rng.range(0.0, std::f64::consts::TAU)),
-                axis_only,
-            };
-            let mut tries: Vec<Vec<f64>> = seeds.clone();
-            tries.push(random_q(&model, &mut rng));
-            let mut found: Vec<Vec<f64>> = Vec::new();
-            for s in &tries {
-                let Ok(q) = ik::solve(&prep, &model.limits, &t, s) else {
-                    continue;
-                };
-                let distinct = found
-                    .iter()
-                    .all(|f| f.iter().zip(&q).any(|(x, y)| (x - y).abs() > 0.2));
-                if distinct && keep(&q) {
-                    found.push(q);
-                }
-            }
-            for q in found {
-                list.push(Candidate { orient: o, q });
-            }
-        }
-        let orients = {
-            let mut v: Vec<usize> = list.iter().map(|c| c.orient).collect();
-            v.dedup();
-            v.len()
-        };
+        None => vec![Vec::new(); points.len()],
+    };
+    let prep = model.prepare(&nominal);
+    let per_point = spec.poses_per_point;
+    let mut rng = Rng::new(spec.seed.unwrap_or(1));
+    // 1. Candidates.
+    let set = CandidateSettings {
+        points: points.clone(),
+        axis,
+        cone,
+        z_min,
+        orientations: orientations_per_point(per_point),
+        unit: (l, units.length_name),
+    };
+    let cands = candidates(&model, &prep, &set, &mut rng).map_err(|m| file.invalid(m))?;
+    for (k, list) in cands.iter().enumerate() {
+        let orients = orientation_count(list);
         if orients < per_point {
             return Err(file.invalid(format!(
                 "points[{k}]: only {orients} of {} sampled orientations within approach.cone are reachable{} (need poses_per_point = {per_point}); widen approach.cone, move the point or lower poses_per_point",
-                orientations_per_point(per_point),
+                set.orientations,
                 if z_min.is_some() { " and above keep_out.z_min" } else { "" }
             )));
         }
-        cands.push(list);
     }
-    // 2. Identifiable set from all candidates.
+    // 2. Identifiable set from all candidates and the existing poses.
     let all: Vec<Vec<Vec<f64>>> = cands
         .iter()
-        .map(|l| l.iter().map(|c| c.q.clone()).collect())
+        .zip(&existing)
+        .map(|(l, e)| {
+            e.iter()
+                .cloned()
+                .chain(l.iter().map(|c| c.q.clone()))
+                .collect()
+        })
         .collect();
     let problem =
         crate::calibrate::probe_problem(&model, params_with(&model, &nominal), &all, false)
@@ -702,15 +1111,7 @@ pub fn run(file: &PlanFile) -> Result<Plan, PlanError> {
     if n == 0 {
         return Err(file.invalid("no parameter is identifiable from these points"));
     }
-    // 3. Unit-scaled candidate Jacobians (centred per point over all candidates).
-    let raw: Vec<Vec<DMatrix<f64>>> = all
-        .iter()
-        .map(|s| {
-            s.iter()
-                .map(|q| point_jacobian(&prep, q, &free).1)
-                .collect()
-        })
-        .collect();
+    // 3. Unit-scaled candidate Jacobians.
     let m_all = information(&model, &nominal, &all, &free);
     let scale: Vec<f64> = (0..n)
         .map(|c| {
@@ -718,16 +1119,20 @@ pub fn run(file: &PlanFile) -> Result<Plan, PlanError> {
             if v > 0.0 { v } else { 1.0 }
         })
         .collect();
-    let jac: Vec<Vec<DMatrix<f64>>> = raw
+    let scaled = |q: &[f64]| {
+        let j = point_jacobian(&prep, q, &free).1;
+        DMatrix::from_fn(3, n, |r, c| j[(r, c)] / scale[c])
+    };
+    let jac: Vec<Vec<DMatrix<f64>>> = cands
         .iter()
-        .map(|s| {
-            s.iter()
-                .map(|j| DMatrix::from_fn(3, n, |r, c| j[(r, c)] / scale[c]))
-                .collect()
-        })
+        .map(|s| s.iter().map(|c| scaled(&c.q)).collect())
+        .collect();
+    let fixed: Vec<Vec<DMatrix<f64>>> = existing
+        .iter()
+        .map(|s| s.iter().map(|q| scaled(q)).collect())
         .collect();
     // 4. Selection.
-    let chosen = select(&jac, per_point, n);
+    let chosen = select(&jac, &fixed, per_point, n);
     let series: Vec<Vec<Vec<f64>>> = chosen
         .iter()
         .zip(&cands)
@@ -750,20 +1155,24 @@ pub fn run(file: &PlanFile) -> Result<Plan, PlanError> {
                 .collect()
         })
         .collect();
-    // 5. Predictions.
+    // 5. Predictions (existing poses plus the new ones).
     let mut new_rng = Rng::new(spec.seed.unwrap_or(1) ^ 0x5eed);
     let new_q: Vec<Vec<f64>> = (0..60).map(|_| random_q(&model, &mut new_rng)).collect();
     let noise = spec.noise * l;
-    let planned = evaluate_design(&model, &nominal, &series, &free, noise, &scale, &new_q);
-    let random = evaluate_design(
-        &model,
-        &nominal,
-        &random_series,
-        &free,
-        noise,
-        &scale,
-        &new_q,
-    );
+    let with_existing = |s: &[Vec<Vec<f64>>]| -> Vec<Vec<Vec<f64>>> {
+        s.iter()
+            .zip(&existing)
+            .map(|(n, e)| e.iter().chain(n).cloned().collect())
+            .collect()
+    };
+    let eval =
+        |s: &[Vec<Vec<f64>>]| evaluate_design(&model, &nominal, s, &free, noise, tolerance, &new_q);
+    let planned = eval(&with_existing(&series));
+    let random = eval(&with_existing(&random_series));
+    let existing_design = existing
+        .iter()
+        .any(|s| !s.is_empty())
+        .then(|| eval(&existing));
     Ok(Plan {
         candidates: cands.iter().map(Vec::len).collect(),
         model,
@@ -771,9 +1180,12 @@ pub fn run(file: &PlanFile) -> Result<Plan, PlanError> {
         points,
         series,
         random_series,
+        existing,
+        existing_design,
         verdicts: id.verdicts,
         free,
         noise,
+        tolerance,
         planned,
         random,
         units,
@@ -789,14 +1201,45 @@ fn display(unit: Unit, v: f64) -> (f64, &'static str) {
     }
 }
 
-/// Status label of a parameter in the plan.
-fn status(v: &Verdict) -> (&'static str, String) {
-    match v {
+/// Status label of a parameter in the plan: the structural verdict, or `weak` where the
+/// design `d` determines it worse than the tolerance (calibrate would hold it).
+fn status(plan: &Plan, d: &Design, i: usize) -> (&'static str, String) {
+    if let Some(w) = d.weak.iter().find(|w| w.index == i) {
+        let (v, u) = crate::report::human(w.std, plan.model.params.params[i].unit.symbol());
+        let partner = w
+            .partner
+            .filter(|p| p.1.abs() > 0.9)
+            .map(|(j, r)| {
+                format!(
+                    "; correlation {r:+.4} with `{}`",
+                    plan.model.params.params[j].name
+                )
+            })
+            .unwrap_or_default();
+        return (
+            "weak",
+            format!(
+                "these poses determine it only to ±{v:.4} {u} (moves the tool by ±{:.3} mm; tolerance {:.3} mm){partner}; calibrate would hold it",
+                w.effect * 1e3,
+                plan.tolerance * 1e3
+            ),
+        );
+    }
+    match &plan.verdicts[i] {
         Verdict::Estimated => ("estimated", String::new()),
         Verdict::Fixed => ("fixed", String::new()),
         Verdict::Unidentifiable(r) => ("unidentifiable", r.clone()),
         Verdict::Weak(r) => ("weak", r.clone()),
     }
+}
+
+/// Poses as `(series label, joint vector)` rows.
+fn rows_of(series: &[Vec<Vec<f64>>]) -> Vec<(String, &Vec<f64>)> {
+    series
+        .iter()
+        .enumerate()
+        .flat_map(|(k, s)| s.iter().map(move |q| (format!("p{k}"), q)))
+        .collect()
 }
 
 /// `poses.csv`: `series` + joint-name columns, radians (metres for prismatic joints).
@@ -836,13 +1279,20 @@ pub fn plan_json(plan: &Plan) -> serde_json::Value {
         .iter()
         .enumerate()
         .map(|(i, p)| {
-            let (st, reason) = status(&plan.verdicts[i]);
+            let (st, reason) = status(plan, &plan.planned, i);
+            let (st_random, _) = status(plan, &plan.random, i);
             let (planned, unit) = display(p.unit, plan.planned.std[i]);
             let (random, _) = display(p.unit, plan.random.std[i]);
-            serde_json::json!({
+            let mut row = serde_json::json!({
                 "name": p.name, "status": st, "reason": reason, "unit": unit,
                 "std_planned": num(planned), "std_random": num(random),
-            })
+                "status_random": st_random,
+            });
+            if let Some(e) = &plan.existing_design {
+                row["std_existing"] = num(display(p.unit, e.std[i]).0);
+                row["status_existing"] = serde_json::json!(status(plan, e, i).0);
+            }
+            row
         })
         .collect();
     let design = |d: &Design| {
@@ -850,9 +1300,14 @@ pub fn plan_json(plan: &Plan) -> serde_json::Value {
             "log_det": num(d.log_det),
             "observability_index": num(d.observability),
             "new_pose_rms_mm": num(d.new_pose_rms * 1e3),
+            "weak": d.weak.iter().map(|w| plan.model.params.params[w.index].name.clone()).collect::<Vec<_>>(),
         })
     };
-    serde_json::json!({
+    let added: Vec<serde_json::Value> = rows_of(&plan.series)
+        .into_iter()
+        .map(|(s, q)| serde_json::json!({"series": s, "q": q}))
+        .collect();
+    let mut out = serde_json::json!({
         "points": plan.points.iter().map(|p| [p.x * 1e3, p.y * 1e3, p.z * 1e3]).collect::<Vec<_>>(),
         "poses_per_point": plan.series.first().map_or(0, Vec::len),
         "candidates_per_point": plan.candidates,
@@ -861,7 +1316,15 @@ pub fn plan_json(plan: &Plan) -> serde_json::Value {
         "planned": design(&plan.planned),
         "random": design(&plan.random),
         "parameters": params,
-    })
+        "existing_per_point": plan.existing.iter().map(Vec::len).collect::<Vec<_>>(),
+        "added_poses": added,
+        "joints": plan.model.joint_names,
+        "weak_tolerance_mm": plan.tolerance * 1e3,
+    });
+    if let Some(e) = &plan.existing_design {
+        out["existing"] = design(e);
+    }
+    out
 }
 
 /// `plan.md`.
@@ -875,19 +1338,53 @@ pub fn plan_md(plan: &Plan) -> String {
         plan.noise * 1e3,
         plan.free.len()
     ));
-    s.push_str("| | planned | random (same count) |\n|---|---|---|\n");
+    let added: usize = plan.series.iter().map(Vec::len).sum();
+    let have: usize = plan.existing.iter().map(Vec::len).sum();
+    if have > 0 {
+        s.push_str(&format!(
+            "Starting from {have} existing poses ({:?} per point): **add these {added}** (listed below; `poses.csv` holds only them).\n\n",
+            plan.existing.iter().map(Vec::len).collect::<Vec<_>>()
+        ));
+    }
+    let mut designs: Vec<(&str, &Design)> = Vec::new();
+    if let Some(e) = &plan.existing_design {
+        designs.push(("existing only", e));
+    }
+    designs.push(("planned", &plan.planned));
+    designs.push(("random (same count)", &plan.random));
     s.push_str(&format!(
-        "| predicted new-pose RMS (mm) | {:.4} | {:.4} |\n| observability index O1 | {:.4e} | {:.4e} |\n| log det (unit-scaled) | {:.2} | {:.2} |\n\n",
-        plan.planned.new_pose_rms * 1e3,
-        plan.random.new_pose_rms * 1e3,
-        plan.planned.observability,
-        plan.random.observability,
-        plan.planned.log_det,
-        plan.random.log_det
+        "| |{}|\n|---|{}\n",
+        designs
+            .iter()
+            .map(|d| format!(" {} |", d.0))
+            .collect::<String>(),
+        "---|".repeat(designs.len())
     ));
+    let row = |name: &str, f: &dyn Fn(&Design) -> String| {
+        format!(
+            "| {name} |{}\n",
+            designs
+                .iter()
+                .map(|d| format!(" {} |", f(d.1)))
+                .collect::<String>()
+        )
+    };
+    s.push_str(&row("predicted new-pose RMS (mm)", &|d| {
+        format!("{:.4}", d.new_pose_rms * 1e3)
+    }));
+    s.push_str(&row("observability index O1", &|d| {
+        format!("{:.4e}", d.observability)
+    }));
+    s.push_str(&row("log det (angles x reach)", &|d| {
+        format!("{:.2}", d.log_det)
+    }));
+    s.push_str(&row("weak (held by calibrate)", &|d| {
+        d.weak.len().to_string()
+    }));
+    s.push('\n');
     s.push_str("| parameter | status | std planned | std random | unit |\n|---|---|---|---|---|\n");
     for (i, p) in plan.model.params.params.iter().enumerate() {
-        let (st, _) = status(&plan.verdicts[i]);
+        let (st, _) = status(plan, &plan.planned, i);
         let (a, unit) = display(p.unit, plan.planned.std[i]);
         let (b, _) = display(p.unit, plan.random.std[i]);
         let f = |v: f64| {
@@ -903,6 +1400,36 @@ pub fn plan_md(plan: &Plan) -> String {
             f(a),
             f(b)
         ));
+    }
+    let weak: Vec<(usize, String)> = plan
+        .free
+        .iter()
+        .filter_map(|&i| match status(plan, &plan.planned, i) {
+            ("weak", r) => Some((i, r)),
+            _ => None,
+        })
+        .collect();
+    if !weak.is_empty() {
+        s.push_str("\nWeak with the planned poses:\n\n");
+        for (i, r) in weak {
+            s.push_str(&format!("- `{}`: {r}\n", plan.model.params.params[i].name));
+        }
+    }
+    s.push_str(&format!(
+        "\n## Poses to add ({added}; joint values in deg, mm for prismatic joints)\n\n| series |{}\n|---|{}\n",
+        plan.model.joint_names.iter().map(|n| format!(" {n} |")).collect::<String>(),
+        "---|".repeat(plan.model.joint_names.len())
+    ));
+    for (label, q) in rows_of(&plan.series) {
+        s.push_str(&format!("| {label} |"));
+        for (v, kind) in q.iter().zip(&plan.model.joint_kinds) {
+            let v = match kind {
+                crate::model::JointKind::Prismatic => v * 1e3,
+                crate::model::JointKind::Revolute => v.to_degrees(),
+            };
+            s.push_str(&format!(" {v:.3} |"));
+        }
+        s.push('\n');
     }
     s
 }

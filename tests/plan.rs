@@ -141,8 +141,22 @@ fn simulate(
         .collect()
 }
 
-/// Calibrate the plan's identifiable parameters from the nominal start.
+/// The parameters `calibrate` estimates on the planned poses: the identifiable ones less the
+/// ones the plan predicts weak (held).
+fn kept(p: &Plan) -> Vec<usize> {
+    p.free
+        .iter()
+        .copied()
+        .filter(|&i| !p.planned.weak.iter().any(|w| w.index == i))
+        .collect()
+}
+
+/// Calibrate the plan's estimated parameters from the nominal start.
 fn calibrate(p: &Plan, data: &[Vec<Vec<f64>>]) -> Vec<f64> {
+    calibrate_free(p, data, &kept(p))
+}
+
+fn calibrate_free(p: &Plan, data: &[Vec<Vec<f64>>], free: &[usize]) -> Vec<f64> {
     let problem = probe_problem(
         &p.model,
         plan::params_with(&p.model, &p.nominal),
@@ -152,10 +166,10 @@ fn calibrate(p: &Plan, data: &[Vec<Vec<f64>>]) -> Vec<f64> {
     .unwrap();
     let fp = FreeProblem {
         problem: &problem,
-        free: &p.free,
+        free,
         base: p.nominal.clone(),
     };
-    let z0: Vec<f64> = p.free.iter().map(|&i| p.nominal[i]).collect();
+    let z0: Vec<f64> = free.iter().map(|&i| p.nominal[i]).collect();
     let st = lm::Settings {
         delta: 0.0,
         x_tol: 1e-14,
@@ -178,37 +192,56 @@ fn truth_of(p: &Plan, rng: &mut Rng) -> Vec<f64> {
     truth
 }
 
+/// Scatter / predicted std per estimated parameter over `draws` simulated calibrations of the
+/// planned experiment (existing poses included) on a hidden truth.
+fn scatter_ratios(p: &Plan, draws: usize, seed: u64) -> Vec<(usize, f64)> {
+    let mut rng = Rng::new(seed);
+    let truth = truth_of(p, &mut rng);
+    let all: Vec<Vec<Vec<f64>>> = p
+        .existing
+        .iter()
+        .zip(&p.series)
+        .map(|(e, s)| e.iter().chain(s).cloned().collect())
+        .collect();
+    let est: Vec<Vec<f64>> = (0..draws)
+        .map(|_| calibrate(p, &simulate(p, &all, &truth, &mut rng)))
+        .collect();
+    kept(p)
+        .into_iter()
+        .map(|i| {
+            let mean = est.iter().map(|x| x[i]).sum::<f64>() / draws as f64;
+            let var = est.iter().map(|x| (x[i] - mean).powi(2)).sum::<f64>() / (draws - 1) as f64;
+            (i, var.sqrt() / p.planned.std[i])
+        })
+        .collect()
+}
+
+/// With 200 draws the sampling error of a std is 1/sqrt(2 * 199) = 5 %: the 25 % band is five
+/// standard errors wide.
+fn assert_scatter_matches(p: &Plan, seed: u64) {
+    let ratios = scatter_ratios(p, 200, seed);
+    for (i, r) in &ratios {
+        eprintln!(
+            "{}: scatter / predicted = {r:.3}",
+            p.model.params.params[*i].name
+        );
+    }
+    for (i, r) in &ratios {
+        assert!(
+            (0.75..=1.25).contains(r),
+            "{}: scatter / predicted std {r}",
+            p.model.params.params[*i].name
+        );
+    }
+    let mean = ratios.iter().map(|r| r.1).sum::<f64>() / ratios.len() as f64;
+    assert!((0.9..=1.1).contains(&mean), "mean ratio {mean}");
+}
+
 #[test]
 fn predicted_stds_match_the_scatter_of_simulated_calibrations() {
     let p = plan_text(&with_seed(1, 12)).unwrap();
-    let mut rng = Rng::new(99);
-    let truth = truth_of(&p, &mut rng);
-    let draws = 40;
-    let mut est: Vec<Vec<f64>> = Vec::new();
-    for _ in 0..draws {
-        let data = simulate(&p, &p.series, &truth, &mut rng);
-        est.push(calibrate(&p, &data));
-    }
-    let mut ratios = Vec::new();
-    for &i in &p.free {
-        let mean = est.iter().map(|x| x[i]).sum::<f64>() / draws as f64;
-        let var = est.iter().map(|x| (x[i] - mean).powi(2)).sum::<f64>() / (draws - 1) as f64;
-        let ratio = var.sqrt() / p.planned.std[i];
-        eprintln!(
-            "{}: scatter / predicted = {ratio:.3}",
-            p.model.params.params[i].name
-        );
-        ratios.push(ratio);
-    }
-    for (r, &i) in ratios.iter().zip(&p.free) {
-        assert!(
-            (0.7..=1.4).contains(r),
-            "{}: scatter / predicted std {r}",
-            p.model.params.params[i].name
-        );
-    }
-    let mean = ratios.iter().sum::<f64>() / ratios.len() as f64;
-    assert!((0.85..=1.15).contains(&mean), "mean ratio {mean}");
+    assert!(p.planned.weak.is_empty(), "{:?}", p.planned.weak);
+    assert_scatter_matches(&p, 99);
 }
 
 /// RMS (m) of the estimate's tool points against the truth's on new random poses, after the
