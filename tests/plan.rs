@@ -355,3 +355,153 @@ fn impossible_requests_are_refused_with_clear_errors() {
         }
     }
 }
+
+/// Write `series` as a CSV in the project's format with the given series labels.
+fn write_series(p: &Plan, series: &[Vec<Vec<f64>>], labels: &[&str], path: &Path) {
+    let mut s = format!("series,{}\n", p.model.joint_names.join(","));
+    for (k, list) in series.iter().enumerate() {
+        for q in list {
+            s.push_str(labels[k]);
+            for v in q {
+                s.push_str(&format!(",{v}"));
+            }
+            s.push('\n');
+        }
+    }
+    std::fs::write(path, s).unwrap();
+}
+
+#[test]
+fn existing_poses_are_kept_and_the_plan_says_which_to_add() {
+    let first = plan_text(&with_seed(1, 6)).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("have.csv");
+    std::fs::write(&path, plan::poses_csv(&first)).unwrap();
+    let text = format!("{}existing: {}\n", with_seed(2, 4), path.display());
+    let p = plan_text(&text).unwrap();
+    assert_eq!(p.existing, first.series);
+    assert_eq!(p.series.iter().map(Vec::len).collect::<Vec<_>>(), [4; 3]);
+    // poses.csv holds only the added poses; plan.md/json list them apart from the existing.
+    let csv = plan::poses_csv(&p);
+    assert_eq!(csv.lines().count(), 1 + 12);
+    for q in first.series.iter().flatten() {
+        assert!(!p.series.iter().flatten().any(|x| x == q));
+    }
+    let md = plan::plan_md(&p);
+    assert!(md.contains("add these 12"), "{md}");
+    assert!(md.contains("existing only"));
+    let json = plan::plan_json(&p);
+    assert_eq!(json["added_poses"].as_array().unwrap().len(), 12);
+    assert_eq!(json["existing_per_point"], serde_json::json!([6, 6, 6]));
+    // The additions improve on the existing poses alone, and on random additions.
+    let e = p.existing_design.as_ref().unwrap();
+    assert!(p.planned.log_det > e.log_det);
+    assert!(p.planned.log_det > p.random.log_det);
+    assert!(p.planned.new_pose_rms < e.new_pose_rms);
+    for &i in &p.free {
+        assert!(p.planned.std[i] <= e.std[i] * (1.0 + 1e-9), "{i}");
+    }
+    // Series named otherwise are matched to the points in order; a wrong count is refused.
+    write_series(&first, &first.series, &["a", "b", "c"], &path);
+    let q = plan_text(&text).unwrap();
+    assert_eq!(q.existing, first.series);
+    write_series(&first, &first.series[..2], &["a", "b"], &path);
+    let err = plan_text(&text).unwrap_err();
+    assert!(
+        err.contains("test-plan.yaml") && err.contains("existing") && err.contains("have.csv"),
+        "{err}"
+    );
+}
+
+#[test]
+fn predicted_stds_match_the_scatter_with_unequal_series_from_existing_poses() {
+    // Existing poses at the first point only: 14, 6 and 6 poses per point, so the
+    // criterion's per-series weighting (sqrt(m) residuals) matters.
+    let first = plan_text(&with_seed(3, 8)).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("have.csv");
+    write_series(&first, &first.series[..1], &["p0"], &path);
+    let text = format!("{}existing: {}\n", with_seed(4, 6), path.display());
+    let p = plan_text(&text).unwrap();
+    assert_eq!(
+        p.existing.iter().map(Vec::len).collect::<Vec<_>>(),
+        [8, 0, 0]
+    );
+    assert_scatter_matches(&p, 5);
+}
+
+/// Simulate the plan `text` on a hidden truth and run `kincal calibrate` (pivot TCP start,
+/// `identify` rule) on the data: the plan and the run's outcome.
+fn calibrate_run(
+    text: &str,
+    seed: u64,
+) -> (Plan, kincal::calibrate::Run, kincal::calibrate::Outcome) {
+    let p = plan_text(text).unwrap();
+    let mut rng = Rng::new(seed);
+    let truth = truth_of(&p, &mut rng);
+    let data = simulate(&p, &p.series, &truth, &mut rng);
+    let dir = tempfile::tempdir().unwrap();
+    write_series(&p, &data, &["p0", "p1", "p2"], &dir.path().join("data.csv"));
+    let robot = configs().join("../robots/ur10e.dh.yaml");
+    let cfg = format!(
+        "robot: {{dh: {}}}\nmodel: dh\nunits: {{length: mm, angle: deg}}\ntool: {{init: pivot}}\nparameters:\n  - {{match: \"*\", status: identify}}\nmeasurements:\n  - {{name: points, type: probe-point, file: data.csv}}\n",
+        robot.display()
+    );
+    let path = dir.path().join("run.yaml");
+    std::fs::write(&path, cfg).unwrap();
+    let run = kincal::calibrate::prepare(&path, Some(&dir.path().join("out"))).unwrap();
+    let out = kincal::calibrate::solve(&run, |_| {}).unwrap();
+    (p, run, out)
+}
+
+#[test]
+fn calibrate_on_the_planned_experiment_estimates_the_planned_set_with_the_predicted_stds() {
+    // A TCP off the last joint axis (on it, `wrist_2_joint.theta/.a` and `.d/.alpha` are
+    // equivalent pairs: the plan reports one of each unidentifiable, calibrate, starting from
+    // a pivot TCP a hair off the axis, holds one of each as weak: the same tool points).
+    let text = with_seed(1, 12).replace("xyz: [0, 0, 150]", "xyz: [30, -20, 150]");
+    let (p, run, out) = calibrate_run(&text, 17);
+    // Same identifiable set (gauges and scale held the same way), the same weak ones held.
+    assert_eq!(run.ident.free, p.free);
+    assert_eq!(out.free, kept(&p));
+    // Its own uncertainty (noise estimated from the residuals: ~8 % sampling error) agrees.
+    for &i in &kept(&p) {
+        let r = out.std[i] / p.planned.std[i];
+        eprintln!(
+            "{}: calibrate std / planned = {r:.3}",
+            p.model.params.params[i].name
+        );
+        assert!(
+            (0.75..=1.25).contains(&r),
+            "{}: {r}",
+            p.model.params.params[i].name
+        );
+    }
+}
+
+#[test]
+fn weak_parameters_are_predicted_as_calibrate_finds_them() {
+    // Few poses, much noise: the plan predicts which parameters calibrate will hold.
+    let text = with_seed(1, 8)
+        .replace("noise: 0.08", "noise: 1.5")
+        .replace("xyz: [0, 0, 150]", "xyz: [30, -20, 150]");
+    let names = |p: &Plan, w: &[kincal::weak::WeakParam]| -> Vec<String> {
+        let mut v: Vec<String> = w
+            .iter()
+            .map(|w| p.model.params.params[w.index].name.clone())
+            .collect();
+        v.sort();
+        v
+    };
+    let (p, _, out) = calibrate_run(&text, 3);
+    let planned = names(&p, &p.planned.weak);
+    eprintln!(
+        "plan weak {planned:?}, calibrate weak {:?}",
+        names(&p, &out.weak)
+    );
+    assert!(!planned.is_empty());
+    assert_eq!(planned, names(&p, &out.weak));
+    assert_eq!(out.free, kept(&p));
+    let md = plan::plan_md(&p);
+    assert!(md.contains("calibrate would hold it"), "{md}");
+}
