@@ -3,7 +3,7 @@
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand, ValueEnum};
 use kincal::calibrate::{self, Run};
-use kincal::report;
+use kincal::{plan, report};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -38,6 +38,14 @@ enum Command {
     Check {
         /// Run config.
         config: PathBuf,
+        /// Plan file whose approach cone, keep-out plane and seed the suggested extra
+        /// orientations use (default: the cone of the data's own tool axes).
+        #[arg(long)]
+        plan: Option<PathBuf>,
+        /// Target (mm at the tool) for the weakest parameter's std x lever (default: the weak
+        /// tolerance).
+        #[arg(long)]
+        target_std: Option<f64>,
     },
     /// Generate a synthetic experiment with a known truth: data, true model and a ready config.
     Simulate {
@@ -183,7 +191,11 @@ fn error_chain(e: &anyhow::Error) -> String {
 fn run(cli: &Cli) -> Result<()> {
     match &cli.command {
         Command::Calibrate { config, out } => cmd_calibrate(cli, config, out.as_deref()),
-        Command::Check { config } => cmd_check(cli, config),
+        Command::Check {
+            config,
+            plan,
+            target_std,
+        } => cmd_check(cli, config, plan.as_deref(), *target_std),
         Command::Simulate { spec, out } => cmd_simulate(cli, spec, out),
         Command::Plan { spec, out } => cmd_plan(cli, spec, out.as_deref()),
         Command::Convert {
@@ -263,12 +275,18 @@ fn identifiability_table(run: &Run, verdicts: &[kincal::identify::Verdict]) -> S
     s
 }
 
-fn cmd_check(cli: &Cli, config: &Path) -> Result<()> {
+fn cmd_check(
+    cli: &Cli,
+    config: &Path,
+    plan_file: Option<&Path>,
+    target_std: Option<f64>,
+) -> Result<()> {
     let run = calibrate::prepare(config, None)?;
     // A trial fit (nothing is written) gives the noise level that decides which parameters are
     // weak.
     let trial = calibrate::solve(&run, |_| {})?;
     let verdicts = &trial.verdicts;
+    let observability = check_observability(&run, &trial, plan_file, target_std)?;
     if cli.json {
         let rows: Vec<_> = run
             .problem
@@ -284,7 +302,7 @@ fn cmd_check(cli: &Cli, config: &Path) -> Result<()> {
         println!(
             "{}",
             serde_json::to_string_pretty(
-                &serde_json::json!({"estimated": verdicts.iter().filter(|v| matches!(v, kincal::identify::Verdict::Estimated)).count(), "parameters": rows, "notes": run.ident.notes, "warnings": run.warnings.iter().chain(&trial.warnings).collect::<Vec<_>>()})
+                &serde_json::json!({"estimated": verdicts.iter().filter(|v| matches!(v, kincal::identify::Verdict::Estimated)).count(), "parameters": rows, "notes": run.ident.notes, "warnings": run.warnings.iter().chain(&trial.warnings).collect::<Vec<_>>(), "observability": observability.as_ref().map(plan::check_json)})
             )?
         );
     } else if !cli.quiet {
@@ -298,6 +316,9 @@ fn cmd_check(cli: &Cli, config: &Path) -> Result<()> {
             run.problem.n_residuals
         );
         print!("{}", identifiability_table(&run, verdicts));
+        if let Some(r) = &observability {
+            print!("{}", plan::check_text(r));
+        }
         for w in run.warnings.iter().chain(&trial.warnings) {
             println!("  warning: {w}");
         }
@@ -305,6 +326,28 @@ fn cmd_check(cli: &Cli, config: &Path) -> Result<()> {
         print_warnings(&run);
     }
     Ok(())
+}
+
+/// `kincal check`'s observability part ([`plan::check`]): `None` for runs that are not pure
+/// probe-point runs; a bad `--plan` or `--target-std` is an error.
+fn check_observability(
+    run: &Run,
+    trial: &calibrate::Outcome,
+    plan_file: Option<&Path>,
+    target_std: Option<f64>,
+) -> Result<Option<plan::CheckReport>> {
+    if let Some(t) = target_std
+        && !(t.is_finite() && t > 0.0)
+    {
+        anyhow::bail!("--target-std: must be a positive length in mm, got {t}");
+    }
+    let pf = plan_file.map(plan::PlanFile::load).transpose()?;
+    match plan::check(run, trial, pf.as_ref(), target_std.map(|t| t * 1e-3)) {
+        Ok(r) => Ok(Some(r)),
+        Err(m) if plan_file.is_none() && m.starts_with("observability: only") => Ok(None),
+        Err(m) => Err(anyhow::anyhow!(m))
+            .with_context(|| format!("{}: observability", run.config.file.display())),
+    }
 }
 
 /// The run's loading warnings on stderr (what `--quiet` and `--json` still show).

@@ -415,7 +415,8 @@ fn effective_information(
     (f, a, w)
 }
 
-/// Predictions for the poses `series` (see the module doc) at pointing noise `noise` (m):
+/// Predictions for the poses `series` (see the module doc) at pointing noise `noise` (m) with
+/// `priors` `(parameter, sigma)` (as calibrate's MAP rows):
 /// parameters whose predicted std moves the tool by more than `tolerance` (m) are `weak` and
 /// held, exactly as `calibrate` finds them ([`crate::weak::select`] on the normal matrix of
 /// its criterion, levers over these poses); `new_q` are the joint vectors of the new-pose RMS.
@@ -427,10 +428,21 @@ pub fn evaluate_design(
     noise: f64,
     tolerance: f64,
     new_q: &[Vec<f64>],
+    priors: &[(usize, f64)],
 ) -> Design {
     let np = model.n_params();
     let n = free.len();
-    let (f, a, w) = effective_information(model, p, series, free);
+    let (mut f, mut a, w) = effective_information(model, p, series, free);
+    // Priors `(parameter, sigma)` as calibrate weighs them: `sigma2 / sigma^2` on the normal
+    // matrix, `noise^2 / sigma^2` on the information (posterior covariance).
+    for &(i, sigma) in priors {
+        if let Some(c) = free.iter().position(|&k| k == i)
+            && sigma > 0.0
+        {
+            f[(c, c)] += noise * noise / (sigma * sigma);
+            a[(c, c)] += noise * noise * w / (sigma * sigma);
+        }
+    }
     let scale = physical_scale(model, p, free);
     let fs = DMatrix::from_fn(n, n, |i, j| f[(i, j)] * scale[i] * scale[j]);
     let ld = log_det(&fs);
@@ -632,7 +644,8 @@ pub struct Extension {
 /// Greedy additions to the `fixed` poses, one candidate at a time (the one that lowers the
 /// weakest parameter's tool-point effect `noise * std * lever` most, rank-3 updates), until
 /// every parameter's effect is at most `target` (m) or `max_add` poses are added. `jac` and
-/// `fixed` are unit-scaled 3 x n Jacobians (scale `scale`), `levers` per column (m per unit).
+/// `fixed` are unit-scaled 3 x n Jacobians (scale `scale`), `levers` per column (m per unit),
+/// `prior` the information of a prior per column (`noise^2 / sigma^2`, 0 for none).
 pub fn extend(
     jac: &[Vec<DMatrix<f64>>],
     fixed: &[Vec<DMatrix<f64>>],
@@ -641,6 +654,7 @@ pub fn extend(
     noise: f64,
     target: f64,
     max_add: usize,
+    prior: &[f64],
 ) -> Extension {
     let n = scale.len();
     let k = jac.len();
@@ -655,6 +669,9 @@ pub fn extend(
     let mut m = DMatrix::<f64>::identity(n, n) * ridge;
     for s in 0..k {
         m += sums.scatter(s);
+    }
+    for (c, v) in prior.iter().enumerate().take(n) {
+        m[(c, c)] += v / (scale[c] * scale[c]);
     }
     let inv = |m: &DMatrix<f64>| {
         m.clone()
@@ -986,6 +1003,28 @@ pub fn load_existing(
     Ok(out)
 }
 
+/// The priors `calibrate` gives a model by default (`identifiability.priors` unset): for the
+/// `full` error model the manufacturing tolerances ([`crate::calibrate::PRIOR_LENGTH`],
+/// [`crate::calibrate::PRIOR_ANGLE`]) on every joint-origin parameter (not the TCP, not the
+/// base); none for `dh`.
+pub fn default_priors(model: &KinematicModel) -> Vec<(usize, f64)> {
+    if model.error_model != crate::kinematics::ErrorModel::Full {
+        return Vec::new();
+    }
+    model
+        .params
+        .params
+        .iter()
+        .enumerate()
+        .filter(|(i, p)| !model.tool_params.contains(i) && !p.name.starts_with("base."))
+        .filter_map(|(i, p)| match p.unit {
+            Unit::Metre => Some((i, crate::calibrate::PRIOR_LENGTH)),
+            Unit::Radian => Some((i, crate::calibrate::PRIOR_ANGLE)),
+            _ => None,
+        })
+        .collect()
+}
+
 /// Plan the experiment of `file` (see the module doc).
 pub fn run(file: &PlanFile) -> Result<Plan, PlanError> {
     let spec = &file.spec;
@@ -1165,8 +1204,12 @@ pub fn run(file: &PlanFile) -> Result<Plan, PlanError> {
             .map(|(n, e)| e.iter().chain(n).cloned().collect())
             .collect()
     };
-    let eval =
-        |s: &[Vec<Vec<f64>>]| evaluate_design(&model, &nominal, s, &free, noise, tolerance, &new_q);
+    let priors = default_priors(&model);
+    let eval = |s: &[Vec<Vec<f64>>]| {
+        evaluate_design(
+            &model, &nominal, s, &free, noise, tolerance, &new_q, &priors,
+        )
+    };
     let planned = eval(&with_existing(&series));
     let random = eval(&with_existing(&random_series));
     let existing_design = existing
@@ -1510,4 +1553,297 @@ pub fn std_svg(plan: &Plan) -> Result<String, String> {
         root.present().map_err(|x| e(&x))?;
     }
     Ok(svg)
+}
+
+/// What `kincal check` reports about a run's fixed-point data (see [`check`]).
+#[derive(Debug, Clone)]
+pub struct CheckReport {
+    /// Predictions for the data's poses (same definitions as a plan).
+    pub design: Design,
+    /// Structurally identifiable parameters (the run's).
+    pub free: Vec<usize>,
+    /// Pointing noise estimated from the fit (m, per axis).
+    pub noise: f64,
+    /// Target on the weakest parameter's tool-point effect (m).
+    pub target: f64,
+    /// More orientations, from candidates like the plan's, to reach the target.
+    pub extension: Extension,
+    /// Their joint vectors per series (targets on the model at the estimate).
+    pub added: Vec<Vec<Vec<f64>>>,
+    /// The data's poses per series (point order).
+    pub data: Vec<Vec<Vec<f64>>>,
+    /// Parameter names.
+    pub names: Vec<String>,
+    /// Series labels of the data, in point order.
+    pub series: Vec<String>,
+}
+
+/// `kincal check` on real data: the observability index and predicted stds of a plan for the
+/// run's probe-point series (parameters `run.ident.free` at the estimate `x`, noise from its
+/// residuals), and how many more orientations would bring the weakest parameter's tool-point
+/// effect (`std * lever`) below `target` (m; default the run's weak tolerance). Candidates
+/// are sampled at the data's fixed points (series means at `x`): with `plan`, in its approach
+/// cone and keep-out plane (and its seed); without, in the cone of the data's own tool axes.
+pub fn check(
+    run: &crate::calibrate::Run,
+    trial: &crate::calibrate::Outcome,
+    plan: Option<&PlanFile>,
+    target: Option<f64>,
+) -> Result<CheckReport, String> {
+    let problem = &run.problem;
+    if let Some(i) = problem
+        .instances
+        .iter()
+        .find(|i| i.type_name != "probe-point")
+    {
+        return Err(format!(
+            "observability: only for probe-point runs (measurement `{}` is {})",
+            i.name, i.type_name
+        ));
+    }
+    let model = &problem.model;
+    let np = model.n_params();
+    let p = &trial.x[..np.min(trial.x.len())];
+    if p.len() != np {
+        return Err("observability: parameter vector of the wrong length".into());
+    }
+    let mut labels = Vec::new();
+    let mut series: Vec<Vec<Vec<f64>>> = Vec::new();
+    for (k, g) in problem.groups() {
+        let inst = &problem.instances[k];
+        let qs: Vec<Vec<f64>> = g
+            .rows
+            .iter()
+            .filter_map(|&r| inst.q.get(r).cloned())
+            .collect();
+        if qs.len() >= 2 {
+            labels.push(g.name.clone());
+            series.push(qs);
+        }
+    }
+    if series.is_empty() {
+        return Err("observability: no series of at least 2 poses".into());
+    }
+    let free: Vec<usize> = run.ident.free.iter().copied().filter(|&i| i < np).collect();
+    let n = free.len();
+    let prep = model.prepare(p);
+    // Pointing noise from the fit: scatter of each series' tool points about their mean.
+    let (mut ss, mut rows) = (0.0, 0usize);
+    let mut points = Vec::new();
+    let mut axes = Vec::new();
+    for s in &series {
+        let pts: Vec<Vector3<f64>> = s.iter().map(|q| prep.pose(q).position).collect();
+        let mean = pts.iter().sum::<Vector3<f64>>() / pts.len() as f64;
+        ss += pts.iter().map(|x| (x - mean).norm_squared()).sum::<f64>();
+        rows += pts.len();
+        points.push(mean);
+        axes.extend(s.iter().map(|q| prep.pose(q).rotation * Vector3::z()));
+    }
+    let dof = (3 * (rows - series.len())).saturating_sub(trial.free.len());
+    if dof == 0 {
+        return Err("observability: no redundancy to estimate the pointing noise".into());
+    }
+    let noise = (ss / dof as f64).sqrt().max(1e-9);
+    let mut new_rng = Rng::new(1 ^ 0x5eed);
+    let new_q: Vec<Vec<f64>> = (0..60).map(|_| random_q(model, &mut new_rng)).collect();
+    let priors: Vec<(usize, f64)> = problem
+        .params
+        .params
+        .iter()
+        .enumerate()
+        .filter_map(|(i, p)| p.prior.map(|(_, s)| (i, s)))
+        .collect();
+    let design = evaluate_design(
+        model,
+        p,
+        &series,
+        &free,
+        noise,
+        run.weak.tolerance,
+        &new_q,
+        &priors,
+    );
+    let target = target.unwrap_or(run.weak.tolerance);
+    // Candidate settings.
+    let mean_axis = axes.iter().sum::<Vector3<f64>>();
+    let data_axis = if mean_axis.norm() > 1e-9 {
+        mean_axis.normalize()
+    } else {
+        Vector3::z()
+    };
+    let (axis, cone, z_min, seed) = match plan {
+        Some(f) => {
+            let s = &f.spec;
+            let u = s.units.clone().unwrap_or_default();
+            let units = Units::parse(u.length.as_deref(), u.angle.as_deref())
+                .map_err(|m| format!("{}: {m}", f.file.display()))?;
+            let a = Vector3::from(s.approach.axis);
+            let cone = s.approach.cone * units.angle;
+            if !(a.iter().all(|v| v.is_finite()) && a.norm() > 1e-9)
+                || !(cone.is_finite() && cone > 0.0 && cone <= std::f64::consts::PI)
+            {
+                return Err(format!(
+                    "{}: approach: needs a non-zero axis and a cone in (0, 180] deg",
+                    f.file.display()
+                ));
+            }
+            (
+                a.normalize(),
+                cone,
+                s.keep_out.as_ref().map(|k| k.z_min * units.length),
+                s.seed.unwrap_or(1),
+            )
+        }
+        None => {
+            let spread = axes
+                .iter()
+                .map(|z| z.dot(&data_axis).clamp(-1.0, 1.0).acos())
+                .fold(0.0, f64::max);
+            (
+                data_axis,
+                spread.clamp(1f64.to_radians(), 90f64.to_radians()),
+                None,
+                1,
+            )
+        }
+    };
+    let set = CandidateSettings {
+        points,
+        axis,
+        cone,
+        z_min,
+        orientations: 120,
+        unit: (1e-3, "mm"),
+    };
+    let mut rng = Rng::new(seed);
+    let cands = candidates(model, &prep, &set, &mut rng)
+        .map_err(|m| format!("observability: series {m}"))?;
+    let all: Vec<Vec<Vec<f64>>> = cands
+        .iter()
+        .zip(&series)
+        .map(|(l, e)| {
+            e.iter()
+                .cloned()
+                .chain(l.iter().map(|c| c.q.clone()))
+                .collect()
+        })
+        .collect();
+    let m_all = information(model, p, &all, &free);
+    let scale: Vec<f64> = (0..n)
+        .map(|c| {
+            let v = m_all[(c, c)].sqrt();
+            if v > 0.0 { v } else { 1.0 }
+        })
+        .collect();
+    let scaled = |q: &[f64]| {
+        let j = point_jacobian(&prep, q, &free).1;
+        DMatrix::from_fn(3, n, |r, c| j[(r, c)] / scale[c])
+    };
+    let jac: Vec<Vec<DMatrix<f64>>> = cands
+        .iter()
+        .map(|s| s.iter().map(|c| scaled(&c.q)).collect())
+        .collect();
+    let fixed: Vec<Vec<DMatrix<f64>>> = series
+        .iter()
+        .map(|s| s.iter().map(|q| scaled(q)).collect())
+        .collect();
+    let lever = levers(model, p, &series, &free);
+    let prior: Vec<f64> = free
+        .iter()
+        .map(|i| {
+            priors
+                .iter()
+                .find(|(k, _)| k == i)
+                .map_or(0.0, |(_, s)| noise * noise / (s * s))
+        })
+        .collect();
+    let extension = extend(&jac, &fixed, &scale, &lever, noise, target, 500, &prior);
+    let added = extension
+        .added
+        .iter()
+        .zip(&cands)
+        .map(|(a, l)| a.iter().map(|&c| l[c].q.clone()).collect())
+        .collect();
+    Ok(CheckReport {
+        design,
+        free,
+        noise,
+        target,
+        extension,
+        added,
+        data: series,
+        names: model.params.params.iter().map(|p| p.name.clone()).collect(),
+        series: labels,
+    })
+}
+
+/// The text `kincal check` prints for a [`CheckReport`].
+pub fn check_text(r: &CheckReport) -> String {
+    let mut s = format!(
+        "observability: index O1 {:.4e}, pointing noise {:.4} mm (from the fit), predicted new-pose RMS {:.4} mm\n",
+        r.design.observability,
+        r.noise * 1e3,
+        r.design.new_pose_rms * 1e3
+    );
+    let name = |c: usize| r.free.get(c).map_or("?", |&i| r.names[i].as_str());
+    let e = &r.extension;
+    let added: usize = e.added.iter().map(Vec::len).sum();
+    let per: Vec<String> = e
+        .added
+        .iter()
+        .zip(&r.series)
+        .map(|(a, l)| format!("{l} +{}", a.len()))
+        .collect();
+    if e.before.1 <= r.target {
+        s.push_str(&format!(
+            "  weakest parameter `{}` moves the tool by ±{:.4} mm: below the target {:.4} mm already\n",
+            name(e.before.0),
+            e.before.1 * 1e3,
+            r.target * 1e3
+        ));
+    } else if e.reached {
+        s.push_str(&format!(
+            "  weakest parameter `{}` moves the tool by ±{:.4} mm; {added} more orientations ({}) would bring every parameter below {:.4} mm (weakest then `{}` ±{:.4} mm); `kincal plan` with `existing:` lists them\n",
+            name(e.before.0),
+            e.before.1 * 1e3,
+            per.join(", "),
+            r.target * 1e3,
+            name(e.after.0),
+            e.after.1 * 1e3
+        ));
+    } else {
+        s.push_str(&format!(
+            "  weakest parameter `{}` moves the tool by ±{:.4} mm; even {added} more orientations ({}) leave `{}` at ±{:.4} mm (target {:.4} mm): widen the cone (--plan) or add fixed points\n",
+            name(e.before.0),
+            e.before.1 * 1e3,
+            per.join(", "),
+            name(e.after.0),
+            e.after.1 * 1e3,
+            r.target * 1e3
+        ));
+    }
+    s
+}
+
+/// `check_text`'s content as JSON.
+pub fn check_json(r: &CheckReport) -> serde_json::Value {
+    let params: Vec<serde_json::Value> = r
+        .free
+        .iter()
+        .map(|&i| {
+            serde_json::json!({"name": r.names[i], "std": num(r.design.std[i]),
+                "weak": r.design.weak.iter().any(|w| w.index == i)})
+        })
+        .collect();
+    serde_json::json!({
+        "observability_index": num(r.design.observability),
+        "noise_mm": r.noise * 1e3,
+        "new_pose_rms_mm": num(r.design.new_pose_rms * 1e3),
+        "parameters": params,
+        "target_mm": r.target * 1e3,
+        "weakest_mm": num(r.extension.before.1 * 1e3),
+        "more_orientations": r.extension.added.iter().map(Vec::len).sum::<usize>(),
+        "more_per_series": r.extension.added.iter().map(Vec::len).collect::<Vec<_>>(),
+        "reached": r.extension.reached,
+    })
 }

@@ -505,3 +505,148 @@ fn weak_parameters_are_predicted_as_calibrate_finds_them() {
     let md = plan::plan_md(&p);
     assert!(md.contains("calibrate would hold it"), "{md}");
 }
+
+fn truth_vector(model: &KinematicModel, file: &Path) -> Vec<f64> {
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(file).unwrap()).unwrap();
+    let by_name: std::collections::HashMap<String, f64> = v["parameters"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| {
+            (
+                p["name"].as_str().unwrap().to_string(),
+                p["truth"].as_f64().unwrap(),
+            )
+        })
+        .collect();
+    model
+        .params
+        .params
+        .iter()
+        .map(|p| by_name[&p.name])
+        .collect()
+}
+
+#[test]
+fn check_on_the_shipped_example_says_how_many_more_orientations_and_calibrate_agrees() {
+    let config = configs().join("ur10e-fixed-point.yaml");
+    let run = kincal::calibrate::prepare(&config, None).unwrap();
+    let trial = kincal::calibrate::solve(&run, |_| {}).unwrap();
+    let r = plan::check(&run, &trial, None, Some(0.8e-3)).unwrap();
+    let model = &run.problem.model;
+    let names = |w: &[kincal::weak::WeakParam]| -> Vec<String> {
+        let mut v: Vec<String> = w
+            .iter()
+            .map(|w| model.params.params[w.index].name.clone())
+            .collect();
+        v.sort();
+        v
+    };
+    // The same weak parameters as calibrate, its stds, the simulated noise (0.08 mm).
+    assert_eq!(names(&r.design.weak), names(&trial.weak));
+    assert!((r.noise / 0.08e-3 - 1.0).abs() < 0.15, "noise {}", r.noise);
+    for &i in &trial.free {
+        let q = r.design.std[i] / trial.std[i];
+        assert!(
+            (0.8..=1.25).contains(&q),
+            "{}: {q}",
+            model.params.params[i].name
+        );
+    }
+    assert!(r.design.observability > 0.0 && r.design.new_pose_rms.is_finite());
+    let text = plan::check_text(&r);
+    eprintln!("{text}");
+    assert!(r.extension.before.1 > 0.8e-3 && r.extension.reached);
+    let more: usize = r.added.iter().map(Vec::len).sum();
+    assert!(
+        more > 0 && text.contains(&format!("{more} more orientations")),
+        "{text}"
+    );
+    // Do it: the true robot at the added orientations, then calibrate again: nothing weak.
+    let truth = truth_vector(model, &configs().join("data/ur10e-probe.truth.json"));
+    let (tp, est) = (
+        model.prepare(&truth),
+        model.prepare(&trial.x[..model.n_params()]),
+    );
+    let mut rng = Rng::new(5);
+    let mut csv = std::fs::read_to_string(configs().join("data/ur10e-probe.csv")).unwrap();
+    for ((label, data), added) in r.series.iter().zip(&r.data).zip(&r.added) {
+        let pts: Vec<Vector3<f64>> = data.iter().map(|q| tp.pose(q).position).collect();
+        let point = pts.iter().sum::<Vector3<f64>>() / pts.len() as f64;
+        for q in added {
+            let noise = Vector3::new(rng.normal(), rng.normal(), rng.normal()) * 0.08e-3;
+            let t = Target {
+                position: point + noise,
+                rotation: est.pose(q).rotation,
+                axis_only: false,
+            };
+            let qt = ik::solve(&tp, &model.limits, &t, q).unwrap();
+            csv.push_str(label);
+            for v in qt {
+                csv.push_str(&format!(",{v}"));
+            }
+            csv.push('\n');
+        }
+    }
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("data.csv"), csv).unwrap();
+    let robot = configs().join("../robots/ur10e.dh.yaml");
+    let cfg = std::fs::read_to_string(&config)
+        .unwrap()
+        .replace("../robots/ur10e.dh.yaml", &robot.display().to_string())
+        .replace("data/ur10e-probe.csv", "data.csv");
+    std::fs::write(dir.path().join("run.yaml"), cfg).unwrap();
+    let run2 =
+        kincal::calibrate::prepare(&dir.path().join("run.yaml"), Some(&dir.path().join("out")))
+            .unwrap();
+    let out2 = kincal::calibrate::solve(&run2, |_| {}).unwrap();
+    assert!(out2.weak.is_empty(), "{:?}", names(&out2.weak));
+    assert_eq!(out2.free, run2.ident.free);
+}
+
+#[test]
+#[cfg_attr(
+    not(kincal_shared_data),
+    ignore = "needs ../shared/data/mukca beside the project"
+)]
+fn check_on_the_mukca_data_reports_the_observability_of_its_probe_series() {
+    let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/mukca");
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = format!(
+        "robot: {{urdf: {d}/urdf/panda.urdf, base: panda_link0, tip: ball_link}}\nmodel: full\ntool: {{xyz: [0, 0, 0]}}\nparameters:\n  - {{match: \"*\", status: identify}}\nmeasurements:\n  - name: front\n    type: probe-point\n    series:\n      - {{name: hole_0, file: {d}/panda_1/front/hole_0.csv}}\n      - {{name: hole_1, file: {d}/panda_1/front/hole_1.csv}}\n",
+        d = data.display()
+    );
+    let path = dir.path().join("run.yaml");
+    std::fs::write(&path, cfg).unwrap();
+    let run = kincal::calibrate::prepare(&path, Some(&dir.path().join("out"))).unwrap();
+    let trial = kincal::calibrate::solve(&run, |_| {}).unwrap();
+    let r = plan::check(&run, &trial, None, None).unwrap();
+    eprintln!("{}", plan::check_text(&r));
+    let model = &run.problem.model;
+    let mut a: Vec<usize> = r.design.weak.iter().map(|w| w.index).collect();
+    let mut b: Vec<usize> = trial.weak.iter().map(|w| w.index).collect();
+    a.sort();
+    b.sort();
+    assert_eq!(a, b, "weak: plan vs calibrate");
+    // calibrate's own stds: the same for most parameters (median); a posterior std never
+    // exceeds its prior's (calibrate reports more than the 1 mm prior for `panda_joint6.z`,
+    // and about 1.56x the check's on the directions coupled to the scale, e.g. `tool.z`).
+    let mut ratios: Vec<f64> = Vec::new();
+    for &i in &trial.free {
+        let prior = run.problem.params.params[i]
+            .prior
+            .map_or(f64::INFINITY, |p| p.1);
+        assert!(
+            r.design.std[i] <= prior * (1.0 + 1e-9),
+            "{}",
+            model.params.params[i].name
+        );
+        ratios.push(r.design.std[i] / trial.std[i]);
+    }
+    ratios.sort_by(f64::total_cmp);
+    let median = ratios[ratios.len() / 2];
+    assert!((0.9..=1.1).contains(&median), "median {median}: {ratios:?}");
+    assert_eq!(r.series.len(), 2);
+    assert!(r.noise > 0.0 && r.noise < 1e-3, "noise {}", r.noise);
+}
