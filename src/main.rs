@@ -345,8 +345,7 @@ fn check_observability(
     match plan::check(run, trial, pf.as_ref(), target_std.map(|t| t * 1e-3)) {
         Ok(r) => Ok(Some(r)),
         Err(m) if plan_file.is_none() && m.starts_with("observability: only") => Ok(None),
-        Err(m) => Err(anyhow::anyhow!(m))
-            .with_context(|| format!("{}: observability", run.config.file.display())),
+        Err(m) => Err(anyhow::anyhow!(m)).with_context(|| run.config.file.display().to_string()),
     }
 }
 

@@ -1,5 +1,6 @@
 //! Experiment design (`kincal plan PLAN.yaml`): choose the probe orientations of a fixed-point
-//! experiment and predict its accuracy before anyone touches the robot.
+//! experiment and predict its accuracy before anyone touches the robot; and the same
+//! predictions for recorded data (`kincal check`, [`check`]).
 //!
 //! Method:
 //! 1. *Candidates*: per fixed point, tool axes sampled uniformly on the spherical cap of half
@@ -9,19 +10,31 @@
 //!    flange) below `keep_out.z_min` are dropped (the first joint's origin is fixed to the
 //!    base whatever the pose and is not checked).
 //! 2. *Identifiable set*: [`crate::identify::analyse`] on the probe problem of all candidates
-//!    (gauges and scale held exactly as in `calibrate`).
+//!    and the `existing:` poses (gauges and scale held exactly as in `calibrate`).
 //! 3. *Information matrix* of the probe criterion on the identifiable parameters: with the
 //!    fixed points as nuisance parameters eliminated, `M = sum_points sum_j (J_j - mean J)^T
 //!    (J_j - mean J)` (`J_j` the 3 x n tool-point Jacobian of pose `j`); with pointing noise of
-//!    standard deviation `noise` per axis the estimate's covariance is `noise^2 M^-1`.
+//!    standard deviation `noise` per axis the estimate's covariance is `noise^2 M^-1`. The
+//!    criterion calibrate minimises (eq. 8) weights a series of `m_s` poses by `m_s`, so with
+//!    unequal series (existing poses) the covariance is the sandwich `noise^2 A^-1 B A^-1`,
+//!    `A = sum m_s M_s`, `B = sum m_s^2 M_s`. Priors (the `full` model's default tolerances,
+//!    as calibrate) add `1 / sigma^2`.
 //! 4. *Selection*: D-optimal (maximise `log det M` on unit-scaled columns): greedy add-one
 //!    (rank-3 updates, a tiny ridge until `M` is regular), then Fedorov exchange passes within
-//!    each point until no swap improves `log det M`.
-//! 5. *Predictions* for the planned and for as many random orientations from the same cone:
-//!    per-parameter std, the observability index `O1 = (prod sigma_i)^(1/n) / sqrt(poses)` of
-//!    the unit-scaled centred Jacobian, and the predicted new-pose RMS: the expected RMS tool
-//!    point error on 60 random joint vectors after the best rigid alignment (linearised:
-//!    rigid motions projected out), `sqrt(trace(P J C J^T P) / 60)`.
+//!    each point until no swap improves `log det M`; the existing poses are fixed members.
+//! 5. *Predictions* for the planned and for as many random orientations from the same cone
+//!    (each with the existing poses): the parameters calibrate would find *weak* and hold
+//!    ([`crate::weak::select`] on its normal matrix, noise and levers, tolerance
+//!    `weak_tolerance`), per-parameter std of the others, the observability index
+//!    `O1 = (prod sigma_i)^(1/n) / sqrt(poses)` of the centred Jacobian with angle columns
+//!    multiplied by the arm's [`reach`] (so it depends on the poses only), and the predicted
+//!    new-pose RMS: the expected RMS tool point error on 60 random joint vectors after the best
+//!    rigid alignment (linearised: rigid motions projected out), `sqrt(trace(P J C J^T P) / 60)`.
+//!
+//! The plan linearises at the given TCP. On a joint axis (e.g. `[0, 0, 150]` on the UR10e's
+//! last axis) `wrist_2_joint.theta/.a` and `.d/.alpha` are equivalent pairs: the plan reports
+//! one of each unidentifiable; calibrate, starting from a pivot TCP a hair off the axis, finds
+//! all four identifiable and holds one of each pair as weak. Both give the same tool points.
 
 use crate::config::{RobotConfig, UnitsConfig};
 use crate::identify::{self, Verdict};
@@ -862,6 +875,8 @@ pub struct CandidateSettings {
     pub orientations: usize,
     /// Metres per display length unit and its name (for messages).
     pub unit: (f64, &'static str),
+    /// How messages name each point (`points[0]`, ...).
+    pub labels: Vec<String>,
 }
 
 /// Candidate poses per point: IK on `prep` over orientations sampled in the cone (several
@@ -902,8 +917,12 @@ fn candidates(
         if seeds.is_empty() {
             let pt = target_p / set.unit.0;
             return Err(format!(
-                "points[{k}]: [{}, {}, {}] {} is not reachable by the robot with the tool axis near approach.axis (within the joint limits)",
-                pt.x, pt.y, pt.z, set.unit.1
+                "{}: [{:.3}, {:.3}, {:.3}] {} is not reachable by the robot with the tool axis near approach.axis (within the joint limits)",
+                set.labels.get(k).map_or("a point", String::as_str),
+                pt.x,
+                pt.y,
+                pt.z,
+                set.unit.1
             ));
         }
         let mut list: Vec<Candidate> = Vec::new();
@@ -1117,6 +1136,9 @@ pub fn run(file: &PlanFile) -> Result<Plan, PlanError> {
         z_min,
         orientations: orientations_per_point(per_point),
         unit: (l, units.length_name),
+        labels: (0..spec.points.len())
+            .map(|k| format!("points[{k}]"))
+            .collect(),
     };
     let cands = candidates(&model, &prep, &set, &mut rng).map_err(|m| file.invalid(m))?;
     for (k, list) in cands.iter().enumerate() {
@@ -1396,7 +1418,7 @@ pub fn plan_md(plan: &Plan) -> String {
     designs.push(("planned", &plan.planned));
     designs.push(("random (same count)", &plan.random));
     s.push_str(&format!(
-        "| |{}|\n|---|{}\n",
+        "| |{}\n|---|{}\n",
         designs
             .iter()
             .map(|d| format!(" {} |", d.0))
@@ -1679,9 +1701,9 @@ pub fn check(
                 .map_err(|m| format!("{}: {m}", f.file.display()))?;
             let a = Vector3::from(s.approach.axis);
             let cone = s.approach.cone * units.angle;
-            if !(a.iter().all(|v| v.is_finite()) && a.norm() > 1e-9)
-                || !(cone.is_finite() && cone > 0.0 && cone <= std::f64::consts::PI)
-            {
+            let axis_ok = a.iter().all(|v| v.is_finite()) && a.norm() > 1e-9;
+            let cone_ok = cone.is_finite() && cone > 0.0 && cone <= std::f64::consts::PI;
+            if !(axis_ok && cone_ok) {
                 return Err(format!(
                     "{}: approach: needs a non-zero axis and a cone in (0, 180] deg",
                     f.file.display()
@@ -1714,10 +1736,13 @@ pub fn check(
         z_min,
         orientations: 120,
         unit: (1e-3, "mm"),
+        labels: labels
+            .iter()
+            .map(|l| format!("observability: the fixed point of series `{l}`"))
+            .collect(),
     };
     let mut rng = Rng::new(seed);
-    let cands = candidates(model, &prep, &set, &mut rng)
-        .map_err(|m| format!("observability: series {m}"))?;
+    let cands = candidates(model, &prep, &set, &mut rng)?;
     let all: Vec<Vec<Vec<f64>>> = cands
         .iter()
         .zip(&series)

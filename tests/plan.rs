@@ -650,3 +650,59 @@ fn check_on_the_mukca_data_reports_the_observability_of_its_probe_series() {
     assert_eq!(r.series.len(), 2);
     assert!(r.noise > 0.0 && r.noise < 1e-3, "noise {}", r.noise);
 }
+
+#[test]
+fn check_with_a_plan_takes_its_cone_and_keep_out_plane() {
+    let config = configs().join("ur10e-fixed-point.yaml");
+    let run = kincal::calibrate::prepare(&config, None).unwrap();
+    let trial = kincal::calibrate::solve(&run, |_| {}).unwrap();
+    let model = &run.problem.model;
+    let est = model.prepare(&trial.x[..model.n_params()]);
+    // The data's mean tool axis as the plan's approach axis.
+    let (_, data) = {
+        let r = plan::check(&run, &trial, None, None).unwrap();
+        (r.series, r.data)
+    };
+    let axis: Vector3<f64> = data
+        .iter()
+        .flatten()
+        .map(|q| est.pose(q).rotation * Vector3::z())
+        .sum::<Vector3<f64>>()
+        .normalize();
+    let dir = tempfile::tempdir().unwrap();
+    let text = UR10E_PLAN
+        .replace(
+            "../robots/ur10e.dh.yaml",
+            &configs()
+                .join("../robots/ur10e.dh.yaml")
+                .display()
+                .to_string(),
+        )
+        .replace(
+            "axis: [0, 0, -1], cone: 45",
+            &format!("axis: [{}, {}, {}], cone: 30", axis.x, axis.y, axis.z),
+        )
+        .replace("z_min: -50", "z_min: 100");
+    let path = dir.path().join("plan.yaml");
+    std::fs::write(&path, text).unwrap();
+    let pf = PlanFile::load(&path).unwrap();
+    let r = plan::check(&run, &trial, Some(&pf), Some(0.8e-3)).unwrap();
+    assert!(r.extension.reached, "{}", plan::check_text(&r));
+    for q in r.added.iter().flatten() {
+        let t = est.pose(q).rotation * Vector3::z();
+        assert!(t.dot(&axis) >= 30f64.to_radians().cos() - 1e-6);
+        for (v, (lo, hi)) in q.iter().zip(&model.limits) {
+            assert!(lo.is_none_or(|lo| *v >= lo) && hi.is_none_or(|hi| *v <= hi));
+        }
+        for o in plan::joint_origins(model, q).iter().skip(1) {
+            assert!(o.z > 0.100, "joint origin at z {} m", o.z);
+        }
+    }
+    // A plan whose cone cannot reach the data's points is a clear error naming the series.
+    let bad = PlanFile::parse(UR10E_PLAN, &configs().join("plan-ur10e.yaml")).unwrap();
+    let err = plan::check(&run, &trial, Some(&bad), None).unwrap_err();
+    assert!(
+        err.contains("series `p") && err.contains("not reachable"),
+        "{err}"
+    );
+}
