@@ -855,6 +855,10 @@ pub fn params_with(model: &KinematicModel, values: &[f64]) -> ParamSet {
     ps
 }
 
+/// How far (m) the mean nominal tool point of an existing series may be from its fixed point
+/// (the nominal model and the approximate TCP are off by millimetres, a wrong point by far more).
+pub const EXISTING_TOLERANCE: f64 = 0.05;
+
 /// Number of orientations sampled per point.
 fn orientations_per_point(per_point: usize) -> usize {
     (6 * per_point).clamp(60, 400)
@@ -1126,6 +1130,30 @@ pub fn run(file: &PlanFile) -> Result<Plan, PlanError> {
         None => vec![Vec::new(); points.len()],
     };
     let prep = model.prepare(&nominal);
+    // The existing poses of a point must reach it (nominal model, the plan's TCP).
+    for (k, s) in existing.iter().enumerate() {
+        if s.is_empty() {
+            continue;
+        }
+        let mean = s
+            .iter()
+            .map(|q| prep.pose(q).position)
+            .sum::<Vector3<f64>>()
+            / s.len() as f64;
+        let off = (mean - points[k]).norm();
+        if off > EXISTING_TOLERANCE {
+            let m = mean / l;
+            return Err(file.invalid(format!(
+                "existing: the poses of point {k} put the tool at [{:.1}, {:.1}, {:.1}] {} on average, {:.1} {} from points[{k}]: give the fixed points of the existing data in `points` (in their order, or label the rows p0, p1, ...)",
+                m.x,
+                m.y,
+                m.z,
+                units.length_name,
+                off / l,
+                units.length_name
+            )));
+        }
+    }
     let per_point = spec.poses_per_point;
     let mut rng = Rng::new(spec.seed.unwrap_or(1));
     // 1. Candidates.

@@ -411,6 +411,15 @@ fn existing_poses_are_kept_and_the_plan_says_which_to_add() {
         err.contains("test-plan.yaml") && err.contains("existing") && err.contains("have.csv"),
         "{err}"
     );
+    // Poses of other fixed points (the shipped example's data) are refused, not mixed in.
+    std::fs::copy(configs().join("data/ur10e-probe.csv"), &path).unwrap();
+    let err = plan_text(&text).unwrap_err();
+    assert!(
+        err.contains("test-plan.yaml")
+            && err.contains("existing")
+            && err.contains("from points[0]"),
+        "{err}"
+    );
 }
 
 #[test]
