@@ -302,7 +302,7 @@ fn cmd_check(
         println!(
             "{}",
             serde_json::to_string_pretty(
-                &serde_json::json!({"estimated": verdicts.iter().filter(|v| matches!(v, kincal::identify::Verdict::Estimated)).count(), "parameters": rows, "notes": run.ident.notes, "warnings": run.warnings.iter().chain(&trial.warnings).collect::<Vec<_>>(), "observability": observability.as_ref().map(plan::check_json)})
+                &serde_json::json!({"estimated": verdicts.iter().filter(|v| matches!(v, kincal::identify::Verdict::Estimated)).count(), "parameters": rows, "notes": run.ident.notes, "warnings": run.warnings.iter().chain(&trial.warnings).collect::<Vec<_>>(), "observability": observability.as_ref().ok().map(plan::check_json)})
             )?
         );
     } else if !cli.quiet {
@@ -316,8 +316,9 @@ fn cmd_check(
             run.problem.n_residuals
         );
         print!("{}", identifiability_table(&run, verdicts));
-        if let Some(r) = &observability {
-            print!("{}", plan::check_text(r));
+        match &observability {
+            Ok(r) => print!("{}", plan::check_text(r)),
+            Err(m) => println!("{m}"),
         }
         for w in run.warnings.iter().chain(&trial.warnings) {
             println!("  warning: {w}");
@@ -328,23 +329,24 @@ fn cmd_check(
     Ok(())
 }
 
-/// `kincal check`'s observability part ([`plan::check`]): `None` for runs that are not pure
-/// probe-point runs; a bad `--plan` or `--target-std` is an error.
+/// `kincal check`'s observability part ([`plan::check`]). Without `--plan` a run it cannot
+/// assess (not all probe-point, unreachable candidates) is a note (`Err` inside); with it, or
+/// with a bad `--target-std`, an error.
 fn check_observability(
     run: &Run,
     trial: &calibrate::Outcome,
     plan_file: Option<&Path>,
     target_std: Option<f64>,
-) -> Result<Option<plan::CheckReport>> {
+) -> Result<std::result::Result<plan::CheckReport, String>> {
     if let Some(t) = target_std
         && !(t.is_finite() && t > 0.0)
     {
-        anyhow::bail!("--target-std: must be a positive length in mm, got {t}");
+        bail!("--target-std: must be a positive length in mm, got {t}");
     }
     let pf = plan_file.map(plan::PlanFile::load).transpose()?;
     match plan::check(run, trial, pf.as_ref(), target_std.map(|t| t * 1e-3)) {
-        Ok(r) => Ok(Some(r)),
-        Err(m) if plan_file.is_none() && m.starts_with("observability: only") => Ok(None),
+        Ok(r) => Ok(Ok(r)),
+        Err(m) if plan_file.is_none() => Ok(Err(m)),
         Err(m) => Err(anyhow::anyhow!(m)).with_context(|| run.config.file.display().to_string()),
     }
 }

@@ -1647,7 +1647,7 @@ pub fn check(
         .find(|i| i.type_name != "probe-point")
     {
         return Err(format!(
-            "observability: only for probe-point runs (measurement `{}` is {})",
+            "observability: not reported (only for runs whose measurements are all probe-point; `{}` is {})",
             i.name, i.type_name
         ));
     }
