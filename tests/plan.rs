@@ -141,8 +141,22 @@ fn simulate(
         .collect()
 }
 
-/// Calibrate the plan's identifiable parameters from the nominal start.
+/// The parameters `calibrate` estimates on the planned poses: the identifiable ones less the
+/// ones the plan predicts weak (held).
+fn kept(p: &Plan) -> Vec<usize> {
+    p.free
+        .iter()
+        .copied()
+        .filter(|&i| !p.planned.weak.iter().any(|w| w.index == i))
+        .collect()
+}
+
+/// Calibrate the plan's estimated parameters from the nominal start.
 fn calibrate(p: &Plan, data: &[Vec<Vec<f64>>]) -> Vec<f64> {
+    calibrate_free(p, data, &kept(p))
+}
+
+fn calibrate_free(p: &Plan, data: &[Vec<Vec<f64>>], free: &[usize]) -> Vec<f64> {
     let problem = probe_problem(
         &p.model,
         plan::params_with(&p.model, &p.nominal),
@@ -152,10 +166,10 @@ fn calibrate(p: &Plan, data: &[Vec<Vec<f64>>]) -> Vec<f64> {
     .unwrap();
     let fp = FreeProblem {
         problem: &problem,
-        free: &p.free,
+        free,
         base: p.nominal.clone(),
     };
-    let z0: Vec<f64> = p.free.iter().map(|&i| p.nominal[i]).collect();
+    let z0: Vec<f64> = free.iter().map(|&i| p.nominal[i]).collect();
     let st = lm::Settings {
         delta: 0.0,
         x_tol: 1e-14,
@@ -178,37 +192,56 @@ fn truth_of(p: &Plan, rng: &mut Rng) -> Vec<f64> {
     truth
 }
 
+/// Scatter / predicted std per estimated parameter over `draws` simulated calibrations of the
+/// planned experiment (existing poses included) on a hidden truth.
+fn scatter_ratios(p: &Plan, draws: usize, seed: u64) -> Vec<(usize, f64)> {
+    let mut rng = Rng::new(seed);
+    let truth = truth_of(p, &mut rng);
+    let all: Vec<Vec<Vec<f64>>> = p
+        .existing
+        .iter()
+        .zip(&p.series)
+        .map(|(e, s)| e.iter().chain(s).cloned().collect())
+        .collect();
+    let est: Vec<Vec<f64>> = (0..draws)
+        .map(|_| calibrate(p, &simulate(p, &all, &truth, &mut rng)))
+        .collect();
+    kept(p)
+        .into_iter()
+        .map(|i| {
+            let mean = est.iter().map(|x| x[i]).sum::<f64>() / draws as f64;
+            let var = est.iter().map(|x| (x[i] - mean).powi(2)).sum::<f64>() / (draws - 1) as f64;
+            (i, var.sqrt() / p.planned.std[i])
+        })
+        .collect()
+}
+
+/// With 200 draws the sampling error of a std is 1/sqrt(2 * 199) = 5 %: the 25 % band is five
+/// standard errors wide.
+fn assert_scatter_matches(p: &Plan, seed: u64) {
+    let ratios = scatter_ratios(p, 200, seed);
+    for (i, r) in &ratios {
+        eprintln!(
+            "{}: scatter / predicted = {r:.3}",
+            p.model.params.params[*i].name
+        );
+    }
+    for (i, r) in &ratios {
+        assert!(
+            (0.75..=1.25).contains(r),
+            "{}: scatter / predicted std {r}",
+            p.model.params.params[*i].name
+        );
+    }
+    let mean = ratios.iter().map(|r| r.1).sum::<f64>() / ratios.len() as f64;
+    assert!((0.9..=1.1).contains(&mean), "mean ratio {mean}");
+}
+
 #[test]
 fn predicted_stds_match_the_scatter_of_simulated_calibrations() {
     let p = plan_text(&with_seed(1, 12)).unwrap();
-    let mut rng = Rng::new(99);
-    let truth = truth_of(&p, &mut rng);
-    let draws = 40;
-    let mut est: Vec<Vec<f64>> = Vec::new();
-    for _ in 0..draws {
-        let data = simulate(&p, &p.series, &truth, &mut rng);
-        est.push(calibrate(&p, &data));
-    }
-    let mut ratios = Vec::new();
-    for &i in &p.free {
-        let mean = est.iter().map(|x| x[i]).sum::<f64>() / draws as f64;
-        let var = est.iter().map(|x| (x[i] - mean).powi(2)).sum::<f64>() / (draws - 1) as f64;
-        let ratio = var.sqrt() / p.planned.std[i];
-        eprintln!(
-            "{}: scatter / predicted = {ratio:.3}",
-            p.model.params.params[i].name
-        );
-        ratios.push(ratio);
-    }
-    for (r, &i) in ratios.iter().zip(&p.free) {
-        assert!(
-            (0.7..=1.4).contains(r),
-            "{}: scatter / predicted std {r}",
-            p.model.params.params[i].name
-        );
-    }
-    let mean = ratios.iter().sum::<f64>() / ratios.len() as f64;
-    assert!((0.85..=1.15).contains(&mean), "mean ratio {mean}");
+    assert!(p.planned.weak.is_empty(), "{:?}", p.planned.weak);
+    assert_scatter_matches(&p, 99);
 }
 
 /// RMS (m) of the estimate's tool points against the truth's on new random poses, after the
@@ -321,4 +354,364 @@ fn impossible_requests_are_refused_with_clear_errors() {
             assert!(err.contains(n), "`{n}` missing in: {err}");
         }
     }
+}
+
+/// Write `series` as a CSV in the project's format with the given series labels.
+fn write_series(p: &Plan, series: &[Vec<Vec<f64>>], labels: &[&str], path: &Path) {
+    let mut s = format!("series,{}\n", p.model.joint_names.join(","));
+    for (k, list) in series.iter().enumerate() {
+        for q in list {
+            s.push_str(labels[k]);
+            for v in q {
+                s.push_str(&format!(",{v}"));
+            }
+            s.push('\n');
+        }
+    }
+    std::fs::write(path, s).unwrap();
+}
+
+#[test]
+fn existing_poses_are_kept_and_the_plan_says_which_to_add() {
+    let first = plan_text(&with_seed(1, 6)).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("have.csv");
+    std::fs::write(&path, plan::poses_csv(&first)).unwrap();
+    let text = format!("{}existing: {}\n", with_seed(2, 4), path.display());
+    let p = plan_text(&text).unwrap();
+    assert_eq!(p.existing, first.series);
+    assert_eq!(p.series.iter().map(Vec::len).collect::<Vec<_>>(), [4; 3]);
+    // poses.csv holds only the added poses; plan.md/json list them apart from the existing.
+    let csv = plan::poses_csv(&p);
+    assert_eq!(csv.lines().count(), 1 + 12);
+    for q in first.series.iter().flatten() {
+        assert!(!p.series.iter().flatten().any(|x| x == q));
+    }
+    let md = plan::plan_md(&p);
+    assert!(md.contains("add these 12"), "{md}");
+    assert!(md.contains("existing only"));
+    let json = plan::plan_json(&p);
+    assert_eq!(json["added_poses"].as_array().unwrap().len(), 12);
+    assert_eq!(json["existing_per_point"], serde_json::json!([6, 6, 6]));
+    // The additions improve on the existing poses alone, and on random additions.
+    let e = p.existing_design.as_ref().unwrap();
+    assert!(p.planned.log_det > e.log_det);
+    assert!(p.planned.log_det > p.random.log_det);
+    assert!(p.planned.new_pose_rms < e.new_pose_rms);
+    for &i in &p.free {
+        assert!(p.planned.std[i] <= e.std[i] * (1.0 + 1e-9), "{i}");
+    }
+    // Series named otherwise are matched to the points in order; a wrong count is refused.
+    write_series(&first, &first.series, &["a", "b", "c"], &path);
+    let q = plan_text(&text).unwrap();
+    assert_eq!(q.existing, first.series);
+    write_series(&first, &first.series[..2], &["a", "b"], &path);
+    let err = plan_text(&text).unwrap_err();
+    assert!(
+        err.contains("test-plan.yaml") && err.contains("existing") && err.contains("have.csv"),
+        "{err}"
+    );
+    // Poses of other fixed points (the shipped example's data) are refused, not mixed in.
+    std::fs::copy(configs().join("data/ur10e-probe.csv"), &path).unwrap();
+    let err = plan_text(&text).unwrap_err();
+    assert!(
+        err.contains("test-plan.yaml")
+            && err.contains("existing")
+            && err.contains("from points[0]"),
+        "{err}"
+    );
+}
+
+#[test]
+fn predicted_stds_match_the_scatter_with_unequal_series_from_existing_poses() {
+    // Existing poses at the first point only: 14, 6 and 6 poses per point, so the
+    // criterion's per-series weighting (sqrt(m) residuals) matters.
+    let first = plan_text(&with_seed(3, 8)).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("have.csv");
+    write_series(&first, &first.series[..1], &["p0"], &path);
+    let text = format!("{}existing: {}\n", with_seed(4, 6), path.display());
+    let p = plan_text(&text).unwrap();
+    assert_eq!(
+        p.existing.iter().map(Vec::len).collect::<Vec<_>>(),
+        [8, 0, 0]
+    );
+    assert_scatter_matches(&p, 5);
+}
+
+/// Simulate the plan `text` on a hidden truth and run `kincal calibrate` (pivot TCP start,
+/// `identify` rule) on the data: the plan and the run's outcome.
+fn calibrate_run(
+    text: &str,
+    seed: u64,
+) -> (Plan, kincal::calibrate::Run, kincal::calibrate::Outcome) {
+    let p = plan_text(text).unwrap();
+    let mut rng = Rng::new(seed);
+    let truth = truth_of(&p, &mut rng);
+    let data = simulate(&p, &p.series, &truth, &mut rng);
+    let dir = tempfile::tempdir().unwrap();
+    write_series(&p, &data, &["p0", "p1", "p2"], &dir.path().join("data.csv"));
+    let robot = configs().join("../robots/ur10e.dh.yaml");
+    let cfg = format!(
+        "robot: {{dh: {}}}\nmodel: dh\nunits: {{length: mm, angle: deg}}\ntool: {{init: pivot}}\nparameters:\n  - {{match: \"*\", status: identify}}\nmeasurements:\n  - {{name: points, type: probe-point, file: data.csv}}\n",
+        robot.display()
+    );
+    let path = dir.path().join("run.yaml");
+    std::fs::write(&path, cfg).unwrap();
+    let run = kincal::calibrate::prepare(&path, Some(&dir.path().join("out"))).unwrap();
+    let out = kincal::calibrate::solve(&run, |_| {}).unwrap();
+    (p, run, out)
+}
+
+#[test]
+fn calibrate_on_the_planned_experiment_estimates_the_planned_set_with_the_predicted_stds() {
+    // A TCP off the last joint axis (on it, `wrist_2_joint.theta/.a` and `.d/.alpha` are
+    // equivalent pairs: the plan reports one of each unidentifiable, calibrate, starting from
+    // a pivot TCP a hair off the axis, holds one of each as weak: the same tool points).
+    let text = with_seed(1, 12).replace("xyz: [0, 0, 150]", "xyz: [30, -20, 150]");
+    let (p, run, out) = calibrate_run(&text, 17);
+    // Same identifiable set (gauges and scale held the same way), the same weak ones held.
+    assert_eq!(run.ident.free, p.free);
+    assert_eq!(out.free, kept(&p));
+    // Its own uncertainty (noise estimated from the residuals: ~8 % sampling error) agrees.
+    for &i in &kept(&p) {
+        let r = out.std[i] / p.planned.std[i];
+        eprintln!(
+            "{}: calibrate std / planned = {r:.3}",
+            p.model.params.params[i].name
+        );
+        assert!(
+            (0.75..=1.25).contains(&r),
+            "{}: {r}",
+            p.model.params.params[i].name
+        );
+    }
+}
+
+#[test]
+fn weak_parameters_are_predicted_as_calibrate_finds_them() {
+    // Few poses, much noise: the plan predicts which parameters calibrate will hold.
+    let text = with_seed(1, 8)
+        .replace("noise: 0.08", "noise: 1.5")
+        .replace("xyz: [0, 0, 150]", "xyz: [30, -20, 150]");
+    let names = |p: &Plan, w: &[kincal::weak::WeakParam]| -> Vec<String> {
+        let mut v: Vec<String> = w
+            .iter()
+            .map(|w| p.model.params.params[w.index].name.clone())
+            .collect();
+        v.sort();
+        v
+    };
+    let (p, _, out) = calibrate_run(&text, 3);
+    let planned = names(&p, &p.planned.weak);
+    eprintln!(
+        "plan weak {planned:?}, calibrate weak {:?}",
+        names(&p, &out.weak)
+    );
+    assert!(!planned.is_empty());
+    assert_eq!(planned, names(&p, &out.weak));
+    assert_eq!(out.free, kept(&p));
+    let md = plan::plan_md(&p);
+    assert!(md.contains("calibrate would hold it"), "{md}");
+}
+
+fn truth_vector(model: &KinematicModel, file: &Path) -> Vec<f64> {
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(file).unwrap()).unwrap();
+    let by_name: std::collections::HashMap<String, f64> = v["parameters"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| {
+            (
+                p["name"].as_str().unwrap().to_string(),
+                p["truth"].as_f64().unwrap(),
+            )
+        })
+        .collect();
+    model
+        .params
+        .params
+        .iter()
+        .map(|p| by_name[&p.name])
+        .collect()
+}
+
+#[test]
+fn check_on_the_shipped_example_says_how_many_more_orientations_and_calibrate_agrees() {
+    let config = configs().join("ur10e-fixed-point.yaml");
+    let run = kincal::calibrate::prepare(&config, None).unwrap();
+    let trial = kincal::calibrate::solve(&run, |_| {}).unwrap();
+    let r = plan::check(&run, &trial, None, Some(0.8e-3)).unwrap();
+    let model = &run.problem.model;
+    let names = |w: &[kincal::weak::WeakParam]| -> Vec<String> {
+        let mut v: Vec<String> = w
+            .iter()
+            .map(|w| model.params.params[w.index].name.clone())
+            .collect();
+        v.sort();
+        v
+    };
+    // The same weak parameters as calibrate, its stds, the simulated noise (0.08 mm).
+    assert_eq!(names(&r.design.weak), names(&trial.weak));
+    assert!((r.noise / 0.08e-3 - 1.0).abs() < 0.15, "noise {}", r.noise);
+    for &i in &trial.free {
+        let q = r.design.std[i] / trial.std[i];
+        assert!(
+            (0.8..=1.25).contains(&q),
+            "{}: {q}",
+            model.params.params[i].name
+        );
+    }
+    assert!(r.design.observability > 0.0 && r.design.new_pose_rms.is_finite());
+    let text = plan::check_text(&r);
+    eprintln!("{text}");
+    assert!(r.extension.before.1 > 0.8e-3 && r.extension.reached);
+    let more: usize = r.added.iter().map(Vec::len).sum();
+    assert!(
+        more > 0 && text.contains(&format!("{more} more orientations")),
+        "{text}"
+    );
+    // Do it: the true robot at the added orientations, then calibrate again: nothing weak.
+    let truth = truth_vector(model, &configs().join("data/ur10e-probe.truth.json"));
+    let (tp, est) = (
+        model.prepare(&truth),
+        model.prepare(&trial.x[..model.n_params()]),
+    );
+    let mut rng = Rng::new(5);
+    let mut csv = std::fs::read_to_string(configs().join("data/ur10e-probe.csv")).unwrap();
+    for ((label, data), added) in r.series.iter().zip(&r.data).zip(&r.added) {
+        let pts: Vec<Vector3<f64>> = data.iter().map(|q| tp.pose(q).position).collect();
+        let point = pts.iter().sum::<Vector3<f64>>() / pts.len() as f64;
+        for q in added {
+            let noise = Vector3::new(rng.normal(), rng.normal(), rng.normal()) * 0.08e-3;
+            let t = Target {
+                position: point + noise,
+                rotation: est.pose(q).rotation,
+                axis_only: false,
+            };
+            let qt = ik::solve(&tp, &model.limits, &t, q).unwrap();
+            csv.push_str(label);
+            for v in qt {
+                csv.push_str(&format!(",{v}"));
+            }
+            csv.push('\n');
+        }
+    }
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("data.csv"), csv).unwrap();
+    let robot = configs().join("../robots/ur10e.dh.yaml");
+    let cfg = std::fs::read_to_string(&config)
+        .unwrap()
+        .replace("../robots/ur10e.dh.yaml", &robot.display().to_string())
+        .replace("data/ur10e-probe.csv", "data.csv");
+    std::fs::write(dir.path().join("run.yaml"), cfg).unwrap();
+    let run2 =
+        kincal::calibrate::prepare(&dir.path().join("run.yaml"), Some(&dir.path().join("out")))
+            .unwrap();
+    let out2 = kincal::calibrate::solve(&run2, |_| {}).unwrap();
+    assert!(out2.weak.is_empty(), "{:?}", names(&out2.weak));
+    assert_eq!(out2.free, run2.ident.free);
+}
+
+#[test]
+#[cfg_attr(
+    not(kincal_shared_data),
+    ignore = "needs ../shared/data/mukca beside the project"
+)]
+fn check_on_the_mukca_data_reports_the_observability_of_its_probe_series() {
+    let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/mukca");
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = format!(
+        "robot: {{urdf: {d}/urdf/panda.urdf, base: panda_link0, tip: ball_link}}\nmodel: full\ntool: {{xyz: [0, 0, 0]}}\nparameters:\n  - {{match: \"*\", status: identify}}\nmeasurements:\n  - name: front\n    type: probe-point\n    series:\n      - {{name: hole_0, file: {d}/panda_1/front/hole_0.csv}}\n      - {{name: hole_1, file: {d}/panda_1/front/hole_1.csv}}\n",
+        d = data.display()
+    );
+    let path = dir.path().join("run.yaml");
+    std::fs::write(&path, cfg).unwrap();
+    let run = kincal::calibrate::prepare(&path, Some(&dir.path().join("out"))).unwrap();
+    let trial = kincal::calibrate::solve(&run, |_| {}).unwrap();
+    let r = plan::check(&run, &trial, None, None).unwrap();
+    eprintln!("{}", plan::check_text(&r));
+    let model = &run.problem.model;
+    let mut a: Vec<usize> = r.design.weak.iter().map(|w| w.index).collect();
+    let mut b: Vec<usize> = trial.weak.iter().map(|w| w.index).collect();
+    a.sort();
+    b.sort();
+    assert_eq!(a, b, "weak: plan vs calibrate");
+    // calibrate's own stds: the same for most parameters (median); a posterior std never
+    // exceeds its prior's (calibrate reports more than the 1 mm prior for `panda_joint6.z`,
+    // and about 1.56x the check's on the directions coupled to the scale, e.g. `tool.z`).
+    let mut ratios: Vec<f64> = Vec::new();
+    for &i in &trial.free {
+        let prior = run.problem.params.params[i]
+            .prior
+            .map_or(f64::INFINITY, |p| p.1);
+        assert!(
+            r.design.std[i] <= prior * (1.0 + 1e-9),
+            "{}",
+            model.params.params[i].name
+        );
+        ratios.push(r.design.std[i] / trial.std[i]);
+    }
+    ratios.sort_by(f64::total_cmp);
+    let median = ratios[ratios.len() / 2];
+    assert!((0.9..=1.1).contains(&median), "median {median}: {ratios:?}");
+    assert_eq!(r.series.len(), 2);
+    assert!(r.noise > 0.0 && r.noise < 1e-3, "noise {}", r.noise);
+}
+
+#[test]
+fn check_with_a_plan_takes_its_cone_and_keep_out_plane() {
+    let config = configs().join("ur10e-fixed-point.yaml");
+    let run = kincal::calibrate::prepare(&config, None).unwrap();
+    let trial = kincal::calibrate::solve(&run, |_| {}).unwrap();
+    let model = &run.problem.model;
+    let est = model.prepare(&trial.x[..model.n_params()]);
+    // The data's mean tool axis as the plan's approach axis.
+    let (_, data) = {
+        let r = plan::check(&run, &trial, None, None).unwrap();
+        (r.series, r.data)
+    };
+    let axis: Vector3<f64> = data
+        .iter()
+        .flatten()
+        .map(|q| est.pose(q).rotation * Vector3::z())
+        .sum::<Vector3<f64>>()
+        .normalize();
+    let dir = tempfile::tempdir().unwrap();
+    let text = UR10E_PLAN
+        .replace(
+            "../robots/ur10e.dh.yaml",
+            &configs()
+                .join("../robots/ur10e.dh.yaml")
+                .display()
+                .to_string(),
+        )
+        .replace(
+            "axis: [0, 0, -1], cone: 45",
+            &format!("axis: [{}, {}, {}], cone: 30", axis.x, axis.y, axis.z),
+        )
+        .replace("z_min: -50", "z_min: 100");
+    let path = dir.path().join("plan.yaml");
+    std::fs::write(&path, text).unwrap();
+    let pf = PlanFile::load(&path).unwrap();
+    let r = plan::check(&run, &trial, Some(&pf), Some(0.8e-3)).unwrap();
+    assert!(r.extension.reached, "{}", plan::check_text(&r));
+    for q in r.added.iter().flatten() {
+        let t = est.pose(q).rotation * Vector3::z();
+        assert!(t.dot(&axis) >= 30f64.to_radians().cos() - 1e-6);
+        for (v, (lo, hi)) in q.iter().zip(&model.limits) {
+            assert!(lo.is_none_or(|lo| *v >= lo) && hi.is_none_or(|hi| *v <= hi));
+        }
+        for o in plan::joint_origins(model, q).iter().skip(1) {
+            assert!(o.z > 0.100, "joint origin at z {} m", o.z);
+        }
+    }
+    // A plan whose cone cannot reach the data's points is a clear error naming the series.
+    let bad = PlanFile::parse(UR10E_PLAN, &configs().join("plan-ur10e.yaml")).unwrap();
+    let err = plan::check(&run, &trial, Some(&bad), None).unwrap_err();
+    assert!(
+        err.contains("series `p") && err.contains("not reachable"),
+        "{err}"
+    );
 }
