@@ -178,12 +178,18 @@ pub const HOST_KEYS: &[&str] = &[
 
 /// The built-in measurement factories.
 pub fn builtin_factories() -> Vec<Box<dyn MeasurementFactory>> {
-    vec![
+    let v: Vec<Box<dyn MeasurementFactory>> = vec![
         Box::new(kincal_probe_point::ProbePointFactory),
         Box::new(kincal_distance::DistanceFactory),
         Box::new(kincal_tracker::TrackerFactory),
-        Box::new(crate::elastic::ElastostaticFactory),
-    ]
+    ];
+    v.into_iter()
+        .chain(
+            crate::extension::builtin_extensions()
+                .into_iter()
+                .map(|f| Box::new(crate::extension::ExtensionTypeFactory(f)) as _),
+        )
+        .collect()
 }
 
 fn yaml_to_json(v: &serde_yaml::Value) -> serde_json::Value {
@@ -812,13 +818,13 @@ fn between_table(
     Ok(out)
 }
 
-/// An `elastostatic` block: no data of its own (it deflects the other measurements' rows);
-/// `joints` defaults to every revolute joint.
-fn elastic_block(
+/// A model-extension block (`elastostatic`, ...): no data of its own (it corrects the other
+/// measurements' rows, [`crate::extension`]).
+fn extension_block(
     cfg: &Config,
     idx: usize,
     block: &serde_yaml::Mapping,
-    model: &KinematicModel,
+    type_name: &str,
     previous: &[LoadedMeasurement],
 ) -> Result<LoadedMeasurement, RunError> {
     let name = block
@@ -832,11 +838,10 @@ fn elastic_block(
             ))
             .into());
     }
-    let mut json = yaml_to_json(&serde_yaml::Value::Mapping(block.clone()));
-    crate::elastic::with_default_joints(&mut json, model);
+    let json = yaml_to_json(&serde_yaml::Value::Mapping(block.clone()));
     Ok(LoadedMeasurement {
         name: name.to_string(),
-        type_name: crate::elastic::TYPE_NAME.into(),
+        type_name: type_name.into(),
         block: json,
         data: JointData {
             q: Vec::new(),
@@ -844,6 +849,32 @@ fn elastic_block(
             warnings: Vec::new(),
         },
     })
+}
+
+/// The parameters-only instance measurement and the extension of extension block `idx`.
+fn extension_instance(
+    cfg: &Config,
+    idx: usize,
+    name: &str,
+    factory: &dyn kincal_plugin_sdk::ModelExtensionFactory,
+    block: &serde_json::Value,
+    robot: &RobotSource,
+    model: &KinematicModel,
+) -> Result<
+    (
+        Box<dyn kincal_plugin_sdk::Measurement>,
+        std::sync::Arc<dyn kincal_plugin_sdk::ModelExtension>,
+    ),
+    RunError,
+> {
+    let (urdf, file) = match robot {
+        RobotSource::Urdf(src) => (Some(src.as_ref()), src.file.clone()),
+        RobotSource::Dh(_) => (None, "a DH table".to_string()),
+    };
+    let info = crate::extension::model_info(model, urdf, &file, &cfg.dir)
+        .map_err(|e| cfg.invalid(format!("measurements[{idx}] (`{name}`): {e}")))?;
+    Ok(crate::extension::create(factory, block, &info)
+        .map_err(|e| cfg.invalid(format!("measurements[{idx}] (`{name}`): {e}")))?)
 }
 
 /// The TCP start from the first measurement with a closed form for it
@@ -858,7 +889,9 @@ fn tool_from_measurements(
     let prep = problem.model.prepare(&x0[..problem.n_kin()]);
     for k in 0..problem.instances.len() {
         let mut buf = crate::problem::PoseBuffers::default();
-        problem.fill_poses(k, &prep, &x0, false, &mut buf);
+        problem
+            .fill_poses(k, &prep, &x0, false, &mut buf)
+            .map_err(|e| RunError::Other(format!("{}: {e}", cfg.file.display())))?;
         let inst = &problem.instances[k];
         let d = inst
             .measurement
@@ -953,11 +986,15 @@ pub fn prepare_config(cfg: Config, out_override: Option<&Path>) -> Result<Run, R
             .invalid("measurements: at least one measurement is needed")
             .into());
     }
+    let ext_factories = crate::extension::builtin_extensions();
+    let mut pending_ext = Vec::new();
     let mut loaded: Vec<LoadedMeasurement> = Vec::new();
     for (i, block) in cfg.raw.measurements.iter().enumerate() {
         check_block_keys(&cfg, i, block, &factories)?;
         let m = match block.get("type").and_then(|v| v.as_str()) {
-            Some(crate::elastic::TYPE_NAME) => elastic_block(&cfg, i, block, &model, &loaded)?,
+            Some(t) if ext_factories.iter().any(|f| f.type_name() == t) => {
+                extension_block(&cfg, i, block, t, &loaded)?
+            }
             _ => load_measurement_data(&cfg, i, block, &model, &loaded)?,
         };
         warnings.extend(m.data.warnings.iter().cloned());
@@ -996,9 +1033,18 @@ pub fn prepare_config(cfg: Config, out_override: Option<&Path>) -> Result<Run, R
                 }
             }
         }
-        let measurement = factory
-            .create(&m.block, &m.data.table)
-            .map_err(|e| cfg.invalid(format!("measurements[{i}] (`{}`): {e}", m.name)))?;
+        let ext = ext_factories.iter().find(|f| f.type_name() == m.type_name);
+        let measurement = match ext {
+            Some(f) => {
+                let (meas, e) =
+                    extension_instance(&cfg, i, &m.name, f.as_ref(), &m.block, &robot, &model)?;
+                pending_ext.push((i, e));
+                meas
+            }
+            None => factory
+                .create(&m.block, &m.data.table)
+                .map_err(|e| cfg.invalid(format!("measurements[{i}] (`{}`): {e}", m.name)))?,
+        };
         instances.push(Instance {
             name: m.name.clone(),
             type_name: m.type_name.clone(),
@@ -1093,23 +1139,21 @@ pub fn prepare_config(cfg: Config, out_override: Option<&Path>) -> Result<Run, R
         other => other,
     };
     let data: Vec<_> = (loaded.iter())
-        .map(|m| crate::elastic::MeasurementData {
+        .map(|m| crate::extension::MeasurementData {
             block: &m.block,
             table: &m.data.table,
         })
         .collect();
-    let urdf = match &robot {
-        RobotSource::Urdf(src) => Some(src.as_ref()),
-        RobotSource::Dh(_) => None,
-    };
-    crate::elastic::attach(&mut problem, &data, urdf).map_err(|e| cfg.invalid(e))?;
+    crate::extension::attach(&mut problem, pending_ext, &data).map_err(|e| cfg.invalid(e))?;
     // Closed-form starts of the plugins' own parameters.
     let x0 = problem.params.values();
     for k in 0..problem.instances.len() {
         let inst = &problem.instances[k];
         let prep = problem.model.prepare(&x0[..problem.n_kin()]);
         let mut buf = crate::problem::PoseBuffers::default();
-        problem.fill_poses(k, &prep, &x0, false, &mut buf);
+        problem
+            .fill_poses(k, &prep, &x0, false, &mut buf)
+            .map_err(|e| RunError::Other(format!("{}: {e}", cfg.file.display())))?;
         let view = buf.view(problem.n_kin());
         inst.measurement.check(&view).map_err(|e| {
             RunError::Other(format!(

@@ -653,6 +653,52 @@ impl KinematicModel {
         (out, flange)
     }
 
+    /// Joint frames of row `q` at prepared parameters, in the layout of
+    /// [`kincal_plugin_sdk::extension`] (what model extensions see): per joint the world pose
+    /// of the chain's moving frame (the child link frame), the joint axis and a point on it,
+    /// then the flange frame (the tool frame without the TCP translation). `out` has
+    /// `frames_len(dof)` values.
+    pub fn extension_frames(&self, prep: &Prepared, q: &[f64], out: &mut [f64]) {
+        use kincal_plugin_sdk::extension::FRAME_STRIDE;
+        let nj = self.dof();
+        let mut f = Frame::identity();
+        let put = |out: &mut [f64], at: usize, r: &Matrix3<f64>, t: &Vector3<f64>| {
+            out[at..at + 9].copy_from_slice(r.as_slice());
+            out[at + 9..at + 12].copy_from_slice(t.as_slice());
+        };
+        for (i, (s, _)) in prep.jac.iter().enumerate() {
+            if i == self.tool_start {
+                put(out, nj * FRAME_STRIDE, &f.r, &f.t);
+            }
+            let joint = match s {
+                Step::JointRot { axis, joint, .. } | Step::JointTrans { axis, joint, .. } => {
+                    Some((*axis, *joint))
+                }
+                _ => None,
+            };
+            if let Some((axis, j)) = joint {
+                let w = match axis {
+                    Axis::X => f.r.column(0).into_owned(),
+                    Axis::Y => f.r.column(1).into_owned(),
+                    Axis::Z => f.r.column(2).into_owned(),
+                    Axis::Unit(a) => f.r * a,
+                };
+                let b = j * FRAME_STRIDE;
+                out[b + 12..b + 15].copy_from_slice(w.as_slice());
+                out[b + 15..b + 18].copy_from_slice(f.t.as_slice());
+            }
+            apply(&mut f, s, q);
+            if let Some((_, j)) = joint {
+                let link = self.frame_links.get(j).copied().unwrap_or_default();
+                let (lr, lt) = iso_parts(&link);
+                put(out, j * FRAME_STRIDE, &(f.r * lr), &(f.t + f.r * lt));
+            }
+        }
+        if self.tool_start >= prep.jac.len() {
+            put(out, nj * FRAME_STRIDE, &f.r, &f.t);
+        }
+    }
+
     fn link_frames(&mut self) {
         let p = self.params.nominals();
         let zeros = vec![0.0; self.dof()];

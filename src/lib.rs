@@ -13,7 +13,7 @@ pub mod convert;
 pub mod crossval;
 pub mod data;
 pub mod diagnose;
-pub mod elastic;
+pub mod extension;
 pub mod geometry;
 pub mod identify;
 pub mod ik;

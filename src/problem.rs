@@ -158,9 +158,9 @@ pub struct Problem {
     pub instances: Vec<Instance>,
     /// Total residual count.
     pub n_residuals: usize,
-    /// Joint deflection of the rows (the elastostatic hook, [`crate::elastic`]): poses are
-    /// evaluated at `q + C tau` and get extra Jacobian columns for the compliances.
-    pub deflection: Option<crate::elastic::Deflection>,
+    /// Model extensions ([`crate::extension`]): rows are evaluated at `q + sum dq_ext(q)` and
+    /// their poses get extra Jacobian columns for the extension parameters.
+    pub extensions: Option<crate::extension::Applied>,
 }
 
 impl Problem {
@@ -194,13 +194,13 @@ impl Problem {
             params,
             instances,
             n_residuals: res,
-            deflection: None,
+            extensions: None,
         }
     }
 
-    /// Poses of measurement `k` at full parameters `x` (deflected by the elastostatic hook if
-    /// any) into `buf`; returns the width of the pose Jacobians (`n_kin`, plus the compliances
-    /// when deflected).
+    /// Poses of measurement `k` at full parameters `x` (corrected by the model extensions if
+    /// any) into `buf`; returns the width of the pose Jacobians (`n_kin`, plus the extension
+    /// parameters of [`crate::extension::Applied::columns`]).
     pub fn fill_poses(
         &self,
         k: usize,
@@ -208,22 +208,34 @@ impl Problem {
         x: &[f64],
         jac: bool,
         buf: &mut PoseBuffers,
-    ) -> usize {
+    ) -> Result<usize, ProblemError> {
         let q = &self.instances[k].q;
-        match self.deflection.as_ref().filter(|d| d.applies(k)) {
-            Some(d) => d.fill(k, prep, q, x, jac, buf),
+        match self.extensions.as_ref().filter(|d| d.applies(k)) {
+            Some(d) => d
+                .fill(k, &self.model, prep, q, x, jac, buf)
+                .map_err(|source| ProblemError::Measurement {
+                    name: self.instances[k].name.clone(),
+                    source,
+                }),
             None => {
                 buf.fill(prep, q, jac);
-                self.n_kin()
+                Ok(self.n_kin())
             }
         }
     }
 
-    /// Joint vectors of measurement `k` as the kinematics sees them at full parameters `x`.
+    /// Joint vectors of measurement `k` as the kinematics sees them at full parameters `x`
+    /// (the encoder readings if an extension fails; evaluation reports that failure).
     pub fn effective_q(&self, k: usize, x: &[f64]) -> std::borrow::Cow<'_, [Vec<f64>]> {
         let q = &self.instances[k].q;
-        match self.deflection.as_ref().filter(|d| d.applies(k)) {
-            Some(d) => std::borrow::Cow::Owned(d.effective_q(k, q, x)),
+        match self.extensions.as_ref().filter(|d| d.applies(k)) {
+            Some(d) => {
+                let prep = self.model.prepare(&x[..self.n_kin()]);
+                match d.effective_q(k, &self.model, &prep, q, x) {
+                    Ok(qe) => std::borrow::Cow::Owned(qe),
+                    Err(_) => std::borrow::Cow::Borrowed(q),
+                }
+            }
             None => std::borrow::Cow::Borrowed(q),
         }
     }
@@ -288,8 +300,8 @@ impl Problem {
         }
         for (ki, inst) in self.instances.iter().enumerate() {
             let m = inst.measurement.residual_count();
-            // `nke > nk`: compliance columns of the elastostatic hook after the kinematic ones
-            let nke = self.fill_poses(ki, &prep, x, jac.is_some(), &mut poses);
+            // `nke > nk`: extension parameter columns after the kinematic ones
+            let nke = self.fill_poses(ki, &prep, x, jac.is_some(), &mut poses)?;
             let own = &x[inst.own_start..inst.own_start + inst.own_len];
             let rr = &mut r[inst.res_start..inst.res_start + m];
             rr.iter_mut().for_each(|v| *v = 0.0);
@@ -329,8 +341,10 @@ impl Problem {
                         }
                     };
                 scatter(&jk, nke, 0, nk, 0);
-                if let Some(d) = self.deflection.as_ref().filter(|_| nke > nk) {
-                    scatter(&jk, nke, nk, nke - nk, d.own_start);
+                if let Some(d) = self.extensions.as_ref().filter(|_| nke > nk) {
+                    for (e, p) in d.columns(ki).into_iter().enumerate() {
+                        scatter(&jk, nke, nk + e, 1, p);
+                    }
                 }
                 scatter(&jo, inst.own_len, 0, inst.own_len, inst.own_start);
             } else {

@@ -6,11 +6,12 @@ mod common;
 
 use common::{UR10E_DH, dh};
 use kincal::calibrate::{self, Run};
-use kincal::elastic::{Load, gravity_torques};
 use kincal::identify::Verdict;
 use kincal::kinematics::KinematicModel;
 use kincal::params::Unit;
 use kincal::simulate::{Rng, Spec, generate_poses};
+use kincal_elastostatic::{Load, gravity_torques};
+use kincal_plugin_sdk::JointType;
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -32,6 +33,16 @@ fn model() -> KinematicModel {
     KinematicModel::from_dh(&dh(UR10E_DH))
 }
 
+/// Gravity torques of the model at parameters `p` (the extension's computation on the host's
+/// joint frames).
+fn torques(model: &KinematicModel, p: &[f64], q: &[f64], mass: f64, load: &Load) -> Vec<f64> {
+    let prep = model.prepare(p);
+    let mut f = vec![0.0; kincal_plugin_sdk::extension::frames_len(model.dof())];
+    model.extension_frames(&prep, q, &mut f);
+    let types = vec![JointType::Revolute; model.dof()];
+    gravity_torques(&f, &types, mass, TCP, load)
+}
+
 fn joints_yaml() -> String {
     let names: Vec<&str> = COMPLIANCE.iter().map(|c| c.0).collect();
     format!("[{}]", names.join(", "))
@@ -42,13 +53,12 @@ fn joints_yaml() -> String {
 fn encoder_reading(model: &KinematicModel, truth: &[f64], q_act: &[f64], mass: f64) -> Vec<f64> {
     let load = Load {
         gravity: Vector3::new(0.0, 0.0, -9.81),
-        payload_com: Vector3::from(TCP),
+        payload_com: Some(Vector3::from(TCP)),
         links: Vec::new(),
-        chain: None,
     };
     let mut q = q_act.to_vec();
     for _ in 0..5 {
-        let tau = gravity_torques(model, truth, &q, mass, &load);
+        let tau = torques(model, truth, &q, mass, &load);
         for (j, c) in COMPLIANCE.iter() {
             let k = model.joint_names.iter().position(|n| n == j).unwrap();
             q[k] = q_act[k] - c * tau[k];
@@ -86,13 +96,12 @@ fn base_in_tracker() -> Isometry3<f64> {
 fn actual_angles(model: &KinematicModel, truth: &[f64], q: &[f64], mass: f64) -> Vec<f64> {
     let load = Load {
         gravity: Vector3::new(0.0, 0.0, -9.81),
-        payload_com: Vector3::from(TCP),
+        payload_com: Some(Vector3::from(TCP)),
         links: Vec::new(),
-        chain: None,
     };
     let mut q_act = q.to_vec();
     for _ in 0..5 {
-        let tau = gravity_torques(model, truth, &q_act, mass, &load);
+        let tau = torques(model, truth, &q_act, mass, &load);
         for (j, c) in COMPLIANCE.iter() {
             let k = model.joint_names.iter().position(|n| n == j).unwrap();
             q_act[k] = q[k] + c * tau[k];
@@ -497,17 +506,23 @@ fn gravity_torques_of_payload_and_urdf_link_masses_match_a_hand_computation() {
     let path = dir.path().join("two.urdf");
     std::fs::write(&path, TWO_LINK_URDF).unwrap();
     let src = kincal::model::urdf::load_urdf(&path, None, None).unwrap();
-    let links = kincal::elastic::urdf_link_masses(&src).unwrap();
-    assert_eq!(links.iter().map(|l| l.mass).sum::<f64>(), 7.0, "{links:?}");
     let model = KinematicModel::full(&src.chain);
+    let info = kincal::extension::model_info(&model, Some(&src), "two.urdf", dir.path()).unwrap();
+    let links = kincal_elastostatic::link_masses(&serde_json::json!({}), &info).unwrap();
+    assert_eq!(links.iter().map(|l| l.mass).sum::<f64>(), 7.0, "{links:?}");
     let g = 9.81;
     let load = Load {
         gravity: Vector3::new(0.0, 0.0, -g),
-        payload_com: Vector3::zeros(), // the tip origin, 0.9 m from joint 1
+        payload_com: Some(Vector3::zeros()), // the tip origin, 0.9 m from joint 1
         links,
-        chain: Some(src.chain.clone()),
     };
     let p = model.params.nominals();
+    let gravity_torques = |_: &KinematicModel, p: &[f64], q: &[f64], m: f64, l: &Load| {
+        let prep = model.prepare(p);
+        let mut f = vec![0.0; kincal_plugin_sdk::extension::frames_len(2)];
+        model.extension_frames(&prep, q, &mut f);
+        gravity_torques(&f, &[JointType::Revolute; 2], m, [0.0; 3], l)
+    };
     // Horizontal arm: tau = sum of m * g * lever (the axes are +y, gravity -z).
     let tau = gravity_torques(&model, &p, &[0.0, 0.0], 3.0, &load);
     let expect = [

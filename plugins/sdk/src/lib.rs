@@ -6,7 +6,9 @@
 //! transformations of the whole robot it is blind to (its *gauge*).
 //!
 //! This is the only trait a plugin author has to learn: [`Measurement`], created by a
-//! [`MeasurementFactory`] from the plugin's own config block and its data table.
+//! [`MeasurementFactory`] from the plugin's own config block and its data table. The second
+//! plugin kind, a [`ModelExtension`] (a non-geometric correction of the joint values, e.g.
+//! joint compliance), is described in [`extension`].
 //!
 //! Everything crossing this interface is plain data (slices of `f64`, strings), so the same
 //! trait is served through the versioned C ABI for dynamic plugins ([`abi`]): a third-party
@@ -15,6 +17,12 @@
 #![deny(unsafe_code)]
 
 pub mod abi;
+pub mod extension;
+
+pub use extension::{
+    ExtensionOutput, ExtensionRows, Inertial, JointType, LinkBody, ModelExtension,
+    ModelExtensionFactory, ModelInfo,
+};
 
 use std::collections::BTreeMap;
 

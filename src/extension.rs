@@ -1,0 +1,447 @@
+//! Model extensions in a run (the host side of [`kincal_plugin_sdk::extension`]).
+//!
+//! An extension block (`type: elastostatic`, `type: joint-harmonics`, or a dynamic plugin's
+//! type) sits among the measurements: it has no data and no residuals, only parameters (an
+//! [`ExtensionParams`] instance carries them, so reports and rules treat them like any other
+//! own parameters). [`attach`] builds the problem's [`Applied`] extensions: for every row of
+//! every measurement it applies to (host key `apply_to`, default all), the load of the row;
+//! [`Applied::fill`] evaluates the rows at `q + sum_e dq_e(q)` and appends the extension
+//! parameters as Jacobian columns `(d pose / d q)(q_eff) (d dq / d p_ext)`.
+
+use crate::kinematics::{KinematicModel, Prepared};
+use crate::model::JointKind;
+use crate::problem::{PoseBuffers, Problem};
+use kincal_plugin_sdk::extension::frames_len;
+use kincal_plugin_sdk::{
+    ExtensionOutput, ExtensionRows, Gauge, Inertial, JointType, LinkBody, Measurement,
+    MeasurementFactory, ModelExtension, ModelExtensionFactory, ModelInfo, Output, ParamSpec,
+    PluginError, Poses, Table,
+};
+use nalgebra::Isometry3;
+use std::sync::Arc;
+
+/// Keys of an extension block the host reads itself.
+pub const HOST_KEYS: &[&str] = &["name", "type", "apply_to"];
+
+/// The built-in extension factories.
+pub fn builtin_extensions() -> Vec<Arc<dyn ModelExtensionFactory>> {
+    vec![
+        Arc::new(kincal_elastostatic::ElastostaticFactory),
+        Arc::new(kincal_joint_harmonics::JointHarmonicsFactory),
+    ]
+}
+
+/// An extension type seen as a measurement type (no data, no residuals): for key checks and
+/// listings; the host creates extensions through [`create`], never through this `create`.
+pub struct ExtensionTypeFactory(pub Arc<dyn ModelExtensionFactory>);
+
+impl MeasurementFactory for ExtensionTypeFactory {
+    fn type_name(&self) -> &str {
+        self.0.type_name()
+    }
+    fn version(&self) -> &str {
+        self.0.version()
+    }
+    fn config_keys(&self) -> &[&str] {
+        self.0.config_keys()
+    }
+    fn parameters(&self) -> &[&str] {
+        self.0.parameters()
+    }
+    fn create(
+        &self,
+        _: &serde_json::Value,
+        _: &Table,
+    ) -> Result<Box<dyn Measurement>, PluginError> {
+        Err(PluginError::Other(format!(
+            "`{}` is a model extension: it is created with the robot model",
+            self.0.type_name()
+        )))
+    }
+}
+
+/// The parameters of an extension as a measurement instance without residuals.
+pub struct ExtensionParams {
+    /// The extension.
+    pub extension: Arc<dyn ModelExtension>,
+}
+
+impl Measurement for ExtensionParams {
+    fn gauge(&self) -> Gauge {
+        // no residuals: blind to everything, so it never narrows the run's gauge
+        Gauge::SIMILARITY
+    }
+    fn own_params(&self) -> Vec<ParamSpec> {
+        self.extension.own_params()
+    }
+    fn residual_count(&self) -> usize {
+        0
+    }
+    fn evaluate(&self, _: &Poses<'_>, _: &[f64], _: Output<'_>) -> Result<(), PluginError> {
+        Ok(())
+    }
+}
+
+/// What an extension is told about the robot: joints, and the URDF's links (with their
+/// `<inertial>`) hanging off the chain's joints.
+pub fn model_info(
+    model: &KinematicModel,
+    urdf: Option<&crate::model::urdf::UrdfSource>,
+    robot_file: &str,
+    base_dir: &std::path::Path,
+) -> Result<ModelInfo, String> {
+    let links = match urdf {
+        Some(src) => urdf_links(src)?,
+        None => Vec::new(),
+    };
+    Ok(ModelInfo {
+        joint_names: model.joint_names.clone(),
+        joint_types: (model.joint_kinds.iter())
+            .map(|k| match k {
+                JointKind::Revolute => JointType::Revolute,
+                JointKind::Prismatic => JointType::Prismatic,
+            })
+            .collect(),
+        links,
+        robot_file: robot_file.to_string(),
+        base_dir: base_dir.display().to_string(),
+    })
+}
+
+fn iso12(iso: &Isometry3<f64>) -> [f64; 12] {
+    let mut o = [0.0; 12];
+    o[..9].copy_from_slice(iso.rotation.to_rotation_matrix().matrix().as_slice());
+    o[9..].copy_from_slice(iso.translation.vector.as_slice());
+    o
+}
+
+/// The links of a URDF attached to the chain's joints (links hanging off the chain through
+/// fixed or non-chain joints count as rigidly attached at their zero position).
+pub fn urdf_links(src: &crate::model::urdf::UrdfSource) -> Result<Vec<LinkBody>, String> {
+    let robot = urdf_rs::read_from_string(&src.text).map_err(|e| format!("{}: {e}", src.file))?;
+    let iso = |p: &urdf_rs::Pose| {
+        crate::model::chain::iso_from_xyz_rpy(
+            [p.xyz[0], p.xyz[1], p.xyz[2]],
+            [p.rpy[0], p.rpy[1], p.rpy[2]],
+        )
+    };
+    let chain_index = |name: &str| src.movable.iter().position(|m| m.name == name);
+    let by_name: std::collections::HashMap<&str, &urdf_rs::Link> =
+        robot.links.iter().map(|l| (l.name.as_str(), l)).collect();
+    let mut out = Vec::new();
+    let mut stack: Vec<(String, Option<usize>, Isometry3<f64>)> =
+        vec![(src.chain.base_link.clone(), None, Isometry3::identity())];
+    let mut seen = std::collections::HashSet::new();
+    while let Some((link, parent, tf)) = stack.pop() {
+        if !seen.insert(link.clone()) {
+            continue;
+        }
+        if let Some(l) = by_name.get(link.as_str()) {
+            let m = l.inertial.mass.value;
+            let com = iso(&l.inertial.origin).translation.vector;
+            out.push(LinkBody {
+                name: link.clone(),
+                parent,
+                origin: iso12(&tf),
+                inertial: (m > 0.0 && m.is_finite()).then_some(Inertial {
+                    mass: m,
+                    com: [com.x, com.y, com.z],
+                }),
+            });
+        }
+        for j in robot.joints.iter().filter(|j| j.parent.link == link) {
+            let child = j.child.link.clone();
+            match chain_index(&j.name) {
+                Some(k) => stack.push((child, Some(k), Isometry3::identity())),
+                None => stack.push((child, parent, tf * iso(&j.origin))),
+            }
+        }
+    }
+    out.sort_by(|a, b| a.name.cmp(&b.name));
+    Ok(out)
+}
+
+/// One extension of a problem.
+pub struct Active {
+    /// Block name.
+    pub name: String,
+    /// The extension.
+    pub extension: Arc<dyn ModelExtension>,
+    /// Index of its first parameter in the problem's parameters (contiguous).
+    pub own_start: usize,
+    /// Number of parameters.
+    pub own_len: usize,
+    /// Per measurement instance: the load of every row (`None`: not applied).
+    pub load: Vec<Option<Vec<f64>>>,
+}
+
+/// The extensions of a problem.
+#[derive(Default)]
+pub struct Applied {
+    /// The extensions in config order.
+    pub list: Vec<Active>,
+}
+
+impl Applied {
+    /// Whether any extension applies to measurement `k`.
+    pub fn applies(&self, k: usize) -> bool {
+        self.list
+            .iter()
+            .any(|a| a.load.get(k).is_some_and(|l| l.is_some()))
+    }
+
+    /// Parameter indices of the extra pose-Jacobian columns of measurement `k`, in order.
+    pub fn columns(&self, k: usize) -> Vec<usize> {
+        (self.list.iter())
+            .filter(|a| a.load.get(k).is_some_and(|l| l.is_some()))
+            .flat_map(|a| a.own_start..a.own_start + a.own_len)
+            .collect()
+    }
+
+    /// Joint corrections `sum_e dq_e` of measurement `k`'s rows `q` at full parameters `x`
+    /// (and, if `jac`, the per-row `d dq / d p_ext` for [`Applied::columns`], row-major
+    /// `rows x n_joints x columns`).
+    pub fn corrections(
+        &self,
+        k: usize,
+        model: &KinematicModel,
+        prep: &Prepared,
+        q: &[Vec<f64>],
+        x: &[f64],
+        jac: bool,
+    ) -> Result<(Vec<f64>, Vec<f64>, usize), PluginError> {
+        let nj = model.dof();
+        let n = q.len();
+        let flat: Vec<f64> = q.iter().flat_map(|r| r.iter().copied()).collect();
+        let mut frames = Vec::new();
+        let mut dq = vec![0.0; n * nj];
+        let cols = self.columns(k).len();
+        let mut jo = if jac {
+            vec![0.0; n * nj * cols]
+        } else {
+            Vec::new()
+        };
+        let mut c0 = 0;
+        for a in &self.list {
+            let Some(Some(load)) = a.load.get(k) else {
+                continue;
+            };
+            if a.extension.needs_frames() && frames.is_empty() {
+                let fl = frames_len(nj);
+                frames.resize(n * fl, 0.0);
+                for (r, qr) in q.iter().enumerate() {
+                    model.extension_frames(prep, qr, &mut frames[r * fl..(r + 1) * fl]);
+                }
+            }
+            let rows = ExtensionRows {
+                rows: n,
+                n_joints: nj,
+                q: &flat,
+                load,
+                frames: if a.extension.needs_frames() {
+                    &frames
+                } else {
+                    &[]
+                },
+                tool: model.tool_params.map(|i| x[i]),
+            };
+            let mut d = vec![0.0; n * nj];
+            let mut j = if jac {
+                vec![0.0; n * nj * a.own_len]
+            } else {
+                Vec::new()
+            };
+            a.extension.correct(
+                &rows,
+                &x[a.own_start..a.own_start + a.own_len],
+                ExtensionOutput {
+                    dq: &mut d,
+                    jac_own: jac.then_some(&mut j[..]),
+                    jac_q: None,
+                },
+            )?;
+            for (t, v) in dq.iter_mut().zip(&d) {
+                *t += v;
+            }
+            if jac {
+                for rj in 0..n * nj {
+                    jo[rj * cols + c0..rj * cols + c0 + a.own_len]
+                        .copy_from_slice(&j[rj * a.own_len..(rj + 1) * a.own_len]);
+                }
+            }
+            c0 += a.own_len;
+        }
+        if dq.iter().chain(&jo).any(|v| !v.is_finite()) {
+            return Err(PluginError::Other(
+                "a model extension produced a non-finite correction".into(),
+            ));
+        }
+        Ok((dq, jo, cols))
+    }
+
+    /// Effective joint vectors of measurement `k` (its rows `q`) at full parameters `x`.
+    pub fn effective_q(
+        &self,
+        k: usize,
+        model: &KinematicModel,
+        prep: &Prepared,
+        q: &[Vec<f64>],
+        x: &[f64],
+    ) -> Result<Vec<Vec<f64>>, PluginError> {
+        let (dq, _, _) = self.corrections(k, model, prep, q, x, false)?;
+        let nj = model.dof();
+        Ok(q.iter()
+            .enumerate()
+            .map(|(r, qr)| qr.iter().zip(&dq[r * nj..]).map(|(a, b)| a + b).collect())
+            .collect())
+    }
+
+    /// Poses of measurement `k` at `q_eff` with `n_kin + columns(k)` Jacobian columns when
+    /// `jac`. Returns the Jacobian width.
+    pub fn fill(
+        &self,
+        k: usize,
+        model: &KinematicModel,
+        prep: &Prepared,
+        q: &[Vec<f64>],
+        x: &[f64],
+        jac: bool,
+        buf: &mut PoseBuffers,
+    ) -> Result<usize, PluginError> {
+        let (dq, jo, ne) = self.corrections(k, model, prep, q, x, jac)?;
+        let (nk, nj) = (prep.n_params, prep.n_joints);
+        let qe: Vec<Vec<f64>> = q
+            .iter()
+            .enumerate()
+            .map(|(r, qr)| qr.iter().zip(&dq[r * nj..]).map(|(a, b)| a + b).collect())
+            .collect();
+        if !jac {
+            buf.fill(prep, &qe, false);
+            return Ok(nk);
+        }
+        let w = nk + ne;
+        let n = qe.len();
+        buf.position.resize(n, [0.0; 3]);
+        buf.rotation.resize(n, [0.0; 9]);
+        buf.dpos.clear();
+        buf.dpos.resize(n * 3 * w, 0.0);
+        buf.drot.clear();
+        buf.drot.resize(n * 3 * w, 0.0);
+        let (mut dp, mut dr) = (vec![0.0; 3 * nk], vec![0.0; 3 * nk]);
+        let (mut dqp, mut dqr) = (vec![0.0; 3 * nj], vec![0.0; 3 * nj]);
+        for (r, qr) in qe.iter().enumerate() {
+            let pose = prep.pose_jacobian(qr, &mut dp, &mut dr, &mut dqp, &mut dqr);
+            buf.position[r] = pose.position.into();
+            buf.rotation[r].copy_from_slice(pose.rotation.as_slice());
+            for c in 0..3 {
+                let row = (r * 3 + c) * w;
+                buf.dpos[row..row + nk].copy_from_slice(&dp[c * nk..(c + 1) * nk]);
+                buf.drot[row..row + nk].copy_from_slice(&dr[c * nk..(c + 1) * nk]);
+                for e in 0..ne {
+                    let (mut sp, mut sr) = (0.0, 0.0);
+                    for j in 0..nj {
+                        let d = jo[(r * nj + j) * ne + e];
+                        if d != 0.0 {
+                            sp += dqp[c * nj + j] * d;
+                            sr += dqr[c * nj + j] * d;
+                        }
+                    }
+                    buf.dpos[row + nk + e] = sp;
+                    buf.drot[row + nk + e] = sr;
+                }
+            }
+        }
+        Ok(w)
+    }
+}
+
+/// What [`attach`] needs from each measurement of the run (same order as the instances).
+pub struct MeasurementData<'a> {
+    /// Its config block.
+    pub block: &'a serde_json::Value,
+    /// Its data table (series labels, `payload` column).
+    pub table: &'a Table,
+}
+
+/// Create an extension from its block: the [`ExtensionParams`] instance measurement and the
+/// extension.
+pub fn create(
+    factory: &dyn ModelExtensionFactory,
+    block: &serde_json::Value,
+    info: &ModelInfo,
+) -> Result<(Box<dyn Measurement>, Arc<dyn ModelExtension>), PluginError> {
+    let e: Arc<dyn ModelExtension> = Arc::from(factory.create(block, info)?);
+    Ok((
+        Box::new(ExtensionParams {
+            extension: e.clone(),
+        }),
+        e,
+    ))
+}
+
+/// Attach the extensions (instance index, extension) to a problem: loads of every row of
+/// every measurement each one applies to.
+pub fn attach(
+    problem: &mut Problem,
+    extensions: Vec<(usize, Arc<dyn ModelExtension>)>,
+    data: &[MeasurementData<'_>],
+) -> Result<(), String> {
+    if extensions.is_empty() {
+        return Ok(());
+    }
+    let is_ext: Vec<bool> = (0..problem.instances.len())
+        .map(|k| extensions.iter().any(|(e, _)| *e == k))
+        .collect();
+    let mut list = Vec::new();
+    for (ek, ext) in extensions {
+        let key = format!("measurements[{ek}].apply_to");
+        let apply = kincal_plugin_sdk::extension::config_names(data[ek].block, "apply_to")
+            .map_err(|e| format!("{key}: {e}"))?;
+        if let Some(a) = &apply {
+            for n in a {
+                if !(problem.instances.iter().enumerate()).any(|(k, i)| &i.name == n && !is_ext[k])
+                {
+                    return Err(format!("{key}: no measurement named `{n}`"));
+                }
+            }
+        }
+        let inst = &problem.instances[ek];
+        let mut load = Vec::with_capacity(problem.instances.len());
+        for (k, m) in problem.instances.iter().enumerate() {
+            let applies = !is_ext[k] && apply.as_ref().is_none_or(|a| a.contains(&m.name));
+            if !applies {
+                load.push(None);
+                continue;
+            }
+            let table = data[k].table;
+            let col = table.columns.get("payload");
+            let mut rows = Vec::with_capacity(m.q.len());
+            for r in 0..m.q.len() {
+                let s = table.series.get(r).map(String::as_str).unwrap_or("");
+                let l = ext.load(&m.name, s, col.map(|c| c[r])).map_err(|e| {
+                    format!(
+                        "measurements[{ek}] (`{}`): measurement `{}` row {}: {e}",
+                        inst.name,
+                        m.name,
+                        table
+                            .origin
+                            .get(r)
+                            .cloned()
+                            .unwrap_or_else(|| r.to_string())
+                    )
+                })?;
+                rows.push(l);
+            }
+            load.push(Some(rows));
+        }
+        list.push(Active {
+            name: inst.name.clone(),
+            extension: ext,
+            own_start: inst.own_start,
+            own_len: inst.own_len,
+            load,
+        });
+    }
+    problem.extensions = Some(Applied { list });
+    Ok(())
+}
