@@ -163,8 +163,12 @@ pub fn urdf_links(src: &crate::model::urdf::UrdfSource) -> Result<Vec<LinkBody>,
 
 /// One extension of a problem.
 pub struct Active {
+    /// Index of its block among the run's measurements (its instance).
+    pub index: usize,
     /// Block name.
     pub name: String,
+    /// Type name.
+    pub type_name: String,
     /// The extension.
     pub extension: Arc<dyn ModelExtension>,
     /// Index of its first parameter in the problem's parameters (contiguous).
@@ -210,75 +214,46 @@ impl Applied {
         x: &[f64],
         jac: bool,
     ) -> Result<(Vec<f64>, Vec<f64>, usize), PluginError> {
-        let nj = model.dof();
-        let n = q.len();
-        let flat: Vec<f64> = q.iter().flat_map(|r| r.iter().copied()).collect();
-        let mut frames = Vec::new();
-        let mut dq = vec![0.0; n * nj];
-        let cols = self.columns(k).len();
-        let mut jo = if jac {
-            vec![0.0; n * nj * cols]
-        } else {
-            Vec::new()
-        };
-        let mut c0 = 0;
-        for a in &self.list {
-            let Some(Some(load)) = a.load.get(k) else {
-                continue;
-            };
-            if a.extension.needs_frames() && frames.is_empty() {
-                let fl = frames_len(nj);
-                frames.resize(n * fl, 0.0);
-                for (r, qr) in q.iter().enumerate() {
-                    model.extension_frames(prep, qr, &mut frames[r * fl..(r + 1) * fl]);
-                }
-            }
-            let rows = ExtensionRows {
-                rows: n,
-                n_joints: nj,
-                q: &flat,
-                load,
-                frames: if a.extension.needs_frames() {
-                    &frames
-                } else {
-                    &[]
-                },
-                tool: model.tool_params.map(|i| x[i]),
-            };
-            let mut d = vec![0.0; n * nj];
-            let mut j = if jac {
-                vec![0.0; n * nj * a.own_len]
-            } else {
-                Vec::new()
-            };
-            a.extension.correct(
-                &rows,
-                &x[a.own_start..a.own_start + a.own_len],
-                ExtensionOutput {
-                    dq: &mut d,
-                    jac_own: jac.then_some(&mut j[..]),
-                    jac_q: None,
-                },
-            )?;
-            for (t, v) in dq.iter_mut().zip(&d) {
-                *t += v;
-            }
-            if jac {
-                for rj in 0..n * nj {
-                    jo[rj * cols + c0..rj * cols + c0 + a.own_len]
-                        .copy_from_slice(&j[rj * a.own_len..(rj + 1) * a.own_len]);
-                }
-            }
-            c0 += a.own_len;
-        }
-        if dq.iter().chain(&jo).any(|v| !v.is_finite()) {
-            return Err(PluginError::Other(
-                "a model extension produced a non-finite correction".into(),
-            ));
-        }
-        Ok((dq, jo, cols))
+        let which: Vec<(&Active, &[f64])> = (self.list.iter())
+            .filter_map(|a| match a.load.get(k) {
+                Some(Some(l)) => Some((a, l.as_slice())),
+                _ => None,
+            })
+            .collect();
+        corrections_of(&which, model, prep, q, x, jac)
     }
 
+    /// Joint vectors `q + sum_e dq_e(q)` of rows outside the problem (a held-out set, joint
+    /// targets) with every extension, the loads from [`ModelExtension::load`] of `set` /
+    /// `series` without a payload column; `x` holds the kinematic parameters first and the
+    /// extension parameters at their `own_start`.
+    pub fn correct_rows(
+        &self,
+        model: &KinematicModel,
+        x: &[f64],
+        set: &str,
+        series: &str,
+        q: &[Vec<f64>],
+    ) -> Result<Vec<Vec<f64>>, PluginError> {
+        let mut loads = Vec::new();
+        for a in &self.list {
+            let l = a.extension.load(set, series, None)?;
+            loads.push(vec![l; q.len()]);
+        }
+        let which: Vec<(&Active, &[f64])> = self
+            .list
+            .iter()
+            .zip(&loads)
+            .map(|(a, l)| (a, l.as_slice()))
+            .collect();
+        let prep = model.prepare(&x[..model.n_params()]);
+        let (dq, _, _) = corrections_of(&which, model, &prep, q, x, false)?;
+        let nj = model.dof();
+        Ok(q.iter()
+            .enumerate()
+            .map(|(r, qr)| qr.iter().zip(&dq[r * nj..]).map(|(a, b)| a + b).collect())
+            .collect())
+    }
     /// Effective joint vectors of measurement `k` (its rows `q`) at full parameters `x`.
     pub fn effective_q(
         &self,
@@ -353,6 +328,81 @@ impl Applied {
         }
         Ok(w)
     }
+}
+
+/// Joint corrections of rows `q` by the extensions `which` (each with the loads of the rows).
+fn corrections_of(
+    which: &[(&Active, &[f64])],
+    model: &KinematicModel,
+    prep: &Prepared,
+    q: &[Vec<f64>],
+    x: &[f64],
+    jac: bool,
+) -> Result<(Vec<f64>, Vec<f64>, usize), PluginError> {
+    let nj = model.dof();
+    let n = q.len();
+    let flat: Vec<f64> = q.iter().flat_map(|r| r.iter().copied()).collect();
+    let mut frames = Vec::new();
+    let mut dq = vec![0.0; n * nj];
+    let cols: usize = which.iter().map(|(a, _)| a.own_len).sum();
+    let mut jo = if jac {
+        vec![0.0; n * nj * cols]
+    } else {
+        Vec::new()
+    };
+    let mut c0 = 0;
+    for &(a, load) in which {
+        if a.extension.needs_frames() && frames.is_empty() {
+            let fl = frames_len(nj);
+            frames.resize(n * fl, 0.0);
+            for (r, qr) in q.iter().enumerate() {
+                model.extension_frames(prep, qr, &mut frames[r * fl..(r + 1) * fl]);
+            }
+        }
+        let rows = ExtensionRows {
+            rows: n,
+            n_joints: nj,
+            q: &flat,
+            load,
+            frames: if a.extension.needs_frames() {
+                &frames
+            } else {
+                &[]
+            },
+            tool: model.tool_params.map(|i| x[i]),
+        };
+        let mut d = vec![0.0; n * nj];
+        let mut j = if jac {
+            vec![0.0; n * nj * a.own_len]
+        } else {
+            Vec::new()
+        };
+        a.extension.correct(
+            &rows,
+            &x[a.own_start..a.own_start + a.own_len],
+            ExtensionOutput {
+                dq: &mut d,
+                jac_own: jac.then_some(&mut j[..]),
+                jac_q: None,
+            },
+        )?;
+        for (t, v) in dq.iter_mut().zip(&d) {
+            *t += v;
+        }
+        if jac {
+            for rj in 0..n * nj {
+                jo[rj * cols + c0..rj * cols + c0 + a.own_len]
+                    .copy_from_slice(&j[rj * a.own_len..(rj + 1) * a.own_len]);
+            }
+        }
+        c0 += a.own_len;
+    }
+    if dq.iter().chain(&jo).any(|v| !v.is_finite()) {
+        return Err(PluginError::Other(
+            "a model extension produced a non-finite correction".into(),
+        ));
+    }
+    Ok((dq, jo, cols))
 }
 
 /// What [`attach`] needs from each measurement of the run (same order as the instances).
@@ -435,7 +485,9 @@ pub fn attach(
             load.push(Some(rows));
         }
         list.push(Active {
+            index: ek,
             name: inst.name.clone(),
+            type_name: inst.type_name.clone(),
             extension: ext,
             own_start: inst.own_start,
             own_len: inst.own_len,
@@ -444,4 +496,164 @@ pub fn attach(
     }
     problem.extensions = Some(Applied { list });
     Ok(())
+}
+
+/// The `extensions.yaml` of a run's output (`None` without extensions): every extension's
+/// type, config block (paths relative to `base_dir`), and parameters with unit, estimate and
+/// standard deviation, so that `kincal score` (and a controller) can apply what was fitted.
+pub fn extensions_yaml(
+    run: &crate::calibrate::Run,
+    x: &[f64],
+    std: &[f64],
+    run_id: &str,
+) -> Result<Option<String>, String> {
+    let Some(applied) = run
+        .problem
+        .extensions
+        .as_ref()
+        .filter(|a| !a.list.is_empty())
+    else {
+        return Ok(None);
+    };
+    let mut list = Vec::new();
+    for a in &applied.list {
+        let block = run
+            .config
+            .raw
+            .measurements
+            .get(a.index)
+            .map(|b| serde_json::to_value(b).unwrap_or_default())
+            .unwrap_or_default();
+        let mut config = block.as_object().cloned().unwrap_or_default();
+        for k in HOST_KEYS {
+            config.remove(*k);
+        }
+        let params: Vec<serde_json::Value> = (a.own_start..a.own_start + a.own_len)
+            .map(|i| {
+                let p = &run.problem.params.params[i];
+                let short = p
+                    .name
+                    .strip_prefix(&format!("{}.", a.name))
+                    .unwrap_or(&p.name);
+                let sd = std.get(i).copied().filter(|s| s.is_finite());
+                let mut readable = crate::report::human_value(x[i], p.unit.symbol(), false);
+                if let Some(sd) = sd {
+                    let (h, _) = crate::report::human(sd, p.unit.symbol());
+                    readable.push_str(&format!(" (std {h:.4})"));
+                }
+                serde_json::json!({
+                    "name": short, "unit": p.unit.symbol(), "value": x[i],
+                    "std": sd, "readable": readable,
+                })
+            })
+            .collect();
+        list.push(serde_json::json!({
+            "name": a.name, "type": a.type_name,
+            "base_dir": run.config.dir.canonicalize().unwrap_or(run.config.dir.clone()).display().to_string(),
+            "config": config, "parameters": params,
+        }));
+    }
+    let doc = serde_json::json!({"run_id": run_id, "extensions": list});
+    let text = serde_yaml::to_string(&doc).map_err(|e| e.to_string())?;
+    Ok(Some(format!(
+        "# kincal model extensions: the links are at q + sum dq(q) for encoder readings q (SI units).\n# Apply with calibrated.urdf (kincal score applies this file when it sits beside the model).\n{text}"
+    )))
+}
+
+/// Extensions read back from an `extensions.yaml` for a model: the extensions (parameters
+/// after the model's `n_params`, every one applied to every row) and the full parameter vector
+/// (`p` then the extension values).
+pub fn load_extensions(
+    path: &std::path::Path,
+    model: &KinematicModel,
+    urdf: Option<&crate::model::urdf::UrdfSource>,
+    p: &[f64],
+) -> Result<(Applied, Vec<f64>), String> {
+    let file = path.display().to_string();
+    let err = |m: String| format!("{file}: {m}");
+    let text = crate::input::read_text_bounded(path, crate::input::MAX_YAML_BYTES)
+        .map_err(|e| err(e.to_string()))?;
+    let doc: serde_json::Value = crate::input::from_yaml_str(&text).map_err(err)?;
+    let entries = doc
+        .get("extensions")
+        .and_then(|e| e.as_array())
+        .ok_or_else(|| err("`extensions` (a list) is missing".into()))?;
+    let factories = builtin_extensions();
+    let mut x = p.to_vec();
+    let mut list = Vec::new();
+    for (i, e) in entries.iter().enumerate() {
+        let key = |k: &str| format!("extensions[{i}].{k}");
+        let s = |k: &str| {
+            e.get(k)
+                .and_then(|v| v.as_str())
+                .ok_or_else(|| err(format!("{}: is missing (a string)", key(k))))
+        };
+        let (name, type_name, base_dir) = (s("name")?, s("type")?, s("base_dir")?);
+        let factory = factories
+            .iter()
+            .find(|f| f.type_name() == type_name)
+            .ok_or_else(|| {
+                err(format!(
+                    "{}: unknown extension type `{type_name}`",
+                    key("type")
+                ))
+            })?;
+        let info = model_info(model, urdf, &file, std::path::Path::new(base_dir)).map_err(&err)?;
+        let config = e.get("config").cloned().unwrap_or(serde_json::json!({}));
+        let ext: Arc<dyn ModelExtension> = Arc::from(
+            factory
+                .create(&config, &info)
+                .map_err(|m| err(format!("{}: {m}", key("config"))))?,
+        );
+        let specs = ext.own_params();
+        let values = e
+            .get("parameters")
+            .and_then(|v| v.as_array())
+            .ok_or_else(|| err(format!("{}: is missing (a list)", key("parameters"))))?;
+        let own_start = x.len();
+        for spec in &specs {
+            let v = values
+                .iter()
+                .find(|v| v.get("name").and_then(|n| n.as_str()) == Some(spec.name.as_str()))
+                .and_then(|v| v.get("value")?.as_f64())
+                .filter(|v| v.is_finite())
+                .ok_or_else(|| {
+                    err(format!(
+                        "{}: no finite value of `{}`",
+                        key("parameters"),
+                        spec.name
+                    ))
+                })?;
+            x.push(v);
+        }
+        list.push(Active {
+            index: i,
+            name: name.to_string(),
+            type_name: type_name.to_string(),
+            extension: ext,
+            own_start,
+            own_len: specs.len(),
+            load: Vec::new(),
+        });
+    }
+    Ok((Applied { list }, x))
+}
+
+/// [`crate::calibrate::evaluate_set`] with the rows corrected by `ext` (full parameters `x`:
+/// kinematic first, extension parameters at their `own_start`).
+pub fn evaluate_set(
+    model: &KinematicModel,
+    x: &[f64],
+    set: &crate::calibrate::EvalSet,
+    ext: Option<&Applied>,
+) -> Result<crate::calibrate::EvalMetrics, PluginError> {
+    let nk = model.n_params();
+    let Some(ext) = ext.filter(|e| !e.list.is_empty()) else {
+        return Ok(crate::calibrate::evaluate_set(model, &x[..nk], set));
+    };
+    let mut corrected = set.clone();
+    for (series, rows) in corrected.series.iter_mut() {
+        *rows = ext.correct_rows(model, x, &set.name, series, rows)?;
+    }
+    Ok(crate::calibrate::evaluate_set(model, &x[..nk], &corrected))
 }

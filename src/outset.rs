@@ -96,6 +96,7 @@ pub fn is_output_name(name: &str) -> bool {
             | "residuals.svg"
             | "result.mcap"
             | "ur_kinematics.yaml"
+            | "extensions.yaml"
     ) || (name.starts_with("residuals-") && name.ends_with(".svg"))
 }
 

@@ -460,8 +460,8 @@ pub fn build_with(run: &Run, out: &Outcome, points: &[GroupPoints]) -> Report {
                     name: set.name.clone(),
                     poses: set.series.iter().map(|s| s.1.len()).sum(),
                     nominal: crate::calibrate::evaluate_set(&run.problem.model, &nominals[..nk], set),
-                    start: crate::calibrate::evaluate_set(&run.problem.model, &out.x0[..nk], set),
-                    calibrated: crate::calibrate::evaluate_set(&run.problem.model, &out.x[..nk], set),
+                    start: held_out(run, &out.x0, set),
+                    calibrated: held_out(run, &out.x, set),
                 }
             })
             .collect(),
@@ -482,9 +482,22 @@ pub fn human(v: f64, unit: &str) -> (f64, &str) {
     match unit {
         "m" => (v * 1e3, "mm"),
         "rad" => (v.to_degrees(), "deg"),
+        "rad/(N*m)" => (v.to_degrees() * 1e3, "deg/(kN*m)"),
         "1" => (v, ""),
         other => (v, other),
     }
+}
+
+/// Held-out figures of merit at full parameters `x`, with the run's model extensions applied
+/// (the kinematic model alone if an extension fails on the set).
+fn held_out(
+    run: &Run,
+    x: &[f64],
+    set: &crate::calibrate::EvalSet,
+) -> crate::calibrate::EvalMetrics {
+    let model = &run.problem.model;
+    crate::extension::evaluate_set(model, x, set, run.problem.extensions.as_ref())
+        .unwrap_or_else(|_| crate::calibrate::evaluate_set(model, &x[..run.problem.n_kin()], set))
 }
 
 /// A value with its unit for humans ([`human`]): 4 decimals in mm and deg, scientific notation
@@ -492,8 +505,8 @@ pub fn human(v: f64, unit: &str) -> (f64, &str) {
 pub fn human_value(v: f64, unit: &str, signed: bool) -> String {
     let (x, u) = human(v, unit);
     let num = match (unit, signed) {
-        ("m" | "rad", true) => format!("{x:+.4}"),
-        ("m" | "rad", false) => format!("{x:.4}"),
+        ("m" | "rad" | "rad/(N*m)", true) => format!("{x:+.4}"),
+        ("m" | "rad" | "rad/(N*m)", false) => format!("{x:.4}"),
         (_, true) => format!("{x:+.4e}"),
         (_, false) => format!("{x:.4e}"),
     };
@@ -764,6 +777,9 @@ pub fn render(run: &Run, out: &Outcome, run_id: &str) -> Result<Rendered, String
     }
     if let Some(dh) = model.calibrated_dh(kin) {
         files.push(("calibrated.dh.yaml".into(), dh.to_yaml().into_bytes()));
+    }
+    if let Some(e) = crate::extension::extensions_yaml(run, &out.x, &out.std, run_id)? {
+        files.push(("extensions.yaml".into(), e.into_bytes()));
     }
     let name_of =
         |gp: &GroupPoints| format!("{}/{}", run.problem.instances[gp.k].name, gp.group.name);

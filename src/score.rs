@@ -147,6 +147,8 @@ pub fn run(config: &Path, models: &[ModelSpec]) -> Result<Score, String> {
             })
             .collect::<Result<_, _>>()?;
         let nk = loaded.model.params.len();
+        let ext = extensions_beside(&spec.path, &loaded.model, &opts, &loaded.params[..nk])
+            .map_err(|e| format!("model `{}`: {e}", spec.name))?;
         for set in &sets {
             let mapped = EvalSet {
                 name: set.name.clone(),
@@ -173,7 +175,13 @@ pub fn run(config: &Path, models: &[ModelSpec]) -> Result<Score, String> {
                 model: spec.name.clone(),
                 set: set.name.clone(),
                 poses: set.series.iter().map(|(_, q)| q.len()).sum(),
-                metrics: evaluate_set(&loaded.model, &loaded.params[..nk], &mapped),
+                metrics: match &ext {
+                    Some((a, x)) => {
+                        crate::extension::evaluate_set(&loaded.model, x, &mapped, Some(a))
+                            .map_err(|e| format!("model `{}`: extensions: {e}", spec.name))?
+                    }
+                    None => evaluate_set(&loaded.model, &loaded.params[..nk], &mapped),
+                },
             });
         }
     }
@@ -183,6 +191,26 @@ pub fn run(config: &Path, models: &[ModelSpec]) -> Result<Score, String> {
         sets: sets.iter().map(|s| s.name.clone()).collect(),
         rows,
     })
+}
+
+/// The model extensions of a kincal result: `extensions.yaml` beside the model file, if any.
+fn extensions_beside(
+    path: &Path,
+    model: &crate::kinematics::KinematicModel,
+    opts: &Options,
+    p: &[f64],
+) -> Result<Option<(crate::extension::Applied, Vec<f64>)>, String> {
+    let file = path.with_file_name("extensions.yaml");
+    if !file.is_file() {
+        return Ok(None);
+    }
+    let lower = path.to_string_lossy().to_ascii_lowercase();
+    let urdf = if lower.ends_with(".urdf") || lower.ends_with(".xml") {
+        crate::model::urdf::load_urdf(path, opts.base.as_deref(), opts.tip.as_deref()).ok()
+    } else {
+        None
+    };
+    crate::extension::load_extensions(&file, model, urdf.as_ref(), p).map(Some)
 }
 
 /// The side-by-side table (mm): one line per data set, consistency and distance error per model.
