@@ -1,0 +1,164 @@
+//! Model extensions through the SDK: joint harmonics recovered alongside the kinematic
+//! parameters from simulated tracker data (within 5 %), identifiability of harmonics the data
+//! cannot see, and `extensions.yaml` read back giving the same corrected joints as the run.
+
+mod common;
+
+use common::{UR10E_DH, dh};
+use kincal::calibrate;
+use kincal::identify::Verdict;
+use kincal::kinematics::KinematicModel;
+use kincal::params::Unit;
+use kincal::simulate::Rng;
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+use std::fmt::Write as _;
+use std::path::Path;
+
+const NOISE: f64 = 0.015e-3;
+/// True harmonics: (joint, order, sin amplitude, cos amplitude), rad.
+const TRUTH: [(&str, u32, f64, f64); 4] = [
+    ("shoulder_lift_joint", 1, 2.0e-4, -1.0e-4),
+    ("shoulder_lift_joint", 2, 0.5e-4, 1.5e-4),
+    ("elbow_joint", 1, -1.5e-4, 0.8e-4),
+    ("elbow_joint", 2, 1.0e-4, -0.6e-4),
+];
+/// Wrist 3 stays at this reading in the data: its harmonics cannot be seen.
+const WRIST3: f64 = 0.3;
+
+fn dq(model: &KinematicModel, q: &[f64]) -> Vec<f64> {
+    let mut d = vec![0.0; q.len()];
+    for (j, k, a, b) in TRUTH {
+        let i = model.joint_names.iter().position(|n| n == j).unwrap();
+        let x = f64::from(k) * q[i];
+        d[i] += a * x.sin() + b * x.cos();
+    }
+    d
+}
+
+fn write_data(path: &Path, model: &KinematicModel, truth: &[f64], n: usize, rng: &mut Rng) {
+    let prep = model.prepare(truth);
+    let frame = Isometry3::from_parts(
+        Translation3::new(1.7, 0.6, -0.4),
+        UnitQuaternion::from_euler_angles(-0.01, 0.015, -0.9),
+    );
+    let mut s = model.joint_names.join(",");
+    s.push_str(",x,y,z\n");
+    for _ in 0..n {
+        let mut q: Vec<f64> = (0..6).map(|_| rng.range(-2.5, 2.5)).collect();
+        q[5] = WRIST3;
+        let q_act: Vec<f64> = q.iter().zip(dq(model, &q)).map(|(a, b)| a + b).collect();
+        let p = frame * Point3::from(prep.pose(&q_act).position);
+        let m = p.coords + Vector3::new(rng.normal(), rng.normal(), rng.normal()) * NOISE;
+        for v in &q {
+            let _ = write!(s, "{v:e},");
+        }
+        let _ = writeln!(s, "{:e},{:e},{:e}", m.x * 1e3, m.y * 1e3, m.z * 1e3);
+    }
+    std::fs::write(path, s).unwrap();
+}
+
+#[test]
+fn joint_harmonics_are_recovered_within_5_percent_and_unseen_ones_are_named() {
+    let model = KinematicModel::from_dh(&dh(UR10E_DH));
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("robot.dh.yaml"), UR10E_DH).unwrap();
+    let cfg = dir.path().join("run.yaml");
+    std::fs::write(
+        &cfg,
+        "robot: {dh: robot.dh.yaml}\nunits: {length: mm}\ntool: {xyz: [2, -3, 150], init: given}\nparameters:\n  - {match: \"*\", status: identify}\nmeasurements:\n  - {name: tracker, type: tracker, file: tracker.csv, length_unit: mm}\n  - {name: harm, type: joint-harmonics, joints: [shoulder_lift_joint, elbow_joint, wrist_3_joint], orders: [1, 2]}\nsolver: {method: lm, max_iterations: 100}\n",
+    )
+    .unwrap();
+    let mut truth = model.params.nominals();
+    for (c, v) in [0.002, -0.003, 0.15].into_iter().enumerate() {
+        truth[model.tool_params[c]] = v;
+    }
+    let mut rng = Rng::new(21);
+    write_data(
+        &dir.path().join("tracker.csv"),
+        &model,
+        &truth,
+        20,
+        &mut rng,
+    );
+    let run0 = calibrate::prepare(&cfg, None).unwrap();
+    for &i in run0.ident.free.iter().filter(|&&i| i < model.n_params()) {
+        truth[i] += match model.params.params[i].unit {
+            Unit::Metre => 1e-3,
+            _ => 0.1f64.to_radians(),
+        } * rng.normal();
+    }
+    write_data(
+        &dir.path().join("tracker.csv"),
+        &model,
+        &truth,
+        2000,
+        &mut rng,
+    );
+    let run = calibrate::prepare(&cfg, None).unwrap();
+    let pr = &run.problem;
+    // wrist 3 never moves: its harmonics are constants, i.e. its zero offset
+    for f in ["sin1", "cos1", "sin2", "cos2"] {
+        let i = pr.params.index(&format!("harm.wrist_3_joint.{f}")).unwrap();
+        assert!(
+            !run.ident.free.contains(&i),
+            "wrist_3 {f}: {:?}",
+            run.ident.verdicts[i]
+        );
+        assert!(
+            matches!(&run.ident.verdicts[i], Verdict::Unidentifiable(r) if !r.is_empty()),
+            "{f}: {:?}",
+            run.ident.verdicts[i]
+        );
+        eprintln!("wrist_3 {f}: {:?}", run.ident.verdicts[i]);
+    }
+    let out = calibrate::solve(&run, |_| {}).unwrap();
+    assert!(
+        out.solution.status.is_converged(),
+        "{:?}",
+        out.solution.status
+    );
+    let mut worst: f64 = 0.0;
+    for (j, k, a, b) in TRUTH {
+        for (f, t) in [("sin", a), ("cos", b)] {
+            let i = pr.params.index(&format!("harm.{j}.{f}{k}")).unwrap();
+            assert!(run.ident.free.contains(&i), "{j}.{f}{k} estimated");
+            let rel = (out.x[i] - t) / t;
+            eprintln!(
+                "  {j}.{f}{k}: truth {t:+.3e} estimate {:+.4e} ({:+.2} %, std {:.2} %)",
+                out.x[i],
+                100.0 * rel,
+                100.0 * out.std[i] / t.abs()
+            );
+            worst = worst.max(rel.abs());
+        }
+    }
+    eprintln!("worst harmonic error {:.2} %", 100.0 * worst);
+    assert!(worst < 0.05, "{worst}");
+
+    // extensions.yaml, read back, corrects joints exactly as the run does
+    let text = kincal::extension::extensions_yaml(&run, &out.x, &out.std, "test")
+        .unwrap()
+        .unwrap();
+    assert!(
+        text.contains("type: joint-harmonics") && text.contains("sin1"),
+        "{text}"
+    );
+    let file = dir.path().join("extensions.yaml");
+    std::fs::write(&file, &text).unwrap();
+    let nk = pr.n_kin();
+    let (applied, x2) =
+        kincal::extension::load_extensions(&file, &pr.model, None, &out.x[..nk]).unwrap();
+    let q = &pr.instances[0].q[..50];
+    let back = applied
+        .correct_rows(&pr.model, &x2, "held-out", "", q)
+        .unwrap();
+    let run_q = pr.effective_q(0, &out.x);
+    let mut moved: f64 = 0.0;
+    for (r, qb) in back.iter().enumerate() {
+        for j in 0..6 {
+            assert!((qb[j] - run_q[r][j]).abs() < 1e-15, "row {r} joint {j}");
+            moved = moved.max((qb[j] - q[r][j]).abs());
+        }
+    }
+    assert!(moved > 1e-4, "the correction is applied: {moved}");
+}
