@@ -462,6 +462,10 @@ fn elastostatic_config_errors_name_the_key() {
             "{name: elastic, type: elastostatic, compliance: -1}",
             "compliance",
         ),
+        (
+            "{name: elastic, type: elastostatic, link_masses: nowhere.yaml}",
+            "nowhere.yaml",
+        ),
     ] {
         let cfg = write_config(
             dir.path(),
@@ -510,6 +514,36 @@ fn gravity_torques_of_payload_and_urdf_link_masses_match_a_hand_computation() {
     let info = kincal::extension::model_info(&model, Some(&src), "two.urdf", dir.path()).unwrap();
     let links = kincal_elastostatic::link_masses(&serde_json::json!({}), &info).unwrap();
     assert_eq!(links.iter().map(|l| l.mass).sum::<f64>(), 7.0, "{links:?}");
+    // the same masses from a masses file (centres of mass in the link frames)
+    std::fs::write(
+        dir.path().join("masses.yaml"),
+        "links:\n  l1: {mass: 4, com: [0.25, 0, 0]}\n  l2: {mass: 2, com: [0.2, 0, 0]}\n  tip: {mass: 1, com: [0, 0, 0]}\n",
+    )
+    .unwrap();
+    let from_file =
+        kincal_elastostatic::link_masses(&serde_json::json!({"link_masses": "masses.yaml"}), &info)
+            .unwrap();
+    let key = |v: &[kincal_elastostatic::PointMass]| {
+        let mut k: Vec<String> = v.iter().map(|l| format!("{l:?}")).collect();
+        k.sort();
+        k
+    };
+    assert_eq!(key(&from_file), key(&links));
+    let e = kincal_elastostatic::link_masses(
+        &serde_json::json!({"link_masses": "masses.yaml"}),
+        &kincal_plugin_sdk::ModelInfo {
+            links: info
+                .links
+                .iter()
+                .filter(|l| l.name != "l2")
+                .cloned()
+                .collect(),
+            ..info.clone()
+        },
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("links.l2") && e.contains("masses.yaml"), "{e}");
     let g = 9.81;
     let load = Load {
         gravity: Vector3::new(0.0, 0.0, -g),
