@@ -981,12 +981,13 @@ pub fn prepare_config(cfg: Config, out_override: Option<&Path>) -> Result<Run, R
     // Measurements.
     let mut factories = builtin_factories();
     factories.extend(crate::plugin_host::factories_for(&cfg, &mut warnings)?);
+    let ext_factories = crate::extension::factories_for(&cfg, &factories, &mut warnings)?;
+    factories.extend(crate::extension::as_measurement_types(&ext_factories));
     if cfg.raw.measurements.is_empty() {
         return Err(cfg
             .invalid("measurements: at least one measurement is needed")
             .into());
     }
-    let ext_factories = crate::extension::builtin_extensions();
     let mut pending_ext = Vec::new();
     let mut loaded: Vec<LoadedMeasurement> = Vec::new();
     for (i, block) in cfg.raw.measurements.iter().enumerate() {

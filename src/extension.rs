@@ -31,6 +31,32 @@ pub fn builtin_extensions() -> Vec<Arc<dyn ModelExtensionFactory>> {
     ]
 }
 
+/// The extension factories of a run: the built-ins and those of the run's plugin libraries
+/// (types must not repeat the measurement types of `measurements`).
+pub fn factories_for(
+    cfg: &crate::config::Config,
+    measurements: &[Box<dyn MeasurementFactory>],
+    warnings: &mut Vec<String>,
+) -> Result<Vec<Arc<dyn ModelExtensionFactory>>, crate::config::ConfigError> {
+    let mut out = builtin_extensions();
+    let taken: Vec<&str> = measurements.iter().map(|f| f.type_name()).collect();
+    for f in crate::plugin_host::extension_factories_for(cfg, &taken, warnings)? {
+        out.push(Arc::new(f));
+    }
+    Ok(out)
+}
+
+/// The dynamic ones of `factories` as measurement types (key checks, listings); the built-ins
+/// are in [`crate::calibrate::builtin_factories`] already.
+pub fn as_measurement_types(
+    factories: &[Arc<dyn ModelExtensionFactory>],
+) -> Vec<Box<dyn MeasurementFactory>> {
+    let n = builtin_extensions().len();
+    (factories.iter().skip(n))
+        .map(|f| Box::new(ExtensionTypeFactory(f.clone())) as Box<dyn MeasurementFactory>)
+        .collect()
+}
+
 /// An extension type seen as a measurement type (no data, no residuals): for key checks and
 /// listings; the host creates extensions through [`create`], never through this `create`.
 pub struct ExtensionTypeFactory(pub Arc<dyn ModelExtensionFactory>);

@@ -19,8 +19,13 @@ use kincal_plugin_sdk::abi::{
     self, ENTRY_SYMBOL, ENTRY_SYMBOL_PREFIX, Handle, OutputRef, PluginVTable, PosesRef, STATUS_OK,
     STATUS_PANIC, StrRef, TableRef, VTABLE_SIZE_V1_0,
 };
+use kincal_plugin_sdk::abi_extension::{
+    EXTENSION_ENTRY_SYMBOL, EXTENSION_VTABLE_SIZE_V1_1, ExtensionInfo, ExtensionOutputRef,
+    ExtensionRowsRef, ExtensionVTable, model_info_json, parse_extension_info,
+};
 use kincal_plugin_sdk::{
-    ABI_MAJOR, Gauge, Measurement, MeasurementFactory, Output, ParamSpec, PluginError, Poses,
+    ABI_MAJOR, ExtensionOutput, ExtensionRows, Gauge, Measurement, MeasurementFactory,
+    ModelExtension, ModelExtensionFactory, ModelInfo, Output, ParamSpec, PluginError, Poses,
     ResidualGroup, Table,
 };
 use std::ffi::{CStr, c_char};
@@ -46,6 +51,13 @@ pub enum HostError {
         "plugin {path}: not a kincal plugin: it does not export `{ENTRY_SYMBOL}` (build it with `kincal_plugin_sdk::export_plugin!`)"
     )]
     NoEntry {
+        /// Library path.
+        path: String,
+    },
+    /// The library exports only a model extension (`kincal_extension_entry_v1`): not an
+    /// error for the measurement loader, which skips it.
+    #[error("plugin {path}: exports a model extension only")]
+    ExtensionOnly {
         /// Library path.
         path: String,
     },
@@ -521,6 +533,10 @@ pub fn load(path: &Path) -> Result<DynamicFactory, HostError> {
                 });
             }
         }
+        // SAFETY: only the presence of the symbol is checked here.
+        if unsafe { lib.get::<*const ()>(EXTENSION_ENTRY_SYMBOL.as_bytes()) }.is_ok() {
+            return Err(HostError::ExtensionOnly { path: name });
+        }
         return Err(HostError::NoEntry { path: name });
     };
     // SAFETY: the entry of ABI 1 takes nothing and returns a pointer to a static vtable.
@@ -685,7 +701,10 @@ pub fn load_plugins(
         }
     };
     for p in explicit {
-        let f = load(p)?;
+        let f = match load(p) {
+            Err(HostError::ExtensionOnly { .. }) => continue,
+            r => r?,
+        };
         if let Some(other) = owner(&out, &f.type_name) {
             return Err(HostError::Duplicate {
                 path: p.display().to_string(),
@@ -708,6 +727,7 @@ pub fn load_plugins(
                 }),
                 None => out.push(f),
             },
+            Err(HostError::ExtensionOnly { .. }) => {}
             Err(e) => warnings.push(e),
         }
     }
@@ -1008,5 +1028,389 @@ mod tests {
             matches!(&e, HostError::Load { path, .. } if path == "/nonexistent/libnothing.so"),
             "{e}"
         );
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Model extensions (ABI 1.1): `kincal_extension_entry_v1`.
+
+/// A loaded model-extension library and its vtable.
+struct ExtLibrary {
+    vt: *const ExtensionVTable,
+    path: PathBuf,
+    _lib: libloading::Library,
+}
+
+// SAFETY: as for `Library`: a static table of function pointers; extensions are Send + Sync.
+unsafe impl Send for ExtLibrary {}
+// SAFETY: as above.
+unsafe impl Sync for ExtLibrary {}
+
+impl ExtLibrary {
+    fn vt(&self) -> &ExtensionVTable {
+        // SAFETY: checked non-null, of this major and of sufficient size at load.
+        unsafe { &*self.vt }
+    }
+
+    fn take(&self, s: *mut c_char) -> Result<String, String> {
+        if s.is_null() {
+            return Ok(String::new());
+        }
+        // SAFETY: a non-null string of this library is NUL-terminated (CString).
+        let bytes = unsafe { CStr::from_ptr(s) }.to_bytes().to_vec();
+        // SAFETY: allocated by the library; released once, here.
+        unsafe { (self.vt().free_string)(s) };
+        if bytes.len() > MAX_PLUGIN_JSON {
+            return Err(format!("a text of {} bytes", bytes.len()));
+        }
+        String::from_utf8(bytes).map_err(|_| "a text that is not UTF-8".into())
+    }
+
+    fn result(&self, call: &str, status: i32, err: *mut c_char) -> Result<(), PluginError> {
+        let msg = self.take(err).unwrap_or_else(|e| e);
+        match status {
+            STATUS_OK => Ok(()),
+            STATUS_PANIC => Err(PluginError::Other(format!(
+                "plugin {} panicked in `{call}`: {msg}",
+                self.path.display()
+            ))),
+            s => Err(abi::error_of(s, msg)),
+        }
+    }
+
+    fn call(
+        &self,
+        name: &str,
+        f: impl FnOnce(&ExtensionVTable, *mut *mut c_char) -> i32,
+    ) -> Result<(), PluginError> {
+        let mut err: *mut c_char = std::ptr::null_mut();
+        let status = f(self.vt(), &mut err);
+        self.result(name, status, err)
+    }
+}
+
+/// A model-extension factory served by a dynamic plugin.
+pub struct DynamicExtensionFactory {
+    lib: Arc<ExtLibrary>,
+    type_name: String,
+    version: String,
+    config_keys: &'static [&'static str],
+    parameters: &'static [&'static str],
+}
+
+impl DynamicExtensionFactory {
+    /// The library this factory comes from.
+    pub fn path(&self) -> &Path {
+        &self.lib.path
+    }
+}
+
+/// Load the model-extension entry of a library (`Ok(None)`: the library has none).
+pub fn load_extension(path: &Path) -> Result<Option<DynamicExtensionFactory>, HostError> {
+    let name = path.display().to_string();
+    let path = library_path(path);
+    let path = path.as_path();
+    check_library_file(path).map_err(|message| HostError::Load {
+        path: name.clone(),
+        message,
+    })?;
+    // SAFETY: as in `load`: the user named this file as a kincal plugin.
+    let lib = unsafe { libloading::Library::new(path) }.map_err(|e| HostError::Load {
+        path: name.clone(),
+        message: error_chain(&e),
+    })?;
+    type Entry = unsafe extern "C" fn() -> *const ExtensionVTable;
+    // SAFETY: the symbol, if present, is the extension entry of ABI 1 with this signature.
+    let Some(entry) = (unsafe { lib.get::<Entry>(EXTENSION_ENTRY_SYMBOL.as_bytes()) })
+        .ok()
+        .map(|s| *s)
+    else {
+        return Ok(None);
+    };
+    // SAFETY: the entry takes nothing and returns a pointer to a static vtable.
+    let vt = unsafe { entry() };
+    let bad = |message: String| HostError::Invalid {
+        path: name.clone(),
+        message,
+    };
+    if vt.is_null() {
+        return Err(bad(
+            "the extension entry returned a null function table".into()
+        ));
+    }
+    // SAFETY: non-null; every vtable starts with the header (repr(C)).
+    let h = unsafe { &*vt.cast::<abi::AbiHeader>() };
+    if h.abi_major != ABI_MAJOR {
+        return Err(HostError::WrongMajor {
+            path: name,
+            found: h.abi_major,
+        });
+    }
+    if h.struct_size < EXTENSION_VTABLE_SIZE_V1_1 {
+        return Err(bad(format!(
+            "its extension function table has {} bytes, ABI 1.1 needs at least {EXTENSION_VTABLE_SIZE_V1_1}",
+            h.struct_size
+        )));
+    }
+    let lib = Arc::new(ExtLibrary {
+        vt,
+        path: path.to_path_buf(),
+        _lib: lib,
+    });
+    let mut out: *mut c_char = std::ptr::null_mut();
+    lib.call("describe", |vt, err| {
+        // SAFETY: out-pointers valid.
+        unsafe { (vt.describe)(&mut out, err) }
+    })
+    .map_err(|e| bad(format!("describe failed: {e}")))?;
+    let text = lib
+        .take(out)
+        .map_err(|e| bad(format!("description: {e}")))?;
+    let desc: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| bad(format!("malformed description: {e}")))?;
+    let field = |k: &str| {
+        desc.get(k)
+            .and_then(|v| v.as_str())
+            .map(str::to_string)
+            .ok_or_else(|| bad(format!("description without `{k}`")))
+    };
+    let type_name = field("type_name")?;
+    let version = field("version")?;
+    check_names("extension type", &[type_name.as_str()]).map_err(&bad)?;
+    if version.len() > MAX_PLUGIN_NAME {
+        return Err(bad("version: longer than 256 bytes".into()));
+    }
+    for key in ["config_keys", "parameters"] {
+        let list: Vec<&str> = match desc.get(key) {
+            None | Some(serde_json::Value::Null) => Vec::new(),
+            Some(serde_json::Value::Array(a)) => a
+                .iter()
+                .map(|v| {
+                    v.as_str()
+                        .ok_or_else(|| bad(format!("`{key}`: not a string")))
+                })
+                .collect::<Result<_, _>>()?,
+            Some(_) => return Err(bad(format!("description: `{key}` is not a list"))),
+        };
+        check_names(&format!("description: `{key}`"), &list).map_err(&bad)?;
+    }
+    Ok(Some(DynamicExtensionFactory {
+        lib,
+        type_name,
+        version,
+        config_keys: leak_strs(&desc["config_keys"]),
+        parameters: leak_strs(&desc["parameters"]),
+    }))
+}
+
+/// The dynamic extension factories of a run: the config's `plugins:` (errors name the key) and
+/// `KINCAL_PLUGIN_PATH` (failures become warnings); libraries without the extension entry are
+/// skipped.
+pub fn extension_factories_for(
+    cfg: &crate::config::Config,
+    builtin_types: &[&str],
+    warnings: &mut Vec<String>,
+) -> Result<Vec<DynamicExtensionFactory>, crate::config::ConfigError> {
+    let explicit: Vec<PathBuf> = cfg.raw.plugins.iter().map(|p| cfg.resolve(p)).collect();
+    let mut out: Vec<DynamicExtensionFactory> = Vec::new();
+    let env: Vec<PathBuf> = env_plugin_files()
+        .into_iter()
+        .filter(|p| !explicit.iter().any(|e| same_file(e, p)))
+        .collect();
+    for (p, strict) in explicit
+        .iter()
+        .map(|p| (p, true))
+        .chain(env.iter().map(|p| (p, false)))
+    {
+        let res = load_extension(p).and_then(|f| match f {
+            Some(f)
+                if builtin_types.contains(&f.type_name.as_str())
+                    || out.iter().any(|o| o.type_name == f.type_name) =>
+            {
+                Err(HostError::Duplicate {
+                    path: p.display().to_string(),
+                    type_name: f.type_name.clone(),
+                    other: "another extension".into(),
+                })
+            }
+            other => Ok(other),
+        });
+        match res {
+            Ok(Some(f)) => out.push(f),
+            Ok(None) => {}
+            Err(e) if strict => return Err(cfg.invalid(format!("plugins: {e}"))),
+            Err(e) => warnings.push(format!("{e} (skipped)")),
+        }
+    }
+    Ok(out)
+}
+
+impl ModelExtensionFactory for DynamicExtensionFactory {
+    fn type_name(&self) -> &str {
+        &self.type_name
+    }
+    fn version(&self) -> &str {
+        &self.version
+    }
+    fn config_keys(&self) -> &[&str] {
+        self.config_keys
+    }
+    fn parameters(&self) -> &[&str] {
+        self.parameters
+    }
+    fn create(
+        &self,
+        config: &serde_json::Value,
+        model: &ModelInfo,
+    ) -> Result<Box<dyn ModelExtension>, PluginError> {
+        let cfg = config.to_string();
+        let info = model_info_json(model).to_string();
+        let mut handle: Handle = std::ptr::null_mut();
+        self.lib.call("create", |vt, err| {
+            // SAFETY: JSON buffers live for the call; `handle` is writable.
+            unsafe {
+                (vt.create)(
+                    cfg.as_ptr(),
+                    cfg.len(),
+                    info.as_ptr(),
+                    info.len(),
+                    &mut handle,
+                    err,
+                )
+            }
+        })?;
+        if handle.is_null() {
+            return Err(PluginError::Other(format!(
+                "plugin {}: create returned no extension",
+                self.lib.path.display()
+            )));
+        }
+        // owns the handle from here on: destroyed on every error path
+        let mut ext = DynamicExtension {
+            lib: self.lib.clone(),
+            handle,
+            info: ExtensionInfo {
+                own_params: Vec::new(),
+                needs_frames: false,
+                has_jac_q: false,
+            },
+        };
+        let mut out: *mut c_char = std::ptr::null_mut();
+        ext.lib.call("info", |vt, err| {
+            // SAFETY: handle alive; out-pointers writable.
+            unsafe { (vt.info)(handle, &mut out, err) }
+        })?;
+        let text = ext.lib.take(out).map_err(PluginError::Other)?;
+        let v: serde_json::Value = serde_json::from_str(&text)
+            .map_err(|e| PluginError::Other(format!("malformed info: {e}")))?;
+        let info = parse_extension_info(&v).map_err(PluginError::Other)?;
+        let names: Vec<&str> = info.own_params.iter().map(|p| p.name.as_str()).collect();
+        check_names("info: own parameter", &names).map_err(PluginError::Other)?;
+        if info.own_params.len() > MAX_EXTENSION_PARAMS {
+            return Err(PluginError::Other(format!(
+                "info: {} parameters, at most {MAX_EXTENSION_PARAMS}",
+                info.own_params.len()
+            )));
+        }
+        ext.info = info;
+        Ok(Box::new(ext))
+    }
+}
+
+/// Parameters a dynamic extension may declare.
+pub const MAX_EXTENSION_PARAMS: usize = 4096;
+
+/// A model extension living in a dynamic plugin.
+pub struct DynamicExtension {
+    lib: Arc<ExtLibrary>,
+    handle: Handle,
+    info: ExtensionInfo,
+}
+
+// SAFETY: the handle is a `Box<dyn ModelExtension>` of the plugin (`Send + Sync`).
+unsafe impl Send for DynamicExtension {}
+// SAFETY: as above; the plugin side takes the extension by shared reference.
+unsafe impl Sync for DynamicExtension {}
+
+impl Drop for DynamicExtension {
+    fn drop(&mut self) {
+        // SAFETY: the handle came from `create` of this library and is destroyed once.
+        unsafe { (self.lib.vt().destroy)(self.handle) };
+    }
+}
+
+impl ModelExtension for DynamicExtension {
+    fn own_params(&self) -> Vec<ParamSpec> {
+        self.info.own_params.clone()
+    }
+    fn needs_frames(&self) -> bool {
+        self.info.needs_frames
+    }
+    fn has_jac_q(&self) -> bool {
+        self.info.has_jac_q
+    }
+    fn load(
+        &self,
+        measurement: &str,
+        series: &str,
+        payload: Option<f64>,
+    ) -> Result<f64, PluginError> {
+        let mut v = f64::NAN;
+        self.lib.call("load", |vt, err| {
+            // SAFETY: the strings live for the call; `v` is writable.
+            unsafe {
+                (vt.load)(
+                    self.handle,
+                    StrRef::new(measurement),
+                    StrRef::new(series),
+                    payload.unwrap_or(0.0),
+                    u32::from(payload.is_some()),
+                    &mut v,
+                    err,
+                )
+            }
+        })?;
+        if v.is_finite() {
+            Ok(v)
+        } else {
+            Err(PluginError::Other(format!("load {v} is not finite")))
+        }
+    }
+    fn correct(
+        &self,
+        rows: &ExtensionRows<'_>,
+        own: &[f64],
+        out: ExtensionOutput<'_>,
+    ) -> Result<(), PluginError> {
+        let r = ExtensionRowsRef {
+            rows: rows.rows,
+            n_joints: rows.n_joints,
+            q: rows.q.as_ptr(),
+            q_len: rows.q.len(),
+            load: rows.load.as_ptr(),
+            load_len: rows.load.len(),
+            frames: rows.frames.as_ptr(),
+            frames_len: rows.frames.len(),
+            tool: rows.tool,
+        };
+        let ptr = |b: Option<&mut [f64]>| match b {
+            Some(b) => (b.as_mut_ptr(), b.len()),
+            None => (std::ptr::null_mut(), 0),
+        };
+        let (jo, jol) = ptr(out.jac_own);
+        let (jq, jql) = ptr(out.jac_q);
+        let o = ExtensionOutputRef {
+            dq: out.dq.as_mut_ptr(),
+            dq_len: out.dq.len(),
+            jac_own: jo,
+            jac_own_len: jol,
+            jac_q: jq,
+            jac_q_len: jql,
+        };
+        self.lib.call("correct", |vt, err| {
+            // SAFETY: rows, own and the output buffers are live, exclusive and of the stated
+            // lengths for the call.
+            unsafe { (vt.correct)(self.handle, &r, own.as_ptr(), own.len(), &o, err) }
+        })
     }
 }

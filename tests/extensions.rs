@@ -2,6 +2,8 @@
 //! parameters from simulated tracker data (within 5 %), identifiability of harmonics the data
 //! cannot see, and `extensions.yaml` read back giving the same corrected joints as the run.
 
+#[path = "common/build_plugins.rs"]
+mod build_plugins;
 mod common;
 
 use common::{UR10E_DH, dh};
@@ -161,4 +163,109 @@ fn joint_harmonics_are_recovered_within_5_percent_and_unseen_ones_are_named() {
         }
     }
     assert!(moved > 1e-4, "the correction is applied: {moved}");
+}
+
+fn harmonics_run(dir: &Path, block: &str, plugin: Option<&Path>) -> std::path::PathBuf {
+    let cfg = dir.join(format!("run-{}.yaml", block.len()));
+    let plugins = plugin
+        .map(|p| format!("plugins: [{}]\n", p.display()))
+        .unwrap_or_default();
+    std::fs::write(
+        &cfg,
+        format!("robot: {{dh: robot.dh.yaml}}\nunits: {{length: mm}}\ntool: {{xyz: [2, -3, 150], init: given}}\n{plugins}parameters:\n  - {{match: \"*\", status: identify}}\nmeasurements:\n  - {{name: tracker, type: tracker, file: tracker.csv, length_unit: mm}}\n  - {{name: harm, {block}}}\nsolver: {{method: lm, max_iterations: 100}}\n"),
+    )
+    .unwrap();
+    cfg
+}
+
+#[test]
+fn a_cdylib_extension_gives_the_built_in_result_and_its_faults_are_contained() {
+    let model = KinematicModel::from_dh(&dh(UR10E_DH));
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("robot.dh.yaml"), UR10E_DH).unwrap();
+    let mut truth = model.params.nominals();
+    for (c, v) in [0.002, -0.003, 0.15].into_iter().enumerate() {
+        truth[model.tool_params[c]] = v;
+    }
+    let mut rng = Rng::new(22);
+    write_data(
+        &dir.path().join("tracker.csv"),
+        &model,
+        &truth,
+        400,
+        &mut rng,
+    );
+    let lib = build_plugins::lib_file(
+        build_plugins::test_plugins_dir(),
+        "kincal-test-harmonics-cdylib",
+    );
+    let joints = "joints: [shoulder_lift_joint, elbow_joint], orders: [1, 2]";
+    let builtin = harmonics_run(
+        dir.path(),
+        &format!("type: joint-harmonics, {joints}"),
+        None,
+    );
+    let dynamic = harmonics_run(
+        dir.path(),
+        &format!("type: harmonics-cdylib, {joints}, fault: none"),
+        Some(&lib),
+    );
+    let a = calibrate::prepare(&builtin, None).unwrap();
+    let b = calibrate::prepare(&dynamic, None).unwrap();
+    assert_eq!(a.ident.free, b.ident.free);
+    let (oa, ob) = (
+        calibrate::solve(&a, |_| {}).unwrap(),
+        calibrate::solve(&b, |_| {}).unwrap(),
+    );
+    assert!(
+        ob.solution.status.is_converged(),
+        "{:?}",
+        ob.solution.status
+    );
+    let names_a: Vec<&str> = a
+        .problem
+        .params
+        .params
+        .iter()
+        .map(|p| p.name.as_str())
+        .collect();
+    let names_b: Vec<&str> = b
+        .problem
+        .params
+        .params
+        .iter()
+        .map(|p| p.name.as_str())
+        .collect();
+    assert_eq!(names_a, names_b);
+    let mut worst: f64 = 0.0;
+    for (x, y) in oa.x.iter().zip(&ob.x) {
+        worst = worst.max((x - y).abs());
+    }
+    eprintln!("built-in vs cdylib: largest parameter difference {worst:e}");
+    assert!(worst < 1e-12, "{worst}");
+    assert!(
+        oa.x[a.problem.params.index("harm.elbow_joint.sin1").unwrap()].abs() > 1e-4,
+        "harmonics were fitted"
+    );
+    // faults inside the plugin are errors naming it, never a crash
+    for (fault, expect) in [
+        ("panic", "deliberate panic"),
+        ("nan", "non-finite"),
+        ("names", "own parameter"),
+    ] {
+        let cfg = harmonics_run(
+            dir.path(),
+            &format!("type: harmonics-cdylib, {joints}, fault: {fault}"),
+            Some(&lib),
+        );
+        let e = match calibrate::prepare(&cfg, None) {
+            Err(e) => e.to_string(),
+            Ok(run) => calibrate::solve(&run, |_| {})
+                .err()
+                .map(|e| e.to_string())
+                .unwrap_or_default(),
+        };
+        eprintln!("fault {fault}: {e}");
+        assert!(e.contains(expect), "{fault}: {e}");
+    }
 }

@@ -13,6 +13,7 @@ pub const TEST_PLUGINS: &[&str] = &[
     "kincal-test-no-entry",
     "kincal-test-wrong-abi",
     "kincal-test-panics",
+    "kincal-test-harmonics-cdylib",
 ];
 
 /// `<target>/<profile>/deps`, where cargo puts the running test binary and the cdylibs of its

@@ -806,7 +806,10 @@ unsafe extern "C" fn criterion_impl(
 
 /// Export a [`MeasurementFactory`] (a type implementing `Default`) as a kincal plugin: this
 /// defines the C entry symbol [`ENTRY_SYMBOL`] returning the factory's vtable. Put it once in
-/// the root of a `cdylib` crate:
+/// the root of a `cdylib` crate. `export_plugin!(extension: E)` exports a
+/// [`crate::ModelExtensionFactory`] instead (entry
+/// [`crate::abi_extension::EXTENSION_ENTRY_SYMBOL`]), `export_plugin!(measurement: F,
+/// extension: E)` both:
 ///
 /// ```ignore
 /// #[derive(Default)]
@@ -816,6 +819,23 @@ unsafe extern "C" fn criterion_impl(
 /// ```
 #[macro_export]
 macro_rules! export_plugin {
+    (measurement: $factory:ty, extension: $ext:ty) => {
+        $crate::export_plugin!(measurement: $factory);
+        $crate::export_plugin!(extension: $ext);
+    };
+    (measurement: $factory:ty) => {
+        $crate::export_plugin!($factory);
+    };
+    (extension: $ext:ty) => {
+        /// The kincal model-extension entry point (ABI 1.1).
+        #[unsafe(no_mangle)]
+        pub extern "C" fn kincal_extension_entry_v1()
+        -> *const $crate::abi_extension::ExtensionVTable {
+            static VTABLE: $crate::abi_extension::ExtensionVTable =
+                $crate::abi_extension::ExtensionExports::<$ext>::VTABLE;
+            &VTABLE
+        }
+    };
     ($factory:ty) => {
         /// The kincal plugin entry point (ABI major 1).
         #[unsafe(no_mangle)]

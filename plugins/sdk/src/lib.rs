@@ -17,6 +17,7 @@
 #![deny(unsafe_code)]
 
 pub mod abi;
+pub mod abi_extension;
 pub mod extension;
 
 pub use extension::{
@@ -28,8 +29,9 @@ use std::collections::BTreeMap;
 
 /// Major version of the plugin interface. A plugin built against another major is refused.
 pub const ABI_MAJOR: u32 = 1;
-/// Minor version of the plugin interface (additions only).
-pub const ABI_MINOR: u32 = 0;
+/// Minor version of the plugin interface (additions only; 1: model extensions,
+/// [`abi_extension`]).
+pub const ABI_MINOR: u32 = 1;
 
 /// Errors a measurement reports to the host.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
