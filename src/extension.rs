@@ -261,9 +261,22 @@ impl Applied {
         series: &str,
         q: &[Vec<f64>],
     ) -> Result<Vec<Vec<f64>>, PluginError> {
+        self.correct_rows_with(model, x, set, series, q, None)
+    }
+
+    /// [`Applied::correct_rows`] with a payload (kg) for every row.
+    pub fn correct_rows_with(
+        &self,
+        model: &KinematicModel,
+        x: &[f64],
+        set: &str,
+        series: &str,
+        q: &[Vec<f64>],
+        payload: Option<f64>,
+    ) -> Result<Vec<Vec<f64>>, PluginError> {
         let mut loads = Vec::new();
         for a in &self.list {
-            let l = a.extension.load(set, series, None)?;
+            let l = a.extension.load(set, series, payload)?;
             loads.push(vec![l; q.len()]);
         }
         let which: Vec<(&Active, &[f64])> = self

@@ -8,6 +8,7 @@
 #![warn(missing_docs)]
 
 pub mod calibrate;
+pub mod compensate;
 pub mod config;
 pub mod convert;
 pub mod crossval;

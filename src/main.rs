@@ -108,6 +108,26 @@ enum Command {
         #[arg(long = "model", required = true)]
         models: Vec<kincal::validate::ModelSpec>,
     },
+    /// Joint commands for the real robot from a calibration result (calibrated model + its
+    /// extensions.yaml): IK to each target, then the encoder values whose corrected joints
+    /// reach it. Targets CSV: joint columns (IK seed), optional x,y,z (m), roll,pitch,yaw (rad).
+    Compensate {
+        /// Output directory of a calibration.
+        #[arg(long = "model")]
+        model: PathBuf,
+        /// Targets CSV.
+        #[arg(long)]
+        targets: PathBuf,
+        /// Payload (kg) for load-dependent extensions.
+        #[arg(long)]
+        payload: Option<f64>,
+        /// Base link (URDF results).
+        #[arg(long)]
+        base: Option<String>,
+        /// Tip link (URDF results; default the only leaf).
+        #[arg(long)]
+        tip: Option<String>,
+    },
     /// The seed paper's validation: predict the measured points with each model, align each
     /// prediction rigidly onto the measurement, report the RMS and per-point deviations.
     Validate {
@@ -194,6 +214,19 @@ fn run(cli: &Cli) -> Result<()> {
             tip,
         } => cmd_convert(cli, input, *to, output, base.as_deref(), tip.as_deref()),
         Command::Plugins { libraries, config } => cmd_plugins(cli, libraries, config.as_deref()),
+        Command::Compensate {
+            model,
+            targets,
+            payload,
+            base,
+            tip,
+        } => {
+            let csv =
+                kincal::compensate::run(model, targets, *payload, base.as_deref(), tip.as_deref())
+                    .map_err(anyhow::Error::msg)?;
+            print!("{csv}");
+            Ok(())
+        }
         Command::Score { config, models } => {
             let s = kincal::score::run(config, models).map_err(anyhow::Error::msg)?;
             if cli.json {

@@ -163,6 +163,58 @@ fn joint_harmonics_are_recovered_within_5_percent_and_unseen_ones_are_named() {
         }
     }
     assert!(moved > 1e-4, "the correction is applied: {moved}");
+
+    // compensate: joint commands from the exported outputs reach new tool targets on the true
+    // robot (links at q + dq_true(q)) within 2x the tracker noise
+    let outdir = dir.path().join("out");
+    std::fs::create_dir_all(&outdir).unwrap();
+    for (name, bytes) in kincal::report::render(&run, &out, "test").unwrap().files {
+        std::fs::write(outdir.join(name), bytes).unwrap();
+    }
+    let comp = kincal::compensate::Compensator::load(&outdir, None, None).unwrap();
+    assert!(comp.extensions.is_some());
+    let par = |n: &str| out.x[pr.params.index(&format!("tracker.{n}")).unwrap()];
+    let t_est = Isometry3::from_parts(
+        Translation3::new(par("x"), par("y"), par("z")),
+        UnitQuaternion::from_euler_angles(par("roll"), par("pitch"), par("yaw")),
+    );
+    let t_true = Isometry3::from_parts(
+        Translation3::new(1.7, 0.6, -0.4),
+        UnitQuaternion::from_euler_angles(-0.01, 0.015, -0.9),
+    );
+    let to_model = t_est.inverse() * t_true;
+    let true_prep = model.prepare(&truth);
+    let true_tool = |q: &[f64]| {
+        let q_act: Vec<f64> = q.iter().zip(dq(&model, q)).map(|(a, b)| a + b).collect();
+        to_model * Point3::from(true_prep.pose(&q_act).position)
+    };
+    let (mut worst_c, mut worst_u): (f64, f64) = (0.0, 0.0);
+    let mut rng = Rng::new(23);
+    for _ in 0..30 {
+        let mut q: Vec<f64> = (0..6).map(|_| rng.range(-2.0, 2.0)).collect();
+        q[5] = WRIST3;
+        let goal = true_tool(&q);
+        let target = comp.target(&q, Some(goal.coords.into()), None);
+        let cmd = comp.command(&target, &q, None).unwrap();
+        worst_c = worst_c.max((true_tool(&cmd) - goal).norm());
+        // the rigid calibrated model alone (IK without the extension)
+        let nk = comp.model.n_params();
+        let rigid = kincal::ik::solve(
+            &comp.model.prepare(&comp.x[..nk]),
+            &comp.model.limits,
+            &target,
+            &q,
+        )
+        .unwrap();
+        worst_u = worst_u.max((true_tool(&rigid) - goal).norm());
+    }
+    eprintln!(
+        "compensate on 30 new poses: worst tool error {:.4} mm (rigid calibrated model alone {:.4} mm)",
+        worst_c * 1e3,
+        worst_u * 1e3
+    );
+    assert!(worst_c < 2.0 * NOISE, "{worst_c}");
+    assert!(worst_u > 2.0 * worst_c);
 }
 
 fn harmonics_run(dir: &Path, block: &str, plugin: Option<&Path>) -> std::path::PathBuf {

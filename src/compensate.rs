@@ -1,0 +1,195 @@
+//! `kincal compensate`: joint commands for the real robot from a calibration result (the
+//! calibrated model plus its model extensions), for controllers that cannot take a new model.
+//!
+//! For a tool target (position, and orientation if given), IK on the calibrated model gives
+//! the link angles `q_link`; the command is the encoder reading `q` with
+//! `q + sum dq(q) = q_link`, solved by the fixed-point iteration `q <- q_link - dq(q)`
+//! (contracting: corrections are small and slowly varying).
+//!
+//! Targets CSV: one column per joint (the seed of IK: the command the robot would get without
+//! compensation) and optionally `x, y, z` (m, base frame) and `roll, pitch, yaw` (rad,
+//! `Rz(yaw) Ry(pitch) Rx(roll)`). Without `x, y, z` the target is where the calibrated rigid
+//! model puts the tool at the joint values; without angles, its orientation there.
+
+use crate::extension::Applied;
+use crate::ik::{self, Target};
+use crate::kinematics::KinematicModel;
+use crate::validate::{Options, load_model};
+use nalgebra::{Matrix3, Vector3};
+use std::path::Path;
+
+/// A loaded calibration result.
+pub struct Compensator {
+    /// Calibrated model.
+    pub model: KinematicModel,
+    /// Kinematic parameters, then the extension parameters.
+    pub x: Vec<f64>,
+    /// Model extensions (`extensions.yaml`), if any.
+    pub extensions: Option<Applied>,
+}
+
+/// Fixed-point iterations of `q <- q_link - dq(q)`.
+const ITERATIONS: usize = 50;
+
+impl Compensator {
+    /// Load `calibrated.dh.yaml` (else `calibrated.urdf`) and `extensions.yaml` of `dir`.
+    pub fn load(dir: &Path, base: Option<&str>, tip: Option<&str>) -> Result<Compensator, String> {
+        let dh = dir.join("calibrated.dh.yaml");
+        let file = if dh.is_file() {
+            dh
+        } else {
+            dir.join("calibrated.urdf")
+        };
+        let opts = Options {
+            base: base.map(str::to_string),
+            tip: tip.map(str::to_string),
+            ..Options::default()
+        };
+        let loaded = load_model(&file, &opts).map_err(|e| e.to_string())?;
+        let ext = dir.join("extensions.yaml");
+        let (extensions, x) = if ext.is_file() {
+            let urdf = if file.extension().is_some_and(|e| e == "urdf") {
+                crate::model::urdf::load_urdf(&file, base, tip).ok()
+            } else {
+                None
+            };
+            let (a, x) = crate::extension::load_extensions(
+                &ext,
+                &loaded.model,
+                urdf.as_ref(),
+                &loaded.params,
+            )?;
+            (Some(a), x)
+        } else {
+            (None, loaded.params.clone())
+        };
+        Ok(Compensator {
+            model: loaded.model,
+            x,
+            extensions,
+        })
+    }
+
+    /// The joint command that puts the tool at `target` (IK seeded at `seed`), with a payload
+    /// of `payload` kg for the extensions that depend on it.
+    pub fn command(
+        &self,
+        target: &Target,
+        seed: &[f64],
+        payload: Option<f64>,
+    ) -> Result<Vec<f64>, String> {
+        let nk = self.model.n_params();
+        let prep = self.model.prepare(&self.x[..nk]);
+        let q_link = ik::solve(&prep, &self.model.limits, target, seed).map_err(|e| {
+            format!(
+                "no joint solution: {:.4} mm / {:.4} deg from the target",
+                e.position * 1e3,
+                e.angle.to_degrees()
+            )
+        })?;
+        let Some(ext) = &self.extensions else {
+            return Ok(q_link);
+        };
+        let mut q = q_link.clone();
+        for _ in 0..ITERATIONS {
+            let qe = ext
+                .correct_rows_with(&self.model, &self.x, "targets", "", &[q.clone()], payload)
+                .map_err(|e| e.to_string())?;
+            let next: Vec<f64> = (0..q.len())
+                .map(|j| q_link[j] - (qe[0][j] - q[j]))
+                .collect();
+            let step = next
+                .iter()
+                .zip(&q)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f64::max);
+            q = next;
+            if step < 1e-14 {
+                break;
+            }
+        }
+        Ok(q)
+    }
+
+    /// The target of a row: `xyz`/`rpy` where given, else the calibrated rigid model's tool
+    /// pose at `q`.
+    pub fn target(&self, q: &[f64], xyz: Option<[f64; 3]>, rpy: Option<[f64; 3]>) -> Target {
+        let nk = self.model.n_params();
+        let pose = self.model.prepare(&self.x[..nk]).pose(q);
+        let rotation = match rpy {
+            Some(r) => *crate::model::chain::iso_from_xyz_rpy([0.0; 3], r)
+                .rotation
+                .to_rotation_matrix()
+                .matrix(),
+            None => pose.rotation,
+        };
+        Target {
+            position: xyz.map(Vector3::from).unwrap_or(pose.position),
+            rotation: Matrix3::from(rotation),
+            axis_only: self.model.dof() < 6,
+        }
+    }
+}
+
+/// `kincal compensate`: the joint commands of every row of `targets` as CSV (joint names).
+pub fn run(
+    dir: &Path,
+    targets: &Path,
+    payload: Option<f64>,
+    base: Option<&str>,
+    tip: Option<&str>,
+) -> Result<String, String> {
+    let c = Compensator::load(dir, base, tip)?;
+    let name = targets.display().to_string();
+    let text =
+        crate::input::read_text_bounded(targets, 256 << 20).map_err(|e| format!("{name}: {e}"))?;
+    let mut rdr = csv::ReaderBuilder::new()
+        .trim(csv::Trim::All)
+        .from_reader(text.as_bytes());
+    let header: Vec<String> = rdr
+        .headers()
+        .map_err(|e| format!("{name}: {e}"))?
+        .iter()
+        .map(str::to_string)
+        .collect();
+    let col = |n: &str| header.iter().position(|h| h == n);
+    let joints: Vec<usize> = (c.model.joint_names.iter())
+        .map(|j| col(j).ok_or_else(|| format!("{name}: no column `{j}` (one per joint)")))
+        .collect::<Result<_, _>>()?;
+    let xyz: Option<[usize; 3]> = match (col("x"), col("y"), col("z")) {
+        (Some(a), Some(b), Some(d)) => Some([a, b, d]),
+        _ => None,
+    };
+    let rpy: Option<[usize; 3]> = match (col("roll"), col("pitch"), col("yaw")) {
+        (Some(a), Some(b), Some(d)) => Some([a, b, d]),
+        _ => None,
+    };
+    if let Some(p) = payload.filter(|p| !(p.is_finite() && *p >= 0.0)) {
+        return Err(format!("--payload: {p} kg is not a mass"));
+    }
+    let mut out = c.model.joint_names.join(",");
+    out.push('\n');
+    for (i, rec) in rdr.records().enumerate() {
+        let line = i + 2;
+        let rec = rec.map_err(|e| format!("{name}:{line}: {e}"))?;
+        let num = |k: usize| -> Result<f64, String> {
+            rec.get(k)
+                .and_then(|v| v.parse::<f64>().ok())
+                .filter(|v| v.is_finite())
+                .ok_or_else(|| format!("{name}:{line}: column `{}` is not a number", header[k]))
+        };
+        let q: Vec<f64> = joints.iter().map(|&k| num(k)).collect::<Result<_, _>>()?;
+        let three = |c: Option<[usize; 3]>| -> Result<Option<[f64; 3]>, String> {
+            c.map(|c| Ok([num(c[0])?, num(c[1])?, num(c[2])?]))
+                .transpose()
+        };
+        let target = c.target(&q, three(xyz)?, three(rpy)?);
+        let cmd = c
+            .command(&target, &q, payload)
+            .map_err(|e| format!("{name}:{line}: {e}"))?;
+        let cells: Vec<String> = cmd.iter().map(|v| format!("{v:.12}")).collect();
+        out.push_str(&cells.join(","));
+        out.push('\n');
+    }
+    Ok(out)
+}
