@@ -696,3 +696,26 @@ pub fn evaluate_set(
     }
     Ok(crate::calibrate::evaluate_set(model, &x[..nk], &corrected))
 }
+
+/// The model extensions of a kincal result: the `extensions.yaml` beside the model file
+/// `path` (a URDF's links give the link bodies), if there is one, read for `model` at
+/// kinematic parameters `p`.
+pub fn beside(
+    path: &std::path::Path,
+    model: &KinematicModel,
+    base: Option<&str>,
+    tip: Option<&str>,
+    p: &[f64],
+) -> Result<Option<(Applied, Vec<f64>)>, String> {
+    let file = path.with_file_name("extensions.yaml");
+    if !file.is_file() {
+        return Ok(None);
+    }
+    let lower = path.to_string_lossy().to_ascii_lowercase();
+    let urdf = if lower.ends_with(".urdf") || lower.ends_with(".xml") {
+        crate::model::urdf::load_urdf(path, base, tip).ok()
+    } else {
+        None
+    };
+    load_extensions(&file, model, urdf.as_ref(), p).map(Some)
+}

@@ -147,8 +147,14 @@ pub fn run(config: &Path, models: &[ModelSpec]) -> Result<Score, String> {
             })
             .collect::<Result<_, _>>()?;
         let nk = loaded.model.params.len();
-        let ext = extensions_beside(&spec.path, &loaded.model, &opts, &loaded.params[..nk])
-            .map_err(|e| format!("model `{}`: {e}", spec.name))?;
+        let ext = crate::extension::beside(
+            &spec.path,
+            &loaded.model,
+            opts.base.as_deref(),
+            opts.tip.as_deref(),
+            &loaded.params[..nk],
+        )
+        .map_err(|e| format!("model `{}`: {e}", spec.name))?;
         for set in &sets {
             let mapped = EvalSet {
                 name: set.name.clone(),
@@ -191,26 +197,6 @@ pub fn run(config: &Path, models: &[ModelSpec]) -> Result<Score, String> {
         sets: sets.iter().map(|s| s.name.clone()).collect(),
         rows,
     })
-}
-
-/// The model extensions of a kincal result: `extensions.yaml` beside the model file, if any.
-fn extensions_beside(
-    path: &Path,
-    model: &crate::kinematics::KinematicModel,
-    opts: &Options,
-    p: &[f64],
-) -> Result<Option<(crate::extension::Applied, Vec<f64>)>, String> {
-    let file = path.with_file_name("extensions.yaml");
-    if !file.is_file() {
-        return Ok(None);
-    }
-    let lower = path.to_string_lossy().to_ascii_lowercase();
-    let urdf = if lower.ends_with(".urdf") || lower.ends_with(".xml") {
-        crate::model::urdf::load_urdf(path, opts.base.as_deref(), opts.tip.as_deref()).ok()
-    } else {
-        None
-    };
-    crate::extension::load_extensions(&file, model, urdf.as_ref(), p).map(Some)
 }
 
 /// The side-by-side table (mm): one line per data set, consistency and distance error per model.

@@ -316,13 +316,30 @@ pub fn validate(
             )));
         }
         let prep = lm.model.prepare(&lm.params);
-        let predicted: Vec<Vector3<f64>> =
-            jd.q.iter()
-                .map(|q| {
-                    let qm: Vec<f64> = order.iter().map(|&i| q[i]).collect();
-                    prep.pose(&qm).position
-                })
-                .collect();
+        // a kincal result's model extensions (extensions.yaml beside the file) are applied
+        let ext = crate::extension::beside(
+            &spec.path,
+            &lm.model,
+            opts.base.as_deref(),
+            opts.tip.as_deref(),
+            &lm.params,
+        )
+        .map_err(ValidateError::Invalid)?;
+        let payload = jd.table.columns.get("payload");
+        let mut predicted: Vec<Vector3<f64>> = Vec::with_capacity(jd.q.len());
+        for (r, q) in jd.q.iter().enumerate() {
+            let mut qm: Vec<f64> = order.iter().map(|&i| q[i]).collect();
+            if let Some((a, x)) = &ext {
+                let load = payload.map(|c| c[r]);
+                qm = a
+                    .correct_rows_with(&lm.model, x, "validate", "", &[qm], load)
+                    .map_err(|e| {
+                        ValidateError::Invalid(format!("{}: extensions: {e}", spec.path.display()))
+                    })?
+                    .remove(0);
+            }
+            predicted.push(prep.pose(&qm).position);
+        }
         if let Some(why) = degenerate(&predicted) {
             return Err(ValidateError::Invalid(format!(
                 "{file}: the points model `{}` predicts from the joint columns {why}: a rigid alignment is not determined (degenerate data)",

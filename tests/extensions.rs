@@ -215,6 +215,27 @@ fn joint_harmonics_are_recovered_within_5_percent_and_unseen_ones_are_named() {
     );
     assert!(worst_c < 2.0 * NOISE, "{worst_c}");
     assert!(worst_u > 2.0 * worst_c);
+
+    // `kincal validate` on the tracker data applies the result's extensions.yaml
+    let spec = |n: &str| kincal::validate::ModelSpec {
+        name: n.into(),
+        path: outdir.join("calibrated.dh.yaml"),
+    };
+    let opts = kincal::validate::Options {
+        length_unit: 1e-3,
+        ..Default::default()
+    };
+    let data = dir.path().join("tracker.csv");
+    let with = kincal::validate::validate(&data, &[spec("with")], &opts).unwrap();
+    std::fs::remove_file(outdir.join("extensions.yaml")).unwrap();
+    let without = kincal::validate::validate(&data, &[spec("without")], &opts).unwrap();
+    let (a, b) = (with.models[0].rms, without.models[0].rms);
+    eprintln!(
+        "validate RMS: {:.4} mm with extensions.yaml, {:.4} mm without",
+        a * 1e3,
+        b * 1e3
+    );
+    assert!(a < 2.0 * NOISE * 3f64.sqrt() && b > 3.0 * a, "{a} {b}");
 }
 
 fn harmonics_run(dir: &Path, block: &str, plugin: Option<&Path>) -> std::path::PathBuf {
