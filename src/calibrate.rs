@@ -860,13 +860,7 @@ fn extension_instance(
     block: &serde_json::Value,
     robot: &RobotSource,
     model: &KinematicModel,
-) -> Result<
-    (
-        Box<dyn kincal_plugin_sdk::Measurement>,
-        std::sync::Arc<dyn kincal_plugin_sdk::ModelExtension>,
-    ),
-    RunError,
-> {
+) -> Result<crate::extension::Created, RunError> {
     let (urdf, file) = match robot {
         RobotSource::Urdf(src) => (Some(src.as_ref()), src.file.clone()),
         RobotSource::Dh(_) => (None, "a DH table".to_string()),

@@ -452,13 +452,16 @@ pub struct MeasurementData<'a> {
     pub table: &'a Table,
 }
 
+/// What [`create`] returns: the parameters-only instance measurement and the extension.
+pub type Created = (Box<dyn Measurement>, Arc<dyn ModelExtension>);
+
 /// Create an extension from its block: the [`ExtensionParams`] instance measurement and the
 /// extension.
 pub fn create(
     factory: &dyn ModelExtensionFactory,
     block: &serde_json::Value,
     info: &ModelInfo,
-) -> Result<(Box<dyn Measurement>, Arc<dyn ModelExtension>), PluginError> {
+) -> Result<Created, PluginError> {
     let e: Arc<dyn ModelExtension> = Arc::from(factory.create(block, info)?);
     Ok((
         Box::new(ExtensionParams {

@@ -986,51 +986,6 @@ impl Measurement for DynamicMeasurement {
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn headers_of_another_major_or_too_small_are_refused() {
-        let wrong = abi::AbiHeader {
-            abi_major: 2,
-            abi_minor: 0,
-            struct_size: VTABLE_SIZE_V1_0,
-        };
-        let small = abi::AbiHeader {
-            abi_major: 1,
-            abi_minor: 0,
-            struct_size: 12,
-        };
-        // SAFETY: the pointers refer to live headers; only the header is read when it fails.
-        let (a, b, c) = unsafe {
-            (
-                check_header((&wrong as *const abi::AbiHeader).cast(), "w.so"),
-                check_header((&small as *const abi::AbiHeader).cast(), "s.so"),
-                check_header(std::ptr::null(), "n.so"),
-            )
-        };
-        assert_eq!(
-            a,
-            Err(HostError::WrongMajor {
-                path: "w.so".into(),
-                found: 2
-            })
-        );
-        assert!(matches!(b, Err(HostError::WrongSize { found: 12, .. })));
-        assert!(c.unwrap_err().to_string().contains("n.so"));
-    }
-
-    #[test]
-    fn a_missing_file_is_a_load_error_naming_it() {
-        let e = load(Path::new("/nonexistent/libnothing.so")).unwrap_err();
-        assert!(
-            matches!(&e, HostError::Load { path, .. } if path == "/nonexistent/libnothing.so"),
-            "{e}"
-        );
-    }
-}
-
 // ---------------------------------------------------------------------------------------------
 // Model extensions (ABI 1.1): `kincal_extension_entry_v1`.
 
@@ -1412,5 +1367,50 @@ impl ModelExtension for DynamicExtension {
             // lengths for the call.
             unsafe { (vt.correct)(self.handle, &r, own.as_ptr(), own.len(), &o, err) }
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn headers_of_another_major_or_too_small_are_refused() {
+        let wrong = abi::AbiHeader {
+            abi_major: 2,
+            abi_minor: 0,
+            struct_size: VTABLE_SIZE_V1_0,
+        };
+        let small = abi::AbiHeader {
+            abi_major: 1,
+            abi_minor: 0,
+            struct_size: 12,
+        };
+        // SAFETY: the pointers refer to live headers; only the header is read when it fails.
+        let (a, b, c) = unsafe {
+            (
+                check_header((&wrong as *const abi::AbiHeader).cast(), "w.so"),
+                check_header((&small as *const abi::AbiHeader).cast(), "s.so"),
+                check_header(std::ptr::null(), "n.so"),
+            )
+        };
+        assert_eq!(
+            a,
+            Err(HostError::WrongMajor {
+                path: "w.so".into(),
+                found: 2
+            })
+        );
+        assert!(matches!(b, Err(HostError::WrongSize { found: 12, .. })));
+        assert!(c.unwrap_err().to_string().contains("n.so"));
+    }
+
+    #[test]
+    fn a_missing_file_is_a_load_error_naming_it() {
+        let e = load(Path::new("/nonexistent/libnothing.so")).unwrap_err();
+        assert!(
+            matches!(&e, HostError::Load { path, .. } if path == "/nonexistent/libnothing.so"),
+            "{e}"
+        );
     }
 }

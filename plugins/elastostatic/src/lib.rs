@@ -340,7 +340,7 @@ pub fn link_masses(
     config: &serde_json::Value,
     model: &ModelInfo,
 ) -> Result<Vec<PointMass>, PluginError> {
-    let from_urdf = || -> Vec<(usize, Option<usize>, [f64; 3], f64)> {
+    let from_urdf = || -> Vec<Body> {
         (model.links.iter().enumerate())
             .filter_map(|(i, l)| l.inertial.map(|m| (i, l.parent, m.com, m.mass)))
             .collect()
@@ -381,11 +381,11 @@ pub fn link_masses(
         .collect())
 }
 
-/// `(link index, parent, com in the link frame, mass)` of every link of a masses file.
-fn masses_file(
-    file: &str,
-    model: &ModelInfo,
-) -> Result<Vec<(usize, Option<usize>, [f64; 3], f64)>, PluginError> {
+/// `(link index, parent, com in the link frame, mass)` of a link.
+type Body = (usize, Option<usize>, [f64; 3], f64);
+
+/// The [`Body`] of every link of a masses file.
+fn masses_file(file: &str, model: &ModelInfo) -> Result<Vec<Body>, PluginError> {
     let path = std::path::Path::new(&model.base_dir).join(file);
     let shown = path.display().to_string();
     let err = |m: String| PluginError::Config(format!("`link_masses`: {shown}: {m}"));
