@@ -803,6 +803,7 @@ fn cmd_plugins(cli: &Cli, libraries: &[PathBuf], config: Option<&Path>) -> Resul
         let from = f.path().display().to_string();
         rows.push((Box::new(f), from));
     }
+    rows.extend(kincal::extension::listed_extensions(&explicit)?);
     if cli.json {
         let v: Vec<_> = rows
             .iter()
