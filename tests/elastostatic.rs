@@ -573,3 +573,104 @@ fn gravity_torques_of_payload_and_urdf_link_masses_match_a_hand_computation() {
         assert!((t - e).abs() < 1e-9, "{tau:?} vs {expect:?}");
     }
 }
+
+/// MUKCa `panda_2` trained on one placement: with the elastostatic extension (link masses from
+/// the shared masses file, compliances kept in [0, 1e-4] rad/(N*m)), the exported model plus
+/// extensions (`report.json` held-out numbers apply them) is more consistent on held-out
+/// placements than the rigid model on most of them.
+#[test]
+#[cfg_attr(
+    not(kincal_shared_data),
+    ignore = "needs ../shared/data/mukca beside the project"
+)]
+fn mukca_panda_2_held_out_consistency_improves_with_elastostatic_and_the_masses_file() {
+    let d = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/mukca");
+    let d = d.canonicalize().unwrap();
+    let mut places: Vec<String> = std::fs::read_dir(d.join("panda_2"))
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.path().join("hole_0.csv").exists())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .collect();
+    places.sort();
+    let dir = tempfile::tempdir().unwrap();
+    let config = |train: &str, ext: &str| {
+        let series = |p: &str| {
+            format!(
+                "    series:\n      - {{name: hole_0, file: {0}/panda_2/{p}/hole_0.csv}}\n      - {{name: hole_1, file: {0}/panda_2/{p}/hole_1.csv}}\n",
+                d.display()
+            )
+        };
+        let mut s = format!(
+            "robot: {{urdf: {}/urdf/panda.urdf, base: panda_link0, tip: ball_link}}\nmodel: full\ntool: {{xyz: [0, 0, 0]}}\nparameters:\n  - {{match: \"*\", status: identify}}\n{rule}measurements:\n  - name: train\n    type: probe-point\n{}  - {{name: bar, type: distance, between: [train/hole_0, train/hole_1], length: 0.050}}\n{ext}solver: {{method: lm, max_iterations: 200}}\nevaluate:\n",
+            d.display(),
+            series(train),
+            rule = if ext.is_empty() {
+                ""
+            } else {
+                "  - {match: \"elastic.*\", bounds: [0, 1.0e-4]}\n"
+            }
+        );
+        for p in places.iter().filter(|p| *p != train) {
+            s.push_str(&format!("  - name: {p}\n{}    length: 0.050\n", series(p)));
+        }
+        let path = dir.path().join(format!("{train}-{}.yaml", ext.len()));
+        std::fs::write(&path, s).unwrap();
+        path
+    };
+    let masses = format!(
+        "  - {{name: elastic, type: elastostatic, link_masses: {}/panda-link-masses.yaml}}\n",
+        d.display()
+    );
+    // MUKCa's URDF has no inertials: asking for them says what is missing
+    let e = calibrate::prepare(
+        &config(
+            &places[0],
+            "  - {name: elastic, type: elastostatic, link_masses: true}\n",
+        ),
+        None,
+    )
+    .err()
+    .unwrap()
+    .to_string();
+    assert!(
+        e.contains("no link inertials") && e.contains("masses file"),
+        "{e}"
+    );
+    let (mut better, mut total, mut log_ratio) = (0, 0, 0.0);
+    for train in &places {
+        let held = |ext: &str| {
+            let run = calibrate::prepare(&config(train, ext), None).unwrap();
+            let out = calibrate::solve(&run, |_| {}).unwrap();
+            assert!(out.solution.status.is_converged(), "{train}");
+            (run.evaluate.iter())
+                .map(|set| {
+                    kincal::extension::evaluate_set(
+                        &run.problem.model,
+                        &out.x,
+                        set,
+                        run.problem.extensions.as_ref(),
+                    )
+                    .unwrap()
+                    .consistency
+                })
+                .collect::<Vec<f64>>()
+        };
+        let (rigid, elastic) = (held(""), held(&masses));
+        let b = rigid.iter().zip(&elastic).filter(|(r, e)| e < r).count();
+        let lr: f64 = rigid.iter().zip(&elastic).map(|(r, e)| (e / r).ln()).sum();
+        eprintln!(
+            "panda_2 trained on {train:<13} held-out better with elastostatic on {b}/{}, geometric mean ratio {:.3}",
+            rigid.len(),
+            (lr / rigid.len() as f64).exp()
+        );
+        better += b;
+        total += rigid.len();
+        log_ratio += lr;
+    }
+    let gm = (log_ratio / total as f64).exp();
+    eprintln!(
+        "panda_2: better on {better}/{total} held-out placements, geometric mean ratio {gm:.3}"
+    );
+    assert!(2 * better > total && gm < 0.97, "{better}/{total}, {gm}");
+}
