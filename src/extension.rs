@@ -723,12 +723,15 @@ pub fn beside(
     load_extensions(&file, model, urdf.as_ref(), p).map(Some)
 }
 
+/// A row of `kincal plugins`: a type and where it comes from.
+pub type Listed = (Box<dyn MeasurementFactory>, String);
+
 /// The model extensions of the libraries `explicit` as listing rows (`kincal plugins`): the
 /// type seen as a measurement type and the library path.
 pub fn listed_extensions(
     explicit: &[std::path::PathBuf],
-) -> Result<Vec<(Box<dyn MeasurementFactory>, String)>, crate::plugin_host::HostError> {
-    let mut out: Vec<(Box<dyn MeasurementFactory>, String)> = Vec::new();
+) -> Result<Vec<Listed>, crate::plugin_host::HostError> {
+    let mut out: Vec<Listed> = Vec::new();
     for p in explicit {
         if let Some(f) = crate::plugin_host::load_extension(p)? {
             let from = f.path().display().to_string();
