@@ -311,7 +311,9 @@ impl Applied {
     }
 
     /// Poses of measurement `k` at `q_eff` with `n_kin + columns(k)` Jacobian columns when
-    /// `jac`. Returns the Jacobian width.
+    /// `jac`. Returns the Jacobian width. Rows are processed in fixed blocks (in parallel
+    /// above [`crate::problem::PARALLEL_ROWS`] rows; every row is independent, so the result
+    /// has the same bits for any thread count).
     pub fn fill(
         &self,
         k: usize,
@@ -322,52 +324,104 @@ impl Applied {
         jac: bool,
         buf: &mut PoseBuffers,
     ) -> Result<usize, PluginError> {
-        let (dq, jo, ne) = self.corrections(k, model, prep, q, x, jac)?;
         let (nk, nj) = (prep.n_params, prep.n_joints);
-        let qe: Vec<Vec<f64>> = q
-            .iter()
-            .enumerate()
-            .map(|(r, qr)| qr.iter().zip(&dq[r * nj..]).map(|(a, b)| a + b).collect())
-            .collect();
         if !jac {
+            let (dq, _, _) = self.corrections(k, model, prep, q, x, false)?;
+            let qe: Vec<Vec<f64>> = (q.iter().enumerate())
+                .map(|(r, qr)| qr.iter().zip(&dq[r * nj..]).map(|(a, b)| a + b).collect())
+                .collect();
             buf.fill(prep, &qe, false);
             return Ok(nk);
         }
+        let which: Vec<(&Active, &[f64])> = (self.list.iter())
+            .filter_map(|a| match a.load.get(k) {
+                Some(Some(l)) => Some((a, l.as_slice())),
+                _ => None,
+            })
+            .collect();
+        let ne: usize = which.iter().map(|(a, _)| a.own_len).sum();
         let w = nk + ne;
-        let n = qe.len();
+        let n = q.len();
         buf.position.resize(n, [0.0; 3]);
         buf.rotation.resize(n, [0.0; 9]);
         buf.dpos.clear();
         buf.dpos.resize(n * 3 * w, 0.0);
         buf.drot.clear();
         buf.drot.resize(n * 3 * w, 0.0);
-        let (mut dp, mut dr) = (vec![0.0; 3 * nk], vec![0.0; 3 * nk]);
-        let (mut dqp, mut dqr) = (vec![0.0; 3 * nj], vec![0.0; 3 * nj]);
-        for (r, qr) in qe.iter().enumerate() {
-            let pose = prep.pose_jacobian(qr, &mut dp, &mut dr, &mut dqp, &mut dqr);
-            buf.position[r] = pose.position.into();
-            buf.rotation[r].copy_from_slice(pose.rotation.as_slice());
-            for c in 0..3 {
-                let row = (r * 3 + c) * w;
-                buf.dpos[row..row + nk].copy_from_slice(&dp[c * nk..(c + 1) * nk]);
-                buf.drot[row..row + nk].copy_from_slice(&dr[c * nk..(c + 1) * nk]);
-                for e in 0..ne {
-                    let (mut sp, mut sr) = (0.0, 0.0);
-                    for j in 0..nj {
-                        let d = jo[(r * nj + j) * ne + e];
-                        if d != 0.0 {
-                            sp += dqp[c * nj + j] * d;
-                            sr += dqr[c * nj + j] * d;
-                        }
-                    }
-                    buf.dpos[row + nk + e] = sp;
-                    buf.drot[row + nk + e] = sr;
+        let block = |b0: usize,
+                     pos: &mut [[f64; 3]],
+                     rot: &mut [[f64; 9]],
+                     dpos: &mut [f64],
+                     drot: &mut [f64]|
+         -> Result<(), PluginError> {
+            let qb = &q[b0..b0 + pos.len()];
+            let wb: Vec<(&Active, &[f64])> = which
+                .iter()
+                .map(|(a, l)| (*a, &l[b0..b0 + qb.len()]))
+                .collect();
+            let (dq, jo, _) = corrections_of(&wb, model, prep, qb, x, true)?;
+            let (mut dp, mut dr) = (vec![0.0; 3 * nk], vec![0.0; 3 * nk]);
+            let (mut dqp, mut dqr) = (vec![0.0; 3 * nj], vec![0.0; 3 * nj]);
+            let mut qe = vec![0.0; nj];
+            for (r, qr) in qb.iter().enumerate() {
+                for j in 0..nj {
+                    qe[j] = qr[j] + dq[r * nj + j];
                 }
+                let pose = prep.pose_jacobian(&qe, &mut dp, &mut dr, &mut dqp, &mut dqr);
+                pos[r] = pose.position.into();
+                rot[r].copy_from_slice(pose.rotation.as_slice());
+                for c in 0..3 {
+                    let row = (r * 3 + c) * w;
+                    dpos[row..row + nk].copy_from_slice(&dp[c * nk..(c + 1) * nk]);
+                    drot[row..row + nk].copy_from_slice(&dr[c * nk..(c + 1) * nk]);
+                    for e in 0..ne {
+                        let (mut sp, mut sr) = (0.0, 0.0);
+                        for j in 0..nj {
+                            let d = jo[(r * nj + j) * ne + e];
+                            if d != 0.0 {
+                                sp += dqp[c * nj + j] * d;
+                                sr += dqr[c * nj + j] * d;
+                            }
+                        }
+                        dpos[row + nk + e] = sp;
+                        drot[row + nk + e] = sr;
+                    }
+                }
+            }
+            Ok(())
+        };
+        let mut blocks = Vec::with_capacity(n.div_ceil(BLOCK));
+        let (mut pos, mut rot) = (&mut buf.position[..], &mut buf.rotation[..]);
+        let (mut dp, mut dr) = (&mut buf.dpos[..], &mut buf.drot[..]);
+        let mut b0 = 0;
+        while !pos.is_empty() {
+            let b = BLOCK.min(pos.len());
+            let (p0, p1) = std::mem::take(&mut pos).split_at_mut(b);
+            let (r0, r1) = std::mem::take(&mut rot).split_at_mut(b);
+            let (d0, d1) = std::mem::take(&mut dp).split_at_mut(b * 3 * w);
+            let (e0, e1) = std::mem::take(&mut dr).split_at_mut(b * 3 * w);
+            blocks.push((b0, p0, r0, d0, e0));
+            (pos, rot, dp, dr) = (p1, r1, d1, e1);
+            b0 += b;
+        }
+        if n > crate::problem::PARALLEL_ROWS {
+            use rayon::prelude::*;
+            let results: Vec<Result<(), PluginError>> = blocks
+                .into_par_iter()
+                .map(|(b0, p, r, d, e)| block(b0, p, r, d, e))
+                .collect();
+            results.into_iter().collect::<Result<(), _>>()?;
+        } else {
+            for (b0, p, r, d, e) in blocks {
+                block(b0, p, r, d, e)?;
             }
         }
         Ok(w)
     }
 }
+
+/// Rows per block of [`Applied::fill`].
+const BLOCK: usize = 256;
 
 /// Joint corrections of rows `q` by the extensions `which` (each with the loads of the rows).
 fn corrections_of(
