@@ -13,7 +13,7 @@
 //! `weak_tolerance=a,b,c` (config length units). The best setting is the one with the smallest
 //! geometric mean of the left-out consistency.
 
-use crate::calibrate::{self, EvalMetrics, RunError, evaluate_set};
+use crate::calibrate::{self, EvalMetrics, RunError};
 use crate::config::{Config, IdentifiabilityConfig};
 use serde::Serialize;
 
@@ -341,8 +341,8 @@ pub fn run(
             }
             let run = calibrate::prepare_config(cfg, None)?;
             let sol = calibrate::solve(&run, |_| {})?;
-            let nk = run.problem.n_kin();
-            // The start model: nominal geometry with the run's TCP start.
+            // The start model: nominal geometry with the run's TCP start (and the model
+            // extensions at their nominal values).
             let nominal: Vec<f64> = run
                 .problem
                 .params
@@ -350,20 +350,31 @@ pub fn run(
                 .iter()
                 .map(|p| p.nominal)
                 .collect();
-            Ok(run
-                .evaluate
+            // Held-out sets are scored with the model extensions applied, as the report does.
+            let score = |x: &[f64], set: &calibrate::EvalSet| {
+                crate::extension::evaluate_set(
+                    &run.problem.model,
+                    x,
+                    set,
+                    run.problem.extensions.as_ref(),
+                )
+                .map_err(|e| RunError::Other(format!("cross-validation: {e}")))
+            };
+            run.evaluate
                 .iter()
-                .map(|set| Fold {
-                    left_out: if run.evaluate.len() > 1 {
-                        format!("{left}:{}", set.name)
-                    } else {
-                        left.clone()
-                    },
-                    nominal: evaluate_set(&run.problem.model, &nominal[..nk], set),
-                    calibrated: evaluate_set(&run.problem.model, &sol.x[..nk], set),
-                    status: sol.solution.status.as_str().into(),
+                .map(|set| {
+                    Ok(Fold {
+                        left_out: if run.evaluate.len() > 1 {
+                            format!("{left}:{}", set.name)
+                        } else {
+                            left.clone()
+                        },
+                        nominal: score(&nominal, set)?,
+                        calibrated: score(&sol.x, set)?,
+                        status: sol.solution.status.as_str().into(),
+                    })
                 })
-                .collect())
+                .collect::<Result<Vec<Fold>, RunError>>()
         })
         .collect::<Result<_, RunError>>()?;
     let mut results = results.into_iter();

@@ -8,12 +8,13 @@
 #![warn(missing_docs)]
 
 pub mod calibrate;
+pub mod compensate;
 pub mod config;
 pub mod convert;
 pub mod crossval;
 pub mod data;
 pub mod diagnose;
-pub mod elastic;
+pub mod extension;
 pub mod geometry;
 pub mod identify;
 pub mod ik;

@@ -147,6 +147,14 @@ pub fn run(config: &Path, models: &[ModelSpec]) -> Result<Score, String> {
             })
             .collect::<Result<_, _>>()?;
         let nk = loaded.model.params.len();
+        let ext = crate::extension::beside(
+            &spec.path,
+            &loaded.model,
+            opts.base.as_deref(),
+            opts.tip.as_deref(),
+            &loaded.params[..nk],
+        )
+        .map_err(|e| format!("model `{}`: {e}", spec.name))?;
         for set in &sets {
             let mapped = EvalSet {
                 name: set.name.clone(),
@@ -173,7 +181,13 @@ pub fn run(config: &Path, models: &[ModelSpec]) -> Result<Score, String> {
                 model: spec.name.clone(),
                 set: set.name.clone(),
                 poses: set.series.iter().map(|(_, q)| q.len()).sum(),
-                metrics: evaluate_set(&loaded.model, &loaded.params[..nk], &mapped),
+                metrics: match &ext {
+                    Some((a, x)) => {
+                        crate::extension::evaluate_set(&loaded.model, x, &mapped, Some(a))
+                            .map_err(|e| format!("model `{}`: extensions: {e}", spec.name))?
+                    }
+                    None => evaluate_set(&loaded.model, &loaded.params[..nk], &mapped),
+                },
             });
         }
     }

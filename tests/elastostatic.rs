@@ -6,11 +6,12 @@ mod common;
 
 use common::{UR10E_DH, dh};
 use kincal::calibrate::{self, Run};
-use kincal::elastic::{Load, gravity_torques};
 use kincal::identify::Verdict;
 use kincal::kinematics::KinematicModel;
 use kincal::params::Unit;
 use kincal::simulate::{Rng, Spec, generate_poses};
+use kincal_elastostatic::{Load, gravity_torques};
+use kincal_plugin_sdk::JointType;
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -32,6 +33,16 @@ fn model() -> KinematicModel {
     KinematicModel::from_dh(&dh(UR10E_DH))
 }
 
+/// Gravity torques of the model at parameters `p` (the extension's computation on the host's
+/// joint frames).
+fn torques(model: &KinematicModel, p: &[f64], q: &[f64], mass: f64, load: &Load) -> Vec<f64> {
+    let prep = model.prepare(p);
+    let mut f = vec![0.0; kincal_plugin_sdk::extension::frames_len(model.dof())];
+    model.extension_frames(&prep, q, &mut f);
+    let types = vec![JointType::Revolute; model.dof()];
+    gravity_torques(&f, &types, mass, TCP, load)
+}
+
 fn joints_yaml() -> String {
     let names: Vec<&str> = COMPLIANCE.iter().map(|c| c.0).collect();
     format!("[{}]", names.join(", "))
@@ -42,13 +53,12 @@ fn joints_yaml() -> String {
 fn encoder_reading(model: &KinematicModel, truth: &[f64], q_act: &[f64], mass: f64) -> Vec<f64> {
     let load = Load {
         gravity: Vector3::new(0.0, 0.0, -9.81),
-        payload_com: Vector3::from(TCP),
+        payload_com: Some(Vector3::from(TCP)),
         links: Vec::new(),
-        chain: None,
     };
     let mut q = q_act.to_vec();
     for _ in 0..5 {
-        let tau = gravity_torques(model, truth, &q, mass, &load);
+        let tau = torques(model, truth, &q, mass, &load);
         for (j, c) in COMPLIANCE.iter() {
             let k = model.joint_names.iter().position(|n| n == j).unwrap();
             q[k] = q_act[k] - c * tau[k];
@@ -86,13 +96,12 @@ fn base_in_tracker() -> Isometry3<f64> {
 fn actual_angles(model: &KinematicModel, truth: &[f64], q: &[f64], mass: f64) -> Vec<f64> {
     let load = Load {
         gravity: Vector3::new(0.0, 0.0, -9.81),
-        payload_com: Vector3::from(TCP),
+        payload_com: Some(Vector3::from(TCP)),
         links: Vec::new(),
-        chain: None,
     };
     let mut q_act = q.to_vec();
     for _ in 0..5 {
-        let tau = gravity_torques(model, truth, &q_act, mass, &load);
+        let tau = torques(model, truth, &q_act, mass, &load);
         for (j, c) in COMPLIANCE.iter() {
             let k = model.joint_names.iter().position(|n| n == j).unwrap();
             q_act[k] = q[k] + c * tau[k];
@@ -453,6 +462,10 @@ fn elastostatic_config_errors_name_the_key() {
             "{name: elastic, type: elastostatic, compliance: -1}",
             "compliance",
         ),
+        (
+            "{name: elastic, type: elastostatic, link_masses: nowhere.yaml}",
+            "nowhere.yaml",
+        ),
     ] {
         let cfg = write_config(
             dir.path(),
@@ -497,17 +510,53 @@ fn gravity_torques_of_payload_and_urdf_link_masses_match_a_hand_computation() {
     let path = dir.path().join("two.urdf");
     std::fs::write(&path, TWO_LINK_URDF).unwrap();
     let src = kincal::model::urdf::load_urdf(&path, None, None).unwrap();
-    let links = kincal::elastic::urdf_link_masses(&src).unwrap();
-    assert_eq!(links.iter().map(|l| l.mass).sum::<f64>(), 7.0, "{links:?}");
     let model = KinematicModel::full(&src.chain);
+    let info = kincal::extension::model_info(&model, Some(&src), "two.urdf", dir.path()).unwrap();
+    let links = kincal_elastostatic::link_masses(&serde_json::json!({}), &info).unwrap();
+    assert_eq!(links.iter().map(|l| l.mass).sum::<f64>(), 7.0, "{links:?}");
+    // the same masses from a masses file (centres of mass in the link frames)
+    std::fs::write(
+        dir.path().join("masses.yaml"),
+        "links:\n  l1: {mass: 4, com: [0.25, 0, 0]}\n  l2: {mass: 2, com: [0.2, 0, 0]}\n  tip: {mass: 1, com: [0, 0, 0]}\n",
+    )
+    .unwrap();
+    let from_file =
+        kincal_elastostatic::link_masses(&serde_json::json!({"link_masses": "masses.yaml"}), &info)
+            .unwrap();
+    let key = |v: &[kincal_elastostatic::PointMass]| {
+        let mut k: Vec<String> = v.iter().map(|l| format!("{l:?}")).collect();
+        k.sort();
+        k
+    };
+    assert_eq!(key(&from_file), key(&links));
+    let e = kincal_elastostatic::link_masses(
+        &serde_json::json!({"link_masses": "masses.yaml"}),
+        &kincal_plugin_sdk::ModelInfo {
+            links: info
+                .links
+                .iter()
+                .filter(|l| l.name != "l2")
+                .cloned()
+                .collect(),
+            ..info.clone()
+        },
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("links.l2") && e.contains("masses.yaml"), "{e}");
     let g = 9.81;
     let load = Load {
         gravity: Vector3::new(0.0, 0.0, -g),
-        payload_com: Vector3::zeros(), // the tip origin, 0.9 m from joint 1
+        payload_com: Some(Vector3::zeros()), // the tip origin, 0.9 m from joint 1
         links,
-        chain: Some(src.chain.clone()),
     };
     let p = model.params.nominals();
+    let gravity_torques = |_: &KinematicModel, p: &[f64], q: &[f64], m: f64, l: &Load| {
+        let prep = model.prepare(p);
+        let mut f = vec![0.0; kincal_plugin_sdk::extension::frames_len(2)];
+        model.extension_frames(&prep, q, &mut f);
+        gravity_torques(&f, &[JointType::Revolute; 2], m, [0.0; 3], l)
+    };
     // Horizontal arm: tau = sum of m * g * lever (the axes are +y, gravity -z).
     let tau = gravity_torques(&model, &p, &[0.0, 0.0], 3.0, &load);
     let expect = [
@@ -523,4 +572,105 @@ fn gravity_torques_of_payload_and_urdf_link_masses_match_a_hand_computation() {
     for (t, e) in tau.iter().zip(expect) {
         assert!((t - e).abs() < 1e-9, "{tau:?} vs {expect:?}");
     }
+}
+
+/// MUKCa `panda_2` trained on one placement: with the elastostatic extension (link masses from
+/// the shared masses file, compliances kept in [0, 1e-4] rad/(N*m)), the exported model plus
+/// extensions (`report.json` held-out numbers apply them) is more consistent on held-out
+/// placements than the rigid model on most of them.
+#[test]
+#[cfg_attr(
+    not(kincal_shared_data),
+    ignore = "needs ../shared/data/mukca beside the project"
+)]
+fn mukca_panda_2_held_out_consistency_improves_with_elastostatic_and_the_masses_file() {
+    let d = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/mukca");
+    let d = d.canonicalize().unwrap();
+    let mut places: Vec<String> = std::fs::read_dir(d.join("panda_2"))
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.path().join("hole_0.csv").exists())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .collect();
+    places.sort();
+    let dir = tempfile::tempdir().unwrap();
+    let config = |train: &str, ext: &str| {
+        let series = |p: &str| {
+            format!(
+                "    series:\n      - {{name: hole_0, file: {0}/panda_2/{p}/hole_0.csv}}\n      - {{name: hole_1, file: {0}/panda_2/{p}/hole_1.csv}}\n",
+                d.display()
+            )
+        };
+        let mut s = format!(
+            "robot: {{urdf: {}/urdf/panda.urdf, base: panda_link0, tip: ball_link}}\nmodel: full\ntool: {{xyz: [0, 0, 0]}}\nparameters:\n  - {{match: \"*\", status: identify}}\n{rule}measurements:\n  - name: train\n    type: probe-point\n{}  - {{name: bar, type: distance, between: [train/hole_0, train/hole_1], length: 0.050}}\n{ext}solver: {{method: lm, max_iterations: 200}}\nevaluate:\n",
+            d.display(),
+            series(train),
+            rule = if ext.is_empty() {
+                ""
+            } else {
+                "  - {match: \"elastic.*\", bounds: [0, 1.0e-4]}\n"
+            }
+        );
+        for p in places.iter().filter(|p| *p != train) {
+            s.push_str(&format!("  - name: {p}\n{}    length: 0.050\n", series(p)));
+        }
+        let path = dir.path().join(format!("{train}-{}.yaml", ext.len()));
+        std::fs::write(&path, s).unwrap();
+        path
+    };
+    let masses = format!(
+        "  - {{name: elastic, type: elastostatic, link_masses: {}/panda-link-masses.yaml}}\n",
+        d.display()
+    );
+    // MUKCa's URDF has no inertials: asking for them says what is missing
+    let e = calibrate::prepare(
+        &config(
+            &places[0],
+            "  - {name: elastic, type: elastostatic, link_masses: true}\n",
+        ),
+        None,
+    )
+    .err()
+    .unwrap()
+    .to_string();
+    assert!(
+        e.contains("no link inertials") && e.contains("masses file"),
+        "{e}"
+    );
+    let (mut better, mut total, mut log_ratio) = (0, 0, 0.0);
+    for train in &places {
+        let held = |ext: &str| {
+            let run = calibrate::prepare(&config(train, ext), None).unwrap();
+            let out = calibrate::solve(&run, |_| {}).unwrap();
+            assert!(out.solution.status.is_converged(), "{train}");
+            (run.evaluate.iter())
+                .map(|set| {
+                    kincal::extension::evaluate_set(
+                        &run.problem.model,
+                        &out.x,
+                        set,
+                        run.problem.extensions.as_ref(),
+                    )
+                    .unwrap()
+                    .consistency
+                })
+                .collect::<Vec<f64>>()
+        };
+        let (rigid, elastic) = (held(""), held(&masses));
+        let b = rigid.iter().zip(&elastic).filter(|(r, e)| e < r).count();
+        let lr: f64 = rigid.iter().zip(&elastic).map(|(r, e)| (e / r).ln()).sum();
+        eprintln!(
+            "panda_2 trained on {train:<13} held-out better with elastostatic on {b}/{}, geometric mean ratio {:.3}",
+            rigid.len(),
+            (lr / rigid.len() as f64).exp()
+        );
+        better += b;
+        total += rigid.len();
+        log_ratio += lr;
+    }
+    let gm = (log_ratio / total as f64).exp();
+    eprintln!(
+        "panda_2: better on {better}/{total} held-out placements, geometric mean ratio {gm:.3}"
+    );
+    assert!(2 * better > total && gm < 0.97, "{better}/{total}, {gm}");
 }

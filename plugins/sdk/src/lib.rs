@@ -6,7 +6,9 @@
 //! transformations of the whole robot it is blind to (its *gauge*).
 //!
 //! This is the only trait a plugin author has to learn: [`Measurement`], created by a
-//! [`MeasurementFactory`] from the plugin's own config block and its data table.
+//! [`MeasurementFactory`] from the plugin's own config block and its data table. The second
+//! plugin kind, a [`ModelExtension`] (a non-geometric correction of the joint values, e.g.
+//! joint compliance), is described in [`extension`].
 //!
 //! Everything crossing this interface is plain data (slices of `f64`, strings), so the same
 //! trait is served through the versioned C ABI for dynamic plugins ([`abi`]): a third-party
@@ -15,13 +17,21 @@
 #![deny(unsafe_code)]
 
 pub mod abi;
+pub mod abi_extension;
+pub mod extension;
+
+pub use extension::{
+    ExtensionOutput, ExtensionRows, Inertial, JointType, LinkBody, ModelExtension,
+    ModelExtensionFactory, ModelInfo,
+};
 
 use std::collections::BTreeMap;
 
 /// Major version of the plugin interface. A plugin built against another major is refused.
 pub const ABI_MAJOR: u32 = 1;
-/// Minor version of the plugin interface (additions only).
-pub const ABI_MINOR: u32 = 0;
+/// Minor version of the plugin interface (additions only; 1: model extensions,
+/// [`abi_extension`]).
+pub const ABI_MINOR: u32 = 1;
 
 /// Errors a measurement reports to the host.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

@@ -1,0 +1,796 @@
+//! Model extensions in a run (the host side of [`kincal_plugin_sdk::extension`]).
+//!
+//! An extension block (`type: elastostatic`, `type: joint-harmonics`, or a dynamic plugin's
+//! type) sits among the measurements: it has no data and no residuals, only parameters (an
+//! [`ExtensionParams`] instance carries them, so reports and rules treat them like any other
+//! own parameters). [`attach`] builds the problem's [`Applied`] extensions: for every row of
+//! every measurement it applies to (host key `apply_to`, default all), the load of the row;
+//! [`Applied::fill`] evaluates the rows at `q + sum_e dq_e(q)` and appends the extension
+//! parameters as Jacobian columns `(d pose / d q)(q_eff) (d dq / d p_ext)`.
+
+use crate::kinematics::{KinematicModel, Prepared};
+use crate::model::JointKind;
+use crate::problem::{PoseBuffers, Problem};
+use kincal_plugin_sdk::extension::frames_len;
+use kincal_plugin_sdk::{
+    ExtensionOutput, ExtensionRows, Gauge, Inertial, JointType, LinkBody, Measurement,
+    MeasurementFactory, ModelExtension, ModelExtensionFactory, ModelInfo, Output, ParamSpec,
+    PluginError, Poses, Table,
+};
+use nalgebra::Isometry3;
+use std::sync::Arc;
+
+/// Keys of an extension block the host reads itself.
+pub const HOST_KEYS: &[&str] = &["name", "type", "apply_to"];
+
+/// The built-in extension factories.
+pub fn builtin_extensions() -> Vec<Arc<dyn ModelExtensionFactory>> {
+    vec![
+        Arc::new(kincal_elastostatic::ElastostaticFactory),
+        Arc::new(kincal_joint_harmonics::JointHarmonicsFactory),
+    ]
+}
+
+/// The extension factories of a run: the built-ins and those of the run's plugin libraries
+/// (types must not repeat the measurement types of `measurements`).
+pub fn factories_for(
+    cfg: &crate::config::Config,
+    measurements: &[Box<dyn MeasurementFactory>],
+    warnings: &mut Vec<String>,
+) -> Result<Vec<Arc<dyn ModelExtensionFactory>>, crate::config::ConfigError> {
+    let mut out = builtin_extensions();
+    let taken: Vec<&str> = measurements.iter().map(|f| f.type_name()).collect();
+    for f in crate::plugin_host::extension_factories_for(cfg, &taken, warnings)? {
+        out.push(Arc::new(f));
+    }
+    Ok(out)
+}
+
+/// The dynamic ones of `factories` as measurement types (key checks, listings); the built-ins
+/// are in [`crate::calibrate::builtin_factories`] already.
+pub fn as_measurement_types(
+    factories: &[Arc<dyn ModelExtensionFactory>],
+) -> Vec<Box<dyn MeasurementFactory>> {
+    let n = builtin_extensions().len();
+    (factories.iter().skip(n))
+        .map(|f| Box::new(ExtensionTypeFactory(f.clone())) as Box<dyn MeasurementFactory>)
+        .collect()
+}
+
+/// An extension type seen as a measurement type (no data, no residuals): for key checks and
+/// listings; the host creates extensions through [`create`], never through this `create`.
+pub struct ExtensionTypeFactory(pub Arc<dyn ModelExtensionFactory>);
+
+impl MeasurementFactory for ExtensionTypeFactory {
+    fn type_name(&self) -> &str {
+        self.0.type_name()
+    }
+    fn version(&self) -> &str {
+        self.0.version()
+    }
+    fn config_keys(&self) -> &[&str] {
+        self.0.config_keys()
+    }
+    fn parameters(&self) -> &[&str] {
+        self.0.parameters()
+    }
+    fn create(
+        &self,
+        _: &serde_json::Value,
+        _: &Table,
+    ) -> Result<Box<dyn Measurement>, PluginError> {
+        Err(PluginError::Other(format!(
+            "`{}` is a model extension: it is created with the robot model",
+            self.0.type_name()
+        )))
+    }
+}
+
+/// The parameters of an extension as a measurement instance without residuals.
+pub struct ExtensionParams {
+    /// The extension.
+    pub extension: Arc<dyn ModelExtension>,
+}
+
+impl Measurement for ExtensionParams {
+    fn gauge(&self) -> Gauge {
+        // no residuals: blind to everything, so it never narrows the run's gauge
+        Gauge::SIMILARITY
+    }
+    fn own_params(&self) -> Vec<ParamSpec> {
+        self.extension.own_params()
+    }
+    fn residual_count(&self) -> usize {
+        0
+    }
+    fn evaluate(&self, _: &Poses<'_>, _: &[f64], _: Output<'_>) -> Result<(), PluginError> {
+        Ok(())
+    }
+}
+
+/// What an extension is told about the robot: joints, and the URDF's links (with their
+/// `<inertial>`) hanging off the chain's joints.
+pub fn model_info(
+    model: &KinematicModel,
+    urdf: Option<&crate::model::urdf::UrdfSource>,
+    robot_file: &str,
+    base_dir: &std::path::Path,
+) -> Result<ModelInfo, String> {
+    let links = match urdf {
+        Some(src) => urdf_links(src)?,
+        None => Vec::new(),
+    };
+    Ok(ModelInfo {
+        joint_names: model.joint_names.clone(),
+        joint_types: (model.joint_kinds.iter())
+            .map(|k| match k {
+                JointKind::Revolute => JointType::Revolute,
+                JointKind::Prismatic => JointType::Prismatic,
+            })
+            .collect(),
+        links,
+        robot_file: robot_file.to_string(),
+        base_dir: base_dir.display().to_string(),
+    })
+}
+
+fn iso12(iso: &Isometry3<f64>) -> [f64; 12] {
+    let mut o = [0.0; 12];
+    o[..9].copy_from_slice(iso.rotation.to_rotation_matrix().matrix().as_slice());
+    o[9..].copy_from_slice(iso.translation.vector.as_slice());
+    o
+}
+
+/// The links of a URDF attached to the chain's joints (links hanging off the chain through
+/// fixed or non-chain joints count as rigidly attached at their zero position).
+pub fn urdf_links(src: &crate::model::urdf::UrdfSource) -> Result<Vec<LinkBody>, String> {
+    let robot = urdf_rs::read_from_string(&src.text).map_err(|e| format!("{}: {e}", src.file))?;
+    let iso = |p: &urdf_rs::Pose| {
+        crate::model::chain::iso_from_xyz_rpy(
+            [p.xyz[0], p.xyz[1], p.xyz[2]],
+            [p.rpy[0], p.rpy[1], p.rpy[2]],
+        )
+    };
+    let chain_index = |name: &str| src.movable.iter().position(|m| m.name == name);
+    let by_name: std::collections::HashMap<&str, &urdf_rs::Link> =
+        robot.links.iter().map(|l| (l.name.as_str(), l)).collect();
+    let mut out = Vec::new();
+    let mut stack: Vec<(String, Option<usize>, Isometry3<f64>)> =
+        vec![(src.chain.base_link.clone(), None, Isometry3::identity())];
+    let mut seen = std::collections::HashSet::new();
+    while let Some((link, parent, tf)) = stack.pop() {
+        if !seen.insert(link.clone()) {
+            continue;
+        }
+        if let Some(l) = by_name.get(link.as_str()) {
+            let m = l.inertial.mass.value;
+            let com = iso(&l.inertial.origin).translation.vector;
+            out.push(LinkBody {
+                name: link.clone(),
+                parent,
+                origin: iso12(&tf),
+                inertial: (m > 0.0 && m.is_finite()).then_some(Inertial {
+                    mass: m,
+                    com: [com.x, com.y, com.z],
+                }),
+            });
+        }
+        for j in robot.joints.iter().filter(|j| j.parent.link == link) {
+            let child = j.child.link.clone();
+            match chain_index(&j.name) {
+                Some(k) => stack.push((child, Some(k), Isometry3::identity())),
+                None => stack.push((child, parent, tf * iso(&j.origin))),
+            }
+        }
+    }
+    out.sort_by(|a, b| a.name.cmp(&b.name));
+    Ok(out)
+}
+
+/// One extension of a problem.
+pub struct Active {
+    /// Index of its block among the run's measurements (its instance).
+    pub index: usize,
+    /// Block name.
+    pub name: String,
+    /// Type name.
+    pub type_name: String,
+    /// The extension.
+    pub extension: Arc<dyn ModelExtension>,
+    /// Index of its first parameter in the problem's parameters (contiguous).
+    pub own_start: usize,
+    /// Number of parameters.
+    pub own_len: usize,
+    /// Per measurement instance: the load of every row (`None`: not applied).
+    pub load: Vec<Option<Vec<f64>>>,
+}
+
+/// The extensions of a problem.
+#[derive(Default)]
+pub struct Applied {
+    /// The extensions in config order.
+    pub list: Vec<Active>,
+}
+
+impl Applied {
+    /// Whether any extension applies to measurement `k`.
+    pub fn applies(&self, k: usize) -> bool {
+        self.list
+            .iter()
+            .any(|a| a.load.get(k).is_some_and(|l| l.is_some()))
+    }
+
+    /// Parameter indices of the extra pose-Jacobian columns of measurement `k`, in order.
+    pub fn columns(&self, k: usize) -> Vec<usize> {
+        (self.list.iter())
+            .filter(|a| a.load.get(k).is_some_and(|l| l.is_some()))
+            .flat_map(|a| a.own_start..a.own_start + a.own_len)
+            .collect()
+    }
+
+    /// Joint corrections `sum_e dq_e` of measurement `k`'s rows `q` at full parameters `x`
+    /// (and, if `jac`, the per-row `d dq / d p_ext` for [`Applied::columns`], row-major
+    /// `rows x n_joints x columns`).
+    pub fn corrections(
+        &self,
+        k: usize,
+        model: &KinematicModel,
+        prep: &Prepared,
+        q: &[Vec<f64>],
+        x: &[f64],
+        jac: bool,
+    ) -> Result<(Vec<f64>, Vec<f64>, usize), PluginError> {
+        let which: Vec<(&Active, &[f64])> = (self.list.iter())
+            .filter_map(|a| match a.load.get(k) {
+                Some(Some(l)) => Some((a, l.as_slice())),
+                _ => None,
+            })
+            .collect();
+        corrections_of(&which, model, prep, q, x, jac)
+    }
+
+    /// Joint vectors `q + sum_e dq_e(q)` of rows outside the problem (a held-out set, joint
+    /// targets) with every extension, the loads from [`ModelExtension::load`] of `set` /
+    /// `series` without a payload column; `x` holds the kinematic parameters first and the
+    /// extension parameters at their `own_start`.
+    pub fn correct_rows(
+        &self,
+        model: &KinematicModel,
+        x: &[f64],
+        set: &str,
+        series: &str,
+        q: &[Vec<f64>],
+    ) -> Result<Vec<Vec<f64>>, PluginError> {
+        self.correct_rows_with(model, x, set, series, q, None)
+    }
+
+    /// [`Applied::correct_rows`] with a payload (kg) for every row.
+    pub fn correct_rows_with(
+        &self,
+        model: &KinematicModel,
+        x: &[f64],
+        set: &str,
+        series: &str,
+        q: &[Vec<f64>],
+        payload: Option<f64>,
+    ) -> Result<Vec<Vec<f64>>, PluginError> {
+        let mut loads = Vec::new();
+        for a in &self.list {
+            let l = a.extension.load(set, series, payload)?;
+            loads.push(vec![l; q.len()]);
+        }
+        let which: Vec<(&Active, &[f64])> = self
+            .list
+            .iter()
+            .zip(&loads)
+            .map(|(a, l)| (a, l.as_slice()))
+            .collect();
+        let prep = model.prepare(&x[..model.n_params()]);
+        let (dq, _, _) = corrections_of(&which, model, &prep, q, x, false)?;
+        let nj = model.dof();
+        Ok(q.iter()
+            .enumerate()
+            .map(|(r, qr)| qr.iter().zip(&dq[r * nj..]).map(|(a, b)| a + b).collect())
+            .collect())
+    }
+    /// Effective joint vectors of measurement `k` (its rows `q`) at full parameters `x`.
+    pub fn effective_q(
+        &self,
+        k: usize,
+        model: &KinematicModel,
+        prep: &Prepared,
+        q: &[Vec<f64>],
+        x: &[f64],
+    ) -> Result<Vec<Vec<f64>>, PluginError> {
+        let (dq, _, _) = self.corrections(k, model, prep, q, x, false)?;
+        let nj = model.dof();
+        Ok(q.iter()
+            .enumerate()
+            .map(|(r, qr)| qr.iter().zip(&dq[r * nj..]).map(|(a, b)| a + b).collect())
+            .collect())
+    }
+
+    /// Poses of measurement `k` at `q_eff` with `n_kin + columns(k)` Jacobian columns when
+    /// `jac`. Returns the Jacobian width. Rows are processed in fixed blocks (in parallel
+    /// above [`crate::problem::PARALLEL_ROWS`] rows; every row is independent, so the result
+    /// has the same bits for any thread count).
+    pub fn fill(
+        &self,
+        k: usize,
+        model: &KinematicModel,
+        prep: &Prepared,
+        q: &[Vec<f64>],
+        x: &[f64],
+        jac: bool,
+        buf: &mut PoseBuffers,
+    ) -> Result<usize, PluginError> {
+        let (nk, nj) = (prep.n_params, prep.n_joints);
+        if !jac {
+            let (dq, _, _) = self.corrections(k, model, prep, q, x, false)?;
+            let qe: Vec<Vec<f64>> = (q.iter().enumerate())
+                .map(|(r, qr)| qr.iter().zip(&dq[r * nj..]).map(|(a, b)| a + b).collect())
+                .collect();
+            buf.fill(prep, &qe, false);
+            return Ok(nk);
+        }
+        let which: Vec<(&Active, &[f64])> = (self.list.iter())
+            .filter_map(|a| match a.load.get(k) {
+                Some(Some(l)) => Some((a, l.as_slice())),
+                _ => None,
+            })
+            .collect();
+        let ne: usize = which.iter().map(|(a, _)| a.own_len).sum();
+        let w = nk + ne;
+        let n = q.len();
+        buf.position.resize(n, [0.0; 3]);
+        buf.rotation.resize(n, [0.0; 9]);
+        buf.dpos.clear();
+        buf.dpos.resize(n * 3 * w, 0.0);
+        buf.drot.clear();
+        buf.drot.resize(n * 3 * w, 0.0);
+        let block = |b0: usize,
+                     pos: &mut [[f64; 3]],
+                     rot: &mut [[f64; 9]],
+                     dpos: &mut [f64],
+                     drot: &mut [f64]|
+         -> Result<(), PluginError> {
+            let qb = &q[b0..b0 + pos.len()];
+            let wb: Vec<(&Active, &[f64])> = which
+                .iter()
+                .map(|(a, l)| (*a, &l[b0..b0 + qb.len()]))
+                .collect();
+            let (dq, jo, _) = corrections_of(&wb, model, prep, qb, x, true)?;
+            let (mut dp, mut dr) = (vec![0.0; 3 * nk], vec![0.0; 3 * nk]);
+            let (mut dqp, mut dqr) = (vec![0.0; 3 * nj], vec![0.0; 3 * nj]);
+            let mut qe = vec![0.0; nj];
+            for (r, qr) in qb.iter().enumerate() {
+                for j in 0..nj {
+                    qe[j] = qr[j] + dq[r * nj + j];
+                }
+                let pose = prep.pose_jacobian(&qe, &mut dp, &mut dr, &mut dqp, &mut dqr);
+                pos[r] = pose.position.into();
+                rot[r].copy_from_slice(pose.rotation.as_slice());
+                for c in 0..3 {
+                    let row = (r * 3 + c) * w;
+                    dpos[row..row + nk].copy_from_slice(&dp[c * nk..(c + 1) * nk]);
+                    drot[row..row + nk].copy_from_slice(&dr[c * nk..(c + 1) * nk]);
+                    for e in 0..ne {
+                        let (mut sp, mut sr) = (0.0, 0.0);
+                        for j in 0..nj {
+                            let d = jo[(r * nj + j) * ne + e];
+                            if d != 0.0 {
+                                sp += dqp[c * nj + j] * d;
+                                sr += dqr[c * nj + j] * d;
+                            }
+                        }
+                        dpos[row + nk + e] = sp;
+                        drot[row + nk + e] = sr;
+                    }
+                }
+            }
+            Ok(())
+        };
+        let mut blocks = Vec::with_capacity(n.div_ceil(BLOCK));
+        let (mut pos, mut rot) = (&mut buf.position[..], &mut buf.rotation[..]);
+        let (mut dp, mut dr) = (&mut buf.dpos[..], &mut buf.drot[..]);
+        let mut b0 = 0;
+        while !pos.is_empty() {
+            let b = BLOCK.min(pos.len());
+            let (p0, p1) = std::mem::take(&mut pos).split_at_mut(b);
+            let (r0, r1) = std::mem::take(&mut rot).split_at_mut(b);
+            let (d0, d1) = std::mem::take(&mut dp).split_at_mut(b * 3 * w);
+            let (e0, e1) = std::mem::take(&mut dr).split_at_mut(b * 3 * w);
+            blocks.push((b0, p0, r0, d0, e0));
+            (pos, rot, dp, dr) = (p1, r1, d1, e1);
+            b0 += b;
+        }
+        if n > crate::problem::PARALLEL_ROWS {
+            use rayon::prelude::*;
+            let results: Vec<Result<(), PluginError>> = blocks
+                .into_par_iter()
+                .map(|(b0, p, r, d, e)| block(b0, p, r, d, e))
+                .collect();
+            results.into_iter().collect::<Result<(), _>>()?;
+        } else {
+            for (b0, p, r, d, e) in blocks {
+                block(b0, p, r, d, e)?;
+            }
+        }
+        Ok(w)
+    }
+}
+
+/// Rows per block of [`Applied::fill`].
+const BLOCK: usize = 256;
+
+/// Joint corrections of rows `q` by the extensions `which` (each with the loads of the rows).
+fn corrections_of(
+    which: &[(&Active, &[f64])],
+    model: &KinematicModel,
+    prep: &Prepared,
+    q: &[Vec<f64>],
+    x: &[f64],
+    jac: bool,
+) -> Result<(Vec<f64>, Vec<f64>, usize), PluginError> {
+    let nj = model.dof();
+    let n = q.len();
+    let flat: Vec<f64> = q.iter().flat_map(|r| r.iter().copied()).collect();
+    let mut frames = Vec::new();
+    let mut dq = vec![0.0; n * nj];
+    let cols: usize = which.iter().map(|(a, _)| a.own_len).sum();
+    let mut jo = if jac {
+        vec![0.0; n * nj * cols]
+    } else {
+        Vec::new()
+    };
+    let mut c0 = 0;
+    for &(a, load) in which {
+        if a.extension.needs_frames() && frames.is_empty() {
+            let fl = frames_len(nj);
+            frames.resize(n * fl, 0.0);
+            for (r, qr) in q.iter().enumerate() {
+                model.extension_frames(prep, qr, &mut frames[r * fl..(r + 1) * fl]);
+            }
+        }
+        let rows = ExtensionRows {
+            rows: n,
+            n_joints: nj,
+            q: &flat,
+            load,
+            frames: if a.extension.needs_frames() {
+                &frames
+            } else {
+                &[]
+            },
+            tool: model.tool_params.map(|i| x[i]),
+        };
+        let mut d = vec![0.0; n * nj];
+        let mut j = if jac {
+            vec![0.0; n * nj * a.own_len]
+        } else {
+            Vec::new()
+        };
+        a.extension.correct(
+            &rows,
+            &x[a.own_start..a.own_start + a.own_len],
+            ExtensionOutput {
+                dq: &mut d,
+                jac_own: jac.then_some(&mut j[..]),
+                jac_q: None,
+            },
+        )?;
+        for (t, v) in dq.iter_mut().zip(&d) {
+            *t += v;
+        }
+        if jac {
+            for rj in 0..n * nj {
+                jo[rj * cols + c0..rj * cols + c0 + a.own_len]
+                    .copy_from_slice(&j[rj * a.own_len..(rj + 1) * a.own_len]);
+            }
+        }
+        c0 += a.own_len;
+    }
+    if dq.iter().chain(&jo).any(|v| !v.is_finite()) {
+        return Err(PluginError::Other(
+            "a model extension produced a non-finite correction".into(),
+        ));
+    }
+    Ok((dq, jo, cols))
+}
+
+/// What [`attach`] needs from each measurement of the run (same order as the instances).
+pub struct MeasurementData<'a> {
+    /// Its config block.
+    pub block: &'a serde_json::Value,
+    /// Its data table (series labels, `payload` column).
+    pub table: &'a Table,
+}
+
+/// What [`create`] returns: the parameters-only instance measurement and the extension.
+pub type Created = (Box<dyn Measurement>, Arc<dyn ModelExtension>);
+
+/// Create an extension from its block: the [`ExtensionParams`] instance measurement and the
+/// extension.
+pub fn create(
+    factory: &dyn ModelExtensionFactory,
+    block: &serde_json::Value,
+    info: &ModelInfo,
+) -> Result<Created, PluginError> {
+    let e: Arc<dyn ModelExtension> = Arc::from(factory.create(block, info)?);
+    Ok((
+        Box::new(ExtensionParams {
+            extension: e.clone(),
+        }),
+        e,
+    ))
+}
+
+/// Attach the extensions (instance index, extension) to a problem: loads of every row of
+/// every measurement each one applies to.
+pub fn attach(
+    problem: &mut Problem,
+    extensions: Vec<(usize, Arc<dyn ModelExtension>)>,
+    data: &[MeasurementData<'_>],
+) -> Result<(), String> {
+    if extensions.is_empty() {
+        return Ok(());
+    }
+    let is_ext: Vec<bool> = (0..problem.instances.len())
+        .map(|k| extensions.iter().any(|(e, _)| *e == k))
+        .collect();
+    let mut list = Vec::new();
+    for (ek, ext) in extensions {
+        let key = format!("measurements[{ek}].apply_to");
+        let apply = kincal_plugin_sdk::extension::config_names(data[ek].block, "apply_to")
+            .map_err(|e| format!("{key}: {e}"))?;
+        if let Some(a) = &apply {
+            for n in a {
+                if !(problem.instances.iter().enumerate()).any(|(k, i)| &i.name == n && !is_ext[k])
+                {
+                    return Err(format!("{key}: no measurement named `{n}`"));
+                }
+            }
+        }
+        let inst = &problem.instances[ek];
+        let mut load = Vec::with_capacity(problem.instances.len());
+        for (k, m) in problem.instances.iter().enumerate() {
+            let applies = !is_ext[k] && apply.as_ref().is_none_or(|a| a.contains(&m.name));
+            if !applies {
+                load.push(None);
+                continue;
+            }
+            let table = data[k].table;
+            let col = table.columns.get("payload");
+            let mut rows = Vec::with_capacity(m.q.len());
+            for r in 0..m.q.len() {
+                let s = table.series.get(r).map(String::as_str).unwrap_or("");
+                let l = ext.load(&m.name, s, col.map(|c| c[r])).map_err(|e| {
+                    format!(
+                        "measurements[{ek}] (`{}`): measurement `{}` row {}: {e}",
+                        inst.name,
+                        m.name,
+                        table
+                            .origin
+                            .get(r)
+                            .cloned()
+                            .unwrap_or_else(|| r.to_string())
+                    )
+                })?;
+                rows.push(l);
+            }
+            load.push(Some(rows));
+        }
+        list.push(Active {
+            index: ek,
+            name: inst.name.clone(),
+            type_name: inst.type_name.clone(),
+            extension: ext,
+            own_start: inst.own_start,
+            own_len: inst.own_len,
+            load,
+        });
+    }
+    problem.extensions = Some(Applied { list });
+    Ok(())
+}
+
+/// The `extensions.yaml` of a run's output (`None` without extensions): every extension's
+/// type, config block (paths relative to `base_dir`), and parameters with unit, estimate and
+/// standard deviation, so that `kincal score` (and a controller) can apply what was fitted.
+pub fn extensions_yaml(
+    run: &crate::calibrate::Run,
+    x: &[f64],
+    std: &[f64],
+    run_id: &str,
+) -> Result<Option<String>, String> {
+    let Some(applied) = run
+        .problem
+        .extensions
+        .as_ref()
+        .filter(|a| !a.list.is_empty())
+    else {
+        return Ok(None);
+    };
+    let mut list = Vec::new();
+    for a in &applied.list {
+        let block = run
+            .config
+            .raw
+            .measurements
+            .get(a.index)
+            .map(|b| serde_json::to_value(b).unwrap_or_default())
+            .unwrap_or_default();
+        let mut config = block.as_object().cloned().unwrap_or_default();
+        for k in HOST_KEYS {
+            config.remove(*k);
+        }
+        let params: Vec<serde_json::Value> = (a.own_start..a.own_start + a.own_len)
+            .map(|i| {
+                let p = &run.problem.params.params[i];
+                let short = p
+                    .name
+                    .strip_prefix(&format!("{}.", a.name))
+                    .unwrap_or(&p.name);
+                let sd = std.get(i).copied().filter(|s| s.is_finite());
+                let mut readable = crate::report::human_value(x[i], p.unit.symbol(), false);
+                if let Some(sd) = sd {
+                    let (h, _) = crate::report::human(sd, p.unit.symbol());
+                    readable.push_str(&format!(" (std {h:.4})"));
+                }
+                serde_json::json!({
+                    "name": short, "unit": p.unit.symbol(), "value": x[i],
+                    "std": sd, "readable": readable,
+                })
+            })
+            .collect();
+        list.push(serde_json::json!({
+            "name": a.name, "type": a.type_name,
+            "base_dir": run.config.dir.canonicalize().unwrap_or(run.config.dir.clone()).display().to_string(),
+            "config": config, "parameters": params,
+        }));
+    }
+    let doc = serde_json::json!({"run_id": run_id, "extensions": list});
+    let text = serde_yaml::to_string(&doc).map_err(|e| e.to_string())?;
+    Ok(Some(format!(
+        "# kincal model extensions: the links are at q + sum dq(q) for encoder readings q (SI units).\n# Apply with calibrated.urdf (kincal score applies this file when it sits beside the model).\n{text}"
+    )))
+}
+
+/// Extensions read back from an `extensions.yaml` for a model: the extensions (parameters
+/// after the model's `n_params`, every one applied to every row) and the full parameter vector
+/// (`p` then the extension values).
+pub fn load_extensions(
+    path: &std::path::Path,
+    model: &KinematicModel,
+    urdf: Option<&crate::model::urdf::UrdfSource>,
+    p: &[f64],
+) -> Result<(Applied, Vec<f64>), String> {
+    let file = path.display().to_string();
+    let err = |m: String| format!("{file}: {m}");
+    let text = crate::input::read_text_bounded(path, crate::input::MAX_YAML_BYTES)
+        .map_err(|e| err(e.to_string()))?;
+    let doc: serde_json::Value = crate::input::from_yaml_str(&text).map_err(err)?;
+    let entries = doc
+        .get("extensions")
+        .and_then(|e| e.as_array())
+        .ok_or_else(|| err("`extensions` (a list) is missing".into()))?;
+    let factories = builtin_extensions();
+    let mut x = p.to_vec();
+    let mut list = Vec::new();
+    for (i, e) in entries.iter().enumerate() {
+        let key = |k: &str| format!("extensions[{i}].{k}");
+        let s = |k: &str| {
+            e.get(k)
+                .and_then(|v| v.as_str())
+                .ok_or_else(|| err(format!("{}: is missing (a string)", key(k))))
+        };
+        let (name, type_name, base_dir) = (s("name")?, s("type")?, s("base_dir")?);
+        let factory = factories
+            .iter()
+            .find(|f| f.type_name() == type_name)
+            .ok_or_else(|| {
+                err(format!(
+                    "{}: unknown extension type `{type_name}`",
+                    key("type")
+                ))
+            })?;
+        let info = model_info(model, urdf, &file, std::path::Path::new(base_dir)).map_err(&err)?;
+        let config = e.get("config").cloned().unwrap_or(serde_json::json!({}));
+        let ext: Arc<dyn ModelExtension> = Arc::from(
+            factory
+                .create(&config, &info)
+                .map_err(|m| err(format!("{}: {m}", key("config"))))?,
+        );
+        let specs = ext.own_params();
+        let values = e
+            .get("parameters")
+            .and_then(|v| v.as_array())
+            .ok_or_else(|| err(format!("{}: is missing (a list)", key("parameters"))))?;
+        let own_start = x.len();
+        for spec in &specs {
+            let v = values
+                .iter()
+                .find(|v| v.get("name").and_then(|n| n.as_str()) == Some(spec.name.as_str()))
+                .and_then(|v| v.get("value")?.as_f64())
+                .filter(|v| v.is_finite())
+                .ok_or_else(|| {
+                    err(format!(
+                        "{}: no finite value of `{}`",
+                        key("parameters"),
+                        spec.name
+                    ))
+                })?;
+            x.push(v);
+        }
+        list.push(Active {
+            index: i,
+            name: name.to_string(),
+            type_name: type_name.to_string(),
+            extension: ext,
+            own_start,
+            own_len: specs.len(),
+            load: Vec::new(),
+        });
+    }
+    Ok((Applied { list }, x))
+}
+
+/// [`crate::calibrate::evaluate_set`] with the rows corrected by `ext` (full parameters `x`:
+/// kinematic first, extension parameters at their `own_start`).
+pub fn evaluate_set(
+    model: &KinematicModel,
+    x: &[f64],
+    set: &crate::calibrate::EvalSet,
+    ext: Option<&Applied>,
+) -> Result<crate::calibrate::EvalMetrics, PluginError> {
+    let nk = model.n_params();
+    let Some(ext) = ext.filter(|e| !e.list.is_empty()) else {
+        return Ok(crate::calibrate::evaluate_set(model, &x[..nk], set));
+    };
+    let mut corrected = set.clone();
+    for (series, rows) in corrected.series.iter_mut() {
+        *rows = ext.correct_rows(model, x, &set.name, series, rows)?;
+    }
+    Ok(crate::calibrate::evaluate_set(model, &x[..nk], &corrected))
+}
+
+/// The model extensions of a kincal result: the `extensions.yaml` beside the model file
+/// `path` (a URDF's links give the link bodies), if there is one, read for `model` at
+/// kinematic parameters `p`.
+pub fn beside(
+    path: &std::path::Path,
+    model: &KinematicModel,
+    base: Option<&str>,
+    tip: Option<&str>,
+    p: &[f64],
+) -> Result<Option<(Applied, Vec<f64>)>, String> {
+    let file = path.with_file_name("extensions.yaml");
+    if !file.is_file() {
+        return Ok(None);
+    }
+    let lower = path.to_string_lossy().to_ascii_lowercase();
+    let urdf = if lower.ends_with(".urdf") || lower.ends_with(".xml") {
+        crate::model::urdf::load_urdf(path, base, tip).ok()
+    } else {
+        None
+    };
+    load_extensions(&file, model, urdf.as_ref(), p).map(Some)
+}
+
+/// A row of `kincal plugins`: a type and where it comes from.
+pub type Listed = (Box<dyn MeasurementFactory>, String);
+
+/// The model extensions of the libraries `explicit` as listing rows (`kincal plugins`): the
+/// type seen as a measurement type and the library path.
+pub fn listed_extensions(
+    explicit: &[std::path::PathBuf],
+) -> Result<Vec<Listed>, crate::plugin_host::HostError> {
+    let mut out: Vec<Listed> = Vec::new();
+    for p in explicit {
+        if let Some(f) = crate::plugin_host::load_extension(p)? {
+            let from = f.path().display().to_string();
+            out.push((Box::new(ExtensionTypeFactory(Arc::new(f))), from));
+        }
+    }
+    Ok(out)
+}
