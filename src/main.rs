@@ -236,7 +236,26 @@ fn run(cli: &Cli) -> Result<()> {
             let csv =
                 kincal::compensate::run(model, targets, *payload, base.as_deref(), tip.as_deref())
                     .map_err(anyhow::Error::msg)?;
-            print!("{csv}");
+            if cli.json {
+                // {"columns": [...], "rows": [[...], ...]} from the CSV.
+                let mut lines = csv.lines();
+                let columns: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
+                let rows: Vec<Vec<f64>> = lines
+                    .map(|l| {
+                        l.split(',')
+                            .map(|v| v.trim().parse::<f64>().unwrap_or(f64::NAN))
+                            .collect()
+                    })
+                    .collect();
+                println!(
+                    "{}",
+                    serde_json::to_string_pretty(
+                        &serde_json::json!({"columns": columns, "rows": rows})
+                    )?
+                );
+            } else {
+                print!("{csv}");
+            }
             Ok(())
         }
         Command::Score { config, models } => {

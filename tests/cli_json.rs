@@ -192,6 +192,19 @@ fn json_on_every_command_is_one_json_document() {
         ));
     }
     std::fs::write(dir.path().join("configs/cv.yaml"), cv).unwrap();
+    // compensate: joint targets (the first rows of the shipped data, joint columns only).
+    let joints: Vec<&str> = header.split(',').skip(1).collect();
+    let targets: Vec<String> = csv
+        .lines()
+        .skip(1)
+        .take(3)
+        .map(|l| l.split(',').skip(1).collect::<Vec<_>>().join(","))
+        .collect();
+    std::fs::write(
+        dir.path().join("configs/data/targets.csv"),
+        format!("{}\n{}\n", joints.join(","), targets.join("\n")),
+    )
+    .unwrap();
     let commands: Vec<Vec<String>> = vec![
         vec!["check".into(), "configs/ur10e-fixed-point.yaml".into()],
         vec![
@@ -221,6 +234,13 @@ fn json_on_every_command_is_one_json_document() {
             out("out/x.urdf"),
         ],
         vec!["plugins".into()],
+        vec![
+            "compensate".into(),
+            "--model".into(),
+            out("out/cal"),
+            "--targets".into(),
+            "configs/data/targets.csv".into(),
+        ],
         vec![
             "cross-validate".into(),
             "configs/cv.yaml".into(),
