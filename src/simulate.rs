@@ -243,6 +243,10 @@ pub fn generate(spec: &Spec, dir: &Path) -> Result<Experiment, String> {
     })
 }
 
+/// Poses of an experiment above which [`generate_poses`] draws the series in parallel, each
+/// from its own random stream seeded from the main one (below: one stream through all).
+pub const PARALLEL_POSES: usize = 100_000;
+
 /// Joint vectors of a fixed-point experiment on the true parameters `truth` of `model`:
 /// per series the recorded joint vectors, and the true fixed points.
 pub fn generate_poses(
@@ -302,10 +306,13 @@ pub fn generate_poses(
         }
     } else {
         let k = spec.points.unwrap_or(3);
+        // Spacing 0.15 reach for up to 20 points, shrinking as k^(-1/3) above (the same
+        // volume holds more points: 1000 points are 4 cm apart on a UR10e).
+        let spacing = 0.15 * reach * (20.0 / k.max(20) as f64).cbrt();
         let mut tries = 0;
         while centres.len() < k {
             tries += 1;
-            if tries > 10_000 {
+            if tries > 10_000 + 100 * k {
                 return Err("points: could not place the fixed points (robot too small?)".into());
             }
             let q = random_q(rng);
@@ -315,16 +322,19 @@ pub fn generate_poses(
             if radial < 0.25 * reach || p.norm() > 0.85 * reach {
                 continue;
             }
-            if centres.iter().any(|c| (c.0 - p).norm() < 0.15 * reach) {
+            if centres.iter().any(|c| (c.0 - p).norm() < spacing) {
                 continue;
             }
             centres.push((p, pose.rotation, q));
         }
     }
     let spread = spec.orientation_spread * a;
-    let mut series = Vec::new();
-    for (p, r0, q0) in &centres {
-        let mut rows = Vec::new();
+    let one_series = |p: &Vector3<f64>,
+                      r0: &nalgebra::Matrix3<f64>,
+                      q0: &[f64],
+                      rng: &mut Rng|
+     -> Result<Vec<Vec<f64>>, String> {
+        let mut rows = Vec::with_capacity(spec.poses_per_point);
         let mut tries = 0;
         while rows.len() < spec.poses_per_point {
             tries += 1;
@@ -358,8 +368,26 @@ pub fn generate_poses(
                 rows.push(qn);
             }
         }
-        series.push(rows);
-    }
+        Ok(rows)
+    };
+    let series: Vec<Vec<Vec<f64>>> = if centres.len() * spec.poses_per_point <= PARALLEL_POSES {
+        // one random stream through every series (the experiments of the tests and examples)
+        let mut series = Vec::new();
+        for (p, r0, q0) in &centres {
+            series.push(one_series(p, r0, q0, rng)?);
+        }
+        series
+    } else {
+        // large experiments: one stream per series seeded from the main one, the series in
+        // parallel (rayon): the same data for any thread count
+        use rayon::prelude::*;
+        let seeds: Vec<u64> = centres.iter().map(|_| rng.next_u64()).collect();
+        centres
+            .par_iter()
+            .zip(seeds)
+            .map(|((p, r0, q0), seed)| one_series(p, r0, q0, &mut Rng::new(seed)))
+            .collect::<Result<_, _>>()?
+    };
     Ok((series, centres.iter().map(|c| c.0).collect()))
 }
 
