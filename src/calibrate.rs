@@ -1440,6 +1440,22 @@ impl LeastSquares for FreeProblem<'_> {
     fn cost(&self, r: &[f64]) -> f64 {
         self.problem.cost_of(r)
     }
+    fn normal_equations(
+        &self,
+        z: &[f64],
+        r: &mut [f64],
+    ) -> Result<(DMatrix<f64>, nalgebra::DVector<f64>), String> {
+        let mut cols = vec![None; self.problem.params.len()];
+        for (c, &i) in self.free.iter().enumerate() {
+            cols[i] = Some(c);
+        }
+        self.problem
+            .normal_equations_columns(&self.expand(z), r, &cols, self.free.len())
+            .map_err(|e| e.to_string())
+    }
+    fn streams(&self) -> bool {
+        true
+    }
 }
 
 /// A least-squares problem with prior rows appended (MAP): `w_k (z[col_k] - mean_k)` per prior,
@@ -1483,6 +1499,24 @@ impl LeastSquares for Priored<'_> {
     fn cost(&self, r: &[f64]) -> f64 {
         let n = self.inner.n_residuals();
         self.inner.cost(&r[..n]) + r[n..].iter().map(|v| v * v).sum::<f64>()
+    }
+    fn normal_equations(
+        &self,
+        z: &[f64],
+        r: &mut [f64],
+    ) -> Result<(DMatrix<f64>, nalgebra::DVector<f64>), String> {
+        let n = self.inner.n_residuals();
+        let (mut jtj, mut jtr) = self.inner.normal_equations(z, &mut r[..n])?;
+        // prior row k: `w (z[c] - mean)`, Jacobian `w` in column c
+        for (k, &(c, mean, w)) in self.priors.iter().enumerate() {
+            r[n + k] = w * (z[c] - mean);
+            jtj[(c, c)] += w * w;
+            jtr[c] += w * r[n + k];
+        }
+        Ok((jtj, jtr))
+    }
+    fn streams(&self) -> bool {
+        self.inner.streams()
     }
 }
 
@@ -1681,11 +1715,7 @@ fn noise_and_levers(run: &Run, first: &Outcome) -> Option<(f64, Vec<f64>)> {
     }
     let sigma2 =
         first.solution.residuals.iter().map(|r| r * r).sum::<f64>() / (dof - free.len()) as f64;
-    let (jp, pts) = problem.point_jacobian(&first.x0[..nk]);
-    let rows = pts.len().max(1) as f64;
-    let lever: Vec<f64> = (0..nk)
-        .map(|k| (jp.column(k).norm_squared() / rows).sqrt())
-        .collect();
+    let lever = crate::normal::levers(problem, &first.x0[..nk]);
     Some((sigma2, lever))
 }
 
@@ -1708,11 +1738,15 @@ fn find_weak_with(
     };
     let z0: Vec<f64> = free.iter().map(|&i| first.x0[i]).collect();
     let mut r = vec![0.0; fp.n_residuals()];
-    let mut j = DMatrix::zeros(fp.n_residuals(), free.len());
-    if fp.jacobian(&z0, &mut r, &mut j).is_err() {
+    let jtj = if fp.n_residuals() > solver::STREAM_RESIDUALS {
+        fp.normal_equations(&z0, &mut r).map(|(a, _)| a)
+    } else {
+        let mut j = DMatrix::zeros(fp.n_residuals(), free.len());
+        fp.jacobian(&z0, &mut r, &mut j).map(|_| j.tr_mul(&j))
+    };
+    let Ok(mut jtj) = jtj else {
         return Vec::new();
-    }
-    let mut jtj = j.tr_mul(&j);
+    };
     for &(i, _, sigma) in priors {
         if let Some(c) = free.iter().position(|&k| k == i) {
             jtj[(c, c)] += sigma2 / (sigma * sigma);
@@ -1804,11 +1838,17 @@ fn solve_free(
         .filter(|&c| !at_bound(solution.x[c], lower[c], upper[c]))
         .collect();
     let basis = weighted.as_ref().unwrap_or(&solution);
-    let jk = DMatrix::from_fn(basis.jacobian.nrows(), keep.len(), |r, c| {
-        basis.jacobian[(r, keep[c])]
-    });
     let kept: Vec<usize> = keep.iter().map(|&c| free[c]).collect();
-    let (std, correlations, condition) = uncertainty_of(problem, &kept, &jk, &basis.residuals);
+    let (std, correlations, condition) = match &basis.gram {
+        // a streamed solve: from J^T J (no dense Jacobian)
+        Some(g) => crate::normal::uncertainty_of_gram(problem, &kept, &g.select_rows(&keep).select_columns(&keep), &basis.residuals),
+        None => {
+            let jk = DMatrix::from_fn(basis.jacobian.nrows(), keep.len(), |r, c| {
+                basis.jacobian[(r, keep[c])]
+            });
+            uncertainty_of(problem, &kept, &jk, &basis.residuals)
+        }
+    };
     Ok(Outcome {
         solution,
         x0,

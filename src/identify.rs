@@ -436,6 +436,29 @@ fn factor_columns(g: &DMatrix<f64>, cols: &[usize]) -> Vec<Vec<f64>> {
     (0..n).map(|k| column(&r, k)).collect()
 }
 
+/// [`factor_columns`] of the residual Jacobian's columns `cand` at `x` without the dense
+/// Jacobian: the chunk factors come from [`Problem::fold_jacobian`] (chunks of the same
+/// size, never spanning two measurements), stacked in order.
+fn factor_columns_streamed(
+    problem: &Problem,
+    x: &[f64],
+    cand: &[usize],
+) -> Result<Vec<Vec<f64>>, String> {
+    let n = cand.len();
+    let mut cols = vec![None; problem.params.len()];
+    for (c, &i) in cand.iter().enumerate() {
+        cols[i] = Some(c);
+    }
+    let mut r = vec![0.0; problem.n_residuals];
+    let parts = problem
+        .fold_jacobian(x, &mut r, &cols, n, 3 * CHUNK_ROWS, |g, _| {
+            r_of(DMatrix::from_row_slice(g.len() / n.max(1), n, g))
+        })
+        .map_err(|e| e.to_string())?;
+    let r = stacked_r(n, parts);
+    Ok((0..n).map(|k| column(&r, k)).collect())
+}
+
 /// Analyse a problem at its current parameter values.
 pub fn analyse(problem: &Problem, opts: &Options) -> Result<Identifiability, String> {
     let np = problem.params.len();
@@ -589,14 +612,17 @@ pub fn analyse(problem: &Problem, opts: &Options) -> Result<Identifiability, Str
         .chain((nk..np).filter(|&i| verdicts[i] == Verdict::Estimated))
         .collect();
     if !cand2.is_empty() {
-        let mut r = vec![0.0; problem.n_residuals];
-        let mut g = DMatrix::zeros(problem.n_residuals, np);
-        problem
-            .evaluate(&x, &mut r, Some(&mut g))
-            .map_err(|e| e.to_string())?;
         // the R factor's columns stand for the residual columns (same geometry, short)
-        let cols2 = factor_columns(&g, &cand2);
-        drop(g);
+        let cols2 = if problem.n_residuals > crate::solver::STREAM_RESIDUALS {
+            factor_columns_streamed(problem, &x, &cand2)?
+        } else {
+            let mut r = vec![0.0; problem.n_residuals];
+            let mut g = DMatrix::zeros(problem.n_residuals, np);
+            problem
+                .evaluate(&x, &mut r, Some(&mut g))
+                .map_err(|e| e.to_string())?;
+            factor_columns(&g, &cand2)
+        };
         let chosen2 = pivoted_qr(&[], &cols2, RANK_TOL);
         let kept2: Vec<usize> = cand2
             .iter()

@@ -21,6 +21,7 @@ pub mod input;
 pub mod io;
 pub mod kinematics;
 pub mod model;
+pub mod normal;
 pub mod outliers;
 pub mod outset;
 pub mod params;

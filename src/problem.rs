@@ -4,7 +4,7 @@
 use crate::kinematics::{KinematicModel, Prepared};
 use crate::params::ParamSet;
 use kincal_plugin_sdk::{Gauge, Measurement, Output, PluginError, Poses, ResidualGroup};
-use nalgebra::DMatrix;
+use nalgebra::{DMatrix, DVector};
 
 /// One measurement of a run with its data rows.
 pub struct Instance {
@@ -54,8 +54,11 @@ pub struct PoseBuffers {
     pub rotation: Vec<[f64; 9]>,
     /// Position Jacobians, `rows x 3 x n_kin`.
     pub dpos: Vec<f64>,
-    /// Angular Jacobians, `rows x 3 x n_kin`.
+    /// Angular Jacobians, `rows x 3 x n_kin` (empty when `skip_rotation_jacobian`).
     pub drot: Vec<f64>,
+    /// Leave `drot` empty (the measurement does not read it:
+    /// `Measurement::uses_rotation_jacobian`).
+    pub skip_rotation_jacobian: bool,
 }
 
 impl PoseBuffers {
@@ -67,7 +70,11 @@ impl PoseBuffers {
         self.rotation.resize(n, [0.0; 9]);
         if jac {
             self.dpos.resize(n * 3 * nk, 0.0);
-            self.drot.resize(n * 3 * nk, 0.0);
+            if self.skip_rotation_jacobian {
+                self.drot.clear();
+            } else {
+                self.drot.resize(n * 3 * nk, 0.0);
+            }
         } else {
             self.dpos.clear();
             self.drot.clear();
@@ -97,7 +104,7 @@ impl PoseBuffers {
             let (p0, p1) = std::mem::take(&mut pos).split_at_mut(b);
             let (r0, r1) = std::mem::take(&mut rot).split_at_mut(b);
             let (d0, d1) = std::mem::take(&mut dp).split_at_mut(b * w);
-            let (e0, e1) = std::mem::take(&mut dr).split_at_mut(b * w);
+            let (e0, e1) = std::mem::take(&mut dr).split_at_mut((b * w).min(dr.len()));
             blocks.push((q0, p0, r0, d0, e0));
             (qs, pos, rot, dp, dr) = (q1, p1, r1, d1, e1);
         }
@@ -136,9 +143,16 @@ fn fill_block(
     drot: &mut [f64],
     w: usize,
 ) {
+    // without the angular Jacobians: one row's scratch for them
+    let mut scratch = if drot.is_empty() { vec![0.0; w] } else { Vec::new() };
     for (r, qr) in q.iter().enumerate() {
         let pose = if w > 0 {
-            let (dp, dr) = (&mut dpos[r * w..(r + 1) * w], &mut drot[r * w..(r + 1) * w]);
+            let dp = &mut dpos[r * w..(r + 1) * w];
+            let dr = if scratch.is_empty() {
+                &mut drot[r * w..(r + 1) * w]
+            } else {
+                &mut scratch[..]
+            };
             prep.pose_jacobian(qr, dp, dr, &mut [], &mut [])
         } else {
             prep.pose(qr)
@@ -211,8 +225,13 @@ impl Problem {
     ) -> usize {
         let q = &self.instances[k].q;
         match self.deflection.as_ref().filter(|d| d.applies(k)) {
-            Some(d) => d.fill(k, prep, q, x, jac, buf),
+            Some(d) => {
+                buf.skip_rotation_jacobian = false;
+                d.fill(k, prep, q, x, jac, buf)
+            }
             None => {
+                buf.skip_rotation_jacobian =
+                    !self.instances[k].measurement.uses_rotation_jacobian();
                 buf.fill(prep, q, jac);
                 self.n_kin()
             }
@@ -355,6 +374,147 @@ impl Problem {
         Ok(())
     }
 
+    /// Residuals `r` and the normal equations `(J^T J, J^T r)` of the Jacobian of
+    /// [`Problem::evaluate_columns`] with the same column map (`cols[k]`: column of parameter
+    /// `k` among `n`), without the dense `n_residuals x n` Jacobian
+    /// ([`Problem::fold_jacobian`] over blocks of [`NORMAL_BLOCK`] rows, partial sums added
+    /// in order: the same bits for any thread count).
+    pub fn normal_equations_columns(
+        &self,
+        x: &[f64],
+        r: &mut [f64],
+        cols: &[Option<usize>],
+        n: usize,
+    ) -> Result<(DMatrix<f64>, DVector<f64>), ProblemError> {
+        let parts = self.fold_jacobian(x, r, cols, n, NORMAL_BLOCK, |g, rb| {
+            let mut a = vec![0.0; n * n];
+            let mut b = vec![0.0; n];
+            for (row, &ri) in g.chunks_exact(n.max(1)).zip(rb) {
+                for p in 0..n {
+                    let gp = row[p];
+                    if gp == 0.0 {
+                        continue;
+                    }
+                    let ap = &mut a[p * n..(p + 1) * n];
+                    for q in p..n {
+                        ap[q] += gp * row[q];
+                    }
+                    b[p] += gp * ri;
+                }
+            }
+            (a, b)
+        })?;
+        let mut a = vec![0.0; n * n];
+        let mut b = vec![0.0; n];
+        for (pa, pb) in &parts {
+            a.iter_mut().zip(pa).for_each(|(x, y)| *x += y);
+            b.iter_mut().zip(pb).for_each(|(x, y)| *x += y);
+        }
+        let jtj = DMatrix::from_fn(
+            n,
+            n,
+            |p, q| {
+                if p <= q { a[p * n + q] } else { a[q * n + p] }
+            },
+        );
+        Ok((jtj, DVector::from_vec(b)))
+    }
+
+    /// Residuals `r` at `x`, and `f` applied to consecutive blocks of at most `block` rows of
+    /// the Jacobian of [`Problem::evaluate_columns`] (column map `cols` into `n` columns),
+    /// each block row-major (`rows x n`) with its residuals; blocks never span two
+    /// measurements. Returns the results in row order; the blocks are visited in parallel
+    /// (rayon) above [`crate::solver::PARALLEL_RESIDUALS`] rows of a measurement. Only one
+    /// measurement's row-major Jacobian is held at a time, never the stacked dense matrix.
+    pub fn fold_jacobian<T: Send>(
+        &self,
+        x: &[f64],
+        r: &mut [f64],
+        cols: &[Option<usize>],
+        n: usize,
+        block: usize,
+        f: impl Fn(&[f64], &[f64]) -> T + Sync,
+    ) -> Result<Vec<T>, ProblemError> {
+        use rayon::prelude::*;
+        let nk = self.n_kin();
+        let prep = self.model.prepare(&x[..nk]);
+        let mut poses = PoseBuffers::default();
+        let (mut jk, mut jo) = (Vec::new(), Vec::new());
+        let mut out = Vec::new();
+        let block = block.max(1);
+        for (ki, inst) in self.instances.iter().enumerate() {
+            let m = inst.measurement.residual_count();
+            let nke = self.fill_poses(ki, &prep, x, true, &mut poses);
+            let own = &x[inst.own_start..inst.own_start + inst.own_len];
+            let rr = &mut r[inst.res_start..inst.res_start + m];
+            rr.iter_mut().for_each(|v| *v = 0.0);
+            jk.clear();
+            jk.resize(m * nke, 0.0);
+            jo.clear();
+            jo.resize(m * inst.own_len, 0.0);
+            inst.measurement
+                .evaluate(
+                    &poses.view(nke),
+                    own,
+                    Output {
+                        residuals: rr,
+                        jac_kin: Some(&mut jk),
+                        jac_own: Some(&mut jo),
+                    },
+                )
+                .map_err(|source| ProblemError::Measurement {
+                    name: inst.name.clone(),
+                    source,
+                })?;
+            if rr.iter().any(|v| !v.is_finite()) {
+                return Err(ProblemError::NonFinite {
+                    name: inst.name.clone(),
+                });
+            }
+            // (from own Jacobian?, source column, target column), as evaluate_columns scatters
+            let mut map: Vec<(bool, usize, usize)> = Vec::new();
+            for k in 0..nk {
+                if let Some(c) = cols[k] {
+                    map.push((false, k, c));
+                }
+            }
+            if let Some(d) = self.deflection.as_ref().filter(|_| nke > nk) {
+                for k in 0..nke - nk {
+                    if let Some(c) = cols[d.own_start + k] {
+                        map.push((false, nk + k, c));
+                    }
+                }
+            }
+            for k in 0..inst.own_len {
+                if let Some(c) = cols[inst.own_start + k] {
+                    map.push((true, k, c));
+                }
+            }
+            let (jk, jo, rr, own_len) = (&jk, &jo, &*rr, inst.own_len);
+            let visit = |s: usize| {
+                let e = (s + block).min(m);
+                let mut g = vec![0.0; (e - s) * n];
+                for (i, row) in (s..e).zip(g.chunks_exact_mut(n.max(1))) {
+                    for &(from_own, k, c) in &map {
+                        row[c] = if from_own {
+                            jo[i * own_len + k]
+                        } else {
+                            jk[i * nke + k]
+                        };
+                    }
+                }
+                f(&g, &rr[s..e])
+            };
+            let starts: Vec<usize> = (0..m).step_by(block).collect();
+            if m > crate::solver::PARALLEL_RESIDUALS {
+                out.extend(starts.par_iter().map(|&s| visit(s)).collect::<Vec<T>>());
+            } else {
+                out.extend(starts.iter().map(|&s| visit(s)));
+            }
+        }
+        Ok(out)
+    }
+
     /// The criterion J (m^2 for point criteria): sum of each measurement's criterion.
     pub fn cost_of(&self, r: &[f64]) -> f64 {
         self.instances
@@ -402,3 +562,7 @@ impl Problem {
             .collect()
     }
 }
+
+/// Residual rows per block of [`Problem::normal_equations_columns`] (fixed: the sums do not
+/// depend on the thread count).
+pub const NORMAL_BLOCK: usize = 4096;

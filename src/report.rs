@@ -251,6 +251,16 @@ pub fn rms_pair_distance(pts: &[[f64; 3]]) -> f64 {
 /// random sample of this many pairs.
 pub const PAIR_SAMPLE: usize = 20_000;
 
+/// Pairs sampled in all series together: above 20 series each gets a share of these (at
+/// least 200), so the distance plot's pooled sample stays bounded (1000 series: 400 each).
+pub const PAIR_SAMPLE_TOTAL: usize = 400_000;
+
+/// The pair sample of each of `groups` series: [`PAIR_SAMPLE`], or a share of
+/// [`PAIR_SAMPLE_TOTAL`] when there are more than 20 series.
+pub fn pair_sample_per_group(groups: usize) -> usize {
+    PAIR_SAMPLE.min((PAIR_SAMPLE_TOTAL / groups.max(1)).max(200))
+}
+
 /// Pair distances (mm) of a series, all pairs while there are at most `cap`, else `cap`
 /// pairs drawn deterministically (seeded by `seed`); the flag says whether it is a sample.
 /// The same pair indices serve `before` and `after`.
@@ -768,12 +778,13 @@ pub fn render(run: &Run, out: &Outcome, run_id: &str) -> Result<Rendered, String
     let name_of =
         |gp: &GroupPoints| format!("{}/{}", run.problem.instances[gp.k].name, gp.group.name);
     if !points.is_empty() {
+        let per_group = pair_sample_per_group(points.len());
         let blocks: Vec<crate::plot::PairBlock> = points
             .iter()
             .enumerate()
             .map(|(i, gp)| {
                 let (b, a, sampled) =
-                    pair_distances_mm(&gp.before, &gp.after, PAIR_SAMPLE, 0x6b69_6e63 + i as u64);
+                    pair_distances_mm(&gp.before, &gp.after, per_group, 0x6b69_6e63 + i as u64);
                 let m = gp.before.len();
                 crate::plot::PairBlock {
                     name: name_of(gp),

@@ -83,17 +83,54 @@ pub fn lm_step(
 }
 
 /// Minimise `problem` from `x0`; `observe` sees every iteration (for progress bars).
+/// Problems above [`super::STREAM_RESIDUALS`] residuals that [`LeastSquares::streams`] are
+/// solved on their streamed normal equations ([`solve_with`]).
 pub fn solve(
     problem: &dyn LeastSquares,
     x0: &[f64],
     s: &Settings,
+    observe: impl FnMut(&Iteration),
+) -> Solution {
+    let streamed = problem.streams() && problem.n_residuals() > super::STREAM_RESIDUALS;
+    solve_with(problem, x0, s, streamed, observe)
+}
+
+/// Residuals `r` and the normal equations at `x`: streamed
+/// ([`LeastSquares::normal_equations`], `j` untouched) or from the dense Jacobian `j`; with
+/// the column norms of that Jacobian.
+fn linearise(
+    problem: &dyn LeastSquares,
+    streamed: bool,
+    x: &[f64],
+    r: &mut [f64],
+    j: &mut DMatrix<f64>,
+) -> Result<(DMatrix<f64>, DVector<f64>, Vec<f64>), String> {
+    if streamed {
+        let (jtj, jtr) = problem.normal_equations(x, r)?;
+        let norms = super::gram_norms(&jtj);
+        Ok((jtj, jtr, norms))
+    } else {
+        problem.jacobian(x, r, j)?;
+        let (jtj, jtr) = super::normal_equations(j, r);
+        Ok((jtj, jtr, column_norms(j)))
+    }
+}
+
+/// [`solve`] with the choice made: `streamed` works on [`LeastSquares::normal_equations`]
+/// alone (the solution's `jacobian` is `0 x n` and `gram` holds `J^T J`), else on the dense
+/// Jacobian. The iterates agree to roundoff.
+pub fn solve_with(
+    problem: &dyn LeastSquares,
+    x0: &[f64],
+    s: &Settings,
+    streamed: bool,
     mut observe: impl FnMut(&Iteration),
 ) -> Solution {
     let n = problem.n_params();
     let m = problem.n_residuals();
     let mut x = x0.to_vec();
     let mut r = vec![0.0; m];
-    let mut j = DMatrix::zeros(m, n);
+    let mut j = DMatrix::zeros(if streamed { 0 } else { m }, n);
     let mut evaluations = 1;
     let fail = |x: Vec<f64>,
                 r: Vec<f64>,
@@ -110,14 +147,16 @@ pub fn solve(
         history: h,
         residuals: r,
         jacobian: j,
+        gram: None,
         evaluations: e,
     };
-    if problem.jacobian(&x, &mut r, &mut j).is_err() {
-        return fail(x, r, j, f64::NAN, 0, Vec::new(), evaluations);
-    }
+    // normal equations of the current Jacobian; recomputed only when it changes
+    let (mut jtj, mut jtr, mut scale) = match linearise(problem, streamed, &x, &mut r, &mut j) {
+        Ok(v) => v,
+        Err(_) => return fail(x, r, j, f64::NAN, 0, Vec::new(), evaluations),
+    };
     let initial_cost = problem.cost(&r);
     let mut cost = initial_cost;
-    let mut scale = column_norms(&j);
     let mut mu = s.mu;
     let mut history = Vec::new();
     let mut status = Status::MaxIterations;
@@ -127,8 +166,6 @@ pub fn solve(
     if n == 0 {
         status = Status::SmallGradient;
     }
-    // normal equations of the current Jacobian; recomputed only when it changes
-    let (mut jtj, mut jtr) = super::normal_equations(&j, &r);
     while iterations < s.max_iterations && n > 0 {
         let gnorm = (0..n)
             .map(|i| (jtr[i] / scale[i]).abs())
@@ -187,19 +224,24 @@ pub fn solve(
             .sqrt();
         if accepted {
             evaluations += 1;
-            if problem.jacobian(&x, &mut r, &mut j).is_err() {
+            let Ok((a, b, norms)) = linearise(problem, streamed, &x, &mut r, &mut j) else {
                 status = Status::NumericalFailure;
                 break;
-            }
-            for (d, c) in scale.iter_mut().zip(column_norms(&j)) {
+            };
+            for (d, c) in scale.iter_mut().zip(norms) {
                 *d = d.max(c);
             }
-            (jtj, jtr) = super::normal_equations(&j, &r);
+            (jtj, jtr) = (a, b);
             let change = (old - cost).abs();
             if change < s.delta || (s.delta > 0.0 && change < REL_DELTA * cost) {
                 status = Status::Converged;
                 break;
             }
+        }
+        // a rejected step that changes J by less than its roundoff: nothing left to gain
+        if !accepted && s.delta > 0.0 && (trial_cost - cost).abs() < REL_DELTA * cost {
+            status = Status::Converged;
+            break;
         }
         if dz <= s.x_tol * (1.0 + zx) {
             status = Status::SmallStep;
@@ -219,6 +261,7 @@ pub fn solve(
         history,
         residuals: r,
         jacobian: j,
+        gram: streamed.then_some(jtj),
         evaluations,
     }
 }

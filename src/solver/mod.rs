@@ -24,6 +24,40 @@ pub trait LeastSquares {
     fn cost(&self, r: &[f64]) -> f64 {
         r.iter().map(|v| v * v).sum()
     }
+    /// Residuals at `x` and the normal equations `(J^T J, J^T r)` of the Jacobian there.
+    /// The default forms the dense Jacobian ([`LeastSquares::jacobian`]) and
+    /// [`normal_equations`]; problems that can accumulate the sums over their rows without it
+    /// override this and [`LeastSquares::streams`].
+    fn normal_equations(
+        &self,
+        x: &[f64],
+        r: &mut [f64],
+    ) -> Result<(DMatrix<f64>, DVector<f64>), String> {
+        let mut j = DMatrix::zeros(self.n_residuals(), self.n_params());
+        self.jacobian(x, r, &mut j)?;
+        Ok(normal_equations(&j, r))
+    }
+    /// Whether [`LeastSquares::normal_equations`] avoids the dense Jacobian (then [`lm`]
+    /// solves large problems on the normal equations alone). Default: no.
+    fn streams(&self) -> bool {
+        false
+    }
+}
+
+/// Residuals above which [`lm::solve`] works on the streamed normal equations of problems
+/// that [`LeastSquares::streams`] (no dense Jacobian; the solution carries
+/// [`Solution::gram`] instead).
+pub const STREAM_RESIDUALS: usize = 60_000;
+
+/// Column norms from a Gram matrix `J^T J` (`sqrt` of its diagonal; zero or non-finite
+/// columns get 1), like [`column_norms`] of `J`.
+pub fn gram_norms(jtj: &DMatrix<f64>) -> Vec<f64> {
+    (0..jtj.ncols())
+        .map(|k| {
+            let n = jtj[(k, k)].max(0.0).sqrt();
+            if n > 0.0 && n.is_finite() { n } else { 1.0 }
+        })
+        .collect()
 }
 
 /// How a solve ended.
@@ -101,8 +135,11 @@ pub struct Solution {
     pub history: Vec<Iteration>,
     /// Residuals at the estimate.
     pub residuals: Vec<f64>,
-    /// Jacobian at the estimate.
+    /// Jacobian at the estimate (`0 x n` when the solve was streamed: see `gram`).
     pub jacobian: DMatrix<f64>,
+    /// `J^T J` at the estimate when the solve worked on streamed normal equations
+    /// (no dense Jacobian), else `None`.
+    pub gram: Option<DMatrix<f64>>,
     /// Residual/Jacobian evaluations.
     pub evaluations: usize,
 }

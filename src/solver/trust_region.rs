@@ -404,6 +404,7 @@ pub fn solve(
             history: Vec::new(),
             residuals: r,
             jacobian: j,
+            gram: None,
             evaluations,
         };
     }
@@ -588,6 +589,7 @@ pub fn solve(
         history,
         residuals: r,
         jacobian: j,
+        gram: None,
         evaluations,
     }
 }

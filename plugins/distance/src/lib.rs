@@ -68,6 +68,9 @@ fn mean_of(poses: &Poses<'_>, rows: &[usize]) -> [f64; 3] {
 }
 
 impl Measurement for Distance {
+    fn uses_rotation_jacobian(&self) -> bool {
+        false
+    }
     fn gauge(&self) -> Gauge {
         Gauge::RIGID
     }

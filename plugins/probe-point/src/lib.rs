@@ -88,6 +88,9 @@ fn orientation_spread(poses: &Poses<'_>, rows: &[usize]) -> f64 {
 }
 
 impl Measurement for ProbePoint {
+    fn uses_rotation_jacobian(&self) -> bool {
+        false
+    }
     fn gauge(&self) -> Gauge {
         Gauge::SIMILARITY
     }

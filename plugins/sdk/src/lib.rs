@@ -255,6 +255,14 @@ pub trait Measurement: Send + Sync {
         Ok(())
     }
 
+    /// Whether [`Measurement::evaluate`] reads the angular Jacobians `Poses::drot` (default:
+    /// yes). A measurement of tool points only may return `false`: the host then passes
+    /// `drot` empty and saves `3 n_kin` numbers per row (a Rust-side addition; the C ABI is
+    /// unchanged and dynamic plugins keep the default).
+    fn uses_rotation_jacobian(&self) -> bool {
+        true
+    }
+
     /// Evaluate residuals (and, where asked, Jacobians) at the given poses and own parameters.
     fn evaluate(&self, poses: &Poses<'_>, own: &[f64], out: Output<'_>) -> Result<(), PluginError>;
 
