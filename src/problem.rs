@@ -175,6 +175,34 @@ pub struct Problem {
     /// Joint deflection of the rows (the elastostatic hook, [`crate::elastic`]): poses are
     /// evaluated at `q + C tau` and get extra Jacobian columns for the compliances.
     pub deflection: Option<crate::elastic::Deflection>,
+    /// Buffers of the last evaluation (poses, measurement Jacobians), reused by the next one
+    /// so that large problems do not fault in fresh pages every iteration.
+    scratch: std::sync::Mutex<Scratch>,
+}
+
+/// Reusable evaluation buffers of a [`Problem`].
+#[derive(Default)]
+struct Scratch {
+    poses: PoseBuffers,
+    jk: Vec<f64>,
+    jo: Vec<f64>,
+}
+
+impl Problem {
+    /// Take the reusable buffers (fresh ones if another evaluation holds them).
+    fn take_scratch(&self) -> Scratch {
+        self.scratch
+            .lock()
+            .map(|mut s| std::mem::take(&mut *s))
+            .unwrap_or_default()
+    }
+
+    /// Give the buffers back for the next evaluation.
+    fn put_scratch(&self, s: Scratch) {
+        if let Ok(mut g) = self.scratch.lock() {
+            *g = s;
+        }
+    }
 }
 
 impl Problem {
@@ -209,6 +237,7 @@ impl Problem {
             instances,
             n_residuals: res,
             deflection: None,
+            scratch: Default::default(),
         }
     }
 
@@ -295,20 +324,31 @@ impl Problem {
         &self,
         x: &[f64],
         r: &mut [f64],
+        jac: Option<(&mut DMatrix<f64>, &[Option<usize>])>,
+    ) -> Result<(), ProblemError> {
+        let mut scratch = self.take_scratch();
+        let res = self.evaluate_columns_in(x, r, jac, &mut scratch);
+        self.put_scratch(scratch);
+        res
+    }
+
+    fn evaluate_columns_in(
+        &self,
+        x: &[f64],
+        r: &mut [f64],
         mut jac: Option<(&mut DMatrix<f64>, &[Option<usize>])>,
+        scratch: &mut Scratch,
     ) -> Result<(), ProblemError> {
         let nk = self.n_kin();
         let prep = self.model.prepare(&x[..nk]);
-        let mut poses = PoseBuffers::default();
-        let mut jk = Vec::new();
-        let mut jo = Vec::new();
+        let Scratch { poses, jk, jo } = scratch;
         if let Some((j, _)) = jac.as_mut() {
             j.fill(0.0);
         }
         for (ki, inst) in self.instances.iter().enumerate() {
             let m = inst.measurement.residual_count();
             // `nke > nk`: compliance columns of the elastostatic hook after the kinematic ones
-            let nke = self.fill_poses(ki, &prep, x, jac.is_some(), &mut poses);
+            let nke = self.fill_poses(ki, &prep, x, jac.is_some(), poses);
             let own = &x[inst.own_start..inst.own_start + inst.own_len];
             let rr = &mut r[inst.res_start..inst.res_start + m];
             rr.iter_mut().for_each(|v| *v = 0.0);
@@ -327,8 +367,8 @@ impl Problem {
                         own,
                         Output {
                             residuals: rr,
-                            jac_kin: Some(&mut jk),
-                            jac_own: Some(&mut jo),
+                            jac_kin: Some(jk),
+                            jac_own: Some(jo),
                         },
                     )
                     .map_err(err)?;
@@ -347,11 +387,11 @@ impl Problem {
                             }
                         }
                     };
-                scatter(&jk, nke, 0, nk, 0);
+                scatter(jk, nke, 0, nk, 0);
                 if let Some(d) = self.deflection.as_ref().filter(|_| nke > nk) {
-                    scatter(&jk, nke, nk, nke - nk, d.own_start);
+                    scatter(jk, nke, nk, nke - nk, d.own_start);
                 }
-                scatter(&jo, inst.own_len, 0, inst.own_len, inst.own_start);
+                scatter(jo, inst.own_len, 0, inst.own_len, inst.own_start);
             } else {
                 inst.measurement
                     .evaluate(
@@ -435,16 +475,31 @@ impl Problem {
         block: usize,
         f: impl Fn(&[f64], &[f64]) -> T + Sync,
     ) -> Result<Vec<T>, ProblemError> {
+        let mut scratch = self.take_scratch();
+        let res = self.fold_jacobian_in(x, r, cols, n, block, f, &mut scratch);
+        self.put_scratch(scratch);
+        res
+    }
+
+    fn fold_jacobian_in<T: Send>(
+        &self,
+        x: &[f64],
+        r: &mut [f64],
+        cols: &[Option<usize>],
+        n: usize,
+        block: usize,
+        f: impl Fn(&[f64], &[f64]) -> T + Sync,
+        scratch: &mut Scratch,
+    ) -> Result<Vec<T>, ProblemError> {
         use rayon::prelude::*;
         let nk = self.n_kin();
         let prep = self.model.prepare(&x[..nk]);
-        let mut poses = PoseBuffers::default();
-        let (mut jk, mut jo) = (Vec::new(), Vec::new());
+        let Scratch { poses, jk, jo } = scratch;
         let mut out = Vec::new();
         let block = block.max(1);
         for (ki, inst) in self.instances.iter().enumerate() {
             let m = inst.measurement.residual_count();
-            let nke = self.fill_poses(ki, &prep, x, true, &mut poses);
+            let nke = self.fill_poses(ki, &prep, x, true, poses);
             let own = &x[inst.own_start..inst.own_start + inst.own_len];
             let rr = &mut r[inst.res_start..inst.res_start + m];
             rr.iter_mut().for_each(|v| *v = 0.0);
@@ -458,8 +513,8 @@ impl Problem {
                     own,
                     Output {
                         residuals: rr,
-                        jac_kin: Some(&mut jk),
-                        jac_own: Some(&mut jo),
+                        jac_kin: Some(jk),
+                        jac_own: Some(jo),
                     },
                 )
                 .map_err(|source| ProblemError::Measurement {
@@ -490,7 +545,7 @@ impl Problem {
                     map.push((true, k, c));
                 }
             }
-            let (jk, jo, rr, own_len) = (&jk, &jo, &*rr, inst.own_len);
+            let (jk, jo, rr, own_len) = (&*jk, &*jo, &*rr, inst.own_len);
             let visit = |s: usize| {
                 let e = (s + block).min(m);
                 let mut g = vec![0.0; (e - s) * n];
