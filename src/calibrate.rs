@@ -1841,7 +1841,12 @@ fn solve_free(
     let kept: Vec<usize> = keep.iter().map(|&c| free[c]).collect();
     let (std, correlations, condition) = match &basis.gram {
         // a streamed solve: from J^T J (no dense Jacobian)
-        Some(g) => crate::normal::uncertainty_of_gram(problem, &kept, &g.select_rows(&keep).select_columns(&keep), &basis.residuals),
+        Some(g) => crate::normal::uncertainty_of_gram(
+            problem,
+            &kept,
+            &g.select_rows(&keep).select_columns(&keep),
+            &basis.residuals,
+        ),
         None => {
             let jk = DMatrix::from_fn(basis.jacobian.nrows(), keep.len(), |r, c| {
                 basis.jacobian[(r, keep[c])]

@@ -59,6 +59,9 @@ pub struct PoseBuffers {
     /// Leave `drot` empty (the measurement does not read it:
     /// `Measurement::uses_rotation_jacobian`).
     pub skip_rotation_jacobian: bool,
+    /// Whether the last fill computed the Jacobians (else [`PoseBuffers::view`] shows them
+    /// empty; their storage is kept for the next fill).
+    pub has_jacobians: bool,
 }
 
 impl PoseBuffers {
@@ -69,16 +72,18 @@ impl PoseBuffers {
         self.position.resize(n, [0.0; 3]);
         self.rotation.resize(n, [0.0; 9]);
         if jac {
-            self.dpos.resize(n * 3 * nk, 0.0);
+            // every entry is written by the pose Jacobian: no zero fill needed on reuse
+            if self.dpos.len() != n * 3 * nk {
+                self.dpos.clear();
+                self.dpos.resize(n * 3 * nk, 0.0);
+            }
             if self.skip_rotation_jacobian {
                 self.drot.clear();
             } else {
                 self.drot.resize(n * 3 * nk, 0.0);
             }
-        } else {
-            self.dpos.clear();
-            self.drot.clear();
         }
+        self.has_jacobians = jac;
         let w = if jac { 3 * nk } else { 0 };
         if n <= PARALLEL_ROWS {
             fill_block(
@@ -120,8 +125,8 @@ impl PoseBuffers {
             n_kin,
             position: &self.position,
             rotation: &self.rotation,
-            dpos: &self.dpos,
-            drot: &self.drot,
+            dpos: if self.has_jacobians { &self.dpos } else { &[] },
+            drot: if self.has_jacobians { &self.drot } else { &[] },
         }
     }
 }
@@ -144,7 +149,11 @@ fn fill_block(
     w: usize,
 ) {
     // without the angular Jacobians: one row's scratch for them
-    let mut scratch = if drot.is_empty() { vec![0.0; w] } else { Vec::new() };
+    let mut scratch = if drot.is_empty() {
+        vec![0.0; w]
+    } else {
+        Vec::new()
+    };
     for (r, qr) in q.iter().enumerate() {
         let pose = if w > 0 {
             let dp = &mut dpos[r * w..(r + 1) * w];
@@ -256,7 +265,9 @@ impl Problem {
         match self.deflection.as_ref().filter(|d| d.applies(k)) {
             Some(d) => {
                 buf.skip_rotation_jacobian = false;
-                d.fill(k, prep, q, x, jac, buf)
+                let w = d.fill(k, prep, q, x, jac, buf);
+                buf.has_jacobians = jac;
+                w
             }
             None => {
                 buf.skip_rotation_jacobian =
@@ -429,7 +440,32 @@ impl Problem {
         let parts = self.fold_jacobian(x, r, cols, n, NORMAL_BLOCK, |g, rb| {
             let mut a = vec![0.0; n * n];
             let mut b = vec![0.0; n];
-            for (row, &ri) in g.chunks_exact(n.max(1)).zip(rb) {
+            if n == 0 {
+                return (a, b);
+            }
+            // four rows per pass over the upper triangle (a quarter of its loads and stores)
+            let quads = g.chunks_exact(4 * n).zip(rb.chunks_exact(4));
+            for (rows, e) in quads {
+                let (g0, g1, g2, g3) = (
+                    &rows[..n],
+                    &rows[n..2 * n],
+                    &rows[2 * n..3 * n],
+                    &rows[3 * n..],
+                );
+                for p in 0..n {
+                    let (c0, c1, c2, c3) = (g0[p], g1[p], g2[p], g3[p]);
+                    if c0 == 0.0 && c1 == 0.0 && c2 == 0.0 && c3 == 0.0 {
+                        continue;
+                    }
+                    let ap = &mut a[p * n..(p + 1) * n];
+                    for q in p..n {
+                        ap[q] += (c0 * g0[q] + c1 * g1[q]) + (c2 * g2[q] + c3 * g3[q]);
+                    }
+                    b[p] += (c0 * e[0] + c1 * e[1]) + (c2 * e[2] + c3 * e[3]);
+                }
+            }
+            let done = rb.len() / 4 * 4;
+            for (row, &ri) in g[done * n..].chunks_exact(n).zip(&rb[done..]) {
                 for p in 0..n {
                     let gp = row[p];
                     if gp == 0.0 {
@@ -610,11 +646,14 @@ impl Problem {
 
     /// Tool points of every row of measurement `k` at full parameters `x`.
     pub fn points_of(&self, k: usize, x: &[f64]) -> Vec<[f64; 3]> {
+        use rayon::prelude::*;
         let prep = self.model.prepare(&x[..self.n_kin()]);
-        self.effective_q(k, x)
-            .iter()
-            .map(|q| prep.pose(q).position.into())
-            .collect()
+        let q = self.effective_q(k, x);
+        if q.len() <= PARALLEL_ROWS {
+            return q.iter().map(|q| prep.pose(q).position.into()).collect();
+        }
+        // rows are independent: the same points for any thread count
+        q.par_iter().map(|q| prep.pose(q).position.into()).collect()
     }
 }
 

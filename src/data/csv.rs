@@ -333,7 +333,20 @@ fn check_args(
 /// One record of a file: its line and its trimmed fields.
 struct Record {
     line: u64,
-    fields: Vec<String>,
+    /// The fields, concatenated (one allocation per record, not per field).
+    text: String,
+    /// End of each field in `text`.
+    ends: Vec<usize>,
+}
+
+impl Record {
+    fn len(&self) -> usize {
+        self.ends.len()
+    }
+    fn field(&self, i: usize) -> &str {
+        let start = if i == 0 { 0 } else { self.ends[i - 1] };
+        &self.text[start..self.ends[i]]
+    }
 }
 
 /// Read the significant records of a file: comments (`#`, also indented) and blank lines are
@@ -376,10 +389,14 @@ fn read_records(path: &Path, file: &str) -> Result<Vec<Record>, DataError> {
         {
             continue;
         }
-        let mut fields = Vec::with_capacity(record.len());
+        let mut text = String::with_capacity(record.as_slice().len());
+        let mut ends = Vec::with_capacity(record.len());
         for (i, f) in record.iter().enumerate() {
             match std::str::from_utf8(f) {
-                Ok(s) => fields.push(s.to_string()),
+                Ok(s) => {
+                    text.push_str(s);
+                    ends.push(text.len());
+                }
                 Err(_) => {
                     return Err(DataError::Format {
                         file: file.to_string(),
@@ -390,7 +407,7 @@ fn read_records(path: &Path, file: &str) -> Result<Vec<Record>, DataError> {
                 }
             }
         }
-        out.push(Record { line, fields });
+        out.push(Record { line, text, ends });
     }
     Ok(out)
 }
@@ -423,7 +440,7 @@ struct Row {
 }
 
 fn number(ctx: &Ctx<'_>, rec: &Record, layout: &Layout, col: usize) -> Result<f64, DataError> {
-    let text = &rec.fields[col];
+    let text = rec.field(col);
     let err_ctx = || {
         (
             ctx.file.clone(),
@@ -462,12 +479,12 @@ fn fmt_num(v: f64) -> String {
 }
 
 fn parse_row(ctx: &Ctx<'_>, rec: &Record, layout: &Layout) -> Result<Row, DataError> {
-    if rec.fields.len() != layout.width {
+    if rec.len() != layout.width {
         return Err(DataError::ColumnCount {
             file: ctx.file.clone(),
             line: rec.line,
             expected: layout.width,
-            got: rec.fields.len(),
+            got: rec.len(),
         });
     }
     let mut q = Vec::with_capacity(layout.joints.len());
@@ -498,13 +515,13 @@ fn parse_row(ctx: &Ctx<'_>, rec: &Record, layout: &Layout) -> Result<Row, DataEr
         q.push(v);
     }
     let series = match layout.series {
-        Some(col) if rec.fields[col].is_empty() => {
+        Some(col) if rec.field(col).is_empty() => {
             return Err(DataError::EmptySeries {
                 file: ctx.file.clone(),
                 line: rec.line,
             });
         }
-        Some(col) => Some(rec.fields[col].clone()),
+        Some(col) => Some(rec.field(col).to_string()),
         None => None,
     };
     let xyz = match layout.xyz {
@@ -609,7 +626,9 @@ pub fn load_csv(
     let Some((header, rows)) = records.split_first() else {
         return Err(DataError::Empty { file });
     };
-    let names: Vec<String> = header.fields.clone();
+    let names: Vec<String> = (0..header.len())
+        .map(|i| header.field(i).to_string())
+        .collect();
     let find = |want: &str| -> Result<Option<usize>, DataError> {
         let mut hits = names
             .iter()
