@@ -350,7 +350,18 @@ fn print_table(head: &[&str], rows: &[Vec<String>]) {
 }
 
 fn cmd_calibrate(cli: &Cli, config: &Path, out: Option<&Path>) -> Result<()> {
-    let run = calibrate::prepare(config, out)?;
+    // a spinner while the data load and the identifiability analysis run (seconds at 1M rows)
+    let spin = (kincal::progress_enabled() && !(cli.quiet || cli.json)).then(|| {
+        let s = indicatif::ProgressBar::new_spinner();
+        s.set_message("loading data, identifiability");
+        s.enable_steady_tick(std::time::Duration::from_millis(200));
+        s
+    });
+    let run = calibrate::prepare(config, out);
+    if let Some(s) = spin {
+        s.finish_and_clear();
+    }
+    let run = run?;
     let quiet = cli.quiet || cli.json;
     if !quiet {
         for w in &run.warnings {
