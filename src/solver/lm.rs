@@ -95,6 +95,9 @@ pub fn solve(
     solve_with(problem, x0, s, streamed, observe)
 }
 
+/// `(J^T J, J^T r, column norms of J)` of one linearisation.
+type Linearised = (DMatrix<f64>, DVector<f64>, Vec<f64>);
+
 /// Residuals `r` and the normal equations at `x`: streamed
 /// ([`LeastSquares::normal_equations`], `j` untouched) or from the dense Jacobian `j`; with
 /// the column norms of that Jacobian.
@@ -104,7 +107,7 @@ fn linearise(
     x: &[f64],
     r: &mut [f64],
     j: &mut DMatrix<f64>,
-) -> Result<(DMatrix<f64>, DVector<f64>, Vec<f64>), String> {
+) -> Result<Linearised, String> {
     if streamed {
         let (jtj, jtr) = problem.normal_equations(x, r)?;
         let norms = super::gram_norms(&jtj);
