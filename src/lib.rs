@@ -23,6 +23,7 @@ pub mod io;
 pub mod kinematics;
 pub mod model;
 pub mod noise;
+pub mod normal;
 pub mod outliers;
 pub mod outset;
 pub mod params;

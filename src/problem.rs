@@ -4,7 +4,7 @@
 use crate::kinematics::{KinematicModel, Prepared};
 use crate::params::ParamSet;
 use kincal_plugin_sdk::{Gauge, Measurement, Output, PluginError, Poses, ResidualGroup};
-use nalgebra::DMatrix;
+use nalgebra::{DMatrix, DVector};
 
 /// One measurement of a run with its data rows.
 pub struct Instance {
@@ -54,8 +54,14 @@ pub struct PoseBuffers {
     pub rotation: Vec<[f64; 9]>,
     /// Position Jacobians, `rows x 3 x n_kin`.
     pub dpos: Vec<f64>,
-    /// Angular Jacobians, `rows x 3 x n_kin`.
+    /// Angular Jacobians, `rows x 3 x n_kin` (empty when `skip_rotation_jacobian`).
     pub drot: Vec<f64>,
+    /// Leave `drot` empty (the measurement does not read it:
+    /// `Measurement::uses_rotation_jacobian`).
+    pub skip_rotation_jacobian: bool,
+    /// Whether the last fill computed the Jacobians (else [`PoseBuffers::view`] shows them
+    /// empty; their storage is kept for the next fill).
+    pub has_jacobians: bool,
 }
 
 impl PoseBuffers {
@@ -66,12 +72,18 @@ impl PoseBuffers {
         self.position.resize(n, [0.0; 3]);
         self.rotation.resize(n, [0.0; 9]);
         if jac {
-            self.dpos.resize(n * 3 * nk, 0.0);
-            self.drot.resize(n * 3 * nk, 0.0);
-        } else {
-            self.dpos.clear();
-            self.drot.clear();
+            // every entry is written by the pose Jacobian: no zero fill needed on reuse
+            if self.dpos.len() != n * 3 * nk {
+                self.dpos.clear();
+                self.dpos.resize(n * 3 * nk, 0.0);
+            }
+            if self.skip_rotation_jacobian {
+                self.drot.clear();
+            } else {
+                self.drot.resize(n * 3 * nk, 0.0);
+            }
         }
+        self.has_jacobians = jac;
         let w = if jac { 3 * nk } else { 0 };
         if n <= PARALLEL_ROWS {
             fill_block(
@@ -97,7 +109,7 @@ impl PoseBuffers {
             let (p0, p1) = std::mem::take(&mut pos).split_at_mut(b);
             let (r0, r1) = std::mem::take(&mut rot).split_at_mut(b);
             let (d0, d1) = std::mem::take(&mut dp).split_at_mut(b * w);
-            let (e0, e1) = std::mem::take(&mut dr).split_at_mut(b * w);
+            let (e0, e1) = std::mem::take(&mut dr).split_at_mut((b * w).min(dr.len()));
             blocks.push((q0, p0, r0, d0, e0));
             (qs, pos, rot, dp, dr) = (q1, p1, r1, d1, e1);
         }
@@ -113,8 +125,8 @@ impl PoseBuffers {
             n_kin,
             position: &self.position,
             rotation: &self.rotation,
-            dpos: &self.dpos,
-            drot: &self.drot,
+            dpos: if self.has_jacobians { &self.dpos } else { &[] },
+            drot: if self.has_jacobians { &self.drot } else { &[] },
         }
     }
 }
@@ -136,9 +148,20 @@ fn fill_block(
     drot: &mut [f64],
     w: usize,
 ) {
+    // without the angular Jacobians: one row's scratch for them
+    let mut scratch = if drot.is_empty() {
+        vec![0.0; w]
+    } else {
+        Vec::new()
+    };
     for (r, qr) in q.iter().enumerate() {
         let pose = if w > 0 {
-            let (dp, dr) = (&mut dpos[r * w..(r + 1) * w], &mut drot[r * w..(r + 1) * w]);
+            let dp = &mut dpos[r * w..(r + 1) * w];
+            let dr = if scratch.is_empty() {
+                &mut drot[r * w..(r + 1) * w]
+            } else {
+                &mut scratch[..]
+            };
             prep.pose_jacobian(qr, dp, dr, &mut [], &mut [])
         } else {
             prep.pose(qr)
@@ -161,6 +184,34 @@ pub struct Problem {
     /// Model extensions ([`crate::extension`]): rows are evaluated at `q + sum dq_ext(q)` and
     /// their poses get extra Jacobian columns for the extension parameters.
     pub extensions: Option<crate::extension::Applied>,
+    /// Buffers of the last evaluation (poses, measurement Jacobians), reused by the next one
+    /// so that large problems do not fault in fresh pages every iteration.
+    scratch: std::sync::Mutex<Scratch>,
+}
+
+/// Reusable evaluation buffers of a [`Problem`].
+#[derive(Default)]
+struct Scratch {
+    poses: PoseBuffers,
+    jk: Vec<f64>,
+    jo: Vec<f64>,
+}
+
+impl Problem {
+    /// Take the reusable buffers (fresh ones if another evaluation holds them).
+    fn take_scratch(&self) -> Scratch {
+        self.scratch
+            .lock()
+            .map(|mut s| std::mem::take(&mut *s))
+            .unwrap_or_default()
+    }
+
+    /// Give the buffers back for the next evaluation.
+    fn put_scratch(&self, s: Scratch) {
+        if let Ok(mut g) = self.scratch.lock() {
+            *g = s;
+        }
+    }
 }
 
 impl Problem {
@@ -195,6 +246,7 @@ impl Problem {
             instances,
             n_residuals: res,
             extensions: None,
+            scratch: Default::default(),
         }
     }
 
@@ -211,13 +263,20 @@ impl Problem {
     ) -> Result<usize, ProblemError> {
         let q = &self.instances[k].q;
         match self.extensions.as_ref().filter(|d| d.applies(k)) {
-            Some(d) => d
-                .fill(k, &self.model, prep, q, x, jac, buf)
-                .map_err(|source| ProblemError::Measurement {
-                    name: self.instances[k].name.clone(),
-                    source,
-                }),
+            Some(d) => {
+                buf.skip_rotation_jacobian = false;
+                let w = d
+                    .fill(k, &self.model, prep, q, x, jac, buf)
+                    .map_err(|source| ProblemError::Measurement {
+                        name: self.instances[k].name.clone(),
+                        source,
+                    });
+                buf.has_jacobians = jac;
+                w
+            }
             None => {
+                buf.skip_rotation_jacobian =
+                    !self.instances[k].measurement.uses_rotation_jacobian();
                 buf.fill(prep, q, jac);
                 Ok(self.n_kin())
             }
@@ -288,20 +347,31 @@ impl Problem {
         &self,
         x: &[f64],
         r: &mut [f64],
+        jac: Option<(&mut DMatrix<f64>, &[Option<usize>])>,
+    ) -> Result<(), ProblemError> {
+        let mut scratch = self.take_scratch();
+        let res = self.evaluate_columns_in(x, r, jac, &mut scratch);
+        self.put_scratch(scratch);
+        res
+    }
+
+    fn evaluate_columns_in(
+        &self,
+        x: &[f64],
+        r: &mut [f64],
         mut jac: Option<(&mut DMatrix<f64>, &[Option<usize>])>,
+        scratch: &mut Scratch,
     ) -> Result<(), ProblemError> {
         let nk = self.n_kin();
         let prep = self.model.prepare(&x[..nk]);
-        let mut poses = PoseBuffers::default();
-        let mut jk = Vec::new();
-        let mut jo = Vec::new();
+        let Scratch { poses, jk, jo } = scratch;
         if let Some((j, _)) = jac.as_mut() {
             j.fill(0.0);
         }
         for (ki, inst) in self.instances.iter().enumerate() {
             let m = inst.measurement.residual_count();
             // `nke > nk`: extension parameter columns after the kinematic ones
-            let nke = self.fill_poses(ki, &prep, x, jac.is_some(), &mut poses)?;
+            let nke = self.fill_poses(ki, &prep, x, jac.is_some(), poses)?;
             let own = &x[inst.own_start..inst.own_start + inst.own_len];
             let rr = &mut r[inst.res_start..inst.res_start + m];
             rr.iter_mut().for_each(|v| *v = 0.0);
@@ -320,8 +390,8 @@ impl Problem {
                         own,
                         Output {
                             residuals: rr,
-                            jac_kin: Some(&mut jk),
-                            jac_own: Some(&mut jo),
+                            jac_kin: Some(jk),
+                            jac_own: Some(jo),
                         },
                     )
                     .map_err(err)?;
@@ -340,13 +410,13 @@ impl Problem {
                             }
                         }
                     };
-                scatter(&jk, nke, 0, nk, 0);
+                scatter(jk, nke, 0, nk, 0);
                 if let Some(d) = self.extensions.as_ref().filter(|_| nke > nk) {
                     for (e, p) in d.columns(ki).into_iter().enumerate() {
-                        scatter(&jk, nke, nk + e, 1, p);
+                        scatter(jk, nke, nk + e, 1, p);
                     }
                 }
-                scatter(&jo, inst.own_len, 0, inst.own_len, inst.own_start);
+                scatter(jo, inst.own_len, 0, inst.own_len, inst.own_start);
             } else {
                 inst.measurement
                     .evaluate(
@@ -367,6 +437,187 @@ impl Problem {
             }
         }
         Ok(())
+    }
+
+    /// Residuals `r` and the normal equations `(J^T J, J^T r)` of the Jacobian of
+    /// [`Problem::evaluate_columns`] with the same column map (`cols[k]`: column of parameter
+    /// `k` among `n`), without the dense `n_residuals x n` Jacobian
+    /// ([`Problem::fold_jacobian`] over blocks of [`NORMAL_BLOCK`] rows, partial sums added
+    /// in order: the same bits for any thread count).
+    pub fn normal_equations_columns(
+        &self,
+        x: &[f64],
+        r: &mut [f64],
+        cols: &[Option<usize>],
+        n: usize,
+    ) -> Result<(DMatrix<f64>, DVector<f64>), ProblemError> {
+        let parts = self.fold_jacobian(x, r, cols, n, NORMAL_BLOCK, |g, rb| {
+            let mut a = vec![0.0; n * n];
+            let mut b = vec![0.0; n];
+            if n == 0 {
+                return (a, b);
+            }
+            // four rows per pass over the upper triangle (a quarter of its loads and stores)
+            let quads = g.chunks_exact(4 * n).zip(rb.chunks_exact(4));
+            for (rows, e) in quads {
+                let (g0, g1, g2, g3) = (
+                    &rows[..n],
+                    &rows[n..2 * n],
+                    &rows[2 * n..3 * n],
+                    &rows[3 * n..],
+                );
+                for p in 0..n {
+                    let (c0, c1, c2, c3) = (g0[p], g1[p], g2[p], g3[p]);
+                    if c0 == 0.0 && c1 == 0.0 && c2 == 0.0 && c3 == 0.0 {
+                        continue;
+                    }
+                    let ap = &mut a[p * n..(p + 1) * n];
+                    for q in p..n {
+                        ap[q] += (c0 * g0[q] + c1 * g1[q]) + (c2 * g2[q] + c3 * g3[q]);
+                    }
+                    b[p] += (c0 * e[0] + c1 * e[1]) + (c2 * e[2] + c3 * e[3]);
+                }
+            }
+            let done = rb.len() / 4 * 4;
+            for (row, &ri) in g[done * n..].chunks_exact(n).zip(&rb[done..]) {
+                for p in 0..n {
+                    let gp = row[p];
+                    if gp == 0.0 {
+                        continue;
+                    }
+                    let ap = &mut a[p * n..(p + 1) * n];
+                    for q in p..n {
+                        ap[q] += gp * row[q];
+                    }
+                    b[p] += gp * ri;
+                }
+            }
+            (a, b)
+        })?;
+        let mut a = vec![0.0; n * n];
+        let mut b = vec![0.0; n];
+        for (pa, pb) in &parts {
+            a.iter_mut().zip(pa).for_each(|(x, y)| *x += y);
+            b.iter_mut().zip(pb).for_each(|(x, y)| *x += y);
+        }
+        let jtj = DMatrix::from_fn(
+            n,
+            n,
+            |p, q| {
+                if p <= q { a[p * n + q] } else { a[q * n + p] }
+            },
+        );
+        Ok((jtj, DVector::from_vec(b)))
+    }
+
+    /// Residuals `r` at `x`, and `f` applied to consecutive blocks of at most `block` rows of
+    /// the Jacobian of [`Problem::evaluate_columns`] (column map `cols` into `n` columns),
+    /// each block row-major (`rows x n`) with its residuals; blocks never span two
+    /// measurements. Returns the results in row order; the blocks are visited in parallel
+    /// (rayon) above [`crate::solver::PARALLEL_RESIDUALS`] rows of a measurement. Only one
+    /// measurement's row-major Jacobian is held at a time, never the stacked dense matrix.
+    pub fn fold_jacobian<T: Send>(
+        &self,
+        x: &[f64],
+        r: &mut [f64],
+        cols: &[Option<usize>],
+        n: usize,
+        block: usize,
+        f: impl Fn(&[f64], &[f64]) -> T + Sync,
+    ) -> Result<Vec<T>, ProblemError> {
+        let mut scratch = self.take_scratch();
+        let res = self.fold_jacobian_in(x, r, cols, n, block, f, &mut scratch);
+        self.put_scratch(scratch);
+        res
+    }
+
+    fn fold_jacobian_in<T: Send>(
+        &self,
+        x: &[f64],
+        r: &mut [f64],
+        cols: &[Option<usize>],
+        n: usize,
+        block: usize,
+        f: impl Fn(&[f64], &[f64]) -> T + Sync,
+        scratch: &mut Scratch,
+    ) -> Result<Vec<T>, ProblemError> {
+        use rayon::prelude::*;
+        let nk = self.n_kin();
+        let prep = self.model.prepare(&x[..nk]);
+        let Scratch { poses, jk, jo } = scratch;
+        let mut out = Vec::new();
+        let block = block.max(1);
+        for (ki, inst) in self.instances.iter().enumerate() {
+            let m = inst.measurement.residual_count();
+            let nke = self.fill_poses(ki, &prep, x, true, poses)?;
+            let own = &x[inst.own_start..inst.own_start + inst.own_len];
+            let rr = &mut r[inst.res_start..inst.res_start + m];
+            rr.iter_mut().for_each(|v| *v = 0.0);
+            jk.clear();
+            jk.resize(m * nke, 0.0);
+            jo.clear();
+            jo.resize(m * inst.own_len, 0.0);
+            inst.measurement
+                .evaluate(
+                    &poses.view(nke),
+                    own,
+                    Output {
+                        residuals: rr,
+                        jac_kin: Some(jk),
+                        jac_own: Some(jo),
+                    },
+                )
+                .map_err(|source| ProblemError::Measurement {
+                    name: inst.name.clone(),
+                    source,
+                })?;
+            if rr.iter().any(|v| !v.is_finite()) {
+                return Err(ProblemError::NonFinite {
+                    name: inst.name.clone(),
+                });
+            }
+            // (from own Jacobian?, source column, target column), as evaluate_columns scatters
+            let mut map: Vec<(bool, usize, usize)> = Vec::new();
+            for k in 0..nk {
+                if let Some(c) = cols[k] {
+                    map.push((false, k, c));
+                }
+            }
+            if let Some(d) = self.extensions.as_ref().filter(|_| nke > nk) {
+                for (e, p) in d.columns(ki).into_iter().enumerate() {
+                    if let Some(c) = cols.get(p).copied().flatten() {
+                        map.push((false, nk + e, c));
+                    }
+                }
+            }
+            for k in 0..inst.own_len {
+                if let Some(c) = cols[inst.own_start + k] {
+                    map.push((true, k, c));
+                }
+            }
+            let (jk, jo, rr, own_len) = (&*jk, &*jo, &*rr, inst.own_len);
+            let visit = |s: usize| {
+                let e = (s + block).min(m);
+                let mut g = vec![0.0; (e - s) * n];
+                for (i, row) in (s..e).zip(g.chunks_exact_mut(n.max(1))) {
+                    for &(from_own, k, c) in &map {
+                        row[c] = if from_own {
+                            jo[i * own_len + k]
+                        } else {
+                            jk[i * nke + k]
+                        };
+                    }
+                }
+                f(&g, &rr[s..e])
+            };
+            let starts: Vec<usize> = (0..m).step_by(block).collect();
+            if m > crate::solver::PARALLEL_RESIDUALS {
+                out.extend(starts.par_iter().map(|&s| visit(s)).collect::<Vec<T>>());
+            } else {
+                out.extend(starts.iter().map(|&s| visit(s)));
+            }
+        }
+        Ok(out)
     }
 
     /// The criterion J (m^2 for point criteria): sum of each measurement's criterion.
@@ -409,10 +660,17 @@ impl Problem {
 
     /// Tool points of every row of measurement `k` at full parameters `x`.
     pub fn points_of(&self, k: usize, x: &[f64]) -> Vec<[f64; 3]> {
+        use rayon::prelude::*;
         let prep = self.model.prepare(&x[..self.n_kin()]);
-        self.effective_q(k, x)
-            .iter()
-            .map(|q| prep.pose(q).position.into())
-            .collect()
+        let q = self.effective_q(k, x);
+        if q.len() <= PARALLEL_ROWS {
+            return q.iter().map(|q| prep.pose(q).position.into()).collect();
+        }
+        // rows are independent: the same points for any thread count
+        q.par_iter().map(|q| prep.pose(q).position.into()).collect()
     }
 }
+
+/// Residual rows per block of [`Problem::normal_equations_columns`] (fixed: the sums do not
+/// depend on the thread count).
+pub const NORMAL_BLOCK: usize = 4096;
