@@ -1787,7 +1787,14 @@ fn solve_holding_weak(
         let unweighted = if run.measurement_noise.iter().all(Option::is_some) {
             None
         } else {
-            Some(solve_free(run, &run.ident.free, &[], None, &mut observe)?)
+            Some(solve_free(
+                run,
+                &run.ident.free,
+                &[],
+                None,
+                None,
+                &mut observe,
+            )?)
         };
         let w = crate::noise::weights(
             &run.problem,
@@ -1808,7 +1815,7 @@ fn solve_holding_weak(
         None
     };
     let weights = weights.as_ref();
-    let first = solve_free(run, &run.ident.free, &[], weights, &mut observe)?;
+    let first = solve_free(run, &run.ident.free, &[], None, weights, &mut observe)?;
     let params = &run.problem.params.params;
     let Some((sigma2, levers)) = noise_and_levers(run, &first, weights) else {
         return Ok(first);
@@ -1903,7 +1910,7 @@ fn solve_holding_weak(
             rows.push((c, x0[i], s / sigma));
         }
     }
-    let mut out = solve_free(run, &free, &rows, weights, &mut observe)?;
+    let mut out = solve_free(run, &free, &rows, Some(s), weights, &mut observe)?;
     if !weak.is_empty() {
         out.warnings.push(format!(
             "{} weak parameter(s) {}: {} (the data determines them worse than the tolerance of {:.3} mm at the tool; see their reasons)",
@@ -2052,10 +2059,14 @@ fn find_weak_with(
     crate::weak::select(&jtj, free, sigma2, lever, run.weak.tolerance)
 }
 
+/// `prior_noise`: the residual noise `s` the prior rows' weights `s / sigma` were made with;
+/// with priors the covariance is the MAP posterior at that noise (`s^2 (J^T J + W)^-1`, never
+/// wider than a prior), not one rescaled by the final residuals.
 fn solve_free(
     run: &Run,
     free: &[usize],
     priors: &[(usize, f64, f64)],
+    prior_noise: Option<f64>,
     weights: Option<&crate::noise::Weights>,
     observe: &mut dyn FnMut(&solver::Iteration),
 ) -> Result<Outcome, RunError> {
@@ -2166,6 +2177,22 @@ fn solve_free(
             uncertainty_of(problem, &kept, &jk, &rw)
         }
     };
+    let mut std = std;
+    if let Some(s) = prior_noise.filter(|_| !priors.is_empty() && weighted.is_none()) {
+        // uncertainty_of scales by the residual variance |r|^2 / (dof - n): use s^2 instead.
+        let dof: usize = problem.instances.iter().map(|i| i.measurement.dof()).sum();
+        let n = kept.len();
+        let used = (dof > n).then(|| rw.iter().map(|v| v * v).sum::<f64>() / (dof - n) as f64);
+        if let Some(u) = used.filter(|u| u.is_finite() && *u > 0.0)
+            && s.is_finite()
+            && s > 0.0
+        {
+            let f = s / u.sqrt();
+            for &i in &kept {
+                std[i] *= f;
+            }
+        }
+    }
     Ok(Outcome {
         solution,
         x0,

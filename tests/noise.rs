@@ -284,3 +284,54 @@ fn the_evidence_picks_the_scale_of_the_true_errors() {
     }
     assert!(picked[0] < picked[1], "{picked:?}");
 }
+
+/// With priors the reported std is the MAP posterior's: never wider than the prior, however
+/// little the data says (a 7-joint arm, `full` model with the default tolerance prior, few
+/// poses at two points).
+#[test]
+fn a_posterior_std_never_exceeds_its_prior() {
+    let path = root().join("robots/iiwa14.urdf");
+    let src = kincal::model::urdf::load_urdf(&path, Some("base_link"), Some("flange")).unwrap();
+    let nominal = KinematicModel::full(&src.chain);
+    let mut truth = nominal.params.nominals();
+    for (c, v) in [0.01, -0.01, 0.15].into_iter().enumerate() {
+        truth[nominal.tool_params[c]] = v;
+    }
+    let mut wide = nominal.clone();
+    wide.limits.iter_mut().for_each(|l| *l = (None, None));
+    let sp: Spec = serde_yaml::from_str(
+        "robot: {}\nunits: {length: mm, angle: deg}\ntool: [10, -10, 150]\npoints: 2\nposes_per_point: 8\norientation_spread: 30\npointing_noise: 0.3\nseed: 5\n",
+    )
+    .unwrap();
+    let series = generate_poses(&sp, &wide, &truth, &mut Rng::new(5))
+        .unwrap()
+        .0;
+    let dir = tempfile::tempdir().unwrap();
+    write_csv(&dir.path().join("data.csv"), &nominal.joint_names, &series);
+    let cfg = dir.path().join("run.yaml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "robot: {{urdf: {}, base: base_link, tip: flange}}\nmodel: full\ntool: {{xyz: [0.01, -0.01, 0.15]}}\nidentifiability: {{weak: estimate}}\njoint_limits: warn\nmeasurements:\n  - {{name: points, type: probe-point, file: data.csv}}\noutput: {{dir: out}}\n",
+            path.display()
+        ),
+    )
+    .unwrap();
+    let (run, out) = solve(&cfg);
+    assert!(out.priors > 0);
+    let mut checked = 0;
+    for &i in &out.free {
+        let p = &run.problem.params.params[i];
+        if let Some((_, sigma)) = p.prior {
+            assert!(
+                out.std[i] <= sigma * (1.0 + 1e-9),
+                "{}: posterior std {} > prior {}",
+                p.name,
+                out.std[i],
+                sigma
+            );
+            checked += 1;
+        }
+    }
+    assert!(checked > 10, "{checked}");
+}
