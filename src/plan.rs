@@ -1677,19 +1677,46 @@ pub fn check(
     let free: Vec<usize> = run.ident.free.iter().copied().filter(|&i| i < np).collect();
     let n = free.len();
     let prep = model.prepare(p);
-    // Pointing noise from the fit: scatter of each series' tool points about their mean.
+    // Pointing noise from the fit: scatter of each series' tool points about their mean. With
+    // priors, from a fit without them (as calibrate weighs its priors: the final fit's scatter
+    // also holds what the priors keep from fitting).
+    let unconstrained = (trial.priors > 0)
+        .then(|| {
+            let x0 = problem.params.values();
+            let fp = crate::calibrate::FreeProblem {
+                problem,
+                free: &run.ident.free,
+                base: x0.clone(),
+            };
+            let z0: Vec<f64> = run.ident.free.iter().map(|&i| x0[i]).collect();
+            let sol = crate::solver::lm::solve(&fp, &z0, &run.lm, |_| {});
+            let x = fp.expand(&sol.x);
+            (x.len() >= np).then(|| model.prepare(&x[..np]))
+        })
+        .flatten();
+    let noise_prep = unconstrained.as_ref().unwrap_or(&prep);
+    let noise_dof_params = if unconstrained.is_some() {
+        run.ident.free.len()
+    } else {
+        trial.free.len()
+    };
     let (mut ss, mut rows) = (0.0, 0usize);
     let mut points = Vec::new();
     let mut axes = Vec::new();
     for s in &series {
         let pts: Vec<Vector3<f64>> = s.iter().map(|q| prep.pose(q).position).collect();
         let mean = pts.iter().sum::<Vector3<f64>>() / pts.len() as f64;
-        ss += pts.iter().map(|x| (x - mean).norm_squared()).sum::<f64>();
+        let fit: Vec<Vector3<f64>> = s.iter().map(|q| noise_prep.pose(q).position).collect();
+        let fit_mean = fit.iter().sum::<Vector3<f64>>() / fit.len() as f64;
+        ss += fit
+            .iter()
+            .map(|x| (x - fit_mean).norm_squared())
+            .sum::<f64>();
         rows += pts.len();
         points.push(mean);
         axes.extend(s.iter().map(|q| prep.pose(q).rotation * Vector3::z()));
     }
-    let dof = (3 * (rows - series.len())).saturating_sub(trial.free.len());
+    let dof = (3 * (rows - series.len())).saturating_sub(noise_dof_params);
     if dof == 0 {
         return Err("observability: no redundancy to estimate the pointing noise".into());
     }

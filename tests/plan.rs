@@ -638,9 +638,8 @@ fn check_on_the_mukca_data_reports_the_observability_of_its_probe_series() {
     a.sort();
     b.sort();
     assert_eq!(a, b, "weak: plan vs calibrate");
-    // calibrate's own stds: the same for most parameters (median); a posterior std never
-    // exceeds its prior's (calibrate reports more than the 1 mm prior for `panda_joint6.z`,
-    // and about 1.56x the check's on the directions coupled to the scale, e.g. `tool.z`).
+    // calibrate's own stds (the MAP posterior at the noise of a fit without the priors): the
+    // same as the check's for every parameter, and never wider than a prior.
     let mut ratios: Vec<f64> = Vec::new();
     for &i in &trial.free {
         let prior = run.problem.params.params[i]
@@ -654,8 +653,11 @@ fn check_on_the_mukca_data_reports_the_observability_of_its_probe_series() {
         ratios.push(r.design.std[i] / trial.std[i]);
     }
     ratios.sort_by(f64::total_cmp);
-    let median = ratios[ratios.len() / 2];
-    assert!((0.9..=1.1).contains(&median), "median {median}: {ratios:?}");
+    eprintln!("check std / calibrate std: {ratios:?}");
+    assert!(
+        ratios.iter().all(|r| (0.98..=1.02).contains(r)),
+        "{ratios:?}"
+    );
     assert_eq!(r.series.len(), 2);
     assert!(r.noise > 0.0 && r.noise < 1e-3, "noise {}", r.noise);
 }
