@@ -109,7 +109,9 @@ impl PoseBuffers {
             let (p0, p1) = std::mem::take(&mut pos).split_at_mut(b);
             let (r0, r1) = std::mem::take(&mut rot).split_at_mut(b);
             let (d0, d1) = std::mem::take(&mut dp).split_at_mut(b * w);
-            let (e0, e1) = std::mem::take(&mut dr).split_at_mut((b * w).min(dr.len()));
+            // (the length before the take: `take` empties `dr` before an argument is read)
+            let e = (b * w).min(dr.len());
+            let (e0, e1) = std::mem::take(&mut dr).split_at_mut(e);
             blocks.push((q0, p0, r0, d0, e0));
             (qs, pos, rot, dp, dr) = (q1, p1, r1, d1, e1);
         }

@@ -155,3 +155,36 @@ fn ur10e_dh_fk_matches_hand_computed_poses() {
     let expect = nalgebra::Vector3::new(0.1741 + 0.1165, -0.6127 - 0.5715, 0.1807 - 0.1198);
     assert!((pose.position - expect).norm() < 1e-12, "{}", pose.position);
 }
+
+/// Poses and both Jacobians of more rows than the parallel threshold equal those of the rows
+/// filled one block at a time below it (the angular Jacobian of every block included).
+#[test]
+fn parallel_pose_fill_equals_the_sequential_one_for_every_jacobian() {
+    use kincal::problem::{PARALLEL_ROWS, PoseBuffers};
+    let model = kincal::kinematics::KinematicModel::from_dh(&common::dh(common::UR10E_DH));
+    let p = model.params.nominals();
+    let prep = model.prepare(&p);
+    let mut rng = common::Rng(7);
+    let rows: Vec<Vec<f64>> = (0..PARALLEL_ROWS + 1500)
+        .map(|_| (0..6).map(|_| rng.uniform() * 4.0 - 2.0).collect())
+        .collect();
+    let mut all = PoseBuffers::default();
+    all.fill(&prep, &rows, true);
+    let nk = prep.n_params;
+    let w = 3 * nk;
+    for (c, chunk) in rows.chunks(1000).enumerate() {
+        let mut one = PoseBuffers::default();
+        one.fill(&prep, chunk, true);
+        let s = c * 1000;
+        let e = s + chunk.len();
+        assert_eq!(one.position[..], all.position[s..e]);
+        assert_eq!(one.rotation[..], all.rotation[s..e]);
+        assert_eq!(one.dpos[..], all.dpos[s * w..e * w]);
+        assert_eq!(
+            one.drot[..],
+            all.drot[s * w..e * w],
+            "angular Jacobian, rows {s}..{e}"
+        );
+    }
+    assert!(all.drot.iter().any(|v| *v != 0.0));
+}
