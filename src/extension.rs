@@ -344,10 +344,17 @@ impl Applied {
         let n = q.len();
         buf.position.resize(n, [0.0; 3]);
         buf.rotation.resize(n, [0.0; 9]);
-        buf.dpos.clear();
-        buf.dpos.resize(n * 3 * w, 0.0);
-        buf.drot.clear();
-        buf.drot.resize(n * 3 * w, 0.0);
+        // every entry is written below: no zero fill on reuse
+        if buf.dpos.len() != n * 3 * w {
+            buf.dpos.clear();
+            buf.dpos.resize(n * 3 * w, 0.0);
+        }
+        let rot_jac = !buf.skip_rotation_jacobian;
+        if rot_jac {
+            buf.drot.resize(n * 3 * w, 0.0);
+        } else {
+            buf.drot.clear();
+        }
         let block = |b0: usize,
                      pos: &mut [[f64; 3]],
                      rot: &mut [[f64; 9]],
@@ -370,21 +377,34 @@ impl Applied {
                 let pose = prep.pose_jacobian(&qe, &mut dp, &mut dr, &mut dqp, &mut dqr);
                 pos[r] = pose.position.into();
                 rot[r].copy_from_slice(pose.rotation.as_slice());
+                // (d pose / d q)(d dq / d p_ext), summed over the joints in order; joints
+                // with no dependence on the extension parameters skipped
+                let jr = &jo[r * nj * ne..(r + 1) * nj * ne];
                 for c in 0..3 {
                     let row = (r * 3 + c) * w;
                     dpos[row..row + nk].copy_from_slice(&dp[c * nk..(c + 1) * nk]);
-                    drot[row..row + nk].copy_from_slice(&dr[c * nk..(c + 1) * nk]);
-                    for e in 0..ne {
-                        let (mut sp, mut sr) = (0.0, 0.0);
-                        for j in 0..nj {
-                            let d = jo[(r * nj + j) * ne + e];
+                    let ep = &mut dpos[row + nk..row + w];
+                    ep.fill(0.0);
+                    for (j, dj) in jr.chunks_exact(ne).enumerate() {
+                        let a = dqp[c * nj + j];
+                        for (t, &d) in ep.iter_mut().zip(dj) {
                             if d != 0.0 {
-                                sp += dqp[c * nj + j] * d;
-                                sr += dqr[c * nj + j] * d;
+                                *t += a * d;
                             }
                         }
-                        dpos[row + nk + e] = sp;
-                        drot[row + nk + e] = sr;
+                    }
+                    if rot_jac {
+                        drot[row..row + nk].copy_from_slice(&dr[c * nk..(c + 1) * nk]);
+                        let er = &mut drot[row + nk..row + w];
+                        er.fill(0.0);
+                        for (j, dj) in jr.chunks_exact(ne).enumerate() {
+                            let a = dqr[c * nj + j];
+                            for (t, &d) in er.iter_mut().zip(dj) {
+                                if d != 0.0 {
+                                    *t += a * d;
+                                }
+                            }
+                        }
                     }
                 }
             }
@@ -399,7 +419,8 @@ impl Applied {
             let (p0, p1) = std::mem::take(&mut pos).split_at_mut(b);
             let (r0, r1) = std::mem::take(&mut rot).split_at_mut(b);
             let (d0, d1) = std::mem::take(&mut dp).split_at_mut(b * 3 * w);
-            let (e0, e1) = std::mem::take(&mut dr).split_at_mut(b * 3 * w);
+            let eb = (b * 3 * w).min(dr.len());
+            let (e0, e1) = std::mem::take(&mut dr).split_at_mut(eb);
             blocks.push((b0, p0, r0, d0, e0));
             (pos, rot, dp, dr) = (p1, r1, d1, e1);
             b0 += b;

@@ -264,7 +264,8 @@ impl Problem {
         let q = &self.instances[k].q;
         match self.extensions.as_ref().filter(|d| d.applies(k)) {
             Some(d) => {
-                buf.skip_rotation_jacobian = false;
+                buf.skip_rotation_jacobian =
+                    !self.instances[k].measurement.uses_rotation_jacobian();
                 let w = d
                     .fill(k, &self.model, prep, q, x, jac, buf)
                     .map_err(|source| ProblemError::Measurement {

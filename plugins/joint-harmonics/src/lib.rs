@@ -72,12 +72,25 @@ impl ModelExtension for JointHarmonics {
                 rows.rows
             )));
         }
+        let top = self.orders.iter().copied().max().unwrap_or(0) as usize;
+        // sin(k q), cos(k q) for k = 0..=top by the angle-addition recurrence from one
+        // `sin_cos` per joint (error of a few ulps per order)
+        let mut sk = vec![0.0; top + 1];
+        let mut ck = vec![1.0; top + 1];
         for r in 0..rows.rows {
             let mut p = 0;
             for &(j, _) in &self.joints {
                 let qj = rows.q[r * nj + j];
+                if top >= 1 {
+                    let (s1, c1) = qj.sin_cos();
+                    (sk[1], ck[1]) = (s1, c1);
+                    for k in 2..=top {
+                        sk[k] = sk[k - 1] * c1 + ck[k - 1] * s1;
+                        ck[k] = ck[k - 1] * c1 - sk[k - 1] * s1;
+                    }
+                }
                 for &k in &self.orders {
-                    let (s, c) = (f64::from(k) * qj).sin_cos();
+                    let (s, c) = (sk[k as usize], ck[k as usize]);
                     let (a, b) = (own[p], own[p + 1]);
                     out.dq[r * nj + j] += a * s + b * c;
                     if let Some(jo) = out.jac_own.as_deref_mut() {
