@@ -377,8 +377,8 @@ impl Applied {
                 let pose = prep.pose_jacobian(&qe, &mut dp, &mut dr, &mut dqp, &mut dqr);
                 pos[r] = pose.position.into();
                 rot[r].copy_from_slice(pose.rotation.as_slice());
-                // (d pose / d q)(d dq / d p_ext), summed over the joints in order; joints
-                // with no dependence on the extension parameters skipped
+                // (d pose / d q)(d dq / d p_ext), summed over the joints in order, branch free
+                // over the contiguous extension parameters (a zero term changes no value)
                 let jr = &jo[r * nj * ne..(r + 1) * nj * ne];
                 for c in 0..3 {
                     let row = (r * 3 + c) * w;
@@ -388,9 +388,7 @@ impl Applied {
                     for (j, dj) in jr.chunks_exact(ne).enumerate() {
                         let a = dqp[c * nj + j];
                         for (t, &d) in ep.iter_mut().zip(dj) {
-                            if d != 0.0 {
-                                *t += a * d;
-                            }
+                            *t += a * d;
                         }
                     }
                     if rot_jac {
@@ -400,9 +398,7 @@ impl Applied {
                         for (j, dj) in jr.chunks_exact(ne).enumerate() {
                             let a = dqr[c * nj + j];
                             for (t, &d) in er.iter_mut().zip(dj) {
-                                if d != 0.0 {
-                                    *t += a * d;
-                                }
+                                *t += a * d;
                             }
                         }
                     }
