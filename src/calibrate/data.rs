@@ -1,0 +1,367 @@
+//! Stage *data*: joint/measurement data of each block from CSV or MCAP ([`load_measurement_data`]).
+
+use super::*;
+
+pub(super) struct LoadedMeasurement {
+    pub(super) name: String,
+    pub(super) type_name: String,
+    pub(super) block: serde_json::Value,
+    pub(super) data: JointData,
+}
+
+pub(super) fn load_measurement_data(
+    cfg: &Config,
+    idx: usize,
+    block: &serde_yaml::Mapping,
+    model: &KinematicModel,
+    previous: &[LoadedMeasurement],
+) -> Result<LoadedMeasurement, RunError> {
+    let key = |k: &str| format!("measurements[{idx}].{k}");
+    let get_str = |k: &str| -> Result<Option<String>, RunError> {
+        match block.get(k) {
+            None => Ok(None),
+            Some(serde_yaml::Value::String(s)) => Ok(Some(s.clone())),
+            Some(v) => Err(cfg
+                .invalid(format!(
+                    "{}: must be a string, got {}",
+                    key(k),
+                    crate::input::shorten(&format!("{v:?}"))
+                ))
+                .into()),
+        }
+    };
+    let name =
+        get_str("name")?.ok_or_else(|| cfg.invalid(format!("{}: is required", key("name"))))?;
+    let sources: Vec<&str> = ["file", "series", "between"]
+        .into_iter()
+        .filter(|k| block.contains_key(*k))
+        .collect();
+    if sources.len() > 1 {
+        return Err(cfg
+            .invalid(format!(
+                "{}: give one of `file`, `series` or `between`, not {}",
+                key(sources[1]),
+                sources.join(" and ")
+            ))
+            .into());
+    }
+    if previous.iter().any(|m| m.name == name) {
+        return Err(cfg
+            .invalid(format!(
+                "{}: duplicate measurement name `{name}`",
+                key("name")
+            ))
+            .into());
+    }
+    let type_name = get_str("type")?.unwrap_or_else(|| "probe-point".into());
+    let angle = unit_scale(get_str("angle_unit")?.as_deref(), &key("angle_unit"), true)
+        .map_err(|m| cfg.invalid(m))?;
+    let length = unit_scale(
+        get_str("length_unit")?.as_deref(),
+        &key("length_unit"),
+        false,
+    )
+    .map_err(|m| cfg.invalid(m))?;
+    let skip_invalid = match block.get("skip_invalid") {
+        None => false,
+        Some(serde_yaml::Value::Bool(b)) => *b,
+        Some(v) => {
+            return Err(cfg
+                .invalid(format!(
+                    "{}: must be true or false, got {v:?}",
+                    key("skip_invalid")
+                ))
+                .into());
+        }
+    };
+    let prismatic = model
+        .joint_kinds
+        .iter()
+        .map(|k| *k == crate::model::JointKind::Prismatic)
+        .collect();
+    let opts = CsvOptions {
+        angle_unit: angle,
+        length_unit: length,
+        skip_invalid,
+        prismatic,
+    };
+    let names = &model.joint_names;
+    // Joint limits are planning limits: readings beyond them are facts, warned about (below),
+    // unless the config says `joint_limits: error`.
+    let limits_error = cfg.raw.joint_limits.as_deref() == Some("error");
+    let no_limits = vec![(None, None); model.limits.len()];
+    let limits: &[(Option<f64>, Option<f64>)] = if limits_error {
+        &model.limits
+    } else {
+        &no_limits
+    };
+    let mut data = if let Some(file) = get_str("file")? {
+        let path = cfg.resolve(Path::new(&file));
+        if crate::data::bag::is_recording(&path) {
+            load_mcap(cfg, idx, block, model, &path)?
+        } else {
+            load_csv(&path, names, limits, &opts)?
+        }
+    } else if let Some(series) = block.get("series") {
+        let list = series.as_sequence().ok_or_else(|| {
+            cfg.invalid(format!(
+                "{}: must be a list of {{name, file}}",
+                key("series")
+            ))
+        })?;
+        let mut files = Vec::new();
+        for (k, s) in list.iter().enumerate() {
+            let n = s.get("name").and_then(|v| v.as_str());
+            let f = s.get("file").and_then(|v| v.as_str());
+            match (n, f) {
+                (Some(n), Some(f)) => files.push((n.to_string(), cfg.resolve(Path::new(f)))),
+                _ => {
+                    return Err(cfg
+                        .invalid(format!("{}[{k}]: needs `name` and `file`", key("series")))
+                        .into());
+                }
+            }
+        }
+        load_series_files(&files, names, limits, &opts)?
+    } else if let Some(between) = block.get("between") {
+        between_table(cfg, idx, between, previous)?
+    } else {
+        return Err(cfg
+            .invalid(format!(
+                "{}: needs `file`, `series` or `between`",
+                key("file")
+            ))
+            .into());
+    };
+    let beyond = limit_warnings(model, &data.q, &data.table.origin, &name);
+    if limits_error && !beyond.is_empty() {
+        // MCAP dwells (the CSV readers refuse such rows themselves).
+        return Err(cfg
+            .invalid(format!(
+                "{}: {} (joint_limits: error)",
+                key("file"),
+                beyond.join("; ")
+            ))
+            .into());
+    }
+    data.warnings.extend(beyond);
+    Ok(LoadedMeasurement {
+        name,
+        type_name,
+        block: yaml_to_json(&serde_yaml::Value::Mapping(block.clone())),
+        data,
+    })
+}
+
+/// One warning per joint whose readings in `q` lie beyond the model's limits: the count, the
+/// worst excess and where it is.
+pub fn limit_warnings(
+    model: &KinematicModel,
+    q: &[Vec<f64>],
+    origin: &[String],
+    measurement: &str,
+) -> Vec<String> {
+    let mut out = Vec::new();
+    for (j, &(lo, hi)) in model.limits.iter().enumerate() {
+        let mut count = 0;
+        let mut worst = (0.0f64, 0usize);
+        for (r, row) in q.iter().enumerate() {
+            let Some(&v) = row.get(j) else { continue };
+            let excess = lo.map_or(0.0, |l| l - v).max(hi.map_or(0.0, |h| v - h));
+            if excess > 1e-9 {
+                count += 1;
+                if excess > worst.0 {
+                    worst = (excess, r);
+                }
+            }
+        }
+        if count > 0 {
+            let prismatic = model.joint_kinds.get(j) == Some(&crate::model::JointKind::Prismatic);
+            let (v, u) = if prismatic {
+                (worst.0 * 1e3, "mm")
+            } else {
+                (worst.0.to_degrees(), "deg")
+            };
+            let at = origin.get(worst.1).map(String::as_str).unwrap_or("?");
+            out.push(format!(
+                "measurement `{measurement}`: {count} of {} readings of joint `{}` lie beyond its model limits (worst by {v:.3} {u}, at {at}); they are used as recorded (`joint_limits: error` refuses them)",
+                q.len(),
+                model.joint_names.get(j).map(String::as_str).unwrap_or("?")
+            ));
+        }
+    }
+    out
+}
+
+pub(super) fn load_mcap(
+    cfg: &Config,
+    idx: usize,
+    block: &serde_yaml::Mapping,
+    model: &KinematicModel,
+    path: &Path,
+) -> Result<JointData, RunError> {
+    use crate::data::mcap::{DwellOptions, cluster_series, read_dwells};
+    let key = |k: &str| format!("measurements[{idx}].{k}");
+    let topic = block
+        .get("topic")
+        .and_then(|v| v.as_str())
+        .unwrap_or("/joint_states")
+        .to_string();
+    let label_topic = block
+        .get("label_topic")
+        .and_then(|v| v.as_str())
+        .map(str::to_string);
+    let mut opts = DwellOptions::default();
+    if let Some(d) = block.get("dwell") {
+        let m = d
+            .as_mapping()
+            .ok_or_else(|| cfg.invalid(format!("{}: must be a mapping", key("dwell"))))?;
+        for (k, v) in m {
+            let k = k.as_str().unwrap_or_default();
+            let v = v
+                .as_f64()
+                .filter(|v| v.is_finite() && *v >= 0.0)
+                .ok_or_else(|| {
+                    cfg.invalid(format!(
+                        "{}.{k}: must be a non-negative number",
+                        key("dwell")
+                    ))
+                })?;
+            match k {
+                "speed_threshold" => opts.speed_threshold = v,
+                "min_duration" => opts.min_duration = v,
+                "trim" => opts.trim = v,
+                other => {
+                    return Err(cfg
+                        .invalid(format!(
+                            "{}.{}: unknown key{} (use speed_threshold, min_duration, trim)",
+                            key("dwell"),
+                            crate::input::shorten(other),
+                            crate::input::did_you_mean(
+                                other,
+                                &["speed_threshold", "min_duration", "trim"]
+                            )
+                        ))
+                        .into());
+                }
+            }
+        }
+    }
+    let cluster = match block.get("cluster_distance") {
+        None => 0.05,
+        Some(v) => v.as_f64().filter(|v| *v > 0.0).ok_or_else(|| {
+            cfg.invalid(format!(
+                "{}: must be a positive number of metres",
+                key("cluster_distance")
+            ))
+        })?,
+    };
+    let imp = if path.is_dir() {
+        // A rosbag2 directory: its files in order, one recording.
+        let files =
+            crate::data::bag::bag_files(path).map_err(|e| RunError::Other(e.to_string()))?;
+        crate::data::mcap::read_dwells_files(
+            &path.display().to_string(),
+            &files,
+            &topic,
+            &model.joint_names,
+            &opts,
+            label_topic.as_deref(),
+            crate::progress_enabled(),
+        )?
+    } else {
+        read_dwells(
+            path,
+            &topic,
+            &model.joint_names,
+            &opts,
+            label_topic.as_deref(),
+            crate::progress_enabled(),
+        )?
+    };
+    // Clustering needs tool points: the configured TCP (or the model file's), else say so.
+    let mut p = model.params.nominals();
+    let given = cfg
+        .raw
+        .tool
+        .as_ref()
+        .and_then(|t| t.xyz)
+        .map(|x| Vector3::from(x) * cfg.units.length);
+    let has_tool = given.is_some() || model.nominal_chain.tool.is_some();
+    if let Some(t) = given {
+        for c in 0..3 {
+            p[model.tool_params[c]] = t[c];
+        }
+    }
+    if label_topic.is_none() && !has_tool {
+        return Err(cfg
+            .invalid(format!(
+                "{}: grouping the dwells of an MCAP into series clusters the tool points, which needs an approximate \
+                 TCP: give `tool: {{xyz: [x, y, z], init: pivot}}` (the pivot still refines it), or a `label_topic`",
+                key("file")
+            ))
+            .into());
+    }
+    let prep = model.prepare(&p);
+    let series: Vec<String> = if label_topic.is_some() {
+        imp.dwells
+            .iter()
+            .map(|d| d.label.clone().unwrap_or_default())
+            .collect()
+    } else {
+        let pts: Vec<[f64; 3]> = imp
+            .dwells
+            .iter()
+            .map(|d| prep.pose(&d.q).position.into())
+            .collect();
+        cluster_series(&pts, cluster)
+            .iter()
+            .map(|s| s.to_string())
+            .collect()
+    };
+    let rows = imp.dwells.len();
+    let table = Table {
+        rows,
+        origin: imp
+            .dwells
+            .iter()
+            .map(|d| {
+                format!(
+                    "{}: dwell {:.3}-{:.3} s ({} samples)",
+                    path.display(),
+                    d.start,
+                    d.end,
+                    d.samples
+                )
+            })
+            .collect(),
+        series,
+        // The end of each dwell in the source recording (s since the epoch), for `result.mcap`.
+        columns: [(
+            LOG_TIME_COLUMN.to_string(),
+            imp.dwells.iter().map(|d| d.end).collect(),
+        )]
+        .into_iter()
+        .collect(),
+    };
+    Ok(JointData {
+        q: imp.dwells.iter().map(|d| d.q.clone()).collect(),
+        table,
+        warnings: Vec::new(),
+    })
+}
+
+/// Table column of MCAP data: the end of each dwell in the recording (s since the epoch).
+pub const LOG_TIME_COLUMN: &str = "log_time";
+
+/// The end of the last dwell of the MCAP data of a run (ns since the epoch), if any.
+pub(super) fn source_time_ns(loaded: &[LoadedMeasurement]) -> Option<u64> {
+    loaded
+        .iter()
+        .filter_map(|m| m.data.table.columns.get(LOG_TIME_COLUMN))
+        .flatten()
+        .copied()
+        .filter(|t| t.is_finite() && *t > 0.0)
+        .fold(None, |m: Option<f64>, t| Some(m.map_or(t, |m| m.max(t))))
+        .map(|t| (t * 1e9).round().min(u64::MAX as f64) as u64)
+}

@@ -1,0 +1,582 @@
+//! A calibration run end to end: config -> robot model -> measurements -> parameters ->
+//! TCP start -> identifiability -> solve. Used by `kincal calibrate` and `kincal check`.
+
+use crate::config::{Config, ConfigError};
+use crate::data::csv::{CsvOptions, JointData, load_csv, load_series_files};
+use crate::identify::{self, Identifiability, Verdict};
+use crate::kinematics::{ErrorModel, KinematicModel};
+use crate::model::{DhModel, ModelError, urdf::UrdfSource};
+use crate::params::{ParamSet, Status};
+use crate::pivot::pivot_calibration;
+use crate::problem::{Instance, Problem};
+use crate::solver::{self, LeastSquares, Solution, lm, robust, trust_region};
+use kincal_plugin_sdk::{MeasurementFactory, Table};
+use nalgebra::{DMatrix, Matrix3, Vector3};
+use std::path::{Path, PathBuf};
+
+mod builtins;
+mod data;
+mod evaluate;
+mod measurements;
+mod priors;
+mod robot;
+mod solve;
+mod tool;
+pub use builtins::*;
+pub use data::*;
+pub use evaluate::*;
+use measurements::*;
+pub use priors::*;
+pub use robot::*;
+pub use solve::*;
+use tool::*;
+
+/// Errors of a run; each names the file and key or element at fault.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// Config problem.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// Robot model problem.
+    #[error(transparent)]
+    Model(Box<ModelError>),
+    /// Data problem.
+    #[error(transparent)]
+    Data(Box<crate::data::csv::DataError>),
+    /// MCAP import problem.
+    #[error(transparent)]
+    Mcap(Box<crate::data::mcap::McapError>),
+    /// Anything else, with its context in the message.
+    #[error("{0}")]
+    Other(String),
+}
+
+impl From<ModelError> for RunError {
+    fn from(e: ModelError) -> Self {
+        RunError::Model(Box::new(e))
+    }
+}
+
+impl From<crate::data::csv::DataError> for RunError {
+    fn from(e: crate::data::csv::DataError) -> Self {
+        RunError::Data(Box::new(e))
+    }
+}
+
+impl From<crate::data::mcap::McapError> for RunError {
+    fn from(e: crate::data::mcap::McapError) -> Self {
+        RunError::Mcap(Box::new(e))
+    }
+}
+
+/// Where the robot came from (for export).
+#[derive(Debug, Clone)]
+pub enum RobotSource {
+    /// A DH table.
+    Dh(DhModel),
+    /// A URDF.
+    Urdf(Box<UrdfSource>),
+}
+
+/// How the TCP start was obtained.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ToolStart {
+    /// Given in the config or the model file.
+    Given(Vector3<f64>),
+    /// Pivot calibration (eqs. 12-16) with the per-series estimates.
+    Pivot {
+        /// Mean TCP.
+        tcp: Vector3<f64>,
+        /// Per series (TCP, fixed point).
+        series: Vec<(Vector3<f64>, Vector3<f64>)>,
+    },
+}
+
+/// A prepared run (everything before the solve).
+pub struct Run {
+    /// The config.
+    pub config: Config,
+    /// Robot source.
+    pub robot: RobotSource,
+    /// The problem.
+    pub problem: Problem,
+    /// The identifiability analysis.
+    pub ident: Identifiability,
+    /// TCP start.
+    pub tool_start: ToolStart,
+    /// Warnings collected while loading.
+    pub warnings: Vec<String>,
+    /// Solver method (`lm` or `trust-region`).
+    pub method: String,
+    /// LM settings (the trust region shares `delta`, `x_tol`, `max_iterations`).
+    pub lm: lm::Settings,
+    /// Robust loss (`solver.loss`, `solver.loss_scale`), if any.
+    pub loss: Option<robust::Loss>,
+    /// Origin (file and line, or dwell) of every data row, per measurement.
+    pub origins: Vec<Vec<String>>,
+    /// Output directory (resolved).
+    pub out_dir: PathBuf,
+    /// Held-out evaluation sets.
+    pub evaluate: Vec<EvalSet>,
+    /// Weak-parameter analysis settings (`identifiability.weak`, `weak_tolerance`).
+    pub weak: crate::weak::Settings,
+    /// Expected pointing noise (m; `identifiability.noise`).
+    pub noise: f64,
+    /// Each measurement's configured `noise:` (m, see [`crate::noise`]), per instance.
+    pub measurement_noise: Vec<Option<f64>>,
+    /// `identifiability.prior_scale: auto`: the parameters with the tolerance prior and its
+    /// sigma at scale 1; the solve scales them by the evidence of the data.
+    pub auto_prior: Vec<(usize, f64)>,
+    /// End of the last dwell of the run's MCAP data (ns since the epoch): the time of
+    /// `result.mcap`'s messages, so the scene lines up with the source recording.
+    pub source_time_ns: Option<u64>,
+}
+
+/// Load everything a run needs, decide the TCP start and the identifiability.
+pub fn prepare(config_path: &Path, out_override: Option<&Path>) -> Result<Run, RunError> {
+    prepare_config(Config::load(config_path)?, out_override)
+}
+
+/// [`prepare`] from a loaded (possibly edited, e.g. by cross-validation) config.
+pub fn prepare_config(cfg: Config, out_override: Option<&Path>) -> Result<Run, RunError> {
+    let (robot, model) = load_robot(&cfg)?;
+    let mut warnings: Vec<String> = model.notes.clone();
+    // Measurements.
+    let mut factories = builtin_factories();
+    factories.extend(crate::plugin_host::factories_for(&cfg, &mut warnings)?);
+    let ext_factories = crate::extension::factories_for(&cfg, &factories, &mut warnings)?;
+    factories.extend(crate::extension::as_measurement_types(&ext_factories));
+    if cfg.raw.measurements.is_empty() {
+        return Err(cfg
+            .invalid("measurements: at least one measurement is needed")
+            .into());
+    }
+    let mut pending_ext = Vec::new();
+    let mut loaded: Vec<LoadedMeasurement> = Vec::new();
+    for (i, block) in cfg.raw.measurements.iter().enumerate() {
+        check_block_keys(&cfg, i, block, &factories)?;
+        let m = match block.get("type").and_then(|v| v.as_str()) {
+            Some(t) if ext_factories.iter().any(|f| f.type_name() == t) => {
+                extension_block(&cfg, i, block, t, &loaded)?
+            }
+            _ => load_measurement_data(&cfg, i, block, &model, &loaded)?,
+        };
+        warnings.extend(m.data.warnings.iter().cloned());
+        loaded.push(m);
+    }
+    warn_repeated_files(&cfg, &mut warnings);
+    let mut instances = Vec::new();
+    let mut measurement_noise = Vec::new();
+    for (i, m) in loaded.iter().enumerate() {
+        let factory = factories
+            .iter()
+            .find(|f| f.type_name() == m.type_name)
+            .ok_or_else(|| {
+                let known: Vec<&str> = factories.iter().map(|f| f.type_name()).collect();
+                cfg.invalid(format!(
+                    "measurements[{i}].type: unknown measurement type `{}` (available: {})",
+                    m.type_name,
+                    known.join(", ")
+                ))
+            })?;
+        if let Some(obj) = m.block.as_object() {
+            for k in obj.keys() {
+                if !HOST_KEYS.contains(&k.as_str())
+                    && !factory.config_keys().contains(&k.as_str())
+                    && k != "between"
+                {
+                    let mut all: Vec<&str> = HOST_KEYS.to_vec();
+                    all.extend(factory.config_keys());
+                    return Err(cfg
+                        .invalid(format!(
+                            "measurements[{i}].{k}: unknown key for a `{}` measurement{} (known: {})",
+                            m.type_name,
+                            crate::input::did_you_mean(k, &all),
+                            all.join(", ")
+                        ))
+                        .into());
+                }
+            }
+        }
+        let ext = ext_factories.iter().find(|f| f.type_name() == m.type_name);
+        let measurement = match ext {
+            Some(f) => {
+                let (meas, e) =
+                    extension_instance(&cfg, i, &m.name, f.as_ref(), &m.block, &robot, &model)?;
+                pending_ext.push((i, e));
+                meas
+            }
+            None => factory
+                .create(&m.block, &m.data.table)
+                .map_err(|e| cfg.invalid(format!("measurements[{i}] (`{}`): {e}", m.name)))?,
+        };
+        measurement_noise.push(match m.block.get("noise") {
+            None => None,
+            Some(v) => match v.as_f64() {
+                Some(x) if x.is_finite() && x > 0.0 && measurement.residual_count() > 0 => {
+                    Some(x * cfg.units.length)
+                }
+                Some(x) if x.is_finite() && x > 0.0 => {
+                    return Err(cfg
+                        .invalid(format!(
+                            "measurements[{i}].noise: `{}` has no residuals of its own to weigh; remove `noise:`",
+                            m.name
+                        ))
+                        .into());
+                }
+                _ => {
+                    return Err(cfg
+                        .invalid(format!(
+                            "measurements[{i}].noise: must be a positive length (config units), got {}",
+                            crate::input::shorten(&v.to_string())
+                        ))
+                        .into());
+                }
+            },
+        });
+        instances.push(Instance {
+            name: m.name.clone(),
+            type_name: m.type_name.clone(),
+            measurement,
+            q: m.data.q.clone(),
+            origin: m.data.table.origin.clone(),
+            own_start: 0,
+            own_len: 0,
+            res_start: 0,
+        });
+    }
+    // Parameters: TCP start, then rules.
+    let mut params: ParamSet = model.params.clone();
+    let tool_cfg = cfg.raw.tool.clone().unwrap_or_default();
+    let given = tool_cfg.xyz.map(|x| Vector3::from(x) * cfg.units.length);
+    if given.is_some_and(|g| g.iter().any(|v| !v.is_finite())) {
+        return Err(cfg
+            .invalid("tool.xyz: values must be finite numbers")
+            .into());
+    }
+    let init = match tool_cfg.init.as_deref() {
+        None => {
+            if given.is_some() {
+                "given"
+            } else {
+                "pivot"
+            }
+        }
+        Some("pivot") => "pivot",
+        Some("given") => "given",
+        Some(other) => {
+            return Err(cfg
+                .invalid(format!("tool.init: unknown `{other}` (use pivot or given)"))
+                .into());
+        }
+    };
+    let tp = model.tool_params;
+    let tool_start = if init == "pivot" && loaded.iter().any(|m| m.type_name == "probe-point") {
+        let mut series = Vec::new();
+        for m in loaded.iter().filter(|m| m.type_name == "probe-point") {
+            for (_, rows) in m.data.table.groups() {
+                let q: Vec<Vec<f64>> = rows.iter().map(|&r| m.data.q[r].clone()).collect();
+                series.push(flange_poses(&model, &params.values(), &q));
+            }
+        }
+        let pivot = pivot_calibration(&series).map_err(|e| {
+            RunError::Other(format!("{}: tool.init: pivot: {e}", cfg.file.display()))
+        })?;
+        match implausible_pivot(&pivot) {
+            None => ToolStart::Pivot {
+                tcp: pivot.tcp,
+                series: pivot.series,
+            },
+            Some(why) => {
+                // An ill-posed pivot start sends the solver far away: start from the given
+                // TCP or the flange instead, and say so.
+                let t = given.unwrap_or_else(Vector3::zeros);
+                warnings.push(format!(
+                    "tool.init: pivot: {why}; starting from the {} TCP ({:.1}, {:.1}, {:.1}) mm instead",
+                    if given.is_some() { "given" } else { "flange (zero)" },
+                    t.x * 1e3,
+                    t.y * 1e3,
+                    t.z * 1e3
+                ));
+                ToolStart::Given(t)
+            }
+        }
+    } else {
+        let t = given.unwrap_or_else(|| {
+            Vector3::new(
+                params.params[tp[0]].value,
+                params.params[tp[1]].value,
+                params.params[tp[2]].value,
+            )
+        });
+        ToolStart::Given(t)
+    };
+    let tcp = match &tool_start {
+        ToolStart::Given(t) => *t,
+        ToolStart::Pivot { tcp, .. } => *tcp,
+    };
+    for c in 0..3 {
+        params.params[tp[c]].value = tcp[c];
+        params.params[tp[c]].nominal = tcp[c];
+    }
+    let mut problem = Problem::new(model, params, instances);
+    // Measurements that see the target offset (a tracker) start the TCP where no pivot can.
+    let tool_start = match tool_start {
+        ToolStart::Given(t) if init == "pivot" => {
+            tool_from_measurements(&mut problem, t, &cfg, &mut warnings)?
+        }
+        other => other,
+    };
+    let data: Vec<_> = (loaded.iter())
+        .map(|m| crate::extension::MeasurementData {
+            block: &m.block,
+            table: &m.data.table,
+        })
+        .collect();
+    crate::extension::attach(&mut problem, pending_ext, &data).map_err(|e| cfg.invalid(e))?;
+    // Closed-form starts of the plugins' own parameters.
+    let x0 = problem.params.values();
+    for k in 0..problem.instances.len() {
+        let inst = &problem.instances[k];
+        let prep = problem.model.prepare(&x0[..problem.n_kin()]);
+        let mut buf = crate::problem::PoseBuffers::default();
+        problem
+            .fill_poses(k, &prep, &x0, false, &mut buf)
+            .map_err(|e| RunError::Other(format!("{}: {e}", cfg.file.display())))?;
+        let view = buf.view(problem.n_kin());
+        inst.measurement.check(&view).map_err(|e| {
+            RunError::Other(format!(
+                "{}: measurement `{}`: {e}",
+                cfg.file.display(),
+                inst.name
+            ))
+        })?;
+        let nominal: Vec<f64> = x0[inst.own_start..inst.own_start + inst.own_len].to_vec();
+        let init = inst.measurement.initial_own(&view, &nominal).map_err(|e| {
+            RunError::Other(format!(
+                "{}: measurement `{}`: {e}",
+                cfg.file.display(),
+                inst.name
+            ))
+        })?;
+        let (s, l) = (inst.own_start, inst.own_len);
+        for (i, v) in init.into_iter().enumerate().take(l) {
+            problem.params.params[s + i].value = v;
+            problem.params.params[s + i].nominal = v;
+        }
+    }
+    let auto_prior = default_priors(&cfg, &mut problem)?;
+    problem
+        .params
+        .apply_rules(&cfg.raw.parameters, cfg.units.length, cfg.units.angle)
+        .map_err(|e| cfg.invalid(e.to_string()))?;
+    // Rules with their own `prior:` keep it.
+    let auto_prior: Vec<(usize, f64)> = auto_prior
+        .into_iter()
+        .filter(|&(i, s0)| {
+            let p = &problem.params.params[i];
+            p.prior == Some((p.nominal, s0))
+        })
+        .collect();
+    let opts = identify::Options {
+        scale_length: cfg
+            .raw
+            .identifiability
+            .as_ref()
+            .and_then(|i| i.scale_length.clone()),
+    };
+    let ident = identify::analyse(&problem, &opts).map_err(|e| cfg.invalid(e))?;
+    let weak = weak_settings(&cfg)?;
+    let noise = match cfg.raw.identifiability.as_ref().and_then(|i| i.noise) {
+        None => crate::diagnose::DEFAULT_NOISE,
+        Some(v) if v.is_finite() && v > 0.0 => v * cfg.units.length,
+        Some(v) => {
+            return Err(cfg
+                .invalid(format!(
+                    "identifiability.noise: must be a positive length, got {v}"
+                ))
+                .into());
+        }
+    };
+    let s = cfg.raw.solver.clone().unwrap_or_default();
+    let method = s.method.clone().unwrap_or_else(|| "lm".into());
+    if method != "lm" && method != "trust-region" {
+        return Err(cfg
+            .invalid(format!(
+                "solver.method: unknown method `{method}` (use lm or trust-region)"
+            ))
+            .into());
+    }
+    let d = lm::Settings::default();
+    let lm = lm::Settings {
+        mu: s.mu.unwrap_or(d.mu),
+        eta: s.eta.unwrap_or(d.eta),
+        delta: s.delta.unwrap_or(d.delta),
+        x_tol: s.x_tol.unwrap_or(d.x_tol),
+        max_iterations: s.max_iterations.unwrap_or(d.max_iterations),
+    };
+    lm.validate().map_err(|m| cfg.invalid(m))?;
+    let loss = match (&s.loss, s.loss_scale) {
+        (None, None) => None,
+        (None, Some(_)) => {
+            return Err(cfg
+                .invalid("solver.loss_scale: needs `solver.loss` (huber or cauchy)")
+                .into());
+        }
+        (Some(name), scale) => Some(
+            robust::Loss::parse(name, scale.map(|v| v * cfg.units.length))
+                .map_err(|m| cfg.invalid(m))?,
+        ),
+    };
+    if loss.is_some() && measurement_noise.iter().any(Option::is_some) {
+        let i = measurement_noise
+            .iter()
+            .position(Option::is_some)
+            .unwrap_or(0);
+        return Err(cfg
+            .invalid(format!(
+                "measurements[{i}].noise: cannot be combined with solver.loss (the robust loss measures residual lengths unweighted); remove one of them"
+            ))
+            .into());
+    }
+    let origins = loaded.iter().map(|m| m.data.table.origin.clone()).collect();
+    let out_dir = match out_override {
+        Some(p) => crate::io::normalize_path(p),
+        None => cfg
+            .raw
+            .output
+            .as_ref()
+            .and_then(|o| o.dir.as_ref())
+            .map(|d| cfg.resolve(d))
+            .unwrap_or_else(|| PathBuf::from("out")),
+    };
+    let mut evaluate = Vec::new();
+    for (i, block) in cfg.raw.evaluate.iter().enumerate() {
+        let length = match block.get("length") {
+            None => None,
+            Some(v) => Some(
+                v.as_f64()
+                    .filter(|l| l.is_finite() && *l > 0.0)
+                    .ok_or_else(|| {
+                        cfg.invalid(format!(
+                            "evaluate[{i}].length: must be a positive number of metres"
+                        ))
+                    })?,
+            ),
+        };
+        for k in block.keys() {
+            let k = k.as_str().unwrap_or_default();
+            if ![
+                "name",
+                "file",
+                "series",
+                "angle_unit",
+                "length_unit",
+                "skip_invalid",
+                "length",
+            ]
+            .contains(&k)
+            {
+                let known = [
+                    "name",
+                    "file",
+                    "series",
+                    "angle_unit",
+                    "length_unit",
+                    "skip_invalid",
+                    "length",
+                ];
+                return Err(cfg
+                    .invalid(format!(
+                        "evaluate[{i}].{}: unknown key{} (known: {})",
+                        crate::input::shorten(k),
+                        crate::input::did_you_mean(k, &known),
+                        known.join(", ")
+                    ))
+                    .into());
+            }
+        }
+        let mut b = block.clone();
+        b.remove("length");
+        let m = load_measurement_data(&cfg, i, &b, &problem.model, &[]).map_err(|e| match e {
+            RunError::Config(ConfigError::Invalid { file, message }) => {
+                RunError::Config(ConfigError::Invalid {
+                    file,
+                    message: message.replace("measurements[", "evaluate["),
+                })
+            }
+            other => other,
+        })?;
+        let series = m
+            .data
+            .table
+            .groups()
+            .into_iter()
+            .map(|(name, rows)| (name, rows.iter().map(|&r| m.data.q[r].clone()).collect()))
+            .collect();
+        evaluate.push(EvalSet {
+            name: m.name,
+            series,
+            length,
+        });
+    }
+    let warnings = (warnings.iter())
+        .map(|w| crate::input::bound_message(w))
+        .collect();
+    let source_time_ns = source_time_ns(&loaded);
+    Ok(Run {
+        config: cfg,
+        robot,
+        problem,
+        ident,
+        tool_start,
+        warnings,
+        method,
+        lm,
+        loss,
+        origins,
+        out_dir,
+        evaluate,
+        weak,
+        noise,
+        measurement_noise,
+        auto_prior,
+        source_time_ns,
+    })
+}
+
+/// The outcome of a solve.
+pub struct Outcome {
+    /// Solver result (over the free parameters).
+    pub solution: Solution,
+    /// Full parameter vector at the start.
+    pub x0: Vec<f64>,
+    /// Full parameter vector at the estimate.
+    pub x: Vec<f64>,
+    /// Standard deviation per parameter (NaN where not estimated).
+    pub std: Vec<f64>,
+    /// Most correlated estimated pairs (i, j, correlation), strongest first.
+    pub correlations: Vec<(usize, usize, f64)>,
+    /// Condition number of the column-scaled Jacobian at the estimate.
+    pub condition: f64,
+    /// Residual points the robust loss down-weighted below 1/2 (empty without a robust loss).
+    pub outliers: Vec<crate::outliers::Outlier>,
+    /// Final verdict per parameter: the structural ones of [`Run::ident`] plus `weak`.
+    pub verdicts: Vec<Verdict>,
+    /// Indices of the parameters the final solve estimated (`solution.x` is over these): the
+    /// structurally identifiable ones of [`Run::ident`] less the weak ones held.
+    pub free: Vec<usize>,
+    /// The weak parameters found (held or estimated according to the policy).
+    pub weak: Vec<crate::weak::WeakParam>,
+    /// Prior rows in the final fit (user priors and `weak: prior`).
+    pub priors: usize,
+    /// Warnings and diagnostics of the solve (for the terminal and the reports).
+    pub warnings: Vec<String>,
+    /// Why this result must not be used as a calibration (see [`crate::diagnose`]), if so.
+    pub refusal: Option<String>,
+    /// Each measurement's noise where the config gives one to some measurement (the run is
+    /// then weighted by them, see [`crate::noise`]); empty otherwise.
+    pub noise: Vec<crate::noise::MeasurementNoise>,
+    /// `identifiability.prior_scale: auto`: the scale the evidence chose.
+    pub prior_scale: Option<f64>,
+}

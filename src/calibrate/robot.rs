@@ -1,0 +1,186 @@
+//! Stage *model*: the robot model from the config ([`load_robot`]).
+
+use super::*;
+
+pub(super) fn yaml_to_json(v: &serde_yaml::Value) -> serde_json::Value {
+    serde_json::to_value(v).unwrap_or(serde_json::Value::Null)
+}
+
+pub(super) fn unit_scale(name: Option<&str>, key: &str, angle: bool) -> Result<f64, String> {
+    match (name, angle) {
+        (None, _) => Ok(1.0),
+        (Some("rad"), true) => Ok(1.0),
+        (Some("deg"), true) => Ok(std::f64::consts::PI / 180.0),
+        (Some("m"), false) => Ok(1.0),
+        (Some("mm"), false) => Ok(1e-3),
+        (Some("cm"), false) => Ok(1e-2),
+        (Some(other), true) => Err(format!(
+            "{key}: unknown angle unit `{other}` (use rad or deg)"
+        )),
+        (Some(other), false) => Err(format!(
+            "{key}: unknown length unit `{other}` (use m, cm or mm)"
+        )),
+    }
+}
+
+/// Load the robot of a config and build the kinematic model.
+pub fn load_robot(cfg: &Config) -> Result<(RobotSource, KinematicModel), RunError> {
+    let robot = with_default_bag(cfg);
+    build_robot(&robot, cfg.raw.model.as_deref(), |p| cfg.resolve(p)).map_err(|e| match e {
+        RunError::Other(m) => cfg.invalid(m).into(),
+        other => other,
+    })
+}
+
+/// Load a robot (`dh` or `urdf`, paths through `resolve`) and build the error model named
+/// by `model` (`dh`, default for DH input, or `full`, default for URDF input). Shared by runs
+/// and by the simulator; config-level mistakes come back as [`RunError::Other`].
+pub fn build_robot(
+    robot: &crate::config::RobotConfig,
+    model: Option<&str>,
+    resolve: impl Fn(&Path) -> PathBuf,
+) -> Result<(RobotSource, KinematicModel), RunError> {
+    let model_kind = match model {
+        None => None,
+        Some("dh") => Some(ErrorModel::Dh),
+        Some("full") => Some(ErrorModel::Full),
+        Some(other) => {
+            return Err(RunError::Other(format!(
+                "model: unknown error model `{other}` (use dh or full)"
+            )));
+        }
+    };
+    if let Some(topic) = robot
+        .from_bag
+        .as_deref()
+        .filter(|_| robot.ur_kinematics.is_none())
+    {
+        let src = urdf_from_bag(robot, topic, &resolve)?;
+        let model = match model_kind.unwrap_or(ErrorModel::Full) {
+            ErrorModel::Full => KinematicModel::full(&src.chain),
+            ErrorModel::Dh => KinematicModel::dh_of_chain(&src.chain)?,
+        };
+        return Ok((RobotSource::Urdf(Box::new(src)), model));
+    }
+    if let Some(k) = &robot.ur_kinematics {
+        let src = load_ur_kinematics_robot(robot, k, &resolve)?;
+        let model = match model_kind.unwrap_or(ErrorModel::Full) {
+            ErrorModel::Full => KinematicModel::full(&src.chain),
+            ErrorModel::Dh => KinematicModel::dh_of_chain(&src.chain)?,
+        };
+        return Ok((RobotSource::Urdf(Box::new(src)), model));
+    }
+    match (&robot.dh, &robot.urdf) {
+        (Some(dh), None) => {
+            let m = DhModel::load(&resolve(dh))?;
+            let model = match model_kind.unwrap_or(ErrorModel::Dh) {
+                ErrorModel::Dh => KinematicModel::from_dh(&m),
+                ErrorModel::Full => KinematicModel::full(&m.to_chain()),
+            };
+            Ok((RobotSource::Dh(m), model))
+        }
+        (None, Some(urdf)) => {
+            let src = crate::model::urdf::load_urdf_args(
+                &resolve(urdf),
+                robot.base.as_deref(),
+                robot.tip.as_deref(),
+                &robot.xacro_arg_list().map_err(RunError::Other)?,
+            )?;
+            let model = match model_kind.unwrap_or(ErrorModel::Full) {
+                ErrorModel::Full => KinematicModel::full(&src.chain),
+                ErrorModel::Dh => KinematicModel::dh_of_chain(&src.chain)?,
+            };
+            Ok((RobotSource::Urdf(Box::new(src)), model))
+        }
+        _ => Err(RunError::Other(
+            "robot: needs exactly one of `dh` or `urdf`".into(),
+        )),
+    }
+}
+
+/// `robot: {from_bag: TOPIC}` without `bag:`: the first measurement `file:` that is a
+/// recording (`.mcap`, `.db3`, bag directory).
+pub(super) fn with_default_bag(cfg: &Config) -> crate::config::RobotConfig {
+    let mut robot = cfg.raw.robot.clone();
+    if robot.from_bag.is_some() && robot.bag.is_none() {
+        robot.bag = cfg
+            .raw
+            .measurements
+            .iter()
+            .filter_map(|m| m.get("file").and_then(|f| f.as_str()))
+            .map(|f| cfg.resolve(Path::new(f)))
+            .find(|p| crate::data::bag::is_recording(p));
+    }
+    robot
+}
+
+/// The URDF of `robot: {from_bag: TOPIC}`: the first message on `TOPIC` of the recording
+/// `robot.bag`, parsed like a URDF file (errors name `<recording>:<topic>`).
+pub(super) fn urdf_from_bag(
+    robot: &crate::config::RobotConfig,
+    topic: &str,
+    resolve: &impl Fn(&Path) -> PathBuf,
+) -> Result<UrdfSource, RunError> {
+    let bag = robot.bag.as_ref().ok_or_else(|| {
+        RunError::Other(format!(
+            "robot.from_bag: no recording to take `{topic}` from: give `bag: <file>` in `robot:`, \
+             or a measurement whose `file:` is an .mcap, a .db3 or a rosbag2 directory"
+        ))
+    })?;
+    let path = resolve(bag);
+    let name = path.display().to_string();
+    let files =
+        crate::data::bag::recording_files(&path).map_err(|e| RunError::Other(e.to_string()))?;
+    let text = crate::data::mcap::read_first_string(&name, &files, topic).map_err(|e| {
+        RunError::Other(format!(
+            "robot.from_bag: {e} (record the URDF with the joints, e.g. `ros2 bag record \
+             /joint_states {topic}`, or give `robot: {{urdf: <file>}}`)"
+        ))
+    })?;
+    Ok(crate::model::urdf::parse_urdf(
+        &text,
+        &format!("{name}:{topic}"),
+        robot.base.as_deref(),
+        robot.tip.as_deref(),
+    )?)
+}
+
+/// `robot: {ur_kinematics: FILE}` (the UR chain of the file) or `{urdf: U, ur_kinematics:
+/// FILE}` (the file applied to the URDF's joint origins).
+pub(super) fn load_ur_kinematics_robot(
+    robot: &crate::config::RobotConfig,
+    file: &Path,
+    resolve: &impl Fn(&Path) -> PathBuf,
+) -> Result<UrdfSource, RunError> {
+    use crate::model::ur_kinematics::UrKinematics;
+    if robot.dh.is_some() {
+        return Err(RunError::Other(
+            "robot: `ur_kinematics` goes with `urdf` (or alone), not with `dh`".into(),
+        ));
+    }
+    let path = resolve(file);
+    let k = UrKinematics::load(&path)?;
+    match &robot.urdf {
+        Some(u) => {
+            let src = crate::model::urdf::load_urdf_args(
+                &resolve(u),
+                robot.base.as_deref(),
+                robot.tip.as_deref(),
+                &robot.xacro_arg_list().map_err(RunError::Other)?,
+            )?;
+            Ok(k.apply(&src)?)
+        }
+        None if robot.from_bag.is_some() => {
+            let topic = robot.from_bag.as_deref().unwrap_or_default();
+            Ok(k.apply(&urdf_from_bag(robot, topic, resolve)?)?)
+        }
+        None => {
+            if robot.base.is_some() || robot.tip.is_some() {
+                return Err(RunError::Other(
+                    "robot: `base`/`tip` need a `urdf`; the chain of a UR kinematics file alone is base_link_inertia -> tool0".into(),
+                ));
+            }
+            Ok(k.to_urdf_source(&path.display().to_string())?)
+        }
+    }
+}

@@ -1,0 +1,668 @@
+//! Stage *solve*: [`solve`] (holding weak directions, the free problem) and the uncertainty.
+
+use super::*;
+
+/// The problem restricted to the estimated parameters (the others held at their values).
+pub struct FreeProblem<'a> {
+    /// The full problem.
+    pub problem: &'a Problem,
+    /// Estimated parameter indices.
+    pub free: &'a [usize],
+    /// Full parameter vector (values of the held ones).
+    pub base: Vec<f64>,
+}
+
+impl FreeProblem<'_> {
+    /// Full parameter vector for free values `z`.
+    pub fn expand(&self, z: &[f64]) -> Vec<f64> {
+        let mut x = self.base.clone();
+        for (&i, &v) in self.free.iter().zip(z) {
+            x[i] = v;
+        }
+        x
+    }
+}
+
+impl LeastSquares for FreeProblem<'_> {
+    fn n_params(&self) -> usize {
+        self.free.len()
+    }
+    fn n_residuals(&self) -> usize {
+        self.problem.n_residuals
+    }
+    fn residuals(&self, z: &[f64], r: &mut [f64]) -> Result<(), String> {
+        self.problem
+            .evaluate(&self.expand(z), r, None)
+            .map_err(|e| e.to_string())
+    }
+    fn jacobian(&self, z: &[f64], r: &mut [f64], j: &mut DMatrix<f64>) -> Result<(), String> {
+        let mut cols = vec![None; self.problem.params.len()];
+        for (c, &i) in self.free.iter().enumerate() {
+            cols[i] = Some(c);
+        }
+        self.problem
+            .evaluate_columns(&self.expand(z), r, Some((j, &cols)))
+            .map_err(|e| e.to_string())
+    }
+    fn cost(&self, r: &[f64]) -> f64 {
+        self.problem.cost_of(r)
+    }
+    fn normal_equations(
+        &self,
+        z: &[f64],
+        r: &mut [f64],
+    ) -> Result<(DMatrix<f64>, nalgebra::DVector<f64>), String> {
+        let mut cols = vec![None; self.problem.params.len()];
+        for (c, &i) in self.free.iter().enumerate() {
+            cols[i] = Some(c);
+        }
+        self.problem
+            .normal_equations_columns(&self.expand(z), r, &cols, self.free.len())
+            .map_err(|e| e.to_string())
+    }
+    fn streams(&self) -> bool {
+        true
+    }
+}
+
+/// Whether a run uses the trust region: `solver.method: trust-region`, or any estimated
+/// parameter is bounded.
+pub fn uses_trust_region(run: &Run) -> bool {
+    run.method == "trust-region"
+        || run
+            .ident
+            .free
+            .iter()
+            .any(|&i| matches!(run.problem.params.params[i].status, Status::Bounded(..)))
+}
+
+/// Bounds `(lower, upper)` of parameters `free` (`-inf`/`+inf` where unbounded).
+pub fn bounds_of(params: &ParamSet, free: &[usize]) -> (Vec<f64>, Vec<f64>) {
+    free.iter()
+        .map(|&i| match params.params[i].status {
+            Status::Bounded(lo, hi) => (lo, hi),
+            _ => (f64::NEG_INFINITY, f64::INFINITY),
+        })
+        .unzip()
+}
+
+/// Whether `x` is on a finite bound of `[lo, hi]`: within `1e-12` relative of it (or beyond).
+pub fn at_bound(x: f64, lo: f64, hi: f64) -> bool {
+    let finite = [lo, hi].into_iter().filter(|v| v.is_finite());
+    let tol = 1e-12 * finite.map(f64::abs).fold(0.0, f64::max);
+    (lo.is_finite() && x <= lo + tol) || (hi.is_finite() && x >= hi - tol)
+}
+
+/// Solve a prepared run: LM, or the trust region when [`uses_trust_region`]; with a robust
+/// loss, IRLS around either ([`robust::solve`]). The returned solution's residuals, Jacobian
+/// and costs are those of the plain criterion at the estimate (the history keeps the
+/// weighted costs of the IRLS rounds); the uncertainty is that of the final weighted problem
+/// over the estimated parameters that are not on a bound.
+pub fn solve(run: &Run, observe: impl FnMut(&solver::Iteration)) -> Result<Outcome, RunError> {
+    let mut out = solve_holding_weak(run, observe)?;
+    let d = crate::diagnose::diagnose(run, &out, run.noise);
+    out.warnings.extend(d.warnings);
+    out.refusal = d.refusal;
+    Ok(out)
+}
+
+/// [`solve`] without the diagnostics: a first fit over the structurally identifiable
+/// parameters (without priors) gives the noise level; then the weak parameters are found
+/// (taking the priors into account) and, if some are weak or priors are given, the final fit:
+/// without the weak ones (`weak: hold`), with a prior on them (`weak: prior`), or with them
+/// (`weak: estimate`), the priors as MAP rows weighted against that noise.
+pub(super) fn solve_holding_weak(
+    run: &Run,
+    mut observe: impl FnMut(&solver::Iteration),
+) -> Result<Outcome, RunError> {
+    // Measurements of different precision (`noise:`): weights from the given noises, the
+    // others estimated from an unweighted first fit (see [`crate::noise`]).
+    let weights = if run.measurement_noise.iter().any(Option::is_some) {
+        let unweighted = if run.measurement_noise.iter().all(Option::is_some) {
+            None
+        } else {
+            Some(solve_free(
+                run,
+                &run.ident.free,
+                &[],
+                None,
+                None,
+                &mut observe,
+            )?)
+        };
+        let w = crate::noise::weights(
+            &run.problem,
+            &run.measurement_noise,
+            unweighted.as_ref().map(|o| o.solution.residuals.as_slice()),
+            run.ident.free.len(),
+        );
+        if w.is_none()
+            && let Some(mut o) = unweighted
+        {
+            o.warnings.push(
+                "measurement noise: the noise of the measurements without `noise:` cannot be estimated (no redundant data); the measurements were weighted alike".into(),
+            );
+            return Ok(o);
+        }
+        w
+    } else {
+        None
+    };
+    let weights = weights.as_ref();
+    let first = solve_free(run, &run.ident.free, &[], None, weights, &mut observe)?;
+    let params = &run.problem.params.params;
+    let Some((sigma2, levers)) = noise_and_levers(run, &first, weights) else {
+        return Ok(first);
+    };
+    let lever = |i: usize| levers.get(i).copied();
+    // `prior_scale: auto`: the tolerance prior's scale by the evidence of the data.
+    let s_noise = weights.map_or(sigma2.sqrt(), |w| w.s_ref);
+    let auto = (!run.auto_prior.is_empty())
+        .then(|| evidence_scale(run, weights, s_noise))
+        .flatten();
+    let user_priors: Vec<(usize, f64, f64)> = run
+        .ident
+        .free
+        .iter()
+        .filter_map(|&i| {
+            let (m, s) = params[i].prior?;
+            match (auto, run.auto_prior.iter().find(|a| a.0 == i)) {
+                (Some(k), Some(&(_, s0))) => Some((i, m, k * s0)),
+                _ => Some((i, m, s)),
+            }
+        })
+        .collect();
+    // The residual noise the prior rows are weighed against: the estimate of the first fit,
+    // or with given measurement noises the noise of a weighted residual.
+    let s = s_noise;
+    let user_priors: Vec<(usize, f64, f64)> = user_priors
+        .into_iter()
+        .map(|(i, m, sigma)| (i, m, s / sigma))
+        .collect();
+    let weak = find_weak_with(run, &first, sigma2, &lever, &user_priors, weights);
+    if weak.is_empty() && user_priors.is_empty() {
+        return Ok(first);
+    }
+    let policy = run.weak.policy;
+    let hold = policy == crate::weak::Policy::Hold;
+    let tool = run.problem.model.tool_params;
+    if hold
+        && matches!(run.tool_start, ToolStart::Pivot { .. })
+        && weak.iter().any(|w| tool.contains(&w.index))
+    {
+        let list: Vec<String> = weak
+            .iter()
+            .filter(|w| tool.contains(&w.index))
+            .map(|w| format!("`{}` ±{:.3} mm", params[w.index].name, w.std * 1e3))
+            .collect();
+        return Err(RunError::Other(format!(
+            "{}: the data cannot determine the TCP (probe tip): {} (tolerance {:.3} mm). The probe orientations of each series vary too little; record poses whose tool orientations differ by tens of degrees, or give the TCP as `tool: {{xyz: [...]}}` with `{{match: \"tool.*\", status: fixed}}`. Nothing written.",
+            run.config.file.display(),
+            list.join(", "),
+            run.weak.tolerance * 1e3
+        )));
+    }
+    let mut verdicts = run.ident.verdicts.clone();
+    for w in &weak {
+        let partner = w
+            .partner
+            .filter(|p| p.1.abs() > 0.9)
+            .map(|(j, r)| format!("; correlation {r:+.4} with `{}`", params[j].name))
+            .unwrap_or_default();
+        let (v, u) = crate::report::human(w.std, params[w.index].unit.symbol());
+        verdicts[w.index] = Verdict::Weak(format!(
+            "the data determines it only to ±{v:.4} {u} (moves the tool by ±{:.3} mm; tolerance {:.3} mm){partner}; {}",
+            w.effect * 1e3,
+            run.weak.tolerance * 1e3,
+            match policy {
+                crate::weak::Policy::Hold =>
+                    "held at its start value (identifiability.weak: prior or estimate to use it)",
+                crate::weak::Policy::Prior =>
+                    "estimated with a prior at its start value of std tolerance / lever (identifiability.weak: prior)",
+                crate::weak::Policy::Estimate =>
+                    "estimated anyway (identifiability.weak: estimate)",
+            }
+        ));
+    }
+    let is_weak = |i: usize| weak.iter().any(|w| w.index == i);
+    let free: Vec<usize> = run
+        .ident
+        .free
+        .iter()
+        .copied()
+        .filter(|&i| !(hold && is_weak(i)))
+        .collect();
+    // Prior rows: the user's, plus (weak: prior) one per weak parameter with std tolerance /
+    // lever at its start value.
+    let x0 = run.problem.params.values();
+    let mut rows = Vec::new();
+    for (c, &i) in free.iter().enumerate() {
+        if let Some(&(_, mean, weight)) = user_priors.iter().find(|u| u.0 == i) {
+            rows.push((c, mean, weight));
+        } else if policy == crate::weak::Policy::Prior && is_weak(i) {
+            let sigma = run.weak.tolerance / lever(i).unwrap_or(1.0).max(1e-12);
+            rows.push((c, x0[i], s / sigma));
+        }
+    }
+    let mut out = solve_free(run, &free, &rows, Some(s), weights, &mut observe)?;
+    if !weak.is_empty() {
+        out.warnings.push(format!(
+            "{} weak parameter(s) {}: {} (the data determines them worse than the tolerance of {:.3} mm at the tool; see their reasons)",
+            weak.len(),
+            match policy {
+                crate::weak::Policy::Hold => "held at their start values",
+                crate::weak::Policy::Prior => "estimated with priors at their start values",
+                crate::weak::Policy::Estimate => "estimated anyway",
+            },
+            weak.iter()
+                .map(|w| format!("`{}`", params[w.index].name))
+                .collect::<Vec<_>>()
+                .join(", "),
+            run.weak.tolerance * 1e3
+        ));
+    }
+    out.verdicts = verdicts;
+    out.weak = weak;
+    out.priors = rows.len();
+    out.prior_scale = auto;
+    Ok(out)
+}
+
+/// `identifiability.prior_scale: auto`: the scale `k` of the tolerance prior (sigmas
+/// `k sigma_0`) that maximises the evidence of the data (type-II maximum likelihood, the
+/// model linearised at the start): with `G = J^T J`, `g = J^T r_0` of the (weighted) data at
+/// the start over the structurally identifiable parameters, `L = diag(s^2 / (k sigma_0)^2)` on
+/// the prior's parameters and `s` the residual noise,
+/// `-2 log p(data | k) = (r_0^T r_0 - g^T (G + L)^-1 g) / s^2 + log det (G + L) - log det L`
+/// (+ const). `k` from a log grid 1/16 .. 4 (quarter octaves). `None` if it cannot be
+/// evaluated.
+pub fn evidence_scale(run: &Run, weights: Option<&crate::noise::Weights>, s: f64) -> Option<f64> {
+    let free = &run.ident.free;
+    let x0 = run.problem.params.values();
+    let fp = FreeProblem {
+        problem: &run.problem,
+        free,
+        base: x0.clone(),
+    };
+    let z0: Vec<f64> = free.iter().map(|&i| x0[i]).collect();
+    let (r, j) = crate::noise::Weighted::new(&fp, weights).jacobian_at(&z0)?;
+    let n = free.len();
+    let scale = solver::column_norms(&j);
+    if scale.iter().any(|v| !(v.is_finite() && *v > 0.0)) || !(s.is_finite() && s > 0.0) {
+        return None;
+    }
+    let js = DMatrix::from_fn(j.nrows(), n, |a, b| j[(a, b)] / scale[b]);
+    let g_mat = js.tr_mul(&js);
+    let rv = nalgebra::DVector::from_column_slice(&r);
+    let g = js.tr_mul(&rv);
+    let rr = rv.norm_squared();
+    let prior_cols: Vec<(usize, f64)> = free
+        .iter()
+        .enumerate()
+        .filter_map(|(c, &i)| run.auto_prior.iter().find(|a| a.0 == i).map(|a| (c, a.1)))
+        .collect();
+    if prior_cols.is_empty() {
+        return None;
+    }
+    let minus2l = |k: f64| -> Option<f64> {
+        let mut a = g_mat.clone();
+        let mut logdet_l = 0.0;
+        for &(c, s0) in &prior_cols {
+            // In the scaled columns: lambda / scale^2.
+            let l = (s / (k * s0)).powi(2) / (scale[c] * scale[c]);
+            a[(c, c)] += l;
+            logdet_l += l.ln();
+        }
+        let ch = a.cholesky()?;
+        let logdet_a: f64 = 2.0 * ch.l().diagonal().iter().map(|d| d.ln()).sum::<f64>();
+        let sol = ch.solve(&g);
+        let min = (rr - g.dot(&sol)) / (s * s);
+        Some(min + logdet_a - logdet_l)
+    };
+    (-16..=8)
+        .map(|q| 2f64.powf(q as f64 / 4.0))
+        .filter_map(|k| minus2l(k).filter(|v| v.is_finite()).map(|v| (k, v)))
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+        .map(|(k, _)| k)
+}
+
+/// The residual variance of a first fit (`|r|^2 / (dof - n)`) and the lever of every
+/// kinematic parameter (RMS tool-point motion per unit, at the start); `None` without
+/// redundancy.
+pub(super) fn noise_and_levers(
+    run: &Run,
+    first: &Outcome,
+    weights: Option<&crate::noise::Weights>,
+) -> Option<(f64, Vec<f64>)> {
+    let problem = &run.problem;
+    let free = &run.ident.free;
+    let nk = problem.n_kin();
+    let dof: usize = problem.instances.iter().map(|i| i.measurement.dof()).sum();
+    if free.is_empty() || dof <= free.len() {
+        return None;
+    }
+    let r = &first.solution.residuals;
+    let sigma2 = match weights {
+        None => r.iter().map(|r| r * r).sum::<f64>(),
+        Some(w) => r
+            .iter()
+            .zip(&w.w)
+            .map(|(r, w)| (r * w).powi(2))
+            .sum::<f64>(),
+    } / (dof - free.len()) as f64;
+    let lever = crate::normal::levers(problem, &first.x0[..nk]);
+    Some((sigma2, lever))
+}
+
+/// The weak parameters of a run (see [`crate::weak`]) with residual variance `sigma2` (of a
+/// first fit), levers, priors `(param, mean, weight)` and residual weights:
+/// the (weighted) normal matrix at the start plus `weight^2` on the diagonal of each prior.
+pub(super) fn find_weak_with(
+    run: &Run,
+    first: &Outcome,
+    sigma2: f64,
+    lever: &dyn Fn(usize) -> Option<f64>,
+    priors: &[(usize, f64, f64)],
+    weights: Option<&crate::noise::Weights>,
+) -> Vec<crate::weak::WeakParam> {
+    let problem = &run.problem;
+    let free = &run.ident.free;
+    let fp = FreeProblem {
+        problem,
+        free,
+        base: first.x0.clone(),
+    };
+    let z0: Vec<f64> = free.iter().map(|&i| first.x0[i]).collect();
+    let wfp = crate::noise::Weighted::new(&fp, weights);
+    let lsq: &dyn LeastSquares = if weights.is_some() { &wfp } else { &fp };
+    let mut r = vec![0.0; lsq.n_residuals()];
+    let jtj = if lsq.n_residuals() > solver::STREAM_RESIDUALS {
+        lsq.normal_equations(&z0, &mut r).map(|(a, _)| a)
+    } else {
+        let mut j = DMatrix::zeros(lsq.n_residuals(), free.len());
+        lsq.jacobian(&z0, &mut r, &mut j).map(|_| j.tr_mul(&j))
+    };
+    let Ok(mut jtj) = jtj else {
+        return Vec::new();
+    };
+    for &(i, _, weight) in priors {
+        if let Some(c) = free.iter().position(|&k| k == i) {
+            jtj[(c, c)] += weight * weight;
+        }
+    }
+    crate::weak::select(&jtj, free, sigma2, lever, run.weak.tolerance)
+}
+
+/// `prior_noise`: the residual noise `s` the prior rows' weights `s / sigma` were made with;
+/// with priors the covariance is the MAP posterior at that noise (`s^2 (J^T J + W)^-1`, never
+/// wider than a prior), not one rescaled by the final residuals.
+pub(super) fn solve_free(
+    run: &Run,
+    free: &[usize],
+    priors: &[(usize, f64, f64)],
+    prior_noise: Option<f64>,
+    weights: Option<&crate::noise::Weights>,
+    observe: &mut dyn FnMut(&solver::Iteration),
+) -> Result<Outcome, RunError> {
+    let problem = &run.problem;
+    let x0 = problem.params.values();
+    let data = FreeProblem {
+        problem,
+        free,
+        base: x0.clone(),
+    };
+    // Residuals weighted by the measurements' noise (`noise:`), if any.
+    let weighted_data = crate::noise::Weighted::new(&data, weights);
+    let data_w: &dyn LeastSquares = if weights.is_some() {
+        &weighted_data
+    } else {
+        &data
+    };
+    // Prior rows `(column in free, mean, weight)`; without any the data problem itself.
+    let pri = Priored {
+        inner: data_w,
+        priors: priors.to_vec(),
+    };
+    let fp: &dyn LeastSquares = if priors.is_empty() { data_w } else { &pri };
+    let z0: Vec<f64> = free.iter().map(|&i| x0[i]).collect();
+    let bounded = run.method == "trust-region"
+        || free
+            .iter()
+            .any(|&i| matches!(problem.params.params[i].status, Status::Bounded(..)));
+    let (lower, upper) = bounds_of(&problem.params, free);
+    let tr = trust_region::Settings::from(&run.lm);
+    let mut inner = |p: &dyn LeastSquares, z: &[f64]| {
+        if bounded {
+            trust_region::solve(p, z, &lower, &upper, &tr, &mut *observe)
+        } else {
+            lm::solve(p, z, &run.lm, &mut *observe)
+        }
+    };
+    let (solution, weighted, outliers) = match &run.loss {
+        None => (inner(fp, &z0), None, Vec::new()),
+        Some(loss) => {
+            let layout = crate::outliers::layout(problem, &x0);
+            let rob = robust::solve(
+                fp,
+                &layout,
+                loss,
+                &z0,
+                &robust::IrlsSettings::default(),
+                &mut inner,
+            );
+            let flagged = crate::outliers::flagged(problem, &x0, &rob, &run.origins);
+            let mut plain = rob.solution.clone();
+            let mut r = vec![0.0; data.n_residuals()];
+            if data.jacobian(&plain.x, &mut r, &mut plain.jacobian).is_ok() {
+                plain.final_cost = data.cost(&r);
+                plain.residuals = r;
+            }
+            let mut r0 = vec![0.0; data.n_residuals()];
+            if data.residuals(&z0, &mut r0).is_ok() {
+                plain.initial_cost = data.cost(&r0);
+            }
+            // The robust fit must not be worse than the start on the plain criterion.
+            if plain.final_cost.is_nan() || plain.final_cost > plain.initial_cost {
+                plain.status = solver::Status::CostIncreased;
+            }
+            (plain, Some(rob.solution), flagged)
+        }
+    };
+    let mut solution = solution;
+    if (!priors.is_empty() || weights.is_some()) && weighted.is_none() {
+        // Report the data criterion (the prior rows only shape the estimate); the Jacobian
+        // keeps the prior rows, so the covariance below is the posterior one.
+        let mut r = vec![0.0; data.n_residuals()];
+        if data.residuals(&solution.x, &mut r).is_ok() {
+            solution.final_cost = data.cost(&r);
+            solution.residuals = r;
+        }
+        let mut r0 = vec![0.0; data.n_residuals()];
+        if data.residuals(&z0, &mut r0).is_ok() {
+            solution.initial_cost = data.cost(&r0);
+        }
+    }
+    let x = data.expand(&solution.x);
+    // Parameters on a bound are held there: the covariance is that of the others.
+    let keep: Vec<usize> = (0..free.len())
+        .filter(|&c| !at_bound(solution.x[c], lower[c], upper[c]))
+        .collect();
+    let basis = weighted.as_ref().unwrap_or(&solution);
+    let kept: Vec<usize> = keep.iter().map(|&c| free[c]).collect();
+    // The covariance from the residuals the Jacobian belongs to (weighted, if so).
+    let rw: Vec<f64> = match weights {
+        Some(w) if weighted.is_none() => (basis.residuals.iter().zip(&w.w))
+            .map(|(r, w)| r * w)
+            .collect(),
+        _ => basis.residuals.clone(),
+    };
+    let (std, correlations, condition) = match &basis.gram {
+        // a streamed solve: from J^T J (no dense Jacobian)
+        Some(g) => crate::normal::uncertainty_of_gram(
+            problem,
+            &kept,
+            &g.select_rows(&keep).select_columns(&keep),
+            &rw,
+        ),
+        None => {
+            let jk = DMatrix::from_fn(basis.jacobian.nrows(), keep.len(), |r, c| {
+                basis.jacobian[(r, keep[c])]
+            });
+            uncertainty_of(problem, &kept, &jk, &rw)
+        }
+    };
+    let mut std = std;
+    if let Some(s) = prior_noise.filter(|_| !priors.is_empty() && weighted.is_none()) {
+        // uncertainty_of scales by the residual variance |r|^2 / (dof - n): use s^2 instead.
+        let dof: usize = problem.instances.iter().map(|i| i.measurement.dof()).sum();
+        let n = kept.len();
+        let used = (dof > n).then(|| rw.iter().map(|v| v * v).sum::<f64>() / (dof - n) as f64);
+        if let Some(u) = used.filter(|u| u.is_finite() && *u > 0.0)
+            && s.is_finite()
+            && s > 0.0
+        {
+            let f = s / u.sqrt();
+            for &i in &kept {
+                std[i] *= f;
+            }
+        }
+    }
+    Ok(Outcome {
+        solution,
+        x0,
+        x,
+        std,
+        correlations,
+        condition,
+        outliers,
+        verdicts: run.ident.verdicts.clone(),
+        free: free.to_vec(),
+        weak: Vec::new(),
+        priors: 0,
+        warnings: Vec::new(),
+        refusal: None,
+        noise: weights.map(|w| w.noise.clone()).unwrap_or_default(),
+        prior_scale: None,
+    })
+}
+
+/// Standard deviations sigma^2 (G^T G)^-1, the worst correlations, and the condition number
+/// of the column-scaled Jacobian, from a solution over parameters `free` (its Jacobian has
+/// one column per entry of `free`).
+pub fn uncertainty(
+    problem: &Problem,
+    free: &[usize],
+    sol: &Solution,
+) -> (Vec<f64>, Vec<(usize, usize, f64)>, f64) {
+    uncertainty_of(problem, free, &sol.jacobian, &sol.residuals)
+}
+
+/// [`uncertainty`] from a Jacobian `j` (one column per entry of `free`) and residuals `r`:
+/// `sigma^2 = |r|^2 / (dof - n)` with `dof` the sum of [`kincal_plugin_sdk::Measurement::dof`]
+/// (independent residuals) and `n` the estimated count; `(G^T G)^-1` from the SVD of the
+/// column-scaled `G` (no squaring of its condition number).
+pub fn uncertainty_of(
+    problem: &Problem,
+    free: &[usize],
+    j: &DMatrix<f64>,
+    r: &[f64],
+) -> (Vec<f64>, Vec<(usize, usize, f64)>, f64) {
+    let np = problem.params.len();
+    let mut std = vec![f64::NAN; np];
+    let n = free.len();
+    if n == 0 || j.ncols() != n || j.nrows() < n {
+        return (std, Vec::new(), 1.0);
+    }
+    let scale = solver::column_norms(j);
+    let js = DMatrix::from_fn(j.nrows(), n, |r, c| j[(r, c)] / scale[c]);
+    let svd = js.svd(false, true);
+    let sv = &svd.singular_values;
+    let condition = sv.max() / sv.min();
+    let dof: usize = problem.instances.iter().map(|i| i.measurement.dof()).sum();
+    let sigma2 = if dof > n {
+        r.iter().map(|r| r * r).sum::<f64>() / (dof - n) as f64
+    } else {
+        f64::NAN
+    };
+    let Some(vt) = svd.v_t.filter(|_| sv.min() > 0.0 && condition.is_finite()) else {
+        return (std, Vec::new(), condition);
+    };
+    // (Js^T Js)^-1 = V S^-2 V^T
+    let inv = DMatrix::from_fn(n, n, |a, b| {
+        (0..n)
+            .map(|k| vt[(k, a)] * vt[(k, b)] / (sv[k] * sv[k]))
+            .sum::<f64>()
+    });
+    for (c, &i) in free.iter().enumerate() {
+        std[i] = (sigma2 * inv[(c, c)]).sqrt() / scale[c];
+    }
+    let mut corr = Vec::new();
+    for a in 0..n {
+        for b in a + 1..n {
+            let r = inv[(a, b)] / (inv[(a, a)] * inv[(b, b)]).sqrt();
+            corr.push((free[a], free[b], r));
+        }
+    }
+    corr.sort_by(|x, y| {
+        y.2.abs()
+            .partial_cmp(&x.2.abs())
+            .unwrap_or(std::cmp::Ordering::Equal)
+    });
+    corr.truncate(10);
+    (std, corr, condition)
+}
+
+/// Verdict labels for reports.
+pub fn status_label(
+    run: &Run,
+    verdicts: &[Verdict],
+    i: usize,
+    x: &[f64],
+) -> (&'static str, String) {
+    match &verdicts[i] {
+        Verdict::Fixed => ("fixed", "fixed by the config".into()),
+        Verdict::Unidentifiable(r) => ("unidentifiable", r.clone()),
+        Verdict::Weak(r) => ("weak", r.clone()),
+        Verdict::Estimated => match run.problem.params.params[i].status {
+            Status::Bounded(lo, hi) if at_bound(x[i], lo, hi) => {
+                ("bounded-active", format!("at its bound [{lo}, {hi}]"))
+            }
+            _ => ("estimated", String::new()),
+        },
+    }
+}
+
+/// A probe-point problem from in-memory series of joint vectors (one measurement `points`),
+/// with the model's current parameter values as start. For tests, benchmarks and embedding.
+pub fn probe_problem(
+    model: &KinematicModel,
+    params: ParamSet,
+    series: &[Vec<Vec<f64>>],
+    pairwise: bool,
+) -> Result<Problem, RunError> {
+    let mut table = Table::default();
+    let mut q = Vec::new();
+    for (i, s) in series.iter().enumerate() {
+        for row in s {
+            q.push(row.clone());
+            table.series.push(format!("p{i}"));
+            table.origin.push(format!("series {i}"));
+        }
+    }
+    table.rows = q.len();
+    let cfg = serde_json::json!({"criterion": if pairwise { "pairwise" } else { "centroid" }});
+    let measurement = kincal_probe_point::ProbePointFactory
+        .create(&cfg, &table)
+        .map_err(|e| RunError::Other(e.to_string()))?;
+    let inst = Instance {
+        name: "points".into(),
+        type_name: "probe-point".into(),
+        measurement,
+        q,
+        origin: table.origin.clone(),
+        own_start: 0,
+        own_len: 0,
+        res_start: 0,
+    };
+    Ok(Problem::new(model.clone(), params, vec![inst]))
+}
