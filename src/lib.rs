@@ -7,6 +7,7 @@
 //! [`kinematics`].
 #![warn(missing_docs)]
 
+pub mod builtins;
 pub mod calibrate;
 pub mod compensate;
 pub mod config;

@@ -741,7 +741,7 @@ pub fn factories_for(
     warnings: &mut Vec<String>,
 ) -> Result<Vec<Box<dyn MeasurementFactory>>, crate::config::ConfigError> {
     let explicit: Vec<PathBuf> = cfg.raw.plugins.iter().map(|p| cfg.resolve(p)).collect();
-    let builtin = crate::calibrate::builtin_factories();
+    let builtin = crate::builtins::builtin_factories();
     let names: Vec<&str> = builtin.iter().map(|f| f.type_name()).collect();
     let (found, skipped) =
         load_plugins(&explicit, &names).map_err(|e| cfg.invalid(format!("plugins: {e}")))?;

@@ -14,7 +14,6 @@ use kincal_plugin_sdk::{MeasurementFactory, Table};
 use nalgebra::{DMatrix, Matrix3, Vector3};
 use std::path::{Path, PathBuf};
 
-mod builtins;
 mod data;
 mod evaluate;
 mod measurements;
@@ -22,7 +21,7 @@ mod priors;
 mod robot;
 mod solve;
 mod tool;
-pub use builtins::*;
+pub use crate::builtins::{HOST_KEYS, builtin_factories};
 pub use data::*;
 pub use evaluate::*;
 use measurements::*;

@@ -1,6 +1,7 @@
-//! Built-in measurement factories and the host keys of a measurement block.
+//! Built-in measurement factories and the host keys of a measurement block, shared by
+//! [`crate::calibrate`] and [`crate::plugin_host`] (so neither imports the other for them).
 
-use super::*;
+use kincal_plugin_sdk::MeasurementFactory;
 
 /// Host keys of a measurement block (the plugin adds its own).
 pub const HOST_KEYS: &[&str] = &[
