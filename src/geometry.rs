@@ -1,5 +1,6 @@
 //! Small geometric routines: best rigid alignment of corresponding point sets
-//! (Kabsch/Umeyama without scale), used by validation and the tracker start.
+//! (Kabsch without scale: the SDK's `geometry::kabsch`, shared with the tracker plugin), used
+//! by validation.
 
 use nalgebra::{Matrix3, Vector3};
 
@@ -18,27 +19,14 @@ pub struct Alignment {
 /// (Kabsch: SVD of the cross-covariance, with the reflection guard). Needs >= 3 points;
 /// degenerate (collinear) sets give one of the optimal rotations.
 pub fn rigid_align(a: &[Vector3<f64>], b: &[Vector3<f64>]) -> Option<Alignment> {
-    if a.len() != b.len() || a.len() < 3 {
-        return None;
-    }
-    let n = a.len() as f64;
-    let ca = a.iter().sum::<Vector3<f64>>() / n;
-    let cb = b.iter().sum::<Vector3<f64>>() / n;
-    let mut h = Matrix3::zeros();
-    for (p, q) in a.iter().zip(b) {
-        h += (p - ca) * (q - cb).transpose();
-    }
-    let svd = h.svd(true, true);
-    let (u, vt) = (svd.u?, svd.v_t?);
-    let d = (vt.transpose() * u.transpose()).determinant().signum();
-    let r = vt.transpose() * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, d)) * u.transpose();
-    let t = cb - r * ca;
+    let k = kincal_plugin_sdk::geometry::kabsch(a, b)?;
+    let (r, t) = (k.rotation, k.translation);
     let rms = (a
         .iter()
         .zip(b)
         .map(|(p, q)| (r * p + t - q).norm_squared())
         .sum::<f64>()
-        / n)
+        / a.len() as f64)
         .sqrt();
     Some(Alignment {
         rotation: r,

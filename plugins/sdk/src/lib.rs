@@ -19,6 +19,7 @@
 pub mod abi;
 pub mod abi_extension;
 pub mod extension;
+pub mod geometry;
 
 pub use extension::{
     ExtensionOutput, ExtensionRows, Inertial, JointType, LinkBody, ModelExtension,

@@ -57,25 +57,12 @@ pub fn rotation_rpy(roll: f64, pitch: f64, yaw: f64) -> [Matrix3<f64>; 4] {
 /// Best rigid alignment `b ~ R a + t` of corresponding points (Kabsch with the reflection
 /// guard); `None` for fewer than 3 points or a degenerate (collinear) set.
 pub fn kabsch(a: &[Vector3<f64>], b: &[Vector3<f64>]) -> Option<Frame> {
-    if a.len() != b.len() || a.len() < 3 {
-        return None;
-    }
-    let n = a.len() as f64;
-    let ca = a.iter().sum::<Vector3<f64>>() / n;
-    let cb = b.iter().sum::<Vector3<f64>>() / n;
-    let mut h = Matrix3::zeros();
-    for (p, q) in a.iter().zip(b) {
-        h += (p - ca) * (q - cb).transpose();
-    }
-    let svd = h.svd(true, true);
-    let sv = svd.singular_values;
+    let k = kincal_plugin_sdk::geometry::kabsch(a, b)?;
+    let sv = k.singular_values;
     if sv[1] <= 1e-12 * sv[0].max(1e-300) {
         return None;
     }
-    let (u, vt) = (svd.u?, svd.v_t?);
-    let d = (vt.transpose() * u.transpose()).determinant().signum();
-    let r = vt.transpose() * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, d)) * u.transpose();
-    Some((r, cb - r * ca))
+    Some((k.rotation, k.translation))
 }
 
 /// A rigid transform `(R, t)`: `x -> R x + t`.
