@@ -47,7 +47,7 @@ pub fn factories_for(
 }
 
 /// The dynamic ones of `factories` as measurement types (key checks, listings); the built-ins
-/// are in [`crate::calibrate::builtin_factories`] already.
+/// are in [`crate::builtins::builtin_factories`] already.
 pub fn as_measurement_types(
     factories: &[Arc<dyn ModelExtensionFactory>],
 ) -> Vec<Box<dyn MeasurementFactory>> {
@@ -615,23 +615,18 @@ pub fn attach(
 /// type, config block (paths relative to `base_dir`), and parameters with unit, estimate and
 /// standard deviation, so that `kincal score` (and a controller) can apply what was fitted.
 pub fn extensions_yaml(
-    run: &crate::calibrate::Run,
+    problem: &crate::problem::Problem,
+    cfg: &crate::config::Config,
     x: &[f64],
     std: &[f64],
     run_id: &str,
 ) -> Result<Option<String>, String> {
-    let Some(applied) = run
-        .problem
-        .extensions
-        .as_ref()
-        .filter(|a| !a.list.is_empty())
-    else {
+    let Some(applied) = problem.extensions.as_ref().filter(|a| !a.list.is_empty()) else {
         return Ok(None);
     };
     let mut list = Vec::new();
     for a in &applied.list {
-        let block = run
-            .config
+        let block = cfg
             .raw
             .measurements
             .get(a.index)
@@ -643,7 +638,7 @@ pub fn extensions_yaml(
         }
         let params: Vec<serde_json::Value> = (a.own_start..a.own_start + a.own_len)
             .map(|i| {
-                let p = &run.problem.params.params[i];
+                let p = &problem.params.params[i];
                 let short = p
                     .name
                     .strip_prefix(&format!("{}.", a.name))
@@ -662,7 +657,7 @@ pub fn extensions_yaml(
             .collect();
         list.push(serde_json::json!({
             "name": a.name, "type": a.type_name,
-            "base_dir": run.config.dir.canonicalize().unwrap_or(run.config.dir.clone()).display().to_string(),
+            "base_dir": cfg.dir.canonicalize().unwrap_or(cfg.dir.clone()).display().to_string(),
             "config": config, "parameters": params,
         }));
     }
@@ -752,23 +747,23 @@ pub fn load_extensions(
     Ok((Applied { list }, x))
 }
 
-/// [`crate::calibrate::evaluate_set`] with the rows corrected by `ext` (full parameters `x`:
+/// [`crate::evaluate::evaluate_set`] with the rows corrected by `ext` (full parameters `x`:
 /// kinematic first, extension parameters at their `own_start`).
 pub fn evaluate_set(
     model: &KinematicModel,
     x: &[f64],
-    set: &crate::calibrate::EvalSet,
+    set: &crate::evaluate::EvalSet,
     ext: Option<&Applied>,
-) -> Result<crate::calibrate::EvalMetrics, PluginError> {
+) -> Result<crate::evaluate::EvalMetrics, PluginError> {
     let nk = model.n_params();
     let Some(ext) = ext.filter(|e| !e.list.is_empty()) else {
-        return Ok(crate::calibrate::evaluate_set(model, &x[..nk], set));
+        return Ok(crate::evaluate::evaluate_set(model, &x[..nk], set));
     };
     let mut corrected = set.clone();
     for (series, rows) in corrected.series.iter_mut() {
         *rows = ext.correct_rows(model, x, &set.name, series, rows)?;
     }
-    Ok(crate::calibrate::evaluate_set(model, &x[..nk], &corrected))
+    Ok(crate::evaluate::evaluate_set(model, &x[..nk], &corrected))
 }
 
 /// The model extensions of a kincal result: the `extensions.yaml` beside the model file

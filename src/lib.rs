@@ -15,6 +15,7 @@ pub mod convert;
 pub mod crossval;
 pub mod data;
 pub mod diagnose;
+pub mod evaluate;
 pub mod extension;
 pub mod geometry;
 pub mod identify;

@@ -815,7 +815,9 @@ pub fn render(run: &Run, out: &Outcome, run_id: &str) -> Result<Rendered, String
     if let Some(dh) = model.calibrated_dh(kin) {
         files.push(("calibrated.dh.yaml".into(), dh.to_yaml().into_bytes()));
     }
-    if let Some(e) = crate::extension::extensions_yaml(run, &out.x, &out.std, run_id)? {
+    if let Some(e) =
+        crate::extension::extensions_yaml(&run.problem, &run.config, &out.x, &out.std, run_id)?
+    {
         files.push(("extensions.yaml".into(), e.into_bytes()));
     }
     let name_of =

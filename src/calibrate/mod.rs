@@ -15,15 +15,14 @@ use nalgebra::{DMatrix, Matrix3, Vector3};
 use std::path::{Path, PathBuf};
 
 mod data;
-mod evaluate;
 mod measurements;
 mod priors;
 mod robot;
 mod solve;
 mod tool;
 pub use crate::builtins::{HOST_KEYS, builtin_factories};
+pub use crate::evaluate::*;
 pub use data::*;
-pub use evaluate::*;
 use measurements::*;
 pub use priors::*;
 pub use robot::*;

@@ -1,6 +1,8 @@
-//! Held-out evaluation (`evaluate:`): [`EvalSet`] and [`evaluate_set`].
+//! Held-out evaluation (`evaluate:`): [`EvalSet`] and [`evaluate_set`] (re-exported by
+//! [`crate::calibrate`]; here so that model extensions use it without depending on the run).
 
-use super::*;
+use crate::kinematics::KinematicModel;
+use nalgebra::Vector3;
 
 /// A held-out set of fixed-point series (`evaluate:` in the config).
 #[derive(Debug, Clone)]
