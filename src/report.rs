@@ -419,6 +419,23 @@ pub fn build_with(run: &Run, out: &Outcome, points: &[GroupPoints]) -> Report {
     };
     let mut notes = run.ident.notes.clone();
     notes.extend(run.warnings.iter().cloned());
+    // Held-out sets, with the model extensions applied (said if they cannot be).
+    let mut eval_warnings = Vec::new();
+    let evaluation: Vec<EvalRow> = run
+        .evaluate
+        .iter()
+        .map(|set| {
+            let nk = run.problem.n_kin();
+            EvalRow {
+                name: set.name.clone(),
+                poses: set.series.iter().map(|s| s.1.len()).sum(),
+                nominal: crate::calibrate::evaluate_set(&run.problem.model, &nominals[..nk], set),
+                start: held_out(run, &out.x0, set, &mut eval_warnings),
+                calibrated: held_out(run, &out.x, set, &mut eval_warnings),
+            }
+        })
+        .collect();
+    eval_warnings.dedup();
     Report {
         kincal_version: env!("CARGO_PKG_VERSION").into(),
         run_id: String::new(),
@@ -441,7 +458,13 @@ pub fn build_with(run: &Run, out: &Outcome, points: &[GroupPoints]) -> Report {
         weak: out.weak.len(),
         noise: out.noise.clone(),
         prior_scale: out.prior_scale,
-        warnings: run.warnings.iter().chain(&out.warnings).cloned().collect(),
+        warnings: run
+            .warnings
+            .iter()
+            .chain(&out.warnings)
+            .chain(&eval_warnings)
+            .cloned()
+            .collect(),
         refusal: out.refusal.clone(),
         parameters,
         series,
@@ -470,20 +493,7 @@ pub fn build_with(run: &Run, out: &Outcome, points: &[GroupPoints]) -> Report {
             }
             rows
         },
-        evaluation: run
-            .evaluate
-            .iter()
-            .map(|set| {
-                let nk = run.problem.n_kin();
-                EvalRow {
-                    name: set.name.clone(),
-                    poses: set.series.iter().map(|s| s.1.len()).sum(),
-                    nominal: crate::calibrate::evaluate_set(&run.problem.model, &nominals[..nk], set),
-                    start: held_out(run, &out.x0, set),
-                    calibrated: held_out(run, &out.x, set),
-                }
-            })
-            .collect(),
+        evaluation,
         history: out
             .solution
             .history
@@ -508,15 +518,23 @@ pub fn human(v: f64, unit: &str) -> (f64, &str) {
 }
 
 /// Held-out figures of merit at full parameters `x`, with the run's model extensions applied
-/// (the kinematic model alone if an extension fails on the set).
+/// (the kinematic model alone if an extension fails on the set, with a warning that says so).
 fn held_out(
     run: &Run,
     x: &[f64],
     set: &crate::calibrate::EvalSet,
+    warnings: &mut Vec<String>,
 ) -> crate::calibrate::EvalMetrics {
     let model = &run.problem.model;
-    crate::extension::evaluate_set(model, x, set, run.problem.extensions.as_ref())
-        .unwrap_or_else(|_| crate::calibrate::evaluate_set(model, &x[..run.problem.n_kin()], set))
+    crate::extension::evaluate_set(model, x, set, run.problem.extensions.as_ref()).unwrap_or_else(
+        |e| {
+            warnings.push(format!(
+                "evaluate `{}`: the model extensions could not be applied ({e}); its held-out numbers are those of the kinematic model alone",
+                set.name
+            ));
+            crate::calibrate::evaluate_set(model, &x[..run.problem.n_kin()], set)
+        },
+    )
 }
 
 /// A value with its unit for humans ([`human`]): 4 decimals in mm and deg, scientific notation
