@@ -77,6 +77,16 @@ pub fn uncertainty_of_gram(
     g: &DMatrix<f64>,
     r: &[f64],
 ) -> (Vec<f64>, Vec<(usize, usize, f64)>, f64) {
+    uncertainty_of_gram_at(problem, free, g, residual_variance(problem, free.len(), r))
+}
+
+/// [`uncertainty_of_gram`] at a given residual variance `sigma2`.
+pub fn uncertainty_of_gram_at(
+    problem: &Problem,
+    free: &[usize],
+    g: &DMatrix<f64>,
+    sigma2: f64,
+) -> (Vec<f64>, Vec<(usize, usize, f64)>, f64) {
     let np = problem.params.len();
     let mut std = vec![f64::NAN; np];
     let n = free.len();
@@ -96,12 +106,6 @@ pub fn uncertainty_of_gram(
     } else {
         f64::INFINITY
     };
-    let dof: usize = problem.instances.iter().map(|i| i.measurement.dof()).sum();
-    let sigma2 = if dof > n {
-        r.iter().map(|r| r * r).sum::<f64>() / (dof - n) as f64
-    } else {
-        f64::NAN
-    };
     if !(lmin > 0.0 && condition.is_finite()) {
         return (std, Vec::new(), condition);
     }
@@ -110,6 +114,32 @@ pub fn uncertainty_of_gram(
     let inv = DMatrix::from_fn(n, n, |a, b| {
         (0..n).map(|k| v[(a, k)] * v[(b, k)] / ev[k]).sum::<f64>()
     });
+    let corr = stds_from_inverse(&mut std, free, &inv, &scale, sigma2);
+    (std, corr, condition)
+}
+
+/// The residual variance `|r|^2 / (dof - n)` of a fit of `n` parameters, with `dof` the sum
+/// of the measurements' [`kincal_plugin_sdk::Measurement::dof`]; NaN without redundancy.
+pub fn residual_variance(problem: &Problem, n: usize, r: &[f64]) -> f64 {
+    let dof: usize = problem.instances.iter().map(|i| i.measurement.dof()).sum();
+    if dof > n {
+        r.iter().map(|r| r * r).sum::<f64>() / (dof - n) as f64
+    } else {
+        f64::NAN
+    }
+}
+
+/// From `inv = (Js^T Js)^-1` of the column-scaled problem (column norms `scale`, one per
+/// entry of `free`): the standard deviations `sqrt(sigma2 inv_cc) / scale_c` written into
+/// `std` (indexed by parameter), and the ten strongest correlations, strongest first.
+pub fn stds_from_inverse(
+    std: &mut [f64],
+    free: &[usize],
+    inv: &DMatrix<f64>,
+    scale: &[f64],
+    sigma2: f64,
+) -> Vec<(usize, usize, f64)> {
+    let n = free.len();
     for (c, &i) in free.iter().enumerate() {
         std[i] = (sigma2 * inv[(c, c)]).sqrt() / scale[c];
     }
@@ -126,5 +156,5 @@ pub fn uncertainty_of_gram(
             .unwrap_or(std::cmp::Ordering::Equal)
     });
     corr.truncate(10);
-    (std, corr, condition)
+    corr
 }

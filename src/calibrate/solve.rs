@@ -496,37 +496,29 @@ pub(super) fn solve_free(
             .collect(),
         _ => basis.residuals.clone(),
     };
+    // With priors the MAP posterior at the noise the prior rows were weighed with; else the
+    // residual variance of this fit.
+    let sigma2 = match prior_noise
+        .filter(|s| !priors.is_empty() && weighted.is_none() && s.is_finite() && *s > 0.0)
+    {
+        Some(s) => s * s,
+        None => crate::normal::residual_variance(problem, kept.len(), &rw),
+    };
     let (std, correlations, condition) = match &basis.gram {
         // a streamed solve: from J^T J (no dense Jacobian)
-        Some(g) => crate::normal::uncertainty_of_gram(
+        Some(g) => crate::normal::uncertainty_of_gram_at(
             problem,
             &kept,
             &g.select_rows(&keep).select_columns(&keep),
-            &rw,
+            sigma2,
         ),
         None => {
             let jk = DMatrix::from_fn(basis.jacobian.nrows(), keep.len(), |r, c| {
                 basis.jacobian[(r, keep[c])]
             });
-            uncertainty_of(problem, &kept, &jk, &rw)
+            uncertainty_at(problem, &kept, &jk, sigma2)
         }
     };
-    let mut std = std;
-    if let Some(s) = prior_noise.filter(|_| !priors.is_empty() && weighted.is_none()) {
-        // uncertainty_of scales by the residual variance |r|^2 / (dof - n): use s^2 instead.
-        let dof: usize = problem.instances.iter().map(|i| i.measurement.dof()).sum();
-        let n = kept.len();
-        let used = (dof > n).then(|| rw.iter().map(|v| v * v).sum::<f64>() / (dof - n) as f64);
-        if let Some(u) = used.filter(|u| u.is_finite() && *u > 0.0)
-            && s.is_finite()
-            && s > 0.0
-        {
-            let f = s / u.sqrt();
-            for &i in &kept {
-                std[i] *= f;
-            }
-        }
-    }
     Ok(Outcome {
         solution,
         x0,
@@ -567,6 +559,18 @@ pub fn uncertainty_of(
     j: &DMatrix<f64>,
     r: &[f64],
 ) -> (Vec<f64>, Vec<(usize, usize, f64)>, f64) {
+    let sigma2 = crate::normal::residual_variance(problem, free.len(), r);
+    uncertainty_at(problem, free, j, sigma2)
+}
+
+/// [`uncertainty_of`] at a given residual variance `sigma2` (with priors: the noise the prior
+/// rows were weighed with, so the covariance is the MAP posterior's).
+pub fn uncertainty_at(
+    problem: &Problem,
+    free: &[usize],
+    j: &DMatrix<f64>,
+    sigma2: f64,
+) -> (Vec<f64>, Vec<(usize, usize, f64)>, f64) {
     let np = problem.params.len();
     let mut std = vec![f64::NAN; np];
     let n = free.len();
@@ -578,12 +582,6 @@ pub fn uncertainty_of(
     let svd = js.svd(false, true);
     let sv = &svd.singular_values;
     let condition = sv.max() / sv.min();
-    let dof: usize = problem.instances.iter().map(|i| i.measurement.dof()).sum();
-    let sigma2 = if dof > n {
-        r.iter().map(|r| r * r).sum::<f64>() / (dof - n) as f64
-    } else {
-        f64::NAN
-    };
     let Some(vt) = svd.v_t.filter(|_| sv.min() > 0.0 && condition.is_finite()) else {
         return (std, Vec::new(), condition);
     };
@@ -593,22 +591,7 @@ pub fn uncertainty_of(
             .map(|k| vt[(k, a)] * vt[(k, b)] / (sv[k] * sv[k]))
             .sum::<f64>()
     });
-    for (c, &i) in free.iter().enumerate() {
-        std[i] = (sigma2 * inv[(c, c)]).sqrt() / scale[c];
-    }
-    let mut corr = Vec::new();
-    for a in 0..n {
-        for b in a + 1..n {
-            let r = inv[(a, b)] / (inv[(a, a)] * inv[(b, b)]).sqrt();
-            corr.push((free[a], free[b], r));
-        }
-    }
-    corr.sort_by(|x, y| {
-        y.2.abs()
-            .partial_cmp(&x.2.abs())
-            .unwrap_or(std::cmp::Ordering::Equal)
-    });
-    corr.truncate(10);
+    let corr = crate::normal::stds_from_inverse(&mut std, free, &inv, &scale, sigma2);
     (std, corr, condition)
 }
 
