@@ -323,6 +323,44 @@ fn point_jacobian(
     (pose.position, j)
 }
 
+/// 3 x n Jacobians per fixed point, per pose.
+type PerPoint = Vec<Vec<DMatrix<f64>>>;
+
+/// Point Jacobians (3 x free.len()) of the candidates and of fixed poses, each column scaled
+/// by the root of the information of the poses `all` on it (1 where it has none): the
+/// selection's unit-free inputs, and those column scales.
+fn scaled_jacobians(
+    model: &KinematicModel,
+    p: &[f64],
+    prep: &crate::kinematics::Prepared,
+    all: &[Vec<Vec<f64>>],
+    free: &[usize],
+    cands: &[Vec<Candidate>],
+    fixed: &[Vec<Vec<f64>>],
+) -> (PerPoint, PerPoint, Vec<f64>) {
+    let n = free.len();
+    let m_all = information(model, p, all, free);
+    let scale: Vec<f64> = (0..n)
+        .map(|c| {
+            let v = m_all[(c, c)].sqrt();
+            if v > 0.0 { v } else { 1.0 }
+        })
+        .collect();
+    let scaled = |q: &[f64]| {
+        let j = point_jacobian(prep, q, free).1;
+        DMatrix::from_fn(3, n, |r, c| j[(r, c)] / scale[c])
+    };
+    let jac = cands
+        .iter()
+        .map(|s| s.iter().map(|c| scaled(&c.q)).collect())
+        .collect();
+    let fixed = fixed
+        .iter()
+        .map(|s| s.iter().map(|q| scaled(q)).collect())
+        .collect();
+    (jac, fixed, scale)
+}
+
 /// The information matrix of the probe criterion on parameters `free` (unscaled, SI): the
 /// fixed points eliminated, `sum_series sum_j (J_j - mean J)^T (J_j - mean J)`.
 pub fn information(
@@ -1201,25 +1239,7 @@ pub fn run(file: &PlanFile) -> Result<Plan, PlanError> {
         return Err(file.invalid("no parameter is identifiable from these points"));
     }
     // 3. Unit-scaled candidate Jacobians.
-    let m_all = information(&model, &nominal, &all, &free);
-    let scale: Vec<f64> = (0..n)
-        .map(|c| {
-            let v = m_all[(c, c)].sqrt();
-            if v > 0.0 { v } else { 1.0 }
-        })
-        .collect();
-    let scaled = |q: &[f64]| {
-        let j = point_jacobian(&prep, q, &free).1;
-        DMatrix::from_fn(3, n, |r, c| j[(r, c)] / scale[c])
-    };
-    let jac: Vec<Vec<DMatrix<f64>>> = cands
-        .iter()
-        .map(|s| s.iter().map(|c| scaled(&c.q)).collect())
-        .collect();
-    let fixed: Vec<Vec<DMatrix<f64>>> = existing
-        .iter()
-        .map(|s| s.iter().map(|q| scaled(q)).collect())
-        .collect();
+    let (jac, fixed, _) = scaled_jacobians(&model, &nominal, &prep, &all, &free, &cands, &existing);
     // 4. Selection.
     let chosen = select(&jac, &fixed, per_point, n);
     let series: Vec<Vec<Vec<f64>>> = chosen
@@ -1675,7 +1695,6 @@ pub fn check(
         return Err("observability: no series of at least 2 poses".into());
     }
     let free: Vec<usize> = run.ident.free.iter().copied().filter(|&i| i < np).collect();
-    let n = free.len();
     let prep = model.prepare(p);
     // Pointing noise from the fit: scatter of each series' tool points about their mean. With
     // priors, from a fit without them (as calibrate weighs its priors: the final fit's scatter
@@ -1808,25 +1827,7 @@ pub fn check(
                 .collect()
         })
         .collect();
-    let m_all = information(model, p, &all, &free);
-    let scale: Vec<f64> = (0..n)
-        .map(|c| {
-            let v = m_all[(c, c)].sqrt();
-            if v > 0.0 { v } else { 1.0 }
-        })
-        .collect();
-    let scaled = |q: &[f64]| {
-        let j = point_jacobian(&prep, q, &free).1;
-        DMatrix::from_fn(3, n, |r, c| j[(r, c)] / scale[c])
-    };
-    let jac: Vec<Vec<DMatrix<f64>>> = cands
-        .iter()
-        .map(|s| s.iter().map(|c| scaled(&c.q)).collect())
-        .collect();
-    let fixed: Vec<Vec<DMatrix<f64>>> = series
-        .iter()
-        .map(|s| s.iter().map(|q| scaled(q)).collect())
-        .collect();
+    let (jac, fixed, scale) = scaled_jacobians(model, p, &prep, &all, &free, &cands, &series);
     let lever = levers(model, p, &series, &free);
     let prior: Vec<f64> = free
         .iter()
