@@ -32,7 +32,7 @@
 //! ```
 #![warn(missing_docs)]
 
-use kincal_plugin_sdk::extension::{FRAME_STRIDE, config_names, frames_len, joint_indices};
+use kincal_plugin_sdk::extension::{FRAME_STRIDE, frames_len, revolute_joints};
 use kincal_plugin_sdk::{
     ExtensionOutput, ExtensionRows, JointType, ModelExtension, ModelExtensionFactory, ModelInfo,
     ParamSpec, PluginError, Unit, config_f64,
@@ -242,24 +242,7 @@ impl ModelExtensionFactory for ElastostaticFactory {
         config: &serde_json::Value,
         model: &ModelInfo,
     ) -> Result<Box<dyn ModelExtension>, PluginError> {
-        let names = match config_names(config, "joints")? {
-            Some(n) => n,
-            None => (model.joint_names.iter().zip(&model.joint_types))
-                .filter(|(_, t)| **t == JointType::Revolute)
-                .map(|(n, _)| n.clone())
-                .collect(),
-        };
-        if names.is_empty() {
-            return Err(PluginError::Config("`joints` is empty".into()));
-        }
-        let joints = joint_indices(model, "joints", &names)?;
-        for (n, &j) in names.iter().zip(&joints) {
-            if model.joint_types[j] != JointType::Revolute {
-                return Err(PluginError::Config(format!(
-                    "`joints`: `{n}` is prismatic; compliances are modelled for revolute joints"
-                )));
-            }
-        }
+        let (names, joints) = revolute_joints(config, model, "compliances")?;
         let start = config_f64(config, "compliance")?.unwrap_or(0.0);
         if !(0.0..=MAX_COMPLIANCE).contains(&start) {
             return Err(PluginError::Config(format!(

@@ -15,10 +15,10 @@
 //! ```
 #![warn(missing_docs)]
 
-use kincal_plugin_sdk::extension::{config_names, joint_indices};
+use kincal_plugin_sdk::extension::revolute_joints;
 use kincal_plugin_sdk::{
-    ExtensionOutput, ExtensionRows, JointType, ModelExtension, ModelExtensionFactory, ModelInfo,
-    ParamSpec, PluginError, Unit,
+    ExtensionOutput, ExtensionRows, ModelExtension, ModelExtensionFactory, ModelInfo, ParamSpec,
+    PluginError, Unit,
 };
 
 /// The type name.
@@ -134,24 +134,7 @@ impl ModelExtensionFactory for JointHarmonicsFactory {
         config: &serde_json::Value,
         model: &ModelInfo,
     ) -> Result<Box<dyn ModelExtension>, PluginError> {
-        let names = match config_names(config, "joints")? {
-            Some(n) => n,
-            None => (model.joint_names.iter().zip(&model.joint_types))
-                .filter(|(_, t)| **t == JointType::Revolute)
-                .map(|(n, _)| n.clone())
-                .collect(),
-        };
-        if names.is_empty() {
-            return Err(PluginError::Config("`joints` is empty".into()));
-        }
-        let idx = joint_indices(model, "joints", &names)?;
-        for (n, &j) in names.iter().zip(&idx) {
-            if model.joint_types[j] != JointType::Revolute {
-                return Err(PluginError::Config(format!(
-                    "`joints`: `{n}` is prismatic; harmonics are modelled for revolute joints"
-                )));
-            }
-        }
+        let (names, idx) = revolute_joints(config, model, "harmonics")?;
         let orders = match config.get("orders") {
             None | Some(serde_json::Value::Null) => vec![1],
             Some(serde_json::Value::Array(a)) if !a.is_empty() => a

@@ -189,6 +189,35 @@ pub fn config_names(
     }
 }
 
+/// The revolute joints an extension applies to: config key `joints` (names), by default every
+/// revolute joint of the model; an empty list or a prismatic joint is an error (`what` names
+/// what the extension models, e.g. "compliances"). Returns the names and their indices.
+pub fn revolute_joints(
+    config: &serde_json::Value,
+    model: &ModelInfo,
+    what: &str,
+) -> Result<(Vec<String>, Vec<usize>), PluginError> {
+    let names = match config_names(config, "joints")? {
+        Some(n) => n,
+        None => (model.joint_names.iter().zip(&model.joint_types))
+            .filter(|(_, t)| **t == JointType::Revolute)
+            .map(|(n, _)| n.clone())
+            .collect(),
+    };
+    if names.is_empty() {
+        return Err(PluginError::Config("`joints` is empty".into()));
+    }
+    let idx = joint_indices(model, "joints", &names)?;
+    for (n, &j) in names.iter().zip(&idx) {
+        if model.joint_types[j] != JointType::Revolute {
+            return Err(PluginError::Config(format!(
+                "`joints`: `{n}` is prismatic; {what} are modelled for revolute joints"
+            )));
+        }
+    }
+    Ok((names, idx))
+}
+
 /// The joint indices of `names` in `model` (an error names the key and lists the joints).
 pub fn joint_indices(
     model: &ModelInfo,
