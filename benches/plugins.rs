@@ -44,7 +44,11 @@ fn bench(c: &mut Criterion) {
             ..Default::default()
         };
         let mut buf = PoseBuffers::default();
-        buf.fill(&prep, &q, true);
+        buf.fill(
+            &prep,
+            &kincal::data::JointRows::from_vecs(&q).unwrap(),
+            true,
+        );
         let poses = buf.view(nk);
         let own = [0.01, -0.02, 0.3];
         let builtin = kincal_plane_contact::PlaneContactFactory
@@ -102,7 +106,11 @@ fn check_same_numbers(_: &mut Criterion) {
     let prep = model.prepare(&model.params.nominals());
     let q: Vec<Vec<f64>> = (0..8).map(|i| vec![0.1 * i as f64; 6]).collect();
     let mut buf = PoseBuffers::default();
-    buf.fill(&prep, &q, false);
+    buf.fill(
+        &prep,
+        &kincal::data::JointRows::from_vecs(&q).unwrap(),
+        false,
+    );
     let table = Table {
         rows: 8,
         ..Default::default()

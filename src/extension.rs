@@ -8,6 +8,7 @@
 //! [`Applied::fill`] evaluates the rows at `q + sum_e dq_e(q)` and appends the extension
 //! parameters as Jacobian columns `(d pose / d q)(q_eff) (d dq / d p_ext)`.
 
+use crate::data::JointRows;
 use crate::kinematics::{KinematicModel, Prepared};
 use crate::model::JointKind;
 use crate::problem::{PoseBuffers, Problem};
@@ -236,7 +237,7 @@ impl Applied {
         k: usize,
         model: &KinematicModel,
         prep: &Prepared,
-        q: &[Vec<f64>],
+        q: &JointRows,
         x: &[f64],
         jac: bool,
     ) -> Result<(Vec<f64>, Vec<f64>, usize), PluginError> {
@@ -246,7 +247,7 @@ impl Applied {
                 _ => None,
             })
             .collect();
-        corrections_of(&which, model, prep, q, x, jac)
+        corrections_of(&which, model, prep, q.as_flat(), x, jac)
     }
 
     /// Joint vectors `q + sum_e dq_e(q)` of rows outside the problem (a held-out set, joint
@@ -286,8 +287,14 @@ impl Applied {
             .map(|(a, l)| (a, l.as_slice()))
             .collect();
         let prep = model.prepare(&x[..model.n_params()]);
-        let (dq, _, _) = corrections_of(&which, model, &prep, q, x, false)?;
         let nj = model.dof();
+        if q.iter().any(|r| r.len() != nj) {
+            return Err(PluginError::Data(format!(
+                "a joint row without exactly {nj} values"
+            )));
+        }
+        let flat: Vec<f64> = q.iter().flatten().copied().collect();
+        let (dq, _, _) = corrections_of(&which, model, &prep, &flat, x, false)?;
         Ok(q.iter()
             .enumerate()
             .map(|(r, qr)| qr.iter().zip(&dq[r * nj..]).map(|(a, b)| a + b).collect())
@@ -299,15 +306,11 @@ impl Applied {
         k: usize,
         model: &KinematicModel,
         prep: &Prepared,
-        q: &[Vec<f64>],
+        q: &JointRows,
         x: &[f64],
-    ) -> Result<Vec<Vec<f64>>, PluginError> {
+    ) -> Result<JointRows, PluginError> {
         let (dq, _, _) = self.corrections(k, model, prep, q, x, false)?;
-        let nj = model.dof();
-        Ok(q.iter()
-            .enumerate()
-            .map(|(r, qr)| qr.iter().zip(&dq[r * nj..]).map(|(a, b)| a + b).collect())
-            .collect())
+        Ok(corrected(q, &dq))
     }
 
     /// Poses of measurement `k` at `q_eff` with `n_kin + columns(k)` Jacobian columns when
@@ -319,7 +322,7 @@ impl Applied {
         k: usize,
         model: &KinematicModel,
         prep: &Prepared,
-        q: &[Vec<f64>],
+        q: &JointRows,
         x: &[f64],
         jac: bool,
         buf: &mut PoseBuffers,
@@ -327,10 +330,7 @@ impl Applied {
         let (nk, nj) = (prep.n_params, prep.n_joints);
         if !jac {
             let (dq, _, _) = self.corrections(k, model, prep, q, x, false)?;
-            let qe: Vec<Vec<f64>> = (q.iter().enumerate())
-                .map(|(r, qr)| qr.iter().zip(&dq[r * nj..]).map(|(a, b)| a + b).collect())
-                .collect();
-            buf.fill(prep, &qe, false);
+            buf.fill(prep, &corrected(q, &dq), false);
             return Ok(nk);
         }
         let which: Vec<(&Active, &[f64])> = (self.list.iter())
@@ -361,16 +361,16 @@ impl Applied {
                      dpos: &mut [f64],
                      drot: &mut [f64]|
          -> Result<(), PluginError> {
-            let qb = &q[b0..b0 + pos.len()];
+            let qb = q.flat_rows(b0..b0 + pos.len());
             let wb: Vec<(&Active, &[f64])> = which
                 .iter()
-                .map(|(a, l)| (*a, &l[b0..b0 + qb.len()]))
+                .map(|(a, l)| (*a, &l[b0..b0 + pos.len()]))
                 .collect();
             let (dq, jo, _) = corrections_of(&wb, model, prep, qb, x, true)?;
             let (mut dp, mut dr) = (vec![0.0; 3 * nk], vec![0.0; 3 * nk]);
             let (mut dqp, mut dqr) = (vec![0.0; 3 * nj], vec![0.0; 3 * nj]);
             let mut qe = vec![0.0; nj];
-            for (r, qr) in qb.iter().enumerate() {
+            for (r, qr) in qb.chunks_exact(nj.max(1)).enumerate() {
                 for j in 0..nj {
                     qe[j] = qr[j] + dq[r * nj + j];
                 }
@@ -440,18 +440,24 @@ impl Applied {
 /// Rows per block of [`Applied::fill`].
 const BLOCK: usize = 256;
 
-/// Joint corrections of rows `q` by the extensions `which` (each with the loads of the rows).
+/// `q + dq` row by row (`dq` row-major like `q`).
+fn corrected(q: &JointRows, dq: &[f64]) -> JointRows {
+    let flat = q.as_flat().iter().zip(dq).map(|(a, b)| a + b).collect();
+    JointRows::from_flat(q.dof(), flat).unwrap_or_else(|| q.clone())
+}
+
+/// Joint corrections of rows `flat` (row-major, the model's `dof` values per row) by the
+/// extensions `which` (each with the loads of the rows).
 fn corrections_of(
     which: &[(&Active, &[f64])],
     model: &KinematicModel,
     prep: &Prepared,
-    q: &[Vec<f64>],
+    flat: &[f64],
     x: &[f64],
     jac: bool,
 ) -> Result<(Vec<f64>, Vec<f64>, usize), PluginError> {
     let nj = model.dof();
-    let n = q.len();
-    let flat: Vec<f64> = q.iter().flat_map(|r| r.iter().copied()).collect();
+    let n = flat.len().checked_div(nj).unwrap_or(0);
     let mut frames = Vec::new();
     let mut dq = vec![0.0; n * nj];
     let cols: usize = which.iter().map(|(a, _)| a.own_len).sum();
@@ -465,7 +471,7 @@ fn corrections_of(
         if a.extension.needs_frames() && frames.is_empty() {
             let fl = frames_len(nj);
             frames.resize(n * fl, 0.0);
-            for (r, qr) in q.iter().enumerate() {
+            for (r, qr) in flat.chunks_exact(nj.max(1)).take(n).enumerate() {
                 model.extension_frames(prep, qr, &mut frames[r * fl..(r + 1) * fl]);
             }
         }

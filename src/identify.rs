@@ -356,13 +356,10 @@ fn point_space_factor(
         + usize::from(gauge.scale);
     let n = ng + nk;
     let prep = problem.model.prepare(&x[..nk]);
-    let qs: Vec<std::borrow::Cow<'_, [Vec<f64>]>> = (0..problem.instances.len())
+    let qs: Vec<std::borrow::Cow<'_, crate::data::JointRows>> = (0..problem.instances.len())
         .map(|k| problem.effective_q(k, x))
         .collect();
-    let rows: Vec<&[f64]> = qs
-        .iter()
-        .flat_map(|q| q.iter().map(|v| v.as_slice()))
-        .collect();
+    let rows: Vec<&[f64]> = qs.iter().flat_map(|q| q.iter()).collect();
     let chunk = |rows: &[&[f64]]| -> DMatrix<f64> {
         let mut m = DMatrix::zeros(3 * rows.len(), n);
         let mut dp = vec![0.0; 3 * nk];

@@ -41,9 +41,13 @@ pub fn levers_with(problem: &Problem, p: &[f64], streamed: bool) -> Vec<f64> {
     let mut sums = vec![0.0; nk];
     for k in 0..problem.instances.len() {
         let q = problem.effective_q(k, &x);
-        let parts: Vec<Vec<f64>> = q
-            .par_chunks(LEVER_BLOCK)
+        let blocks: Vec<std::ops::Range<usize>> = (0..q.len().div_ceil(LEVER_BLOCK))
+            .map(|b| b * LEVER_BLOCK..((b + 1) * LEVER_BLOCK).min(q.len()))
+            .collect();
+        let parts: Vec<Vec<f64>> = blocks
+            .into_par_iter()
             .map(|block| {
+                let block = block.map(|r| &q[r]);
                 let mut s = vec![0.0; nk];
                 let mut dp = vec![0.0; 3 * nk];
                 let mut dr = vec![0.0; 3 * nk];

@@ -1040,12 +1040,12 @@ pub fn load_existing(
     if groups.iter().all(|(name, _)| index(name).is_some()) {
         for (name, rows) in &groups {
             if let Some(k) = index(name) {
-                out[k].extend(rows.iter().map(|&r| data.q[r].clone()));
+                out[k].extend(rows.iter().map(|&r| data.q[r].to_vec()));
             }
         }
     } else if groups.len() == n_points {
         for (k, (_, rows)) in groups.iter().enumerate() {
-            out[k] = rows.iter().map(|&r| data.q[r].clone()).collect();
+            out[k] = rows.iter().map(|&r| data.q[r].to_vec()).collect();
         }
     } else {
         return Err(format!(
@@ -1684,7 +1684,7 @@ pub fn check(
         let qs: Vec<Vec<f64>> = g
             .rows
             .iter()
-            .filter_map(|&r| inst.q.get(r).cloned())
+            .filter_map(|&r| inst.q.get(r).map(<[f64]>::to_vec))
             .collect();
         if qs.len() >= 2 {
             labels.push(g.name.clone());

@@ -1,6 +1,7 @@
 //! A calibration problem: a kinematic model, its parameters and the measurements of a run,
 //! evaluated into one stacked residual vector and its Jacobian.
 
+use crate::data::JointRows;
 use crate::kinematics::{KinematicModel, Prepared};
 use crate::params::ParamSet;
 use kincal_plugin_sdk::{Gauge, Measurement, Output, PluginError, Poses, ResidualGroup};
@@ -14,8 +15,8 @@ pub struct Instance {
     pub type_name: String,
     /// The measurement.
     pub measurement: Box<dyn Measurement>,
-    /// Joint vectors of its rows (model joint order, SI).
-    pub q: Vec<Vec<f64>>,
+    /// Joint vectors of its rows (model joint order, SI), one flat row-major buffer.
+    pub q: JointRows,
     /// Provenance of each row (`file:line`, or an MCAP dwell), for reports.
     pub origin: Vec<String>,
     /// Index of its first own parameter in the run's parameter set.
@@ -66,7 +67,7 @@ pub struct PoseBuffers {
 
 impl PoseBuffers {
     /// Evaluate the poses (and Jacobians if `jac`) of `q` rows.
-    pub fn fill(&mut self, prep: &Prepared, q: &[Vec<f64>], jac: bool) {
+    pub fn fill(&mut self, prep: &Prepared, q: &JointRows, jac: bool) {
         let n = q.len();
         let nk = prep.n_params;
         self.position.resize(n, [0.0; 3]);
@@ -88,7 +89,8 @@ impl PoseBuffers {
         if n <= PARALLEL_ROWS {
             fill_block(
                 prep,
-                q,
+                q.as_flat(),
+                q.dof(),
                 &mut self.position,
                 &mut self.rotation,
                 &mut self.dpos,
@@ -101,11 +103,13 @@ impl PoseBuffers {
         // buffers hold the same bits for any number of threads.
         use rayon::prelude::*;
         let mut blocks = Vec::with_capacity(n.div_ceil(POSE_BLOCK));
-        let (mut qs, mut pos, mut rot) = (q, &mut self.position[..], &mut self.rotation[..]);
+        let dof = q.dof();
+        let (mut qs, mut pos, mut rot) =
+            (q.as_flat(), &mut self.position[..], &mut self.rotation[..]);
         let (mut dp, mut dr) = (&mut self.dpos[..], &mut self.drot[..]);
-        while !qs.is_empty() {
-            let b = POSE_BLOCK.min(qs.len());
-            let (q0, q1) = qs.split_at(b);
+        while !pos.is_empty() {
+            let b = POSE_BLOCK.min(pos.len());
+            let (q0, q1) = qs.split_at(b * dof);
             let (p0, p1) = std::mem::take(&mut pos).split_at_mut(b);
             let (r0, r1) = std::mem::take(&mut rot).split_at_mut(b);
             let (d0, d1) = std::mem::take(&mut dp).split_at_mut(b * w);
@@ -117,7 +121,7 @@ impl PoseBuffers {
         }
         blocks
             .into_par_iter()
-            .for_each(|(q, p, r, d, e)| fill_block(prep, q, p, r, d, e, w));
+            .for_each(|(q, p, r, d, e)| fill_block(prep, q, dof, p, r, d, e, w));
     }
 
     /// The SDK view.
@@ -140,10 +144,13 @@ pub const PARALLEL_ROWS: usize = 2000;
 /// Rows per parallel block of [`PoseBuffers::fill`].
 const POSE_BLOCK: usize = 512;
 
-/// Poses (and, if `w = 3 n_kin > 0`, Jacobians) of the rows `q` into the given slices.
+/// Poses (and, if `w = 3 n_kin > 0`, Jacobians) of the rows `q` (row-major, `dof` values per
+/// row, as many rows as `position` holds) into the given slices.
+#[allow(clippy::too_many_arguments)]
 fn fill_block(
     prep: &Prepared,
-    q: &[Vec<f64>],
+    q: &[f64],
+    dof: usize,
     position: &mut [[f64; 3]],
     rotation: &mut [[f64; 9]],
     dpos: &mut [f64],
@@ -156,7 +163,8 @@ fn fill_block(
     } else {
         Vec::new()
     };
-    for (r, qr) in q.iter().enumerate() {
+    for r in 0..position.len() {
+        let qr = &q[r * dof..(r + 1) * dof];
         let pose = if w > 0 {
             let dp = &mut dpos[r * w..(r + 1) * w];
             let dr = if scratch.is_empty() {
@@ -288,7 +296,7 @@ impl Problem {
 
     /// Joint vectors of measurement `k` as the kinematics sees them at full parameters `x`
     /// (the encoder readings if an extension fails; evaluation reports that failure).
-    pub fn effective_q(&self, k: usize, x: &[f64]) -> std::borrow::Cow<'_, [Vec<f64>]> {
+    pub fn effective_q(&self, k: usize, x: &[f64]) -> std::borrow::Cow<'_, JointRows> {
         let q = &self.instances[k].q;
         match self.extensions.as_ref().filter(|d| d.applies(k)) {
             Some(d) => {
@@ -670,7 +678,10 @@ impl Problem {
             return q.iter().map(|q| prep.pose(q).position.into()).collect();
         }
         // rows are independent: the same points for any thread count
-        q.par_iter().map(|q| prep.pose(q).position.into()).collect()
+        (0..q.len())
+            .into_par_iter()
+            .map(|i| prep.pose(&q[i]).position.into())
+            .collect()
     }
 }
 

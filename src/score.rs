@@ -61,7 +61,7 @@ pub fn data_sets(run: &calibrate::Run) -> Vec<EvalSet> {
             series.push((
                 g.name.clone(),
                 rows.iter()
-                    .filter_map(|&r| inst.q.get(r).cloned())
+                    .filter_map(|&r| inst.q.get(r).map(<[f64]>::to_vec))
                     .collect(),
             ));
         }

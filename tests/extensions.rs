@@ -151,7 +151,7 @@ fn joint_harmonics_are_recovered_within_5_percent_and_unseen_ones_are_named() {
     let nk = pr.n_kin();
     let (applied, x2) =
         kincal::extension::load_extensions(&file, &pr.model, None, &out.x[..nk]).unwrap();
-    let q = &pr.instances[0].q[..50];
+    let q = &pr.instances[0].q.to_vecs()[..50];
     let back = applied
         .correct_rows(&pr.model, &x2, "held-out", "", q)
         .unwrap();

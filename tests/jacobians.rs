@@ -160,6 +160,7 @@ fn ur10e_dh_fk_matches_hand_computed_poses() {
 /// filled one block at a time below it (the angular Jacobian of every block included).
 #[test]
 fn parallel_pose_fill_equals_the_sequential_one_for_every_jacobian() {
+    use kincal::data::JointRows;
     use kincal::problem::{PARALLEL_ROWS, PoseBuffers};
     let model = kincal::kinematics::KinematicModel::from_dh(&common::dh(common::UR10E_DH));
     let p = model.params.nominals();
@@ -169,12 +170,12 @@ fn parallel_pose_fill_equals_the_sequential_one_for_every_jacobian() {
         .map(|_| (0..6).map(|_| rng.uniform() * 4.0 - 2.0).collect())
         .collect();
     let mut all = PoseBuffers::default();
-    all.fill(&prep, &rows, true);
+    all.fill(&prep, &JointRows::from_vecs(&rows).unwrap(), true);
     let nk = prep.n_params;
     let w = 3 * nk;
     for (c, chunk) in rows.chunks(1000).enumerate() {
         let mut one = PoseBuffers::default();
-        one.fill(&prep, chunk, true);
+        one.fill(&prep, &JointRows::from_vecs(chunk).unwrap(), true);
         let s = c * 1000;
         let e = s + chunk.len();
         assert_eq!(one.position[..], all.position[s..e]);

@@ -157,7 +157,7 @@ pub(super) fn load_measurement_data(
 /// worst excess and where it is.
 pub fn limit_warnings(
     model: &KinematicModel,
-    q: &[Vec<f64>],
+    q: &crate::data::JointRows,
     origin: &[String],
     measurement: &str,
 ) -> Vec<String> {
@@ -345,7 +345,16 @@ pub(super) fn load_mcap(
         .collect(),
     };
     Ok(JointData {
-        q: imp.dwells.iter().map(|d| d.q.clone()).collect(),
+        q: crate::data::JointRows::from_rows(
+            model.dof(),
+            imp.dwells.iter().map(|d| d.q.as_slice()),
+        )
+        .ok_or_else(|| {
+            RunError::Other(format!(
+                "{}: a dwell without a value for every joint",
+                path.display()
+            ))
+        })?,
         table,
         warnings: Vec::new(),
     })

@@ -123,7 +123,7 @@ pub(super) fn between_table(
             .into());
     }
     let mut out = JointData {
-        q: Vec::new(),
+        q: crate::data::JointRows::default(),
         table: Table::default(),
         warnings: Vec::new(),
     };
@@ -149,7 +149,7 @@ pub(super) fn between_table(
                 ))
             })?;
         for row in rows {
-            out.q.push(src.data.q[row].clone());
+            out.q.push(&src.data.q[row]);
             out.table.origin.push(src.data.table.origin[row].clone());
             out.table.series.push(r.to_string());
         }
@@ -184,7 +184,7 @@ pub(super) fn extension_block(
         type_name: type_name.into(),
         block: json,
         data: JointData {
-            q: Vec::new(),
+            q: crate::data::JointRows::default(),
             table: Table::default(),
             warnings: Vec::new(),
         },

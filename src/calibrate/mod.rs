@@ -273,7 +273,7 @@ pub fn prepare_config(cfg: Config, out_override: Option<&Path>) -> Result<Run, R
         let mut series = Vec::new();
         for m in loaded.iter().filter(|m| m.type_name == "probe-point") {
             for (_, rows) in m.data.table.groups() {
-                let q: Vec<Vec<f64>> = rows.iter().map(|&r| m.data.q[r].clone()).collect();
+                let q = m.data.q.select(&rows);
                 series.push(flange_poses(&model, &params.values(), &q));
             }
         }
@@ -510,7 +510,7 @@ pub fn prepare_config(cfg: Config, out_override: Option<&Path>) -> Result<Run, R
             .table
             .groups()
             .into_iter()
-            .map(|(name, rows)| (name, rows.iter().map(|&r| m.data.q[r].clone()).collect()))
+            .map(|(name, rows)| (name, rows.iter().map(|&r| m.data.q[r].to_vec()).collect()))
             .collect();
         evaluate.push(EvalSet {
             name: m.name,

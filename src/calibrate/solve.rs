@@ -624,10 +624,10 @@ pub fn probe_problem(
     pairwise: bool,
 ) -> Result<Problem, RunError> {
     let mut table = Table::default();
-    let mut q = Vec::new();
+    let mut q = crate::data::JointRows::new(model.dof());
     for (i, s) in series.iter().enumerate() {
         for row in s {
-            q.push(row.clone());
+            q.push(row);
             table.series.push(format!("p{i}"));
             table.origin.push(format!("series {i}"));
         }

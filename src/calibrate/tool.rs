@@ -49,7 +49,7 @@ pub(super) fn tool_from_measurements(
 pub(super) fn flange_poses(
     model: &KinematicModel,
     p: &[f64],
-    q: &[Vec<f64>],
+    q: &crate::data::JointRows,
 ) -> Vec<(Matrix3<f64>, Vector3<f64>)> {
     let mut p0 = p.to_vec();
     for &k in &model.tool_params {

@@ -48,7 +48,7 @@ impl Default for CsvOptions {
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct JointData {
     /// Joint values per row, in the model's joint order, SI units (rad, m).
-    pub q: Vec<Vec<f64>>,
+    pub q: crate::data::JointRows,
     /// The rows for a measurement: provenance `file:line`, series labels (empty when the data has
     /// none) and extra numeric columns (`x`, `y`, `z` in m, `payload` in kg).
     pub table: Table,
@@ -565,7 +565,7 @@ fn parse_rows(
     for rec in records {
         match parse_row(ctx, rec, layout) {
             Ok(row) => {
-                data.q.push(row.q);
+                data.q.push(&row.q);
                 data.table.origin.push(format!("{}:{}", ctx.file, rec.line));
                 if let Some(s) = fixed_series {
                     data.table.series.push(s.to_string());
@@ -836,7 +836,7 @@ pub fn concat(parts: Vec<JointData>) -> JointData {
                 c.extend(v);
             }
         }
-        out.q.extend(q);
+        out.q.append(&q);
         out.table.origin.extend(table.origin);
         out.table.rows += table.rows;
     }

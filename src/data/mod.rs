@@ -5,3 +5,6 @@ pub mod bag;
 pub mod csv;
 pub mod db3;
 pub mod mcap;
+pub mod rows;
+
+pub use rows::JointRows;
