@@ -184,7 +184,7 @@ pub fn diagnose(run: &Run, out: &Outcome, expected_noise: f64) -> Diagnosis {
                         .origins
                         .get(k)
                         .and_then(|o| o.get(*row))
-                        .cloned()
+                        .map(|o| o.to_string())
                         .unwrap_or_else(|| format!("row {row}"));
                     worst = Some((
                         ratio,

@@ -586,7 +586,7 @@ pub fn attach(
             let col = table.columns.get("payload");
             let mut rows = Vec::with_capacity(m.q.len());
             for r in 0..m.q.len() {
-                let s = table.series.get(r).map(String::as_str).unwrap_or("");
+                let s = table.series.get(r).unwrap_or("");
                 let l = ext.load(&m.name, s, col.map(|c| c[r])).map_err(|e| {
                     format!(
                         "measurements[{ek}] (`{}`): measurement `{}` row {}: {e}",
@@ -595,8 +595,7 @@ pub fn attach(
                         table
                             .origin
                             .get(r)
-                            .cloned()
-                            .unwrap_or_else(|| r.to_string())
+                            .map_or_else(|| r.to_string(), |o| o.to_string())
                     )
                 })?;
                 rows.push(l);

@@ -141,7 +141,7 @@ pub fn flagged(
     problem: &Problem,
     x: &[f64],
     robust: &Robust,
-    origins: &[Vec<String>],
+    origins: &[kincal_plugin_sdk::Origins],
 ) -> Vec<Outlier> {
     let (layout, from) = build(problem, x);
     let mut out = Vec::new();
@@ -155,8 +155,12 @@ pub fn flagged(
                     measurement: problem.instances[o.measurement].name.clone(),
                     series: o.series.clone(),
                     row,
-                    origin: row
-                        .and_then(|r| origins.get(o.measurement).and_then(|v| v.get(r)).cloned()),
+                    origin: row.and_then(|r| {
+                        origins
+                            .get(o.measurement)
+                            .and_then(|v| v.get(r))
+                            .map(|o| o.to_string())
+                    }),
                     point: p,
                     distance: e,
                     weight: w,

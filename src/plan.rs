@@ -1026,7 +1026,7 @@ pub fn load_existing(
         .map_err(|e| format!("existing: {e}"))?;
     let groups = data.table.groups();
     let f = path.display();
-    if data.table.series.is_empty() || data.table.series.iter().all(String::is_empty) {
+    if data.table.series.is_empty() || data.table.series.iter().all(str::is_empty) {
         return Err(format!(
             "existing: {f}: needs a `series` column naming the fixed point of every row (p0, p1, ... or one series per point, in order)"
         ));

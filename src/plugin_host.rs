@@ -782,7 +782,9 @@ impl MeasurementFactory for DynamicFactory {
         table: &Table,
     ) -> Result<Box<dyn Measurement>, PluginError> {
         let cfg = config.to_string();
-        let origin: Vec<StrRef> = table.origin.iter().map(|s| StrRef::new(s)).collect();
+        // the C ABI carries one string per row: the text of each origin for the call
+        let origin_text = table.origin.to_strings();
+        let origin: Vec<StrRef> = origin_text.iter().map(|s| StrRef::new(s)).collect();
         let series: Vec<StrRef> = table.series.iter().map(|s| StrRef::new(s)).collect();
         let mut names = Vec::new();
         let mut data = Vec::new();

@@ -18,7 +18,7 @@ pub struct Instance {
     /// Joint vectors of its rows (model joint order, SI), one flat row-major buffer.
     pub q: JointRows,
     /// Provenance of each row (`file:line`, or an MCAP dwell), for reports.
-    pub origin: Vec<String>,
+    pub origin: kincal_plugin_sdk::Origins,
     /// Index of its first own parameter in the run's parameter set.
     pub own_start: usize,
     /// Number of own parameters.

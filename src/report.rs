@@ -487,7 +487,7 @@ pub fn build_with(run: &Run, out: &Outcome, points: &[GroupPoints]) -> Report {
                         measurement: inst.name.clone(),
                         row: r,
                         series: gp.group.name.clone(),
-                        origin: inst.origin.get(r).cloned().unwrap_or_default(),
+                        origin: inst.origin.get(r).map(|o| o.to_string()).unwrap_or_default(),
                     });
                 }
             }

@@ -357,7 +357,7 @@ pub fn validate(
     Ok(Validation {
         data: file,
         points: measured.len(),
-        origin: jd.table.origin.clone(),
+        origin: jd.table.origin.to_strings(),
         models: results,
     })
 }

@@ -31,14 +31,21 @@ fn header_csv_in_degrees_with_series_comments_and_extra_column() {
     let r = PI / 180.0;
     assert_eq!(d.q[1], vec![-45.5 * r, 80.0 * r, 20.0 * r]);
     assert_eq!(d.table.series, vec!["A", "A", "B"]);
-    let lines: Vec<&str> = d
+    let lines: Vec<String> = d
         .table
         .origin
         .iter()
-        .map(|o| o.rsplit(':').next().unwrap())
+        .map(|o| o.line.unwrap().to_string())
         .collect();
     assert_eq!(lines, vec!["4", "5", "7"]);
-    assert!(d.table.origin[0].contains("joints_deg.csv"));
+    assert!(
+        d.table
+            .origin
+            .get(0)
+            .unwrap()
+            .to_string()
+            .contains("joints_deg.csv")
+    );
     assert_eq!(d.table.groups().len(), 2);
     assert_eq!(d.warnings.len(), 1);
     assert!(d.warnings[0].contains("`operator`"), "{:?}", d.warnings);
@@ -135,8 +142,22 @@ fn headerless_series_files_errors_and_skipping() {
     let d = load_series_files(&files, &j, &[], &skip).unwrap();
     assert_eq!(d.table.rows, 5);
     assert_eq!(d.table.series, vec!["a", "a", "a", "b", "b"]);
-    assert!(d.table.origin[2].ends_with("hole_a.csv:4"));
-    assert!(d.table.origin[4].ends_with("hole_b_bad.csv:5"));
+    assert!(
+        d.table
+            .origin
+            .get(2)
+            .unwrap()
+            .to_string()
+            .ends_with("hole_a.csv:4")
+    );
+    assert!(
+        d.table
+            .origin
+            .get(4)
+            .unwrap()
+            .to_string()
+            .ends_with("hole_b_bad.csv:5")
+    );
     assert_eq!(d.warnings.len(), 2, "{:?}", d.warnings);
     assert!(
         d.warnings[0].contains("hole_b_bad.csv:3")
@@ -210,7 +231,14 @@ fn mukca_panda_1_front_hole_0_loads_7_joints_per_row() {
             .all(|q| q.len() == 7 && q.iter().all(|v| v.is_finite()))
     );
     assert!(d.table.series.iter().all(|s| s == "hole_0"));
-    assert!(d.table.origin[0].ends_with("hole_0.csv:1"));
+    assert!(
+        d.table
+            .origin
+            .get(0)
+            .unwrap()
+            .to_string()
+            .ends_with("hole_0.csv:1")
+    );
     assert!(d.warnings.is_empty(), "{:?}", d.warnings);
     // first value of the file, as written
     assert_eq!(

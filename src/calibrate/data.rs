@@ -158,7 +158,7 @@ pub(super) fn load_measurement_data(
 pub fn limit_warnings(
     model: &KinematicModel,
     q: &crate::data::JointRows,
-    origin: &[String],
+    origin: &kincal_plugin_sdk::Origins,
     measurement: &str,
 ) -> Vec<String> {
     let mut out = Vec::new();
@@ -182,7 +182,9 @@ pub fn limit_warnings(
             } else {
                 (worst.0.to_degrees(), "deg")
             };
-            let at = origin.get(worst.1).map(String::as_str).unwrap_or("?");
+            let at = origin
+                .get(worst.1)
+                .map_or_else(|| "?".to_string(), |o| o.to_string());
             out.push(format!(
                 "measurement `{measurement}`: {count} of {} readings of joint `{}` lie beyond its model limits (worst by {v:.3} {u}, at {at}); they are used as recorded (`joint_limits: error` refuses them)",
                 q.len(),
@@ -335,7 +337,7 @@ pub(super) fn load_mcap(
                 )
             })
             .collect(),
-        series,
+        series: series.iter().collect(),
         // The end of each dwell in the source recording (s since the epoch), for `result.mcap`.
         columns: [(
             LOG_TIME_COLUMN.to_string(),

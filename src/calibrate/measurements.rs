@@ -150,8 +150,8 @@ pub(super) fn between_table(
             })?;
         for row in rows {
             out.q.push(&src.data.q[row]);
-            out.table.origin.push(src.data.table.origin[row].clone());
-            out.table.series.push(r.to_string());
+            out.table.origin.push_from(&src.data.table.origin, row);
+            out.table.series.push(r);
         }
     }
     out.table.rows = out.q.len();

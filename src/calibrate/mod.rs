@@ -111,7 +111,7 @@ pub struct Run {
     /// Robust loss (`solver.loss`, `solver.loss_scale`), if any.
     pub loss: Option<robust::Loss>,
     /// Origin (file and line, or dwell) of every data row, per measurement.
-    pub origins: Vec<Vec<String>>,
+    pub origins: Vec<kincal_plugin_sdk::Origins>,
     /// Output directory (resolved).
     pub out_dir: PathBuf,
     /// Held-out evaluation sets.
@@ -165,7 +165,7 @@ pub fn prepare_config(cfg: Config, out_override: Option<&Path>) -> Result<Run, R
     warn_repeated_files(&cfg, &mut warnings);
     let mut instances = Vec::new();
     let mut measurement_noise = Vec::new();
-    for (i, m) in loaded.iter().enumerate() {
+    for (i, m) in loaded.iter_mut().enumerate() {
         let factory = factories
             .iter()
             .find(|f| f.type_name() == m.type_name)
@@ -236,7 +236,8 @@ pub fn prepare_config(cfg: Config, out_override: Option<&Path>) -> Result<Run, R
             name: m.name.clone(),
             type_name: m.type_name.clone(),
             measurement,
-            q: m.data.q.clone(),
+            // moved, not copied: the instance is the one owner of the joint rows from here
+            q: std::mem::take(&mut m.data.q),
             origin: m.data.table.origin.clone(),
             own_start: 0,
             own_len: 0,
@@ -271,9 +272,11 @@ pub fn prepare_config(cfg: Config, out_override: Option<&Path>) -> Result<Run, R
     let tp = model.tool_params;
     let tool_start = if init == "pivot" && loaded.iter().any(|m| m.type_name == "probe-point") {
         let mut series = Vec::new();
-        for m in loaded.iter().filter(|m| m.type_name == "probe-point") {
+        for (m, inst) in
+            (loaded.iter().zip(&instances)).filter(|(m, _)| m.type_name == "probe-point")
+        {
             for (_, rows) in m.data.table.groups() {
-                let q = m.data.q.select(&rows);
+                let q = inst.q.select(&rows);
                 series.push(flange_poses(&model, &params.values(), &q));
             }
         }
@@ -437,7 +440,9 @@ pub fn prepare_config(cfg: Config, out_override: Option<&Path>) -> Result<Run, R
             ))
             .into());
     }
-    let origins = loaded.iter().map(|m| m.data.table.origin.clone()).collect();
+    let origins = (loaded.iter_mut())
+        .map(|m| std::mem::take(&mut m.data.table.origin))
+        .collect();
     let out_dir = match out_override {
         Some(p) => crate::io::normalize_path(p),
         None => cfg

@@ -628,8 +628,8 @@ pub fn probe_problem(
     for (i, s) in series.iter().enumerate() {
         for row in s {
             q.push(row);
-            table.series.push(format!("p{i}"));
-            table.origin.push(format!("series {i}"));
+            table.series.push(&format!("p{i}"));
+            table.origin.push(&format!("series {i}"));
         }
     }
     table.rows = q.len();

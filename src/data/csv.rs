@@ -566,11 +566,11 @@ fn parse_rows(
         match parse_row(ctx, rec, layout) {
             Ok(row) => {
                 data.q.push(&row.q);
-                data.table.origin.push(format!("{}:{}", ctx.file, rec.line));
+                data.table.origin.push_line(&ctx.file, rec.line);
                 if let Some(s) = fixed_series {
-                    data.table.series.push(s.to_string());
-                } else if let Some(s) = row.series {
                     data.table.series.push(s);
+                } else if let Some(s) = row.series {
+                    data.table.series.push(&s);
                 }
                 if let Some(p) = row.xyz {
                     for k in 0..3 {
@@ -821,14 +821,12 @@ pub fn concat(parts: Vec<JointData>) -> JointData {
         out.warnings.extend(warnings);
         if any_series {
             if table.series.len() == table.rows {
-                out.table.series.extend(table.series);
+                out.table.series.append(&table.series);
             } else {
                 if let Some(o) = table.origin.first() {
-                    unlabelled.push(o.clone());
+                    unlabelled.push(o.to_string());
                 }
-                out.table
-                    .series
-                    .extend(std::iter::repeat_n(String::new(), table.rows));
+                out.table.series.push_n("", table.rows);
             }
         }
         for (k, v) in table.columns {
@@ -837,7 +835,7 @@ pub fn concat(parts: Vec<JointData>) -> JointData {
             }
         }
         out.q.append(&q);
-        out.table.origin.extend(table.origin);
+        out.table.origin.append(&table.origin);
         out.table.rows += table.rows;
     }
     if !dropped.is_empty() {
@@ -899,8 +897,8 @@ mod tests {
         assert!((d.q[0][0] - PI).abs() < 1e-12 && (d.q[0][1] - PI / 2.0).abs() < 1e-12);
         assert!((d.q[1][0] + PI / 2.0).abs() < 1e-12);
         assert_eq!(d.table.series, vec!["A", "7"]);
-        assert_eq!(d.table.origin[0].rsplit(':').next(), Some("4"));
-        assert_eq!(d.table.origin[1].rsplit(':').next(), Some("6"));
+        assert_eq!(d.table.origin.get(0).unwrap().line, Some(4));
+        assert_eq!(d.table.origin.get(1).unwrap().line, Some(6));
         assert_eq!(d.table.columns["x"], vec![0.001, 0.004]);
         assert_eq!(d.table.columns["payload"], vec![1.5, 0.0]);
         assert_eq!(d.warnings.len(), 1);
@@ -919,13 +917,8 @@ mod tests {
             ..Default::default()
         };
         let d = load(text, 2, &[], &opts).unwrap();
-        let lines: Vec<&str> = d
-            .table
-            .origin
-            .iter()
-            .map(|o| o.rsplit(':').next().unwrap())
-            .collect();
-        assert_eq!(lines, vec!["6", "7"]);
+        let lines: Vec<Option<u32>> = d.table.origin.iter().map(|o| o.line).collect();
+        assert_eq!(lines, vec![Some(6), Some(7)]);
         assert_eq!(d.q[1], vec![3.0, 4.0]);
         assert_eq!(d.warnings.len(), 1);
         assert!(
@@ -1129,7 +1122,8 @@ mod tests {
         let d = load_series_files(&files, &joints(2), &[], &CsvOptions::default()).unwrap();
         assert_eq!(d.table.rows, 3);
         assert_eq!(d.table.series, vec!["a", "a", "b"]);
-        assert!(d.table.origin[1].ends_with(":3") && d.table.origin[2].ends_with(":2"));
+        let o = d.table.origin.to_strings();
+        assert!(o[1].ends_with(":3") && o[2].ends_with(":2"));
         assert_eq!(d.table.groups().len(), 2);
         let e = load_series_files(
             &[("a".into(), a.path().to_path_buf())],

@@ -20,6 +20,9 @@ pub mod abi;
 pub mod abi_extension;
 pub mod extension;
 pub mod geometry;
+pub mod table;
+
+pub use table::{Origin, Origins, Series};
 
 pub use extension::{
     ExtensionOutput, ExtensionRows, Inertial, JointType, LinkBody, ModelExtension,
@@ -134,14 +137,18 @@ pub struct ParamSpec {
 /// `joints` are in the model's joint order (SI units); numeric extra columns (e.g. `x`, `y`,
 /// `z`, `payload`) are converted to SI by the host where their unit is known; `series` holds
 /// the series label of each row (empty when the file has none).
+///
+/// `origin` and `series` are compact columns (a few bytes per row, [`table`]):
+/// `table.origin.get(r)` displays as `file:line`, `table.series.get(r)` is the label as
+/// `&str`; both have `len`, `iter` and `push`.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Table {
     /// Number of rows.
     pub rows: usize,
     /// Row provenance for messages, e.g. `data/probe.csv:12`.
-    pub origin: Vec<String>,
+    pub origin: Origins,
     /// Series label of every row (empty if not given).
-    pub series: Vec<String>,
+    pub series: Series,
     /// Other numeric columns by name.
     pub columns: BTreeMap<String, Vec<f64>>,
 }
@@ -149,17 +156,12 @@ pub struct Table {
 impl Table {
     /// The distinct series labels in order of first appearance, with the rows of each.
     pub fn groups(&self) -> Vec<(String, Vec<usize>)> {
-        // label -> index in `out`: linear in the rows, whatever the number of series
-        let mut index: std::collections::HashMap<&str, usize> = std::collections::HashMap::new();
-        let mut out: Vec<(String, Vec<usize>)> = Vec::new();
-        for (i, s) in self.series.iter().enumerate() {
-            match index.get(s.as_str()) {
-                Some(&g) => out[g].1.push(i),
-                None => {
-                    index.insert(s, out.len());
-                    out.push((s.clone(), vec![i]));
-                }
-            }
+        // the labels are already numbered in order of first appearance: linear in the rows
+        let mut out: Vec<(String, Vec<usize>)> = (self.series.labels().iter())
+            .map(|l| (l.clone(), Vec::new()))
+            .collect();
+        for (i, &g) in self.series.label_indices().iter().enumerate() {
+            out[g as usize].1.push(i);
         }
         out
     }
@@ -342,7 +344,7 @@ mod tests {
         let labels = ["b", "a", "b", "c", "a", "b"];
         let t = Table {
             rows: labels.len(),
-            series: labels.iter().map(|s| s.to_string()).collect(),
+            series: labels.iter().collect(),
             ..Table::default()
         };
         assert_eq!(
@@ -358,6 +360,7 @@ mod tests {
         let t = Table {
             rows: n,
             series: (0..n).map(|i| format!("s{}", i / 2)).collect(),
+            origin: (0..n).map(|i| format!("f.csv:{}", i + 1)).collect(),
             ..Table::default()
         };
         let g = t.groups();
