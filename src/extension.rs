@@ -478,7 +478,7 @@ fn corrections_of(
         let rows = ExtensionRows {
             rows: n,
             n_joints: nj,
-            q: &flat,
+            q: flat,
             load,
             frames: if a.extension.needs_frames() {
                 &frames

@@ -785,7 +785,7 @@ impl MeasurementFactory for DynamicFactory {
         // the C ABI carries one string per row: the text of each origin for the call
         let origin_text = table.origin.to_strings();
         let origin: Vec<StrRef> = origin_text.iter().map(|s| StrRef::new(s)).collect();
-        let series: Vec<StrRef> = table.series.iter().map(|s| StrRef::new(s)).collect();
+        let series: Vec<StrRef> = table.series.iter().map(StrRef::new).collect();
         let mut names = Vec::new();
         let mut data = Vec::new();
         for (n, v) in &table.columns {

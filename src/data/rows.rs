@@ -34,7 +34,7 @@ impl JointRows {
         if dof == 0 {
             return data.is_empty().then(|| JointRows::new(0));
         }
-        (data.len() % dof == 0).then(|| JointRows {
+        data.len().is_multiple_of(dof).then(|| JointRows {
             dof,
             rows: data.len() / dof,
             data,
@@ -231,6 +231,6 @@ mod tests {
         a.append(&r);
         a.append(&JointRows::new(7));
         assert_eq!(a, r);
-        assert_eq!(a.iter().rev().next(), Some(&[5.0, 6.0][..]));
+        assert_eq!(a.iter().next_back(), Some(&[5.0, 6.0][..]));
     }
 }
