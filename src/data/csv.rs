@@ -330,47 +330,69 @@ fn check_args(
     Ok(())
 }
 
-/// One record of a file: its line and its trimmed fields.
-struct Record {
-    line: u64,
-    /// The fields, concatenated (one allocation per record, not per field).
-    text: String,
-    /// End of each field in `text`.
-    ends: Vec<usize>,
+/// How [`load_csv_with`] and [`load_series_files_with`] spread a file over threads. Every
+/// setting gives the same result (the same `f64` bits, rows, labels, lines and warnings) and the
+/// same first error; only the time differs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Parallel {
+    /// The data rows of a file of at least [`PARALLEL_MIN_BYTES`] without a quote character
+    /// (`"`) are cut at line ends into chunks of about [`CHUNK_BYTES`], parsed in parallel
+    /// (rayon, so `RAYON_NUM_THREADS` is honoured) and joined in file order; other files are
+    /// parsed sequentially.
+    #[default]
+    Auto,
+    /// One sequential parse of the whole file.
+    Never,
+    /// Chunks of about this many bytes (each ends at a line end, so at least one line each)
+    /// whatever the file's size: for tests and benches. Still sequential when the data rows hold
+    /// a quote character.
+    ChunkBytes(usize),
 }
 
-impl Record {
-    fn len(&self) -> usize {
-        self.ends.len()
-    }
-    fn field(&self, i: usize) -> &str {
-        let start = if i == 0 { 0 } else { self.ends[i - 1] };
-        &self.text[start..self.ends[i]]
-    }
-}
+/// Data rows of at least this many bytes are parsed in parallel by [`Parallel::Auto`] (about
+/// 35,000 rows of a six-joint probe file; below it the whole parse takes a few milliseconds).
+pub const PARALLEL_MIN_BYTES: usize = 4 << 20;
 
-/// Read the significant records of a file: comments (`#`, also indented) and blank lines are
-/// skipped, fields are trimmed.
-fn read_records(path: &Path, file: &str) -> Result<Vec<Record>, DataError> {
-    let bytes = std::fs::read(path).map_err(|source| DataError::Io {
-        file: file.to_string(),
-        source,
-    })?;
-    let bytes = bytes.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(&bytes);
-    let mut reader = ::csv::ReaderBuilder::new()
+/// The chunk size of [`Parallel::Auto`] (fixed, so the chunks do not depend on the thread count).
+pub const CHUNK_BYTES: usize = 1 << 20;
+
+/// The CSV reader of every parse: no header, any number of fields per record, `#` comments.
+/// Fields are trimmed by [`field`], not by the reader (its trimming copies every record).
+fn reader(bytes: &[u8]) -> ::csv::Reader<&[u8]> {
+    ::csv::ReaderBuilder::new()
         .has_headers(false)
         .flexible(true)
         .comment(Some(b'#'))
-        .trim(::csv::Trim::All)
-        .from_reader(bytes);
-    let mut out = Vec::new();
-    let mut record = ::csv::ByteRecord::new();
+        .from_reader(bytes)
+}
+
+/// Field `i` of a record, trimmed of ASCII whitespace (as the `csv` crate's `Trim::All`). The
+/// records given to the visitor of [`scan`] are valid UTF-8, so the text is never lost.
+fn field(rec: &::csv::ByteRecord, i: usize) -> &str {
+    std::str::from_utf8(rec.get(i).unwrap_or_default().trim_ascii()).unwrap_or_default()
+}
+
+/// Visit the significant records of `bytes`, a part of `file` that starts at the start of a
+/// record on line `line0`: comment lines (`#`, also indented) and blank lines are skipped, every
+/// field of a visited record is valid UTF-8 (else a [`DataError::Format`] naming the line and
+/// the column). `visit(line, record)` returns `false` to stop. Returns the byte offset (in
+/// `bytes`) and the line just past the last record read.
+fn scan(
+    bytes: &[u8],
+    line0: u64,
+    file: &str,
+    mut visit: impl FnMut(u64, &::csv::ByteRecord) -> Result<bool, DataError>,
+) -> Result<(usize, u64), DataError> {
+    let mut reader = reader(bytes);
+    let mut rec = ::csv::ByteRecord::new();
+    // lines of the reader (counted from 1) to lines of the file
+    let shift = |l: u64| l.saturating_add(line0).saturating_sub(1);
     loop {
-        match reader.read_byte_record(&mut record) {
+        match reader.read_byte_record(&mut rec) {
             Ok(false) => break,
             Ok(true) => {}
             Err(e) => {
-                let line = e.position().map(|p| p.line()).unwrap_or(0);
+                let line = e.position().map(|p| shift(p.line())).unwrap_or(0);
                 return Err(DataError::Format {
                     file: file.to_string(),
                     line,
@@ -381,23 +403,20 @@ fn read_records(path: &Path, file: &str) -> Result<Vec<Record>, DataError> {
         }
         // The reader's position is where the previous record ended, before any skipped comment
         // or blank lines: move on to the line where this record starts.
-        let line = record
+        let line = rec
             .position()
-            .map(|p| start_line(bytes, p.byte(), p.line()))
+            .map(|p| shift(start_line(bytes, p.byte(), p.line())))
             .unwrap_or(0);
-        if record.iter().all(|f| f.is_empty()) || record.get(0).is_some_and(|f| f.starts_with(b"#"))
+        if rec.iter().all(|f| f.trim_ascii().is_empty())
+            || rec
+                .get(0)
+                .is_some_and(|f| f.trim_ascii().starts_with(b"#"))
         {
             continue;
         }
-        let mut text = String::with_capacity(record.as_slice().len());
-        let mut ends = Vec::with_capacity(record.len());
-        for (i, f) in record.iter().enumerate() {
-            match std::str::from_utf8(f) {
-                Ok(s) => {
-                    text.push_str(s);
-                    ends.push(text.len());
-                }
-                Err(_) => {
+        if !rec.as_slice().is_ascii() {
+            for (i, f) in rec.iter().enumerate() {
+                if std::str::from_utf8(f).is_err() {
                     return Err(DataError::Format {
                         file: file.to_string(),
                         line,
@@ -407,9 +426,15 @@ fn read_records(path: &Path, file: &str) -> Result<Vec<Record>, DataError> {
                 }
             }
         }
-        out.push(Record { line, text, ends });
+        if !visit(line, &rec)? {
+            break;
+        }
     }
-    Ok(out)
+    let p = reader.position();
+    Ok((
+        usize::try_from(p.byte()).unwrap_or(bytes.len()),
+        shift(p.line()),
+    ))
 }
 
 /// The line at which a record starts, given where the previous one ended: skip the empty lines
@@ -431,20 +456,18 @@ fn start_line(bytes: &[u8], byte: u64, mut line: u64) -> u64 {
     line
 }
 
-/// A parsed row.
-struct Row {
-    q: Vec<f64>,
-    series: Option<String>,
-    xyz: Option<[f64; 3]>,
-    payload: Option<f64>,
-}
-
-fn number(ctx: &Ctx<'_>, rec: &Record, layout: &Layout, col: usize) -> Result<f64, DataError> {
-    let text = rec.field(col);
+fn number(
+    ctx: &Ctx<'_>,
+    rec: &::csv::ByteRecord,
+    line: u64,
+    layout: &Layout,
+    col: usize,
+) -> Result<f64, DataError> {
+    let text = field(rec, col);
     let err_ctx = || {
         (
             ctx.file.clone(),
-            rec.line,
+            line,
             layout.names[col].clone(),
             crate::input::shorten(text),
         )
@@ -478,18 +501,77 @@ fn fmt_num(v: f64) -> String {
     if s == "-0" { "0".into() } else { s.to_string() }
 }
 
-fn parse_row(ctx: &Ctx<'_>, rec: &Record, layout: &Layout) -> Result<Row, DataError> {
+/// The values of a row besides its joints (the joints go to the caller's buffer).
+struct Extra<'r> {
+    series: Option<&'r str>,
+    xyz: Option<[f64; 3]>,
+    payload: Option<f64>,
+}
+
+/// Parse one record into `q` (its joint values, SI, model order, appended; nothing appended on
+/// an error) and its other values.
+fn parse_row<'r>(
+    ctx: &Ctx<'_>,
+    rec: &'r ::csv::ByteRecord,
+    line: u64,
+    layout: &Layout,
+    q: &mut Vec<f64>,
+) -> Result<Extra<'r>, DataError> {
     if rec.len() != layout.width {
         return Err(DataError::ColumnCount {
             file: ctx.file.clone(),
-            line: rec.line,
+            line,
             expected: layout.width,
             got: rec.len(),
         });
     }
-    let mut q = Vec::with_capacity(layout.joints.len());
+    let start = q.len();
+    let row = parse_joints(ctx, rec, line, layout, q).and_then(|()| {
+        let series = match layout.series {
+            Some(col) if field(rec, col).is_empty() => {
+                return Err(DataError::EmptySeries {
+                    file: ctx.file.clone(),
+                    line,
+                });
+            }
+            Some(col) => Some(field(rec, col)),
+            None => None,
+        };
+        let xyz = match layout.xyz {
+            Some(cols) => {
+                let mut p = [0.0; 3];
+                for (k, &c) in cols.iter().enumerate() {
+                    p[k] = number(ctx, rec, line, layout, c)? * ctx.opts.length_unit;
+                }
+                Some(p)
+            }
+            None => None,
+        };
+        let payload = layout
+            .payload
+            .map(|c| number(ctx, rec, line, layout, c))
+            .transpose()?;
+        Ok(Extra {
+            series,
+            xyz,
+            payload,
+        })
+    });
+    if row.is_err() {
+        q.truncate(start);
+    }
+    row
+}
+
+fn parse_joints(
+    ctx: &Ctx<'_>,
+    rec: &::csv::ByteRecord,
+    line: u64,
+    layout: &Layout,
+    q: &mut Vec<f64>,
+) -> Result<(), DataError> {
     for (j, &col) in layout.joints.iter().enumerate() {
-        let raw = number(ctx, rec, layout, col)?;
+        let raw = number(ctx, rec, line, layout, col)?;
         let scale = ctx.joint_scale(j);
         let v = raw * scale;
         if let Some(&(lo, hi)) = ctx.limits.get(j) {
@@ -502,7 +584,7 @@ fn parse_row(ctx: &Ctx<'_>, rec: &Record, layout: &Layout) -> Result<Row, DataEr
             if let Some((upper, limit)) = out {
                 return Err(DataError::OutOfLimits {
                     file: ctx.file.clone(),
-                    line: rec.line,
+                    line,
                     column: layout.names[col].clone(),
                     joint: ctx.joint_names[j].clone(),
                     value: raw,
@@ -514,86 +596,170 @@ fn parse_row(ctx: &Ctx<'_>, rec: &Record, layout: &Layout) -> Result<Row, DataEr
         }
         q.push(v);
     }
-    let series = match layout.series {
-        Some(col) if rec.field(col).is_empty() => {
-            return Err(DataError::EmptySeries {
-                file: ctx.file.clone(),
-                line: rec.line,
-            });
-        }
-        Some(col) => Some(rec.field(col).to_string()),
-        None => None,
-    };
-    let xyz = match layout.xyz {
-        Some(cols) => {
-            let mut p = [0.0; 3];
-            for (k, &c) in cols.iter().enumerate() {
-                p[k] = number(ctx, rec, layout, c)? * ctx.opts.length_unit;
-            }
-            Some(p)
-        }
-        None => None,
-    };
-    let payload = layout
-        .payload
-        .map(|c| number(ctx, rec, layout, c))
-        .transpose()?;
-    Ok(Row {
-        q,
-        series,
-        xyz,
-        payload,
-    })
+    Ok(())
 }
 
-/// Parse all data records of one file into `data`, honouring `skip_invalid`.
-fn parse_rows(
+/// The rows of one chunk of a file's data rows.
+#[derive(Default)]
+struct Part {
+    q: crate::data::JointRows,
+    origin: kincal_plugin_sdk::Origins,
+    series: kincal_plugin_sdk::Series,
+    xyz: [Vec<f64>; 3],
+    payload: Vec<f64>,
+    warnings: Vec<String>,
+    /// Significant records seen (parsed or skipped).
+    records: usize,
+    skipped: usize,
+}
+
+/// Parse the data records of `bytes` (a chunk starting at a record start on line `line0`),
+/// honouring `skip_invalid`. The error is the first fatal one of the chunk.
+fn parse_chunk(
     ctx: &Ctx<'_>,
-    records: &[Record],
     layout: &Layout,
     fixed_series: Option<&str>,
+    bytes: &[u8],
+    line0: u64,
+) -> Result<Part, DataError> {
+    let mut part = Part::default();
+    let mut q = Vec::with_capacity(layout.joints.len());
+    scan(bytes, line0, &ctx.file, |line, rec| {
+        part.records += 1;
+        q.clear();
+        match parse_row(ctx, rec, line, layout, &mut q) {
+            Ok(row) => {
+                part.q.push(&q);
+                part.origin.push_line(&ctx.file, line);
+                if let Some(s) = fixed_series.or(row.series) {
+                    part.series.push(s);
+                }
+                if let Some(p) = row.xyz {
+                    for k in 0..3 {
+                        part.xyz[k].push(p[k]);
+                    }
+                }
+                if let Some(m) = row.payload {
+                    part.payload.push(m);
+                }
+            }
+            Err(e) if ctx.opts.skip_invalid && e.is_row_error() => {
+                part.skipped += 1;
+                part.warnings.push(format!("{e}; row skipped"));
+            }
+            Err(e) => return Err(e),
+        }
+        Ok(true)
+    })?;
+    Ok(part)
+}
+
+/// Where a file's data rows start: byte offset and line.
+#[derive(Clone, Copy)]
+struct Body {
+    start: usize,
+    line: u64,
+}
+
+/// The chunks of `bytes[body.start..]` for `parallel`: `(start, end)` byte ranges, each but the
+/// last ending just after a `\n`, so that each starts at a record start (the file has no quote
+/// character in them, see [`parse_rows`]).
+fn chunks(bytes: &[u8], body: Body, parallel: Parallel) -> Vec<(usize, usize)> {
+    let data = &bytes[body.start.min(bytes.len())..];
+    let target = match parallel {
+        Parallel::Never => return vec![(body.start, bytes.len())],
+        Parallel::Auto if data.len() < PARALLEL_MIN_BYTES => {
+            return vec![(body.start, bytes.len())];
+        }
+        Parallel::Auto => CHUNK_BYTES,
+        Parallel::ChunkBytes(n) => n.max(1),
+    };
+    if data.contains(&b'"') {
+        // a quoted field may hold a line end: only the sequential reader knows
+        return vec![(body.start, bytes.len())];
+    }
+    let mut out = Vec::new();
+    let mut a = body.start.min(bytes.len());
+    while a < bytes.len() {
+        let from = a.saturating_add(target - 1).min(bytes.len());
+        let b = bytes[from..]
+            .iter()
+            .position(|&c| c == b'\n')
+            .map_or(bytes.len(), |i| from + i + 1);
+        out.push((a, b));
+        a = b;
+    }
+    if out.is_empty() {
+        out.push((a, bytes.len()));
+    }
+    out
+}
+
+/// Parse all data records of one file (`bytes[body.start..]`) into `data`, honouring
+/// `skip_invalid`: chunks as [`chunks`] cuts them, in parallel, joined in file order; the error
+/// is the first one in file order (a later chunk's rows are parsed but dropped).
+fn parse_rows(
+    ctx: &Ctx<'_>,
+    bytes: &[u8],
+    body: Body,
+    layout: &Layout,
+    fixed_series: Option<&str>,
+    parallel: Parallel,
     data: &mut JointData,
 ) -> Result<(), DataError> {
-    if records.is_empty() {
+    use rayon::prelude::*;
+    let ranges = chunks(bytes, body, parallel);
+    let parts: Vec<Result<Part, DataError>> = if ranges.len() == 1 {
+        let (a, b) = ranges[0];
+        vec![parse_chunk(ctx, layout, fixed_series, &bytes[a..b], body.line)]
+    } else {
+        // the line each chunk starts on: newlines before it, counted in parallel
+        let newlines: Vec<u64> = ranges
+            .par_iter()
+            .map(|&(a, b)| bytes[a..b].iter().filter(|&&c| c == b'\n').count() as u64)
+            .collect();
+        let mut lines = Vec::with_capacity(ranges.len());
+        let mut line = body.line;
+        for n in newlines {
+            lines.push(line);
+            line = line.saturating_add(n);
+        }
+        ranges
+            .par_iter()
+            .zip(lines)
+            .map(|(&(a, b), line)| parse_chunk(ctx, layout, fixed_series, &bytes[a..b], line))
+            .collect()
+    };
+    let mut records = 0;
+    let mut skipped = 0;
+    let mut q = crate::data::JointRows::default();
+    let mut xyz: [Vec<f64>; 3] = Default::default();
+    let mut payload = Vec::new();
+    for part in parts {
+        let part = part?;
+        records += part.records;
+        skipped += part.skipped;
+        data.warnings.extend(part.warnings);
+        q.append(&part.q);
+        data.table.origin.append(&part.origin);
+        data.table.series.append(&part.series);
+        for k in 0..3 {
+            xyz[k].extend_from_slice(&part.xyz[k]);
+        }
+        payload.extend_from_slice(&part.payload);
+    }
+    if records == 0 {
         return Err(DataError::Empty {
             file: ctx.file.clone(),
         });
     }
-    let mut skipped = 0;
-    let mut xyz: [Vec<f64>; 3] = Default::default();
-    let mut payload = Vec::new();
-    for rec in records {
-        match parse_row(ctx, rec, layout) {
-            Ok(row) => {
-                data.q.push(&row.q);
-                data.table.origin.push_line(&ctx.file, rec.line);
-                if let Some(s) = fixed_series {
-                    data.table.series.push(s);
-                } else if let Some(s) = row.series {
-                    data.table.series.push(&s);
-                }
-                if let Some(p) = row.xyz {
-                    for k in 0..3 {
-                        xyz[k].push(p[k]);
-                    }
-                }
-                if let Some(m) = row.payload {
-                    payload.push(m);
-                }
-            }
-            Err(e) if ctx.opts.skip_invalid && e.is_row_error() => {
-                skipped += 1;
-                data.warnings.push(format!("{e}; row skipped"));
-            }
-            Err(e) => return Err(e),
-        }
-    }
-    if skipped == records.len() {
+    if skipped == records {
         return Err(DataError::NoValidRows {
             file: ctx.file.clone(),
             skipped,
         });
     }
+    data.q = q;
     data.table.rows = data.q.len();
     if layout.xyz.is_some() {
         for (name, v) in ["x", "y", "z"].into_iter().zip(xyz) {
@@ -606,6 +772,20 @@ fn parse_rows(
     Ok(())
 }
 
+/// Read a file, without a UTF-8 byte order mark: the bytes and where they start.
+fn read_file(path: &Path, file: &str) -> Result<(Vec<u8>, usize), DataError> {
+    let bytes = std::fs::read(path).map_err(|source| DataError::Io {
+        file: file.to_string(),
+        source,
+    })?;
+    let start = if bytes.starts_with(b"\xEF\xBB\xBF") {
+        3
+    } else {
+        0
+    };
+    Ok((bytes, start))
+}
+
 /// Load a CSV file with a header: one column per joint, named by the model's joint names in any
 /// order; an optional `series` column (any label, text or number); optional numeric `x`, `y`, `z`
 /// (lengths, converted with `length_unit`; all three or none) and `payload` (kg, unchanged)
@@ -614,21 +794,45 @@ fn parse_rows(
 /// `limits` are the joints' `(lower, upper)` limits in SI, in model order (or empty for none).
 /// A value outside its limit is an error naming the file, the line, the joint, the value and the
 /// limit in the file's units (or, with `skip_invalid`, a skipped row and a warning).
+///
+/// Large files are parsed in parallel ([`Parallel::Auto`]); [`load_csv_with`] chooses.
 pub fn load_csv(
     path: &Path,
     joint_names: &[String],
     limits: &[(Option<f64>, Option<f64>)],
     opts: &CsvOptions,
 ) -> Result<JointData, DataError> {
+    load_csv_with(path, joint_names, limits, opts, Parallel::Auto)
+}
+
+/// [`load_csv`] with a choice of [`Parallel`] (the same result for every choice).
+///
+/// The errors come in this order: the arguments, reading the file, the header, then the first
+/// bad data row in file order (a row that is not UTF-8 is an error even with `skip_invalid`).
+pub fn load_csv_with(
+    path: &Path,
+    joint_names: &[String],
+    limits: &[(Option<f64>, Option<f64>)],
+    opts: &CsvOptions,
+    parallel: Parallel,
+) -> Result<JointData, DataError> {
     let file = path.display().to_string();
     check_args(file.clone(), joint_names, limits, opts)?;
-    let records = read_records(path, &file)?;
-    let Some((header, rows)) = records.split_first() else {
+    let (bytes, bom) = read_file(path, &file)?;
+    let mut header_line = 0;
+    let mut names: Option<Vec<String>> = None;
+    let (end, body_line) = scan(&bytes[bom..], 1, &file, |line, rec| {
+        header_line = line;
+        names = Some((0..rec.len()).map(|i| field(rec, i).to_string()).collect());
+        Ok(false)
+    })?;
+    let Some(names) = names else {
         return Err(DataError::Empty { file });
     };
-    let names: Vec<String> = (0..header.len())
-        .map(|i| header.field(i).to_string())
-        .collect();
+    let body = Body {
+        start: bom + end,
+        line: body_line,
+    };
     let find = |want: &str| -> Result<Option<usize>, DataError> {
         let mut hits = names
             .iter()
@@ -639,7 +843,7 @@ pub fn load_csv(
         if hits.next().is_some() {
             return Err(DataError::DuplicateColumn {
                 file: file.clone(),
-                line: header.line,
+                line: header_line,
                 column: want.to_string(),
             });
         }
@@ -652,7 +856,7 @@ pub fn load_csv(
             None => {
                 return Err(DataError::MissingJoint {
                     file: file.clone(),
-                    line: header.line,
+                    line: header_line,
                     joint: joint.clone(),
                     columns: names.clone(),
                 });
@@ -673,7 +877,7 @@ pub fn load_csv(
                 .collect();
             return Err(DataError::Header {
                 file,
-                line: header.line,
+                line: header_line,
                 message: format!(
                     "columns `x`, `y`, `z` go together; missing {}",
                     list(&missing)
@@ -702,7 +906,7 @@ pub fn load_csv(
     if !ignored.is_empty() {
         data.warnings.push(format!(
             "{file}:{}: ignoring column(s) {} (neither a joint of the model nor series, x, y, z, payload)",
-            header.line,
+            header_line,
             list(&ignored)
         ));
     }
@@ -731,18 +935,29 @@ pub fn load_csv(
         limits,
         opts,
     };
-    parse_rows(&ctx, rows, &layout, None, &mut data)?;
+    parse_rows(&ctx, &bytes, body, &layout, None, parallel, &mut data)?;
     Ok(data)
 }
 
 /// Load headerless per-series files (the MUKCa layout): each file is one series, named by the
 /// given name; each row holds exactly `joint_names.len()` numeric columns in model joint order.
-/// Units, limits and `skip_invalid` as for [`load_csv`].
+/// Units, limits and `skip_invalid` as for [`load_csv`]; large files are parsed in parallel.
 pub fn load_series_files(
     files: &[(String, PathBuf)],
     joint_names: &[String],
     limits: &[(Option<f64>, Option<f64>)],
     opts: &CsvOptions,
+) -> Result<JointData, DataError> {
+    load_series_files_with(files, joint_names, limits, opts, Parallel::Auto)
+}
+
+/// [`load_series_files`] with a choice of [`Parallel`] (the same result for every choice).
+pub fn load_series_files_with(
+    files: &[(String, PathBuf)],
+    joint_names: &[String],
+    limits: &[(Option<f64>, Option<f64>)],
+    opts: &CsvOptions,
+    parallel: Parallel,
 ) -> Result<JointData, DataError> {
     if files.is_empty() {
         return Err(DataError::Options {
@@ -760,7 +975,11 @@ pub fn load_series_files(
                 message: "the series name is empty".into(),
             });
         }
-        let records = read_records(path, &file)?;
+        let (bytes, bom) = read_file(path, &file)?;
+        let body = Body {
+            start: bom,
+            line: 1,
+        };
         let layout = Layout {
             joints: (0..joint_names.len()).collect(),
             series: None,
@@ -783,7 +1002,7 @@ pub fn load_series_files(
             limits,
             opts,
         };
-        parse_rows(&ctx, &records, &layout, Some(name), &mut data)?;
+        parse_rows(&ctx, &bytes, body, &layout, Some(name), parallel, &mut data)?;
         parts.push(data);
     }
     Ok(concat(parts))
