@@ -356,8 +356,8 @@ pub const PARALLEL_MIN_BYTES: usize = 4 << 20;
 /// The chunk size of [`Parallel::Auto`] (fixed, so the chunks do not depend on the thread count).
 pub const CHUNK_BYTES: usize = 1 << 20;
 
-/// The CSV reader of every parse: no header, any number of fields per record, `#` comments.
-/// Fields are trimmed by [`field`], not by the reader (its trimming copies every record).
+/// The CSV reader of [`scan_csv`]: no header, any number of fields per record, `#` comments.
+/// Fields are trimmed by [`trimmed`], not by the reader (its trimming copies every record).
 fn reader(bytes: &[u8]) -> ::csv::Reader<&[u8]> {
     ::csv::ReaderBuilder::new()
         .has_headers(false)
@@ -366,25 +366,170 @@ fn reader(bytes: &[u8]) -> ::csv::Reader<&[u8]> {
         .from_reader(bytes)
 }
 
-/// Field `i` of a record, trimmed of ASCII whitespace (as the `csv` crate's `Trim::All`). The
-/// records given to the visitor of [`scan`] are valid UTF-8, so the text is never lost.
-fn field(rec: &::csv::ByteRecord, i: usize) -> &str {
-    std::str::from_utf8(rec.get(i).unwrap_or_default().trim_ascii()).unwrap_or_default()
+/// The trimmed fields of one significant record (valid UTF-8), borrowed from the scanner.
+struct Fields<'r> {
+    /// The record's text: the fields concatenated (CSV reader) or the line (fast splitter).
+    text: &'r str,
+    /// Byte range of each field in `text`, trimmed of ASCII whitespace (as the `csv` crate's
+    /// `Trim::All`).
+    ranges: &'r [(usize, usize)],
+}
+
+impl<'r> Fields<'r> {
+    fn len(&self) -> usize {
+        self.ranges.len()
+    }
+
+    /// Field `i` (empty past the end; the ranges are char boundaries, see [`significant`]).
+    fn get(&self, i: usize) -> &'r str {
+        self.ranges
+            .get(i)
+            .and_then(|&(a, b)| self.text.get(a..b))
+            .unwrap_or_default()
+    }
+}
+
+/// Trim `bytes[a..b]` of ASCII whitespace: the trimmed range.
+fn trimmed(bytes: &[u8], a: usize, b: usize) -> (usize, usize) {
+    let f = &bytes[a..b];
+    let lead = f.len() - f.trim_ascii_start().len();
+    let trail = f.len() - f.trim_ascii_end().len();
+    if lead == f.len() {
+        (a, a)
+    } else {
+        (a + lead, b - trail)
+    }
+}
+
+/// The checks of every record: `None` for a blank record (every field empty) or a comment
+/// (the first field starts with `#`), else the record as [`Fields`] after its UTF-8 check
+/// (a [`DataError::Format`] naming the line and the first bad column).
+fn significant<'r>(
+    bytes: &'r [u8],
+    ranges: &'r [(usize, usize)],
+    line: u64,
+    file: &str,
+) -> Result<Option<Fields<'r>>, DataError> {
+    if ranges.iter().all(|&(a, b)| a == b)
+        || ranges
+            .first()
+            .is_some_and(|&(a, b)| bytes[a..b].starts_with(b"#"))
+    {
+        return Ok(None);
+    }
+    let bad = |column: String| DataError::Format {
+        file: file.to_string(),
+        line,
+        column,
+        message: "the text is not valid UTF-8".into(),
+    };
+    if !bytes.is_ascii() {
+        // every field on its own: a character cut by a delimiter is an error too
+        for (i, &(a, b)) in ranges.iter().enumerate() {
+            if std::str::from_utf8(&bytes[a..b]).is_err() {
+                return Err(bad((i + 1).to_string()));
+            }
+        }
+    }
+    match std::str::from_utf8(bytes) {
+        Ok(text) => Ok(Some(Fields { text, ranges })),
+        Err(_) => Err(bad("-".into())),
+    }
 }
 
 /// Visit the significant records of `bytes`, a part of `file` that starts at the start of a
 /// record on line `line0`: comment lines (`#`, also indented) and blank lines are skipped, every
 /// field of a visited record is valid UTF-8 (else a [`DataError::Format`] naming the line and
-/// the column). `visit(line, record)` returns `false` to stop. Returns the byte offset (in
+/// the column). `visit(line, fields)` returns `false` to stop. Returns the byte offset (in
 /// `bytes`) and the line just past the last record read.
+///
+/// Text without a quote character whose every `\r` ends a line (`\r\n`) goes through a line
+/// splitter (the records of the `csv` reader's grammar are then exactly the lines cut at
+/// commas; `tests::fast_splitter_equals_csv_reader` checks it on random text), other text
+/// through the `csv` reader.
 fn scan(
     bytes: &[u8],
     line0: u64,
     file: &str,
-    mut visit: impl FnMut(u64, &::csv::ByteRecord) -> Result<bool, DataError>,
+    visit: impl FnMut(u64, &Fields<'_>) -> Result<bool, DataError>,
+) -> Result<(usize, u64), DataError> {
+    if plain(bytes) {
+        scan_lines(bytes, line0, file, visit)
+    } else {
+        scan_csv(bytes, line0, file, visit)
+    }
+}
+
+/// True if `bytes` has no quote character and every `\r` is followed by `\n`.
+fn plain(bytes: &[u8]) -> bool {
+    memchr::memchr(b'"', bytes).is_none()
+        && memchr::memchr_iter(b'\r', bytes).all(|i| bytes.get(i + 1) == Some(&b'\n'))
+}
+
+/// [`scan`] of [`plain`] text: every line (cut at `\n`, without its `\r`) that is not empty and
+/// does not start with `#` is a record of the fields between its commas. One pass over the
+/// commas and line ends (`memchr2`).
+fn scan_lines(
+    bytes: &[u8],
+    line0: u64,
+    file: &str,
+    mut visit: impl FnMut(u64, &Fields<'_>) -> Result<bool, DataError>,
+) -> Result<(usize, u64), DataError> {
+    let mut ends: Vec<usize> = Vec::new();
+    let mut ranges: Vec<(usize, usize)> = Vec::new();
+    let mut start = 0;
+    let mut line = line0;
+    let mut record = |start: usize, end: usize, ends: &[usize], line: u64| {
+        // the line without its `\r`; the commas before `end` cut it into fields
+        let end = if end > start && bytes[end - 1] == b'\r' {
+            end - 1
+        } else {
+            end
+        };
+        let text = &bytes[start..end];
+        if text.is_empty() || text[0] == b'#' {
+            return Ok(true);
+        }
+        ranges.clear();
+        let mut a = 0;
+        for &c in ends {
+            ranges.push(trimmed(text, a, c - start));
+            a = c - start + 1;
+        }
+        ranges.push(trimmed(text, a, text.len()));
+        match significant(text, &ranges, line, file)? {
+            Some(fields) => visit(line, &fields),
+            None => Ok(true),
+        }
+    };
+    for i in memchr::memchr2_iter(b',', b'\n', bytes) {
+        if bytes[i] == b',' {
+            ends.push(i);
+            continue;
+        }
+        if !record(start, i, &ends, line)? {
+            return Ok((i + 1, line + 1));
+        }
+        ends.clear();
+        start = i + 1;
+        line += 1;
+    }
+    if start < bytes.len() && !record(start, bytes.len(), &ends, line)? {
+        return Ok((bytes.len(), line));
+    }
+    Ok((bytes.len(), line))
+}
+
+/// [`scan`] with the `csv` reader (quotes, lone `\r` line ends).
+fn scan_csv(
+    bytes: &[u8],
+    line0: u64,
+    file: &str,
+    mut visit: impl FnMut(u64, &Fields<'_>) -> Result<bool, DataError>,
 ) -> Result<(usize, u64), DataError> {
     let mut reader = reader(bytes);
     let mut rec = ::csv::ByteRecord::new();
+    let mut ranges: Vec<(usize, usize)> = Vec::new();
     // lines of the reader (counted from 1) to lines of the file
     let shift = |l: u64| l.saturating_add(line0).saturating_sub(1);
     loop {
@@ -407,26 +552,12 @@ fn scan(
             .position()
             .map(|p| shift(start_line(bytes, p.byte(), p.line())))
             .unwrap_or(0);
-        if rec.iter().all(|f| f.trim_ascii().is_empty())
-            || rec
-                .get(0)
-                .is_some_and(|f| f.trim_ascii().starts_with(b"#"))
+        let text = rec.as_slice();
+        ranges.clear();
+        ranges.extend((0..rec.len()).filter_map(|i| rec.range(i)).map(|r| trimmed(text, r.start, r.end)));
+        if let Some(fields) = significant(text, &ranges, line, file)?
+            && !visit(line, &fields)?
         {
-            continue;
-        }
-        if !rec.as_slice().is_ascii() {
-            for (i, f) in rec.iter().enumerate() {
-                if std::str::from_utf8(f).is_err() {
-                    return Err(DataError::Format {
-                        file: file.to_string(),
-                        line,
-                        column: (i + 1).to_string(),
-                        message: "the text is not valid UTF-8".into(),
-                    });
-                }
-            }
-        }
-        if !visit(line, &rec)? {
             break;
         }
     }
@@ -458,12 +589,12 @@ fn start_line(bytes: &[u8], byte: u64, mut line: u64) -> u64 {
 
 fn number(
     ctx: &Ctx<'_>,
-    rec: &::csv::ByteRecord,
+    rec: &Fields<'_>,
     line: u64,
     layout: &Layout,
     col: usize,
 ) -> Result<f64, DataError> {
-    let text = field(rec, col);
+    let text = rec.get(col);
     let err_ctx = || {
         (
             ctx.file.clone(),
@@ -512,7 +643,7 @@ struct Extra<'r> {
 /// an error) and its other values.
 fn parse_row<'r>(
     ctx: &Ctx<'_>,
-    rec: &'r ::csv::ByteRecord,
+    rec: &Fields<'r>,
     line: u64,
     layout: &Layout,
     q: &mut Vec<f64>,
@@ -528,13 +659,13 @@ fn parse_row<'r>(
     let start = q.len();
     let row = parse_joints(ctx, rec, line, layout, q).and_then(|()| {
         let series = match layout.series {
-            Some(col) if field(rec, col).is_empty() => {
+            Some(col) if rec.get(col).is_empty() => {
                 return Err(DataError::EmptySeries {
                     file: ctx.file.clone(),
                     line,
                 });
             }
-            Some(col) => Some(field(rec, col)),
+            Some(col) => Some(rec.get(col)),
             None => None,
         };
         let xyz = match layout.xyz {
@@ -565,7 +696,7 @@ fn parse_row<'r>(
 
 fn parse_joints(
     ctx: &Ctx<'_>,
-    rec: &::csv::ByteRecord,
+    rec: &Fields<'_>,
     line: u64,
     layout: &Layout,
     q: &mut Vec<f64>,
@@ -821,9 +952,10 @@ pub fn load_csv_with(
     let (bytes, bom) = read_file(path, &file)?;
     let mut header_line = 0;
     let mut names: Option<Vec<String>> = None;
-    let (end, body_line) = scan(&bytes[bom..], 1, &file, |line, rec| {
+    // the header with the reader of any CSV: it reads no further
+    let (end, body_line) = scan_csv(&bytes[bom..], 1, &file, |line, rec| {
         header_line = line;
-        names = Some((0..rec.len()).map(|i| field(rec, i).to_string()).collect());
+        names = Some((0..rec.len()).map(|i| rec.get(i).to_string()).collect());
         Ok(false)
     })?;
     let Some(names) = names else {
