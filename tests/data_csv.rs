@@ -275,3 +275,275 @@ fn mukca_panda_1_front_both_holes_are_two_series() {
         .to_string();
     assert!(e.contains("hole_0.csv:1: expected 6 columns, got 7"), "{e}");
 }
+
+// ---- the chunked parallel parse (issue 12) equals the sequential one ----
+
+use kincal::data::csv::{JointData, Parallel, load_csv_with, load_series_files_with};
+
+/// A small deterministic generator (xorshift64).
+struct Rng(u64);
+
+impl Rng {
+    fn next(&mut self) -> u64 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        self.0
+    }
+    fn below(&mut self, n: u64) -> u64 {
+        self.next() % n
+    }
+    fn angle(&mut self) -> f64 {
+        ((self.next() >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0) * 3.0
+    }
+}
+
+/// The rows a generated file holds: (line, series, joints, x y z, payload), the truth.
+type Truth = Vec<(u32, String, Vec<f64>, [f64; 3], f64)>;
+
+/// A header CSV of `rows` data rows with every kind of line between them: comments (also
+/// indented), blank and whitespace-only lines, CRLF and LF line ends, padded fields, an ignored
+/// column, and no line end after the last row when `open_end`.
+fn generated(rows: usize, seed: u64, open_end: bool) -> (String, Truth) {
+    let mut rng = Rng(seed);
+    let mut text = String::from("# generated\nj2, series ,j1,x,y,z,payload,note\r\n");
+    let mut line = 2u32;
+    let mut truth = Vec::new();
+    for r in 0..rows {
+        // something that is not a row, sometimes
+        for _ in 0..rng.below(3) {
+            line += 1;
+            text.push_str(
+                [
+                    "# comment, with, commas\n",
+                    "\n",
+                    "\r\n",
+                    "   \t \n",
+                    "  # indented comment\r\n",
+                    ",,,\n",
+                ][rng.below(6) as usize],
+            );
+        }
+        line += 1;
+        let q = vec![rng.angle(), rng.angle()];
+        let p = [rng.angle(), rng.angle(), rng.angle()];
+        let m = rng.below(5) as f64 * 0.5;
+        let series = format!("s{}", r / 7);
+        let pad = if rng.below(4) == 0 { "  " } else { "" };
+        text.push_str(&format!(
+            "{}{pad},{series},{}{pad},{},{},{},{m},note {r}",
+            q[1], q[0], p[0], p[1], p[2]
+        ));
+        let last = r + 1 == rows;
+        if !(last && open_end) {
+            text.push_str(if rng.below(2) == 0 { "\n" } else { "\r\n" });
+        }
+        truth.push((line, series, q, p, m));
+    }
+    (text, truth)
+}
+
+fn write(text: &[u8]) -> tempfile::NamedTempFile {
+    use std::io::Write;
+    let mut f = tempfile::NamedTempFile::new().unwrap();
+    f.write_all(text).unwrap();
+    f.flush().unwrap();
+    f
+}
+
+/// Equal, with the joint values and columns compared bit for bit.
+fn assert_same(a: &JointData, b: &JointData, what: &str) {
+    assert_eq!(a, b, "{what}");
+    let bits = |d: &JointData| -> Vec<u64> {
+        let mut v: Vec<u64> = d.q.as_flat().iter().map(|x| x.to_bits()).collect();
+        for c in d.table.columns.values() {
+            v.extend(c.iter().map(|x| x.to_bits()));
+        }
+        v
+    };
+    assert_eq!(bits(a), bits(b), "{what}: bits");
+    assert_eq!(a.table.origin.to_strings(), b.table.origin.to_strings(), "{what}");
+}
+
+const SETTINGS: [Parallel; 6] = [
+    Parallel::Auto,
+    Parallel::ChunkBytes(1),
+    Parallel::ChunkBytes(2),
+    Parallel::ChunkBytes(37),
+    Parallel::ChunkBytes(500),
+    Parallel::ChunkBytes(1 << 20),
+];
+
+#[test]
+fn chunked_parse_equals_sequential_and_the_truth() {
+    let j = names(&["j1", "j2"]);
+    for (seed, open_end) in [(1, false), (2, true), (3, false)] {
+        let (text, truth) = generated(300, seed, open_end);
+        let f = write(text.as_bytes());
+        let seq = load_csv_with(f.path(), &j, &[], &CsvOptions::default(), Parallel::Never).unwrap();
+        // the sequential parse against the generator's truth: lines, labels, exact values
+        assert_eq!(seq.table.rows, truth.len());
+        for (i, (line, series, q, p, m)) in truth.iter().enumerate() {
+            assert_eq!(seq.table.origin.get(i).unwrap().line, Some(*line), "row {i}");
+            assert_eq!(seq.table.series.get(i), Some(series.as_str()));
+            assert_eq!(seq.q[i], *q);
+            for (k, c) in ["x", "y", "z"].iter().enumerate() {
+                assert_eq!(seq.table.columns[*c][i].to_bits(), p[k].to_bits());
+            }
+            assert_eq!(seq.table.columns["payload"][i], *m);
+        }
+        assert_eq!(seq.warnings.len(), 1, "{:?}", seq.warnings);
+        for p in SETTINGS {
+            let par = load_csv_with(f.path(), &j, &[], &CsvOptions::default(), p).unwrap();
+            assert_same(&par, &seq, &format!("seed {seed}, {p:?}"));
+        }
+        // a byte order mark changes nothing but the bytes
+        let mut bom = b"\xEF\xBB\xBF".to_vec();
+        bom.extend_from_slice(text.as_bytes());
+        let g = write(&bom);
+        for p in [Parallel::Never, Parallel::ChunkBytes(1), Parallel::ChunkBytes(64)] {
+            let d = load_csv_with(g.path(), &j, &[], &CsvOptions::default(), p).unwrap();
+            assert_eq!(d.q, seq.q);
+            assert_eq!(d.table.series, seq.table.series);
+            let lines: Vec<Option<u32>> = d.table.origin.iter().map(|o| o.line).collect();
+            let want: Vec<Option<u32>> = seq.table.origin.iter().map(|o| o.line).collect();
+            assert_eq!(lines, want, "{p:?}");
+        }
+    }
+}
+
+#[test]
+fn chunked_errors_are_the_first_in_file_order() {
+    let j = names(&["j1", "j2"]);
+    let (text, truth) = generated(200, 7, false);
+    let mut lines: Vec<String> = text.split_inclusive('\n').map(str::to_string).collect();
+    // three bad rows far apart (different chunks): a non-number, a NaN, a short row
+    let bad = [(truth[40].0, "abc"), (truth[120].0, "nan"), (truth[180].0, "")];
+    for &(line, value) in &bad {
+        let l = &mut lines[line as usize - 1];
+        let end = if l.ends_with("\r\n") { "\r\n" } else { "\n" };
+        *l = if value.is_empty() {
+            format!("1.0{end}")
+        } else {
+            format!("{value},s,1,0,0,0,0,n{end}")
+        };
+    }
+    let f = write(lines.concat().as_bytes());
+    let want = format!("{}:{}:", f.path().display(), bad[0].0);
+    let strict = CsvOptions::default();
+    let seq = load_csv_with(f.path(), &j, &[], &strict, Parallel::Never)
+        .unwrap_err()
+        .to_string();
+    assert!(seq.starts_with(&want) && seq.contains("`abc` is not a number"), "{seq}");
+    let skip = CsvOptions {
+        skip_invalid: true,
+        ..Default::default()
+    };
+    let seq_skip = load_csv_with(f.path(), &j, &[], &skip, Parallel::Never).unwrap();
+    assert_eq!(seq_skip.table.rows, 197);
+    let warned: Vec<&String> = seq_skip.warnings.iter().skip(1).collect();
+    assert_eq!(warned.len(), 3, "{:?}", seq_skip.warnings);
+    for (w, (line, _)) in warned.iter().zip(bad) {
+        assert!(w.contains(&format!(":{line}: ")), "{w}");
+    }
+    for p in SETTINGS {
+        let e = load_csv_with(f.path(), &j, &[], &strict, p).unwrap_err().to_string();
+        assert_eq!(e, seq, "{p:?}");
+        let d = load_csv_with(f.path(), &j, &[], &skip, p).unwrap();
+        assert_same(&d, &seq_skip, &format!("{p:?}"));
+        assert_eq!(d.warnings, seq_skip.warnings, "{p:?}");
+    }
+    // a row that is not UTF-8 stops even a skipping load, at its line
+    let mut bytes = lines.concat().into_bytes();
+    let row = lines[..truth[150].0 as usize - 1].concat().len();
+    bytes[row] = 0xFF;
+    let g = write(&bytes);
+    let want = format!("{}:{}: column 1: the text is not valid UTF-8", g.path().display(), truth[150].0);
+    for p in [Parallel::Never, Parallel::ChunkBytes(1), Parallel::ChunkBytes(300)] {
+        let e = load_csv_with(g.path(), &j, &[], &skip, p).unwrap_err().to_string();
+        assert_eq!(e, want, "{p:?}");
+        // without skipping, the first error in file order is the bad number before it
+        let e = load_csv_with(g.path(), &j, &[], &strict, p).unwrap_err().to_string();
+        let g_name = g.path().display().to_string();
+        let f_name = f.path().display().to_string();
+        assert_eq!(e.replace(&g_name, &f_name), seq, "{p:?}");
+    }
+}
+
+#[test]
+fn quotes_and_lone_cr_fall_back_to_the_reader_and_agree() {
+    let j = names(&["j1"]);
+    // a quoted label holding line ends and commas: one record over three lines
+    let text = "series,j1\n\"a\nb, c\",1\ns,2\n\"q\",3\n";
+    let f = write(text.as_bytes());
+    let seq = load_csv_with(f.path(), &j, &[], &CsvOptions::default(), Parallel::Never).unwrap();
+    assert_eq!(seq.table.series, vec!["a\nb, c", "s", "q"]);
+    assert_eq!(seq.q, vec![vec![1.0], vec![2.0], vec![3.0]]);
+    // old Mac line ends (`\r` alone) and mixed ones
+    let mac = "j1\r1\r\r2\n3\r\n# c\r4\n\n5\r";
+    let g = write(mac.as_bytes());
+    let seq_mac = load_csv_with(g.path(), &j, &[], &CsvOptions::default(), Parallel::Never).unwrap();
+    assert_eq!(seq_mac.q, vec![vec![1.0], vec![2.0], vec![3.0], vec![5.0]]);
+    for p in SETTINGS {
+        let d = load_csv_with(f.path(), &j, &[], &CsvOptions::default(), p).unwrap();
+        assert_same(&d, &seq, &format!("{p:?}"));
+        let d = load_csv_with(g.path(), &j, &[], &CsvOptions::default(), p).unwrap();
+        assert_same(&d, &seq_mac, &format!("{p:?}"));
+    }
+}
+
+#[test]
+fn series_files_chunked_equal_sequential() {
+    let j = names(&["j1", "j2", "j3"]);
+    let mut rng = Rng(11);
+    let mut text = String::new();
+    for r in 0..400 {
+        if r % 9 == 0 {
+            text.push_str("# c\n\n");
+        }
+        text.push_str(&format!("{:e},{},{}\r\n", rng.angle(), rng.angle(), rng.angle()));
+    }
+    let f = write(text.as_bytes());
+    let files = vec![
+        ("a".to_string(), f.path().to_path_buf()),
+        ("b".to_string(), fixture("hole_b_bad.csv")),
+    ];
+    let skip = CsvOptions {
+        skip_invalid: true,
+        ..Default::default()
+    };
+    let seq = load_series_files_with(&files, &j, &[], &skip, Parallel::Never).unwrap();
+    assert_eq!(seq.table.rows, 402); // 400 + the 2 valid rows of hole_b_bad.csv
+    for p in SETTINGS {
+        let d = load_series_files_with(&files, &j, &[], &skip, p).unwrap();
+        assert_same(&d, &seq, &format!("{p:?}"));
+        assert_eq!(d.warnings, seq.warnings);
+    }
+}
+
+#[test]
+fn same_bits_for_any_thread_count() {
+    let j = names(&["j1", "j2"]);
+    // large enough for `Parallel::Auto` to cut it into chunks
+    let (text, truth) = generated(60_000, 5, true);
+    assert!(text.len() > kincal::data::csv::PARALLEL_MIN_BYTES);
+    let f = write(text.as_bytes());
+    let seq = load_csv_with(f.path(), &j, &[], &CsvOptions::default(), Parallel::Never).unwrap();
+    assert_eq!(seq.table.rows, truth.len());
+    assert_eq!(
+        seq.table.origin.get(truth.len() - 1).unwrap().line,
+        Some(truth[truth.len() - 1].0)
+    );
+    for threads in [1, 2, 3] {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        for p in [Parallel::Auto, Parallel::ChunkBytes(4096)] {
+            let d = pool
+                .install(|| load_csv_with(f.path(), &j, &[], &CsvOptions::default(), p))
+                .unwrap();
+            assert_same(&d, &seq, &format!("{threads} threads, {p:?}"));
+        }
+    }
+}

@@ -1501,6 +1501,99 @@ mod tests {
         );
     }
 
+    /// Every record [`scan`] visits: line and fields, or the error, as text.
+    fn visited(
+        scanner: fn(
+            &[u8],
+            u64,
+            &str,
+            &mut dyn FnMut(u64, &Fields<'_>) -> Result<bool, DataError>,
+        ) -> Result<(usize, u64), DataError>,
+        bytes: &[u8],
+        stop_after: usize,
+    ) -> (Vec<String>, Option<(usize, u64)>) {
+        let mut out = Vec::new();
+        let r = scanner(bytes, 5, "f", &mut |line, rec| {
+            let fields: Vec<&str> = (0..rec.len()).map(|i| rec.get(i)).collect();
+            out.push(format!("{line}: {fields:?}"));
+            Ok(out.len() < stop_after)
+        });
+        match r {
+            Ok(end) => (out, Some(end)),
+            Err(e) => {
+                out.push(e.to_string());
+                (out, None)
+            }
+        }
+    }
+
+    #[test]
+    fn fast_splitter_equals_csv_reader() {
+        fn lines(
+            b: &[u8],
+            l: u64,
+            f: &str,
+            v: &mut dyn FnMut(u64, &Fields<'_>) -> Result<bool, DataError>,
+        ) -> Result<(usize, u64), DataError> {
+            scan_lines(b, l, f, v)
+        }
+        fn reader(
+            b: &[u8],
+            l: u64,
+            f: &str,
+            v: &mut dyn FnMut(u64, &Fields<'_>) -> Result<bool, DataError>,
+        ) -> Result<(usize, u64), DataError> {
+            scan_csv(b, l, f, v)
+        }
+        // pieces of lines: everything the splitter has to agree with the reader on
+        let pieces: [&[u8]; 16] = [
+            b"1.5", b"-2e3", b"abc", b",", b",", b" ", b"\t", b"#", b"\n", b"\n", b"\r\n",
+            b"\xC3\xA9", b"\xC3", b"\xA9", b"\xFF", b"x y",
+        ];
+        let mut s: u64 = 0x2545_F491_4F6C_DD1D;
+        let mut checked = 0;
+        for case in 0..20_000 {
+            let mut text = Vec::new();
+            for _ in 0..(case % 40) {
+                s ^= s << 13;
+                s ^= s >> 7;
+                s ^= s << 17;
+                text.extend_from_slice(pieces[(s % pieces.len() as u64) as usize]);
+            }
+            assert!(plain(&text));
+            let stop = (s % 5) as usize + 1;
+            let (a, ea) = visited(lines, &text, usize::MAX);
+            let (b, eb) = visited(reader, &text, usize::MAX);
+            assert_eq!(a, b, "{:?}", String::from_utf8_lossy(&text));
+            // the line ends of both agree (the reader's may stop at a `\r` of `\r\n`)
+            if let (Some(ea), Some(eb)) = (ea, eb) {
+                assert_eq!(ea.1, eb.1, "{:?}", String::from_utf8_lossy(&text));
+            }
+            // a header read by the reader, the rest by the splitter from where the reader
+            // stopped (as `load_csv` does): the same as the reader alone, errors included
+            let (head, end) = visited(reader, &text, stop);
+            if let Some((p, l)) = end {
+                let shift = |r: String| -> String {
+                    let (pre, rest) = r.strip_prefix("f:").map_or(("", r.as_str()), |x| ("f:", x));
+                    match rest.split_once(':') {
+                        Some((n, f)) if n.parse::<u64>().is_ok() => {
+                            format!("{pre}{}:{f}", n.parse::<u64>().unwrap_or(0) + l - 5)
+                        }
+                        _ => r.clone(),
+                    }
+                };
+                let mut joined = head;
+                joined.extend(visited(lines, &text[p..], usize::MAX).0.into_iter().map(shift));
+                assert_eq!(joined, b, "{:?}", String::from_utf8_lossy(&text));
+                checked += 1;
+            }
+        }
+        assert!(checked > 1000, "{checked}");
+        // not plain: quotes, a lone CR
+        assert!(!plain(b"a,\"b\"\n") && !plain(b"a\rb\n") && !plain(b"a\r"));
+        assert!(plain(b"a\r\nb\n"));
+    }
+
     #[test]
     fn concat_mixed_parts_warns() {
         let with = load("series,j1,payload\ns,1,2\n", 1, &[], &CsvOptions::default()).unwrap();
