@@ -9,7 +9,11 @@
 //! Targets CSV: one column per joint (the seed of IK: the command the robot would get without
 //! compensation) and optionally `x, y, z` (m, base frame) and `roll, pitch, yaw` (rad,
 //! `Rz(yaw) Ry(pitch) Rx(roll)`). Without `x, y, z` the target is where the calibrated rigid
-//! model puts the tool at the joint values; without angles, its orientation there.
+//! model puts the tool at the joint values; without angles, its orientation there. With a
+//! nominal model ([`Nominal`], `--nominal FILE`), rows without `x, y, z` are joint targets of
+//! that model (e.g. programs taught or planned offline on the drawing's kinematics): the target
+//! is the nominal model's tool pose at the joint values, so the real robot goes where the
+//! program meant.
 
 use crate::extension::Applied;
 use crate::ik::{self, Target};
@@ -131,15 +135,81 @@ impl Compensator {
     }
 }
 
-/// `kincal compensate`: the joint commands of every row of `targets` as CSV (joint names).
+/// The nominal model whose joint targets are to be reached (`kincal compensate --nominal`).
+pub struct Nominal {
+    /// The model of the file.
+    pub model: KinematicModel,
+    /// Its parameters (the file's values, TCP set).
+    pub params: Vec<f64>,
+}
+
+impl Nominal {
+    /// Load a robot file (`*.dh.yaml`, `*.urdf`) as the nominal model of a result whose joints
+    /// are `joints`: the same joints in the same order, and a TCP from the file or `tool` (m,
+    /// flange frame; refused when neither gives one: the flange is not a tool).
+    pub fn load(
+        file: &Path,
+        tool: Option<[f64; 3]>,
+        base: Option<&str>,
+        tip: Option<&str>,
+        joints: &[String],
+    ) -> Result<Nominal, String> {
+        let name = file.display();
+        if let Some(t) = tool.filter(|t| !t.iter().all(|v| v.is_finite() && v.abs() <= 1e3)) {
+            return Err(format!("--tool {t:?}: not a TCP offset in metres"));
+        }
+        let opts = Options {
+            base: base.map(str::to_string),
+            tip: tip.map(str::to_string),
+            tool: tool.map(Vector3::from),
+            ..Options::default()
+        };
+        let loaded = load_model(file, &opts).map_err(|e| format!("--nominal {name}: {e}"))?;
+        if !loaded.file_has_tool && tool.is_none() {
+            return Err(format!(
+                "--nominal {name}: the file defines no TCP; give the tool your programs were \
+                 taught with as --tool X,Y,Z (m, flange frame)"
+            ));
+        }
+        if loaded.model.joint_names != joints {
+            return Err(format!(
+                "--nominal {name}: joints [{}] are not the calibrated model's [{}] (same joints in \
+                 the same order needed)",
+                loaded.model.joint_names.join(", "),
+                joints.join(", ")
+            ));
+        }
+        Ok(Nominal {
+            model: loaded.model,
+            params: loaded.params,
+        })
+    }
+
+    /// The nominal model's tool pose at `q` as a target for `axis_only` arms or full poses.
+    pub fn target(&self, q: &[f64], axis_only: bool) -> Target {
+        let pose = self.model.prepare(&self.params).pose(q);
+        Target {
+            position: pose.position,
+            rotation: pose.rotation,
+            axis_only,
+        }
+    }
+}
+
+/// `kincal compensate`: the joint commands of every row of `targets` as CSV (joint names);
+/// rows without `x, y, z` are joint targets of `nominal` when given.
 pub fn run(
     dir: &Path,
     targets: &Path,
     payload: Option<f64>,
     base: Option<&str>,
     tip: Option<&str>,
+    nominal: Option<(&Path, Option<[f64; 3]>)>,
 ) -> Result<String, String> {
     let c = Compensator::load(dir, base, tip)?;
+    let nominal = nominal
+        .map(|(f, tool)| Nominal::load(f, tool, base, tip, &c.model.joint_names))
+        .transpose()?;
     let name = targets.display().to_string();
     let text =
         crate::input::read_text_bounded(targets, 256 << 20).map_err(|e| format!("{name}: {e}"))?;
@@ -183,7 +253,17 @@ pub fn run(
             c.map(|c| Ok([num(c[0])?, num(c[1])?, num(c[2])?]))
                 .transpose()
         };
-        let target = c.target(&q, three(xyz)?, three(rpy)?);
+        let (pos, ang) = (three(xyz)?, three(rpy)?);
+        let target = match (&nominal, pos) {
+            (Some(n), None) => {
+                let mut t = n.target(&q, c.model.dof() < 6);
+                if let Some(r) = ang {
+                    t.rotation = c.target(&q, None, Some(r)).rotation;
+                }
+                t
+            }
+            _ => c.target(&q, pos, ang),
+        };
         let cmd = c
             .command(&target, &q, payload)
             .map_err(|e| format!("{name}:{line}: {e}"))?;

@@ -135,6 +135,19 @@ enum Command {
         /// Tip link (URDF results; default the only leaf).
         #[arg(long)]
         tip: Option<String>,
+        /// Nominal robot file (`*.dh.yaml`, `*.urdf`): rows without `x, y, z` are joint
+        /// targets of this model (the real robot is sent where the nominal model puts the tool).
+        #[arg(long)]
+        nominal: Option<PathBuf>,
+        /// TCP of the nominal model (m, flange frame) when its file defines none.
+        #[arg(
+            long,
+            value_name = "X,Y,Z",
+            value_delimiter = ',',
+            allow_negative_numbers = true,
+            requires = "nominal"
+        )]
+        tool: Option<Vec<f64>>,
     },
     /// The seed paper's validation: predict the measured points with each model, align each
     /// prediction rigidly onto the measurement, report the RMS and per-point deviations.
@@ -232,10 +245,23 @@ fn run(cli: &Cli) -> Result<()> {
             payload,
             base,
             tip,
+            nominal,
+            tool,
         } => {
-            let csv =
-                kincal::compensate::run(model, targets, *payload, base.as_deref(), tip.as_deref())
-                    .map_err(anyhow::Error::msg)?;
+            let tool = match tool.as_deref() {
+                None => None,
+                Some(&[x, y, z]) => Some([x, y, z]),
+                Some(t) => anyhow::bail!("--tool: 3 values X,Y,Z (m) needed, got {}", t.len()),
+            };
+            let csv = kincal::compensate::run(
+                model,
+                targets,
+                *payload,
+                base.as_deref(),
+                tip.as_deref(),
+                nominal.as_deref().map(|f| (f, tool)),
+            )
+            .map_err(anyhow::Error::msg)?;
             if cli.json {
                 // {"columns": [...], "rows": [[...], ...]} from the CSV.
                 let mut lines = csv.lines();

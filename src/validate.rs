@@ -146,6 +146,8 @@ pub struct LoadedModel {
     pub params: Vec<f64>,
     /// TCP used.
     pub tool: Vector3<f64>,
+    /// Whether the file itself defines the TCP (else it is `Options::tool`, or the flange).
+    pub file_has_tool: bool,
 }
 
 /// Load a robot file for validation.
@@ -173,6 +175,7 @@ pub fn load_model(path: &Path, opts: &Options) -> Result<LoadedModel, ValidateEr
         model,
         params,
         tool,
+        file_has_tool: has_tool,
     })
 }
 
