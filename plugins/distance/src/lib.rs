@@ -4,8 +4,8 @@
 #![warn(missing_docs)]
 
 use kincal_plugin_sdk::{
-    Gauge, Measurement, MeasurementFactory, Output, PluginError, Poses, ResidualGroup, Table,
-    config_f64,
+    Block, Gauge, Measurement, MeasurementFactory, Output, PluginError, Poses, ResidualGroup,
+    Table, config_f64,
 };
 
 /// A known distance between the mean tool points of two series.
@@ -57,14 +57,15 @@ impl Distance {
     }
 }
 
-fn mean_of(poses: &Poses<'_>, rows: &[usize]) -> [f64; 3] {
-    let mut m = [0.0; 3];
-    for &r in rows {
+/// Mean tool point of `m` rows, row `row(j)` of `poses` for `j < m`.
+fn mean_of(poses: &Poses<'_>, m: usize, row: impl Fn(usize) -> usize) -> [f64; 3] {
+    let mut p = [0.0; 3];
+    for j in 0..m {
         for c in 0..3 {
-            m[c] += poses.position[r][c] / rows.len() as f64;
+            p[c] += poses.position[row(j)][c] / m as f64;
         }
     }
-    m
+    p
 }
 
 impl Measurement for Distance {
@@ -96,19 +97,70 @@ impl Measurement for Distance {
         _own: &[f64],
         out: Output<'_>,
     ) -> Result<(), PluginError> {
-        let (ma, mb) = (mean_of(poses, &self.a), mean_of(poses, &self.b));
+        self.into(poses, |j| self.a[j], |j| self.b[j], out);
+        Ok(())
+    }
+
+    fn blocks(&self) -> Vec<Block> {
+        // one residual from the rows of both series: the block sees `a` then `b`
+        let mut rows = self.a.clone();
+        rows.extend(&self.b);
+        vec![Block {
+            rows,
+            residuals: 0..1,
+        }]
+    }
+
+    fn evaluate_block(
+        &self,
+        block: usize,
+        poses: &Poses<'_>,
+        _own: &[f64],
+        out: Output<'_>,
+    ) -> Result<(), PluginError> {
+        let na = self.a.len();
+        if block != 0 || poses.rows != na + self.b.len() {
+            return Err(PluginError::Other(format!(
+                "evaluate_block({block}): {} poses for a block of {} rows",
+                poses.rows,
+                na + self.b.len()
+            )));
+        }
+        self.into(poses, |j| j, |j| na + j, out);
+        Ok(())
+    }
+}
+
+impl Distance {
+    /// The residual (and its kinematic Jacobian row, if asked), pose `j` of series `a` being
+    /// row `ra(j)` of `poses` and likewise for `b`: the one computation behind `evaluate` and
+    /// `evaluate_block`.
+    fn into(
+        &self,
+        poses: &Poses<'_>,
+        ra: impl Fn(usize) -> usize,
+        rb: impl Fn(usize) -> usize,
+        out: Output<'_>,
+    ) {
+        let (ma, mb) = (
+            mean_of(poses, self.a.len(), &ra),
+            mean_of(poses, self.b.len(), &rb),
+        );
         let d = [ma[0] - mb[0], ma[1] - mb[1], ma[2] - mb[2]];
         let len = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
         out.residuals[0] = self.weight * (len - self.length);
         if let Some(jac) = out.jac_kin {
             if poses.dpos.is_empty() || len == 0.0 {
-                return Ok(());
+                return;
             }
             let nk = poses.n_kin;
             let u = [d[0] / len, d[1] / len, d[2] / len];
-            for (rows, sign) in [(&self.a, 1.0), (&self.b, -1.0)] {
-                let f = sign * self.weight / rows.len() as f64;
-                for &r in rows.iter() {
+            let sides: [(usize, &dyn Fn(usize) -> usize, f64); 2] =
+                [(self.a.len(), &ra, 1.0), (self.b.len(), &rb, -1.0)];
+            for (m, row, sign) in sides {
+                let f = sign * self.weight / m as f64;
+                for j in 0..m {
+                    let r = row(j);
                     for c in 0..3 {
                         let src = &poses.dpos[(r * 3 + c) * nk..(r * 3 + c + 1) * nk];
                         for (j, s) in jac.iter_mut().zip(src) {
@@ -118,7 +170,6 @@ impl Measurement for Distance {
                 }
             }
         }
-        Ok(())
     }
 }
 
@@ -162,5 +213,26 @@ impl MeasurementFactory for DistanceFactory {
             it.next().map(|g| g.1).unwrap_or_default(),
         );
         Ok(Box::new(Distance::new(label, a, b, length, weight)?))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_block_gives_what_the_whole_evaluation_gives() {
+        use kincal_plugin_sdk::testing::{OwnedPoses, block_difference};
+        let poses = OwnedPoses::random(30, 8, 9);
+        // interleaved series of different sizes, a row shared by both
+        let a: Vec<usize> = (0..30).step_by(2).collect();
+        let b: Vec<usize> = (1..30).step_by(3).chain([4]).collect();
+        let m = Distance::new("ab".into(), a.clone(), b.clone(), 0.4, None).unwrap();
+        let blocks = m.blocks();
+        assert_eq!(blocks.len(), 1);
+        assert_eq!(blocks[0].rows.len(), a.len() + b.len());
+        Block::check_cover(&blocks, 1, 30).unwrap();
+        let d = block_difference(&m, &poses, &[]).unwrap();
+        assert!(d <= 1e-12, "{d}");
     }
 }

@@ -10,8 +10,8 @@
 #![warn(missing_docs)]
 
 use kincal_plugin_sdk::{
-    Gauge, Measurement, MeasurementFactory, Output, PluginError, Poses, ResidualGroup, Table,
-    config_str,
+    Block, Gauge, Measurement, MeasurementFactory, Output, PluginError, Poses, ResidualGroup,
+    Table, config_str,
 };
 
 /// Which residual form of the criterion to use.
@@ -112,14 +112,11 @@ impl Measurement for ProbePoint {
         self.series
             .iter()
             .enumerate()
-            .map(|(i, (name, rows))| {
-                let end = self.offsets.get(i + 1).copied().unwrap_or(self.count);
-                ResidualGroup {
-                    name: name.clone(),
-                    rows: rows.clone(),
-                    residuals: self.offsets[i]..end,
-                    stride: 3,
-                }
+            .map(|(i, (name, rows))| ResidualGroup {
+                name: name.clone(),
+                rows: rows.clone(),
+                residuals: self.offsets[i]..self.end_of(i),
+                stride: 3,
             })
             .collect()
     }
@@ -149,65 +146,132 @@ impl Measurement for ProbePoint {
         let want_jac = out.jac_kin.is_some() && !poses.dpos.is_empty();
         let mut mean_d = vec![0.0; 3 * nk];
         for (si, (_, rows)) in self.series.iter().enumerate() {
-            let base = self.offsets[si];
-            let m = rows.len();
-            match self.criterion {
-                Criterion::Centroid => {
-                    let w = (m as f64).sqrt();
-                    let mut mean = [0.0; 3];
-                    for &r in rows {
-                        for c in 0..3 {
-                            mean[c] += poses.position[r][c] / m as f64;
-                        }
-                    }
-                    for (j, &r) in rows.iter().enumerate() {
-                        for c in 0..3 {
-                            out.residuals[base + 3 * j + c] = w * (poses.position[r][c] - mean[c]);
-                        }
-                    }
-                    if want_jac {
-                        let jac = out.jac_kin.as_deref_mut().unwrap_or_default();
-                        mean_d.iter_mut().for_each(|v| *v = 0.0);
-                        for &r in rows {
-                            let src = &poses.dpos[r * 3 * nk..(r + 1) * 3 * nk];
-                            for (a, b) in mean_d.iter_mut().zip(src) {
-                                *a += b / m as f64;
-                            }
-                        }
-                        for (j, &r) in rows.iter().enumerate() {
-                            let src = &poses.dpos[r * 3 * nk..(r + 1) * 3 * nk];
-                            let dst = &mut jac[(base + 3 * j) * nk..(base + 3 * j + 3) * nk];
-                            for ((d, s), mu) in dst.iter_mut().zip(src).zip(&mean_d) {
-                                *d = w * (s - mu);
-                            }
-                        }
+            let (s, e) = (self.offsets[si], self.end_of(si));
+            let jac = (out.jac_kin.as_deref_mut())
+                .filter(|_| want_jac)
+                .map(|j| &mut j[s * nk..e * nk]);
+            series_into(
+                self.criterion,
+                poses,
+                rows.len(),
+                |j| rows[j],
+                &mut out.residuals[s..e],
+                jac,
+                &mut mean_d,
+            );
+        }
+        Ok(())
+    }
+
+    fn blocks(&self) -> Vec<Block> {
+        // a series is a block: its residuals see the poses of its rows only
+        (self.series.iter().enumerate())
+            .map(|(si, (_, rows))| Block {
+                rows: rows.clone(),
+                residuals: self.offsets[si]..self.end_of(si),
+            })
+            .collect()
+    }
+
+    fn evaluate_block(
+        &self,
+        block: usize,
+        poses: &Poses<'_>,
+        _own: &[f64],
+        out: Output<'_>,
+    ) -> Result<(), PluginError> {
+        let m = self.series.get(block).map_or(0, |(_, rows)| rows.len());
+        if m == 0 || poses.rows != m {
+            return Err(PluginError::Other(format!(
+                "evaluate_block({block}): {} poses for a series of {m}",
+                poses.rows
+            )));
+        }
+        let want_jac = out.jac_kin.is_some() && !poses.dpos.is_empty();
+        let mut mean_d = vec![0.0; 3 * poses.n_kin];
+        series_into(
+            self.criterion,
+            poses,
+            m,
+            |j| j,
+            out.residuals,
+            out.jac_kin.filter(|_| want_jac),
+            &mut mean_d,
+        );
+        Ok(())
+    }
+}
+
+impl ProbePoint {
+    /// End of the residual range of series `si`.
+    fn end_of(&self, si: usize) -> usize {
+        self.offsets.get(si + 1).copied().unwrap_or(self.count)
+    }
+}
+
+/// Residuals (and, with `jac`, their Jacobian rows) of one series of `m` poses, pose `j` being
+/// row `row(j)` of `poses`, into the series' own ranges `res` and `jac`; `mean_d` is scratch
+/// (`3 n_kin`). The one computation behind [`ProbePoint::evaluate`] and
+/// [`ProbePoint::evaluate_block`], so both give the same bits.
+fn series_into(
+    criterion: Criterion,
+    poses: &Poses<'_>,
+    m: usize,
+    row: impl Fn(usize) -> usize,
+    res: &mut [f64],
+    mut jac: Option<&mut [f64]>,
+    mean_d: &mut [f64],
+) {
+    let nk = poses.n_kin;
+    let dpos = |r: usize| &poses.dpos[r * 3 * nk..(r + 1) * 3 * nk];
+    match criterion {
+        Criterion::Centroid => {
+            let w = (m as f64).sqrt();
+            let mut mean = [0.0; 3];
+            for j in 0..m {
+                for c in 0..3 {
+                    mean[c] += poses.position[row(j)][c] / m as f64;
+                }
+            }
+            for j in 0..m {
+                let r = row(j);
+                for c in 0..3 {
+                    res[3 * j + c] = w * (poses.position[r][c] - mean[c]);
+                }
+            }
+            if let Some(jac) = jac {
+                mean_d.iter_mut().for_each(|v| *v = 0.0);
+                for j in 0..m {
+                    for (a, b) in mean_d.iter_mut().zip(dpos(row(j))) {
+                        *a += b / m as f64;
                     }
                 }
-                Criterion::Pairwise => {
-                    let mut k = base;
-                    for a in 0..m {
-                        for b in a + 1..m {
-                            let (ra, rb) = (rows[a], rows[b]);
-                            for c in 0..3 {
-                                out.residuals[k + c] =
-                                    poses.position[ra][c] - poses.position[rb][c];
-                            }
-                            if want_jac {
-                                let jac = out.jac_kin.as_deref_mut().unwrap_or_default();
-                                let sa = &poses.dpos[ra * 3 * nk..(ra + 1) * 3 * nk];
-                                let sb = &poses.dpos[rb * 3 * nk..(rb + 1) * 3 * nk];
-                                let dst = &mut jac[k * nk..(k + 3) * nk];
-                                for ((d, x), y) in dst.iter_mut().zip(sa).zip(sb) {
-                                    *d = x - y;
-                                }
-                            }
-                            k += 3;
-                        }
+                for j in 0..m {
+                    let dst = &mut jac[3 * j * nk..(3 * j + 3) * nk];
+                    for ((d, s), mu) in dst.iter_mut().zip(dpos(row(j))).zip(&*mean_d) {
+                        *d = w * (s - mu);
                     }
                 }
             }
         }
-        Ok(())
+        Criterion::Pairwise => {
+            let mut k = 0;
+            for a in 0..m {
+                for b in a + 1..m {
+                    let (ra, rb) = (row(a), row(b));
+                    for c in 0..3 {
+                        res[k + c] = poses.position[ra][c] - poses.position[rb][c];
+                    }
+                    if let Some(jac) = jac.as_deref_mut() {
+                        let dst = &mut jac[k * nk..(k + 3) * nk];
+                        for ((d, x), y) in dst.iter_mut().zip(dpos(ra)).zip(dpos(rb)) {
+                            *d = x - y;
+                        }
+                    }
+                    k += 3;
+                }
+            }
+        }
     }
 }
 
@@ -307,6 +371,51 @@ mod tests {
             (js[0] - direct).abs() < 1e-15 && (js[1] - direct).abs() < 1e-15,
             "{js:?} vs {direct}"
         );
+    }
+
+    /// Series of different sizes, rows interleaved and out of order.
+    fn scattered_series(rows: usize, sizes: &[usize]) -> Vec<(String, Vec<usize>)> {
+        let mut order: Vec<usize> = (0..rows).collect();
+        // a fixed permutation: every 7th row first, then the rest reversed
+        order.sort_by_key(|&i| (i % 7 != 0, std::cmp::Reverse(i)));
+        let mut it = order.into_iter();
+        (sizes.iter().enumerate())
+            .map(|(k, &m)| (format!("s{k}"), it.by_ref().take(m).collect()))
+            .collect()
+    }
+
+    #[test]
+    fn blocks_give_what_the_whole_evaluation_gives() {
+        use kincal_plugin_sdk::testing::{OwnedPoses, block_difference};
+        let sizes = [5, 2, 13, 40, 3];
+        let rows: usize = sizes.iter().sum();
+        let poses = OwnedPoses::random(rows, 7, 3);
+        for c in [Criterion::Centroid, Criterion::Pairwise] {
+            let m = ProbePoint::new(c, scattered_series(rows, &sizes)).unwrap();
+            let blocks = m.blocks();
+            assert_eq!(blocks.len(), sizes.len());
+            assert_eq!(blocks[2].rows, m.series()[2].1, "a block is a series");
+            Block::check_cover(&blocks, m.residual_count(), rows).unwrap();
+            let d = block_difference(&m, &poses, &[]).unwrap();
+            assert!(d <= 1e-12, "{c:?}: {d}");
+        }
+        // the poses of a block must be those of its rows
+        let m = ProbePoint::new(Criterion::Centroid, scattered_series(rows, &sizes)).unwrap();
+        let view = poses.view(false);
+        let mut res = vec![0.0; 3 * sizes[0]];
+        let err = m
+            .evaluate_block(
+                0,
+                &view,
+                &[],
+                Output {
+                    residuals: &mut res,
+                    jac_kin: None,
+                    jac_own: None,
+                },
+            )
+            .unwrap_err();
+        assert!(err.to_string().contains("poses for a series of 5"), "{err}");
     }
 
     #[test]

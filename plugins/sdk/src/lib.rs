@@ -20,6 +20,7 @@ pub mod abi;
 pub mod abi_extension;
 pub mod extension;
 pub mod geometry;
+pub mod testing;
 
 pub use extension::{
     ExtensionOutput, ExtensionRows, Inertial, JointType, LinkBody, ModelExtension,
@@ -222,6 +223,99 @@ pub struct ResidualGroup {
     pub stride: usize,
 }
 
+/// An independent block of a measurement ([`Measurement::blocks`]): its residuals (and their
+/// Jacobian rows) depend only on the poses of its data rows and on the own parameters.
+///
+/// A probe-point series, a fixed number of consecutive tracker rows, the two series of a
+/// distance: the host evaluates the blocks of a large measurement in parallel work units,
+/// filling the poses of only the rows of a unit, so neither the poses of every row nor the
+/// whole Jacobian of the measurement are ever held at once.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Block {
+    /// The data rows whose poses the block reads, in the order
+    /// [`Measurement::evaluate_block`] receives them (indices into the measurement's rows; a
+    /// row may belong to several blocks).
+    pub rows: Vec<usize>,
+    /// The residual indices of the block, `start..end`.
+    pub residuals: std::ops::Range<usize>,
+}
+
+impl Block {
+    /// Check that `blocks` follow the rules of [`Measurement::blocks`] for a measurement of
+    /// `residuals` residuals and `rows` data rows; the message names the first broken rule.
+    pub fn check_cover(blocks: &[Block], residuals: usize, rows: usize) -> Result<(), String> {
+        let mut next = 0;
+        for (i, b) in blocks.iter().enumerate() {
+            if b.residuals.start != next || b.residuals.end < b.residuals.start {
+                return Err(format!(
+                    "block {i}: residuals {:?} do not follow residual {next}",
+                    b.residuals
+                ));
+            }
+            if let Some(r) = b.rows.iter().find(|&&r| r >= rows) {
+                return Err(format!("block {i}: row {r} is not below {rows}"));
+            }
+            next = b.residuals.end;
+        }
+        if next != residuals {
+            return Err(format!(
+                "the blocks end at residual {next}, not at {residuals}"
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Evaluate `m` at `poses` (every row, with or without Jacobians) block by block through
+/// [`Measurement::evaluate_block`], each block seeing the poses of its rows only, into the
+/// whole-measurement `out` (zeroed): the reference of what a host does with the blocks, to
+/// test `evaluate_block` against [`Measurement::evaluate`].
+pub fn evaluate_by_blocks(
+    m: &dyn Measurement,
+    poses: &Poses<'_>,
+    own: &[f64],
+    mut out: Output<'_>,
+) -> Result<(), PluginError> {
+    let blocks = m.blocks();
+    Block::check_cover(&blocks, m.residual_count(), poses.rows).map_err(PluginError::Other)?;
+    let nk = poses.n_kin;
+    let no = own.len();
+    let w = 3 * nk;
+    for (bi, b) in blocks.iter().enumerate() {
+        let position: Vec<[f64; 3]> = b.rows.iter().map(|&r| poses.position[r]).collect();
+        let rotation: Vec<[f64; 9]> = b.rows.iter().map(|&r| poses.rotation[r]).collect();
+        let gather = |d: &[f64]| -> Vec<f64> {
+            if d.is_empty() {
+                return Vec::new();
+            }
+            (b.rows.iter())
+                .flat_map(|&r| d[r * w..(r + 1) * w].iter().copied())
+                .collect()
+        };
+        let (dpos, drot) = (gather(poses.dpos), gather(poses.drot));
+        let sub = Poses {
+            rows: b.rows.len(),
+            n_kin: nk,
+            position: &position,
+            rotation: &rotation,
+            dpos: &dpos,
+            drot: &drot,
+        };
+        let (s, e) = (b.residuals.start, b.residuals.end);
+        m.evaluate_block(
+            bi,
+            &sub,
+            own,
+            Output {
+                residuals: &mut out.residuals[s..e],
+                jac_kin: out.jac_kin.as_deref_mut().map(|j| &mut j[s * nk..e * nk]),
+                jac_own: out.jac_own.as_deref_mut().map(|j| &mut j[s * no..e * no]),
+            },
+        )?;
+    }
+    Ok(())
+}
+
 /// A configured measurement: its data, its parameters, its residuals.
 pub trait Measurement: Send + Sync {
     /// Transformations of the robot this measurement cannot see.
@@ -276,6 +370,40 @@ pub trait Measurement: Send + Sync {
 
     /// Evaluate residuals (and, where asked, Jacobians) at the given poses and own parameters.
     fn evaluate(&self, poses: &Poses<'_>, own: &[f64], out: Output<'_>) -> Result<(), PluginError>;
+
+    /// The independent blocks of the residuals, or empty (the default): the measurement is
+    /// evaluated whole by [`Measurement::evaluate`].
+    ///
+    /// Blocks are listed in residual order and cover the residuals exactly: the first starts
+    /// at 0, each starts where the one before ends, the last ends at
+    /// [`Measurement::residual_count`]; every row index is below the table's row count. The
+    /// residuals and Jacobian rows of a block may depend only on the poses of its
+    /// [`Block::rows`] and on the own parameters, and [`Measurement::evaluate_block`] must give
+    /// what [`Measurement::evaluate`] writes into the block's residual range. The host asks
+    /// once, when the problem is assembled, and evaluates large measurements block by block
+    /// (in parallel, with bounded memory); blocks that break these rules are ignored (the
+    /// measurement is evaluated whole). A Rust-side addition: the C ABI is unchanged, dynamic
+    /// plugins are evaluated whole.
+    fn blocks(&self) -> Vec<Block> {
+        Vec::new()
+    }
+
+    /// Evaluate block `block` (an index into [`Measurement::blocks`]) alone: `poses` holds the
+    /// poses of the block's rows only, row `i` being data row `blocks()[block].rows[i]`, and
+    /// `out` is sized for the block's residuals (`residuals.len()` residuals, Jacobian rows
+    /// likewise, zeroed). Called only on measurements that declare blocks; the default is an
+    /// error.
+    fn evaluate_block(
+        &self,
+        block: usize,
+        _poses: &Poses<'_>,
+        _own: &[f64],
+        _out: Output<'_>,
+    ) -> Result<(), PluginError> {
+        Err(PluginError::Other(format!(
+            "evaluate_block({block}): this measurement declares no blocks"
+        )))
+    }
 
     /// The criterion of this measurement from its residuals (default: sum of squares).
     fn criterion(&self, residuals: &[f64]) -> f64 {

@@ -25,8 +25,8 @@
 #![warn(missing_docs)]
 
 use kincal_plugin_sdk::{
-    Gauge, Measurement, MeasurementFactory, Output, ParamSpec, PluginError, Poses, ResidualGroup,
-    Table, Unit, config_f64,
+    Block, Gauge, Measurement, MeasurementFactory, Output, ParamSpec, PluginError, Poses,
+    ResidualGroup, Table, Unit, config_f64,
 };
 use nalgebra::{Matrix3, Rotation3, Vector3};
 
@@ -196,45 +196,96 @@ impl Measurement for Tracker {
     }
 
     fn evaluate(&self, poses: &Poses<'_>, own: &[f64], out: Output<'_>) -> Result<(), PluginError> {
-        let t = Vector3::new(own[0], own[1], own[2]);
-        let [r, dr_roll, dr_pitch, dr_yaw] = rotation_rpy(own[3], own[4], own[5]);
-        let w = self.weight;
-        for (i, (p, m)) in poses.position.iter().zip(&self.measured).enumerate() {
-            let p = Vector3::from(*p);
-            let res = (r * p + t - m) * w;
-            out.residuals[3 * i..3 * i + 3].copy_from_slice(res.as_slice());
-        }
-        if let Some(jk) = out.jac_kin
-            && !poses.dpos.is_empty()
-        {
-            let nk = poses.n_kin;
-            for i in 0..poses.rows {
-                let src = &poses.dpos[i * 3 * nk..(i + 1) * 3 * nk];
-                for c in 0..3 {
-                    let dst = &mut jk[(3 * i + c) * nk..(3 * i + c + 1) * nk];
-                    for j in 0..3 {
-                        let f = w * r[(c, j)];
-                        for (d, s) in dst.iter_mut().zip(&src[j * nk..(j + 1) * nk]) {
-                            *d += f * s;
-                        }
-                    }
-                }
-            }
-        }
-        if let Some(jo) = out.jac_own {
-            for (i, p) in poses.position.iter().enumerate() {
-                let p = Vector3::from(*p);
-                let cols = [dr_roll * p, dr_pitch * p, dr_yaw * p];
-                for c in 0..3 {
-                    let row = &mut jo[(3 * i + c) * 6..(3 * i + c + 1) * 6];
-                    row[c] = w;
-                    for (k, col) in cols.iter().enumerate() {
-                        row[3 + k] = w * col[c];
-                    }
-                }
-            }
-        }
+        rows_into(self.weight, poses, &self.measured, own, out);
         Ok(())
+    }
+
+    fn blocks(&self) -> Vec<Block> {
+        // rows are independent: fixed runs of consecutive rows
+        let n = self.measured.len();
+        (0..n)
+            .step_by(BLOCK_ROWS)
+            .map(|s| {
+                let e = (s + BLOCK_ROWS).min(n);
+                Block {
+                    rows: (s..e).collect(),
+                    residuals: 3 * s..3 * e,
+                }
+            })
+            .collect()
+    }
+
+    fn evaluate_block(
+        &self,
+        block: usize,
+        poses: &Poses<'_>,
+        own: &[f64],
+        out: Output<'_>,
+    ) -> Result<(), PluginError> {
+        let s = block.saturating_mul(BLOCK_ROWS).min(self.measured.len());
+        let e = (s + BLOCK_ROWS).min(self.measured.len());
+        if s == e || poses.rows != e - s {
+            return Err(PluginError::Other(format!(
+                "evaluate_block({block}): {} poses for {} rows",
+                poses.rows,
+                e - s
+            )));
+        }
+        rows_into(self.weight, poses, &self.measured[s..e], own, out);
+        Ok(())
+    }
+}
+
+/// Rows per block of [`Tracker`] ([`Measurement::blocks`]).
+pub const BLOCK_ROWS: usize = 256;
+
+/// Residuals (and the Jacobians asked for) of the rows of `poses` against their measured
+/// points `measured`: the one computation behind [`Tracker`]'s `evaluate` and
+/// `evaluate_block`.
+fn rows_into(
+    weight: f64,
+    poses: &Poses<'_>,
+    measured: &[Vector3<f64>],
+    own: &[f64],
+    out: Output<'_>,
+) {
+    let t = Vector3::new(own[0], own[1], own[2]);
+    let [r, dr_roll, dr_pitch, dr_yaw] = rotation_rpy(own[3], own[4], own[5]);
+    let w = weight;
+    for (i, (p, m)) in poses.position.iter().zip(measured).enumerate() {
+        let p = Vector3::from(*p);
+        let res = (r * p + t - m) * w;
+        out.residuals[3 * i..3 * i + 3].copy_from_slice(res.as_slice());
+    }
+    if let Some(jk) = out.jac_kin
+        && !poses.dpos.is_empty()
+    {
+        let nk = poses.n_kin;
+        for i in 0..poses.rows {
+            let src = &poses.dpos[i * 3 * nk..(i + 1) * 3 * nk];
+            for c in 0..3 {
+                let dst = &mut jk[(3 * i + c) * nk..(3 * i + c + 1) * nk];
+                for j in 0..3 {
+                    let f = w * r[(c, j)];
+                    for (d, s) in dst.iter_mut().zip(&src[j * nk..(j + 1) * nk]) {
+                        *d += f * s;
+                    }
+                }
+            }
+        }
+    }
+    if let Some(jo) = out.jac_own {
+        for (i, p) in poses.position.iter().enumerate() {
+            let p = Vector3::from(*p);
+            let cols = [dr_roll * p, dr_pitch * p, dr_yaw * p];
+            for c in 0..3 {
+                let row = &mut jo[(3 * i + c) * 6..(3 * i + c + 1) * 6];
+                row[c] = w;
+                for (k, col) in cols.iter().enumerate() {
+                    row[3 + k] = w * col[c];
+                }
+            }
+        }
     }
 }
 
@@ -276,6 +327,25 @@ impl MeasurementFactory for TrackerFactory {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn blocks_give_what_the_whole_evaluation_gives() {
+        use kincal_plugin_sdk::testing::{OwnedPoses, block_difference};
+        // two full blocks and a short one
+        let rows = 2 * BLOCK_ROWS + 37;
+        let poses = OwnedPoses::random(rows, 9, 5);
+        let measured: Vec<Vector3<f64>> = (0..rows)
+            .map(|i| Vector3::new(i as f64 * 1e-3, 0.5 - i as f64 * 2e-3, 1.0))
+            .collect();
+        let m = Tracker::new(measured, 2.5).unwrap();
+        let blocks = m.blocks();
+        assert_eq!(blocks.len(), 3);
+        assert_eq!(blocks[2].rows, (2 * BLOCK_ROWS..rows).collect::<Vec<_>>());
+        Block::check_cover(&blocks, m.residual_count(), rows).unwrap();
+        let own = [0.3, -0.2, 1.1, 0.05, -0.4, 2.0];
+        let d = block_difference(&m, &poses, &own).unwrap();
+        assert!(d <= 1e-12, "{d}");
+    }
 
     #[test]
     fn rotation_matches_nalgebra_and_its_derivatives_match_differences() {
