@@ -230,23 +230,53 @@ impl Applied {
 
     /// Joint corrections `sum_e dq_e` of measurement `k`'s rows `q` at full parameters `x`
     /// (and, if `jac`, the per-row `d dq / d p_ext` for [`Applied::columns`], row-major
-    /// `rows x n_joints x columns`).
+    /// `rows x n_joints x columns`). With `rows`, of those rows of `q` only (indices into the
+    /// instance rows, in that order; `q` is then every row of the instance).
+    #[allow(clippy::too_many_arguments)]
     pub fn corrections(
         &self,
         k: usize,
         model: &KinematicModel,
         prep: &Prepared,
         q: &[Vec<f64>],
+        rows: Option<&[usize]>,
         x: &[f64],
         jac: bool,
     ) -> Result<(Vec<f64>, Vec<f64>, usize), PluginError> {
-        let which: Vec<(&Active, &[f64])> = (self.list.iter())
-            .filter_map(|a| match a.load.get(k) {
-                Some(Some(l)) => Some((a, l.as_slice())),
-                _ => None,
-            })
-            .collect();
-        corrections_of(&which, model, prep, q, x, jac)
+        let (q, loads) = self.subset(k, q, rows);
+        let which: Vec<(&Active, &[f64])> = loads.iter().map(|(a, l)| (*a, &l[..])).collect();
+        corrections_of(&which, model, prep, &q, x, jac)
+    }
+
+    /// The rows `rows` of measurement `k` (all when `None`): their joint vectors and, per
+    /// extension applied to `k`, their loads.
+    #[allow(clippy::type_complexity)]
+    fn subset<'a>(
+        &'a self,
+        k: usize,
+        q: &'a [Vec<f64>],
+        rows: Option<&[usize]>,
+    ) -> (
+        std::borrow::Cow<'a, [Vec<f64>]>,
+        Vec<(&'a Active, std::borrow::Cow<'a, [f64]>)>,
+    ) {
+        use std::borrow::Cow;
+        let loads = (self.list.iter()).filter_map(|a| match a.load.get(k) {
+            Some(Some(l)) => Some((a, l.as_slice())),
+            _ => None,
+        });
+        match rows {
+            None => (
+                Cow::Borrowed(q),
+                loads.map(|(a, l)| (a, Cow::Borrowed(l))).collect(),
+            ),
+            Some(rows) => (
+                Cow::Owned(rows.iter().map(|&r| q[r].clone()).collect()),
+                loads
+                    .map(|(a, l)| (a, Cow::Owned(rows.iter().map(|&r| l[r]).collect())))
+                    .collect(),
+            ),
+        }
     }
 
     /// Joint vectors `q + sum_e dq_e(q)` of rows outside the problem (a held-out set, joint
@@ -302,7 +332,7 @@ impl Applied {
         q: &[Vec<f64>],
         x: &[f64],
     ) -> Result<Vec<Vec<f64>>, PluginError> {
-        let (dq, _, _) = self.corrections(k, model, prep, q, x, false)?;
+        let (dq, _, _) = self.corrections(k, model, prep, q, None, x, false)?;
         let nj = model.dof();
         Ok(q.iter()
             .enumerate()
@@ -311,34 +341,37 @@ impl Applied {
     }
 
     /// Poses of measurement `k` at `q_eff` with `n_kin + columns(k)` Jacobian columns when
-    /// `jac`. Returns the Jacobian width. Rows are processed in fixed blocks (in parallel
-    /// above [`crate::problem::PARALLEL_ROWS`] rows; every row is independent, so the result
-    /// has the same bits for any thread count).
+    /// `jac`. Returns the Jacobian width. With `rows`, of those rows of `q` only (indices
+    /// into the instance rows `q`, in that order: a block of the measurement). Rows are
+    /// processed in fixed blocks (in parallel above [`crate::problem::PARALLEL_ROWS`] rows;
+    /// every row is independent, so the result has the same bits for any thread count).
+    #[allow(clippy::too_many_arguments)]
     pub fn fill(
         &self,
         k: usize,
         model: &KinematicModel,
         prep: &Prepared,
         q: &[Vec<f64>],
+        rows: Option<&[usize]>,
         x: &[f64],
         jac: bool,
         buf: &mut PoseBuffers,
     ) -> Result<usize, PluginError> {
         let (nk, nj) = (prep.n_params, prep.n_joints);
         if !jac {
-            let (dq, _, _) = self.corrections(k, model, prep, q, x, false)?;
-            let qe: Vec<Vec<f64>> = (q.iter().enumerate())
-                .map(|(r, qr)| qr.iter().zip(&dq[r * nj..]).map(|(a, b)| a + b).collect())
+            let (dq, _, _) = self.corrections(k, model, prep, q, rows, x, false)?;
+            let qe: Vec<Vec<f64>> = (0..rows.map_or(q.len(), |r| r.len()))
+                .map(|i| {
+                    let qr = &q[rows.map_or(i, |r| r[i])];
+                    qr.iter().zip(&dq[i * nj..]).map(|(a, b)| a + b).collect()
+                })
                 .collect();
             buf.fill(prep, &qe, false);
             return Ok(nk);
         }
-        let which: Vec<(&Active, &[f64])> = (self.list.iter())
-            .filter_map(|a| match a.load.get(k) {
-                Some(Some(l)) => Some((a, l.as_slice())),
-                _ => None,
-            })
-            .collect();
+        let (q, loads) = self.subset(k, q, rows);
+        let q = &q[..];
+        let which: Vec<(&Active, &[f64])> = loads.iter().map(|(a, l)| (*a, &l[..])).collect();
         let ne: usize = which.iter().map(|(a, _)| a.own_len).sum();
         let w = nk + ne;
         let n = q.len();

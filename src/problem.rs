@@ -3,7 +3,7 @@
 
 use crate::kinematics::{KinematicModel, Prepared};
 use crate::params::ParamSet;
-use kincal_plugin_sdk::{Gauge, Measurement, Output, PluginError, Poses, ResidualGroup};
+use kincal_plugin_sdk::{Block, Gauge, Measurement, Output, PluginError, Poses, ResidualGroup};
 use nalgebra::{DMatrix, DVector};
 
 /// One measurement of a run with its data rows.
@@ -67,7 +67,22 @@ pub struct PoseBuffers {
 impl PoseBuffers {
     /// Evaluate the poses (and Jacobians if `jac`) of `q` rows.
     pub fn fill(&mut self, prep: &Prepared, q: &[Vec<f64>], jac: bool) {
-        let n = q.len();
+        self.fill_with(prep, q.len(), |i| &q[i], jac);
+    }
+
+    /// [`PoseBuffers::fill`] of the rows `rows` of `q` only, in that order.
+    pub fn fill_rows(&mut self, prep: &Prepared, q: &[Vec<f64>], rows: &[usize], jac: bool) {
+        self.fill_with(prep, rows.len(), |i| &q[rows[i]], jac);
+    }
+
+    /// Poses (and Jacobians if `jac`) of `n` rows, row `i` having the joint vector `row(i)`.
+    fn fill_with<'q>(
+        &mut self,
+        prep: &Prepared,
+        n: usize,
+        row: impl Fn(usize) -> &'q [f64] + Sync,
+        jac: bool,
+    ) {
         let nk = prep.n_params;
         self.position.resize(n, [0.0; 3]);
         self.rotation.resize(n, [0.0; 9]);
@@ -88,7 +103,7 @@ impl PoseBuffers {
         if n <= PARALLEL_ROWS {
             fill_block(
                 prep,
-                q,
+                |i| row(i),
                 &mut self.position,
                 &mut self.rotation,
                 &mut self.dpos,
@@ -101,23 +116,25 @@ impl PoseBuffers {
         // buffers hold the same bits for any number of threads.
         use rayon::prelude::*;
         let mut blocks = Vec::with_capacity(n.div_ceil(POSE_BLOCK));
-        let (mut qs, mut pos, mut rot) = (q, &mut self.position[..], &mut self.rotation[..]);
+        let (mut pos, mut rot) = (&mut self.position[..], &mut self.rotation[..]);
         let (mut dp, mut dr) = (&mut self.dpos[..], &mut self.drot[..]);
-        while !qs.is_empty() {
-            let b = POSE_BLOCK.min(qs.len());
-            let (q0, q1) = qs.split_at(b);
+        let mut start = 0;
+        while !pos.is_empty() {
+            let b = POSE_BLOCK.min(pos.len());
             let (p0, p1) = std::mem::take(&mut pos).split_at_mut(b);
             let (r0, r1) = std::mem::take(&mut rot).split_at_mut(b);
             let (d0, d1) = std::mem::take(&mut dp).split_at_mut(b * w);
             // (the length before the take: `take` empties `dr` before an argument is read)
             let e = (b * w).min(dr.len());
             let (e0, e1) = std::mem::take(&mut dr).split_at_mut(e);
-            blocks.push((q0, p0, r0, d0, e0));
-            (qs, pos, rot, dp, dr) = (q1, p1, r1, d1, e1);
+            blocks.push((start, p0, r0, d0, e0));
+            (pos, rot, dp, dr) = (p1, r1, d1, e1);
+            start += b;
         }
+        let row = &row;
         blocks
             .into_par_iter()
-            .for_each(|(q, p, r, d, e)| fill_block(prep, q, p, r, d, e, w));
+            .for_each(|(s, p, r, d, e)| fill_block(prep, |i| row(s + i), p, r, d, e, w));
     }
 
     /// The SDK view.
@@ -140,10 +157,11 @@ pub const PARALLEL_ROWS: usize = 2000;
 /// Rows per parallel block of [`PoseBuffers::fill`].
 const POSE_BLOCK: usize = 512;
 
-/// Poses (and, if `w = 3 n_kin > 0`, Jacobians) of the rows `q` into the given slices.
-fn fill_block(
+/// Poses (and, if `w = 3 n_kin > 0`, Jacobians) of the rows `row(0..position.len())` into
+/// the given slices.
+fn fill_block<'q>(
     prep: &Prepared,
-    q: &[Vec<f64>],
+    row: impl Fn(usize) -> &'q [f64],
     position: &mut [[f64; 3]],
     rotation: &mut [[f64; 9]],
     dpos: &mut [f64],
@@ -156,7 +174,8 @@ fn fill_block(
     } else {
         Vec::new()
     };
-    for (r, qr) in q.iter().enumerate() {
+    for r in 0..position.len() {
+        let qr = row(r);
         let pose = if w > 0 {
             let dp = &mut dpos[r * w..(r + 1) * w];
             let dr = if scratch.is_empty() {
@@ -189,6 +208,25 @@ pub struct Problem {
     /// Buffers of the last evaluation (poses, measurement Jacobians), reused by the next one
     /// so that large problems do not fault in fresh pages every iteration.
     scratch: std::sync::Mutex<Scratch>,
+    /// Per instance: its independent blocks ([`Measurement::blocks`], checked by
+    /// [`Block::check_cover`]; empty: evaluated whole).
+    blocks: Vec<Vec<Block>>,
+    /// When instances with blocks are evaluated block by block.
+    block_mode: BlockMode,
+}
+
+/// When [`Problem`] evaluates a measurement that declares blocks ([`Measurement::blocks`])
+/// block by block (the block path) instead of whole.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum BlockMode {
+    /// Above [`PARALLEL_ROWS`] rows of the measurement (the default): small problems keep
+    /// the whole evaluation.
+    #[default]
+    Auto,
+    /// Whenever the measurement declares blocks.
+    Always,
+    /// Never (every measurement whole).
+    Never,
 }
 
 /// Reusable evaluation buffers of a [`Problem`].
@@ -242,6 +280,17 @@ impl Problem {
             inst.res_start = res;
             res += inst.measurement.residual_count();
         }
+        let blocks = (instances.iter())
+            .map(|inst| {
+                let b = inst.measurement.blocks();
+                let m = inst.measurement.residual_count();
+                match Block::check_cover(&b, m, inst.q.len()) {
+                    Ok(()) => b,
+                    // broken blocks (a plugin bug): the measurement is evaluated whole
+                    Err(_) => Vec::new(),
+                }
+            })
+            .collect();
         Problem {
             model,
             params,
@@ -249,7 +298,89 @@ impl Problem {
             n_residuals: res,
             extensions: None,
             scratch: Default::default(),
+            blocks,
+            block_mode: BlockMode::Auto,
         }
+    }
+
+    /// Choose when measurements with blocks are evaluated block by block (the results agree
+    /// with the whole evaluation to roundoff; the residuals have the same bits).
+    pub fn set_block_mode(&mut self, mode: BlockMode) {
+        self.block_mode = mode;
+    }
+
+    /// Whether instance `k` is evaluated block by block.
+    pub fn uses_blocks(&self, k: usize) -> bool {
+        let has = self.blocks.get(k).is_some_and(|b| !b.is_empty());
+        has && match self.block_mode {
+            BlockMode::Auto => self.instances[k].q.len() > PARALLEL_ROWS,
+            BlockMode::Always => true,
+            BlockMode::Never => false,
+        }
+    }
+
+    /// Width of the pose Jacobians of instance `k`: `n_kin` plus its extension columns.
+    fn pose_width(&self, k: usize) -> usize {
+        let ext = (self.extensions.as_ref())
+            .filter(|d| d.applies(k))
+            .map_or(0, |d| d.columns(k).len());
+        self.n_kin() + ext
+    }
+
+    /// Evaluate the consecutive blocks `bs` of instance `ki` (one work unit, residuals `rr`,
+    /// zeroed here) from the poses of their rows only, into `s` (`s.jk`, `s.jo`: the unit's
+    /// row-major Jacobians when `jac`). Returns the pose Jacobian width.
+    fn evaluate_unit(
+        &self,
+        ki: usize,
+        prep: &Prepared,
+        x: &[f64],
+        bs: std::ops::Range<usize>,
+        rr: &mut [f64],
+        jac: bool,
+        s: &mut Scratch,
+    ) -> Result<usize, ProblemError> {
+        let inst = &self.instances[ki];
+        let b0 = bs.start;
+        let blocks = &self.blocks[ki][bs];
+        let nke = self.pose_width(ki);
+        let no = inst.own_len;
+        let own = &x[inst.own_start..inst.own_start + no];
+        let base = blocks.first().map_or(0, |b| b.residuals.start);
+        let mu = rr.len();
+        rr.iter_mut().for_each(|v| *v = 0.0);
+        if jac {
+            s.jk.clear();
+            s.jk.resize(mu * nke, 0.0);
+            s.jo.clear();
+            s.jo.resize(mu * no, 0.0);
+        }
+        for (b, blk) in blocks.iter().enumerate() {
+            let w = self.fill_poses_of(ki, prep, x, Some(&blk.rows), jac, &mut s.poses)?;
+            debug_assert_eq!(w, nke);
+            let (o, e) = (blk.residuals.start - base, blk.residuals.end - base);
+            inst.measurement
+                .evaluate_block(
+                    b0 + b,
+                    &s.poses.view(nke),
+                    own,
+                    Output {
+                        residuals: &mut rr[o..e],
+                        jac_kin: jac.then(|| &mut s.jk[o * nke..e * nke]),
+                        jac_own: jac.then(|| &mut s.jo[o * no..e * no]),
+                    },
+                )
+                .map_err(|source| ProblemError::Measurement {
+                    name: inst.name.clone(),
+                    source,
+                })?;
+        }
+        if rr.iter().any(|v| !v.is_finite()) {
+            return Err(ProblemError::NonFinite {
+                name: inst.name.clone(),
+            });
+        }
+        Ok(nke)
     }
 
     /// Poses of measurement `k` at full parameters `x` (corrected by the model extensions if
@@ -263,13 +394,27 @@ impl Problem {
         jac: bool,
         buf: &mut PoseBuffers,
     ) -> Result<usize, ProblemError> {
+        self.fill_poses_of(k, prep, x, None, jac, buf)
+    }
+
+    /// [`Problem::fill_poses`] of the rows `rows` of measurement `k` only (indices into its
+    /// rows, in that order; `None`: every row).
+    pub fn fill_poses_of(
+        &self,
+        k: usize,
+        prep: &Prepared,
+        x: &[f64],
+        rows: Option<&[usize]>,
+        jac: bool,
+        buf: &mut PoseBuffers,
+    ) -> Result<usize, ProblemError> {
         let q = &self.instances[k].q;
         match self.extensions.as_ref().filter(|d| d.applies(k)) {
             Some(d) => {
                 buf.skip_rotation_jacobian =
                     !self.instances[k].measurement.uses_rotation_jacobian();
                 let w = d
-                    .fill(k, &self.model, prep, q, x, jac, buf)
+                    .fill(k, &self.model, prep, q, rows, x, jac, buf)
                     .map_err(|source| ProblemError::Measurement {
                         name: self.instances[k].name.clone(),
                         source,
@@ -280,7 +425,10 @@ impl Problem {
             None => {
                 buf.skip_rotation_jacobian =
                     !self.instances[k].measurement.uses_rotation_jacobian();
-                buf.fill(prep, q, jac);
+                match rows {
+                    Some(rows) => buf.fill_rows(prep, q, rows, jac),
+                    None => buf.fill(prep, q, jac),
+                }
                 Ok(self.n_kin())
             }
         }
@@ -373,6 +521,11 @@ impl Problem {
         }
         for (ki, inst) in self.instances.iter().enumerate() {
             let m = inst.measurement.residual_count();
+            if jac.is_none() && self.uses_blocks(ki) {
+                let rr = &mut r[inst.res_start..inst.res_start + m];
+                self.residuals_by_blocks(ki, &prep, x, rr)?;
+                continue;
+            }
             // `nke > nk`: extension parameter columns after the kinematic ones
             let nke = self.fill_poses(ki, &prep, x, jac.is_some(), poses)?;
             let own = &x[inst.own_start..inst.own_start + inst.own_len];
@@ -534,6 +687,7 @@ impl Problem {
         res
     }
 
+    #[allow(clippy::too_many_arguments)]
     fn fold_jacobian_in<T: Send>(
         &self,
         x: &[f64],
@@ -547,14 +701,43 @@ impl Problem {
         use rayon::prelude::*;
         let nk = self.n_kin();
         let prep = self.model.prepare(&x[..nk]);
-        let Scratch { poses, jk, jo } = scratch;
         let mut out = Vec::new();
         let block = block.max(1);
         for (ki, inst) in self.instances.iter().enumerate() {
             let m = inst.measurement.residual_count();
-            let nke = self.fill_poses(ki, &prep, x, true, poses)?;
-            let own = &x[inst.own_start..inst.own_start + inst.own_len];
             let rr = &mut r[inst.res_start..inst.res_start + m];
+            let nke = self.pose_width(ki);
+            let map = self.column_map(ki, nke, cols);
+            let own_len = inst.own_len;
+            if self.uses_blocks(ki) {
+                // work units of whole blocks, each from the poses of its own rows, folded as
+                // soon as it is evaluated: neither the poses of every row nor the
+                // measurement's Jacobian are held
+                let units = self.units(ki, block);
+                let slices = self.split_units(ki, &units, rr);
+                let parts: Vec<Result<Vec<T>, ProblemError>> = (units.into_par_iter())
+                    .zip(slices)
+                    .map_init(Scratch::default, |s, (u, rr)| {
+                        self.evaluate_unit(ki, &prep, x, u, rr, true, s)?;
+                        let jac = RowJacobian {
+                            jk: &s.jk,
+                            jo: &s.jo,
+                            nke,
+                            own_len,
+                            map: &map,
+                        };
+                        Ok(jac.visit(rr, n, block, &f))
+                    })
+                    .collect();
+                for p in parts {
+                    out.extend(p?);
+                }
+                continue;
+            }
+            let Scratch { poses, jk, jo } = &mut *scratch;
+            let w = self.fill_poses(ki, &prep, x, true, poses)?;
+            debug_assert_eq!(w, nke);
+            let own = &x[inst.own_start..inst.own_start + inst.own_len];
             rr.iter_mut().for_each(|v| *v = 0.0);
             jk.clear();
             jk.resize(m * nke, 0.0);
@@ -579,48 +762,106 @@ impl Problem {
                     name: inst.name.clone(),
                 });
             }
-            // (from own Jacobian?, source column, target column), as evaluate_columns scatters
-            let mut map: Vec<(bool, usize, usize)> = Vec::new();
-            for k in 0..nk {
-                if let Some(c) = cols[k] {
-                    map.push((false, k, c));
-                }
-            }
-            if let Some(d) = self.extensions.as_ref().filter(|_| nke > nk) {
-                for (e, p) in d.columns(ki).into_iter().enumerate() {
-                    if let Some(c) = cols.get(p).copied().flatten() {
-                        map.push((false, nk + e, c));
-                    }
-                }
-            }
-            for k in 0..inst.own_len {
-                if let Some(c) = cols[inst.own_start + k] {
-                    map.push((true, k, c));
-                }
-            }
-            let (jk, jo, rr, own_len) = (&*jk, &*jo, &*rr, inst.own_len);
-            let visit = |s: usize| {
-                let e = (s + block).min(m);
-                let mut g = vec![0.0; (e - s) * n];
-                for (i, row) in (s..e).zip(g.chunks_exact_mut(n.max(1))) {
-                    for &(from_own, k, c) in &map {
-                        row[c] = if from_own {
-                            jo[i * own_len + k]
-                        } else {
-                            jk[i * nke + k]
-                        };
-                    }
-                }
-                f(&g, &rr[s..e])
+            let jac = RowJacobian {
+                jk,
+                jo,
+                nke,
+                own_len,
+                map: &map,
             };
-            let starts: Vec<usize> = (0..m).step_by(block).collect();
-            if m > crate::solver::PARALLEL_RESIDUALS {
-                out.extend(starts.par_iter().map(|&s| visit(s)).collect::<Vec<T>>());
-            } else {
-                out.extend(starts.iter().map(|&s| visit(s)));
-            }
+            out.extend(jac.visit(rr, n, block, &f));
         }
         Ok(out)
+    }
+
+    /// Where the columns of instance `ki`'s row-major Jacobians go (`cols[k]`: column of
+    /// parameter `k`): `(from the own Jacobian?, source column, target column)`, as
+    /// [`Problem::evaluate_columns`] scatters them; `nke` is the pose Jacobian width.
+    fn column_map(
+        &self,
+        ki: usize,
+        nke: usize,
+        cols: &[Option<usize>],
+    ) -> Vec<(bool, usize, usize)> {
+        let nk = self.n_kin();
+        let inst = &self.instances[ki];
+        let mut map: Vec<(bool, usize, usize)> = Vec::new();
+        for k in 0..nk {
+            if let Some(c) = cols[k] {
+                map.push((false, k, c));
+            }
+        }
+        if let Some(d) = self.extensions.as_ref().filter(|_| nke > nk) {
+            for (e, p) in d.columns(ki).into_iter().enumerate() {
+                if let Some(c) = cols.get(p).copied().flatten() {
+                    map.push((false, nk + e, c));
+                }
+            }
+        }
+        for k in 0..inst.own_len {
+            if let Some(c) = cols[inst.own_start + k] {
+                map.push((true, k, c));
+            }
+        }
+        map
+    }
+
+    /// Work units of instance `ki` for blocks of at most `size` residuals: consecutive blocks
+    /// grouped while their residuals stay within `size` (at least one block per unit). They
+    /// depend on the blocks alone, so the order of the partial results does not depend on
+    /// the thread count.
+    fn units(&self, ki: usize, size: usize) -> Vec<std::ops::Range<usize>> {
+        let blocks = &self.blocks[ki];
+        let mut out = Vec::new();
+        let mut s = 0;
+        while s < blocks.len() {
+            let from = blocks[s].residuals.start;
+            let mut e = s + 1;
+            while e < blocks.len() && blocks[e].residuals.end - from <= size {
+                e += 1;
+            }
+            out.push(s..e);
+            s = e;
+        }
+        out
+    }
+
+    /// The residuals `rr` of instance `ki` cut into the slices of its work units.
+    fn split_units<'a>(
+        &self,
+        ki: usize,
+        units: &[std::ops::Range<usize>],
+        mut rr: &'a mut [f64],
+    ) -> Vec<&'a mut [f64]> {
+        let blocks = &self.blocks[ki];
+        let mut out = Vec::with_capacity(units.len());
+        for u in units {
+            let len = blocks[u.end - 1].residuals.end - blocks[u.start].residuals.start;
+            let (a, b) = std::mem::take(&mut rr).split_at_mut(len);
+            out.push(a);
+            rr = b;
+        }
+        out
+    }
+
+    /// Residuals of instance `ki` into `rr`, block by block in parallel work units.
+    fn residuals_by_blocks(
+        &self,
+        ki: usize,
+        prep: &Prepared,
+        x: &[f64],
+        rr: &mut [f64],
+    ) -> Result<(), ProblemError> {
+        use rayon::prelude::*;
+        let units = self.units(ki, NORMAL_BLOCK);
+        let slices = self.split_units(ki, &units, rr);
+        let res: Vec<Result<usize, ProblemError>> = (units.into_par_iter())
+            .zip(slices)
+            .map_init(Scratch::default, |s, (u, rr)| {
+                self.evaluate_unit(ki, prep, x, u, rr, false, s)
+            })
+            .collect();
+        res.into_iter().try_for_each(|r| r.map(|_| ()))
     }
 
     /// The criterion J (m^2 for point criteria): sum of each measurement's criterion.
@@ -677,3 +918,49 @@ impl Problem {
 /// Residual rows per block of [`Problem::normal_equations_columns`] (fixed: the sums do not
 /// depend on the thread count).
 pub const NORMAL_BLOCK: usize = 4096;
+
+/// The row-major Jacobians of a run of residuals of one instance (kinematic + extension
+/// columns `jk`, own columns `jo`) with their column map ([`Problem::column_map`]).
+struct RowJacobian<'a> {
+    jk: &'a [f64],
+    jo: &'a [f64],
+    nke: usize,
+    own_len: usize,
+    map: &'a [(bool, usize, usize)],
+}
+
+impl RowJacobian<'_> {
+    /// `f` applied to consecutive chunks of at most `block` rows (row-major `rows x n`, with
+    /// their residuals `rr`), in order; in parallel above
+    /// [`crate::solver::PARALLEL_RESIDUALS`] rows.
+    fn visit<T: Send>(
+        &self,
+        rr: &[f64],
+        n: usize,
+        block: usize,
+        f: &(impl Fn(&[f64], &[f64]) -> T + Sync),
+    ) -> Vec<T> {
+        use rayon::prelude::*;
+        let m = rr.len();
+        let chunk = |s: usize| {
+            let e = (s + block).min(m);
+            let mut g = vec![0.0; (e - s) * n];
+            for (i, row) in (s..e).zip(g.chunks_exact_mut(n.max(1))) {
+                for &(from_own, k, c) in self.map {
+                    row[c] = if from_own {
+                        self.jo[i * self.own_len + k]
+                    } else {
+                        self.jk[i * self.nke + k]
+                    };
+                }
+            }
+            f(&g, &rr[s..e])
+        };
+        let starts: Vec<usize> = (0..m).step_by(block).collect();
+        if m > crate::solver::PARALLEL_RESIDUALS {
+            starts.par_iter().map(|&s| chunk(s)).collect()
+        } else {
+            starts.iter().map(|&s| chunk(s)).collect()
+        }
+    }
+}
