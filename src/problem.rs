@@ -610,44 +610,19 @@ impl Problem {
         let parts = self.fold_jacobian(x, r, cols, n, NORMAL_BLOCK, |g, rb| {
             let mut a = vec![0.0; n * n];
             let mut b = vec![0.0; n];
-            if n == 0 {
+            let rows = rb.len();
+            if n == 0 || rows == 0 {
                 return (a, b);
             }
-            // four rows per pass over the upper triangle (a quarter of its loads and stores)
-            let quads = g.chunks_exact(4 * n).zip(rb.chunks_exact(4));
-            for (rows, e) in quads {
-                let (g0, g1, g2, g3) = (
-                    &rows[..n],
-                    &rows[n..2 * n],
-                    &rows[2 * n..3 * n],
-                    &rows[3 * n..],
-                );
-                for p in 0..n {
-                    let (c0, c1, c2, c3) = (g0[p], g1[p], g2[p], g3[p]);
-                    if c0 == 0.0 && c1 == 0.0 && c2 == 0.0 && c3 == 0.0 {
-                        continue;
-                    }
-                    let ap = &mut a[p * n..(p + 1) * n];
-                    for q in p..n {
-                        ap[q] += (c0 * g0[q] + c1 * g1[q]) + (c2 * g2[q] + c3 * g3[q]);
-                    }
-                    b[p] += (c0 * e[0] + c1 * e[1]) + (c2 * e[2] + c3 * e[3]);
-                }
-            }
-            let done = rb.len() / 4 * 4;
-            for (row, &ri) in g[done * n..].chunks_exact(n).zip(&rb[done..]) {
-                for p in 0..n {
-                    let gp = row[p];
-                    if gp == 0.0 {
-                        continue;
-                    }
-                    let ap = &mut a[p * n..(p + 1) * n];
-                    for q in p..n {
-                        ap[q] += gp * row[q];
-                    }
-                    b[p] += gp * ri;
-                }
-            }
+            // the row-major block `G` (rows x n) seen as the column-major `G^T` (n x rows):
+            // `G^T G` by one blocked matrix product (matrixmultiply through nalgebra's gemm,
+            // SIMD), `G^T r` by a matrix-vector product; no copy of the block
+            let gt = nalgebra::DMatrixView::from_slice(g, n, rows);
+            let gv = nalgebra::DMatrixView::from_slice_with_strides(g, rows, n, n, 1);
+            let mut c = nalgebra::DMatrixViewMut::from_slice(&mut a, n, n);
+            c.gemm(1.0, &gt, &gv, 0.0);
+            let mut bv = nalgebra::DVectorViewMut::from_slice(&mut b, n);
+            bv.gemv(1.0, &gt, &nalgebra::DVectorView::from_slice(rb, rows), 0.0);
             (a, b)
         })?;
         let mut a = vec![0.0; n * n];
@@ -942,9 +917,11 @@ impl RowJacobian<'_> {
     ) -> Vec<T> {
         use rayon::prelude::*;
         let m = rr.len();
-        let chunk = |s: usize| {
+        let chunk = |g: &mut Vec<f64>, s: usize| {
             let e = (s + block).min(m);
-            let mut g = vec![0.0; (e - s) * n];
+            // a reused buffer: only the mapped columns are written, the others stay zero
+            g.clear();
+            g.resize((e - s) * n, 0.0);
             for (i, row) in (s..e).zip(g.chunks_exact_mut(n.max(1))) {
                 for &(from_own, k, c) in self.map {
                     row[c] = if from_own {
@@ -954,13 +931,16 @@ impl RowJacobian<'_> {
                     };
                 }
             }
-            f(&g, &rr[s..e])
+            f(g, &rr[s..e])
         };
         let starts: Vec<usize> = (0..m).step_by(block).collect();
         if m > crate::solver::PARALLEL_RESIDUALS {
-            starts.par_iter().map(|&s| chunk(s)).collect()
+            (starts.par_iter())
+                .map_init(Vec::new, |g, &s| chunk(g, s))
+                .collect()
         } else {
-            starts.iter().map(|&s| chunk(s)).collect()
+            let mut g = Vec::new();
+            starts.iter().map(|&s| chunk(&mut g, s)).collect()
         }
     }
 }
