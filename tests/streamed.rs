@@ -34,6 +34,11 @@ fn probe(criterion: &str) -> String {
 /// A tracker data set (the measurement with own parameters: the base in the tracker frame)
 /// on the nominal UR10e: random poses, a known base pose, 0.05 mm noise.
 fn tracker(dir: &Path) -> String {
+    tracker_rows(dir, 80)
+}
+
+/// [`tracker`] with `rows` rows.
+fn tracker_rows(dir: &Path, rows: usize) -> String {
     let model = kincal::kinematics::KinematicModel::from_dh(
         &kincal::model::DhModel::load(&root().join("robots/ur10e.dh.yaml")).unwrap(),
     );
@@ -49,7 +54,7 @@ fn tracker(dir: &Path) -> String {
     let mut rng = kincal::simulate::Rng::new(11);
     let mut s = model.joint_names.join(",");
     s.push_str(",x,y,z\n");
-    for _ in 0..80 {
+    for _ in 0..rows {
         let q: Vec<f64> = (0..6).map(|_| rng.range(-2.5, 2.5)).collect();
         let n = nalgebra::Vector3::new(rng.normal(), rng.normal(), rng.normal()) * 5e-5;
         let m = base * nalgebra::Point3::from(prep.pose(&q).position) + n;
@@ -295,5 +300,130 @@ fn a_large_run_is_solved_streamed_to_the_dense_estimate() {
             out.std[i],
             s1[i]
         );
+    }
+}
+
+/// The measurements of the block tests: the seed data (centroid with a distance between two
+/// of its points, pairwise) and a tracker of `rows` rows with joint harmonics (a model
+/// extension: its parameters are extra pose-Jacobian columns of every block).
+fn block_runs(dir: &Path, rows: usize) -> Vec<(&'static str, Run)> {
+    let pivot = "{init: pivot}";
+    let given = "{xyz: [2, -3, 150], init: given}";
+    let distance =
+        "  - {name: bar, type: distance, between: [points/p0, points/p2], length: 0.4}\n";
+    let harmonics = "  - {name: harm, type: joint-harmonics, joints: [shoulder_lift_joint, elbow_joint], orders: [1, 2]}\n";
+    vec![
+        (
+            "centroid + distance",
+            config(dir, &format!("{}{distance}", probe("centroid")), pivot),
+        ),
+        ("pairwise", config(dir, &probe("pairwise"), pivot)),
+        (
+            "tracker + harmonics",
+            config(
+                dir,
+                &format!("{}{harmonics}", tracker_rows(dir, rows)),
+                given,
+            ),
+        ),
+    ]
+    .into_iter()
+    .map(|(name, cfg)| (name, calibrate::prepare(&cfg, None).unwrap()))
+    .collect()
+}
+
+/// Evaluated block by block (`BlockMode::Always`: every measurement that declares blocks, in
+/// parallel work units, poses of a unit's rows only) or whole (`Never`), a problem gives the
+/// same residual bits, the same normal equations to 1e-12 and the same streamed LM iterates
+/// to 1e-10, with distance, pairwise and tracker blocks and a model extension on them.
+#[test]
+fn block_evaluation_equals_whole_evaluation() {
+    use kincal::problem::BlockMode;
+    let dir = tempfile::tempdir().unwrap();
+    for (name, mut run) in block_runs(dir.path(), 700) {
+        let blocked: Vec<usize> = (0..run.problem.instances.len())
+            .filter(|&k| run.problem.instances[k].measurement.residual_count() > 0)
+            .collect();
+        let (fp, z0) = free_problem(&run);
+        // away from the start, so that every residual and Jacobian column is alive
+        let z1: Vec<f64> = z0.iter().map(|z| z + 1e-5).collect();
+        let eval = |run: &mut Run, mode: BlockMode| {
+            run.problem.set_block_mode(mode);
+            for &k in &blocked {
+                assert_eq!(
+                    run.problem.uses_blocks(k),
+                    mode == BlockMode::Always,
+                    "{name}"
+                );
+            }
+            let (fp, _) = free_problem(run);
+            let mut r = vec![0.0; fp.n_residuals()];
+            fp.residuals(&z1, &mut r).unwrap();
+            let mut r2 = vec![0.0; fp.n_residuals()];
+            let (a, b) = fp.normal_equations(&z1, &mut r2).unwrap();
+            let sol = lm::solve_with(&fp, &z0, &run.lm, true, |_| {});
+            (r, a, b, sol, r2)
+        };
+        drop(fp);
+        let whole = eval(&mut run, BlockMode::Never);
+        let blocks = eval(&mut run, BlockMode::Always);
+        assert!(whole.0.iter().any(|v| *v != 0.0), "{name}");
+        assert_eq!(whole.0, blocks.0, "{name}: the same residual bits");
+        assert_eq!(
+            whole.4, blocks.4,
+            "{name}: the same residual bits with Jacobians"
+        );
+        assert!(
+            (&whole.1 - &blocks.1).abs().max() <= 1e-12 * whole.1.abs().max(),
+            "{name}: J^T J"
+        );
+        assert!(
+            (&whole.2 - &blocks.2).abs().max() <= 1e-12 * whole.2.abs().max(),
+            "{name}: J^T r"
+        );
+        let (a, b) = (&whole.3, &blocks.3);
+        assert!(a.status.is_converged(), "{name}: {:?}", a.status);
+        assert_eq!(a.status, b.status, "{name}");
+        assert_eq!(a.iterations, b.iterations, "{name}");
+        assert!(a.iterations >= 2, "{name}");
+        for (u, v) in a.x.iter().zip(&b.x) {
+            assert!(
+                (u - v).abs() <= 1e-10 * (1.0 + u.abs()),
+                "{name}: {u} vs {v}"
+            );
+        }
+        assert!(close(a.final_cost, b.final_cost, 1e-10), "{name}");
+    }
+}
+
+/// The block path has the same bits for any thread count, with a model extension on the
+/// blocks (tracker rows above the parallel threshold: blocks by default).
+#[test]
+fn block_sums_have_the_same_bits_for_any_thread_count() {
+    let dir = tempfile::tempdir().unwrap();
+    let runs = block_runs(dir.path(), 2 * kincal::problem::PARALLEL_ROWS + 300);
+    let (_, run) = runs.iter().find(|(n, _)| n.starts_with("tracker")).unwrap();
+    assert!(
+        run.problem.uses_blocks(0),
+        "above the threshold: blocks by default"
+    );
+    assert!(run.problem.extensions.is_some());
+    let (fp, z0) = free_problem(run);
+    let at = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            let mut r = vec![0.0; fp.n_residuals()];
+            let (a, b) = fp.normal_equations(&z0, &mut r).unwrap();
+            let mut r2 = vec![0.0; fp.n_residuals()];
+            fp.residuals(&z0, &mut r2).unwrap();
+            (a, b, r, r2)
+        })
+    };
+    let one = at(1);
+    for threads in [2, 3] {
+        assert!(at(threads) == one, "{threads} threads");
     }
 }
