@@ -598,8 +598,9 @@ impl Problem {
     /// Residuals `r` and the normal equations `(J^T J, J^T r)` of the Jacobian of
     /// [`Problem::evaluate_columns`] with the same column map (`cols[k]`: column of parameter
     /// `k` among `n`), without the dense `n_residuals x n` Jacobian
-    /// ([`Problem::fold_jacobian`] over blocks of [`NORMAL_BLOCK`] rows, partial sums added
-    /// in order: the same bits for any thread count).
+    /// ([`Problem::fold_jacobian`] over blocks of at most [`NORMAL_BLOCK`] rows, each folded
+    /// by one matrix product, partial sums added in order: the same bits for any thread
+    /// count).
     pub fn normal_equations_columns(
         &self,
         x: &[f64],
@@ -645,8 +646,13 @@ impl Problem {
     /// the Jacobian of [`Problem::evaluate_columns`] (column map `cols` into `n` columns),
     /// each block row-major (`rows x n`) with its residuals; blocks never span two
     /// measurements. Returns the results in row order; the blocks are visited in parallel
-    /// (rayon) above [`crate::solver::PARALLEL_RESIDUALS`] rows of a measurement. Only one
-    /// measurement's row-major Jacobian is held at a time, never the stacked dense matrix.
+    /// (rayon) above [`crate::solver::PARALLEL_RESIDUALS`] rows of a measurement. A
+    /// measurement on the block path ([`Problem::uses_blocks`]) is evaluated in parallel work
+    /// units of whole [`Block`]s (consecutive blocks of at most `block` residuals together;
+    /// a larger block is one unit, visited in chunks of `block` rows), each from the poses of
+    /// its own rows and visited as soon as it is evaluated; the chunk boundaries depend on the
+    /// blocks alone, never on the thread count. Otherwise one measurement's row-major
+    /// Jacobian is held at a time. Never the stacked dense matrix.
     pub fn fold_jacobian<T: Send>(
         &self,
         x: &[f64],

@@ -270,12 +270,16 @@ pub fn prepare_config(cfg: Config, out_override: Option<&Path>) -> Result<Run, R
     };
     let tp = model.tool_params;
     let tool_start = if init == "pivot" && loaded.iter().any(|m| m.type_name == "probe-point") {
+        use rayon::prelude::*;
         let mut series = Vec::new();
+        let p = params.values();
         for m in loaded.iter().filter(|m| m.type_name == "probe-point") {
-            for (_, rows) in m.data.table.groups() {
+            // the series in parallel, in order (rows are independent: same bits)
+            let groups = m.data.table.groups();
+            series.par_extend(groups.par_iter().map(|(_, rows)| {
                 let q: Vec<Vec<f64>> = rows.iter().map(|&r| m.data.q[r].clone()).collect();
-                series.push(flange_poses(&model, &params.values(), &q));
-            }
+                flange_poses(&model, &p, &q)
+            }));
         }
         let pivot = pivot_calibration(&series).map_err(|e| {
             RunError::Other(format!("{}: tool.init: pivot: {e}", cfg.file.display()))
