@@ -57,6 +57,9 @@ impl Distance {
     }
 }
 
+/// Row of `poses` of pose `j` of a series.
+type RowOf<'a> = dyn Fn(usize) -> usize + 'a;
+
 /// Mean tool point of `m` rows, row `row(j)` of `poses` for `j < m`.
 fn mean_of(poses: &Poses<'_>, m: usize, row: impl Fn(usize) -> usize) -> [f64; 3] {
     let mut p = [0.0; 3];
@@ -155,7 +158,7 @@ impl Distance {
             }
             let nk = poses.n_kin;
             let u = [d[0] / len, d[1] / len, d[2] / len];
-            let sides: [(usize, &dyn Fn(usize) -> usize, f64); 2] =
+            let sides: [(usize, &RowOf, f64); 2] =
                 [(self.a.len(), &ra, 1.0), (self.b.len(), &rb, -1.0)];
             for (m, row, sign) in sides {
                 let f = sign * self.weight / m as f64;
