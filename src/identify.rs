@@ -13,6 +13,7 @@
 
 use crate::params::{Status, Unit};
 use crate::problem::Problem;
+use crate::solver::tsqr::{self, Triangle};
 use nalgebra::DMatrix;
 
 /// Verdict for one parameter.
@@ -305,7 +306,148 @@ const CHUNK_ROWS: usize = 1024;
 /// the work of a small problem).
 const PARALLEL_ROWS: usize = 2000;
 
-/// The `n x n` upper-triangular factor `R` of a tall matrix `A = Q R` given as row chunks:
+/// The columns of a [`Triangle`] (each `n` long: the coordinates of the matrix's columns in
+/// an orthonormal basis of their span).
+fn triangle_columns(t: &Triangle) -> Vec<Vec<f64>> {
+    (0..t.ncols()).map(|k| t.column(k).to_vec()).collect()
+}
+
+/// How [`point_space_r`] factors the point-space matrix.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Factoring {
+    /// [`crate::solver::tsqr`]: structured Householder updates of one triangle per chunk
+    /// (rows filled in sub-blocks, in cache), chunks in parallel, a fixed pairwise tree. What
+    /// [`analyse`] uses.
+    Tsqr,
+    /// The previous path, kept as the reference of tests and benches: the dense chunk
+    /// matrix (`3 * CHUNK_ROWS x n`, column-major) factored by nalgebra's QR (chunks in
+    /// parallel), the chunk factors stacked one after the other in chunk order.
+    Stacked,
+}
+
+/// The R factor (`n x n`, `n` = gauge columns + `n_kin`) of the point-space matrix
+/// `[gauges | J_points]` at parameters `x`: the gauge generators (base translations, base
+/// rotations, uniform scale, as `gauge` has them, in that order) and the kinematic columns,
+/// three rows per pose, over chunks of [`CHUNK_ROWS`] poses (fixed: the same bits for any
+/// thread count). `A^T A = R^T R`: the columns of `R` have the geometry of the 3N-long ones.
+pub fn point_space_r(
+    problem: &Problem,
+    x: &[f64],
+    gauge: &kincal_plugin_sdk::Gauge,
+    how: Factoring,
+) -> DMatrix<f64> {
+    use rayon::prelude::*;
+    let nk = problem.n_kin();
+    let ng = 3 * usize::from(gauge.translation)
+        + 3 * usize::from(gauge.rotation)
+        + usize::from(gauge.scale);
+    let n = ng + nk;
+    let prep = problem.model.prepare(&x[..nk]);
+    let qs: Vec<std::borrow::Cow<'_, [Vec<f64>]>> = (0..problem.instances.len())
+        .map(|k| problem.effective_q(k, x))
+        .collect();
+    let rows: Vec<&[f64]> = qs
+        .iter()
+        .flat_map(|q| q.iter().map(|v| v.as_slice()))
+        .collect();
+    // the three rows of pose `q`, row-major, into `out` (`3 x n`)
+    let fill = |q: &[f64], out: &mut [f64], dp: &mut [f64], dr: &mut [f64]| {
+        let p: [f64; 3] = prep.pose_jacobian(q, dp, dr, &mut [], &mut []).position.into();
+        for (c, row) in out.chunks_exact_mut(n).enumerate() {
+            let mut col = 0;
+            if gauge.translation {
+                row[..3].iter_mut().for_each(|v| *v = 0.0);
+                row[c] = 1.0;
+                col += 3;
+            }
+            if gauge.rotation {
+                // e_a x p, component c
+                for a in 0..3 {
+                    row[col + a] = match (a, c) {
+                        (0, 1) => -p[2],
+                        (0, 2) => p[1],
+                        (1, 0) => p[2],
+                        (1, 2) => -p[0],
+                        (2, 0) => -p[1],
+                        (2, 1) => p[0],
+                        _ => 0.0,
+                    };
+                }
+                col += 3;
+            }
+            if gauge.scale {
+                row[col] = p[c];
+                col += 1;
+            }
+            row[col..col + nk].copy_from_slice(&dp[c * nk..(c + 1) * nk]);
+        }
+    };
+    match how {
+        Factoring::Tsqr => {
+            // poses per sub-block: three rows each, about SUB_ROWS rows
+            let per = (tsqr::SUB_ROWS / 3).max(1);
+            let chunk = |rows: &[&[f64]]| -> Triangle {
+                let mut t = Triangle::new(n);
+                let mut buf = vec![0.0; 3 * per * n];
+                let mut dp = vec![0.0; 3 * nk];
+                let mut dr = vec![0.0; 3 * nk];
+                for sub in rows.chunks(per) {
+                    for (q, out) in sub.iter().zip(buf.chunks_exact_mut(3 * n)) {
+                        fill(q, out, &mut dp, &mut dr);
+                    }
+                    t.absorb_rows(&buf[..3 * sub.len() * n]);
+                }
+                t
+            };
+            let parts: Vec<Triangle> = if rows.len() > PARALLEL_ROWS {
+                rows.par_chunks(CHUNK_ROWS).map(chunk).collect()
+            } else {
+                rows.chunks(CHUNK_ROWS).map(chunk).collect()
+            };
+            tsqr::combine(n, parts).r()
+        }
+        Factoring::Stacked => {
+            let chunk = |rows: &[&[f64]]| -> DMatrix<f64> {
+                let mut buf = vec![0.0; 3 * n];
+                let mut dp = vec![0.0; 3 * nk];
+                let mut dr = vec![0.0; 3 * nk];
+                let mut m = DMatrix::zeros(3 * rows.len(), n);
+                for (r, q) in rows.iter().enumerate() {
+                    fill(q, &mut buf, &mut dp, &mut dr);
+                    for c in 0..3 {
+                        for k in 0..n {
+                            m[(3 * r + c, k)] = buf[c * n + k];
+                        }
+                    }
+                }
+                r_of(m)
+            };
+            let parts: Vec<DMatrix<f64>> = if rows.len() > PARALLEL_ROWS {
+                rows.par_chunks(CHUNK_ROWS).map(chunk).collect()
+            } else {
+                rows.chunks(CHUNK_ROWS).map(chunk).collect()
+            };
+            stacked_r(n, parts)
+        }
+    }
+}
+
+/// Columns of the R factor of the point-space matrix (see [`point_space_r`]): the gauge
+/// columns and the kinematic ones (`n x n_kin`).
+fn point_space_factor(
+    problem: &Problem,
+    x: &[f64],
+    gauge: &kincal_plugin_sdk::Gauge,
+) -> (Vec<Vec<f64>>, DMatrix<f64>) {
+    let nk = problem.n_kin();
+    let r = point_space_r(problem, x, gauge, Factoring::Tsqr);
+    let ng = r.ncols() - nk;
+    let forced = (0..ng).map(|k| column(&r, k)).collect();
+    let jp = r.columns(ng, nk).into_owned();
+    (forced, jp)
+}
+
+/// [`Factoring::Stacked`]: the `n x n` factor `R` of a tall matrix `A = Q R` given as row chunks:
 /// Householder QR of each chunk, then the chunk factors stacked pairwise in chunk order
 /// (`[R_1; R_2] = Q' R_12`, ...). `A^T A = R^T R`, so the columns of `R` have the norms, dot
 /// products and projections of the columns of `A` (to roundoff of each column's own size,
@@ -341,104 +483,29 @@ fn r_of(m: DMatrix<f64>) -> DMatrix<f64> {
     m.qr().r()
 }
 
-/// Columns of the R factor of the point-space matrix `[gauges | J_points]` at parameters
-/// `x`: the gauge generators (base translations, base rotations, uniform scale, as the run
-/// has them, in that order) and the kinematic columns (`n x n_kin`). See [`stacked_r`].
-fn point_space_factor(
-    problem: &Problem,
-    x: &[f64],
-    gauge: &kincal_plugin_sdk::Gauge,
-) -> (Vec<Vec<f64>>, DMatrix<f64>) {
-    use rayon::prelude::*;
-    let nk = problem.n_kin();
-    let ng = 3 * usize::from(gauge.translation)
-        + 3 * usize::from(gauge.rotation)
-        + usize::from(gauge.scale);
-    let n = ng + nk;
-    let prep = problem.model.prepare(&x[..nk]);
-    let qs: Vec<std::borrow::Cow<'_, [Vec<f64>]>> = (0..problem.instances.len())
-        .map(|k| problem.effective_q(k, x))
-        .collect();
-    let rows: Vec<&[f64]> = qs
-        .iter()
-        .flat_map(|q| q.iter().map(|v| v.as_slice()))
-        .collect();
-    let chunk = |rows: &[&[f64]]| -> DMatrix<f64> {
-        let mut m = DMatrix::zeros(3 * rows.len(), n);
-        let mut dp = vec![0.0; 3 * nk];
-        let mut dr = vec![0.0; 3 * nk];
-        for (r, q) in rows.iter().enumerate() {
-            let p: [f64; 3] = prep
-                .pose_jacobian(q, &mut dp, &mut dr, &mut [], &mut [])
-                .position
-                .into();
-            for c in 0..3 {
-                let row = 3 * r + c;
-                let mut col = 0;
-                if gauge.translation {
-                    m[(row, c)] = 1.0;
-                    col += 3;
-                }
-                if gauge.rotation {
-                    // e_a x p, component c
-                    for a in 0..3 {
-                        let v = match (a, c) {
-                            (0, 1) => -p[2],
-                            (0, 2) => p[1],
-                            (1, 0) => p[2],
-                            (1, 2) => -p[0],
-                            (2, 0) => -p[1],
-                            (2, 1) => p[0],
-                            _ => 0.0,
-                        };
-                        m[(row, col + a)] = v;
-                    }
-                    col += 3;
-                }
-                if gauge.scale {
-                    m[(row, col)] = p[c];
-                    col += 1;
-                }
-                for k in 0..nk {
-                    m[(row, col + k)] = dp[c * nk + k];
-                }
-            }
-        }
-        r_of(m)
-    };
-    let parts: Vec<DMatrix<f64>> = if rows.len() > PARALLEL_ROWS {
-        rows.par_chunks(CHUNK_ROWS).map(chunk).collect()
-    } else {
-        rows.chunks(CHUNK_ROWS).map(chunk).collect()
-    };
-    let r = stacked_r(n, parts);
-    let forced = (0..ng).map(|k| column(&r, k)).collect();
-    let jp = r.columns(ng, nk).into_owned();
-    (forced, jp)
-}
-
-/// Columns `cols` of `g` as columns of the R factor of `g[:, cols]` (see [`stacked_r`]).
+/// Columns `cols` of `g` as columns of the R factor of `g[:, cols]` (TSQR over blocks of
+/// `3 * CHUNK_ROWS` rows, see [`crate::solver::tsqr`]).
 fn factor_columns(g: &DMatrix<f64>, cols: &[usize]) -> Vec<Vec<f64>> {
     use rayon::prelude::*;
     let n = cols.len();
     let m = g.nrows();
-    let chunk = |start: usize| -> DMatrix<f64> {
-        let len = (3 * CHUNK_ROWS).min(m - start);
-        r_of(DMatrix::from_fn(len, n, |i, k| g[(start + i, cols[k])]))
+    let chunk = |start: usize| -> Triangle {
+        let mut t = Triangle::new(n);
+        t.absorb_columns(g, cols, None, start, (3 * CHUNK_ROWS).min(m - start));
+        t
     };
     let starts: Vec<usize> = (0..m).step_by(3 * CHUNK_ROWS).collect();
-    let parts: Vec<DMatrix<f64>> = if m > 3 * PARALLEL_ROWS {
+    let parts: Vec<Triangle> = if m > 3 * PARALLEL_ROWS {
         starts.par_iter().map(|&s| chunk(s)).collect()
     } else {
         starts.iter().map(|&s| chunk(s)).collect()
     };
-    let r = stacked_r(n, parts);
-    (0..n).map(|k| column(&r, k)).collect()
+    triangle_columns(&tsqr::combine(n, parts))
 }
 
 /// [`factor_columns`] of the residual Jacobian's columns `cand` at `x` without the dense
-/// Jacobian: the chunk factors come from [`Problem::fold_jacobian`] (chunks of the same
-/// size, never spanning two measurements), stacked in order.
+/// Jacobian: the chunk triangles come from [`Problem::fold_jacobian`] (chunks of the same
+/// size, never spanning two measurements), combined in the fixed tree.
 fn factor_columns_streamed(
     problem: &Problem,
     x: &[f64],
@@ -452,11 +519,12 @@ fn factor_columns_streamed(
     let mut r = vec![0.0; problem.n_residuals];
     let parts = problem
         .fold_jacobian(x, &mut r, &cols, n, 3 * CHUNK_ROWS, |g, _| {
-            r_of(DMatrix::from_row_slice(g.len() / n.max(1), n, g))
+            let mut t = Triangle::new(n);
+            t.absorb_rows(g);
+            t
         })
         .map_err(|e| e.to_string())?;
-    let r = stacked_r(n, parts);
-    Ok((0..n).map(|k| column(&r, k)).collect())
+    Ok(triangle_columns(&tsqr::combine(n, parts)))
 }
 
 /// Analyse a problem at its current parameter values.

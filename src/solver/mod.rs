@@ -7,6 +7,7 @@
 pub mod lm;
 pub mod robust;
 pub mod trust_region;
+pub mod tsqr;
 
 use nalgebra::{DMatrix, DVector};
 
