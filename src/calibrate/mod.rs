@@ -412,6 +412,7 @@ pub fn prepare_config(cfg: Config, out_override: Option<&Path>) -> Result<Run, R
         delta: s.delta.unwrap_or(d.delta),
         x_tol: s.x_tol.unwrap_or(d.x_tol),
         max_iterations: s.max_iterations.unwrap_or(d.max_iterations),
+        qr_rcond: d.qr_rcond,
     };
     lm.validate().map_err(|m| cfg.invalid(m))?;
     let loss = match (&s.loss, s.loss_scale) {

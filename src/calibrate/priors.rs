@@ -176,4 +176,22 @@ impl LeastSquares for Priored<'_> {
     fn streams(&self) -> bool {
         self.inner.streams()
     }
+    fn r_factor(
+        &self,
+        z: &[f64],
+        r: &mut [f64],
+    ) -> Result<crate::solver::tsqr::Triangle, String> {
+        let n = self.inner.n_residuals();
+        let np = self.inner.n_params();
+        let mut t = self.inner.r_factor(z, &mut r[..n])?;
+        // prior row k: `[w e_c | w (z[c] - mean)]`
+        let mut rows = vec![0.0; self.priors.len() * (np + 1)];
+        for (k, &(c, mean, w)) in self.priors.iter().enumerate() {
+            r[n + k] = w * (z[c] - mean);
+            rows[k * (np + 1) + c] = w;
+            rows[k * (np + 1) + np] = r[n + k];
+        }
+        t.absorb_rows(&rows);
+        Ok(t)
+    }
 }

@@ -63,6 +63,28 @@ impl LeastSquares for FreeProblem<'_> {
     fn streams(&self) -> bool {
         true
     }
+    fn r_factor(
+        &self,
+        z: &[f64],
+        r: &mut [f64],
+    ) -> Result<crate::solver::tsqr::Triangle, String> {
+        use crate::solver::tsqr::{self, Triangle};
+        let n = self.free.len();
+        let mut cols = vec![None; self.problem.params.len()];
+        for (c, &i) in self.free.iter().enumerate() {
+            cols[i] = Some(c);
+        }
+        // blocks of [J | r] rows straight from the row-major Jacobian blocks
+        let parts = self
+            .problem
+            .fold_jacobian(&self.expand(z), r, &cols, n, tsqr::DENSE_BLOCK, |g, rb| {
+                let mut t = Triangle::new(n + 1);
+                t.absorb_rows_with(g, Some(rb));
+                t
+            })
+            .map_err(|e| e.to_string())?;
+        Ok(tsqr::combine(n + 1, parts))
+    }
 }
 
 /// Whether a run uses the trust region: `solver.method: trust-region`, or any estimated

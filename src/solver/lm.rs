@@ -9,9 +9,32 @@
 //!
 //! `J^T J` and `J^T r` are formed once per Jacobian ([`super::normal_equations`]) and reused
 //! by the steps that follow a rejected one; the trial buffers are reused across iterations.
+//!
+//! *QR fallback.* Forming `Gs^T Gs` squares the condition number: a step from its Cholesky
+//! factor carries a relative error of about `cond(Gs^T Gs + mu E) * 1e-16`. Every step
+//! therefore estimates the reciprocal condition number of the matrix it factors (from the
+//! Cholesky factor, [`rcond`]: `O(n^2)`, a few triangular solves); below
+//! [`Settings::qr_rcond`] (default [`QR_RCOND`]), or when the Cholesky factorisation fails,
+//! that step and every later one of the solve are taken by QR instead: the R factor of
+//! `[J | r]` ([`LeastSquares::r_factor`]: the dense Jacobian through [`super::tsqr`], or
+//! blocks of rows for streamed problems, which then take their normal equations from the
+//! factor, `J^T J = R^T R`), and per step one small QR of `[R D^-1; sqrt(mu) E]`
+//! ([`super::tsqr::damped_step`]), whose error is `cond(Gs) * 1e-16`. The solution counts
+//! those steps ([`Solution::qr_steps`]). A well-conditioned problem never triggers it and
+//! iterates exactly as without it (the estimate only reads the factor).
 
+use super::tsqr::{self, Triangle};
 use super::{Iteration, LeastSquares, Solution, Status, column_norms};
 use nalgebra::{DMatrix, DVector};
+
+/// Default of [`Settings::qr_rcond`]: `1e-10`, i.e. the step is taken by QR once the
+/// column-scaled damped Gram matrix has a condition number above `1e10` (the scaled
+/// Jacobian above `1e5`). There the normal equations keep at most about six significant
+/// digits of the step in its weakest direction (`1e10 * 1.1e-16`, times a small multiple
+/// for the 1-norm estimate and the factorisation), the precision of the measurements
+/// themselves (a micrometre on metres); well-posed calibrations, column-scaled, sit at
+/// `1e2..1e8` and keep the faster Cholesky step; QR keeps `1e5 * 1e-16` there.
+pub const QR_RCOND: f64 = 1e-10;
 
 /// Relative stopping tolerance: an accepted step that changes J by less than `REL_DELTA * J`
 /// converges (status `converged`, like the absolute `delta` test). `delta: 0` switches both
@@ -32,6 +55,9 @@ pub struct Settings {
     pub x_tol: f64,
     /// Iteration limit.
     pub max_iterations: usize,
+    /// Reciprocal condition estimate of the column-scaled damped Gram matrix below which the
+    /// steps are solved by QR (see the module documentation); 0 switches the fallback off.
+    pub qr_rcond: f64,
 }
 
 impl Default for Settings {
@@ -42,6 +68,7 @@ impl Default for Settings {
             delta: 1e-15,
             x_tol: 1e-14,
             max_iterations: 300,
+            qr_rcond: QR_RCOND,
         }
     }
 }
@@ -61,6 +88,12 @@ impl Settings {
         if !(self.x_tol.is_finite() && self.x_tol >= 0.0) {
             return Err(format!("solver.x_tol: must be >= 0, got {}", self.x_tol));
         }
+        if !(self.qr_rcond.is_finite() && (0.0..1.0).contains(&self.qr_rcond)) {
+            return Err(format!(
+                "solver.qr_rcond: must be in [0, 1), got {}",
+                self.qr_rcond
+            ));
+        }
         Ok(())
     }
 }
@@ -72,14 +105,98 @@ pub fn lm_step(
     scale: &[f64],
     mu: f64,
 ) -> Option<DVector<f64>> {
+    match checked_step(jtj, jtr, scale, mu, 0.0) {
+        Step::Solved(dx) => Some(dx),
+        Step::IllConditioned => None,
+    }
+}
+
+/// A step from the normal equations, or the verdict that they cannot give one accurately.
+enum Step {
+    Solved(DVector<f64>),
+    /// The Cholesky factorisation failed, or the reciprocal condition estimate is below the
+    /// threshold.
+    IllConditioned,
+}
+
+/// [`lm_step`] that also refuses (`IllConditioned`) when [`rcond`] of the scaled damped
+/// matrix is below `threshold` (0: never estimated).
+fn checked_step(
+    jtj: &DMatrix<f64>,
+    jtr: &DVector<f64>,
+    scale: &[f64],
+    mu: f64,
+    threshold: f64,
+) -> Step {
     let n = jtr.len();
     let mut a = DMatrix::from_fn(n, n, |i, k| jtj[(i, k)] / (scale[i] * scale[k]));
     for i in 0..n {
         a[(i, i)] += mu;
     }
+    let anorm = (threshold > 0.0).then(|| one_norm(&a));
     let g = DVector::from_fn(n, |i, _| jtr[i] / scale[i]);
-    let dz = a.cholesky()?.solve(&(-g));
-    Some(DVector::from_fn(n, |i, _| dz[i] / scale[i]))
+    let Some(ch) = a.cholesky() else {
+        return Step::IllConditioned;
+    };
+    if let Some(anorm) = anorm
+        && rcond(anorm, &ch) < threshold
+    {
+        return Step::IllConditioned;
+    }
+    let dz = ch.solve(&(-g));
+    Step::Solved(DVector::from_fn(n, |i, _| dz[i] / scale[i]))
+}
+
+/// The 1-norm (largest column sum of magnitudes).
+fn one_norm(a: &DMatrix<f64>) -> f64 {
+    a.column_iter()
+        .map(|c| c.iter().map(|v| v.abs()).sum::<f64>())
+        .fold(0.0, f64::max)
+}
+
+/// Reciprocal condition estimate `1 / (|A|_1 est|A^-1|_1)` of a symmetric positive definite
+/// `A` (`anorm` = its 1-norm) from its Cholesky factor: Hager's estimator of `|A^-1|_1` with
+/// Higham's refinements (LAPACK `dlacon`: at most five iterations of two solves, then the
+/// alternating-sign test vector). The estimate of `|A^-1|_1` is a lower bound, nearly always
+/// within a factor 3, so the result can only err towards a larger `rcond` by that much.
+pub fn rcond(anorm: f64, ch: &nalgebra::Cholesky<f64, nalgebra::Dyn>) -> f64 {
+    let n = ch.l_dirty().nrows();
+    if n == 0 {
+        return 1.0;
+    }
+    let norm1 = |v: &DVector<f64>| v.iter().map(|x| x.abs()).sum::<f64>();
+    let mut x = DVector::from_element(n, 1.0 / n as f64);
+    let mut est = 0.0f64;
+    let mut last: Option<usize> = None;
+    for it in 0..5 {
+        let y = ch.solve(&x);
+        let e = norm1(&y);
+        if it > 0 && e <= est {
+            break;
+        }
+        est = e;
+        let sign = y.map(|v| if v >= 0.0 { 1.0 } else { -1.0 });
+        let z = ch.solve(&sign);
+        let (j, zj) = z
+            .iter()
+            .enumerate()
+            .fold((0, f64::NEG_INFINITY), |acc, (i, v)| {
+                if v.abs() > acc.1 { (i, v.abs()) } else { acc }
+            });
+        if it > 0 && (zj <= z.dot(&x) || last == Some(j)) {
+            break;
+        }
+        last = Some(j);
+        x.fill(0.0);
+        x[j] = 1.0;
+    }
+    let alt = DVector::from_fn(n, |i, _| {
+        let s = if i % 2 == 0 { 1.0 } else { -1.0 };
+        s * (1.0 + i as f64 / (n.max(2) - 1) as f64)
+    });
+    let est = est.max(2.0 * norm1(&ch.solve(&alt)) / (3.0 * n as f64));
+    let rc = 1.0 / (anorm * est);
+    if rc.is_finite() { rc } else { 0.0 }
 }
 
 /// Minimise `problem` from `x0`; `observe` sees every iteration (for progress bars).
@@ -95,28 +212,52 @@ pub fn solve(
     solve_with(problem, x0, s, streamed, observe)
 }
 
-/// `(J^T J, J^T r, column norms of J)` of one linearisation.
-type Linearised = (DMatrix<f64>, DVector<f64>, Vec<f64>);
+/// `(J^T J, J^T r, column norms of J, R factor of [J | r] in QR mode)` of one linearisation.
+type Linearised = (DMatrix<f64>, DVector<f64>, Vec<f64>, Option<Triangle>);
 
 /// Residuals `r` and the normal equations at `x`: streamed
 /// ([`LeastSquares::normal_equations`], `j` untouched) or from the dense Jacobian `j`; with
-/// the column norms of that Jacobian.
+/// the column norms of that Jacobian. In `qr` mode also the factor of `[J | r]`: streamed
+/// problems then compute only the factor ([`LeastSquares::r_factor`]) and take the normal
+/// equations from it (`J^T J = R^T R`, `J^T r = R^T Q^T r`).
 fn linearise(
     problem: &dyn LeastSquares,
     streamed: bool,
+    qr: bool,
     x: &[f64],
     r: &mut [f64],
     j: &mut DMatrix<f64>,
 ) -> Result<Linearised, String> {
-    if streamed {
-        let (jtj, jtr) = problem.normal_equations(x, r)?;
-        let norms = super::gram_norms(&jtj);
-        Ok((jtj, jtr, norms))
-    } else {
-        problem.jacobian(x, r, j)?;
-        let (jtj, jtr) = super::normal_equations(j, r);
-        Ok((jtj, jtr, column_norms(j)))
+    match (streamed, qr) {
+        (true, false) => {
+            let (jtj, jtr) = problem.normal_equations(x, r)?;
+            let norms = super::gram_norms(&jtj);
+            Ok((jtj, jtr, norms, None))
+        }
+        (true, true) => {
+            let t = problem.r_factor(x, r)?;
+            let (jtj, jtr) = normal_of(&t);
+            let norms = super::gram_norms(&jtj);
+            Ok((jtj, jtr, norms, Some(t)))
+        }
+        (false, _) => {
+            problem.jacobian(x, r, j)?;
+            let (jtj, jtr) = super::normal_equations(j, r);
+            let t = qr.then(|| tsqr::r_of_dense(j, r));
+            Ok((jtj, jtr, column_norms(j), t))
+        }
     }
+}
+
+/// `(R^T R, R^T c)` of the factor `[R c; 0 rho]` of `[J | r]`: the normal equations.
+fn normal_of(t: &Triangle) -> (DMatrix<f64>, DVector<f64>) {
+    let n = t.ncols() - 1;
+    let f = t.r();
+    let r = f.view((0, 0), (n, n));
+    let c = f.view((0, n), (n, 1));
+    let jtj = r.tr_mul(&r);
+    let jtj = DMatrix::from_fn(n, n, |p, q| if p <= q { jtj[(p, q)] } else { jtj[(q, p)] });
+    (jtj, r.tr_mul(&c).column(0).into_owned())
 }
 
 /// [`solve`] with the choice made: `streamed` works on [`LeastSquares::normal_equations`]
@@ -152,12 +293,14 @@ pub fn solve_with(
         jacobian: j,
         gram: None,
         evaluations: e,
+        qr_steps: 0,
     };
     // normal equations of the current Jacobian; recomputed only when it changes
-    let (mut jtj, mut jtr, mut scale) = match linearise(problem, streamed, &x, &mut r, &mut j) {
-        Ok(v) => v,
-        Err(_) => return fail(x, r, j, f64::NAN, 0, Vec::new(), evaluations),
-    };
+    let (mut jtj, mut jtr, mut scale, mut factor) =
+        match linearise(problem, streamed, false, &x, &mut r, &mut j) {
+            Ok(v) => v,
+            Err(_) => return fail(x, r, j, f64::NAN, 0, Vec::new(), evaluations),
+        };
     let initial_cost = problem.cost(&r);
     let mut cost = initial_cost;
     let mut mu = s.mu;
@@ -166,6 +309,9 @@ pub fn solve_with(
     let mut r_trial = vec![0.0; m];
     let mut trial = vec![0.0; n];
     let mut iterations = 0;
+    // QR mode: set by the first ill-conditioned step, kept for the rest of the solve
+    let mut qr = false;
+    let mut qr_steps = 0;
     if n == 0 {
         status = Status::SmallGradient;
     }
@@ -178,7 +324,32 @@ pub fn solve_with(
             break;
         }
         iterations += 1;
-        let Some(dx) = lm_step(&jtj, &jtr, &scale, mu) else {
+        let normal = if qr {
+            Step::IllConditioned
+        } else {
+            checked_step(&jtj, &jtr, &scale, mu, s.qr_rcond)
+        };
+        let step = match normal {
+            Step::Solved(dx) => Some(dx),
+            Step::IllConditioned if s.qr_rcond > 0.0 => {
+                qr = true;
+                if factor.is_none() {
+                    // the factor of the current linearisation (x, r unchanged)
+                    factor = if streamed {
+                        evaluations += 1;
+                        problem.r_factor(&x, &mut r).ok()
+                    } else {
+                        Some(tsqr::r_of_dense(&j, &r))
+                    };
+                }
+                qr_steps += 1;
+                factor
+                    .as_ref()
+                    .and_then(|t| tsqr::damped_step(t, &scale, mu))
+            }
+            Step::IllConditioned => None,
+        };
+        let Some(dx) = step else {
             status = Status::NumericalFailure;
             break;
         };
@@ -227,14 +398,14 @@ pub fn solve_with(
             .sqrt();
         if accepted {
             evaluations += 1;
-            let Ok((a, b, norms)) = linearise(problem, streamed, &x, &mut r, &mut j) else {
+            let Ok((a, b, norms, t)) = linearise(problem, streamed, qr, &x, &mut r, &mut j) else {
                 status = Status::NumericalFailure;
                 break;
             };
             for (d, c) in scale.iter_mut().zip(norms) {
                 *d = d.max(c);
             }
-            (jtj, jtr) = (a, b);
+            (jtj, jtr, factor) = (a, b, t);
             let change = (old - cost).abs();
             if change < s.delta || (s.delta > 0.0 && change < REL_DELTA * cost) {
                 status = Status::Converged;
@@ -266,6 +437,7 @@ pub fn solve_with(
         jacobian: j,
         gram: streamed.then_some(jtj),
         evaluations,
+        qr_steps,
     }
 }
 

@@ -43,6 +43,15 @@ pub trait LeastSquares {
     fn streams(&self) -> bool {
         false
     }
+    /// Residuals at `x` and the R factor of `[J | r]` (`(n + 1) x (n + 1)`, see
+    /// [`tsqr::r_of_dense`]), for the QR steps of [`lm`] on ill-conditioned problems. The
+    /// default forms the dense Jacobian; problems that [`LeastSquares::streams`] override it
+    /// with blocks of rows ([`tsqr::Triangle`], [`tsqr::combine`]).
+    fn r_factor(&self, x: &[f64], r: &mut [f64]) -> Result<tsqr::Triangle, String> {
+        let mut j = DMatrix::zeros(self.n_residuals(), self.n_params());
+        self.jacobian(x, r, &mut j)?;
+        Ok(tsqr::r_of_dense(&j, r))
+    }
 }
 
 /// Residuals above which [`lm::solve`] works on the streamed normal equations of problems
@@ -143,6 +152,10 @@ pub struct Solution {
     pub gram: Option<DMatrix<f64>>,
     /// Residual/Jacobian evaluations.
     pub evaluations: usize,
+    /// Steps solved by QR instead of the normal equations because the column-scaled damped
+    /// Gram matrix was ill-conditioned ([`lm::Settings::qr_rcond`]); 0 when the normal
+    /// equations served throughout (and always for the trust-region solver).
+    pub qr_steps: usize,
 }
 
 /// Column norms of a Jacobian (zero columns get 1), for scaling.

@@ -406,6 +406,7 @@ pub fn solve(
             jacobian: j,
             gram: None,
             evaluations,
+            qr_steps: 0,
         };
     }
     let initial_cost = problem.cost(&r);
@@ -591,6 +592,7 @@ pub fn solve(
         jacobian: j,
         gram: None,
         evaluations,
+        qr_steps: 0,
     }
 }
 

@@ -46,17 +46,33 @@ impl Triangle {
 
     /// Absorb the rows of a row-major block (`rows.len() / n` rows of `n`).
     pub fn absorb_rows(&mut self, rows: &[f64]) {
+        self.absorb_rows_with(rows, None);
+    }
+
+    /// Absorb the rows of a row-major block with `extra` (one value per row) as a last
+    /// column: the rows are `n - 1` wide then (`[g | r]` of a Jacobian block and its
+    /// residuals, without copying them together), else `n`.
+    pub fn absorb_rows_with(&mut self, rows: &[f64], extra: Option<&[f64]>) {
         let n = self.n;
-        if n == 0 {
+        let w = n - usize::from(extra.is_some());
+        let m = match extra {
+            Some(e) => e.len(),
+            None if w > 0 => rows.len() / w,
+            None => 0,
+        };
+        if n == 0 || m == 0 {
             return;
         }
-        let m = rows.len() / n;
         let mut b = vec![0.0; SUB_ROWS.min(m) * n];
         for s in (0..m).step_by(SUB_ROWS) {
             let len = SUB_ROWS.min(m - s);
-            for (i, row) in rows[s * n..(s + len) * n].chunks_exact(n).enumerate() {
+            for i in 0..len {
+                let row = &rows[(s + i) * w..(s + i + 1) * w];
                 for (k, &v) in row.iter().enumerate() {
                     b[k * len + i] = v;
+                }
+                if let Some(e) = extra {
+                    b[w * len + i] = e[s + i];
                 }
             }
             reflect(&mut self.r, n, &mut b[..len * n], len, false);
@@ -112,36 +128,113 @@ impl Triangle {
 /// Householder reflections that zero the column-major block `b` (`rows x n`) into the
 /// triangle `r` (column-major `n x n`): column `k`'s reflector acts on row `k` of `r` and the
 /// rows of `b`. With `tri`, `b` is upper triangular (only its rows `0..=k` are nonzero in
-/// column `k`, and stay so). LAPACK's convention (`dlarfg`): `beta = -sign(alpha) |x|`.
+/// column `k`, and stay so). LAPACK's convention (`dlarfg`): `beta = -sign(alpha) |x|`. A
+/// full block is reflected two columns at a time (both reflectors applied to each later
+/// column in one pass over it: half the loads of one at a time).
 fn reflect(r: &mut [f64], n: usize, b: &mut [f64], rows: usize, tri: bool) {
     if rows == 0 {
         return;
     }
-    for k in 0..n {
-        let len = if tri { (k + 1).min(rows) } else { rows };
-        let (head, tail) = b.split_at_mut((k + 1) * rows);
-        let bk = &mut head[k * rows..k * rows + len];
-        let sigma = dot(bk, bk);
-        if sigma == 0.0 {
-            continue;
-        }
-        let alpha = r[k * n + k];
-        let norm = alpha.hypot(sigma.sqrt());
-        let beta = if alpha >= 0.0 { -norm } else { norm };
-        let tau = (beta - alpha) / beta;
-        let scal = 1.0 / (alpha - beta);
-        // v = [1; bk * scal], stored over bk
-        bk.iter_mut().for_each(|x| *x *= scal);
-        r[k * n + k] = beta;
-        for (j, bj) in tail.chunks_exact_mut(rows).enumerate() {
-            let j = k + 1 + j;
-            let bj = &mut bj[..len];
-            let w = r[j * n + k] + dot(bk, bj);
-            let tw = tau * w;
-            r[j * n + k] -= tw;
-            bj.iter_mut().zip(bk.iter()).for_each(|(y, v)| *y -= tw * v);
+    let mut k = 0;
+    while k < n {
+        if tri || k + 1 == n {
+            reflect_one(r, n, b, rows, tri, k);
+            k += 1;
+        } else {
+            reflect_two(r, n, b, rows, k);
+            k += 2;
         }
     }
+}
+
+/// The reflector of column `k` (from `alpha = r[k, k]` and `x = b[..len, k]`): returns `tau`
+/// (0: nothing to do) with `r[k, k] = beta` and `x` overwritten by the tail of `v = [1; x']`.
+fn generate(r: &mut [f64], n: usize, k: usize, x: &mut [f64]) -> f64 {
+    let sigma = dot(x, x);
+    if sigma == 0.0 {
+        return 0.0;
+    }
+    let alpha = r[k * n + k];
+    let norm = alpha.hypot(sigma.sqrt());
+    let beta = if alpha >= 0.0 { -norm } else { norm };
+    let scal = 1.0 / (alpha - beta);
+    x.iter_mut().for_each(|v| *v *= scal);
+    r[k * n + k] = beta;
+    (beta - alpha) / beta
+}
+
+/// Column `k`'s reflector, applied to the columns after it.
+fn reflect_one(r: &mut [f64], n: usize, b: &mut [f64], rows: usize, tri: bool, k: usize) {
+    let len = if tri { (k + 1).min(rows) } else { rows };
+    let (head, tail) = b.split_at_mut((k + 1) * rows);
+    let bk = &mut head[k * rows..k * rows + len];
+    let tau = generate(r, n, k, bk);
+    if tau == 0.0 {
+        return;
+    }
+    for (j, bj) in tail.chunks_exact_mut(rows).enumerate() {
+        let j = k + 1 + j;
+        let bj = &mut bj[..len];
+        let w = r[j * n + k] + dot(bk, bj);
+        let tw = tau * w;
+        r[j * n + k] -= tw;
+        bj.iter_mut().zip(bk.iter()).for_each(|(y, v)| *y -= tw * v);
+    }
+}
+
+/// The reflectors of columns `k` and `k + 1` of a full block (`k + 1 < n`): `H_1` is applied
+/// to column `k + 1` before `H_2` is generated from it; every later column `j` then gets
+/// `H_2 H_1` from the two dot products of one pass (`d_2` corrected by `tau_1 d_1 (v_2 . v_1)`,
+/// `v_1` having no entry in row `k + 1` of `r` and `v_2` none in row `k`) and one fused update.
+fn reflect_two(r: &mut [f64], n: usize, b: &mut [f64], rows: usize, k: usize) {
+    let (head, tail) = b.split_at_mut((k + 2) * rows);
+    let (h1, h2) = head[k * rows..].split_at_mut(rows);
+    let tau1 = generate(r, n, k, h1);
+    if tau1 != 0.0 {
+        let w = r[(k + 1) * n + k] + dot(h1, h2);
+        let tw = tau1 * w;
+        r[(k + 1) * n + k] -= tw;
+        h2.iter_mut().zip(h1.iter()).for_each(|(y, v)| *y -= tw * v);
+    }
+    let tau2 = generate(r, n, k + 1, h2);
+    let (v1, v2) = (&*h1, &*h2);
+    let c = if tau1 != 0.0 && tau2 != 0.0 {
+        dot(v2, v1)
+    } else {
+        0.0
+    };
+    for (j, bj) in tail.chunks_exact_mut(rows).enumerate() {
+        let j = k + 2 + j;
+        let (e1, e2) = dot_pair(v1, v2, bj);
+        let d1 = r[j * n + k] + e1;
+        let t1 = tau1 * d1;
+        let t2 = tau2 * (r[j * n + k + 1] + e2 - t1 * c);
+        r[j * n + k] -= t1;
+        r[j * n + k + 1] -= t2;
+        for ((y, a), b2) in bj.iter_mut().zip(v1).zip(v2) {
+            *y -= t1 * a + t2 * b2;
+        }
+    }
+}
+
+/// `(a . x, b . x)` in one pass, four partial sums each (fixed order).
+fn dot_pair(a: &[f64], b: &[f64], x: &[f64]) -> (f64, f64) {
+    let mut sa = [0.0f64; 4];
+    let mut sb = [0.0f64; 4];
+    let (ca, cb, cx) = (a.chunks_exact(4), b.chunks_exact(4), x.chunks_exact(4));
+    let (ra, rb, rx) = (ca.remainder(), cb.remainder(), cx.remainder());
+    for ((p, q), y) in ca.zip(cb).zip(cx) {
+        for k in 0..4 {
+            sa[k] += p[k] * y[k];
+            sb[k] += q[k] * y[k];
+        }
+    }
+    let ta: f64 = ra.iter().zip(rx).map(|(p, y)| p * y).sum();
+    let tb: f64 = rb.iter().zip(rx).map(|(q, y)| q * y).sum();
+    (
+        (sa[0] + sa[1]) + (sa[2] + sa[3]) + ta,
+        (sb[0] + sb[1]) + (sb[2] + sb[3]) + tb,
+    )
 }
 
 /// Dot product with eight independent partial sums (fixed order: the same bits everywhere).
