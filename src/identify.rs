@@ -352,7 +352,10 @@ pub fn point_space_r(
         .collect();
     // the three rows of pose `q`, row-major, into `out` (`3 x n`)
     let fill = |q: &[f64], out: &mut [f64], dp: &mut [f64], dr: &mut [f64]| {
-        let p: [f64; 3] = prep.pose_jacobian(q, dp, dr, &mut [], &mut []).position.into();
+        let p: [f64; 3] = prep
+            .pose_jacobian(q, dp, dr, &mut [], &mut [])
+            .position
+            .into();
         for (c, row) in out.chunks_exact_mut(n).enumerate() {
             let mut col = 0;
             if gauge.translation {

@@ -176,11 +176,7 @@ impl LeastSquares for Priored<'_> {
     fn streams(&self) -> bool {
         self.inner.streams()
     }
-    fn r_factor(
-        &self,
-        z: &[f64],
-        r: &mut [f64],
-    ) -> Result<crate::solver::tsqr::Triangle, String> {
+    fn r_factor(&self, z: &[f64], r: &mut [f64]) -> Result<crate::solver::tsqr::Triangle, String> {
         let n = self.inner.n_residuals();
         let np = self.inner.n_params();
         let mut t = self.inner.r_factor(z, &mut r[..n])?;

@@ -63,11 +63,7 @@ impl LeastSquares for FreeProblem<'_> {
     fn streams(&self) -> bool {
         true
     }
-    fn r_factor(
-        &self,
-        z: &[f64],
-        r: &mut [f64],
-    ) -> Result<crate::solver::tsqr::Triangle, String> {
+    fn r_factor(&self, z: &[f64], r: &mut [f64]) -> Result<crate::solver::tsqr::Triangle, String> {
         use crate::solver::tsqr::{self, Triangle};
         let n = self.free.len();
         let mut cols = vec![None; self.problem.params.len()];
@@ -124,6 +120,14 @@ pub fn solve(run: &Run, observe: impl FnMut(&solver::Iteration)) -> Result<Outco
     let mut out = solve_holding_weak(run, observe)?;
     let d = crate::diagnose::diagnose(run, &out, run.noise);
     out.warnings.extend(d.warnings);
+    let q = out.solution.qr_steps;
+    if q > 0 {
+        out.warnings.push(format!(
+            "solver: the column-scaled normal equations were ill-conditioned (condition estimate above {:.0e}): {q} of {} steps were solved by QR of the Jacobian instead (numerically near-redundant parameters; see the correlations)",
+            1.0 / run.lm.qr_rcond,
+            out.solution.iterations
+        ));
+    }
     out.refusal = d.refusal;
     Ok(out)
 }

@@ -109,7 +109,10 @@ impl Triangle {
     /// Absorb another triangle (the rows of both: `[R_1; R_2] = Q' R`), exploiting that it is
     /// upper triangular.
     pub fn absorb_triangle(&mut self, other: &Triangle) {
-        assert_eq!(self.n, other.n, "Triangle::absorb_triangle: column counts differ");
+        assert_eq!(
+            self.n, other.n,
+            "Triangle::absorb_triangle: column counts differ"
+        );
         let mut b = other.r.clone();
         reflect(&mut self.r, self.n, &mut b, self.n, true);
     }
@@ -381,14 +384,15 @@ mod tests {
         let data = row_major(&a);
         // uneven blocks, some shorter than SUB_ROWS and than n
         let cuts = [0, 5, 70, 1000, 1001, 4096, 9000, m];
-        let blocks: Vec<&[f64]> = cuts
-            .windows(2)
-            .map(|w| &data[w[0] * n..w[1] * n])
-            .collect();
+        let blocks: Vec<&[f64]> = cuts.windows(2).map(|w| &data[w[0] * n..w[1] * n]).collect();
         let t = r_of_blocks(n, &blocks);
         let r = signed(&t.r());
         let tol = 1e-12 * dense.abs().max();
-        assert!((&r - &dense).abs().max() <= tol, "{}", (&r - &dense).abs().max());
+        assert!(
+            (&r - &dense).abs().max() <= tol,
+            "{}",
+            (&r - &dense).abs().max()
+        );
         for i in 0..n {
             for k in 0..i {
                 assert_eq!(t.r()[(i, k)], 0.0);
