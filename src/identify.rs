@@ -328,7 +328,7 @@ pub enum Factoring {
 /// The R factor (`n x n`, `n` = gauge columns + `n_kin`) of the point-space matrix
 /// `[gauges | J_points]` at parameters `x`: the gauge generators (base translations, base
 /// rotations, uniform scale, as `gauge` has them, in that order) and the kinematic columns,
-/// three rows per pose, over chunks of [`CHUNK_ROWS`] poses (fixed: the same bits for any
+/// three rows per pose, over chunks of 1024 poses (fixed: the same bits for any
 /// thread count). `A^T A = R^T R`: the columns of `R` have the geometry of the 3N-long ones.
 pub fn point_space_r(
     problem: &Problem,
