@@ -63,6 +63,24 @@ impl LeastSquares for FreeProblem<'_> {
     fn streams(&self) -> bool {
         true
     }
+    fn r_factor(&self, z: &[f64], r: &mut [f64]) -> Result<crate::solver::tsqr::Triangle, String> {
+        use crate::solver::tsqr::{self, Triangle};
+        let n = self.free.len();
+        let mut cols = vec![None; self.problem.params.len()];
+        for (c, &i) in self.free.iter().enumerate() {
+            cols[i] = Some(c);
+        }
+        // blocks of [J | r] rows straight from the row-major Jacobian blocks
+        let parts = self
+            .problem
+            .fold_jacobian(&self.expand(z), r, &cols, n, tsqr::DENSE_BLOCK, |g, rb| {
+                let mut t = Triangle::new(n + 1);
+                t.absorb_rows_with(g, Some(rb));
+                t
+            })
+            .map_err(|e| e.to_string())?;
+        Ok(tsqr::combine(n + 1, parts))
+    }
 }
 
 /// Whether a run uses the trust region: `solver.method: trust-region`, or any estimated
@@ -102,6 +120,14 @@ pub fn solve(run: &Run, observe: impl FnMut(&solver::Iteration)) -> Result<Outco
     let mut out = solve_holding_weak(run, observe)?;
     let d = crate::diagnose::diagnose(run, &out, run.noise);
     out.warnings.extend(d.warnings);
+    let q = out.solution.qr_steps;
+    if q > 0 {
+        out.warnings.push(format!(
+            "solver: the column-scaled normal equations were ill-conditioned (condition estimate above {:.0e}): {q} of {} steps were solved by QR of the Jacobian instead (numerically near-redundant parameters; see the correlations)",
+            1.0 / run.lm.qr_rcond,
+            out.solution.iterations
+        ));
+    }
     out.refusal = d.refusal;
     Ok(out)
 }
