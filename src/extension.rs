@@ -313,7 +313,8 @@ impl Applied {
     /// Poses of measurement `k` at `q_eff` with `n_kin + columns(k)` Jacobian columns when
     /// `jac`. Returns the Jacobian width. Rows are processed in fixed blocks (in parallel
     /// above [`crate::problem::PARALLEL_ROWS`] rows; every row is independent, so the result
-    /// has the same bits for any thread count).
+    /// has the same bits for any thread count), the corrections in chunks of [`CHUNK`] rows
+    /// whose buffers stay in cache and are reused (no allocation per row).
     pub fn fill(
         &self,
         k: usize,
@@ -325,14 +326,6 @@ impl Applied {
         buf: &mut PoseBuffers,
     ) -> Result<usize, PluginError> {
         let (nk, nj) = (prep.n_params, prep.n_joints);
-        if !jac {
-            let (dq, _, _) = self.corrections(k, model, prep, q, x, false)?;
-            let qe: Vec<Vec<f64>> = (q.iter().enumerate())
-                .map(|(r, qr)| qr.iter().zip(&dq[r * nj..]).map(|(a, b)| a + b).collect())
-                .collect();
-            buf.fill(prep, &qe, false);
-            return Ok(nk);
-        }
         let which: Vec<(&Active, &[f64])> = (self.list.iter())
             .filter_map(|a| match a.load.get(k) {
                 Some(Some(l)) => Some((a, l.as_slice())),
@@ -340,20 +333,22 @@ impl Applied {
             })
             .collect();
         let ne: usize = which.iter().map(|(a, _)| a.own_len).sum();
-        let w = nk + ne;
+        let w = if jac { nk + ne } else { 0 };
         let n = q.len();
         buf.position.resize(n, [0.0; 3]);
         buf.rotation.resize(n, [0.0; 9]);
-        // every entry is written below: no zero fill on reuse
-        if buf.dpos.len() != n * 3 * w {
-            buf.dpos.clear();
-            buf.dpos.resize(n * 3 * w, 0.0);
-        }
-        let rot_jac = !buf.skip_rotation_jacobian;
-        if rot_jac {
-            buf.drot.resize(n * 3 * w, 0.0);
-        } else {
-            buf.drot.clear();
+        let rot_jac = jac && !buf.skip_rotation_jacobian;
+        if jac {
+            // every entry is written below: no zero fill on reuse
+            if buf.dpos.len() != n * 3 * w {
+                buf.dpos.clear();
+                buf.dpos.resize(n * 3 * w, 0.0);
+            }
+            if rot_jac {
+                buf.drot.resize(n * 3 * w, 0.0);
+            } else {
+                buf.drot.clear();
+            }
         }
         let block = |b0: usize,
                      pos: &mut [[f64; 3]],
@@ -361,48 +356,53 @@ impl Applied {
                      dpos: &mut [f64],
                      drot: &mut [f64]|
          -> Result<(), PluginError> {
-            let qb = &q[b0..b0 + pos.len()];
-            let wb: Vec<(&Active, &[f64])> = which
-                .iter()
-                .map(|(a, l)| (*a, &l[b0..b0 + qb.len()]))
-                .collect();
-            let (dq, jo, _) = corrections_of(&wb, model, prep, qb, x, true)?;
+            let mut work = Work::default();
             let (mut dp, mut dr) = (vec![0.0; 3 * nk], vec![0.0; 3 * nk]);
             let (mut dqp, mut dqr) = (vec![0.0; 3 * nj], vec![0.0; 3 * nj]);
             let mut qe = vec![0.0; nj];
-            for (r, qr) in qb.iter().enumerate() {
-                for j in 0..nj {
-                    qe[j] = qr[j] + dq[r * nj + j];
-                }
-                let pose = prep.pose_jacobian(&qe, &mut dp, &mut dr, &mut dqp, &mut dqr);
-                pos[r] = pose.position.into();
-                rot[r].copy_from_slice(pose.rotation.as_slice());
-                // (d pose / d q)(d dq / d p_ext), summed over the joints in order, branch free
-                // over the contiguous extension parameters (a zero term changes no value)
-                let jr = &jo[r * nj * ne..(r + 1) * nj * ne];
-                for c in 0..3 {
-                    let row = (r * 3 + c) * w;
-                    dpos[row..row + nk].copy_from_slice(&dp[c * nk..(c + 1) * nk]);
-                    let ep = &mut dpos[row + nk..row + w];
-                    ep.fill(0.0);
-                    for (j, dj) in jr.chunks_exact(ne).enumerate() {
-                        let a = dqp[c * nj + j];
-                        for (t, &d) in ep.iter_mut().zip(dj) {
-                            *t += a * d;
+            let mut c0 = 0;
+            while c0 < pos.len() {
+                let c1 = (c0 + CHUNK).min(pos.len());
+                let qc = &q[b0 + c0..b0 + c1];
+                let wc: Vec<(&Active, &[f64])> = (which.iter())
+                    .map(|(a, l)| (*a, &l[b0 + c0..b0 + c1]))
+                    .collect();
+                work.correct(&wc, model, prep, qc, x, jac)?;
+                for (i, qr) in qc.iter().enumerate() {
+                    let r = c0 + i;
+                    for j in 0..nj {
+                        qe[j] = qr[j] + work.dq[i * nj + j];
+                    }
+                    if !jac {
+                        let pose = prep.pose(&qe);
+                        pos[r] = pose.position.into();
+                        rot[r].copy_from_slice(pose.rotation.as_slice());
+                        continue;
+                    }
+                    let pose = prep.pose_jacobian(&qe, &mut dp, &mut dr, &mut dqp, &mut dqr);
+                    pos[r] = pose.position.into();
+                    rot[r].copy_from_slice(pose.rotation.as_slice());
+                    for c in 0..3 {
+                        let row = (r * 3 + c) * w;
+                        dpos[row..row + nk].copy_from_slice(&dp[c * nk..(c + 1) * nk]);
+                        work.columns(
+                            i,
+                            nj,
+                            &dqp[c * nj..(c + 1) * nj],
+                            &mut dpos[row + nk..row + w],
+                        );
+                        if rot_jac {
+                            drot[row..row + nk].copy_from_slice(&dr[c * nk..(c + 1) * nk]);
+                            work.columns(
+                                i,
+                                nj,
+                                &dqr[c * nj..(c + 1) * nj],
+                                &mut drot[row + nk..row + w],
+                            );
                         }
                     }
-                    if rot_jac {
-                        drot[row..row + nk].copy_from_slice(&dr[c * nk..(c + 1) * nk]);
-                        let er = &mut drot[row + nk..row + w];
-                        er.fill(0.0);
-                        for (j, dj) in jr.chunks_exact(ne).enumerate() {
-                            let a = dqr[c * nj + j];
-                            for (t, &d) in er.iter_mut().zip(dj) {
-                                *t += a * d;
-                            }
-                        }
-                    }
                 }
+                c0 = c1;
             }
             Ok(())
         };
@@ -414,7 +414,8 @@ impl Applied {
             let b = BLOCK.min(pos.len());
             let (p0, p1) = std::mem::take(&mut pos).split_at_mut(b);
             let (r0, r1) = std::mem::take(&mut rot).split_at_mut(b);
-            let (d0, d1) = std::mem::take(&mut dp).split_at_mut(b * 3 * w);
+            let db = (b * 3 * w).min(dp.len());
+            let (d0, d1) = std::mem::take(&mut dp).split_at_mut(db);
             let eb = (b * 3 * w).min(dr.len());
             let (e0, e1) = std::mem::take(&mut dr).split_at_mut(eb);
             blocks.push((b0, p0, r0, d0, e0));
@@ -433,14 +434,154 @@ impl Applied {
                 block(b0, p, r, d, e)?;
             }
         }
-        Ok(w)
+        Ok(if jac { w } else { nk })
     }
 }
 
-/// Rows per block of [`Applied::fill`].
+/// Rows per block of [`Applied::fill`] (the unit of parallel work).
 const BLOCK: usize = 256;
 
-/// Joint corrections of rows `q` by the extensions `which` (each with the loads of the rows).
+/// Rows per chunk of the corrections in a block of [`Applied::fill`]: the joint frames and
+/// the dense `d dq / d p_ext` of a chunk stay in the core's cache.
+const CHUNK: usize = 32;
+
+/// Reusable buffers of the corrections of a chunk of rows.
+#[derive(Default)]
+struct Work {
+    /// The rows' encoder readings, `rows x n_joints`.
+    flat: Vec<f64>,
+    /// Joint frames, `rows x frames_len(n_joints)` (when an extension needs them).
+    frames: Vec<f64>,
+    /// `sum_e dq_e`, `rows x n_joints`.
+    dq: Vec<f64>,
+    /// `dq` of the second and later extensions before it is added.
+    d: Vec<f64>,
+    /// Per extension: `d dq / d p_ext`, `rows x n_joints x own_len` (as the SDK lays it out).
+    jac: Vec<Vec<f64>>,
+    /// Per extension, its parameters' count.
+    own: Vec<usize>,
+    /// Per extension column (all extensions in order): the joints whose `d dq / d p` is not
+    /// zero on some row of the chunk, as ranges `ptr[c]..ptr[c + 1]` of `joints`.
+    ptr: Vec<usize>,
+    /// See `ptr`.
+    joints: Vec<usize>,
+}
+
+impl Work {
+    /// Corrections (and, if `jac`, their parameter Jacobians with their non-zero joints) of
+    /// rows `q` by the extensions `which` (each with the loads of the rows).
+    fn correct(
+        &mut self,
+        which: &[(&Active, &[f64])],
+        model: &KinematicModel,
+        prep: &Prepared,
+        q: &[Vec<f64>],
+        x: &[f64],
+        jac: bool,
+    ) -> Result<(), PluginError> {
+        let nj = model.dof();
+        let n = q.len();
+        self.flat.clear();
+        self.flat.extend(q.iter().flat_map(|r| r.iter().copied()));
+        self.dq.clear();
+        self.dq.resize(n * nj, 0.0);
+        self.jac.resize_with(which.len(), Vec::new);
+        self.own.clear();
+        let mut have_frames = false;
+        for (e, &(a, load)) in which.iter().enumerate() {
+            let needs = a.extension.needs_frames();
+            if needs && !have_frames {
+                let fl = frames_len(nj);
+                self.frames.clear();
+                self.frames.resize(n * fl, 0.0);
+                for (r, qr) in q.iter().enumerate() {
+                    model.extension_frames(prep, qr, &mut self.frames[r * fl..(r + 1) * fl]);
+                }
+                have_frames = true;
+            }
+            let rows = ExtensionRows {
+                rows: n,
+                n_joints: nj,
+                q: &self.flat,
+                load,
+                frames: if needs { &self.frames } else { &[] },
+                tool: model.tool_params.map(|i| x[i]),
+            };
+            let j = &mut self.jac[e];
+            j.clear();
+            if jac {
+                j.resize(n * nj * a.own_len, 0.0);
+            }
+            // the first extension writes `dq` itself (`0 + d` is `d`), later ones are added
+            let d = if e == 0 {
+                &mut self.dq
+            } else {
+                self.d.clear();
+                self.d.resize(n * nj, 0.0);
+                &mut self.d
+            };
+            a.extension.correct(
+                &rows,
+                &x[a.own_start..a.own_start + a.own_len],
+                ExtensionOutput {
+                    dq: d,
+                    jac_own: jac.then_some(&mut j[..]),
+                    jac_q: None,
+                },
+            )?;
+            if e > 0 {
+                for (t, v) in self.dq.iter_mut().zip(&self.d) {
+                    *t += v;
+                }
+            }
+            self.own.push(a.own_len);
+        }
+        if (self.dq.iter().chain(self.jac.iter().flatten())).any(|v| !v.is_finite()) {
+            return Err(PluginError::Other(
+                "a model extension produced a non-finite correction".into(),
+            ));
+        }
+        if jac {
+            self.ptr.clear();
+            self.joints.clear();
+            self.ptr.push(0);
+            for (jm, &ne) in self.jac.iter().zip(&self.own) {
+                for c in 0..ne {
+                    for j in 0..nj {
+                        if (0..n).any(|r| jm[(r * nj + j) * ne + c] != 0.0) {
+                            self.joints.push(j);
+                        }
+                    }
+                    self.ptr.push(self.joints.len());
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The extension columns of row `r` of the chunk for one pose component:
+    /// `out[c] = sum_j a[j] (d dq_j / d p_c)`, the joints in order (the terms of joints whose
+    /// derivative is zero on every row of the chunk are left out: adding `a * 0` changes no
+    /// value).
+    #[inline]
+    fn columns(&self, r: usize, nj: usize, a: &[f64], out: &mut [f64]) {
+        let mut col = 0;
+        for (jm, &ne) in self.jac.iter().zip(&self.own) {
+            let jr = &jm[r * nj * ne..(r + 1) * nj * ne];
+            for c in 0..ne {
+                let mut t = 0.0;
+                for &j in &self.joints[self.ptr[col]..self.ptr[col + 1]] {
+                    t += a[j] * jr[j * ne + c];
+                }
+                out[col] = t;
+                col += 1;
+            }
+        }
+    }
+}
+
+/// Joint corrections of rows `q` by the extensions `which` (each with the loads of the rows),
+/// and, if `jac`, `d dq / d p_ext` of all of them, `rows x n_joints x columns`.
 fn corrections_of(
     which: &[(&Active, &[f64])],
     model: &KinematicModel,
@@ -451,68 +592,21 @@ fn corrections_of(
 ) -> Result<(Vec<f64>, Vec<f64>, usize), PluginError> {
     let nj = model.dof();
     let n = q.len();
-    let flat: Vec<f64> = q.iter().flat_map(|r| r.iter().copied()).collect();
-    let mut frames = Vec::new();
-    let mut dq = vec![0.0; n * nj];
-    let cols: usize = which.iter().map(|(a, _)| a.own_len).sum();
-    let mut jo = if jac {
-        vec![0.0; n * nj * cols]
-    } else {
-        Vec::new()
-    };
-    let mut c0 = 0;
-    for &(a, load) in which {
-        if a.extension.needs_frames() && frames.is_empty() {
-            let fl = frames_len(nj);
-            frames.resize(n * fl, 0.0);
-            for (r, qr) in q.iter().enumerate() {
-                model.extension_frames(prep, qr, &mut frames[r * fl..(r + 1) * fl]);
-            }
-        }
-        let rows = ExtensionRows {
-            rows: n,
-            n_joints: nj,
-            q: &flat,
-            load,
-            frames: if a.extension.needs_frames() {
-                &frames
-            } else {
-                &[]
-            },
-            tool: model.tool_params.map(|i| x[i]),
-        };
-        let mut d = vec![0.0; n * nj];
-        let mut j = if jac {
-            vec![0.0; n * nj * a.own_len]
-        } else {
-            Vec::new()
-        };
-        a.extension.correct(
-            &rows,
-            &x[a.own_start..a.own_start + a.own_len],
-            ExtensionOutput {
-                dq: &mut d,
-                jac_own: jac.then_some(&mut j[..]),
-                jac_q: None,
-            },
-        )?;
-        for (t, v) in dq.iter_mut().zip(&d) {
-            *t += v;
-        }
-        if jac {
+    let mut work = Work::default();
+    work.correct(which, model, prep, q, x, jac)?;
+    let cols: usize = work.own.iter().sum();
+    let mut jo = Vec::new();
+    if jac {
+        jo.resize(n * nj * cols, 0.0);
+        let mut c0 = 0;
+        for (j, &ne) in work.jac.iter().zip(&work.own) {
             for rj in 0..n * nj {
-                jo[rj * cols + c0..rj * cols + c0 + a.own_len]
-                    .copy_from_slice(&j[rj * a.own_len..(rj + 1) * a.own_len]);
+                jo[rj * cols + c0..rj * cols + c0 + ne].copy_from_slice(&j[rj * ne..(rj + 1) * ne]);
             }
+            c0 += ne;
         }
-        c0 += a.own_len;
     }
-    if dq.iter().chain(&jo).any(|v| !v.is_finite()) {
-        return Err(PluginError::Other(
-            "a model extension produced a non-finite correction".into(),
-        ));
-    }
-    Ok((dq, jo, cols))
+    Ok((work.dq, jo, cols))
 }
 
 /// What [`attach`] needs from each measurement of the run (same order as the instances).

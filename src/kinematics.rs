@@ -207,10 +207,30 @@ pub struct Prepared {
     fk: Vec<Step>,
     /// Steps for Jacobians: one per elementary transform, with the parameter it carries.
     jac: Vec<(Step, Option<usize>)>,
+    /// Steps for [`KinematicModel::extension_frames`]: the FK steps with a break before the
+    /// tool translation (the flange frame) and, per joint step, the chain link frame in its
+    /// moving frame (`None`: the identity).
+    frames: Vec<FrameStep>,
     /// Number of kinematic parameters.
     pub n_params: usize,
     /// Number of joints.
     pub n_joints: usize,
+}
+
+/// A step of [`Prepared::frames`].
+#[derive(Debug, Clone, Copy)]
+enum FrameStep {
+    /// A q-independent transform (runs of them merged).
+    Fixed { r: Matrix3<f64>, t: Vector3<f64> },
+    /// A joint's motion, with the chain link frame of its moving frame.
+    Joint {
+        step: Step,
+        axis: Axis,
+        joint: usize,
+        link: Option<(Matrix3<f64>, Vector3<f64>)>,
+    },
+    /// The flange frame (just before the tool translation).
+    Flange,
 }
 
 /// Tool pose with optional Jacobians, written into caller-provided buffers.
@@ -626,9 +646,43 @@ impl KinematicModel {
         if let Some(f) = acc.take() {
             fk.push(Step::Fixed { r: f.r, t: f.t });
         }
+        // frame steps: the same merging, broken at the flange, with the link frames
+        let mut frames = Vec::new();
+        let mut acc: Option<Frame> = None;
+        let flush = |acc: &mut Option<Frame>, frames: &mut Vec<FrameStep>| {
+            if let Some(f) = acc.take() {
+                frames.push(FrameStep::Fixed { r: f.r, t: f.t });
+            }
+        };
+        for (i, (s, _)) in jac.iter().enumerate() {
+            if i == self.tool_start {
+                flush(&mut acc, &mut frames);
+                frames.push(FrameStep::Flange);
+            }
+            match s {
+                Step::JointRot { axis, joint, .. } | Step::JointTrans { axis, joint, .. } => {
+                    flush(&mut acc, &mut frames);
+                    let link = (self.frame_links.get(*joint))
+                        .filter(|l| **l != Isometry3::identity())
+                        .map(iso_parts);
+                    frames.push(FrameStep::Joint {
+                        step: *s,
+                        axis: *axis,
+                        joint: *joint,
+                        link,
+                    });
+                }
+                _ => apply(acc.get_or_insert_with(Frame::identity), s, &[]),
+            }
+        }
+        flush(&mut acc, &mut frames);
+        if self.tool_start >= jac.len() {
+            frames.push(FrameStep::Flange);
+        }
         Prepared {
             fk,
             jac,
+            frames,
             n_params: self.n_params(),
             n_joints: self.dof(),
         }
@@ -666,36 +720,33 @@ impl KinematicModel {
             out[at..at + 9].copy_from_slice(r.as_slice());
             out[at + 9..at + 12].copy_from_slice(t.as_slice());
         };
-        for (i, (s, _)) in prep.jac.iter().enumerate() {
-            if i == self.tool_start {
-                put(out, nj * FRAME_STRIDE, &f.r, &f.t);
-            }
-            let joint = match s {
-                Step::JointRot { axis, joint, .. } | Step::JointTrans { axis, joint, .. } => {
-                    Some((*axis, *joint))
+        // one FK walk over merged steps (the Jacobian steps' frames up to rounding)
+        for s in &prep.frames {
+            match s {
+                FrameStep::Fixed { r, t } => f.fixed(r, t),
+                FrameStep::Flange => put(out, nj * FRAME_STRIDE, &f.r, &f.t),
+                FrameStep::Joint {
+                    step,
+                    axis,
+                    joint,
+                    link,
+                } => {
+                    let w = match axis {
+                        Axis::X => f.r.column(0).into_owned(),
+                        Axis::Y => f.r.column(1).into_owned(),
+                        Axis::Z => f.r.column(2).into_owned(),
+                        Axis::Unit(a) => f.r * a,
+                    };
+                    let b = joint * FRAME_STRIDE;
+                    out[b + 12..b + 15].copy_from_slice(w.as_slice());
+                    out[b + 15..b + 18].copy_from_slice(f.t.as_slice());
+                    apply(&mut f, step, q);
+                    match link {
+                        Some((lr, lt)) => put(out, b, &(f.r * lr), &(f.t + f.r * lt)),
+                        None => put(out, b, &f.r, &f.t),
+                    }
                 }
-                _ => None,
-            };
-            if let Some((axis, j)) = joint {
-                let w = match axis {
-                    Axis::X => f.r.column(0).into_owned(),
-                    Axis::Y => f.r.column(1).into_owned(),
-                    Axis::Z => f.r.column(2).into_owned(),
-                    Axis::Unit(a) => f.r * a,
-                };
-                let b = j * FRAME_STRIDE;
-                out[b + 12..b + 15].copy_from_slice(w.as_slice());
-                out[b + 15..b + 18].copy_from_slice(f.t.as_slice());
             }
-            apply(&mut f, s, q);
-            if let Some((_, j)) = joint {
-                let link = self.frame_links.get(j).copied().unwrap_or_default();
-                let (lr, lt) = iso_parts(&link);
-                put(out, j * FRAME_STRIDE, &(f.r * lr), &(f.t + f.r * lt));
-            }
-        }
-        if self.tool_start >= prep.jac.len() {
-            put(out, nj * FRAME_STRIDE, &f.r, &f.t);
         }
     }
 
