@@ -1,16 +1,88 @@
 //! Cost of a model extension per Jacobian row (target: <= 30 % more than the rigid model):
-//! the Jacobian of a 1000-row tracker problem on a UR10e, without an extension, with
-//! `elastostatic` (joint frames and gravity torques per row) and with `joint-harmonics`.
-//! Seeded random joint vectors; the problems are built through `calibrate::prepare`.
+//! the dense Jacobian (`Problem::evaluate`) of a 1000-row tracker problem on a UR10e (DH
+//! error model, 27 kinematic + 6 tracker parameters), measured in one invocation:
+//!
+//! - `rigid`: no extension;
+//! - `elastostatic` (joint frames and gravity torques per row, 6 compliances) and
+//!   `joint-harmonics` (orders [1, 2] on 6 joints: 24 amplitudes);
+//! - `rigid+6`, `rigid+24`: the rigid problem with as many extra pose-Jacobian columns as the
+//!   extensions add — the DH model with 6 or 24 extra free translations (along x, y, z in
+//!   turn, nominal 0) appended after the TCP, each a genuine column computed by the chain
+//!   walk, evaluated by the tracker and scattered into the dense Jacobian. This is what more
+//!   parameters cost on their own; an extension's own cost is its time over this baseline.
+//!
+//! Seeded random joint vectors; the extension problems are built through `calibrate::prepare`,
+//! the padded ones from the rigid run's measurement with `Problem::new`.
+//!
+//! Time is the benchmark thread's CPU time (`/proc/thread-self/schedstat`, the scheduler's
+//! on-CPU nanoseconds; wall time where that file is missing): 1000 rows are evaluated on one
+//! thread, and on a shared machine wall time mostly measures the wait for a core. Compare
+//! the ratios of one invocation, never times of different runs.
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
+use kincal::kinematics::{Axis, Et, Op};
+use kincal::params::Unit;
+use kincal::problem::Problem;
 use kincal::simulate::Rng;
 use std::fmt::Write as _;
 use std::hint::black_box;
 
 const ROWS: usize = 1000;
 
-fn bench(c: &mut Criterion) {
+/// On-CPU time of the calling thread (ns), if the kernel tells it.
+fn thread_cpu_ns() -> Option<u64> {
+    let s = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    s.split_whitespace().next()?.parse().ok()
+}
+
+/// Criterion measurement: the thread's CPU time (falls back to wall time).
+struct CpuTime;
+
+impl criterion::measurement::Measurement for CpuTime {
+    type Intermediate = (Option<u64>, std::time::Instant);
+    type Value = f64;
+    fn start(&self) -> Self::Intermediate {
+        (thread_cpu_ns(), std::time::Instant::now())
+    }
+    fn end(&self, (cpu, wall): Self::Intermediate) -> f64 {
+        match (cpu, thread_cpu_ns()) {
+            (Some(a), Some(b)) => b.saturating_sub(a) as f64,
+            _ => wall.elapsed().as_nanos() as f64,
+        }
+    }
+    fn add(&self, a: &f64, b: &f64) -> f64 {
+        a + b
+    }
+    fn zero(&self) -> f64 {
+        0.0
+    }
+    fn to_f64(&self, v: &f64) -> f64 {
+        *v
+    }
+    fn formatter(&self) -> &dyn criterion::measurement::ValueFormatter {
+        static WALL: criterion::measurement::WallTime = criterion::measurement::WallTime;
+        criterion::measurement::Measurement::formatter(&WALL)
+    }
+}
+
+/// The rigid run's problem with `extra` free translations appended after the TCP.
+fn padded(cfg: &std::path::Path, extra: usize) -> Problem {
+    let mut run = kincal::calibrate::prepare(cfg, None).unwrap();
+    let mut model = run.problem.model.clone();
+    for i in 0..extra {
+        let p = model.params.push(format!("pad.{i}"), Unit::Metre, 0.0);
+        model.ets.push(Et {
+            op: Op::Trans([Axis::X, Axis::Y, Axis::Z][i % 3]),
+            constant: 0.0,
+            param: Some(p),
+            joint: None,
+        });
+    }
+    let params = model.params.clone();
+    Problem::new(model, params, std::mem::take(&mut run.problem.instances))
+}
+
+fn bench(c: &mut Criterion<CpuTime>) {
     let dir = tempfile::tempdir().unwrap();
     std::fs::copy(
         concat!(env!("CARGO_MANIFEST_DIR"), "/robots/ur10e.dh.yaml"),
@@ -44,26 +116,50 @@ fn bench(c: &mut Criterion) {
     group.sample_size(20);
     group.measurement_time(std::time::Duration::from_secs(3));
     group.throughput(Throughput::Elements(ROWS as u64));
-    for (name, block) in [
-        ("rigid", ""),
-        ("elastostatic", "  - {name: e, type: elastostatic}\n"),
-        (
-            "joint-harmonics",
-            "  - {name: h, type: joint-harmonics, orders: [1, 2]}\n",
-        ),
-    ] {
+    let config = |name: &str, block: &str| {
         let cfg = dir.path().join(format!("{name}.yaml"));
         std::fs::write(
             &cfg,
             format!("robot: {{dh: robot.dh.yaml}}\ntool: {{xyz: [0, 0, 0.15], init: given}}\nmeasurements:\n  - {{name: t, type: tracker, file: tracker.csv}}\n{block}"),
         )
         .unwrap();
-        let run = kincal::calibrate::prepare(&cfg, None).unwrap();
-        let pr = &run.problem;
+        cfg
+    };
+    let rigid = config("rigid", "");
+    let problems: Vec<(&str, Problem)> = vec![
+        (
+            "rigid",
+            kincal::calibrate::prepare(&rigid, None).unwrap().problem,
+        ),
+        ("rigid+6", padded(&rigid, 6)),
+        (
+            "elastostatic",
+            (kincal::calibrate::prepare(
+                &config("elastostatic", "  - {name: e, type: elastostatic}\n"),
+                None,
+            )
+            .unwrap())
+            .problem,
+        ),
+        ("rigid+24", padded(&rigid, 24)),
+        (
+            "joint-harmonics",
+            (kincal::calibrate::prepare(
+                &config(
+                    "joint-harmonics",
+                    "  - {name: h, type: joint-harmonics, orders: [1, 2]}\n",
+                ),
+                None,
+            )
+            .unwrap())
+            .problem,
+        ),
+    ];
+    for (name, pr) in &problems {
         let x = pr.params.values();
         let mut r = vec![0.0; pr.n_residuals];
         let mut g = nalgebra::DMatrix::zeros(pr.n_residuals, pr.params.len());
-        group.bench_function(BenchmarkId::new(name, ROWS), |b| {
+        group.bench_function(BenchmarkId::new(*name, ROWS), |b| {
             b.iter(|| {
                 pr.evaluate(black_box(&x), &mut r, Some(&mut g)).unwrap();
                 black_box(&g);
@@ -73,5 +169,9 @@ fn bench(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, bench);
+criterion_group! {
+    name = benches;
+    config = Criterion::default().with_measurement(CpuTime);
+    targets = bench
+}
 criterion_main!(benches);

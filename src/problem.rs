@@ -373,6 +373,11 @@ impl Problem {
         }
         for (ki, inst) in self.instances.iter().enumerate() {
             let m = inst.measurement.residual_count();
+            if m == 0 && inst.q.is_empty() {
+                // nothing to evaluate (an extension's parameters): keep the pose buffers
+                // of the others at their size (no re-zeroing on the next fill)
+                continue;
+            }
             // `nke > nk`: extension parameter columns after the kinematic ones
             let nke = self.fill_poses(ki, &prep, x, jac.is_some(), poses)?;
             let own = &x[inst.own_start..inst.own_start + inst.own_len];
@@ -552,6 +557,9 @@ impl Problem {
         let block = block.max(1);
         for (ki, inst) in self.instances.iter().enumerate() {
             let m = inst.measurement.residual_count();
+            if m == 0 && inst.q.is_empty() {
+                continue;
+            }
             let nke = self.fill_poses(ki, &prep, x, true, poses)?;
             let own = &x[inst.own_start..inst.own_start + inst.own_len];
             let rr = &mut r[inst.res_start..inst.res_start + m];

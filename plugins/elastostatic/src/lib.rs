@@ -93,10 +93,24 @@ pub fn gravity_torques(
     tool: [f64; 3],
     load: &Load,
 ) -> Vec<f64> {
+    let mut tau = vec![0.0; types.len()];
+    gravity_torques_into(frames, types, mass, tool, load, &mut tau);
+    tau
+}
+
+/// [`gravity_torques`] into `tau` (`types.len()` values, overwritten).
+pub fn gravity_torques_into(
+    frames: &[f64],
+    types: &[JointType],
+    mass: f64,
+    tool: [f64; 3],
+    load: &Load,
+    tau: &mut [f64],
+) {
     let nj = types.len();
     let v3 = |o: usize| Vector3::new(frames[o], frames[o + 1], frames[o + 2]);
     let m3 = |o: usize| Matrix3::from_column_slice(&frames[o..o + 9]);
-    let mut tau = vec![0.0; nj];
+    tau.fill(0.0);
     let mut add = |upto: usize, c: Vector3<f64>, m: f64| {
         let f = load.gravity * m;
         for k in 0..upto {
@@ -119,7 +133,6 @@ pub fn gravity_torques(
         let c = m3(base) * l.com + v3(base + 9);
         add(l.parent + 1, c, l.mass);
     }
-    tau
 }
 
 /// The configured extension.
@@ -197,13 +210,25 @@ impl ModelExtension for Elastostatic {
                 own.len()
             )));
         }
+        let cells = rows.rows * nj;
+        if rows.load.len() < rows.rows
+            || out.dq.len() != cells
+            || out.jac_own.as_ref().is_some_and(|j| j.len() != cells * ne)
+        {
+            return Err(PluginError::Other(format!(
+                "elastostatic: loads or output buffers do not fit {} rows of {nj} joints",
+                rows.rows
+            )));
+        }
+        let mut tau = vec![0.0; nj];
         for r in 0..rows.rows {
-            let tau = gravity_torques(
+            gravity_torques_into(
                 &rows.frames[r * fl..(r + 1) * fl],
                 &self.types,
                 rows.load[r],
                 rows.tool,
                 &self.load,
+                &mut tau,
             );
             for (e, &j) in self.joints.iter().enumerate() {
                 out.dq[r * nj + j] = own[e] * tau[j];

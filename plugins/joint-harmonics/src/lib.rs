@@ -60,7 +60,7 @@ impl ModelExtension for JointHarmonics {
         &self,
         rows: &ExtensionRows<'_>,
         own: &[f64],
-        mut out: ExtensionOutput<'_>,
+        out: ExtensionOutput<'_>,
     ) -> Result<(), PluginError> {
         let nj = rows.n_joints;
         let ne = own.len();
@@ -72,11 +72,26 @@ impl ModelExtension for JointHarmonics {
                 rows.rows
             )));
         }
+        let cells = rows.rows * nj;
+        if out.dq.len() != cells
+            || out.jac_own.as_ref().is_some_and(|j| j.len() != cells * ne)
+            || out.jac_q.as_ref().is_some_and(|j| j.len() != cells * nj)
+        {
+            return Err(PluginError::Other(format!(
+                "joint-harmonics: output buffers do not fit {} rows of {nj} joints",
+                rows.rows
+            )));
+        }
         let top = self.orders.iter().copied().max().unwrap_or(0) as usize;
         // sin(k q), cos(k q) for k = 0..=top by the angle-addition recurrence from one
         // `sin_cos` per joint (error of a few ulps per order)
         let mut sk = vec![0.0; top + 1];
         let mut ck = vec![1.0; top + 1];
+        let ExtensionOutput {
+            dq,
+            mut jac_own,
+            mut jac_q,
+        } = out;
         for r in 0..rows.rows {
             let mut p = 0;
             for &(j, _) in &self.joints {
@@ -89,19 +104,26 @@ impl ModelExtension for JointHarmonics {
                         ck[k] = ck[k - 1] * c1 - sk[k - 1] * s1;
                     }
                 }
+                let at = r * nj + j;
+                let mut d = dq[at];
+                let mut jo = jac_own
+                    .as_deref_mut()
+                    .map(|jo| &mut jo[at * ne..(at + 1) * ne]);
+                let mut jq = jac_q.as_deref_mut().map(|jq| &mut jq[at * nj + j]);
                 for &k in &self.orders {
                     let (s, c) = (sk[k as usize], ck[k as usize]);
                     let (a, b) = (own[p], own[p + 1]);
-                    out.dq[r * nj + j] += a * s + b * c;
-                    if let Some(jo) = out.jac_own.as_deref_mut() {
-                        jo[(r * nj + j) * ne + p] = s;
-                        jo[(r * nj + j) * ne + p + 1] = c;
+                    d += a * s + b * c;
+                    if let Some(jo) = jo.as_deref_mut() {
+                        jo[p] = s;
+                        jo[p + 1] = c;
                     }
-                    if let Some(jq) = out.jac_q.as_deref_mut() {
-                        jq[(r * nj + j) * nj + j] += f64::from(k) * (a * c - b * s);
+                    if let Some(jq) = jq.as_deref_mut() {
+                        *jq += f64::from(k) * (a * c - b * s);
                     }
                     p += 2;
                 }
+                dq[at] = d;
             }
         }
         Ok(())

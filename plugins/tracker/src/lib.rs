@@ -147,6 +147,11 @@ impl Tracker {
 }
 
 impl Measurement for Tracker {
+    fn uses_rotation_jacobian(&self) -> bool {
+        // tool points only: `evaluate` reads `dpos`, never `drot`
+        false
+    }
+
     fn gauge(&self) -> Gauge {
         Gauge::NONE
     }
