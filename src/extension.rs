@@ -465,6 +465,8 @@ struct Work {
     ptr: Vec<usize>,
     /// See `ptr`.
     joints: Vec<usize>,
+    /// Scratch of the non-zero pattern of one extension, `n_joints x own_len`.
+    mask: Vec<bool>,
 }
 
 impl Work {
@@ -546,12 +548,17 @@ impl Work {
             self.joints.clear();
             self.ptr.push(0);
             for (jm, &ne) in self.jac.iter().zip(&self.own) {
-                for c in 0..ne {
-                    for j in 0..nj {
-                        if (0..n).any(|r| jm[(r * nj + j) * ne + c] != 0.0) {
-                            self.joints.push(j);
-                        }
+                // `(j, c)` is non-zero on some row: one pass over the rows in memory order
+                self.mask.clear();
+                self.mask.resize(nj * ne, false);
+                for row in jm.chunks_exact((nj * ne).max(1)) {
+                    for (m, v) in self.mask.iter_mut().zip(row) {
+                        *m |= *v != 0.0;
                     }
+                }
+                for c in 0..ne {
+                    self.joints
+                        .extend((0..nj).filter(|j| self.mask[j * ne + c]));
                     self.ptr.push(self.joints.len());
                 }
             }
