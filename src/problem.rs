@@ -521,6 +521,11 @@ impl Problem {
         }
         for (ki, inst) in self.instances.iter().enumerate() {
             let m = inst.measurement.residual_count();
+            if m == 0 && inst.q.is_empty() {
+                // nothing to evaluate (an extension's parameters): keep the pose buffers
+                // of the others at their size (no re-zeroing on the next fill)
+                continue;
+            }
             if jac.is_none() && self.uses_blocks(ki) {
                 let rr = &mut r[inst.res_start..inst.res_start + m];
                 self.residuals_by_blocks(ki, &prep, x, rr)?;
@@ -686,6 +691,9 @@ impl Problem {
         let block = block.max(1);
         for (ki, inst) in self.instances.iter().enumerate() {
             let m = inst.measurement.residual_count();
+            if m == 0 && inst.q.is_empty() {
+                continue;
+            }
             let rr = &mut r[inst.res_start..inst.res_start + m];
             let nke = self.pose_width(ki);
             let map = self.column_map(ki, nke, cols);
