@@ -313,7 +313,7 @@ impl Applied {
     /// Poses of measurement `k` at `q_eff` with `n_kin + columns(k)` Jacobian columns when
     /// `jac`. Returns the Jacobian width. Rows are processed in fixed blocks (in parallel
     /// above [`crate::problem::PARALLEL_ROWS`] rows; every row is independent, so the result
-    /// has the same bits for any thread count), the corrections in chunks of [`CHUNK`] rows
+    /// has the same bits for any thread count), the corrections in chunks of 32 rows
     /// whose buffers stay in cache and are reused (no allocation per row).
     pub fn fill(
         &self,
