@@ -345,7 +345,7 @@ impl Applied {
     /// into the instance rows `q`, in that order: a block of the measurement). Rows are
     /// processed in fixed blocks (in parallel above [`crate::problem::PARALLEL_ROWS`] rows;
     /// every row is independent, so the result has the same bits for any thread count), the
-    /// corrections in chunks of [`CHUNK`] rows whose buffers stay in cache and are reused (no
+    /// corrections in chunks of 32 rows whose buffers stay in cache and are reused (no
     /// allocation per row).
     #[allow(clippy::too_many_arguments)]
     pub fn fill(
