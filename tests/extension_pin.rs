@@ -117,7 +117,16 @@ fn filled(run: &kincal::calibrate::Run, x: &[f64]) -> (usize, PoseBuffers) {
     };
     let ext = pr.extensions.as_ref().unwrap();
     let w = ext
-        .fill(0, &pr.model, &prep, &pr.instances[0].q, None, x, true, &mut buf)
+        .fill(
+            0,
+            &pr.model,
+            &prep,
+            &pr.instances[0].q,
+            None,
+            x,
+            true,
+            &mut buf,
+        )
         .unwrap();
     (w, buf)
 }
