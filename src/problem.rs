@@ -26,6 +26,26 @@ pub struct Instance {
     pub res_start: usize,
 }
 
+impl Instance {
+    /// The error of a failed plugin call of this measurement.
+    fn failed(&self, source: PluginError) -> ProblemError {
+        ProblemError::Measurement {
+            name: self.name.clone(),
+            source,
+        }
+    }
+
+    /// Refuse residuals of this measurement that are not finite.
+    fn check_finite(&self, r: &[f64]) -> Result<(), ProblemError> {
+        if r.iter().any(|v| !v.is_finite()) {
+            return Err(ProblemError::NonFinite {
+                name: self.name.clone(),
+            });
+        }
+        Ok(())
+    }
+}
+
 /// Errors while evaluating a problem.
 #[derive(Debug, thiserror::Error)]
 pub enum ProblemError {
@@ -370,16 +390,9 @@ impl Problem {
                         jac_own: jac.then(|| &mut s.jo[o * no..e * no]),
                     },
                 )
-                .map_err(|source| ProblemError::Measurement {
-                    name: inst.name.clone(),
-                    source,
-                })?;
+                .map_err(|e| inst.failed(e))?;
         }
-        if rr.iter().any(|v| !v.is_finite()) {
-            return Err(ProblemError::NonFinite {
-                name: inst.name.clone(),
-            });
-        }
+        inst.check_finite(rr)?;
         Ok(nke)
     }
 
@@ -415,10 +428,7 @@ impl Problem {
                     !self.instances[k].measurement.uses_rotation_jacobian();
                 let w = d
                     .fill(k, &self.model, prep, q, rows, x, jac, buf)
-                    .map_err(|source| ProblemError::Measurement {
-                        name: self.instances[k].name.clone(),
-                        source,
-                    });
+                    .map_err(|e| self.instances[k].failed(e));
                 buf.has_jacobians = jac;
                 w
             }
@@ -536,10 +546,7 @@ impl Problem {
             let own = &x[inst.own_start..inst.own_start + inst.own_len];
             let rr = &mut r[inst.res_start..inst.res_start + m];
             rr.iter_mut().for_each(|v| *v = 0.0);
-            let err = |source| ProblemError::Measurement {
-                name: inst.name.clone(),
-                source,
-            };
+            let err = |e| inst.failed(e);
             if let Some((j, cols)) = jac.as_mut() {
                 jk.clear();
                 jk.resize(m * nke, 0.0);
@@ -591,11 +598,7 @@ impl Problem {
                     )
                     .map_err(err)?;
             }
-            if rr.iter().any(|v| !v.is_finite()) {
-                return Err(ProblemError::NonFinite {
-                    name: inst.name.clone(),
-                });
-            }
+            inst.check_finite(rr)?;
         }
         Ok(())
     }
@@ -742,15 +745,8 @@ impl Problem {
                         jac_own: Some(jo),
                     },
                 )
-                .map_err(|source| ProblemError::Measurement {
-                    name: inst.name.clone(),
-                    source,
-                })?;
-            if rr.iter().any(|v| !v.is_finite()) {
-                return Err(ProblemError::NonFinite {
-                    name: inst.name.clone(),
-                });
-            }
+                .map_err(|e| inst.failed(e))?;
+            inst.check_finite(rr)?;
             let jac = RowJacobian {
                 jk,
                 jo,
