@@ -8,6 +8,7 @@
 //! [`Applied::fill`] evaluates the rows at `q + sum_e dq_e(q)` and appends the extension
 //! parameters as Jacobian columns `(d pose / d q)(q_eff) (d dq / d p_ext)`.
 
+use crate::data::JointRows;
 use crate::kinematics::{KinematicModel, Prepared};
 use crate::model::JointKind;
 use crate::problem::{PoseBuffers, Problem};
@@ -238,14 +239,14 @@ impl Applied {
         k: usize,
         model: &KinematicModel,
         prep: &Prepared,
-        q: &[Vec<f64>],
+        q: &JointRows,
         rows: Option<&[usize]>,
         x: &[f64],
         jac: bool,
     ) -> Result<(Vec<f64>, Vec<f64>, usize), PluginError> {
         let (q, loads) = self.subset(k, q, rows);
         let which: Vec<(&Active, &[f64])> = loads.iter().map(|(a, l)| (*a, &l[..])).collect();
-        corrections_of(&which, model, prep, &q, x, jac)
+        corrections_of(&which, model, prep, q.as_flat(), x, jac)
     }
 
     /// The rows `rows` of measurement `k` (all when `None`): their joint vectors and, per
@@ -254,10 +255,10 @@ impl Applied {
     fn subset<'a>(
         &'a self,
         k: usize,
-        q: &'a [Vec<f64>],
+        q: &'a JointRows,
         rows: Option<&[usize]>,
     ) -> (
-        std::borrow::Cow<'a, [Vec<f64>]>,
+        std::borrow::Cow<'a, JointRows>,
         Vec<(&'a Active, std::borrow::Cow<'a, [f64]>)>,
     ) {
         use std::borrow::Cow;
@@ -271,7 +272,7 @@ impl Applied {
                 loads.map(|(a, l)| (a, Cow::Borrowed(l))).collect(),
             ),
             Some(rows) => (
-                Cow::Owned(rows.iter().map(|&r| q[r].clone()).collect()),
+                Cow::Owned(q.select(rows)),
                 loads
                     .map(|(a, l)| (a, Cow::Owned(rows.iter().map(|&r| l[r]).collect())))
                     .collect(),
@@ -316,8 +317,14 @@ impl Applied {
             .map(|(a, l)| (a, l.as_slice()))
             .collect();
         let prep = model.prepare(&x[..model.n_params()]);
-        let (dq, _, _) = corrections_of(&which, model, &prep, q, x, false)?;
         let nj = model.dof();
+        if q.iter().any(|r| r.len() != nj) {
+            return Err(PluginError::Data(format!(
+                "a joint row without exactly {nj} values"
+            )));
+        }
+        let flat: Vec<f64> = q.iter().flatten().copied().collect();
+        let (dq, _, _) = corrections_of(&which, model, &prep, &flat, x, false)?;
         Ok(q.iter()
             .enumerate()
             .map(|(r, qr)| qr.iter().zip(&dq[r * nj..]).map(|(a, b)| a + b).collect())
@@ -329,15 +336,11 @@ impl Applied {
         k: usize,
         model: &KinematicModel,
         prep: &Prepared,
-        q: &[Vec<f64>],
+        q: &JointRows,
         x: &[f64],
-    ) -> Result<Vec<Vec<f64>>, PluginError> {
+    ) -> Result<JointRows, PluginError> {
         let (dq, _, _) = self.corrections(k, model, prep, q, None, x, false)?;
-        let nj = model.dof();
-        Ok(q.iter()
-            .enumerate()
-            .map(|(r, qr)| qr.iter().zip(&dq[r * nj..]).map(|(a, b)| a + b).collect())
-            .collect())
+        Ok(corrected(q, &dq))
     }
 
     /// Poses of measurement `k` at `q_eff` with `n_kin + columns(k)` Jacobian columns when
@@ -353,7 +356,7 @@ impl Applied {
         k: usize,
         model: &KinematicModel,
         prep: &Prepared,
-        q: &[Vec<f64>],
+        q: &JointRows,
         rows: Option<&[usize]>,
         x: &[f64],
         jac: bool,
@@ -361,7 +364,7 @@ impl Applied {
     ) -> Result<usize, PluginError> {
         let (nk, nj) = (prep.n_params, prep.n_joints);
         let (q, loads) = self.subset(k, q, rows);
-        let q = &q[..];
+        let q = &*q;
         let which: Vec<(&Active, &[f64])> = loads.iter().map(|(a, l)| (*a, &l[..])).collect();
         let ne: usize = which.iter().map(|(a, _)| a.own_len).sum();
         let w = if jac { nk + ne } else { 0 };
@@ -394,12 +397,12 @@ impl Applied {
             let mut c0 = 0;
             while c0 < pos.len() {
                 let c1 = (c0 + CHUNK).min(pos.len());
-                let qc = &q[b0 + c0..b0 + c1];
+                let qc = q.flat_rows(b0 + c0..b0 + c1);
                 let wc: Vec<(&Active, &[f64])> = (which.iter())
                     .map(|(a, l)| (*a, &l[b0 + c0..b0 + c1]))
                     .collect();
                 work.correct(&wc, model, prep, qc, x, jac)?;
-                for (i, qr) in qc.iter().enumerate() {
+                for (i, qr) in qc.chunks_exact(nj).enumerate() {
                     let r = c0 + i;
                     for j in 0..nj {
                         qe[j] = qr[j] + work.dq[i * nj + j];
@@ -479,8 +482,6 @@ const CHUNK: usize = 32;
 /// Reusable buffers of the corrections of a chunk of rows.
 #[derive(Default)]
 struct Work {
-    /// The rows' encoder readings, `rows x n_joints`.
-    flat: Vec<f64>,
     /// Joint frames, `rows x frames_len(n_joints)` (when an extension needs them).
     frames: Vec<f64>,
     /// `sum_e dq_e`, `rows x n_joints`.
@@ -502,20 +503,19 @@ struct Work {
 
 impl Work {
     /// Corrections (and, if `jac`, their parameter Jacobians with their non-zero joints) of
-    /// rows `q` by the extensions `which` (each with the loads of the rows).
+    /// rows `q` (row-major, `n_joints` values per row) by the extensions `which` (each with
+    /// the loads of the rows).
     fn correct(
         &mut self,
         which: &[(&Active, &[f64])],
         model: &KinematicModel,
         prep: &Prepared,
-        q: &[Vec<f64>],
+        q: &[f64],
         x: &[f64],
         jac: bool,
     ) -> Result<(), PluginError> {
         let nj = model.dof();
-        let n = q.len();
-        self.flat.clear();
-        self.flat.extend(q.iter().flat_map(|r| r.iter().copied()));
+        let n = q.len().checked_div(nj).unwrap_or(0);
         self.dq.clear();
         self.dq.resize(n * nj, 0.0);
         self.jac.resize_with(which.len(), Vec::new);
@@ -527,7 +527,7 @@ impl Work {
                 let fl = frames_len(nj);
                 self.frames.clear();
                 self.frames.resize(n * fl, 0.0);
-                for (r, qr) in q.iter().enumerate() {
+                for (r, qr) in q.chunks_exact(nj).enumerate() {
                     model.extension_frames(prep, qr, &mut self.frames[r * fl..(r + 1) * fl]);
                 }
                 have_frames = true;
@@ -535,7 +535,7 @@ impl Work {
             let rows = ExtensionRows {
                 rows: n,
                 n_joints: nj,
-                q: &self.flat,
+                q,
                 load,
                 frames: if needs { &self.frames } else { &[] },
                 tool: model.tool_params.map(|i| x[i]),
@@ -618,20 +618,27 @@ impl Work {
     }
 }
 
-/// Joint corrections of rows `q` by the extensions `which` (each with the loads of the rows),
-/// and, if `jac`, `d dq / d p_ext` of all of them, `rows x n_joints x columns`.
+/// `q + dq` (`dq` row-major like `q`).
+fn corrected(q: &JointRows, dq: &[f64]) -> JointRows {
+    let flat = q.as_flat().iter().zip(dq).map(|(a, b)| a + b).collect();
+    JointRows::from_flat(q.dof(), flat).unwrap_or_else(|| q.clone())
+}
+
+/// Joint corrections of rows `flat` (row-major, the model's `dof` values per row) by the
+/// extensions `which` (each with the loads of the rows), and, if `jac`, `d dq / d p_ext` of
+/// all of them, `rows x n_joints x columns`.
 fn corrections_of(
     which: &[(&Active, &[f64])],
     model: &KinematicModel,
     prep: &Prepared,
-    q: &[Vec<f64>],
+    flat: &[f64],
     x: &[f64],
     jac: bool,
 ) -> Result<(Vec<f64>, Vec<f64>, usize), PluginError> {
     let nj = model.dof();
-    let n = q.len();
+    let n = flat.len().checked_div(nj).unwrap_or(0);
     let mut work = Work::default();
-    work.correct(which, model, prep, q, x, jac)?;
+    work.correct(which, model, prep, flat, x, jac)?;
     let cols: usize = work.own.iter().sum();
     let mut jo = Vec::new();
     if jac {
@@ -712,7 +719,7 @@ pub fn attach(
             let col = table.columns.get("payload");
             let mut rows = Vec::with_capacity(m.q.len());
             for r in 0..m.q.len() {
-                let s = table.series.get(r).map(String::as_str).unwrap_or("");
+                let s = table.series.get(r).unwrap_or("");
                 let l = ext.load(&m.name, s, col.map(|c| c[r])).map_err(|e| {
                     format!(
                         "measurements[{ek}] (`{}`): measurement `{}` row {}: {e}",
@@ -721,8 +728,7 @@ pub fn attach(
                         table
                             .origin
                             .get(r)
-                            .cloned()
-                            .unwrap_or_else(|| r.to_string())
+                            .map_or_else(|| r.to_string(), |o| o.to_string())
                     )
                 })?;
                 rows.push(l);

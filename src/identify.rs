@@ -343,13 +343,10 @@ pub fn point_space_r(
         + usize::from(gauge.scale);
     let n = ng + nk;
     let prep = problem.model.prepare(&x[..nk]);
-    let qs: Vec<std::borrow::Cow<'_, [Vec<f64>]>> = (0..problem.instances.len())
+    let qs: Vec<std::borrow::Cow<'_, crate::data::JointRows>> = (0..problem.instances.len())
         .map(|k| problem.effective_q(k, x))
         .collect();
-    let rows: Vec<&[f64]> = qs
-        .iter()
-        .flat_map(|q| q.iter().map(|v| v.as_slice()))
-        .collect();
+    let rows: Vec<&[f64]> = qs.iter().flat_map(|q| q.iter()).collect();
     // the three rows of pose `q`, row-major, into `out` (`3 x n`)
     let fill = |q: &[f64], out: &mut [f64], dp: &mut [f64], dr: &mut [f64]| {
         let p: [f64; 3] = prep

@@ -1,6 +1,7 @@
 //! A calibration problem: a kinematic model, its parameters and the measurements of a run,
 //! evaluated into one stacked residual vector and its Jacobian.
 
+use crate::data::JointRows;
 use crate::kinematics::{KinematicModel, Prepared};
 use crate::params::ParamSet;
 use kincal_plugin_sdk::{Block, Gauge, Measurement, Output, PluginError, Poses, ResidualGroup};
@@ -14,10 +15,10 @@ pub struct Instance {
     pub type_name: String,
     /// The measurement.
     pub measurement: Box<dyn Measurement>,
-    /// Joint vectors of its rows (model joint order, SI).
-    pub q: Vec<Vec<f64>>,
+    /// Joint vectors of its rows (model joint order, SI), one flat row-major buffer.
+    pub q: JointRows,
     /// Provenance of each row (`file:line`, or an MCAP dwell), for reports.
-    pub origin: Vec<String>,
+    pub origin: kincal_plugin_sdk::Origins,
     /// Index of its first own parameter in the run's parameter set.
     pub own_start: usize,
     /// Number of own parameters.
@@ -86,13 +87,13 @@ pub struct PoseBuffers {
 
 impl PoseBuffers {
     /// Evaluate the poses (and Jacobians if `jac`) of `q` rows.
-    pub fn fill(&mut self, prep: &Prepared, q: &[Vec<f64>], jac: bool) {
-        self.fill_with(prep, q.len(), |i| &q[i], jac);
+    pub fn fill(&mut self, prep: &Prepared, q: &JointRows, jac: bool) {
+        self.fill_with(prep, q.len(), |i| q.row(i), jac);
     }
 
     /// [`PoseBuffers::fill`] of the rows `rows` of `q` only, in that order.
-    pub fn fill_rows(&mut self, prep: &Prepared, q: &[Vec<f64>], rows: &[usize], jac: bool) {
-        self.fill_with(prep, rows.len(), |i| &q[rows[i]], jac);
+    pub fn fill_rows(&mut self, prep: &Prepared, q: &JointRows, rows: &[usize], jac: bool) {
+        self.fill_with(prep, rows.len(), |i| q.row(rows[i]), jac);
     }
 
     /// Poses (and Jacobians if `jac`) of `n` rows, row `i` having the joint vector `row(i)`.
@@ -446,7 +447,7 @@ impl Problem {
 
     /// Joint vectors of measurement `k` as the kinematics sees them at full parameters `x`
     /// (the encoder readings if an extension fails; evaluation reports that failure).
-    pub fn effective_q(&self, k: usize, x: &[f64]) -> std::borrow::Cow<'_, [Vec<f64>]> {
+    pub fn effective_q(&self, k: usize, x: &[f64]) -> std::borrow::Cow<'_, JointRows> {
         let q = &self.instances[k].q;
         match self.extensions.as_ref().filter(|d| d.applies(k)) {
             Some(d) => {
@@ -896,7 +897,10 @@ impl Problem {
             return q.iter().map(|q| prep.pose(q).position.into()).collect();
         }
         // rows are independent: the same points for any thread count
-        q.par_iter().map(|q| prep.pose(q).position.into()).collect()
+        (0..q.len())
+            .into_par_iter()
+            .map(|i| prep.pose(&q[i]).position.into())
+            .collect()
     }
 }
 

@@ -195,7 +195,7 @@ fn rows_filled_in_parallel_blocks_have_the_bits_of_rows_filled_alone() {
     let ext = pr.extensions.as_ref().unwrap();
     for r in [0, 255, 256, 1023, rows - 1] {
         let mut one = PoseBuffers::default();
-        let q = &pr.instances[0].q[r..r + 1];
+        let q = &pr.instances[0].q.select(&[r]);
         // the loads of row r: a problem of that row alone
         let mut applied = kincal::extension::Applied::default();
         for a in &ext.list {

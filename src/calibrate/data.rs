@@ -157,8 +157,8 @@ pub(super) fn load_measurement_data(
 /// worst excess and where it is.
 pub fn limit_warnings(
     model: &KinematicModel,
-    q: &[Vec<f64>],
-    origin: &[String],
+    q: &crate::data::JointRows,
+    origin: &kincal_plugin_sdk::Origins,
     measurement: &str,
 ) -> Vec<String> {
     let mut out = Vec::new();
@@ -182,7 +182,9 @@ pub fn limit_warnings(
             } else {
                 (worst.0.to_degrees(), "deg")
             };
-            let at = origin.get(worst.1).map(String::as_str).unwrap_or("?");
+            let at = origin
+                .get(worst.1)
+                .map_or_else(|| "?".to_string(), |o| o.to_string());
             out.push(format!(
                 "measurement `{measurement}`: {count} of {} readings of joint `{}` lie beyond its model limits (worst by {v:.3} {u}, at {at}); they are used as recorded (`joint_limits: error` refuses them)",
                 q.len(),
@@ -335,7 +337,7 @@ pub(super) fn load_mcap(
                 )
             })
             .collect(),
-        series,
+        series: series.iter().collect(),
         // The end of each dwell in the source recording (s since the epoch), for `result.mcap`.
         columns: [(
             LOG_TIME_COLUMN.to_string(),
@@ -345,7 +347,16 @@ pub(super) fn load_mcap(
         .collect(),
     };
     Ok(JointData {
-        q: imp.dwells.iter().map(|d| d.q.clone()).collect(),
+        q: crate::data::JointRows::from_rows(
+            model.dof(),
+            imp.dwells.iter().map(|d| d.q.as_slice()),
+        )
+        .ok_or_else(|| {
+            RunError::Other(format!(
+                "{}: a dwell without a value for every joint",
+                path.display()
+            ))
+        })?,
         table,
         warnings: Vec::new(),
     })

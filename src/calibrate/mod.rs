@@ -111,7 +111,7 @@ pub struct Run {
     /// Robust loss (`solver.loss`, `solver.loss_scale`), if any.
     pub loss: Option<robust::Loss>,
     /// Origin (file and line, or dwell) of every data row, per measurement.
-    pub origins: Vec<Vec<String>>,
+    pub origins: Vec<kincal_plugin_sdk::Origins>,
     /// Output directory (resolved).
     pub out_dir: PathBuf,
     /// Held-out evaluation sets.
@@ -165,7 +165,7 @@ pub fn prepare_config(cfg: Config, out_override: Option<&Path>) -> Result<Run, R
     warn_repeated_files(&cfg, &mut warnings);
     let mut instances = Vec::new();
     let mut measurement_noise = Vec::new();
-    for (i, m) in loaded.iter().enumerate() {
+    for (i, m) in loaded.iter_mut().enumerate() {
         let factory = factories
             .iter()
             .find(|f| f.type_name() == m.type_name)
@@ -236,7 +236,8 @@ pub fn prepare_config(cfg: Config, out_override: Option<&Path>) -> Result<Run, R
             name: m.name.clone(),
             type_name: m.type_name.clone(),
             measurement,
-            q: m.data.q.clone(),
+            // moved, not copied: the instance is the one owner of the joint rows from here
+            q: std::mem::take(&mut m.data.q),
             origin: m.data.table.origin.clone(),
             own_start: 0,
             own_len: 0,
@@ -273,13 +274,14 @@ pub fn prepare_config(cfg: Config, out_override: Option<&Path>) -> Result<Run, R
         use rayon::prelude::*;
         let mut series = Vec::new();
         let p = params.values();
-        for m in loaded.iter().filter(|m| m.type_name == "probe-point") {
+        for (m, inst) in
+            (loaded.iter().zip(&instances)).filter(|(m, _)| m.type_name == "probe-point")
+        {
             // the series in parallel, in order (rows are independent: same bits)
             let groups = m.data.table.groups();
-            series.par_extend(groups.par_iter().map(|(_, rows)| {
-                let q: Vec<Vec<f64>> = rows.iter().map(|&r| m.data.q[r].clone()).collect();
-                flange_poses(&model, &p, &q)
-            }));
+            series.par_extend(
+                (groups.par_iter()).map(|(_, rows)| flange_poses(&model, &p, &inst.q.select(rows))),
+            );
         }
         let pivot = pivot_calibration(&series).map_err(|e| {
             RunError::Other(format!("{}: tool.init: pivot: {e}", cfg.file.display()))
@@ -442,7 +444,9 @@ pub fn prepare_config(cfg: Config, out_override: Option<&Path>) -> Result<Run, R
             ))
             .into());
     }
-    let origins = loaded.iter().map(|m| m.data.table.origin.clone()).collect();
+    let origins = (loaded.iter_mut())
+        .map(|m| std::mem::take(&mut m.data.table.origin))
+        .collect();
     let out_dir = match out_override {
         Some(p) => crate::io::normalize_path(p),
         None => cfg
@@ -515,7 +519,7 @@ pub fn prepare_config(cfg: Config, out_override: Option<&Path>) -> Result<Run, R
             .table
             .groups()
             .into_iter()
-            .map(|(name, rows)| (name, rows.iter().map(|&r| m.data.q[r].clone()).collect()))
+            .map(|(name, rows)| (name, rows.iter().map(|&r| m.data.q[r].to_vec()).collect()))
             .collect();
         evaluate.push(EvalSet {
             name: m.name,
