@@ -16,15 +16,15 @@
 #![allow(unsafe_code)]
 
 use kincal_plugin_sdk::abi::{
-    self, ENTRY_SYMBOL, ENTRY_SYMBOL_PREFIX, Handle, OutputRef, PluginVTable, PosesRef, STATUS_OK,
-    STATUS_PANIC, StrRef, TableRef, VTABLE_SIZE_V1_0,
+    self, ENTRY_SYMBOL, ENTRY_SYMBOL_PREFIX, Handle, OutputRef, PluginVTable, PluginVTableBlocks,
+    PosesRef, STATUS_OK, STATUS_PANIC, StrRef, TableRef, VTABLE_SIZE_V1_0, VTABLE_SIZE_V1_2,
 };
 use kincal_plugin_sdk::abi_extension::{
     EXTENSION_ENTRY_SYMBOL, EXTENSION_VTABLE_SIZE_V1_1, ExtensionInfo, ExtensionOutputRef,
     ExtensionRowsRef, ExtensionVTable, model_info_json, parse_extension_info,
 };
 use kincal_plugin_sdk::{
-    ABI_MAJOR, ExtensionOutput, ExtensionRows, Gauge, Measurement, MeasurementFactory,
+    ABI_MAJOR, Block, ExtensionOutput, ExtensionRows, Gauge, Measurement, MeasurementFactory,
     ModelExtension, ModelExtensionFactory, ModelInfo, Output, ParamSpec, PluginError, Poses,
     ResidualGroup, Table,
 };
@@ -121,6 +121,14 @@ impl Library {
         // SAFETY: checked non-null, of this major and of sufficient size at load; it points
         // into the library, which lives as long as `self`.
         unsafe { &*self.vt }
+    }
+
+    /// The ABI 1.2 table (block functions) when the plugin has one.
+    fn blocks_vt(&self) -> Option<&PluginVTableBlocks> {
+        (self.vt().header.struct_size >= VTABLE_SIZE_V1_2)
+            // SAFETY: the plugin's table is `struct_size` bytes long, at least a whole
+            // `PluginVTableBlocks` (whose first field is the 1.0 table the pointer addresses).
+            .then(|| unsafe { &*self.vt.cast::<PluginVTableBlocks>() })
     }
 
     fn name(&self) -> String {
@@ -827,6 +835,7 @@ impl MeasurementFactory for DynamicFactory {
         let mut m = DynamicMeasurement {
             lib: lib.clone(),
             handle,
+            blocks: Vec::new(),
             info: abi::Info {
                 gauge: Gauge::NONE,
                 residual_count: 0,
@@ -850,6 +859,7 @@ impl MeasurementFactory for DynamicFactory {
         check_info(&info, table.rows)
             .map_err(|e| PluginError::Other(format!("plugin {}: {e}", lib.name())))?;
         m.info = info;
+        m.blocks = m.fetch_blocks(table.rows)?;
         Ok(Box::new(m))
     }
 }
@@ -859,7 +869,13 @@ pub struct DynamicMeasurement {
     lib: Arc<Library>,
     handle: Handle,
     info: abi::Info,
+    /// Its blocks (ABI 1.2; none for older plugins), asked once at creation.
+    blocks: Vec<Block>,
 }
+
+/// At most this many block rows per data row are accepted from a plugin (a row may belong
+/// to several blocks; more is taken as a broken plugin and the blocks are ignored).
+const MAX_BLOCK_ROWS_PER_ROW: usize = 16;
 
 // SAFETY: the handle is a `Box<dyn Measurement>` of the plugin, and `Measurement: Send + Sync`.
 unsafe impl Send for DynamicMeasurement {}
@@ -874,6 +890,51 @@ impl Drop for DynamicMeasurement {
 }
 
 impl DynamicMeasurement {
+    /// The plugin's blocks (empty for a plugin older than ABI 1.2, and when the arrays it
+    /// returns are inconsistent or implausibly large: the measurement is then evaluated
+    /// whole, as for blocks that break the rules of [`Measurement::blocks`]). A failing call
+    /// (error, panic) is an error naming the plugin.
+    fn fetch_blocks(&self, table_rows: usize) -> Result<Vec<Block>, PluginError> {
+        let Some(vt) = self.lib.blocks_vt() else {
+            return Ok(Vec::new());
+        };
+        let (mut nb, mut nr) = (0usize, 0usize);
+        let null = std::ptr::null_mut();
+        self.call("blocks", |_, err| {
+            // SAFETY: zero capacities: the plugin writes the two counts only.
+            unsafe { (vt.blocks)(self.handle, 0, null, null, 0, null, &mut nb, &mut nr, err) }
+        })?;
+        let max_rows = table_rows
+            .saturating_mul(MAX_BLOCK_ROWS_PER_ROW)
+            .saturating_add(MAX_BLOCK_ROWS_PER_ROW);
+        if nb == 0 || nb > self.info.residual_count.saturating_add(1) || nr > max_rows {
+            return Ok(Vec::new());
+        }
+        let (mut row_end, mut res_end, mut rows) =
+            (vec![0usize; nb], vec![0usize; nb], vec![0usize; nr]);
+        let (mut nb2, mut nr2) = (0usize, 0usize);
+        self.call("blocks", |_, err| {
+            // SAFETY: the arrays hold the capacities passed; the counts are writable.
+            unsafe {
+                (vt.blocks)(
+                    self.handle,
+                    nb,
+                    row_end.as_mut_ptr(),
+                    res_end.as_mut_ptr(),
+                    nr,
+                    rows.as_mut_ptr(),
+                    &mut nb2,
+                    &mut nr2,
+                    err,
+                )
+            }
+        })?;
+        if (nb2, nr2) != (nb, nr) {
+            return Ok(Vec::new());
+        }
+        Ok(abi::blocks_of(&row_end, &res_end, &rows).unwrap_or_default())
+    }
+
     fn call(
         &self,
         name: &str,
@@ -946,26 +1007,40 @@ impl Measurement for DynamicMeasurement {
 
     fn evaluate(&self, poses: &Poses<'_>, own: &[f64], out: Output<'_>) -> Result<(), PluginError> {
         let p = PosesRef::new(poses);
-        let (jk, jkl) = match out.jac_kin {
-            Some(j) => (j.as_mut_ptr(), j.len()),
-            None => (std::ptr::null_mut(), 0),
-        };
-        let (jo, jol) = match out.jac_own {
-            Some(j) => (j.as_mut_ptr(), j.len()),
-            None => (std::ptr::null_mut(), 0),
-        };
-        let o = OutputRef {
-            residuals: out.residuals.as_mut_ptr(),
-            n_residuals: out.residuals.len(),
-            jac_kin: jk,
-            jac_kin_len: jkl,
-            jac_own: jo,
-            jac_own_len: jol,
-        };
+        let o = output_ref(out);
         self.call("evaluate", |vt, err| {
             // SAFETY: poses, own and the output buffers are live, exclusive for the call and
             // of the stated lengths.
             unsafe { (vt.evaluate)(self.handle, &p, own.as_ptr(), own.len(), &o, err) }
+        })
+    }
+
+    fn blocks(&self) -> Vec<Block> {
+        self.blocks.clone()
+    }
+
+    fn evaluate_block(
+        &self,
+        block: usize,
+        poses: &Poses<'_>,
+        own: &[f64],
+        out: Output<'_>,
+    ) -> Result<(), PluginError> {
+        let vt = match self.lib.blocks_vt() {
+            Some(vt) if block < self.blocks.len() => vt,
+            _ => {
+                return Err(PluginError::Other(format!(
+                    "evaluate_block({block}): the plugin declares {} blocks",
+                    self.blocks.len()
+                )));
+            }
+        };
+        let p = PosesRef::new(poses);
+        let o = output_ref(out);
+        self.call("evaluate_block", |_, err| {
+            // SAFETY: poses, own and the output buffers are live, exclusive for the call and
+            // of the stated lengths.
+            unsafe { (vt.evaluate_block)(self.handle, block, &p, own.as_ptr(), own.len(), &o, err) }
         })
     }
 
@@ -985,6 +1060,26 @@ impl Measurement for DynamicMeasurement {
         });
         // The trait's criterion cannot fail: an error becomes NaN, which the solver reports.
         if r.is_err() { f64::NAN } else { v }
+    }
+}
+
+/// The C view of an [`Output`] (null Jacobian pointers for the ones not wanted).
+fn output_ref(out: Output<'_>) -> OutputRef {
+    let (jk, jkl) = match out.jac_kin {
+        Some(j) => (j.as_mut_ptr(), j.len()),
+        None => (std::ptr::null_mut(), 0),
+    };
+    let (jo, jol) = match out.jac_own {
+        Some(j) => (j.as_mut_ptr(), j.len()),
+        None => (std::ptr::null_mut(), 0),
+    };
+    OutputRef {
+        residuals: out.residuals.as_mut_ptr(),
+        n_residuals: out.residuals.len(),
+        jac_kin: jk,
+        jac_kin_len: jkl,
+        jac_own: jo,
+        jac_own_len: jol,
     }
 }
 

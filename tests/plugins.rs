@@ -478,3 +478,139 @@ fn the_plugin_directory_is_searched_and_broken_files_there_are_warnings() {
         )
     );
 }
+
+/// ABI 1.2: a plugin's blocks and block evaluation cross the C ABI with the same numbers as
+/// the crate used as a library; a plugin of ABI 1.0 (no block functions in its table) still
+/// loads and is evaluated whole; a panic in the new calls is contained like any other.
+#[test]
+fn block_functions_cross_the_abi_and_old_tables_still_load() {
+    use kincal_plugin_sdk::testing::{OwnedPoses, block_difference};
+    let f = plugin_host::load(&plugin("kincal-plane-contact")).unwrap();
+    let rows = 2 * kincal_plane_contact::BLOCK_ROWS + 37;
+    let table = Table {
+        rows,
+        ..Default::default()
+    };
+    let cfg = serde_json::json!({"normal": [0.1, 0.0, 1.0]});
+    let dynamic = f.create(&cfg, &table).unwrap();
+    let builtin = kincal_plane_contact::PlaneContactFactory
+        .create(&cfg, &table)
+        .unwrap();
+    let blocks = dynamic.blocks();
+    assert_eq!(blocks.len(), 3);
+    assert_eq!(blocks, builtin.blocks());
+    let poses = OwnedPoses::random(rows, 4, 11);
+    let own = [0.05, -0.1, 0.3];
+    // blocks through the ABI == whole through the ABI
+    let d = block_difference(&*dynamic, &poses, &own).unwrap();
+    assert!(d <= 1e-15, "{d}");
+    // one block through the ABI == the same block in the library, bit for bit
+    let b = &blocks[1];
+    let (s, e) = (b.rows[0], b.rows[b.rows.len() - 1] + 1);
+    let nk = poses.n_kin;
+    let view = Poses {
+        rows: e - s,
+        n_kin: nk,
+        position: &poses.position[s..e],
+        rotation: &poses.rotation[s..e],
+        dpos: &poses.dpos[3 * nk * s..3 * nk * e],
+        drot: &poses.drot[3 * nk * s..3 * nk * e],
+    };
+    let n = b.residuals.len();
+    let mut outs = Vec::new();
+    for m in [&dynamic, &builtin] {
+        let (mut r, mut jk, mut jo) = (vec![0.0; n], vec![0.0; n * nk], vec![0.0; 3 * n]);
+        m.evaluate_block(
+            1,
+            &view,
+            &own,
+            Output {
+                residuals: &mut r,
+                jac_kin: Some(&mut jk),
+                jac_own: Some(&mut jo),
+            },
+        )
+        .unwrap();
+        outs.push((r, jk, jo));
+    }
+    assert_eq!(outs[0], outs[1]);
+    assert!(outs[0].0.iter().any(|v| *v != 0.0));
+    // a block that does not exist is an error, not a call into the plugin
+    let mut r = vec![0.0; n];
+    let e = dynamic
+        .evaluate_block(
+            3,
+            &view,
+            &own,
+            Output {
+                residuals: &mut r,
+                jac_kin: None,
+                jac_own: None,
+            },
+        )
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("declares 3 blocks"), "{e}");
+
+    // ABI 1.0: its measurement declares blocks, but its table has no block functions
+    let old = plugin_host::load(&plugin("kincal-test-old-minor")).unwrap();
+    let m = old.create(&serde_json::json!({}), &table).unwrap();
+    assert!(m.blocks().is_empty());
+    let mut r = vec![0.0; rows];
+    m.evaluate(
+        &poses.view(false),
+        &[0.25],
+        Output {
+            residuals: &mut r,
+            jac_kin: None,
+            jac_own: None,
+        },
+    )
+    .unwrap();
+    for (v, p) in r.iter().zip(&poses.position) {
+        assert_eq!(*v, p[2] - 0.25);
+    }
+
+    // panics in the new calls are errors naming the call; the library stays usable
+    let p = plugin_host::load(&plugin("kincal-test-panics")).unwrap();
+    let small = Table {
+        rows: 3,
+        ..Default::default()
+    };
+    let e = p
+        .create(&serde_json::json!({"panic_in": "blocks"}), &small)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        e.contains("panicked in `blocks`") && e.contains("deliberate panic in blocks"),
+        "{e}"
+    );
+    let m = p
+        .create(&serde_json::json!({"panic_in": "evaluate_block"}), &small)
+        .unwrap();
+    assert_eq!(m.blocks().len(), 3);
+    let one = OwnedPoses::random(1, 0, 3);
+    let mut r = vec![0.0; 1];
+    let e = m
+        .evaluate_block(
+            2,
+            &one.view(false),
+            &[],
+            Output {
+                residuals: &mut r,
+                jac_kin: None,
+                jac_own: None,
+            },
+        )
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("panicked in `evaluate_block`") && e.contains("deliberate panic"),
+        "{e}"
+    );
+    assert!(
+        p.create(&serde_json::json!({"panic_in": "nowhere"}), &small)
+            .is_ok()
+    );
+}

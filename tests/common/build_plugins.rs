@@ -14,6 +14,7 @@ pub const TEST_PLUGINS: &[&str] = &[
     "kincal-test-wrong-abi",
     "kincal-test-panics",
     "kincal-test-harmonics-cdylib",
+    "kincal-test-old-minor",
 ];
 
 /// `<target>/<profile>/deps`, where cargo puts the running test binary and the cdylibs of its

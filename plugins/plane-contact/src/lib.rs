@@ -16,8 +16,8 @@
 #![warn(missing_docs)]
 
 use kincal_plugin_sdk::{
-    Gauge, Measurement, MeasurementFactory, Output, ParamSpec, PluginError, Poses, ResidualGroup,
-    Table, Unit,
+    Block, Gauge, Measurement, MeasurementFactory, Output, ParamSpec, PluginError, Poses,
+    ResidualGroup, Table, Unit,
 };
 
 type V3 = [f64; 3];
@@ -142,6 +142,9 @@ pub fn fit_plane(points: &[V3]) -> Option<(V3, V3, [f64; 3])> {
     Some((vecs[0], c, vals))
 }
 
+/// Rows per block of [`PlaneContact`] ([`Measurement::blocks`]).
+pub const BLOCK_ROWS: usize = 256;
+
 /// The plane-contact measurement.
 #[derive(Debug, Clone)]
 pub struct PlaneContact {
@@ -204,6 +207,41 @@ impl Measurement for PlaneContact {
             residuals: 0..self.rows,
             stride: 1,
         }]
+    }
+
+    fn blocks(&self) -> Vec<Block> {
+        // one residual per contact, rows independent: fixed runs of consecutive rows
+        (0..self.rows)
+            .step_by(BLOCK_ROWS)
+            .map(|s| {
+                let e = (s + BLOCK_ROWS).min(self.rows);
+                Block {
+                    rows: (s..e).collect(),
+                    residuals: s..e,
+                }
+            })
+            .collect()
+    }
+
+    fn evaluate_block(
+        &self,
+        block: usize,
+        poses: &Poses<'_>,
+        own: &[f64],
+        out: Output<'_>,
+    ) -> Result<(), PluginError> {
+        let s = block.saturating_mul(BLOCK_ROWS).min(self.rows);
+        let e = (s + BLOCK_ROWS).min(self.rows);
+        if s == e || poses.rows != e - s || out.residuals.len() != e - s {
+            return Err(PluginError::Other(format!(
+                "evaluate_block({block}): {} poses and {} residuals for {} rows",
+                poses.rows,
+                out.residuals.len(),
+                e - s
+            )));
+        }
+        // every row alone: the whole evaluation of the block's rows is the block's part
+        self.evaluate(poses, own, out)
     }
 
     fn initial_own(&self, poses: &Poses<'_>, _nominal: &[f64]) -> Result<Vec<f64>, PluginError> {
@@ -321,6 +359,21 @@ kincal_plugin_sdk::export_plugin!(PlaneContactFactory);
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn blocks_give_what_the_whole_evaluation_gives() {
+        use kincal_plugin_sdk::testing::{OwnedPoses, block_difference};
+        // two full blocks and a short one
+        let rows = 2 * BLOCK_ROWS + 37;
+        let poses = OwnedPoses::random(rows, 9, 7);
+        let m = PlaneContact::new(rows, [0.1, 0.0, 1.0]).unwrap();
+        let blocks = m.blocks();
+        assert_eq!(blocks.len(), 3);
+        assert_eq!(blocks[2].rows, (2 * BLOCK_ROWS..rows).collect::<Vec<_>>());
+        Block::check_cover(&blocks, m.residual_count(), rows).unwrap();
+        let d = block_difference(&m, &poses, &[0.05, -0.1, 0.3]).unwrap();
+        assert!(d <= 1e-15, "{d}");
+    }
 
     #[test]
     fn eigen_of_a_known_matrix() {

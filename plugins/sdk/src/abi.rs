@@ -29,12 +29,15 @@
 //! # Versioning
 //! A new major renames the entry symbol, so an old host does not even find a new plugin (and
 //! says which major the plugin was built for). Minor versions only append fields to the vtable;
-//! `struct_size` tells the host which fields exist.
+//! `struct_size` tells the host which fields exist. ABI 1.2 appended the block functions
+//! ([`PluginVTableBlocks`]: [`Measurement::blocks`] and [`Measurement::evaluate_block`]), so a
+//! dynamic plugin is evaluated block by block like a built-in; a 1.0 or 1.1 plugin still loads
+//! and is evaluated whole.
 #![allow(unsafe_code)]
 
 use crate::{
-    ABI_MAJOR, ABI_MINOR, Gauge, Measurement, MeasurementFactory, Output, ParamSpec, PluginError,
-    Poses, ResidualGroup, Table, Unit,
+    ABI_MAJOR, ABI_MINOR, Block, Gauge, Measurement, MeasurementFactory, Output, ParamSpec,
+    PluginError, Poses, ResidualGroup, Table, Unit,
 };
 use std::ffi::{CString, c_char, c_void};
 use std::panic::{AssertUnwindSafe, catch_unwind};
@@ -243,6 +246,66 @@ pub struct PluginVTable {
 
 /// Size of the ABI 1.0 vtable: the smallest `struct_size` a host of this major accepts.
 pub const VTABLE_SIZE_V1_0: u32 = std::mem::size_of::<PluginVTable>() as u32;
+
+/// The function table of ABI 1.2: the 1.0 table followed by the block functions. The entry
+/// symbol still returns a `*const PluginVTable` (the first field, `repr(C)`: the same
+/// address); a host reads the fields after `base` only when `base.header.struct_size` is at
+/// least [`VTABLE_SIZE_V1_2`].
+#[repr(C)]
+pub struct PluginVTableBlocks {
+    /// The ABI 1.0 functions.
+    pub base: PluginVTable,
+    /// The measurement's [`Measurement::blocks`]: writes the block count to `*n_blocks` and
+    /// the total number of block rows to `*n_rows`; when `cap_blocks >= *n_blocks` and
+    /// `cap_rows >= *n_rows` (and the pointers are non-null) also, per block `i`, the end of
+    /// its rows in `rows` (`row_end[i]`, the rows of block `i` being
+    /// `rows[row_end[i - 1]..row_end[i]]`) and the end of its residuals (`res_end[i]`; blocks
+    /// are contiguous from residual 0). The host calls it with zero capacities first.
+    #[allow(clippy::type_complexity)]
+    pub blocks: unsafe extern "C" fn(
+        m: Handle,
+        cap_blocks: usize,
+        row_end: *mut usize,
+        res_end: *mut usize,
+        cap_rows: usize,
+        rows: *mut usize,
+        n_blocks: *mut usize,
+        n_rows: *mut usize,
+        err: *mut *mut c_char,
+    ) -> i32,
+    /// [`Measurement::evaluate_block`]: block `block`'s residuals and Jacobians from the poses
+    /// of its rows into the caller's buffers (sized for the block's residuals, zeroed).
+    pub evaluate_block: unsafe extern "C" fn(
+        m: Handle,
+        block: usize,
+        poses: *const PosesRef,
+        own: *const f64,
+        n_own: usize,
+        out: *const OutputRef,
+        err: *mut *mut c_char,
+    ) -> i32,
+}
+
+/// Size of the ABI 1.2 vtable ([`PluginVTableBlocks`]).
+pub const VTABLE_SIZE_V1_2: u32 = std::mem::size_of::<PluginVTableBlocks>() as u32;
+
+/// Blocks from the arrays of [`PluginVTableBlocks::blocks`]; `None` when they are not
+/// consistent (ends that decrease or pass the row list).
+pub fn blocks_of(row_end: &[usize], res_end: &[usize], rows: &[usize]) -> Option<Vec<Block>> {
+    let (mut r0, mut e0) = (0, 0);
+    let mut out = Vec::with_capacity(row_end.len());
+    for (&r1, &e1) in row_end.iter().zip(res_end) {
+        if r1 < r0 || r1 > rows.len() || e1 < e0 {
+            return None;
+        }
+        out.push(Block {
+            rows: rows[r0..r1].to_vec(),
+            residuals: e0..e1,
+        });
+        (r0, e0) = (r1, e1);
+    }
+    (row_end.len() == res_end.len() && r0 == rows.len()).then_some(out)
+}
 
 // ---------------------------------------------------------------------------------------------
 // Shared helpers (host and plugin side).
@@ -590,23 +653,27 @@ unsafe fn table_of(t: *const TableRef) -> Result<Table, PluginError> {
 pub struct Exports<F>(std::marker::PhantomData<F>);
 
 impl<F: MeasurementFactory + Default + 'static> Exports<F> {
-    /// The vtable of `F`.
-    pub const VTABLE: PluginVTable = PluginVTable {
-        header: AbiHeader {
-            abi_major: ABI_MAJOR,
-            abi_minor: ABI_MINOR,
-            struct_size: VTABLE_SIZE_V1_0,
+    /// The vtable of `F` (ABI 1.2: the 1.0 functions and the block functions).
+    pub const VTABLE: PluginVTableBlocks = PluginVTableBlocks {
+        base: PluginVTable {
+            header: AbiHeader {
+                abi_major: ABI_MAJOR,
+                abi_minor: ABI_MINOR,
+                struct_size: VTABLE_SIZE_V1_2,
+            },
+            free_string: free_string_impl,
+            describe: Self::describe,
+            create: Self::create,
+            destroy: destroy_impl,
+            info: info_impl,
+            initial_own: initial_own_impl,
+            initial_tool: initial_tool_impl,
+            check: check_impl,
+            evaluate: evaluate_impl,
+            criterion: criterion_impl,
         },
-        free_string: free_string_impl,
-        describe: Self::describe,
-        create: Self::create,
-        destroy: destroy_impl,
-        info: info_impl,
-        initial_own: initial_own_impl,
-        initial_tool: initial_tool_impl,
-        check: check_impl,
-        evaluate: evaluate_impl,
-        criterion: criterion_impl,
+        blocks: blocks_impl,
+        evaluate_block: evaluate_block_impl,
     };
 
     unsafe extern "C" fn describe(out: *mut *mut c_char, err: *mut *mut c_char) -> i32 {
@@ -784,6 +851,89 @@ unsafe extern "C" fn evaluate_impl(
     }
 }
 
+#[allow(clippy::too_many_arguments)]
+unsafe extern "C" fn blocks_impl(
+    m: Handle,
+    cap_blocks: usize,
+    row_end: *mut usize,
+    res_end: *mut usize,
+    cap_rows: usize,
+    rows: *mut usize,
+    n_blocks: *mut usize,
+    n_rows: *mut usize,
+    err: *mut *mut c_char,
+) -> i32 {
+    // SAFETY: handle alive; the arrays hold their capacities and the counts are writable per
+    // the ABI contract.
+    unsafe {
+        guard(err, || {
+            let m = measurement(m)?;
+            if n_blocks.is_null() || n_rows.is_null() {
+                return Err(PluginError::Other("null output".into()));
+            }
+            let blocks = m.blocks();
+            let total: usize = blocks.iter().map(|b| b.rows.len()).sum();
+            *n_blocks = blocks.len();
+            *n_rows = total;
+            if cap_blocks < blocks.len()
+                || cap_rows < total
+                || (!blocks.is_empty() && (row_end.is_null() || res_end.is_null()))
+                || (total > 0 && rows.is_null())
+            {
+                return Ok(());
+            }
+            let (re, ee) = (
+                slice_mut(row_end, blocks.len()),
+                slice_mut(res_end, blocks.len()),
+            );
+            let rs = slice_mut(rows, total);
+            let mut at = 0;
+            for (i, b) in blocks.iter().enumerate() {
+                rs[at..at + b.rows.len()].copy_from_slice(&b.rows);
+                at += b.rows.len();
+                re[i] = at;
+                ee[i] = b.residuals.end;
+            }
+            Ok(())
+        })
+    }
+}
+
+unsafe extern "C" fn evaluate_block_impl(
+    m: Handle,
+    block: usize,
+    poses: *const PosesRef,
+    own: *const f64,
+    n_own: usize,
+    out: *const OutputRef,
+    err: *mut *mut c_char,
+) -> i32 {
+    // SAFETY: handle alive; poses, own and the output buffers valid per the ABI contract
+    // (the host sizes the outputs for the block; writes are bounds-checked slices).
+    unsafe {
+        guard(err, || {
+            let m = measurement(m)?;
+            let poses = poses_of(poses)?;
+            if out.is_null() {
+                return Err(PluginError::Other("null output".into()));
+            }
+            let o = &*out;
+            let jac_kin = (!o.jac_kin.is_null()).then(|| slice_mut(o.jac_kin, o.jac_kin_len));
+            let jac_own = (!o.jac_own.is_null()).then(|| slice_mut(o.jac_own, o.jac_own_len));
+            m.evaluate_block(
+                block,
+                &poses,
+                slice(own, n_own),
+                Output {
+                    residuals: slice_mut(o.residuals, o.n_residuals),
+                    jac_kin,
+                    jac_own,
+                },
+            )
+        })
+    }
+}
+
 unsafe extern "C" fn criterion_impl(
     m: Handle,
     residuals: *const f64,
@@ -840,8 +990,10 @@ macro_rules! export_plugin {
         /// The kincal plugin entry point (ABI major 1).
         #[unsafe(no_mangle)]
         pub extern "C" fn kincal_plugin_entry_v1() -> *const $crate::abi::PluginVTable {
-            static VTABLE: $crate::abi::PluginVTable = $crate::abi::Exports::<$factory>::VTABLE;
-            &VTABLE
+            static VTABLE: $crate::abi::PluginVTableBlocks =
+                $crate::abi::Exports::<$factory>::VTABLE;
+            // the whole table's address (its first field is the 1.0 table)
+            (&raw const VTABLE).cast::<$crate::abi::PluginVTable>()
         }
     };
 }

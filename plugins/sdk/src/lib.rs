@@ -35,8 +35,8 @@ use std::collections::BTreeMap;
 /// Major version of the plugin interface. A plugin built against another major is refused.
 pub const ABI_MAJOR: u32 = 1;
 /// Minor version of the plugin interface (additions only; 1: model extensions,
-/// [`abi_extension`]).
-pub const ABI_MINOR: u32 = 1;
+/// [`abi_extension`]; 2: measurement blocks, [`abi::PluginVTableBlocks`]).
+pub const ABI_MINOR: u32 = 2;
 
 /// Errors a measurement reports to the host.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -384,8 +384,8 @@ pub trait Measurement: Send + Sync {
     /// what [`Measurement::evaluate`] writes into the block's residual range. The host asks
     /// once, when the problem is assembled, and evaluates large measurements block by block
     /// (in parallel, with bounded memory); blocks that break these rules are ignored (the
-    /// measurement is evaluated whole). A Rust-side addition: the C ABI is unchanged, dynamic
-    /// plugins are evaluated whole.
+    /// measurement is evaluated whole). Dynamic plugins carry them through the C ABI since
+    /// 1.2 ([`abi::PluginVTableBlocks`]); plugins of older minors are evaluated whole.
     fn blocks(&self) -> Vec<Block> {
         Vec::new()
     }

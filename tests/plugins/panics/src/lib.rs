@@ -1,8 +1,9 @@
 //! Test fixture: a well-formed plugin (type `panicky`) that panics where its config says
-//! (`panic_in: create | evaluate | initial_own`), to show that a panic is an error, not a crash.
+//! (`panic_in: create | evaluate | initial_own | blocks | evaluate_block`), to show that a
+//! panic is an error, not a crash. With `evaluate_block` it declares a block per row.
 
 use kincal_plugin_sdk::{
-    Gauge, Measurement, MeasurementFactory, Output, PluginError, Poses, Table, config_str,
+    Block, Gauge, Measurement, MeasurementFactory, Output, PluginError, Poses, Table, config_str,
 };
 
 /// Factory of `panicky`.
@@ -20,6 +21,27 @@ impl Measurement for Panicky {
     }
     fn residual_count(&self) -> usize {
         self.rows
+    }
+    fn blocks(&self) -> Vec<Block> {
+        match self.panic_in.as_str() {
+            "blocks" => panic!("deliberate panic in blocks"),
+            "evaluate_block" => (0..self.rows)
+                .map(|r| Block {
+                    rows: vec![r],
+                    residuals: r..r + 1,
+                })
+                .collect(),
+            _ => Vec::new(),
+        }
+    }
+    fn evaluate_block(
+        &self,
+        _block: usize,
+        _poses: &Poses<'_>,
+        _own: &[f64],
+        _out: Output<'_>,
+    ) -> Result<(), PluginError> {
+        panic!("deliberate panic in evaluate_block")
     }
     fn initial_own(&self, _poses: &Poses<'_>, nominal: &[f64]) -> Result<Vec<f64>, PluginError> {
         if self.panic_in == "initial_own" {
