@@ -355,3 +355,82 @@ fn streamed_factors_equal_the_dense_qr() {
         }
     }
 }
+
+/// The bounded trust region on the collinear problem: with an inactive box the fallback
+/// triggers and the estimate is the exact solution; with `x_3 <= 2.5` active it is the exact
+/// least-squares solution with `x_3` on its bound (computed independently by SVD of the other
+/// columns). Streamed (normal equations and factor over row blocks, no dense Jacobian) and
+/// dense agree.
+#[test]
+fn the_trust_region_falls_back_to_qr_too_and_streams() {
+    use kincal::solver::trust_region;
+    let inf = f64::INFINITY;
+    // a box wide enough for the Gauss-Newton step (a flat valley otherwise ends the solve
+    // on the `delta` test long before the solution, with or without the fallback)
+    let s = trust_region::Settings {
+        radius: 1e4,
+        ..Default::default()
+    };
+    let p = linear(2000, 1e-5, false);
+    let wide = ([-100.0; 4], [100.0; 4]);
+    let sol = trust_region::solve(&p, &[0.0; 4], &wide.0, &wide.1, &s, |_| {});
+    let e = rel_err(&sol.x, &X_TRUE);
+    let off = trust_region::Settings { qr_rcond: 0.0, ..s };
+    let plain = trust_region::solve(&p, &[0.0; 4], &wide.0, &wide.1, &off, |_| {});
+    let e0 = rel_err(&plain.x, &X_TRUE);
+    eprintln!(
+        "trust region: fallback {:?} {} it, {} QR steps, error {e:e}; without {:?} {} it, error {e0:e}",
+        sol.status, sol.iterations, sol.qr_steps, plain.status, plain.iterations
+    );
+    assert!(sol.status.is_converged(), "{:?}", sol.status);
+    assert!(sol.qr_steps > 0, "the fallback did not trigger");
+    assert!(e < 2e-6, "error with the fallback {e:e}");
+    assert_eq!(plain.qr_steps, 0);
+    assert!(
+        !plain.status.is_converged() || e0 > 30.0 * e,
+        "without the fallback {e0:e}, with {e:e} ({:?})",
+        plain.status
+    );
+    // an active bound: x_3 <= 2.5 (true 3); reference = LS over x_0..x_2 with x_3 = 2.5
+    // (the collinear pair then moves far: x_0 ~ -5e4, a box as wide as that)
+    let s = trust_region::Settings { radius: 1e9, ..s };
+    let off = trust_region::Settings { qr_rcond: 0.0, ..s };
+    let lower = [-inf; 4];
+    let upper = [inf, inf, inf, 2.5];
+    let m = solver::STREAM_RESIDUALS + 5000;
+    let p = linear(m, 1e-5, false);
+    let a3 = p.a.columns(0, 3).into_owned();
+    let rhs = DVector::from_column_slice(&p.b) - p.a.column(3) * 2.5;
+    let scale: Vec<f64> = (0..3).map(|k| a3.column(k).norm()).collect();
+    let a3s = DMatrix::from_fn(a3.nrows(), 3, |i, k| a3[(i, k)] / scale[k]);
+    let zs = a3s.svd(true, true).solve(&rhs, 0.0).unwrap();
+    let reference = [zs[0] / scale[0], zs[1] / scale[1], zs[2] / scale[2], 2.5];
+    let mut xs = Vec::new();
+    for stream in [false, true] {
+        let p = linear(m, 1e-5, stream);
+        let b0 = trust_region::solve(&p, &[0.0; 4], &lower, &upper, &off, |_| {});
+        let e0 = rel_err(&b0.x, &reference);
+        eprintln!(
+            "bounded, stream {stream}, no fallback: {:?}, error vs reference {e0:e}",
+            b0.status
+        );
+        let b = trust_region::solve(&p, &[0.0; 4], &lower, &upper, &s, |_| {});
+        assert_eq!(b.gram.is_some(), stream);
+        assert_eq!(b.jacobian.nrows(), if stream { 0 } else { m });
+        assert!(
+            b.qr_steps > 0,
+            "stream {stream}: the fallback did not trigger"
+        );
+        assert_eq!(b.x[3], 2.5, "the bound is met exactly");
+        let eb = rel_err(&b.x, &reference);
+        eprintln!(
+            "bounded, stream {stream}: {:?}, error vs reference {eb:e}",
+            b.status
+        );
+        assert!(eb < 1e-7, "stream {stream}: {:?} vs {reference:?}", b.x);
+        xs.push(b.x);
+    }
+    for (a, b) in xs[0].iter().zip(&xs[1]) {
+        assert!((a - b).abs() <= 1e-8 * (1.0 + a.abs()), "{a} vs {b}");
+    }
+}

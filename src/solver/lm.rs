@@ -213,14 +213,14 @@ pub fn solve(
 }
 
 /// `(J^T J, J^T r, column norms of J, R factor of [J | r] in QR mode)` of one linearisation.
-type Linearised = (DMatrix<f64>, DVector<f64>, Vec<f64>, Option<Triangle>);
+pub(super) type Linearised = (DMatrix<f64>, DVector<f64>, Vec<f64>, Option<Triangle>);
 
 /// Residuals `r` and the normal equations at `x`: streamed
 /// ([`LeastSquares::normal_equations`], `j` untouched) or from the dense Jacobian `j`; with
 /// the column norms of that Jacobian. In `qr` mode also the factor of `[J | r]`: streamed
 /// problems then compute only the factor ([`LeastSquares::r_factor`]) and take the normal
 /// equations from it (`J^T J = R^T R`, `J^T r = R^T Q^T r`).
-fn linearise(
+pub(super) fn linearise(
     problem: &dyn LeastSquares,
     streamed: bool,
     qr: bool,

@@ -28,13 +28,23 @@
 //! component that reaches a bound within the QP tolerance is set exactly on it, so every
 //! iterate lies within `[lower, upper]` and an active bound is met exactly.
 //!
+//! Like [`super::lm`], large problems that [`LeastSquares::streams`] are solved on their
+//! streamed normal equations (no dense Jacobian; [`Solution::gram`] holds `J^T J`), and when
+//! the scaled Gram matrix of the movable parameters is ill-conditioned (reciprocal condition
+//! estimate below [`Settings::qr_rcond`], or its Cholesky factorisation fails) the exact
+//! reduced steps are solved from the R factor of `[J | r]` ([`LeastSquares::r_factor`]:
+//! `min |R_F s_F + c|`, by SVD of the small triangular factor) instead of the Gram matrix,
+//! whose condition number is the square of it; from then on for the rest of the solve
+//! ([`Solution::qr_steps`] counts those steps).
+//!
 //! Termination and [`Status`] as in [`super::lm`]: `|dJ| < delta` on an accepted step
 //! (`Converged`), scaled step below `x_tol * (1 + |D x|)` (`SmallStep`), projected scaled
 //! gradient below `g_tol * |r|` or no model decrease left (`SmallGradient`), 50 rejected steps
 //! in a row (`Stalled`), the iteration limit (`MaxIterations`), non-finite values or a failed
 //! subproblem (`NumericalFailure`).
 
-use super::{Iteration, LeastSquares, Solution, Status, column_norms, lm};
+use super::tsqr::Triangle;
+use super::{Iteration, LeastSquares, Solution, Status, lm};
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
     DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
@@ -55,6 +65,10 @@ pub struct Settings {
     pub g_tol: f64,
     /// Iteration limit.
     pub max_iterations: usize,
+    /// Reduced steps are solved from the QR factor of `[J | r]` once the reciprocal
+    /// condition estimate of the scaled Gram matrix is below this (as
+    /// [`lm::Settings::qr_rcond`]; 0 turns it off).
+    pub qr_rcond: f64,
 }
 
 impl Default for Settings {
@@ -72,6 +86,7 @@ impl From<&lm::Settings> for Settings {
             x_tol: s.x_tol,
             g_tol: 1e-14,
             max_iterations: s.max_iterations,
+            qr_rcond: s.qr_rcond,
         }
     }
 }
@@ -88,6 +103,12 @@ impl Settings {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(format!("solver.{k}: must be >= 0, got {v}"));
             }
+        }
+        if !(self.qr_rcond.is_finite() && (0.0..1.0).contains(&self.qr_rcond)) {
+            return Err(format!(
+                "solver.qr_rcond: must be in [0, 1), got {}",
+                self.qr_rcond
+            ));
         }
         Ok(())
     }
@@ -179,17 +200,15 @@ impl BoxQp {
 const NOISE: f64 = 1e-10;
 
 /// Largest scaled projected gradient `|clamp(-g_i, D(lower - x), D(upper - x))|` of the
-/// movable parameters, `g = D^-1 G^T r`.
+/// movable parameters, `g = D^-1 J^T r`.
 fn projected_gradient(
-    j: &DMatrix<f64>,
-    r: &[f64],
+    jtr: &DVector<f64>,
     x: &[f64],
     lower: &[f64],
     upper: &[f64],
     scale: &[f64],
     movable: &[usize],
 ) -> f64 {
-    let jtr = j.tr_mul(&DVector::from_column_slice(r));
     movable
         .iter()
         .map(|&i| {
@@ -203,20 +222,68 @@ fn projected_gradient(
         .fold(0.0, f64::max)
 }
 
-/// Gauss-Newton step `-H_FF^-1 g_F` of the components not `fixed` (these get 0).
-fn reduced_newton(h: &DMatrix<f64>, g: &[f64], fixed: &[bool]) -> Option<Vec<f64>> {
-    let free: Vec<usize> = (0..g.len()).filter(|&a| !fixed[a]).collect();
-    let mut out = vec![0.0; g.len()];
+/// The quadratic model `1/2 s^T H s + g^T s` of a step in scaled variables, and in QR mode
+/// the same model as `1/2 |R s + c|^2 - 1/2 |c|^2` (`H = R^T R`, `g = R^T c`).
+struct Model<'a> {
+    h: &'a DMatrix<f64>,
+    g: &'a [f64],
+    qr: Option<&'a QrModel>,
+}
+
+/// `R` (scaled, movable columns: `n x k`) and `c = Q^T r` (`n`) of the factor of `[J | r]`.
+struct QrModel {
+    r: DMatrix<f64>,
+    c: DVector<f64>,
+}
+
+impl QrModel {
+    /// From the `(n + 1) x (n + 1)` factor of `[J | r]`: the columns `movable` of `R D^-1`.
+    fn new(t: &Triangle, scale: &[f64], movable: &[usize]) -> QrModel {
+        let f = t.r();
+        let n = f.ncols() - 1;
+        QrModel {
+            r: DMatrix::from_fn(n, movable.len(), |a, b| {
+                f[(a, movable[b])] / scale[movable[b]]
+            }),
+            c: DVector::from_fn(n, |a, _| f[(a, n)]),
+        }
+    }
+}
+
+/// Gauss-Newton step of the components not `fixed`, the `fixed` ones held at `held` (their
+/// entries; the others are ignored and the result has `held` there): `-H_FF^-1 (g + H s_A)_F`
+/// by Cholesky, or in QR mode the least-squares solution of `R_F s_F = -(c + R_A s_A)`.
+fn reduced_newton(m: &Model<'_>, fixed: &[bool], held: &[f64]) -> Option<Vec<f64>> {
+    let k = m.g.len();
+    let free: Vec<usize> = (0..k).filter(|&a| !fixed[a]).collect();
+    let sa: Vec<f64> = (0..k)
+        .map(|a| if fixed[a] { held[a] } else { 0.0 })
+        .collect();
+    let mut out = sa.clone();
     if free.is_empty() {
         return Some(out);
     }
-    let hf = DMatrix::from_fn(free.len(), free.len(), |a, b| h[(free[a], free[b])]);
-    let gf = DVector::from_fn(free.len(), |a, _| -g[free[a]]);
-    let sf = hf.cholesky()?.solve(&gf);
+    let sa = DVector::from_column_slice(&sa);
+    let sf = match m.qr {
+        None => {
+            let gr = m.h * &sa;
+            let hf = DMatrix::from_fn(free.len(), free.len(), |a, b| m.h[(free[a], free[b])]);
+            let gf = DVector::from_fn(free.len(), |a, _| -(m.g[free[a]] + gr[free[a]]));
+            hf.cholesky()?.solve(&gf)
+        }
+        Some(q) => {
+            let rhs = -(&q.c + &q.r * &sa);
+            let rf = DMatrix::from_fn(q.r.nrows(), free.len(), |a, b| q.r[(a, free[b])]);
+            let svd = rf.svd(true, true);
+            let smax = svd.singular_values.iter().fold(0.0f64, |a, v| a.max(*v));
+            let eps = smax * (q.r.nrows().max(free.len()) as f64) * f64::EPSILON;
+            svd.solve(&rhs, eps).ok()?
+        }
+    };
     for (a, &i) in free.iter().enumerate() {
         out[i] = sf[a];
     }
-    Some(out)
+    out.iter().all(|v| v.is_finite()).then_some(out)
 }
 
 /// Active-set polish of an approximate solution `s` of `min 1/2 s^T H s + g^T s`,
@@ -225,14 +292,14 @@ fn reduced_newton(h: &DMatrix<f64>, g: &[f64], fixed: &[bool]) -> Option<Vec<f64
 /// multipliers of the held components have the right sign (the KKT conditions hold, to
 /// `1e-9 gscale`), else None.
 fn polish(
-    h: &DMatrix<f64>,
-    g: &[f64],
+    m: &Model<'_>,
     l: &[f64],
     u: &[f64],
     s: &[f64],
     sigma: f64,
     gscale: f64,
 ) -> Option<Vec<f64>> {
+    let (h, g) = (m.h, m.g);
     let k = g.len();
     let tol = 1e-6 * sigma;
     let at: Vec<Option<f64>> = (0..k)
@@ -247,11 +314,8 @@ fn polish(
         })
         .collect();
     let fixed: Vec<bool> = at.iter().map(Option::is_some).collect();
-    // g_F + H_FA s_A moves into the gradient of the reduced system.
     let sa: Vec<f64> = at.iter().map(|v| v.unwrap_or(0.0)).collect();
-    let hsa = h * DVector::from_column_slice(&sa);
-    let gr: Vec<f64> = (0..k).map(|a| g[a] + hsa[a]).collect();
-    let sf = reduced_newton(h, &gr, &fixed)?;
+    let sf = reduced_newton(m, &fixed, &sa)?;
     let out: Vec<f64> = (0..k).map(|a| at[a].unwrap_or(sf[a])).collect();
     let feas = 1e-9 * sigma;
     if (0..k).any(|a| !fixed[a] && (out[a] < l[a] - feas || out[a] > u[a] + feas)) {
@@ -270,6 +334,51 @@ fn polish(
         }
     }
     out.iter().all(|v| v.is_finite()).then_some(out)
+}
+
+/// `min 1/2 s^T H s + g^T s` over `l <= s <= u` (`held` components at 0) by a primal
+/// active-set method on exact reduced steps ([`reduced_newton`]): components that leave the
+/// box are put on the side they cross, held components whose multiplier has the wrong sign
+/// are released; at most `4 k + 4` rounds. Used when the interior-point solver fails.
+fn active_set(m: &Model<'_>, l: &[f64], u: &[f64], held: &[bool]) -> Option<Vec<f64>> {
+    let k = m.g.len();
+    let mut at: Vec<Option<f64>> = (0..k).map(|a| held[a].then_some(0.0)).collect();
+    for _ in 0..4 * k + 4 {
+        let fixed: Vec<bool> = at.iter().map(Option::is_some).collect();
+        let vals: Vec<f64> = at.iter().map(|v| v.unwrap_or(0.0)).collect();
+        let s = reduced_newton(m, &fixed, &vals)?;
+        let mut moved = false;
+        for a in 0..k {
+            if at[a].is_none() && s[a] > u[a] {
+                at[a] = Some(u[a]);
+                moved = true;
+            } else if at[a].is_none() && s[a] < l[a] {
+                at[a] = Some(l[a]);
+                moved = true;
+            }
+        }
+        if moved {
+            continue;
+        }
+        // every free component inside: release one held side the model pulls inward
+        let q = m.h * DVector::from_column_slice(&s);
+        let pull = (0..k)
+            .filter(|&a| !held[a])
+            .filter_map(|a| {
+                let qa = q[a] + m.g[a];
+                match at[a] {
+                    Some(b) if b == u[a] && b != l[a] && qa > 0.0 => Some((a, qa.abs())),
+                    Some(b) if b == l[a] && b != u[a] && qa < 0.0 => Some((a, qa.abs())),
+                    _ => None,
+                }
+            })
+            .max_by(|x, y| x.1.total_cmp(&y.1));
+        match pull {
+            Some((a, _)) => at[a] = None,
+            None => return Some(s),
+        }
+    }
+    None
 }
 
 /// A step of [`model_step`] with the box it was taken in.
@@ -292,19 +401,20 @@ struct ModelStep {
 /// longer presses them outward. Returns the step, the box `(l, u)` and `eff`.
 fn model_step(
     qp: &mut BoxQp,
-    h: &DMatrix<f64>,
-    g: &[f64],
+    m: &Model<'_>,
     lo: &[f64],
     hi: &[f64],
     radius: f64,
 ) -> Option<ModelStep> {
+    let (h, g) = (m.h, m.g);
     let k = g.len();
+    let zero = vec![0.0; k];
     let mut blocked: Vec<bool> = (0..k)
         .map(|a| (hi[a] == 0.0 && g[a] < 0.0) || (lo[a] == 0.0 && g[a] > 0.0))
         .collect();
     loop {
         // Scale of the subproblem: the Gauss-Newton step of the parameters not held.
-        let sigma = reduced_newton(h, g, &blocked)
+        let sigma = reduced_newton(m, &blocked, &zero)
             .map(|v| v.iter().fold(0.0f64, |acc, x| acc.max(x.abs())))
             .filter(|v| v.is_finite() && *v > 0.0)
             .map_or(radius, |v| v.min(radius));
@@ -330,20 +440,24 @@ fn model_step(
             .collect();
         let lt: Vec<f64> = l.iter().map(|v| v / sigma).collect();
         let ut: Vec<f64> = u.iter().map(|v| v / sigma).collect();
-        let t = qp.solve(&pt, &qt, &lt, &ut)?;
         // Clamped into the box, then polished on the active set clarabel found (exact to
         // roundoff when the KKT conditions confirm it); else components within the QP
         // tolerance of a side are put on it.
-        let raw: Vec<f64> = (0..k)
-            .map(|a| {
-                if blocked[a] {
-                    0.0
-                } else {
-                    (sigma * t[a]).clamp(l[a], u[a])
-                }
-            })
-            .collect();
-        let step = polish(h, g, &l, &u, &raw, sigma, gmax).unwrap_or_else(|| {
+        let raw: Vec<f64> = match qp.solve(&pt, &qt, &lt, &ut) {
+            Some(t) => (0..k)
+                .map(|a| {
+                    if blocked[a] {
+                        0.0
+                    } else {
+                        (sigma * t[a]).clamp(l[a], u[a])
+                    }
+                })
+                .collect(),
+            // clarabel gave up (a badly conditioned model): an active-set solve on exact
+            // reduced steps (QR in QR mode)
+            None => active_set(m, &l, &u, &blocked)?,
+        };
+        let step = polish(m, &l, &u, &raw, sigma, gmax).unwrap_or_else(|| {
             (0..k)
                 .map(|a| {
                     let tol = SNAP * sigma;
@@ -375,13 +489,47 @@ fn model_step(
 
 /// Minimise `problem` from `x0` within `lower <= x <= upper` (use `-inf`/`+inf` for unbounded
 /// parameters; `x0` is clamped into the bounds); `observe` sees every iteration. The
-/// `damping` of each [`Iteration`] is the trust-region radius after the iteration.
+/// `damping` of each [`Iteration`] is the trust-region radius after the iteration. Problems
+/// above [`super::STREAM_RESIDUALS`] residuals that [`LeastSquares::streams`] are solved on
+/// their streamed normal equations ([`solve_with`]).
 pub fn solve(
     problem: &dyn LeastSquares,
     x0: &[f64],
     lower: &[f64],
     upper: &[f64],
     s: &Settings,
+    observe: impl FnMut(&Iteration),
+) -> Solution {
+    let streamed = problem.streams() && problem.n_residuals() > super::STREAM_RESIDUALS;
+    solve_with(problem, x0, lower, upper, s, streamed, observe)
+}
+
+/// Whether the scaled Gram matrix `h` is too ill-conditioned for steps from it (Cholesky
+/// fails or the reciprocal condition estimate is below `threshold`).
+fn ill_conditioned(h: &DMatrix<f64>, threshold: f64) -> bool {
+    if threshold <= 0.0 || h.nrows() == 0 {
+        return false;
+    }
+    let anorm = h
+        .column_iter()
+        .map(|c| c.iter().map(|v| v.abs()).sum::<f64>())
+        .fold(0.0, f64::max);
+    match h.clone().cholesky() {
+        None => true,
+        Some(ch) => lm::rcond(anorm, &ch) < threshold,
+    }
+}
+
+/// [`solve`] with the choice made: `streamed` works on [`LeastSquares::normal_equations`]
+/// alone (the solution's `jacobian` is `0 x n` and `gram` holds `J^T J`), else on the dense
+/// Jacobian. The iterates agree to roundoff.
+pub fn solve_with(
+    problem: &dyn LeastSquares,
+    x0: &[f64],
+    lower: &[f64],
+    upper: &[f64],
+    s: &Settings,
+    streamed: bool,
     mut observe: impl FnMut(&Iteration),
 ) -> Solution {
     let n = problem.n_params();
@@ -392,26 +540,30 @@ pub fn solve(
     );
     let mut x: Vec<f64> = (0..n).map(|i| x0[i].max(lower[i]).min(upper[i])).collect();
     let mut r = vec![0.0; m];
-    let mut j = DMatrix::zeros(m, n);
+    let mut j = DMatrix::zeros(if streamed { 0 } else { m }, n);
     let mut evaluations = 1;
-    if problem.jacobian(&x, &mut r, &mut j).is_err() {
-        return Solution {
-            x,
-            status: Status::NumericalFailure,
-            iterations: 0,
-            initial_cost: f64::NAN,
-            final_cost: f64::NAN,
-            history: Vec::new(),
-            residuals: r,
-            jacobian: j,
-            gram: None,
-            evaluations,
-            qr_steps: 0,
+    let (mut jtj, mut jtr, norms, mut factor) =
+        match lm::linearise(problem, streamed, false, &x, &mut r, &mut j) {
+            Ok(v) => v,
+            Err(_) => {
+                return Solution {
+                    x,
+                    status: Status::NumericalFailure,
+                    iterations: 0,
+                    initial_cost: f64::NAN,
+                    final_cost: f64::NAN,
+                    history: Vec::new(),
+                    residuals: r,
+                    jacobian: j,
+                    gram: None,
+                    evaluations,
+                    qr_steps: 0,
+                };
+            }
         };
-    }
     let initial_cost = problem.cost(&r);
     let mut cost = initial_cost;
-    let mut scale = column_norms(&j);
+    let mut scale = norms;
     // Parameters that can move at all (lower < upper); the others stay where they are.
     let movable: Vec<usize> = (0..n).filter(|&i| upper[i] > lower[i]).collect();
     let k = movable.len();
@@ -426,21 +578,49 @@ pub fn solve(
     let mut history = Vec::new();
     let mut status = Status::MaxIterations;
     let mut r_trial = vec![0.0; m];
-    let mut j_trial = DMatrix::zeros(m, n);
+    let mut j_trial = DMatrix::zeros(if streamed { 0 } else { m }, n);
     let mut iterations = 0;
     let mut rejected = 0;
+    // QR mode: set by the first ill-conditioned model, kept for the rest of the solve
+    let mut qr = false;
+    let mut qr_steps = 0;
     if k == 0 {
         status = Status::SmallGradient;
     }
     while iterations < s.max_iterations && k > 0 {
-        let jtj = j.tr_mul(&j);
-        let jtr = j.tr_mul(&DVector::from_column_slice(&r));
         // Scaled model on the movable parameters.
-        let h = DMatrix::from_fn(k, k, |a, b| {
-            let (ia, ib) = (movable[a], movable[b]);
-            jtj[(ia, ib)] / (scale[ia] * scale[ib])
-        });
+        let scaled_h = |jtj: &DMatrix<f64>, scale: &[f64]| {
+            DMatrix::from_fn(k, k, |a, b| {
+                let (ia, ib) = (movable[a], movable[b]);
+                jtj[(ia, ib)] / (scale[ia] * scale[ib])
+            })
+        };
+        let mut h = scaled_h(&jtj, &scale);
+        if !qr && ill_conditioned(&h, s.qr_rcond) {
+            // from here on the factor of [J | r] at every linearisation (this one again)
+            qr = true;
+            evaluations += 1;
+            match lm::linearise(problem, streamed, true, &x, &mut r, &mut j) {
+                Ok((a, b, _, t)) => {
+                    (jtj, jtr, factor) = (a, b, t);
+                    h = scaled_h(&jtj, &scale);
+                }
+                Err(_) => {
+                    status = Status::NumericalFailure;
+                    break;
+                }
+            }
+        }
         let g: Vec<f64> = movable.iter().map(|&i| jtr[i] / scale[i]).collect();
+        let qrm = factor
+            .as_ref()
+            .filter(|_| qr)
+            .map(|t| QrModel::new(t, &scale, &movable));
+        let model = Model {
+            h: &h,
+            g: &g,
+            qr: qrm.as_ref(),
+        };
         // Distance to the bounds in scaled variables (lo <= 0 <= hi).
         let lo: Vec<f64> = movable
             .iter()
@@ -450,7 +630,7 @@ pub fn solve(
             .iter()
             .map(|&i| (scale[i] * (upper[i] - x[i])).max(0.0))
             .collect();
-        let pg = projected_gradient(&j, &r, &x, lower, upper, &scale, &movable);
+        let pg = projected_gradient(&jtr, &x, lower, upper, &scale, &movable);
         if !pg.is_finite() {
             status = Status::NumericalFailure;
             break;
@@ -460,12 +640,15 @@ pub fn solve(
             break;
         }
         iterations += 1;
+        if qr {
+            qr_steps += 1;
+        }
         let Some(ModelStep {
             step: v_all,
             l,
             u,
             eff,
-        }) = model_step(&mut qp, &h, &g, &lo, &hi, radius)
+        }) = model_step(&mut qp, &model, &lo, &hi, radius)
         else {
             status = Status::NumericalFailure;
             break;
@@ -512,16 +695,22 @@ pub fn solve(
         // Below the resolution of J (roundoff of residuals that are small differences of
         // large coordinates), J cannot rank the points: compare projected gradients instead.
         let noise = NOISE * cost;
+        let mut at_trial: Option<lm::Linearised> = None;
         let by_gradient = !by_cost
             && trial_cost.is_finite()
             && pred <= noise
             && (trial_cost - cost).abs() <= noise
             && {
                 evaluations += 1;
-                problem.jacobian(&trial, &mut r_trial, &mut j_trial).is_ok()
-                    && projected_gradient(
-                        &j_trial, &r_trial, &trial, lower, upper, &scale, &movable,
-                    ) < pg
+                match lm::linearise(problem, streamed, qr, &trial, &mut r_trial, &mut j_trial) {
+                    Ok(lin) => {
+                        let better =
+                            projected_gradient(&lin.1, &trial, lower, upper, &scale, &movable) < pg;
+                        at_trial = Some(lin);
+                        better
+                    }
+                    Err(_) => false,
+                }
             };
         let accepted = by_cost || by_gradient;
         let old = cost;
@@ -553,19 +742,32 @@ pub fn solve(
             .map(|(a, d)| (a * d) * (a * d))
             .sum::<f64>()
             .sqrt();
+        let mut new_norms = None;
         if by_gradient {
             std::mem::swap(&mut r, &mut r_trial);
             std::mem::swap(&mut j, &mut j_trial);
+            if let Some((a, b, c, t)) = at_trial.take() {
+                (jtj, jtr, factor) = (a, b, t);
+                new_norms = Some(c);
+            }
         } else if accepted {
             evaluations += 1;
-            if problem.jacobian(&x, &mut r, &mut j).is_err() {
-                status = Status::NumericalFailure;
-                break;
+            match lm::linearise(problem, streamed, qr, &x, &mut r, &mut j) {
+                Ok((a, b, c, t)) => {
+                    (jtj, jtr, factor) = (a, b, t);
+                    new_norms = Some(c);
+                }
+                Err(_) => {
+                    status = Status::NumericalFailure;
+                    break;
+                }
             }
         }
         if accepted {
-            for (d, c) in scale.iter_mut().zip(column_norms(&j)) {
-                *d = d.max(c);
+            if let Some(c) = new_norms {
+                for (d, c) in scale.iter_mut().zip(c) {
+                    *d = d.max(c);
+                }
             }
             if (old - cost).abs() < s.delta {
                 status = Status::Converged;
@@ -590,9 +792,9 @@ pub fn solve(
         history,
         residuals: r,
         jacobian: j,
-        gram: None,
+        gram: streamed.then_some(jtj),
         evaluations,
-        qr_steps: 0,
+        qr_steps,
     }
 }
 
