@@ -271,14 +271,17 @@ pub fn prepare_config(cfg: Config, out_override: Option<&Path>) -> Result<Run, R
     };
     let tp = model.tool_params;
     let tool_start = if init == "pivot" && loaded.iter().any(|m| m.type_name == "probe-point") {
+        use rayon::prelude::*;
         let mut series = Vec::new();
+        let p = params.values();
         for (m, inst) in
             (loaded.iter().zip(&instances)).filter(|(m, _)| m.type_name == "probe-point")
         {
-            for (_, rows) in m.data.table.groups() {
-                let q = inst.q.select(&rows);
-                series.push(flange_poses(&model, &params.values(), &q));
-            }
+            // the series in parallel, in order (rows are independent: same bits)
+            let groups = m.data.table.groups();
+            series.par_extend(
+                (groups.par_iter()).map(|(_, rows)| flange_poses(&model, &p, &inst.q.select(rows))),
+            );
         }
         let pivot = pivot_calibration(&series).map_err(|e| {
             RunError::Other(format!("{}: tool.init: pivot: {e}", cfg.file.display()))
@@ -415,6 +418,7 @@ pub fn prepare_config(cfg: Config, out_override: Option<&Path>) -> Result<Run, R
         delta: s.delta.unwrap_or(d.delta),
         x_tol: s.x_tol.unwrap_or(d.x_tol),
         max_iterations: s.max_iterations.unwrap_or(d.max_iterations),
+        qr_rcond: d.qr_rcond,
     };
     lm.validate().map_err(|m| cfg.invalid(m))?;
     let loss = match (&s.loss, s.loss_scale) {
