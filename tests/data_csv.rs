@@ -305,40 +305,71 @@ type Truth = Vec<(u32, String, Vec<f64>, [f64; 3], f64)>;
 /// indented), blank and whitespace-only lines, CRLF and LF line ends, padded fields, an ignored
 /// column, and no line end after the last row when `open_end`.
 fn generated(rows: usize, seed: u64, open_end: bool) -> (String, Truth) {
+    generated_with(rows, seed, open_end, false)
+}
+
+/// [`generated`], and with `quotes` the rows of its middle third have quoted fields (a label
+/// holding a comma, a line end, a doubled quote; quoted numbers) and comments with quotes, which
+/// only the `csv` reader parses: the windows around them fall back to it, those before and
+/// after it do not.
+fn generated_with(rows: usize, seed: u64, open_end: bool, quotes: bool) -> (String, Truth) {
     let mut rng = Rng(seed);
     let mut text = String::from("# generated\nj2, series ,j1,x,y,z,payload,note\r\n");
     let mut line = 2u32;
     let mut truth = Vec::new();
     for r in 0..rows {
+        let quoted = quotes && (rows / 3..2 * rows / 3).contains(&r);
         // something that is not a row, sometimes
         for _ in 0..rng.below(3) {
             line += 1;
-            text.push_str(
-                [
-                    "# comment, with, commas\n",
-                    "\n",
-                    "\r\n",
-                    "   \t \n",
-                    "  # indented comment\r\n",
-                    ",,,\n",
-                ][rng.below(6) as usize],
-            );
+            let junk = [
+                "# comment, with, commas\n",
+                "\n",
+                "\r\n",
+                "   \t \n",
+                "  # indented comment\r\n",
+                ",,,\n",
+                "# a 5\" gauge, \"quoted\n",
+                "#\"\n",
+            ];
+            let n = if quoted { junk.len() } else { 6 };
+            text.push_str(junk[rng.below(n as u64) as usize]);
         }
         line += 1;
         let q = vec![rng.angle(), rng.angle()];
         let p = [rng.angle(), rng.angle(), rng.angle()];
         let m = rng.below(5) as f64 * 0.5;
-        let series = format!("s{}", r / 7);
+        let mut series = format!("s{}", r / 7);
         let pad = if rng.below(4) == 0 { "  " } else { "" };
+        let (field, j1) = if quoted {
+            match rng.below(5) {
+                0 => (format!("\"{series}\""), format!("\"{}\"", q[0])),
+                1 => {
+                    let f = format!("\"{series},\n{series}\"");
+                    series = format!("{series},\n{series}");
+                    (f, q[0].to_string())
+                }
+                2 => {
+                    let f = format!("\"{series}\"\"x\"");
+                    series = format!("{series}\"x");
+                    (f, q[0].to_string())
+                }
+                _ => (series.clone(), q[0].to_string()),
+            }
+        } else {
+            (series.clone(), q[0].to_string())
+        };
         text.push_str(&format!(
-            "{}{pad},{series},{}{pad},{},{},{},{m},note {r}",
-            q[1], q[0], p[0], p[1], p[2]
+            "{}{pad},{field},{j1}{pad},{},{},{},{m},note {r}",
+            q[1], p[0], p[1], p[2]
         ));
         let last = r + 1 == rows;
         if !(last && open_end) {
             text.push_str(if rng.below(2) == 0 { "\n" } else { "\r\n" });
         }
-        truth.push((line, series, q, p, m));
+        truth.push((line, series.clone(), q, p, m));
+        // the line ends inside the record
+        line += series.matches('\n').count() as u32;
     }
     (text, truth)
 }
@@ -365,20 +396,37 @@ fn assert_same(a: &JointData, b: &JointData, what: &str) {
     assert_eq!(a.table.origin.to_strings(), b.table.origin.to_strings(), "{what}");
 }
 
-const SETTINGS: [Parallel; 6] = [
+/// Whole-file windows (the files are small) with chunks of every size, and tiny windows with
+/// and without chunks: every kind of line lands on a window and a chunk boundary.
+const SETTINGS: [Parallel; 14] = [
     Parallel::Auto,
     Parallel::ChunkBytes(1),
     Parallel::ChunkBytes(2),
     Parallel::ChunkBytes(37),
     Parallel::ChunkBytes(500),
     Parallel::ChunkBytes(1 << 20),
+    Parallel::Split { window: 1, chunk: 0 },
+    Parallel::Split { window: 2, chunk: 1 },
+    Parallel::Split { window: 3, chunk: 0 },
+    Parallel::Split { window: 7, chunk: 3 },
+    Parallel::Split { window: 64, chunk: 0 },
+    Parallel::Split { window: 64, chunk: 17 },
+    Parallel::Split { window: 333, chunk: 50 },
+    Parallel::Split { window: 4096, chunk: 1000 },
 ];
 
 #[test]
 fn chunked_parse_equals_sequential_and_the_truth() {
     let j = names(&["j1", "j2"]);
-    for (seed, open_end) in [(1, false), (2, true), (3, false)] {
-        let (text, truth) = generated(300, seed, open_end);
+    for (seed, open_end, quotes) in [
+        (1, false, false),
+        (2, true, false),
+        (3, false, false),
+        (4, false, true),
+        (5, true, true),
+    ] {
+        let (text, truth) = generated_with(300, seed, open_end, quotes);
+        assert_eq!(text.contains('"'), quotes);
         let f = write(text.as_bytes());
         let seq = load_csv_with(f.path(), &j, &[], &CsvOptions::default(), Parallel::Never).unwrap();
         // the sequential parse against the generator's truth: lines, labels, exact values
@@ -401,7 +449,7 @@ fn chunked_parse_equals_sequential_and_the_truth() {
         let mut bom = b"\xEF\xBB\xBF".to_vec();
         bom.extend_from_slice(text.as_bytes());
         let g = write(&bom);
-        for p in [Parallel::Never, Parallel::ChunkBytes(1), Parallel::ChunkBytes(64)] {
+        for p in SETTINGS.into_iter().chain([Parallel::Never]) {
             let d = load_csv_with(g.path(), &j, &[], &CsvOptions::default(), p).unwrap();
             assert_eq!(d.q, seq.q);
             assert_eq!(d.table.series, seq.table.series);
@@ -414,11 +462,25 @@ fn chunked_parse_equals_sequential_and_the_truth() {
 
 #[test]
 fn chunked_errors_are_the_first_in_file_order() {
+    for quotes in [false, true] {
+        errors_in_file_order(quotes);
+    }
+}
+
+/// Bad rows in later chunks and windows: the first error in file order, the same warnings.
+/// With `quotes`, the rows between 66 and 133 have quoted fields; the bad rows are before,
+/// inside (a row of one line) and after them.
+fn errors_in_file_order(quotes: bool) {
     let j = names(&["j1", "j2"]);
-    let (text, truth) = generated(200, 7, false);
+    let (text, truth) = generated_with(200, 7, false, quotes);
     let mut lines: Vec<String> = text.split_inclusive('\n').map(str::to_string).collect();
     // three bad rows far apart (different chunks): a non-number, a NaN, a short row
-    let bad = [(truth[40].0, "abc"), (truth[120].0, "nan"), (truth[180].0, "")];
+    let inside = (100..130).find(|&r| !truth[r].1.contains('\n')).unwrap();
+    let bad = if quotes {
+        [(truth[20].0, "abc"), (truth[inside].0, "nan"), (truth[180].0, "")]
+    } else {
+        [(truth[40].0, "abc"), (truth[120].0, "nan"), (truth[180].0, "")]
+    };
     for &(line, value) in &bad {
         let l = &mut lines[line as usize - 1];
         let end = if l.ends_with("\r\n") { "\r\n" } else { "\n" };
@@ -459,7 +521,7 @@ fn chunked_errors_are_the_first_in_file_order() {
     bytes[row] = 0xFF;
     let g = write(&bytes);
     let want = format!("{}:{}: column 1: the text is not valid UTF-8", g.path().display(), truth[150].0);
-    for p in [Parallel::Never, Parallel::ChunkBytes(1), Parallel::ChunkBytes(300)] {
+    for p in SETTINGS.into_iter().chain([Parallel::Never]) {
         let e = load_csv_with(g.path(), &j, &[], &skip, p).unwrap_err().to_string();
         assert_eq!(e, want, "{p:?}");
         // without skipping, the first error in file order is the bad number before it
@@ -484,6 +546,10 @@ fn quotes_and_lone_cr_fall_back_to_the_reader_and_agree() {
     let g = write(mac.as_bytes());
     let seq_mac = load_csv_with(g.path(), &j, &[], &CsvOptions::default(), Parallel::Never).unwrap();
     assert_eq!(seq_mac.q, vec![vec![1.0], vec![2.0], vec![3.0], vec![5.0]]);
+    // `\r` alone ends a record but not a line of the line numbers (`\n` counted, as an editor
+    // without old Mac line ends shows them)
+    let lines: Vec<Option<u32>> = seq_mac.table.origin.iter().map(|o| o.line).collect();
+    assert_eq!(lines, vec![Some(1), Some(1), Some(2), Some(5)]);
     for p in SETTINGS {
         let d = load_csv_with(f.path(), &j, &[], &CsvOptions::default(), p).unwrap();
         assert_same(&d, &seq, &format!("{p:?}"));
@@ -539,11 +605,65 @@ fn same_bits_for_any_thread_count() {
             .num_threads(threads)
             .build()
             .unwrap();
-        for p in [Parallel::Auto, Parallel::ChunkBytes(4096)] {
+        for p in [
+            Parallel::Auto,
+            Parallel::ChunkBytes(4096),
+            // many windows, each in parallel chunks; windows in one chunk each
+            Parallel::Split { window: 300_000, chunk: 4096 },
+            Parallel::Split { window: 1 << 20, chunk: 0 },
+        ] {
             let d = pool
                 .install(|| load_csv_with(f.path(), &j, &[], &CsvOptions::default(), p))
                 .unwrap();
             assert_same(&d, &seq, &format!("{threads} threads, {p:?}"));
         }
     }
+}
+
+/// Random text (numbers, commas, quotes, comments, every kind of line end, bad UTF-8) after a
+/// header: with `skip_invalid` every record is a row or a warning naming its line, so the whole
+/// parse shows in the result; every window and chunk size gives the sequential one (or its
+/// error).
+#[test]
+fn random_text_in_windows_equals_sequential() {
+    let j = names(&["j1", "j2"]);
+    let pieces: [&str; 16] = [
+        "1.5", "-2e3", "7", ",", ",", ",", " ", "#", "\n", "\n", "\n", "\r\n", "\r", "\"", "x",
+        "\u{e9}",
+    ];
+    let skip = CsvOptions {
+        skip_invalid: true,
+        ..Default::default()
+    };
+    let mut rng = Rng(0x1234_5678_9ABC_DEF1);
+    let mut compared = 0;
+    for case in 0..300 {
+        let mut text = String::from(if case % 2 == 0 { "j1,j2\n" } else { "\u{feff}j2,j1\r\n" });
+        for _ in 0..rng.below(400) {
+            text.push_str(pieces[rng.below(pieces.len() as u64) as usize]);
+        }
+        let mut bytes = text.into_bytes();
+        if case % 7 == 3 {
+            let i = rng.below(bytes.len() as u64) as usize;
+            bytes[i] = 0xFF;
+        }
+        let f = write(&bytes);
+        let seq = load_csv_with(f.path(), &j, &[], &skip, Parallel::Never);
+        for p in SETTINGS {
+            let d = load_csv_with(f.path(), &j, &[], &skip, p);
+            match (&d, &seq) {
+                (Ok(d), Ok(seq)) => {
+                    assert_same(d, seq, &format!("case {case}, {p:?}"));
+                    assert_eq!(d.warnings, seq.warnings, "case {case}, {p:?}");
+                    compared += 1;
+                }
+                (d, seq) => assert_eq!(
+                    d.as_ref().map_err(|e| e.to_string()).err(),
+                    seq.as_ref().map_err(|e| e.to_string()).err(),
+                    "case {case}, {p:?}"
+                ),
+            }
+        }
+    }
+    assert!(compared > 1000, "{compared}");
 }

@@ -333,23 +333,60 @@ fn check_args(
 /// How [`load_csv_with`] and [`load_series_files_with`] spread a file over threads. Every
 /// setting gives the same result (the same `f64` bits, rows, labels, lines and warnings) and the
 /// same first error; only the time differs.
+///
+/// Every setting reads a file in windows of about [`WINDOW_BYTES`] (not the whole file at
+/// once): each window is parsed up to its last complete line (or record) and the rest carried
+/// into the next one, so the memory is a window plus the parsed rows, whatever the file's size.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Parallel {
-    /// The data rows of a file of at least [`PARALLEL_MIN_BYTES`] without a quote character
-    /// (`"`) are cut at line ends into chunks of about [`CHUNK_BYTES`], parsed in parallel
-    /// (rayon, so `RAYON_NUM_THREADS` is honoured) and joined in file order; other files are
-    /// parsed sequentially.
+    /// The lines of a window of at least [`PARALLEL_MIN_BYTES`] without a quote character
+    /// (`"`) or a lone `\r` are cut at line ends into chunks of about [`CHUNK_BYTES`], parsed
+    /// in parallel (rayon, so `RAYON_NUM_THREADS` is honoured) and joined in file order; other
+    /// windows are parsed sequentially.
     #[default]
     Auto,
-    /// One sequential parse of the whole file.
+    /// One sequential parse of each window.
     Never,
     /// Chunks of about this many bytes (each ends at a line end, so at least one line each)
-    /// whatever the file's size: for tests and benches. Still sequential when the data rows hold
-    /// a quote character.
+    /// whatever the window's size: for tests and benches. Still sequential for a window with a
+    /// quote character or a lone `\r`.
     ChunkBytes(usize),
+    /// Windows of about `window` bytes (instead of [`WINDOW_BYTES`]) cut into chunks of about
+    /// `chunk` bytes (`0`: one chunk per window): for tests, which make both tiny so that every
+    /// kind of line lands on a window and a chunk boundary.
+    Split {
+        /// Bytes read per window (at least 1).
+        window: usize,
+        /// Bytes per chunk of a window (`0`: the whole window is one chunk).
+        chunk: usize,
+    },
 }
 
-/// Data rows of at least this many bytes are parsed in parallel by [`Parallel::Auto`] (about
+impl Parallel {
+    /// The bytes read per window.
+    fn window(self) -> usize {
+        match self {
+            Parallel::Split { window, .. } => window.max(1),
+            _ => WINDOW_BYTES,
+        }
+    }
+
+    /// The chunk size for a window of `len` bytes, or `None` for one chunk.
+    fn chunk(self, len: usize) -> Option<usize> {
+        match self {
+            Parallel::Never | Parallel::Split { chunk: 0, .. } => None,
+            Parallel::Auto if len < PARALLEL_MIN_BYTES => None,
+            Parallel::Auto => Some(CHUNK_BYTES),
+            Parallel::ChunkBytes(n) | Parallel::Split { chunk: n, .. } => Some(n.max(1)),
+        }
+    }
+}
+
+/// Bytes read from a file at a time: the loaders hold about one window of text (plus the
+/// longest line or quoted record, if longer) besides the parsed rows.
+pub const WINDOW_BYTES: usize = 32 << 20;
+
+/// Windows of at least this many bytes are parsed in parallel by [`Parallel::Auto`] (about
 /// 35,000 rows of a six-joint probe file; below it the whole parse takes a few milliseconds).
 pub const PARALLEL_MIN_BYTES: usize = 4 << 20;
 
@@ -437,28 +474,16 @@ fn significant<'r>(
     }
 }
 
-/// Visit the significant records of `bytes`, a part of `file` that starts at the start of a
-/// record on line `line0`: comment lines (`#`, also indented) and blank lines are skipped, every
-/// field of a visited record is valid UTF-8 (else a [`DataError::Format`] naming the line and
-/// the column). `visit(line, fields)` returns `false` to stop. Returns the byte offset (in
-/// `bytes`) and the line just past the last record read.
-///
-/// Text without a quote character whose every `\r` ends a line (`\r\n`) goes through a line
-/// splitter (the records of the `csv` reader's grammar are then exactly the lines cut at
-/// commas; `tests::fast_splitter_equals_csv_reader` checks it on random text), other text
-/// through the `csv` reader.
-fn scan(
-    bytes: &[u8],
-    line0: u64,
-    file: &str,
-    visit: impl FnMut(u64, &Fields<'_>) -> Result<bool, DataError>,
-) -> Result<(usize, u64), DataError> {
-    if plain(bytes) {
-        scan_lines(bytes, line0, file, visit)
-    } else {
-        scan_csv(bytes, line0, file, visit)
-    }
-}
+// The scanners: visit the significant records of `bytes`, a part of `file` that starts at the
+// start of a record on line `line0`: comment lines (`#`, also indented) and blank lines are
+// skipped, every field of a visited record is valid UTF-8 (else a [`DataError::Format`] naming
+// the line and the column). `visit(line, fields)` returns `false` to stop. They return the byte
+// offset (in `bytes`) and the line just past the last record read.
+//
+// Text without a quote character whose every `\r` ends a line (`\r\n`) goes through a line
+// splitter, [`scan_lines`] (the records of the `csv` reader's grammar are then exactly the lines
+// cut at commas; `tests::fast_splitter_equals_csv_reader` checks it on random text), other text
+// through the `csv` reader, [`scan_csv`].
 
 /// True if `bytes` has no quote character and every `\r` is followed by `\n`.
 fn plain(bytes: &[u8]) -> bool {
@@ -466,7 +491,7 @@ fn plain(bytes: &[u8]) -> bool {
         && memchr::memchr_iter(b'\r', bytes).all(|i| bytes.get(i + 1) == Some(&b'\n'))
 }
 
-/// [`scan`] of [`plain`] text: every line (cut at `\n`, without its `\r`) that is not empty and
+/// The scanner of [`plain`] text: every line (cut at `\n`, without its `\r`) that is not empty and
 /// does not start with `#` is a record of the fields between its commas. One pass over the
 /// commas and line ends (`memchr2`).
 fn scan_lines(
@@ -520,11 +545,18 @@ fn scan_lines(
     Ok((bytes.len(), line))
 }
 
-/// [`scan`] with the `csv` reader (quotes, lone `\r` line ends).
+/// The scanner with the `csv` reader (quotes, lone `\r` line ends).
+///
+/// Unless `complete` (`bytes` runs to the end of the file), `bytes` is a window that may end
+/// inside a record or a comment: the scan stops before the last record (or the skipped lines
+/// after the last record) that reaches the window's end, and returns where that starts, so that
+/// the next window parses it whole. A record that ends before the window's end ended at a line
+/// end the reader has seen, so it is parsed as a reader of the whole file parses it.
 fn scan_csv(
     bytes: &[u8],
     line0: u64,
     file: &str,
+    complete: bool,
     mut visit: impl FnMut(u64, &Fields<'_>) -> Result<bool, DataError>,
 ) -> Result<(usize, u64), DataError> {
     let mut reader = reader(bytes);
@@ -532,10 +564,12 @@ fn scan_csv(
     let mut ranges: Vec<(usize, usize)> = Vec::new();
     // lines of the reader (counted from 1) to lines of the file
     let shift = |l: u64| l.saturating_add(line0).saturating_sub(1);
+    let offset = |p: &::csv::Position| usize::try_from(p.byte()).unwrap_or(bytes.len());
     loop {
-        match reader.read_byte_record(&mut rec) {
-            Ok(false) => break,
-            Ok(true) => {}
+        // where the previous record ended, before any skipped comment or blank lines
+        let before = reader.position().clone();
+        let more = match reader.read_byte_record(&mut rec) {
+            Ok(more) => more,
             Err(e) => {
                 let line = e.position().map(|p| shift(p.line())).unwrap_or(0);
                 return Err(DataError::Format {
@@ -545,16 +579,23 @@ fn scan_csv(
                     message: e.to_string(),
                 });
             }
+        };
+        if !complete && (!more || offset(reader.position()) >= bytes.len()) {
+            // the record or the skipped lines may go on in the next window
+            return Ok((offset(&before), shift(before.line())));
         }
-        // The reader's position is where the previous record ended, before any skipped comment
-        // or blank lines: move on to the line where this record starts.
-        let line = rec
-            .position()
-            .map(|p| shift(start_line(bytes, p.byte(), p.line())))
-            .unwrap_or(0);
+        if !more {
+            break;
+        }
+        // Move on from where the previous record ended to the line where this record starts.
+        let line = shift(start_line(bytes, before.byte(), before.line()));
         let text = rec.as_slice();
         ranges.clear();
-        ranges.extend((0..rec.len()).filter_map(|i| rec.range(i)).map(|r| trimmed(text, r.start, r.end)));
+        ranges.extend(
+            (0..rec.len())
+                .filter_map(|i| rec.range(i))
+                .map(|r| trimmed(text, r.start, r.end)),
+        );
         if let Some(fields) = significant(text, &ranges, line, file)?
             && !visit(line, &fields)?
         {
@@ -562,26 +603,30 @@ fn scan_csv(
         }
     }
     let p = reader.position();
-    Ok((
-        usize::try_from(p.byte()).unwrap_or(bytes.len()),
-        shift(p.line()),
-    ))
+    Ok((offset(p), shift(p.line())))
 }
 
 /// The line at which a record starts, given where the previous one ended: skip the empty lines
-/// and `#` comment lines the CSV reader skips.
+/// (`\n`, `\r\n`, a lone `\r`, which ends a record but not a line) and the `#` comment lines
+/// (to their `\n`) the CSV reader skips. It reads no byte past the record's start (which is
+/// none of `\n`, `\r`, `#`), so a window holding the record gives the line the whole file does.
 fn start_line(bytes: &[u8], byte: u64, mut line: u64) -> u64 {
     let mut at = usize::try_from(byte).unwrap_or(usize::MAX);
     while let Some(&first) = bytes.get(at) {
-        if !matches!(first, b'\n' | b'\r' | b'#') {
-            break;
-        }
-        match bytes[at..].iter().position(|&b| b == b'\n') {
-            Some(i) => {
-                at += i + 1;
+        match first {
+            b'\n' => {
+                at += 1;
                 line += 1;
             }
-            None => break,
+            b'\r' => at += 1,
+            b'#' => match memchr::memchr(b'\n', &bytes[at..]) {
+                Some(i) => {
+                    at += i + 1;
+                    line += 1;
+                }
+                None => break,
+            },
+            _ => break,
         }
     }
     line
@@ -730,7 +775,7 @@ fn parse_joints(
     Ok(())
 }
 
-/// The rows of one chunk of a file's data rows.
+/// The rows of a part of a file's data rows (a chunk, a window, the file).
 #[derive(Default)]
 struct Part {
     q: crate::data::JointRows,
@@ -744,25 +789,57 @@ struct Part {
     skipped: usize,
 }
 
-/// Parse the data records of `bytes` (a chunk starting at a record start on line `line0`),
-/// honouring `skip_invalid`. The error is the first fatal one of the chunk.
-fn parse_chunk(
-    ctx: &Ctx<'_>,
-    layout: &Layout,
-    fixed_series: Option<&str>,
-    bytes: &[u8],
-    line0: u64,
-) -> Result<Part, DataError> {
-    let mut part = Part::default();
-    let mut q = Vec::with_capacity(layout.joints.len());
-    scan(bytes, line0, &ctx.file, |line, rec| {
+impl Part {
+    /// Append the rows of `other` (a later part of the file).
+    fn append(&mut self, other: Part) {
+        fn extend<T: Copy>(a: &mut Vec<T>, b: Vec<T>) {
+            if a.is_empty() {
+                *a = b;
+            } else {
+                a.extend_from_slice(&b);
+            }
+        }
+        self.records += other.records;
+        self.skipped += other.skipped;
+        self.warnings.extend(other.warnings);
+        if self.q.is_empty() {
+            self.q = other.q;
+        } else {
+            self.q.append(&other.q);
+        }
+        self.origin.append(&other.origin);
+        self.series.append(&other.series);
+        for (a, b) in self.xyz.iter_mut().zip(other.xyz) {
+            extend(a, b);
+        }
+        extend(&mut self.payload, other.payload);
+    }
+}
+
+/// What the data rows of a file are parsed into: the checked arguments, the columns and, for a
+/// series file, its series label.
+struct Rows<'a> {
+    ctx: &'a Ctx<'a>,
+    layout: &'a Layout,
+    fixed_series: Option<&'a str>,
+}
+
+impl Rows<'_> {
+    /// Parse one record into `part`, honouring `skip_invalid` (`q` is a scratch buffer).
+    fn visit(
+        &self,
+        part: &mut Part,
+        q: &mut Vec<f64>,
+        line: u64,
+        rec: &Fields<'_>,
+    ) -> Result<bool, DataError> {
         part.records += 1;
         q.clear();
-        match parse_row(ctx, rec, line, layout, &mut q) {
+        match parse_row(self.ctx, rec, line, self.layout, q) {
             Ok(row) => {
-                part.q.push(&q);
-                part.origin.push_line(&ctx.file, line);
-                if let Some(s) = fixed_series.or(row.series) {
+                part.q.push(q);
+                part.origin.push_line(&self.ctx.file, line);
+                if let Some(s) = self.fixed_series.or(row.series) {
                     part.series.push(s);
                 }
                 if let Some(p) = row.xyz {
@@ -774,147 +851,246 @@ fn parse_chunk(
                     part.payload.push(m);
                 }
             }
-            Err(e) if ctx.opts.skip_invalid && e.is_row_error() => {
+            Err(e) if self.ctx.opts.skip_invalid && e.is_row_error() => {
                 part.skipped += 1;
                 part.warnings.push(format!("{e}; row skipped"));
             }
             Err(e) => return Err(e),
         }
         Ok(true)
-    })?;
-    Ok(part)
-}
-
-/// Where a file's data rows start: byte offset and line.
-#[derive(Clone, Copy)]
-struct Body {
-    start: usize,
-    line: u64,
-}
-
-/// The chunks of `bytes[body.start..]` for `parallel`: `(start, end)` byte ranges, each but the
-/// last ending just after a `\n`, so that each starts at a record start (the file has no quote
-/// character in them, see [`parse_rows`]).
-fn chunks(bytes: &[u8], body: Body, parallel: Parallel) -> Vec<(usize, usize)> {
-    let data = &bytes[body.start.min(bytes.len())..];
-    let target = match parallel {
-        Parallel::Never => return vec![(body.start, bytes.len())],
-        Parallel::Auto if data.len() < PARALLEL_MIN_BYTES => {
-            return vec![(body.start, bytes.len())];
-        }
-        Parallel::Auto => CHUNK_BYTES,
-        Parallel::ChunkBytes(n) => n.max(1),
-    };
-    if data.contains(&b'"') {
-        // a quoted field may hold a line end: only the sequential reader knows
-        return vec![(body.start, bytes.len())];
     }
+
+    /// The records of `bytes`, [`plain`] text starting at a record start on line `line0`.
+    fn plain_chunk(&self, bytes: &[u8], line0: u64) -> Result<Part, DataError> {
+        let mut part = Part::default();
+        let mut q = Vec::with_capacity(self.layout.joints.len());
+        scan_lines(bytes, line0, &self.ctx.file, |line, rec| {
+            self.visit(&mut part, &mut q, line, rec)
+        })?;
+        Ok(part)
+    }
+
+    /// The records of a plain window (`bytes`, starting at a record start on line `line0`): in
+    /// chunks cut at line ends as `parallel` says, in parallel, joined in file order; the error
+    /// is the first one in file order (a later chunk's rows are parsed but dropped). Also the
+    /// number of line ends in `bytes`.
+    fn plain_window(
+        &self,
+        bytes: &[u8],
+        line0: u64,
+        parallel: Parallel,
+    ) -> Result<(Part, u64), DataError> {
+        use rayon::prelude::*;
+        let ranges = chunks(bytes, parallel);
+        // the line each chunk starts on: newlines before it, counted in parallel
+        let newlines: Vec<u64> = if ranges.len() == 1 {
+            vec![memchr::memchr_iter(b'\n', bytes).count() as u64]
+        } else {
+            ranges
+                .par_iter()
+                .map(|&(a, b)| memchr::memchr_iter(b'\n', &bytes[a..b]).count() as u64)
+                .collect()
+        };
+        let mut lines = Vec::with_capacity(ranges.len());
+        let mut line = line0;
+        for &n in &newlines {
+            lines.push(line);
+            line = line.saturating_add(n);
+        }
+        let parts: Vec<Result<Part, DataError>> = if ranges.len() == 1 {
+            vec![self.plain_chunk(bytes, line0)]
+        } else {
+            ranges
+                .par_iter()
+                .zip(lines)
+                .map(|(&(a, b), line)| self.plain_chunk(&bytes[a..b], line))
+                .collect()
+        };
+        let mut all = Part::default();
+        for part in parts {
+            all.append(part?);
+        }
+        Ok((all, newlines.iter().sum()))
+    }
+
+    /// Every data record of `src` (from where it stands to the end of the file), window by
+    /// window: the [`plain`] text of a window up to its last line end by [`Rows::plain_window`],
+    /// a window with quotes or lone `\r` by the `csv` reader up to its last complete record;
+    /// the rest goes on in the next window, with the line count.
+    fn parse(&self, src: &mut Source, parallel: Parallel) -> Result<Part, DataError> {
+        let mut all = Part::default();
+        let mut q = Vec::with_capacity(self.layout.joints.len());
+        loop {
+            let complete = src.eof;
+            let rest = src.rest();
+            let cut = if complete {
+                Some(rest.len())
+            } else {
+                memchr::memrchr(b'\n', rest).map(|i| i + 1)
+            };
+            let (end, line) = match cut {
+                Some(cut) if plain(&rest[..cut]) => {
+                    let (part, lines) = self.plain_window(&rest[..cut], src.line, parallel)?;
+                    all.append(part);
+                    (cut, src.line.saturating_add(lines))
+                }
+                _ => {
+                    let mut part = Part::default();
+                    let end =
+                        scan_csv(rest, src.line, &self.ctx.file, complete, |line, rec| {
+                            self.visit(&mut part, &mut q, line, rec)
+                        })?;
+                    all.append(part);
+                    end
+                }
+            };
+            if complete {
+                return Ok(all);
+            }
+            src.consume(end, line);
+            src.more()?;
+        }
+    }
+
+    /// Parse the data rows of `src` into `data`; [`DataError::Empty`] without a data row,
+    /// [`DataError::NoValidRows`] if every one was skipped.
+    fn load(
+        &self,
+        src: &mut Source,
+        parallel: Parallel,
+        data: &mut JointData,
+    ) -> Result<(), DataError> {
+        let part = self.parse(src, parallel)?;
+        let file = &self.ctx.file;
+        if part.records == 0 {
+            return Err(DataError::Empty { file: file.clone() });
+        }
+        if part.skipped == part.records {
+            return Err(DataError::NoValidRows {
+                file: file.clone(),
+                skipped: part.skipped,
+            });
+        }
+        data.warnings.extend(part.warnings);
+        data.q = part.q;
+        data.table.rows = data.q.len();
+        data.table.origin = part.origin;
+        data.table.series = part.series;
+        if self.layout.xyz.is_some() {
+            for (name, v) in ["x", "y", "z"].into_iter().zip(part.xyz) {
+                data.table.columns.insert(name.to_string(), v);
+            }
+        }
+        if self.layout.payload.is_some() {
+            data.table.columns.insert("payload".to_string(), part.payload);
+        }
+        Ok(())
+    }
+}
+
+/// The chunks of a plain window for `parallel`: `(start, end)` byte ranges, each but the last
+/// ending just after a `\n`, so that each starts at a record start.
+fn chunks(bytes: &[u8], parallel: Parallel) -> Vec<(usize, usize)> {
+    let Some(target) = parallel.chunk(bytes.len()) else {
+        return vec![(0, bytes.len())];
+    };
     let mut out = Vec::new();
-    let mut a = body.start.min(bytes.len());
+    let mut a = 0;
     while a < bytes.len() {
         let from = a.saturating_add(target - 1).min(bytes.len());
-        let b = bytes[from..]
-            .iter()
-            .position(|&c| c == b'\n')
-            .map_or(bytes.len(), |i| from + i + 1);
+        let b = memchr::memchr(b'\n', &bytes[from..]).map_or(bytes.len(), |i| from + i + 1);
         out.push((a, b));
         a = b;
     }
     if out.is_empty() {
-        out.push((a, bytes.len()));
+        out.push((0, bytes.len()));
     }
     out
 }
 
-/// Parse all data records of one file (`bytes[body.start..]`) into `data`, honouring
-/// `skip_invalid`: chunks as [`chunks`] cuts them, in parallel, joined in file order; the error
-/// is the first one in file order (a later chunk's rows are parsed but dropped).
-fn parse_rows(
-    ctx: &Ctx<'_>,
-    bytes: &[u8],
-    body: Body,
-    layout: &Layout,
-    fixed_series: Option<&str>,
-    parallel: Parallel,
-    data: &mut JointData,
-) -> Result<(), DataError> {
-    use rayon::prelude::*;
-    let ranges = chunks(bytes, body, parallel);
-    let parts: Vec<Result<Part, DataError>> = if ranges.len() == 1 {
-        let (a, b) = ranges[0];
-        vec![parse_chunk(ctx, layout, fixed_series, &bytes[a..b], body.line)]
-    } else {
-        // the line each chunk starts on: newlines before it, counted in parallel
-        let newlines: Vec<u64> = ranges
-            .par_iter()
-            .map(|&(a, b)| bytes[a..b].iter().filter(|&&c| c == b'\n').count() as u64)
-            .collect();
-        let mut lines = Vec::with_capacity(ranges.len());
-        let mut line = body.line;
-        for n in newlines {
-            lines.push(line);
-            line = line.saturating_add(n);
-        }
-        ranges
-            .par_iter()
-            .zip(lines)
-            .map(|(&(a, b), line)| parse_chunk(ctx, layout, fixed_series, &bytes[a..b], line))
-            .collect()
-    };
-    let mut records = 0;
-    let mut skipped = 0;
-    let mut q = crate::data::JointRows::default();
-    let mut xyz: [Vec<f64>; 3] = Default::default();
-    let mut payload = Vec::new();
-    for part in parts {
-        let part = part?;
-        records += part.records;
-        skipped += part.skipped;
-        data.warnings.extend(part.warnings);
-        q.append(&part.q);
-        data.table.origin.append(&part.origin);
-        data.table.series.append(&part.series);
-        for k in 0..3 {
-            xyz[k].extend_from_slice(&part.xyz[k]);
-        }
-        payload.extend_from_slice(&part.payload);
-    }
-    if records == 0 {
-        return Err(DataError::Empty {
-            file: ctx.file.clone(),
-        });
-    }
-    if skipped == records {
-        return Err(DataError::NoValidRows {
-            file: ctx.file.clone(),
-            skipped,
-        });
-    }
-    data.q = q;
-    data.table.rows = data.q.len();
-    if layout.xyz.is_some() {
-        for (name, v) in ["x", "y", "z"].into_iter().zip(xyz) {
-            data.table.columns.insert(name.to_string(), v);
-        }
-    }
-    if layout.payload.is_some() {
-        data.table.columns.insert("payload".to_string(), payload);
-    }
-    Ok(())
+/// A file read in windows: the bytes read and not yet parsed, and the line they start on.
+struct Source {
+    file: std::fs::File,
+    name: String,
+    buf: Vec<u8>,
+    /// Bytes of `buf` already parsed.
+    at: usize,
+    /// The line `buf[at]` is on (1-based).
+    line: u64,
+    /// True once the whole file is in `buf`.
+    eof: bool,
+    window: usize,
 }
 
-/// Read a file, without a UTF-8 byte order mark: the bytes and where they start.
-fn read_file(path: &Path, file: &str) -> Result<(Vec<u8>, usize), DataError> {
-    let bytes = std::fs::read(path).map_err(|source| DataError::Io {
-        file: file.to_string(),
-        source,
-    })?;
-    let start = if bytes.starts_with(b"\xEF\xBB\xBF") {
-        3
-    } else {
-        0
-    };
-    Ok((bytes, start))
+impl Source {
+    /// Open `path` and read its first window, past a UTF-8 byte order mark.
+    fn open(path: &Path, name: &str, window: usize) -> Result<Source, DataError> {
+        let file = std::fs::File::open(path).map_err(|source| DataError::Io {
+            file: name.to_string(),
+            source,
+        })?;
+        let mut src = Source {
+            file,
+            name: name.to_string(),
+            buf: Vec::new(),
+            at: 0,
+            line: 1,
+            eof: false,
+            window,
+        };
+        // at least the 3 bytes of a byte order mark
+        src.read(window.max(3))?;
+        if src.buf.starts_with(b"\xEF\xBB\xBF") {
+            src.at = 3;
+        }
+        Ok(src)
+    }
+
+    /// The bytes read and not yet parsed.
+    fn rest(&self) -> &[u8] {
+        &self.buf[self.at..]
+    }
+
+    /// `n` more bytes are parsed; the next one is on `line`.
+    fn consume(&mut self, n: usize, line: u64) {
+        self.at = (self.at + n).min(self.buf.len());
+        self.line = line;
+    }
+
+    /// Drop the parsed bytes and read up to a window more.
+    fn more(&mut self) -> Result<(), DataError> {
+        self.buf.drain(..self.at);
+        self.at = 0;
+        self.read(self.window)
+    }
+
+    /// Read up to `n` more bytes (fewer only at the end of the file, which sets `eof`).
+    fn read(&mut self, n: usize) -> Result<(), DataError> {
+        use std::io::Read as _;
+        if self.eof {
+            return Ok(());
+        }
+        let mut filled = self.buf.len();
+        self.buf.resize(filled + n, 0);
+        while filled < self.buf.len() {
+            match self.file.read(&mut self.buf[filled..]) {
+                Ok(0) => {
+                    self.eof = true;
+                    break;
+                }
+                Ok(k) => filled += k,
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                Err(source) => {
+                    return Err(DataError::Io {
+                        file: self.name.clone(),
+                        source,
+                    });
+                }
+            }
+        }
+        self.buf.truncate(filled);
+        Ok(())
+    }
 }
 
 /// Load a CSV file with a header: one column per joint, named by the model's joint names in any
@@ -949,21 +1125,29 @@ pub fn load_csv_with(
 ) -> Result<JointData, DataError> {
     let file = path.display().to_string();
     check_args(file.clone(), joint_names, limits, opts)?;
-    let (bytes, bom) = read_file(path, &file)?;
+    let mut src = Source::open(path, &file, parallel.window())?;
     let mut header_line = 0;
     let mut names: Option<Vec<String>> = None;
     // the header with the reader of any CSV: it reads no further
-    let (end, body_line) = scan_csv(&bytes[bom..], 1, &file, |line, rec| {
-        header_line = line;
-        names = Some((0..rec.len()).map(|i| rec.get(i).to_string()).collect());
-        Ok(false)
-    })?;
+    loop {
+        let complete = src.eof;
+        let (end, body_line) = scan_csv(src.rest(), 1, &file, complete, |line, rec| {
+            header_line = line;
+            names = Some((0..rec.len()).map(|i| rec.get(i).to_string()).collect());
+            Ok(false)
+        })?;
+        if names.is_some() {
+            src.consume(end, body_line);
+            break;
+        }
+        if complete {
+            return Err(DataError::Empty { file });
+        }
+        // the header (or the comments before it) goes on in the next window
+        src.more()?;
+    }
     let Some(names) = names else {
         return Err(DataError::Empty { file });
-    };
-    let body = Body {
-        start: bom + end,
-        line: body_line,
     };
     let find = |want: &str| -> Result<Option<usize>, DataError> {
         let mut hits = names
@@ -1067,7 +1251,12 @@ pub fn load_csv_with(
         limits,
         opts,
     };
-    parse_rows(&ctx, &bytes, body, &layout, None, parallel, &mut data)?;
+    let rows = Rows {
+        ctx: &ctx,
+        layout: &layout,
+        fixed_series: None,
+    };
+    rows.load(&mut src, parallel, &mut data)?;
     Ok(data)
 }
 
@@ -1107,11 +1296,7 @@ pub fn load_series_files_with(
                 message: "the series name is empty".into(),
             });
         }
-        let (bytes, bom) = read_file(path, &file)?;
-        let body = Body {
-            start: bom,
-            line: 1,
-        };
+        let mut src = Source::open(path, &file, parallel.window())?;
         let layout = Layout {
             joints: (0..joint_names.len()).collect(),
             series: None,
@@ -1134,7 +1319,12 @@ pub fn load_series_files_with(
             limits,
             opts,
         };
-        parse_rows(&ctx, &bytes, body, &layout, Some(name), parallel, &mut data)?;
+        let rows = Rows {
+            ctx: &ctx,
+            layout: &layout,
+            fixed_series: Some(name),
+        };
+        rows.load(&mut src, parallel, &mut data)?;
         parts.push(data);
     }
     Ok(concat(parts))
@@ -1171,7 +1361,9 @@ pub fn concat(parts: Vec<JointData>) -> JointData {
         let JointData { q, table, warnings } = p;
         out.warnings.extend(warnings);
         if any_series {
-            if table.series.len() == table.rows {
+            if table.series.len() == table.rows && out.table.series.is_empty() {
+                out.table.series = table.series;
+            } else if table.series.len() == table.rows {
                 out.table.series.append(&table.series);
             } else {
                 if let Some(o) = table.origin.first() {
@@ -1181,12 +1373,23 @@ pub fn concat(parts: Vec<JointData>) -> JointData {
             }
         }
         for (k, v) in table.columns {
-            if let Some(c) = columns.get_mut(&k) {
-                c.extend(v);
+            match columns.get_mut(&k) {
+                Some(c) if c.is_empty() => *c = v,
+                Some(c) => c.extend(v),
+                None => {}
             }
         }
-        out.q.append(&q);
-        out.table.origin.append(&table.origin);
+        // the first part's buffers are moved, not copied (one file of ten million rows)
+        if out.q.is_empty() {
+            out.q = q;
+        } else {
+            out.q.append(&q);
+        }
+        if out.table.origin.is_empty() {
+            out.table.origin = table.origin;
+        } else {
+            out.table.origin.append(&table.origin);
+        }
         out.table.rows += table.rows;
     }
     if !dropped.is_empty() {
@@ -1501,7 +1704,7 @@ mod tests {
         );
     }
 
-    /// Every record [`scan`] visits: line and fields, or the error, as text.
+    /// Every record a scanner visits: line and fields, or the error, as text.
     fn visited(
         scanner: fn(
             &[u8],
@@ -1543,7 +1746,7 @@ mod tests {
             f: &str,
             v: &mut dyn FnMut(u64, &Fields<'_>) -> Result<bool, DataError>,
         ) -> Result<(usize, u64), DataError> {
-            scan_csv(b, l, f, v)
+            scan_csv(b, l, f, true, v)
         }
         // pieces of lines: everything the splitter has to agree with the reader on
         let pieces: [&[u8]; 16] = [
@@ -1592,6 +1795,70 @@ mod tests {
         // not plain: quotes, a lone CR
         assert!(!plain(b"a,\"b\"\n") && !plain(b"a\rb\n") && !plain(b"a\r"));
         assert!(plain(b"a\r\nb\n"));
+    }
+
+    /// The `csv` reader over windows of `bytes` as the loaders drive it: a window of `step`
+    /// more bytes each time, the scan resumed where the previous one stopped.
+    fn visited_in_windows(bytes: &[u8], step: usize) -> Vec<String> {
+        let mut out = Vec::new();
+        let (mut at, mut line, mut end) = (0, 5, 0);
+        loop {
+            end = (end + step).min(bytes.len());
+            let complete = end == bytes.len();
+            let r = scan_csv(&bytes[at..end], line, "f", complete, |line, rec| {
+                let fields: Vec<&str> = (0..rec.len()).map(|i| rec.get(i)).collect();
+                out.push(format!("{line}: {fields:?}"));
+                Ok(true)
+            });
+            match r {
+                Ok((e, l)) => {
+                    at += e;
+                    line = l;
+                }
+                Err(e) => {
+                    out.push(e.to_string());
+                    return out;
+                }
+            }
+            if complete {
+                return out;
+            }
+        }
+    }
+
+    #[test]
+    fn windowed_reader_equals_whole_reader() {
+        fn reader(
+            b: &[u8],
+            l: u64,
+            f: &str,
+            v: &mut dyn FnMut(u64, &Fields<'_>) -> Result<bool, DataError>,
+        ) -> Result<(usize, u64), DataError> {
+            scan_csv(b, l, f, true, v)
+        }
+        // quotes (also doubled, also in comments), lone CR, CRLF: what only the reader parses
+        let pieces: [&[u8]; 18] = [
+            b"1.5", b"-2e3", b"abc", b",", b",", b" ", b"#", b"\n", b"\n", b"\r\n", b"\r",
+            b"\"", b"\"", b"\"\"", b"\"a,\nb\"", b"\xC3\xA9", b"\xFF", b"# q\"\n",
+        ];
+        let mut s: u64 = 0x9E37_79B9_7F4A_7C15;
+        for case in 0..20_000 {
+            let mut text = Vec::new();
+            for _ in 0..(case % 50) {
+                s ^= s << 13;
+                s ^= s >> 7;
+                s ^= s << 17;
+                text.extend_from_slice(pieces[(s % pieces.len() as u64) as usize]);
+            }
+            let (whole, _) = visited(reader, &text, usize::MAX);
+            let step = 1 + (s >> 40) as usize % 9;
+            assert_eq!(
+                visited_in_windows(&text, step),
+                whole,
+                "step {step}: {:?}",
+                String::from_utf8_lossy(&text)
+            );
+        }
     }
 
     #[test]
