@@ -124,10 +124,13 @@ pub fn diagnose(run: &Run, out: &Outcome, expected_noise: f64) -> Diagnosis {
             continue;
         }
         let pts = problem.points_of(k, &out.x);
-        let mut pooled: Vec<(f64, usize, String)> = Vec::new();
-        for g in inst.measurement.groups() {
+        let groups = inst.measurement.groups();
+        // Per series (independent; in parallel above PARALLEL_ROWS points, collected in
+        // order): its distinct rows and their distances from the series mean. Added up in
+        // series order below, so the sums have the same bits for any thread count.
+        let spread = |g: &kincal_plugin_sdk::ResidualGroup| -> Option<(Vec<usize>, Vec<f64>)> {
             if g.stride != 3 || g.rows.len() < 2 {
-                continue;
+                return None;
             }
             // Groups are probe series (centroid form) or pairs (pairwise form); a series is a
             // set of rows, whatever the form: take the distinct rows once.
@@ -136,7 +139,7 @@ pub fn diagnose(run: &Run, out: &Outcome, expected_noise: f64) -> Diagnosis {
             rows.dedup();
             let sel: Vec<[f64; 3]> = rows.iter().filter_map(|&r| pts.get(r).copied()).collect();
             if sel.len() < 2 {
-                continue;
+                return None;
             }
             let m = sel.len() as f64;
             let mut mean = [0.0; 3];
@@ -152,40 +155,56 @@ pub fn diagnose(run: &Run, out: &Outcome, expected_noise: f64) -> Diagnosis {
                         .sqrt()
                 })
                 .collect();
+            Some((rows, e))
+        };
+        let spreads: Vec<Option<(Vec<usize>, Vec<f64>)>> =
+            if pts.len() > crate::problem::PARALLEL_ROWS {
+                use rayon::prelude::*;
+                groups.par_iter().map(spread).collect()
+            } else {
+                groups.iter().map(spread).collect()
+            };
+        let noise = run
+            .measurement_noise
+            .get(k)
+            .copied()
+            .flatten()
+            .unwrap_or(expected_noise);
+        // (distance, row, group index) of every point
+        let mut pooled: Vec<(f64, usize, usize)> = Vec::new();
+        for (gi, (rows, e)) in spreads
+            .into_iter()
+            .enumerate()
+            .filter_map(|(gi, s)| s.map(|s| (gi, s)))
+        {
             let ss = e.iter().map(|v| v * v).sum::<f64>();
-            let noise = run
-                .measurement_noise
-                .get(k)
-                .copied()
-                .flatten()
-                .unwrap_or(expected_noise);
             sum_sq += ss;
             x2 += ss / (noise * noise / 3.0);
-            points += sel.len();
+            points += e.len();
             series_count += 1;
-            for (j, &v) in e.iter().enumerate() {
-                pooled.push((v, rows[j], g.name.clone()));
-            }
+            pooled.extend(e.iter().zip(&rows).map(|(&v, &r)| (v, r, gi)));
         }
         // One robust spread for the whole measurement (the median of a few points of one
         // series is too noisy a yardstick), and a threshold that grows with the point count
         // so that Gaussian data flags nothing (chance < 1e-3 over all points).
         if pooled.len() >= 5 {
+            // the element a full sort would put in the middle (selection: linear time)
             let mut sorted: Vec<f64> = pooled.iter().map(|p| p.0).collect();
-            sorted.sort_by(f64::total_cmp);
-            let median = sorted[sorted.len() / 2];
+            let half = sorted.len() / 2;
+            let median = *sorted.select_nth_unstable_by(half, f64::total_cmp).1;
             // Median of a chi distribution with 3 dof is 1.538 sigma (per coordinate).
             let sigma = median / 1.538;
             let limit = OUTLIER_SIGMAS.max((2.0 * (pooled.len() as f64 * 1e3).ln()).sqrt());
-            for (v, row, series) in &pooled {
+            for &(v, row, gi) in &pooled {
                 let ratio = v / sigma;
                 if sigma > 0.0 && ratio > limit && worst.as_ref().is_none_or(|w| ratio > w.0) {
                     let at = run
                         .origins
                         .get(k)
-                        .and_then(|o| o.get(*row))
+                        .and_then(|o| o.get(row))
                         .map(|o| o.to_string())
                         .unwrap_or_else(|| format!("row {row}"));
+                    let series = &groups[gi].name;
                     worst = Some((
                         ratio,
                         at,

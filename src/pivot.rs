@@ -49,14 +49,27 @@ pub fn pivot_series(
     ))
 }
 
+/// Poses above which [`pivot_calibration`] solves the series in parallel.
+const PARALLEL_POSES: usize = 2000;
+
 /// Eq. (16): pivot-calibrate every series and average the TCP estimates.
 pub fn pivot_calibration(series: &[Vec<(Matrix3<f64>, Vector3<f64>)>]) -> Result<Pivot, String> {
     if series.is_empty() {
         return Err("pivot calibration needs at least one probe-point series".into());
     }
+    // Series are independent: solved in parallel above PARALLEL_POSES poses (rayon), in
+    // order, so the estimates have the same bits for any thread count; the first failing
+    // series (in order) is the one reported.
+    let poses: usize = series.iter().map(Vec::len).sum();
+    let solved: Vec<_> = if poses > PARALLEL_POSES {
+        use rayon::prelude::*;
+        series.par_iter().map(|s| pivot_series(s)).collect()
+    } else {
+        series.iter().map(|s| pivot_series(s)).collect()
+    };
     let mut out = Vec::with_capacity(series.len());
-    for (i, s) in series.iter().enumerate() {
-        out.push(pivot_series(s).map_err(|e| format!("series {i}: {e}"))?);
+    for (i, r) in solved.into_iter().enumerate() {
+        out.push(r.map_err(|e| format!("series {i}: {e}"))?);
     }
     let tcp = out.iter().map(|(t, _)| t).sum::<Vector3<f64>>() / out.len() as f64;
     Ok(Pivot { tcp, series: out })

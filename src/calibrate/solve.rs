@@ -383,6 +383,8 @@ pub(super) fn noise_and_levers(
 /// The weak parameters of a run (see [`crate::weak`]) with residual variance `sigma2` (of a
 /// first fit), levers, priors `(param, mean, weight)` and residual weights:
 /// the (weighted) normal matrix at the start plus `weight^2` on the diagonal of each prior.
+/// A streamed first fit's own first linearisation ([`Solution::start_gram`]) is that normal
+/// matrix: reused, not streamed again.
 pub(super) fn find_weak_with(
     run: &Run,
     first: &Outcome,
@@ -402,7 +404,16 @@ pub(super) fn find_weak_with(
     let wfp = crate::noise::Weighted::new(&fp, weights);
     let lsq: &dyn LeastSquares = if weights.is_some() { &wfp } else { &fp };
     let mut r = vec![0.0; lsq.n_residuals()];
-    let jtj = if lsq.n_residuals() > solver::STREAM_RESIDUALS {
+    // A streamed first fit kept its first linearisation: `J^T J` of this very problem at
+    // this start (`solve_free` clears it when the fit was not a plain LM on it).
+    let reuse = first
+        .solution
+        .start_gram
+        .as_ref()
+        .filter(|g| g.nrows() == free.len() && g.ncols() == free.len());
+    let jtj = if let Some(g) = reuse {
+        Ok(g.clone())
+    } else if lsq.n_residuals() > solver::STREAM_RESIDUALS {
         lsq.normal_equations(&z0, &mut r).map(|(a, _)| a)
     } else {
         let mut j = DMatrix::zeros(lsq.n_residuals(), free.len());
@@ -478,6 +489,8 @@ pub(super) fn solve_free(
             );
             let flagged = crate::outliers::flagged(problem, &x0, &rob, &run.origins);
             let mut plain = rob.solution.clone();
+            // (the IRLS rounds' Gram matrix at the start is of a reweighted problem)
+            plain.start_gram = None;
             let mut r = vec![0.0; data.n_residuals()];
             if data.jacobian(&plain.x, &mut r, &mut plain.jacobian).is_ok() {
                 plain.final_cost = data.cost(&r);
@@ -495,6 +508,10 @@ pub(super) fn solve_free(
         }
     };
     let mut solution = solution;
+    if !priors.is_empty() {
+        // (the start's Gram matrix then holds the prior rows: not the data problem's)
+        solution.start_gram = None;
+    }
     if (!priors.is_empty() || weights.is_some()) && weighted.is_none() {
         // Report the data criterion (the prior rows only shape the estimate); the Jacobian
         // keeps the prior rows, so the covariance below is the posterior one.

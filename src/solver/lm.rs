@@ -292,6 +292,7 @@ pub fn solve_with(
         residuals: r,
         jacobian: j,
         gram: None,
+        start_gram: None,
         evaluations: e,
         qr_steps: 0,
     };
@@ -301,6 +302,7 @@ pub fn solve_with(
             Ok(v) => v,
             Err(_) => return fail(x, r, j, f64::NAN, 0, Vec::new(), evaluations),
         };
+    let start_gram = streamed.then(|| jtj.clone());
     let initial_cost = problem.cost(&r);
     let mut cost = initial_cost;
     let mut mu = s.mu;
@@ -436,6 +438,7 @@ pub fn solve_with(
         residuals: r,
         jacobian: j,
         gram: streamed.then_some(jtj),
+        start_gram,
         evaluations,
         qr_steps,
     }

@@ -150,6 +150,11 @@ pub struct Solution {
     /// `J^T J` at the estimate when the solve worked on streamed normal equations
     /// (no dense Jacobian), else `None`.
     pub gram: Option<DMatrix<f64>>,
+    /// `J^T J` at the start `x0` when the solve worked on streamed normal equations (the
+    /// first linearisation, [`LeastSquares::normal_equations`] at `x0`), else `None`: what a
+    /// caller needing the Gram matrix at the start reuses instead of streaming the Jacobian
+    /// once more (the same bits).
+    pub start_gram: Option<DMatrix<f64>>,
     /// Residual/Jacobian evaluations.
     pub evaluations: usize,
     /// Steps solved by QR instead of the normal equations because the column-scaled damped

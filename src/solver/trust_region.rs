@@ -405,6 +405,7 @@ pub fn solve(
             residuals: r,
             jacobian: j,
             gram: None,
+            start_gram: None,
             evaluations,
             qr_steps: 0,
         };
@@ -591,6 +592,7 @@ pub fn solve(
         residuals: r,
         jacobian: j,
         gram: None,
+        start_gram: None,
         evaluations,
         qr_steps: 0,
     }
