@@ -99,6 +99,55 @@ mod tests {
         assert!((t - tcp).norm() < 1e-12 && (p - point).norm() < 1e-12);
     }
 
+    /// Above `PARALLEL_POSES` the series are solved in parallel: every estimate has the bits
+    /// of its own serial solve for any thread count, and the first failing series in order is
+    /// the one named.
+    #[test]
+    fn parallel_series_equal_the_serial_solves_and_name_the_first_failure() {
+        let series: Vec<Vec<(Matrix3<f64>, Vector3<f64>)>> = (0..40)
+            .map(|s| {
+                let tcp = Vector3::new(0.01, -0.02, 0.15 + 1e-3 * s as f64);
+                let point = Vector3::new(0.5, 0.1 * s as f64, 0.3);
+                (0..60)
+                    .map(|k| {
+                        let t = (k + s) as f64;
+                        let r = Rotation3::from_euler_angles(0.3 * t, -0.2 * t, 0.5 + 0.1 * t)
+                            .into_inner();
+                        (r, point - r * tcp)
+                    })
+                    .collect()
+            })
+            .collect();
+        assert!(series.iter().map(Vec::len).sum::<usize>() > PARALLEL_POSES);
+        let serial: Vec<_> = series.iter().map(|s| pivot_series(s).unwrap()).collect();
+        let mean = serial.iter().map(|(t, _)| t).sum::<Vector3<f64>>() / serial.len() as f64;
+        for threads in [1, 2, 3] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            let p = pool.install(|| pivot_calibration(&series)).unwrap();
+            assert_eq!(p.series, serial, "{threads} threads");
+            assert_eq!(p.tcp, mean, "{threads} threads");
+            assert!((p.tcp - Vector3::new(0.01, -0.02, 0.1695)).norm() < 1e-12);
+        }
+        // constant orientation in series 30 and 17: series 17 is named
+        let mut bad = series.clone();
+        for s in [30, 17] {
+            for pose in &mut bad[s] {
+                pose.0 = Matrix3::identity();
+            }
+        }
+        for threads in [1, 3] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            let err = pool.install(|| pivot_calibration(&bad)).unwrap_err();
+            assert!(err.starts_with("series 17: "), "{err}");
+        }
+    }
+
     #[test]
     fn constant_orientation_is_refused() {
         let r = Matrix3::identity();

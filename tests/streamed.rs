@@ -281,6 +281,12 @@ fn a_large_run_is_solved_streamed_to_the_dense_estimate() {
     let dense = lm::solve_with(&fp, &z0, &run.lm, false, |_| {});
     let free_x: Vec<f64> = out.free.iter().map(|&i| out.x[i]).collect();
     assert_eq!(out.free, run.ident.free, "no weak parameter in this run");
+    // The streamed fit kept its first linearisation, which the weak-parameter analysis reuses
+    // instead of streaming the Jacobian again: the normal matrix at the start, to the bit.
+    let mut r = vec![0.0; fp.n_residuals()];
+    let (g0, _) = fp.normal_equations(&z0, &mut r).unwrap();
+    assert!(out.solution.start_gram.as_ref() == Some(&g0));
+    assert!(dense.start_gram.is_none(), "only streamed solves keep it");
     let (s1, _, k1) = calibrate::uncertainty_of(
         &run.problem,
         &run.ident.free,

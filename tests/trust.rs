@@ -369,6 +369,49 @@ fn one_20_mm_outlier_is_named_by_file_and_line_without_a_robust_loss() {
     assert!(err.contains("robust loss"), "{err}");
 }
 
+/// Above `problem::PARALLEL_ROWS` points the per-series spreads of the diagnosis are computed
+/// in parallel: the outlier is still named by its line, and the diagnosis is the same for any
+/// thread count.
+#[test]
+fn an_outlier_among_2100_points_is_named_for_any_thread_count() {
+    let mut sim = ur10e(12, 700, 60.0, 0.08);
+    let prep = sim.model.prepare(&sim.truth);
+    let q = sim.series[1][7].clone();
+    let p0 = prep.pose(&q).position;
+    let r = Vector3::new(p0.x, p0.y, 0.0).norm();
+    let mut q2 = q.clone();
+    q2[0] += 0.020 / r;
+    sim.series[1][7] = q2;
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = write_run(
+        dir.path(),
+        &sim.model.joint_names,
+        &sim.series,
+        &format!("robot: {{dh: {}}}", robot("ur10e.dh.yaml")),
+    );
+    let (run, out) = solve(&cfg);
+    assert!(run.problem.instances[0].q.len() > kincal::problem::PARALLEL_ROWS);
+    let at = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| kincal::diagnose::diagnose(&run, &out, run.noise))
+    };
+    let one = at(1);
+    // Header is line 1, series 0 lines 2-701, series 1 starts at line 702: pose 7 is line 709.
+    assert!(
+        one.warnings
+            .iter()
+            .any(|w| w.contains("likely outlier at") && w.contains("data.csv:709")),
+        "{:?}",
+        one.warnings
+    );
+    for threads in [2, 3] {
+        assert_eq!(at(threads), one, "{threads} threads");
+    }
+}
+
 #[test]
 fn readings_beyond_joint_limits_warn_and_the_run_goes_on() {
     let sim = ur10e(11, 21, 60.0, 0.08);
