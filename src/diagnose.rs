@@ -124,7 +124,9 @@ pub fn diagnose(run: &Run, out: &Outcome, expected_noise: f64) -> Diagnosis {
             continue;
         }
         let pts = problem.points_of(k, &out.x);
-        let mut pooled: Vec<(f64, usize, String)> = Vec::new();
+        // (distance, row, series): the series by index into `names` (no text per row)
+        let mut pooled: Vec<(f64, usize, usize)> = Vec::new();
+        let mut names: Vec<String> = Vec::new();
         for g in inst.measurement.groups() {
             if g.stride != 3 || g.rows.len() < 2 {
                 continue;
@@ -163,8 +165,10 @@ pub fn diagnose(run: &Run, out: &Outcome, expected_noise: f64) -> Diagnosis {
             x2 += ss / (noise * noise / 3.0);
             points += sel.len();
             series_count += 1;
+            let name = names.len();
+            names.push(g.name.clone());
             for (j, &v) in e.iter().enumerate() {
-                pooled.push((v, rows[j], g.name.clone()));
+                pooled.push((v, rows[j], name));
             }
         }
         // One robust spread for the whole measurement (the median of a few points of one
@@ -177,13 +181,14 @@ pub fn diagnose(run: &Run, out: &Outcome, expected_noise: f64) -> Diagnosis {
             // Median of a chi distribution with 3 dof is 1.538 sigma (per coordinate).
             let sigma = median / 1.538;
             let limit = OUTLIER_SIGMAS.max((2.0 * (pooled.len() as f64 * 1e3).ln()).sqrt());
-            for (v, row, series) in &pooled {
+            for &(v, row, series) in &pooled {
+                let series = &names[series];
                 let ratio = v / sigma;
                 if sigma > 0.0 && ratio > limit && worst.as_ref().is_none_or(|w| ratio > w.0) {
                     let at = run
                         .origins
                         .get(k)
-                        .and_then(|o| o.get(*row))
+                        .and_then(|o| o.get(row))
                         .map(|o| o.to_string())
                         .unwrap_or_else(|| format!("row {row}"));
                     worst = Some((

@@ -50,6 +50,15 @@ fn named(path: &Path, what: &str, e: std::io::Error) -> std::io::Error {
 /// complete new one, never a half-written file; on failure `path` is left untouched and the
 /// temporary file is removed. The error message names the path.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    write_atomic_with(path, |w| w.write_all(bytes))
+}
+
+/// [`write_atomic`] of what `fill` writes (buffered), so that a large file is never held in
+/// memory whole. On an error of `fill` (or of the write) `path` is left untouched.
+pub fn write_atomic_with(
+    path: &Path,
+    fill: impl FnOnce(&mut dyn Write) -> std::io::Result<()>,
+) -> std::io::Result<()> {
     let dir = match path.parent() {
         Some(d) if !d.as_os_str().is_empty() => d,
         _ => Path::new("."),
@@ -68,8 +77,11 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     let mut tmp = builder
         .tempfile_in(dir)
         .map_err(|e| named(path, "cannot write", e))?;
-    tmp.write_all(bytes)
-        .map_err(|e| named(path, "cannot write", e))?;
+    {
+        let mut w = std::io::BufWriter::with_capacity(1 << 16, tmp.as_file_mut());
+        fill(&mut w).map_err(|e| named(path, "cannot write", e))?;
+        w.flush().map_err(|e| named(path, "cannot write", e))?;
+    }
     tmp.as_file()
         .sync_all()
         .map_err(|e| named(path, "cannot write", e))?;
@@ -121,6 +133,32 @@ mod tests {
         write_atomic(&p, b"second, longer").unwrap();
         assert_eq!(std::fs::read(&p).unwrap(), b"second, longer");
         assert_eq!(entries(dir.path()), vec!["report.json"]);
+    }
+
+    #[test]
+    fn write_atomic_with_streams_and_a_failing_writer_leaves_the_old_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("big.csv");
+        write_atomic(&p, b"old").unwrap();
+        // more than the buffer, in many small writes
+        write_atomic_with(&p, |w| {
+            for i in 0..20_000 {
+                writeln!(w, "{i}")?;
+            }
+            Ok(())
+        })
+        .unwrap();
+        let text = std::fs::read_to_string(&p).unwrap();
+        assert_eq!(text.lines().count(), 20_000);
+        assert!(text.ends_with("19999\n"));
+        let e = write_atomic_with(&p, |w| {
+            w.write_all(b"half")?;
+            Err(std::io::Error::other("the data ran out"))
+        })
+        .unwrap_err();
+        assert!(e.to_string().contains("big.csv") && e.to_string().contains("ran out"), "{e}");
+        assert_eq!(std::fs::read_to_string(&p).unwrap(), text);
+        assert_eq!(entries(dir.path()), vec!["big.csv"]);
     }
 
     #[test]

@@ -723,16 +723,12 @@ fn cmd_simulate(cli: &Cli, spec_path: &Path, out: &Path) -> Result<()> {
         .map_err(|e| anyhow::anyhow!("{}: {e}", spec_path.display()))?;
     kincal::io::ensure_writable_dir(&out.join("data"))
         .with_context(|| format!("output dir {}", out.display()))?;
-    let mut files: Vec<(PathBuf, Vec<u8>)> = vec![
-        (
-            out.join("data/probe.csv"),
-            simulate::data_csv(&exp).into_bytes(),
-        ),
-        (
-            out.join("truth.json"),
-            serde_json::to_string_pretty(&simulate::truth_json(&exp))?.into_bytes(),
-        ),
-    ];
+    // The data are written row by row (10M rows are 1.2 GB of text), with the files below.
+    let data_path = out.join("data/probe.csv");
+    let mut files: Vec<(PathBuf, Vec<u8>)> = vec![(
+        out.join("truth.json"),
+        serde_json::to_string_pretty(&simulate::truth_json(&exp))?.into_bytes(),
+    )];
     // The nominal robot travels with the data so the config is self-contained.
     let robot_line = match (&spec.robot.dh, &spec.robot.urdf) {
         (Some(p), _) => {
@@ -803,6 +799,8 @@ fn cmd_simulate(cli: &Cli, spec_path: &Path, out: &Path) -> Result<()> {
     }
     cfg.push_str("solver: {method: lm, max_iterations: 100}\noutput: {dir: out}\n");
     files.push((out.join("config.yaml"), cfg.into_bytes()));
+    kincal::io::write_atomic_with(&data_path, |w| simulate::write_data_csv(&exp, w))
+        .with_context(|| format!("{}", data_path.display()))?;
     for (p, b) in &files {
         kincal::io::write_atomic(p, b).with_context(|| format!("{}", p.display()))?;
     }
@@ -816,7 +814,7 @@ fn cmd_simulate(cli: &Cli, spec_path: &Path, out: &Path) -> Result<()> {
                 "poses_per_point": spec.poses_per_point,
                 "rows": rows,
                 "config": out.join("config.yaml").display().to_string(),
-                "files": files.iter().map(|(p, _)| p.display().to_string()).collect::<Vec<_>>(),
+                "files": std::iter::once(&data_path).chain(files.iter().map(|(p, _)| p)).map(|p| p.display().to_string()).collect::<Vec<_>>(),
             }))?
         );
     } else if !cli.quiet {

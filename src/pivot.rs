@@ -54,9 +54,21 @@ pub fn pivot_calibration(series: &[Vec<(Matrix3<f64>, Vector3<f64>)>]) -> Result
     if series.is_empty() {
         return Err("pivot calibration needs at least one probe-point series".into());
     }
-    let mut out = Vec::with_capacity(series.len());
-    for (i, s) in series.iter().enumerate() {
-        out.push(pivot_series(s).map_err(|e| format!("series {i}: {e}"))?);
+    pivot_combine(series.iter().map(|s| pivot_series(s)).collect())
+}
+
+/// Eq. (16) from the per-series results of [`pivot_series`] (in series order): the mean TCP,
+/// or the first series' error. With [`pivot_series`] of each series this is
+/// [`pivot_calibration`], without holding the flange poses of every series at once.
+pub fn pivot_combine(
+    estimates: Vec<Result<(Vector3<f64>, Vector3<f64>), String>>,
+) -> Result<Pivot, String> {
+    if estimates.is_empty() {
+        return Err("pivot calibration needs at least one probe-point series".into());
+    }
+    let mut out = Vec::with_capacity(estimates.len());
+    for (i, s) in estimates.into_iter().enumerate() {
+        out.push(s.map_err(|e| format!("series {i}: {e}"))?);
     }
     let tcp = out.iter().map(|(t, _)| t).sum::<Vector3<f64>>() / out.len() as f64;
     Ok(Pivot { tcp, series: out })
@@ -84,6 +96,41 @@ mod tests {
             .collect();
         let (t, p) = pivot_series(&poses).unwrap();
         assert!((t - tcp).norm() < 1e-12 && (p - point).norm() < 1e-12);
+    }
+
+    /// Per-series estimates combined ([`pivot_combine`], what the run does series by series)
+    /// are the estimates of [`pivot_calibration`] of all series: mean TCP, the first failing
+    /// series named.
+    #[test]
+    fn combined_series_estimates_are_the_calibration_of_all_series() {
+        let tcp = Vector3::new(0.01, -0.02, 0.15);
+        let series: Vec<Vec<_>> = (0..3)
+            .map(|s| {
+                let point = Vector3::new(0.5, 0.1 * s as f64, 0.3);
+                (0..6)
+                    .map(|k| {
+                        let r = Rotation3::from_euler_angles(
+                            0.3 * k as f64 + 0.1 * s as f64,
+                            -0.2 * k as f64,
+                            0.5 + 0.1 * k as f64,
+                        )
+                        .into_inner();
+                        // a different small tip error per series, so the mean is not trivial
+                        (r, point - r * (tcp + Vector3::new(1e-4 * s as f64, 0.0, 0.0)))
+                    })
+                    .collect()
+            })
+            .collect();
+        let all = pivot_calibration(&series).unwrap();
+        let each = pivot_combine(series.iter().map(|s| pivot_series(s)).collect()).unwrap();
+        assert_eq!(all, each);
+        let mean = (0..3).map(|s| tcp.x + 1e-4 * s as f64).sum::<f64>() / 3.0;
+        assert!((all.tcp.x - mean).abs() < 1e-12 && (all.tcp.z - tcp.z).abs() < 1e-12);
+        let mut bad = series.clone();
+        bad[1].truncate(1);
+        let e = pivot_combine(bad.iter().map(|s| pivot_series(s)).collect()).unwrap_err();
+        assert!(e.starts_with("series 1: "), "{e}");
+        assert!(pivot_combine(Vec::new()).is_err());
     }
 
     #[test]

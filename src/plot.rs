@@ -575,92 +575,115 @@ pub fn rows_svg(
     render(&spec)
 }
 
-/// Residuals per series: for every series `(name, before_mm, after_mm)` one group on the x axis,
-/// holding the residual of each pose (distance of its tool point from the series mean, mm) with
-/// the nominal model (grey, left half) and the calibrated one (blue, right half), and a bar at
-/// each series' RMS (the figure the terminal prints). A series with more poses than its share
-/// of [`MAX_POINTS`] shows its sorted quantiles instead of every pose. More than [`MAX_BLOCKS`]
-/// series: one point per series, its RMS, against the series index. Error if there is no
-/// finite value at all.
-pub fn residuals_svg(
-    title: &str,
-    series: &[(String, Vec<f64>, Vec<f64>)],
-) -> Result<String, PlotError> {
-    let (mut all_before, mut all_after) = (Vec::new(), Vec::new());
-    let mut skipped = 0;
-    for (_, b, a) in series {
-        skipped += non_finite(b) + non_finite(a);
-        all_before.extend_from_slice(b);
-        all_after.extend_from_slice(a);
+/// Count, maximum and RMS of the drawable values of a sequence fed in pieces
+/// ([`Running::add`]): the same numbers, bit for bit, as [`stats`] of the whole sequence (the
+/// squares are summed in the same order), without holding it.
+#[derive(Debug, Clone, Copy)]
+struct Running {
+    n: usize,
+    max: f64,
+    sum_sq: f64,
+}
+
+impl Running {
+    fn new() -> Running {
+        Running {
+            n: 0,
+            max: f64::NEG_INFINITY,
+            sum_sq: 0.0,
+        }
     }
-    if series.len() > MAX_BLOCKS {
-        let rms = |v: &[f64]| stats(v).3;
-        let rb: Vec<f64> = series.iter().map(|s| rms(&s.1)).collect();
-        let ra: Vec<f64> = series.iter().map(|s| rms(&s.2)).collect();
-        let (pb, run) = thinned(&rb, MAX_POINTS);
-        let (pa, _) = thinned(&ra, MAX_POINTS);
-        let run_note = if run > 1 {
-            format!(", each point the largest of {run} consecutive series")
+
+    fn add(&mut self, v: &[f64]) {
+        for &x in v.iter().filter(|&&x| drawable(x)) {
+            self.n += 1;
+            self.max = self.max.max(x);
+            self.sum_sq += x * x;
+        }
+    }
+
+    /// [`legend_rms`] of everything added.
+    fn legend(&self, name: &str) -> String {
+        if self.n == 0 {
+            format!("{name} (no values to show)")
         } else {
-            String::new()
-        };
-        let spec = Spec {
-            title,
-            x_desc: format!(
-                "series index ({} series{run_note}){}",
-                series.len(),
-                skipped_note(skipped)
-            ),
-            y_desc: "RMS distance of a series' poses from its mean (mm)",
-            x: (0.0, series.len() as f64 + 1.0),
-            groups: Vec::new(),
-            separators: Vec::new(),
-            series: vec![
-                Series {
-                    label: legend_rms("nominal, all poses", &all_before),
-                    color: NOMINAL,
-                    points: pb,
-                    line: false,
-                    filled: false,
-                    segments: Vec::new(),
-                },
-                Series {
-                    label: legend_rms("calibrated, all poses", &all_after),
-                    color: CALIBRATED,
-                    points: pa,
-                    line: false,
-                    filled: true,
-                    segments: Vec::new(),
-                },
-            ],
-            bars: Vec::new(),
-        };
-        return render(&spec);
+            let rms = (self.sum_sq / self.n as f64).sqrt();
+            format!("{name}: RMS {} mm, max {} mm", mm(rms), mm(self.max))
+        }
     }
-    let empty = || Series {
-        label: String::new(),
-        color: NOMINAL,
-        points: Vec::new(),
-        line: false,
-        filled: false,
-        segments: Vec::new(),
-    };
-    let mut before = empty();
-    let mut after = Series {
-        color: CALIBRATED,
-        filled: true,
-        ..empty()
-    };
-    let mut groups = Vec::new();
-    let mut bars = Vec::new();
-    let per = (MAX_POINTS / series.len().max(1)).max(2);
-    let mut thinned_any = false;
-    for (g, (name, b, a)) in series.iter().enumerate() {
+}
+
+/// [`residuals_svg`] fed one series at a time ([`ResidualsPlot::add`], in order), so that the
+/// caller never holds the residuals of every row: it keeps only what the plot draws (at most
+/// [`MAX_POINTS`] points per curve, one bar or one RMS per series) and running sums for the
+/// legends. The SVG is the same, byte for byte, as [`residuals_svg`] of all the series.
+pub struct ResidualsPlot {
+    /// The number of series that will be added (it decides the layout).
+    count: usize,
+    added: usize,
+    skipped: usize,
+    all_before: Running,
+    all_after: Running,
+    /// More than [`MAX_BLOCKS`] series: the RMS of each.
+    rms_before: Vec<f64>,
+    rms_after: Vec<f64>,
+    /// Up to [`MAX_BLOCKS`] series: the points, group names and bars drawn.
+    before: Series,
+    after: Series,
+    groups: Vec<(f64, String)>,
+    bars: Vec<(f64, f64, f64, RGBColor)>,
+    thinned_any: bool,
+}
+
+impl ResidualsPlot {
+    /// A plot of `count` series (exactly as many calls of [`ResidualsPlot::add`] follow).
+    pub fn new(count: usize) -> ResidualsPlot {
+        let empty = || Series {
+            label: String::new(),
+            color: NOMINAL,
+            points: Vec::new(),
+            line: false,
+            filled: false,
+            segments: Vec::new(),
+        };
+        ResidualsPlot {
+            count,
+            added: 0,
+            skipped: 0,
+            all_before: Running::new(),
+            all_after: Running::new(),
+            rms_before: Vec::new(),
+            rms_after: Vec::new(),
+            before: empty(),
+            after: Series {
+                color: CALIBRATED,
+                filled: true,
+                ..empty()
+            },
+            groups: Vec::new(),
+            bars: Vec::new(),
+            thinned_any: false,
+        }
+    }
+
+    /// The next series: its name and the residual of each pose (mm) before and after.
+    pub fn add(&mut self, name: &str, b: &[f64], a: &[f64]) {
+        let g = self.added;
+        self.added += 1;
+        self.skipped += non_finite(b) + non_finite(a);
+        self.all_before.add(b);
+        self.all_after.add(a);
+        if self.count > MAX_BLOCKS {
+            self.rms_before.push(stats(b).3);
+            self.rms_after.push(stats(a).3);
+            return;
+        }
         let centre = g as f64;
-        groups.push((centre, name.clone()));
+        self.groups.push((centre, name.to_string()));
+        let per = (MAX_POINTS / self.count.max(1)).max(2);
         for (vals, side, out, color) in [
-            (b, -1.0, &mut before, NOMINAL),
-            (a, 1.0, &mut after, CALIBRATED),
+            (b, -1.0, &mut self.before, NOMINAL),
+            (a, 1.0, &mut self.after, CALIBRATED),
         ] {
             let x0 = if side < 0.0 {
                 centre - 0.40
@@ -669,7 +692,7 @@ pub fn residuals_svg(
             };
             if vals.len() > per {
                 // too many poses: the sorted quantiles
-                thinned_any = true;
+                self.thinned_any = true;
                 for (t, v) in quantiles(vals, per) {
                     out.points.push((x0 + 0.36 * t, v));
                 }
@@ -694,32 +717,105 @@ pub fn residuals_svg(
                 } else {
                     (centre + 0.02, centre + 0.42)
                 };
-                bars.push((x0, x1, rms, color));
+                self.bars.push((x0, x1, rms, color));
             }
         }
     }
-    before.label = legend_rms("nominal", &all_before);
-    after.label = legend_rms("calibrated", &all_after);
-    let n = series.len();
-    let spec = Spec {
-        title,
-        x_desc: format!(
-            "series (bars: RMS of the series){}{}",
-            if thinned_any {
-                "; poses sorted (quantiles) where a series has many"
+
+    /// The SVG. Error if there is no finite value at all, or if the number of series added is
+    /// not the number announced to [`ResidualsPlot::new`].
+    pub fn finish(self, title: &str) -> Result<String, PlotError> {
+        if self.added != self.count {
+            return Err(PlotError::Drawing {
+                title: title.to_string(),
+                message: format!(
+                    "{} series announced, {} added",
+                    self.count, self.added
+                ),
+            });
+        }
+        let n = self.count;
+        if n > MAX_BLOCKS {
+            let (pb, run) = thinned(&self.rms_before, MAX_POINTS);
+            let (pa, _) = thinned(&self.rms_after, MAX_POINTS);
+            let run_note = if run > 1 {
+                format!(", each point the largest of {run} consecutive series")
             } else {
-                ""
-            },
-            skipped_note(skipped)
-        ),
-        y_desc: "distance of a pose from its series mean (mm)",
-        x: (-0.5, n.max(1) as f64 - 0.5),
-        groups,
-        separators: (1..n).map(|g| g as f64 - 0.5).collect(),
-        series: vec![before, after],
-        bars,
-    };
-    render(&spec)
+                String::new()
+            };
+            let spec = Spec {
+                title,
+                x_desc: format!(
+                    "series index ({n} series{run_note}){}",
+                    skipped_note(self.skipped)
+                ),
+                y_desc: "RMS distance of a series' poses from its mean (mm)",
+                x: (0.0, n as f64 + 1.0),
+                groups: Vec::new(),
+                separators: Vec::new(),
+                series: vec![
+                    Series {
+                        label: self.all_before.legend("nominal, all poses"),
+                        color: NOMINAL,
+                        points: pb,
+                        line: false,
+                        filled: false,
+                        segments: Vec::new(),
+                    },
+                    Series {
+                        label: self.all_after.legend("calibrated, all poses"),
+                        color: CALIBRATED,
+                        points: pa,
+                        line: false,
+                        filled: true,
+                        segments: Vec::new(),
+                    },
+                ],
+                bars: Vec::new(),
+            };
+            return render(&spec);
+        }
+        let (mut before, mut after) = (self.before, self.after);
+        before.label = self.all_before.legend("nominal");
+        after.label = self.all_after.legend("calibrated");
+        let spec = Spec {
+            title,
+            x_desc: format!(
+                "series (bars: RMS of the series){}{}",
+                if self.thinned_any {
+                    "; poses sorted (quantiles) where a series has many"
+                } else {
+                    ""
+                },
+                skipped_note(self.skipped)
+            ),
+            y_desc: "distance of a pose from its series mean (mm)",
+            x: (-0.5, n.max(1) as f64 - 0.5),
+            groups: self.groups,
+            separators: (1..n).map(|g| g as f64 - 0.5).collect(),
+            series: vec![before, after],
+            bars: self.bars,
+        };
+        render(&spec)
+    }
+}
+
+/// Residuals per series: for every series `(name, before_mm, after_mm)` one group on the x axis,
+/// holding the residual of each pose (distance of its tool point from the series mean, mm) with
+/// the nominal model (grey, left half) and the calibrated one (blue, right half), and a bar at
+/// each series' RMS (the figure the terminal prints). A series with more poses than its share
+/// of [`MAX_POINTS`] shows its sorted quantiles instead of every pose. More than [`MAX_BLOCKS`]
+/// series: one point per series, its RMS, against the series index. Error if there is no
+/// finite value at all. (All series at once; [`ResidualsPlot`] takes them one at a time.)
+pub fn residuals_svg(
+    title: &str,
+    series: &[(String, Vec<f64>, Vec<f64>)],
+) -> Result<String, PlotError> {
+    let mut plot = ResidualsPlot::new(series.len());
+    for (name, b, a) in series {
+        plot.add(name, b, a);
+    }
+    plot.finish(title)
 }
 
 /// The colour of a model by name: `nominal`/`start` grey and `calibrated` blue as in every
@@ -845,6 +941,154 @@ pub fn crossval_svg(cv: &crate::crossval::CrossValidation) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The implementation before [`ResidualsPlot`] (all series at once), the reference of
+        /// the streamed plot. Residuals per series: for every series `(name, before_mm, after_mm)` one group on the x axis,
+    /// holding the residual of each pose (distance of its tool point from the series mean, mm) with
+    /// the nominal model (grey, left half) and the calibrated one (blue, right half), and a bar at
+    /// each series' RMS (the figure the terminal prints). A series with more poses than its share
+    /// of [`MAX_POINTS`] shows its sorted quantiles instead of every pose. More than [`MAX_BLOCKS`]
+    /// series: one point per series, its RMS, against the series index. Error if there is no
+    /// finite value at all.
+    fn residuals_svg_reference(
+        title: &str,
+        series: &[(String, Vec<f64>, Vec<f64>)],
+    ) -> Result<String, PlotError> {
+        let (mut all_before, mut all_after) = (Vec::new(), Vec::new());
+        let mut skipped = 0;
+        for (_, b, a) in series {
+            skipped += non_finite(b) + non_finite(a);
+            all_before.extend_from_slice(b);
+            all_after.extend_from_slice(a);
+        }
+        if series.len() > MAX_BLOCKS {
+            let rms = |v: &[f64]| stats(v).3;
+            let rb: Vec<f64> = series.iter().map(|s| rms(&s.1)).collect();
+            let ra: Vec<f64> = series.iter().map(|s| rms(&s.2)).collect();
+            let (pb, run) = thinned(&rb, MAX_POINTS);
+            let (pa, _) = thinned(&ra, MAX_POINTS);
+            let run_note = if run > 1 {
+                format!(", each point the largest of {run} consecutive series")
+            } else {
+                String::new()
+            };
+            let spec = Spec {
+                title,
+                x_desc: format!(
+                    "series index ({} series{run_note}){}",
+                    series.len(),
+                    skipped_note(skipped)
+                ),
+                y_desc: "RMS distance of a series' poses from its mean (mm)",
+                x: (0.0, series.len() as f64 + 1.0),
+                groups: Vec::new(),
+                separators: Vec::new(),
+                series: vec![
+                    Series {
+                        label: legend_rms("nominal, all poses", &all_before),
+                        color: NOMINAL,
+                        points: pb,
+                        line: false,
+                        filled: false,
+                        segments: Vec::new(),
+                    },
+                    Series {
+                        label: legend_rms("calibrated, all poses", &all_after),
+                        color: CALIBRATED,
+                        points: pa,
+                        line: false,
+                        filled: true,
+                        segments: Vec::new(),
+                    },
+                ],
+                bars: Vec::new(),
+            };
+            return render(&spec);
+        }
+        let empty = || Series {
+            label: String::new(),
+            color: NOMINAL,
+            points: Vec::new(),
+            line: false,
+            filled: false,
+            segments: Vec::new(),
+        };
+        let mut before = empty();
+        let mut after = Series {
+            color: CALIBRATED,
+            filled: true,
+            ..empty()
+        };
+        let mut groups = Vec::new();
+        let mut bars = Vec::new();
+        let per = (MAX_POINTS / series.len().max(1)).max(2);
+        let mut thinned_any = false;
+        for (g, (name, b, a)) in series.iter().enumerate() {
+            let centre = g as f64;
+            groups.push((centre, name.clone()));
+            for (vals, side, out, color) in [
+                (b, -1.0, &mut before, NOMINAL),
+                (a, 1.0, &mut after, CALIBRATED),
+            ] {
+                let x0 = if side < 0.0 {
+                    centre - 0.40
+                } else {
+                    centre + 0.04
+                };
+                if vals.len() > per {
+                    // too many poses: the sorted quantiles
+                    thinned_any = true;
+                    for (t, v) in quantiles(vals, per) {
+                        out.points.push((x0 + 0.36 * t, v));
+                    }
+                } else {
+                    // every pose in order over its half of the group (0.04 to 0.40 from the centre)
+                    let m = vals.len().max(1) as f64;
+                    for (i, &v) in vals.iter().enumerate() {
+                        if drawable(v) {
+                            let t = if vals.len() > 1 {
+                                i as f64 / (m - 1.0)
+                            } else {
+                                0.5
+                            };
+                            out.points.push((x0 + 0.36 * t, v));
+                        }
+                    }
+                }
+                let (n, _, _, rms) = stats(vals);
+                if n > 0 {
+                    let (x0, x1) = if side < 0.0 {
+                        (centre - 0.42, centre - 0.02)
+                    } else {
+                        (centre + 0.02, centre + 0.42)
+                    };
+                    bars.push((x0, x1, rms, color));
+                }
+            }
+        }
+        before.label = legend_rms("nominal", &all_before);
+        after.label = legend_rms("calibrated", &all_after);
+        let n = series.len();
+        let spec = Spec {
+            title,
+            x_desc: format!(
+                "series (bars: RMS of the series){}{}",
+                if thinned_any {
+                    "; poses sorted (quantiles) where a series has many"
+                } else {
+                    ""
+                },
+                skipped_note(skipped)
+            ),
+            y_desc: "distance of a pose from its series mean (mm)",
+            x: (-0.5, n.max(1) as f64 - 0.5),
+            groups,
+            separators: (1..n).map(|g| g as f64 - 0.5).collect(),
+            series: vec![before, after],
+            bars,
+        };
+        render(&spec)
+    }
 
     fn check(svg: &str, needles: &[&str]) {
         assert!(
@@ -1076,6 +1320,52 @@ mod tests {
         assert!(deviations_svg("t", &[("m".into(), vec![])]).is_err());
         let svg = deviations_svg("t", &[("m".into(), vec![f64::NAN, 1.0])]).unwrap();
         check(&svg, &["m: RMS 1.00 mm"]);
+    }
+
+    /// Series of residuals with every case the plot distinguishes: empty, one pose, few,
+    /// more than a series' share of the points, non-finite and huge values.
+    fn residual_series(count: usize, seed: u64) -> Vec<(String, Vec<f64>, Vec<f64>)> {
+        let mut rng = crate::simulate::Rng::new(seed);
+        (0..count)
+            .map(|i| {
+                let len = match i % 5 {
+                    0 if i > 0 => (rng.next_u64() % 3) as usize,
+                    1 => 5,
+                    2 => 50 + (rng.next_u64() % 100) as usize,
+                    _ => 2000 + (rng.next_u64() % 3000) as usize,
+                };
+                let mut draw = |scale: f64| -> Vec<f64> {
+                    (0..len)
+                        .map(|j| match (j + i) % 997 {
+                            13 => f64::NAN,
+                            14 => 1e13,
+                            15 => f64::INFINITY,
+                            _ => scale * rng.normal().abs(),
+                        })
+                        .collect()
+                };
+                let (b, a) = (draw(3.0), draw(0.05));
+                (format!("m/p{i}"), b, a)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn streamed_residuals_plot_is_the_reference_byte_for_byte() {
+        for (count, seed) in [(1, 1), (3, 2), (24, 3), (25, 4), (300, 5)] {
+            let s = residual_series(count, seed);
+            let want = residuals_svg_reference("r", &s).unwrap();
+            let mut plot = ResidualsPlot::new(count);
+            for (name, b, a) in &s {
+                plot.add(name, b, a);
+            }
+            assert_eq!(plot.finish("r").unwrap(), want, "{count} series");
+            assert_eq!(residuals_svg("r", &s).unwrap(), want, "{count} series");
+        }
+        // announced and added counts must agree (the layout depends on the count)
+        let mut plot = ResidualsPlot::new(2);
+        plot.add("a", &[1.0], &[0.5]);
+        assert!(plot.finish("r").is_err());
     }
 
     #[test]

@@ -234,6 +234,175 @@ pub fn group_points(run: &Run, out: &Outcome) -> Vec<GroupPoints> {
     res
 }
 
+/// Consecutive point groups evaluated together (in parallel) by [`for_each_group_points`]:
+/// groups are taken until they hold this many rows, so the points alive at once are bounded
+/// (48 bytes a row) whatever the size of the run.
+pub const GROUP_BATCH_ROWS: usize = 1 << 18;
+
+/// The point groups (stride 3) of a run, in the order of [`group_points`], before any point
+/// is computed: their number and rows are known up front ([`PointGroups::visit`] computes the
+/// points).
+pub struct PointGroups {
+    groups: Vec<(usize, ResidualGroup)>,
+}
+
+impl PointGroups {
+    /// The point groups of `run`.
+    pub fn new(run: &Run) -> PointGroups {
+        PointGroups {
+            groups: (run.problem.groups().into_iter())
+                .filter(|(_, g)| g.stride == 3)
+                .collect(),
+        }
+    }
+
+    /// Number of point groups.
+    pub fn len(&self) -> usize {
+        self.groups.len()
+    }
+
+    /// True without point groups.
+    pub fn is_empty(&self) -> bool {
+        self.groups.is_empty()
+    }
+
+    /// Point rows of all groups.
+    pub fn rows_total(&self) -> usize {
+        self.groups.iter().map(|(_, g)| g.rows.len()).sum()
+    }
+
+    /// The groups one at a time, with the same points bit for bit as [`group_points`], without
+    /// holding the points of every row: each measurement's joint vectors (with the model
+    /// extensions applied, once per parameter vector) are evaluated for the rows of a batch of
+    /// consecutive groups ([`GROUP_BATCH_ROWS`]) in parallel; `visit` sees the groups of the
+    /// batch in order, with their index among the point groups, and then they are dropped.
+    pub fn visit(self, run: &Run, out: &Outcome, visit: impl FnMut(usize, GroupPoints)) {
+        self.visit_in(run, out, GROUP_BATCH_ROWS, visit)
+    }
+
+    /// [`PointGroups::visit`] in batches of at least `batch_rows` rows (or the rest of a
+    /// measurement), the same groups and points for any batch size.
+    pub fn visit_in(
+        self,
+        run: &Run,
+        out: &Outcome,
+        batch_rows: usize,
+        mut visit: impl FnMut(usize, GroupPoints),
+    ) {
+        use rayon::prelude::*;
+        let pr = &run.problem;
+        let nk = pr.n_kin();
+        let (prep0, prep1) = (
+            pr.model.prepare(&out.x0[..nk]),
+            pr.model.prepare(&out.x[..nk]),
+        );
+        let points = |prep: &crate::kinematics::Prepared,
+                      q: &crate::data::JointRows,
+                      g: &ResidualGroup|
+         -> Vec<[f64; 3]> {
+            let one = |&r: &usize| (r < q.len()).then(|| prep.pose(&q[r]).position.into());
+            if g.rows.len() > crate::problem::PARALLEL_ROWS {
+                // rows are independent: the same points for any thread count
+                g.rows.par_iter().filter_map(one).collect()
+            } else {
+                g.rows.iter().filter_map(one).collect()
+            }
+        };
+        let mut index = 0;
+        let mut groups = self.groups.into_iter().peekable();
+        while let Some(first) = groups.next() {
+            let k = first.0;
+            // this measurement's joint vectors as the kinematics sees them (borrowed without
+            // extensions)
+            let (q0, q1) = (pr.effective_q(k, &out.x0), pr.effective_q(k, &out.x));
+            let mut pending = Some(first);
+            while let Some(first) = pending.take() {
+                let mut rows = first.1.rows.len();
+                let mut batch = vec![first];
+                while rows < batch_rows
+                    && let Some(g) = groups.next_if(|(kk, _)| *kk == k)
+                {
+                    rows += g.1.rows.len();
+                    batch.push(g);
+                }
+                let done: Vec<GroupPoints> = batch
+                    .into_par_iter()
+                    .map(|(k, group)| GroupPoints {
+                        before: points(&prep0, &q0, &group),
+                        after: points(&prep1, &q1, &group),
+                        k,
+                        group,
+                    })
+                    .collect();
+                for gp in done {
+                    visit(index, gp);
+                    index += 1;
+                }
+                pending = groups.next_if(|(kk, _)| *kk == k);
+            }
+        }
+    }
+}
+
+/// What the report keeps of the point groups ([`summarize`]): a few numbers per series, the
+/// rows only while there are at most [`ROWS_INLINE`].
+#[derive(Debug, Clone, Default)]
+pub struct PointSummary {
+    /// Per-series statistics.
+    pub series: Vec<SeriesStats>,
+    /// Point rows of the run.
+    pub rows_total: usize,
+    /// Every point row, when there are at most [`ROWS_INLINE`] (else empty).
+    pub rows: Vec<RowInfo>,
+}
+
+impl PointSummary {
+    /// Add one point group (in order).
+    fn add(&mut self, run: &Run, gp: &GroupPoints, inline: bool) {
+        let inst = &run.problem.instances[gp.k];
+        let ma = mean(&gp.after);
+        self.series.push(SeriesStats {
+            measurement: inst.name.clone(),
+            series: gp.group.name.clone(),
+            poses: gp.group.rows.len(),
+            rms_before: rms_from_mean(&gp.before),
+            rms_after: rms_from_mean(&gp.after),
+            max_after: gp.after.iter().map(|p| dist(p, &ma)).fold(0.0, f64::max),
+            mean_after: ma,
+        });
+        self.rows_total += gp.group.rows.len();
+        if inline {
+            for &r in &gp.group.rows {
+                self.rows.push(RowInfo {
+                    measurement: inst.name.clone(),
+                    row: r,
+                    series: gp.group.name.clone(),
+                    origin: inst.origin.get(r).map(|o| o.to_string()).unwrap_or_default(),
+                });
+            }
+        }
+    }
+}
+
+/// The [`PointSummary`] of a run, one pass over its point groups ([`PointGroups::visit`]).
+pub fn summarize(run: &Run, out: &Outcome) -> PointSummary {
+    let groups = PointGroups::new(run);
+    let inline = groups.rows_total() <= ROWS_INLINE;
+    let mut sum = PointSummary::default();
+    groups.visit(run, out, |_, gp| sum.add(run, &gp, inline));
+    sum
+}
+
+/// The [`PointSummary`] from tool points held at once ([`group_points`]).
+pub fn summarize_points(run: &Run, points: &[GroupPoints]) -> PointSummary {
+    let total: usize = points.iter().map(|gp| gp.group.rows.len()).sum();
+    let mut sum = PointSummary::default();
+    for gp in points {
+        sum.add(run, gp, total <= ROWS_INLINE);
+    }
+    sum
+}
+
 /// RMS distance (m) of points from their mean.
 fn rms_from_mean(pts: &[[f64; 3]]) -> f64 {
     if pts.is_empty() {
@@ -324,11 +493,11 @@ pub fn model_nominals(run: &Run) -> Vec<f64> {
 
 /// Build the report of a solved run.
 pub fn build(run: &Run, out: &Outcome) -> Report {
-    build_with(run, out, &group_points(run, out))
+    build_with(run, out, summarize(run, out))
 }
 
-/// Build the report of a solved run from its tool points ([`group_points`]).
-pub fn build_with(run: &Run, out: &Outcome, points: &[GroupPoints]) -> Report {
+/// Build the report of a solved run from the summary of its tool points ([`summarize`]).
+pub fn build_with(run: &Run, out: &Outcome, points: PointSummary) -> Report {
     let p = &run.problem.params.params;
     let nominals = model_nominals(run);
     let parameters = p
@@ -368,21 +537,6 @@ pub fn build_with(run: &Run, out: &Outcome, points: &[GroupPoints]) -> Report {
                 reason,
                 prior,
                 data_share,
-            }
-        })
-        .collect();
-    let series = points
-        .iter()
-        .map(|gp| {
-            let ma = mean(&gp.after);
-            SeriesStats {
-                measurement: run.problem.instances[gp.k].name.clone(),
-                series: gp.group.name.clone(),
-                poses: gp.group.rows.len(),
-                rms_before: rms_from_mean(&gp.before),
-                rms_after: rms_from_mean(&gp.after),
-                max_after: gp.after.iter().map(|p| dist(p, &ma)).fold(0.0, f64::max),
-                mean_after: ma,
             }
         })
         .collect();
@@ -467,7 +621,7 @@ pub fn build_with(run: &Run, out: &Outcome, points: &[GroupPoints]) -> Report {
             .collect(),
         refusal: out.refusal.clone(),
         parameters,
-        series,
+        series: points.series,
         scalars,
         correlations: out
             .correlations
@@ -476,23 +630,8 @@ pub fn build_with(run: &Run, out: &Outcome, points: &[GroupPoints]) -> Report {
             .collect(),
         condition_number: out.condition,
         notes,
-        rows_total: points.iter().map(|gp| gp.group.rows.len()).sum(),
-        rows: {
-            let total: usize = points.iter().map(|gp| gp.group.rows.len()).sum();
-            let mut rows = Vec::new();
-            for gp in points.iter().filter(|_| total <= ROWS_INLINE) {
-                let inst = &run.problem.instances[gp.k];
-                for &r in &gp.group.rows {
-                    rows.push(RowInfo {
-                        measurement: inst.name.clone(),
-                        row: r,
-                        series: gp.group.name.clone(),
-                        origin: inst.origin.get(r).map(|o| o.to_string()).unwrap_or_default(),
-                    });
-                }
-            }
-            rows
-        },
+        rows_total: points.rows_total,
+        rows: points.rows,
         evaluation,
         history: out
             .solution
@@ -808,8 +947,46 @@ pub const PLOT_SERIES: usize = 24;
 
 /// Render every output of a run (report, models, plots), tagged with `run_id`.
 pub fn render(run: &Run, out: &Outcome, run_id: &str) -> Result<Rendered, String> {
-    let points = group_points(run, out);
-    let mut report = build_with(run, out, &points);
+    // One pass over the point groups: the statistics, the pair samples and the residual plot
+    // take what they need from each group, then its points are dropped (only `result.mcap`
+    // keeps them, when asked for).
+    let want_mcap = run.config.raw.output.as_ref().is_some_and(|o| o.mcap);
+    let groups = PointGroups::new(run);
+    let n_groups = groups.len();
+    let inline = groups.rows_total() <= ROWS_INLINE;
+    let per_group = pair_sample_per_group(n_groups);
+    let mut summary = PointSummary::default();
+    let mut blocks: Vec<crate::plot::PairBlock> = Vec::new();
+    let mut residuals = crate::plot::ResidualsPlot::new(n_groups);
+    let mut mcap = want_mcap.then(Vec::new);
+    groups.visit(run, out, |i, gp| {
+        summary.add(run, &gp, inline);
+        let name = format!("{}/{}", run.problem.instances[gp.k].name, gp.group.name);
+        let (b, a, sampled) =
+            pair_distances_mm(&gp.before, &gp.after, per_group, 0x6b69_6e63 + i as u64);
+        let m = gp.before.len();
+        blocks.push(crate::plot::PairBlock {
+            name: name.clone(),
+            before_mm: b,
+            after_mm: a,
+            rms_before_mm: rms_pair_distance(&gp.before) * 1e3,
+            rms_after_mm: rms_pair_distance(&gp.after) * 1e3,
+            pairs: m * m.saturating_sub(1) / 2,
+            sampled,
+        });
+        let (mb, ma) = (mean(&gp.before), mean(&gp.after));
+        let db: Vec<f64> = gp.before.iter().map(|p| dist(p, &mb) * 1e3).collect();
+        let da: Vec<f64> = gp.after.iter().map(|p| dist(p, &ma) * 1e3).collect();
+        residuals.add(&name, &db, &da);
+        if let Some(series) = mcap.as_mut() {
+            series.push(crate::data::mcap::SeriesPoints {
+                name,
+                nominal: gp.before,
+                calibrated: gp.after,
+            });
+        }
+    });
+    let mut report = build_with(run, out, summary);
     report.run_id = run_id.to_string();
     let mut files: Vec<(String, Vec<u8>)> = Vec::new();
     let json = serde_json::to_string_pretty(&report).map_err(|e| e.to_string())?;
@@ -838,63 +1015,21 @@ pub fn render(run: &Run, out: &Outcome, run_id: &str) -> Result<Rendered, String
     {
         files.push(("extensions.yaml".into(), e.into_bytes()));
     }
-    let name_of =
-        |gp: &GroupPoints| format!("{}/{}", run.problem.instances[gp.k].name, gp.group.name);
-    if !points.is_empty() {
-        let per_group = pair_sample_per_group(points.len());
-        let blocks: Vec<crate::plot::PairBlock> = points
-            .iter()
-            .enumerate()
-            .map(|(i, gp)| {
-                let (b, a, sampled) =
-                    pair_distances_mm(&gp.before, &gp.after, per_group, 0x6b69_6e63 + i as u64);
-                let m = gp.before.len();
-                crate::plot::PairBlock {
-                    name: name_of(gp),
-                    before_mm: b,
-                    after_mm: a,
-                    rms_before_mm: rms_pair_distance(&gp.before) * 1e3,
-                    rms_after_mm: rms_pair_distance(&gp.after) * 1e3,
-                    pairs: m * m.saturating_sub(1) / 2,
-                    sampled,
-                }
-            })
-            .collect();
+    if n_groups > 0 {
         let svg = crate::plot::distances_svg(
             "Distances between the computed tool points of each pair (seed Fig. 4)",
             &blocks,
         )
         .map_err(|e| e.to_string())?;
         files.push(("distances.svg".into(), tag_svg(svg, run_id)));
-        let per: Vec<(String, Vec<f64>, Vec<f64>)> = points
-            .iter()
-            .map(|gp| {
-                let (mb, ma) = (mean(&gp.before), mean(&gp.after));
-                (
-                    name_of(gp),
-                    gp.before.iter().map(|p| dist(p, &mb) * 1e3).collect(),
-                    gp.after.iter().map(|p| dist(p, &ma) * 1e3).collect(),
-                )
-            })
-            .collect();
-        let svg = crate::plot::residuals_svg("Distance of each pose from its series mean", &per)
+        let svg = residuals
+            .finish("Distance of each pose from its series mean")
             .map_err(|e| e.to_string())?;
         files.push(("residuals.svg".into(), tag_svg(svg, run_id)));
     }
     for (name, svg) in scalar_plots(&report)? {
         files.push((name, tag_svg(svg, run_id)));
     }
-    let want_mcap = run.config.raw.output.as_ref().is_some_and(|o| o.mcap);
-    let mcap = want_mcap.then(|| {
-        points
-            .iter()
-            .map(|gp| crate::data::mcap::SeriesPoints {
-                name: name_of(gp),
-                nominal: gp.before.clone(),
-                calibrated: gp.after.clone(),
-            })
-            .collect()
-    });
     Ok(Rendered {
         report,
         files,

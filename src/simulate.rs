@@ -391,24 +391,37 @@ pub fn generate_poses(
     Ok((series, centres.iter().map(|c| c.0).collect()))
 }
 
-/// CSV text of an experiment's data: `series` then the joint columns (rad).
+/// CSV text of an experiment's data: `series` then the joint columns (rad)
+/// ([`write_data_csv`] into memory).
 pub fn data_csv(exp: &Experiment) -> String {
-    let mut s = String::from("series");
+    let mut buf = Vec::new();
+    // writing into a Vec cannot fail, and the text is ASCII
+    let _ = write_data_csv(exp, &mut buf);
+    String::from_utf8_lossy(&buf).into_owned()
+}
+
+/// Write the CSV of an experiment's data ([`data_csv`]) to `w` row by row, without forming the
+/// text of every row first (10M rows are 1.2 GB of text).
+pub fn write_data_csv(exp: &Experiment, w: &mut dyn std::io::Write) -> std::io::Result<()> {
+    let mut line = String::from("series");
     for n in &exp.model.joint_names {
-        s.push(',');
-        s.push_str(n);
+        line.push(',');
+        line.push_str(n);
     }
-    s.push('\n');
+    line.push('\n');
+    w.write_all(line.as_bytes())?;
     for (i, rows) in exp.series.iter().enumerate() {
         for q in rows {
-            let _ = write!(s, "p{i}");
+            line.clear();
+            let _ = write!(line, "p{i}");
             for v in q {
-                let _ = write!(s, ",{v}");
+                let _ = write!(line, ",{v}");
             }
-            s.push('\n');
+            line.push('\n');
+            w.write_all(line.as_bytes())?;
         }
     }
-    s
+    Ok(())
 }
 
 /// The true parameters as JSON.

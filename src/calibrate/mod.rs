@@ -7,7 +7,6 @@ use crate::identify::{self, Identifiability, Verdict};
 use crate::kinematics::{ErrorModel, KinematicModel};
 use crate::model::{DhModel, ModelError, urdf::UrdfSource};
 use crate::params::{ParamSet, Status};
-use crate::pivot::pivot_calibration;
 use crate::problem::{Instance, Problem};
 use crate::solver::{self, LeastSquares, Solution, lm, robust, trust_region};
 use kincal_plugin_sdk::{MeasurementFactory, Table};
@@ -277,13 +276,14 @@ pub fn prepare_config(cfg: Config, out_override: Option<&Path>) -> Result<Run, R
         for (m, inst) in
             (loaded.iter().zip(&instances)).filter(|(m, _)| m.type_name == "probe-point")
         {
-            // the series in parallel, in order (rows are independent: same bits)
+            // the series in parallel, in order (rows are independent: same bits), each one's
+            // flange poses dropped once its estimate is made (eqs. 13-15)
             let groups = m.data.table.groups();
-            series.par_extend(
-                (groups.par_iter()).map(|(_, rows)| flange_poses(&model, &p, &inst.q.select(rows))),
-            );
+            series.par_extend((groups.par_iter()).map(|(_, rows)| {
+                crate::pivot::pivot_series(&flange_poses(&model, &p, &inst.q.select(rows)))
+            }));
         }
-        let pivot = pivot_calibration(&series).map_err(|e| {
+        let pivot = crate::pivot::pivot_combine(series).map_err(|e| {
             RunError::Other(format!("{}: tool.init: pivot: {e}", cfg.file.display()))
         })?;
         match implausible_pivot(&pivot) {
