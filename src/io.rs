@@ -156,7 +156,10 @@ mod tests {
             Err(std::io::Error::other("the data ran out"))
         })
         .unwrap_err();
-        assert!(e.to_string().contains("big.csv") && e.to_string().contains("ran out"), "{e}");
+        assert!(
+            e.to_string().contains("big.csv") && e.to_string().contains("ran out"),
+            "{e}"
+        );
         assert_eq!(std::fs::read_to_string(&p).unwrap(), text);
         assert_eq!(entries(dir.path()), vec!["big.csv"]);
     }

@@ -116,7 +116,10 @@ mod tests {
                         )
                         .into_inner();
                         // a different small tip error per series, so the mean is not trivial
-                        (r, point - r * (tcp + Vector3::new(1e-4 * s as f64, 0.0, 0.0)))
+                        (
+                            r,
+                            point - r * (tcp + Vector3::new(1e-4 * s as f64, 0.0, 0.0)),
+                        )
                     })
                     .collect()
             })

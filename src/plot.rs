@@ -728,10 +728,7 @@ impl ResidualsPlot {
         if self.added != self.count {
             return Err(PlotError::Drawing {
                 title: title.to_string(),
-                message: format!(
-                    "{} series announced, {} added",
-                    self.count, self.added
-                ),
+                message: format!("{} series announced, {} added", self.count, self.added),
             });
         }
         let n = self.count;
@@ -943,7 +940,7 @@ mod tests {
     use super::*;
 
     /// The implementation before [`ResidualsPlot`] (all series at once), the reference of
-        /// the streamed plot. Residuals per series: for every series `(name, before_mm, after_mm)` one group on the x axis,
+    /// the streamed plot. Residuals per series: for every series `(name, before_mm, after_mm)` one group on the x axis,
     /// holding the residual of each pose (distance of its tool point from the series mean, mm) with
     /// the nominal model (grey, left half) and the calibrated one (blue, right half), and a bar at
     /// each series' RMS (the figure the terminal prints). A series with more poses than its share

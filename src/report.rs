@@ -377,7 +377,11 @@ impl PointSummary {
                     measurement: inst.name.clone(),
                     row: r,
                     series: gp.group.name.clone(),
-                    origin: inst.origin.get(r).map(|o| o.to_string()).unwrap_or_default(),
+                    origin: inst
+                        .origin
+                        .get(r)
+                        .map(|o| o.to_string())
+                        .unwrap_or_default(),
                 });
             }
         }

@@ -115,7 +115,10 @@ fn streamed_groups_render_exactly_what_the_held_points_render() {
         &blocks,
     )
     .unwrap();
-    assert_eq!(file("distances.svg"), format!("<!-- kincal run id -->\n{want}"));
+    assert_eq!(
+        file("distances.svg"),
+        format!("<!-- kincal run id -->\n{want}")
+    );
     let per: Vec<(String, Vec<f64>, Vec<f64>)> = (held.iter())
         .map(|gp| {
             let (mb, ma) = (mean(&gp.before), mean(&gp.after));
@@ -128,7 +131,10 @@ fn streamed_groups_render_exactly_what_the_held_points_render() {
         .collect();
     let want =
         kincal::plot::residuals_svg("Distance of each pose from its series mean", &per).unwrap();
-    assert_eq!(file("residuals.svg"), format!("<!-- kincal run id -->\n{want}"));
+    assert_eq!(
+        file("residuals.svg"),
+        format!("<!-- kincal run id -->\n{want}")
+    );
 }
 
 /// `kincal simulate` streams the data file row by row: the file is the text of every row, as
@@ -152,13 +158,20 @@ fn simulate_writes_every_row_of_the_experiment() {
         .arg(dir.path().join("sim"))
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(json["rows"], 120);
     let files: Vec<String> = (json["files"].as_array().unwrap().iter())
         .map(|f| f.as_str().unwrap().to_string())
         .collect();
-    assert!(files.iter().any(|f| f.ends_with("data/probe.csv")), "{files:?}");
+    assert!(
+        files.iter().any(|f| f.ends_with("data/probe.csv")),
+        "{files:?}"
+    );
     let spec: kincal::simulate::Spec = serde_yaml::from_str(&text).unwrap();
     let exp = kincal::simulate::generate(&spec, dir.path()).unwrap();
     let mut want = format!("series,{}\n", exp.model.joint_names.join(","));
