@@ -6,19 +6,20 @@
 
 use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
 
+/// One series' pivot estimate: its TCP in the flange frame and its fixed point in the base frame.
+pub type SeriesPivot = (Vector3<f64>, Vector3<f64>);
+
 /// Result of a pivot calibration.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Pivot {
     /// TCP in the flange frame (mean over series, eq. 16).
     pub tcp: Vector3<f64>,
     /// Per series: its own TCP estimate and fixed point, in the base frame.
-    pub series: Vec<(Vector3<f64>, Vector3<f64>)>,
+    pub series: Vec<SeriesPivot>,
 }
 
 /// Solve eqs. (13)-(15) for one series of flange poses `(R_f, X_f)`.
-pub fn pivot_series(
-    poses: &[(Matrix3<f64>, Vector3<f64>)],
-) -> Result<(Vector3<f64>, Vector3<f64>), String> {
+pub fn pivot_series(poses: &[(Matrix3<f64>, Vector3<f64>)]) -> Result<SeriesPivot, String> {
     let m = poses.len();
     if m < 2 {
         return Err(format!("pivot calibration needs at least 2 poses, got {m}"));
@@ -73,9 +74,7 @@ pub fn pivot_calibration(series: &[Vec<(Matrix3<f64>, Vector3<f64>)>]) -> Result
 /// Eq. (16) from the per-series results of [`pivot_series`] (in series order): the mean TCP,
 /// or the first series' error. With [`pivot_series`] of each series this is
 /// [`pivot_calibration`], without holding the flange poses of every series at once.
-pub fn pivot_combine(
-    estimates: Vec<Result<(Vector3<f64>, Vector3<f64>), String>>,
-) -> Result<Pivot, String> {
+pub fn pivot_combine(estimates: Vec<Result<SeriesPivot, String>>) -> Result<Pivot, String> {
     if estimates.is_empty() {
         return Err("pivot calibration needs at least one probe-point series".into());
     }

@@ -234,7 +234,7 @@ pub fn group_points(run: &Run, out: &Outcome) -> Vec<GroupPoints> {
     res
 }
 
-/// Consecutive point groups evaluated together (in parallel) by [`for_each_group_points`]:
+/// Consecutive point groups evaluated together (in parallel) by [`PointGroups::visit`]:
 /// groups are taken until they hold this many rows, so the points alive at once are bounded
 /// (48 bytes a row) whatever the size of the run.
 pub const GROUP_BATCH_ROWS: usize = 1 << 18;
