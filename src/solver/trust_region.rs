@@ -556,11 +556,14 @@ pub fn solve_with(
                     residuals: r,
                     jacobian: j,
                     gram: None,
+                    start_gram: None,
                     evaluations,
                     qr_steps: 0,
                 };
             }
         };
+    // (J^T J at `x0` only if clamping into the bounds left the start where it was)
+    let start_gram = (streamed && x.iter().zip(x0).all(|(a, b)| a == b)).then(|| jtj.clone());
     let initial_cost = problem.cost(&r);
     let mut cost = initial_cost;
     let mut scale = norms;
@@ -793,6 +796,7 @@ pub fn solve_with(
         residuals: r,
         jacobian: j,
         gram: streamed.then_some(jtj),
+        start_gram,
         evaluations,
         qr_steps,
     }
