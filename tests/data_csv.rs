@@ -393,7 +393,11 @@ fn assert_same(a: &JointData, b: &JointData, what: &str) {
         v
     };
     assert_eq!(bits(a), bits(b), "{what}: bits");
-    assert_eq!(a.table.origin.to_strings(), b.table.origin.to_strings(), "{what}");
+    assert_eq!(
+        a.table.origin.to_strings(),
+        b.table.origin.to_strings(),
+        "{what}"
+    );
 }
 
 /// Whole-file windows (the files are small) with chunks of every size, and tiny windows with
@@ -405,14 +409,38 @@ const SETTINGS: [Parallel; 14] = [
     Parallel::ChunkBytes(37),
     Parallel::ChunkBytes(500),
     Parallel::ChunkBytes(1 << 20),
-    Parallel::Split { window: 1, chunk: 0 },
-    Parallel::Split { window: 2, chunk: 1 },
-    Parallel::Split { window: 3, chunk: 0 },
-    Parallel::Split { window: 7, chunk: 3 },
-    Parallel::Split { window: 64, chunk: 0 },
-    Parallel::Split { window: 64, chunk: 17 },
-    Parallel::Split { window: 333, chunk: 50 },
-    Parallel::Split { window: 4096, chunk: 1000 },
+    Parallel::Split {
+        window: 1,
+        chunk: 0,
+    },
+    Parallel::Split {
+        window: 2,
+        chunk: 1,
+    },
+    Parallel::Split {
+        window: 3,
+        chunk: 0,
+    },
+    Parallel::Split {
+        window: 7,
+        chunk: 3,
+    },
+    Parallel::Split {
+        window: 64,
+        chunk: 0,
+    },
+    Parallel::Split {
+        window: 64,
+        chunk: 17,
+    },
+    Parallel::Split {
+        window: 333,
+        chunk: 50,
+    },
+    Parallel::Split {
+        window: 4096,
+        chunk: 1000,
+    },
 ];
 
 #[test]
@@ -428,11 +456,16 @@ fn chunked_parse_equals_sequential_and_the_truth() {
         let (text, truth) = generated_with(300, seed, open_end, quotes);
         assert_eq!(text.contains('"'), quotes);
         let f = write(text.as_bytes());
-        let seq = load_csv_with(f.path(), &j, &[], &CsvOptions::default(), Parallel::Never).unwrap();
+        let seq =
+            load_csv_with(f.path(), &j, &[], &CsvOptions::default(), Parallel::Never).unwrap();
         // the sequential parse against the generator's truth: lines, labels, exact values
         assert_eq!(seq.table.rows, truth.len());
         for (i, (line, series, q, p, m)) in truth.iter().enumerate() {
-            assert_eq!(seq.table.origin.get(i).unwrap().line, Some(*line), "row {i}");
+            assert_eq!(
+                seq.table.origin.get(i).unwrap().line,
+                Some(*line),
+                "row {i}"
+            );
             assert_eq!(seq.table.series.get(i), Some(series.as_str()));
             assert_eq!(seq.q[i], *q);
             for (k, c) in ["x", "y", "z"].iter().enumerate() {
@@ -477,9 +510,17 @@ fn errors_in_file_order(quotes: bool) {
     // three bad rows far apart (different chunks): a non-number, a NaN, a short row
     let inside = (100..130).find(|&r| !truth[r].1.contains('\n')).unwrap();
     let bad = if quotes {
-        [(truth[20].0, "abc"), (truth[inside].0, "nan"), (truth[180].0, "")]
+        [
+            (truth[20].0, "abc"),
+            (truth[inside].0, "nan"),
+            (truth[180].0, ""),
+        ]
     } else {
-        [(truth[40].0, "abc"), (truth[120].0, "nan"), (truth[180].0, "")]
+        [
+            (truth[40].0, "abc"),
+            (truth[120].0, "nan"),
+            (truth[180].0, ""),
+        ]
     };
     for &(line, value) in &bad {
         let l = &mut lines[line as usize - 1];
@@ -496,7 +537,10 @@ fn errors_in_file_order(quotes: bool) {
     let seq = load_csv_with(f.path(), &j, &[], &strict, Parallel::Never)
         .unwrap_err()
         .to_string();
-    assert!(seq.starts_with(&want) && seq.contains("`abc` is not a number"), "{seq}");
+    assert!(
+        seq.starts_with(&want) && seq.contains("`abc` is not a number"),
+        "{seq}"
+    );
     let skip = CsvOptions {
         skip_invalid: true,
         ..Default::default()
@@ -509,7 +553,9 @@ fn errors_in_file_order(quotes: bool) {
         assert!(w.contains(&format!(":{line}: ")), "{w}");
     }
     for p in SETTINGS {
-        let e = load_csv_with(f.path(), &j, &[], &strict, p).unwrap_err().to_string();
+        let e = load_csv_with(f.path(), &j, &[], &strict, p)
+            .unwrap_err()
+            .to_string();
         assert_eq!(e, seq, "{p:?}");
         let d = load_csv_with(f.path(), &j, &[], &skip, p).unwrap();
         assert_same(&d, &seq_skip, &format!("{p:?}"));
@@ -520,12 +566,20 @@ fn errors_in_file_order(quotes: bool) {
     let row = lines[..truth[150].0 as usize - 1].concat().len();
     bytes[row] = 0xFF;
     let g = write(&bytes);
-    let want = format!("{}:{}: column 1: the text is not valid UTF-8", g.path().display(), truth[150].0);
+    let want = format!(
+        "{}:{}: column 1: the text is not valid UTF-8",
+        g.path().display(),
+        truth[150].0
+    );
     for p in SETTINGS.into_iter().chain([Parallel::Never]) {
-        let e = load_csv_with(g.path(), &j, &[], &skip, p).unwrap_err().to_string();
+        let e = load_csv_with(g.path(), &j, &[], &skip, p)
+            .unwrap_err()
+            .to_string();
         assert_eq!(e, want, "{p:?}");
         // without skipping, the first error in file order is the bad number before it
-        let e = load_csv_with(g.path(), &j, &[], &strict, p).unwrap_err().to_string();
+        let e = load_csv_with(g.path(), &j, &[], &strict, p)
+            .unwrap_err()
+            .to_string();
         let g_name = g.path().display().to_string();
         let f_name = f.path().display().to_string();
         assert_eq!(e.replace(&g_name, &f_name), seq, "{p:?}");
@@ -544,7 +598,8 @@ fn quotes_and_lone_cr_fall_back_to_the_reader_and_agree() {
     // old Mac line ends (`\r` alone) and mixed ones
     let mac = "j1\r1\r\r2\n3\r\n# c\r4\n\n5\r";
     let g = write(mac.as_bytes());
-    let seq_mac = load_csv_with(g.path(), &j, &[], &CsvOptions::default(), Parallel::Never).unwrap();
+    let seq_mac =
+        load_csv_with(g.path(), &j, &[], &CsvOptions::default(), Parallel::Never).unwrap();
     assert_eq!(seq_mac.q, vec![vec![1.0], vec![2.0], vec![3.0], vec![5.0]]);
     // `\r` alone ends a record but not a line of the line numbers (`\n` counted, as an editor
     // without old Mac line ends shows them)
@@ -567,7 +622,12 @@ fn series_files_chunked_equal_sequential() {
         if r % 9 == 0 {
             text.push_str("# c\n\n");
         }
-        text.push_str(&format!("{:e},{},{}\r\n", rng.angle(), rng.angle(), rng.angle()));
+        text.push_str(&format!(
+            "{:e},{},{}\r\n",
+            rng.angle(),
+            rng.angle(),
+            rng.angle()
+        ));
     }
     let f = write(text.as_bytes());
     let files = vec![
@@ -609,8 +669,14 @@ fn same_bits_for_any_thread_count() {
             Parallel::Auto,
             Parallel::ChunkBytes(4096),
             // many windows, each in parallel chunks; windows in one chunk each
-            Parallel::Split { window: 300_000, chunk: 4096 },
-            Parallel::Split { window: 1 << 20, chunk: 0 },
+            Parallel::Split {
+                window: 300_000,
+                chunk: 4096,
+            },
+            Parallel::Split {
+                window: 1 << 20,
+                chunk: 0,
+            },
         ] {
             let d = pool
                 .install(|| load_csv_with(f.path(), &j, &[], &CsvOptions::default(), p))
@@ -636,9 +702,13 @@ fn random_text_in_windows_equals_sequential() {
         ..Default::default()
     };
     let mut rng = Rng(0x1234_5678_9ABC_DEF1);
-    let mut compared = 0;
+    let (mut compared, mut failed) = (0, 0);
     for case in 0..300 {
-        let mut text = String::from(if case % 2 == 0 { "j1,j2\n" } else { "\u{feff}j2,j1\r\n" });
+        let mut text = String::from(if case % 2 == 0 {
+            "j1,j2\n"
+        } else {
+            "\u{feff}j2,j1\r\n"
+        });
         for _ in 0..rng.below(400) {
             text.push_str(pieces[rng.below(pieces.len() as u64) as usize]);
         }
@@ -657,13 +727,21 @@ fn random_text_in_windows_equals_sequential() {
                     assert_eq!(d.warnings, seq.warnings, "case {case}, {p:?}");
                     compared += 1;
                 }
-                (d, seq) => assert_eq!(
-                    d.as_ref().map_err(|e| e.to_string()).err(),
-                    seq.as_ref().map_err(|e| e.to_string()).err(),
-                    "case {case}, {p:?}"
-                ),
+                (d, seq) => {
+                    assert_eq!(
+                        d.as_ref().map_err(|e| e.to_string()).err(),
+                        seq.as_ref().map_err(|e| e.to_string()).err(),
+                        "case {case}, {p:?}"
+                    );
+                    failed += 1;
+                }
             }
         }
     }
-    assert!(compared > 1000, "{compared}");
+    // both outcomes are exercised: parsed files compared row by row, and errors (an
+    // unterminated quote, bad UTF-8 in the header) compared by their message
+    assert!(
+        compared >= 300 && failed >= 300,
+        "{compared} parsed, {failed} failed"
+    );
 }

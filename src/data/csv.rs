@@ -936,10 +936,9 @@ impl Rows<'_> {
                 }
                 _ => {
                     let mut part = Part::default();
-                    let end =
-                        scan_csv(rest, src.line, &self.ctx.file, complete, |line, rec| {
-                            self.visit(&mut part, &mut q, line, rec)
-                        })?;
+                    let end = scan_csv(rest, src.line, &self.ctx.file, complete, |line, rec| {
+                        self.visit(&mut part, &mut q, line, rec)
+                    })?;
                     all.append(part);
                     end
                 }
@@ -982,7 +981,9 @@ impl Rows<'_> {
             }
         }
         if self.layout.payload.is_some() {
-            data.table.columns.insert("payload".to_string(), part.payload);
+            data.table
+                .columns
+                .insert("payload".to_string(), part.payload);
         }
         Ok(())
     }
@@ -1057,39 +1058,35 @@ impl Source {
         self.line = line;
     }
 
-    /// Drop the parsed bytes and read up to a window more.
+    /// Drop the parsed bytes and read up to a window more, or as many bytes as are left
+    /// unparsed if that is more: a record longer than a window doubles what is held on every
+    /// round instead of being rescanned a window at a time (linear, not quadratic, in its length).
     fn more(&mut self) -> Result<(), DataError> {
         self.buf.drain(..self.at);
         self.at = 0;
-        self.read(self.window)
+        self.read(self.window.max(self.buf.len()))
     }
 
-    /// Read up to `n` more bytes (fewer only at the end of the file, which sets `eof`).
+    /// Read up to `n` more bytes (fewer only at the end of the file, which sets `eof`). The
+    /// buffer grows with what is read, so a small file costs its size, not a window.
     fn read(&mut self, n: usize) -> Result<(), DataError> {
         use std::io::Read as _;
         if self.eof {
             return Ok(());
         }
-        let mut filled = self.buf.len();
-        self.buf.resize(filled + n, 0);
-        while filled < self.buf.len() {
-            match self.file.read(&mut self.buf[filled..]) {
-                Ok(0) => {
+        let want = u64::try_from(n).unwrap_or(u64::MAX);
+        match (&self.file).take(want).read_to_end(&mut self.buf) {
+            Ok(k) => {
+                if (k as u64) < want {
                     self.eof = true;
-                    break;
                 }
-                Ok(k) => filled += k,
-                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
-                Err(source) => {
-                    return Err(DataError::Io {
-                        file: self.name.clone(),
-                        source,
-                    });
-                }
+                Ok(())
             }
+            Err(source) => Err(DataError::Io {
+                file: self.name.clone(),
+                source,
+            }),
         }
-        self.buf.truncate(filled);
-        Ok(())
     }
 }
 
@@ -1750,8 +1747,22 @@ mod tests {
         }
         // pieces of lines: everything the splitter has to agree with the reader on
         let pieces: [&[u8]; 16] = [
-            b"1.5", b"-2e3", b"abc", b",", b",", b" ", b"\t", b"#", b"\n", b"\n", b"\r\n",
-            b"\xC3\xA9", b"\xC3", b"\xA9", b"\xFF", b"x y",
+            b"1.5",
+            b"-2e3",
+            b"abc",
+            b",",
+            b",",
+            b" ",
+            b"\t",
+            b"#",
+            b"\n",
+            b"\n",
+            b"\r\n",
+            b"\xC3\xA9",
+            b"\xC3",
+            b"\xA9",
+            b"\xFF",
+            b"x y",
         ];
         let mut s: u64 = 0x2545_F491_4F6C_DD1D;
         let mut checked = 0;
@@ -1786,7 +1797,12 @@ mod tests {
                     }
                 };
                 let mut joined = head;
-                joined.extend(visited(lines, &text[p..], usize::MAX).0.into_iter().map(shift));
+                joined.extend(
+                    visited(lines, &text[p..], usize::MAX)
+                        .0
+                        .into_iter()
+                        .map(shift),
+                );
                 assert_eq!(joined, b, "{:?}", String::from_utf8_lossy(&text));
                 checked += 1;
             }
@@ -1838,8 +1854,24 @@ mod tests {
         }
         // quotes (also doubled, also in comments), lone CR, CRLF: what only the reader parses
         let pieces: [&[u8]; 18] = [
-            b"1.5", b"-2e3", b"abc", b",", b",", b" ", b"#", b"\n", b"\n", b"\r\n", b"\r",
-            b"\"", b"\"", b"\"\"", b"\"a,\nb\"", b"\xC3\xA9", b"\xFF", b"# q\"\n",
+            b"1.5",
+            b"-2e3",
+            b"abc",
+            b",",
+            b",",
+            b" ",
+            b"#",
+            b"\n",
+            b"\n",
+            b"\r\n",
+            b"\r",
+            b"\"",
+            b"\"",
+            b"\"\"",
+            b"\"a,\nb\"",
+            b"\xC3\xA9",
+            b"\xFF",
+            b"# q\"\n",
         ];
         let mut s: u64 = 0x9E37_79B9_7F4A_7C15;
         for case in 0..20_000 {
