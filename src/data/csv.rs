@@ -1701,14 +1701,15 @@ mod tests {
         );
     }
 
+    /// A record visitor as the scanners take it.
+    type Visit<'v> = &'v mut dyn FnMut(u64, &Fields<'_>) -> Result<bool, DataError>;
+
+    /// A scanner under test ([`scan_lines`] or [`scan_csv`] on a complete text).
+    type Scanner = fn(&[u8], u64, &str, Visit<'_>) -> Result<(usize, u64), DataError>;
+
     /// Every record a scanner visits: line and fields, or the error, as text.
     fn visited(
-        scanner: fn(
-            &[u8],
-            u64,
-            &str,
-            &mut dyn FnMut(u64, &Fields<'_>) -> Result<bool, DataError>,
-        ) -> Result<(usize, u64), DataError>,
+        scanner: Scanner,
         bytes: &[u8],
         stop_after: usize,
     ) -> (Vec<String>, Option<(usize, u64)>) {
