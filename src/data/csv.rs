@@ -330,47 +330,248 @@ fn check_args(
     Ok(())
 }
 
-/// One record of a file: its line and its trimmed fields.
-struct Record {
-    line: u64,
-    /// The fields, concatenated (one allocation per record, not per field).
-    text: String,
-    /// End of each field in `text`.
-    ends: Vec<usize>,
+/// How [`load_csv_with`] and [`load_series_files_with`] spread a file over threads. Every
+/// setting gives the same result (the same `f64` bits, rows, labels, lines and warnings) and the
+/// same first error; only the time differs.
+///
+/// Every setting reads a file in windows of about [`WINDOW_BYTES`] (not the whole file at
+/// once): each window is parsed up to its last complete line (or record) and the rest carried
+/// into the next one, so the memory is a window plus the parsed rows, whatever the file's size.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Parallel {
+    /// The lines of a window of at least [`PARALLEL_MIN_BYTES`] without a quote character
+    /// (`"`) or a lone `\r` are cut at line ends into chunks of about [`CHUNK_BYTES`], parsed
+    /// in parallel (rayon, so `RAYON_NUM_THREADS` is honoured) and joined in file order; other
+    /// windows are parsed sequentially.
+    #[default]
+    Auto,
+    /// One sequential parse of each window.
+    Never,
+    /// Chunks of about this many bytes (each ends at a line end, so at least one line each)
+    /// whatever the window's size: for tests and benches. Still sequential for a window with a
+    /// quote character or a lone `\r`.
+    ChunkBytes(usize),
+    /// Windows of about `window` bytes (instead of [`WINDOW_BYTES`]) cut into chunks of about
+    /// `chunk` bytes (`0`: one chunk per window): for tests, which make both tiny so that every
+    /// kind of line lands on a window and a chunk boundary.
+    Split {
+        /// Bytes read per window (at least 1).
+        window: usize,
+        /// Bytes per chunk of a window (`0`: the whole window is one chunk).
+        chunk: usize,
+    },
 }
 
-impl Record {
-    fn len(&self) -> usize {
-        self.ends.len()
+impl Parallel {
+    /// The bytes read per window.
+    fn window(self) -> usize {
+        match self {
+            Parallel::Split { window, .. } => window.max(1),
+            _ => WINDOW_BYTES,
+        }
     }
-    fn field(&self, i: usize) -> &str {
-        let start = if i == 0 { 0 } else { self.ends[i - 1] };
-        &self.text[start..self.ends[i]]
+
+    /// The chunk size for a window of `len` bytes, or `None` for one chunk.
+    fn chunk(self, len: usize) -> Option<usize> {
+        match self {
+            Parallel::Never | Parallel::Split { chunk: 0, .. } => None,
+            Parallel::Auto if len < PARALLEL_MIN_BYTES => None,
+            Parallel::Auto => Some(CHUNK_BYTES),
+            Parallel::ChunkBytes(n) | Parallel::Split { chunk: n, .. } => Some(n.max(1)),
+        }
     }
 }
 
-/// Read the significant records of a file: comments (`#`, also indented) and blank lines are
-/// skipped, fields are trimmed.
-fn read_records(path: &Path, file: &str) -> Result<Vec<Record>, DataError> {
-    let bytes = std::fs::read(path).map_err(|source| DataError::Io {
-        file: file.to_string(),
-        source,
-    })?;
-    let bytes = bytes.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(&bytes);
-    let mut reader = ::csv::ReaderBuilder::new()
+/// Bytes read from a file at a time: the loaders hold about one window of text (plus the
+/// longest line or quoted record, if longer) besides the parsed rows.
+pub const WINDOW_BYTES: usize = 32 << 20;
+
+/// Windows of at least this many bytes are parsed in parallel by [`Parallel::Auto`] (about
+/// 35,000 rows of a six-joint probe file; below it the whole parse takes a few milliseconds).
+pub const PARALLEL_MIN_BYTES: usize = 4 << 20;
+
+/// The chunk size of [`Parallel::Auto`] (fixed, so the chunks do not depend on the thread count).
+pub const CHUNK_BYTES: usize = 1 << 20;
+
+/// The CSV reader of [`scan_csv`]: no header, any number of fields per record, `#` comments.
+/// Fields are trimmed by [`trimmed`], not by the reader (its trimming copies every record).
+fn reader(bytes: &[u8]) -> ::csv::Reader<&[u8]> {
+    ::csv::ReaderBuilder::new()
         .has_headers(false)
         .flexible(true)
         .comment(Some(b'#'))
-        .trim(::csv::Trim::All)
-        .from_reader(bytes);
-    let mut out = Vec::new();
-    let mut record = ::csv::ByteRecord::new();
+        .from_reader(bytes)
+}
+
+/// The trimmed fields of one significant record (valid UTF-8), borrowed from the scanner.
+struct Fields<'r> {
+    /// The record's text: the fields concatenated (CSV reader) or the line (fast splitter).
+    text: &'r str,
+    /// Byte range of each field in `text`, trimmed of ASCII whitespace (as the `csv` crate's
+    /// `Trim::All`).
+    ranges: &'r [(usize, usize)],
+}
+
+impl<'r> Fields<'r> {
+    fn len(&self) -> usize {
+        self.ranges.len()
+    }
+
+    /// Field `i` (empty past the end; the ranges are char boundaries, see [`significant`]).
+    fn get(&self, i: usize) -> &'r str {
+        self.ranges
+            .get(i)
+            .and_then(|&(a, b)| self.text.get(a..b))
+            .unwrap_or_default()
+    }
+}
+
+/// Trim `bytes[a..b]` of ASCII whitespace: the trimmed range.
+fn trimmed(bytes: &[u8], a: usize, b: usize) -> (usize, usize) {
+    let f = &bytes[a..b];
+    let lead = f.len() - f.trim_ascii_start().len();
+    let trail = f.len() - f.trim_ascii_end().len();
+    if lead == f.len() {
+        (a, a)
+    } else {
+        (a + lead, b - trail)
+    }
+}
+
+/// The checks of every record: `None` for a blank record (every field empty) or a comment
+/// (the first field starts with `#`), else the record as [`Fields`] after its UTF-8 check
+/// (a [`DataError::Format`] naming the line and the first bad column).
+fn significant<'r>(
+    bytes: &'r [u8],
+    ranges: &'r [(usize, usize)],
+    line: u64,
+    file: &str,
+) -> Result<Option<Fields<'r>>, DataError> {
+    if ranges.iter().all(|&(a, b)| a == b)
+        || ranges
+            .first()
+            .is_some_and(|&(a, b)| bytes[a..b].starts_with(b"#"))
+    {
+        return Ok(None);
+    }
+    let bad = |column: String| DataError::Format {
+        file: file.to_string(),
+        line,
+        column,
+        message: "the text is not valid UTF-8".into(),
+    };
+    if !bytes.is_ascii() {
+        // every field on its own: a character cut by a delimiter is an error too
+        for (i, &(a, b)) in ranges.iter().enumerate() {
+            if std::str::from_utf8(&bytes[a..b]).is_err() {
+                return Err(bad((i + 1).to_string()));
+            }
+        }
+    }
+    match std::str::from_utf8(bytes) {
+        Ok(text) => Ok(Some(Fields { text, ranges })),
+        Err(_) => Err(bad("-".into())),
+    }
+}
+
+// The scanners: visit the significant records of `bytes`, a part of `file` that starts at the
+// start of a record on line `line0`: comment lines (`#`, also indented) and blank lines are
+// skipped, every field of a visited record is valid UTF-8 (else a [`DataError::Format`] naming
+// the line and the column). `visit(line, fields)` returns `false` to stop. They return the byte
+// offset (in `bytes`) and the line just past the last record read.
+//
+// Text without a quote character whose every `\r` ends a line (`\r\n`) goes through a line
+// splitter, [`scan_lines`] (the records of the `csv` reader's grammar are then exactly the lines
+// cut at commas; `tests::fast_splitter_equals_csv_reader` checks it on random text), other text
+// through the `csv` reader, [`scan_csv`].
+
+/// True if `bytes` has no quote character and every `\r` is followed by `\n`.
+fn plain(bytes: &[u8]) -> bool {
+    memchr::memchr(b'"', bytes).is_none()
+        && memchr::memchr_iter(b'\r', bytes).all(|i| bytes.get(i + 1) == Some(&b'\n'))
+}
+
+/// The scanner of [`plain`] text: every line (cut at `\n`, without its `\r`) that is not empty and
+/// does not start with `#` is a record of the fields between its commas. One pass over the
+/// commas and line ends (`memchr2`).
+fn scan_lines(
+    bytes: &[u8],
+    line0: u64,
+    file: &str,
+    mut visit: impl FnMut(u64, &Fields<'_>) -> Result<bool, DataError>,
+) -> Result<(usize, u64), DataError> {
+    let mut ends: Vec<usize> = Vec::new();
+    let mut ranges: Vec<(usize, usize)> = Vec::new();
+    let mut start = 0;
+    let mut line = line0;
+    let mut record = |start: usize, end: usize, ends: &[usize], line: u64| {
+        // the line without its `\r`; the commas before `end` cut it into fields
+        let end = if end > start && bytes[end - 1] == b'\r' {
+            end - 1
+        } else {
+            end
+        };
+        let text = &bytes[start..end];
+        if text.is_empty() || text[0] == b'#' {
+            return Ok(true);
+        }
+        ranges.clear();
+        let mut a = 0;
+        for &c in ends {
+            ranges.push(trimmed(text, a, c - start));
+            a = c - start + 1;
+        }
+        ranges.push(trimmed(text, a, text.len()));
+        match significant(text, &ranges, line, file)? {
+            Some(fields) => visit(line, &fields),
+            None => Ok(true),
+        }
+    };
+    for i in memchr::memchr2_iter(b',', b'\n', bytes) {
+        if bytes[i] == b',' {
+            ends.push(i);
+            continue;
+        }
+        if !record(start, i, &ends, line)? {
+            return Ok((i + 1, line + 1));
+        }
+        ends.clear();
+        start = i + 1;
+        line += 1;
+    }
+    if start < bytes.len() && !record(start, bytes.len(), &ends, line)? {
+        return Ok((bytes.len(), line));
+    }
+    Ok((bytes.len(), line))
+}
+
+/// The scanner with the `csv` reader (quotes, lone `\r` line ends).
+///
+/// Unless `complete` (`bytes` runs to the end of the file), `bytes` is a window that may end
+/// inside a record or a comment: the scan stops before the last record (or the skipped lines
+/// after the last record) that reaches the window's end, and returns where that starts, so that
+/// the next window parses it whole. A record that ends before the window's end ended at a line
+/// end the reader has seen, so it is parsed as a reader of the whole file parses it.
+fn scan_csv(
+    bytes: &[u8],
+    line0: u64,
+    file: &str,
+    complete: bool,
+    mut visit: impl FnMut(u64, &Fields<'_>) -> Result<bool, DataError>,
+) -> Result<(usize, u64), DataError> {
+    let mut reader = reader(bytes);
+    let mut rec = ::csv::ByteRecord::new();
+    let mut ranges: Vec<(usize, usize)> = Vec::new();
+    // lines of the reader (counted from 1) to lines of the file
+    let shift = |l: u64| l.saturating_add(line0).saturating_sub(1);
+    let offset = |p: &::csv::Position| usize::try_from(p.byte()).unwrap_or(bytes.len());
     loop {
-        match reader.read_byte_record(&mut record) {
-            Ok(false) => break,
-            Ok(true) => {}
+        // where the previous record ended, before any skipped comment or blank lines
+        let before = reader.position().clone();
+        let more = match reader.read_byte_record(&mut rec) {
+            Ok(more) => more,
             Err(e) => {
-                let line = e.position().map(|p| p.line()).unwrap_or(0);
+                let line = e.position().map(|p| shift(p.line())).unwrap_or(0);
                 return Err(DataError::Format {
                     file: file.to_string(),
                     line,
@@ -378,73 +579,71 @@ fn read_records(path: &Path, file: &str) -> Result<Vec<Record>, DataError> {
                     message: e.to_string(),
                 });
             }
+        };
+        if !complete && (!more || offset(reader.position()) >= bytes.len()) {
+            // the record or the skipped lines may go on in the next window
+            return Ok((offset(&before), shift(before.line())));
         }
-        // The reader's position is where the previous record ended, before any skipped comment
-        // or blank lines: move on to the line where this record starts.
-        let line = record
-            .position()
-            .map(|p| start_line(bytes, p.byte(), p.line()))
-            .unwrap_or(0);
-        if record.iter().all(|f| f.is_empty()) || record.get(0).is_some_and(|f| f.starts_with(b"#"))
+        if !more {
+            break;
+        }
+        // Move on from where the previous record ended to the line where this record starts.
+        let line = shift(start_line(bytes, before.byte(), before.line()));
+        let text = rec.as_slice();
+        ranges.clear();
+        ranges.extend(
+            (0..rec.len())
+                .filter_map(|i| rec.range(i))
+                .map(|r| trimmed(text, r.start, r.end)),
+        );
+        if let Some(fields) = significant(text, &ranges, line, file)?
+            && !visit(line, &fields)?
         {
-            continue;
+            break;
         }
-        let mut text = String::with_capacity(record.as_slice().len());
-        let mut ends = Vec::with_capacity(record.len());
-        for (i, f) in record.iter().enumerate() {
-            match std::str::from_utf8(f) {
-                Ok(s) => {
-                    text.push_str(s);
-                    ends.push(text.len());
-                }
-                Err(_) => {
-                    return Err(DataError::Format {
-                        file: file.to_string(),
-                        line,
-                        column: (i + 1).to_string(),
-                        message: "the text is not valid UTF-8".into(),
-                    });
-                }
-            }
-        }
-        out.push(Record { line, text, ends });
     }
-    Ok(out)
+    let p = reader.position();
+    Ok((offset(p), shift(p.line())))
 }
 
 /// The line at which a record starts, given where the previous one ended: skip the empty lines
-/// and `#` comment lines the CSV reader skips.
+/// (`\n`, `\r\n`, a lone `\r`, which ends a record but not a line) and the `#` comment lines
+/// (to their `\n`) the CSV reader skips. It reads no byte past the record's start (which is
+/// none of `\n`, `\r`, `#`), so a window holding the record gives the line the whole file does.
 fn start_line(bytes: &[u8], byte: u64, mut line: u64) -> u64 {
     let mut at = usize::try_from(byte).unwrap_or(usize::MAX);
     while let Some(&first) = bytes.get(at) {
-        if !matches!(first, b'\n' | b'\r' | b'#') {
-            break;
-        }
-        match bytes[at..].iter().position(|&b| b == b'\n') {
-            Some(i) => {
-                at += i + 1;
+        match first {
+            b'\n' => {
+                at += 1;
                 line += 1;
             }
-            None => break,
+            b'\r' => at += 1,
+            b'#' => match memchr::memchr(b'\n', &bytes[at..]) {
+                Some(i) => {
+                    at += i + 1;
+                    line += 1;
+                }
+                None => break,
+            },
+            _ => break,
         }
     }
     line
 }
 
-/// A parsed row.
-struct Row {
-    q: Vec<f64>,
-    series: Option<String>,
-    xyz: Option<[f64; 3]>,
-    payload: Option<f64>,
-}
-
-fn number(ctx: &Ctx<'_>, rec: &Record, layout: &Layout, col: usize) -> Result<f64, DataError> {
-    let text = rec.field(col);
+fn number(
+    ctx: &Ctx<'_>,
+    rec: &Fields<'_>,
+    line: u64,
+    layout: &Layout,
+    col: usize,
+) -> Result<f64, DataError> {
+    let text = rec.get(col);
     let err_ctx = || {
         (
             ctx.file.clone(),
-            rec.line,
+            line,
             layout.names[col].clone(),
             crate::input::shorten(text),
         )
@@ -478,18 +677,77 @@ fn fmt_num(v: f64) -> String {
     if s == "-0" { "0".into() } else { s.to_string() }
 }
 
-fn parse_row(ctx: &Ctx<'_>, rec: &Record, layout: &Layout) -> Result<Row, DataError> {
+/// The values of a row besides its joints (the joints go to the caller's buffer).
+struct Extra<'r> {
+    series: Option<&'r str>,
+    xyz: Option<[f64; 3]>,
+    payload: Option<f64>,
+}
+
+/// Parse one record into `q` (its joint values, SI, model order, appended; nothing appended on
+/// an error) and its other values.
+fn parse_row<'r>(
+    ctx: &Ctx<'_>,
+    rec: &Fields<'r>,
+    line: u64,
+    layout: &Layout,
+    q: &mut Vec<f64>,
+) -> Result<Extra<'r>, DataError> {
     if rec.len() != layout.width {
         return Err(DataError::ColumnCount {
             file: ctx.file.clone(),
-            line: rec.line,
+            line,
             expected: layout.width,
             got: rec.len(),
         });
     }
-    let mut q = Vec::with_capacity(layout.joints.len());
+    let start = q.len();
+    let row = parse_joints(ctx, rec, line, layout, q).and_then(|()| {
+        let series = match layout.series {
+            Some(col) if rec.get(col).is_empty() => {
+                return Err(DataError::EmptySeries {
+                    file: ctx.file.clone(),
+                    line,
+                });
+            }
+            Some(col) => Some(rec.get(col)),
+            None => None,
+        };
+        let xyz = match layout.xyz {
+            Some(cols) => {
+                let mut p = [0.0; 3];
+                for (k, &c) in cols.iter().enumerate() {
+                    p[k] = number(ctx, rec, line, layout, c)? * ctx.opts.length_unit;
+                }
+                Some(p)
+            }
+            None => None,
+        };
+        let payload = layout
+            .payload
+            .map(|c| number(ctx, rec, line, layout, c))
+            .transpose()?;
+        Ok(Extra {
+            series,
+            xyz,
+            payload,
+        })
+    });
+    if row.is_err() {
+        q.truncate(start);
+    }
+    row
+}
+
+fn parse_joints(
+    ctx: &Ctx<'_>,
+    rec: &Fields<'_>,
+    line: u64,
+    layout: &Layout,
+    q: &mut Vec<f64>,
+) -> Result<(), DataError> {
     for (j, &col) in layout.joints.iter().enumerate() {
-        let raw = number(ctx, rec, layout, col)?;
+        let raw = number(ctx, rec, line, layout, col)?;
         let scale = ctx.joint_scale(j);
         let v = raw * scale;
         if let Some(&(lo, hi)) = ctx.limits.get(j) {
@@ -502,7 +760,7 @@ fn parse_row(ctx: &Ctx<'_>, rec: &Record, layout: &Layout) -> Result<Row, DataEr
             if let Some((upper, limit)) = out {
                 return Err(DataError::OutOfLimits {
                     file: ctx.file.clone(),
-                    line: rec.line,
+                    line,
                     column: layout.names[col].clone(),
                     joint: ctx.joint_names[j].clone(),
                     value: raw,
@@ -514,96 +772,322 @@ fn parse_row(ctx: &Ctx<'_>, rec: &Record, layout: &Layout) -> Result<Row, DataEr
         }
         q.push(v);
     }
-    let series = match layout.series {
-        Some(col) if rec.field(col).is_empty() => {
-            return Err(DataError::EmptySeries {
-                file: ctx.file.clone(),
-                line: rec.line,
-            });
-        }
-        Some(col) => Some(rec.field(col).to_string()),
-        None => None,
-    };
-    let xyz = match layout.xyz {
-        Some(cols) => {
-            let mut p = [0.0; 3];
-            for (k, &c) in cols.iter().enumerate() {
-                p[k] = number(ctx, rec, layout, c)? * ctx.opts.length_unit;
-            }
-            Some(p)
-        }
-        None => None,
-    };
-    let payload = layout
-        .payload
-        .map(|c| number(ctx, rec, layout, c))
-        .transpose()?;
-    Ok(Row {
-        q,
-        series,
-        xyz,
-        payload,
-    })
+    Ok(())
 }
 
-/// Parse all data records of one file into `data`, honouring `skip_invalid`.
-fn parse_rows(
-    ctx: &Ctx<'_>,
-    records: &[Record],
-    layout: &Layout,
-    fixed_series: Option<&str>,
-    data: &mut JointData,
-) -> Result<(), DataError> {
-    if records.is_empty() {
-        return Err(DataError::Empty {
-            file: ctx.file.clone(),
-        });
+/// The rows of a part of a file's data rows (a chunk, a window, the file).
+#[derive(Default)]
+struct Part {
+    q: crate::data::JointRows,
+    origin: kincal_plugin_sdk::Origins,
+    series: kincal_plugin_sdk::Series,
+    xyz: [Vec<f64>; 3],
+    payload: Vec<f64>,
+    warnings: Vec<String>,
+    /// Significant records seen (parsed or skipped).
+    records: usize,
+    skipped: usize,
+}
+
+impl Part {
+    /// Append the rows of `other` (a later part of the file).
+    fn append(&mut self, other: Part) {
+        fn extend<T: Copy>(a: &mut Vec<T>, b: Vec<T>) {
+            if a.is_empty() {
+                *a = b;
+            } else {
+                a.extend_from_slice(&b);
+            }
+        }
+        self.records += other.records;
+        self.skipped += other.skipped;
+        self.warnings.extend(other.warnings);
+        if self.q.is_empty() {
+            self.q = other.q;
+        } else {
+            self.q.append(&other.q);
+        }
+        self.origin.append(&other.origin);
+        self.series.append(&other.series);
+        for (a, b) in self.xyz.iter_mut().zip(other.xyz) {
+            extend(a, b);
+        }
+        extend(&mut self.payload, other.payload);
     }
-    let mut skipped = 0;
-    let mut xyz: [Vec<f64>; 3] = Default::default();
-    let mut payload = Vec::new();
-    for rec in records {
-        match parse_row(ctx, rec, layout) {
+}
+
+/// What the data rows of a file are parsed into: the checked arguments, the columns and, for a
+/// series file, its series label.
+struct Rows<'a> {
+    ctx: &'a Ctx<'a>,
+    layout: &'a Layout,
+    fixed_series: Option<&'a str>,
+}
+
+impl Rows<'_> {
+    /// Parse one record into `part`, honouring `skip_invalid` (`q` is a scratch buffer).
+    fn visit(
+        &self,
+        part: &mut Part,
+        q: &mut Vec<f64>,
+        line: u64,
+        rec: &Fields<'_>,
+    ) -> Result<bool, DataError> {
+        part.records += 1;
+        q.clear();
+        match parse_row(self.ctx, rec, line, self.layout, q) {
             Ok(row) => {
-                data.q.push(&row.q);
-                data.table.origin.push_line(&ctx.file, rec.line);
-                if let Some(s) = fixed_series {
-                    data.table.series.push(s);
-                } else if let Some(s) = row.series {
-                    data.table.series.push(&s);
+                part.q.push(q);
+                part.origin.push_line(&self.ctx.file, line);
+                if let Some(s) = self.fixed_series.or(row.series) {
+                    part.series.push(s);
                 }
                 if let Some(p) = row.xyz {
                     for k in 0..3 {
-                        xyz[k].push(p[k]);
+                        part.xyz[k].push(p[k]);
                     }
                 }
                 if let Some(m) = row.payload {
-                    payload.push(m);
+                    part.payload.push(m);
                 }
             }
-            Err(e) if ctx.opts.skip_invalid && e.is_row_error() => {
-                skipped += 1;
-                data.warnings.push(format!("{e}; row skipped"));
+            Err(e) if self.ctx.opts.skip_invalid && e.is_row_error() => {
+                part.skipped += 1;
+                part.warnings.push(format!("{e}; row skipped"));
             }
             Err(e) => return Err(e),
         }
+        Ok(true)
     }
-    if skipped == records.len() {
-        return Err(DataError::NoValidRows {
-            file: ctx.file.clone(),
-            skipped,
-        });
+
+    /// The records of `bytes`, [`plain`] text starting at a record start on line `line0`.
+    fn plain_chunk(&self, bytes: &[u8], line0: u64) -> Result<Part, DataError> {
+        let mut part = Part::default();
+        let mut q = Vec::with_capacity(self.layout.joints.len());
+        scan_lines(bytes, line0, &self.ctx.file, |line, rec| {
+            self.visit(&mut part, &mut q, line, rec)
+        })?;
+        Ok(part)
     }
-    data.table.rows = data.q.len();
-    if layout.xyz.is_some() {
-        for (name, v) in ["x", "y", "z"].into_iter().zip(xyz) {
-            data.table.columns.insert(name.to_string(), v);
+
+    /// The records of a plain window (`bytes`, starting at a record start on line `line0`): in
+    /// chunks cut at line ends as `parallel` says, in parallel, joined in file order; the error
+    /// is the first one in file order (a later chunk's rows are parsed but dropped). Also the
+    /// number of line ends in `bytes`.
+    fn plain_window(
+        &self,
+        bytes: &[u8],
+        line0: u64,
+        parallel: Parallel,
+    ) -> Result<(Part, u64), DataError> {
+        use rayon::prelude::*;
+        let ranges = chunks(bytes, parallel);
+        // the line each chunk starts on: newlines before it, counted in parallel
+        let newlines: Vec<u64> = if ranges.len() == 1 {
+            vec![memchr::memchr_iter(b'\n', bytes).count() as u64]
+        } else {
+            ranges
+                .par_iter()
+                .map(|&(a, b)| memchr::memchr_iter(b'\n', &bytes[a..b]).count() as u64)
+                .collect()
+        };
+        let mut lines = Vec::with_capacity(ranges.len());
+        let mut line = line0;
+        for &n in &newlines {
+            lines.push(line);
+            line = line.saturating_add(n);
+        }
+        let parts: Vec<Result<Part, DataError>> = if ranges.len() == 1 {
+            vec![self.plain_chunk(bytes, line0)]
+        } else {
+            ranges
+                .par_iter()
+                .zip(lines)
+                .map(|(&(a, b), line)| self.plain_chunk(&bytes[a..b], line))
+                .collect()
+        };
+        let mut all = Part::default();
+        for part in parts {
+            all.append(part?);
+        }
+        Ok((all, newlines.iter().sum()))
+    }
+
+    /// Every data record of `src` (from where it stands to the end of the file), window by
+    /// window: the [`plain`] text of a window up to its last line end by [`Rows::plain_window`],
+    /// a window with quotes or lone `\r` by the `csv` reader up to its last complete record;
+    /// the rest goes on in the next window, with the line count.
+    fn parse(&self, src: &mut Source, parallel: Parallel) -> Result<Part, DataError> {
+        let mut all = Part::default();
+        let mut q = Vec::with_capacity(self.layout.joints.len());
+        loop {
+            let complete = src.eof;
+            let rest = src.rest();
+            let cut = if complete {
+                Some(rest.len())
+            } else {
+                memchr::memrchr(b'\n', rest).map(|i| i + 1)
+            };
+            let (end, line) = match cut {
+                Some(cut) if plain(&rest[..cut]) => {
+                    let (part, lines) = self.plain_window(&rest[..cut], src.line, parallel)?;
+                    all.append(part);
+                    (cut, src.line.saturating_add(lines))
+                }
+                _ => {
+                    let mut part = Part::default();
+                    let end = scan_csv(rest, src.line, &self.ctx.file, complete, |line, rec| {
+                        self.visit(&mut part, &mut q, line, rec)
+                    })?;
+                    all.append(part);
+                    end
+                }
+            };
+            if complete {
+                return Ok(all);
+            }
+            src.consume(end, line);
+            src.more()?;
         }
     }
-    if layout.payload.is_some() {
-        data.table.columns.insert("payload".to_string(), payload);
+
+    /// Parse the data rows of `src` into `data`; [`DataError::Empty`] without a data row,
+    /// [`DataError::NoValidRows`] if every one was skipped.
+    fn load(
+        &self,
+        src: &mut Source,
+        parallel: Parallel,
+        data: &mut JointData,
+    ) -> Result<(), DataError> {
+        let part = self.parse(src, parallel)?;
+        let file = &self.ctx.file;
+        if part.records == 0 {
+            return Err(DataError::Empty { file: file.clone() });
+        }
+        if part.skipped == part.records {
+            return Err(DataError::NoValidRows {
+                file: file.clone(),
+                skipped: part.skipped,
+            });
+        }
+        data.warnings.extend(part.warnings);
+        data.q = part.q;
+        data.table.rows = data.q.len();
+        data.table.origin = part.origin;
+        data.table.series = part.series;
+        if self.layout.xyz.is_some() {
+            for (name, v) in ["x", "y", "z"].into_iter().zip(part.xyz) {
+                data.table.columns.insert(name.to_string(), v);
+            }
+        }
+        if self.layout.payload.is_some() {
+            data.table
+                .columns
+                .insert("payload".to_string(), part.payload);
+        }
+        Ok(())
     }
-    Ok(())
+}
+
+/// The chunks of a plain window for `parallel`: `(start, end)` byte ranges, each but the last
+/// ending just after a `\n`, so that each starts at a record start.
+fn chunks(bytes: &[u8], parallel: Parallel) -> Vec<(usize, usize)> {
+    let Some(target) = parallel.chunk(bytes.len()) else {
+        return vec![(0, bytes.len())];
+    };
+    let mut out = Vec::new();
+    let mut a = 0;
+    while a < bytes.len() {
+        let from = a.saturating_add(target - 1).min(bytes.len());
+        let b = memchr::memchr(b'\n', &bytes[from..]).map_or(bytes.len(), |i| from + i + 1);
+        out.push((a, b));
+        a = b;
+    }
+    if out.is_empty() {
+        out.push((0, bytes.len()));
+    }
+    out
+}
+
+/// A file read in windows: the bytes read and not yet parsed, and the line they start on.
+struct Source {
+    file: std::fs::File,
+    name: String,
+    buf: Vec<u8>,
+    /// Bytes of `buf` already parsed.
+    at: usize,
+    /// The line `buf[at]` is on (1-based).
+    line: u64,
+    /// True once the whole file is in `buf`.
+    eof: bool,
+    window: usize,
+}
+
+impl Source {
+    /// Open `path` and read its first window, past a UTF-8 byte order mark.
+    fn open(path: &Path, name: &str, window: usize) -> Result<Source, DataError> {
+        let file = std::fs::File::open(path).map_err(|source| DataError::Io {
+            file: name.to_string(),
+            source,
+        })?;
+        let mut src = Source {
+            file,
+            name: name.to_string(),
+            buf: Vec::new(),
+            at: 0,
+            line: 1,
+            eof: false,
+            window,
+        };
+        // at least the 3 bytes of a byte order mark
+        src.read(window.max(3))?;
+        if src.buf.starts_with(b"\xEF\xBB\xBF") {
+            src.at = 3;
+        }
+        Ok(src)
+    }
+
+    /// The bytes read and not yet parsed.
+    fn rest(&self) -> &[u8] {
+        &self.buf[self.at..]
+    }
+
+    /// `n` more bytes are parsed; the next one is on `line`.
+    fn consume(&mut self, n: usize, line: u64) {
+        self.at = (self.at + n).min(self.buf.len());
+        self.line = line;
+    }
+
+    /// Drop the parsed bytes and read up to a window more, or as many bytes as are left
+    /// unparsed if that is more: a record longer than a window doubles what is held on every
+    /// round instead of being rescanned a window at a time (linear, not quadratic, in its length).
+    fn more(&mut self) -> Result<(), DataError> {
+        self.buf.drain(..self.at);
+        self.at = 0;
+        self.read(self.window.max(self.buf.len()))
+    }
+
+    /// Read up to `n` more bytes (fewer only at the end of the file, which sets `eof`). The
+    /// buffer grows with what is read, so a small file costs its size, not a window.
+    fn read(&mut self, n: usize) -> Result<(), DataError> {
+        use std::io::Read as _;
+        if self.eof {
+            return Ok(());
+        }
+        let want = u64::try_from(n).unwrap_or(u64::MAX);
+        match (&self.file).take(want).read_to_end(&mut self.buf) {
+            Ok(k) => {
+                if (k as u64) < want {
+                    self.eof = true;
+                }
+                Ok(())
+            }
+            Err(source) => Err(DataError::Io {
+                file: self.name.clone(),
+                source,
+            }),
+        }
+    }
 }
 
 /// Load a CSV file with a header: one column per joint, named by the model's joint names in any
@@ -614,21 +1098,54 @@ fn parse_rows(
 /// `limits` are the joints' `(lower, upper)` limits in SI, in model order (or empty for none).
 /// A value outside its limit is an error naming the file, the line, the joint, the value and the
 /// limit in the file's units (or, with `skip_invalid`, a skipped row and a warning).
+///
+/// Large files are parsed in parallel ([`Parallel::Auto`]); [`load_csv_with`] chooses.
 pub fn load_csv(
     path: &Path,
     joint_names: &[String],
     limits: &[(Option<f64>, Option<f64>)],
     opts: &CsvOptions,
 ) -> Result<JointData, DataError> {
+    load_csv_with(path, joint_names, limits, opts, Parallel::Auto)
+}
+
+/// [`load_csv`] with a choice of [`Parallel`] (the same result for every choice).
+///
+/// The errors come in this order: the arguments, reading the file, the header, then the first
+/// bad data row in file order (a row that is not UTF-8 is an error even with `skip_invalid`).
+pub fn load_csv_with(
+    path: &Path,
+    joint_names: &[String],
+    limits: &[(Option<f64>, Option<f64>)],
+    opts: &CsvOptions,
+    parallel: Parallel,
+) -> Result<JointData, DataError> {
     let file = path.display().to_string();
     check_args(file.clone(), joint_names, limits, opts)?;
-    let records = read_records(path, &file)?;
-    let Some((header, rows)) = records.split_first() else {
+    let mut src = Source::open(path, &file, parallel.window())?;
+    let mut header_line = 0;
+    let mut names: Option<Vec<String>> = None;
+    // the header with the reader of any CSV: it reads no further
+    loop {
+        let complete = src.eof;
+        let (end, body_line) = scan_csv(src.rest(), 1, &file, complete, |line, rec| {
+            header_line = line;
+            names = Some((0..rec.len()).map(|i| rec.get(i).to_string()).collect());
+            Ok(false)
+        })?;
+        if names.is_some() {
+            src.consume(end, body_line);
+            break;
+        }
+        if complete {
+            return Err(DataError::Empty { file });
+        }
+        // the header (or the comments before it) goes on in the next window
+        src.more()?;
+    }
+    let Some(names) = names else {
         return Err(DataError::Empty { file });
     };
-    let names: Vec<String> = (0..header.len())
-        .map(|i| header.field(i).to_string())
-        .collect();
     let find = |want: &str| -> Result<Option<usize>, DataError> {
         let mut hits = names
             .iter()
@@ -639,7 +1156,7 @@ pub fn load_csv(
         if hits.next().is_some() {
             return Err(DataError::DuplicateColumn {
                 file: file.clone(),
-                line: header.line,
+                line: header_line,
                 column: want.to_string(),
             });
         }
@@ -652,7 +1169,7 @@ pub fn load_csv(
             None => {
                 return Err(DataError::MissingJoint {
                     file: file.clone(),
-                    line: header.line,
+                    line: header_line,
                     joint: joint.clone(),
                     columns: names.clone(),
                 });
@@ -673,7 +1190,7 @@ pub fn load_csv(
                 .collect();
             return Err(DataError::Header {
                 file,
-                line: header.line,
+                line: header_line,
                 message: format!(
                     "columns `x`, `y`, `z` go together; missing {}",
                     list(&missing)
@@ -702,7 +1219,7 @@ pub fn load_csv(
     if !ignored.is_empty() {
         data.warnings.push(format!(
             "{file}:{}: ignoring column(s) {} (neither a joint of the model nor series, x, y, z, payload)",
-            header.line,
+            header_line,
             list(&ignored)
         ));
     }
@@ -731,18 +1248,34 @@ pub fn load_csv(
         limits,
         opts,
     };
-    parse_rows(&ctx, rows, &layout, None, &mut data)?;
+    let rows = Rows {
+        ctx: &ctx,
+        layout: &layout,
+        fixed_series: None,
+    };
+    rows.load(&mut src, parallel, &mut data)?;
     Ok(data)
 }
 
 /// Load headerless per-series files (the MUKCa layout): each file is one series, named by the
 /// given name; each row holds exactly `joint_names.len()` numeric columns in model joint order.
-/// Units, limits and `skip_invalid` as for [`load_csv`].
+/// Units, limits and `skip_invalid` as for [`load_csv`]; large files are parsed in parallel.
 pub fn load_series_files(
     files: &[(String, PathBuf)],
     joint_names: &[String],
     limits: &[(Option<f64>, Option<f64>)],
     opts: &CsvOptions,
+) -> Result<JointData, DataError> {
+    load_series_files_with(files, joint_names, limits, opts, Parallel::Auto)
+}
+
+/// [`load_series_files`] with a choice of [`Parallel`] (the same result for every choice).
+pub fn load_series_files_with(
+    files: &[(String, PathBuf)],
+    joint_names: &[String],
+    limits: &[(Option<f64>, Option<f64>)],
+    opts: &CsvOptions,
+    parallel: Parallel,
 ) -> Result<JointData, DataError> {
     if files.is_empty() {
         return Err(DataError::Options {
@@ -760,7 +1293,7 @@ pub fn load_series_files(
                 message: "the series name is empty".into(),
             });
         }
-        let records = read_records(path, &file)?;
+        let mut src = Source::open(path, &file, parallel.window())?;
         let layout = Layout {
             joints: (0..joint_names.len()).collect(),
             series: None,
@@ -783,7 +1316,12 @@ pub fn load_series_files(
             limits,
             opts,
         };
-        parse_rows(&ctx, &records, &layout, Some(name), &mut data)?;
+        let rows = Rows {
+            ctx: &ctx,
+            layout: &layout,
+            fixed_series: Some(name),
+        };
+        rows.load(&mut src, parallel, &mut data)?;
         parts.push(data);
     }
     Ok(concat(parts))
@@ -820,7 +1358,9 @@ pub fn concat(parts: Vec<JointData>) -> JointData {
         let JointData { q, table, warnings } = p;
         out.warnings.extend(warnings);
         if any_series {
-            if table.series.len() == table.rows {
+            if table.series.len() == table.rows && out.table.series.is_empty() {
+                out.table.series = table.series;
+            } else if table.series.len() == table.rows {
                 out.table.series.append(&table.series);
             } else {
                 if let Some(o) = table.origin.first() {
@@ -830,12 +1370,23 @@ pub fn concat(parts: Vec<JointData>) -> JointData {
             }
         }
         for (k, v) in table.columns {
-            if let Some(c) = columns.get_mut(&k) {
-                c.extend(v);
+            match columns.get_mut(&k) {
+                Some(c) if c.is_empty() => *c = v,
+                Some(c) => c.extend(v),
+                None => {}
             }
         }
-        out.q.append(&q);
-        out.table.origin.append(&table.origin);
+        // the first part's buffers are moved, not copied (one file of ten million rows)
+        if out.q.is_empty() {
+            out.q = q;
+        } else {
+            out.q.append(&q);
+        }
+        if out.table.origin.is_empty() {
+            out.table.origin = table.origin;
+        } else {
+            out.table.origin.append(&table.origin);
+        }
         out.table.rows += table.rows;
     }
     if !dropped.is_empty() {
@@ -1148,6 +1699,199 @@ mod tests {
             ),
             "{e}"
         );
+    }
+
+    /// A record visitor as the scanners take it.
+    type Visit<'v> = &'v mut dyn FnMut(u64, &Fields<'_>) -> Result<bool, DataError>;
+
+    /// A scanner under test ([`scan_lines`] or [`scan_csv`] on a complete text).
+    type Scanner = fn(&[u8], u64, &str, Visit<'_>) -> Result<(usize, u64), DataError>;
+
+    /// Every record a scanner visits: line and fields, or the error, as text.
+    fn visited(
+        scanner: Scanner,
+        bytes: &[u8],
+        stop_after: usize,
+    ) -> (Vec<String>, Option<(usize, u64)>) {
+        let mut out = Vec::new();
+        let r = scanner(bytes, 5, "f", &mut |line, rec| {
+            let fields: Vec<&str> = (0..rec.len()).map(|i| rec.get(i)).collect();
+            out.push(format!("{line}: {fields:?}"));
+            Ok(out.len() < stop_after)
+        });
+        match r {
+            Ok(end) => (out, Some(end)),
+            Err(e) => {
+                out.push(e.to_string());
+                (out, None)
+            }
+        }
+    }
+
+    #[test]
+    fn fast_splitter_equals_csv_reader() {
+        fn lines(
+            b: &[u8],
+            l: u64,
+            f: &str,
+            v: &mut dyn FnMut(u64, &Fields<'_>) -> Result<bool, DataError>,
+        ) -> Result<(usize, u64), DataError> {
+            scan_lines(b, l, f, v)
+        }
+        fn reader(
+            b: &[u8],
+            l: u64,
+            f: &str,
+            v: &mut dyn FnMut(u64, &Fields<'_>) -> Result<bool, DataError>,
+        ) -> Result<(usize, u64), DataError> {
+            scan_csv(b, l, f, true, v)
+        }
+        // pieces of lines: everything the splitter has to agree with the reader on
+        let pieces: [&[u8]; 16] = [
+            b"1.5",
+            b"-2e3",
+            b"abc",
+            b",",
+            b",",
+            b" ",
+            b"\t",
+            b"#",
+            b"\n",
+            b"\n",
+            b"\r\n",
+            b"\xC3\xA9",
+            b"\xC3",
+            b"\xA9",
+            b"\xFF",
+            b"x y",
+        ];
+        let mut s: u64 = 0x2545_F491_4F6C_DD1D;
+        let mut checked = 0;
+        for case in 0..20_000 {
+            let mut text = Vec::new();
+            for _ in 0..(case % 40) {
+                s ^= s << 13;
+                s ^= s >> 7;
+                s ^= s << 17;
+                text.extend_from_slice(pieces[(s % pieces.len() as u64) as usize]);
+            }
+            assert!(plain(&text));
+            let stop = (s % 5) as usize + 1;
+            let (a, ea) = visited(lines, &text, usize::MAX);
+            let (b, eb) = visited(reader, &text, usize::MAX);
+            assert_eq!(a, b, "{:?}", String::from_utf8_lossy(&text));
+            // the line ends of both agree (the reader's may stop at a `\r` of `\r\n`)
+            if let (Some(ea), Some(eb)) = (ea, eb) {
+                assert_eq!(ea.1, eb.1, "{:?}", String::from_utf8_lossy(&text));
+            }
+            // a header read by the reader, the rest by the splitter from where the reader
+            // stopped (as `load_csv` does): the same as the reader alone, errors included
+            let (head, end) = visited(reader, &text, stop);
+            if let Some((p, l)) = end {
+                let shift = |r: String| -> String {
+                    let (pre, rest) = r.strip_prefix("f:").map_or(("", r.as_str()), |x| ("f:", x));
+                    match rest.split_once(':') {
+                        Some((n, f)) if n.parse::<u64>().is_ok() => {
+                            format!("{pre}{}:{f}", n.parse::<u64>().unwrap_or(0) + l - 5)
+                        }
+                        _ => r.clone(),
+                    }
+                };
+                let mut joined = head;
+                joined.extend(
+                    visited(lines, &text[p..], usize::MAX)
+                        .0
+                        .into_iter()
+                        .map(shift),
+                );
+                assert_eq!(joined, b, "{:?}", String::from_utf8_lossy(&text));
+                checked += 1;
+            }
+        }
+        assert!(checked > 1000, "{checked}");
+        // not plain: quotes, a lone CR
+        assert!(!plain(b"a,\"b\"\n") && !plain(b"a\rb\n") && !plain(b"a\r"));
+        assert!(plain(b"a\r\nb\n"));
+    }
+
+    /// The `csv` reader over windows of `bytes` as the loaders drive it: a window of `step`
+    /// more bytes each time, the scan resumed where the previous one stopped.
+    fn visited_in_windows(bytes: &[u8], step: usize) -> Vec<String> {
+        let mut out = Vec::new();
+        let (mut at, mut line, mut end) = (0, 5, 0);
+        loop {
+            end = (end + step).min(bytes.len());
+            let complete = end == bytes.len();
+            let r = scan_csv(&bytes[at..end], line, "f", complete, |line, rec| {
+                let fields: Vec<&str> = (0..rec.len()).map(|i| rec.get(i)).collect();
+                out.push(format!("{line}: {fields:?}"));
+                Ok(true)
+            });
+            match r {
+                Ok((e, l)) => {
+                    at += e;
+                    line = l;
+                }
+                Err(e) => {
+                    out.push(e.to_string());
+                    return out;
+                }
+            }
+            if complete {
+                return out;
+            }
+        }
+    }
+
+    #[test]
+    fn windowed_reader_equals_whole_reader() {
+        fn reader(
+            b: &[u8],
+            l: u64,
+            f: &str,
+            v: &mut dyn FnMut(u64, &Fields<'_>) -> Result<bool, DataError>,
+        ) -> Result<(usize, u64), DataError> {
+            scan_csv(b, l, f, true, v)
+        }
+        // quotes (also doubled, also in comments), lone CR, CRLF: what only the reader parses
+        let pieces: [&[u8]; 18] = [
+            b"1.5",
+            b"-2e3",
+            b"abc",
+            b",",
+            b",",
+            b" ",
+            b"#",
+            b"\n",
+            b"\n",
+            b"\r\n",
+            b"\r",
+            b"\"",
+            b"\"",
+            b"\"\"",
+            b"\"a,\nb\"",
+            b"\xC3\xA9",
+            b"\xFF",
+            b"# q\"\n",
+        ];
+        let mut s: u64 = 0x9E37_79B9_7F4A_7C15;
+        for case in 0..20_000 {
+            let mut text = Vec::new();
+            for _ in 0..(case % 50) {
+                s ^= s << 13;
+                s ^= s >> 7;
+                s ^= s << 17;
+                text.extend_from_slice(pieces[(s % pieces.len() as u64) as usize]);
+            }
+            let (whole, _) = visited(reader, &text, usize::MAX);
+            let step = 1 + (s >> 40) as usize % 9;
+            assert_eq!(
+                visited_in_windows(&text, step),
+                whole,
+                "step {step}: {:?}",
+                String::from_utf8_lossy(&text)
+            );
+        }
     }
 
     #[test]
