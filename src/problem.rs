@@ -340,6 +340,53 @@ impl Problem {
         }
     }
 
+    /// [`Measurement::check`] of instance `k` at full parameters `x` block by block
+    /// ([`Measurement::check_block`]; the poses of a few blocks at a time, in parallel: the
+    /// memory of a block, not of every row's pose), when it is evaluated block by block
+    /// ([`Problem::uses_blocks`]) and checks its blocks one at a time. `Ok(None)`: it does not
+    /// (the caller checks the poses of every row); `Ok(Some(result))`: the check, its error
+    /// the first failing block's; `Err`: the poses could not be computed (an extension failed).
+    pub fn check_by_blocks(
+        &self,
+        k: usize,
+        prep: &Prepared,
+        x: &[f64],
+    ) -> Result<Option<Result<(), PluginError>>, ProblemError> {
+        use rayon::prelude::*;
+        if !self.uses_blocks(k) {
+            return Ok(None);
+        }
+        let inst = &self.instances[k];
+        let blocks = &self.blocks[k];
+        let nk = self.pose_width(k);
+        let check = |b: usize,
+                     buf: &mut PoseBuffers|
+         -> Result<Option<Result<(), PluginError>>, ProblemError> {
+            self.fill_poses_of(k, prep, x, Some(&blocks[b].rows), false, buf)?;
+            Ok(inst.measurement.check_block(b, &buf.view(nk)))
+        };
+        let mut buf = PoseBuffers::default();
+        match check(0, &mut buf)? {
+            None => return Ok(None),
+            Some(Err(e)) => return Ok(Some(Err(e))),
+            Some(Ok(())) => {}
+        }
+        // results in block order, so the error is the first failing block's for any thread count
+        let results: Vec<Result<Option<Result<(), PluginError>>, ProblemError>> = (1..blocks.len())
+            .into_par_iter()
+            .map_init(PoseBuffers::default, |buf, b| check(b, buf))
+            .collect();
+        for r in results {
+            match r? {
+                // a measurement that checks some blocks alone checks all of them
+                None => return Ok(None),
+                Some(Err(e)) => return Ok(Some(Err(e))),
+                Some(Ok(())) => {}
+            }
+        }
+        Ok(Some(Ok(())))
+    }
+
     /// Width of the pose Jacobians of instance `k`: `n_kin` plus its extension columns.
     fn pose_width(&self, k: usize) -> usize {
         let ext = (self.extensions.as_ref())

@@ -343,18 +343,30 @@ pub fn prepare_config(cfg: Config, out_override: Option<&Path>) -> Result<Run, R
     for k in 0..problem.instances.len() {
         let inst = &problem.instances[k];
         let prep = problem.model.prepare(&x0[..problem.n_kin()]);
-        let mut buf = crate::problem::PoseBuffers::default();
-        problem
-            .fill_poses(k, &prep, &x0, false, &mut buf)
-            .map_err(|e| RunError::Other(format!("{}: {e}", cfg.file.display())))?;
-        let view = buf.view(problem.n_kin());
-        inst.measurement.check(&view).map_err(|e| {
+        let poses_failed = |e| RunError::Other(format!("{}: {e}", cfg.file.display()));
+        let check_failed = |e| {
             RunError::Other(format!(
                 "{}: measurement `{}`: {e}",
                 cfg.file.display(),
                 inst.name
             ))
-        })?;
+        };
+        // A large measurement without own parameters that checks its blocks alone is checked
+        // block by block: the poses of every row (96 bytes a row) are never held at once.
+        if inst.own_len == 0
+            && let Some(checked) = problem
+                .check_by_blocks(k, &prep, &x0)
+                .map_err(poses_failed)?
+        {
+            checked.map_err(check_failed)?;
+            continue;
+        }
+        let mut buf = crate::problem::PoseBuffers::default();
+        problem
+            .fill_poses(k, &prep, &x0, false, &mut buf)
+            .map_err(poses_failed)?;
+        let view = buf.view(problem.n_kin());
+        inst.measurement.check(&view).map_err(check_failed)?;
         let nominal: Vec<f64> = x0[inst.own_start..inst.own_start + inst.own_len].to_vec();
         let init = inst.measurement.initial_own(&view, &nominal).map_err(|e| {
             RunError::Other(format!(

@@ -74,10 +74,13 @@ impl ProbePoint {
 
 /// Largest angle (rad) between the tool orientation of any pose of a series and its first
 /// pose: the pivot (TCP) needs orientation spread.
-fn orientation_spread(poses: &Poses<'_>, rows: &[usize]) -> f64 {
-    let r0 = &poses.rotation[rows[0]];
+fn orientation_spread(poses: &Poses<'_>, mut rows: impl Iterator<Item = usize>) -> f64 {
+    let Some(first) = rows.next() else {
+        return 0.0;
+    };
+    let r0 = &poses.rotation[first];
     let mut worst: f64 = 0.0;
-    for &r in rows {
+    for r in rows {
         let r1 = &poses.rotation[r];
         // trace(R0^T R1) = sum of elementwise products (column-major both)
         let tr: f64 = r0.iter().zip(r1.iter()).map(|(a, b)| a * b).sum();
@@ -85,6 +88,17 @@ fn orientation_spread(poses: &Poses<'_>, rows: &[usize]) -> f64 {
         worst = worst.max(c.acos());
     }
     worst
+}
+
+/// The error of a series whose poses all have the same tool orientation (`spread`, rad).
+fn check_spread(name: &str, spread: f64, poses: usize) -> Result<(), PluginError> {
+    if spread < 1e-3 {
+        return Err(PluginError::Data(format!(
+            "series `{name}`: all {poses} poses have the same tool orientation (spread {spread:.2e} rad); \
+             the probe tip (TCP) is unidentifiable from it: record the point in varied orientations"
+        )));
+    }
+    Ok(())
 }
 
 impl Measurement for ProbePoint {
@@ -123,17 +137,30 @@ impl Measurement for ProbePoint {
 
     fn check(&self, poses: &Poses<'_>) -> Result<(), PluginError> {
         for (name, rows) in &self.series {
-            let spread = orientation_spread(poses, rows);
-            if spread < 1e-3 {
-                return Err(PluginError::Data(format!(
-                    "series `{name}`: all {} poses have the same tool orientation (spread {:.2e} rad); \
-                     the probe tip (TCP) is unidentifiable from it: record the point in varied orientations",
-                    rows.len(),
-                    spread
-                )));
-            }
+            check_spread(
+                name,
+                orientation_spread(poses, rows.iter().copied()),
+                rows.len(),
+            )?;
         }
         Ok(())
+    }
+
+    fn check_block(&self, block: usize, poses: &Poses<'_>) -> Option<Result<(), PluginError>> {
+        // a block is a series, its poses in the series' order
+        let (name, rows) = self.series.get(block)?;
+        if poses.rows != rows.len() || rows.is_empty() {
+            return Some(Err(PluginError::Other(format!(
+                "check_block({block}): {} poses for a series of {}",
+                poses.rows,
+                rows.len()
+            ))));
+        }
+        Some(check_spread(
+            name,
+            orientation_spread(poses, 0..rows.len()),
+            rows.len(),
+        ))
     }
 
     fn evaluate(

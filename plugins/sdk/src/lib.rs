@@ -362,6 +362,18 @@ pub trait Measurement: Send + Sync {
         Ok(())
     }
 
+    /// [`Measurement::check`] of block `block` of [`Measurement::blocks`] alone, at the poses
+    /// of its [`Block::rows`] (in that order, as [`Measurement::evaluate_block`] gets them), for
+    /// a measurement whose check looks at each block on its own: `Some(result)`, and the
+    /// blocks' results together must be what [`Measurement::check`] says (its error: the one
+    /// of the first failing block). `None` (the default): the check needs every row at once
+    /// and the host calls [`Measurement::check`] with the poses of every row. The host checks
+    /// block by block where the poses of every row would take much memory (a Rust-side
+    /// addition; the C ABI is unchanged and dynamic plugins keep the default).
+    fn check_block(&self, _block: usize, _poses: &Poses<'_>) -> Option<Result<(), PluginError>> {
+        None
+    }
+
     /// Whether [`Measurement::evaluate`] reads the angular Jacobians `Poses::drot` (default:
     /// yes). A measurement of tool points only may return `false`: the host then passes
     /// `drot` empty and saves `3 n_kin` numbers per row (a Rust-side addition; the C ABI is
