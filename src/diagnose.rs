@@ -126,96 +126,113 @@ pub fn diagnose(run: &Run, out: &Outcome, expected_noise: f64) -> Diagnosis {
         let pts = problem.points_of(k, &out.x);
         let groups = inst.measurement.groups();
         // Per series (independent; in parallel above PARALLEL_ROWS points, collected in
-        // order): its distinct rows and their distances from the series mean. Added up in
-        // series order below, so the sums have the same bits for any thread count.
-        let spread = |g: &kincal_plugin_sdk::ResidualGroup| -> Option<(Vec<usize>, Vec<f64>)> {
-            if g.stride != 3 || g.rows.len() < 2 {
-                return None;
-            }
+        // order): the distances of its distinct rows from the series mean. Added up in series
+        // order below, so the sums have the same bits for any thread count. 8 bytes a point
+        // (the rows are found again for the one series that holds the worst point).
+        let distinct = |g: &kincal_plugin_sdk::ResidualGroup| -> Vec<usize> {
             // Groups are probe series (centroid form) or pairs (pairwise form); a series is a
             // set of rows, whatever the form: take the distinct rows once.
             let mut rows = g.rows.clone();
             rows.sort_unstable();
             rows.dedup();
-            let sel: Vec<[f64; 3]> = rows.iter().filter_map(|&r| pts.get(r).copied()).collect();
-            if sel.len() < 2 {
+            rows.retain(|&r| r < pts.len());
+            rows
+        };
+        let spread = |g: &kincal_plugin_sdk::ResidualGroup| -> Option<Vec<f64>> {
+            if g.stride != 3 || g.rows.len() < 2 {
                 return None;
             }
-            let m = sel.len() as f64;
+            let rows = distinct(g);
+            if rows.len() < 2 {
+                return None;
+            }
+            let m = rows.len() as f64;
             let mut mean = [0.0; 3];
-            for p in &sel {
+            for &r in &rows {
                 for c in 0..3 {
-                    mean[c] += p[c] / m;
+                    mean[c] += pts[r][c] / m;
                 }
             }
-            let e: Vec<f64> = sel
+            let e: Vec<f64> = rows
                 .iter()
-                .map(|p| {
+                .map(|&r| {
+                    let p = pts[r];
                     ((p[0] - mean[0]).powi(2) + (p[1] - mean[1]).powi(2) + (p[2] - mean[2]).powi(2))
                         .sqrt()
                 })
                 .collect();
-            Some((rows, e))
+            Some(e)
         };
-        let spreads: Vec<Option<(Vec<usize>, Vec<f64>)>> =
-            if pts.len() > crate::problem::PARALLEL_ROWS {
-                use rayon::prelude::*;
-                groups.par_iter().map(spread).collect()
-            } else {
-                groups.iter().map(spread).collect()
-            };
+        let spreads: Vec<Option<Vec<f64>>> = if pts.len() > crate::problem::PARALLEL_ROWS {
+            use rayon::prelude::*;
+            groups.par_iter().map(spread).collect()
+        } else {
+            groups.iter().map(spread).collect()
+        };
         let noise = run
             .measurement_noise
             .get(k)
             .copied()
             .flatten()
             .unwrap_or(expected_noise);
-        // (distance, row, group index) of every point
-        let mut pooled: Vec<(f64, usize, usize)> = Vec::new();
-        for (gi, (rows, e)) in spreads
-            .into_iter()
-            .enumerate()
-            .filter_map(|(gi, s)| s.map(|s| (gi, s)))
-        {
+        let mut pooled = 0;
+        for e in spreads.iter().flatten() {
             let ss = e.iter().map(|v| v * v).sum::<f64>();
             sum_sq += ss;
             x2 += ss / (noise * noise / 3.0);
             points += e.len();
             series_count += 1;
-            pooled.extend(e.iter().zip(&rows).map(|(&v, &r)| (v, r, gi)));
+            pooled += e.len();
         }
         // One robust spread for the whole measurement (the median of a few points of one
         // series is too noisy a yardstick), and a threshold that grows with the point count
         // so that Gaussian data flags nothing (chance < 1e-3 over all points).
-        if pooled.len() >= 5 {
+        if pooled >= 5 {
             // the element a full sort would put in the middle (selection: linear time)
-            let mut sorted: Vec<f64> = pooled.iter().map(|p| p.0).collect();
+            let mut sorted: Vec<f64> = Vec::with_capacity(pooled);
+            for e in spreads.iter().flatten() {
+                sorted.extend_from_slice(e);
+            }
             let half = sorted.len() / 2;
             let median = *sorted.select_nth_unstable_by(half, f64::total_cmp).1;
+            drop(sorted);
             // Median of a chi distribution with 3 dof is 1.538 sigma (per coordinate).
             let sigma = median / 1.538;
-            let limit = OUTLIER_SIGMAS.max((2.0 * (pooled.len() as f64 * 1e3).ln()).sqrt());
-            for &(v, row, gi) in &pooled {
-                let ratio = v / sigma;
-                if sigma > 0.0 && ratio > limit && worst.as_ref().is_none_or(|w| ratio > w.0) {
-                    let at = run
-                        .origins
-                        .get(k)
-                        .and_then(|o| o.get(row))
-                        .map(|o| o.to_string())
-                        .unwrap_or_else(|| format!("row {row}"));
-                    let series = &groups[gi].name;
-                    worst = Some((
-                        ratio,
-                        at,
-                        format!(
-                            "{:.3} mm from the mean of series `{}/{series}`, where the median over the measurement is {:.3} mm",
-                            v * 1e3,
-                            inst.name,
-                            median * 1e3
-                        ),
-                    ));
+            let limit = OUTLIER_SIGMAS.max((2.0 * (pooled as f64 * 1e3).ln()).sqrt());
+            // the worst point over the measurement (the first of equals, in series and row
+            // order)
+            let mut best: Option<(f64, usize, usize)> = None;
+            for (gi, e) in spreads.iter().enumerate() {
+                let Some(e) = e else { continue };
+                for (i, &v) in e.iter().enumerate() {
+                    let ratio = v / sigma;
+                    let above = worst.as_ref().is_none_or(|w| ratio > w.0)
+                        && best.is_none_or(|b| ratio > b.0);
+                    if sigma > 0.0 && ratio > limit && above {
+                        best = Some((ratio, gi, i));
+                    }
                 }
+            }
+            if let Some((ratio, gi, i)) = best {
+                let row = distinct(&groups[gi])[i];
+                let v = spreads[gi].as_ref().map_or(0.0, |e| e[i]);
+                let at = run
+                    .origins
+                    .get(k)
+                    .and_then(|o| o.get(row))
+                    .map(|o| o.to_string())
+                    .unwrap_or_else(|| format!("row {row}"));
+                let series = &groups[gi].name;
+                worst = Some((
+                    ratio,
+                    at,
+                    format!(
+                        "{:.3} mm from the mean of series `{}/{series}`, where the median over the measurement is {:.3} mm",
+                        v * 1e3,
+                        inst.name,
+                        median * 1e3
+                    ),
+                ));
             }
         }
     }
