@@ -1075,6 +1075,9 @@ impl Source {
             return Ok(());
         }
         let want = u64::try_from(n).unwrap_or(u64::MAX);
+        // room for the window at once (untouched pages cost nothing): without it the buffer
+        // doubles past the window as it fills
+        self.buf.reserve_exact(n);
         match (&self.file).take(want).read_to_end(&mut self.buf) {
             Ok(k) => {
                 if (k as u64) < want {
