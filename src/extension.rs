@@ -9,7 +9,7 @@
 //! parameters as Jacobian columns `(d pose / d q)(q_eff) (d dq / d p_ext)`.
 
 use crate::data::JointRows;
-use crate::kinematics::{KinematicModel, Prepared};
+use crate::kinematics::{JointTrig, KinematicModel, Prepared};
 use crate::model::JointKind;
 use crate::problem::{PoseBuffers, Problem};
 use kincal_plugin_sdk::extension::frames_len;
@@ -404,16 +404,29 @@ impl Applied {
                 work.correct(&wc, model, prep, qc, x, jac)?;
                 for (i, qr) in qc.chunks_exact(nj).enumerate() {
                     let r = c0 + i;
+                    let dqi = &work.dq[i * nj..(i + 1) * nj];
                     for j in 0..nj {
-                        qe[j] = qr[j] + work.dq[i * nj + j];
+                        qe[j] = qr[j] + dqi[j];
                     }
+                    // the joint sines and cosines of the frames walk at `q`, if there was one
+                    let trig = work.trig.get(i * nj..(i + 1) * nj).unwrap_or(&[]);
                     if !jac {
-                        let pose = prep.pose(&qe);
+                        let pose = if trig.is_empty() {
+                            prep.pose(&qe)
+                        } else {
+                            prep.pose_near(qr, dqi, &qe, trig)
+                        };
                         pos[r] = pose.position.into();
                         rot[r].copy_from_slice(pose.rotation.as_slice());
                         continue;
                     }
-                    let pose = prep.pose_jacobian(&qe, &mut dp, &mut dr, &mut dqp, &mut dqr);
+                    let pose = if trig.is_empty() {
+                        prep.pose_jacobian(&qe, &mut dp, &mut dr, &mut dqp, &mut dqr)
+                    } else {
+                        prep.pose_jacobian_near(
+                            qr, dqi, &qe, trig, &mut dp, &mut dr, &mut dqp, &mut dqr,
+                        )
+                    };
                     pos[r] = pose.position.into();
                     rot[r].copy_from_slice(pose.rotation.as_slice());
                     for c in 0..3 {
@@ -484,6 +497,9 @@ const CHUNK: usize = 32;
 struct Work {
     /// Joint frames, `rows x frames_len(n_joints)` (when an extension needs them).
     frames: Vec<f64>,
+    /// With the frames: the revolute joints' angles at `q` with their sines and cosines,
+    /// `rows x n_joints` (empty without frames), for the pose walk at `q + dq`.
+    trig: Vec<JointTrig>,
     /// `sum_e dq_e`, `rows x n_joints`.
     dq: Vec<f64>,
     /// `dq` of the second and later extensions before it is added.
@@ -521,14 +537,21 @@ impl Work {
         self.jac.resize_with(which.len(), Vec::new);
         self.own.clear();
         let mut have_frames = false;
+        self.trig.clear();
         for (e, &(a, load)) in which.iter().enumerate() {
             let needs = a.extension.needs_frames();
             if needs && !have_frames {
                 let fl = frames_len(nj);
-                self.frames.clear();
+                // every value is written: no zero fill on reuse
                 self.frames.resize(n * fl, 0.0);
+                self.trig.resize(n * nj, JointTrig::default());
                 for (r, qr) in q.chunks_exact(nj).enumerate() {
-                    model.extension_frames(prep, qr, &mut self.frames[r * fl..(r + 1) * fl]);
+                    model.extension_frames_trig(
+                        prep,
+                        qr,
+                        &mut self.frames[r * fl..(r + 1) * fl],
+                        &mut self.trig[r * nj..(r + 1) * nj],
+                    );
                 }
                 have_frames = true;
             }

@@ -246,9 +246,23 @@ impl Prepared {
     /// Tool pose (tool point and orientation) at `q`.
     #[inline]
     pub fn pose(&self, q: &[f64]) -> ToolPose {
+        self.pose_by(q, &sin_cos_of(q))
+    }
+
+    /// [`Prepared::pose`] at `q + dq` for a row `q` whose joint sines and cosines `trig` were
+    /// kept by [`KinematicModel::extension_frames_trig`] (`q_eff` is `q + dq`, the values of
+    /// the prismatic joints and of any joint whose correction is not small): the angles of
+    /// the revolute joints by the addition theorem with `dq` (same values up to rounding,
+    /// without a `sin_cos` per joint).
+    pub fn pose_near(&self, q: &[f64], dq: &[f64], q_eff: &[f64], trig: &[JointTrig]) -> ToolPose {
+        self.pose_by(q_eff, &|j, offset| near(trig, q, dq, q_eff, j, offset))
+    }
+
+    #[inline(always)]
+    fn pose_by(&self, q: &[f64], trig: &impl Fn(usize, f64) -> (f64, f64)) -> ToolPose {
         let mut f = Frame::identity();
         for s in &self.fk {
-            apply(&mut f, s, q);
+            apply(&mut f, s, q, trig);
         }
         ToolPose {
             position: f.t,
@@ -268,6 +282,37 @@ impl Prepared {
         dq_pos: &mut [f64],
         dq_rot: &mut [f64],
     ) -> ToolPose {
+        self.pose_jacobian_by(q, &sin_cos_of(q), dpos, drot, dq_pos, dq_rot)
+    }
+
+    /// [`Prepared::pose_jacobian`] at `q_eff = q + dq` with the joint sines and cosines of
+    /// `q` kept by [`KinematicModel::extension_frames_trig`] (see [`Prepared::pose_near`]).
+    #[allow(clippy::too_many_arguments)]
+    pub fn pose_jacobian_near(
+        &self,
+        q: &[f64],
+        dq: &[f64],
+        q_eff: &[f64],
+        trig: &[JointTrig],
+        dpos: &mut [f64],
+        drot: &mut [f64],
+        dq_pos: &mut [f64],
+        dq_rot: &mut [f64],
+    ) -> ToolPose {
+        let by = |j, offset| near(trig, q, dq, q_eff, j, offset);
+        self.pose_jacobian_by(q_eff, &by, dpos, drot, dq_pos, dq_rot)
+    }
+
+    #[inline(always)]
+    fn pose_jacobian_by(
+        &self,
+        q: &[f64],
+        trig: &impl Fn(usize, f64) -> (f64, f64),
+        dpos: &mut [f64],
+        drot: &mut [f64],
+        dq_pos: &mut [f64],
+        dq_rot: &mut [f64],
+    ) -> ToolPose {
         let mut scratch_p = Vec::new();
         let mut scratch_q = Vec::new();
         let drot: &mut [f64] = if !dpos.is_empty() && drot.is_empty() {
@@ -282,7 +327,7 @@ impl Prepared {
         } else {
             dq_rot
         };
-        let f = self.jacobian_pass(q, dpos, drot, dq_pos, dq_rot);
+        let f = self.jacobian_pass(q, trig, dpos, drot, dq_pos, dq_rot);
         // d p / d(rotation about w through o) = w x (p - o): pass 1 stored -(w x o) in the
         // position columns and w in the angular ones (zero for translations).
         let p = f.t;
@@ -294,9 +339,11 @@ impl Prepared {
         }
     }
 
+    #[inline(always)]
     fn jacobian_pass(
         &self,
         q: &[f64],
+        trig: &impl Fn(usize, f64) -> (f64, f64),
         dpos: &mut [f64],
         drot: &mut [f64],
         dq_pos: &mut [f64],
@@ -315,7 +362,7 @@ impl Prepared {
                 Step::JointRot { axis, joint, .. } => (*axis, true, Some(*joint)),
                 Step::JointTrans { axis, joint, .. } => (*axis, false, Some(*joint)),
                 Step::Fixed { .. } => {
-                    apply(&mut f, step, q);
+                    apply(&mut f, step, q, trig);
                     continue;
                 }
             };
@@ -342,10 +389,47 @@ impl Prepared {
                     }
                 }
             }
-            apply(&mut f, step, q);
+            apply(&mut f, step, q, trig);
         }
         f
     }
+}
+
+/// The sine and cosine of a revolute joint's angle (`offset + q_j` of its step) in a row,
+/// as [`KinematicModel::extension_frames_trig`] keeps them.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct JointTrig {
+    /// The angle `offset + q_j` (rad).
+    pub angle: f64,
+    /// Its sine.
+    pub s: f64,
+    /// Its cosine.
+    pub c: f64,
+}
+
+/// Largest joint correction shifted by the addition theorem in [`near`]: the series of
+/// `sin d` and `cos d - 1` below are exact to far below rounding (`d^9 / 9! < 1e-21`).
+const NEAR_SHIFT: f64 = 1.0 / 64.0;
+
+/// Sine and cosine of `offset + q_eff[j]` from those of `offset + q[j]` (`trig[j]`) and the
+/// shift `dq[j]`: `sin(a + d) = sin a + (sin a (cos d - 1) + cos a sin d)` and its cosine
+/// twin, with `sin d`, `cos d - 1` by their (alternating, quickly converging) series. The
+/// exact values when `dq[j] == 0`; `sin_cos` itself when the kept angle is not this step's
+/// (a joint with several steps) or the shift is not small.
+#[inline(always)]
+fn near(trig: &[JointTrig], q: &[f64], dq: &[f64], q_eff: &[f64], j: usize, offset: f64) -> (f64, f64) {
+    let t = trig[j];
+    let d = dq[j];
+    if offset + q[j] != t.angle || !(d.abs() <= NEAR_SHIFT) {
+        return (offset + q_eff[j]).sin_cos();
+    }
+    if d == 0.0 {
+        return (t.s, t.c);
+    }
+    let d2 = d * d;
+    let sd = d * (1.0 - d2 / 6.0 * (1.0 - d2 / 20.0 * (1.0 - d2 / 42.0)));
+    let cm1 = -0.5 * d2 * (1.0 - d2 / 12.0 * (1.0 - d2 / 30.0 * (1.0 - d2 / 56.0)));
+    (t.s + (t.s * cm1 + t.c * sd), t.c + (t.c * cm1 - t.s * sd))
 }
 
 #[inline(always)]
@@ -362,8 +446,16 @@ fn finish_cross(pos: &mut [f64], rot: &[f64], n: usize, p: &Vector3<f64>) {
     }
 }
 
+/// The sine and cosine of a joint step's angle `offset + q[joint]`.
 #[inline(always)]
-fn apply(f: &mut Frame, s: &Step, q: &[f64]) {
+fn sin_cos_of(q: &[f64]) -> impl Fn(usize, f64) -> (f64, f64) + '_ {
+    move |j, offset| (offset + q[j]).sin_cos()
+}
+
+/// Apply step `s` at joint values `q`, the sine and cosine of a revolute joint's angle from
+/// `trig(joint, offset)` (`(offset + q[joint]).sin_cos()`, or a kept value).
+#[inline(always)]
+fn apply(f: &mut Frame, s: &Step, q: &[f64], trig: &impl Fn(usize, f64) -> (f64, f64)) {
     match s {
         Step::Fixed { r, t } => f.fixed(r, t),
         Step::Rot { axis, c, s } => f.rot_elem(axis, *c, *s),
@@ -373,7 +465,7 @@ fn apply(f: &mut Frame, s: &Step, q: &[f64]) {
             offset,
             joint,
         } => {
-            let (s, c) = (offset + q[*joint]).sin_cos();
+            let (s, c) = trig(*joint, *offset);
             f.rot_elem(axis, c, s)
         }
         Step::JointTrans {
@@ -639,7 +731,7 @@ impl KinematicModel {
                 }
                 _ => {
                     let f = acc.get_or_insert_with(Frame::identity);
-                    apply(f, s, &[]);
+                    apply(f, s, &[], &sin_cos_of(&[]));
                 }
             }
         }
@@ -672,7 +764,7 @@ impl KinematicModel {
                         link,
                     });
                 }
-                _ => apply(acc.get_or_insert_with(Frame::identity), s, &[]),
+                _ => apply(acc.get_or_insert_with(Frame::identity), s, &[], &sin_cos_of(&[])),
             }
         }
         flush(&mut acc, &mut frames);
@@ -699,7 +791,7 @@ impl KinematicModel {
             if i == self.tool_start {
                 flange = f.to_iso();
             }
-            apply(&mut f, s, q);
+            apply(&mut f, s, q, &sin_cos_of(q));
             if let Step::JointRot { joint, .. } | Step::JointTrans { joint, .. } = s {
                 out[*joint] = f.to_iso();
             }
@@ -713,6 +805,20 @@ impl KinematicModel {
     /// then the flange frame (the tool frame without the TCP translation). `out` has
     /// `frames_len(dof)` values.
     pub fn extension_frames(&self, prep: &Prepared, q: &[f64], out: &mut [f64]) {
+        self.extension_frames_trig(prep, q, out, &mut []);
+    }
+
+    /// [`KinematicModel::extension_frames`] that also keeps, in `trig` (`dof` values, or
+    /// empty), the angle of every revolute joint with its sine and cosine for
+    /// [`Prepared::pose_jacobian_near`] at the corrected joint values of the same row (one
+    /// `sin_cos` per joint and row for both walks).
+    pub fn extension_frames_trig(
+        &self,
+        prep: &Prepared,
+        q: &[f64],
+        out: &mut [f64],
+        trig: &mut [JointTrig],
+    ) {
         use kincal_plugin_sdk::extension::FRAME_STRIDE;
         let nj = self.dof();
         let mut f = Frame::identity();
@@ -740,7 +846,17 @@ impl KinematicModel {
                     let b = joint * FRAME_STRIDE;
                     out[b + 12..b + 15].copy_from_slice(w.as_slice());
                     out[b + 15..b + 18].copy_from_slice(f.t.as_slice());
-                    apply(&mut f, step, q);
+                    match step {
+                        Step::JointRot { offset, joint, .. } => {
+                            let angle = offset + q[*joint];
+                            let (s, c) = angle.sin_cos();
+                            if let Some(t) = trig.get_mut(*joint) {
+                                *t = JointTrig { angle, s, c };
+                            }
+                            f.rot_elem(axis, c, s);
+                        }
+                        _ => apply(&mut f, step, q, &sin_cos_of(q)),
+                    }
                     match link {
                         Some((lr, lt)) => put(out, b, &(f.r * lr), &(f.t + f.r * lt)),
                         None => put(out, b, &f.r, &f.t),
