@@ -18,6 +18,11 @@
 //! on-CPU nanoseconds; wall time where that file is missing): 1000 rows are evaluated on one
 //! thread, and on a shared machine wall time mostly measures the wait for a core. Compare
 //! the ratios of one invocation, never times of different runs.
+//!
+//! Count mode: `KINCAL_BENCH_ITERS=N KINCAL_BENCH_PROBLEM=elastostatic cargo bench --bench
+//! extensions` evaluates one problem N times without criterion and prints its CPU time per
+//! row; under `perf stat -e instructions:u` it gives a count that does not depend on the
+//! machine's load (subtract a run with a small N for the set-up).
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use kincal::kinematics::{Axis, Et, Op};
@@ -155,6 +160,29 @@ fn bench(c: &mut Criterion<CpuTime>) {
             .problem,
         ),
     ];
+    // count mode: `KINCAL_BENCH_ITERS=N` evaluates the problem named by
+    // `KINCAL_BENCH_PROBLEM` N times without criterion, for a load-independent count under
+    // `perf stat -e instructions:u` (see the module comment)
+    if let Ok(n) = std::env::var("KINCAL_BENCH_ITERS") {
+        let n: usize = n.parse().expect("KINCAL_BENCH_ITERS: a count");
+        let want = std::env::var("KINCAL_BENCH_PROBLEM").unwrap_or_default();
+        let (_, pr) = (problems.iter().find(|(name, _)| *name == want)).expect(
+            "KINCAL_BENCH_PROBLEM: rigid, rigid+6, elastostatic, rigid+24 or joint-harmonics",
+        );
+        let x = pr.params.values();
+        let mut r = vec![0.0; pr.n_residuals];
+        let mut g = nalgebra::DMatrix::zeros(pr.n_residuals, pr.params.len());
+        let t0 = thread_cpu_ns();
+        for _ in 0..n {
+            pr.evaluate(black_box(&x), &mut r, Some(&mut g)).unwrap();
+            black_box(&g);
+        }
+        if let (Some(a), Some(b)) = (t0, thread_cpu_ns()) {
+            let per_row = (b - a) as f64 / (n * ROWS) as f64;
+            eprintln!("{want}: {n} evaluations, {per_row:.1} ns CPU per row");
+        }
+        return;
+    }
     for (name, pr) in &problems {
         let x = pr.params.values();
         let mut r = vec![0.0; pr.n_residuals];

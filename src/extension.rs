@@ -394,13 +394,13 @@ impl Applied {
             let (mut dp, mut dr) = (vec![0.0; 3 * nk], vec![0.0; 3 * nk]);
             let (mut dqp, mut dqr) = (vec![0.0; 3 * nj], vec![0.0; 3 * nj]);
             let mut qe = vec![0.0; nj];
+            let mut wc: Vec<(&Active, &[f64])> = Vec::with_capacity(which.len());
             let mut c0 = 0;
             while c0 < pos.len() {
                 let c1 = (c0 + CHUNK).min(pos.len());
                 let qc = q.flat_rows(b0 + c0..b0 + c1);
-                let wc: Vec<(&Active, &[f64])> = (which.iter())
-                    .map(|(a, l)| (*a, &l[b0 + c0..b0 + c1]))
-                    .collect();
+                wc.clear();
+                wc.extend((which.iter()).map(|(a, l)| (*a, &l[b0 + c0..b0 + c1])));
                 work.correct(&wc, model, prep, qc, x, jac)?;
                 for (i, qr) in qc.chunks_exact(nj).enumerate() {
                     let r = c0 + i;
@@ -429,24 +429,18 @@ impl Applied {
                     };
                     pos[r] = pose.position.into();
                     rot[r].copy_from_slice(pose.rotation.as_slice());
+                    let rows = r * 3 * w..(r + 1) * 3 * w;
                     for c in 0..3 {
                         let row = (r * 3 + c) * w;
                         dpos[row..row + nk].copy_from_slice(&dp[c * nk..(c + 1) * nk]);
-                        work.columns(
-                            i,
-                            nj,
-                            &dqp[c * nj..(c + 1) * nj],
-                            &mut dpos[row + nk..row + w],
-                        );
-                        if rot_jac {
+                    }
+                    work.columns3(i, nj, &dqp, nk, w, &mut dpos[rows.clone()]);
+                    if rot_jac {
+                        for c in 0..3 {
+                            let row = (r * 3 + c) * w;
                             drot[row..row + nk].copy_from_slice(&dr[c * nk..(c + 1) * nk]);
-                            work.columns(
-                                i,
-                                nj,
-                                &dqr[c * nj..(c + 1) * nj],
-                                &mut drot[row + nk..row + w],
-                            );
                         }
+                        work.columns3(i, nj, &dqr, nk, w, &mut drot[rows]);
                     }
                 }
                 c0 = c1;
@@ -592,7 +586,7 @@ impl Work {
             }
             self.own.push(a.own_len);
         }
-        if (self.dq.iter().chain(self.jac.iter().flatten())).any(|v| !v.is_finite()) {
+        if !all_finite(&self.dq) || !self.jac.iter().all(|j| all_finite(j)) {
             return Err(PluginError::Other(
                 "a model extension produced a non-finite correction".into(),
             ));
@@ -620,25 +614,39 @@ impl Work {
         Ok(())
     }
 
-    /// The extension columns of row `r` of the chunk for one pose component:
-    /// `out[c] = sum_j a[j] (d dq_j / d p_c)`, the joints in order (the terms of joints whose
-    /// derivative is zero on every row of the chunk are left out: adding `a * 0` changes no
-    /// value).
+    /// The extension columns of row `r` of the chunk for the three components of a pose
+    /// Jacobian (`a`: `3 x n_joints` row-major, `d pose_c / d q`):
+    /// `out[c * w + nk + k] = sum_j a[c][j] (d dq_j / d p_k)`, the joints in order (the terms
+    /// of joints whose derivative is zero on every row of the chunk are left out: adding
+    /// `a * 0` changes no value). `out` is the row's `3 x w` block.
     #[inline]
-    fn columns(&self, r: usize, nj: usize, a: &[f64], out: &mut [f64]) {
+    fn columns3(&self, r: usize, nj: usize, a: &[f64], nk: usize, w: usize, out: &mut [f64]) {
+        let (a0, a1, a2) = (&a[..nj], &a[nj..2 * nj], &a[2 * nj..3 * nj]);
+        let (o0, rest) = out.split_at_mut(w);
+        let (o1, o2) = rest.split_at_mut(w);
+        let (o0, o1, o2) = (&mut o0[nk..], &mut o1[nk..], &mut o2[nk..w]);
         let mut col = 0;
         for (jm, &ne) in self.jac.iter().zip(&self.own) {
             let jr = &jm[r * nj * ne..(r + 1) * nj * ne];
             for c in 0..ne {
-                let mut t = 0.0;
+                let (mut t0, mut t1, mut t2) = (0.0, 0.0, 0.0);
                 for &j in &self.joints[self.ptr[col]..self.ptr[col + 1]] {
-                    t += a[j] * jr[j * ne + c];
+                    let v = jr[j * ne + c];
+                    t0 += a0[j] * v;
+                    t1 += a1[j] * v;
+                    t2 += a2[j] * v;
                 }
-                out[col] = t;
+                (o0[col], o1[col], o2[col]) = (t0, t1, t2);
                 col += 1;
             }
         }
     }
+}
+
+/// Whether every value of `v` is finite (branch-free within blocks of 256, so it
+/// vectorises).
+fn all_finite(v: &[f64]) -> bool {
+    (v.chunks(256)).all(|c| c.iter().fold(true, |ok, x| ok & x.is_finite()))
 }
 
 /// `q + dq` (`dq` row-major like `q`).

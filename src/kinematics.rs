@@ -417,7 +417,14 @@ const NEAR_SHIFT: f64 = 1.0 / 64.0;
 /// exact values when `dq[j] == 0`; `sin_cos` itself when the kept angle is not this step's
 /// (a joint with several steps) or the shift is not small.
 #[inline(always)]
-fn near(trig: &[JointTrig], q: &[f64], dq: &[f64], q_eff: &[f64], j: usize, offset: f64) -> (f64, f64) {
+fn near(
+    trig: &[JointTrig],
+    q: &[f64],
+    dq: &[f64],
+    q_eff: &[f64],
+    j: usize,
+    offset: f64,
+) -> (f64, f64) {
     let t = trig[j];
     let d = dq[j];
     if offset + q[j] != t.angle || !(d.abs() <= NEAR_SHIFT) {
@@ -764,7 +771,12 @@ impl KinematicModel {
                         link,
                     });
                 }
-                _ => apply(acc.get_or_insert_with(Frame::identity), s, &[], &sin_cos_of(&[])),
+                _ => apply(
+                    acc.get_or_insert_with(Frame::identity),
+                    s,
+                    &[],
+                    &sin_cos_of(&[]),
+                ),
             }
         }
         flush(&mut acc, &mut frames);

@@ -189,3 +189,102 @@ fn parallel_pose_fill_equals_the_sequential_one_for_every_jacobian() {
     }
     assert!(all.drot.iter().any(|v| *v != 0.0));
 }
+
+/// `Prepared::pose_near` / `pose_jacobian_near` (the walk at `q + dq` with the joint sines and
+/// cosines kept by `extension_frames_trig` at `q`) against the plain walk at `q + dq`, for
+/// every model (prismatic joints and skewed axes included): shifts of zero (the same bits),
+/// small ones (the series, to rounding) and large ones (`sin_cos` again, the same bits).
+#[test]
+fn pose_near_equals_the_pose_at_the_shifted_joints() {
+    use kincal::kinematics::JointTrig;
+    let models = MODELS.with(|m| m.clone());
+    let mut rng = common::Rng(11);
+    for model in &models {
+        let (np, nj) = (model.n_params(), model.dof());
+        let p: Vec<f64> = (model.params.params.iter())
+            .map(|par| par.nominal + 0.01 * rng.range(-1.0, 1.0))
+            .collect();
+        let prep = model.prepare(&p);
+        let mut frames = vec![0.0; kincal_plugin_sdk::extension::frames_len(nj)];
+        let mut trig = vec![JointTrig::default(); nj];
+        for (case, size) in [(0, 0.0), (1, 1e-9), (2, 3e-3), (3, 0.015), (4, 0.06)] {
+            let q: Vec<f64> = (0..nj).map(|_| rng.range(-3.0, 3.0)).collect();
+            model.extension_frames_trig(&prep, &q, &mut frames, &mut trig);
+            let mut plain_frames = vec![0.0; frames.len()];
+            model.extension_frames(&prep, &q, &mut plain_frames);
+            assert_eq!(frames, plain_frames, "the frames do not change");
+            // |dq| in [size / 2, size] (joints 1, 4: no shift)
+            let dq: Vec<f64> = (0..nj)
+                .map(|j| {
+                    let d = size * rng.range(0.5, 1.0);
+                    match j % 3 {
+                        1 => 0.0,
+                        0 => d,
+                        _ => -d,
+                    }
+                })
+                .collect();
+            let qe: Vec<f64> = q.iter().zip(&dq).map(|(a, b)| a + b).collect();
+            let (mut dp, mut dr, mut dqp, mut dqr) = (
+                vec![0.0; 3 * np],
+                vec![0.0; 3 * np],
+                vec![0.0; 3 * nj],
+                vec![0.0; 3 * nj],
+            );
+            let want = prep.pose_jacobian(&qe, &mut dp, &mut dr, &mut dqp, &mut dqr);
+            let (mut dp2, mut dr2, mut dqp2, mut dqr2) = (
+                vec![0.0; 3 * np],
+                vec![0.0; 3 * np],
+                vec![0.0; 3 * nj],
+                vec![0.0; 3 * nj],
+            );
+            let got = prep.pose_jacobian_near(
+                &q, &dq, &qe, &trig, &mut dp2, &mut dr2, &mut dqp2, &mut dqr2,
+            );
+            let near = prep.pose_near(&q, &dq, &qe, &trig);
+            let plain = prep.pose(&qe);
+            let exact = case == 0 || case == 4;
+            let close = |a: &[f64], b: &[f64], what: &str| {
+                let scale = a.iter().fold(1.0f64, |m, v| m.max(v.abs()));
+                for (x, y) in a.iter().zip(b) {
+                    if exact {
+                        assert_eq!(x, y, "case {case} {what}");
+                    } else {
+                        assert!(
+                            (x - y).abs() <= 1e-14 * scale,
+                            "case {case} {what}: {x} vs {y}"
+                        );
+                    }
+                }
+            };
+            close(
+                want.position.as_slice(),
+                got.position.as_slice(),
+                "position",
+            );
+            close(
+                want.rotation.as_slice(),
+                got.rotation.as_slice(),
+                "rotation",
+            );
+            close(
+                plain.position.as_slice(),
+                near.position.as_slice(),
+                "pose_near position",
+            );
+            close(
+                plain.rotation.as_slice(),
+                near.rotation.as_slice(),
+                "pose_near rotation",
+            );
+            close(&dp, &dp2, "d pos / d p");
+            close(&dr, &dr2, "d rot / d p");
+            close(&dqp, &dqp2, "d pos / d q");
+            close(&dqr, &dqr2, "d rot / d q");
+            if case == 2 {
+                // the series path is taken (not bit-equal to sin_cos in general)
+                assert!(dq.iter().any(|d| *d != 0.0));
+            }
+        }
+    }
+}
