@@ -213,14 +213,14 @@ pub fn solve(
 }
 
 /// `(J^T J, J^T r, column norms of J, R factor of [J | r] in QR mode)` of one linearisation.
-type Linearised = (DMatrix<f64>, DVector<f64>, Vec<f64>, Option<Triangle>);
+pub(super) type Linearised = (DMatrix<f64>, DVector<f64>, Vec<f64>, Option<Triangle>);
 
 /// Residuals `r` and the normal equations at `x`: streamed
 /// ([`LeastSquares::normal_equations`], `j` untouched) or from the dense Jacobian `j`; with
 /// the column norms of that Jacobian. In `qr` mode also the factor of `[J | r]`: streamed
 /// problems then compute only the factor ([`LeastSquares::r_factor`]) and take the normal
 /// equations from it (`J^T J = R^T R`, `J^T r = R^T Q^T r`).
-fn linearise(
+pub(super) fn linearise(
     problem: &dyn LeastSquares,
     streamed: bool,
     qr: bool,
@@ -292,6 +292,7 @@ pub fn solve_with(
         residuals: r,
         jacobian: j,
         gram: None,
+        start_gram: None,
         evaluations: e,
         qr_steps: 0,
     };
@@ -301,6 +302,7 @@ pub fn solve_with(
             Ok(v) => v,
             Err(_) => return fail(x, r, j, f64::NAN, 0, Vec::new(), evaluations),
         };
+    let start_gram = streamed.then(|| jtj.clone());
     let initial_cost = problem.cost(&r);
     let mut cost = initial_cost;
     let mut mu = s.mu;
@@ -436,6 +438,7 @@ pub fn solve_with(
         residuals: r,
         jacobian: j,
         gram: streamed.then_some(jtj),
+        start_gram,
         evaluations,
         qr_steps,
     }
