@@ -391,7 +391,12 @@ impl Applied {
                      drot: &mut [f64]|
          -> Result<(), PluginError> {
             let mut work = Work::default();
-            let (mut dp, mut dr) = (vec![0.0; 3 * nk], vec![0.0; 3 * nk]);
+            // the angular Jacobian rows when the measurement does not read them
+            let mut dr = if rot_jac {
+                Vec::new()
+            } else {
+                vec![0.0; 3 * w]
+            };
             let (mut dqp, mut dqr) = (vec![0.0; 3 * nj], vec![0.0; 3 * nj]);
             let mut qe = vec![0.0; nj];
             let mut wc: Vec<(&Active, &[f64])> = Vec::with_capacity(which.len());
@@ -420,26 +425,26 @@ impl Applied {
                         rot[r].copy_from_slice(pose.rotation.as_slice());
                         continue;
                     }
-                    let pose = if trig.is_empty() {
-                        prep.pose_jacobian(&qe, &mut dp, &mut dr, &mut dqp, &mut dqr)
+                    // the kinematic columns straight into the row's `3 x w` block (the
+                    // extension columns after them are written by `columns3`)
+                    let rows = r * 3 * w..(r + 1) * 3 * w;
+                    let dpr = &mut dpos[rows.clone()];
+                    let drr = if rot_jac {
+                        &mut drot[rows.clone()]
                     } else {
-                        prep.pose_jacobian_near(
-                            qr, dqi, &qe, trig, &mut dp, &mut dr, &mut dqp, &mut dqr,
+                        &mut dr[..]
+                    };
+                    let pose = if trig.is_empty() {
+                        prep.pose_jacobian_strided(&qe, w, dpr, drr, &mut dqp, &mut dqr)
+                    } else {
+                        prep.pose_jacobian_near_strided(
+                            qr, dqi, &qe, trig, w, dpr, drr, &mut dqp, &mut dqr,
                         )
                     };
                     pos[r] = pose.position.into();
                     rot[r].copy_from_slice(pose.rotation.as_slice());
-                    let rows = r * 3 * w..(r + 1) * 3 * w;
-                    for c in 0..3 {
-                        let row = (r * 3 + c) * w;
-                        dpos[row..row + nk].copy_from_slice(&dp[c * nk..(c + 1) * nk]);
-                    }
                     work.columns3(i, nj, &dqp, nk, w, &mut dpos[rows.clone()]);
                     if rot_jac {
-                        for c in 0..3 {
-                            let row = (r * 3 + c) * w;
-                            drot[row..row + nk].copy_from_slice(&dr[c * nk..(c + 1) * nk]);
-                        }
                         work.columns3(i, nj, &dqr, nk, w, &mut drot[rows]);
                     }
                 }
@@ -507,8 +512,12 @@ struct Work {
     ptr: Vec<usize>,
     /// See `ptr`.
     joints: Vec<usize>,
-    /// Scratch of the non-zero pattern of one extension, `n_joints x own_len`.
-    mask: Vec<bool>,
+    /// Scratch of the non-zero pattern of one extension, `n_joints x own_len` (the OR of the
+    /// values' bits without the sign, over the rows).
+    mask: Vec<u64>,
+    /// Scratch of the finite check of one extension, `n_joints x own_len` (the sum of
+    /// `v - v` over the rows: zero exactly when every value is finite).
+    nan: Vec<f64>,
 }
 
 impl Work {
@@ -531,12 +540,12 @@ impl Work {
         self.jac.resize_with(which.len(), Vec::new);
         self.own.clear();
         let mut have_frames = false;
-        self.trig.clear();
         for (e, &(a, load)) in which.iter().enumerate() {
             let needs = a.extension.needs_frames();
             if needs && !have_frames {
                 let fl = frames_len(nj);
-                // every value is written: no zero fill on reuse
+                // every value is written (`trig`: of every revolute joint; a prismatic one's
+                // is never read): no zero fill on reuse
                 self.frames.resize(n * fl, 0.0);
                 self.trig.resize(n * nj, JointTrig::default());
                 for (r, qr) in q.chunks_exact(nj).enumerate() {
@@ -586,30 +595,43 @@ impl Work {
             }
             self.own.push(a.own_len);
         }
-        if !all_finite(&self.dq) || !self.jac.iter().all(|j| all_finite(j)) {
-            return Err(PluginError::Other(
-                "a model extension produced a non-finite correction".into(),
-            ));
+        if !have_frames {
+            self.trig.clear();
         }
+        let mut finite = all_finite(&self.dq);
         if jac {
             self.ptr.clear();
             self.joints.clear();
             self.ptr.push(0);
             for (jm, &ne) in self.jac.iter().zip(&self.own) {
-                // `(j, c)` is non-zero on some row: one pass over the rows in memory order
+                // `(j, c)` is non-zero on some row and every value is finite: one pass over
+                // the rows in memory order, lane-wise (`bits << 1` drops the sign, so it is
+                // zero exactly for +-0; `v - v` is +0 for a finite `v`, NaN otherwise)
+                let cells = nj * ne;
                 self.mask.clear();
-                self.mask.resize(nj * ne, false);
-                for row in jm.chunks_exact((nj * ne).max(1)) {
-                    for (m, v) in self.mask.iter_mut().zip(row) {
-                        *m |= *v != 0.0;
+                self.mask.resize(cells, 0);
+                self.nan.clear();
+                self.nan.resize(cells, 0.0);
+                for row in jm.chunks_exact(cells.max(1)) {
+                    for ((m, z), v) in self.mask.iter_mut().zip(&mut self.nan).zip(row) {
+                        *m |= v.to_bits() << 1;
+                        *z += v - v;
                     }
                 }
+                finite &= self.nan.iter().all(|z| *z == 0.0);
                 for c in 0..ne {
                     self.joints
-                        .extend((0..nj).filter(|j| self.mask[j * ne + c]));
+                        .extend((0..nj).filter(|j| self.mask[j * ne + c] != 0));
                     self.ptr.push(self.joints.len());
                 }
             }
+        } else {
+            finite &= self.jac.iter().all(|j| all_finite(j));
+        }
+        if !finite {
+            return Err(PluginError::Other(
+                "a model extension produced a non-finite correction".into(),
+            ));
         }
         Ok(())
     }

@@ -282,7 +282,24 @@ impl Prepared {
         dq_pos: &mut [f64],
         dq_rot: &mut [f64],
     ) -> ToolPose {
-        self.pose_jacobian_by(q, &sin_cos_of(q), dpos, drot, dq_pos, dq_rot)
+        let n = self.n_params;
+        self.pose_jacobian_by(q, &sin_cos_of(q), n, dpos, drot, dq_pos, dq_rot)
+    }
+
+    /// [`Prepared::pose_jacobian`] with the parameter Jacobians in rows of `stride >=
+    /// n_params` values (`dpos[c * stride + k]`, `3 * stride` values or empty, every one
+    /// written: the columns past `n_params` are zero), e.g. a row block of a wider Jacobian.
+    #[allow(clippy::too_many_arguments)]
+    pub fn pose_jacobian_strided(
+        &self,
+        q: &[f64],
+        stride: usize,
+        dpos: &mut [f64],
+        drot: &mut [f64],
+        dq_pos: &mut [f64],
+        dq_rot: &mut [f64],
+    ) -> ToolPose {
+        self.pose_jacobian_by(q, &sin_cos_of(q), stride, dpos, drot, dq_pos, dq_rot)
     }
 
     /// [`Prepared::pose_jacobian`] at `q_eff = q + dq` with the joint sines and cosines of
@@ -299,24 +316,49 @@ impl Prepared {
         dq_pos: &mut [f64],
         dq_rot: &mut [f64],
     ) -> ToolPose {
-        let by = |j, offset| near(trig, q, dq, q_eff, j, offset);
-        self.pose_jacobian_by(q_eff, &by, dpos, drot, dq_pos, dq_rot)
+        let n = self.n_params;
+        self.pose_jacobian_near_strided(q, dq, q_eff, trig, n, dpos, drot, dq_pos, dq_rot)
     }
 
-    #[inline(always)]
-    fn pose_jacobian_by(
+    /// [`Prepared::pose_jacobian_near`] with the parameter Jacobians in rows of `stride`
+    /// values (see [`Prepared::pose_jacobian_strided`]).
+    #[allow(clippy::too_many_arguments)]
+    pub fn pose_jacobian_near_strided(
         &self,
         q: &[f64],
-        trig: &impl Fn(usize, f64) -> (f64, f64),
+        dq: &[f64],
+        q_eff: &[f64],
+        trig: &[JointTrig],
+        stride: usize,
         dpos: &mut [f64],
         drot: &mut [f64],
         dq_pos: &mut [f64],
         dq_rot: &mut [f64],
     ) -> ToolPose {
+        let by = |j, offset| near(trig, q, dq, q_eff, j, offset);
+        self.pose_jacobian_by(q_eff, &by, stride, dpos, drot, dq_pos, dq_rot)
+    }
+
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn pose_jacobian_by(
+        &self,
+        q: &[f64],
+        trig: &impl Fn(usize, f64) -> (f64, f64),
+        stride: usize,
+        dpos: &mut [f64],
+        drot: &mut [f64],
+        dq_pos: &mut [f64],
+        dq_rot: &mut [f64],
+    ) -> ToolPose {
+        debug_assert!(
+            stride >= self.n_params,
+            "a Jacobian row narrower than the parameters"
+        );
         let mut scratch_p = Vec::new();
         let mut scratch_q = Vec::new();
         let drot: &mut [f64] = if !dpos.is_empty() && drot.is_empty() {
-            scratch_p.resize(3 * self.n_params, 0.0);
+            scratch_p.resize(3 * stride, 0.0);
             &mut scratch_p
         } else {
             drot
@@ -327,12 +369,12 @@ impl Prepared {
         } else {
             dq_rot
         };
-        let f = self.jacobian_pass(q, trig, dpos, drot, dq_pos, dq_rot);
+        let f = self.jacobian_pass(q, trig, stride, dpos, drot, dq_pos, dq_rot);
         // d p / d(rotation about w through o) = w x (p - o): pass 1 stored -(w x o) in the
         // position columns and w in the angular ones (zero for translations).
         let p = f.t;
-        finish_cross(dpos, drot, self.n_params, &p);
-        finish_cross(dq_pos, dq_rot, self.n_joints, &p);
+        finish_cross(dpos, drot, self.n_params, stride, &p);
+        finish_cross(dq_pos, dq_rot, self.n_joints, self.n_joints, &p);
         ToolPose {
             position: f.t,
             rotation: f.r,
@@ -340,16 +382,17 @@ impl Prepared {
     }
 
     #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
     fn jacobian_pass(
         &self,
         q: &[f64],
         trig: &impl Fn(usize, f64) -> (f64, f64),
+        stride: usize,
         dpos: &mut [f64],
         drot: &mut [f64],
         dq_pos: &mut [f64],
         dq_rot: &mut [f64],
     ) -> Frame {
-        let np = self.n_params;
         let nj = self.n_joints;
         for buf in [&mut *dpos, &mut *drot, &mut *dq_pos, &mut *dq_rot] {
             buf.iter_mut().for_each(|v| *v = 0.0);
@@ -374,7 +417,7 @@ impl Prepared {
             };
             let lin = if is_rot { -w.cross(&f.t) } else { w };
             for (k, n, pos, rot) in [
-                (*param, np, &mut *dpos, &mut *drot),
+                (*param, stride, &mut *dpos, &mut *drot),
                 (joint, nj, &mut *dq_pos, &mut *dq_rot),
             ] {
                 let Some(k) = k else { continue };
@@ -440,15 +483,15 @@ fn near(
 }
 
 #[inline(always)]
-fn finish_cross(pos: &mut [f64], rot: &[f64], n: usize, p: &Vector3<f64>) {
+fn finish_cross(pos: &mut [f64], rot: &[f64], n: usize, stride: usize, p: &Vector3<f64>) {
     if pos.is_empty() {
         return;
     }
     for k in 0..n {
-        let w = Vector3::new(rot[k], rot[n + k], rot[2 * n + k]);
+        let w = Vector3::new(rot[k], rot[stride + k], rot[2 * stride + k]);
         let wp = w.cross(p);
         for c in 0..3 {
-            pos[c * n + k] += wp[c];
+            pos[c * stride + k] += wp[c];
         }
     }
 }

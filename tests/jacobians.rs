@@ -288,3 +288,88 @@ fn pose_near_equals_the_pose_at_the_shifted_joints() {
         }
     }
 }
+
+/// `Prepared::pose_jacobian_strided` / `pose_jacobian_near_strided` (the parameter Jacobians
+/// written into rows of a wider Jacobian, as `Applied::fill` uses them) against the unstrided
+/// walk, for every model: the same bits in the first `n_params` columns of each row, the
+/// columns past them zero although the buffers start as NaN, the `q` Jacobians and the pose
+/// the same bits; with and without the angular rows.
+#[test]
+fn strided_pose_jacobian_equals_the_unstrided_one_to_the_bit() {
+    use kincal::kinematics::JointTrig;
+    let models = MODELS.with(|m| m.clone());
+    let mut rng = common::Rng(17);
+    for model in &models {
+        let (np, nj) = (model.n_params(), model.dof());
+        let p: Vec<f64> = (model.params.params.iter())
+            .map(|par| par.nominal + 0.01 * rng.range(-1.0, 1.0))
+            .collect();
+        let prep = model.prepare(&p);
+        let mut frames = vec![0.0; kincal_plugin_sdk::extension::frames_len(nj)];
+        let mut trig = vec![JointTrig::default(); nj];
+        for extra in [0, 1, 7] {
+            let w = np + extra;
+            let q: Vec<f64> = (0..nj).map(|_| rng.range(-3.0, 3.0)).collect();
+            model.extension_frames_trig(&prep, &q, &mut frames, &mut trig);
+            let dq: Vec<f64> = (0..nj).map(|_| 3e-3 * rng.range(-1.0, 1.0)).collect();
+            let qe: Vec<f64> = q.iter().zip(&dq).map(|(a, b)| a + b).collect();
+            for rot in [true, false] {
+                for near in [false, true] {
+                    let (mut dp, mut dr, mut dqp, mut dqr) = (
+                        vec![0.0; 3 * np],
+                        vec![0.0; if rot { 3 * np } else { 0 }],
+                        vec![0.0; 3 * nj],
+                        vec![0.0; 3 * nj],
+                    );
+                    let (mut sp, mut sr, mut sqp, mut sqr) = (
+                        vec![f64::NAN; 3 * w],
+                        vec![f64::NAN; if rot { 3 * w } else { 0 }],
+                        vec![f64::NAN; 3 * nj],
+                        vec![f64::NAN; 3 * nj],
+                    );
+                    let (want, got) = if near {
+                        (
+                            prep.pose_jacobian_near(
+                                &q, &dq, &qe, &trig, &mut dp, &mut dr, &mut dqp, &mut dqr,
+                            ),
+                            prep.pose_jacobian_near_strided(
+                                &q, &dq, &qe, &trig, w, &mut sp, &mut sr, &mut sqp, &mut sqr,
+                            ),
+                        )
+                    } else {
+                        (
+                            prep.pose_jacobian(&qe, &mut dp, &mut dr, &mut dqp, &mut dqr),
+                            prep.pose_jacobian_strided(
+                                &qe, w, &mut sp, &mut sr, &mut sqp, &mut sqr,
+                            ),
+                        )
+                    };
+                    let what = format!("extra {extra} rot {rot} near {near}");
+                    assert_eq!(want.position, got.position, "{what}");
+                    assert_eq!(want.rotation, got.rotation, "{what}");
+                    assert_eq!(dqp, sqp, "{what} d pos / d q");
+                    assert_eq!(dqr, sqr, "{what} d rot / d q");
+                    for (un, st, name) in [(&dp, &sp, "pos"), (&dr, &sr, "rot")] {
+                        for c in 0..un.len() / np.max(1) {
+                            let row = &st[c * w..(c + 1) * w];
+                            // bitwise (a NaN left over would fail here too)
+                            let bits =
+                                |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                            assert_eq!(
+                                bits(&row[..np]),
+                                bits(&un[c * np..(c + 1) * np]),
+                                "{what} d {name} / d p, component {c}"
+                            );
+                            assert!(
+                                row[np..].iter().all(|v| v.to_bits() == 0),
+                                "{what} d {name} / d p, component {c}: columns past n_params {:?}",
+                                &row[np..]
+                            );
+                        }
+                    }
+                    assert!(dp.iter().any(|v| *v != 0.0), "{what}: a Jacobian");
+                }
+            }
+        }
+    }
+}
