@@ -19,6 +19,10 @@
 //! thread, and on a shared machine wall time mostly measures the wait for a core. Compare
 //! the ratios of one invocation, never times of different runs.
 //!
+//! After criterion's samples the bench prints the median CPU time per row of each problem
+//! over interleaved rounds and the two ratios `elastostatic / rigid+6` and `joint-harmonics /
+//! rigid+24` (`KINCAL_BENCH_RATIOS=1` prints only these, without criterion).
+//!
 //! Count mode: `KINCAL_BENCH_ITERS=N KINCAL_BENCH_PROBLEM=elastostatic cargo bench --bench
 //! extensions` evaluates one problem N times without criterion and prints its CPU time per
 //! row; under `perf stat -e instructions:u` it gives a count that does not depend on the
@@ -163,6 +167,10 @@ fn bench(c: &mut Criterion<CpuTime>) {
     // count mode: `KINCAL_BENCH_ITERS=N` evaluates the problem named by
     // `KINCAL_BENCH_PROBLEM` N times without criterion, for a load-independent count under
     // `perf stat -e instructions:u` (see the module comment)
+    if std::env::var_os("KINCAL_BENCH_RATIOS").is_some() {
+        ratios(&problems);
+        return;
+    }
     if let Ok(n) = std::env::var("KINCAL_BENCH_ITERS") {
         let n: usize = n.parse().expect("KINCAL_BENCH_ITERS: a count");
         let want = std::env::var("KINCAL_BENCH_PROBLEM").unwrap_or_default();
@@ -195,6 +203,58 @@ fn bench(c: &mut Criterion<CpuTime>) {
         });
     }
     group.finish();
+    ratios(&problems);
+}
+
+/// The ratios the target is about, measured in one invocation: the problems evaluated in
+/// interleaved rounds (so a change of the machine's load hits all alike), the median CPU time
+/// per row of each, and `elastostatic / rigid+6`, `joint-harmonics / rigid+24` (target <= 1.3).
+fn ratios(problems: &[(&str, Problem)]) {
+    const ROUNDS: usize = 31;
+    const EVALS: usize = 10;
+    let mut bufs: Vec<_> = (problems.iter())
+        .map(|(_, pr)| {
+            (
+                pr.params.values(),
+                vec![0.0; pr.n_residuals],
+                nalgebra::DMatrix::zeros(pr.n_residuals, pr.params.len()),
+            )
+        })
+        .collect();
+    let mut times = vec![Vec::with_capacity(ROUNDS); problems.len()];
+    for _ in 0..ROUNDS {
+        for ((_, pr), ((x, r, g), t)) in problems.iter().zip(bufs.iter_mut().zip(&mut times)) {
+            let (c0, w0) = (thread_cpu_ns(), std::time::Instant::now());
+            for _ in 0..EVALS {
+                pr.evaluate(black_box(x), r, Some(g)).unwrap();
+                black_box(&g);
+            }
+            let ns = match (c0, thread_cpu_ns()) {
+                (Some(a), Some(b)) => b.saturating_sub(a) as f64,
+                _ => w0.elapsed().as_nanos() as f64,
+            };
+            t.push(ns / (EVALS * ROWS) as f64);
+        }
+    }
+    let median: Vec<f64> = (times.iter_mut())
+        .map(|t| {
+            t.sort_by(f64::total_cmp);
+            t[t.len() / 2]
+        })
+        .collect();
+    let of = |name: &str| (problems.iter().position(|(n, _)| *n == name)).map(|i| median[i]);
+    for ((name, _), m) in problems.iter().zip(&median) {
+        println!("per row (median of {ROUNDS} interleaved rounds): {name:<16} {m:8.1} ns CPU");
+    }
+    for (ext, base) in [("elastostatic", "rigid+6"), ("joint-harmonics", "rigid+24")] {
+        if let (Some(a), Some(b)) = (of(ext), of(base)) {
+            println!(
+                "ratio {ext} / {base}: {:.3} (target <= 1.300){}",
+                a / b,
+                if a / b <= 1.3 { "" } else { "  ABOVE TARGET" }
+            );
+        }
+    }
 }
 
 criterion_group! {
