@@ -30,6 +30,10 @@ pub struct Compensator {
     pub x: Vec<f64>,
     /// Model extensions (`extensions.yaml`), if any.
     pub extensions: Option<Applied>,
+    /// The extension parameters the calibration marked as not supported by its data
+    /// (`status: weak | at_bound | fixed` in `extensions.yaml`): applied as fitted, warned
+    /// about ([`crate::extension::marked_parameters`]).
+    pub warnings: Vec<String>,
 }
 
 /// Fixed-point iterations of `q <- q_link - dq(q)`.
@@ -51,6 +55,11 @@ impl Compensator {
         };
         let loaded = load_model(&file, &opts).map_err(|e| e.to_string())?;
         let ext = dir.join("extensions.yaml");
+        let warnings = if ext.is_file() {
+            crate::extension::marked_parameters(&ext)?
+        } else {
+            Vec::new()
+        };
         let (extensions, x) = if ext.is_file() {
             let urdf = if file.extension().is_some_and(|e| e == "urdf") {
                 crate::model::urdf::load_urdf(&file, base, tip).ok()
@@ -71,6 +80,7 @@ impl Compensator {
             model: loaded.model,
             x,
             extensions,
+            warnings,
         })
     }
 
@@ -197,7 +207,7 @@ impl Nominal {
 }
 
 /// `kincal compensate`: the joint commands of every row of `targets` as CSV (joint names);
-/// rows without `x, y, z` are joint targets of `nominal` when given.
+/// rows without `x, y, z` are joint targets of `nominal` when given. See [`run_with_warnings`].
 pub fn run(
     dir: &Path,
     targets: &Path,
@@ -206,6 +216,23 @@ pub fn run(
     tip: Option<&str>,
     nominal: Option<(&Path, Option<[f64; 3]>)>,
 ) -> Result<String, String> {
+    run_with_warnings(dir, targets, payload, base, tip, nominal).map(|(csv, _)| csv)
+}
+
+/// [`run`] with the warnings: one per extension parameter the calibration marked as not
+/// supported by its data (`status: weak | at_bound | fixed` in `extensions.yaml`). Those are
+/// applied as fitted, not skipped: the kinematic parameters of `calibrated.*` were estimated
+/// together with exactly these values (a weak one held at its start value, one at its bound
+/// at the bound), so dropping one would leave a model the data never saw; the warning says
+/// that the command relies on a value the data did not determine.
+pub fn run_with_warnings(
+    dir: &Path,
+    targets: &Path,
+    payload: Option<f64>,
+    base: Option<&str>,
+    tip: Option<&str>,
+    nominal: Option<(&Path, Option<[f64; 3]>)>,
+) -> Result<(String, Vec<String>), String> {
     let c = Compensator::load(dir, base, tip)?;
     let nominal = nominal
         .map(|(f, tool)| Nominal::load(f, tool, base, tip, &c.model.joint_names))
@@ -271,5 +298,5 @@ pub fn run(
         out.push_str(&cells.join(","));
         out.push('\n');
     }
-    Ok(out)
+    Ok((out, c.warnings))
 }

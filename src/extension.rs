@@ -21,6 +21,53 @@ use kincal_plugin_sdk::{
 use nalgebra::Isometry3;
 use std::sync::Arc;
 
+/// How far the data supports an extension parameter's exported value (the mark of
+/// `extensions.yaml`, see [`Mark`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Support {
+    /// Estimated, but the data determines it too poorly to rely on: found weak by
+    /// [`crate::weak`] (then held or estimated by the run's `identifiability.weak` policy), or
+    /// a standard deviation larger than its value or its bounded range.
+    Weak,
+    /// Estimated onto a bound: the value is the bound, not an estimate.
+    AtBound,
+    /// Not estimated: not identifiable from the data, or fixed by the config (its start value).
+    Fixed,
+}
+
+impl Support {
+    /// The name in `extensions.yaml` (`status:`).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Support::Weak => "weak",
+            Support::AtBound => "at_bound",
+            Support::Fixed => "fixed",
+        }
+    }
+
+    /// The status named `s` in `extensions.yaml`.
+    pub fn parse(s: &str) -> Option<Support> {
+        [Support::Weak, Support::AtBound, Support::Fixed]
+            .into_iter()
+            .find(|m| m.as_str() == s)
+    }
+}
+
+/// An extension parameter whose exported value the data does not support as an estimate
+/// ([`crate::calibrate::extension_marks`]): written to `extensions.yaml` (`status`, `reason`),
+/// warned about in the terminal, `report.md` and `report.json` (unless fixed by the config).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Mark {
+    /// Parameter index (in the problem's parameter set).
+    pub index: usize,
+    /// What it is.
+    pub status: Support,
+    /// Why (with the numbers), and what to do.
+    pub reason: String,
+    /// Whether the config fixed it (no warning: the user chose it).
+    pub by_config: bool,
+}
+
 /// Keys of an extension block the host reads itself.
 pub const HOST_KEYS: &[&str] = &["name", "type", "apply_to"];
 
@@ -810,6 +857,7 @@ pub fn extensions_yaml(
     cfg: &crate::config::Config,
     x: &[f64],
     std: &[f64],
+    marks: &[Mark],
     run_id: &str,
 ) -> Result<Option<String>, String> {
     let Some(applied) = problem.extensions.as_ref().filter(|a| !a.list.is_empty()) else {
@@ -840,10 +888,19 @@ pub fn extensions_yaml(
                     let (h, _) = crate::report::human(sd, p.unit.symbol());
                     readable.push_str(&format!(" (std {h:.4})"));
                 }
-                serde_json::json!({
+                let mut entry = serde_json::json!({
                     "name": short, "unit": p.unit.symbol(), "value": x[i],
                     "std": sd, "readable": readable,
-                })
+                });
+                let (status, reason) = match marks.iter().find(|m| m.index == i) {
+                    Some(m) => (m.status.as_str(), Some(m.reason.clone())),
+                    None => ("estimated", None),
+                };
+                entry["status"] = status.into();
+                if let Some(r) = reason {
+                    entry["reason"] = r.into();
+                }
+                entry
             })
             .collect();
         list.push(serde_json::json!({
@@ -936,6 +993,43 @@ pub fn load_extensions(
         });
     }
     Ok((Applied { list }, x))
+}
+
+/// The parameters of an `extensions.yaml` that a run marked as not supported by its data
+/// (`status: weak | at_bound | fixed`, see [`Mark`]), as messages naming the parameter, the
+/// status and the reason. Files written before the marks (no `status`) have none.
+pub fn marked_parameters(path: &std::path::Path) -> Result<Vec<String>, String> {
+    let file = path.display().to_string();
+    let text = crate::input::read_text_bounded(path, crate::input::MAX_YAML_BYTES)
+        .map_err(|e| format!("{file}: {e}"))?;
+    let doc: serde_json::Value =
+        crate::input::from_yaml_str(&text).map_err(|e| format!("{file}: {e}"))?;
+    let mut out = Vec::new();
+    let entries = doc.get("extensions").and_then(|e| e.as_array());
+    for e in entries.into_iter().flatten() {
+        let ext = crate::input::shorten(e.get("name").and_then(|v| v.as_str()).unwrap_or("?"));
+        let params = e.get("parameters").and_then(|v| v.as_array());
+        for p in params.into_iter().flatten() {
+            let status = p.get("status").and_then(|v| v.as_str());
+            let Some(s) = status.and_then(Support::parse) else {
+                continue;
+            };
+            let name = crate::input::shorten(p.get("name").and_then(|v| v.as_str()).unwrap_or("?"));
+            let readable =
+                crate::input::shorten(p.get("readable").and_then(|v| v.as_str()).unwrap_or(""));
+            let reason = p.get("reason").and_then(|v| v.as_str()).unwrap_or("");
+            out.push(format!(
+                "{file}: `{ext}.{name}` = {readable} is marked `status: {}` ({}); applied as fitted (the calibrated model was estimated with this value)",
+                s.as_str(),
+                if reason.len() <= 1000 && !reason.chars().any(char::is_control) {
+                    reason.to_string()
+                } else {
+                    crate::input::shorten(reason)
+                }
+            ));
+        }
+    }
+    Ok(out)
 }
 
 /// [`crate::evaluate::evaluate_set`] with the rows corrected by `ext` (full parameters `x`:

@@ -253,7 +253,7 @@ fn run(cli: &Cli) -> Result<()> {
                 Some(&[x, y, z]) => Some([x, y, z]),
                 Some(t) => anyhow::bail!("--tool: 3 values X,Y,Z (m) needed, got {}", t.len()),
             };
-            let csv = kincal::compensate::run(
+            let (csv, warnings) = kincal::compensate::run_with_warnings(
                 model,
                 targets,
                 *payload,
@@ -262,6 +262,9 @@ fn run(cli: &Cli) -> Result<()> {
                 nominal.as_deref().map(|f| (f, tool)),
             )
             .map_err(anyhow::Error::msg)?;
+            for w in &warnings {
+                eprintln!("warning: {w}");
+            }
             if cli.json {
                 // {"columns": [...], "rows": [[...], ...]} from the CSV.
                 let mut lines = csv.lines();
@@ -276,7 +279,7 @@ fn run(cli: &Cli) -> Result<()> {
                 println!(
                     "{}",
                     serde_json::to_string_pretty(
-                        &serde_json::json!({"columns": columns, "rows": rows})
+                        &serde_json::json!({"columns": columns, "rows": rows, "warnings": warnings})
                     )?
                 );
             } else {

@@ -70,6 +70,55 @@ pub fn levers_with(problem: &Problem, p: &[f64], streamed: bool) -> Vec<f64> {
     sums.iter().map(|s| (s / rows).sqrt()).collect()
 }
 
+/// The lever of every model-extension parameter at full parameters `x` (`(index, lever)`,
+/// in parameter order): like [`levers`], the RMS over all rows of every measurement of the
+/// tool-point motion per unit of the parameter, `|(d p / d q)(q_eff) (d dq / d p_ext)|` (the
+/// pose Jacobian's extension columns of [`Problem::fill_poses_of`]; zero on rows an extension
+/// does not apply to). Rows in fixed blocks of [`LEVER_BLOCK`], added in order. Empty without
+/// extensions; an extension that fails to evaluate gives no levers (its parameters are then
+/// never found weak, as before).
+pub fn extension_levers(problem: &Problem, x: &[f64]) -> Vec<(usize, f64)> {
+    let Some(applied) = problem.extensions.as_ref().filter(|a| !a.list.is_empty()) else {
+        return Vec::new();
+    };
+    let nk = problem.n_kin();
+    let prep = problem.model.prepare(&x[..nk]);
+    let mut index: Vec<usize> = (applied.list.iter())
+        .flat_map(|a| a.own_start..a.own_start + a.own_len)
+        .collect();
+    index.sort_unstable();
+    let mut sums = vec![0.0; index.len()];
+    let rows: usize = problem.instances.iter().map(|i| i.q.len()).sum();
+    let mut buf = crate::problem::PoseBuffers::default();
+    for k in 0..problem.instances.len() {
+        if !applied.applies(k) {
+            continue;
+        }
+        let cols: Vec<usize> = (applied.columns(k).iter())
+            .map(|c| index.binary_search(c).unwrap_or(usize::MAX))
+            .collect();
+        let n = problem.instances[k].q.len();
+        for b in 0..n.div_ceil(LEVER_BLOCK) {
+            let block: Vec<usize> = (b * LEVER_BLOCK..((b + 1) * LEVER_BLOCK).min(n)).collect();
+            let Ok(w) = problem.fill_poses_of(k, &prep, x, Some(&block), true, &mut buf) else {
+                return Vec::new();
+            };
+            for row in buf.dpos.chunks_exact(w.max(1)) {
+                for (e, &slot) in cols.iter().enumerate() {
+                    if let (Some(s), Some(v)) = (sums.get_mut(slot), row.get(nk + e)) {
+                        *s += v * v;
+                    }
+                }
+            }
+        }
+    }
+    let rows = rows.max(1) as f64;
+    (index.into_iter())
+        .zip(sums)
+        .map(|(i, s)| (i, (s / rows).sqrt()))
+        .collect()
+}
+
 /// [`crate::calibrate::uncertainty_of`] from the Gram matrix `g = J^T J` (one row and column
 /// per entry of `free`) of a streamed solve and its residuals `r`: the same
 /// `sigma^2 (G^T G)^-1` of the column-scaled `G`, from the symmetric eigen-decomposition of

@@ -335,7 +335,15 @@ pub fn build_with(run: &Run, out: &Outcome, points: &[GroupPoints]) -> Report {
         .iter()
         .enumerate()
         .map(|(i, par)| {
-            let (status, reason) = status_label(run, &out.verdicts, i, &out.x);
+            let (mut status, mut reason) = status_label(run, &out.verdicts, i, &out.x);
+            // an estimated extension parameter the data does not support (std larger than
+            // its value or range): `weak`, as in extensions.yaml
+            if let Some(m) = (out.extension_marks.iter())
+                .find(|m| m.index == i && m.status == crate::extension::Support::Weak)
+                .filter(|_| status == "estimated")
+            {
+                (status, reason) = ("weak", m.reason.clone());
+            }
             let prior = par
                 .prior
                 .filter(|_| out.priors > 0 && out.free.contains(&i))
@@ -833,9 +841,14 @@ pub fn render(run: &Run, out: &Outcome, run_id: &str) -> Result<Rendered, String
     if let Some(dh) = model.calibrated_dh(kin) {
         files.push(("calibrated.dh.yaml".into(), dh.to_yaml().into_bytes()));
     }
-    if let Some(e) =
-        crate::extension::extensions_yaml(&run.problem, &run.config, &out.x, &out.std, run_id)?
-    {
+    if let Some(e) = crate::extension::extensions_yaml(
+        &run.problem,
+        &run.config,
+        &out.x,
+        &out.std,
+        &out.extension_marks,
+        run_id,
+    )? {
         files.push(("extensions.yaml".into(), e.into_bytes()));
     }
     let name_of =

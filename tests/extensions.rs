@@ -138,10 +138,16 @@ fn joint_harmonics_are_recovered_within_5_percent_and_unseen_ones_are_named() {
     assert!(worst < 0.05, "{worst}");
 
     // extensions.yaml, read back, corrects joints exactly as the run does
-    let text =
-        kincal::extension::extensions_yaml(&run.problem, &run.config, &out.x, &out.std, "test")
-            .unwrap()
-            .unwrap();
+    let text = kincal::extension::extensions_yaml(
+        &run.problem,
+        &run.config,
+        &out.x,
+        &out.std,
+        &out.extension_marks,
+        "test",
+    )
+    .unwrap()
+    .unwrap();
     assert!(
         text.contains("type: joint-harmonics") && text.contains("sin1"),
         "{text}"

@@ -586,4 +586,7 @@ pub struct Outcome {
     pub noise: Vec<crate::noise::MeasurementNoise>,
     /// `identifiability.prior_scale: auto`: the scale the evidence chose.
     pub prior_scale: Option<f64>,
+    /// The model-extension parameters whose values the data does not support as estimates
+    /// (weak, at a bound, not identifiable or fixed), see [`extension_marks`].
+    pub extension_marks: Vec<crate::extension::Mark>,
 }

@@ -129,7 +129,125 @@ pub fn solve(run: &Run, observe: impl FnMut(&solver::Iteration)) -> Result<Outco
         ));
     }
     out.refusal = d.refusal;
+    out.extension_marks = extension_marks(run, &out);
+    for m in out.extension_marks.iter().filter(|m| !m.by_config) {
+        out.warnings.push(format!(
+            "model extension parameter `{}` is marked `status: {}` in extensions.yaml: {}",
+            run.problem.params.params[m.index].name,
+            m.status.as_str(),
+            m.reason
+        ));
+    }
     Ok(out)
+}
+
+/// The model-extension parameters of a solved run whose exported values the data does not
+/// support as estimates, in parameter order — the extension side of the weak / at-bound
+/// analysis (the extension parameters go through [`crate::weak`] like the kinematic ones, their
+/// levers from [`crate::normal::extension_levers`]; this adds what a physical effect
+/// parameter needs beyond it):
+///
+/// - `fixed`: not estimated, because not identifiable (the structural verdict: e.g. a joint
+///   without gravity torque in every pose) or fixed by the config;
+/// - `weak`: found weak (held or estimated by the `identifiability.weak` policy), or estimated
+///   with a standard deviation larger than its value (the data cannot tell the effect from
+///   none) or than its bounded range, or without a standard deviation;
+/// - `at_bound`: estimated onto a bound (the value is the bound, not an estimate).
+pub fn extension_marks(run: &Run, out: &Outcome) -> Vec<crate::extension::Mark> {
+    use crate::extension::{Mark, Support};
+    let Some(applied) = run.problem.extensions.as_ref() else {
+        return Vec::new();
+    };
+    let params = &run.problem.params.params;
+    let mut idx: Vec<usize> = (applied.list.iter())
+        .flat_map(|a| a.own_start..a.own_start + a.own_len)
+        .collect();
+    idx.sort_unstable();
+    let hold = "do not rely on it: record poses that exercise it more (other orientations, payloads), or fix it (`{match: \"NAME\", status: fixed}`)";
+    let mut marks = Vec::new();
+    for i in idx {
+        let Some(par) = params.get(i) else { continue };
+        let (x, sd) = (out.x[i], out.std[i]);
+        let unit = par.unit.symbol();
+        let h = |v: f64| crate::report::human_value(v, unit, false);
+        let mark = |status, reason: String| Mark {
+            index: i,
+            status,
+            reason: reason.replace("NAME", &par.name),
+            by_config: false,
+        };
+        let m = match (&out.verdicts[i], par.status) {
+            (Verdict::Fixed, _) => Some(Mark {
+                by_config: true,
+                ..mark(Support::Fixed, format!("fixed by the config at {}", h(x)))
+            }),
+            (Verdict::Unidentifiable(r), _) => Some(mark(
+                Support::Fixed,
+                format!(
+                    "not identifiable ({r}); held at its start value {}, which is exported: the data says nothing about it. Record poses in which it changes the tool point (for a compliance: poses that load the joint), or drop it from the extension's config",
+                    h(x)
+                ),
+            )),
+            (Verdict::Weak(r), _) => Some(mark(
+                Support::Weak,
+                format!("weak: {r}; exported as {}. {hold}", h(x)),
+            )),
+            (Verdict::Estimated, Status::Bounded(lo, hi)) if at_bound(x, lo, hi) => {
+                let side = if (x - lo).abs() <= (x - hi).abs() {
+                    lo
+                } else {
+                    hi
+                };
+                Some(mark(
+                    Support::AtBound,
+                    format!(
+                        "at its bound {} (bounds [{}, {}]): the value is the bound, not an estimate, and has no standard deviation; the data pull it beyond. Check the model behind it (for a compliance: the link masses, payload and joint) and widen the bound only if the value is physical, or fix it (`{{match: \"NAME\", status: fixed}}`)",
+                        h(side),
+                        h(lo),
+                        h(hi)
+                    ),
+                ))
+            }
+            (Verdict::Estimated, status) => {
+                let range = match status {
+                    Status::Bounded(lo, hi) if (hi - lo).is_finite() => Some(hi - lo),
+                    _ => None,
+                };
+                if !sd.is_finite() {
+                    Some(mark(
+                        Support::Weak,
+                        format!(
+                            "estimated as {} without a standard deviation (the covariance is singular); {hold}",
+                            h(x)
+                        ),
+                    ))
+                } else if let Some(r) = range.filter(|r| sd > *r) {
+                    Some(mark(
+                        Support::Weak,
+                        format!(
+                            "std {} is larger than its whole bounded range {}: the data does not determine it within its bounds (value {}); {hold}",
+                            h(sd),
+                            h(r),
+                            h(x)
+                        ),
+                    ))
+                } else if sd > x.abs() {
+                    Some(mark(
+                        Support::Weak,
+                        format!(
+                            "std {} is larger than its value {}: the data cannot tell the effect from none; {hold}",
+                            h(sd),
+                            h(x)
+                        ),
+                    ))
+                } else {
+                    None
+                }
+            }
+        };
+        marks.extend(m);
+    }
+    marks
 }
 
 /// [`solve`] without the diagnostics: a first fit over the structurally identifiable
@@ -180,7 +298,7 @@ pub(super) fn solve_holding_weak(
     let Some((sigma2, levers)) = noise_and_levers(run, &first, weights) else {
         return Ok(first);
     };
-    let lever = |i: usize| levers.get(i).copied();
+    let lever = |i: usize| levers.get(i).copied().filter(|l| !l.is_nan());
     // `prior_scale: auto`: the tolerance prior's scale by the evidence of the data.
     let s_noise = weights.map_or(sigma2.sqrt(), |w| w.s_ref);
     let auto = (!run.auto_prior.is_empty())
@@ -353,7 +471,8 @@ pub fn evidence_scale(run: &Run, weights: Option<&crate::noise::Weights>, s: f64
 }
 
 /// The residual variance of a first fit (`|r|^2 / (dof - n)`) and the lever of every
-/// kinematic parameter (RMS tool-point motion per unit, at the start); `None` without
+/// kinematic and model-extension parameter (RMS tool-point motion per unit, at the start;
+/// NaN for the others, e.g. a tracker frame); `None` without
 /// redundancy.
 pub(super) fn noise_and_levers(
     run: &Run,
@@ -376,7 +495,12 @@ pub(super) fn noise_and_levers(
             .map(|(r, w)| (r * w).powi(2))
             .sum::<f64>(),
     } / (dof - free.len()) as f64;
-    let lever = crate::normal::levers(problem, &first.x0[..nk]);
+    // kinematic levers, then the extension parameters' (NaN: no lever, never weak)
+    let mut lever = crate::normal::levers(problem, &first.x0[..nk]);
+    lever.resize(problem.params.len(), f64::NAN);
+    for (i, l) in crate::normal::extension_levers(problem, &first.x0) {
+        lever[i] = l;
+    }
     Some((sigma2, lever))
 }
 
@@ -578,6 +702,7 @@ pub(super) fn solve_free(
         refusal: None,
         noise: weights.map(|w| w.noise.clone()).unwrap_or_default(),
         prior_scale: None,
+        extension_marks: Vec::new(),
     })
 }
 
