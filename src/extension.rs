@@ -53,6 +53,10 @@ impl Support {
     }
 }
 
+/// The start of a [`Mark`]'s reason for a parameter the config fixed ([`marked_parameters`]
+/// does not warn about those).
+pub const FIXED_BY_CONFIG: &str = "fixed by the config";
+
 /// An extension parameter whose exported value the data does not support as an estimate
 /// ([`crate::calibrate::extension_marks`]): written to `extensions.yaml` (`status`, `reason`),
 /// warned about in the terminal, `report.md` and `report.json` (unless fixed by the config).
@@ -1014,10 +1018,14 @@ pub fn marked_parameters(path: &std::path::Path) -> Result<Vec<String>, String> 
             let Some(s) = status.and_then(Support::parse) else {
                 continue;
             };
+            let reason = p.get("reason").and_then(|v| v.as_str()).unwrap_or("");
+            if reason.starts_with(FIXED_BY_CONFIG) {
+                // the user's choice, not a gap in the data
+                continue;
+            }
             let name = crate::input::shorten(p.get("name").and_then(|v| v.as_str()).unwrap_or("?"));
             let readable =
                 crate::input::shorten(p.get("readable").and_then(|v| v.as_str()).unwrap_or(""));
-            let reason = p.get("reason").and_then(|v| v.as_str()).unwrap_or("");
             out.push(format!(
                 "{file}: `{ext}.{name}` = {readable} is marked `status: {}` ({}); applied as fitted (the calibrated model was estimated with this value)",
                 s.as_str(),

@@ -179,7 +179,10 @@ pub fn extension_marks(run: &Run, out: &Outcome) -> Vec<crate::extension::Mark> 
         let m = match (&out.verdicts[i], par.status) {
             (Verdict::Fixed, _) => Some(Mark {
                 by_config: true,
-                ..mark(Support::Fixed, format!("fixed by the config at {}", h(x)))
+                ..mark(
+                    Support::Fixed,
+                    format!("{} at {}", crate::extension::FIXED_BY_CONFIG, h(x)),
+                )
             }),
             (Verdict::Unidentifiable(r), _) => Some(mark(
                 Support::Fixed,
