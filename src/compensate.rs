@@ -14,6 +14,14 @@
 //! that model (e.g. programs taught or planned offline on the drawing's kinematics): the target
 //! is the nominal model's tool pose at the joint values, so the real robot goes where the
 //! program meant.
+//!
+//! Extension parameters the calibration marked as not supported by its data (`status: weak |
+//! at_bound | fixed` with a `reason` in `extensions.yaml`, see
+//! [`crate::calibrate::extension_marks`]) are *applied as fitted and warned about*, one warning
+//! each ([`run_with_warnings`], [`Compensator::warnings`]), not skipped: the kinematic
+//! parameters of `calibrated.*` were estimated together with exactly these values (a held
+//! weak one at its start value, one at its bound at the bound), so dropping one would give a
+//! model the data never saw. Parameters the config fixed are not warned about.
 
 use crate::extension::Applied;
 use crate::ik::{self, Target};
