@@ -567,7 +567,7 @@ struct Work {
     /// values' bits without the sign, over the rows).
     mask: Vec<u64>,
     /// Scratch of the finite check of one extension, `n_joints x own_len` (the sum of
-    /// `v - v` over the rows: zero exactly when every value is finite).
+    /// `v * 0` over the rows: zero exactly when every value is finite).
     nan: Vec<f64>,
 }
 
@@ -657,7 +657,7 @@ impl Work {
             for (jm, &ne) in self.jac.iter().zip(&self.own) {
                 // `(j, c)` is non-zero on some row and every value is finite: one pass over
                 // the rows in memory order, lane-wise (`bits << 1` drops the sign, so it is
-                // zero exactly for +-0; `v - v` is +0 for a finite `v`, NaN otherwise)
+                // zero exactly for +-0; `v * 0` is +-0 for a finite `v`, NaN otherwise)
                 let cells = nj * ne;
                 self.mask.clear();
                 self.mask.resize(cells, 0);
@@ -666,7 +666,7 @@ impl Work {
                 for row in jm.chunks_exact(cells.max(1)) {
                     for ((m, z), v) in self.mask.iter_mut().zip(&mut self.nan).zip(row) {
                         *m |= v.to_bits() << 1;
-                        *z += v - v;
+                        *z += v * 0.0;
                     }
                 }
                 finite &= self.nan.iter().all(|z| *z == 0.0);

@@ -470,7 +470,7 @@ fn near(
 ) -> (f64, f64) {
     let t = trig[j];
     let d = dq[j];
-    if offset + q[j] != t.angle || !(d.abs() <= NEAR_SHIFT) {
+    if offset + q[j] != t.angle || d.is_nan() || d.abs() > NEAR_SHIFT {
         return (offset + q_eff[j]).sin_cos();
     }
     if d == 0.0 {

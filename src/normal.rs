@@ -74,7 +74,7 @@ pub fn levers_with(problem: &Problem, p: &[f64], streamed: bool) -> Vec<f64> {
 /// in parameter order): like [`levers`], the RMS over all rows of every measurement of the
 /// tool-point motion per unit of the parameter, `|(d p / d q)(q_eff) (d dq / d p_ext)|` (the
 /// pose Jacobian's extension columns of [`Problem::fill_poses_of`]; zero on rows an extension
-/// does not apply to). Rows in fixed blocks of [`LEVER_BLOCK`], added in order. Empty without
+/// does not apply to). Rows in fixed blocks of 1024, added in order. Empty without
 /// extensions; an extension that fails to evaluate gives no levers (its parameters are then
 /// never found weak, as before).
 pub fn extension_levers(problem: &Problem, x: &[f64]) -> Vec<(usize, f64)> {

@@ -351,7 +351,6 @@ pub fn build_with(run: &Run, out: &Outcome, points: &[GroupPoints]) -> Report {
             let data_share = prior
                 .zip(out.std[i].is_finite().then_some(out.std[i]))
                 .map(|(p, sd)| (1.0 - (sd / p[1]).powi(2)).clamp(0.0, 1.0));
-            let mut reason = reason;
             if let (Some([m, sg]), Some(share)) = (prior, data_share) {
                 let (hm, u) = human(m, par.unit.symbol());
                 let (hs, _) = human(sg, par.unit.symbol());
