@@ -207,11 +207,15 @@ fn bench(c: &mut Criterion<CpuTime>) {
 }
 
 /// The ratios the target is about, measured in one invocation: the problems evaluated in
-/// interleaved rounds (so a change of the machine's load hits all alike), the median CPU time
-/// per row of each, and `elastostatic / rigid+6`, `joint-harmonics / rigid+24` (target <= 1.3).
+/// interleaved rounds (so a change of the machine's load hits all alike) of at least 0.1 s of
+/// evaluations each (the kernel may update a running thread's CPU time only at scheduler
+/// ticks, 4 ms here: a shorter round reads in quanta of the tick), the median and the minimum
+/// CPU time per row of each (another process sharing the core or its caches only adds time:
+/// the minimum is the cost of the code, the median what a loaded machine sees), and the
+/// ratios `elastostatic / rigid+6`, `joint-harmonics / rigid+24` of both (target <= 1.3).
 fn ratios(problems: &[(&str, Problem)]) {
-    const ROUNDS: usize = 31;
-    const EVALS: usize = 10;
+    const ROUNDS: usize = 21;
+    const ROUND_NS: f64 = 1e8;
     let mut bufs: Vec<_> = (problems.iter())
         .map(|(_, pr)| {
             (
@@ -221,11 +225,23 @@ fn ratios(problems: &[(&str, Problem)]) {
             )
         })
         .collect();
+    // evaluations per round: at least ROUND_NS of wall time for every problem (the fastest)
+    let evals: Vec<f64> = (problems.iter().zip(&mut bufs))
+        .map(|((_, pr), (x, r, g))| {
+            let t = std::time::Instant::now();
+            for _ in 0..3 {
+                pr.evaluate(black_box(x), r, Some(g)).unwrap();
+            }
+            t.elapsed().as_nanos() as f64 / 3.0
+        })
+        .collect();
+    let fastest = evals.iter().copied().fold(f64::INFINITY, f64::min).max(1.0);
+    let evals = (ROUND_NS / fastest).ceil() as usize;
     let mut times = vec![Vec::with_capacity(ROUNDS); problems.len()];
     for _ in 0..ROUNDS {
         for ((_, pr), ((x, r, g), t)) in problems.iter().zip(bufs.iter_mut().zip(&mut times)) {
             let (c0, w0) = (thread_cpu_ns(), std::time::Instant::now());
-            for _ in 0..EVALS {
+            for _ in 0..evals {
                 pr.evaluate(black_box(x), r, Some(g)).unwrap();
                 black_box(&g);
             }
@@ -233,26 +249,29 @@ fn ratios(problems: &[(&str, Problem)]) {
                 (Some(a), Some(b)) => b.saturating_sub(a) as f64,
                 _ => w0.elapsed().as_nanos() as f64,
             };
-            t.push(ns / (EVALS * ROWS) as f64);
+            t.push(ns / (evals * ROWS) as f64);
         }
     }
-    let median: Vec<f64> = (times.iter_mut())
-        .map(|t| {
-            t.sort_by(f64::total_cmp);
-            t[t.len() / 2]
-        })
-        .collect();
-    let of = |name: &str| (problems.iter().position(|(n, _)| *n == name)).map(|i| median[i]);
-    for ((name, _), m) in problems.iter().zip(&median) {
-        println!("per row (median of {ROUNDS} interleaved rounds): {name:<16} {m:8.1} ns CPU");
+    for t in &mut times {
+        t.sort_by(f64::total_cmp);
+    }
+    let median: Vec<f64> = times.iter().map(|t| t[t.len() / 2]).collect();
+    let min: Vec<f64> = times.iter().map(|t| t[0]).collect();
+    let of = |v: &[f64], name: &str| (problems.iter().position(|(n, _)| *n == name)).map(|i| v[i]);
+    for (((name, _), m), lo) in problems.iter().zip(&median).zip(&min) {
+        println!(
+            "per row ({ROUNDS} interleaved rounds of {evals} evaluations): {name:<16} median {m:7.1} ns CPU, min {lo:7.1} ns CPU"
+        );
     }
     for (ext, base) in [("elastostatic", "rigid+6"), ("joint-harmonics", "rigid+24")] {
-        if let (Some(a), Some(b)) = (of(ext), of(base)) {
-            println!(
-                "ratio {ext} / {base}: {:.3} (target <= 1.300){}",
-                a / b,
-                if a / b <= 1.3 { "" } else { "  ABOVE TARGET" }
-            );
+        for (what, v) in [("median", &median), ("min", &min)] {
+            if let (Some(a), Some(b)) = (of(v, ext), of(v, base)) {
+                println!(
+                    "ratio {ext} / {base} ({what}): {:.3} (target <= 1.300){}",
+                    a / b,
+                    if a / b <= 1.3 { "" } else { "  ABOVE TARGET" }
+                );
+            }
         }
     }
 }
