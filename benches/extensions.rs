@@ -18,6 +18,15 @@
 //! on-CPU nanoseconds; wall time where that file is missing): 1000 rows are evaluated on one
 //! thread, and on a shared machine wall time mostly measures the wait for a core. Compare
 //! the ratios of one invocation, never times of different runs.
+//!
+//! After criterion's samples the bench prints the median CPU time per row of each problem
+//! over interleaved rounds and the two ratios `elastostatic / rigid+6` and `joint-harmonics /
+//! rigid+24` (`KINCAL_BENCH_RATIOS=1` prints only these, without criterion).
+//!
+//! Count mode: `KINCAL_BENCH_ITERS=N KINCAL_BENCH_PROBLEM=elastostatic cargo bench --bench
+//! extensions` evaluates one problem N times without criterion and prints its CPU time per
+//! row; under `perf stat -e instructions:u` it gives a count that does not depend on the
+//! machine's load (subtract a run with a small N for the set-up).
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use kincal::kinematics::{Axis, Et, Op};
@@ -155,6 +164,33 @@ fn bench(c: &mut Criterion<CpuTime>) {
             .problem,
         ),
     ];
+    // count mode: `KINCAL_BENCH_ITERS=N` evaluates the problem named by
+    // `KINCAL_BENCH_PROBLEM` N times without criterion, for a load-independent count under
+    // `perf stat -e instructions:u` (see the module comment)
+    if std::env::var_os("KINCAL_BENCH_RATIOS").is_some() {
+        ratios(&problems);
+        return;
+    }
+    if let Ok(n) = std::env::var("KINCAL_BENCH_ITERS") {
+        let n: usize = n.parse().expect("KINCAL_BENCH_ITERS: a count");
+        let want = std::env::var("KINCAL_BENCH_PROBLEM").unwrap_or_default();
+        let (_, pr) = (problems.iter().find(|(name, _)| *name == want)).expect(
+            "KINCAL_BENCH_PROBLEM: rigid, rigid+6, elastostatic, rigid+24 or joint-harmonics",
+        );
+        let x = pr.params.values();
+        let mut r = vec![0.0; pr.n_residuals];
+        let mut g = nalgebra::DMatrix::zeros(pr.n_residuals, pr.params.len());
+        let t0 = thread_cpu_ns();
+        for _ in 0..n {
+            pr.evaluate(black_box(&x), &mut r, Some(&mut g)).unwrap();
+            black_box(&g);
+        }
+        if let (Some(a), Some(b)) = (t0, thread_cpu_ns()) {
+            let per_row = (b - a) as f64 / (n * ROWS) as f64;
+            eprintln!("{want}: {n} evaluations, {per_row:.1} ns CPU per row");
+        }
+        return;
+    }
     for (name, pr) in &problems {
         let x = pr.params.values();
         let mut r = vec![0.0; pr.n_residuals];
@@ -167,6 +203,77 @@ fn bench(c: &mut Criterion<CpuTime>) {
         });
     }
     group.finish();
+    ratios(&problems);
+}
+
+/// The ratios the target is about, measured in one invocation: the problems evaluated in
+/// interleaved rounds (so a change of the machine's load hits all alike) of at least 0.1 s of
+/// evaluations each (the kernel may update a running thread's CPU time only at scheduler
+/// ticks, 4 ms here: a shorter round reads in quanta of the tick), the median and the minimum
+/// CPU time per row of each (another process sharing the core or its caches only adds time:
+/// the minimum is the cost of the code, the median what a loaded machine sees), and the
+/// ratios `elastostatic / rigid+6`, `joint-harmonics / rigid+24` of both (target <= 1.3).
+fn ratios(problems: &[(&str, Problem)]) {
+    const ROUNDS: usize = 21;
+    const ROUND_NS: f64 = 1e8;
+    let mut bufs: Vec<_> = (problems.iter())
+        .map(|(_, pr)| {
+            (
+                pr.params.values(),
+                vec![0.0; pr.n_residuals],
+                nalgebra::DMatrix::zeros(pr.n_residuals, pr.params.len()),
+            )
+        })
+        .collect();
+    // evaluations per round: at least ROUND_NS of wall time for every problem (the fastest)
+    let evals: Vec<f64> = (problems.iter().zip(&mut bufs))
+        .map(|((_, pr), (x, r, g))| {
+            let t = std::time::Instant::now();
+            for _ in 0..3 {
+                pr.evaluate(black_box(x), r, Some(g)).unwrap();
+            }
+            t.elapsed().as_nanos() as f64 / 3.0
+        })
+        .collect();
+    let fastest = evals.iter().copied().fold(f64::INFINITY, f64::min).max(1.0);
+    let evals = (ROUND_NS / fastest).ceil() as usize;
+    let mut times = vec![Vec::with_capacity(ROUNDS); problems.len()];
+    for _ in 0..ROUNDS {
+        for ((_, pr), ((x, r, g), t)) in problems.iter().zip(bufs.iter_mut().zip(&mut times)) {
+            let (c0, w0) = (thread_cpu_ns(), std::time::Instant::now());
+            for _ in 0..evals {
+                pr.evaluate(black_box(x), r, Some(g)).unwrap();
+                black_box(&g);
+            }
+            let ns = match (c0, thread_cpu_ns()) {
+                (Some(a), Some(b)) => b.saturating_sub(a) as f64,
+                _ => w0.elapsed().as_nanos() as f64,
+            };
+            t.push(ns / (evals * ROWS) as f64);
+        }
+    }
+    for t in &mut times {
+        t.sort_by(f64::total_cmp);
+    }
+    let median: Vec<f64> = times.iter().map(|t| t[t.len() / 2]).collect();
+    let min: Vec<f64> = times.iter().map(|t| t[0]).collect();
+    let of = |v: &[f64], name: &str| (problems.iter().position(|(n, _)| *n == name)).map(|i| v[i]);
+    for (((name, _), m), lo) in problems.iter().zip(&median).zip(&min) {
+        println!(
+            "per row ({ROUNDS} interleaved rounds of {evals} evaluations): {name:<16} median {m:7.1} ns CPU, min {lo:7.1} ns CPU"
+        );
+    }
+    for (ext, base) in [("elastostatic", "rigid+6"), ("joint-harmonics", "rigid+24")] {
+        for (what, v) in [("median", &median), ("min", &min)] {
+            if let (Some(a), Some(b)) = (of(v, ext), of(v, base)) {
+                println!(
+                    "ratio {ext} / {base} ({what}): {:.3} (target <= 1.300){}",
+                    a / b,
+                    if a / b <= 1.3 { "" } else { "  ABOVE TARGET" }
+                );
+            }
+        }
+    }
 }
 
 criterion_group! {

@@ -9,7 +9,7 @@
 //! parameters as Jacobian columns `(d pose / d q)(q_eff) (d dq / d p_ext)`.
 
 use crate::data::JointRows;
-use crate::kinematics::{KinematicModel, Prepared};
+use crate::kinematics::{JointTrig, KinematicModel, Prepared};
 use crate::model::JointKind;
 use crate::problem::{PoseBuffers, Problem};
 use kincal_plugin_sdk::extension::frames_len;
@@ -20,6 +20,57 @@ use kincal_plugin_sdk::{
 };
 use nalgebra::Isometry3;
 use std::sync::Arc;
+
+/// How far the data supports an extension parameter's exported value (the mark of
+/// `extensions.yaml`, see [`Mark`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Support {
+    /// Estimated, but the data determines it too poorly to rely on: found weak by
+    /// [`crate::weak`] (then held or estimated by the run's `identifiability.weak` policy), or
+    /// a standard deviation larger than its value or its bounded range.
+    Weak,
+    /// Estimated onto a bound: the value is the bound, not an estimate.
+    AtBound,
+    /// Not estimated: not identifiable from the data, or fixed by the config (its start value).
+    Fixed,
+}
+
+impl Support {
+    /// The name in `extensions.yaml` (`status:`).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Support::Weak => "weak",
+            Support::AtBound => "at_bound",
+            Support::Fixed => "fixed",
+        }
+    }
+
+    /// The status named `s` in `extensions.yaml`.
+    pub fn parse(s: &str) -> Option<Support> {
+        [Support::Weak, Support::AtBound, Support::Fixed]
+            .into_iter()
+            .find(|m| m.as_str() == s)
+    }
+}
+
+/// The start of a [`Mark`]'s reason for a parameter the config fixed ([`marked_parameters`]
+/// does not warn about those).
+pub const FIXED_BY_CONFIG: &str = "fixed by the config";
+
+/// An extension parameter whose exported value the data does not support as an estimate
+/// ([`crate::calibrate::extension_marks`]): written to `extensions.yaml` (`status`, `reason`),
+/// warned about in the terminal, `report.md` and `report.json` (unless fixed by the config).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Mark {
+    /// Parameter index (in the problem's parameter set).
+    pub index: usize,
+    /// What it is.
+    pub status: Support,
+    /// Why (with the numbers), and what to do.
+    pub reason: String,
+    /// Whether the config fixed it (no warning: the user chose it).
+    pub by_config: bool,
+}
 
 /// Keys of an extension block the host reads itself.
 pub const HOST_KEYS: &[&str] = &["name", "type", "apply_to"];
@@ -391,49 +442,61 @@ impl Applied {
                      drot: &mut [f64]|
          -> Result<(), PluginError> {
             let mut work = Work::default();
-            let (mut dp, mut dr) = (vec![0.0; 3 * nk], vec![0.0; 3 * nk]);
+            // the angular Jacobian rows when the measurement does not read them
+            let mut dr = if rot_jac {
+                Vec::new()
+            } else {
+                vec![0.0; 3 * w]
+            };
             let (mut dqp, mut dqr) = (vec![0.0; 3 * nj], vec![0.0; 3 * nj]);
             let mut qe = vec![0.0; nj];
+            let mut wc: Vec<(&Active, &[f64])> = Vec::with_capacity(which.len());
             let mut c0 = 0;
             while c0 < pos.len() {
                 let c1 = (c0 + CHUNK).min(pos.len());
                 let qc = q.flat_rows(b0 + c0..b0 + c1);
-                let wc: Vec<(&Active, &[f64])> = (which.iter())
-                    .map(|(a, l)| (*a, &l[b0 + c0..b0 + c1]))
-                    .collect();
+                wc.clear();
+                wc.extend((which.iter()).map(|(a, l)| (*a, &l[b0 + c0..b0 + c1])));
                 work.correct(&wc, model, prep, qc, x, jac)?;
                 for (i, qr) in qc.chunks_exact(nj).enumerate() {
                     let r = c0 + i;
+                    let dqi = &work.dq[i * nj..(i + 1) * nj];
                     for j in 0..nj {
-                        qe[j] = qr[j] + work.dq[i * nj + j];
+                        qe[j] = qr[j] + dqi[j];
                     }
+                    // the joint sines and cosines of the frames walk at `q`, if there was one
+                    let trig = work.trig.get(i * nj..(i + 1) * nj).unwrap_or(&[]);
                     if !jac {
-                        let pose = prep.pose(&qe);
+                        let pose = if trig.is_empty() {
+                            prep.pose(&qe)
+                        } else {
+                            prep.pose_near(qr, dqi, &qe, trig)
+                        };
                         pos[r] = pose.position.into();
                         rot[r].copy_from_slice(pose.rotation.as_slice());
                         continue;
                     }
-                    let pose = prep.pose_jacobian(&qe, &mut dp, &mut dr, &mut dqp, &mut dqr);
+                    // the kinematic columns straight into the row's `3 x w` block (the
+                    // extension columns after them are written by `columns3`)
+                    let rows = r * 3 * w..(r + 1) * 3 * w;
+                    let dpr = &mut dpos[rows.clone()];
+                    let drr = if rot_jac {
+                        &mut drot[rows.clone()]
+                    } else {
+                        &mut dr[..]
+                    };
+                    let pose = if trig.is_empty() {
+                        prep.pose_jacobian_strided(&qe, w, dpr, drr, &mut dqp, &mut dqr)
+                    } else {
+                        prep.pose_jacobian_near_strided(
+                            qr, dqi, &qe, trig, w, dpr, drr, &mut dqp, &mut dqr,
+                        )
+                    };
                     pos[r] = pose.position.into();
                     rot[r].copy_from_slice(pose.rotation.as_slice());
-                    for c in 0..3 {
-                        let row = (r * 3 + c) * w;
-                        dpos[row..row + nk].copy_from_slice(&dp[c * nk..(c + 1) * nk]);
-                        work.columns(
-                            i,
-                            nj,
-                            &dqp[c * nj..(c + 1) * nj],
-                            &mut dpos[row + nk..row + w],
-                        );
-                        if rot_jac {
-                            drot[row..row + nk].copy_from_slice(&dr[c * nk..(c + 1) * nk]);
-                            work.columns(
-                                i,
-                                nj,
-                                &dqr[c * nj..(c + 1) * nj],
-                                &mut drot[row + nk..row + w],
-                            );
-                        }
+                    work.columns3(i, nj, &dqp, nk, w, &mut dpos[rows.clone()]);
+                    if rot_jac {
+                        work.columns3(i, nj, &dqr, nk, w, &mut drot[rows]);
                     }
                 }
                 c0 = c1;
@@ -484,6 +547,9 @@ const CHUNK: usize = 32;
 struct Work {
     /// Joint frames, `rows x frames_len(n_joints)` (when an extension needs them).
     frames: Vec<f64>,
+    /// With the frames: the revolute joints' angles at `q` with their sines and cosines,
+    /// `rows x n_joints` (empty without frames), for the pose walk at `q + dq`.
+    trig: Vec<JointTrig>,
     /// `sum_e dq_e`, `rows x n_joints`.
     dq: Vec<f64>,
     /// `dq` of the second and later extensions before it is added.
@@ -497,8 +563,12 @@ struct Work {
     ptr: Vec<usize>,
     /// See `ptr`.
     joints: Vec<usize>,
-    /// Scratch of the non-zero pattern of one extension, `n_joints x own_len`.
-    mask: Vec<bool>,
+    /// Scratch of the non-zero pattern of one extension, `n_joints x own_len` (the OR of the
+    /// values' bits without the sign, over the rows).
+    mask: Vec<u64>,
+    /// Scratch of the finite check of one extension, `n_joints x own_len` (the sum of
+    /// `v * 0` over the rows: zero exactly when every value is finite).
+    nan: Vec<f64>,
 }
 
 impl Work {
@@ -525,10 +595,17 @@ impl Work {
             let needs = a.extension.needs_frames();
             if needs && !have_frames {
                 let fl = frames_len(nj);
-                self.frames.clear();
+                // every value is written (`trig`: of every revolute joint; a prismatic one's
+                // is never read): no zero fill on reuse
                 self.frames.resize(n * fl, 0.0);
+                self.trig.resize(n * nj, JointTrig::default());
                 for (r, qr) in q.chunks_exact(nj).enumerate() {
-                    model.extension_frames(prep, qr, &mut self.frames[r * fl..(r + 1) * fl]);
+                    model.extension_frames_trig(
+                        prep,
+                        qr,
+                        &mut self.frames[r * fl..(r + 1) * fl],
+                        &mut self.trig[r * nj..(r + 1) * nj],
+                    );
                 }
                 have_frames = true;
             }
@@ -569,53 +646,80 @@ impl Work {
             }
             self.own.push(a.own_len);
         }
-        if (self.dq.iter().chain(self.jac.iter().flatten())).any(|v| !v.is_finite()) {
-            return Err(PluginError::Other(
-                "a model extension produced a non-finite correction".into(),
-            ));
+        if !have_frames {
+            self.trig.clear();
         }
+        let mut finite = all_finite(&self.dq);
         if jac {
             self.ptr.clear();
             self.joints.clear();
             self.ptr.push(0);
             for (jm, &ne) in self.jac.iter().zip(&self.own) {
-                // `(j, c)` is non-zero on some row: one pass over the rows in memory order
+                // `(j, c)` is non-zero on some row and every value is finite: one pass over
+                // the rows in memory order, lane-wise (`bits << 1` drops the sign, so it is
+                // zero exactly for +-0; `v * 0` is +-0 for a finite `v`, NaN otherwise)
+                let cells = nj * ne;
                 self.mask.clear();
-                self.mask.resize(nj * ne, false);
-                for row in jm.chunks_exact((nj * ne).max(1)) {
-                    for (m, v) in self.mask.iter_mut().zip(row) {
-                        *m |= *v != 0.0;
+                self.mask.resize(cells, 0);
+                self.nan.clear();
+                self.nan.resize(cells, 0.0);
+                for row in jm.chunks_exact(cells.max(1)) {
+                    for ((m, z), v) in self.mask.iter_mut().zip(&mut self.nan).zip(row) {
+                        *m |= v.to_bits() << 1;
+                        *z += v * 0.0;
                     }
                 }
+                finite &= self.nan.iter().all(|z| *z == 0.0);
                 for c in 0..ne {
                     self.joints
-                        .extend((0..nj).filter(|j| self.mask[j * ne + c]));
+                        .extend((0..nj).filter(|j| self.mask[j * ne + c] != 0));
                     self.ptr.push(self.joints.len());
                 }
             }
+        } else {
+            finite &= self.jac.iter().all(|j| all_finite(j));
+        }
+        if !finite {
+            return Err(PluginError::Other(
+                "a model extension produced a non-finite correction".into(),
+            ));
         }
         Ok(())
     }
 
-    /// The extension columns of row `r` of the chunk for one pose component:
-    /// `out[c] = sum_j a[j] (d dq_j / d p_c)`, the joints in order (the terms of joints whose
-    /// derivative is zero on every row of the chunk are left out: adding `a * 0` changes no
-    /// value).
+    /// The extension columns of row `r` of the chunk for the three components of a pose
+    /// Jacobian (`a`: `3 x n_joints` row-major, `d pose_c / d q`):
+    /// `out[c * w + nk + k] = sum_j a[c][j] (d dq_j / d p_k)`, the joints in order (the terms
+    /// of joints whose derivative is zero on every row of the chunk are left out: adding
+    /// `a * 0` changes no value). `out` is the row's `3 x w` block.
     #[inline]
-    fn columns(&self, r: usize, nj: usize, a: &[f64], out: &mut [f64]) {
+    fn columns3(&self, r: usize, nj: usize, a: &[f64], nk: usize, w: usize, out: &mut [f64]) {
+        let (a0, a1, a2) = (&a[..nj], &a[nj..2 * nj], &a[2 * nj..3 * nj]);
+        let (o0, rest) = out.split_at_mut(w);
+        let (o1, o2) = rest.split_at_mut(w);
+        let (o0, o1, o2) = (&mut o0[nk..], &mut o1[nk..], &mut o2[nk..w]);
         let mut col = 0;
         for (jm, &ne) in self.jac.iter().zip(&self.own) {
             let jr = &jm[r * nj * ne..(r + 1) * nj * ne];
             for c in 0..ne {
-                let mut t = 0.0;
+                let (mut t0, mut t1, mut t2) = (0.0, 0.0, 0.0);
                 for &j in &self.joints[self.ptr[col]..self.ptr[col + 1]] {
-                    t += a[j] * jr[j * ne + c];
+                    let v = jr[j * ne + c];
+                    t0 += a0[j] * v;
+                    t1 += a1[j] * v;
+                    t2 += a2[j] * v;
                 }
-                out[col] = t;
+                (o0[col], o1[col], o2[col]) = (t0, t1, t2);
                 col += 1;
             }
         }
     }
+}
+
+/// Whether every value of `v` is finite (branch-free within blocks of 256, so it
+/// vectorises).
+fn all_finite(v: &[f64]) -> bool {
+    (v.chunks(256)).all(|c| c.iter().fold(true, |ok, x| ok & x.is_finite()))
 }
 
 /// `q + dq` (`dq` row-major like `q`).
@@ -757,6 +861,7 @@ pub fn extensions_yaml(
     cfg: &crate::config::Config,
     x: &[f64],
     std: &[f64],
+    marks: &[Mark],
     run_id: &str,
 ) -> Result<Option<String>, String> {
     let Some(applied) = problem.extensions.as_ref().filter(|a| !a.list.is_empty()) else {
@@ -787,10 +892,19 @@ pub fn extensions_yaml(
                     let (h, _) = crate::report::human(sd, p.unit.symbol());
                     readable.push_str(&format!(" (std {h:.4})"));
                 }
-                serde_json::json!({
+                let mut entry = serde_json::json!({
                     "name": short, "unit": p.unit.symbol(), "value": x[i],
                     "std": sd, "readable": readable,
-                })
+                });
+                let (status, reason) = match marks.iter().find(|m| m.index == i) {
+                    Some(m) => (m.status.as_str(), Some(m.reason.clone())),
+                    None => ("estimated", None),
+                };
+                entry["status"] = status.into();
+                if let Some(r) = reason {
+                    entry["reason"] = r.into();
+                }
+                entry
             })
             .collect();
         list.push(serde_json::json!({
@@ -883,6 +997,47 @@ pub fn load_extensions(
         });
     }
     Ok((Applied { list }, x))
+}
+
+/// The parameters of an `extensions.yaml` that a run marked as not supported by its data
+/// (`status: weak | at_bound | fixed`, see [`Mark`]), as messages naming the parameter, the
+/// status and the reason. Files written before the marks (no `status`) have none.
+pub fn marked_parameters(path: &std::path::Path) -> Result<Vec<String>, String> {
+    let file = path.display().to_string();
+    let text = crate::input::read_text_bounded(path, crate::input::MAX_YAML_BYTES)
+        .map_err(|e| format!("{file}: {e}"))?;
+    let doc: serde_json::Value =
+        crate::input::from_yaml_str(&text).map_err(|e| format!("{file}: {e}"))?;
+    let mut out = Vec::new();
+    let entries = doc.get("extensions").and_then(|e| e.as_array());
+    for e in entries.into_iter().flatten() {
+        let ext = crate::input::shorten(e.get("name").and_then(|v| v.as_str()).unwrap_or("?"));
+        let params = e.get("parameters").and_then(|v| v.as_array());
+        for p in params.into_iter().flatten() {
+            let status = p.get("status").and_then(|v| v.as_str());
+            let Some(s) = status.and_then(Support::parse) else {
+                continue;
+            };
+            let reason = p.get("reason").and_then(|v| v.as_str()).unwrap_or("");
+            if reason.starts_with(FIXED_BY_CONFIG) {
+                // the user's choice, not a gap in the data
+                continue;
+            }
+            let name = crate::input::shorten(p.get("name").and_then(|v| v.as_str()).unwrap_or("?"));
+            let readable =
+                crate::input::shorten(p.get("readable").and_then(|v| v.as_str()).unwrap_or(""));
+            out.push(format!(
+                "{file}: `{ext}.{name}` = {readable} is marked `status: {}` ({}); applied as fitted (the calibrated model was estimated with this value)",
+                s.as_str(),
+                if reason.len() <= 1000 && !reason.chars().any(char::is_control) {
+                    reason.to_string()
+                } else {
+                    crate::input::shorten(reason)
+                }
+            ));
+        }
+    }
+    Ok(out)
 }
 
 /// [`crate::evaluate::evaluate_set`] with the rows corrected by `ext` (full parameters `x`:
