@@ -314,6 +314,8 @@ pub fn solve_with(
     // QR mode: set by the first ill-conditioned step, kept for the rest of the solve
     let mut qr = false;
     let mut qr_steps = 0;
+    // whether the last step was accepted (the start counts as one: see the speculation below)
+    let mut last_accepted = true;
     if n == 0 {
         status = Status::SmallGradient;
     }
@@ -359,11 +361,24 @@ pub fn solve_with(
             *t = a + b;
         }
         evaluations += 1;
-        let trial_cost = match problem.residuals(&trial, &mut r_trial) {
-            Ok(()) => problem.cost(&r_trial),
-            Err(_) => f64::INFINITY,
+        // Streamed, after an accepted step (the next one is likely accepted too): the trial is
+        // linearised at once, and an accepted trial is not evaluated a second time for its
+        // normal equations (one pass over the rows instead of two; a rejected one costs a
+        // Jacobian pass instead of a residual pass). The same numbers either way.
+        let mut speculated = None;
+        if streamed && last_accepted {
+            speculated = linearise(problem, streamed, qr, &trial, &mut r_trial, &mut j).ok();
+        }
+        let trial_cost = if speculated.is_some() {
+            problem.cost(&r_trial)
+        } else {
+            match problem.residuals(&trial, &mut r_trial) {
+                Ok(()) => problem.cost(&r_trial),
+                Err(_) => f64::INFINITY,
+            }
         };
         let accepted = trial_cost.is_finite() && trial_cost < cost;
+        last_accepted = accepted;
         let old = cost;
         if accepted {
             std::mem::swap(&mut x, &mut trial);
@@ -399,8 +414,18 @@ pub fn solve_with(
             .sum::<f64>()
             .sqrt();
         if accepted {
-            evaluations += 1;
-            let Ok((a, b, norms, t)) = linearise(problem, streamed, qr, &x, &mut r, &mut j) else {
+            let lin = match speculated.take() {
+                Some(v) => {
+                    // `x` is the trial now; its residuals are in `r_trial`
+                    std::mem::swap(&mut r, &mut r_trial);
+                    Ok(v)
+                }
+                None => {
+                    evaluations += 1;
+                    linearise(problem, streamed, qr, &x, &mut r, &mut j)
+                }
+            };
+            let Ok((a, b, norms, t)) = lin else {
                 status = Status::NumericalFailure;
                 break;
             };
