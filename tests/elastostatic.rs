@@ -574,6 +574,21 @@ fn gravity_torques_of_payload_and_urdf_link_masses_match_a_hand_computation() {
     }
 }
 
+/// MUKCa `panda_1` trained on one placement (3 placements: each model is scored on the other
+/// two), as for `panda_2`. Measured 2026-12-20: better with the extension on 3 of the 6
+/// held-out sets (2/2 trained on back-high, 1/2 on front, 0/2 on right), geometric mean ratio
+/// 0.900; the guard: no worse than that (half the sets, geometric mean below 0.95). Not yet
+/// "better on most placements" (issue 13).
+#[test]
+#[cfg_attr(
+    not(kincal_shared_data),
+    ignore = "needs ../shared/data/mukca beside the project"
+)]
+fn mukca_panda_1_held_out_consistency_with_elastostatic() {
+    let (better, total, gm) = held_out_with_elastostatic("panda_1");
+    assert!(2 * better >= total && gm < 0.95, "{better}/{total}, {gm}");
+}
+
 /// MUKCa `panda_2` trained on one placement: with the elastostatic extension (link masses from
 /// the shared masses file, compliances kept in [0, 1e-4] rad/(N*m)), the exported model plus
 /// extensions (`report.json` held-out numbers apply them) is more consistent on held-out
@@ -584,9 +599,17 @@ fn gravity_torques_of_payload_and_urdf_link_masses_match_a_hand_computation() {
     ignore = "needs ../shared/data/mukca beside the project"
 )]
 fn mukca_panda_2_held_out_consistency_improves_with_elastostatic_and_the_masses_file() {
+    let (better, total, gm) = held_out_with_elastostatic("panda_2");
+    assert!(2 * better > total && gm < 0.97, "{better}/{total}, {gm}");
+}
+
+/// [`mukca_panda_2_held_out_consistency_improves_with_elastostatic_and_the_masses_file`] on
+/// `robot`'s placements: (held-out sets better with the extension, held-out sets, geometric
+/// mean of the consistency ratios elastostatic / rigid).
+fn held_out_with_elastostatic(robot: &str) -> (usize, usize, f64) {
     let d = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/mukca");
     let d = d.canonicalize().unwrap();
-    let mut places: Vec<String> = std::fs::read_dir(d.join("panda_2"))
+    let mut places: Vec<String> = std::fs::read_dir(d.join(robot))
         .unwrap()
         .filter_map(|e| e.ok())
         .filter(|e| e.path().join("hole_0.csv").exists())
@@ -597,7 +620,7 @@ fn mukca_panda_2_held_out_consistency_improves_with_elastostatic_and_the_masses_
     let config = |train: &str, ext: &str| {
         let series = |p: &str| {
             format!(
-                "    series:\n      - {{name: hole_0, file: {0}/panda_2/{p}/hole_0.csv}}\n      - {{name: hole_1, file: {0}/panda_2/{p}/hole_1.csv}}\n",
+                "    series:\n      - {{name: hole_0, file: {0}/{robot}/{p}/hole_0.csv}}\n      - {{name: hole_1, file: {0}/{robot}/{p}/hole_1.csv}}\n",
                 d.display()
             )
         };
@@ -614,7 +637,9 @@ fn mukca_panda_2_held_out_consistency_improves_with_elastostatic_and_the_masses_
         for p in places.iter().filter(|p| *p != train) {
             s.push_str(&format!("  - name: {p}\n{}    length: 0.050\n", series(p)));
         }
-        let path = dir.path().join(format!("{train}-{}.yaml", ext.len()));
+        let path = dir
+            .path()
+            .join(format!("{robot}-{train}-{}.yaml", ext.len()));
         std::fs::write(&path, s).unwrap();
         path
     };
@@ -660,7 +685,7 @@ fn mukca_panda_2_held_out_consistency_improves_with_elastostatic_and_the_masses_
         let b = rigid.iter().zip(&elastic).filter(|(r, e)| e < r).count();
         let lr: f64 = rigid.iter().zip(&elastic).map(|(r, e)| (e / r).ln()).sum();
         eprintln!(
-            "panda_2 trained on {train:<13} held-out better with elastostatic on {b}/{}, geometric mean ratio {:.3}",
+            "{robot} trained on {train:<13} held-out better with elastostatic on {b}/{}, geometric mean ratio {:.3}",
             rigid.len(),
             (lr / rigid.len() as f64).exp()
         );
@@ -670,7 +695,7 @@ fn mukca_panda_2_held_out_consistency_improves_with_elastostatic_and_the_masses_
     }
     let gm = (log_ratio / total as f64).exp();
     eprintln!(
-        "panda_2: better on {better}/{total} held-out placements, geometric mean ratio {gm:.3}"
+        "{robot}: better on {better}/{total} held-out placements, geometric mean ratio {gm:.3}"
     );
-    assert!(2 * better > total && gm < 0.97, "{better}/{total}, {gm}");
+    (better, total, gm)
 }
