@@ -123,7 +123,12 @@ pub fn diagnose(run: &Run, out: &Outcome, expected_noise: f64) -> Diagnosis {
         if inst.type_name != "probe-point" {
             continue;
         }
-        let pts = problem.points_of(k, &out.x);
+        // the tool points of a series when it is visited (not of every row at once: 24 bytes
+        // a row)
+        let prep = problem.model.prepare(&out.x[..problem.n_kin()]);
+        let q = problem.effective_q(k, &out.x);
+        let n_rows = q.len();
+        let point = |r: usize| -> [f64; 3] { prep.pose(&q[r]).position.into() };
         let groups = inst.measurement.groups();
         // Per series (independent; in parallel above PARALLEL_ROWS points, collected in
         // order): the distances of its distinct rows from the series mean. Added up in series
@@ -135,7 +140,7 @@ pub fn diagnose(run: &Run, out: &Outcome, expected_noise: f64) -> Diagnosis {
             let mut rows = g.rows.clone();
             rows.sort_unstable();
             rows.dedup();
-            rows.retain(|&r| r < pts.len());
+            rows.retain(|&r| r < n_rows);
             rows
         };
         let spread = |g: &kincal_plugin_sdk::ResidualGroup| -> Option<Vec<f64>> {
@@ -146,24 +151,24 @@ pub fn diagnose(run: &Run, out: &Outcome, expected_noise: f64) -> Diagnosis {
             if rows.len() < 2 {
                 return None;
             }
-            let m = rows.len() as f64;
+            let sel: Vec<[f64; 3]> = rows.iter().map(|&r| point(r)).collect();
+            let m = sel.len() as f64;
             let mut mean = [0.0; 3];
-            for &r in &rows {
+            for p in &sel {
                 for c in 0..3 {
-                    mean[c] += pts[r][c] / m;
+                    mean[c] += p[c] / m;
                 }
             }
-            let e: Vec<f64> = rows
+            let e: Vec<f64> = sel
                 .iter()
-                .map(|&r| {
-                    let p = pts[r];
+                .map(|p| {
                     ((p[0] - mean[0]).powi(2) + (p[1] - mean[1]).powi(2) + (p[2] - mean[2]).powi(2))
                         .sqrt()
                 })
                 .collect();
             Some(e)
         };
-        let spreads: Vec<Option<Vec<f64>>> = if pts.len() > crate::problem::PARALLEL_ROWS {
+        let spreads: Vec<Option<Vec<f64>>> = if n_rows > crate::problem::PARALLEL_ROWS {
             use rayon::prelude::*;
             groups.par_iter().map(spread).collect()
         } else {

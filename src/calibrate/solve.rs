@@ -660,11 +660,12 @@ pub(super) fn solve_free(
     let basis = weighted.as_ref().unwrap_or(&solution);
     let kept: Vec<usize> = keep.iter().map(|&c| free[c]).collect();
     // The covariance from the residuals the Jacobian belongs to (weighted, if so).
-    let rw: Vec<f64> = match weights {
+    // (borrowed when unweighted: a copy is 24 bytes a probe pose)
+    let rw: std::borrow::Cow<'_, [f64]> = match weights {
         Some(w) if weighted.is_none() => (basis.residuals.iter().zip(&w.w))
             .map(|(r, w)| r * w)
             .collect(),
-        _ => basis.residuals.clone(),
+        _ => std::borrow::Cow::Borrowed(&basis.residuals),
     };
     // With priors the MAP posterior at the noise the prior rows were weighed with; else the
     // residual variance of this fit.
