@@ -4,7 +4,10 @@
 
 mod common;
 
-use common::{UR10E_DH, dh};
+use common::UR10E_DH;
+use common::elastic::{
+    COMPLIANCE, PAYLOADS, model, nominal_with_tcp, payload_load, torques, write_tracker_data,
+};
 use kincal::calibrate::{self, Run};
 use kincal::identify::Verdict;
 use kincal::kinematics::KinematicModel;
@@ -12,36 +15,12 @@ use kincal::params::Unit;
 use kincal::simulate::{Rng, Spec, generate_poses};
 use kincal_elastostatic::{Load, gravity_torques};
 use kincal_plugin_sdk::JointType;
-use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::Vector3;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-const NOISE: f64 = 0.015e-3;
-const TCP: [f64; 3] = [0.002, -0.003, 0.15];
-/// True compliances (rad/(N*m)) of the compliant joints (the gravity-loaded ones: the
-/// deflection of wrist 2 and 3 under 10 kg moves the tool by a few micrometres only).
-const COMPLIANCE: [(&str, f64); 3] = [
-    ("shoulder_lift_joint", 1.0e-6),
-    ("elbow_joint", 2.5e-6),
-    ("wrist_1_joint", 5.0e-6),
-];
-const PAYLOADS: [f64; 3] = [0.0, 5.0, 10.0];
 /// Tracker poses, each measured with every payload.
 const POSES: usize = 2000;
-
-fn model() -> KinematicModel {
-    KinematicModel::from_dh(&dh(UR10E_DH))
-}
-
-/// Gravity torques of the model at parameters `p` (the extension's computation on the host's
-/// joint frames).
-fn torques(model: &KinematicModel, p: &[f64], q: &[f64], mass: f64, load: &Load) -> Vec<f64> {
-    let prep = model.prepare(p);
-    let mut f = vec![0.0; kincal_plugin_sdk::extension::frames_len(model.dof())];
-    model.extension_frames(&prep, q, &mut f);
-    let types = vec![JointType::Revolute; model.dof()];
-    gravity_torques(&f, &types, mass, TCP, load)
-}
 
 fn joints_yaml() -> String {
     let names: Vec<&str> = COMPLIANCE.iter().map(|c| c.0).collect();
@@ -51,11 +30,7 @@ fn joints_yaml() -> String {
 /// Encoder readings of a robot whose links really are at `q_act` under `mass` kg: the
 /// solution of `q + C tau(q) = q_act` (fixed-point iteration; the truth's geometry).
 fn encoder_reading(model: &KinematicModel, truth: &[f64], q_act: &[f64], mass: f64) -> Vec<f64> {
-    let load = Load {
-        gravity: Vector3::new(0.0, 0.0, -9.81),
-        payload_com: Some(Vector3::from(TCP)),
-        links: Vec::new(),
-    };
+    let load = payload_load();
     let mut q = q_act.to_vec();
     for _ in 0..5 {
         let tau = torques(model, truth, &q, mass, &load);
@@ -74,72 +49,6 @@ fn perturb_free(model: &KinematicModel, run: &Run, truth: &mut [f64], rng: &mut 
             _ => 0.1f64.to_radians(),
         } * rng.normal();
     }
-}
-
-fn nominal_with_tcp(model: &KinematicModel) -> Vec<f64> {
-    let mut p = model.params.nominals();
-    for c in 0..3 {
-        p[model.tool_params[c]] = TCP[c];
-    }
-    p
-}
-
-fn base_in_tracker() -> Isometry3<f64> {
-    Isometry3::from_parts(
-        Translation3::new(1.7, 0.6, -0.4),
-        UnitQuaternion::from_euler_angles(-0.01, 0.015, -0.9),
-    )
-}
-
-/// Link angles of a robot holding encoder readings `q` under `mass` kg: the solution of
-/// `q_act = q + C tau(q_act)` (fixed-point iteration; the truth's geometry).
-fn actual_angles(model: &KinematicModel, truth: &[f64], q: &[f64], mass: f64) -> Vec<f64> {
-    let load = Load {
-        gravity: Vector3::new(0.0, 0.0, -9.81),
-        payload_com: Some(Vector3::from(TCP)),
-        links: Vec::new(),
-    };
-    let mut q_act = q.to_vec();
-    for _ in 0..5 {
-        let tau = torques(model, truth, &q_act, mass, &load);
-        for (j, c) in COMPLIANCE.iter() {
-            let k = model.joint_names.iter().position(|n| n == j).unwrap();
-            q_act[k] = q[k] + c * tau[k];
-        }
-    }
-    q_act
-}
-
-/// Tracker CSV (joints rad, x y z mm, payload kg) for the true parameters `truth` (with the
-/// compliances of `COMPLIANCE` when `elastic`): `n` poses, each held with 0, 5 and 10 kg.
-fn write_tracker_data(
-    path: &Path,
-    model: &KinematicModel,
-    truth: &[f64],
-    n: usize,
-    elastic: bool,
-    rng: &mut Rng,
-) {
-    let prep = model.prepare(truth);
-    let mut s = model.joint_names.join(",");
-    s.push_str(",x,y,z,payload\n");
-    for _ in 0..n {
-        let q: Vec<f64> = (0..6).map(|_| rng.range(-2.5, 2.5)).collect();
-        for mass in PAYLOADS {
-            let q_act = if elastic {
-                actual_angles(model, truth, &q, mass)
-            } else {
-                q.clone()
-            };
-            let p = base_in_tracker() * Point3::from(prep.pose(&q_act).position);
-            let m = p.coords + Vector3::new(rng.normal(), rng.normal(), rng.normal()) * NOISE;
-            for v in &q {
-                let _ = write!(s, "{v:e},");
-            }
-            let _ = writeln!(s, "{:e},{:e},{:e},{mass}", m.x * 1e3, m.y * 1e3, m.z * 1e3);
-        }
-    }
-    std::fs::write(path, s).unwrap();
 }
 
 fn write_config(dir: &Path, measurements: &str) -> PathBuf {

@@ -8,81 +8,20 @@
 
 mod common;
 
-use common::{UR10E_DH, dh};
-use kincal::kinematics::KinematicModel;
+use common::UR10E_DH;
+use common::elastic::{self, COMPLIANCE, model, nominal_with_tcp};
 use kincal::simulate::Rng;
-use kincal_elastostatic::{Load, gravity_torques};
-use kincal_plugin_sdk::JointType;
-use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
-use std::fmt::Write as _;
 use std::path::Path;
 use std::process::Command;
 
-const NOISE: f64 = 0.015e-3;
-const TCP: [f64; 3] = [0.002, -0.003, 0.15];
-/// True compliances (rad/(N*m)); every other joint is rigid.
-const COMPLIANCE: [(&str, f64); 3] = [
-    ("shoulder_lift_joint", 1.0e-6),
-    ("elbow_joint", 2.5e-6),
-    ("wrist_1_joint", 5.0e-6),
-];
-const PAYLOADS: [f64; 3] = [0.0, 5.0, 10.0];
 const POSES: usize = 300;
-
-fn model() -> KinematicModel {
-    KinematicModel::from_dh(&dh(UR10E_DH))
-}
-
-fn torques(model: &KinematicModel, p: &[f64], q: &[f64], mass: f64) -> Vec<f64> {
-    let load = Load {
-        gravity: Vector3::new(0.0, 0.0, -9.81),
-        payload_com: Some(Vector3::from(TCP)),
-        links: Vec::new(),
-    };
-    let prep = model.prepare(p);
-    let mut f = vec![0.0; kincal_plugin_sdk::extension::frames_len(model.dof())];
-    model.extension_frames(&prep, q, &mut f);
-    let types = vec![JointType::Revolute; model.dof()];
-    gravity_torques(&f, &types, mass, TCP, &load)
-}
 
 /// Tracker CSV (joints rad, x y z mm, payload kg) of the nominal UR10e with the TCP and the
 /// true compliances: `POSES` poses, each held with every payload.
 fn write_tracker_data(path: &Path) {
     let model = model();
-    let mut truth = model.params.nominals();
-    for c in 0..3 {
-        truth[model.tool_params[c]] = TCP[c];
-    }
-    let prep = model.prepare(&truth);
-    let base = Isometry3::from_parts(
-        Translation3::new(1.7, 0.6, -0.4),
-        UnitQuaternion::from_euler_angles(-0.01, 0.015, -0.9),
-    );
-    let mut rng = Rng::new(23);
-    let mut s = model.joint_names.join(",");
-    s.push_str(",x,y,z,payload\n");
-    for _ in 0..POSES {
-        let q: Vec<f64> = (0..6).map(|_| rng.range(-2.5, 2.5)).collect();
-        for mass in PAYLOADS {
-            // the links under load: q_act = q + C tau(q_act)
-            let mut q_act = q.clone();
-            for _ in 0..5 {
-                let tau = torques(&model, &truth, &q_act, mass);
-                for (j, c) in COMPLIANCE {
-                    let k = model.joint_names.iter().position(|n| n == j).unwrap();
-                    q_act[k] = q[k] + c * tau[k];
-                }
-            }
-            let p = base * Point3::from(prep.pose(&q_act).position);
-            let m = p.coords + Vector3::new(rng.normal(), rng.normal(), rng.normal()) * NOISE;
-            for v in &q {
-                let _ = write!(s, "{v:e},");
-            }
-            let _ = writeln!(s, "{:e},{:e},{:e},{mass}", m.x * 1e3, m.y * 1e3, m.z * 1e3);
-        }
-    }
-    std::fs::write(path, s).unwrap();
+    let truth = nominal_with_tcp(&model);
+    elastic::write_tracker_data(path, &model, &truth, POSES, true, &mut Rng::new(23));
 }
 
 /// A run config in `dir` with the elastostatic block on `joints` and extra parameter `rules`.

@@ -1,6 +1,8 @@
 //! Shared helpers of the integration tests.
 #![allow(dead_code)]
 
+pub mod elastic;
+
 use kincal::model::DhModel;
 
 /// The seed paper's nominal UR10e DH table (mm, deg), with no tool.
