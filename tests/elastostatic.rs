@@ -608,3 +608,58 @@ fn held_out_with_elastostatic(robot: &str) -> (usize, usize, f64) {
     );
     (better, total, gm)
 }
+
+/// Bounded (trust-region) calibrations of real data whose last steps J cannot rank: MUKCa
+/// placements with the elastostatic extension, compliances bounded, priors scaled or off. The
+/// trust region accepted such steps by the projected gradient alone and crept on with J rising
+/// by roundoff until `max-iterations` (reported as a failed run, outputs set aside); it now
+/// converges once J has not told three accepted steps apart. The held-out numbers of these runs
+/// are as good as those of their neighbours.
+#[test]
+#[cfg_attr(
+    not(kincal_shared_data),
+    ignore = "needs ../shared/data/mukca beside the project"
+)]
+fn bounded_mukca_runs_whose_last_steps_j_cannot_rank_converge() {
+    let d = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/mukca");
+    let d = d.canonicalize().unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    for (robot, place, ident) in [
+        ("panda_1", "right", "{prior_scale: 0.3}"),
+        ("panda_2", "mid_left", "{prior_scale: 0.3}"),
+        ("panda_2", "front_right", "{priors: none}"),
+    ] {
+        let series = (0..2)
+            .map(|h| {
+                format!(
+                    "      - {{name: hole_{h}, file: {}/{robot}/{place}/hole_{h}.csv}}\n",
+                    d.display()
+                )
+            })
+            .collect::<String>();
+        let cfg = format!(
+            "robot: {{urdf: {0}/urdf/panda.urdf, base: panda_link0, tip: ball_link}}\nmodel: full\ntool: {{xyz: [0, 0, 0]}}\nparameters:\n  - {{match: \"*\", status: identify}}\n  - {{match: \"elastic.*\", bounds: [0, 1.0e-4]}}\nidentifiability: {ident}\nmeasurements:\n  - name: train\n    type: probe-point\n    series:\n{series}  - {{name: bar, type: distance, between: [train/hole_0, train/hole_1], length: 0.050}}\n  - {{name: elastic, type: elastostatic, link_masses: {0}/panda-link-masses.yaml}}\nsolver: {{method: lm, max_iterations: 200}}\n",
+            d.display()
+        );
+        let path = dir.path().join(format!("{robot}-{place}.yaml"));
+        std::fs::write(&path, cfg).unwrap();
+        let run = calibrate::prepare(&path, None).unwrap();
+        let out = calibrate::solve(&run, |_| {}).unwrap();
+        let sol = &out.solution;
+        assert!(
+            sol.status.is_converged() && sol.iterations < 100,
+            "{robot} {place} {ident}: {:?} after {} iterations, J {}",
+            sol.status,
+            sol.iterations,
+            sol.final_cost
+        );
+        // no accepted step raised J by more than its resolution
+        let h = &sol.history;
+        for w in h.windows(2) {
+            assert!(
+                w[1].cost <= w[0].cost * (1.0 + 1e-10),
+                "{robot} {place}: {w:?}"
+            );
+        }
+    }
+}

@@ -37,8 +37,8 @@
 //! whose condition number is the square of it; from then on for the rest of the solve
 //! ([`Solution::qr_steps`] counts those steps).
 //!
-//! Termination and [`Status`] as in [`super::lm`]: `|dJ| < delta` on an accepted step
-//! (`Converged`), scaled step below `x_tol * (1 + |D x|)` (`SmallStep`), projected scaled
+//! Termination and [`Status`] as in [`super::lm`]: `|dJ| < delta` or `< REL_DELTA J` on an
+//! accepted step, or 3 accepted steps in a row that J could not rank (`Converged`), scaled step below `x_tol * (1 + |D x|)` (`SmallStep`), projected scaled
 //! gradient below `g_tol * |r|` or no model decrease left (`SmallGradient`), 50 rejected steps
 //! in a row (`Stalled`), the iteration limit (`MaxIterations`), non-finite values or a failed
 //! subproblem (`NumericalFailure`).
@@ -198,6 +198,10 @@ impl BoxQp {
 
 /// Relative resolution of J below which cost comparisons are left to the projected gradient.
 const NOISE: f64 = 1e-10;
+
+/// Accepted steps in a row that J cannot rank (accepted because they lower the projected
+/// gradient) after which the solve has converged to the resolution of J.
+const UNRANKED_STEPS: usize = 3;
 
 /// Largest scaled projected gradient `|clamp(-g_i, D(lower - x), D(upper - x))|` of the
 /// movable parameters, `g = D^-1 J^T r`.
@@ -584,6 +588,8 @@ pub fn solve_with(
     let mut j_trial = DMatrix::zeros(if streamed { 0 } else { m }, n);
     let mut iterations = 0;
     let mut rejected = 0;
+    // accepted steps in a row that J could not rank (accepted by the projected gradient)
+    let mut unranked = 0;
     // QR mode: set by the first ill-conditioned model, kept for the rest of the solve
     let mut qr = false;
     let mut qr_steps = 0;
@@ -727,6 +733,7 @@ pub fn solve_with(
             x = trial;
             cost = trial_cost;
             rejected = 0;
+            unranked = if by_gradient { unranked + 1 } else { 0 };
         } else {
             rejected += 1;
         }
@@ -772,7 +779,14 @@ pub fn solve_with(
                     *d = d.max(c);
                 }
             }
-            if (old - cost).abs() < s.delta {
+            // converged: J changed by less than `delta`, or by less than its resolution
+            // (`REL_DELTA J`, as in LM), or J has not told the iterates apart for
+            // `UNRANKED_STEPS` accepted steps in a row (at the minimum to the resolution of
+            // J; the projected gradient alone can creep on, J rising by roundoff)
+            let change = (old - cost).abs();
+            if change < s.delta
+                || (s.delta > 0.0 && (change < lm::REL_DELTA * cost || unranked >= UNRANKED_STEPS))
+            {
                 status = Status::Converged;
                 break;
             }
