@@ -110,28 +110,29 @@ pub fn gravity_torques_into(
     let nj = types.len();
     let v3 = |o: usize| Vector3::new(frames[o], frames[o + 1], frames[o + 2]);
     let m3 = |o: usize| Matrix3::from_column_slice(&frames[o..o + 9]);
-    tau.fill(0.0);
-    let mut add = |upto: usize, c: Vector3<f64>, m: f64| {
-        let f = load.gravity * m;
-        for k in 0..upto {
-            let base = k * FRAME_STRIDE;
-            let (w, o) = (v3(base + 12), v3(base + 15));
-            let lever = match types[k] {
-                JointType::Revolute => w.cross(&(c - o)),
-                JointType::Prismatic => w,
-            };
-            tau[k] += f.dot(&lever);
+    // Backwards over the joints, accumulating the mass `m` and first moment `s = sum m_b c_b`
+    // of the bodies downstream of joint k: `tau_k = g . (w_k x (s - m o_k))` (revolute),
+    // `g . w_k m` (prismatic) — linear in the number of joints and bodies.
+    let (mut m, mut s) = (0.0, Vector3::zeros());
+    for k in (0..nj).rev() {
+        if k + 1 == nj && mass != 0.0 {
+            let fl = nj * FRAME_STRIDE;
+            let c = m3(fl) * load.payload_com.unwrap_or(Vector3::from(tool)) + v3(fl + 9);
+            m += mass;
+            s += c * mass;
         }
-    };
-    if mass != 0.0 {
-        let fl = nj * FRAME_STRIDE;
-        let c = m3(fl) * load.payload_com.unwrap_or(Vector3::from(tool)) + v3(fl + 9);
-        add(nj, c, mass);
-    }
-    for l in &load.links {
-        let base = l.parent * FRAME_STRIDE;
-        let c = m3(base) * l.com + v3(base + 9);
-        add(l.parent + 1, c, l.mass);
+        for l in load.links.iter().filter(|l| l.parent == k) {
+            let base = k * FRAME_STRIDE;
+            let c = m3(base) * l.com + v3(base + 9);
+            m += l.mass;
+            s += c * l.mass;
+        }
+        let base = k * FRAME_STRIDE;
+        let (w, o) = (v3(base + 12), v3(base + 15));
+        tau[k] = match types[k] {
+            JointType::Revolute => load.gravity.dot(&w.cross(&(s - o * m))),
+            JointType::Prismatic => load.gravity.dot(&w) * m,
+        };
     }
 }
 
