@@ -213,3 +213,97 @@ fn multi_placement_training_with_cauchy_keeps_the_distance_and_the_consistency()
     assert!(cauchy_d <= 0.6e-3, "distance error {cauchy_d}");
     assert!(cauchy <= 1.25 * plain, "{cauchy} vs {plain}");
 }
+
+/// The shipped `configs/mukca-panda2-elastic.yaml` through the CLI, as a user runs it: the
+/// exported `calibrated.urdf` + `extensions.yaml`, scored by `kincal score` on the 8 held-out
+/// placements, against the same config without the extension (and without its bound rule).
+/// Measured 2026-12-20: better on 6 of 8 (the guard: more than half), geometric mean 0.966.
+#[test]
+#[cfg_attr(
+    not(kincal_shared_data),
+    ignore = "needs ../shared/data/mukca beside the project"
+)]
+fn the_shipped_elastostatic_example_beats_the_rigid_run_on_most_held_out_placements() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let cfg = root.join("configs/mukca-panda2-elastic.yaml");
+    let text = std::fs::read_to_string(&cfg).unwrap();
+    let rigid: String = (text.lines())
+        .filter(|l| !l.contains("elastic.*") && !l.contains("type: elastostatic"))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    assert!(rigid.len() < text.len() && !rigid.contains("elastostatic,"));
+    // in a temporary directory, the shipped config's data paths made absolute
+    let shared = root.join("../shared").canonicalize().unwrap();
+    let rigid = rigid.replace("../../shared/", &format!("{}/", shared.display()));
+    let dir = tempfile::tempdir().unwrap();
+    let rigid_cfg = dir.path().join("mukca-panda2-rigid.yaml");
+    std::fs::write(&rigid_cfg, rigid).unwrap();
+    let kincal = |args: &[&str]| {
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_kincal"))
+            .args(args)
+            .output()
+            .unwrap();
+        assert!(
+            o.status.success(),
+            "{args:?}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        o.stdout
+    };
+    let (ext_out, rigid_out) = (dir.path().join("ext"), dir.path().join("rigid"));
+    kincal(&[
+        "calibrate",
+        cfg.to_str().unwrap(),
+        "--quiet",
+        "--out",
+        ext_out.to_str().unwrap(),
+    ]);
+    kincal(&[
+        "calibrate",
+        rigid_cfg.to_str().unwrap(),
+        "--quiet",
+        "--out",
+        rigid_out.to_str().unwrap(),
+    ]);
+    assert!(ext_out.join("extensions.yaml").exists());
+    assert!(!rigid_out.join("extensions.yaml").exists());
+    let ext_model = format!("ext={}", ext_out.join("calibrated.urdf").display());
+    let rigid_model = format!("rigid={}", rigid_out.join("calibrated.urdf").display());
+    let json = kincal(&[
+        "score",
+        cfg.to_str().unwrap(),
+        "--json",
+        "--model",
+        &ext_model,
+        "--model",
+        &rigid_model,
+    ]);
+    let j: serde_json::Value = serde_json::from_slice(&json).unwrap();
+    let rows = j["rows"].as_array().unwrap();
+    let get = |m: &str, s: &str| {
+        (rows.iter())
+            .find(|r| r["model"] == m && r["set"] == s)
+            .unwrap()["metrics"]["consistency"]
+            .as_f64()
+            .unwrap()
+    };
+    let held: Vec<&str> = (j["sets"].as_array().unwrap().iter())
+        .filter_map(|s| s.as_str())
+        .filter(|s| *s != "front_center")
+        .collect();
+    assert_eq!(held.len(), 8, "{held:?}");
+    let (mut better, mut log) = (0, 0.0);
+    for s in &held {
+        let (e, r) = (get("ext", s), get("rigid", s));
+        eprintln!(
+            "{s:<12} rigid {:.4} mm, elastostatic {:.4} mm",
+            r * 1e3,
+            e * 1e3
+        );
+        better += usize::from(e < r);
+        log += (e / r).ln();
+    }
+    let gm = (log / held.len() as f64).exp();
+    eprintln!("better on {better}/8, geometric mean {gm:.3}");
+    assert!(2 * better > held.len() && gm < 1.0, "{better}/8, {gm}");
+}
