@@ -73,11 +73,49 @@ pub fn select(
     lever: impl Fn(usize) -> Option<f64>,
     tolerance: f64,
 ) -> Vec<WeakParam> {
+    select_with_priority(jtj, free, sigma2, &lever, tolerance, &|_| false)
+}
+
+/// [`select`] for a model with parameters for which `first` holds (model-extension
+/// parameters) on top of the others (the geometric model). An extension refines the geometric
+/// model; when an extension parameter and a geometric one cannot be told apart (a lost motion
+/// that is nearly a joint offset over the data's torques), holding the geometric one at its
+/// nominal value leaves the geometric error to an effect that only mimics it over these poses
+/// (MUKCa panda_2: twice the cost of the rigid fit, held-out consistency 5x worse), while
+/// holding the extension parameter at its start leaves the rigid model's fit. So:
+///
+/// - while a `first` parameter is weak, the worst of them is taken out;
+/// - a weak geometric parameter that is weak without the extension too (by [`select`] over
+///   the others alone) is taken out as usual;
+/// - one that is weak only with the extension has its most correlated partner taken out
+///   instead if that is a `first` parameter (recorded with that parameter as its partner).
+pub fn select_with_priority(
+    jtj: &DMatrix<f64>,
+    free: &[usize],
+    sigma2: f64,
+    lever: &dyn Fn(usize) -> Option<f64>,
+    tolerance: f64,
+    first: &dyn Fn(usize) -> bool,
+) -> Vec<WeakParam> {
     let n = free.len();
     let mut out = Vec::new();
     if n == 0 || jtj.nrows() != n || !(sigma2.is_finite() && sigma2 >= 0.0) {
         return out;
     }
+    // the parameters weak without the `first` ones (none of those: every weak one)
+    let others: Vec<usize> = (0..n).filter(|&c| !first(free[c])).collect();
+    let weak_alone: Vec<usize> = if others.len() < n {
+        let sub = DMatrix::from_fn(others.len(), others.len(), |i, j| {
+            jtj[(others[i], others[j])]
+        });
+        let sub_free: Vec<usize> = others.iter().map(|&c| free[c]).collect();
+        select_with_priority(&sub, &sub_free, sigma2, lever, tolerance, &|_| false)
+            .into_iter()
+            .map(|w| w.index)
+            .collect()
+    } else {
+        free.to_vec()
+    };
     let scale: Vec<f64> = (0..n).map(|c| jtj[(c, c)].max(0.0).sqrt()).collect();
     let mut set: Vec<usize> = (0..n).filter(|&c| scale[c] > 0.0).collect();
     while !set.is_empty() {
@@ -101,7 +139,8 @@ pub fn select(
                 .map(|e| eig.eigenvectors[(i, e)].powi(2))
                 .sum()
         };
-        let mut worst: Option<(usize, f64, f64, f64)> = None;
+        // the worst weak parameter among the `first` ones, and among the others
+        let mut worst: [Option<(usize, f64, f64, f64)>; 2] = [None, None];
         for i in 0..k {
             let c = set[i];
             let Some(l) = lever(free[c]) else { continue };
@@ -112,21 +151,37 @@ pub fn select(
             };
             let effect = std * l;
             let ratio = effect / tolerance;
-            if ratio > 1.0 && worst.is_none_or(|w| ratio > w.1) {
-                worst = Some((i, ratio, std, effect));
+            let w = &mut worst[usize::from(!first(free[c]))];
+            if ratio > 1.0 && w.is_none_or(|w| ratio > w.1) {
+                *w = Some((i, ratio, std, effect));
             }
         }
-        let Some((i, _, std, effect)) = worst else {
+        let Some((i, _, std, effect)) = worst[0].or(worst[1]) else {
             break;
         };
-        let partner = (0..k)
-            .filter(|&j| j != i)
-            .map(|j| {
-                let d = (inv[(i, i)] * inv[(j, j)]).sqrt();
-                (j, if d > 0.0 { inv[(i, j)] / d } else { 0.0 })
-            })
-            .max_by(|x, y| x.1.abs().total_cmp(&y.1.abs()))
-            .map(|(j, r)| (free[set[j]], r));
+        let partner_of = |i: usize| {
+            (0..k)
+                .filter(|&j| j != i)
+                .map(|j| {
+                    let d = (inv[(i, i)] * inv[(j, j)]).sqrt();
+                    (j, if d > 0.0 { inv[(i, j)] / d } else { 0.0 })
+                })
+                .max_by(|x, y| x.1.abs().total_cmp(&y.1.abs()))
+        };
+        let partner = partner_of(i);
+        // a geometric parameter weak only through an extension parameter: hold that one
+        let swap = (worst[0].is_none() && !weak_alone.contains(&free[set[i]]))
+            .then_some(partner)
+            .flatten()
+            .filter(|&(j, _)| first(free[set[j]]));
+        let (i, std, effect, partner) = match swap {
+            Some((j, r)) => {
+                let std_j = (sigma2 * inv[(j, j)].max(0.0)).sqrt() / scale[set[j]];
+                let effect_j = lever(free[set[j]]).map_or(0.0, |l| std_j * l);
+                (j, std_j, effect_j, Some((free[set[i]], r)))
+            }
+            None => (i, std, effect, partner.map(|(j, r)| (free[set[j]], r))),
+        };
         out.push(WeakParam {
             index: free[set[i]],
             std,
@@ -188,5 +243,29 @@ mod tests {
             (first.std - expect).abs() < 1e-12 * expect,
             "{first:?} vs {expect}"
         );
+    }
+
+    /// A geometric parameter (0) determined well on its own but weak through its correlation
+    /// with an extension parameter (1) that itself meets the tolerance: plain selection holds
+    /// the geometric one; with the extension first, the extension parameter is held instead
+    /// (its partner named) and the geometric one is kept. One weak on its own is still held.
+    #[test]
+    fn an_extension_parameter_is_held_instead_of_the_geometric_one_it_blurs() {
+        let rho = 0.99;
+        let jtj = DMatrix::from_row_slice(2, 2, &[1.0, rho, rho, 1.0]);
+        let lever = |i: usize| Some(if i == 0 { 1.0 } else { 0.3 });
+        let (sigma2, tol) = (1e-6, 3e-3);
+        let plain = select(&jtj, &[0, 1], sigma2, lever, tol);
+        assert_eq!(plain.iter().map(|w| w.index).collect::<Vec<_>>(), [0]);
+        let ext = select_with_priority(&jtj, &[0, 1], sigma2, &lever, tol, &|i| i == 1);
+        assert_eq!(ext.len(), 1, "{ext:?}");
+        assert_eq!(ext[0].index, 1);
+        assert_eq!(ext[0].partner.map(|p| p.0), Some(0));
+        let full_std = (sigma2 / (1.0 - rho * rho)).sqrt();
+        assert!((ext[0].std - full_std).abs() < 1e-9 * full_std, "{ext:?}");
+        // weak on its own (a 10x larger lever): held as before, the extension one kept
+        let lever = |i: usize| Some(if i == 0 { 10.0 } else { 0.3 });
+        let ext = select_with_priority(&jtj, &[0, 1], sigma2, &lever, tol, &|i| i == 1);
+        assert_eq!(ext.iter().map(|w| w.index).collect::<Vec<_>>(), [0]);
     }
 }

@@ -6,7 +6,8 @@ mod common;
 
 use common::UR10E_DH;
 use common::elastic::{
-    COMPLIANCE, PAYLOADS, model, nominal_with_tcp, payload_load, torques, write_tracker_data,
+    COMPLIANCE, NOISE, PAYLOADS, base_in_tracker, model, nominal_with_tcp, payload_load, torques,
+    write_tracker_data,
 };
 use kincal::calibrate::{self, Run};
 use kincal::identify::Verdict;
@@ -484,38 +485,64 @@ fn gravity_torques_of_payload_and_urdf_link_masses_match_a_hand_computation() {
 }
 
 /// MUKCa `panda_1` trained on one placement (3 placements: each model is scored on the other
-/// two), as for `panda_2`. Measured 2026-12-20: better with the extension on 3 of the 6
-/// held-out sets (2/2 trained on back-high, 1/2 on front, 0/2 on right), geometric mean ratio
-/// 0.900; the guard: no worse than that (half the sets, geometric mean below 0.95). Not yet
-/// "better on most placements" (issue 13).
+/// two), as for `panda_2`, compliances only. Measured 2026-12-20: better with the extension on
+/// 3 of the 6 held-out sets (2/2 trained on back-high, 1/2 on front, 0/2 on right), geometric
+/// mean ratio 0.900; the guard: no worse than that (half the sets, geometric mean below 0.95).
 #[test]
 #[cfg_attr(
     not(kincal_shared_data),
     ignore = "needs ../shared/data/mukca beside the project"
 )]
 fn mukca_panda_1_held_out_consistency_with_elastostatic() {
-    let (better, total, gm) = held_out_with_elastostatic("panda_1");
+    let (better, total, gm) = held_out_with_elastostatic("panda_1", None);
     assert!(2 * better >= total && gm < 0.95, "{better}/{total}, {gm}");
+}
+
+/// MUKCa `panda_1` with the joints' lost motion as well (`lost_motion: 2`, N*m: the torque
+/// over which a harmonic drive's lost motion is taken up, a few % of the rated torque):
+/// better on most held-out sets. Measured 2026-12-20: 5 of 6, geometric mean 0.824.
+#[test]
+#[cfg_attr(
+    not(kincal_shared_data),
+    ignore = "needs ../shared/data/mukca beside the project"
+)]
+fn mukca_panda_1_held_out_consistency_improves_with_compliance_and_lost_motion() {
+    let (better, total, gm) = held_out_with_elastostatic("panda_1", Some(2.0));
+    assert!(2 * better > total && gm < 0.9, "{better}/{total}, {gm}");
+}
+
+/// MUKCa `panda_2` with compliances and lost motion: measured 2026-12-20 better on 55 of 72
+/// held-out sets, geometric mean 0.901.
+#[test]
+#[cfg_attr(
+    not(kincal_shared_data),
+    ignore = "needs ../shared/data/mukca beside the project"
+)]
+fn mukca_panda_2_held_out_consistency_improves_with_compliance_and_lost_motion() {
+    let (better, total, gm) = held_out_with_elastostatic("panda_2", Some(2.0));
+    assert!(2 * better > total && gm < 0.95, "{better}/{total}, {gm}");
 }
 
 /// MUKCa `panda_2` trained on one placement: with the elastostatic extension (link masses from
 /// the shared masses file, compliances kept in [0, 1e-4] rad/(N*m)), the exported model plus
 /// extensions (`report.json` held-out numbers apply them) is more consistent on held-out
-/// placements than the rigid model on most of them.
+/// placements than the rigid model on most of them. Measured 2026-12-20: 48 of 72, geometric
+/// mean 0.944.
 #[test]
 #[cfg_attr(
     not(kincal_shared_data),
     ignore = "needs ../shared/data/mukca beside the project"
 )]
 fn mukca_panda_2_held_out_consistency_improves_with_elastostatic_and_the_masses_file() {
-    let (better, total, gm) = held_out_with_elastostatic("panda_2");
+    let (better, total, gm) = held_out_with_elastostatic("panda_2", None);
     assert!(2 * better > total && gm < 0.97, "{better}/{total}, {gm}");
 }
 
 /// [`mukca_panda_2_held_out_consistency_improves_with_elastostatic_and_the_masses_file`] on
-/// `robot`'s placements: (held-out sets better with the extension, held-out sets, geometric
-/// mean of the consistency ratios elastostatic / rigid).
-fn held_out_with_elastostatic(robot: &str) -> (usize, usize, f64) {
+/// `robot`'s placements, with the lost-motion term of smoothing torque `lost_motion` (N*m) if
+/// given (bounded to [0, 1e-3] rad): (held-out sets better with the extension, held-out sets,
+/// geometric mean of the consistency ratios elastostatic / rigid).
+fn held_out_with_elastostatic(robot: &str, lost_motion: Option<f64>) -> (usize, usize, f64) {
     let d = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/mukca");
     let d = d.canonicalize().unwrap();
     let mut places: Vec<String> = std::fs::read_dir(d.join(robot))
@@ -537,10 +564,11 @@ fn held_out_with_elastostatic(robot: &str) -> (usize, usize, f64) {
             "robot: {{urdf: {}/urdf/panda.urdf, base: panda_link0, tip: ball_link}}\nmodel: full\ntool: {{xyz: [0, 0, 0]}}\nparameters:\n  - {{match: \"*\", status: identify}}\n{rule}measurements:\n  - name: train\n    type: probe-point\n{}  - {{name: bar, type: distance, between: [train/hole_0, train/hole_1], length: 0.050}}\n{ext}solver: {{method: lm, max_iterations: 200}}\nevaluate:\n",
             d.display(),
             series(train),
-            rule = if ext.is_empty() {
-                ""
-            } else {
-                "  - {match: \"elastic.*\", bounds: [0, 1.0e-4]}\n"
+            rule = match (ext.is_empty(), lost_motion.is_some()) {
+                (true, _) => "",
+                (false, false) => "  - {match: \"elastic.*\", bounds: [0, 1.0e-4]}\n",
+                (false, true) =>
+                    "  - {match: \"elastic.*.compliance\", bounds: [0, 1.0e-4]}\n  - {match: \"elastic.*.lost_motion\", bounds: [0, 1.0e-3]}\n",
             }
         );
         for p in places.iter().filter(|p| *p != train) {
@@ -553,8 +581,9 @@ fn held_out_with_elastostatic(robot: &str) -> (usize, usize, f64) {
         path
     };
     let masses = format!(
-        "  - {{name: elastic, type: elastostatic, link_masses: {}/panda-link-masses.yaml}}\n",
-        d.display()
+        "  - {{name: elastic, type: elastostatic, link_masses: {}/panda-link-masses.yaml{}}}\n",
+        d.display(),
+        lost_motion.map_or(String::new(), |t| format!(", lost_motion: {t}"))
     );
     // MUKCa's URDF has no inertials: asking for them says what is missing
     let e = calibrate::prepare(
@@ -661,5 +690,158 @@ fn bounded_mukca_runs_whose_last_steps_j_cannot_rank_converge() {
                 "{robot} {place}: {w:?}"
             );
         }
+    }
+}
+
+/// Lost motion per joint (rad) of the simulated robot below, and its smoothing torque (N*m).
+const LOST: [(&str, f64); 2] = [("shoulder_lift_joint", 2.0e-4), ("elbow_joint", 3.0e-4)];
+const LOST_TORQUE: f64 = 5.0;
+
+/// The lost-motion term (`lost_motion: T`): link angles `q + c tau + b tanh(tau / T)` of a
+/// simulated UR10e (compliances of `COMPLIANCE`, lost motions of `LOST`, tracker data with
+/// payloads 0/5/10 kg): its Jacobian columns against central differences, then the lost
+/// motions recovered with the geometry within 5 % and 4 std, the compliances within 4 std; a
+/// bad `lost_motion` names the key.
+#[test]
+fn lost_motion_is_recovered_with_the_compliances_and_its_jacobian_matches_differences() {
+    let model = model();
+    let dir = tempfile::tempdir().unwrap();
+    let block = format!(
+        "  - {{name: tracker, type: tracker, file: tracker.csv, length_unit: mm}}\n  - {{name: elastic, type: elastostatic, joints: {}, lost_motion: {LOST_TORQUE}}}\n",
+        joints_yaml()
+    );
+    let cfg = write_config(dir.path(), &block);
+    let mut rng = Rng::new(21);
+    let mut truth = nominal_with_tcp(&model);
+    write_tracker_data(
+        &dir.path().join("tracker.csv"),
+        &model,
+        &truth,
+        20,
+        false,
+        &mut rng,
+    );
+    let run0 = calibrate::prepare(&cfg, None).unwrap();
+    perturb_free(&model, &run0, &mut truth, &mut rng);
+    // the data: link angles solved from `q_act = q + c tau(q_act) + b tanh(tau(q_act) / T)`
+    let load = payload_load();
+    let idx = |j: &str| model.joint_names.iter().position(|n| n == j).unwrap();
+    let prep = model.prepare(&truth);
+    let mut csv = model.joint_names.join(",");
+    csv.push_str(",x,y,z,payload\n");
+    for _ in 0..POSES {
+        let q: Vec<f64> = (0..6).map(|_| rng.range(-2.5, 2.5)).collect();
+        for mass in PAYLOADS {
+            let mut q_act = q.clone();
+            for _ in 0..8 {
+                let tau = torques(&model, &truth, &q_act, mass, &load);
+                let mut next = q.clone();
+                for (j, c) in COMPLIANCE {
+                    next[idx(j)] += c * tau[idx(j)];
+                }
+                for (j, b) in LOST {
+                    next[idx(j)] += b * (tau[idx(j)] / LOST_TORQUE).tanh();
+                }
+                q_act = next;
+            }
+            let p = base_in_tracker() * nalgebra::Point3::from(prep.pose(&q_act).position);
+            let m = p.coords + Vector3::new(rng.normal(), rng.normal(), rng.normal()) * NOISE;
+            for v in &q {
+                let _ = write!(csv, "{v:e},");
+            }
+            let _ = writeln!(
+                csv,
+                "{:e},{:e},{:e},{mass}",
+                m.x * 1e3,
+                m.y * 1e3,
+                m.z * 1e3
+            );
+        }
+    }
+    std::fs::write(dir.path().join("tracker.csv"), csv).unwrap();
+    let run = calibrate::prepare(&cfg, None).unwrap();
+    let pr = &run.problem;
+    // Jacobian of the lost-motion columns (at a point with nonzero values) vs differences
+    let mut x = pr.params.values();
+    let lm: Vec<usize> = (LOST.iter())
+        .map(|(j, _)| {
+            pr.params
+                .index(&format!("elastic.{j}.lost_motion"))
+                .unwrap()
+        })
+        .collect();
+    for &i in &lm {
+        x[i] = 1e-4;
+    }
+    let mut r = vec![0.0; pr.n_residuals];
+    let mut g = nalgebra::DMatrix::zeros(pr.n_residuals, pr.params.len());
+    pr.evaluate(&x, &mut r, Some(&mut g)).unwrap();
+    let mut worst: f64 = 0.0;
+    for &i in &lm {
+        let h = 1e-7;
+        let (mut xp, mut xm) = (x.clone(), x.clone());
+        xp[i] += h;
+        xm[i] -= h;
+        let (mut rp, mut rm) = (r.clone(), r.clone());
+        pr.evaluate(&xp, &mut rp, None).unwrap();
+        pr.evaluate(&xm, &mut rm, None).unwrap();
+        let scale = g.column(i).amax().max(1e-12);
+        for k in 0..r.len() {
+            worst = worst.max(((rp[k] - rm[k]) / (2.0 * h) - g[(k, i)]).abs() / scale);
+        }
+        assert!(g.column(i).amax() > 0.1, "d r / d b in m per rad");
+    }
+    eprintln!("lost-motion Jacobian vs central differences: worst relative error {worst:.2e}");
+    assert!(worst < 1e-6, "{worst}");
+    let out = calibrate::solve(&run, |_| {}).unwrap();
+    assert!(
+        out.solution.status.is_converged(),
+        "{:?}",
+        out.solution.status
+    );
+    // (wrist 1 carries torques well below T, where `b tanh(tau / T)` is nearly `(b / T) tau`,
+    // a compliance: the two share its information, so within their std, not 5 %)
+    check_compliances(&run, &out.x, &out.std, f64::INFINITY);
+    for (j, b) in LOST {
+        let i = pr
+            .params
+            .index(&format!("elastic.{j}.lost_motion"))
+            .unwrap();
+        assert!(run.ident.free.contains(&i), "{j}");
+        let rel = (out.x[i] - b) / b;
+        eprintln!(
+            "  {j:<20} lost motion truth {b:.2e} rad, estimate {:.4e} ({:+.2} %, std {:.2} %)",
+            out.x[i],
+            100.0 * rel,
+            100.0 * out.std[i] / b
+        );
+        assert!(
+            rel.abs() < 0.05 && (out.x[i] - b).abs() < 4.0 * out.std[i],
+            "{j}: {}",
+            out.x[i]
+        );
+    }
+    // a joint without lost motion in the truth is estimated near zero
+    let i = pr
+        .params
+        .index("elastic.wrist_1_joint.lost_motion")
+        .unwrap();
+    assert!(
+        out.x[i].abs() < 4.0 * out.std[i] + 1e-9,
+        "{} ± {}",
+        out.x[i],
+        out.std[i]
+    );
+    // a smoothing torque that is not one names the key
+    for bad in ["0", "-2", "\"x\""] {
+        let cfg = write_config(
+            dir.path(),
+            &block.replace(
+                &format!("lost_motion: {LOST_TORQUE}"),
+                &format!("lost_motion: {bad}"),
+            ),
+        );
+        let e = calibrate::prepare(&cfg, None).err().unwrap().to_string();
+        assert!(e.contains("lost_motion"), "{bad}: {e}");
     }
 }

@@ -217,7 +217,8 @@ fn multi_placement_training_with_cauchy_keeps_the_distance_and_the_consistency()
 /// The shipped `configs/mukca-panda2-elastic.yaml` through the CLI, as a user runs it: the
 /// exported `calibrated.urdf` + `extensions.yaml`, scored by `kincal score` on the 8 held-out
 /// placements, against the same config without the extension (and without its bound rule).
-/// Measured 2026-12-20: better on 6 of 8 (the guard: more than half), geometric mean 0.966.
+/// Measured 2026-12-20: better on 8 of 8 (the guard: more than half), geometric mean 0.919
+/// (compliances alone: 6 of 8, 0.966).
 #[test]
 #[cfg_attr(
     not(kincal_shared_data),
@@ -305,5 +306,5 @@ fn the_shipped_elastostatic_example_beats_the_rigid_run_on_most_held_out_placeme
     }
     let gm = (log / held.len() as f64).exp();
     eprintln!("better on {better}/8, geometric mean {gm:.3}");
-    assert!(2 * better > held.len() && gm < 1.0, "{better}/8, {gm}");
+    assert!(2 * better > held.len() && gm < 0.95, "{better}/8, {gm}");
 }

@@ -49,23 +49,20 @@ fn series(data: &Path, place: &str) -> String {
         .collect()
 }
 
-/// A run config trained on `train` with every other placement as an `evaluate:` set.
+/// A run config trained on `train` with every other placement as an `evaluate:` set, the
+/// extension block `ext` and its parameter rules `rules`.
 fn config(
     urdf: &Path,
     data: &Path,
     train: &str,
     places: &[String],
-    ext: &str,
+    (ext, rules): (&str, &str),
     out: &Path,
 ) -> String {
     let mut s = format!(
         "robot: {{urdf: {}, base: panda_link0, tip: ball_link}}\nmodel: full\ntool: {{xyz: [0, 0, 0]}}\nparameters:\n  - {{match: \"*\", status: identify}}\n{}measurements:\n  - name: train\n    type: probe-point\n    series:\n{}  - {{name: bar, type: distance, between: [train/hole_0, train/hole_1], length: 0.050}}\n{ext}solver: {{method: lm, max_iterations: 200}}\noutput: {{dir: {}}}\nevaluate:\n",
         urdf.display(),
-        if ext.is_empty() {
-            ""
-        } else {
-            "  - {match: \"elastic.*\", bounds: [0, 1.0e-4]}\n"
-        },
+        rules,
         series(data, train),
         out.display()
     );
@@ -121,10 +118,29 @@ fn elastostatic_beats_the_published_calibrations_of_other_pandas_on_held_out_pla
         .unwrap();
     let urdf = repo.join("urdf/panda.urdf");
     let dir = tempfile::tempdir().unwrap();
+    // compliances alone, and with the lost-motion term (2 N*m)
     let ext = format!(
         "  - {{name: elastic, type: elastostatic, link_masses: {}}}\n",
         masses.display()
     );
+    let ext_lm = ext.replace("}\n", ", lost_motion: 2}\n");
+    let variants = [
+        ("rigid", ("", "")),
+        (
+            "elastic",
+            (
+                ext.as_str(),
+                "  - {match: \"elastic.*\", bounds: [0, 1.0e-4]}\n",
+            ),
+        ),
+        (
+            "lost",
+            (
+                ext_lm.as_str(),
+                "  - {match: \"elastic.*.compliance\", bounds: [0, 1.0e-4]}\n  - {match: \"elastic.*.lost_motion\", bounds: [0, 1.0e-3]}\n",
+            ),
+        ),
+    ];
     let mut robots: Vec<String> = std::fs::read_dir(repo.join("calibrated_urdf"))
         .unwrap()
         .filter_map(|e| e.ok())
@@ -138,7 +154,7 @@ fn elastostatic_beats_the_published_calibrations_of_other_pandas_on_held_out_pla
         "no calibrated_urdf/<robot> with data in {}",
         repo.display()
     );
-    let (mut log_ext, mut log_rigid, mut n) = (0.0, 0.0, 0usize);
+    let (mut log_rigid, mut log_ext, mut log_lost, mut n) = (0.0, 0.0, 0.0, 0usize);
     for robot in &robots {
         let data = repo.join("data").join(robot);
         let places = placements(&data);
@@ -173,7 +189,7 @@ fn elastostatic_beats_the_published_calibrations_of_other_pandas_on_held_out_pla
                     &data,
                     &places[0],
                     &places,
-                    "",
+                    ("", ""),
                     &dir.path().join("none"),
                 );
                 std::fs::write(&cfg, all).unwrap();
@@ -187,7 +203,7 @@ fn elastostatic_beats_the_published_calibrations_of_other_pandas_on_held_out_pla
             }
         };
         let mut dirs = Vec::new();
-        for (tag, e) in [("rigid", ""), ("ext", ext.as_str())] {
+        for (tag, e) in variants {
             let out = dir.path().join(format!("{robot}-{tag}"));
             let cfg = dir.path().join(format!("{robot}-{tag}.yaml"));
             std::fs::write(&cfg, config(&urdf, &data, &train, &places, e, &out)).unwrap();
@@ -200,36 +216,40 @@ fn elastostatic_beats_the_published_calibrations_of_other_pandas_on_held_out_pla
             dirs.push((cfg, out.join("calibrated.urdf")));
         }
         assert!(dirs[1].1.with_file_name("extensions.yaml").exists());
+        assert!(dirs[2].1.with_file_name("extensions.yaml").exists());
         let rows = score(
             &dirs[0].0,
             &[
                 ("published", &published),
                 ("rigid", &dirs[0].1),
-                ("ext", &dirs[1].1),
+                ("elastic", &dirs[1].1),
+                ("lost", &dirs[2].1),
             ],
         );
         let get = |m: &str, s: &str| rows.iter().find(|r| r.0 == m && r.1 == s).unwrap().2;
         for p in places.iter().filter(|p| **p != train) {
-            let (pu, ri, ex) = (get("published", p), get("rigid", p), get("ext", p));
+            let pu = get("published", p);
+            let (ri, el, lo) = (get("rigid", p), get("elastic", p), get("lost", p));
             eprintln!(
-                "{robot} trained on {train}, held out {p:<13} consistency: published {:.4} mm, kincal rigid {:.4} mm ({:.3}x), kincal + elastostatic {:.4} mm ({:.3}x)",
+                "{robot} trained on {train}, held out {p:<13} consistency: published {:.4} mm; kincal rigid {:.3}x, + compliance {:.3}x, + compliance and lost motion {:.3}x",
                 pu * 1e3,
-                ri * 1e3,
                 ri / pu,
-                ex * 1e3,
-                ex / pu
+                el / pu,
+                lo / pu
             );
-            log_ext += (ex / pu).ln();
             log_rigid += (ri / pu).ln();
+            log_ext += (el / pu).ln();
+            log_lost += (lo / pu).ln();
             n += 1;
         }
     }
-    let (gm_ext, gm_rigid) = ((log_ext / n as f64).exp(), (log_rigid / n as f64).exp());
+    let gm = |l: f64| (l / n as f64).exp();
+    let (gm_rigid, gm_ext, gm_lost) = (gm(log_rigid), gm(log_ext), gm(log_lost));
     eprintln!(
-        "{n} held-out placements of {}: geometric mean kincal + elastostatic / published {gm_ext:.3}, kincal rigid / published {gm_rigid:.3}",
+        "{n} held-out placements of {}: geometric mean / published: kincal rigid {gm_rigid:.3}, + compliance {gm_ext:.3}, + compliance and lost motion {gm_lost:.3}",
         robots.join(", ")
     );
     assert!(n >= 3, "{n}");
-    assert!(gm_ext <= 0.95, "{gm_ext}");
+    assert!(gm_ext <= 0.95 && gm_lost <= 0.95, "{gm_ext} {gm_lost}");
     assert!(gm_rigid <= 1.05, "{gm_rigid}");
 }

@@ -554,7 +554,12 @@ pub(super) fn find_weak_with(
             jtj[(c, c)] += weight * weight;
         }
     }
-    crate::weak::select(&jtj, free, sigma2, lever, run.weak.tolerance)
+    // extension parameters are held before geometric ones ([`crate::weak::select_with_priority`])
+    let is_ext = |i: usize| {
+        (problem.extensions.iter().flat_map(|a| a.list.iter()))
+            .any(|a| (a.own_start..a.own_start + a.own_len).contains(&i))
+    };
+    crate::weak::select_with_priority(&jtj, free, sigma2, lever, run.weak.tolerance, &is_ext)
 }
 
 /// `prior_noise`: the residual noise `s` the prior rows' weights `s / sigma` were made with;

@@ -7,6 +7,13 @@
 //! (the payload of the row at `payload_com` in the flange frame, and the links' own weight),
 //! with `w_k`, `o_k` the joint axis and a point on it.
 //!
+//! Lost motion (`lost_motion: T`, N*m; off by default): each joint also gets
+//! `<name>.<joint>.lost_motion` `b_j` (rad, bounded `>= 0`), `q_eff = q + C tau + b tanh(tau / T)`:
+//! the soft zone of a gear's torsional characteristic (a harmonic drive's lost motion, taken up
+//! over a few per cent of its rated torque, `T`), which a linear compliance cannot follow. Where
+//! a joint's torques stay well below `T` the term is nearly `(b / T) tau`, a compliance, and the
+//! two share that joint's information (the weak analysis then holds one of them).
+//!
 //! The torques are evaluated on the joint frames the host passes for every evaluation, i.e. at
 //! the *current* kinematic parameters (they follow the geometry as it is fitted; their
 //! derivative with respect to the geometry is second order and left out of the Jacobian, so
@@ -29,6 +36,7 @@
 //!   apply_to: [points]                           # default: every measurement (host key)
 //!   link_masses: ../data/panda-link-masses.yaml  # or true / false (URDF inertials)
 //!   compliance: 0                                # starting value, rad/(N*m)
+//!   lost_motion: 2                               # N*m: add a lost motion per joint (rad)
 //! ```
 #![warn(missing_docs)]
 
@@ -58,6 +66,7 @@ const KEYS: &[&str] = &[
     "payload_com",
     "link_masses",
     "compliance",
+    "lost_motion",
 ];
 
 /// A point mass rigidly attached to the moving frame of a chain joint (`parent`; the base
@@ -146,6 +155,8 @@ pub struct Elastostatic {
     default_mass: f64,
     series_mass: Vec<(String, f64)>,
     load: Load,
+    /// Smoothing torque of the lost-motion term (N*m; `None`: no such term).
+    lost_motion: Option<f64>,
 }
 
 impl Elastostatic {
@@ -157,7 +168,8 @@ impl Elastostatic {
 
 impl ModelExtension for Elastostatic {
     fn own_params(&self) -> Vec<ParamSpec> {
-        self.names
+        let mut v: Vec<ParamSpec> = self
+            .names
             .iter()
             .map(|j| ParamSpec {
                 name: format!("{j}.compliance"),
@@ -165,7 +177,16 @@ impl ModelExtension for Elastostatic {
                 nominal: self.start,
                 bounds: Some((0.0, MAX_COMPLIANCE)),
             })
-            .collect()
+            .collect();
+        if self.lost_motion.is_some() {
+            v.extend(self.names.iter().map(|j| ParamSpec {
+                name: format!("{j}.lost_motion"),
+                unit: Unit::Radian,
+                nominal: 0.0,
+                bounds: Some((0.0, 0.01)),
+            }));
+        }
+        v
     }
 
     fn needs_frames(&self) -> bool {
@@ -202,8 +223,13 @@ impl ModelExtension for Elastostatic {
         mut out: ExtensionOutput<'_>,
     ) -> Result<(), PluginError> {
         let (nj, ne) = (rows.n_joints, self.joints.len());
+        let np = if self.lost_motion.is_some() {
+            2 * ne
+        } else {
+            ne
+        };
         let fl = frames_len(nj);
-        if nj != self.types.len() || rows.frames.len() != rows.rows * fl || own.len() != ne {
+        if nj != self.types.len() || rows.frames.len() != rows.rows * fl || own.len() != np {
             return Err(PluginError::Other(format!(
                 "elastostatic: {} frame values for {} rows of {nj} joints, {} parameters",
                 rows.frames.len(),
@@ -214,7 +240,7 @@ impl ModelExtension for Elastostatic {
         let cells = rows.rows * nj;
         if rows.load.len() < rows.rows
             || out.dq.len() != cells
-            || out.jac_own.as_ref().is_some_and(|j| j.len() != cells * ne)
+            || out.jac_own.as_ref().is_some_and(|j| j.len() != cells * np)
         {
             return Err(PluginError::Other(format!(
                 "elastostatic: loads or output buffers do not fit {} rows of {nj} joints",
@@ -234,7 +260,14 @@ impl ModelExtension for Elastostatic {
             for (e, &j) in self.joints.iter().enumerate() {
                 out.dq[r * nj + j] = own[e] * tau[j];
                 if let Some(jo) = out.jac_own.as_deref_mut() {
-                    jo[(r * nj + j) * ne + e] = tau[j];
+                    jo[(r * nj + j) * np + e] = tau[j];
+                }
+                if let Some(ts) = self.lost_motion {
+                    let t = (tau[j] / ts).tanh();
+                    out.dq[r * nj + j] += own[ne + e] * t;
+                    if let Some(jo) = out.jac_own.as_deref_mut() {
+                        jo[(r * nj + j) * np + ne + e] = t;
+                    }
                 }
             }
         }
@@ -260,7 +293,7 @@ impl ModelExtensionFactory for ElastostaticFactory {
     }
 
     fn parameters(&self) -> &[&str] {
-        &["<joint>.compliance"]
+        &["<joint>.compliance", "<joint>.lost_motion"]
     }
 
     fn create(
@@ -306,7 +339,15 @@ impl ModelExtensionFactory for ElastostaticFactory {
             }
         }
         let links = link_masses(config, model)?;
+        let lost_motion = config_f64(config, "lost_motion")?;
+        if lost_motion.is_some_and(|t| !(t.is_finite() && t > 0.0)) {
+            return Err(PluginError::Config(format!(
+                "`lost_motion` must be a smoothing torque > 0 N*m, got {}",
+                lost_motion.unwrap_or(f64::NAN)
+            )));
+        }
         Ok(Box::new(Elastostatic {
+            lost_motion,
             joints,
             names,
             types: model.joint_types.clone(),
