@@ -357,8 +357,16 @@ pub(super) fn solve_holding_weak(
             .map(|(j, r)| format!("; correlation {r:+.4} with `{}`", params[j].name))
             .unwrap_or_default();
         let (v, u) = crate::report::human(w.std, params[w.index].unit.symbol());
+        // an extension parameter held for the geometric one it blurs (weak::select_with_priority)
+        let blurs = match w.partner {
+            Some((j, r)) if w.effect <= run.weak.tolerance => format!(
+                "; with it estimated the geometric `{}` (its most correlated partner, {r:+.4}) is weak, without it not: the extension parameter yields to the geometry",
+                params[j].name
+            ),
+            _ => partner,
+        };
         verdicts[w.index] = Verdict::Weak(format!(
-            "the data determines it only to ±{v:.4} {u} (moves the tool by ±{:.3} mm; tolerance {:.3} mm){partner}; {}",
+            "the data determines it only to ±{v:.4} {u} (moves the tool by ±{:.3} mm; tolerance {:.3} mm){blurs}; {}",
             w.effect * 1e3,
             run.weak.tolerance * 1e3,
             match policy {
