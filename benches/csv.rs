@@ -11,18 +11,10 @@
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group};
 use kincal::data::csv::{CsvOptions, JointData, Parallel, load_csv_with};
+use kincal::model::ur_kinematics::UR_JOINTS as JOINTS;
 use std::hint::black_box;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
-
-const JOINTS: [&str; 6] = [
-    "shoulder_pan_joint",
-    "shoulder_lift_joint",
-    "elbow_joint",
-    "wrist_1_joint",
-    "wrist_2_joint",
-    "wrist_3_joint",
-];
 
 fn sizes() -> Vec<usize> {
     let max = std::env::var("KINCAL_CSV_MAX")

@@ -272,6 +272,15 @@ impl Applied {
             .any(|a| a.load.get(k).is_some_and(|l| l.is_some()))
     }
 
+    /// Parameter indices of every extension's own parameters, ascending.
+    pub fn params(&self) -> Vec<usize> {
+        let mut idx: Vec<usize> = (self.list.iter())
+            .flat_map(|a| a.own_start..a.own_start + a.own_len)
+            .collect();
+        idx.sort_unstable();
+        idx
+    }
+
     /// Parameter indices of the extra pose-Jacobian columns of measurement `k`, in order.
     pub fn columns(&self, k: usize) -> Vec<usize> {
         (self.list.iter())

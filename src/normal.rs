@@ -83,10 +83,7 @@ pub fn extension_levers(problem: &Problem, x: &[f64]) -> Vec<(usize, f64)> {
     };
     let nk = problem.n_kin();
     let prep = problem.model.prepare(&x[..nk]);
-    let mut index: Vec<usize> = (applied.list.iter())
-        .flat_map(|a| a.own_start..a.own_start + a.own_len)
-        .collect();
-    index.sort_unstable();
+    let index = applied.params();
     let mut sums = vec![0.0; index.len()];
     let rows: usize = problem.instances.iter().map(|i| i.q.len()).sum();
     let mut buf = crate::problem::PoseBuffers::default();

@@ -159,10 +159,7 @@ pub fn extension_marks(run: &Run, out: &Outcome) -> Vec<crate::extension::Mark> 
         return Vec::new();
     };
     let params = &run.problem.params.params;
-    let mut idx: Vec<usize> = (applied.list.iter())
-        .flat_map(|a| a.own_start..a.own_start + a.own_len)
-        .collect();
-    idx.sort_unstable();
+    let idx = applied.params();
     let hold = "do not rely on it: record poses that exercise it more (other orientations, payloads), or fix it (`{match: \"NAME\", status: fixed}`)";
     let mut marks = Vec::new();
     for i in idx {
@@ -563,10 +560,12 @@ pub(super) fn find_weak_with(
         }
     }
     // extension parameters are held before geometric ones ([`crate::weak::select_with_priority`])
-    let is_ext = |i: usize| {
-        (problem.extensions.iter().flat_map(|a| a.list.iter()))
-            .any(|a| (a.own_start..a.own_start + a.own_len).contains(&i))
-    };
+    let ext = problem
+        .extensions
+        .as_ref()
+        .map(|a| a.params())
+        .unwrap_or_default();
+    let is_ext = |i: usize| ext.binary_search(&i).is_ok();
     crate::weak::select_with_priority(&jtj, free, sigma2, lever, run.weak.tolerance, &is_ext)
 }
 

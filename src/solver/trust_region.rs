@@ -38,7 +38,8 @@
 //! ([`Solution::qr_steps`] counts those steps).
 //!
 //! Termination and [`Status`] as in [`super::lm`]: `|dJ| < delta` or `< REL_DELTA J` on an
-//! accepted step, or 3 accepted steps in a row that J could not rank (`Converged`), scaled step below `x_tol * (1 + |D x|)` (`SmallStep`), projected scaled
+//! accepted step, or 3 accepted steps in a row that J could not rank (`Converged`), scaled
+//! step below `x_tol * (1 + |D x|)` (`SmallStep`), projected scaled
 //! gradient below `g_tol * |r|` or no model decrease left (`SmallGradient`), 50 rejected steps
 //! in a row (`Stalled`), the iteration limit (`MaxIterations`), non-finite values or a failed
 //! subproblem (`NumericalFailure`).

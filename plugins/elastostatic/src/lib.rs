@@ -53,6 +53,9 @@ pub const TYPE_NAME: &str = "elastostatic";
 /// Upper bound of a compliance (rad/(N*m)): far above any real joint (1e-6 .. 1e-4).
 pub const MAX_COMPLIANCE: f64 = 1e-2;
 
+/// Upper bound of a lost motion (rad): 34 arcmin, far above any real gear (about 1 arcmin).
+pub const MAX_LOST_MOTION: f64 = 1e-2;
+
 /// Largest masses file read (bytes).
 const MAX_FILE: u64 = 16 << 20;
 
@@ -183,7 +186,7 @@ impl ModelExtension for Elastostatic {
                 name: format!("{j}.lost_motion"),
                 unit: Unit::Radian,
                 nominal: 0.0,
-                bounds: Some((0.0, 0.01)),
+                bounds: Some((0.0, MAX_LOST_MOTION)),
             }));
         }
         v
@@ -340,10 +343,9 @@ impl ModelExtensionFactory for ElastostaticFactory {
         }
         let links = link_masses(config, model)?;
         let lost_motion = config_f64(config, "lost_motion")?;
-        if lost_motion.is_some_and(|t| !(t.is_finite() && t > 0.0)) {
+        if let Some(t) = lost_motion.filter(|t| !(t.is_finite() && *t > 0.0)) {
             return Err(PluginError::Config(format!(
-                "`lost_motion` must be a smoothing torque > 0 N*m, got {}",
-                lost_motion.unwrap_or(f64::NAN)
+                "`lost_motion` must be a smoothing torque > 0 N*m, got {t}"
             )));
         }
         Ok(Box::new(Elastostatic {
