@@ -902,7 +902,8 @@ pub fn extensions_yaml(
                     readable.push_str(&format!(" (std {h:.4})"));
                 }
                 let mut entry = serde_json::json!({
-                    "name": short, "unit": p.unit.symbol(), "value": x[i],
+                    "name": short, "unit": p.unit.symbol(),
+                    "value": crate::model::export_value(x[i]),
                     "std": sd, "readable": readable,
                 });
                 let (status, reason) = match marks.iter().find(|m| m.index == i) {

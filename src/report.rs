@@ -7,6 +7,7 @@
 //! statistics come from moments (exact) and bounded deterministic pair samples (plots).
 
 use crate::calibrate::{Outcome, RobotSource, Run, ToolStart, status_label};
+use crate::model::{DhModel, export_value};
 use kincal_plugin_sdk::ResidualGroup;
 use serde::Serialize;
 use std::fmt::Write as _;
@@ -540,9 +541,10 @@ pub fn build_with(run: &Run, out: &Outcome, points: PointSummary) -> Report {
             ParamRow {
                 name: par.name.clone(),
                 unit: par.unit.symbol().into(),
-                nominal: nominals[i],
-                start: out.x0[i],
-                estimate: out.x[i],
+                // float noise is written as the 0 it stands for (model::export_value)
+                nominal: export_value(nominals[i]),
+                start: export_value(out.x0[i]),
+                estimate: export_value(out.x[i]),
                 std: out.std[i].is_finite().then_some(out.std[i]),
                 status: status.into(),
                 reason,
@@ -1007,18 +1009,26 @@ pub fn render(run: &Run, out: &Outcome, run_id: &str) -> Result<Rendered, String
     let kin = &out.x[..run.problem.n_kin()];
     let chain = model.calibrated_chain(kin);
     let tcp = chain.tool;
+    let calibrated_dh = model.calibrated_dh(kin);
     let urdf = match &run.robot {
         RobotSource::Urdf(src) => {
             crate::model::urdf::patch_urdf(src, &chain, tcp).map_err(|e| e.to_string())?
         }
-        RobotSource::Dh(dh) => crate::model::urdf::chain_to_urdf(&chain, &dh.name),
+        // from the calibrated table's rows where there is one (each origin from its row, not
+        // through the world frames: no float noise where a row has a 0), the same FK
+        RobotSource::Dh(dh) => crate::model::urdf::chain_to_urdf(
+            &calibrated_dh
+                .as_ref()
+                .map_or(chain.clone(), DhModel::to_chain),
+            &dh.name,
+        ),
     };
     files.push(("calibrated.urdf".into(), urdf.into_bytes()));
     let want_ur = run.config.raw.output.as_ref().and_then(|o| o.ur_kinematics);
     if let Some(k) = crate::model::ur_kinematics::output_for(&run.robot, &chain, want_ur)? {
         files.push(("ur_kinematics.yaml".into(), k.into_bytes()));
     }
-    if let Some(dh) = model.calibrated_dh(kin) {
+    if let Some(dh) = calibrated_dh {
         files.push(("calibrated.dh.yaml".into(), dh.to_yaml().into_bytes()));
     }
     if let Some(e) = crate::extension::extensions_yaml(

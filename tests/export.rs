@@ -178,3 +178,295 @@ fn convert_dh_to_urdf_and_back_keeps_the_kinematics() {
         .unwrap();
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("nothere.dh.yaml"));
 }
+
+// ---------------------------------------------------------------------------------------
+// Exports round to what they mean (issue 23, item 6): no float noise, every number parses back
+// within 1e-12, and a patched URDF differs from its input only where a parameter changed.
+
+/// Every number of `text` (attribute values, YAML, JSON) whose magnitude is positive but below
+/// `below`: float noise a writer should have written as 0.
+fn noise(text: &str, below: f64) -> Vec<String> {
+    let mut out = Vec::new();
+    let mut tok = String::new();
+    for c in text.chars().chain(std::iter::once(' ')) {
+        if c.is_ascii_digit() || matches!(c, '.' | 'e' | 'E' | '-' | '+') {
+            tok.push(c);
+            continue;
+        }
+        if let Ok(v) = tok.parse::<f64>()
+            && v != 0.0
+            && v.abs() < below
+        {
+            out.push(tok.clone());
+        }
+        tok.clear();
+    }
+    out
+}
+
+/// Runs `kincal --quiet calibrate CFG --out OUT`, asserting exit 0.
+fn calibrate_cli(cfg: &Path, out: &Path) {
+    let o = Command::new(env!("CARGO_BIN_EXE_kincal"))
+        .args(["--quiet", "calibrate"])
+        .arg(cfg)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
+/// report.json's parameters: name -> (nominal, estimate).
+fn report_params(out: &Path) -> std::collections::HashMap<String, (f64, f64)> {
+    let rep: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    let rows = rep["parameters"].as_array().unwrap();
+    rows.iter()
+        .map(|p| {
+            (
+                p["name"].as_str().unwrap().to_string(),
+                (
+                    p["nominal"].as_f64().unwrap(),
+                    p["estimate"].as_f64().unwrap(),
+                ),
+            )
+        })
+        .collect()
+}
+
+/// The `full` model's parameters behind each attribute of a movable joint's `<origin>`.
+const XYZ_PARAMS: [&str; 3] = ["x", "y", "z"];
+const RPY_PARAMS: [&str; 4] = ["roll", "pitch", "yaw", "offset"];
+
+/// `text` with the values of the `<origin>` attributes `masked(joint, attribute)` says replaced
+/// by `#`, and the names of those that were masked.
+fn mask_origins(text: &str, masked: &dyn Fn(&str, &str) -> bool) -> String {
+    let doc = roxmltree::Document::parse(text).unwrap();
+    let mut ranges = Vec::new();
+    for j in doc
+        .root_element()
+        .children()
+        .filter(|n| n.has_tag_name("joint"))
+    {
+        let name = j.attribute("name").unwrap();
+        let Some(o) = j.children().find(|n| n.has_tag_name("origin")) else {
+            continue;
+        };
+        for a in ["xyz", "rpy"] {
+            if masked(name, a)
+                && let Some(at) = o.attribute_node(a)
+            {
+                ranges.push(at.range_value());
+            }
+        }
+    }
+    ranges.sort_by_key(|r| r.start);
+    let mut out = String::new();
+    let mut at = 0;
+    for r in ranges {
+        out.push_str(&text[at..r.start]);
+        out.push('#');
+        at = r.end;
+    }
+    out.push_str(&text[at..]);
+    out
+}
+
+/// The `<origin>` attribute `attr` of joint `joint` in `text`.
+fn origin_attr(text: &str, joint: &str, attr: &str) -> Option<String> {
+    let doc = roxmltree::Document::parse(text).unwrap();
+    let j = doc
+        .root_element()
+        .children()
+        .find(|n| n.has_tag_name("joint") && n.attribute("name") == Some(joint))?;
+    let o = j.children().find(|n| n.has_tag_name("origin"))?;
+    o.attribute(attr).map(str::to_string)
+}
+
+/// The checks of a `full`-model run on URDF `input` (chain `base` -> `tip`) whose outputs are
+/// in `out`: calibrated.urdf is the input byte for byte except the `<origin>` attributes of the
+/// joints whose parameters changed (by more than 1e-15 in report.json) and the TCP joint;
+/// no number in it is float noise; its joint origins are the report's estimates applied to the
+/// input's (`origin * T(x, y, z) * Rz(yaw) Ry(pitch) Rx(roll) * R(axis, offset)`) to 1e-12.
+/// Returns the number of attributes that changed.
+fn check_patched(input: &Path, base: Option<&str>, tip: &str, out: &Path) -> usize {
+    let params = report_params(out);
+    let moved = |p: &str| params.get(p).is_some_and(|(n, e)| (e - n).abs() > 1e-15);
+    let src = kincal::model::urdf::load_urdf(input, base, Some(tip)).unwrap();
+    let movable: Vec<&str> = src.movable.iter().map(|m| m.name.as_str()).collect();
+    let changes = |joint: &str, attr: &str| {
+        movable.contains(&joint)
+            && match attr {
+                "xyz" => XYZ_PARAMS.iter().any(|s| moved(&format!("{joint}.{s}"))),
+                _ => RPY_PARAMS.iter().any(|s| moved(&format!("{joint}.{s}"))),
+            }
+    };
+    let before = std::fs::read_to_string(input).unwrap();
+    let after = std::fs::read_to_string(out.join("calibrated.urdf")).unwrap();
+    assert_eq!(noise(&after, 1e-12), Vec::<String>::new(), "float noise");
+    // the TCP joint and link, added before </robot>, are the only new text
+    let tcp = format!("<joint name=\"{tip}_tcp_joint\"");
+    assert!(!before.contains(&tcp));
+    let start = after.find(&tcp).expect("the TCP joint is added");
+    let start = after[..start].rfind('\n').map_or(0, |i| i + 1);
+    let link = format!("<link name=\"{tip}_tcp\"/>\n");
+    let end = start + after[start..].find(&link).unwrap() + link.len();
+    let without_tcp = format!("{}{}", &after[..start], &after[end..]);
+    assert_eq!(
+        mask_origins(&without_tcp, &changes),
+        mask_origins(&before, &changes),
+        "calibrated.urdf may differ from its input only in the origins of changed parameters"
+    );
+    let mut n = 0;
+    for j in &movable {
+        for a in ["xyz", "rpy"] {
+            if changes(j, a) {
+                n += 1;
+                assert_ne!(
+                    origin_attr(&before, j, a),
+                    origin_attr(&after, j, a),
+                    "{j} {a}: its parameters changed, the file must say so"
+                );
+            }
+        }
+    }
+    // every number parses back: the reloaded origins are the estimates' to 1e-12
+    let back =
+        kincal::model::urdf::load_urdf(&out.join("calibrated.urdf"), base, Some(tip)).unwrap();
+    let est = |j: &str, s: &str| params.get(&format!("{j}.{s}")).map_or(0.0, |p| p.1);
+    for (k, m) in src.movable.iter().enumerate() {
+        let j = m.name.as_str();
+        let corr = nalgebra::Isometry3::from_parts(
+            nalgebra::Translation3::new(est(j, "x"), est(j, "y"), est(j, "z")),
+            nalgebra::UnitQuaternion::from_euler_angles(
+                est(j, "roll"),
+                est(j, "pitch"),
+                est(j, "yaw"),
+            ),
+        );
+        let axis = nalgebra::Unit::new_normalize(src.chain.joints[k].axis);
+        let off = nalgebra::Isometry3::from_parts(
+            nalgebra::Translation3::identity(),
+            nalgebra::UnitQuaternion::from_axis_angle(&axis, est(j, "offset")),
+        );
+        let want = m.own_origin * corr * off;
+        let got = back.movable[k].own_origin;
+        let dt = (want.translation.vector - got.translation.vector).norm();
+        let dr = want.rotation.angle_to(&got.rotation);
+        assert!(dt < 1e-12 && dr < 1e-12, "{j}: {dt:e} m, {dr:e} rad");
+    }
+    let xyz = origin_attr(&after, &format!("{tip}_tcp_joint"), "xyz").unwrap();
+    let tcp: Vec<f64> = xyz.split(' ').map(|v| v.parse().unwrap()).collect();
+    for (c, s) in ["x", "y", "z"].iter().enumerate() {
+        let t = params[&format!("tool.{s}")].1;
+        assert!((tcp[c] - t).abs() < 1e-12, "tool.{s}: {} vs {t}", tcp[c]);
+    }
+    n
+}
+
+/// The shipped UR10e URDF with the shipped probe data, `full` model, through the CLI.
+#[test]
+fn a_calibrated_urdf_differs_from_its_input_only_where_a_parameter_changed() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let dir = tempfile::tempdir().unwrap();
+    let input = dir.path().join("ur10e.urdf");
+    std::fs::copy(root.join("robots/ur10e.urdf"), &input).unwrap();
+    std::fs::copy(
+        root.join("configs/data/ur10e-probe.csv"),
+        dir.path().join("probe.csv"),
+    )
+    .unwrap();
+    let cfg = dir.path().join("run.yaml");
+    std::fs::write(
+        &cfg,
+        "robot: {urdf: ur10e.urdf, tip: tool0}\nmodel: full\ntool: {init: pivot}\nparameters:\n  - {match: \"*\", status: identify}\nmeasurements:\n  - {name: points, type: probe-point, file: probe.csv}\n",
+    )
+    .unwrap();
+    let out = dir.path().join("out");
+    calibrate_cli(&cfg, &out);
+    let changed = check_patched(&input, None, "tool0", &out);
+    // some attributes change, not all of the 12 (the held and unidentifiable ones stay)
+    assert!((1..12).contains(&changed), "{changed} attributes changed");
+    // ur_kinematics.yaml: the reloaded URDF's own origins, to 1e-12
+    let k =
+        kincal::model::ur_kinematics::UrKinematics::load(&out.join("ur_kinematics.yaml")).unwrap();
+    let back =
+        kincal::model::urdf::load_urdf(&out.join("calibrated.urdf"), None, Some("tool0")).unwrap();
+    let want = kincal::model::ur_kinematics::UrKinematics::from_urdf(&back).unwrap();
+    for (a, b) in k
+        .origins
+        .iter()
+        .flatten()
+        .zip(want.origins.iter().flatten())
+    {
+        assert!((a - b).abs() < 1e-12, "ur_kinematics.yaml {a} vs {b}");
+    }
+    let text = std::fs::read_to_string(out.join("ur_kinematics.yaml")).unwrap();
+    assert_eq!(
+        noise(&text, 1e-15),
+        Vec::<String>::new(),
+        "ur_kinematics.yaml"
+    );
+}
+
+/// The shipped real-data example (`configs/mukca-panda1-front.yaml`, the Panda URDF of the
+/// MUKCa data, `full` model), as a user runs it.
+#[test]
+#[cfg_attr(
+    not(kincal_shared_data),
+    ignore = "needs ../shared/data/mukca beside the project"
+)]
+fn the_shipped_panda_example_changes_only_the_origins_of_changed_parameters() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    calibrate_cli(&root.join("configs/mukca-panda1-front.yaml"), &out);
+    let input = root.join("../shared/data/mukca/urdf/panda.urdf");
+    let changed = check_patched(&input, Some("panda_link0"), "ball_link", &out);
+    assert!((1..14).contains(&changed), "{changed} attributes changed");
+}
+
+/// A DH run (the shipped UR10e example): the generated calibrated.urdf and calibrated.dh.yaml
+/// carry no float noise, the table is report.json's estimates to 1e-12 and the URDF its FK.
+#[test]
+fn a_dh_run_exports_no_float_noise_and_every_number_parses_back() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    calibrate_cli(&root.join("configs/ur10e-fixed-point.yaml"), &out);
+    for f in ["calibrated.urdf", "calibrated.dh.yaml", "report.json"] {
+        let text = std::fs::read_to_string(out.join(f)).unwrap();
+        assert_eq!(noise(&text, 1e-15), Vec::<String>::new(), "{f}");
+    }
+    let urdf = std::fs::read_to_string(out.join("calibrated.urdf")).unwrap();
+    assert_eq!(noise(&urdf, 1e-12), Vec::<String>::new(), "calibrated.urdf");
+    let params = report_params(&out);
+    let dh = kincal::model::DhModel::load(&out.join("calibrated.dh.yaml")).unwrap();
+    for r in &dh.rows {
+        for (s, v) in [
+            ("theta", r.theta),
+            ("d", r.d),
+            ("a", r.a),
+            ("alpha", r.alpha),
+        ] {
+            let e = params[&format!("{}.{s}", r.name)].1;
+            assert!((v - e).abs() < 1e-12, "{}.{s}: {v} vs {e}", r.name);
+        }
+    }
+    let tool = dh.tool.unwrap();
+    for (c, s) in ["x", "y", "z"].iter().enumerate() {
+        let e = params[&format!("tool.{s}")].1;
+        assert!((tool[c] - e).abs() < 1e-12, "tool.{s}");
+    }
+    let chain = dh.to_chain();
+    let back = kincal::model::urdf::load_urdf(&out.join("calibrated.urdf"), None, Some("tcp"))
+        .unwrap()
+        .chain;
+    let mut rng = Rng::new(4);
+    for _ in 0..50 {
+        let q: Vec<f64> = (0..6).map(|_| rng.range(-3.0, 3.0)).collect();
+        let a = chain.tip_pose(&q) * nalgebra::Point3::from(tool);
+        let b = back.tip_pose(&q).translation.vector;
+        assert!((a.coords - b).norm() < 1e-12, "{a} vs {b}");
+    }
+}

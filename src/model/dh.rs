@@ -518,8 +518,11 @@ pub fn tidy_angle(v: f64, unit: f64) -> f64 {
     round_sig12(v / unit)
 }
 
-/// Shortest decimal that round-trips the f64, so saved files reload bit-exactly.
+/// Shortest decimal that round-trips the f64, so saved files reload bit-exactly; values below
+/// [`super::EXPORT_ZERO`] are written as 0 ([`super::export_value`]).
 pub fn fmt_num(v: f64) -> String {
+    // float noise below 1e-15 (of the unit written) is the 0 it stands for
+    let v = super::export_value(v);
     if v == 0.0 {
         return "0".into();
     }

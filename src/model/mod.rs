@@ -11,6 +11,17 @@ pub mod xacro;
 pub use chain::{Chain, Joint, JointKind};
 pub use dh::{Convention, DhModel, DhRow};
 
+/// Exported numbers smaller in magnitude than this (in the unit they are written in) are float
+/// noise of the kinematics (`-1.26e-20` where a length is 0), not values: [`export_value`].
+pub const EXPORT_ZERO: f64 = 1e-15;
+
+/// A number as every export writes it (calibrated.urdf, generated URDFs, `*.dh.yaml`,
+/// `ur_kinematics.yaml`, `extensions.yaml`, report.json values): 0 when `|v| <` [`EXPORT_ZERO`]
+/// (and for -0), else `v` unchanged, so the written text parses back to `v` exactly.
+pub fn export_value(v: f64) -> f64 {
+    if v.abs() < EXPORT_ZERO { 0.0 } else { v }
+}
+
 /// Errors while loading a robot model. Every variant names the file and the element or key.
 #[derive(Debug, thiserror::Error)]
 pub enum ModelError {

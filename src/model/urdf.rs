@@ -697,9 +697,12 @@ pub fn rpy_of(rot: &UnitQuaternion<f64>) -> [f64; 3] {
     [roll, pitch, yaw]
 }
 
-/// The shortest decimal text that round-trips the f64 (`0` for ±0; exponent form only when it
-/// is much shorter, e.g. `1e-17` but `0.001`).
+/// The shortest decimal text that round-trips the f64 (`0` for ±0 and for float noise below
+/// [`super::EXPORT_ZERO`], see [`super::export_value`]; exponent form only when it is much
+/// shorter, e.g. `1e-9` but `0.001`).
 pub fn num(v: f64) -> String {
+    // float noise below 1e-15 (m, rad) is written as the 0 it stands for
+    let v = super::export_value(v);
     if v == 0.0 {
         return "0".into();
     }
@@ -1331,11 +1334,9 @@ fn origin_edits(
     };
     let mut add = String::new();
     if dt {
+        let t = new.translation.vector;
         match o.attribute_node("xyz") {
-            Some(a) => edits.push(Edit {
-                range: a.range_value(),
-                text: xyz,
-            }),
+            Some(a) => value_edits(text, a.range_value(), &[t.x, t.y, t.z], edits),
             None => add.push_str(&format!(" xyz=\"{xyz}\"")),
         }
     }
@@ -1345,16 +1346,26 @@ fn origin_edits(
             .filter(|_| x.version_1_1 && o.attribute("rpy").is_none());
         match (quat, o.attribute_node("rpy")) {
             (Some(a), _) => {
-                let q = new.rotation.coords; // (x, y, z, w)
-                edits.push(Edit {
-                    range: a.range_value(),
-                    text: format!("{} {} {} {}", num(q.x), num(q.y), num(q.z), num(q.w)),
-                });
+                let mut q = new.rotation.coords; // (x, y, z, w)
+                // q and -q are the same rotation: write the one nearer the file's
+                if let Some(old) = numbers(&text[a.range_value()])
+                    && old.len() == 4
+                    && (0..4).map(|i| q[i] * old[i]).sum::<f64>() < 0.0
+                {
+                    q = -q;
+                }
+                value_edits(text, a.range_value(), &[q.x, q.y, q.z, q.w], edits);
             }
-            (None, Some(a)) => edits.push(Edit {
-                range: a.range_value(),
-                text: rpy_text(&new.rotation),
-            }),
+            (None, Some(a)) => {
+                let range = a.range_value();
+                let rpy = match numbers(&text[range.clone()]) {
+                    Some(old) if old.len() == 3 => {
+                        rpy_near(&new.rotation, [old[0], old[1], old[2]])
+                    }
+                    _ => rpy_of(&new.rotation),
+                };
+                value_edits(text, range, &rpy, edits);
+            }
             (None, None) => add.push_str(&format!(" rpy=\"{}\"", rpy_text(&new.rotation))),
         }
     }
@@ -1375,6 +1386,76 @@ fn origin_edits(
         });
     }
     Ok(())
+}
+
+/// The numbers of an attribute value (`"0 0.1 -2"`), or `None` if any token is not one.
+fn numbers(value: &str) -> Option<Vec<f64>> {
+    value
+        .split_ascii_whitespace()
+        .map(|t| t.parse::<f64>().ok().filter(|v| v.is_finite()))
+        .collect()
+}
+
+/// Edits writing `new` into the attribute value at `range` of `text`, component by component:
+/// a number within [`UNCHANGED`] of what its text says keeps its text byte for byte (so a diff
+/// shows only what changed, never `0` -> `-1.26e-20`); the others are written by [`num`]. A
+/// value that does not hold exactly `new.len()` numbers is replaced whole.
+fn value_edits(text: &str, range: Range<usize>, new: &[f64], edits: &mut Vec<Edit>) {
+    let value = &text[range.clone()];
+    let mut tokens = Vec::new(); // (byte range in `text`, value)
+    let mut rest = value;
+    let mut at = range.start;
+    while let Some(i) = rest.find(|c: char| !c.is_ascii_whitespace()) {
+        let len = rest[i..]
+            .find(|c: char| c.is_ascii_whitespace())
+            .unwrap_or(rest.len() - i);
+        let token = &rest[i..i + len];
+        tokens.push((at + i..at + i + len, token.parse::<f64>().ok()));
+        at += i + len;
+        rest = &rest[i + len..];
+    }
+    let parsed: Option<Vec<(Range<usize>, f64)>> = tokens
+        .into_iter()
+        .map(|(r, v)| v.filter(|v| v.is_finite()).map(|v| (r, v)))
+        .collect();
+    match parsed {
+        Some(old) if old.len() == new.len() => {
+            for ((r, o), &n) in old.into_iter().zip(new) {
+                if (n - o).abs() > UNCHANGED {
+                    edits.push(Edit {
+                        range: r,
+                        text: num(n),
+                    });
+                }
+            }
+        }
+        _ => edits.push(Edit {
+            range,
+            text: new.iter().map(|&v| num(v)).collect::<Vec<_>>().join(" "),
+        }),
+    }
+}
+
+/// The URDF `rpy` of `rot` nearest to `old` (the file's): of the two triples of every rotation
+/// (`(r, p, y)` and `(r + pi, pi - p, y + pi)`), each angle taken modulo 2 pi nearest to the
+/// file's, the one whose largest difference is smallest; so an unchanged angle stays the
+/// number it was (`3.14159` is not rewritten as `-3.14159`).
+fn rpy_near(rot: &UnitQuaternion<f64>, old: [f64; 3]) -> [f64; 3] {
+    use std::f64::consts::{PI, TAU};
+    let [r, p, y] = rpy_of(rot);
+    let wrap = |v: f64, o: f64| v + TAU * ((o - v) / TAU).round();
+    let near = |c: [f64; 3]| -> [f64; 3] { std::array::from_fn(|i| wrap(c[i], old[i])) };
+    let spread = |c: &[f64; 3]| (0..3).map(|i| (c[i] - old[i]).abs()).fold(0.0, f64::max);
+    let a = near([r, p, y]);
+    let b = near([r + PI, PI - p, y + PI]);
+    let best = if spread(&b) < spread(&a) { b } else { a };
+    // the wrapped triple is the same rotation (to rounding); never write one that is not
+    let back = UnitQuaternion::from_euler_angles(best[0], best[1], best[2]);
+    if back.angle_to(rot) < UNCHANGED {
+        best
+    } else {
+        [r, p, y]
+    }
 }
 
 /// The insertion of the TCP joint and link before `</robot>`.
