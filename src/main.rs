@@ -34,7 +34,9 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
-    /// Load and validate a config and its data and report identifiability; no solve.
+    /// Load and validate a config and its data, report identifiability, and fit once on trial
+    /// (nothing is written) for the noise level that decides the weak parameters and the
+    /// observability.
     Check {
         /// Run config.
         config: PathBuf,

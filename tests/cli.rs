@@ -118,11 +118,34 @@ fn the_shipped_example_calibrates_and_writes_every_output() {
     );
 }
 
+/// The entries of `dir` (names, sorted).
+fn listing(dir: &Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    v.sort();
+    v
+}
+
+const FIXTURE_FILES: [&str; 3] = ["probe.csv", "run.yaml", "ur10e.dh.yaml"];
+
+/// `check` solves on trial (its weak verdicts and the noise need a fit) but writes nothing.
 #[test]
-fn check_reports_identifiability_without_solving() {
-    let (_dir, path) = fixture(GOOD, None);
+fn check_reports_identifiability_and_the_weak_parameters_of_a_trial_fit_writing_nothing() {
+    let (dir, path) = fixture(GOOD, None);
     let (ok, out, err) = kincal(&["check", path.to_str().unwrap()]);
     assert!(ok, "{err}");
+    // the trial fit's noise level is reported, and nothing is written (no `out`, no staging)
+    assert!(
+        out.contains("pointing noise") && out.contains("(from the fit)"),
+        "{out}"
+    );
+    assert_eq!(
+        listing(dir.path()),
+        FIXTURE_FILES,
+        "check must write nothing"
+    );
     assert!(
         out.contains("parameters estimated") && out.contains("scale gauge"),
         "{out}"
@@ -202,6 +225,16 @@ fn an_unwritable_output_dir_is_an_error_and_nothing_is_written() {
     let (ok, _out, err) = kincal(&["calibrate", path.to_str().unwrap()]);
     assert!(!ok);
     assert!(err.contains("blocker"), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+    // nothing written: no output, no staging directory or lock, the blocker untouched
+    let mut want: Vec<&str> = FIXTURE_FILES.to_vec();
+    want.push("blocker");
+    want.sort();
+    assert_eq!(listing(dir.path()), want, "nothing may be written");
+    assert_eq!(
+        std::fs::read_to_string(dir.path().join("blocker")).unwrap(),
+        "a file, not a directory"
+    );
 }
 
 #[test]
