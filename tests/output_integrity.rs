@@ -99,41 +99,112 @@ fn no_leftovers(parent: &Path, name: &str) {
     assert!(extra.is_empty(), "left behind: {extra:?}");
 }
 
+/// The staging directories of output `name` in `parent` (a run is publishing while one exists).
+fn staging_dirs(parent: &Path, name: &str) -> Vec<String> {
+    let prefix = format!(".{name}.staging-");
+    names(parent)
+        .into_iter()
+        .filter(|n| n.starts_with(&prefix))
+        .collect()
+}
+
+/// Polls `parent` every 100 us while `child` runs: the instants (since `t0`) at which a staging
+/// directory of `out` was first and last seen, `None` if the run ended before one was seen.
+fn watch_staging(
+    child: &mut std::process::Child,
+    parent: &Path,
+    t0: Instant,
+    stop_at_first: bool,
+) -> Option<(std::time::Duration, std::time::Duration)> {
+    let mut seen: Option<(std::time::Duration, std::time::Duration)> = None;
+    loop {
+        if !staging_dirs(parent, "out").is_empty() {
+            let t = t0.elapsed();
+            seen = Some(seen.map_or((t, t), |(a, _)| (a, t)));
+            if stop_at_first {
+                return seen;
+            }
+        }
+        if child.try_wait().unwrap().is_some() {
+            return seen;
+        }
+        std::thread::sleep(std::time::Duration::from_micros(100));
+    }
+}
+
+/// SIGKILL at any instant of a run, and SIGKILL while the set is being published (a staging
+/// directory exists): the output directory always holds one complete set, the previous one or
+/// the killed run's. The kills of the second kind are checked to have landed inside the publish
+/// window (the killed run left its staging directory behind), so the test cannot pass by
+/// killing only before or after the publish.
+#[cfg(unix)]
 #[test]
 fn sigkill_at_any_instant_leaves_one_complete_set() {
+    use std::os::unix::process::ExitStatusExt;
     let dir = tempfile::tempdir().unwrap();
     let cfg = simulate(dir.path(), 8, 400);
     let out = dir.path().join("out");
-    // the duration of an undisturbed run (shortest of three)
+    // the duration of an undisturbed run and its publish window (the time a staging directory
+    // was seen), each the shortest of three
     let mut full = std::time::Duration::MAX;
+    let mut window = std::time::Duration::MAX;
     for _ in 0..3 {
         let t0 = Instant::now();
-        let o = calibrate(&cfg, &out).output().unwrap();
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let mut child = calibrate(&cfg, &out).spawn().unwrap();
+        let seen = watch_staging(&mut child, dir.path(), t0, false);
+        assert!(child.wait().unwrap().success());
         full = full.min(t0.elapsed());
+        let (a, b) = seen.expect("a run publishes through a staging directory");
+        window = window.min(b - a);
     }
     let mut ids = BTreeSet::from([whole_set(&out)]);
     let mut rng = Rng::new(30);
     let (mut killed, mut finished) = (0, 0);
-    for _ in 0..30 {
+    let (mut aimed, mut mid_publish, mut new_sets) = (0, 0, 0);
+    for trial in 0..30 {
+        let before = whole_set(&out);
         let mut child = calibrate(&cfg, &out).spawn().unwrap();
-        // uniform over the whole run (and beyond: runs are slower on a loaded machine)
-        let at = full.mul_f64(rng.range(0.0, 1.5));
-        std::thread::sleep(at);
+        let t0 = Instant::now();
+        let aim = trial % 2 == 1;
+        if aim {
+            // into the publish window: once the staging directory exists, within the window
+            aimed += 1;
+            if watch_staging(&mut child, dir.path(), t0, true).is_some() {
+                std::thread::sleep(window.mul_f64(rng.range(0.0, 1.0)));
+            }
+        } else {
+            // uniform over the whole run (and beyond: runs are slower on a loaded machine)
+            std::thread::sleep(full.mul_f64(rng.range(0.0, 1.5)));
+        }
         let _ = child.kill(); // SIGKILL
         let status = child.wait().unwrap();
-        if status.success() {
-            finished += 1;
-        } else {
+        let was_killed = status.signal() == Some(9);
+        if was_killed {
             killed += 1;
+        } else {
+            assert!(status.success(), "{status:?}");
+            finished += 1;
+        }
+        // killed with its staging directory still there: the kill landed mid-publish
+        if aim && was_killed && !staging_dirs(dir.path(), "out").is_empty() {
+            mid_publish += 1;
         }
         // one complete set: the previous one, or the killed run's if it got past the switch
         let id = whole_set(&out);
+        if id != before {
+            assert!(!ids.contains(&id), "an older set came back: {id}");
+            new_sets += 1;
+        }
         ids.insert(id);
     }
     eprintln!(
-        "30 SIGKILL trials: {killed} killed, {finished} finished before the kill; run {full:?}; {} distinct complete sets seen",
-        ids.len()
+        "30 SIGKILL trials: {killed} killed, {finished} finished before the kill; run {full:?}, publish window {window:?}; {mid_publish} of {aimed} aimed kills landed mid-publish; {new_sets} new sets"
+    );
+    // measured 2026-12-23 on a loaded 2-core machine: 15 of 15 in four runs (guard: 13, two
+    // misses allowed for a machine slower than during the three timing runs)
+    assert!(
+        mid_publish >= 13,
+        "{mid_publish} of {aimed} kills mid-publish"
     );
     // the next run cleans up whatever the killed ones left
     let o = calibrate(&cfg, &out).output().unwrap();
