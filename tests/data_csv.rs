@@ -169,19 +169,18 @@ fn headerless_series_files_errors_and_skipping() {
     assert_eq!(concat(vec![a, b]), d);
 }
 
-fn mukca(rel: &str) -> Option<PathBuf> {
+/// A file of the MUKCa reference data. The tests using it are ignored without it (build.rs);
+/// run anyway (`--include-ignored`), a missing file fails them: a skip is never a pass.
+fn mukca(rel: &str) -> PathBuf {
     let p = Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../shared/data/mukca")
         .join(rel);
-    if p.is_file() {
-        Some(p)
-    } else {
-        println!(
-            "SKIP: MUKCa reference data not found at {} (only in the shared workspace)",
-            p.display()
-        );
-        None
-    }
+    assert!(
+        p.is_file(),
+        "MUKCa reference data not found at {} (only in the shared workspace): this test cannot run",
+        p.display()
+    );
+    p
 }
 
 type Limits = Vec<(Option<f64>, Option<f64>)>;
@@ -218,9 +217,7 @@ fn line_count(p: &Path) -> usize {
     ignore = "needs ../shared/data/mukca beside the project"
 )]
 fn mukca_panda_1_front_hole_0_loads_7_joints_per_row() {
-    let Some(p) = mukca("panda_1/front/hole_0.csv") else {
-        return;
-    };
+    let p = mukca("panda_1/front/hole_0.csv");
     let (names, lim) = panda();
     let files = vec![("hole_0".to_string(), p.clone())];
     let d = load_series_files(&files, &names, &lim, &CsvOptions::default()).unwrap();
@@ -253,12 +250,10 @@ fn mukca_panda_1_front_hole_0_loads_7_joints_per_row() {
     ignore = "needs ../shared/data/mukca beside the project"
 )]
 fn mukca_panda_1_front_both_holes_are_two_series() {
-    let (Some(h0), Some(h1)) = (
+    let (h0, h1) = (
         mukca("panda_1/front/hole_0.csv"),
         mukca("panda_1/front/hole_1.csv"),
-    ) else {
-        return;
-    };
+    );
     let (names, lim) = panda();
     let files = vec![
         ("hole_0".to_string(), h0.clone()),

@@ -814,13 +814,12 @@ fn shared_ros2_recording_gives_36_dwells_matching_the_truth() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let path = root.join("../shared/data/ros2/ur10e-probe-session.mcap");
     let truth_path = root.join("../shared/data/ros2/ur10e-probe-session.mcap.truth.json");
-    if !path.exists() || !truth_path.exists() {
-        eprintln!(
-            "SKIP shared_ros2_recording: {} not found (reference data is not in a user's clone)",
-            path.display()
-        );
-        return;
-    }
+    // ignored without the recording (build.rs); run anyway, its absence fails: never a silent pass
+    assert!(
+        path.is_file() && truth_path.is_file(),
+        "{} or its truth file not found (reference data is not in a user's clone): this test cannot run",
+        path.display()
+    );
     let truth: Truth =
         serde_json::from_str(&std::fs::read_to_string(&truth_path).unwrap()).unwrap();
     let imp = read_dwells(

@@ -1,5 +1,5 @@
 //! Calibrating from a ROS 2 MCAP recording gives the same parameters as calibrating from its
-//! dwell poses written as CSV (shared recording; skipped when absent).
+//! dwell poses written as CSV (shared recording; reported ignored when absent).
 
 use kincal::calibrate;
 use kincal::data::mcap::{DwellOptions, cluster_series, read_dwells};
@@ -13,10 +13,12 @@ use std::path::Path;
 fn mcap_and_csv_of_the_same_dwells_calibrate_identically() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let mcap = root.join("../shared/data/ros2/ur10e-probe-session.mcap");
-    if !mcap.exists() {
-        eprintln!("SKIP: {} is absent", mcap.display());
-        return;
-    }
+    // ignored without the recording (build.rs); run anyway, its absence fails: never a silent pass
+    assert!(
+        mcap.is_file(),
+        "{} is absent: this test cannot run",
+        mcap.display()
+    );
     let cfg = root.join("configs/ur10e-mcap.yaml");
     let run_m = calibrate::prepare(&cfg, None).unwrap();
     let out_m = calibrate::solve(&run_m, |_| {}).unwrap();

@@ -200,6 +200,12 @@ fn shared_present() -> bool {
     root().join("../shared/data").is_dir()
 }
 
+/// Is every file of `../shared/data` the gated tests read there (build.rs's cfgs)? A partial
+/// copy reports the commands that need it as ignored, as an absent one.
+fn shared_complete() -> bool {
+    cfg!(kincal_shared_data) && cfg!(kincal_shared_ros2)
+}
+
 fn copy_dir(from: &Path, to: &Path) -> std::io::Result<()> {
     std::fs::create_dir_all(to)?;
     for e in std::fs::read_dir(from)? {
@@ -236,8 +242,8 @@ impl Session {
         self.commands
             .iter()
             .map(|(cmd, plan)| match plan {
-                Plan::Kincal(args) if needs_shared(args) && !shared_present() => Err(format!(
-                    "README.md:{}: `{}` needs ../shared/data, which is absent",
+                Plan::Kincal(args) if needs_shared(args) && !shared_complete() => Err(format!(
+                    "README.md:{}: `{}` needs ../shared/data, which is absent or incomplete",
                     cmd.line, cmd.text
                 )),
                 Plan::Kincal(args) => {
@@ -416,7 +422,7 @@ fn main() {
         ),
     ];
     for (i, (cmd, plan)) in commands.iter().enumerate() {
-        let skip = matches!(plan, Plan::Kincal(a) if needs_shared(a)) && !shared_present();
+        let skip = matches!(plan, Plan::Kincal(a) if needs_shared(a)) && !shared_complete();
         let short: String = if cmd.text.chars().count() > 64 {
             cmd.text.chars().take(61).collect::<String>() + "..."
         } else {
@@ -424,7 +430,7 @@ fn main() {
         };
         let mut name = format!("readme_line_{:03}: {short}", cmd.line);
         if skip {
-            name.push_str(" [needs ../shared/data, absent]");
+            name.push_str(" [needs ../shared/data, absent or incomplete]");
         }
         trials.push(
             Trial::test(name, move || {
