@@ -610,23 +610,44 @@ fn arms_of_other_makes_converge_from_poor_starts_with_data_beyond_their_limits()
             assert!(out.refusal.is_none(), "{file}: {:?}", out.refusal);
             let p = &run.problem.params.params;
             let nk = run.problem.n_kin();
+            let (mut worst_m, mut worst_rad) = ((0.0f64, String::new()), (0.0f64, String::new()));
             for i in 0..nk {
                 if p[i].name.starts_with("tool.") {
                     continue;
                 }
-                let d = out.x[i] - nominal.params.params[i].value;
-                match p[i].unit {
-                    Unit::Metre => assert!(d.abs() < 30e-3, "{file}: {} {d}", p[i].name),
-                    _ => assert!(d.abs() < 5f64.to_radians(), "{file}: {} {d}", p[i].name),
+                let d = (out.x[i] - nominal.params.params[i].value).abs();
+                let w = match p[i].unit {
+                    Unit::Metre => &mut worst_m,
+                    _ => &mut worst_rad,
+                };
+                if d > w.0 {
+                    *w = (d, p[i].name.clone());
                 }
             }
-            // Tool within 1 mm of the truth, and held-out consistency better than nominal.
+            eprintln!(
+                "{file} {tool}: largest correction {:.4} mm ({}), {:.4} deg ({})",
+                worst_m.0 * 1e3,
+                worst_m.1,
+                worst_rad.0.to_degrees(),
+                worst_rad.1
+            );
+            // the truth is the nominal + 0.3 mm / 0.03 deg per component: measured 2026-12-23
+            // at most 1.24 mm and 0.147 deg (guards 2 mm and 0.25 deg, 1.6-1.7x)
+            assert!(worst_m.0 < 2e-3, "{file} {tool}: {worst_m:?}");
+            assert!(
+                worst_rad.0 < 0.25f64.to_radians(),
+                "{file} {tool}: {worst_rad:?}"
+            );
+            // Tool near the truth, and held-out consistency better than nominal.
             let tp = run.problem.model.tool_params;
             let t = Vector3::new(out.x[tp[0]], out.x[tp[1]], out.x[tp[2]]);
-            assert!(
-                (t - Vector3::from(tcp)).norm() < 1e-3,
-                "{file} {tool}: TCP {t:?}"
+            let tcp_error = (t - Vector3::from(tcp)).norm();
+            eprintln!(
+                "{file} {tool}: TCP {:.4} mm from the truth",
+                tcp_error * 1e3
             );
+            // measured 2026-12-23: 0.17-0.24 mm (guard 0.4 mm, 1.65x)
+            assert!(tcp_error < 0.4e-3, "{file} {tool}: TCP {t:?}");
             let set = kincal::calibrate::EvalSet {
                 name: "held-out".into(),
                 series: held_out
@@ -649,7 +670,8 @@ fn arms_of_other_makes_converge_from_poor_starts_with_data_beyond_their_limits()
                 after.consistency * 1e3
             );
             assert!(after.consistency < before.consistency, "{file} {tool}");
-            assert!(after.consistency < 0.2e-3, "{file} {tool}: {after:?}");
+            // measured 2026-12-23: 0.023-0.037 mm (guard 0.06 mm, 1.6x)
+            assert!(after.consistency < 0.06e-3, "{file} {tool}: {after:?}");
         }
     }
 }
