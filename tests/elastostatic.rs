@@ -487,7 +487,7 @@ fn gravity_torques_of_payload_and_urdf_link_masses_match_a_hand_computation() {
 /// MUKCa `panda_1` trained on one placement (3 placements: each model is scored on the other
 /// two), as for `panda_2`, compliances only. Measured 2026-12-20: better with the extension on
 /// 3 of the 6 held-out sets (2/2 trained on back-high, 1/2 on front, 0/2 on right), geometric
-/// mean ratio 0.900; the guard: no worse than that (half the sets, geometric mean below 0.95).
+/// mean ratio 0.900 (again 2026-12-23); the guard: 3 of 6 and a geometric mean below 0.92.
 #[test]
 #[cfg_attr(
     not(kincal_shared_data),
@@ -495,12 +495,13 @@ fn gravity_torques_of_payload_and_urdf_link_masses_match_a_hand_computation() {
 )]
 fn mukca_panda_1_held_out_consistency_with_elastostatic() {
     let (better, total, gm) = held_out_with_elastostatic("panda_1", None);
-    assert!(2 * better >= total && gm < 0.95, "{better}/{total}, {gm}");
+    assert!(better >= 3 && gm < 0.92, "{better}/{total}, {gm}");
 }
 
 /// MUKCa `panda_1` with the joints' lost motion as well (`lost_motion: 2`, N*m: the torque
 /// over which a harmonic drive's lost motion is taken up, a few % of the rated torque):
-/// better on most held-out sets. Measured 2026-12-20: 5 of 6, geometric mean 0.824.
+/// better on most held-out sets. Measured 2026-12-20 and 2026-12-23: 5 of 6, geometric mean
+/// 0.824 (the guard: 4 of 6, below 0.85).
 #[test]
 #[cfg_attr(
     not(kincal_shared_data),
@@ -508,11 +509,12 @@ fn mukca_panda_1_held_out_consistency_with_elastostatic() {
 )]
 fn mukca_panda_1_held_out_consistency_improves_with_compliance_and_lost_motion() {
     let (better, total, gm) = held_out_with_elastostatic("panda_1", Some(2.0));
-    assert!(2 * better > total && gm < 0.9, "{better}/{total}, {gm}");
+    assert!(better >= 4 && gm < 0.85, "{better}/{total}, {gm}");
 }
 
-/// MUKCa `panda_2` with compliances and lost motion: measured 2026-12-20 better on 55 of 72
-/// held-out sets, geometric mean 0.901.
+/// MUKCa `panda_2` with compliances and lost motion: measured 2026-12-20 and 2026-12-23 better
+/// on 55 of 72 held-out sets, geometric mean 0.901 (the guard: 50 of 72, below 0.92; the runs
+/// are deterministic, the margin is for a change of the solver's path, not for noise).
 #[test]
 #[cfg_attr(
     not(kincal_shared_data),
@@ -520,14 +522,14 @@ fn mukca_panda_1_held_out_consistency_improves_with_compliance_and_lost_motion()
 )]
 fn mukca_panda_2_held_out_consistency_improves_with_compliance_and_lost_motion() {
     let (better, total, gm) = held_out_with_elastostatic("panda_2", Some(2.0));
-    assert!(2 * better > total && gm < 0.95, "{better}/{total}, {gm}");
+    assert!(better >= 50 && gm < 0.92, "{better}/{total}, {gm}");
 }
 
 /// MUKCa `panda_2` trained on one placement: with the elastostatic extension (link masses from
 /// the shared masses file, compliances kept in [0, 1e-4] rad/(N*m)), the exported model plus
 /// extensions (`report.json` held-out numbers apply them) is more consistent on held-out
-/// placements than the rigid model on most of them. Measured 2026-12-20: 48 of 72, geometric
-/// mean 0.944.
+/// placements than the rigid model on most of them. Measured 2026-12-20 and 2026-12-23: 48 of
+/// 72, geometric mean 0.944 (the guard: 43 of 72, below 0.96).
 #[test]
 #[cfg_attr(
     not(kincal_shared_data),
@@ -535,7 +537,7 @@ fn mukca_panda_2_held_out_consistency_improves_with_compliance_and_lost_motion()
 )]
 fn mukca_panda_2_held_out_consistency_improves_with_elastostatic_and_the_masses_file() {
     let (better, total, gm) = held_out_with_elastostatic("panda_2", None);
-    assert!(2 * better > total && gm < 0.97, "{better}/{total}, {gm}");
+    assert!(better >= 43 && gm < 0.96, "{better}/{total}, {gm}");
 }
 
 /// [`mukca_panda_2_held_out_consistency_improves_with_elastostatic_and_the_masses_file`] on

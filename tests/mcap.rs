@@ -1,6 +1,6 @@
 //! Integration tests of `kincal::data::mcap`: synthetic recordings written here with the mcap
 //! crate's writer (hand-encoded CDR, independent of the importer), error cases, the shared ROS 2
-//! recording (skipped when absent) and the result MCAP.
+//! recording (reported ignored when absent) and the result MCAP.
 
 use std::collections::BTreeMap;
 use std::io::Cursor;

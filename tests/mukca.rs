@@ -1,4 +1,5 @@
-//! Real data: the MUKCa Panda recordings in `../shared/data/mukca` (skipped when absent).
+//! Real data: the MUKCa Panda recordings in `../shared/data/mukca` (reported ignored when
+//! absent).
 //! Calibrate on one placement, evaluate socket consistency and distance error on the others.
 
 use kincal::calibrate::{self, evaluate_set};
@@ -147,7 +148,9 @@ fn every_single_placement_converges_sanely_and_improves_every_other() {
                 t * 1e3,
                 r.to_degrees()
             );
-            assert!(t < 30e-3 && r < 5f64.to_radians(), "{robot}/{train}: {j}");
+            // measured 2026-12-23: at most 4.02 mm (panda_1/back-high) and 1.35 deg (guards
+            // 6 mm and 2 deg, 1.5x)
+            assert!(t < 6e-3 && r < 2f64.to_radians(), "{robot}/{train}: {j}");
             let nk = run.problem.n_kin();
             let nominal = run.problem.model.params.nominals();
             for set in &run.evaluate {
@@ -217,14 +220,15 @@ fn multi_placement_training_with_cauchy_keeps_the_distance_and_the_consistency()
 /// The shipped `configs/mukca-panda2-elastic.yaml` through the CLI, as a user runs it: the
 /// exported `calibrated.urdf` + `extensions.yaml`, scored by `kincal score` on the 8 held-out
 /// placements, against the same config without the extension (and without its bound rule).
-/// Measured 2026-12-20: better on 8 of 8 (the guard: more than half), geometric mean 0.919
-/// (compliances alone: 6 of 8, 0.966).
+/// Measured 2026-12-20 and 2026-12-23: better on 8 of 8, geometric mean 0.919 (compliances
+/// alone: 6 of 8, 0.966); the guard: 7 of 8 (the closest, front_right, is 0.3 % better) and a
+/// geometric mean below 0.94.
 #[test]
 #[cfg_attr(
     not(kincal_shared_data),
     ignore = "needs ../shared/data/mukca beside the project"
 )]
-fn the_shipped_elastostatic_example_beats_the_rigid_run_on_most_held_out_placements() {
+fn the_shipped_elastostatic_example_beats_the_rigid_run_on_the_held_out_placements() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let cfg = root.join("configs/mukca-panda2-elastic.yaml");
     let text = std::fs::read_to_string(&cfg).unwrap();
@@ -268,6 +272,38 @@ fn the_shipped_elastostatic_example_beats_the_rigid_run_on_most_held_out_placeme
     ]);
     assert!(ext_out.join("extensions.yaml").exists());
     assert!(!rigid_out.join("extensions.yaml").exists());
+    // extensions.yaml: every value is report.json's estimate (to 1e-12), none is float noise
+    let ext: serde_json::Value =
+        serde_yaml::from_str(&std::fs::read_to_string(ext_out.join("extensions.yaml")).unwrap())
+            .unwrap();
+    let rep: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(ext_out.join("report.json")).unwrap())
+            .unwrap();
+    let estimate = |name: &str| {
+        (rep["parameters"].as_array().unwrap().iter())
+            .find(|p| p["name"] == name)
+            .unwrap_or_else(|| panic!("{name} not in report.json"))["estimate"]
+            .as_f64()
+            .unwrap()
+    };
+    let mut values = 0;
+    for e in ext["extensions"].as_array().unwrap() {
+        for p in e["parameters"].as_array().unwrap() {
+            let name = format!(
+                "{}.{}",
+                e["name"].as_str().unwrap(),
+                p["name"].as_str().unwrap()
+            );
+            let v = p["value"].as_f64().unwrap();
+            assert!(v == 0.0 || v.abs() >= 1e-15, "{name}: float noise {v:e}");
+            assert!(
+                (v - estimate(&name)).abs() < 1e-12,
+                "{name}: {v} vs report.json"
+            );
+            values += 1;
+        }
+    }
+    assert!(values > 0, "extensions.yaml lists no parameter");
     let ext_model = format!("ext={}", ext_out.join("calibrated.urdf").display());
     let rigid_model = format!("rigid={}", rigid_out.join("calibrated.urdf").display());
     let json = kincal(&[
@@ -306,5 +342,5 @@ fn the_shipped_elastostatic_example_beats_the_rigid_run_on_most_held_out_placeme
     }
     let gm = (log / held.len() as f64).exp();
     eprintln!("better on {better}/8, geometric mean {gm:.3}");
-    assert!(2 * better > held.len() && gm < 0.95, "{better}/8, {gm}");
+    assert!(better >= 7 && gm < 0.94, "{better}/8, {gm}");
 }
