@@ -173,3 +173,122 @@ fn failing_hanging_or_flooding_xacro_is_an_error() {
     .to_string();
     assert!(e.contains("argument name `-o`"), "{e}");
 }
+
+/// Whether process `pid` is gone (or a zombie waiting for its reaper).
+fn gone(pid: &str) -> bool {
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        Err(_) => true,
+        Ok(s) => s
+            .rsplit(')')
+            .next()
+            .is_some_and(|r| r.trim_start().starts_with('Z')),
+    }
+}
+
+/// Regression (issue 23): a `xacro` that prints a valid URDF and exits while a child it started
+/// keeps its output open stalled kincal until the child ended (past the 60 s limit). The
+/// command's process group is killed once it has exited: the run goes on at once, and the
+/// child is gone.
+#[test]
+fn a_xacro_whose_child_keeps_the_output_open_does_not_stall_the_run() {
+    let dir = setup();
+    let bin = tempfile::tempdir().unwrap();
+    let pid_file = dir.path().join("child.pid");
+    script(
+        bin.path(),
+        "xacro",
+        &format!(
+            "cat '{}'\nsleep 120 &\necho $! > '{}'\nexit 0",
+            dir.path().join("expanded.urdf").display(),
+            pid_file.display()
+        ),
+    );
+    let path =
+        std::env::join_paths([bin.path(), Path::new("/usr/bin"), Path::new("/bin")]).unwrap();
+    let t = Instant::now();
+    let (ok, out, err) = check(dir.path(), &path);
+    let took = t.elapsed();
+    let pid = std::fs::read_to_string(&pid_file).unwrap();
+    let pid = pid.trim();
+    let child_gone = gone(pid);
+    if !child_gone {
+        let _ = Command::new("kill").args(["-9", pid]).status();
+    }
+    eprintln!("check with a lingering xacro child: {took:?}, exit ok {ok}");
+    assert!(ok, "{out}\n{err}");
+    // measured 0.4 s (the check itself); the old code waited for the child's 120 s
+    assert!(took < Duration::from_secs(20), "{took:?}");
+    assert!(child_gone, "the child {pid} outlived the xacro run");
+}
+
+/// A child that left the process group (`setsid`) and keeps the output open is not waited for
+/// beyond the grace period: the URDF already written is used.
+#[test]
+fn a_child_outside_the_group_is_not_waited_for_beyond_the_grace() {
+    let dir = setup();
+    let bin = tempfile::tempdir().unwrap();
+    let pid_file = dir.path().join("child.pid");
+    let p = script(
+        bin.path(),
+        "xacro",
+        &format!(
+            "cat '{}'\nsetsid sleep 120 &\necho $! > '{}'\nsleep 0.5\nexit 0",
+            dir.path().join("expanded.urdf").display(),
+            pid_file.display()
+        ),
+    );
+    let t = Instant::now();
+    let r = expand_with(
+        &dir.path().join("robot.urdf.xacro"),
+        &[],
+        p.as_os_str(),
+        Duration::from_secs(60),
+    );
+    let took = t.elapsed();
+    if let Ok(pid) = std::fs::read_to_string(&pid_file) {
+        let _ = Command::new("kill").args(["-9", pid.trim()]).status();
+    }
+    let text = r.unwrap();
+    assert!(text.contains("<robot"), "{}", &text[..text.len().min(200)]);
+    eprintln!("expansion with an escaped child: {took:?}");
+    // the grace is 2 s; measured 2.5 s (0.5 s of it the script itself)
+    assert!(took < Duration::from_secs(8), "{took:?}");
+}
+
+/// Regression (issue 23): a failing expansion of a file using `$(find PKG)` names the package
+/// (xacro's own message may only say that a module is missing).
+#[test]
+fn a_failing_find_names_the_package() {
+    let dir = setup();
+    std::fs::write(
+        dir.path().join("robot.urdf.xacro"),
+        r#"<robot name="ur" xmlns:xacro="http://www.ros.org/wiki/xacro"><xacro:include filename="$(find ur_description)/urdf/ur_macro.xacro"/></robot>"#,
+    )
+    .unwrap();
+    let bin = tempfile::tempdir().unwrap();
+    script(
+        bin.path(),
+        "xacro",
+        "echo \"No module named 'ament_index_python'\" >&2; exit 2",
+    );
+    let path =
+        std::env::join_paths([bin.path(), Path::new("/usr/bin"), Path::new("/bin")]).unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_kincal"))
+        .args(["check", "run.yaml", "--quiet"])
+        .current_dir(dir.path())
+        .env("PATH", &path)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("robot.urdf.xacro")
+            && err.contains("`ur_description`")
+            && err.contains("ament_index_python"),
+        "{err}"
+    );
+    assert_eq!(
+        kincal::model::xacro::find_packages("$(find a_pkg)/x $(find  b-pkg) $(find a_pkg)"),
+        ["a_pkg", "b-pkg"]
+    );
+}
