@@ -83,6 +83,56 @@ pub fn builtin_extensions() -> Vec<Arc<dyn ModelExtensionFactory>> {
     ]
 }
 
+/// Whether extensions of type `type_name` depend on the load of a row (`--payload` of
+/// `kincal compensate`): the built-in `elastostatic`.
+pub fn load_dependent(type_name: &str) -> bool {
+    type_name == kincal_elastostatic::TYPE_NAME
+}
+
+/// The first number of a config block that is NaN or infinite, as its key path (`compliance`,
+/// `gravity[2]`, `series_payload.p1`) and its text: a plugin's JSON block cannot hold it (it
+/// would arrive as null, i.e. as an absent setting), so the host refuses it by key.
+pub fn non_finite(block: &serde_yaml::Mapping) -> Option<(String, String)> {
+    fn walk(v: &serde_yaml::Value, path: String) -> Option<(String, String)> {
+        match v {
+            serde_yaml::Value::Number(n) => {
+                let x = n.as_f64()?;
+                (!x.is_finite()).then(|| (path, format!("{x}")))
+            }
+            serde_yaml::Value::Sequence(s) => {
+                (s.iter().enumerate()).find_map(|(i, x)| walk(x, format!("{path}[{i}]")))
+            }
+            serde_yaml::Value::Mapping(m) => m.iter().find_map(|(k, x)| {
+                let k = k
+                    .as_str()
+                    .map(crate::input::shorten)
+                    .unwrap_or_else(|| "?".into());
+                walk(
+                    x,
+                    if path.is_empty() {
+                        k
+                    } else {
+                        format!("{path}.{k}")
+                    },
+                )
+            }),
+            serde_yaml::Value::Tagged(t) => walk(&t.value, path),
+            _ => None,
+        }
+    }
+    walk(&serde_yaml::Value::Mapping(block.clone()), String::new())
+}
+
+/// The first key of an extension block that belongs to a measurement with data (`file`,
+/// `series`, `topic`, ...: [`crate::builtins::HOST_KEYS`] beyond the extension's own
+/// [`HOST_KEYS`]; `noise` is refused later with its own reason).
+pub fn data_key(block: &serde_yaml::Mapping) -> Option<String> {
+    block.keys().filter_map(|k| k.as_str()).find_map(|k| {
+        (crate::builtins::HOST_KEYS.contains(&k) && !HOST_KEYS.contains(&k) && k != "noise")
+            .then(|| k.to_string())
+    })
+}
+
 /// The extension factories of a run: the built-ins and those of the run's plugin libraries
 /// (types must not repeat the measurement types of `measurements`).
 pub fn factories_for(
@@ -822,6 +872,8 @@ pub fn attach(
         }
         let inst = &problem.instances[ek];
         let mut load = Vec::with_capacity(problem.instances.len());
+        // the series labels it applies to, bare and as `measurement/series`
+        let mut labels: Vec<String> = Vec::new();
         for (k, m) in problem.instances.iter().enumerate() {
             let applies = !is_ext[k] && apply.as_ref().is_none_or(|a| a.contains(&m.name));
             if !applies {
@@ -829,6 +881,10 @@ pub fn attach(
                 continue;
             }
             let table = data[k].table;
+            for l in table.series.labels() {
+                labels.push(l.clone());
+                labels.push(format!("{}/{l}", m.name));
+            }
             let col = table.columns.get("payload");
             let mut rows = Vec::with_capacity(m.q.len());
             for r in 0..m.q.len() {
@@ -847,6 +903,32 @@ pub fn attach(
                 rows.push(l);
             }
             load.push(Some(rows));
+        }
+        // a payload for a series that is not there would be a mass silently never applied
+        if let Some(map) = data[ek]
+            .block
+            .get("series_payload")
+            .and_then(|v| v.as_object())
+        {
+            if let Some(bad) = map.keys().find(|s| !labels.contains(s)) {
+                let mut shown: Vec<&str> = (labels.iter())
+                    .filter(|l| l.contains('/'))
+                    .map(String::as_str)
+                    .collect();
+                shown.truncate(20);
+                return Err(format!(
+                    "measurements[{ek}].series_payload.{}: no series `{}` in the measurements `{}` \
+                     applies to (series: {})",
+                    crate::input::shorten(bad),
+                    crate::input::shorten(bad),
+                    inst.name,
+                    if shown.is_empty() {
+                        "none: their rows carry no series labels".to_string()
+                    } else {
+                        shown.join(", ")
+                    }
+                ));
+            }
         }
         list.push(Active {
             index: ek,

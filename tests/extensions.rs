@@ -349,3 +349,91 @@ fn a_cdylib_extension_gives_the_built_in_result_and_its_faults_are_contained() {
         assert!(e.contains(expect), "{fault}: {e}");
     }
 }
+
+/// `kincal check` of the shipped UR10e probe data with `block` as a second measurement:
+/// exit code and stderr.
+fn check_with_block(block: &str) -> (Option<i32>, String) {
+    let dir = tempfile::tempdir().unwrap();
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let cfg = dir.path().join("run.yaml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "robot: {{dh: {r}/robots/ur10e.dh.yaml}}\nunits: {{length: mm, angle: deg}}\ntool: {{init: pivot}}\nmeasurements:\n  - {{name: points, type: probe-point, file: {r}/configs/data/ur10e-probe.csv}}\n  - {{name: ext, {block}}}\n",
+            r = root.display()
+        ),
+    )
+    .unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_kincal"))
+        .args(["check", "--quiet"])
+        .arg(&cfg)
+        .output()
+        .unwrap();
+    (
+        out.status.code(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// Regression (issue 23): NaN or infinity in an extension setting became null in the plugin's
+/// block and switched the setting off (`compliance: .nan` started at 0, `lost_motion: .nan` left
+/// the lost motion out, `payload: .nan` meant 0 kg); an unknown series in `series_payload`, a
+/// `file:` on a joint-harmonics block and a misspelt type (reported as a missing `file`) were
+/// accepted or misnamed. Each is refused by key, naming the config.
+#[test]
+fn hostile_extension_settings_are_refused_by_key() {
+    let cases = [
+        (
+            "type: elastostatic, compliance: .nan",
+            "measurements[1].compliance: `NaN` is not a finite number",
+        ),
+        (
+            "type: elastostatic, lost_motion: .nan",
+            "measurements[1].lost_motion: `NaN` is not a finite number",
+        ),
+        (
+            "type: elastostatic, lost_motion: .inf",
+            "measurements[1].lost_motion: `inf` is not a finite number",
+        ),
+        (
+            "type: elastostatic, payload: .nan",
+            "measurements[1].payload: `NaN` is not a finite number",
+        ),
+        (
+            "type: elastostatic, gravity: [0, 0, -.inf]",
+            "measurements[1].gravity[2]: `-inf` is not a finite number",
+        ),
+        (
+            "type: elastostatic, series_payload: {p0: 0, p1: .nan}",
+            "measurements[1].series_payload.p1: `NaN` is not a finite number",
+        ),
+        (
+            "type: elastostatic, series_payload: {p0: 0, p7: 5}",
+            "measurements[1].series_payload.p7: no series `p7` in the measurements `ext` applies to (series: points/p0, points/p1, points/p2)",
+        ),
+        (
+            "type: joint-harmonics, file: data.csv",
+            "measurements[1].file: `ext` is a model extension (`joint-harmonics`)",
+        ),
+        (
+            "type: joint-harmonic",
+            "measurements[1].type: unknown type `joint-harmonic` (did you mean `joint-harmonics`?)",
+        ),
+    ];
+    for (block, expect) in cases {
+        let (code, err) = check_with_block(block);
+        assert_eq!(code, Some(1), "{block}: {err}");
+        assert!(
+            err.contains(expect) && err.contains("run.yaml"),
+            "{block}: {err}"
+        );
+    }
+    // the same blocks with finite values and known series pass
+    for block in [
+        "type: elastostatic, compliance: 0, lost_motion: 2, payload: 1, series_payload: {p0: 0, points/p1: 5}",
+        "type: joint-harmonics, joints: [elbow_joint]",
+    ] {
+        let (code, err) = check_with_block(block);
+        assert_eq!(code, Some(0), "{block}: {err}");
+    }
+}

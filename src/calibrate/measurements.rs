@@ -19,8 +19,27 @@ pub(super) fn check_block_keys(
     let of_type: Vec<&dyn MeasurementFactory> =
         match factories.iter().find(|f| f.type_name() == type_name) {
             Some(f) => vec![f.as_ref()],
-            None => factories.iter().map(|f| f.as_ref()).collect(),
+            None => {
+                // before any data is read: a misspelt type is not a missing `file`
+                let known: Vec<&str> = factories.iter().map(|f| f.type_name()).collect();
+                return Err(cfg
+                    .invalid(format!(
+                        "measurements[{idx}].type: unknown type `{}`{} (available: {})",
+                        crate::input::shorten(type_name),
+                        crate::input::did_you_mean(type_name, &known),
+                        known.join(", ")
+                    ))
+                    .into());
+            }
         };
+    if let Some((key, v)) = crate::extension::non_finite(block) {
+        // NaN and infinity become null in a plugin's JSON block and switch a setting off
+        return Err(cfg
+            .invalid(format!(
+                "measurements[{idx}].{key}: `{v}` is not a finite number"
+            ))
+            .into());
+    }
     let mut known: Vec<&str> = HOST_KEYS.to_vec();
     known.push("between");
     for f in &of_type {
@@ -175,6 +194,15 @@ pub(super) fn extension_block(
         return Err(cfg
             .invalid(format!(
                 "measurements[{idx}].name: duplicate measurement name `{name}`"
+            ))
+            .into());
+    }
+    if let Some(k) = crate::extension::data_key(block) {
+        return Err(cfg
+            .invalid(format!(
+                "measurements[{idx}].{k}: `{name}` is a model extension (`{type_name}`): it has \
+                 no data of its own and corrects the rows of the measurements in `apply_to` \
+                 (default: all); move `{k}` to a measurement block"
             ))
             .into());
     }
