@@ -22,6 +22,12 @@
 //! parameters of `calibrated.*` were estimated together with exactly these values (a held
 //! weak one at its start value, one at its bound at the bound), so dropping one would give a
 //! model the data never saw. Parameters the config fixed are not warned about.
+//!
+//! Every command is checked by forward kinematics before it is written: the calibrated model
+//! at the corrected joints `q + sum dq(q)` must put the tool within [`MAX_MISS`] (and
+//! [`MAX_MISS_ANGLE`]) of the target; a row where the IK or the fixed point (which need not
+//! converge for large or fast-varying corrections, e.g. joint harmonics of large amplitude)
+//! misses is refused with its line and the miss, and nothing is written.
 
 use crate::extension::Applied;
 use crate::ik::{self, Target};
@@ -44,8 +50,30 @@ pub struct Compensator {
     pub warnings: Vec<String>,
 }
 
-/// Fixed-point iterations of `q <- q_link - dq(q)`.
-const ITERATIONS: usize = 50;
+/// Fixed-point iterations of `q <- q_link - dq(q)` (a contraction of factor 0.9 reaches
+/// 1e-9 rad in 200).
+const ITERATIONS: usize = 200;
+
+/// Largest tool position miss of a written command (m): 1 um, a hundredth of what a
+/// calibration resolves and far above the IK's own residual (1e-11 m).
+pub const MAX_MISS: f64 = 1e-6;
+
+/// Largest tool orientation miss of a written command (rad; 1e-6 rad = 0.2 arcsec).
+pub const MAX_MISS_ANGLE: f64 = 1e-6;
+
+/// The position (m) and orientation (rad; of the tool z axis for `axis_only` targets) by
+/// which `pose` misses `target`; NaN poses miss by NaN.
+pub fn miss(target: &Target, pose: &crate::kinematics::ToolPose) -> (f64, f64) {
+    let dp = (pose.position - target.position).norm();
+    let angle = if target.axis_only {
+        let (z, zt) = (pose.rotation.column(2), target.rotation.column(2));
+        z.cross(&zt).norm().atan2(z.dot(&zt))
+    } else {
+        let m = target.rotation * pose.rotation.transpose();
+        ((m.trace() - 1.0) / 2.0).clamp(-1.0, 1.0).acos()
+    };
+    (dp, angle)
+}
 
 impl Compensator {
     /// Load `calibrated.dh.yaml` (else `calibrated.urdf`) and `extensions.yaml` of `dir`.
@@ -110,7 +138,7 @@ impl Compensator {
             )
         })?;
         let Some(ext) = &self.extensions else {
-            return Ok(q_link);
+            return self.checked(target, q_link, payload);
         };
         let mut q = q_link.clone();
         for _ in 0..ITERATIONS {
@@ -126,11 +154,64 @@ impl Compensator {
                 .map(|(a, b)| (a - b).abs())
                 .fold(0.0, f64::max);
             q = next;
-            if step < 1e-14 {
+            if !(step >= 1e-14) {
                 break;
             }
         }
-        Ok(q)
+        self.checked(target, q, payload)
+    }
+
+    /// The tool pose of the calibrated model at the links the command `q` gives (`q + sum
+    /// dq(q)` with the extensions and `payload`).
+    pub fn reached(
+        &self,
+        q: &[f64],
+        payload: Option<f64>,
+    ) -> Result<crate::kinematics::ToolPose, String> {
+        let nk = self.model.n_params();
+        let links = match &self.extensions {
+            Some(ext) => ext
+                .correct_rows_with(&self.model, &self.x, "targets", "", &[q.to_vec()], payload)
+                .map_err(|e| e.to_string())?
+                .remove(0),
+            None => q.to_vec(),
+        };
+        Ok(self.model.prepare(&self.x[..nk]).pose(&links))
+    }
+
+    /// `q` if it reaches `target` within [`MAX_MISS`] / [`MAX_MISS_ANGLE`] (forward
+    /// kinematics with the extensions), else an error with the miss.
+    fn checked(
+        &self,
+        target: &Target,
+        q: Vec<f64>,
+        payload: Option<f64>,
+    ) -> Result<Vec<f64>, String> {
+        let (dp, da) = miss(target, &self.reached(&q, payload)?);
+        if dp <= MAX_MISS && da <= MAX_MISS_ANGLE && q.iter().all(|v| v.is_finite()) {
+            return Ok(q);
+        }
+        let why = if self.extensions.is_some() {
+            "the extension correction q + dq(q) cannot be inverted here (the fixed point did not \
+             converge: corrections too large or varying too fast with q, e.g. joint harmonics of \
+             large amplitude)"
+        } else {
+            "the inverse kinematics did not reach it"
+        };
+        Err(format!(
+            "the command misses the target by {:.4} mm / {:.4} deg on the calibrated model{} \
+             (checked by forward kinematics; tolerance {} mm / {:.1e} deg): {why}; no commands \
+             written",
+            dp * 1e3,
+            da.to_degrees(),
+            if self.extensions.is_some() {
+                " with its extensions"
+            } else {
+                ""
+            },
+            MAX_MISS * 1e3,
+            MAX_MISS_ANGLE.to_degrees()
+        ))
     }
 
     /// The target of a row: `xyz`/`rpy` where given, else the calibrated rigid model's tool
@@ -257,20 +338,65 @@ pub fn run_with_warnings(
         .iter()
         .map(str::to_string)
         .collect();
-    let col = |n: &str| header.iter().position(|h| h == n);
+    // Every column read must be there once: a repeated one would be read from its first copy.
+    let col = |n: &str| -> Result<Option<usize>, String> {
+        let mut at = (header.iter().enumerate())
+            .filter(|(_, h)| *h == n)
+            .map(|(i, _)| i);
+        match (at.next(), at.next()) {
+            (Some(_), Some(_)) => Err(format!(
+                "{name}: column `{}` appears more than once in the header (which one is meant?)",
+                crate::input::shorten(n)
+            )),
+            (first, _) => Ok(first),
+        }
+    };
     let joints: Vec<usize> = (c.model.joint_names.iter())
-        .map(|j| col(j).ok_or_else(|| format!("{name}: no column `{j}` (one per joint)")))
+        .map(|j| col(j)?.ok_or_else(|| format!("{name}: no column `{j}` (one per joint)")))
         .collect::<Result<_, _>>()?;
-    let xyz: Option<[usize; 3]> = match (col("x"), col("y"), col("z")) {
-        (Some(a), Some(b), Some(d)) => Some([a, b, d]),
-        _ => None,
+    // A position or orientation target needs all three of its columns: with one missing the
+    // rows would silently become joint targets.
+    let triple = |keys: [&str; 3], what: &str| -> Result<Option<[usize; 3]>, String> {
+        let found = [col(keys[0])?, col(keys[1])?, col(keys[2])?];
+        match found {
+            [Some(a), Some(b), Some(d)] => Ok(Some([a, b, d])),
+            [None, None, None] => Ok(None),
+            _ => {
+                let list = |have: bool| {
+                    (0..3)
+                        .filter(|&i| found[i].is_some() == have)
+                        .map(|i| format!("`{}`", keys[i]))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                };
+                Err(format!(
+                    "{name}: has column {} but no {}: a {what} target needs all of {} (or none \
+                     of them for joint targets)",
+                    list(true),
+                    list(false),
+                    keys.join(", ")
+                ))
+            }
+        }
     };
-    let rpy: Option<[usize; 3]> = match (col("roll"), col("pitch"), col("yaw")) {
-        (Some(a), Some(b), Some(d)) => Some([a, b, d]),
-        _ => None,
-    };
+    let xyz = triple(["x", "y", "z"], "position (m, base frame)")?;
+    let rpy = triple(["roll", "pitch", "yaw"], "orientation (rad)")?;
     if let Some(p) = payload.filter(|p| !(p.is_finite() && *p >= 0.0)) {
         return Err(format!("--payload: {p} kg is not a mass"));
+    }
+    let mut warnings = c.warnings.clone();
+    if let Some(p) = payload {
+        let load = (c.extensions.iter())
+            .flat_map(|a| &a.list)
+            .any(|e| crate::extension::load_dependent(&e.type_name));
+        if !load {
+            warnings.push(format!(
+                "--payload {p} kg: ignored: the calibration in {} has no load-dependent model \
+                 extension (an `elastostatic` block in extensions.yaml), so the commands do not \
+                 depend on the payload",
+                dir.display()
+            ));
+        }
     }
     let mut out = c.model.joint_names.join(",");
     out.push('\n');
@@ -306,5 +432,5 @@ pub fn run_with_warnings(
         out.push_str(&cells.join(","));
         out.push('\n');
     }
-    Ok((out, c.warnings))
+    Ok((out, warnings))
 }

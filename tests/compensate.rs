@@ -126,3 +126,158 @@ fn a_nominal_model_without_a_tcp_or_with_other_joints_is_refused() {
         .unwrap();
     assert!(e.contains("--tool"), "{e}");
 }
+
+const JOINTS: &str =
+    "shoulder_pan_joint,shoulder_lift_joint,elbow_joint,wrist_1_joint,wrist_2_joint,wrist_3_joint";
+
+/// A calibration result written by hand: the nominal UR10e as `calibrated.dh.yaml` and, with
+/// `amplitude`, an `extensions.yaml` of first-order joint harmonics of that amplitude (rad) on
+/// the shoulder lift and elbow joints.
+fn hand_result(amplitude: Option<f64>) -> tempfile::TempDir {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::copy(
+        root().join("robots/ur10e.dh.yaml"),
+        dir.path().join("calibrated.dh.yaml"),
+    )
+    .unwrap();
+    if let Some(a) = amplitude {
+        let mut params = String::new();
+        for j in ["shoulder_lift_joint", "elbow_joint"] {
+            params.push_str(&format!(
+                "      - {{name: {j}.sin1, unit: rad, value: {a}}}\n      - {{name: {j}.cos1, unit: rad, value: {}}}\n",
+                a / 2.0
+            ));
+        }
+        std::fs::write(
+            dir.path().join("extensions.yaml"),
+            format!(
+                "run_id: test\nextensions:\n  - name: harm\n    type: joint-harmonics\n    base_dir: {}\n    config: {{joints: [shoulder_lift_joint, elbow_joint], orders: [1]}}\n    parameters:\n{params}",
+                dir.path().display()
+            ),
+        )
+        .unwrap();
+    }
+    dir
+}
+
+/// `kincal compensate --model DIR --targets DIR/targets.csv ARGS` with `targets`: exit code,
+/// stdout, stderr.
+fn compensate(dir: &Path, targets: &str, args: &[&str]) -> (Option<i32>, String, String) {
+    let file = dir.join("targets.csv");
+    std::fs::write(&file, targets).unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_kincal"))
+        .arg("compensate")
+        .arg("--model")
+        .arg(dir)
+        .arg("--targets")
+        .arg(&file)
+        .args(args)
+        .output()
+        .unwrap();
+    (
+        out.status.code(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// Regression (issue 23): with large joint-harmonic amplitudes the fixed point `q <- q_link -
+/// dq(q)` does not converge, and compensate printed commands that put the tool far (1,131 mm
+/// in the report) from the target, exit 0. Every command is now checked by forward kinematics:
+/// the row is refused with its line and the miss, and nothing is printed. Small amplitudes
+/// still give commands that reach the target.
+#[test]
+fn a_compensation_that_misses_the_target_is_refused_with_its_line() {
+    let rows = format!("{JOINTS}\n0.3,-1.2,1.1,-0.8,1.4,0.2\n0.1,-1.0,1.3,-0.5,1.2,0.4\n");
+    let big = hand_result(Some(1.5));
+    let (code, out, err) = compensate(big.path(), &rows, &[]);
+    eprintln!("{err}");
+    assert_eq!(code, Some(1), "{out}\n{err}");
+    assert!(out.is_empty(), "nothing is printed: {out}");
+    assert!(
+        err.contains("targets.csv:2:")
+            && err.contains("misses the target by")
+            && err.contains("cannot be inverted")
+            && err.contains("tolerance 0.001 mm"),
+        "{err}"
+    );
+    // the miss is a real one: at least a centimetre here
+    let mm: f64 = err
+        .split("misses the target by ")
+        .nth(1)
+        .and_then(|r| r.split(' ').next())
+        .and_then(|v| v.parse().ok())
+        .unwrap();
+    assert!(mm > 10.0, "{mm}");
+    // 1 mrad: the commands are written and reach the targets (checked here independently)
+    let small = hand_result(Some(1e-3));
+    let (code, out, err) = compensate(small.path(), &rows, &[]);
+    assert_eq!(code, Some(0), "{err}");
+    let comp = Compensator::load(small.path(), None, None).unwrap();
+    let nk = comp.model.n_params();
+    let prep = comp.model.prepare(&comp.x[..nk]);
+    let mut worst: f64 = 0.0;
+    for (line, q) in out.lines().skip(1).zip(rows.lines().skip(1)) {
+        let cmd: Vec<f64> = line.split(',').map(|v| v.parse().unwrap()).collect();
+        let q: Vec<f64> = q.split(',').map(|v| v.parse().unwrap()).collect();
+        // links at cmd + a sin(cmd) + a/2 cos(cmd) on joints 2 and 3 (the file's harmonics)
+        let mut links = cmd.clone();
+        for j in [1, 2] {
+            links[j] += 1e-3 * cmd[j].sin() + 0.5e-3 * cmd[j].cos();
+        }
+        let miss = (prep.pose(&links).position - prep.pose(&q).position).norm();
+        worst = worst.max(miss);
+    }
+    eprintln!("1 mrad harmonics: worst miss {worst:.2e} m");
+    assert!(worst < 1e-9, "{worst}");
+}
+
+/// Regression (issue 23): `--payload` on a result without a load-dependent extension was
+/// ignored without a word.
+#[test]
+fn a_payload_without_a_load_extension_is_warned_about() {
+    let rows = format!("{JOINTS}\n0.3,-1.2,1.1,-0.8,1.4,0.2\n");
+    for amplitude in [None, Some(1e-3)] {
+        let dir = hand_result(amplitude);
+        let (code, out, err) = compensate(dir.path(), &rows, &["--payload", "5"]);
+        assert_eq!(code, Some(0), "{err}");
+        assert_eq!(out.lines().count(), 2, "{out}");
+        assert!(
+            err.contains("warning: --payload 5 kg: ignored")
+                && err.contains("no load-dependent model extension"),
+            "{amplitude:?}: {err}"
+        );
+        let (_, _, quiet) = compensate(dir.path(), &rows, &[]);
+        assert!(!quiet.contains("--payload"), "{quiet}");
+    }
+}
+
+/// Regression (issue 23): a repeated joint column was read from its first copy, and `x, y`
+/// without `z` made the rows joint targets; both are refused naming the column and the file.
+#[test]
+fn targets_with_a_repeated_or_partial_column_are_refused() {
+    let dir = hand_result(None);
+    let cases = [
+        (
+            format!("{JOINTS},elbow_joint\n0.3,-1.2,1.1,-0.8,1.4,0.2,1.0\n"),
+            "column `elbow_joint` appears more than once",
+        ),
+        (
+            format!("{JOINTS},x,y\n0.3,-1.2,1.1,-0.8,1.4,0.2,0.5,0.1\n"),
+            "has column `x`, `y` but no `z`",
+        ),
+        (
+            format!("{JOINTS},roll\n0.3,-1.2,1.1,-0.8,1.4,0.2,0.5\n"),
+            "has column `roll` but no `pitch`, `yaw`",
+        ),
+    ];
+    for (text, expect) in cases {
+        let (code, out, err) = compensate(dir.path(), &text, &[]);
+        assert_eq!(code, Some(1), "{expect}: {out}\n{err}");
+        assert!(out.is_empty(), "{out}");
+        assert!(
+            err.contains("targets.csv: ") && err.contains(expect),
+            "{expect}: {err}"
+        );
+    }
+}
