@@ -705,3 +705,33 @@ fn db3_in_a_read_only_directory_reads_without_writing() {
     assert!(r.dwells.len() >= 20, "{}", r.dwells.len());
     assert_eq!(listing.len(), 1, "{listing:?}");
 }
+
+/// Regression (issue 23): a data `file:` that is a directory without `metadata.yaml` was read
+/// as a CSV ("Is a directory"); it is refused naming the directory and the missing
+/// `metadata.yaml`, as data and as the recording of `robot: {from_bag: ...}`.
+#[test]
+fn a_directory_without_metadata_is_named_with_the_missing_file() {
+    let dir = tempfile::tempdir().unwrap();
+    copy_robots(dir.path());
+    std::fs::create_dir(dir.path().join("session")).unwrap();
+    std::fs::write(dir.path().join("session/part_0.mcap"), b"").unwrap();
+    for (name, robot) in [
+        ("data.yaml", "{dh: ur10e.dh.yaml}"),
+        ("from_bag.yaml", "{from_bag: /robot_description}"),
+    ] {
+        let cfg = run_config(dir.path(), name, robot, "session");
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_kincal"))
+            .arg("check")
+            .arg(&cfg)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{name}: {err}");
+        assert!(
+            err.contains("session: a directory without metadata.yaml")
+                && err.contains("session/metadata.yaml")
+                && !err.contains("Is a directory"),
+            "{name}: {err}"
+        );
+    }
+}

@@ -15,10 +15,11 @@ pub struct BagError {
     pub message: String,
 }
 
-/// Is `path` a recording kincal reads as joint data: a rosbag2 directory, an `.mcap` or a
-/// `.db3` file (by extension, case-insensitive)?
+/// Is `path` a recording kincal reads as joint data: a directory (a rosbag2 directory; one
+/// without `metadata.yaml` is refused by [`bag_files`] naming it, never read as a CSV), an
+/// `.mcap` or a `.db3` file (by extension, case-insensitive)?
 pub fn is_recording(path: &Path) -> bool {
-    is_bag_dir(path)
+    path.is_dir()
         || path
             .extension()
             .is_some_and(|e| e.eq_ignore_ascii_case("mcap") || e.eq_ignore_ascii_case("db3"))
@@ -51,7 +52,11 @@ pub fn bag_files(dir: &Path) -> Result<Vec<PathBuf>, BagError> {
     if !meta.is_file() {
         return Err(BagError {
             file: dir.display().to_string(),
-            message: "a directory without metadata.yaml: not a rosbag2 recording (give an .mcap file or a bag directory)".into(),
+            message: format!(
+                "a directory without metadata.yaml (no {} in it): not a rosbag2 recording (give an \
+                 .mcap file, a CSV file or a bag directory as written by `ros2 bag record`)",
+                meta.display()
+            ),
         });
     }
     let text = crate::input::read_text_bounded(&meta, crate::input::MAX_YAML_BYTES)
