@@ -15,6 +15,33 @@ pub struct EvalSet {
     pub length: Option<f64>,
 }
 
+impl EvalSet {
+    /// Why the set cannot be scored, if it cannot: no poses, or a series with fewer than 2
+    /// (a point's distance from the mean of itself is 0: a check of nothing reads as perfect).
+    pub fn unusable(&self) -> Option<String> {
+        let poses: usize = self.series.iter().map(|(_, q)| q.len()).sum();
+        if poses == 0 {
+            return Some(
+                "no usable rows (the data is empty, or every row was skipped as invalid): a \
+                 held-out check of nothing would read as a perfect 0 mm; fix the data or \
+                 remove the entry"
+                    .into(),
+            );
+        }
+        let thin: Vec<String> = (self.series.iter())
+            .filter(|(_, q)| q.len() < 2)
+            .map(|(n, q)| format!("`{}` ({} pose)", crate::input::shorten(n), q.len()))
+            .collect();
+        (!thin.is_empty()).then(|| {
+            format!(
+                "series {} of fewer than 2 poses: a fixed point is checked by the spread of its \
+                 poses, so it needs at least 2",
+                thin.join(", ")
+            )
+        })
+    }
+}
+
 /// Fixed-point figures of merit of a model on held-out series (the MUKCa protocol).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct EvalMetrics {
@@ -26,7 +53,8 @@ pub struct EvalMetrics {
     pub distance_error: Option<f64>,
 }
 
-/// Evaluate kinematic parameters `p` of `model` on a held-out set.
+/// Evaluate kinematic parameters `p` of `model` on a held-out set (NaN figures for a set
+/// without poses, never 0: see [`EvalSet::unusable`]).
 pub fn evaluate_set(model: &KinematicModel, p: &[f64], set: &EvalSet) -> EvalMetrics {
     let prep = model.prepare(p);
     let mut sum = 0.0;
@@ -49,8 +77,8 @@ pub fn evaluate_set(model: &KinematicModel, p: &[f64], set: &EvalSet) -> EvalMet
         _ => None,
     };
     EvalMetrics {
-        consistency: sum / n.max(1) as f64,
-        rms: (sum2 / n.max(1) as f64).sqrt(),
+        consistency: sum / n as f64,
+        rms: (sum2 / n as f64).sqrt(),
         distance_error,
     }
 }

@@ -108,7 +108,8 @@ enum Command {
     },
     /// Score robot files (URDF or DH YAML) side by side on the fixed-point data of a run config:
     /// socket consistency and distance error per placement (its probe-point measurements and
-    /// `evaluate:` sets). Base, tip and TCP come from the config.
+    /// `evaluate:` sets). Base and tip come from the config; a model without a TCP in its file
+    /// gets the TCP a calibration of the config starts from (tool.xyz, else the pivot estimate).
     Score {
         /// Run config whose data is used.
         config: PathBuf,

@@ -161,7 +161,8 @@ pub struct EvalRow {
     pub name: String,
     /// Poses in the set.
     pub poses: usize,
-    /// Metrics with the plain nominal model (the robot file, its TCP or none).
+    /// Metrics with the plain nominal model: the robot file with its TCP, or, where the file
+    /// has none, with the run's TCP start (pivot or given; never the flange).
     pub nominal: crate::calibrate::EvalMetrics,
     /// Metrics with the start of the solve (nominal model with the TCP start, e.g. by pivot).
     pub start: crate::calibrate::EvalMetrics,
@@ -586,6 +587,7 @@ pub fn build_with(run: &Run, out: &Outcome, points: PointSummary) -> Report {
     notes.extend(run.warnings.iter().cloned());
     // Held-out sets, with the model extensions applied (said if they cannot be).
     let mut eval_warnings = Vec::new();
+    let baseline = held_out_baseline(run, &nominals);
     let evaluation: Vec<EvalRow> = run
         .evaluate
         .iter()
@@ -594,7 +596,7 @@ pub fn build_with(run: &Run, out: &Outcome, points: PointSummary) -> Report {
             EvalRow {
                 name: set.name.clone(),
                 poses: set.series.iter().map(|s| s.1.len()).sum(),
-                nominal: crate::calibrate::evaluate_set(&run.problem.model, &nominals[..nk], set),
+                nominal: crate::calibrate::evaluate_set(&run.problem.model, &baseline[..nk], set),
                 start: held_out(run, &out.x0, set, &mut eval_warnings),
                 calibrated: held_out(run, &out.x, set, &mut eval_warnings),
             }
@@ -665,6 +667,26 @@ pub fn human(v: f64, unit: &str) -> (f64, &str) {
         "1" => (v, ""),
         other => (v, other),
     }
+}
+
+/// The nominal parameters a held-out set's baseline is scored with: `nominals`, with the TCP
+/// of the run's start (pivot or given) when the robot file defines none (a DH table without
+/// `tool:`, a URDF whose tip is not a `tcp` / `*_tcp` link): a flange is no tool.
+fn held_out_baseline(run: &Run, nominals: &[f64]) -> Vec<f64> {
+    let has_tcp = match &run.robot {
+        crate::calibrate::RobotSource::Dh(dh) => dh.tool.is_some(),
+        crate::calibrate::RobotSource::Urdf(src) => {
+            let tip = &src.chain.tip_link;
+            tip == "tcp" || tip.ends_with("_tcp")
+        }
+    };
+    let mut v = nominals.to_vec();
+    if !has_tcp {
+        for &i in &run.problem.model.tool_params {
+            v[i] = run.problem.params.params[i].nominal;
+        }
+    }
+    v
 }
 
 /// Held-out figures of merit at full parameters `x`, with the run's model extensions applied

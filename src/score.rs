@@ -5,6 +5,11 @@
 //! length of a `distance` measurement between its series is used) and its `evaluate:` sets.
 //! Figures of merit as in the MUKCa protocol ([`crate::calibrate::evaluate_set`]): socket
 //! consistency (mean distance of each tool point from its series mean) and distance error.
+//!
+//! The TCP of a model whose file defines none is the one a calibration of the config starts
+//! from (the same policy as `calibrate` and `cross-validate`): `tool.xyz` where given, else the
+//! pivot estimate from the data (`tool.init: pivot`), else the config robot's TCP; the score
+//! says which ([`Score::tcp`]). A model whose file has a TCP keeps its own.
 
 use crate::calibrate::{self, EvalMetrics, EvalSet, evaluate_set};
 use crate::validate::{ModelSpec, Options, load_model};
@@ -36,6 +41,12 @@ pub struct Score {
     pub sets: Vec<String>,
     /// One row per model and set.
     pub rows: Vec<ScoreRow>,
+    /// The TCP (m, flange frame) given to models whose file defines none.
+    pub tcp: [f64; 3],
+    /// Where that TCP comes from (`tool.xyz`, `pivot from the data`, `the config robot`).
+    pub tcp_from: String,
+    /// The models scored with that TCP (the others use their own).
+    pub tcp_models: Vec<String>,
 }
 
 /// The fixed-point data sets of a prepared run: its probe-point measurements (with the length
@@ -105,17 +116,19 @@ pub fn run(config: &Path, models: &[ModelSpec]) -> Result<Score, String> {
         ),
         calibrate::RobotSource::Dh(_) => (None, None),
     };
-    let tool = run
-        .config
-        .raw
-        .tool
-        .as_ref()
-        .and_then(|t| t.xyz)
-        .map(|x| Vector3::from(x) * run.config.units.length);
+    // The TCP start of a calibration of this config (pivot from the data, given, or the
+    // robot's), so that a model without a TCP is not scored at its flange.
+    let given = (run.config.raw.tool.as_ref()).is_some_and(|t| t.xyz.is_some());
+    let (tool, tcp_from): (Vector3<f64>, &str) = match &run.tool_start {
+        calibrate::ToolStart::Pivot { tcp, .. } => (*tcp, "pivot from the data (tool.init: pivot)"),
+        calibrate::ToolStart::Given(t) if given => (*t, "tool.xyz of the config"),
+        calibrate::ToolStart::Given(t) => (*t, "the config robot's TCP"),
+    };
+    let mut tcp_models = Vec::new();
     let mut rows = Vec::new();
     for spec in models {
         let mut opts = Options {
-            tool: Some(tool.unwrap_or_else(Vector3::zeros)),
+            tool: Some(tool),
             base: base.clone(),
             tip: tip.as_ref().map(|t| format!("{t}_tcp")),
             ..Options::default()
@@ -128,6 +141,9 @@ pub fn run(config: &Path, models: &[ModelSpec]) -> Result<Score, String> {
                 load_model(&spec.path, &opts).map_err(|e| format!("model `{}`: {e}", spec.name))?
             }
         };
+        if !loaded.file_has_tool {
+            tcp_models.push(spec.name.clone());
+        }
         // The data's joint order is the config robot's; map by name.
         let order: Vec<usize> = names
             .iter()
@@ -196,6 +212,9 @@ pub fn run(config: &Path, models: &[ModelSpec]) -> Result<Score, String> {
         models: models.iter().map(|m| m.name.clone()).collect(),
         sets: sets.iter().map(|s| s.name.clone()).collect(),
         rows,
+        tcp: [tool.x, tool.y, tool.z],
+        tcp_from: tcp_from.into(),
+        tcp_models,
     })
 }
 
@@ -227,6 +246,17 @@ pub fn table(s: &Score) -> String {
             let _ = write!(out, " {cell:>22}");
         }
         let _ = writeln!(out);
+    }
+    if !s.tcp_models.is_empty() {
+        let _ = writeln!(
+            out,
+            "TCP of {} (no TCP in the file): ({:.4}, {:.4}, {:.4}) mm, {}",
+            s.tcp_models.join(", "),
+            s.tcp[0] * 1e3,
+            s.tcp[1] * 1e3,
+            s.tcp[2] * 1e3,
+            s.tcp_from
+        );
     }
     out
 }

@@ -533,11 +533,17 @@ pub fn prepare_config(cfg: Config, out_override: Option<&Path>) -> Result<Run, R
             .into_iter()
             .map(|(name, rows)| (name, rows.iter().map(|&r| m.data.q[r].to_vec()).collect()))
             .collect();
-        evaluate.push(EvalSet {
+        let set = EvalSet {
             name: m.name,
             series,
             length,
-        });
+        };
+        if let Some(why) = set.unusable() {
+            return Err(cfg
+                .invalid(format!("evaluate[{i}] (`{}`): {why}", set.name))
+                .into());
+        }
+        evaluate.push(set);
     }
     let warnings = (warnings.iter())
         .map(|w| crate::input::bound_message(w))
