@@ -133,6 +133,22 @@ fn invalid(cfg: &Config, m: impl Into<String>) -> RunError {
     RunError::Config(cfg.invalid(m))
 }
 
+/// The `--by` choices, for messages.
+const CHOICES: &str = "--by measurement (each probe-point measurement left out in turn; needs \
+                       >= 2), --by series (each series of a `series:` list; needs >= 2 series) \
+                       or --by folds=K (K interleaved groups of measurements, 2 <= K <= their \
+                       number)";
+
+impl std::fmt::Display for Split {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Split::Measurement => write!(f, "measurement"),
+            Split::Series => write!(f, "series"),
+            Split::Folds(k) => write!(f, "folds={k}"),
+        }
+    }
+}
+
 /// The evaluate blocks of a probe-point measurement block (`file` or `series`), with the length
 /// of a distance measurement between its series, if any.
 fn as_evaluate(
@@ -234,7 +250,8 @@ fn plan(cfg: &Config, by: Split) -> Result<Plan, RunError> {
                 return Err(invalid(
                     cfg,
                     format!(
-                        "cross-validate: needs at least {} probe-point measurements to leave one out (the config has {}); use --by series",
+                        "cross-validate --by {by}: needs at least {} probe-point measurements \
+                         (the config has {}); use {CHOICES}",
                         k.max(2),
                         probes.len()
                     ),
@@ -259,7 +276,9 @@ fn plan(cfg: &Config, by: Split) -> Result<Plan, RunError> {
                     return Err(invalid(
                         cfg,
                         format!(
-                            "cross-validate --by series: measurement `{name}` has no `series:` list (series of one `file:` cannot be left out one by one)"
+                            "cross-validate --by series: measurement `{name}` has no `series:` \
+                             list (series of one `file:` cannot be left out one by one); use \
+                             {CHOICES}"
                         ),
                     ));
                 };
@@ -282,11 +301,37 @@ fn plan(cfg: &Config, by: Split) -> Result<Plan, RunError> {
                             train.push(o.clone());
                         }
                     }
+                    if !train.iter().any(is_probe) {
+                        return Err(invalid(
+                            cfg,
+                            format!(
+                                "cross-validate --by series: leaving out `{name}/{sn}` leaves no \
+                                 probe series to fit (the config has {} in all); needs at \
+                                 least 2 series; use {CHOICES}",
+                                list.len()
+                            ),
+                        ));
+                    }
                     let eval = vec![as_evaluate(b, Some(sn), None)];
                     out.push((format!("{name}/{sn}"), train, eval));
                 }
             }
         }
+    }
+    if out.is_empty() {
+        return Err(invalid(
+            cfg,
+            format!(
+                "cross-validate --by {by}: nothing to leave out (the config has {} probe-point \
+                 measurements{}); use {CHOICES}",
+                probes.len(),
+                if by == Split::Series {
+                    ", none with series"
+                } else {
+                    ""
+                }
+            ),
+        ));
     }
     Ok(out)
 }
@@ -339,8 +384,14 @@ pub fn run(
             if let Some(sw) = sweep {
                 apply(&mut cfg, &sw.key, settings[s].1);
             }
-            let run = calibrate::prepare_config(cfg, None)?;
-            let sol = calibrate::solve(&run, |_| {})?;
+            // a fold's error says which fold (and how the folds were made)
+            let in_fold = |e: RunError| {
+                RunError::Other(format!(
+                    "cross-validate --by {by}: the fold leaving out `{left}`: {e}"
+                ))
+            };
+            let run = calibrate::prepare_config(cfg, None).map_err(in_fold)?;
+            let sol = calibrate::solve(&run, |_| {}).map_err(in_fold)?;
             // The start model: nominal geometry with the run's TCP start (and the model
             // extensions at their nominal values).
             let nominal: Vec<f64> = run
@@ -381,6 +432,13 @@ pub fn run(
     let mut out = Vec::new();
     for (label, value) in settings {
         let scored: Vec<Fold> = results.by_ref().take(folds.len()).flatten().collect();
+        if scored.is_empty() {
+            // a mean over nothing is no score (exp(0) = 1 m would read as one)
+            return Err(RunError::Other(format!(
+                "{}: cross-validate --by {by}: no left-out data was scored; use {CHOICES}",
+                config.display()
+            )));
+        }
         let gmean = (scored
             .iter()
             .map(|f| f.calibrated.consistency.max(1e-300).ln())
@@ -408,11 +466,7 @@ pub fn run(
         .unwrap_or(0);
     Ok(CrossValidation {
         config: config.display().to_string(),
-        by: match by {
-            Split::Measurement => "measurement".into(),
-            Split::Series => "series".into(),
-            Split::Folds(k) => format!("folds={k}"),
-        },
+        by: by.to_string(),
         settings: out,
         best,
     })
