@@ -12,6 +12,15 @@
 //! - **likely outliers without a robust loss**: the largest distance of a probe point from its
 //!   series mean against the series' robust (median-based) spread, named by file and line.
 //! - **strong correlations** between estimated parameters (|r| > 0.99).
+//! - **poor fit** ([`PoorFit`]): the same chi-square over every measurement whose noise is
+//!   known (probe-point: its `noise:` or `identifiability.noise`; any other type: its `noise:`),
+//!   `X2 = sum (r_i / sigma_i)^2` against `chi2(dof)` with `dof` = the measurements' degrees of
+//!   freedom less the estimated parameters. When the residual is far beyond the noise
+//!   (`X2 > POOR_FIT_FACTOR^2 chi2_upper(dof)`: the RMS more than [`POOR_FIT_FACTOR`] times the
+//!   noise at p < 0.001) the run is a poor fit: nothing is published (exit code 3) unless
+//!   `--accept-poor-fit`. The causes it can test on the data are named ([`likely_causes`]):
+//!   angles that look like degrees, series labels shared by two fixed points or differing only
+//!   by case or spaces, swapped joint columns; none of them: the robot model.
 
 use crate::calibrate::{Outcome, Run};
 use crate::identify::Verdict;
@@ -34,6 +43,10 @@ pub const MAX_TCP: f64 = 1.0;
 /// a likely outlier (the chance of a Gaussian point beyond it is about 1e-7).
 pub const OUTLIER_SIGMAS: f64 = 6.0;
 
+/// A fit whose RMS residual is more than this many times the noise (at p < 0.001) is a poor
+/// fit: a wrong model or wrong data, not noisy pointing.
+pub const POOR_FIT_FACTOR: f64 = 10.0;
+
 /// Warnings and, if the result must not be used, the reason.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Diagnosis {
@@ -41,6 +54,44 @@ pub struct Diagnosis {
     pub warnings: Vec<String>,
     /// Why the result must not be used as a calibration, if so.
     pub refusal: Option<String>,
+    /// The residual is far beyond the noise (see [`PoorFit`]).
+    pub poor_fit: Option<PoorFit>,
+}
+
+/// A fit that does not fit: the chi-square of the residuals against the known noise of the
+/// measurements is far beyond what the noise allows (written as `poor_fit` in report.json).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct PoorFit {
+    /// `sum (r_i / sigma_i)^2` over the measurements with a known noise.
+    pub chi2: f64,
+    /// Its degrees of freedom (residual dof less the estimated parameters).
+    pub dof: f64,
+    /// The limit it exceeded: `POOR_FIT_FACTOR^2 chi2_upper(dof)`.
+    pub limit: f64,
+    /// `sqrt(chi2 / dof)`: the RMS residual in units of the noise.
+    pub noise_ratio: f64,
+    /// The measurements in the test.
+    pub measurements: Vec<String>,
+    /// Likely causes found in the data (each says what to check), most specific first.
+    pub causes: Vec<String>,
+    /// Published anyway (`--accept-poor-fit`).
+    pub accepted: bool,
+}
+
+impl PoorFit {
+    /// The message for the terminal and the reports.
+    pub fn message(&self) -> String {
+        format!(
+            "poor fit: after calibration the residuals are {:.0}x the noise of the measurements ({}; chi-square {:.3e} for {:.0} degrees of freedom, more than {:.0}^2 x the p = 0.001 limit {:.3e}). Likely causes: {}",
+            self.noise_ratio,
+            self.measurements.join(", "),
+            self.chi2,
+            self.dof,
+            POOR_FIT_FACTOR,
+            self.limit / (POOR_FIT_FACTOR * POOR_FIT_FACTOR),
+            self.causes.join("; ")
+        )
+    }
 }
 
 /// The upper `1 - 1e-3` quantile of a chi-square distribution with `dof` degrees of freedom
@@ -251,13 +302,72 @@ pub fn diagnose(run: &Run, out: &Outcome, expected_noise: f64) -> Diagnosis {
             }
         ));
     }
+    // Measurements of other types whose noise the config gives: their residuals against it
+    // (a point measurement's noise is an RMS 3D distance: per coordinate noise / sqrt(3)).
+    let mut x2_other = 0.0;
+    let mut dof_other = 0usize;
+    let mut tested: Vec<String> = Vec::new();
     if points > 0 {
-        let n_free = out
-            .verdicts
-            .iter()
-            .filter(|v| **v == Verdict::Estimated)
-            .count() as f64;
+        tested.extend(
+            (problem.instances.iter())
+                .filter(|i| i.type_name == "probe-point")
+                .map(|i| format!("`{}`", i.name)),
+        );
+    }
+    let others: Vec<(usize, f64)> = (problem.instances.iter().enumerate())
+        .filter(|(_, i)| i.type_name != "probe-point" && i.measurement.residual_count() > 0)
+        .filter_map(|(k, _)| {
+            run.measurement_noise
+                .get(k)
+                .copied()
+                .flatten()
+                .map(|n| (k, n))
+        })
+        .collect();
+    if !others.is_empty() {
+        let mut r = vec![0.0; problem.n_residuals];
+        if problem.evaluate(&out.x, &mut r, None).is_ok() {
+            for (k, noise) in others {
+                let inst = &problem.instances[k];
+                let per_coord = if crate::noise::is_point_type(&inst.type_name) {
+                    noise / 3f64.sqrt()
+                } else {
+                    noise
+                };
+                let range = inst.res_start..inst.res_start + inst.measurement.residual_count();
+                x2_other += r[range]
+                    .iter()
+                    .map(|v| (v / per_coord).powi(2))
+                    .sum::<f64>();
+                dof_other += inst.measurement.dof();
+                tested.push(format!("`{}`", inst.name));
+            }
+        }
+    }
+    let n_free = out
+        .verdicts
+        .iter()
+        .filter(|v| **v == Verdict::Estimated)
+        .count() as f64;
+    if points > 0 || dof_other > 0 {
         // Per coordinate: sum of squared deviations from the series means ~ sigma^2 chi2(dof).
+        let dof_points = (3 * (points - series_count)) as f64;
+        let dof = dof_points + dof_other as f64 - n_free;
+        let chi2 = x2 + x2_other;
+        let limit = POOR_FIT_FACTOR * POOR_FIT_FACTOR * chi2_upper(dof.max(1.0));
+        if dof >= 1.0 && !(chi2 <= limit) {
+            d.poor_fit = Some(PoorFit {
+                chi2,
+                dof,
+                limit,
+                noise_ratio: (chi2 / dof).sqrt(),
+                measurements: tested,
+                causes: likely_causes(run, out, expected_noise),
+                accepted: false,
+            });
+        }
+    }
+    if points > 0 && d.poor_fit.is_none() {
         let dof = (3 * (points - series_count)) as f64 - n_free;
         let own = run.measurement_noise.iter().any(Option::is_some);
         if dof >= 1.0 {
@@ -294,6 +404,280 @@ pub fn diagnose(run: &Run, out: &Outcome, expected_noise: f64) -> Diagnosis {
         ));
     }
     d
+}
+
+/// Rows per series and series per measurement the swapped-column test samples (bounded work
+/// at any data size).
+const CAUSE_ROWS: usize = 48;
+const CAUSE_SERIES: usize = 48;
+
+/// The causes of a poor fit that can be tested on the data, each with what to check, most
+/// specific first; the robot model last (named alone when no data check found anything):
+/// - revolute joint readings beyond 2 pi (angles in degrees without `angle_unit: deg`);
+/// - a probe series whose calibrated points fall into two clusters far apart compared with
+///   their spread (two fixed points under one label);
+/// - series labels equal up to case and surrounding whitespace (`A` and `a `);
+/// - two joint columns whose exchange brings the points of each series of the nominal model
+///   (a pivot fit per series, eqs. 12-15) together by more than 3x.
+pub fn likely_causes(run: &Run, out: &Outcome, noise: f64) -> Vec<String> {
+    let problem = &run.problem;
+    let model = &problem.model;
+    let nk = problem.n_kin();
+    let dof = model.dof();
+    let revolute: Vec<bool> = (model.joint_kinds.iter())
+        .map(|k| *k == crate::model::JointKind::Revolute)
+        .collect();
+    let mut causes = Vec::new();
+    // Angles that look like degrees.
+    let mut degrees = false;
+    for inst in &problem.instances {
+        let mut beyond = vec![(0usize, 0f64); dof];
+        for q in inst.q.iter() {
+            for j in (0..dof.min(q.len())).filter(|&j| revolute[j]) {
+                if q[j].abs() > 2.0 * std::f64::consts::PI {
+                    beyond[j].0 += 1;
+                    beyond[j].1 = beyond[j].1.max(q[j].abs());
+                }
+            }
+        }
+        let list: Vec<String> = (beyond.iter().enumerate())
+            .filter(|(_, b)| b.0 > 0)
+            .map(|(j, b)| {
+                format!(
+                    "`{}` {} of {} readings, up to {:.1}",
+                    model.joint_names[j],
+                    b.0,
+                    inst.q.len(),
+                    b.1
+                )
+            })
+            .collect();
+        if !list.is_empty() {
+            degrees = true;
+            causes.push(format!(
+                "angles that look like degrees: measurement `{}` has revolute joint readings beyond 2 pi rad ({}); if the data is in degrees, set `angle_unit: deg` on the measurement",
+                inst.name,
+                crate::input::short_list(&list, 6)
+            ));
+        }
+    }
+    // Series of the probe-point measurements.
+    let probe: Vec<(usize, Vec<(String, Vec<usize>)>)> = (problem.instances.iter().enumerate())
+        .filter(|(_, i)| i.type_name == "probe-point")
+        .map(|(k, i)| {
+            let n = i.q.len();
+            let groups = (i.measurement.groups().into_iter())
+                .map(|g| {
+                    let mut rows = g.rows;
+                    rows.sort_unstable();
+                    rows.dedup();
+                    rows.retain(|&r| r < n);
+                    (g.name, rows)
+                })
+                .collect();
+            (k, groups)
+        })
+        .collect();
+    // Two fixed points under one label: the calibrated points of a series in two clusters.
+    let prep = model.prepare(&out.x[..nk]);
+    let mut shared = Vec::new();
+    for (k, groups) in &probe {
+        let q = problem.effective_q(*k, &out.x);
+        for (name, rows) in groups {
+            let pts: Vec<nalgebra::Vector3<f64>> =
+                rows.iter().map(|&r| prep.pose(q.row(r)).position).collect();
+            if let Some((n1, n2, apart, all, within)) = two_clusters(&pts)
+                && all > 3.0 * noise
+                && within < 0.25 * all
+            {
+                shared.push(format!(
+                    "`{}/{name}` ({n1} + {n2} poses {:.1} mm apart)",
+                    problem.instances[*k].name,
+                    apart * 1e3
+                ));
+            }
+        }
+    }
+    if !shared.is_empty() {
+        causes.push(format!(
+            "series labels shared by two fixed points: {} — give each fixed point its own label",
+            crate::input::short_list(&shared, 6)
+        ));
+    }
+    // Labels that differ only by case or surrounding whitespace.
+    for (k, groups) in &probe {
+        let labels: Vec<String> = groups.iter().map(|g| g.0.clone()).collect();
+        let near = crate::data::csv::near_duplicate_labels(&labels);
+        if !near.is_empty() {
+            let list: Vec<String> = near
+                .iter()
+                .map(|set| {
+                    set.iter()
+                        .map(|l| format!("`{}`", crate::input::shorten(l)))
+                        .collect::<Vec<_>>()
+                        .join(" and ")
+                })
+                .collect();
+            causes.push(format!(
+                "near-duplicate series labels in `{}`: {} differ only by case or spaces and are taken as different fixed points",
+                problem.instances[*k].name,
+                crate::input::short_list(&list, 6)
+            ));
+        }
+    }
+    // Swapped joint columns (and degrees, measured): pivot fits of the nominal model.
+    let mut p0 = out.x0[..nk].to_vec();
+    for &t in &model.tool_params {
+        p0[t] = 0.0;
+    }
+    let start = model.prepare(&p0);
+    let sample: Vec<Vec<Vec<f64>>> = (probe.iter())
+        .flat_map(|(k, groups)| {
+            let q = &problem.instances[*k].q;
+            groups.iter().take(CAUSE_SERIES).map(move |(_, rows)| {
+                let step = rows.len().div_ceil(CAUSE_ROWS).max(1);
+                rows.iter()
+                    .step_by(step)
+                    .map(|&r| q.row(r).to_vec())
+                    .collect()
+            })
+        })
+        .collect();
+    let spread = |map: &dyn Fn(&mut [f64])| pivot_rms(&start, &sample, map);
+    if let Some(base) = spread(&|_| {}) {
+        if degrees {
+            let rad = |q: &mut [f64]| {
+                for (j, v) in q.iter_mut().enumerate() {
+                    if revolute.get(j) == Some(&true) {
+                        *v = v.to_radians();
+                    }
+                }
+            };
+            if let Some(r) = spread(&rad)
+                && r < base / 3.0
+            {
+                causes.push(format!(
+                    "read as degrees, the probe points of the nominal model come together: {:.3} mm -> {:.3} mm RMS from their fixed points (pivot fit per series)",
+                    base * 1e3,
+                    r * 1e3
+                ));
+            }
+        }
+        let mut best: Option<(f64, usize, usize)> = None;
+        if base > 3.0 * noise {
+            for a in 0..dof {
+                for b in a + 1..dof {
+                    if revolute[a] != revolute[b] {
+                        continue;
+                    }
+                    let swap = |q: &mut [f64]| q.swap(a, b);
+                    if let Some(r) = spread(&swap)
+                        && r < base / 3.0
+                        && best.is_none_or(|x| r < x.0)
+                    {
+                        best = Some((r, a, b));
+                    }
+                }
+            }
+        }
+        if let Some((r, a, b)) = best {
+            causes.push(format!(
+                "swapped joint columns: with `{}` and `{}` exchanged the probe points of the nominal model come together, {:.3} mm -> {:.3} mm RMS from their fixed points (pivot fit per series); check the column order of the data",
+                model.joint_names[a],
+                model.joint_names[b],
+                base * 1e3,
+                r * 1e3
+            ));
+        }
+    }
+    causes.push(if causes.is_empty() {
+        "none of the data checks (angles beyond 2 pi, shared or near-duplicate series labels, swapped joint columns) found a cause: most likely the robot model is wrong (another arm or size, wrong base/tip links, DH table signs or joint zero conventions)".to_string()
+    } else {
+        "or a wrong robot model (another arm or size, wrong base/tip links, DH table signs or joint zero conventions)".to_string()
+    });
+    causes
+}
+
+/// RMS distance of the tool-less flange poses' pivot points (eqs. 12-15 per series) from
+/// their fixed points, each joint vector first changed by `map`; `None` if a series cannot
+/// be pivot-fitted.
+fn pivot_rms(
+    prep: &crate::kinematics::Prepared,
+    series: &[Vec<Vec<f64>>],
+    map: &dyn Fn(&mut [f64]),
+) -> Option<f64> {
+    let mut ss = 0.0;
+    let mut n = 0usize;
+    for rows in series.iter().filter(|r| r.len() >= 3) {
+        let poses: Vec<(nalgebra::Matrix3<f64>, nalgebra::Vector3<f64>)> = rows
+            .iter()
+            .map(|q| {
+                let mut q = q.clone();
+                map(&mut q);
+                let p = prep.pose(&q);
+                (p.rotation, p.position)
+            })
+            .collect();
+        let (t, point) = crate::pivot::pivot_series(&poses).ok()?;
+        for (r, x) in &poses {
+            ss += (x + r * t - point).norm_squared();
+            n += 1;
+        }
+    }
+    (n > 0 && ss.is_finite()).then(|| (ss / n as f64).sqrt())
+}
+
+/// A 2-means split of points (seeded by the point farthest from the mean and the one farthest
+/// from it): `(n1, n2, distance of the cluster means, RMS from the mean, RMS within the
+/// clusters)`, or `None` below 4 points.
+fn two_clusters(pts: &[nalgebra::Vector3<f64>]) -> Option<(usize, usize, f64, f64, f64)> {
+    use nalgebra::Vector3;
+    if pts.len() < 4 {
+        return None;
+    }
+    let mean = pts.iter().sum::<Vector3<f64>>() / pts.len() as f64;
+    let all =
+        (pts.iter().map(|p| (p - mean).norm_squared()).sum::<f64>() / pts.len() as f64).sqrt();
+    let far = |from: &Vector3<f64>| {
+        *pts.iter()
+            .max_by(|a, b| (*a - from).norm().total_cmp(&(*b - from).norm()))
+            .unwrap_or(from)
+    };
+    let mut c1 = far(&mean);
+    let mut c2 = far(&c1);
+    let mut split = (0, 0, 0.0);
+    for _ in 0..20 {
+        let (mut s1, mut s2, mut n1, mut n2) = (Vector3::zeros(), Vector3::zeros(), 0, 0);
+        for p in pts {
+            if (p - c1).norm_squared() <= (p - c2).norm_squared() {
+                s1 += p;
+                n1 += 1;
+            } else {
+                s2 += p;
+                n2 += 1;
+            }
+        }
+        if n1 == 0 || n2 == 0 {
+            return None;
+        }
+        c1 = s1 / n1 as f64;
+        c2 = s2 / n2 as f64;
+        let within = pts
+            .iter()
+            .map(|p| (p - c1).norm_squared().min((p - c2).norm_squared()))
+            .sum::<f64>();
+        split = (n1, n2, within);
+    }
+    let (n1, n2, within) = split;
+    (n1 >= 2 && n2 >= 2).then(|| {
+        (
+            n1,
+            n2,
+            (c1 - c2).norm(),
+            all,
+            (within / pts.len() as f64).sqrt(),
+        )
+    })
 }
 
 #[cfg(test)]

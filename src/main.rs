@@ -33,6 +33,10 @@ enum Command {
         /// Output directory (overrides `output.dir`).
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Publish a poor fit anyway (residuals far beyond the noise: exit code 3 without
+        /// this flag, outputs in `<out>.failed`); marked `poor_fit` in report.json/report.md.
+        #[arg(long)]
+        accept_poor_fit: bool,
     },
     /// Load and validate a config and its data and report identifiability; no solve.
     Check {
@@ -202,10 +206,23 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {}", kincal::input::bound_message(&error_chain(&e)));
-            ExitCode::FAILURE
+            if e.downcast_ref::<PoorFitExit>().is_some() {
+                ExitCode::from(EXIT_POOR_FIT)
+            } else {
+                ExitCode::FAILURE
+            }
         }
     }
 }
+
+/// Exit code of a calibration whose fit is far beyond the noise (0 ok, 1 error, refused or
+/// not converged, 2 usage).
+const EXIT_POOR_FIT: u8 = 3;
+
+/// A poor fit, not published (see [`kincal::diagnose::PoorFit`]): exit code 3.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+struct PoorFitExit(String);
 
 /// The error and its causes, `: `-separated, leaving out a cause whose text the message already
 /// contains (library errors often print their source themselves).
@@ -223,7 +240,11 @@ fn error_chain(e: &anyhow::Error) -> String {
 
 fn run(cli: &Cli) -> Result<()> {
     match &cli.command {
-        Command::Calibrate { config, out } => cmd_calibrate(cli, config, out.as_deref()),
+        Command::Calibrate {
+            config,
+            out,
+            accept_poor_fit,
+        } => cmd_calibrate(cli, config, out.as_deref(), *accept_poor_fit),
         Command::Check {
             config,
             plan,
@@ -474,7 +495,12 @@ fn print_table(head: &[&str], rows: &[Vec<String>]) {
     }
 }
 
-fn cmd_calibrate(cli: &Cli, config: &Path, out: Option<&Path>) -> Result<()> {
+fn cmd_calibrate(
+    cli: &Cli,
+    config: &Path,
+    out: Option<&Path>,
+    accept_poor_fit: bool,
+) -> Result<()> {
     // a spinner while the data load and the identifiability analysis run (seconds at 1M rows)
     let spin = (kincal::progress_enabled() && !(cli.quiet || cli.json)).then(|| {
         let s = indicatif::ProgressBar::new_spinner();
@@ -503,7 +529,7 @@ fn cmd_calibrate(cli: &Cli, config: &Path, out: Option<&Path>) -> Result<()> {
         );
         b
     });
-    let outcome = calibrate::solve(&run, |it| {
+    let mut outcome = calibrate::solve(&run, |it| {
         if let Some(b) = &bar {
             b.set_position(it.iteration as u64);
             b.set_message(format!("J = {:.6} mm^2", it.cost * 1e6));
@@ -525,10 +551,21 @@ fn cmd_calibrate(cli: &Cli, config: &Path, out: Option<&Path>) -> Result<()> {
             outcome.solution.status.as_str()
         );
     }
-    // A refused result is published like a failed one: never over the last good set.
+    // A refused result or a poor fit (unless accepted) is published like a failed one: never
+    // over the last good set.
     let converged = outcome.solution.status.is_converged();
-    let (rep, written, out_dir) =
-        publish_run(&run, &outcome, converged && outcome.refusal.is_none())?;
+    if let Some(p) = &mut outcome.poor_fit {
+        p.accepted = accept_poor_fit;
+        if accept_poor_fit {
+            eprintln!("warning: {} (published: --accept-poor-fit)", p.message());
+        }
+    }
+    let poor = outcome.poor_fit.as_ref().filter(|p| !p.accepted);
+    let (rep, written, out_dir) = publish_run(
+        &run,
+        &outcome,
+        converged && outcome.refusal.is_none() && poor.is_none(),
+    )?;
     if cli.json {
         println!(
             "{}",
@@ -608,6 +645,10 @@ fn cmd_calibrate(cli: &Cli, config: &Path, out: Option<&Path>) -> Result<()> {
         );
     }
     if let Some(why) = &outcome.refusal {
+        let why = match poor {
+            Some(p) => format!("{why}\n{}", p.message()),
+            None => why.clone(),
+        };
         bail!(
             "{why}\nNot a calibration to use: outputs for inspection written to {} ({} untouched)",
             out_dir.display(),
@@ -616,11 +657,22 @@ fn cmd_calibrate(cli: &Cli, config: &Path, out: Option<&Path>) -> Result<()> {
     }
     if !converged {
         bail!(
-            "the solve did not converge (status {}); outputs for inspection written to {} ({} untouched)",
+            "the solve did not converge (status {}){}; outputs for inspection written to {} ({} untouched)",
             outcome.solution.status.as_str(),
+            poor.map(|p| format!("\n{}", p.message()))
+                .unwrap_or_default(),
             out_dir.display(),
             run.out_dir.display()
         );
+    }
+    if let Some(p) = poor {
+        return Err(PoorFitExit(format!(
+            "{}\nNot a calibration to use: outputs for inspection written to {} ({} untouched); `--accept-poor-fit` publishes it anyway",
+            p.message(),
+            out_dir.display(),
+            run.out_dir.display()
+        ))
+        .into());
     }
     Ok(())
 }

@@ -116,6 +116,10 @@ pub struct Report {
     pub warnings: Vec<String>,
     /// Why this result must not be used as a calibration (null when it may).
     pub refusal: Option<String>,
+    /// The fit vs noise test failed by far (null when not): chi-square, dof, limit, the
+    /// residual in units of the noise, the likely causes, and `accepted` (published with
+    /// `--accept-poor-fit`).
+    pub poor_fit: Option<crate::diagnose::PoorFit>,
     /// Parameters found weak (see `parameters[].reason`).
     pub weak: usize,
     /// Each measurement's noise `{measurement, noise, source}` (m; `given` or `estimated`)
@@ -631,6 +635,7 @@ pub fn build_with(run: &Run, out: &Outcome, points: PointSummary) -> Report {
             .cloned()
             .collect(),
         refusal: out.refusal.clone(),
+        poor_fit: out.poor_fit.clone(),
         parameters,
         series: points.series,
         scalars,
@@ -812,6 +817,18 @@ pub fn markdown(r: &Report) -> String {
             s,
             "- measurements weighted by their noise: {}",
             list.join(", ")
+        );
+    }
+    if let Some(p) = &r.poor_fit {
+        let _ = writeln!(
+            s,
+            "\n**Poor fit{}:** {}.",
+            if p.accepted {
+                " (published with `--accept-poor-fit`)"
+            } else {
+                ""
+            },
+            p.message()
         );
     }
     if let Some(why) = &r.refusal {

@@ -145,6 +145,21 @@ pub(super) fn load_measurement_data(
             .into());
     }
     data.warnings.extend(beyond);
+    let near = crate::data::csv::near_duplicate_labels(data.table.series.labels());
+    if !near.is_empty() {
+        let list: Vec<String> = (near.iter())
+            .map(|set| {
+                (set.iter())
+                    .map(|l| format!("`{}`", crate::input::shorten(l)))
+                    .collect::<Vec<_>>()
+                    .join(" and ")
+            })
+            .collect();
+        data.warnings.push(format!(
+            "measurement `{name}`: series labels {} differ only by case or surrounding spaces and are taken as different fixed points; if they are one, write them alike",
+            crate::input::short_list(&list, 8)
+        ));
+    }
     Ok(LoadedMeasurement {
         name,
         type_name,
@@ -162,6 +177,24 @@ pub fn limit_warnings(
     measurement: &str,
 ) -> Vec<String> {
     let mut out = Vec::new();
+    // rows with some joint beyond its limits
+    let outside = (q.iter())
+        .filter(|row| {
+            (model.limits.iter().zip(row.iter())).any(|(&(lo, hi), &v)| {
+                lo.map_or(0.0, |l| l - v).max(hi.map_or(0.0, |h| v - h)) > 1e-9
+            })
+        })
+        .count();
+    if outside > 0 && outside == q.len() {
+        out.push(format!(
+            "measurement `{measurement}`: ALL {outside} rows lie outside the model's joint limits: the data and the robot model do not belong together (another robot, angles in degrees without `angle_unit: deg`, other joint zero conventions, or swapped joint columns?)"
+        ));
+    } else if outside > 0 {
+        out.push(format!(
+            "measurement `{measurement}`: {outside} of {} rows have joints beyond the model's limits",
+            q.len()
+        ));
+    }
     for (j, &(lo, hi)) in model.limits.iter().enumerate() {
         let mut count = 0;
         let mut worst = (0.0f64, 0usize);

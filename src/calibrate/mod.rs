@@ -593,6 +593,8 @@ pub struct Outcome {
     pub warnings: Vec<String>,
     /// Why this result must not be used as a calibration (see [`crate::diagnose`]), if so.
     pub refusal: Option<String>,
+    /// The residual is far beyond the measurements' noise ([`crate::diagnose::PoorFit`]).
+    pub poor_fit: Option<crate::diagnose::PoorFit>,
     /// Each measurement's noise where the config gives one to some measurement (the run is
     /// then weighted by them, see [`crate::noise`]); empty otherwise.
     pub noise: Vec<crate::noise::MeasurementNoise>,

@@ -129,6 +129,7 @@ pub fn solve(run: &Run, observe: impl FnMut(&solver::Iteration)) -> Result<Outco
         ));
     }
     out.refusal = d.refusal;
+    out.poor_fit = d.poor_fit;
     out.extension_marks = extension_marks(run, &out);
     for m in out.extension_marks.iter().filter(|m| !m.by_config) {
         out.warnings.push(format!(
@@ -716,6 +717,7 @@ pub(super) fn solve_free(
         priors: 0,
         warnings: Vec::new(),
         refusal: None,
+        poor_fit: None,
         noise: weights.map(|w| w.noise.clone()).unwrap_or_default(),
         prior_scale: None,
         extension_marks: Vec::new(),

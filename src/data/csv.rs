@@ -1098,6 +1098,31 @@ impl Source {
 /// (lengths, converted with `length_unit`; all three or none) and `payload` (kg, unchanged)
 /// columns, which land in [`Table::columns`]. Other columns are ignored and listed in a warning.
 ///
+
+/// Series labels equal up to case and surrounding whitespace (`A` and `a `), as sets of the
+/// labels as written (in order of first appearance): a recording taken as several series
+/// where one was meant.
+pub fn near_duplicate_labels(labels: &[String]) -> Vec<Vec<String>> {
+    let mut by_key: std::collections::HashMap<String, usize> = std::collections::HashMap::new();
+    let mut sets: Vec<Vec<String>> = Vec::new();
+    for l in labels {
+        let key = l.trim().to_lowercase();
+        match by_key.get(&key) {
+            Some(&i) => {
+                if !sets[i].contains(l) {
+                    sets[i].push(l.clone());
+                }
+            }
+            None => {
+                by_key.insert(key, sets.len());
+                sets.push(vec![l.clone()]);
+            }
+        }
+    }
+    sets.retain(|s| s.len() > 1);
+    sets
+}
+
 /// `limits` are the joints' `(lower, upper)` limits in SI, in model order (or empty for none).
 /// A value outside its limit is an error naming the file, the line, the joint, the value and the
 /// limit in the file's units (or, with `skip_invalid`, a skipped row and a warning).
