@@ -110,6 +110,7 @@ pub fn diagnose(run: &Run, out: &Outcome, expected_noise: f64) -> Diagnosis {
     let nk = problem.n_kin();
     // Implausible changes of the kinematic parameters (relative to the start).
     let mut refuse = Vec::new();
+    let mut zero_moved: Vec<String> = Vec::new();
     let mut warn = Vec::new();
     let tool = problem.model.tool_params;
     for i in 0..nk {
@@ -133,12 +134,16 @@ pub fn diagnose(run: &Run, out: &Outcome, expected_noise: f64) -> Diagnosis {
         };
         if !change.is_finite() || change.abs() > limit_r {
             refuse.push(format!("`{}` {human}", params[i].name));
+            if let Some(j) = zero_offset_joint(problem, i) {
+                zero_moved.push(format!("`{j}` ({human})"));
+            }
         } else if change.abs() > limit_w {
             warn.push(format!("`{}` {human}", params[i].name));
         }
     }
     let tcp = (out.x[tool[0]].powi(2) + out.x[tool[1]].powi(2) + out.x[tool[2]].powi(2)).sqrt();
-    if tcp.is_nan() || tcp > MAX_TCP {
+    let tcp_refused = tcp.is_nan() || tcp > MAX_TCP;
+    if tcp_refused {
         refuse.push(format!(
             "the TCP to {:.0} mm from the flange (more than {:.0} mm)",
             tcp * 1e3,
@@ -146,8 +151,24 @@ pub fn diagnose(run: &Run, out: &Outcome, expected_noise: f64) -> Diagnosis {
         ));
     }
     if !refuse.is_empty() {
+        // Where to look: moved joint zeros point at the zero conventions, other changes at
+        // the table itself.
+        let zeros: Vec<&str> = zero_moved.iter().map(String::as_str).collect();
+        let hint = if !zeros.is_empty() && zeros.len() == refuse.len() - usize::from(tcp_refused) {
+            format!(
+                "The joint zeros of {} moved: the data's joint zeros differ from the model's — check the joint zero conventions (the DH `theta` / URDF joint origins against the controller's zero pose) or a constant offset in the recorded joints",
+                zeros.join(", ")
+            )
+        } else if !zeros.is_empty() {
+            format!(
+                "The joint zeros of {} moved and other parameters with them: check the robot table — the signs of the DH `a`, `d`, `alpha` (or `convention: dh` vs `mdh`), the joint zero conventions — and the joint columns, units or angle_unit, base/tip",
+                zeros.join(", ")
+            )
+        } else {
+            "The model does not fit the data: check the robot table — the signs of the DH `a`, `d`, `alpha` (or `convention: dh` vs `mdh`), the right robot model — and the joint columns, units or angle_unit, base/tip".to_string()
+        };
         d.refusal = Some(format!(
-            "the estimate changes {} — far more than calibration corrects ({:.0} mm / {:.0} deg at most) on the right robot model. The model does not fit the data: wrong robot model, swapped joint columns, wrong units or angle_unit, or a wrong base/tip?",
+            "the estimate changes {} — far more than calibration corrects ({:.0} mm / {:.0} deg at most) on the right robot model. {hint}",
             refuse.join(", "),
             REFUSE_LENGTH * 1e3,
             REFUSE_ANGLE.to_degrees()
@@ -404,6 +425,18 @@ pub fn diagnose(run: &Run, out: &Outcome, expected_noise: f64) -> Diagnosis {
         ));
     }
     d
+}
+
+/// The joint whose zero offset parameter `i` is (`<joint>.theta` of a revolute joint in the
+/// DH model, `<joint>.offset` in the full model), if it is one.
+fn zero_offset_joint(problem: &crate::problem::Problem, i: usize) -> Option<&str> {
+    let name = &problem.params.params[i].name;
+    let (joint, what) = name.rsplit_once('.')?;
+    let j = problem.model.joint_names.iter().position(|n| n == joint)?;
+    let revolute = problem.model.joint_kinds.get(j) == Some(&crate::model::JointKind::Revolute);
+    let dh = problem.model.error_model == crate::kinematics::ErrorModel::Dh;
+    ((what == "theta" && dh && revolute) || (what == "offset" && revolute))
+        .then_some(problem.model.joint_names[j].as_str())
 }
 
 /// Rows per series and series per measurement the swapped-column test samples (bounded work

@@ -1,0 +1,307 @@
+//! Issue 23, items 4 and 5: a fit that does not fit is not a success (exit code 3, nothing
+//! published, the likely cause named; `--accept-poor-fit` publishes it marked), and every
+//! input trap named, each through the binary with its exit code and the words the user sees.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+const ROOT: &str = env!("CARGO_MANIFEST_DIR");
+
+/// Exit code, stdout, stderr.
+fn kincal(args: &[&str]) -> (i32, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_kincal"))
+        .args(args)
+        .output()
+        .expect("runs");
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).into(),
+        String::from_utf8_lossy(&out.stderr).into(),
+    )
+}
+
+const GOOD: &str = "robot: {dh: ur10e.dh.yaml}
+model: dh
+tool: {init: pivot}
+parameters:
+  - {match: \"*\", status: identify}
+measurements:
+  - {name: points, type: probe-point, file: probe.csv}
+output: {dir: out}
+";
+
+/// The example data (UR10e, 3 fixed points x 21 poses, 0.08 mm noise) as rows of text.
+fn example_rows() -> (String, Vec<Vec<String>>) {
+    let text =
+        std::fs::read_to_string(Path::new(ROOT).join("configs/data/ur10e-probe.csv")).unwrap();
+    let mut lines = text.lines();
+    let head = lines.next().unwrap().to_string();
+    let rows = lines
+        .map(|l| l.split(',').map(str::to_string).collect())
+        .collect();
+    (head, rows)
+}
+
+fn csv_of(head: &str, rows: &[Vec<String>]) -> String {
+    let mut s = format!("{head}\n");
+    for r in rows {
+        s.push_str(&r.join(","));
+        s.push('\n');
+    }
+    s
+}
+
+/// A temp dir with the UR10e DH table, `probe.csv` and `run.yaml`.
+fn fixture(config: &str, data: &str) -> (tempfile::TempDir, PathBuf) {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::copy(
+        Path::new(ROOT).join("robots/ur10e.dh.yaml"),
+        dir.path().join("ur10e.dh.yaml"),
+    )
+    .unwrap();
+    std::fs::write(dir.path().join("probe.csv"), data).unwrap();
+    let path = dir.path().join("run.yaml");
+    std::fs::write(&path, config).unwrap();
+    (dir, path)
+}
+
+fn report(dir: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap()).unwrap()
+}
+
+/// Runs `data` after a good run into the same output directory: exit 3, the words, the good
+/// set untouched, the poor one in `out.failed` with `poor_fit` in its report.
+fn assert_poor_fit(data: &str, needles: &[&str]) {
+    let (head, rows) = example_rows();
+    let (dir, cfg) = fixture(GOOD, &csv_of(&head, &rows));
+    let (code, _, err) = kincal(&["calibrate", "--quiet", cfg.to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+    let good = std::fs::read(dir.path().join("out/report.json")).unwrap();
+    std::fs::write(dir.path().join("probe.csv"), data).unwrap();
+    let (code, _, err) = kincal(&["calibrate", "--quiet", cfg.to_str().unwrap()]);
+    assert_eq!(code, 3, "a poor fit exits with 3:\n{err}");
+    assert!(err.contains("poor fit"), "{err}");
+    for n in needles {
+        assert!(err.contains(n), "stderr should say `{n}`:\n{err}");
+    }
+    assert!(err.contains("--accept-poor-fit"), "{err}");
+    assert_eq!(
+        std::fs::read(dir.path().join("out/report.json")).unwrap(),
+        good,
+        "the last good set stays"
+    );
+    let failed = report(&dir.path().join("out.failed"));
+    let p = &failed["poor_fit"];
+    assert_eq!(p["accepted"], false, "{p}");
+    // The residuals are hundreds of times the 0.5 mm default noise (measured: 628x to 1657x).
+    assert!(p["noise_ratio"].as_f64().unwrap() > 100.0, "{p}");
+}
+
+#[test]
+fn angles_in_degrees_without_angle_unit_are_a_poor_fit_naming_degrees() {
+    let (head, rows) = example_rows();
+    let deg: Vec<Vec<String>> = rows
+        .iter()
+        .map(|r| {
+            std::iter::once(r[0].clone())
+                .chain(r[1..].iter().map(|v| {
+                    let v: f64 = v.parse().unwrap();
+                    v.to_degrees().to_string()
+                }))
+                .collect()
+        })
+        .collect();
+    assert_poor_fit(
+        &csv_of(&head, &deg),
+        &[
+            "angles that look like degrees",
+            "`angle_unit: deg`",
+            "read as degrees, the probe points of the nominal model come together",
+        ],
+    );
+}
+
+#[test]
+fn two_series_sharing_a_label_are_a_poor_fit_naming_the_series() {
+    let (head, mut rows) = example_rows();
+    for r in &mut rows {
+        if r[0] == "p1" {
+            r[0] = "p0".into();
+        }
+    }
+    assert_poor_fit(
+        &csv_of(&head, &rows),
+        &[
+            "series labels shared by two fixed points: `points/p0` (21 + 21 poses",
+            "give each fixed point its own label",
+        ],
+    );
+}
+
+#[test]
+fn swapped_joint_columns_are_a_poor_fit_naming_the_columns() {
+    let (head, mut rows) = example_rows();
+    for r in &mut rows {
+        r.swap(3, 4);
+    }
+    assert_poor_fit(
+        &csv_of(&head, &rows),
+        &["swapped joint columns: with `elbow_joint` and `wrist_1_joint` exchanged"],
+    );
+}
+
+/// Runs the example data on the UR10e table changed by `edit` (line by line).
+fn run_on_table(edit: impl Fn(&str) -> String) -> (i32, String, tempfile::TempDir) {
+    let (head, rows) = example_rows();
+    let (dir, cfg) = fixture(GOOD, &csv_of(&head, &rows));
+    let table = std::fs::read_to_string(dir.path().join("ur10e.dh.yaml")).unwrap();
+    let changed: Vec<String> = table.lines().map(&edit).collect();
+    assert_ne!(
+        changed.join("\n"),
+        table.trim_end(),
+        "the edit changes the table"
+    );
+    std::fs::write(dir.path().join("ur10e.dh.yaml"), changed.join("\n")).unwrap();
+    let (code, _, err) = kincal(&["calibrate", "--quiet", cfg.to_str().unwrap()]);
+    (code, err, dir)
+}
+
+#[test]
+fn a_wrong_robot_is_a_poor_fit_naming_the_robot_model() {
+    // wrist_1's alpha +90 deg -> -90 deg: another arm, a poor fit (measured 364x the noise)
+    // that no data check explains.
+    let (code, err, dir) = run_on_table(|l| {
+        if l.contains("wrist_1_joint") {
+            l.replace("alpha: 90,", "alpha: -90,")
+        } else {
+            l.to_string()
+        }
+    });
+    assert_eq!(code, 3, "{err}");
+    assert!(err.contains("poor fit"), "{err}");
+    assert!(
+        err.contains("none of the data checks") && err.contains("the robot model is wrong"),
+        "{err}"
+    );
+    assert!(!dir.path().join("out").exists(), "nothing published");
+}
+
+#[test]
+fn joint_zeros_half_a_radian_off_are_refused_naming_the_joints_and_the_zero_conventions() {
+    // elbow and wrist 2 zeros 0.5 rad (28.65 deg) off in the table
+    let (code, err, dir) = run_on_table(|l| {
+        if l.contains("elbow_joint") || l.contains("wrist_2_joint") {
+            l.replace("theta: 0,", "theta: 28.6479,")
+        } else {
+            l.to_string()
+        }
+    });
+    assert_eq!(code, 1, "{err}");
+    assert!(err.contains("Not a calibration to use"), "{err}");
+    assert!(
+        err.contains("The joint zeros of `elbow_joint` (-28.6")
+            && err.contains("`wrist_2_joint` (-28.6"),
+        "{err}"
+    );
+    assert!(err.contains("check the joint zero conventions"), "{err}");
+    assert!(!dir.path().join("out").exists(), "nothing published");
+}
+
+#[test]
+fn a_table_with_the_wrong_sign_everywhere_is_refused_pointing_at_the_table_signs() {
+    // every `a` with the opposite sign
+    let (code, err, dir) = run_on_table(|l| l.replace("a: -", "a: "));
+    assert_eq!(code, 1, "{err}");
+    assert!(err.contains("Not a calibration to use"), "{err}");
+    assert!(
+        err.contains("check the robot table")
+            && err.contains("the signs of the DH `a`, `d`, `alpha`"),
+        "{err}"
+    );
+    assert!(!dir.path().join("out").exists(), "nothing published");
+}
+
+#[test]
+fn accept_poor_fit_publishes_it_marked_in_report_json_and_md() {
+    let (head, mut rows) = example_rows();
+    for r in &mut rows {
+        r.swap(3, 4);
+    }
+    let (dir, cfg) = fixture(GOOD, &csv_of(&head, &rows));
+    let (code, _, err) = kincal(&[
+        "calibrate",
+        "--quiet",
+        "--accept-poor-fit",
+        cfg.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        err.contains("poor fit") && err.contains("published: --accept-poor-fit"),
+        "{err}"
+    );
+    let out = dir.path().join("out");
+    assert!(out.join("calibrated.dh.yaml").exists());
+    let r = report(&out);
+    assert_eq!(r["poor_fit"]["accepted"], true, "{}", r["poor_fit"]);
+    assert!(r["poor_fit"]["chi2"].as_f64().unwrap() > r["poor_fit"]["limit"].as_f64().unwrap());
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(
+        md.contains("**Poor fit (published with `--accept-poor-fit`):**"),
+        "{md}"
+    );
+    assert!(!dir.path().join("out.failed").exists());
+}
+
+#[test]
+fn a_good_fit_has_no_poor_fit_mark() {
+    let (head, rows) = example_rows();
+    let (dir, cfg) = fixture(GOOD, &csv_of(&head, &rows));
+    let (code, _, err) = kincal(&["calibrate", "--quiet", cfg.to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+    assert!(!err.contains("poor fit"), "{err}");
+    assert!(report(&dir.path().join("out"))["poor_fit"].is_null());
+}
+
+#[test]
+fn near_duplicate_series_labels_are_warned_about_by_name() {
+    // half of p0 written `P0` (case only): two series of one fixed point
+    let (head, mut rows) = example_rows();
+    let mut n = 0;
+    for r in &mut rows {
+        if r[0] == "p0" {
+            n += 1;
+            if n % 2 == 0 {
+                r[0] = "P0".into();
+            }
+        }
+    }
+    let (_dir, cfg) = fixture(GOOD, &csv_of(&head, &rows));
+    let (code, _, err) = kincal(&["calibrate", "--quiet", cfg.to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        err.contains("series labels `p0` and `P0` differ only by case or surrounding spaces"),
+        "{err}"
+    );
+}
+
+#[test]
+fn data_wholly_outside_the_joint_limits_is_said_loudly_with_counts() {
+    // every row's wrist_3 moved by 2 turns: beyond the UR10e's +-360 deg limits, the same
+    // kinematics (exit 0: limits are planning limits)
+    let (head, mut rows) = example_rows();
+    for r in &mut rows {
+        let v: f64 = r[6].parse().unwrap();
+        r[6] = (v + if v > 0.0 { 4.0 } else { -4.0 } * std::f64::consts::PI).to_string();
+    }
+    let (_dir, cfg) = fixture(GOOD, &csv_of(&head, &rows));
+    let (code, _, err) = kincal(&["calibrate", "--quiet", cfg.to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        err.contains("ALL 63 rows lie outside the model's joint limits"),
+        "{err}"
+    );
+    assert!(
+        err.contains("63 of 63 readings of joint `wrist_3_joint`"),
+        "{err}"
+    );
+}
