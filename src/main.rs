@@ -34,9 +34,8 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
-    /// Load and validate a config and its data, report identifiability, and fit once on trial
-    /// (nothing is written) for the noise level that decides the weak parameters and the
-    /// observability.
+    /// Load and validate a config and its data; report identifiability and, from a trial fit
+    /// (nothing is written), the weak parameters and the observability.
     Check {
         /// Run config.
         config: PathBuf,
