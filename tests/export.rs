@@ -470,3 +470,62 @@ fn a_dh_run_exports_no_float_noise_and_every_number_parses_back() {
         assert!((a.coords - b).norm() < 1e-12, "{a} vs {b}");
     }
 }
+
+/// A joint origin written `rpy="0 0 4.71238898038469"` (3 pi / 2) whose roll changes: only the
+/// roll number is rewritten; the yaw stays `4.71238898038469` (not the same rotation's
+/// `-1.5707963267948966`), the pitch `0`, the `xyz` and every other joint as written, also
+/// where the recomputed origins carry float noise.
+#[test]
+fn patching_rewrites_only_the_numbers_that_changed_and_keeps_the_files_angle_form() {
+    let text = r#"<robot name="r">
+  <link name="base"/>
+  <joint name="j1" type="revolute">
+    <parent link="base"/><child link="l1"/>
+    <origin xyz="0 0 0.1" rpy="0 0 4.71238898038469"/>
+    <axis xyz="0 0 1"/><limit lower="-3" upper="3" effort="1" velocity="1"/>
+  </joint>
+  <link name="l1"/>
+  <joint name="j2" type="revolute">
+    <parent link="l1"/><child link="l2"/>
+    <origin xyz="0.3 0.0 0" rpy="0 0 0"/>
+    <axis xyz="0 0 1"/><limit lower="-3" upper="3" effort="1" velocity="1"/>
+  </joint>
+  <link name="l2"/>
+  <joint name="tip_joint" type="fixed">
+    <parent link="l2"/><child link="tip"/><origin xyz="0.1 0 0" rpy="0 0 0"/>
+  </joint>
+  <link name="tip"/>
+</robot>
+"#;
+    let src = kincal::model::urdf::parse_urdf(text, "r.urdf", None, Some("tip")).unwrap();
+    let mut cal = src.chain.clone();
+    let turn = |axis: nalgebra::Unit<nalgebra::Vector3<f64>>, a: f64| {
+        nalgebra::Isometry3::from_parts(
+            nalgebra::Translation3::identity(),
+            nalgebra::UnitQuaternion::from_axis_angle(&axis, a),
+        )
+    };
+    cal.joints[0].origin *= turn(nalgebra::Vector3::x_axis(), 1e-3);
+    // float noise of a recomputed origin: not a change
+    cal.joints[1].origin *= turn(nalgebra::Vector3::z_axis(), 3e-17);
+    cal.joints[1].origin.translation.vector.y += 1e-20;
+    let out = kincal::model::urdf::patch_urdf(&src, &cal, None).unwrap();
+    let rpy = origin_attr(&out, "j1", "rpy").unwrap();
+    let roll: f64 = rpy
+        .strip_suffix(" 0 4.71238898038469")
+        .unwrap_or_else(|| panic!("pitch or yaw rewritten: {rpy}"))
+        .parse()
+        .unwrap();
+    assert!((roll - 1e-3).abs() < 1e-15, "{rpy}");
+    let j1 = format!("rpy=\"{rpy}\"");
+    assert_eq!(
+        out.replacen(&j1, r#"rpy="0 0 4.71238898038469""#, 1),
+        text,
+        "only j1's roll may change"
+    );
+    let back = kincal::model::urdf::parse_urdf(&out, "r.urdf", None, Some("tip")).unwrap();
+    for (a, b) in back.chain.joints.iter().zip(&cal.joints) {
+        assert!(a.origin.rotation.angle_to(&b.origin.rotation) < 1e-15);
+        assert!((a.origin.translation.vector - b.origin.translation.vector).norm() < 1e-15);
+    }
+}
