@@ -1,7 +1,7 @@
 //! What a new user sees first (issue 16): printed paths normalised, `--quiet` prints only
 //! warnings and errors, a noise-free run says "to numerical zero", every number of the parameter
 //! table carries its unit, the start value is named as such (not "nominal"), and the held-out
-//! "nominal" figures come from the plain nominal model.
+//! "nominal" figures come from the nominal model (with the run's TCP start where its file has none).
 
 use kincal::calibrate::{self, evaluate_set};
 use kincal::report;
@@ -238,24 +238,29 @@ fn the_report_names_nominal_and_start_and_gives_units() {
     let md = report::markdown(&rep);
     assert!(md.contains("| parameter | nominal | start | estimate | change | std |"));
     assert!(md.contains("| tool.z | 0.0000 mm | 149."), "{md}");
-    // held-out "nominal" is the plain nominal model, the start is reported beside it
+    // held-out "nominal" is the nominal model; the file has no TCP, so it gets the run's TCP
+    // start (issue 23: the flange is no baseline), and the start is reported beside it
     let e = &rep.evaluation[0];
     let set = &run.evaluate[0];
     let nk = run.problem.n_kin();
-    let plain = evaluate_set(
-        &run.problem.model,
-        &run.problem.model.params.nominals(),
-        set,
-    );
-    assert_eq!(e.nominal, plain);
+    let mut plain = run.problem.model.params.nominals();
+    for &i in &run.problem.model.tool_params {
+        plain[i] = out.x0[i];
+    }
+    assert_eq!(e.nominal, evaluate_set(&run.problem.model, &plain, set));
     assert_eq!(
         e.start,
         evaluate_set(&run.problem.model, &out.x0[..nk], set)
     );
     // the flange point of the nominal model circles each fixed point; the pivot TCP does not
+    let flange = evaluate_set(
+        &run.problem.model,
+        &run.problem.model.params.nominals(),
+        set,
+    );
     assert!(
-        e.nominal.consistency > 0.05 && e.start.consistency < 0.002,
-        "{e:?}"
+        flange.consistency > 0.05 && e.nominal.consistency < 0.002 && e.start.consistency < 0.002,
+        "{e:?} {flange:?}"
     );
     assert!(e.calibrated.consistency < e.start.consistency, "{e:?}");
     let json = serde_json::to_value(&rep).unwrap();
