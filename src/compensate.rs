@@ -154,7 +154,7 @@ impl Compensator {
                 .map(|(a, b)| (a - b).abs())
                 .fold(0.0, f64::max);
             q = next;
-            if !(step >= 1e-14) {
+            if step < 1e-14 || step.is_nan() {
                 break;
             }
         }

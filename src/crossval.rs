@@ -305,10 +305,9 @@ fn plan(cfg: &Config, by: Split) -> Result<Plan, RunError> {
                         return Err(invalid(
                             cfg,
                             format!(
-                                "cross-validate --by series: leaving out `{name}/{sn}` leaves no \
-                                 probe series to fit (the config has {} in all); needs at \
-                                 least 2 series; use {CHOICES}",
-                                list.len()
+                                "cross-validate --by series: `{name}/{sn}` is the only probe \
+                                 series: leaving it out leaves nothing to fit; needs at least 2 \
+                                 series; use {CHOICES}"
                             ),
                         ));
                     }

@@ -182,7 +182,7 @@ fn cross_validation_with_nothing_to_leave_out_is_refused_naming_by() {
         (
             one_series,
             "series",
-            "leaving out `a/p0` leaves no probe series to fit (the config has 1 in all); needs at least 2 series",
+            "`a/p0` is the only probe series: leaving it out leaves nothing to fit; needs at least 2 series",
         ),
         (
             two_series,
