@@ -58,7 +58,27 @@ pub struct WeakParam {
     pub effect: f64,
     /// The estimated parameter it was most correlated with at that point, and the correlation.
     pub partner: Option<(usize, f64)>,
+    /// Kept in the fit although weak: a parameter the run cannot do without (the TCP, see
+    /// [`Needed`]) whose predicted std is within [`Needed::limit`].
+    pub kept: bool,
 }
+
+/// Parameters a run cannot do without (the TCP of a probe: holding it at a guess biases every
+/// other estimate): taken out last, after every other weak parameter, and then only while
+/// their predicted std exceeds `limit`; within it they stay estimated (marked
+/// [`WeakParam::kept`]), because the data's estimate is then as good as any start.
+pub struct Needed<'a> {
+    /// Whether a parameter index is needed.
+    pub is: &'a dyn Fn(usize) -> bool,
+    /// Largest predicted std (parameter units) at which a weak needed parameter is kept.
+    pub limit: f64,
+}
+
+/// A weak needed parameter is kept while its predicted std is within this multiple of the
+/// tolerance (at a lever of 1, as for the TCP): 3 mm at the default 1 mm. Measured on the
+/// simulated UR10e with a 1 deg orientation spread (predicted TCP std 1.0-1.3 mm), the data's
+/// TCP gives 1.35-3.9 mm new-pose error where holding it at a start 10 mm off gives 5.4-7.9 mm.
+pub const NEEDED_LIMIT_FACTOR: f64 = 3.0;
 
 /// Greedy weak-parameter selection.
 ///
@@ -73,7 +93,7 @@ pub fn select(
     lever: impl Fn(usize) -> Option<f64>,
     tolerance: f64,
 ) -> Vec<WeakParam> {
-    select_with_priority(jtj, free, sigma2, &lever, tolerance, &|_| false)
+    select_with_priority(jtj, free, sigma2, &lever, tolerance, &|_| false, None)
 }
 
 /// [`select`] for a model with parameters for which `first` holds (model-extension
@@ -88,7 +108,9 @@ pub fn select(
 /// - a weak geometric parameter that is weak without the extension too (by [`select`] over
 ///   the others alone) is taken out as usual;
 /// - one that is weak only with the extension has its most correlated partner taken out
-///   instead if that is a `first` parameter (recorded with that parameter as its partner).
+///   instead if that is a `first` parameter (recorded with that parameter as its partner);
+/// - `needed` parameters come last: taken out (worst first) only when nothing else is weak
+///   and their std exceeds [`Needed::limit`]; the weak ones within it are kept.
 pub fn select_with_priority(
     jtj: &DMatrix<f64>,
     free: &[usize],
@@ -96,6 +118,7 @@ pub fn select_with_priority(
     lever: &dyn Fn(usize) -> Option<f64>,
     tolerance: f64,
     first: &dyn Fn(usize) -> bool,
+    needed: Option<&Needed>,
 ) -> Vec<WeakParam> {
     let n = free.len();
     let mut out = Vec::new();
@@ -109,10 +132,19 @@ pub fn select_with_priority(
             jtj[(others[i], others[j])]
         });
         let sub_free: Vec<usize> = others.iter().map(|&c| free[c]).collect();
-        select_with_priority(&sub, &sub_free, sigma2, lever, tolerance, &|_| false)
-            .into_iter()
-            .map(|w| w.index)
-            .collect()
+        select_with_priority(
+            &sub,
+            &sub_free,
+            sigma2,
+            lever,
+            tolerance,
+            &|_| false,
+            needed,
+        )
+        .into_iter()
+        .filter(|w| !w.kept)
+        .map(|w| w.index)
+        .collect()
     } else {
         free.to_vec()
     };
@@ -139,10 +171,14 @@ pub fn select_with_priority(
                 .map(|e| eig.eigenvectors[(i, e)].powi(2))
                 .sum()
         };
-        // the worst weak parameter among the `first` ones, and among the others
-        let mut worst: [Option<(usize, f64, f64, f64)>; 2] = [None, None];
+        // the worst weak parameter among the `first` ones, among the others, and among the
+        // needed ones
+        let mut worst: [Option<(usize, f64, f64, f64)>; 3] = [None, None, None];
         for i in 0..k {
             let c = set[i];
+            if out.iter().any(|w: &WeakParam| w.kept && w.index == free[c]) {
+                continue;
+            }
             let Some(l) = lever(free[c]) else { continue };
             let std = if null_part(i) > 1e-6 {
                 f64::INFINITY
@@ -151,14 +187,20 @@ pub fn select_with_priority(
             };
             let effect = std * l;
             let ratio = effect / tolerance;
-            let w = &mut worst[usize::from(!first(free[c]))];
+            let slot = if needed.is_some_and(|n| (n.is)(free[c])) {
+                2
+            } else {
+                usize::from(!first(free[c]))
+            };
+            let w = &mut worst[slot];
             if ratio > 1.0 && w.is_none_or(|w| ratio > w.1) {
                 *w = Some((i, ratio, std, effect));
             }
         }
-        let Some((i, _, std, effect)) = worst[0].or(worst[1]) else {
+        let Some((i, _, std, effect)) = worst[0].or(worst[1]).or(worst[2]) else {
             break;
         };
+        let is_needed = needed.is_some_and(|n| (n.is)(free[set[i]]));
         let partner_of = |i: usize| {
             (0..k)
                 .filter(|&j| j != i)
@@ -170,7 +212,7 @@ pub fn select_with_priority(
         };
         let partner = partner_of(i);
         // a geometric parameter weak only through an extension parameter: hold that one
-        let swap = (worst[0].is_none() && !weak_alone.contains(&free[set[i]]))
+        let swap = (worst[0].is_none() && !is_needed && !weak_alone.contains(&free[set[i]]))
             .then_some(partner)
             .flatten()
             .filter(|&(j, _)| first(free[set[j]]));
@@ -182,13 +224,17 @@ pub fn select_with_priority(
             }
             None => (i, std, effect, partner.map(|(j, r)| (free[set[j]], r))),
         };
+        let kept = is_needed && needed.is_some_and(|n| std <= n.limit);
         out.push(WeakParam {
             index: free[set[i]],
             std,
             effect,
             partner,
+            kept,
         });
-        set.remove(i);
+        if !kept {
+            set.remove(i);
+        }
     }
     out
 }
@@ -257,7 +303,7 @@ mod tests {
         let (sigma2, tol) = (1e-6, 3e-3);
         let plain = select(&jtj, &[0, 1], sigma2, lever, tol);
         assert_eq!(plain.iter().map(|w| w.index).collect::<Vec<_>>(), [0]);
-        let ext = select_with_priority(&jtj, &[0, 1], sigma2, &lever, tol, &|i| i == 1);
+        let ext = select_with_priority(&jtj, &[0, 1], sigma2, &lever, tol, &|i| i == 1, None);
         assert_eq!(ext.len(), 1, "{ext:?}");
         assert_eq!(ext[0].index, 1);
         assert_eq!(ext[0].partner.map(|p| p.0), Some(0));
@@ -265,7 +311,7 @@ mod tests {
         assert!((ext[0].std - full_std).abs() < 1e-9 * full_std, "{ext:?}");
         // weak on its own (a 10x larger lever): held as before, the extension one kept
         let lever = |i: usize| Some(if i == 0 { 10.0 } else { 0.3 });
-        let ext = select_with_priority(&jtj, &[0, 1], sigma2, &lever, tol, &|i| i == 1);
+        let ext = select_with_priority(&jtj, &[0, 1], sigma2, &lever, tol, &|i| i == 1, None);
         assert_eq!(ext.iter().map(|w| w.index).collect::<Vec<_>>(), [0]);
     }
 }

@@ -311,8 +311,12 @@ fn swapped_joint_columns_are_named_as_a_likely_cause() {
     assert!(code != 0 || err.contains("does not fit"), "{err}");
 }
 
+/// A 1 deg orientation spread per series leaves the TCP weak (predicted std ~1.0 mm, tolerance
+/// 1 mm): refused before issue 23; now estimated as far as the data supports, the weak
+/// kinematic parameters held, published with a warning naming the weak TCP components and the
+/// rotations that would determine them (also from `check`, before anything is calibrated).
 #[test]
-fn a_one_degree_orientation_spread_is_refused_because_the_tcp_is_unknown() {
+fn a_one_degree_orientation_spread_is_published_with_a_weak_tcp_warning() {
     let sim = ur10e(9, 21, 1.0, 0.08);
     let dir = tempfile::tempdir().unwrap();
     let cfg = write_run(
@@ -325,19 +329,20 @@ fn a_one_degree_orientation_spread_is_refused_because_the_tcp_is_unknown() {
         ),
     );
     let (code, _, err) = calibrate_cli(&cfg);
-    assert_ne!(code, 0, "{err}");
+    assert_eq!(code, 0, "{err}");
     assert!(
-        err.contains("cannot determine the TCP") && err.contains("orientations"),
+        err.contains("determines the TCP (probe tip) only weakly")
+            && err.contains("orientations differ by tens of degrees")
+            && !err.contains("cannot determine the TCP"),
         "{err}"
     );
     assert!(
-        !dir.path().join("out/calibrated.dh.yaml").exists(),
-        "nothing written"
+        dir.path().join("out/calibrated.dh.yaml").exists(),
+        "published"
     );
-    // `check` says so before anything is calibrated.
-    let (code, _, err) = kincal(&["check", cfg.to_str().unwrap()]);
-    assert_ne!(code, 0);
-    assert!(err.contains("cannot determine the TCP"), "{err}");
+    let (code, out, err) = kincal(&["check", cfg.to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("only weakly"), "{out}");
 }
 
 #[test]

@@ -118,6 +118,7 @@ pub fn at_bound(x: f64, lo: f64, hi: f64) -> bool {
 /// over the estimated parameters that are not on a bound.
 pub fn solve(run: &Run, observe: impl FnMut(&solver::Iteration)) -> Result<Outcome, RunError> {
     let mut out = solve_holding_weak(run, observe)?;
+    out.warnings.extend(unidentifiable_tcp_warning(run));
     let d = crate::diagnose::diagnose(run, &out, run.noise);
     out.warnings.extend(d.warnings);
     let q = out.solution.qr_steps;
@@ -329,23 +330,7 @@ pub(super) fn solve_holding_weak(
     }
     let policy = run.weak.policy;
     let hold = policy == crate::weak::Policy::Hold;
-    let tool = run.problem.model.tool_params;
-    if hold
-        && matches!(run.tool_start, ToolStart::Pivot { .. })
-        && weak.iter().any(|w| tool.contains(&w.index))
-    {
-        let list: Vec<String> = weak
-            .iter()
-            .filter(|w| tool.contains(&w.index))
-            .map(|w| format!("`{}` ±{:.3} mm", params[w.index].name, w.std * 1e3))
-            .collect();
-        return Err(RunError::Other(format!(
-            "{}: the data cannot determine the TCP (probe tip): {} (tolerance {:.3} mm). The probe orientations of each series vary too little; record poses whose tool orientations differ by tens of degrees, or give the TCP as `tool: {{xyz: [...]}}` with `{{match: \"tool.*\", status: fixed}}`. Nothing written.",
-            run.config.file.display(),
-            list.join(", "),
-            run.weak.tolerance * 1e3
-        )));
-    }
+    let kept = |i: usize| weak.iter().any(|w| w.index == i && w.kept);
     let mut verdicts = run.ident.verdicts.clone();
     for w in &weak {
         let partner = w
@@ -367,6 +352,8 @@ pub(super) fn solve_holding_weak(
             w.effect * 1e3,
             run.weak.tolerance * 1e3,
             match policy {
+                crate::weak::Policy::Hold if w.kept =>
+                    "estimated all the same: the TCP is needed, and held at a guess it would bias every other estimate (the data's value is within the limit of the weak analysis)",
                 crate::weak::Policy::Hold =>
                     "held at its start value (identifiability.weak: prior or estimate to use it)",
                 crate::weak::Policy::Prior =>
@@ -382,7 +369,7 @@ pub(super) fn solve_holding_weak(
         .free
         .iter()
         .copied()
-        .filter(|&i| !(hold && is_weak(i)))
+        .filter(|&i| !(hold && is_weak(i) && !kept(i)))
         .collect();
     // Prior rows: the user's, plus (weak: prior) one per weak parameter with std tolerance /
     // lever at its start value.
@@ -397,16 +384,20 @@ pub(super) fn solve_holding_weak(
         }
     }
     let mut out = solve_free(run, &free, &rows, Some(s), weights, &mut observe)?;
-    if !weak.is_empty() {
+    out.warnings.extend(weak_tcp_warning(run, &weak));
+    // (the weak TCP components kept as estimated are in the TCP warning above)
+    let listed: Vec<&crate::weak::WeakParam> = weak.iter().filter(|w| !w.kept).collect();
+    if !listed.is_empty() {
         out.warnings.push(format!(
             "{} weak parameter(s) {}: {} (the data determines them worse than the tolerance of {:.3} mm at the tool; see their reasons)",
-            weak.len(),
+            listed.len(),
             match policy {
                 crate::weak::Policy::Hold => "held at their start values",
                 crate::weak::Policy::Prior => "estimated with priors at their start values",
                 crate::weak::Policy::Estimate => "estimated anyway",
             },
-            weak.iter()
+            listed
+                .iter()
                 .map(|w| format!("`{}`", params[w.index].name))
                 .collect::<Vec<_>>()
                 .join(", "),
@@ -418,6 +409,110 @@ pub(super) fn solve_holding_weak(
     out.priors = rows.len();
     out.prior_scale = auto;
     Ok(out)
+}
+
+/// The warning of a run whose TCP is weakly determined: the weak TCP components with their
+/// predicted std (and a strongly correlated partner: the combination the data cannot
+/// separate), what was done with each (kept as estimated, held at the start, or as the
+/// policy says), and the data that would determine them: rotations of the probe about the
+/// flange axes across each weak component (a TCP component along an axis moves the tool
+/// point only under rotations about the other two). `None` if the TCP is not weak.
+pub fn weak_tcp_warning(run: &Run, weak: &[crate::weak::WeakParam]) -> Option<String> {
+    let tool = run.problem.model.tool_params;
+    let params = &run.problem.params.params;
+    let tcp: Vec<&crate::weak::WeakParam> =
+        weak.iter().filter(|w| tool.contains(&w.index)).collect();
+    if tcp.is_empty() {
+        return None;
+    }
+    let start = match run.tool_start {
+        ToolStart::Pivot { .. } => "pivot",
+        ToolStart::Given(_) => "given",
+    };
+    let policy = run.weak.policy;
+    let list: Vec<String> = tcp
+        .iter()
+        .map(|w| {
+            let partner = w
+                .partner
+                .filter(|p| p.1.abs() > 0.9 && !tool.contains(&p.0))
+                .map(|(j, r)| format!(", with `{}` ({r:+.3})", params[j].name))
+                .unwrap_or_default();
+            let what = match policy {
+                crate::weak::Policy::Hold if w.kept => "estimated".to_string(),
+                crate::weak::Policy::Hold => format!(
+                    "held at its {start} start {:.3} mm",
+                    run.problem.params.params[w.index].value * 1e3
+                ),
+                crate::weak::Policy::Prior => "estimated with a prior at its start".into(),
+                crate::weak::Policy::Estimate => "estimated".into(),
+            };
+            format!(
+                "`{}` ±{:.3} mm{partner}: {what}",
+                params[w.index].name,
+                w.std * 1e3
+            )
+        })
+        .collect();
+    // the flange axes whose rotations move the weak components
+    let axes: Vec<&str> = (0..3)
+        .filter(|&a| tcp.iter().any(|w| tool[a] != w.index))
+        .map(|a| ["x", "y", "z"][a])
+        .collect();
+    let about = match axes.as_slice() {
+        [a, b] => format!("the flange {a} and {b} axes"),
+        _ => "all three flange axes".into(),
+    };
+    Some(format!(
+        "the data determines the TCP (probe tip) only weakly: {} (tolerance {:.3} mm; predicted std of each with the other weak parameters held); the calibration is published with it. The probe orientations vary too little: record poses whose tool orientations differ by tens of degrees about {about} (rotations about one axis alone leave the TCP along it undetermined), or measure the TCP and give it as `tool: {{xyz: [...]}}` with `{{match: \"tool.*\", status: fixed}}`",
+        list.join("; "),
+        run.weak.tolerance * 1e3
+    ))
+}
+
+/// The warning of a run whose data cannot determine some TCP component at all (the
+/// structural analysis found it unidentifiable, e.g. every rotation of a series about the
+/// probe axis: the TCP along it moves every point of the series alike): held at its start
+/// value, which a user must know is a guess. `None` when every TCP component is estimated
+/// or fixed by the config.
+pub fn unidentifiable_tcp_warning(run: &Run) -> Option<String> {
+    let tool = run.problem.model.tool_params;
+    let params = &run.problem.params.params;
+    let lost: Vec<(usize, &str)> = (0..3)
+        .filter_map(|a| match &run.ident.verdicts[tool[a]] {
+            Verdict::Unidentifiable(r) => Some((a, r.as_str())),
+            _ => None,
+        })
+        .collect();
+    if lost.is_empty() {
+        return None;
+    }
+    let axes: Vec<&str> = (0..3)
+        .filter(|&a| lost.iter().any(|&(b, _)| b != a))
+        .map(|a| ["x", "y", "z"][a])
+        .collect();
+    let about = match axes.as_slice() {
+        [a, b] => format!("the flange {a} and {b} axes"),
+        _ => "all three flange axes".into(),
+    };
+    let list: Vec<String> = lost
+        .iter()
+        .map(|&(a, r)| {
+            format!(
+                "`{}` ({r}) held at its start {:.3} mm",
+                params[tool[a]].name,
+                params[tool[a]].value * 1e3
+            )
+        })
+        .collect();
+    Some(format!(
+        "the data cannot determine the TCP (probe tip) along {}: {}. The tool orientations of the series rotate only about the axis along it, which moves every point of a series alike; every exported tool point is off by the error of that start. Record poses whose tool orientations differ by tens of degrees about {about}, or measure the TCP and give it as `tool: {{xyz: [...]}}`",
+        lost.iter()
+            .map(|&(a, _)| ["x", "y", "z"][a])
+            .collect::<Vec<_>>()
+            .join(" and "),
+        list.join("; ")
+    ))
 }
 
 /// `identifiability.prior_scale: auto`: the scale `k` of the tolerance prior (sigmas
@@ -566,7 +661,23 @@ pub(super) fn find_weak_with(
         .map(|a| a.params())
         .unwrap_or_default();
     let is_ext = |i: usize| ext.binary_search(&i).is_ok();
-    crate::weak::select_with_priority(&jtj, free, sigma2, lever, run.weak.tolerance, &is_ext)
+    // the TCP is needed: held only when even the data's estimate of it is poor (`weak: hold`)
+    let tool = problem.model.tool_params;
+    let is_tool = |i: usize| tool.contains(&i);
+    let needed = crate::weak::Needed {
+        is: &is_tool,
+        limit: crate::weak::NEEDED_LIMIT_FACTOR * run.weak.tolerance,
+    };
+    let needed = (run.weak.policy == crate::weak::Policy::Hold).then_some(&needed);
+    crate::weak::select_with_priority(
+        &jtj,
+        free,
+        sigma2,
+        lever,
+        run.weak.tolerance,
+        &is_ext,
+        needed,
+    )
 }
 
 /// `prior_noise`: the residual noise `s` the prior rows' weights `s / sigma` were made with;
