@@ -905,30 +905,25 @@ pub fn attach(
             load.push(Some(rows));
         }
         // a payload for a series that is not there would be a mass silently never applied
-        if let Some(map) = data[ek]
-            .block
-            .get("series_payload")
-            .and_then(|v| v.as_object())
-        {
-            if let Some(bad) = map.keys().find(|s| !labels.contains(s)) {
-                let mut shown: Vec<&str> = (labels.iter())
-                    .filter(|l| l.contains('/'))
-                    .map(String::as_str)
-                    .collect();
-                shown.truncate(20);
-                return Err(format!(
-                    "measurements[{ek}].series_payload.{}: no series `{}` in the measurements `{}` \
-                     applies to (series: {})",
-                    crate::input::shorten(bad),
-                    crate::input::shorten(bad),
-                    inst.name,
-                    if shown.is_empty() {
-                        "none: their rows carry no series labels".to_string()
-                    } else {
-                        shown.join(", ")
-                    }
-                ));
-            }
+        let payloads = (data[ek].block.get("series_payload")).and_then(|v| v.as_object());
+        if let Some(bad) = payloads.and_then(|m| m.keys().find(|s| !labels.contains(s))) {
+            let mut shown: Vec<&str> = (labels.iter())
+                .filter(|l| l.contains('/'))
+                .map(String::as_str)
+                .collect();
+            shown.truncate(20);
+            return Err(format!(
+                "measurements[{ek}].series_payload.{}: no series `{}` in the measurements `{}` \
+                 applies to (series: {})",
+                crate::input::shorten(bad),
+                crate::input::shorten(bad),
+                inst.name,
+                if shown.is_empty() {
+                    "none: their rows carry no series labels".to_string()
+                } else {
+                    shown.join(", ")
+                }
+            ));
         }
         list.push(Active {
             index: ek,
