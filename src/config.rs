@@ -284,6 +284,13 @@ impl Config {
             units,
         };
         cfg.check_robot()?;
+        if let Some(s) = &cfg.raw.solver
+            && s.max_iterations == Some(0)
+        {
+            return Err(cfg.invalid(
+                "solver.max_iterations: must be at least 1 (0 would stop at the start values: no calibration)",
+            ));
+        }
         if let Some(j) = cfg.raw.joint_limits.as_deref()
             && j != "warn"
             && j != "error"

@@ -152,9 +152,38 @@ fn shorten_words(msg: &str, max_word: usize) -> String {
     out
 }
 
+/// Refuse, before opening it, a path that is neither a regular file nor a directory: opening
+/// a FIFO for reading waits for a writer without end, a device streams without end, a socket
+/// cannot be opened. Symbolic links are followed.
+pub fn check_not_special(path: &std::path::Path) -> Result<(), std::io::Error> {
+    let ft = std::fs::metadata(path)?.file_type();
+    if ft.is_file() || ft.is_dir() {
+        return Ok(());
+    }
+    #[cfg(unix)]
+    let kind = {
+        use std::os::unix::fs::FileTypeExt;
+        if ft.is_fifo() {
+            "a FIFO (named pipe)"
+        } else if ft.is_char_device() || ft.is_block_device() {
+            "a device file"
+        } else if ft.is_socket() {
+            "a socket"
+        } else {
+            "a special file"
+        }
+    };
+    #[cfg(not(unix))]
+    let kind = "a special file";
+    Err(std::io::Error::other(format!(
+        "is {kind}, not a regular file: kincal reads its inputs from regular files only"
+    )))
+}
+
 /// Read a small text file (YAML) with a size bound; errors are plain messages.
 pub fn read_text_bounded(path: &std::path::Path, max: u64) -> Result<String, std::io::Error> {
     use std::io::Read;
+    check_not_special(path)?;
     let f = std::fs::File::open(path)?;
     let meta = f.metadata()?;
     if meta.is_dir() {
@@ -204,10 +233,11 @@ pub fn from_yaml_str<T: DeserializeOwned>(text: &str) -> Result<T, String> {
         ));
     }
     if let Err(e) = direct {
-        return Err(improve_message(&e.to_string()));
+        return Err(with_key::<T>(text, &value, improve_message(&e.to_string())));
     }
     serde_yaml::from_value::<T>(value.clone()).map_err(|e| {
         let m = improve_message(&e.to_string());
+        let m = with_key::<T>(text, &value, m);
         if m.contains("invalid type: string") {
             let at = find_numeric_string(&value, String::new())
                 .map(|p| format!("{p}: "))
@@ -219,6 +249,56 @@ pub fn from_yaml_str<T: DeserializeOwned>(text: &str) -> Result<T, String> {
             m
         }
     })
+}
+
+/// A type error's message prefixed with the key path serde was at and its line (`model: 3`:
+/// "invalid type: integer `3`, expected a string" names neither).
+fn with_key<T: DeserializeOwned>(text: &str, value: &serde_yaml::Value, m: String) -> String {
+    if !(m.contains("invalid type") || m.contains("invalid value") || m.contains("invalid length"))
+    {
+        return m;
+    }
+    match serde_path_to_error::deserialize::<_, T>(value.clone()) {
+        Err(pe) => {
+            let path = pe.path().to_string();
+            if path.is_empty() || path == "." || m.starts_with(&path) {
+                return m;
+            }
+            let line = key_line(text, &path)
+                .filter(|_| !m.contains(" at line "))
+                .map(|l| format!(" (line {l})"))
+                .unwrap_or_default();
+            format!("{}{line}: {m}", shorten(&path))
+        }
+        Ok(_) => m,
+    }
+}
+
+/// The line of the last key of `path` (`units.length` -> `length:`) when that key is written
+/// once in `text` (else unknown).
+fn key_line(text: &str, path: &str) -> Option<usize> {
+    let last = path.rsplit('.').next()?;
+    let key = last.split('[').next()?;
+    if key.is_empty() {
+        return None;
+    }
+    let is_key = |line: &str| {
+        let mut rest = line;
+        while let Some(at) = rest.find(key) {
+            let before = rest[..at].chars().next_back();
+            let after = rest[at + key.len()..].trim_start();
+            if before.is_none_or(|c| !(c.is_alphanumeric() || c == '_')) && after.starts_with(':') {
+                return true;
+            }
+            rest = &rest[at + key.len()..];
+        }
+        false
+    };
+    let hits: Vec<usize> = (text.lines().enumerate())
+        .filter(|(_, l)| is_key(l.split(" #").next().unwrap_or(l)))
+        .map(|(i, _)| i + 1)
+        .collect();
+    (hits.len() == 1).then(|| hits[0])
 }
 
 /// The key path of the first string that reads as a number.
@@ -312,13 +392,23 @@ fn find_tag(v: &serde_yaml::Value, path: String) -> Option<(String, String)> {
     }
 }
 
+/// A number for a message: exponent form when very large or small (`1e300`, not 301 digits).
+pub fn num(v: f64) -> String {
+    if v != 0.0 && v.is_finite() && !(1e-4..1e6).contains(&v.abs()) {
+        format!("{v:e}")
+    } else {
+        format!("{v}")
+    }
+}
+
 /// An error message if a length (m) is not finite or beyond [`MAX_LENGTH_M`].
 pub fn check_length(v: f64) -> Result<(), String> {
     if !v.is_finite() {
         Err(format!("{v} is not a finite number"))
     } else if v.abs() > MAX_LENGTH_M {
         Err(format!(
-            "{v} m is beyond {MAX_LENGTH_M} m (1 km): not a plausible robot dimension (wrong unit?)"
+            "{} m is beyond {MAX_LENGTH_M} m (1 km): not a plausible robot dimension (wrong unit?)",
+            num(v)
         ))
     } else {
         Ok(())
@@ -331,7 +421,8 @@ pub fn check_angle(v: f64) -> Result<(), String> {
         Err(format!("{v} is not a finite number"))
     } else if v.abs() > MAX_ANGLE_RAD {
         Err(format!(
-            "{v} rad is beyond {MAX_ANGLE_RAD} rad: not a plausible angle (wrong unit?)"
+            "{} rad is beyond {MAX_ANGLE_RAD} rad: not a plausible angle (wrong unit?)",
+            num(v)
         ))
     } else {
         Ok(())

@@ -513,6 +513,10 @@ fn cmd_calibrate(
         s.finish_and_clear();
     }
     let run = run?;
+    // An output directory that cannot be replaced (foreign entries) is refused before the
+    // solve, and so is its `.failed` sibling (where a refused run goes).
+    kincal::outset::check_reusable(&run.out_dir)?;
+    kincal::outset::check_reusable(&failed_dir(&run.out_dir))?;
     let quiet = cli.quiet || cli.json;
     if !quiet {
         for w in &run.warnings {
@@ -688,12 +692,17 @@ fn publish_run(
     let dir = if converged {
         run.out_dir.clone()
     } else {
-        let mut name = run.out_dir.file_name().unwrap_or_default().to_os_string();
-        name.push(".failed");
-        run.out_dir.with_file_name(name)
+        failed_dir(&run.out_dir)
     };
     let (rep, written) = report::publish_outputs(run, outcome, &dir).map_err(anyhow::Error::msg)?;
     Ok((rep, written, dir))
+}
+
+/// Where the outputs of a run that must not be used go: the sibling `<out>.failed`.
+fn failed_dir(out: &Path) -> PathBuf {
+    let mut name = out.file_name().unwrap_or_default().to_os_string();
+    name.push(".failed");
+    out.with_file_name(name)
 }
 
 fn cmd_cross_validate(

@@ -100,6 +100,59 @@ pub fn is_output_name(name: &str) -> bool {
     ) || (name.starts_with("residuals-") && name.ends_with(".svg"))
 }
 
+/// Refuse an output directory that cannot be replaced as a whole: one that exists and is not
+/// a directory, or holds anything kincal did not write — a file of another name, or a
+/// directory (or link) even under the name of an output (`report.json/`). Nothing is changed;
+/// `calibrate` calls it before the solve, [`publish`] again under the lock.
+pub fn check_reusable(dir: &Path) -> Result<(), PublishError> {
+    let shown = dir.display().to_string();
+    if !(dir.exists() || dir.is_symlink()) {
+        return Ok(());
+    }
+    if !dir.is_dir() {
+        return Err(PublishError::Refused {
+            dir: shown,
+            message: "exists and is not a directory".into(),
+        });
+    }
+    let entries = fs::read_dir(dir).map_err(|source| PublishError::Io {
+        dir: shown.clone(),
+        what: "cannot list it".into(),
+        source,
+    })?;
+    let mut foreign: Vec<String> = entries
+        .filter_map(|e| e.ok())
+        .filter_map(|e| {
+            let n = e.file_name().to_string_lossy().into_owned();
+            let file = e.file_type().is_ok_and(|t| t.is_file());
+            match (is_output_name(&n), file) {
+                (true, true) => None,
+                (true, false) => Some(format!("{n}/ (not a file)")),
+                (false, _) => Some(n),
+            }
+        })
+        .collect();
+    if foreign.is_empty() {
+        return Ok(());
+    }
+    foreign.sort();
+    let n = foreign.len();
+    Err(PublishError::Refused {
+        dir: shown,
+        message: format!(
+            "holds {n} entr{} kincal did not write ({}{}); the directory is replaced as a whole, so give an empty or kincal-only directory",
+            if n == 1 { "y" } else { "ies" },
+            foreign
+                .iter()
+                .take(5)
+                .cloned()
+                .collect::<Vec<_>>()
+                .join(", "),
+            if n > 5 { ", ..." } else { "" }
+        ),
+    })
+}
+
 /// The parent and the file name of an output directory (symlinks resolved).
 fn split(dir: &Path) -> Result<(PathBuf, String), PublishError> {
     let refused = |message: String| PublishError::Refused {
@@ -182,34 +235,7 @@ pub fn publish(
         }
     }
     recover(&parent, &name).map_err(io("cannot clean up after an earlier run".into()))?;
-    if target.exists() || target.is_symlink() {
-        if !target.is_dir() {
-            return Err(PublishError::Refused {
-                dir: shown,
-                message: "exists and is not a directory".into(),
-            });
-        }
-        let foreign: Vec<String> = fs::read_dir(&target)
-            .map_err(io("cannot list it".into()))?
-            .filter_map(|e| e.ok())
-            .map(|e| e.file_name().to_string_lossy().into_owned())
-            .filter(|n| !is_output_name(n))
-            .collect();
-        if !foreign.is_empty() {
-            let mut list: Vec<&str> = foreign.iter().map(String::as_str).take(5).collect();
-            list.sort();
-            return Err(PublishError::Refused {
-                dir: shown,
-                message: format!(
-                    "holds {} entr{} kincal did not write ({}{}); the directory is replaced as a whole, so give an empty or kincal-only directory",
-                    foreign.len(),
-                    if foreign.len() == 1 { "y" } else { "ies" },
-                    list.join(", "),
-                    if foreign.len() > 5 { ", ..." } else { "" }
-                ),
-            });
-        }
-    }
+    check_reusable(dir)?;
     let run_tag = new_run_id();
     let staging = parent.join(format!(".{name}.staging-{run_tag}"));
     fs::create_dir(&staging).map_err(io(format!(
@@ -373,6 +399,13 @@ mod tests {
         let e = publish(&out, &set("a"), |_| Ok(vec![])).unwrap_err();
         assert!(e.to_string().contains("notes.txt"), "{e}");
         assert_eq!(names(&out), ["notes.txt"]);
+        // a directory under an output's name is foreign too (issue 23)
+        fs::remove_file(out.join("notes.txt")).unwrap();
+        fs::create_dir(out.join("report.json")).unwrap();
+        fs::write(out.join("report.json/mine"), b"keep").unwrap();
+        let e = publish(&out, &set("a"), |_| Ok(vec![])).unwrap_err();
+        assert!(e.to_string().contains("report.json/ (not a file)"), "{e}");
+        assert_eq!(fs::read(out.join("report.json/mine")).unwrap(), b"keep");
         for bad in [Path::new("/"), Path::new("..")] {
             let e = publish(bad, &set("a"), |_| Ok(vec![])).unwrap_err();
             assert!(e.to_string().contains("directory name"), "{e}");

@@ -235,11 +235,24 @@ impl ParamSet {
                     Unit::Radian => angle_scale,
                     _ => 1.0,
                 };
+                let plausible = |key: &str, v: f64| -> Result<(), RuleError> {
+                    plausible_value(p.unit, v).map_err(|m| RuleError::Invalid {
+                        index,
+                        message: format!(
+                            "{key}: cannot be meant for `{}`: {m}",
+                            crate::input::shorten(&p.name)
+                        ),
+                    })
+                };
                 if let Some(v) = rule.value {
+                    plausible("value", v * scale)?;
                     p.value = v * scale;
                 }
                 if let Some(pr) = rule.prior {
-                    p.prior = Some((pr.mean.map_or(p.nominal, |m| m * scale), pr.sigma * scale));
+                    let mean = pr.mean.map_or(p.nominal, |m| m * scale);
+                    plausible("prior.mean", mean)?;
+                    plausible("prior.sigma", pr.sigma * scale)?;
+                    p.prior = Some((mean, pr.sigma * scale));
                 }
                 p.status = match status {
                     Some(Status::Bounded(lo, hi)) => {
@@ -254,6 +267,25 @@ impl ParamSet {
                     None => p.status,
                 };
                 if let Status::Bounded(lo, hi) = p.status {
+                    plausible("bounds", lo)?;
+                    plausible("bounds", hi)?;
+                    if status.is_some() {
+                        // a new interval must hold the start (nominal or the `value:`)
+                        let tol = 1e-12 * lo.abs().max(hi.abs()).max(p.value.abs());
+                        if !(p.value >= lo - tol && p.value <= hi + tol) {
+                            let (k, u) = display_scale(p.unit, scale);
+                            return Err(RuleError::Invalid {
+                                index,
+                                message: format!(
+                                    "bounds: [{}, {}] excludes the start value {} of `{}` (its nominal, start estimate or `value:`; config units{u}): widen the bounds, use `relative: true`, or set a `value:` inside them",
+                                    lo / k,
+                                    hi / k,
+                                    p.value / k,
+                                    crate::input::shorten(&p.name)
+                                ),
+                            });
+                        }
+                    }
                     p.value = p.value.clamp(lo, hi);
                 }
             }
@@ -278,6 +310,36 @@ impl ParamSet {
             }
         }
         Ok(())
+    }
+}
+
+/// Largest magnitude of a rule number in a unit other than lengths and angles (compliance in
+/// rad/(N m), dimensionless factors): beyond it the number cannot be meant.
+pub const MAX_OTHER: f64 = 1e6;
+
+/// An error message if `v` (SI) cannot be meant for a parameter of `unit`: not finite, a length
+/// beyond [`crate::input::MAX_LENGTH_M`], an angle beyond [`crate::input::MAX_ANGLE_RAD`], any
+/// other value beyond [`MAX_OTHER`]. Checked before any solve (`value: 1e300` once ran for
+/// minutes).
+pub fn plausible_value(unit: Unit, v: f64) -> Result<(), String> {
+    match unit {
+        Unit::Metre => crate::input::check_length(v),
+        Unit::Radian => crate::input::check_angle(v),
+        _ if !v.is_finite() => Err(format!("{v} is not a finite number")),
+        _ if v.abs() > MAX_OTHER => Err(format!(
+            "{} {} is beyond {MAX_OTHER:e}: not a plausible value",
+            crate::input::num(v),
+            unit.symbol()
+        )),
+        _ => Ok(()),
+    }
+}
+
+/// The factor from SI to the config's units of `unit` (`scale` of the rule) and a label.
+fn display_scale(unit: Unit, scale: f64) -> (f64, String) {
+    match unit {
+        Unit::Metre | Unit::Radian => (scale, String::new()),
+        u => (1.0, format!(", {}", u.symbol())),
     }
 }
 

@@ -305,3 +305,183 @@ fn data_wholly_outside_the_joint_limits_is_said_loudly_with_counts() {
         "{err}"
     );
 }
+
+/// `calibrate` of `config` on the example data: exit code and stderr; nothing may be written.
+fn refused(config: &str) -> (i32, String) {
+    let (head, rows) = example_rows();
+    let (dir, cfg) = fixture(config, &csv_of(&head, &rows));
+    let t = std::time::Instant::now();
+    let (code, _, err) = kincal(&["calibrate", "--quiet", cfg.to_str().unwrap()]);
+    assert!(
+        t.elapsed() < std::time::Duration::from_secs(5),
+        "refused at once: {:?}",
+        t.elapsed()
+    );
+    assert!(!err.contains("panicked"), "{err}");
+    assert!(!dir.path().join("out").exists(), "nothing written: {err}");
+    assert!(
+        !dir.path().join("out.failed").exists(),
+        "nothing written: {err}"
+    );
+    (code, err)
+}
+
+#[test]
+fn yaml_type_errors_name_the_key_and_line() {
+    let (code, err) = refused(&GOOD.replace("model: dh", "model: 3"));
+    assert_eq!(code, 1);
+    assert!(
+        err.contains("model (line 2): invalid type: integer `3`, expected a string"),
+        "{err}"
+    );
+    let (code, err) = refused(&format!("units: {{length: 1}}\n{GOOD}"));
+    assert_eq!(code, 1);
+    assert!(
+        err.contains("units.length (line 1): invalid type: integer `1`, expected a string"),
+        "{err}"
+    );
+}
+
+#[test]
+fn zero_max_iterations_is_refused_by_key_not_reported_as_not_converged() {
+    let (code, err) = refused(&format!("{GOOD}solver: {{max_iterations: 0}}\n"));
+    assert_eq!(code, 1);
+    assert!(
+        err.contains("solver.max_iterations: must be at least 1"),
+        "{err}"
+    );
+    assert!(!err.contains("converge"), "{err}");
+}
+
+#[test]
+fn numbers_that_cannot_be_meant_are_refused_by_key_before_any_loop() {
+    // ran past 10 s before (issue 23)
+    let rule = |r: &str| GOOD.replace("status: identify}", &format!("status: identify}}\n  - {r}"));
+    let (code, err) = refused(&rule("{match: elbow_joint.a, status: fixed, value: 1e300}"));
+    assert_eq!(code, 1);
+    assert!(
+        err.contains(
+            "parameters[1]: value: cannot be meant for `elbow_joint.a`: 1e300 m is beyond 1000 m"
+        ),
+        "{err}"
+    );
+    let (code, err) = refused(&rule("{match: elbow_joint.alpha, bounds: [-1e9, 1e9]}"));
+    assert_eq!(code, 1);
+    assert!(
+        err.contains("parameters[1]: bounds: cannot be meant for `elbow_joint.alpha`: -1e9 rad is beyond 1000 rad"),
+        "{err}"
+    );
+    let (code, err) = refused(&rule("{match: tool.z, prior: {sigma: 1e200}}"));
+    assert_eq!(code, 1);
+    assert!(
+        err.contains("parameters[1]: prior.sigma: cannot be meant for `tool.z`"),
+        "{err}"
+    );
+}
+
+#[test]
+fn bounds_that_exclude_the_start_value_are_refused_by_key() {
+    // was "the data cannot determine the TCP" (the start clamped into the bounds)
+    let cfg = GOOD.replace(
+        "status: identify}",
+        "status: identify}\n  - {match: elbow_joint.a, bounds: [1, 2]}",
+    );
+    let (code, err) = refused(&cfg);
+    assert_eq!(code, 1);
+    assert!(
+        err.contains(
+            "parameters[1]: bounds: [1, 2] excludes the start value -0.5715 of `elbow_joint.a`"
+        ),
+        "{err}"
+    );
+    assert!(!err.contains("cannot determine the TCP"), "{err}");
+}
+
+#[test]
+fn a_scale_length_with_nominal_zero_is_refused_by_key() {
+    let (code, err) = refused(&format!(
+        "{GOOD}identifiability: {{scale_length: shoulder_pan_joint.a}}\n"
+    ));
+    assert_eq!(code, 1);
+    assert!(
+        err.contains("identifiability.scale_length: `shoulder_pan_joint.a` has no component along a uniform scaling")
+            && err.contains("nominal length 0 m"),
+        "{err}"
+    );
+}
+
+#[test]
+fn an_output_dir_holding_a_directory_named_report_json_is_refused_before_the_solve() {
+    let (head, rows) = example_rows();
+    let (dir, cfg) = fixture(GOOD, &csv_of(&head, &rows));
+    let out = dir.path().join("out");
+    std::fs::create_dir_all(out.join("report.json")).unwrap();
+    std::fs::write(out.join("report.json/mine.txt"), b"keep me").unwrap();
+    let (code, stdout, err) = kincal(&["calibrate", cfg.to_str().unwrap()]);
+    assert_eq!(code, 1, "{err}");
+    assert!(
+        err.contains("holds 1 entry kincal did not write (report.json/ (not a file))"),
+        "{err}"
+    );
+    // before the solve: no identifiability table, no cost line, no `.failed` set
+    assert!(
+        !stdout.contains("identifiability:") && !stdout.contains("J:"),
+        "{stdout}"
+    );
+    assert!(!dir.path().join("out.failed").exists());
+    assert_eq!(
+        std::fs::read(out.join("report.json/mine.txt")).unwrap(),
+        b"keep me"
+    );
+}
+
+#[cfg(unix)]
+fn mkfifo(path: &Path) {
+    let ok = Command::new("mkfifo").arg(path).status().unwrap().success();
+    assert!(ok, "mkfifo {}", path.display());
+}
+
+#[cfg(unix)]
+#[test]
+fn non_regular_data_files_are_refused_at_once_naming_the_file() {
+    let (head, rows) = example_rows();
+    let (dir, _) = fixture(GOOD, &csv_of(&head, &rows));
+    let d = dir.path();
+    mkfifo(&d.join("pipe.csv"));
+    mkfifo(&d.join("pipe.mcap"));
+    mkfifo(&d.join("pipe_series.csv"));
+    let cases = [
+        ("file: pipe.csv", "pipe.csv", "a FIFO"),
+        ("file: pipe.mcap", "pipe.mcap", "a FIFO"),
+        (
+            "series: [{name: p0, file: pipe_series.csv}]",
+            "pipe_series.csv",
+            "a FIFO",
+        ),
+        ("file: /dev/zero", "/dev/zero", "a device file"),
+    ];
+    for (source, file, kind) in cases {
+        let cfg = GOOD.replace("file: probe.csv", source);
+        let path = d.join("fifo.yaml");
+        std::fs::write(&path, cfg).unwrap();
+        let t = std::time::Instant::now();
+        let (code, _, err) = kincal(&["calibrate", "--quiet", path.to_str().unwrap()]);
+        assert!(
+            t.elapsed() < std::time::Duration::from_secs(5),
+            "{source}: blocked"
+        );
+        assert_eq!(code, 1, "{source}: {err}");
+        assert!(
+            err.contains(file)
+                && err.contains(&format!("is {kind}"))
+                && err.contains("not a regular file"),
+            "{source}: {err}"
+        );
+        assert!(!d.join("out").exists());
+    }
+    // a run config that is a FIFO, too
+    mkfifo(&d.join("cfg.yaml"));
+    let (code, _, err) = kincal(&["calibrate", d.join("cfg.yaml").to_str().unwrap()]);
+    assert_eq!(code, 1, "{err}");
+    assert!(err.contains("cfg.yaml") && err.contains("a FIFO"), "{err}");
+}

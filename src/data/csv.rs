@@ -1026,6 +1026,10 @@ struct Source {
 impl Source {
     /// Open `path` and read its first window, past a UTF-8 byte order mark.
     fn open(path: &Path, name: &str, window: usize) -> Result<Source, DataError> {
+        crate::input::check_not_special(path).map_err(|source| DataError::Io {
+            file: name.to_string(),
+            source,
+        })?;
         let file = std::fs::File::open(path).map_err(|source| DataError::Io {
             file: name.to_string(),
             source,

@@ -1665,6 +1665,10 @@ pub(crate) fn visit_file<R: Copy>(
     role_of: impl FnMut(&str, &str, &str, &str) -> Result<Option<R>, McapError>,
     on_message: impl FnMut(R, u64, &[u8]) -> Result<bool, McapError>,
 ) -> Result<(), McapError> {
+    crate::input::check_not_special(path).map_err(|source| McapError::Io {
+        file: path.display().to_string(),
+        source,
+    })?;
     if is_sqlite_file(path) {
         crate::data::db3::visit_db3(path, topics, role_of, on_message)
     } else {
