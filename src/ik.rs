@@ -1,6 +1,6 @@
 //! Numerical inverse kinematics (damped least squares on the analytic q-Jacobian), with
 //! joint limits: position + orientation, or position + tool axis for arms with fewer than
-//! 6 joints. Used by the simulator.
+//! 6 joints. Used by the simulator and the planner.
 
 use crate::kinematics::Prepared;
 use nalgebra::{DMatrix, DVector, Matrix3, Rotation3, Vector3};
@@ -55,6 +55,13 @@ fn errors(prep: &Prepared, q: &[f64], t: &Target) -> (DVector<f64>, f64, f64) {
             w.norm(),
         )
     }
+}
+
+/// How far the tool at `q` is from `target` by forward kinematics: (position error in m,
+/// orientation error in rad; of the tool z axis alone when `axis_only`).
+pub fn miss(prep: &Prepared, q: &[f64], target: &Target) -> (f64, f64) {
+    let (_, p, a) = errors(prep, q, target);
+    (p, a)
 }
 
 /// Solve IK from `seed`, keeping joints within `limits`.

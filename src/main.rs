@@ -703,6 +703,7 @@ fn cmd_plan(cli: &Cli, spec: &Path, out: Option<&Path>) -> Result<()> {
             p.random.observability,
             out.display()
         );
+        print!("{}", plan::summary_text(&p));
     }
     Ok(())
 }
@@ -814,7 +815,7 @@ fn cmd_simulate(cli: &Cli, spec_path: &Path, out: &Path) -> Result<()> {
             serde_json::to_string_pretty(&serde_json::json!({
                 "out": out.display().to_string(),
                 "points": exp.series.len(),
-                "poses_per_point": spec.poses_per_point,
+                "poses_per_point": exp.series.iter().map(Vec::len).max().unwrap_or(0),
                 "rows": rows,
                 "config": out.join("config.yaml").display().to_string(),
                 "files": std::iter::once(&data_path).chain(files.iter().map(|(p, _)| p)).map(|p| p.display().to_string()).collect::<Vec<_>>(),
@@ -825,7 +826,7 @@ fn cmd_simulate(cli: &Cli, spec_path: &Path, out: &Path) -> Result<()> {
         println!(
             "simulated {} points x {} poses ({} rows) -> {}",
             exp.series.len(),
-            spec.poses_per_point,
+            exp.series.iter().map(Vec::len).max().unwrap_or(0),
             rows,
             out.display()
         );

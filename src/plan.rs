@@ -6,8 +6,11 @@
 //! 1. *Candidates*: per fixed point, tool axes sampled uniformly on the spherical cap of half
 //!    angle `approach.cone` around `approach.axis` (and a uniform roll about the tool axis for
 //!    6+ joint arms), each solved by [`crate::ik::solve`] on the nominal model from several
-//!    seeds (IK branches); solutions outside the joint limits or with a joint origin (or the
-//!    flange) below `keep_out.z_min` are dropped (the first joint's origin is fixed to the
+//!    seeds, keeping per orientation the solution nearest the point's reference pose (one IK
+//!    branch), wrapped by multiples of 2 pi into the planning range ([`joint_ranges`]: the
+//!    model's limits, else the nominal zero +- pi, or `joint_range:`) and checked by forward
+//!    kinematics ([`FK_TOLERANCE`]); solutions outside the ranges or with a joint origin (or
+//!    the flange) below `keep_out.z_min` are dropped (the first joint's origin is fixed to the
 //!    base whatever the pose and is not checked).
 //! 2. *Identifiable set*: [`crate::identify::analyse`] on the probe problem of all candidates
 //!    and the `existing:` poses (gauges and scale held exactly as in `calibrate`).
@@ -22,6 +25,9 @@
 //! 4. *Selection*: D-optimal (maximise `log det M` on unit-scaled columns): greedy add-one
 //!    (rank-3 updates, a tiny ridge until `M` is regular), then Fedorov exchange passes within
 //!    each point until no swap improves `log det M`; the existing poses are fixed members.
+//!    The chosen poses are ordered greedy nearest-neighbour per point (from home, then from the
+//!    previous point's last pose), each wrapped nearest its predecessor; the largest joint step
+//!    between consecutive poses of a point is reported.
 //! 5. *Predictions* for the planned and for as many random orientations from the same cone
 //!    (each with the existing poses): the parameters calibrate would find *weak* and hold
 //!    ([`crate::weak::select`] on its normal matrix, noise and levers, tolerance
@@ -30,6 +36,9 @@
 //!    multiplied by the arm's [`reach`] (so it depends on the poses only), and the predicted
 //!    new-pose RMS: the expected RMS tool point error on 60 random joint vectors after the best
 //!    rigid alignment (linearised: rigid motions projected out), `sqrt(trace(P J C J^T P) / 60)`.
+//!    All on exactly the poses written. The same prediction with the TCP shifted by
+//!    [`TCP_SHIFT`] along each flange axis (poses re-solved) says how much it rests on the
+//!    TCP guess.
 //!
 //! The plan linearises at the given TCP. On a joint axis (e.g. `[0, 0, 150]` on the UR10e's
 //! last axis) `wrist_2_joint.theta/.a` and `.d/.alpha` are equivalent pairs: the plan reports
@@ -131,6 +140,17 @@ pub struct PlanSpec {
     /// of run configs (plan length units; default 1 mm).
     #[serde(default)]
     pub weak_tolerance: Option<f64>,
+    /// Planning range `[lower, upper]` per joint name, or `all` for every revolute joint (plan
+    /// angle units; length units for a prismatic joint): replaces the default range of a joint
+    /// without limits ([`DEFAULT_CENTRE`] +- [`DEFAULT_HALF_RANGE`]) and narrows the model's
+    /// limits where it is inside them (see [`joint_ranges`]).
+    #[serde(default)]
+    pub joint_range: Option<std::collections::BTreeMap<String, [f64; 2]>>,
+    /// IK branches (arm configurations) per point the selection may use (default 1: every
+    /// pose of a point on the branch nearest home, small joint steps; more: better predicted
+    /// accuracy at the price of reconfiguration moves between the branches' pose groups).
+    #[serde(default)]
+    pub ik_branches: Option<usize>,
 }
 
 /// A loaded plan file.
@@ -234,12 +254,24 @@ pub struct Plan {
     pub random: Design,
     /// Units of the plan file (for reports).
     pub units: Units,
+    /// Planning range of every joint: every written joint value lies in it.
+    pub ranges: Vec<JointRange>,
+    /// The largest revolute joint step between consecutive written poses of one point.
+    pub largest_step: Option<Step>,
+    /// IK solutions refused by the forward-kinematics check ([`FK_TOLERANCE`]).
+    pub fk_refused: usize,
+    /// How the predicted new-pose RMS depends on the TCP guess.
+    pub tcp: TcpSensitivity,
 }
 
 #[derive(Debug, Clone)]
 struct Candidate {
     orient: usize,
+    /// IK branch (index of the point's reference pose it was continued from).
+    branch: usize,
     q: Vec<f64>,
+    /// The tool pose `q` reaches (checked by forward kinematics).
+    target: Target,
 }
 
 fn random_q(model: &KinematicModel, rng: &mut Rng) -> Vec<f64> {
@@ -279,10 +311,345 @@ pub fn joint_origins(model: &KinematicModel, q: &[f64]) -> Vec<Vector3<f64>> {
     out
 }
 
-fn within_limits(model: &KinematicModel, q: &[f64]) -> bool {
+/// Centre of the default planning range of a joint without limits (rad): the nominal zero,
+/// the configuration the model's joint values are measured from.
+pub const DEFAULT_CENTRE: f64 = 0.0;
+
+/// Half width of the default planning range of a revolute joint without limits (rad): one
+/// turn in all, so a planned value never asks for a multi-turn motion.
+pub const DEFAULT_HALF_RANGE: f64 = std::f64::consts::PI;
+
+/// Largest |value| a `joint_range:` bound may have: 10 turns (rad) for a revolute joint,
+/// 100 m for a prismatic one (larger numbers cannot be meant).
+const MAX_RANGE_VALUE: (f64, f64) = (20.0 * std::f64::consts::PI, 100.0);
+
+/// Where a joint's planning range comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RangeSource {
+    /// The model's `lower`/`upper`.
+    Limits,
+    /// The default [`DEFAULT_CENTRE`] +- [`DEFAULT_HALF_RANGE`]: the model gives no limits.
+    Default,
+    /// The plan's `joint_range:`.
+    Config,
+    /// The plan's `joint_range:`, narrowed to the model's limits.
+    ConfigWithinLimits,
+}
+
+impl RangeSource {
+    /// Short description for reports.
+    pub fn describe(self) -> &'static str {
+        match self {
+            RangeSource::Limits => "model limits",
+            RangeSource::Default => "default: nominal zero +- 180 deg (the model gives no limits)",
+            RangeSource::Config => "joint_range",
+            RangeSource::ConfigWithinLimits => "joint_range within the model limits",
+        }
+    }
+}
+
+/// The range every planned value of one joint lies in (rad, m for prismatic joints).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct JointRange {
+    /// Lower bound.
+    pub lower: f64,
+    /// Upper bound.
+    pub upper: f64,
+    /// Where it comes from.
+    pub source: RangeSource,
+}
+
+/// The planning range of every joint: the model's limits; where a joint has none (DH tables
+/// without `lower`/`upper`, URDF `continuous` joints), [`DEFAULT_CENTRE`] +-
+/// [`DEFAULT_HALF_RANGE`]; `given` (the plan's `joint_range:`, `units` its units) replaces
+/// the default and narrows the limits (`all` for every revolute joint, a joint's name for it;
+/// the name wins). Errors name the key: unknown joints, non-finite values, `lower >= upper`,
+/// values beyond 10 turns / 100 m, a range outside the limits, a prismatic joint without
+/// limits or range.
+pub fn joint_ranges(
+    model: &KinematicModel,
+    given: Option<&std::collections::BTreeMap<String, [f64; 2]>>,
+    units: &Units,
+) -> Result<Vec<JointRange>, String> {
+    use crate::model::JointKind;
+    let n = model.dof();
+    let mut cfg: Vec<Option<(f64, f64, String)>> = vec![None; n];
+    if let Some(map) = given {
+        if map.is_empty() {
+            return Err(
+                "joint_range: is empty: give `all: [lower, upper]` or `<joint name>: [lower, upper]`"
+                    .into(),
+            );
+        }
+        // `all` first, then the joints named (which win).
+        let mut entries: Vec<(&String, &[f64; 2])> = map.iter().collect();
+        entries.sort_by_key(|(k, _)| k.as_str() != "all");
+        for (name, &[lo, hi]) in entries {
+            let key = format!("joint_range.{name}");
+            let targets: Vec<usize> = if name == "all" {
+                (0..n)
+                    .filter(|&j| model.joint_kinds[j] == JointKind::Revolute)
+                    .collect()
+            } else {
+                match model.joint_names.iter().position(|j| j == name) {
+                    Some(j) => vec![j],
+                    None => {
+                        return Err(format!(
+                            "{key}: no joint of that name (joints: {}; or `all`)",
+                            model.joint_names.join(", ")
+                        ));
+                    }
+                }
+            };
+            let prismatic = name != "all" && model.joint_kinds[targets[0]] == JointKind::Prismatic;
+            let (scale, unit, max) = if prismatic {
+                (units.length, units.length_name, MAX_RANGE_VALUE.1)
+            } else {
+                (units.angle, units.angle_name, MAX_RANGE_VALUE.0)
+            };
+            if !(lo.is_finite() && hi.is_finite()) {
+                return Err(format!(
+                    "{key}: must be two finite numbers [lower, upper], got [{lo}, {hi}]"
+                ));
+            }
+            if lo >= hi {
+                return Err(format!(
+                    "{key}: lower {lo} {unit} must be below upper {hi} {unit}"
+                ));
+            }
+            if lo.abs() * scale > max || hi.abs() * scale > max {
+                return Err(format!(
+                    "{key}: [{lo}, {hi}] {unit} is beyond {} {unit}: not a joint range",
+                    max / scale
+                ));
+            }
+            for j in targets {
+                cfg[j] = Some((lo * scale, hi * scale, key.clone()));
+            }
+        }
+    }
+    (0..n)
+        .map(|j| {
+            let (mlo, mhi) = model.limits[j];
+            let revolute = model.joint_kinds[j] == JointKind::Revolute;
+            let name = &model.joint_names[j];
+            match (&cfg[j], mlo, mhi) {
+                (Some((lo, hi, key)), _, _) => {
+                    let lower = mlo.map_or(*lo, |m| lo.max(m));
+                    let upper = mhi.map_or(*hi, |m| hi.min(m));
+                    if lower >= upper {
+                        let (s, u) = if revolute {
+                            (units.angle, units.angle_name)
+                        } else {
+                            (units.length, units.length_name)
+                        };
+                        let f = |v: Option<f64>| v.map_or("none".to_string(), |v| format!("{}", v / s));
+                        return Err(format!(
+                            "{key}: [{}, {}] {u} does not overlap the limits of `{name}` [{}, {}] {u}",
+                            lo / s,
+                            hi / s,
+                            f(mlo),
+                            f(mhi)
+                        ));
+                    }
+                    let narrowed = mlo.is_some_and(|m| m > *lo) || mhi.is_some_and(|m| m < *hi);
+                    let source = if narrowed {
+                        RangeSource::ConfigWithinLimits
+                    } else {
+                        RangeSource::Config
+                    };
+                    Ok(JointRange {
+                        lower,
+                        upper,
+                        source,
+                    })
+                }
+                (None, Some(lower), Some(upper)) => Ok(JointRange {
+                    lower,
+                    upper,
+                    source: RangeSource::Limits,
+                }),
+                (None, _, _) if !revolute => Err(format!(
+                    "joint_range.{name}: the prismatic joint `{name}` has no limits in the model: give `joint_range: {{{name}: [lower, upper]}}` ({})",
+                    units.length_name
+                )),
+                (None, lo, hi) => {
+                    let lower = lo.unwrap_or(DEFAULT_CENTRE - DEFAULT_HALF_RANGE);
+                    let upper = hi.unwrap_or(DEFAULT_CENTRE + DEFAULT_HALF_RANGE);
+                    if lower >= upper {
+                        return Err(format!(
+                            "joint_range.{name}: `{name}` has one limit only and the default range (nominal zero +- 180 deg) is on its other side: give `joint_range: {{{name}: [lower, upper]}}`"
+                        ));
+                    }
+                    Ok(JointRange {
+                        lower,
+                        upper,
+                        source: RangeSource::Default,
+                    })
+                }
+            }
+        })
+        .collect()
+}
+
+/// The limits [`ik::solve`] keeps: a revolute joint whose range spans a full turn is left
+/// free (any solution wraps into the range, [`wrap_pose`]), the others are held in range.
+fn ik_limits(model: &KinematicModel, ranges: &[JointRange]) -> Vec<(Option<f64>, Option<f64>)> {
+    ranges
+        .iter()
+        .zip(&model.joint_kinds)
+        .map(|(r, k)| {
+            let full_turn = r.upper - r.lower >= std::f64::consts::TAU;
+            if *k == crate::model::JointKind::Revolute && full_turn {
+                (None, None)
+            } else {
+                (Some(r.lower), Some(r.upper))
+            }
+        })
+        .collect()
+}
+
+/// The home configuration: the nominal zero, clamped into each range.
+fn home(ranges: &[JointRange]) -> Vec<f64> {
+    ranges
+        .iter()
+        .map(|r| DEFAULT_CENTRE.clamp(r.lower, r.upper))
+        .collect()
+}
+
+/// `q` with every revolute joint moved by a multiple of 2 pi into its range, to the value
+/// nearest `near` (the same pose: revolute kinematics are 2 pi periodic); `None` if a joint
+/// cannot be brought into its range.
+pub fn wrap_pose(
+    model: &KinematicModel,
+    ranges: &[JointRange],
+    q: &[f64],
+    near: &[f64],
+) -> Option<Vec<f64>> {
+    use std::f64::consts::TAU;
     q.iter()
-        .zip(&model.limits)
-        .all(|(v, (lo, hi))| lo.is_none_or(|lo| *v >= lo) && hi.is_none_or(|hi| *v <= hi))
+        .zip(ranges)
+        .zip(&model.joint_kinds)
+        .zip(near)
+        .map(|(((&v, r), kind), &c)| {
+            if !v.is_finite() {
+                return None;
+            }
+            if *kind == crate::model::JointKind::Prismatic {
+                return (r.lower..=r.upper).contains(&v).then_some(v);
+            }
+            let (kmin, kmax) = (((r.lower - v) / TAU).ceil(), ((r.upper - v) / TAU).floor());
+            if kmin > kmax {
+                return None;
+            }
+            let k = ((c - v) / TAU).round().clamp(kmin, kmax);
+            Some((v + k * TAU).clamp(r.lower, r.upper))
+        })
+        .collect()
+}
+
+fn within_ranges(ranges: &[JointRange], q: &[f64]) -> bool {
+    q.iter()
+        .zip(ranges)
+        .all(|(v, r)| *v >= r.lower && *v <= r.upper)
+}
+
+/// Largest joint difference between two poses (rad, m for prismatic joints).
+fn joint_distance(a: &[f64], b: &[f64]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max)
+}
+
+/// Tolerance of the forward-kinematics check every IK solution passes before the plan uses
+/// it: (m, rad), 100x and 10x the IK's own convergence test (1e-11 m, 1e-10 rad).
+pub const FK_TOLERANCE: (f64, f64) = (1e-9, 1e-9);
+
+/// Whether the nominal tool at `q` meets `target` within [`FK_TOLERANCE`] (forward kinematics).
+pub fn fk_reaches(prep: &crate::kinematics::Prepared, q: &[f64], target: &Target) -> bool {
+    let (p, a) = ik::miss(prep, q, target);
+    p <= FK_TOLERANCE.0 && a <= FK_TOLERANCE.1
+}
+
+/// The largest step of one revolute joint between consecutive poses of one point.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Step {
+    /// Joint index.
+    pub joint: usize,
+    /// Size (rad).
+    pub size: f64,
+    /// Point (series) index.
+    pub series: usize,
+    /// Index of the first pose in the series (0-based; the second is the next one).
+    pub from: usize,
+}
+
+/// The largest revolute joint step between consecutive poses of one series (`None` without
+/// two poses in a series or without revolute joints).
+pub fn largest_step(model: &KinematicModel, series: &[Vec<Vec<f64>>]) -> Option<Step> {
+    let mut best: Option<Step> = None;
+    for (s, list) in series.iter().enumerate() {
+        for (i, w) in list.windows(2).enumerate() {
+            for (j, kind) in model.joint_kinds.iter().enumerate() {
+                if *kind != crate::model::JointKind::Revolute {
+                    continue;
+                }
+                let size = (w[1][j] - w[0][j]).abs();
+                if best.is_none_or(|b| size > b.size) {
+                    best = Some(Step {
+                        joint: j,
+                        size,
+                        series: s,
+                        from: i,
+                    });
+                }
+            }
+        }
+    }
+    best
+}
+
+/// The chosen candidates of each point in execution order: greedy nearest neighbour (largest
+/// joint difference) from `start` (the home configuration for the first point, then the
+/// previous point's last pose), each wrapped by multiples of 2 pi nearest its predecessor
+/// within the ranges. A re-wrapped pose is checked by forward kinematics (kept as chosen if it
+/// would miss).
+fn order_poses(
+    model: &KinematicModel,
+    prep: &crate::kinematics::Prepared,
+    ranges: &[JointRange],
+    chosen: &[Vec<&Candidate>],
+    start: &[f64],
+) -> Vec<Vec<Vec<f64>>> {
+    let mut prev = start.to_vec();
+    let mut out = Vec::with_capacity(chosen.len());
+    for list in chosen {
+        let mut rest: Vec<&Candidate> = list.clone();
+        let mut seq: Vec<Vec<f64>> = Vec::with_capacity(rest.len());
+        while !rest.is_empty() {
+            let rewrap = |c: &Candidate| -> Vec<f64> {
+                match wrap_pose(model, ranges, &c.q, &prev) {
+                    Some(q) if q == c.q || fk_reaches(prep, &q, &c.target) => q,
+                    _ => c.q.clone(),
+                }
+            };
+            let mut best: Option<(f64, usize, Vec<f64>)> = None;
+            for (i, c) in rest.iter().enumerate() {
+                let q = rewrap(c);
+                let d = joint_distance(&q, &prev);
+                if best.as_ref().is_none_or(|b| d < b.0) {
+                    best = Some((d, i, q));
+                }
+            }
+            let Some((_, i, q)) = best else { break };
+            rest.remove(i);
+            prev.clone_from(&q);
+            seq.push(q);
+        }
+        out.push(seq);
+    }
+    out
 }
 
 /// A rotation whose z column is `z` (unit), rolled by `roll` about it.
@@ -919,47 +1286,95 @@ pub struct CandidateSettings {
     pub unit: (f64, &'static str),
     /// How messages name each point (`points[0]`, ...).
     pub labels: Vec<String>,
+    /// Planning range of every joint ([`joint_ranges`]).
+    pub ranges: Vec<JointRange>,
+    /// IK branches per point (1: every pose of a point on one branch).
+    pub branches: usize,
 }
 
-/// Candidate poses per point: IK on `prep` over orientations sampled in the cone (several
-/// branches each), within the joint limits and above the keep-out plane. Errors name the
-/// point (`points[k]`).
+/// Half width of the window of the roll about the tool axis of a candidate (rad; the roll of a
+/// frame continuous in the tool axis): a probe tip does not care about the roll, and a window
+/// of half a turn keeps the last joint from swinging a full turn between poses.
+const ROLL_WINDOW: f64 = std::f64::consts::FRAC_PI_2;
+
+/// Largest joint difference (rad) between an IK solution and the seed it was continued from
+/// for it to count as the same IK branch (the seed's orientation is a near neighbour).
+const MAX_CONTINUATION: f64 = std::f64::consts::FRAC_PI_2;
+
+/// Most IK branches per point (`ik_branches`).
+pub const MAX_BRANCHES: usize = 8;
+
+/// IK branches per point by default.
+pub const DEFAULT_BRANCHES: usize = 4;
+
+/// Candidate poses per point: IK on `prep` over orientations sampled in the cone, within the
+/// planning ranges and above the keep-out plane. Each point has a reference pose (of the
+/// central-axis solutions from random seeds, the one within the ranges nearest the home
+/// configuration); every orientation is solved from the candidate of the nearest orientation
+/// solved so far, from the reference and from a random seed, and keeps the solution nearest
+/// the reference (the same IK branch where it reaches), wrapped by multiples of 2 pi nearest
+/// it. Every solution kept is checked by forward kinematics ([`fk_reaches`]); also returns how
+/// many were refused. Errors name the point (`points[k]`).
 fn candidates(
     model: &KinematicModel,
     prep: &crate::kinematics::Prepared,
     set: &CandidateSettings,
     rng: &mut Rng,
-) -> Result<Vec<Vec<Candidate>>, String> {
+) -> Result<(Vec<Vec<Candidate>>, usize), String> {
     let axis_only = model.dof() < 6;
+    let limits = ik_limits(model, &set.ranges);
+    let home = home(&set.ranges);
     let keep = |q: &[f64]| {
-        within_limits(model, q)
+        within_ranges(&set.ranges, q)
             && set
                 .z_min
                 .is_none_or(|z| joint_origins(model, q).iter().skip(1).all(|o| o.z > z))
     };
+    let mut refused = 0usize;
     let mut cands: Vec<Vec<Candidate>> = Vec::new();
     for (k, target_p) in set.points.iter().enumerate() {
         let target_p = *target_p;
-        // A first solution with the central axis, from random seeds.
-        let mut seeds: Vec<Vec<f64>> = Vec::new();
+        // Solutions with the central axis (roll at the window's centre), from random seeds:
+        // the reference pose.
+        let mut starts: Vec<(bool, Vec<f64>)> = Vec::new();
         for _ in 0..60 {
             let q0 = random_q(model, rng);
             let t = Target {
                 position: target_p,
-                rotation: frame_with_z(&set.axis, rng.range(0.0, std::f64::consts::TAU)),
-                axis_only: true,
+                rotation: frame_with_z(&set.axis, 0.0),
+                axis_only,
             };
-            if let Ok(q) = ik::solve(prep, &model.limits, &t, &q0) {
-                seeds.push(q);
-                if seeds.len() >= 2 {
+            if let Ok(q) = ik::solve(prep, &limits, &t, &q0)
+                && let Some(q) = wrap_pose(model, &set.ranges, &q, &home)
+            {
+                starts.push((keep(&q), q));
+                if starts.len() >= 6 * set.branches {
                     break;
                 }
             }
         }
-        if seeds.is_empty() {
+        let valid = starts.iter().any(|s| s.0);
+        let mut pool: Vec<&Vec<f64>> = starts
+            .iter()
+            .filter(|s| s.0 || !valid)
+            .map(|s| &s.1)
+            .collect();
+        pool.sort_by(|a, b| joint_distance(a, &home).total_cmp(&joint_distance(b, &home)));
+        // One reference per IK branch (distinct solutions), the nearest home first.
+        let mut references: Vec<Vec<f64>> = Vec::new();
+        for q in pool {
+            if references.len() < set.branches
+                && references
+                    .iter()
+                    .all(|r| joint_distance(r, q) > MAX_CONTINUATION)
+            {
+                references.push(q.clone());
+            }
+        }
+        if references.is_empty() {
             let pt = target_p / set.unit.0;
             return Err(format!(
-                "{}: [{:.3}, {:.3}, {:.3}] {} is not reachable by the robot with the tool axis near approach.axis (within the joint limits)",
+                "{}: [{:.3}, {:.3}, {:.3}] {} is not reachable by the robot with the tool axis near approach.axis (within the joint ranges)",
                 set.labels.get(k).map_or("a point", String::as_str),
                 pt.x,
                 pt.y,
@@ -972,30 +1387,70 @@ fn candidates(
             let d = cap_direction(&set.axis, set.cone, rng);
             let t = Target {
                 position: target_p,
-                rotation: frame_with_z(&d, rng.range(0.0, std::f64::consts::TAU)),
+                rotation: frame_with_z(&d, rng.range(-ROLL_WINDOW, ROLL_WINDOW)),
                 axis_only,
             };
-            let mut tries: Vec<Vec<f64>> = seeds.clone();
-            tries.push(random_q(model, rng));
-            let mut found: Vec<Vec<f64>> = Vec::new();
-            for s in &tries {
-                let Ok(q) = ik::solve(prep, &model.limits, &t, s) else {
-                    continue;
-                };
-                let distinct = found
-                    .iter()
-                    .all(|f| f.iter().zip(&q).any(|(x, y)| (x - y).abs() > 0.2));
-                if distinct && keep(&q) {
-                    found.push(q);
+            let turn = |c: &Candidate| {
+                if axis_only {
+                    let (a, b) = (c.target.rotation.column(2), t.rotation.column(2));
+                    a.dot(&b).clamp(-1.0, 1.0).acos()
+                } else {
+                    (((c.target.rotation.transpose() * t.rotation).trace() - 1.0) * 0.5)
+                        .clamp(-1.0, 1.0)
+                        .acos()
                 }
-            }
-            for q in found {
-                list.push(Candidate { orient: o, q });
+            };
+            let first = list.len();
+            for (b, reference) in references.iter().enumerate() {
+                // Seeds: the two nearest orientations of this branch solved so far, its reference.
+                let mut near: Vec<(f64, &Candidate)> = list[..first]
+                    .iter()
+                    .filter(|c| c.branch == b)
+                    .map(|c| (turn(c), c))
+                    .collect();
+                near.sort_by(|a, b| a.0.total_cmp(&b.0));
+                let mut tries: Vec<&[f64]> =
+                    near.iter().take(2).map(|c| c.1.q.as_slice()).collect();
+                tries.push(reference);
+                let mut best: Option<(f64, Vec<f64>)> = None;
+                for s in tries {
+                    let Ok(q) = ik::solve(prep, &limits, &t, s) else {
+                        continue;
+                    };
+                    let Some(q) = wrap_pose(model, &set.ranges, &q, s) else {
+                        continue;
+                    };
+                    // A solution far from its seed is another IK branch: not this point's.
+                    if joint_distance(&q, s) > MAX_CONTINUATION || !keep(&q) {
+                        continue;
+                    }
+                    if !fk_reaches(prep, &q, &t) {
+                        refused += 1;
+                        continue;
+                    }
+                    let dist = joint_distance(&q, reference);
+                    if best.as_ref().is_none_or(|b| dist < b.0) {
+                        best = Some((dist, q));
+                    }
+                }
+                // Kept unless another branch already found the same solution.
+                if let Some((_, q)) = best
+                    && list[first..]
+                        .iter()
+                        .all(|c| joint_distance(&c.q, &q) > MAX_CONTINUATION)
+                {
+                    list.push(Candidate {
+                        orient: o,
+                        branch: b,
+                        q,
+                        target: t,
+                    });
+                }
             }
         }
         cands.push(list);
     }
-    Ok(cands)
+    Ok((cands, refused))
 }
 
 /// Number of distinct orientations among candidates.
@@ -1086,6 +1541,102 @@ pub fn default_priors(model: &KinematicModel) -> Vec<(usize, f64)> {
         .collect()
 }
 
+/// Pointing noise a plan accepts (m, std per axis): below a nanometre or above 10 cm a value
+/// cannot be meant (and the predictions under- or overflow).
+pub const NOISE_RANGE: (f64, f64) = (1e-9, 0.1);
+
+/// Largest TCP offset component a plan accepts (m).
+const MAX_TOOL: f64 = 10.0;
+
+/// The TCP shift of the sensitivity check (m, along each flange axis, both signs).
+pub const TCP_SHIFT: f64 = 0.005;
+
+/// How the plan's prediction depends on the TCP guess it was given.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TcpSensitivity {
+    /// The shift (m).
+    pub shift: f64,
+    /// Per shift (`+x`, `-x`, ... in the flange frame): predicted new-pose RMS with the TCP
+    /// shifted (the planned poses re-solved to the same points and orientations) / the plan's.
+    pub ratios: Vec<(&'static str, f64)>,
+    /// Poses that could not be re-solved within the ranges (kept as planned).
+    pub unsolved: usize,
+}
+
+impl TcpSensitivity {
+    /// The shift that changes the prediction most (largest |log ratio|).
+    pub fn worst(&self) -> Option<(&'static str, f64)> {
+        self.ratios
+            .iter()
+            .copied()
+            .max_by(|a, b| a.1.ln().abs().total_cmp(&b.1.ln().abs()))
+    }
+}
+
+/// Re-evaluate the prediction (`design`: the new-pose RMS of parameters `p` on new poses
+/// `series`) with the TCP shifted by [`TCP_SHIFT`] along each flange axis: every planned pose
+/// re-solved on the nominal model to put the shifted TCP on its point in the same orientation
+/// (seeded at the planned joints, wrapped near them), as a user re-teaching the poses would.
+fn tcp_sensitivity(
+    model: &KinematicModel,
+    nominal: &[f64],
+    points: &[Vector3<f64>],
+    series: &[Vec<Vec<f64>>],
+    ranges: &[JointRange],
+    planned: f64,
+    design: &dyn Fn(&[f64], &[Vec<Vec<f64>>]) -> f64,
+) -> TcpSensitivity {
+    let prep = model.prepare(nominal);
+    let limits = ik_limits(model, ranges);
+    let axis_only = model.dof() < 6;
+    let mut ratios = Vec::new();
+    let mut unsolved = 0;
+    let shifts = [
+        ("+x", 0, 1.0),
+        ("-x", 0, -1.0),
+        ("+y", 1, 1.0),
+        ("-y", 1, -1.0),
+        ("+z", 2, 1.0),
+        ("-z", 2, -1.0),
+    ];
+    for (label, c, sign) in shifts {
+        {
+            let mut p = nominal.to_vec();
+            p[model.tool_params[c]] += sign * TCP_SHIFT;
+            let shifted = model.prepare(&p);
+            let moved: Vec<Vec<Vec<f64>>> = series
+                .iter()
+                .zip(points)
+                .map(|(s, pt)| {
+                    s.iter()
+                        .map(|q| {
+                            let t = Target {
+                                position: *pt,
+                                rotation: prep.pose(q).rotation,
+                                axis_only,
+                            };
+                            let solved = ik::solve(&shifted, &limits, &t, q)
+                                .ok()
+                                .and_then(|x| wrap_pose(model, ranges, &x, q))
+                                .filter(|x| fk_reaches(&shifted, x, &t));
+                            solved.unwrap_or_else(|| {
+                                unsolved += 1;
+                                q.clone()
+                            })
+                        })
+                        .collect()
+                })
+                .collect();
+            ratios.push((label, design(&p, &moved) / planned));
+        }
+    }
+    TcpSensitivity {
+        shift: TCP_SHIFT,
+        ratios,
+        unsolved,
+    }
+}
+
 /// Plan the experiment of `file` (see the module doc).
 pub fn run(file: &PlanFile) -> Result<Plan, PlanError> {
     let spec = &file.spec;
@@ -1114,9 +1665,13 @@ pub fn run(file: &PlanFile) -> Result<Plan, PlanError> {
         )));
     }
     let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
-    if !(spec.noise.is_finite() && spec.noise > 0.0) {
+    let noise = spec.noise * l;
+    if !(noise.is_finite() && (NOISE_RANGE.0..=NOISE_RANGE.1).contains(&noise)) {
         return Err(file.invalid(format!(
-            "noise: must be a positive length, got {}",
+            "noise: the pointing noise (std per axis) must be in [{}, {}] {}, got {}",
+            NOISE_RANGE.0 / l,
+            NOISE_RANGE.1 / l,
+            units.length_name,
             spec.noise
         )));
     }
@@ -1135,6 +1690,24 @@ pub fn run(file: &PlanFile) -> Result<Plan, PlanError> {
     if !finite(&spec.tool.xyz) {
         return Err(file.invalid("tool.xyz: must be finite"));
     }
+    if spec.tool.xyz.iter().any(|v| v.abs() * l > MAX_TOOL) {
+        return Err(file.invalid(format!(
+            "tool.xyz: {:?} {} is more than {} {} from the flange: not a TCP",
+            spec.tool.xyz,
+            units.length_name,
+            MAX_TOOL / l,
+            units.length_name
+        )));
+    }
+    let ranges =
+        joint_ranges(&model, spec.joint_range.as_ref(), &units).map_err(|m| file.invalid(m))?;
+    let branches = match spec.ik_branches {
+        None => DEFAULT_BRANCHES,
+        Some(b) if (1..=MAX_BRANCHES).contains(&b) => b,
+        Some(b) => {
+            return Err(file.invalid(format!("ik_branches: must be 1..={MAX_BRANCHES}, got {b}")));
+        }
+    };
     let z_min = match &spec.keep_out {
         Some(k) if !k.z_min.is_finite() => {
             return Err(file.invalid("keep_out.z_min: must be finite"));
@@ -1148,10 +1721,13 @@ pub fn run(file: &PlanFile) -> Result<Plan, PlanError> {
     }
     let tolerance = match spec.weak_tolerance {
         None => crate::weak::DEFAULT_TOLERANCE,
-        Some(t) if t.is_finite() && t > 0.0 => t * l,
+        Some(t) if (t * l).is_finite() && (NOISE_RANGE.0..=1.0).contains(&(t * l)) => t * l,
         Some(t) => {
             return Err(file.invalid(format!(
-                "weak_tolerance: must be a positive length, got {t}"
+                "weak_tolerance: must be a length in [{}, {}] {}, got {t}",
+                NOISE_RANGE.0 / l,
+                1.0 / l,
+                units.length_name
             )));
         }
     };
@@ -1205,8 +1781,11 @@ pub fn run(file: &PlanFile) -> Result<Plan, PlanError> {
         labels: (0..spec.points.len())
             .map(|k| format!("points[{k}]"))
             .collect(),
+        ranges: ranges.clone(),
+        branches,
     };
-    let cands = candidates(&model, &prep, &set, &mut rng).map_err(|m| file.invalid(m))?;
+    let (cands, fk_refused) =
+        candidates(&model, &prep, &set, &mut rng).map_err(|m| file.invalid(m))?;
     for (k, list) in cands.iter().enumerate() {
         let orients = orientation_count(list);
         if orients < per_point {
@@ -1242,12 +1821,14 @@ pub fn run(file: &PlanFile) -> Result<Plan, PlanError> {
     let (jac, fixed, _) = scaled_jacobians(&model, &nominal, &prep, &all, &free, &cands, &existing);
     // 4. Selection.
     let chosen = select(&jac, &fixed, per_point, n);
-    let series: Vec<Vec<Vec<f64>>> = chosen
+    // Execution order: nearest neighbour from home, each pose wrapped nearest the previous.
+    let chosen: Vec<Vec<&Candidate>> = chosen
         .iter()
         .zip(&cands)
-        .map(|(ch, l)| ch.iter().map(|&c| l[c].q.clone()).collect())
+        .map(|(ch, l)| ch.iter().map(|&c| &l[c]).collect())
         .collect();
-    // Random baseline: distinct random orientations, the first branch of each.
+    let series = order_poses(&model, &prep, &ranges, &chosen, &home(&ranges));
+    // Random baseline: distinct random orientations, a random IK branch of each.
     let random_series: Vec<Vec<Vec<f64>>> = cands
         .iter()
         .map(|l| {
@@ -1257,17 +1838,20 @@ pub fn run(file: &PlanFile) -> Result<Plan, PlanError> {
                 let j = (rng.next_u64() % (i as u64 + 1)) as usize;
                 orients.swap(i, j);
             }
-            orients
-                .iter()
-                .take(per_point)
-                .filter_map(|o| l.iter().find(|c| c.orient == *o).map(|c| c.q.clone()))
-                .collect()
+            let mut out = Vec::with_capacity(per_point);
+            for o in orients.iter().take(per_point) {
+                let of: Vec<&Candidate> = l.iter().filter(|c| c.orient == *o).collect();
+                let pick = (rng.next_u64() % of.len().max(1) as u64) as usize;
+                if let Some(c) = of.get(pick) {
+                    out.push(c.q.clone());
+                }
+            }
+            out
         })
         .collect();
     // 5. Predictions (existing poses plus the new ones).
     let mut new_rng = Rng::new(spec.seed.unwrap_or(1) ^ 0x5eed);
     let new_q: Vec<Vec<f64>> = (0..60).map(|_| random_q(&model, &mut new_rng)).collect();
-    let noise = spec.noise * l;
     let with_existing = |s: &[Vec<Vec<f64>>]| -> Vec<Vec<Vec<f64>>> {
         s.iter()
             .zip(&existing)
@@ -1280,8 +1864,31 @@ pub fn run(file: &PlanFile) -> Result<Plan, PlanError> {
             &model, &nominal, s, &free, noise, tolerance, &new_q, &priors,
         )
     };
+    // Predictions on exactly the poses written.
     let planned = eval(&with_existing(&series));
     let random = eval(&with_existing(&random_series));
+    let tcp = tcp_sensitivity(
+        &model,
+        &nominal,
+        &points,
+        &series,
+        &ranges,
+        planned.new_pose_rms,
+        &|p: &[f64], s: &[Vec<Vec<f64>>]| {
+            evaluate_design(
+                &model,
+                p,
+                &with_existing(s),
+                &free,
+                noise,
+                tolerance,
+                &new_q,
+                &priors,
+            )
+            .new_pose_rms
+        },
+    );
+    let largest_step = largest_step(&model, &series);
     let existing_design = existing
         .iter()
         .any(|s| !s.is_empty())
@@ -1302,6 +1909,10 @@ pub fn run(file: &PlanFile) -> Result<Plan, PlanError> {
         planned,
         random,
         units,
+        ranges,
+        largest_step,
+        fk_refused,
+        tcp,
     })
 }
 
@@ -1383,6 +1994,99 @@ fn num(v: f64) -> serde_json::Value {
     }
 }
 
+/// A joint value in display units (deg; mm for prismatic joints) with the unit name.
+fn joint_display(kind: crate::model::JointKind, v: f64) -> (f64, &'static str) {
+    match kind {
+        crate::model::JointKind::Prismatic => (v * 1e3, "mm"),
+        crate::model::JointKind::Revolute => (v.to_degrees(), "deg"),
+    }
+}
+
+/// The joint ranges grouped by source: `source: joint [lo, hi] unit, ...` lines.
+fn ranges_lines(plan: &Plan) -> Vec<String> {
+    let mut out: Vec<(RangeSource, Vec<String>)> = Vec::new();
+    for ((r, name), kind) in plan
+        .ranges
+        .iter()
+        .zip(&plan.model.joint_names)
+        .zip(&plan.model.joint_kinds)
+    {
+        let (lo, u) = joint_display(*kind, r.lower);
+        let (hi, _) = joint_display(*kind, r.upper);
+        let item = format!("{name} [{lo:.1}, {hi:.1}] {u}");
+        match out.iter_mut().find(|(s, _)| *s == r.source) {
+            Some((_, v)) => v.push(item),
+            None => out.push((r.source, vec![item])),
+        }
+    }
+    out.into_iter()
+        .map(|(s, v)| format!("{}: {}", s.describe(), v.join(", ")))
+        .collect()
+}
+
+/// The largest step as text: `3.1 deg (0.054 rad) on wrist_1_joint between poses 4 and 5 of
+/// p0 (poses.csv rows 4 and 5)`.
+fn step_text(plan: &Plan) -> String {
+    let Some(st) = plan.largest_step else {
+        return "no two consecutive poses of one point".into();
+    };
+    let row: usize = plan.series[..st.series].iter().map(Vec::len).sum::<usize>() + st.from + 1;
+    format!(
+        "{:.1} deg ({:.3} rad) on {} between poses {} and {} of p{} (poses.csv rows {} and {})",
+        st.size.to_degrees(),
+        st.size,
+        plan.model.joint_names[st.joint],
+        st.from + 1,
+        st.from + 2,
+        st.series,
+        row,
+        row + 1
+    )
+}
+
+/// The TCP sensitivity as text.
+fn tcp_text(plan: &Plan) -> String {
+    let t = &plan.tcp;
+    let (lo, hi) = t.ratios.iter().fold((f64::INFINITY, 0.0f64), |(a, b), r| {
+        (a.min(r.1), b.max(r.1))
+    });
+    let worst = t
+        .worst()
+        .map(|(s, r)| format!("; most with {s}: {r:.3}x"))
+        .unwrap_or_default();
+    format!(
+        "with the TCP {:.0} mm off along each flange axis the predicted new-pose RMS is {lo:.3}-{hi:.3}x the plan's{worst}{}",
+        t.shift * 1e3,
+        if t.unsolved > 0 {
+            format!(
+                " ({} poses could not be re-solved and were kept)",
+                t.unsolved
+            )
+        } else {
+            String::new()
+        }
+    )
+}
+
+/// What `kincal plan` prints besides its one-line summary: the joint ranges used, the largest
+/// joint step, the forward-kinematics check and the TCP sensitivity.
+pub fn summary_text(plan: &Plan) -> String {
+    let mut s = String::new();
+    for l in ranges_lines(plan) {
+        s.push_str(&format!("  joint ranges, {l}\n"));
+    }
+    s.push_str(&format!(
+        "  largest joint step between consecutive poses of one point: {}\n",
+        step_text(plan)
+    ));
+    s.push_str(&format!(
+        "  every pose checked by forward kinematics (tolerance {:e} m, {:e} rad): {} IK solutions refused\n",
+        FK_TOLERANCE.0, FK_TOLERANCE.1, plan.fk_refused
+    ));
+    s.push_str(&format!("  TCP guess: {}\n", tcp_text(plan)));
+    s
+}
+
 /// `plan.json`.
 pub fn plan_json(plan: &Plan) -> serde_json::Value {
     let params: Vec<serde_json::Value> = plan
@@ -1433,6 +2137,22 @@ pub fn plan_json(plan: &Plan) -> serde_json::Value {
         "added_poses": added,
         "joints": plan.model.joint_names,
         "weak_tolerance_mm": plan.tolerance * 1e3,
+        "joint_ranges": plan.ranges.iter().zip(&plan.model.joint_names).zip(&plan.model.joint_kinds).map(|((r, name), kind)| {
+            let (lo, unit) = joint_display(*kind, r.lower);
+            serde_json::json!({"joint": name, "lower": lo, "upper": joint_display(*kind, r.upper).0,
+                "unit": unit, "source": r.source.describe()})
+        }).collect::<Vec<_>>(),
+        "largest_step": plan.largest_step.map(|st| serde_json::json!({
+            "joint": plan.model.joint_names[st.joint], "rad": st.size, "deg": st.size.to_degrees(),
+            "series": format!("p{}", st.series), "from_pose": st.from + 1, "to_pose": st.from + 2,
+        })),
+        "fk_check": {"tolerance_m": FK_TOLERANCE.0, "tolerance_rad": FK_TOLERANCE.1, "refused": plan.fk_refused},
+        "tcp_sensitivity": {
+            "shift_mm": plan.tcp.shift * 1e3,
+            "ratios": plan.tcp.ratios.iter().map(|(k, r)| ((*k).to_string(), num(*r))).collect::<serde_json::Map<_, _>>(),
+            "worst": plan.tcp.worst().map(|(k, r)| serde_json::json!({"shift": k, "ratio": num(r)})),
+            "unsolved": plan.tcp.unsolved,
+        },
     });
     if let Some(e) = &plan.existing_design {
         out["existing"] = design(e);
@@ -1495,6 +2215,19 @@ pub fn plan_md(plan: &Plan) -> String {
         d.weak.len().to_string()
     }));
     s.push('\n');
+    s.push_str("Joint ranges (every planned joint value lies in them):\n\n");
+    for l in ranges_lines(plan) {
+        s.push_str(&format!("- {l}\n"));
+    }
+    s.push_str(&format!(
+        "\nPoses in execution order (nearest neighbour, IK branch nearest the previous pose); largest joint step between consecutive poses of one point: {}.\n\n",
+        step_text(plan)
+    ));
+    s.push_str(&format!(
+        "Every pose checked by forward kinematics (tolerance {:e} m, {:e} rad): {} IK solutions refused.\n\n",
+        FK_TOLERANCE.0, FK_TOLERANCE.1, plan.fk_refused
+    ));
+    s.push_str(&format!("TCP guess: {}.\n\n", tcp_text(plan)));
     s.push_str("| parameter | status | std planned | std random | unit |\n|---|---|---|---|---|\n");
     for (i, p) in plan.model.params.params.iter().enumerate() {
         let (st, _) = status(plan, &plan.planned, i);
@@ -1767,7 +2500,11 @@ pub fn check(
     } else {
         Vector3::z()
     };
-    let (axis, cone, z_min, seed) = match plan {
+    let branches = plan
+        .and_then(|f| f.spec.ik_branches)
+        .unwrap_or(DEFAULT_BRANCHES)
+        .clamp(1, MAX_BRANCHES);
+    let (axis, cone, z_min, seed, ranges) = match plan {
         Some(f) => {
             let s = &f.spec;
             let u = s.units.clone().unwrap_or_default();
@@ -1783,11 +2520,14 @@ pub fn check(
                     f.file.display()
                 ));
             }
+            let ranges = joint_ranges(model, s.joint_range.as_ref(), &units)
+                .map_err(|m| format!("{}: {m}", f.file.display()))?;
             (
                 a.normalize(),
                 cone,
                 s.keep_out.as_ref().map(|k| k.z_min * units.length),
                 s.seed.unwrap_or(1),
+                ranges,
             )
         }
         None => {
@@ -1800,6 +2540,8 @@ pub fn check(
                 spread.clamp(1f64.to_radians(), 90f64.to_radians()),
                 None,
                 1,
+                joint_ranges(model, None, &Units::default())
+                    .map_err(|m| format!("observability: {m}"))?,
             )
         }
     };
@@ -1814,9 +2556,11 @@ pub fn check(
             .iter()
             .map(|l| format!("observability: the fixed point of series `{l}`"))
             .collect(),
+        ranges,
+        branches,
     };
     let mut rng = Rng::new(seed);
-    let cands = candidates(model, &prep, &set, &mut rng)?;
+    let (cands, _) = candidates(model, &prep, &set, &mut rng)?;
     let all: Vec<Vec<Vec<f64>>> = cands
         .iter()
         .zip(&series)

@@ -5,6 +5,13 @@
 //! poses per point and their orientation spread, and the pointing and encoder noise. The
 //! joint vectors are found by inverse kinematics on the *true* model, so a calibration of the
 //! nominal model should recover the truth.
+//!
+//! With `poses: poses.csv` (the file `kincal plan` writes) the experiment is the plan's:
+//! per series, the fixed point is the true robot's tool point averaged over the planned joint
+//! vectors (the point the plan aims at, as the true robot sees it) and each pose is IK on the
+//! true model to that point (plus pointing noise) in the orientation the planned joints give
+//! the true flange, seeded at the planned joints (plus encoder noise): plan -> simulate ->
+//! calibrate is one loop, the recorded joints within a hair of the planned ones.
 
 use crate::config::{RobotConfig, UnitsConfig};
 use crate::ik::{self, Target};
@@ -62,10 +69,17 @@ pub struct Spec {
     /// Explicit fixed points in the base frame (instead of `points`).
     #[serde(default)]
     pub point_list: Option<Vec<[f64; 3]>>,
-    /// Poses per point.
-    pub poses_per_point: usize,
-    /// Largest tilt of the tool orientation around each point's mean orientation (angle units).
-    pub orientation_spread: f64,
+    /// Poses per point (not with `poses`).
+    #[serde(default)]
+    pub poses_per_point: Option<usize>,
+    /// Largest tilt of the tool orientation around each point's mean orientation (angle units;
+    /// not with `poses`).
+    #[serde(default)]
+    pub orientation_spread: Option<f64>,
+    /// A plan's `poses.csv` (relative to the spec; radians): the experiment at those poses
+    /// instead of `points`/`point_list`/`poses_per_point`/`orientation_spread` (module doc).
+    #[serde(default)]
+    pub poses: Option<PathBuf>,
     /// Pointing noise: standard deviation per axis of the tip position (length units).
     #[serde(default)]
     pub pointing_noise: f64,
@@ -160,6 +174,21 @@ pub fn generate(spec: &Spec, dir: &Path) -> Result<Experiment, String> {
         crate::calibrate::RobotSource::Dh(dh) => Some(dh),
         crate::calibrate::RobotSource::Urdf(_) => None,
     };
+    if let Some(p) = &spec.poses {
+        for (key, given) in [
+            ("points", spec.points.is_some()),
+            ("point_list", spec.point_list.is_some()),
+            ("poses_per_point", spec.poses_per_point.is_some()),
+            ("orientation_spread", spec.orientation_spread.is_some()),
+        ] {
+            if given {
+                return Err(format!(
+                    "{key}: not used with `poses: {}` (the plan's poses give the points and orientations)",
+                    p.display()
+                ));
+            }
+        }
+    }
     match (spec.points, &spec.point_list) {
         (Some(0), _) => {
             return Err("points: needs at least 1 fixed point (0 would write no data)".into());
@@ -177,19 +206,26 @@ pub fn generate(spec: &Spec, dir: &Path) -> Result<Experiment, String> {
         }
         _ => {}
     }
-    if spec.poses_per_point > 100_000 {
-        return Err(format!(
-            "poses_per_point: {} is more than the 100000 supported",
-            spec.poses_per_point
-        ));
-    }
-    if spec.poses_per_point < 2 {
-        return Err("poses_per_point: needs at least 2".into());
+    if spec.poses.is_none() {
+        let ppp = spec
+            .poses_per_point
+            .ok_or("poses_per_point: missing (or `poses:` a plan's poses.csv)".to_string())?;
+        if ppp > 100_000 {
+            return Err(format!(
+                "poses_per_point: {ppp} is more than the 100000 supported"
+            ));
+        }
+        if ppp < 2 {
+            return Err("poses_per_point: needs at least 2".into());
+        }
+        if spec.orientation_spread.is_none() {
+            return Err("orientation_spread: missing (or `poses:` a plan's poses.csv)".into());
+        }
     }
     for (k, v) in [
         ("pointing_noise", spec.pointing_noise),
         ("encoder_noise", spec.encoder_noise),
-        ("orientation_spread", spec.orientation_spread),
+        ("orientation_spread", spec.orientation_spread.unwrap_or(0.0)),
     ] {
         if !(v.is_finite() && v >= 0.0) {
             return Err(format!("{k}: must be a non-negative number"));
@@ -233,7 +269,10 @@ pub fn generate(spec: &Spec, dir: &Path) -> Result<Experiment, String> {
     for c in 0..3 {
         truth[model.tool_params[c]] = spec.tool[c] * l;
     }
-    let (series, points) = generate_poses(spec, &model, &truth, &mut rng)?;
+    let (series, points) = match &spec.poses {
+        Some(p) => planned_poses(spec, &model, &truth, &mut rng, &resolve(p))?,
+        None => generate_poses(spec, &model, &truth, &mut rng)?,
+    };
     Ok(Experiment {
         model,
         truth,
@@ -328,17 +367,18 @@ pub fn generate_poses(
             centres.push((p, pose.rotation, q));
         }
     }
-    let spread = spec.orientation_spread * a;
+    let spread = spec.orientation_spread.unwrap_or(0.0) * a;
+    let poses_per_point = spec.poses_per_point.unwrap_or(0);
     let one_series = |p: &Vector3<f64>,
                       r0: &nalgebra::Matrix3<f64>,
                       q0: &[f64],
                       rng: &mut Rng|
      -> Result<Vec<Vec<f64>>, String> {
-        let mut rows = Vec::with_capacity(spec.poses_per_point);
+        let mut rows = Vec::with_capacity(poses_per_point);
         let mut tries = 0;
-        while rows.len() < spec.poses_per_point {
+        while rows.len() < poses_per_point {
             tries += 1;
-            if tries > 200 * spec.poses_per_point {
+            if tries > 200 * poses_per_point {
                 return Err(format!(
                     "could not reach the point {p:?} in enough orientations; lower orientation_spread"
                 ));
@@ -370,7 +410,7 @@ pub fn generate_poses(
         }
         Ok(rows)
     };
-    let series: Vec<Vec<Vec<f64>>> = if centres.len() * spec.poses_per_point <= PARALLEL_POSES {
+    let series: Vec<Vec<Vec<f64>>> = if centres.len() * poses_per_point <= PARALLEL_POSES {
         // one random stream through every series (the experiments of the tests and examples)
         let mut series = Vec::new();
         for (p, r0, q0) in &centres {
@@ -389,6 +429,94 @@ pub fn generate_poses(
             .collect::<Result<_, _>>()?
     };
     Ok((series, centres.iter().map(|c| c.0).collect()))
+}
+
+/// The experiment at a plan's poses (`poses:`, see the module doc): per series the true fixed
+/// point and the recorded joint vectors. Errors name the file and the row.
+pub fn planned_poses(
+    spec: &Spec,
+    model: &KinematicModel,
+    truth: &[f64],
+    rng: &mut Rng,
+    path: &Path,
+) -> Result<(SeriesData, Vec<Vector3<f64>>), String> {
+    let u = spec.units.clone().unwrap_or_default();
+    let units = Units::parse(u.length.as_deref(), u.angle.as_deref())?;
+    let (l, a) = (units.length, units.angle);
+    let no_limits = vec![(None, None); model.limits.len()];
+    let opts = crate::data::csv::CsvOptions {
+        prismatic: model
+            .joint_kinds
+            .iter()
+            .map(|k| *k == crate::model::JointKind::Prismatic)
+            .collect(),
+        ..Default::default()
+    };
+    let f = path.display();
+    let data = crate::data::csv::load_csv(path, &model.joint_names, &no_limits, &opts)
+        .map_err(|e| format!("poses: {e}"))?;
+    let groups = data.table.groups();
+    if groups.is_empty() {
+        return Err(format!("poses: {f}: no poses"));
+    }
+    if groups.len() * 10_000 < data.q.len() || data.q.len() > 1_000_000 {
+        return Err(format!(
+            "poses: {f}: {} rows is more than a plan (at most 1000000 rows)",
+            data.q.len()
+        ));
+    }
+    let prep = model.prepare(truth);
+    let axis_only = model.dof() < 6;
+    let mut series = Vec::with_capacity(groups.len());
+    let mut points = Vec::with_capacity(groups.len());
+    for (name, rows) in &groups {
+        if rows.len() < 2 {
+            return Err(format!(
+                "poses: {f}: series `{name}` has {} pose; a fixed point needs at least 2",
+                rows.len()
+            ));
+        }
+        let point = rows
+            .iter()
+            .map(|&r| prep.pose(&data.q[r]).position)
+            .sum::<Vector3<f64>>()
+            / rows.len() as f64;
+        let mut out = Vec::with_capacity(rows.len());
+        for &r in rows {
+            let q0 = &data.q[r];
+            let noise =
+                Vector3::new(rng.normal(), rng.normal(), rng.normal()) * spec.pointing_noise * l;
+            let t = Target {
+                position: point + noise,
+                rotation: prep.pose(q0).rotation,
+                axis_only,
+            };
+            let at = data
+                .table
+                .origin
+                .get(r)
+                .map_or_else(|| format!("{f}: row {}", r + 1), |o| o.to_string());
+            let q = ik::solve(&prep, &model.limits, &t, q0)
+                .ok()
+                .filter(|q| {
+                    let (p, a) = ik::miss(&prep, q, &t);
+                    p <= 1e-9 && a <= 1e-9
+                })
+                .ok_or_else(|| {
+                    format!(
+                        "poses: {at} (series `{name}`): the true robot cannot put the tool on the series' point in that orientation within its joint limits"
+                    )
+                })?;
+            out.push(
+                q.iter()
+                    .map(|v| v + spec.encoder_noise * a * rng.normal())
+                    .collect(),
+            );
+        }
+        series.push(out);
+        points.push(point);
+    }
+    Ok((series, points))
 }
 
 /// CSV text of an experiment's data: `series` then the joint columns (rad)

@@ -717,3 +717,515 @@ fn check_with_a_plan_takes_its_cone_and_keep_out_plane() {
         "{err}"
     );
 }
+
+// ---- Plans a robot can execute (issue 23) ----
+
+/// Bound on the largest joint step between consecutive poses of one point (deg); before, 616.
+const STEP_BOUND_DEG: f64 = 360.0;
+
+/// Run the binary; (exit code, stdout, stderr).
+fn kincal(args: &[&str]) -> (i32, String, String) {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_kincal"))
+        .args(args)
+        .output()
+        .expect("runs");
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).into(),
+        String::from_utf8_lossy(&out.stderr).into(),
+    )
+}
+
+/// The shipped UR10e plan on another robot line (and model), in a temp dir with `files`.
+fn plan_dir(robot: &str, model: &str, files: &[(&str, String)]) -> tempfile::TempDir {
+    let dir = tempfile::tempdir().unwrap();
+    for (name, text) in files {
+        std::fs::write(dir.path().join(name), text).unwrap();
+    }
+    let text = UR10E_PLAN
+        .replace("robot: {dh: ../robots/ur10e.dh.yaml}", robot)
+        .replace("model: dh", model);
+    std::fs::write(dir.path().join("plan.yaml"), text).unwrap();
+    dir
+}
+
+/// The UR10e DH table with no `lower`/`upper` (as most tables in papers and datasheets).
+fn ur10e_dh_without_limits() -> String {
+    let t = std::fs::read_to_string(configs().join("../robots/ur10e.dh.yaml")).unwrap();
+    let out: String = t
+        .lines()
+        .map(|l| match l.find("lower:") {
+            Some(i) => format!("{}}}\n", l[..i].trim_end().trim_end_matches(',')),
+            None => format!("{l}\n"),
+        })
+        .collect();
+    assert!(!out.contains("lower"), "{out}");
+    out
+}
+
+/// The UR10e URDF with every revolute joint `continuous` (no limits).
+fn ur10e_urdf_continuous() -> String {
+    let t = std::fs::read_to_string(configs().join("../robots/ur10e.urdf")).unwrap();
+    let out = t.replace("type=\"revolute\"", "type=\"continuous\"");
+    assert_eq!(out.matches("type=\"continuous\"").count(), 6);
+    out
+}
+
+/// `kincal plan` in `dir`: the plan.json and the poses read back from poses.csv.
+fn run_plan(dir: &Path) -> (serde_json::Value, Vec<(String, Vec<f64>)>, String) {
+    let out = dir.join("out");
+    let (code, stdout, stderr) = kincal(&[
+        "plan",
+        dir.join("plan.yaml").to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{stderr}");
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("plan.json")).unwrap()).unwrap();
+    let poses = std::fs::read_to_string(out.join("poses.csv"))
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let mut it = l.split(',');
+            let s = it.next().unwrap().to_string();
+            (s, it.map(|v| v.parse::<f64>().unwrap()).collect())
+        })
+        .collect();
+    (json, poses, stdout)
+}
+
+/// Every written joint value (poses.csv and plan.json) within [lo, hi] rad per joint.
+fn assert_within(json: &serde_json::Value, poses: &[(String, Vec<f64>)], range: &[(f64, f64)]) {
+    assert_eq!(poses.len(), 36);
+    let added = json["added_poses"].as_array().unwrap();
+    assert_eq!(added.len(), poses.len());
+    for ((_, q), a) in poses.iter().zip(added) {
+        let qa: Vec<f64> = a["q"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect();
+        assert_eq!(&qa, q);
+        for (v, (lo, hi)) in q.iter().zip(range) {
+            assert!(*v >= *lo && *v <= *hi, "{v} outside [{lo}, {hi}]");
+        }
+    }
+}
+
+/// The largest step of plan.json, checked against the poses written (deg).
+fn largest_step_deg(json: &serde_json::Value, poses: &[(String, Vec<f64>)]) -> f64 {
+    let mut worst = 0.0f64;
+    for w in poses.windows(2) {
+        if w[0].0 == w[1].0 {
+            for (a, b) in w[0].1.iter().zip(&w[1].1) {
+                worst = worst.max((a - b).abs());
+            }
+        }
+    }
+    let st = &json["largest_step"];
+    assert!(
+        (st["rad"].as_f64().unwrap() - worst).abs() < 1e-12,
+        "{st} vs {worst}"
+    );
+    assert!((st["deg"].as_f64().unwrap() - worst.to_degrees()).abs() < 1e-9);
+    st["deg"].as_f64().unwrap()
+}
+
+fn ratio(json: &serde_json::Value) -> f64 {
+    json["planned"]["new_pose_rms_mm"].as_f64().unwrap()
+        / json["random"]["new_pose_rms_mm"].as_f64().unwrap()
+}
+
+#[test]
+fn plan_on_a_dh_table_without_limits_writes_every_joint_within_zero_plus_minus_pi() {
+    // Before: 37 rad on wrist 1, 21 rad on the shoulder lift (2.6 rad outside the range).
+    let dir = plan_dir(
+        "robot: {dh: nolim.dh.yaml}",
+        "model: dh",
+        &[("nolim.dh.yaml", ur10e_dh_without_limits())],
+    );
+    let (json, poses, stdout) = run_plan(dir.path());
+    let pi = std::f64::consts::PI;
+    assert_within(&json, &poses, &[(-pi, pi); 6]);
+    for r in json["joint_ranges"].as_array().unwrap() {
+        assert_eq!(r["lower"], -180.0);
+        assert_eq!(r["upper"], 180.0);
+        assert!(r["source"].as_str().unwrap().starts_with("default"), "{r}");
+    }
+    let md = std::fs::read_to_string(dir.path().join("out/plan.md")).unwrap();
+    assert!(
+        md.contains("default: nominal zero +- 180 deg (the model gives no limits): shoulder_pan_joint [-180.0, 180.0] deg"),
+        "{md}"
+    );
+    assert!(stdout.contains("joint ranges, default: nominal zero +- 180 deg"));
+    assert!(stdout.contains("largest joint step between consecutive poses of one point"));
+    let step = largest_step_deg(&json, &poses);
+    eprintln!(
+        "largest step {step:.1} deg, planned / random {:.3}",
+        ratio(&json)
+    );
+    assert!(step < STEP_BOUND_DEG, "{step}");
+    assert!(ratio(&json) < 0.9, "{}", ratio(&json));
+}
+
+#[test]
+fn plan_on_a_urdf_with_continuous_joints_writes_every_joint_within_zero_plus_minus_pi() {
+    // Before: values up to 155 rad (24 turns).
+    let dir = plan_dir(
+        "robot: {urdf: cont.urdf, tip: flange}",
+        "model: full",
+        &[("cont.urdf", ur10e_urdf_continuous())],
+    );
+    let (json, poses, _) = run_plan(dir.path());
+    let pi = std::f64::consts::PI;
+    assert_within(&json, &poses, &[(-pi, pi); 6]);
+    assert!(
+        json["joint_ranges"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|r| r["source"].as_str().unwrap().starts_with("default"))
+    );
+    let step = largest_step_deg(&json, &poses);
+    eprintln!(
+        "largest step {step:.1} deg, planned / random {:.3}",
+        ratio(&json)
+    );
+    assert!(step < STEP_BOUND_DEG, "{step}");
+    assert!(ratio(&json) < 0.9, "{}", ratio(&json));
+}
+
+#[test]
+fn plan_on_a_urdf_with_limits_honours_them() {
+    // The 7-joint iiwa14 (limits +-170 / +-120 deg ...).
+    let urdf = configs().join("../robots/iiwa14.urdf");
+    let text = format!(
+        "robot: {{urdf: {}}}\nmodel: full\nunits: {{length: mm, angle: deg}}\ntool: {{xyz: [0, 0, 150]}}\npoints: [[600, -200, 200], [600, 200, 200], [500, 0, 300]]\nposes_per_point: 12\napproach: {{axis: [0, 0, -1], cone: 45}}\nnoise: 0.08\nkeep_out: {{z_min: -50}}\nseed: 1\n",
+        urdf.display()
+    );
+    let p = plan_text(&text).unwrap();
+    let limits: Vec<(f64, f64)> = p
+        .model
+        .limits
+        .iter()
+        .map(|(lo, hi)| (lo.unwrap(), hi.unwrap()))
+        .collect();
+    assert!(limits.iter().all(|(lo, hi)| hi - lo < 6.2));
+    for q in p.series.iter().chain(&p.random_series).flatten() {
+        for (v, (lo, hi)) in q.iter().zip(&limits) {
+            assert!(v >= lo && v <= hi, "{v} outside [{lo}, {hi}]");
+        }
+    }
+    assert!(
+        p.ranges
+            .iter()
+            .all(|r| r.source == plan::RangeSource::Limits)
+    );
+    let step = p.largest_step.unwrap().size.to_degrees();
+    let r = p.planned.new_pose_rms / p.random.new_pose_rms;
+    eprintln!("iiwa14: largest step {step:.1} deg, planned / random {r:.3}");
+    assert!(step < STEP_BOUND_DEG, "{step}");
+    assert!(r < 0.9, "{r}");
+}
+
+#[test]
+fn joint_range_overrides_the_default_and_narrows_the_limits() {
+    let text = with_seed(1, 8).replace(
+        "robot: {dh: ../robots/ur10e.dh.yaml}",
+        "robot: {dh: nolim.dh.yaml}",
+    ) + "joint_range: {all: [-200, 160], wrist_3_joint: [-90, 90]}\n";
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("nolim.dh.yaml"), ur10e_dh_without_limits()).unwrap();
+    let f = PlanFile::parse(&text, &dir.path().join("plan.yaml")).unwrap();
+    let p = plan::run(&f).unwrap();
+    let (lo, hi) = ((-200f64).to_radians(), 160f64.to_radians());
+    let w3 = 90f64.to_radians();
+    for q in p.series.iter().flatten() {
+        for (j, v) in q.iter().enumerate() {
+            let (a, b) = if j == 5 { (-w3, w3) } else { (lo, hi) };
+            assert!(*v >= a && *v <= b, "joint {j}: {v}");
+        }
+    }
+    assert!(
+        p.ranges
+            .iter()
+            .all(|r| r.source == plan::RangeSource::Config)
+    );
+    assert!(plan::plan_md(&p).contains("joint_range: shoulder_pan_joint [-200.0, 160.0] deg"));
+    // With the limits of the shipped table (+-360 deg): narrowed to the intersection.
+    let text = with_seed(1, 8) + "joint_range: {all: [-400, 170]}\n";
+    let p = plan_text(&text).unwrap();
+    for r in &p.ranges {
+        assert_eq!(r.source, plan::RangeSource::ConfigWithinLimits);
+        assert!((r.lower + 2.0 * std::f64::consts::PI).abs() < 1e-12);
+        assert!((r.upper - 170f64.to_radians()).abs() < 1e-12);
+    }
+}
+
+#[test]
+fn bad_joint_ranges_are_refused_by_key() {
+    let cases = [
+        (
+            "joint_range: {wrist_9_joint: [-90, 90]}",
+            vec![
+                "joint_range.wrist_9_joint",
+                "no joint of that name",
+                "wrist_3_joint",
+            ],
+        ),
+        (
+            "joint_range: {elbow_joint: [90, -90]}",
+            vec![
+                "joint_range.elbow_joint",
+                "lower 90 deg must be below upper -90 deg",
+            ],
+        ),
+        (
+            "joint_range: {elbow_joint: [.nan, 90]}",
+            vec!["joint_range.elbow_joint", "finite"],
+        ),
+        (
+            "joint_range: {all: [-.inf, 90]}",
+            vec!["joint_range.all", "finite"],
+        ),
+        (
+            "joint_range: {all: [-1e9, 1e9]}",
+            vec!["joint_range.all", "not a joint range"],
+        ),
+        (
+            "joint_range: {elbow_joint: [400, 500]}",
+            vec![
+                "joint_range.elbow_joint",
+                "does not overlap the limits of `elbow_joint` [-360, 360] deg",
+            ],
+        ),
+        ("joint_range: {}", vec!["joint_range", "empty"]),
+    ];
+    for (line, needles) in cases {
+        let err = plan_text(&format!("{UR10E_PLAN}{line}\n")).unwrap_err();
+        assert!(err.contains("test-plan.yaml"), "{err}");
+        for n in needles {
+            assert!(err.contains(n), "`{n}` missing in: {err}");
+        }
+    }
+}
+
+#[test]
+fn plan_settings_that_cannot_be_meant_are_refused_by_key_with_exit_1() {
+    let cases = [
+        // Before: predicted `inf`, `null` in plan.json, exit 0.
+        (
+            "noise: 0.08",
+            "noise: 1e6",
+            vec!["noise:", "must be in [0.000001, 100] mm", "got 1000000"],
+        ),
+        // Before: "plan std plot: no finite values".
+        (
+            "noise: 0.08",
+            "noise: 1e-300",
+            vec!["noise:", "must be in [0.000001, 100] mm"],
+        ),
+        ("noise: 0.08", "noise: .nan", vec!["noise:", "got NaN"]),
+        ("noise: 0.08", "noise: .inf", vec!["noise:", "got inf"]),
+        (
+            "seed: 1",
+            "seed: 1\nweak_tolerance: .nan",
+            vec!["weak_tolerance:", "got NaN"],
+        ),
+        (
+            "seed: 1",
+            "seed: 1\nweak_tolerance: 1e300",
+            vec!["weak_tolerance:", "[0.000001, 1000] mm"],
+        ),
+        (
+            "xyz: [0, 0, 150]",
+            "xyz: [0, .nan, 150]",
+            vec!["tool.xyz", "finite"],
+        ),
+        (
+            "xyz: [0, 0, 150]",
+            "xyz: [0, 0, 1e12]",
+            vec!["tool.xyz", "not a TCP"],
+        ),
+        (
+            "z_min: -50",
+            "z_min: .inf",
+            vec!["keep_out.z_min", "finite"],
+        ),
+        ("cone: 45", "cone: .nan", vec!["approach.cone"]),
+        (
+            "[500, 0, 100]",
+            "[500, .nan, 100]",
+            vec!["points[2]", "finite"],
+        ),
+        (
+            "axis: [0, 0, -1]",
+            "axis: [0, .inf, -1]",
+            vec!["approach.axis", "finite"],
+        ),
+    ];
+    for (from, to, needles) in cases {
+        let dir = tempfile::tempdir().unwrap();
+        let text = UR10E_PLAN
+            .replace(
+                "../robots/ur10e.dh.yaml",
+                &configs()
+                    .join("../robots/ur10e.dh.yaml")
+                    .display()
+                    .to_string(),
+            )
+            .replace(from, to);
+        assert!(text.contains(to));
+        let spec = dir.path().join("bad-plan.yaml");
+        std::fs::write(&spec, text).unwrap();
+        let out = dir.path().join("out");
+        let (code, _, stderr) = kincal(&[
+            "plan",
+            spec.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert_eq!(code, 1, "{to}: {stderr}");
+        assert!(stderr.contains("bad-plan.yaml"), "{stderr}");
+        for n in needles {
+            assert!(stderr.contains(n), "{to}: `{n}` missing in: {stderr}");
+        }
+        assert!(!out.exists(), "{to}: wrote {}", out.display());
+    }
+}
+
+#[test]
+fn plan_then_simulate_its_poses_then_calibrate_is_one_loop() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::copy(
+        configs().join("../robots/ur10e.dh.yaml"),
+        d.join("ur10e.dh.yaml"),
+    )
+    .unwrap();
+    std::fs::write(
+        d.join("plan.yaml"),
+        UR10E_PLAN.replace("../robots/ur10e.dh.yaml", "ur10e.dh.yaml"),
+    )
+    .unwrap();
+    let p = |x: &str| d.join(x).display().to_string();
+    let (code, _, err) = kincal(&["--quiet", "plan", &p("plan.yaml"), "--out", &p("plan")]);
+    assert_eq!(code, 0, "{err}");
+    // The true robot differs from the nominal one, its TCP from the plan's guess [0, 0, 150].
+    std::fs::write(
+        d.join("sim.yaml"),
+        "robot: {dh: ur10e.dh.yaml}\nmodel: dh\nunits: {length: mm, angle: deg}\ntruth: {length: 0.5, angle: 0.05}\ntool: [2, -3, 150]\nposes: plan/poses.csv\npointing_noise: 0.08\nseed: 7\n",
+    )
+    .unwrap();
+    let (code, out, err) = kincal(&["simulate", &p("sim.yaml"), "--out", &p("sim")]);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        out.contains("simulated 3 points x 12 poses (36 rows)"),
+        "{out}"
+    );
+    // Recorded joints: the planned ones moved by what the true robot needs (measured 0.012 rad).
+    let read = |f: &str| -> Vec<(String, Vec<f64>)> {
+        std::fs::read_to_string(d.join(f))
+            .unwrap()
+            .lines()
+            .skip(1)
+            .map(|l| {
+                let mut it = l.split(',');
+                let s = it.next().unwrap().to_string();
+                (s, it.map(|v| v.parse::<f64>().unwrap()).collect())
+            })
+            .collect()
+    };
+    let (planned, recorded) = (read("plan/poses.csv"), read("sim/data/probe.csv"));
+    assert_eq!(planned.len(), recorded.len());
+    let mut moved = 0.0f64;
+    for (a, b) in planned.iter().zip(&recorded) {
+        assert_eq!(a.0, b.0);
+        for (x, y) in a.1.iter().zip(&b.1) {
+            moved = moved.max((x - y).abs());
+        }
+    }
+    eprintln!("largest joint change planned -> recorded {moved:.4} rad");
+    assert!(moved > 1e-4 && moved < 0.02, "{moved}");
+    let (code, _, err) = kincal(&["--quiet", "calibrate", &p("sim/config.yaml")]);
+    assert_eq!(code, 0, "{err}");
+    let rep: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("sim/out/report.json")).unwrap())
+            .unwrap();
+    assert_eq!(rep["status"], "converged");
+    let plan_points = [[0.7, -0.2, 0.0], [0.7, 0.2, 0.0], [0.5, 0.0, 0.1]];
+    for (s, pt) in rep["series"].as_array().unwrap().iter().zip(plan_points) {
+        let (before, after) = (
+            s["rms_before"].as_f64().unwrap(),
+            s["rms_after"].as_f64().unwrap(),
+        );
+        eprintln!(
+            "{}: {:.4} -> {:.4} mm",
+            s["series"],
+            before * 1e3,
+            after * 1e3
+        );
+        // Measured 1.68-2.22 mm -> 0.104-0.119 mm (noise 0.08 mm per axis: 0.14 mm in 3-D).
+        assert!(before > 1.2e-3 && after < 0.15e-3, "{s}");
+        let mean: Vec<f64> = s["mean_after"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect();
+        let off = (0..3)
+            .map(|c| (mean[c] - pt[c]).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        assert!(off < 2e-3, "{s}: {off}");
+    }
+}
+
+#[test]
+fn simulate_with_plan_poses_refuses_the_keys_it_does_not_use_and_bad_files() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::copy(
+        configs().join("../robots/ur10e.dh.yaml"),
+        d.join("ur10e.dh.yaml"),
+    )
+    .unwrap();
+    std::fs::write(d.join("one.csv"), "series,shoulder_pan_joint,shoulder_lift_joint,elbow_joint,wrist_1_joint,wrist_2_joint,wrist_3_joint\np0,0,-1,1,0,1,0\np1,0,-1,1,0,1,0\np1,0.1,-1,1,0,1,0\n").unwrap();
+    let base = "robot: {dh: ur10e.dh.yaml}\nunits: {length: mm, angle: deg}\ntool: [0, 0, 150]\n";
+    for (extra, needles) in [
+        (
+            "poses: one.csv\nposes_per_point: 12\n",
+            vec!["poses_per_point", "not used with `poses: one.csv`"],
+        ),
+        (
+            "poses: one.csv\npoints: 3\n",
+            vec!["points", "not used with `poses"],
+        ),
+        (
+            "poses: one.csv\n",
+            vec!["series `p0` has 1 pose", "at least 2"],
+        ),
+        ("poses: missing.csv\n", vec!["poses:", "missing.csv"]),
+        (
+            "points: 3\norientation_spread: 30\n",
+            vec!["poses_per_point: missing"],
+        ),
+    ] {
+        std::fs::write(d.join("sim.yaml"), format!("{base}{extra}")).unwrap();
+        let out = d.join("out");
+        let (code, _, err) = kincal(&[
+            "simulate",
+            d.join("sim.yaml").to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert_eq!(code, 1, "{extra}: {err}");
+        for n in needles {
+            assert!(err.contains(n), "{extra}: `{n}` missing in {err}");
+        }
+        assert!(!out.exists());
+    }
+}
