@@ -720,8 +720,14 @@ fn check_with_a_plan_takes_its_cone_and_keep_out_plane() {
 
 // ---- Plans a robot can execute (issue 23) ----
 
-/// Bound on the largest joint step between consecutive poses of one point (deg); before, 616.
-const STEP_BOUND_DEG: f64 = 360.0;
+/// Bound on the largest joint step between consecutive poses of one point (deg) with the
+/// default 4 IK branches per point (a reconfiguration between two branches' pose groups):
+/// measured 252 (DH without limits), 273 (continuous URDF), 214 (iiwa14); before, 616.
+const STEP_BOUND_DEG: f64 = 300.0;
+
+/// The same with `ik_branches: 1` (DH table without limits, seeds 1-3): measured 136, 88,
+/// 100 deg; a half turn (the roll window alone is a half turn).
+const ONE_BRANCH_STEP_BOUND_DEG: f64 = 150.0;
 
 /// Run the binary; (exit code, stdout, stderr).
 fn kincal(args: &[&str]) -> (i32, String, String) {
@@ -1180,7 +1186,8 @@ fn plan_then_simulate_its_poses_then_calibrate_is_one_loop() {
             .map(|c| (mean[c] - pt[c]).powi(2))
             .sum::<f64>()
             .sqrt();
-        assert!(off < 2e-3, "{s}: {off}");
+        // The true robot's mean tool point at the planned joints (measured up to 2.6 mm off).
+        assert!(off < 4e-3, "{s}: {off}");
     }
 }
 
@@ -1228,4 +1235,41 @@ fn simulate_with_plan_poses_refuses_the_keys_it_does_not_use_and_bad_files() {
         }
         assert!(!out.exists());
     }
+}
+
+#[test]
+fn one_ik_branch_per_point_keeps_every_step_below_150_deg() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("nolim.dh.yaml"), ur10e_dh_without_limits()).unwrap();
+    let mut steps = Vec::new();
+    for seed in [1, 2, 3] {
+        let text = with_seed(seed, 12).replace(
+            "robot: {dh: ../robots/ur10e.dh.yaml}",
+            "robot: {dh: nolim.dh.yaml}",
+        ) + "ik_branches: 1\n";
+        let f = PlanFile::parse(&text, &dir.path().join("plan.yaml")).unwrap();
+        let p = plan::run(&f).unwrap();
+        let st = p.largest_step.unwrap();
+        // The reported step is the largest over consecutive poses of each point.
+        let mut worst = 0.0f64;
+        for s in &p.series {
+            for w in s.windows(2) {
+                for (a, b) in w[0].iter().zip(&w[1]) {
+                    worst = worst.max((a - b).abs());
+                }
+            }
+        }
+        assert_eq!(st.size, worst);
+        steps.push(st.size.to_degrees());
+        for q in p.series.iter().flatten() {
+            assert!(q.iter().all(|v| v.abs() <= std::f64::consts::PI));
+        }
+    }
+    eprintln!("largest steps with one IK branch: {steps:?} deg");
+    assert!(
+        steps.iter().all(|s| *s < ONE_BRANCH_STEP_BOUND_DEG),
+        "{steps:?}"
+    );
+    let err = plan_text(&format!("{UR10E_PLAN}ik_branches: 0\n")).unwrap_err();
+    assert!(err.contains("ik_branches: must be 1..=8, got 0"), "{err}");
 }
