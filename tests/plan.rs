@@ -725,8 +725,12 @@ fn check_with_a_plan_takes_its_cone_and_keep_out_plane() {
 /// measured 252 (DH without limits), 273 (continuous URDF), 214 (iiwa14); before, 616.
 const STEP_BOUND_DEG: f64 = 300.0;
 
+/// Band of the predicted new-pose RMS with the TCP 5 mm off / the plan's: measured
+/// 0.990-1.010 on the shipped example (seed 1).
+const TCP_RATIO_BAND: (f64, f64) = (0.97, 1.03);
+
 /// The same with `ik_branches: 1` (DH table without limits, seeds 1-3): measured 136, 88,
-/// 100 deg; a half turn (the roll window alone is a half turn).
+/// 100 deg.
 const ONE_BRANCH_STEP_BOUND_DEG: f64 = 150.0;
 
 /// Run the binary; (exit code, stdout, stderr).
@@ -1272,4 +1276,92 @@ fn one_ik_branch_per_point_keeps_every_step_below_150_deg() {
     );
     let err = plan_text(&format!("{UR10E_PLAN}ik_branches: 0\n")).unwrap_err();
     assert!(err.contains("ik_branches: must be 1..=8, got 0"), "{err}");
+}
+
+#[test]
+fn predictions_are_made_on_exactly_the_poses_written_and_each_was_checked_by_fk() {
+    let p = plan_text(&with_seed(2, 12)).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("poses.csv");
+    std::fs::write(&path, plan::poses_csv(&p)).unwrap();
+    let data = kincal::data::csv::load_csv(
+        &path,
+        &p.model.joint_names,
+        &p.model.limits,
+        &Default::default(),
+    )
+    .unwrap();
+    let written: Vec<Vec<Vec<f64>>> = p
+        .series
+        .iter()
+        .scan(0, |start, s| {
+            let rows = (*start..*start + s.len())
+                .map(|r| data.q[r].to_vec())
+                .collect();
+            *start += s.len();
+            Some(rows)
+        })
+        .collect();
+    assert_eq!(written, p.series);
+    let again = plan::evaluate_design(
+        &p.model,
+        &p.nominal,
+        &written,
+        &p.free,
+        p.noise,
+        p.tolerance,
+        &[],
+        &plan::default_priors(&p.model),
+    );
+    assert_eq!(again.log_det, p.planned.log_det);
+    for &i in &p.free {
+        assert_eq!(again.std[i].to_bits(), p.planned.std[i].to_bits(), "{i}");
+    }
+    // Every written pose passes the forward-kinematics check; a pose off by 1e-6 rad does not.
+    let prep = p.model.prepare(&p.nominal);
+    let json = plan::plan_json(&p);
+    assert_eq!(json["fk_check"]["refused"], 0);
+    assert_eq!(json["fk_check"]["tolerance_m"], 1e-9);
+    for (q, pt) in p
+        .series
+        .iter()
+        .zip(&p.points)
+        .flat_map(|(s, pt)| s.iter().map(move |q| (q, pt)))
+    {
+        let t = Target {
+            position: *pt,
+            rotation: prep.pose(q).rotation,
+            axis_only: false,
+        };
+        assert!(plan::fk_reaches(&prep, q, &t));
+        let mut off = q.clone();
+        off[1] += 1e-6;
+        assert!(!plan::fk_reaches(&prep, &off, &t));
+        let (miss, _) = ik::miss(&prep, &off, &t);
+        assert!(miss > 1e-7, "{miss}");
+    }
+}
+
+#[test]
+fn the_plan_says_how_its_prediction_depends_on_the_tcp_guess() {
+    let p = plan_text(&with_seed(1, 12)).unwrap();
+    assert_eq!(p.tcp.shift, 0.005);
+    let labels: Vec<&str> = p.tcp.ratios.iter().map(|r| r.0).collect();
+    assert_eq!(labels, ["+x", "-x", "+y", "-y", "+z", "-z"]);
+    let rs: Vec<f64> = p.tcp.ratios.iter().map(|r| r.1).collect();
+    eprintln!(
+        "TCP sensitivity (5 mm): {rs:?}, unsolved {}",
+        p.tcp.unsolved
+    );
+    assert!(
+        rs.iter()
+            .all(|r| (TCP_RATIO_BAND.0..=TCP_RATIO_BAND.1).contains(r)),
+        "{rs:?}"
+    );
+    assert_eq!(p.tcp.unsolved, 0);
+    let json = plan::plan_json(&p);
+    assert_eq!(json["tcp_sensitivity"]["shift_mm"], 5.0);
+    assert!(json["tcp_sensitivity"]["worst"]["ratio"].as_f64().is_some());
+    assert!(plan::plan_md(&p).contains("TCP guess: with the TCP 5 mm off along each flange axis"));
+    assert!(plan::summary_text(&p).contains("TCP guess:"));
 }
