@@ -1,6 +1,7 @@
 # Experiment design for the seed paper's set-up: a UR10e with a 150 mm probe on 3 fixed points.
 # `kincal plan configs/plan-ur10e.yaml --out out/plan-ur10e` writes poses.csv (nominal-model
-# joint targets, loadable as a probe-point data file), plan.json/plan.md and plan-std.svg.
+# joint targets within the joint limits, loadable as a probe-point data file), plan.json/plan.md and
+# plan-std.svg. Optional: `joint_range: {all: [-180, 180]}` (deg), `ik_branches: 1..8` (default 4).
 robot: {dh: ../robots/ur10e.dh.yaml}
 model: dh
 units: {length: mm, angle: deg}
