@@ -1573,6 +1573,9 @@ impl TcpSensitivity {
     }
 }
 
+/// The predicted new-pose RMS (m) of parameters `p` on new poses `series`.
+type RmsOf<'a> = dyn Fn(&[f64], &[Vec<Vec<f64>>]) -> f64 + 'a;
+
 /// Re-evaluate the prediction (`design`: the new-pose RMS of parameters `p` on new poses
 /// `series`) with the TCP shifted by [`TCP_SHIFT`] along each flange axis: every planned pose
 /// re-solved on the nominal model to put the shifted TCP on its point in the same orientation
@@ -1584,7 +1587,7 @@ fn tcp_sensitivity(
     series: &[Vec<Vec<f64>>],
     ranges: &[JointRange],
     planned: f64,
-    design: &dyn Fn(&[f64], &[Vec<Vec<f64>>]) -> f64,
+    design: &RmsOf,
 ) -> TcpSensitivity {
     let prep = model.prepare(nominal);
     let limits = ik_limits(model, ranges);
