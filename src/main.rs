@@ -47,7 +47,8 @@ enum Command {
         #[arg(long)]
         target_std: Option<f64>,
     },
-    /// Generate a synthetic experiment with a known truth: data, true model and a ready config.
+    /// Generate a synthetic experiment with a known truth: data, true model and a ready config
+    /// (random fixed points and orientations, or a plan's poses.csv with `poses:`).
     Simulate {
         /// Simulation spec (YAML).
         spec: PathBuf,
@@ -56,7 +57,8 @@ enum Command {
         out: PathBuf,
     },
     /// Plan a fixed-point experiment: choose the probe orientations (D-optimal) and predict
-    /// the accuracy; writes poses.csv, plan.json, plan.md and plan-std.svg.
+    /// the accuracy; writes poses.csv (joint targets within the joint limits or the stated
+    /// planning range, in execution order), plan.json, plan.md and plan-std.svg.
     Plan {
         /// Plan file (YAML, see README).
         spec: PathBuf,

@@ -459,7 +459,7 @@ pub fn planned_poses(
     if groups.is_empty() {
         return Err(format!("poses: {f}: no poses"));
     }
-    if groups.len() * 10_000 < data.q.len() || data.q.len() > 1_000_000 {
+    if data.q.len() > 1_000_000 {
         return Err(format!(
             "poses: {f}: {} rows is more than a plan (at most 1000000 rows)",
             data.q.len()
