@@ -52,7 +52,8 @@ enum Command {
         #[arg(long)]
         target_std: Option<f64>,
     },
-    /// Generate a synthetic experiment with a known truth: data, true model and a ready config.
+    /// Generate a synthetic experiment with a known truth: data, true model and a ready config
+    /// (random fixed points and orientations, or a plan's poses.csv with `poses:`).
     Simulate {
         /// Simulation spec (YAML).
         spec: PathBuf,
@@ -61,7 +62,8 @@ enum Command {
         out: PathBuf,
     },
     /// Plan a fixed-point experiment: choose the probe orientations (D-optimal) and predict
-    /// the accuracy; writes poses.csv, plan.json, plan.md and plan-std.svg.
+    /// the accuracy; writes poses.csv (joint targets within the joint limits or the stated
+    /// planning range, in execution order), plan.json, plan.md and plan-std.svg.
     Plan {
         /// Plan file (YAML, see README).
         spec: PathBuf,
@@ -766,6 +768,7 @@ fn cmd_plan(cli: &Cli, spec: &Path, out: Option<&Path>) -> Result<()> {
             p.random.observability,
             out.display()
         );
+        print!("{}", plan::summary_text(&p));
     }
     Ok(())
 }
@@ -877,7 +880,7 @@ fn cmd_simulate(cli: &Cli, spec_path: &Path, out: &Path) -> Result<()> {
             serde_json::to_string_pretty(&serde_json::json!({
                 "out": out.display().to_string(),
                 "points": exp.series.len(),
-                "poses_per_point": spec.poses_per_point,
+                "poses_per_point": exp.series.iter().map(Vec::len).max().unwrap_or(0),
                 "rows": rows,
                 "config": out.join("config.yaml").display().to_string(),
                 "files": std::iter::once(&data_path).chain(files.iter().map(|(p, _)| p)).map(|p| p.display().to_string()).collect::<Vec<_>>(),
@@ -888,7 +891,7 @@ fn cmd_simulate(cli: &Cli, spec_path: &Path, out: &Path) -> Result<()> {
         println!(
             "simulated {} points x {} poses ({} rows) -> {}",
             exp.series.len(),
-            spec.poses_per_point,
+            exp.series.iter().map(Vec::len).max().unwrap_or(0),
             rows,
             out.display()
         );
