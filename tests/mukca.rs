@@ -308,3 +308,61 @@ fn the_shipped_elastostatic_example_beats_the_rigid_run_on_most_held_out_placeme
     eprintln!("better on {better}/8, geometric mean {gm:.3}");
     assert!(2 * better > held.len() && gm < 0.95, "{better}/8, {gm}");
 }
+
+/// Issue 23, item 2: every single placement of both Pandas from the default TCP start (the
+/// pivot calibration of the training placement, no `tool:` given), where a weakly determined
+/// TCP was refused before: converged, not refused, and the estimate better than the nominal
+/// URDF on every held-out placement (socket consistency). Measured 2026-12-23: 78 of 78
+/// held-out placements better, worst ratio 0.378 (panda_2 high -> back_left; ratios printed),
+/// so the guard is all of them.
+#[test]
+#[cfg_attr(
+    not(kincal_shared_data),
+    ignore = "needs ../shared/data/mukca beside the project"
+)]
+fn every_single_placement_from_the_pivot_start_is_published_and_beats_nominal_held_out() {
+    let (mut better, mut total) = (0, 0);
+    for robot in ["panda_1", "panda_2"] {
+        let all = placements(robot);
+        for train in &all {
+            let eval: Vec<&str> = all
+                .iter()
+                .map(String::as_str)
+                .filter(|p| p != train)
+                .collect();
+            let text = config(robot, &[train], &eval, "").replace("tool: {xyz: [0, 0, 0]}\n", "");
+            assert!(!text.contains("tool:"), "the default TCP start: pivot");
+            let (run, out) = run_config(&text);
+            assert!(
+                matches!(run.tool_start, calibrate::ToolStart::Pivot { .. }),
+                "{robot}/{train}"
+            );
+            assert!(
+                out.solution.status.is_converged(),
+                "{robot}/{train}: {:?}",
+                out.solution.status
+            );
+            assert!(out.refusal.is_none(), "{robot}/{train}: {:?}", out.refusal);
+            let nk = run.problem.n_kin();
+            let nominal = run.problem.model.params.nominals();
+            for set in &run.evaluate {
+                let before = evaluate_set(&run.problem.model, &nominal[..nk], set);
+                let after = evaluate_set(&run.problem.model, &out.x[..nk], set);
+                eprintln!(
+                    "{robot}/{train} -> {}: consistency {:.4} -> {:.4} mm ({:.3}), weak TCP {}",
+                    set.name,
+                    before.consistency * 1e3,
+                    after.consistency * 1e3,
+                    after.consistency / before.consistency,
+                    out.weak.iter().filter(|w| w.kept).count()
+                );
+                total += 1;
+                better += usize::from(after.consistency < before.consistency);
+            }
+        }
+    }
+    assert_eq!(
+        better, total,
+        "{better} of {total} held-out placements better"
+    );
+}
