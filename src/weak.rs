@@ -314,4 +314,72 @@ mod tests {
         let ext = select_with_priority(&jtj, &[0, 1], sigma2, &lever, tol, &|i| i == 1, None);
         assert_eq!(ext.iter().map(|w| w.index).collect::<Vec<_>>(), [0]);
     }
+
+    /// The TCP is needed: a kinematic parameter it is confounded with is held first (plain
+    /// selection would hold the TCP component, the worse of the pair); a TCP component weak on
+    /// its own is kept while its std is within the limit, held beyond it.
+    #[test]
+    fn a_needed_parameter_is_held_last_and_kept_within_its_limit() {
+        let r = 0.99;
+        let jtj = DMatrix::from_row_slice(3, 3, &[1.0, r, 0.0, r, 1.0, 0.0, 0.0, 0.0, 1.0]);
+        let lever = |i: usize| Some(if i == 1 { 1.1 } else { 1.0 });
+        let (sigma2, tol) = (1e-6, 3e-3);
+        let tool = |i: usize| i >= 1;
+        let needed = Needed {
+            is: &tool,
+            limit: NEEDED_LIMIT_FACTOR * tol,
+        };
+        let plain = select(&jtj, &[0, 1, 2], sigma2, lever, tol);
+        assert_eq!(plain.iter().map(|w| w.index).collect::<Vec<_>>(), [1]);
+        let w = select_with_priority(
+            &jtj,
+            &[0, 1, 2],
+            sigma2,
+            &lever,
+            tol,
+            &|_| false,
+            Some(&needed),
+        );
+        assert_eq!(
+            w.iter().map(|w| (w.index, w.kept)).collect::<Vec<_>>(),
+            [(0, false)]
+        );
+        // tool component 2 weak on its own: std 1e-3 / 0.1 = 10 mm
+        let mut weak2 = jtj.clone();
+        weak2[(2, 2)] = 0.01;
+        let w = select_with_priority(
+            &weak2,
+            &[0, 1, 2],
+            sigma2,
+            &lever,
+            tol,
+            &|_| false,
+            Some(&needed),
+        );
+        let last = w.last().unwrap();
+        assert_eq!(
+            (last.index, last.kept),
+            (2, false),
+            "{w:?}: beyond 9 mm, held"
+        );
+        assert!((last.std - 1e-2).abs() < 1e-9, "{last:?}");
+        let wide = Needed {
+            is: &tool,
+            limit: 2e-2,
+        };
+        let w = select_with_priority(
+            &weak2,
+            &[0, 1, 2],
+            sigma2,
+            &lever,
+            tol,
+            &|_| false,
+            Some(&wide),
+        );
+        assert_eq!(
+            w.iter().map(|w| (w.index, w.kept)).collect::<Vec<_>>(),
+            [(0, false), (2, true)],
+            "within the limit: kept"
+        );
+    }
 }
