@@ -228,6 +228,10 @@ pub fn limit_warnings(
     out
 }
 
+/// Tool points of one fixed point (with a start TCP a few cm off) lie within this distance of
+/// their mean (m); dwells reaching farther in one cluster are several fixed points.
+const ONE_POINT_REACH: f64 = 0.1;
+
 pub(super) fn load_mcap(
     cfg: &Config,
     idx: usize,
@@ -349,10 +353,33 @@ pub(super) fn load_mcap(
             .iter()
             .map(|d| prep.pose(&d.q).position.into())
             .collect();
-        cluster_series(&pts, cluster)
-            .iter()
-            .map(|s| s.to_string())
-            .collect()
+        let labels = cluster_series(&pts, cluster);
+        // Every dwell in one series although the tool points lie far apart: the threshold
+        // swallowed the fixed points (the fit would blame the TCP).
+        if labels.len() > 2 && labels.iter().all(|&l| l == 0) {
+            let n = pts.len() as f64;
+            let mean = pts.iter().fold([0.0; 3], |m, p| {
+                [m[0] + p[0] / n, m[1] + p[1] / n, m[2] + p[2] / n]
+            });
+            let reach = pts
+                .iter()
+                .map(|p| {
+                    ((p[0] - mean[0]).powi(2) + (p[1] - mean[1]).powi(2) + (p[2] - mean[2]).powi(2))
+                        .sqrt()
+                })
+                .fold(0.0, f64::max);
+            if block.contains_key("cluster_distance") && reach > ONE_POINT_REACH {
+                return Err(cfg
+                    .invalid(format!(
+                        "{}: {cluster} m puts all {} dwells into one series although their tool points (start TCP) lie up to {:.0} mm from their mean: several fixed points taken as one; use a distance below the spacing of the fixed points (default 0.05 m) or a `label_topic`",
+                        key("cluster_distance"),
+                        pts.len(),
+                        reach * 1e3
+                    ))
+                    .into());
+            }
+        }
+        labels.iter().map(|s| s.to_string()).collect()
     };
     let rows = imp.dwells.len();
     let table = Table {

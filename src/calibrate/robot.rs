@@ -26,10 +26,34 @@ pub(super) fn unit_scale(name: Option<&str>, key: &str, angle: bool) -> Result<f
 /// Load the robot of a config and build the kinematic model.
 pub fn load_robot(cfg: &Config) -> Result<(RobotSource, KinematicModel), RunError> {
     let robot = with_default_bag(cfg);
-    build_robot(&robot, cfg.raw.model.as_deref(), |p| cfg.resolve(p)).map_err(|e| match e {
-        RunError::Other(m) => cfg.invalid(m).into(),
-        other => other,
-    })
+    let (src, model) =
+        build_robot(&robot, cfg.raw.model.as_deref(), |p| cfg.resolve(p)).map_err(|e| match e {
+            RunError::Other(m) => cfg.invalid(m).into(),
+            other => other,
+        })?;
+    if zero_length(&model.nominal_chain) {
+        let file = (robot.dh.as_ref().or(robot.urdf.as_ref()))
+            .map(|p| format!(" (`{}`)", cfg.resolve(p).display()))
+            .unwrap_or_default();
+        return Err(cfg
+            .invalid(format!(
+                "robot{file}: every link length is zero (a zero-length chain: all {} joints turn about one point, the tool cannot move away from it): nothing to calibrate; check the table's lengths and units",
+                model.nominal_chain.dof()
+            ))
+            .into());
+    }
+    Ok((src, model))
+}
+
+/// A chain of revolute joints whose joint origins and tip offset have no translation
+/// (every link length zero): its tool point never leaves one sphere about the base.
+pub fn zero_length(chain: &crate::model::Chain) -> bool {
+    let tiny = |v: &nalgebra::Vector3<f64>| v.norm() < 1e-9;
+    chain
+        .joints
+        .iter()
+        .all(|j| j.kind == crate::model::JointKind::Revolute && tiny(&j.origin.translation.vector))
+        && tiny(&chain.tip.translation.vector)
 }
 
 /// Load a robot (`dh` or `urdf`, paths through `resolve`) and build the error model named

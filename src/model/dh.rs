@@ -275,6 +275,26 @@ impl DhModel {
                     ));
                 }
             }
+            if let (Some(l), Some(u)) = (r.lower, r.upper)
+                && l > u
+            {
+                // the line of the joint's entry (its name written once in the file)
+                let line = (text.lines().enumerate())
+                    .filter(|(_, l)| l.contains(r.name.as_str()))
+                    .map(|(n, _)| n + 1)
+                    .collect::<Vec<_>>();
+                let at = match line.as_slice() {
+                    [n] => format!(", line {n}"),
+                    _ => String::new(),
+                };
+                return Err(invalid(
+                    format!(
+                        "joints[{i}].lower (joint `{}`{at})",
+                        crate::input::shorten(&r.name)
+                    ),
+                    format!("lower ({l}) is greater than upper ({u})"),
+                ));
+            }
             rows.push(DhRow {
                 name: r.name.clone(),
                 kind,
