@@ -485,3 +485,138 @@ fn non_regular_data_files_are_refused_at_once_naming_the_file() {
     assert_eq!(code, 1, "{err}");
     assert!(err.contains("cfg.yaml") && err.contains("a FIFO"), "{err}");
 }
+
+#[test]
+fn a_urdf_joint_with_lower_above_upper_is_refused_naming_joint_file_and_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let urdf = std::fs::read_to_string(Path::new(ROOT).join("robots/ur10e.urdf")).unwrap();
+    // the elbow's limits swapped
+    let bad: Vec<String> = urdf
+        .lines()
+        .map(|l| {
+            l.replace(
+                "lower=\"-3.141592653589793\" upper=\"3.141592653589793\"",
+                "lower=\"1\" upper=\"-1\"",
+            )
+        })
+        .collect();
+    let line = bad.iter().position(|l| l.contains("lower=\"1\"")).unwrap() + 1;
+    std::fs::write(dir.path().join("robot.urdf"), bad.join("\n")).unwrap();
+    let cfg = dir.path().join("run.yaml");
+    std::fs::write(
+        &cfg,
+        GOOD.replace(
+            "robot: {dh: ur10e.dh.yaml}\nmodel: dh",
+            "robot: {urdf: robot.urdf}",
+        ),
+    )
+    .unwrap();
+    let (code, _, err) = kincal(&["calibrate", cfg.to_str().unwrap()]);
+    assert_eq!(code, 1, "{err}");
+    assert!(
+        err.contains("robot.urdf")
+            && err.contains("elbow_joint")
+            && err.contains("lower (1) is greater than upper (-1)"),
+        "{err}"
+    );
+    // the line of the <joint> element (its <limit> is 5 lines below)
+    assert!(
+        err.contains(&format!("joint 'elbow_joint' (line {})", line - 5)),
+        "line {line}: {err}"
+    );
+    assert!(!dir.path().join("out").exists());
+}
+
+#[test]
+fn dh_limits_with_lower_above_upper_are_refused_naming_joint_file_and_line() {
+    let (code, err, dir) = run_on_table(|l| {
+        if l.contains("wrist_1_joint") {
+            l.replace("lower: -360, upper: 360", "lower: 360, upper: -360")
+        } else {
+            l.to_string()
+        }
+    });
+    assert_eq!(code, 1, "{err}");
+    assert!(
+        err.contains(
+            "ur10e.dh.yaml: joints[3].lower (joint `wrist_1_joint`, line 11): lower (360) is greater than upper (-360)"
+        ),
+        "{err}"
+    );
+    assert!(!dir.path().join("out").exists());
+}
+
+#[test]
+fn a_zero_length_chain_is_refused() {
+    let (code, err, dir) = run_on_table(|l| {
+        let mut l = l.to_string();
+        for v in ["180.7", "-612.7", "-571.5", "174.1", "119.8", "116.5"] {
+            l = l.replace(&format!(": {v},"), ": 0,");
+        }
+        l
+    });
+    assert_eq!(code, 1, "{err}");
+    assert!(
+        err.contains(
+            "every link length is zero (a zero-length chain: all 6 joints turn about one point"
+        ),
+        "{err}"
+    );
+    assert!(!dir.path().join("out").exists());
+}
+
+#[test]
+fn skip_invalid_with_every_row_invalid_is_named_as_such() {
+    let (head, rows) = example_rows();
+    let bad: Vec<Vec<String>> = rows
+        .iter()
+        .map(|r| {
+            let mut r = r.clone();
+            r[3] = "nan".into();
+            r
+        })
+        .collect();
+    let cfg = GOOD.replace("file: probe.csv}", "file: probe.csv, skip_invalid: true}");
+    let (dir, path) = fixture(&cfg, &csv_of(&head, &bad));
+    let (code, _, err) = kincal(&["calibrate", "--quiet", path.to_str().unwrap()]);
+    assert_eq!(code, 1, "{err}");
+    assert!(
+        err.contains("all 63 data row(s) are invalid and were skipped"),
+        "{err}"
+    );
+    assert!(!err.contains("cannot determine the TCP"), "{err}");
+    assert!(!dir.path().join("out").exists());
+}
+
+#[test]
+#[cfg_attr(
+    not(kincal_shared_ros2),
+    ignore = "needs ../shared/data/ros2 beside the project"
+)]
+fn a_cluster_distance_that_merges_every_dwell_is_named_as_such() {
+    let mcap = Path::new(ROOT).join("../shared/data/ros2/ur10e-probe-session.mcap");
+    assert!(mcap.exists(), "{} is absent", mcap.display());
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::copy(
+        Path::new(ROOT).join("robots/ur10e.dh.yaml"),
+        dir.path().join("ur10e.dh.yaml"),
+    )
+    .unwrap();
+    let cfg = dir.path().join("run.yaml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "robot: {{dh: ur10e.dh.yaml}}\nmodel: dh\nunits: {{length: mm, angle: deg}}\ntool: {{xyz: [0, 0, 150], init: pivot}}\nmeasurements:\n  - {{name: session, file: {}, cluster_distance: 5}}\noutput: {{dir: out}}\n",
+            mcap.display()
+        ),
+    )
+    .unwrap();
+    let (code, _, err) = kincal(&["calibrate", "--quiet", cfg.to_str().unwrap()]);
+    assert_eq!(code, 1, "{err}");
+    assert!(
+        err.contains("measurements[0].cluster_distance: 5 m puts all 36 dwells into one series"),
+        "{err}"
+    );
+    assert!(!err.contains("cannot determine the TCP"), "{err}");
+    assert!(!dir.path().join("out").exists());
+}
