@@ -386,7 +386,11 @@ fn cmd_check(
     let run = calibrate::prepare(config, None)?;
     // A trial fit (nothing is written) gives the noise level that decides which parameters are
     // weak.
-    let trial = calibrate::solve(&run, |_| {})?;
+    let mut trial = calibrate::solve(&run, |_| {})?;
+    if let Some(p) = &trial.poor_fit {
+        // the trial fit does not fit: say so with the causes (as `calibrate` would refuse)
+        trial.warnings.push(p.message());
+    }
     let verdicts = &trial.verdicts;
     let observability = check_observability(&run, &trial, plan_file, target_std)?;
     if cli.json {
@@ -576,7 +580,7 @@ fn cmd_calibrate(
             serde_json::to_string_pretty(&serde_json::json!({
                 "initial_cost": rep.initial_cost, "final_cost": rep.final_cost, "iterations": rep.iterations,
                 "status": rep.status, "estimated": rep.estimated, "out_dir": out_dir.display().to_string(),
-                "run_id": rep.run_id,
+                "run_id": rep.run_id, "poor_fit": rep.poor_fit,
                 "files": written.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
             }))?
         );

@@ -620,3 +620,20 @@ fn a_cluster_distance_that_merges_every_dwell_is_named_as_such() {
     assert!(!err.contains("cannot determine the TCP"), "{err}");
     assert!(!dir.path().join("out").exists());
 }
+
+#[test]
+fn check_says_a_trial_fit_is_a_poor_fit_with_its_cause() {
+    let (head, mut rows) = example_rows();
+    for r in &mut rows {
+        r.swap(3, 4);
+    }
+    let (dir, cfg) = fixture(GOOD, &csv_of(&head, &rows));
+    let (code, stdout, err) = kincal(&["check", cfg.to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        stdout.contains("warning: poor fit:")
+            && stdout.contains("with `elbow_joint` and `wrist_1_joint` exchanged"),
+        "{stdout}"
+    );
+    assert!(!dir.path().join("out").exists());
+}
