@@ -376,7 +376,7 @@ pub fn diagnose(run: &Run, out: &Outcome, expected_noise: f64) -> Diagnosis {
         let dof = dof_points + dof_other as f64 - n_free;
         let chi2 = x2 + x2_other;
         let limit = POOR_FIT_FACTOR * POOR_FIT_FACTOR * chi2_upper(dof.max(1.0));
-        if dof >= 1.0 && !(chi2 <= limit) {
+        if dof >= 1.0 && (chi2.is_nan() || chi2 > limit) {
             d.poor_fit = Some(PoorFit {
                 chi2,
                 dof,
@@ -439,6 +439,9 @@ fn zero_offset_joint(problem: &crate::problem::Problem, i: usize) -> Option<&str
         .then_some(problem.model.joint_names[j].as_str())
 }
 
+/// A series' label and its distinct rows.
+type Series = (String, Vec<usize>);
+
 /// Rows per series and series per measurement the swapped-column test samples (bounded work
 /// at any data size).
 const CAUSE_ROWS: usize = 48;
@@ -495,7 +498,7 @@ pub fn likely_causes(run: &Run, out: &Outcome, noise: f64) -> Vec<String> {
         }
     }
     // Series of the probe-point measurements.
-    let probe: Vec<(usize, Vec<(String, Vec<usize>)>)> = (problem.instances.iter().enumerate())
+    let probe: Vec<(usize, Vec<Series>)> = (problem.instances.iter().enumerate())
         .filter(|(_, i)| i.type_name == "probe-point")
         .map(|(k, i)| {
             let n = i.q.len();

@@ -1097,12 +1097,6 @@ impl Source {
     }
 }
 
-/// Load a CSV file with a header: one column per joint, named by the model's joint names in any
-/// order; an optional `series` column (any label, text or number); optional numeric `x`, `y`, `z`
-/// (lengths, converted with `length_unit`; all three or none) and `payload` (kg, unchanged)
-/// columns, which land in [`Table::columns`]. Other columns are ignored and listed in a warning.
-///
-
 /// Series labels equal up to case and surrounding whitespace (`A` and `a `), as sets of the
 /// labels as written (in order of first appearance): a recording taken as several series
 /// where one was meant.
@@ -1127,6 +1121,11 @@ pub fn near_duplicate_labels(labels: &[String]) -> Vec<Vec<String>> {
     sets
 }
 
+/// Load a CSV file with a header: one column per joint, named by the model's joint names in any
+/// order; an optional `series` column (any label, text or number); optional numeric `x`, `y`, `z`
+/// (lengths, converted with `length_unit`; all three or none) and `payload` (kg, unchanged)
+/// columns, which land in [`Table::columns`]. Other columns are ignored and listed in a warning.
+///
 /// `limits` are the joints' `(lower, upper)` limits in SI, in model order (or empty for none).
 /// A value outside its limit is an error naming the file, the line, the joint, the value and the
 /// limit in the file's units (or, with `skip_invalid`, a skipped row and a warning).
