@@ -637,3 +637,51 @@ fn check_says_a_trial_fit_is_a_poor_fit_with_its_cause() {
     );
     assert!(!dir.path().join("out").exists());
 }
+
+/// The example config with the measured points' noise and two `distance` bars between p0 and
+/// p1 (`noise:` 0.01 mm), the second `extra` m longer than the true distance.
+fn two_bars(extra: f64) -> String {
+    let truth: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(Path::new(ROOT).join("configs/data/ur10e-probe.truth.json"))
+            .unwrap(),
+    )
+    .unwrap();
+    let p = |i: usize| -> Vec<f64> {
+        (0..3)
+            .map(|c| truth["points"][i][c].as_f64().unwrap())
+            .collect()
+    };
+    let (a, b) = (p(0), p(1));
+    let d = ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt();
+    GOOD.replace("file: probe.csv}", "file: probe.csv, noise: 0.0001}")
+        .replace("tool: {init: pivot}", "tool: {init: pivot}\nidentifiability: {weak: estimate}")
+        .replace(
+            "output:",
+            &format!(
+                "  - {{name: bar1, type: distance, between: [points/p0, points/p1], length: {d}, noise: 0.00001}}\n  - {{name: bar2, type: distance, between: [points/p0, points/p1], length: {}, noise: 0.00001}}\noutput:",
+                d + extra
+            ),
+        )
+}
+
+#[test]
+fn the_chi_square_takes_every_measurement_with_a_known_noise() {
+    // two bars 5 mm apart at 0.01 mm noise cannot both fit: poor fit over points and bars
+    let (head, rows) = example_rows();
+    let (dir, cfg) = fixture(&two_bars(0.005), &csv_of(&head, &rows));
+    let (code, _, err) = kincal(&["calibrate", "--quiet", cfg.to_str().unwrap()]);
+    assert_eq!(code, 3, "{err}");
+    assert!(
+        err.contains("the noise of the measurements (`points`, `bar1`, `bar2`;"),
+        "{err}"
+    );
+    assert!(!dir.path().join("out").exists());
+    // consistent bars (0.01 mm apart): a calibration
+    let (dir, cfg) = fixture(&two_bars(0.00001), &csv_of(&head, &rows));
+    let (code, _, err) = kincal(&["calibrate", "--quiet", cfg.to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        report(&dir.path().join("out"))["poor_fit"].is_null(),
+        "{err}"
+    );
+}

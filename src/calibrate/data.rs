@@ -232,6 +232,10 @@ pub fn limit_warnings(
 /// their mean (m); dwells reaching farther in one cluster are several fixed points.
 const ONE_POINT_REACH: f64 = 0.1;
 
+/// Dwells from which one series of far-apart points is taken as a merging threshold (fewer
+/// are too few to tell a series from a test of the reader).
+const MIN_MERGED_DWELLS: usize = 6;
+
 pub(super) fn load_mcap(
     cfg: &Config,
     idx: usize,
@@ -356,7 +360,7 @@ pub(super) fn load_mcap(
         let labels = cluster_series(&pts, cluster);
         // Every dwell in one series although the tool points lie far apart: the threshold
         // swallowed the fixed points (the fit would blame the TCP).
-        if labels.len() > 2 && labels.iter().all(|&l| l == 0) {
+        if labels.len() >= MIN_MERGED_DWELLS && labels.iter().all(|&l| l == 0) {
             let n = pts.len() as f64;
             let mean = pts.iter().fold([0.0; 3], |m, p| {
                 [m[0] + p[0] / n, m[1] + p[1] / n, m[2] + p[2] / n]
