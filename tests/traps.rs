@@ -485,3 +485,203 @@ fn non_regular_data_files_are_refused_at_once_naming_the_file() {
     assert_eq!(code, 1, "{err}");
     assert!(err.contains("cfg.yaml") && err.contains("a FIFO"), "{err}");
 }
+
+#[test]
+fn a_urdf_joint_with_lower_above_upper_is_refused_naming_joint_file_and_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let urdf = std::fs::read_to_string(Path::new(ROOT).join("robots/ur10e.urdf")).unwrap();
+    // the elbow's limits swapped
+    let bad: Vec<String> = urdf
+        .lines()
+        .map(|l| {
+            l.replace(
+                "lower=\"-3.141592653589793\" upper=\"3.141592653589793\"",
+                "lower=\"1\" upper=\"-1\"",
+            )
+        })
+        .collect();
+    let line = bad.iter().position(|l| l.contains("lower=\"1\"")).unwrap() + 1;
+    std::fs::write(dir.path().join("robot.urdf"), bad.join("\n")).unwrap();
+    let cfg = dir.path().join("run.yaml");
+    std::fs::write(
+        &cfg,
+        GOOD.replace(
+            "robot: {dh: ur10e.dh.yaml}\nmodel: dh",
+            "robot: {urdf: robot.urdf}",
+        ),
+    )
+    .unwrap();
+    let (code, _, err) = kincal(&["calibrate", cfg.to_str().unwrap()]);
+    assert_eq!(code, 1, "{err}");
+    assert!(
+        err.contains("robot.urdf")
+            && err.contains("elbow_joint")
+            && err.contains("lower (1) is greater than upper (-1)"),
+        "{err}"
+    );
+    // the line of the <joint> element (its <limit> is 5 lines below)
+    assert!(
+        err.contains(&format!("joint 'elbow_joint' (line {})", line - 5)),
+        "line {line}: {err}"
+    );
+    assert!(!dir.path().join("out").exists());
+}
+
+#[test]
+fn dh_limits_with_lower_above_upper_are_refused_naming_joint_file_and_line() {
+    let (code, err, dir) = run_on_table(|l| {
+        if l.contains("wrist_1_joint") {
+            l.replace("lower: -360, upper: 360", "lower: 360, upper: -360")
+        } else {
+            l.to_string()
+        }
+    });
+    assert_eq!(code, 1, "{err}");
+    assert!(
+        err.contains(
+            "ur10e.dh.yaml: joints[3].lower (joint `wrist_1_joint`, line 11): lower (360) is greater than upper (-360)"
+        ),
+        "{err}"
+    );
+    assert!(!dir.path().join("out").exists());
+}
+
+#[test]
+fn a_zero_length_chain_is_refused() {
+    let (code, err, dir) = run_on_table(|l| {
+        let mut l = l.to_string();
+        for v in ["180.7", "-612.7", "-571.5", "174.1", "119.8", "116.5"] {
+            l = l.replace(&format!(": {v},"), ": 0,");
+        }
+        l
+    });
+    assert_eq!(code, 1, "{err}");
+    assert!(
+        err.contains(
+            "every link length is zero (a zero-length chain: all 6 joints turn about one point"
+        ),
+        "{err}"
+    );
+    assert!(!dir.path().join("out").exists());
+}
+
+#[test]
+fn skip_invalid_with_every_row_invalid_is_named_as_such() {
+    let (head, rows) = example_rows();
+    let bad: Vec<Vec<String>> = rows
+        .iter()
+        .map(|r| {
+            let mut r = r.clone();
+            r[3] = "nan".into();
+            r
+        })
+        .collect();
+    let cfg = GOOD.replace("file: probe.csv}", "file: probe.csv, skip_invalid: true}");
+    let (dir, path) = fixture(&cfg, &csv_of(&head, &bad));
+    let (code, _, err) = kincal(&["calibrate", "--quiet", path.to_str().unwrap()]);
+    assert_eq!(code, 1, "{err}");
+    assert!(
+        err.contains("all 63 data row(s) are invalid and were skipped"),
+        "{err}"
+    );
+    assert!(!err.contains("cannot determine the TCP"), "{err}");
+    assert!(!dir.path().join("out").exists());
+}
+
+#[test]
+#[cfg_attr(
+    not(kincal_shared_ros2),
+    ignore = "needs ../shared/data/ros2 beside the project"
+)]
+fn a_cluster_distance_that_merges_every_dwell_is_named_as_such() {
+    let mcap = Path::new(ROOT).join("../shared/data/ros2/ur10e-probe-session.mcap");
+    assert!(mcap.exists(), "{} is absent", mcap.display());
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::copy(
+        Path::new(ROOT).join("robots/ur10e.dh.yaml"),
+        dir.path().join("ur10e.dh.yaml"),
+    )
+    .unwrap();
+    let cfg = dir.path().join("run.yaml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "robot: {{dh: ur10e.dh.yaml}}\nmodel: dh\nunits: {{length: mm, angle: deg}}\ntool: {{xyz: [0, 0, 150], init: pivot}}\nmeasurements:\n  - {{name: session, file: {}, cluster_distance: 5}}\noutput: {{dir: out}}\n",
+            mcap.display()
+        ),
+    )
+    .unwrap();
+    let (code, _, err) = kincal(&["calibrate", "--quiet", cfg.to_str().unwrap()]);
+    assert_eq!(code, 1, "{err}");
+    assert!(
+        err.contains("measurements[0].cluster_distance: 5 m puts all 36 dwells into one series"),
+        "{err}"
+    );
+    assert!(!err.contains("cannot determine the TCP"), "{err}");
+    assert!(!dir.path().join("out").exists());
+}
+
+#[test]
+fn check_says_a_trial_fit_is_a_poor_fit_with_its_cause() {
+    let (head, mut rows) = example_rows();
+    for r in &mut rows {
+        r.swap(3, 4);
+    }
+    let (dir, cfg) = fixture(GOOD, &csv_of(&head, &rows));
+    let (code, stdout, err) = kincal(&["check", cfg.to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        stdout.contains("warning: poor fit:")
+            && stdout.contains("with `elbow_joint` and `wrist_1_joint` exchanged"),
+        "{stdout}"
+    );
+    assert!(!dir.path().join("out").exists());
+}
+
+/// The example config with the measured points' noise and two `distance` bars between p0 and
+/// p1 (`noise:` 0.01 mm), the second `extra` m longer than the true distance.
+fn two_bars(extra: f64) -> String {
+    let truth: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(Path::new(ROOT).join("configs/data/ur10e-probe.truth.json"))
+            .unwrap(),
+    )
+    .unwrap();
+    let p = |i: usize| -> Vec<f64> {
+        (0..3)
+            .map(|c| truth["points"][i][c].as_f64().unwrap())
+            .collect()
+    };
+    let (a, b) = (p(0), p(1));
+    let d = ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt();
+    GOOD.replace("file: probe.csv}", "file: probe.csv, noise: 0.0001}")
+        .replace("tool: {init: pivot}", "tool: {init: pivot}\nidentifiability: {weak: estimate}")
+        .replace(
+            "output:",
+            &format!(
+                "  - {{name: bar1, type: distance, between: [points/p0, points/p1], length: {d}, noise: 0.00001}}\n  - {{name: bar2, type: distance, between: [points/p0, points/p1], length: {}, noise: 0.00001}}\noutput:",
+                d + extra
+            ),
+        )
+}
+
+#[test]
+fn the_chi_square_takes_every_measurement_with_a_known_noise() {
+    // two bars 5 mm apart at 0.01 mm noise cannot both fit: poor fit over points and bars
+    let (head, rows) = example_rows();
+    let (dir, cfg) = fixture(&two_bars(0.005), &csv_of(&head, &rows));
+    let (code, _, err) = kincal(&["calibrate", "--quiet", cfg.to_str().unwrap()]);
+    assert_eq!(code, 3, "{err}");
+    assert!(
+        err.contains("the noise of the measurements (`points`, `bar1`, `bar2`;"),
+        "{err}"
+    );
+    assert!(!dir.path().join("out").exists());
+    // consistent bars (0.01 mm apart): a calibration
+    let (dir, cfg) = fixture(&two_bars(0.00001), &csv_of(&head, &rows));
+    let (code, _, err) = kincal(&["calibrate", "--quiet", cfg.to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        report(&dir.path().join("out"))["poor_fit"].is_null(),
+        "{err}"
+    );
+}
