@@ -348,13 +348,16 @@ fn run(cli: &Cli) -> Result<()> {
     }
 }
 
-fn identifiability_table(run: &Run, verdicts: &[kincal::identify::Verdict]) -> String {
+/// The verdicts of a solved run; `free` are the parameters its final solve estimated (a weak
+/// parameter kept in the fit, e.g. a weak TCP or `weak: estimate`, is counted and marked so).
+fn identifiability_table(
+    run: &Run,
+    verdicts: &[kincal::identify::Verdict],
+    free: &[usize],
+) -> String {
     let mut s = String::new();
     let p = &run.problem.params.params;
-    let estimated = verdicts
-        .iter()
-        .filter(|v| matches!(v, kincal::identify::Verdict::Estimated))
-        .count();
+    let estimated = free.len();
     s.push_str(&format!(
         "identifiability: {} of {} parameters estimated\n",
         estimated,
@@ -374,7 +377,12 @@ fn identifiability_table(run: &Run, verdicts: &[kincal::identify::Verdict]) -> S
                 s.push_str(&format!("  unidentifiable  {:<28} {r}\n", p[i].name))
             }
             kincal::identify::Verdict::Weak(r) => {
-                s.push_str(&format!("  weak            {:<28} {r}\n", p[i].name))
+                let kept = if free.contains(&i) {
+                    " (estimated)"
+                } else {
+                    ""
+                };
+                s.push_str(&format!("  weak{kept:<12}{:<28} {r}\n", p[i].name))
             }
         }
     }
@@ -425,7 +433,7 @@ fn cmd_check(
             rows,
             run.problem.n_residuals
         );
-        print!("{}", identifiability_table(&run, verdicts));
+        print!("{}", identifiability_table(&run, verdicts, &trial.free));
         match &observability {
             Ok(r) => print!("{}", plan::check_text(r)),
             Err(m) => println!("{m}"),
@@ -551,7 +559,10 @@ fn cmd_calibrate(
         b.finish_and_clear();
     }
     if !quiet {
-        print!("{}", identifiability_table(&run, &outcome.verdicts));
+        print!(
+            "{}",
+            identifiability_table(&run, &outcome.verdicts, &outcome.free)
+        );
     }
     for w in &outcome.warnings {
         eprintln!("warning: {w}");

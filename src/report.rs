@@ -623,11 +623,7 @@ pub fn build_with(run: &Run, out: &Outcome, points: PointSummary) -> Report {
         iterations: out.solution.iterations,
         status: out.solution.status.as_str().into(),
         tool_start,
-        estimated: out
-            .verdicts
-            .iter()
-            .filter(|v| **v == crate::identify::Verdict::Estimated)
-            .count(),
+        estimated: out.free.len(),
         weak: out.weak.len(),
         noise: out.noise.clone(),
         prior_scale: out.prior_scale,
