@@ -415,6 +415,7 @@ pub fn diagnose(run: &Run, out: &Outcome, expected_noise: f64) -> Diagnosis {
     let strong: Vec<String> = out
         .correlations
         .iter()
+        .take(10)
         .filter(|c| c.2.abs() > 0.99)
         .map(|&(a, b, r)| format!("`{}`/`{}` {r:+.4}", params[a].name, params[b].name))
         .collect();

@@ -35,6 +35,7 @@ pub mod plot;
 pub mod plugin_host;
 pub mod problem;
 pub mod report;
+pub mod report_html;
 pub mod score;
 pub mod simulate;
 pub mod solver;

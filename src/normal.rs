@@ -181,7 +181,8 @@ pub fn residual_variance(problem: &Problem, n: usize, r: &[f64]) -> f64 {
 
 /// From `inv = (Js^T Js)^-1` of the column-scaled problem (column norms `scale`, one per
 /// entry of `free`): the standard deviations `sqrt(sigma2 inv_cc) / scale_c` written into
-/// `std` (indexed by parameter), and the ten strongest correlations, strongest first.
+/// `std` (indexed by parameter), and the correlations of every pair, strongest first (the
+/// reports keep the ten strongest; report.html draws them all as a heat map).
 pub fn stds_from_inverse(
     std: &mut [f64],
     free: &[usize],
@@ -205,6 +206,5 @@ pub fn stds_from_inverse(
             .partial_cmp(&x.2.abs())
             .unwrap_or(std::cmp::Ordering::Equal)
     });
-    corr.truncate(10);
     corr
 }

@@ -646,6 +646,7 @@ pub fn build_with(run: &Run, out: &Outcome, points: PointSummary) -> Report {
         correlations: out
             .correlations
             .iter()
+            .take(10)
             .map(|&(a, b, c)| (p[a].name.clone(), p[b].name.clone(), c))
             .collect(),
         condition_number: out.condition,
@@ -1011,8 +1012,10 @@ pub fn render(run: &Run, out: &Outcome, run_id: &str) -> Result<Rendered, String
     let mut blocks: Vec<crate::plot::PairBlock> = Vec::new();
     let mut residuals = crate::plot::ResidualsPlot::new(n_groups);
     let mut mcap = want_mcap.then(Vec::new);
+    let mut html = crate::report_html::HtmlPoints::new(groups.rows_total());
     groups.visit(run, out, |i, gp| {
         summary.add(run, &gp, inline);
+        html.add(run, &gp);
         let name = format!("{}/{}", run.problem.instances[gp.k].name, gp.group.name);
         let (b, a, sampled) =
             pair_distances_mm(&gp.before, &gp.after, per_group, 0x6b69_6e63 + i as u64);
@@ -1095,6 +1098,10 @@ pub fn render(run: &Run, out: &Outcome, run_id: &str) -> Result<Rendered, String
     for (name, svg) in scalar_plots(&report)? {
         files.push((name, tag_svg(svg, run_id)));
     }
+    let distances = files.iter().find(|f| f.0 == "distances.svg");
+    let distances = distances.map(|f| String::from_utf8_lossy(&f.1).into_owned());
+    let page = crate::report_html::render(run, out, &report, &html, distances.as_deref());
+    files.push(("report.html".into(), page.into_bytes()));
     Ok(Rendered {
         report,
         files,

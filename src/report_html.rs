@@ -1,0 +1,798 @@
+//! `report.html`: one self-contained page per output set (inline CSS, inline SVG, a small
+//! inline script; no network, no external fonts). Verdict first, then the parameters (sortable)
+//! with a correlation heat map, residuals per series before/after (nominal grey, calibrated
+//! blue, as the SVGs), the seed paper's Fig. 4 distances (`distances.svg` inlined), outliers
+//! and the largest residuals with file:line, and three orthographic projections of the robot.
+//!
+//! Linear in the data: [`HtmlPoints`] sees each point group once while the report is rendered
+//! and keeps at most [`HTML_POINTS`] points (every k-th row, deterministic; the plot says so)
+//! and the [`WORST_POINTS`] largest residuals after calibration.
+
+use crate::calibrate::{Outcome, Run};
+use crate::report::{GroupPoints, Report, cost_summary, human_value};
+use serde::Serialize;
+use std::fmt::Write as _;
+
+/// Most points embedded in the page (plot and hover data); above, every k-th row is kept.
+pub const HTML_POINTS: usize = 3000;
+
+/// Largest residuals after calibration listed with their file:line.
+pub const WORST_POINTS: usize = 10;
+
+/// Recorded poses the robot projections draw.
+pub const ROBOT_POSES: usize = 3;
+
+/// One embedded point: where it came from and its residual before/after.
+#[derive(Debug, Clone, Serialize)]
+struct Pt {
+    /// Series (`measurement/series`).
+    s: String,
+    /// Row index within the measurement.
+    r: usize,
+    /// file:line (or what the source gives).
+    o: String,
+    /// Joint values (deg for revolute joints, mm for prismatic), rounded.
+    q: Vec<f64>,
+    /// Distance from the series mean before (mm).
+    b: f64,
+    /// After (mm).
+    a: f64,
+}
+
+/// What the page keeps of the point groups, filled one group at a time ([`HtmlPoints::add`]).
+pub struct HtmlPoints {
+    every: usize,
+    total: usize,
+    seen: usize,
+    points: Vec<Pt>,
+    /// series start index in `points` and its name
+    series: Vec<(usize, String)>,
+    worst: Vec<Pt>,
+    /// (measurement index, row) of the poses the robot view draws
+    poses: Vec<(usize, usize)>,
+}
+
+impl HtmlPoints {
+    /// For a run of `rows_total` point rows.
+    pub fn new(rows_total: usize) -> HtmlPoints {
+        HtmlPoints {
+            every: rows_total.div_ceil(HTML_POINTS).max(1),
+            total: rows_total,
+            seen: 0,
+            points: Vec::new(),
+            series: Vec::new(),
+            worst: Vec::new(),
+            poses: Vec::new(),
+        }
+    }
+
+    /// Add one point group (in order).
+    pub fn add(&mut self, run: &Run, gp: &GroupPoints) {
+        let inst = &run.problem.instances[gp.k];
+        let name = format!("{}/{}", inst.name, gp.group.name);
+        let (mb, ma) = (mean3(&gp.before), mean3(&gp.after));
+        let kinds = &run.problem.model.joint_kinds;
+        let make = |r: usize, b: &[f64; 3], a: &[f64; 3]| Pt {
+            s: name.clone(),
+            r,
+            o: inst
+                .origin
+                .get(r)
+                .map(|o| o.to_string())
+                .unwrap_or_default(),
+            q: (r < inst.q.len())
+                .then(|| &inst.q[r])
+                .into_iter()
+                .flatten()
+                .enumerate()
+                .map(|(j, v)| {
+                    let x = if kinds.get(j) == Some(&crate::model::JointKind::Prismatic) {
+                        v * 1e3
+                    } else {
+                        v.to_degrees()
+                    };
+                    (x * 1e4).round() / 1e4
+                })
+                .collect(),
+            b: round6(dist3(b, &mb) * 1e3),
+            a: round6(dist3(a, &ma) * 1e3),
+        };
+        self.series.push((self.points.len(), name.clone()));
+        if self.poses.len() < ROBOT_POSES
+            && let Some(&r) = gp.group.rows.first()
+        {
+            self.poses.push((gp.k, r));
+        }
+        let rows = gp.group.rows.iter().filter(|&&r| r < inst.q.len());
+        for ((&r, b), a) in rows.zip(&gp.before).zip(&gp.after) {
+            let d = dist3(a, &ma) * 1e3;
+            let worst_min = self.worst.last().map_or(f64::NEG_INFINITY, |p| p.a);
+            if self.worst.len() < WORST_POINTS || d > worst_min {
+                let p = make(r, b, a);
+                let at = self.worst.partition_point(|w| w.a >= p.a);
+                self.worst.insert(at, p);
+                self.worst.truncate(WORST_POINTS);
+            }
+            if self.seen.is_multiple_of(self.every) {
+                self.points.push(make(r, b, a));
+            }
+            self.seen += 1;
+        }
+    }
+
+    /// True when the page shows a sample of the rows.
+    fn decimated(&self) -> bool {
+        self.every > 1
+    }
+}
+
+fn round6(v: f64) -> f64 {
+    (v * 1e6).round() / 1e6
+}
+
+fn mean3(pts: &[[f64; 3]]) -> [f64; 3] {
+    let mut m = [0.0; 3];
+    for p in pts {
+        for c in 0..3 {
+            m[c] += p[c] / pts.len() as f64;
+        }
+    }
+    m
+}
+
+fn dist3(a: &[f64; 3], b: &[f64; 3]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+}
+
+/// HTML-escape text.
+fn esc(s: &str) -> String {
+    let mut o = String::with_capacity(s.len());
+    for c in s.chars() {
+        match c {
+            '&' => o.push_str("&amp;"),
+            '<' => o.push_str("&lt;"),
+            '>' => o.push_str("&gt;"),
+            '"' => o.push_str("&quot;"),
+            '\'' => o.push_str("&#39;"),
+            c => o.push(c),
+        }
+    }
+    o
+}
+
+const NOMINAL: &str = "#808080";
+const CALIBRATED: &str = "#1f77b4";
+
+const CSS: &str = "body{font-family:system-ui,-apple-system,'Segoe UI',sans-serif;margin:0 auto;max-width:1200px;padding:0 16px 40px;color:#222}\
+h1{font-size:1.5em}h2{border-bottom:1px solid #ccc;padding-bottom:4px;margin-top:32px}\
+.verdict{border-left:6px solid #2a2;padding:8px 16px;background:#f4fbf4}.verdict.bad{border-color:#c22;background:#fdf3f3}\
+.verdict.warn{border-color:#d80;background:#fff8ec}.big{font-size:1.3em;font-weight:600}\
+table{border-collapse:collapse;font-size:13px}td,th{border:1px solid #ddd;padding:3px 6px;text-align:right}\
+td:first-child,th:first-child,td.l,th.l{text-align:left}th{background:#f0f0f0;cursor:pointer;user-select:none}\
+tr.weak td{background:#fff8e0}tr.unidentifiable td,tr.fixed td{color:#777}\
+ul.warn li{margin:4px 0}.note{color:#555;font-size:13px}svg{font-family:sans-serif;font-size:11px}\
+#tip{position:fixed;display:none;background:#fff;border:1px solid #888;padding:6px 8px;font-size:12px;pointer-events:none;box-shadow:2px 2px 6px #0003;max-width:420px}\
+.pt{cursor:pointer}.pt:hover{stroke:#000;stroke-width:1}.views{display:flex;flex-wrap:wrap;gap:8px}\
+#sel{font-size:13px;background:#f7f7f7;padding:6px;min-height:1.2em}.legend span{display:inline-block;width:12px;height:12px;margin:0 4px 0 12px;vertical-align:middle}";
+
+const SCRIPT: &str = r#"(function(){
+var P=JSON.parse(document.getElementById('points').textContent);
+var tip=document.getElementById('tip'),sel=document.getElementById('sel');
+function txt(p){return p.o+' | series '+p.s+' | row '+p.r+' | q = ['+p.q.join(', ')+'] | residual '+p.b.toFixed(4)+' mm before, '+p.a.toFixed(4)+' mm after';}
+document.querySelectorAll('.pt').forEach(function(c){
+ var p=P[+c.getAttribute('data-i')];
+ c.addEventListener('mousemove',function(e){tip.textContent=txt(p);tip.style.display='block';tip.style.left=(e.clientX+12)+'px';tip.style.top=(e.clientY+12)+'px';});
+ c.addEventListener('mouseleave',function(){tip.style.display='none';});
+ c.addEventListener('click',function(){sel.textContent=txt(p);});
+});
+document.querySelectorAll('table.sortable th').forEach(function(th,col){
+ th.addEventListener('click',function(){
+  var tb=th.closest('table').tBodies[0],rows=Array.prototype.slice.call(tb.rows);
+  var dir=th.getAttribute('data-dir')==='asc'?-1:1;th.setAttribute('data-dir',dir>0?'asc':'desc');
+  rows.sort(function(a,b){var x=a.cells[col].getAttribute('data-v'),y=b.cells[col].getAttribute('data-v');
+   if(x!==null&&y!==null&&x!==''&&y!==''){return dir*(parseFloat(x)-parseFloat(y));}
+   return dir*a.cells[col].textContent.localeCompare(b.cells[col].textContent);});
+  rows.forEach(function(r){tb.appendChild(r);});
+ });
+});
+})();"#;
+
+/// The page of a run: `report` as written to report.json, `points` filled during rendering,
+/// `distances_svg` the text of distances.svg (inlined).
+pub fn render(
+    run: &Run,
+    out: &Outcome,
+    report: &Report,
+    points: &HtmlPoints,
+    distances_svg: Option<&str>,
+) -> String {
+    let mut h = String::with_capacity(256 * 1024);
+    let _ = write!(
+        h,
+        "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">\
+         <meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">\
+         <meta name=\"kincal-run\" content=\"{}\">\
+         <title>kincal calibration report</title><style>{CSS}</style></head><body>\
+         <h1>kincal calibration report</h1><p class=\"note\">config <code>{}</code>, error model <code>{}</code>, solver <code>{}</code>, kincal {}{}</p>",
+        esc(&report.run_id),
+        esc(&report.config),
+        esc(&report.model),
+        esc(&report.solver),
+        esc(&report.kincal_version),
+        if report.run_id.is_empty() {
+            String::new()
+        } else {
+            format!(", run <code>{}</code>", esc(&report.run_id))
+        }
+    );
+    verdict(&mut h, report);
+    parameters(&mut h, run, out, report);
+    residuals(&mut h, report, points);
+    if let Some(svg) = distances_svg {
+        let _ = write!(
+            h,
+            "<section id=\"distances\"><h2>Distances between tool points (seed Fig. 4)</h2>\
+             <p class=\"note\">The distance between the computed tool points of every pair of poses of a series: \
+             zero for a perfect model (the points are one physical point). Nominal grey, calibrated blue.</p>{}</section>",
+            strip_xml_prolog(svg)
+        );
+    }
+    outliers(&mut h, report, points);
+    robot(&mut h, run, out, report, points);
+    let json = serde_json::to_string(&points.points)
+        .unwrap_or_else(|_| "[]".into())
+        .replace("</", "<\\/");
+    let _ = write!(
+        h,
+        "<div id=\"tip\"></div><script type=\"application/json\" id=\"points\">{json}</script>\
+         <script>{SCRIPT}</script></body></html>\n"
+    );
+    h
+}
+
+/// An SVG file's text without its XML prolog and comments before the root element.
+fn strip_xml_prolog(svg: &str) -> &str {
+    svg.find("<svg").map_or(svg, |i| &svg[i..])
+}
+
+/// The `(20.2x lower)` part of [`cost_summary`] without its parentheses.
+fn cost_ratio(summary: &str) -> &str {
+    summary
+        .rsplit_once(" (")
+        .map_or(summary, |(_, how)| how.trim_end_matches(')'))
+}
+
+/// RMS over all series of the distances from the series mean (m), before and after.
+fn overall_rms(r: &Report) -> Option<(f64, f64)> {
+    let n: usize = r.series.iter().map(|s| s.poses).sum();
+    if n == 0 {
+        return None;
+    }
+    let f = |g: &dyn Fn(&crate::report::SeriesStats) -> f64| {
+        (r.series
+            .iter()
+            .map(|s| s.poses as f64 * g(s).powi(2))
+            .sum::<f64>()
+            / n as f64)
+            .sqrt()
+    };
+    Some((f(&|s| s.rms_before), f(&|s| s.rms_after)))
+}
+
+fn verdict(h: &mut String, r: &Report) {
+    let class = if r.refusal.is_some() || r.poor_fit.is_some() {
+        "bad"
+    } else if r.warnings.is_empty() {
+        ""
+    } else {
+        "warn"
+    };
+    let _ = write!(
+        h,
+        "<section id=\"verdict\" class=\"verdict {class}\"><h2>Verdict</h2>\
+         <p class=\"big\">status <span id=\"status\">{}</span>{}</p>\
+         <p>criterion J: <span id=\"cost-before\" data-v=\"{:e}\">{:.6}</span> mm² before → \
+         <span id=\"cost-after\" data-v=\"{:e}\">{:.6}</span> mm² after ({}), {} iterations</p>",
+        esc(&r.status),
+        if r.refusal.is_some() {
+            " — <b>not a calibration to use</b>"
+        } else {
+            ""
+        },
+        r.initial_cost,
+        r.initial_cost * 1e6,
+        r.final_cost,
+        r.final_cost * 1e6,
+        esc(cost_ratio(&cost_summary(r.initial_cost, r.final_cost))),
+        r.iterations
+    );
+    if let Some((b, a)) = overall_rms(r) {
+        let _ = write!(
+            h,
+            "<p>RMS distance of each pose's tool point from its series mean: \
+             <b>{:.4} mm</b> before → <b>{:.4} mm</b> after ({} poses in {} series)</p>",
+            b * 1e3,
+            a * 1e3,
+            r.series.iter().map(|s| s.poses).sum::<usize>(),
+            r.series.len()
+        );
+    }
+    for e in &r.evaluation {
+        let de = |v: Option<f64>| v.map_or("-".into(), |v| format!("{:.4} mm", v * 1e3));
+        let _ = write!(
+            h,
+            "<p>held-out <code>{}</code> ({} poses, not used in the fit): consistency {:.4} mm nominal → {:.4} mm calibrated; distance error {} → {}</p>",
+            esc(&e.name),
+            e.poses,
+            e.nominal.consistency * 1e3,
+            e.calibrated.consistency * 1e3,
+            de(e.nominal.distance_error),
+            de(e.calibrated.distance_error)
+        );
+    }
+    let _ = write!(
+        h,
+        "<p>estimated parameters: {} of {} ({} weak); condition number of the scaled Jacobian {:.3e}</p>",
+        r.estimated,
+        r.parameters.len(),
+        r.weak,
+        r.condition_number
+    );
+    if let Some(p) = &r.poor_fit {
+        let _ = write!(
+            h,
+            "<p><b>Poor fit{}:</b> {}.</p>",
+            if p.accepted {
+                " (published with --accept-poor-fit)"
+            } else {
+                ""
+            },
+            esc(&p.message())
+        );
+    }
+    if let Some(why) = &r.refusal {
+        let _ = write!(
+            h,
+            "<p id=\"refusal\"><b>Not a calibration to use:</b> {}. These outputs are for inspection only.</p>",
+            esc(why)
+        );
+    }
+    if r.warnings.is_empty() {
+        h.push_str("<p>No warnings.</p>");
+    } else {
+        let _ = write!(
+            h,
+            "<p><b>{} warning(s)</b>, each with what to do:</p><ul class=\"warn\">",
+            r.warnings.len()
+        );
+        for w in &r.warnings {
+            let _ = write!(h, "<li>{}</li>", esc(w));
+        }
+        h.push_str("</ul>");
+    }
+    h.push_str("</section>");
+}
+
+fn parameters(h: &mut String, run: &Run, out: &Outcome, r: &Report) {
+    h.push_str(
+        "<section id=\"parameters\"><h2>Parameters</h2><p class=\"note\">Click a column to sort. \
+         <b>estimated</b>: determined by the data (std = 1 sigma); <b>weak</b>: estimated, but the data \
+         barely determines it (large std or strongly correlated: see its reason); <b>unidentifiable</b>: \
+         the data cannot determine it (it is kept at its start, the reason says why and what would \
+         determine it); <b>fixed</b>: not estimated by choice; <b>bounded-active</b>: stopped at a bound. \
+         change = estimate − start.</p>\
+         <table class=\"sortable\" id=\"params\"><thead><tr><th class=\"l\">parameter</th><th>nominal</th>\
+         <th>start</th><th>estimate</th><th>change</th><th>std</th><th class=\"l\">status</th><th class=\"l\">reason</th></tr></thead><tbody>",
+    );
+    for p in &r.parameters {
+        let u = &p.unit;
+        let num = |v: f64, signed: bool| {
+            format!(
+                "<td data-v=\"{v:e}\">{}</td>",
+                esc(&human_value(v, u, signed))
+            )
+        };
+        let _ = write!(
+            h,
+            "<tr class=\"{}\" data-name=\"{}\"><td>{}</td>{}{}{}{}{}<td class=\"l\">{}</td><td class=\"l\">{}</td></tr>",
+            esc(&p.status),
+            esc(&p.name),
+            esc(&p.name),
+            num(p.nominal, false),
+            num(p.start, false),
+            num(p.estimate, false).replacen("<td", "<td class=\"est\"", 1),
+            num(p.estimate - p.start, true),
+            p.std
+                .map_or("<td data-v=\"\">-</td>".into(), |s| num(s, false)),
+            esc(&p.status),
+            esc(&p.reason)
+        );
+    }
+    h.push_str("</tbody></table>");
+    heat_map(h, run, out);
+    h.push_str("</section>");
+}
+
+/// Correlation heat map of the estimated parameters (from the Outcome's correlations: every
+/// pair of estimated parameters).
+fn heat_map(h: &mut String, run: &Run, out: &Outcome) {
+    let params = &run.problem.params.params;
+    let est: Vec<usize> = (0..params.len())
+        .filter(|&i| out.std.get(i).is_some_and(|s| s.is_finite()))
+        .collect();
+    if est.len() < 2 {
+        return;
+    }
+    let n = est.len();
+    let pos = |i: usize| est.iter().position(|&e| e == i);
+    let mut m = vec![f64::NAN; n * n];
+    for a in 0..n {
+        m[a * n + a] = 1.0;
+    }
+    for &(a, b, c) in &out.correlations {
+        if let (Some(x), Some(y)) = (pos(a), pos(b)) {
+            m[x * n + y] = c;
+            m[y * n + x] = c;
+        }
+    }
+    let cell = (560.0 / n as f64).clamp(8.0, 28.0);
+    let lab = 150.0;
+    let size = lab + cell * n as f64 + 10.0;
+    let _ = write!(
+        h,
+        "<h3>Correlations of the estimated parameters</h3><p class=\"note\">Red: +1, blue: −1, white: 0, grey: not known. \
+         |r| near 1 means the data barely separates the two (record more varied orientations). Hover a cell for its value.</p>\
+         <svg id=\"heatmap\" width=\"{size:.0}\" height=\"{size:.0}\" viewBox=\"0 0 {size:.0} {size:.0}\" xmlns=\"http://www.w3.org/2000/svg\">"
+    );
+    for (x, &i) in est.iter().enumerate() {
+        let y0 = lab + cell * (x as f64 + 0.7);
+        let _ = write!(
+            h,
+            "<text x=\"{:.1}\" y=\"{y0:.1}\" text-anchor=\"end\">{}</text>\
+             <text transform=\"translate({:.1},{:.1}) rotate(-60)\">{}</text>",
+            lab - 4.0,
+            esc(&params[i].name),
+            lab + cell * (x as f64 + 0.6),
+            lab - 4.0,
+            esc(&params[i].name)
+        );
+    }
+    for x in 0..n {
+        for y in 0..n {
+            let c = m[x * n + y];
+            let fill = if c.is_finite() {
+                let t = c.clamp(-1.0, 1.0);
+                let (r, g, b) = if t >= 0.0 {
+                    (255.0, 255.0 * (1.0 - t), 255.0 * (1.0 - t))
+                } else {
+                    (255.0 * (1.0 + t), 255.0 * (1.0 + t), 255.0)
+                };
+                format!("rgb({r:.0},{g:.0},{b:.0})")
+            } else {
+                "#ccc".into()
+            };
+            let _ = write!(
+                h,
+                "<rect x=\"{:.1}\" y=\"{:.1}\" width=\"{cell:.1}\" height=\"{cell:.1}\" fill=\"{fill}\" stroke=\"#fff\" stroke-width=\"0.5\"><title>{} ~ {}: {}</title></rect>",
+                lab + cell * y as f64,
+                lab + cell * x as f64,
+                esc(&params[est[x]].name),
+                esc(&params[est[y]].name),
+                if c.is_finite() {
+                    format!("{c:+.4}")
+                } else {
+                    "not known".into()
+                }
+            );
+        }
+    }
+    h.push_str("</svg>");
+}
+
+fn residuals(h: &mut String, r: &Report, pts: &HtmlPoints) {
+    h.push_str("<section id=\"residuals\"><h2>Residuals</h2>");
+    if !r.series.is_empty() {
+        h.push_str(
+            "<table id=\"series\"><thead><tr><th>series</th><th>poses</th><th>RMS before (mm)</th>\
+             <th>RMS after (mm)</th><th>max after (mm)</th></tr></thead><tbody>",
+        );
+        for s in &r.series {
+            let _ = write!(
+                h,
+                "<tr><td>{}/{}</td><td>{}</td><td>{:.4}</td><td>{:.4}</td><td>{:.4}</td></tr>",
+                esc(&s.measurement),
+                esc(&s.series),
+                s.poses,
+                s.rms_before * 1e3,
+                s.rms_after * 1e3,
+                s.max_after * 1e3
+            );
+        }
+        h.push_str("</tbody></table>");
+    }
+    if !pts.points.is_empty() {
+        scatter(h, pts);
+    }
+    if !r.scalars.is_empty() {
+        h.push_str(
+            "<h3>Other residuals</h3><table><thead><tr><th>measurement/group</th><th>residuals</th>\
+             <th>RMS before</th><th>RMS after</th></tr></thead><tbody>",
+        );
+        let rms = |v: &[f64]| (v.iter().map(|x| x * x).sum::<f64>() / v.len().max(1) as f64).sqrt();
+        for s in &r.scalars {
+            let _ = write!(
+                h,
+                "<tr><td>{}/{}</td><td>{}</td><td>{:.4e}</td><td>{:.4e}</td></tr>",
+                esc(&s.measurement),
+                esc(&s.group),
+                s.after.len(),
+                rms(&s.before),
+                rms(&s.after)
+            );
+        }
+        h.push_str("</tbody></table>");
+    }
+    h.push_str("</section>");
+}
+
+/// Residual of every embedded point before (grey) and after (blue), series side by side.
+fn scatter(h: &mut String, pts: &HtmlPoints) {
+    let (w, ht, l, t, b) = (1100.0, 360.0, 60.0, 30.0, 40.0);
+    let n = pts.points.len();
+    let ymax = pts
+        .points
+        .iter()
+        .map(|p| p.b.max(p.a))
+        .fold(0.0, f64::max)
+        .max(1e-9)
+        * 1.05;
+    let pw = w - l - 10.0;
+    let ph = ht - t - b;
+    let x = |i: usize| l + pw * (i as f64 + 0.5) / n as f64;
+    let y = |v: f64| t + ph * (1.0 - v / ymax);
+    let note = if pts.decimated() {
+        format!(
+            "decimated: every {}th of {} rows shown ({} points)",
+            pts.every, pts.total, n
+        )
+    } else {
+        format!("all {} rows shown", pts.total)
+    };
+    let _ = write!(
+        h,
+        "<h3>Distance of each pose from its series mean</h3>\
+         <p class=\"legend\"><span style=\"background:{NOMINAL}\"></span>nominal (start)<span style=\"background:{CALIBRATED}\"></span>calibrated \
+         — hover a point for its file:line, series, joint values and residual; click to keep it below.</p>\
+         <svg id=\"scatter\" width=\"{w}\" height=\"{ht}\" viewBox=\"0 0 {w} {ht}\" xmlns=\"http://www.w3.org/2000/svg\">\
+         <rect x=\"{l}\" y=\"{t}\" width=\"{pw}\" height=\"{ph}\" fill=\"none\" stroke=\"#999\"/>\
+         <text x=\"{:.0}\" y=\"18\" text-anchor=\"end\" id=\"decimation\">{}</text>\
+         <text transform=\"translate(14,{:.0}) rotate(-90)\" text-anchor=\"middle\">distance (mm)</text>",
+        w - 10.0,
+        esc(&note),
+        t + ph / 2.0
+    );
+    for k in 0..=4 {
+        let v = ymax * k as f64 / 4.0;
+        let _ = write!(
+            h,
+            "<line x1=\"{l}\" x2=\"{:.0}\" y1=\"{yy:.1}\" y2=\"{yy:.1}\" stroke=\"#eee\"/><text x=\"{:.0}\" y=\"{:.1}\" text-anchor=\"end\">{v:.3}</text>",
+            l + pw,
+            l - 4.0,
+            y(v) + 4.0,
+            yy = y(v)
+        );
+    }
+    let labels = pts.series.len() <= 40;
+    for (k, (start, name)) in pts.series.iter().enumerate() {
+        if *start >= n {
+            continue;
+        }
+        let xs = l + pw * *start as f64 / n as f64;
+        if k > 0 {
+            let _ = write!(
+                h,
+                "<line x1=\"{xs:.1}\" x2=\"{xs:.1}\" y1=\"{t}\" y2=\"{:.0}\" stroke=\"#bbb\" stroke-dasharray=\"3,3\"/>",
+                t + ph
+            );
+        }
+        if labels {
+            let _ = write!(
+                h,
+                "<text x=\"{:.1}\" y=\"{:.0}\">{}</text>",
+                xs + 3.0,
+                t + ph + 14.0,
+                esc(name)
+            );
+        }
+    }
+    let rad = if n > 1000 { 1.8 } else { 3.0 };
+    for (i, p) in pts.points.iter().enumerate() {
+        let _ = write!(
+            h,
+            "<circle class=\"pt\" data-i=\"{i}\" cx=\"{:.1}\" cy=\"{:.1}\" r=\"{rad}\" fill=\"{NOMINAL}\" fill-opacity=\"0.6\"/>\
+             <circle class=\"pt\" data-i=\"{i}\" cx=\"{:.1}\" cy=\"{:.1}\" r=\"{rad}\" fill=\"{CALIBRATED}\"/>",
+            x(i),
+            y(p.b),
+            x(i),
+            y(p.a)
+        );
+    }
+    h.push_str("</svg><div id=\"sel\">Click a point to show it here.</div>");
+}
+
+fn outliers(h: &mut String, r: &Report, pts: &HtmlPoints) {
+    h.push_str("<section id=\"outliers\"><h2>Outliers and largest residuals</h2>");
+    match &r.robust {
+        None => h.push_str(
+            "<p class=\"note\">No robust loss in this run (`solver.loss`): no point was down-weighted. \
+             The largest residuals after calibration are listed below.</p>",
+        ),
+        Some(_) if r.outliers.is_empty() => h.push_str(
+            "<p>No residual point was down-weighted below 1/2 by the robust loss.</p>",
+        ),
+        Some(_) => {
+            h.push_str(
+                "<table id=\"outlier-table\"><thead><tr><th>file:line</th><th>series</th><th>row</th>\
+                 <th>distance (mm)</th><th>weight</th></tr></thead><tbody>",
+            );
+            for o in &r.outliers {
+                let _ = write!(
+                    h,
+                    "<tr><td>{}</td><td>{}/{}</td><td>{}</td><td>{:.4}</td><td>{:.4}</td></tr>",
+                    esc(o.origin.as_deref().unwrap_or("")),
+                    esc(&o.measurement),
+                    esc(&o.series),
+                    o.row.map_or(format!("point {}", o.point), |v| v.to_string()),
+                    o.distance * 1e3,
+                    o.weight
+                );
+            }
+            h.push_str("</tbody></table>");
+        }
+    }
+    if !pts.worst.is_empty() {
+        let _ = write!(
+            h,
+            "<h3>The {} largest distances from the series mean after calibration</h3>\
+             <table id=\"worst\"><thead><tr><th>file:line</th><th>series</th><th>row</th><th>after (mm)</th>\
+             <th>before (mm)</th><th>joint values</th></tr></thead><tbody>",
+            pts.worst.len()
+        );
+        for p in &pts.worst {
+            let q: Vec<String> = p.q.iter().map(|v| format!("{v:.3}")).collect();
+            let _ = write!(
+                h,
+                "<tr><td>{}</td><td>{}</td><td>{}</td><td>{:.4}</td><td>{:.4}</td><td>{}</td></tr>",
+                esc(&p.o),
+                esc(&p.s),
+                p.r,
+                p.a,
+                p.b,
+                q.join(", ")
+            );
+        }
+        h.push_str("</tbody></table>");
+    }
+    h.push_str("</section>");
+}
+
+/// World positions (m) of the base, every joint origin and the tool point of `chain` at `q`.
+fn joint_origins(chain: &crate::model::Chain, q: &[f64]) -> Vec<[f64; 3]> {
+    let mut t = nalgebra::Isometry3::identity();
+    let mut out = vec![[0.0; 3]];
+    for (j, &qj) in chain.joints.iter().zip(q) {
+        t *= j.origin;
+        let p = t.translation.vector;
+        out.push([p.x, p.y, p.z]);
+        t *= crate::model::chain::joint_motion(j.kind, &j.axis, qj);
+    }
+    let tip = t * chain.tip;
+    let tcp = chain.tool.unwrap_or_else(nalgebra::Vector3::zeros);
+    let p = tip * nalgebra::Point3::from(tcp);
+    let f = tip.translation.vector;
+    out.push([f.x, f.y, f.z]);
+    out.push([p.x, p.y, p.z]);
+    out
+}
+
+fn robot(h: &mut String, run: &Run, out: &Outcome, r: &Report, pts: &HtmlPoints) {
+    if pts.poses.is_empty() {
+        return;
+    }
+    let nk = run.problem.n_kin();
+    let model = &run.problem.model;
+    let (Some(x0), Some(x1)) = (out.x0.get(..nk), out.x.get(..nk)) else {
+        return;
+    };
+    let (c0, c1) = (model.calibrated_chain(x0), model.calibrated_chain(x1));
+    let mut lines: Vec<(Vec<[f64; 3]>, &str, bool)> = Vec::new();
+    for &(k, row) in &pts.poses {
+        let Some(q) = run
+            .problem
+            .instances
+            .get(k)
+            .and_then(|i| (row < i.q.len()).then(|| &i.q[row]))
+        else {
+            continue;
+        };
+        lines.push((joint_origins(&c0, q), NOMINAL, true));
+        lines.push((joint_origins(&c1, q), CALIBRATED, false));
+    }
+    let measured: Vec<[f64; 3]> = r.series.iter().take(200).map(|s| s.mean_after).collect();
+    let all = lines.iter().flat_map(|l| l.0.iter()).chain(&measured);
+    let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+    for p in all {
+        for c in 0..3 {
+            lo[c] = lo[c].min(p[c]);
+            hi[c] = hi[c].max(p[c]);
+        }
+    }
+    let span = (0..3).map(|c| hi[c] - lo[c]).fold(1e-3, f64::max) * 1.1;
+    let _ = write!(
+        h,
+        "<section id=\"robot\"><h2>Robot</h2><p class=\"note\">Joint origins of the nominal (start, grey dashed) and calibrated (blue) \
+         robot at {} recorded poses (the first pose of the first series), with the measured points (series means after calibration, \
+         black crosses); the last segment ends at the tool point. Three orthographic projections, one scale (m).</p><div class=\"views\">",
+        lines.len() / 2
+    );
+    for (title, a, b) in [
+        ("top (x right, y up)", 0, 1),
+        ("front (x right, z up)", 0, 2),
+        ("side (y right, z up)", 1, 2),
+    ] {
+        let s = 360.0;
+        let ca = (lo[a] + hi[a]) / 2.0;
+        let cb = (lo[b] + hi[b]) / 2.0;
+        let px = |p: &[f64; 3]| {
+            (
+                s / 2.0 + (p[a] - ca) / span * (s - 20.0),
+                s / 2.0 - (p[b] - cb) / span * (s - 20.0) + 10.0,
+            )
+        };
+        let _ = write!(
+            h,
+            "<svg class=\"view\" width=\"{s}\" height=\"{:.0}\" viewBox=\"0 0 {s} {:.0}\" xmlns=\"http://www.w3.org/2000/svg\">\
+             <rect width=\"{s}\" height=\"{:.0}\" fill=\"#fafafa\" stroke=\"#ccc\"/><text x=\"6\" y=\"14\">{title}</text>",
+            s + 20.0,
+            s + 20.0,
+            s + 20.0
+        );
+        for (l, col, dash) in &lines {
+            let d: Vec<String> = l
+                .iter()
+                .map(|p| {
+                    let (u, v) = px(p);
+                    format!("{u:.1},{v:.1}")
+                })
+                .collect();
+            let _ = write!(
+                h,
+                "<polyline points=\"{}\" fill=\"none\" stroke=\"{col}\" stroke-width=\"2\"{}/>",
+                d.join(" "),
+                if *dash {
+                    " stroke-dasharray=\"5,3\""
+                } else {
+                    ""
+                }
+            );
+            for p in l {
+                let (u, v) = px(p);
+                let _ = write!(
+                    h,
+                    "<circle cx=\"{u:.1}\" cy=\"{v:.1}\" r=\"2.5\" fill=\"{col}\"/>"
+                );
+            }
+        }
+        for p in &measured {
+            let (u, v) = px(p);
+            let _ = write!(
+                h,
+                "<path d=\"M{:.1},{:.1}l8,8m0,-8l-8,8\" stroke=\"#000\" stroke-width=\"1.5\"/>",
+                u - 4.0,
+                v - 4.0
+            );
+        }
+        h.push_str("</svg>");
+    }
+    h.push_str("</div></section>");
+}
