@@ -163,6 +163,11 @@ fn esc(s: &str) -> String {
 const NOMINAL: &str = "#808080";
 const CALIBRATED: &str = "#1f77b4";
 
+/// The page loads nothing: inline style and script only (a request would be blocked and
+/// reported on the browser's console).
+const CSP: &str =
+    "default-src 'none'; style-src 'unsafe-inline'; script-src 'unsafe-inline'; img-src data:";
+
 const CSS: &str = "body{font-family:system-ui,-apple-system,'Segoe UI',sans-serif;margin:0 auto;max-width:1200px;padding:0 16px 40px;color:#222}\
 h1{font-size:1.5em}h2{border-bottom:1px solid #ccc;padding-bottom:4px;margin-top:32px}\
 .verdict{border-left:6px solid #2a2;padding:8px 16px;background:#f4fbf4}.verdict.bad{border-color:#c22;background:#fdf3f3}\
@@ -195,6 +200,7 @@ document.querySelectorAll('table.sortable th').forEach(function(th,col){
   rows.forEach(function(r){tb.appendChild(r);});
  });
 });
+document.body.setAttribute('data-ready','1');
 })();"#;
 
 /// The page of a run: `report` as written to report.json, `points` filled during rendering,
@@ -211,6 +217,7 @@ pub fn render(
         h,
         "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">\
          <meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">\
+         <meta http-equiv=\"Content-Security-Policy\" content=\"{CSP}\">\
          <meta name=\"kincal-run\" content=\"{}\">\
          <title>kincal calibration report</title><style>{CSS}</style></head><body>\
          <h1>kincal calibration report</h1><p class=\"note\">config <code>{}</code>, error model <code>{}</code>, solver <code>{}</code>, kincal {}{}</p>",
