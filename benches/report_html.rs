@@ -2,9 +2,11 @@
 //! UR10e probe-point experiment simulated in memory (1000 series x 1000 poses = 1M poses;
 //! `KINCAL_HTML_POSES` lowers it, in whole series of 1000), prepared and solved once, then
 //! - `report_md`: [`kincal::report::markdown`] of the report, written to a file;
-//! - `report_html`: the page's own pass over the point groups ([`HtmlPoints`]: FK of every
-//!   row at the start and the estimate, the bounded sample) and
-//!   [`kincal::report_html::render`], written to a file.
+//! - `report_html_page`: [`kincal::report_html::render`] of the page from the points collected
+//!   (in `calibrate` they are collected in the one pass `report::render` makes anyway),
+//!   written to a file;
+//! - `report_html_with_own_pass`: the same with a pass of its own over the point groups
+//!   ([`HtmlPoints`]: FK of every row at the start and at the estimate, the bounded sample).
 //!
 //! Before the criterion groups, the size of report.html from the full `report::render` of the
 //! run is printed and asserted under 5 MB.
@@ -76,7 +78,17 @@ fn bench(c: &mut Criterion) {
             std::fs::write(&path, kincal::report::markdown(black_box(report))).unwrap();
         })
     });
-    g.bench_function(format!("report_html/{poses}"), |b| {
+    // the page alone, from the points `report::render` collects in its one pass over the rows
+    let groups = PointGroups::new(&run);
+    let mut pts = HtmlPoints::new(groups.rows_total());
+    groups.visit(&run, &out, |_, gp| pts.add(&run, &gp));
+    g.bench_function(format!("report_html_page/{poses}"), |b| {
+        b.iter(|| {
+            let page = kincal::report_html::render(&run, &out, report, &pts, Some(&distances));
+            std::fs::write(&path, page).unwrap();
+        })
+    });
+    g.bench_function(format!("report_html_with_own_pass/{poses}"), |b| {
         b.iter(|| {
             let groups = PointGroups::new(&run);
             let mut pts = HtmlPoints::new(groups.rows_total());

@@ -90,6 +90,7 @@ pub fn is_output_name(name: &str) -> bool {
         name,
         "report.json"
             | "report.md"
+            | "report.html"
             | "calibrated.urdf"
             | "calibrated.dh.yaml"
             | "distances.svg"

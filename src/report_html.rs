@@ -735,12 +735,19 @@ fn robot(h: &mut String, run: &Run, out: &Outcome, r: &Report, pts: &HtmlPoints)
         }
     }
     let span = (0..3).map(|c| hi[c] - lo[c]).fold(1e-3, f64::max) * 1.1;
+    // largest distance between a joint origin of the nominal and of the calibrated robot
+    let moved = (lines.chunks(2))
+        .flat_map(|p| p[0].0.iter().zip(p.get(1).map_or(&[][..], |c| &c.0[..])))
+        .map(|(a, b)| dist3(a, b))
+        .fold(0.0, f64::max);
     let _ = write!(
         h,
         "<section id=\"robot\"><h2>Robot</h2><p class=\"note\">Joint origins of the nominal (start, grey dashed) and calibrated (blue) \
          robot at {} recorded poses (the first pose of the first series), with the measured points (series means after calibration, \
-         black crosses); the last segment ends at the tool point. Three orthographic projections, one scale (m).</p><div class=\"views\">",
-        lines.len() / 2
+         black crosses); the last segment ends at the tool point. Three orthographic projections, one scale. \
+         The calibrated joint origins are at most <b>{:.3} mm</b> from the nominal ones at these poses.</p><div class=\"views\">",
+        lines.len() / 2,
+        moved * 1e3
     );
     for (title, a, b) in [
         ("top (x right, y up)", 0, 1),

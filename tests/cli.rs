@@ -80,6 +80,7 @@ fn the_shipped_example_calibrates_and_writes_every_output() {
     for f in [
         "report.json",
         "report.md",
+        "report.html",
         "calibrated.urdf",
         "calibrated.dh.yaml",
         "distances.svg",

@@ -10,10 +10,11 @@ use std::time::Instant;
 
 const KINCAL: &str = env!("CARGO_BIN_EXE_kincal");
 const ROOT: &str = env!("CARGO_MANIFEST_DIR");
-const SET: [&str; 6] = [
+const SET: [&str; 7] = [
     "calibrated.dh.yaml",
     "calibrated.urdf",
     "distances.svg",
+    "report.html",
     "report.json",
     "report.md",
     "residuals.svg",

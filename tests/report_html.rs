@@ -315,6 +315,49 @@ fn report_in_browser() -> Result<(), Failed> {
     Ok(())
 }
 
+/// A second run into the same directory replaces the set, report.html included (it is one of
+/// kincal's own files, not a foreign one that would make the directory refused).
+fn second_run_replaces_it() -> Result<(), Failed> {
+    let dir = tempfile::tempdir().map_err(|e| e.to_string())?;
+    let out = dir.path().join("out");
+    let mut ids = Vec::new();
+    for _ in 0..2 {
+        let run = Command::new(env!("CARGO_BIN_EXE_kincal"))
+            .args([
+                "calibrate",
+                "configs/ur10e-fixed-point.yaml",
+                "--quiet",
+                "--out",
+            ])
+            .arg(&out)
+            .current_dir(root())
+            .output()
+            .map_err(|e| e.to_string())?;
+        if !run.status.success() {
+            return Err(format!(
+                "exit {:?}: {}",
+                run.status.code(),
+                String::from_utf8_lossy(&run.stderr)
+            )
+            .into());
+        }
+        let json: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(out.join("report.json")).map_err(|e| e.to_string())?,
+        )
+        .map_err(|e| e.to_string())?;
+        let id = json["run_id"].as_str().ok_or("run_id")?.to_string();
+        let html = std::fs::read_to_string(out.join("report.html")).map_err(|e| e.to_string())?;
+        if !html.contains(&format!("<meta name=\"kincal-run\" content=\"{id}\">")) {
+            return Err(format!("report.html is not of run {id}").into());
+        }
+        ids.push(id);
+    }
+    if ids[0] == ids[1] {
+        return Err("the second run did not replace the set".into());
+    }
+    Ok(())
+}
+
 fn main() {
     let args = Arguments::from_args();
     let no_browser = browser().is_none();
@@ -324,6 +367,7 @@ fn main() {
     let trials = vec![
         Trial::test("report_html_is_self_contained", self_contained),
         Trial::test("report_html_numbers_equal_report_json", numbers_static),
+        Trial::test("second_run_replaces_report_html", second_run_replaces_it),
         Trial::test(
             "browser_detects_console_errors_and_page_requests",
             browser_detects_errors_and_requests,
