@@ -183,7 +183,8 @@ ul.warn li{margin:4px 0}.note{color:#555;font-size:13px}svg{font-family:sans-ser
 const SCRIPT: &str = r#"(function(){
 var P=JSON.parse(document.getElementById('points').textContent);
 var tip=document.getElementById('tip'),sel=document.getElementById('sel');
-function txt(p){return p.o+' | series '+p.s+' | row '+p.r+' | q = ['+p.q.join(', ')+'] | residual '+p.b.toFixed(4)+' mm before, '+p.a.toFixed(4)+' mm after';}
+function mm(v){return v===null?'-':v.toFixed(4);}
+function txt(p){return p.o+' | series '+p.s+' | row '+p.r+' | q = ['+p.q.join(', ')+'] | residual '+mm(p.b)+' mm before, '+mm(p.a)+' mm after';}
 document.querySelectorAll('.pt').forEach(function(c){
  var p=P[+c.getAttribute('data-i')];
  c.addEventListener('mousemove',function(e){tip.textContent=txt(p);tip.style.display='block';tip.style.left=(e.clientX+12)+'px';tip.style.top=(e.clientY+12)+'px';});
@@ -550,6 +551,7 @@ fn scatter(h: &mut String, pts: &HtmlPoints) {
         .points
         .iter()
         .map(|p| p.b.max(p.a))
+        .filter(|v| v.is_finite())
         .fold(0.0, f64::max)
         .max(1e-9)
         * 1.05;
@@ -559,7 +561,7 @@ fn scatter(h: &mut String, pts: &HtmlPoints) {
     let y = |v: f64| t + ph * (1.0 - v / ymax);
     let note = if pts.decimated() {
         format!(
-            "decimated: every {}th of {} rows shown ({} points)",
+            "decimated: 1 row in {} of {} shown ({} points)",
             pts.every, pts.total, n
         )
     } else {
@@ -614,6 +616,9 @@ fn scatter(h: &mut String, pts: &HtmlPoints) {
     }
     let rad = if n > 1000 { 1.8 } else { 3.0 };
     for (i, p) in pts.points.iter().enumerate() {
+        if !(p.b.is_finite() && p.a.is_finite()) {
+            continue;
+        }
         let _ = write!(
             h,
             "<circle class=\"pt\" data-i=\"{i}\" cx=\"{:.1}\" cy=\"{:.1}\" r=\"{rad}\" fill=\"{NOMINAL}\" fill-opacity=\"0.6\"/>\
@@ -733,6 +738,9 @@ fn robot(h: &mut String, run: &Run, out: &Outcome, r: &Report, pts: &HtmlPoints)
             lo[c] = lo[c].min(p[c]);
             hi[c] = hi[c].max(p[c]);
         }
+    }
+    if !lo.iter().chain(&hi).all(|v| v.is_finite()) {
+        return;
     }
     let span = (0..3).map(|c| hi[c] - lo[c]).fold(1e-3, f64::max) * 1.1;
     // largest distance between a joint origin of the nominal and of the calibrated robot

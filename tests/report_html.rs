@@ -358,6 +358,53 @@ fn second_run_replaces_it() -> Result<(), Failed> {
     Ok(())
 }
 
+/// Above 3000 point rows the page embeds every k-th row and says so on the plot: 3 x 1100
+/// simulated poses embed every 2nd row (1650 points), the largest residuals still come from
+/// every row.
+fn large_runs_are_decimated_visibly() -> Result<(), Failed> {
+    let dir = tempfile::tempdir().map_err(|e| e.to_string())?;
+    let d = dir.path();
+    std::fs::copy(root().join("robots/ur10e.dh.yaml"), d.join("ur10e.dh.yaml"))
+        .map_err(|e| e.to_string())?;
+    std::fs::write(
+        d.join("spec.yaml"),
+        "robot: {dh: ur10e.dh.yaml}\nunits: {length: mm, angle: deg}\ntruth: {length: 0.5, angle: 0.05}\ntool: [0, 0, 120]\npoints: 3\nposes_per_point: 1100\norientation_spread: 50\npointing_noise: 0.05\nseed: 11\n",
+    )
+    .map_err(|e| e.to_string())?;
+    let kincal = |args: &[&str]| -> Result<(), Failed> {
+        let o = Command::new(env!("CARGO_BIN_EXE_kincal"))
+            .args(args)
+            .current_dir(d)
+            .output()
+            .map_err(|e| e.to_string())?;
+        if o.status.success() {
+            Ok(())
+        } else {
+            Err(String::from_utf8_lossy(&o.stderr).into_owned().into())
+        }
+    };
+    kincal(&["--quiet", "simulate", "spec.yaml", "--out", "sim"])?;
+    kincal(&["--quiet", "calibrate", "sim/config.yaml", "--out", "out"])?;
+    let html = std::fs::read_to_string(d.join("out/report.html")).map_err(|e| e.to_string())?;
+    let note = "decimated: 1 row in 2 of 3300 shown (1650 points)";
+    if !html.contains(note) {
+        return Err(format!("the plot does not say `{note}`").into());
+    }
+    let json = html
+        .split("id=\"points\">")
+        .nth(1)
+        .and_then(|s| s.split("</script>").next())
+        .ok_or("no embedded points")?;
+    let pts: Vec<serde_json::Value> = serde_json::from_str(json).map_err(|e| e.to_string())?;
+    if pts.len() != 1650 {
+        return Err(format!("{} points embedded, 1650 expected", pts.len()).into());
+    }
+    if html.matches("class=\"pt\"").count() != 2 * 1650 {
+        return Err("not one grey and one blue mark per embedded point".into());
+    }
+    Ok(())
+}
+
 fn main() {
     let args = Arguments::from_args();
     let no_browser = browser().is_none();
@@ -368,6 +415,10 @@ fn main() {
         Trial::test("report_html_is_self_contained", self_contained),
         Trial::test("report_html_numbers_equal_report_json", numbers_static),
         Trial::test("second_run_replaces_report_html", second_run_replaces_it),
+        Trial::test(
+            "large_runs_are_decimated_visibly",
+            large_runs_are_decimated_visibly,
+        ),
         Trial::test(
             "browser_detects_console_errors_and_page_requests",
             browser_detects_errors_and_requests,
