@@ -250,10 +250,10 @@ pub fn render(
     let json = serde_json::to_string(&points.points)
         .unwrap_or_else(|_| "[]".into())
         .replace("</", "<\\/");
-    let _ = write!(
+    let _ = writeln!(
         h,
         "<div id=\"tip\"></div><script type=\"application/json\" id=\"points\">{json}</script>\
-         <script>{SCRIPT}</script></body></html>\n"
+         <script>{SCRIPT}</script></body></html>"
     );
     h
 }
