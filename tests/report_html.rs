@@ -140,6 +140,32 @@ fn numbers_match(html: &str, json: &serde_json::Value) -> Result<(), Failed> {
             return Err(format!("{id}: shows {text} ({v}), report.json has {want}").into());
         }
     }
+    let esc = |s: &str| {
+        s.replace('&', "&amp;")
+            .replace('<', "&lt;")
+            .replace('>', "&gt;")
+            .replace('"', "&quot;")
+            .replace('\'', "&#39;")
+    };
+    let mut said: Vec<&str> = json["warnings"]
+        .as_array()
+        .ok_or("warnings")?
+        .iter()
+        .filter_map(|w| w.as_str())
+        .collect();
+    said.extend(json["refusal"].as_str());
+    for w in said {
+        // the browser's serialisation escapes only & < > in text
+        let (a, b) = (
+            esc(w),
+            w.replace('&', "&amp;")
+                .replace('<', "&lt;")
+                .replace('>', "&gt;"),
+        );
+        if !(html.contains(&a) || html.contains(&b)) {
+            return Err(format!("warning or refusal not shown: {w}").into());
+        }
+    }
     let params = json["parameters"].as_array().ok_or("parameters")?;
     assert!(params.len() > 20, "the example has all DH parameters");
     for p in params {
