@@ -431,6 +431,65 @@ fn large_runs_are_decimated_visibly() -> Result<(), Failed> {
     Ok(())
 }
 
+/// A poor fit published with `--accept-poor-fit` (two joint columns of the example swapped) is
+/// said first, in the verdict, marked as bad.
+fn a_poor_fit_is_said_in_the_verdict() -> Result<(), Failed> {
+    let dir = tempfile::tempdir().map_err(|e| e.to_string())?;
+    let d = dir.path();
+    let csv = std::fs::read_to_string(root().join("configs/data/ur10e-probe.csv"))
+        .map_err(|e| e.to_string())?;
+    let swapped: Vec<String> = csv
+        .lines()
+        .map(|l| {
+            let mut f: Vec<&str> = l.split(',').collect();
+            // the rows' values, not the header: the data no longer match the column names
+            if f.len() > 4 && f[0] != "series" {
+                f.swap(3, 4);
+            }
+            f.join(",")
+        })
+        .collect();
+    std::fs::write(d.join("probe.csv"), swapped.join("\n") + "\n").map_err(|e| e.to_string())?;
+    std::fs::write(
+        d.join("run.yaml"),
+        format!(
+            "robot: {{dh: {}}}\nmodel: dh\ntool: {{init: pivot}}\nparameters:\n  - {{match: \"*\", status: identify}}\nmeasurements:\n  - {{name: points, type: probe-point, file: probe.csv}}\noutput: {{dir: out}}\n",
+            root().join("robots/ur10e.dh.yaml").display()
+        ),
+    )
+    .map_err(|e| e.to_string())?;
+    let o = Command::new(env!("CARGO_BIN_EXE_kincal"))
+        .args(["calibrate", "--quiet", "--accept-poor-fit", "run.yaml"])
+        .current_dir(d)
+        .output()
+        .map_err(|e| e.to_string())?;
+    if o.status.code() != Some(0) {
+        return Err(format!(
+            "exit {:?}: {}",
+            o.status.code(),
+            String::from_utf8_lossy(&o.stderr)
+        )
+        .into());
+    }
+    let html = std::fs::read_to_string(d.join("out/report.html")).map_err(|e| e.to_string())?;
+    let json: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(d.join("out/report.json")).map_err(|e| e.to_string())?,
+    )
+    .map_err(|e| e.to_string())?;
+    if json["poor_fit"]["accepted"] != true {
+        return Err(format!("not a poor fit: {}", json["poor_fit"]).into());
+    }
+    let verdict = html
+        .split("<section id=\"verdict\" class=\"verdict bad\">")
+        .nth(1)
+        .and_then(|s| s.split("</section>").next())
+        .ok_or("the verdict is not marked bad")?;
+    if !verdict.contains("<b>Poor fit (published with --accept-poor-fit):</b>") {
+        return Err(format!("poor fit not said in the verdict: {verdict}").into());
+    }
+    numbers_match(&html, &json)
+}
+
 fn main() {
     let args = Arguments::from_args();
     let no_browser = browser().is_none();
@@ -441,6 +500,10 @@ fn main() {
         Trial::test("report_html_is_self_contained", self_contained),
         Trial::test("report_html_numbers_equal_report_json", numbers_static),
         Trial::test("second_run_replaces_report_html", second_run_replaces_it),
+        Trial::test(
+            "a_poor_fit_is_said_in_the_verdict",
+            a_poor_fit_is_said_in_the_verdict,
+        ),
         Trial::test(
             "large_runs_are_decimated_visibly",
             large_runs_are_decimated_visibly,
