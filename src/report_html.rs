@@ -184,7 +184,7 @@ const SCRIPT: &str = r#"(function(){
 var P=JSON.parse(document.getElementById('points').textContent);
 var tip=document.getElementById('tip'),sel=document.getElementById('sel');
 function mm(v){return v===null?'-':v.toFixed(4);}
-function txt(p){return p.o+' | series '+p.s+' | row '+p.r+' | q = ['+p.q.join(', ')+'] | residual '+mm(p.b)+' mm before, '+mm(p.a)+' mm after';}
+function txt(p){return p.o+' | series '+p.s+' | row '+p.r+' | joints ['+p.q.join(', ')+'] (deg; mm if prismatic) | residual '+mm(p.b)+' mm before, '+mm(p.a)+' mm after';}
 document.querySelectorAll('.pt').forEach(function(c){
  var p=P[+c.getAttribute('data-i')];
  c.addEventListener('mousemove',function(e){tip.textContent=txt(p);tip.style.display='block';tip.style.left=(e.clientX+12)+'px';tip.style.top=(e.clientY+12)+'px';});
@@ -667,7 +667,7 @@ fn outliers(h: &mut String, r: &Report, pts: &HtmlPoints) {
             h,
             "<h3>The {} largest distances from the series mean after calibration</h3>\
              <table id=\"worst\"><thead><tr><th>file:line</th><th>series</th><th>row</th><th>after (mm)</th>\
-             <th>before (mm)</th><th>joint values</th></tr></thead><tbody>",
+             <th>before (mm)</th><th>joint values (deg; mm if prismatic)</th></tr></thead><tbody>",
             pts.worst.len()
         );
         for p in &pts.worst {
