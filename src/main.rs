@@ -725,13 +725,25 @@ fn cmd_cross_validate(
     kincal::io::write_atomic(&path, serde_json::to_string_pretty(&cv)?.as_bytes())
         .with_context(|| format!("{}: cannot write", path.display()))?;
     let svg = dir.join("crossval.svg");
-    kincal::io::write_atomic(&svg, kincal::plot::crossval_svg(&cv).as_bytes())
+    let svg_text = kincal::plot::crossval_svg(&cv);
+    kincal::io::write_atomic(&svg, svg_text.as_bytes())
         .with_context(|| format!("{}: cannot write", svg.display()))?;
+    let html = dir.join("report.html");
+    kincal::io::write_atomic(
+        &html,
+        kincal::report_html::render_crossval(&cv, &svg_text).as_bytes(),
+    )
+    .with_context(|| format!("{}: cannot write", html.display()))?;
     if cli.json {
         println!("{}", serde_json::to_string_pretty(&cv)?);
     } else if !cli.quiet {
         print!("{}", kincal::crossval::table(&cv));
-        println!("wrote {}, {}", path.display(), svg.display());
+        println!(
+            "wrote {}, {}, {}",
+            path.display(),
+            svg.display(),
+            html.display()
+        );
     }
     Ok(())
 }
@@ -744,12 +756,15 @@ fn cmd_plan(cli: &Cli, spec: &Path, out: Option<&Path>) -> Result<()> {
     kincal::io::ensure_writable_dir(out)
         .with_context(|| format!("output dir {}", out.display()))?;
     let svg = plan::std_svg(&p).map_err(anyhow::Error::msg)?;
-    let json = serde_json::to_string_pretty(&plan::plan_json(&p))?;
+    let value = plan::plan_json(&p);
+    let json = serde_json::to_string_pretty(&value)?;
+    let html = kincal::report_html::render_plan(&p, &value, &svg);
     for (name, bytes) in [
         ("poses.csv", plan::poses_csv(&p).into_bytes()),
         ("plan.json", json.into_bytes()),
         ("plan.md", plan::plan_md(&p).into_bytes()),
         ("plan-std.svg", svg.into_bytes()),
+        ("report.html", html.into_bytes()),
     ] {
         kincal::io::write_atomic(&out.join(name), &bytes)?;
     }

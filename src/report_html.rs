@@ -214,48 +214,109 @@ pub fn render(
     distances_svg: Option<&str>,
 ) -> String {
     let mut h = String::with_capacity(256 * 1024);
+    let run_note = if report.run_id.is_empty() {
+        String::new()
+    } else {
+        format!(", run <code>{}</code>", esc(&report.run_id))
+    };
+    page_start(
+        &mut h,
+        "kincal calibration report",
+        &report.run_id,
+        &format!(
+            "config <code>{}</code>, error model <code>{}</code>, solver <code>{}</code>, kincal {}{run_note}",
+            esc(&report.config),
+            esc(&report.model),
+            esc(&report.solver),
+            esc(&report.kincal_version),
+        ),
+    );
+    verdict(&mut h, report);
+    parameters(&mut h, run, out, report);
+    residuals(&mut h, report, points);
+    if let Some(svg) = distances_svg {
+        figure(
+            &mut h,
+            "distances",
+            "Distances between tool points (seed Fig. 4)",
+            "The distance between the computed tool points of every pair of poses of a series: \
+             zero for a perfect model (the points are one physical point). Nominal grey, calibrated blue.",
+            svg,
+        );
+    }
+    outliers(&mut h, report, points);
+    robot(&mut h, run, out, report, points);
+    let json = serde_json::to_string(&points.points).unwrap_or_else(|_| "[]".into());
+    page_end(&mut h, &json);
+    h
+}
+
+/// The start of every kincal page (calibrate, plan, cross-validate): doctype, the policy that
+/// forbids loading anything, the inline CSS, the title and a note line (`note_html`, escaped by
+/// the caller).
+fn page_start(h: &mut String, title: &str, run_id: &str, note_html: &str) {
     let _ = write!(
         h,
         "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">\
          <meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">\
          <meta http-equiv=\"Content-Security-Policy\" content=\"{CSP}\">\
          <meta name=\"kincal-run\" content=\"{}\">\
-         <title>kincal calibration report</title><style>{CSS}</style></head><body>\
-         <h1>kincal calibration report</h1><p class=\"note\">config <code>{}</code>, error model <code>{}</code>, solver <code>{}</code>, kincal {}{}</p>",
-        esc(&report.run_id),
-        esc(&report.config),
-        esc(&report.model),
-        esc(&report.solver),
-        esc(&report.kincal_version),
-        if report.run_id.is_empty() {
-            String::new()
-        } else {
-            format!(", run <code>{}</code>", esc(&report.run_id))
-        }
+         <title>{}</title><style>{CSS}</style></head><body>\
+         <h1>{}</h1><p class=\"note\">{note_html}</p>",
+        esc(run_id),
+        esc(title),
+        esc(title),
     );
-    verdict(&mut h, report);
-    parameters(&mut h, run, out, report);
-    residuals(&mut h, report, points);
-    if let Some(svg) = distances_svg {
-        let _ = write!(
-            h,
-            "<section id=\"distances\"><h2>Distances between tool points (seed Fig. 4)</h2>\
-             <p class=\"note\">The distance between the computed tool points of every pair of poses of a series: \
-             zero for a perfect model (the points are one physical point). Nominal grey, calibrated blue.</p>{}</section>",
-            strip_xml_prolog(svg)
-        );
-    }
-    outliers(&mut h, report, points);
-    robot(&mut h, run, out, report, points);
-    let json = serde_json::to_string(&points.points)
-        .unwrap_or_else(|_| "[]".into())
-        .replace("</", "<\\/");
+}
+
+/// The end of every kincal page: the tooltip, the embedded points (`points_json`, a JSON
+/// array; `[]` for pages without hoverable points) and the script (sortable tables, hover).
+fn page_end(h: &mut String, points_json: &str) {
     let _ = writeln!(
         h,
-        "<div id=\"tip\"></div><script type=\"application/json\" id=\"points\">{json}</script>\
-         <script>{SCRIPT}</script></body></html>"
+        "<div id=\"tip\"></div><script type=\"application/json\" id=\"points\">{}</script>\
+         <script>{SCRIPT}</script></body></html>",
+        points_json.replace("</", "<\\/")
     );
-    h
+}
+
+/// The head of a sortable table: `cols` are (label, left-aligned).
+fn table_head(h: &mut String, id: &str, cols: &[(&str, bool)]) {
+    let _ = write!(
+        h,
+        "<table class=\"sortable\" id=\"{}\"><thead><tr>",
+        esc(id)
+    );
+    for (label, left) in cols {
+        let _ = write!(
+            h,
+            "<th{}>{}</th>",
+            if *left { " class=\"l\"" } else { "" },
+            esc(label)
+        );
+    }
+    h.push_str("</tr></thead><tbody>");
+}
+
+/// A number cell: `v` (as written to the command's JSON) in `data-v` for sorting and checks,
+/// `text` shown; `-` for a missing or non-finite value.
+fn num_cell(v: Option<f64>, text: impl FnOnce(f64) -> String) -> String {
+    match v.filter(|v| v.is_finite()) {
+        Some(v) => format!("<td data-v=\"{v:e}\">{}</td>", esc(&text(v))),
+        None => "<td data-v=\"\">-</td>".into(),
+    }
+}
+
+/// A section with an inlined SVG figure (XML prolog removed).
+fn figure(h: &mut String, id: &str, title: &str, note: &str, svg: &str) {
+    let _ = write!(
+        h,
+        "<section id=\"{}\"><h2>{}</h2><p class=\"note\">{}</p>{}</section>",
+        esc(id),
+        esc(title),
+        esc(note),
+        strip_xml_prolog(svg)
+    );
 }
 
 /// An SVG file's text without its XML prolog and comments before the root element.
@@ -817,4 +878,354 @@ fn robot(h: &mut String, run: &Run, out: &Outcome, r: &Report, pts: &HtmlPoints)
         h.push_str("</svg>");
     }
     h.push_str("</div></section>");
+}
+
+/// A joint value for people: deg for revolute joints, mm for prismatic ones.
+fn joint_display(kind: &crate::model::JointKind, v: f64) -> f64 {
+    match kind {
+        crate::model::JointKind::Prismatic => v * 1e3,
+        crate::model::JointKind::Revolute => v.to_degrees(),
+    }
+}
+
+/// The page of `kincal plan`: `json` is plan.json as written (the numbers shown are its own),
+/// `std_svg` the text of plan-std.svg (inlined).
+pub fn render_plan(plan: &crate::plan::Plan, json: &serde_json::Value, std_svg: &str) -> String {
+    let mut h = String::with_capacity(64 * 1024);
+    let f = |v: &serde_json::Value| v.as_f64();
+    let added: usize = plan.series.iter().map(Vec::len).sum();
+    page_start(
+        &mut h,
+        "kincal pose plan",
+        "",
+        &format!(
+            "{} fixed points x {} orientations, pointing noise {:.3} mm per axis, {} identifiable parameters, kincal {}",
+            plan.points.len(),
+            plan.series.first().map_or(0, Vec::len),
+            plan.noise * 1e3,
+            plan.free.len(),
+            esc(env!("CARGO_PKG_VERSION"))
+        ),
+    );
+    // predictions: existing (with `existing:`), planned, random
+    let mut designs: Vec<(&str, &str)> = Vec::new();
+    if json.get("existing").is_some() {
+        designs.push(("existing", "existing only"));
+    }
+    designs.push(("planned", "planned"));
+    designs.push(("random", "random (same count)"));
+    let mut cols = vec![("", true)];
+    cols.extend(designs.iter().map(|d| (d.1, false)));
+    h.push_str(
+        "<section id=\"verdict\" class=\"verdict\"><h2>Prediction</h2><p class=\"note\">What \
+         `calibrate` would achieve on these poses at the plan's noise: the predicted RMS of the \
+         tool-point error on new poses, the observability index and log det of the information \
+         (larger is better), and the parameters it would find weak and hold.</p>",
+    );
+    let (planned, random) = (
+        f(&json["planned"]["new_pose_rms_mm"]),
+        f(&json["random"]["new_pose_rms_mm"]),
+    );
+    if let (Some(p), Some(r)) = (planned, random) {
+        let _ = write!(
+            h,
+            "<p class=\"big\">predicted new-pose RMS {p:.4} mm with the planned poses, {r:.4} mm with random orientations</p>"
+        );
+    }
+    table_head(&mut h, "designs", &cols);
+    let rows: [(&str, &str, fn(f64) -> String); 3] = [
+        ("new_pose_rms_mm", "predicted new-pose RMS (mm)", |v| {
+            format!("{v:.4}")
+        }),
+        ("observability_index", "observability index O1", |v| {
+            format!("{v:.4e}")
+        }),
+        ("log_det", "log det (angles x reach)", |v| format!("{v:.2}")),
+    ];
+    for (key, label, fmt) in rows {
+        let _ = write!(h, "<tr data-name=\"{key}\"><td>{}</td>", esc(label));
+        for (d, _) in &designs {
+            h.push_str(&num_cell(f(&json[*d][key]), fmt));
+        }
+        h.push_str("</tr>");
+    }
+    h.push_str("<tr data-name=\"weak\"><td>weak (held by calibrate)</td>");
+    for (d, _) in &designs {
+        let weak: Vec<&str> = json[*d]["weak"]
+            .as_array()
+            .map(|a| a.iter().filter_map(|w| w.as_str()).collect())
+            .unwrap_or_default();
+        let _ = write!(
+            h,
+            "<td data-v=\"{}\" title=\"{}\">{}</td>",
+            weak.len(),
+            esc(&weak.join(", ")),
+            weak.len()
+        );
+    }
+    h.push_str("</tr></tbody></table></section>");
+
+    // parameters: predicted std planned vs random, and the tool-point motion per unit
+    let levers = crate::plan::levers(&plan.model, &plan.nominal, &plan.series, &plan.free);
+    h.push_str(
+        "<section id=\"parameters\"><h2>Parameters</h2><p class=\"note\">Click a column to sort. \
+         Predicted standard deviation (1 sigma) with the planned poses and with the same count of \
+         random orientations, mm for lengths, deg for angles; <b>weak</b>: calibrate would hold it. \
+         TCP sensitivity: the RMS tool-point motion over the planned poses per unit of the \
+         parameter (mm per mm, mm per deg); a parameter that barely moves the tool point is hard \
+         to determine.</p>",
+    );
+    table_head(
+        &mut h,
+        "params",
+        &[
+            ("parameter", true),
+            ("std planned", false),
+            ("std random", false),
+            ("unit", true),
+            ("TCP sensitivity", false),
+            ("status", true),
+            ("status (random)", true),
+            ("reason", true),
+        ],
+    );
+    let empty = Vec::new();
+    for (i, p) in json["parameters"]
+        .as_array()
+        .unwrap_or(&empty)
+        .iter()
+        .enumerate()
+    {
+        let s = |k: &str| p[k].as_str().unwrap_or("");
+        let lever = plan
+            .free
+            .iter()
+            .position(|&j| j == i)
+            .and_then(|c| levers.get(c))
+            .map(|&l| match plan.model.params.params.get(i).map(|q| q.unit) {
+                Some(crate::params::Unit::Radian) => l * 1e3 * std::f64::consts::PI / 180.0,
+                _ => l,
+            });
+        let _ = write!(
+            h,
+            "<tr class=\"{}\" data-name=\"{}\"><td>{}</td>{}{}<td class=\"l\">{}</td>{}<td class=\"l\">{}</td><td class=\"l\">{}</td><td class=\"l\">{}</td></tr>",
+            esc(s("status")),
+            esc(s("name")),
+            esc(s("name")),
+            num_cell(f(&p["std_planned"]), |v| format!("{v:.4}")).replacen(
+                "<td",
+                "<td class=\"std\"",
+                1
+            ),
+            num_cell(f(&p["std_random"]), |v| format!("{v:.4}")).replacen(
+                "<td",
+                "<td class=\"stdr\"",
+                1
+            ),
+            esc(s("unit")),
+            num_cell(lever, |v| format!("{v:.4}")),
+            esc(s("status")),
+            esc(s("status_random")),
+            esc(s("reason"))
+        );
+    }
+    h.push_str("</tbody></table></section>");
+    figure(
+        &mut h,
+        "std-chart",
+        "Predicted std per parameter",
+        "plan-std.svg: planned (blue) next to random orientations (orange), log axis.",
+        std_svg,
+    );
+
+    // joints: the range the planned poses use and the largest step between consecutive poses
+    let kinds = &plan.model.joint_kinds;
+    let poses: Vec<&Vec<f64>> = plan.series.iter().flatten().collect();
+    h.push_str(
+        "<section id=\"joints\"><h2>Joint ranges</h2><p class=\"note\">Over the poses to add, in \
+         the order of poses.csv (deg; mm for prismatic joints): the range each joint uses, its \
+         limits, and the largest change between two consecutive poses (what the robot travels \
+         between recordings).</p>",
+    );
+    table_head(
+        &mut h,
+        "joint-ranges",
+        &[
+            ("joint", true),
+            ("min", false),
+            ("max", false),
+            ("lower limit", false),
+            ("upper limit", false),
+            ("largest step", false),
+        ],
+    );
+    for (j, name) in plan.model.joint_names.iter().enumerate() {
+        let Some(kind) = kinds.get(j) else { continue };
+        let vals: Vec<f64> = poses.iter().filter_map(|q| q.get(j).copied()).collect();
+        let min = vals.iter().copied().reduce(f64::min);
+        let max = vals.iter().copied().reduce(f64::max);
+        let step = vals
+            .windows(2)
+            .map(|w| (w[1] - w[0]).abs())
+            .reduce(f64::max);
+        let (lo, hi) = plan.model.limits.get(j).copied().unwrap_or((None, None));
+        let d = |v: Option<f64>| v.map(|v| joint_display(kind, v));
+        let fmt = |v: f64| format!("{v:.3}");
+        let _ = write!(
+            h,
+            "<tr data-name=\"{}\"><td>{}</td>{}{}{}{}{}</tr>",
+            esc(name),
+            esc(name),
+            num_cell(d(min), fmt),
+            num_cell(d(max), fmt),
+            num_cell(d(lo), fmt),
+            num_cell(d(hi), fmt),
+            num_cell(d(step), fmt)
+        );
+    }
+    h.push_str("</tbody></table></section>");
+
+    // the poses to add
+    let _ = write!(
+        h,
+        "<section id=\"poses\"><h2>Poses to add ({added})</h2><p class=\"note\">As in poses.csv \
+         (which holds radians, metres for prismatic joints); shown in deg, mm for prismatic joints.</p>"
+    );
+    let mut cols = vec![("series", true)];
+    cols.extend(plan.model.joint_names.iter().map(|n| (n.as_str(), false)));
+    table_head(&mut h, "pose-table", &cols);
+    for (k, s) in plan.series.iter().enumerate() {
+        for q in s {
+            let _ = write!(h, "<tr><td>p{k}</td>");
+            for (v, kind) in q.iter().zip(kinds) {
+                h.push_str(&num_cell(Some(joint_display(kind, *v)), |v| {
+                    format!("{v:.3}")
+                }));
+            }
+            h.push_str("</tr>");
+        }
+    }
+    h.push_str("</tbody></table></section>");
+    page_end(&mut h, "[]");
+    h
+}
+
+/// The page of `kincal cross-validate`: per setting, every fold's left-out figures (nominal
+/// and refit) and the geometric mean; `svg` the text of crossval.svg (inlined). The numbers'
+/// `data-v` are crossval.json's (m).
+pub fn render_crossval(cv: &crate::crossval::CrossValidation, svg: &str) -> String {
+    let mut h = String::with_capacity(32 * 1024);
+    page_start(
+        &mut h,
+        "kincal cross-validation",
+        "",
+        &format!(
+            "config <code>{}</code>, left out by <code>{}</code>, kincal {}",
+            esc(&cv.config),
+            esc(&cv.by),
+            esc(env!("CARGO_PKG_VERSION"))
+        ),
+    );
+    let mm = |v: f64| format!("{:.4}", v * 1e3);
+    h.push_str(
+        "<section id=\"verdict\" class=\"verdict\"><h2>Verdict</h2><p class=\"note\">Each fold \
+         refits without one group and scores the fit on it: consistency is the mean distance of \
+         each left-out pose's tool point from its series mean, distance error the error of a known \
+         length, both in mm, for the start model (nominal) and the refit. The geometric mean of \
+         the left-out consistency ranks the settings (smallest is best).</p>",
+    );
+    if let Some(best) = cv.settings.get(cv.best) {
+        let _ = write!(
+            h,
+            "<p class=\"big\">geometric mean left-out consistency \
+             <span id=\"gmean\" data-v=\"{:e}\">{}</span> mm{}</p>",
+            best.consistency_gmean,
+            mm(best.consistency_gmean),
+            if cv.settings.len() > 1 {
+                format!(" with the best setting <code>{}</code>", esc(&best.setting))
+            } else {
+                String::new()
+            }
+        );
+    }
+    h.push_str("</section>");
+    if cv.settings.len() > 1 {
+        h.push_str("<section id=\"settings\"><h2>Settings</h2>");
+        table_head(
+            &mut h,
+            "settings-table",
+            &[
+                ("setting", true),
+                ("geometric mean consistency (mm)", false),
+                ("worst distance error (mm)", false),
+            ],
+        );
+        for (i, st) in cv.settings.iter().enumerate() {
+            let _ = write!(
+                h,
+                "<tr data-name=\"{}\"{}><td>{}{}</td>{}{}</tr>",
+                esc(&st.setting),
+                if i == cv.best { " class=\"best\"" } else { "" },
+                esc(&st.setting),
+                if i == cv.best { " (best)" } else { "" },
+                num_cell(Some(st.consistency_gmean), mm),
+                num_cell(st.distance_error_max, mm)
+            );
+        }
+        h.push_str("</tbody></table></section>");
+    }
+    h.push_str("<section id=\"folds\"><h2>Folds</h2>");
+    for (i, st) in cv.settings.iter().enumerate() {
+        let _ = write!(
+            h,
+            "<h3>{}{}: geometric mean {} mm</h3>",
+            esc(&st.setting),
+            if i == cv.best && cv.settings.len() > 1 {
+                " (best)"
+            } else {
+                ""
+            },
+            mm(st.consistency_gmean)
+        );
+        table_head(
+            &mut h,
+            &format!("folds-{i}"),
+            &[
+                ("left out", true),
+                ("consistency nominal", false),
+                ("consistency refit", false),
+                ("RMS nominal", false),
+                ("RMS refit", false),
+                ("distance error nominal", false),
+                ("distance error refit", false),
+                ("status", true),
+            ],
+        );
+        for fold in &st.folds {
+            let _ = write!(
+                h,
+                "<tr data-name=\"{}\"><td>{}</td>{}{}{}{}{}{}<td class=\"l\">{}</td></tr>",
+                esc(&fold.left_out),
+                esc(&fold.left_out),
+                num_cell(Some(fold.nominal.consistency), mm),
+                num_cell(Some(fold.calibrated.consistency), mm),
+                num_cell(Some(fold.nominal.rms), mm),
+                num_cell(Some(fold.calibrated.rms), mm),
+                num_cell(fold.nominal.distance_error, mm),
+                num_cell(fold.calibrated.distance_error, mm),
+                esc(&fold.status)
+            );
+        }
+        h.push_str("</tbody></table>");
+    }
+    h.push_str("</section>");
+    figure(
+        &mut h,
+        "chart",
+        "Left-out consistency",
+        "crossval.svg: nominal grey, refit blue, per fold.",
+        svg,
+    );
+    page_end(&mut h, "[]");
+    h
 }
