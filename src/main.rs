@@ -728,7 +728,9 @@ fn cmd_cross_validate(
     let svg_text = kincal::plot::crossval_svg(&cv);
     kincal::io::write_atomic(&svg, svg_text.as_bytes())
         .with_context(|| format!("{}: cannot write", svg.display()))?;
-    let html = dir.join("report.html");
+    // crossval.html, not report.html: without --out, the directory is the config's calibrate
+    // output set, whose report.html is calibrate's page.
+    let html = dir.join("crossval.html");
     kincal::io::write_atomic(
         &html,
         kincal::report_html::render_crossval(&cv, &svg_text).as_bytes(),

@@ -490,6 +490,307 @@ fn a_poor_fit_is_said_in_the_verdict() -> Result<(), Failed> {
     numbers_match(&html, &json)
 }
 
+/// `kincal ARGS --out DIR` in the checkout: the page `page` written in DIR and the command's
+/// JSON file `json` there (the temp dir is kept alive with them).
+fn command_page(
+    args: &[&str],
+    setup: impl FnOnce(&Path) -> Vec<String>,
+    page: &str,
+    json: &str,
+) -> (tempfile::TempDir, String, serde_json::Value) {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let out = dir.path().join("out");
+    let extra = setup(dir.path());
+    let run = Command::new(env!("CARGO_BIN_EXE_kincal"))
+        .args(args)
+        .args(&extra)
+        .arg("--out")
+        .arg(&out)
+        .current_dir(root())
+        .output()
+        .expect("runs kincal");
+    assert!(
+        run.status.success(),
+        "{args:?} failed: {}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let html = std::fs::read_to_string(out.join(page)).expect("the page written");
+    let text = std::fs::read_to_string(out.join(json)).expect("the command's JSON");
+    (
+        dir,
+        html,
+        serde_json::from_str(&text).expect("the JSON parses"),
+    )
+}
+
+/// `kincal plan configs/plan-ur10e.yaml --out DIR`: report.html and plan.json.
+fn plan_page() -> &'static (tempfile::TempDir, String, serde_json::Value) {
+    static RUN: OnceLock<(tempfile::TempDir, String, serde_json::Value)> = OnceLock::new();
+    RUN.get_or_init(|| {
+        command_page(
+            &["plan", "configs/plan-ur10e.yaml", "--quiet"],
+            |_| Vec::new(),
+            "report.html",
+            "plan.json",
+        )
+    })
+}
+
+/// `kincal cross-validate --by measurement` of the shipped UR10e data as three placements (one
+/// probe-point measurement each): crossval.html and crossval.json (the page is not named
+/// report.html: without --out the directory is the config's calibrate set).
+fn crossval_page() -> &'static (tempfile::TempDir, String, serde_json::Value) {
+    static RUN: OnceLock<(tempfile::TempDir, String, serde_json::Value)> = OnceLock::new();
+    RUN.get_or_init(|| {
+        command_page(
+            &["cross-validate", "--by", "measurement", "--quiet"],
+            |dir| {
+                let csv = std::fs::read_to_string(root().join("configs/data/ur10e-probe.csv"))
+                    .expect("shipped data");
+                let header = csv.lines().next().expect("header");
+                let mut cfg = format!(
+                    "robot: {{dh: {}}}\nunits: {{length: mm, angle: deg}}\ntool: {{init: pivot}}\nmeasurements:\n",
+                    root().join("robots/ur10e.dh.yaml").display()
+                );
+                for k in 0..3 {
+                    let rows: Vec<&str> = csv
+                        .lines()
+                        .filter(|l| l.starts_with(&format!("p{k},")))
+                        .collect();
+                    assert!(rows.len() > 10);
+                    std::fs::write(
+                        dir.join(format!("p{k}.csv")),
+                        format!("{header}\n{}\n", rows.join("\n")),
+                    )
+                    .expect("write data");
+                    cfg.push_str(&format!(
+                        "  - {{name: m{k}, type: probe-point, file: p{k}.csv}}\n"
+                    ));
+                }
+                let path = dir.join("cv.yaml");
+                std::fs::write(&path, cfg).expect("write config");
+                vec![path.display().to_string()]
+            },
+            "crossval.html",
+            "crossval.json",
+        )
+    })
+}
+
+/// The cells of the row `data-name="name"` of the table `id="table"`: (text, data-v; None
+/// for an empty data-v or a text cell).
+fn row_cells(html: &str, table: &str, name: &str) -> Result<Vec<(String, Option<f64>)>, Failed> {
+    let t = html
+        .find(&format!("<table class=\"sortable\" id=\"{table}\""))
+        .ok_or(format!("no table {table}"))?;
+    let body = &html[t..t + html[t..].find("</table>").ok_or("table end")?];
+    let r = body
+        .find(&format!("data-name=\"{name}\""))
+        .ok_or(format!("{table}: no row {name}"))?;
+    let row = &body[r..r + body[r..].find("</tr>").ok_or("row end")?];
+    let mut cells = Vec::new();
+    for td in row.split("<td").skip(1) {
+        let (tag, rest) = td.split_once('>').ok_or("cell")?;
+        let text = rest.split('<').next().unwrap_or("").to_string();
+        let v = tag
+            .split("data-v=\"")
+            .nth(1)
+            .and_then(|v| v.split('"').next())
+            .and_then(|v| v.parse().ok());
+        cells.push((text, v));
+    }
+    Ok(cells)
+}
+
+/// A cell shows the JSON's number `want` (`data-v` exactly, text as `shown`), or `-` for null.
+fn cell_equals(
+    what: &str,
+    cell: Option<&(String, Option<f64>)>,
+    want: &serde_json::Value,
+    shown: impl Fn(f64) -> String,
+) -> Result<(), Failed> {
+    let (text, v) = cell.ok_or(format!("{what}: no cell"))?;
+    match want.as_f64() {
+        Some(w) if *v == Some(w) && *text == shown(w) => Ok(()),
+        None if want.is_null() && v.is_none() && text == "-" => Ok(()),
+        _ => Err(format!("{what}: shows `{text}` ({v:?}), the JSON has {want}").into()),
+    }
+}
+
+fn sections(html: &str, ids: &[&str]) -> Result<(), Failed> {
+    let refs = external_references(html);
+    if !refs.is_empty() {
+        return Err(format!("the page loads from outside: {refs:?}").into());
+    }
+    for id in ids {
+        if !html.contains(&format!("id=\"{id}\"")) {
+            return Err(format!("the page has no `{id}` section").into());
+        }
+    }
+    Ok(())
+}
+
+/// The plan page shows plan.json's numbers: the predictions, every parameter's std planned
+/// and random, a row per joint and every pose to add.
+fn plan_numbers_match(html: &str, json: &serde_json::Value) -> Result<(), Failed> {
+    let f4 = |v: f64| format!("{v:.4}");
+    for (col, design) in [(1, "planned"), (2, "random")] {
+        let cells = row_cells(html, "designs", "new_pose_rms_mm")?;
+        cell_equals(
+            &format!("{design} new-pose RMS"),
+            cells.get(col),
+            &json[design]["new_pose_rms_mm"],
+            f4,
+        )?;
+        let cells = row_cells(html, "designs", "observability_index")?;
+        cell_equals(
+            &format!("{design} observability"),
+            cells.get(col),
+            &json[design]["observability_index"],
+            |v| format!("{v:.4e}"),
+        )?;
+    }
+    let params = json["parameters"].as_array().ok_or("parameters")?;
+    assert!(params.len() > 20, "the plan has all DH parameters");
+    let mut estimated = 0;
+    for p in params {
+        let name = p["name"].as_str().ok_or("name")?;
+        let cells = row_cells(html, "params", name)?;
+        cell_equals(
+            &format!("{name} std planned"),
+            cells.get(1),
+            &p["std_planned"],
+            f4,
+        )?;
+        cell_equals(
+            &format!("{name} std random"),
+            cells.get(2),
+            &p["std_random"],
+            f4,
+        )?;
+        let status = p["status"].as_str().ok_or("status")?;
+        if cells.get(5).map(|c| c.0.as_str()) != Some(status) {
+            return Err(format!("{name}: status `{status}` not shown: {cells:?}").into());
+        }
+        estimated += usize::from(p["std_planned"].is_number());
+    }
+    assert!(estimated > 10, "the example estimates most parameters");
+    for j in json["joints"].as_array().ok_or("joints")? {
+        let name = j.as_str().ok_or("joint name")?;
+        let cells = row_cells(html, "joint-ranges", name)?;
+        let (min, max) = (cells[1].1.ok_or("min")?, cells[2].1.ok_or("max")?);
+        if !(min <= max
+            && cells[5]
+                .1
+                .is_some_and(|s| s >= 0.0 && s <= max - min + 1e-9))
+        {
+            return Err(format!("{name}: range/step do not add up: {cells:?}").into());
+        }
+    }
+    let poses = json["added_poses"].as_array().ok_or("added_poses")?.len();
+    let t = html.find("id=\"pose-table\"").ok_or("no pose table")?;
+    let rows = html[t..]
+        .split("</table>")
+        .next()
+        .unwrap_or("")
+        .matches("<tr><td>p")
+        .count();
+    if poses == 0 || rows != poses {
+        return Err(format!("{rows} poses shown, plan.json adds {poses}").into());
+    }
+    Ok(())
+}
+
+fn plan_page_self_contained_numbers_equal_plan_json() -> Result<(), Failed> {
+    let (_, html, json) = plan_page();
+    sections(
+        html,
+        &["verdict", "parameters", "std-chart", "joints", "poses"],
+    )?;
+    plan_numbers_match(html, json)?;
+    // the check itself finds a wrong number
+    let wrong = html.replacen("id=\"designs\"", "id=\"designs\" ", 1);
+    let want = json["planned"]["new_pose_rms_mm"].as_f64().ok_or("rms")?;
+    let wrong = wrong.replacen(&format!("data-v=\"{want:e}\""), "data-v=\"1e0\"", 1);
+    assert!(plan_numbers_match(&wrong, json).is_err());
+    Ok(())
+}
+
+fn plan_page_in_chromium() -> Result<(), Failed> {
+    let (dir, _, json) = plan_page();
+    let png = dir.path().join("plan.png");
+    let run = open(&dir.path().join("out/report.html"), Some(&png))?;
+    if !run.console.is_empty() {
+        return Err(format!("console messages: {:?}", run.console).into());
+    }
+    if !run.page_requests.is_empty() {
+        return Err(format!("network requests: {:?}", run.page_requests).into());
+    }
+    if !run.dom.contains("data-ready=\"1\"") {
+        return Err("the page's script did not run to its end".into());
+    }
+    plan_numbers_match(&run.dom, json)?;
+    let head = std::fs::read(&png).map_err(|e| e.to_string())?;
+    if head.len() < 50_000 || !head.starts_with(b"\x89PNG") {
+        return Err(format!("screenshot {} is not a page", png.display()).into());
+    }
+    Ok(())
+}
+
+/// The cross-validation page shows crossval.json's numbers: the geometric mean and every
+/// fold's left-out figures, nominal and refit.
+fn crossval_page_self_contained_numbers_equal_crossval_json() -> Result<(), Failed> {
+    let (dir, html, json) = crossval_page();
+    sections(html, &["verdict", "folds", "chart"])?;
+    if dir.path().join("out/report.html").exists() {
+        return Err("cross-validate wrote report.html (calibrate's page name)".into());
+    }
+    let mm = |v: f64| format!("{:.4}", v * 1e3);
+    let best = json["best"].as_u64().ok_or("best")? as usize;
+    let settings = json["settings"].as_array().ok_or("settings")?;
+    let want = settings[best]["consistency_gmean"]
+        .as_f64()
+        .ok_or("gmean")?;
+    let at = html.find("id=\"gmean\"").ok_or("no geometric mean")?;
+    let (text, v) = cell(html, html[..at].rfind('<').ok_or("tag")?).ok_or("gmean value")?;
+    if v != want || text != mm(want) {
+        return Err(format!("geometric mean shows {text} ({v}), crossval.json has {want}").into());
+    }
+    let mut folds = 0;
+    for (i, st) in settings.iter().enumerate() {
+        for f in st["folds"].as_array().ok_or("folds")? {
+            let name = f["left_out"].as_str().ok_or("left_out")?;
+            let cells = row_cells(html, &format!("folds-{i}"), name)?;
+            for (c, (side, key)) in [
+                ("nominal", "consistency"),
+                ("calibrated", "consistency"),
+                ("nominal", "rms"),
+                ("calibrated", "rms"),
+                ("nominal", "distance_error"),
+                ("calibrated", "distance_error"),
+            ]
+            .into_iter()
+            .enumerate()
+            {
+                cell_equals(
+                    &format!("{name} {side} {key}"),
+                    cells.get(c + 1),
+                    &f[side][key],
+                    mm,
+                )?;
+            }
+            if cells.get(7).map(|c| c.0.as_str()) != f["status"].as_str() {
+                return Err(format!("{name}: status not shown: {cells:?}").into());
+            }
+            folds += 1;
+        }
+    }
+    if folds != 3 {
+        return Err(format!("{folds} folds shown, the data has 3 measurements").into());
+    }
+    Ok(())
+}
+
 fn main() {
     let args = Arguments::from_args();
     let no_browser = browser().is_none();
@@ -497,6 +798,19 @@ fn main() {
         eprintln!("report_html: no chromium installed: the browser tests are ignored");
     }
     let trials = vec![
+        Trial::test(
+            "plan_report_html_is_self_contained_numbers_equal_plan_json",
+            plan_page_self_contained_numbers_equal_plan_json,
+        ),
+        Trial::test(
+            "plan_report_html_in_chromium_no_errors_no_requests_numbers_match",
+            plan_page_in_chromium,
+        )
+        .with_ignored_flag(no_browser),
+        Trial::test(
+            "crossval_html_is_self_contained_numbers_equal_crossval_json",
+            crossval_page_self_contained_numbers_equal_crossval_json,
+        ),
         Trial::test("report_html_is_self_contained", self_contained),
         Trial::test("report_html_numbers_equal_report_json", numbers_static),
         Trial::test("second_run_replaces_report_html", second_run_replaces_it),
