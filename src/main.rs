@@ -61,7 +61,7 @@ enum Command {
         out: PathBuf,
     },
     /// Plan a fixed-point experiment: choose the probe orientations (D-optimal) and predict
-    /// the accuracy; writes poses.csv, plan.json, plan.md and plan-std.svg.
+    /// the accuracy; writes poses.csv, plan.json, plan.md, plan-std.svg and report.html.
     Plan {
         /// Plan file (YAML, see README).
         spec: PathBuf,
@@ -97,7 +97,8 @@ enum Command {
     },
     /// Refit leaving each placement (probe-point measurement), series or fold out, score the
     /// left-out data (consistency, distance error); with --sweep, for each setting, and name
-    /// the best. Writes crossval.json into --out (default: the config's output dir).
+    /// the best. Writes crossval.json, crossval.svg and crossval.html into --out (default: the
+    /// config's output dir).
     CrossValidate {
         /// Run config.
         config: PathBuf,

@@ -7,6 +7,10 @@
 //! Linear in the data: [`HtmlPoints`] sees each point group once while the report is rendered
 //! and keeps at most [`HTML_POINTS`] points (every k-th row, deterministic; the plot says so)
 //! and the [`WORST_POINTS`] largest residuals after calibration.
+//!
+//! The same skeleton (page start/end, CSS, script, sortable tables, inlined figures) makes the
+//! pages of `kincal plan` ([`render_plan`], `report.html`) and `kincal cross-validate`
+//! ([`render_crossval`], `crossval.html`).
 
 use crate::calibrate::{Outcome, Run};
 use crate::report::{GroupPoints, Report, cost_summary, human_value};
