@@ -63,7 +63,7 @@ enum Command {
     },
     /// Plan a fixed-point experiment: choose the probe orientations (D-optimal) and predict
     /// the accuracy; writes poses.csv (joint targets within the joint limits or the stated
-    /// planning range, in execution order), plan.json, plan.md and plan-std.svg.
+    /// planning range, in execution order), plan.json, plan.md, plan-std.svg and report.html.
     Plan {
         /// Plan file (YAML, see README).
         spec: PathBuf,
@@ -99,7 +99,8 @@ enum Command {
     },
     /// Refit leaving each placement (probe-point measurement), series or fold out, score the
     /// left-out data (consistency, distance error); with --sweep, for each setting, and name
-    /// the best. Writes crossval.json into --out (default: the config's output dir).
+    /// the best. Writes crossval.json, crossval.svg and crossval.html into --out (default: the
+    /// config's output dir).
     CrossValidate {
         /// Run config.
         config: PathBuf,
@@ -742,13 +743,27 @@ fn cmd_cross_validate(
     kincal::io::write_atomic(&path, serde_json::to_string_pretty(&cv)?.as_bytes())
         .with_context(|| format!("{}: cannot write", path.display()))?;
     let svg = dir.join("crossval.svg");
-    kincal::io::write_atomic(&svg, kincal::plot::crossval_svg(&cv).as_bytes())
+    let svg_text = kincal::plot::crossval_svg(&cv);
+    kincal::io::write_atomic(&svg, svg_text.as_bytes())
         .with_context(|| format!("{}: cannot write", svg.display()))?;
+    // crossval.html, not report.html: without --out, the directory is the config's calibrate
+    // output set, whose report.html is calibrate's page.
+    let html = dir.join("crossval.html");
+    kincal::io::write_atomic(
+        &html,
+        kincal::report_html::render_crossval(&cv, &svg_text).as_bytes(),
+    )
+    .with_context(|| format!("{}: cannot write", html.display()))?;
     if cli.json {
         println!("{}", serde_json::to_string_pretty(&cv)?);
     } else if !cli.quiet {
         print!("{}", kincal::crossval::table(&cv));
-        println!("wrote {}, {}", path.display(), svg.display());
+        println!(
+            "wrote {}, {}, {}",
+            path.display(),
+            svg.display(),
+            html.display()
+        );
     }
     Ok(())
 }
@@ -761,12 +776,15 @@ fn cmd_plan(cli: &Cli, spec: &Path, out: Option<&Path>) -> Result<()> {
     kincal::io::ensure_writable_dir(out)
         .with_context(|| format!("output dir {}", out.display()))?;
     let svg = plan::std_svg(&p).map_err(anyhow::Error::msg)?;
-    let json = serde_json::to_string_pretty(&plan::plan_json(&p))?;
+    let value = plan::plan_json(&p);
+    let json = serde_json::to_string_pretty(&value)?;
+    let html = kincal::report_html::render_plan(&p, &value, &svg);
     for (name, bytes) in [
         ("poses.csv", plan::poses_csv(&p).into_bytes()),
         ("plan.json", json.into_bytes()),
         ("plan.md", plan::plan_md(&p).into_bytes()),
         ("plan-std.svg", svg.into_bytes()),
+        ("report.html", html.into_bytes()),
     ] {
         kincal::io::write_atomic(&out.join(name), &bytes)?;
     }
