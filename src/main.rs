@@ -122,6 +122,9 @@ enum Command {
         /// A model as NAME=PATH; repeat for several.
         #[arg(long = "model", required = true)]
         models: Vec<kincal::validate::ModelSpec>,
+        /// Also write score.json and score.html (a self-contained page) into this directory.
+        #[arg(long)]
+        out: Option<PathBuf>,
     },
     /// Joint commands for the real robot from a calibration result (calibrated model + its
     /// extensions.yaml): IK to each target, then the encoder values whose corrected joints
@@ -311,12 +314,36 @@ fn run(cli: &Cli) -> Result<()> {
             }
             Ok(())
         }
-        Command::Score { config, models } => {
+        Command::Score {
+            config,
+            models,
+            out,
+        } => {
             let s = kincal::score::run(config, models).map_err(anyhow::Error::msg)?;
+            let mut wrote = Vec::new();
+            if let Some(dir) = out {
+                kincal::io::ensure_writable_dir(dir)
+                    .with_context(|| format!("output dir {}", dir.display()))?;
+                for (name, bytes) in [
+                    ("score.json", serde_json::to_string_pretty(&s)?.into_bytes()),
+                    (
+                        "score.html",
+                        kincal::report_html::render_score(&s).into_bytes(),
+                    ),
+                ] {
+                    let path = dir.join(name);
+                    kincal::io::write_atomic(&path, &bytes)
+                        .with_context(|| format!("{}: cannot write", path.display()))?;
+                    wrote.push(path.display().to_string());
+                }
+            }
             if cli.json {
                 println!("{}", serde_json::to_string_pretty(&s)?);
             } else {
                 print!("{}", kincal::score::table(&s));
+                if !wrote.is_empty() && !cli.quiet {
+                    println!("wrote {}", wrote.join(", "));
+                }
             }
             Ok(())
         }

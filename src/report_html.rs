@@ -178,7 +178,7 @@ h1{font-size:1.5em}h2{border-bottom:1px solid #ccc;padding-bottom:4px;margin-top
 .verdict.warn{border-color:#d80;background:#fff8ec}.big{font-size:1.3em;font-weight:600}\
 table{border-collapse:collapse;font-size:13px}td,th{border:1px solid #ddd;padding:3px 6px;text-align:right}\
 td:first-child,th:first-child,td.l,th.l{text-align:left}th{background:#f0f0f0;cursor:pointer;user-select:none}\
-tr.weak td{background:#fff8e0}tr.unidentifiable td,tr.fixed td{color:#777}\
+tr.weak td{background:#fff8e0}tr.best td,td.best{font-weight:600}tr.unidentifiable td,tr.fixed td{color:#777}\
 ul.warn li{margin:4px 0}.note{color:#555;font-size:13px}svg{font-family:sans-serif;font-size:11px}\
 #tip{position:fixed;display:none;background:#fff;border:1px solid #888;padding:6px 8px;font-size:12px;pointer-events:none;box-shadow:2px 2px 6px #0003;max-width:420px}\
 .pt{cursor:pointer}.pt:hover{stroke:#000;stroke-width:1}.views{display:flex;flex-wrap:wrap;gap:8px}\
@@ -1230,6 +1230,83 @@ pub fn render_crossval(cv: &crate::crossval::CrossValidation, svg: &str) -> Stri
         "crossval.svg: nominal grey, refit blue, per fold.",
         svg,
     );
+    page_end(&mut h, "[]");
+    h
+}
+
+/// The page of `kincal score` (`score.html`): per data set, every model's consistency and
+/// distance error (mm; `data-v` is score.json's value in m), the best model of each set marked.
+pub fn render_score(s: &crate::score::Score) -> String {
+    let mut h = String::with_capacity(16 * 1024);
+    page_start(
+        &mut h,
+        "kincal model scores",
+        "",
+        &format!(
+            "config <code>{}</code>, {} model(s) on {} data set(s), kincal {}",
+            esc(&s.config),
+            s.models.len(),
+            s.sets.len(),
+            esc(env!("CARGO_PKG_VERSION"))
+        ),
+    );
+    let mm = |v: f64| format!("{:.4}", v * 1e3);
+    h.push_str(
+        "<section id=\"verdict\" class=\"verdict\"><h2>Verdict</h2><p class=\"note\">Consistency: \
+         the mean distance of each pose's tool point from its series mean; distance error: the \
+         error of a known length; both in mm, smaller is better. The best model of a set is in \
+         bold.</p>",
+    );
+    if !s.tcp_models.is_empty() {
+        let _ = write!(
+            h,
+            "<p>TCP of {} (no TCP in the file): ({:.4}, {:.4}, {:.4}) mm, {}</p>",
+            esc(&s.tcp_models.join(", ")),
+            s.tcp[0] * 1e3,
+            s.tcp[1] * 1e3,
+            s.tcp[2] * 1e3,
+            esc(&s.tcp_from)
+        );
+    }
+    h.push_str("</section><section id=\"scores\"><h2>Scores</h2>");
+    let mut cols = vec![("set".to_string(), true), ("poses".to_string(), false)];
+    for m in &s.models {
+        cols.push((format!("{m} consistency"), false));
+        cols.push((format!("{m} distance error"), false));
+    }
+    let cols: Vec<(&str, bool)> = cols.iter().map(|(c, l)| (c.as_str(), *l)).collect();
+    table_head(&mut h, "score-table", &cols);
+    for set in &s.sets {
+        let rows: Vec<Option<&crate::score::ScoreRow>> = s
+            .models
+            .iter()
+            .map(|m| s.rows.iter().find(|r| &r.model == m && &r.set == set))
+            .collect();
+        let best = rows
+            .iter()
+            .filter_map(|r| r.map(|r| r.metrics.consistency))
+            .filter(|v| v.is_finite())
+            .reduce(f64::min);
+        let poses = rows.iter().flatten().map(|r| r.poses).max().unwrap_or(0);
+        let _ = write!(
+            h,
+            "<tr data-name=\"{}\"><td>{}</td><td data-v=\"{poses}\">{poses}</td>",
+            esc(set),
+            esc(set)
+        );
+        for r in rows {
+            let c = r.map(|r| r.metrics.consistency);
+            let cell = num_cell(c, mm);
+            if c.is_some() && c == best {
+                h.push_str(&cell.replacen("<td", "<td class=\"best\"", 1));
+            } else {
+                h.push_str(&cell);
+            }
+            h.push_str(&num_cell(r.and_then(|r| r.metrics.distance_error), mm));
+        }
+        h.push_str("</tr>");
+    }
+    h.push_str("</tbody></table></section>");
     page_end(&mut h, "[]");
     h
 }

@@ -791,6 +791,105 @@ fn crossval_page_self_contained_numbers_equal_crossval_json() -> Result<(), Fail
     Ok(())
 }
 
+/// `kincal score configs/ur10e-fixed-point.yaml --model nominal=... --model calibrated=...
+/// --out DIR` (the example's calibration): score.html and score.json.
+fn score_page() -> &'static (tempfile::TempDir, String, serde_json::Value) {
+    static RUN: OnceLock<(tempfile::TempDir, String, serde_json::Value)> = OnceLock::new();
+    RUN.get_or_init(|| {
+        let calibrated = example().0.path().join("out/calibrated.dh.yaml");
+        command_page(
+            &[
+                "score",
+                "configs/ur10e-fixed-point.yaml",
+                "--model",
+                "nominal=robots/ur10e.dh.yaml",
+            ],
+            |_| {
+                vec![
+                    "--model".into(),
+                    format!("calibrated={}", calibrated.display()),
+                ]
+            },
+            "score.html",
+            "score.json",
+        )
+    })
+}
+
+/// The score page shows score.json's numbers for every set and model, the best of a set bold.
+fn score_page_self_contained_numbers_equal_score_json() -> Result<(), Failed> {
+    let (_, html, json) = score_page();
+    sections(html, &["verdict", "scores"])?;
+    let mm = |v: f64| format!("{:.4}", v * 1e3);
+    let models: Vec<&str> = json["models"]
+        .as_array()
+        .ok_or("models")?
+        .iter()
+        .filter_map(|m| m.as_str())
+        .collect();
+    let rows = json["rows"].as_array().ok_or("rows")?;
+    let sets = json["sets"].as_array().ok_or("sets")?;
+    assert!(!sets.is_empty() && models.len() == 2);
+    for set in sets {
+        let set = set.as_str().ok_or("set")?;
+        let cells = row_cells(html, "score-table", set)?;
+        for (k, m) in models.iter().enumerate() {
+            let r = rows
+                .iter()
+                .find(|r| r["model"] == *m && r["set"] == set)
+                .ok_or(format!("score.json: no {m} on {set}"))?;
+            let what = format!("{m} on {set}");
+            cell_equals(
+                &what,
+                cells.get(2 + 2 * k),
+                &r["metrics"]["consistency"],
+                mm,
+            )?;
+            cell_equals(
+                &what,
+                cells.get(3 + 2 * k),
+                &r["metrics"]["distance_error"],
+                mm,
+            )?;
+        }
+        let t = html
+            .find(&format!("<tr data-name=\"{set}\""))
+            .ok_or("row")?;
+        let row = html[t..].split("</tr>").next().unwrap_or("");
+        if row.matches("class=\"best\"").count() != 1 {
+            return Err(format!("{set}: the best model is not marked once: {row}").into());
+        }
+    }
+    Ok(())
+}
+
+/// `score --out` at a file: refused, naming the directory, exit non-zero, nothing written.
+fn score_out_at_a_file_is_refused() -> Result<(), Failed> {
+    let dir = tempfile::tempdir().map_err(|e| e.to_string())?;
+    let file = dir.path().join("taken");
+    std::fs::write(&file, "x").map_err(|e| e.to_string())?;
+    let run = Command::new(env!("CARGO_BIN_EXE_kincal"))
+        .args([
+            "score",
+            "configs/ur10e-fixed-point.yaml",
+            "--model",
+            "nominal=robots/ur10e.dh.yaml",
+            "--out",
+        ])
+        .arg(&file)
+        .current_dir(root())
+        .output()
+        .map_err(|e| e.to_string())?;
+    let err = String::from_utf8_lossy(&run.stderr);
+    if run.status.success() || !err.contains(&format!("output dir {}", file.display())) {
+        return Err(format!("exit {:?}, stderr: {err}", run.status.code()).into());
+    }
+    if std::fs::read_to_string(&file).map_err(|e| e.to_string())? != "x" {
+        return Err("the file was changed".into());
+    }
+    Ok(())
+}
+
 fn main() {
     let args = Arguments::from_args();
     let no_browser = browser().is_none();
@@ -798,6 +897,14 @@ fn main() {
         eprintln!("report_html: no chromium installed: the browser tests are ignored");
     }
     let trials = vec![
+        Trial::test(
+            "score_html_is_self_contained_numbers_equal_score_json",
+            score_page_self_contained_numbers_equal_score_json,
+        ),
+        Trial::test(
+            "score_out_at_a_file_is_refused",
+            score_out_at_a_file_is_refused,
+        ),
         Trial::test(
             "plan_report_html_is_self_contained_numbers_equal_plan_json",
             plan_page_self_contained_numbers_equal_plan_json,
