@@ -937,7 +937,8 @@ pub fn render_plan(plan: &crate::plan::Plan, json: &serde_json::Value, std_svg: 
         );
     }
     table_head(&mut h, "designs", &cols);
-    let rows: [(&str, &str, fn(f64) -> String); 3] = [
+    type Row = (&'static str, &'static str, fn(f64) -> String);
+    let rows: [Row; 3] = [
         ("new_pose_rms_mm", "predicted new-pose RMS (mm)", |v| {
             format!("{v:.4}")
         }),
