@@ -3,7 +3,9 @@
 //! and no network request from the page, its script runs, the numbers it shows equal
 //! report.json's, and a screenshot is taken. This file has its own harness (libtest-mimic): the
 //! browser tests are reported *ignored* when no `chromium` is installed (`.ci/run` installs
-//! Debian's package), never passed silently.
+//! Debian's package), never passed silently. The pages of `plan` (report.html), `cross-validate`
+//! (crossval.html) and `score --out` (score.html) are checked the same way against plan.json,
+//! crossval.json and score.json.
 
 use libtest_mimic::{Arguments, Failed, Trial};
 use std::path::{Path, PathBuf};
@@ -741,10 +743,14 @@ fn plan_page_in_chromium() -> Result<(), Failed> {
 /// fold's left-out figures, nominal and refit.
 fn crossval_page_self_contained_numbers_equal_crossval_json() -> Result<(), Failed> {
     let (dir, html, json) = crossval_page();
-    sections(html, &["verdict", "folds", "chart"])?;
     if dir.path().join("out/report.html").exists() {
         return Err("cross-validate wrote report.html (calibrate's page name)".into());
     }
+    crossval_numbers_match(html, json)
+}
+
+fn crossval_numbers_match(html: &str, json: &serde_json::Value) -> Result<(), Failed> {
+    sections(html, &["verdict", "folds", "chart"])?;
     let mm = |v: f64| format!("{:.4}", v * 1e3);
     let best = json["best"].as_u64().ok_or("best")? as usize;
     let settings = json["settings"].as_array().ok_or("settings")?;
@@ -791,6 +797,29 @@ fn crossval_page_self_contained_numbers_equal_crossval_json() -> Result<(), Fail
     Ok(())
 }
 
+/// `page` (in `dir`/out) opens in Chromium with no console message and no request, and its
+/// script runs to its end.
+fn clean_in_chromium(dir: &Path, page: &str) -> Result<String, Failed> {
+    let run = open(&dir.join("out").join(page), None)?;
+    if !run.console.is_empty() {
+        return Err(format!("{page}: console messages: {:?}", run.console).into());
+    }
+    if !run.page_requests.is_empty() {
+        return Err(format!("{page}: network requests: {:?}", run.page_requests).into());
+    }
+    if !run.dom.contains("data-ready=\"1\"") {
+        return Err(format!("{page}: the script did not run to its end").into());
+    }
+    Ok(run.dom)
+}
+
+fn crossval_and_score_pages_in_chromium() -> Result<(), Failed> {
+    let (dir, _, json) = crossval_page();
+    crossval_numbers_match(&clean_in_chromium(dir.path(), "crossval.html")?, json)?;
+    let (dir, _, json) = score_page();
+    score_numbers_match(&clean_in_chromium(dir.path(), "score.html")?, json)
+}
+
 /// `kincal score configs/ur10e-fixed-point.yaml --model nominal=... --model calibrated=...
 /// --out DIR` (the example's calibration): score.html and score.json.
 fn score_page() -> &'static (tempfile::TempDir, String, serde_json::Value) {
@@ -819,6 +848,10 @@ fn score_page() -> &'static (tempfile::TempDir, String, serde_json::Value) {
 /// The score page shows score.json's numbers for every set and model, the best of a set bold.
 fn score_page_self_contained_numbers_equal_score_json() -> Result<(), Failed> {
     let (_, html, json) = score_page();
+    score_numbers_match(html, json)
+}
+
+fn score_numbers_match(html: &str, json: &serde_json::Value) -> Result<(), Failed> {
     sections(html, &["verdict", "scores"])?;
     let mm = |v: f64| format!("{:.4}", v * 1e3);
     let models: Vec<&str> = json["models"]
@@ -929,6 +962,11 @@ fn main() {
             "large_runs_are_decimated_visibly",
             large_runs_are_decimated_visibly,
         ),
+        Trial::test(
+            "crossval_and_score_html_in_chromium_no_errors_no_requests_numbers_match",
+            crossval_and_score_pages_in_chromium,
+        )
+        .with_ignored_flag(no_browser),
         Trial::test(
             "browser_detects_console_errors_and_page_requests",
             browser_detects_errors_and_requests,
