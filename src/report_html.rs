@@ -1043,14 +1043,16 @@ pub fn render_plan(plan: &crate::plan::Plan, json: &serde_json::Value, std_svg: 
         std_svg,
     );
 
-    // joints: the range the planned poses use and the largest step between consecutive poses
+    // joints: the planning range (the limits or the stated default), the range the planned
+    // poses use, the largest step between consecutive poses of one point; the plan's summary
     let kinds = &plan.model.joint_kinds;
-    let poses: Vec<&Vec<f64>> = plan.series.iter().flatten().collect();
-    h.push_str(
-        "<section id=\"joints\"><h2>Joint ranges</h2><p class=\"note\">Over the poses to add, in \
-         the order of poses.csv (deg; mm for prismatic joints): the range each joint uses, its \
-         limits, and the largest change between two consecutive poses (what the robot travels \
-         between recordings).</p>",
+    let _ = write!(
+        h,
+        "<section id=\"joints\"><h2>Joint ranges</h2><p class=\"note\">Every planned joint value \
+         lies in its planning range (deg; mm for prismatic joints). Largest step: the largest \
+         change between two consecutive poses of one point (what the robot travels between \
+         recordings).</p><pre>{}</pre>",
+        esc(crate::plan::summary_text(plan).trim_end())
     );
     table_head(
         &mut h,
@@ -1059,21 +1061,26 @@ pub fn render_plan(plan: &crate::plan::Plan, json: &serde_json::Value, std_svg: 
             ("joint", true),
             ("min", false),
             ("max", false),
-            ("lower limit", false),
-            ("upper limit", false),
+            ("range lower", false),
+            ("range upper", false),
             ("largest step", false),
         ],
     );
     for (j, name) in plan.model.joint_names.iter().enumerate() {
         let Some(kind) = kinds.get(j) else { continue };
-        let vals: Vec<f64> = poses.iter().filter_map(|q| q.get(j).copied()).collect();
-        let min = vals.iter().copied().reduce(f64::min);
-        let max = vals.iter().copied().reduce(f64::max);
-        let step = vals
-            .windows(2)
-            .map(|w| (w[1] - w[0]).abs())
+        let vals = || {
+            plan.series
+                .iter()
+                .flatten()
+                .filter_map(|q| q.get(j).copied())
+        };
+        let min = vals().reduce(f64::min);
+        let max = vals().reduce(f64::max);
+        let step = (plan.series.iter())
+            .flat_map(|s| s.windows(2))
+            .filter_map(|w| Some((w[1].get(j)? - w[0].get(j)?).abs()))
             .reduce(f64::max);
-        let (lo, hi) = plan.model.limits.get(j).copied().unwrap_or((None, None));
+        let range = plan.ranges.get(j);
         let d = |v: Option<f64>| v.map(|v| joint_display(kind, v));
         let fmt = |v: f64| format!("{v:.3}");
         let _ = write!(
@@ -1083,8 +1090,8 @@ pub fn render_plan(plan: &crate::plan::Plan, json: &serde_json::Value, std_svg: 
             esc(name),
             num_cell(d(min), fmt),
             num_cell(d(max), fmt),
-            num_cell(d(lo), fmt),
-            num_cell(d(hi), fmt),
+            num_cell(d(range.map(|r| r.lower)), fmt),
+            num_cell(d(range.map(|r| r.upper)), fmt),
             num_cell(d(step), fmt)
         );
     }
