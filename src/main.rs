@@ -634,6 +634,12 @@ fn cmd_calibrate(
             rep.iterations,
             rep.status
         );
+        if let Some(p) = rep.predicted_rms {
+            println!(
+                "predicted accuracy: {:.4} mm RMS of the calibrated tool point at poses like those recorded (from the estimate's covariance, after the best rigid alignment)",
+                p * 1e3
+            );
+        }
         let (head, rows) = report::parameter_table(&rep);
         print_table(&head, &rows);
         if head.contains(&"start") {

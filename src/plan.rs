@@ -957,6 +957,67 @@ pub fn levers(
         .collect()
 }
 
+/// Recorded poses [`predicted_accuracy`] samples at most (evenly strided, deterministic).
+pub const PREDICTED_POSES: usize = 1000;
+
+/// The predicted accuracy of a solved probe-point run: the expected RMS (m) of the calibrated
+/// tool point's error at the recorded poses (at most [`PREDICTED_POSES`], evenly strided), from
+/// the estimate's covariance (`std` and the pair correlations over the estimated kinematic
+/// parameters) after the best rigid alignment ([`new_pose_rms`]): what the data lets one expect
+/// of the exported model at poses like those recorded. `None` without probe-point data or
+/// without a finite std of every estimated kinematic parameter.
+pub fn predicted_accuracy(
+    run: &crate::calibrate::Run,
+    out: &crate::calibrate::Outcome,
+) -> Option<f64> {
+    let problem = &run.problem;
+    let model = &problem.model;
+    let np = model.n_params();
+    let free: Vec<usize> = out.free.iter().copied().filter(|&i| i < np).collect();
+    if free.is_empty() || out.x.len() < np {
+        return None;
+    }
+    let stds: Vec<f64> = free
+        .iter()
+        .map(|&i| out.std.get(i).copied().unwrap_or(f64::NAN))
+        .collect();
+    if stds.iter().any(|s| !s.is_finite()) {
+        return None;
+    }
+    let pos: std::collections::HashMap<usize, usize> =
+        free.iter().enumerate().map(|(k, &i)| (i, k)).collect();
+    let mut cov = DMatrix::from_diagonal(&nalgebra::DVector::from_iterator(
+        free.len(),
+        stds.iter().map(|s| s * s),
+    ));
+    for &(a, b, r) in &out.correlations {
+        if let (Some(&ka), Some(&kb)) = (pos.get(&a), pos.get(&b))
+            && ka != kb
+            && r.is_finite()
+        {
+            let c = r * stds[ka] * stds[kb];
+            cov[(ka, kb)] = c;
+            cov[(kb, ka)] = c;
+        }
+    }
+    let rows: usize = (problem.instances.iter())
+        .filter(|i| i.type_name == "probe-point")
+        .map(|i| i.q.len())
+        .sum();
+    if rows < 3 {
+        return None;
+    }
+    let stride = rows.div_ceil(PREDICTED_POSES);
+    let qs: Vec<Vec<f64>> = (problem.instances.iter())
+        .filter(|i| i.type_name == "probe-point")
+        .flat_map(|i| i.q.iter())
+        .step_by(stride)
+        .map(<[f64]>::to_vec)
+        .collect();
+    let v = new_pose_rms(model, &out.x[..np], &free, &cov, &qs);
+    v.is_finite().then_some(v)
+}
+
 /// Expected RMS (m) of the tool-point error on `new_q` for a parameter covariance `cov` over
 /// `free`, after the best (linearised) rigid alignment.
 pub fn new_pose_rms(

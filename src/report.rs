@@ -123,6 +123,10 @@ pub struct Report {
     pub poor_fit: Option<crate::diagnose::PoorFit>,
     /// Parameters found weak (see `parameters[].reason`).
     pub weak: usize,
+    /// Predicted accuracy (m): the expected RMS error of the calibrated tool point at the
+    /// recorded poses from the estimate's covariance, after the best rigid alignment
+    /// (`plan::predicted_accuracy`); null without probe-point data.
+    pub predicted_rms: Option<f64>,
     /// Each measurement's noise `{measurement, noise, source}` (m; `given` or `estimated`)
     /// when the config gives `noise:` to some measurement and the run is weighted by them;
     /// empty otherwise (one noise for all, estimated from the fit).
@@ -625,6 +629,7 @@ pub fn build_with(run: &Run, out: &Outcome, points: PointSummary) -> Report {
         tool_start,
         estimated: out.free.len(),
         weak: out.weak.len(),
+        predicted_rms: crate::plan::predicted_accuracy(run, out),
         noise: out.noise.clone(),
         prior_scale: out.prior_scale,
         warnings: run

@@ -390,6 +390,15 @@ fn verdict(h: &mut String, r: &Report) {
             r.series.len()
         );
     }
+    if let Some(p) = r.predicted_rms {
+        let _ = write!(
+            h,
+            "<p>predicted accuracy: <b id=\"predicted-rms\" data-v=\"{p:e}\">{:.4} mm</b> RMS of the \
+             calibrated tool point at poses like those recorded (from the estimate's covariance, \
+             after the best rigid alignment)</p>",
+            p * 1e3
+        );
+    }
     for e in &r.evaluation {
         let de = |v: Option<f64>| v.map_or("-".into(), |v| format!("{:.4} mm", v * 1e3));
         let _ = write!(

@@ -142,6 +142,25 @@ fn numbers_match(html: &str, json: &serde_json::Value) -> Result<(), Failed> {
             return Err(format!("{id}: shows {text} ({v}), report.json has {want}").into());
         }
     }
+    // the predicted accuracy: shown exactly when report.json has one
+    match json["predicted_rms"].as_f64() {
+        Some(want) => {
+            let at = html
+                .find("id=\"predicted-rms\"")
+                .ok_or("no predicted-rms")?;
+            let start = html[..at].rfind('<').ok_or("tag")?;
+            let (text, v) = cell(html, start).ok_or("predicted-rms: no value")?;
+            if v != want || text != format!("{:.4} mm", want * 1e3) {
+                return Err(
+                    format!("predicted-rms: shows {text} ({v}), report.json has {want}").into(),
+                );
+            }
+        }
+        None if html.contains("id=\"predicted-rms\"") => {
+            return Err("predicted-rms shown, report.json has none".into());
+        }
+        None => {}
+    }
     let esc = |s: &str| {
         s.replace('&', "&amp;")
             .replace('<', "&lt;")
@@ -201,6 +220,20 @@ fn numbers_match(html: &str, json: &serde_json::Value) -> Result<(), Failed> {
 
 fn numbers_static() -> Result<(), Failed> {
     let (_, html, json) = example();
+    // The example (0.08 mm pointing noise, 63 poses, 16 parameters) predicts 0.0951 mm of
+    // tool-point error at its poses (measured 2026-12-24; +-20 % allowed: a change of the
+    // covariance or of the sample moves it).
+    const PREDICTED_MM: f64 = 0.0951;
+    let p = json["predicted_rms"]
+        .as_f64()
+        .ok_or("report.json: no predicted_rms")?;
+    if !((p * 1e3 / PREDICTED_MM - 1.0).abs() <= 0.2) {
+        return Err(format!(
+            "predicted_rms {:.5} mm, measured {PREDICTED_MM} mm",
+            p * 1e3
+        )
+        .into());
+    }
     numbers_match(html, json)
 }
 
