@@ -13,6 +13,91 @@
 
 use nalgebra::DMatrix;
 
+/// Significance level of the nested-model test ([`beyond_span`], [`f_upper`]): the
+/// directions a complete model adds beyond a nested model are kept when the cost reduction
+/// they give exceeds the `1 - NESTED_P` quantile of `F(k, dof)`.
+pub const NESTED_P: f64 = 0.01;
+
+/// Relative residual norm (of a unit column) above which a column of the complete model is
+/// taken as outside the nested model's span (in span: rounding, ~1e-10).
+pub const NESTED_SPAN_TOL: f64 = 1e-6;
+
+/// The nested-model directions: the columns of `full` (a complete model's Jacobian columns
+/// over the run's data, each scaled to unit norm) that carry what lies outside the span of
+/// `nested` (the nested model's columns), by pivoted QR of `full` projected off that span:
+/// repeatedly the column with the largest remaining norm is taken while that norm exceeds
+/// [`NESTED_SPAN_TOL`], and the others are orthogonalised against it. Indices into the
+/// columns of `full`, in the order taken (as many as the dimensions `full` adds).
+pub fn beyond_span(nested: &DMatrix<f64>, full: &DMatrix<f64>) -> Vec<usize> {
+    let unit = |m: &DMatrix<f64>| {
+        let mut m = m.clone();
+        for mut c in m.column_iter_mut() {
+            let n = c.norm();
+            if n > 0.0 && n.is_finite() {
+                c /= n;
+            } else {
+                c.fill(0.0);
+            }
+        }
+        m
+    };
+    let mut r = unit(full);
+    if nested.ncols() > 0 && nested.nrows() == r.nrows() {
+        let svd = unit(nested).svd(true, false);
+        let smax = svd.singular_values.max();
+        if let Some(u) = svd.u.as_ref() {
+            for (k, &s) in svd.singular_values.iter().enumerate() {
+                if s > 1e-9 * smax {
+                    let q = u.column(k).into_owned();
+                    let proj = q.tr_mul(&r);
+                    r -= &q * proj;
+                }
+            }
+        }
+    }
+    let mut taken: Vec<usize> = Vec::new();
+    loop {
+        let best = (0..r.ncols())
+            .filter(|c| !taken.contains(c))
+            .map(|c| (c, r.column(c).norm()))
+            .max_by(|a, b| a.1.total_cmp(&b.1));
+        let Some((c, n)) = best.filter(|b| b.1 > NESTED_SPAN_TOL) else {
+            break;
+        };
+        taken.push(c);
+        let v = r.column(c) / n;
+        let proj = v.tr_mul(&r);
+        r -= &v * proj;
+    }
+    taken
+}
+
+/// The upper `1 - p` quantile of the F distribution with `(d1, d2)` degrees of freedom, by
+/// Paulson's normal approximation of `F^(1/3)` (within about 2 % of the exact quantile for
+/// `d2 >= 20`), for `p` = 0.01 or 0.05 (else 0.01).
+pub fn f_upper(d1: f64, d2: f64, p: f64) -> f64 {
+    let z = if (p - 0.05).abs() < 1e-12 {
+        1.644_854
+    } else {
+        2.326_348
+    };
+    let (a1, a2) = (2.0 / (9.0 * d1), 2.0 / (9.0 * d2));
+    let paulson = |f: f64| {
+        let c = f.cbrt();
+        ((1.0 - a2) * c - (1.0 - a1)) / (a1 + c * c * a2).sqrt()
+    };
+    let (mut lo, mut hi) = (0.0_f64, 1e6_f64);
+    for _ in 0..200 {
+        let mid = 0.5 * (lo + hi);
+        if paulson(mid) < z {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    0.5 * (lo + hi)
+}
+
 /// What to do with weak parameters (`identifiability.weak`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Policy {
@@ -241,6 +326,41 @@ pub fn select_with_priority(
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn f_upper_matches_tabulated_quantiles() {
+        // F(d1, d2) 0.99 / 0.95 quantiles from tables
+        for (d1, d2, p, want) in [
+            (1.0, 100.0, 0.01, 6.895),
+            (2.0, 100.0, 0.01, 4.824),
+            (2.0, 150.0, 0.01, 4.749),
+            (3.0, 60.0, 0.01, 4.126),
+            (2.0, 100.0, 0.05, 3.087),
+        ] {
+            let got = super::f_upper(d1, d2, p);
+            assert!(
+                (got / want - 1.0).abs() < 0.02,
+                "F({d1}, {d2}) {p}: {got} vs {want}"
+            );
+        }
+    }
+
+    #[test]
+    fn beyond_span_takes_the_columns_outside_the_nested_span() {
+        // nested spans e0, e1; full = [e0 + e1, 3 e2, e0, e2 + e3]: columns 1 then 3 add
+        let mut nested = DMatrix::zeros(5, 2);
+        nested[(0, 0)] = 1.0;
+        nested[(1, 1)] = 2.0;
+        let mut full = DMatrix::zeros(5, 4);
+        full[(0, 0)] = 1.0;
+        full[(1, 0)] = 1.0;
+        full[(2, 1)] = 3.0;
+        full[(0, 2)] = 1.0;
+        full[(2, 3)] = 1.0;
+        full[(3, 3)] = 1.0;
+        assert_eq!(super::beyond_span(&nested, &full), vec![1, 3]);
+        assert!(super::beyond_span(&nested, &DMatrix::zeros(5, 1)).is_empty());
+    }
     use super::*;
 
     /// Two nearly collinear columns and a clean one: the worst of the pair is taken out, after

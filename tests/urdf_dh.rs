@@ -10,8 +10,11 @@
 //! the gap is the `full` parameterisation: it identifies 20 parameters where DH identifies 18,
 //! the two extra being the tilts of the parallel elbow and wrist-1 axes about the link
 //! direction (`elbow_joint.pitch`, `wrist_1_joint.pitch`, which DH cannot represent and which
-//! are 0 in a DH truth); fixed, every seed 1-8 is within 1.09x. Seed 1 stays open (ignored,
-//! with its ratio) until the `full` model's estimate of such unsupported directions is fixed.
+//! are 0 in a DH truth); fixed, every seed 1-8 is within 1.09x. The nested-model test of
+//! the solve (`nested_test` in src/calibrate/solve.rs: directions of the complete model beyond
+//! the chain's DH form, held unless an F-test at p = 0.01 supports them) picks exactly these
+//! two and holds them here (F 0.10-1.81 against the limit 4.74 of F(2, 160)); with it, seed 1
+//! 0.1628 mm (1.089x), seed 2 0.966x, seed 3 0.961x, seed 4 0.992x, seed 5 0.988x.
 
 mod common;
 use common::write_series_csv as write_csv;
@@ -99,7 +102,7 @@ fn within(seed: u64) {
 }
 
 #[test]
-#[ignore = "issue 23 item 3 open: URDF full 0.2372 mm vs DH 0.1494 mm (1.588x)"]
+
 fn seed_1_urdf_default_path_within_1_2x_of_the_dh_path() {
     within(1);
 }

@@ -296,8 +296,229 @@ pub(super) fn solve_holding_weak(
     };
     let weights = weights.as_ref();
     let first = solve_free(run, &run.ident.free, &[], None, weights, &mut observe)?;
+    // The nested-model test: the directions the complete model adds beyond the chain's DH
+    // form, held when the data does not support them.
+    let mut nested = nested_test(run, &first, weights, &mut observe)?;
+    let (first, free0) = match nested.as_mut().and_then(|n| n.held.take()) {
+        Some(fit) => {
+            let free = fit.free.clone();
+            (fit, free)
+        }
+        None => {
+            nested = None;
+            (first, run.ident.free.clone())
+        }
+    };
+    let mut out = holding_weak_from(run, first, &free0, weights, &mut observe)?;
+    if let Some(n) = &nested {
+        let params = &run.problem.params.params;
+        for &i in &n.extras {
+            out.verdicts[i] = Verdict::Weak(format!(
+                "the data does not support it (the nested-model test: it carries a direction the chain's DH form cannot represent, and estimating it lowers the cost by F = {:.2}, below the p = {} limit {:.2} of F({}, {})); held at its start value (a rule `{{match: \"{}\", status: identify}}` estimates it)",
+                n.f,
+                crate::weak::NESTED_P,
+                n.limit,
+                n.extras.len(),
+                n.dof,
+                params[i].name
+            ));
+        }
+        out.warnings.push(format!(
+            "nested-model test: {} parameter(s) of the complete model beyond the chain's DH form held at their start values, the data does not support them: {} (F = {:.2} < {:.2}, the p = {} limit of F({}, {})); give them a rule with `status: identify` to estimate them",
+            n.extras.len(),
+            n.extras
+                .iter()
+                .map(|&i| format!("`{}`", params[i].name))
+                .collect::<Vec<_>>()
+                .join(", "),
+            n.f,
+            n.limit,
+            crate::weak::NESTED_P,
+            n.extras.len(),
+            n.dof
+        ));
+    }
+    Ok(out)
+}
+
+/// Rows of the data the nested-model test's Jacobians are taken over (evenly subsampled
+/// beyond it).
+const NESTED_ROWS: usize = 3000;
+
+/// The outcome of [`nested_test`].
+struct Nested {
+    /// The parameters carrying the directions beyond the nested model.
+    extras: Vec<usize>,
+    /// `((J_held - J_free) / k) / (J_free / dof)`.
+    f: f64,
+    /// The `1 - NESTED_P` quantile of `F(k, dof)`.
+    limit: f64,
+    /// Residual degrees of freedom of the fit with them.
+    dof: usize,
+    /// The fit without them when the data does not support them (`f <= limit`).
+    held: Option<Outcome>,
+}
+
+/// The nested-model test of a run with the complete (`full`) model whose chain has a DH
+/// form ([`KinematicModel::dh_of_chain`]): the complete model's tool-point Jacobian columns
+/// over the run's data (at the start, free kinematic parameters) are projected off the span
+/// of the DH model's columns plus a rigid motion of the whole (the nested model: DH with a
+/// free base pose), and the parameters carrying what remains are picked by pivoted QR
+/// ([`crate::weak::beyond_span`]); for a UR arm these are the tilts of the parallel axes
+/// that DH cannot represent. They are kept only when the data supports them: the fit
+/// without them (cost `J_held`) against `first` (`J_free`, `dof` residual degrees of
+/// freedom), `F = ((J_held - J_free) / k) / (J_free / dof)` against the `1 - p` quantile of
+/// `F(k, dof)` at `p = NESTED_P`. Not run for `model: dh`, chains without a DH form, a
+/// robust loss (not a least-squares cost), `identifiability.weak: estimate`, or a parameter
+/// a rule of `parameters:` matches (with a status, bounds or a prior: never picked, the user
+/// decided). The first fit and the held fit are without priors (the tolerance priors of the
+/// `full` model apply to the final fit only). `None` when not run or nothing lies beyond the nested model.
+fn nested_test(
+    run: &Run,
+    first: &Outcome,
+    weights: Option<&crate::noise::Weights>,
+    observe: &mut dyn FnMut(&solver::Iteration),
+) -> Result<Option<Nested>, RunError> {
+    let problem = &run.problem;
+    let model = &problem.model;
+    if model.error_model != crate::kinematics::ErrorModel::Full
+        || run.loss.is_some()
+        || run.weak.policy == crate::weak::Policy::Estimate
+        || !first.solution.status.is_converged()
+    {
+        return Ok(None);
+    }
+    let Ok(dh) = KinematicModel::dh_of_chain(&model.nominal_chain) else {
+        return Ok(None);
+    };
+    let params = &problem.params.params;
+    let nk = problem.n_kin();
+    let rules: Vec<globset::GlobMatcher> = run
+        .config
+        .raw
+        .parameters
+        .iter()
+        .filter_map(|r| {
+            globset::GlobBuilder::new(&r.pattern)
+                .literal_separator(false)
+                .build()
+                .ok()
+                .map(|g| g.compile_matcher())
+        })
+        .collect();
+    let free_kin: Vec<usize> = run.ident.free.iter().copied().filter(|&i| i < nk).collect();
+    let candidate = |i: usize| {
+        !model.tool_params.contains(&i) && !rules.iter().any(|g| g.is_match(&params[i].name))
+    };
+    let (cand, kept): (Vec<usize>, Vec<usize>) = free_kin.iter().partition(|&&i| candidate(i));
+    if cand.is_empty() {
+        return Ok(None);
+    }
+    // the rows (joint vectors) of the data, evenly subsampled
+    let x0 = &first.x0;
+    let mut rows: Vec<Vec<f64>> = Vec::new();
+    for k in 0..problem.instances.len() {
+        let q = problem.effective_q(k, x0);
+        rows.extend((0..q.len()).map(|r| q[r].to_vec()));
+    }
+    if rows.is_empty() {
+        return Ok(None);
+    }
+    let step = rows.len().div_ceil(NESTED_ROWS);
+    let rows: Vec<&Vec<f64>> = rows.iter().step_by(step).collect();
+    let m = 3 * rows.len();
+    let full_prep = model.prepare(&x0[..nk]);
+    let mut dh_p = dh.params.nominals();
+    for c in 0..3 {
+        dh_p[dh.tool_params[c]] = x0[model.tool_params[c]];
+    }
+    let dh_prep = dh.prepare(&dh_p);
+    let nd = dh.n_params();
+    // nested: the DH columns, a rigid motion (3 translations, 3 rotations about the base
+    // axes) and the free complete-model parameters that are not candidates
+    let mut nested = DMatrix::zeros(m, nd + 6 + kept.len());
+    let mut full = DMatrix::zeros(m, cand.len());
+    let (mut dp, mut dr) = (vec![0.0; 3 * nk], vec![0.0; 3 * nk]);
+    let (mut ep, mut er) = (vec![0.0; 3 * nd], vec![0.0; 3 * nd]);
+    for (r, q) in rows.iter().enumerate() {
+        let pose = full_prep.pose_jacobian(q, &mut dp, &mut dr, &mut [], &mut []);
+        dh_prep.pose_jacobian(q, &mut ep, &mut er, &mut [], &mut []);
+        let p = pose.position;
+        for c in 0..3 {
+            let row = 3 * r + c;
+            for k in 0..nd {
+                nested[(row, k)] = ep[c * nd + k];
+            }
+            nested[(row, nd + c)] = 1.0;
+            // e_a x p, component c
+            for a in 0..3 {
+                let mut e = nalgebra::Vector3::zeros();
+                e[a] = 1.0;
+                nested[(row, nd + 3 + a)] = e.cross(&p)[c];
+            }
+            for (k, &i) in kept.iter().enumerate() {
+                nested[(row, nd + 6 + k)] = dp[c * nk + i];
+            }
+            for (k, &i) in cand.iter().enumerate() {
+                full[(row, k)] = dp[c * nk + i];
+            }
+        }
+    }
+    let extras: Vec<usize> = crate::weak::beyond_span(&nested, &full)
+        .into_iter()
+        .map(|c| cand[c])
+        .collect();
+    if extras.is_empty() {
+        return Ok(None);
+    }
+    let dof_all: usize = problem.instances.iter().map(|i| i.measurement.dof()).sum();
+    let n_free = run.ident.free.len();
+    if dof_all <= n_free {
+        return Ok(None);
+    }
+    let dof = dof_all - n_free;
+    let cost = |o: &Outcome| match weights {
+        None => o.solution.residuals.iter().map(|r| r * r).sum::<f64>(),
+        Some(w) => o
+            .solution
+            .residuals
+            .iter()
+            .zip(&w.w)
+            .map(|(r, w)| (r * w).powi(2))
+            .sum::<f64>(),
+    };
+    let held_free: Vec<usize> = run
+        .ident
+        .free
+        .iter()
+        .copied()
+        .filter(|i| !extras.contains(i))
+        .collect();
+    let held = solve_free(run, &held_free, &[], None, weights, observe)?;
+    let (j_free, j_held) = (cost(first), cost(&held));
+    let k = extras.len();
+    let f = ((j_held - j_free).max(0.0) / k as f64) / (j_free / dof as f64);
+    let limit = crate::weak::f_upper(k as f64, dof as f64, crate::weak::NESTED_P);
+    let supported = !f.is_finite() || f > limit || !held.solution.status.is_converged();
+    Ok(Some(Nested {
+        extras,
+        f,
+        limit,
+        dof,
+        held: (!supported).then_some(held),
+    }))
+}
+
+/// The rest of [`solve_holding_weak`] from a first fit over `free`.
+fn holding_weak_from(
+    run: &Run,
+    first: Outcome,
+    free0: &[usize],
+    weights: Option<&crate::noise::Weights>,
+    mut observe: impl FnMut(&solver::Iteration),
+) -> Result<Outcome, RunError> {
     let params = &run.problem.params.params;
-    let Some((sigma2, levers)) = noise_and_levers(run, &first, weights) else {
+    let Some((sigma2, levers)) = noise_and_levers(run, free0, &first, weights) else {
         return Ok(first);
     };
     let lever = |i: usize| levers.get(i).copied().filter(|l| !l.is_nan());
@@ -306,9 +527,7 @@ pub(super) fn solve_holding_weak(
     let auto = (!run.auto_prior.is_empty())
         .then(|| evidence_scale(run, weights, s_noise))
         .flatten();
-    let user_priors: Vec<(usize, f64, f64)> = run
-        .ident
-        .free
+    let user_priors: Vec<(usize, f64, f64)> = free0
         .iter()
         .filter_map(|&i| {
             let (m, s) = params[i].prior?;
@@ -325,7 +544,7 @@ pub(super) fn solve_holding_weak(
         .into_iter()
         .map(|(i, m, sigma)| (i, m, s / sigma))
         .collect();
-    let weak = find_weak_with(run, &first, sigma2, &lever, &user_priors, weights);
+    let weak = find_weak_with(run, free0, &first, sigma2, &lever, &user_priors, weights);
     if weak.is_empty() && user_priors.is_empty() {
         return Ok(first);
     }
@@ -365,9 +584,7 @@ pub(super) fn solve_holding_weak(
         ));
     }
     let is_weak = |i: usize| weak.iter().any(|w| w.index == i);
-    let free: Vec<usize> = run
-        .ident
-        .free
+    let free: Vec<usize> = free0
         .iter()
         .copied()
         .filter(|&i| !(hold && is_weak(i) && !kept(i)))
@@ -580,11 +797,11 @@ pub fn evidence_scale(run: &Run, weights: Option<&crate::noise::Weights>, s: f64
 /// redundancy.
 pub(super) fn noise_and_levers(
     run: &Run,
+    free: &[usize],
     first: &Outcome,
     weights: Option<&crate::noise::Weights>,
 ) -> Option<(f64, Vec<f64>)> {
     let problem = &run.problem;
-    let free = &run.ident.free;
     let nk = problem.n_kin();
     let dof: usize = problem.instances.iter().map(|i| i.measurement.dof()).sum();
     if free.is_empty() || dof <= free.len() {
@@ -613,8 +830,10 @@ pub(super) fn noise_and_levers(
 /// the (weighted) normal matrix at the start plus `weight^2` on the diagonal of each prior.
 /// A streamed first fit's own first linearisation ([`Solution::start_gram`]) is that normal
 /// matrix: reused, not streamed again.
+#[allow(clippy::too_many_arguments)]
 pub(super) fn find_weak_with(
     run: &Run,
+    free: &[usize],
     first: &Outcome,
     sigma2: f64,
     lever: &dyn Fn(usize) -> Option<f64>,
@@ -622,7 +841,6 @@ pub(super) fn find_weak_with(
     weights: Option<&crate::noise::Weights>,
 ) -> Vec<crate::weak::WeakParam> {
     let problem = &run.problem;
-    let free = &run.ident.free;
     let fp = FreeProblem {
         problem,
         free,
