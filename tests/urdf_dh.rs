@@ -81,6 +81,18 @@ fn errors(seed: u64) -> (f64, f64) {
         let run = calibrate::prepare(&dir.path().join("run.yaml"), None).unwrap();
         let out = calibrate::solve(&run, |_| {}).unwrap();
         assert!(out.solution.status.is_converged(), "seed {seed}: {head}");
+        // the URDF run: the two parallel-axis tilts held by the nested-model test, said so
+        if head.contains("urdf") {
+            let w = out
+                .warnings
+                .iter()
+                .find(|w| w.contains("nested-model test"));
+            let w = w.unwrap_or_else(|| panic!("seed {seed}: {:#?}", out.warnings));
+            assert!(
+                w.contains("`elbow_joint.pitch`") && w.contains("`wrist_1_joint.pitch`"),
+                "{w}"
+            );
+        }
         let nk = run.problem.n_kin();
         let p = run.problem.model.prepare(&out.x[..nk]);
         let got: Vec<Vector3<f64>> = qs.iter().map(|q| p.pose(q).position).collect();
@@ -125,4 +137,55 @@ fn seed_4_urdf_default_path_within_1_2x_of_the_dh_path() {
 #[test]
 fn seed_5_urdf_default_path_within_1_2x_of_the_dh_path() {
     within(5);
+}
+
+/// The nested-model test keeps a tilt the data supports: truth = `robots/ur10e.urdf` (the
+/// `full` model) with `elbow_joint.pitch` +1 mrad (the parallel elbow axis tilted about the
+/// link direction; 0.6 mm at the tool over the upper arm, ~7x the 0.08 mm noise), the same
+/// 3 x 21 probe poses. The run keeps the parallel-axis tilts estimated (no nested-model
+/// warning, not `weak`) and recovers the tilt: measured 2026-12-24 1.2854 +- 0.2584 mrad.
+#[test]
+fn a_parallel_axis_tilt_the_data_supports_is_kept_and_recovered() {
+    let src = kincal::model::urdf::load_urdf(
+        &root().join("robots/ur10e.urdf"),
+        Some("base_link"),
+        Some("tool0"),
+    )
+    .unwrap();
+    let model = KinematicModel::full(&src.chain);
+    let pitch = model.params.index("elbow_joint.pitch").unwrap();
+    let mut truth = model.params.nominals();
+    for (c, v) in [0.002, -0.003, 0.15].into_iter().enumerate() {
+        truth[model.tool_params[c]] = v;
+    }
+    truth[pitch] = 1e-3;
+    let (series, _) =
+        generate_poses(&spec(3, 21, 60.0, 0.08), &model, &truth, &mut Rng::new(1)).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    write_csv(&dir.path().join("data.csv"), &model.joint_names, &series);
+    let cfg = format!(
+        "robot: {{urdf: {}, base: base_link, tip: tool0}}\ntool: {{init: pivot}}\nmeasurements:\n  - {{name: points, type: probe-point, file: data.csv}}\noutput: {{dir: out}}\n",
+        root().join("robots/ur10e.urdf").display()
+    );
+    std::fs::write(dir.path().join("run.yaml"), cfg).unwrap();
+    let run = calibrate::prepare(&dir.path().join("run.yaml"), None).unwrap();
+    let out = calibrate::solve(&run, |_| {}).unwrap();
+    assert!(out.solution.status.is_converged());
+    assert!(
+        !out.warnings.iter().any(|w| w.contains("nested-model")),
+        "{:#?}",
+        out.warnings
+    );
+    let p = run.problem.params.index("elbow_joint.pitch").unwrap();
+    assert!(out.free.contains(&p), "elbow_joint.pitch held");
+    let (label, reason) = calibrate::status_label(&run, &out.verdicts, p, &out.x);
+    eprintln!(
+        "elbow_joint.pitch {:.4} mrad (truth 1), std {:.4} mrad, {label} {reason}",
+        out.x[p] * 1e3,
+        out.std[p] * 1e3
+    );
+    assert!(label != "weak", "{reason}");
+    // measured 1.2854 +- 0.2584 mrad (1.1 std off the truth)
+    assert!(out.std[p] < 0.35e-3, "{}", out.std[p]);
+    assert!((out.x[p] - 1e-3).abs() < 2.5 * out.std[p], "{}", out.x[p]);
 }
