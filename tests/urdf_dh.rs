@@ -189,3 +189,39 @@ fn a_parallel_axis_tilt_the_data_supports_is_kept_and_recovered() {
     assert!(out.std[p] < 0.35e-3, "{}", out.std[p]);
     assert!((out.x[p] - 1e-3).abs() < 2.5 * out.std[p], "{}", out.x[p]);
 }
+
+/// A parameter a `parameters:` rule names is never held by the nested-model test: with
+/// `{match: elbow_joint.pitch, status: identify}` (seed 1, DH truth) it stays estimated and
+/// only `wrist_1_joint.pitch` is held.
+#[test]
+fn a_rule_naming_a_tilt_keeps_it_out_of_the_nested_model_test() {
+    let model = KinematicModel::from_dh(
+        &DhModel::load(&root().join("configs/sim/ur10e-paper-identified.dh.yaml")).unwrap(),
+    );
+    let mut truth = model.params.nominals();
+    for (c, v) in [0.002, -0.003, 0.15].into_iter().enumerate() {
+        truth[model.tool_params[c]] = v;
+    }
+    let (series, _) =
+        generate_poses(&spec(3, 21, 60.0, 0.08), &model, &truth, &mut Rng::new(1)).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    write_csv(&dir.path().join("data.csv"), &model.joint_names, &series);
+    let cfg = format!(
+        "robot: {{urdf: {}, base: base_link, tip: tool0}}\ntool: {{init: pivot}}\nparameters:\n  - {{match: elbow_joint.pitch, status: identify}}\nmeasurements:\n  - {{name: points, type: probe-point, file: data.csv}}\noutput: {{dir: out}}\n",
+        root().join("robots/ur10e.urdf").display()
+    );
+    std::fs::write(dir.path().join("run.yaml"), cfg).unwrap();
+    let run = calibrate::prepare(&dir.path().join("run.yaml"), None).unwrap();
+    let out = calibrate::solve(&run, |_| {}).unwrap();
+    let p = run.problem.params.index("elbow_joint.pitch").unwrap();
+    assert!(out.free.contains(&p), "{:#?}", out.warnings);
+    let w = out
+        .warnings
+        .iter()
+        .find(|w| w.contains("nested-model test"));
+    let w = w.unwrap_or_else(|| panic!("{:#?}", out.warnings));
+    assert!(
+        w.contains("`wrist_1_joint.pitch`") && !w.contains("elbow_joint"),
+        "{w}"
+    );
+}
