@@ -10,8 +10,11 @@
 //! the gap is the `full` parameterisation: it identifies 20 parameters where DH identifies 18,
 //! the two extra being the tilts of the parallel elbow and wrist-1 axes about the link
 //! direction (`elbow_joint.pitch`, `wrist_1_joint.pitch`, which DH cannot represent and which
-//! are 0 in a DH truth); fixed, every seed 1-8 is within 1.09x. Seed 1 stays open (ignored,
-//! with its ratio) until the `full` model's estimate of such unsupported directions is fixed.
+//! are 0 in a DH truth); fixed, every seed 1-8 is within 1.09x. The nested-model test of
+//! the solve (`nested_test` in src/calibrate/solve.rs: directions of the complete model beyond
+//! the chain's DH form, held unless an F-test at p = 0.01 supports them) picks exactly these
+//! two and holds them here (F 0.10-1.81 against the limit 4.74 of F(2, 160)); with it, seed 1
+//! 0.1628 mm (1.089x), seed 2 0.966x, seed 3 0.961x, seed 4 0.992x, seed 5 0.988x.
 
 mod common;
 use common::write_series_csv as write_csv;
@@ -78,6 +81,18 @@ fn errors(seed: u64) -> (f64, f64) {
         let run = calibrate::prepare(&dir.path().join("run.yaml"), None).unwrap();
         let out = calibrate::solve(&run, |_| {}).unwrap();
         assert!(out.solution.status.is_converged(), "seed {seed}: {head}");
+        // the URDF run: the two parallel-axis tilts held by the nested-model test, said so
+        if head.contains("urdf") {
+            let w = out
+                .warnings
+                .iter()
+                .find(|w| w.contains("nested-model test"));
+            let w = w.unwrap_or_else(|| panic!("seed {seed}: {:#?}", out.warnings));
+            assert!(
+                w.contains("`elbow_joint.pitch`") && w.contains("`wrist_1_joint.pitch`"),
+                "{w}"
+            );
+        }
         let nk = run.problem.n_kin();
         let p = run.problem.model.prepare(&out.x[..nk]);
         let got: Vec<Vector3<f64>> = qs.iter().map(|q| p.pose(q).position).collect();
@@ -99,7 +114,7 @@ fn within(seed: u64) {
 }
 
 #[test]
-#[ignore = "issue 23 item 3 open: URDF full 0.2372 mm vs DH 0.1494 mm (1.588x)"]
+
 fn seed_1_urdf_default_path_within_1_2x_of_the_dh_path() {
     within(1);
 }
@@ -122,4 +137,91 @@ fn seed_4_urdf_default_path_within_1_2x_of_the_dh_path() {
 #[test]
 fn seed_5_urdf_default_path_within_1_2x_of_the_dh_path() {
     within(5);
+}
+
+/// The nested-model test keeps a tilt the data supports: truth = `robots/ur10e.urdf` (the
+/// `full` model) with `elbow_joint.pitch` +1 mrad (the parallel elbow axis tilted about the
+/// link direction; 0.6 mm at the tool over the upper arm, ~7x the 0.08 mm noise), the same
+/// 3 x 21 probe poses. The run keeps the parallel-axis tilts estimated (no nested-model
+/// warning, not `weak`) and recovers the tilt: measured 2026-12-24 1.2854 +- 0.2584 mrad.
+#[test]
+fn a_parallel_axis_tilt_the_data_supports_is_kept_and_recovered() {
+    let src = kincal::model::urdf::load_urdf(
+        &root().join("robots/ur10e.urdf"),
+        Some("base_link"),
+        Some("tool0"),
+    )
+    .unwrap();
+    let model = KinematicModel::full(&src.chain);
+    let pitch = model.params.index("elbow_joint.pitch").unwrap();
+    let mut truth = model.params.nominals();
+    for (c, v) in [0.002, -0.003, 0.15].into_iter().enumerate() {
+        truth[model.tool_params[c]] = v;
+    }
+    truth[pitch] = 1e-3;
+    let (series, _) =
+        generate_poses(&spec(3, 21, 60.0, 0.08), &model, &truth, &mut Rng::new(1)).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    write_csv(&dir.path().join("data.csv"), &model.joint_names, &series);
+    let cfg = format!(
+        "robot: {{urdf: {}, base: base_link, tip: tool0}}\ntool: {{init: pivot}}\nmeasurements:\n  - {{name: points, type: probe-point, file: data.csv}}\noutput: {{dir: out}}\n",
+        root().join("robots/ur10e.urdf").display()
+    );
+    std::fs::write(dir.path().join("run.yaml"), cfg).unwrap();
+    let run = calibrate::prepare(&dir.path().join("run.yaml"), None).unwrap();
+    let out = calibrate::solve(&run, |_| {}).unwrap();
+    assert!(out.solution.status.is_converged());
+    assert!(
+        !out.warnings.iter().any(|w| w.contains("nested-model")),
+        "{:#?}",
+        out.warnings
+    );
+    let p = run.problem.params.index("elbow_joint.pitch").unwrap();
+    assert!(out.free.contains(&p), "elbow_joint.pitch held");
+    let (label, reason) = calibrate::status_label(&run, &out.verdicts, p, &out.x);
+    eprintln!(
+        "elbow_joint.pitch {:.4} mrad (truth 1), std {:.4} mrad, {label} {reason}",
+        out.x[p] * 1e3,
+        out.std[p] * 1e3
+    );
+    assert!(label != "weak", "{reason}");
+    // measured 1.2854 +- 0.2584 mrad (1.1 std off the truth)
+    assert!(out.std[p] < 0.35e-3, "{}", out.std[p]);
+    assert!((out.x[p] - 1e-3).abs() < 2.5 * out.std[p], "{}", out.x[p]);
+}
+
+/// A parameter a `parameters:` rule names is never held by the nested-model test: with
+/// `{match: elbow_joint.pitch, status: identify}` (seed 1, DH truth) it stays estimated and
+/// only `wrist_1_joint.pitch` is held.
+#[test]
+fn a_rule_naming_a_tilt_keeps_it_out_of_the_nested_model_test() {
+    let model = KinematicModel::from_dh(
+        &DhModel::load(&root().join("configs/sim/ur10e-paper-identified.dh.yaml")).unwrap(),
+    );
+    let mut truth = model.params.nominals();
+    for (c, v) in [0.002, -0.003, 0.15].into_iter().enumerate() {
+        truth[model.tool_params[c]] = v;
+    }
+    let (series, _) =
+        generate_poses(&spec(3, 21, 60.0, 0.08), &model, &truth, &mut Rng::new(1)).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    write_csv(&dir.path().join("data.csv"), &model.joint_names, &series);
+    let cfg = format!(
+        "robot: {{urdf: {}, base: base_link, tip: tool0}}\ntool: {{init: pivot}}\nparameters:\n  - {{match: elbow_joint.pitch, status: identify}}\nmeasurements:\n  - {{name: points, type: probe-point, file: data.csv}}\noutput: {{dir: out}}\n",
+        root().join("robots/ur10e.urdf").display()
+    );
+    std::fs::write(dir.path().join("run.yaml"), cfg).unwrap();
+    let run = calibrate::prepare(&dir.path().join("run.yaml"), None).unwrap();
+    let out = calibrate::solve(&run, |_| {}).unwrap();
+    let p = run.problem.params.index("elbow_joint.pitch").unwrap();
+    assert!(out.free.contains(&p), "{:#?}", out.warnings);
+    let w = out
+        .warnings
+        .iter()
+        .find(|w| w.contains("nested-model test"));
+    let w = w.unwrap_or_else(|| panic!("{:#?}", out.warnings));
+    assert!(
+        w.contains("`wrist_1_joint.pitch`") && !w.contains("elbow_joint"),
+        "{w}"
+    );
 }
