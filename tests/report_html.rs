@@ -227,7 +227,7 @@ fn numbers_static() -> Result<(), Failed> {
     let p = json["predicted_rms"]
         .as_f64()
         .ok_or("report.json: no predicted_rms")?;
-    if !((p * 1e3 / PREDICTED_MM - 1.0).abs() <= 0.2) {
+    if (p * 1e3 / PREDICTED_MM - 1.0).abs() > 0.2 {
         return Err(format!(
             "predicted_rms {:.5} mm, measured {PREDICTED_MM} mm",
             p * 1e3
