@@ -443,18 +443,8 @@ pub fn planned_poses(
     let u = spec.units.clone().unwrap_or_default();
     let units = Units::parse(u.length.as_deref(), u.angle.as_deref())?;
     let (l, a) = (units.length, units.angle);
-    let no_limits = vec![(None, None); model.limits.len()];
-    let opts = crate::data::csv::CsvOptions {
-        prismatic: model
-            .joint_kinds
-            .iter()
-            .map(|k| *k == crate::model::JointKind::Prismatic)
-            .collect(),
-        ..Default::default()
-    };
     let f = path.display();
-    let data = crate::data::csv::load_csv(path, &model.joint_names, &no_limits, &opts)
-        .map_err(|e| format!("poses: {e}"))?;
+    let data = crate::plan::read_joint_csv(path, model).map_err(|e| format!("poses: {e}"))?;
     let groups = data.table.groups();
     if groups.is_empty() {
         return Err(format!("poses: {f}: no poses"));
