@@ -1521,22 +1521,6 @@ fn orientation_count(list: &[Candidate]) -> usize {
     v.len()
 }
 
-/// A CSV of the model's joint vectors (a `series` column, joints by name, no limit check: the
-/// caller checks the values): plan's `existing:` poses, simulate's `poses:`.
-pub fn read_joint_csv(
-    path: &Path,
-    model: &KinematicModel,
-) -> Result<crate::data::csv::JointData, crate::data::csv::DataError> {
-    let no_limits = vec![(None, None); model.limits.len()];
-    let opts = crate::data::csv::CsvOptions {
-        prismatic: (model.joint_kinds.iter())
-            .map(|k| *k == crate::model::JointKind::Prismatic)
-            .collect(),
-        ..Default::default()
-    };
-    crate::data::csv::load_csv(path, &model.joint_names, &no_limits, &opts)
-}
-
 /// The series of `existing` (a CSV in the project's format, radians) as poses per fixed point:
 /// series labelled `p<k>` (as `poses.csv` writes them) go to point `k`; otherwise the series in
 /// order of first appearance, one per point.
@@ -1545,7 +1529,8 @@ pub fn load_existing(
     model: &KinematicModel,
     n_points: usize,
 ) -> Result<Vec<Vec<Vec<f64>>>, String> {
-    let data = read_joint_csv(path, model).map_err(|e| format!("existing: {e}"))?;
+    let data =
+        crate::simulate::read_joint_csv(path, model).map_err(|e| format!("existing: {e}"))?;
     let groups = data.table.groups();
     let f = path.display();
     if data.table.series.is_empty() || data.table.series.iter().all(str::is_empty) {

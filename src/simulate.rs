@@ -431,6 +431,22 @@ pub fn generate_poses(
     Ok((series, centres.iter().map(|c| c.0).collect()))
 }
 
+/// A CSV of the model's joint vectors (a `series` column, joints by name, no limit check: the
+/// caller checks the values): plan's `existing:` poses, simulate's `poses:`.
+pub fn read_joint_csv(
+    path: &Path,
+    model: &KinematicModel,
+) -> Result<crate::data::csv::JointData, crate::data::csv::DataError> {
+    let no_limits = vec![(None, None); model.limits.len()];
+    let opts = crate::data::csv::CsvOptions {
+        prismatic: (model.joint_kinds.iter())
+            .map(|k| *k == crate::model::JointKind::Prismatic)
+            .collect(),
+        ..Default::default()
+    };
+    crate::data::csv::load_csv(path, &model.joint_names, &no_limits, &opts)
+}
+
 /// The experiment at a plan's poses (`poses:`, see the module doc): per series the true fixed
 /// point and the recorded joint vectors. Errors name the file and the row.
 pub fn planned_poses(
@@ -444,7 +460,7 @@ pub fn planned_poses(
     let units = Units::parse(u.length.as_deref(), u.angle.as_deref())?;
     let (l, a) = (units.length, units.angle);
     let f = path.display();
-    let data = crate::plan::read_joint_csv(path, model).map_err(|e| format!("poses: {e}"))?;
+    let data = read_joint_csv(path, model).map_err(|e| format!("poses: {e}"))?;
     let groups = data.table.groups();
     if groups.is_empty() {
         return Err(format!("poses: {f}: no poses"));
