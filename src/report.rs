@@ -1068,7 +1068,7 @@ pub fn render(run: &Run, out: &Outcome, run_id: &str) -> Result<Rendered, String
     };
     files.push(("calibrated.urdf".into(), urdf.into_bytes()));
     let want_ur = run.config.raw.output.as_ref().and_then(|o| o.ur_kinematics);
-    if let Some(k) = crate::model::ur_kinematics::output_for(&run.robot, &chain, want_ur)? {
+    if let Some(k) = crate::calibrate::ur_kinematics_output(&run.robot, &chain, want_ur)? {
         files.push(("ur_kinematics.yaml".into(), k.into_bytes()));
     }
     if let Some(dh) = calibrated_dh {

@@ -1,7 +1,7 @@
 //! rosbag2 directories (what `ros2 bag record` writes): `metadata.yaml` and the storage files
 //! it lists (`relative_file_paths`), read in order as one recording by
-//! [`crate::data::mcap::read_dwells_files`]. Storage `mcap` or `sqlite3` (`.db3` files, see
-//! [`crate::data::db3`]); each file is read by its magic bytes.
+//! [`crate::mcap::read_dwells_files`]. Storage `mcap` or `sqlite3` (`.db3` files, see
+//! [`crate::db3`]); each file is read by its magic bytes.
 
 use std::path::{Component, Path, PathBuf};
 
@@ -59,9 +59,9 @@ pub fn bag_files(dir: &Path) -> Result<Vec<PathBuf>, BagError> {
             ),
         });
     }
-    let text = crate::input::read_text_bounded(&meta, crate::input::MAX_YAML_BYTES)
+    let text = kincal_model::input::read_text_bounded(&meta, kincal_model::input::MAX_YAML_BYTES)
         .map_err(|e| err(format!("cannot read: {e}")))?;
-    let v: serde_yaml::Value = crate::input::from_yaml_str(&text).map_err(err)?;
+    let v: serde_yaml::Value = kincal_model::input::from_yaml_str(&text).map_err(err)?;
     let info = v.get("rosbag2_bagfile_information").ok_or_else(|| {
         err("no `rosbag2_bagfile_information`: not a rosbag2 metadata file".into())
     })?;
@@ -72,7 +72,7 @@ pub fn bag_files(dir: &Path) -> Result<Vec<PathBuf>, BagError> {
     if storage != "mcap" && storage != "sqlite3" {
         return Err(err(format!(
             "storage_identifier `{}`: only mcap and sqlite3 bags are read (convert with `ros2 bag convert` to mcap storage)",
-            crate::input::shorten(storage)
+            kincal_model::input::shorten(storage)
         )));
     }
     let list = info
@@ -93,20 +93,20 @@ pub fn bag_files(dir: &Path) -> Result<Vec<PathBuf>, BagError> {
         if !rel.components().all(|c| matches!(c, Component::Normal(_))) {
             return Err(err(format!(
                 "relative_file_paths[{i}]: `{}` must be a file name inside the bag directory",
-                crate::input::shorten(p)
+                kincal_model::input::shorten(p)
             )));
         }
         let full = dir.join(rel);
         if !full.is_file() {
             return Err(err(format!(
                 "relative_file_paths[{i}]: `{}` is not in the bag directory",
-                crate::input::shorten(p)
+                kincal_model::input::shorten(p)
             )));
         }
         if files.contains(&full) {
             return Err(err(format!(
                 "relative_file_paths[{i}]: `{}` is listed twice",
-                crate::input::shorten(p)
+                kincal_model::input::shorten(p)
             )));
         }
         files.push(full);

@@ -48,7 +48,7 @@ impl Default for CsvOptions {
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct JointData {
     /// Joint values per row, in the model's joint order, SI units (rad, m).
-    pub q: crate::data::JointRows,
+    pub q: crate::JointRows,
     /// The rows for a measurement: provenance `file:line`, series labels (empty when the data has
     /// none) and extra numeric columns (`x`, `y`, `z` in m, `payload` in kg).
     pub table: Table,
@@ -645,7 +645,7 @@ fn number(
             ctx.file.clone(),
             line,
             layout.names[col].clone(),
-            crate::input::shorten(text),
+            kincal_model::input::shorten(text),
         )
     };
     match text.parse::<f64>() {
@@ -778,7 +778,7 @@ fn parse_joints(
 /// The rows of a part of a file's data rows (a chunk, a window, the file).
 #[derive(Default)]
 struct Part {
-    q: crate::data::JointRows,
+    q: crate::JointRows,
     origin: kincal_plugin_sdk::Origins,
     series: kincal_plugin_sdk::Series,
     xyz: [Vec<f64>; 3],
@@ -1026,7 +1026,7 @@ struct Source {
 impl Source {
     /// Open `path` and read its first window, past a UTF-8 byte order mark.
     fn open(path: &Path, name: &str, window: usize) -> Result<Source, DataError> {
-        crate::input::check_not_special(path).map_err(|source| DataError::Io {
+        kincal_model::input::check_not_special(path).map_err(|source| DataError::Io {
             file: name.to_string(),
             source,
         })?;

@@ -1,7 +1,7 @@
 //! rosbag2's sqlite3 storage (`.db3`, the default of ROS 2 releases before Iron): the tables
 //! `topics(id, name, type, serialization_format, ...)` and `messages(id, topic_id, timestamp,
 //! data)`, read with the bundled SQLite of `rusqlite`. Payloads are the same CDR messages as in
-//! an MCAP recording, so [`crate::data::mcap`] decodes them alike (same dwell detection, same
+//! an MCAP recording, so [`crate::mcap`] decodes them alike (same dwell detection, same
 //! series grouping).
 //!
 //! The file is opened read-only; without a `-wal` file beside it, as immutable (no locks, no
@@ -15,7 +15,7 @@ use std::path::Path;
 
 use rusqlite::{Connection, OpenFlags, types::ValueRef};
 
-use crate::data::mcap::McapError;
+use crate::error::McapError;
 
 /// Largest message payload read from a `.db3`, bytes.
 pub const MAX_MESSAGE_BYTES: i64 = 64 * 1024 * 1024;
@@ -94,7 +94,7 @@ fn check_size(path: &Path) -> Result<(), String> {
     Ok(())
 }
 
-/// Visit the messages of a `.db3` file: see [`crate::data::mcap`]'s `visit_file` (same
+/// Visit the messages of a `.db3` file: see [`crate::mcap`]'s `visit_file` (same
 /// contract: `role_of(file, topic, serialization_format, type)` per `topics` row,
 /// `on_message(role, timestamp_ns, data)` per wanted message in time order, `false` stops).
 pub(crate) fn visit_db3<R: Copy>(
@@ -136,7 +136,7 @@ pub(crate) fn visit_db3<R: Copy>(
         if let Some(c) = columns.iter().find(|c| !have.iter().any(|h| h == *c)) {
             return Err(err(format!(
                 "table `{table}` has no column `{c}` (columns: {})",
-                crate::input::shorten(&have.join(", "))
+                kincal_model::input::shorten(&have.join(", "))
             )));
         }
     }

@@ -365,7 +365,7 @@ impl DhModel {
 
     /// Like [`DhModel::to_yaml`], but every number is rounded to 12 significant digits in the
     /// file's units and values below 1e-12 (m or rad) are written as 0, so a table computed by
-    /// [`crate::model::dh_from_chain`] reads `-0.5715`, not `-0.5715000000000001` (for `convert`).
+    /// [`crate::dh_from_chain`] reads `-0.5715`, not `-0.5715000000000001` (for `convert`).
     pub fn to_yaml_tidy(&self) -> String {
         self.to_yaml_with(&|v, unit| fmt_num(tidy_length(v, unit)), &|v, unit| {
             fmt_num(tidy_angle(v, unit))

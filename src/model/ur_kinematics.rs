@@ -345,30 +345,3 @@ pub fn hash_of(origins: &[[f64; 6]; 6]) -> String {
     }
     format!("calib_{h}")
 }
-
-/// The `ur_kinematics.yaml` of a run's calibrated `chain` (a new hash), by `want`: `Some(true)`
-/// requires it (an error if the robot is not a UR description or its tip changed),
-/// `Some(false)` never, `None` whenever the robot is a UR URDF whose tip frame is unchanged.
-pub fn output_for(
-    robot: &crate::calibrate::RobotSource,
-    chain: &Chain,
-    want: Option<bool>,
-) -> Result<Option<String>, String> {
-    if want == Some(false) {
-        return Ok(None);
-    }
-    let result = match robot {
-        crate::calibrate::RobotSource::Urdf(src) => {
-            UrKinematics::from_chain(src, chain).map_err(|e| e.to_string())
-        }
-        crate::calibrate::RobotSource::Dh(dh) => Err(format!(
-            "{}: a DH table; ur_kinematics.yaml is written for a UR URDF robot (`robot: {{urdf: ...}}` or `{{ur_kinematics: ...}}`)",
-            dh.name
-        )),
-    };
-    match (result, want) {
-        (Ok(k), _) => Ok(Some(k.to_yaml())),
-        (Err(e), Some(true)) => Err(format!("output.ur_kinematics: {e}")),
-        (Err(_), _) => Ok(None),
-    }
-}

@@ -54,7 +54,7 @@ const UNCHANGED: f64 = 1e-14;
 /// Defaults: the root link, and the only leaf link below the base (an error lists the
 /// candidates if there are several). See [`parse_urdf`].
 ///
-/// A xacro file (`*.xacro`) is expanded first by the `xacro` command ([`crate::model::xacro`]).
+/// A xacro file (`*.xacro`) is expanded first by the `xacro` command ([`crate::xacro`]).
 pub fn load_urdf(
     path: &Path,
     base: Option<&str>,
@@ -72,14 +72,14 @@ pub fn load_urdf_args(
     xacro_args: &[(String, String)],
 ) -> Result<UrdfSource, ModelError> {
     let file = path.display().to_string();
-    if crate::model::xacro::is_xacro(path) {
+    if crate::xacro::is_xacro(path) {
         if !path.is_file() {
             return Err(ModelError::Io {
                 file,
                 source: std::io::Error::new(std::io::ErrorKind::NotFound, "no such file"),
             });
         }
-        let text = crate::model::xacro::expand(path, xacro_args)?;
+        let text = crate::xacro::expand(path, xacro_args)?;
         return parse_urdf(&text, &format!("{file} (expanded by xacro)"), base, tip);
     }
     if !xacro_args.is_empty() {
@@ -561,7 +561,7 @@ pub const DEFAULT_VELOCITY_PRISMATIC: f64 = 0.5;
 
 /// [`chain_to_urdf`] with per-joint `(effort, velocity)` (index = joint; `None` or missing =
 /// the documented defaults `DEFAULT_*`) and `tidy` numbers (float noise removed, see
-/// [`crate::model::dh::tidy_length`]). Returns the text and the names of the joints that got a
+/// [`crate::dh::tidy_length`]). Returns the text and the names of the joints that got a
 /// default effort or velocity.
 pub fn chain_to_urdf_opts(
     chain: &Chain,
@@ -571,14 +571,14 @@ pub fn chain_to_urdf_opts(
 ) -> (String, Vec<String>) {
     let len = |v: f64| {
         if tidy {
-            num(crate::model::dh::tidy_length(v, 1.0))
+            num(crate::dh::tidy_length(v, 1.0))
         } else {
             num(v)
         }
     };
     let ang = |v: f64| {
         if tidy {
-            num(crate::model::dh::tidy_angle(v, 1.0))
+            num(crate::dh::tidy_angle(v, 1.0))
         } else {
             num(v)
         }
@@ -718,9 +718,7 @@ pub fn num(v: f64) -> String {
 // ---------------------------------------------------------------------------------------
 // XML side: checks with names and lines, positions for patching.
 
-/// Largest URDF text accepted (bytes): far above any real robot description (meshes are
-/// separate files), small enough to parse in well under a second.
-pub const MAX_URDF_BYTES: usize = 64 << 20;
+pub use crate::input::MAX_URDF_BYTES;
 
 /// Deepest element nesting accepted: a URDF needs about 5 levels (robot, link, visual,
 /// geometry, mesh); vendor extensions (`<gazebo>`, `<ros2_control>`) add a few. The limit is

@@ -2,7 +2,7 @@
 //! `ros-<distro>-xacro`, or `pip install xacro`) when it is on `PATH`.
 //!
 //! The command is run directly (never through a shell): `xacro <file> [name:=value ...]`, stdin
-//! closed, its output bounded by [`crate::model::urdf::MAX_URDF_BYTES`] and its run time by
+//! closed, its output bounded by [`crate::input::MAX_URDF_BYTES`] and its run time by
 //! [`TIMEOUT`]; it is killed past either. Its stderr (the first [`MAX_STDERR`] bytes) is quoted
 //! when it fails; a failing file that uses `$(find PKG)` names the packages.
 //!
@@ -19,7 +19,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use crate::model::ModelError;
+use crate::ModelError;
 
 /// Longest a `xacro` run may take.
 pub const TIMEOUT: Duration = Duration::from_secs(60);
@@ -213,7 +213,7 @@ pub fn expand_with(
         })?;
     let group = Group(child.id());
     let over = Arc::new(AtomicBool::new(false));
-    let limit = crate::model::urdf::MAX_URDF_BYTES;
+    let limit = crate::input::MAX_URDF_BYTES;
     let (out_sink, err_sink) = (Arc::new(Sink::default()), Arc::new(Sink::default()));
     if let Some(s) = child.stdout.take() {
         let (over, sink) = (over.clone(), out_sink.clone());

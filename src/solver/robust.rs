@@ -361,7 +361,7 @@ pub fn solve(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::solver::lm;
+    use crate::lm;
 
     /// Fit a common point p to 3D observations (one centred group would be the same with p
     /// eliminated): r_j = x_j - p, parameters p.

@@ -445,8 +445,8 @@ mod tests {
         let mu = 0.1;
         let t = r_of_dense(&a, &r);
         let dx = damped_step(&t, &scale, mu).unwrap();
-        let (jtj, jtr) = crate::solver::normal_equations(&a, &r);
-        let dn = crate::solver::lm::lm_step(&jtj, &jtr, &scale, mu).unwrap();
+        let (jtj, jtr) = crate::normal_equations(&a, &r);
+        let dn = crate::lm::lm_step(&jtj, &jtr, &scale, mu).unwrap();
         assert!((&dx - &dn).abs().max() < 1e-12 * dn.abs().max());
     }
 }

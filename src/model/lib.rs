@@ -1,9 +1,16 @@
+#![warn(missing_docs)]
 //! Robot models: the serial [`Chain`] every input is turned into, the DH tables of the seed
 //! paper (`*.dh.yaml`), and URDF.
 
 pub mod chain;
+pub mod convert;
 pub mod dh;
 pub mod dh_from_chain;
+pub mod geometry;
+pub mod ik;
+pub mod input;
+pub mod kinematics;
+pub mod params;
 pub mod ur_kinematics;
 pub mod urdf;
 pub mod xacro;

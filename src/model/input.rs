@@ -8,6 +8,10 @@ use serde::de::DeserializeOwned;
 /// Longest value echoed in a message (characters); longer ones are cut with `...`.
 pub const MAX_ECHO: usize = 80;
 
+/// Largest URDF text accepted (bytes): far above any real robot description (meshes are
+/// separate files), small enough to parse in well under a second.
+pub const MAX_URDF_BYTES: usize = 64 << 20;
+
 /// Largest YAML file read (config, DH table, sim spec): 16 MiB.
 pub const MAX_YAML_BYTES: u64 = 16 << 20;
 

@@ -1,11 +1,11 @@
 //! `kincal convert`: robot model files from one format into another, in memory.
 //!
-//! Numbers are written without float noise ([`crate::model::dh::tidy_length`]); a DH table
+//! Numbers are written without float noise ([`crate::dh::tidy_length`]); a DH table
 //! computed from a URDF is written in mm/deg, a URDF in m/rad (its only units).
 
-use crate::model::ur_kinematics::UrKinematics;
-use crate::model::urdf;
-use crate::model::{DhModel, ModelError};
+use crate::ur_kinematics::UrKinematics;
+use crate::urdf;
+use crate::{DhModel, ModelError};
 use std::path::Path;
 
 /// Output format of a conversion.
@@ -16,7 +16,7 @@ pub enum Target {
     /// `*.dh.yaml` (from a URDF).
     Dh,
     /// A Universal Robots kinematics file (from a UR URDF), see
-    /// [`crate::model::ur_kinematics`].
+    /// [`crate::ur_kinematics`].
     UrKinematics,
 }
 
@@ -39,7 +39,7 @@ pub const ROTATION_NOTE_THRESHOLD: f64 = 1e-9;
 /// Is `path` a URDF by its name (`.urdf`, `.xml`, or a xacro file)?
 pub fn is_urdf_name(path: &Path) -> bool {
     let name = path.to_string_lossy();
-    name.ends_with(".urdf") || name.ends_with(".xml") || crate::model::xacro::is_xacro(path)
+    name.ends_with(".urdf") || name.ends_with(".xml") || crate::xacro::is_xacro(path)
 }
 
 /// Does `path` hold a UR kinematics file (a top-level `kinematics:` key)?
@@ -125,7 +125,7 @@ pub fn dh_to_urdf(dh: &DhModel) -> Converted {
 
 /// A URDF chain as a DH table in mm/deg (the tip point becomes the `tool`).
 pub fn urdf_to_dh(src: &urdf::UrdfSource) -> Result<Converted, ModelError> {
-    let (mut dh, flange, mut notes) = crate::model::dh_from_chain::dh_of_chain(&src.chain)?;
+    let (mut dh, flange, mut notes) = crate::dh_from_chain::dh_of_chain(&src.chain)?;
     // The flange rotation is not part of a DH table; its translation becomes the tool.
     let t = flange.translation.vector;
     if flange.rotation.angle() > ROTATION_NOTE_THRESHOLD {
@@ -143,11 +143,10 @@ pub fn urdf_to_dh(src: &urdf::UrdfSource) -> Result<Converted, ModelError> {
         // Float noise of the DH construction is not a tool.
         dh.tool = (tool.norm() > 1e-12).then_some(tool);
     }
-    dh.units =
-        crate::model::dh::Units::parse(Some("mm"), Some("deg")).map_err(|m| ModelError::Parse {
-            file: src.file.clone(),
-            message: m,
-        })?;
+    dh.units = crate::dh::Units::parse(Some("mm"), Some("deg")).map_err(|m| ModelError::Parse {
+        file: src.file.clone(),
+        message: m,
+    })?;
     Ok(Converted {
         text: dh.to_yaml_tidy(),
         notes,

@@ -1,3 +1,4 @@
+#![warn(missing_docs)]
 //! Solvers, separate from the problems they solve: a [`LeastSquares`] problem is anything
 //! that gives residuals and a Jacobian; [`lm`] is the seed paper's Levenberg-Marquardt
 //! (eq. 17), [`trust_region`] the bounded trust-region method (clarabel subproblems), and

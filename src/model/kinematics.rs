@@ -8,8 +8,8 @@
 //! last frame; the derivative of the tool point with respect to a rotation about world axis
 //! `w` through point `o` is `w x (p - o)`, and with respect to a translation along `w` it is `w`.
 
-use crate::model::chain::{Chain, JointKind};
-use crate::model::dh::{Convention, DhModel};
+use crate::chain::{Chain, JointKind};
+use crate::dh::{Convention, DhModel};
 use crate::params::{ParamSet, Unit};
 use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 
@@ -1005,8 +1005,8 @@ pub fn point_of(iso: &Isometry3<f64>, tool: &Vector3<f64>) -> Vector3<f64> {
 impl KinematicModel {
     /// The DH error model of an arbitrary chain: its standard-DH form (from the joint axes),
     /// with fixed base and flange transforms so the FK is the chain's.
-    pub fn dh_of_chain(chain: &Chain) -> Result<KinematicModel, crate::model::ModelError> {
-        let (dh, flange, notes) = crate::model::dh_from_chain::dh_of_chain(chain)?;
+    pub fn dh_of_chain(chain: &Chain) -> Result<KinematicModel, crate::ModelError> {
+        let (dh, flange, notes) = crate::dh_from_chain::dh_of_chain(chain)?;
         Ok(Self::from_dh_with_frames(
             &dh,
             Some((chain.clone(), flange, notes)),
