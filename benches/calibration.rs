@@ -24,10 +24,15 @@ impl LeastSquares for FiniteDifference<'_> {
     fn n_residuals(&self) -> usize {
         self.0.n_residuals()
     }
-    fn residuals(&self, x: &[f64], r: &mut [f64]) -> Result<(), String> {
+    fn residuals(&self, x: &[f64], r: &mut [f64]) -> Result<(), kincal::solver::EvalError> {
         self.0.residuals(x, r)
     }
-    fn jacobian(&self, x: &[f64], r: &mut [f64], j: &mut DMatrix<f64>) -> Result<(), String> {
+    fn jacobian(
+        &self,
+        x: &[f64],
+        r: &mut [f64],
+        j: &mut DMatrix<f64>,
+    ) -> Result<(), kincal::solver::EvalError> {
         self.0.residuals(x, r)?;
         let m = r.len();
         let (mut a, mut b) = (vec![0.0; m], vec![0.0; m]);

@@ -163,12 +163,17 @@ impl LeastSquares for Weighted<'_> {
     fn n_residuals(&self) -> usize {
         self.inner.n_residuals()
     }
-    fn residuals(&self, z: &[f64], r: &mut [f64]) -> Result<(), String> {
+    fn residuals(&self, z: &[f64], r: &mut [f64]) -> Result<(), crate::solver::EvalError> {
         self.inner.residuals(z, r)?;
         r.iter_mut().zip(self.w).for_each(|(r, w)| *r *= w);
         Ok(())
     }
-    fn jacobian(&self, z: &[f64], r: &mut [f64], j: &mut DMatrix<f64>) -> Result<(), String> {
+    fn jacobian(
+        &self,
+        z: &[f64],
+        r: &mut [f64],
+        j: &mut DMatrix<f64>,
+    ) -> Result<(), crate::solver::EvalError> {
         self.inner.jacobian(z, r, j)?;
         let n = self.w.len().min(r.len());
         for (i, &w) in self.w.iter().enumerate().take(n) {

@@ -217,11 +217,16 @@ impl LeastSquares for Guard<'_> {
     fn n_residuals(&self) -> usize {
         self.inner.n_residuals()
     }
-    fn residuals(&self, x: &[f64], r: &mut [f64]) -> Result<(), String> {
+    fn residuals(&self, x: &[f64], r: &mut [f64]) -> Result<(), kincal::solver::EvalError> {
         self.check(x);
         self.inner.residuals(x, r)
     }
-    fn jacobian(&self, x: &[f64], r: &mut [f64], j: &mut DMatrix<f64>) -> Result<(), String> {
+    fn jacobian(
+        &self,
+        x: &[f64],
+        r: &mut [f64],
+        j: &mut DMatrix<f64>,
+    ) -> Result<(), kincal::solver::EvalError> {
         self.check(x);
         self.inner.jacobian(x, r, j)
     }

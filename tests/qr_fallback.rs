@@ -57,14 +57,19 @@ impl LeastSquares for Linear {
     fn n_residuals(&self) -> usize {
         self.a.nrows()
     }
-    fn residuals(&self, x: &[f64], r: &mut [f64]) -> Result<(), String> {
+    fn residuals(&self, x: &[f64], r: &mut [f64]) -> Result<(), kincal::solver::EvalError> {
         let ax = &self.a * DVector::from_column_slice(x);
         for ((v, p), q) in r.iter_mut().zip(ax.iter()).zip(&self.b) {
             *v = p - q;
         }
         Ok(())
     }
-    fn jacobian(&self, x: &[f64], r: &mut [f64], j: &mut DMatrix<f64>) -> Result<(), String> {
+    fn jacobian(
+        &self,
+        x: &[f64],
+        r: &mut [f64],
+        j: &mut DMatrix<f64>,
+    ) -> Result<(), kincal::solver::EvalError> {
         self.residuals(x, r)?;
         j.copy_from(&self.a);
         Ok(())
@@ -73,7 +78,7 @@ impl LeastSquares for Linear {
         &self,
         x: &[f64],
         r: &mut [f64],
-    ) -> Result<(DMatrix<f64>, DVector<f64>), String> {
+    ) -> Result<(DMatrix<f64>, DVector<f64>), kincal::solver::EvalError> {
         self.residuals(x, r)?;
         let mut jtj = DMatrix::zeros(4, 4);
         let mut jtr = DVector::zeros(4);
@@ -87,7 +92,7 @@ impl LeastSquares for Linear {
     fn streams(&self) -> bool {
         self.stream
     }
-    fn r_factor(&self, x: &[f64], r: &mut [f64]) -> Result<Triangle, String> {
+    fn r_factor(&self, x: &[f64], r: &mut [f64]) -> Result<Triangle, kincal::solver::EvalError> {
         if !self.stream {
             let mut j = DMatrix::zeros(self.a.nrows(), 4);
             self.jacobian(x, r, &mut j)?;

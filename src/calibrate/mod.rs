@@ -432,7 +432,7 @@ pub fn prepare_config(cfg: Config, out_override: Option<&Path>) -> Result<Run, R
         max_iterations: s.max_iterations.unwrap_or(d.max_iterations),
         qr_rcond: d.qr_rcond,
     };
-    lm.validate().map_err(|m| cfg.invalid(m))?;
+    lm.validate().map_err(|m| cfg.invalid(m.to_string()))?;
     let loss = match (&s.loss, s.loss_scale) {
         (None, None) => None,
         (None, Some(_)) => {
@@ -442,7 +442,7 @@ pub fn prepare_config(cfg: Config, out_override: Option<&Path>) -> Result<Run, R
         }
         (Some(name), scale) => Some(
             robust::Loss::parse(name, scale.map(|v| v * cfg.units.length))
-                .map_err(|m| cfg.invalid(m))?,
+                .map_err(|m| cfg.invalid(m.to_string()))?,
         ),
     };
     if loss.is_some() && measurement_noise.iter().any(Option::is_some) {

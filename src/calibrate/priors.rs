@@ -133,7 +133,7 @@ impl LeastSquares for Priored<'_> {
     fn n_residuals(&self) -> usize {
         self.inner.n_residuals() + self.priors.len()
     }
-    fn residuals(&self, z: &[f64], r: &mut [f64]) -> Result<(), String> {
+    fn residuals(&self, z: &[f64], r: &mut [f64]) -> Result<(), crate::solver::EvalError> {
         let n = self.inner.n_residuals();
         self.inner.residuals(z, &mut r[..n])?;
         for (k, &(c, mean, w)) in self.priors.iter().enumerate() {
@@ -141,7 +141,12 @@ impl LeastSquares for Priored<'_> {
         }
         Ok(())
     }
-    fn jacobian(&self, z: &[f64], r: &mut [f64], j: &mut DMatrix<f64>) -> Result<(), String> {
+    fn jacobian(
+        &self,
+        z: &[f64],
+        r: &mut [f64],
+        j: &mut DMatrix<f64>,
+    ) -> Result<(), crate::solver::EvalError> {
         let n = self.inner.n_residuals();
         // The data rows fill the first `n` rows of each column (column-major layout with
         // `nrows` stride), the prior rows are written after.
@@ -162,7 +167,7 @@ impl LeastSquares for Priored<'_> {
         &self,
         z: &[f64],
         r: &mut [f64],
-    ) -> Result<(DMatrix<f64>, nalgebra::DVector<f64>), String> {
+    ) -> Result<(DMatrix<f64>, nalgebra::DVector<f64>), crate::solver::EvalError> {
         let n = self.inner.n_residuals();
         let (mut jtj, mut jtr) = self.inner.normal_equations(z, &mut r[..n])?;
         // prior row k: `w (z[c] - mean)`, Jacobian `w` in column c
@@ -176,7 +181,11 @@ impl LeastSquares for Priored<'_> {
     fn streams(&self) -> bool {
         self.inner.streams()
     }
-    fn r_factor(&self, z: &[f64], r: &mut [f64]) -> Result<crate::solver::tsqr::Triangle, String> {
+    fn r_factor(
+        &self,
+        z: &[f64],
+        r: &mut [f64],
+    ) -> Result<crate::solver::tsqr::Triangle, crate::solver::EvalError> {
         let n = self.inner.n_residuals();
         let np = self.inner.n_params();
         let mut t = self.inner.r_factor(z, &mut r[..n])?;

@@ -30,19 +30,24 @@ impl LeastSquares for FreeProblem<'_> {
     fn n_residuals(&self) -> usize {
         self.problem.n_residuals
     }
-    fn residuals(&self, z: &[f64], r: &mut [f64]) -> Result<(), String> {
+    fn residuals(&self, z: &[f64], r: &mut [f64]) -> Result<(), crate::solver::EvalError> {
         self.problem
             .evaluate(&self.expand(z), r, None)
-            .map_err(|e| e.to_string())
+            .map_err(crate::solver::EvalError::new)
     }
-    fn jacobian(&self, z: &[f64], r: &mut [f64], j: &mut DMatrix<f64>) -> Result<(), String> {
+    fn jacobian(
+        &self,
+        z: &[f64],
+        r: &mut [f64],
+        j: &mut DMatrix<f64>,
+    ) -> Result<(), crate::solver::EvalError> {
         let mut cols = vec![None; self.problem.params.len()];
         for (c, &i) in self.free.iter().enumerate() {
             cols[i] = Some(c);
         }
         self.problem
             .evaluate_columns(&self.expand(z), r, Some((j, &cols)))
-            .map_err(|e| e.to_string())
+            .map_err(crate::solver::EvalError::new)
     }
     fn cost(&self, r: &[f64]) -> f64 {
         self.problem.cost_of(r)
@@ -51,19 +56,23 @@ impl LeastSquares for FreeProblem<'_> {
         &self,
         z: &[f64],
         r: &mut [f64],
-    ) -> Result<(DMatrix<f64>, nalgebra::DVector<f64>), String> {
+    ) -> Result<(DMatrix<f64>, nalgebra::DVector<f64>), crate::solver::EvalError> {
         let mut cols = vec![None; self.problem.params.len()];
         for (c, &i) in self.free.iter().enumerate() {
             cols[i] = Some(c);
         }
         self.problem
             .normal_equations_columns(&self.expand(z), r, &cols, self.free.len())
-            .map_err(|e| e.to_string())
+            .map_err(crate::solver::EvalError::new)
     }
     fn streams(&self) -> bool {
         true
     }
-    fn r_factor(&self, z: &[f64], r: &mut [f64]) -> Result<crate::solver::tsqr::Triangle, String> {
+    fn r_factor(
+        &self,
+        z: &[f64],
+        r: &mut [f64],
+    ) -> Result<crate::solver::tsqr::Triangle, crate::solver::EvalError> {
         use crate::solver::tsqr::{self, Triangle};
         let n = self.free.len();
         let mut cols = vec![None; self.problem.params.len()];
@@ -78,7 +87,7 @@ impl LeastSquares for FreeProblem<'_> {
                 t.absorb_rows_with(g, Some(rb));
                 t
             })
-            .map_err(|e| e.to_string())?;
+            .map_err(crate::solver::EvalError::new)?;
         Ok(tsqr::combine(n + 1, parts))
     }
 }

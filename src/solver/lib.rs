@@ -12,6 +12,49 @@ pub mod tsqr;
 
 use nalgebra::{DMatrix, DVector};
 
+/// Why a problem could not be evaluated at a point (a measurement plugin failed, a model
+/// produced a value it cannot use, ...). The solvers treat it as a failed step; the problem's
+/// own error travels inside ([`EvalError::source`](std::error::Error::source) and
+/// [`EvalError::downcast_ref`]) for whoever reports it.
+#[derive(Debug, thiserror::Error)]
+#[error(transparent)]
+pub struct EvalError(Box<dyn std::error::Error + Send + Sync>);
+
+impl EvalError {
+    /// Wrap the problem's error (any error type, or a message).
+    pub fn new(error: impl Into<Box<dyn std::error::Error + Send + Sync>>) -> EvalError {
+        EvalError(error.into())
+    }
+
+    /// The problem's error, if it is an `E`.
+    pub fn downcast_ref<E: std::error::Error + 'static>(&self) -> Option<&E> {
+        self.0.downcast_ref()
+    }
+}
+
+/// A solver setting that cannot be used; the message names the `solver.` key of the config.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SettingsError {
+    /// A number outside its range.
+    #[error("solver.{key}: must be {rule}, got {value}")]
+    OutOfRange {
+        /// The key under `solver:`.
+        key: &'static str,
+        /// The rule, e.g. `>= 0` or `in [0, 1)`.
+        rule: &'static str,
+        /// The value given.
+        value: f64,
+    },
+    /// `solver.loss` names no loss.
+    #[error("solver.loss: unknown loss `{0}` (use huber or cauchy)")]
+    UnknownLoss(String),
+    /// `solver.loss` without `solver.loss_scale`.
+    #[error(
+        "solver.loss_scale: is required with solver.loss (a residual distance, in the config's length unit, above which a point counts as an outlier)"
+    )]
+    MissingLossScale,
+}
+
 /// A nonlinear least-squares problem `min J(x)`, `J = cost(r(x))`.
 pub trait LeastSquares {
     /// Number of unknowns.
@@ -19,9 +62,9 @@ pub trait LeastSquares {
     /// Number of residuals.
     fn n_residuals(&self) -> usize;
     /// Residuals at `x`.
-    fn residuals(&self, x: &[f64], r: &mut [f64]) -> Result<(), String>;
+    fn residuals(&self, x: &[f64], r: &mut [f64]) -> Result<(), EvalError>;
     /// Residuals and Jacobian (`n_residuals x n_params`) at `x`.
-    fn jacobian(&self, x: &[f64], r: &mut [f64], j: &mut DMatrix<f64>) -> Result<(), String>;
+    fn jacobian(&self, x: &[f64], r: &mut [f64], j: &mut DMatrix<f64>) -> Result<(), EvalError>;
     /// The criterion from residuals (default: sum of squares).
     fn cost(&self, r: &[f64]) -> f64 {
         r.iter().map(|v| v * v).sum()
@@ -34,7 +77,7 @@ pub trait LeastSquares {
         &self,
         x: &[f64],
         r: &mut [f64],
-    ) -> Result<(DMatrix<f64>, DVector<f64>), String> {
+    ) -> Result<(DMatrix<f64>, DVector<f64>), EvalError> {
         let mut j = DMatrix::zeros(self.n_residuals(), self.n_params());
         self.jacobian(x, r, &mut j)?;
         Ok(normal_equations(&j, r))
@@ -48,7 +91,7 @@ pub trait LeastSquares {
     /// [`tsqr::r_of_dense`]), for the QR steps of [`lm`] on ill-conditioned problems. The
     /// default forms the dense Jacobian; problems that [`LeastSquares::streams`] override it
     /// with blocks of rows ([`tsqr::Triangle`], [`tsqr::combine`]).
-    fn r_factor(&self, x: &[f64], r: &mut [f64]) -> Result<tsqr::Triangle, String> {
+    fn r_factor(&self, x: &[f64], r: &mut [f64]) -> Result<tsqr::Triangle, EvalError> {
         let mut j = DMatrix::zeros(self.n_residuals(), self.n_params());
         self.jacobian(x, r, &mut j)?;
         Ok(tsqr::r_of_dense(&j, r))
@@ -162,6 +205,112 @@ pub struct Solution {
     /// Gram matrix was ill-conditioned ([`lm::Settings::qr_rcond`]); 0 when the normal
     /// equations served throughout (and always for the trust-region solver).
     pub qr_steps: usize,
+}
+
+/// The iterate of a solve and its linearisation, as both solvers carry it between
+/// iterations, and the one place a [`Solution`] is assembled.
+pub(crate) struct Linearised {
+    /// The iterate.
+    pub(crate) x: Vec<f64>,
+    /// Residuals at `x`.
+    pub(crate) r: Vec<f64>,
+    /// Jacobian at `x` (`m x n`; `0 x n` when streamed).
+    pub(crate) j: DMatrix<f64>,
+    /// `J^T J` at `x`.
+    pub(crate) jtj: DMatrix<f64>,
+    /// `J^T r` at `x`.
+    pub(crate) jtr: DVector<f64>,
+    /// Column scale: the largest column norms of J seen so far.
+    pub(crate) scale: Vec<f64>,
+    /// The factor of `[J | r]` at `x` (QR mode).
+    pub(crate) factor: Option<tsqr::Triangle>,
+    /// Whether the solve works on streamed normal equations.
+    pub(crate) streamed: bool,
+    /// Residual/Jacobian evaluations so far.
+    pub(crate) evaluations: usize,
+}
+
+/// What a solve reports beside its final iterate ([`Linearised::into_solution`]).
+pub(crate) struct Progress {
+    pub(crate) iterations: usize,
+    pub(crate) initial_cost: f64,
+    pub(crate) final_cost: f64,
+    pub(crate) history: Vec<Iteration>,
+    pub(crate) start_gram: Option<DMatrix<f64>>,
+    pub(crate) qr_steps: usize,
+}
+
+impl Linearised {
+    /// At `x`, not yet evaluated (one evaluation counted: the first linearisation).
+    pub(crate) fn empty(x: Vec<f64>, m: usize, n: usize, streamed: bool) -> Linearised {
+        Linearised {
+            x,
+            r: vec![0.0; m],
+            j: DMatrix::zeros(if streamed { 0 } else { m }, n),
+            jtj: DMatrix::zeros(0, 0),
+            jtr: DVector::zeros(0),
+            scale: Vec::new(),
+            factor: None,
+            streamed,
+            evaluations: 1,
+        }
+    }
+
+    /// The first linearisation, at `x`: the column scale is its column norms.
+    pub(crate) fn start(&mut self, problem: &dyn LeastSquares) -> Result<(), EvalError> {
+        let (jtj, jtr, norms, factor) = lm::linearise(
+            problem,
+            self.streamed,
+            false,
+            &self.x,
+            &mut self.r,
+            &mut self.j,
+        )?;
+        (self.jtj, self.jtr, self.scale, self.factor) = (jtj, jtr, norms, factor);
+        Ok(())
+    }
+
+    /// Take a new linearisation at `x` (the residuals already in `r`); the column scale keeps
+    /// the larger norm per column.
+    pub(crate) fn take(&mut self, (jtj, jtr, norms, factor): lm::Linearisation) {
+        for (d, c) in self.scale.iter_mut().zip(norms) {
+            *d = d.max(c);
+        }
+        (self.jtj, self.jtr, self.factor) = (jtj, jtr, factor);
+    }
+
+    /// The solution of a solve that could not evaluate its start.
+    pub(crate) fn failed(self) -> Solution {
+        self.into_solution(
+            Status::NumericalFailure,
+            Progress {
+                iterations: 0,
+                initial_cost: f64::NAN,
+                final_cost: f64::NAN,
+                history: Vec::new(),
+                start_gram: None,
+                qr_steps: 0,
+            },
+        )
+    }
+
+    /// The solution ending at this iterate.
+    pub(crate) fn into_solution(self, status: Status, p: Progress) -> Solution {
+        Solution {
+            x: self.x,
+            status,
+            iterations: p.iterations,
+            initial_cost: p.initial_cost,
+            final_cost: p.final_cost,
+            history: p.history,
+            residuals: self.r,
+            jacobian: self.j,
+            gram: self.streamed.then_some(self.jtj),
+            start_gram: p.start_gram,
+            evaluations: self.evaluations,
+            qr_steps: p.qr_steps,
+        }
+    }
 }
 
 /// Column norms of a Jacobian (zero columns get 1), for scaling.

@@ -24,7 +24,10 @@
 //! iterates exactly as without it (the estimate only reads the factor).
 
 use super::tsqr::{self, Triangle};
-use super::{Iteration, LeastSquares, Solution, Status, column_norms};
+use super::{
+    EvalError, Iteration, LeastSquares, Linearised, Progress, SettingsError, Solution, Status,
+    column_norms,
+};
 use nalgebra::{DMatrix, DVector};
 
 /// Default of [`Settings::qr_rcond`]: `1e-10`, i.e. the step is taken by QR once the
@@ -75,24 +78,22 @@ impl Default for Settings {
 
 impl Settings {
     /// Check the settings; the message names the key.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), SettingsError> {
+        let out = |key, rule, value| SettingsError::OutOfRange { key, rule, value };
         if !(self.mu.is_finite() && self.mu >= 0.0) {
-            return Err(format!("solver.mu: must be >= 0, got {}", self.mu));
+            return Err(out("mu", ">= 0", self.mu));
         }
         if !(self.eta.is_finite() && self.eta > 1.0) {
-            return Err(format!("solver.eta: must be > 1, got {}", self.eta));
+            return Err(out("eta", "> 1", self.eta));
         }
         if !(self.delta.is_finite() && self.delta >= 0.0) {
-            return Err(format!("solver.delta: must be >= 0, got {}", self.delta));
+            return Err(out("delta", ">= 0", self.delta));
         }
         if !(self.x_tol.is_finite() && self.x_tol >= 0.0) {
-            return Err(format!("solver.x_tol: must be >= 0, got {}", self.x_tol));
+            return Err(out("x_tol", ">= 0", self.x_tol));
         }
         if !(self.qr_rcond.is_finite() && (0.0..1.0).contains(&self.qr_rcond)) {
-            return Err(format!(
-                "solver.qr_rcond: must be in [0, 1), got {}",
-                self.qr_rcond
-            ));
+            return Err(out("qr_rcond", "in [0, 1)", self.qr_rcond));
         }
         Ok(())
     }
@@ -213,7 +214,7 @@ pub fn solve(
 }
 
 /// `(J^T J, J^T r, column norms of J, R factor of [J | r] in QR mode)` of one linearisation.
-pub(super) type Linearised = (DMatrix<f64>, DVector<f64>, Vec<f64>, Option<Triangle>);
+pub(super) type Linearisation = (DMatrix<f64>, DVector<f64>, Vec<f64>, Option<Triangle>);
 
 /// Residuals `r` and the normal equations at `x`: streamed
 /// ([`LeastSquares::normal_equations`], `j` untouched) or from the dense Jacobian `j`; with
@@ -227,7 +228,7 @@ pub(super) fn linearise(
     x: &[f64],
     r: &mut [f64],
     j: &mut DMatrix<f64>,
-) -> Result<Linearised, String> {
+) -> Result<Linearisation, EvalError> {
     match (streamed, qr) {
         (true, false) => {
             let (jtj, jtr) = problem.normal_equations(x, r)?;
@@ -270,203 +271,242 @@ pub fn solve_with(
     streamed: bool,
     mut observe: impl FnMut(&Iteration),
 ) -> Solution {
-    let n = problem.n_params();
     let m = problem.n_residuals();
-    let mut x = x0.to_vec();
-    let mut r = vec![0.0; m];
-    let mut j = DMatrix::zeros(if streamed { 0 } else { m }, n);
-    let mut evaluations = 1;
-    let fail = |x: Vec<f64>,
-                r: Vec<f64>,
-                j: DMatrix<f64>,
-                c: f64,
-                it: usize,
-                h: Vec<Iteration>,
-                e: usize| Solution {
-        x,
-        status: Status::NumericalFailure,
-        iterations: it,
-        initial_cost: c,
-        final_cost: c,
-        history: h,
-        residuals: r,
-        jacobian: j,
-        gram: None,
-        start_gram: None,
-        evaluations: e,
-        qr_steps: 0,
-    };
+    let mut at = Linearised::empty(x0.to_vec(), m, problem.n_params(), streamed);
     // normal equations of the current Jacobian; recomputed only when it changes
-    let (mut jtj, mut jtr, mut scale, mut factor) =
-        match linearise(problem, streamed, false, &x, &mut r, &mut j) {
-            Ok(v) => v,
-            Err(_) => return fail(x, r, j, f64::NAN, 0, Vec::new(), evaluations),
-        };
-    let start_gram = streamed.then(|| jtj.clone());
-    let initial_cost = problem.cost(&r);
-    let mut cost = initial_cost;
-    let mut mu = s.mu;
-    let mut history = Vec::new();
+    if at.start(problem).is_err() {
+        return at.failed();
+    }
+    let start_gram = streamed.then(|| at.jtj.clone());
+    let initial_cost = problem.cost(&at.r);
+    let mut run = Lm {
+        problem,
+        s,
+        at,
+        cost: initial_cost,
+        mu: s.mu,
+        history: Vec::new(),
+        r_trial: vec![0.0; m],
+        trial: vec![0.0; problem.n_params()],
+        iterations: 0,
+        qr: false,
+        qr_steps: 0,
+        last_accepted: true,
+    };
     let mut status = Status::MaxIterations;
-    let mut r_trial = vec![0.0; m];
-    let mut trial = vec![0.0; n];
-    let mut iterations = 0;
-    // QR mode: set by the first ill-conditioned step, kept for the rest of the solve
-    let mut qr = false;
-    let mut qr_steps = 0;
-    // whether the last step was accepted (the start counts as one: see the speculation below)
-    let mut last_accepted = true;
-    if n == 0 {
+    if problem.n_params() == 0 {
         status = Status::SmallGradient;
     }
-    while iterations < s.max_iterations && n > 0 {
+    while run.iterations < s.max_iterations && problem.n_params() > 0 {
+        if let Some(end) = run.iterate(&mut observe) {
+            status = end;
+            break;
+        }
+    }
+    let Lm {
+        at,
+        cost,
+        history,
+        iterations,
+        qr_steps,
+        ..
+    } = run;
+    at.into_solution(
+        status,
+        Progress {
+            iterations,
+            initial_cost,
+            final_cost: cost,
+            history,
+            start_gram,
+            qr_steps,
+        },
+    )
+}
+
+/// The state of one Levenberg-Marquardt solve between iterations.
+struct Lm<'a> {
+    problem: &'a dyn LeastSquares,
+    s: &'a Settings,
+    /// The iterate and its linearisation.
+    at: Linearised,
+    cost: f64,
+    mu: f64,
+    history: Vec<Iteration>,
+    r_trial: Vec<f64>,
+    trial: Vec<f64>,
+    iterations: usize,
+    /// QR mode: set by the first ill-conditioned step, kept for the rest of the solve.
+    qr: bool,
+    qr_steps: usize,
+    /// Whether the last step was accepted (the start counts as one: see the speculation in
+    /// [`Lm::evaluate_trial`]).
+    last_accepted: bool,
+}
+
+impl Lm<'_> {
+    /// One iteration; `Some(status)` ends the solve.
+    fn iterate(&mut self, observe: &mut impl FnMut(&Iteration)) -> Option<Status> {
+        let n = self.trial.len();
+        let at = &self.at;
         let gnorm = (0..n)
-            .map(|i| (jtr[i] / scale[i]).abs())
+            .map(|i| (at.jtr[i] / at.scale[i]).abs())
             .fold(0.0, f64::max);
         if gnorm == 0.0 {
-            status = Status::SmallGradient;
-            break;
+            return Some(Status::SmallGradient);
         }
-        iterations += 1;
-        let normal = if qr {
-            Step::IllConditioned
-        } else {
-            checked_step(&jtj, &jtr, &scale, mu, s.qr_rcond)
+        self.iterations += 1;
+        let Some(dx) = self.direction() else {
+            return Some(Status::NumericalFailure);
         };
-        let step = match normal {
-            Step::Solved(dx) => Some(dx),
-            Step::IllConditioned if s.qr_rcond > 0.0 => {
-                qr = true;
-                if factor.is_none() {
-                    // the factor of the current linearisation (x, r unchanged)
-                    factor = if streamed {
-                        evaluations += 1;
-                        problem.r_factor(&x, &mut r).ok()
-                    } else {
-                        Some(tsqr::r_of_dense(&j, &r))
-                    };
-                }
-                qr_steps += 1;
-                factor
-                    .as_ref()
-                    .and_then(|t| tsqr::damped_step(t, &scale, mu))
-            }
-            Step::IllConditioned => None,
-        };
-        let Some(dx) = step else {
-            status = Status::NumericalFailure;
-            break;
-        };
-        for ((t, a), b) in trial.iter_mut().zip(&x).zip(dx.iter()) {
+        for ((t, a), b) in self.trial.iter_mut().zip(&self.at.x).zip(dx.iter()) {
             *t = a + b;
         }
-        evaluations += 1;
-        // Streamed, after an accepted step (the next one is likely accepted too): the trial is
-        // linearised at once, and an accepted trial is not evaluated a second time for its
-        // normal equations (one pass over the rows instead of two; a rejected one costs a
-        // Jacobian pass instead of a residual pass). The same numbers either way.
-        let mut speculated = None;
-        if streamed && last_accepted {
-            speculated = linearise(problem, streamed, qr, &trial, &mut r_trial, &mut j).ok();
-        }
-        let trial_cost = if speculated.is_some() {
-            problem.cost(&r_trial)
+        self.at.evaluations += 1;
+        let (trial_cost, speculated) = self.evaluate_trial();
+        let accepted = trial_cost.is_finite() && trial_cost < self.cost;
+        self.last_accepted = accepted;
+        let old = self.cost;
+        if accepted {
+            std::mem::swap(&mut self.at.x, &mut self.trial);
+            self.cost = trial_cost;
+            self.mu /= self.s.eta;
         } else {
-            match problem.residuals(&trial, &mut r_trial) {
-                Ok(()) => problem.cost(&r_trial),
-                Err(_) => f64::INFINITY,
-            }
+            self.mu *= self.s.eta;
+        }
+        let it = Iteration {
+            iteration: self.iterations,
+            trial_cost,
+            cost: self.cost,
+            damping: self.mu,
+            accepted,
         };
-        let accepted = trial_cost.is_finite() && trial_cost < cost;
-        last_accepted = accepted;
-        let old = cost;
+        observe(&it);
+        self.history.push(it);
+        let zx = scaled_norm(&self.at.x, &self.at.scale);
+        let dz = scaled_norm(dx.as_slice(), &self.at.scale);
         if accepted {
-            std::mem::swap(&mut x, &mut trial);
-            cost = trial_cost;
-            mu /= s.eta;
-        } else {
-            mu *= s.eta;
-        }
-        observe(&Iteration {
-            iteration: iterations,
-            trial_cost,
-            cost,
-            damping: mu,
-            accepted,
-        });
-        history.push(Iteration {
-            iteration: iterations,
-            trial_cost,
-            cost,
-            damping: mu,
-            accepted,
-        });
-        let zx: f64 = x
-            .iter()
-            .zip(&scale)
-            .map(|(a, d)| (a * d) * (a * d))
-            .sum::<f64>()
-            .sqrt();
-        let dz: f64 = dx
-            .iter()
-            .zip(&scale)
-            .map(|(a, d)| (a * d) * (a * d))
-            .sum::<f64>()
-            .sqrt();
-        if accepted {
-            let lin = match speculated.take() {
-                Some(v) => {
-                    // `x` is the trial now; its residuals are in `r_trial`
-                    std::mem::swap(&mut r, &mut r_trial);
-                    Ok(v)
-                }
-                None => {
-                    evaluations += 1;
-                    linearise(problem, streamed, qr, &x, &mut r, &mut j)
-                }
-            };
-            let Ok((a, b, norms, t)) = lin else {
-                status = Status::NumericalFailure;
-                break;
-            };
-            for (d, c) in scale.iter_mut().zip(norms) {
-                *d = d.max(c);
-            }
-            (jtj, jtr, factor) = (a, b, t);
-            let change = (old - cost).abs();
-            if change < s.delta || (s.delta > 0.0 && change < REL_DELTA * cost) {
-                status = Status::Converged;
-                break;
+            if let Some(end) = self.accept(speculated, old) {
+                return Some(end);
             }
         }
         // a rejected step that changes J by less than its roundoff: nothing left to gain
-        if !accepted && s.delta > 0.0 && (trial_cost - cost).abs() < REL_DELTA * cost {
-            status = Status::Converged;
-            break;
+        if !accepted && self.s.delta > 0.0 && (trial_cost - self.cost).abs() < REL_DELTA * self.cost
+        {
+            return Some(Status::Converged);
         }
-        if dz <= s.x_tol * (1.0 + zx) {
-            status = Status::SmallStep;
-            break;
+        if dz <= self.s.x_tol * (1.0 + zx) {
+            return Some(Status::SmallStep);
         }
-        if mu > 1e16 {
-            status = Status::Stalled;
-            break;
+        if self.mu > 1e16 {
+            return Some(Status::Stalled);
+        }
+        None
+    }
+
+    /// The damped step from the normal equations, or from the QR factor of `[J | r]` once
+    /// they are too ill-conditioned (QR mode is kept from then on); `None`: no step.
+    fn direction(&mut self) -> Option<DVector<f64>> {
+        let s = self.s;
+        let at = &mut self.at;
+        let normal = if self.qr {
+            Step::IllConditioned
+        } else {
+            checked_step(&at.jtj, &at.jtr, &at.scale, self.mu, s.qr_rcond)
+        };
+        match normal {
+            Step::Solved(dx) => Some(dx),
+            Step::IllConditioned if s.qr_rcond > 0.0 => {
+                self.qr = true;
+                if at.factor.is_none() {
+                    // the factor of the current linearisation (x, r unchanged)
+                    at.factor = if at.streamed {
+                        at.evaluations += 1;
+                        self.problem.r_factor(&at.x, &mut at.r).ok()
+                    } else {
+                        Some(tsqr::r_of_dense(&at.j, &at.r))
+                    };
+                }
+                self.qr_steps += 1;
+                at.factor
+                    .as_ref()
+                    .and_then(|t| tsqr::damped_step(t, &at.scale, self.mu))
+            }
+            Step::IllConditioned => None,
         }
     }
-    Solution {
-        x,
-        status,
-        iterations,
-        initial_cost,
-        final_cost: cost,
-        history,
-        residuals: r,
-        jacobian: j,
-        gram: streamed.then_some(jtj),
-        start_gram,
-        evaluations,
-        qr_steps,
+
+    /// The criterion at the trial point. Streamed, after an accepted step (the next one is
+    /// likely accepted too): the trial is linearised at once, and an accepted trial is not
+    /// evaluated a second time for its normal equations (one pass over the rows instead of
+    /// two; a rejected one costs a Jacobian pass instead of a residual pass). The same numbers
+    /// either way.
+    fn evaluate_trial(&mut self) -> (f64, Option<Linearisation>) {
+        let at = &mut self.at;
+        let mut speculated = None;
+        if at.streamed && self.last_accepted {
+            speculated = linearise(
+                self.problem,
+                at.streamed,
+                self.qr,
+                &self.trial,
+                &mut self.r_trial,
+                &mut at.j,
+            )
+            .ok();
+        }
+        let trial_cost = if speculated.is_some() {
+            self.problem.cost(&self.r_trial)
+        } else {
+            match self.problem.residuals(&self.trial, &mut self.r_trial) {
+                Ok(()) => self.problem.cost(&self.r_trial),
+                Err(_) => f64::INFINITY,
+            }
+        };
+        (trial_cost, speculated)
     }
+
+    /// After an accepted step to `x`: the linearisation there (the speculated one, or a new
+    /// one) and the convergence test on the change of J from `old`.
+    fn accept(&mut self, speculated: Option<Linearisation>, old: f64) -> Option<Status> {
+        let lin = match speculated {
+            Some(v) => {
+                // `x` is the trial now; its residuals are in `r_trial`
+                std::mem::swap(&mut self.at.r, &mut self.r_trial);
+                Ok(v)
+            }
+            None => {
+                self.at.evaluations += 1;
+                let at = &mut self.at;
+                linearise(
+                    self.problem,
+                    at.streamed,
+                    self.qr,
+                    &at.x,
+                    &mut at.r,
+                    &mut at.j,
+                )
+            }
+        };
+        let Ok(lin) = lin else {
+            return Some(Status::NumericalFailure);
+        };
+        self.at.take(lin);
+        let change = (old - self.cost).abs();
+        if change < self.s.delta || (self.s.delta > 0.0 && change < REL_DELTA * self.cost) {
+            return Some(Status::Converged);
+        }
+        None
+    }
+}
+
+/// `|D v|` for the column scale `D`.
+pub(super) fn scaled_norm(v: &[f64], scale: &[f64]) -> f64 {
+    v.iter()
+        .zip(scale)
+        .map(|(a, d)| (a * d) * (a * d))
+        .sum::<f64>()
+        .sqrt()
 }
 
 #[cfg(test)]
@@ -482,12 +522,17 @@ mod tests {
         fn n_residuals(&self) -> usize {
             2
         }
-        fn residuals(&self, x: &[f64], r: &mut [f64]) -> Result<(), String> {
+        fn residuals(&self, x: &[f64], r: &mut [f64]) -> Result<(), EvalError> {
             r[0] = 10.0 * (x[1] - x[0] * x[0]);
             r[1] = 1.0 - x[0];
             Ok(())
         }
-        fn jacobian(&self, x: &[f64], r: &mut [f64], j: &mut DMatrix<f64>) -> Result<(), String> {
+        fn jacobian(
+            &self,
+            x: &[f64],
+            r: &mut [f64],
+            j: &mut DMatrix<f64>,
+        ) -> Result<(), EvalError> {
             self.residuals(x, r)?;
             j[(0, 0)] = -20.0 * x[0];
             j[(0, 1)] = 10.0;
@@ -522,13 +567,18 @@ mod tests {
         fn n_residuals(&self) -> usize {
             self.0.len()
         }
-        fn residuals(&self, x: &[f64], r: &mut [f64]) -> Result<(), String> {
+        fn residuals(&self, x: &[f64], r: &mut [f64]) -> Result<(), EvalError> {
             for (v, (t, y)) in r.iter_mut().zip(&self.0) {
                 *v = x[0] + x[1] * t - y;
             }
             Ok(())
         }
-        fn jacobian(&self, x: &[f64], r: &mut [f64], j: &mut DMatrix<f64>) -> Result<(), String> {
+        fn jacobian(
+            &self,
+            x: &[f64],
+            r: &mut [f64],
+            j: &mut DMatrix<f64>,
+        ) -> Result<(), EvalError> {
             self.residuals(x, r)?;
             for (i, (t, _)) in self.0.iter().enumerate() {
                 j[(i, 0)] = 1.0;

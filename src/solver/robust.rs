@@ -20,7 +20,7 @@
 //! the exact elimination of the fixed point from the weighted problem: the IRLS then solves
 //! the M-estimation problem with the fixed points as free parameters.
 
-use super::{Iteration, LeastSquares, Solution, Status};
+use super::{EvalError, Iteration, LeastSquares, SettingsError, Solution, Status};
 use nalgebra::DMatrix;
 use std::ops::Range;
 
@@ -44,21 +44,19 @@ pub struct Loss {
 
 impl Loss {
     /// Parse a config name (`huber`, `cauchy`) and scale (SI); the message names the key.
-    pub fn parse(name: &str, scale: Option<f64>) -> Result<Loss, String> {
+    pub fn parse(name: &str, scale: Option<f64>) -> Result<Loss, SettingsError> {
         let kind = match name {
             "huber" => LossKind::Huber,
             "cauchy" => LossKind::Cauchy,
-            other => {
-                return Err(format!(
-                    "solver.loss: unknown loss `{other}` (use huber or cauchy)"
-                ));
-            }
+            other => return Err(SettingsError::UnknownLoss(other.to_string())),
         };
-        let scale = scale.ok_or("solver.loss_scale: is required with solver.loss (a residual distance, in the config's length unit, above which a point counts as an outlier)")?;
+        let scale = scale.ok_or(SettingsError::MissingLossScale)?;
         if !(scale.is_finite() && scale > 0.0) {
-            return Err(format!(
-                "solver.loss_scale: must be a positive length, got {scale}"
-            ));
+            return Err(SettingsError::OutOfRange {
+                key: "loss_scale",
+                rule: "a positive length",
+                value: scale,
+            });
         }
         Ok(Loss { kind, scale })
     }
@@ -224,12 +222,12 @@ impl LeastSquares for Reweighted<'_> {
     fn n_residuals(&self) -> usize {
         self.inner.n_residuals()
     }
-    fn residuals(&self, x: &[f64], r: &mut [f64]) -> Result<(), String> {
+    fn residuals(&self, x: &[f64], r: &mut [f64]) -> Result<(), EvalError> {
         self.inner.residuals(x, r)?;
         self.apply(r, None);
         Ok(())
     }
-    fn jacobian(&self, x: &[f64], r: &mut [f64], j: &mut DMatrix<f64>) -> Result<(), String> {
+    fn jacobian(&self, x: &[f64], r: &mut [f64], j: &mut DMatrix<f64>) -> Result<(), EvalError> {
         self.inner.jacobian(x, r, j)?;
         self.apply(r, Some(j));
         Ok(())
@@ -373,7 +371,7 @@ mod tests {
         fn n_residuals(&self) -> usize {
             3 * self.0.len()
         }
-        fn residuals(&self, p: &[f64], r: &mut [f64]) -> Result<(), String> {
+        fn residuals(&self, p: &[f64], r: &mut [f64]) -> Result<(), EvalError> {
             for (j, x) in self.0.iter().enumerate() {
                 for c in 0..3 {
                     r[3 * j + c] = x[c] - p[c];
@@ -381,7 +379,12 @@ mod tests {
             }
             Ok(())
         }
-        fn jacobian(&self, p: &[f64], r: &mut [f64], jac: &mut DMatrix<f64>) -> Result<(), String> {
+        fn jacobian(
+            &self,
+            p: &[f64],
+            r: &mut [f64],
+            jac: &mut DMatrix<f64>,
+        ) -> Result<(), EvalError> {
             self.residuals(p, r)?;
             jac.fill(0.0);
             for j in 0..self.0.len() {
@@ -478,16 +481,19 @@ mod tests {
         assert!(
             Loss::parse("tukey", Some(1.0))
                 .unwrap_err()
+                .to_string()
                 .contains("solver.loss: unknown loss `tukey`")
         );
         assert!(
             Loss::parse("huber", None)
                 .unwrap_err()
+                .to_string()
                 .contains("solver.loss_scale")
         );
         assert!(
             Loss::parse("huber", Some(-1.0))
                 .unwrap_err()
+                .to_string()
                 .contains("solver.loss_scale")
         );
     }
@@ -511,7 +517,7 @@ mod tests {
         fn n_residuals(&self) -> usize {
             12
         }
-        fn residuals(&self, x: &[f64], r: &mut [f64]) -> Result<(), String> {
+        fn residuals(&self, x: &[f64], r: &mut [f64]) -> Result<(), EvalError> {
             let y = Self::points(x);
             for c in 0..3 {
                 let mean = y.iter().map(|p| p[c]).sum::<f64>() / 4.0;
@@ -521,7 +527,12 @@ mod tests {
             }
             Ok(())
         }
-        fn jacobian(&self, x: &[f64], r: &mut [f64], jac: &mut DMatrix<f64>) -> Result<(), String> {
+        fn jacobian(
+            &self,
+            x: &[f64],
+            r: &mut [f64],
+            jac: &mut DMatrix<f64>,
+        ) -> Result<(), EvalError> {
             self.residuals(x, r)?;
             let dy = |j: usize| {
                 let t = j as f64;

@@ -45,7 +45,7 @@
 //! subproblem (`NumericalFailure`).
 
 use super::tsqr::Triangle;
-use super::{Iteration, LeastSquares, Solution, Status, lm};
+use super::{Iteration, LeastSquares, Linearised, Progress, SettingsError, Solution, Status, lm};
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
     DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
@@ -94,22 +94,27 @@ impl From<&lm::Settings> for Settings {
 
 impl Settings {
     /// Check the settings; the message names the key.
-    pub fn validate(&self) -> Result<(), String> {
-        for (k, v) in [
+    pub fn validate(&self) -> Result<(), SettingsError> {
+        for (key, value) in [
             ("radius", self.radius),
             ("delta", self.delta),
             ("x_tol", self.x_tol),
             ("g_tol", self.g_tol),
         ] {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(format!("solver.{k}: must be >= 0, got {v}"));
+            if !(value.is_finite() && value >= 0.0) {
+                return Err(SettingsError::OutOfRange {
+                    key,
+                    rule: ">= 0",
+                    value,
+                });
             }
         }
         if !(self.qr_rcond.is_finite() && (0.0..1.0).contains(&self.qr_rcond)) {
-            return Err(format!(
-                "solver.qr_rcond: must be in [0, 1), got {}",
-                self.qr_rcond
-            ));
+            return Err(SettingsError::OutOfRange {
+                key: "qr_rcond",
+                rule: "in [0, 1)",
+                value: self.qr_rcond,
+            });
         }
         Ok(())
     }
@@ -543,283 +548,373 @@ pub fn solve_with(
         lower.len() == n && upper.len() == n && x0.len() == n,
         "trust_region::solve: bounds and x0 need one entry per parameter"
     );
-    let mut x: Vec<f64> = (0..n).map(|i| x0[i].max(lower[i]).min(upper[i])).collect();
-    let mut r = vec![0.0; m];
-    let mut j = DMatrix::zeros(if streamed { 0 } else { m }, n);
-    let mut evaluations = 1;
-    let (mut jtj, mut jtr, norms, mut factor) =
-        match lm::linearise(problem, streamed, false, &x, &mut r, &mut j) {
-            Ok(v) => v,
-            Err(_) => {
-                return Solution {
-                    x,
-                    status: Status::NumericalFailure,
-                    iterations: 0,
-                    initial_cost: f64::NAN,
-                    final_cost: f64::NAN,
-                    history: Vec::new(),
-                    residuals: r,
-                    jacobian: j,
-                    gram: None,
-                    start_gram: None,
-                    evaluations,
-                    qr_steps: 0,
-                };
-            }
-        };
+    let x: Vec<f64> = (0..n).map(|i| x0[i].max(lower[i]).min(upper[i])).collect();
+    let mut at = Linearised::empty(x, m, n, streamed);
+    if at.start(problem).is_err() {
+        return at.failed();
+    }
     // (J^T J at `x0` only if clamping into the bounds left the start where it was)
-    let start_gram = (streamed && x.iter().zip(x0).all(|(a, b)| a == b)).then(|| jtj.clone());
-    let initial_cost = problem.cost(&r);
-    let mut cost = initial_cost;
-    let mut scale = norms;
+    let start_gram = (streamed && at.x.iter().zip(x0).all(|(a, b)| a == b)).then(|| at.jtj.clone());
+    let initial_cost = problem.cost(&at.r);
     // Parameters that can move at all (lower < upper); the others stay where they are.
     let movable: Vec<usize> = (0..n).filter(|&i| upper[i] > lower[i]).collect();
     let k = movable.len();
-    let norm = |v: &[f64]| v.iter().map(|a| a * a).sum::<f64>().sqrt();
-    let mut radius = if s.radius > 0.0 {
+    let radius = if s.radius > 0.0 {
         s.radius
     } else {
-        let zx: Vec<f64> = x.iter().zip(&scale).map(|(a, d)| a * d).collect();
-        norm(&zx).max(1e-3 * norm(&r)).max(f64::MIN_POSITIVE)
+        let zx: Vec<f64> = at.x.iter().zip(&at.scale).map(|(a, d)| a * d).collect();
+        norm(&zx).max(1e-3 * norm(&at.r)).max(f64::MIN_POSITIVE)
     };
-    let mut qp = BoxQp::new(k);
-    let mut history = Vec::new();
+    let mut run = Tr {
+        problem,
+        s,
+        lower,
+        upper,
+        at,
+        movable,
+        qp: BoxQp::new(k),
+        cost: initial_cost,
+        radius,
+        history: Vec::new(),
+        r_trial: vec![0.0; m],
+        j_trial: DMatrix::zeros(if streamed { 0 } else { m }, n),
+        iterations: 0,
+        rejected: 0,
+        unranked: 0,
+        qr: false,
+        qr_steps: 0,
+    };
     let mut status = Status::MaxIterations;
-    let mut r_trial = vec![0.0; m];
-    let mut j_trial = DMatrix::zeros(if streamed { 0 } else { m }, n);
-    let mut iterations = 0;
-    let mut rejected = 0;
-    // accepted steps in a row that J could not rank (accepted by the projected gradient)
-    let mut unranked = 0;
-    // QR mode: set by the first ill-conditioned model, kept for the rest of the solve
-    let mut qr = false;
-    let mut qr_steps = 0;
     if k == 0 {
         status = Status::SmallGradient;
     }
-    while iterations < s.max_iterations && k > 0 {
-        // Scaled model on the movable parameters.
-        let scaled_h = |jtj: &DMatrix<f64>, scale: &[f64]| {
-            DMatrix::from_fn(k, k, |a, b| {
-                let (ia, ib) = (movable[a], movable[b]);
-                jtj[(ia, ib)] / (scale[ia] * scale[ib])
-            })
-        };
-        let mut h = scaled_h(&jtj, &scale);
-        if !qr && ill_conditioned(&h, s.qr_rcond) {
-            // from here on the factor of [J | r] at every linearisation (this one again)
-            qr = true;
-            evaluations += 1;
-            match lm::linearise(problem, streamed, true, &x, &mut r, &mut j) {
-                Ok((a, b, _, t)) => {
-                    (jtj, jtr, factor) = (a, b, t);
-                    h = scaled_h(&jtj, &scale);
-                }
-                Err(_) => {
-                    status = Status::NumericalFailure;
-                    break;
-                }
-            }
+    while run.iterations < s.max_iterations && k > 0 {
+        if let Some(end) = run.iterate(&mut observe) {
+            status = end;
+            break;
         }
-        let g: Vec<f64> = movable.iter().map(|&i| jtr[i] / scale[i]).collect();
-        let qrm = factor
+    }
+    let Tr {
+        at,
+        cost,
+        history,
+        iterations,
+        qr_steps,
+        ..
+    } = run;
+    at.into_solution(
+        status,
+        Progress {
+            iterations,
+            initial_cost,
+            final_cost: cost,
+            history,
+            start_gram,
+            qr_steps,
+        },
+    )
+}
+
+/// Euclidean norm.
+fn norm(v: &[f64]) -> f64 {
+    v.iter().map(|a| a * a).sum::<f64>().sqrt()
+}
+
+/// The state of one trust-region solve between iterations.
+struct Tr<'a> {
+    problem: &'a dyn LeastSquares,
+    s: &'a Settings,
+    lower: &'a [f64],
+    upper: &'a [f64],
+    /// The iterate and its linearisation.
+    at: Linearised,
+    /// Parameters that can move at all (lower < upper).
+    movable: Vec<usize>,
+    qp: BoxQp,
+    cost: f64,
+    radius: f64,
+    history: Vec<Iteration>,
+    r_trial: Vec<f64>,
+    j_trial: DMatrix<f64>,
+    iterations: usize,
+    rejected: usize,
+    /// Accepted steps in a row that J could not rank (accepted by the projected gradient).
+    unranked: usize,
+    /// QR mode: set by the first ill-conditioned model, kept for the rest of the solve.
+    qr: bool,
+    qr_steps: usize,
+}
+
+/// A trial point: the iterate moved by a model step, clamped into the bounds.
+struct Trial {
+    x: Vec<f64>,
+    /// The step actually taken, scaled variables.
+    step: Vec<f64>,
+    /// Whether the step reached the trust box (not a bound).
+    hit_box: bool,
+    /// The trust box half-width used.
+    eff: f64,
+}
+
+impl Tr<'_> {
+    /// The scaled model Hessian on the movable parameters.
+    fn scaled_h(&self) -> DMatrix<f64> {
+        let (k, movable, at) = (self.movable.len(), &self.movable, &self.at);
+        DMatrix::from_fn(k, k, |a, b| {
+            let (ia, ib) = (movable[a], movable[b]);
+            at.jtj[(ia, ib)] / (at.scale[ia] * at.scale[ib])
+        })
+    }
+
+    /// One iteration; `Some(status)` ends the solve.
+    fn iterate(&mut self, observe: &mut impl FnMut(&Iteration)) -> Option<Status> {
+        let mut h = self.scaled_h();
+        if !self.qr && ill_conditioned(&h, self.s.qr_rcond) {
+            // from here on the factor of [J | r] at every linearisation (this one again)
+            self.qr = true;
+            self.at.evaluations += 1;
+            let at = &mut self.at;
+            let lin = lm::linearise(self.problem, at.streamed, true, &at.x, &mut at.r, &mut at.j);
+            let Ok((a, b, _, t)) = lin else {
+                return Some(Status::NumericalFailure);
+            };
+            (at.jtj, at.jtr, at.factor) = (a, b, t);
+            h = self.scaled_h();
+        }
+        let at = &self.at;
+        let g: Vec<f64> = self
+            .movable
+            .iter()
+            .map(|&i| at.jtr[i] / at.scale[i])
+            .collect();
+        // Distance to the bounds in scaled variables (lo <= 0 <= hi).
+        let lo: Vec<f64> = self
+            .movable
+            .iter()
+            .map(|&i| (at.scale[i] * (self.lower[i] - at.x[i])).min(0.0))
+            .collect();
+        let hi: Vec<f64> = self
+            .movable
+            .iter()
+            .map(|&i| (at.scale[i] * (self.upper[i] - at.x[i])).max(0.0))
+            .collect();
+        let pg = projected_gradient(
+            &at.jtr,
+            &at.x,
+            self.lower,
+            self.upper,
+            &at.scale,
+            &self.movable,
+        );
+        if !pg.is_finite() {
+            return Some(Status::NumericalFailure);
+        }
+        if pg == 0.0 || pg <= self.s.g_tol * norm(&at.r) {
+            return Some(Status::SmallGradient);
+        }
+        self.iterations += 1;
+        if self.qr {
+            self.qr_steps += 1;
+        }
+        let Some(trial) = self.trial(&h, &g, &lo, &hi) else {
+            return Some(Status::NumericalFailure);
+        };
+        // Predicted decrease of J = |r|^2 for the step actually taken.
+        let step = &trial.step;
+        let hs = &h * DVector::from_column_slice(step);
+        let pred = -(2.0 * step.iter().zip(&g).map(|(a, b)| a * b).sum::<f64>()
+            + step.iter().zip(hs.iter()).map(|(a, b)| a * b).sum::<f64>());
+        if pred.is_nan() || pred <= 0.0 {
+            // The model cannot be lowered within the bounds: a stationary point to the
+            // accuracy of the subproblem.
+            return Some(if pred.is_nan() {
+                Status::NumericalFailure
+            } else {
+                Status::SmallGradient
+            });
+        }
+        self.evaluate(trial, pred, pg, observe)
+    }
+
+    /// The model step from the iterate and the trial point it leads to.
+    fn trial(&mut self, h: &DMatrix<f64>, g: &[f64], lo: &[f64], hi: &[f64]) -> Option<Trial> {
+        let at = &self.at;
+        let qrm = at
+            .factor
             .as_ref()
-            .filter(|_| qr)
-            .map(|t| QrModel::new(t, &scale, &movable));
+            .filter(|_| self.qr)
+            .map(|t| QrModel::new(t, &at.scale, &self.movable));
         let model = Model {
-            h: &h,
-            g: &g,
+            h,
+            g,
             qr: qrm.as_ref(),
         };
-        // Distance to the bounds in scaled variables (lo <= 0 <= hi).
-        let lo: Vec<f64> = movable
-            .iter()
-            .map(|&i| (scale[i] * (lower[i] - x[i])).min(0.0))
-            .collect();
-        let hi: Vec<f64> = movable
-            .iter()
-            .map(|&i| (scale[i] * (upper[i] - x[i])).max(0.0))
-            .collect();
-        let pg = projected_gradient(&jtr, &x, lower, upper, &scale, &movable);
-        if !pg.is_finite() {
-            status = Status::NumericalFailure;
-            break;
-        }
-        if pg == 0.0 || pg <= s.g_tol * norm(&r) {
-            status = Status::SmallGradient;
-            break;
-        }
-        iterations += 1;
-        if qr {
-            qr_steps += 1;
-        }
-        let Some(ModelStep {
+        let ModelStep {
             step: v_all,
             l,
             u,
             eff,
-        }) = model_step(&mut qp, &model, &lo, &hi, radius)
-        else {
-            status = Status::NumericalFailure;
-            break;
-        };
+        } = model_step(&mut self.qp, &model, lo, hi, self.radius)?;
+        let k = self.movable.len();
         let mut step = vec![0.0; k];
         let mut hit_box = false;
-        let mut trial = x.clone();
+        let mut x = at.x.clone();
         for a in 0..k {
-            let i = movable[a];
+            let i = self.movable[a];
             let v = v_all[a];
-            trial[i] = if v == hi[a] && hi[a] < eff {
-                upper[i]
+            x[i] = if v == hi[a] && hi[a] < eff {
+                self.upper[i]
             } else if v == lo[a] && -lo[a] < eff {
-                lower[i]
+                self.lower[i]
             } else {
-                (x[i] + v / scale[i]).clamp(lower[i], upper[i])
+                (at.x[i] + v / at.scale[i]).clamp(self.lower[i], self.upper[i])
             };
             hit_box |= (v == u[a] && u[a] == eff && hi[a] > eff)
                 || (v == l[a] && l[a] == -eff && lo[a] < -eff);
-            step[a] = (trial[i] - x[i]) * scale[i];
+            step[a] = (x[i] - at.x[i]) * at.scale[i];
         }
-        // Predicted decrease of J = |r|^2 for the step actually taken.
-        let hs = &h * DVector::from_column_slice(&step);
-        let pred = -(2.0 * step.iter().zip(&g).map(|(a, b)| a * b).sum::<f64>()
-            + step.iter().zip(hs.iter()).map(|(a, b)| a * b).sum::<f64>());
-        let dz = norm(&step);
-        if pred.is_nan() || pred <= 0.0 {
-            // The model cannot be lowered within the bounds: a stationary point to the
-            // accuracy of the subproblem.
-            status = if pred.is_nan() {
-                Status::NumericalFailure
-            } else {
-                Status::SmallGradient
-            };
-            break;
-        }
-        evaluations += 1;
-        let trial_cost = match problem.residuals(&trial, &mut r_trial) {
-            Ok(()) => problem.cost(&r_trial),
+        Some(Trial {
+            x,
+            step,
+            hit_box,
+            eff,
+        })
+    }
+
+    /// Evaluate the trial point with predicted decrease `pred` (`pg`: the projected gradient
+    /// at the iterate), accept or reject it, update the radius and test convergence.
+    fn evaluate(
+        &mut self,
+        trial: Trial,
+        pred: f64,
+        pg: f64,
+        observe: &mut impl FnMut(&Iteration),
+    ) -> Option<Status> {
+        let dz = norm(&trial.step);
+        self.at.evaluations += 1;
+        let trial_cost = match self.problem.residuals(&trial.x, &mut self.r_trial) {
+            Ok(()) => self.problem.cost(&self.r_trial),
             Err(_) => f64::INFINITY,
         };
+        let cost = self.cost;
         let rho = (cost - trial_cost) / pred;
         let by_cost = trial_cost.is_finite() && trial_cost < cost && rho > 1e-4;
         // Below the resolution of J (roundoff of residuals that are small differences of
         // large coordinates), J cannot rank the points: compare projected gradients instead.
         let noise = NOISE * cost;
-        let mut at_trial: Option<lm::Linearised> = None;
+        let mut at_trial = None;
         let by_gradient = !by_cost
             && trial_cost.is_finite()
             && pred <= noise
             && (trial_cost - cost).abs() <= noise
             && {
-                evaluations += 1;
-                match lm::linearise(problem, streamed, qr, &trial, &mut r_trial, &mut j_trial) {
-                    Ok(lin) => {
-                        let better =
-                            projected_gradient(&lin.1, &trial, lower, upper, &scale, &movable) < pg;
-                        at_trial = Some(lin);
-                        better
-                    }
-                    Err(_) => false,
-                }
+                let (better, lin) = self.ranks_by_gradient(&trial.x, pg);
+                at_trial = lin;
+                better
             };
         let accepted = by_cost || by_gradient;
-        let old = cost;
-        let smax = step.iter().fold(0.0f64, |acc, v| acc.max(v.abs()));
+        let smax = trial.step.iter().fold(0.0f64, |acc, v| acc.max(v.abs()));
         if !accepted || (by_cost && rho < 0.25) {
-            radius = 0.25 * smax;
-        } else if by_cost && rho > 0.75 && hit_box {
-            radius = radius.max(2.0 * eff);
+            self.radius = 0.25 * smax;
+        } else if by_cost && rho > 0.75 && trial.hit_box {
+            self.radius = self.radius.max(2.0 * trial.eff);
         }
         if accepted {
-            x = trial;
-            cost = trial_cost;
-            rejected = 0;
-            unranked = if by_gradient { unranked + 1 } else { 0 };
+            self.at.x = trial.x;
+            self.cost = trial_cost;
+            self.rejected = 0;
+            self.unranked = if by_gradient { self.unranked + 1 } else { 0 };
         } else {
-            rejected += 1;
+            self.rejected += 1;
         }
         let it = Iteration {
-            iteration: iterations,
+            iteration: self.iterations,
             trial_cost,
-            cost,
-            damping: radius,
+            cost: self.cost,
+            damping: self.radius,
             accepted,
         };
         observe(&it);
-        history.push(it);
-        let zx = x
-            .iter()
-            .zip(&scale)
-            .map(|(a, d)| (a * d) * (a * d))
-            .sum::<f64>()
-            .sqrt();
-        let mut new_norms = None;
+        self.history.push(it);
+        let zx = lm::scaled_norm(&self.at.x, &self.at.scale);
         if by_gradient {
-            std::mem::swap(&mut r, &mut r_trial);
-            std::mem::swap(&mut j, &mut j_trial);
-            if let Some((a, b, c, t)) = at_trial.take() {
-                (jtj, jtr, factor) = (a, b, t);
-                new_norms = Some(c);
+            std::mem::swap(&mut self.at.r, &mut self.r_trial);
+            std::mem::swap(&mut self.at.j, &mut self.j_trial);
+            if let Some(lin) = at_trial {
+                self.at.take(lin);
             }
         } else if accepted {
-            evaluations += 1;
-            match lm::linearise(problem, streamed, qr, &x, &mut r, &mut j) {
-                Ok((a, b, c, t)) => {
-                    (jtj, jtr, factor) = (a, b, t);
-                    new_norms = Some(c);
-                }
-                Err(_) => {
-                    status = Status::NumericalFailure;
-                    break;
-                }
-            }
+            self.at.evaluations += 1;
+            let at = &mut self.at;
+            let lin = lm::linearise(
+                self.problem,
+                at.streamed,
+                self.qr,
+                &at.x,
+                &mut at.r,
+                &mut at.j,
+            );
+            let Ok(lin) = lin else {
+                return Some(Status::NumericalFailure);
+            };
+            self.at.take(lin);
         }
         if accepted {
-            if let Some(c) = new_norms {
-                for (d, c) in scale.iter_mut().zip(c) {
-                    *d = d.max(c);
-                }
-            }
             // converged: J changed by less than `delta`, or by less than its resolution
             // (`REL_DELTA J`, as in LM), or J has not told the iterates apart for
             // `UNRANKED_STEPS` accepted steps in a row (at the minimum to the resolution of
             // J; the projected gradient alone can creep on, J rising by roundoff)
-            let change = (old - cost).abs();
+            let change = (cost - self.cost).abs();
+            let s = self.s;
             if change < s.delta
-                || (s.delta > 0.0 && (change < lm::REL_DELTA * cost || unranked >= UNRANKED_STEPS))
+                || (s.delta > 0.0
+                    && (change < lm::REL_DELTA * self.cost || self.unranked >= UNRANKED_STEPS))
             {
-                status = Status::Converged;
-                break;
+                return Some(Status::Converged);
             }
         }
-        if dz <= s.x_tol * (1.0 + zx) {
-            status = Status::SmallStep;
-            break;
+        if dz <= self.s.x_tol * (1.0 + zx) {
+            return Some(Status::SmallStep);
         }
-        if rejected >= 50 || radius.is_nan() || radius <= 0.0 {
-            status = Status::Stalled;
-            break;
+        if self.rejected >= 50 || self.radius.is_nan() || self.radius <= 0.0 {
+            return Some(Status::Stalled);
         }
+        None
     }
-    Solution {
-        x,
-        status,
-        iterations,
-        initial_cost,
-        final_cost: cost,
-        history,
-        residuals: r,
-        jacobian: j,
-        gram: streamed.then_some(jtj),
-        start_gram,
-        evaluations,
-        qr_steps,
+
+    /// Whether the projected gradient at `x` is below `pg` (the trial linearised for it:
+    /// returned to be reused when the step is accepted).
+    fn ranks_by_gradient(&mut self, x: &[f64], pg: f64) -> (bool, Option<lm::Linearisation>) {
+        self.at.evaluations += 1;
+        let streamed = self.at.streamed;
+        match lm::linearise(
+            self.problem,
+            streamed,
+            self.qr,
+            x,
+            &mut self.r_trial,
+            &mut self.j_trial,
+        ) {
+            Ok(lin) => {
+                let better = projected_gradient(
+                    &lin.1,
+                    x,
+                    self.lower,
+                    self.upper,
+                    &self.at.scale,
+                    &self.movable,
+                ) < pg;
+                (better, Some(lin))
+            }
+            Err(_) => (false, None),
+        }
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::EvalError;
 
     /// Rosenbrock as least squares: r = (10 (y - x^2), 1 - x); minimum at (1, 1).
     struct Rosen;
@@ -830,12 +925,17 @@ mod tests {
         fn n_residuals(&self) -> usize {
             2
         }
-        fn residuals(&self, x: &[f64], r: &mut [f64]) -> Result<(), String> {
+        fn residuals(&self, x: &[f64], r: &mut [f64]) -> Result<(), EvalError> {
             r[0] = 10.0 * (x[1] - x[0] * x[0]);
             r[1] = 1.0 - x[0];
             Ok(())
         }
-        fn jacobian(&self, x: &[f64], r: &mut [f64], j: &mut DMatrix<f64>) -> Result<(), String> {
+        fn jacobian(
+            &self,
+            x: &[f64],
+            r: &mut [f64],
+            j: &mut DMatrix<f64>,
+        ) -> Result<(), EvalError> {
             self.residuals(x, r)?;
             j[(0, 0)] = -20.0 * x[0];
             j[(0, 1)] = 10.0;
