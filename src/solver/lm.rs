@@ -385,10 +385,8 @@ impl Lm<'_> {
         self.history.push(it);
         let zx = scaled_norm(&self.at.x, &self.at.scale);
         let dz = scaled_norm(dx.as_slice(), &self.at.scale);
-        if accepted {
-            if let Some(end) = self.accept(speculated, old) {
-                return Some(end);
-            }
+        if accepted && let Some(end) = self.accept(speculated, old) {
+            return Some(end);
         }
         // a rejected step that changes J by less than its roundoff: nothing left to gain
         if !accepted && self.s.delta > 0.0 && (trial_cost - self.cost).abs() < REL_DELTA * self.cost
