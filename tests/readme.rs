@@ -7,7 +7,9 @@
 //! `cargo test --release --workspace` is the command running this test, so it is only checked to
 //! be what `.ci/run` runs. A command whose comment says `# not run: REASON` (a real robot, a
 //! MUKCa checkout, a build of minutes) is listed as an *ignored* test whose name gives the
-//! reason. Each command is one test (this file has its own harness, libtest-mimic), run in page
+//! reason. An example file is checked the same way: a line `<!-- example: PATH | COMMAND -->`
+//! (invisible on the rendered page) right before a fenced block writes the block to PATH in the
+//! working copy and runs COMMAND on it. Each command is one test (this file has its own harness, libtest-mimic), run in page
 //! order (README.md, then `docs/*.md` by name) in one temporary copy of `configs/` and
 //! `robots/` (with `../shared` linked beside it), so nothing in the repository is written and a
 //! later command may use what an earlier one wrote; a command written twice is run once (the
@@ -64,6 +66,9 @@ struct ReadmeCommand {
     text: String,
     /// `# not run: REASON` on one of its lines: the reason.
     not_run: Option<String>,
+    /// An example file the command runs on: `(path in the working copy, content)`, the fenced
+    /// block after an `<!-- example: PATH | COMMAND -->` line.
+    writes: Option<(String, String)>,
 }
 
 impl ReadmeCommand {
@@ -90,13 +95,65 @@ fn split_comment(line: &str) -> (&str, Option<&str>) {
     (line, None)
 }
 
-/// The commands of the ```` ```sh ```` blocks of page `file` with text `page`.
+/// `<!-- example: PATH | COMMAND -->`: `(PATH, COMMAND)`.
+fn example_marker(line: &str) -> Option<(String, String)> {
+    let inner = line
+        .trim()
+        .strip_prefix("<!-- example:")?
+        .strip_suffix("-->")?;
+    let (path, cmd) = inner.split_once('|')?;
+    Some((path.trim().to_string(), cmd.trim().to_string()))
+}
+
+/// The commands of the ```` ```sh ```` blocks of page `file` with text `page`, and those of its
+/// example markers: an `<!-- example: PATH | COMMAND -->` line right before a fenced block
+/// (any language) writes the block to PATH in the working copy and runs COMMAND there.
 fn extract(file: &str, page: &str) -> Vec<ReadmeCommand> {
     let mut out = Vec::new();
     let mut in_sh = false;
     let mut pending: Option<ReadmeCommand> = None;
+    // (line of the marker, path, command), then the block's text once its fence opened
+    let mut marker: Option<(usize, String, String)> = None;
+    let mut example: Option<String> = None;
     for (i, raw) in page.lines().enumerate() {
         let fence = raw.trim_start();
+        if let Some(text) = example.as_mut() {
+            if !fence.starts_with("```") {
+                text.push_str(raw);
+                text.push('\n');
+                continue;
+            }
+            let (line, path, cmd) = marker.take().unwrap_or_default();
+            out.push(ReadmeCommand {
+                file: file.to_string(),
+                line,
+                text: cmd,
+                not_run: None,
+                writes: example.take().map(|t| (path, t)),
+            });
+            continue;
+        }
+        if let Some(m) = marker.take() {
+            if fence.starts_with("```") && !in_sh {
+                marker = Some(m);
+                example = Some(String::new());
+                continue;
+            }
+            let (line, _, cmd) = m;
+            out.push(ReadmeCommand {
+                file: file.to_string(),
+                line,
+                text: format!(
+                    "<!-- example: ... | {cmd} --> without a fenced block right after it"
+                ),
+                not_run: None,
+                writes: None,
+            });
+        }
+        if let Some((path, cmd)) = example_marker(raw) {
+            marker = Some((i + 1, path, cmd));
+            continue;
+        }
         if fence.starts_with("```") {
             in_sh = !in_sh && matches!(fence.trim_end(), "```sh" | "```bash" | "```shell");
             out.extend(pending.take().filter(|c| !c.text.is_empty()));
@@ -116,6 +173,7 @@ fn extract(file: &str, page: &str) -> Vec<ReadmeCommand> {
             line: i + 1,
             text: String::new(),
             not_run: None,
+            writes: None,
         });
         if let Some(reason) = comment.and_then(|c| c.trim().strip_prefix("not run:")) {
             cmd.not_run = Some(reason.trim().to_string());
@@ -257,10 +315,12 @@ fn shared_complete() -> bool {
 }
 
 /// Why a command is listed as ignored, if it is.
-fn ignored_because(plan: &Plan) -> Option<String> {
+fn ignored_because(cmd: &ReadmeCommand, plan: &Plan) -> Option<String> {
+    let example_needs_shared =
+        (cmd.writes.as_ref()).is_some_and(|(_, t)| t.contains("shared/data"));
     match plan {
         Plan::NotRun(reason) => Some(format!("not run: {reason}")),
-        Plan::Kincal(a) if needs_shared(a) && !shared_complete() => {
+        Plan::Kincal(a) if (example_needs_shared || needs_shared(a)) && !shared_complete() => {
             Some("needs ../shared/data, absent or incomplete".into())
         }
         _ => None,
@@ -286,7 +346,8 @@ fn copy_dir(from: &Path, to: &Path) -> std::io::Result<()> {
 fn first_of_each(commands: &[(ReadmeCommand, Plan)]) -> Vec<usize> {
     (0..commands.len())
         .map(|i| {
-            let runs = matches!(commands[i].1, Plan::Kincal(_) | Plan::TestCommand);
+            let runs = matches!(commands[i].1, Plan::Kincal(_) | Plan::TestCommand)
+                && commands[i].0.writes.is_none();
             (0..i)
                 .find(|&j| runs && commands[j].1 == commands[i].1)
                 .unwrap_or(i)
@@ -331,8 +392,22 @@ impl Session {
 }
 
 fn run_one(cmd: &ReadmeCommand, plan: &Plan, work: &Path) -> Result<(), String> {
-    if let Some(why) = ignored_because(plan) {
+    if let Some(why) = ignored_because(cmd, plan) {
         return Err(format!("{}: `{}`: {why}", cmd.at(), cmd.text));
+    }
+    if let Some((path, text)) = &cmd.writes {
+        let p = Path::new(path);
+        if p.is_absolute() || p.components().any(|c| c == std::path::Component::ParentDir) {
+            return Err(format!(
+                "{}: example path `{path}`: must be inside the clone, without `..`",
+                cmd.at()
+            ));
+        }
+        let full = work.join(p);
+        if let Some(dir) = full.parent() {
+            std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+        }
+        std::fs::write(&full, text).map_err(|e| format!("{}: {e}", full.display()))?;
     }
     match plan {
         Plan::Kincal(args) => {
@@ -544,6 +619,17 @@ fn validation_data_matches_its_generator() -> Result<(), Failed> {
 fn parser_unit_tests() -> Result<(), Failed> {
     let md = "x\n```sh\nkincal a b   # c\nkincal d \\\n  'e f' # g\n\n```\n```yaml\nk: v\n```\n\
               ```sh\nrobot-only --go   # not run: needs a real robot\n```\n";
+    let ex = "a\n<!-- example: configs/x.yaml | kincal check configs/x.yaml -->\n```yaml\nk: v\n```\n\
+              <!-- example: y.yaml | kincal check y.yaml -->\ntext\n";
+    let got = extract("e.md", ex);
+    if got.len() != 2
+        || got[0].line != 2
+        || got[0].text != "kincal check configs/x.yaml"
+        || got[0].writes != Some(("configs/x.yaml".into(), "k: v\n".into()))
+        || !matches!(plan(&got[1]), Plan::Invalid(_))
+    {
+        return Err(format!("extract (examples): {got:?}").into());
+    }
     let got = extract("p.md", md);
     let want = [
         (3, "kincal a b", None),
@@ -565,6 +651,7 @@ fn parser_unit_tests() -> Result<(), Failed> {
         line: 1,
         text: t.into(),
         not_run: None,
+        writes: None,
     };
     let checks = [
         (
@@ -647,7 +734,7 @@ fn main() {
         ),
     ];
     for (i, (cmd, plan)) in commands.iter().enumerate() {
-        let skip = ignored_because(plan);
+        let skip = ignored_because(cmd, plan);
         let short: String = if cmd.text.chars().count() > 64 {
             cmd.text.chars().take(61).collect::<String>() + "..."
         } else {
