@@ -2,9 +2,7 @@
 //! uncertainty, on simulated truth resembling the seed paper's UR10e experiment
 //! (`configs/sim/ur10e-paper.yaml`: 3 fixed points x 21 poses, 0.08 mm pointing noise).
 
-mod common;
-
-use common::{UR10E_DH, dh};
+use crate::common::{UR10E_DH, dh};
 use kincal::calibrate::{self, FreeProblem, bounds_of, probe_problem};
 use kincal::geometry::rigid_align;
 use kincal::identify;

@@ -1,9 +1,7 @@
 //! The seed method end to end on simulated truth: identifiability verdicts, criterion forms,
 //! recovery of a known truth, prediction on new poses.
 
-mod common;
-
-use common::{SKEWED7_MDH, UR10E_DH, dh};
+use crate::common::{SKEWED7_MDH, UR10E_DH, dh};
 use kincal::calibrate::{FreeProblem, probe_problem};
 use kincal::geometry::rigid_align;
 use kincal::identify::{self, Verdict};

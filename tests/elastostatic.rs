@@ -2,10 +2,8 @@
 //! identified alongside the kinematic parameters, from laser-tracker data and from
 //! probe-point data; the hook's Jacobian against finite differences; config errors.
 
-mod common;
-
-use common::UR10E_DH;
-use common::elastic::{
+use crate::common::UR10E_DH;
+use crate::common::elastic::{
     COMPLIANCE, NOISE, PAYLOADS, base_in_tracker, model, nominal_with_tcp, payload_load, torques,
     write_tracker_data,
 };

@@ -8,7 +8,7 @@
 //! row filled alone.
 //!
 //! Regenerate the fixture (only on purpose, from an implementation known to be right):
-//! `KINCAL_WRITE_PIN=1 cargo test --release --test extension_pin`.
+//! `KINCAL_WRITE_PIN=1 cargo test --release --test kincal extension_pin::`.
 
 use kincal::problem::PoseBuffers;
 use kincal::simulate::Rng;

@@ -6,10 +6,8 @@
 //! whose compliances are well identified must show none of it. The extension levers the weak
 //! analysis uses are checked against central differences of the tool points.
 
-mod common;
-
-use common::UR10E_DH;
-use common::elastic::{self, COMPLIANCE, model, nominal_with_tcp};
+use crate::common::UR10E_DH;
+use crate::common::elastic::{self, COMPLIANCE, model, nominal_with_tcp};
 use kincal::simulate::Rng;
 use std::path::Path;
 use std::process::Command;

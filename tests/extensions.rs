@@ -2,11 +2,8 @@
 //! parameters from simulated tracker data (within 5 %), identifiability of harmonics the data
 //! cannot see, and `extensions.yaml` read back giving the same corrected joints as the run.
 
-#[path = "common/build_plugins.rs"]
-mod build_plugins;
-mod common;
-
-use common::{UR10E_DH, dh};
+use crate::common::build_plugins;
+use crate::common::{UR10E_DH, dh};
 use kincal::calibrate;
 use kincal::identify::Verdict;
 use kincal::kinematics::KinematicModel;

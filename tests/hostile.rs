@@ -3,9 +3,6 @@
 //! names the file — plus the named regression cases of issue 10 and a few end-to-end cases
 //! through the binary (non-zero exit, stderr names the file, output directory untouched).
 
-#[path = "common/build_plugins.rs"]
-mod common;
-
 use std::collections::BTreeMap;
 use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::path::{Path, PathBuf};
@@ -16,6 +13,8 @@ use kincal::data::csv::{CsvOptions, load_csv, load_series_files};
 use kincal::data::mcap::{DwellOptions, read_dwells};
 use kincal::model::DhModel;
 use kincal::model::urdf::load_urdf;
+
+use crate::common::build_plugins::{lib_file, test_plugins_dir};
 
 const ROOT: &str = env!("CARGO_MANIFEST_DIR");
 
@@ -751,7 +750,7 @@ fn plugin_files_are_checked_before_dlopen() {
     std::fs::write(&tiny, b"\x7fELF").unwrap();
     assert!(check_library_file(&tiny).unwrap_err().contains("too small"));
     // A real shared library passes; its first 4 KiB do not.
-    let so = common::lib_file(common::test_plugins_dir(), "kincal-plane-contact");
+    let so = lib_file(test_plugins_dir(), "kincal-plane-contact");
     check_library_file(&so).unwrap();
     let cut = dir.path().join("libcut.so");
     std::fs::write(&cut, &std::fs::read(&so).unwrap()[..4096]).unwrap();
@@ -782,7 +781,7 @@ fn kincal_in(dir: &Path, args: &[&str], env: &[(&str, &Path)]) -> (bool, String,
 
 #[test]
 fn a_truncated_plugin_is_an_error_and_in_the_plugin_path_a_warning() {
-    let so = common::lib_file(common::test_plugins_dir(), "kincal-plane-contact");
+    let so = lib_file(test_plugins_dir(), "kincal-plane-contact");
     let dir = tempfile::tempdir().unwrap();
     let plugdir = dir.path().join("plugins");
     std::fs::create_dir(&plugdir).unwrap();
@@ -826,7 +825,7 @@ fn a_truncated_plugin_is_an_error_and_in_the_plugin_path_a_warning() {
 
 #[test]
 fn a_bare_plugin_file_name_means_the_current_directory() {
-    let so = common::lib_file(common::test_plugins_dir(), "kincal-plane-contact");
+    let so = lib_file(test_plugins_dir(), "kincal-plane-contact");
     let dir = tempfile::tempdir().unwrap();
     std::fs::copy(&so, dir.path().join("libX.so")).unwrap();
     let (ok, out, err) = kincal_in(dir.path(), &["plugins", "libX.so"], &[]);

@@ -1,9 +1,7 @@
 //! Analytic Jacobians against central finite differences, for every parameter of every
 //! robot and both error models, over random q and random parameter perturbations.
 
-mod common;
-
-use common::{PRISMATIC_DH, SKEWED7_MDH, UR10E_DH, dh};
+use crate::common::{PRISMATIC_DH, Rng, SKEWED7_MDH, UR10E_DH, dh};
 use kincal::kinematics::KinematicModel;
 use proptest::prelude::*;
 
@@ -109,7 +107,7 @@ proptest! {
     fn analytic_jacobians_match_finite_differences(seed in 0u64..u64::MAX, scale in 0.0f64..1.0) {
         let models = MODELS.with(|m| m.clone());
         for model in &models {
-        let mut rng = common::Rng(seed | 1);
+        let mut rng = Rng(seed | 1);
         let q: Vec<f64> = (0..model.dof()).map(|_| rng.range(-3.0, 3.0)).collect();
         let p: Vec<f64> = model.params.params.iter().map(|par| {
             let d = match par.unit { kincal::params::Unit::Metre => 0.01, _ => 0.02 };
@@ -123,7 +121,7 @@ proptest! {
     fn calibrated_chain_reproduces_the_model(seed in 0u64..u64::MAX) {
         let models = MODELS.with(|m| m.clone());
         for model in &models {
-        let mut rng = common::Rng(seed | 1);
+        let mut rng = Rng(seed | 1);
         let p: Vec<f64> = model.params.params.iter().map(|par| par.nominal + 0.01 * rng.range(-1.0, 1.0)).collect();
         let chain = model.calibrated_chain(&p);
         for _ in 0..5 {
@@ -162,10 +160,10 @@ fn ur10e_dh_fk_matches_hand_computed_poses() {
 fn parallel_pose_fill_equals_the_sequential_one_for_every_jacobian() {
     use kincal::data::JointRows;
     use kincal::problem::{PARALLEL_ROWS, PoseBuffers};
-    let model = kincal::kinematics::KinematicModel::from_dh(&common::dh(common::UR10E_DH));
+    let model = kincal::kinematics::KinematicModel::from_dh(&dh(UR10E_DH));
     let p = model.params.nominals();
     let prep = model.prepare(&p);
-    let mut rng = common::Rng(7);
+    let mut rng = Rng(7);
     let rows: Vec<Vec<f64>> = (0..PARALLEL_ROWS + 1500)
         .map(|_| (0..6).map(|_| rng.uniform() * 4.0 - 2.0).collect())
         .collect();
@@ -198,7 +196,7 @@ fn parallel_pose_fill_equals_the_sequential_one_for_every_jacobian() {
 fn pose_near_equals_the_pose_at_the_shifted_joints() {
     use kincal::kinematics::JointTrig;
     let models = MODELS.with(|m| m.clone());
-    let mut rng = common::Rng(11);
+    let mut rng = Rng(11);
     for model in &models {
         let (np, nj) = (model.n_params(), model.dof());
         let p: Vec<f64> = (model.params.params.iter())
@@ -298,7 +296,7 @@ fn pose_near_equals_the_pose_at_the_shifted_joints() {
 fn strided_pose_jacobian_equals_the_unstrided_one_to_the_bit() {
     use kincal::kinematics::JointTrig;
     let models = MODELS.with(|m| m.clone());
-    let mut rng = common::Rng(17);
+    let mut rng = Rng(17);
     for model in &models {
         let (np, nj) = (model.n_params(), model.dof());
         let p: Vec<f64> = (model.params.params.iter())

@@ -3,7 +3,7 @@
 //! more Pandas than `../shared/data` and, for five of them, the calibrated URDF the project
 //! published (`calibrated_urdf/<robot>/panda_calibrated.urdf`). This test needs a checkout of
 //! that repository: `KINCAL_MUKCA_REPO=/path/to/kinematics_calibration cargo test --release
-//! --test mukca_published -- --nocapture` (and `../shared/data` for the link masses); without
+//! --test kincal mukca_published -- --nocapture` (and `../shared/data` for the link masses); without
 //! it the test is reported as ignored.
 //!
 //! Protocol, like for like: kincal is trained on the placement the published model was trained

@@ -2,8 +2,7 @@
 //! by their noise, the noise of the others estimated and reported; equal noises change
 //! nothing. Simulated with a hidden truth (UR10e, the seed paper's identified table).
 
-mod common;
-use common::write_series_csv as write_csv;
+use crate::common::write_series_csv as write_csv;
 use kincal::calibrate::{self, Outcome, Run};
 use kincal::geometry::rigid_align;
 use kincal::kinematics::KinematicModel;

@@ -3,12 +3,8 @@
 //! another ABI major, a panic inside a call) giving clear errors while the host lives.
 //! The cdylibs are dev-dependencies, built by the same `cargo test` (tests/common/build_plugins.rs).
 
-#[path = "common/build_plugins.rs"]
-mod build_plugins;
-mod common;
-
-use build_plugins::{lib_file, test_plugins_dir};
-use common::{UR10E_DH, dh};
+use crate::common::build_plugins::{lib_file, test_plugins_dir};
+use crate::common::{UR10E_DH, dh};
 use kincal::calibrate;
 use kincal::identify::Verdict;
 use kincal::kinematics::KinematicModel;

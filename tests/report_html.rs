@@ -1,16 +1,30 @@
 //! report.html of the shipped UR10e example (configs/ur10e-fixed-point.yaml), run through the
 //! CLI: the file is self-contained, and, in headless Chromium, it opens with no console message
 //! and no network request from the page, its script runs, the numbers it shows equal
-//! report.json's, and a screenshot is taken. This file has its own harness (libtest-mimic): the
-//! browser tests are reported *ignored* when no `chromium` is installed (`.ci/run` installs
-//! Debian's package), never passed silently. The pages of `plan` (report.html), `cross-validate`
-//! (crossval.html) and `score --out` (score.html) are checked the same way against plan.json,
-//! crossval.json and score.json.
+//! report.json's, and a screenshot is taken. The browser tests are reported *ignored* when
+//! build.rs found no Chromium (`KINCAL_CHROMIUM`, else `chromium`, `chromium-browser` or
+//! `google-chrome` on PATH; `.ci/run` installs Debian's package), never passed silently. The
+//! pages of `plan` (report.html), `cross-validate` (crossval.html) and `score --out`
+//! (score.html) are checked the same way against plan.json, crossval.json and score.json.
 
-use libtest_mimic::{Arguments, Failed, Trial};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::OnceLock;
+
+/// Why a check failed: the message, printed as it is by the test harness.
+struct Failed(String);
+
+impl<M: std::fmt::Display> From<M> for Failed {
+    fn from(message: M) -> Self {
+        Failed(message.to_string())
+    }
+}
+
+impl std::fmt::Debug for Failed {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
 
 fn root() -> &'static Path {
     Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -82,7 +96,8 @@ fn external_references(html: &str) -> Vec<String> {
     found
 }
 
-fn self_contained() -> Result<(), Failed> {
+#[test]
+fn report_html_is_self_contained() -> Result<(), Failed> {
     let (_, html, _) = example();
     let refs = external_references(html);
     if !refs.is_empty() {
@@ -218,7 +233,8 @@ fn numbers_match(html: &str, json: &serde_json::Value) -> Result<(), Failed> {
     Ok(())
 }
 
-fn numbers_static() -> Result<(), Failed> {
+#[test]
+fn report_html_numbers_equal_report_json() -> Result<(), Failed> {
     let (_, html, json) = example();
     // The example (0.08 mm pointing noise, 63 poses, 16 parameters) predicts 0.0951 mm of
     // tool-point error at its poses (measured 2026-12-24; +-20 % allowed: a change of the
@@ -244,11 +260,9 @@ struct BrowserRun {
     page_requests: Vec<String>,
 }
 
+/// The Chromium build.rs found (`cfg(kincal_chromium)` is set with it).
 fn browser() -> Option<PathBuf> {
-    ["/usr/bin/chromium", "/usr/bin/chromium-browser"]
-        .iter()
-        .map(PathBuf::from)
-        .find(|p| p.exists())
+    option_env!("KINCAL_CHROMIUM_BIN").map(PathBuf::from)
 }
 
 /// Open `page` in headless Chromium with a fresh profile: the DOM after its scripts ran, every
@@ -330,7 +344,12 @@ fn open(page: &Path, screenshot: Option<&Path>) -> Result<BrowserRun, Failed> {
 }
 
 /// The browser checks find a console error, an exception and a page request where there are.
-fn browser_detects_errors_and_requests() -> Result<(), Failed> {
+#[test]
+#[cfg_attr(
+    not(kincal_chromium),
+    ignore = "no chromium: install it or set KINCAL_CHROMIUM (build.rs)"
+)]
+fn browser_detects_console_errors_and_page_requests() -> Result<(), Failed> {
     let dir = tempfile::tempdir().map_err(|e| e.to_string())?;
     let page = dir.path().join("bad.html");
     // port 9 on loopback: nothing answers, the request is still made
@@ -351,7 +370,12 @@ fn browser_detects_errors_and_requests() -> Result<(), Failed> {
     Ok(())
 }
 
-fn report_in_browser() -> Result<(), Failed> {
+#[test]
+#[cfg_attr(
+    not(kincal_chromium),
+    ignore = "no chromium: install it or set KINCAL_CHROMIUM (build.rs)"
+)]
+fn report_html_in_chromium_no_errors_no_requests_numbers_match() -> Result<(), Failed> {
     let (dir, _, json) = example();
     let png = dir.path().join("report.png");
     let run = open(&html_path(), Some(&png))?;
@@ -378,7 +402,8 @@ fn report_in_browser() -> Result<(), Failed> {
 
 /// A second run into the same directory replaces the set, report.html included (it is one of
 /// kincal's own files, not a foreign one that would make the directory refused).
-fn second_run_replaces_it() -> Result<(), Failed> {
+#[test]
+fn second_run_replaces_report_html() -> Result<(), Failed> {
     let dir = tempfile::tempdir().map_err(|e| e.to_string())?;
     let out = dir.path().join("out");
     let mut ids = Vec::new();
@@ -422,6 +447,7 @@ fn second_run_replaces_it() -> Result<(), Failed> {
 /// Above 3000 point rows the page embeds every k-th row and says so on the plot: 3 x 1100
 /// simulated poses embed every 2nd row (1650 points), the largest residuals still come from
 /// every row.
+#[test]
 fn large_runs_are_decimated_visibly() -> Result<(), Failed> {
     let dir = tempfile::tempdir().map_err(|e| e.to_string())?;
     let d = dir.path();
@@ -468,6 +494,7 @@ fn large_runs_are_decimated_visibly() -> Result<(), Failed> {
 
 /// A poor fit published with `--accept-poor-fit` (two joint columns of the example swapped) is
 /// said first, in the verdict, marked as bad.
+#[test]
 fn a_poor_fit_is_said_in_the_verdict() -> Result<(), Failed> {
     let dir = tempfile::tempdir().map_err(|e| e.to_string())?;
     let d = dir.path();
@@ -736,7 +763,8 @@ fn plan_numbers_match(html: &str, json: &serde_json::Value) -> Result<(), Failed
     Ok(())
 }
 
-fn plan_page_self_contained_numbers_equal_plan_json() -> Result<(), Failed> {
+#[test]
+fn plan_report_html_is_self_contained_numbers_equal_plan_json() -> Result<(), Failed> {
     let (_, html, json) = plan_page();
     sections(
         html,
@@ -751,7 +779,12 @@ fn plan_page_self_contained_numbers_equal_plan_json() -> Result<(), Failed> {
     Ok(())
 }
 
-fn plan_page_in_chromium() -> Result<(), Failed> {
+#[test]
+#[cfg_attr(
+    not(kincal_chromium),
+    ignore = "no chromium: install it or set KINCAL_CHROMIUM (build.rs)"
+)]
+fn plan_report_html_in_chromium_no_errors_no_requests_numbers_match() -> Result<(), Failed> {
     let (dir, _, json) = plan_page();
     let png = dir.path().join("plan.png");
     let run = open(&dir.path().join("out/report.html"), Some(&png))?;
@@ -774,7 +807,8 @@ fn plan_page_in_chromium() -> Result<(), Failed> {
 
 /// The cross-validation page shows crossval.json's numbers: the geometric mean and every
 /// fold's left-out figures, nominal and refit.
-fn crossval_page_self_contained_numbers_equal_crossval_json() -> Result<(), Failed> {
+#[test]
+fn crossval_html_is_self_contained_numbers_equal_crossval_json() -> Result<(), Failed> {
     let (dir, html, json) = crossval_page();
     if dir.path().join("out/report.html").exists() {
         return Err("cross-validate wrote report.html (calibrate's page name)".into());
@@ -846,7 +880,12 @@ fn clean_in_chromium(dir: &Path, page: &str) -> Result<String, Failed> {
     Ok(run.dom)
 }
 
-fn crossval_and_score_pages_in_chromium() -> Result<(), Failed> {
+#[test]
+#[cfg_attr(
+    not(kincal_chromium),
+    ignore = "no chromium: install it or set KINCAL_CHROMIUM (build.rs)"
+)]
+fn crossval_and_score_html_in_chromium_no_errors_no_requests_numbers_match() -> Result<(), Failed> {
     let (dir, _, json) = crossval_page();
     crossval_numbers_match(&clean_in_chromium(dir.path(), "crossval.html")?, json)?;
     let (dir, _, json) = score_page();
@@ -879,7 +918,8 @@ fn score_page() -> &'static (tempfile::TempDir, String, serde_json::Value) {
 }
 
 /// The score page shows score.json's numbers for every set and model, the best of a set bold.
-fn score_page_self_contained_numbers_equal_score_json() -> Result<(), Failed> {
+#[test]
+fn score_html_is_self_contained_numbers_equal_score_json() -> Result<(), Failed> {
     let (_, html, json) = score_page();
     score_numbers_match(html, json)
 }
@@ -930,6 +970,7 @@ fn score_numbers_match(html: &str, json: &serde_json::Value) -> Result<(), Faile
 }
 
 /// `score --out` at a file: refused, naming the directory, exit non-zero, nothing written.
+#[test]
 fn score_out_at_a_file_is_refused() -> Result<(), Failed> {
     let dir = tempfile::tempdir().map_err(|e| e.to_string())?;
     let file = dir.path().join("taken");
@@ -954,62 +995,4 @@ fn score_out_at_a_file_is_refused() -> Result<(), Failed> {
         return Err("the file was changed".into());
     }
     Ok(())
-}
-
-fn main() {
-    let args = Arguments::from_args();
-    let no_browser = browser().is_none();
-    if no_browser {
-        eprintln!("report_html: no chromium installed: the browser tests are ignored");
-    }
-    let trials = vec![
-        Trial::test(
-            "score_html_is_self_contained_numbers_equal_score_json",
-            score_page_self_contained_numbers_equal_score_json,
-        ),
-        Trial::test(
-            "score_out_at_a_file_is_refused",
-            score_out_at_a_file_is_refused,
-        ),
-        Trial::test(
-            "plan_report_html_is_self_contained_numbers_equal_plan_json",
-            plan_page_self_contained_numbers_equal_plan_json,
-        ),
-        Trial::test(
-            "plan_report_html_in_chromium_no_errors_no_requests_numbers_match",
-            plan_page_in_chromium,
-        )
-        .with_ignored_flag(no_browser),
-        Trial::test(
-            "crossval_html_is_self_contained_numbers_equal_crossval_json",
-            crossval_page_self_contained_numbers_equal_crossval_json,
-        ),
-        Trial::test("report_html_is_self_contained", self_contained),
-        Trial::test("report_html_numbers_equal_report_json", numbers_static),
-        Trial::test("second_run_replaces_report_html", second_run_replaces_it),
-        Trial::test(
-            "a_poor_fit_is_said_in_the_verdict",
-            a_poor_fit_is_said_in_the_verdict,
-        ),
-        Trial::test(
-            "large_runs_are_decimated_visibly",
-            large_runs_are_decimated_visibly,
-        ),
-        Trial::test(
-            "crossval_and_score_html_in_chromium_no_errors_no_requests_numbers_match",
-            crossval_and_score_pages_in_chromium,
-        )
-        .with_ignored_flag(no_browser),
-        Trial::test(
-            "browser_detects_console_errors_and_page_requests",
-            browser_detects_errors_and_requests,
-        )
-        .with_ignored_flag(no_browser),
-        Trial::test(
-            "report_html_in_chromium_no_errors_no_requests_numbers_match",
-            report_in_browser,
-        )
-        .with_ignored_flag(no_browser),
-    ];
-    libtest_mimic::run(&args, trials).exit();
 }

@@ -3,9 +3,7 @@
 //! prediction on new poses at the noise level, the scale identified in a probe + tracker run,
 //! and `kincal validate` reproducing the paper's validation procedure.
 
-mod common;
-
-use common::{UR10E_DH, dh};
+use crate::common::{UR10E_DH, dh};
 use kincal::calibrate::{self, Outcome, Run};
 use kincal::identify::Verdict;
 use kincal::ik::{self, Target};

@@ -4,8 +4,7 @@
 //! the robot, and arms of other makes converge from poor starts with data beyond their limits.
 //! Everything is simulated with a hidden truth and checked against it.
 
-mod common;
-use common::write_series_csv as write_csv;
+use crate::common::write_series_csv as write_csv;
 use kincal::calibrate::{self, Outcome, Run, evaluate_set};
 use kincal::geometry::rigid_align;
 use kincal::identify::Verdict;

@@ -16,8 +16,7 @@
 //! two and holds them here (F 0.10-1.81 against the limit 4.74 of F(2, 160)); with it, seed 1
 //! 0.1628 mm (1.089x), seed 2 0.966x, seed 3 0.961x, seed 4 0.992x, seed 5 0.988x.
 
-mod common;
-use common::write_series_csv as write_csv;
+use crate::common::write_series_csv as write_csv;
 use kincal::calibrate;
 use kincal::geometry::rigid_align;
 use kincal::kinematics::KinematicModel;

@@ -5,8 +5,7 @@
 //! undetermined along the probe axis only (rotations about it) is warned about.
 //! Simulated UR10e (truth: the seed paper's identified table, TCP (2, -3, 150) mm).
 
-mod common;
-use common::write_series_csv as write_csv;
+use crate::common::write_series_csv as write_csv;
 use kincal::geometry::rigid_align;
 use kincal::kinematics::KinematicModel;
 use kincal::model::DhModel;

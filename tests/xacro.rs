@@ -1,7 +1,6 @@
 //! xacro robot files: expanded through the `xacro` command when it is on PATH (a fake `xacro`
 //! script on a temporary PATH here), a clear message naming the file and what to install when
 //! it is not; arguments passed as `name:=value` without a shell; bounded run time and output.
-#![cfg(unix)]
 
 use std::ffi::OsStr;
 use std::os::unix::fs::PermissionsExt;

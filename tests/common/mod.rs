@@ -1,6 +1,7 @@
 //! Shared helpers of the integration tests.
 #![allow(dead_code)]
 
+pub mod build_plugins;
 pub mod elastic;
 
 use kincal::model::DhModel;

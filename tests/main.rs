@@ -1,0 +1,54 @@
+//! The integration tests of `kincal`: one test binary (`cargo test --release --test kincal`),
+//! each former test file a module of it, so the library is linked once instead of once per file.
+//! The shared fixtures are [`common`]; the plugin cdylibs the tests load are dev-dependencies,
+//! built once by the same `cargo test` (`common::build_plugins`). Tests reading data that is not
+//! in the repository (`../shared/data`, a MUKCa checkout, Chromium) are reported *ignored* when
+//! it is absent (the cfgs of build.rs). The README's commands are tested separately
+//! (tests/readme.rs, its own harness).
+//!
+//! Run one file's tests with its module name as the filter:
+//! `cargo test --release --test kincal -- plugins::`.
+
+mod common;
+
+mod bounded_outputs;
+mod bounds;
+mod calibration;
+mod check_blocks;
+mod cli;
+mod cli_conventions;
+mod cli_json;
+mod compensate;
+mod crossval;
+mod data_csv;
+mod elastostatic;
+mod export;
+mod extension_pin;
+mod extension_support;
+mod extensions;
+mod first_minutes;
+mod hostile;
+mod jacobians;
+mod mcap;
+mod mcap_calibration;
+mod model;
+mod mukca;
+mod mukca_published;
+mod noise;
+mod output_integrity;
+mod plan;
+mod plugins;
+mod qr_fallback;
+mod report_html;
+mod rosbag2;
+mod score;
+mod streamed;
+mod tracker;
+mod traps;
+mod trust;
+mod ur_kinematics;
+mod urdf_dh;
+mod weak_tcp;
+#[cfg(unix)]
+mod xacro;
+mod yaml_names;
