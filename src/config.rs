@@ -260,15 +260,15 @@ impl Config {
             },
         )?;
         let raw: RawConfig =
-            crate::input::from_yaml_str(&text).map_err(|message| ConfigError::Invalid {
+            crate::input::from_yaml_str(&text).map_err(|e| ConfigError::Invalid {
                 file: file.clone(),
-                message,
+                message: e.to_string(),
             })?;
         let u = raw.units.clone().unwrap_or_default();
         let units = Units::parse(u.length.as_deref(), u.angle.as_deref()).map_err(|m| {
             ConfigError::Invalid {
                 file: file.clone(),
-                message: m,
+                message: m.to_string(),
             }
         })?;
         let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();

@@ -1020,7 +1020,8 @@ pub fn load_extensions(
     let err = |m: String| format!("{file}: {m}");
     let text = crate::input::read_text_bounded(path, crate::input::MAX_YAML_BYTES)
         .map_err(|e| err(e.to_string()))?;
-    let doc: serde_json::Value = crate::input::from_yaml_str(&text).map_err(err)?;
+    let doc: serde_json::Value =
+        crate::input::from_yaml_str(&text).map_err(|e| err(e.to_string()))?;
     let entries = doc
         .get("extensions")
         .and_then(|e| e.as_array())

@@ -181,7 +181,7 @@ impl PlanFile {
         let spec: PlanSpec =
             crate::input::from_yaml_str(text).map_err(|message| PlanError::Invalid {
                 file: path.display().to_string(),
-                message,
+                message: message.to_string(),
             })?;
         let dir = match path.parent() {
             Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
@@ -1696,8 +1696,8 @@ fn tcp_sensitivity(
 pub fn run(file: &PlanFile) -> Result<Plan, PlanError> {
     let spec = &file.spec;
     let u = spec.units.clone().unwrap_or_default();
-    let units =
-        Units::parse(u.length.as_deref(), u.angle.as_deref()).map_err(|m| file.invalid(m))?;
+    let units = Units::parse(u.length.as_deref(), u.angle.as_deref())
+        .map_err(|m| file.invalid(m.to_string()))?;
     let (l, a) = (units.length, units.angle);
     let (_, model) =
         crate::calibrate::build_robot(&spec.robot, spec.model.as_deref(), |p| file.dir.join(p))

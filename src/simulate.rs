@@ -158,7 +158,7 @@ pub struct Experiment {
 /// Generate an experiment from a spec (paths relative to `dir`).
 pub fn generate(spec: &Spec, dir: &Path) -> Result<Experiment, String> {
     let u = spec.units.clone().unwrap_or_default();
-    let units = Units::parse(u.length.as_deref(), u.angle.as_deref())?;
+    let units = Units::parse(u.length.as_deref(), u.angle.as_deref()).map_err(|e| e.to_string())?;
     let (l, a) = (units.length, units.angle);
     let resolve = |p: &Path| {
         if p.is_absolute() {
@@ -295,7 +295,7 @@ pub fn generate_poses(
     rng: &mut Rng,
 ) -> Result<(SeriesData, Vec<Vector3<f64>>), String> {
     let u = spec.units.clone().unwrap_or_default();
-    let units = Units::parse(u.length.as_deref(), u.angle.as_deref())?;
+    let units = Units::parse(u.length.as_deref(), u.angle.as_deref()).map_err(|e| e.to_string())?;
     let (l, a) = (units.length, units.angle);
     let prep = model.prepare(truth);
     let n = model.dof();
@@ -457,7 +457,7 @@ pub fn planned_poses(
     path: &Path,
 ) -> Result<(SeriesData, Vec<Vector3<f64>>), String> {
     let u = spec.units.clone().unwrap_or_default();
-    let units = Units::parse(u.length.as_deref(), u.angle.as_deref())?;
+    let units = Units::parse(u.length.as_deref(), u.angle.as_deref()).map_err(|e| e.to_string())?;
     let (l, a) = (units.length, units.angle);
     let f = path.display();
     let data = read_joint_csv(path, model).map_err(|e| format!("poses: {e}"))?;

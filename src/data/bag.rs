@@ -61,7 +61,8 @@ pub fn bag_files(dir: &Path) -> Result<Vec<PathBuf>, BagError> {
     }
     let text = kincal_model::input::read_text_bounded(&meta, kincal_model::input::MAX_YAML_BYTES)
         .map_err(|e| err(format!("cannot read: {e}")))?;
-    let v: serde_yaml::Value = kincal_model::input::from_yaml_str(&text).map_err(err)?;
+    let v: serde_yaml::Value =
+        kincal_model::input::from_yaml_str(&text).map_err(|e| err(e.to_string()))?;
     let info = v.get("rosbag2_bagfile_information").ok_or_else(|| {
         err("no `rosbag2_bagfile_information`: not a rosbag2 metadata file".into())
     })?;

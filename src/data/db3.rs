@@ -50,49 +50,83 @@ fn open(path: &Path) -> rusqlite::Result<Connection> {
 /// before SQLite reads it: SQLite zero-fills a short last page, which could drop messages
 /// silently. Without a `-wal` file, the file must hold whole pages, and at least the page
 /// count of the header when that count is valid (its change counter matches).
-fn check_size(path: &Path) -> Result<(), String> {
+fn check_size(path: &Path) -> Result<(), SizeError> {
     use std::io::Read;
     let mut wal = path.as_os_str().to_owned();
     wal.push("-wal");
     if Path::new(&wal).exists() {
         return Ok(());
     }
-    let mut f = std::fs::File::open(path).map_err(|e| format!("cannot read: {e}"))?;
-    let len = f.metadata().map_err(|e| format!("cannot read: {e}"))?.len();
+    let mut f = std::fs::File::open(path).map_err(SizeError::Read)?;
+    let len = f.metadata().map_err(SizeError::Read)?.len();
     let mut h = [0u8; 100];
-    let truncated = |what: String| {
-        format!("truncated database file: {what} (was the recording or the copy interrupted?)")
-    };
     if len < h.len() as u64 {
-        return Err(truncated(format!(
-            "{len} bytes, shorter than the 100-byte header"
-        )));
+        return Err(SizeError::ShorterThanHeader { len });
     }
-    f.read_exact(&mut h)
-        .map_err(|e| format!("cannot read: {e}"))?;
+    f.read_exact(&mut h).map_err(SizeError::Read)?;
     let be32 = |o: usize| u32::from_be_bytes([h[o], h[o + 1], h[o + 2], h[o + 3]]);
     let page = match u16::from_be_bytes([h[16], h[17]]) {
         1 => 65536u64,
         p if p >= 512 && p.is_power_of_two() => p as u64,
-        p => {
-            return Err(format!(
-                "not a valid SQLite database (page size {p} in its header)"
-            ));
-        }
+        p => return Err(SizeError::PageSize(p)),
     };
     if len % page != 0 {
-        return Err(truncated(format!(
-            "{len} bytes is not a whole number of {page}-byte pages"
-        )));
+        return Err(SizeError::PartialPage { len, page });
     }
     let pages = be32(28) as u64;
     if pages != 0 && be32(24) == be32(92) && len < pages * page {
-        return Err(truncated(format!(
-            "{len} bytes, but its header counts {pages} pages of {page} bytes"
-        )));
+        return Err(SizeError::FewerPages { len, pages, page });
     }
     Ok(())
 }
+
+/// Why [`check_size`] refuses a database file (the caller names the file).
+#[derive(Debug, thiserror::Error)]
+enum SizeError {
+    /// The file cannot be opened or read.
+    #[error("cannot read: {0}")]
+    Read(std::io::Error),
+    /// Shorter than SQLite's 100-byte header.
+    #[error(
+        "truncated database file: {len} bytes, shorter than the 100-byte header{}",
+        INTERRUPTED
+    )]
+    ShorterThanHeader {
+        /// File length, bytes.
+        len: u64,
+    },
+    /// The header's page size is not a power of two in 512..=65536.
+    #[error("not a valid SQLite database (page size {0} in its header)")]
+    PageSize(u16),
+    /// The file does not hold whole pages.
+    #[error(
+        "truncated database file: {len} bytes is not a whole number of {page}-byte pages{}",
+        INTERRUPTED
+    )]
+    PartialPage {
+        /// File length, bytes.
+        len: u64,
+        /// Page size, bytes.
+        page: u64,
+    },
+    /// Shorter than the (valid) page count of the header.
+    #[error(
+        "truncated database file: {len} bytes, but its header counts {pages} pages of {page} \
+         bytes{}",
+        INTERRUPTED
+    )]
+    FewerPages {
+        /// File length, bytes.
+        len: u64,
+        /// Page count of the header.
+        pages: u64,
+        /// Page size, bytes.
+        page: u64,
+    },
+}
+
+/// The end of every "truncated database file" message.
+const INTERRUPTED: &str = " (was the recording or the copy interrupted?)";
 
 /// Visit the messages of a `.db3` file: see [`crate::mcap`]'s `visit_file` (same
 /// contract: `role_of(file, topic, serialization_format, type)` per `topics` row,
@@ -109,7 +143,7 @@ pub(crate) fn visit_db3<R: Copy>(
         message,
     };
     let sql = |what: &str, e: rusqlite::Error| err(format!("{what}: {e}"));
-    check_size(path).map_err(err)?;
+    check_size(path).map_err(|e| err(e.to_string()))?;
     let conn = open(path).map_err(|e| sql("cannot open", e))?;
     conn.execute_batch("PRAGMA query_only = ON; PRAGMA cell_size_check = ON;")
         .map_err(|e| sql("cannot read", e))?;

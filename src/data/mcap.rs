@@ -400,25 +400,36 @@ enum LabelKind {
     Json,
 }
 
-fn decode_label(kind: LabelKind, data: &[u8]) -> Result<String, String> {
+/// Why a label message cannot be decoded.
+#[derive(Debug, thiserror::Error)]
+enum LabelError {
+    /// CDR that does not hold a `std_msgs` `String`/`Int32`.
+    #[error("{0}")]
+    Cdr(CdrError),
+    /// Not JSON.
+    #[error("invalid JSON: {0}")]
+    Json(serde_json::Error),
+    /// A JSON object without a `data` field (or with `data: null`).
+    #[error("the JSON object has no `data` field")]
+    NoData,
+}
+
+fn decode_label(kind: LabelKind, data: &[u8]) -> Result<String, LabelError> {
     match kind {
         LabelKind::CdrString => {
-            let mut c = Cdr::new(data).map_err(|e| e.to_string())?;
-            let r = c.string("data").map_err(|e| e.to_string())?;
+            let mut c = Cdr::new(data).map_err(LabelError::Cdr)?;
+            let r = c.string("data").map_err(LabelError::Cdr)?;
             Ok(String::from_utf8_lossy(&data[r]).into_owned())
         }
         LabelKind::CdrInt32 => {
-            let mut c = Cdr::new(data).map_err(|e| e.to_string())?;
-            Ok(c.i32("data").map_err(|e| e.to_string())?.to_string())
+            let mut c = Cdr::new(data).map_err(LabelError::Cdr)?;
+            Ok(c.i32("data").map_err(LabelError::Cdr)?.to_string())
         }
         LabelKind::Json => {
-            let v: serde_json::Value =
-                serde_json::from_slice(data).map_err(|e| format!("invalid JSON: {e}"))?;
+            let v: serde_json::Value = serde_json::from_slice(data).map_err(LabelError::Json)?;
             match v.get("data") {
                 Some(serde_json::Value::String(s)) => Ok(s.clone()),
-                Some(serde_json::Value::Null) | None => {
-                    Err("the JSON object has no `data` field".into())
-                }
+                Some(serde_json::Value::Null) | None => Err(LabelError::NoData),
                 Some(other) => Ok(other.to_string()),
             }
         }
@@ -972,7 +983,7 @@ impl Import<'_> {
             topic: self.label_topic.unwrap_or_default().to_string(),
             index,
             time: secs(log_time),
-            reason,
+            reason: reason.to_string(),
         })?;
         if self.labels.back().is_none_or(|(_, l)| *l != label) {
             self.labels.push_back((log_time, label));
@@ -1307,7 +1318,7 @@ pub fn read_first_string(
                         topic: topic.to_string(),
                         index: 0,
                         time: secs(log_time),
-                        reason,
+                        reason: reason.to_string(),
                     }),
                 );
                 Ok(false)
@@ -2141,6 +2152,7 @@ mod tests {
         assert!(
             decode_label(LabelKind::Json, br#"{"x": 3}"#)
                 .unwrap_err()
+                .to_string()
                 .contains("`data`")
         );
         assert!(decode_label(LabelKind::CdrString, &[0, 1, 0, 0, 9]).is_err());

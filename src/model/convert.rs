@@ -145,7 +145,7 @@ pub fn urdf_to_dh(src: &urdf::UrdfSource) -> Result<Converted, ModelError> {
     }
     dh.units = crate::dh::Units::parse(Some("mm"), Some("deg")).map_err(|m| ModelError::Parse {
         file: src.file.clone(),
-        message: m,
+        message: m.to_string(),
     })?;
     Ok(Converted {
         text: dh.to_yaml_tidy(),

@@ -68,27 +68,30 @@ impl Default for Units {
     }
 }
 
+/// A unit name [`Units::parse`] does not know.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum UnitsError {
+    /// `units.length` is not `m`, `cm` or `mm`.
+    #[error("units.length: unknown unit `{0}` (use m, cm or mm)")]
+    Length(String),
+    /// `units.angle` is not `rad` or `deg`.
+    #[error("units.angle: unknown unit `{0}` (use rad or deg)")]
+    Angle(String),
+}
+
 impl Units {
     /// Parse unit names (`m`, `mm`, `cm`; `rad`, `deg`).
-    pub fn parse(length: Option<&str>, angle: Option<&str>) -> Result<Units, String> {
+    pub fn parse(length: Option<&str>, angle: Option<&str>) -> Result<Units, UnitsError> {
         let (l, ln) = match length.unwrap_or("m") {
             "m" => (1.0, "m"),
             "mm" => (1e-3, "mm"),
             "cm" => (1e-2, "cm"),
-            other => {
-                return Err(format!(
-                    "units.length: unknown unit `{other}` (use m, cm or mm)"
-                ));
-            }
+            other => return Err(UnitsError::Length(other.to_string())),
         };
         let (a, an) = match angle.unwrap_or("rad") {
             "rad" => (1.0, "rad"),
             "deg" => (std::f64::consts::PI / 180.0, "deg"),
-            other => {
-                return Err(format!(
-                    "units.angle: unknown unit `{other}` (use rad or deg)"
-                ));
-            }
+            other => return Err(UnitsError::Angle(other.to_string())),
         };
         Ok(Units {
             length: l,
@@ -187,164 +190,33 @@ impl DhModel {
     /// Parse the text of a `*.dh.yaml` file; `file` names it in errors.
     pub fn parse(text: &str, file: &str) -> Result<DhModel, ModelError> {
         let parsed: FileModel =
-            crate::input::from_yaml_str(text).map_err(|message| ModelError::Parse {
+            crate::input::from_yaml_str(text).map_err(|e| ModelError::Parse {
                 file: file.to_string(),
-                message,
+                message: e.to_string(),
             })?;
-        let invalid = |element: String, message: String| ModelError::Invalid {
-            file: file.to_string(),
-            element,
-            message,
-        };
         let units = Units::parse(
             parsed.units.as_ref().and_then(|u| u.length.as_deref()),
             parsed.units.as_ref().and_then(|u| u.angle.as_deref()),
         )
-        .map_err(|m| invalid("units".into(), m))?;
+        .map_err(|e| invalid(file, "units".into(), e.to_string()))?;
         if parsed.joints.is_empty() {
-            return Err(invalid("joints".into(), "the table has no joints".into()));
+            return Err(invalid(
+                file,
+                "joints".into(),
+                "the table has no joints".into(),
+            ));
         }
         let mut rows = Vec::with_capacity(parsed.joints.len());
         let mut seen = std::collections::HashSet::new();
         for (i, r) in parsed.joints.iter().enumerate() {
-            let kind = match r.kind.as_deref() {
-                None | Some("revolute") => JointKind::Revolute,
-                Some("prismatic") => JointKind::Prismatic,
-                Some(other) => {
-                    return Err(invalid(
-                        format!("joints[{i}].type"),
-                        format!("unknown joint type `{other}` (use revolute or prismatic)"),
-                    ));
-                }
-            };
-            for (key, v) in [
-                ("theta", r.theta),
-                ("d", r.d),
-                ("a", r.a),
-                ("alpha", r.alpha),
-            ] {
-                if !v.is_finite() {
-                    return Err(invalid(
-                        format!("joints[{i}].{key}"),
-                        format!("value {v} is not a finite number"),
-                    ));
-                }
-                let plausible = match key {
-                    "theta" | "alpha" => crate::input::check_angle(v * units.angle),
-                    _ => crate::input::check_length(v * units.length),
-                };
-                if let Err(m) = plausible {
-                    return Err(invalid(
-                        format!(
-                            "joints[{i}].{key} (joint `{}`)",
-                            crate::input::shorten(&r.name)
-                        ),
-                        m,
-                    ));
-                }
-            }
-            if r.name.trim().is_empty() {
-                return Err(invalid(
-                    format!("joints[{i}].name"),
-                    "the joint name is empty".into(),
-                ));
-            }
-            if !seen.insert(r.name.as_str()) {
-                return Err(invalid(
-                    format!("joints[{i}].name"),
-                    format!("duplicate joint name `{}`", crate::input::shorten(&r.name)),
-                ));
-            }
-            let lim = match kind {
-                JointKind::Revolute => units.angle,
-                JointKind::Prismatic => units.length,
-            };
-            for (key, v) in [("effort", r.effort), ("velocity", r.velocity)] {
-                if let Some(v) = v.filter(|v| !v.is_finite() || *v < 0.0 || *v > 1e9) {
-                    return Err(invalid(
-                        format!("joints[{i}].{key}"),
-                        format!("value {v} is not a finite number in [0, 1e9]"),
-                    ));
-                }
-            }
-            for (key, v) in [("lower", r.lower), ("upper", r.upper)] {
-                if let Some(v) = v.filter(|v| !v.is_finite()) {
-                    return Err(invalid(
-                        format!("joints[{i}].{key}"),
-                        format!("value {v} is not a finite number"),
-                    ));
-                }
-            }
-            if let (Some(l), Some(u)) = (r.lower, r.upper)
-                && l > u
-            {
-                // the line of the joint's entry (its name written once in the file)
-                let line = (text.lines().enumerate())
-                    .filter(|(_, l)| l.contains(r.name.as_str()))
-                    .map(|(n, _)| n + 1)
-                    .collect::<Vec<_>>();
-                let at = match line.as_slice() {
-                    [n] => format!(", line {n}"),
-                    _ => String::new(),
-                };
-                return Err(invalid(
-                    format!(
-                        "joints[{i}].lower (joint `{}`{at})",
-                        crate::input::shorten(&r.name)
-                    ),
-                    format!("lower ({l}) is greater than upper ({u})"),
-                ));
-            }
-            rows.push(DhRow {
-                name: r.name.clone(),
-                kind,
-                theta: r.theta * units.angle,
-                d: r.d * units.length,
-                a: r.a * units.length,
-                alpha: r.alpha * units.angle,
-                lower: r.lower.map(|v| v * lim),
-                upper: r.upper.map(|v| v * lim),
-                effort: r.effort,
-                velocity: r.velocity,
-            });
+            rows.push(row_of(file, text, i, r, &units, &mut seen)?);
         }
         let tool = match &parsed.tool {
-            Some(t) => {
-                if t.xyz.iter().any(|v| !v.is_finite()) {
-                    return Err(invalid(
-                        "tool.xyz".into(),
-                        "values must be finite numbers".into(),
-                    ));
-                }
-                for v in t.xyz {
-                    crate::input::check_length(v * units.length)
-                        .map_err(|m| invalid("tool.xyz".into(), m))?;
-                }
-                Some(Vector3::from(t.xyz) * units.length)
-            }
+            Some(t) => Some(tool_of(file, t, &units)?),
             None => None,
         };
         let base = match &parsed.base {
-            Some(b) => {
-                if b.xyz.iter().chain(&b.rpy).any(|v| !v.is_finite()) {
-                    return Err(invalid(
-                        "base".into(),
-                        "values must be finite numbers".into(),
-                    ));
-                }
-                for v in b.xyz {
-                    crate::input::check_length(v * units.length)
-                        .map_err(|m| invalid("base.xyz".into(), m))?;
-                }
-                for v in b.rpy {
-                    crate::input::check_angle(v * units.angle)
-                        .map_err(|m| invalid("base.rpy".into(), m))?;
-                }
-                iso_from_xyz_rpy(
-                    (Vector3::from(b.xyz) * units.length).into(),
-                    (Vector3::from(b.rpy) * units.angle).into(),
-                )
-            }
+            Some(b) => base_of(file, b, &units)?,
             None => Isometry3::identity(),
         };
         Ok(DhModel {
@@ -480,6 +352,174 @@ impl DhModel {
             tool: self.tool,
         }
     }
+}
+
+/// A [`ModelError::Invalid`] of the DH file `file`.
+fn invalid(file: &str, element: String, message: String) -> ModelError {
+    ModelError::Invalid {
+        file: file.to_string(),
+        element,
+        message,
+    }
+}
+
+/// Row `i` of the table in SI units, checked (finite, plausible, named once: `seen` holds the
+/// names of the rows before it).
+fn row_of<'a>(
+    file: &str,
+    text: &str,
+    i: usize,
+    r: &'a FileRow,
+    units: &Units,
+    seen: &mut std::collections::HashSet<&'a str>,
+) -> Result<DhRow, ModelError> {
+    let kind = match r.kind.as_deref() {
+        None | Some("revolute") => JointKind::Revolute,
+        Some("prismatic") => JointKind::Prismatic,
+        Some(other) => {
+            return Err(invalid(
+                file,
+                format!("joints[{i}].type"),
+                format!("unknown joint type `{other}` (use revolute or prismatic)"),
+            ));
+        }
+    };
+    for (key, v) in [
+        ("theta", r.theta),
+        ("d", r.d),
+        ("a", r.a),
+        ("alpha", r.alpha),
+    ] {
+        if !v.is_finite() {
+            return Err(invalid(
+                file,
+                format!("joints[{i}].{key}"),
+                format!("value {v} is not a finite number"),
+            ));
+        }
+        let plausible = match key {
+            "theta" | "alpha" => crate::input::check_angle(v * units.angle),
+            _ => crate::input::check_length(v * units.length),
+        };
+        if let Err(m) = plausible {
+            return Err(invalid(
+                file,
+                format!(
+                    "joints[{i}].{key} (joint `{}`)",
+                    crate::input::shorten(&r.name)
+                ),
+                m.to_string(),
+            ));
+        }
+    }
+    if r.name.trim().is_empty() {
+        return Err(invalid(
+            file,
+            format!("joints[{i}].name"),
+            "the joint name is empty".into(),
+        ));
+    }
+    if !seen.insert(r.name.as_str()) {
+        return Err(invalid(
+            file,
+            format!("joints[{i}].name"),
+            format!("duplicate joint name `{}`", crate::input::shorten(&r.name)),
+        ));
+    }
+    let lim = match kind {
+        JointKind::Revolute => units.angle,
+        JointKind::Prismatic => units.length,
+    };
+    for (key, v) in [("effort", r.effort), ("velocity", r.velocity)] {
+        if let Some(v) = v.filter(|v| !v.is_finite() || *v < 0.0 || *v > 1e9) {
+            return Err(invalid(
+                file,
+                format!("joints[{i}].{key}"),
+                format!("value {v} is not a finite number in [0, 1e9]"),
+            ));
+        }
+    }
+    for (key, v) in [("lower", r.lower), ("upper", r.upper)] {
+        if let Some(v) = v.filter(|v| !v.is_finite()) {
+            return Err(invalid(
+                file,
+                format!("joints[{i}].{key}"),
+                format!("value {v} is not a finite number"),
+            ));
+        }
+    }
+    if let (Some(l), Some(u)) = (r.lower, r.upper)
+        && l > u
+    {
+        // the line of the joint's entry (its name written once in the file)
+        let line = (text.lines().enumerate())
+            .filter(|(_, l)| l.contains(r.name.as_str()))
+            .map(|(n, _)| n + 1)
+            .collect::<Vec<_>>();
+        let at = match line.as_slice() {
+            [n] => format!(", line {n}"),
+            _ => String::new(),
+        };
+        return Err(invalid(
+            file,
+            format!(
+                "joints[{i}].lower (joint `{}`{at})",
+                crate::input::shorten(&r.name)
+            ),
+            format!("lower ({l}) is greater than upper ({u})"),
+        ));
+    }
+    Ok(DhRow {
+        name: r.name.clone(),
+        kind,
+        theta: r.theta * units.angle,
+        d: r.d * units.length,
+        a: r.a * units.length,
+        alpha: r.alpha * units.angle,
+        lower: r.lower.map(|v| v * lim),
+        upper: r.upper.map(|v| v * lim),
+        effort: r.effort,
+        velocity: r.velocity,
+    })
+}
+
+/// The tool offset of the file in SI units, checked.
+fn tool_of(file: &str, t: &FileTool, units: &Units) -> Result<Vector3<f64>, ModelError> {
+    if t.xyz.iter().any(|v| !v.is_finite()) {
+        return Err(invalid(
+            file,
+            "tool.xyz".into(),
+            "values must be finite numbers".into(),
+        ));
+    }
+    for v in t.xyz {
+        crate::input::check_length(v * units.length)
+            .map_err(|m| invalid(file, "tool.xyz".into(), m.to_string()))?;
+    }
+    Ok(Vector3::from(t.xyz) * units.length)
+}
+
+/// The base transform of the file in SI units, checked.
+fn base_of(file: &str, b: &FileBase, units: &Units) -> Result<Isometry3<f64>, ModelError> {
+    if b.xyz.iter().chain(&b.rpy).any(|v| !v.is_finite()) {
+        return Err(invalid(
+            file,
+            "base".into(),
+            "values must be finite numbers".into(),
+        ));
+    }
+    for v in b.xyz {
+        crate::input::check_length(v * units.length)
+            .map_err(|m| invalid(file, "base.xyz".into(), m.to_string()))?;
+    }
+    for v in b.rpy {
+        crate::input::check_angle(v * units.angle)
+            .map_err(|m| invalid(file, "base.rpy".into(), m.to_string()))?;
+    }
+    Ok(iso_from_xyz_rpy(
+        (Vector3::from(b.xyz) * units.length).into(),
+        (Vector3::from(b.rpy) * units.angle).into(),
+    ))
 }
 
 /// `Rz(theta) Tz(d) Tx(a) Rx(alpha)`.

@@ -204,53 +204,103 @@ pub fn read_text_bounded(path: &std::path::Path, max: u64) -> Result<String, std
     Ok(text)
 }
 
+/// Why a YAML text was refused by [`from_yaml_str`] (the caller adds the file).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum YamlError {
+    /// The text is larger than [`MAX_YAML_BYTES`].
+    #[error("larger than {} MiB: not a kincal YAML file", MAX_YAML_BYTES >> 20)]
+    TooLarge,
+    /// Values are nested deeper than [`MAX_YAML_DEPTH`].
+    #[error(
+        "line {line}: values are nested more than {} deep: not a kincal YAML file",
+        MAX_YAML_DEPTH
+    )]
+    TooDeep {
+        /// The first line nested too deep.
+        line: usize,
+    },
+    /// Not YAML at all (serde's message, improved by [`improve_message`]).
+    #[error("{message}")]
+    Syntax {
+        /// What is wrong, with the line serde knows.
+        message: String,
+    },
+    /// A YAML tag (`!!str 180.7`, `!custom`).
+    #[error("{at}: YAML tag `{tag}` is not supported: write the plain value")]
+    Tag {
+        /// The key path of the tagged value (`document` for the root).
+        at: String,
+        /// The tag, shortened for the message.
+        tag: String,
+    },
+    /// The document does not follow the schema: the message names the key (and its line when
+    /// known) and suggests the nearest key for a typo.
+    #[error("{message}")]
+    Schema {
+        /// What is wrong, prefixed with the key path and line.
+        message: String,
+    },
+    /// A string (quoted or tagged) where the schema wants a number.
+    #[error(
+        "{}{message} (a quoted or tagged value is text, not a number: write the plain number)",
+        key.as_deref().map(|k| format!("{k}: ")).unwrap_or_default()
+    )]
+    QuotedNumber {
+        /// The key path of the first numeric-looking string, when found.
+        key: Option<String>,
+        /// Serde's message, prefixed with the key path and line.
+        message: String,
+    },
+}
+
 /// Deserialize YAML strictly: the text must be at most [`MAX_YAML_BYTES`], carry no tags
 /// (`!!str 180.7`, `!custom`), and every value must have its schema type as written (a quoted
 /// or tagged string is never read as a number). Messages name the key (and the line where
 /// serde knows it) and suggest the nearest key for a typo.
-pub fn from_yaml_str<T: DeserializeOwned>(text: &str) -> Result<T, String> {
+pub fn from_yaml_str<T: DeserializeOwned>(text: &str) -> Result<T, YamlError> {
     if text.len() as u64 > MAX_YAML_BYTES {
-        return Err(format!(
-            "larger than {} MiB: not a kincal YAML file",
-            MAX_YAML_BYTES >> 20
-        ));
+        return Err(YamlError::TooLarge);
     }
     if let Some(line) = yaml_too_deep(text, MAX_YAML_DEPTH) {
-        return Err(format!(
-            "line {line}: values are nested more than {MAX_YAML_DEPTH} deep: not a kincal YAML file"
-        ));
+        return Err(YamlError::TooDeep { line });
     }
     let direct = serde_yaml::from_str::<T>(text);
     let value: serde_yaml::Value = match serde_yaml::from_str(text) {
         Ok(v) => v,
         Err(e) => {
-            return Err(improve_message(
-                &direct.err().map(|d| d.to_string()).unwrap_or(e.to_string()),
-            ));
+            return Err(YamlError::Syntax {
+                message: improve_message(
+                    &direct.err().map(|d| d.to_string()).unwrap_or(e.to_string()),
+                ),
+            });
         }
     };
     if let Some((path, tag)) = find_tag(&value, String::new()) {
-        let at = if path.is_empty() { "document" } else { &path };
-        return Err(format!(
-            "{at}: YAML tag `{}` is not supported: write the plain value",
-            shorten(&tag)
-        ));
+        let at = if path.is_empty() {
+            "document".into()
+        } else {
+            path
+        };
+        return Err(YamlError::Tag {
+            at,
+            tag: shorten(&tag),
+        });
     }
     if let Err(e) = direct {
-        return Err(with_key::<T>(text, &value, improve_message(&e.to_string())));
+        return Err(YamlError::Schema {
+            message: with_key::<T>(text, &value, improve_message(&e.to_string())),
+        });
     }
     serde_yaml::from_value::<T>(value.clone()).map_err(|e| {
         let m = improve_message(&e.to_string());
-        let m = with_key::<T>(text, &value, m);
-        if m.contains("invalid type: string") {
-            let at = find_numeric_string(&value, String::new())
-                .map(|p| format!("{p}: "))
-                .unwrap_or_default();
-            format!(
-                "{at}{m} (a quoted or tagged value is text, not a number: write the plain number)"
-            )
+        let message = with_key::<T>(text, &value, m);
+        if message.contains("invalid type: string") {
+            YamlError::QuotedNumber {
+                key: find_numeric_string(&value, String::new()),
+                message,
+            }
         } else {
-            m
+            YamlError::Schema { message }
         }
     })
 }
@@ -405,29 +455,56 @@ pub fn num(v: f64) -> String {
     }
 }
 
-/// An error message if a length (m) is not finite or beyond [`MAX_LENGTH_M`].
-pub fn check_length(v: f64) -> Result<(), String> {
+/// A physical value that cannot be meant ([`check_length`], [`check_angle`],
+/// `params::plausible_value`); the caller adds the key or element it came from.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ValueError {
+    /// Not a finite number (NaN or infinite).
+    #[error("{0} is not a finite number")]
+    NotFinite(f64),
+    /// A length (m) beyond [`MAX_LENGTH_M`].
+    #[error(
+        "{} m is beyond {} m (1 km): not a plausible robot dimension (wrong unit?)",
+        num(*.0),
+        MAX_LENGTH_M
+    )]
+    Length(f64),
+    /// An angle (rad) beyond [`MAX_ANGLE_RAD`].
+    #[error(
+        "{} rad is beyond {} rad: not a plausible angle (wrong unit?)",
+        num(*.0),
+        MAX_ANGLE_RAD
+    )]
+    Angle(f64),
+    /// A value of another unit beyond `max`.
+    #[error("{} {unit} is beyond {max:e}: not a plausible value", num(*.value))]
+    Other {
+        /// The value (SI).
+        value: f64,
+        /// Its unit's symbol.
+        unit: &'static str,
+        /// The largest plausible magnitude.
+        max: f64,
+    },
+}
+
+/// An error if a length (m) is not finite or beyond [`MAX_LENGTH_M`].
+pub fn check_length(v: f64) -> Result<(), ValueError> {
     if !v.is_finite() {
-        Err(format!("{v} is not a finite number"))
+        Err(ValueError::NotFinite(v))
     } else if v.abs() > MAX_LENGTH_M {
-        Err(format!(
-            "{} m is beyond {MAX_LENGTH_M} m (1 km): not a plausible robot dimension (wrong unit?)",
-            num(v)
-        ))
+        Err(ValueError::Length(v))
     } else {
         Ok(())
     }
 }
 
-/// An error message if an angle (rad) is not finite or beyond [`MAX_ANGLE_RAD`].
-pub fn check_angle(v: f64) -> Result<(), String> {
+/// An error if an angle (rad) is not finite or beyond [`MAX_ANGLE_RAD`].
+pub fn check_angle(v: f64) -> Result<(), ValueError> {
     if !v.is_finite() {
-        Err(format!("{v} is not a finite number"))
+        Err(ValueError::NotFinite(v))
     } else if v.abs() > MAX_ANGLE_RAD {
-        Err(format!(
-            "{} rad is beyond {MAX_ANGLE_RAD} rad: not a plausible angle (wrong unit?)",
-            num(v)
-        ))
+        Err(ValueError::Angle(v))
     } else {
         Ok(())
     }
@@ -480,10 +557,12 @@ mod tests {
             "d: '180.7'\nname: a\n",
             "d: 1\nname: !foo a\n",
         ] {
-            let e = from_yaml_str::<S>(bad).unwrap_err();
+            let e = from_yaml_str::<S>(bad).unwrap_err().to_string();
             assert!(e.contains("d") || e.contains("name"), "{bad}: {e}");
         }
-        let e = from_yaml_str::<S>("d: 1\nnmae: a\n").unwrap_err();
+        let e = from_yaml_str::<S>("d: 1\nnmae: a\n")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("did you mean `name`"), "{e}");
     }
 }

@@ -5,6 +5,8 @@ use globset::GlobBuilder;
 pub use kincal_plugin_sdk::Unit;
 use serde::Deserialize;
 
+use crate::input::ValueError;
+
 /// What the solver may do with a parameter.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Status {
@@ -317,20 +319,20 @@ impl ParamSet {
 /// rad/(N m), dimensionless factors): beyond it the number cannot be meant.
 pub const MAX_OTHER: f64 = 1e6;
 
-/// An error message if `v` (SI) cannot be meant for a parameter of `unit`: not finite, a length
+/// An error if `v` (SI) cannot be meant for a parameter of `unit`: not finite, a length
 /// beyond [`crate::input::MAX_LENGTH_M`], an angle beyond [`crate::input::MAX_ANGLE_RAD`], any
 /// other value beyond [`MAX_OTHER`]. Checked before any solve (`value: 1e300` once ran for
 /// minutes).
-pub fn plausible_value(unit: Unit, v: f64) -> Result<(), String> {
+pub fn plausible_value(unit: Unit, v: f64) -> Result<(), ValueError> {
     match unit {
         Unit::Metre => crate::input::check_length(v),
         Unit::Radian => crate::input::check_angle(v),
-        _ if !v.is_finite() => Err(format!("{v} is not a finite number")),
-        _ if v.abs() > MAX_OTHER => Err(format!(
-            "{} {} is beyond {MAX_OTHER:e}: not a plausible value",
-            crate::input::num(v),
-            unit.symbol()
-        )),
+        _ if !v.is_finite() => Err(ValueError::NotFinite(v)),
+        _ if v.abs() > MAX_OTHER => Err(ValueError::Other {
+            value: v,
+            unit: unit.symbol(),
+            max: MAX_OTHER,
+        }),
         _ => Ok(()),
     }
 }

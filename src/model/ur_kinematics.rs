@@ -163,7 +163,7 @@ impl UrKinematics {
                 check.map_err(|m| ModelError::Invalid {
                     file: file.into(),
                     element: format!("kinematics.{}.{key}", UR_KEYS[k]),
-                    message: m,
+                    message: m.to_string(),
                 })?;
             }
         }

@@ -536,7 +536,7 @@ pub fn patch_urdf(
             edits.push(tcp_insert(text, &x, tip, &jname, &lname, &p)?);
         }
     }
-    apply_edits(text, edits).map_err(|m| invalid("URDF text".into(), m))
+    apply_edits(text, edits).map_err(|m| invalid("URDF text".into(), m.to_string()))
 }
 
 /// A URDF generated for a chain (e.g. one from a DH table): links `base_link`, `link_1` ..
@@ -1014,9 +1014,8 @@ impl<'a, 'i> XmlRobot<'a, 'i> {
                         return Err(invalid(elem, "has several <origin> elements".into()));
                     }
                     let origin = match origins.first() {
-                        Some(o) => {
-                            origin_of(o, version_1_1).map_err(|m| invalid(elem.clone(), m))?
-                        }
+                        Some(o) => origin_of(o, version_1_1)
+                            .map_err(|m| invalid(elem.clone(), m.to_string()))?,
                         None => Isometry3::identity(),
                     };
                     let axes = child_elements(n, "axis");
@@ -1145,38 +1144,86 @@ fn child_elements<'a, 'i>(n: Node<'a, 'i>, tag: &str) -> Vec<Node<'a, 'i>> {
         .collect()
 }
 
-fn vec3_of(s: &str) -> Result<[f64; 3], String> {
+/// Why an attribute is not three finite numbers.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+enum Vec3Error {
+    /// Not three whitespace-separated tokens.
+    #[error("expected 3 numbers, found {found} in \"{text}\"")]
+    Count {
+        /// How many tokens the attribute has.
+        found: usize,
+        /// The attribute, shortened.
+        text: String,
+    },
+    /// A token that parses but is NaN or infinite (shortened).
+    #[error("`{0}` is not a finite number")]
+    NotFinite(String),
+    /// A token that is not a number (shortened).
+    #[error("`{0}` is not a number")]
+    NotANumber(String),
+}
+
+fn vec3_of(s: &str) -> Result<[f64; 3], Vec3Error> {
     let toks: Vec<&str> = s.split_whitespace().collect();
     if toks.len() != 3 {
-        return Err(format!(
-            "expected 3 numbers, found {} in \"{}\"",
-            toks.len(),
-            crate::input::shorten(s)
-        ));
+        return Err(Vec3Error::Count {
+            found: toks.len(),
+            text: crate::input::shorten(s),
+        });
     }
     let mut v = [0.0; 3];
     for (o, t) in v.iter_mut().zip(&toks) {
         let shown = crate::input::shorten(t);
         match t.parse::<f64>() {
             Ok(f) if f.is_finite() => *o = f,
-            Ok(_) => return Err(format!("`{shown}` is not a finite number")),
-            Err(_) => return Err(format!("`{shown}` is not a number")),
+            Ok(_) => return Err(Vec3Error::NotFinite(shown)),
+            Err(_) => return Err(Vec3Error::NotANumber(shown)),
         }
     }
     Ok(v)
 }
 
+/// Why an `<origin>` element cannot be read.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+enum OriginError {
+    /// `xyz` or `rpy` is not three finite numbers.
+    #[error("<origin {attribute}>: {reason}")]
+    Numbers {
+        /// `xyz` or `rpy`.
+        attribute: &'static str,
+        /// What is wrong with the numbers.
+        reason: Vec3Error,
+    },
+    /// Both `rpy` and `quat_xyzw` (URDF 1.1).
+    #[error("<origin> has both `rpy` and `quat_xyzw`")]
+    RpyAndQuat,
+    /// `quat_xyzw` is not four finite numbers (the attribute as written).
+    #[error("<origin quat_xyzw=\"{0}\">: expected 4 finite numbers")]
+    Quat(String),
+    /// A length or angle that cannot be meant.
+    #[error("<origin {attribute}>: {reason}")]
+    Implausible {
+        /// `xyz` or `rpy`.
+        attribute: &'static str,
+        /// The bound it breaks.
+        reason: crate::input::ValueError,
+    },
+}
+
 /// The isometry of an `<origin>` element (checked: three finite numbers each).
-fn origin_of(o: &Node, version_1_1: bool) -> Result<Isometry3<f64>, String> {
+fn origin_of(o: &Node, version_1_1: bool) -> Result<Isometry3<f64>, OriginError> {
+    let numbers = |attribute: &'static str, v: &str| {
+        vec3_of(v).map_err(|reason| OriginError::Numbers { attribute, reason })
+    };
     let xyz = match o.attribute("xyz") {
-        Some(v) => vec3_of(v).map_err(|m| format!("<origin xyz>: {m}"))?,
+        Some(v) => numbers("xyz", v)?,
         None => [0.0; 3],
     };
     let quat = o.attribute("quat_xyzw").filter(|_| version_1_1);
     let rot = match (o.attribute("rpy"), quat) {
-        (Some(_), Some(_)) => return Err("<origin> has both `rpy` and `quat_xyzw`".into()),
+        (Some(_), Some(_)) => return Err(OriginError::RpyAndQuat),
         (Some(v), None) => {
-            let r = vec3_of(v).map_err(|m| format!("<origin rpy>: {m}"))?;
+            let r = numbers("rpy", v)?;
             UnitQuaternion::from_euler_angles(r[0], r[1], r[2])
         }
         (None, Some(q)) => {
@@ -1193,21 +1240,23 @@ fn origin_of(o: &Node, version_1_1: bool) -> Result<Isometry3<f64>, String> {
                         UnitQuaternion::identity()
                     }
                 }
-                _ => {
-                    return Err(format!(
-                        "<origin quat_xyzw=\"{q}\">: expected 4 finite numbers"
-                    ));
-                }
+                _ => return Err(OriginError::Quat(q.to_string())),
             }
         }
         (None, None) => UnitQuaternion::identity(),
     };
     for v in xyz {
-        crate::input::check_length(v).map_err(|m| format!("<origin xyz>: {m}"))?;
+        crate::input::check_length(v).map_err(|reason| OriginError::Implausible {
+            attribute: "xyz",
+            reason,
+        })?;
     }
     if let Some(v) = o.attribute("rpy") {
-        for a in vec3_of(v).map_err(|m| format!("<origin rpy>: {m}"))? {
-            crate::input::check_angle(a).map_err(|m| format!("<origin rpy>: {m}"))?;
+        for a in numbers("rpy", v)? {
+            crate::input::check_angle(a).map_err(|reason| OriginError::Implausible {
+                attribute: "rpy",
+                reason,
+            })?;
         }
     }
     Ok(Isometry3::from_parts(
@@ -1269,17 +1318,28 @@ struct Edit {
     text: String,
 }
 
-fn apply_edits(text: &str, mut edits: Vec<Edit>) -> Result<String, String> {
+/// An edit list [`apply_edits`] cannot apply (a bug of the patcher, not of the file).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+enum EditError {
+    /// Two edits overlap, or one lies outside the text.
+    #[error("internal error: overlapping edits")]
+    Overlap,
+    /// An edit starts inside a character.
+    #[error("internal error: edit not on a character boundary")]
+    NotOnBoundary,
+}
+
+fn apply_edits(text: &str, mut edits: Vec<Edit>) -> Result<String, EditError> {
     edits.sort_by_key(|e| (e.range.start, e.range.end));
     let mut out = String::with_capacity(text.len() + 256);
     let mut at = 0;
     for e in &edits {
         if e.range.start < at || e.range.end > text.len() || e.range.start > e.range.end {
-            return Err("internal error: overlapping edits".into());
+            return Err(EditError::Overlap);
         }
         out.push_str(
             text.get(at..e.range.start)
-                .ok_or("internal error: edit not on a character boundary")?,
+                .ok_or(EditError::NotOnBoundary)?,
         );
         out.push_str(&e.text);
         at = e.range.end;
