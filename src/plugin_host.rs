@@ -101,9 +101,250 @@ pub enum HostError {
     },
 }
 
-/// A loaded library and its vtable (kept alive by every factory and measurement made from it).
-struct Library {
-    vt: *const PluginVTable,
+/// Why a plugin file, or what a plugin reports about itself, is refused before it is used
+/// ([`check_library_file`], [`check_elf`], [`check_names`], [`check_info`]).
+#[derive(Debug, thiserror::Error)]
+pub enum CheckError {
+    /// The file cannot be read (metadata, open, header or a table).
+    #[error("cannot {action} the file: {error}")]
+    Io {
+        /// `read` or `open`.
+        action: &'static str,
+        /// The system's reason.
+        error: std::io::Error,
+    },
+    /// The first 64 bytes cannot be read.
+    #[error("cannot read the header: {error}")]
+    Header {
+        /// The system's reason.
+        error: std::io::Error,
+    },
+    /// A directory, device or other non-file.
+    #[error("not a regular file")]
+    NotAFile,
+    /// Smaller than [`MIN_LIBRARY_BYTES`].
+    #[error("only {size} bytes: too small to be a shared library")]
+    TooSmall {
+        /// File size.
+        size: u64,
+    },
+    /// Larger than [`MAX_LIBRARY_BYTES`].
+    #[error("{size} bytes: larger than the {} MiB a plugin may have", MAX_LIBRARY_BYTES >> 20)]
+    TooLarge {
+        /// File size.
+        size: u64,
+    },
+    /// A library of another platform (`Mach-O (macOS)` or `Windows (PE)`).
+    #[error("a {format} library: it cannot be loaded on this platform")]
+    ForeignFormat {
+        /// The format.
+        format: &'static str,
+    },
+    /// No object-file magic at all.
+    #[error("not a shared library (no ELF, Mach-O or PE header)")]
+    NotALibrary,
+    /// An ELF identification byte of no known value (`class`, `data encoding`).
+    #[error("ELF: unknown {field} {value}")]
+    ElfIdent {
+        /// The field.
+        field: &'static str,
+        /// Its value.
+        value: u8,
+    },
+    /// An ELF file that is not a shared object.
+    #[error("ELF type {e_type} is not a shared object (ET_DYN): build the plugin as a `cdylib`")]
+    ElfType {
+        /// `e_type` of the header.
+        e_type: u64,
+    },
+    /// No program headers.
+    #[error("ELF: no program headers: not a loadable library")]
+    ElfNoProgramHeaders,
+    /// A header table or segment beyond the end of the file.
+    #[error(
+        "ELF: the {what} (bytes {offset}..{end}) lies beyond the end of the {size}-byte file: the file is truncated or corrupt"
+    )]
+    ElfTruncated {
+        /// `program header table`, `section header table`, `segment N`.
+        what: String,
+        /// Its first byte.
+        offset: u64,
+        /// Its end (saturated).
+        end: u64,
+        /// File size.
+        size: u64,
+    },
+    /// An empty (or blank) name in a list the plugin reports.
+    #[error("{what}: an empty name")]
+    EmptyName {
+        /// The list.
+        what: String,
+    },
+    /// A name longer than [`MAX_PLUGIN_NAME`] or with control characters (shortened).
+    #[error(
+        "{what}: name `{name}` is longer than {MAX_PLUGIN_NAME} bytes or has control characters"
+    )]
+    BadName {
+        /// The list.
+        what: String,
+        /// The name, shortened.
+        name: String,
+    },
+    /// A name that appears twice (shortened).
+    #[error("{what}: `{name}` appears twice")]
+    DuplicateName {
+        /// The list.
+        what: String,
+        /// The name, shortened.
+        name: String,
+    },
+    /// Implausible or inconsistent metadata of a measurement (the field is named).
+    #[error("info: {0}")]
+    Info(InfoProblem),
+}
+
+/// What is wrong in a measurement's metadata ([`check_info`]).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum InfoProblem {
+    /// More residuals than the rows can carry.
+    #[error("residual count {n} is implausible for {rows} data rows (at most {max})")]
+    ResidualCount {
+        /// Residual count.
+        n: usize,
+        /// Data rows.
+        rows: usize,
+        /// The bound.
+        max: usize,
+    },
+    /// More degrees of freedom than residuals.
+    #[error("dof {dof} is larger than the residual count {n}")]
+    Dof {
+        /// Reported dof.
+        dof: usize,
+        /// Residual count.
+        n: usize,
+    },
+    /// More than 10,000 own parameters.
+    #[error("{0} own parameters is implausible")]
+    OwnParams(usize),
+    /// A non-finite nominal (the name shortened).
+    #[error("own parameter `{name}` has a non-finite nominal {nominal}")]
+    Nominal {
+        /// The parameter.
+        name: String,
+        /// Its nominal.
+        nominal: f64,
+    },
+    /// Bounds with a NaN or `lo > hi`.
+    #[error("own parameter `{name}` has bounds [{lo}, {hi}] that are not ordered")]
+    Bounds {
+        /// The parameter.
+        name: String,
+        /// Lower bound.
+        lo: f64,
+        /// Upper bound.
+        hi: f64,
+    },
+    /// More groups than residuals and rows.
+    #[error("{groups} residual groups for {n} residuals")]
+    Groups {
+        /// Group count.
+        groups: usize,
+        /// Residual count.
+        n: usize,
+    },
+    /// A group's residuals outside `0..n`.
+    #[error("group {k} (`{name}`) has residuals {start}..{end} outside 0..{n}")]
+    GroupRange {
+        /// Group index.
+        k: usize,
+        /// Its name, shortened.
+        name: String,
+        /// First residual.
+        start: usize,
+        /// End.
+        end: usize,
+        /// Residual count.
+        n: usize,
+    },
+    /// A stride of 0 or one that does not divide the group.
+    #[error("group {k} (`{name}`) has stride {stride} that does not divide its {len} residuals")]
+    GroupStride {
+        /// Group index.
+        k: usize,
+        /// Its name, shortened.
+        name: String,
+        /// Stride.
+        stride: usize,
+        /// Residuals in the group.
+        len: usize,
+    },
+    /// A group naming a row outside the table.
+    #[error("group {k} (`{name}`) names row {row}, the table has {rows} rows")]
+    GroupRow {
+        /// Group index.
+        k: usize,
+        /// Its name, shortened.
+        name: String,
+        /// The row.
+        row: usize,
+        /// Rows of the table.
+        rows: usize,
+    },
+}
+
+/// The function table of one kind of plugin library (measurements, model extensions): what
+/// the host's glue ([`Library`]) needs of it, and the words its messages use.
+trait VTable {
+    /// The library's `free_string`.
+    fn free_string(&self) -> unsafe extern "C" fn(s: *mut c_char);
+    /// Whether an error message of this kind is taken like a text ([`Library::take_text`]:
+    /// bounded, UTF-8, else the reason replaces it) rather than lossily.
+    const BOUNDED_MESSAGES: bool;
+    /// The message of a text (`what`: `description`, `info`) the library returned that
+    /// cannot be used.
+    fn text_error(what: &str, e: TextError) -> String;
+}
+
+impl VTable for PluginVTable {
+    fn free_string(&self) -> unsafe extern "C" fn(s: *mut c_char) {
+        self.free_string
+    }
+    const BOUNDED_MESSAGES: bool = false;
+    fn text_error(what: &str, e: TextError) -> String {
+        match e {
+            TextError::TooLong(n) => {
+                format!("its {what} has {n} bytes, more than {MAX_PLUGIN_JSON}")
+            }
+            TextError::NotUtf8 => format!("its {what} is not valid UTF-8"),
+        }
+    }
+}
+
+impl VTable for ExtensionVTable {
+    fn free_string(&self) -> unsafe extern "C" fn(s: *mut c_char) {
+        self.free_string
+    }
+    const BOUNDED_MESSAGES: bool = true;
+    fn text_error(_what: &str, e: TextError) -> String {
+        e.to_string()
+    }
+}
+
+/// Why a text a plugin returned cannot be used.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+enum TextError {
+    /// More than [`MAX_PLUGIN_JSON`] bytes.
+    #[error("a text of {0} bytes")]
+    TooLong(usize),
+    /// Not UTF-8.
+    #[error("a text that is not UTF-8")]
+    NotUtf8,
+}
+
+/// A loaded library and its vtable (kept alive by every factory and object made from it).
+struct Library<V> {
+    vt: *const V,
     path: PathBuf,
     // Dropped last (after every user of `vt`, which hold this `Arc`).
     _lib: libloading::Library,
@@ -111,46 +352,30 @@ struct Library {
 
 // SAFETY: the vtable is a `static` of the plugin (immutable function pointers and integers);
 // the plugin's functions are safe to call from any thread because they only touch their
-// arguments and `Send + Sync` measurement objects (the SDK traits require it).
-unsafe impl Send for Library {}
+// arguments and `Send + Sync` objects (the SDK traits require it).
+unsafe impl<V> Send for Library<V> {}
 // SAFETY: as above; nothing in `Library` is mutated after loading.
-unsafe impl Sync for Library {}
+unsafe impl<V> Sync for Library<V> {}
 
-impl Library {
-    fn vt(&self) -> &PluginVTable {
+impl<V: VTable> Library<V> {
+    fn vt(&self) -> &V {
         // SAFETY: checked non-null, of this major and of sufficient size at load; it points
         // into the library, which lives as long as `self`.
         unsafe { &*self.vt }
-    }
-
-    /// The ABI 1.2 table (block functions) when the plugin has one.
-    fn blocks_vt(&self) -> Option<&PluginVTableBlocks> {
-        (self.vt().header.struct_size >= VTABLE_SIZE_V1_2)
-            // SAFETY: the plugin's table is `struct_size` bytes long, at least a whole
-            // `PluginVTableBlocks` (whose first field is the 1.0 table the pointer addresses).
-            .then(|| unsafe { &*self.vt.cast::<PluginVTableBlocks>() })
     }
 
     fn name(&self) -> String {
         self.path.display().to_string()
     }
 
-    /// Take a plugin-allocated string and release it through the plugin.
-    fn take_string(&self, s: *mut c_char) -> String {
-        self.take_bytes(s)
-            .unwrap_or_else(|b| String::from_utf8_lossy(&b).into_owned())
-    }
-
-    /// Take a plugin-allocated string that must be UTF-8 and at most [`MAX_PLUGIN_JSON`]
-    /// bytes (descriptions, infos); the error says which.
-    fn take_json(&self, s: *mut c_char, what: &str) -> Result<String, String> {
+    /// Take a plugin-allocated text that must be UTF-8 and at most [`MAX_PLUGIN_JSON`]
+    /// bytes (descriptions, infos, the messages of extensions).
+    fn take_text(&self, s: *mut c_char) -> Result<String, TextError> {
         match self.take_bytes(s) {
             Ok(t) if t.len() <= MAX_PLUGIN_JSON => Ok(t),
-            Ok(t) => Err(format!(
-                "its {what} has {} bytes, more than {MAX_PLUGIN_JSON}",
-                t.len()
-            )),
-            Err(_) => Err(format!("its {what} is not valid UTF-8")),
+            Ok(t) => Err(TextError::TooLong(t.len())),
+            Err(b) if b.len() > MAX_PLUGIN_JSON => Err(TextError::TooLong(b.len())),
+            Err(_) => Err(TextError::NotUtf8),
         }
     }
 
@@ -162,13 +387,17 @@ impl Library {
         // SAFETY: a non-null string returned by this plugin is NUL-terminated (CString).
         let bytes = unsafe { CStr::from_ptr(s) }.to_bytes().to_vec();
         // SAFETY: the plugin allocated it; it is released exactly once, here.
-        unsafe { (self.vt().free_string)(s) };
+        unsafe { (self.vt().free_string())(s) };
         String::from_utf8(bytes).map_err(|e| e.into_bytes())
     }
 
     /// Turn a status and error string into a result; panics name the library and the call.
     fn result(&self, call: &str, status: i32, err: *mut c_char) -> Result<(), PluginError> {
-        let msg = self.take_string(err);
+        let msg = if V::BOUNDED_MESSAGES {
+            self.take_text(err).unwrap_or_else(|e| e.to_string())
+        } else {
+            (self.take_bytes(err)).unwrap_or_else(|b| String::from_utf8_lossy(&b).into_owned())
+        };
         match status {
             STATUS_OK => Ok(()),
             STATUS_PANIC => Err(PluginError::Other(format!(
@@ -178,22 +407,162 @@ impl Library {
             s => Err(abi::error_of(s, msg)),
         }
     }
+
+    /// Call `f` with the vtable and an error out-pointer; the result of its status.
+    fn call(
+        &self,
+        name: &str,
+        f: impl FnOnce(&V, *mut *mut c_char) -> i32,
+    ) -> Result<(), PluginError> {
+        let mut err: *mut c_char = std::ptr::null_mut();
+        let status = f(self.vt(), &mut err);
+        self.result(name, status, err)
+    }
+
+    /// The text `f` writes to its out-pointer (a description, an info), taken also when the
+    /// call fails; the outer error is the call's, the inner the text's.
+    fn call_for_text(
+        &self,
+        name: &str,
+        f: impl FnOnce(&V, *mut *mut c_char, *mut *mut c_char) -> i32,
+    ) -> Result<Result<String, TextError>, PluginError> {
+        let mut out: *mut c_char = std::ptr::null_mut();
+        let mut err: *mut c_char = std::ptr::null_mut();
+        let status = f(self.vt(), &mut out, &mut err);
+        let text = self.take_text(out);
+        self.result(name, status, err).map(|()| text)
+    }
+}
+
+impl Library<PluginVTable> {
+    /// The ABI 1.2 table (block functions) when the plugin has one.
+    fn blocks_vt(&self) -> Option<&PluginVTableBlocks> {
+        (self.vt().header.struct_size >= VTABLE_SIZE_V1_2)
+            // SAFETY: the plugin's table is `struct_size` bytes long, at least a whole
+            // `PluginVTableBlocks` (whose first field is the 1.0 table the pointer addresses).
+            .then(|| unsafe { &*self.vt.cast::<PluginVTableBlocks>() })
+    }
+}
+
+/// What a library says about its factory (`describe`), checked.
+struct Description {
+    type_name: String,
+    version: String,
+    // Leaked once per loaded library: the traits hand out `&[&str]`.
+    config_keys: &'static [&'static str],
+    parameters: &'static [&'static str],
+}
+
+/// The words of one kind of library in the checks of its description.
+struct DescriptionWords {
+    /// The list name of its type in [`check_names`] (`measurement type`, `extension type`).
+    type_label: &'static str,
+    /// Whether an empty type name is refused before [`check_names`] sees it.
+    empty_type_first: bool,
+    /// The message of a non-string entry of `config_keys` / `parameters`.
+    non_string: fn(&str) -> String,
+}
+
+impl Description {
+    /// Parse and check a description text of the library `name`.
+    fn parse(name: &str, text: &str, words: &DescriptionWords) -> Result<Description, HostError> {
+        let bad = |message: String| HostError::Invalid {
+            path: name.into(),
+            message,
+        };
+        let desc: serde_json::Value =
+            serde_json::from_str(text).map_err(|e| bad(format!("malformed description: {e}")))?;
+        let field = |k: &str| {
+            desc.get(k)
+                .and_then(|v| v.as_str())
+                .map(str::to_string)
+                .ok_or_else(|| bad(format!("description without `{k}`")))
+        };
+        let type_name = field("type_name")?;
+        if words.empty_type_first && type_name.is_empty() {
+            return Err(bad("empty measurement type name".into()));
+        }
+        let version = field("version")?;
+        let named = |e: CheckError| bad(e.to_string());
+        check_names(words.type_label, &[type_name.as_str()]).map_err(named)?;
+        if version.len() > MAX_PLUGIN_NAME {
+            return Err(bad("version: longer than 256 bytes".into()));
+        }
+        for key in ["config_keys", "parameters"] {
+            let list = match desc.get(key) {
+                None | Some(serde_json::Value::Null) => Vec::new(),
+                Some(serde_json::Value::Array(a)) => a
+                    .iter()
+                    .map(|v| v.as_str().ok_or_else(|| bad((words.non_string)(key))))
+                    .collect::<Result<Vec<&str>, _>>()?,
+                Some(_) => return Err(bad(format!("description: `{key}` is not a list"))),
+            };
+            check_names(&format!("description: `{key}`"), &list).map_err(named)?;
+        }
+        Ok(Description {
+            type_name,
+            version,
+            config_keys: leak_strs(&desc["config_keys"]),
+            parameters: leak_strs(&desc["parameters"]),
+        })
+    }
+}
+
+/// Open a plugin file (`path` as given, for messages): [`check_library_file`], then the
+/// dynamic loader, whose own reason is kept in the error.
+fn open_library(path: &Path) -> Result<(String, PathBuf, libloading::Library), HostError> {
+    let name = path.display().to_string();
+    let path = library_path(path);
+    check_library_file(&path).map_err(|e| HostError::Load {
+        path: name.clone(),
+        message: e.to_string(),
+    })?;
+    // SAFETY: loading a library runs its initialisers; the user named this file as a kincal
+    // plugin (config or plugin directory), which is the trust decision of any plugin system.
+    let lib = unsafe { libloading::Library::new(&path) }.map_err(|e| HostError::Load {
+        path: name.clone(),
+        message: error_chain(&e),
+    })?;
+    Ok((name, path, lib))
+}
+
+/// The header of a vtable pointer an entry returned: non-null (else `null`) and of this
+/// major.
+///
+/// # Safety
+/// `vt` is null or points to at least an [`abi::AbiHeader`].
+unsafe fn header_of<'a>(
+    vt: *const abi::AbiHeader,
+    name: &str,
+    null: &str,
+) -> Result<&'a abi::AbiHeader, HostError> {
+    if vt.is_null() {
+        return Err(HostError::Invalid {
+            path: name.into(),
+            message: null.into(),
+        });
+    }
+    // SAFETY: the header is the first field of every vtable (repr(C)).
+    let h = unsafe { &*vt };
+    if h.abi_major != ABI_MAJOR {
+        return Err(HostError::WrongMajor {
+            path: name.into(),
+            found: h.abi_major,
+        });
+    }
+    Ok(h)
 }
 
 /// A measurement factory served by a dynamic plugin.
 pub struct DynamicFactory {
-    lib: Arc<Library>,
-    type_name: String,
-    version: String,
-    // Leaked once per loaded library: the trait hands out `&[&str]`.
-    config_keys: &'static [&'static str],
-    parameters: &'static [&'static str],
+    lib: Arc<Library<PluginVTable>>,
+    desc: Description,
 }
 
 impl std::fmt::Debug for DynamicFactory {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("DynamicFactory")
-            .field("type_name", &self.type_name)
+            .field("type_name", &self.desc.type_name)
             .field("path", &self.lib.path)
             .finish()
     }
@@ -247,34 +616,29 @@ pub fn library_path(path: &Path) -> PathBuf {
 /// regular file of plausible size with the object-file magic of this platform (ELF, Mach-O
 /// or PE); for ELF, the program and section header tables and every loadable segment must
 /// lie within the file, and the type must be a shared object.
-pub fn check_library_file(path: &Path) -> Result<(), String> {
+pub fn check_library_file(path: &Path) -> Result<(), CheckError> {
     use std::io::{Read, Seek, SeekFrom};
-    let meta = std::fs::metadata(path).map_err(|e| format!("cannot read the file: {e}"))?;
+    let io = |action| move |error| CheckError::Io { action, error };
+    let meta = std::fs::metadata(path).map_err(io("read"))?;
     if !meta.is_file() {
-        return Err("not a regular file".into());
+        return Err(CheckError::NotAFile);
     }
     let size = meta.len();
     if size < MIN_LIBRARY_BYTES {
-        return Err(format!(
-            "only {size} bytes: too small to be a shared library"
-        ));
+        return Err(CheckError::TooSmall { size });
     }
     if size > MAX_LIBRARY_BYTES {
-        return Err(format!(
-            "{size} bytes: larger than the {} MiB a plugin may have",
-            MAX_LIBRARY_BYTES >> 20
-        ));
+        return Err(CheckError::TooLarge { size });
     }
-    let mut f = std::fs::File::open(path).map_err(|e| format!("cannot open the file: {e}"))?;
+    let mut f = std::fs::File::open(path).map_err(io("open"))?;
     let mut head = [0u8; 64];
     f.read_exact(&mut head)
-        .map_err(|e| format!("cannot read the header: {e}"))?;
+        .map_err(|error| CheckError::Header { error })?;
     if head.starts_with(b"\x7fELF") {
-        let mut read_at = |off: u64, len: usize| -> Result<Vec<u8>, String> {
+        let mut read_at = |off: u64, len: usize| -> std::io::Result<Vec<u8>> {
             let mut buf = vec![0u8; len];
             f.seek(SeekFrom::Start(off))
-                .and_then(|_| f.read_exact(&mut buf))
-                .map_err(|e| format!("cannot read the file: {e}"))?;
+                .and_then(|_| f.read_exact(&mut buf))?;
             Ok(buf)
         };
         return check_elf(&head, size, &mut read_at);
@@ -291,17 +655,21 @@ pub fn check_library_file(path: &Path) -> Result<(), String> {
         return if cfg!(target_vendor = "apple") {
             Ok(())
         } else {
-            Err("a Mach-O (macOS) library: it cannot be loaded on this platform".into())
+            Err(CheckError::ForeignFormat {
+                format: "Mach-O (macOS)",
+            })
         };
     }
     if head.starts_with(b"MZ") {
         return if cfg!(windows) {
             Ok(())
         } else {
-            Err("a Windows (PE) library: it cannot be loaded on this platform".into())
+            Err(CheckError::ForeignFormat {
+                format: "Windows (PE)",
+            })
         };
     }
-    Err("not a shared library (no ELF, Mach-O or PE header)".into())
+    Err(CheckError::NotALibrary)
 }
 
 /// The ELF checks of [`check_library_file`] on the 64-byte header `h` of a file of `size`
@@ -309,17 +677,18 @@ pub fn check_library_file(path: &Path) -> Result<(), String> {
 pub fn check_elf(
     h: &[u8; 64],
     size: u64,
-    read_at: &mut dyn FnMut(u64, usize) -> Result<Vec<u8>, String>,
-) -> Result<(), String> {
+    read_at: &mut dyn FnMut(u64, usize) -> std::io::Result<Vec<u8>>,
+) -> Result<(), CheckError> {
+    let ident = |field, value| CheckError::ElfIdent { field, value };
     let class64 = match h[4] {
         1 => false,
         2 => true,
-        c => return Err(format!("ELF: unknown class {c}")),
+        c => return Err(ident("class", c)),
     };
     let le = match h[5] {
         1 => true,
         2 => false,
-        d => return Err(format!("ELF: unknown data encoding {d}")),
+        d => return Err(ident("data encoding", d)),
     };
     let u16_at = |b: &[u8], o: usize| -> u64 {
         let v = [b[o], b[o + 1]];
@@ -355,9 +724,7 @@ pub fn check_elf(
     };
     let e_type = u16_at(h, 16);
     if e_type != 3 {
-        return Err(format!(
-            "ELF type {e_type} is not a shared object (ET_DYN): build the plugin as a `cdylib`"
-        ));
+        return Err(CheckError::ElfType { e_type });
     }
     let (phoff, shoff) = (word(h, 32, 28), word(h, 40, 32));
     let (phentsize, phnum) = if class64 {
@@ -370,18 +737,20 @@ pub fn check_elf(
     } else {
         (u16_at(h, 46), u16_at(h, 48))
     };
-    let within = |what: &str, off: u64, len: u64| -> Result<(), String> {
+    let within = |what: &str, off: u64, len: u64| -> Result<(), CheckError> {
         match off.checked_add(len) {
             Some(end) if end <= size => Ok(()),
-            _ => Err(format!(
-                "ELF: the {what} (bytes {off}..{}) lies beyond the end of the {size}-byte file: the file is truncated or corrupt",
-                off.saturating_add(len)
-            )),
+            _ => Err(CheckError::ElfTruncated {
+                what: what.into(),
+                offset: off,
+                end: off.saturating_add(len),
+                size,
+            }),
         }
     };
     let min_ph = if class64 { 56 } else { 32 };
     if phnum == 0 || phentsize < min_ph {
-        return Err("ELF: no program headers: not a loadable library".into());
+        return Err(CheckError::ElfNoProgramHeaders);
     }
     within("program header table", phoff, phentsize * phnum)?;
     if shnum > 0 {
@@ -390,7 +759,11 @@ pub fn check_elf(
     let table = read_at(
         phoff,
         usize::try_from(phentsize * phnum).unwrap_or(usize::MAX),
-    )?;
+    )
+    .map_err(|error| CheckError::Io {
+        action: "read",
+        error,
+    })?;
     for k in 0..usize::try_from(phnum).unwrap_or(0) {
         let e = &table[k * phentsize as usize..];
         let p_type = u32_at(e, 0);
@@ -408,23 +781,23 @@ pub fn check_elf(
 }
 
 /// The checks of a plugin's self-description: non-empty, bounded, unique names.
-pub fn check_names(what: &str, names: &[&str]) -> Result<(), String> {
+pub fn check_names(what: &str, names: &[&str]) -> Result<(), CheckError> {
     let mut seen = std::collections::HashSet::new();
     for n in names {
         if n.trim().is_empty() {
-            return Err(format!("{what}: an empty name"));
+            return Err(CheckError::EmptyName { what: what.into() });
         }
         if n.len() > MAX_PLUGIN_NAME || n.chars().any(char::is_control) {
-            return Err(format!(
-                "{what}: name `{}` is longer than {MAX_PLUGIN_NAME} bytes or has control characters",
-                crate::input::shorten(n)
-            ));
+            return Err(CheckError::BadName {
+                what: what.into(),
+                name: crate::input::shorten(n),
+            });
         }
         if !seen.insert(*n) {
-            return Err(format!(
-                "{what}: `{}` appears twice",
-                crate::input::shorten(n)
-            ));
+            return Err(CheckError::DuplicateName {
+                what: what.into(),
+                name: crate::input::shorten(n),
+            });
         }
     }
     Ok(())
@@ -435,72 +808,61 @@ pub fn check_names(what: &str, names: &[&str]) -> Result<(), String> {
 /// RESIDUALS_SLACK`, dof at most the residual count, own parameters with unique non-empty
 /// names, finite nominals and ordered bounds, groups with residual ranges inside the count
 /// (a whole number of `stride`s) and rows inside the table.
-pub fn check_info(info: &abi::Info, rows: usize) -> Result<(), String> {
+pub fn check_info(info: &abi::Info, rows: usize) -> Result<(), CheckError> {
     let max = rows
         .saturating_mul(MAX_RESIDUALS_PER_ROW)
         .saturating_add(RESIDUALS_SLACK);
     let n = info.residual_count;
+    let bad = |p: InfoProblem| Err(CheckError::Info(p));
     if n > max {
-        return Err(format!(
-            "info: residual count {n} is implausible for {rows} data rows (at most {max})"
-        ));
+        return bad(InfoProblem::ResidualCount { n, rows, max });
     }
     if info.dof > n {
-        return Err(format!(
-            "info: dof {} is larger than the residual count {n}",
-            info.dof
-        ));
+        return bad(InfoProblem::Dof { dof: info.dof, n });
     }
     if info.own_params.len() > 10_000 {
-        return Err(format!(
-            "info: {} own parameters is implausible",
-            info.own_params.len()
-        ));
+        return bad(InfoProblem::OwnParams(info.own_params.len()));
     }
     let names: Vec<&str> = info.own_params.iter().map(|p| p.name.as_str()).collect();
     check_names("info: own parameters", &names)?;
     for p in &info.own_params {
         let name = crate::input::shorten(&p.name);
         if !p.nominal.is_finite() {
-            return Err(format!(
-                "info: own parameter `{name}` has a non-finite nominal {}",
-                p.nominal
-            ));
+            let nominal = p.nominal;
+            return bad(InfoProblem::Nominal { name, nominal });
         }
         if let Some((lo, hi)) = p.bounds
             && (lo.is_nan() || hi.is_nan() || lo > hi)
         {
-            return Err(format!(
-                "info: own parameter `{name}` has bounds [{lo}, {hi}] that are not ordered"
-            ));
+            return bad(InfoProblem::Bounds { name, lo, hi });
         }
     }
     if info.groups.len() > n.max(1).saturating_add(rows) {
-        return Err(format!(
-            "info: {} residual groups for {n} residuals",
-            info.groups.len()
-        ));
+        let groups = info.groups.len();
+        return bad(InfoProblem::Groups { groups, n });
     }
     for (k, g) in info.groups.iter().enumerate() {
         let name = crate::input::shorten(&g.name);
-        let r = &g.residuals;
-        if r.start > r.end || r.end > n {
-            return Err(format!(
-                "info: group {k} (`{name}`) has residuals {}..{} outside 0..{n}",
-                r.start, r.end
-            ));
+        let (start, end) = (g.residuals.start, g.residuals.end);
+        if start > end || end > n {
+            return bad(InfoProblem::GroupRange {
+                k,
+                name,
+                start,
+                end,
+                n,
+            });
         }
-        if g.stride == 0 || (r.end - r.start) % g.stride != 0 {
-            return Err(format!(
-                "info: group {k} (`{name}`) has stride {} that does not divide its {} residuals",
-                g.stride,
-                r.end - r.start
-            ));
+        if g.stride == 0 || (end - start) % g.stride != 0 {
+            return bad(InfoProblem::GroupStride {
+                k,
+                name,
+                stride: g.stride,
+                len: end - start,
+            });
         }
-        if let Some(bad) = g.rows.iter().find(|&&i| i >= rows) {
-            return Err(format!(
-                "info: group {k} (`{name}`) names row {bad}, the table has {rows} rows"
-            ));
+        if let Some(&row) = g.rows.iter().find(|&&i| i >= rows) {
+            return bad(InfoProblem::GroupRow { k, name, row, rows });
         }
     }
     Ok(())
@@ -512,19 +874,7 @@ pub fn check_info(info: &abi::Info, rows: usize) -> Result<(), String> {
 /// [`check_library_file`] before the dynamic loader sees it; the loader's own reason is kept
 /// in the error.
 pub fn load(path: &Path) -> Result<DynamicFactory, HostError> {
-    let name = path.display().to_string();
-    let path = library_path(path);
-    let path = path.as_path();
-    check_library_file(path).map_err(|message| HostError::Load {
-        path: name.clone(),
-        message,
-    })?;
-    // SAFETY: loading a library runs its initialisers; the user named this file as a kincal
-    // plugin (config or plugin directory), which is the trust decision of any plugin system.
-    let lib = unsafe { libloading::Library::new(path) }.map_err(|e| HostError::Load {
-        path: name.clone(),
-        message: error_chain(&e),
-    })?;
+    let (name, path, lib) = open_library(path)?;
     type Entry = unsafe extern "C" fn() -> *const PluginVTable;
     // SAFETY: the symbol, if present, is the entry of ABI 1 with exactly this signature.
     let entry: Option<Entry> = unsafe { lib.get::<Entry>(ENTRY_SYMBOL.as_bytes()) }
@@ -553,73 +903,28 @@ pub fn load(path: &Path) -> Result<DynamicFactory, HostError> {
     unsafe { check_header(vt, &name)? };
     let lib = Arc::new(Library {
         vt,
-        path: path.to_path_buf(),
+        path,
         _lib: lib,
     });
-    let mut out: *mut c_char = std::ptr::null_mut();
-    let mut err: *mut c_char = std::ptr::null_mut();
-    // SAFETY: header checked: the vtable has every ABI 1.0 function; out-pointers are valid.
-    let status = unsafe { (lib.vt().describe)(&mut out, &mut err) };
-    let text = lib.take_json(out, "description");
-    lib.result("describe", status, err)
-        .map_err(|e| HostError::Invalid {
-            path: name.clone(),
-            message: format!("describe failed: {e}"),
-        })?;
-    let text = text.map_err(|message| HostError::Invalid {
-        path: name.clone(),
-        message,
-    })?;
-    let desc: serde_json::Value = serde_json::from_str(&text).map_err(|e| HostError::Invalid {
-        path: name.clone(),
-        message: format!("malformed description: {e}"),
-    })?;
-    let field = |k: &str| {
-        desc.get(k)
-            .and_then(|v| v.as_str())
-            .map(str::to_string)
-            .ok_or_else(|| HostError::Invalid {
-                path: name.clone(),
-                message: format!("description without `{k}`"),
-            })
-    };
-    let type_name = field("type_name")?;
-    if type_name.is_empty() {
-        return Err(HostError::Invalid {
-            path: name,
-            message: "empty measurement type name".into(),
-        });
-    }
-    let version = field("version")?;
     let bad = |message: String| HostError::Invalid {
         path: name.clone(),
         message,
     };
-    check_names("measurement type", &[type_name.as_str()]).map_err(bad)?;
-    if version.len() > MAX_PLUGIN_NAME {
-        return Err(bad("version: longer than 256 bytes".into()));
-    }
-    for key in ["config_keys", "parameters"] {
-        let list = match desc.get(key) {
-            None | Some(serde_json::Value::Null) => Vec::new(),
-            Some(serde_json::Value::Array(a)) => a
-                .iter()
-                .map(|v| {
-                    v.as_str()
-                        .ok_or_else(|| bad(format!("description: `{key}` has a non-string entry")))
-                })
-                .collect::<Result<Vec<&str>, _>>()?,
-            Some(_) => return Err(bad(format!("description: `{key}` is not a list"))),
-        };
-        check_names(&format!("description: `{key}`"), &list).map_err(bad)?;
-    }
-    Ok(DynamicFactory {
-        type_name,
-        version,
-        config_keys: leak_strs(&desc["config_keys"]),
-        parameters: leak_strs(&desc["parameters"]),
-        lib,
-    })
+    let text = lib
+        .call_for_text("describe", |vt, out, err| {
+            // SAFETY: header checked: the vtable has every ABI 1.0 function; out-pointers
+            // are valid.
+            unsafe { (vt.describe)(out, err) }
+        })
+        .map_err(|e| bad(format!("describe failed: {e}")))?
+        .map_err(|e| bad(PluginVTable::text_error("description", e)))?;
+    let words = DescriptionWords {
+        type_label: "measurement type",
+        empty_type_first: true,
+        non_string: |key| format!("description: `{key}` has a non-string entry"),
+    };
+    let desc = Description::parse(&name, &text, &words)?;
+    Ok(DynamicFactory { lib, desc })
 }
 
 /// An error and its sources (libloading's `dlopen failed` keeps dlopen's reason in its
@@ -640,20 +945,9 @@ fn error_chain(e: &dyn std::error::Error) -> String {
 /// # Safety
 /// `vt` is null or points to at least an [`abi::AbiHeader`] (and to `struct_size` bytes).
 unsafe fn check_header(vt: *const PluginVTable, name: &str) -> Result<(), HostError> {
-    if vt.is_null() {
-        return Err(HostError::Invalid {
-            path: name.into(),
-            message: "the entry point returned a null function table".into(),
-        });
-    }
-    // SAFETY: the header is the first field of every major's vtable (repr(C)).
-    let h = unsafe { &*vt.cast::<abi::AbiHeader>() };
-    if h.abi_major != ABI_MAJOR {
-        return Err(HostError::WrongMajor {
-            path: name.into(),
-            found: h.abi_major,
-        });
-    }
+    let null = "the entry point returned a null function table";
+    // SAFETY: forwarded to the caller.
+    let h = unsafe { header_of(vt.cast(), name, null)? };
     if h.struct_size < VTABLE_SIZE_V1_0 {
         return Err(HostError::WrongSize {
             path: name.into(),
@@ -704,7 +998,7 @@ pub fn load_plugins(
             Some("built-in".to_string())
         } else {
             out.iter()
-                .find(|f| f.type_name == t)
+                .find(|f| f.desc.type_name == t)
                 .map(|f| f.lib.path.display().to_string())
         }
     };
@@ -713,10 +1007,10 @@ pub fn load_plugins(
             Err(HostError::ExtensionOnly { .. }) => continue,
             r => r?,
         };
-        if let Some(other) = owner(&out, &f.type_name) {
+        if let Some(other) = owner(&out, &f.desc.type_name) {
             return Err(HostError::Duplicate {
                 path: p.display().to_string(),
-                type_name: f.type_name.clone(),
+                type_name: f.desc.type_name.clone(),
                 other,
             });
         }
@@ -727,10 +1021,10 @@ pub fn load_plugins(
             continue;
         }
         match load(&p) {
-            Ok(f) => match owner(&out, &f.type_name) {
+            Ok(f) => match owner(&out, &f.desc.type_name) {
                 Some(other) => warnings.push(HostError::Duplicate {
                     path: p.display().to_string(),
-                    type_name: f.type_name.clone(),
+                    type_name: f.desc.type_name.clone(),
                     other,
                 }),
                 None => out.push(f),
@@ -769,19 +1063,19 @@ fn same_file(a: &Path, b: &Path) -> bool {
 
 impl MeasurementFactory for DynamicFactory {
     fn type_name(&self) -> &str {
-        &self.type_name
+        &self.desc.type_name
     }
 
     fn version(&self) -> &str {
-        &self.version
+        &self.desc.version
     }
 
     fn config_keys(&self) -> &[&str] {
-        self.config_keys
+        self.desc.config_keys
     }
 
     fn parameters(&self) -> &[&str] {
-        self.parameters
+        self.desc.parameters
     }
 
     fn create(
@@ -844,20 +1138,18 @@ impl MeasurementFactory for DynamicFactory {
                 groups: Vec::new(),
             },
         };
-        let mut out: *mut c_char = std::ptr::null_mut();
-        let mut err: *mut c_char = std::ptr::null_mut();
-        // SAFETY: the handle is alive; out-pointers are valid.
-        let status = unsafe { (lib.vt().info)(handle, &mut out, &mut err) };
-        let text = lib.take_json(out, "info");
-        lib.result("info", status, err)?;
-        let text = text.map_err(|e| PluginError::Other(format!("plugin {}: {e}", lib.name())))?;
-        let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| {
-            PluginError::Other(format!("plugin {}: malformed info: {e}", lib.name()))
-        })?;
-        let info = abi::parse_info(&v)
-            .map_err(|e| PluginError::Other(format!("plugin {}: {e}", lib.name())))?;
-        check_info(&info, table.rows)
-            .map_err(|e| PluginError::Other(format!("plugin {}: {e}", lib.name())))?;
+        let named =
+            |e: &dyn std::fmt::Display| PluginError::Other(format!("plugin {}: {e}", lib.name()));
+        let text = lib
+            .call_for_text("info", |vt, out, err| {
+                // SAFETY: the handle is alive; out-pointers are valid.
+                unsafe { (vt.info)(handle, out, err) }
+            })?
+            .map_err(|e| named(&PluginVTable::text_error("info", e)))?;
+        let v: serde_json::Value =
+            serde_json::from_str(&text).map_err(|e| named(&format!("malformed info: {e}")))?;
+        let info = abi::parse_info(&v).map_err(|e| named(&e))?;
+        check_info(&info, table.rows).map_err(|e| named(&e))?;
         m.info = info;
         m.blocks = m.fetch_blocks(table.rows)?;
         Ok(Box::new(m))
@@ -866,7 +1158,7 @@ impl MeasurementFactory for DynamicFactory {
 
 /// A measurement living in a dynamic plugin.
 pub struct DynamicMeasurement {
-    lib: Arc<Library>,
+    lib: Arc<Library<PluginVTable>>,
     handle: Handle,
     info: abi::Info,
     /// Its blocks (ABI 1.2; none for older plugins), asked once at creation.
@@ -1086,68 +1378,10 @@ fn output_ref(out: Output<'_>) -> OutputRef {
 // ---------------------------------------------------------------------------------------------
 // Model extensions (ABI 1.1): `kincal_extension_entry_v1`.
 
-/// A loaded model-extension library and its vtable.
-struct ExtLibrary {
-    vt: *const ExtensionVTable,
-    path: PathBuf,
-    _lib: libloading::Library,
-}
-
-// SAFETY: as for `Library`: a static table of function pointers; extensions are Send + Sync.
-unsafe impl Send for ExtLibrary {}
-// SAFETY: as above.
-unsafe impl Sync for ExtLibrary {}
-
-impl ExtLibrary {
-    fn vt(&self) -> &ExtensionVTable {
-        // SAFETY: checked non-null, of this major and of sufficient size at load.
-        unsafe { &*self.vt }
-    }
-
-    fn take(&self, s: *mut c_char) -> Result<String, String> {
-        if s.is_null() {
-            return Ok(String::new());
-        }
-        // SAFETY: a non-null string of this library is NUL-terminated (CString).
-        let bytes = unsafe { CStr::from_ptr(s) }.to_bytes().to_vec();
-        // SAFETY: allocated by the library; released once, here.
-        unsafe { (self.vt().free_string)(s) };
-        if bytes.len() > MAX_PLUGIN_JSON {
-            return Err(format!("a text of {} bytes", bytes.len()));
-        }
-        String::from_utf8(bytes).map_err(|_| "a text that is not UTF-8".into())
-    }
-
-    fn result(&self, call: &str, status: i32, err: *mut c_char) -> Result<(), PluginError> {
-        let msg = self.take(err).unwrap_or_else(|e| e);
-        match status {
-            STATUS_OK => Ok(()),
-            STATUS_PANIC => Err(PluginError::Other(format!(
-                "plugin {} panicked in `{call}`: {msg}",
-                self.path.display()
-            ))),
-            s => Err(abi::error_of(s, msg)),
-        }
-    }
-
-    fn call(
-        &self,
-        name: &str,
-        f: impl FnOnce(&ExtensionVTable, *mut *mut c_char) -> i32,
-    ) -> Result<(), PluginError> {
-        let mut err: *mut c_char = std::ptr::null_mut();
-        let status = f(self.vt(), &mut err);
-        self.result(name, status, err)
-    }
-}
-
 /// A model-extension factory served by a dynamic plugin.
 pub struct DynamicExtensionFactory {
-    lib: Arc<ExtLibrary>,
-    type_name: String,
-    version: String,
-    config_keys: &'static [&'static str],
-    parameters: &'static [&'static str],
+    lib: Arc<Library<ExtensionVTable>>,
+    desc: Description,
 }
 
 impl DynamicExtensionFactory {
@@ -1159,18 +1393,7 @@ impl DynamicExtensionFactory {
 
 /// Load the model-extension entry of a library (`Ok(None)`: the library has none).
 pub fn load_extension(path: &Path) -> Result<Option<DynamicExtensionFactory>, HostError> {
-    let name = path.display().to_string();
-    let path = library_path(path);
-    let path = path.as_path();
-    check_library_file(path).map_err(|message| HostError::Load {
-        path: name.clone(),
-        message,
-    })?;
-    // SAFETY: as in `load`: the user named this file as a kincal plugin.
-    let lib = unsafe { libloading::Library::new(path) }.map_err(|e| HostError::Load {
-        path: name.clone(),
-        message: error_chain(&e),
-    })?;
+    let (name, path, lib) = open_library(path)?;
     type Entry = unsafe extern "C" fn() -> *const ExtensionVTable;
     // SAFETY: the symbol, if present, is the extension entry of ABI 1 with this signature.
     let Some(entry) = (unsafe { lib.get::<Entry>(EXTENSION_ENTRY_SYMBOL.as_bytes()) })
@@ -1185,74 +1408,34 @@ pub fn load_extension(path: &Path) -> Result<Option<DynamicExtensionFactory>, Ho
         path: name.clone(),
         message,
     };
-    if vt.is_null() {
-        return Err(bad(
-            "the extension entry returned a null function table".into()
-        ));
-    }
-    // SAFETY: non-null; every vtable starts with the header (repr(C)).
-    let h = unsafe { &*vt.cast::<abi::AbiHeader>() };
-    if h.abi_major != ABI_MAJOR {
-        return Err(HostError::WrongMajor {
-            path: name,
-            found: h.abi_major,
-        });
-    }
+    let null = "the extension entry returned a null function table";
+    // SAFETY: null or a vtable, which starts with the header (repr(C)).
+    let h = unsafe { header_of(vt.cast(), &name, null)? };
     if h.struct_size < EXTENSION_VTABLE_SIZE_V1_1 {
         return Err(bad(format!(
             "its extension function table has {} bytes, ABI 1.1 needs at least {EXTENSION_VTABLE_SIZE_V1_1}",
             h.struct_size
         )));
     }
-    let lib = Arc::new(ExtLibrary {
+    let lib = Arc::new(Library {
         vt,
-        path: path.to_path_buf(),
+        path,
         _lib: lib,
     });
-    let mut out: *mut c_char = std::ptr::null_mut();
-    lib.call("describe", |vt, err| {
-        // SAFETY: out-pointers valid.
-        unsafe { (vt.describe)(&mut out, err) }
-    })
-    .map_err(|e| bad(format!("describe failed: {e}")))?;
     let text = lib
-        .take(out)
+        .call_for_text("describe", |vt, out, err| {
+            // SAFETY: header checked; out-pointers valid.
+            unsafe { (vt.describe)(out, err) }
+        })
+        .map_err(|e| bad(format!("describe failed: {e}")))?
         .map_err(|e| bad(format!("description: {e}")))?;
-    let desc: serde_json::Value =
-        serde_json::from_str(&text).map_err(|e| bad(format!("malformed description: {e}")))?;
-    let field = |k: &str| {
-        desc.get(k)
-            .and_then(|v| v.as_str())
-            .map(str::to_string)
-            .ok_or_else(|| bad(format!("description without `{k}`")))
+    let words = DescriptionWords {
+        type_label: "extension type",
+        empty_type_first: false,
+        non_string: |key| format!("`{key}`: not a string"),
     };
-    let type_name = field("type_name")?;
-    let version = field("version")?;
-    check_names("extension type", &[type_name.as_str()]).map_err(&bad)?;
-    if version.len() > MAX_PLUGIN_NAME {
-        return Err(bad("version: longer than 256 bytes".into()));
-    }
-    for key in ["config_keys", "parameters"] {
-        let list: Vec<&str> = match desc.get(key) {
-            None | Some(serde_json::Value::Null) => Vec::new(),
-            Some(serde_json::Value::Array(a)) => a
-                .iter()
-                .map(|v| {
-                    v.as_str()
-                        .ok_or_else(|| bad(format!("`{key}`: not a string")))
-                })
-                .collect::<Result<_, _>>()?,
-            Some(_) => return Err(bad(format!("description: `{key}` is not a list"))),
-        };
-        check_names(&format!("description: `{key}`"), &list).map_err(&bad)?;
-    }
-    Ok(Some(DynamicExtensionFactory {
-        lib,
-        type_name,
-        version,
-        config_keys: leak_strs(&desc["config_keys"]),
-        parameters: leak_strs(&desc["parameters"]),
-    }))
+    let desc = Description::parse(&name, &text, &words)?;
+    Ok(Some(DynamicExtensionFactory { lib, desc }))
 }
 
 /// The dynamic extension factories of a run: the config's `plugins:` (errors name the key) and
@@ -1276,12 +1459,12 @@ pub fn extension_factories_for(
     {
         let res = load_extension(p).and_then(|f| match f {
             Some(f)
-                if builtin_types.contains(&f.type_name.as_str())
-                    || out.iter().any(|o| o.type_name == f.type_name) =>
+                if builtin_types.contains(&f.desc.type_name.as_str())
+                    || out.iter().any(|o| o.desc.type_name == f.desc.type_name) =>
             {
                 Err(HostError::Duplicate {
                     path: p.display().to_string(),
-                    type_name: f.type_name.clone(),
+                    type_name: f.desc.type_name.clone(),
                     other: "another extension".into(),
                 })
             }
@@ -1299,16 +1482,16 @@ pub fn extension_factories_for(
 
 impl ModelExtensionFactory for DynamicExtensionFactory {
     fn type_name(&self) -> &str {
-        &self.type_name
+        &self.desc.type_name
     }
     fn version(&self) -> &str {
-        &self.version
+        &self.desc.version
     }
     fn config_keys(&self) -> &[&str] {
-        self.config_keys
+        self.desc.config_keys
     }
     fn parameters(&self) -> &[&str] {
-        self.parameters
+        self.desc.parameters
     }
     fn create(
         &self,
@@ -1347,17 +1530,18 @@ impl ModelExtensionFactory for DynamicExtensionFactory {
                 has_jac_q: false,
             },
         };
-        let mut out: *mut c_char = std::ptr::null_mut();
-        ext.lib.call("info", |vt, err| {
-            // SAFETY: handle alive; out-pointers writable.
-            unsafe { (vt.info)(handle, &mut out, err) }
-        })?;
-        let text = ext.lib.take(out).map_err(PluginError::Other)?;
+        let text = (ext.lib)
+            .call_for_text("info", |vt, out, err| {
+                // SAFETY: handle alive; out-pointers writable.
+                unsafe { (vt.info)(handle, out, err) }
+            })?
+            .map_err(|e| PluginError::Other(e.to_string()))?;
         let v: serde_json::Value = serde_json::from_str(&text)
             .map_err(|e| PluginError::Other(format!("malformed info: {e}")))?;
-        let info = parse_extension_info(&v).map_err(PluginError::Other)?;
+        let info = parse_extension_info(&v)?;
         let names: Vec<&str> = info.own_params.iter().map(|p| p.name.as_str()).collect();
-        check_names("info: own parameter", &names).map_err(PluginError::Other)?;
+        check_names("info: own parameter", &names)
+            .map_err(|e| PluginError::Other(e.to_string()))?;
         if info.own_params.len() > MAX_EXTENSION_PARAMS {
             return Err(PluginError::Other(format!(
                 "info: {} parameters, at most {MAX_EXTENSION_PARAMS}",
@@ -1374,7 +1558,7 @@ pub const MAX_EXTENSION_PARAMS: usize = 4096;
 
 /// A model extension living in a dynamic plugin.
 pub struct DynamicExtension {
-    lib: Arc<ExtLibrary>,
+    lib: Arc<Library<ExtensionVTable>>,
     handle: Handle,
     info: ExtensionInfo,
 }

@@ -740,22 +740,29 @@ fn plugin_files_are_checked_before_dlopen() {
     assert!(
         check_library_file(&text)
             .unwrap_err()
+            .to_string()
             .contains("not a shared library")
     );
     assert!(
         check_library_file(dir.path())
             .unwrap_err()
+            .to_string()
             .contains("regular file")
     );
     let tiny = dir.path().join("libtiny.so");
     std::fs::write(&tiny, b"\x7fELF").unwrap();
-    assert!(check_library_file(&tiny).unwrap_err().contains("too small"));
+    assert!(
+        check_library_file(&tiny)
+            .unwrap_err()
+            .to_string()
+            .contains("too small")
+    );
     // A real shared library passes; its first 4 KiB do not.
     let so = common::lib_file(common::test_plugins_dir(), "kincal-plane-contact");
     check_library_file(&so).unwrap();
     let cut = dir.path().join("libcut.so");
     std::fs::write(&cut, &std::fs::read(&so).unwrap()[..4096]).unwrap();
-    let e = check_library_file(&cut).unwrap_err();
+    let e = check_library_file(&cut).unwrap_err().to_string();
     assert!(
         e.contains("beyond the end") && e.contains("truncated"),
         "{e}"
@@ -871,20 +878,41 @@ fn what_a_plugin_reports_is_validated() {
     assert!(
         check_info(&huge, 10)
             .unwrap_err()
+            .to_string()
             .contains("residual count")
     );
     let mut range = ok.clone();
     range.groups[0].residuals = 0..31;
-    assert!(check_info(&range, 10).unwrap_err().contains("outside"));
+    assert!(
+        check_info(&range, 10)
+            .unwrap_err()
+            .to_string()
+            .contains("outside")
+    );
     let mut rows = ok.clone();
     rows.groups[0].rows = vec![10];
-    assert!(check_info(&rows, 10).unwrap_err().contains("row 10"));
+    assert!(
+        check_info(&rows, 10)
+            .unwrap_err()
+            .to_string()
+            .contains("row 10")
+    );
     let mut dup = ok.clone();
     dup.own_params.push(dup.own_params[0].clone());
-    assert!(check_info(&dup, 10).unwrap_err().contains("twice"));
+    assert!(
+        check_info(&dup, 10)
+            .unwrap_err()
+            .to_string()
+            .contains("twice")
+    );
     let mut empty = ok.clone();
     empty.own_params[0].name = " ".into();
-    assert!(check_info(&empty, 10).unwrap_err().contains("empty"));
+    assert!(
+        check_info(&empty, 10)
+            .unwrap_err()
+            .to_string()
+            .contains("empty")
+    );
     assert!(check_names("k", &["a", "a"]).is_err());
     assert!(check_names("k", &["a\u{1}"]).is_err());
 }

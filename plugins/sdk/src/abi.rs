@@ -35,12 +35,15 @@
 //! and is evaluated whole.
 #![allow(unsafe_code)]
 
+use crate::abi_glue::{
+    describe_json, destroy_impl, free_string_impl, guard, into_handle, json_or_empty, null_output,
+    object, optional_mut, put_string,
+};
 use crate::{
     ABI_MAJOR, ABI_MINOR, Block, Gauge, Measurement, MeasurementFactory, Output, ParamSpec,
     PluginError, Poses, ResidualGroup, Table, Unit,
 };
-use std::ffi::{CString, c_char, c_void};
-use std::panic::{AssertUnwindSafe, catch_unwind};
+use std::ffi::{c_char, c_void};
 
 /// Name of the entry symbol of ABI major 1 (what [`export_plugin!`](crate::export_plugin)
 /// exports).
@@ -420,15 +423,88 @@ pub struct Info {
     pub groups: Vec<ResidualGroup>,
 }
 
+/// What is wrong in the metadata JSON a plugin returned (decoded by [`parse_info`],
+/// [`crate::abi_extension::parse_model_info`] and
+/// [`crate::abi_extension::parse_extension_info`]); each names the field.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum DecodeError {
+    /// A required field is absent (`doc` is `info` or `model`).
+    #[error("{doc}: `{key}` is missing")]
+    Missing {
+        /// Which document: `info` or `model`.
+        doc: &'static str,
+        /// The field.
+        key: String,
+    },
+    /// A count (`residual_count`, `dof`, a group's `start`, `end`, `stride`) is absent or not
+    /// a non-negative integer.
+    #[error("info: `{key}` is missing or not a count")]
+    NotACount {
+        /// The field.
+        key: String,
+    },
+    /// An own parameter has no `name`.
+    #[error("info: own parameter without a `name`")]
+    UnnamedParam,
+    /// An own parameter's `unit` is not a known symbol.
+    #[error("info: own parameter `{name}` has an unknown unit")]
+    ParamUnit {
+        /// The parameter.
+        name: String,
+    },
+    /// An own parameter's `nominal` is not a number.
+    #[error("info: own parameter `{name}` has no finite nominal")]
+    ParamNominal {
+        /// The parameter.
+        name: String,
+    },
+    /// An own parameter's `bounds` are not 2 values.
+    #[error("info: own parameter `{name}`: bounds need 2 values")]
+    ParamBounds {
+        /// The parameter.
+        name: String,
+    },
+    /// An entry of a list of names in the robot description is not a string.
+    #[error("model: `{key}`")]
+    NotAString {
+        /// The list.
+        key: String,
+    },
+    /// A numeric array of the robot description has the wrong length.
+    #[error("model: {what} needs {n} numbers")]
+    Numbers {
+        /// What the array is (`link origin`, `link com`).
+        what: &'static str,
+        /// The length it needs.
+        n: usize,
+    },
+    /// A joint type other than `revolute` or `prismatic`.
+    #[error("model: unknown joint type `{found}`")]
+    JointType {
+        /// The type found.
+        found: String,
+    },
+}
+
+impl From<DecodeError> for PluginError {
+    fn from(e: DecodeError) -> PluginError {
+        PluginError::Other(e.to_string())
+    }
+}
+
 /// Decode [`info_json`]; the error says which field is wrong.
-pub fn parse_info(v: &serde_json::Value) -> Result<Info, String> {
-    let usize_of = |v: &serde_json::Value, k: &str| -> Result<usize, String> {
+pub fn parse_info(v: &serde_json::Value) -> Result<Info, DecodeError> {
+    let usize_of = |v: &serde_json::Value, k: &str| -> Result<usize, DecodeError> {
         v.get(k)
             .and_then(|x| x.as_u64())
             .map(|x| x as usize)
-            .ok_or_else(|| format!("info: `{k}` is missing or not a count"))
+            .ok_or_else(|| DecodeError::NotACount { key: k.into() })
     };
-    let g = v.get("gauge").ok_or("info: `gauge` is missing")?;
+    let missing = |key: &str| DecodeError::Missing {
+        doc: "info",
+        key: key.into(),
+    };
+    let g = v.get("gauge").ok_or_else(|| missing("gauge"))?;
     let flag = |k: &str| g.get(k).and_then(|x| x.as_bool()).unwrap_or(false);
     let gauge = Gauge {
         translation: flag("translation"),
@@ -439,46 +515,15 @@ pub fn parse_info(v: &serde_json::Value) -> Result<Info, String> {
     for p in v
         .get("own_params")
         .and_then(|x| x.as_array())
-        .ok_or("info: `own_params` is missing")?
+        .ok_or_else(|| missing("own_params"))?
     {
-        let name = p
-            .get("name")
-            .and_then(|x| x.as_str())
-            .ok_or("info: own parameter without a `name`")?
-            .to_string();
-        let unit = p
-            .get("unit")
-            .and_then(|x| x.as_str())
-            .and_then(unit_from_symbol)
-            .ok_or_else(|| format!("info: own parameter `{name}` has an unknown unit"))?;
-        let nominal = p
-            .get("nominal")
-            .and_then(|x| x.as_f64())
-            .ok_or_else(|| format!("info: own parameter `{name}` has no finite nominal"))?;
-        let bounds = match p.get("bounds").and_then(|b| b.as_array()) {
-            None => None,
-            Some(b) if b.len() == 2 => Some((
-                b[0].as_f64().unwrap_or(f64::NEG_INFINITY),
-                b[1].as_f64().unwrap_or(f64::INFINITY),
-            )),
-            Some(_) => {
-                return Err(format!(
-                    "info: own parameter `{name}`: bounds need 2 values"
-                ));
-            }
-        };
-        own_params.push(ParamSpec {
-            name,
-            unit,
-            nominal,
-            bounds,
-        });
+        own_params.push(parse_param(p)?);
     }
     let mut groups = Vec::new();
     for g in v
         .get("groups")
         .and_then(|x| x.as_array())
-        .ok_or("info: `groups` is missing")?
+        .ok_or_else(|| missing("groups"))?
     {
         groups.push(ResidualGroup {
             name: g
@@ -509,69 +554,46 @@ pub fn parse_info(v: &serde_json::Value) -> Result<Info, String> {
     })
 }
 
+/// One entry of `own_params` in [`info_json`].
+fn parse_param(p: &serde_json::Value) -> Result<ParamSpec, DecodeError> {
+    let name = p
+        .get("name")
+        .and_then(|x| x.as_str())
+        .ok_or(DecodeError::UnnamedParam)?
+        .to_string();
+    let Some(unit) = (p.get("unit").and_then(|x| x.as_str())).and_then(unit_from_symbol) else {
+        return Err(DecodeError::ParamUnit { name });
+    };
+    let Some(nominal) = p.get("nominal").and_then(|x| x.as_f64()) else {
+        return Err(DecodeError::ParamNominal { name });
+    };
+    let bounds = match p.get("bounds").and_then(|b| b.as_array()) {
+        None => None,
+        Some(b) if b.len() == 2 => Some((
+            b[0].as_f64().unwrap_or(f64::NEG_INFINITY),
+            b[1].as_f64().unwrap_or(f64::INFINITY),
+        )),
+        Some(_) => return Err(DecodeError::ParamBounds { name }),
+    };
+    Ok(ParamSpec {
+        name,
+        unit,
+        nominal,
+        bounds,
+    })
+}
+
 // ---------------------------------------------------------------------------------------------
-// Plugin side: the generic implementations behind `export_plugin!`.
-
-/// Allocate a C string for the host (interior NULs are replaced).
-fn c_string(s: String) -> *mut c_char {
-    let s = s.replace('\0', "\u{FFFD}");
-    CString::new(s).unwrap_or_default().into_raw()
-}
-
-/// Write `s` to `*dst` if `dst` is non-null.
-///
-/// # Safety
-/// `dst` is null or valid for a write of a pointer.
-unsafe fn put_string(dst: *mut *mut c_char, s: String) {
-    if !dst.is_null() {
-        // SAFETY: non-null and writable by the caller's contract.
-        unsafe { *dst = c_string(s) };
-    }
-}
-
-fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
-    if let Some(s) = payload.downcast_ref::<&str>() {
-        (*s).to_string()
-    } else if let Some(s) = payload.downcast_ref::<String>() {
-        s.clone()
-    } else {
-        "panic with a non-string payload".to_string()
-    }
-}
-
-/// Run `f` with panics caught; errors and panics become a status code and a message in `*err`.
-///
-/// # Safety
-/// `err` is null or valid for a write of a pointer.
-unsafe fn guard(err: *mut *mut c_char, f: impl FnOnce() -> Result<(), PluginError>) -> i32 {
-    match catch_unwind(AssertUnwindSafe(f)) {
-        Ok(Ok(())) => STATUS_OK,
-        Ok(Err(e)) => {
-            let msg = match &e {
-                PluginError::Config(m) | PluginError::Data(m) | PluginError::Other(m) => m.clone(),
-            };
-            // SAFETY: forwarded from the caller.
-            unsafe { put_string(err, msg) };
-            status_of(&e)
-        }
-        Err(payload) => {
-            // SAFETY: forwarded from the caller.
-            unsafe { put_string(err, panic_message(payload.as_ref())) };
-            STATUS_PANIC
-        }
-    }
-}
+// Plugin side: the generic implementations behind `export_plugin!` (the glue shared with
+// model extensions is `crate::abi_glue`).
 
 /// The measurement behind a handle.
 ///
 /// # Safety
 /// `m` was returned by `create` of this plugin and not destroyed yet.
 unsafe fn measurement<'a>(m: Handle) -> Result<&'a dyn Measurement, PluginError> {
-    if m.is_null() {
-        return Err(PluginError::Other("null measurement handle".into()));
-    }
-    // SAFETY: `create` made the handle from `Box<Box<dyn Measurement>>`; alive per contract.
-    Ok(unsafe { &**(m as *const Box<dyn Measurement>) })
+    // SAFETY: forwarded to the caller; `create` made the handle with `into_handle`.
+    unsafe { object::<dyn Measurement>(m, "measurement") }
 }
 
 /// The SDK view of borrowed poses; checks the lengths against `rows` and `n_kin`.
@@ -664,7 +686,7 @@ impl<F: MeasurementFactory + Default + 'static> Exports<F> {
             free_string: free_string_impl,
             describe: Self::describe,
             create: Self::create,
-            destroy: destroy_impl,
+            destroy: destroy_impl::<dyn Measurement>,
             info: info_impl,
             initial_own: initial_own_impl,
             initial_tool: initial_tool_impl,
@@ -681,14 +703,8 @@ impl<F: MeasurementFactory + Default + 'static> Exports<F> {
         unsafe {
             guard(err, || {
                 let f = F::default();
-                let v = serde_json::json!({
-                    "type_name": f.type_name(),
-                    "version": f.version(),
-                    "config_keys": f.config_keys(),
-                    "parameters": f.parameters(),
-                    "sdk_version": env!("CARGO_PKG_VERSION"),
-                });
-                put_string(out, v.to_string());
+                let d = describe_json(f.type_name(), f.version(), f.config_keys(), f.parameters());
+                put_string(out, d);
                 Ok(())
             })
         }
@@ -707,35 +723,14 @@ impl<F: MeasurementFactory + Default + 'static> Exports<F> {
                 if out.is_null() {
                     return Err(PluginError::Other("null output handle".into()));
                 }
-                let bytes = slice(config, config_len);
-                let cfg: serde_json::Value = if bytes.is_empty() {
-                    serde_json::Value::Object(Default::default())
-                } else {
-                    serde_json::from_slice(bytes).map_err(|e| {
-                        PluginError::Other(format!("config block is not valid JSON: {e}"))
-                    })?
-                };
+                let cfg = json_or_empty(slice(config, config_len)).map_err(|e| {
+                    PluginError::Other(format!("config block is not valid JSON: {e}"))
+                })?;
                 let table = table_of(table)?;
-                let m = F::default().create(&cfg, &table)?;
-                *out = Box::into_raw(Box::new(m)).cast::<c_void>();
+                *out = into_handle(F::default().create(&cfg, &table)?);
                 Ok(())
             })
         }
-    }
-}
-
-unsafe extern "C" fn free_string_impl(s: *mut c_char) {
-    if !s.is_null() {
-        // SAFETY: `s` came from `CString::into_raw` in this plugin (contract); freed once.
-        let _ = catch_unwind(|| drop(unsafe { CString::from_raw(s) }));
-    }
-}
-
-unsafe extern "C" fn destroy_impl(m: Handle) {
-    if !m.is_null() {
-        // SAFETY: `m` came from `Box::into_raw` in `create`; the host destroys it once.
-        let b = unsafe { Box::from_raw(m.cast::<Box<dyn Measurement>>()) };
-        let _ = catch_unwind(AssertUnwindSafe(move || drop(b)));
     }
 }
 
@@ -788,7 +783,7 @@ unsafe extern "C" fn initial_tool_impl(
         guard(err, || {
             let m = measurement(m)?;
             if out.is_null() || found.is_null() {
-                return Err(PluginError::Other("null output".into()));
+                return Err(null_output());
             }
             match m.initial_tool(&poses_of(poses)?)? {
                 Some(d) => {
@@ -826,7 +821,7 @@ unsafe extern "C" fn evaluate_impl(
             let m = measurement(m)?;
             let poses = poses_of(poses)?;
             if out.is_null() {
-                return Err(PluginError::Other("null output".into()));
+                return Err(null_output());
             }
             let o = &*out;
             if o.n_residuals != m.residual_count() {
@@ -836,8 +831,8 @@ unsafe extern "C" fn evaluate_impl(
                     m.residual_count()
                 )));
             }
-            let jac_kin = (!o.jac_kin.is_null()).then(|| slice_mut(o.jac_kin, o.jac_kin_len));
-            let jac_own = (!o.jac_own.is_null()).then(|| slice_mut(o.jac_own, o.jac_own_len));
+            let jac_kin = optional_mut(o.jac_kin, o.jac_kin_len);
+            let jac_own = optional_mut(o.jac_own, o.jac_own_len);
             m.evaluate(
                 &poses,
                 slice(own, n_own),
@@ -869,7 +864,7 @@ unsafe extern "C" fn blocks_impl(
         guard(err, || {
             let m = measurement(m)?;
             if n_blocks.is_null() || n_rows.is_null() {
-                return Err(PluginError::Other("null output".into()));
+                return Err(null_output());
             }
             let blocks = m.blocks();
             let total: usize = blocks.iter().map(|b| b.rows.len()).sum();
@@ -915,11 +910,11 @@ unsafe extern "C" fn evaluate_block_impl(
             let m = measurement(m)?;
             let poses = poses_of(poses)?;
             if out.is_null() {
-                return Err(PluginError::Other("null output".into()));
+                return Err(null_output());
             }
             let o = &*out;
-            let jac_kin = (!o.jac_kin.is_null()).then(|| slice_mut(o.jac_kin, o.jac_kin_len));
-            let jac_own = (!o.jac_own.is_null()).then(|| slice_mut(o.jac_own, o.jac_own_len));
+            let jac_kin = optional_mut(o.jac_kin, o.jac_kin_len);
+            let jac_own = optional_mut(o.jac_own, o.jac_own_len);
             m.evaluate_block(
                 block,
                 &poses,
@@ -946,7 +941,7 @@ unsafe extern "C" fn criterion_impl(
         guard(err, || {
             let m = measurement(m)?;
             if out.is_null() {
-                return Err(PluginError::Other("null output".into()));
+                return Err(null_output());
             }
             *out = m.criterion(slice(residuals, n));
             Ok(())

@@ -7,16 +7,17 @@
 //! `catch_unwind`. [`export_plugin!`](crate::export_plugin)`(extension: Factory)` generates it.
 #![allow(unsafe_code)]
 
-use crate::abi::{
-    AbiHeader, Handle, STATUS_OK, STATUS_PANIC, StrRef, slice, slice_mut, status_of, str_of,
+use crate::abi::{AbiHeader, DecodeError, Handle, StrRef, slice, slice_mut, str_of};
+use crate::abi_glue::{
+    describe_json, destroy_impl, free_string_impl, guard, into_handle, json_or_empty, null_output,
+    object, optional_mut, put_string,
 };
 use crate::extension::frames_len;
 use crate::{
     ABI_MAJOR, ExtensionOutput, ExtensionRows, Inertial, JointType, LinkBody, ModelExtension,
     ModelExtensionFactory, ModelInfo, ParamSpec, PluginError,
 };
-use std::ffi::{CString, c_char, c_void};
-use std::panic::{AssertUnwindSafe, catch_unwind};
+use std::ffi::c_char;
 
 /// Entry symbol of model extensions, ABI major 1.
 pub const EXTENSION_ENTRY_SYMBOL: &str = "kincal_extension_entry_v1";
@@ -130,20 +131,26 @@ pub fn model_info_json(m: &ModelInfo) -> serde_json::Value {
 }
 
 /// Decode [`model_info_json`].
-pub fn parse_model_info(v: &serde_json::Value) -> Result<ModelInfo, String> {
-    let strs = |k: &str| -> Result<Vec<String>, String> {
+pub fn parse_model_info(v: &serde_json::Value) -> Result<ModelInfo, DecodeError> {
+    let strs = |k: &str| -> Result<Vec<String>, DecodeError> {
         v.get(k)
             .and_then(|a| a.as_array())
-            .ok_or_else(|| format!("model: `{k}` is missing"))?
+            .ok_or_else(|| DecodeError::Missing {
+                doc: "model",
+                key: k.into(),
+            })?
             .iter()
             .map(|x| {
                 x.as_str()
                     .map(str::to_string)
-                    .ok_or(format!("model: `{k}`"))
+                    .ok_or_else(|| DecodeError::NotAString { key: k.into() })
             })
             .collect()
     };
-    let nums = |x: Option<&serde_json::Value>, n: usize, what: &str| -> Result<Vec<f64>, String> {
+    let nums = |x: Option<&serde_json::Value>,
+                n: usize,
+                what: &'static str|
+     -> Result<Vec<f64>, DecodeError> {
         let a: Vec<f64> = x
             .and_then(|a| a.as_array())
             .map(|a| a.iter().filter_map(|x| x.as_f64()).collect())
@@ -151,7 +158,7 @@ pub fn parse_model_info(v: &serde_json::Value) -> Result<ModelInfo, String> {
         if a.len() == n {
             Ok(a)
         } else {
-            Err(format!("model: {what} needs {n} numbers"))
+            Err(DecodeError::Numbers { what, n })
         }
     };
     let joint_types = strs("joint_types")?
@@ -159,7 +166,7 @@ pub fn parse_model_info(v: &serde_json::Value) -> Result<ModelInfo, String> {
         .map(|t| match t.as_str() {
             "revolute" => Ok(JointType::Revolute),
             "prismatic" => Ok(JointType::Prismatic),
-            o => Err(format!("model: unknown joint type `{o}`")),
+            o => Err(DecodeError::JointType { found: o.into() }),
         })
         .collect::<Result<Vec<_>, _>>()?;
     let mut links = Vec::new();
@@ -249,7 +256,7 @@ pub struct ExtensionInfo {
 }
 
 /// Decode [`extension_info_json`].
-pub fn parse_extension_info(v: &serde_json::Value) -> Result<ExtensionInfo, String> {
+pub fn parse_extension_info(v: &serde_json::Value) -> Result<ExtensionInfo, DecodeError> {
     let info = crate::abi::parse_info(v)?;
     let flag = |k: &str| v.get(k).and_then(|x| x.as_bool()).unwrap_or(false);
     Ok(ExtensionInfo {
@@ -262,62 +269,15 @@ pub fn parse_extension_info(v: &serde_json::Value) -> Result<ExtensionInfo, Stri
 // ---------------------------------------------------------------------------------------------
 // Plugin side.
 
-fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
-    if let Some(s) = payload.downcast_ref::<&str>() {
-        (*s).to_string()
-    } else if let Some(s) = payload.downcast_ref::<String>() {
-        s.clone()
-    } else {
-        "panic with a non-string payload".to_string()
-    }
-}
-
-/// # Safety
-/// `dst` is null or valid for a write of a pointer.
-unsafe fn put_string(dst: *mut *mut c_char, s: String) {
-    if !dst.is_null() {
-        let s = CString::new(s.replace('\0', "\u{FFFD}")).unwrap_or_default();
-        // SAFETY: non-null and writable by the caller's contract.
-        unsafe { *dst = s.into_raw() };
-    }
-}
-
-/// # Safety
-/// `err` is null or valid for a write of a pointer.
-unsafe fn guard(err: *mut *mut c_char, f: impl FnOnce() -> Result<(), PluginError>) -> i32 {
-    match catch_unwind(AssertUnwindSafe(f)) {
-        Ok(Ok(())) => STATUS_OK,
-        Ok(Err(e)) => {
-            let msg = match &e {
-                PluginError::Config(m) | PluginError::Data(m) | PluginError::Other(m) => m.clone(),
-            };
-            // SAFETY: forwarded.
-            unsafe { put_string(err, msg) };
-            status_of(&e)
-        }
-        Err(p) => {
-            // SAFETY: forwarded.
-            unsafe { put_string(err, panic_message(p.as_ref())) };
-            STATUS_PANIC
-        }
-    }
-}
-
 /// # Safety
 /// `m` came from `create` of this library and is alive.
 unsafe fn extension<'a>(m: Handle) -> Result<&'a dyn ModelExtension, PluginError> {
-    if m.is_null() {
-        return Err(PluginError::Other("null extension handle".into()));
-    }
-    // SAFETY: `create` made the handle from `Box<Box<dyn ModelExtension>>`.
-    Ok(unsafe { &**(m as *const Box<dyn ModelExtension>) })
+    // SAFETY: forwarded to the caller; `create` made the handle with `into_handle`.
+    unsafe { object::<dyn ModelExtension>(m, "extension") }
 }
 
 fn json_of(bytes: &[u8], what: &str) -> Result<serde_json::Value, PluginError> {
-    if bytes.is_empty() {
-        return Ok(serde_json::Value::Object(Default::default()));
-    }
-    serde_json::from_slice(bytes).map_err(|e| PluginError::Other(format!("{what}: not JSON: {e}")))
+    json_or_empty(bytes).map_err(|e| PluginError::Other(format!("{what}: not JSON: {e}")))
 }
 
 /// Plugin-side implementations of the extension vtable for factory `E`.
@@ -334,7 +294,7 @@ impl<E: ModelExtensionFactory + Default + 'static> ExtensionExports<E> {
         free_string: free_string_impl,
         describe: Self::describe,
         create: Self::create,
-        destroy: destroy_impl,
+        destroy: destroy_impl::<dyn ModelExtension>,
         info: info_impl,
         load: load_impl,
         correct: correct_impl,
@@ -345,12 +305,8 @@ impl<E: ModelExtensionFactory + Default + 'static> ExtensionExports<E> {
         unsafe {
             guard(err, || {
                 let f = E::default();
-                let v = serde_json::json!({
-                    "type_name": f.type_name(), "version": f.version(),
-                    "config_keys": f.config_keys(), "parameters": f.parameters(),
-                    "sdk_version": env!("CARGO_PKG_VERSION"),
-                });
-                put_string(out, v.to_string());
+                let d = describe_json(f.type_name(), f.version(), f.config_keys(), f.parameters());
+                put_string(out, d);
                 Ok(())
             })
         }
@@ -371,28 +327,11 @@ impl<E: ModelExtensionFactory + Default + 'static> ExtensionExports<E> {
                     return Err(PluginError::Other("null output handle".into()));
                 }
                 let cfg = json_of(slice(config, config_len), "config block")?;
-                let info = parse_model_info(&json_of(slice(model, model_len), "model")?)
-                    .map_err(PluginError::Other)?;
-                let e = E::default().create(&cfg, &info)?;
-                *out = Box::into_raw(Box::new(e)).cast::<c_void>();
+                let info = parse_model_info(&json_of(slice(model, model_len), "model")?)?;
+                *out = into_handle(E::default().create(&cfg, &info)?);
                 Ok(())
             })
         }
-    }
-}
-
-unsafe extern "C" fn free_string_impl(s: *mut c_char) {
-    if !s.is_null() {
-        // SAFETY: `s` came from `CString::into_raw` in this library; freed once.
-        let _ = catch_unwind(|| drop(unsafe { CString::from_raw(s) }));
-    }
-}
-
-unsafe extern "C" fn destroy_impl(m: Handle) {
-    if !m.is_null() {
-        // SAFETY: `m` came from `Box::into_raw` in `create`; destroyed once.
-        let b = unsafe { Box::from_raw(m.cast::<Box<dyn ModelExtension>>()) };
-        let _ = catch_unwind(AssertUnwindSafe(move || drop(b)));
     }
 }
 
@@ -421,7 +360,7 @@ unsafe extern "C" fn load_impl(
         guard(err, || {
             let e = extension(m)?;
             if out.is_null() {
-                return Err(PluginError::Other("null output".into()));
+                return Err(null_output());
             }
             let p = (has_payload != 0).then_some(payload);
             *out = e.load(&str_of(&measurement), &str_of(&series), p)?;
@@ -461,8 +400,8 @@ unsafe extern "C" fn correct_impl(
                     "correct: buffer sizes do not match {n} rows of {nj} joints and {n_own} parameters"
                 )));
             }
-            let jac_own = (!o.jac_own.is_null()).then(|| slice_mut(o.jac_own, o.jac_own_len));
-            let jac_q = (!o.jac_q.is_null()).then(|| slice_mut(o.jac_q, o.jac_q_len));
+            let jac_own = optional_mut(o.jac_own, o.jac_own_len);
+            let jac_q = optional_mut(o.jac_q, o.jac_q_len);
             e.correct(
                 &ExtensionRows {
                     rows: n,

@@ -18,6 +18,7 @@
 
 pub mod abi;
 pub mod abi_extension;
+mod abi_glue;
 pub mod extension;
 pub mod geometry;
 pub mod table;
@@ -242,27 +243,72 @@ pub struct Block {
     pub residuals: std::ops::Range<usize>,
 }
 
+/// The first rule of [`Measurement::blocks`] a list of blocks breaks ([`Block::check_cover`]).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum BlockError {
+    /// A block does not start where the one before ends (or ends before it starts).
+    #[error("block {block}: residuals {residuals:?} do not follow residual {next}")]
+    Gap {
+        /// Index of the block.
+        block: usize,
+        /// Its residual range.
+        residuals: std::ops::Range<usize>,
+        /// Where it should start.
+        next: usize,
+    },
+    /// A block names a row outside the table.
+    #[error("block {block}: row {row} is not below {rows}")]
+    Row {
+        /// Index of the block.
+        block: usize,
+        /// The row.
+        row: usize,
+        /// Rows of the table.
+        rows: usize,
+    },
+    /// The blocks do not end at the residual count.
+    #[error("the blocks end at residual {end}, not at {residuals}")]
+    End {
+        /// Where the last block ends.
+        end: usize,
+        /// The residual count.
+        residuals: usize,
+    },
+}
+
+impl From<BlockError> for PluginError {
+    fn from(e: BlockError) -> PluginError {
+        PluginError::Other(e.to_string())
+    }
+}
+
 impl Block {
     /// Check that `blocks` follow the rules of [`Measurement::blocks`] for a measurement of
-    /// `residuals` residuals and `rows` data rows; the message names the first broken rule.
-    pub fn check_cover(blocks: &[Block], residuals: usize, rows: usize) -> Result<(), String> {
+    /// `residuals` residuals and `rows` data rows; the error is the first broken rule.
+    pub fn check_cover(blocks: &[Block], residuals: usize, rows: usize) -> Result<(), BlockError> {
         let mut next = 0;
         for (i, b) in blocks.iter().enumerate() {
             if b.residuals.start != next || b.residuals.end < b.residuals.start {
-                return Err(format!(
-                    "block {i}: residuals {:?} do not follow residual {next}",
-                    b.residuals
-                ));
+                return Err(BlockError::Gap {
+                    block: i,
+                    residuals: b.residuals.clone(),
+                    next,
+                });
             }
-            if let Some(r) = b.rows.iter().find(|&&r| r >= rows) {
-                return Err(format!("block {i}: row {r} is not below {rows}"));
+            if let Some(&r) = b.rows.iter().find(|&&r| r >= rows) {
+                return Err(BlockError::Row {
+                    block: i,
+                    row: r,
+                    rows,
+                });
             }
             next = b.residuals.end;
         }
         if next != residuals {
-            return Err(format!(
-                "the blocks end at residual {next}, not at {residuals}"
-            ));
+            return Err(BlockError::End {
+                end: next,
+                residuals,
+            });
         }
         Ok(())
     }
@@ -279,7 +325,7 @@ pub fn evaluate_by_blocks(
     mut out: Output<'_>,
 ) -> Result<(), PluginError> {
     let blocks = m.blocks();
-    Block::check_cover(&blocks, m.residual_count(), poses.rows).map_err(PluginError::Other)?;
+    Block::check_cover(&blocks, m.residual_count(), poses.rows)?;
     let nk = poses.n_kin;
     let no = own.len();
     let w = 3 * nk;
