@@ -36,6 +36,144 @@ use crate::validate::{Options, load_model};
 use nalgebra::{Matrix3, Vector3};
 use std::path::Path;
 
+/// Why commands cannot be made; each names the file, the row or the option.
+#[derive(Debug, thiserror::Error)]
+pub enum CompensateError {
+    /// The calibrated model does not load.
+    #[error(transparent)]
+    Model(Box<crate::validate::ValidateError>),
+    /// `extensions.yaml` of the result does not load.
+    #[error("{0}")]
+    Extensions(String),
+    /// The IK finds no joints for the target.
+    #[error(
+        "no joint solution: {:.4} mm / {:.4} deg from the target",
+        .position * 1e3,
+        .angle.to_degrees()
+    )]
+    NoSolution {
+        /// Remaining position error (m).
+        position: f64,
+        /// Remaining orientation error (rad).
+        angle: f64,
+    },
+    /// The extensions fail to correct the joints.
+    #[error(transparent)]
+    Correct(#[from] kincal_plugin_sdk::PluginError),
+    /// The command does not reach the target on the calibrated model (forward check).
+    #[error(
+        "the command misses the target by {:.4} mm / {:.4} deg on the calibrated model{} \
+         (checked by forward kinematics; tolerance {} mm / {:.1e} deg): {}; no commands \
+         written",
+        .position * 1e3,
+        .angle.to_degrees(),
+        if *.extensions { " with its extensions" } else { "" },
+        MAX_MISS * 1e3,
+        MAX_MISS_ANGLE.to_degrees(),
+        if *.extensions {
+            "the extension correction q + dq(q) cannot be inverted here (the fixed point did not \
+             converge: corrections too large or varying too fast with q, e.g. joint harmonics of \
+             large amplitude)"
+        } else {
+            "the inverse kinematics did not reach it"
+        }
+    )]
+    Miss {
+        /// Position miss (m).
+        position: f64,
+        /// Orientation miss (rad).
+        angle: f64,
+        /// Whether the model has extensions (the fixed point may not converge).
+        extensions: bool,
+    },
+    /// `--tool` is not a TCP offset.
+    #[error("--tool {0:?}: not a TCP offset in metres")]
+    Tool([f64; 3]),
+    /// The `--nominal` file does not load.
+    #[error("--nominal {}: {source}", file.display())]
+    NominalModel {
+        /// The file.
+        file: std::path::PathBuf,
+        /// Why.
+        source: Box<crate::validate::ValidateError>,
+    },
+    /// The `--nominal` file has no TCP and `--tool` gives none.
+    #[error(
+        "--nominal {}: the file defines no TCP; give the tool your programs were \
+         taught with as --tool X,Y,Z (m, flange frame)",
+        file.display()
+    )]
+    NominalTool {
+        /// The file.
+        file: std::path::PathBuf,
+    },
+    /// The `--nominal` file's joints are not the result's.
+    #[error(
+        "--nominal {}: joints [{}] are not the calibrated model's [{}] (same joints in \
+         the same order needed)",
+        file.display(),
+        .found.join(", "),
+        .expected.join(", ")
+    )]
+    NominalJoints {
+        /// The file.
+        file: std::path::PathBuf,
+        /// Its joints.
+        found: Vec<String>,
+        /// The result's joints.
+        expected: Vec<String>,
+    },
+    /// `--payload` is not a mass.
+    #[error("--payload: {0} kg is not a mass")]
+    Payload(f64),
+    /// The targets file cannot be read.
+    #[error("{file}: {source}")]
+    TargetsIo {
+        /// The targets file.
+        file: String,
+        /// Cause.
+        source: std::io::Error,
+    },
+    /// The targets file is not CSV (`line`: the row, when known).
+    #[error("{file}{}: {source}", .line.map(|l| format!(":{l}")).unwrap_or_default())]
+    TargetsCsv {
+        /// The targets file.
+        file: String,
+        /// The line.
+        line: Option<usize>,
+        /// Cause.
+        source: csv::Error,
+    },
+    /// The columns of the targets file are wrong.
+    #[error("{file}: {message}")]
+    TargetsColumns {
+        /// The targets file.
+        file: String,
+        /// What is wrong (names the column).
+        message: String,
+    },
+    /// A cell is not a number.
+    #[error("{file}:{line}: column `{column}` is not a number")]
+    NotANumber {
+        /// The targets file.
+        file: String,
+        /// The line.
+        line: usize,
+        /// The column.
+        column: String,
+    },
+    /// A row's command cannot be made.
+    #[error("{file}:{line}: {source}")]
+    Row {
+        /// The targets file.
+        file: String,
+        /// The line.
+        line: usize,
+        /// Why.
+        source: Box<CompensateError>,
+    },
+}
+
 /// A loaded calibration result.
 pub struct Compensator {
     /// Calibrated model.
@@ -77,7 +215,11 @@ pub fn miss(target: &Target, pose: &crate::kinematics::ToolPose) -> (f64, f64) {
 
 impl Compensator {
     /// Load `calibrated.dh.yaml` (else `calibrated.urdf`) and `extensions.yaml` of `dir`.
-    pub fn load(dir: &Path, base: Option<&str>, tip: Option<&str>) -> Result<Compensator, String> {
+    pub fn load(
+        dir: &Path,
+        base: Option<&str>,
+        tip: Option<&str>,
+    ) -> Result<Compensator, CompensateError> {
         let dh = dir.join("calibrated.dh.yaml");
         let file = if dh.is_file() {
             dh
@@ -89,10 +231,11 @@ impl Compensator {
             tip: tip.map(str::to_string),
             ..Options::default()
         };
-        let loaded = load_model(&file, &opts).map_err(|e| e.to_string())?;
+        let loaded = load_model(&file, &opts).map_err(|e| CompensateError::Model(Box::new(e)))?;
         let ext = dir.join("extensions.yaml");
+        let extensions = |e: String| CompensateError::Extensions(e);
         let warnings = if ext.is_file() {
-            crate::extension::marked_parameters(&ext)?
+            crate::extension::marked_parameters(&ext).map_err(|e| extensions(e.to_string()))?
         } else {
             Vec::new()
         };
@@ -107,7 +250,8 @@ impl Compensator {
                 &loaded.model,
                 urdf.as_ref(),
                 &loaded.params,
-            )?;
+            )
+            .map_err(|e| extensions(e.to_string()))?;
             (Some(a), x)
         } else {
             (None, loaded.params.clone())
@@ -127,24 +271,22 @@ impl Compensator {
         target: &Target,
         seed: &[f64],
         payload: Option<f64>,
-    ) -> Result<Vec<f64>, String> {
+    ) -> Result<Vec<f64>, CompensateError> {
         let nk = self.model.n_params();
         let prep = self.model.prepare(&self.x[..nk]);
         let q_link = ik::solve(&prep, &self.model.limits, target, seed).map_err(|e| {
-            format!(
-                "no joint solution: {:.4} mm / {:.4} deg from the target",
-                e.position * 1e3,
-                e.angle.to_degrees()
-            )
+            CompensateError::NoSolution {
+                position: e.position,
+                angle: e.angle,
+            }
         })?;
         let Some(ext) = &self.extensions else {
             return self.checked(target, q_link, payload);
         };
         let mut q = q_link.clone();
         for _ in 0..ITERATIONS {
-            let qe = ext
-                .correct_rows_with(&self.model, &self.x, "targets", "", &[q.clone()], payload)
-                .map_err(|e| e.to_string())?;
+            let qe =
+                ext.correct_rows_with(&self.model, &self.x, "targets", "", &[q.clone()], payload)?;
             let next: Vec<f64> = (0..q.len())
                 .map(|j| q_link[j] - (qe[0][j] - q[j]))
                 .collect();
@@ -167,12 +309,11 @@ impl Compensator {
         &self,
         q: &[f64],
         payload: Option<f64>,
-    ) -> Result<crate::kinematics::ToolPose, String> {
+    ) -> Result<crate::kinematics::ToolPose, CompensateError> {
         let nk = self.model.n_params();
         let links = match &self.extensions {
             Some(ext) => ext
-                .correct_rows_with(&self.model, &self.x, "targets", "", &[q.to_vec()], payload)
-                .map_err(|e| e.to_string())?
+                .correct_rows_with(&self.model, &self.x, "targets", "", &[q.to_vec()], payload)?
                 .remove(0),
             None => q.to_vec(),
         };
@@ -186,32 +327,16 @@ impl Compensator {
         target: &Target,
         q: Vec<f64>,
         payload: Option<f64>,
-    ) -> Result<Vec<f64>, String> {
+    ) -> Result<Vec<f64>, CompensateError> {
         let (dp, da) = miss(target, &self.reached(&q, payload)?);
         if dp <= MAX_MISS && da <= MAX_MISS_ANGLE && q.iter().all(|v| v.is_finite()) {
             return Ok(q);
         }
-        let why = if self.extensions.is_some() {
-            "the extension correction q + dq(q) cannot be inverted here (the fixed point did not \
-             converge: corrections too large or varying too fast with q, e.g. joint harmonics of \
-             large amplitude)"
-        } else {
-            "the inverse kinematics did not reach it"
-        };
-        Err(format!(
-            "the command misses the target by {:.4} mm / {:.4} deg on the calibrated model{} \
-             (checked by forward kinematics; tolerance {} mm / {:.1e} deg): {why}; no commands \
-             written",
-            dp * 1e3,
-            da.to_degrees(),
-            if self.extensions.is_some() {
-                " with its extensions"
-            } else {
-                ""
-            },
-            MAX_MISS * 1e3,
-            MAX_MISS_ANGLE.to_degrees()
-        ))
+        Err(CompensateError::Miss {
+            position: dp,
+            angle: da,
+            extensions: self.extensions.is_some(),
+        })
     }
 
     /// The target of a row: `xyz`/`rpy` where given, else the calibrated rigid model's tool
@@ -252,10 +377,9 @@ impl Nominal {
         base: Option<&str>,
         tip: Option<&str>,
         joints: &[String],
-    ) -> Result<Nominal, String> {
-        let name = file.display();
+    ) -> Result<Nominal, CompensateError> {
         if let Some(t) = tool.filter(|t| !t.iter().all(|v| v.is_finite() && v.abs() <= 1e3)) {
-            return Err(format!("--tool {t:?}: not a TCP offset in metres"));
+            return Err(CompensateError::Tool(t));
         }
         let opts = Options {
             base: base.map(str::to_string),
@@ -263,20 +387,21 @@ impl Nominal {
             tool: tool.map(Vector3::from),
             ..Options::default()
         };
-        let loaded = load_model(file, &opts).map_err(|e| format!("--nominal {name}: {e}"))?;
+        let loaded = load_model(file, &opts).map_err(|e| CompensateError::NominalModel {
+            file: file.to_path_buf(),
+            source: Box::new(e),
+        })?;
         if !loaded.file_has_tool && tool.is_none() {
-            return Err(format!(
-                "--nominal {name}: the file defines no TCP; give the tool your programs were \
-                 taught with as --tool X,Y,Z (m, flange frame)"
-            ));
+            return Err(CompensateError::NominalTool {
+                file: file.to_path_buf(),
+            });
         }
         if loaded.model.joint_names != joints {
-            return Err(format!(
-                "--nominal {name}: joints [{}] are not the calibrated model's [{}] (same joints in \
-                 the same order needed)",
-                loaded.model.joint_names.join(", "),
-                joints.join(", ")
-            ));
+            return Err(CompensateError::NominalJoints {
+                file: file.to_path_buf(),
+                found: loaded.model.joint_names.clone(),
+                expected: joints.to_vec(),
+            });
         }
         Ok(Nominal {
             model: loaded.model,
@@ -304,7 +429,7 @@ pub fn run(
     base: Option<&str>,
     tip: Option<&str>,
     nominal: Option<(&Path, Option<[f64; 3]>)>,
-) -> Result<String, String> {
+) -> Result<String, CompensateError> {
     run_with_warnings(dir, targets, payload, base, tip, nominal).map(|(csv, _)| csv)
 }
 
@@ -321,68 +446,31 @@ pub fn run_with_warnings(
     base: Option<&str>,
     tip: Option<&str>,
     nominal: Option<(&Path, Option<[f64; 3]>)>,
-) -> Result<(String, Vec<String>), String> {
+) -> Result<(String, Vec<String>), CompensateError> {
     let c = Compensator::load(dir, base, tip)?;
     let nominal = nominal
         .map(|(f, tool)| Nominal::load(f, tool, base, tip, &c.model.joint_names))
         .transpose()?;
     let name = targets.display().to_string();
-    let text =
-        crate::input::read_text_bounded(targets, 256 << 20).map_err(|e| format!("{name}: {e}"))?;
+    let text = crate::input::read_text_bounded(targets, 256 << 20).map_err(|source| {
+        CompensateError::TargetsIo {
+            file: name.clone(),
+            source,
+        }
+    })?;
     let mut rdr = csv::ReaderBuilder::new()
         .trim(csv::Trim::All)
         .from_reader(text.as_bytes());
-    let header: Vec<String> = rdr
-        .headers()
-        .map_err(|e| format!("{name}: {e}"))?
-        .iter()
+    let csv_error = |line: Option<usize>| {
+        let file = name.clone();
+        move |source| CompensateError::TargetsCsv { file, line, source }
+    };
+    let header: Vec<String> = (rdr.headers().map_err(csv_error(None))?.iter())
         .map(str::to_string)
         .collect();
-    // Every column read must be there once: a repeated one would be read from its first copy.
-    let col = |n: &str| -> Result<Option<usize>, String> {
-        let mut at = (header.iter().enumerate())
-            .filter(|(_, h)| *h == n)
-            .map(|(i, _)| i);
-        match (at.next(), at.next()) {
-            (Some(_), Some(_)) => Err(format!(
-                "{name}: column `{}` appears more than once in the header (which one is meant?)",
-                crate::input::shorten(n)
-            )),
-            (first, _) => Ok(first),
-        }
-    };
-    let joints: Vec<usize> = (c.model.joint_names.iter())
-        .map(|j| col(j)?.ok_or_else(|| format!("{name}: no column `{j}` (one per joint)")))
-        .collect::<Result<_, _>>()?;
-    // A position or orientation target needs all three of its columns: with one missing the
-    // rows would silently become joint targets.
-    let triple = |keys: [&str; 3], what: &str| -> Result<Option<[usize; 3]>, String> {
-        let found = [col(keys[0])?, col(keys[1])?, col(keys[2])?];
-        match found {
-            [Some(a), Some(b), Some(d)] => Ok(Some([a, b, d])),
-            [None, None, None] => Ok(None),
-            _ => {
-                let list = |have: bool| {
-                    (0..3)
-                        .filter(|&i| found[i].is_some() == have)
-                        .map(|i| format!("`{}`", keys[i]))
-                        .collect::<Vec<_>>()
-                        .join(", ")
-                };
-                Err(format!(
-                    "{name}: has column {} but no {}: a {what} target needs all of {} (or none \
-                     of them for joint targets)",
-                    list(true),
-                    list(false),
-                    keys.join(", ")
-                ))
-            }
-        }
-    };
-    let xyz = triple(["x", "y", "z"], "position (m, base frame)")?;
-    let rpy = triple(["roll", "pitch", "yaw"], "orientation (rad)")?;
+    let cols = TargetColumns::find(&header, &c.model.joint_names, &name)?;
     if let Some(p) = payload.filter(|p| !(p.is_finite() && *p >= 0.0)) {
-        return Err(format!("--payload: {p} kg is not a mass"));
+        return Err(CompensateError::Payload(p));
     }
     let mut warnings = c.warnings.clone();
     if let Some(p) = payload {
@@ -402,19 +490,27 @@ pub fn run_with_warnings(
     out.push('\n');
     for (i, rec) in rdr.records().enumerate() {
         let line = i + 2;
-        let rec = rec.map_err(|e| format!("{name}:{line}: {e}"))?;
-        let num = |k: usize| -> Result<f64, String> {
+        let rec = rec.map_err(csv_error(Some(line)))?;
+        let num = |k: usize| -> Result<f64, CompensateError> {
             rec.get(k)
                 .and_then(|v| v.parse::<f64>().ok())
                 .filter(|v| v.is_finite())
-                .ok_or_else(|| format!("{name}:{line}: column `{}` is not a number", header[k]))
+                .ok_or_else(|| CompensateError::NotANumber {
+                    file: name.clone(),
+                    line,
+                    column: header[k].clone(),
+                })
         };
-        let q: Vec<f64> = joints.iter().map(|&k| num(k)).collect::<Result<_, _>>()?;
-        let three = |c: Option<[usize; 3]>| -> Result<Option<[f64; 3]>, String> {
+        let q: Vec<f64> = cols
+            .joints
+            .iter()
+            .map(|&k| num(k))
+            .collect::<Result<_, _>>()?;
+        let three = |c: Option<[usize; 3]>| -> Result<Option<[f64; 3]>, CompensateError> {
             c.map(|c| Ok([num(c[0])?, num(c[1])?, num(c[2])?]))
                 .transpose()
         };
-        let (pos, ang) = (three(xyz)?, three(rpy)?);
+        let (pos, ang) = (three(cols.xyz)?, three(cols.rpy)?);
         let target = match (&nominal, pos) {
             (Some(n), None) => {
                 let mut t = n.target(&q, c.model.dof() < 6);
@@ -425,12 +521,83 @@ pub fn run_with_warnings(
             }
             _ => c.target(&q, pos, ang),
         };
-        let cmd = c
-            .command(&target, &q, payload)
-            .map_err(|e| format!("{name}:{line}: {e}"))?;
+        let cmd = (c.command(&target, &q, payload)).map_err(|e| CompensateError::Row {
+            file: name.clone(),
+            line,
+            source: Box::new(e),
+        })?;
         let cells: Vec<String> = cmd.iter().map(|v| format!("{v:.12}")).collect();
         out.push_str(&cells.join(","));
         out.push('\n');
     }
     Ok((out, warnings))
+}
+
+/// The columns of a targets file: one per joint, and `x, y, z` / `roll, pitch, yaw` when
+/// given (all three of each or none).
+struct TargetColumns {
+    joints: Vec<usize>,
+    xyz: Option<[usize; 3]>,
+    rpy: Option<[usize; 3]>,
+}
+
+impl TargetColumns {
+    /// The columns of `header` (of the targets file `file`).
+    fn find(
+        header: &[String],
+        joint_names: &[String],
+        file: &str,
+    ) -> Result<TargetColumns, CompensateError> {
+        let bad = |message: String| CompensateError::TargetsColumns {
+            file: file.into(),
+            message,
+        };
+        // Every column read must be there once: a repeated one would be read from its first
+        // copy.
+        let col = |n: &str| {
+            let mut at = (header.iter().enumerate())
+                .filter(|(_, h)| *h == n)
+                .map(|(i, _)| i);
+            match (at.next(), at.next()) {
+                (Some(_), Some(_)) => Err(bad(format!(
+                    "column `{}` appears more than once in the header (which one is meant?)",
+                    crate::input::shorten(n)
+                ))),
+                (first, _) => Ok(first),
+            }
+        };
+        let joints: Vec<usize> = (joint_names.iter())
+            .map(|j| col(j)?.ok_or_else(|| bad(format!("no column `{j}` (one per joint)"))))
+            .collect::<Result<_, _>>()?;
+        // A position or orientation target needs all three of its columns: with one missing
+        // the rows would silently become joint targets.
+        let triple = |keys: [&str; 3], what: &str| {
+            let found = [col(keys[0])?, col(keys[1])?, col(keys[2])?];
+            match found {
+                [Some(a), Some(b), Some(d)] => Ok(Some([a, b, d])),
+                [None, None, None] => Ok(None),
+                _ => {
+                    let list = |have: bool| {
+                        (0..3)
+                            .filter(|&i| found[i].is_some() == have)
+                            .map(|i| format!("`{}`", keys[i]))
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    };
+                    Err(bad(format!(
+                        "has column {} but no {}: a {what} target needs all of {} (or none \
+                         of them for joint targets)",
+                        list(true),
+                        list(false),
+                        keys.join(", ")
+                    )))
+                }
+            }
+        };
+        Ok(TargetColumns {
+            joints,
+            xyz: triple(["x", "y", "z"], "position (m, base frame)")?,
+            rpy: triple(["roll", "pitch", "yaw"], "orientation (rad)")?,
+        })
+    }
 }

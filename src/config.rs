@@ -27,6 +27,14 @@ pub enum ConfigError {
     },
 }
 
+/// A value of `robot.xacro_args` that is not a scalar (the key is shortened).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("robot.xacro_args.{key}: must be a string, number or boolean")]
+pub struct XacroArgError {
+    /// The argument's name.
+    pub key: String,
+}
+
 /// `robot:`.
 #[derive(Debug, Clone, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
@@ -62,7 +70,7 @@ pub struct RobotConfig {
 
 impl RobotConfig {
     /// `xacro_args` as `(name, value)` text pairs (scalars only).
-    pub fn xacro_arg_list(&self) -> Result<Vec<(String, String)>, String> {
+    pub fn xacro_arg_list(&self) -> Result<Vec<(String, String)>, XacroArgError> {
         let mut out = Vec::new();
         for (k, v) in self.xacro_args.iter().flatten() {
             let text = match v {
@@ -70,10 +78,9 @@ impl RobotConfig {
                 serde_yaml::Value::Bool(b) => b.to_string(),
                 serde_yaml::Value::Number(n) => n.to_string(),
                 _ => {
-                    return Err(format!(
-                        "robot.xacro_args.{}: must be a string, number or boolean",
-                        crate::input::shorten(k)
-                    ));
+                    return Err(XacroArgError {
+                        key: crate::input::shorten(k),
+                    });
                 }
             };
             out.push((k.clone(), text));

@@ -492,7 +492,7 @@ fn check_observability(
     let pf = plan_file.map(plan::PlanFile::load).transpose()?;
     match plan::check(run, trial, pf.as_ref(), target_std.map(|t| t * 1e-3)) {
         Ok(r) => Ok(Ok(r)),
-        Err(m) if plan_file.is_none() => Ok(Err(m)),
+        Err(m) if plan_file.is_none() => Ok(Err(m.to_string())),
         Err(m) => Err(anyhow::anyhow!(m)).with_context(|| run.config.file.display().to_string()),
     }
 }

@@ -45,7 +45,18 @@ pub enum PublishError {
         /// Why.
         message: String,
     },
+    /// What the caller writes into the staging directory ([`publish`]'s `extra`) failed.
+    #[error("output dir `{dir}`: {source}")]
+    Extra {
+        /// The output directory.
+        dir: String,
+        /// The caller's error.
+        source: ExtraError,
+    },
 }
+
+/// The error of [`publish`]'s `extra` (any error; a message converts with `?` or `.into()`).
+pub type ExtraError = Box<dyn std::error::Error + Send + Sync>;
 
 /// A new run id: UTC time, process id and 32 random bits, e.g.
 /// `20250101T120000.123Z-4242-9f86d081`. Unique across concurrent runs.
@@ -190,7 +201,7 @@ fn split(dir: &Path) -> Result<(PathBuf, String), PublishError> {
 pub fn publish(
     dir: &Path,
     files: &[(String, Vec<u8>)],
-    extra: impl FnOnce(&Path) -> Result<Vec<String>, String>,
+    extra: impl FnOnce(&Path) -> Result<Vec<String>, ExtraError>,
 ) -> Result<Vec<PathBuf>, PublishError> {
     let (parent, name) = split(dir)?;
     let shown = dir.display().to_string();
@@ -257,9 +268,9 @@ pub fn publish(
                 .map_err(io(format!("cannot write `{n}`")))?;
             names.push(n.clone());
         }
-        let more = extra(&staging).map_err(|message| PublishError::Refused {
+        let more = extra(&staging).map_err(|source| PublishError::Extra {
             dir: shown.clone(),
-            message,
+            source,
         })?;
         names.extend(more);
         sync_dir(&staging);

@@ -18,11 +18,36 @@ pub struct Pivot {
     pub series: Vec<SeriesPivot>,
 }
 
+/// Why a pivot calibration has no answer.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum PivotError {
+    /// A series of fewer than 2 poses.
+    #[error("pivot calibration needs at least 2 poses, got {0}")]
+    TooFewPoses(usize),
+    /// The orientations of a series are (nearly) the same: eq. (15) is singular.
+    #[error("the tool orientations do not vary enough: the TCP (pivot) is unidentifiable")]
+    Unidentifiable,
+    /// The least-squares solve failed.
+    #[error("{0}")]
+    Solve(&'static str),
+    /// No series at all.
+    #[error("pivot calibration needs at least one probe-point series")]
+    NoSeries,
+    /// The first failing series (its index in order).
+    #[error("series {series}: {error}")]
+    Series {
+        /// Index of the series.
+        series: usize,
+        /// Why it fails.
+        error: Box<PivotError>,
+    },
+}
+
 /// Solve eqs. (13)-(15) for one series of flange poses `(R_f, X_f)`.
-pub fn pivot_series(poses: &[(Matrix3<f64>, Vector3<f64>)]) -> Result<SeriesPivot, String> {
+pub fn pivot_series(poses: &[(Matrix3<f64>, Vector3<f64>)]) -> Result<SeriesPivot, PivotError> {
     let m = poses.len();
     if m < 2 {
-        return Err(format!("pivot calibration needs at least 2 poses, got {m}"));
+        return Err(PivotError::TooFewPoses(m));
     }
     let mut a = DMatrix::zeros(3 * m, 6);
     let mut b = DVector::zeros(3 * m);
@@ -39,11 +64,9 @@ pub fn pivot_series(poses: &[(Matrix3<f64>, Vector3<f64>)]) -> Result<SeriesPivo
     let smax = svd.singular_values.max();
     let smin = svd.singular_values.min();
     if smin <= 1e-9 * smax {
-        return Err(
-            "the tool orientations do not vary enough: the TCP (pivot) is unidentifiable".into(),
-        );
+        return Err(PivotError::Unidentifiable);
     }
-    let sol = svd.solve(&b, 0.0)?;
+    let sol = svd.solve(&b, 0.0).map_err(PivotError::Solve)?;
     Ok((
         Vector3::new(sol[0], sol[1], sol[2]),
         Vector3::new(sol[3], sol[4], sol[5]),
@@ -54,9 +77,11 @@ pub fn pivot_series(poses: &[(Matrix3<f64>, Vector3<f64>)]) -> Result<SeriesPivo
 const PARALLEL_POSES: usize = 2000;
 
 /// Eq. (16): pivot-calibrate every series and average the TCP estimates.
-pub fn pivot_calibration(series: &[Vec<(Matrix3<f64>, Vector3<f64>)>]) -> Result<Pivot, String> {
+pub fn pivot_calibration(
+    series: &[Vec<(Matrix3<f64>, Vector3<f64>)>],
+) -> Result<Pivot, PivotError> {
     if series.is_empty() {
-        return Err("pivot calibration needs at least one probe-point series".into());
+        return Err(PivotError::NoSeries);
     }
     // Series are independent: solved in parallel above PARALLEL_POSES poses (rayon), in
     // order, so the estimates have the same bits for any thread count; the first failing
@@ -74,13 +99,16 @@ pub fn pivot_calibration(series: &[Vec<(Matrix3<f64>, Vector3<f64>)>]) -> Result
 /// Eq. (16) from the per-series results of [`pivot_series`] (in series order): the mean TCP,
 /// or the first series' error. With [`pivot_series`] of each series this is
 /// [`pivot_calibration`], without holding the flange poses of every series at once.
-pub fn pivot_combine(estimates: Vec<Result<SeriesPivot, String>>) -> Result<Pivot, String> {
+pub fn pivot_combine(estimates: Vec<Result<SeriesPivot, PivotError>>) -> Result<Pivot, PivotError> {
     if estimates.is_empty() {
-        return Err("pivot calibration needs at least one probe-point series".into());
+        return Err(PivotError::NoSeries);
     }
     let mut out = Vec::with_capacity(estimates.len());
     for (i, s) in estimates.into_iter().enumerate() {
-        out.push(s.map_err(|e| format!("series {i}: {e}"))?);
+        out.push(s.map_err(|e| PivotError::Series {
+            series: i,
+            error: Box::new(e),
+        })?);
     }
     let tcp = out.iter().map(|(t, _)| t).sum::<Vector3<f64>>() / out.len() as f64;
     Ok(Pivot { tcp, series: out })
@@ -154,7 +182,10 @@ mod tests {
                 .num_threads(threads)
                 .build()
                 .unwrap();
-            let err = pool.install(|| pivot_calibration(&bad)).unwrap_err();
+            let err = pool
+                .install(|| pivot_calibration(&bad))
+                .unwrap_err()
+                .to_string();
             assert!(err.starts_with("series 17: "), "{err}");
         }
     }
@@ -192,7 +223,9 @@ mod tests {
         assert!((all.tcp.x - mean).abs() < 1e-12 && (all.tcp.z - tcp.z).abs() < 1e-12);
         let mut bad = series.clone();
         bad[1].truncate(1);
-        let e = pivot_combine(bad.iter().map(|s| pivot_series(s)).collect()).unwrap_err();
+        let e = pivot_combine(bad.iter().map(|s| pivot_series(s)).collect())
+            .unwrap_err()
+            .to_string();
         assert!(e.starts_with("series 1: "), "{e}");
         assert!(pivot_combine(Vec::new()).is_err());
     }
@@ -205,6 +238,8 @@ mod tests {
             (r, Vector3::new(0.1, 0.0, 0.0)),
             (r, Vector3::new(0.1, 0.0, 0.0)),
         ];
-        assert!(pivot_series(&poses).unwrap_err().contains("unidentifiable"));
+        let e = pivot_series(&poses).unwrap_err();
+        assert_eq!(e, PivotError::Unidentifiable);
+        assert!(e.to_string().contains("unidentifiable"));
     }
 }

@@ -75,6 +75,43 @@ pub enum PlanError {
         /// What is wrong (names the key).
         message: String,
     },
+    /// The observability check ([`check`]) cannot be made for this run.
+    #[error("observability: {0}")]
+    Observability(String),
+    /// A setting of the check that cannot be met (names the key or the series).
+    #[error(transparent)]
+    Problem(#[from] PlanProblem),
+}
+
+/// A setting of a plan that cannot be met, before the plan file is named (the message of
+/// [`PlanError::Invalid`]): `joint_range.<joint>`, `points[k]`, `existing`, ...
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{key}: {message}")]
+pub struct PlanProblem {
+    /// The key (or the point or series) the problem is about.
+    pub key: String,
+    /// What is wrong.
+    pub message: String,
+}
+
+impl PlanProblem {
+    fn new(key: impl Into<String>, message: impl Into<String>) -> PlanProblem {
+        PlanProblem {
+            key: key.into(),
+            message: message.into(),
+        }
+    }
+}
+
+/// Why the plot of a plan's stds ([`std_svg`]) cannot be drawn.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum StdPlotError {
+    /// No finite std to draw.
+    #[error("plan std plot: no finite values")]
+    NoValues,
+    /// The drawing backend failed.
+    #[error("{0}")]
+    Drawing(String),
 }
 
 /// `tool:` of a plan.
@@ -370,16 +407,16 @@ pub fn joint_ranges(
     model: &KinematicModel,
     given: Option<&std::collections::BTreeMap<String, [f64; 2]>>,
     units: &Units,
-) -> Result<Vec<JointRange>, String> {
+) -> Result<Vec<JointRange>, PlanProblem> {
     use crate::model::JointKind;
     let n = model.dof();
     let mut cfg: Vec<Option<(f64, f64, String)>> = vec![None; n];
     if let Some(map) = given {
         if map.is_empty() {
-            return Err(
-                "joint_range: is empty: give `all: [lower, upper]` or `<joint name>: [lower, upper]`"
-                    .into(),
-            );
+            return Err(PlanProblem::new(
+                "joint_range",
+                "is empty: give `all: [lower, upper]` or `<joint name>: [lower, upper]`",
+            ));
         }
         // `all` first, then the joints named (which win).
         let mut entries: Vec<(&String, &[f64; 2])> = map.iter().collect();
@@ -394,9 +431,12 @@ pub fn joint_ranges(
                 match model.joint_names.iter().position(|j| j == name) {
                     Some(j) => vec![j],
                     None => {
-                        return Err(format!(
-                            "{key}: no joint of that name (joints: {}; or `all`)",
-                            model.joint_names.join(", ")
+                        return Err(PlanProblem::new(
+                            key,
+                            format!(
+                                "no joint of that name (joints: {}; or `all`)",
+                                model.joint_names.join(", ")
+                            ),
                         ));
                     }
                 }
@@ -408,19 +448,24 @@ pub fn joint_ranges(
                 (units.angle, units.angle_name, MAX_RANGE_VALUE.0)
             };
             if !(lo.is_finite() && hi.is_finite()) {
-                return Err(format!(
-                    "{key}: must be two finite numbers [lower, upper], got [{lo}, {hi}]"
+                return Err(PlanProblem::new(
+                    key,
+                    format!("must be two finite numbers [lower, upper], got [{lo}, {hi}]"),
                 ));
             }
             if lo >= hi {
-                return Err(format!(
-                    "{key}: lower {lo} {unit} must be below upper {hi} {unit}"
+                return Err(PlanProblem::new(
+                    key,
+                    format!("lower {lo} {unit} must be below upper {hi} {unit}"),
                 ));
             }
             if lo.abs() * scale > max || hi.abs() * scale > max {
-                return Err(format!(
-                    "{key}: [{lo}, {hi}] {unit} is beyond {} {unit}: not a joint range",
-                    max / scale
+                return Err(PlanProblem::new(
+                    key,
+                    format!(
+                        "[{lo}, {hi}] {unit} is beyond {} {unit}: not a joint range",
+                        max / scale
+                    ),
                 ));
             }
             for j in targets {
@@ -444,12 +489,15 @@ pub fn joint_ranges(
                             (units.length, units.length_name)
                         };
                         let f = |v: Option<f64>| v.map_or("none".to_string(), |v| format!("{}", v / s));
-                        return Err(format!(
-                            "{key}: [{}, {}] {u} does not overlap the limits of `{name}` [{}, {}] {u}",
-                            lo / s,
-                            hi / s,
-                            f(mlo),
-                            f(mhi)
+                        return Err(PlanProblem::new(
+                            key.clone(),
+                            format!(
+                                "[{}, {}] {u} does not overlap the limits of `{name}` [{}, {}] {u}",
+                                lo / s,
+                                hi / s,
+                                f(mlo),
+                                f(mhi)
+                            ),
                         ));
                     }
                     let narrowed = mlo.is_some_and(|m| m > *lo) || mhi.is_some_and(|m| m < *hi);
@@ -469,16 +517,22 @@ pub fn joint_ranges(
                     upper,
                     source: RangeSource::Limits,
                 }),
-                (None, _, _) if !revolute => Err(format!(
-                    "joint_range.{name}: the prismatic joint `{name}` has no limits in the model: give `joint_range: {{{name}: [lower, upper]}}` ({})",
-                    units.length_name
+                (None, _, _) if !revolute => Err(PlanProblem::new(
+                    format!("joint_range.{name}"),
+                    format!(
+                        "the prismatic joint `{name}` has no limits in the model: give `joint_range: {{{name}: [lower, upper]}}` ({})",
+                        units.length_name
+                    ),
                 )),
                 (None, lo, hi) => {
                     let lower = lo.unwrap_or(DEFAULT_CENTRE - DEFAULT_HALF_RANGE);
                     let upper = hi.unwrap_or(DEFAULT_CENTRE + DEFAULT_HALF_RANGE);
                     if lower >= upper {
-                        return Err(format!(
-                            "joint_range.{name}: `{name}` has one limit only and the default range (nominal zero +- 180 deg) is on its other side: give `joint_range: {{{name}: [lower, upper]}}`"
+                        return Err(PlanProblem::new(
+                            format!("joint_range.{name}"),
+                            format!(
+                                "`{name}` has one limit only and the default range (nominal zero +- 180 deg) is on its other side: give `joint_range: {{{name}: [lower, upper]}}`"
+                            ),
                         ));
                     }
                     Ok(JointRange {
@@ -1381,7 +1435,7 @@ fn candidates(
     prep: &crate::kinematics::Prepared,
     set: &CandidateSettings,
     rng: &mut Rng,
-) -> Result<(Vec<Vec<Candidate>>, usize), String> {
+) -> Result<(Vec<Vec<Candidate>>, usize), PlanProblem> {
     let axis_only = model.dof() < 6;
     let limits = ik_limits(model, &set.ranges);
     let home = home(&set.ranges);
@@ -1434,13 +1488,12 @@ fn candidates(
         }
         if references.is_empty() {
             let pt = target_p / set.unit.0;
-            return Err(format!(
-                "{}: [{:.3}, {:.3}, {:.3}] {} is not reachable by the robot with the tool axis near approach.axis (within the joint ranges)",
+            return Err(PlanProblem::new(
                 set.labels.get(k).map_or("a point", String::as_str),
-                pt.x,
-                pt.y,
-                pt.z,
-                set.unit.1
+                format!(
+                    "[{:.3}, {:.3}, {:.3}] {} is not reachable by the robot with the tool axis near approach.axis (within the joint ranges)",
+                    pt.x, pt.y, pt.z, set.unit.1
+                ),
             ));
         }
         let mut list: Vec<Candidate> = Vec::new();
@@ -1528,14 +1581,17 @@ pub fn load_existing(
     path: &Path,
     model: &KinematicModel,
     n_points: usize,
-) -> Result<Vec<Vec<Vec<f64>>>, String> {
-    let data =
-        crate::simulate::read_joint_csv(path, model).map_err(|e| format!("existing: {e}"))?;
+) -> Result<Vec<Vec<Vec<f64>>>, PlanProblem> {
+    let data = crate::simulate::read_joint_csv(path, model)
+        .map_err(|e| PlanProblem::new("existing", e.to_string()))?;
     let groups = data.table.groups();
     let f = path.display();
     if data.table.series.is_empty() || data.table.series.iter().all(str::is_empty) {
-        return Err(format!(
-            "existing: {f}: needs a `series` column naming the fixed point of every row (p0, p1, ... or one series per point, in order)"
+        return Err(PlanProblem::new(
+            "existing",
+            format!(
+                "{f}: needs a `series` column naming the fixed point of every row (p0, p1, ... or one series per point, in order)"
+            ),
         ));
     }
     let index = |name: &str| -> Option<usize> {
@@ -1555,8 +1611,8 @@ pub fn load_existing(
             out[k] = rows.iter().map(|&r| data.q[r].to_vec()).collect();
         }
     } else {
-        return Err(format!(
-            "existing: {f}: {} series ({}) for {n_points} points: label the rows p0..p{} (the point's index in `points`) or give one series per point in `points` order",
+        let message = format!(
+            "{f}: {} series ({}) for {n_points} points: label the rows p0..p{} (the point's index in `points`) or give one series per point in `points` order",
             groups.len(),
             crate::input::shorten(
                 &groups
@@ -1566,7 +1622,8 @@ pub fn load_existing(
                     .join(", ")
             ),
             n_points.saturating_sub(1)
-        ));
+        );
+        return Err(PlanProblem::new("existing", message));
     }
     Ok(out)
 }
@@ -1696,8 +1753,8 @@ fn tcp_sensitivity(
 pub fn run(file: &PlanFile) -> Result<Plan, PlanError> {
     let spec = &file.spec;
     let u = spec.units.clone().unwrap_or_default();
-    let units =
-        Units::parse(u.length.as_deref(), u.angle.as_deref()).map_err(|m| file.invalid(m))?;
+    let units = Units::parse(u.length.as_deref(), u.angle.as_deref())
+        .map_err(|m| file.invalid(m.to_string()))?;
     let (l, a) = (units.length, units.angle);
     let (_, model) =
         crate::calibrate::build_robot(&spec.robot, spec.model.as_deref(), |p| file.dir.join(p))
@@ -1754,8 +1811,8 @@ pub fn run(file: &PlanFile) -> Result<Plan, PlanError> {
             units.length_name
         )));
     }
-    let ranges =
-        joint_ranges(&model, spec.joint_range.as_ref(), &units).map_err(|m| file.invalid(m))?;
+    let ranges = joint_ranges(&model, spec.joint_range.as_ref(), &units)
+        .map_err(|m| file.invalid(m.to_string()))?;
     let branches = match spec.ik_branches {
         None => DEFAULT_BRANCHES,
         Some(b) if (1..=MAX_BRANCHES).contains(&b) => b,
@@ -1793,9 +1850,8 @@ pub fn run(file: &PlanFile) -> Result<Plan, PlanError> {
     }
     let points: Vec<Vector3<f64>> = spec.points.iter().map(|p| Vector3::from(*p) * l).collect();
     let existing = match &spec.existing {
-        Some(e) => {
-            load_existing(&file.dir.join(e), &model, points.len()).map_err(|m| file.invalid(m))?
-        }
+        Some(e) => load_existing(&file.dir.join(e), &model, points.len())
+            .map_err(|m| file.invalid(m.to_string()))?,
         None => vec![Vec::new(); points.len()],
     };
     let prep = model.prepare(&nominal);
@@ -1840,7 +1896,7 @@ pub fn run(file: &PlanFile) -> Result<Plan, PlanError> {
         branches,
     };
     let (cands, fk_refused) =
-        candidates(&model, &prep, &set, &mut rng).map_err(|m| file.invalid(m))?;
+        candidates(&model, &prep, &set, &mut rng).map_err(|m| file.invalid(m.to_string()))?;
     for (k, list) in cands.iter().enumerate() {
         let orients = orientation_count(list);
         if orients < per_point {
@@ -1865,8 +1921,8 @@ pub fn run(file: &PlanFile) -> Result<Plan, PlanError> {
     let problem =
         crate::calibrate::probe_problem(&model, params_with(&model, &nominal), &all, false)
             .map_err(|e| file.invalid(e.to_string()))?;
-    let id =
-        identify::analyse(&problem, &identify::Options::default()).map_err(|m| file.invalid(m))?;
+    let id = identify::analyse(&problem, &identify::Options::default())
+        .map_err(|m| file.invalid(m.to_string()))?;
     let free = id.free.clone();
     let n = free.len();
     if n == 0 {
@@ -2337,7 +2393,7 @@ pub fn plan_md(plan: &Plan) -> String {
 
 /// SVG of the predicted std per estimated parameter (mm for lengths, mrad for angles; log
 /// axis), planned (blue) next to random (orange).
-pub fn std_svg(plan: &Plan) -> Result<String, String> {
+pub fn std_svg(plan: &Plan) -> Result<String, StdPlotError> {
     use plotters::prelude::*;
     let vals = |d: &Design| -> Vec<f64> {
         plan.free
@@ -2354,7 +2410,7 @@ pub fn std_svg(plan: &Plan) -> Result<String, String> {
         .filter(|v| v.is_finite() && *v > 0.0)
         .collect();
     if finite.is_empty() {
-        return Err("plan std plot: no finite values".into());
+        return Err(StdPlotError::NoValues);
     }
     let lo = finite.iter().copied().fold(f64::INFINITY, f64::min) / 2.0;
     let hi = finite.iter().copied().fold(0.0, f64::max) * 2.0;
@@ -2367,7 +2423,7 @@ pub fn std_svg(plan: &Plan) -> Result<String, String> {
     let mut svg = String::new();
     {
         let root = SVGBackend::with_string(&mut svg, (1100, 600)).into_drawing_area();
-        let e = |e: &dyn std::fmt::Display| e.to_string();
+        let e = |e: &dyn std::fmt::Display| StdPlotError::Drawing(e.to_string());
         root.fill(&WHITE).map_err(|x| e(&x))?;
         let mut chart = ChartBuilder::on(&root)
             .caption(
@@ -2447,23 +2503,24 @@ pub fn check(
     trial: &crate::calibrate::Outcome,
     plan: Option<&PlanFile>,
     target: Option<f64>,
-) -> Result<CheckReport, String> {
+) -> Result<CheckReport, PlanError> {
     let problem = &run.problem;
     if let Some(i) = problem
         .instances
         .iter()
         .find(|i| i.type_name != "probe-point")
     {
-        return Err(format!(
-            "observability: not reported (only for runs whose measurements are all probe-point; `{}` is {})",
+        return Err(PlanError::Observability(format!(
+            "not reported (only for runs whose measurements are all probe-point; `{}` is {})",
             i.name, i.type_name
-        ));
+        )));
     }
     let model = &problem.model;
     let np = model.n_params();
     let p = &trial.x[..np.min(trial.x.len())];
     if p.len() != np {
-        return Err("observability: parameter vector of the wrong length".into());
+        let why = "parameter vector of the wrong length";
+        return Err(PlanError::Observability(why.into()));
     }
     let mut labels = Vec::new();
     let mut series: Vec<Vec<Vec<f64>>> = Vec::new();
@@ -2480,7 +2537,8 @@ pub fn check(
         }
     }
     if series.is_empty() {
-        return Err("observability: no series of at least 2 poses".into());
+        let why = "no series of at least 2 poses";
+        return Err(PlanError::Observability(why.into()));
     }
     let free: Vec<usize> = run.ident.free.iter().copied().filter(|&i| i < np).collect();
     let prep = model.prepare(p);
@@ -2525,7 +2583,8 @@ pub fn check(
     }
     let dof = (3 * (rows - series.len())).saturating_sub(noise_dof_params);
     if dof == 0 {
-        return Err("observability: no redundancy to estimate the pointing noise".into());
+        let why = "no redundancy to estimate the pointing noise";
+        return Err(PlanError::Observability(why.into()));
     }
     let noise = (ss / dof as f64).sqrt().max(1e-9);
     let mut new_rng = Rng::new(1 ^ 0x5eed);
@@ -2564,19 +2623,16 @@ pub fn check(
             let s = &f.spec;
             let u = s.units.clone().unwrap_or_default();
             let units = Units::parse(u.length.as_deref(), u.angle.as_deref())
-                .map_err(|m| format!("{}: {m}", f.file.display()))?;
+                .map_err(|m| f.invalid(m.to_string()))?;
             let a = Vector3::from(s.approach.axis);
             let cone = s.approach.cone * units.angle;
             let axis_ok = a.iter().all(|v| v.is_finite()) && a.norm() > 1e-9;
             let cone_ok = cone.is_finite() && cone > 0.0 && cone <= std::f64::consts::PI;
             if !(axis_ok && cone_ok) {
-                return Err(format!(
-                    "{}: approach: needs a non-zero axis and a cone in (0, 180] deg",
-                    f.file.display()
-                ));
+                return Err(f.invalid("approach: needs a non-zero axis and a cone in (0, 180] deg"));
             }
             let ranges = joint_ranges(model, s.joint_range.as_ref(), &units)
-                .map_err(|m| format!("{}: {m}", f.file.display()))?;
+                .map_err(|m| f.invalid(m.to_string()))?;
             (
                 a.normalize(),
                 cone,
@@ -2596,7 +2652,7 @@ pub fn check(
                 None,
                 1,
                 joint_ranges(model, None, &Units::default())
-                    .map_err(|m| format!("observability: {m}"))?,
+                    .map_err(|m| PlanError::Observability(m.to_string()))?,
             )
         }
     };

@@ -98,15 +98,62 @@ pub fn data_sets(run: &calibrate::Run) -> Vec<EvalSet> {
     out
 }
 
+/// Why a score cannot be made; each names the config or the model.
+#[derive(Debug, thiserror::Error)]
+pub enum ScoreError {
+    /// The config does not prepare.
+    #[error(transparent)]
+    Prepare(#[from] calibrate::RunError),
+    /// The config has no data to score on.
+    #[error("{}: no probe-point measurement or evaluate: set to score on", config.display())]
+    NoData {
+        /// The config file.
+        config: std::path::PathBuf,
+    },
+    /// A model file does not load.
+    #[error("model `{model}`: {source}")]
+    Model {
+        /// The model's name.
+        model: String,
+        /// Why.
+        source: crate::validate::ValidateError,
+    },
+    /// A model lacks a joint of the data.
+    #[error("model `{model}` ({}): has no joint `{joint}` of the data", path.display())]
+    MissingJoint {
+        /// The model's name.
+        model: String,
+        /// Its file.
+        path: std::path::PathBuf,
+        /// The joint.
+        joint: String,
+    },
+    /// The extensions beside a model file do not load.
+    #[error("model `{model}`: {message}")]
+    Extensions {
+        /// The model's name.
+        model: String,
+        /// Why.
+        message: String,
+    },
+    /// The model's extensions fail on a data set.
+    #[error("model `{model}`: extensions: {source}")]
+    Evaluate {
+        /// The model's name.
+        model: String,
+        /// Why.
+        source: kincal_plugin_sdk::PluginError,
+    },
+}
+
 /// Score `models` on the data of `config`.
-pub fn run(config: &Path, models: &[ModelSpec]) -> Result<Score, String> {
-    let run = calibrate::prepare(config, None).map_err(|e| e.to_string())?;
+pub fn run(config: &Path, models: &[ModelSpec]) -> Result<Score, ScoreError> {
+    let run = calibrate::prepare(config, None)?;
     let sets = data_sets(&run);
     if sets.is_empty() {
-        return Err(format!(
-            "{}: no probe-point measurement or evaluate: set to score on",
-            config.display()
-        ));
+        return Err(ScoreError::NoData {
+            config: config.to_path_buf(),
+        });
     }
     let names = &run.problem.model.joint_names;
     let (base, tip) = match &run.robot {
@@ -138,7 +185,10 @@ pub fn run(config: &Path, models: &[ModelSpec]) -> Result<Score, String> {
             Ok(m) => m,
             Err(_) => {
                 opts.tip = tip.clone();
-                load_model(&spec.path, &opts).map_err(|e| format!("model `{}`: {e}", spec.name))?
+                load_model(&spec.path, &opts).map_err(|source| ScoreError::Model {
+                    model: spec.name.clone(),
+                    source,
+                })?
             }
         };
         if !loaded.file_has_tool {
@@ -153,12 +203,10 @@ pub fn run(config: &Path, models: &[ModelSpec]) -> Result<Score, String> {
                     .joint_names
                     .iter()
                     .position(|m| m == n)
-                    .ok_or_else(|| {
-                        format!(
-                            "model `{}` ({}): has no joint `{n}` of the data",
-                            spec.name,
-                            spec.path.display()
-                        )
+                    .ok_or_else(|| ScoreError::MissingJoint {
+                        model: spec.name.clone(),
+                        path: spec.path.clone(),
+                        joint: n.clone(),
                     })
             })
             .collect::<Result<_, _>>()?;
@@ -170,7 +218,10 @@ pub fn run(config: &Path, models: &[ModelSpec]) -> Result<Score, String> {
             opts.tip.as_deref(),
             &loaded.params[..nk],
         )
-        .map_err(|e| format!("model `{}`: {e}", spec.name))?;
+        .map_err(|e| ScoreError::Extensions {
+            model: spec.name.clone(),
+            message: e.to_string(),
+        })?;
         for set in &sets {
             let mapped = EvalSet {
                 name: set.name.clone(),
@@ -199,8 +250,12 @@ pub fn run(config: &Path, models: &[ModelSpec]) -> Result<Score, String> {
                 poses: set.series.iter().map(|(_, q)| q.len()).sum(),
                 metrics: match &ext {
                     Some((a, x)) => {
-                        crate::extension::evaluate_set(&loaded.model, x, &mapped, Some(a))
-                            .map_err(|e| format!("model `{}`: extensions: {e}", spec.name))?
+                        crate::extension::evaluate_set(&loaded.model, x, &mapped, Some(a)).map_err(
+                            |source| ScoreError::Evaluate {
+                                model: spec.name.clone(),
+                                source,
+                            },
+                        )?
                     }
                     None => evaluate_set(&loaded.model, &loaded.params[..nk], &mapped),
                 },

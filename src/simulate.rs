@@ -155,10 +155,72 @@ pub struct Experiment {
     pub nominal_dh: Option<DhModel>,
 }
 
-/// Generate an experiment from a spec (paths relative to `dir`).
-pub fn generate(spec: &Spec, dir: &Path) -> Result<Experiment, String> {
+/// Why an experiment cannot be generated; each names the spec key or the poses file.
+#[derive(Debug, thiserror::Error)]
+pub enum SimulateError {
+    /// `units:` are not known unit names.
+    #[error("{0}")]
+    Units(String),
+    /// The robot does not load.
+    #[error(transparent)]
+    Robot(Box<crate::calibrate::RunError>),
+    /// `truth.dh:` does not load.
+    #[error(transparent)]
+    TruthDh(Box<crate::model::ModelError>),
+    /// A key of the spec is missing, out of range or contradicts another.
+    #[error("{key}: {message}")]
+    Spec {
+        /// The key (`points`, `poses_per_point`, `truth.dh`, ...).
+        key: &'static str,
+        /// What is wrong.
+        message: String,
+    },
+    /// A fixed point cannot be reached in `poses_per_point` orientations.
+    #[error("could not reach the point {point:?} in enough orientations; lower orientation_spread")]
+    Orientations {
+        /// The point (m).
+        point: Vector3<f64>,
+    },
+    /// `poses:` does not read.
+    #[error("poses: {0}")]
+    PosesData(Box<crate::data::csv::DataError>),
+    /// `poses:` cannot be used (the file is named).
+    #[error("poses: {}: {message}", file.display())]
+    Poses {
+        /// The poses file.
+        file: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+    /// The true robot cannot reproduce a planned pose (the row is named).
+    #[error(
+        "poses: {at} (series `{series}`): the true robot cannot put the tool on the series' point in that orientation within its joint limits"
+    )]
+    PoseUnreachable {
+        /// `file:line` of the row.
+        at: String,
+        /// The series.
+        series: String,
+    },
+}
+
+fn spec_error(key: &'static str, message: impl Into<String>) -> SimulateError {
+    SimulateError::Spec {
+        key,
+        message: message.into(),
+    }
+}
+
+/// The length and angle units of a spec.
+fn spec_units(spec: &Spec) -> Result<Units, SimulateError> {
     let u = spec.units.clone().unwrap_or_default();
-    let units = Units::parse(u.length.as_deref(), u.angle.as_deref())?;
+    Units::parse(u.length.as_deref(), u.angle.as_deref())
+        .map_err(|e| SimulateError::Units(e.to_string()))
+}
+
+/// Generate an experiment from a spec (paths relative to `dir`).
+pub fn generate(spec: &Spec, dir: &Path) -> Result<Experiment, SimulateError> {
+    let units = spec_units(spec)?;
     let (l, a) = (units.length, units.angle);
     let resolve = |p: &Path| {
         if p.is_absolute() {
@@ -169,7 +231,7 @@ pub fn generate(spec: &Spec, dir: &Path) -> Result<Experiment, String> {
     };
     let (source, model) =
         crate::calibrate::build_robot(&spec.robot, spec.model.as_deref(), resolve)
-            .map_err(|e| e.to_string())?;
+            .map_err(|e| SimulateError::Robot(Box::new(e)))?;
     let nominal_dh = match source {
         crate::calibrate::RobotSource::Dh(dh) => Some(dh),
         crate::calibrate::RobotSource::Urdf(_) => None,
@@ -182,44 +244,49 @@ pub fn generate(spec: &Spec, dir: &Path) -> Result<Experiment, String> {
             ("orientation_spread", spec.orientation_spread.is_some()),
         ] {
             if given {
-                return Err(format!(
-                    "{key}: not used with `poses: {}` (the plan's poses give the points and orientations)",
-                    p.display()
+                return Err(spec_error(
+                    key,
+                    format!(
+                        "not used with `poses: {}` (the plan's poses give the points and orientations)",
+                        p.display()
+                    ),
                 ));
             }
         }
     }
     match (spec.points, &spec.point_list) {
         (Some(0), _) => {
-            return Err("points: needs at least 1 fixed point (0 would write no data)".into());
+            let why = "needs at least 1 fixed point (0 would write no data)";
+            return Err(spec_error("points", why));
         }
         (_, Some(l)) if l.is_empty() => {
-            return Err("point_list: is empty (it would write no data)".into());
+            return Err(spec_error(
+                "point_list",
+                "is empty (it would write no data)",
+            ));
         }
         (Some(_), Some(_)) => {
-            return Err("points/point_list: give one of them, not both".into());
+            let why = "give one of them, not both";
+            return Err(spec_error("points/point_list", why));
         }
         (Some(k), None) if k > 10_000 => {
-            return Err(format!(
-                "points: {k} fixed points is more than the 10000 supported"
-            ));
+            let why = format!("{k} fixed points is more than the 10000 supported");
+            return Err(spec_error("points", why));
         }
         _ => {}
     }
     if spec.poses.is_none() {
-        let ppp = spec
-            .poses_per_point
-            .ok_or("poses_per_point: missing (or `poses:` a plan's poses.csv)".to_string())?;
+        let missing = "missing (or `poses:` a plan's poses.csv)";
+        let ppp = (spec.poses_per_point).ok_or_else(|| spec_error("poses_per_point", missing))?;
         if ppp > 100_000 {
-            return Err(format!(
-                "poses_per_point: {ppp} is more than the 100000 supported"
-            ));
+            let why = format!("{ppp} is more than the 100000 supported");
+            return Err(spec_error("poses_per_point", why));
         }
         if ppp < 2 {
-            return Err("poses_per_point: needs at least 2".into());
+            return Err(spec_error("poses_per_point", "needs at least 2"));
         }
         if spec.orientation_spread.is_none() {
-            return Err("orientation_spread: missing (or `poses:` a plan's poses.csv)".into());
+            return Err(spec_error("orientation_spread", missing));
         }
     }
     for (k, v) in [
@@ -228,24 +295,19 @@ pub fn generate(spec: &Spec, dir: &Path) -> Result<Experiment, String> {
         ("orientation_spread", spec.orientation_spread.unwrap_or(0.0)),
     ] {
         if !(v.is_finite() && v >= 0.0) {
-            return Err(format!("{k}: must be a non-negative number"));
+            return Err(spec_error(k, "must be a non-negative number"));
         }
     }
     let mut rng = Rng::new(spec.seed);
     // The truth.
     let mut truth = model.params.nominals();
     if let Some(p) = &spec.truth.dh {
-        let t = DhModel::load(&resolve(p)).map_err(|e| e.to_string())?;
-        let (_, idx) = model
-            .dh
-            .as_ref()
-            .ok_or("truth.dh: needs a DH robot and `model: dh`")?;
+        let t = DhModel::load(&resolve(p)).map_err(|e| SimulateError::TruthDh(Box::new(e)))?;
+        let (_, idx) = (model.dh.as_ref())
+            .ok_or_else(|| spec_error("truth.dh", "needs a DH robot and `model: dh`"))?;
         if t.rows.len() != idx.len() {
-            return Err(format!(
-                "truth.dh: {} joints, the robot has {}",
-                t.rows.len(),
-                idx.len()
-            ));
+            let why = format!("{} joints, the robot has {}", t.rows.len(), idx.len());
+            return Err(spec_error("truth.dh", why));
         }
         for (row, i) in t.rows.iter().zip(idx) {
             truth[i[0]] = row.theta;
@@ -293,9 +355,8 @@ pub fn generate_poses(
     model: &KinematicModel,
     truth: &[f64],
     rng: &mut Rng,
-) -> Result<(SeriesData, Vec<Vector3<f64>>), String> {
-    let u = spec.units.clone().unwrap_or_default();
-    let units = Units::parse(u.length.as_deref(), u.angle.as_deref())?;
+) -> Result<(SeriesData, Vec<Vector3<f64>>), SimulateError> {
+    let units = spec_units(spec)?;
     let (l, a) = (units.length, units.angle);
     let prep = model.prepare(truth);
     let n = model.dof();
@@ -337,11 +398,10 @@ pub fn generate_poses(
                     break;
                 }
             }
-            centres.push(
-                found.ok_or_else(|| {
-                    format!("point_list: {p:?} is not reachable by the true robot")
-                })?,
-            );
+            centres.push(found.ok_or_else(|| {
+                let why = format!("{p:?} is not reachable by the true robot");
+                spec_error("point_list", why)
+            })?);
         }
     } else {
         let k = spec.points.unwrap_or(3);
@@ -352,7 +412,8 @@ pub fn generate_poses(
         while centres.len() < k {
             tries += 1;
             if tries > 10_000 + 100 * k {
-                return Err("points: could not place the fixed points (robot too small?)".into());
+                let why = "could not place the fixed points (robot too small?)";
+                return Err(spec_error("points", why));
             }
             let q = random_q(rng);
             let pose = prep.pose(&q);
@@ -373,15 +434,13 @@ pub fn generate_poses(
                       r0: &nalgebra::Matrix3<f64>,
                       q0: &[f64],
                       rng: &mut Rng|
-     -> Result<Vec<Vec<f64>>, String> {
+     -> Result<Vec<Vec<f64>>, SimulateError> {
         let mut rows = Vec::with_capacity(poses_per_point);
         let mut tries = 0;
         while rows.len() < poses_per_point {
             tries += 1;
             if tries > 200 * poses_per_point {
-                return Err(format!(
-                    "could not reach the point {p:?} in enough orientations; lower orientation_spread"
-                ));
+                return Err(SimulateError::Orientations { point: *p });
             }
             // random tilt: axis uniform on the sphere, angle uniform in [spread/3, spread]
             let ang = rng.range(spread / 3.0, spread.max(1e-9));
@@ -455,21 +514,24 @@ pub fn planned_poses(
     truth: &[f64],
     rng: &mut Rng,
     path: &Path,
-) -> Result<(SeriesData, Vec<Vector3<f64>>), String> {
-    let u = spec.units.clone().unwrap_or_default();
-    let units = Units::parse(u.length.as_deref(), u.angle.as_deref())?;
+) -> Result<(SeriesData, Vec<Vector3<f64>>), SimulateError> {
+    let units = spec_units(spec)?;
     let (l, a) = (units.length, units.angle);
     let f = path.display();
-    let data = read_joint_csv(path, model).map_err(|e| format!("poses: {e}"))?;
+    let data = read_joint_csv(path, model).map_err(|e| SimulateError::PosesData(Box::new(e)))?;
+    let bad = |message: String| SimulateError::Poses {
+        file: path.to_path_buf(),
+        message,
+    };
     let groups = data.table.groups();
     if groups.is_empty() {
-        return Err(format!("poses: {f}: no poses"));
+        return Err(bad("no poses".into()));
     }
     if data.q.len() > 1_000_000 {
-        return Err(format!(
-            "poses: {f}: {} rows is more than a plan (at most 1000000 rows)",
-            data.q.len()
-        ));
+        let n = data.q.len();
+        return Err(bad(format!(
+            "{n} rows is more than a plan (at most 1000000 rows)"
+        )));
     }
     let prep = model.prepare(truth);
     let axis_only = model.dof() < 6;
@@ -477,10 +539,10 @@ pub fn planned_poses(
     let mut points = Vec::with_capacity(groups.len());
     for (name, rows) in &groups {
         if rows.len() < 2 {
-            return Err(format!(
-                "poses: {f}: series `{name}` has {} pose; a fixed point needs at least 2",
+            return Err(bad(format!(
+                "series `{name}` has {} pose; a fixed point needs at least 2",
                 rows.len()
-            ));
+            )));
         }
         let point = rows
             .iter()
@@ -508,10 +570,9 @@ pub fn planned_poses(
                     let (p, a) = ik::miss(&prep, q, &t);
                     p <= 1e-9 && a <= 1e-9
                 })
-                .ok_or_else(|| {
-                    format!(
-                        "poses: {at} (series `{name}`): the true robot cannot put the tool on the series' point in that orientation within its joint limits"
-                    )
+                .ok_or_else(|| SimulateError::PoseUnreachable {
+                    at,
+                    series: name.clone(),
                 })?;
             out.push(
                 q.iter()

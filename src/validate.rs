@@ -28,13 +28,18 @@ pub struct ModelSpec {
     pub path: PathBuf,
 }
 
+/// A model argument that is not `NAME=PATH` or `PATH`.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("`{0}`: expected NAME=PATH")]
+pub struct ModelSpecError(pub String);
+
 impl std::str::FromStr for ModelSpec {
-    type Err = String;
+    type Err = ModelSpecError;
     /// `NAME=PATH`, or a bare `PATH` (named after the file).
-    fn from_str(s: &str) -> Result<Self, String> {
+    fn from_str(s: &str) -> Result<Self, ModelSpecError> {
         let (name, path) = match s.split_once('=') {
             Some((n, p)) if !n.is_empty() && !p.is_empty() => (n.to_string(), PathBuf::from(p)),
-            Some(_) => return Err(format!("`{s}`: expected NAME=PATH")),
+            Some(_) => return Err(ModelSpecError(s.to_string())),
             None => {
                 let p = PathBuf::from(s);
                 let n = p
@@ -88,6 +93,20 @@ pub enum ValidateError {
     /// Anything else (message names the file).
     #[error("{0}")]
     Invalid(String),
+    /// An output cannot be written (the file or directory is named).
+    #[error("{}: {source}", path.display())]
+    Write {
+        /// The file or directory.
+        path: PathBuf,
+        /// Cause.
+        source: std::io::Error,
+    },
+    /// The result cannot be serialised.
+    #[error(transparent)]
+    Json(#[from] serde_json::Error),
+    /// The deviations plot cannot be drawn.
+    #[error(transparent)]
+    Plot(#[from] crate::plot::PlotError),
 }
 
 impl From<ModelError> for ValidateError {
@@ -413,9 +432,13 @@ pub fn table(v: &Validation) -> String {
 }
 
 /// Write `validation.json` and `deviations.svg` into `dir` (atomically); returns the files.
-pub fn write_outputs(v: &Validation, dir: &Path) -> Result<Vec<PathBuf>, String> {
-    crate::io::ensure_writable_dir(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
-    let json = serde_json::to_string_pretty(v).map_err(|e| e.to_string())?;
+pub fn write_outputs(v: &Validation, dir: &Path) -> Result<Vec<PathBuf>, ValidateError> {
+    let write = |path: &Path| {
+        let path = path.to_path_buf();
+        move |source| ValidateError::Write { path, source }
+    };
+    crate::io::ensure_writable_dir(dir).map_err(write(dir))?;
+    let json = serde_json::to_string_pretty(v)?;
     let series: Vec<(String, Vec<f64>)> = v
         .models
         .iter()
@@ -429,14 +452,13 @@ pub fn write_outputs(v: &Validation, dir: &Path) -> Result<Vec<PathBuf>, String>
     let svg = crate::plot::deviations_svg(
         "Validation: deviation from the measured points after rigid alignment",
         &series,
-    )
-    .map_err(|e| e.to_string())?;
+    )?;
     let files = [
         (dir.join("validation.json"), json.into_bytes()),
         (dir.join("deviations.svg"), svg.into_bytes()),
     ];
     for (p, b) in &files {
-        crate::io::write_atomic(p, b).map_err(|e| format!("{}: {e}", p.display()))?;
+        crate::io::write_atomic(p, b).map_err(write(p))?;
     }
     Ok(files.into_iter().map(|f| f.0).collect())
 }

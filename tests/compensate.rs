@@ -114,16 +114,19 @@ fn a_nominal_model_without_a_tcp_or_with_other_joints_is_refused() {
     let ur = root().join("robots/ur10e.dh.yaml");
     let e = Nominal::load(&ur, None, None, None, &comp.model.joint_names)
         .err()
-        .unwrap();
+        .unwrap()
+        .to_string();
     assert!(e.contains("defines no TCP") && e.contains("--tool"), "{e}");
     let iiwa = root().join("robots/iiwa14.urdf");
     let e = Nominal::load(&iiwa, Some([0.0; 3]), None, None, &comp.model.joint_names)
         .err()
-        .unwrap();
+        .unwrap()
+        .to_string();
     assert!(e.contains("not the calibrated model's"), "{e}");
     let e = Nominal::load(&ur, Some([f64::NAN, 0.0, 0.0]), None, None, &[])
         .err()
-        .unwrap();
+        .unwrap()
+        .to_string();
     assert!(e.contains("--tool"), "{e}");
 }
 

@@ -711,7 +711,7 @@ fn check_with_a_plan_takes_its_cone_and_keep_out_plane() {
     }
     // A plan whose cone cannot reach the data's points is a clear error naming the series.
     let bad = PlanFile::parse(UR10E_PLAN, &configs().join("plan-ur10e.yaml")).unwrap();
-    let err = plan::check(&run, &trial, Some(&bad), None).unwrap_err();
+    let err = (plan::check(&run, &trial, Some(&bad), None).unwrap_err()).to_string();
     assert!(
         err.contains("series `p") && err.contains("not reachable"),
         "{err}"

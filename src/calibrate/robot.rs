@@ -108,7 +108,9 @@ pub fn build_robot(
                 &resolve(urdf),
                 robot.base.as_deref(),
                 robot.tip.as_deref(),
-                &robot.xacro_arg_list().map_err(RunError::Other)?,
+                &robot
+                    .xacro_arg_list()
+                    .map_err(|e| RunError::Other(e.to_string()))?,
             )?;
             let model = match model_kind.unwrap_or(ErrorModel::Full) {
                 ErrorModel::Full => KinematicModel::full(&src.chain),
@@ -190,7 +192,9 @@ pub(super) fn load_ur_kinematics_robot(
                 &resolve(u),
                 robot.base.as_deref(),
                 robot.tip.as_deref(),
-                &robot.xacro_arg_list().map_err(RunError::Other)?,
+                &robot
+                    .xacro_arg_list()
+                    .map_err(|e| RunError::Other(e.to_string()))?,
             )?;
             Ok(k.apply(&src)?)
         }
