@@ -1749,136 +1749,231 @@ fn tcp_sensitivity(
     }
 }
 
+/// The random baseline of a plan: per point `per_point` distinct random orientations of its
+/// candidates, a random IK branch of each.
+fn random_baseline(
+    cands: &[Vec<Candidate>],
+    per_point: usize,
+    rng: &mut Rng,
+) -> Vec<Vec<Vec<f64>>> {
+    cands
+        .iter()
+        .map(|l| {
+            let mut orients: Vec<usize> = l.iter().map(|c| c.orient).collect();
+            orients.dedup();
+            for i in (1..orients.len()).rev() {
+                let j = (rng.next_u64() % (i as u64 + 1)) as usize;
+                orients.swap(i, j);
+            }
+            let mut out = Vec::with_capacity(per_point);
+            for o in orients.iter().take(per_point) {
+                let of: Vec<&Candidate> = l.iter().filter(|c| c.orient == *o).collect();
+                let pick = (rng.next_u64() % of.len().max(1) as u64) as usize;
+                if let Some(c) = of.get(pick) {
+                    out.push(c.q.clone());
+                }
+            }
+            out
+        })
+        .collect()
+}
+
+/// A plan file's settings, checked and in SI units (what [`run`] plans with).
+struct Request {
+    units: Units,
+    model: KinematicModel,
+    /// Pointing noise (m).
+    noise: f64,
+    /// Approach cone half-angle (rad) about `axis`.
+    cone: f64,
+    axis: Vector3<f64>,
+    ranges: Vec<JointRange>,
+    branches: usize,
+    z_min: Option<f64>,
+    /// Nominal parameters with the plan's TCP.
+    nominal: Vec<f64>,
+    /// Weak tolerance (m).
+    tolerance: f64,
+    points: Vec<Vector3<f64>>,
+    /// The existing poses per point.
+    existing: Vec<Vec<Vec<f64>>>,
+}
+
+impl Request {
+    /// Check every setting of `file` (errors name the key) and load the robot and the
+    /// existing poses.
+    fn of(file: &PlanFile) -> Result<Request, PlanError> {
+        let spec = &file.spec;
+        let u = spec.units.clone().unwrap_or_default();
+        let units = Units::parse(u.length.as_deref(), u.angle.as_deref())
+            .map_err(|m| file.invalid(m.to_string()))?;
+        let (l, a) = (units.length, units.angle);
+        let (_, model) =
+            crate::calibrate::build_robot(&spec.robot, spec.model.as_deref(), |p| file.dir.join(p))
+                .map_err(|e| match e {
+                    crate::calibrate::RunError::Other(m) => file.invalid(m),
+                    other => file.invalid(other.to_string()),
+                })?;
+        // Checks of the request.
+        if spec.points.is_empty() {
+            return Err(file.invalid("points: give at least one fixed point"));
+        }
+        if spec.points.len() > 100 {
+            return Err(file.invalid("points: at most 100 fixed points"));
+        }
+        let min_ppp = if spec.existing.is_some() { 1 } else { 2 };
+        if spec.poses_per_point < min_ppp || spec.poses_per_point > 500 {
+            return Err(file.invalid(format!(
+                "poses_per_point: must be {min_ppp}..=500, got {}",
+                spec.poses_per_point
+            )));
+        }
+        let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
+        let noise = spec.noise * l;
+        if !(noise.is_finite() && (NOISE_RANGE.0..=NOISE_RANGE.1).contains(&noise)) {
+            return Err(file.invalid(format!(
+                "noise: the pointing noise (std per axis) must be in [{}, {}] {}, got {}",
+                NOISE_RANGE.0 / l,
+                NOISE_RANGE.1 / l,
+                units.length_name,
+                spec.noise
+            )));
+        }
+        let cone = spec.approach.cone * a;
+        if !(cone.is_finite() && cone > 0.0 && cone <= std::f64::consts::PI) {
+            return Err(file.invalid(format!(
+                "approach.cone: the cone is empty or invalid: must be in (0, 180] deg, got {}",
+                spec.approach.cone
+            )));
+        }
+        let axis = Vector3::from(spec.approach.axis);
+        if !finite(&spec.approach.axis) || axis.norm() < 1e-9 {
+            return Err(file.invalid("approach.axis: must be a non-zero finite vector"));
+        }
+        let axis = axis.normalize();
+        if !finite(&spec.tool.xyz) {
+            return Err(file.invalid("tool.xyz: must be finite"));
+        }
+        if spec.tool.xyz.iter().any(|v| v.abs() * l > MAX_TOOL) {
+            return Err(file.invalid(format!(
+                "tool.xyz: {:?} {} is more than {} {} from the flange: not a TCP",
+                spec.tool.xyz,
+                units.length_name,
+                MAX_TOOL / l,
+                units.length_name
+            )));
+        }
+        let ranges = joint_ranges(&model, spec.joint_range.as_ref(), &units)
+            .map_err(|m| file.invalid(m.to_string()))?;
+        let branches = match spec.ik_branches {
+            None => DEFAULT_BRANCHES,
+            Some(b) if (1..=MAX_BRANCHES).contains(&b) => b,
+            Some(b) => {
+                return Err(
+                    file.invalid(format!("ik_branches: must be 1..={MAX_BRANCHES}, got {b}"))
+                );
+            }
+        };
+        let z_min = match &spec.keep_out {
+            Some(k) if !k.z_min.is_finite() => {
+                return Err(file.invalid("keep_out.z_min: must be finite"));
+            }
+            Some(k) => Some(k.z_min * l),
+            None => None,
+        };
+        let mut nominal = model.params.nominals();
+        for c in 0..3 {
+            nominal[model.tool_params[c]] = spec.tool.xyz[c] * l;
+        }
+        let tolerance = match spec.weak_tolerance {
+            None => crate::weak::DEFAULT_TOLERANCE,
+            Some(t) if (t * l).is_finite() && (NOISE_RANGE.0..=1.0).contains(&(t * l)) => t * l,
+            Some(t) => {
+                return Err(file.invalid(format!(
+                    "weak_tolerance: must be a length in [{}, {}] {}, got {t}",
+                    NOISE_RANGE.0 / l,
+                    1.0 / l,
+                    units.length_name
+                )));
+            }
+        };
+        for (k, pt) in spec.points.iter().enumerate() {
+            if !finite(pt) {
+                return Err(file.invalid(format!("points[{k}]: must be finite")));
+            }
+        }
+        let points: Vec<Vector3<f64>> = spec.points.iter().map(|p| Vector3::from(*p) * l).collect();
+        let existing = match &spec.existing {
+            Some(e) => load_existing(&file.dir.join(e), &model, points.len())
+                .map_err(|m| file.invalid(m.to_string()))?,
+            None => vec![Vec::new(); points.len()],
+        };
+        let request = Request {
+            units,
+            model,
+            noise,
+            cone,
+            axis,
+            ranges,
+            branches,
+            z_min,
+            nominal,
+            tolerance,
+            points,
+            existing,
+        };
+        request.check_existing(file)?;
+        Ok(request)
+    }
+
+    /// The existing poses of a point must reach it (nominal model, the plan's TCP).
+    fn check_existing(&self, file: &PlanFile) -> Result<(), PlanError> {
+        let prep = self.model.prepare(&self.nominal);
+        let (l, name) = (self.units.length, self.units.length_name);
+        for (k, s) in self.existing.iter().enumerate() {
+            if s.is_empty() {
+                continue;
+            }
+            let mean = s
+                .iter()
+                .map(|q| prep.pose(q).position)
+                .sum::<Vector3<f64>>()
+                / s.len() as f64;
+            let off = (mean - self.points[k]).norm();
+            if off > EXISTING_TOLERANCE {
+                let m = mean / l;
+                return Err(file.invalid(format!(
+                    "existing: the poses of point {k} put the tool at [{:.1}, {:.1}, {:.1}] {name} on average, {:.1} {name} from points[{k}]: give the fixed points of the existing data in `points` (in their order, or label the rows p0, p1, ...)",
+                    m.x,
+                    m.y,
+                    m.z,
+                    off / l,
+                )));
+            }
+        }
+        Ok(())
+    }
+}
+
 /// Plan the experiment of `file` (see the module doc).
 pub fn run(file: &PlanFile) -> Result<Plan, PlanError> {
     let spec = &file.spec;
-    let u = spec.units.clone().unwrap_or_default();
-    let units = Units::parse(u.length.as_deref(), u.angle.as_deref())
-        .map_err(|m| file.invalid(m.to_string()))?;
-    let (l, a) = (units.length, units.angle);
-    let (_, model) =
-        crate::calibrate::build_robot(&spec.robot, spec.model.as_deref(), |p| file.dir.join(p))
-            .map_err(|e| match e {
-                crate::calibrate::RunError::Other(m) => file.invalid(m),
-                other => file.invalid(other.to_string()),
-            })?;
-    // Checks of the request.
-    if spec.points.is_empty() {
-        return Err(file.invalid("points: give at least one fixed point"));
-    }
-    if spec.points.len() > 100 {
-        return Err(file.invalid("points: at most 100 fixed points"));
-    }
-    let min_ppp = if spec.existing.is_some() { 1 } else { 2 };
-    if spec.poses_per_point < min_ppp || spec.poses_per_point > 500 {
-        return Err(file.invalid(format!(
-            "poses_per_point: must be {min_ppp}..=500, got {}",
-            spec.poses_per_point
-        )));
-    }
-    let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
-    let noise = spec.noise * l;
-    if !(noise.is_finite() && (NOISE_RANGE.0..=NOISE_RANGE.1).contains(&noise)) {
-        return Err(file.invalid(format!(
-            "noise: the pointing noise (std per axis) must be in [{}, {}] {}, got {}",
-            NOISE_RANGE.0 / l,
-            NOISE_RANGE.1 / l,
-            units.length_name,
-            spec.noise
-        )));
-    }
-    let cone = spec.approach.cone * a;
-    if !(cone.is_finite() && cone > 0.0 && cone <= std::f64::consts::PI) {
-        return Err(file.invalid(format!(
-            "approach.cone: the cone is empty or invalid: must be in (0, 180] deg, got {}",
-            spec.approach.cone
-        )));
-    }
-    let axis = Vector3::from(spec.approach.axis);
-    if !finite(&spec.approach.axis) || axis.norm() < 1e-9 {
-        return Err(file.invalid("approach.axis: must be a non-zero finite vector"));
-    }
-    let axis = axis.normalize();
-    if !finite(&spec.tool.xyz) {
-        return Err(file.invalid("tool.xyz: must be finite"));
-    }
-    if spec.tool.xyz.iter().any(|v| v.abs() * l > MAX_TOOL) {
-        return Err(file.invalid(format!(
-            "tool.xyz: {:?} {} is more than {} {} from the flange: not a TCP",
-            spec.tool.xyz,
-            units.length_name,
-            MAX_TOOL / l,
-            units.length_name
-        )));
-    }
-    let ranges = joint_ranges(&model, spec.joint_range.as_ref(), &units)
-        .map_err(|m| file.invalid(m.to_string()))?;
-    let branches = match spec.ik_branches {
-        None => DEFAULT_BRANCHES,
-        Some(b) if (1..=MAX_BRANCHES).contains(&b) => b,
-        Some(b) => {
-            return Err(file.invalid(format!("ik_branches: must be 1..={MAX_BRANCHES}, got {b}")));
-        }
-    };
-    let z_min = match &spec.keep_out {
-        Some(k) if !k.z_min.is_finite() => {
-            return Err(file.invalid("keep_out.z_min: must be finite"));
-        }
-        Some(k) => Some(k.z_min * l),
-        None => None,
-    };
-    let mut nominal = model.params.nominals();
-    for c in 0..3 {
-        nominal[model.tool_params[c]] = spec.tool.xyz[c] * l;
-    }
-    let tolerance = match spec.weak_tolerance {
-        None => crate::weak::DEFAULT_TOLERANCE,
-        Some(t) if (t * l).is_finite() && (NOISE_RANGE.0..=1.0).contains(&(t * l)) => t * l,
-        Some(t) => {
-            return Err(file.invalid(format!(
-                "weak_tolerance: must be a length in [{}, {}] {}, got {t}",
-                NOISE_RANGE.0 / l,
-                1.0 / l,
-                units.length_name
-            )));
-        }
-    };
-    for (k, pt) in spec.points.iter().enumerate() {
-        if !finite(pt) {
-            return Err(file.invalid(format!("points[{k}]: must be finite")));
-        }
-    }
-    let points: Vec<Vector3<f64>> = spec.points.iter().map(|p| Vector3::from(*p) * l).collect();
-    let existing = match &spec.existing {
-        Some(e) => load_existing(&file.dir.join(e), &model, points.len())
-            .map_err(|m| file.invalid(m.to_string()))?,
-        None => vec![Vec::new(); points.len()],
-    };
+    let Request {
+        units,
+        model,
+        noise,
+        cone,
+        axis,
+        ranges,
+        branches,
+        z_min,
+        nominal,
+        tolerance,
+        points,
+        existing,
+    } = Request::of(file)?;
+    let l = units.length;
     let prep = model.prepare(&nominal);
-    // The existing poses of a point must reach it (nominal model, the plan's TCP).
-    for (k, s) in existing.iter().enumerate() {
-        if s.is_empty() {
-            continue;
-        }
-        let mean = s
-            .iter()
-            .map(|q| prep.pose(q).position)
-            .sum::<Vector3<f64>>()
-            / s.len() as f64;
-        let off = (mean - points[k]).norm();
-        if off > EXISTING_TOLERANCE {
-            let m = mean / l;
-            return Err(file.invalid(format!(
-                "existing: the poses of point {k} put the tool at [{:.1}, {:.1}, {:.1}] {} on average, {:.1} {} from points[{k}]: give the fixed points of the existing data in `points` (in their order, or label the rows p0, p1, ...)",
-                m.x,
-                m.y,
-                m.z,
-                units.length_name,
-                off / l,
-                units.length_name
-            )));
-        }
-    }
     let per_point = spec.poses_per_point;
     let mut rng = Rng::new(spec.seed.unwrap_or(1));
     // 1. Candidates.
@@ -1939,27 +2034,7 @@ pub fn run(file: &PlanFile) -> Result<Plan, PlanError> {
         .map(|(ch, l)| ch.iter().map(|&c| &l[c]).collect())
         .collect();
     let series = order_poses(&model, &prep, &ranges, &chosen, &home(&ranges));
-    // Random baseline: distinct random orientations, a random IK branch of each.
-    let random_series: Vec<Vec<Vec<f64>>> = cands
-        .iter()
-        .map(|l| {
-            let mut orients: Vec<usize> = l.iter().map(|c| c.orient).collect();
-            orients.dedup();
-            for i in (1..orients.len()).rev() {
-                let j = (rng.next_u64() % (i as u64 + 1)) as usize;
-                orients.swap(i, j);
-            }
-            let mut out = Vec::with_capacity(per_point);
-            for o in orients.iter().take(per_point) {
-                let of: Vec<&Candidate> = l.iter().filter(|c| c.orient == *o).collect();
-                let pick = (rng.next_u64() % of.len().max(1) as u64) as usize;
-                if let Some(c) = of.get(pick) {
-                    out.push(c.q.clone());
-                }
-            }
-            out
-        })
-        .collect();
+    let random_series = random_baseline(&cands, per_point, &mut rng);
     // 5. Predictions (existing poses plus the new ones).
     let mut new_rng = Rng::new(spec.seed.unwrap_or(1) ^ 0x5eed);
     let new_q: Vec<Vec<f64>> = (0..60).map(|_| random_q(&model, &mut new_rng)).collect();
@@ -2545,20 +2620,7 @@ pub fn check(
     // Pointing noise from the fit: scatter of each series' tool points about their mean. With
     // priors, from a fit without them (as calibrate weighs its priors: the final fit's scatter
     // also holds what the priors keep from fitting).
-    let unconstrained = (trial.priors > 0)
-        .then(|| {
-            let x0 = problem.params.values();
-            let fp = crate::calibrate::FreeProblem {
-                problem,
-                free: &run.ident.free,
-                base: x0.clone(),
-            };
-            let z0: Vec<f64> = run.ident.free.iter().map(|&i| x0[i]).collect();
-            let sol = crate::solver::lm::solve(&fp, &z0, &run.lm, |_| {});
-            let x = fp.expand(&sol.x);
-            (x.len() >= np).then(|| model.prepare(&x[..np]))
-        })
-        .flatten();
+    let unconstrained = (trial.priors > 0).then(|| unconstrained_fit(run)).flatten();
     let noise_prep = unconstrained.as_ref().unwrap_or(&prep);
     let noise_dof_params = if unconstrained.is_some() {
         run.ident.free.len()
@@ -2607,7 +2669,77 @@ pub fn check(
         &priors,
     );
     let target = target.unwrap_or(run.weak.tolerance);
-    // Candidate settings.
+    let (set, seed) = check_settings(model, plan, points, &axes, &labels)?;
+    let mut rng = Rng::new(seed);
+    let (cands, _) = candidates(model, &prep, &set, &mut rng)?;
+    let all: Vec<Vec<Vec<f64>>> = cands
+        .iter()
+        .zip(&series)
+        .map(|(l, e)| {
+            e.iter()
+                .cloned()
+                .chain(l.iter().map(|c| c.q.clone()))
+                .collect()
+        })
+        .collect();
+    let (jac, fixed, scale) = scaled_jacobians(model, p, &prep, &all, &free, &cands, &series);
+    let lever = levers(model, p, &series, &free);
+    let prior: Vec<f64> = free
+        .iter()
+        .map(|i| {
+            priors
+                .iter()
+                .find(|(k, _)| k == i)
+                .map_or(0.0, |(_, s)| noise * noise / (s * s))
+        })
+        .collect();
+    let extension = extend(&jac, &fixed, &scale, &lever, noise, target, 500, &prior);
+    let added = extension
+        .added
+        .iter()
+        .zip(&cands)
+        .map(|(a, l)| a.iter().map(|&c| l[c].q.clone()).collect())
+        .collect();
+    Ok(CheckReport {
+        design,
+        free,
+        noise,
+        target,
+        extension,
+        added,
+        data: series,
+        names: model.params.params.iter().map(|p| p.name.clone()).collect(),
+        series: labels,
+    })
+}
+
+/// The model of a fit of `run` without its priors (the pointing noise of [`check`] is the
+/// scatter of that fit), prepared at its estimate; `None` if the estimate is too short.
+fn unconstrained_fit(run: &crate::calibrate::Run) -> Option<crate::kinematics::Prepared> {
+    let problem = &run.problem;
+    let np = problem.model.n_params();
+    let x0 = problem.params.values();
+    let fp = crate::calibrate::FreeProblem {
+        problem,
+        free: &run.ident.free,
+        base: x0.clone(),
+    };
+    let z0: Vec<f64> = run.ident.free.iter().map(|&i| x0[i]).collect();
+    let sol = crate::solver::lm::solve(&fp, &z0, &run.lm, |_| {});
+    let x = fp.expand(&sol.x);
+    (x.len() >= np).then(|| problem.model.prepare(&x[..np]))
+}
+
+/// The candidate settings of [`check`] at the data's fixed points `points` (series
+/// `labels`, tool axes `axes`): with `plan`, its approach cone, keep-out plane, joint ranges
+/// and seed; without, the cone of the data's own tool axes. Also the seed of the sampling.
+fn check_settings(
+    model: &KinematicModel,
+    plan: Option<&PlanFile>,
+    points: Vec<Vector3<f64>>,
+    axes: &[Vector3<f64>],
+    labels: &[String],
+) -> Result<(CandidateSettings, u64), PlanError> {
     let mean_axis = axes.iter().sum::<Vector3<f64>>();
     let data_axis = if mean_axis.norm() > 1e-9 {
         mean_axis.normalize()
@@ -2670,47 +2802,7 @@ pub fn check(
         ranges,
         branches,
     };
-    let mut rng = Rng::new(seed);
-    let (cands, _) = candidates(model, &prep, &set, &mut rng)?;
-    let all: Vec<Vec<Vec<f64>>> = cands
-        .iter()
-        .zip(&series)
-        .map(|(l, e)| {
-            e.iter()
-                .cloned()
-                .chain(l.iter().map(|c| c.q.clone()))
-                .collect()
-        })
-        .collect();
-    let (jac, fixed, scale) = scaled_jacobians(model, p, &prep, &all, &free, &cands, &series);
-    let lever = levers(model, p, &series, &free);
-    let prior: Vec<f64> = free
-        .iter()
-        .map(|i| {
-            priors
-                .iter()
-                .find(|(k, _)| k == i)
-                .map_or(0.0, |(_, s)| noise * noise / (s * s))
-        })
-        .collect();
-    let extension = extend(&jac, &fixed, &scale, &lever, noise, target, 500, &prior);
-    let added = extension
-        .added
-        .iter()
-        .zip(&cands)
-        .map(|(a, l)| a.iter().map(|&c| l[c].q.clone()).collect())
-        .collect();
-    Ok(CheckReport {
-        design,
-        free,
-        noise,
-        target,
-        extension,
-        added,
-        data: series,
-        names: model.params.params.iter().map(|p| p.name.clone()).collect(),
-        series: labels,
-    })
+    Ok((set, seed))
 }
 
 /// The text `kincal check` prints for a [`CheckReport`].
