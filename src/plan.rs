@@ -75,6 +75,43 @@ pub enum PlanError {
         /// What is wrong (names the key).
         message: String,
     },
+    /// The observability check ([`check`]) cannot be made for this run.
+    #[error("observability: {0}")]
+    Observability(String),
+    /// A setting of the check that cannot be met (names the key or the series).
+    #[error(transparent)]
+    Problem(#[from] PlanProblem),
+}
+
+/// A setting of a plan that cannot be met, before the plan file is named (the message of
+/// [`PlanError::Invalid`]): `joint_range.<joint>`, `points[k]`, `existing`, ...
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{key}: {message}")]
+pub struct PlanProblem {
+    /// The key (or the point or series) the problem is about.
+    pub key: String,
+    /// What is wrong.
+    pub message: String,
+}
+
+impl PlanProblem {
+    fn new(key: impl Into<String>, message: impl Into<String>) -> PlanProblem {
+        PlanProblem {
+            key: key.into(),
+            message: message.into(),
+        }
+    }
+}
+
+/// Why the plot of a plan's stds ([`std_svg`]) cannot be drawn.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum StdPlotError {
+    /// No finite std to draw.
+    #[error("plan std plot: no finite values")]
+    NoValues,
+    /// The drawing backend failed.
+    #[error("{0}")]
+    Drawing(String),
 }
 
 /// `tool:` of a plan.
@@ -370,16 +407,16 @@ pub fn joint_ranges(
     model: &KinematicModel,
     given: Option<&std::collections::BTreeMap<String, [f64; 2]>>,
     units: &Units,
-) -> Result<Vec<JointRange>, String> {
+) -> Result<Vec<JointRange>, PlanProblem> {
     use crate::model::JointKind;
     let n = model.dof();
     let mut cfg: Vec<Option<(f64, f64, String)>> = vec![None; n];
     if let Some(map) = given {
         if map.is_empty() {
-            return Err(
-                "joint_range: is empty: give `all: [lower, upper]` or `<joint name>: [lower, upper]`"
-                    .into(),
-            );
+            return Err(PlanProblem::new(
+                "joint_range",
+                "is empty: give `all: [lower, upper]` or `<joint name>: [lower, upper]`",
+            ));
         }
         // `all` first, then the joints named (which win).
         let mut entries: Vec<(&String, &[f64; 2])> = map.iter().collect();
@@ -394,9 +431,12 @@ pub fn joint_ranges(
                 match model.joint_names.iter().position(|j| j == name) {
                     Some(j) => vec![j],
                     None => {
-                        return Err(format!(
-                            "{key}: no joint of that name (joints: {}; or `all`)",
-                            model.joint_names.join(", ")
+                        return Err(PlanProblem::new(
+                            key,
+                            format!(
+                                "no joint of that name (joints: {}; or `all`)",
+                                model.joint_names.join(", ")
+                            ),
                         ));
                     }
                 }
@@ -408,19 +448,24 @@ pub fn joint_ranges(
                 (units.angle, units.angle_name, MAX_RANGE_VALUE.0)
             };
             if !(lo.is_finite() && hi.is_finite()) {
-                return Err(format!(
-                    "{key}: must be two finite numbers [lower, upper], got [{lo}, {hi}]"
+                return Err(PlanProblem::new(
+                    key,
+                    format!("must be two finite numbers [lower, upper], got [{lo}, {hi}]"),
                 ));
             }
             if lo >= hi {
-                return Err(format!(
-                    "{key}: lower {lo} {unit} must be below upper {hi} {unit}"
+                return Err(PlanProblem::new(
+                    key,
+                    format!("lower {lo} {unit} must be below upper {hi} {unit}"),
                 ));
             }
             if lo.abs() * scale > max || hi.abs() * scale > max {
-                return Err(format!(
-                    "{key}: [{lo}, {hi}] {unit} is beyond {} {unit}: not a joint range",
-                    max / scale
+                return Err(PlanProblem::new(
+                    key,
+                    format!(
+                        "[{lo}, {hi}] {unit} is beyond {} {unit}: not a joint range",
+                        max / scale
+                    ),
                 ));
             }
             for j in targets {
@@ -444,12 +489,15 @@ pub fn joint_ranges(
                             (units.length, units.length_name)
                         };
                         let f = |v: Option<f64>| v.map_or("none".to_string(), |v| format!("{}", v / s));
-                        return Err(format!(
-                            "{key}: [{}, {}] {u} does not overlap the limits of `{name}` [{}, {}] {u}",
-                            lo / s,
-                            hi / s,
-                            f(mlo),
-                            f(mhi)
+                        return Err(PlanProblem::new(
+                            key.clone(),
+                            format!(
+                                "[{}, {}] {u} does not overlap the limits of `{name}` [{}, {}] {u}",
+                                lo / s,
+                                hi / s,
+                                f(mlo),
+                                f(mhi)
+                            ),
                         ));
                     }
                     let narrowed = mlo.is_some_and(|m| m > *lo) || mhi.is_some_and(|m| m < *hi);
@@ -469,16 +517,22 @@ pub fn joint_ranges(
                     upper,
                     source: RangeSource::Limits,
                 }),
-                (None, _, _) if !revolute => Err(format!(
-                    "joint_range.{name}: the prismatic joint `{name}` has no limits in the model: give `joint_range: {{{name}: [lower, upper]}}` ({})",
-                    units.length_name
+                (None, _, _) if !revolute => Err(PlanProblem::new(
+                    format!("joint_range.{name}"),
+                    format!(
+                        "the prismatic joint `{name}` has no limits in the model: give `joint_range: {{{name}: [lower, upper]}}` ({})",
+                        units.length_name
+                    ),
                 )),
                 (None, lo, hi) => {
                     let lower = lo.unwrap_or(DEFAULT_CENTRE - DEFAULT_HALF_RANGE);
                     let upper = hi.unwrap_or(DEFAULT_CENTRE + DEFAULT_HALF_RANGE);
                     if lower >= upper {
-                        return Err(format!(
-                            "joint_range.{name}: `{name}` has one limit only and the default range (nominal zero +- 180 deg) is on its other side: give `joint_range: {{{name}: [lower, upper]}}`"
+                        return Err(PlanProblem::new(
+                            format!("joint_range.{name}"),
+                            format!(
+                                "`{name}` has one limit only and the default range (nominal zero +- 180 deg) is on its other side: give `joint_range: {{{name}: [lower, upper]}}`"
+                            ),
                         ));
                     }
                     Ok(JointRange {
@@ -1381,7 +1435,7 @@ fn candidates(
     prep: &crate::kinematics::Prepared,
     set: &CandidateSettings,
     rng: &mut Rng,
-) -> Result<(Vec<Vec<Candidate>>, usize), String> {
+) -> Result<(Vec<Vec<Candidate>>, usize), PlanProblem> {
     let axis_only = model.dof() < 6;
     let limits = ik_limits(model, &set.ranges);
     let home = home(&set.ranges);
@@ -1434,13 +1488,12 @@ fn candidates(
         }
         if references.is_empty() {
             let pt = target_p / set.unit.0;
-            return Err(format!(
-                "{}: [{:.3}, {:.3}, {:.3}] {} is not reachable by the robot with the tool axis near approach.axis (within the joint ranges)",
+            return Err(PlanProblem::new(
                 set.labels.get(k).map_or("a point", String::as_str),
-                pt.x,
-                pt.y,
-                pt.z,
-                set.unit.1
+                format!(
+                    "[{:.3}, {:.3}, {:.3}] {} is not reachable by the robot with the tool axis near approach.axis (within the joint ranges)",
+                    pt.x, pt.y, pt.z, set.unit.1
+                ),
             ));
         }
         let mut list: Vec<Candidate> = Vec::new();
@@ -1528,14 +1581,17 @@ pub fn load_existing(
     path: &Path,
     model: &KinematicModel,
     n_points: usize,
-) -> Result<Vec<Vec<Vec<f64>>>, String> {
-    let data =
-        crate::simulate::read_joint_csv(path, model).map_err(|e| format!("existing: {e}"))?;
+) -> Result<Vec<Vec<Vec<f64>>>, PlanProblem> {
+    let data = crate::simulate::read_joint_csv(path, model)
+        .map_err(|e| PlanProblem::new("existing", e.to_string()))?;
     let groups = data.table.groups();
     let f = path.display();
     if data.table.series.is_empty() || data.table.series.iter().all(str::is_empty) {
-        return Err(format!(
-            "existing: {f}: needs a `series` column naming the fixed point of every row (p0, p1, ... or one series per point, in order)"
+        return Err(PlanProblem::new(
+            "existing",
+            format!(
+                "{f}: needs a `series` column naming the fixed point of every row (p0, p1, ... or one series per point, in order)"
+            ),
         ));
     }
     let index = |name: &str| -> Option<usize> {
@@ -1555,8 +1611,8 @@ pub fn load_existing(
             out[k] = rows.iter().map(|&r| data.q[r].to_vec()).collect();
         }
     } else {
-        return Err(format!(
-            "existing: {f}: {} series ({}) for {n_points} points: label the rows p0..p{} (the point's index in `points`) or give one series per point in `points` order",
+        let message = format!(
+            "{f}: {} series ({}) for {n_points} points: label the rows p0..p{} (the point's index in `points`) or give one series per point in `points` order",
             groups.len(),
             crate::input::shorten(
                 &groups
@@ -1566,7 +1622,8 @@ pub fn load_existing(
                     .join(", ")
             ),
             n_points.saturating_sub(1)
-        ));
+        );
+        return Err(PlanProblem::new("existing", message));
     }
     Ok(out)
 }
@@ -1692,137 +1749,231 @@ fn tcp_sensitivity(
     }
 }
 
+/// The random baseline of a plan: per point `per_point` distinct random orientations of its
+/// candidates, a random IK branch of each.
+fn random_baseline(
+    cands: &[Vec<Candidate>],
+    per_point: usize,
+    rng: &mut Rng,
+) -> Vec<Vec<Vec<f64>>> {
+    cands
+        .iter()
+        .map(|l| {
+            let mut orients: Vec<usize> = l.iter().map(|c| c.orient).collect();
+            orients.dedup();
+            for i in (1..orients.len()).rev() {
+                let j = (rng.next_u64() % (i as u64 + 1)) as usize;
+                orients.swap(i, j);
+            }
+            let mut out = Vec::with_capacity(per_point);
+            for o in orients.iter().take(per_point) {
+                let of: Vec<&Candidate> = l.iter().filter(|c| c.orient == *o).collect();
+                let pick = (rng.next_u64() % of.len().max(1) as u64) as usize;
+                if let Some(c) = of.get(pick) {
+                    out.push(c.q.clone());
+                }
+            }
+            out
+        })
+        .collect()
+}
+
+/// A plan file's settings, checked and in SI units (what [`run`] plans with).
+struct Request {
+    units: Units,
+    model: KinematicModel,
+    /// Pointing noise (m).
+    noise: f64,
+    /// Approach cone half-angle (rad) about `axis`.
+    cone: f64,
+    axis: Vector3<f64>,
+    ranges: Vec<JointRange>,
+    branches: usize,
+    z_min: Option<f64>,
+    /// Nominal parameters with the plan's TCP.
+    nominal: Vec<f64>,
+    /// Weak tolerance (m).
+    tolerance: f64,
+    points: Vec<Vector3<f64>>,
+    /// The existing poses per point.
+    existing: Vec<Vec<Vec<f64>>>,
+}
+
+impl Request {
+    /// Check every setting of `file` (errors name the key) and load the robot and the
+    /// existing poses.
+    fn of(file: &PlanFile) -> Result<Request, PlanError> {
+        let spec = &file.spec;
+        let u = spec.units.clone().unwrap_or_default();
+        let units = Units::parse(u.length.as_deref(), u.angle.as_deref())
+            .map_err(|m| file.invalid(m.to_string()))?;
+        let (l, a) = (units.length, units.angle);
+        let (_, model) =
+            crate::calibrate::build_robot(&spec.robot, spec.model.as_deref(), |p| file.dir.join(p))
+                .map_err(|e| match e {
+                    crate::calibrate::RunError::Other(m) => file.invalid(m),
+                    other => file.invalid(other.to_string()),
+                })?;
+        // Checks of the request.
+        if spec.points.is_empty() {
+            return Err(file.invalid("points: give at least one fixed point"));
+        }
+        if spec.points.len() > 100 {
+            return Err(file.invalid("points: at most 100 fixed points"));
+        }
+        let min_ppp = if spec.existing.is_some() { 1 } else { 2 };
+        if spec.poses_per_point < min_ppp || spec.poses_per_point > 500 {
+            return Err(file.invalid(format!(
+                "poses_per_point: must be {min_ppp}..=500, got {}",
+                spec.poses_per_point
+            )));
+        }
+        let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
+        let noise = spec.noise * l;
+        if !(noise.is_finite() && (NOISE_RANGE.0..=NOISE_RANGE.1).contains(&noise)) {
+            return Err(file.invalid(format!(
+                "noise: the pointing noise (std per axis) must be in [{}, {}] {}, got {}",
+                NOISE_RANGE.0 / l,
+                NOISE_RANGE.1 / l,
+                units.length_name,
+                spec.noise
+            )));
+        }
+        let cone = spec.approach.cone * a;
+        if !(cone.is_finite() && cone > 0.0 && cone <= std::f64::consts::PI) {
+            return Err(file.invalid(format!(
+                "approach.cone: the cone is empty or invalid: must be in (0, 180] deg, got {}",
+                spec.approach.cone
+            )));
+        }
+        let axis = Vector3::from(spec.approach.axis);
+        if !finite(&spec.approach.axis) || axis.norm() < 1e-9 {
+            return Err(file.invalid("approach.axis: must be a non-zero finite vector"));
+        }
+        let axis = axis.normalize();
+        if !finite(&spec.tool.xyz) {
+            return Err(file.invalid("tool.xyz: must be finite"));
+        }
+        if spec.tool.xyz.iter().any(|v| v.abs() * l > MAX_TOOL) {
+            return Err(file.invalid(format!(
+                "tool.xyz: {:?} {} is more than {} {} from the flange: not a TCP",
+                spec.tool.xyz,
+                units.length_name,
+                MAX_TOOL / l,
+                units.length_name
+            )));
+        }
+        let ranges = joint_ranges(&model, spec.joint_range.as_ref(), &units)
+            .map_err(|m| file.invalid(m.to_string()))?;
+        let branches = match spec.ik_branches {
+            None => DEFAULT_BRANCHES,
+            Some(b) if (1..=MAX_BRANCHES).contains(&b) => b,
+            Some(b) => {
+                return Err(
+                    file.invalid(format!("ik_branches: must be 1..={MAX_BRANCHES}, got {b}"))
+                );
+            }
+        };
+        let z_min = match &spec.keep_out {
+            Some(k) if !k.z_min.is_finite() => {
+                return Err(file.invalid("keep_out.z_min: must be finite"));
+            }
+            Some(k) => Some(k.z_min * l),
+            None => None,
+        };
+        let mut nominal = model.params.nominals();
+        for c in 0..3 {
+            nominal[model.tool_params[c]] = spec.tool.xyz[c] * l;
+        }
+        let tolerance = match spec.weak_tolerance {
+            None => crate::weak::DEFAULT_TOLERANCE,
+            Some(t) if (t * l).is_finite() && (NOISE_RANGE.0..=1.0).contains(&(t * l)) => t * l,
+            Some(t) => {
+                return Err(file.invalid(format!(
+                    "weak_tolerance: must be a length in [{}, {}] {}, got {t}",
+                    NOISE_RANGE.0 / l,
+                    1.0 / l,
+                    units.length_name
+                )));
+            }
+        };
+        for (k, pt) in spec.points.iter().enumerate() {
+            if !finite(pt) {
+                return Err(file.invalid(format!("points[{k}]: must be finite")));
+            }
+        }
+        let points: Vec<Vector3<f64>> = spec.points.iter().map(|p| Vector3::from(*p) * l).collect();
+        let existing = match &spec.existing {
+            Some(e) => load_existing(&file.dir.join(e), &model, points.len())
+                .map_err(|m| file.invalid(m.to_string()))?,
+            None => vec![Vec::new(); points.len()],
+        };
+        let request = Request {
+            units,
+            model,
+            noise,
+            cone,
+            axis,
+            ranges,
+            branches,
+            z_min,
+            nominal,
+            tolerance,
+            points,
+            existing,
+        };
+        request.check_existing(file)?;
+        Ok(request)
+    }
+
+    /// The existing poses of a point must reach it (nominal model, the plan's TCP).
+    fn check_existing(&self, file: &PlanFile) -> Result<(), PlanError> {
+        let prep = self.model.prepare(&self.nominal);
+        let (l, name) = (self.units.length, self.units.length_name);
+        for (k, s) in self.existing.iter().enumerate() {
+            if s.is_empty() {
+                continue;
+            }
+            let mean = s
+                .iter()
+                .map(|q| prep.pose(q).position)
+                .sum::<Vector3<f64>>()
+                / s.len() as f64;
+            let off = (mean - self.points[k]).norm();
+            if off > EXISTING_TOLERANCE {
+                let m = mean / l;
+                return Err(file.invalid(format!(
+                    "existing: the poses of point {k} put the tool at [{:.1}, {:.1}, {:.1}] {name} on average, {:.1} {name} from points[{k}]: give the fixed points of the existing data in `points` (in their order, or label the rows p0, p1, ...)",
+                    m.x,
+                    m.y,
+                    m.z,
+                    off / l,
+                )));
+            }
+        }
+        Ok(())
+    }
+}
+
 /// Plan the experiment of `file` (see the module doc).
 pub fn run(file: &PlanFile) -> Result<Plan, PlanError> {
     let spec = &file.spec;
-    let u = spec.units.clone().unwrap_or_default();
-    let units = Units::parse(u.length.as_deref(), u.angle.as_deref())
-        .map_err(|m| file.invalid(m.to_string()))?;
-    let (l, a) = (units.length, units.angle);
-    let (_, model) =
-        crate::calibrate::build_robot(&spec.robot, spec.model.as_deref(), |p| file.dir.join(p))
-            .map_err(|e| match e {
-                crate::calibrate::RunError::Other(m) => file.invalid(m),
-                other => file.invalid(other.to_string()),
-            })?;
-    // Checks of the request.
-    if spec.points.is_empty() {
-        return Err(file.invalid("points: give at least one fixed point"));
-    }
-    if spec.points.len() > 100 {
-        return Err(file.invalid("points: at most 100 fixed points"));
-    }
-    let min_ppp = if spec.existing.is_some() { 1 } else { 2 };
-    if spec.poses_per_point < min_ppp || spec.poses_per_point > 500 {
-        return Err(file.invalid(format!(
-            "poses_per_point: must be {min_ppp}..=500, got {}",
-            spec.poses_per_point
-        )));
-    }
-    let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
-    let noise = spec.noise * l;
-    if !(noise.is_finite() && (NOISE_RANGE.0..=NOISE_RANGE.1).contains(&noise)) {
-        return Err(file.invalid(format!(
-            "noise: the pointing noise (std per axis) must be in [{}, {}] {}, got {}",
-            NOISE_RANGE.0 / l,
-            NOISE_RANGE.1 / l,
-            units.length_name,
-            spec.noise
-        )));
-    }
-    let cone = spec.approach.cone * a;
-    if !(cone.is_finite() && cone > 0.0 && cone <= std::f64::consts::PI) {
-        return Err(file.invalid(format!(
-            "approach.cone: the cone is empty or invalid: must be in (0, 180] deg, got {}",
-            spec.approach.cone
-        )));
-    }
-    let axis = Vector3::from(spec.approach.axis);
-    if !finite(&spec.approach.axis) || axis.norm() < 1e-9 {
-        return Err(file.invalid("approach.axis: must be a non-zero finite vector"));
-    }
-    let axis = axis.normalize();
-    if !finite(&spec.tool.xyz) {
-        return Err(file.invalid("tool.xyz: must be finite"));
-    }
-    if spec.tool.xyz.iter().any(|v| v.abs() * l > MAX_TOOL) {
-        return Err(file.invalid(format!(
-            "tool.xyz: {:?} {} is more than {} {} from the flange: not a TCP",
-            spec.tool.xyz,
-            units.length_name,
-            MAX_TOOL / l,
-            units.length_name
-        )));
-    }
-    let ranges =
-        joint_ranges(&model, spec.joint_range.as_ref(), &units).map_err(|m| file.invalid(m))?;
-    let branches = match spec.ik_branches {
-        None => DEFAULT_BRANCHES,
-        Some(b) if (1..=MAX_BRANCHES).contains(&b) => b,
-        Some(b) => {
-            return Err(file.invalid(format!("ik_branches: must be 1..={MAX_BRANCHES}, got {b}")));
-        }
-    };
-    let z_min = match &spec.keep_out {
-        Some(k) if !k.z_min.is_finite() => {
-            return Err(file.invalid("keep_out.z_min: must be finite"));
-        }
-        Some(k) => Some(k.z_min * l),
-        None => None,
-    };
-    let mut nominal = model.params.nominals();
-    for c in 0..3 {
-        nominal[model.tool_params[c]] = spec.tool.xyz[c] * l;
-    }
-    let tolerance = match spec.weak_tolerance {
-        None => crate::weak::DEFAULT_TOLERANCE,
-        Some(t) if (t * l).is_finite() && (NOISE_RANGE.0..=1.0).contains(&(t * l)) => t * l,
-        Some(t) => {
-            return Err(file.invalid(format!(
-                "weak_tolerance: must be a length in [{}, {}] {}, got {t}",
-                NOISE_RANGE.0 / l,
-                1.0 / l,
-                units.length_name
-            )));
-        }
-    };
-    for (k, pt) in spec.points.iter().enumerate() {
-        if !finite(pt) {
-            return Err(file.invalid(format!("points[{k}]: must be finite")));
-        }
-    }
-    let points: Vec<Vector3<f64>> = spec.points.iter().map(|p| Vector3::from(*p) * l).collect();
-    let existing = match &spec.existing {
-        Some(e) => {
-            load_existing(&file.dir.join(e), &model, points.len()).map_err(|m| file.invalid(m))?
-        }
-        None => vec![Vec::new(); points.len()],
-    };
+    let Request {
+        units,
+        model,
+        noise,
+        cone,
+        axis,
+        ranges,
+        branches,
+        z_min,
+        nominal,
+        tolerance,
+        points,
+        existing,
+    } = Request::of(file)?;
+    let l = units.length;
     let prep = model.prepare(&nominal);
-    // The existing poses of a point must reach it (nominal model, the plan's TCP).
-    for (k, s) in existing.iter().enumerate() {
-        if s.is_empty() {
-            continue;
-        }
-        let mean = s
-            .iter()
-            .map(|q| prep.pose(q).position)
-            .sum::<Vector3<f64>>()
-            / s.len() as f64;
-        let off = (mean - points[k]).norm();
-        if off > EXISTING_TOLERANCE {
-            let m = mean / l;
-            return Err(file.invalid(format!(
-                "existing: the poses of point {k} put the tool at [{:.1}, {:.1}, {:.1}] {} on average, {:.1} {} from points[{k}]: give the fixed points of the existing data in `points` (in their order, or label the rows p0, p1, ...)",
-                m.x,
-                m.y,
-                m.z,
-                units.length_name,
-                off / l,
-                units.length_name
-            )));
-        }
-    }
     let per_point = spec.poses_per_point;
     let mut rng = Rng::new(spec.seed.unwrap_or(1));
     // 1. Candidates.
@@ -1840,7 +1991,7 @@ pub fn run(file: &PlanFile) -> Result<Plan, PlanError> {
         branches,
     };
     let (cands, fk_refused) =
-        candidates(&model, &prep, &set, &mut rng).map_err(|m| file.invalid(m))?;
+        candidates(&model, &prep, &set, &mut rng).map_err(|m| file.invalid(m.to_string()))?;
     for (k, list) in cands.iter().enumerate() {
         let orients = orientation_count(list);
         if orients < per_point {
@@ -1865,8 +2016,8 @@ pub fn run(file: &PlanFile) -> Result<Plan, PlanError> {
     let problem =
         crate::calibrate::probe_problem(&model, params_with(&model, &nominal), &all, false)
             .map_err(|e| file.invalid(e.to_string()))?;
-    let id =
-        identify::analyse(&problem, &identify::Options::default()).map_err(|m| file.invalid(m))?;
+    let id = identify::analyse(&problem, &identify::Options::default())
+        .map_err(|m| file.invalid(m.to_string()))?;
     let free = id.free.clone();
     let n = free.len();
     if n == 0 {
@@ -1883,27 +2034,7 @@ pub fn run(file: &PlanFile) -> Result<Plan, PlanError> {
         .map(|(ch, l)| ch.iter().map(|&c| &l[c]).collect())
         .collect();
     let series = order_poses(&model, &prep, &ranges, &chosen, &home(&ranges));
-    // Random baseline: distinct random orientations, a random IK branch of each.
-    let random_series: Vec<Vec<Vec<f64>>> = cands
-        .iter()
-        .map(|l| {
-            let mut orients: Vec<usize> = l.iter().map(|c| c.orient).collect();
-            orients.dedup();
-            for i in (1..orients.len()).rev() {
-                let j = (rng.next_u64() % (i as u64 + 1)) as usize;
-                orients.swap(i, j);
-            }
-            let mut out = Vec::with_capacity(per_point);
-            for o in orients.iter().take(per_point) {
-                let of: Vec<&Candidate> = l.iter().filter(|c| c.orient == *o).collect();
-                let pick = (rng.next_u64() % of.len().max(1) as u64) as usize;
-                if let Some(c) = of.get(pick) {
-                    out.push(c.q.clone());
-                }
-            }
-            out
-        })
-        .collect();
+    let random_series = random_baseline(&cands, per_point, &mut rng);
     // 5. Predictions (existing poses plus the new ones).
     let mut new_rng = Rng::new(spec.seed.unwrap_or(1) ^ 0x5eed);
     let new_q: Vec<Vec<f64>> = (0..60).map(|_| random_q(&model, &mut new_rng)).collect();
@@ -2337,7 +2468,7 @@ pub fn plan_md(plan: &Plan) -> String {
 
 /// SVG of the predicted std per estimated parameter (mm for lengths, mrad for angles; log
 /// axis), planned (blue) next to random (orange).
-pub fn std_svg(plan: &Plan) -> Result<String, String> {
+pub fn std_svg(plan: &Plan) -> Result<String, StdPlotError> {
     use plotters::prelude::*;
     let vals = |d: &Design| -> Vec<f64> {
         plan.free
@@ -2354,7 +2485,7 @@ pub fn std_svg(plan: &Plan) -> Result<String, String> {
         .filter(|v| v.is_finite() && *v > 0.0)
         .collect();
     if finite.is_empty() {
-        return Err("plan std plot: no finite values".into());
+        return Err(StdPlotError::NoValues);
     }
     let lo = finite.iter().copied().fold(f64::INFINITY, f64::min) / 2.0;
     let hi = finite.iter().copied().fold(0.0, f64::max) * 2.0;
@@ -2367,7 +2498,7 @@ pub fn std_svg(plan: &Plan) -> Result<String, String> {
     let mut svg = String::new();
     {
         let root = SVGBackend::with_string(&mut svg, (1100, 600)).into_drawing_area();
-        let e = |e: &dyn std::fmt::Display| e.to_string();
+        let e = |e: &dyn std::fmt::Display| StdPlotError::Drawing(e.to_string());
         root.fill(&WHITE).map_err(|x| e(&x))?;
         let mut chart = ChartBuilder::on(&root)
             .caption(
@@ -2447,23 +2578,24 @@ pub fn check(
     trial: &crate::calibrate::Outcome,
     plan: Option<&PlanFile>,
     target: Option<f64>,
-) -> Result<CheckReport, String> {
+) -> Result<CheckReport, PlanError> {
     let problem = &run.problem;
     if let Some(i) = problem
         .instances
         .iter()
         .find(|i| i.type_name != "probe-point")
     {
-        return Err(format!(
-            "observability: not reported (only for runs whose measurements are all probe-point; `{}` is {})",
+        return Err(PlanError::Observability(format!(
+            "not reported (only for runs whose measurements are all probe-point; `{}` is {})",
             i.name, i.type_name
-        ));
+        )));
     }
     let model = &problem.model;
     let np = model.n_params();
     let p = &trial.x[..np.min(trial.x.len())];
     if p.len() != np {
-        return Err("observability: parameter vector of the wrong length".into());
+        let why = "parameter vector of the wrong length";
+        return Err(PlanError::Observability(why.into()));
     }
     let mut labels = Vec::new();
     let mut series: Vec<Vec<Vec<f64>>> = Vec::new();
@@ -2480,27 +2612,15 @@ pub fn check(
         }
     }
     if series.is_empty() {
-        return Err("observability: no series of at least 2 poses".into());
+        let why = "no series of at least 2 poses";
+        return Err(PlanError::Observability(why.into()));
     }
     let free: Vec<usize> = run.ident.free.iter().copied().filter(|&i| i < np).collect();
     let prep = model.prepare(p);
     // Pointing noise from the fit: scatter of each series' tool points about their mean. With
     // priors, from a fit without them (as calibrate weighs its priors: the final fit's scatter
     // also holds what the priors keep from fitting).
-    let unconstrained = (trial.priors > 0)
-        .then(|| {
-            let x0 = problem.params.values();
-            let fp = crate::calibrate::FreeProblem {
-                problem,
-                free: &run.ident.free,
-                base: x0.clone(),
-            };
-            let z0: Vec<f64> = run.ident.free.iter().map(|&i| x0[i]).collect();
-            let sol = crate::solver::lm::solve(&fp, &z0, &run.lm, |_| {});
-            let x = fp.expand(&sol.x);
-            (x.len() >= np).then(|| model.prepare(&x[..np]))
-        })
-        .flatten();
+    let unconstrained = (trial.priors > 0).then(|| unconstrained_fit(run)).flatten();
     let noise_prep = unconstrained.as_ref().unwrap_or(&prep);
     let noise_dof_params = if unconstrained.is_some() {
         run.ident.free.len()
@@ -2525,7 +2645,8 @@ pub fn check(
     }
     let dof = (3 * (rows - series.len())).saturating_sub(noise_dof_params);
     if dof == 0 {
-        return Err("observability: no redundancy to estimate the pointing noise".into());
+        let why = "no redundancy to estimate the pointing noise";
+        return Err(PlanError::Observability(why.into()));
     }
     let noise = (ss / dof as f64).sqrt().max(1e-9);
     let mut new_rng = Rng::new(1 ^ 0x5eed);
@@ -2548,72 +2669,7 @@ pub fn check(
         &priors,
     );
     let target = target.unwrap_or(run.weak.tolerance);
-    // Candidate settings.
-    let mean_axis = axes.iter().sum::<Vector3<f64>>();
-    let data_axis = if mean_axis.norm() > 1e-9 {
-        mean_axis.normalize()
-    } else {
-        Vector3::z()
-    };
-    let branches = plan
-        .and_then(|f| f.spec.ik_branches)
-        .unwrap_or(DEFAULT_BRANCHES)
-        .clamp(1, MAX_BRANCHES);
-    let (axis, cone, z_min, seed, ranges) = match plan {
-        Some(f) => {
-            let s = &f.spec;
-            let u = s.units.clone().unwrap_or_default();
-            let units = Units::parse(u.length.as_deref(), u.angle.as_deref())
-                .map_err(|m| format!("{}: {m}", f.file.display()))?;
-            let a = Vector3::from(s.approach.axis);
-            let cone = s.approach.cone * units.angle;
-            let axis_ok = a.iter().all(|v| v.is_finite()) && a.norm() > 1e-9;
-            let cone_ok = cone.is_finite() && cone > 0.0 && cone <= std::f64::consts::PI;
-            if !(axis_ok && cone_ok) {
-                return Err(format!(
-                    "{}: approach: needs a non-zero axis and a cone in (0, 180] deg",
-                    f.file.display()
-                ));
-            }
-            let ranges = joint_ranges(model, s.joint_range.as_ref(), &units)
-                .map_err(|m| format!("{}: {m}", f.file.display()))?;
-            (
-                a.normalize(),
-                cone,
-                s.keep_out.as_ref().map(|k| k.z_min * units.length),
-                s.seed.unwrap_or(1),
-                ranges,
-            )
-        }
-        None => {
-            let spread = axes
-                .iter()
-                .map(|z| z.dot(&data_axis).clamp(-1.0, 1.0).acos())
-                .fold(0.0, f64::max);
-            (
-                data_axis,
-                spread.clamp(1f64.to_radians(), 90f64.to_radians()),
-                None,
-                1,
-                joint_ranges(model, None, &Units::default())
-                    .map_err(|m| format!("observability: {m}"))?,
-            )
-        }
-    };
-    let set = CandidateSettings {
-        points,
-        axis,
-        cone,
-        z_min,
-        orientations: 120,
-        unit: (1e-3, "mm"),
-        labels: labels
-            .iter()
-            .map(|l| format!("observability: the fixed point of series `{l}`"))
-            .collect(),
-        ranges,
-        branches,
-    };
+    let (set, seed) = check_settings(model, plan, points, &axes, &labels)?;
     let mut rng = Rng::new(seed);
     let (cands, _) = candidates(model, &prep, &set, &mut rng)?;
     let all: Vec<Vec<Vec<f64>>> = cands
@@ -2655,6 +2711,98 @@ pub fn check(
         names: model.params.params.iter().map(|p| p.name.clone()).collect(),
         series: labels,
     })
+}
+
+/// The model of a fit of `run` without its priors (the pointing noise of [`check`] is the
+/// scatter of that fit), prepared at its estimate; `None` if the estimate is too short.
+fn unconstrained_fit(run: &crate::calibrate::Run) -> Option<crate::kinematics::Prepared> {
+    let problem = &run.problem;
+    let np = problem.model.n_params();
+    let x0 = problem.params.values();
+    let fp = crate::calibrate::FreeProblem {
+        problem,
+        free: &run.ident.free,
+        base: x0.clone(),
+    };
+    let z0: Vec<f64> = run.ident.free.iter().map(|&i| x0[i]).collect();
+    let sol = crate::solver::lm::solve(&fp, &z0, &run.lm, |_| {});
+    let x = fp.expand(&sol.x);
+    (x.len() >= np).then(|| problem.model.prepare(&x[..np]))
+}
+
+/// The candidate settings of [`check`] at the data's fixed points `points` (series
+/// `labels`, tool axes `axes`): with `plan`, its approach cone, keep-out plane, joint ranges
+/// and seed; without, the cone of the data's own tool axes. Also the seed of the sampling.
+fn check_settings(
+    model: &KinematicModel,
+    plan: Option<&PlanFile>,
+    points: Vec<Vector3<f64>>,
+    axes: &[Vector3<f64>],
+    labels: &[String],
+) -> Result<(CandidateSettings, u64), PlanError> {
+    let mean_axis = axes.iter().sum::<Vector3<f64>>();
+    let data_axis = if mean_axis.norm() > 1e-9 {
+        mean_axis.normalize()
+    } else {
+        Vector3::z()
+    };
+    let branches = plan
+        .and_then(|f| f.spec.ik_branches)
+        .unwrap_or(DEFAULT_BRANCHES)
+        .clamp(1, MAX_BRANCHES);
+    let (axis, cone, z_min, seed, ranges) = match plan {
+        Some(f) => {
+            let s = &f.spec;
+            let u = s.units.clone().unwrap_or_default();
+            let units = Units::parse(u.length.as_deref(), u.angle.as_deref())
+                .map_err(|m| f.invalid(m.to_string()))?;
+            let a = Vector3::from(s.approach.axis);
+            let cone = s.approach.cone * units.angle;
+            let axis_ok = a.iter().all(|v| v.is_finite()) && a.norm() > 1e-9;
+            let cone_ok = cone.is_finite() && cone > 0.0 && cone <= std::f64::consts::PI;
+            if !(axis_ok && cone_ok) {
+                return Err(f.invalid("approach: needs a non-zero axis and a cone in (0, 180] deg"));
+            }
+            let ranges = joint_ranges(model, s.joint_range.as_ref(), &units)
+                .map_err(|m| f.invalid(m.to_string()))?;
+            (
+                a.normalize(),
+                cone,
+                s.keep_out.as_ref().map(|k| k.z_min * units.length),
+                s.seed.unwrap_or(1),
+                ranges,
+            )
+        }
+        None => {
+            let spread = axes
+                .iter()
+                .map(|z| z.dot(&data_axis).clamp(-1.0, 1.0).acos())
+                .fold(0.0, f64::max);
+            (
+                data_axis,
+                spread.clamp(1f64.to_radians(), 90f64.to_radians()),
+                None,
+                1,
+                joint_ranges(model, None, &Units::default())
+                    .map_err(|m| PlanError::Observability(m.to_string()))?,
+            )
+        }
+    };
+    let set = CandidateSettings {
+        points,
+        axis,
+        cone,
+        z_min,
+        orientations: 120,
+        unit: (1e-3, "mm"),
+        labels: labels
+            .iter()
+            .map(|l| format!("observability: the fixed point of series `{l}`"))
+            .collect(),
+        ranges,
+        branches,
+    };
+    Ok((set, seed))
 }
 
 /// The text `kincal check` prints for a [`CheckReport`].
