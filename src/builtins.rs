@@ -1,7 +1,11 @@
-//! Built-in measurement factories and the host keys of a measurement block, shared by
-//! [`crate::calibrate`] and [`crate::plugin_host`] (so neither imports the other for them).
+//! Built-in measurement and extension factories and the host keys of a measurement block:
+//! the bottom of the factory floor (no module of the core below it), shared by
+//! [`crate::calibrate`], [`crate::extension`] and [`crate::plugin_host`].
 
-use kincal_plugin_sdk::MeasurementFactory;
+use kincal_plugin_sdk::{
+    Measurement, MeasurementFactory, ModelExtensionFactory, PluginError, Table,
+};
+use std::sync::Arc;
 
 /// Host keys of a measurement block (the plugin adds its own).
 pub const HOST_KEYS: &[&str] = &[
@@ -28,9 +32,46 @@ pub fn builtin_factories() -> Vec<Box<dyn MeasurementFactory>> {
     ];
     v.into_iter()
         .chain(
-            crate::extension::builtin_extensions()
+            builtin_extensions()
                 .into_iter()
-                .map(|f| Box::new(crate::extension::ExtensionTypeFactory(f)) as _),
+                .map(|f| Box::new(ExtensionTypeFactory(f)) as _),
         )
         .collect()
+}
+
+/// The built-in extension factories.
+pub fn builtin_extensions() -> Vec<Arc<dyn ModelExtensionFactory>> {
+    vec![
+        Arc::new(kincal_elastostatic::ElastostaticFactory),
+        Arc::new(kincal_joint_harmonics::JointHarmonicsFactory),
+    ]
+}
+
+/// An extension type seen as a measurement type (no data, no residuals): for key checks and
+/// listings; the host creates extensions through [`create`], never through this `create`.
+pub struct ExtensionTypeFactory(pub Arc<dyn ModelExtensionFactory>);
+
+impl MeasurementFactory for ExtensionTypeFactory {
+    fn type_name(&self) -> &str {
+        self.0.type_name()
+    }
+    fn version(&self) -> &str {
+        self.0.version()
+    }
+    fn config_keys(&self) -> &[&str] {
+        self.0.config_keys()
+    }
+    fn parameters(&self) -> &[&str] {
+        self.0.parameters()
+    }
+    fn create(
+        &self,
+        _: &serde_json::Value,
+        _: &Table,
+    ) -> Result<Box<dyn Measurement>, PluginError> {
+        Err(PluginError::Other(format!(
+            "`{}` is a model extension: it is created with the robot model",
+            self.0.type_name()
+        )))
+    }
 }

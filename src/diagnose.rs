@@ -22,9 +22,10 @@
 //!   angles that look like degrees, series labels shared by two fixed points or differing only
 //!   by case or spaces, swapped joint columns; none of them: the robot model.
 
-use crate::calibrate::{Outcome, Run};
 use crate::identify::Verdict;
+pub use crate::noise::{POOR_FIT_FACTOR, PoorFit};
 use crate::params::Unit;
+use crate::run::{Outcome, Run};
 
 /// Default expected pointing noise: RMS distance (3D) of a recorded tool point from its fixed
 /// point, m.
@@ -43,10 +44,6 @@ pub const MAX_TCP: f64 = 1.0;
 /// a likely outlier (the chance of a Gaussian point beyond it is about 1e-7).
 pub const OUTLIER_SIGMAS: f64 = 6.0;
 
-/// A fit whose RMS residual is more than this many times the noise (at p < 0.001) is a poor
-/// fit: a wrong model or wrong data, not noisy pointing.
-pub const POOR_FIT_FACTOR: f64 = 10.0;
-
 /// Warnings and, if the result must not be used, the reason.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Diagnosis {
@@ -56,42 +53,6 @@ pub struct Diagnosis {
     pub refusal: Option<String>,
     /// The residual is far beyond the noise (see [`PoorFit`]).
     pub poor_fit: Option<PoorFit>,
-}
-
-/// A fit that does not fit: the chi-square of the residuals against the known noise of the
-/// measurements is far beyond what the noise allows (written as `poor_fit` in report.json).
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
-pub struct PoorFit {
-    /// `sum (r_i / sigma_i)^2` over the measurements with a known noise.
-    pub chi2: f64,
-    /// Its degrees of freedom (residual dof less the estimated parameters).
-    pub dof: f64,
-    /// The limit it exceeded: `POOR_FIT_FACTOR^2 chi2_upper(dof)`.
-    pub limit: f64,
-    /// `sqrt(chi2 / dof)`: the RMS residual in units of the noise.
-    pub noise_ratio: f64,
-    /// The measurements in the test.
-    pub measurements: Vec<String>,
-    /// Likely causes found in the data (each says what to check), most specific first.
-    pub causes: Vec<String>,
-    /// Published anyway (`--accept-poor-fit`).
-    pub accepted: bool,
-}
-
-impl PoorFit {
-    /// The message for the terminal and the reports.
-    pub fn message(&self) -> String {
-        format!(
-            "poor fit: after calibration the residuals are {:.0}x the noise of the measurements ({}; chi-square {:.3e} for {:.0} degrees of freedom, more than {:.0}^2 x the p = 0.001 limit {:.3e}). Likely causes: {}",
-            self.noise_ratio,
-            self.measurements.join(", "),
-            self.chi2,
-            self.dof,
-            POOR_FIT_FACTOR,
-            self.limit / (POOR_FIT_FACTOR * POOR_FIT_FACTOR),
-            self.causes.join("; ")
-        )
-    }
 }
 
 /// The upper `1 - 1e-3` quantile of a chi-square distribution with `dof` degrees of freedom

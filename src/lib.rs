@@ -7,6 +7,8 @@
 //! [`kinematics`].
 #![warn(missing_docs)]
 
+pub mod accuracy;
+pub mod applied;
 pub mod builtins;
 pub mod calibrate;
 pub mod compensate;
@@ -17,6 +19,7 @@ pub mod data;
 pub mod diagnose;
 pub mod evaluate;
 pub mod extension;
+pub mod format;
 pub mod geometry;
 pub mod identify;
 pub mod ik;
@@ -33,9 +36,12 @@ pub mod pivot;
 pub mod plan;
 pub mod plot;
 pub mod plugin_host;
+pub mod poses;
 pub mod problem;
 pub mod report;
 pub mod report_html;
+pub mod rng;
+pub mod run;
 pub mod score;
 pub mod simulate;
 pub mod solver;

@@ -185,3 +185,43 @@ impl LeastSquares for Weighted<'_> {
         self.inner.cost(r)
     }
 }
+
+/// A fit whose RMS residual is more than this many times the noise (at p < 0.001) is a poor
+/// fit: a wrong model or wrong data, not noisy pointing.
+pub const POOR_FIT_FACTOR: f64 = 10.0;
+
+/// A fit that does not fit: the chi-square of the residuals against the known noise of the
+/// measurements is far beyond what the noise allows (written as `poor_fit` in report.json).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct PoorFit {
+    /// `sum (r_i / sigma_i)^2` over the measurements with a known noise.
+    pub chi2: f64,
+    /// Its degrees of freedom (residual dof less the estimated parameters).
+    pub dof: f64,
+    /// The limit it exceeded: `POOR_FIT_FACTOR^2 chi2_upper(dof)`.
+    pub limit: f64,
+    /// `sqrt(chi2 / dof)`: the RMS residual in units of the noise.
+    pub noise_ratio: f64,
+    /// The measurements in the test.
+    pub measurements: Vec<String>,
+    /// Likely causes found in the data (each says what to check), most specific first.
+    pub causes: Vec<String>,
+    /// Published anyway (`--accept-poor-fit`).
+    pub accepted: bool,
+}
+
+impl PoorFit {
+    /// The message for the terminal and the reports.
+    pub fn message(&self) -> String {
+        format!(
+            "poor fit: after calibration the residuals are {:.0}x the noise of the measurements ({}; chi-square {:.3e} for {:.0} degrees of freedom, more than {:.0}^2 x the p = 0.001 limit {:.3e}). Likely causes: {}",
+            self.noise_ratio,
+            self.measurements.join(", "),
+            self.chi2,
+            self.dof,
+            POOR_FIT_FACTOR,
+            self.limit / (POOR_FIT_FACTOR * POOR_FIT_FACTOR),
+            self.causes.join("; ")
+        )
+    }
+}

@@ -45,13 +45,15 @@
 //! one of each unidentifiable; calibrate, starting from a pivot TCP a hair off the axis, finds
 //! all four identifiable and holds one of each pair as weak. Both give the same tool points.
 
+use crate::accuracy::point_jacobian;
+pub use crate::accuracy::{PREDICTED_POSES, new_pose_rms, predicted_accuracy};
 use crate::config::{RobotConfig, UnitsConfig};
 use crate::identify::{self, Verdict};
 use crate::ik::{self, Target};
 use crate::kinematics::KinematicModel;
 use crate::model::dh::Units;
 use crate::params::{ParamSet, Unit};
-use crate::simulate::Rng;
+use crate::rng::Rng;
 use nalgebra::{DMatrix, Isometry3, Matrix3, Translation3, UnitQuaternion, Vector3};
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
@@ -676,20 +678,6 @@ fn cap_direction(axis: &Vector3<f64>, cone: f64, rng: &mut Rng) -> Vector3<f64> 
     f * Vector3::new(sz * phi.cos(), sz * phi.sin(), cz)
 }
 
-/// Tool-point Jacobian rows (3 x free.len()) of `q` at parameters `p`.
-fn point_jacobian(
-    prep: &crate::kinematics::Prepared,
-    q: &[f64],
-    free: &[usize],
-) -> (Vector3<f64>, DMatrix<f64>) {
-    let np = prep.n_params;
-    let mut dp = vec![0.0; 3 * np];
-    let mut dr = vec![0.0; 3 * np];
-    let pose = prep.pose_jacobian(q, &mut dp, &mut dr, &mut [], &mut []);
-    let j = DMatrix::from_fn(3, free.len(), |c, k| dp[c * np + free[k]]);
-    (pose.position, j)
-}
-
 /// 3 x n Jacobians per fixed point, per pose.
 type PerPoint = Vec<Vec<DMatrix<f64>>>;
 
@@ -955,111 +943,6 @@ pub fn levers(
     sum.iter()
         .map(|s| (s / rows.max(1) as f64).sqrt())
         .collect()
-}
-
-/// Recorded poses [`predicted_accuracy`] samples at most (evenly strided, deterministic).
-pub const PREDICTED_POSES: usize = 1000;
-
-/// The predicted accuracy of a solved probe-point run: the expected RMS (m) of the calibrated
-/// tool point's error at the recorded poses (at most [`PREDICTED_POSES`], evenly strided), from
-/// the estimate's covariance (`std` and the pair correlations over the estimated kinematic
-/// parameters) after the best rigid alignment ([`new_pose_rms`]): what the data lets one expect
-/// of the exported model at poses like those recorded. `None` without probe-point data or
-/// without a finite std of every estimated kinematic parameter.
-pub fn predicted_accuracy(
-    run: &crate::calibrate::Run,
-    out: &crate::calibrate::Outcome,
-) -> Option<f64> {
-    let problem = &run.problem;
-    let model = &problem.model;
-    let np = model.n_params();
-    let free: Vec<usize> = out.free.iter().copied().filter(|&i| i < np).collect();
-    if free.is_empty() || out.x.len() < np {
-        return None;
-    }
-    let stds: Vec<f64> = free
-        .iter()
-        .map(|&i| out.std.get(i).copied().unwrap_or(f64::NAN))
-        .collect();
-    if stds.iter().any(|s| !s.is_finite()) {
-        return None;
-    }
-    let pos: std::collections::HashMap<usize, usize> =
-        free.iter().enumerate().map(|(k, &i)| (i, k)).collect();
-    let mut cov = DMatrix::from_diagonal(&nalgebra::DVector::from_iterator(
-        free.len(),
-        stds.iter().map(|s| s * s),
-    ));
-    for &(a, b, r) in &out.correlations {
-        if let (Some(&ka), Some(&kb)) = (pos.get(&a), pos.get(&b))
-            && ka != kb
-            && r.is_finite()
-        {
-            let c = r * stds[ka] * stds[kb];
-            cov[(ka, kb)] = c;
-            cov[(kb, ka)] = c;
-        }
-    }
-    let rows: usize = (problem.instances.iter())
-        .filter(|i| i.type_name == "probe-point")
-        .map(|i| i.q.len())
-        .sum();
-    if rows < 3 {
-        return None;
-    }
-    let stride = rows.div_ceil(PREDICTED_POSES);
-    let qs: Vec<Vec<f64>> = (problem.instances.iter())
-        .filter(|i| i.type_name == "probe-point")
-        .flat_map(|i| i.q.iter())
-        .step_by(stride)
-        .map(<[f64]>::to_vec)
-        .collect();
-    let v = new_pose_rms(model, &out.x[..np], &free, &cov, &qs);
-    v.is_finite().then_some(v)
-}
-
-/// Expected RMS (m) of the tool-point error on `new_q` for a parameter covariance `cov` over
-/// `free`, after the best (linearised) rigid alignment.
-pub fn new_pose_rms(
-    model: &KinematicModel,
-    p: &[f64],
-    free: &[usize],
-    cov: &DMatrix<f64>,
-    new_q: &[Vec<f64>],
-) -> f64 {
-    let prep = model.prepare(p);
-    let n = free.len();
-    let rows = 3 * new_q.len();
-    if rows == 0 {
-        return 0.0;
-    }
-    let mut j = DMatrix::zeros(rows, n);
-    let mut b = DMatrix::zeros(rows, 6);
-    for (r, q) in new_q.iter().enumerate() {
-        let (x, jr) = point_jacobian(&prep, q, free);
-        j.view_mut((3 * r, 0), (3, n)).copy_from(&jr);
-        for c in 0..3 {
-            b[(3 * r + c, c)] = 1.0;
-        }
-        // rotation w: w x x
-        for (k, e) in [Vector3::x(), Vector3::y(), Vector3::z()]
-            .iter()
-            .enumerate()
-        {
-            let v = e.cross(&x);
-            for c in 0..3 {
-                b[(3 * r + c, 3 + k)] = v[c];
-            }
-        }
-    }
-    // Project the rigid motions out: A = J - B (B^T B)^-1 B^T J.
-    let btb = b.tr_mul(&b);
-    let Some(ch) = btb.cholesky() else {
-        return f64::NAN;
-    };
-    let a = &j - &b * ch.solve(&b.tr_mul(&j));
-    let ac = &a * cov;
-    (ac.component_mul(&a).sum() / new_q.len() as f64).sqrt()
 }
 
 /// Per-point running sums of the unit-scaled Jacobians of the chosen poses.
@@ -1702,7 +1585,7 @@ pub fn run(file: &PlanFile) -> Result<Plan, PlanError> {
     let (_, model) =
         crate::calibrate::build_robot(&spec.robot, spec.model.as_deref(), |p| file.dir.join(p))
             .map_err(|e| match e {
-                crate::calibrate::RunError::Other(m) => file.invalid(m),
+                crate::run::RunError::Other(m) => file.invalid(m),
                 other => file.invalid(other.to_string()),
             })?;
     // Checks of the request.
@@ -1984,7 +1867,7 @@ fn display(unit: Unit, v: f64) -> (f64, &'static str) {
 /// design `d` determines it worse than the tolerance (calibrate would hold it).
 fn status(plan: &Plan, d: &Design, i: usize) -> (&'static str, String) {
     if let Some(w) = d.weak.iter().find(|w| w.index == i) {
-        let (v, u) = crate::report::human(w.std, plan.model.params.params[i].unit.symbol());
+        let (v, u) = crate::format::human(w.std, plan.model.params.params[i].unit.symbol());
         let partner = w
             .partner
             .filter(|p| p.1.abs() > 0.9)
@@ -2443,8 +2326,8 @@ pub struct CheckReport {
 /// are sampled at the data's fixed points (series means at `x`): with `plan`, in its approach
 /// cone and keep-out plane (and its seed); without, in the cone of the data's own tool axes.
 pub fn check(
-    run: &crate::calibrate::Run,
-    trial: &crate::calibrate::Outcome,
+    run: &crate::run::Run,
+    trial: &crate::run::Outcome,
     plan: Option<&PlanFile>,
     target: Option<f64>,
 ) -> Result<CheckReport, String> {

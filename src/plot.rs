@@ -1322,7 +1322,7 @@ mod tests {
     /// Series of residuals with every case the plot distinguishes: empty, one pose, few,
     /// more than a series' share of the points, non-finite and huge values.
     fn residual_series(count: usize, seed: u64) -> Vec<(String, Vec<f64>, Vec<f64>)> {
-        let mut rng = crate::simulate::Rng::new(seed);
+        let mut rng = crate::rng::Rng::new(seed);
         (0..count)
             .map(|i| {
                 let len = match i % 5 {

@@ -6,8 +6,10 @@
 //! vector ([`group_points`]) and shared by the statistics, the plots and `result.mcap`; pair
 //! statistics come from moments (exact) and bounded deterministic pair samples (plots).
 
-use crate::calibrate::{Outcome, RobotSource, Run, ToolStart, status_label};
+use crate::calibrate::status_label;
+pub use crate::format::{cost_summary, human, human_value};
 use crate::model::{DhModel, export_value};
+use crate::run::{Outcome, RobotSource, Run, ToolStart};
 use kincal_plugin_sdk::ResidualGroup;
 use serde::Serialize;
 use std::fmt::Write as _;
@@ -120,7 +122,7 @@ pub struct Report {
     /// The fit vs noise test failed by far (null when not): chi-square, dof, limit, the
     /// residual in units of the noise, the likely causes, and `accepted` (published with
     /// `--accept-poor-fit`).
-    pub poor_fit: Option<crate::diagnose::PoorFit>,
+    pub poor_fit: Option<crate::noise::PoorFit>,
     /// Parameters found weak (see `parameters[].reason`).
     pub weak: usize,
     /// Predicted accuracy (m): the expected RMS error of the calibrated tool point at the
@@ -472,7 +474,7 @@ pub fn pair_distances_mm(
         }
         return (b, a, false);
     }
-    let mut rng = crate::simulate::Rng::new(seed);
+    let mut rng = crate::rng::Rng::new(seed);
     for _ in 0..cap {
         let i = (rng.next_u64() % m as u64) as usize;
         let mut j = (rng.next_u64() % (m as u64 - 1)) as usize;
@@ -629,7 +631,7 @@ pub fn build_with(run: &Run, out: &Outcome, points: PointSummary) -> Report {
         tool_start,
         estimated: out.free.len(),
         weak: out.weak.len(),
-        predicted_rms: crate::plan::predicted_accuracy(run, out),
+        predicted_rms: crate::accuracy::predicted_accuracy(run, out),
         noise: out.noise.clone(),
         prior_scale: out.prior_scale,
         warnings: run
@@ -666,25 +668,13 @@ pub fn build_with(run: &Run, out: &Outcome, points: PointSummary) -> Report {
     }
 }
 
-/// Value and unit for humans: lengths in mm, angles in deg, other units as they are
-/// (dimensionless `1` without a symbol).
-pub fn human(v: f64, unit: &str) -> (f64, &str) {
-    match unit {
-        "m" => (v * 1e3, "mm"),
-        "rad" => (v.to_degrees(), "deg"),
-        "rad/(N*m)" => (v.to_degrees() * 1e3, "deg/(kN*m)"),
-        "1" => (v, ""),
-        other => (v, other),
-    }
-}
-
 /// The nominal parameters a held-out set's baseline is scored with: `nominals`, with the TCP
 /// of the run's start (pivot or given) when the robot file defines none (a DH table without
 /// `tool:`, a URDF whose tip is not a `tcp` / `*_tcp` link): a flange is no tool.
 fn held_out_baseline(run: &Run, nominals: &[f64]) -> Vec<f64> {
     let has_tcp = match &run.robot {
-        crate::calibrate::RobotSource::Dh(dh) => dh.tool.is_some(),
-        crate::calibrate::RobotSource::Urdf(src) => {
+        crate::run::RobotSource::Dh(dh) => dh.tool.is_some(),
+        crate::run::RobotSource::Urdf(src) => {
             let tip = &src.chain.tip_link;
             tip == "tcp" || tip.ends_with("_tcp")
         }
@@ -716,49 +706,6 @@ fn held_out(
             crate::calibrate::evaluate_set(model, &x[..run.problem.n_kin()], set)
         },
     )
-}
-
-/// A value with its unit for humans ([`human`]): 4 decimals in mm and deg, scientific notation
-/// in other units (compliances are ~1e-6); `+` sign if `signed`.
-pub fn human_value(v: f64, unit: &str, signed: bool) -> String {
-    let (x, u) = human(v, unit);
-    let num = match (unit, signed) {
-        ("m" | "rad" | "rad/(N*m)", true) => format!("{x:+.4}"),
-        ("m" | "rad" | "rad/(N*m)", false) => format!("{x:.4}"),
-        (_, true) => format!("{x:+.4e}"),
-        (_, false) => format!("{x:.4e}"),
-    };
-    if u.is_empty() {
-        num
-    } else {
-        format!("{num} {u}")
-    }
-}
-
-/// A criterion value J for humans: mm^2, 6 decimals, scientific below 1e-3 mm^2.
-fn cost_mm2(j: f64) -> String {
-    let v = j * 1e6;
-    if v != 0.0 && v.abs() < 1e-3 {
-        format!("{v:.3e} mm^2")
-    } else {
-        format!("{v:.6} mm^2")
-    }
-}
-
-/// J at the start and at the estimate, and how much lower: `a mm^2 -> b mm^2 (20.2x lower)`;
-/// "to numerical zero" when the final J is below 1e-20 m^2 or the ratio above 1e12 (a noise-free
-/// run), "higher" if it rose.
-pub fn cost_summary(initial: f64, fin: f64) -> String {
-    let how = if !(initial.is_finite() && fin.is_finite()) {
-        "not finite".to_string()
-    } else if fin < 1e-20 || initial > 1e12 * fin {
-        "to numerical zero".to_string()
-    } else if fin <= initial {
-        format!("{:.1}x lower", initial / fin)
-    } else {
-        format!("{:.1}x higher", fin / initial)
-    };
-    format!("{} -> {} ({how})", cost_mm2(initial), cost_mm2(fin))
 }
 
 /// The parameter table for humans (terminal and `report.md`): header and one row of cells per

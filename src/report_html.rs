@@ -12,8 +12,8 @@
 //! pages of `kincal plan` ([`render_plan`], `report.html`) and `kincal cross-validate`
 //! ([`render_crossval`], `crossval.html`).
 
-use crate::calibrate::{Outcome, Run};
 use crate::report::{GroupPoints, Report, cost_summary, human_value};
+use crate::run::{Outcome, Run};
 use serde::Serialize;
 use std::fmt::Write as _;
 

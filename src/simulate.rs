@@ -18,6 +18,7 @@ use crate::ik::{self, Target};
 use crate::kinematics::KinematicModel;
 use crate::model::DhModel;
 use crate::model::dh::Units;
+pub use crate::rng::Rng;
 use nalgebra::{Rotation3, Vector3};
 use serde::Deserialize;
 use std::fmt::Write as _;
@@ -94,49 +95,6 @@ pub struct Spec {
     pub distance: Option<DistanceSpec>,
 }
 
-/// A deterministic random generator (SplitMix64 + Box-Muller): experiments are reproducible
-/// from the seed on every platform.
-#[derive(Debug, Clone)]
-pub struct Rng(u64);
-
-impl Rng {
-    /// From a seed.
-    pub fn new(seed: u64) -> Rng {
-        Rng(seed ^ 0x9E37_79B9_7F4A_7C15)
-    }
-    /// Next 64 random bits.
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-    /// Uniform in [0, 1).
-    pub fn uniform(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-    }
-    /// Uniform in [lo, hi).
-    pub fn range(&mut self, lo: f64, hi: f64) -> f64 {
-        lo + (hi - lo) * self.uniform()
-    }
-    /// Standard normal.
-    pub fn normal(&mut self) -> f64 {
-        let u1 = self.uniform().max(1e-300);
-        let u2 = self.uniform();
-        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
-    }
-    /// Uniform random unit vector.
-    pub fn unit(&mut self) -> Vector3<f64> {
-        loop {
-            let v = Vector3::new(self.normal(), self.normal(), self.normal());
-            if v.norm() > 1e-9 {
-                return v.normalize();
-            }
-        }
-    }
-}
-
 /// Recorded joint vectors: per series, per pose.
 pub type SeriesData = Vec<Vec<Vec<f64>>>;
 
@@ -171,8 +129,8 @@ pub fn generate(spec: &Spec, dir: &Path) -> Result<Experiment, String> {
         crate::calibrate::build_robot(&spec.robot, spec.model.as_deref(), resolve)
             .map_err(|e| e.to_string())?;
     let nominal_dh = match source {
-        crate::calibrate::RobotSource::Dh(dh) => Some(dh),
-        crate::calibrate::RobotSource::Urdf(_) => None,
+        crate::run::RobotSource::Dh(dh) => Some(dh),
+        crate::run::RobotSource::Urdf(_) => None,
     };
     if let Some(p) = &spec.poses {
         for (key, given) in [

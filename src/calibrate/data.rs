@@ -1,6 +1,14 @@
 //! Stage *data*: joint/measurement data of each block from CSV or MCAP ([`load_measurement_data`]).
 
-use super::*;
+use super::measurements::between_table;
+use super::robot::{unit_scale, yaml_to_json};
+use crate::config::Config;
+use crate::data::csv::{CsvOptions, JointData, load_csv, load_series_files};
+use crate::kinematics::KinematicModel;
+use crate::run::RunError;
+use kincal_plugin_sdk::Table;
+use nalgebra::Vector3;
+use std::path::Path;
 
 pub(super) struct LoadedMeasurement {
     pub(super) name: String,

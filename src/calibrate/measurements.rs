@@ -1,6 +1,14 @@
 //! Stage *measurements*: key checks, repeated files, `between` tables and extension blocks.
 
-use super::*;
+use super::data::LoadedMeasurement;
+use super::robot::yaml_to_json;
+use crate::builtins::HOST_KEYS;
+use crate::config::Config;
+use crate::data::csv::JointData;
+use crate::kinematics::KinematicModel;
+use crate::run::{RobotSource, RunError};
+use kincal_plugin_sdk::{MeasurementFactory, Table};
+use std::path::{Path, PathBuf};
 
 /// Every key of measurement block `idx` must be a host key or a key of its type's plugin
 /// (all plugins' keys if the type is unknown: that error comes later, naming the type); an

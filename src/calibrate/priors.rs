@@ -1,6 +1,11 @@
 //! Default priors, weak-direction settings and the priored problem ([`Priored`]).
 
-use super::*;
+use crate::config::Config;
+use crate::kinematics::ErrorModel;
+use crate::problem::Problem;
+use crate::run::RunError;
+use crate::solver::LeastSquares;
+use nalgebra::DMatrix;
 
 /// Default prior of the `full` error model: manufacturing tolerances of the joint origins
 /// (translation [`PRIOR_LENGTH`], rotation and zero offset [`PRIOR_ANGLE`]), pulling each

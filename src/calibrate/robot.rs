@@ -1,6 +1,10 @@
 //! Stage *model*: the robot model from the config ([`load_robot`]).
 
-use super::*;
+use crate::config::Config;
+use crate::kinematics::{ErrorModel, KinematicModel};
+use crate::model::{DhModel, urdf::UrdfSource};
+use crate::run::{RobotSource, RunError};
+use std::path::{Path, PathBuf};
 
 pub(super) fn yaml_to_json(v: &serde_yaml::Value) -> serde_json::Value {
     serde_json::to_value(v).unwrap_or(serde_json::Value::Null)

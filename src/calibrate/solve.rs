@@ -1,6 +1,14 @@
 //! Stage *solve*: [`solve`] (holding weak directions, the free problem) and the uncertainty.
 
-use super::*;
+use super::priors::Priored;
+use crate::identify::Verdict;
+use crate::kinematics::KinematicModel;
+use crate::params::{ParamSet, Status};
+use crate::problem::{Instance, Problem};
+use crate::run::{Outcome, Run, RunError, ToolStart};
+use crate::solver::{self, LeastSquares, Solution, lm, robust, trust_region};
+use kincal_plugin_sdk::{MeasurementFactory, Table};
+use nalgebra::DMatrix;
 
 /// The problem restricted to the estimated parameters (the others held at their values).
 pub struct FreeProblem<'a> {
@@ -168,7 +176,7 @@ pub fn extension_marks(run: &Run, out: &Outcome) -> Vec<crate::extension::Mark> 
         let Some(par) = params.get(i) else { continue };
         let (x, sd) = (out.x[i], out.std[i]);
         let unit = par.unit.symbol();
-        let h = |v: f64| crate::report::human_value(v, unit, false);
+        let h = |v: f64| crate::format::human_value(v, unit, false);
         let mark = |status, reason: String| Mark {
             index: i,
             status,
@@ -558,7 +566,7 @@ fn holding_weak_from(
             .filter(|p| p.1.abs() > 0.9)
             .map(|(j, r)| format!("; correlation {r:+.4} with `{}`", params[j].name))
             .unwrap_or_default();
-        let (v, u) = crate::report::human(w.std, params[w.index].unit.symbol());
+        let (v, u) = crate::format::human(w.std, params[w.index].unit.symbol());
         // an extension parameter held for the geometric one it blurs (weak::select_with_priority)
         let blurs = match w.partner {
             Some((j, r)) if w.effect <= run.weak.tolerance => format!(

@@ -1,6 +1,10 @@
 //! Stage *TCP*: the TCP start from the measurements and pivot plausibility ([`tool_from_measurements`]).
 
-use super::*;
+use crate::config::Config;
+use crate::kinematics::KinematicModel;
+use crate::problem::Problem;
+use crate::run::{RunError, ToolStart};
+use nalgebra::{Matrix3, Vector3};
 
 /// The TCP start from the first measurement with a closed form for it
 /// ([`kincal_plugin_sdk::Measurement::initial_tool`]), else `t`.
