@@ -39,6 +39,7 @@ pub mod plugin_host;
 pub mod poses;
 pub mod problem;
 pub mod report;
+pub mod report_data;
 pub mod report_html;
 pub mod rng;
 pub mod run;

@@ -12,7 +12,8 @@
 //! pages of `kincal plan` ([`render_plan`], `report.html`) and `kincal cross-validate`
 //! ([`render_crossval`], `crossval.html`).
 
-use crate::report::{GroupPoints, Report, cost_summary, human_value};
+use crate::format::{cost_summary, human_value};
+use crate::report_data::{GroupPoints, Report};
 use crate::run::{Outcome, Run};
 use serde::Serialize;
 use std::fmt::Write as _;
@@ -341,7 +342,7 @@ fn overall_rms(r: &Report) -> Option<(f64, f64)> {
     if n == 0 {
         return None;
     }
-    let f = |g: &dyn Fn(&crate::report::SeriesStats) -> f64| {
+    let f = |g: &dyn Fn(&crate::report_data::SeriesStats) -> f64| {
         (r.series
             .iter()
             .map(|s| s.poses as f64 * g(s).powi(2))
