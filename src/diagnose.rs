@@ -66,10 +66,143 @@ pub fn chi2_upper(dof: f64) -> f64 {
 /// Diagnose the outcome of a run.
 pub fn diagnose(run: &Run, out: &Outcome, expected_noise: f64) -> Diagnosis {
     let mut d = Diagnosis::default();
+    implausible_changes(run, out, &mut d);
+    // Probe-point series: fit vs noise, likely outliers.
+    let spread = probe_spread(run, out, expected_noise);
+    if let Some((ratio, at, what)) = &spread.worst {
+        d.warnings.push(format!(
+            "likely outlier at {at}: the calibrated tool point is {what} ({ratio:.0}x the measurement's robust spread){}",
+            if run.loss.is_some() {
+                ""
+            } else {
+                "; remove the row, or use a robust loss (`solver: {loss: cauchy, loss_scale: ...}`)"
+            }
+        ));
+    }
+    let ProbeSpread {
+        sum_sq,
+        x2,
+        points,
+        series_count,
+        ..
+    } = spread;
+    let problem = &run.problem;
+    // Measurements of other types whose noise the config gives: their residuals against it
+    // (a point measurement's noise is an RMS 3D distance: per coordinate noise / sqrt(3)).
+    let mut x2_other = 0.0;
+    let mut dof_other = 0usize;
+    let mut tested: Vec<String> = Vec::new();
+    if points > 0 {
+        tested.extend(
+            (problem.instances.iter())
+                .filter(|i| i.type_name == "probe-point")
+                .map(|i| format!("`{}`", i.name)),
+        );
+    }
+    let others: Vec<(usize, f64)> = (problem.instances.iter().enumerate())
+        .filter(|(_, i)| i.type_name != "probe-point" && i.measurement.residual_count() > 0)
+        .filter_map(|(k, _)| {
+            run.measurement_noise
+                .get(k)
+                .copied()
+                .flatten()
+                .map(|n| (k, n))
+        })
+        .collect();
+    if !others.is_empty() {
+        let mut r = vec![0.0; problem.n_residuals];
+        if problem.evaluate(&out.x, &mut r, None).is_ok() {
+            for (k, noise) in others {
+                let inst = &problem.instances[k];
+                let per_coord = if crate::noise::is_point_type(&inst.type_name) {
+                    noise / 3f64.sqrt()
+                } else {
+                    noise
+                };
+                let range = inst.res_start..inst.res_start + inst.measurement.residual_count();
+                x2_other += r[range]
+                    .iter()
+                    .map(|v| (v / per_coord).powi(2))
+                    .sum::<f64>();
+                dof_other += inst.measurement.dof();
+                tested.push(format!("`{}`", inst.name));
+            }
+        }
+    }
+    let n_free = out
+        .verdicts
+        .iter()
+        .filter(|v| **v == Verdict::Estimated)
+        .count() as f64;
+    if points > 0 || dof_other > 0 {
+        // Per coordinate: sum of squared deviations from the series means ~ sigma^2 chi2(dof).
+        let dof_points = (3 * (points - series_count)) as f64;
+        let dof = dof_points + dof_other as f64 - n_free;
+        let chi2 = x2 + x2_other;
+        let limit = POOR_FIT_FACTOR * POOR_FIT_FACTOR * chi2_upper(dof.max(1.0));
+        if dof >= 1.0 && (chi2.is_nan() || chi2 > limit) {
+            d.poor_fit = Some(PoorFit {
+                chi2,
+                dof,
+                limit,
+                noise_ratio: (chi2 / dof).sqrt(),
+                measurements: tested,
+                causes: likely_causes(run, out, expected_noise),
+                accepted: false,
+            });
+        }
+    }
+    if points > 0 && d.poor_fit.is_none() {
+        let dof = (3 * (points - series_count)) as f64 - n_free;
+        let own = run.measurement_noise.iter().any(Option::is_some);
+        if dof >= 1.0 {
+            let rms = (sum_sq / points as f64).sqrt();
+            if x2 > chi2_upper(dof) {
+                d.warnings.push(format!(
+                    "the model does not fit the data: after calibration the probe points lie {:.3} mm (RMS) from their series means, more than the expected pointing noise of {} allows (chi-square {x2:.0} for {dof:.0} degrees of freedom, p < 0.001). Wrong robot model, swapped joint columns, wrong units, a probe that slipped — or set {} if your pointing is noisier",
+                    rms * 1e3,
+                    if own {
+                        "the measurements' `noise:`".to_string()
+                    } else {
+                        format!("{:.3} mm", expected_noise * 1e3)
+                    },
+                    if own {
+                        "the measurements' `noise:`"
+                    } else {
+                        "`identifiability.noise`"
+                    }
+                ));
+            }
+        }
+    }
+    // Strong correlations between estimated parameters.
+    let strong: Vec<String> = out
+        .correlations
+        .iter()
+        .take(10)
+        .filter(|c| c.2.abs() > 0.99)
+        .map(|&(a, b, r)| {
+            format!(
+                "`{}`/`{}` {r:+.4}",
+                run.problem.params.params[a].name, run.problem.params.params[b].name
+            )
+        })
+        .collect();
+    if !strong.is_empty() {
+        d.warnings.push(format!(
+            "strongly correlated estimates: {} — the data barely separates them; record more varied orientations",
+            strong.join(", ")
+        ));
+    }
+    d
+}
+
+/// Implausible changes of the kinematic parameters (relative to the start): beyond the refusal
+/// limits a refusal with where to look, beyond the warning limits a warning.
+fn implausible_changes(run: &Run, out: &Outcome, d: &mut Diagnosis) {
     let problem = &run.problem;
     let params = &problem.params.params;
     let nk = problem.n_kin();
-    // Implausible changes of the kinematic parameters (relative to the start).
     let mut refuse = Vec::new();
     let mut zero_moved: Vec<String> = Vec::new();
     let mut warn = Vec::new();
@@ -143,7 +276,28 @@ pub fn diagnose(run: &Run, out: &Outcome, expected_noise: f64) -> Diagnosis {
             WARN_ANGLE.to_degrees()
         ));
     }
-    // Probe-point series: fit vs noise, likely outliers.
+}
+
+/// The spread of the calibrated probe points about their series means, over every
+/// probe-point measurement.
+struct ProbeSpread {
+    /// Sum of the squared distances (m^2).
+    sum_sq: f64,
+    /// Sum of squared deviations over the per-coordinate noise variance of each measurement
+    /// (its `noise:`, or the expected pointing noise).
+    x2: f64,
+    /// Points in the sums.
+    points: usize,
+    /// Series in the sums.
+    series_count: usize,
+    /// The likeliest outlier: its ratio to the robust spread, where, and what.
+    worst: Option<(f64, String, String)>,
+}
+
+/// [`ProbeSpread`] of a solved run at the noise `expected_noise` (where a measurement gives
+/// none).
+fn probe_spread(run: &Run, out: &Outcome, expected_noise: f64) -> ProbeSpread {
+    let problem = &run.problem;
     let mut sum_sq = 0.0;
     // Sum of squared deviations over the per-coordinate noise variance of each measurement
     // (its `noise:`, or the expected pointing noise).
@@ -151,7 +305,6 @@ pub fn diagnose(run: &Run, out: &Outcome, expected_noise: f64) -> Diagnosis {
     let mut points = 0usize;
     let mut series_count = 0usize;
     let mut worst: Option<(f64, String, String)> = None;
-    let robust_loss = run.loss.is_some();
     for (k, inst) in problem.instances.iter().enumerate() {
         if inst.type_name != "probe-point" {
             continue;
@@ -274,119 +427,13 @@ pub fn diagnose(run: &Run, out: &Outcome, expected_noise: f64) -> Diagnosis {
             }
         }
     }
-    if let Some((ratio, at, what)) = worst {
-        d.warnings.push(format!(
-            "likely outlier at {at}: the calibrated tool point is {what} ({ratio:.0}x the measurement's robust spread){}",
-            if robust_loss {
-                ""
-            } else {
-                "; remove the row, or use a robust loss (`solver: {loss: cauchy, loss_scale: ...}`)"
-            }
-        ));
+    ProbeSpread {
+        sum_sq,
+        x2,
+        points,
+        series_count,
+        worst,
     }
-    // Measurements of other types whose noise the config gives: their residuals against it
-    // (a point measurement's noise is an RMS 3D distance: per coordinate noise / sqrt(3)).
-    let mut x2_other = 0.0;
-    let mut dof_other = 0usize;
-    let mut tested: Vec<String> = Vec::new();
-    if points > 0 {
-        tested.extend(
-            (problem.instances.iter())
-                .filter(|i| i.type_name == "probe-point")
-                .map(|i| format!("`{}`", i.name)),
-        );
-    }
-    let others: Vec<(usize, f64)> = (problem.instances.iter().enumerate())
-        .filter(|(_, i)| i.type_name != "probe-point" && i.measurement.residual_count() > 0)
-        .filter_map(|(k, _)| {
-            run.measurement_noise
-                .get(k)
-                .copied()
-                .flatten()
-                .map(|n| (k, n))
-        })
-        .collect();
-    if !others.is_empty() {
-        let mut r = vec![0.0; problem.n_residuals];
-        if problem.evaluate(&out.x, &mut r, None).is_ok() {
-            for (k, noise) in others {
-                let inst = &problem.instances[k];
-                let per_coord = if crate::noise::is_point_type(&inst.type_name) {
-                    noise / 3f64.sqrt()
-                } else {
-                    noise
-                };
-                let range = inst.res_start..inst.res_start + inst.measurement.residual_count();
-                x2_other += r[range]
-                    .iter()
-                    .map(|v| (v / per_coord).powi(2))
-                    .sum::<f64>();
-                dof_other += inst.measurement.dof();
-                tested.push(format!("`{}`", inst.name));
-            }
-        }
-    }
-    let n_free = out
-        .verdicts
-        .iter()
-        .filter(|v| **v == Verdict::Estimated)
-        .count() as f64;
-    if points > 0 || dof_other > 0 {
-        // Per coordinate: sum of squared deviations from the series means ~ sigma^2 chi2(dof).
-        let dof_points = (3 * (points - series_count)) as f64;
-        let dof = dof_points + dof_other as f64 - n_free;
-        let chi2 = x2 + x2_other;
-        let limit = POOR_FIT_FACTOR * POOR_FIT_FACTOR * chi2_upper(dof.max(1.0));
-        if dof >= 1.0 && (chi2.is_nan() || chi2 > limit) {
-            d.poor_fit = Some(PoorFit {
-                chi2,
-                dof,
-                limit,
-                noise_ratio: (chi2 / dof).sqrt(),
-                measurements: tested,
-                causes: likely_causes(run, out, expected_noise),
-                accepted: false,
-            });
-        }
-    }
-    if points > 0 && d.poor_fit.is_none() {
-        let dof = (3 * (points - series_count)) as f64 - n_free;
-        let own = run.measurement_noise.iter().any(Option::is_some);
-        if dof >= 1.0 {
-            let rms = (sum_sq / points as f64).sqrt();
-            if x2 > chi2_upper(dof) {
-                d.warnings.push(format!(
-                    "the model does not fit the data: after calibration the probe points lie {:.3} mm (RMS) from their series means, more than the expected pointing noise of {} allows (chi-square {x2:.0} for {dof:.0} degrees of freedom, p < 0.001). Wrong robot model, swapped joint columns, wrong units, a probe that slipped — or set {} if your pointing is noisier",
-                    rms * 1e3,
-                    if own {
-                        "the measurements' `noise:`".to_string()
-                    } else {
-                        format!("{:.3} mm", expected_noise * 1e3)
-                    },
-                    if own {
-                        "the measurements' `noise:`"
-                    } else {
-                        "`identifiability.noise`"
-                    }
-                ));
-            }
-        }
-    }
-    // Strong correlations between estimated parameters.
-    let strong: Vec<String> = out
-        .correlations
-        .iter()
-        .take(10)
-        .filter(|c| c.2.abs() > 0.99)
-        .map(|&(a, b, r)| format!("`{}`/`{}` {r:+.4}", params[a].name, params[b].name))
-        .collect();
-    if !strong.is_empty() {
-        d.warnings.push(format!(
-            "strongly correlated estimates: {} — the data barely separates them; record more varied orientations",
-            strong.join(", ")
-        ));
-    }
-    d
 }
 
 /// The joint whose zero offset parameter `i` is (`<joint>.theta` of a revolute joint in the

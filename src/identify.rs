@@ -530,7 +530,6 @@ fn factor_columns_streamed(
 /// Analyse a problem at its current parameter values.
 pub fn analyse(problem: &Problem, opts: &Options) -> Result<Identifiability, String> {
     let np = problem.params.len();
-    let nk = problem.n_kin();
     let x = problem.params.values();
     let mut verdicts: Vec<Verdict> = problem
         .params
@@ -597,6 +596,30 @@ pub fn analyse(problem: &Problem, opts: &Options) -> Result<Identifiability, Str
             }
         ));
     }
+    let kept1 = point_space_stage(problem, &jp, &forced, &names_g, &mut verdicts);
+    residual_space_stage(problem, &x, &kept1, &mut verdicts)?;
+    let free = (0..np)
+        .filter(|&i| verdicts[i] == Verdict::Estimated)
+        .collect();
+    Ok(Identifiability {
+        verdicts,
+        free,
+        scale_param,
+        notes,
+    })
+}
+
+/// Stage 1 of [`analyse`]: the kinematic candidates in point space (the TCP first, then the
+/// chain from base to tip) against the gauges `forced` (named `names_g`); marks the dependent
+/// ones unidentifiable with the reason and returns the kept ones.
+fn point_space_stage(
+    problem: &Problem,
+    jp: &DMatrix<f64>,
+    forced: &[Vec<f64>],
+    names_g: &[&str],
+    verdicts: &mut [Verdict],
+) -> Vec<usize> {
+    let nk = problem.n_kin();
     // Stage 1: point space, kinematic candidates; the TCP first (a user re-identifies the
     // probe tip with every new tool, so where the tip and the last link are redundant the
     // tip is kept), then the chain from base to tip.
@@ -607,8 +630,8 @@ pub fn analyse(problem: &Problem, opts: &Options) -> Result<Identifiability, Str
         .chain((0..nk).filter(|i| !tool.contains(i)))
         .filter(|&i| verdicts[i] == Verdict::Estimated)
         .collect();
-    let cols1: Vec<Vec<f64>> = cand1.iter().map(|&k| column(&jp, k)).collect();
-    let chosen1 = pivoted_qr(&forced, &cols1, RANK_TOL);
+    let cols1: Vec<Vec<f64>> = cand1.iter().map(|&k| column(jp, k)).collect();
+    let chosen1 = pivoted_qr(forced, &cols1, RANK_TOL);
     let largest1 = forced
         .iter()
         .chain(&cols1)
@@ -621,7 +644,7 @@ pub fn analyse(problem: &Problem, opts: &Options) -> Result<Identifiability, Str
         .map(|(&k, _)| k)
         .collect();
     let forced_unit: Vec<Vec<f64>> = forced.iter().map(|f| unit(f)).collect();
-    let kept_cols1: Vec<Vec<f64>> = kept1.iter().map(|&j| unit(&column(&jp, j))).collect();
+    let kept_cols1: Vec<Vec<f64>> = kept1.iter().map(|&j| unit(&column(jp, j))).collect();
     let explainer1 = Explainer::new(
         forced_unit
             .iter()
@@ -639,40 +662,69 @@ pub fn analyse(problem: &Problem, opts: &Options) -> Result<Identifiability, Str
             continue;
         }
         let coef = explainer1.coefficients(&target);
-        let mut gauges: Vec<&str> = Vec::new();
-        for (g, c) in names_g.iter().zip(&coef) {
-            if c.abs() > 1e-6 && !gauges.contains(g) {
-                gauges.push(g);
-            }
-        }
-        let mut partners: Vec<(f64, &str)> = kept1
-            .iter()
-            .zip(&coef[forced_unit.len()..])
-            .filter(|(_, c)| c.abs() > 1e-6)
-            .map(|(&j, c)| (c.abs(), problem.params.params[j].name.as_str()))
-            .collect();
-        partners.sort_by(|a, b| b.0.partial_cmp(&a.0).unwrap_or(std::cmp::Ordering::Equal));
-        let partners: Vec<&str> = partners.iter().map(|p| p.1).collect();
-        let reason = match (gauges.is_empty(), partners.is_empty()) {
-            (false, true) => format!(
-                "{} gauge: its effect is a {} of the whole robot, which the measurements cannot see",
-                gauges.join(" + "),
-                gauges.join(" + ")
-            ),
-            (true, false) => format!(
-                "structural redundancy: its effect equals a combination of {}",
-                partners.join(", ")
-            ),
-            (false, false) => format!(
-                "redundant with {} up to a {} of the whole robot ({} gauge)",
-                partners.join(", "),
-                gauges.join(" + "),
-                gauges.join(" + ")
-            ),
-            (true, true) => "its effect cannot be separated from the parameters kept".into(),
-        };
-        verdicts[k] = Verdict::Unidentifiable(reason);
+        verdicts[k] = Verdict::Unidentifiable(point_space_reason(
+            problem,
+            &coef,
+            names_g,
+            &kept1,
+            forced_unit.len(),
+        ));
     }
+    kept1
+}
+
+/// Why a point-space candidate is unidentifiable, from its coefficients `coef` over the
+/// gauges (the first `n_forced`, named `names_g`) and the kept columns `kept1`.
+fn point_space_reason(
+    problem: &Problem,
+    coef: &[f64],
+    names_g: &[&str],
+    kept1: &[usize],
+    n_forced: usize,
+) -> String {
+    let mut gauges: Vec<&str> = Vec::new();
+    for (g, c) in names_g.iter().zip(coef) {
+        if c.abs() > 1e-6 && !gauges.contains(g) {
+            gauges.push(g);
+        }
+    }
+    let mut partners: Vec<(f64, &str)> = kept1
+        .iter()
+        .zip(&coef[n_forced..])
+        .filter(|(_, c)| c.abs() > 1e-6)
+        .map(|(&j, c)| (c.abs(), problem.params.params[j].name.as_str()))
+        .collect();
+    partners.sort_by(|a, b| b.0.partial_cmp(&a.0).unwrap_or(std::cmp::Ordering::Equal));
+    let partners: Vec<&str> = partners.iter().map(|p| p.1).collect();
+    match (gauges.is_empty(), partners.is_empty()) {
+        (false, true) => format!(
+            "{} gauge: its effect is a {} of the whole robot, which the measurements cannot see",
+            gauges.join(" + "),
+            gauges.join(" + ")
+        ),
+        (true, false) => format!(
+            "structural redundancy: its effect equals a combination of {}",
+            partners.join(", ")
+        ),
+        (false, false) => format!(
+            "redundant with {} up to a {} of the whole robot ({} gauge)",
+            partners.join(", "),
+            gauges.join(" + "),
+            gauges.join(" + ")
+        ),
+        (true, true) => "its effect cannot be separated from the parameters kept".into(),
+    }
+}
+
+/// Stage 2 of [`analyse`]: the kept kinematic and the own parameters in residual space; marks
+/// the dependent ones unidentifiable with the parameters they cannot be separated from.
+fn residual_space_stage(
+    problem: &Problem,
+    x: &[f64],
+    kept1: &[usize],
+    verdicts: &mut [Verdict],
+) -> Result<(), String> {
+    let (nk, np) = (problem.n_kin(), problem.params.len());
     // Stage 2: residual space: kept kinematic + own parameters.
     let cand2: Vec<usize> = kept1
         .iter()
@@ -682,12 +734,12 @@ pub fn analyse(problem: &Problem, opts: &Options) -> Result<Identifiability, Str
     if !cand2.is_empty() {
         // the R factor's columns stand for the residual columns (same geometry, short)
         let cols2 = if problem.n_residuals > crate::solver::STREAM_RESIDUALS {
-            factor_columns_streamed(problem, &x, &cand2)?
+            factor_columns_streamed(problem, x, &cand2)?
         } else {
             let mut r = vec![0.0; problem.n_residuals];
             let mut g = DMatrix::zeros(problem.n_residuals, np);
             problem
-                .evaluate(&x, &mut r, Some(&mut g))
+                .evaluate(x, &mut r, Some(&mut g))
                 .map_err(|e| e.to_string())?;
             factor_columns(&g, &cand2)
         };
@@ -734,15 +786,7 @@ pub fn analyse(problem: &Problem, opts: &Options) -> Result<Identifiability, Str
             ));
         }
     }
-    let free = (0..np)
-        .filter(|&i| verdicts[i] == Verdict::Estimated)
-        .collect();
-    Ok(Identifiability {
-        verdicts,
-        free,
-        scale_param,
-        notes,
-    })
+    Ok(())
 }
 
 #[cfg(test)]

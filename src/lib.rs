@@ -49,6 +49,9 @@ pub mod solver;
 pub mod validate;
 pub mod weak;
 
+pub use calibrate::Solved;
+pub use run::{Outcome, Run, RunError, ToolStart};
+
 /// Whether progress bars may be drawn (stderr is a terminal and not `--quiet`).
 pub fn progress_enabled() -> bool {
     use std::io::IsTerminal;

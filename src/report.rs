@@ -164,70 +164,14 @@ pub fn markdown(r: &Report) -> String {
             );
         }
     }
-    if !r.evaluation.is_empty() {
-        let _ = writeln!(
-            s,
-            "\n## Held-out evaluation (not used in the fit)\n\nMean distance of each pose's tool point from its series mean (consistency) and error of \
-             the known distance, with the nominal model, the start of the solve (nominal model, TCP start) \
-             and the calibrated model.\n\n| set | poses | consistency nominal | start | calibrated | distance error nominal | start | calibrated |\n|---|---:|---:|---:|---:|---:|---:|---:|"
-        );
-        let f = |v: Option<f64>| {
-            v.map(|v| format!("{:.4} mm", v * 1e3))
-                .unwrap_or_else(|| "-".into())
-        };
-        for e in &r.evaluation {
-            let m = [&e.nominal, &e.start, &e.calibrated];
-            let _ = writeln!(
-                s,
-                "| {} | {} | {} | {} | {} | {} | {} | {} |",
-                e.name,
-                e.poses,
-                f(Some(m[0].consistency)),
-                f(Some(m[1].consistency)),
-                f(Some(m[2].consistency)),
-                f(m[0].distance_error),
-                f(m[1].distance_error),
-                f(m[2].distance_error)
-            );
-        }
-    }
+    md_evaluation(&mut s, r);
     if !r.correlations.is_empty() {
         let _ = writeln!(s, "\n## Most correlated estimates\n");
         for (a, b, c) in r.correlations.iter().take(5) {
             let _ = writeln!(s, "- {a} ~ {b}: {c:+.4}");
         }
     }
-    if let Some(rb) = &r.robust {
-        let scale = rb["scale"].as_f64().unwrap_or(f64::NAN) * 1e3;
-        let _ = writeln!(
-            s,
-            "\n## Outliers (robust loss `{}`, scale {scale:.4} mm; points with weight < 0.5)\n",
-            rb["loss"].as_str().unwrap_or("?")
-        );
-        if r.outliers.is_empty() {
-            let _ = writeln!(s, "No residual point was down-weighted below 1/2.");
-        } else {
-            let _ = writeln!(
-                s,
-                "| measurement | series | row | origin | distance (mm) | weight |\n|---|---|---:|---|---:|---:|"
-            );
-            for o in &r.outliers {
-                let row = o
-                    .row
-                    .map(|v| v.to_string())
-                    .unwrap_or_else(|| format!("point {}", o.point));
-                let _ = writeln!(
-                    s,
-                    "| {} | {} | {row} | {} | {:.4} | {:.4} |",
-                    o.measurement,
-                    o.series,
-                    o.origin.as_deref().unwrap_or(""),
-                    o.distance * 1e3,
-                    o.weight
-                );
-            }
-        }
-    }
+    md_outliers(&mut s, r);
     if !r.notes.is_empty() {
         let _ = writeln!(s, "\n## Notes\n");
         for n in &r.notes {
@@ -235,6 +179,74 @@ pub fn markdown(r: &Report) -> String {
         }
     }
     s
+}
+
+/// The held-out evaluation section of `report.md` (none without `evaluate:` sets).
+fn md_evaluation(s: &mut String, r: &Report) {
+    if r.evaluation.is_empty() {
+        return;
+    }
+    let _ = writeln!(
+        s,
+        "\n## Held-out evaluation (not used in the fit)\n\nMean distance of each pose's tool point from its series mean (consistency) and error of \
+         the known distance, with the nominal model, the start of the solve (nominal model, TCP start) \
+         and the calibrated model.\n\n| set | poses | consistency nominal | start | calibrated | distance error nominal | start | calibrated |\n|---|---:|---:|---:|---:|---:|---:|---:|"
+    );
+    let f = |v: Option<f64>| {
+        v.map(|v| format!("{:.4} mm", v * 1e3))
+            .unwrap_or_else(|| "-".into())
+    };
+    for e in &r.evaluation {
+        let m = [&e.nominal, &e.start, &e.calibrated];
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {} | {} | {} | {} | {} |",
+            e.name,
+            e.poses,
+            f(Some(m[0].consistency)),
+            f(Some(m[1].consistency)),
+            f(Some(m[2].consistency)),
+            f(m[0].distance_error),
+            f(m[1].distance_error),
+            f(m[2].distance_error)
+        );
+    }
+}
+
+/// The outliers section of `report.md` (with a robust loss only).
+fn md_outliers(s: &mut String, r: &Report) {
+    let Some(rb) = &r.robust else {
+        return;
+    };
+    let scale = rb["scale"].as_f64().unwrap_or(f64::NAN) * 1e3;
+    let _ = writeln!(
+        s,
+        "\n## Outliers (robust loss `{}`, scale {scale:.4} mm; points with weight < 0.5)\n",
+        rb["loss"].as_str().unwrap_or("?")
+    );
+    if r.outliers.is_empty() {
+        let _ = writeln!(s, "No residual point was down-weighted below 1/2.");
+    } else {
+        let _ = writeln!(
+            s,
+            "| measurement | series | row | origin | distance (mm) | weight |\n|---|---|---:|---|---:|---:|"
+        );
+        for o in &r.outliers {
+            let row = o
+                .row
+                .map(|v| v.to_string())
+                .unwrap_or_else(|| format!("point {}", o.point));
+            let _ = writeln!(
+                s,
+                "| {} | {} | {row} | {} | {:.4} | {:.4} |",
+                o.measurement,
+                o.series,
+                o.origin.as_deref().unwrap_or(""),
+                o.distance * 1e3,
+                o.weight
+            );
+        }
+    }
 }
 
 /// The files of a run rendered in memory, before anything is written.

@@ -514,76 +514,8 @@ pub fn build(run: &Run, out: &Outcome) -> Report {
 pub fn build_with(run: &Run, out: &Outcome, points: PointSummary) -> Report {
     let p = &run.problem.params.params;
     let nominals = model_nominals(run);
-    let parameters = p
-        .iter()
-        .enumerate()
-        .map(|(i, par)| {
-            let (mut status, mut reason) = status_label(run, &out.verdicts, i, &out.x);
-            // an estimated extension parameter the data does not support (std larger than
-            // its value or range): `weak`, as in extensions.yaml
-            if let Some(m) = (out.extension_marks.iter())
-                .find(|m| m.index == i && m.status == crate::extension::Support::Weak)
-                .filter(|_| status == "estimated")
-            {
-                (status, reason) = ("weak", m.reason.clone());
-            }
-            let prior = par
-                .prior
-                .filter(|_| out.priors > 0 && out.free.contains(&i))
-                .map(|(m, s)| [m, s]);
-            let data_share = prior
-                .zip(out.std[i].is_finite().then_some(out.std[i]))
-                .map(|(p, sd)| (1.0 - (sd / p[1]).powi(2)).clamp(0.0, 1.0));
-            if let (Some([m, sg]), Some(share)) = (prior, data_share) {
-                let (hm, u) = human(m, par.unit.symbol());
-                let (hs, _) = human(sg, par.unit.symbol());
-                let note = format!(
-                    "prior {hm:.4} ± {hs:.4} {u}; the data determined {:.0} % of it",
-                    share * 100.0
-                );
-                reason = if reason.is_empty() {
-                    note
-                } else {
-                    format!("{reason}; {note}")
-                };
-            }
-            ParamRow {
-                name: par.name.clone(),
-                unit: par.unit.symbol().into(),
-                // float noise is written as the 0 it stands for (model::export_value)
-                nominal: export_value(nominals[i]),
-                start: export_value(out.x0[i]),
-                estimate: export_value(out.x[i]),
-                std: out.std[i].is_finite().then_some(out.std[i]),
-                status: status.into(),
-                reason,
-                prior,
-                data_share,
-            }
-        })
-        .collect();
-    let mut scalars = Vec::new();
-    let mut r0: Option<Vec<f64>> = None;
-    for (k, g) in run.problem.groups() {
-        if g.stride == 3 {
-            continue;
-        }
-        let inst = &run.problem.instances[k];
-        // The starting residuals, evaluated once for all scalar groups.
-        let r0 = r0.get_or_insert_with(|| {
-            let mut r = vec![0.0; run.problem.n_residuals];
-            let _ = run.problem.evaluate(&out.x0, &mut r, None);
-            r
-        });
-        let r1 = &out.solution.residuals;
-        let range = |r: &[f64]| r.get(g.residuals.clone()).unwrap_or_default().to_vec();
-        scalars.push(ScalarStats {
-            measurement: inst.name.clone(),
-            group: g.name.clone(),
-            before: range(r0),
-            after: range(r1),
-        });
-    }
+    let parameters = param_rows(run, out, &nominals);
+    let scalars = scalar_stats(run, out);
     let tool_start = match &run.tool_start {
         ToolStart::Given(t) => serde_json::json!({"method": "given", "tcp": [t.x, t.y, t.z]}),
         ToolStart::Pivot { tcp, series } => serde_json::json!({
@@ -664,6 +596,86 @@ pub fn build_with(run: &Run, out: &Outcome, points: PointSummary) -> Report {
         robust: run.loss.map(|l| serde_json::json!({"loss": l.as_str(), "scale": l.scale})),
         outliers: out.outliers.clone(),
     }
+}
+
+/// The parameter rows of the report: status and reason ([`status_label`], `weak` for an
+/// extension parameter the data does not support), prior and the data's share of it.
+fn param_rows(run: &Run, out: &Outcome, nominals: &[f64]) -> Vec<ParamRow> {
+    let p = &run.problem.params.params;
+    p.iter()
+        .enumerate()
+        .map(|(i, par)| {
+            let (mut status, mut reason) = status_label(run, &out.verdicts, i, &out.x);
+            // an estimated extension parameter the data does not support (std larger than
+            // its value or range): `weak`, as in extensions.yaml
+            if let Some(m) = (out.extension_marks.iter())
+                .find(|m| m.index == i && m.status == crate::extension::Support::Weak)
+                .filter(|_| status == "estimated")
+            {
+                (status, reason) = ("weak", m.reason.clone());
+            }
+            let prior = par
+                .prior
+                .filter(|_| out.priors > 0 && out.free.contains(&i))
+                .map(|(m, s)| [m, s]);
+            let data_share = prior
+                .zip(out.std[i].is_finite().then_some(out.std[i]))
+                .map(|(p, sd)| (1.0 - (sd / p[1]).powi(2)).clamp(0.0, 1.0));
+            if let (Some([m, sg]), Some(share)) = (prior, data_share) {
+                let (hm, u) = human(m, par.unit.symbol());
+                let (hs, _) = human(sg, par.unit.symbol());
+                let note = format!(
+                    "prior {hm:.4} ± {hs:.4} {u}; the data determined {:.0} % of it",
+                    share * 100.0
+                );
+                reason = if reason.is_empty() {
+                    note
+                } else {
+                    format!("{reason}; {note}")
+                };
+            }
+            ParamRow {
+                name: par.name.clone(),
+                unit: par.unit.symbol().into(),
+                // float noise is written as the 0 it stands for (model::export_value)
+                nominal: export_value(nominals[i]),
+                start: export_value(out.x0[i]),
+                estimate: export_value(out.x[i]),
+                std: out.std[i].is_finite().then_some(out.std[i]),
+                status: status.into(),
+                reason,
+                prior,
+                data_share,
+            }
+        })
+        .collect()
+}
+
+/// The scalar (non-point) residual groups before and after calibration.
+fn scalar_stats(run: &Run, out: &Outcome) -> Vec<ScalarStats> {
+    let mut scalars = Vec::new();
+    let mut r0: Option<Vec<f64>> = None;
+    for (k, g) in run.problem.groups() {
+        if g.stride == 3 {
+            continue;
+        }
+        let inst = &run.problem.instances[k];
+        // The starting residuals, evaluated once for all scalar groups.
+        let r0 = r0.get_or_insert_with(|| {
+            let mut r = vec![0.0; run.problem.n_residuals];
+            let _ = run.problem.evaluate(&out.x0, &mut r, None);
+            r
+        });
+        let r1 = &out.solution.residuals;
+        let range = |r: &[f64]| r.get(g.residuals.clone()).unwrap_or_default().to_vec();
+        scalars.push(ScalarStats {
+            measurement: inst.name.clone(),
+            group: g.name.clone(),
+            before: range(r0),
+            after: range(r1),
+        });
+    }
+    scalars
 }
 
 /// The nominal parameters a held-out set's baseline is scored with: `nominals`, with the TCP

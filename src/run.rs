@@ -27,6 +27,10 @@ pub enum RunError {
     /// MCAP import problem.
     #[error(transparent)]
     Mcap(Box<crate::data::mcap::McapError>),
+    /// The output directory (or its `.failed` sibling) cannot be replaced as a whole
+    /// ([`Run::check`]).
+    #[error(transparent)]
+    Output(#[from] crate::outset::PublishError),
     /// Anything else, with its context in the message.
     #[error("{0}")]
     Other(String),
@@ -111,6 +115,16 @@ pub struct Run {
     /// End of the last dwell of the run's MCAP data (ns since the epoch): the time of
     /// `result.mcap`'s messages, so the scene lines up with the source recording.
     pub source_time_ns: Option<u64>,
+}
+
+impl Run {
+    /// Where the outputs of a run that must not be used go: the sibling `<out>.failed` of
+    /// [`Run::out_dir`] (the last good set stays untouched).
+    pub fn failed_dir(&self) -> PathBuf {
+        let mut name = self.out_dir.file_name().unwrap_or_default().to_os_string();
+        name.push(".failed");
+        self.out_dir.with_file_name(name)
+    }
 }
 
 /// The outcome of a solve.

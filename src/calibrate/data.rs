@@ -1,9 +1,9 @@
 //! Stage *data*: joint/measurement data of each block from CSV or MCAP ([`load_measurement_data`]).
 
-use super::measurements::between_table;
-use super::robot::{unit_scale, yaml_to_json};
-use crate::config::Config;
+use super::load::{unit_scale, yaml_to_json};
+use crate::config::{Config, ConfigError};
 use crate::data::csv::{CsvOptions, JointData, load_csv, load_series_files};
+use crate::evaluate::EvalSet;
 use crate::kinematics::KinematicModel;
 use crate::run::RunError;
 use kincal_plugin_sdk::Table;
@@ -111,25 +111,7 @@ pub(super) fn load_measurement_data(
             load_csv(&path, names, limits, &opts)?
         }
     } else if let Some(series) = block.get("series") {
-        let list = series.as_sequence().ok_or_else(|| {
-            cfg.invalid(format!(
-                "{}: must be a list of {{name, file}}",
-                key("series")
-            ))
-        })?;
-        let mut files = Vec::new();
-        for (k, s) in list.iter().enumerate() {
-            let n = s.get("name").and_then(|v| v.as_str());
-            let f = s.get("file").and_then(|v| v.as_str());
-            match (n, f) {
-                (Some(n), Some(f)) => files.push((n.to_string(), cfg.resolve(Path::new(f)))),
-                _ => {
-                    return Err(cfg
-                        .invalid(format!("{}[{k}]: needs `name` and `file`", key("series")))
-                        .into());
-                }
-            }
-        }
+        let files = series_files(cfg, &key("series"), series)?;
         load_series_files(&files, names, limits, &opts)?
     } else if let Some(between) = block.get("between") {
         between_table(cfg, idx, between, previous)?
@@ -153,27 +135,60 @@ pub(super) fn load_measurement_data(
             .into());
     }
     data.warnings.extend(beyond);
-    let near = crate::data::csv::near_duplicate_labels(data.table.series.labels());
-    if !near.is_empty() {
-        let list: Vec<String> = (near.iter())
-            .map(|set| {
-                (set.iter())
-                    .map(|l| format!("`{}`", crate::input::shorten(l)))
-                    .collect::<Vec<_>>()
-                    .join(" and ")
-            })
-            .collect();
-        data.warnings.push(format!(
-            "measurement `{name}`: series labels {} differ only by case or surrounding spaces and are taken as different fixed points; if they are one, write them alike",
-            crate::input::short_list(&list, 8)
-        ));
-    }
+    data.warnings.extend(near_duplicate_warning(&name, &data));
     Ok(LoadedMeasurement {
         name,
         type_name,
         block: yaml_to_json(&serde_yaml::Value::Mapping(block.clone())),
         data,
     })
+}
+
+/// The `series:` list of a measurement block (`key`): `(name, file)` pairs, the files
+/// relative to the config.
+fn series_files(
+    cfg: &Config,
+    key: &str,
+    series: &serde_yaml::Value,
+) -> Result<Vec<(String, std::path::PathBuf)>, RunError> {
+    let list = series
+        .as_sequence()
+        .ok_or_else(|| cfg.invalid(format!("{key}: must be a list of {{name, file}}")))?;
+    let mut files = Vec::new();
+    for (k, s) in list.iter().enumerate() {
+        let n = s.get("name").and_then(|v| v.as_str());
+        let f = s.get("file").and_then(|v| v.as_str());
+        match (n, f) {
+            (Some(n), Some(f)) => files.push((n.to_string(), cfg.resolve(Path::new(f)))),
+            _ => {
+                return Err(cfg
+                    .invalid(format!("{key}[{k}]: needs `name` and `file`"))
+                    .into());
+            }
+        }
+    }
+    Ok(files)
+}
+
+/// The warning about series labels of a measurement that differ only by case or surrounding
+/// spaces, if any.
+fn near_duplicate_warning(name: &str, data: &JointData) -> Option<String> {
+    let near = crate::data::csv::near_duplicate_labels(data.table.series.labels());
+    if near.is_empty() {
+        return None;
+    }
+    let list: Vec<String> = (near.iter())
+        .map(|set| {
+            (set.iter())
+                .map(|l| format!("`{}`", crate::input::shorten(l)))
+                .collect::<Vec<_>>()
+                .join(" and ")
+        })
+        .collect();
+    Some(format!(
+        "measurement `{name}`: series labels {} differ only by case or surrounding spaces and are taken as different fixed points; if they are one, write them alike",
+        crate::input::short_list(&list, 8)
+    ))
 }
 
 /// One warning per joint whose readings in `q` lie beyond the model's limits: the count, the
@@ -251,7 +266,7 @@ pub(super) fn load_mcap(
     model: &KinematicModel,
     path: &Path,
 ) -> Result<JointData, RunError> {
-    use crate::data::mcap::{DwellOptions, cluster_series, read_dwells};
+    use crate::data::mcap::{cluster_series, read_dwells};
     let key = |k: &str| format!("measurements[{idx}].{k}");
     let topic = block
         .get("topic")
@@ -262,42 +277,7 @@ pub(super) fn load_mcap(
         .get("label_topic")
         .and_then(|v| v.as_str())
         .map(str::to_string);
-    let mut opts = DwellOptions::default();
-    if let Some(d) = block.get("dwell") {
-        let m = d
-            .as_mapping()
-            .ok_or_else(|| cfg.invalid(format!("{}: must be a mapping", key("dwell"))))?;
-        for (k, v) in m {
-            let k = k.as_str().unwrap_or_default();
-            let v = v
-                .as_f64()
-                .filter(|v| v.is_finite() && *v >= 0.0)
-                .ok_or_else(|| {
-                    cfg.invalid(format!(
-                        "{}.{k}: must be a non-negative number",
-                        key("dwell")
-                    ))
-                })?;
-            match k {
-                "speed_threshold" => opts.speed_threshold = v,
-                "min_duration" => opts.min_duration = v,
-                "trim" => opts.trim = v,
-                other => {
-                    return Err(cfg
-                        .invalid(format!(
-                            "{}.{}: unknown key{} (use speed_threshold, min_duration, trim)",
-                            key("dwell"),
-                            crate::input::shorten(other),
-                            crate::input::did_you_mean(
-                                other,
-                                &["speed_threshold", "min_duration", "trim"]
-                            )
-                        ))
-                        .into());
-                }
-            }
-        }
-    }
+    let opts = dwell_options(cfg, &key("dwell"), block)?;
     let cluster = match block.get("cluster_distance") {
         None => 0.05,
         Some(v) => v.as_f64().filter(|v| *v > 0.0).ok_or_else(|| {
@@ -366,31 +346,7 @@ pub(super) fn load_mcap(
             .map(|d| prep.pose(&d.q).position.into())
             .collect();
         let labels = cluster_series(&pts, cluster);
-        // Every dwell in one series although the tool points lie far apart: the threshold
-        // swallowed the fixed points (the fit would blame the TCP).
-        if labels.len() >= MIN_MERGED_DWELLS && labels.iter().all(|&l| l == 0) {
-            let n = pts.len() as f64;
-            let mean = pts.iter().fold([0.0; 3], |m, p| {
-                [m[0] + p[0] / n, m[1] + p[1] / n, m[2] + p[2] / n]
-            });
-            let reach = pts
-                .iter()
-                .map(|p| {
-                    ((p[0] - mean[0]).powi(2) + (p[1] - mean[1]).powi(2) + (p[2] - mean[2]).powi(2))
-                        .sqrt()
-                })
-                .fold(0.0, f64::max);
-            if block.contains_key("cluster_distance") && reach > ONE_POINT_REACH {
-                return Err(cfg
-                    .invalid(format!(
-                        "{}: {cluster} m puts all {} dwells into one series although their tool points (start TCP) lie up to {:.0} mm from their mean: several fixed points taken as one; use a distance below the spacing of the fixed points (default 0.05 m) or a `label_topic`",
-                        key("cluster_distance"),
-                        pts.len(),
-                        reach * 1e3
-                    ))
-                    .into());
-            }
-        }
+        check_not_merged(cfg, &key("cluster_distance"), block, cluster, &pts, &labels)?;
         labels.iter().map(|s| s.to_string()).collect()
     };
     let rows = imp.dwells.len();
@@ -434,6 +390,84 @@ pub(super) fn load_mcap(
     })
 }
 
+/// The `dwell:` settings of an MCAP measurement block (`key`).
+fn dwell_options(
+    cfg: &Config,
+    key: &str,
+    block: &serde_yaml::Mapping,
+) -> Result<crate::data::mcap::DwellOptions, RunError> {
+    let mut opts = crate::data::mcap::DwellOptions::default();
+    let Some(d) = block.get("dwell") else {
+        return Ok(opts);
+    };
+    let m = d
+        .as_mapping()
+        .ok_or_else(|| cfg.invalid(format!("{}: must be a mapping", key)))?;
+    for (k, v) in m {
+        let k = k.as_str().unwrap_or_default();
+        let v = v
+            .as_f64()
+            .filter(|v| v.is_finite() && *v >= 0.0)
+            .ok_or_else(|| cfg.invalid(format!("{}.{k}: must be a non-negative number", key)))?;
+        match k {
+            "speed_threshold" => opts.speed_threshold = v,
+            "min_duration" => opts.min_duration = v,
+            "trim" => opts.trim = v,
+            other => {
+                return Err(cfg
+                    .invalid(format!(
+                        "{}.{}: unknown key{} (use speed_threshold, min_duration, trim)",
+                        key,
+                        crate::input::shorten(other),
+                        crate::input::did_you_mean(
+                            other,
+                            &["speed_threshold", "min_duration", "trim"]
+                        )
+                    ))
+                    .into());
+            }
+        }
+    }
+    Ok(opts)
+}
+
+/// Refuses a `cluster_distance` (`key`) that put every dwell into one series although the
+/// tool points `pts` lie far apart: the threshold swallowed the fixed points (the fit would
+/// blame the TCP).
+fn check_not_merged(
+    cfg: &Config,
+    key: &str,
+    block: &serde_yaml::Mapping,
+    cluster: f64,
+    pts: &[[f64; 3]],
+    labels: &[usize],
+) -> Result<(), RunError> {
+    if labels.len() >= MIN_MERGED_DWELLS && labels.iter().all(|&l| l == 0) {
+        let n = pts.len() as f64;
+        let mean = pts.iter().fold([0.0; 3], |m, p| {
+            [m[0] + p[0] / n, m[1] + p[1] / n, m[2] + p[2] / n]
+        });
+        let reach = pts
+            .iter()
+            .map(|p| {
+                ((p[0] - mean[0]).powi(2) + (p[1] - mean[1]).powi(2) + (p[2] - mean[2]).powi(2))
+                    .sqrt()
+            })
+            .fold(0.0, f64::max);
+        if block.contains_key("cluster_distance") && reach > ONE_POINT_REACH {
+            return Err(cfg
+                    .invalid(format!(
+                        "{}: {cluster} m puts all {} dwells into one series although their tool points (start TCP) lie up to {:.0} mm from their mean: several fixed points taken as one; use a distance below the spacing of the fixed points (default 0.05 m) or a `label_topic`",
+                        key,
+                        pts.len(),
+                        reach * 1e3
+                    ))
+                    .into());
+        }
+    }
+    Ok(())
+}
+
 /// Table column of MCAP data: the end of each dwell in the recording (s since the epoch).
 pub const LOG_TIME_COLUMN: &str = "log_time";
 
@@ -447,4 +481,133 @@ pub(super) fn source_time_ns(loaded: &[LoadedMeasurement]) -> Option<u64> {
         .filter(|t| t.is_finite() && *t > 0.0)
         .fold(None, |m: Option<f64>, t| Some(m.map_or(t, |m| m.max(t))))
         .map(|t| (t * 1e9).round().min(u64::MAX as f64) as u64)
+}
+
+/// Rows of two series of earlier measurements, for `between: [points/0, points/1]`.
+pub(super) fn between_table(
+    cfg: &Config,
+    idx: usize,
+    between: &serde_yaml::Value,
+    previous: &[LoadedMeasurement],
+) -> Result<JointData, RunError> {
+    let key = format!("measurements[{idx}].between");
+    let refs: Vec<&str> = between
+        .as_sequence()
+        .map(|s| s.iter().filter_map(|v| v.as_str()).collect())
+        .unwrap_or_default();
+    if refs.len() != 2 {
+        return Err(cfg
+            .invalid(format!(
+                "{key}: must name two series as `measurement/series`"
+            ))
+            .into());
+    }
+    let mut out = JointData {
+        q: crate::data::JointRows::default(),
+        table: Table::default(),
+        warnings: Vec::new(),
+    };
+    for r in refs {
+        let (m, s) = r
+            .split_once('/')
+            .ok_or_else(|| cfg.invalid(format!("{key}: `{r}` is not `measurement/series`")))?;
+        let src = previous
+            .iter()
+            .find(|p| p.name == m)
+            .ok_or_else(|| cfg.invalid(format!("{key}: no earlier measurement named `{m}`")))?;
+        let groups = src.data.table.groups();
+        let rows = groups
+            .iter()
+            .find(|g| g.0 == s)
+            .or_else(|| s.parse::<usize>().ok().and_then(|i| groups.get(i)))
+            .map(|g| g.1.clone())
+            .ok_or_else(|| {
+                let names: Vec<&str> = groups.iter().map(|g| g.0.as_str()).collect();
+                cfg.invalid(format!(
+                    "{key}: measurement `{m}` has no series `{s}` (series: {})",
+                    names.join(", ")
+                ))
+            })?;
+        for row in rows {
+            out.q.push(&src.data.q[row]);
+            out.table.origin.push_from(&src.data.table.origin, row);
+            out.table.series.push(r);
+        }
+    }
+    out.table.rows = out.q.len();
+    Ok(out)
+}
+
+/// The held-out sets of `evaluate:` (read like measurement data, not fitted).
+pub(super) fn evaluate_sets(
+    cfg: &Config,
+    model: &KinematicModel,
+) -> Result<Vec<EvalSet>, RunError> {
+    let mut evaluate = Vec::new();
+    for (i, block) in cfg.raw.evaluate.iter().enumerate() {
+        let length = match block.get("length") {
+            None => None,
+            Some(v) => Some(
+                v.as_f64()
+                    .filter(|l| l.is_finite() && *l > 0.0)
+                    .ok_or_else(|| {
+                        cfg.invalid(format!(
+                            "evaluate[{i}].length: must be a positive number of metres"
+                        ))
+                    })?,
+            ),
+        };
+        let known = [
+            "name",
+            "file",
+            "series",
+            "angle_unit",
+            "length_unit",
+            "skip_invalid",
+            "length",
+        ];
+        for k in block.keys() {
+            let k = k.as_str().unwrap_or_default();
+            if !known.contains(&k) {
+                return Err(cfg
+                    .invalid(format!(
+                        "evaluate[{i}].{}: unknown key{} (known: {})",
+                        crate::input::shorten(k),
+                        crate::input::did_you_mean(k, &known),
+                        known.join(", ")
+                    ))
+                    .into());
+            }
+        }
+        let mut b = block.clone();
+        b.remove("length");
+        let m = load_measurement_data(cfg, i, &b, model, &[]).map_err(|e| match e {
+            RunError::Config(ConfigError::Invalid { file, message }) => {
+                RunError::Config(ConfigError::Invalid {
+                    file,
+                    message: message.replace("measurements[", "evaluate["),
+                })
+            }
+            other => other,
+        })?;
+        let series = m
+            .data
+            .table
+            .groups()
+            .into_iter()
+            .map(|(name, rows)| (name, rows.iter().map(|&r| m.data.q[r].to_vec()).collect()))
+            .collect();
+        let set = EvalSet {
+            name: m.name,
+            series,
+            length,
+        };
+        if let Some(why) = set.unusable() {
+            return Err(cfg
+                .invalid(format!("evaluate[{i}] (`{}`): {why}", set.name))
+                .into());
+        }
+        evaluate.push(set);
+    }
+    Ok(evaluate)
 }

@@ -1,14 +1,178 @@
-//! Stage *measurements*: key checks, repeated files, `between` tables and extension blocks.
+//! Stage 2, *measurements* ([`load_measurements`]): every `measurements:` block checked
+//! (keys, type, `noise:`), its data loaded ([`super::data`]) and made a problem instance by
+//! its factory (built-in, plugin, or a model extension's parameters-only instance).
 
-use super::data::LoadedMeasurement;
-use super::robot::yaml_to_json;
-use crate::builtins::HOST_KEYS;
+use super::data::{LoadedMeasurement, load_measurement_data};
+use super::load::yaml_to_json;
+use crate::builtins::{HOST_KEYS, builtin_factories};
 use crate::config::Config;
 use crate::data::csv::JointData;
 use crate::kinematics::KinematicModel;
+use crate::problem::Instance;
 use crate::run::{RobotSource, RunError};
-use kincal_plugin_sdk::{MeasurementFactory, Table};
+use kincal_plugin_sdk::{MeasurementFactory, ModelExtension, ModelExtensionFactory, Table};
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+/// What the measurements stage hands on, in config order.
+pub(super) struct Measurements {
+    /// Every block with its data (an extension block without rows).
+    pub(super) loaded: Vec<LoadedMeasurement>,
+    /// The problem's instances (joint rows moved out of `loaded`).
+    pub(super) instances: Vec<Instance>,
+    /// Each instance's configured `noise:` (m).
+    pub(super) noise: Vec<Option<f64>>,
+    /// The model extensions to attach, with the index of their block.
+    pub(super) extensions: Vec<(usize, Arc<dyn ModelExtension>)>,
+}
+
+/// Stage 2: the measurement factories of the run (built-ins, the config's plugins and model
+/// extensions), every block's data, and one problem instance per block.
+pub(super) fn load_measurements(
+    cfg: &Config,
+    robot: &RobotSource,
+    model: &KinematicModel,
+    warnings: &mut Vec<String>,
+) -> Result<Measurements, RunError> {
+    let mut factories = builtin_factories();
+    factories.extend(crate::plugin_host::factories_for(cfg, warnings)?);
+    let ext_factories = crate::extension::factories_for(cfg, &factories, warnings)?;
+    factories.extend(crate::extension::as_measurement_types(&ext_factories));
+    if cfg.raw.measurements.is_empty() {
+        return Err(cfg
+            .invalid("measurements: at least one measurement is needed")
+            .into());
+    }
+    let mut loaded: Vec<LoadedMeasurement> = Vec::new();
+    for (i, block) in cfg.raw.measurements.iter().enumerate() {
+        check_block_keys(cfg, i, block, &factories)?;
+        let m = match block.get("type").and_then(|v| v.as_str()) {
+            Some(t) if ext_factories.iter().any(|f| f.type_name() == t) => {
+                extension_block(cfg, i, block, t, &loaded)?
+            }
+            _ => load_measurement_data(cfg, i, block, model, &loaded)?,
+        };
+        warnings.extend(m.data.warnings.iter().cloned());
+        loaded.push(m);
+    }
+    warn_repeated_files(cfg, warnings);
+    let mut out = Measurements {
+        loaded: Vec::new(),
+        instances: Vec::new(),
+        noise: Vec::new(),
+        extensions: Vec::new(),
+    };
+    for (i, m) in loaded.iter_mut().enumerate() {
+        let (measurement, extension) =
+            create_measurement(cfg, i, m, &factories, &ext_factories, robot, model)?;
+        out.noise
+            .push(measurement_noise(cfg, i, m, measurement.residual_count())?);
+        out.extensions.extend(extension.map(|e| (i, e)));
+        out.instances.push(Instance {
+            name: m.name.clone(),
+            type_name: m.type_name.clone(),
+            measurement,
+            // moved, not copied: the instance is the one owner of the joint rows from here
+            q: std::mem::take(&mut m.data.q),
+            origin: m.data.table.origin.clone(),
+            own_start: 0,
+            own_len: 0,
+            res_start: 0,
+        });
+    }
+    out.loaded = loaded;
+    Ok(out)
+}
+
+/// The measurement of block `i` from its factory (after the check of its keys against the
+/// factory's), and the model extension if it is an extension block.
+fn create_measurement(
+    cfg: &Config,
+    i: usize,
+    m: &LoadedMeasurement,
+    factories: &[Box<dyn MeasurementFactory>],
+    ext_factories: &[Arc<dyn ModelExtensionFactory>],
+    robot: &RobotSource,
+    model: &KinematicModel,
+) -> Result<
+    (
+        Box<dyn kincal_plugin_sdk::Measurement>,
+        Option<Arc<dyn ModelExtension>>,
+    ),
+    RunError,
+> {
+    let factory = factories
+        .iter()
+        .find(|f| f.type_name() == m.type_name)
+        .ok_or_else(|| {
+            let known: Vec<&str> = factories.iter().map(|f| f.type_name()).collect();
+            cfg.invalid(format!(
+                "measurements[{i}].type: unknown measurement type `{}` (available: {})",
+                m.type_name,
+                known.join(", ")
+            ))
+        })?;
+    if let Some(obj) = m.block.as_object() {
+        for k in obj.keys() {
+            if !HOST_KEYS.contains(&k.as_str())
+                && !factory.config_keys().contains(&k.as_str())
+                && k != "between"
+            {
+                let mut all: Vec<&str> = HOST_KEYS.to_vec();
+                all.extend(factory.config_keys());
+                return Err(cfg
+                    .invalid(format!(
+                        "measurements[{i}].{k}: unknown key for a `{}` measurement{} (known: {})",
+                        m.type_name,
+                        crate::input::did_you_mean(k, &all),
+                        all.join(", ")
+                    ))
+                    .into());
+            }
+        }
+    }
+    match ext_factories.iter().find(|f| f.type_name() == m.type_name) {
+        Some(f) => {
+            let (meas, e) =
+                extension_instance(cfg, i, &m.name, f.as_ref(), &m.block, robot, model)?;
+            Ok((meas, Some(e)))
+        }
+        None => {
+            let meas = factory
+                .create(&m.block, &m.data.table)
+                .map_err(|e| cfg.invalid(format!("measurements[{i}] (`{}`): {e}", m.name)))?;
+            Ok((meas, None))
+        }
+    }
+}
+
+/// The `noise:` of block `i` (m), which must be a positive length and needs residuals of the
+/// measurement's own to weigh.
+fn measurement_noise(
+    cfg: &Config,
+    i: usize,
+    m: &LoadedMeasurement,
+    residuals: usize,
+) -> Result<Option<f64>, RunError> {
+    let Some(v) = m.block.get("noise") else {
+        return Ok(None);
+    };
+    match v.as_f64() {
+        Some(x) if x.is_finite() && x > 0.0 && residuals > 0 => Ok(Some(x * cfg.units.length)),
+        Some(x) if x.is_finite() && x > 0.0 => Err(cfg
+            .invalid(format!(
+                "measurements[{i}].noise: `{}` has no residuals of its own to weigh; remove `noise:`",
+                m.name
+            ))
+            .into()),
+        _ => Err(cfg
+            .invalid(format!(
+                "measurements[{i}].noise: must be a positive length (config units), got {}",
+                crate::input::shorten(&v.to_string())
+            ))
+            .into()),
+    }
+}
 
 /// Every key of measurement block `idx` must be a host key or a key of its type's plugin
 /// (all plugins' keys if the type is unknown: that error comes later, naming the type); an
@@ -128,61 +292,6 @@ pub(super) fn warn_repeated_in(
             }
         }
     }
-}
-
-/// Rows of two series of earlier measurements, for `between: [points/0, points/1]`.
-pub(super) fn between_table(
-    cfg: &Config,
-    idx: usize,
-    between: &serde_yaml::Value,
-    previous: &[LoadedMeasurement],
-) -> Result<JointData, RunError> {
-    let key = format!("measurements[{idx}].between");
-    let refs: Vec<&str> = between
-        .as_sequence()
-        .map(|s| s.iter().filter_map(|v| v.as_str()).collect())
-        .unwrap_or_default();
-    if refs.len() != 2 {
-        return Err(cfg
-            .invalid(format!(
-                "{key}: must name two series as `measurement/series`"
-            ))
-            .into());
-    }
-    let mut out = JointData {
-        q: crate::data::JointRows::default(),
-        table: Table::default(),
-        warnings: Vec::new(),
-    };
-    for r in refs {
-        let (m, s) = r
-            .split_once('/')
-            .ok_or_else(|| cfg.invalid(format!("{key}: `{r}` is not `measurement/series`")))?;
-        let src = previous
-            .iter()
-            .find(|p| p.name == m)
-            .ok_or_else(|| cfg.invalid(format!("{key}: no earlier measurement named `{m}`")))?;
-        let groups = src.data.table.groups();
-        let rows = groups
-            .iter()
-            .find(|g| g.0 == s)
-            .or_else(|| s.parse::<usize>().ok().and_then(|i| groups.get(i)))
-            .map(|g| g.1.clone())
-            .ok_or_else(|| {
-                let names: Vec<&str> = groups.iter().map(|g| g.0.as_str()).collect();
-                cfg.invalid(format!(
-                    "{key}: measurement `{m}` has no series `{s}` (series: {})",
-                    names.join(", ")
-                ))
-            })?;
-        for row in rows {
-            out.q.push(&src.data.q[row]);
-            out.table.origin.push_from(&src.data.table.origin, row);
-            out.table.series.push(r);
-        }
-    }
-    out.table.rows = out.q.len();
-    Ok(out)
 }
 
 /// A model-extension block (`elastostatic`, ...): no data of its own (it corrects the other

@@ -1,450 +1,150 @@
-//! A calibration run end to end: config -> robot model -> measurements -> parameters ->
-//! TCP start -> identifiability -> solve. Used by `kincal calibrate` and `kincal check`.
+//! The calibration pipeline, one module per stage, each with one entry point, in order:
+//!
+//! 1. *load* ([`load_robot`]): the robot model of the config (DH table, URDF, xacro, a bag's
+//!    robot description, UR calibration);
+//! 2. *measurements* (`measurements::load_measurements`): every block's data and its problem
+//!    instance (built-ins, plugins, model extensions);
+//! 3. *tool start* (`tool::start_tool`): the problem with the TCP start (given, pivot, or a
+//!    measurement's closed form), the extensions attached and the own parameters started;
+//! 4. *rules* (`rules::apply_rules`): default priors and the `parameters:` rules;
+//! 5. *identify* (`identifiability::identifiability`): which parameters the data determines;
+//! 6. *estimate* (`estimate::estimate`): the solve, holding weak directions;
+//! 7. *diagnose* ([`crate::diagnose::diagnose`]): warnings, refusal, poor fit;
+//! 8. *publish*: the outputs of a run as one set (the reports, [`crate::report`]).
+//!
+//! [`prepare_config`] is stages 1-5 (a [`Run`]), [`solve`] stages 6-7 (an [`Outcome`]); the
+//! library API on top is [`Run::from_config`], [`Run::check`] and [`Run::solve`]. Used by
+//! `kincal calibrate`, `kincal check` and the commands built on a run (plan, cross-validate).
 
-use crate::config::{Config, ConfigError};
-use crate::identify;
-use crate::params::ParamSet;
-use crate::problem::{Instance, Problem};
-use crate::solver::{lm, robust};
-use nalgebra::Vector3;
-use std::path::{Path, PathBuf};
+use crate::config::Config;
+use crate::solver;
+use std::path::Path;
 
 mod data;
+mod estimate;
+mod identifiability;
+mod load;
 mod measurements;
 mod priors;
-mod robot;
-mod solve;
+mod rules;
+mod settings;
 mod tool;
 pub use crate::builtins::{HOST_KEYS, builtin_factories};
-pub use crate::evaluate::*;
+pub use crate::evaluate::{EvalMetrics, EvalSet, evaluate_set};
 pub use crate::run::{Outcome, RobotSource, Run, RunError, ToolStart};
-pub use data::*;
-use measurements::*;
-pub use priors::*;
-pub use robot::*;
-pub use solve::*;
-use tool::*;
+pub use data::{LOG_TIME_COLUMN, limit_warnings};
+pub use estimate::{
+    FreeProblem, at_bound, bounds_of, evidence_scale, extension_marks, probe_problem, status_label,
+    uncertainty, uncertainty_at, uncertainty_of, unidentifiable_tcp_warning, uses_trust_region,
+    weak_tcp_warning,
+};
+pub use load::{build_robot, load_robot, zero_length};
+pub use priors::{PRIOR_ANGLE, PRIOR_LENGTH, Priored};
+
+/// A solved run: what [`Run::solve`] returns.
+///
+/// The next step of a calibration, publishing the outputs as one set under the refusal policy
+/// of `kincal calibrate` (a result that must not be used goes to [`Run::failed_dir`]), is the
+/// publish stage's; until it is a library call, [`crate::report::publish_outputs`] writes the
+/// outputs of `(&solved.run, &solved.outcome)` into a directory.
+pub struct Solved {
+    /// The prepared run.
+    pub run: Run,
+    /// The outcome of its solve.
+    pub outcome: Outcome,
+}
+
+impl Run {
+    /// Stages 1-5 of the run config at `path` (relative paths in it are relative to the
+    /// file): the robot model, the measurements, the tool start, the rules and the
+    /// identifiability, as `kincal check` and `kincal calibrate` begin.
+    ///
+    /// ```
+    /// let run = kincal::Run::from_config("configs/ur10e-fixed-point.yaml")?;
+    /// assert_eq!(run.problem.model.dof(), 6);
+    /// assert_eq!(run.problem.instances[0].name, "points");
+    /// // the TCP starts from the pivot calibration of the probe-point series (eqs. 12-16)
+    /// assert!(matches!(run.tool_start, kincal::ToolStart::Pivot { .. }));
+    /// # Ok::<(), kincal::RunError>(())
+    /// ```
+    pub fn from_config(path: impl AsRef<Path>) -> Result<Run, RunError> {
+        prepare(path.as_ref(), None)
+    }
+
+    /// The refusals of `kincal calibrate` before the solve: an output directory that cannot be
+    /// replaced as a whole (one holding files kincal did not write, or not a directory), or
+    /// such a `.failed` sibling ([`Run::failed_dir`]), is an error; nothing is changed.
+    ///
+    /// ```
+    /// let dir = tempfile::tempdir()?;
+    /// let mut run = kincal::Run::from_config("configs/ur10e-fixed-point.yaml")?;
+    /// run.out_dir = dir.path().join("out");
+    /// std::fs::create_dir(&run.out_dir)?;
+    /// std::fs::write(run.out_dir.join("notes.txt"), "mine")?;
+    /// let err = run.check().err().expect("a foreign file is refused");
+    /// assert!(matches!(err, kincal::RunError::Output(_)));
+    /// # Ok::<(), Box<dyn std::error::Error>>(())
+    /// ```
+    pub fn check(self) -> Result<Run, RunError> {
+        crate::outset::check_reusable(&self.out_dir)?;
+        crate::outset::check_reusable(&self.failed_dir())?;
+        Ok(self)
+    }
+
+    /// Stages 6-7 ([`solve`]): the estimate and its diagnosis.
+    ///
+    /// ```
+    /// let solved = kincal::Run::from_config("configs/ur10e-fixed-point.yaml")?
+    ///     .check()?
+    ///     .solve()?;
+    /// let out = &solved.outcome;
+    /// assert!(out.solution.status.is_converged() && out.refusal.is_none());
+    /// // the criterion (eq. 7) falls from the nominal model's to the noise floor
+    /// assert!(out.solution.final_cost < 1e-3 * out.solution.initial_cost);
+    /// # Ok::<(), kincal::RunError>(())
+    /// ```
+    pub fn solve(self) -> Result<Solved, RunError> {
+        let outcome = solve(&self, |_| {})?;
+        Ok(Solved { run: self, outcome })
+    }
+}
 
 /// Load everything a run needs, decide the TCP start and the identifiability.
 pub fn prepare(config_path: &Path, out_override: Option<&Path>) -> Result<Run, RunError> {
     prepare_config(Config::load(config_path)?, out_override)
 }
 
-/// [`prepare`] from a loaded (possibly edited, e.g. by cross-validation) config.
+/// [`prepare`] from a loaded (possibly edited, e.g. by cross-validation) config: stages 1-5
+/// in order, then the estimate's settings and the held-out sets.
 pub fn prepare_config(cfg: Config, out_override: Option<&Path>) -> Result<Run, RunError> {
     let (robot, model) = load_robot(&cfg)?;
     let mut warnings: Vec<String> = model.notes.clone();
-    // Measurements.
-    let mut factories = builtin_factories();
-    factories.extend(crate::plugin_host::factories_for(&cfg, &mut warnings)?);
-    let ext_factories = crate::extension::factories_for(&cfg, &factories, &mut warnings)?;
-    factories.extend(crate::extension::as_measurement_types(&ext_factories));
-    if cfg.raw.measurements.is_empty() {
-        return Err(cfg
-            .invalid("measurements: at least one measurement is needed")
-            .into());
-    }
-    let mut pending_ext = Vec::new();
-    let mut loaded: Vec<LoadedMeasurement> = Vec::new();
-    for (i, block) in cfg.raw.measurements.iter().enumerate() {
-        check_block_keys(&cfg, i, block, &factories)?;
-        let m = match block.get("type").and_then(|v| v.as_str()) {
-            Some(t) if ext_factories.iter().any(|f| f.type_name() == t) => {
-                extension_block(&cfg, i, block, t, &loaded)?
-            }
-            _ => load_measurement_data(&cfg, i, block, &model, &loaded)?,
-        };
-        warnings.extend(m.data.warnings.iter().cloned());
-        loaded.push(m);
-    }
-    warn_repeated_files(&cfg, &mut warnings);
-    let mut instances = Vec::new();
-    let mut measurement_noise = Vec::new();
-    for (i, m) in loaded.iter_mut().enumerate() {
-        let factory = factories
-            .iter()
-            .find(|f| f.type_name() == m.type_name)
-            .ok_or_else(|| {
-                let known: Vec<&str> = factories.iter().map(|f| f.type_name()).collect();
-                cfg.invalid(format!(
-                    "measurements[{i}].type: unknown measurement type `{}` (available: {})",
-                    m.type_name,
-                    known.join(", ")
-                ))
-            })?;
-        if let Some(obj) = m.block.as_object() {
-            for k in obj.keys() {
-                if !HOST_KEYS.contains(&k.as_str())
-                    && !factory.config_keys().contains(&k.as_str())
-                    && k != "between"
-                {
-                    let mut all: Vec<&str> = HOST_KEYS.to_vec();
-                    all.extend(factory.config_keys());
-                    return Err(cfg
-                        .invalid(format!(
-                            "measurements[{i}].{k}: unknown key for a `{}` measurement{} (known: {})",
-                            m.type_name,
-                            crate::input::did_you_mean(k, &all),
-                            all.join(", ")
-                        ))
-                        .into());
-                }
-            }
-        }
-        let ext = ext_factories.iter().find(|f| f.type_name() == m.type_name);
-        let measurement = match ext {
-            Some(f) => {
-                let (meas, e) =
-                    extension_instance(&cfg, i, &m.name, f.as_ref(), &m.block, &robot, &model)?;
-                pending_ext.push((i, e));
-                meas
-            }
-            None => factory
-                .create(&m.block, &m.data.table)
-                .map_err(|e| cfg.invalid(format!("measurements[{i}] (`{}`): {e}", m.name)))?,
-        };
-        measurement_noise.push(match m.block.get("noise") {
-            None => None,
-            Some(v) => match v.as_f64() {
-                Some(x) if x.is_finite() && x > 0.0 && measurement.residual_count() > 0 => {
-                    Some(x * cfg.units.length)
-                }
-                Some(x) if x.is_finite() && x > 0.0 => {
-                    return Err(cfg
-                        .invalid(format!(
-                            "measurements[{i}].noise: `{}` has no residuals of its own to weigh; remove `noise:`",
-                            m.name
-                        ))
-                        .into());
-                }
-                _ => {
-                    return Err(cfg
-                        .invalid(format!(
-                            "measurements[{i}].noise: must be a positive length (config units), got {}",
-                            crate::input::shorten(&v.to_string())
-                        ))
-                        .into());
-                }
-            },
-        });
-        instances.push(Instance {
-            name: m.name.clone(),
-            type_name: m.type_name.clone(),
-            measurement,
-            // moved, not copied: the instance is the one owner of the joint rows from here
-            q: std::mem::take(&mut m.data.q),
-            origin: m.data.table.origin.clone(),
-            own_start: 0,
-            own_len: 0,
-            res_start: 0,
-        });
-    }
-    // Parameters: TCP start, then rules.
-    let mut params: ParamSet = model.params.clone();
-    let tool_cfg = cfg.raw.tool.clone().unwrap_or_default();
-    let given = tool_cfg.xyz.map(|x| Vector3::from(x) * cfg.units.length);
-    if given.is_some_and(|g| g.iter().any(|v| !v.is_finite())) {
-        return Err(cfg
-            .invalid("tool.xyz: values must be finite numbers")
-            .into());
-    }
-    let init = match tool_cfg.init.as_deref() {
-        None => {
-            if given.is_some() {
-                "given"
-            } else {
-                "pivot"
-            }
-        }
-        Some("pivot") => "pivot",
-        Some("given") => "given",
-        Some(other) => {
-            return Err(cfg
-                .invalid(format!("tool.init: unknown `{other}` (use pivot or given)"))
-                .into());
-        }
-    };
-    let tp = model.tool_params;
-    let tool_start = if init == "pivot" && loaded.iter().any(|m| m.type_name == "probe-point") {
-        use rayon::prelude::*;
-        let mut series = Vec::new();
-        let p = params.values();
-        for (m, inst) in
-            (loaded.iter().zip(&instances)).filter(|(m, _)| m.type_name == "probe-point")
-        {
-            // the series in parallel, in order (rows are independent: same bits), each one's
-            // flange poses dropped once its estimate is made (eqs. 13-15)
-            let groups = m.data.table.groups();
-            series.par_extend((groups.par_iter()).map(|(_, rows)| {
-                crate::pivot::pivot_series(&flange_poses(&model, &p, &inst.q.select(rows)))
-            }));
-        }
-        let pivot = crate::pivot::pivot_combine(series).map_err(|e| {
-            RunError::Other(format!("{}: tool.init: pivot: {e}", cfg.file.display()))
-        })?;
-        match implausible_pivot(&pivot) {
-            None => ToolStart::Pivot {
-                tcp: pivot.tcp,
-                series: pivot.series,
-            },
-            Some(why) => {
-                // An ill-posed pivot start sends the solver far away: start from the given
-                // TCP or the flange instead, and say so.
-                let t = given.unwrap_or_else(Vector3::zeros);
-                warnings.push(format!(
-                    "tool.init: pivot: {why}; starting from the {} TCP ({:.1}, {:.1}, {:.1}) mm instead",
-                    if given.is_some() { "given" } else { "flange (zero)" },
-                    t.x * 1e3,
-                    t.y * 1e3,
-                    t.z * 1e3
-                ));
-                ToolStart::Given(t)
-            }
-        }
-    } else {
-        let t = given.unwrap_or_else(|| {
-            Vector3::new(
-                params.params[tp[0]].value,
-                params.params[tp[1]].value,
-                params.params[tp[2]].value,
-            )
-        });
-        ToolStart::Given(t)
-    };
-    let tcp = match &tool_start {
-        ToolStart::Given(t) => *t,
-        ToolStart::Pivot { tcp, .. } => *tcp,
-    };
-    for c in 0..3 {
-        params.params[tp[c]].value = tcp[c];
-        params.params[tp[c]].nominal = tcp[c];
-    }
-    let mut problem = Problem::new(model, params, instances);
-    // Measurements that see the target offset (a tracker) start the TCP where no pivot can.
-    let tool_start = match tool_start {
-        ToolStart::Given(t) if init == "pivot" => {
-            tool_from_measurements(&mut problem, t, &cfg, &mut warnings)?
-        }
-        other => other,
-    };
-    let data: Vec<_> = (loaded.iter())
-        .map(|m| crate::extension::MeasurementData {
-            block: &m.block,
-            table: &m.data.table,
-        })
-        .collect();
-    crate::extension::attach(&mut problem, pending_ext, &data).map_err(|e| cfg.invalid(e))?;
-    // Closed-form starts of the plugins' own parameters.
-    let x0 = problem.params.values();
-    for k in 0..problem.instances.len() {
-        let inst = &problem.instances[k];
-        let prep = problem.model.prepare(&x0[..problem.n_kin()]);
-        let poses_failed = |e| RunError::Other(format!("{}: {e}", cfg.file.display()));
-        let check_failed = |e| {
-            RunError::Other(format!(
-                "{}: measurement `{}`: {e}",
-                cfg.file.display(),
-                inst.name
-            ))
-        };
-        // A large measurement without own parameters that checks its blocks alone is checked
-        // block by block: the poses of every row (96 bytes a row) are never held at once.
-        if inst.own_len == 0
-            && let Some(checked) = problem
-                .check_by_blocks(k, &prep, &x0)
-                .map_err(poses_failed)?
-        {
-            checked.map_err(check_failed)?;
-            continue;
-        }
-        let mut buf = crate::problem::PoseBuffers::default();
-        problem
-            .fill_poses(k, &prep, &x0, false, &mut buf)
-            .map_err(poses_failed)?;
-        let view = buf.view(problem.n_kin());
-        inst.measurement.check(&view).map_err(check_failed)?;
-        let nominal: Vec<f64> = x0[inst.own_start..inst.own_start + inst.own_len].to_vec();
-        let init = inst.measurement.initial_own(&view, &nominal).map_err(|e| {
-            RunError::Other(format!(
-                "{}: measurement `{}`: {e}",
-                cfg.file.display(),
-                inst.name
-            ))
-        })?;
-        let (s, l) = (inst.own_start, inst.own_len);
-        for (i, v) in init.into_iter().enumerate().take(l) {
-            problem.params.params[s + i].value = v;
-            problem.params.params[s + i].nominal = v;
-        }
-    }
-    let auto_prior = default_priors(&cfg, &mut problem)?;
-    problem
-        .params
-        .apply_rules(&cfg.raw.parameters, cfg.units.length, cfg.units.angle)
-        .map_err(|e| cfg.invalid(e.to_string()))?;
-    // Rules with their own `prior:` keep it.
-    let auto_prior: Vec<(usize, f64)> = auto_prior
-        .into_iter()
-        .filter(|&(i, s0)| {
-            let p = &problem.params.params[i];
-            p.prior == Some((p.nominal, s0))
-        })
-        .collect();
-    let opts = identify::Options {
-        scale_length: cfg
-            .raw
-            .identifiability
-            .as_ref()
-            .and_then(|i| i.scale_length.clone()),
-    };
-    let ident = identify::analyse(&problem, &opts).map_err(|e| cfg.invalid(e))?;
-    let weak = weak_settings(&cfg)?;
-    let noise = match cfg.raw.identifiability.as_ref().and_then(|i| i.noise) {
-        None => crate::diagnose::DEFAULT_NOISE,
-        Some(v) if v.is_finite() && v > 0.0 => v * cfg.units.length,
-        Some(v) => {
-            return Err(cfg
-                .invalid(format!(
-                    "identifiability.noise: must be a positive length, got {v}"
-                ))
-                .into());
-        }
-    };
-    let s = cfg.raw.solver.clone().unwrap_or_default();
-    let method = s.method.clone().unwrap_or_else(|| "lm".into());
-    if method != "lm" && method != "trust-region" {
-        return Err(cfg
-            .invalid(format!(
-                "solver.method: unknown method `{method}` (use lm or trust-region)"
-            ))
-            .into());
-    }
-    let d = lm::Settings::default();
-    let lm = lm::Settings {
-        mu: s.mu.unwrap_or(d.mu),
-        eta: s.eta.unwrap_or(d.eta),
-        delta: s.delta.unwrap_or(d.delta),
-        x_tol: s.x_tol.unwrap_or(d.x_tol),
-        max_iterations: s.max_iterations.unwrap_or(d.max_iterations),
-        qr_rcond: d.qr_rcond,
-    };
-    lm.validate().map_err(|m| cfg.invalid(m))?;
-    let loss = match (&s.loss, s.loss_scale) {
-        (None, None) => None,
-        (None, Some(_)) => {
-            return Err(cfg
-                .invalid("solver.loss_scale: needs `solver.loss` (huber or cauchy)")
-                .into());
-        }
-        (Some(name), scale) => Some(
-            robust::Loss::parse(name, scale.map(|v| v * cfg.units.length))
-                .map_err(|m| cfg.invalid(m))?,
-        ),
-    };
-    if loss.is_some() && measurement_noise.iter().any(Option::is_some) {
-        let i = measurement_noise
-            .iter()
-            .position(Option::is_some)
-            .unwrap_or(0);
-        return Err(cfg
-            .invalid(format!(
-                "measurements[{i}].noise: cannot be combined with solver.loss (the robust loss measures residual lengths unweighted); remove one of them"
-            ))
-            .into());
-    }
+    let measurements::Measurements {
+        mut loaded,
+        instances,
+        noise: measurement_noise,
+        extensions,
+    } = measurements::load_measurements(&cfg, &robot, &model, &mut warnings)?;
+    let (mut problem, tool_start) =
+        tool::start_tool(&cfg, model, instances, &loaded, extensions, &mut warnings)?;
+    let auto_prior = rules::apply_rules(&cfg, &mut problem)?;
+    let ident = identifiability::identifiability(&cfg, &problem)?;
+    let settings::Settings {
+        weak,
+        noise,
+        method,
+        lm,
+        loss,
+    } = settings::settings(&cfg, &measurement_noise)?;
     let origins = (loaded.iter_mut())
         .map(|m| std::mem::take(&mut m.data.table.origin))
         .collect();
-    let out_dir = match out_override {
-        Some(p) => crate::io::normalize_path(p),
-        None => cfg
-            .raw
-            .output
-            .as_ref()
-            .and_then(|o| o.dir.as_ref())
-            .map(|d| cfg.resolve(d))
-            .unwrap_or_else(|| PathBuf::from("out")),
-    };
-    let mut evaluate = Vec::new();
-    for (i, block) in cfg.raw.evaluate.iter().enumerate() {
-        let length = match block.get("length") {
-            None => None,
-            Some(v) => Some(
-                v.as_f64()
-                    .filter(|l| l.is_finite() && *l > 0.0)
-                    .ok_or_else(|| {
-                        cfg.invalid(format!(
-                            "evaluate[{i}].length: must be a positive number of metres"
-                        ))
-                    })?,
-            ),
-        };
-        for k in block.keys() {
-            let k = k.as_str().unwrap_or_default();
-            if ![
-                "name",
-                "file",
-                "series",
-                "angle_unit",
-                "length_unit",
-                "skip_invalid",
-                "length",
-            ]
-            .contains(&k)
-            {
-                let known = [
-                    "name",
-                    "file",
-                    "series",
-                    "angle_unit",
-                    "length_unit",
-                    "skip_invalid",
-                    "length",
-                ];
-                return Err(cfg
-                    .invalid(format!(
-                        "evaluate[{i}].{}: unknown key{} (known: {})",
-                        crate::input::shorten(k),
-                        crate::input::did_you_mean(k, &known),
-                        known.join(", ")
-                    ))
-                    .into());
-            }
-        }
-        let mut b = block.clone();
-        b.remove("length");
-        let m = load_measurement_data(&cfg, i, &b, &problem.model, &[]).map_err(|e| match e {
-            RunError::Config(ConfigError::Invalid { file, message }) => {
-                RunError::Config(ConfigError::Invalid {
-                    file,
-                    message: message.replace("measurements[", "evaluate["),
-                })
-            }
-            other => other,
-        })?;
-        let series = m
-            .data
-            .table
-            .groups()
-            .into_iter()
-            .map(|(name, rows)| (name, rows.iter().map(|&r| m.data.q[r].to_vec()).collect()))
-            .collect();
-        let set = EvalSet {
-            name: m.name,
-            series,
-            length,
-        };
-        if let Some(why) = set.unusable() {
-            return Err(cfg
-                .invalid(format!("evaluate[{i}] (`{}`): {why}", set.name))
-                .into());
-        }
-        evaluate.push(set);
-    }
+    let out_dir = settings::out_dir(&cfg, out_override);
+    let evaluate = data::evaluate_sets(&cfg, &problem.model)?;
     let warnings = (warnings.iter())
         .map(|w| crate::input::bound_message(w))
         .collect();
-    let source_time_ns = source_time_ns(&loaded);
+    let source_time_ns = data::source_time_ns(&loaded);
     Ok(Run {
         config: cfg,
         robot,
@@ -464,4 +164,36 @@ pub fn prepare_config(cfg: Config, out_override: Option<&Path>) -> Result<Run, R
         auto_prior,
         source_time_ns,
     })
+}
+
+/// Solve a prepared run, stages 6-7: the estimate (LM, or the trust region when
+/// [`uses_trust_region`]; with a robust loss, IRLS around either,
+/// [`crate::solver::robust::solve`]), then the diagnosis. The returned solution's residuals, Jacobian
+/// and costs are those of the plain criterion at the estimate (the history keeps the
+/// weighted costs of the IRLS rounds); the uncertainty is that of the final weighted problem
+/// over the estimated parameters that are not on a bound.
+pub fn solve(run: &Run, observe: impl FnMut(&solver::Iteration)) -> Result<Outcome, RunError> {
+    let mut out = estimate::estimate(run, observe)?;
+    let d = crate::diagnose::diagnose(run, &out, run.noise);
+    out.warnings.extend(d.warnings);
+    let q = out.solution.qr_steps;
+    if q > 0 {
+        out.warnings.push(format!(
+            "solver: the column-scaled normal equations were ill-conditioned (condition estimate above {:.0e}): {q} of {} steps were solved by QR of the Jacobian instead (numerically near-redundant parameters; see the correlations)",
+            1.0 / run.lm.qr_rcond,
+            out.solution.iterations
+        ));
+    }
+    out.refusal = d.refusal;
+    out.poor_fit = d.poor_fit;
+    out.extension_marks = extension_marks(run, &out);
+    for m in out.extension_marks.iter().filter(|m| !m.by_config) {
+        out.warnings.push(format!(
+            "model extension parameter `{}` is marked `status: {}` in extensions.yaml: {}",
+            run.problem.params.params[m.index].name,
+            m.status.as_str(),
+            m.reason
+        ));
+    }
+    Ok(out)
 }

@@ -1,4 +1,5 @@
-//! Stage *solve*: [`solve`] (holding weak directions, the free problem) and the uncertainty.
+//! Stage 6, *estimate* ([`estimate`]): the solve of a prepared run, holding weak directions
+//! (the free problem, priors as least-squares rows), and the uncertainty of the estimate.
 
 use super::priors::Priored;
 use crate::identify::Verdict;
@@ -119,35 +120,14 @@ pub fn at_bound(x: f64, lo: f64, hi: f64) -> bool {
     (lo.is_finite() && x <= lo + tol) || (hi.is_finite() && x >= hi - tol)
 }
 
-/// Solve a prepared run: LM, or the trust region when [`uses_trust_region`]; with a robust
-/// loss, IRLS around either ([`robust::solve`]). The returned solution's residuals, Jacobian
-/// and costs are those of the plain criterion at the estimate (the history keeps the
-/// weighted costs of the IRLS rounds); the uncertainty is that of the final weighted problem
-/// over the estimated parameters that are not on a bound.
-pub fn solve(run: &Run, observe: impl FnMut(&solver::Iteration)) -> Result<Outcome, RunError> {
+/// Stage 6: the estimate of a prepared run ([`solve_holding_weak`]), with the warning about a
+/// TCP component the data cannot determine.
+pub(super) fn estimate(
+    run: &Run,
+    observe: impl FnMut(&solver::Iteration),
+) -> Result<Outcome, RunError> {
     let mut out = solve_holding_weak(run, observe)?;
     out.warnings.extend(unidentifiable_tcp_warning(run));
-    let d = crate::diagnose::diagnose(run, &out, run.noise);
-    out.warnings.extend(d.warnings);
-    let q = out.solution.qr_steps;
-    if q > 0 {
-        out.warnings.push(format!(
-            "solver: the column-scaled normal equations were ill-conditioned (condition estimate above {:.0e}): {q} of {} steps were solved by QR of the Jacobian instead (numerically near-redundant parameters; see the correlations)",
-            1.0 / run.lm.qr_rcond,
-            out.solution.iterations
-        ));
-    }
-    out.refusal = d.refusal;
-    out.poor_fit = d.poor_fit;
-    out.extension_marks = extension_marks(run, &out);
-    for m in out.extension_marks.iter().filter(|m| !m.by_config) {
-        out.warnings.push(format!(
-            "model extension parameter `{}` is marked `status: {}` in extensions.yaml: {}",
-            run.problem.params.params[m.index].name,
-            m.status.as_str(),
-            m.reason
-        ));
-    }
     Ok(out)
 }
 
