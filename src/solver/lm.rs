@@ -24,7 +24,7 @@
 //! iterates exactly as without it (the estimate only reads the factor).
 
 use super::tsqr::{self, Triangle};
-use super::{Iteration, LeastSquares, Solution, Status, column_norms};
+use super::{Iteration, LeastSquares, Solution, Status, Trace, column_norms, scaled_norm};
 use nalgebra::{DMatrix, DVector};
 
 /// Default of [`Settings::qr_rcond`]: `1e-10`, i.e. the step is taken by QR once the
@@ -275,51 +275,27 @@ pub fn solve_with(
     let mut x = x0.to_vec();
     let mut r = vec![0.0; m];
     let mut j = DMatrix::zeros(if streamed { 0 } else { m }, n);
-    let mut evaluations = 1;
-    let fail = |x: Vec<f64>,
-                r: Vec<f64>,
-                j: DMatrix<f64>,
-                c: f64,
-                it: usize,
-                h: Vec<Iteration>,
-                e: usize| Solution {
-        x,
-        status: Status::NumericalFailure,
-        iterations: it,
-        initial_cost: c,
-        final_cost: c,
-        history: h,
-        residuals: r,
-        jacobian: j,
-        gram: None,
-        start_gram: None,
-        evaluations: e,
-        qr_steps: 0,
-    };
     // normal equations of the current Jacobian; recomputed only when it changes
     let (mut jtj, mut jtr, mut scale, mut factor) =
         match linearise(problem, streamed, false, &x, &mut r, &mut j) {
             Ok(v) => v,
-            Err(_) => return fail(x, r, j, f64::NAN, 0, Vec::new(), evaluations),
+            Err(_) => return Trace::failed_at_start(x, r, j, 1),
         };
     let start_gram = streamed.then(|| jtj.clone());
-    let initial_cost = problem.cost(&r);
-    let mut cost = initial_cost;
+    let mut trace = Trace::new(problem.cost(&r), 1);
+    let mut cost = trace.initial_cost;
     let mut mu = s.mu;
-    let mut history = Vec::new();
     let mut status = Status::MaxIterations;
     let mut r_trial = vec![0.0; m];
     let mut trial = vec![0.0; n];
-    let mut iterations = 0;
     // QR mode: set by the first ill-conditioned step, kept for the rest of the solve
     let mut qr = false;
-    let mut qr_steps = 0;
     // whether the last step was accepted (the start counts as one: see the speculation below)
     let mut last_accepted = true;
     if n == 0 {
         status = Status::SmallGradient;
     }
-    while iterations < s.max_iterations && n > 0 {
+    while trace.iterations < s.max_iterations && n > 0 {
         let gnorm = (0..n)
             .map(|i| (jtr[i] / scale[i]).abs())
             .fold(0.0, f64::max);
@@ -327,40 +303,32 @@ pub fn solve_with(
             status = Status::SmallGradient;
             break;
         }
-        iterations += 1;
-        let normal = if qr {
-            Step::IllConditioned
-        } else {
-            checked_step(&jtj, &jtr, &scale, mu, s.qr_rcond)
+        trace.iterations += 1;
+        let lin = Lin {
+            x: &x,
+            j: &j,
+            jtj: &jtj,
+            jtr: &jtr,
+            scale: &scale,
         };
-        let step = match normal {
-            Step::Solved(dx) => Some(dx),
-            Step::IllConditioned if s.qr_rcond > 0.0 => {
-                qr = true;
-                if factor.is_none() {
-                    // the factor of the current linearisation (x, r unchanged)
-                    factor = if streamed {
-                        evaluations += 1;
-                        problem.r_factor(&x, &mut r).ok()
-                    } else {
-                        Some(tsqr::r_of_dense(&j, &r))
-                    };
-                }
-                qr_steps += 1;
-                factor
-                    .as_ref()
-                    .and_then(|t| tsqr::damped_step(t, &scale, mu))
-            }
-            Step::IllConditioned => None,
-        };
-        let Some(dx) = step else {
+        let Some(dx) = damped_step(
+            problem,
+            streamed,
+            s,
+            mu,
+            &lin,
+            &mut r,
+            &mut qr,
+            &mut factor,
+            &mut trace,
+        ) else {
             status = Status::NumericalFailure;
             break;
         };
         for ((t, a), b) in trial.iter_mut().zip(&x).zip(dx.iter()) {
             *t = a + b;
         }
-        evaluations += 1;
+        trace.evaluations += 1;
         // Streamed, after an accepted step (the next one is likely accepted too): the trial is
         // linearised at once, and an accepted trial is not evaluated a second time for its
         // normal equations (one pass over the rows instead of two; a rejected one costs a
@@ -387,32 +355,16 @@ pub fn solve_with(
         } else {
             mu *= s.eta;
         }
-        observe(&Iteration {
-            iteration: iterations,
+        let it = Iteration {
+            iteration: trace.iterations,
             trial_cost,
             cost,
             damping: mu,
             accepted,
-        });
-        history.push(Iteration {
-            iteration: iterations,
-            trial_cost,
-            cost,
-            damping: mu,
-            accepted,
-        });
-        let zx: f64 = x
-            .iter()
-            .zip(&scale)
-            .map(|(a, d)| (a * d) * (a * d))
-            .sum::<f64>()
-            .sqrt();
-        let dz: f64 = dx
-            .iter()
-            .zip(&scale)
-            .map(|(a, d)| (a * d) * (a * d))
-            .sum::<f64>()
-            .sqrt();
+        };
+        trace.record(it, &mut observe);
+        let zx = scaled_norm(&x, &scale);
+        let dz = scaled_norm(dx.as_slice(), &scale);
         if accepted {
             let lin = match speculated.take() {
                 Some(v) => {
@@ -421,7 +373,7 @@ pub fn solve_with(
                     Ok(v)
                 }
                 None => {
-                    evaluations += 1;
+                    trace.evaluations += 1;
                     linearise(problem, streamed, qr, &x, &mut r, &mut j)
                 }
             };
@@ -453,19 +405,58 @@ pub fn solve_with(
             break;
         }
     }
-    Solution {
-        x,
-        status,
-        iterations,
-        initial_cost,
-        final_cost: cost,
-        history,
-        residuals: r,
-        jacobian: j,
-        gram: streamed.then_some(jtj),
-        start_gram,
-        evaluations,
-        qr_steps,
+    let gram = streamed.then_some(jtj);
+    trace.finish(x, r, j, status, cost, gram, start_gram)
+}
+
+/// The current linearisation of an LM solve.
+struct Lin<'a> {
+    x: &'a [f64],
+    j: &'a DMatrix<f64>,
+    jtj: &'a DMatrix<f64>,
+    jtr: &'a DVector<f64>,
+    scale: &'a [f64],
+}
+
+/// The damped step from `lin` at damping `mu`: from the normal equations while they are
+/// well conditioned, else (switching `qr` on for the rest of the solve) from the factor of
+/// `[J | r]` (computed once into `factor` if missing); `None` on a numerical failure.
+#[allow(clippy::too_many_arguments)]
+fn damped_step(
+    problem: &dyn LeastSquares,
+    streamed: bool,
+    s: &Settings,
+    mu: f64,
+    lin: &Lin<'_>,
+    r: &mut [f64],
+    qr: &mut bool,
+    factor: &mut Option<Triangle>,
+    trace: &mut Trace,
+) -> Option<DVector<f64>> {
+    let normal = if *qr {
+        Step::IllConditioned
+    } else {
+        checked_step(lin.jtj, lin.jtr, lin.scale, mu, s.qr_rcond)
+    };
+    match normal {
+        Step::Solved(dx) => Some(dx),
+        Step::IllConditioned if s.qr_rcond > 0.0 => {
+            *qr = true;
+            if factor.is_none() {
+                // the factor of the current linearisation (x, r unchanged)
+                *factor = if streamed {
+                    trace.evaluations += 1;
+                    problem.r_factor(lin.x, r).ok()
+                } else {
+                    Some(tsqr::r_of_dense(lin.j, r))
+                };
+            }
+            trace.qr_steps += 1;
+            factor
+                .as_ref()
+                .and_then(|t| tsqr::damped_step(t, lin.scale, mu))
+        }
+        Step::IllConditioned => None,
     }
 }
 

@@ -163,6 +163,98 @@ pub struct Solution {
     pub qr_steps: usize,
 }
 
+/// What both drivers (LM, trust region) count while they iterate, and the one assembly of
+/// their [`Solution`].
+pub(crate) struct Trace {
+    /// J at the start.
+    pub(crate) initial_cost: f64,
+    /// Iterations performed (accepted or not).
+    pub(crate) iterations: usize,
+    /// Residual/Jacobian evaluations.
+    pub(crate) evaluations: usize,
+    /// Steps solved by QR.
+    pub(crate) qr_steps: usize,
+    /// Per-iteration history.
+    pub(crate) history: Vec<Iteration>,
+}
+
+impl Trace {
+    /// Before the first iteration, J at the start being `initial_cost`.
+    pub(crate) fn new(initial_cost: f64, evaluations: usize) -> Trace {
+        Trace {
+            initial_cost,
+            iterations: 0,
+            evaluations,
+            qr_steps: 0,
+            history: Vec::new(),
+        }
+    }
+
+    /// Records an iteration: `observe` sees it, the history keeps it.
+    pub(crate) fn record(&mut self, it: Iteration, observe: &mut impl FnMut(&Iteration)) {
+        observe(&it);
+        self.history.push(it);
+    }
+
+    /// The solution at `x` (residuals `r`, Jacobian `j`, J = `cost`), ended by `status`;
+    /// `gram` / `start_gram` as in [`Solution`].
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn finish(
+        self,
+        x: Vec<f64>,
+        r: Vec<f64>,
+        j: DMatrix<f64>,
+        status: Status,
+        cost: f64,
+        gram: Option<DMatrix<f64>>,
+        start_gram: Option<DMatrix<f64>>,
+    ) -> Solution {
+        Solution {
+            x,
+            status,
+            iterations: self.iterations,
+            initial_cost: self.initial_cost,
+            final_cost: cost,
+            history: self.history,
+            residuals: r,
+            jacobian: j,
+            gram,
+            start_gram,
+            evaluations: self.evaluations,
+            qr_steps: self.qr_steps,
+        }
+    }
+
+    /// The first linearisation, at `x`, failed: a [`Status::NumericalFailure`] with NaN costs
+    /// after `evaluations`.
+    pub(crate) fn failed_at_start(
+        x: Vec<f64>,
+        r: Vec<f64>,
+        j: DMatrix<f64>,
+        evaluations: usize,
+    ) -> Solution {
+        Trace::new(f64::NAN, evaluations).finish(
+            x,
+            r,
+            j,
+            Status::NumericalFailure,
+            f64::NAN,
+            None,
+            None,
+        )
+    }
+}
+
+/// `|D v|` of a vector `v` and column scales `d` (the scaled norm both drivers test their
+/// steps and iterates with).
+pub(crate) fn scaled_norm(v: &[f64], d: &[f64]) -> f64 {
+    v.iter()
+        .zip(d)
+        .map(|(a, d)| (a * d) * (a * d))
+        .sum::<f64>()
+        .sqrt()
+}
+
 /// Column norms of a Jacobian (zero columns get 1), for scaling.
 pub fn column_norms(j: &DMatrix<f64>) -> Vec<f64> {
     j.column_iter()

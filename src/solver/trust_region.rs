@@ -45,7 +45,7 @@
 //! subproblem (`NumericalFailure`).
 
 use super::tsqr::Triangle;
-use super::{Iteration, LeastSquares, Solution, Status, lm};
+use super::{Iteration, LeastSquares, Solution, Status, Trace, lm, scaled_norm};
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
     DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
@@ -546,144 +546,62 @@ pub fn solve_with(
     let mut x: Vec<f64> = (0..n).map(|i| x0[i].max(lower[i]).min(upper[i])).collect();
     let mut r = vec![0.0; m];
     let mut j = DMatrix::zeros(if streamed { 0 } else { m }, n);
-    let mut evaluations = 1;
     let (mut jtj, mut jtr, norms, mut factor) =
         match lm::linearise(problem, streamed, false, &x, &mut r, &mut j) {
             Ok(v) => v,
-            Err(_) => {
-                return Solution {
-                    x,
-                    status: Status::NumericalFailure,
-                    iterations: 0,
-                    initial_cost: f64::NAN,
-                    final_cost: f64::NAN,
-                    history: Vec::new(),
-                    residuals: r,
-                    jacobian: j,
-                    gram: None,
-                    start_gram: None,
-                    evaluations,
-                    qr_steps: 0,
-                };
-            }
+            Err(_) => return Trace::failed_at_start(x, r, j, 1),
         };
     // (J^T J at `x0` only if clamping into the bounds left the start where it was)
     let start_gram = (streamed && x.iter().zip(x0).all(|(a, b)| a == b)).then(|| jtj.clone());
-    let initial_cost = problem.cost(&r);
-    let mut cost = initial_cost;
+    let mut trace = Trace::new(problem.cost(&r), 1);
+    let mut cost = trace.initial_cost;
     let mut scale = norms;
     // Parameters that can move at all (lower < upper); the others stay where they are.
     let movable: Vec<usize> = (0..n).filter(|&i| upper[i] > lower[i]).collect();
     let k = movable.len();
+    let ctx = Ctx::new(problem, streamed, s, (lower, upper), &movable);
     let norm = |v: &[f64]| v.iter().map(|a| a * a).sum::<f64>().sqrt();
     let mut radius = if s.radius > 0.0 {
         s.radius
     } else {
-        let zx: Vec<f64> = x.iter().zip(&scale).map(|(a, d)| a * d).collect();
-        norm(&zx).max(1e-3 * norm(&r)).max(f64::MIN_POSITIVE)
+        scaled_norm(&x, &scale)
+            .max(1e-3 * norm(&r))
+            .max(f64::MIN_POSITIVE)
     };
     let mut qp = BoxQp::new(k);
-    let mut history = Vec::new();
     let mut status = Status::MaxIterations;
     let mut r_trial = vec![0.0; m];
     let mut j_trial = DMatrix::zeros(if streamed { 0 } else { m }, n);
-    let mut iterations = 0;
     let mut rejected = 0;
     // accepted steps in a row that J could not rank (accepted by the projected gradient)
     let mut unranked = 0;
     // QR mode: set by the first ill-conditioned model, kept for the rest of the solve
     let mut qr = false;
-    let mut qr_steps = 0;
     if k == 0 {
         status = Status::SmallGradient;
     }
-    while iterations < s.max_iterations && k > 0 {
+    while trace.iterations < s.max_iterations && k > 0 {
         // Scaled model on the movable parameters.
-        let scaled_h = |jtj: &DMatrix<f64>, scale: &[f64]| {
-            DMatrix::from_fn(k, k, |a, b| {
-                let (ia, ib) = (movable[a], movable[b]);
-                jtj[(ia, ib)] / (scale[ia] * scale[ib])
-            })
+        let lin = Linearisation {
+            x: &x,
+            r: &mut r,
+            j: &mut j,
+            jtj: &mut jtj,
+            jtr: &mut jtr,
+            factor: &mut factor,
         };
-        let mut h = scaled_h(&jtj, &scale);
-        if !qr && ill_conditioned(&h, s.qr_rcond) {
-            // from here on the factor of [J | r] at every linearisation (this one again)
-            qr = true;
-            evaluations += 1;
-            match lm::linearise(problem, streamed, true, &x, &mut r, &mut j) {
-                Ok((a, b, _, t)) => {
-                    (jtj, jtr, factor) = (a, b, t);
-                    h = scaled_h(&jtj, &scale);
-                }
-                Err(_) => {
-                    status = Status::NumericalFailure;
+        let (Scaled { h, g, lo, hi, pg }, ms) =
+            match iteration_step(&ctx, lin, &scale, &mut qr, &mut qp, radius, &mut trace) {
+                Ok(v) => v,
+                Err(st) => {
+                    status = st;
                     break;
                 }
-            }
-        }
-        let g: Vec<f64> = movable.iter().map(|&i| jtr[i] / scale[i]).collect();
-        let qrm = factor
-            .as_ref()
-            .filter(|_| qr)
-            .map(|t| QrModel::new(t, &scale, &movable));
-        let model = Model {
-            h: &h,
-            g: &g,
-            qr: qrm.as_ref(),
-        };
-        // Distance to the bounds in scaled variables (lo <= 0 <= hi).
-        let lo: Vec<f64> = movable
-            .iter()
-            .map(|&i| (scale[i] * (lower[i] - x[i])).min(0.0))
-            .collect();
-        let hi: Vec<f64> = movable
-            .iter()
-            .map(|&i| (scale[i] * (upper[i] - x[i])).max(0.0))
-            .collect();
-        let pg = projected_gradient(&jtr, &x, lower, upper, &scale, &movable);
-        if !pg.is_finite() {
-            status = Status::NumericalFailure;
-            break;
-        }
-        if pg == 0.0 || pg <= s.g_tol * norm(&r) {
-            status = Status::SmallGradient;
-            break;
-        }
-        iterations += 1;
-        if qr {
-            qr_steps += 1;
-        }
-        let Some(ModelStep {
-            step: v_all,
-            l,
-            u,
-            eff,
-        }) = model_step(&mut qp, &model, &lo, &hi, radius)
-        else {
-            status = Status::NumericalFailure;
-            break;
-        };
-        let mut step = vec![0.0; k];
-        let mut hit_box = false;
-        let mut trial = x.clone();
-        for a in 0..k {
-            let i = movable[a];
-            let v = v_all[a];
-            trial[i] = if v == hi[a] && hi[a] < eff {
-                upper[i]
-            } else if v == lo[a] && -lo[a] < eff {
-                lower[i]
-            } else {
-                (x[i] + v / scale[i]).clamp(lower[i], upper[i])
             };
-            hit_box |= (v == u[a] && u[a] == eff && hi[a] > eff)
-                || (v == l[a] && l[a] == -eff && lo[a] < -eff);
-            step[a] = (trial[i] - x[i]) * scale[i];
-        }
+        let (trial, step, hit_box) =
+            trial_point(&x, &ms, &movable, &scale, (&lo, &hi), (lower, upper));
         // Predicted decrease of J = |r|^2 for the step actually taken.
-        let hs = &h * DVector::from_column_slice(&step);
-        let pred = -(2.0 * step.iter().zip(&g).map(|(a, b)| a * b).sum::<f64>()
-            + step.iter().zip(hs.iter()).map(|(a, b)| a * b).sum::<f64>());
+        let pred = predicted_decrease(&h, &g, &step);
         let dz = norm(&step);
         if pred.is_nan() || pred <= 0.0 {
             // The model cannot be lowered within the bounds: a stationary point to the
@@ -695,41 +613,24 @@ pub fn solve_with(
             };
             break;
         }
-        evaluations += 1;
-        let trial_cost = match problem.residuals(&trial, &mut r_trial) {
-            Ok(()) => problem.cost(&r_trial),
-            Err(_) => f64::INFINITY,
-        };
+        trace.evaluations += 1;
+        let trial_cost = (problem.residuals(&trial, &mut r_trial).ok())
+            .map_or(f64::INFINITY, |()| problem.cost(&r_trial));
         let rho = (cost - trial_cost) / pred;
         let by_cost = trial_cost.is_finite() && trial_cost < cost && rho > 1e-4;
         // Below the resolution of J (roundoff of residuals that are small differences of
         // large coordinates), J cannot rank the points: compare projected gradients instead.
         let noise = NOISE * cost;
+        let unresolved = pred <= noise && (trial_cost - cost).abs() <= noise;
         let mut at_trial: Option<lm::Linearised> = None;
-        let by_gradient = !by_cost
-            && trial_cost.is_finite()
-            && pred <= noise
-            && (trial_cost - cost).abs() <= noise
-            && {
-                evaluations += 1;
-                match lm::linearise(problem, streamed, qr, &trial, &mut r_trial, &mut j_trial) {
-                    Ok(lin) => {
-                        let better =
-                            projected_gradient(&lin.1, &trial, lower, upper, &scale, &movable) < pg;
-                        at_trial = Some(lin);
-                        better
-                    }
-                    Err(_) => false,
-                }
-            };
+        if !by_cost && trial_cost.is_finite() && unresolved {
+            let trial_buf = (&trial[..], &mut r_trial[..], &mut j_trial);
+            at_trial = gradient_accepts(&ctx, qr, trial_buf, &scale, pg, &mut trace);
+        }
+        let by_gradient = at_trial.is_some();
         let accepted = by_cost || by_gradient;
         let old = cost;
-        let smax = step.iter().fold(0.0f64, |acc, v| acc.max(v.abs()));
-        if !accepted || (by_cost && rho < 0.25) {
-            radius = 0.25 * smax;
-        } else if by_cost && rho > 0.75 && hit_box {
-            radius = radius.max(2.0 * eff);
-        }
+        radius = next_radius(radius, &step, (by_cost, accepted), rho, hit_box, ms.eff);
         if accepted {
             x = trial;
             cost = trial_cost;
@@ -739,55 +640,28 @@ pub fn solve_with(
             rejected += 1;
         }
         let it = Iteration {
-            iteration: iterations,
+            iteration: trace.iterations,
             trial_cost,
             cost,
             damping: radius,
             accepted,
         };
-        observe(&it);
-        history.push(it);
-        let zx = x
-            .iter()
-            .zip(&scale)
-            .map(|(a, d)| (a * d) * (a * d))
-            .sum::<f64>()
-            .sqrt();
-        let mut new_norms = None;
-        if by_gradient {
-            std::mem::swap(&mut r, &mut r_trial);
-            std::mem::swap(&mut j, &mut j_trial);
-            if let Some((a, b, c, t)) = at_trial.take() {
-                (jtj, jtr, factor) = (a, b, t);
-                new_norms = Some(c);
-            }
-        } else if accepted {
-            evaluations += 1;
-            match lm::linearise(problem, streamed, qr, &x, &mut r, &mut j) {
-                Ok((a, b, c, t)) => {
-                    (jtj, jtr, factor) = (a, b, t);
-                    new_norms = Some(c);
-                }
-                Err(_) => {
-                    status = Status::NumericalFailure;
-                    break;
-                }
-            }
-        }
+        trace.record(it, &mut observe);
+        let zx = scaled_norm(&x, &scale);
         if accepted {
-            if let Some(c) = new_norms {
-                for (d, c) in scale.iter_mut().zip(c) {
-                    *d = d.max(c);
-                }
+            // the linearisation at the new x: the trial's (accepted by the gradient), else anew
+            let bufs = ((&mut r, &mut j), (&mut r_trial, &mut j_trial));
+            let Some(lin) = linearise_accepted(&ctx, qr, &x, at_trial.take(), bufs, &mut trace)
+            else {
+                status = Status::NumericalFailure;
+                break;
+            };
+            let norms;
+            (jtj, jtr, norms, factor) = lin;
+            for (d, c) in scale.iter_mut().zip(norms) {
+                *d = d.max(c);
             }
-            // converged: J changed by less than `delta`, or by less than its resolution
-            // (`REL_DELTA J`, as in LM), or J has not told the iterates apart for
-            // `UNRANKED_STEPS` accepted steps in a row (at the minimum to the resolution of
-            // J; the projected gradient alone can creep on, J rising by roundoff)
-            let change = (old - cost).abs();
-            if change < s.delta
-                || (s.delta > 0.0 && (change < lm::REL_DELTA * cost || unranked >= UNRANKED_STEPS))
-            {
+            if converged(s, (old - cost).abs(), cost, unranked) {
                 status = Status::Converged;
                 break;
             }
@@ -801,20 +675,271 @@ pub fn solve_with(
             break;
         }
     }
-    Solution {
-        x,
-        status,
-        iterations,
-        initial_cost,
-        final_cost: cost,
-        history,
-        residuals: r,
-        jacobian: j,
-        gram: streamed.then_some(jtj),
-        start_gram,
-        evaluations,
-        qr_steps,
+    let gram = streamed.then_some(jtj);
+    trace.finish(x, r, j, status, cost, gram, start_gram)
+}
+
+/// Whether an accepted step that changed J by `change` (to `cost`) ends the solve: J changed
+/// by less than `delta`, or by less than its resolution (`REL_DELTA J`, as in LM), or J has
+/// not told the iterates apart for `UNRANKED_STEPS` accepted steps in a row (at the minimum to
+/// the resolution of J; the projected gradient alone can creep on, J rising by roundoff).
+fn converged(s: &Settings, change: f64, cost: f64, unranked: usize) -> bool {
+    change < s.delta
+        || (s.delta > 0.0 && (change < lm::REL_DELTA * cost || unranked >= UNRANKED_STEPS))
+}
+
+/// What every iteration of a trust-region solve reads.
+#[derive(Clone, Copy)]
+struct Ctx<'a> {
+    problem: &'a dyn LeastSquares,
+    streamed: bool,
+    s: &'a Settings,
+    lower: &'a [f64],
+    upper: &'a [f64],
+    /// Parameters that can move at all (lower < upper).
+    movable: &'a [usize],
+}
+
+impl<'a> Ctx<'a> {
+    fn new(
+        problem: &'a dyn LeastSquares,
+        streamed: bool,
+        s: &'a Settings,
+        (lower, upper): (&'a [f64], &'a [f64]),
+        movable: &'a [usize],
+    ) -> Ctx<'a> {
+        Ctx {
+            problem,
+            streamed,
+            s,
+            lower,
+            upper,
+            movable,
+        }
     }
+}
+
+/// The trust-region radius after a step `step` (scaled) with ratio `rho` of actual to
+/// predicted decrease: a quarter of the step's largest component when rejected or poor
+/// (accepted by cost with `rho < 1/4`), at least twice the box half-width `eff` after a good
+/// step the radius cut (`hit_box`), else unchanged.
+fn next_radius(
+    radius: f64,
+    step: &[f64],
+    (by_cost, accepted): (bool, bool),
+    rho: f64,
+    hit_box: bool,
+    eff: f64,
+) -> f64 {
+    if !accepted || (by_cost && rho < 0.25) {
+        0.25 * step.iter().fold(0.0f64, |acc, v| acc.max(v.abs()))
+    } else if by_cost && rho > 0.75 && hit_box {
+        radius.max(2.0 * eff)
+    } else {
+        radius
+    }
+}
+
+/// Predicted decrease of J = |r|^2 for the scaled step `step` of the model `(h, g)`.
+fn predicted_decrease(h: &DMatrix<f64>, g: &[f64], step: &[f64]) -> f64 {
+    let hs = h * DVector::from_column_slice(step);
+    -(2.0 * step.iter().zip(g).map(|(a, b)| a * b).sum::<f64>()
+        + step.iter().zip(hs.iter()).map(|(a, b)| a * b).sum::<f64>())
+}
+
+/// A trial J cannot rank (within its resolution of the current point's): accepted if its
+/// projected gradient is below `pg`, with its linearisation (into the trial buffers
+/// `(trial, r_trial, j_trial)`); `None` if not, or if the linearisation failed.
+fn gradient_accepts(
+    ctx: &Ctx<'_>,
+    qr: bool,
+    (trial, r_trial, j_trial): (&[f64], &mut [f64], &mut DMatrix<f64>),
+    scale: &[f64],
+    pg: f64,
+    trace: &mut Trace,
+) -> Option<lm::Linearised> {
+    trace.evaluations += 1;
+    let lin = lm::linearise(ctx.problem, ctx.streamed, qr, trial, r_trial, j_trial);
+    lin.ok().filter(|lin| {
+        projected_gradient(&lin.1, trial, ctx.lower, ctx.upper, scale, ctx.movable) < pg
+    })
+}
+
+/// The model step of an iteration: the scaled model at `lin` ([`scaled_model`]; counted as an
+/// iteration once it does not end the solve) minimised in the trust box of `radius` with the
+/// bounds ([`model_step`]). `Err` with the status that ends the solve.
+fn iteration_step(
+    ctx: &Ctx<'_>,
+    lin: Linearisation<'_>,
+    scale: &[f64],
+    qr: &mut bool,
+    qp: &mut BoxQp,
+    radius: f64,
+    trace: &mut Trace,
+) -> Result<(Scaled, ModelStep), Status> {
+    let mut lin = lin;
+    let sc = scaled_model(ctx, &mut lin, scale, qr, trace)?;
+    trace.iterations += 1;
+    if *qr {
+        trace.qr_steps += 1;
+    }
+    let qrm = (lin.factor.as_ref())
+        .filter(|_| *qr)
+        .map(|t| QrModel::new(t, scale, ctx.movable));
+    let model = Model {
+        h: &sc.h,
+        g: &sc.g,
+        qr: qrm.as_ref(),
+    };
+    let ms = model_step(qp, &model, &sc.lo, &sc.hi, radius).ok_or(Status::NumericalFailure)?;
+    Ok((sc, ms))
+}
+
+/// The linearisation at the accepted `x`: the trial's when the gradient accepted it (`at_trial`,
+/// its buffers swapped into the current ones), else a new one (`None` if it fails).
+fn linearise_accepted(
+    ctx: &Ctx<'_>,
+    qr: bool,
+    x: &[f64],
+    at_trial: Option<lm::Linearised>,
+    ((r, j), (r_trial, j_trial)): (
+        (&mut Vec<f64>, &mut DMatrix<f64>),
+        (&mut Vec<f64>, &mut DMatrix<f64>),
+    ),
+    trace: &mut Trace,
+) -> Option<lm::Linearised> {
+    match at_trial {
+        Some(lin) => {
+            std::mem::swap(r, r_trial);
+            std::mem::swap(j, j_trial);
+            Some(lin)
+        }
+        None => {
+            trace.evaluations += 1;
+            lm::linearise(ctx.problem, ctx.streamed, qr, x, r, j).ok()
+        }
+    }
+}
+
+/// The current linearisation of a trust-region solve at `x` (updated in place when the solve
+/// switches to QR mode).
+struct Linearisation<'a> {
+    x: &'a [f64],
+    r: &'a mut [f64],
+    j: &'a mut DMatrix<f64>,
+    jtj: &'a mut DMatrix<f64>,
+    jtr: &'a mut DVector<f64>,
+    factor: &'a mut Option<Triangle>,
+}
+
+/// The model of an iteration in scaled variables over the movable parameters.
+struct Scaled {
+    /// Scaled Gram matrix.
+    h: DMatrix<f64>,
+    /// Scaled gradient `J^T r / d`.
+    g: Vec<f64>,
+    /// Distances to the lower bounds (<= 0).
+    lo: Vec<f64>,
+    /// Distances to the upper bounds (>= 0).
+    hi: Vec<f64>,
+    /// Projected gradient norm.
+    pg: f64,
+}
+
+/// The scaled model at `lin`: switches to QR mode (`qr`, for the rest of the solve; the
+/// linearisation again with the factor of `[J | r]`) when the scaled Gram matrix is
+/// ill-conditioned. `Err` with the status that ends the solve: a failed linearisation or
+/// projected gradient, or a gradient small enough to stop at.
+fn scaled_model(
+    ctx: &Ctx<'_>,
+    lin: &mut Linearisation<'_>,
+    scale: &[f64],
+    qr: &mut bool,
+    trace: &mut Trace,
+) -> Result<Scaled, Status> {
+    let Ctx {
+        problem,
+        streamed,
+        s,
+        lower,
+        upper,
+        movable,
+    } = *ctx;
+    let k = movable.len();
+    let x = lin.x;
+    let scaled_h = |jtj: &DMatrix<f64>, scale: &[f64]| {
+        DMatrix::from_fn(k, k, |a, b| {
+            let (ia, ib) = (movable[a], movable[b]);
+            jtj[(ia, ib)] / (scale[ia] * scale[ib])
+        })
+    };
+    let mut h = scaled_h(lin.jtj, scale);
+    if !*qr && ill_conditioned(&h, s.qr_rcond) {
+        // from here on the factor of [J | r] at every linearisation (this one again)
+        *qr = true;
+        trace.evaluations += 1;
+        match lm::linearise(problem, streamed, true, x, lin.r, lin.j) {
+            Ok((a, b, _, t)) => {
+                (*lin.jtj, *lin.jtr, *lin.factor) = (a, b, t);
+                h = scaled_h(lin.jtj, scale);
+            }
+            Err(_) => return Err(Status::NumericalFailure),
+        }
+    }
+    let jtr = &*lin.jtr;
+    let g: Vec<f64> = movable.iter().map(|&i| jtr[i] / scale[i]).collect();
+    // Distance to the bounds in scaled variables (lo <= 0 <= hi).
+    let lo: Vec<f64> = movable
+        .iter()
+        .map(|&i| (scale[i] * (lower[i] - x[i])).min(0.0))
+        .collect();
+    let hi: Vec<f64> = movable
+        .iter()
+        .map(|&i| (scale[i] * (upper[i] - x[i])).max(0.0))
+        .collect();
+    let pg = projected_gradient(jtr, x, lower, upper, scale, movable);
+    if !pg.is_finite() {
+        return Err(Status::NumericalFailure);
+    }
+    let norm_r = lin.r.iter().map(|a| a * a).sum::<f64>().sqrt();
+    if pg == 0.0 || pg <= s.g_tol * norm_r {
+        return Err(Status::SmallGradient);
+    }
+    Ok(Scaled { h, g, lo, hi, pg })
+}
+
+/// The trial point of a model step `ms` (scaled, over the movable parameters) from `x`: a
+/// component that reaches its bound (scaled `lo`/`hi`) short of the radius lands exactly on
+/// the bound (`lower`/`upper`), the others are clamped into the box. Also the step actually
+/// taken (scaled) and whether the step was cut by the radius where the box would allow more.
+fn trial_point(
+    x: &[f64],
+    ms: &ModelStep,
+    movable: &[usize],
+    scale: &[f64],
+    (lo, hi): (&[f64], &[f64]),
+    (lower, upper): (&[f64], &[f64]),
+) -> (Vec<f64>, Vec<f64>, bool) {
+    let (l, u, eff) = (&ms.l, &ms.u, ms.eff);
+    let k = movable.len();
+    let mut step = vec![0.0; k];
+    let mut hit_box = false;
+    let mut trial = x.to_vec();
+    for a in 0..k {
+        let i = movable[a];
+        let v = ms.step[a];
+        trial[i] = if v == hi[a] && hi[a] < eff {
+            upper[i]
+        } else if v == lo[a] && -lo[a] < eff {
+            lower[i]
+        } else {
+            (x[i] + v / scale[i]).clamp(lower[i], upper[i])
+        };
+        hit_box |= (v == u[a] && u[a] == eff && hi[a] > eff)
+            || (v == l[a] && l[a] == -eff && lo[a] < -eff);
+        step[a] = (trial[i] - x[i]) * scale[i];
+    }
+    (trial, step, hit_box)
 }
 
 #[cfg(test)]
