@@ -28,17 +28,40 @@ pub enum Split {
     Folds(usize),
 }
 
+/// A `--by` or `--sweep` value that cannot be read; the message names the option.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum OptionError {
+    /// `--by` is none of its forms.
+    #[error("--by: `{0}` is not measurement, series or folds=K (K >= 2)")]
+    By(String),
+    /// `--sweep` is not `KEY=a,b,c`.
+    #[error("--sweep: `{0}` is not KEY=a,b,c")]
+    SweepForm(String),
+    /// `--sweep` names an unknown key.
+    #[error("--sweep: unknown key `{0}` (use prior.scale or weak_tolerance)")]
+    SweepKey(String),
+    /// A `--sweep` value is not a number >= 0.
+    #[error("--sweep {key}: `{value}` is not a number >= 0")]
+    SweepValue {
+        /// The key swept.
+        key: String,
+        /// The value as given.
+        value: String,
+    },
+    /// `--sweep` gives no values.
+    #[error("--sweep {0}: no values")]
+    SweepEmpty(String),
+}
+
 impl std::str::FromStr for Split {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Split, String> {
+    type Err = OptionError;
+    fn from_str(s: &str) -> Result<Split, OptionError> {
         match s {
             "measurement" => Ok(Split::Measurement),
             "series" => Ok(Split::Series),
             _ => match s.strip_prefix("folds=").map(str::parse::<usize>) {
                 Some(Ok(k)) if k >= 2 => Ok(Split::Folds(k)),
-                _ => Err(format!(
-                    "--by: `{s}` is not measurement, series or folds=K (K >= 2)"
-                )),
+                _ => Err(OptionError::By(s.to_string())),
             },
         }
     }
@@ -54,18 +77,16 @@ pub struct Sweep {
 }
 
 impl std::str::FromStr for Sweep {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Sweep, String> {
+    type Err = OptionError;
+    fn from_str(s: &str) -> Result<Sweep, OptionError> {
         let (k, v) = s
             .split_once('=')
-            .ok_or_else(|| format!("--sweep: `{s}` is not KEY=a,b,c"))?;
+            .ok_or_else(|| OptionError::SweepForm(s.to_string()))?;
         let key = match k {
             "prior.scale" | "prior.sigma" => "prior.scale",
             "weak_tolerance" => "weak_tolerance",
             other => {
-                return Err(format!(
-                    "--sweep: unknown key `{other}` (use prior.scale or weak_tolerance)"
-                ));
+                return Err(OptionError::SweepKey(other.to_string()));
             }
         };
         let values = v
@@ -75,11 +96,14 @@ impl std::str::FromStr for Sweep {
                     .parse::<f64>()
                     .ok()
                     .filter(|v| v.is_finite() && *v >= 0.0)
-                    .ok_or_else(|| format!("--sweep {key}: `{x}` is not a number >= 0"))
+                    .ok_or_else(|| OptionError::SweepValue {
+                        key: key.to_string(),
+                        value: x.to_string(),
+                    })
             })
             .collect::<Result<Vec<_>, _>>()?;
         if values.is_empty() {
-            return Err(format!("--sweep {key}: no values"));
+            return Err(OptionError::SweepEmpty(key.to_string()));
         }
         Ok(Sweep {
             key: key.into(),

@@ -474,38 +474,7 @@ pub fn likely_causes(run: &Run, out: &Outcome, noise: f64) -> Vec<String> {
         .collect();
     let mut causes = Vec::new();
     // Angles that look like degrees.
-    let mut degrees = false;
-    for inst in &problem.instances {
-        let mut beyond = vec![(0usize, 0f64); dof];
-        for q in inst.q.iter() {
-            for j in (0..dof.min(q.len())).filter(|&j| revolute[j]) {
-                if q[j].abs() > 2.0 * std::f64::consts::PI {
-                    beyond[j].0 += 1;
-                    beyond[j].1 = beyond[j].1.max(q[j].abs());
-                }
-            }
-        }
-        let list: Vec<String> = (beyond.iter().enumerate())
-            .filter(|(_, b)| b.0 > 0)
-            .map(|(j, b)| {
-                format!(
-                    "`{}` {} of {} readings, up to {:.1}",
-                    model.joint_names[j],
-                    b.0,
-                    inst.q.len(),
-                    b.1
-                )
-            })
-            .collect();
-        if !list.is_empty() {
-            degrees = true;
-            causes.push(format!(
-                "angles that look like degrees: measurement `{}` has revolute joint readings beyond 2 pi rad ({}); if the data is in degrees, set `angle_unit: deg` on the measurement",
-                inst.name,
-                crate::input::short_list(&list, 6)
-            ));
-        }
-    }
+    let degrees = degree_causes(problem, &revolute, &mut causes);
     // Series of the probe-point measurements.
     let probe: Vec<(usize, Vec<Series>)> = (problem.instances.iter().enumerate())
         .filter(|(_, i)| i.type_name == "probe-point")
@@ -641,6 +610,49 @@ pub fn likely_causes(run: &Run, out: &Outcome, noise: f64) -> Vec<String> {
         "or a wrong robot model (another arm or size, wrong base/tip links, DH table signs or joint zero conventions)".to_string()
     });
     causes
+}
+
+/// Adds a cause per measurement with revolute joint readings beyond 2 pi (angles that look
+/// like degrees); whether there was one.
+fn degree_causes(
+    problem: &crate::problem::Problem,
+    revolute: &[bool],
+    causes: &mut Vec<String>,
+) -> bool {
+    let (model, dof) = (&problem.model, problem.model.dof());
+    let mut degrees = false;
+    for inst in &problem.instances {
+        let mut beyond = vec![(0usize, 0f64); dof];
+        for q in inst.q.iter() {
+            for j in (0..dof.min(q.len())).filter(|&j| revolute[j]) {
+                if q[j].abs() > 2.0 * std::f64::consts::PI {
+                    beyond[j].0 += 1;
+                    beyond[j].1 = beyond[j].1.max(q[j].abs());
+                }
+            }
+        }
+        let list: Vec<String> = (beyond.iter().enumerate())
+            .filter(|(_, b)| b.0 > 0)
+            .map(|(j, b)| {
+                format!(
+                    "`{}` {} of {} readings, up to {:.1}",
+                    model.joint_names[j],
+                    b.0,
+                    inst.q.len(),
+                    b.1
+                )
+            })
+            .collect();
+        if !list.is_empty() {
+            degrees = true;
+            causes.push(format!(
+                "angles that look like degrees: measurement `{}` has revolute joint readings beyond 2 pi rad ({}); if the data is in degrees, set `angle_unit: deg` on the measurement",
+                inst.name,
+                crate::input::short_list(&list, 6)
+            ));
+        }
+    }
+    degrees
 }
 
 /// RMS distance of the tool-less flange poses' pivot points (eqs. 12-15 per series) from

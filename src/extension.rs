@@ -20,6 +20,27 @@ use kincal_plugin_sdk::{
 use nalgebra::Isometry3;
 use std::sync::Arc;
 
+/// Errors of setting up model extensions; each names the file or config key at fault.
+#[derive(Debug, thiserror::Error)]
+pub enum ExtensionError {
+    /// The URDF could not be read for its links.
+    #[error("{file}: {message}")]
+    Urdf {
+        /// The URDF file.
+        file: String,
+        /// What the reader said.
+        message: String,
+    },
+    /// A config key of an extension block is wrong.
+    #[error("{key}: {message}")]
+    Invalid {
+        /// The key (`measurements[3].apply_to`, ...).
+        key: String,
+        /// What is wrong with it.
+        message: String,
+    },
+}
+
 /// How far the data supports an extension parameter's exported value (the mark of
 /// `extensions.yaml`, see [`Mark`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -179,7 +200,7 @@ pub fn model_info(
     urdf: Option<&crate::model::urdf::UrdfSource>,
     robot_file: &str,
     base_dir: &std::path::Path,
-) -> Result<ModelInfo, String> {
+) -> Result<ModelInfo, ExtensionError> {
     let links = match urdf {
         Some(src) => urdf_links(src)?,
         None => Vec::new(),
@@ -207,8 +228,11 @@ fn iso12(iso: &Isometry3<f64>) -> [f64; 12] {
 
 /// The links of a URDF attached to the chain's joints (links hanging off the chain through
 /// fixed or non-chain joints count as rigidly attached at their zero position).
-pub fn urdf_links(src: &crate::model::urdf::UrdfSource) -> Result<Vec<LinkBody>, String> {
-    let robot = urdf_rs::read_from_string(&src.text).map_err(|e| format!("{}: {e}", src.file))?;
+pub fn urdf_links(src: &crate::model::urdf::UrdfSource) -> Result<Vec<LinkBody>, ExtensionError> {
+    let robot = urdf_rs::read_from_string(&src.text).map_err(|e| ExtensionError::Urdf {
+        file: src.file.clone(),
+        message: e.to_string(),
+    })?;
     let iso = |p: &urdf_rs::Pose| {
         crate::model::chain::iso_from_xyz_rpy(
             [p.xyz[0], p.xyz[1], p.xyz[2]],
@@ -284,7 +308,7 @@ pub fn attach(
     problem: &mut Problem,
     extensions: Vec<(usize, Arc<dyn ModelExtension>)>,
     data: &[MeasurementData<'_>],
-) -> Result<(), String> {
+) -> Result<(), ExtensionError> {
     if extensions.is_empty() {
         return Ok(());
     }
@@ -295,12 +319,18 @@ pub fn attach(
     for (ek, ext) in extensions {
         let key = format!("measurements[{ek}].apply_to");
         let apply = kincal_plugin_sdk::extension::config_names(data[ek].block, "apply_to")
-            .map_err(|e| format!("{key}: {e}"))?;
+            .map_err(|e| ExtensionError::Invalid {
+                key: key.clone(),
+                message: e.to_string(),
+            })?;
         if let Some(a) = &apply {
             for n in a {
                 if !(problem.instances.iter().enumerate()).any(|(k, i)| &i.name == n && !is_ext[k])
                 {
-                    return Err(format!("{key}: no measurement named `{n}`"));
+                    return Err(ExtensionError::Invalid {
+                        key,
+                        message: format!("no measurement named `{n}`"),
+                    });
                 }
             }
         }
@@ -324,15 +354,17 @@ pub fn attach(
             for r in 0..m.q.len() {
                 let s = table.series.get(r).unwrap_or("");
                 let l = ext.load(&m.name, s, col.map(|c| c[r])).map_err(|e| {
-                    format!(
-                        "measurements[{ek}] (`{}`): measurement `{}` row {}: {e}",
-                        inst.name,
-                        m.name,
-                        table
-                            .origin
-                            .get(r)
-                            .map_or_else(|| r.to_string(), |o| o.to_string())
-                    )
+                    ExtensionError::Invalid {
+                        key: format!("measurements[{ek}] (`{}`)", inst.name),
+                        message: format!(
+                            "measurement `{}` row {}: {e}",
+                            m.name,
+                            table
+                                .origin
+                                .get(r)
+                                .map_or_else(|| r.to_string(), |o| o.to_string())
+                        ),
+                    }
                 })?;
                 rows.push(l);
             }
@@ -346,18 +378,22 @@ pub fn attach(
                 .map(String::as_str)
                 .collect();
             shown.truncate(20);
-            return Err(format!(
-                "measurements[{ek}].series_payload.{}: no series `{}` in the measurements `{}` \
-                 applies to (series: {})",
-                crate::input::shorten(bad),
-                crate::input::shorten(bad),
-                inst.name,
-                if shown.is_empty() {
-                    "none: their rows carry no series labels".to_string()
-                } else {
-                    shown.join(", ")
-                }
-            ));
+            return Err(ExtensionError::Invalid {
+                key: format!(
+                    "measurements[{ek}].series_payload.{}",
+                    crate::input::shorten(bad)
+                ),
+                message: format!(
+                    "no series `{}` in the measurements `{}` applies to (series: {})",
+                    crate::input::shorten(bad),
+                    inst.name,
+                    if shown.is_empty() {
+                        "none: their rows carry no series labels".to_string()
+                    } else {
+                        shown.join(", ")
+                    }
+                ),
+            });
         }
         list.push(Active {
             index: ek,
@@ -479,7 +515,8 @@ pub fn load_extensions(
                     key("type")
                 ))
             })?;
-        let info = model_info(model, urdf, &file, std::path::Path::new(base_dir)).map_err(&err)?;
+        let info = model_info(model, urdf, &file, std::path::Path::new(base_dir))
+            .map_err(|e| err(e.to_string()))?;
         let config = e.get("config").cloned().unwrap_or(serde_json::json!({}));
         let ext: Arc<dyn ModelExtension> = Arc::from(
             factory

@@ -12,9 +12,43 @@
 //!    residual Jacobian (catches redundancies between plugin frames and the robot).
 
 use crate::params::{Status, Unit};
-use crate::problem::Problem;
+use crate::problem::{Problem, ProblemError};
 use crate::solver::tsqr::{self, Triangle};
 use nalgebra::DMatrix;
+
+/// Errors of the identifiability analysis; the `scale_length` ones name the config key.
+#[derive(Debug, thiserror::Error)]
+pub enum IdentifyError {
+    /// `identifiability.scale_length` names no length parameter of the model.
+    #[error("identifiability.scale_length: `{name}` is not a length parameter of the model")]
+    ScaleLengthNotLength {
+        /// The parameter named.
+        name: String,
+    },
+    /// `identifiability.scale_length` names a parameter that is not estimated.
+    #[error(
+        "identifiability.scale_length: `{name}` is not estimated (its status is fixed or it is held by a rule), so it cannot hold the scale"
+    )]
+    ScaleLengthNotEstimated {
+        /// The parameter named.
+        name: String,
+    },
+    /// `identifiability.scale_length` names a length with no share of a uniform scaling.
+    #[error(
+        "identifiability.scale_length: `{name}` has no component along a uniform scaling of the robot (nominal length {nominal} m), so holding it would not fix the scale; name a real length of the robot, e.g. `{best}`"
+    )]
+    ScaleLengthNoScale {
+        /// The parameter named.
+        name: String,
+        /// Its nominal value (m).
+        nominal: f64,
+        /// The length with the largest share.
+        best: String,
+    },
+    /// Evaluating the problem's Jacobian failed.
+    #[error(transparent)]
+    Problem(#[from] ProblemError),
+}
 
 /// Verdict for one parameter.
 #[derive(Debug, Clone, PartialEq)]
@@ -192,7 +226,7 @@ fn scale_holder(
     jp: &DMatrix<f64>,
     scale: &[f64],
     opts: &Options,
-) -> Result<Option<(usize, f64)>, String> {
+) -> Result<Option<(usize, f64)>, IdentifyError> {
     let nk = problem.n_kin();
     let params = &problem.params.params;
     let lengths: Vec<usize> = (0..nk)
@@ -211,28 +245,23 @@ fn scale_holder(
             .params
             .index(name)
             .filter(|&i| i < nk && params[i].unit == Unit::Metre)
-            .ok_or_else(|| {
-                format!(
-                    "identifiability.scale_length: `{name}` is not a length parameter of the model"
-                )
-            })?;
+            .ok_or_else(|| IdentifyError::ScaleLengthNotLength { name: name.clone() })?;
         if verdicts[i] == Verdict::Fixed {
             return Ok(Some((i, 0.0)));
         }
         let Some(pos) = lengths.iter().position(|&k| k == i) else {
-            return Err(format!(
-                "identifiability.scale_length: `{name}` is not estimated (its status is fixed or it is held by a rule), so it cannot hold the scale"
-            ));
+            return Err(IdentifyError::ScaleLengthNotEstimated { name: name.clone() });
         };
         if share[pos].is_nan() || share[pos] <= 1e-3 * largest {
             let best = (0..lengths.len())
                 .max_by(|&a, &b| share[a].total_cmp(&share[b]))
                 .map(|k| params[lengths[k]].name.as_str())
                 .unwrap_or("-");
-            return Err(format!(
-                "identifiability.scale_length: `{name}` has no component along a uniform scaling of the robot (nominal length {} m), so holding it would not fix the scale; name a real length of the robot, e.g. `{best}`",
-                params[i].nominal
-            ));
+            return Err(IdentifyError::ScaleLengthNoScale {
+                name: name.clone(),
+                nominal: params[i].nominal,
+                best: best.to_string(),
+            });
         }
         return Ok(Some(carried(pos)));
     }
@@ -510,25 +539,23 @@ fn factor_columns_streamed(
     problem: &Problem,
     x: &[f64],
     cand: &[usize],
-) -> Result<Vec<Vec<f64>>, String> {
+) -> Result<Vec<Vec<f64>>, IdentifyError> {
     let n = cand.len();
     let mut cols = vec![None; problem.params.len()];
     for (c, &i) in cand.iter().enumerate() {
         cols[i] = Some(c);
     }
     let mut r = vec![0.0; problem.n_residuals];
-    let parts = problem
-        .fold_jacobian(x, &mut r, &cols, n, 3 * CHUNK_ROWS, |g, _| {
-            let mut t = Triangle::new(n);
-            t.absorb_rows(g);
-            t
-        })
-        .map_err(|e| e.to_string())?;
+    let parts = problem.fold_jacobian(x, &mut r, &cols, n, 3 * CHUNK_ROWS, |g, _| {
+        let mut t = Triangle::new(n);
+        t.absorb_rows(g);
+        t
+    })?;
     Ok(triangle_columns(&tsqr::combine(n, parts)))
 }
 
 /// Analyse a problem at its current parameter values.
-pub fn analyse(problem: &Problem, opts: &Options) -> Result<Identifiability, String> {
+pub fn analyse(problem: &Problem, opts: &Options) -> Result<Identifiability, IdentifyError> {
     let np = problem.params.len();
     let x = problem.params.values();
     let mut verdicts: Vec<Verdict> = problem
@@ -723,7 +750,7 @@ fn residual_space_stage(
     x: &[f64],
     kept1: &[usize],
     verdicts: &mut [Verdict],
-) -> Result<(), String> {
+) -> Result<(), IdentifyError> {
     let (nk, np) = (problem.n_kin(), problem.params.len());
     // Stage 2: residual space: kept kinematic + own parameters.
     let cand2: Vec<usize> = kept1
@@ -738,9 +765,7 @@ fn residual_space_stage(
         } else {
             let mut r = vec![0.0; problem.n_residuals];
             let mut g = DMatrix::zeros(problem.n_residuals, np);
-            problem
-                .evaluate(x, &mut r, Some(&mut g))
-                .map_err(|e| e.to_string())?;
+            problem.evaluate(x, &mut r, Some(&mut g))?;
             factor_columns(&g, &cand2)
         };
         let chosen2 = pivoted_qr(&[], &cols2, RANK_TOL);

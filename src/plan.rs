@@ -1748,8 +1748,8 @@ pub fn run(file: &PlanFile) -> Result<Plan, PlanError> {
     let problem =
         crate::calibrate::probe_problem(&model, params_with(&model, &nominal), &all, false)
             .map_err(|e| file.invalid(e.to_string()))?;
-    let id =
-        identify::analyse(&problem, &identify::Options::default()).map_err(|m| file.invalid(m))?;
+    let id = identify::analyse(&problem, &identify::Options::default())
+        .map_err(|m| file.invalid(m.to_string()))?;
     let free = id.free.clone();
     let n = free.len();
     if n == 0 {

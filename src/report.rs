@@ -17,6 +17,30 @@ use crate::run::{Outcome, RobotSource, Run};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
+/// Errors of rendering or writing the outputs of a run; the message is the cause's (each
+/// names the file or output at fault).
+#[derive(Debug, thiserror::Error)]
+pub enum ReportError {
+    /// `report.json` could not be serialised.
+    #[error("{0}")]
+    Json(#[from] serde_json::Error),
+    /// The user's URDF could not be patched into `calibrated.urdf`.
+    #[error("{0}")]
+    Urdf(#[from] Box<crate::model::ModelError>),
+    /// `ur_kinematics.yaml` could not be written.
+    #[error("{0}")]
+    UrKinematics(String),
+    /// `extensions.yaml` could not be written.
+    #[error("{0}")]
+    Extensions(String),
+    /// A plot could not be drawn.
+    #[error("{0}")]
+    Plot(#[from] crate::plot::PlotError),
+    /// The set could not be published into the output directory.
+    #[error("{0}")]
+    Publish(#[from] crate::outset::PublishError),
+}
+
 /// The parameter table for humans (terminal and `report.md`): header and one row of cells per
 /// parameter, every number with its unit. The `start` column is there only when some start
 /// differs from its nominal (then it is blank where they agree); `change` is estimate - start.
@@ -268,7 +292,7 @@ fn tag_svg(svg: String, run_id: &str) -> Vec<u8> {
 pub const PLOT_SERIES: usize = 24;
 
 /// Render every output of a run (report, models, plots), tagged with `run_id`.
-pub fn render(run: &Run, out: &Outcome, run_id: &str) -> Result<Rendered, String> {
+pub fn render(run: &Run, out: &Outcome, run_id: &str) -> Result<Rendered, ReportError> {
     // One pass over the point groups: the statistics, the pair samples and the residual plot
     // take what they need from each group, then its points are dropped (only `result.mcap`
     // keeps them, when asked for).
@@ -313,7 +337,7 @@ pub fn render(run: &Run, out: &Outcome, run_id: &str) -> Result<Rendered, String
     let mut report = build_with(run, out, summary);
     report.run_id = run_id.to_string();
     let mut files: Vec<(String, Vec<u8>)> = Vec::new();
-    let json = serde_json::to_string_pretty(&report).map_err(|e| e.to_string())?;
+    let json = serde_json::to_string_pretty(&report)?;
     files.push(("report.json".into(), json.into_bytes()));
     files.push(("report.md".into(), markdown(&report).into_bytes()));
     let model = &run.problem.model;
@@ -323,7 +347,7 @@ pub fn render(run: &Run, out: &Outcome, run_id: &str) -> Result<Rendered, String
     let calibrated_dh = model.calibrated_dh(kin);
     let urdf = match &run.robot {
         RobotSource::Urdf(src) => {
-            crate::model::urdf::patch_urdf(src, &chain, tcp).map_err(|e| e.to_string())?
+            crate::model::urdf::patch_urdf(src, &chain, tcp).map_err(Box::new)?
         }
         // from the calibrated table's rows where there is one (each origin from its row, not
         // through the world frames: no float noise where a row has a 0), the same FK
@@ -336,7 +360,9 @@ pub fn render(run: &Run, out: &Outcome, run_id: &str) -> Result<Rendered, String
     };
     files.push(("calibrated.urdf".into(), urdf.into_bytes()));
     let want_ur = run.config.raw.output.as_ref().and_then(|o| o.ur_kinematics);
-    if let Some(k) = crate::model::ur_kinematics::output_for(&run.robot, &chain, want_ur)? {
+    if let Some(k) = crate::model::ur_kinematics::output_for(&run.robot, &chain, want_ur)
+        .map_err(ReportError::UrKinematics)?
+    {
         files.push(("ur_kinematics.yaml".into(), k.into_bytes()));
     }
     if let Some(dh) = calibrated_dh {
@@ -349,19 +375,18 @@ pub fn render(run: &Run, out: &Outcome, run_id: &str) -> Result<Rendered, String
         &out.std,
         &out.extension_marks,
         run_id,
-    )? {
+    )
+    .map_err(ReportError::Extensions)?
+    {
         files.push(("extensions.yaml".into(), e.into_bytes()));
     }
     if n_groups > 0 {
         let svg = crate::plot::distances_svg(
             "Distances between the computed tool points of each pair (seed Fig. 4)",
             &blocks,
-        )
-        .map_err(|e| e.to_string())?;
+        )?;
         files.push(("distances.svg".into(), tag_svg(svg, run_id)));
-        let svg = residuals
-            .finish("Distance of each pose from its series mean")
-            .map_err(|e| e.to_string())?;
+        let svg = residuals.finish("Distance of each pose from its series mean")?;
         files.push(("residuals.svg".into(), tag_svg(svg, run_id)));
     }
     for (name, svg) in scalar_plots(&report)? {
@@ -397,7 +422,7 @@ fn file_safe(name: &str) -> String {
 /// `residuals-<measurement>.svg` for every measurement with scalar residuals (distance,
 /// tracker, plugins): each residual before and after, in its order, in units of 1e-3 of the
 /// measurement's unit (mm for the built-ins, whose residuals are metres).
-fn scalar_plots(r: &Report) -> Result<Vec<(String, String)>, String> {
+fn scalar_plots(r: &Report) -> Result<Vec<(String, String)>, ReportError> {
     let mut names: Vec<&str> = Vec::new();
     for s in &r.scalars {
         if !names.contains(&s.measurement.as_str()) {
@@ -423,8 +448,7 @@ fn scalar_plots(r: &Report) -> Result<Vec<(String, String)>, String> {
             "residual (mm; x 1e-3 of the residual unit)",
             &b,
             &a,
-        )
-        .map_err(|e| e.to_string())?;
+        )?;
         out.push((file, svg));
     }
     Ok(out)
@@ -432,7 +456,7 @@ fn scalar_plots(r: &Report) -> Result<Vec<(String, String)>, String> {
 
 /// Write every output of a run into `dir` as one set ([`crate::outset::publish`]); returns the
 /// files written.
-pub fn write_outputs(run: &Run, out: &Outcome, dir: &Path) -> Result<Vec<PathBuf>, String> {
+pub fn write_outputs(run: &Run, out: &Outcome, dir: &Path) -> Result<Vec<PathBuf>, ReportError> {
     publish_outputs(run, out, dir).map(|(_, files)| files)
 }
 
@@ -442,7 +466,7 @@ pub fn publish_outputs(
     run: &Run,
     out: &Outcome,
     dir: &Path,
-) -> Result<(Report, Vec<PathBuf>), String> {
+) -> Result<(Report, Vec<PathBuf>), ReportError> {
     let run_id = crate::outset::new_run_id();
     let rendered = render(run, out, &run_id)?;
     let files = crate::outset::publish(dir, &rendered.files, |staging| match &rendered.mcap {
@@ -456,7 +480,6 @@ pub fn publish_outputs(
             .map_err(|e| e.to_string())?;
             Ok(vec!["result.mcap".to_string()])
         }
-    })
-    .map_err(|e| e.to_string())?;
+    })?;
     Ok((rendered.report, files))
 }

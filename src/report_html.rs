@@ -906,8 +906,6 @@ fn joint_display(kind: &crate::model::JointKind, v: f64) -> f64 {
 /// `std_svg` the text of plan-std.svg (inlined).
 pub fn render_plan(plan: &crate::plan::Plan, json: &serde_json::Value, std_svg: &str) -> String {
     let mut h = String::with_capacity(64 * 1024);
-    let f = |v: &serde_json::Value| v.as_f64();
-    let added: usize = plan.series.iter().map(Vec::len).sum();
     page_start(
         &mut h,
         "kincal pose plan",
@@ -921,6 +919,18 @@ pub fn render_plan(plan: &crate::plan::Plan, json: &serde_json::Value, std_svg: 
             esc(env!("CARGO_PKG_VERSION"))
         ),
     );
+    plan_prediction(&mut h, json);
+    plan_parameters(&mut h, plan, json, std_svg);
+    plan_joints(&mut h, plan);
+    plan_poses(&mut h, plan);
+    page_end(&mut h, "[]");
+    h
+}
+
+/// The prediction section of the plan page: the designs' new-pose RMS, observability, log
+/// det and weak parameters (from plan.json).
+fn plan_prediction(h: &mut String, json: &serde_json::Value) {
+    let f = |v: &serde_json::Value| v.as_f64();
     // predictions: existing (with `existing:`), planned, random
     let mut designs: Vec<(&str, &str)> = Vec::new();
     if json.get("existing").is_some() {
@@ -946,7 +956,7 @@ pub fn render_plan(plan: &crate::plan::Plan, json: &serde_json::Value, std_svg: 
             "<p class=\"big\">predicted new-pose RMS {p:.4} mm with the planned poses, {r:.4} mm with random orientations</p>"
         );
     }
-    table_head(&mut h, "designs", &cols);
+    table_head(h, "designs", &cols);
     type Row = (&'static str, &'static str, fn(f64) -> String);
     let rows: [Row; 3] = [
         ("new_pose_rms_mm", "predicted new-pose RMS (mm)", |v| {
@@ -979,7 +989,17 @@ pub fn render_plan(plan: &crate::plan::Plan, json: &serde_json::Value, std_svg: 
         );
     }
     h.push_str("</tr></tbody></table></section>");
+}
 
+/// The parameters section of the plan page: predicted std planned vs random, the tool-point
+/// sensitivity per unit, and the std chart.
+fn plan_parameters(
+    h: &mut String,
+    plan: &crate::plan::Plan,
+    json: &serde_json::Value,
+    std_svg: &str,
+) {
+    let f = |v: &serde_json::Value| v.as_f64();
     // parameters: predicted std planned vs random, and the tool-point motion per unit
     let levers = crate::plan::levers(&plan.model, &plan.nominal, &plan.series, &plan.free);
     h.push_str(
@@ -991,7 +1011,7 @@ pub fn render_plan(plan: &crate::plan::Plan, json: &serde_json::Value, std_svg: 
          to determine.</p>",
     );
     table_head(
-        &mut h,
+        h,
         "params",
         &[
             ("parameter", true),
@@ -1046,13 +1066,16 @@ pub fn render_plan(plan: &crate::plan::Plan, json: &serde_json::Value, std_svg: 
     }
     h.push_str("</tbody></table></section>");
     figure(
-        &mut h,
+        h,
         "std-chart",
         "Predicted std per parameter",
         "plan-std.svg: planned (blue) next to random orientations (orange), log axis.",
         std_svg,
     );
+}
 
+/// The joint ranges section of the plan page.
+fn plan_joints(h: &mut String, plan: &crate::plan::Plan) {
     // joints: the planning range (the limits or the stated default), the range the planned
     // poses use, the largest step between consecutive poses of one point; the plan's summary
     let kinds = &plan.model.joint_kinds;
@@ -1065,7 +1088,7 @@ pub fn render_plan(plan: &crate::plan::Plan, json: &serde_json::Value, std_svg: 
         esc(crate::plan::summary_text(plan).trim_end())
     );
     table_head(
-        &mut h,
+        h,
         "joint-ranges",
         &[
             ("joint", true),
@@ -1106,7 +1129,12 @@ pub fn render_plan(plan: &crate::plan::Plan, json: &serde_json::Value, std_svg: 
         );
     }
     h.push_str("</tbody></table></section>");
+}
 
+/// The poses-to-add section of the plan page.
+fn plan_poses(h: &mut String, plan: &crate::plan::Plan) {
+    let kinds = &plan.model.joint_kinds;
+    let added: usize = plan.series.iter().map(Vec::len).sum();
     // the poses to add
     let _ = write!(
         h,
@@ -1115,7 +1143,7 @@ pub fn render_plan(plan: &crate::plan::Plan, json: &serde_json::Value, std_svg: 
     );
     let mut cols = vec![("series", true)];
     cols.extend(plan.model.joint_names.iter().map(|n| (n.as_str(), false)));
-    table_head(&mut h, "pose-table", &cols);
+    table_head(h, "pose-table", &cols);
     for (k, s) in plan.series.iter().enumerate() {
         for q in s {
             let _ = write!(h, "<tr><td>p{k}</td>");
@@ -1128,8 +1156,6 @@ pub fn render_plan(plan: &crate::plan::Plan, json: &serde_json::Value, std_svg: 
         }
     }
     h.push_str("</tbody></table></section>");
-    page_end(&mut h, "[]");
-    h
 }
 
 /// The page of `kincal cross-validate`: per setting, every fold's left-out figures (nominal

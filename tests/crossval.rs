@@ -45,7 +45,7 @@ fn split_and_sweep_arguments_parse_or_say_why() {
     let s: Sweep = "prior.sigma=0,0.5,2".parse().unwrap();
     assert_eq!(s.key, "prior.scale");
     assert_eq!(s.values, vec![0.0, 0.5, 2.0]);
-    let e = "priors=1".parse::<Sweep>().unwrap_err();
+    let e = "priors=1".parse::<Sweep>().unwrap_err().to_string();
     assert!(e.contains("unknown key `priors`"), "{e}");
     assert!("prior.scale=a".parse::<Sweep>().is_err());
 }

@@ -62,14 +62,18 @@ pub(super) fn load_measurement_data(
             .into());
     }
     let type_name = get_str("type")?.unwrap_or_else(|| "probe-point".into());
-    let angle = unit_scale(get_str("angle_unit")?.as_deref(), &key("angle_unit"), true)
-        .map_err(|m| cfg.invalid(m))?;
+    let angle = unit_scale(
+        cfg,
+        get_str("angle_unit")?.as_deref(),
+        &key("angle_unit"),
+        true,
+    )?;
     let length = unit_scale(
+        cfg,
         get_str("length_unit")?.as_deref(),
         &key("length_unit"),
         false,
-    )
-    .map_err(|m| cfg.invalid(m))?;
+    )?;
     let skip_invalid = match block.get("skip_invalid") {
         None => false,
         Some(serde_yaml::Value::Bool(b)) => *b,

@@ -18,5 +18,5 @@ pub(super) fn identifiability(
             .as_ref()
             .and_then(|i| i.scale_length.clone()),
     };
-    identify::analyse(problem, &opts).map_err(|e| cfg.invalid(e).into())
+    identify::analyse(problem, &opts).map_err(|e| cfg.invalid(e.to_string()).into())
 }

@@ -10,7 +10,13 @@ pub(super) fn yaml_to_json(v: &serde_yaml::Value) -> serde_json::Value {
     serde_json::to_value(v).unwrap_or(serde_json::Value::Null)
 }
 
-pub(super) fn unit_scale(name: Option<&str>, key: &str, angle: bool) -> Result<f64, String> {
+/// The SI factor of a measurement block's `angle_unit` (`angle`) or `length_unit` (`key`).
+pub(super) fn unit_scale(
+    cfg: &Config,
+    name: Option<&str>,
+    key: &str,
+    angle: bool,
+) -> Result<f64, RunError> {
     match (name, angle) {
         (None, _) => Ok(1.0),
         (Some("rad"), true) => Ok(1.0),
@@ -18,12 +24,16 @@ pub(super) fn unit_scale(name: Option<&str>, key: &str, angle: bool) -> Result<f
         (Some("m"), false) => Ok(1.0),
         (Some("mm"), false) => Ok(1e-3),
         (Some("cm"), false) => Ok(1e-2),
-        (Some(other), true) => Err(format!(
-            "{key}: unknown angle unit `{other}` (use rad or deg)"
-        )),
-        (Some(other), false) => Err(format!(
-            "{key}: unknown length unit `{other}` (use m, cm or mm)"
-        )),
+        (Some(other), true) => Err(cfg
+            .invalid(format!(
+                "{key}: unknown angle unit `{other}` (use rad or deg)"
+            ))
+            .into()),
+        (Some(other), false) => Err(cfg
+            .invalid(format!(
+                "{key}: unknown length unit `{other}` (use m, cm or mm)"
+            ))
+            .into()),
     }
 }
 

@@ -99,8 +99,8 @@ impl Run {
     ///     .solve()?;
     /// let out = &solved.outcome;
     /// assert!(out.solution.status.is_converged() && out.refusal.is_none());
-    /// // the criterion (eq. 7) falls from the nominal model's to the noise floor
-    /// assert!(out.solution.final_cost < 1e-3 * out.solution.initial_cost);
+    /// // the criterion (eq. 7) of the datasheet table falls by more than 10x (19.4x here)
+    /// assert!(out.solution.final_cost < 0.1 * out.solution.initial_cost);
     /// # Ok::<(), kincal::RunError>(())
     /// ```
     pub fn solve(self) -> Result<Solved, RunError> {

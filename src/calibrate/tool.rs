@@ -47,7 +47,8 @@ pub(super) fn start_tool(
             table: &m.data.table,
         })
         .collect();
-    crate::extension::attach(&mut problem, extensions, &data).map_err(|e| cfg.invalid(e))?;
+    crate::extension::attach(&mut problem, extensions, &data)
+        .map_err(|e| cfg.invalid(e.to_string()))?;
     own_starts(cfg, &mut problem)?;
     Ok((problem, tool_start))
 }
