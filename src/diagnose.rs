@@ -22,9 +22,10 @@
 //!   angles that look like degrees, series labels shared by two fixed points or differing only
 //!   by case or spaces, swapped joint columns; none of them: the robot model.
 
-use crate::calibrate::{Outcome, Run};
 use crate::identify::Verdict;
+pub use crate::noise::{POOR_FIT_FACTOR, PoorFit};
 use crate::params::Unit;
+use crate::run::{Outcome, Run};
 
 /// Default expected pointing noise: RMS distance (3D) of a recorded tool point from its fixed
 /// point, m.
@@ -43,10 +44,6 @@ pub const MAX_TCP: f64 = 1.0;
 /// a likely outlier (the chance of a Gaussian point beyond it is about 1e-7).
 pub const OUTLIER_SIGMAS: f64 = 6.0;
 
-/// A fit whose RMS residual is more than this many times the noise (at p < 0.001) is a poor
-/// fit: a wrong model or wrong data, not noisy pointing.
-pub const POOR_FIT_FACTOR: f64 = 10.0;
-
 /// Warnings and, if the result must not be used, the reason.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Diagnosis {
@@ -56,42 +53,6 @@ pub struct Diagnosis {
     pub refusal: Option<String>,
     /// The residual is far beyond the noise (see [`PoorFit`]).
     pub poor_fit: Option<PoorFit>,
-}
-
-/// A fit that does not fit: the chi-square of the residuals against the known noise of the
-/// measurements is far beyond what the noise allows (written as `poor_fit` in report.json).
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
-pub struct PoorFit {
-    /// `sum (r_i / sigma_i)^2` over the measurements with a known noise.
-    pub chi2: f64,
-    /// Its degrees of freedom (residual dof less the estimated parameters).
-    pub dof: f64,
-    /// The limit it exceeded: `POOR_FIT_FACTOR^2 chi2_upper(dof)`.
-    pub limit: f64,
-    /// `sqrt(chi2 / dof)`: the RMS residual in units of the noise.
-    pub noise_ratio: f64,
-    /// The measurements in the test.
-    pub measurements: Vec<String>,
-    /// Likely causes found in the data (each says what to check), most specific first.
-    pub causes: Vec<String>,
-    /// Published anyway (`--accept-poor-fit`).
-    pub accepted: bool,
-}
-
-impl PoorFit {
-    /// The message for the terminal and the reports.
-    pub fn message(&self) -> String {
-        format!(
-            "poor fit: after calibration the residuals are {:.0}x the noise of the measurements ({}; chi-square {:.3e} for {:.0} degrees of freedom, more than {:.0}^2 x the p = 0.001 limit {:.3e}). Likely causes: {}",
-            self.noise_ratio,
-            self.measurements.join(", "),
-            self.chi2,
-            self.dof,
-            POOR_FIT_FACTOR,
-            self.limit / (POOR_FIT_FACTOR * POOR_FIT_FACTOR),
-            self.causes.join("; ")
-        )
-    }
 }
 
 /// The upper `1 - 1e-3` quantile of a chi-square distribution with `dof` degrees of freedom
@@ -105,10 +66,143 @@ pub fn chi2_upper(dof: f64) -> f64 {
 /// Diagnose the outcome of a run.
 pub fn diagnose(run: &Run, out: &Outcome, expected_noise: f64) -> Diagnosis {
     let mut d = Diagnosis::default();
+    implausible_changes(run, out, &mut d);
+    // Probe-point series: fit vs noise, likely outliers.
+    let spread = probe_spread(run, out, expected_noise);
+    if let Some((ratio, at, what)) = &spread.worst {
+        d.warnings.push(format!(
+            "likely outlier at {at}: the calibrated tool point is {what} ({ratio:.0}x the measurement's robust spread){}",
+            if run.loss.is_some() {
+                ""
+            } else {
+                "; remove the row, or use a robust loss (`solver: {loss: cauchy, loss_scale: ...}`)"
+            }
+        ));
+    }
+    let ProbeSpread {
+        sum_sq,
+        x2,
+        points,
+        series_count,
+        ..
+    } = spread;
+    let problem = &run.problem;
+    // Measurements of other types whose noise the config gives: their residuals against it
+    // (a point measurement's noise is an RMS 3D distance: per coordinate noise / sqrt(3)).
+    let mut x2_other = 0.0;
+    let mut dof_other = 0usize;
+    let mut tested: Vec<String> = Vec::new();
+    if points > 0 {
+        tested.extend(
+            (problem.instances.iter())
+                .filter(|i| i.type_name == "probe-point")
+                .map(|i| format!("`{}`", i.name)),
+        );
+    }
+    let others: Vec<(usize, f64)> = (problem.instances.iter().enumerate())
+        .filter(|(_, i)| i.type_name != "probe-point" && i.measurement.residual_count() > 0)
+        .filter_map(|(k, _)| {
+            run.measurement_noise
+                .get(k)
+                .copied()
+                .flatten()
+                .map(|n| (k, n))
+        })
+        .collect();
+    if !others.is_empty() {
+        let mut r = vec![0.0; problem.n_residuals];
+        if problem.evaluate(&out.x, &mut r, None).is_ok() {
+            for (k, noise) in others {
+                let inst = &problem.instances[k];
+                let per_coord = if crate::noise::is_point_type(&inst.type_name) {
+                    noise / 3f64.sqrt()
+                } else {
+                    noise
+                };
+                let range = inst.res_start..inst.res_start + inst.measurement.residual_count();
+                x2_other += r[range]
+                    .iter()
+                    .map(|v| (v / per_coord).powi(2))
+                    .sum::<f64>();
+                dof_other += inst.measurement.dof();
+                tested.push(format!("`{}`", inst.name));
+            }
+        }
+    }
+    let n_free = out
+        .verdicts
+        .iter()
+        .filter(|v| **v == Verdict::Estimated)
+        .count() as f64;
+    if points > 0 || dof_other > 0 {
+        // Per coordinate: sum of squared deviations from the series means ~ sigma^2 chi2(dof).
+        let dof_points = (3 * (points - series_count)) as f64;
+        let dof = dof_points + dof_other as f64 - n_free;
+        let chi2 = x2 + x2_other;
+        let limit = POOR_FIT_FACTOR * POOR_FIT_FACTOR * chi2_upper(dof.max(1.0));
+        if dof >= 1.0 && (chi2.is_nan() || chi2 > limit) {
+            d.poor_fit = Some(PoorFit {
+                chi2,
+                dof,
+                limit,
+                noise_ratio: (chi2 / dof).sqrt(),
+                measurements: tested,
+                causes: likely_causes(run, out, expected_noise),
+                accepted: false,
+            });
+        }
+    }
+    if points > 0 && d.poor_fit.is_none() {
+        let dof = (3 * (points - series_count)) as f64 - n_free;
+        let own = run.measurement_noise.iter().any(Option::is_some);
+        if dof >= 1.0 {
+            let rms = (sum_sq / points as f64).sqrt();
+            if x2 > chi2_upper(dof) {
+                d.warnings.push(format!(
+                    "the model does not fit the data: after calibration the probe points lie {:.3} mm (RMS) from their series means, more than the expected pointing noise of {} allows (chi-square {x2:.0} for {dof:.0} degrees of freedom, p < 0.001). Wrong robot model, swapped joint columns, wrong units, a probe that slipped — or set {} if your pointing is noisier",
+                    rms * 1e3,
+                    if own {
+                        "the measurements' `noise:`".to_string()
+                    } else {
+                        format!("{:.3} mm", expected_noise * 1e3)
+                    },
+                    if own {
+                        "the measurements' `noise:`"
+                    } else {
+                        "`identifiability.noise`"
+                    }
+                ));
+            }
+        }
+    }
+    // Strong correlations between estimated parameters.
+    let strong: Vec<String> = out
+        .correlations
+        .iter()
+        .take(10)
+        .filter(|c| c.2.abs() > 0.99)
+        .map(|&(a, b, r)| {
+            format!(
+                "`{}`/`{}` {r:+.4}",
+                run.problem.params.params[a].name, run.problem.params.params[b].name
+            )
+        })
+        .collect();
+    if !strong.is_empty() {
+        d.warnings.push(format!(
+            "strongly correlated estimates: {} — the data barely separates them; record more varied orientations",
+            strong.join(", ")
+        ));
+    }
+    d
+}
+
+/// Implausible changes of the kinematic parameters (relative to the start): beyond the refusal
+/// limits a refusal with where to look, beyond the warning limits a warning.
+fn implausible_changes(run: &Run, out: &Outcome, d: &mut Diagnosis) {
     let problem = &run.problem;
     let params = &problem.params.params;
     let nk = problem.n_kin();
-    // Implausible changes of the kinematic parameters (relative to the start).
     let mut refuse = Vec::new();
     let mut zero_moved: Vec<String> = Vec::new();
     let mut warn = Vec::new();
@@ -182,7 +276,28 @@ pub fn diagnose(run: &Run, out: &Outcome, expected_noise: f64) -> Diagnosis {
             WARN_ANGLE.to_degrees()
         ));
     }
-    // Probe-point series: fit vs noise, likely outliers.
+}
+
+/// The spread of the calibrated probe points about their series means, over every
+/// probe-point measurement.
+struct ProbeSpread {
+    /// Sum of the squared distances (m^2).
+    sum_sq: f64,
+    /// Sum of squared deviations over the per-coordinate noise variance of each measurement
+    /// (its `noise:`, or the expected pointing noise).
+    x2: f64,
+    /// Points in the sums.
+    points: usize,
+    /// Series in the sums.
+    series_count: usize,
+    /// The likeliest outlier: its ratio to the robust spread, where, and what.
+    worst: Option<(f64, String, String)>,
+}
+
+/// [`ProbeSpread`] of a solved run at the noise `expected_noise` (where a measurement gives
+/// none).
+fn probe_spread(run: &Run, out: &Outcome, expected_noise: f64) -> ProbeSpread {
+    let problem = &run.problem;
     let mut sum_sq = 0.0;
     // Sum of squared deviations over the per-coordinate noise variance of each measurement
     // (its `noise:`, or the expected pointing noise).
@@ -190,7 +305,6 @@ pub fn diagnose(run: &Run, out: &Outcome, expected_noise: f64) -> Diagnosis {
     let mut points = 0usize;
     let mut series_count = 0usize;
     let mut worst: Option<(f64, String, String)> = None;
-    let robust_loss = run.loss.is_some();
     for (k, inst) in problem.instances.iter().enumerate() {
         if inst.type_name != "probe-point" {
             continue;
@@ -313,119 +427,13 @@ pub fn diagnose(run: &Run, out: &Outcome, expected_noise: f64) -> Diagnosis {
             }
         }
     }
-    if let Some((ratio, at, what)) = worst {
-        d.warnings.push(format!(
-            "likely outlier at {at}: the calibrated tool point is {what} ({ratio:.0}x the measurement's robust spread){}",
-            if robust_loss {
-                ""
-            } else {
-                "; remove the row, or use a robust loss (`solver: {loss: cauchy, loss_scale: ...}`)"
-            }
-        ));
+    ProbeSpread {
+        sum_sq,
+        x2,
+        points,
+        series_count,
+        worst,
     }
-    // Measurements of other types whose noise the config gives: their residuals against it
-    // (a point measurement's noise is an RMS 3D distance: per coordinate noise / sqrt(3)).
-    let mut x2_other = 0.0;
-    let mut dof_other = 0usize;
-    let mut tested: Vec<String> = Vec::new();
-    if points > 0 {
-        tested.extend(
-            (problem.instances.iter())
-                .filter(|i| i.type_name == "probe-point")
-                .map(|i| format!("`{}`", i.name)),
-        );
-    }
-    let others: Vec<(usize, f64)> = (problem.instances.iter().enumerate())
-        .filter(|(_, i)| i.type_name != "probe-point" && i.measurement.residual_count() > 0)
-        .filter_map(|(k, _)| {
-            run.measurement_noise
-                .get(k)
-                .copied()
-                .flatten()
-                .map(|n| (k, n))
-        })
-        .collect();
-    if !others.is_empty() {
-        let mut r = vec![0.0; problem.n_residuals];
-        if problem.evaluate(&out.x, &mut r, None).is_ok() {
-            for (k, noise) in others {
-                let inst = &problem.instances[k];
-                let per_coord = if crate::noise::is_point_type(&inst.type_name) {
-                    noise / 3f64.sqrt()
-                } else {
-                    noise
-                };
-                let range = inst.res_start..inst.res_start + inst.measurement.residual_count();
-                x2_other += r[range]
-                    .iter()
-                    .map(|v| (v / per_coord).powi(2))
-                    .sum::<f64>();
-                dof_other += inst.measurement.dof();
-                tested.push(format!("`{}`", inst.name));
-            }
-        }
-    }
-    let n_free = out
-        .verdicts
-        .iter()
-        .filter(|v| **v == Verdict::Estimated)
-        .count() as f64;
-    if points > 0 || dof_other > 0 {
-        // Per coordinate: sum of squared deviations from the series means ~ sigma^2 chi2(dof).
-        let dof_points = (3 * (points - series_count)) as f64;
-        let dof = dof_points + dof_other as f64 - n_free;
-        let chi2 = x2 + x2_other;
-        let limit = POOR_FIT_FACTOR * POOR_FIT_FACTOR * chi2_upper(dof.max(1.0));
-        if dof >= 1.0 && (chi2.is_nan() || chi2 > limit) {
-            d.poor_fit = Some(PoorFit {
-                chi2,
-                dof,
-                limit,
-                noise_ratio: (chi2 / dof).sqrt(),
-                measurements: tested,
-                causes: likely_causes(run, out, expected_noise),
-                accepted: false,
-            });
-        }
-    }
-    if points > 0 && d.poor_fit.is_none() {
-        let dof = (3 * (points - series_count)) as f64 - n_free;
-        let own = run.measurement_noise.iter().any(Option::is_some);
-        if dof >= 1.0 {
-            let rms = (sum_sq / points as f64).sqrt();
-            if x2 > chi2_upper(dof) {
-                d.warnings.push(format!(
-                    "the model does not fit the data: after calibration the probe points lie {:.3} mm (RMS) from their series means, more than the expected pointing noise of {} allows (chi-square {x2:.0} for {dof:.0} degrees of freedom, p < 0.001). Wrong robot model, swapped joint columns, wrong units, a probe that slipped — or set {} if your pointing is noisier",
-                    rms * 1e3,
-                    if own {
-                        "the measurements' `noise:`".to_string()
-                    } else {
-                        format!("{:.3} mm", expected_noise * 1e3)
-                    },
-                    if own {
-                        "the measurements' `noise:`"
-                    } else {
-                        "`identifiability.noise`"
-                    }
-                ));
-            }
-        }
-    }
-    // Strong correlations between estimated parameters.
-    let strong: Vec<String> = out
-        .correlations
-        .iter()
-        .take(10)
-        .filter(|c| c.2.abs() > 0.99)
-        .map(|&(a, b, r)| format!("`{}`/`{}` {r:+.4}", params[a].name, params[b].name))
-        .collect();
-    if !strong.is_empty() {
-        d.warnings.push(format!(
-            "strongly correlated estimates: {} — the data barely separates them; record more varied orientations",
-            strong.join(", ")
-        ));
-    }
-    d
 }
 
 /// The joint whose zero offset parameter `i` is (`<joint>.theta` of a revolute joint in the
@@ -466,38 +474,7 @@ pub fn likely_causes(run: &Run, out: &Outcome, noise: f64) -> Vec<String> {
         .collect();
     let mut causes = Vec::new();
     // Angles that look like degrees.
-    let mut degrees = false;
-    for inst in &problem.instances {
-        let mut beyond = vec![(0usize, 0f64); dof];
-        for q in inst.q.iter() {
-            for j in (0..dof.min(q.len())).filter(|&j| revolute[j]) {
-                if q[j].abs() > 2.0 * std::f64::consts::PI {
-                    beyond[j].0 += 1;
-                    beyond[j].1 = beyond[j].1.max(q[j].abs());
-                }
-            }
-        }
-        let list: Vec<String> = (beyond.iter().enumerate())
-            .filter(|(_, b)| b.0 > 0)
-            .map(|(j, b)| {
-                format!(
-                    "`{}` {} of {} readings, up to {:.1}",
-                    model.joint_names[j],
-                    b.0,
-                    inst.q.len(),
-                    b.1
-                )
-            })
-            .collect();
-        if !list.is_empty() {
-            degrees = true;
-            causes.push(format!(
-                "angles that look like degrees: measurement `{}` has revolute joint readings beyond 2 pi rad ({}); if the data is in degrees, set `angle_unit: deg` on the measurement",
-                inst.name,
-                crate::input::short_list(&list, 6)
-            ));
-        }
-    }
+    let degrees = degree_causes(problem, &revolute, &mut causes);
     // Series of the probe-point measurements.
     let probe: Vec<(usize, Vec<Series>)> = (problem.instances.iter().enumerate())
         .filter(|(_, i)| i.type_name == "probe-point")
@@ -633,6 +610,49 @@ pub fn likely_causes(run: &Run, out: &Outcome, noise: f64) -> Vec<String> {
         "or a wrong robot model (another arm or size, wrong base/tip links, DH table signs or joint zero conventions)".to_string()
     });
     causes
+}
+
+/// Adds a cause per measurement with revolute joint readings beyond 2 pi (angles that look
+/// like degrees); whether there was one.
+fn degree_causes(
+    problem: &crate::problem::Problem,
+    revolute: &[bool],
+    causes: &mut Vec<String>,
+) -> bool {
+    let (model, dof) = (&problem.model, problem.model.dof());
+    let mut degrees = false;
+    for inst in &problem.instances {
+        let mut beyond = vec![(0usize, 0f64); dof];
+        for q in inst.q.iter() {
+            for j in (0..dof.min(q.len())).filter(|&j| revolute[j]) {
+                if q[j].abs() > 2.0 * std::f64::consts::PI {
+                    beyond[j].0 += 1;
+                    beyond[j].1 = beyond[j].1.max(q[j].abs());
+                }
+            }
+        }
+        let list: Vec<String> = (beyond.iter().enumerate())
+            .filter(|(_, b)| b.0 > 0)
+            .map(|(j, b)| {
+                format!(
+                    "`{}` {} of {} readings, up to {:.1}",
+                    model.joint_names[j],
+                    b.0,
+                    inst.q.len(),
+                    b.1
+                )
+            })
+            .collect();
+        if !list.is_empty() {
+            degrees = true;
+            causes.push(format!(
+                "angles that look like degrees: measurement `{}` has revolute joint readings beyond 2 pi rad ({}); if the data is in degrees, set `angle_unit: deg` on the measurement",
+                inst.name,
+                crate::input::short_list(&list, 6)
+            ));
+        }
+    }
+    degrees
 }
 
 /// RMS distance of the tool-less flange poses' pivot points (eqs. 12-15 per series) from

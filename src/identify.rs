@@ -12,9 +12,43 @@
 //!    residual Jacobian (catches redundancies between plugin frames and the robot).
 
 use crate::params::{Status, Unit};
-use crate::problem::Problem;
+use crate::problem::{Problem, ProblemError};
 use crate::solver::tsqr::{self, Triangle};
 use nalgebra::DMatrix;
+
+/// Errors of the identifiability analysis; the `scale_length` ones name the config key.
+#[derive(Debug, thiserror::Error)]
+pub enum IdentifyError {
+    /// `identifiability.scale_length` names no length parameter of the model.
+    #[error("identifiability.scale_length: `{name}` is not a length parameter of the model")]
+    ScaleLengthNotLength {
+        /// The parameter named.
+        name: String,
+    },
+    /// `identifiability.scale_length` names a parameter that is not estimated.
+    #[error(
+        "identifiability.scale_length: `{name}` is not estimated (its status is fixed or it is held by a rule), so it cannot hold the scale"
+    )]
+    ScaleLengthNotEstimated {
+        /// The parameter named.
+        name: String,
+    },
+    /// `identifiability.scale_length` names a length with no share of a uniform scaling.
+    #[error(
+        "identifiability.scale_length: `{name}` has no component along a uniform scaling of the robot (nominal length {nominal} m), so holding it would not fix the scale; name a real length of the robot, e.g. `{best}`"
+    )]
+    ScaleLengthNoScale {
+        /// The parameter named.
+        name: String,
+        /// Its nominal value (m).
+        nominal: f64,
+        /// The length with the largest share.
+        best: String,
+    },
+    /// Evaluating the problem's Jacobian failed.
+    #[error(transparent)]
+    Problem(#[from] ProblemError),
+}
 
 /// Verdict for one parameter.
 #[derive(Debug, Clone, PartialEq)]
@@ -192,7 +226,7 @@ fn scale_holder(
     jp: &DMatrix<f64>,
     scale: &[f64],
     opts: &Options,
-) -> Result<Option<(usize, f64)>, String> {
+) -> Result<Option<(usize, f64)>, IdentifyError> {
     let nk = problem.n_kin();
     let params = &problem.params.params;
     let lengths: Vec<usize> = (0..nk)
@@ -211,28 +245,23 @@ fn scale_holder(
             .params
             .index(name)
             .filter(|&i| i < nk && params[i].unit == Unit::Metre)
-            .ok_or_else(|| {
-                format!(
-                    "identifiability.scale_length: `{name}` is not a length parameter of the model"
-                )
-            })?;
+            .ok_or_else(|| IdentifyError::ScaleLengthNotLength { name: name.clone() })?;
         if verdicts[i] == Verdict::Fixed {
             return Ok(Some((i, 0.0)));
         }
         let Some(pos) = lengths.iter().position(|&k| k == i) else {
-            return Err(format!(
-                "identifiability.scale_length: `{name}` is not estimated (its status is fixed or it is held by a rule), so it cannot hold the scale"
-            ));
+            return Err(IdentifyError::ScaleLengthNotEstimated { name: name.clone() });
         };
         if share[pos].is_nan() || share[pos] <= 1e-3 * largest {
             let best = (0..lengths.len())
                 .max_by(|&a, &b| share[a].total_cmp(&share[b]))
                 .map(|k| params[lengths[k]].name.as_str())
                 .unwrap_or("-");
-            return Err(format!(
-                "identifiability.scale_length: `{name}` has no component along a uniform scaling of the robot (nominal length {} m), so holding it would not fix the scale; name a real length of the robot, e.g. `{best}`",
-                params[i].nominal
-            ));
+            return Err(IdentifyError::ScaleLengthNoScale {
+                name: name.clone(),
+                nominal: params[i].nominal,
+                best: best.to_string(),
+            });
         }
         return Ok(Some(carried(pos)));
     }
@@ -510,27 +539,24 @@ fn factor_columns_streamed(
     problem: &Problem,
     x: &[f64],
     cand: &[usize],
-) -> Result<Vec<Vec<f64>>, String> {
+) -> Result<Vec<Vec<f64>>, IdentifyError> {
     let n = cand.len();
     let mut cols = vec![None; problem.params.len()];
     for (c, &i) in cand.iter().enumerate() {
         cols[i] = Some(c);
     }
     let mut r = vec![0.0; problem.n_residuals];
-    let parts = problem
-        .fold_jacobian(x, &mut r, &cols, n, 3 * CHUNK_ROWS, |g, _| {
-            let mut t = Triangle::new(n);
-            t.absorb_rows(g);
-            t
-        })
-        .map_err(|e| e.to_string())?;
+    let parts = problem.fold_jacobian(x, &mut r, &cols, n, 3 * CHUNK_ROWS, |g, _| {
+        let mut t = Triangle::new(n);
+        t.absorb_rows(g);
+        t
+    })?;
     Ok(triangle_columns(&tsqr::combine(n, parts)))
 }
 
 /// Analyse a problem at its current parameter values.
-pub fn analyse(problem: &Problem, opts: &Options) -> Result<Identifiability, String> {
+pub fn analyse(problem: &Problem, opts: &Options) -> Result<Identifiability, IdentifyError> {
     let np = problem.params.len();
-    let nk = problem.n_kin();
     let x = problem.params.values();
     let mut verdicts: Vec<Verdict> = problem
         .params
@@ -597,6 +623,30 @@ pub fn analyse(problem: &Problem, opts: &Options) -> Result<Identifiability, Str
             }
         ));
     }
+    let kept1 = point_space_stage(problem, &jp, &forced, &names_g, &mut verdicts);
+    residual_space_stage(problem, &x, &kept1, &mut verdicts)?;
+    let free = (0..np)
+        .filter(|&i| verdicts[i] == Verdict::Estimated)
+        .collect();
+    Ok(Identifiability {
+        verdicts,
+        free,
+        scale_param,
+        notes,
+    })
+}
+
+/// Stage 1 of [`analyse`]: the kinematic candidates in point space (the TCP first, then the
+/// chain from base to tip) against the gauges `forced` (named `names_g`); marks the dependent
+/// ones unidentifiable with the reason and returns the kept ones.
+fn point_space_stage(
+    problem: &Problem,
+    jp: &DMatrix<f64>,
+    forced: &[Vec<f64>],
+    names_g: &[&str],
+    verdicts: &mut [Verdict],
+) -> Vec<usize> {
+    let nk = problem.n_kin();
     // Stage 1: point space, kinematic candidates; the TCP first (a user re-identifies the
     // probe tip with every new tool, so where the tip and the last link are redundant the
     // tip is kept), then the chain from base to tip.
@@ -607,8 +657,8 @@ pub fn analyse(problem: &Problem, opts: &Options) -> Result<Identifiability, Str
         .chain((0..nk).filter(|i| !tool.contains(i)))
         .filter(|&i| verdicts[i] == Verdict::Estimated)
         .collect();
-    let cols1: Vec<Vec<f64>> = cand1.iter().map(|&k| column(&jp, k)).collect();
-    let chosen1 = pivoted_qr(&forced, &cols1, RANK_TOL);
+    let cols1: Vec<Vec<f64>> = cand1.iter().map(|&k| column(jp, k)).collect();
+    let chosen1 = pivoted_qr(forced, &cols1, RANK_TOL);
     let largest1 = forced
         .iter()
         .chain(&cols1)
@@ -621,7 +671,7 @@ pub fn analyse(problem: &Problem, opts: &Options) -> Result<Identifiability, Str
         .map(|(&k, _)| k)
         .collect();
     let forced_unit: Vec<Vec<f64>> = forced.iter().map(|f| unit(f)).collect();
-    let kept_cols1: Vec<Vec<f64>> = kept1.iter().map(|&j| unit(&column(&jp, j))).collect();
+    let kept_cols1: Vec<Vec<f64>> = kept1.iter().map(|&j| unit(&column(jp, j))).collect();
     let explainer1 = Explainer::new(
         forced_unit
             .iter()
@@ -639,40 +689,69 @@ pub fn analyse(problem: &Problem, opts: &Options) -> Result<Identifiability, Str
             continue;
         }
         let coef = explainer1.coefficients(&target);
-        let mut gauges: Vec<&str> = Vec::new();
-        for (g, c) in names_g.iter().zip(&coef) {
-            if c.abs() > 1e-6 && !gauges.contains(g) {
-                gauges.push(g);
-            }
-        }
-        let mut partners: Vec<(f64, &str)> = kept1
-            .iter()
-            .zip(&coef[forced_unit.len()..])
-            .filter(|(_, c)| c.abs() > 1e-6)
-            .map(|(&j, c)| (c.abs(), problem.params.params[j].name.as_str()))
-            .collect();
-        partners.sort_by(|a, b| b.0.partial_cmp(&a.0).unwrap_or(std::cmp::Ordering::Equal));
-        let partners: Vec<&str> = partners.iter().map(|p| p.1).collect();
-        let reason = match (gauges.is_empty(), partners.is_empty()) {
-            (false, true) => format!(
-                "{} gauge: its effect is a {} of the whole robot, which the measurements cannot see",
-                gauges.join(" + "),
-                gauges.join(" + ")
-            ),
-            (true, false) => format!(
-                "structural redundancy: its effect equals a combination of {}",
-                partners.join(", ")
-            ),
-            (false, false) => format!(
-                "redundant with {} up to a {} of the whole robot ({} gauge)",
-                partners.join(", "),
-                gauges.join(" + "),
-                gauges.join(" + ")
-            ),
-            (true, true) => "its effect cannot be separated from the parameters kept".into(),
-        };
-        verdicts[k] = Verdict::Unidentifiable(reason);
+        verdicts[k] = Verdict::Unidentifiable(point_space_reason(
+            problem,
+            &coef,
+            names_g,
+            &kept1,
+            forced_unit.len(),
+        ));
     }
+    kept1
+}
+
+/// Why a point-space candidate is unidentifiable, from its coefficients `coef` over the
+/// gauges (the first `n_forced`, named `names_g`) and the kept columns `kept1`.
+fn point_space_reason(
+    problem: &Problem,
+    coef: &[f64],
+    names_g: &[&str],
+    kept1: &[usize],
+    n_forced: usize,
+) -> String {
+    let mut gauges: Vec<&str> = Vec::new();
+    for (g, c) in names_g.iter().zip(coef) {
+        if c.abs() > 1e-6 && !gauges.contains(g) {
+            gauges.push(g);
+        }
+    }
+    let mut partners: Vec<(f64, &str)> = kept1
+        .iter()
+        .zip(&coef[n_forced..])
+        .filter(|(_, c)| c.abs() > 1e-6)
+        .map(|(&j, c)| (c.abs(), problem.params.params[j].name.as_str()))
+        .collect();
+    partners.sort_by(|a, b| b.0.partial_cmp(&a.0).unwrap_or(std::cmp::Ordering::Equal));
+    let partners: Vec<&str> = partners.iter().map(|p| p.1).collect();
+    match (gauges.is_empty(), partners.is_empty()) {
+        (false, true) => format!(
+            "{} gauge: its effect is a {} of the whole robot, which the measurements cannot see",
+            gauges.join(" + "),
+            gauges.join(" + ")
+        ),
+        (true, false) => format!(
+            "structural redundancy: its effect equals a combination of {}",
+            partners.join(", ")
+        ),
+        (false, false) => format!(
+            "redundant with {} up to a {} of the whole robot ({} gauge)",
+            partners.join(", "),
+            gauges.join(" + "),
+            gauges.join(" + ")
+        ),
+        (true, true) => "its effect cannot be separated from the parameters kept".into(),
+    }
+}
+
+/// Stage 2 of [`analyse`]: the kept kinematic and the own parameters in residual space; marks
+/// the dependent ones unidentifiable with the parameters they cannot be separated from.
+fn residual_space_stage(
+    problem: &Problem,
+    x: &[f64],
+    kept1: &[usize],
+    verdicts: &mut [Verdict],
+) -> Result<(), IdentifyError> {
+    let (nk, np) = (problem.n_kin(), problem.params.len());
     // Stage 2: residual space: kept kinematic + own parameters.
     let cand2: Vec<usize> = kept1
         .iter()
@@ -682,13 +761,11 @@ pub fn analyse(problem: &Problem, opts: &Options) -> Result<Identifiability, Str
     if !cand2.is_empty() {
         // the R factor's columns stand for the residual columns (same geometry, short)
         let cols2 = if problem.n_residuals > crate::solver::STREAM_RESIDUALS {
-            factor_columns_streamed(problem, &x, &cand2)?
+            factor_columns_streamed(problem, x, &cand2)?
         } else {
             let mut r = vec![0.0; problem.n_residuals];
             let mut g = DMatrix::zeros(problem.n_residuals, np);
-            problem
-                .evaluate(&x, &mut r, Some(&mut g))
-                .map_err(|e| e.to_string())?;
+            problem.evaluate(x, &mut r, Some(&mut g))?;
             factor_columns(&g, &cand2)
         };
         let chosen2 = pivoted_qr(&[], &cols2, RANK_TOL);
@@ -734,15 +811,7 @@ pub fn analyse(problem: &Problem, opts: &Options) -> Result<Identifiability, Str
             ));
         }
     }
-    let free = (0..np)
-        .filter(|&i| verdicts[i] == Verdict::Estimated)
-        .collect();
-    Ok(Identifiability {
-        verdicts,
-        free,
-        scale_param,
-        notes,
-    })
+    Ok(())
 }
 
 #[cfg(test)]

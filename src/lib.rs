@@ -7,6 +7,8 @@
 //! [`kinematics`].
 #![warn(missing_docs)]
 
+pub mod accuracy;
+pub mod applied;
 pub mod builtins;
 pub mod calibrate;
 pub mod compensate;
@@ -17,6 +19,7 @@ pub use kincal_data as data;
 pub mod diagnose;
 pub mod evaluate;
 pub mod extension;
+pub mod format;
 pub use kincal_model::geometry;
 pub mod identify;
 pub use kincal_model::ik;
@@ -33,14 +36,21 @@ pub mod pivot;
 pub mod plan;
 pub mod plot;
 pub mod plugin_host;
+pub mod poses;
 pub mod problem;
 pub mod report;
+pub mod report_data;
 pub mod report_html;
+pub mod rng;
+pub mod run;
 pub mod score;
 pub mod simulate;
 pub use kincal_solver as solver;
 pub mod validate;
 pub mod weak;
+
+pub use calibrate::Solved;
+pub use run::{Outcome, Run, RunError, ToolStart};
 
 /// Whether progress bars may be drawn (stderr is a terminal and not `--quiet`).
 pub fn progress_enabled() -> bool {

@@ -1,12 +1,22 @@
 //! Stage *model*: the robot model from the config ([`load_robot`]).
 
-use super::*;
+use crate::config::Config;
+use crate::kinematics::{ErrorModel, KinematicModel};
+use crate::model::{DhModel, urdf::UrdfSource};
+use crate::run::{RobotSource, RunError};
+use std::path::{Path, PathBuf};
 
 pub(super) fn yaml_to_json(v: &serde_yaml::Value) -> serde_json::Value {
     serde_json::to_value(v).unwrap_or(serde_json::Value::Null)
 }
 
-pub(super) fn unit_scale(name: Option<&str>, key: &str, angle: bool) -> Result<f64, String> {
+/// The SI factor of a measurement block's `angle_unit` (`angle`) or `length_unit` (`key`).
+pub(super) fn unit_scale(
+    cfg: &Config,
+    name: Option<&str>,
+    key: &str,
+    angle: bool,
+) -> Result<f64, RunError> {
     match (name, angle) {
         (None, _) => Ok(1.0),
         (Some("rad"), true) => Ok(1.0),
@@ -14,12 +24,16 @@ pub(super) fn unit_scale(name: Option<&str>, key: &str, angle: bool) -> Result<f
         (Some("m"), false) => Ok(1.0),
         (Some("mm"), false) => Ok(1e-3),
         (Some("cm"), false) => Ok(1e-2),
-        (Some(other), true) => Err(format!(
-            "{key}: unknown angle unit `{other}` (use rad or deg)"
-        )),
-        (Some(other), false) => Err(format!(
-            "{key}: unknown length unit `{other}` (use m, cm or mm)"
-        )),
+        (Some(other), true) => Err(cfg
+            .invalid(format!(
+                "{key}: unknown angle unit `{other}` (use rad or deg)"
+            ))
+            .into()),
+        (Some(other), false) => Err(cfg
+            .invalid(format!(
+                "{key}: unknown length unit `{other}` (use m, cm or mm)"
+            ))
+            .into()),
     }
 }
 
@@ -213,6 +227,19 @@ pub(super) fn load_ur_kinematics_robot(
     }
 }
 
+/// Why `output.ur_kinematics: true` cannot be honoured.
+#[derive(Debug, thiserror::Error)]
+pub enum UrOutputError {
+    /// The robot is a UR URDF, but its calibrated chain is not a UR description.
+    #[error("output.ur_kinematics: {0}")]
+    Model(#[from] crate::model::ModelError),
+    /// The robot is a DH table (named).
+    #[error(
+        "output.ur_kinematics: {0}: a DH table; ur_kinematics.yaml is written for a UR URDF robot (`robot: {{urdf: ...}}` or `{{ur_kinematics: ...}}`)"
+    )]
+    DhRobot(String),
+}
+
 /// The `ur_kinematics.yaml` of a run's calibrated `chain` (a new hash), by `want`: `Some(true)`
 /// requires it (an error if the robot is not a UR description or its tip changed),
 /// `Some(false)` never, `None` whenever the robot is a UR URDF whose tip frame is unchanged.
@@ -220,21 +247,18 @@ pub fn ur_kinematics_output(
     robot: &RobotSource,
     chain: &crate::model::Chain,
     want: Option<bool>,
-) -> Result<Option<String>, String> {
+) -> Result<Option<String>, UrOutputError> {
     if want == Some(false) {
         return Ok(None);
     }
     let result = match robot {
         RobotSource::Urdf(src) => crate::model::ur_kinematics::UrKinematics::from_chain(src, chain)
-            .map_err(|e| e.to_string()),
-        RobotSource::Dh(dh) => Err(format!(
-            "{}: a DH table; ur_kinematics.yaml is written for a UR URDF robot (`robot: {{urdf: ...}}` or `{{ur_kinematics: ...}}`)",
-            dh.name
-        )),
+            .map_err(UrOutputError::Model),
+        RobotSource::Dh(dh) => Err(UrOutputError::DhRobot(dh.name.clone())),
     };
     match (result, want) {
         (Ok(k), _) => Ok(Some(k.to_yaml())),
-        (Err(e), Some(true)) => Err(format!("output.ur_kinematics: {e}")),
+        (Err(e), Some(true)) => Err(e),
         (Err(_), _) => Ok(None),
     }
 }
