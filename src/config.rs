@@ -247,6 +247,9 @@ pub struct Config {
     pub raw: RawConfig,
     /// Units of the config's numbers.
     pub units: Units,
+    /// Draw no progress on stderr while loading and publishing (`--quiet`; default `false`:
+    /// progress when stderr is a terminal, [`crate::progress_enabled`]).
+    pub quiet: bool,
 }
 
 impl Config {
@@ -282,6 +285,7 @@ impl Config {
             dir,
             raw,
             units,
+            quiet: false,
         };
         cfg.check_robot()?;
         if let Some(s) = &cfg.raw.solver

@@ -357,7 +357,16 @@ pub fn run(
     by: Split,
     sweep: Option<&Sweep>,
 ) -> Result<CrossValidation, RunError> {
-    let base = Config::load(config)?;
+    run_config(Config::load(config)?, by, sweep)
+}
+
+/// [`run`] on a loaded config (e.g. with [`Config::quiet`] set; every fold inherits it).
+pub fn run_config(
+    base: Config,
+    by: Split,
+    sweep: Option<&Sweep>,
+) -> Result<CrossValidation, RunError> {
+    let config = base.file.clone();
     let folds = plan(&base, by)?;
     let settings: Vec<(String, f64)> = match sweep {
         None => vec![("config".into(), f64::NAN)],

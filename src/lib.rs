@@ -9,6 +9,7 @@
 
 pub mod builtins;
 pub mod calibrate;
+pub mod check;
 pub mod compensate;
 pub mod config;
 pub mod convert;
@@ -34,6 +35,7 @@ pub mod plan;
 pub mod plot;
 pub mod plugin_host;
 pub mod problem;
+pub mod publish;
 pub mod report;
 pub mod report_html;
 pub mod score;
@@ -42,8 +44,9 @@ pub mod solver;
 pub mod validate;
 pub mod weak;
 
-/// Whether progress bars may be drawn (stderr is a terminal and not `--quiet`).
-pub fn progress_enabled() -> bool {
+/// Whether progress (bars, waiting notes) may be drawn on stderr: not `quiet` (`--quiet`, see
+/// [`config::Config::quiet`]) and stderr is a terminal.
+pub fn progress_enabled(quiet: bool) -> bool {
     use std::io::IsTerminal;
-    std::io::stderr().is_terminal() && std::env::var_os("KINCAL_QUIET").is_none()
+    !quiet && std::io::stderr().is_terminal()
 }

@@ -186,8 +186,10 @@ fn split(dir: &Path) -> Result<(PathBuf, String), PublishError> {
 
 /// Write `files` (name, bytes) as one output set into `dir`, plus whatever `extra` writes into
 /// the staging directory it is given (returning the names it wrote). Returns the paths of the
-/// files under `dir`. On error, `dir` is untouched and the staging directory removed.
+/// files under `dir`. On error, `dir` is untouched and the staging directory removed. Unless
+/// `quiet`, waiting for another run's lock is said on stderr (when it is a terminal).
 pub fn publish(
+    quiet: bool,
     dir: &Path,
     files: &[(String, Vec<u8>)],
     extra: impl FnOnce(&Path) -> Result<Vec<String>, String>,
@@ -221,7 +223,7 @@ pub fn publish(
     match lock.try_lock() {
         Ok(()) => {}
         Err(fs::TryLockError::WouldBlock) => {
-            if crate::progress_enabled() {
+            if crate::progress_enabled(quiet) {
                 eprintln!(
                     "waiting for another kincal run writing into {} (lock {})",
                     target.display(),
@@ -363,7 +365,7 @@ mod tests {
     fn publish_replaces_the_whole_set() {
         let root = tempfile::tempdir().unwrap();
         let out = root.path().join("out");
-        publish(&out, &set("a"), |d| {
+        publish(false, &out, &set("a"), |d| {
             fs::write(d.join("result.mcap"), b"m").unwrap();
             Ok(vec!["result.mcap".into()])
         })
@@ -372,7 +374,7 @@ mod tests {
             names(&out),
             ["distances.svg", "report.json", "report.md", "result.mcap"]
         );
-        let files = publish(&out, &set("b")[..2], |_| Ok(vec![])).unwrap();
+        let files = publish(false, &out, &set("b")[..2], |_| Ok(vec![])).unwrap();
         assert_eq!(files, [out.join("report.json"), out.join("report.md")]);
         // the old set is gone as a whole: no distances.svg or result.mcap of run a
         assert_eq!(names(&out), ["report.json", "report.md"]);
@@ -384,8 +386,8 @@ mod tests {
     fn a_failing_extra_leaves_the_old_set_and_no_staging() {
         let root = tempfile::tempdir().unwrap();
         let out = root.path().join("out");
-        publish(&out, &set("a"), |_| Ok(vec![])).unwrap();
-        let e = publish(&out, &set("b"), |_| Err("mcap failed".into())).unwrap_err();
+        publish(false, &out, &set("a"), |_| Ok(vec![])).unwrap();
+        let e = publish(false, &out, &set("b"), |_| Err("mcap failed".into())).unwrap_err();
         assert!(e.to_string().contains("mcap failed"), "{e}");
         assert_eq!(fs::read(out.join("report.md")).unwrap(), b"report.md a");
         assert_eq!(names(root.path()), [".out.lock", "out"]);
@@ -397,23 +399,23 @@ mod tests {
         let out = root.path().join("out");
         fs::create_dir(&out).unwrap();
         fs::write(out.join("notes.txt"), b"mine").unwrap();
-        let e = publish(&out, &set("a"), |_| Ok(vec![])).unwrap_err();
+        let e = publish(false, &out, &set("a"), |_| Ok(vec![])).unwrap_err();
         assert!(e.to_string().contains("notes.txt"), "{e}");
         assert_eq!(names(&out), ["notes.txt"]);
         // a directory under an output's name is foreign too (issue 23)
         fs::remove_file(out.join("notes.txt")).unwrap();
         fs::create_dir(out.join("report.json")).unwrap();
         fs::write(out.join("report.json/mine"), b"keep").unwrap();
-        let e = publish(&out, &set("a"), |_| Ok(vec![])).unwrap_err();
+        let e = publish(false, &out, &set("a"), |_| Ok(vec![])).unwrap_err();
         assert!(e.to_string().contains("report.json/ (not a file)"), "{e}");
         assert_eq!(fs::read(out.join("report.json/mine")).unwrap(), b"keep");
         for bad in [Path::new("/"), Path::new("..")] {
-            let e = publish(bad, &set("a"), |_| Ok(vec![])).unwrap_err();
+            let e = publish(false, bad, &set("a"), |_| Ok(vec![])).unwrap_err();
             assert!(e.to_string().contains("directory name"), "{e}");
         }
         let file = root.path().join("plain");
         fs::write(&file, b"x").unwrap();
-        let e = publish(&file, &set("a"), |_| Ok(vec![])).unwrap_err();
+        let e = publish(false, &file, &set("a"), |_| Ok(vec![])).unwrap_err();
         assert!(e.to_string().contains("not a directory"), "{e}");
     }
 
@@ -433,7 +435,7 @@ mod tests {
         assert_eq!(names(root.path()), ["out"]);
         // and a publish cleans everything else
         fs::create_dir(&st).unwrap();
-        publish(&out, &set("n"), |_| Ok(vec![])).unwrap();
+        publish(false, &out, &set("n"), |_| Ok(vec![])).unwrap();
         assert_eq!(names(root.path()), [".out.lock", "out"]);
     }
 

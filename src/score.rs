@@ -12,6 +12,7 @@
 //! says which ([`Score::tcp`]). A model whose file has a TCP keeps its own.
 
 use crate::calibrate::{self, EvalMetrics, EvalSet, evaluate_set};
+use crate::config::Config;
 use crate::validate::{ModelSpec, Options, load_model};
 use nalgebra::Vector3;
 use serde::Serialize;
@@ -100,7 +101,13 @@ pub fn data_sets(run: &calibrate::Run) -> Vec<EvalSet> {
 
 /// Score `models` on the data of `config`.
 pub fn run(config: &Path, models: &[ModelSpec]) -> Result<Score, String> {
-    let run = calibrate::prepare(config, None).map_err(|e| e.to_string())?;
+    run_config(Config::load(config).map_err(|e| e.to_string())?, models)
+}
+
+/// [`run`] on a loaded config (e.g. with [`Config::quiet`] set).
+pub fn run_config(cfg: Config, models: &[ModelSpec]) -> Result<Score, String> {
+    let config = cfg.file.clone();
+    let run = calibrate::prepare_config(cfg, None).map_err(|e| e.to_string())?;
     let sets = data_sets(&run);
     if sets.is_empty() {
         return Err(format!(

@@ -310,7 +310,7 @@ pub(super) fn load_mcap(
             &model.joint_names,
             &opts,
             label_topic.as_deref(),
-            crate::progress_enabled(),
+            crate::progress_enabled(cfg.quiet),
         )?
     } else {
         read_dwells(
@@ -319,7 +319,7 @@ pub(super) fn load_mcap(
             &model.joint_names,
             &opts,
             label_topic.as_deref(),
-            crate::progress_enabled(),
+            crate::progress_enabled(cfg.quiet),
         )?
     };
     // Clustering needs tool points: the configured TCP (or the model file's), else say so.
