@@ -1,4 +1,6 @@
-//! What becomes of a solved calibration: the publish and refusal policy of `kincal calibrate`.
+//! What the commands write where. Here: what becomes of a solved calibration, the publish and
+//! refusal policy of `kincal calibrate`; in [`simulation`] the experiment `simulate` writes, in
+//! [`outputs`] the files of `plan`, `cross-validate` and `score`.
 //!
 //! A run's outputs are always written, as one set ([`crate::outset`]), but only a result fit to
 //! use goes into the output directory. A result the diagnostics refuse
@@ -24,6 +26,9 @@
 //! assert!(out.join("report.json").is_file());
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
+
+pub mod outputs;
+pub mod simulation;
 
 use crate::calibrate::{Outcome, Run};
 use crate::outset;

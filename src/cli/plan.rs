@@ -1,7 +1,8 @@
-//! `kincal plan`: [`kincal::plan::run`], its files written and summarised.
+//! `kincal plan`: [`kincal::plan::run`], written ([`kincal::publish::outputs::write_plan`]) and
+//! summarised.
 
 use super::Globals;
-use anyhow::{Context, Result};
+use anyhow::Result;
 use kincal::plan;
 use std::path::{Path, PathBuf};
 
@@ -18,21 +19,7 @@ pub fn run(args: &Args, g: &Globals) -> Result<()> {
     let file = plan::PlanFile::load(&args.spec)?;
     let p = plan::run(&file)?;
     let out = args.out.as_deref().unwrap_or(Path::new("plan"));
-    kincal::io::ensure_writable_dir(out)
-        .with_context(|| format!("output dir {}", out.display()))?;
-    let svg = plan::std_svg(&p).map_err(anyhow::Error::msg)?;
-    let value = plan::plan_json(&p);
-    let json = serde_json::to_string_pretty(&value)?;
-    let html = kincal::report_html::render_plan(&p, &value, &svg);
-    for (name, bytes) in [
-        ("poses.csv", plan::poses_csv(&p).into_bytes()),
-        ("plan.json", json.into_bytes()),
-        ("plan.md", plan::plan_md(&p).into_bytes()),
-        ("plan-std.svg", svg.into_bytes()),
-        ("report.html", html.into_bytes()),
-    ] {
-        kincal::io::write_atomic(&out.join(name), &bytes)?;
-    }
+    kincal::publish::outputs::write_plan(&p, out)?;
     if g.json {
         println!("{}", serde_json::to_string(&plan::plan_json(&p))?);
     } else if !g.quiet {

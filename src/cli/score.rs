@@ -1,7 +1,8 @@
-//! `kincal score`: [`kincal::score::run_config`], tabled (and written with `--out`).
+//! `kincal score`: [`kincal::score::run_config`], tabled (and written with `--out`,
+//! [`kincal::publish::outputs::write_score`]).
 
 use super::{Globals, load_config};
-use anyhow::{Context, Result};
+use anyhow::Result;
 use kincal::validate::ModelSpec;
 use std::path::PathBuf;
 
@@ -20,23 +21,13 @@ pub struct Args {
 pub fn run(args: &Args, g: &Globals) -> Result<()> {
     let cfg = load_config(&args.config, g.quiet)?;
     let s = kincal::score::run_config(cfg, &args.models).map_err(anyhow::Error::msg)?;
-    let mut wrote = Vec::new();
-    if let Some(dir) = &args.out {
-        kincal::io::ensure_writable_dir(dir)
-            .with_context(|| format!("output dir {}", dir.display()))?;
-        for (name, bytes) in [
-            ("score.json", serde_json::to_string_pretty(&s)?.into_bytes()),
-            (
-                "score.html",
-                kincal::report_html::render_score(&s).into_bytes(),
-            ),
-        ] {
-            let path = dir.join(name);
-            kincal::io::write_atomic(&path, &bytes)
-                .with_context(|| format!("{}: cannot write", path.display()))?;
-            wrote.push(path.display().to_string());
-        }
-    }
+    let wrote: Vec<String> = match &args.out {
+        Some(dir) => kincal::publish::outputs::write_score(&s, dir)?
+            .iter()
+            .map(|p| p.display().to_string())
+            .collect(),
+        None => Vec::new(),
+    };
     if g.json {
         println!("{}", serde_json::to_string_pretty(&s)?);
     } else {
