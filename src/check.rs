@@ -57,7 +57,7 @@ pub enum CheckError {
 #[derive(Debug, Clone)]
 pub enum Observability {
     /// The assessment ([`plan::check_text`], [`plan::check_json`]).
-    Report(CheckReport),
+    Report(Box<CheckReport>),
     /// Why a run without a plan file cannot be assessed (not all probe-point data,
     /// unreachable candidates): a note, not an error.
     Note(String),
@@ -91,7 +91,7 @@ pub fn check(cfg: Config, opts: &Options) -> Result<Check, CheckError> {
     let pf = opts.plan.as_deref().map(PlanFile::load).transpose()?;
     let target = opts.target_std.map(|t| t * 1e-3);
     let observability = match plan::check(&run, &trial, pf.as_ref(), target) {
-        Ok(r) => Observability::Report(r),
+        Ok(r) => Observability::Report(Box::new(r)),
         Err(m) if opts.plan.is_none() => Observability::Note(m),
         Err(message) => {
             return Err(CheckError::Observability {

@@ -260,6 +260,95 @@ pub fn publish(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::calibrate;
+    use crate::config::Config;
+    use crate::diagnose::PoorFit;
+
+    /// The shipped example, solved; `max_iterations` if given.
+    fn solved(max_iterations: Option<usize>) -> Outcome {
+        let mut cfg = Config::load(Path::new("configs/ur10e-fixed-point.yaml")).unwrap();
+        cfg.raw
+            .solver
+            .get_or_insert_with(Default::default)
+            .max_iterations = max_iterations;
+        let run = calibrate::prepare_config(cfg, None).unwrap();
+        calibrate::solve(&run, |_| {}).unwrap()
+    }
+
+    fn poor_fit() -> PoorFit {
+        PoorFit {
+            chi2: 1e6,
+            dof: 100.0,
+            limit: 1e3,
+            noise_ratio: 100.0,
+            measurements: vec!["points".into()],
+            causes: vec!["a cause".into()],
+            accepted: false,
+        }
+    }
+
+    #[test]
+    fn the_policy_sends_each_outcome_where_it_belongs() {
+        let out = Path::new("x/out");
+        let opts = Options::default();
+        let accept = Options {
+            accept_poor_fit: true,
+        };
+        let good = solved(None);
+        assert!(good.refusal.is_none() && good.poor_fit.is_none());
+        assert!(good.solution.status.is_converged());
+        let d = Decision::new(&mut solved(None), out, &opts).unwrap();
+        assert!(matches!(d.verdict, Verdict::Usable), "{:?}", d.verdict);
+        assert_eq!((d.dir.as_path(), d.warnings.len()), (out, 0));
+
+        let mut poor = solved(None);
+        poor.poor_fit = Some(poor_fit());
+        let d = Decision::new(&mut poor, out, &opts).unwrap();
+        assert!(matches!(
+            d.verdict,
+            Verdict::Rejected(Rejection::PoorFit { .. })
+        ));
+        assert_eq!(d.dir, Path::new("x/out.failed"));
+        assert!(!poor.poor_fit.as_ref().unwrap().accepted);
+        let d = Decision::new(&mut poor, out, &accept).unwrap();
+        assert!(matches!(d.verdict, Verdict::Usable));
+        assert_eq!(d.dir, out);
+        assert!(
+            poor.poor_fit.as_ref().unwrap().accepted,
+            "marked for the reports"
+        );
+        assert_eq!(d.warnings.len(), 1);
+        assert!(d.warnings[0].ends_with("(published: --accept-poor-fit)"));
+
+        // refused beats poor fit (exit 1, not 3), accepted or not
+        let mut refused = solved(None);
+        refused.refusal = Some("refused".into());
+        refused.poor_fit = Some(poor_fit());
+        let d = Decision::new(&mut refused, out, &opts).unwrap();
+        match d.verdict {
+            Verdict::Rejected(Rejection::Refused { poor_fit, .. }) => assert!(poor_fit.is_some()),
+            v => panic!("{v:?}"),
+        }
+        let d = Decision::new(&mut refused, out, &accept).unwrap();
+        match d.verdict {
+            Verdict::Rejected(Rejection::Refused { poor_fit, .. }) => assert!(poor_fit.is_none()),
+            v => panic!("{v:?}"),
+        }
+
+        let mut stopped = solved(Some(1));
+        assert!(!stopped.solution.status.is_converged());
+        let d = Decision::new(&mut stopped, out, &opts).unwrap();
+        assert!(matches!(
+            d.verdict,
+            Verdict::Rejected(Rejection::NotConverged { .. })
+        ));
+        assert_eq!(d.dir, Path::new("x/out.failed"));
+
+        let mut nan = good;
+        nan.x[0] = f64::NAN;
+        let e = Decision::new(&mut nan, out, &accept).unwrap_err();
+        assert!(matches!(e, PublishError::NonFinite { .. }), "{e}");
+    }
 
     #[test]
     fn failed_dir_is_the_sibling() {

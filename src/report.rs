@@ -1177,24 +1177,19 @@ pub fn publish_outputs(
 ) -> Result<(Report, Vec<PathBuf>), String> {
     let run_id = crate::outset::new_run_id();
     let rendered = render(run, out, &run_id)?;
-    let files =
-        crate::outset::publish(
-            run.config.quiet,
-            dir,
-            &rendered.files,
-            |staging| match &rendered.mcap {
-                None => Ok(Vec::new()),
-                Some(series) => {
-                    let path = staging.join("result.mcap");
-                    match run.source_time_ns {
-                        Some(t) => crate::data::mcap::write_result_mcap_at(&path, series, t),
-                        None => crate::data::mcap::write_result_mcap(&path, series),
-                    }
-                    .map_err(|e| e.to_string())?;
-                    Ok(vec!["result.mcap".to_string()])
-                }
-            },
-        )
-        .map_err(|e| e.to_string())?;
+    let q = run.config.quiet; // `--quiet`: no note while waiting for the lock
+    let files = crate::outset::publish(q, dir, &rendered.files, |staging| match &rendered.mcap {
+        None => Ok(Vec::new()),
+        Some(series) => {
+            let path = staging.join("result.mcap");
+            match run.source_time_ns {
+                Some(t) => crate::data::mcap::write_result_mcap_at(&path, series, t),
+                None => crate::data::mcap::write_result_mcap(&path, series),
+            }
+            .map_err(|e| e.to_string())?;
+            Ok(vec!["result.mcap".to_string()])
+        }
+    })
+    .map_err(|e| e.to_string())?;
     Ok((rendered.report, files))
 }
