@@ -11,6 +11,7 @@ pub mod accuracy;
 pub mod applied;
 pub mod builtins;
 pub mod calibrate;
+pub mod check;
 pub mod compensate;
 pub mod config;
 pub use kincal_model::convert;
@@ -38,6 +39,7 @@ pub mod plot;
 pub mod plugin_host;
 pub mod poses;
 pub mod problem;
+pub mod publish;
 pub mod report;
 pub mod report_data;
 pub mod report_html;
@@ -52,8 +54,9 @@ pub mod weak;
 pub use calibrate::Solved;
 pub use run::{Outcome, Run, RunError, ToolStart};
 
-/// Whether progress bars may be drawn (stderr is a terminal and not `--quiet`).
-pub fn progress_enabled() -> bool {
+/// Whether progress (bars, waiting notes) may be drawn on stderr: not `quiet` (`--quiet`, see
+/// [`config::Config::quiet`]) and stderr is a terminal.
+pub fn progress_enabled(quiet: bool) -> bool {
     use std::io::IsTerminal;
-    std::io::stderr().is_terminal() && std::env::var_os("KINCAL_QUIET").is_none()
+    !quiet && std::io::stderr().is_terminal()
 }

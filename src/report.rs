@@ -469,7 +469,8 @@ pub fn publish_outputs(
 ) -> Result<(Report, Vec<PathBuf>), ReportError> {
     let run_id = crate::outset::new_run_id();
     let rendered = render(run, out, &run_id)?;
-    let files = crate::outset::publish(dir, &rendered.files, |staging| match &rendered.mcap {
+    let q = run.config.quiet; // `--quiet`: no note while waiting for the lock
+    let files = crate::outset::publish(q, dir, &rendered.files, |staging| match &rendered.mcap {
         None => Ok(Vec::new()),
         Some(series) => {
             let path = staging.join("result.mcap");

@@ -12,6 +12,7 @@
 //! says which ([`Score::tcp`]). A model whose file has a TCP keeps its own.
 
 use crate::calibrate::{self, EvalMetrics, EvalSet, evaluate_set};
+use crate::config::Config;
 use crate::validate::{ModelSpec, Options, load_model};
 use nalgebra::Vector3;
 use serde::Serialize;
@@ -148,7 +149,16 @@ pub enum ScoreError {
 
 /// Score `models` on the data of `config`.
 pub fn run(config: &Path, models: &[ModelSpec]) -> Result<Score, ScoreError> {
-    let run = calibrate::prepare(config, None)?;
+    run_config(
+        Config::load(config).map_err(calibrate::RunError::from)?,
+        models,
+    )
+}
+
+/// [`run`] on a loaded config (e.g. with [`Config::quiet`] set).
+pub fn run_config(cfg: Config, models: &[ModelSpec]) -> Result<Score, ScoreError> {
+    let config = cfg.file.clone();
+    let run = calibrate::prepare_config(cfg, None)?;
     let sets = data_sets(&run);
     if sets.is_empty() {
         return Err(ScoreError::NoData {

@@ -1,0 +1,39 @@
+//! `kincal plan`: [`kincal::plan::run`], written ([`kincal::publish::outputs::write_plan`]) and
+//! summarised.
+
+use super::Globals;
+use anyhow::Result;
+use kincal::plan;
+use std::path::{Path, PathBuf};
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// Plan file (YAML, see README).
+    spec: PathBuf,
+    /// Output directory (default `plan` in the current directory).
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+pub fn run(args: &Args, g: &Globals) -> Result<()> {
+    let file = plan::PlanFile::load(&args.spec)?;
+    let p = plan::run(&file)?;
+    let out = args.out.as_deref().unwrap_or(Path::new("plan"));
+    kincal::publish::outputs::write_plan(&p, out)?;
+    if g.json {
+        println!("{}", serde_json::to_string(&plan::plan_json(&p))?);
+    } else if !g.quiet {
+        println!(
+            "planned {} x {} poses: predicted new-pose RMS {:.4} mm (random orientations {:.4} mm), observability index {:.3e} ({:.3e}); wrote {}",
+            p.series.len(),
+            p.series.first().map_or(0, Vec::len),
+            p.planned.new_pose_rms * 1e3,
+            p.random.new_pose_rms * 1e3,
+            p.planned.observability,
+            p.random.observability,
+            out.display()
+        );
+        print!("{}", plan::summary_text(&p));
+    }
+    Ok(())
+}

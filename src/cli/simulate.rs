@@ -1,0 +1,41 @@
+//! `kincal simulate`: [`kincal::publish::simulation::write_experiment`], summarised.
+
+use super::Globals;
+use anyhow::Result;
+use std::path::PathBuf;
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// Simulation spec (YAML).
+    spec: PathBuf,
+    /// Output directory.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+pub fn run(args: &Args, g: &Globals) -> Result<()> {
+    let w = kincal::publish::simulation::write_experiment(&args.spec, &args.out)?;
+    if g.json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&serde_json::json!({
+                "out": args.out.display().to_string(),
+                "points": w.points,
+                "poses_per_point": w.poses_per_point,
+                "rows": w.rows,
+                "config": w.config.display().to_string(),
+                "files": std::iter::once(&w.data).chain(&w.files).map(|p| p.display().to_string()).collect::<Vec<_>>(),
+            }))?
+        );
+    } else if !g.quiet {
+        println!(
+            "simulated {} points x {} poses ({} rows) -> {}",
+            w.points,
+            w.poses_per_point,
+            w.rows,
+            args.out.display()
+        );
+        println!("run it: kincal calibrate {}", w.config.display());
+    }
+    Ok(())
+}
