@@ -94,6 +94,77 @@ struct Spec<'a> {
     bars: Vec<(f64, f64, f64, RGBColor)>,
 }
 
+impl Series {
+    /// A series of `points` in `color`, markers joined by a line (`line`) or not, filled
+    /// (`filled`: the calibrated style) or open; one line through all points.
+    fn new(
+        label: String,
+        color: RGBColor,
+        points: Vec<(f64, f64)>,
+        line: bool,
+        filled: bool,
+    ) -> Series {
+        Series {
+            label,
+            color,
+            points,
+            line,
+            filled,
+            segments: Vec::new(),
+        }
+    }
+}
+
+impl<'a> Spec<'a> {
+    /// The layout of a figure against an index `1..=n` (row, point, series, fold): x from 0
+    /// to `n + 1` with numeric labels, no groups, separators or bars.
+    fn indexed(
+        title: &'a str,
+        x_desc: String,
+        y_desc: &'a str,
+        n: usize,
+        series: Vec<Series>,
+    ) -> Spec<'a> {
+        Spec {
+            title,
+            x_desc,
+            y_desc,
+            x: (0.0, n as f64 + 1.0),
+            groups: Vec::new(),
+            separators: Vec::new(),
+            series,
+            bars: Vec::new(),
+        }
+    }
+
+    /// The layout of named groups side by side (one panel per series): group `k` is centred
+    /// at `first + k` and spans one unit, its name under the axis, a separator between
+    /// neighbours.
+    fn grouped(
+        title: &'a str,
+        x_desc: String,
+        y_desc: &'a str,
+        first: f64,
+        names: Vec<String>,
+        series: Vec<Series>,
+        bars: Vec<(f64, f64, f64, RGBColor)>,
+    ) -> Spec<'a> {
+        let n = names.len();
+        Spec {
+            title,
+            x_desc,
+            y_desc,
+            x: (first - 0.5, first + n.max(1) as f64 - 0.5),
+            groups: (names.into_iter().enumerate())
+                .map(|(k, name)| (first + k as f64, name))
+                .collect(),
+            separators: (1..n).map(|g| first + g as f64 - 0.5).collect(),
+            series,
+            bars,
+        }
+    }
+}
+
 /// Count, mean, max and RMS of the drawable values.
 fn stats(v: &[f64]) -> (usize, f64, f64, f64) {
     let f: Vec<f64> = v.iter().copied().filter(|&x| drawable(x)).collect();
@@ -485,12 +556,8 @@ pub fn distances_svg(title: &str, blocks: &[PairBlock]) -> Result<String, PlotEr
             )
         };
         series.push(Series {
-            label,
-            color,
-            points,
-            line: true,
-            filled,
             segments,
+            ..Series::new(label, color, points, true, filled)
         });
     }
     let sampled: Vec<String> = blocks
@@ -503,23 +570,18 @@ pub fn distances_svg(title: &str, blocks: &[PairBlock]) -> Result<String, PlotEr
     } else {
         format!("; random pair sample ({})", sampled[0])
     };
-    let spec = Spec {
+    let spec = Spec::grouped(
         title,
-        x_desc: format!(
+        format!(
             "series: pair distances sorted, smallest to largest{sample_note}{}",
             skipped_note(skipped)
         ),
-        y_desc: "distance between the tool points of a pair (mm)",
-        x: (0.0, n.max(1) as f64),
-        groups: blocks
-            .iter()
-            .enumerate()
-            .map(|(i, b)| (i as f64 + 0.5, b.name.clone()))
-            .collect(),
-        separators: (1..n).map(|g| g as f64).collect(),
+        "distance between the tool points of a pair (mm)",
+        0.5,
+        blocks.iter().map(|b| b.name.clone()).collect(),
         series,
-        bars: Vec::new(),
-    };
+        Vec::new(),
+    );
     render(&spec)
 }
 
@@ -542,36 +604,31 @@ pub fn rows_svg(
     } else {
         String::new()
     };
-    let spec = Spec {
+    let spec = Spec::indexed(
         title,
-        x_desc: format!(
+        format!(
             "row / residual index{run_note}{}",
             skipped_note(non_finite(&b) + non_finite(&a))
         ),
         y_desc,
-        x: (0.0, n as f64 + 1.0),
-        groups: Vec::new(),
-        separators: Vec::new(),
-        series: vec![
-            Series {
-                label: legend_rms("nominal |residual|", &b),
-                color: NOMINAL,
-                points: pb,
-                line: false,
-                filled: false,
-                segments: Vec::new(),
-            },
-            Series {
-                label: legend_rms("calibrated |residual|", &a),
-                color: CALIBRATED,
-                points: pa,
-                line: false,
-                filled: true,
-                segments: Vec::new(),
-            },
+        n,
+        vec![
+            Series::new(
+                legend_rms("nominal |residual|", &b),
+                NOMINAL,
+                pb,
+                false,
+                false,
+            ),
+            Series::new(
+                legend_rms("calibrated |residual|", &a),
+                CALIBRATED,
+                pa,
+                false,
+                true,
+            ),
         ],
-        bars: Vec::new(),
-    };
+    );
     render(&spec)
 }
 
@@ -630,7 +687,7 @@ pub struct ResidualsPlot {
     /// Up to [`MAX_BLOCKS`] series: the points, group names and bars drawn.
     before: Series,
     after: Series,
-    groups: Vec<(f64, String)>,
+    groups: Vec<String>,
     bars: Vec<(f64, f64, f64, RGBColor)>,
     thinned_any: bool,
 }
@@ -638,14 +695,6 @@ pub struct ResidualsPlot {
 impl ResidualsPlot {
     /// A plot of `count` series (exactly as many calls of [`ResidualsPlot::add`] follow).
     pub fn new(count: usize) -> ResidualsPlot {
-        let empty = || Series {
-            label: String::new(),
-            color: NOMINAL,
-            points: Vec::new(),
-            line: false,
-            filled: false,
-            segments: Vec::new(),
-        };
         ResidualsPlot {
             count,
             added: 0,
@@ -654,12 +703,8 @@ impl ResidualsPlot {
             all_after: Running::new(),
             rms_before: Vec::new(),
             rms_after: Vec::new(),
-            before: empty(),
-            after: Series {
-                color: CALIBRATED,
-                filled: true,
-                ..empty()
-            },
+            before: Series::new(String::new(), NOMINAL, Vec::new(), false, false),
+            after: Series::new(String::new(), CALIBRATED, Vec::new(), false, true),
             groups: Vec::new(),
             bars: Vec::new(),
             thinned_any: false,
@@ -679,7 +724,7 @@ impl ResidualsPlot {
             return;
         }
         let centre = g as f64;
-        self.groups.push((centre, name.to_string()));
+        self.groups.push(name.to_string());
         let per = (MAX_POINTS / self.count.max(1)).max(2);
         for (vals, side, out, color) in [
             (b, -1.0, &mut self.before, NOMINAL),
@@ -740,44 +785,39 @@ impl ResidualsPlot {
             } else {
                 String::new()
             };
-            let spec = Spec {
+            let spec = Spec::indexed(
                 title,
-                x_desc: format!(
+                format!(
                     "series index ({n} series{run_note}){}",
                     skipped_note(self.skipped)
                 ),
-                y_desc: "RMS distance of a series' poses from its mean (mm)",
-                x: (0.0, n as f64 + 1.0),
-                groups: Vec::new(),
-                separators: Vec::new(),
-                series: vec![
-                    Series {
-                        label: self.all_before.legend("nominal, all poses"),
-                        color: NOMINAL,
-                        points: pb,
-                        line: false,
-                        filled: false,
-                        segments: Vec::new(),
-                    },
-                    Series {
-                        label: self.all_after.legend("calibrated, all poses"),
-                        color: CALIBRATED,
-                        points: pa,
-                        line: false,
-                        filled: true,
-                        segments: Vec::new(),
-                    },
+                "RMS distance of a series' poses from its mean (mm)",
+                n,
+                vec![
+                    Series::new(
+                        self.all_before.legend("nominal, all poses"),
+                        NOMINAL,
+                        pb,
+                        false,
+                        false,
+                    ),
+                    Series::new(
+                        self.all_after.legend("calibrated, all poses"),
+                        CALIBRATED,
+                        pa,
+                        false,
+                        true,
+                    ),
                 ],
-                bars: Vec::new(),
-            };
+            );
             return render(&spec);
         }
         let (mut before, mut after) = (self.before, self.after);
         before.label = self.all_before.legend("nominal");
         after.label = self.all_after.legend("calibrated");
-        let spec = Spec {
+        let spec = Spec::grouped(
             title,
-            x_desc: format!(
+            format!(
                 "series (bars: RMS of the series){}{}",
                 if self.thinned_any {
                     "; poses sorted (quantiles) where a series has many"
@@ -786,13 +826,12 @@ impl ResidualsPlot {
                 },
                 skipped_note(self.skipped)
             ),
-            y_desc: "distance of a pose from its series mean (mm)",
-            x: (-0.5, n.max(1) as f64 - 0.5),
-            groups: self.groups,
-            separators: (1..n).map(|g| g as f64 - 0.5).collect(),
-            series: vec![before, after],
-            bars: self.bars,
-        };
+            "distance of a pose from its series mean (mm)",
+            0.0,
+            self.groups,
+            vec![before, after],
+            self.bars,
+        );
         render(&spec)
     }
 }
@@ -843,28 +882,19 @@ pub fn deviations_svg(title: &str, models: &[(String, Vec<f64>)]) -> Result<Stri
         .enumerate()
         .map(|(k, (name, v))| {
             let (points, _) = thinned(v, MAX_POINTS);
-            Series {
-                label: legend_rms(name, v),
-                color: model_color(name, k),
+            let filled = !name.to_ascii_lowercase().contains("nominal");
+            Series::new(
+                legend_rms(name, v),
+                model_color(name, k),
                 points,
-                line: true,
-                filled: !name.to_ascii_lowercase().contains("nominal"),
-                segments: Vec::new(),
-            }
+                true,
+                filled,
+            )
         })
         .collect();
     let skipped = models.iter().map(|m| non_finite(&m.1)).sum();
-    let spec = Spec {
-        title,
-        x_desc: format!("point index{}", skipped_note(skipped)),
-        y_desc: "deviation (mm)",
-        x: (0.0, n as f64 + 1.0),
-        groups: Vec::new(),
-        separators: Vec::new(),
-        series,
-        bars: Vec::new(),
-    };
-    render(&spec)
+    let x_desc = format!("point index{}", skipped_note(skipped));
+    render(&Spec::indexed(title, x_desc, "deviation (mm)", n, series))
 }
 
 /// Cross-validation: for every setting, the left-out consistency of each fold (mm) against the
@@ -888,49 +918,47 @@ pub fn crossval_svg(cv: &crate::crossval::CrossValidation) -> String {
     };
     let mut series = Vec::new();
     if let Some(first) = cv.settings.first() {
-        series.push(Series {
-            label: "start model".into(),
-            color: NOMINAL,
-            points: idx(first
-                .folds
-                .iter()
-                .map(|f| f.nominal.consistency * 1e3)
-                .collect()),
-            line: false,
-            filled: false,
-            segments: Vec::new(),
-        });
+        let points = idx(first
+            .folds
+            .iter()
+            .map(|f| f.nominal.consistency * 1e3)
+            .collect());
+        series.push(Series::new(
+            "start model".into(),
+            NOMINAL,
+            points,
+            false,
+            false,
+        ));
     }
     for (k, s) in cv.settings.iter().enumerate() {
-        series.push(Series {
-            label: format!(
-                "{}{}: geometric mean {:.4} mm",
-                if k == cv.best { "* " } else { "" },
-                s.setting,
-                s.consistency_gmean * 1e3
-            ),
-            color: PALETTE[k % PALETTE.len()],
-            points: idx(s
-                .folds
-                .iter()
-                .map(|f| f.calibrated.consistency * 1e3)
-                .collect()),
-            line: true,
-            filled: true,
-            segments: Vec::new(),
-        });
+        let label = format!(
+            "{}{}: geometric mean {:.4} mm",
+            if k == cv.best { "* " } else { "" },
+            s.setting,
+            s.consistency_gmean * 1e3
+        );
+        let points = idx(s
+            .folds
+            .iter()
+            .map(|f| f.calibrated.consistency * 1e3)
+            .collect());
+        series.push(Series::new(
+            label,
+            PALETTE[k % PALETTE.len()],
+            points,
+            true,
+            true,
+        ));
     }
     let title = format!("cross-validation by {}: left-out consistency", cv.by);
-    let spec = Spec {
-        title: &title,
-        x_desc: "left-out group (see crossval.json for names)".into(),
-        y_desc: "consistency (mean distance from the series mean), mm",
-        x: (0.0, n as f64 + 1.0),
-        groups: Vec::new(),
-        separators: Vec::new(),
+    let spec = Spec::indexed(
+        &title,
+        "left-out group (see crossval.json for names)".into(),
+        "consistency (mean distance from the series mean), mm",
+        n,
         series,
-        bars: Vec::new(),
-    };
+    );
     render(&spec)
         .unwrap_or_else(|e| format!("<svg xmlns=\"http://www.w3.org/2000/svg\"><!-- {e} --></svg>"))
 }
