@@ -290,7 +290,7 @@ fn render(spec: &Spec<'_>) -> Result<String, PlotError> {
         root.fill(&WHITE).map_err(|e| fail(e.to_string()))?;
         if log {
             // Head room above the data for the legend.
-            draw(&root, spec, (min / 1.5..max * 6.0).log_scale()).map_err(fail)?;
+            draw(&root, spec, (min / 1.5..max * 6.0).log_scale())?;
         } else {
             let (lo, hi) = (min.min(0.0), max.max(0.0));
             let span = if hi > lo { hi - lo } else { 1.0 };
@@ -298,20 +298,26 @@ fn render(spec: &Spec<'_>) -> Result<String, PlotError> {
                 &root,
                 spec,
                 lo - 0.02 * span * f64::from(u8::from(lo < 0.0))..hi + 0.3 * span,
-            )
-            .map_err(fail)?;
+            )?;
         }
         root.present().map_err(|e| fail(e.to_string()))?;
     }
     Ok(svg)
 }
 
-fn draw<Y>(root: &DrawingArea<SVGBackend<'_>, Shift>, spec: &Spec<'_>, y: Y) -> Result<(), String>
+fn draw<Y>(
+    root: &DrawingArea<SVGBackend<'_>, Shift>,
+    spec: &Spec<'_>,
+    y: Y,
+) -> Result<(), PlotError>
 where
     Y: AsRangedCoord<Value = f64>,
     Y::CoordDescType: Ranged<ValueType = f64> + ValueFormatter<f64>,
 {
-    let e = |e: DrawingAreaErrorKind<_>| e.to_string();
+    let e = |e: DrawingAreaErrorKind<_>| PlotError::Drawing {
+        title: spec.title.to_string(),
+        message: e.to_string(),
+    };
     let grouped = !spec.groups.is_empty();
     let mut chart = ChartBuilder::on(root)
         .caption(spec.title, (FONT, 22))
