@@ -84,6 +84,12 @@ pub(super) fn load_measurements(
     Ok(out)
 }
 
+/// A created measurement, and its model extension for an extension block.
+type Created = (
+    Box<dyn kincal_plugin_sdk::Measurement>,
+    Option<Arc<dyn ModelExtension>>,
+);
+
 /// The measurement of block `i` from its factory (after the check of its keys against the
 /// factory's), and the model extension if it is an extension block.
 fn create_measurement(
@@ -94,13 +100,7 @@ fn create_measurement(
     ext_factories: &[Arc<dyn ModelExtensionFactory>],
     robot: &RobotSource,
     model: &KinematicModel,
-) -> Result<
-    (
-        Box<dyn kincal_plugin_sdk::Measurement>,
-        Option<Arc<dyn ModelExtension>>,
-    ),
-    RunError,
-> {
+) -> Result<Created, RunError> {
     let factory = factories
         .iter()
         .find(|f| f.type_name() == m.type_name)

@@ -795,6 +795,9 @@ fn iteration_step(
     Ok((sc, ms))
 }
 
+/// Residual and Jacobian buffers of one point (current or trial).
+type Buffers<'b> = (&'b mut Vec<f64>, &'b mut DMatrix<f64>);
+
 /// The linearisation at the accepted `x`: the trial's when the gradient accepted it (`at_trial`,
 /// its buffers swapped into the current ones), else a new one (`None` if it fails).
 fn linearise_accepted(
@@ -802,10 +805,7 @@ fn linearise_accepted(
     qr: bool,
     x: &[f64],
     at_trial: Option<lm::Linearised>,
-    ((r, j), (r_trial, j_trial)): (
-        (&mut Vec<f64>, &mut DMatrix<f64>),
-        (&mut Vec<f64>, &mut DMatrix<f64>),
-    ),
+    ((r, j), (r_trial, j_trial)): (Buffers<'_>, Buffers<'_>),
     trace: &mut Trace,
 ) -> Option<lm::Linearised> {
     match at_trial {
