@@ -31,6 +31,9 @@ pub enum ExtensionError {
         /// What the reader said.
         message: String,
     },
+    /// `extensions.yaml` could not be written.
+    #[error("{0}")]
+    Yaml(#[from] serde_yaml::Error),
     /// A config key of an extension block is wrong.
     #[error("{key}: {message}")]
     Invalid {
@@ -419,7 +422,7 @@ pub fn extensions_yaml(
     std: &[f64],
     marks: &[Mark],
     run_id: &str,
-) -> Result<Option<String>, String> {
+) -> Result<Option<String>, ExtensionError> {
     let Some(applied) = problem.extensions.as_ref().filter(|a| !a.list.is_empty()) else {
         return Ok(None);
     };
@@ -471,7 +474,7 @@ pub fn extensions_yaml(
         }));
     }
     let doc = serde_json::json!({"run_id": run_id, "extensions": list});
-    let text = serde_yaml::to_string(&doc).map_err(|e| e.to_string())?;
+    let text = serde_yaml::to_string(&doc)?;
     Ok(Some(format!(
         "# kincal model extensions: the links are at q + sum dq(q) for encoder readings q (SI units).\n# Apply with calibrated.urdf (kincal score applies this file when it sits beside the model).\n{text}"
     )))

@@ -32,7 +32,7 @@ pub enum ReportError {
     UrKinematics(String),
     /// `extensions.yaml` could not be written.
     #[error("{0}")]
-    Extensions(String),
+    Extensions(#[from] crate::extension::ExtensionError),
     /// A plot could not be drawn.
     #[error("{0}")]
     Plot(#[from] crate::plot::PlotError),
@@ -375,9 +375,7 @@ pub fn render(run: &Run, out: &Outcome, run_id: &str) -> Result<Rendered, Report
         &out.std,
         &out.extension_marks,
         run_id,
-    )
-    .map_err(ReportError::Extensions)?
-    {
+    )? {
         files.push(("extensions.yaml".into(), e.into_bytes()));
     }
     if n_groups > 0 {
