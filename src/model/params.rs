@@ -169,127 +169,11 @@ impl ParamSet {
                     message: e.to_string(),
                 })?
                 .compile_matcher();
-            let status = match (rule.status.as_deref(), rule.bounds) {
-                (Some(_), Some(_)) => {
-                    return Err(RuleError::Invalid {
-                        index,
-                        message: "give either `status` or `bounds`, not both".into(),
-                    });
-                }
-                (Some("identify"), None) => Some(Status::Identify),
-                (Some("fixed"), None) => Some(Status::Fixed),
-                (Some(other), None) => {
-                    return Err(RuleError::Invalid {
-                        index,
-                        message: format!(
-                            "status: unknown status `{other}` (use identify or fixed, or give bounds)"
-                        ),
-                    });
-                }
-                (None, Some([lo, hi])) => {
-                    if !(lo.is_finite() && hi.is_finite() && lo <= hi) {
-                        return Err(RuleError::Invalid {
-                            index,
-                            message: format!("bounds: [{lo}, {hi}] is not an interval"),
-                        });
-                    }
-                    Some(Status::Bounded(lo, hi))
-                }
-                (None, None) => {
-                    if rule.value.is_none() && rule.prior.is_none() {
-                        return Err(RuleError::Invalid {
-                            index,
-                            message: format!(
-                                "the rule for `{}` has no `status`, `bounds`, `value` or `prior`: it would do nothing \
-                                 (add `status: identify` or `status: fixed`)",
-                                crate::input::shorten(&rule.pattern)
-                            ),
-                        });
-                    }
-                    None
-                }
-            };
-            if let Some(pr) = rule.prior
-                && !(pr.sigma.is_finite() && pr.sigma > 0.0 && pr.mean.is_none_or(f64::is_finite))
-            {
-                return Err(RuleError::Invalid {
-                    index,
-                    message: "prior: sigma must be a positive number and mean finite".into(),
-                });
-            }
-            if rule.relative && rule.bounds.is_none() {
-                return Err(RuleError::Invalid {
-                    index,
-                    message: "relative: applies to `bounds`, and the rule has none".into(),
-                });
-            }
-            if rule.value.is_some_and(|v| !v.is_finite()) {
-                return Err(RuleError::Invalid {
-                    index,
-                    message: "value: must be a finite number".into(),
-                });
-            }
+            let status = rule_status(index, rule)?;
             let mut hits = 0;
             for p in self.params.iter_mut().filter(|p| glob.is_match(&p.name)) {
                 hits += 1;
-                let scale = match p.unit {
-                    Unit::Metre => length_scale,
-                    Unit::Radian => angle_scale,
-                    _ => 1.0,
-                };
-                let plausible = |key: &str, v: f64| -> Result<(), RuleError> {
-                    plausible_value(p.unit, v).map_err(|m| RuleError::Invalid {
-                        index,
-                        message: format!(
-                            "{key}: cannot be meant for `{}`: {m}",
-                            crate::input::shorten(&p.name)
-                        ),
-                    })
-                };
-                if let Some(v) = rule.value {
-                    plausible("value", v * scale)?;
-                    p.value = v * scale;
-                }
-                if let Some(pr) = rule.prior {
-                    let mean = pr.mean.map_or(p.nominal, |m| m * scale);
-                    plausible("prior.mean", mean)?;
-                    plausible("prior.sigma", pr.sigma * scale)?;
-                    p.prior = Some((mean, pr.sigma * scale));
-                }
-                p.status = match status {
-                    Some(Status::Bounded(lo, hi)) => {
-                        let (lo, hi) = (lo * scale, hi * scale);
-                        if rule.relative {
-                            Status::Bounded(p.nominal + lo, p.nominal + hi)
-                        } else {
-                            Status::Bounded(lo, hi)
-                        }
-                    }
-                    Some(s) => s,
-                    None => p.status,
-                };
-                if let Status::Bounded(lo, hi) = p.status {
-                    plausible("bounds", lo)?;
-                    plausible("bounds", hi)?;
-                    if status.is_some() {
-                        // a new interval must hold the start (nominal or the `value:`)
-                        let tol = 1e-12 * lo.abs().max(hi.abs()).max(p.value.abs());
-                        if !(p.value >= lo - tol && p.value <= hi + tol) {
-                            let (k, u) = display_scale(p.unit, scale);
-                            return Err(RuleError::Invalid {
-                                index,
-                                message: format!(
-                                    "bounds: [{}, {}] excludes the start value {} of `{}` (its nominal, start estimate or `value:`; config units{u}): widen the bounds, use `relative: true`, or set a `value:` inside them",
-                                    lo / k,
-                                    hi / k,
-                                    p.value / k,
-                                    crate::input::shorten(&p.name)
-                                ),
-                            });
-                        }
-                    }
-                    p.value = p.value.clamp(lo, hi);
-                }
+                apply_rule(p, index, rule, status, length_scale, angle_scale)?;
             }
             if hits == 0 {
                 let known: Vec<&str> = self
@@ -313,6 +197,141 @@ impl ParamSet {
         }
         Ok(())
     }
+}
+
+/// The status rule `index` sets (`None`: it keeps the status), the rule checked on its own.
+fn rule_status(index: usize, rule: &Rule) -> Result<Option<Status>, RuleError> {
+    let status = match (rule.status.as_deref(), rule.bounds) {
+        (Some(_), Some(_)) => {
+            return Err(RuleError::Invalid {
+                index,
+                message: "give either `status` or `bounds`, not both".into(),
+            });
+        }
+        (Some("identify"), None) => Some(Status::Identify),
+        (Some("fixed"), None) => Some(Status::Fixed),
+        (Some(other), None) => {
+            return Err(RuleError::Invalid {
+                index,
+                message: format!(
+                    "status: unknown status `{other}` (use identify or fixed, or give bounds)"
+                ),
+            });
+        }
+        (None, Some([lo, hi])) => {
+            if !(lo.is_finite() && hi.is_finite() && lo <= hi) {
+                return Err(RuleError::Invalid {
+                    index,
+                    message: format!("bounds: [{lo}, {hi}] is not an interval"),
+                });
+            }
+            Some(Status::Bounded(lo, hi))
+        }
+        (None, None) => {
+            if rule.value.is_none() && rule.prior.is_none() {
+                return Err(RuleError::Invalid {
+                    index,
+                    message: format!(
+                        "the rule for `{}` has no `status`, `bounds`, `value` or `prior`: it would do nothing \
+                         (add `status: identify` or `status: fixed`)",
+                        crate::input::shorten(&rule.pattern)
+                    ),
+                });
+            }
+            None
+        }
+    };
+    if let Some(pr) = rule.prior
+        && !(pr.sigma.is_finite() && pr.sigma > 0.0 && pr.mean.is_none_or(f64::is_finite))
+    {
+        return Err(RuleError::Invalid {
+            index,
+            message: "prior: sigma must be a positive number and mean finite".into(),
+        });
+    }
+    if rule.relative && rule.bounds.is_none() {
+        return Err(RuleError::Invalid {
+            index,
+            message: "relative: applies to `bounds`, and the rule has none".into(),
+        });
+    }
+    if rule.value.is_some_and(|v| !v.is_finite()) {
+        return Err(RuleError::Invalid {
+            index,
+            message: "value: must be a finite number".into(),
+        });
+    }
+    Ok(status)
+}
+
+/// Apply rule `index` (whose status is `status`) to parameter `p`, which it matches.
+fn apply_rule(
+    p: &mut Param,
+    index: usize,
+    rule: &Rule,
+    status: Option<Status>,
+    length_scale: f64,
+    angle_scale: f64,
+) -> Result<(), RuleError> {
+    let scale = match p.unit {
+        Unit::Metre => length_scale,
+        Unit::Radian => angle_scale,
+        _ => 1.0,
+    };
+    let plausible = |key: &str, v: f64| -> Result<(), RuleError> {
+        plausible_value(p.unit, v).map_err(|m| RuleError::Invalid {
+            index,
+            message: format!(
+                "{key}: cannot be meant for `{}`: {m}",
+                crate::input::shorten(&p.name)
+            ),
+        })
+    };
+    if let Some(v) = rule.value {
+        plausible("value", v * scale)?;
+        p.value = v * scale;
+    }
+    if let Some(pr) = rule.prior {
+        let mean = pr.mean.map_or(p.nominal, |m| m * scale);
+        plausible("prior.mean", mean)?;
+        plausible("prior.sigma", pr.sigma * scale)?;
+        p.prior = Some((mean, pr.sigma * scale));
+    }
+    p.status = match status {
+        Some(Status::Bounded(lo, hi)) => {
+            let (lo, hi) = (lo * scale, hi * scale);
+            if rule.relative {
+                Status::Bounded(p.nominal + lo, p.nominal + hi)
+            } else {
+                Status::Bounded(lo, hi)
+            }
+        }
+        Some(s) => s,
+        None => p.status,
+    };
+    if let Status::Bounded(lo, hi) = p.status {
+        plausible("bounds", lo)?;
+        plausible("bounds", hi)?;
+        if status.is_some() {
+            // a new interval must hold the start (nominal or the `value:`)
+            let tol = 1e-12 * lo.abs().max(hi.abs()).max(p.value.abs());
+            if !(p.value >= lo - tol && p.value <= hi + tol) {
+                let (k, u) = display_scale(p.unit, scale);
+                return Err(RuleError::Invalid {
+                    index,
+                    message: format!(
+                        "bounds: [{}, {}] excludes the start value {} of `{}` (its nominal, start estimate or `value:`; config units{u}): widen the bounds, use `relative: true`, or set a `value:` inside them",
+                        lo / k,
+                        hi / k,
+                        p.value / k,
+                        crate::input::shorten(&p.name)
+                    ),
+                });
+            }
+        }
+        p.value = p.value.clamp(lo, hi);
+    }
+    Ok(())
 }
 
 /// Largest magnitude of a rule number in a unit other than lengths and angles (compliance in

@@ -132,160 +132,10 @@ pub fn parse_urdf(
     let rjoints: HashMap<&str, &urdf_rs::Joint> =
         robot.joints.iter().map(|j| (j.name.as_str(), j)).collect();
 
-    // Tree structure: the joint whose child each link is, and the children of each link.
-    let mut parent_joint: HashMap<&str, usize> = HashMap::new();
-    let mut child_joints: HashMap<&str, Vec<usize>> = HashMap::new();
-    for (i, j) in x.joints.iter().enumerate() {
-        if let Some(&other) = parent_joint.get(j.child.as_str()) {
-            return Err(invalid(
-                x.link_elem(&j.child),
-                format!(
-                    "is the child of two joints ('{}' and '{}'): the URDF is not a tree",
-                    x.joints[other].name, j.name
-                ),
-            ));
-        }
-        parent_joint.insert(j.child.as_str(), i);
-        child_joints.entry(j.parent.as_str()).or_default().push(i);
-    }
-
-    let base = match base {
-        Some(b) => {
-            if !x.link_line.contains_key(b) {
-                return Err(invalid(
-                    format!("link '{b}'"),
-                    format!("unknown base link; links are: {}", x.link_list()),
-                ));
-            }
-            b.to_string()
-        }
-        None => {
-            let roots: Vec<&str> = x
-                .links
-                .iter()
-                .map(|s| s.as_str())
-                .filter(|l| !parent_joint.contains_key(l))
-                .collect();
-            match roots.as_slice() {
-                [r] => r.to_string(),
-                [] => {
-                    return Err(invalid(
-                        x.robot_elem(),
-                        "has no root link (the joints form a cycle)".into(),
-                    ));
-                }
-                _ => {
-                    return Err(invalid(
-                        x.robot_elem(),
-                        format!(
-                            "has several root links ({}): the URDF is not a tree; choose the base link",
-                            crate::input::short_list(&roots, 30)
-                        ),
-                    ));
-                }
-            }
-        }
-    };
-
-    let tip = match tip {
-        Some(t) => {
-            if !x.link_line.contains_key(t) {
-                return Err(invalid(
-                    format!("link '{t}'"),
-                    format!("unknown tip link; links are: {}", x.link_list()),
-                ));
-            }
-            t.to_string()
-        }
-        None => {
-            // Leaves of the subtree below the base, in document order.
-            let mut seen = HashSet::new();
-            let mut stack = vec![base.as_str()];
-            let mut below = HashSet::new();
-            while let Some(l) = stack.pop() {
-                if !seen.insert(l) {
-                    continue;
-                }
-                below.insert(l);
-                for &ji in child_joints.get(l).map(|v| v.as_slice()).unwrap_or(&[]) {
-                    stack.push(x.joints[ji].child.as_str());
-                }
-            }
-            let leaves: Vec<&str> = x
-                .links
-                .iter()
-                .map(|s| s.as_str())
-                .filter(|l| below.contains(l) && child_joints.get(l).is_none_or(|v| v.is_empty()))
-                .collect();
-            match leaves.as_slice() {
-                [l] => l.to_string(),
-                [] => {
-                    return Err(invalid(
-                        format!("link '{base}'"),
-                        "has no leaf link below it".into(),
-                    ));
-                }
-                _ => {
-                    return Err(invalid(
-                        x.robot_elem(),
-                        format!(
-                            "several leaf links below base link '{base}' could be the tip: {}; choose the tip link",
-                            crate::input::short_list(&leaves, 30)
-                        ),
-                    ));
-                }
-            }
-        }
-    };
-
-    // A base link that lies on a cycle of joints (a joint leads back to it): the chain
-    // walked up from the tip would stop at the base and hide the cycle.
-    {
-        let mut link = base.as_str();
-        let mut seen = HashSet::new();
-        while let Some(&ji) = parent_joint.get(link) {
-            if !seen.insert(link) {
-                break;
-            }
-            link = x.joints[ji].parent.as_str();
-            if link == base {
-                return Err(invalid(
-                    x.link_elem(&base),
-                    format!(
-                        "base link '{base}' lies on a cycle of joints (joint '{}' leads back to it): the URDF is not a tree",
-                        x.joints[parent_joint[base.as_str()]].name
-                    ),
-                ));
-            }
-        }
-    }
-    // Walk up from the tip to the base.
-    let mut path = Vec::new();
-    let mut link = tip.as_str();
-    let mut visited = HashSet::new();
-    while link != base {
-        if !visited.insert(link) {
-            return Err(invalid(
-                x.link_elem(link),
-                "lies on a cycle of joints".into(),
-            ));
-        }
-        match parent_joint.get(link) {
-            Some(&ji) => {
-                path.push(ji);
-                link = x.joints[ji].parent.as_str();
-            }
-            None => {
-                return Err(invalid(
-                    x.link_elem(&tip),
-                    format!(
-                        "tip link '{tip}' is not reachable from base link '{base}': going up from the tip ends at root link '{link}'"
-                    ),
-                ));
-            }
-        }
-    }
-    path.reverse();
+    let tree = Tree::of(&x, file)?;
+    let base = tree.base(base)?;
+    let tip = tree.tip(&base, tip)?;
+    let path = tree.path(&base, &tip)?;
 
     let mut joints = Vec::new();
     let mut movable = Vec::new();
@@ -293,90 +143,26 @@ pub fn parse_urdf(
     let mut pending = Isometry3::identity();
     for &ji in &path {
         let xj = &x.joints[ji];
-        let elem = xj.elem();
         let Some(rj) = rjoints.get(xj.name.as_str()) else {
             return Err(invalid(
-                elem,
+                xj.elem(),
                 "not found by the URDF parser (urdf-rs)".into(),
             ));
         };
-        let origin = pose_iso(&rj.origin);
-        if !iso_finite(&origin) {
-            return Err(invalid(
-                elem,
-                "<origin> has values that are not finite numbers".into(),
-            ));
-        }
-        let kind = match rj.joint_type {
-            urdf_rs::JointType::Fixed => {
-                pending *= origin;
-                tip_fixed.push(xj.name.clone());
-                continue;
-            }
-            urdf_rs::JointType::Revolute | urdf_rs::JointType::Continuous => JointKind::Revolute,
-            urdf_rs::JointType::Prismatic => JointKind::Prismatic,
-            _ => {
-                return Err(invalid(
-                    elem,
-                    format!(
-                        "joint type `{}` is not supported in a serial chain (use revolute, continuous, prismatic or fixed)",
-                        xj.kind
-                    ),
-                ));
-            }
+        let (origin, joint) = movable_joint(file, xj, rj)?;
+        let Some(joint) = joint else {
+            pending *= origin;
+            tip_fixed.push(xj.name.clone());
+            continue;
         };
-        if xj.mimic {
-            return Err(invalid(
-                elem,
-                "mimic joints are not supported in the calibrated chain".into(),
-            ));
-        }
-        let axis = Vector3::from(rj.axis.xyz.0);
-        let norm = axis.norm();
-        if !norm.is_finite() {
-            return Err(invalid(
-                elem,
-                "<axis> has values that are not finite numbers".into(),
-            ));
-        }
-        if norm < 1e-12 {
-            return Err(invalid(elem, "<axis xyz> is the zero vector".into()));
-        }
-        let (lower, upper) = match rj.joint_type {
-            urdf_rs::JointType::Continuous => (None, None),
-            _ => (
-                xj.has_lower.then_some(rj.limit.lower),
-                xj.has_upper.then_some(rj.limit.upper),
-            ),
-        };
-        for (key, v) in [("lower", lower), ("upper", upper)] {
-            if let Some(v) = v.filter(|v| !v.is_finite()) {
-                return Err(invalid(
-                    elem,
-                    format!("<limit {key}> value {v} is not a finite number"),
-                ));
-            }
-        }
-        if let (Some(l), Some(u)) = (lower, upper)
-            && l > u
-        {
-            return Err(invalid(
-                elem,
-                format!("<limit> lower ({l}) is greater than upper ({u})"),
-            ));
-        }
         movable.push(JointSource {
             name: xj.name.clone(),
             pre_fixed: pending,
             own_origin: origin,
         });
         joints.push(Joint {
-            name: xj.name.clone(),
-            kind,
-            axis: axis / norm,
             origin: pending * origin,
-            lower,
-            upper,
+            ..joint
         });
         pending = Isometry3::identity();
         tip_fixed.clear();
@@ -403,6 +189,295 @@ pub fn parse_urdf(
         movable,
         tip_fixed,
     })
+}
+
+/// The tree structure of a URDF: the joint whose child each link is, and the children of each
+/// link; it finds the base, the tip and the path between them.
+struct Tree<'t, 'a, 'i> {
+    x: &'t XmlRobot<'a, 'i>,
+    file: &'t str,
+    parent_joint: HashMap<&'t str, usize>,
+    child_joints: HashMap<&'t str, Vec<usize>>,
+}
+
+impl<'t, 'a, 'i> Tree<'t, 'a, 'i> {
+    /// The tree of `x` (an error if a link is the child of two joints).
+    fn of(x: &'t XmlRobot<'a, 'i>, file: &'t str) -> Result<Self, ModelError> {
+        let mut parent_joint: HashMap<&str, usize> = HashMap::new();
+        let mut child_joints: HashMap<&str, Vec<usize>> = HashMap::new();
+        for (i, j) in x.joints.iter().enumerate() {
+            if let Some(&other) = parent_joint.get(j.child.as_str()) {
+                return Err(ModelError::Invalid {
+                    file: file.to_string(),
+                    element: x.link_elem(&j.child),
+                    message: format!(
+                        "is the child of two joints ('{}' and '{}'): the URDF is not a tree",
+                        x.joints[other].name, j.name
+                    ),
+                });
+            }
+            parent_joint.insert(j.child.as_str(), i);
+            child_joints.entry(j.parent.as_str()).or_default().push(i);
+        }
+        Ok(Tree {
+            x,
+            file,
+            parent_joint,
+            child_joints,
+        })
+    }
+
+    fn invalid(&self, element: String, message: String) -> ModelError {
+        ModelError::Invalid {
+            file: self.file.to_string(),
+            element,
+            message,
+        }
+    }
+
+    /// The base link: the one asked for, else the only root.
+    fn base(&self, base: Option<&str>) -> Result<String, ModelError> {
+        let (x, parent_joint) = (self.x, &self.parent_joint);
+        let invalid = |element, message| self.invalid(element, message);
+        Ok(match base {
+            Some(b) => {
+                if !x.link_line.contains_key(b) {
+                    return Err(invalid(
+                        format!("link '{b}'"),
+                        format!("unknown base link; links are: {}", x.link_list()),
+                    ));
+                }
+                b.to_string()
+            }
+            None => {
+                let roots: Vec<&str> = x
+                    .links
+                    .iter()
+                    .map(|s| s.as_str())
+                    .filter(|l| !parent_joint.contains_key(l))
+                    .collect();
+                match roots.as_slice() {
+                    [r] => r.to_string(),
+                    [] => {
+                        return Err(invalid(
+                            x.robot_elem(),
+                            "has no root link (the joints form a cycle)".into(),
+                        ));
+                    }
+                    _ => {
+                        return Err(invalid(
+                            x.robot_elem(),
+                            format!(
+                                "has several root links ({}): the URDF is not a tree; choose the base link",
+                                crate::input::short_list(&roots, 30)
+                            ),
+                        ));
+                    }
+                }
+            }
+        })
+    }
+
+    /// The tip link: the one asked for, else the only leaf below the base.
+    fn tip(&self, base: &str, tip: Option<&str>) -> Result<String, ModelError> {
+        let (x, child_joints) = (self.x, &self.child_joints);
+        let invalid = |element, message| self.invalid(element, message);
+        Ok(match tip {
+            Some(t) => {
+                if !x.link_line.contains_key(t) {
+                    return Err(invalid(
+                        format!("link '{t}'"),
+                        format!("unknown tip link; links are: {}", x.link_list()),
+                    ));
+                }
+                t.to_string()
+            }
+            None => {
+                // Leaves of the subtree below the base, in document order.
+                let mut seen = HashSet::new();
+                let mut stack = vec![base];
+                let mut below = HashSet::new();
+                while let Some(l) = stack.pop() {
+                    if !seen.insert(l) {
+                        continue;
+                    }
+                    below.insert(l);
+                    for &ji in child_joints.get(l).map(|v| v.as_slice()).unwrap_or(&[]) {
+                        stack.push(x.joints[ji].child.as_str());
+                    }
+                }
+                let leaves: Vec<&str> = x
+                    .links
+                    .iter()
+                    .map(|s| s.as_str())
+                    .filter(|l| {
+                        below.contains(l) && child_joints.get(l).is_none_or(|v| v.is_empty())
+                    })
+                    .collect();
+                match leaves.as_slice() {
+                    [l] => l.to_string(),
+                    [] => {
+                        return Err(invalid(
+                            format!("link '{base}'"),
+                            "has no leaf link below it".into(),
+                        ));
+                    }
+                    _ => {
+                        return Err(invalid(
+                            x.robot_elem(),
+                            format!(
+                                "several leaf links below base link '{base}' could be the tip: {}; choose the tip link",
+                                crate::input::short_list(&leaves, 30)
+                            ),
+                        ));
+                    }
+                }
+            }
+        })
+    }
+
+    /// The joints from the base to the tip, in order (an error on a cycle of joints or when
+    /// the tip is not below the base).
+    fn path(&self, base: &str, tip: &str) -> Result<Vec<usize>, ModelError> {
+        let (x, parent_joint) = (self.x, &self.parent_joint);
+        let invalid = |element, message| self.invalid(element, message);
+        // A base link that lies on a cycle of joints (a joint leads back to it): the chain
+        // walked up from the tip would stop at the base and hide the cycle.
+        {
+            let mut link = base;
+            let mut seen = HashSet::new();
+            while let Some(&ji) = parent_joint.get(link) {
+                if !seen.insert(link) {
+                    break;
+                }
+                link = x.joints[ji].parent.as_str();
+                if link == base {
+                    return Err(invalid(
+                        x.link_elem(base),
+                        format!(
+                            "base link '{base}' lies on a cycle of joints (joint '{}' leads back to it): the URDF is not a tree",
+                            x.joints[parent_joint[base]].name
+                        ),
+                    ));
+                }
+            }
+        }
+        // Walk up from the tip to the base.
+        let mut path = Vec::new();
+        let mut link = tip;
+        let mut visited = HashSet::new();
+        while link != base {
+            if !visited.insert(link) {
+                return Err(invalid(
+                    x.link_elem(link),
+                    "lies on a cycle of joints".into(),
+                ));
+            }
+            match parent_joint.get(link) {
+                Some(&ji) => {
+                    path.push(ji);
+                    link = x.joints[ji].parent.as_str();
+                }
+                None => {
+                    return Err(invalid(
+                        x.link_elem(tip),
+                        format!(
+                            "tip link '{tip}' is not reachable from base link '{base}': going up from the tip ends at root link '{link}'"
+                        ),
+                    ));
+                }
+            }
+        }
+        path.reverse();
+        Ok(path)
+    }
+}
+
+/// The own origin of joint `xj` of the chain (as urdf-rs read it: `rj`) and, for a movable
+/// joint, the joint with that origin (`None` for a fixed joint). Errors name the joint.
+fn movable_joint(
+    file: &str,
+    xj: &XmlJoint,
+    rj: &urdf_rs::Joint,
+) -> Result<(Isometry3<f64>, Option<Joint>), ModelError> {
+    let elem = xj.elem();
+    let invalid = |element: String, message: String| ModelError::Invalid {
+        file: file.to_string(),
+        element,
+        message,
+    };
+    let origin = pose_iso(&rj.origin);
+    if !iso_finite(&origin) {
+        return Err(invalid(
+            elem,
+            "<origin> has values that are not finite numbers".into(),
+        ));
+    }
+    let kind = match rj.joint_type {
+        urdf_rs::JointType::Fixed => return Ok((origin, None)),
+        urdf_rs::JointType::Revolute | urdf_rs::JointType::Continuous => JointKind::Revolute,
+        urdf_rs::JointType::Prismatic => JointKind::Prismatic,
+        _ => {
+            return Err(invalid(
+                elem,
+                format!(
+                    "joint type `{}` is not supported in a serial chain (use revolute, continuous, prismatic or fixed)",
+                    xj.kind
+                ),
+            ));
+        }
+    };
+    if xj.mimic {
+        return Err(invalid(
+            elem,
+            "mimic joints are not supported in the calibrated chain".into(),
+        ));
+    }
+    let axis = Vector3::from(rj.axis.xyz.0);
+    let norm = axis.norm();
+    if !norm.is_finite() {
+        return Err(invalid(
+            elem,
+            "<axis> has values that are not finite numbers".into(),
+        ));
+    }
+    if norm < 1e-12 {
+        return Err(invalid(elem, "<axis xyz> is the zero vector".into()));
+    }
+    let (lower, upper) = match rj.joint_type {
+        urdf_rs::JointType::Continuous => (None, None),
+        _ => (
+            xj.has_lower.then_some(rj.limit.lower),
+            xj.has_upper.then_some(rj.limit.upper),
+        ),
+    };
+    for (key, v) in [("lower", lower), ("upper", upper)] {
+        if let Some(v) = v.filter(|v| !v.is_finite()) {
+            return Err(invalid(
+                elem,
+                format!("<limit {key}> value {v} is not a finite number"),
+            ));
+        }
+    }
+    if let (Some(l), Some(u)) = (lower, upper)
+        && l > u
+    {
+        return Err(invalid(
+            elem,
+            format!("<limit> lower ({l}) is greater than upper ({u})"),
+        ));
+    }
+    Ok((
+        origin,
+        Some(Joint {
+            name: xj.name.clone(),
+            kind,
+            axis: axis / norm,
+            origin,
+            lower,
+            upper,
+        }),
+    ))
 }
 
 /// The user's URDF with the calibrated numbers written in, and nothing else changed.
@@ -971,105 +1046,7 @@ impl<'a, 'i> XmlRobot<'a, 'i> {
                     if !joint_names.insert(name.to_string()) {
                         return Err(invalid(elem, "duplicate joint name".into()));
                     }
-                    let Some(kind) = n.attribute("type") else {
-                        return Err(invalid(elem, "has no `type` attribute".into()));
-                    };
-                    const TYPES: [&str; 7] = [
-                        "revolute",
-                        "continuous",
-                        "prismatic",
-                        "fixed",
-                        "floating",
-                        "planar",
-                        "spherical",
-                    ];
-                    if !TYPES.contains(&kind) {
-                        return Err(invalid(
-                            elem,
-                            format!(
-                                "unknown joint type `{kind}` (use revolute, continuous, prismatic or fixed)"
-                            ),
-                        ));
-                    }
-                    let link_of = |tag: &str| -> Result<String, ModelError> {
-                        let c = child_elements(n, tag);
-                        match c.as_slice() {
-                            [c] => c.attribute("link").map(str::to_string).ok_or_else(|| {
-                                invalid(elem.clone(), format!("<{tag}> has no `link` attribute"))
-                            }),
-                            [] => Err(invalid(
-                                elem.clone(),
-                                format!("has no <{tag} link=...> element"),
-                            )),
-                            _ => Err(invalid(
-                                elem.clone(),
-                                format!("has several <{tag}> elements"),
-                            )),
-                        }
-                    };
-                    let parent = link_of("parent")?;
-                    let child = link_of("child")?;
-                    let origins = child_elements(n, "origin");
-                    if origins.len() > 1 {
-                        return Err(invalid(elem, "has several <origin> elements".into()));
-                    }
-                    let origin = match origins.first() {
-                        Some(o) => origin_of(o, version_1_1)
-                            .map_err(|m| invalid(elem.clone(), m.to_string()))?,
-                        None => Isometry3::identity(),
-                    };
-                    let axes = child_elements(n, "axis");
-                    if axes.len() > 1 {
-                        return Err(invalid(elem, "has several <axis> elements".into()));
-                    }
-                    if let Some(a) = axes.first() {
-                        match a.attribute("xyz") {
-                            Some(v) => {
-                                vec3_of(v).map_err(|m| {
-                                    invalid(elem.clone(), format!("<axis xyz>: {m}"))
-                                })?;
-                            }
-                            None => {
-                                return Err(invalid(elem, "<axis> has no `xyz` attribute".into()));
-                            }
-                        }
-                    }
-                    let limits = child_elements(n, "limit");
-                    if limits.len() > 1 {
-                        return Err(invalid(elem, "has several <limit> elements".into()));
-                    }
-                    let (mut has_lower, mut has_upper) = (false, false);
-                    if let Some(l) = limits.first() {
-                        for (key, has) in [("lower", &mut has_lower), ("upper", &mut has_upper)] {
-                            if let Some(v) = l.attribute(key) {
-                                match v.trim().parse::<f64>() {
-                                    Ok(f) if f.is_finite() => *has = true,
-                                    _ => {
-                                        return Err(invalid(
-                                            elem,
-                                            format!(
-                                                "<limit {key}=\"{}\">: not a finite number",
-                                                crate::input::shorten(v)
-                                            ),
-                                        ));
-                                    }
-                                }
-                            }
-                        }
-                    }
-                    let mimic = !child_elements(n, "mimic").is_empty();
-                    joints.push(XmlJoint {
-                        node: n,
-                        name: name.to_string(),
-                        kind: kind.to_string(),
-                        parent,
-                        child,
-                        line: ln,
-                        origin,
-                        has_lower,
-                        has_upper,
-                        mimic,
-                    });
+                    joints.push(xml_joint(file, n, name, ln, elem, version_1_1)?);
                 }
                 _ => {}
             }
@@ -1136,6 +1113,118 @@ impl<'a, 'i> XmlRobot<'a, 'i> {
         }
         s
     }
+}
+
+/// Joint element `n` (named `name`, on line `ln`; `elem` names it in errors) with its links,
+/// origin, limits and mimic flag, checked.
+fn xml_joint<'a, 'i>(
+    file: &str,
+    n: Node<'a, 'i>,
+    name: &str,
+    ln: u32,
+    elem: String,
+    version_1_1: bool,
+) -> Result<XmlJoint<'a, 'i>, ModelError> {
+    let invalid = |element: String, message: String| ModelError::Invalid {
+        file: file.to_string(),
+        element,
+        message,
+    };
+    let Some(kind) = n.attribute("type") else {
+        return Err(invalid(elem, "has no `type` attribute".into()));
+    };
+    const TYPES: [&str; 7] = [
+        "revolute",
+        "continuous",
+        "prismatic",
+        "fixed",
+        "floating",
+        "planar",
+        "spherical",
+    ];
+    if !TYPES.contains(&kind) {
+        return Err(invalid(
+            elem,
+            format!("unknown joint type `{kind}` (use revolute, continuous, prismatic or fixed)"),
+        ));
+    }
+    let link_of = |tag: &str| -> Result<String, ModelError> {
+        let c = child_elements(n, tag);
+        match c.as_slice() {
+            [c] => c
+                .attribute("link")
+                .map(str::to_string)
+                .ok_or_else(|| invalid(elem.clone(), format!("<{tag}> has no `link` attribute"))),
+            [] => Err(invalid(
+                elem.clone(),
+                format!("has no <{tag} link=...> element"),
+            )),
+            _ => Err(invalid(
+                elem.clone(),
+                format!("has several <{tag}> elements"),
+            )),
+        }
+    };
+    let parent = link_of("parent")?;
+    let child = link_of("child")?;
+    let origins = child_elements(n, "origin");
+    if origins.len() > 1 {
+        return Err(invalid(elem, "has several <origin> elements".into()));
+    }
+    let origin = match origins.first() {
+        Some(o) => origin_of(o, version_1_1).map_err(|m| invalid(elem.clone(), m.to_string()))?,
+        None => Isometry3::identity(),
+    };
+    let axes = child_elements(n, "axis");
+    if axes.len() > 1 {
+        return Err(invalid(elem, "has several <axis> elements".into()));
+    }
+    if let Some(a) = axes.first() {
+        match a.attribute("xyz") {
+            Some(v) => {
+                vec3_of(v).map_err(|m| invalid(elem.clone(), format!("<axis xyz>: {m}")))?;
+            }
+            None => {
+                return Err(invalid(elem, "<axis> has no `xyz` attribute".into()));
+            }
+        }
+    }
+    let limits = child_elements(n, "limit");
+    if limits.len() > 1 {
+        return Err(invalid(elem, "has several <limit> elements".into()));
+    }
+    let (mut has_lower, mut has_upper) = (false, false);
+    if let Some(l) = limits.first() {
+        for (key, has) in [("lower", &mut has_lower), ("upper", &mut has_upper)] {
+            if let Some(v) = l.attribute(key) {
+                match v.trim().parse::<f64>() {
+                    Ok(f) if f.is_finite() => *has = true,
+                    _ => {
+                        return Err(invalid(
+                            elem,
+                            format!(
+                                "<limit {key}=\"{}\">: not a finite number",
+                                crate::input::shorten(v)
+                            ),
+                        ));
+                    }
+                }
+            }
+        }
+    }
+    let mimic = !child_elements(n, "mimic").is_empty();
+    Ok(XmlJoint {
+        node: n,
+        name: name.to_string(),
+        kind: kind.to_string(),
+        parent,
+        child,
+        line: ln,
+        origin,
+        has_lower,
+        has_upper,
+        mimic,
+    })
 }
 
 fn child_elements<'a, 'i>(n: Node<'a, 'i>, tag: &str) -> Vec<Node<'a, 'i>> {
