@@ -147,6 +147,18 @@ impl Frame {
         self.r *= r;
     }
 
+    /// The unit vector of `axis` of this frame in the world (the joint axis `w` of the
+    /// Jacobian columns and of the extension frames).
+    #[inline(always)]
+    fn world_axis(&self, axis: &Axis) -> Vector3<f64> {
+        match axis {
+            Axis::X => self.r.column(0).into_owned(),
+            Axis::Y => self.r.column(1).into_owned(),
+            Axis::Z => self.r.column(2).into_owned(),
+            Axis::Unit(a) => self.r * a,
+        }
+    }
+
     fn to_iso(self) -> Isometry3<f64> {
         Isometry3::from_parts(
             Translation3::from(self.t),
@@ -409,12 +421,7 @@ impl Prepared {
                     continue;
                 }
             };
-            let w = match axis {
-                Axis::X => f.r.column(0).into_owned(),
-                Axis::Y => f.r.column(1).into_owned(),
-                Axis::Z => f.r.column(2).into_owned(),
-                Axis::Unit(a) => f.r * a,
-            };
+            let w = f.world_axis(&axis);
             let lin = if is_rot { -w.cross(&f.t) } else { w };
             for (k, n, pos, rot) in [
                 (*param, stride, &mut *dpos, &mut *drot),
@@ -523,6 +530,58 @@ fn apply(f: &mut Frame, s: &Step, q: &[f64], trig: &impl Fn(usize, f64) -> (f64,
             offset,
             joint,
         } => f.trans_elem(axis, offset + q[*joint]),
+    }
+}
+
+/// An item of [`merge_fixed`].
+enum Merged {
+    /// A run of q-independent steps as one transform.
+    Fixed(Frame),
+    /// A joint step, with its axis and joint.
+    Joint {
+        step: Step,
+        axis: Axis,
+        joint: usize,
+    },
+    /// The flange (before the step at the `flange` index).
+    Flange,
+}
+
+/// Walk the steps of `jac` with each run of q-independent steps merged into one fixed
+/// transform (`Merged::Fixed`, in order), the joint steps as they are; with `flange`, a run is
+/// broken before the step of that index (or after the last one) and `Merged::Flange` marks it.
+fn merge_fixed(jac: &[(Step, Option<usize>)], flange: Option<usize>, mut out: impl FnMut(Merged)) {
+    let mut acc: Option<Frame> = None;
+    let flush = |acc: &mut Option<Frame>, out: &mut dyn FnMut(Merged)| {
+        if let Some(f) = acc.take() {
+            out(Merged::Fixed(f));
+        }
+    };
+    for (i, (s, _)) in jac.iter().enumerate() {
+        if flange == Some(i) {
+            flush(&mut acc, &mut out);
+            out(Merged::Flange);
+        }
+        match s {
+            Step::JointRot { axis, joint, .. } | Step::JointTrans { axis, joint, .. } => {
+                flush(&mut acc, &mut out);
+                out(Merged::Joint {
+                    step: *s,
+                    axis: *axis,
+                    joint: *joint,
+                });
+            }
+            _ => apply(
+                acc.get_or_insert_with(Frame::identity),
+                s,
+                &[],
+                &sin_cos_of(&[]),
+            ),
+        }
+    }
+    flush(&mut acc, &mut out);
+    if flange.is_some_and(|f| f >= jac.len()) {
+        out(Merged::Flange);
     }
 }
 
@@ -768,64 +827,30 @@ impl KinematicModel {
             };
             jac.push((step, et.param));
         }
-        // FK steps: merge runs of q-independent steps into one fixed transform.
+        // FK steps: runs of q-independent steps merged into one fixed transform.
         let mut fk = Vec::new();
-        let mut acc: Option<Frame> = None;
-        for (s, _) in &jac {
-            match s {
-                Step::JointRot { .. } | Step::JointTrans { .. } => {
-                    if let Some(f) = acc.take() {
-                        fk.push(Step::Fixed { r: f.r, t: f.t });
-                    }
-                    fk.push(*s);
-                }
-                _ => {
-                    let f = acc.get_or_insert_with(Frame::identity);
-                    apply(f, s, &[], &sin_cos_of(&[]));
-                }
-            }
-        }
-        if let Some(f) = acc.take() {
-            fk.push(Step::Fixed { r: f.r, t: f.t });
-        }
+        merge_fixed(&jac, None, |m| match m {
+            Merged::Fixed(f) => fk.push(Step::Fixed { r: f.r, t: f.t }),
+            Merged::Joint { step, .. } => fk.push(step),
+            Merged::Flange => {}
+        });
         // frame steps: the same merging, broken at the flange, with the link frames
         let mut frames = Vec::new();
-        let mut acc: Option<Frame> = None;
-        let flush = |acc: &mut Option<Frame>, frames: &mut Vec<FrameStep>| {
-            if let Some(f) = acc.take() {
-                frames.push(FrameStep::Fixed { r: f.r, t: f.t });
+        merge_fixed(&jac, Some(self.tool_start), |m| match m {
+            Merged::Fixed(f) => frames.push(FrameStep::Fixed { r: f.r, t: f.t }),
+            Merged::Flange => frames.push(FrameStep::Flange),
+            Merged::Joint { step, axis, joint } => {
+                let link = (self.frame_links.get(joint))
+                    .filter(|l| **l != Isometry3::identity())
+                    .map(iso_parts);
+                frames.push(FrameStep::Joint {
+                    step,
+                    axis,
+                    joint,
+                    link,
+                });
             }
-        };
-        for (i, (s, _)) in jac.iter().enumerate() {
-            if i == self.tool_start {
-                flush(&mut acc, &mut frames);
-                frames.push(FrameStep::Flange);
-            }
-            match s {
-                Step::JointRot { axis, joint, .. } | Step::JointTrans { axis, joint, .. } => {
-                    flush(&mut acc, &mut frames);
-                    let link = (self.frame_links.get(*joint))
-                        .filter(|l| **l != Isometry3::identity())
-                        .map(iso_parts);
-                    frames.push(FrameStep::Joint {
-                        step: *s,
-                        axis: *axis,
-                        joint: *joint,
-                        link,
-                    });
-                }
-                _ => apply(
-                    acc.get_or_insert_with(Frame::identity),
-                    s,
-                    &[],
-                    &sin_cos_of(&[]),
-                ),
-            }
-        }
-        flush(&mut acc, &mut frames);
-        if self.tool_start >= jac.len() {
-            frames.push(FrameStep::Flange);
-        }
+        });
         Prepared {
             fk,
             jac,
@@ -892,12 +917,7 @@ impl KinematicModel {
                     joint,
                     link,
                 } => {
-                    let w = match axis {
-                        Axis::X => f.r.column(0).into_owned(),
-                        Axis::Y => f.r.column(1).into_owned(),
-                        Axis::Z => f.r.column(2).into_owned(),
-                        Axis::Unit(a) => f.r * a,
-                    };
+                    let w = f.world_axis(axis);
                     let b = joint * FRAME_STRIDE;
                     out[b + 12..b + 15].copy_from_slice(w.as_slice());
                     out[b + 15..b + 18].copy_from_slice(f.t.as_slice());
