@@ -15,7 +15,7 @@ use crate::error::McapError;
 /// Bytes requested from the file per read while streaming an MCAP.
 pub const READ_SIZE: usize = 256 * 1024;
 
-/// Smallest record-length limit given to the reader, bytes (see [`read_dwells`]).
+/// Smallest record-length limit given to the reader, bytes (see [`crate::mcap::read_dwells`]).
 const MIN_RECORD_LIMIT: u64 = 256 * 1024 * 1024;
 
 /// Clears the progress bar however the import ends.
