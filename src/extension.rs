@@ -488,9 +488,12 @@ pub fn load_extensions(
     model: &KinematicModel,
     urdf: Option<&crate::model::urdf::UrdfSource>,
     p: &[f64],
-) -> Result<(Applied, Vec<f64>), String> {
+) -> Result<(Applied, Vec<f64>), ExtensionsFileError> {
     let file = path.display().to_string();
-    let err = |m: String| format!("{file}: {m}");
+    let err = |message: String| ExtensionsFileError {
+        file: file.clone(),
+        message,
+    };
     let text = crate::input::read_text_bounded(path, crate::input::MAX_YAML_BYTES)
         .map_err(|e| err(e.to_string()))?;
     let doc: serde_json::Value =
@@ -561,15 +564,33 @@ pub fn load_extensions(
     Ok((Applied { list }, x))
 }
 
+/// An `extensions.yaml` that cannot be used: the file and what is wrong (naming the key).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{file}: {message}")]
+pub struct ExtensionsFileError {
+    /// The file.
+    pub file: String,
+    /// What is wrong, with the key.
+    pub message: String,
+}
+
 /// The parameters of an `extensions.yaml` that a run marked as not supported by its data
 /// (`status: weak | at_bound | fixed`, see [`Mark`]), as messages naming the parameter, the
 /// status and the reason. Files written before the marks (no `status`) have none.
-pub fn marked_parameters(path: &std::path::Path) -> Result<Vec<String>, String> {
+pub fn marked_parameters(path: &std::path::Path) -> Result<Vec<String>, ExtensionsFileError> {
     let file = path.display().to_string();
-    let text = crate::input::read_text_bounded(path, crate::input::MAX_YAML_BYTES)
-        .map_err(|e| format!("{file}: {e}"))?;
+    let text =
+        crate::input::read_text_bounded(path, crate::input::MAX_YAML_BYTES).map_err(|e| {
+            ExtensionsFileError {
+                file: file.clone(),
+                message: e.to_string(),
+            }
+        })?;
     let doc: serde_json::Value =
-        crate::input::from_yaml_str(&text).map_err(|e| format!("{file}: {e}"))?;
+        crate::input::from_yaml_str(&text).map_err(|e| ExtensionsFileError {
+            file: file.clone(),
+            message: e.to_string(),
+        })?;
     let mut out = Vec::new();
     let entries = doc.get("extensions").and_then(|e| e.as_array());
     for e in entries.into_iter().flatten() {
@@ -630,7 +651,7 @@ pub fn beside(
     base: Option<&str>,
     tip: Option<&str>,
     p: &[f64],
-) -> Result<Option<(Applied, Vec<f64>)>, String> {
+) -> Result<Option<(Applied, Vec<f64>)>, ExtensionsFileError> {
     let file = path.with_file_name("extensions.yaml");
     if !file.is_file() {
         return Ok(None);

@@ -93,6 +93,9 @@ pub enum ValidateError {
     /// Anything else (message names the file).
     #[error("{0}")]
     Invalid(String),
+    /// The `extensions.yaml` beside a model file is wrong.
+    #[error(transparent)]
+    Extensions(crate::extension::ExtensionsFileError),
     /// An output cannot be written (the file or directory is named).
     #[error("{}: {source}", path.display())]
     Write {
@@ -346,7 +349,7 @@ pub fn validate(
             opts.tip.as_deref(),
             &lm.params,
         )
-        .map_err(ValidateError::Invalid)?;
+        .map_err(ValidateError::Extensions)?;
         let payload = jd.table.columns.get("payload");
         let mut predicted: Vec<Vector3<f64>> = Vec::with_capacity(jd.q.len());
         for (r, q) in jd.q.iter().enumerate() {

@@ -28,6 +28,7 @@ mod extension_support;
 mod extensions;
 mod first_minutes;
 mod hostile;
+mod house;
 mod jacobians;
 mod mcap;
 mod mcap_calibration;

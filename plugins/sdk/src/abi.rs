@@ -35,6 +35,10 @@
 //! and is evaluated whole.
 #![allow(unsafe_code)]
 
+pub use crate::abi_base::{
+    Handle, STATUS_CONFIG, STATUS_DATA, STATUS_OK, STATUS_OTHER, STATUS_PANIC, slice, slice_mut,
+    status_of,
+};
 use crate::abi_glue::{
     describe_json, destroy_impl, free_string_impl, guard, into_handle, json_or_empty, null_output,
     object, optional_mut, put_string,
@@ -43,7 +47,7 @@ use crate::{
     ABI_MAJOR, ABI_MINOR, Block, Gauge, Measurement, MeasurementFactory, Output, ParamSpec,
     PluginError, Poses, ResidualGroup, Table, Unit,
 };
-use std::ffi::{c_char, c_void};
+use std::ffi::c_char;
 
 /// Name of the entry symbol of ABI major 1 (what [`export_plugin!`](crate::export_plugin)
 /// exports).
@@ -55,17 +59,6 @@ const _: () = assert!(
     ABI_MAJOR == 1,
     "rename ENTRY_SYMBOL and export_plugin! with the major"
 );
-
-/// Success.
-pub const STATUS_OK: i32 = 0;
-/// [`PluginError::Config`].
-pub const STATUS_CONFIG: i32 = 1;
-/// [`PluginError::Data`].
-pub const STATUS_DATA: i32 = 2;
-/// [`PluginError::Other`] or a malformed call.
-pub const STATUS_OTHER: i32 = 3;
-/// The plugin panicked inside the call (the message is the panic message).
-pub const STATUS_PANIC: i32 = 4;
 
 /// The header every vtable starts with.
 #[repr(C)]
@@ -178,9 +171,6 @@ pub struct OutputRef {
     /// Length of `jac_own`.
     pub jac_own_len: usize,
 }
-
-/// Opaque handle of a measurement created by a plugin.
-pub type Handle = *mut c_void;
 
 /// The function table a plugin exports (ABI 1.0). Every function writes an error message to
 /// `*err` (plugin-allocated, release it with `free_string`) when it returns a non-zero status;
@@ -313,33 +303,6 @@ pub fn blocks_of(row_end: &[usize], res_end: &[usize], rows: &[usize]) -> Option
 // ---------------------------------------------------------------------------------------------
 // Shared helpers (host and plugin side).
 
-/// A slice from a pointer and a length; empty when `len == 0` or the pointer is null.
-///
-/// # Safety
-/// If `len > 0` and `ptr` is non-null, `ptr` must point to `len` initialised, aligned values
-/// that stay valid and unaliased by writers for `'a`.
-pub unsafe fn slice<'a, T>(ptr: *const T, len: usize) -> &'a [T] {
-    if len == 0 || ptr.is_null() {
-        &[]
-    } else {
-        // SAFETY: guaranteed by the caller (non-null, aligned, `len` valid values).
-        unsafe { std::slice::from_raw_parts(ptr, len) }
-    }
-}
-
-/// A mutable slice from a pointer and a length; empty when `len == 0` or the pointer is null.
-///
-/// # Safety
-/// As [`slice()`], and nothing else may access the memory for `'a`.
-pub unsafe fn slice_mut<'a, T>(ptr: *mut T, len: usize) -> &'a mut [T] {
-    if len == 0 || ptr.is_null() {
-        &mut []
-    } else {
-        // SAFETY: guaranteed by the caller (non-null, aligned, exclusive, `len` values).
-        unsafe { std::slice::from_raw_parts_mut(ptr, len) }
-    }
-}
-
 /// A string from a [`StrRef`] (invalid UTF-8 is replaced).
 ///
 /// # Safety
@@ -347,15 +310,6 @@ pub unsafe fn slice_mut<'a, T>(ptr: *mut T, len: usize) -> &'a mut [T] {
 pub unsafe fn str_of(s: &StrRef) -> String {
     // SAFETY: forwarded to the caller.
     String::from_utf8_lossy(unsafe { slice(s.ptr, s.len) }).into_owned()
-}
-
-/// The status code of a plugin error.
-pub fn status_of(e: &PluginError) -> i32 {
-    match e {
-        PluginError::Config(_) => STATUS_CONFIG,
-        PluginError::Data(_) => STATUS_DATA,
-        PluginError::Other(_) => STATUS_OTHER,
-    }
 }
 
 /// The plugin error of a non-panic status code and message.
@@ -947,48 +901,4 @@ unsafe extern "C" fn criterion_impl(
             Ok(())
         })
     }
-}
-
-/// Export a [`MeasurementFactory`] (a type implementing `Default`) as a kincal plugin: this
-/// defines the C entry symbol [`ENTRY_SYMBOL`] returning the factory's vtable. Put it once in
-/// the root of a `cdylib` crate. `export_plugin!(extension: E)` exports a
-/// [`crate::ModelExtensionFactory`] instead (entry
-/// [`crate::abi_extension::EXTENSION_ENTRY_SYMBOL`]), `export_plugin!(measurement: F,
-/// extension: E)` both:
-///
-/// ```ignore
-/// #[derive(Default)]
-/// pub struct MyFactory;
-/// impl kincal_plugin_sdk::MeasurementFactory for MyFactory { /* ... */ }
-/// kincal_plugin_sdk::export_plugin!(MyFactory);
-/// ```
-#[macro_export]
-macro_rules! export_plugin {
-    (measurement: $factory:ty, extension: $ext:ty) => {
-        $crate::export_plugin!(measurement: $factory);
-        $crate::export_plugin!(extension: $ext);
-    };
-    (measurement: $factory:ty) => {
-        $crate::export_plugin!($factory);
-    };
-    (extension: $ext:ty) => {
-        /// The kincal model-extension entry point (ABI 1.1).
-        #[unsafe(no_mangle)]
-        pub extern "C" fn kincal_extension_entry_v1()
-        -> *const $crate::abi_extension::ExtensionVTable {
-            static VTABLE: $crate::abi_extension::ExtensionVTable =
-                $crate::abi_extension::ExtensionExports::<$ext>::VTABLE;
-            &VTABLE
-        }
-    };
-    ($factory:ty) => {
-        /// The kincal plugin entry point (ABI major 1).
-        #[unsafe(no_mangle)]
-        pub extern "C" fn kincal_plugin_entry_v1() -> *const $crate::abi::PluginVTable {
-            static VTABLE: $crate::abi::PluginVTableBlocks =
-                $crate::abi::Exports::<$factory>::VTABLE;
-            // the whole table's address (its first field is the 1.0 table)
-            (&raw const VTABLE).cast::<$crate::abi::PluginVTable>()
-        }
-    };
 }

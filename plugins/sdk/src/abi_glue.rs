@@ -5,7 +5,7 @@
 #![allow(unsafe_code)]
 
 use crate::PluginError;
-use crate::abi::{Handle, STATUS_OK, STATUS_PANIC, status_of};
+use crate::abi_base::{Handle, STATUS_OK, STATUS_PANIC, status_of};
 use std::ffi::{CString, c_char};
 use std::panic::{AssertUnwindSafe, catch_unwind};
 
@@ -132,10 +132,10 @@ pub(crate) fn json_or_empty(bytes: &[u8]) -> Result<serde_json::Value, serde_jso
 /// An optional output buffer of the host: `None` for a null pointer ("not wanted").
 ///
 /// # Safety
-/// As [`crate::abi::slice_mut`] when `ptr` is non-null.
+/// As [`crate::abi_base::slice_mut`] when `ptr` is non-null.
 pub(crate) unsafe fn optional_mut<'a>(ptr: *mut f64, len: usize) -> Option<&'a mut [f64]> {
     // SAFETY: forwarded to the caller.
-    (!ptr.is_null()).then(|| unsafe { crate::abi::slice_mut(ptr, len) })
+    (!ptr.is_null()).then(|| unsafe { crate::abi_base::slice_mut(ptr, len) })
 }
 
 /// The error of a required output pointer the host passed null.

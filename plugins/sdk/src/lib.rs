@@ -17,6 +17,7 @@
 #![deny(unsafe_code)]
 
 pub mod abi;
+mod abi_base;
 pub mod abi_extension;
 mod abi_glue;
 pub mod extension;
@@ -519,6 +520,50 @@ pub fn config_str<'a>(
             .map(Some)
             .ok_or_else(|| PluginError::Config(format!("`{key}` must be a string, got {v}"))),
     }
+}
+
+/// Export a [`MeasurementFactory`] (a type implementing `Default`) as a kincal plugin: this
+/// defines the C entry symbol [`abi::ENTRY_SYMBOL`] returning the factory's vtable. Put it once in
+/// the root of a `cdylib` crate. `export_plugin!(extension: E)` exports a
+/// [`crate::ModelExtensionFactory`] instead (entry
+/// [`crate::abi_extension::EXTENSION_ENTRY_SYMBOL`]), `export_plugin!(measurement: F,
+/// extension: E)` both:
+///
+/// ```ignore
+/// #[derive(Default)]
+/// pub struct MyFactory;
+/// impl kincal_plugin_sdk::MeasurementFactory for MyFactory { /* ... */ }
+/// kincal_plugin_sdk::export_plugin!(MyFactory);
+/// ```
+#[macro_export]
+macro_rules! export_plugin {
+    (measurement: $factory:ty, extension: $ext:ty) => {
+        $crate::export_plugin!(measurement: $factory);
+        $crate::export_plugin!(extension: $ext);
+    };
+    (measurement: $factory:ty) => {
+        $crate::export_plugin!($factory);
+    };
+    (extension: $ext:ty) => {
+        /// The kincal model-extension entry point (ABI 1.1).
+        #[unsafe(no_mangle)]
+        pub extern "C" fn kincal_extension_entry_v1()
+        -> *const $crate::abi_extension::ExtensionVTable {
+            static VTABLE: $crate::abi_extension::ExtensionVTable =
+                $crate::abi_extension::ExtensionExports::<$ext>::VTABLE;
+            &VTABLE
+        }
+    };
+    ($factory:ty) => {
+        /// The kincal plugin entry point (ABI major 1).
+        #[unsafe(no_mangle)]
+        pub extern "C" fn kincal_plugin_entry_v1() -> *const $crate::abi::PluginVTable {
+            static VTABLE: $crate::abi::PluginVTableBlocks =
+                $crate::abi::Exports::<$factory>::VTABLE;
+            // the whole table's address (its first field is the 1.0 table)
+            (&raw const VTABLE).cast::<$crate::abi::PluginVTable>()
+        }
+    };
 }
 
 #[cfg(test)]
