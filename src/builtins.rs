@@ -48,7 +48,7 @@ pub fn builtin_extensions() -> Vec<Arc<dyn ModelExtensionFactory>> {
 }
 
 /// An extension type seen as a measurement type (no data, no residuals): for key checks and
-/// listings; the host creates extensions through [`create`], never through this `create`.
+/// listings; the host creates extensions through [`crate::extension::create`], never through this `create`.
 pub struct ExtensionTypeFactory(pub Arc<dyn ModelExtensionFactory>);
 
 impl MeasurementFactory for ExtensionTypeFactory {
