@@ -47,8 +47,9 @@ fn all_files(files: &[String]) -> bool {
 /// The Chromium the browser tests run: `KINCAL_CHROMIUM` if set (empty: none), else the first
 /// of `chromium`, `chromium-browser`, `google-chrome` on `PATH`. Reruns when `KINCAL_CHROMIUM`
 /// changes, when the binary found changes, and, while none is found, when a `PATH` directory
-/// changes (a Chromium installed later is picked up by the next build). `PATH` itself is not
-/// watched: a different `PATH` would rebuild the library for nothing.
+/// changes (a Chromium installed later is picked up by the next build; relative entries such as
+/// `.` are skipped, they would rerun it on every edit). `PATH` itself is not watched: a
+/// different `PATH` would rebuild the library for nothing.
 fn chromium() -> Option<PathBuf> {
     println!("cargo::rerun-if-env-changed=KINCAL_CHROMIUM");
     if let Some(chosen) = std::env::var_os("KINCAL_CHROMIUM") {
@@ -67,7 +68,11 @@ fn chromium() -> Option<PathBuf> {
         return Some(path);
     }
     let dirs: Vec<PathBuf> = std::env::var_os("PATH")
-        .map(|p| std::env::split_paths(&p).filter(|d| d.is_dir()).collect())
+        .map(|p| {
+            std::env::split_paths(&p)
+                .filter(|d| d.is_absolute() && d.is_dir())
+                .collect()
+        })
         .unwrap_or_default();
     let found = ["chromium", "chromium-browser", "google-chrome"]
         .iter()
