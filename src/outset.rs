@@ -352,6 +352,14 @@ fn recover(parent: &Path, name: &str) -> std::io::Result<()> {
     Ok(())
 }
 
+/// Where the outputs of a run that must not be used go: the sibling `<out>.failed` of the
+/// output directory `out` (the last good set stays untouched).
+pub fn failed_dir(out: &Path) -> PathBuf {
+    let mut name = out.file_name().unwrap_or_default().to_os_string();
+    name.push(".failed");
+    out.with_file_name(name)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

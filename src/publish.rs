@@ -158,12 +158,7 @@ pub struct Published {
     pub verdict: Verdict,
 }
 
-/// Where the outputs of a run that must not be used go: the sibling `<out>.failed`.
-pub fn failed_dir(out: &Path) -> PathBuf {
-    let mut name = out.file_name().unwrap_or_default().to_os_string();
-    name.push(".failed");
-    out.with_file_name(name)
-}
+pub use crate::outset::failed_dir;
 
 /// Refuse an output directory that cannot be replaced as a unit (foreign entries), or whose
 /// `.failed` sibling cannot (where a rejected run goes): best called before the solve.
@@ -255,6 +250,31 @@ pub fn publish(
     opts: &Options,
 ) -> Result<Published, PublishError> {
     Decision::new(outcome, out_dir, opts)?.publish(run, outcome)
+}
+
+impl crate::calibrate::Solved {
+    /// The last stage: publish the solved run into `out_dir` under the policy of `kincal
+    /// calibrate` ([`Decision`]): a usable result into `out_dir`, one that must not be used
+    /// (refused, not converged, a poor fit unless [`Options::accept_poor_fit`]) into its
+    /// `.failed` sibling, each as one set; the [`Published::verdict`] says which.
+    ///
+    /// ```
+    /// let dir = tempfile::tempdir()?;
+    /// let published = kincal::Run::from_config("configs/ur10e-fixed-point.yaml")?
+    ///     .check()?
+    ///     .solve()?
+    ///     .publish(dir.path().join("out"), &kincal::publish::Options::default())?;
+    /// assert!(matches!(published.verdict, kincal::publish::Verdict::Usable));
+    /// assert!(published.dir.join("calibrated.urdf").is_file());
+    /// # Ok::<(), Box<dyn std::error::Error>>(())
+    /// ```
+    pub fn publish(
+        mut self,
+        out_dir: impl AsRef<Path>,
+        opts: &Options,
+    ) -> Result<Published, PublishError> {
+        publish(&self.run, &mut self.outcome, out_dir.as_ref(), opts)
+    }
 }
 
 #[cfg(test)]

@@ -121,9 +121,7 @@ impl Run {
     /// Where the outputs of a run that must not be used go: the sibling `<out>.failed` of
     /// [`Run::out_dir`] (the last good set stays untouched).
     pub fn failed_dir(&self) -> PathBuf {
-        let mut name = self.out_dir.file_name().unwrap_or_default().to_os_string();
-        name.push(".failed");
-        self.out_dir.with_file_name(name)
+        crate::outset::failed_dir(&self.out_dir)
     }
 }
 

@@ -44,9 +44,8 @@ pub use priors::{PRIOR_ANGLE, PRIOR_LENGTH, Priored};
 /// A solved run: what [`Run::solve`] returns.
 ///
 /// The next step of a calibration, publishing the outputs as one set under the refusal policy
-/// of `kincal calibrate` (a result that must not be used goes to [`Run::failed_dir`]), is the
-/// publish stage's; until it is a library call, [`crate::report::publish_outputs`] writes the
-/// outputs of `(&solved.run, &solved.outcome)` into a directory.
+/// of `kincal calibrate` (a result that must not be used goes to [`Run::failed_dir`]), is
+/// `Solved::publish` (in [`crate::publish`]).
 pub struct Solved {
     /// The prepared run.
     pub run: Run,
