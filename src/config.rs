@@ -120,11 +120,11 @@ pub struct IdentifiabilityConfig {
     /// The length held for the scale gauge.
     #[serde(default)]
     pub scale_length: Option<String>,
-    /// What to do with weak parameters: `hold` (default) or `estimate`.
+    /// What to do with weak parameters: `hold` (default), `prior` or `estimate`.
     #[serde(default)]
     pub weak: Option<String>,
     /// Tolerance on the tool-point effect of a parameter's uncertainty (config length units;
-    /// default 0.5 mm): parameters above it are `weak`.
+    /// default 1 mm, `weak::DEFAULT_TOLERANCE`): parameters above it are `weak`.
     #[serde(default)]
     pub weak_tolerance: Option<f64>,
     /// Expected pointing noise: RMS distance of a recorded tool point from its fixed point

@@ -185,9 +185,10 @@ pub struct PlanSpec {
     /// limits where it is inside them (see [`joint_ranges`]).
     #[serde(default)]
     pub joint_range: Option<std::collections::BTreeMap<String, [f64; 2]>>,
-    /// IK branches (arm configurations) per point the selection may use (default 1: every
-    /// pose of a point on the branch nearest home, small joint steps; more: better predicted
-    /// accuracy at the price of reconfiguration moves between the branches' pose groups).
+    /// IK branches (arm configurations) per point the selection may use (default 4,
+    /// [`DEFAULT_BRANCHES`]; 1: every pose of a point on the branch nearest home, small joint
+    /// steps; more: better predicted accuracy at the price of reconfiguration moves between
+    /// the branches' pose groups).
     #[serde(default)]
     pub ik_branches: Option<usize>,
 }

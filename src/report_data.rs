@@ -31,9 +31,9 @@ pub struct ParamRow {
     pub estimate: f64,
     /// Standard deviation (null where not estimated).
     pub std: Option<f64>,
-    /// `estimated`, `fixed`, `unidentifiable`, `bounded-active`.
+    /// `estimated`, `fixed`, `unidentifiable`, `weak`, `bounded-active`.
     pub status: String,
-    /// Why (for fixed and unidentifiable).
+    /// Why (for fixed, unidentifiable and weak).
     pub reason: String,
     /// Prior `[mean, sigma]` (SI) when the final fit used one on this parameter.
     pub prior: Option<[f64; 2]>,

@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 
 #[derive(clap::Args)]
 pub struct Args {
-    /// Plan file (YAML, see README).
+    /// Plan file (YAML; keys in docs/config.md).
     spec: PathBuf,
     /// Output directory (default `plan` in the current directory).
     #[arg(long)]
