@@ -2,7 +2,8 @@
 //! - crates depend one way: each workspace crate only on the kincal crates below it;
 //! - no module cycle inside a crate (`use crate::`/`super::` edges between modules);
 //! - no function over 150 lines outside tests; `main.rs` under 150 lines;
-//! - no `Result<_, String>` in library code.
+//! - no `Result<_, String>` in library code;
+//! - explicit imports: no glob `use` outside tests (a crate's `prelude::*` aside).
 //!
 //! The parsers are deliberately plain (text, not a Rust parser): they read the house style
 //! (`rustfmt` layout, one item per line) and are tested on small inputs below, so a rule that
@@ -438,6 +439,30 @@ fn no_string_errors_in_library_code() {
     );
 }
 
+/// Glob imports (`use a::b::*;`) in `code`, other than a `prelude::*`: the line numbers.
+fn glob_imports(code: &str) -> Vec<usize> {
+    code.lines()
+        .enumerate()
+        .filter(|(_, l)| {
+            let t = l.trim_start().trim_start_matches("pub ");
+            t.starts_with("use ") && t.trim_end().ends_with("::*;") && !t.contains("prelude::*")
+        })
+        .map(|(i, _)| i + 1)
+        .collect()
+}
+
+#[test]
+fn explicit_imports_outside_tests() {
+    let mut found = Vec::new();
+    for f in checked_files() {
+        let code = code_of(&fs::read_to_string(&f).unwrap());
+        for line in glob_imports(&code) {
+            found.push(format!("{}:{line}", f.display()));
+        }
+    }
+    assert!(found.is_empty(), "glob imports outside tests: {found:#?}");
+}
+
 #[test]
 fn the_readers_read_what_they_claim() {
     // dependencies
@@ -475,4 +500,8 @@ fn the_readers_read_what_they_claim() {
     let code = "fn a() -> Result<(), String> {}\nfn b() -> Result<Vec<(u8, u8)>, String>\n\
                 fn c() -> Result<String, Error>\nfn d() -> Result<(), MyString>\n";
     assert_eq!(string_results(code), vec![1, 2]);
+    // glob imports
+    let code =
+        "use super::*;\nuse plotters::prelude::*;\npub use crate::a::*;\nuse crate::b::{c, d};\n";
+    assert_eq!(glob_imports(code), vec![1, 3]);
 }
