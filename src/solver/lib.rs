@@ -230,14 +230,52 @@ pub(crate) struct Linearised {
     pub(crate) evaluations: usize,
 }
 
-/// What a solve reports beside its final iterate ([`Linearised::into_solution`]).
-pub(crate) struct Progress {
-    pub(crate) iterations: usize,
-    pub(crate) initial_cost: f64,
-    pub(crate) final_cost: f64,
+/// The record of a solve beside its iterate, as both solvers keep it: the criterion now, the
+/// iterations so far and their history, the steps solved by QR.
+pub(crate) struct Trace {
+    pub(crate) cost: f64,
     pub(crate) history: Vec<Iteration>,
-    pub(crate) start_gram: Option<DMatrix<f64>>,
+    pub(crate) iterations: usize,
     pub(crate) qr_steps: usize,
+}
+
+impl Trace {
+    /// Before the first iteration, at criterion `cost`.
+    pub(crate) fn start(cost: f64) -> Trace {
+        Trace {
+            cost,
+            history: Vec::new(),
+            iterations: 0,
+            qr_steps: 0,
+        }
+    }
+}
+
+/// A solver's state between iterations, as [`drive`] runs it.
+pub(crate) trait Iterate {
+    /// The record so far.
+    fn trace(&self) -> &Trace;
+    /// One iteration; `Some(status)` ends the solve.
+    fn iterate(&mut self, observe: &mut impl FnMut(&Iteration)) -> Option<Status>;
+}
+
+/// Iterate `run` until an iteration ends the solve or `max_iterations` are done; a problem with
+/// nothing that can move (`can_move` false) is at a stationary point from the start.
+pub(crate) fn drive(
+    run: &mut impl Iterate,
+    max_iterations: usize,
+    can_move: bool,
+    observe: &mut impl FnMut(&Iteration),
+) -> Status {
+    if !can_move {
+        return Status::SmallGradient;
+    }
+    while run.trace().iterations < max_iterations {
+        if let Some(end) = run.iterate(observe) {
+            return end;
+        }
+    }
+    Status::MaxIterations
 }
 
 impl Linearised {
@@ -283,32 +321,34 @@ impl Linearised {
     pub(crate) fn failed(self) -> Solution {
         self.into_solution(
             Status::NumericalFailure,
-            Progress {
-                iterations: 0,
-                initial_cost: f64::NAN,
-                final_cost: f64::NAN,
-                history: Vec::new(),
-                start_gram: None,
-                qr_steps: 0,
-            },
+            f64::NAN,
+            None,
+            Trace::start(f64::NAN),
         )
     }
 
-    /// The solution ending at this iterate.
-    pub(crate) fn into_solution(self, status: Status, p: Progress) -> Solution {
+    /// The solution ending at this iterate, from `initial_cost` (and `J^T J` there when
+    /// streamed) along `trace`.
+    pub(crate) fn into_solution(
+        self,
+        status: Status,
+        initial_cost: f64,
+        start_gram: Option<DMatrix<f64>>,
+        trace: Trace,
+    ) -> Solution {
         Solution {
             x: self.x,
             status,
-            iterations: p.iterations,
-            initial_cost: p.initial_cost,
-            final_cost: p.final_cost,
-            history: p.history,
+            iterations: trace.iterations,
+            initial_cost,
+            final_cost: trace.cost,
+            history: trace.history,
             residuals: self.r,
             jacobian: self.j,
             gram: self.streamed.then_some(self.jtj),
-            start_gram: p.start_gram,
+            start_gram,
             evaluations: self.evaluations,
-            qr_steps: p.qr_steps,
+            qr_steps: trace.qr_steps,
         }
     }
 }

@@ -25,8 +25,8 @@
 
 use super::tsqr::{self, Triangle};
 use super::{
-    EvalError, Iteration, LeastSquares, Linearised, Progress, SettingsError, Solution, Status,
-    column_norms,
+    EvalError, Iterate, Iteration, LeastSquares, Linearised, SettingsError, Solution, Status,
+    Trace, column_norms, drive,
 };
 use nalgebra::{DMatrix, DVector};
 
@@ -283,45 +283,21 @@ pub fn solve_with(
         problem,
         s,
         at,
-        cost: initial_cost,
+        trace: Trace::start(initial_cost),
         mu: s.mu,
-        history: Vec::new(),
         r_trial: vec![0.0; m],
         trial: vec![0.0; problem.n_params()],
-        iterations: 0,
         qr: false,
-        qr_steps: 0,
         last_accepted: true,
     };
-    let mut status = Status::MaxIterations;
-    if problem.n_params() == 0 {
-        status = Status::SmallGradient;
-    }
-    while run.iterations < s.max_iterations && problem.n_params() > 0 {
-        if let Some(end) = run.iterate(&mut observe) {
-            status = end;
-            break;
-        }
-    }
-    let Lm {
-        at,
-        cost,
-        history,
-        iterations,
-        qr_steps,
-        ..
-    } = run;
-    at.into_solution(
-        status,
-        Progress {
-            iterations,
-            initial_cost,
-            final_cost: cost,
-            history,
-            start_gram,
-            qr_steps,
-        },
-    )
+    let status = drive(
+        &mut run,
+        s.max_iterations,
+        problem.n_params() > 0,
+        &mut observe,
+    );
+    run.at
+        .into_solution(status, initial_cost, start_gram, run.trace)
 }
 
 /// The state of one Levenberg-Marquardt solve between iterations.
@@ -330,22 +306,23 @@ struct Lm<'a> {
     s: &'a Settings,
     /// The iterate and its linearisation.
     at: Linearised,
-    cost: f64,
+    /// The criterion, iterations, history and QR steps so far.
+    trace: Trace,
     mu: f64,
-    history: Vec<Iteration>,
     r_trial: Vec<f64>,
     trial: Vec<f64>,
-    iterations: usize,
     /// QR mode: set by the first ill-conditioned step, kept for the rest of the solve.
     qr: bool,
-    qr_steps: usize,
     /// Whether the last step was accepted (the start counts as one: see the speculation in
     /// [`Lm::evaluate_trial`]).
     last_accepted: bool,
 }
 
-impl Lm<'_> {
-    /// One iteration; `Some(status)` ends the solve.
+impl Iterate for Lm<'_> {
+    fn trace(&self) -> &Trace {
+        &self.trace
+    }
+
     fn iterate(&mut self, observe: &mut impl FnMut(&Iteration)) -> Option<Status> {
         let n = self.trial.len();
         let at = &self.at;
@@ -355,7 +332,7 @@ impl Lm<'_> {
         if gnorm == 0.0 {
             return Some(Status::SmallGradient);
         }
-        self.iterations += 1;
+        self.trace.iterations += 1;
         let Some(dx) = self.direction() else {
             return Some(Status::NumericalFailure);
         };
@@ -364,32 +341,34 @@ impl Lm<'_> {
         }
         self.at.evaluations += 1;
         let (trial_cost, speculated) = self.evaluate_trial();
-        let accepted = trial_cost.is_finite() && trial_cost < self.cost;
+        let accepted = trial_cost.is_finite() && trial_cost < self.trace.cost;
         self.last_accepted = accepted;
-        let old = self.cost;
+        let old = self.trace.cost;
         if accepted {
             std::mem::swap(&mut self.at.x, &mut self.trial);
-            self.cost = trial_cost;
+            self.trace.cost = trial_cost;
             self.mu /= self.s.eta;
         } else {
             self.mu *= self.s.eta;
         }
         let it = Iteration {
-            iteration: self.iterations,
+            iteration: self.trace.iterations,
             trial_cost,
-            cost: self.cost,
+            cost: self.trace.cost,
             damping: self.mu,
             accepted,
         };
         observe(&it);
-        self.history.push(it);
+        self.trace.history.push(it);
         let zx = scaled_norm(&self.at.x, &self.at.scale);
         let dz = scaled_norm(dx.as_slice(), &self.at.scale);
         if accepted && let Some(end) = self.accept(speculated, old) {
             return Some(end);
         }
         // a rejected step that changes J by less than its roundoff: nothing left to gain
-        if !accepted && self.s.delta > 0.0 && (trial_cost - self.cost).abs() < REL_DELTA * self.cost
+        if !accepted
+            && self.s.delta > 0.0
+            && (trial_cost - self.trace.cost).abs() < REL_DELTA * self.trace.cost
         {
             return Some(Status::Converged);
         }
@@ -401,7 +380,9 @@ impl Lm<'_> {
         }
         None
     }
+}
 
+impl Lm<'_> {
     /// The damped step from the normal equations, or from the QR factor of `[J | r]` once
     /// they are too ill-conditioned (QR mode is kept from then on); `None`: no step.
     fn direction(&mut self) -> Option<DVector<f64>> {
@@ -425,7 +406,7 @@ impl Lm<'_> {
                         Some(tsqr::r_of_dense(&at.j, &at.r))
                     };
                 }
-                self.qr_steps += 1;
+                self.trace.qr_steps += 1;
                 at.factor
                     .as_ref()
                     .and_then(|t| tsqr::damped_step(t, &at.scale, self.mu))
@@ -490,8 +471,8 @@ impl Lm<'_> {
             return Some(Status::NumericalFailure);
         };
         self.at.take(lin);
-        let change = (old - self.cost).abs();
-        if change < self.s.delta || (self.s.delta > 0.0 && change < REL_DELTA * self.cost) {
+        let change = (old - self.trace.cost).abs();
+        if change < self.s.delta || (self.s.delta > 0.0 && change < REL_DELTA * self.trace.cost) {
             return Some(Status::Converged);
         }
         None

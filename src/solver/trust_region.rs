@@ -45,7 +45,9 @@
 //! subproblem (`NumericalFailure`).
 
 use super::tsqr::Triangle;
-use super::{Iteration, LeastSquares, Linearised, Progress, SettingsError, Solution, Status, lm};
+use super::{
+    Iterate, Iteration, LeastSquares, Linearised, SettingsError, Solution, Status, Trace, drive, lm,
+};
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
     DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
@@ -573,46 +575,17 @@ pub fn solve_with(
         at,
         movable,
         qp: BoxQp::new(k),
-        cost: initial_cost,
+        trace: Trace::start(initial_cost),
         radius,
-        history: Vec::new(),
         r_trial: vec![0.0; m],
         j_trial: DMatrix::zeros(if streamed { 0 } else { m }, n),
-        iterations: 0,
         rejected: 0,
         unranked: 0,
         qr: false,
-        qr_steps: 0,
     };
-    let mut status = Status::MaxIterations;
-    if k == 0 {
-        status = Status::SmallGradient;
-    }
-    while run.iterations < s.max_iterations && k > 0 {
-        if let Some(end) = run.iterate(&mut observe) {
-            status = end;
-            break;
-        }
-    }
-    let Tr {
-        at,
-        cost,
-        history,
-        iterations,
-        qr_steps,
-        ..
-    } = run;
-    at.into_solution(
-        status,
-        Progress {
-            iterations,
-            initial_cost,
-            final_cost: cost,
-            history,
-            start_gram,
-            qr_steps,
-        },
-    )
+    let status = drive(&mut run, s.max_iterations, k > 0, &mut observe);
+    run.at
+        .into_solution(status, initial_cost, start_gram, run.trace)
 }
 
 /// Euclidean norm.
@@ -631,18 +604,16 @@ struct Tr<'a> {
     /// Parameters that can move at all (lower < upper).
     movable: Vec<usize>,
     qp: BoxQp,
-    cost: f64,
+    /// The criterion, iterations, history and QR steps so far.
+    trace: Trace,
     radius: f64,
-    history: Vec<Iteration>,
     r_trial: Vec<f64>,
     j_trial: DMatrix<f64>,
-    iterations: usize,
     rejected: usize,
     /// Accepted steps in a row that J could not rank (accepted by the projected gradient).
     unranked: usize,
     /// QR mode: set by the first ill-conditioned model, kept for the rest of the solve.
     qr: bool,
-    qr_steps: usize,
 }
 
 /// A trial point: the iterate moved by a model step, clamped into the bounds.
@@ -656,17 +627,11 @@ struct Trial {
     eff: f64,
 }
 
-impl Tr<'_> {
-    /// The scaled model Hessian on the movable parameters.
-    fn scaled_h(&self) -> DMatrix<f64> {
-        let (k, movable, at) = (self.movable.len(), &self.movable, &self.at);
-        DMatrix::from_fn(k, k, |a, b| {
-            let (ia, ib) = (movable[a], movable[b]);
-            at.jtj[(ia, ib)] / (at.scale[ia] * at.scale[ib])
-        })
+impl Iterate for Tr<'_> {
+    fn trace(&self) -> &Trace {
+        &self.trace
     }
 
-    /// One iteration; `Some(status)` ends the solve.
     fn iterate(&mut self, observe: &mut impl FnMut(&Iteration)) -> Option<Status> {
         let mut h = self.scaled_h();
         if !self.qr && ill_conditioned(&h, self.s.qr_rcond) {
@@ -712,9 +677,9 @@ impl Tr<'_> {
         if pg == 0.0 || pg <= self.s.g_tol * norm(&at.r) {
             return Some(Status::SmallGradient);
         }
-        self.iterations += 1;
+        self.trace.iterations += 1;
         if self.qr {
-            self.qr_steps += 1;
+            self.trace.qr_steps += 1;
         }
         let Some(trial) = self.trial(&h, &g, &lo, &hi) else {
             return Some(Status::NumericalFailure);
@@ -734,6 +699,17 @@ impl Tr<'_> {
             });
         }
         self.evaluate(trial, pred, pg, observe)
+    }
+}
+
+impl Tr<'_> {
+    /// The scaled model Hessian on the movable parameters.
+    fn scaled_h(&self) -> DMatrix<f64> {
+        let (k, movable, at) = (self.movable.len(), &self.movable, &self.at);
+        DMatrix::from_fn(k, k, |a, b| {
+            let (ia, ib) = (movable[a], movable[b]);
+            at.jtj[(ia, ib)] / (at.scale[ia] * at.scale[ib])
+        })
     }
 
     /// The model step from the iterate and the trial point it leads to.
@@ -796,7 +772,7 @@ impl Tr<'_> {
             Ok(()) => self.problem.cost(&self.r_trial),
             Err(_) => f64::INFINITY,
         };
-        let cost = self.cost;
+        let cost = self.trace.cost;
         let rho = (cost - trial_cost) / pred;
         let by_cost = trial_cost.is_finite() && trial_cost < cost && rho > 1e-4;
         // Below the resolution of J (roundoff of residuals that are small differences of
@@ -821,21 +797,21 @@ impl Tr<'_> {
         }
         if accepted {
             self.at.x = trial.x;
-            self.cost = trial_cost;
+            self.trace.cost = trial_cost;
             self.rejected = 0;
             self.unranked = if by_gradient { self.unranked + 1 } else { 0 };
         } else {
             self.rejected += 1;
         }
         let it = Iteration {
-            iteration: self.iterations,
+            iteration: self.trace.iterations,
             trial_cost,
-            cost: self.cost,
+            cost: self.trace.cost,
             damping: self.radius,
             accepted,
         };
         observe(&it);
-        self.history.push(it);
+        self.trace.history.push(it);
         let zx = lm::scaled_norm(&self.at.x, &self.at.scale);
         if by_gradient {
             std::mem::swap(&mut self.at.r, &mut self.r_trial);
@@ -864,11 +840,12 @@ impl Tr<'_> {
             // (`REL_DELTA J`, as in LM), or J has not told the iterates apart for
             // `UNRANKED_STEPS` accepted steps in a row (at the minimum to the resolution of
             // J; the projected gradient alone can creep on, J rising by roundoff)
-            let change = (cost - self.cost).abs();
+            let change = (cost - self.trace.cost).abs();
             let s = self.s;
             if change < s.delta
                 || (s.delta > 0.0
-                    && (change < lm::REL_DELTA * self.cost || self.unranked >= UNRANKED_STEPS))
+                    && (change < lm::REL_DELTA * self.trace.cost
+                        || self.unranked >= UNRANKED_STEPS))
             {
                 return Some(Status::Converged);
             }
