@@ -352,6 +352,13 @@ fn recover(parent: &Path, name: &str) -> std::io::Result<()> {
     Ok(())
 }
 
+/// [`check_reusable`] for an output directory and its `.failed` sibling ([`failed_dir`],
+/// where a rejected run goes): best called before the solve.
+pub fn check_targets(out_dir: &Path) -> Result<(), PublishError> {
+    check_reusable(out_dir)?;
+    check_reusable(&failed_dir(out_dir))
+}
+
 /// Where the outputs of a run that must not be used go: the sibling `<out>.failed` of the
 /// output directory `out` (the last good set stays untouched).
 pub fn failed_dir(out: &Path) -> PathBuf {

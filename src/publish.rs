@@ -163,9 +163,7 @@ pub use crate::outset::failed_dir;
 /// Refuse an output directory that cannot be replaced as a unit (foreign entries), or whose
 /// `.failed` sibling cannot (where a rejected run goes): best called before the solve.
 pub fn check_targets(out_dir: &Path) -> Result<(), PublishError> {
-    outset::check_reusable(out_dir)?;
-    outset::check_reusable(&failed_dir(out_dir))?;
-    Ok(())
+    Ok(outset::check_targets(out_dir)?)
 }
 
 impl Decision {

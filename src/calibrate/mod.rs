@@ -85,8 +85,7 @@ impl Run {
     /// # Ok::<(), Box<dyn std::error::Error>>(())
     /// ```
     pub fn check(self) -> Result<Run, RunError> {
-        crate::outset::check_reusable(&self.out_dir)?;
-        crate::outset::check_reusable(&self.failed_dir())?;
+        crate::outset::check_targets(&self.out_dir)?;
         Ok(self)
     }
 
