@@ -98,6 +98,44 @@ impl PoseBuffers {
             .for_each(|(s, p, r, d, e)| fill_block(prep, |i| row(s + i), p, r, d, e, w));
     }
 
+    /// Move the poses from the TCP to the tip frame (for a measurement that does not use the
+    /// tool, `Measurement::uses_tool`): `p - R tcp` with the Jacobians
+    /// `dp_k - w_k x (R tcp)` (`w_k` the angular Jacobian column) and zero columns for the
+    /// tool parameters `tool` themselves; `width` is the Jacobian width. Needs the angular
+    /// Jacobians when the Jacobians are filled (`skip_rotation_jacobian` false).
+    pub fn to_tip(&mut self, tcp: [f64; 3], tool: [usize; 3], width: usize) {
+        let tcp = nalgebra::Vector3::from(tcp);
+        let jac = self.has_jacobians && !self.dpos.is_empty();
+        for r in 0..self.position.len() {
+            let rot = nalgebra::Matrix3::from_column_slice(&self.rotation[r]);
+            let o = rot * tcp;
+            for c in 0..3 {
+                self.position[r][c] -= o[c];
+            }
+            if !jac || self.drot.len() != self.dpos.len() {
+                continue;
+            }
+            let base = r * 3 * width;
+            for k in 0..width {
+                let w = nalgebra::Vector3::new(
+                    self.drot[base + k],
+                    self.drot[base + width + k],
+                    self.drot[base + 2 * width + k],
+                );
+                let d = w.cross(&o);
+                for c in 0..3 {
+                    self.dpos[base + c * width + k] -= d[c];
+                }
+            }
+            for &k in &tool {
+                for c in 0..3 {
+                    self.dpos[base + c * width + k] = 0.0;
+                    self.drot[base + c * width + k] = 0.0;
+                }
+            }
+        }
+    }
+
     /// The SDK view.
     pub fn view(&self, n_kin: usize) -> Poses<'_> {
         Poses {

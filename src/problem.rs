@@ -324,26 +324,31 @@ impl Problem {
         buf: &mut PoseBuffers,
     ) -> Result<usize, ProblemError> {
         let q = &self.instances[k].q;
-        match self.extensions.as_ref().filter(|d| d.applies(k)) {
+        let m = &self.instances[k].measurement;
+        let tip = !m.uses_tool();
+        // the tip frame's Jacobian needs the angular one (`PoseBuffers::to_tip`)
+        buf.skip_rotation_jacobian = !m.uses_rotation_jacobian() && !tip;
+        let w = match self.extensions.as_ref().filter(|d| d.applies(k)) {
             Some(d) => {
-                buf.skip_rotation_jacobian =
-                    !self.instances[k].measurement.uses_rotation_jacobian();
                 let w = d
                     .fill(k, &self.model, prep, q, rows, x, jac, buf)
-                    .map_err(|e| self.instances[k].failed(e));
+                    .map_err(|e| self.instances[k].failed(e))?;
                 buf.has_jacobians = jac;
                 w
             }
             None => {
-                buf.skip_rotation_jacobian =
-                    !self.instances[k].measurement.uses_rotation_jacobian();
                 match rows {
                     Some(rows) => buf.fill_rows(prep, q, rows, jac),
                     None => buf.fill(prep, q, jac),
                 }
-                Ok(self.n_kin())
+                self.n_kin()
             }
+        };
+        if tip {
+            let tp = self.model.tool_params;
+            buf.to_tip([x[tp[0]], x[tp[1]], x[tp[2]]], tp, w);
         }
+        Ok(w)
     }
 
     /// Joint vectors of measurement `k` as the kinematics sees them at full parameters `x`

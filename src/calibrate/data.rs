@@ -377,6 +377,7 @@ pub(super) fn load_mcap(
         )]
         .into_iter()
         .collect(),
+        labels: Default::default(),
     };
     Ok(JointData {
         q: crate::data::JointRows::from_rows(

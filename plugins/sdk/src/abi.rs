@@ -613,6 +613,7 @@ unsafe fn table_of(t: *const TableRef) -> Result<Table, PluginError> {
         // SAFETY: as above.
         series: series.iter().map(|s| unsafe { str_of(s) }).collect(),
         columns: Default::default(),
+        labels: Default::default(),
     };
     for (n, &d) in names.iter().zip(data) {
         // SAFETY: every column has `rows` values, valid for the call.

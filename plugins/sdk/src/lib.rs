@@ -154,6 +154,10 @@ pub struct Table {
     pub series: Series,
     /// Other numeric columns by name.
     pub columns: BTreeMap<String, Vec<f64>>,
+    /// Text label columns other than `series` by name (`target`: the target of a tracker
+    /// row; `group`: rows of one repeated measurement), each empty or one label per row. A
+    /// Rust-side addition: the C ABI carries no label columns, so dynamic plugins see none.
+    pub labels: BTreeMap<String, Series>,
 }
 
 impl Table {
@@ -167,6 +171,11 @@ impl Table {
             out[g as usize].1.push(i);
         }
         out
+    }
+
+    /// A label column (`target`, `group`, ...) if the data has it.
+    pub fn label(&self, name: &str) -> Option<&Series> {
+        self.labels.get(name).filter(|s| !s.is_empty())
     }
 
     /// A numeric column, or a data error naming it.
@@ -426,6 +435,16 @@ pub trait Measurement: Send + Sync {
     /// `drot` empty and saves `3 n_kin` numbers per row (a Rust-side addition; the C ABI is
     /// unchanged and dynamic plugins keep the default).
     fn uses_rotation_jacobian(&self) -> bool {
+        true
+    }
+
+    /// Whether the poses this measurement gets are of the TCP (default: yes, the tool point
+    /// `tool.*` on the tip link). `false`: the host passes the poses of the tip frame itself
+    /// (the TCP is not applied, and the Jacobian columns of `tool.x|y|z` are zero), for a
+    /// measurement that carries its own offsets on the tip link (a tracker with several
+    /// targets, a 6D marker, a camera). A Rust-side addition: the C ABI is unchanged and
+    /// dynamic plugins keep the default.
+    fn uses_tool(&self) -> bool {
         true
     }
 
