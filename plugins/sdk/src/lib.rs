@@ -223,6 +223,25 @@ pub struct Output<'a> {
     pub jac_own: Option<&'a mut [f64]>,
 }
 
+/// The noise the repeated shots of a measurement show ([`Measurement::repeat_scatter`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Scatter {
+    /// Per-coordinate standard deviation of one residual of the measurement (residual units:
+    /// the pooled standard deviation of a single shot about its pose's mean, divided by the
+    /// square root of the shots averaged into a residual; RMS over the residuals where the
+    /// counts differ).
+    pub sigma: f64,
+    /// Per-coordinate standard deviation of a single shot (residual units).
+    pub shot_sigma: f64,
+    /// Degrees of freedom of the pooled estimate (coordinates minus one mean per averaged
+    /// point and coordinate).
+    pub dof: usize,
+    /// Residual points that average more than one shot.
+    pub averaged: usize,
+    /// Shots in all.
+    pub shots: usize,
+}
+
 /// A group of residuals reported together (one series, one distance...).
 #[derive(Debug, Clone, PartialEq)]
 pub struct ResidualGroup {
@@ -446,6 +465,22 @@ pub trait Measurement: Send + Sync {
     /// dynamic plugins keep the default.
     fn uses_tool(&self) -> bool {
         true
+    }
+
+    /// The scatter of repeated shots, for a measurement that averages several shots of one
+    /// target at one pose into one residual (rows sharing a `pose` label): the noise estimate
+    /// the shots give, or `None` (the default: no repeated shots). A Rust-side addition.
+    fn repeat_scatter(&self) -> Option<Scatter> {
+        None
+    }
+
+    /// How the residuals of the report group `group` (an index into
+    /// [`Measurement::groups`]) read in physical units: a residual divided by `.0` is in unit
+    /// `.1` (default: `(weight, Metre)` with weight 1: residuals are lengths in metres). A pose
+    /// measurement whose orientation residuals are radians scaled to metres answers
+    /// `(scale, Radian)` for that group. A Rust-side addition.
+    fn group_unit(&self, _group: usize) -> (f64, Unit) {
+        (1.0, Unit::Metre)
     }
 
     /// Evaluate residuals (and, where asked, Jacobians) at the given poses and own parameters.
