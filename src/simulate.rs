@@ -24,6 +24,8 @@ use serde::Deserialize;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
+pub mod sensor;
+
 /// `truth:` of a spec.
 #[derive(Debug, Clone, Deserialize, PartialEq, Default)]
 #[serde(deny_unknown_fields)]
@@ -62,8 +64,14 @@ pub struct Spec {
     /// How the true robot differs.
     #[serde(default)]
     pub truth: TruthSpec,
-    /// True probe tip in the flange frame.
-    pub tool: [f64; 3],
+    /// True probe tip in the flange frame (the target of a single-target tracker; not used
+    /// by several targets or a pose sensor).
+    #[serde(default)]
+    pub tool: Option<[f64; 3]>,
+    /// A tracker or pose sensor at random configurations instead of fixed points
+    /// ([`sensor`]).
+    #[serde(default)]
+    pub sensor: Option<sensor::SensorSpec>,
     /// Number of fixed points, placed at random reachable spots.
     #[serde(default)]
     pub points: Option<usize>,
@@ -111,6 +119,9 @@ pub struct Experiment {
     pub points: Vec<Vector3<f64>>,
     /// The nominal DH table, if the robot is DH.
     pub nominal_dh: Option<DhModel>,
+    /// The sensor's sightings and truth (`sensor:` specs; then `series` and `points` are
+    /// empty).
+    pub sensor: Option<sensor::SensorData>,
 }
 
 /// Why an experiment cannot be generated; each names the spec key or the poses file.
@@ -179,7 +190,6 @@ fn spec_units(spec: &Spec) -> Result<Units, SimulateError> {
 /// Generate an experiment from a spec (paths relative to `dir`).
 pub fn generate(spec: &Spec, dir: &Path) -> Result<Experiment, SimulateError> {
     let units = spec_units(spec)?;
-    let (l, a) = (units.length, units.angle);
     let resolve = |p: &Path| {
         if p.is_absolute() {
             p.to_path_buf()
@@ -211,6 +221,9 @@ pub fn generate(spec: &Spec, dir: &Path) -> Result<Experiment, SimulateError> {
                 ));
             }
         }
+    }
+    if let Some(s) = &spec.sensor {
+        return generate_sensor(spec, s, model, nominal_dh, units, &resolve);
     }
     match (spec.points, &spec.point_list) {
         (Some(0), _) => {
@@ -256,8 +269,92 @@ pub fn generate(spec: &Spec, dir: &Path) -> Result<Experiment, SimulateError> {
             return Err(spec_error(k, "must be a non-negative number"));
         }
     }
+    let tool = spec
+        .tool
+        .ok_or_else(|| spec_error("tool", "missing (the true probe tip)"))?;
     let mut rng = Rng::new(spec.seed);
-    // The truth.
+    let truth = true_parameters(spec, &model, tool, units, &mut rng, &resolve)?;
+    let (series, points) = match &spec.poses {
+        Some(p) => planned_poses(spec, &model, &truth, &mut rng, &resolve(p))?,
+        None => generate_poses(spec, &model, &truth, &mut rng)?,
+    };
+    Ok(Experiment {
+        model,
+        truth,
+        series,
+        points,
+        nominal_dh,
+        sensor: None,
+    })
+}
+
+/// A sensor experiment ([`sensor`]): the fixed-point keys are refused, the truth drawn as for
+/// fixed points, the sightings generated.
+fn generate_sensor(
+    spec: &Spec,
+    s: &sensor::SensorSpec,
+    model: KinematicModel,
+    nominal_dh: Option<DhModel>,
+    units: Units,
+    resolve: &dyn Fn(&Path) -> PathBuf,
+) -> Result<Experiment, SimulateError> {
+    for (key, given) in [
+        ("points", spec.points.is_some()),
+        ("point_list", spec.point_list.is_some()),
+        ("poses_per_point", spec.poses_per_point.is_some()),
+        ("orientation_spread", spec.orientation_spread.is_some()),
+        ("poses", spec.poses.is_some()),
+        ("distance", spec.distance.is_some()),
+        ("pointing_noise", spec.pointing_noise != 0.0),
+    ] {
+        if given {
+            let why = "not used with `sensor:` (use sensor.configurations and sensor.noise)";
+            return Err(spec_error(key, why));
+        }
+    }
+    let single = s.kind == "tracker" && s.targets.is_none();
+    let tool = match spec.tool {
+        Some(t) => t,
+        None if single => {
+            let why = "missing: a single-target tracker sees the target at the tool (or give sensor.targets)";
+            return Err(spec_error("tool", why));
+        }
+        None => [0.0; 3],
+    };
+    if !(spec.encoder_noise.is_finite() && spec.encoder_noise >= 0.0) {
+        return Err(spec_error("encoder_noise", "must be a non-negative number"));
+    }
+    let mut rng = Rng::new(spec.seed);
+    let truth = true_parameters(spec, &model, tool, units, &mut rng, resolve)?;
+    let data = sensor::generate(
+        s,
+        &model,
+        &truth,
+        (units.length, units.angle),
+        spec.encoder_noise,
+        &mut rng,
+    )?;
+    Ok(Experiment {
+        model,
+        truth,
+        series: Vec::new(),
+        points: Vec::new(),
+        nominal_dh,
+        sensor: Some(data),
+    })
+}
+
+/// The true kinematic parameters: the nominal, or `truth.dh`, plus the random perturbation,
+/// with the tool at `tool` (spec units).
+fn true_parameters(
+    spec: &Spec,
+    model: &KinematicModel,
+    tool: [f64; 3],
+    units: Units,
+    rng: &mut Rng,
+    resolve: &dyn Fn(&Path) -> PathBuf,
+) -> Result<Vec<f64>, SimulateError> {
+    let (l, a) = (units.length, units.angle);
     let mut truth = model.params.nominals();
     if let Some(p) = &spec.truth.dh {
         let t = DhModel::load(&resolve(p)).map_err(|e| SimulateError::TruthDh(Box::new(e)))?;
@@ -287,19 +384,9 @@ pub fn generate(spec: &Spec, dir: &Path) -> Result<Experiment, SimulateError> {
         truth[i] += s * rng.normal();
     }
     for c in 0..3 {
-        truth[model.tool_params[c]] = spec.tool[c] * l;
+        truth[model.tool_params[c]] = tool[c] * l;
     }
-    let (series, points) = match &spec.poses {
-        Some(p) => planned_poses(spec, &model, &truth, &mut rng, &resolve(p))?,
-        None => generate_poses(spec, &model, &truth, &mut rng)?,
-    };
-    Ok(Experiment {
-        model,
-        truth,
-        series,
-        points,
-        nominal_dh,
-    })
+    Ok(truth)
 }
 
 /// Poses of an experiment above which [`generate_poses`] draws the series in parallel, each
@@ -584,5 +671,11 @@ pub fn truth_json(exp: &Experiment) -> serde_json::Value {
             "name": p.name, "unit": p.unit.symbol(), "nominal": p.nominal, "truth": v,
         })).collect::<Vec<_>>(),
         "points": exp.points.iter().map(|p| [p.x, p.y, p.z]).collect::<Vec<_>>(),
+        "sensor": exp.sensor.as_ref().map(|d| {
+            let name = sensor::measurement_name(&d.kind);
+            d.truth.iter().map(|(n, v)| serde_json::json!({
+                "name": format!("{name}.{n}"), "truth": v,
+            })).collect::<Vec<_>>()
+        }),
     })
 }

@@ -23,10 +23,19 @@ pub fn run(args: &Args, g: &Globals) -> Result<()> {
                 "points": w.points,
                 "poses_per_point": w.poses_per_point,
                 "rows": w.rows,
+                "sensor": w.sensor.as_ref().map(|(k, _)| k),
+                "configurations": w.sensor.as_ref().map(|(_, n)| n),
                 "config": w.config.display().to_string(),
                 "files": std::iter::once(&w.data).chain(&w.files).map(|p| p.display().to_string()).collect::<Vec<_>>(),
             }))?
         );
+    } else if let (false, Some((kind, n))) = (g.quiet, &w.sensor) {
+        println!(
+            "simulated a {kind} at {n} configurations ({} rows) -> {}",
+            w.rows,
+            args.out.display()
+        );
+        println!("run it: kincal calibrate {}", w.config.display());
     } else if !g.quiet {
         println!(
             "simulated {} points x {} poses ({} rows) -> {}",
