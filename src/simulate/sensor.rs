@@ -7,7 +7,8 @@
 //! today), or the marker's pose in the tip frame (`marker`). Each configuration is sighted
 //! `shots` times with independent noise (repeated shots, one `pose` label); with several
 //! targets each sighting is dropped with probability `missing` (every target is kept in at
-//! least 3 configurations, so the experiment stays usable).
+//! least 3 configurations, so the experiment stays usable). The configurations are drawn
+//! first: specs that differ only in the sensor see the robot in the same configurations.
 
 use super::{SimulateError, spec_error};
 use crate::kinematics::KinematicModel;
@@ -193,6 +194,8 @@ pub fn generate(
     };
     let shots = s.shots.unwrap_or(1);
     let n_conf = s.configurations;
+    // the configurations first, so that every sensor of one seed sees the same ones
+    let configurations: Vec<Vec<f64>> = (0..n_conf).map(|_| random_q(model, rng)).collect();
     // which configurations see which target: dropped at random, at least 3 kept per target
     let mut seen = vec![vec![true; targets.len()]; n_conf];
     if s.missing > 0.0 {
@@ -208,9 +211,8 @@ pub fn generate(
         }
     }
     let mut rows = Vec::with_capacity(n_conf * targets.len() * shots);
-    for (c, seen) in seen.iter().enumerate() {
-        let q = random_q(model, rng);
-        let pose = prep.pose(&q);
+    for (c, (seen, q)) in seen.iter().zip(&configurations).enumerate() {
+        let pose = prep.pose(q);
         let f = Isometry3::from_parts(
             Translation3::from(pose.position),
             UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(pose.rotation)),
