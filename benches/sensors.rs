@@ -30,11 +30,14 @@ fn simulate(root: &Path, dir: &Path, sensor: &str) -> PathBuf {
         "robot: {{dh: {}}}\nmodel: dh\nunits: {{length: mm, angle: deg}}\ntruth: {{dh: {}}}\n\
          tool: [60, 0, 40]\nsensor: {{{sensor}, configurations: 200, frame: {{xyz: [2500, 400, -350], rpy: [0.5, -0.3, 30]}}, noise: 0.02}}\nseed: 2512\n",
         root.join("robots/ur10e.dh.yaml").display(),
-        root.join("configs/sim/ur10e-paper-identified.dh.yaml").display(),
+        root.join("configs/sim/ur10e-paper-identified.dh.yaml")
+            .display(),
     );
     std::fs::write(&spec, text).expect("spec");
     let out = dir.join("sim");
-    kincal::publish::simulation::write_experiment(&spec, &out).expect("simulate").config
+    kincal::publish::simulation::write_experiment(&spec, &out)
+        .expect("simulate")
+        .config
 }
 
 fn main() {
