@@ -18,6 +18,8 @@ pub const HOST_KEYS: &[&str] = &[
     "skip_invalid",
     "topic",
     "label_topic",
+    "pose_topic",
+    "point_topic",
     "dwell",
     "cluster_distance",
     "noise",

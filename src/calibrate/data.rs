@@ -3,6 +3,7 @@
 use super::load::{unit_scale, yaml_to_json};
 use crate::config::{Config, ConfigError};
 use crate::data::csv::{CsvOptions, JointData, load_csv, load_series_files};
+use crate::data::mcap::MeasuredKind;
 use crate::evaluate::EvalSet;
 use crate::kinematics::KinematicModel;
 use crate::run::RunError;
@@ -110,8 +111,20 @@ pub(super) fn load_measurement_data(
     let mut data = if let Some(file) = get_str("file")? {
         let path = cfg.resolve(Path::new(&file));
         if crate::data::bag::is_recording(&path) {
-            load_mcap(cfg, idx, block, model, &path)?
+            load_mcap(cfg, idx, block, model, &path, &type_name, length)?
         } else {
+            if let Some(k) = ["pose_topic", "point_topic"]
+                .into_iter()
+                .find(|k| block.contains_key(*k))
+            {
+                return Err(cfg
+                    .invalid(format!(
+                        "{}: `{}` is not a recording (MCAP, .db3 or a rosbag2 directory): a CSV has its measurements in columns; remove `{k}`",
+                        key(k),
+                        path.display()
+                    ))
+                    .into());
+            }
             load_csv(&path, names, limits, &opts)?
         }
     } else if let Some(series) = block.get("series") {
@@ -140,12 +153,60 @@ pub(super) fn load_measurement_data(
     }
     data.warnings.extend(beyond);
     data.warnings.extend(near_duplicate_warning(&name, &data));
+    if POSE_TYPES.contains(&type_name.as_str()) {
+        if !block.contains_key("length_unit") {
+            check_not_millimetres(cfg, &key("length_unit"), &data)?;
+        }
+        if let Some(w) = crate::data::poses::group_poses(&mut data, names)? {
+            data.warnings.push(format!("measurement `{name}`: {w}"));
+        }
+    }
     Ok(LoadedMeasurement {
         name,
         type_name,
         block: yaml_to_json(&serde_yaml::Value::Mapping(block.clone())),
         data,
     })
+}
+
+/// The measurement types whose rows are grouped into robot poses
+/// ([`crate::data::poses::group_poses`]: several targets and repeated shots of one pose) and
+/// whose positions are checked for millimetres read as metres.
+pub const POSE_TYPES: [&str; 2] = ["tracker", "pose"];
+
+/// Positions `x, y, z` (m) whose median distance from the origin is above this look like
+/// millimetres read as metres ([`check_not_millimetres`]).
+pub const MM_MEDIAN_DISTANCE: f64 = 20.0;
+
+/// Refuses positions `x, y, z` of a tracker or pose block read without `length_unit` whose
+/// median distance from the measuring frame's origin is above [`MM_MEDIAN_DISTANCE`]: a
+/// robot cell measured in millimetres, read as metres.
+fn check_not_millimetres(cfg: &Config, key: &str, data: &JointData) -> Result<(), RunError> {
+    let c = &data.table.columns;
+    let (Some(x), Some(y), Some(z)) = (c.get("x"), c.get("y"), c.get("z")) else {
+        return Ok(());
+    };
+    let mut d: Vec<f64> = (x.iter().zip(y).zip(z))
+        .map(|((x, y), z)| (x * x + y * y + z * z).sqrt())
+        .collect();
+    if d.is_empty() {
+        return Ok(());
+    }
+    let mid = d.len() / 2;
+    let median = *d.select_nth_unstable_by(mid, f64::total_cmp).1;
+    if median > MM_MEDIAN_DISTANCE {
+        let file = data
+            .table
+            .origin
+            .first()
+            .map_or_else(|| "the data".to_string(), |o| o.source.to_string());
+        return Err(cfg
+            .invalid(format!(
+                "{key}: `{file}`: the positions x, y, z lie a median {median:.1} m from the origin of the measuring frame (more than {MM_MEDIAN_DISTANCE} m): millimetres read as metres? add `length_unit: mm` to the block (or `length_unit: m` if they are metres)"
+            ))
+            .into());
+    }
+    Ok(())
 }
 
 /// The `series:` list of a measurement block (`key`): `(name, file)` pairs, the files
@@ -269,6 +330,8 @@ pub(super) fn load_mcap(
     block: &serde_yaml::Mapping,
     model: &KinematicModel,
     path: &Path,
+    type_name: &str,
+    length_unit: f64,
 ) -> Result<JointData, RunError> {
     use crate::data::mcap::{cluster_series, read_dwells};
     let key = |k: &str| format!("measurements[{idx}].{k}");
@@ -314,6 +377,9 @@ pub(super) fn load_mcap(
             crate::progress_enabled(cfg.quiet),
         )?
     };
+    if let Some(measured) = measured_topic(cfg, idx, block, type_name)? {
+        return measured_mcap(path, &imp, &measured, &opts, length_unit, model.dof());
+    }
     // Clustering needs tool points: the configured TCP (or the model file's), else say so.
     let mut p = model.params.nominals();
     let given = cfg
@@ -393,6 +459,112 @@ pub(super) fn load_mcap(
         table,
         warnings: Vec::new(),
     })
+}
+
+/// The measurement topic of an MCAP block: `pose_topic` (type `pose`) or `point_topic` (type
+/// `tracker`), with what it carries; `None` without one. Either key on another type is an
+/// error naming it.
+fn measured_topic(
+    cfg: &Config,
+    idx: usize,
+    block: &serde_yaml::Mapping,
+    type_name: &str,
+) -> Result<Option<(String, MeasuredKind)>, RunError> {
+    let mut out = None;
+    for (k, kind, for_type) in [
+        ("pose_topic", MeasuredKind::Pose, "pose"),
+        ("point_topic", MeasuredKind::Point, "tracker"),
+    ] {
+        let Some(v) = block.get(k) else { continue };
+        let key = format!("measurements[{idx}].{k}");
+        if type_name != for_type {
+            return Err(cfg
+                .invalid(format!(
+                    "{key}: is for `type: {for_type}` blocks, not `{}`",
+                    crate::input::shorten(type_name)
+                ))
+                .into());
+        }
+        let topic = v
+            .as_str()
+            .filter(|s| !s.is_empty())
+            .ok_or_else(|| cfg.invalid(format!("{key}: must be a topic name")))?;
+        out = Some((topic.to_string(), kind));
+    }
+    Ok(out)
+}
+
+/// The rows of an MCAP block with a measurement topic: per dwell of `imp`, its joints and the
+/// mean of the measured poses (points) whose time lies in the dwell's averaged samples
+/// (`[start + trim, end - trim]`) as the columns `x, y, z` (times `length_unit`) and, for
+/// poses, `qx, qy, qz, qw`; a dwell without a sample is skipped with a warning.
+fn measured_mcap(
+    path: &Path,
+    imp: &crate::data::mcap::McapImport,
+    (topic, kind): &(String, MeasuredKind),
+    opts: &crate::data::mcap::DwellOptions,
+    length_unit: f64,
+    dof: usize,
+) -> Result<JointData, RunError> {
+    let files = if path.is_dir() {
+        crate::data::bag::bag_files(path).map_err(|e| RunError::Other(e.to_string()))?
+    } else {
+        vec![path.to_path_buf()]
+    };
+    let windows: Vec<(f64, f64)> = (imp.dwells.iter())
+        .map(|d| (d.start + opts.trim, d.end - opts.trim))
+        .collect();
+    let name = path.display().to_string();
+    let means = crate::data::mcap::read_window_means(&name, &files, topic, *kind, &windows, false)?;
+    let mut data = JointData::default();
+    let mut cols: Vec<Vec<f64>> = vec![Vec::new(); 8];
+    for (d, m) in imp.dwells.iter().zip(&means) {
+        let Some(m) = m else {
+            data.warnings.push(format!(
+                "{name}: topic `{topic}`: no sample in the dwell {:.3}-{:.3} s (its averaged part {:.3}-{:.3} s): dwell skipped",
+                d.start,
+                d.end,
+                d.start + opts.trim,
+                d.end - opts.trim
+            ));
+            continue;
+        };
+        data.q.push(&d.q);
+        data.table.origin.push(&format!(
+            "{name}: dwell {:.3}-{:.3} s ({} samples, {} of `{topic}`)",
+            d.start, d.end, d.samples, m.samples
+        ));
+        for k in 0..3 {
+            cols[k].push(m.position[k] * length_unit);
+        }
+        for (k, v) in m.orientation.iter().flatten().enumerate() {
+            cols[3 + k].push(*v);
+        }
+        cols[7].push(d.end);
+    }
+    if data.q.is_empty() {
+        return Err(RunError::Other(format!(
+            "{name}: topic `{topic}`: none of the {} dwells has a sample (are the stamps or log times of `{topic}` in the recording's time?)",
+            imp.dwells.len()
+        )));
+    }
+    if data.q.dof() != dof {
+        return Err(RunError::Other(format!(
+            "{name}: a dwell without a value for every joint"
+        )));
+    }
+    data.table.rows = data.q.len();
+    let mut names: Vec<&str> = vec!["x", "y", "z"];
+    if *kind == MeasuredKind::Pose {
+        names.extend(crate::data::csv::QUATERNION);
+    }
+    for (n, c) in names.into_iter().zip(cols.iter_mut()) {
+        data.table.columns.insert(n.to_string(), std::mem::take(c));
+    }
+    data.table
+        .columns
+        .insert(LOG_TIME_COLUMN.to_string(), std::mem::take(&mut cols[7]));
+    Ok(data)
 }
 
 /// The `dwell:` settings of an MCAP measurement block (`key`).

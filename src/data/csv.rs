@@ -2,8 +2,9 @@
 //!
 //! Two layouts (see the design's "Data files"):
 //! - [`load_csv`]: a CSV with a header, one column per joint named by the model's joint names in
-//!   any order, an optional `series` column (any label), optional `x`, `y`, `z` (lengths) and
-//!   `payload` (kg) columns; other columns are ignored with a warning.
+//!   any order, an optional `series` column (any label), optional `x`, `y`, `z` (lengths),
+//!   `payload` (kg), `qx, qy, qz, qw` and `roll, pitch, yaw` (angles) columns and the labels
+//!   `target` and `pose` (alias `group`); other columns are ignored with a warning.
 //! - [`load_series_files`]: headerless files, one per series (the MUKCa files), with exactly one
 //!   numeric column per joint in the model's joint order.
 //!
@@ -161,6 +162,35 @@ pub enum DataError {
         /// The line.
         line: u64,
     },
+    /// A label (`target`, `pose`) is empty.
+    #[error("{file}:{line}: column {column}: the label is empty")]
+    EmptyLabel {
+        /// The file.
+        file: String,
+        /// The line.
+        line: u64,
+        /// The column.
+        column: String,
+    },
+    /// Two rows of one pose label have different joint vectors.
+    #[error(
+        "{file}:{line}: pose `{pose}`: joint `{joint}` differs by {dq:e} (SI) from the pose's first row at {file}:{first_line}; the rows of one pose must have the same joints (within {tol:e})",
+        tol = POSE_JOINT_TOLERANCE
+    )]
+    PoseJoints {
+        /// The file.
+        file: String,
+        /// The line of the differing row.
+        line: u64,
+        /// The line of the pose's first row.
+        first_line: u64,
+        /// The pose label.
+        pose: String,
+        /// The joint.
+        joint: String,
+        /// The difference, rad or m.
+        dq: f64,
+    },
     /// A joint value is outside the joint's limits.
     #[error(
         "{file}:{line}: column {column}: joint `{joint}` = {value} {unit} is {} its {} limit {} {unit}",
@@ -217,6 +247,7 @@ impl DataError {
                 | DataError::NonFinite { .. }
                 | DataError::ColumnCount { .. }
                 | DataError::EmptySeries { .. }
+                | DataError::EmptyLabel { .. }
                 | DataError::OutOfLimits { .. }
                 | DataError::Format { .. }
         )
@@ -241,6 +272,14 @@ struct Layout {
     series: Option<usize>,
     xyz: Option<[usize; 3]>,
     payload: Option<usize>,
+    /// The `target` label column (the target of a tracker row).
+    target: Option<usize>,
+    /// The `pose` (or `group`) label column (rows measured at one robot pose).
+    pose: Option<usize>,
+    /// `qx, qy, qz, qw` (a measured orientation as a quaternion; no unit).
+    quat: Option<[usize; 4]>,
+    /// `roll, pitch, yaw` (a measured orientation, converted with `angle_unit`).
+    rpy: Option<[usize; 3]>,
     /// Columns per row.
     width: usize,
     /// How each record column is named in messages.
@@ -682,6 +721,49 @@ struct Extra<'r> {
     series: Option<&'r str>,
     xyz: Option<[f64; 3]>,
     payload: Option<f64>,
+    target: Option<&'r str>,
+    pose: Option<&'r str>,
+    quat: Option<[f64; 4]>,
+    rpy: Option<[f64; 3]>,
+}
+
+/// The label of column `col` of `rec` (`None` without the column); an empty label is a
+/// [`DataError::EmptyLabel`] naming the line and the column.
+fn label<'r>(
+    ctx: &Ctx<'_>,
+    rec: &Fields<'r>,
+    line: u64,
+    layout: &Layout,
+    col: Option<usize>,
+) -> Result<Option<&'r str>, DataError> {
+    match col {
+        Some(c) if rec.get(c).is_empty() => Err(DataError::EmptyLabel {
+            file: ctx.file.clone(),
+            line,
+            column: layout.names[c].clone(),
+        }),
+        Some(c) => Ok(Some(rec.get(c))),
+        None => Ok(None),
+    }
+}
+
+/// The numbers of columns `cols` of `rec`, each times `scale` (`None` without the columns).
+fn numbers<const N: usize>(
+    ctx: &Ctx<'_>,
+    rec: &Fields<'_>,
+    line: u64,
+    layout: &Layout,
+    cols: Option<[usize; N]>,
+    scale: f64,
+) -> Result<Option<[f64; N]>, DataError> {
+    let Some(cols) = cols else {
+        return Ok(None);
+    };
+    let mut v = [0.0; N];
+    for (k, &c) in cols.iter().enumerate() {
+        v[k] = number(ctx, rec, line, layout, c)? * scale;
+    }
+    Ok(Some(v))
 }
 
 /// Parse one record into `q` (its joint values, SI, model order, appended; nothing appended on
@@ -713,16 +795,7 @@ fn parse_row<'r>(
             Some(col) => Some(rec.get(col)),
             None => None,
         };
-        let xyz = match layout.xyz {
-            Some(cols) => {
-                let mut p = [0.0; 3];
-                for (k, &c) in cols.iter().enumerate() {
-                    p[k] = number(ctx, rec, line, layout, c)? * ctx.opts.length_unit;
-                }
-                Some(p)
-            }
-            None => None,
-        };
+        let xyz = numbers(ctx, rec, line, layout, layout.xyz, ctx.opts.length_unit)?;
         let payload = layout
             .payload
             .map(|c| number(ctx, rec, line, layout, c))
@@ -731,6 +804,10 @@ fn parse_row<'r>(
             series,
             xyz,
             payload,
+            target: label(ctx, rec, line, layout, layout.target)?,
+            pose: label(ctx, rec, line, layout, layout.pose)?,
+            quat: numbers(ctx, rec, line, layout, layout.quat, 1.0)?,
+            rpy: numbers(ctx, rec, line, layout, layout.rpy, ctx.opts.angle_unit)?,
         })
     });
     if row.is_err() {
@@ -783,6 +860,10 @@ struct Part {
     series: kincal_plugin_sdk::Series,
     xyz: [Vec<f64>; 3],
     payload: Vec<f64>,
+    target: kincal_plugin_sdk::Series,
+    pose: kincal_plugin_sdk::Series,
+    quat: [Vec<f64>; 4],
+    rpy: [Vec<f64>; 3],
     warnings: Vec<String>,
     /// Significant records seen (parsed or skipped).
     records: usize,
@@ -809,10 +890,15 @@ impl Part {
         }
         self.origin.append(&other.origin);
         self.series.append(&other.series);
-        for (a, b) in self.xyz.iter_mut().zip(other.xyz) {
+        for (a, b) in (self.xyz.iter_mut().chain(&mut self.rpy))
+            .chain(&mut self.quat)
+            .zip(other.xyz.into_iter().chain(other.rpy).chain(other.quat))
+        {
             extend(a, b);
         }
         extend(&mut self.payload, other.payload);
+        self.target.append(&other.target);
+        self.pose.append(&other.pose);
     }
 }
 
@@ -849,6 +935,18 @@ impl Rows<'_> {
                 }
                 if let Some(m) = row.payload {
                     part.payload.push(m);
+                }
+                if let Some(t) = row.target {
+                    part.target.push(t);
+                }
+                if let Some(p) = row.pose {
+                    part.pose.push(p);
+                }
+                if let Some(v) = row.quat {
+                    (part.quat.iter_mut().zip(v)).for_each(|(c, x)| c.push(x));
+                }
+                if let Some(v) = row.rpy {
+                    (part.rpy.iter_mut().zip(v)).for_each(|(c, x)| c.push(x));
                 }
             }
             Err(e) if self.ctx.opts.skip_invalid && e.is_row_error() => {
@@ -984,6 +1082,22 @@ impl Rows<'_> {
             data.table
                 .columns
                 .insert("payload".to_string(), part.payload);
+        }
+        if self.layout.quat.is_some() {
+            for (name, v) in QUATERNION.into_iter().zip(part.quat) {
+                data.table.columns.insert(name.to_string(), v);
+            }
+        }
+        if self.layout.rpy.is_some() {
+            for (name, v) in RPY.into_iter().zip(part.rpy) {
+                data.table.columns.insert(name.to_string(), v);
+            }
+        }
+        if self.layout.target.is_some() {
+            data.table.labels.insert(TARGET.to_string(), part.target);
+        }
+        if self.layout.pose.is_some() {
+            data.table.labels.insert(POSE.to_string(), part.pose);
         }
         Ok(())
     }
@@ -1121,10 +1235,168 @@ pub fn near_duplicate_labels(labels: &[String]) -> Vec<Vec<String>> {
     sets
 }
 
+/// Rows of one pose differ by at most this much in every joint (rad, or m for a prismatic
+/// joint): [`crate::poses::group_poses`].
+pub const POSE_JOINT_TOLERANCE: f64 = 1e-6;
+
+/// The label column of the target of a tracker row ([`Table::labels`] key).
+pub const TARGET: &str = "target";
+
+/// The label column of the rows measured at one robot pose ([`Table::labels`] key; the CSV
+/// column `pose`, alias `group`).
+pub const POSE: &str = "pose";
+
+/// The quaternion columns of a measured orientation (no unit; all four or none).
+pub const QUATERNION: [&str; 4] = ["qx", "qy", "qz", "qw"];
+
+/// The roll-pitch-yaw columns of a measured orientation (URDF: `R = Rz(yaw) Ry(pitch)
+/// Rx(roll)`; converted with `angle_unit`; all three or none).
+pub const RPY: [&str; 3] = ["roll", "pitch", "yaw"];
+
+/// Every column of a CSV with a header that is not a joint (the others are ignored).
+pub const KNOWN_COLUMNS: [&str; 15] = [
+    "series", "x", "y", "z", "payload", "target", "pose", "group", "qx", "qy", "qz", "qw", "roll",
+    "pitch", "yaw",
+];
+
+/// The columns of a header (`names`, on line `line` of `file`): the [`Layout`] and the names
+/// of the ignored columns. Errors: a joint without a column, a used column twice, a partial
+/// `x, y, z`, quaternion or `roll, pitch, yaw` set, both `pose` and `group`.
+fn header_layout(
+    file: &str,
+    line: u64,
+    names: &[String],
+    joint_names: &[String],
+) -> Result<(Layout, Vec<String>), DataError> {
+    let find = |want: &str| -> Result<Option<usize>, DataError> {
+        let mut hits = (names.iter().enumerate())
+            .filter(|(_, n)| *n == want)
+            .map(|(i, _)| i);
+        let first = hits.next();
+        if hits.next().is_some() {
+            return Err(DataError::DuplicateColumn {
+                file: file.to_string(),
+                line,
+                column: want.to_string(),
+            });
+        }
+        Ok(first)
+    };
+    let header = |message: String| DataError::Header {
+        file: file.to_string(),
+        line,
+        message,
+    };
+    // all columns of a set or none
+    fn together<const N: usize>(
+        set: [&str; N],
+        found: [Option<usize>; N],
+        header: &dyn Fn(String) -> DataError,
+    ) -> Result<Option<[usize; N]>, DataError> {
+        if found.iter().all(Option::is_none) {
+            return Ok(None);
+        }
+        let missing: Vec<String> = (set.iter().zip(found))
+            .filter(|(_, i)| i.is_none())
+            .map(|(n, _)| n.to_string())
+            .collect();
+        if !missing.is_empty() {
+            let all: Vec<String> = set.iter().map(|n| format!("`{n}`")).collect();
+            return Err(header(format!(
+                "columns {} go together; missing {}",
+                all.join(", "),
+                list(&missing)
+            )));
+        }
+        Ok(Some(found.map(|i| i.unwrap_or_default())))
+    }
+    let mut joints = Vec::with_capacity(joint_names.len());
+    for joint in joint_names {
+        match find(joint)? {
+            Some(i) => joints.push(i),
+            None => {
+                return Err(DataError::MissingJoint {
+                    file: file.to_string(),
+                    line,
+                    joint: joint.clone(),
+                    columns: names.to_vec(),
+                });
+            }
+        }
+    }
+    let series = find("series")?;
+    let xyz = together(
+        ["x", "y", "z"],
+        [find("x")?, find("y")?, find("z")?],
+        &header,
+    )?;
+    let payload = find("payload")?;
+    let target = find(TARGET)?;
+    let pose = match (find(POSE)?, find("group")?) {
+        (Some(_), Some(_)) => {
+            return Err(header(
+                "columns `pose` and `group` are the same (`group` is an alias of `pose`); give one"
+                    .into(),
+            ));
+        }
+        (a, b) => a.or(b),
+    };
+    let quat = together(
+        QUATERNION,
+        [find("qx")?, find("qy")?, find("qz")?, find("qw")?],
+        &header,
+    )?;
+    let rpy = together(RPY, [find("roll")?, find("pitch")?, find("yaw")?], &header)?;
+    let mut used: Vec<usize> = joints.clone();
+    used.extend(series);
+    used.extend(xyz.into_iter().flatten());
+    used.extend(payload);
+    used.extend(target);
+    used.extend(pose);
+    used.extend(quat.into_iter().flatten());
+    used.extend(rpy.into_iter().flatten());
+    let ignored: Vec<String> = (names.iter().enumerate())
+        .filter(|(i, _)| !used.contains(i))
+        .map(|(i, n)| {
+            if n.is_empty() {
+                format!("(unnamed column {})", i + 1)
+            } else {
+                n.clone()
+            }
+        })
+        .collect();
+    let shown: Vec<String> = (names.iter().enumerate())
+        .map(|(i, n)| {
+            if n.is_empty() {
+                format!("{} (unnamed)", i + 1)
+            } else {
+                format!("`{n}`")
+            }
+        })
+        .collect();
+    let layout = Layout {
+        joints,
+        series,
+        xyz,
+        payload,
+        target,
+        pose,
+        quat,
+        rpy,
+        width: names.len(),
+        names: shown,
+    };
+    Ok((layout, ignored))
+}
+
 /// Load a CSV file with a header: one column per joint, named by the model's joint names in any
 /// order; an optional `series` column (any label, text or number); optional numeric `x`, `y`, `z`
-/// (lengths, converted with `length_unit`; all three or none) and `payload` (kg, unchanged)
-/// columns, which land in [`Table::columns`]. Other columns are ignored and listed in a warning.
+/// (lengths, converted with `length_unit`; all three or none), `payload` (kg, unchanged),
+/// `qx, qy, qz, qw` (a quaternion, unchanged; all four or none) and `roll, pitch, yaw` (angles,
+/// converted with `angle_unit`; all three or none) columns, which land in [`Table::columns`];
+/// optional label columns `target` and `pose` (alias `group`; not both), which land in
+/// [`Table::labels`] under [`TARGET`] and [`POSE`] (an empty label is an error). Other columns
+/// are ignored and listed in a warning.
 ///
 /// `limits` are the joints' `(lower, upper)` limits in SI, in model order (or empty for none).
 /// A value outside its limit is an error naming the file, the line, the joint, the value and the
@@ -1177,102 +1449,15 @@ pub fn load_csv_with(
     let Some(names) = names else {
         return Err(DataError::Empty { file });
     };
-    let find = |want: &str| -> Result<Option<usize>, DataError> {
-        let mut hits = names
-            .iter()
-            .enumerate()
-            .filter(|(_, n)| *n == want)
-            .map(|(i, _)| i);
-        let first = hits.next();
-        if hits.next().is_some() {
-            return Err(DataError::DuplicateColumn {
-                file: file.clone(),
-                line: header_line,
-                column: want.to_string(),
-            });
-        }
-        Ok(first)
-    };
-    let mut joints = Vec::with_capacity(joint_names.len());
-    for joint in joint_names {
-        match find(joint)? {
-            Some(i) => joints.push(i),
-            None => {
-                return Err(DataError::MissingJoint {
-                    file: file.clone(),
-                    line: header_line,
-                    joint: joint.clone(),
-                    columns: names.clone(),
-                });
-            }
-        }
-    }
-    let series = find("series")?;
-    let x = [find("x")?, find("y")?, find("z")?];
-    let xyz = match x {
-        [Some(a), Some(b), Some(c)] => Some([a, b, c]),
-        [None, None, None] => None,
-        _ => {
-            let missing: Vec<String> = ["x", "y", "z"]
-                .iter()
-                .zip(x)
-                .filter(|(_, i)| i.is_none())
-                .map(|(n, _)| n.to_string())
-                .collect();
-            return Err(DataError::Header {
-                file,
-                line: header_line,
-                message: format!(
-                    "columns `x`, `y`, `z` go together; missing {}",
-                    list(&missing)
-                ),
-            });
-        }
-    };
-    let payload = find("payload")?;
-    let mut used: Vec<usize> = joints.clone();
-    used.extend(series);
-    used.extend(xyz.into_iter().flatten());
-    used.extend(payload);
-    let ignored: Vec<String> = names
-        .iter()
-        .enumerate()
-        .filter(|(i, _)| !used.contains(i))
-        .map(|(i, n)| {
-            if n.is_empty() {
-                format!("(unnamed column {})", i + 1)
-            } else {
-                n.clone()
-            }
-        })
-        .collect();
+    let (layout, ignored) = header_layout(&file, header_line, &names, joint_names)?;
     let mut data = JointData::default();
     if !ignored.is_empty() {
         data.warnings.push(format!(
-            "{file}:{}: ignoring column(s) {} (neither a joint of the model nor series, x, y, z, payload)",
-            header_line,
-            list(&ignored)
+            "{file}:{header_line}: ignoring column(s) {} (neither a joint of the model nor {})",
+            list(&ignored),
+            KNOWN_COLUMNS.join(", ")
         ));
     }
-    let shown: Vec<String> = names
-        .iter()
-        .enumerate()
-        .map(|(i, n)| {
-            if n.is_empty() {
-                format!("{} (unnamed)", i + 1)
-            } else {
-                format!("`{n}`")
-            }
-        })
-        .collect();
-    let layout = Layout {
-        joints,
-        series,
-        xyz,
-        payload,
-        width: names.len(),
-        names: shown,
-    };
     let ctx = Ctx {
         file: file.clone(),
         joint_names,
@@ -1330,6 +1515,10 @@ pub fn load_series_files_with(
             series: None,
             xyz: None,
             payload: None,
+            target: None,
+            pose: None,
+            quat: None,
+            rpy: None,
             width: joint_names.len(),
             names: joint_names
                 .iter()
@@ -1373,10 +1562,14 @@ pub fn concat(parts: Vec<JointData>) -> JointData {
         .filter(|k| parts.iter().all(|p| p.table.columns.contains_key(*k)))
         .cloned()
         .collect();
+    let common_labels: Vec<String> = (parts[0].table.labels.keys())
+        .filter(|k| parts.iter().all(|p| p.table.labels.contains_key(*k)))
+        .cloned()
+        .collect();
     let mut dropped: Vec<String> = Vec::new();
     for p in &parts {
-        for k in p.table.columns.keys() {
-            if !common.contains(k) && !dropped.contains(k) {
+        for k in p.table.columns.keys().chain(p.table.labels.keys()) {
+            if !common.contains(k) && !common_labels.contains(k) && !dropped.contains(k) {
                 dropped.push(k.clone());
             }
         }
@@ -1398,6 +1591,11 @@ pub fn concat(parts: Vec<JointData>) -> JointData {
                     unlabelled.push(o.to_string());
                 }
                 out.table.series.push_n("", table.rows);
+            }
+        }
+        for (k, v) in table.labels {
+            if common_labels.contains(&k) {
+                out.table.labels.entry(k).or_default().append(&v);
             }
         }
         for (k, v) in table.columns {

@@ -7,6 +7,7 @@ pub mod csv;
 pub mod db3;
 pub mod error;
 pub mod mcap;
+pub mod poses;
 pub mod rows;
 
 pub use rows::JointRows;

@@ -4,7 +4,8 @@
 //!
 //! `visit` streams the messages of the wanted topics of a recording (MCAP or `.db3`);
 //! `decode` decodes them (CDR or JSON); `dwell` finds the stationary intervals; `import`
-//! ties the three together ([`read_dwells`], [`read_first_string`]); `series` groups dwells
+//! ties the three together ([`read_dwells`], [`read_first_string`]); `pose` averages measured
+//! poses or points over the dwells ([`read_window_means`]); `series` groups dwells
 //! by their tool points ([`cluster_series`]); `write` is the Foxglove MCAP writer
 //! ([`write_result_mcap`]). Each room uses only those before it.
 //!
@@ -72,6 +73,7 @@
 mod decode;
 mod dwell;
 mod import;
+mod pose;
 mod series;
 mod visit;
 mod write;
@@ -79,6 +81,9 @@ mod write;
 pub use crate::error::McapError;
 pub use dwell::{Dwell, DwellOptions, speed_half_window};
 pub use import::{McapImport, read_dwells, read_dwells_files, read_first_string};
+pub use pose::{
+    MeanPose, MeasuredKind, POINT_STAMPED_SCHEMA, POSE_STAMPED_SCHEMA, read_window_means,
+};
 pub use series::cluster_series;
 pub use visit::{READ_SIZE, SQLITE_MAGIC, is_sqlite_file};
 pub use write::{

@@ -173,6 +173,109 @@ impl<'a> Cdr<'a> {
     }
 }
 
+/// A decoded `geometry_msgs/msg/PoseStamped` (or `PointStamped`: no orientation).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) struct PoseMsg {
+    /// `header.stamp` in ns since the epoch, `None` when it is zero (not set).
+    pub(super) stamp_ns: Option<u64>,
+    /// `pose.position` (or `point`).
+    pub(super) position: [f64; 3],
+    /// `pose.orientation` as `x, y, z, w` (`None` for a point).
+    pub(super) orientation: Option<[f64; 4]>,
+}
+
+/// The stamp of a header in ns (`None` for a zero or negative stamp).
+fn stamp(sec: i64, nanosec: u64) -> Option<u64> {
+    (sec > 0 || (sec == 0 && nanosec > 0)).then(|| {
+        (sec as u64)
+            .saturating_mul(1_000_000_000)
+            .saturating_add(nanosec)
+    })
+}
+
+/// Decode a CDR `geometry_msgs/msg/PoseStamped` (`orientation`) or `PointStamped`: the
+/// header (`stamp.sec`, `stamp.nanosec`, `frame_id`), then `float64` x, y, z (aligned to 8
+/// bytes after the header's string) and, for a pose, the quaternion x, y, z, w.
+pub(super) fn decode_pose_cdr(data: &[u8], orientation: bool) -> Result<PoseMsg, CdrError> {
+    let mut c = Cdr::new(data)?;
+    let sec = c.i32("header.stamp.sec")?;
+    let nanosec = c.u32("header.stamp.nanosec")?;
+    c.string("header.frame_id")?;
+    let mut f = |field: &'static str| -> Result<f64, CdrError> {
+        c.align(8);
+        let b = c.take(8, field)?;
+        Ok(c.f64_from(b))
+    };
+    let (px, py, pz) = if orientation {
+        ("pose.position.x", "pose.position.y", "pose.position.z")
+    } else {
+        ("point.x", "point.y", "point.z")
+    };
+    let position = [f(px)?, f(py)?, f(pz)?];
+    let orientation = if orientation {
+        Some([
+            f("pose.orientation.x")?,
+            f("pose.orientation.y")?,
+            f("pose.orientation.z")?,
+            f("pose.orientation.w")?,
+        ])
+    } else {
+        None
+    };
+    Ok(PoseMsg {
+        stamp_ns: stamp(i64::from(sec), u64::from(nanosec)),
+        position,
+        orientation,
+    })
+}
+
+/// Decode a JSON `PoseStamped` (`{"header": {"stamp": {"sec", "nanosec"}}, "pose":
+/// {"position": {x, y, z}, "orientation": {x, y, z, w}}}`) or `PointStamped` (`"point"` in
+/// place of `"pose"`); the header is optional.
+pub(super) fn decode_pose_json(data: &[u8], orientation: bool) -> Result<PoseMsg, String> {
+    let v: serde_json::Value =
+        serde_json::from_slice(data).map_err(|e| format!("invalid JSON: {e}"))?;
+    let num = |v: &serde_json::Value, path: &str| -> Result<f64, String> {
+        let mut at = v;
+        for k in path.split('.') {
+            at = at
+                .get(k)
+                .ok_or_else(|| format!("the JSON object has no `{path}`"))?;
+        }
+        at.as_f64()
+            .ok_or_else(|| format!("`{path}` is not a number: {at}"))
+    };
+    let (position, orientation) = if orientation {
+        let q = ["x", "y", "z", "w"].map(|k| num(&v, &format!("pose.orientation.{k}")));
+        let [x, y, z, w] = q;
+        (
+            ["x", "y", "z"].map(|k| num(&v, &format!("pose.position.{k}"))),
+            Some([x?, y?, z?, w?]),
+        )
+    } else {
+        (
+            ["x", "y", "z"].map(|k| num(&v, &format!("point.{k}"))),
+            None,
+        )
+    };
+    let [x, y, z] = position;
+    let int = |k: &str| {
+        (v.get("header").and_then(|h| h.get("stamp")))
+            .and_then(|s| s.get(k))
+            .and_then(serde_json::Value::as_i64)
+    };
+    let stamp_ns = match (int("sec"), int("nanosec").or_else(|| int("nsec"))) {
+        (Some(s), Some(n)) => stamp(s, u64::try_from(n).unwrap_or(0)),
+        (Some(s), None) => stamp(s, 0),
+        _ => None,
+    };
+    Ok(PoseMsg {
+        stamp_ns,
+        position: [x?, y?, z?],
+        orientation,
+    })
+}
+
 /// A decoded `sensor_msgs/msg/JointState`, reusing its buffers between messages. Names are byte
 /// ranges into the message data.
 #[derive(Debug, Default)]
