@@ -44,6 +44,7 @@ mod report_html;
 mod rosbag2;
 mod score;
 mod streamed;
+mod targets_data;
 mod tracker;
 mod traps;
 mod trust;
