@@ -1,135 +1,154 @@
-//! `tracker`: measured 3D positions of a target on the tool in an external frame (a laser
-//! tracker, a motion-capture system).
+//! `tracker`: measured 3D positions of targets on the tool in an external frame (a laser
+//! tracker with one or several reflectors, a motion-capture system).
 //!
-//! Data: one row per pose with the joint vector and the measured target position `x, y, z`
-//! (columns of the [`Table`], metres after the host's `length_unit` conversion) in the
-//! tracker frame. The target is the TCP: its offset on the flange is `tool.x|y|z`, already a
-//! kinematic parameter.
+//! # Data
+//! Rows with the joint vector and the measured target position `x, y, z` (columns of the
+//! [`Table`], metres after the host's `length_unit` conversion) in the tracker frame; two
+//! optional label columns ([`Table::label`]):
+//! - `target`: which target a row sighted (several targets on the tool; a pose may miss
+//!   some). Labels name parameters, so they are `[A-Za-z0-9_-]+`.
+//! - `pose`: rows taken at one robot pose. The repeated shots of one target at one pose (one
+//!   target: the rows of one pose) are averaged into one residual point, which uses the pose
+//!   of the first of them; their scatter is reported ([`Measurement::repeat_scatter`]).
+//!   Without it every row is a residual point of its own.
 //!
-//! Own parameters (named `<measurement>.x|y|z|roll|pitch|yaw` by the host): the pose of the
-//! robot base in the tracker frame, `T = (R, t)`, with `t = (x, y, z)` and
-//! `R = Rz(yaw) Ry(pitch) Rx(roll)` (URDF rpy convention). The residual of a row is, in the
-//! tracker frame,
+//! # Single target (no `target` column: as before)
+//! The target is the TCP: its offset on the flange is `tool.x|y|z`, a kinematic parameter,
+//! and the poses are of the TCP. Own parameters (named `<measurement>.x|y|z|roll|pitch|yaw`
+//! by the host): the pose of the robot base in the tracker frame, `T = (R, t)`, with
+//! `t = (x, y, z)` and `R = Rz(yaw) Ry(pitch) Rx(roll)` (URDF rpy convention). The residual of
+//! a point is, in the tracker frame,
 //!
-//! `r = R p + t - m`   (m)
+//! `r = w (R p + t - m)`   (m, `w` the config's `weight`, default 1)
 //!
-//! with `p` the modelled tool point in the base frame and `m` the measured point. The
-//! parameterisation is minimal (6 numbers) with an exact analytic Jacobian; like every
-//! Euler-angle set it is singular at `pitch = +-90 deg` (the tracker's z axis lying in the
-//! base's xy plane). `initial_own` starts from the closed-form best rigid alignment
-//! (Kabsch/Umeyama without scale) of the nominal tool points onto the measured points.
+//! with `p` the modelled tool point in the base frame and `m` the measured point.
+//! `initial_own` starts from the closed-form best rigid alignment (Kabsch without scale) of
+//! the nominal tool points onto the measured points, alternated with the least-squares
+//! correction of the TCP ([`initial_frame`]), which `initial_tool` offers the host.
+//!
+//! # Several targets (a `target` column)
+//! One shared frame and one offset per target: own parameters `x, y, z, roll, pitch, yaw` (the
+//! frame, as above) then `<target>.x|y|z` per target in order of first appearance, the
+//! target's position in the tip frame (m). The tracker does not use `tool.*`
+//! ([`Measurement::uses_tool`] is false): the host passes poses of the tip frame `(F_p, F_R)`,
+//! and a sighting of target `j` has the residual
+//!
+//! `r = w (R (F_p + F_R d_j) + t - m)`.
+//!
+//! Its kinematic Jacobian goes through both the position and the angular Jacobian of the tip.
+//! `initial_own` starts in closed form from `d_j = 0` ([`initial_targets`]: Kabsch of the
+//! modelled target points alternated with the linear least squares in `t, d_1..d_k`, then
+//! Gauss-Newton), exact for exact data whatever the frame. Each target must be seen in at
+//! least 3 poses, and `check` refuses a target whose sightings do not turn the tool (its
+//! offset would not be observable apart from the frame translation).
+//!
+//! # Residual groups, blocks, gauge
+//! One report group of points (stride 3) per target, named by its label (one target: one
+//! group `tracker`); group rows are the pose row of each point. The residual points are
+//! evaluated in independent blocks of [`BLOCK_ROWS`] points. Every parameterisation is minimal
+//! with an exact analytic Jacobian; like every Euler-angle set it is singular at
+//! `pitch = +-90 deg` (the tracker's z axis lying in the base's xy plane).
 //!
 //! Gauge: [`Gauge::NONE`]. Lengths are measured, so the scale is observable; a rigid motion
 //! of the base is absorbed *exactly* by the frame parameters, which the identifiability
-//! analysis sees as an exact redundancy (stage 2) and reports.
+//! analysis sees as an exact redundancy (stage 2) and reports. With several targets a
+//! rotation of the tip frame about the flange is not a redundancy of the tracker itself
+//! (the offsets are in the tip frame the kinematic model fixes).
 #![warn(missing_docs)]
+
+mod data;
+mod eval;
+mod frame;
+#[cfg(test)]
+mod tests;
+
+pub use data::{MIN_POSES, Sightings, sightings, valid_segment};
+pub use frame::{Frame, initial_frame, initial_targets, kabsch, rotation_rpy};
 
 use kincal_plugin_sdk::{
     Block, Gauge, Measurement, MeasurementFactory, Output, ParamSpec, PluginError, Poses,
-    ResidualGroup, Table, Unit, config_f64,
+    ResidualGroup, Scatter, Table, Unit, config_f64,
 };
 use nalgebra::{Matrix3, Rotation3, Vector3};
 
-/// Names of the own parameters, in order.
+use eval::{Points, multi_into, single_into};
+
+/// Names of the frame parameters, in order.
 pub const PARAMS: [&str; 6] = ["x", "y", "z", "roll", "pitch", "yaw"];
+
+/// The parameters of the type for listings (`<target>`: each target's label).
+const LISTED: [&str; 9] = [
+    "x",
+    "y",
+    "z",
+    "roll",
+    "pitch",
+    "yaw",
+    "<target>.x",
+    "<target>.y",
+    "<target>.z",
+];
+
+/// Rows per block of [`Tracker`] ([`Measurement::blocks`]): residual points per block.
+pub const BLOCK_ROWS: usize = 256;
+
+/// RMS motion (m per m of offset) of a target offset's least-varied direction over the
+/// sightings of a target below which [`Measurement::check`] refuses it: the orientations do
+/// not vary (about 0.06 deg).
+pub const MIN_ORIENTATION_SPREAD: f64 = 1e-3;
 
 /// The tracker measurement.
 #[derive(Debug, Clone)]
 pub struct Tracker {
     measured: Vec<Vector3<f64>>,
+    /// The pose row of each residual point.
+    rows: Vec<usize>,
+    /// The target of each point (empty with one target).
+    target: Vec<usize>,
+    targets: Vec<String>,
+    first_seen: Vec<String>,
+    scatter: Option<Scatter>,
     weight: f64,
+    /// Rows the poses must hold (the largest pose row + 1).
+    need_rows: usize,
 }
 
-/// `R = Rz(yaw) Ry(pitch) Rx(roll)` and its derivatives with respect to roll, pitch, yaw.
-pub fn rotation_rpy(roll: f64, pitch: f64, yaw: f64) -> [Matrix3<f64>; 4] {
-    let (sr, cr) = roll.sin_cos();
-    let (sp, cp) = pitch.sin_cos();
-    let (sy, cy) = yaw.sin_cos();
-    let rx = Matrix3::new(1.0, 0.0, 0.0, 0.0, cr, -sr, 0.0, sr, cr);
-    let ry = Matrix3::new(cp, 0.0, sp, 0.0, 1.0, 0.0, -sp, 0.0, cp);
-    let rz = Matrix3::new(cy, -sy, 0.0, sy, cy, 0.0, 0.0, 0.0, 1.0);
-    let drx = Matrix3::new(0.0, 0.0, 0.0, 0.0, -sr, -cr, 0.0, cr, -sr);
-    let dry = Matrix3::new(-sp, 0.0, cp, 0.0, 0.0, 0.0, -cp, 0.0, -sp);
-    let drz = Matrix3::new(-sy, -cy, 0.0, cy, -sy, 0.0, 0.0, 0.0, 0.0);
-    [rz * ry * rx, rz * ry * drx, rz * dry * rx, drz * ry * rx]
-}
-
-/// Best rigid alignment `b ~ R a + t` of corresponding points (Kabsch with the reflection
-/// guard); `None` for fewer than 3 points or a degenerate (collinear) set.
-pub fn kabsch(a: &[Vector3<f64>], b: &[Vector3<f64>]) -> Option<Frame> {
-    let k = kincal_plugin_sdk::geometry::kabsch(a, b)?;
-    let sv = k.singular_values;
-    if sv[1] <= 1e-12 * sv[0].max(1e-300) {
-        return None;
-    }
-    Some((k.rotation, k.translation))
-}
-
-/// A rigid transform `(R, t)`: `x -> R x + t`.
-pub type Frame = (Matrix3<f64>, Vector3<f64>);
-
-/// Closed-form start of the tracker frame: Kabsch of the modelled tool points onto the
-/// measured ones, alternated a few times with the least-squares correction `d` of the target
-/// offset in the tool frame (`m ~ R (p + R_tool d) + t`, linear in `d` and `t` for fixed `R`),
-/// so a rough TCP start does not bias the frame. Returns the frame and the offset correction
-/// (`None` when the tool orientations do not vary: then the offset is not observable apart from
-/// the frame translation).
-pub fn initial_frame(
-    poses: &Poses<'_>,
-    measured: &[Vector3<f64>],
-) -> Option<(Frame, Option<Vector3<f64>>)> {
-    let p: Vec<Vector3<f64>> = poses.position.iter().map(|x| Vector3::from(*x)).collect();
-    let rt: Vec<Matrix3<f64>> = poses
-        .rotation
-        .iter()
-        .map(|r| Matrix3::from_column_slice(r))
-        .collect();
-    let mut d = Vector3::zeros();
-    let mut frame = kabsch(&p, measured)?;
-    let mut observable = true;
-    for _ in 0..50 {
-        let a: Vec<Vector3<f64>> = p.iter().zip(&rt).map(|(p, r)| p + r * d).collect();
-        frame = kabsch(&a, measured)?;
-        let r = frame.0;
-        // (t, d) for this R: least squares of  t + (R R_i) d = m_i - R p_i
-        let mut n = nalgebra::Matrix6::<f64>::zeros();
-        let mut g = nalgebra::Vector6::<f64>::zeros();
-        for ((p, ri), m) in p.iter().zip(&rt).zip(measured) {
-            let ai = r * ri;
-            let bi = m - r * p;
-            let mut j = nalgebra::Matrix3x6::<f64>::zeros();
-            j.fixed_view_mut::<3, 3>(0, 0)
-                .copy_from(&Matrix3::identity());
-            j.fixed_view_mut::<3, 3>(0, 3).copy_from(&ai);
-            n += j.transpose() * j;
-            g += j.transpose() * bi;
-        }
-        // singular when the orientations do not vary: then keep d (t absorbs it)
-        let ev = n.symmetric_eigenvalues();
-        if ev.min() <= 1e-9 * ev.max() {
-            observable = false;
-            break;
-        }
-        let Some(x) = n.try_inverse().map(|inv| inv * g) else {
-            break;
-        };
-        let nd = Vector3::new(x[3], x[4], x[5]);
-        let done = (nd - d).norm() < 1e-13;
-        d = nd;
-        if done {
-            break;
-        }
-    }
-    Some((frame, observable.then_some(d)))
+/// The modelled tip (or TCP) poses of points `rows` of `poses`.
+fn gather(poses: &Poses<'_>, rows: &[usize]) -> (Vec<Vector3<f64>>, Vec<Matrix3<f64>>) {
+    (
+        rows.iter()
+            .map(|&r| Vector3::from(poses.position[r]))
+            .collect(),
+        rows.iter()
+            .map(|&r| Matrix3::from_column_slice(&poses.rotation[r]))
+            .collect(),
+    )
 }
 
 impl Tracker {
-    /// Measured points (tracker frame, m) and the residual weight (1 = residuals in metres).
+    /// One target, one residual point per row: measured points (tracker frame, m) and the
+    /// residual weight (1 = residuals in metres).
     pub fn new(measured: Vec<Vector3<f64>>, weight: f64) -> Result<Self, PluginError> {
-        if measured.len() < 3 {
+        let n = measured.len();
+        Tracker::from_sightings(
+            Sightings {
+                measured,
+                rows: (0..n).collect(),
+                target: vec![0; n],
+                targets: Vec::new(),
+                first_seen: Vec::new(),
+                scatter: None,
+            },
+            weight,
+        )
+    }
+
+    /// The measurement of the residual points `s` ([`sightings`] of a table).
+    pub fn from_sightings(s: Sightings, weight: f64) -> Result<Self, PluginError> {
+        if s.measured.len() < 3 {
             return Err(PluginError::Data(format!(
                 "tracker data needs at least 3 measured points (better 30 or more), got {}",
-                measured.len()
+                s.measured.len()
             )));
         }
         if !(weight.is_finite() && weight > 0.0) {
@@ -137,19 +156,117 @@ impl Tracker {
                 "`weight` must be positive, got {weight}"
             )));
         }
-        Ok(Tracker { measured, weight })
+        let need_rows = s.rows.iter().max().map_or(0, |r| r + 1);
+        Ok(Tracker {
+            measured: s.measured,
+            rows: s.rows,
+            target: if s.targets.is_empty() {
+                Vec::new()
+            } else {
+                s.target
+            },
+            targets: s.targets,
+            first_seen: s.first_seen,
+            scatter: s.scatter,
+            weight,
+            need_rows,
+        })
     }
 
-    /// The measured points.
+    /// The measured points, one per residual point.
     pub fn measured(&self) -> &[Vector3<f64>] {
         &self.measured
     }
+
+    /// The target labels (empty: one target, the TCP).
+    pub fn targets(&self) -> &[String] {
+        &self.targets
+    }
+
+    /// Several targets (a `target` column): own offsets, tip-frame poses.
+    pub fn is_multi(&self) -> bool {
+        !self.targets.is_empty()
+    }
+
+    /// An error unless `poses` hold every pose row of the points.
+    fn need(&self, poses: &Poses<'_>) -> Result<(), PluginError> {
+        if poses.rows < self.need_rows
+            || poses.position.len() < self.need_rows
+            || poses.rotation.len() < self.need_rows
+        {
+            return Err(PluginError::Other(format!(
+                "tracker: {} poses for data of {} rows",
+                poses.rows, self.need_rows
+            )));
+        }
+        Ok(())
+    }
+
+    /// Residual points `s..e` at poses whose row `i` is `pose_row(i)`.
+    fn points_into<F: Fn(usize) -> usize>(
+        &self,
+        s: usize,
+        e: usize,
+        pose_row: F,
+        poses: &Poses<'_>,
+        own: &[f64],
+        out: Output<'_>,
+    ) -> Result<(), PluginError> {
+        if own.len() != 6 + 3 * self.targets.len() {
+            return Err(PluginError::Other(format!(
+                "tracker: {} own parameters, expected {}",
+                own.len(),
+                6 + 3 * self.targets.len()
+            )));
+        }
+        let pts = Points {
+            weight: self.weight,
+            measured: &self.measured[s..e],
+            pose_row,
+        };
+        if self.is_multi() {
+            multi_into(&pts, &self.target[s..e], poses, own, out)
+        } else {
+            single_into(&pts, poses, own, out);
+            Ok(())
+        }
+    }
+
+    /// The points of target `j`: their residual-point range.
+    fn target_range(&self, j: usize) -> std::ops::Range<usize> {
+        let s = self.target.partition_point(|&t| t < j);
+        let e = self.target.partition_point(|&t| t <= j);
+        s..e
+    }
+}
+
+/// RMS motion of the least-varied tip-frame direction over rotations `f` (m per m) and that
+/// direction: `sqrt` of the smallest eigenvalue of `mean (F_i - F)^T (F_i - F)`, `F` the mean.
+/// For small turns it is the RMS angle (rad) of the turns about axes other than the direction.
+pub fn orientation_spread(f: &[Matrix3<f64>]) -> (f64, Vector3<f64>) {
+    let n = f.len().max(1) as f64;
+    let mean = f.iter().sum::<Matrix3<f64>>() / n;
+    let mut a = Matrix3::zeros();
+    for fi in f {
+        let d = fi - mean;
+        a += d.transpose() * d / n;
+    }
+    let eig = a.symmetric_eigen();
+    let k = eig.eigenvalues.imin();
+    (
+        eig.eigenvalues[k].max(0.0).sqrt(),
+        eig.eigenvectors.column(k).into_owned(),
+    )
 }
 
 impl Measurement for Tracker {
     fn uses_rotation_jacobian(&self) -> bool {
-        // tool points only: `evaluate` reads `dpos`, never `drot`
-        false
+        // one target: tool points only (`dpos`); several: the offsets turn with the tip
+        self.is_multi()
+    }
+
+    fn uses_tool(&self) -> bool {
+        !self.is_multi()
     }
 
     fn gauge(&self) -> Gauge {
@@ -157,16 +274,21 @@ impl Measurement for Tracker {
     }
 
     fn own_params(&self) -> Vec<ParamSpec> {
-        PARAMS
-            .iter()
-            .enumerate()
-            .map(|(i, n)| ParamSpec {
-                name: (*n).into(),
-                unit: if i < 3 { Unit::Metre } else { Unit::Radian },
+        let frame = PARAMS.iter().enumerate().map(|(i, n)| ParamSpec {
+            name: (*n).into(),
+            unit: if i < 3 { Unit::Metre } else { Unit::Radian },
+            nominal: 0.0,
+            bounds: None,
+        });
+        let offsets = self.targets.iter().flat_map(|t| {
+            ["x", "y", "z"].map(|c| ParamSpec {
+                name: format!("{t}.{c}"),
+                unit: Unit::Metre,
                 nominal: 0.0,
                 bounds: None,
             })
-            .collect()
+        });
+        frame.chain(offsets).collect()
     }
 
     fn residual_count(&self) -> usize {
@@ -174,46 +296,136 @@ impl Measurement for Tracker {
     }
 
     fn groups(&self) -> Vec<ResidualGroup> {
-        // scalar residual components (stride 1): the report lists them before/after
-        vec![ResidualGroup {
-            name: "tracker".into(),
-            rows: (0..self.measured.len()).collect(),
-            residuals: 0..self.residual_count(),
-            stride: 1,
-        }]
+        // points (stride 3): the report shows each point's distance
+        if !self.is_multi() {
+            return vec![ResidualGroup {
+                name: "tracker".into(),
+                rows: self.rows.clone(),
+                residuals: 0..self.residual_count(),
+                stride: 3,
+            }];
+        }
+        (self.targets.iter().enumerate())
+            .map(|(j, name)| {
+                let r = self.target_range(j);
+                ResidualGroup {
+                    name: name.clone(),
+                    rows: self.rows[r.clone()].to_vec(),
+                    residuals: 3 * r.start..3 * r.end,
+                    stride: 3,
+                }
+            })
+            .collect()
     }
 
     fn initial_own(&self, poses: &Poses<'_>, _nominal: &[f64]) -> Result<Vec<f64>, PluginError> {
-        let ((r, t), _) = initial_frame(poses, &self.measured).ok_or_else(|| {
+        self.need(poses)?;
+        let collinear = || {
             PluginError::Data(
                 "the measured points are (nearly) collinear: they do not fix the tracker frame"
                     .into(),
             )
-        })?;
+        };
+        if !self.is_multi() {
+            let pos: Vec<[f64; 3]> = self.rows.iter().map(|&r| poses.position[r]).collect();
+            let rot: Vec<[f64; 9]> = self.rows.iter().map(|&r| poses.rotation[r]).collect();
+            let view = Poses {
+                rows: pos.len(),
+                n_kin: 0,
+                position: &pos,
+                rotation: &rot,
+                dpos: &[],
+                drot: &[],
+            };
+            let ((r, t), _) = initial_frame(&view, &self.measured).ok_or_else(collinear)?;
+            let (roll, pitch, yaw) = Rotation3::from_matrix_unchecked(r).euler_angles();
+            return Ok(vec![t.x, t.y, t.z, roll, pitch, yaw]);
+        }
+        let (p, f) = gather(poses, &self.rows);
+        let k = self.targets.len();
+        let ((r, t), d) =
+            initial_targets(&p, &f, &self.target, k, &self.measured).ok_or_else(collinear)?;
         let (roll, pitch, yaw) = Rotation3::from_matrix_unchecked(r).euler_angles();
-        Ok(vec![t.x, t.y, t.z, roll, pitch, yaw])
+        let mut x = vec![t.x, t.y, t.z, roll, pitch, yaw];
+        x.extend(d.iter().flat_map(|d| [d.x, d.y, d.z]));
+        Ok(x)
     }
 
     fn initial_tool(&self, poses: &Poses<'_>) -> Result<Option<[f64; 3]>, PluginError> {
-        Ok(initial_frame(poses, &self.measured)
+        if self.is_multi() {
+            // the offsets are own parameters: the TCP is not this measurement's
+            return Ok(None);
+        }
+        self.need(poses)?;
+        let pos: Vec<[f64; 3]> = self.rows.iter().map(|&r| poses.position[r]).collect();
+        let rot: Vec<[f64; 9]> = self.rows.iter().map(|&r| poses.rotation[r]).collect();
+        let view = Poses {
+            rows: pos.len(),
+            n_kin: 0,
+            position: &pos,
+            rotation: &rot,
+            dpos: &[],
+            drot: &[],
+        };
+        Ok(initial_frame(&view, &self.measured)
             .and_then(|(_, d)| d)
             .map(|d| [d.x, d.y, d.z]))
     }
 
-    fn evaluate(&self, poses: &Poses<'_>, own: &[f64], out: Output<'_>) -> Result<(), PluginError> {
-        rows_into(self.weight, poses, &self.measured, own, out);
+    fn check(&self, poses: &Poses<'_>) -> Result<(), PluginError> {
+        if !self.is_multi() {
+            return Ok(());
+        }
+        self.need(poses)?;
+        for (j, name) in self.targets.iter().enumerate() {
+            let rows = &self.rows[self.target_range(j)];
+            let (_, f) = gather(poses, rows);
+            let (spread, u) = orientation_spread(&f);
+            if spread < MIN_ORIENTATION_SPREAD {
+                return Err(PluginError::Data(format!(
+                    "the {} sightings of target `{name}` (first at {}) do not vary the tool \
+                     orientation: an offset along the tip-frame direction ({:.3}, {:.3}, \
+                     {:.3}) moves the target by {spread:.2e} m per m between them (RMS; at \
+                     least {MIN_ORIENTATION_SPREAD:e} needed), so its offset `{name}.x|y|z` \
+                     is not observable; measure it at poses that turn the tool about two \
+                     different axes",
+                    rows.len(),
+                    self.first_seen[j],
+                    u.x,
+                    u.y,
+                    u.z
+                )));
+            }
+        }
         Ok(())
     }
 
+    fn repeat_scatter(&self) -> Option<Scatter> {
+        self.scatter.map(|s| Scatter {
+            sigma: s.sigma * self.weight,
+            shot_sigma: s.shot_sigma * self.weight,
+            ..s
+        })
+    }
+
+    fn group_unit(&self, _group: usize) -> (f64, Unit) {
+        (self.weight, Unit::Metre)
+    }
+
+    fn evaluate(&self, poses: &Poses<'_>, own: &[f64], out: Output<'_>) -> Result<(), PluginError> {
+        self.need(poses)?;
+        self.points_into(0, self.measured.len(), |i| self.rows[i], poses, own, out)
+    }
+
     fn blocks(&self) -> Vec<Block> {
-        // rows are independent: fixed runs of consecutive rows
+        // points are independent: fixed runs of consecutive residual points
         let n = self.measured.len();
         (0..n)
             .step_by(BLOCK_ROWS)
             .map(|s| {
                 let e = (s + BLOCK_ROWS).min(n);
                 Block {
-                    rows: (s..e).collect(),
+                    rows: self.rows[s..e].to_vec(),
                     residuals: 3 * s..3 * e,
                 }
             })
@@ -229,68 +441,18 @@ impl Measurement for Tracker {
     ) -> Result<(), PluginError> {
         let s = block.saturating_mul(BLOCK_ROWS).min(self.measured.len());
         let e = (s + BLOCK_ROWS).min(self.measured.len());
-        if s == e || poses.rows != e - s {
+        if s == e
+            || poses.rows != e - s
+            || poses.position.len() < e - s
+            || poses.rotation.len() < e - s
+        {
             return Err(PluginError::Other(format!(
                 "evaluate_block({block}): {} poses for {} rows",
                 poses.rows,
                 e - s
             )));
         }
-        rows_into(self.weight, poses, &self.measured[s..e], own, out);
-        Ok(())
-    }
-}
-
-/// Rows per block of [`Tracker`] ([`Measurement::blocks`]).
-pub const BLOCK_ROWS: usize = 256;
-
-/// Residuals (and the Jacobians asked for) of the rows of `poses` against their measured
-/// points `measured`: the one computation behind [`Tracker`]'s `evaluate` and
-/// `evaluate_block`.
-fn rows_into(
-    weight: f64,
-    poses: &Poses<'_>,
-    measured: &[Vector3<f64>],
-    own: &[f64],
-    out: Output<'_>,
-) {
-    let t = Vector3::new(own[0], own[1], own[2]);
-    let [r, dr_roll, dr_pitch, dr_yaw] = rotation_rpy(own[3], own[4], own[5]);
-    let w = weight;
-    for (i, (p, m)) in poses.position.iter().zip(measured).enumerate() {
-        let p = Vector3::from(*p);
-        let res = (r * p + t - m) * w;
-        out.residuals[3 * i..3 * i + 3].copy_from_slice(res.as_slice());
-    }
-    if let Some(jk) = out.jac_kin
-        && !poses.dpos.is_empty()
-    {
-        let nk = poses.n_kin;
-        for i in 0..poses.rows {
-            let src = &poses.dpos[i * 3 * nk..(i + 1) * 3 * nk];
-            for c in 0..3 {
-                let dst = &mut jk[(3 * i + c) * nk..(3 * i + c + 1) * nk];
-                for j in 0..3 {
-                    let f = w * r[(c, j)];
-                    for (d, s) in dst.iter_mut().zip(&src[j * nk..(j + 1) * nk]) {
-                        *d += f * s;
-                    }
-                }
-            }
-        }
-    }
-    if let Some(jo) = out.jac_own {
-        for (i, p) in poses.position.iter().enumerate() {
-            let p = Vector3::from(*p);
-            let cols = [dr_roll * p, dr_pitch * p, dr_yaw * p];
-            for c in 0..3 {
-                let row = &mut jo[(3 * i + c) * 6..(3 * i + c + 1) * 6];
-                row[c] = w;
-                for (k, col) in cols.iter().enumerate() {
-                    row[3 + k] = w * col[c];
-                }
-            }
-        }
+        self.points_into(s, e, |i| i, poses, own, out)
     }
 }
 
@@ -312,7 +474,7 @@ impl MeasurementFactory for TrackerFactory {
     }
 
     fn parameters(&self) -> &[&str] {
-        &PARAMS
+        &LISTED
     }
 
     fn create(
@@ -321,141 +483,9 @@ impl MeasurementFactory for TrackerFactory {
         table: &Table,
     ) -> Result<Box<dyn Measurement>, PluginError> {
         let weight = config_f64(config, "weight")?.unwrap_or(1.0);
-        let (x, y, z) = (table.column("x")?, table.column("y")?, table.column("z")?);
-        let measured = (0..table.rows)
-            .map(|i| Vector3::new(x[i], y[i], z[i]))
-            .collect();
-        Ok(Box::new(Tracker::new(measured, weight)?))
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn blocks_give_what_the_whole_evaluation_gives() {
-        use kincal_plugin_sdk::testing::{OwnedPoses, block_difference};
-        // two full blocks and a short one
-        let rows = 2 * BLOCK_ROWS + 37;
-        let poses = OwnedPoses::random(rows, 9, 5);
-        let measured: Vec<Vector3<f64>> = (0..rows)
-            .map(|i| Vector3::new(i as f64 * 1e-3, 0.5 - i as f64 * 2e-3, 1.0))
-            .collect();
-        let m = Tracker::new(measured, 2.5).unwrap();
-        let blocks = m.blocks();
-        assert_eq!(blocks.len(), 3);
-        assert_eq!(blocks[2].rows, (2 * BLOCK_ROWS..rows).collect::<Vec<_>>());
-        Block::check_cover(&blocks, m.residual_count(), rows).unwrap();
-        let own = [0.3, -0.2, 1.1, 0.05, -0.4, 2.0];
-        let d = block_difference(&m, &poses, &own).unwrap();
-        assert!(d <= 1e-12, "{d}");
-    }
-
-    #[test]
-    fn rotation_matches_nalgebra_and_its_derivatives_match_differences() {
-        let (r, p, y) = (0.3, -0.4, 1.2);
-        let [m, dr, dp, dy] = rotation_rpy(r, p, y);
-        let na = Rotation3::from_euler_angles(r, p, y).into_inner();
-        assert!((m - na).norm() < 1e-14);
-        let h = 1e-7;
-        let fd = |k: usize| {
-            let mut a = [r, p, y];
-            a[k] += h;
-            (rotation_rpy(a[0], a[1], a[2])[0] - m) / h
-        };
-        for (k, d) in [dr, dp, dy].iter().enumerate() {
-            assert!((fd(k) - d).norm() < 1e-6, "angle {k}");
-        }
-    }
-
-    #[test]
-    fn initial_frame_is_the_exact_pose_for_exact_data() {
-        let truth = [0.5, -1.0, 0.2, 0.1, -0.2, 2.5];
-        let [r, ..] = rotation_rpy(truth[3], truth[4], truth[5]);
-        let t = Vector3::new(truth[0], truth[1], truth[2]);
-        let pts: Vec<[f64; 3]> = (0..8)
-            .map(|i| {
-                let f = i as f64;
-                [0.3 * f.cos(), 0.5 * (f * 0.7).sin(), 0.1 * f]
-            })
-            .collect();
-        let measured = pts.iter().map(|p| r * Vector3::from(*p) + t).collect();
-        let tr = Tracker::new(measured, 1.0).unwrap();
-        let rot = vec![[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]; 8];
-        let poses = Poses {
-            rows: 8,
-            n_kin: 0,
-            position: &pts,
-            rotation: &rot,
-            dpos: &[],
-            drot: &[],
-        };
-        let x0 = tr.initial_own(&poses, &[0.0; 6]).unwrap();
-        for (a, b) in x0.iter().zip(truth) {
-            assert!((a - b).abs() < 1e-12, "{x0:?}");
-        }
-        let mut res = vec![1.0; 24];
-        tr.evaluate(
-            &poses,
-            &x0,
-            Output {
-                residuals: &mut res,
-                jac_kin: None,
-                jac_own: None,
-            },
-        )
-        .unwrap();
-        assert!(res.iter().all(|v| v.abs() < 1e-12));
-    }
-
-    #[test]
-    fn initial_frame_is_unbiased_by_a_wrong_tcp_start() {
-        // true target 0.15 m out along the tool z axis; the modelled points use TCP = 0
-        let truth = [0.5, -1.0, 0.2, 0.1, -0.2, 2.5];
-        let [r, ..] = rotation_rpy(truth[3], truth[4], truth[5]);
-        let t = Vector3::new(truth[0], truth[1], truth[2]);
-        let d = Vector3::new(0.01, -0.02, 0.15);
-        let mut flange = Vec::new();
-        let mut rots = Vec::new();
-        for i in 0..12 {
-            let f = i as f64;
-            flange.push([0.4 * f.cos(), 0.6 * (f * 0.7).sin(), 0.3 + 0.05 * f]);
-            let ri = Rotation3::from_euler_angles(0.5 * f.sin(), 0.7 * (1.3 * f).cos(), f);
-            let mut c = [0.0; 9];
-            c.copy_from_slice(ri.matrix().as_slice());
-            rots.push(c);
-        }
-        let measured: Vec<Vector3<f64>> = flange
-            .iter()
-            .zip(&rots)
-            .map(|(p, c)| r * (Vector3::from(*p) + Matrix3::from_column_slice(c) * d) + t)
-            .collect();
-        let poses = Poses {
-            rows: 12,
-            n_kin: 0,
-            position: &flange,
-            rotation: &rots,
-            dpos: &[],
-            drot: &[],
-        };
-        let (r0, t0) = kabsch(
-            &flange.iter().map(|p| Vector3::from(*p)).collect::<Vec<_>>(),
-            &measured,
-        )
-        .unwrap();
-        let ((r1, t1), d1) = initial_frame(&poses, &measured).unwrap();
-        assert!((d1.unwrap() - d).norm() < 1e-9, "{d1:?}");
-        let tr = Tracker::new(measured.clone(), 1.0).unwrap();
-        let dt = tr.initial_tool(&poses).unwrap().unwrap();
-        assert!((Vector3::from(dt) - d).norm() < 1e-9);
-        assert!(
-            (r1 - r).norm() < 1e-9 && (t1 - t).norm() < 1e-9,
-            "{r1} {t1}"
-        );
-        assert!(
-            (r0 - r).norm() > 1e-3 || (t0 - t).norm() > 1e-3,
-            "plain Kabsch is biased"
-        );
+        Ok(Box::new(Tracker::from_sightings(
+            sightings(table)?,
+            weight,
+        )?))
     }
 }
