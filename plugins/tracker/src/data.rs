@@ -207,6 +207,9 @@ pub fn sightings(table: &Table) -> Result<Sightings, PluginError> {
 
 /// Every target seen in at least [`MIN_POSES`] poses (one pass over the points).
 fn check_counts(table: &Table, s: &Sightings) -> Result<(), PluginError> {
+    if s.targets.is_empty() {
+        return Ok(());
+    }
     let mut seen: Vec<Vec<usize>> = vec![Vec::new(); s.targets.len()];
     for (&j, &r) in s.target.iter().zip(&s.rows) {
         if seen[j].len() < MIN_POSES {

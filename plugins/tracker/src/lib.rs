@@ -380,7 +380,10 @@ impl Measurement for Tracker {
         for (j, name) in self.targets.iter().enumerate() {
             let rows = &self.rows[self.target_range(j)];
             let (_, f) = gather(poses, rows);
-            let (spread, u) = orientation_spread(&f);
+            let (spread, mut u) = orientation_spread(&f);
+            if u[u.iamax()] < 0.0 {
+                u = -u;
+            }
             if spread < MIN_ORIENTATION_SPREAD {
                 return Err(PluginError::Data(format!(
                     "the {} sightings of target `{name}` (first at {}) do not vary the tool \
