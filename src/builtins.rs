@@ -29,6 +29,7 @@ pub fn builtin_factories() -> Vec<Box<dyn MeasurementFactory>> {
         Box::new(kincal_probe_point::ProbePointFactory),
         Box::new(kincal_distance::DistanceFactory),
         Box::new(kincal_tracker::TrackerFactory),
+        Box::new(kincal_pose::PoseFactory),
     ];
     v.into_iter()
         .chain(

@@ -37,6 +37,7 @@ const FLOORS: [(&str, &str, &[&str]); 5] = [
             "kincal-probe-point",
             "kincal-distance",
             "kincal-tracker",
+            "kincal-pose",
             "kincal-elastostatic",
             "kincal-joint-harmonics",
         ],

@@ -1,0 +1,162 @@
+//! SO(3) helpers of the pose measurement: URDF rpy with its derivatives, the rotation vector
+//! (log) of a rotation matrix, the inverse right Jacobian of the log, and the chordal mean.
+
+use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
+
+/// `R = Rz(yaw) Ry(pitch) Rx(roll)` and its derivatives with respect to roll, pitch, yaw.
+pub fn rotation_rpy(roll: f64, pitch: f64, yaw: f64) -> [Matrix3<f64>; 4] {
+    let (sr, cr) = roll.sin_cos();
+    let (sp, cp) = pitch.sin_cos();
+    let (sy, cy) = yaw.sin_cos();
+    let rx = Matrix3::new(1.0, 0.0, 0.0, 0.0, cr, -sr, 0.0, sr, cr);
+    let ry = Matrix3::new(cp, 0.0, sp, 0.0, 1.0, 0.0, -sp, 0.0, cp);
+    let rz = Matrix3::new(cy, -sy, 0.0, sy, cy, 0.0, 0.0, 0.0, 1.0);
+    let drx = Matrix3::new(0.0, 0.0, 0.0, 0.0, -sr, -cr, 0.0, cr, -sr);
+    let dry = Matrix3::new(-sp, 0.0, cp, 0.0, 0.0, 0.0, -cp, 0.0, -sp);
+    let drz = Matrix3::new(-sy, -cy, 0.0, cy, -sy, 0.0, 0.0, 0.0, 0.0);
+    [rz * ry * rx, rz * ry * drx, rz * dry * rx, drz * ry * rx]
+}
+
+/// `(roll, pitch, yaw)` of a rotation (URDF convention, the inverse of [`rotation_rpy`]).
+pub fn rpy_of(r: &Matrix3<f64>) -> [f64; 3] {
+    let (roll, pitch, yaw) = Rotation3::from_matrix_unchecked(*r).euler_angles();
+    [roll, pitch, yaw]
+}
+
+/// The vector `v` of the skew matrix `[v]x` (of the antisymmetric part of `m`).
+pub fn vee(m: &Matrix3<f64>) -> Vector3<f64> {
+    Vector3::new(
+        m[(2, 1)] - m[(1, 2)],
+        m[(0, 2)] - m[(2, 0)],
+        m[(1, 0)] - m[(0, 1)],
+    ) * 0.5
+}
+
+/// The rotation vector `phi` (axis times angle, `|phi| <= pi`) with `exp([phi]x) = r`, through
+/// the unit quaternion (accurate at small angles and near `pi`).
+pub fn log(r: &Matrix3<f64>) -> Vector3<f64> {
+    let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(*r));
+    let (mut w, mut v) = (q.w, q.imag());
+    if w < 0.0 {
+        w = -w;
+        v = -v;
+    }
+    let s = v.norm();
+    if s < 1e-8 {
+        // 2 atan2(s, w) / s = (2 / w) (1 - s^2 / (3 w^2) + ...)
+        return v * (2.0 / w) * (1.0 - s * s / (3.0 * w * w));
+    }
+    v * (2.0 * s.atan2(w) / s)
+}
+
+/// The inverse right Jacobian of SO(3) at `phi`: `log(exp([phi]x) exp([d]x)) = phi +
+/// jr_inv(phi) d + O(|d|^2)`, exact for every `|phi| < pi`.
+pub fn jr_inv(phi: &Vector3<f64>) -> Matrix3<f64> {
+    let t = phi.norm();
+    let k = phi.cross_matrix();
+    // (1/t^2 - (1 + cos t) / (2 t sin t)), series 1/12 + t^2/720 near 0
+    let c = if t < 1e-4 {
+        1.0 / 12.0 + t * t / 720.0
+    } else {
+        1.0 / (t * t) - (1.0 + t.cos()) / (2.0 * t * t.sin())
+    };
+    Matrix3::identity() + k * 0.5 + k * k * c
+}
+
+/// The rotation nearest (Frobenius) to `m`: the projection of a sum of rotations onto SO(3),
+/// i.e. their chordal mean. `None` if the SVD fails.
+pub fn project(m: &Matrix3<f64>) -> Option<Matrix3<f64>> {
+    let svd = m.svd(true, true);
+    let (u, vt) = (svd.u?, svd.v_t?);
+    let d = (u * vt).determinant().signum();
+    Some(u * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, d)) * vt)
+}
+
+/// The chordal mean of rotations (`None` for none, or a degenerate sum).
+pub fn chordal_mean<'a>(rs: impl IntoIterator<Item = &'a Matrix3<f64>>) -> Option<Matrix3<f64>> {
+    let mut sum = Matrix3::zeros();
+    let mut n = 0;
+    for r in rs {
+        sum += r;
+        n += 1;
+    }
+    if n == 0 {
+        return None;
+    }
+    project(&sum)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn exp(v: Vector3<f64>) -> Matrix3<f64> {
+        Rotation3::new(v).into_inner()
+    }
+
+    #[test]
+    fn rpy_matches_nalgebra_and_its_derivatives_match_differences() {
+        let (r, p, y) = (0.3, -0.4, 1.2);
+        let [m, dr, dp, dy] = rotation_rpy(r, p, y);
+        let na = Rotation3::from_euler_angles(r, p, y).into_inner();
+        assert!((m - na).norm() < 1e-14);
+        let back = rpy_of(&m);
+        assert!((back[0] - r).abs() + (back[1] - p).abs() + (back[2] - y).abs() < 1e-13);
+        let h = 1e-6;
+        for (k, d) in [dr, dp, dy].iter().enumerate() {
+            let mut a = [r, p, y];
+            let mut b = [r, p, y];
+            a[k] += h;
+            b[k] -= h;
+            let fd =
+                (rotation_rpy(a[0], a[1], a[2])[0] - rotation_rpy(b[0], b[1], b[2])[0]) / (2.0 * h);
+            // central difference: truncation ~h^2/6 = 2e-13, roundoff ~1e-16/h = 1e-10
+            assert!((fd - d).norm() < 1e-9, "angle {k}");
+        }
+    }
+
+    #[test]
+    fn log_inverts_exp_from_tiny_angles_to_near_pi() {
+        let axis = Vector3::new(0.3, -0.5, 0.8).normalize();
+        for t in [0.0, 1e-12, 1e-9, 1e-6, 1e-3, 0.5, 2.0, 3.0, 3.14159] {
+            let phi = axis * t;
+            let back = log(&exp(phi));
+            // relative accuracy of a rotation matrix (~1e-16) over the whole range
+            assert!((back - phi).norm() < 1e-13, "t = {t}: {back} vs {phi}");
+        }
+    }
+
+    #[test]
+    fn jr_inv_is_the_derivative_of_log_under_a_right_perturbation() {
+        let h = 1e-6;
+        for (t, axis) in [
+            (1e-7, Vector3::new(1.0, 2.0, -1.0)),
+            (0.2, Vector3::new(0.1, -0.7, 0.3)),
+            (2.9, Vector3::new(-0.4, 0.2, 0.9)),
+        ] {
+            let phi = axis.normalize() * t;
+            let e = exp(phi);
+            let j = jr_inv(&phi);
+            for c in 0..3 {
+                let mut d = Vector3::zeros();
+                d[c] = h;
+                let fd = (log(&(e * exp(d))) - log(&(e * exp(-d)))) / (2.0 * h);
+                // truncation ~h^2 |d^3 log| (~1e-11 at 2.9 rad), roundoff ~1e-16 / h = 1e-10
+                assert!((fd - j.column(c)).norm() < 1e-8, "t = {t}, c = {c}");
+            }
+        }
+    }
+
+    #[test]
+    fn chordal_mean_of_symmetric_perturbations_is_the_centre() {
+        let c = Rotation3::from_euler_angles(0.4, -1.0, 2.0).into_inner();
+        let rs: Vec<Matrix3<f64>> = [Vector3::x(), Vector3::y(), Vector3::z()]
+            .iter()
+            .flat_map(|a| [c * exp(a * 0.1), c * exp(-a * 0.1)])
+            .collect();
+        let m = chordal_mean(&rs).unwrap();
+        assert!((m - c).norm() < 1e-14);
+        // and a reflection-free projection
+        assert!((m.determinant() - 1.0).abs() < 1e-14);
+    }
+}
