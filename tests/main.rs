@@ -39,6 +39,7 @@ mod noise;
 mod output_integrity;
 mod plan;
 mod plugins;
+mod pose;
 mod qr_fallback;
 mod report_html;
 mod rosbag2;

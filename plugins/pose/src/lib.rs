@@ -595,8 +595,9 @@ mod tests {
         assert!(angles.iter().any(|a| *a > 2.5), "{angles:?}");
         let h = 1e-6;
         let n = m.residual_count();
-        // truncation ~h^2 (1e-12 times the third derivative, < 10 here), roundoff ~1e-16 / h
-        let tol = 1e-8;
+        // truncation ~h^2 (1e-12 times the third derivative), roundoff ~1e-16 / h; measured
+        // worst 2.9e-10 (own and kinematic columns alike): margin 5
+        let tol = 1.5e-9;
         for k in 0..12 {
             let (mut a, mut b) = (own, own);
             a[k] += h;
@@ -705,8 +706,9 @@ mod tests {
         .unwrap();
         let x0 = m.initial_own(&poses.view(false), &[0.0; 12]).unwrap();
         let (t0, r0) = frame_error(&x0, &TRUTH);
-        // the closed form is not the least-squares optimum but within a few sigma of the truth
-        assert!(t0 < 0.5e-3 && r0 < 1e-3, "start {t0} m, {r0} rad");
+        // the closed form is not the least-squares optimum but as close to the truth as it:
+        // measured 11 um and 61 urad (the optimum: 10 um, 66 urad)
+        assert!(t0 < 3e-5 && r0 < 1.5e-4, "start {t0} m, {r0} rad");
         let x1 = lm(&m, &poses, x0);
         // a frame 20 mm / 10 deg off, the marker 20 mm / 10 deg off
         let mut poor = TRUTH;
@@ -721,12 +723,13 @@ mod tests {
         let (t, r) = frame_error(&x1, &x2);
         assert!(t < 1e-9 && r < 1e-9, "two starts: {t} m, {r} rad apart");
         let (t1, r1) = frame_error(&x1, &TRUTH);
-        // the estimate's error: sigma / sqrt(poses) scaled by the geometry, 0.05 mm / sqrt(40)
-        // = 8 um and 0.2 mrad / sqrt(40) = 32 urad, with margin 4 for the lever arms
-        assert!(
-            t1 < 4.0 * 0.05e-3 / 40f64.sqrt() * 4.0 && r1 < 4.0 * 0.2e-3 / 40f64.sqrt(),
-            "{t1} m, {r1} rad"
+        // the estimate's error: sigma sqrt(3 / poses) per 3-vector (0.05 mm -> 14 um, 0.2 mrad
+        // -> 55 urad); measured 9.7 um and 66 urad; bound 2x
+        let (bt, br) = (
+            2.0 * 0.05e-3 * (3.0f64 / 40.0).sqrt(),
+            2.0 * 0.2e-3 * (3.0f64 / 40.0).sqrt(),
         );
+        assert!(t1 < bt && r1 < br, "{t1} m, {r1} rad");
     }
 
     #[test]
