@@ -721,7 +721,7 @@ mod tests {
         }
         let x2 = lm(&m, &poses, poor.to_vec());
         let (t, r) = frame_error(&x1, &x2);
-        assert!(t < 1e-9 && r < 1e-9, "two starts: {t} m, {r} rad apart");
+        assert!(t < 1e-12 && r < 1e-12, "two starts: {t} m, {r} rad apart");
         let (t1, r1) = frame_error(&x1, &TRUTH);
         // the estimate's error: sigma sqrt(3 / poses) per 3-vector (0.05 mm -> 14 um, 0.2 mrad
         // -> 55 urad); measured 9.7 um and 66 urad; bound 2x
