@@ -28,6 +28,9 @@ pub struct PoseData {
     pub scatter: Option<Scatter>,
 }
 
+/// Positions and rotations, one of each per row or per pose.
+pub type Rows = (Vec<Vector3<f64>>, Vec<Matrix3<f64>>);
+
 /// `file:line` of row `r` (or `row r` without a provenance).
 fn at(table: &Table, r: usize) -> String {
     table
@@ -78,7 +81,7 @@ fn orientation_columns(table: &Table) -> Result<Orientation<'_>, PluginError> {
 /// The measured pose of every row: positions `x, y, z` and the orientation, checked (finite
 /// values; a quaternion of norm within [`QUATERNION_NORM_TOLERANCE`] of 1, then normalised;
 /// its sign does not matter).
-pub fn read_rows(table: &Table) -> Result<(Vec<Vector3<f64>>, Vec<Matrix3<f64>>), PluginError> {
+pub fn read_rows(table: &Table) -> Result<Rows, PluginError> {
     let (x, y, z) = (table.column("x")?, table.column("y")?, table.column("z")?);
     let orientation = orientation_columns(table)?;
     let mut pos = Vec::with_capacity(table.rows);

@@ -134,10 +134,7 @@ impl Pose {
     }
 
     /// Tip poses `(p, R_F)` of the residual poses from the poses of every row.
-    fn tip_poses(
-        &self,
-        poses: &Poses<'_>,
-    ) -> Result<(Vec<Vector3<f64>>, Vec<Matrix3<f64>>), PluginError> {
+    fn tip_poses(&self, poses: &Poses<'_>) -> Result<data::Rows, PluginError> {
         if poses.rows <= self.data.first_row.iter().copied().max().unwrap_or(0) {
             return Err(PluginError::Other(format!(
                 "pose: {} poses for a table of more rows",

@@ -118,7 +118,17 @@ mod tests {
     #[test]
     fn log_inverts_exp_from_tiny_angles_to_near_pi() {
         let axis = Vector3::new(0.3, -0.5, 0.8).normalize();
-        for t in [0.0, 1e-12, 1e-9, 1e-6, 1e-3, 0.5, 2.0, 3.0, 3.14159] {
+        for t in [
+            0.0,
+            1e-12,
+            1e-9,
+            1e-6,
+            1e-3,
+            0.5,
+            2.0,
+            3.0,
+            std::f64::consts::PI - 1e-5,
+        ] {
             let phi = axis * t;
             let back = log(&exp(phi));
             // relative accuracy of a rotation matrix (~1e-16) over the whole range
