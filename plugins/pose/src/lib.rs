@@ -150,6 +150,17 @@ impl Pose {
         Ok((p, f))
     }
 
+    /// A kinematic Jacobian asked for without the angular Jacobians it needs (a host error).
+    fn check_jacobians(poses: &Poses<'_>, out: &Output<'_>) -> Result<(), PluginError> {
+        if out.jac_kin.is_some() && !poses.dpos.is_empty() && poses.drot.len() != poses.dpos.len() {
+            return Err(PluginError::Other(
+                "pose: the kinematic Jacobian needs the angular Jacobians of the poses (`drot`)"
+                    .into(),
+            ));
+        }
+        Ok(())
+    }
+
     /// Residuals (and Jacobians) of `part` for the residual poses `first..first + rows`, whose
     /// tip poses are rows `row(k)` of `poses`, into `out` (sized for them).
     fn part_into(
@@ -351,6 +362,7 @@ impl Measurement for Pose {
 
     fn evaluate(&self, poses: &Poses<'_>, own: &[f64], out: Output<'_>) -> Result<(), PluginError> {
         self.tip_poses(poses)?;
+        Pose::check_jacobians(poses, &out)?;
         let n = self.n();
         let (nk, no) = (poses.n_kin, PARAMS.len());
         let (rp, ro) = out.residuals.split_at_mut(3 * n);
@@ -406,6 +418,7 @@ impl Measurement for Pose {
     ) -> Result<(), PluginError> {
         match self.block_span(block) {
             Some((part, s, e)) if poses.rows == e - s && out.residuals.len() == 3 * (e - s) => {
+                Pose::check_jacobians(poses, &out)?;
                 self.part_into(part, s, |k| k, poses, own, out);
                 Ok(())
             }
@@ -624,6 +637,22 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn a_kinematic_jacobian_without_angular_jacobians_is_an_error_not_a_panic() {
+        let mut poses = OwnedPoses::random(6, 4, 1);
+        let (pos, rot) = measure(&poses, &TRUTH);
+        let m = pose_of(&pos, &rot);
+        poses.drot.clear();
+        let (mut r, mut jk) = (vec![0.0; 36], vec![0.0; 36 * 4]);
+        let out = Output {
+            residuals: &mut r,
+            jac_kin: Some(&mut jk),
+            jac_own: None,
+        };
+        let e = m.evaluate(&poses.view(true), &TRUTH, out).err().unwrap();
+        assert!(e.to_string().contains("drot"), "{e}");
     }
 
     #[test]
