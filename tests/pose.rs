@@ -219,6 +219,76 @@ fn calibration_from_6d_poses_predicts_held_out_poses_at_the_noise_level() {
         sum0 += (m0 - mt).norm_squared();
     }
     assert!((sum0 / (3.0 * 50.0)).sqrt() > 20.0 * allowed);
+    // a poor start: the frame and the marker 20 mm / 10 deg off the truth (the held copies
+    // stay at the closed form) converges to the same predictions
+    let mut poor = fp.base.clone();
+    for (k, d) in [0.02, -0.02, 0.02, 0.1745, -0.1745, 0.1745]
+        .iter()
+        .enumerate()
+    {
+        poor[own_start + k] = FRAMES[k] + d / 3f64.sqrt();
+        poor[own_start + 6 + k] = FRAMES[6 + k] - d / 3f64.sqrt();
+    }
+    let zp: Vec<f64> = ident.free.iter().map(|&i| poor[i]).collect();
+    let sp = lm::solve(&fp, &zp, &lm::Settings::default(), |_| {});
+    assert!(sp.status.is_converged(), "{:?}", sp.status);
+    let xp = fp.expand(&sp.x);
+    let ownp = &xp[own_start..own_start + 12];
+    let apart = (held.iter().take(50))
+        .map(|q| {
+            let (a, _) = measured(&model, &x[..model.n_params()], own, q);
+            let (b, _) = measured(&model, &xp[..model.n_params()], ownp, q);
+            (a - b).norm()
+        })
+        .fold(0.0, f64::max);
+    eprintln!(
+        "pose: the poor start predicts {:.2e} m from the closed-form one",
+        apart
+    );
+    // measured 5.3e-13 m (LM stops at a relative step of 1e-14): margin 10
+    assert!(apart < 5e-12, "{apart}");
+}
+
+#[test]
+fn repeated_shots_give_the_noise_of_a_shot() {
+    // 80 poses of 3 shots each (labels `pose`): the pooled scatter of 480 degrees of freedom
+    // estimates the position noise within 3 / sqrt(2 * 480) = 10 % (3 sigma)
+    let model = model();
+    let mut rng = Rng::new(8);
+    let qs: Vec<Vec<f64>> = (0..80).map(|_| random_q(&mut rng)).collect();
+    let shots: Vec<Vec<f64>> = qs
+        .iter()
+        .flat_map(|q| [q.clone(), q.clone(), q.clone()])
+        .collect();
+    let mut t = table(&model, &model.params.nominals(), &shots, &mut rng);
+    let mut labels = kincal_plugin_sdk::Series::new();
+    for i in 0..shots.len() {
+        labels.push(&format!("p{}", i / 3));
+    }
+    t.labels.insert("pose".into(), labels);
+    let pr = problem(&model, &shots, &t);
+    let m = &pr.instances[0].measurement;
+    assert_eq!(m.residual_count(), 6 * 80);
+    let s = m.repeat_scatter().unwrap();
+    assert_eq!((s.dof, s.averaged, s.shots), (480, 80, 240));
+    let rel = s.shot_sigma / POSITION_NOISE - 1.0;
+    assert!(rel.abs() < 0.1, "{rel}");
+    assert!((s.sigma - s.shot_sigma / 3f64.sqrt()).abs() < 1e-15);
+    // the residual poses use the tip pose of each pose's first row: the averaged fit is as
+    // good as the noise of a mean of 3 shots, sigma / sqrt(3) = 28.9 um (measured 31.8 um at
+    // the closed-form start, 48.6 um for a shot)
+    let (mut r, x) = (vec![0.0; 480], pr.params.values());
+    pr.evaluate(&x, &mut r, None).unwrap();
+    let rms = (r[..240].iter().map(|v| v * v).sum::<f64>() / 240.0).sqrt();
+    eprintln!(
+        "pose: shot sigma {:.2} um, fit RMS at the closed form {:.2} um",
+        s.shot_sigma * 1e6,
+        rms * 1e6
+    );
+    assert!(
+        rms < 1.2 * POSITION_NOISE / 3f64.sqrt() && rms > 0.5 * POSITION_NOISE / 3f64.sqrt(),
+        "{rms}"
+    );
 }
 
 #[test]
