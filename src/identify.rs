@@ -354,11 +354,19 @@ pub enum Factoring {
     Stacked,
 }
 
+/// The lever arm (m) that turns the angular rows of a tip-frame pose into lengths in
+/// [`point_space_r`]: the size of a target plate or marker body.
+pub const TIP_LEVER: f64 = 0.1;
+
 /// The R factor (`n x n`, `n` = gauge columns + `n_kin`) of the point-space matrix
 /// `[gauges | J_points]` at parameters `x`: the gauge generators (base translations, base
 /// rotations, uniform scale, as `gauge` has them, in that order) and the kinematic columns,
-/// three rows per pose, over chunks of 1024 poses (fixed: the same bits for any
-/// thread count). `A^T A = R^T R`: the columns of `R` have the geometry of the 3N-long ones.
+/// three rows per pose (the tool point), over chunks of 1024 poses (fixed: the same bits for
+/// any thread count). A measurement that sees the tip frame itself instead of the tool point
+/// (`Measurement::uses_tool` false: several targets, a 6D pose) contributes six rows per pose:
+/// the tip frame's origin (tool columns zero) and its rotation times [`TIP_LEVER`], so that a
+/// parameter that only turns the tip frame is seen. `A^T A = R^T R`: the columns of `R` have
+/// the geometry of the long ones.
 pub fn point_space_r(
     problem: &Problem,
     x: &[f64],
@@ -372,59 +380,96 @@ pub fn point_space_r(
         + usize::from(gauge.scale);
     let n = ng + nk;
     let prep = problem.model.prepare(&x[..nk]);
+    let tool = problem.model.tool_params;
+    let mut at_tip = x[..nk].to_vec();
+    for &k in &tool {
+        at_tip[k] = 0.0;
+    }
+    let prep_tip = problem.model.prepare(&at_tip);
     let qs: Vec<std::borrow::Cow<'_, crate::data::JointRows>> = (0..problem.instances.len())
         .map(|k| problem.effective_q(k, x))
         .collect();
-    let rows: Vec<&[f64]> = qs.iter().flat_map(|q| q.iter()).collect();
-    // the three rows of pose `q`, row-major, into `out` (`3 x n`)
-    let fill = |q: &[f64], out: &mut [f64], dp: &mut [f64], dr: &mut [f64]| {
-        let p: [f64; 3] = prep
+    let rows: Vec<(&[f64], bool)> = (qs.iter().zip(&problem.instances))
+        .flat_map(|(q, inst)| {
+            let tip = !inst.measurement.uses_tool();
+            q.iter().map(move |r| (r, tip))
+        })
+        .collect();
+    // the rows of pose `q` (3, or 6 for a tip-frame pose), row-major, into `out`; returns the
+    // number of rows written
+    let fill = |&(q, tip): &(&[f64], bool), out: &mut [f64], dp: &mut [f64], dr: &mut [f64]| {
+        let pr = if tip { &prep_tip } else { &prep };
+        let p: [f64; 3] = pr
             .pose_jacobian(q, dp, dr, &mut [], &mut [])
             .position
             .into();
-        for (c, row) in out.chunks_exact_mut(n).enumerate() {
+        let m = if tip { 6 } else { 3 };
+        for (c, row) in out[..m * n].chunks_exact_mut(n).enumerate() {
+            row.iter_mut().for_each(|v| *v = 0.0);
+            let angular = c >= 3;
+            let c = c % 3;
             let mut col = 0;
             if gauge.translation {
-                row[..3].iter_mut().for_each(|v| *v = 0.0);
-                row[c] = 1.0;
+                if !angular {
+                    row[c] = 1.0;
+                }
                 col += 3;
             }
             if gauge.rotation {
-                // e_a x p, component c
-                for a in 0..3 {
-                    row[col + a] = match (a, c) {
-                        (0, 1) => -p[2],
-                        (0, 2) => p[1],
-                        (1, 0) => p[2],
-                        (1, 2) => -p[0],
-                        (2, 0) => -p[1],
-                        (2, 1) => p[0],
-                        _ => 0.0,
-                    };
+                if angular {
+                    row[col + c] = TIP_LEVER;
+                } else {
+                    // e_a x p, component c
+                    for a in 0..3 {
+                        row[col + a] = match (a, c) {
+                            (0, 1) => -p[2],
+                            (0, 2) => p[1],
+                            (1, 0) => p[2],
+                            (1, 2) => -p[0],
+                            (2, 0) => -p[1],
+                            (2, 1) => p[0],
+                            _ => 0.0,
+                        };
+                    }
                 }
                 col += 3;
             }
             if gauge.scale {
-                row[col] = p[c];
+                if !angular {
+                    row[col] = p[c];
+                }
                 col += 1;
             }
-            row[col..col + nk].copy_from_slice(&dp[c * nk..(c + 1) * nk]);
+            if angular {
+                for (o, v) in row[col..col + nk].iter_mut().zip(&dr[c * nk..(c + 1) * nk]) {
+                    *o = TIP_LEVER * v;
+                }
+            } else {
+                row[col..col + nk].copy_from_slice(&dp[c * nk..(c + 1) * nk]);
+            }
+            if tip {
+                for &k in &tool {
+                    row[col + k] = 0.0;
+                }
+            }
         }
+        m
     };
     match how {
         Factoring::Tsqr => {
-            // poses per sub-block: three rows each, about SUB_ROWS rows
+            // poses per sub-block: three (or six) rows each, about SUB_ROWS rows
             let per = (tsqr::SUB_ROWS / 3).max(1);
-            let chunk = |rows: &[&[f64]]| -> Triangle {
+            let chunk = |rows: &[(&[f64], bool)]| -> Triangle {
                 let mut t = Triangle::new(n);
-                let mut buf = vec![0.0; 3 * per * n];
+                let mut buf = vec![0.0; 6 * per * n];
                 let mut dp = vec![0.0; 3 * nk];
                 let mut dr = vec![0.0; 3 * nk];
                 for sub in rows.chunks(per) {
-                    for (q, out) in sub.iter().zip(buf.chunks_exact_mut(3 * n)) {
-                        fill(q, out, &mut dp, &mut dr);
+                    let mut used = 0;
+                    for r in sub {
+                        used += fill(r, &mut buf[used * n..], &mut dp, &mut dr);
                     }
-                    t.absorb_rows(&buf[..3 * sub.len() * n]);
+                    t.absorb_rows(&buf[..used * n]);
                 }
                 t
             };
@@ -436,18 +481,21 @@ pub fn point_space_r(
             tsqr::combine(n, parts).r()
         }
         Factoring::Stacked => {
-            let chunk = |rows: &[&[f64]]| -> DMatrix<f64> {
-                let mut buf = vec![0.0; 3 * n];
+            let chunk = |rows: &[(&[f64], bool)]| -> DMatrix<f64> {
+                let mut buf = vec![0.0; 6 * n];
                 let mut dp = vec![0.0; 3 * nk];
                 let mut dr = vec![0.0; 3 * nk];
-                let mut m = DMatrix::zeros(3 * rows.len(), n);
-                for (r, q) in rows.iter().enumerate() {
-                    fill(q, &mut buf, &mut dp, &mut dr);
-                    for c in 0..3 {
-                        for k in 0..n {
-                            m[(3 * r + c, k)] = buf[c * n + k];
+                let total: usize = rows.iter().map(|r| if r.1 { 6 } else { 3 }).sum();
+                let mut m = DMatrix::zeros(total, n);
+                let mut at = 0;
+                for r in rows {
+                    let k = fill(r, &mut buf, &mut dp, &mut dr);
+                    for c in 0..k {
+                        for j in 0..n {
+                            m[(at + c, j)] = buf[c * n + j];
                         }
                     }
+                    at += k;
                 }
                 r_of(m)
             };

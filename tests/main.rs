@@ -44,6 +44,7 @@ mod qr_fallback;
 mod report_html;
 mod rosbag2;
 mod score;
+mod sensors;
 mod streamed;
 mod targets_data;
 mod tracker;

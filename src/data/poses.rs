@@ -30,7 +30,8 @@ pub fn group_poses(
     match table.label(POSE) {
         Some(pose) => check_pose_joints(&data.q, pose, &table.origin, joint_names)?,
         None => {
-            let labels = pose_runs(&data.q, &table.origin);
+            let payload = table.columns.get("payload").map(Vec::as_slice);
+            let labels = pose_runs(&data.q, payload, &table.origin);
             table.labels.insert(POSE.to_string(), labels);
         }
     }
@@ -73,8 +74,9 @@ fn check_pose_joints(
     Ok(())
 }
 
-/// One label per run of consecutive rows with the same joints (see [`group_poses`]).
-fn pose_runs(q: &crate::JointRows, origin: &Origins) -> Series {
+/// One label per run of consecutive rows with the same joints (see [`group_poses`]) and the
+/// same `payload` (a load changes the pose the robot takes: not a repeated shot).
+fn pose_runs(q: &crate::JointRows, payload: Option<&[f64]>, origin: &Origins) -> Series {
     let one_file = (origin.iter())
         .all(|o| o.line.is_some() && origin.first().is_some_and(|f| f.source == o.source));
     let name = |r: usize| match origin.get(r) {
@@ -86,7 +88,8 @@ fn pose_runs(q: &crate::JointRows, origin: &Origins) -> Series {
     let mut start = 0;
     let mut label = String::new();
     for r in 0..q.len() {
-        if r == 0 || max_dq(&q[r], &q[start]).0 > POSE_JOINT_TOLERANCE {
+        let other_load = payload.is_some_and(|p| p.get(r) != p.get(start));
+        if r == 0 || other_load || max_dq(&q[r], &q[start]).0 > POSE_JOINT_TOLERANCE {
             start = r;
             label = name(r);
         }
