@@ -45,6 +45,7 @@ mod rosbag2;
 mod score;
 mod streamed;
 mod tracker;
+mod tracker_targets;
 mod traps;
 mod trust;
 mod ur_kinematics;

@@ -202,7 +202,7 @@ fn polish(
             .collect();
         let na = target_points(p, f, target, &nd);
         let c1 = cost(&next, &na, measured);
-        if !(c1 < c0) {
+        if c1.is_nan() || c1 >= c0 {
             break;
         }
         (frame, d, a, c0) = (next, nd, na, c1);

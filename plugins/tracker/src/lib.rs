@@ -51,9 +51,12 @@
 //!
 //! Gauge: [`Gauge::NONE`]. Lengths are measured, so the scale is observable; a rigid motion
 //! of the base is absorbed *exactly* by the frame parameters, which the identifiability
-//! analysis sees as an exact redundancy (stage 2) and reports. With several targets a
-//! rotation of the tip frame about the flange is not a redundancy of the tracker itself
-//! (the offsets are in the tip frame the kinematic model fixes).
+//! analysis sees as an exact redundancy (stage 2) and reports. At the other end of the chain
+//! the offsets play the part of the TCP: with one target `tool.*` absorbs a translation of
+//! the tip frame; with several the offsets absorb any rigid change of the tip frame (moving
+//! it moves every target alike; turning it by `Q` is undone by `d_j -> Q^T d_j`), so the
+//! kinematic parameters that only move the tip frame are redundant with them, which the
+//! identifiability analysis sees and reports the same way.
 #![warn(missing_docs)]
 
 mod data;
