@@ -1,11 +1,19 @@
 //! Unit tests of the tracker: closed forms against exact data, Jacobians against central
 //! differences, averaging and scatter against hand computations, blocks, errors.
 
-use super::*;
+use kincal_plugin_sdk::testing::{OwnedPoses, block_difference};
+use kincal_plugin_sdk::{
+    Block, Measurement, MeasurementFactory, Output, PluginError, Poses, ResidualGroup, Table,
+};
+use nalgebra::{Matrix3, Rotation3, Vector3};
+
+use crate::{
+    BLOCK_ROWS, Tracker, TrackerFactory, initial_frame, kabsch, orientation_spread, rotation_rpy,
+    sightings,
+};
 
 #[test]
 fn blocks_give_what_the_whole_evaluation_gives() {
-    use kincal_plugin_sdk::testing::{OwnedPoses, block_difference};
     // two full blocks and a short one
     let rows = 2 * BLOCK_ROWS + 37;
     let poses = OwnedPoses::random(rows, 9, 5);
@@ -128,8 +136,6 @@ fn initial_frame_is_unbiased_by_a_wrong_tcp_start() {
         "plain Kabsch is biased"
     );
 }
-
-use kincal_plugin_sdk::testing::{OwnedPoses, block_difference};
 
 /// A table of measured points `xyz` from `data.csv` (row `i` at line `i + 2`) with the
 /// optional `target` and `pose` label columns.
