@@ -245,7 +245,7 @@ fn closed_form_start(pr: &Problem, rec: &Recording, x_nominal: &[f64]) -> Vec<f6
     };
     let m = &pr.instances[0].measurement;
     m.check(&poses).unwrap();
-    m.initial_own(&poses, &vec![0.0; 15]).unwrap()
+    m.initial_own(&poses, &[0.0; 15]).unwrap()
 }
 
 /// Simulated three-reflector calibration of `text` with the kinematic parameters `free`

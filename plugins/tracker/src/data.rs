@@ -59,13 +59,20 @@ fn labels<'a>(table: &'a Table, name: &str) -> Result<Option<&'a Series>, Plugin
     }
 }
 
-/// The targets of the rows: per row the index of its target, the labels in order of first
-/// appearance and the row each is first seen in; a label that cannot be a parameter name is an
-/// error naming its row.
-fn targets_of(
-    table: &Table,
-    s: &Series,
-) -> Result<(Vec<usize>, Vec<String>, Vec<usize>), PluginError> {
+/// The targets of the rows ([`targets_of`]).
+#[derive(Default)]
+struct RowTargets {
+    /// Per row the index of its target.
+    of_row: Vec<usize>,
+    /// The labels in order of first appearance.
+    labels: Vec<String>,
+    /// The row each label is first seen in.
+    first: Vec<usize>,
+}
+
+/// The targets of the rows; a label that cannot be a parameter name is an error naming its
+/// row.
+fn targets_of(table: &Table, s: &Series) -> Result<RowTargets, PluginError> {
     let idx = s.label_indices();
     let mut first = vec![usize::MAX; s.labels().len()];
     for (r, &l) in idx.iter().enumerate() {
@@ -82,11 +89,11 @@ fn targets_of(
             }
         }
     }
-    Ok((
-        idx.iter().map(|&l| l as usize).collect(),
-        s.labels().to_vec(),
+    Ok(RowTargets {
+        of_row: idx.iter().map(|&l| l as usize).collect(),
+        labels: s.labels().to_vec(),
         first,
-    ))
+    })
 }
 
 /// Per row, the index of its residual point (in order of first appearance), and the number
@@ -169,9 +176,13 @@ pub fn sightings(table: &Table) -> Result<Sightings, PluginError> {
             )));
         }
     }
-    let (row_target, targets, first) = match labels(table, "target")? {
+    let RowTargets {
+        of_row: row_target,
+        labels: targets,
+        first,
+    } = match labels(table, "target")? {
         Some(s) => targets_of(table, s)?,
-        None => (Vec::new(), Vec::new(), Vec::new()),
+        None => RowTargets::default(),
     };
     let (point, n) = points_of_rows(table, labels(table, "pose")?, &row_target)?;
     let mut sum = vec![Vector3::zeros(); n];

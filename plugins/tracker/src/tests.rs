@@ -382,7 +382,7 @@ fn the_closed_form_recovers_frame_and_offsets_exactly_with_missing_sightings() {
         let truth = own_of(frame, &offsets());
         let m = exact(&poses, &truth, &target);
         let tr = create(&table(&m, Some(&labels), None)).unwrap();
-        let x0 = tr.initial_own(&poses.view(false), &vec![0.0; 15]).unwrap();
+        let x0 = tr.initial_own(&poses.view(false), &[0.0; 15]).unwrap();
         let err = (x0.iter().zip(&truth))
             .map(|(a, b)| (a - b).abs())
             .fold(0.0, f64::max);
