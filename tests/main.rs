@@ -48,6 +48,7 @@ mod sensors;
 mod streamed;
 mod targets_data;
 mod tracker;
+mod tracker_targets;
 mod traps;
 mod trust;
 mod ur_kinematics;
