@@ -126,8 +126,12 @@ pub fn identifiability_table(run: &Run, verdicts: &[Verdict], free: &[usize]) ->
         match v {
             Verdict::Estimated => {}
             Verdict::Fixed => s.push_str(&format!(
-                "  fixed           {:<28} (by the config)\n",
-                p[i].name
+                "  fixed           {:<28} ({})\n",
+                p[i].name,
+                match crate::identify::fixed_reason(&run.problem, i) {
+                    crate::identify::TOOL_UNUSED => crate::identify::TOOL_UNUSED,
+                    _ => "by the config",
+                }
             )),
             Verdict::Unidentifiable(r) => {
                 s.push_str(&format!("  unidentifiable  {:<28} {r}\n", p[i].name))

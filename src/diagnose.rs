@@ -197,6 +197,102 @@ pub fn diagnose(run: &Run, out: &Outcome, expected_noise: f64) -> Diagnosis {
     d
 }
 
+/// The fit of a measurement with repeated shots against the scatter of those shots
+/// ([`kincal_plugin_sdk::Measurement::repeat_scatter`]): how much of the residual the model
+/// leaves beyond the measurement noise (report.json `repeats`, the terminal).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct RepeatFit {
+    /// The measurement.
+    pub measurement: String,
+    /// RMS 3D distance per residual point at the estimate (m; a point averages the shots of
+    /// one target at one pose).
+    pub fit_rms: f64,
+    /// The same quantity the noise alone gives: the shots' per-coordinate scatter of one
+    /// averaged point times sqrt(3) (m).
+    pub scatter: f64,
+    /// RMS 3D scatter of a single shot about its pose's mean (m).
+    pub shot_scatter: f64,
+    /// `fit_rms / scatter`: about 1 when the model explains everything but the noise.
+    pub ratio: f64,
+    /// Residual points in the fit RMS.
+    pub points: usize,
+    /// Shots in all.
+    pub shots: usize,
+    /// The sentence for the terminal and the reports.
+    pub message: String,
+}
+
+/// [`RepeatFit`] of every measurement with repeated shots at the parameters `x` (its point
+/// groups: stride 3, residuals in metres over the group's scale, `Measurement::group_unit`).
+pub fn repeat_fits(run: &Run, x: &[f64]) -> Vec<RepeatFit> {
+    let problem = &run.problem;
+    let with: Vec<(usize, kincal_plugin_sdk::Scatter)> = (problem.instances.iter().enumerate())
+        .filter_map(|(k, i)| i.measurement.repeat_scatter().map(|s| (k, s)))
+        .collect();
+    if with.is_empty() {
+        return Vec::new();
+    }
+    let mut r = vec![0.0; problem.n_residuals];
+    if problem.evaluate(x, &mut r, None).is_err() {
+        return Vec::new();
+    }
+    let mut out = Vec::new();
+    for (k, s) in with {
+        let inst = &problem.instances[k];
+        let m = &inst.measurement;
+        let n_res = m.residual_count();
+        let mut groups: Vec<(std::ops::Range<usize>, f64)> = (m.groups().iter().enumerate())
+            .filter(|(_, g)| g.stride == 3)
+            .filter_map(|(gi, g)| {
+                let (scale, unit) = m.group_unit(gi);
+                (unit == Unit::Metre && scale > 0.0).then(|| (g.residuals.clone(), scale))
+            })
+            .collect();
+        if groups.is_empty() && m.groups().is_empty() && n_res % 3 == 0 {
+            groups.push((0..n_res, m.group_unit(0).0));
+        }
+        let (mut ss, mut points) = (0.0, 0usize);
+        for (range, scale) in &groups {
+            let end = range.end.min(n_res);
+            for c in r[inst.res_start + range.start..inst.res_start + end].chunks_exact(3) {
+                ss += c.iter().map(|v| (v / scale).powi(2)).sum::<f64>();
+                points += 1;
+            }
+        }
+        let Some(&(_, scale)) = groups.first() else {
+            continue;
+        };
+        if points == 0 {
+            continue;
+        }
+        let fit_rms = (ss / points as f64).sqrt();
+        let scatter = s.sigma * 3f64.sqrt() / scale;
+        let shot_scatter = s.shot_sigma * 3f64.sqrt() / scale;
+        let ratio = fit_rms / scatter;
+        let message = format!(
+            "`{}`: fit {:.4} mm RMS per point; repeated shots scatter {:.4} mm ({} shots averaged into {} points; {:.4} mm a single shot): the model leaves {:.1}x the measurement noise",
+            inst.name,
+            fit_rms * 1e3,
+            scatter * 1e3,
+            s.shots,
+            s.averaged,
+            shot_scatter * 1e3,
+            ratio
+        );
+        out.push(RepeatFit {
+            measurement: inst.name.clone(),
+            fit_rms,
+            scatter,
+            shot_scatter,
+            ratio,
+            points,
+            shots: s.shots,
+            message,
+        });
+    }
+    out
+}
+
 /// Implausible changes of the kinematic parameters (relative to the start): beyond the refusal
 /// limits a refusal with where to look, beyond the warning limits a warning.
 fn implausible_changes(run: &Run, out: &Outcome, d: &mut Diagnosis) {
@@ -236,7 +332,9 @@ fn implausible_changes(run: &Run, out: &Outcome, d: &mut Diagnosis) {
         }
     }
     let tcp = (out.x[tool[0]].powi(2) + out.x[tool[1]].powi(2) + out.x[tool[2]].powi(2)).sqrt();
-    let tcp_refused = tcp.is_nan() || tcp > MAX_TCP;
+    // a TCP no measurement uses is fixed at its start and not exported: nothing to refuse
+    let tcp_refused =
+        (tcp.is_nan() || tcp > MAX_TCP) && !crate::identify::tool_unused(&run.problem);
     if tcp_refused {
         refuse.push(format!(
             "the TCP to {:.0} mm from the flange (more than {:.0} mm)",

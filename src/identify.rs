@@ -9,7 +9,10 @@
 //!    from the residual Jacobian only at zero residual; in point space they are exact at any
 //!    data, so the verdict does not depend on noise.
 //! 2. *Residual space*: the survivors and the measurements' own parameters on the stacked
-//!    residual Jacobian (catches redundancies between plugin frames and the robot).
+//!    residual Jacobian (catches redundancies between plugin frames and the robot). The
+//!    measuring frames ([`measuring_frames`]) enter first: a rigid motion of the whole robot
+//!    is held in the kinematic parameters that make it (the base gauge, absorbed by the frame)
+//!    and the frame is estimated, so the exported robot's base stays at the drawing.
 
 use crate::params::{Status, Unit};
 use crate::problem::{Problem, ProblemError};
@@ -75,6 +78,80 @@ pub struct Identifiability {
     pub scale_param: Option<usize>,
     /// Human-readable notes (gauges of the run).
     pub notes: Vec<String>,
+}
+
+/// Names of the six own parameters of a measuring frame, in order (DESIGN.md: the pose of the
+/// robot base in the measuring frame, `R = Rz(yaw) Ry(pitch) Rx(roll)`).
+pub const FRAME_PARAMS: [&str; 6] = ["x", "y", "z", "roll", "pitch", "yaw"];
+
+/// A measuring frame of a run: a measurement that sees the base pose (its gauge has neither a
+/// translation nor a rotation) and owns the parameters `<name>.x|y|z|roll|pitch|yaw`, the pose
+/// of the robot base in the measuring system's frame (`tracker`, `pose`). The frame duplicates
+/// every rigid motion of the whole robot: the identifiability analysis estimates the frame and
+/// holds the kinematic parameters that move the robot rigidly (the base gauge), so the exported
+/// robot's base stays where its drawing puts it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct MeasuringFrame {
+    /// Index of the measurement in [`Problem::instances`].
+    pub instance: usize,
+    /// Indices of `x, y, z, roll, pitch, yaw` in the run's parameters.
+    pub params: [usize; 6],
+}
+
+/// The measuring frames of a run, in measurement order (see [`MeasuringFrame`]).
+pub fn measuring_frames(problem: &Problem) -> Vec<MeasuringFrame> {
+    let mut out = Vec::new();
+    for (k, inst) in problem.instances.iter().enumerate() {
+        let g = inst.measurement.gauge();
+        if g.translation || g.rotation {
+            continue;
+        }
+        let own = inst.own_start..inst.own_start + inst.own_len;
+        let mut params = [0usize; 6];
+        let found = FRAME_PARAMS.iter().zip(params.iter_mut()).all(|(n, slot)| {
+            match problem.params.index(&format!("{}.{n}", inst.name)) {
+                Some(i) if own.contains(&i) => {
+                    *slot = i;
+                    true
+                }
+                _ => false,
+            }
+        });
+        if found {
+            out.push(MeasuringFrame {
+                instance: k,
+                params,
+            });
+        }
+    }
+    out
+}
+
+/// Why `tool.x|y|z` are fixed in a run none of whose measurements uses the tool
+/// ([`tool_unused`]).
+pub const TOOL_UNUSED: &str = "not used by any measurement (the targets carry their own offsets)";
+
+/// Whether no measurement of the run uses the TCP: every measurement with residuals answers
+/// [`kincal_plugin_sdk::Measurement::uses_tool`] `false` (a multi-target tracker, a 6D pose,
+/// a camera: each carries its own offsets on the tip link). `tool.x|y|z` are then fixed at
+/// their start with the reason [`TOOL_UNUSED`] and the calibrated URDF gets no TCP link.
+pub fn tool_unused(problem: &Problem) -> bool {
+    let mut with_residuals = problem
+        .instances
+        .iter()
+        .filter(|i| i.measurement.residual_count() > 0)
+        .peekable();
+    with_residuals.peek().is_some() && with_residuals.all(|i| !i.measurement.uses_tool())
+}
+
+/// The reason of a parameter with the verdict [`Verdict::Fixed`]: [`TOOL_UNUSED`] for the
+/// TCP of a run that does not use it, else "fixed by the config".
+pub fn fixed_reason(problem: &Problem, i: usize) -> &'static str {
+    if problem.model.tool_params.contains(&i) && tool_unused(problem) {
+        TOOL_UNUSED
+    } else {
+        "fixed by the config"
+    }
 }
 
 /// Relative tolerance of the rank decisions on unit columns. Structural redundancies and
@@ -752,11 +829,15 @@ fn residual_space_stage(
     verdicts: &mut [Verdict],
 ) -> Result<(), IdentifyError> {
     let (nk, np) = (problem.n_kin(), problem.params.len());
-    // Stage 2: residual space: kept kinematic + own parameters.
-    let cand2: Vec<usize> = kept1
-        .iter()
-        .copied()
-        .chain((nk..np).filter(|&i| verdicts[i] == Verdict::Estimated))
+    // Stage 2: residual space: the measuring frames first (a rigid motion of the whole robot
+    // is then held in the kinematic parameters that make it, and the frame carries it), then
+    // the kept kinematic and the other own parameters.
+    let frames = measuring_frames(problem);
+    let frame_of = |i: usize| frames.iter().find(|f| f.params.contains(&i));
+    let cand2: Vec<usize> = (frames.iter().flat_map(|f| f.params))
+        .filter(|&i| verdicts[i] == Verdict::Estimated)
+        .chain(kept1.iter().copied())
+        .chain((nk..np).filter(|&i| verdicts[i] == Verdict::Estimated && frame_of(i).is_none()))
         .collect();
     if !cand2.is_empty() {
         // the R factor's columns stand for the residual columns (same geometry, short)
@@ -801,6 +882,10 @@ fn residual_space_stage(
                 .filter(|(_, c)| c.abs() > 1e-6)
                 .map(|(&j, _)| problem.params.params[j].name.as_str())
                 .collect();
+            if let Some(reason) = frame_gauge_reason(problem, &frames, &kept2, &coef, k) {
+                verdicts[k] = Verdict::Unidentifiable(reason);
+                continue;
+            }
             verdicts[k] = Verdict::Unidentifiable(format!(
                 "the residuals cannot separate it from {}",
                 if partners.is_empty() {
@@ -812,6 +897,48 @@ fn residual_space_stage(
         }
     }
     Ok(())
+}
+
+/// The reason of a kinematic parameter `k` held in residual space because its effect lies in
+/// the span of the measuring frames (`coef` over the kept columns `kept2`): a rigid motion of
+/// the whole robot, absorbed by the frames. `None` when `k` is not kinematic or its effect
+/// needs other kinematic parameters too (a plain redundancy).
+fn frame_gauge_reason(
+    problem: &Problem,
+    frames: &[MeasuringFrame],
+    kept2: &[usize],
+    coef: &[f64],
+    k: usize,
+) -> Option<String> {
+    if k >= problem.n_kin() {
+        return None;
+    }
+    let used: Vec<usize> = (kept2.iter().zip(coef))
+        .filter(|(_, c)| c.abs() > 1e-6)
+        .map(|(&j, _)| j)
+        .collect();
+    let by: Vec<&MeasuringFrame> = frames
+        .iter()
+        .filter(|f| used.iter().any(|j| f.params.contains(j)))
+        .collect();
+    if by.is_empty()
+        || used
+            .iter()
+            .any(|j| !by.iter().any(|f| f.params.contains(j)))
+    {
+        return None;
+    }
+    let names: Vec<String> = by
+        .iter()
+        .map(|f| {
+            let inst = &problem.instances[f.instance];
+            format!("the {} frame `{}`", inst.type_name, inst.name)
+        })
+        .collect();
+    Some(format!(
+        "gauge: the base pose is absorbed by {} (a rigid motion of the whole robot; held at its start so the exported base stays at the drawing, the frame is estimated)",
+        names.join(" and ")
+    ))
 }
 
 #[cfg(test)]

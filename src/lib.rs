@@ -21,6 +21,7 @@ pub mod diagnose;
 pub mod evaluate;
 pub mod extension;
 pub mod format;
+pub mod frames;
 pub use kincal_model::geometry;
 pub mod identify;
 pub use kincal_model::ik;

@@ -8,6 +8,9 @@
 //! every measurement is weighted by its noise (maximum likelihood for Gaussian noise), the
 //! noise of measurements without `noise:` is estimated from the residuals of a first,
 //! unweighted fit, and the report lists each measurement's noise and where it came from.
+//! `noise: repeats` takes a measurement's noise from the scatter of its repeated shots
+//! ([`repeats_noise`], the SDK's `Measurement::repeat_scatter`: shots of one target at one
+//! pose, averaged into one residual).
 //!
 //! Residual `i` of measurement `m` gets the weight `s_ref / (c_i sigma_m)`: `sigma_m` the
 //! per-coordinate noise (`noise / sqrt(3)` for point measurements), `c_i` the scale of the
@@ -18,7 +21,58 @@
 
 use crate::problem::Problem;
 use crate::solver::LeastSquares;
+use kincal_plugin_sdk::Scatter;
 use nalgebra::DMatrix;
+
+/// Why `noise: repeats` cannot be used on a measurement (the caller names the config key).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum NoiseError {
+    /// The measurement averaged no repeated shots.
+    #[error(
+        "`repeats` needs repeated shots, and `{name}` has none (no two rows share a `pose` label and a target); label the rows of one pose alike (a `pose` column) or give the noise as a length"
+    )]
+    NoRepeats {
+        /// The measurement.
+        name: String,
+    },
+    /// The repeated shots show no scatter that could be a noise.
+    #[error(
+        "`repeats`: the repeated shots of `{name}` give no usable scatter (standard deviation {sigma:e} from {dof} degrees of freedom); give the noise as a length"
+    )]
+    NoScatter {
+        /// The measurement.
+        name: String,
+        /// The scatter found (residual units).
+        sigma: f64,
+        /// Its degrees of freedom.
+        dof: usize,
+    },
+}
+
+/// The noise (m, in the config's sense: RMS 3D point error for point types, the standard
+/// deviation of one residual otherwise) that `noise: repeats` gives a measurement of type
+/// `type_name` from the scatter of its repeated shots ([`Scatter::sigma`]: per coordinate, of
+/// one averaged residual).
+pub fn repeats_noise(
+    name: &str,
+    type_name: &str,
+    scatter: Option<Scatter>,
+) -> Result<f64, NoiseError> {
+    let s = scatter.ok_or_else(|| NoiseError::NoRepeats { name: name.into() })?;
+    if !(s.sigma.is_finite() && s.sigma > 0.0 && s.dof > 0) {
+        return Err(NoiseError::NoScatter {
+            name: name.into(),
+            sigma: s.sigma,
+            dof: s.dof,
+        });
+    }
+    let per_coord = if is_point_type(type_name) {
+        3f64.sqrt()
+    } else {
+        1.0
+    };
+    Ok(s.sigma * per_coord)
+}
 
 /// The noise of one measurement of a run.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
@@ -28,7 +82,8 @@ pub struct MeasurementNoise {
     /// Noise in the config's sense (m): RMS 3D point error for point measurements, the
     /// standard deviation of a residual otherwise; NaN if it could not be estimated.
     pub noise: f64,
-    /// `given` (config `noise:`) or `estimated` (from the residuals of an unweighted fit).
+    /// `given` (config `noise:` a length), `repeats` (`noise: repeats`: the scatter of the
+    /// measurement's repeated shots) or `estimated` (from the residuals of an unweighted fit).
     pub source: &'static str,
 }
 
@@ -85,7 +140,7 @@ pub fn weights(
         let per_coord = if point { 3f64.sqrt() } else { 1.0 };
         let n_res = inst.measurement.residual_count();
         let (s, source) = match given.get(k).copied().flatten() {
-            Some(v) => (v / per_coord, "given"),
+            Some(v) => (v / per_coord, given_source(inst, v)),
             None if n_res == 0 => (f64::NAN, "estimated"),
             None => {
                 let r = first?;
@@ -128,6 +183,17 @@ pub fn weights(
         }
     }
     Some(Weights { w, s_ref, noise })
+}
+
+/// Where a configured noise `v` of `inst` came from: `repeats` when it is the one the
+/// measurement's repeated shots give ([`repeats_noise`], the value `noise: repeats` sets),
+/// `given` otherwise.
+fn given_source(inst: &crate::problem::Instance, v: f64) -> &'static str {
+    let scatter = inst.measurement.repeat_scatter();
+    match repeats_noise(&inst.name, &inst.type_name, scatter) {
+        Ok(r) if r == v => "repeats",
+        _ => "given",
+    }
 }
 
 /// A least-squares problem with its residuals (and Jacobian rows) multiplied by weights.

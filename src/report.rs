@@ -342,7 +342,10 @@ pub fn render(run: &Run, out: &Outcome, run_id: &str) -> Result<Rendered, Report
     files.push(("report.md".into(), markdown(&report).into_bytes()));
     let model = &run.problem.model;
     let kin = &out.x[..run.problem.n_kin()];
-    let chain = model.calibrated_chain(kin);
+    let mut chain = model.calibrated_chain(kin);
+    if crate::identify::tool_unused(&run.problem) {
+        chain.tool = None; // no TCP link for a tool no measurement uses
+    }
     let tcp = chain.tool;
     let calibrated_dh = model.calibrated_dh(kin);
     let urdf = match &run.robot {
@@ -377,6 +380,12 @@ pub fn render(run: &Run, out: &Outcome, run_id: &str) -> Result<Rendered, Report
         run_id,
     )? {
         files.push(("extensions.yaml".into(), e.into_bytes()));
+    }
+    for (name, text) in crate::frames::frame_files(run, out, run_id) {
+        files.push((
+            format!("{}_frame.yaml", file_safe(&name)),
+            text.into_bytes(),
+        ));
     }
     if n_groups > 0 {
         let svg = crate::plot::distances_svg(

@@ -148,6 +148,12 @@ pub struct Report {
     /// Residual points the robust loss down-weighted below 1/2, per data row where a point is
     /// one row: `{measurement, series, row, origin, point, distance, weight}` (distance in m).
     pub outliers: Vec<crate::outliers::Outlier>,
+    /// Per measurement with a measuring frame (`tracker`, `pose`): `{measurement, xyz, rpy,
+    /// std}`, the robot base in the measuring frame (m, rad; see `<name>_frame.yaml`).
+    pub frames: Vec<crate::frames::FrameEstimate>,
+    /// Per measurement with repeated shots: the fit RMS per point against the shots' scatter
+    /// (`{measurement, fit_rms, scatter, shot_scatter, ratio, points, shots, message}`, m).
+    pub repeats: Vec<crate::diagnose::RepeatFit>,
 }
 
 /// One data row in the report.
@@ -595,6 +601,8 @@ pub fn build_with(run: &Run, out: &Outcome, points: PointSummary) -> Report {
             .collect(),
         robust: run.loss.map(|l| serde_json::json!({"loss": l.as_str(), "scale": l.scale})),
         outliers: out.outliers.clone(),
+        frames: crate::frames::frame_estimates(run, out),
+        repeats: crate::diagnose::repeat_fits(run, &out.x),
     }
 }
 

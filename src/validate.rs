@@ -61,8 +61,12 @@ pub struct Options {
     pub tool: Option<Vector3<f64>>,
     /// Base link of URDF models (default: the root).
     pub base: Option<String>,
-    /// Tip link of URDF models (default: the only leaf).
+    /// Tip link of URDF models (default: the model's TCP link, see [`tcp_links`], else the
+    /// only leaf).
     pub tip: Option<String>,
+    /// Tip link per model, in model order (`--tip` once per model); empty: [`Options::tip`]
+    /// for every model. Its length must be the number of models.
+    pub tips: Vec<String>,
     /// Metres per file unit of length (`x, y, z`).
     pub length_unit: f64,
     /// Radians per file unit of angle.
@@ -75,6 +79,7 @@ impl Default for Options {
             tool: None,
             base: None,
             tip: None,
+            tips: Vec::new(),
             length_unit: 1.0,
             angle_unit: 1.0,
         }
@@ -158,6 +163,79 @@ pub struct Validation {
     pub origin: Vec<String>,
     /// Per model.
     pub models: Vec<ModelResult>,
+    /// Warnings (e.g. a tip without `--tool` on a model that has a TCP link).
+    pub warnings: Vec<String>,
+}
+
+/// The TCP links kincal writes into a calibrated URDF (`<tip>_tcp`, `tcp`, `flange_tcp`): a
+/// link named `tcp` or `<parent>_tcp`, the child of a fixed joint from the link `<parent>`,
+/// with no child of its own. Returns (parent link, TCP link) in file order; empty for text
+/// that is not a URDF (loading it reports that).
+pub fn tcp_links(text: &str) -> Vec<(String, String)> {
+    let Ok(doc) = roxmltree::Document::parse(text) else {
+        return Vec::new();
+    };
+    let joints: Vec<(Option<&str>, Option<&str>, Option<&str>)> = doc
+        .root_element()
+        .children()
+        .filter(|n| n.has_tag_name("joint"))
+        .map(|j| {
+            let link = |tag: &str| {
+                j.children()
+                    .find(|c| c.has_tag_name(tag))
+                    .and_then(|c| c.attribute("link"))
+            };
+            (j.attribute("type"), link("parent"), link("child"))
+        })
+        .collect();
+    joints
+        .iter()
+        .filter_map(|&(kind, parent, child)| {
+            let (parent, child) = (parent?, child?);
+            let named = child == "tcp" || child == format!("{parent}_tcp");
+            let leaf = !joints.iter().any(|j| j.1 == Some(child));
+            (kind == Some("fixed") && named && leaf)
+                .then(|| (parent.to_string(), child.to_string()))
+        })
+        .collect()
+}
+
+/// [`load_model`] of model `spec` with the tip link `tip` (`None`: the model's own TCP link if
+/// it has exactly one, [`tcp_links`], else the default) and the tip used; warns of a tip that is
+/// the parent of the model's TCP link without a `--tool` (a zero tool offset).
+fn load_with_tip(
+    spec: &ModelSpec,
+    opts: &Options,
+    tip: Option<&str>,
+    warnings: &mut Vec<String>,
+) -> Result<(LoadedModel, Option<String>), ValidateError> {
+    let name = spec.path.to_string_lossy().to_ascii_lowercase();
+    let urdf = name.ends_with(".urdf") || name.ends_with(".xml");
+    let tcp = if urdf {
+        std::fs::read_to_string(&spec.path)
+            .map(|t| tcp_links(&t))
+            .unwrap_or_default()
+    } else {
+        Vec::new()
+    };
+    let tip = match tip {
+        None if tcp.len() == 1 => Some(tcp[0].1.clone()),
+        t => t.map(str::to_string),
+    };
+    if let (Some(t), None) = (&tip, opts.tool)
+        && let Some((_, link)) = tcp.iter().find(|(parent, _)| parent == t)
+    {
+        warnings.push(format!(
+            "model `{}`: `--tip {t}` without `--tool`: the tool offset is zero (the point of `{t}` itself), but {} has the TCP link `{link}`; give `--tip {link}` (the default) or `--tool`",
+            spec.name,
+            spec.path.display()
+        ));
+    }
+    let opts = Options {
+        tip,
+        ..opts.clone()
+    };
+    Ok((load_model(&spec.path, &opts)?, opts.tip))
 }
 
 /// A loaded model: kinematics, its parameter vector and the TCP used.
@@ -282,11 +360,21 @@ pub fn validate(
             "validate: give at least one model (--model NAME=PATH)".into(),
         ));
     }
-    let loaded: Vec<LoadedModel> = models
-        .iter()
-        .map(|m| load_model(&m.path, opts))
+    if !opts.tips.is_empty() && opts.tips.len() != models.len() {
+        return Err(ValidateError::Invalid(format!(
+            "--tip: given {} times for {} models; give it once for every model, or once per model in model order",
+            opts.tips.len(),
+            models.len()
+        )));
+    }
+    let mut warnings = Vec::new();
+    let loaded: Vec<(LoadedModel, Option<String>)> = (models.iter().enumerate())
+        .map(|(i, m)| {
+            let tip = opts.tips.get(i).or(opts.tip.as_ref()).map(String::as_str);
+            load_with_tip(m, opts, tip, &mut warnings)
+        })
         .collect::<Result<_, _>>()?;
-    let first = &loaded[0].model;
+    let first = &loaded[0].0.model;
     let csv = CsvOptions {
         angle_unit: opts.angle_unit,
         length_unit: opts.length_unit,
@@ -315,7 +403,7 @@ pub fn validate(
         )));
     }
     let mut results = Vec::new();
-    for (spec, lm) in models.iter().zip(&loaded) {
+    for (spec, (lm, tip)) in models.iter().zip(&loaded) {
         // joint order of this model, by name
         let order: Vec<usize> = lm
             .model
@@ -346,7 +434,7 @@ pub fn validate(
             &spec.path,
             &lm.model,
             opts.base.as_deref(),
-            opts.tip.as_deref(),
+            tip.as_deref(),
             &lm.params,
         )
         .map_err(ValidateError::Extensions)?;
@@ -384,6 +472,7 @@ pub fn validate(
         points: measured.len(),
         origin: jd.table.origin.to_strings(),
         models: results,
+        warnings,
     })
 }
 

@@ -27,6 +27,7 @@ mod extension_pin;
 mod extension_support;
 mod extensions;
 mod first_minutes;
+mod frames;
 mod hostile;
 mod house;
 mod jacobians;

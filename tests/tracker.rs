@@ -141,7 +141,8 @@ fn laser_tracker_data_recovers_the_parameters_and_the_tracker_pose() {
     let (run, truth, _) = experiment(dir.path(), 60, 3);
     let p = &run.problem.params.params;
     // Identifiability: no gauge (the scale is measured); the tracker frame absorbs the base
-    // motion that the DH table can express (theta_1, d_1): two frame parameters are held.
+    // motion that the DH table can express (theta_1, d_1): those two are held at the drawing
+    // and the frame is estimated whole.
     assert_eq!(run.ident.scale_param, None, "{:?}", run.ident.notes);
     let unid: Vec<(&str, &str)> = (0..p.len())
         .filter_map(|i| match &run.ident.verdicts[i] {
@@ -150,16 +151,16 @@ fn laser_tracker_data_recovers_the_parameters_and_the_tracker_pose() {
         })
         .collect();
     eprintln!("unidentifiable: {unid:#?}");
-    let held_frame: Vec<&str> = unid
-        .iter()
-        .map(|u| u.0)
-        .filter(|n| n.starts_with("tracker."))
-        .collect();
-    assert_eq!(held_frame.len(), 2, "{unid:?}");
+    let mut held: Vec<&str> = unid.iter().map(|u| u.0).collect();
+    held.sort();
+    assert_eq!(
+        held,
+        ["shoulder_pan_joint.d", "shoulder_pan_joint.theta"],
+        "{unid:?}"
+    );
     assert!(
         unid.iter()
-            .filter(|u| u.0.starts_with("tracker."))
-            .all(|u| u.1.contains("shoulder_pan_joint")),
+            .all(|u| u.1.contains("absorbed by the tracker frame `tracker`")),
         "{unid:?}"
     );
     assert!(

@@ -1115,7 +1115,10 @@ pub fn status_label(
     x: &[f64],
 ) -> (&'static str, String) {
     match &verdicts[i] {
-        Verdict::Fixed => ("fixed", "fixed by the config".into()),
+        Verdict::Fixed => (
+            "fixed",
+            crate::identify::fixed_reason(&run.problem, i).into(),
+        ),
         Verdict::Unidentifiable(r) => ("unidentifiable", r.clone()),
         Verdict::Weak(r) => ("weak", r.clone()),
         Verdict::Estimated => match run.problem.params.params[i].status {

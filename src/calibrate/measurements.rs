@@ -66,7 +66,7 @@ pub(super) fn load_measurements(
         let (measurement, extension) =
             create_measurement(cfg, i, m, &factories, &ext_factories, robot, model)?;
         out.noise
-            .push(measurement_noise(cfg, i, m, measurement.residual_count())?);
+            .push(measurement_noise(cfg, i, m, measurement.as_ref())?);
         out.extensions.extend(extension.map(|e| (i, e)));
         out.instances.push(Instance {
             name: m.name.clone(),
@@ -146,17 +146,24 @@ fn create_measurement(
     }
 }
 
-/// The `noise:` of block `i` (m), which must be a positive length and needs residuals of the
-/// measurement's own to weigh.
+/// The `noise:` of block `i` (m), which must be a positive length, or `repeats` (the scatter
+/// of the measurement's repeated shots, [`crate::noise::repeats_noise`]), and needs residuals
+/// of the measurement's own to weigh.
 fn measurement_noise(
     cfg: &Config,
     i: usize,
     m: &LoadedMeasurement,
-    residuals: usize,
+    measurement: &dyn kincal_plugin_sdk::Measurement,
 ) -> Result<Option<f64>, RunError> {
+    let residuals = measurement.residual_count();
     let Some(v) = m.block.get("noise") else {
         return Ok(None);
     };
+    if v.as_str() == Some("repeats") {
+        return crate::noise::repeats_noise(&m.name, &m.type_name, measurement.repeat_scatter())
+            .map(Some)
+            .map_err(|e| cfg.invalid(format!("measurements[{i}].noise: {e}")).into());
+    }
     match v.as_f64() {
         Some(x) if x.is_finite() && x > 0.0 && residuals > 0 => Ok(Some(x * cfg.units.length)),
         Some(x) if x.is_finite() && x > 0.0 => Err(cfg
@@ -167,7 +174,7 @@ fn measurement_noise(
             .into()),
         _ => Err(cfg
             .invalid(format!(
-                "measurements[{i}].noise: must be a positive length (config units), got {}",
+                "measurements[{i}].noise: must be a positive length (config units) or `repeats`, got {}",
                 crate::input::shorten(&v.to_string())
             ))
             .into()),

@@ -1,5 +1,6 @@
 //! Stage 4, *rules* ([`apply_rules`]): the default priors of `identifiability.prior`, then the
-//! config's `parameters:` rules (status, bounds, priors) over the started parameters.
+//! config's `parameters:` rules (status, bounds, priors) over the started parameters; the TCP
+//! fixed when no measurement uses it ([`crate::identify::tool_unused`]).
 
 use super::priors::default_priors;
 use crate::config::Config;
@@ -18,6 +19,14 @@ pub(super) fn apply_rules(
         .params
         .apply_rules(&cfg.raw.parameters, cfg.units.length, cfg.units.angle)
         .map_err(|e| cfg.invalid(e.to_string()))?;
+    // No measurement uses the TCP (each carries its own offsets on the tip link): fixed at
+    // its start, whatever the rules say (its Jacobian columns are zero).
+    if crate::identify::tool_unused(problem) {
+        for i in problem.model.tool_params {
+            problem.params.params[i].status = crate::params::Status::Fixed;
+            problem.params.params[i].prior = None;
+        }
+    }
     // Rules with their own `prior:` keep it.
     Ok(auto_prior
         .into_iter()

@@ -131,6 +131,9 @@ fn print_summary(p: &Published) {
             s.rms_after * 1e3
         );
     }
+    for r in &rep.repeats {
+        println!("{}", r.message);
+    }
     for e in &rep.evaluation {
         print_evaluation(e);
     }

@@ -24,9 +24,10 @@ pub struct Args {
     /// Base link of URDF models.
     #[arg(long)]
     base: Option<String>,
-    /// Tip link of URDF models.
+    /// Tip link of URDF models (default: a calibrated model's TCP link, e.g. `flange_tcp`);
+    /// once for all models, or once per model in model order.
     #[arg(long)]
-    tip: Option<String>,
+    tip: Vec<String>,
     /// Length unit of `x, y, z` and `--tool`: m, cm or mm.
     #[arg(long, default_value = "m")]
     length_unit: String,
@@ -58,11 +59,19 @@ pub fn run(args: &Args, g: &Globals) -> Result<()> {
     let opts = validate::Options {
         tool,
         base: args.base.clone(),
-        tip: args.tip.clone(),
+        tip: (args.tip.len() == 1).then(|| args.tip[0].clone()),
+        tips: if args.tip.len() > 1 {
+            args.tip.clone()
+        } else {
+            Vec::new()
+        },
         length_unit: length,
         angle_unit: angle,
     };
     let v = validate::validate(&args.data, &args.models, &opts)?;
+    for w in &v.warnings {
+        eprintln!("warning: {w}");
+    }
     let written = match &args.out {
         Some(dir) => validate::write_outputs(&v, dir).map_err(anyhow::Error::msg)?,
         None => Vec::new(),
