@@ -647,6 +647,12 @@ pub fn analyse(problem: &Problem, opts: &Options) -> Result<Identifiability, Ide
             }
         })
         .collect();
+    // A TCP no measurement uses is fixed at its start (the rules stage fixes it too).
+    if tool_unused(problem) {
+        for i in problem.model.tool_params {
+            verdicts[i] = Verdict::Fixed;
+        }
+    }
     let gauge = problem.gauge();
     let mut notes = Vec::new();
     // Every 3N-long point-space vector (gauges, parameter columns) is replaced by its

@@ -189,6 +189,7 @@ pub fn markdown(r: &Report) -> String {
         }
     }
     md_evaluation(&mut s, r);
+    md_frames(&mut s, r);
     if !r.correlations.is_empty() {
         let _ = writeln!(s, "\n## Most correlated estimates\n");
         for (a, b, c) in r.correlations.iter().take(5) {
@@ -203,6 +204,36 @@ pub fn markdown(r: &Report) -> String {
         }
     }
     s
+}
+
+/// The repeated shots (fit against their scatter) and measuring frames of `report.md` (none
+/// without them).
+fn md_frames(s: &mut String, r: &Report) {
+    if !r.repeats.is_empty() {
+        let _ = writeln!(s, "\n## Repeated shots\n");
+        for f in &r.repeats {
+            let _ = writeln!(s, "- {}", f.message);
+        }
+    }
+    if !r.frames.is_empty() {
+        let _ = writeln!(
+            s,
+            "\n## Measuring frames (the robot base in each, `<name>_frame.yaml`)\n"
+        );
+        for f in &r.frames {
+            let _ = writeln!(
+                s,
+                "- `{}`: xyz [{:.4}, {:.4}, {:.4}] mm, rpy [{:.5}, {:.5}, {:.5}] deg",
+                f.measurement,
+                f.xyz[0] * 1e3,
+                f.xyz[1] * 1e3,
+                f.xyz[2] * 1e3,
+                f.rpy[0].to_degrees(),
+                f.rpy[1].to_degrees(),
+                f.rpy[2].to_degrees()
+            );
+        }
+    }
 }
 
 /// The held-out evaluation section of `report.md` (none without `evaluate:` sets).
@@ -343,11 +374,15 @@ pub fn render(run: &Run, out: &Outcome, run_id: &str) -> Result<Rendered, Report
     let model = &run.problem.model;
     let kin = &out.x[..run.problem.n_kin()];
     let mut chain = model.calibrated_chain(kin);
+    let mut calibrated_dh = model.calibrated_dh(kin);
     if crate::identify::tool_unused(&run.problem) {
-        chain.tool = None; // no TCP link for a tool no measurement uses
+        // no TCP link (nor DH `tool:`) for a tool no measurement uses
+        chain.tool = None;
+        if let Some(d) = calibrated_dh.as_mut() {
+            d.tool = None;
+        }
     }
     let tcp = chain.tool;
-    let calibrated_dh = model.calibrated_dh(kin);
     let urdf = match &run.robot {
         RobotSource::Urdf(src) => {
             crate::model::urdf::patch_urdf(src, &chain, tcp).map_err(Box::new)?
