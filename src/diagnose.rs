@@ -251,7 +251,7 @@ pub fn repeat_fits(run: &Run, x: &[f64]) -> Vec<RepeatFit> {
         // no point groups declared (none, or a tracker's per-coordinate groups): a point
         // measurement's residuals are its points, three a row
         let point_type = crate::noise::is_point_type(&inst.type_name) || m.groups().is_empty();
-        if groups.is_empty() && point_type && n_res % 3 == 0 {
+        if groups.is_empty() && point_type && n_res.is_multiple_of(3) {
             groups.push((0..n_res, m.group_unit(0).0));
         }
         let (mut ss, mut points) = (0.0, 0usize);

@@ -157,14 +157,14 @@ fn the_tracker_frame_absorbs_the_base_gauge_and_the_urdf_base_stays_at_the_drawi
     let dr = (a.origin.rotation.inverse() * b.origin.rotation).angle();
     eprintln!("first-joint origin vs the drawing: {dt:.2e} m, {dr:.2e} rad");
     assert!(dt < 1e-9 && dr < 1e-9, "{dt} m, {dr} rad");
-    // the frame carries the move: tracker pose * base move (noise-free data; the solver's
-    // tolerance)
+    // the frame carries the move: tracker pose * base move (noise-free data: 1e-16 measured,
+    // 1e-9 allowed for the solver's stop on other platforms)
     let est = frame_of(&run, &out.x);
     let truth = tracker_pose() * base_move();
     let et = (est.translation.vector - truth.translation.vector).norm();
     let er = (est.rotation.inverse() * truth.rotation).angle();
     eprintln!("frame vs tracker pose * base move: {et:.2e} m, {er:.2e} rad");
-    assert!(et < 1e-7 && er < 1e-7, "{et} m, {er} rad");
+    assert!(et < 1e-9 && er < 1e-9, "{et} m, {er} rad");
 }
 
 #[test]
