@@ -82,3 +82,307 @@ pub fn evaluate_set(model: &KinematicModel, p: &[f64], set: &EvalSet) -> EvalMet
         distance_error,
     }
 }
+
+/// RMS and largest size of the residual points of one report group, in the group's physical
+/// unit ([`kincal_plugin_sdk::Measurement::group_unit`]: metres or radians).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct PointStats {
+    /// Residual points (residuals / stride).
+    pub n: usize,
+    /// RMS over the points of the point's size (the norm of its `stride` residuals).
+    pub rms: f64,
+    /// Largest point size.
+    pub max: f64,
+}
+
+impl PointStats {
+    /// The statistics of residuals `r` taken `stride` at a time (a point of 3 coordinates, or
+    /// 1 for scalar residuals), each point's norm divided by `scale` (the group's
+    /// residual-per-unit factor). NaN figures for no point (never a perfect-looking 0).
+    pub fn of(r: &[f64], stride: usize, scale: f64) -> PointStats {
+        let stride = stride.max(1);
+        let mut sum2 = 0.0;
+        let mut max = 0.0f64;
+        let mut n = 0;
+        for p in r.chunks_exact(stride) {
+            let d2 = p.iter().map(|v| v * v).sum::<f64>() / (scale * scale);
+            sum2 += d2;
+            max = max.max(d2.sqrt());
+            n += 1;
+        }
+        if n == 0 {
+            return PointStats {
+                n,
+                rms: f64::NAN,
+                max: f64::NAN,
+            };
+        }
+        PointStats {
+            n,
+            rms: (sum2 / n as f64).sqrt(),
+            max,
+        }
+    }
+
+    /// The statistics of the points of `a` and `b` together.
+    pub fn merge(a: PointStats, b: PointStats) -> PointStats {
+        let n = a.n + b.n;
+        if a.n == 0 {
+            return b;
+        }
+        if b.n == 0 {
+            return a;
+        }
+        let s2 = a.rms * a.rms * a.n as f64 + b.rms * b.rms * b.n as f64;
+        PointStats {
+            n,
+            rms: (s2 / n as f64).sqrt(),
+            max: a.max.max(b.max),
+        }
+    }
+}
+
+/// A report group of a measurement: its residual range (within the measurement's residuals),
+/// the residuals per point, and how a residual reads in physical units.
+#[derive(Debug, Clone, PartialEq)]
+pub struct UnitGroup {
+    /// Group name (a series, a target, `position` / `orientation`...).
+    pub name: String,
+    /// Residual indices within the measurement.
+    pub residuals: std::ops::Range<usize>,
+    /// Residuals per point.
+    pub stride: usize,
+    /// Residual per unit ([`kincal_plugin_sdk::Measurement::group_unit`]).
+    pub scale: f64,
+    /// The unit of the points once divided by `scale`.
+    pub unit: kincal_plugin_sdk::Unit,
+}
+
+/// The report groups of measurement `m` with their units; a measurement without groups is
+/// one group (`all`) of scalar residuals in metres.
+pub fn unit_groups(m: &dyn kincal_plugin_sdk::Measurement) -> Vec<UnitGroup> {
+    let groups = m.groups();
+    if groups.is_empty() {
+        let (scale, unit) = m.group_unit(0);
+        return vec![UnitGroup {
+            name: "all".into(),
+            residuals: 0..m.residual_count(),
+            stride: 1,
+            scale,
+            unit,
+        }];
+    }
+    (groups.into_iter().enumerate())
+        .map(|(i, g)| {
+            let (scale, unit) = m.group_unit(i);
+            UnitGroup {
+                name: g.name,
+                residuals: g.residuals,
+                stride: g.stride.max(1),
+                scale,
+                unit,
+            }
+        })
+        .collect()
+}
+
+/// A unit as reports print its figures: millimetres for metres, milliradians for radians
+/// (the factor from SI and the symbol).
+pub fn display_unit(unit: kincal_plugin_sdk::Unit) -> (f64, &'static str) {
+    match unit {
+        kincal_plugin_sdk::Unit::Metre => (1e3, "mm"),
+        kincal_plugin_sdk::Unit::Radian => (1e3, "mrad"),
+        other => (1.0, other.symbol()),
+    }
+}
+
+/// The statistics of one group of residuals `r` (the measurement's residuals).
+pub fn group_stats(g: &UnitGroup, r: &[f64]) -> PointStats {
+    PointStats::of(
+        r.get(g.residuals.clone()).unwrap_or_default(),
+        g.stride,
+        g.scale,
+    )
+}
+
+/// The statistics of residuals `r` of a measurement whose groups are `groups`, per unit (in
+/// the order the units first appear): every group's points of that unit together.
+pub fn unit_stats(groups: &[UnitGroup], r: &[f64]) -> Vec<(kincal_plugin_sdk::Unit, PointStats)> {
+    let mut out: Vec<(kincal_plugin_sdk::Unit, PointStats)> = Vec::new();
+    for g in groups {
+        let s = group_stats(g, r);
+        match out.iter_mut().find(|(u, _)| *u == g.unit) {
+            Some((_, t)) => *t = PointStats::merge(*t, s),
+            None => out.push((g.unit, s)),
+        }
+    }
+    out
+}
+
+/// A held-out set of a measurement type other than probe-point (`evaluate:` with `type:`,
+/// e.g. a tracker): its rows are predicted with the fitted robot and the fitted parameters of
+/// the run's measurement `of` (measuring frame, target offsets, marker), never refitted.
+pub struct HeldOut {
+    /// Entry name.
+    pub name: String,
+    /// Index of the entry in `evaluate:`.
+    pub entry: usize,
+    /// Type (`tracker`, `pose`, ...).
+    pub type_name: String,
+    /// The fitted measurement whose own parameters predict these rows.
+    pub of: String,
+    /// The held-out measurement, built by its type's factory from the entry.
+    pub measurement: Box<dyn kincal_plugin_sdk::Measurement>,
+    /// Its joint rows (model order, SI).
+    pub q: crate::data::JointRows,
+    /// For each own parameter of `measurement`: its index in the run's parameter vector (the
+    /// parameter of the same name of `of`).
+    pub own: Vec<usize>,
+}
+
+impl std::fmt::Debug for HeldOut {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("HeldOut")
+            .field("name", &self.name)
+            .field("type_name", &self.type_name)
+            .field("of", &self.of)
+            .field("rows", &self.q.len())
+            .finish()
+    }
+}
+
+/// The held-out figures of one group at the start of the fit and at the estimate.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct HeldOutGroup {
+    /// Group name.
+    pub group: String,
+    /// Unit of the figures (SI symbol: `m` or `rad`).
+    pub unit: String,
+    /// At the start of the fit (nominal robot, the measurement's closed-form start).
+    pub nominal: PointStats,
+    /// At the estimate.
+    pub calibrated: PointStats,
+}
+
+/// The held-out figures of a [`HeldOut`] set: per unit (all its points) and per group.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct HeldOutFit {
+    /// Entry name.
+    pub name: String,
+    /// Type.
+    pub type_name: String,
+    /// The fitted measurement that predicts it.
+    pub of: String,
+    /// Data rows.
+    pub rows: usize,
+    /// Per unit, every group of that unit together (`group` is `all`).
+    pub total: Vec<HeldOutGroup>,
+    /// Per group.
+    pub groups: Vec<HeldOutGroup>,
+}
+
+/// A held-out set whose prediction failed or that gives no residual point.
+#[derive(Debug, thiserror::Error)]
+pub enum HeldOutError {
+    /// The measurement (or a model extension) failed on the rows.
+    #[error("evaluate `{name}`: {source}")]
+    Plugin {
+        /// Entry name.
+        name: String,
+        /// Cause.
+        source: kincal_plugin_sdk::PluginError,
+    },
+    /// A prediction is not finite.
+    #[error("evaluate `{name}`: a predicted residual is not finite")]
+    NonFinite {
+        /// Entry name.
+        name: String,
+    },
+}
+
+impl HeldOut {
+    /// The residuals of the held-out rows at the run's full parameter vector `x` (robot,
+    /// tool, extension parameters and the own parameters of `of`), with the run's model
+    /// extensions `ext` applied to the joint rows.
+    pub fn residuals(
+        &self,
+        model: &KinematicModel,
+        x: &[f64],
+        ext: Option<&crate::applied::Applied>,
+    ) -> Result<Vec<f64>, HeldOutError> {
+        let failed = |source| HeldOutError::Plugin {
+            name: self.name.clone(),
+            source,
+        };
+        let nk = model.n_params();
+        let prep = model.prepare(&x[..nk]);
+        let corrected = match ext.filter(|e| !e.list.is_empty()) {
+            Some(e) => {
+                let rows: Vec<Vec<f64>> =
+                    (0..self.q.len()).map(|i| self.q.row(i).to_vec()).collect();
+                let c = e
+                    .correct_rows(model, x, &self.name, "", &rows)
+                    .map_err(failed)?;
+                crate::data::JointRows::from_vecs(&c)
+            }
+            None => None,
+        };
+        let q = corrected.as_ref().unwrap_or(&self.q);
+        let mut buf = crate::poses::PoseBuffers::default();
+        buf.fill(&prep, q, false);
+        if !self.measurement.uses_tool() {
+            let tp = model.tool_params;
+            buf.to_tip([x[tp[0]], x[tp[1]], x[tp[2]]], tp, nk);
+        }
+        let own: Vec<f64> = self.own.iter().map(|&i| x[i]).collect();
+        let mut r = vec![0.0; self.measurement.residual_count()];
+        let out = kincal_plugin_sdk::Output {
+            residuals: &mut r,
+            jac_kin: None,
+            jac_own: None,
+        };
+        self.measurement
+            .evaluate(&buf.view(nk), &own, out)
+            .map_err(failed)?;
+        if r.iter().any(|v| !v.is_finite()) {
+            return Err(HeldOutError::NonFinite {
+                name: self.name.clone(),
+            });
+        }
+        Ok(r)
+    }
+
+    /// The held-out figures at the start `x0` and the estimate `x`.
+    pub fn fit(
+        &self,
+        model: &KinematicModel,
+        x0: &[f64],
+        x: &[f64],
+        ext: Option<&crate::applied::Applied>,
+    ) -> Result<HeldOutFit, HeldOutError> {
+        let groups = unit_groups(self.measurement.as_ref());
+        let r0 = self.residuals(model, x0, ext)?;
+        let r1 = self.residuals(model, x, ext)?;
+        let row = |name: &str, unit, a, b| HeldOutGroup {
+            group: name.into(),
+            unit: kincal_plugin_sdk::Unit::symbol(unit).into(),
+            nominal: a,
+            calibrated: b,
+        };
+        let total = (unit_stats(&groups, &r0).into_iter())
+            .zip(unit_stats(&groups, &r1))
+            .map(|((u, a), (_, b))| row("all", u, a, b))
+            .collect();
+        let per = (groups.iter())
+            .map(|g| row(&g.name, g.unit, group_stats(g, &r0), group_stats(g, &r1)))
+            .collect();
+        Ok(HeldOutFit {
+            name: self.name.clone(),
+            type_name: self.type_name.clone(),
+            of: self.of.clone(),
+            rows: self.q.len(),
+            total,
+            groups: per,
+        })
+    }
+}

@@ -159,10 +159,13 @@ pub fn markdown(r: &Report) -> String {
     for (row, p) in rows.iter().zip(&r.parameters) {
         let _ = writeln!(s, "| {} | {} |", row.join(" | "), p.reason);
     }
-    let _ = writeln!(
-        s,
-        "\n## Series (distance of each pose's tool point from the series mean)\n\n| measurement | series | poses | RMS before (mm) | RMS after (mm) | max after (mm) |\n|---|---|---:|---:|---:|---:|"
-    );
+    md_fit(&mut s, r);
+    if !r.series.is_empty() {
+        let _ = writeln!(
+            s,
+            "\n## Series (distance of each pose's tool point from the series mean)\n\n| measurement | series | poses | RMS before (mm) | RMS after (mm) | max after (mm) |\n|---|---|---:|---:|---:|---:|"
+        );
+    }
     for x in &r.series {
         let _ = writeln!(
             s,
@@ -174,19 +177,6 @@ pub fn markdown(r: &Report) -> String {
             x.rms_after * 1e3,
             x.max_after * 1e3
         );
-    }
-    if !r.scalars.is_empty() {
-        let _ = writeln!(
-            s,
-            "\n## Other residuals\n\n| measurement | group | before | after |\n|---|---|---|---|"
-        );
-        for x in &r.scalars {
-            let _ = writeln!(
-                s,
-                "| {} | {} | {:?} | {:?} |",
-                x.measurement, x.group, x.before, x.after
-            );
-        }
     }
     md_evaluation(&mut s, r);
     if !r.correlations.is_empty() {
@@ -205,8 +195,70 @@ pub fn markdown(r: &Report) -> String {
     s
 }
 
-/// The held-out evaluation section of `report.md` (none without `evaluate:` sets).
+/// A figure in SI unit `unit` (`m`, `rad`, ...) as report.md prints it (mm, mrad), with
+/// its display unit.
+fn in_display_unit(v: f64, unit: &str) -> (String, &'static str) {
+    let (f, u) = match unit {
+        "m" => crate::evaluate::display_unit(kincal_plugin_sdk::Unit::Metre),
+        "rad" => crate::evaluate::display_unit(kincal_plugin_sdk::Unit::Radian),
+        _ => (1.0, ""),
+    };
+    (format!("{:.4}", v * f), u)
+}
+
+/// The fit sections of `report.md`: per measurement and per report group, RMS and largest
+/// residual point before and after, in mm (mrad for orientation residuals).
+fn md_fit(s: &mut String, r: &Report) {
+    if r.fit.is_empty() {
+        return;
+    }
+    let _ = writeln!(
+        s,
+        "\n## Fit (RMS and largest residual point, before -> after)\n\nA point is one residual \
+         point of the measurement (a tool or target point: its distance; a scalar residual: \
+         its size), in mm (orientation residuals in mrad).\n\n| measurement | type | points | \
+         unit | RMS before | RMS after | max before | max after |\n|---|---|---:|---|---:|---:|---:|---:|"
+    );
+    for f in &r.fit {
+        let v = |x: f64| in_display_unit(x, &f.unit);
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {} | {} | {} | {} | {} |",
+            f.measurement,
+            f.type_name,
+            f.n,
+            v(f.rms).1,
+            v(f.rms_before).0,
+            v(f.rms).0,
+            v(f.max_before).0,
+            v(f.max).0
+        );
+    }
+    let _ = writeln!(
+        s,
+        "\n### Per group\n\n| measurement | group | points | unit | RMS before | RMS after | \
+         max before | max after |\n|---|---|---:|---|---:|---:|---:|---:|"
+    );
+    for g in &r.groups {
+        let v = |x: f64| in_display_unit(x, &g.unit);
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {} | {} | {} | {} | {} |",
+            g.measurement,
+            g.group,
+            g.n,
+            v(g.rms).1,
+            v(g.rms_before).0,
+            v(g.rms).0,
+            v(g.max_before).0,
+            v(g.max).0
+        );
+    }
+}
+
+/// The held-out sections of `report.md` (none without `evaluate:` sets).
 fn md_evaluation(s: &mut String, r: &Report) {
+    md_held_out(s, r);
     if r.evaluation.is_empty() {
         return;
     }
@@ -234,6 +286,50 @@ fn md_evaluation(s: &mut String, r: &Report) {
             f(m[1].distance_error),
             f(m[2].distance_error)
         );
+    }
+}
+
+/// The held-out sets of other measurement types in `report.md`: per set and unit, the RMS and
+/// largest residual point predicted at the start of the fit and with the calibration.
+fn md_held_out(s: &mut String, r: &Report) {
+    if r.held_out.is_empty() {
+        return;
+    }
+    let _ = writeln!(
+        s,
+        "\n## Held-out measurements (not used in the fit)\n\nPredicted with the robot and the \
+         fitted parameters of the measurement `of` (measuring frame, target offsets: not \
+         refitted), at the start of the solve (nominal robot) and calibrated.\n\n| set | type | \
+         of | group | points | unit | RMS nominal | RMS calibrated | max nominal | max calibrated |\n\
+         |---|---|---|---|---:|---|---:|---:|---:|---:|"
+    );
+    for h in &r.held_out {
+        let Some(f) = &h.fit else {
+            let why = h.error.as_deref().unwrap_or_default();
+            let _ = writeln!(
+                s,
+                "| {} | | | could not be predicted: {why} | | | | | | |",
+                h.name
+            );
+            continue;
+        };
+        for g in (f.total.iter()).chain(f.groups.iter().filter(|_| f.groups.len() > 1)) {
+            let v = |x: f64| in_display_unit(x, &g.unit);
+            let _ = writeln!(
+                s,
+                "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+                f.name,
+                f.type_name,
+                f.of,
+                g.group,
+                g.calibrated.n,
+                v(g.calibrated.rms).1,
+                v(g.nominal.rms).0,
+                v(g.calibrated.rms).0,
+                v(g.nominal.max).0,
+                v(g.calibrated.max).0
+            );
+        }
     }
 }
 
@@ -481,4 +577,69 @@ pub fn publish_outputs(
         }
     })?;
     Ok((rendered.report, files))
+}
+
+/// One figure pair `before -> after` in the display unit of SI unit `unit`.
+fn chain(before: f64, after: f64, unit: &str) -> String {
+    let (a, u) = in_display_unit(before, unit);
+    let (b, _) = in_display_unit(after, unit);
+    format!("{a} -> {b} {u}")
+}
+
+/// The terminal lines of the fit: one per measurement (its units side by side: a pose's
+/// position in mm and orientation in mrad), then one per held-out set of another type.
+pub fn fit_lines(r: &Report) -> Vec<String> {
+    let mut out: Vec<String> = Vec::new();
+    let mut seen: Vec<&str> = Vec::new();
+    for f in &r.fit {
+        if seen.contains(&f.measurement.as_str()) {
+            continue;
+        }
+        seen.push(&f.measurement);
+        let parts: Vec<String> = (r.fit.iter())
+            .filter(|g| g.measurement == f.measurement)
+            .map(|g| {
+                format!(
+                    "{} points, RMS {}, max {}",
+                    g.n,
+                    chain(g.rms_before, g.rms, &g.unit),
+                    chain(g.max_before, g.max, &g.unit)
+                )
+            })
+            .collect();
+        out.push(format!(
+            "fit {} ({}): {}",
+            f.measurement,
+            f.type_name,
+            parts.join("; ")
+        ));
+    }
+    for h in &r.held_out {
+        let Some(f) = &h.fit else {
+            out.push(format!(
+                "held-out {}: could not be predicted: {}",
+                h.name,
+                h.error.as_deref().unwrap_or_default()
+            ));
+            continue;
+        };
+        let parts: Vec<String> = (f.total.iter())
+            .map(|g| {
+                format!(
+                    "{} points, RMS {}, max {}",
+                    g.calibrated.n,
+                    chain(g.nominal.rms, g.calibrated.rms, &g.unit),
+                    chain(g.nominal.max, g.calibrated.max, &g.unit)
+                )
+            })
+            .collect();
+        out.push(format!(
+            "held-out {} ({}, predicted with the fitted `{}`; nominal -> calibrated): {}",
+            f.name,
+            f.type_name,
+            f.of,
+            parts.join("; ")
+        ));
+    }
+    out
 }

@@ -106,6 +106,12 @@ pub struct Report {
     pub series: Vec<SeriesStats>,
     /// Scalar residual groups.
     pub scalars: Vec<ScalarStats>,
+    /// The fit per measurement and unit: RMS and largest residual point before and after
+    /// (m, or rad for orientation residuals; [`fit_stats`]).
+    pub fit: Vec<MeasurementFit>,
+    /// The fit per report group (a series, a target, `position` / `orientation`...): `n`,
+    /// `rms`, `max`, `unit`, and the same before the solve.
+    pub groups: Vec<GroupFit>,
     /// Most correlated estimated pairs.
     pub correlations: Vec<(String, String, f64)>,
     /// Condition number of the column-scaled Jacobian at the estimate.
@@ -143,6 +149,9 @@ pub struct Report {
     pub rows_total: usize,
     /// Held-out evaluation: per set, the metrics of the start (nominal) and calibrated models.
     pub evaluation: Vec<EvalRow>,
+    /// Held-out sets of other measurement types (`evaluate:` entries with `type:`): predicted
+    /// with the fitted robot and the fitted parameters of their measurement `of`.
+    pub held_out: Vec<HeldOutRow>,
     /// Robust loss `{loss, scale}` (scale in m), null without one.
     pub robust: Option<serde_json::Value>,
     /// Residual points the robust loss down-weighted below 1/2, per data row where a point is
@@ -545,6 +554,8 @@ pub fn build_with(run: &Run, out: &Outcome, points: PointSummary) -> Report {
         })
         .collect();
     eval_warnings.dedup();
+    let (fit, groups) = fit_stats(run, out);
+    let held_out = held_out_rows(run, out);
     Report {
         kincal_version: env!("CARGO_PKG_VERSION").into(),
         run_id: String::new(),
@@ -576,6 +587,8 @@ pub fn build_with(run: &Run, out: &Outcome, points: PointSummary) -> Report {
         parameters,
         series: points.series,
         scalars,
+        fit,
+        groups,
         correlations: out
             .correlations
             .iter()
@@ -587,6 +600,7 @@ pub fn build_with(run: &Run, out: &Outcome, points: PointSummary) -> Report {
         rows_total: points.rows_total,
         rows: points.rows,
         evaluation,
+        held_out,
         history: out
             .solution
             .history
@@ -716,4 +730,141 @@ fn held_out(
             crate::calibrate::evaluate_set(model, &x[..run.problem.n_kin()], set)
         },
     )
+}
+
+/// The fit of one report group in physical units: RMS and largest residual point at the start
+/// and at the estimate (m, or rad for an orientation group).
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct GroupFit {
+    /// Measurement name.
+    pub measurement: String,
+    /// Group label (a series, a target, `position` / `orientation`, ...).
+    pub group: String,
+    /// SI unit of the figures (`m` or `rad`).
+    pub unit: String,
+    /// Residual points of the group (residuals / stride).
+    pub n: usize,
+    /// RMS of the point size at the estimate (norm of a point's residuals, divided by the
+    /// group's residual-per-unit factor, `Measurement::group_unit`).
+    pub rms: f64,
+    /// Largest point size at the estimate.
+    pub max: f64,
+    /// RMS at the start of the solve.
+    pub rms_before: f64,
+    /// Largest point size at the start of the solve.
+    pub max_before: f64,
+}
+
+/// The fit of one measurement in one unit: every group of that unit together.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct MeasurementFit {
+    /// Measurement name.
+    pub measurement: String,
+    /// Its type.
+    pub type_name: String,
+    /// SI unit of the figures.
+    pub unit: String,
+    /// Residual points.
+    pub n: usize,
+    /// RMS point size at the estimate.
+    pub rms: f64,
+    /// Largest point size at the estimate.
+    pub max: f64,
+    /// RMS at the start of the solve.
+    pub rms_before: f64,
+    /// Largest at the start of the solve.
+    pub max_before: f64,
+}
+
+/// The plain residuals of the run's problem at `x` (NaN where the evaluation fails).
+fn residuals_at(run: &Run, x: &[f64]) -> Vec<f64> {
+    let mut r = vec![0.0; run.problem.n_residuals];
+    if run.problem.evaluate(x, &mut r, None).is_err() {
+        r.fill(f64::NAN);
+    }
+    r
+}
+
+/// The fit in physical units, per measurement and unit and per report group, from the plain
+/// residuals at the start (`out.x0`) and at the estimate (`out.x`).
+pub fn fit_stats(run: &Run, out: &Outcome) -> (Vec<MeasurementFit>, Vec<GroupFit>) {
+    let r0 = residuals_at(run, &out.x0);
+    let r1 = residuals_at(run, &out.x);
+    fit_stats_of(run, &r0, &r1)
+}
+
+/// [`fit_stats`] from the stacked residuals at the start `r0` and at the estimate `r1`.
+pub fn fit_stats_of(run: &Run, r0: &[f64], r1: &[f64]) -> (Vec<MeasurementFit>, Vec<GroupFit>) {
+    use crate::evaluate::{group_stats, unit_groups, unit_stats};
+    let mut per_m = Vec::new();
+    let mut per_g = Vec::new();
+    for inst in &run.problem.instances {
+        let n = inst.measurement.residual_count();
+        if n == 0 {
+            continue; // a model extension's parameters-only instance
+        }
+        let range = inst.res_start..inst.res_start + n;
+        let (a, b) = (&r0[range.clone()], &r1[range]);
+        let groups = unit_groups(inst.measurement.as_ref());
+        for g in &groups {
+            let (s0, s1) = (group_stats(g, a), group_stats(g, b));
+            per_g.push(GroupFit {
+                measurement: inst.name.clone(),
+                group: g.name.clone(),
+                unit: g.unit.symbol().into(),
+                n: s1.n,
+                rms: s1.rms,
+                max: s1.max,
+                rms_before: s0.rms,
+                max_before: s0.max,
+            });
+        }
+        for ((u, s0), (_, s1)) in unit_stats(&groups, a)
+            .into_iter()
+            .zip(unit_stats(&groups, b))
+        {
+            per_m.push(MeasurementFit {
+                measurement: inst.name.clone(),
+                type_name: inst.type_name.clone(),
+                unit: u.symbol().into(),
+                n: s1.n,
+                rms: s1.rms,
+                max: s1.max,
+                rms_before: s0.rms,
+                max_before: s0.max,
+            });
+        }
+    }
+    (per_m, per_g)
+}
+
+/// One held-out set of another measurement type in the report ([`crate::evaluate::HeldOut`]):
+/// its figures, or why it could not be predicted.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct HeldOutRow {
+    /// The figures (null when the prediction failed).
+    pub fit: Option<crate::evaluate::HeldOutFit>,
+    /// Entry name.
+    pub name: String,
+    /// Why the prediction failed (null when it did not).
+    pub error: Option<String>,
+}
+
+/// The held-out sets of other measurement types, predicted at the start and at the estimate.
+pub fn held_out_rows(run: &Run, out: &Outcome) -> Vec<HeldOutRow> {
+    let ext = run.problem.extensions.as_ref();
+    (run.held_out.iter())
+        .map(|h| match h.fit(&run.problem.model, &out.x0, &out.x, ext) {
+            Ok(f) => HeldOutRow {
+                fit: Some(f),
+                name: h.name.clone(),
+                error: None,
+            },
+            Err(e) => HeldOutRow {
+                fit: None,
+                name: h.name.clone(),
+                error: Some(e.to_string()),
+            },
+        })
+        .collect()
 }

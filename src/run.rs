@@ -103,6 +103,9 @@ pub struct Run {
     pub out_dir: PathBuf,
     /// Held-out evaluation sets.
     pub evaluate: Vec<EvalSet>,
+    /// Held-out sets of other measurement types (`evaluate:` entries with `type:`), predicted
+    /// with the fitted parameters of a measurement of the run.
+    pub held_out: Vec<crate::evaluate::HeldOut>,
     /// Weak-parameter analysis settings (`identifiability.weak`, `weak_tolerance`).
     pub weak: crate::weak::Settings,
     /// Expected pointing noise (m; `identifiability.noise`).

@@ -550,6 +550,9 @@ pub(super) fn evaluate_sets(
 ) -> Result<Vec<EvalSet>, RunError> {
     let mut evaluate = Vec::new();
     for (i, block) in cfg.raw.evaluate.iter().enumerate() {
+        if super::held_out::entry_type(block) != "probe-point" {
+            continue; // a held-out measurement of another type (`held_out::held_out_sets`)
+        }
         let length = match block.get("length") {
             None => None,
             Some(v) => Some(
@@ -564,6 +567,7 @@ pub(super) fn evaluate_sets(
         };
         let known = [
             "name",
+            "type",
             "file",
             "series",
             "angle_unit",
@@ -586,6 +590,7 @@ pub(super) fn evaluate_sets(
         }
         let mut b = block.clone();
         b.remove("length");
+        b.remove("type");
         let m = load_measurement_data(cfg, i, &b, model, &[]).map_err(|e| match e {
             RunError::Config(ConfigError::Invalid { file, message }) => {
                 RunError::Config(ConfigError::Invalid {

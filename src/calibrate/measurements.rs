@@ -92,7 +92,7 @@ type Created = (
 
 /// The measurement of block `i` from its factory (after the check of its keys against the
 /// factory's), and the model extension if it is an extension block.
-fn create_measurement(
+pub(super) fn create_measurement(
     cfg: &Config,
     i: usize,
     m: &LoadedMeasurement,

@@ -22,6 +22,7 @@ use std::path::Path;
 
 mod data;
 mod estimate;
+mod held_out;
 mod identifiability;
 mod load;
 mod measurements;
@@ -139,6 +140,7 @@ pub fn prepare_config(cfg: Config, out_override: Option<&Path>) -> Result<Run, R
         .collect();
     let out_dir = settings::out_dir(&cfg, out_override);
     let evaluate = data::evaluate_sets(&cfg, &problem.model)?;
+    let held_out = held_out::held_out_sets(&cfg, &robot, &problem.model, &problem, &mut warnings)?;
     let warnings = (warnings.iter())
         .map(|w| crate::input::bound_message(w))
         .collect();
@@ -156,6 +158,7 @@ pub fn prepare_config(cfg: Config, out_override: Option<&Path>) -> Result<Run, R
         origins,
         out_dir,
         evaluate,
+        held_out,
         weak,
         noise,
         measurement_noise,

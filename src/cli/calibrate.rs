@@ -131,6 +131,9 @@ fn print_summary(p: &Published) {
             s.rms_after * 1e3
         );
     }
+    for line in report::fit_lines(rep) {
+        println!("{line}");
+    }
     for e in &rep.evaluation {
         print_evaluation(e);
     }
