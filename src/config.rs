@@ -257,6 +257,9 @@ pub struct Config {
     /// Draw no progress on stderr while loading and publishing (`--quiet`; default `false`:
     /// progress when stderr is a terminal, [`crate::progress_enabled`]).
     pub quiet: bool,
+    /// A cross-validation fold over the rows of one measurement ([`crate::evaluate::RowFold`]:
+    /// set by `cross-validate`, never read from the file; `None` for a run as configured).
+    pub fold: Option<crate::evaluate::RowFold>,
 }
 
 impl Config {
@@ -293,6 +296,7 @@ impl Config {
             raw,
             units,
             quiet: false,
+            fold: None,
         };
         cfg.check_robot()?;
         if let Some(s) = &cfg.raw.solver

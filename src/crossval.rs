@@ -6,15 +6,24 @@
 //! - `measurement` (default): each probe-point measurement (one placement of the fixed points)
 //!   in turn, together with the `distance` measurements that refer to it;
 //! - `series`: each probe series in turn (a measurement with one series left is dropped whole);
-//! - `folds=K`: the probe-point measurements in K interleaved folds.
+//! - `folds=K`: the probe-point measurements in K interleaved folds;
+//! - for tracker / pose measurements (any data block of another type than probe-point):
+//!   `pose` (or `pose=K`, default 5): K interleaved folds of the robot poses of each such
+//!   measurement (the rows of one pose stay together: the `pose` label, else runs of
+//!   consecutive rows with identical joint vectors); `group`: each `group` left out in turn;
+//!   `series` (when the run has no probe-point data): each series left out in turn. Each fold
+//!   refits on the rest and predicts the left-out rows with the refit robot and the refit
+//!   parameters of their measurement (measuring frame, offsets; [`crate::evaluate::HeldOut`]),
+//!   scored by the RMS size of a predicted residual point. Fewer than 2 folds is an error.
 //!
 //! Sweeps change one setting of the config: `prior.scale=a,b,c` (multiplier of the default
 //! tolerance prior of the `full` model, 0 = none; `prior.sigma` is the same key),
 //! `weak_tolerance=a,b,c` (config length units). The best setting is the one with the smallest
-//! geometric mean of the left-out consistency.
+//! geometric mean of the left-out consistency (of the left-out RMS for row folds).
 
 use crate::calibrate::{self, EvalMetrics, RunError};
 use crate::config::{Config, IdentifiabilityConfig};
+use crate::evaluate::{FoldBy, RowFold};
 use serde::Serialize;
 
 /// How the data is split.
@@ -26,13 +35,21 @@ pub enum Split {
     Series,
     /// K interleaved folds of probe-point measurements.
     Folds(usize),
+    /// K interleaved folds of the robot poses of each tracker / pose measurement (the rows of
+    /// one pose together: the `pose` label, else runs of identical joint vectors).
+    Pose(usize),
+    /// Each `group` of each tracker / pose measurement left out in turn.
+    Group,
 }
+
+/// Folds of `--by pose` without `=K`.
+pub const POSE_FOLDS: usize = 5;
 
 /// A `--by` or `--sweep` value that cannot be read; the message names the option.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum OptionError {
     /// `--by` is none of its forms.
-    #[error("--by: `{0}` is not measurement, series or folds=K (K >= 2)")]
+    #[error("--by: `{0}` is not measurement, series, folds=K, pose, pose=K or group (K >= 2)")]
     By(String),
     /// `--sweep` is not `KEY=a,b,c`.
     #[error("--sweep: `{0}` is not KEY=a,b,c")]
@@ -59,10 +76,19 @@ impl std::str::FromStr for Split {
         match s {
             "measurement" => Ok(Split::Measurement),
             "series" => Ok(Split::Series),
-            _ => match s.strip_prefix("folds=").map(str::parse::<usize>) {
-                Some(Ok(k)) if k >= 2 => Ok(Split::Folds(k)),
-                _ => Err(OptionError::By(s.to_string())),
-            },
+            "pose" => Ok(Split::Pose(POSE_FOLDS)),
+            "group" => Ok(Split::Group),
+            _ => {
+                let k = |p: &str| match s.strip_prefix(p).map(str::parse::<usize>) {
+                    Some(Ok(k)) if k >= 2 => Some(k),
+                    _ => None,
+                };
+                match (k("folds="), k("pose=")) {
+                    (Some(k), _) => Ok(Split::Folds(k)),
+                    (_, Some(k)) => Ok(Split::Pose(k)),
+                    _ => Err(OptionError::By(s.to_string())),
+                }
+            }
         }
     }
 }
@@ -123,6 +149,10 @@ pub struct Fold {
     pub calibrated: EvalMetrics,
     /// Status of the refit.
     pub status: String,
+    /// For a fold of held-out rows of a tracker / pose measurement: their figures (the
+    /// `consistency` and `rms` of `nominal` / `calibrated` are then the RMS size of a
+    /// predicted residual point, m).
+    pub held_out: Option<crate::evaluate::HeldOutFit>,
 }
 
 /// All folds of one setting.
@@ -161,7 +191,9 @@ fn invalid(cfg: &Config, m: impl Into<String>) -> RunError {
 const CHOICES: &str = "--by measurement (each probe-point measurement left out in turn; needs \
                        >= 2), --by series (each series of a `series:` list; needs >= 2 series) \
                        or --by folds=K (K interleaved groups of measurements, 2 <= K <= their \
-                       number)";
+                       number); for tracker / pose data --by pose (or pose=K: K interleaved \
+                       folds of the robot poses), --by group (each `group` left out) or --by \
+                       series (each series left out), each needing at least 2";
 
 impl std::fmt::Display for Split {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -169,6 +201,9 @@ impl std::fmt::Display for Split {
             Split::Measurement => write!(f, "measurement"),
             Split::Series => write!(f, "series"),
             Split::Folds(k) => write!(f, "folds={k}"),
+            Split::Pose(k) if *k == POSE_FOLDS => write!(f, "pose"),
+            Split::Pose(k) => write!(f, "pose={k}"),
+            Split::Group => write!(f, "group"),
         }
     }
 }
@@ -245,11 +280,107 @@ fn length_of(blocks: &[serde_yaml::Mapping], meas: &str) -> Option<f64> {
         .find_map(|b| b.get("length").and_then(|v| v.as_f64()))
 }
 
-/// The folds of a config: (label, training blocks, left-out evaluate blocks).
-type Plan = Vec<(String, Vec<serde_yaml::Mapping>, Vec<serde_yaml::Mapping>)>;
+/// The folds of a config: (label, training blocks, left-out evaluate blocks, the rows a fold
+/// holds out of a tracker / pose measurement).
+type Plan = Vec<(
+    String,
+    Vec<serde_yaml::Mapping>,
+    Vec<serde_yaml::Mapping>,
+    Option<RowFold>,
+)>;
+
+/// Whether block `b` has rows of its own that can be folded by pose, group or series: a data
+/// block of a type other than probe-point (a tracker, a pose measurement...).
+fn is_row_foldable(b: &serde_yaml::Mapping) -> bool {
+    !is_probe(b)
+        && b.get("between").is_none()
+        && ["file", "series", "topic"]
+            .iter()
+            .any(|k| b.contains_key(*k))
+}
+
+/// The row folds of `--by pose|group|series` over every tracker / pose block of the config:
+/// each block's units (poses, groups, series) in folds, the rest of the run kept.
+fn row_plan(cfg: &Config, by: Split) -> Result<Plan, RunError> {
+    let blocks = &cfg.raw.measurements;
+    let what = match by {
+        Split::Pose(_) => FoldBy::Pose,
+        Split::Group => FoldBy::Group,
+        _ => FoldBy::Series,
+    };
+    let foldable: Vec<usize> = (0..blocks.len())
+        .filter(|&i| is_row_foldable(&blocks[i]))
+        .collect();
+    if foldable.is_empty() {
+        return Err(invalid(
+            cfg,
+            format!(
+                "cross-validate --by {by}: the config has no tracker / pose measurement whose \
+                 rows could be left out; use {CHOICES}"
+            ),
+        ));
+    }
+    let mut out = Vec::new();
+    for i in foldable {
+        let name = block_name(&blocks[i]);
+        let Some(units) = calibrate::fold_unit_count(cfg, i, what)? else {
+            let why = match what {
+                FoldBy::Series => format!(
+                    "the config has {} probe-point measurements, none with series; measurement \
+                     `{name}` has no series labels: no `series` column or `series:` list",
+                    blocks.iter().filter(|b| is_probe(b)).count()
+                ),
+                _ => format!(
+                    "measurement `{name}` has no {} labels: no `group` or `pose` column",
+                    what.as_str()
+                ),
+            };
+            return Err(invalid(
+                cfg,
+                format!("cross-validate --by {by}: nothing to leave out ({why}); use {CHOICES}"),
+            ));
+        };
+        let folds = match by {
+            Split::Pose(k) => k.min(units),
+            _ => units,
+        };
+        if folds < 2 {
+            return Err(invalid(
+                cfg,
+                format!(
+                    "cross-validate --by {by}: measurement `{name}` has {units} {}{}: leaving \
+                     it out leaves nothing to fit, so there is no fold to score (needs at least \
+                     2); use {CHOICES}",
+                    what.as_str(),
+                    if units == 1 { "" } else { "s" }
+                ),
+            ));
+        }
+        for fold in 0..folds {
+            let mut e = blocks[i].clone();
+            let label = format!("{name}/{} {}", what.as_str(), fold + 1);
+            e.insert("name".into(), label.clone().into());
+            e.insert("of".into(), name.clone().into());
+            e.remove("noise");
+            let row = RowFold {
+                measurement: i,
+                entry: 0,
+                by: what,
+                folds,
+                fold,
+            };
+            out.push((label, blocks.clone(), vec![e], Some(row)));
+        }
+    }
+    Ok(out)
+}
 
 fn plan(cfg: &Config, by: Split) -> Result<Plan, RunError> {
     let blocks = &cfg.raw.measurements;
+    let rows_only = !blocks.iter().any(is_probe) && blocks.iter().any(is_row_foldable);
+    if matches!(by, Split::Pose(_) | Split::Group) || (by == Split::Series && rows_only) {
+        return row_plan(cfg, by);
+    }
     let probes: Vec<usize> = (0..blocks.len())
         .filter(|&i| is_probe(&blocks[i]))
         .collect();
@@ -265,6 +396,7 @@ fn plan(cfg: &Config, by: Split) -> Result<Plan, RunError> {
             .collect()
     };
     match by {
+        Split::Pose(_) | Split::Group => return row_plan(cfg, by),
         Split::Measurement | Split::Folds(_) => {
             let k = match by {
                 Split::Folds(k) => k,
@@ -289,7 +421,7 @@ fn plan(cfg: &Config, by: Split) -> Result<Plan, RunError> {
                     .zip(&names)
                     .map(|(&i, n)| as_evaluate(&blocks[i], None, length_of(blocks, n)))
                     .collect();
-                out.push((names.join("+"), drop_with(&names), eval));
+                out.push((names.join("+"), drop_with(&names), eval, None));
             }
         }
         Split::Series => {
@@ -336,7 +468,7 @@ fn plan(cfg: &Config, by: Split) -> Result<Plan, RunError> {
                         ));
                     }
                     let eval = vec![as_evaluate(b, Some(sn), None)];
-                    out.push((format!("{name}/{sn}"), train, eval));
+                    out.push((format!("{name}/{sn}"), train, eval, None));
                 }
             }
         }
@@ -375,6 +507,86 @@ fn apply(cfg: &mut Config, key: &str, value: f64) {
     }
 }
 
+/// Refit one fold (`fold` of the plan) of `cfg` and score its left-out data: the fixed-point
+/// figures of its `evaluate:` sets, the predicted residual points of a held-out tracker / pose
+/// measurement.
+fn refit_fold(
+    mut cfg: Config,
+    fold: &(
+        String,
+        Vec<serde_yaml::Mapping>,
+        Vec<serde_yaml::Mapping>,
+        Option<RowFold>,
+    ),
+    by: Split,
+) -> Result<Vec<Fold>, RunError> {
+    let (left, train, eval, rows) = fold;
+    cfg.raw.measurements = train.clone();
+    cfg.raw.evaluate = eval.clone();
+    cfg.fold = rows.clone();
+    // a fold's error says which fold (and how the folds were made)
+    let in_fold = |e: RunError| {
+        RunError::Other(format!(
+            "cross-validate --by {by}: the fold leaving out `{left}`: {e}"
+        ))
+    };
+    let run = calibrate::prepare_config(cfg, None).map_err(in_fold)?;
+    let sol = calibrate::solve(&run, |_| {}).map_err(in_fold)?;
+    // The start model: nominal geometry with the run's TCP start (and the model extensions
+    // at their nominal values; a measurement's own parameters at their closed-form start).
+    let nominal: Vec<f64> = (run.problem.params.params.iter())
+        .map(|p| p.nominal)
+        .collect();
+    // Held-out sets are scored with the model extensions applied, as the report does.
+    let ext = run.problem.extensions.as_ref();
+    let score = |x: &[f64], set: &calibrate::EvalSet| {
+        crate::extension::evaluate_set(&run.problem.model, x, set, ext)
+            .map_err(|e| RunError::Other(format!("cross-validation: {e}")))
+    };
+    let many = run.evaluate.len() + run.held_out.len() > 1;
+    let status = sol.solution.status.as_str();
+    let mut out = (run.evaluate.iter())
+        .map(|set| {
+            Ok(Fold {
+                left_out: if many {
+                    format!("{left}:{}", set.name)
+                } else {
+                    left.clone()
+                },
+                nominal: score(&nominal, set)?,
+                calibrated: score(&sol.x, set)?,
+                status: status.into(),
+                held_out: None,
+            })
+        })
+        .collect::<Result<Vec<Fold>, RunError>>()?;
+    for h in &run.held_out {
+        let fit = (h.fit(&run.problem.model, &nominal, &sol.x, ext))
+            .map_err(|e| in_fold(RunError::Other(e.to_string())))?;
+        // the figures of the metres (the points a tracker / pose measurement predicts)
+        let m = (fit.total.iter())
+            .find(|g| g.unit == "m")
+            .or(fit.total.first());
+        let metrics = |s: Option<crate::evaluate::PointStats>| EvalMetrics {
+            consistency: s.map_or(f64::NAN, |s| s.rms),
+            rms: s.map_or(f64::NAN, |s| s.rms),
+            distance_error: None,
+        };
+        out.push(Fold {
+            left_out: if many {
+                format!("{left}:{}", h.name)
+            } else {
+                left.clone()
+            },
+            nominal: metrics(m.map(|g| g.nominal)),
+            calibrated: metrics(m.map(|g| g.calibrated)),
+            status: status.into(),
+            held_out: Some(fit),
+        });
+    }
+    Ok(out)
+}
+
 /// Run a cross-validation of `config`.
 pub fn run(
     config: &std::path::Path,
@@ -409,55 +621,11 @@ pub fn run_config(
     let results: Vec<Vec<Fold>> = jobs
         .par_iter()
         .map(|&(s, f)| {
-            let (left, train, eval) = &folds[f];
             let mut cfg = base.clone();
-            cfg.raw.measurements = train.clone();
-            cfg.raw.evaluate = eval.clone();
             if let Some(sw) = sweep {
                 apply(&mut cfg, &sw.key, settings[s].1);
             }
-            // a fold's error says which fold (and how the folds were made)
-            let in_fold = |e: RunError| {
-                RunError::Other(format!(
-                    "cross-validate --by {by}: the fold leaving out `{left}`: {e}"
-                ))
-            };
-            let run = calibrate::prepare_config(cfg, None).map_err(in_fold)?;
-            let sol = calibrate::solve(&run, |_| {}).map_err(in_fold)?;
-            // The start model: nominal geometry with the run's TCP start (and the model
-            // extensions at their nominal values).
-            let nominal: Vec<f64> = run
-                .problem
-                .params
-                .params
-                .iter()
-                .map(|p| p.nominal)
-                .collect();
-            // Held-out sets are scored with the model extensions applied, as the report does.
-            let score = |x: &[f64], set: &calibrate::EvalSet| {
-                crate::extension::evaluate_set(
-                    &run.problem.model,
-                    x,
-                    set,
-                    run.problem.extensions.as_ref(),
-                )
-                .map_err(|e| RunError::Other(format!("cross-validation: {e}")))
-            };
-            run.evaluate
-                .iter()
-                .map(|set| {
-                    Ok(Fold {
-                        left_out: if run.evaluate.len() > 1 {
-                            format!("{left}:{}", set.name)
-                        } else {
-                            left.clone()
-                        },
-                        nominal: score(&nominal, set)?,
-                        calibrated: score(&sol.x, set)?,
-                        status: sol.solution.status.as_str().into(),
-                    })
-                })
-                .collect::<Result<Vec<Fold>, RunError>>()
+            refit_fold(cfg, &folds[f], by)
         })
         .collect::<Result<_, RunError>>()?;
     let mut results = results.into_iter();
@@ -504,27 +672,69 @@ pub fn run_config(
     })
 }
 
+/// The figures of a held-out fold: per unit, `RMS a -> b mm, max c -> d mm`.
+fn held_out_figures(h: &crate::evaluate::HeldOutFit) -> String {
+    let parts: Vec<String> = (h.total.iter())
+        .map(|g| {
+            let u = match g.unit.as_str() {
+                "m" => kincal_plugin_sdk::Unit::Metre,
+                _ => kincal_plugin_sdk::Unit::Radian,
+            };
+            let (f, sym) = crate::evaluate::display_unit(u);
+            format!(
+                "{} points, RMS {:.4} -> {:.4} {sym}, max {:.4} -> {:.4} {sym}",
+                g.calibrated.n,
+                g.nominal.rms * f,
+                g.calibrated.rms * f,
+                g.nominal.max * f,
+                g.calibrated.max * f
+            )
+        })
+        .collect();
+    parts.join("; ")
+}
+
 /// A plain-text table of a cross-validation (mm).
 pub fn table(cv: &CrossValidation) -> String {
     use std::fmt::Write;
     let mut s = String::new();
+    let rows = (cv.settings.iter())
+        .flat_map(|st| &st.folds)
+        .all(|f| f.held_out.is_some());
     let _ = writeln!(
         s,
-        "cross-validation by {} of {}: left-out consistency (mean distance from the series mean) and distance error, mm",
-        cv.by, cv.config
+        "cross-validation by {} of {}: {}",
+        cv.by,
+        cv.config,
+        if rows {
+            "left-out rows predicted with the refit robot and measuring frame (RMS and max of a residual point, nominal -> calibrated)"
+        } else {
+            "left-out consistency (mean distance from the series mean) and distance error, mm"
+        }
     );
     for (i, st) in cv.settings.iter().enumerate() {
         let _ = writeln!(
             s,
-            "{} {}: geometric mean consistency {:.4} mm, worst distance error {}",
+            "{} {}: geometric mean {} {:.4} mm, worst distance error {}",
             if i == cv.best { "*" } else { " " },
             st.setting,
+            if rows { "left-out RMS" } else { "consistency" },
             st.consistency_gmean * 1e3,
             st.distance_error_max
                 .map(|d| format!("{:.4} mm", d * 1e3))
                 .unwrap_or_else(|| "-".into())
         );
         for f in &st.folds {
+            if let Some(h) = &f.held_out {
+                let _ = writeln!(
+                    s,
+                    "    {:<28} {}  ({})",
+                    f.left_out,
+                    held_out_figures(h),
+                    f.status
+                );
+                continue;
+            }
             let _ = writeln!(
                 s,
                 "    {:<28} nominal {:>8.4} -> {:>8.4} mm{}  ({})",

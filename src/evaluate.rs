@@ -386,3 +386,114 @@ impl HeldOut {
         })
     }
 }
+
+/// What the rows of a measurement are folded by in cross-validation ([`RowFold`]): the rows of
+/// one unit (a robot pose, a group, a series) stay together.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FoldBy {
+    /// The `pose` label; without one, runs of consecutive rows with identical joint vectors.
+    Pose,
+    /// The `group` label (or `pose`, whose alias it is in the data files).
+    Group,
+    /// The series label.
+    Series,
+}
+
+impl FoldBy {
+    /// The option's word (`--by pose`, ...).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            FoldBy::Pose => "pose",
+            FoldBy::Group => "group",
+            FoldBy::Series => "series",
+        }
+    }
+}
+
+/// A cross-validation fold over the rows of one measurement: the units (see [`FoldBy`]) are
+/// numbered in order of first appearance and unit `u` is held out when `u % folds == fold`.
+/// Set on a [`crate::config::Config`] by cross-validation (never read from a file): the
+/// measurement block `measurement` keeps the other rows, the `evaluate:` entry `entry` these.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RowFold {
+    /// Index of the measurement block in `measurements:`.
+    pub measurement: usize,
+    /// Index of the held-out entry in `evaluate:`.
+    pub entry: usize,
+    /// What the units are.
+    pub by: FoldBy,
+    /// Number of folds.
+    pub folds: usize,
+    /// This fold.
+    pub fold: usize,
+}
+
+/// The unit of every row by `by` (numbered from 0 in order of first appearance), or `None`
+/// when the data has no such labels (no `group` column, no series).
+pub fn fold_units(
+    table: &kincal_plugin_sdk::Table,
+    q: &crate::data::JointRows,
+    by: FoldBy,
+) -> Option<Vec<usize>> {
+    let labelled = |s: &kincal_plugin_sdk::Series| -> Vec<usize> {
+        let mut seen: Vec<&str> = Vec::new();
+        s.iter()
+            .map(|l| match seen.iter().position(|x| *x == l) {
+                Some(u) => u,
+                None => {
+                    seen.push(l);
+                    seen.len() - 1
+                }
+            })
+            .collect()
+    };
+    let column = |name: &str| table.label(name).filter(|s| s.len() == q.len());
+    match by {
+        FoldBy::Pose => Some(match column("pose") {
+            Some(s) => labelled(s),
+            None => {
+                // runs of identical joint vectors are one pose
+                let mut u = Vec::with_capacity(q.len());
+                for i in 0..q.len() {
+                    let same = i > 0 && q.row(i) == q.row(i - 1);
+                    let prev = u.last().copied().unwrap_or(0);
+                    u.push(if i == 0 || same { prev } else { prev + 1 });
+                }
+                u
+            }
+        }),
+        FoldBy::Group => column("group").or_else(|| column("pose")).map(labelled),
+        FoldBy::Series => (table.series.len() == q.len() && !table.series.is_empty())
+            .then(|| labelled(&table.series)),
+    }
+}
+
+/// The rows `rows` (in that order) of a table.
+pub fn select_table(t: &kincal_plugin_sdk::Table, rows: &[usize]) -> kincal_plugin_sdk::Table {
+    let mut out = kincal_plugin_sdk::Table {
+        rows: rows.len(),
+        ..Default::default()
+    };
+    for &r in rows {
+        if r < t.origin.len() {
+            out.origin.push_from(&t.origin, r);
+        }
+        if let Some(l) = t.series.get(r) {
+            out.series.push(l);
+        }
+    }
+    for (k, v) in &t.columns {
+        let c = rows.iter().filter_map(|&r| v.get(r).copied()).collect();
+        out.columns.insert(k.clone(), c);
+    }
+    for (k, s) in &t.labels {
+        let mut c = kincal_plugin_sdk::Series::new();
+        for &r in rows {
+            if let Some(l) = s.get(r) {
+                c.push(l);
+            }
+        }
+        out.labels.insert(k.clone(), c);
+    }
+    out
+}

@@ -325,3 +325,143 @@ pub fn table(s: &Score) -> String {
     }
     out
 }
+
+/// A model scored on the data of a measurement of another type than probe-point (a tracker,
+/// a pose measurement): its own parameters (measuring frame, offsets) fitted with the robot
+/// held at the model, then the RMS and largest residual point per unit.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct MeasurementScore {
+    /// Model name.
+    pub model: String,
+    /// Measurement name.
+    pub measurement: String,
+    /// Its type.
+    pub type_name: String,
+    /// Data rows.
+    pub rows: usize,
+    /// Own parameters fitted.
+    pub fitted: usize,
+    /// Status of that fit.
+    pub status: String,
+    /// Per unit (`m`, `rad`): points, RMS and largest point size at the fitted own parameters.
+    pub units: Vec<(String, crate::evaluate::PointStats)>,
+}
+
+/// The own-parameter fit of one measurement at a held robot: the poses are fixed, the
+/// unknowns are the measurement's own parameters.
+struct OwnFit<'a> {
+    measurement: &'a dyn kincal_plugin_sdk::Measurement,
+    poses: &'a crate::poses::PoseBuffers,
+    n_kin: usize,
+}
+
+impl OwnFit<'_> {
+    fn eval(
+        &self,
+        x: &[f64],
+        r: &mut [f64],
+        jac: Option<&mut nalgebra::DMatrix<f64>>,
+    ) -> Result<(), crate::solver::EvalError> {
+        let m = self.measurement.residual_count();
+        let n = x.len();
+        let (mut jk, mut jo) = (Vec::new(), Vec::new());
+        let want = jac.is_some();
+        if want {
+            jk = vec![0.0; m * self.n_kin];
+            jo = vec![0.0; m * n];
+        }
+        r.fill(0.0);
+        let out = kincal_plugin_sdk::Output {
+            residuals: r,
+            jac_kin: want.then_some(jk.as_mut_slice()),
+            jac_own: want.then_some(jo.as_mut_slice()),
+        };
+        (self.measurement)
+            .evaluate(&self.poses.view(self.n_kin), x, out)
+            .map_err(crate::solver::EvalError::new)?;
+        if let Some(j) = jac {
+            for i in 0..m {
+                for k in 0..n {
+                    j[(i, k)] = jo[i * n + k];
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+impl crate::solver::LeastSquares for OwnFit<'_> {
+    fn n_params(&self) -> usize {
+        self.measurement.own_params().len()
+    }
+    fn n_residuals(&self) -> usize {
+        self.measurement.residual_count()
+    }
+    fn residuals(&self, x: &[f64], r: &mut [f64]) -> Result<(), crate::solver::EvalError> {
+        self.eval(x, r, None)
+    }
+    fn jacobian(
+        &self,
+        x: &[f64],
+        r: &mut [f64],
+        j: &mut nalgebra::DMatrix<f64>,
+    ) -> Result<(), crate::solver::EvalError> {
+        self.eval(x, r, Some(j))
+    }
+}
+
+/// Score a loaded model (`params` of `model`, the data's joints at model index `order[i]`)
+/// on instance `inst` of a run: its own parameters started in closed form
+/// (`Measurement::initial_own`) and fitted with the robot held, then the residual points.
+pub fn score_measurement(
+    name: &str,
+    model: &crate::kinematics::KinematicModel,
+    params: &[f64],
+    order: &[usize],
+    inst: &crate::problem::Instance,
+) -> Result<MeasurementScore, kincal_plugin_sdk::PluginError> {
+    let m = inst.measurement.as_ref();
+    let nk = model.n_params();
+    let prep = model.prepare(&params[..nk]);
+    let rows: Vec<Vec<f64>> = (0..inst.q.len())
+        .map(|r| {
+            let q = inst.q.row(r);
+            let mut v = vec![0.0; model.dof()];
+            for (i, &k) in order.iter().enumerate() {
+                v[k] = q[i];
+            }
+            v
+        })
+        .collect();
+    let q = crate::data::JointRows::from_vecs(&rows).ok_or_else(|| {
+        kincal_plugin_sdk::PluginError::Data("joint rows of different lengths".into())
+    })?;
+    let mut poses = crate::poses::PoseBuffers::default();
+    poses.fill(&prep, &q, true);
+    if !m.uses_tool() {
+        let tp = model.tool_params;
+        poses.to_tip([params[tp[0]], params[tp[1]], params[tp[2]]], tp, nk);
+    }
+    let nominal: Vec<f64> = m.own_params().iter().map(|p| p.nominal).collect();
+    let x0 = m.initial_own(&poses.view(nk), &nominal)?;
+    let fit = OwnFit {
+        measurement: m,
+        poses: &poses,
+        n_kin: nk,
+    };
+    let sol = crate::solver::lm::solve(&fit, &x0, &crate::solver::lm::Settings::default(), |_| {});
+    let groups = crate::evaluate::unit_groups(m);
+    let units = crate::evaluate::unit_stats(&groups, &sol.residuals)
+        .into_iter()
+        .map(|(u, s)| (u.symbol().to_string(), s))
+        .collect();
+    Ok(MeasurementScore {
+        model: name.into(),
+        measurement: inst.name.clone(),
+        type_name: inst.type_name.clone(),
+        rows: inst.q.len(),
+        fitted: x0.len(),
+        status: sol.status.as_str().into(),
+        units,
+    })
+}

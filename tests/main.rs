@@ -27,6 +27,7 @@ mod extension_pin;
 mod extension_support;
 mod extensions;
 mod first_minutes;
+mod heldout;
 mod hostile;
 mod house;
 mod jacobians;

@@ -2,10 +2,11 @@
 //! ([`held_out_sets`]): read and built like a measurement of that type (its factory, its data
 //! keys), tied to the run's fitted measurement `of` whose own parameters predict them.
 
+use super::data::LoadedMeasurement;
 use super::data::load_measurement_data;
 use super::measurements::{check_block_keys, create_measurement};
 use crate::config::{Config, ConfigError};
-use crate::evaluate::HeldOut;
+use crate::evaluate::{FoldBy, HeldOut, RowFold, fold_units, select_table};
 use crate::kinematics::KinematicModel;
 use crate::problem::Problem;
 use crate::run::{RobotSource, RunError};
@@ -18,14 +19,25 @@ pub(super) fn entry_type(block: &serde_yaml::Mapping) -> &str {
         .unwrap_or("probe-point")
 }
 
-/// A config error of a measurement block, said of `evaluate[i]` instead.
-fn as_entry(e: RunError) -> RunError {
+/// A config error of a measurement block, said of `evaluate[i]` instead; a data error of its
+/// rows (an empty file, a bad line) names the entry too.
+fn as_entry(cfg: &Config, i: usize, e: RunError) -> RunError {
     match e {
         RunError::Config(ConfigError::Invalid { file, message }) => {
             RunError::Config(ConfigError::Invalid {
                 file,
                 message: message.replace("measurements[", "evaluate["),
             })
+        }
+        RunError::Data(_) | RunError::Mcap(_) => {
+            let name = (cfg.raw.evaluate.get(i))
+                .and_then(|b| b.get("name"))
+                .and_then(|v| v.as_str())
+                .unwrap_or_default();
+            RunError::Config(cfg.invalid(format!(
+                "evaluate[{i}] (`{}`): {e}",
+                crate::input::shorten(name)
+            )))
         }
         other => other,
     }
@@ -113,9 +125,13 @@ pub(super) fn held_out_sets(
         let t = entry_type(entry);
         let mut block = entry.clone();
         block.remove("of");
-        check_block_keys(cfg, i, &block, &factories).map_err(as_entry)?;
+        check_block_keys(cfg, i, &block, &factories).map_err(|e| as_entry(cfg, i, e))?;
         let of = fitted_of(cfg, i, entry, t, problem)?;
-        let mut m = load_measurement_data(cfg, i, &block, model, &[]).map_err(as_entry)?;
+        let mut m =
+            load_measurement_data(cfg, i, &block, model, &[]).map_err(|e| as_entry(cfg, i, e))?;
+        if let Some(f) = cfg.fold.as_ref().filter(|f| f.entry == i) {
+            keep_fold(cfg, &format!("evaluate[{i}]"), &mut m, f, true)?;
+        }
         warnings.extend(m.data.warnings.iter().cloned());
         let name = m.name.clone();
         let no_point = || {
@@ -128,8 +144,8 @@ pub(super) fn held_out_sets(
         if m.data.q.is_empty() {
             return Err(no_point().into());
         }
-        let (measurement, _) =
-            create_measurement(cfg, i, &m, &factories, &[], robot, model).map_err(as_entry)?;
+        let (measurement, _) = create_measurement(cfg, i, &m, &factories, &[], robot, model)
+            .map_err(|e| as_entry(cfg, i, e))?;
         if measurement.residual_count() == 0 {
             return Err(no_point().into());
         }
@@ -160,4 +176,70 @@ pub(super) fn held_out_sets(
         });
     }
     Ok(out)
+}
+
+/// The units of the rows of `m` by `by`, or an error of `key` saying why the data has none.
+fn units_of(
+    cfg: &Config,
+    key: &str,
+    m: &LoadedMeasurement,
+    by: FoldBy,
+) -> Result<Vec<usize>, RunError> {
+    fold_units(&m.data.table, &m.data.q, by).ok_or_else(|| {
+        cfg.invalid(format!(
+            "{key} (`{}`): cross-validate --by {}: the data has no {} labels (a `{}` column{})",
+            m.name,
+            by.as_str(),
+            by.as_str(),
+            by.as_str(),
+            if by == FoldBy::Series {
+                " or a `series:` list"
+            } else {
+                ""
+            }
+        ))
+        .into()
+    })
+}
+
+/// Keep the rows of `m` whose unit is (`held`) or is not held out by `fold`.
+fn keep_fold(
+    cfg: &Config,
+    key: &str,
+    m: &mut LoadedMeasurement,
+    fold: &RowFold,
+    held: bool,
+) -> Result<(), RunError> {
+    let units = units_of(cfg, key, m, fold.by)?;
+    let rows: Vec<usize> = (0..units.len())
+        .filter(|&r| (units[r] % fold.folds == fold.fold) == held)
+        .collect();
+    m.data.q = m.data.q.select(&rows);
+    m.data.table = select_table(&m.data.table, &rows);
+    Ok(())
+}
+
+/// The training rows of measurement block `i` in a cross-validation fold ([`Config::fold`]):
+/// the rows of the held-out units removed (nothing without a fold or for another block).
+pub(super) fn fold_training(
+    cfg: &Config,
+    i: usize,
+    m: &mut LoadedMeasurement,
+) -> Result<(), RunError> {
+    match &cfg.fold {
+        Some(f) if f.measurement == i => keep_fold(cfg, &format!("measurements[{i}]"), m, f, false),
+        _ => Ok(()),
+    }
+}
+
+/// The number of units of measurement block `i` by `by` (cross-validation plans its folds
+/// with it), its data read as the run reads it; `None` when the data has no such labels.
+pub fn fold_unit_count(cfg: &Config, i: usize, by: FoldBy) -> Result<Option<usize>, RunError> {
+    let (_, model) = super::load::load_robot(cfg)?;
+    let block = cfg.raw.measurements.get(i).ok_or_else(|| {
+        RunError::Config(cfg.invalid(format!("measurements[{i}]: no such block")))
+    })?;
+    let m = load_measurement_data(cfg, i, block, &model, &[])?;
+    let units = fold_units(&m.data.table, &m.data.q, by);
+    Ok(units.map(|u| u.iter().max().map_or(0, |u| u + 1)))
 }

@@ -10,7 +10,7 @@ use std::path::PathBuf;
 pub struct Args {
     /// Run config.
     config: PathBuf,
-    /// measurement (default), series, or folds=K.
+    /// measurement (default), series, folds=K; for tracker / pose data pose, pose=K or group.
     #[arg(long, default_value = "measurement")]
     by: Split,
     /// KEY=a,b,c with KEY prior.scale (or prior.sigma) or weak_tolerance.
