@@ -326,18 +326,19 @@ fn row_plan(cfg: &Config, by: Split) -> Result<Plan, RunError> {
         let Some(units) = calibrate::fold_unit_count(cfg, i, what)? else {
             let why = match what {
                 FoldBy::Series => format!(
-                    "the config has {} probe-point measurements, none with series; measurement \
-                     `{name}` has no series labels: no `series` column or `series:` list",
+                    "(the config has {} probe-point measurements, none with series), and \
+                     measurement `{name}` has no series labels (no `series` column or `series:` \
+                     list)",
                     blocks.iter().filter(|b| is_probe(b)).count()
                 ),
                 _ => format!(
-                    "measurement `{name}` has no {} labels: no `group` or `pose` column",
+                    "(measurement `{name}` has no {} labels: no `group` or `pose` column)",
                     what.as_str()
                 ),
             };
             return Err(invalid(
                 cfg,
-                format!("cross-validate --by {by}: nothing to leave out ({why}); use {CHOICES}"),
+                format!("cross-validate --by {by}: nothing to leave out {why}; use {CHOICES}"),
             ));
         };
         let folds = match by {

@@ -10,6 +10,11 @@
 //! from (the same policy as `calibrate` and `cross-validate`): `tool.xyz` where given, else the
 //! pivot estimate from the data (`tool.init: pivot`), else the config robot's TCP; the score
 //! says which ([`Score::tcp`]). A model whose file has a TCP keeps its own.
+//!
+//! On the data of a measurement of another type (a tracker, a pose measurement), a model is
+//! scored after fitting that measurement's own parameters (measuring frame, target offsets,
+//! marker) with the robot held at the model ([`score_measurement`]): the RMS and largest
+//! residual point per unit (mm, mrad).
 
 use crate::calibrate::{self, EvalMetrics, EvalSet, evaluate_set};
 use crate::config::Config;
@@ -48,6 +53,9 @@ pub struct Score {
     pub tcp_from: String,
     /// The models scored with that TCP (the others use their own).
     pub tcp_models: Vec<String>,
+    /// Per model and tracker / pose measurement of the config: the residual points after
+    /// fitting the measurement's own parameters with the robot held ([`score_measurement`]).
+    pub measurements: Vec<MeasurementScore>,
 }
 
 /// The fixed-point data sets of a prepared run: its probe-point measurements (with the length
@@ -106,7 +114,7 @@ pub enum ScoreError {
     #[error(transparent)]
     Prepare(#[from] calibrate::RunError),
     /// The config has no data to score on.
-    #[error("{}: no probe-point measurement or evaluate: set to score on", config.display())]
+    #[error("{}: no probe-point, tracker or pose measurement or evaluate: set to score on", config.display())]
     NoData {
         /// The config file.
         config: std::path::PathBuf,
@@ -147,6 +155,15 @@ pub enum ScoreError {
     },
 }
 
+/// The measurements of a run scored by [`score_measurement`]: of another type than
+/// probe-point, with rows, residuals and own parameters (tracker, pose, ...).
+fn scored_instances(run: &calibrate::Run) -> Vec<&crate::problem::Instance> {
+    (run.problem.instances.iter())
+        .filter(|i| i.type_name != "probe-point" && i.measurement.residual_count() > 0)
+        .filter(|i| !i.measurement.own_params().is_empty() && !i.q.is_empty())
+        .collect()
+}
+
 /// Score `models` on the data of `config`.
 pub fn run(config: &Path, models: &[ModelSpec]) -> Result<Score, ScoreError> {
     run_config(
@@ -160,7 +177,8 @@ pub fn run_config(cfg: Config, models: &[ModelSpec]) -> Result<Score, ScoreError
     let config = cfg.file.clone();
     let run = calibrate::prepare_config(cfg, None)?;
     let sets = data_sets(&run);
-    if sets.is_empty() {
+    let scored = scored_instances(&run);
+    if sets.is_empty() && scored.is_empty() {
         return Err(ScoreError::NoData {
             config: config.to_path_buf(),
         });
@@ -183,6 +201,7 @@ pub fn run_config(cfg: Config, models: &[ModelSpec]) -> Result<Score, ScoreError
     };
     let mut tcp_models = Vec::new();
     let mut rows = Vec::new();
+    let mut measurements = Vec::new();
     for spec in models {
         let mut opts = Options {
             tool: Some(tool),
@@ -232,6 +251,22 @@ pub fn run_config(cfg: Config, models: &[ModelSpec]) -> Result<Score, ScoreError
             model: spec.name.clone(),
             message: e.to_string(),
         })?;
+        for inst in &scored {
+            let nk = loaded.model.params.len();
+            measurements.push(
+                score_measurement(
+                    &spec.name,
+                    &loaded.model,
+                    &loaded.params[..nk],
+                    &order,
+                    inst,
+                )
+                .map_err(|source| ScoreError::Evaluate {
+                    model: spec.name.clone(),
+                    source,
+                })?,
+            );
+        }
         for set in &sets {
             let mapped = EvalSet {
                 name: set.name.clone(),
@@ -280,6 +315,7 @@ pub fn run_config(cfg: Config, models: &[ModelSpec]) -> Result<Score, ScoreError
         tcp: [tool.x, tool.y, tool.z],
         tcp_from: tcp_from.into(),
         tcp_models,
+        measurements,
     })
 }
 
@@ -311,6 +347,33 @@ pub fn table(s: &Score) -> String {
             let _ = write!(out, " {cell:>22}");
         }
         let _ = writeln!(out);
+    }
+    for m in &s.measurements {
+        let parts: Vec<String> = (m.units.iter())
+            .map(|(u, st)| {
+                let unit = match u.as_str() {
+                    "m" => kincal_plugin_sdk::Unit::Metre,
+                    _ => kincal_plugin_sdk::Unit::Radian,
+                };
+                let (f, sym) = crate::evaluate::display_unit(unit);
+                format!(
+                    "{} points, RMS {:.4} {sym}, max {:.4} {sym}",
+                    st.n,
+                    st.rms * f,
+                    st.max * f
+                )
+            })
+            .collect();
+        let _ = writeln!(
+            out,
+            "{} on {} ({}, {} own parameters fitted with the robot held, {}): {}",
+            m.model,
+            m.measurement,
+            m.type_name,
+            m.fitted,
+            m.status,
+            parts.join("; ")
+        );
     }
     if !s.tcp_models.is_empty() {
         let _ = writeln!(

@@ -427,7 +427,7 @@ fn cross_validation_folds_that_cannot_be_made_are_errors_saying_why() {
         (
             "t.csv",
             Split::Series,
-            "cross-validate --by series: nothing to leave out (the config has 0 probe-point measurements, none with series; measurement `t` has no series labels",
+            "cross-validate --by series: nothing to leave out (the config has 0 probe-point measurements, none with series), and measurement `t` has no series labels",
         ),
     ];
     for (file, by, want) in cases {
@@ -441,4 +441,63 @@ fn cross_validation_folds_that_cannot_be_made_are_errors_saying_why() {
             "{by}: {err}"
         );
     }
+}
+
+#[test]
+fn score_fits_the_tracker_frame_with_the_robot_held_and_reports_the_points_in_mm() {
+    let model = nominal_model();
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    // data of the nominal robot itself (with the config's TCP) and of a perturbed one
+    let mut nominal = model.params.nominals();
+    for c in 0..3 {
+        nominal[model.tool_params[c]] = TCP_MM[c] * 1e-3;
+    }
+    let mut rng = Rng::new(41);
+    let poses = 200;
+    write_tracker(
+        &d.join("nominal.csv"),
+        &model,
+        &nominal,
+        poses,
+        NOISE,
+        &mut rng,
+    );
+    let truth = truth(&model, &mut rng);
+    write_tracker(&d.join("other.csv"), &model, &truth, poses, NOISE, &mut rng);
+    let cfg = write_config(
+        d,
+        "  - {name: a, type: tracker, file: nominal.csv, length_unit: mm}\n  - {name: b, type: tracker, file: other.csv, length_unit: mm}\n",
+        "",
+    );
+    let spec: kincal::validate::ModelSpec =
+        format!("nominal={}", d.join("robot.dh.yaml").display())
+            .parse()
+            .unwrap();
+    let s = kincal::score::run(&cfg, &[spec]).unwrap();
+    assert_eq!(s.measurements.len(), 2);
+    let a = &s.measurements[0];
+    assert_eq!(
+        (a.measurement.as_str(), a.fitted, a.units[0].0.as_str()),
+        ("a", 6, "m")
+    );
+    let st = a.units[0].1;
+    let stride = 3 * poses / st.n;
+    // the true robot with 6 frame parameters fitted to 600 coordinates: RMS per coordinate
+    // sigma sqrt(1 - 6 / 600) (+-4 spreads of 2.9 %)
+    let per = st.rms / (stride as f64).sqrt();
+    let expect = NOISE * (1.0 - 6.0 / 600.0f64).sqrt();
+    eprintln!(
+        "score of the true robot: {:.4} mm per coordinate (expected {:.4} mm); of a wrong one: {:.4} mm",
+        per * 1e3,
+        expect * 1e3,
+        s.measurements[1].units[0].1.rms * 1e3
+    );
+    assert!((per / expect - 1.0).abs() < 0.12, "{per} vs {expect}");
+    assert!(s.measurements[1].units[0].1.rms > 10.0 * st.rms);
+    let table = kincal::score::table(&s);
+    assert!(
+        table.contains("nominal on a (tracker, 6 own parameters fitted with the robot held"),
+        "{table}"
+    );
 }
