@@ -550,7 +550,12 @@ pub(super) fn evaluate_sets(
 ) -> Result<Vec<EvalSet>, RunError> {
     let mut evaluate = Vec::new();
     for (i, block) in cfg.raw.evaluate.iter().enumerate() {
-        if super::held_out::entry_type(block) != "probe-point" {
+        if block
+            .get("type")
+            .and_then(|v| v.as_str())
+            .unwrap_or("probe-point")
+            != "probe-point"
+        {
             continue; // a held-out measurement of another type (`held_out::held_out_sets`)
         }
         let length = match block.get("length") {

@@ -53,7 +53,7 @@ pub(super) fn load_measurements(
             _ => load_measurement_data(cfg, i, block, model, &loaded)?,
         };
         let mut m = m;
-        super::held_out::fold_training(cfg, i, &mut m)?;
+        super::folds::fold_training(cfg, i, &mut m)?;
         warnings.extend(m.data.warnings.iter().cloned());
         loaded.push(m);
     }

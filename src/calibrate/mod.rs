@@ -22,6 +22,7 @@ use std::path::Path;
 
 mod data;
 mod estimate;
+mod folds;
 mod held_out;
 mod identifiability;
 mod load;
@@ -39,7 +40,7 @@ pub use estimate::{
     uncertainty, uncertainty_at, uncertainty_of, unidentifiable_tcp_warning, uses_trust_region,
     weak_tcp_warning,
 };
-pub use held_out::fold_unit_count;
+pub use folds::fold_unit_count;
 pub use load::{UrOutputError, build_robot, load_robot, ur_kinematics_output, zero_length};
 pub use priors::{PRIOR_ANGLE, PRIOR_LENGTH, Priored};
 
