@@ -10,6 +10,11 @@
 //! from (the same policy as `calibrate` and `cross-validate`): `tool.xyz` where given, else the
 //! pivot estimate from the data (`tool.init: pivot`), else the config robot's TCP; the score
 //! says which ([`Score::tcp`]). A model whose file has a TCP keeps its own.
+//!
+//! On the data of a measurement of another type (a tracker, a pose measurement), a model is
+//! scored after fitting that measurement's own parameters (measuring frame, target offsets,
+//! marker) with the robot held at the model ([`score_measurement`]): the RMS and largest
+//! residual point per unit (mm, mrad).
 
 use crate::calibrate::{self, EvalMetrics, EvalSet, evaluate_set};
 use crate::config::Config;
@@ -48,6 +53,9 @@ pub struct Score {
     pub tcp_from: String,
     /// The models scored with that TCP (the others use their own).
     pub tcp_models: Vec<String>,
+    /// Per model and tracker / pose measurement of the config: the residual points after
+    /// fitting the measurement's own parameters with the robot held ([`score_measurement`]).
+    pub measurements: Vec<MeasurementScore>,
 }
 
 /// The fixed-point data sets of a prepared run: its probe-point measurements (with the length
@@ -106,7 +114,7 @@ pub enum ScoreError {
     #[error(transparent)]
     Prepare(#[from] calibrate::RunError),
     /// The config has no data to score on.
-    #[error("{}: no probe-point measurement or evaluate: set to score on", config.display())]
+    #[error("{}: no probe-point, tracker or pose measurement or evaluate: set to score on", config.display())]
     NoData {
         /// The config file.
         config: std::path::PathBuf,
@@ -147,6 +155,15 @@ pub enum ScoreError {
     },
 }
 
+/// The measurements of a run scored by [`score_measurement`]: of another type than
+/// probe-point, with rows, residuals and own parameters (tracker, pose, ...).
+fn scored_instances(run: &calibrate::Run) -> Vec<&crate::problem::Instance> {
+    (run.problem.instances.iter())
+        .filter(|i| i.type_name != "probe-point" && i.measurement.residual_count() > 0)
+        .filter(|i| !i.measurement.own_params().is_empty() && !i.q.is_empty())
+        .collect()
+}
+
 /// Score `models` on the data of `config`.
 pub fn run(config: &Path, models: &[ModelSpec]) -> Result<Score, ScoreError> {
     run_config(
@@ -160,7 +177,8 @@ pub fn run_config(cfg: Config, models: &[ModelSpec]) -> Result<Score, ScoreError
     let config = cfg.file.clone();
     let run = calibrate::prepare_config(cfg, None)?;
     let sets = data_sets(&run);
-    if sets.is_empty() {
+    let scored = scored_instances(&run);
+    if sets.is_empty() && scored.is_empty() {
         return Err(ScoreError::NoData {
             config: config.to_path_buf(),
         });
@@ -183,6 +201,7 @@ pub fn run_config(cfg: Config, models: &[ModelSpec]) -> Result<Score, ScoreError
     };
     let mut tcp_models = Vec::new();
     let mut rows = Vec::new();
+    let mut measurements = Vec::new();
     for spec in models {
         let mut opts = Options {
             tool: Some(tool),
@@ -232,6 +251,22 @@ pub fn run_config(cfg: Config, models: &[ModelSpec]) -> Result<Score, ScoreError
             model: spec.name.clone(),
             message: e.to_string(),
         })?;
+        for inst in &scored {
+            let nk = loaded.model.params.len();
+            measurements.push(
+                score_measurement(
+                    &spec.name,
+                    &loaded.model,
+                    &loaded.params[..nk],
+                    &order,
+                    inst,
+                )
+                .map_err(|source| ScoreError::Evaluate {
+                    model: spec.name.clone(),
+                    source,
+                })?,
+            );
+        }
         for set in &sets {
             let mapped = EvalSet {
                 name: set.name.clone(),
@@ -280,6 +315,7 @@ pub fn run_config(cfg: Config, models: &[ModelSpec]) -> Result<Score, ScoreError
         tcp: [tool.x, tool.y, tool.z],
         tcp_from: tcp_from.into(),
         tcp_models,
+        measurements,
     })
 }
 
@@ -312,6 +348,33 @@ pub fn table(s: &Score) -> String {
         }
         let _ = writeln!(out);
     }
+    for m in &s.measurements {
+        let parts: Vec<String> = (m.units.iter())
+            .map(|(u, st)| {
+                let unit = match u.as_str() {
+                    "m" => kincal_plugin_sdk::Unit::Metre,
+                    _ => kincal_plugin_sdk::Unit::Radian,
+                };
+                let (f, sym) = crate::evaluate::display_unit(unit);
+                format!(
+                    "{} points, RMS {:.4} {sym}, max {:.4} {sym}",
+                    st.n,
+                    st.rms * f,
+                    st.max * f
+                )
+            })
+            .collect();
+        let _ = writeln!(
+            out,
+            "{} on {} ({}, {} own parameters fitted with the robot held, {}): {}",
+            m.model,
+            m.measurement,
+            m.type_name,
+            m.fitted,
+            m.status,
+            parts.join("; ")
+        );
+    }
     if !s.tcp_models.is_empty() {
         let _ = writeln!(
             out,
@@ -324,4 +387,144 @@ pub fn table(s: &Score) -> String {
         );
     }
     out
+}
+
+/// A model scored on the data of a measurement of another type than probe-point (a tracker,
+/// a pose measurement): its own parameters (measuring frame, offsets) fitted with the robot
+/// held at the model, then the RMS and largest residual point per unit.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct MeasurementScore {
+    /// Model name.
+    pub model: String,
+    /// Measurement name.
+    pub measurement: String,
+    /// Its type.
+    pub type_name: String,
+    /// Data rows.
+    pub rows: usize,
+    /// Own parameters fitted.
+    pub fitted: usize,
+    /// Status of that fit.
+    pub status: String,
+    /// Per unit (`m`, `rad`): points, RMS and largest point size at the fitted own parameters.
+    pub units: Vec<(String, crate::evaluate::PointStats)>,
+}
+
+/// The own-parameter fit of one measurement at a held robot: the poses are fixed, the
+/// unknowns are the measurement's own parameters.
+struct OwnFit<'a> {
+    measurement: &'a dyn kincal_plugin_sdk::Measurement,
+    poses: &'a crate::poses::PoseBuffers,
+    n_kin: usize,
+}
+
+impl OwnFit<'_> {
+    fn eval(
+        &self,
+        x: &[f64],
+        r: &mut [f64],
+        jac: Option<&mut nalgebra::DMatrix<f64>>,
+    ) -> Result<(), crate::solver::EvalError> {
+        let m = self.measurement.residual_count();
+        let n = x.len();
+        let (mut jk, mut jo) = (Vec::new(), Vec::new());
+        let want = jac.is_some();
+        if want {
+            jk = vec![0.0; m * self.n_kin];
+            jo = vec![0.0; m * n];
+        }
+        r.fill(0.0);
+        let out = kincal_plugin_sdk::Output {
+            residuals: r,
+            jac_kin: want.then_some(jk.as_mut_slice()),
+            jac_own: want.then_some(jo.as_mut_slice()),
+        };
+        (self.measurement)
+            .evaluate(&self.poses.view(self.n_kin), x, out)
+            .map_err(crate::solver::EvalError::new)?;
+        if let Some(j) = jac {
+            for i in 0..m {
+                for k in 0..n {
+                    j[(i, k)] = jo[i * n + k];
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+impl crate::solver::LeastSquares for OwnFit<'_> {
+    fn n_params(&self) -> usize {
+        self.measurement.own_params().len()
+    }
+    fn n_residuals(&self) -> usize {
+        self.measurement.residual_count()
+    }
+    fn residuals(&self, x: &[f64], r: &mut [f64]) -> Result<(), crate::solver::EvalError> {
+        self.eval(x, r, None)
+    }
+    fn jacobian(
+        &self,
+        x: &[f64],
+        r: &mut [f64],
+        j: &mut nalgebra::DMatrix<f64>,
+    ) -> Result<(), crate::solver::EvalError> {
+        self.eval(x, r, Some(j))
+    }
+}
+
+/// Score a loaded model (`params` of `model`, the data's joints at model index `order[i]`)
+/// on instance `inst` of a run: its own parameters started in closed form
+/// (`Measurement::initial_own`) and fitted with the robot held, then the residual points.
+pub fn score_measurement(
+    name: &str,
+    model: &crate::kinematics::KinematicModel,
+    params: &[f64],
+    order: &[usize],
+    inst: &crate::problem::Instance,
+) -> Result<MeasurementScore, kincal_plugin_sdk::PluginError> {
+    let m = inst.measurement.as_ref();
+    let nk = model.n_params();
+    let prep = model.prepare(&params[..nk]);
+    let rows: Vec<Vec<f64>> = (0..inst.q.len())
+        .map(|r| {
+            let q = inst.q.row(r);
+            let mut v = vec![0.0; model.dof()];
+            for (i, &k) in order.iter().enumerate() {
+                v[k] = q[i];
+            }
+            v
+        })
+        .collect();
+    let q = crate::data::JointRows::from_vecs(&rows).ok_or_else(|| {
+        kincal_plugin_sdk::PluginError::Data("joint rows of different lengths".into())
+    })?;
+    let mut poses = crate::poses::PoseBuffers::default();
+    poses.fill(&prep, &q, true);
+    if !m.uses_tool() {
+        let tp = model.tool_params;
+        poses.to_tip([params[tp[0]], params[tp[1]], params[tp[2]]], tp, nk);
+    }
+    let nominal: Vec<f64> = m.own_params().iter().map(|p| p.nominal).collect();
+    let x0 = m.initial_own(&poses.view(nk), &nominal)?;
+    let fit = OwnFit {
+        measurement: m,
+        poses: &poses,
+        n_kin: nk,
+    };
+    let sol = crate::solver::lm::solve(&fit, &x0, &crate::solver::lm::Settings::default(), |_| {});
+    let groups = crate::evaluate::unit_groups(m);
+    let units = crate::evaluate::unit_stats(&groups, &sol.residuals)
+        .into_iter()
+        .map(|(u, s)| (u.symbol().to_string(), s))
+        .collect();
+    Ok(MeasurementScore {
+        model: name.into(),
+        measurement: inst.name.clone(),
+        type_name: inst.type_name.clone(),
+        rows: inst.q.len(),
+        fitted: x0.len(),
+        status: sol.status.as_str().into(),
+        units,
+    })
 }

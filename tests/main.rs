@@ -28,6 +28,7 @@ mod extension_support;
 mod extensions;
 mod first_minutes;
 mod frames;
+mod heldout;
 mod hostile;
 mod house;
 mod jacobians;

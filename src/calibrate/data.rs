@@ -722,6 +722,14 @@ pub(super) fn evaluate_sets(
 ) -> Result<Vec<EvalSet>, RunError> {
     let mut evaluate = Vec::new();
     for (i, block) in cfg.raw.evaluate.iter().enumerate() {
+        if block
+            .get("type")
+            .and_then(|v| v.as_str())
+            .unwrap_or("probe-point")
+            != "probe-point"
+        {
+            continue; // a held-out measurement of another type (`held_out::held_out_sets`)
+        }
         let length = match block.get("length") {
             None => None,
             Some(v) => Some(
@@ -736,6 +744,7 @@ pub(super) fn evaluate_sets(
         };
         let known = [
             "name",
+            "type",
             "file",
             "series",
             "angle_unit",
@@ -758,6 +767,7 @@ pub(super) fn evaluate_sets(
         }
         let mut b = block.clone();
         b.remove("length");
+        b.remove("type");
         let m = load_measurement_data(cfg, i, &b, model, &[]).map_err(|e| match e {
             RunError::Config(ConfigError::Invalid { file, message }) => {
                 RunError::Config(ConfigError::Invalid {

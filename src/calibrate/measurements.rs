@@ -52,6 +52,8 @@ pub(super) fn load_measurements(
             }
             _ => load_measurement_data(cfg, i, block, model, &loaded)?,
         };
+        let mut m = m;
+        super::folds::fold_training(cfg, i, &mut m)?;
         warnings.extend(m.data.warnings.iter().cloned());
         loaded.push(m);
     }
@@ -92,7 +94,7 @@ type Created = (
 
 /// The measurement of block `i` from its factory (after the check of its keys against the
 /// factory's), and the model extension if it is an extension block.
-fn create_measurement(
+pub(super) fn create_measurement(
     cfg: &Config,
     i: usize,
     m: &LoadedMeasurement,

@@ -22,6 +22,8 @@ use std::path::Path;
 
 mod data;
 mod estimate;
+mod folds;
+mod held_out;
 mod identifiability;
 mod load;
 mod measurements;
@@ -38,6 +40,7 @@ pub use estimate::{
     uncertainty, uncertainty_at, uncertainty_of, unidentifiable_tcp_warning, uses_trust_region,
     weak_tcp_warning,
 };
+pub use folds::fold_unit_count;
 pub use load::{UrOutputError, build_robot, load_robot, ur_kinematics_output, zero_length};
 pub use priors::{PRIOR_ANGLE, PRIOR_LENGTH, Priored};
 
@@ -139,6 +142,7 @@ pub fn prepare_config(cfg: Config, out_override: Option<&Path>) -> Result<Run, R
         .collect();
     let out_dir = settings::out_dir(&cfg, out_override);
     let evaluate = data::evaluate_sets(&cfg, &problem.model)?;
+    let held_out = held_out::held_out_sets(&cfg, &robot, &problem.model, &problem, &mut warnings)?;
     let warnings = (warnings.iter())
         .map(|w| crate::input::bound_message(w))
         .collect();
@@ -156,6 +160,7 @@ pub fn prepare_config(cfg: Config, out_override: Option<&Path>) -> Result<Run, R
         origins,
         out_dir,
         evaluate,
+        held_out,
         weak,
         noise,
         measurement_noise,
