@@ -886,12 +886,24 @@ fn residual_space_stage(
     // Stage 2: residual space: the measuring frames first (a rigid motion of the whole robot
     // is then held in the kinematic parameters that make it, and the frame carries it), then
     // the kept kinematic and the other own parameters.
+    // The own parameters of a measurement that sees the tip frame itself (target offsets, a
+    // marker: `uses_tool` false) come next, before the kinematic ones: a rigid change of the
+    // tip frame is then held in the last links and carried by the offsets, so the exported
+    // flange stays at the drawing too.
     let frames = measuring_frames(problem);
     let frame_of = |i: usize| frames.iter().find(|f| f.params.contains(&i));
+    let tip_own = |i: usize| {
+        (problem.instances.iter()).any(|inst| {
+            !inst.measurement.uses_tool()
+                && (inst.own_start..inst.own_start + inst.own_len).contains(&i)
+        })
+    };
+    let free_own = |i: &usize| verdicts[*i] == Verdict::Estimated && frame_of(*i).is_none();
     let cand2: Vec<usize> = (frames.iter().flat_map(|f| f.params))
         .filter(|&i| verdicts[i] == Verdict::Estimated)
+        .chain((nk..np).filter(free_own).filter(|&i| tip_own(i)))
         .chain(kept1.iter().copied())
-        .chain((nk..np).filter(|&i| verdicts[i] == Verdict::Estimated && frame_of(i).is_none()))
+        .chain((nk..np).filter(free_own).filter(|&i| !tip_own(i)))
         .collect();
     if !cand2.is_empty() {
         // the R factor's columns stand for the residual columns (same geometry, short)

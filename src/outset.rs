@@ -110,6 +110,7 @@ pub fn is_output_name(name: &str) -> bool {
             | "ur_kinematics.yaml"
             | "extensions.yaml"
     ) || (name.starts_with("residuals-") && name.ends_with(".svg"))
+        || (name.ends_with("_frame.yaml") && name.len() > "_frame.yaml".len())
 }
 
 /// Refuse an output directory that cannot be replaced as a whole: one that exists and is not
@@ -369,6 +370,15 @@ pub fn failed_dir(out: &Path) -> PathBuf {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn frame_files_are_outputs_and_look_alikes_are_not() {
+        assert!(super::is_output_name("trk_frame.yaml"));
+        assert!(super::is_output_name("residuals-trk.svg"));
+        assert!(!super::is_output_name("_frame.yaml"));
+        assert!(!super::is_output_name("frame.yaml"));
+        assert!(!super::is_output_name("notes.txt"));
+    }
+
     use super::*;
 
     fn set(tag: &str) -> Vec<(String, Vec<u8>)> {

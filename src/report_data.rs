@@ -224,6 +224,15 @@ pub struct GroupPoints {
     pub after: Vec<[f64; 3]>,
 }
 
+/// Whether report group `g` of measurement `k` is a fixed-point series (points that should
+/// coincide, reported by their distance from their mean): a point group (stride 3) of a
+/// measurement blind to where the base is (a probe-point series). The point groups of a
+/// measurement in an external frame (tracker targets, pose components) are residuals in that
+/// frame: the fit statistics and the scalar residual plots show them.
+pub fn is_series(run: &Run, k: usize, g: &ResidualGroup) -> bool {
+    g.stride == 3 && run.problem.instances[k].measurement.gauge().translation
+}
+
 /// The tool points of every point group, each measurement's rows evaluated once per parameter
 /// vector (linear in the rows). Rows a plugin names that do not exist are left out.
 pub fn group_points(run: &Run, out: &Outcome) -> Vec<GroupPoints> {
@@ -232,7 +241,7 @@ pub fn group_points(run: &Run, out: &Outcome) -> Vec<GroupPoints> {
     type Cached = (usize, Vec<[f64; 3]>, Vec<[f64; 3]>);
     let mut cache: Option<Cached> = None;
     for (k, g) in groups {
-        if g.stride != 3 {
+        if !is_series(run, k, &g) {
             continue;
         }
         if cache.as_ref().is_none_or(|c| c.0 != k) {
@@ -276,7 +285,7 @@ impl PointGroups {
     pub fn new(run: &Run) -> PointGroups {
         PointGroups {
             groups: (run.problem.groups().into_iter())
-                .filter(|(_, g)| g.stride == 3)
+                .filter(|(k, g)| is_series(run, *k, g))
                 .collect(),
         }
     }
@@ -678,7 +687,7 @@ fn scalar_stats(run: &Run, out: &Outcome) -> Vec<ScalarStats> {
     let mut scalars = Vec::new();
     let mut r0: Option<Vec<f64>> = None;
     for (k, g) in run.problem.groups() {
-        if g.stride == 3 {
+        if is_series(run, k, &g) {
             continue;
         }
         let inst = &run.problem.instances[k];
