@@ -229,21 +229,41 @@ pub(super) fn decode_pose_cdr(data: &[u8], orientation: bool) -> Result<PoseMsg,
     })
 }
 
+/// Why a JSON pose or point cannot be decoded.
+#[derive(Debug, thiserror::Error)]
+pub(super) enum PoseJsonError {
+    /// Not JSON.
+    #[error("invalid JSON: {0}")]
+    Json(serde_json::Error),
+    /// A field is missing.
+    #[error("the JSON object has no `{0}`")]
+    Missing(String),
+    /// A field is not a number.
+    #[error("`{path}` is not a number: {value}")]
+    NotNumber {
+        /// The field.
+        path: String,
+        /// What it holds.
+        value: String,
+    },
+}
+
 /// Decode a JSON `PoseStamped` (`{"header": {"stamp": {"sec", "nanosec"}}, "pose":
 /// {"position": {x, y, z}, "orientation": {x, y, z, w}}}`) or `PointStamped` (`"point"` in
 /// place of `"pose"`); the header is optional.
-pub(super) fn decode_pose_json(data: &[u8], orientation: bool) -> Result<PoseMsg, String> {
-    let v: serde_json::Value =
-        serde_json::from_slice(data).map_err(|e| format!("invalid JSON: {e}"))?;
-    let num = |v: &serde_json::Value, path: &str| -> Result<f64, String> {
+pub(super) fn decode_pose_json(data: &[u8], orientation: bool) -> Result<PoseMsg, PoseJsonError> {
+    let v: serde_json::Value = serde_json::from_slice(data).map_err(PoseJsonError::Json)?;
+    let num = |v: &serde_json::Value, path: &str| -> Result<f64, PoseJsonError> {
         let mut at = v;
         for k in path.split('.') {
             at = at
                 .get(k)
-                .ok_or_else(|| format!("the JSON object has no `{path}`"))?;
+                .ok_or_else(|| PoseJsonError::Missing(path.to_string()))?;
         }
-        at.as_f64()
-            .ok_or_else(|| format!("`{path}` is not a number: {at}"))
+        at.as_f64().ok_or_else(|| PoseJsonError::NotNumber {
+            path: path.to_string(),
+            value: at.to_string(),
+        })
     };
     let (position, orientation) = if orientation {
         let q = ["x", "y", "z", "w"].map(|k| num(&v, &format!("pose.orientation.{k}")));

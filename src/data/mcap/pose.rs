@@ -90,11 +90,11 @@ pub fn read_window_means(
                 };
                 let with_q = kind == MeasuredKind::Pose;
                 let msg = if json {
-                    decode_pose_json(payload, with_q).map_err(decode_err)?
+                    decode_pose_json(payload, with_q).map_err(|e| decode_err(e.to_string()))?
                 } else {
                     decode_pose_cdr(payload, with_q).map_err(|e| decode_err(e.to_string()))?
                 };
-                let msg = checked(msg).map_err(decode_err)?;
+                let msg = checked(msg).map_err(|e| decode_err(e.to_string()))?;
                 index += 1;
                 let t = msg.stamp_ns.map_or(time, |s| s as f64 * 1e-9);
                 let k = windows.partition_point(|w| w.1 < t);
@@ -153,29 +153,35 @@ fn role(
     }
 }
 
+/// Why a decoded sample cannot be used.
+#[derive(Debug, thiserror::Error)]
+enum SampleError {
+    /// A value is NaN or infinite.
+    #[error("{field} is {value}")]
+    NonFinite { field: String, value: f64 },
+    /// The quaternion is (nearly) zero.
+    #[error("orientation ({}, {}, {}, {}) has norm {norm:e}: not a rotation", .q[0], .q[1], .q[2], .q[3])]
+    ZeroNorm { q: [f64; 4], norm: f64 },
+}
+
 /// The message with its quaternion normalised, or why it cannot be used.
-fn checked(mut msg: PoseMsg) -> Result<PoseMsg, String> {
+fn checked(mut msg: PoseMsg) -> Result<PoseMsg, SampleError> {
     if let Some(i) = msg.position.iter().position(|v| !v.is_finite()) {
-        return Err(format!(
-            "position {} is {}",
-            ["x", "y", "z"][i],
-            msg.position[i]
-        ));
+        return Err(SampleError::NonFinite {
+            field: format!("position {}", ["x", "y", "z"][i]),
+            value: msg.position[i],
+        });
     }
     if let Some(q) = &mut msg.orientation {
         if let Some(i) = q.iter().position(|v| !v.is_finite()) {
-            return Err(format!(
-                "orientation {} is {}",
-                ["x", "y", "z", "w"][i],
-                q[i]
-            ));
+            return Err(SampleError::NonFinite {
+                field: format!("orientation {}", ["x", "y", "z", "w"][i]),
+                value: q[i],
+            });
         }
         let norm = q.iter().map(|v| v * v).sum::<f64>().sqrt();
         if norm < 1e-9 {
-            return Err(format!(
-                "orientation ({}, {}, {}, {}) has norm {norm:e}: not a rotation",
-                q[0], q[1], q[2], q[3]
-            ));
+            return Err(SampleError::ZeroNorm { q: *q, norm });
         }
         q.iter_mut().for_each(|v| *v /= norm);
     }
@@ -251,11 +257,15 @@ mod tests {
             position: p,
             orientation: Some(q),
         };
-        let e = checked(m([0.0; 3], [0.0; 4])).unwrap_err();
+        let e = checked(m([0.0; 3], [0.0; 4])).unwrap_err().to_string();
         assert!(e.contains("norm 0e0"), "{e}");
-        let e = checked(m([0.0, f64::NAN, 0.0], [0.0, 0.0, 0.0, 1.0])).unwrap_err();
+        let e = checked(m([0.0, f64::NAN, 0.0], [0.0, 0.0, 0.0, 1.0]))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("position y is NaN"), "{e}");
-        let e = checked(m([0.0; 3], [0.0, 0.0, f64::INFINITY, 1.0])).unwrap_err();
+        let e = checked(m([0.0; 3], [0.0, 0.0, f64::INFINITY, 1.0]))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("orientation z is inf"), "{e}");
         let q = checked(m([0.0; 3], [0.0, 0.0, 0.0, 2.0])).unwrap();
         assert_eq!(q.orientation, Some([0.0, 0.0, 0.0, 1.0]));
