@@ -668,7 +668,7 @@ fn pose_means_over_the_dwells_recover_the_truth_within_the_noise() {
         let name = path.display().to_string();
         let means = read_window_means(
             &name,
-            &[path.clone()],
+            std::slice::from_ref(&path),
             "/body",
             MeasuredKind::Pose,
             &w,
@@ -705,7 +705,7 @@ fn pose_means_over_the_dwells_recover_the_truth_within_the_noise() {
     let w = windows(&path);
     let e = read_window_means(
         &name,
-        &[path.clone()],
+        std::slice::from_ref(&path),
         "/nope",
         MeasuredKind::Pose,
         &w,
@@ -719,7 +719,7 @@ fn pose_means_over_the_dwells_recover_the_truth_within_the_noise() {
     );
     let e = read_window_means(
         &name,
-        &[path.clone()],
+        std::slice::from_ref(&path),
         "/body",
         MeasuredKind::Point,
         &w,
