@@ -154,12 +154,7 @@ pub(super) fn load_measurement_data(
     data.warnings.extend(beyond);
     data.warnings.extend(near_duplicate_warning(&name, &data));
     if POSE_TYPES.contains(&type_name.as_str()) {
-        if !block.contains_key("length_unit") {
-            check_not_millimetres(cfg, &key("length_unit"), &data)?;
-        }
-        if let Some(w) = crate::data::poses::group_poses(&mut data, names)? {
-            data.warnings.push(format!("measurement `{name}`: {w}"));
-        }
+        pose_rows(cfg, idx, block, &name, names, &mut data)?;
     }
     Ok(LoadedMeasurement {
         name,
@@ -178,10 +173,38 @@ pub const POSE_TYPES: [&str; 2] = ["tracker", "pose"];
 /// millimetres read as metres ([`check_not_millimetres`]).
 pub const MM_MEDIAN_DISTANCE: f64 = 20.0;
 
+/// The rows of a tracker or pose block `idx` (measurement `name`): positions checked for
+/// millimetres read as metres (without `length_unit`), rows grouped into robot poses with the
+/// repeated-shots warning ([`crate::data::poses::group_poses`]).
+fn pose_rows(
+    cfg: &Config,
+    idx: usize,
+    block: &serde_yaml::Mapping,
+    name: &str,
+    joint_names: &[String],
+    data: &mut JointData,
+) -> Result<(), RunError> {
+    if !block.contains_key("length_unit") {
+        let file = (block.get("file").and_then(|v| v.as_str()))
+            .map(|f| cfg.resolve(Path::new(f)).display().to_string());
+        let key = format!("measurements[{idx}].length_unit");
+        check_not_millimetres(cfg, &key, file.as_deref(), data)?;
+    }
+    if let Some(w) = crate::data::poses::group_poses(data, joint_names)? {
+        data.warnings.push(format!("measurement `{name}`: {w}"));
+    }
+    Ok(())
+}
+
 /// Refuses positions `x, y, z` of a tracker or pose block read without `length_unit` whose
 /// median distance from the measuring frame's origin is above [`MM_MEDIAN_DISTANCE`]: a
 /// robot cell measured in millimetres, read as metres.
-fn check_not_millimetres(cfg: &Config, key: &str, data: &JointData) -> Result<(), RunError> {
+fn check_not_millimetres(
+    cfg: &Config,
+    key: &str,
+    file: Option<&str>,
+    data: &JointData,
+) -> Result<(), RunError> {
     let c = &data.table.columns;
     let (Some(x), Some(y), Some(z)) = (c.get("x"), c.get("y"), c.get("z")) else {
         return Ok(());
@@ -195,11 +218,9 @@ fn check_not_millimetres(cfg: &Config, key: &str, data: &JointData) -> Result<()
     let mid = d.len() / 2;
     let median = *d.select_nth_unstable_by(mid, f64::total_cmp).1;
     if median > MM_MEDIAN_DISTANCE {
-        let file = data
-            .table
-            .origin
-            .first()
-            .map_or_else(|| "the data".to_string(), |o| o.source.to_string());
+        let file = file.map(str::to_string).unwrap_or_else(|| {
+            (data.table.origin.first()).map_or_else(|| "the data".to_string(), |o| o.to_string())
+        });
         return Err(cfg
             .invalid(format!(
                 "{key}: `{file}`: the positions x, y, z lie a median {median:.1} m from the origin of the measuring frame (more than {MM_MEDIAN_DISTANCE} m): millimetres read as metres? add `length_unit: mm` to the block (or `length_unit: m` if they are metres)"
