@@ -462,7 +462,8 @@ pub fn fold_units(
                 u
             }
         }),
-        FoldBy::Group => column("group").or_else(|| column("pose")).map(labelled),
+        // a `group` column is read as the `pose` label (data.md): `--by pose` folds by it
+        FoldBy::Group => column("group").map(labelled),
         FoldBy::Series => (table.series.len() == q.len() && !table.series.is_empty())
             .then(|| labelled(&table.series)),
     }

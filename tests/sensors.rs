@@ -381,7 +381,9 @@ fn poor_start(prefix: &str, t: [f64; 6], offsets: &str) -> String {
         };
         s.push_str(&format!("  - {{match: \"{prefix}{c}\", value: {si}}}\n"));
     }
-    s.push_str(&format!("  - {{match: \"{offsets}\", value: 0}}\n"));
+    if !offsets.is_empty() {
+        s.push_str(&format!("  - {{match: \"{offsets}\", value: 0}}\n"));
+    }
     s
 }
 
@@ -399,7 +401,10 @@ fn poor_starts_converge_to_the_closed_form_answer() {
     let rules = poor_start(
         "trk.",
         [2500.0, 400.0, -350.0, 0.5, -0.3, 30.0],
-        "trk.[ABC].*",
+        // the offsets from the closed form (which starts them at 0, "unknown"): a start with
+        // every reflector at one point is a singular point of the parameters, where the rank
+        // test cannot see what the reflectors' spread will show
+        "",
     );
     let poor = case(
         "start-poor",
