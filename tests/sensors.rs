@@ -473,3 +473,86 @@ fn same_predictions(a: &Case, b: &Case, predict: Predict) {
         }
     }
 }
+
+/// A probe on fixed points and a three-reflector tracker in one run: the probe's TCP and the
+/// reflectors' offsets on one flange, one robot, both recovered (the truth keeps base and
+/// flange at the drawing, so frame, offsets and TCP compare with it directly). Each measurement
+/// gives its noise (0.02 mm per axis: 0.0346 mm RMS 3D), so the two are weighted by it and the
+/// reported std are the likelihood's (without it every residual counts alike and a probe series'
+/// `sqrt(m)`-scaled residuals outweigh the tracker's).
+#[test]
+fn probe_points_and_three_reflectors_calibrate_one_robot_together() {
+    let dir = std::env::temp_dir().join(format!("kincal-sensors-mixed-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(dir.join("nominal.dh.yaml"), common_ur10e()).unwrap();
+    std::fs::write(dir.join("truth.dh.yaml"), UR10E_TRUTH).unwrap();
+    let head = "robot: {dh: nominal.dh.yaml}\nmodel: dh\nunits: {length: mm, angle: deg}\n\
+                truth: {dh: truth.dh.yaml}\n";
+    std::fs::write(
+        dir.join("probe.yaml"),
+        format!("{head}tool: [2, -3, 150]\npoints: 3\nposes_per_point: 15\norientation_spread: 60\npointing_noise: 0.02\nseed: 3\n"),
+    )
+    .unwrap();
+    std::fs::write(
+        dir.join("trk.yaml"),
+        format!("{head}sensor: {{{TARGETS}, configurations: 60}}\nseed: 4\n"),
+    )
+    .unwrap();
+    let write = kincal::publish::simulation::write_experiment;
+    let probe = write(&dir.join("probe.yaml"), &dir.join("probe")).unwrap();
+    let trk = write(&dir.join("trk.yaml"), &dir.join("trk")).unwrap();
+    let config = dir.join("both.yaml");
+    std::fs::write(
+        &config,
+        format!(
+            "robot: {{dh: nominal.dh.yaml}}\nmodel: dh\ntool: {{init: pivot}}\nparameters:\n  - {{match: \"*\", status: identify}}\n\
+             measurements:\n  - {{name: points, type: probe-point, file: {}, noise: 3.46e-5}}\n  - {{name: trk, type: tracker, file: {}, noise: 3.46e-5}}\n\
+             solver: {{method: lm, max_iterations: 100}}\noutput: {{dir: out}}\n",
+            probe.data.display(),
+            trk.data.display()
+        ),
+    )
+    .unwrap();
+    let run = prepare_config(Config::load(&config).unwrap(), None).unwrap();
+    let outcome = solve(&run, |_| {}).unwrap();
+    let param = |name: &str| {
+        let i = (run.problem.params.params.iter())
+            .position(|p| p.name == name)
+            .unwrap_or_else(|| panic!("no parameter {name}"));
+        (outcome.x[i], outcome.std[i])
+    };
+    // the probe's TCP and the reflectors' offsets on the same flange, the tracker frame
+    let truth = [
+        ("tool.x", 0.002),
+        ("tool.y", -0.003),
+        ("tool.z", 0.15),
+        ("trk.x", 2.5),
+        ("trk.y", 0.4),
+        ("trk.z", -0.35),
+        ("trk.yaw", 30f64.to_radians()),
+        ("trk.A.x", 0.06),
+        ("trk.B.y", 0.052),
+        ("trk.C.z", 0.04),
+    ];
+    for (name, t) in truth {
+        let (x, s) = param(name);
+        assert!(s.is_finite() && s > 0.0, "{name}: std {s}");
+        assert!(
+            (x - t).abs() < 3.0 * s,
+            "{name}: {x} vs truth {t} (std {s})"
+        );
+    }
+    // one robot for both: its middle rows recovered (the truth moves them by up to 0.5 mm)
+    for (name, t) in [
+        ("shoulder_lift_joint.a", -0.6122),
+        ("elbow_joint.a", -0.572),
+    ] {
+        let (x, s) = param(name);
+        assert!(
+            (x - t).abs() < 3.0 * s,
+            "{name}: {x} vs truth {t} (std {s})"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -11,7 +11,7 @@
 
 use kincal_plugin_sdk::{
     Block, Gauge, Measurement, MeasurementFactory, Output, PluginError, Poses, ResidualGroup,
-    Table, config_str,
+    Table, Unit, config_str,
 };
 
 /// Which residual form of the criterion to use.
@@ -133,6 +133,18 @@ impl Measurement for ProbePoint {
                 stride: 3,
             })
             .collect()
+    }
+
+    fn group_unit(&self, group: usize) -> (f64, Unit) {
+        // a residual point over this scale is a distance from the series mean (m): the
+        // centroid form is `sqrt(m) (x_j - mean)`; the pairwise differences have the mean
+        // square `2m / (m - 1)` times that of the distances from the mean (exact for the RMS;
+        // a largest pair difference reads as that many distances)
+        let m = self.series.get(group).map_or(1, |(_, r)| r.len()).max(2) as f64;
+        match self.criterion {
+            Criterion::Centroid => (m.sqrt(), Unit::Metre),
+            Criterion::Pairwise => ((2.0 * m / (m - 1.0)).sqrt(), Unit::Metre),
+        }
     }
 
     fn check(&self, poses: &Poses<'_>) -> Result<(), PluginError> {
