@@ -129,7 +129,8 @@ pub fn measuring_frames(problem: &Problem) -> Vec<MeasuringFrame> {
 
 /// Why `tool.x|y|z` are fixed in a run none of whose measurements uses the tool
 /// ([`tool_unused`]).
-pub const TOOL_UNUSED: &str = "not used by any measurement (the targets carry their own offsets)";
+pub const TOOL_UNUSED: &str =
+    "not used by any measurement (each carries its own offsets on the tip link: targets, a marker)";
 
 /// Whether no measurement of the run uses the TCP: every measurement with residuals answers
 /// [`kincal_plugin_sdk::Measurement::uses_tool`] `false` (a multi-target tracker, a 6D pose,
