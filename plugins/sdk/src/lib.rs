@@ -155,7 +155,8 @@ pub struct Table {
     /// Other numeric columns by name.
     pub columns: BTreeMap<String, Vec<f64>>,
     /// Text label columns other than `series` by name (`target`: the target of a tracker
-    /// row; `group`: rows of one repeated measurement), each empty or one label per row. A
+    /// row; `pose`: rows of one robot pose, from a `pose` or `group` column or runs of equal
+    /// joints), each empty or one label per row. A
     /// Rust-side addition: the C ABI carries no label columns, so dynamic plugins see none.
     pub labels: BTreeMap<String, Series>,
 }
