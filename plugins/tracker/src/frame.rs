@@ -4,19 +4,7 @@
 use kincal_plugin_sdk::Poses;
 use nalgebra::{DMatrix, DVector, Matrix3, Rotation3, Vector3};
 
-/// `R = Rz(yaw) Ry(pitch) Rx(roll)` and its derivatives with respect to roll, pitch, yaw.
-pub fn rotation_rpy(roll: f64, pitch: f64, yaw: f64) -> [Matrix3<f64>; 4] {
-    let (sr, cr) = roll.sin_cos();
-    let (sp, cp) = pitch.sin_cos();
-    let (sy, cy) = yaw.sin_cos();
-    let rx = Matrix3::new(1.0, 0.0, 0.0, 0.0, cr, -sr, 0.0, sr, cr);
-    let ry = Matrix3::new(cp, 0.0, sp, 0.0, 1.0, 0.0, -sp, 0.0, cp);
-    let rz = Matrix3::new(cy, -sy, 0.0, sy, cy, 0.0, 0.0, 0.0, 1.0);
-    let drx = Matrix3::new(0.0, 0.0, 0.0, 0.0, -sr, -cr, 0.0, cr, -sr);
-    let dry = Matrix3::new(-sp, 0.0, cp, 0.0, 0.0, 0.0, -cp, 0.0, -sp);
-    let drz = Matrix3::new(-sy, -cy, 0.0, cy, -sy, 0.0, 0.0, 0.0, 0.0);
-    [rz * ry * rx, rz * ry * drx, rz * dry * rx, drz * ry * rx]
-}
+pub use kincal_plugin_sdk::geometry::rotation_rpy;
 
 /// Best rigid alignment `b ~ R a + t` of corresponding points (Kabsch with the reflection
 /// guard); `None` for fewer than 3 points or a degenerate (collinear) set.
