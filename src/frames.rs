@@ -36,11 +36,13 @@ impl FrameEstimate {
 }
 
 /// The measuring frames of a solved run at its estimate `out.x`, with their standard
-/// deviations `out.std`, in measurement order.
+/// deviations `out.std`, in measurement order (the frames of the robot base in a measuring
+/// system, [`kincal_plugin_sdk::FrameRole::BaseInMeasuring`]; not a camera's frames).
 pub fn frame_estimates(run: &Run, out: &Outcome) -> Vec<FrameEstimate> {
     let problem = &run.problem;
     measuring_frames(problem)
         .into_iter()
+        .filter(|f| f.role == kincal_plugin_sdk::FrameRole::BaseInMeasuring)
         .map(|f| {
             let v = |k: usize| out.x.get(f.params[k]).copied().unwrap_or(f64::NAN);
             let s = |k: usize| out.std.get(f.params[k]).copied().unwrap_or(f64::NAN);

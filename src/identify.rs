@@ -17,6 +17,7 @@
 use crate::params::{Status, Unit};
 use crate::problem::{Problem, ProblemError};
 use crate::solver::tsqr::{self, Triangle};
+use kincal_plugin_sdk::FrameRole;
 use nalgebra::DMatrix;
 
 /// Errors of the identifiability analysis; the `scale_length` ones name the config key.
@@ -84,44 +85,58 @@ pub struct Identifiability {
 /// robot base in the measuring frame, `R = Rz(yaw) Ry(pitch) Rx(roll)`).
 pub const FRAME_PARAMS: [&str; 6] = ["x", "y", "z", "roll", "pitch", "yaw"];
 
-/// A measuring frame of a run: a measurement that sees the base pose (its gauge has neither a
-/// translation nor a rotation) and owns the parameters `<name>.x|y|z|roll|pitch|yaw`, the pose
-/// of the robot base in the measuring system's frame (`tracker`, `pose`). The frame duplicates
-/// every rigid motion of the whole robot: the identifiability analysis estimates the frame and
-/// holds the kinematic parameters that move the robot rigidly (the base gauge), so the exported
-/// robot's base stays where its drawing puts it.
+/// A measuring frame of a run: an own frame of a measurement ([`Measurement::frames`]) that
+/// absorbs a rigid motion of the whole robot, [`FrameRole::BaseInMeasuring`] (the pose of the
+/// robot base in the measuring system's frame: `tracker`, `pose`) or [`FrameRole::InBase`] (a
+/// frame fixed in the cell, given in the base frame: the camera of an eye-to-hand `camera`, the
+/// target of an eye-in-hand one), whose six parameters `<name>.<prefix>x|y|z|roll|pitch|yaw` the
+/// measurement owns. The frame duplicates every rigid motion of the whole robot: the
+/// identifiability analysis estimates the frame and holds the kinematic parameters that move
+/// the robot rigidly (the base gauge), so the exported robot's base stays where its drawing
+/// puts it.
+///
+/// [`Measurement::frames`]: kincal_plugin_sdk::Measurement::frames
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct MeasuringFrame {
     /// Index of the measurement in [`Problem::instances`].
     pub instance: usize,
     /// Indices of `x, y, z, roll, pitch, yaw` in the run's parameters.
     pub params: [usize; 6],
+    /// The prefix of the parameters inside the measurement (`""`, `"target."`).
+    pub prefix: String,
+    /// How the parameters place the frame.
+    pub role: FrameRole,
 }
 
-/// The measuring frames of a run, in measurement order (see [`MeasuringFrame`]).
+/// The measuring frames of a run, in measurement order and, within a measurement, in the
+/// order of its [`kincal_plugin_sdk::Measurement::frames`] (see [`MeasuringFrame`]).
 pub fn measuring_frames(problem: &Problem) -> Vec<MeasuringFrame> {
     let mut out = Vec::new();
     for (k, inst) in problem.instances.iter().enumerate() {
-        let g = inst.measurement.gauge();
-        if g.translation || g.rotation {
-            continue;
-        }
         let own = inst.own_start..inst.own_start + inst.own_len;
-        let mut params = [0usize; 6];
-        let found = FRAME_PARAMS.iter().zip(params.iter_mut()).all(|(n, slot)| {
-            match problem.params.index(&format!("{}.{n}", inst.name)) {
-                Some(i) if own.contains(&i) => {
-                    *slot = i;
-                    true
-                }
-                _ => false,
+        for frame in inst.measurement.frames() {
+            if frame.role == FrameRole::InTip {
+                continue;
             }
-        });
-        if found {
-            out.push(MeasuringFrame {
-                instance: k,
-                params,
+            let mut params = [0usize; 6];
+            let found = FRAME_PARAMS.iter().zip(params.iter_mut()).all(|(n, slot)| {
+                let name = format!("{}.{}{n}", inst.name, frame.prefix);
+                match problem.params.index(&name) {
+                    Some(i) if own.contains(&i) => {
+                        *slot = i;
+                        true
+                    }
+                    _ => false,
+                }
             });
+            if found {
+                out.push(MeasuringFrame {
+                    instance: k,
+                    params,
+                    prefix: frame.prefix,
+                    role: frame.role,
+                });
+            }
         }
     }
     out
@@ -999,7 +1014,12 @@ fn frame_gauge_reason(
         .iter()
         .map(|f| {
             let inst = &problem.instances[f.instance];
-            format!("the {} frame `{}`", inst.type_name, inst.name)
+            let name = format!("{}.{}", inst.name, f.prefix);
+            format!(
+                "the {} frame `{}`",
+                inst.type_name,
+                name.trim_end_matches('.')
+            )
         })
         .collect();
     Some(format!(

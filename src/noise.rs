@@ -74,6 +74,13 @@ pub fn repeats_noise(
     Ok(s.sigma * per_coord)
 }
 
+/// The noise of a measurement whose config block gives no `noise:`: the noise of one residual
+/// it states itself ([`kincal_plugin_sdk::Measurement::noise_hint`], e.g. a camera's
+/// `pixel_sigma`), if positive and finite; `None` otherwise (estimated from the fit).
+pub fn hinted_noise(m: &dyn kincal_plugin_sdk::Measurement) -> Option<f64> {
+    m.noise_hint().filter(|s| s.is_finite() && *s > 0.0)
+}
+
 /// The noise of one measurement of a run.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct MeasurementNoise {

@@ -10,7 +10,9 @@ use crate::data::csv::JointData;
 use crate::kinematics::KinematicModel;
 use crate::problem::Instance;
 use crate::run::{RobotSource, RunError};
-use kincal_plugin_sdk::{MeasurementFactory, ModelExtension, ModelExtensionFactory, Table};
+use kincal_plugin_sdk::{
+    BASE_DIR, MeasurementFactory, ModelExtension, ModelExtensionFactory, Table,
+};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -141,11 +143,26 @@ pub(super) fn create_measurement(
         }
         None => {
             let meas = factory
-                .create(&m.block, &m.data.table)
+                .create(&with_base_dir(cfg, &m.block), &m.data.table)
                 .map_err(|e| cfg.invalid(format!("measurements[{i}] (`{}`): {e}", m.name)))?;
             Ok((meas, None))
         }
     }
+}
+
+/// The config block as a factory gets it: with the host key `base_dir`, the config's directory,
+/// against which a plugin resolves the relative paths of its own keys (a camera's target point
+/// list and `camera_info` file).
+fn with_base_dir(cfg: &Config, block: &serde_json::Value) -> serde_json::Value {
+    let mut b = block.clone();
+    if let Some(obj) = b.as_object_mut() {
+        let dir = cfg.dir.canonicalize().unwrap_or_else(|_| cfg.dir.clone());
+        obj.insert(
+            BASE_DIR.into(),
+            serde_json::Value::String(dir.display().to_string()),
+        );
+    }
+    b
 }
 
 /// The `noise:` of block `i` (m), which must be a positive length, or `repeats` (the scatter
@@ -159,7 +176,7 @@ fn measurement_noise(
 ) -> Result<Option<f64>, RunError> {
     let residuals = measurement.residual_count();
     let Some(v) = m.block.get("noise") else {
-        return Ok(None);
+        return Ok(crate::noise::hinted_noise(measurement));
     };
     if v.as_str() == Some("repeats") {
         return crate::noise::repeats_noise(&m.name, &m.type_name, measurement.repeat_scatter())

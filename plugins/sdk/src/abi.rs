@@ -328,6 +328,7 @@ pub fn unit_from_symbol(s: &str) -> Option<Unit> {
         Unit::Radian,
         Unit::RadianPerNewtonMetre,
         Unit::One,
+        Unit::Pixel,
     ]
     .into_iter()
     .find(|u| u.symbol() == s)

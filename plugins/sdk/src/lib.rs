@@ -108,6 +108,8 @@ pub enum Unit {
     RadianPerNewtonMetre,
     /// Dimensionless.
     One,
+    /// Pixel (image coordinates and camera intrinsics: focal lengths, principal point).
+    Pixel,
 }
 
 impl Unit {
@@ -118,8 +120,39 @@ impl Unit {
             Unit::Radian => "rad",
             Unit::RadianPerNewtonMetre => "rad/(N*m)",
             Unit::One => "1",
+            Unit::Pixel => "px",
         }
     }
+}
+
+/// How the six parameters `<prefix>x|y|z|roll|pitch|yaw` of an [`OwnFrame`] place their
+/// frame (`R = Rz(yaw) Ry(pitch) Rx(roll)`, URDF rpy; `T = (R, (x, y, z))`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FrameRole {
+    /// The robot base in the measuring system's frame: `p_frame = T p_base` (a tracker's or a
+    /// pose measurement's frame). Absorbs a rigid motion of the whole robot.
+    BaseInMeasuring,
+    /// A frame fixed in the cell, given in the base frame: `p_base = T p_frame` (the camera of
+    /// an eye-to-hand camera, the target of an eye-in-hand one). Absorbs a rigid motion of the
+    /// whole robot.
+    InBase,
+    /// A frame on the tip link, given in the tip frame (DH frame n): `p_tip = T p_frame` (the
+    /// camera of an eye-in-hand camera, a pose marker, the target of an eye-to-hand camera).
+    InTip,
+}
+
+/// A frame a measurement estimates among its own parameters ([`Measurement::frames`]): the six
+/// parameters `<prefix>x, <prefix>y, <prefix>z, <prefix>roll, <prefix>pitch, <prefix>yaw` (inside
+/// the measurement's own prefix: the run names them `<measurement>.<prefix>x`, ...).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct OwnFrame {
+    /// The prefix of the six parameters: `""`, `"target."`, `"marker."`.
+    pub prefix: String,
+    /// How the parameters place the frame.
+    pub role: FrameRole,
+    /// The URDF link to export the frame as (e.g. `<name>_optical_frame`), if any: a child of
+    /// the tip link for [`FrameRole::InTip`], of the base link for [`FrameRole::InBase`].
+    pub link: Option<String>,
 }
 
 /// A parameter a measurement adds to the run (named `<measurement>.<name>` by the host).
@@ -484,6 +517,34 @@ pub trait Measurement: Send + Sync {
         (1.0, Unit::Metre)
     }
 
+    /// The frames among the own parameters ([`OwnFrame`]): the host's identifiability analysis
+    /// enters the [`FrameRole::BaseInMeasuring`] and [`FrameRole::InBase`] frames first (they
+    /// absorb a rigid motion of the whole robot), exports name them. The default: one
+    /// [`FrameRole::BaseInMeasuring`] frame with the prefix `""` for a measurement that sees the
+    /// base pose (its [`Measurement::gauge`] has neither a translation nor a rotation), none
+    /// otherwise (the host uses a frame only if the measurement owns its six parameters). A
+    /// Rust-side addition: the C ABI is unchanged and dynamic plugins keep the default.
+    fn frames(&self) -> Vec<OwnFrame> {
+        let g = self.gauge();
+        if g.translation || g.rotation {
+            Vec::new()
+        } else {
+            vec![OwnFrame {
+                prefix: String::new(),
+                role: FrameRole::BaseInMeasuring,
+                link: None,
+            }]
+        }
+    }
+
+    /// The noise of one residual this measurement states itself (residual units: e.g. a
+    /// camera's `pixel_sigma` times its weight), the host's noise of the measurement when the
+    /// config gives no `noise:`; `None` (the default): the measurement states none. A Rust-side
+    /// addition: the C ABI is unchanged and dynamic plugins keep the default.
+    fn noise_hint(&self) -> Option<f64> {
+        None
+    }
+
     /// Evaluate residuals (and, where asked, Jacobians) at the given poses and own parameters.
     fn evaluate(&self, poses: &Poses<'_>, own: &[f64], out: Output<'_>) -> Result<(), PluginError>;
 
@@ -527,6 +588,11 @@ pub trait Measurement: Send + Sync {
     }
 }
 
+/// The key of a measurement's config block under which the host passes the directory that
+/// relative paths in the block are relative to (the run config's directory; a string), e.g.
+/// for a target's point list ([`MeasurementFactory::create`]). Not a user key.
+pub const BASE_DIR: &str = "base_dir";
+
 /// Creates measurements of one type from their config block and data.
 pub trait MeasurementFactory: Send + Sync {
     /// Type name used in configs (`type: probe-point`).
@@ -541,7 +607,9 @@ pub trait MeasurementFactory: Send + Sync {
     fn parameters(&self) -> &[&str] {
         &[]
     }
-    /// Build a measurement from its config block (a JSON object) and its rows.
+    /// Build a measurement from its config block (a JSON object) and its rows. The host adds
+    /// the key [`BASE_DIR`] to the block: the directory against which relative paths of the
+    /// plugin's own keys are resolved (the run config's).
     fn create(
         &self,
         config: &serde_json::Value,
