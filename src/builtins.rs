@@ -32,6 +32,7 @@ pub fn builtin_factories() -> Vec<Box<dyn MeasurementFactory>> {
         Box::new(kincal_distance::DistanceFactory),
         Box::new(kincal_tracker::TrackerFactory),
         Box::new(kincal_pose::PoseFactory),
+        Box::new(kincal_camera::CameraFactory),
     ];
     v.into_iter()
         .chain(

@@ -3,8 +3,9 @@
 //! Two layouts (see the design's "Data files"):
 //! - [`load_csv`]: a CSV with a header, one column per joint named by the model's joint names in
 //!   any order, an optional `series` column (any label), optional `x`, `y`, `z` (lengths),
-//!   `payload` (kg), `qx, qy, qz, qw` and `roll, pitch, yaw` (angles) columns and the labels
-//!   `target` and `pose` (alias `group`); other columns are ignored with a warning.
+//!   `payload` (kg), `qx, qy, qz, qw` and `roll, pitch, yaw` (angles) columns, the labels
+//!   `target`, `pose` (alias `group`) and `image`, and a camera's `corner, u, v`; other columns
+//!   are ignored with a warning.
 //! - [`load_series_files`]: headerless files, one per series (the MUKCa files), with exactly one
 //!   numeric column per joint in the model's joint order.
 //!
@@ -280,6 +281,10 @@ struct Layout {
     quat: Option<[usize; 4]>,
     /// `roll, pitch, yaw` (a measured orientation, converted with `angle_unit`).
     rpy: Option<[usize; 3]>,
+    /// The `image` label column (the camera image of a corner row).
+    image: Option<usize>,
+    /// `corner, u, v` (a target corner's id and its pixel; no unit).
+    pixel: Option<[usize; 3]>,
     /// Columns per row.
     width: usize,
     /// How each record column is named in messages.
@@ -725,6 +730,8 @@ struct Extra<'r> {
     pose: Option<&'r str>,
     quat: Option<[f64; 4]>,
     rpy: Option<[f64; 3]>,
+    image: Option<&'r str>,
+    pixel: Option<[f64; 3]>,
 }
 
 /// The label of column `col` of `rec` (`None` without the column); an empty label is a
@@ -808,6 +815,8 @@ fn parse_row<'r>(
             pose: label(ctx, rec, line, layout, layout.pose)?,
             quat: numbers(ctx, rec, line, layout, layout.quat, 1.0)?,
             rpy: numbers(ctx, rec, line, layout, layout.rpy, ctx.opts.angle_unit)?,
+            image: label(ctx, rec, line, layout, layout.image)?,
+            pixel: numbers(ctx, rec, line, layout, layout.pixel, 1.0)?,
         })
     });
     if row.is_err() {
@@ -864,6 +873,8 @@ struct Part {
     pose: kincal_plugin_sdk::Series,
     quat: [Vec<f64>; 4],
     rpy: [Vec<f64>; 3],
+    image: kincal_plugin_sdk::Series,
+    pixel: [Vec<f64>; 3],
     warnings: Vec<String>,
     /// Significant records seen (parsed or skipped).
     records: usize,
@@ -892,13 +903,19 @@ impl Part {
         self.series.append(&other.series);
         for (a, b) in (self.xyz.iter_mut().chain(&mut self.rpy))
             .chain(&mut self.quat)
-            .zip(other.xyz.into_iter().chain(other.rpy).chain(other.quat))
+            .chain(&mut self.pixel)
+            .zip(
+                (other.xyz.into_iter().chain(other.rpy))
+                    .chain(other.quat)
+                    .chain(other.pixel),
+            )
         {
             extend(a, b);
         }
         extend(&mut self.payload, other.payload);
         self.target.append(&other.target);
         self.pose.append(&other.pose);
+        self.image.append(&other.image);
     }
 }
 
@@ -947,6 +964,12 @@ impl Rows<'_> {
                 }
                 if let Some(v) = row.rpy {
                     (part.rpy.iter_mut().zip(v)).for_each(|(c, x)| c.push(x));
+                }
+                if let Some(t) = row.image {
+                    part.image.push(t);
+                }
+                if let Some(v) = row.pixel {
+                    (part.pixel.iter_mut().zip(v)).for_each(|(c, x)| c.push(x));
                 }
             }
             Err(e) if self.ctx.opts.skip_invalid && e.is_row_error() => {
@@ -1098,6 +1121,14 @@ impl Rows<'_> {
         }
         if self.layout.pose.is_some() {
             data.table.labels.insert(POSE.to_string(), part.pose);
+        }
+        if self.layout.image.is_some() {
+            data.table.labels.insert(IMAGE.to_string(), part.image);
+        }
+        if self.layout.pixel.is_some() {
+            for (name, v) in PIXEL.into_iter().zip(part.pixel) {
+                data.table.columns.insert(name.to_string(), v);
+            }
         }
         Ok(())
     }
@@ -1253,10 +1284,16 @@ pub const QUATERNION: [&str; 4] = ["qx", "qy", "qz", "qw"];
 /// Rx(roll)`; converted with `angle_unit`; all three or none).
 pub const RPY: [&str; 3] = ["roll", "pitch", "yaw"];
 
+/// The label column of the camera image of a corner row ([`Table::labels`] key).
+pub const IMAGE: &str = "image";
+
+/// The columns of a detected target corner: its id and its pixel (no unit; all three or none).
+pub const PIXEL: [&str; 3] = ["corner", "u", "v"];
+
 /// Every column of a CSV with a header that is not a joint (the others are ignored).
-pub const KNOWN_COLUMNS: [&str; 15] = [
+pub const KNOWN_COLUMNS: [&str; 19] = [
     "series", "x", "y", "z", "payload", "target", "pose", "group", "qx", "qy", "qz", "qw", "roll",
-    "pitch", "yaw",
+    "pitch", "yaw", "image", "corner", "u", "v",
 ];
 
 /// The columns of a header (`names`, on line `line` of `file`): the [`Layout`] and the names
@@ -1347,6 +1384,8 @@ fn header_layout(
         &header,
     )?;
     let rpy = together(RPY, [find("roll")?, find("pitch")?, find("yaw")?], &header)?;
+    let image = find(IMAGE)?;
+    let pixel = together(PIXEL, [find("corner")?, find("u")?, find("v")?], &header)?;
     let mut used: Vec<usize> = joints.clone();
     used.extend(series);
     used.extend(xyz.into_iter().flatten());
@@ -1355,6 +1394,8 @@ fn header_layout(
     used.extend(pose);
     used.extend(quat.into_iter().flatten());
     used.extend(rpy.into_iter().flatten());
+    used.extend(image);
+    used.extend(pixel.into_iter().flatten());
     let ignored: Vec<String> = (names.iter().enumerate())
         .filter(|(i, _)| !used.contains(i))
         .map(|(i, n)| {
@@ -1383,6 +1424,8 @@ fn header_layout(
         pose,
         quat,
         rpy,
+        image,
+        pixel,
         width: names.len(),
         names: shown,
     };
@@ -1395,8 +1438,9 @@ fn header_layout(
 /// `qx, qy, qz, qw` (a quaternion, unchanged; all four or none) and `roll, pitch, yaw` (angles,
 /// converted with `angle_unit`; all three or none) columns, which land in [`Table::columns`];
 /// optional label columns `target` and `pose` (alias `group`; not both), which land in
-/// [`Table::labels`] under [`TARGET`] and [`POSE`] (an empty label is an error). Other columns
-/// are ignored and listed in a warning.
+/// [`Table::labels`] under [`TARGET`] and [`POSE`] (an empty label is an error); a camera's
+/// `image` label ([`IMAGE`]) and its `corner, u, v` numbers ([`PIXEL`], unchanged; all three or
+/// none). Other columns are ignored and listed in a warning.
 ///
 /// `limits` are the joints' `(lower, upper)` limits in SI, in model order (or empty for none).
 /// A value outside its limit is an error naming the file, the line, the joint, the value and the
@@ -1519,6 +1563,8 @@ pub fn load_series_files_with(
             pose: None,
             quat: None,
             rpy: None,
+            image: None,
+            pixel: None,
             width: joint_names.len(),
             names: joint_names
                 .iter()
