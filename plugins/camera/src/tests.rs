@@ -1,11 +1,16 @@
 //! Tests of the camera measurement: Jacobians against central differences, blocks, the
 //! closed-form start on exact and noisy data, Levenberg-Marquardt from poor starts, bad input.
 
-use super::*;
+use crate::config::CameraConfig;
+use crate::model::{Intrinsics, Mount};
 use crate::model::{TargetModel, project};
+use crate::so3::{self, Rigid};
+use crate::{CAMERA, Camera, CameraFactory, Own, PARAMS, TARGET, data, seen};
 use kincal_plugin_sdk::testing::{OwnedPoses, block_difference};
 use kincal_plugin_sdk::{BASE_DIR, Origins, Series};
+use kincal_plugin_sdk::{FrameRole, Gauge, Measurement, MeasurementFactory, Output, Table, Unit};
 use nalgebra::{DMatrix, DVector, Vector2};
+use nalgebra::{Matrix3, Vector3};
 use serde_json::json;
 use std::collections::BTreeMap;
 
