@@ -327,6 +327,58 @@ fn end_to_end(mount: Mount, seed: u64) {
         .map(|(i, _)| run.problem.params.params[i].name.clone())
         .collect();
     eprintln!("{mount:?}: weak {weak:?}");
+    // the gauges and redundancies, each held with its reason: the base pose goes to the frame
+    // fixed in the cell (the target eye-in-hand, the camera eye-to-hand), the last link's
+    // offsets to the camera frame (eye-in-hand) or the target frame (eye-to-hand)
+    let (cell, tip_frame) = match mount {
+        Mount::EyeInHand => ("`cam.target`", "cam."),
+        Mount::EyeToHand => ("`cam`", "cam.target."),
+    };
+    let reason = |name: &str| match &run.ident.verdicts[run.problem.params.index(name).unwrap()] {
+        kincal::identify::Verdict::Unidentifiable(r) => r.clone(),
+        v => panic!("{mount:?}: {name} is {v:?}"),
+    };
+    for p in ["shoulder_pan_joint.theta", "shoulder_pan_joint.d"] {
+        let r = reason(p);
+        assert!(
+            r.contains("base pose is absorbed by the camera frame") && r.contains(cell),
+            "{mount:?} {p}: {r}"
+        );
+    }
+    for p in [
+        "wrist_3_joint.theta",
+        "wrist_3_joint.d",
+        "wrist_3_joint.a",
+        "wrist_3_joint.alpha",
+    ] {
+        let r = reason(p);
+        assert!(
+            r.contains("cannot separate it from") && r.contains(tip_frame),
+            "{mount:?} {p}: {r}"
+        );
+    }
+    // `kincal check` says the same before any solve
+    let cli = std::process::Command::new(env!("CARGO_BIN_EXE_kincal"))
+        .args(["check", path.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&cli.stdout);
+    assert!(
+        cli.status.success(),
+        "{text}{}",
+        String::from_utf8_lossy(&cli.stderr)
+    );
+    for line in text
+        .lines()
+        .filter(|l| l.contains("wrist_3_joint.d") || l.contains("shoulder_pan_joint.d "))
+    {
+        eprintln!("{mount:?}: kincal check: {}", line.trim());
+    }
+    assert!(
+        text.lines()
+            .any(|l| l.contains("wrist_3_joint.d") && l.contains("cannot separate it from")),
+        "{text}"
+    );
     // held-out images: the calibrated model against the noise-free truth
     let est = own_of(run, &out.x);
     let (pt, pe) = (
