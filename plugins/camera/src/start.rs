@@ -1,4 +1,5 @@
-//! The closed-form start of a camera measurement ([`initial`]), with the nominal robot:
+//! The closed-form start of a camera measurement ([`camera_poses`], [`hand_eye`],
+//! [`target_frame`]), with the nominal robot:
 //!
 //! 1. per image, the target-to-camera pose: for a planar target (a grid, a point list with
 //!    `z = 0`) from the homography of the target plane (normalised DLT, [`homography`]); for a

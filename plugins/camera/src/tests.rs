@@ -611,7 +611,7 @@ fn bad_input_is_an_error_naming_the_file_and_line() {
     let e = e.err().unwrap().to_string();
     assert!(e.contains("do not fit `mount: eye-to-hand`"), "{e}");
     // extrinsics that turn the camera away: corners behind the camera at the start
-    let bad = json!({"xyz": [0.03, -0.06, 0.05], "rpy": [3.14, 0.0, 1.6]});
+    let bad = json!({"xyz": [0.03, -0.06, 0.05], "rpy": [3.0, 0.0, 1.6]});
     let tp = json!({"xyz": [x[15], x[16], x[17]], "rpy": [x[18], x[19], x[20]]});
     let e = camera(
         &block(mount, json!({"extrinsics": bad, "target_pose": tp})),
