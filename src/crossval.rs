@@ -40,6 +40,9 @@ pub enum Split {
     Pose(usize),
     /// Each `group` of each tracker / pose measurement left out in turn.
     Group,
+    /// K interleaved folds of the images of each camera measurement (the corners of one
+    /// image together).
+    Image(usize),
 }
 
 /// Folds of `--by pose` without `=K`.
@@ -49,7 +52,9 @@ pub const POSE_FOLDS: usize = 5;
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum OptionError {
     /// `--by` is none of its forms.
-    #[error("--by: `{0}` is not measurement, series, folds=K, pose, pose=K or group (K >= 2)")]
+    #[error(
+        "--by: `{0}` is not measurement, series, folds=K, pose, pose=K, group, image or image=K (K >= 2)"
+    )]
     By(String),
     /// `--sweep` is not `KEY=a,b,c`.
     #[error("--sweep: `{0}` is not KEY=a,b,c")]
@@ -78,14 +83,16 @@ impl std::str::FromStr for Split {
             "series" => Ok(Split::Series),
             "pose" => Ok(Split::Pose(POSE_FOLDS)),
             "group" => Ok(Split::Group),
+            "image" => Ok(Split::Image(POSE_FOLDS)),
             _ => {
                 let k = |p: &str| match s.strip_prefix(p).map(str::parse::<usize>) {
                     Some(Ok(k)) if k >= 2 => Some(k),
                     _ => None,
                 };
-                match (k("folds="), k("pose=")) {
-                    (Some(k), _) => Ok(Split::Folds(k)),
-                    (_, Some(k)) => Ok(Split::Pose(k)),
+                match (k("folds="), k("pose="), k("image=")) {
+                    (Some(k), _, _) => Ok(Split::Folds(k)),
+                    (_, Some(k), _) => Ok(Split::Pose(k)),
+                    (_, _, Some(k)) => Ok(Split::Image(k)),
                     _ => Err(OptionError::By(s.to_string())),
                 }
             }
@@ -193,7 +200,8 @@ const CHOICES: &str = "--by measurement (each probe-point measurement left out i
                        or --by folds=K (K interleaved groups of measurements, 2 <= K <= their \
                        number); for tracker / pose data --by pose (or pose=K: K interleaved \
                        folds of the robot poses), --by group (each `group` left out) or --by \
-                       series (each series left out), each needing at least 2";
+                       series (each series left out); for camera data --by image (or image=K: \
+                       K interleaved folds of the images), each needing at least 2";
 
 impl std::fmt::Display for Split {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -204,6 +212,8 @@ impl std::fmt::Display for Split {
             Split::Pose(k) if *k == POSE_FOLDS => write!(f, "pose"),
             Split::Pose(k) => write!(f, "pose={k}"),
             Split::Group => write!(f, "group"),
+            Split::Image(k) if *k == POSE_FOLDS => write!(f, "image"),
+            Split::Image(k) => write!(f, "image={k}"),
         }
     }
 }
@@ -306,10 +316,14 @@ fn row_plan(cfg: &Config, by: Split) -> Result<Plan, RunError> {
     let what = match by {
         Split::Pose(_) => FoldBy::Pose,
         Split::Group => FoldBy::Group,
+        Split::Image(_) => FoldBy::Image,
         _ => FoldBy::Series,
     };
+    // images are a camera's: `--by image` folds the camera blocks and keeps the rest whole
+    let camera = |b: &serde_yaml::Mapping| b.get("type").and_then(|v| v.as_str()) == Some("camera");
     let foldable: Vec<usize> = (0..blocks.len())
         .filter(|&i| is_row_foldable(&blocks[i]))
+        .filter(|&i| what != FoldBy::Image || camera(&blocks[i]))
         .collect();
     if foldable.is_empty() {
         return Err(invalid(
@@ -331,6 +345,9 @@ fn row_plan(cfg: &Config, by: Split) -> Result<Plan, RunError> {
                      list)",
                     blocks.iter().filter(|b| is_probe(b)).count()
                 ),
+                FoldBy::Image => {
+                    format!("(measurement `{name}` has no image labels: no `image` column)")
+                }
                 _ => format!(
                     "(measurement `{name}` has no {} labels: no `group` or `pose` column)",
                     what.as_str()
@@ -342,7 +359,7 @@ fn row_plan(cfg: &Config, by: Split) -> Result<Plan, RunError> {
             ));
         };
         let folds = match by {
-            Split::Pose(k) => k.min(units),
+            Split::Pose(k) | Split::Image(k) => k.min(units),
             _ => units,
         };
         if folds < 2 {
@@ -379,7 +396,9 @@ fn row_plan(cfg: &Config, by: Split) -> Result<Plan, RunError> {
 fn plan(cfg: &Config, by: Split) -> Result<Plan, RunError> {
     let blocks = &cfg.raw.measurements;
     let rows_only = !blocks.iter().any(is_probe) && blocks.iter().any(is_row_foldable);
-    if matches!(by, Split::Pose(_) | Split::Group) || (by == Split::Series && rows_only) {
+    if matches!(by, Split::Pose(_) | Split::Group | Split::Image(_))
+        || (by == Split::Series && rows_only)
+    {
         return row_plan(cfg, by);
     }
     let probes: Vec<usize> = (0..blocks.len())
@@ -397,7 +416,7 @@ fn plan(cfg: &Config, by: Split) -> Result<Plan, RunError> {
             .collect()
     };
     match by {
-        Split::Pose(_) | Split::Group => return row_plan(cfg, by),
+        Split::Pose(_) | Split::Group | Split::Image(_) => return row_plan(cfg, by),
         Split::Measurement | Split::Folds(_) => {
             let k = match by {
                 Split::Folds(k) => k,

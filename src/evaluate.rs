@@ -397,6 +397,8 @@ pub enum FoldBy {
     Group,
     /// The series label.
     Series,
+    /// The `image` label of a camera's corners (the corners of one image stay together).
+    Image,
 }
 
 impl FoldBy {
@@ -406,6 +408,7 @@ impl FoldBy {
             FoldBy::Pose => "pose",
             FoldBy::Group => "group",
             FoldBy::Series => "series",
+            FoldBy::Image => "image",
         }
     }
 }
@@ -464,6 +467,7 @@ pub fn fold_units(
         }),
         // a `group` column is read as the `pose` label (data.md): `--by pose` folds by it
         FoldBy::Group => column("group").map(labelled),
+        FoldBy::Image => column("image").map(labelled),
         FoldBy::Series => (table.series.len() == q.len() && !table.series.is_empty())
             .then(|| labelled(&table.series)),
     }

@@ -21,6 +21,14 @@ pub struct FrameEstimate {
     /// Standard deviations of `x, y, z, roll, pitch, yaw` (m, rad); null where a parameter was
     /// not estimated.
     pub std: [f64; 6],
+    /// A frame of a measurement exported as a URDF link (a camera's optical frame): the link
+    /// (then `xyz`, `rpy` place it in `parent`: `p_parent = T p_link`); absent for a measuring
+    /// frame (the base in the measuring system).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub link: Option<String>,
+    /// The parent link of `link` in calibrated.urdf (the tip link or the base link).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub parent: Option<String>,
 }
 
 impl FrameEstimate {
@@ -51,6 +59,8 @@ pub fn frame_estimates(run: &Run, out: &Outcome) -> Vec<FrameEstimate> {
                 xyz: [v(0), v(1), v(2)],
                 rpy: [v(3), v(4), v(5)],
                 std: [s(0), s(1), s(2), s(3), s(4), s(5)],
+                link: None,
+                parent: None,
             }
         })
         .collect()
@@ -58,7 +68,7 @@ pub fn frame_estimates(run: &Run, out: &Outcome) -> Vec<FrameEstimate> {
 
 /// The robot's base link name in the exported model (the URDF's base link, `base_link` for a
 /// DH table).
-fn base_link(run: &Run) -> String {
+pub fn base_link(run: &Run) -> String {
     match &run.robot {
         RobotSource::Urdf(src) => src.chain.base_link.clone(),
         RobotSource::Dh(_) => "base_link".into(),
@@ -163,6 +173,8 @@ mod tests {
             xyz: [1.9, -0.7, -0.25],
             rpy: [0.01, -0.02, 2.2],
             std: [1e-6, 2e-6, 3e-6, 1e-7, 2e-7, f64::NAN],
+            link: None,
+            parent: None,
         };
         let text = frame_yaml(&f, "tracker", "base_link", "r1");
         let v: serde_yaml::Value = serde_yaml::from_str(&text).unwrap();

@@ -109,7 +109,11 @@ pub fn is_output_name(name: &str) -> bool {
             | "result.mcap"
             | "ur_kinematics.yaml"
             | "extensions.yaml"
-    ) || (name.starts_with("residuals-") && name.ends_with(".svg"))
+    ) || ((name.starts_with("residuals-")
+        || name.starts_with("reprojection-")
+        || name.starts_with("image-plane-"))
+        && name.ends_with(".svg"))
+        || (name.ends_with(".camera_info.yaml") && name.len() > ".camera_info.yaml".len())
         || (name.ends_with("_frame.yaml") && name.len() > "_frame.yaml".len())
 }
 

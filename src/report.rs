@@ -6,6 +6,7 @@
 
 pub use crate::format::{cost_summary, human, human_value};
 use crate::model::DhModel;
+use crate::report_camera::file_safe;
 pub use crate::report_data::{
     EvalRow, GROUP_BATCH_ROWS, GroupPoints, PAIR_SAMPLE, PAIR_SAMPLE_TOTAL, ParamRow, PointGroups,
     PointSummary, ROWS_INLINE, Report, RowInfo, ScalarStats, SeriesStats, build, build_with,
@@ -178,8 +179,10 @@ pub fn markdown(r: &Report) -> String {
             x.max_after * 1e3
         );
     }
+    md_cameras(&mut s, r);
     md_evaluation(&mut s, r);
     md_frames(&mut s, r);
+    md_links(&mut s, r);
     if !r.correlations.is_empty() {
         let _ = writeln!(s, "\n## Most correlated estimates\n");
         for (a, b, c) in r.correlations.iter().take(5) {
@@ -205,12 +208,12 @@ fn md_frames(s: &mut String, r: &Report) {
             let _ = writeln!(s, "- {}", f.message);
         }
     }
-    if !r.frames.is_empty() {
+    if r.frames.iter().any(|f| f.link.is_none()) {
         let _ = writeln!(
             s,
             "\n## Measuring frames (the robot base in each, `<name>_frame.yaml`)\n"
         );
-        for f in &r.frames {
+        for f in r.frames.iter().filter(|f| f.link.is_none()) {
             let _ = writeln!(
                 s,
                 "- `{}`: xyz [{:.4}, {:.4}, {:.4}] mm, rpy [{:.5}, {:.5}, {:.5}] deg",
@@ -226,12 +229,70 @@ fn md_frames(s: &mut String, r: &Report) {
     }
 }
 
+/// The camera sections of `report.md`: per camera the reprojection fit per image and the
+/// worst corners (px; none without a camera).
+fn md_cameras(s: &mut String, r: &Report) {
+    for c in &r.cameras {
+        let _ = writeln!(
+            s,
+            "\n## Camera `{}` ({}): reprojection per image\n\n{} images, {} corners; RMS corner \
+             residual {:.4} px (start of the solve {:.4} px), largest {:.4} px; estimated \
+             intrinsics in `{}`.\n\n| image | corners | RMS before (px) | RMS after (px) | max after (px) |\n|---|---:|---:|---:|---:|",
+            c.measurement, c.mount, c.images, c.corners, c.rms, c.rms_before, c.max, c.camera_info
+        );
+        for i in &c.per_image {
+            let _ = writeln!(
+                s,
+                "| {} | {} | {:.4} | {:.4} | {:.4} |",
+                i.image, i.corners, i.rms_before, i.rms, i.max
+            );
+        }
+        let _ = writeln!(
+            s,
+            "\n### Worst corners\n\n| image | corner | origin | du (px) | dv (px) | residual (px) |\n|---|---:|---|---:|---:|---:|"
+        );
+        for w in &c.worst {
+            let corner = w.corner.map_or_else(|| "-".into(), |c| c.to_string());
+            let _ = writeln!(
+                s,
+                "| {} | {corner} | {} | {:+.4} | {:+.4} | {:.4} |",
+                w.image, w.origin, w.duv[0], w.duv[1], w.residual
+            );
+        }
+    }
+}
+
+/// The frames exported as URDF links in `report.md` (a camera's optical frame).
+fn md_links(s: &mut String, r: &Report) {
+    let linked: Vec<_> = r.frames.iter().filter(|f| f.link.is_some()).collect();
+    if linked.is_empty() {
+        return;
+    }
+    let _ = writeln!(s, "\n## Frames exported to calibrated.urdf\n");
+    for f in linked {
+        let _ = writeln!(
+            s,
+            "- `{}` (fixed joint `{}`) in `{}`: xyz [{:.4}, {:.4}, {:.4}] mm, rpy [{:.5}, {:.5}, {:.5}] deg",
+            f.link.as_deref().unwrap_or_default(),
+            crate::report_camera::joint_name(f),
+            f.parent.as_deref().unwrap_or_default(),
+            f.xyz[0] * 1e3,
+            f.xyz[1] * 1e3,
+            f.xyz[2] * 1e3,
+            f.rpy[0].to_degrees(),
+            f.rpy[1].to_degrees(),
+            f.rpy[2].to_degrees()
+        );
+    }
+}
+
 /// A figure in SI unit `unit` (`m`, `rad`, ...) as report.md prints it (mm, mrad), with
 /// its display unit.
 fn in_display_unit(v: f64, unit: &str) -> (String, &'static str) {
     let (f, u) = match unit {
         "m" => crate::evaluate::display_unit(kincal_plugin_sdk::Unit::Metre),
         "rad" => crate::evaluate::display_unit(kincal_plugin_sdk::Unit::Radian),
+        "px" => crate::evaluate::display_unit(kincal_plugin_sdk::Unit::Pixel),
         _ => (1.0, ""),
     };
     (format!("{:.4}", v * f), u)
@@ -492,6 +553,11 @@ pub fn render(run: &Run, out: &Outcome, run_id: &str) -> Result<Rendered, Report
             &dh.name,
         ),
     };
+    let linked: Vec<_> = (report.frames.iter())
+        .filter(|f| f.link.is_some())
+        .cloned()
+        .collect();
+    let urdf = crate::report_camera::add_frame_links(urdf, &linked)?;
     files.push(("calibrated.urdf".into(), urdf.into_bytes()));
     let want_ur = run.config.raw.output.as_ref().and_then(|o| o.ur_kinematics);
     if let Some(k) = crate::calibrate::ur_kinematics_output(&run.robot, &chain, want_ur)
@@ -530,6 +596,12 @@ pub fn render(run: &Run, out: &Outcome, run_id: &str) -> Result<Rendered, Report
     for (name, svg) in scalar_plots(&report)? {
         files.push((name, tag_svg(svg, run_id)));
     }
+    for (name, text) in crate::report_camera::camera_info_files(run, out) {
+        files.push((name, text.into_bytes()));
+    }
+    for (name, svg) in camera_plots(&report)? {
+        files.push((name, tag_svg(svg, run_id)));
+    }
     let distances = files.iter().find(|f| f.0 == "distances.svg");
     let distances = distances.map(|f| String::from_utf8_lossy(&f.1).into_owned());
     let page = crate::report_html::render(run, out, &report, &html, distances.as_deref());
@@ -539,22 +611,6 @@ pub fn render(run: &Run, out: &Outcome, run_id: &str) -> Result<Rendered, Report
         files,
         mcap,
     })
-}
-
-/// A file-name-safe form of a measurement name.
-fn file_safe(name: &str) -> String {
-    let s: String = name
-        .chars()
-        .map(|c| {
-            if c.is_ascii_alphanumeric() || c == '-' || c == '_' {
-                c
-            } else {
-                '_'
-            }
-        })
-        .take(64)
-        .collect();
-    if s.is_empty() { "_".into() } else { s }
 }
 
 /// `residuals-<measurement>.svg` for every measurement with scalar residuals (distance,
@@ -588,6 +644,33 @@ fn scalar_plots(r: &Report) -> Result<Vec<(String, String)>, ReportError> {
             &a,
         )?;
         out.push((file, svg));
+    }
+    Ok(out)
+}
+
+/// `reprojection-<camera>.svg` (RMS per image) and `image-plane-<camera>.svg` (the residual
+/// vectors across the image) of every camera measurement; a plot with nothing finite to draw
+/// is left out (its numbers are in report.json).
+fn camera_plots(r: &Report) -> Result<Vec<(String, String)>, ReportError> {
+    let mut out = Vec::new();
+    for c in &r.cameras {
+        let name = file_safe(&c.measurement);
+        for (file, svg) in [
+            (
+                format!("reprojection-{name}.svg"),
+                crate::plot_camera::image_rms_svg(c),
+            ),
+            (
+                format!("image-plane-{name}.svg"),
+                crate::plot_camera::image_plane_svg(c),
+            ),
+        ] {
+            match svg {
+                Ok(svg) => out.push((file, svg)),
+                Err(crate::plot::PlotError::NoData { .. }) => {}
+                Err(e) => return Err(e.into()),
+            }
+        }
     }
     Ok(out)
 }

@@ -158,11 +158,16 @@ pub struct Report {
     /// one row: `{measurement, series, row, origin, point, distance, weight}` (distance in m).
     pub outliers: Vec<crate::outliers::Outlier>,
     /// Per measurement with a measuring frame (`tracker`, `pose`): `{measurement, xyz, rpy,
-    /// std}`, the robot base in the measuring frame (m, rad; see `<name>_frame.yaml`).
+    /// std}`, the robot base in the measuring frame (m, rad; see `<name>_frame.yaml`); then
+    /// the frames exported as URDF links (a camera's optical frame): `{measurement, xyz, rpy,
+    /// std, link, parent}`, the link in its parent link.
     pub frames: Vec<crate::frames::FrameEstimate>,
     /// Per measurement with repeated shots: the fit RMS per point against the shots' scatter
     /// (`{measurement, fit_rms, scatter, shot_scatter, ratio, points, shots, message}`, m).
     pub repeats: Vec<crate::diagnose::RepeatFit>,
+    /// Per camera measurement: the reprojection RMS and largest corner residual overall and
+    /// per image, and the worst corners (px; [`crate::report_camera::CameraFit`]).
+    pub cameras: Vec<crate::report_camera::CameraFit>,
 }
 
 /// One data row in the report.
@@ -624,8 +629,11 @@ pub fn build_with(run: &Run, out: &Outcome, points: PointSummary) -> Report {
             .collect(),
         robust: run.loss.map(|l| serde_json::json!({"loss": l.as_str(), "scale": l.scale})),
         outliers: out.outliers.clone(),
-        frames: crate::frames::frame_estimates(run, out),
+        frames: (crate::frames::frame_estimates(run, out).into_iter())
+            .chain(crate::report_camera::linked_frames(run, out))
+            .collect(),
         repeats: crate::diagnose::repeat_fits(run, &out.x),
+        cameras: crate::report_camera::camera_fits(run, out),
     }
 }
 

@@ -24,6 +24,7 @@ use serde::Deserialize;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
+pub mod camera;
 pub mod sensor;
 
 /// `truth:` of a spec.
@@ -313,6 +314,10 @@ fn generate_sensor(
         }
     }
     let single = s.kind == "tracker" && s.targets.is_none();
+    if s.kind == "camera" && spec.tool.is_some() {
+        let why = "not used by a camera (the camera and the target hang on the tip frame)";
+        return Err(spec_error("tool", why));
+    }
     let tool = match spec.tool {
         Some(t) => t,
         None if single => {

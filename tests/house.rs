@@ -38,6 +38,7 @@ const FLOORS: [(&str, &str, &[&str]); 5] = [
             "kincal-distance",
             "kincal-tracker",
             "kincal-pose",
+            "kincal-camera",
             "kincal-elastostatic",
             "kincal-joint-harmonics",
         ],

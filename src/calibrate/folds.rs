@@ -72,3 +72,19 @@ pub fn fold_unit_count(cfg: &Config, i: usize, by: FoldBy) -> Result<Option<usiz
     let units = fold_units(&m.data.table, &m.data.q, by);
     Ok(units.map(|u| u.iter().max().map_or(0, |u| u + 1)))
 }
+
+/// The data table of measurement block `i` as the run reads it: its rows (the training rows
+/// in a cross-validation fold) with their label and numeric columns, for reports that need the
+/// data itself (a camera's corner ids and pixels).
+pub fn measurement_table(
+    cfg: &Config,
+    i: usize,
+    model: &crate::kinematics::KinematicModel,
+) -> Result<kincal_plugin_sdk::Table, RunError> {
+    let block = cfg.raw.measurements.get(i).ok_or_else(|| {
+        RunError::Config(cfg.invalid(format!("measurements[{i}]: no such block")))
+    })?;
+    let mut m = load_measurement_data(cfg, i, block, model, &[])?;
+    fold_training(cfg, i, &mut m)?;
+    Ok(m.data.table)
+}

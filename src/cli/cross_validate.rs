@@ -10,7 +10,8 @@ use std::path::PathBuf;
 pub struct Args {
     /// Run config.
     config: PathBuf,
-    /// measurement (default), series, folds=K; for tracker / pose data pose, pose=K or group.
+    /// measurement (default), series, folds=K; for tracker / pose data pose, pose=K or group;
+    /// for camera data image or image=K.
     #[arg(long, default_value = "measurement")]
     by: Split,
     /// KEY=a,b,c with KEY prior.scale (or prior.sigma) or weak_tolerance.

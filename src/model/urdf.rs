@@ -614,6 +614,61 @@ pub fn patch_urdf(
     apply_edits(text, edits).map_err(|m| invalid("URDF text".into(), m.to_string()))
 }
 
+/// `text` (a URDF) with a fixed joint `joint` from link `parent` to a new link `child` at
+/// `origin` (the child frame in the parent frame), inserted before `</robot>` in the file's
+/// indentation: a measurement's own frame exported (a camera's `<name>_optical_frame`). Refused
+/// with the element named when `parent` is not a link of the file or `joint` / `child` exist.
+pub fn add_fixed_link(
+    text: &str,
+    file: &str,
+    parent: &str,
+    joint: &str,
+    child: &str,
+    origin: &Isometry3<f64>,
+) -> Result<String, ModelError> {
+    let doc = parse_doc(text, file)?;
+    let x = XmlRobot::read(&doc, file)?;
+    let invalid = |element: String, message: &str| ModelError::Invalid {
+        file: file.to_string(),
+        element,
+        message: message.into(),
+    };
+    if !iso_finite(origin) {
+        return Err(invalid(
+            format!("link '{child}'"),
+            "its origin is not finite",
+        ));
+    }
+    if !x.link_line.contains_key(parent) {
+        return Err(invalid(
+            format!("link '{parent}'"),
+            "not found; cannot attach a frame to it",
+        ));
+    }
+    if x.link_line.contains_key(child) {
+        return Err(invalid(
+            x.link_elem(child),
+            "already exists; cannot add the frame",
+        ));
+    }
+    if let Some(j) = x.joint(joint) {
+        return Err(invalid(j.elem(), "already exists; cannot add the frame"));
+    }
+    let mut e = tcp_insert(text, &x, parent, joint, child, &Vector3::zeros())?;
+    let [r, p, y] = rpy_of(&origin.rotation);
+    e.text = e.text.replace(
+        "<origin xyz=\"0 0 0\" rpy=\"0 0 0\"/>",
+        &format!(
+            "<origin xyz=\"{}\" rpy=\"{} {} {}\"/>",
+            vec3_text(&origin.translation.vector),
+            num(r),
+            num(p),
+            num(y)
+        ),
+    );
+    apply_edits(text, vec![e]).map_err(|m| invalid("URDF text".into(), &m.to_string()))
+}
+
 /// A URDF generated for a chain (e.g. one from a DH table): links `base_link`, `link_1` ..
 /// `link_n`, one revolute/prismatic joint per chain joint with the chain's joint names
 /// (`continuous` for a revolute joint without limits; effort and velocity are placeholders),
@@ -623,6 +678,19 @@ pub fn patch_urdf(
 /// [`parse_urdf`] of the result gives the chain's FK (to rounding, 1e-15).
 pub fn chain_to_urdf(chain: &Chain, robot_name: &str) -> String {
     chain_to_urdf_opts(chain, robot_name, &[], false).0
+}
+
+/// The link of the tip frame in the URDF [`chain_to_urdf`] writes for `chain`: `flange` when
+/// the chain's tip is not the identity, else the last joint's link (`link_<n>`).
+pub fn generated_tip_link(chain: &Chain) -> String {
+    if changed(&Isometry3::identity(), &chain.tip) {
+        "flange".into()
+    } else {
+        match chain.joints.len() {
+            0 => "base_link".into(),
+            n => format!("link_{n}"),
+        }
+    }
 }
 
 /// Effort (N·m) written for a revolute joint whose limits carry none (UR10e-class arm).

@@ -61,6 +61,33 @@ pub struct SensorSpec {
     /// Repeated shots per configuration (default 1).
     #[serde(default)]
     pub shots: Option<usize>,
+    /// Camera: `eye-in-hand` (default) or `eye-to-hand` ([`super::camera`]).
+    #[serde(default)]
+    pub mount: Option<String>,
+    /// Camera: the true intrinsics (px).
+    #[serde(default)]
+    pub intrinsics: Option<super::camera::IntrinsicsSpec>,
+    /// Camera: the true camera optical frame (in the tip frame eye-in-hand, in the base frame
+    /// eye-to-hand).
+    #[serde(default)]
+    pub extrinsics: Option<FrameSpec>,
+    /// Camera: the grid target `{grid: [cols, rows], square}`.
+    #[serde(default, rename = "target")]
+    pub target_grid: Option<super::camera::GridSpec>,
+    /// Camera: the true target frame (in the base frame eye-in-hand, in the tip frame
+    /// eye-to-hand).
+    #[serde(default)]
+    pub target_pose: Option<FrameSpec>,
+    /// Camera: fewest corners inside the image for an image to be kept (default: all).
+    #[serde(default)]
+    pub min_corners: Option<usize>,
+    /// Camera: largest tilt of the board from facing the camera (angle units; default 40 deg).
+    #[serde(default)]
+    pub max_angle: Option<f64>,
+    /// Camera: range of the distance from the camera to the board's centre (length units;
+    /// default 0.3..0.8 m).
+    #[serde(default)]
+    pub distance: Option<[f64; 2]>,
 }
 
 /// One simulated sighting: the recorded joints, the pose label, the target (several targets),
@@ -89,13 +116,36 @@ pub struct SensorData {
     /// The sightings, configuration by configuration.
     pub rows: Vec<Sighting>,
     /// True own parameters of the measurement, by their names inside the measurement
-    /// (`x`, ..., `yaw`, `<target>.x`, `marker.roll`, ...), SI.
+    /// (`x`, ..., `yaw`, `<target>.x`, `marker.roll`, `fx`, `target.yaw`, ...), SI.
     pub truth: Vec<(String, f64)>,
+    /// A camera's images (then `rows` is empty).
+    pub camera: Option<super::camera::CameraData>,
+}
+
+impl SensorData {
+    /// Data rows (sightings, or a camera's corners).
+    pub fn row_count(&self) -> usize {
+        self.camera
+            .as_ref()
+            .map_or(self.rows.len(), |c| c.corners.len())
+    }
+
+    /// Robot configurations (a camera's images).
+    pub fn configurations(&self) -> usize {
+        match &self.camera {
+            Some(c) => c.images,
+            None => self.rows.last().map_or(0, |r| r.pose + 1),
+        }
+    }
 }
 
 /// The measurement name the generated config gives the sensor.
 pub fn measurement_name(kind: &str) -> &'static str {
-    if kind == "pose" { "body" } else { "trk" }
+    match kind {
+        "pose" => "body",
+        "camera" => "cam",
+        _ => "trk",
+    }
 }
 
 fn frame_of(f: &FrameSpec, l: f64, a: f64) -> Isometry3<f64> {
@@ -117,7 +167,7 @@ fn frame_truth(prefix: &str, iso: &Isometry3<f64>, out: &mut Vec<(String, f64)>)
 
 fn validate(s: &SensorSpec) -> Result<(), SimulateError> {
     if !matches!(s.kind.as_str(), "tracker" | "pose") {
-        let why = format!("unknown `{}` (use tracker or pose)", s.kind);
+        let why = format!("unknown `{}` (use tracker, pose or camera)", s.kind);
         return Err(spec_error("sensor.type", why));
     }
     if !(3..=1_000_000).contains(&s.configurations) {
@@ -175,7 +225,31 @@ pub fn generate(
     encoder_noise: f64,
     rng: &mut Rng,
 ) -> Result<SensorData, SimulateError> {
+    if s.kind == "camera" {
+        let cam = super::camera::generate(s, model, truth, (l, a), encoder_noise, rng)?;
+        return Ok(SensorData {
+            kind: s.kind.clone(),
+            multi: false,
+            rows: Vec::new(),
+            truth: super::camera::truth(&cam),
+            camera: Some(cam),
+        });
+    }
     validate(s)?;
+    for (key, given) in [
+        ("sensor.mount", s.mount.is_some()),
+        ("sensor.intrinsics", s.intrinsics.is_some()),
+        ("sensor.extrinsics", s.extrinsics.is_some()),
+        ("sensor.target", s.target_grid.is_some()),
+        ("sensor.target_pose", s.target_pose.is_some()),
+        ("sensor.min_corners", s.min_corners.is_some()),
+        ("sensor.max_angle", s.max_angle.is_some()),
+        ("sensor.distance", s.distance.is_some()),
+    ] {
+        if given {
+            return Err(spec_error(key, "is for a camera (`type: camera`)"));
+        }
+    }
     // the tip frame: the truth without the tool offset
     let mut tip_truth = truth.to_vec();
     for &k in &model.tool_params {
@@ -262,6 +336,7 @@ pub fn generate(
         multi: !single && s.kind == "tracker",
         rows,
         truth: own,
+        camera: None,
     })
 }
 
@@ -283,6 +358,9 @@ pub fn write_csv(
     joint_names: &[String],
     w: &mut dyn std::io::Write,
 ) -> std::io::Result<()> {
+    if let Some(c) = &data.camera {
+        return super::camera::write_csv(c, joint_names, w);
+    }
     let mut line = joint_names.join(",");
     line.push_str(",pose");
     if data.multi {
@@ -345,6 +423,14 @@ mod tests {
             orientation_noise: 0.0,
             missing: 0.0,
             shots: None,
+            mount: None,
+            intrinsics: None,
+            extrinsics: None,
+            target_grid: None,
+            target_pose: None,
+            min_corners: None,
+            max_angle: None,
+            distance: None,
         }
     }
 
