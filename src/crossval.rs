@@ -698,6 +698,7 @@ fn held_out_figures(h: &crate::evaluate::HeldOutFit) -> String {
         .map(|g| {
             let u = match g.unit.as_str() {
                 "m" => kincal_plugin_sdk::Unit::Metre,
+                "px" => kincal_plugin_sdk::Unit::Pixel,
                 _ => kincal_plugin_sdk::Unit::Radian,
             };
             let (f, sym) = crate::evaluate::display_unit(u);
@@ -732,14 +733,23 @@ pub fn table(cv: &CrossValidation) -> String {
             "left-out consistency (mean distance from the series mean) and distance error, mm"
         }
     );
+    // the geometric mean of left-out pixels (camera folds) is in px, not metres
+    let pixels = rows
+        && (cv.settings.iter().flat_map(|st| &st.folds)).all(|f| {
+            f.held_out
+                .as_ref()
+                .and_then(|h| h.total.first())
+                .is_some_and(|g| g.unit == "px")
+        });
+    let (gf, gu) = if pixels { (1.0, "px") } else { (1e3, "mm") };
     for (i, st) in cv.settings.iter().enumerate() {
         let _ = writeln!(
             s,
-            "{} {}: geometric mean {} {:.4} mm, worst distance error {}",
+            "{} {}: geometric mean {} {:.4} {gu}, worst distance error {}",
             if i == cv.best { "*" } else { " " },
             st.setting,
             if rows { "left-out RMS" } else { "consistency" },
-            st.consistency_gmean * 1e3,
+            st.consistency_gmean * gf,
             st.distance_error_max
                 .map(|d| format!("{:.4} mm", d * 1e3))
                 .unwrap_or_else(|| "-".into())

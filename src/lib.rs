@@ -36,6 +36,7 @@ pub mod outset;
 pub use kincal_model::params;
 pub mod pivot;
 pub mod plan;
+pub mod plan_camera;
 pub mod plot;
 pub mod plot_camera;
 pub mod plugin_host;

@@ -14,6 +14,7 @@ mod common;
 mod bounded_outputs;
 mod bounds;
 mod calibration;
+mod camera_sim;
 mod check_blocks;
 mod cli;
 mod cli_conventions;

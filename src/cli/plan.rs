@@ -16,6 +16,10 @@ pub struct Args {
 }
 
 pub fn run(args: &Args, g: &Globals) -> Result<()> {
+    let text = std::fs::read_to_string(&args.spec).unwrap_or_default();
+    if kincal::plan_camera::is_camera_plan(&text) {
+        return camera(args, g);
+    }
     let file = plan::PlanFile::load(&args.spec)?;
     let p = plan::run(&file)?;
     let out = args.out.as_deref().unwrap_or(Path::new("plan"));
@@ -34,6 +38,29 @@ pub fn run(args: &Args, g: &Globals) -> Result<()> {
             out.display()
         );
         print!("{}", plan::summary_text(&p));
+    }
+    Ok(())
+}
+
+/// A camera plan (`sensor: {type: camera}`): [`kincal::plan_camera::run`], written and
+/// summarised.
+fn camera(args: &Args, g: &Globals) -> Result<()> {
+    let p = kincal::plan_camera::run(&args.spec)?;
+    let out = args.out.as_deref().unwrap_or(Path::new("plan"));
+    kincal::publish::outputs::write_camera_plan(&p, out)?;
+    if g.json {
+        println!(
+            "{}",
+            serde_json::to_string(&kincal::plan_camera::plan_json(&p))?
+        );
+    } else if !g.quiet {
+        println!(
+            "planned {} camera images ({}) from {} candidate poses with the target in view; wrote {}",
+            p.images.len(),
+            p.mount.name(),
+            p.candidates,
+            out.display()
+        );
     }
     Ok(())
 }

@@ -74,6 +74,25 @@ pub fn write_plan(p: &Plan, out: &Path) -> Result<(), OutputError> {
     Ok(())
 }
 
+/// `kincal plan`'s files of a camera plan ([`crate::plan_camera`]) in `out`: poses.csv (the
+/// joint targets of the images in execution order), plan.json and plan.md.
+pub fn write_camera_plan(
+    p: &crate::plan_camera::CameraPlan,
+    out: &Path,
+) -> Result<(), OutputError> {
+    use crate::plan_camera::{plan_json, plan_md, poses_csv};
+    ensure_dir(out)?;
+    let json = serde_json::to_string_pretty(&plan_json(p))?;
+    for (name, bytes) in [
+        ("poses.csv", poses_csv(p).into_bytes()),
+        ("plan.json", json.into_bytes()),
+        ("plan.md", plan_md(p).into_bytes()),
+    ] {
+        write(out, name, &bytes)?;
+    }
+    Ok(())
+}
+
 /// `kincal cross-validate`'s files in `dir`: crossval.json, crossval.svg and crossval.html
 /// (not report.html: by default `dir` is the config's calibrate output set, whose report.html
 /// is calibrate's page). Returns their paths in that order.

@@ -11,7 +11,9 @@
 //! the image, in front of the camera. Its corners are projected with
 //! [`kincal_camera::model::project`] and get independent Gaussian pixel noise (`noise`, px per
 //! axis); the recorded joints get the spec's encoder noise. Corners outside the image are not
-//! written (a detector would not see them).
+//! written (a detector would not see them). The noises come from a random stream of their own:
+//! two specs that differ only in `noise` (or `encoder_noise`) see the same images, so the
+//! noise-free twin of an experiment is its exact truth.
 
 use super::sensor::{FrameSpec, SensorSpec};
 use super::{SimulateError, spec_error};
@@ -184,7 +186,7 @@ fn checked(s: &SensorSpec, l: f64, a: f64) -> Result<(Intrinsics, GridSpec), Sim
 }
 
 /// Largest tilt of the board from facing the camera without `max_angle` (rad, 40 deg).
-const DEFAULT_MAX_ANGLE: f64 = 0.7;
+pub const DEFAULT_MAX_ANGLE: f64 = 0.7;
 
 /// The camera-to-target distance range (m): `distance` or 0.3..0.8 m.
 fn distance(s: &SensorSpec, l: f64) -> [f64; 2] {
@@ -200,7 +202,7 @@ fn frame_of(f: &FrameSpec, l: f64, a: f64) -> Isometry3<f64> {
 /// A random pose of the target in the camera (module doc): centre at a random distance on a
 /// line of sight in the middle half of the image, tilted at most `max_angle` from facing the
 /// camera (target z along the camera's z), turned at random about its normal.
-fn random_view(
+pub fn random_view(
     k: &Intrinsics,
     centre: &Vector3<f64>,
     [d0, d1]: [f64; 2],
@@ -243,7 +245,7 @@ pub fn visible(
 }
 
 /// The tip pose in the base frame that puts the target at `cam_target` in the camera.
-fn tip_of(
+pub fn tip_of(
     mount: Mount,
     camera: &Isometry3<f64>,
     target_pose: &Isometry3<f64>,
@@ -292,7 +294,7 @@ fn random_q(model: &KinematicModel, rng: &mut Rng) -> Vec<f64> {
 
 /// Each revolute joint turned by whole turns towards 0 while it stays within its limits (the
 /// same pose; IK may land a full turn away).
-fn wrap_revolute(model: &KinematicModel, q: &mut [f64]) {
+pub fn wrap_revolute(model: &KinematicModel, q: &mut [f64]) {
     use std::f64::consts::{PI, TAU};
     for ((v, (lo, hi)), kind) in q.iter_mut().zip(&model.limits).zip(&model.joint_kinds) {
         if *kind != crate::model::JointKind::Revolute {
@@ -338,6 +340,9 @@ pub fn generate(
     let min = s.min_corners.unwrap_or((g.grid[0] * g.grid[1]) as usize);
     let max_angle = s.max_angle.map_or(DEFAULT_MAX_ANGLE, |v| v * a);
     let range = distance(s, l);
+    // the noises from a stream of their own: specs that differ only in the noise see the
+    // same images (a noise-free twin of a noisy experiment is its truth)
+    let mut noisy = Rng::new(rng.next_u64());
     let mut corners = Vec::new();
     let (mut images, mut tries) = (0, 0usize);
     while images < s.configurations {
@@ -377,10 +382,10 @@ pub fn generate(
             continue;
         }
         let recorded: std::sync::Arc<[f64]> = (q.iter())
-            .map(|v| v + encoder_noise * a * rng.normal())
+            .map(|v| v + encoder_noise * a * noisy.normal())
             .collect();
         for (id, uv) in pixels {
-            let noise = Vector2::new(rng.normal(), rng.normal()) * s.noise;
+            let noise = Vector2::new(noisy.normal(), noisy.normal()) * s.noise;
             corners.push(Corner {
                 image: images,
                 q: recorded.clone(),
