@@ -61,6 +61,10 @@ pub fn image_rms_svg(c: &CameraFit) -> Result<String, PlotError> {
             .map_err(|e| fail(e.to_string()))?;
         chart
             .configure_mesh()
+            .disable_x_mesh()
+            .bold_line_style(BLACK.mix(0.12))
+            .light_line_style(TRANSPARENT)
+            .x_label_formatter(&|x| format!("{x:.0}"))
             .x_desc("image (data order)")
             .y_desc("RMS corner residual (px)")
             .draw()
@@ -165,6 +169,8 @@ pub fn image_plane_svg(c: &CameraFit) -> Result<String, PlotError> {
         chart
             .configure_mesh()
             .disable_mesh()
+            .x_label_formatter(&|x| format!("{x:.0}"))
+            .y_label_formatter(&|y| format!("{y:.0}"))
             .x_desc(format!("u (px); residual vectors x {s:.0}{note}"))
             .y_desc("v (px)")
             .draw()

@@ -618,8 +618,10 @@ pub fn render(run: &Run, out: &Outcome, run_id: &str) -> Result<Rendered, Report
 /// measurement's unit (mm for the built-ins, whose residuals are metres).
 fn scalar_plots(r: &Report) -> Result<Vec<(String, String)>, ReportError> {
     let mut names: Vec<&str> = Vec::new();
+    // a camera's residuals are pixels, drawn per image and across the image (camera_plots)
+    let cameras: Vec<&str> = r.cameras.iter().map(|c| c.measurement.as_str()).collect();
     for s in &r.scalars {
-        if !names.contains(&s.measurement.as_str()) {
+        if !names.contains(&s.measurement.as_str()) && !cameras.contains(&s.measurement.as_str()) {
             names.push(&s.measurement);
         }
     }

@@ -18,7 +18,7 @@
 
 use kincal::calibrate::{Outcome, Run, prepare_config, solve};
 use kincal::config::Config;
-use nalgebra::{Isometry3, Point3, Rotation3, Translation3, UnitQuaternion, Vector2, Vector3};
+use nalgebra::{Isometry3, Point3, Rotation3, Translation3, UnitQuaternion, Vector2};
 use std::path::{Path, PathBuf};
 
 const SIGMA: f64 = 0.3;

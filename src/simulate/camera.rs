@@ -451,9 +451,10 @@ pub fn write_csv(
 }
 
 /// The camera block of the generated config (SI): mount, target, the true image size and, as
-/// the start, what a data sheet would give: one focal length (the true ones' mean, rounded to
-/// 10 px), the principal point at the image centre, no distortion; extrinsics and target pose
-/// are left to the closed-form start.
+/// the start, intrinsics as a previous calibration rounded would give them: one focal length
+/// (the true ones' mean to 10 px), the principal point to 5 px, `k1, k2` to 0.1, no tangential
+/// distortion, no `k3` (a strong lens's distortion must be known roughly for the closed-form
+/// hand-eye start); extrinsics and target pose are left to the closed-form start.
 pub fn config_block(d: &CameraData, name: &str, file: &str) -> String {
     let k = &d.intrinsics;
     let mount = match d.mount {
@@ -463,11 +464,13 @@ pub fn config_block(d: &CameraData, name: &str, file: &str) -> String {
     let ([c, r], sq) = d.grid;
     let f = ((k.fx + k.fy) / 20.0).round() * 10.0;
     format!(
-        "  - name: {name}\n    type: camera\n    file: {file}\n    mount: {mount}\n    target: {{grid: [{c}, {r}], square: {sq}}}\n    intrinsics: {{fx: {}, fy: {}, cx: {}, cy: {}, width: {}, height: {}}}\n    pixel_sigma: {}\n",
+        "  - name: {name}\n    type: camera\n    file: {file}\n    mount: {mount}\n    target: {{grid: [{c}, {r}], square: {sq}}}\n    intrinsics: {{fx: {}, fy: {}, cx: {}, cy: {}, distortion: [{}, {}, 0, 0, 0], width: {}, height: {}}}\n    pixel_sigma: {}\n",
         f,
         f,
-        (f64::from(k.width) - 1.0) / 2.0,
-        (f64::from(k.height) - 1.0) / 2.0,
+        (k.cx / 5.0).round() * 5.0,
+        (k.cy / 5.0).round() * 5.0,
+        (k.dist[0] * 10.0).round() / 10.0,
+        (k.dist[1] * 10.0).round() / 10.0,
         k.width,
         k.height,
         if d.noise > 0.0 { d.noise } else { 0.1 }
