@@ -11,10 +11,12 @@
 //! new residual like the old ones with an error of about `sigma sqrt(p / m)` (the fitted
 //! model's scatter, the trace of the hat matrix over the residuals), so a corner (2 residuals)
 //! with an RMS error of `sigma sqrt(2 p / m)`; the guard is twice that. Intrinsics and the camera
-//! frame are compared with their reported std (3 std); the camera frame on the side of the gauge
-//! (tip frame eye-in-hand, base frame eye-to-hand) with the truth carried through the held
-//! parameters' difference (the last joint's held parameters only move the tip frame rigidly,
-//! the first joint's only the base: a constant transform, checked here).
+//! frame are compared with their reported std (3 std); the camera frame sits on a gauge (the tip
+//! frame eye-in-hand, the base frame eye-to-hand), so its truth is carried through the difference
+//! the held parameters of that end make (those the identifiability analysis holds for the camera
+//! frame, or for the base): a constant transform of the tip or base frame for a DH arm; for a
+//! full model's joint frames the held parameters are the gauge to first order only, and how
+//! much the transform varies over the images is added to the allowance (printed).
 
 use kincal::calibrate::{Outcome, Run, prepare_config, solve};
 use kincal::config::Config;
@@ -217,44 +219,52 @@ impl Case {
         2.0 * SIGMA * (2.0 * p / m).sqrt()
     }
 
-    /// The truth with the held parameters of joint `joint` at their estimate.
-    fn held_at_estimate(&self, joint: &str) -> Vec<f64> {
+    /// The truth with the held kinematic parameters whose reason (the identifiability
+    /// analysis's) contains `names` at their estimate: the gauge of one end of the chain.
+    fn held_at_estimate(&self, names: &str) -> Vec<f64> {
         let mut p = self.true_kin();
-        let params = &self.run.problem.params.params;
+        let report = kincal::report_data::build(&self.run, &self.outcome);
         for (i, v) in p.iter_mut().enumerate() {
-            if params[i].name.starts_with(&format!("{joint}.")) && !self.outcome.free.contains(&i) {
+            let row = &report.parameters[i];
+            if !self.outcome.free.contains(&i)
+                && row.reason.contains(names)
+                && !row.reason.contains("cam.target")
+            {
                 *v = self.outcome.x[i];
             }
         }
         p
     }
 
-    /// The true camera frame as the run's gauge sees it (module doc), checked constant over
-    /// two joint vectors.
-    fn camera_truth_in_gauge(&self) -> Isometry3<f64> {
-        let names = &self.run.problem.model.joint_names;
+    /// The true camera frame as the run's gauge sees it (module doc) at the first image's
+    /// joints, and how much that transform varies over the first ten images (m, rad): 0 for an
+    /// exact rigid gauge (a DH arm's), second-order small where the held parameters are
+    /// equivalent to the gauge only to first order (a full model's joint frames).
+    fn camera_truth_in_gauge(&self) -> (Isometry3<f64>, f64, f64) {
         let truth = self.true_kin();
         let x_true = iso(&FRAME.map(|c| self.true_own(&format!("cam.{c}"))));
-        let rows: Vec<Vec<f64>> = (self.clean.iter().take(2))
+        let rows: Vec<Vec<f64>> = (self.clean.iter().take(10))
             .map(|im| self.joints(&im[0].split(',').collect::<Vec<_>>()))
             .collect();
         let at = |q: &[f64]| {
             if self.eye_in_hand {
                 // flange_true = flange_held D: the camera seen from the held flange is D X
-                let held = self.held_at_estimate(names.last().unwrap());
+                let held = self.held_at_estimate("cam.");
                 self.tip(&held, q).inverse() * self.tip(&truth, q) * x_true
             } else {
                 // tip_true = L tip_held: the camera in the held base is L^-1 X
-                let held = self.held_at_estimate(&names[0]);
+                let held = self.held_at_estimate("base");
                 (self.tip(&truth, q) * self.tip(&held, q).inverse()).inverse() * x_true
             }
         };
-        let (a, b) = (at(&rows[0]), at(&rows[1]));
-        assert!(
-            (a.to_homogeneous() - b.to_homogeneous()).norm() < 1e-9,
-            "the held parameters move more than one end of the chain"
-        );
-        a
+        let a = at(&rows[0]);
+        let (mut dt, mut da) = (0.0f64, 0.0f64);
+        for q in &rows[1..] {
+            let b = at(q);
+            dt = dt.max((a.translation.vector - b.translation.vector).norm());
+            da = da.max(a.rotation.angle_to(&b.rotation));
+        }
+        (a, dt, da)
     }
 
     fn check_recovery(&self, name: &str) {
@@ -277,16 +287,17 @@ impl Case {
                 "{name}: cam.{k} {v} vs {t} (std {s})"
             );
         }
-        let t = self.camera_truth_in_gauge();
+        let (t, dt, da) = self.camera_truth_in_gauge();
+        eprintln!("{name}: the gauge transform varies by {dt:.3e} m, {da:.3e} rad over the images");
         let tv = t.translation.vector;
         let tr = kincal::model::urdf::rpy_of(&t.rotation);
         for (i, c) in FRAME.iter().enumerate() {
             let (v, s) = self.param(&format!("cam.{c}"));
-            let want = if i < 3 { tv[i] } else { tr[i - 3] };
+            let (want, slack) = if i < 3 { (tv[i], dt) } else { (tr[i - 3], da) };
             eprintln!("{name}: cam.{c} {v:.6} truth {want:.6} std {s:.3e}");
             assert!(
-                s.is_finite() && (v - want).abs() < 3.0 * s,
-                "{name}: cam.{c} {v} vs {want} (std {s})"
+                s.is_finite() && (v - want).abs() < 3.0 * s + slack,
+                "{name}: cam.{c} {v} vs {want} (std {s}, gauge slack {slack:.3e})"
             );
         }
     }
