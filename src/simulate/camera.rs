@@ -15,7 +15,6 @@
 //! two specs that differ only in `noise` (or `encoder_noise`) see the same images, so the
 //! noise-free twin of an experiment is its exact truth.
 
-use super::sensor::{FrameSpec, SensorSpec};
 use super::{SimulateError, spec_error};
 use crate::ik::{self, Target};
 use crate::kinematics::KinematicModel;
@@ -72,6 +71,32 @@ pub struct GridSpec {
     pub square: f64,
 }
 
+/// The camera keys of a simulate spec's `sensor:` (gathered from it by the sensor module;
+/// lengths and angles in the spec's units, pixels for the intrinsics and the noise).
+#[derive(Debug, Clone, PartialEq)]
+pub struct CameraSpec {
+    /// Images.
+    pub configurations: usize,
+    /// `eye-in-hand` (default) or `eye-to-hand`.
+    pub mount: Option<String>,
+    /// The true intrinsics.
+    pub intrinsics: Option<IntrinsicsSpec>,
+    /// The true camera optical frame `[xyz, rpy]`.
+    pub extrinsics: [[f64; 3]; 2],
+    /// The grid target.
+    pub target_grid: Option<GridSpec>,
+    /// The true target frame `[xyz, rpy]`.
+    pub target_pose: [[f64; 3]; 2],
+    /// Pixel noise per axis (px).
+    pub noise: f64,
+    /// Fewest corners in view (default all).
+    pub min_corners: Option<usize>,
+    /// Largest tilt of the board from facing the camera.
+    pub max_angle: Option<f64>,
+    /// Camera-to-board distance range.
+    pub distance: Option<[f64; 2]>,
+}
+
 /// One detected corner of a simulated image.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Corner {
@@ -110,7 +135,7 @@ pub struct CameraData {
 }
 
 /// The mount of a spec (`eye-in-hand` by default).
-fn mount_of(s: &SensorSpec) -> Result<Mount, SimulateError> {
+fn mount_of(s: &CameraSpec) -> Result<Mount, SimulateError> {
     match s.mount.as_deref() {
         None | Some("eye-in-hand") => Ok(Mount::EyeInHand),
         Some("eye-to-hand") => Ok(Mount::EyeToHand),
@@ -122,7 +147,11 @@ fn mount_of(s: &SensorSpec) -> Result<Mount, SimulateError> {
 }
 
 /// The keys of a camera spec, checked: intrinsics, grid, noise, distances, angle, corners.
-fn checked(s: &SensorSpec, l: f64, a: f64) -> Result<(Intrinsics, GridSpec), SimulateError> {
+fn checked(s: &CameraSpec, l: f64, a: f64) -> Result<(Intrinsics, GridSpec), SimulateError> {
+    if !(1..=100_000).contains(&s.configurations) {
+        let why = format!("{} images is outside 1..=100000", s.configurations);
+        return Err(spec_error("sensor.configurations", why));
+    }
     let k = (s.intrinsics.as_ref())
         .ok_or_else(|| spec_error("sensor.intrinsics", "missing (the true camera)"))?
         .intrinsics();
@@ -169,19 +198,6 @@ fn checked(s: &SensorSpec, l: f64, a: f64) -> Result<(Intrinsics, GridSpec), Sim
         let why = format!("must be in 4..={all} (the grid's corners)");
         return Err(spec_error("sensor.min_corners", why));
     }
-    for (key, given) in [
-        ("sensor.frame", s.frame != FrameSpec::default()),
-        ("sensor.targets", s.targets.is_some()),
-        ("sensor.marker", s.marker.is_some()),
-        ("sensor.orientation_noise", s.orientation_noise != 0.0),
-        ("sensor.missing", s.missing != 0.0),
-        ("sensor.shots", s.shots.is_some()),
-    ] {
-        if given {
-            let why = "is not a camera key (use extrinsics, target, target_pose, noise)";
-            return Err(spec_error(key, why));
-        }
-    }
     Ok((k, g))
 }
 
@@ -189,13 +205,13 @@ fn checked(s: &SensorSpec, l: f64, a: f64) -> Result<(Intrinsics, GridSpec), Sim
 pub const DEFAULT_MAX_ANGLE: f64 = 0.7;
 
 /// The camera-to-target distance range (m): `distance` or 0.3..0.8 m.
-fn distance(s: &SensorSpec, l: f64) -> [f64; 2] {
+fn distance(s: &CameraSpec, l: f64) -> [f64; 2] {
     s.distance.map_or([0.3, 0.8], |[a, b]| [a * l, b * l])
 }
 
-fn frame_of(f: &FrameSpec, l: f64, a: f64) -> Isometry3<f64> {
-    let t = Translation3::new(f.xyz[0] * l, f.xyz[1] * l, f.xyz[2] * l);
-    let r = UnitQuaternion::from_euler_angles(f.rpy[0] * a, f.rpy[1] * a, f.rpy[2] * a);
+fn frame_of(&[xyz, rpy]: &[[f64; 3]; 2], l: f64, a: f64) -> Isometry3<f64> {
+    let t = Translation3::new(xyz[0] * l, xyz[1] * l, xyz[2] * l);
+    let r = UnitQuaternion::from_euler_angles(rpy[0] * a, rpy[1] * a, rpy[2] * a);
     Isometry3::from_parts(t, r)
 }
 
@@ -313,7 +329,7 @@ pub fn wrap_revolute(model: &KinematicModel, q: &mut [f64]) {
 /// offset is not used: the camera and the target hang on the tip frame), `units` the spec's
 /// length and angle factors, `encoder_noise` in angle units.
 pub fn generate(
-    s: &SensorSpec,
+    s: &CameraSpec,
     model: &KinematicModel,
     truth: &[f64],
     (l, a): (f64, f64),
@@ -328,8 +344,8 @@ pub fn generate(
         rows: g.grid[1],
         square,
     };
-    let camera = frame_of(&s.extrinsics.clone().unwrap_or_default(), l, a);
-    let target_pose = frame_of(&s.target_pose.clone().unwrap_or_default(), l, a);
+    let camera = frame_of(&s.extrinsics, l, a);
+    let target_pose = frame_of(&s.target_pose, l, a);
     let mut tip_truth = truth.to_vec();
     for &i in &model.tool_params {
         tip_truth[i] = 0.0;

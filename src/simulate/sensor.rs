@@ -213,6 +213,36 @@ fn validate(s: &SensorSpec) -> Result<(), SimulateError> {
     }
 }
 
+/// The camera keys of a camera spec, the tracker / pose keys refused.
+fn camera_spec(s: &SensorSpec) -> Result<super::camera::CameraSpec, SimulateError> {
+    for (key, given) in [
+        ("sensor.frame", s.frame != FrameSpec::default()),
+        ("sensor.targets", s.targets.is_some()),
+        ("sensor.marker", s.marker.is_some()),
+        ("sensor.orientation_noise", s.orientation_noise != 0.0),
+        ("sensor.missing", s.missing != 0.0),
+        ("sensor.shots", s.shots.is_some()),
+    ] {
+        if given {
+            let why = "is not a camera key (use extrinsics, target, target_pose, noise)";
+            return Err(spec_error(key, why));
+        }
+    }
+    let frame = |f: &Option<FrameSpec>| f.as_ref().map_or([[0.0; 3]; 2], |f| [f.xyz, f.rpy]);
+    Ok(super::camera::CameraSpec {
+        configurations: s.configurations,
+        mount: s.mount.clone(),
+        intrinsics: s.intrinsics.clone(),
+        extrinsics: frame(&s.extrinsics),
+        target_grid: s.target_grid.clone(),
+        target_pose: frame(&s.target_pose),
+        noise: s.noise,
+        min_corners: s.min_corners,
+        max_angle: s.max_angle,
+        distance: s.distance,
+    })
+}
+
 /// Random joint configurations of the true robot and the sensor's sightings of them.
 ///
 /// `truth` are the true kinematic parameters (the tool at the spec's `tool`), `units` the
@@ -226,7 +256,8 @@ pub fn generate(
     rng: &mut Rng,
 ) -> Result<SensorData, SimulateError> {
     if s.kind == "camera" {
-        let cam = super::camera::generate(s, model, truth, (l, a), encoder_noise, rng)?;
+        let cam =
+            super::camera::generate(&camera_spec(s)?, model, truth, (l, a), encoder_noise, rng)?;
         return Ok(SensorData {
             kind: s.kind.clone(),
             multi: false,
