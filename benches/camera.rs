@@ -3,7 +3,8 @@
 //! (`kincal simulate`, `sensor: {type: camera}`: robot, hand-eye, target pose and intrinsics in
 //! one solve, 10,800 pixel residuals, 21 own parameters) and, in the same run, 100 probe poses
 //! on 5 fixed points (the seed experiment's shape). Time per whole calibration (load,
-//! identifiability, closed-form starts, LM solve); the data are written once to a temporary
+//! identifiability, closed-form starts, LM solve), and the LM iterations each takes (printed
+//! first: time per iteration = time / iterations); the data are written once to a temporary
 //! directory.
 
 use criterion::Criterion;
@@ -47,6 +48,18 @@ fn main() {
         .iter()
         .map(|(name, body)| (*name, simulate(root, &tmp.join(name), body)))
         .collect();
+    // the per-iteration figure: a whole calibration's time over its LM iterations
+    for (name, config) in &configs {
+        let cfg = kincal::config::Config::load(config).expect("config");
+        let run = kincal::calibrate::prepare_config(cfg, None).expect("prepare");
+        let out = kincal::calibrate::solve(&run, |_| {}).expect("solve");
+        eprintln!(
+            "{name}: {} residuals, {} estimated parameters, {} LM iterations per calibration",
+            run.problem.n_residuals,
+            out.free.len(),
+            out.solution.iterations
+        );
+    }
     let mut c = Criterion::default()
         .configure_from_args()
         .sample_size(10)
