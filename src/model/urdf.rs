@@ -1722,3 +1722,55 @@ fn tcp_insert(
         },
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const TWO_LINKS: &str = "<?xml version=\"1.0\"?>\n<robot name=\"r\">\n  <link name=\"base_link\"/>\n  \
+        <joint name=\"j1\" type=\"revolute\">\n    <parent link=\"base_link\"/>\n    <child link=\"tip\"/>\n    \
+        <origin xyz=\"0 0 0.1\" rpy=\"0 0 0\"/>\n    <axis xyz=\"0 0 1\"/>\n    \
+        <limit lower=\"-1\" upper=\"1\" effort=\"1\" velocity=\"1\"/>\n  </joint>\n  <link name=\"tip\"/>\n</robot>\n";
+
+    /// The added link reads back (through the parser) at the given origin; an unknown parent,
+    /// an existing link or joint are refused with the element named.
+    #[test]
+    fn add_fixed_link_inserts_a_frame_and_refuses_clashes() {
+        let o = Isometry3::from_parts(
+            Translation3::new(0.01, -0.02, 0.05),
+            UnitQuaternion::from_euler_angles(0.1, -0.2, 1.5),
+        );
+        let text = add_fixed_link(
+            TWO_LINKS,
+            "r.urdf",
+            "tip",
+            "cam_joint",
+            "cam_optical_frame",
+            &o,
+        )
+        .unwrap();
+        let doc = parse_doc(&text, "r.urdf").unwrap();
+        let x = XmlRobot::read(&doc, "r.urdf").unwrap();
+        let j = x.joint("cam_joint").unwrap();
+        assert_eq!(
+            (j.parent.as_str(), j.child.as_str()),
+            ("tip", "cam_optical_frame")
+        );
+        assert!((j.origin.to_homogeneous() - o.to_homogeneous()).norm() < 1e-15);
+        for (parent, joint, child, what) in [
+            (
+                "nowhere",
+                "cam_joint",
+                "cam_optical_frame",
+                "link 'nowhere'",
+            ),
+            ("tip", "cam_joint", "tip", "tip"),
+            ("tip", "j1", "cam_optical_frame", "j1"),
+        ] {
+            let e = add_fixed_link(TWO_LINKS, "r.urdf", parent, joint, child, &o)
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains("r.urdf") && e.contains(what), "{e}");
+        }
+    }
+}
