@@ -15,6 +15,7 @@ mod bounded_outputs;
 mod bounds;
 mod calibration;
 mod camera;
+mod camera_sim;
 mod check_blocks;
 mod cli;
 mod cli_conventions;

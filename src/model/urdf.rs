@@ -614,6 +614,61 @@ pub fn patch_urdf(
     apply_edits(text, edits).map_err(|m| invalid("URDF text".into(), m.to_string()))
 }
 
+/// `text` (a URDF) with a fixed joint `joint` from link `parent` to a new link `child` at
+/// `origin` (the child frame in the parent frame), inserted before `</robot>` in the file's
+/// indentation: a measurement's own frame exported (a camera's `<name>_optical_frame`). Refused
+/// with the element named when `parent` is not a link of the file or `joint` / `child` exist.
+pub fn add_fixed_link(
+    text: &str,
+    file: &str,
+    parent: &str,
+    joint: &str,
+    child: &str,
+    origin: &Isometry3<f64>,
+) -> Result<String, ModelError> {
+    let doc = parse_doc(text, file)?;
+    let x = XmlRobot::read(&doc, file)?;
+    let invalid = |element: String, message: &str| ModelError::Invalid {
+        file: file.to_string(),
+        element,
+        message: message.into(),
+    };
+    if !iso_finite(origin) {
+        return Err(invalid(
+            format!("link '{child}'"),
+            "its origin is not finite",
+        ));
+    }
+    if !x.link_line.contains_key(parent) {
+        return Err(invalid(
+            format!("link '{parent}'"),
+            "not found; cannot attach a frame to it",
+        ));
+    }
+    if x.link_line.contains_key(child) {
+        return Err(invalid(
+            x.link_elem(child),
+            "already exists; cannot add the frame",
+        ));
+    }
+    if let Some(j) = x.joint(joint) {
+        return Err(invalid(j.elem(), "already exists; cannot add the frame"));
+    }
+    let mut e = tcp_insert(text, &x, parent, joint, child, &Vector3::zeros())?;
+    let [r, p, y] = rpy_of(&origin.rotation);
+    e.text = e.text.replace(
+        "<origin xyz=\"0 0 0\" rpy=\"0 0 0\"/>",
+        &format!(
+            "<origin xyz=\"{}\" rpy=\"{} {} {}\"/>",
+            vec3_text(&origin.translation.vector),
+            num(r),
+            num(p),
+            num(y)
+        ),
+    );
+    apply_edits(text, vec![e]).map_err(|m| invalid("URDF text".into(), &m.to_string()))
+}
+
 /// A URDF generated for a chain (e.g. one from a DH table): links `base_link`, `link_1` ..
 /// `link_n`, one revolute/prismatic joint per chain joint with the chain's joint names
 /// (`continuous` for a revolute joint without limits; effort and velocity are placeholders),
@@ -623,6 +678,19 @@ pub fn patch_urdf(
 /// [`parse_urdf`] of the result gives the chain's FK (to rounding, 1e-15).
 pub fn chain_to_urdf(chain: &Chain, robot_name: &str) -> String {
     chain_to_urdf_opts(chain, robot_name, &[], false).0
+}
+
+/// The link of the tip frame in the URDF [`chain_to_urdf`] writes for `chain`: `flange` when
+/// the chain's tip is not the identity, else the last joint's link (`link_<n>`).
+pub fn generated_tip_link(chain: &Chain) -> String {
+    if changed(&Isometry3::identity(), &chain.tip) {
+        "flange".into()
+    } else {
+        match chain.joints.len() {
+            0 => "base_link".into(),
+            n => format!("link_{n}"),
+        }
+    }
 }
 
 /// Effort (N·m) written for a revolute joint whose limits carry none (UR10e-class arm).
@@ -1653,4 +1721,56 @@ fn tcp_insert(
             text: format!("\n{block}"),
         },
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const TWO_LINKS: &str = "<?xml version=\"1.0\"?>\n<robot name=\"r\">\n  <link name=\"base_link\"/>\n  \
+        <joint name=\"j1\" type=\"revolute\">\n    <parent link=\"base_link\"/>\n    <child link=\"tip\"/>\n    \
+        <origin xyz=\"0 0 0.1\" rpy=\"0 0 0\"/>\n    <axis xyz=\"0 0 1\"/>\n    \
+        <limit lower=\"-1\" upper=\"1\" effort=\"1\" velocity=\"1\"/>\n  </joint>\n  <link name=\"tip\"/>\n</robot>\n";
+
+    /// The added link reads back (through the parser) at the given origin; an unknown parent,
+    /// an existing link or joint are refused with the element named.
+    #[test]
+    fn add_fixed_link_inserts_a_frame_and_refuses_clashes() {
+        let o = Isometry3::from_parts(
+            Translation3::new(0.01, -0.02, 0.05),
+            UnitQuaternion::from_euler_angles(0.1, -0.2, 1.5),
+        );
+        let text = add_fixed_link(
+            TWO_LINKS,
+            "r.urdf",
+            "tip",
+            "cam_joint",
+            "cam_optical_frame",
+            &o,
+        )
+        .unwrap();
+        let doc = parse_doc(&text, "r.urdf").unwrap();
+        let x = XmlRobot::read(&doc, "r.urdf").unwrap();
+        let j = x.joint("cam_joint").unwrap();
+        assert_eq!(
+            (j.parent.as_str(), j.child.as_str()),
+            ("tip", "cam_optical_frame")
+        );
+        assert!((j.origin.to_homogeneous() - o.to_homogeneous()).norm() < 1e-15);
+        for (parent, joint, child, what) in [
+            (
+                "nowhere",
+                "cam_joint",
+                "cam_optical_frame",
+                "link 'nowhere'",
+            ),
+            ("tip", "cam_joint", "tip", "tip"),
+            ("tip", "j1", "cam_optical_frame", "j1"),
+        ] {
+            let e = add_fixed_link(TWO_LINKS, "r.urdf", parent, joint, child, &o)
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains("r.urdf") && e.contains(what), "{e}");
+        }
+    }
 }
