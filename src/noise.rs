@@ -1,7 +1,12 @@
 //! Measurement noise and the weights of a run with measurements of different precision.
 //!
-//! Without any `noise:` in the config every measurement counts alike and one residual noise is
-//! estimated from the fit (the seed paper's criterion, unchanged). A measurement block may give
+//! Without any `noise:` in the config, in a run of one measurement type (every shipped probe
+//! config), every measurement counts alike and one residual noise is estimated from the fit (the
+//! seed paper's criterion, unchanged). A run that mixes measurement types ([`mixes_types`]:
+//! e.g. probe points and a tracker, whose residual forms and noises differ) is weighted as if
+//! one of them gave `noise:`: each measurement's noise is estimated from the residuals of a
+//! first, unweighted fit (not with `solver.loss`, which measures residual lengths unweighted).
+//! A measurement block may give
 //! `noise:` (config length units): for point measurements (`probe-point`, `tracker`) the RMS
 //! 3D distance of a measured point from where it should be (the same quantity as
 //! `identifiability.noise`), for every other type the standard deviation of one residual. Then
@@ -87,6 +92,27 @@ pub struct MeasurementNoise {
     pub source: &'static str,
 }
 
+/// The line that lists each measurement's noise and where it came from (terminal and
+/// report.md), `None` when the run was not weighted.
+pub fn describe(noise: &[MeasurementNoise]) -> Option<String> {
+    if noise.is_empty() {
+        return None;
+    }
+    let list: Vec<String> = (noise.iter())
+        .map(|n| {
+            let source = match n.source {
+                "estimated" => "estimated from the residuals of an unweighted fit",
+                s => s,
+            };
+            format!("`{}` {:.4} mm ({source})", n.measurement, n.noise * 1e3)
+        })
+        .collect();
+    Some(format!(
+        "measurements weighted by their noise: {}",
+        list.join(", ")
+    ))
+}
+
 /// The weights of a run's residuals.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Weights {
@@ -101,6 +127,23 @@ pub struct Weights {
 /// Whether a measurement type measures points (noise given as RMS 3D distance).
 pub fn is_point_type(type_name: &str) -> bool {
     matches!(type_name, "probe-point" | "tracker")
+}
+
+/// Whether a run mixes measurement types (two instances of different type): then the
+/// measurements are weighted by their noises even if no `noise:` is given, each estimated from an
+/// unweighted first fit (probe-point's `sqrt(n)`-scaled residuals and a tracker's point errors
+/// would otherwise count alike, and the pooled residual variance is neither one's).
+/// Measurements without residuals do not count, and a `distance` counts as the probe points it
+/// is drawn from (its residual is made in their units: the plugin's default weight), so a
+/// probe-point run with distance bars (the MUKCa runs) is a run of one type.
+pub fn mixes_types(problem: &Problem) -> bool {
+    let mut types = (problem.instances.iter())
+        .filter(|i| i.measurement.residual_count() > 0)
+        .map(|i| match i.type_name.as_str() {
+            "distance" => "probe-point",
+            t => t,
+        });
+    types.next().is_some_and(|first| types.any(|t| t != first))
 }
 
 /// Per residual: the scale `c_i` of its measurement's residual form (`sqrt(n)` for a
@@ -120,15 +163,16 @@ fn residual_scales(problem: &Problem) -> Vec<f64> {
 
 /// The weights of a run: `given[m]` the configured noise of each measurement (m, in the
 /// config's sense), `first` the residuals of an unweighted fit over `n_free` parameters (needed
-/// only when some noise is not given). `None` when no measurement gives a noise, or when a
-/// noise that must be estimated cannot be (no redundancy).
+/// only when some noise is not given). `None` when no measurement gives a noise and no first fit
+/// is given to estimate them all from, or when a noise that must be estimated cannot be (no
+/// redundancy).
 pub fn weights(
     problem: &Problem,
     given: &[Option<f64>],
     first: Option<&[f64]>,
     n_free: usize,
 ) -> Option<Weights> {
-    if given.iter().all(Option::is_none) {
+    if given.iter().all(Option::is_none) && first.is_none() {
         return None;
     }
     let c = residual_scales(problem);

@@ -113,17 +113,8 @@ pub fn markdown(r: &Report) -> String {
             "- tolerance prior scaled by {k:.3} (chosen by the evidence of the data, `prior_scale: auto`)"
         );
     }
-    if !r.noise.is_empty() {
-        let list: Vec<String> = r
-            .noise
-            .iter()
-            .map(|n| format!("`{}` {:.4} mm ({})", n.measurement, n.noise * 1e3, n.source))
-            .collect();
-        let _ = writeln!(
-            s,
-            "- measurements weighted by their noise: {}",
-            list.join(", ")
-        );
+    if let Some(line) = crate::noise::describe(&r.noise) {
+        let _ = writeln!(s, "- {line}");
     }
     if let Some(p) = &r.poor_fit {
         let _ = writeln!(

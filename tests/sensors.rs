@@ -476,13 +476,14 @@ fn same_predictions(a: &Case, b: &Case, predict: Predict) {
 
 /// A probe on fixed points and a three-reflector tracker in one run: the probe's TCP and the
 /// reflectors' offsets on one flange, one robot, both recovered (the truth keeps base and
-/// flange at the drawing, so frame, offsets and TCP compare with it directly). Each measurement
-/// gives its noise (0.02 mm per axis: 0.0346 mm RMS 3D), so the two are weighted by it and the
-/// reported std are the likelihood's (without it every residual counts alike and a probe series'
-/// `sqrt(m)`-scaled residuals outweigh the tracker's).
-#[test]
-fn probe_points_and_three_reflectors_calibrate_one_robot_together() {
-    let dir = std::env::temp_dir().join(format!("kincal-sensors-mixed-{}", std::process::id()));
+/// flange at the drawing, so frame, offsets and TCP compare with it directly). `noise` is the
+/// `noise:` clause of both measurement blocks (or empty). Returns the z-scores (error over
+/// reported std) of the compared parameters and each measurement's noise as reported.
+fn probe_and_reflectors(
+    tag: &str,
+    noise: &str,
+) -> (Vec<(&'static str, f64)>, Vec<(String, f64, String)>) {
+    let dir = std::env::temp_dir().join(format!("kincal-sensors-{tag}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     std::fs::write(dir.join("nominal.dh.yaml"), common_ur10e()).unwrap();
@@ -507,7 +508,7 @@ fn probe_points_and_three_reflectors_calibrate_one_robot_together() {
         &config,
         format!(
             "robot: {{dh: nominal.dh.yaml}}\nmodel: dh\ntool: {{init: pivot}}\nparameters:\n  - {{match: \"*\", status: identify}}\n\
-             measurements:\n  - {{name: points, type: probe-point, file: {}, noise: 3.46e-5}}\n  - {{name: trk, type: tracker, file: {}, noise: 3.46e-5}}\n\
+             measurements:\n  - {{name: points, type: probe-point, file: {}{noise}}}\n  - {{name: trk, type: tracker, file: {}{noise}}}\n\
              solver: {{method: lm, max_iterations: 100}}\noutput: {{dir: out}}\n",
             probe.data.display(),
             trk.data.display()
@@ -522,7 +523,8 @@ fn probe_points_and_three_reflectors_calibrate_one_robot_together() {
             .unwrap_or_else(|| panic!("no parameter {name}"));
         (outcome.x[i], outcome.std[i])
     };
-    // the probe's TCP and the reflectors' offsets on the same flange, the tracker frame
+    // the probe's TCP and the reflectors' offsets on the same flange, the tracker frame, and
+    // one robot for both: its middle rows (the truth moves them by up to 0.5 mm)
     let truth = [
         ("tool.x", 0.002),
         ("tool.y", -0.003),
@@ -534,25 +536,53 @@ fn probe_points_and_three_reflectors_calibrate_one_robot_together() {
         ("trk.A.x", 0.06),
         ("trk.B.y", 0.052),
         ("trk.C.z", 0.04),
-    ];
-    for (name, t) in truth {
-        let (x, s) = param(name);
-        assert!(s.is_finite() && s > 0.0, "{name}: std {s}");
-        assert!(
-            (x - t).abs() < 3.0 * s,
-            "{name}: {x} vs truth {t} (std {s})"
-        );
-    }
-    // one robot for both: its middle rows recovered (the truth moves them by up to 0.5 mm)
-    for (name, t) in [
         ("shoulder_lift_joint.a", -0.6122),
         ("elbow_joint.a", -0.572),
-    ] {
-        let (x, s) = param(name);
-        assert!(
-            (x - t).abs() < 3.0 * s,
-            "{name}: {x} vs truth {t} (std {s})"
-        );
-    }
+    ];
+    let z = (truth.iter())
+        .map(|&(name, t)| {
+            let (x, s) = param(name);
+            assert!(s.is_finite() && s > 0.0, "{name}: std {s}");
+            (name, (x - t) / s)
+        })
+        .collect();
+    let noise = (outcome.noise.iter())
+        .map(|n| (n.measurement.clone(), n.noise, n.source.to_string()))
+        .collect();
     let _ = std::fs::remove_dir_all(&dir);
+    (z, noise)
+}
+
+/// Each measurement gives its noise (0.02 mm per axis: 0.0346 mm RMS 3D), so the two are
+/// weighted by it and the reported std are the likelihood's. Measured z-scores: tool.y 2.56,
+/// tool.z -1.60, trk.A.x -1.22, trk.x 1.15, elbow_joint.a -1.09, the others under 1.
+#[test]
+fn probe_points_and_three_reflectors_calibrate_one_robot_together() {
+    let (z, noise) = probe_and_reflectors("mixed", ", noise: 3.46e-5");
+    for (name, z) in z {
+        assert!(z.abs() < 3.0, "{name}: {z:.2} std from the truth");
+    }
+    assert!(noise.iter().all(|(_, _, s)| s == "given"), "{noise:?}");
+}
+
+/// The same run without `noise:`: the types differ, so each measurement's noise is estimated
+/// from a first unweighted fit and weighs it (before, every residual counted alike, a probe
+/// series' `sqrt(m)`-scaled residuals outweighed the tracker's, and the TCP came out 4.6
+/// reported std off). Measured z-scores (error over reported std): tool.y 2.47, tool.z -1.55,
+/// trk.A.x -1.23, trk.x 1.16, elbow_joint.a -1.08, the others under 1 (with the given noise:
+/// 2.56, -1.60, -1.22, 1.15, -1.09); estimated noises 0.0368 mm (points) and 0.0352 mm (trk)
+/// for 0.0346 mm simulated.
+#[test]
+fn probe_points_and_three_reflectors_without_noise_are_weighted_by_estimated_noise() {
+    let (z, noise) = probe_and_reflectors("mixed-est", "");
+    for (name, z) in &z {
+        assert!(z.abs() < 3.0, "{name}: {z:.2} std from the truth");
+    }
+    assert_eq!(noise.len(), 2);
+    for (name, n, source) in &noise {
+        assert_eq!(source, "estimated", "{name}");
+        // 0.0346 mm RMS 3D simulated; the estimate from ~100 (probe) and ~480 (tracker)
+        // degrees of freedom within 25 %
+        assert!((n / 3.46e-5 - 1.0).abs() < 0.25, "{name}: noise {n:e} m");
+    }
 }

@@ -258,9 +258,12 @@ pub(super) fn solve_holding_weak(
     run: &Run,
     mut observe: impl FnMut(&solver::Iteration),
 ) -> Result<Outcome, RunError> {
-    // Measurements of different precision (`noise:`): weights from the given noises, the
-    // others estimated from an unweighted first fit (see [`crate::noise`]).
-    let weights = if run.measurement_noise.iter().any(Option::is_some) {
+    // Measurements of different precision (`noise:`, or measurement types mixed in one run):
+    // weights from the given noises, the others estimated from an unweighted first fit (see
+    // [`crate::noise`]).
+    let weights = if run.measurement_noise.iter().any(Option::is_some)
+        || (run.loss.is_none() && crate::noise::mixes_types(&run.problem))
+    {
         let unweighted = if run.measurement_noise.iter().all(Option::is_some) {
             None
         } else {

@@ -121,6 +121,9 @@ fn print_summary(p: &Published) {
     if head.contains(&"start") {
         println!("({})", report::PARAMETER_TABLE_NOTE);
     }
+    if let Some(line) = kincal::noise::describe(&rep.noise) {
+        println!("{line}");
+    }
     for s in &rep.series {
         println!(
             "series {}/{}: {} poses, RMS distance from mean {:.4} mm -> {:.4} mm",
