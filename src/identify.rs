@@ -683,7 +683,7 @@ fn factor_columns_streamed(
 /// Analyse a problem at its current parameter values.
 pub fn analyse(problem: &Problem, opts: &Options) -> Result<Identifiability, IdentifyError> {
     let np = problem.params.len();
-    let x = problem.params.values();
+    let x = analysis_point(problem);
     let mut verdicts: Vec<Verdict> = problem
         .params
         .params
@@ -766,6 +766,26 @@ pub fn analyse(problem: &Problem, opts: &Options) -> Result<Identifiability, Ide
         scale_param,
         notes,
     })
+}
+
+/// The parameters the rank tests of [`analyse`] are made at: the start values, except that the
+/// estimated own parameters of the measurements sit at their closed-form start
+/// (`Measurement::initial_own`, kept as the parameter's nominal), not at a user's `value:`.
+/// A user start can be a singular point of the parameters (every reflector of a tracker at one
+/// point, a marker at no rotation) where directions the data determine vanish; the closed form
+/// fits the data, a generic point. The solve still starts from the user's values. The weak
+/// test's normal matrix is taken there too (`calibrate::estimate`).
+pub fn analysis_point(problem: &Problem) -> Vec<f64> {
+    let mut x = problem.params.values();
+    let params = &problem.params.params;
+    for inst in &problem.instances {
+        for i in inst.own_start..(inst.own_start + inst.own_len).min(x.len()) {
+            if params[i].status != Status::Fixed {
+                x[i] = params[i].nominal;
+            }
+        }
+    }
+    x
 }
 
 /// Stage 1 of [`analyse`]: the kinematic candidates in point space (the TCP first, then the

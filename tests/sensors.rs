@@ -401,10 +401,10 @@ fn poor_starts_converge_to_the_closed_form_answer() {
     let rules = poor_start(
         "trk.",
         [2500.0, 400.0, -350.0, 0.5, -0.3, 30.0],
-        // the offsets from the closed form (which starts them at 0, "unknown"): a start with
-        // every reflector at one point is a singular point of the parameters, where the rank
-        // test cannot see what the reflectors' spread will show
-        "",
+        // every offset unknown (0): a start with every reflector at one point is a singular
+        // point of the parameters; the rank test is made at the closed-form offsets, the solve
+        // starts at these
+        "trk.[ABC].[xyz]",
     );
     let poor = case(
         "start-poor",
@@ -424,6 +424,13 @@ fn poor_starts_converge_to_the_closed_form_answer() {
         "start {}",
         poor.outcome.x0[i]
     );
+    let a = (poor.run.problem.params.params.iter())
+        .position(|p| p.name == "trk.A.x")
+        .unwrap();
+    assert_eq!(poor.outcome.x0[a], 0.0, "the offsets start unknown");
+    // nothing the reflectors' spread determines is held at the singular start
+    assert_eq!(good.run.ident.free, poor.run.ident.free);
+    assert_eq!(good.outcome.free, poor.outcome.free);
     // the same answer: the same predicted sightings (parameters in a gauge may differ: the
     // ones held take their start)
     same_predictions(&good, &poor, tracker_prediction);

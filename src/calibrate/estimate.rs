@@ -828,8 +828,10 @@ pub(super) fn noise_and_levers(
 /// The weak parameters of a run (see [`crate::weak`]) with residual variance `sigma2` (of a
 /// first fit), levers, priors `(param, mean, weight)` and residual weights:
 /// the (weighted) normal matrix at the start plus `weight^2` on the diagonal of each prior.
-/// A streamed first fit's own first linearisation ([`Solution::start_gram`]) is that normal
-/// matrix: reused, not streamed again.
+/// The start is that of the rank tests ([`crate::identify::analysis_point`]: the measurements'
+/// own parameters at their closed form, not at a possibly singular `value:`). A streamed first
+/// fit's own first linearisation ([`Solution::start_gram`]) is that normal matrix when the two
+/// starts agree: reused, not streamed again.
 #[allow(clippy::too_many_arguments)]
 pub(super) fn find_weak_with(
     run: &Run,
@@ -841,22 +843,21 @@ pub(super) fn find_weak_with(
     weights: Option<&crate::noise::Weights>,
 ) -> Vec<crate::weak::WeakParam> {
     let problem = &run.problem;
+    let at = crate::identify::analysis_point(problem);
+    let same_start = at == first.x0;
     let fp = FreeProblem {
         problem,
         free,
-        base: first.x0.clone(),
+        base: at,
     };
-    let z0: Vec<f64> = free.iter().map(|&i| first.x0[i]).collect();
+    let z0: Vec<f64> = free.iter().map(|&i| fp.base[i]).collect();
     let wfp = crate::noise::Weighted::new(&fp, weights);
     let lsq: &dyn LeastSquares = if weights.is_some() { &wfp } else { &fp };
     let mut r = vec![0.0; lsq.n_residuals()];
     // A streamed first fit kept its first linearisation: `J^T J` of this very problem at
     // this start (`solve_free` clears it when the fit was not a plain LM on it).
-    let reuse = first
-        .solution
-        .start_gram
-        .as_ref()
-        .filter(|g| g.nrows() == free.len() && g.ncols() == free.len());
+    let reuse = (first.solution.start_gram.as_ref())
+        .filter(|g| same_start && g.nrows() == free.len() && g.ncols() == free.len());
     let jtj = if let Some(g) = reuse {
         Ok(g.clone())
     } else if lsq.n_residuals() > solver::STREAM_RESIDUALS {
