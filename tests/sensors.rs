@@ -490,6 +490,31 @@ fn probe_and_reflectors(
     tag: &str,
     noise: &str,
 ) -> (Vec<(&'static str, f64)>, Vec<(String, f64, String)>) {
+    // the tracker frame and offsets, and one robot for both: its middle rows (the truth moves
+    // them by up to 0.5 mm)
+    let truth = [
+        ("trk.x", 2.5),
+        ("trk.y", 0.4),
+        ("trk.z", -0.35),
+        ("trk.yaw", 30f64.to_radians()),
+        ("trk.A.x", 0.06),
+        ("trk.B.y", 0.052),
+        ("trk.C.z", 0.04),
+    ];
+    probe_and(tag, TARGETS, "name: trk, type: tracker", noise, &truth)
+}
+
+/// Probe points (TCP [2, -3, 150] mm, 3 points x 15 poses, 0.02 mm per axis) and the sensor
+/// `sensor` (simulate's `sensor:` keys, 60 configurations) in one run, the sensor's block
+/// `block` (without `file`) and both blocks' `noise` clause; z-scores (error over reported
+/// std) of the TCP, the robot's middle rows and `truth`, and each measurement's noise.
+fn probe_and(
+    tag: &str,
+    sensor: &str,
+    block: &str,
+    noise: &str,
+    truth: &[(&'static str, f64)],
+) -> (Vec<(&'static str, f64)>, Vec<(String, f64, String)>) {
     let dir = std::env::temp_dir().join(format!("kincal-sensors-{tag}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
@@ -504,7 +529,7 @@ fn probe_and_reflectors(
     .unwrap();
     std::fs::write(
         dir.join("trk.yaml"),
-        format!("{head}sensor: {{{TARGETS}, configurations: 60}}\nseed: 4\n"),
+        format!("{head}sensor: {{{sensor}, configurations: 60}}\nseed: 4\n"),
     )
     .unwrap();
     let write = kincal::publish::simulation::write_experiment;
@@ -515,7 +540,7 @@ fn probe_and_reflectors(
         &config,
         format!(
             "robot: {{dh: nominal.dh.yaml}}\nmodel: dh\ntool: {{init: pivot}}\nparameters:\n  - {{match: \"*\", status: identify}}\n\
-             measurements:\n  - {{name: points, type: probe-point, file: {}{noise}}}\n  - {{name: trk, type: tracker, file: {}{noise}}}\n\
+             measurements:\n  - {{name: points, type: probe-point, file: {}{noise}}}\n  - {{{block}, file: {}{noise}}}\n\
              solver: {{method: lm, max_iterations: 100}}\noutput: {{dir: out}}\n",
             probe.data.display(),
             trk.data.display()
@@ -530,23 +555,16 @@ fn probe_and_reflectors(
             .unwrap_or_else(|| panic!("no parameter {name}"));
         (outcome.x[i], outcome.std[i])
     };
-    // the probe's TCP and the reflectors' offsets on the same flange, the tracker frame, and
+    // the probe's TCP and the sensor's offsets or marker on the same flange, its frame, and
     // one robot for both: its middle rows (the truth moves them by up to 0.5 mm)
-    let truth = [
+    let common = [
         ("tool.x", 0.002),
         ("tool.y", -0.003),
         ("tool.z", 0.15),
-        ("trk.x", 2.5),
-        ("trk.y", 0.4),
-        ("trk.z", -0.35),
-        ("trk.yaw", 30f64.to_radians()),
-        ("trk.A.x", 0.06),
-        ("trk.B.y", 0.052),
-        ("trk.C.z", 0.04),
         ("shoulder_lift_joint.a", -0.6122),
         ("elbow_joint.a", -0.572),
     ];
-    let z = (truth.iter())
+    let z = (common.iter().chain(truth))
         .map(|&(name, t)| {
             let (x, s) = param(name);
             assert!(s.is_finite() && s > 0.0, "{name}: std {s}");
@@ -591,5 +609,34 @@ fn probe_points_and_three_reflectors_without_noise_are_weighted_by_estimated_noi
         // 0.0346 mm RMS 3D simulated; the estimate from ~100 (probe) and ~480 (tracker)
         // degrees of freedom within 25 %
         assert!((n / 3.46e-5 - 1.0).abs() < 0.25, "{name}: noise {n:e} m");
+    }
+}
+
+/// Probe points and 6D poses (0.05 mm / 0.2 mrad per axis) in one run without `noise:`: the
+/// pose's frame and marker, the probe's TCP and one robot recovered, each measurement weighted
+/// by its estimated noise. Measured z-scores: tool.y 2.79 (the same probe data as the tracker
+/// runs, 2.47 there), body.z -1.64, tool.z -1.39, the others under 0.7; estimated noises
+/// 0.0369 mm (points, RMS 3D; 0.0346 simulated) and 0.0497 mm (body, one residual; 0.05).
+#[test]
+fn probe_points_and_poses_calibrate_one_robot_together() {
+    let truth = [
+        ("body.x", -1.2),
+        ("body.y", 1.3),
+        ("body.z", 0.2),
+        ("body.yaw", 120f64.to_radians()),
+        ("body.marker.x", 0.0),
+        ("body.marker.y", 0.025),
+        ("body.marker.z", 0.07),
+        ("body.marker.yaw", 45f64.to_radians()),
+    ];
+    let block = "name: body, type: pose, position_sigma: 5.0e-5, orientation_sigma: 2.0e-4";
+    let (z, noise) = probe_and("mixed-pose", POSE, block, "", &truth);
+    for (name, z) in &z {
+        assert!(z.abs() < 3.0, "{name}: {z:.2} std from the truth");
+    }
+    assert_eq!(noise.len(), 2);
+    for ((name, n, source), simulated) in noise.iter().zip([3.46e-5, 5e-5]) {
+        assert_eq!(source, "estimated", "{name}");
+        assert!((n / simulated - 1.0).abs() < 0.25, "{name}: noise {n:e} m");
     }
 }
