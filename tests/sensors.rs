@@ -20,7 +20,7 @@ use std::path::PathBuf;
 
 /// A UR10e truth: the middle rows of the nominal table perturbed by about 0.5 mm / 0.05 deg,
 /// the first and last rows at the drawing.
-const UR10E_TRUTH: &str = "name: ur10e-truth
+pub(crate) const UR10E_TRUTH: &str = "name: ur10e-truth
 convention: dh
 units: {length: mm, angle: deg}
 joints:

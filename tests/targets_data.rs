@@ -442,38 +442,39 @@ fn millimetres_read_as_metres_are_refused_naming_the_key() {
 
 // ----- MCAP: measured poses and points over the dwells -----
 
-struct CdrOut(Vec<u8>);
+/// A little-endian CDR encoder (also used by tests/mcap_pose.rs).
+pub(crate) struct CdrOut(pub(crate) Vec<u8>);
 
 impl CdrOut {
-    fn new() -> Self {
+    pub(crate) fn new() -> Self {
         CdrOut(vec![0, 1, 0, 0])
     }
-    fn align(&mut self, n: usize) {
+    pub(crate) fn align(&mut self, n: usize) {
         while !(self.0.len() - 4).is_multiple_of(n) {
             self.0.push(0x55);
         }
     }
-    fn u32(&mut self, v: u32) {
+    pub(crate) fn u32(&mut self, v: u32) {
         self.align(4);
         self.0.extend_from_slice(&v.to_le_bytes());
     }
-    fn f64(&mut self, v: f64) {
+    pub(crate) fn f64(&mut self, v: f64) {
         self.align(8);
         self.0.extend_from_slice(&v.to_le_bytes());
     }
-    fn string(&mut self, s: &str) {
+    pub(crate) fn string(&mut self, s: &str) {
         self.u32(s.len() as u32 + 1);
         self.0.extend_from_slice(s.as_bytes());
         self.0.push(0);
     }
-    fn header(&mut self, stamp_ns: u64, frame: &str) {
+    pub(crate) fn header(&mut self, stamp_ns: u64, frame: &str) {
         self.u32((stamp_ns / 1_000_000_000) as u32);
         self.u32((stamp_ns % 1_000_000_000) as u32);
         self.string(frame);
     }
 }
 
-const T0: u64 = 1_700_000_000_000_000_000;
+pub(crate) const T0: u64 = 1_700_000_000_000_000_000;
 /// Dwell k is still from `k * PERIOD` to `k * PERIOD + STILL` s, then moves to the next.
 const PERIOD: f64 = 2.5;
 const STILL: f64 = 1.5;
