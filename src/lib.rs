@@ -36,6 +36,7 @@ pub mod outset;
 pub use kincal_model::params;
 pub mod pivot;
 pub mod plan;
+pub mod plan_sensor;
 pub mod plot;
 pub mod plugin_host;
 pub mod poses;

@@ -41,6 +41,7 @@ mod mukca_published;
 mod noise;
 mod output_integrity;
 mod plan;
+mod plan_sensor;
 mod plugins;
 mod pose;
 mod qr_fallback;

@@ -16,6 +16,9 @@ pub struct Args {
 }
 
 pub fn run(args: &Args, g: &Globals) -> Result<()> {
+    if let Some(file) = kincal::plan_sensor::SensorPlanFile::load_if_sensor(&args.spec)? {
+        return sensor(&file, args, g);
+    }
     let file = plan::PlanFile::load(&args.spec)?;
     let p = plan::run(&file)?;
     let out = args.out.as_deref().unwrap_or(Path::new("plan"));
@@ -34,6 +37,24 @@ pub fn run(args: &Args, g: &Globals) -> Result<()> {
             out.display()
         );
         print!("{}", plan::summary_text(&p));
+    }
+    Ok(())
+}
+
+/// A plan with a `sensor:` key ([`kincal::plan_sensor`]).
+fn sensor(file: &kincal::plan_sensor::SensorPlanFile, args: &Args, g: &Globals) -> Result<()> {
+    use anyhow::Context as _;
+    let p = kincal::plan_sensor::run(file)?;
+    let out = args.out.as_deref().unwrap_or(Path::new("plan"));
+    kincal::plan_sensor::write(&p, out).with_context(|| format!("writing {}", out.display()))?;
+    if g.json {
+        println!(
+            "{}",
+            serde_json::to_string(&kincal::plan_sensor::plan_json(&p))?
+        );
+    } else if !g.quiet {
+        print!("{}", kincal::plan_sensor::summary_text(&p));
+        println!("wrote {}", out.display());
     }
     Ok(())
 }
