@@ -155,7 +155,10 @@ fn the_measured_points_jacobian_matches_central_differences() {
 }
 
 /// The header of a planned poses.csv and per row its joint values and visibility flags.
-fn read_poses(text: &str) -> (Vec<String>, Vec<(Vec<f64>, Vec<bool>)>) {
+/// A planned configuration as read back: joints and visibility flags.
+type Row = (Vec<f64>, Vec<bool>);
+
+fn read_poses(text: &str) -> (Vec<String>, Vec<Row>) {
     let mut lines = text.lines();
     let header: Vec<String> = lines.next().unwrap().split(',').map(String::from).collect();
     let rows = lines
@@ -182,14 +185,7 @@ fn faces(model: &KinematicModel, q: &[f64], t: usize, cone: f64, normals: [[f64;
 }
 
 /// Plan `text` in `dir`, written; its poses.csv read back.
-fn planned(
-    dir: &std::path::Path,
-    text: &str,
-) -> (
-    plan_sensor::SensorPlan,
-    Vec<String>,
-    Vec<(Vec<f64>, Vec<bool>)>,
-) {
+fn planned(dir: &std::path::Path, text: &str) -> (plan_sensor::SensorPlan, Vec<String>, Vec<Row>) {
     std::fs::write(dir.join("robot.dh.yaml"), UR10E_DH).unwrap();
     std::fs::write(dir.join("plan.yaml"), text).unwrap();
     let file = SensorPlanFile::load_if_sensor(&dir.join("plan.yaml"))

@@ -481,15 +481,16 @@ fn same_predictions(a: &Case, b: &Case, predict: Predict) {
     }
 }
 
+/// The z-scores (error over reported std) of the compared parameters, and each measurement's
+/// `(name, noise, source)`.
+type Mixed = (Vec<(&'static str, f64)>, Vec<(String, f64, String)>);
+
 /// A probe on fixed points and a three-reflector tracker in one run: the probe's TCP and the
 /// reflectors' offsets on one flange, one robot, both recovered (the truth keeps base and
 /// flange at the drawing, so frame, offsets and TCP compare with it directly). `noise` is the
 /// `noise:` clause of both measurement blocks (or empty). Returns the z-scores (error over
 /// reported std) of the compared parameters and each measurement's noise as reported.
-fn probe_and_reflectors(
-    tag: &str,
-    noise: &str,
-) -> (Vec<(&'static str, f64)>, Vec<(String, f64, String)>) {
+fn probe_and_reflectors(tag: &str, noise: &str) -> Mixed {
     // the tracker frame and offsets, and one robot for both: its middle rows (the truth moves
     // them by up to 0.5 mm)
     let truth = [
@@ -514,7 +515,7 @@ fn probe_and(
     block: &str,
     noise: &str,
     truth: &[(&'static str, f64)],
-) -> (Vec<(&'static str, f64)>, Vec<(String, f64, String)>) {
+) -> Mixed {
     let dir = std::env::temp_dir().join(format!("kincal-sensors-{tag}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
