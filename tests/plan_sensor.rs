@@ -356,3 +356,75 @@ fn held_out_rms(
     }
     (s2 / n as f64).sqrt()
 }
+
+/// The error of planning `text`: it names the plan file and the key.
+fn refused(dir: &std::path::Path, text: &str) -> String {
+    std::fs::write(dir.join("robot.dh.yaml"), UR10E_DH).unwrap();
+    std::fs::write(dir.join("plan.yaml"), text).unwrap();
+    let file = match SensorPlanFile::load_if_sensor(&dir.join("plan.yaml")) {
+        Err(e) => return e.to_string(),
+        Ok(f) => f.expect("a sensor plan"),
+    };
+    match plan_sensor::run(&file) {
+        Ok(_) => panic!("planned: {text}"),
+        Err(e) => e.to_string(),
+    }
+}
+
+#[test]
+fn bad_sensor_plans_are_refused_naming_the_key() {
+    let dir = tempfile::tempdir().unwrap();
+    for (from, to, says) in [
+        (
+            "type: tracker",
+            "type: camera",
+            "sensor.type: `camera` cannot be planned",
+        ),
+        (
+            "normals: {A:",
+            "normals: {D:",
+            "sensor.normals.D: no target of that label",
+        ),
+        (
+            "cone: 60",
+            "cone: 0",
+            "sensor.cone: must be in (0, 180] deg",
+        ),
+        (
+            "min_targets: 3",
+            "min_targets: 4",
+            "sensor.min_targets: must be 1..=3",
+        ),
+        ("poses: 40", "poses: 1", "poses: must be 2..=5000"),
+        (
+            "noise: 0.02",
+            "noise: 0",
+            "noise: the noise (std per axis) must be in",
+        ),
+        ("cone: 60", "cone: 60, color: red", "unknown field `color`"),
+        (
+            "A: [60, 0, 40]",
+            "A: [60, 0, .nan]",
+            "sensor.targets.A: must be three finite numbers",
+        ),
+        // a cone of 0.01 deg: hardly a configuration sees three reflectors; the error says
+        // which keys to change
+        ("cone: 60", "cone: 0.01", "sensor: only"),
+    ] {
+        let text = PLAN.replace(from, to);
+        assert_ne!(text, PLAN, "{from}");
+        let e = refused(dir.path(), &text);
+        assert!(e.contains("plan.yaml") && e.contains(says), "{to}: {e}");
+    }
+    // a plan without `sensor:` is the fixed-point plan's
+    std::fs::write(
+        dir.path().join("fixed.yaml"),
+        "robot: {dh: robot.dh.yaml}\n",
+    )
+    .unwrap();
+    assert!(
+        SensorPlanFile::load_if_sensor(&dir.path().join("fixed.yaml"))
+            .unwrap()
+            .is_none()
+    );
+}
