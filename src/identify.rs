@@ -680,7 +680,8 @@ fn factor_columns_streamed(
     Ok(triangle_columns(&tsqr::combine(n, parts)))
 }
 
-/// Analyse a problem at its current parameter values.
+/// Analyse a problem at its current parameter values, the measurements' estimated own
+/// parameters at their closed-form start ([`analysis_point`]).
 pub fn analyse(problem: &Problem, opts: &Options) -> Result<Identifiability, IdentifyError> {
     let np = problem.params.len();
     let x = analysis_point(problem);
