@@ -37,6 +37,7 @@ pub use kincal_model::params;
 pub mod pivot;
 pub mod plan;
 pub mod plan_camera;
+pub mod plan_sensor;
 pub mod plot;
 pub mod plot_camera;
 pub mod plugin_host;

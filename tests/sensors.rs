@@ -20,7 +20,7 @@ use std::path::PathBuf;
 
 /// A UR10e truth: the middle rows of the nominal table perturbed by about 0.5 mm / 0.05 deg,
 /// the first and last rows at the drawing.
-const UR10E_TRUTH: &str = "name: ur10e-truth
+pub(crate) const UR10E_TRUTH: &str = "name: ur10e-truth
 convention: dh
 units: {length: mm, angle: deg}
 joints:
@@ -401,10 +401,10 @@ fn poor_starts_converge_to_the_closed_form_answer() {
     let rules = poor_start(
         "trk.",
         [2500.0, 400.0, -350.0, 0.5, -0.3, 30.0],
-        // the offsets from the closed form (which starts them at 0, "unknown"): a start with
-        // every reflector at one point is a singular point of the parameters, where the rank
-        // test cannot see what the reflectors' spread will show
-        "",
+        // every offset unknown (0): a start with every reflector at one point is a singular
+        // point of the parameters; the rank test is made at the closed-form offsets, the solve
+        // starts at these
+        "trk.[ABC].[xyz]",
     );
     let poor = case(
         "start-poor",
@@ -424,6 +424,13 @@ fn poor_starts_converge_to_the_closed_form_answer() {
         "start {}",
         poor.outcome.x0[i]
     );
+    let a = (poor.run.problem.params.params.iter())
+        .position(|p| p.name == "trk.A.x")
+        .unwrap();
+    assert_eq!(poor.outcome.x0[a], 0.0, "the offsets start unknown");
+    // nothing the reflectors' spread determines is held at the singular start
+    assert_eq!(good.run.ident.free, poor.run.ident.free);
+    assert_eq!(good.outcome.free, poor.outcome.free);
     // the same answer: the same predicted sightings (parameters in a gauge may differ: the
     // ones held take their start)
     same_predictions(&good, &poor, tracker_prediction);
@@ -474,15 +481,42 @@ fn same_predictions(a: &Case, b: &Case, predict: Predict) {
     }
 }
 
+/// The z-scores (error over reported std) of the compared parameters, and each measurement's
+/// `(name, noise, source)`.
+type Mixed = (Vec<(&'static str, f64)>, Vec<(String, f64, String)>);
+
 /// A probe on fixed points and a three-reflector tracker in one run: the probe's TCP and the
 /// reflectors' offsets on one flange, one robot, both recovered (the truth keeps base and
-/// flange at the drawing, so frame, offsets and TCP compare with it directly). Each measurement
-/// gives its noise (0.02 mm per axis: 0.0346 mm RMS 3D), so the two are weighted by it and the
-/// reported std are the likelihood's (without it every residual counts alike and a probe series'
-/// `sqrt(m)`-scaled residuals outweigh the tracker's).
-#[test]
-fn probe_points_and_three_reflectors_calibrate_one_robot_together() {
-    let dir = std::env::temp_dir().join(format!("kincal-sensors-mixed-{}", std::process::id()));
+/// flange at the drawing, so frame, offsets and TCP compare with it directly). `noise` is the
+/// `noise:` clause of both measurement blocks (or empty). Returns the z-scores (error over
+/// reported std) of the compared parameters and each measurement's noise as reported.
+fn probe_and_reflectors(tag: &str, noise: &str) -> Mixed {
+    // the tracker frame and offsets, and one robot for both: its middle rows (the truth moves
+    // them by up to 0.5 mm)
+    let truth = [
+        ("trk.x", 2.5),
+        ("trk.y", 0.4),
+        ("trk.z", -0.35),
+        ("trk.yaw", 30f64.to_radians()),
+        ("trk.A.x", 0.06),
+        ("trk.B.y", 0.052),
+        ("trk.C.z", 0.04),
+    ];
+    probe_and(tag, TARGETS, "name: trk, type: tracker", noise, &truth)
+}
+
+/// Probe points (TCP [2, -3, 150] mm, 3 points x 15 poses, 0.02 mm per axis) and the sensor
+/// `sensor` (simulate's `sensor:` keys, 60 configurations) in one run, the sensor's block
+/// `block` (without `file`) and both blocks' `noise` clause; z-scores (error over reported
+/// std) of the TCP, the robot's middle rows and `truth`, and each measurement's noise.
+fn probe_and(
+    tag: &str,
+    sensor: &str,
+    block: &str,
+    noise: &str,
+    truth: &[(&'static str, f64)],
+) -> Mixed {
+    let dir = std::env::temp_dir().join(format!("kincal-sensors-{tag}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     std::fs::write(dir.join("nominal.dh.yaml"), common_ur10e()).unwrap();
@@ -496,7 +530,7 @@ fn probe_points_and_three_reflectors_calibrate_one_robot_together() {
     .unwrap();
     std::fs::write(
         dir.join("trk.yaml"),
-        format!("{head}sensor: {{{TARGETS}, configurations: 60}}\nseed: 4\n"),
+        format!("{head}sensor: {{{sensor}, configurations: 60}}\nseed: 4\n"),
     )
     .unwrap();
     let write = kincal::publish::simulation::write_experiment;
@@ -507,7 +541,7 @@ fn probe_points_and_three_reflectors_calibrate_one_robot_together() {
         &config,
         format!(
             "robot: {{dh: nominal.dh.yaml}}\nmodel: dh\ntool: {{init: pivot}}\nparameters:\n  - {{match: \"*\", status: identify}}\n\
-             measurements:\n  - {{name: points, type: probe-point, file: {}, noise: 3.46e-5}}\n  - {{name: trk, type: tracker, file: {}, noise: 3.46e-5}}\n\
+             measurements:\n  - {{name: points, type: probe-point, file: {}{noise}}}\n  - {{{block}, file: {}{noise}}}\n\
              solver: {{method: lm, max_iterations: 100}}\noutput: {{dir: out}}\n",
             probe.data.display(),
             trk.data.display()
@@ -522,37 +556,88 @@ fn probe_points_and_three_reflectors_calibrate_one_robot_together() {
             .unwrap_or_else(|| panic!("no parameter {name}"));
         (outcome.x[i], outcome.std[i])
     };
-    // the probe's TCP and the reflectors' offsets on the same flange, the tracker frame
-    let truth = [
+    // the probe's TCP and the sensor's offsets or marker on the same flange, its frame, and
+    // one robot for both: its middle rows (the truth moves them by up to 0.5 mm)
+    let common = [
         ("tool.x", 0.002),
         ("tool.y", -0.003),
         ("tool.z", 0.15),
-        ("trk.x", 2.5),
-        ("trk.y", 0.4),
-        ("trk.z", -0.35),
-        ("trk.yaw", 30f64.to_radians()),
-        ("trk.A.x", 0.06),
-        ("trk.B.y", 0.052),
-        ("trk.C.z", 0.04),
-    ];
-    for (name, t) in truth {
-        let (x, s) = param(name);
-        assert!(s.is_finite() && s > 0.0, "{name}: std {s}");
-        assert!(
-            (x - t).abs() < 3.0 * s,
-            "{name}: {x} vs truth {t} (std {s})"
-        );
-    }
-    // one robot for both: its middle rows recovered (the truth moves them by up to 0.5 mm)
-    for (name, t) in [
         ("shoulder_lift_joint.a", -0.6122),
         ("elbow_joint.a", -0.572),
-    ] {
-        let (x, s) = param(name);
-        assert!(
-            (x - t).abs() < 3.0 * s,
-            "{name}: {x} vs truth {t} (std {s})"
-        );
-    }
+    ];
+    let z = (common.iter().chain(truth))
+        .map(|&(name, t)| {
+            let (x, s) = param(name);
+            assert!(s.is_finite() && s > 0.0, "{name}: std {s}");
+            (name, (x - t) / s)
+        })
+        .collect();
+    let noise = (outcome.noise.iter())
+        .map(|n| (n.measurement.clone(), n.noise, n.source.to_string()))
+        .collect();
     let _ = std::fs::remove_dir_all(&dir);
+    (z, noise)
+}
+
+/// Each measurement gives its noise (0.02 mm per axis: 0.0346 mm RMS 3D), so the two are
+/// weighted by it and the reported std are the likelihood's. Measured z-scores: tool.y 2.56,
+/// tool.z -1.60, trk.A.x -1.22, trk.x 1.15, elbow_joint.a -1.09, the others under 1.
+#[test]
+fn probe_points_and_three_reflectors_calibrate_one_robot_together() {
+    let (z, noise) = probe_and_reflectors("mixed", ", noise: 3.46e-5");
+    for (name, z) in z {
+        assert!(z.abs() < 3.0, "{name}: {z:.2} std from the truth");
+    }
+    assert!(noise.iter().all(|(_, _, s)| s == "given"), "{noise:?}");
+}
+
+/// The same run without `noise:`: the types differ, so each measurement's noise is estimated
+/// from a first unweighted fit and weighs it (before, every residual counted alike, a probe
+/// series' `sqrt(m)`-scaled residuals outweighed the tracker's, and the TCP came out 4.6
+/// reported std off). Measured z-scores (error over reported std): tool.y 2.47, tool.z -1.55,
+/// trk.A.x -1.23, trk.x 1.16, elbow_joint.a -1.08, the others under 1 (with the given noise:
+/// 2.56, -1.60, -1.22, 1.15, -1.09); estimated noises 0.0368 mm (points) and 0.0352 mm (trk)
+/// for 0.0346 mm simulated.
+#[test]
+fn probe_points_and_three_reflectors_without_noise_are_weighted_by_estimated_noise() {
+    let (z, noise) = probe_and_reflectors("mixed-est", "");
+    for (name, z) in &z {
+        assert!(z.abs() < 3.0, "{name}: {z:.2} std from the truth");
+    }
+    assert_eq!(noise.len(), 2);
+    for (name, n, source) in &noise {
+        assert_eq!(source, "estimated", "{name}");
+        // 0.0346 mm RMS 3D simulated; the estimate from ~100 (probe) and ~480 (tracker)
+        // degrees of freedom within 25 %
+        assert!((n / 3.46e-5 - 1.0).abs() < 0.25, "{name}: noise {n:e} m");
+    }
+}
+
+/// Probe points and 6D poses (0.05 mm / 0.2 mrad per axis) in one run without `noise:`: the
+/// pose's frame and marker, the probe's TCP and one robot recovered, each measurement weighted
+/// by its estimated noise. Measured z-scores: tool.y 2.79 (the same probe data as the tracker
+/// runs, 2.47 there), body.z -1.64, tool.z -1.39, the others under 0.7; estimated noises
+/// 0.0369 mm (points, RMS 3D; 0.0346 simulated) and 0.0497 mm (body, one residual; 0.05).
+#[test]
+fn probe_points_and_poses_calibrate_one_robot_together() {
+    let truth = [
+        ("body.x", -1.2),
+        ("body.y", 1.3),
+        ("body.z", 0.2),
+        ("body.yaw", 120f64.to_radians()),
+        ("body.marker.x", 0.0),
+        ("body.marker.y", 0.025),
+        ("body.marker.z", 0.07),
+        ("body.marker.yaw", 45f64.to_radians()),
+    ];
+    let block = "name: body, type: pose, position_sigma: 5.0e-5, orientation_sigma: 2.0e-4";
+    let (z, noise) = probe_and("mixed-pose", POSE, block, "", &truth);
+    for (name, z) in &z {
+        assert!(z.abs() < 3.0, "{name}: {z:.2} std from the truth");
+    }
+    assert_eq!(noise.len(), 2);
+    for ((name, n, source), simulated) in noise.iter().zip([3.46e-5, 5e-5]) {
+        assert_eq!(source, "estimated", "{name}");
+        assert!((n / simulated - 1.0).abs() < 0.25, "{name}: noise {n:e} m");
+    }
 }

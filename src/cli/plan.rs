@@ -20,6 +20,9 @@ pub fn run(args: &Args, g: &Globals) -> Result<()> {
     if kincal::plan_camera::is_camera_plan(&text) {
         return camera(args, g);
     }
+    if let Some(file) = kincal::plan_sensor::SensorPlanFile::load_if_sensor(&args.spec)? {
+        return sensor(&file, args, g);
+    }
     let file = plan::PlanFile::load(&args.spec)?;
     let p = plan::run(&file)?;
     let out = args.out.as_deref().unwrap_or(Path::new("plan"));
@@ -61,6 +64,24 @@ fn camera(args: &Args, g: &Globals) -> Result<()> {
             p.candidates,
             out.display()
         );
+    }
+    Ok(())
+}
+
+/// A plan with a `sensor:` key ([`kincal::plan_sensor`]).
+fn sensor(file: &kincal::plan_sensor::SensorPlanFile, args: &Args, g: &Globals) -> Result<()> {
+    use anyhow::Context as _;
+    let p = kincal::plan_sensor::run(file)?;
+    let out = args.out.as_deref().unwrap_or(Path::new("plan"));
+    kincal::plan_sensor::write(&p, out).with_context(|| format!("writing {}", out.display()))?;
+    if g.json {
+        println!(
+            "{}",
+            serde_json::to_string(&kincal::plan_sensor::plan_json(&p))?
+        );
+    } else if !g.quiet {
+        print!("{}", kincal::plan_sensor::summary_text(&p));
+        println!("wrote {}", out.display());
     }
     Ok(())
 }
