@@ -260,6 +260,21 @@ pub struct Config {
     /// A cross-validation fold over the rows of one measurement ([`crate::evaluate::RowFold`]:
     /// set by `cross-validate`, never read from the file; `None` for a run as configured).
     pub fold: Option<crate::evaluate::RowFold>,
+    /// Data tables in memory (CSV text) by the name a measurement's `file:` gives them, read
+    /// instead of a file of that name ([`Tables`]; empty for a config from a file).
+    pub tables: Tables,
+}
+
+/// CSV texts in memory, by name: what a measurement block's `file: NAME` reads when `NAME`
+/// is here (the Python package passes numpy arrays and DataFrames so, through the same CSV
+/// reader as a file: the same numbers and messages, the name in place of the file's).
+#[derive(Clone, Default)]
+pub struct Tables(pub std::collections::BTreeMap<String, std::sync::Arc<Vec<u8>>>);
+
+impl std::fmt::Debug for Tables {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_list().entries(self.0.keys()).finish()
+    }
 }
 
 impl Config {
@@ -272,31 +287,40 @@ impl Config {
                 source,
             },
         )?;
-        let raw: RawConfig =
-            crate::input::from_yaml_str(&text).map_err(|e| ConfigError::Invalid {
-                file: file.clone(),
-                message: e.to_string(),
-            })?;
-        let u = raw.units.clone().unwrap_or_default();
-        let units = Units::parse(u.length.as_deref(), u.angle.as_deref()).map_err(|m| {
-            ConfigError::Invalid {
-                file: file.clone(),
-                message: m.to_string(),
-            }
-        })?;
         let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
         let dir = if dir.as_os_str().is_empty() {
             PathBuf::from(".")
         } else {
             dir
         };
+        Config::parse(&text, path, &dir)
+    }
+
+    /// [`Config::load`] of YAML text already in memory: `file` names it in messages (and in
+    /// the report), relative paths in it are relative to `dir` (the Python package's config
+    /// dicts, rendered as YAML).
+    pub fn parse(text: &str, file: &Path, dir: &Path) -> Result<Config, ConfigError> {
+        let label = file.display().to_string();
+        let raw: RawConfig =
+            crate::input::from_yaml_str(text).map_err(|e| ConfigError::Invalid {
+                file: label.clone(),
+                message: e.to_string(),
+            })?;
+        let u = raw.units.clone().unwrap_or_default();
+        let units = Units::parse(u.length.as_deref(), u.angle.as_deref()).map_err(|m| {
+            ConfigError::Invalid {
+                file: label.clone(),
+                message: m.to_string(),
+            }
+        })?;
         let cfg = Config {
-            file: path.to_path_buf(),
-            dir,
+            file: file.to_path_buf(),
+            dir: dir.to_path_buf(),
             raw,
             units,
             quiet: false,
             fold: None,
+            tables: Tables::default(),
         };
         cfg.check_robot()?;
         if let Some(s) = &cfg.raw.solver

@@ -34,6 +34,7 @@ mod house;
 mod jacobians;
 mod mcap;
 mod mcap_calibration;
+mod memory_tables;
 mod model;
 mod mukca;
 mod mukca_published;

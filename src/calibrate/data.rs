@@ -2,7 +2,7 @@
 
 use super::load::{unit_scale, yaml_to_json};
 use crate::config::{Config, ConfigError};
-use crate::data::csv::{CsvOptions, JointData, load_csv, load_series_files};
+use crate::data::csv::{CsvOptions, JointData, load_csv, load_csv_bytes, load_series_files};
 use crate::data::mcap::MeasuredKind;
 use crate::evaluate::EvalSet;
 use crate::kinematics::KinematicModel;
@@ -108,7 +108,12 @@ pub(super) fn load_measurement_data(
     } else {
         &no_limits
     };
-    let mut data = if let Some(file) = get_str("file")? {
+    let file = get_str("file")?;
+    let table = (file.as_ref()).and_then(|f| Some((f, cfg.tables.0.get(f)?)));
+    let mut data = if let Some((name, bytes)) = table {
+        // a table in memory (the Python package's arrays): the CSV reader, its name as the file
+        load_csv_bytes(name, bytes.to_vec(), names, limits, &opts)?
+    } else if let Some(file) = file {
         let path = cfg.resolve(Path::new(&file));
         if crate::data::bag::is_recording(&path) {
             load_mcap(cfg, idx, block, model, &path, &type_name, length)?

@@ -1124,8 +1124,9 @@ fn chunks(bytes: &[u8], parallel: Parallel) -> Vec<(usize, usize)> {
 }
 
 /// A file read in windows: the bytes read and not yet parsed, and the line they start on.
+/// Without a file ([`Source::bytes`]) the whole text is in `buf` from the start.
 struct Source {
-    file: std::fs::File,
+    file: Option<std::fs::File>,
     name: String,
     buf: Vec<u8>,
     /// Bytes of `buf` already parsed.
@@ -1149,7 +1150,7 @@ impl Source {
             source,
         })?;
         let mut src = Source {
-            file,
+            file: Some(file),
             name: name.to_string(),
             buf: Vec::new(),
             at: 0,
@@ -1163,6 +1164,24 @@ impl Source {
             src.at = 3;
         }
         Ok(src)
+    }
+
+    /// The text `bytes` in memory, named `name` in messages, past a UTF-8 byte order mark.
+    fn bytes(name: &str, bytes: Vec<u8>) -> Source {
+        let at = if bytes.starts_with(b"\xEF\xBB\xBF") {
+            3
+        } else {
+            0
+        };
+        Source {
+            file: None,
+            name: name.to_string(),
+            buf: bytes,
+            at,
+            line: 1,
+            eof: true,
+            window: 0,
+        }
     }
 
     /// The bytes read and not yet parsed.
@@ -1189,14 +1208,14 @@ impl Source {
     /// buffer grows with what is read, so a small file costs its size, not a window.
     fn read(&mut self, n: usize) -> Result<(), DataError> {
         use std::io::Read as _;
-        if self.eof {
+        let (false, Some(file)) = (self.eof, &self.file) else {
             return Ok(());
-        }
+        };
         let want = u64::try_from(n).unwrap_or(u64::MAX);
         // room for the window at once (untouched pages cost nothing): without it the buffer
         // doubles past the window as it fills
         self.buf.reserve_exact(n);
-        match (&self.file).take(want).read_to_end(&mut self.buf) {
+        match file.take(want).read_to_end(&mut self.buf) {
             Ok(k) => {
                 if (k as u64) < want {
                     self.eof = true;
@@ -1425,7 +1444,34 @@ pub fn load_csv_with(
 ) -> Result<JointData, DataError> {
     let file = path.display().to_string();
     check_args(file.clone(), joint_names, limits, opts)?;
-    let mut src = Source::open(path, &file, parallel.window())?;
+    let src = Source::open(path, &file, parallel.window())?;
+    load_source(src, joint_names, limits, opts, parallel)
+}
+
+/// [`load_csv`] of CSV text in memory: `name` stands for the file in messages and row
+/// origins (`name:line`, the header on line 1). The same parser, checks and numbers as a file
+/// with this content.
+pub fn load_csv_bytes(
+    name: &str,
+    bytes: Vec<u8>,
+    joint_names: &[String],
+    limits: &[(Option<f64>, Option<f64>)],
+    opts: &CsvOptions,
+) -> Result<JointData, DataError> {
+    check_args(name.to_string(), joint_names, limits, opts)?;
+    let src = Source::bytes(name, bytes);
+    load_source(src, joint_names, limits, opts, Parallel::Auto)
+}
+
+/// The header and rows of `src` ([`load_csv_with`] past its arguments' check).
+fn load_source(
+    mut src: Source,
+    joint_names: &[String],
+    limits: &[(Option<f64>, Option<f64>)],
+    opts: &CsvOptions,
+    parallel: Parallel,
+) -> Result<JointData, DataError> {
+    let file = src.name.clone();
     let mut header_line = 0;
     let mut names: Option<Vec<String>> = None;
     // the header with the reader of any CSV: it reads no further

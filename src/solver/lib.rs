@@ -5,6 +5,7 @@
 //! [`robust`] the robust losses (IRLS around either). Convergence is a [`Status`], never an
 //! error.
 
+pub mod cancel;
 pub mod lm;
 pub mod robust;
 pub mod trust_region;
@@ -132,6 +133,8 @@ pub enum Status {
     /// The plain criterion at the estimate is above its value at the start (a robust loss
     /// that traded the fit for down-weighted rows): not a result to export.
     CostIncreased,
+    /// Stopped between iterations by [`cancel::request`] (Ctrl-C in the Python package).
+    Cancelled,
 }
 
 impl Status {
@@ -145,6 +148,7 @@ impl Status {
             Status::MaxIterations => "max-iterations",
             Status::NumericalFailure => "numerical-failure",
             Status::CostIncreased => "cost-increased",
+            Status::Cancelled => "cancelled",
         }
     }
 
@@ -271,6 +275,9 @@ pub(crate) fn drive(
         return Status::SmallGradient;
     }
     while run.trace().iterations < max_iterations {
+        if cancel::requested() {
+            return Status::Cancelled;
+        }
         if let Some(end) = run.iterate(observe) {
             return end;
         }
