@@ -100,8 +100,9 @@ fn to_yaml(obj: &Bound<'_, PyAny>, at: &str) -> PyResult<Value> {
     if let Ok(p) = obj.extract::<PathBuf>() {
         return Ok(Value::String(p.display().to_string()));
     }
-    // numpy scalars and the like: a float if they say they are one
-    if obj.hasattr("item")? {
+    // numpy scalars (0-d): their Python value; an array is no config value
+    let ndim: Option<usize> = obj.getattr("ndim").ok().and_then(|n| n.extract().ok());
+    if ndim == Some(0) && obj.hasattr("item")? {
         return to_yaml(&obj.call_method0("item")?, at);
     }
     Err(ConfigError::new_err(format!(

@@ -107,9 +107,29 @@ pub fn publish_err(e: PublishError) -> PyErr {
     }
 }
 
-/// A rejected calibration (outputs written for inspection) as its exception.
-pub fn rejection_err(r: &Rejection) -> PyErr {
-    let m = message(r);
+/// A rejected calibration as its exception: the CLI's message when its outputs were written
+/// (`written`), else what is wrong without the sentence about the files (none were written).
+pub fn rejection_err(r: &Rejection, written: bool) -> PyErr {
+    let m = if written {
+        message(r)
+    } else {
+        let with = |head: String, poor: &Option<String>| match poor {
+            Some(p) => format!("{head}\n{p}"),
+            None => head,
+        };
+        match r {
+            Rejection::Refused {
+                reason, poor_fit, ..
+            } => with(reason.clone(), poor_fit),
+            Rejection::NotConverged {
+                status, poor_fit, ..
+            } => with(
+                format!("the solve did not converge (status {status})"),
+                poor_fit,
+            ),
+            Rejection::PoorFit { message, .. } => message.clone(),
+        }
+    };
     match r {
         Rejection::PoorFit { .. } => PoorFitError::new_err(m),
         _ => SolveError::new_err(m),

@@ -65,11 +65,12 @@ pub fn calibrate<'py>(
         files.set_item(name, pyo3::types::PyBytes::new(py, &bytes))?;
     }
     d.set_item("files", files)?;
+    let written = c.dir.is_some();
     d.set_item("dir", c.dir)?;
     d.set_item("warnings", c.warnings)?;
     d.set_item("robot", Robot::new(c.chain, c.dh))?;
     match &c.rejection {
-        Some(r) => d.set_item("rejection", rejection_err(r).value(py))?,
+        Some(r) => d.set_item("rejection", rejection_err(r, written).value(py))?,
         None => d.set_item("rejection", py.None())?,
     }
     Ok(d)
