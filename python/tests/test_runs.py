@@ -159,3 +159,27 @@ def test_check_score_plan_cross_validate_simulate(root, cli, tmp_path):
     assert r.status.startswith("converged")
     with pytest.raises(kincal.ConfigError, match="--by"):
         kincal.cross_validate(cfg, by="nope")
+
+
+def test_rejections_and_output_errors(root, tmp_path):
+    cols = probe_columns(root)
+    stopped = dict(config_dict(root, cols), solver={"max_iterations": 1})
+    with pytest.raises(kincal.SolveError) as e:
+        kincal.calibrate(stopped, base_dir=root)
+    assert str(e.value) == "the solve did not converge (status max-iterations)"
+    assert e.value.result.status == "max-iterations" and e.value.result.dir is None
+    out = tmp_path / "out"
+    with pytest.raises(kincal.SolveError) as e:
+        kincal.calibrate(stopped, out=out, base_dir=root)
+    assert e.value.result.dir == str(tmp_path / "out.failed")
+    assert (tmp_path / "out.failed" / "report.json").is_file() and not out.exists()
+    assert "outputs for inspection written to" in str(e.value)
+    foreign = tmp_path / "mine"
+    foreign.mkdir()
+    (foreign / "notes.txt").write_text("mine")
+    with pytest.raises(kincal.OutputError, match="notes.txt"):
+        kincal.calibrate(config_dict(root, cols), out=foreign, base_dir=root)
+    assert (foreign / "notes.txt").read_text() == "mine"
+    plugin = dict(config_dict(root, cols), plugins=["no/such/libplugin.so"])
+    with pytest.raises(kincal.PluginError, match="plugins: "):
+        kincal.calibrate(plugin, base_dir=root)
