@@ -123,12 +123,7 @@ impl Robot {
             let o = w.as_slice_mut()?;
             let prep = &self.flange;
             py.detach(|| {
-                for (i, (qi, oi)) in qs
-                    .chunks_exact(n.max(1))
-                    .zip(o.chunks_exact_mut(16))
-                    .enumerate()
-                {
-                    let _ = i;
+                for (qi, oi) in qs.chunks_exact(n.max(1)).zip(o.chunks_exact_mut(16)) {
                     let p = prep.pose(qi);
                     for r in 0..3 {
                         for c in 0..3 {
