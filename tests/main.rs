@@ -37,6 +37,7 @@ mod jacobians;
 mod mcap;
 mod mcap_calibration;
 mod mcap_pose;
+mod memory_tables;
 mod model;
 mod mukca;
 mod mukca_published;
