@@ -200,15 +200,46 @@ pub struct OutputConfig {
     pub ur_kinematics: Option<bool>,
 }
 
+/// `selection:`: what the `model: auto` candidates may use (DESIGN.md "Error model per run").
+#[derive(Debug, Clone, Deserialize, PartialEq, Default)]
+#[serde(deny_unknown_fields)]
+pub struct SelectionConfig {
+    /// Link masses for the `elastostatic` candidates (a file as the extension's `link_masses`),
+    /// on a robot whose description has no `<inertial>`s.
+    #[serde(default)]
+    pub link_masses: Option<PathBuf>,
+    /// Payload (kg) of every row without a `payload` column, for the `elastostatic` candidates.
+    #[serde(default)]
+    pub payload: Option<f64>,
+    /// Payload (kg) per series (`{series: kg}`, as the extension's `series_payload`), for the
+    /// `elastostatic` candidates.
+    #[serde(default)]
+    pub series_payload: Option<serde_yaml::Mapping>,
+    /// Relative tie tolerance of the held-out errors (default 0.01): the simplest candidate
+    /// within it of the best wins.
+    #[serde(default)]
+    pub tie: Option<f64>,
+    /// Most folds of a split (default 5): more groups are dealt into this many interleaved folds.
+    #[serde(default)]
+    pub folds: Option<usize>,
+    /// Candidate extensions to try (default: every one the data supports): any of
+    /// `elastostatic`, `lost_motion`, `joint-harmonics`; `[]` tries none.
+    #[serde(default)]
+    pub extensions: Option<Vec<String>>,
+}
+
 /// The whole run config.
 #[derive(Debug, Clone, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct RawConfig {
     /// Robot model.
     pub robot: RobotConfig,
-    /// `dh` or `full`.
+    /// `dh`, `full` or `auto` (default: chosen by held-out validation, [`crate::select`]).
     #[serde(default)]
     pub model: Option<String>,
+    /// Settings of the `model: auto` selection.
+    #[serde(default)]
+    pub selection: Option<SelectionConfig>,
     /// Units of the config's numbers.
     #[serde(default)]
     pub units: Option<UnitsConfig>,

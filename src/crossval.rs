@@ -251,7 +251,7 @@ fn block_name(b: &serde_yaml::Mapping) -> String {
         .to_string()
 }
 
-fn is_probe(b: &serde_yaml::Mapping) -> bool {
+pub(crate) fn is_probe(b: &serde_yaml::Mapping) -> bool {
     b.get("type")
         .and_then(|v| v.as_str())
         .unwrap_or("probe-point")
@@ -291,7 +291,7 @@ type Plan = Vec<(
 
 /// Whether block `b` has rows of its own that can be folded by pose, group or series: a data
 /// block of a type other than probe-point (a tracker, a pose measurement...).
-fn is_row_foldable(b: &serde_yaml::Mapping) -> bool {
+pub(crate) fn is_row_foldable(b: &serde_yaml::Mapping) -> bool {
     !is_probe(b)
         && b.get("between").is_none()
         && ["file", "series", "topic"]
@@ -376,6 +376,47 @@ fn row_plan(cfg: &Config, by: Split) -> Result<Plan, RunError> {
     Ok(out)
 }
 
+/// `--by series` on probe-point block `i` read from one `file:` with a `series` column: each
+/// series of its rows left out in turn (a fold over the block's rows, [`RowFold`]), the
+/// distances referring to the block dropped; `None` when its data has fewer than 2 series.
+fn file_series_folds(
+    cfg: &Config,
+    blocks: &[serde_yaml::Mapping],
+    i: usize,
+) -> Result<Option<Plan>, RunError> {
+    let b = &blocks[i];
+    if !b.contains_key("file") {
+        return Ok(None);
+    }
+    let units = calibrate::fold_unit_count(cfg, i, FoldBy::Series)?.unwrap_or(0);
+    if units < 2 {
+        return Ok(None);
+    }
+    let name = block_name(b);
+    let train: Vec<serde_yaml::Mapping> = (blocks.iter())
+        .filter(|o| !refers_to(o).contains(&name))
+        .cloned()
+        .collect();
+    let Some(measurement) = train.iter().position(|o| o == b) else {
+        return Ok(None);
+    };
+    let mut out = Vec::new();
+    for fold in 0..units {
+        let label = format!("{name}/series {}", fold + 1);
+        let mut e = as_evaluate(b, None, None);
+        e.insert("name".into(), label.clone().into());
+        let row = RowFold {
+            measurement,
+            entry: 0,
+            by: FoldBy::Series,
+            folds: units,
+            fold,
+        };
+        out.push((label, train.clone(), vec![e], Some(row)));
+    }
+    Ok(Some(out))
+}
+
 fn plan(cfg: &Config, by: Split) -> Result<Plan, RunError> {
     let blocks = &cfg.raw.measurements;
     let rows_only = !blocks.iter().any(is_probe) && blocks.iter().any(is_row_foldable);
@@ -430,6 +471,10 @@ fn plan(cfg: &Config, by: Split) -> Result<Plan, RunError> {
                 let b = &blocks[i];
                 let name = block_name(b);
                 let Some(list) = b.get("series").and_then(|v| v.as_sequence()) else {
+                    if let Some(folds) = file_series_folds(cfg, blocks, i)? {
+                        out.extend(folds);
+                        continue;
+                    }
                     return Err(invalid(
                         cfg,
                         format!(

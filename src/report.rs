@@ -113,6 +113,9 @@ pub fn markdown(r: &Report) -> String {
             "- tolerance prior scaled by {k:.3} (chosen by the evidence of the data, `prior_scale: auto`)"
         );
     }
+    if let Some(sel) = &r.model_selection {
+        let _ = writeln!(s, "\n```\n{}```\n", crate::choice::table(sel));
+    }
     if !r.noise.is_empty() {
         let list: Vec<String> = r
             .noise

@@ -163,6 +163,10 @@ pub struct Report {
     /// Per measurement with repeated shots: the fit RMS per point against the shots' scatter
     /// (`{measurement, fit_rms, scatter, shot_scatter, ratio, points, shots, message}`, m).
     pub repeats: Vec<crate::diagnose::RepeatFit>,
+    /// The `model: auto` selection (candidates, held-out error in m, cost, the choice);
+    /// absent when the config names its model.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub model_selection: Option<crate::choice::Selection>,
 }
 
 /// One data row in the report.
@@ -626,6 +630,7 @@ pub fn build_with(run: &Run, out: &Outcome, points: PointSummary) -> Report {
         outliers: out.outliers.clone(),
         frames: crate::frames::frame_estimates(run, out),
         repeats: crate::diagnose::repeat_fits(run, &out.x),
+        model_selection: run.selection.clone(),
     }
 }
 

@@ -118,6 +118,8 @@ pub struct Run {
     /// End of the last dwell of the run's MCAP data (ns since the epoch): the time of
     /// `result.mcap`'s messages, so the scene lines up with the source recording.
     pub source_time_ns: Option<u64>,
+    /// The `model: auto` selection that chose this run's model ([`crate::select`]), if any.
+    pub selection: Option<crate::choice::Selection>,
 }
 
 impl Run {

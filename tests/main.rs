@@ -9,6 +9,7 @@
 //! Run one file's tests with its module name as the filter:
 //! `cargo test --release --test kincal -- plugins::`.
 
+mod auto;
 mod common;
 
 mod bounded_outputs;

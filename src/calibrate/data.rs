@@ -737,9 +737,12 @@ pub(super) fn between_table(
 }
 
 /// The held-out sets of `evaluate:` (read like measurement data, not fitted).
+/// The probe-point `evaluate:` sets of a run; `held(i, m)` keeps the rows of entry `i` that a
+/// cross-validation fold holds out (`super::folds::fold_held_out`).
 pub(super) fn evaluate_sets(
     cfg: &Config,
     model: &KinematicModel,
+    held: impl Fn(usize, &mut LoadedMeasurement) -> Result<(), RunError>,
 ) -> Result<Vec<EvalSet>, RunError> {
     let mut evaluate = Vec::new();
     for (i, block) in cfg.raw.evaluate.iter().enumerate() {
@@ -789,7 +792,7 @@ pub(super) fn evaluate_sets(
         let mut b = block.clone();
         b.remove("length");
         b.remove("type");
-        let m = load_measurement_data(cfg, i, &b, model, &[]).map_err(|e| match e {
+        let mut m = load_measurement_data(cfg, i, &b, model, &[]).map_err(|e| match e {
             RunError::Config(ConfigError::Invalid { file, message }) => {
                 RunError::Config(ConfigError::Invalid {
                     file,
@@ -798,6 +801,8 @@ pub(super) fn evaluate_sets(
             }
             other => other,
         })?;
+        // a cross-validation fold over the rows of a probe-point block: its held-out rows
+        held(i, &mut m)?;
         let series = m
             .data
             .table

@@ -61,6 +61,19 @@ pub(super) fn fold_training(
     }
 }
 
+/// The held-out rows of `evaluate:` entry `i` in a cross-validation fold ([`Config::fold`]
+/// whose `entry` is `i`; nothing otherwise).
+pub(super) fn fold_held_out(
+    cfg: &Config,
+    i: usize,
+    m: &mut LoadedMeasurement,
+) -> Result<(), RunError> {
+    match &cfg.fold {
+        Some(f) if f.entry == i => keep_fold(cfg, &format!("evaluate[{i}]"), m, f, true),
+        _ => Ok(()),
+    }
+}
+
 /// The number of units of measurement block `i` by `by` (cross-validation plans its folds
 /// with it), its data read as the run reads it; `None` when the data has no such labels.
 pub fn fold_unit_count(cfg: &Config, i: usize, by: FoldBy) -> Result<Option<usize>, RunError> {

@@ -79,12 +79,14 @@ pub fn build_robot(
     resolve: impl Fn(&Path) -> PathBuf,
 ) -> Result<(RobotSource, KinematicModel), RunError> {
     let model_kind = match model {
-        None => None,
+        // `auto` is resolved by `crate::select` before a run is prepared; a run prepared
+        // directly from an `auto` config builds the fallback default (as without `model:`)
+        None | Some("auto") => None,
         Some("dh") => Some(ErrorModel::Dh),
         Some("full") => Some(ErrorModel::Full),
         Some(other) => {
             return Err(RunError::Other(format!(
-                "model: unknown error model `{other}` (use dh or full)"
+                "model: unknown error model `{other}` (use dh, full or auto)"
             )));
         }
     };

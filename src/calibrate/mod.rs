@@ -141,7 +141,9 @@ pub fn prepare_config(cfg: Config, out_override: Option<&Path>) -> Result<Run, R
         .map(|m| std::mem::take(&mut m.data.table.origin))
         .collect();
     let out_dir = settings::out_dir(&cfg, out_override);
-    let evaluate = data::evaluate_sets(&cfg, &problem.model)?;
+    let evaluate = data::evaluate_sets(&cfg, &problem.model, |i, m| {
+        folds::fold_held_out(&cfg, i, m)
+    })?;
     let held_out = held_out::held_out_sets(&cfg, &robot, &problem.model, &problem, &mut warnings)?;
     let warnings = (warnings.iter())
         .map(|w| crate::input::bound_message(w))
@@ -166,6 +168,7 @@ pub fn prepare_config(cfg: Config, out_override: Option<&Path>) -> Result<Run, R
         measurement_noise,
         auto_prior,
         source_time_ns,
+        selection: None,
     })
 }
 

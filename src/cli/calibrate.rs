@@ -1,6 +1,6 @@
 //! `kincal calibrate`: prepare, solve, publish ([`kincal::publish`]), and print the summary.
 
-use super::{Globals, prepare, print_warnings};
+use super::{Globals, prepare_selected, print_warnings};
 use anyhow::Result;
 use kincal::check::identifiability_table;
 use kincal::publish::{self, Decision, Published, Verdict};
@@ -25,11 +25,11 @@ pub fn run(args: &Args, g: &Globals) -> Result<()> {
     // a spinner while the data load and the identifiability analysis run (seconds at 1M rows)
     let spin = kincal::progress_enabled(quiet).then(|| {
         let s = indicatif::ProgressBar::new_spinner();
-        s.set_message("loading data, identifiability");
+        s.set_message("loading data, choosing the model (model: auto), identifiability");
         s.enable_steady_tick(std::time::Duration::from_millis(200));
         s
     });
-    let run = prepare(&args.config, args.out.as_deref(), g.quiet);
+    let run = prepare_selected(&args.config, args.out.as_deref(), g.quiet);
     if let Some(s) = spin {
         s.finish_and_clear();
     }
@@ -61,6 +61,9 @@ pub fn run(args: &Args, g: &Globals) -> Result<()> {
         b.finish_and_clear();
     }
     if !quiet {
+        if let Some(s) = &run.selection {
+            print!("{}", kincal::choice::table(s));
+        }
         print!(
             "{}",
             identifiability_table(&run, &outcome.verdicts, &outcome.free)

@@ -36,6 +36,12 @@ pub fn prepare(path: &Path, out: Option<&Path>, quiet: bool) -> Result<Run, RunE
     kincal::calibrate::prepare_config(load_config(path, quiet)?, out)
 }
 
+/// [`kincal::select::prepare`] (the model chosen first under `model: auto`, the default) with
+/// [`Config::quiet`] set.
+pub fn prepare_selected(path: &Path, out: Option<&Path>, quiet: bool) -> Result<Run, RunError> {
+    kincal::select::prepare(load_config(path, quiet)?, out)
+}
+
 /// The run's loading warnings on stderr (what `--quiet` and `--json` still show).
 pub fn print_warnings(run: &Run) {
     for w in &run.warnings {

@@ -1,0 +1,859 @@
+//! `model: auto` (the default of `kincal calibrate` when the config names no model): the error
+//! model, the model extensions, the weak-parameter policy and the prior strength chosen by
+//! grouped K-fold cross-validation ([`crate::crossval`]), the most accurate held-out candidate
+//! winning and ties (within [`TIE`]) going to the simplest. See docs/model-selection.md.
+//!
+//! The product of the choices is pruned greedily, each stage starting from the winner of the
+//! previous ones ([`select`]):
+//! 1. the error models: `dh` (where the chain has a DH form) and `full`, at the defaults;
+//! 2. the weak policies `prior` and `estimate` against the default `hold`;
+//! 3. the prior strength (`full` model, or `priors: tolerance`): [`PRIOR_FACTORS`] times the
+//!    documented tolerances ([`crate::calibrate::priors`]) against 1x;
+//! 4. the extensions the data supports, each on the winner: `elastostatic` (where link masses or
+//!    payloads give a joint a gravity torque: its compliances are identifiable), then with lost
+//!    motion on top if it won; `joint-harmonics` (first order, every revolute joint) where the
+//!    residuals are at least [`HARMONICS_DATA_RATIO`] times the estimated parameters.
+//!
+//! At most 2 + 2 + 2 + 3 = 9 candidates are scored, each by one cross-validation whose folds
+//! run in parallel (rayon, as `cross-validate`), the candidates of a stage too. A setting the
+//! config gives (`identifiability.weak`, `.priors`, `.prior_scale`, an extension block) is kept
+//! and not searched. Fewer than 2 groups to leave out: the stated default (`dh` for a DH table,
+//! `full` otherwise, as before `auto`) with a warning, never a failure.
+
+use crate::calibrate::{self, Run, RunError};
+use crate::choice::{CandidateRow, Selection};
+use crate::config::{Config, IdentifiabilityConfig, PriorScale, SelectionConfig};
+use crate::crossval::{self, Split};
+use crate::evaluate::FoldBy;
+use std::path::Path;
+
+/// Relative tie tolerance of the held-out errors (default of `selection.tie`).
+pub const TIE: f64 = 0.01;
+/// Most folds of a split (default of `selection.folds`).
+pub const MAX_FOLDS: usize = 5;
+/// The prior strengths tried besides 1x (multipliers of the tolerance sigmas).
+pub const PRIOR_FACTORS: [f64; 2] = [0.3, 3.0];
+/// The lost-motion smoothing torque of the lost-motion candidate (N*m, the documented value).
+pub const LOST_MOTION_TORQUE: f64 = 2.0;
+/// The physical bounds of the elastostatic candidates: compliance (rad/(N*m), 0 to 5.7
+/// deg/(kN*m)) and lost motion (rad, 0 to 3.4 arcmin), as in configs/mukca-panda2-elastic.yaml.
+pub const COMPLIANCE_MAX: f64 = 1.0e-4;
+/// See [`COMPLIANCE_MAX`].
+pub const LOST_MOTION_MAX: f64 = 1.0e-3;
+/// Residuals per estimated parameter a run needs before `joint-harmonics` is a candidate.
+pub const HARMONICS_DATA_RATIO: f64 = 10.0;
+
+/// An error model of a candidate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Model {
+    /// The seed paper's DH model.
+    Dh,
+    /// The complete model.
+    Full,
+}
+
+/// A model extension of a candidate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Extension {
+    /// Joint compliance under gravity.
+    Elastostatic,
+    /// Joint compliance and lost motion.
+    LostMotion,
+    /// First-order joint harmonics.
+    Harmonics,
+}
+
+/// One point of the search.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Candidate {
+    /// Error model.
+    pub model: Model,
+    /// Weak policy (`hold`, `prior`, `estimate`); `None`: as the config says.
+    pub weak: Option<&'static str>,
+    /// Prior strength (multiplier of the tolerances); `None`: as the config says (1x by
+    /// default for `full`, none for `dh`).
+    pub prior: Option<f64>,
+    /// Extensions added.
+    pub extensions: Vec<Extension>,
+}
+
+const POLICIES: [&str; 3] = ["hold", "prior", "estimate"];
+
+impl Candidate {
+    /// Its label in the candidates table.
+    pub fn label(&self, cfg: &Config) -> String {
+        let id = cfg.raw.identifiability.as_ref();
+        let weak = self
+            .weak
+            .map(str::to_string)
+            .or_else(|| id.and_then(|i| i.weak.clone()))
+            .unwrap_or_else(|| "hold".into());
+        let mut s = match self.model {
+            Model::Dh => format!("dh weak={weak}"),
+            Model::Full => format!("full weak={weak}"),
+        };
+        if self.has_priors(cfg) {
+            match (self.prior, id.and_then(|i| i.prior_scale.clone())) {
+                (Some(f), _) => s.push_str(&format!(" prior={f}x")),
+                (None, Some(PriorScale::Value(v))) => s.push_str(&format!(" prior={v}x")),
+                (None, Some(PriorScale::Word(w))) => s.push_str(&format!(" prior={w}")),
+                (None, None) => s.push_str(" prior=1x"),
+            }
+        }
+        for e in &self.extensions {
+            s.push_str(match e {
+                Extension::Elastostatic => " +elastostatic",
+                Extension::LostMotion => " +elastostatic+lost_motion",
+                Extension::Harmonics => " +joint-harmonics",
+            });
+        }
+        s
+    }
+
+    /// Whether the tolerance priors are on (the `full` model's default, or `priors: tolerance`).
+    fn has_priors(&self, cfg: &Config) -> bool {
+        match cfg
+            .raw
+            .identifiability
+            .as_ref()
+            .and_then(|i| i.priors.as_deref())
+        {
+            Some("tolerance") => true,
+            Some(_) => false,
+            None => self.model == Model::Full,
+        }
+    }
+
+    /// Simplicity order (smaller is simpler): extensions, then the error model, then the weak
+    /// policy (hold, prior, estimate), then the prior strength, the tighter prior first (it
+    /// leaves the data fewer effective parameters: 0.3x before 1x before 3x).
+    fn complexity(&self) -> (usize, usize, usize, u64) {
+        let weak = self
+            .weak
+            .and_then(|w| POLICIES.iter().position(|p| *p == w))
+            .unwrap_or(0);
+        let prior = self.prior.unwrap_or(1.0);
+        (
+            self.extensions.len(),
+            (self.model == Model::Full) as usize,
+            weak,
+            (prior * 1e6) as u64,
+        )
+    }
+
+    /// The config of this candidate: `base` with the model, policy, prior and extension blocks
+    /// set (nothing else changed).
+    pub fn apply(&self, base: &Config, sel: &SelectionConfig) -> Config {
+        let mut cfg = base.clone();
+        cfg.raw.model = Some(
+            match self.model {
+                Model::Dh => "dh",
+                Model::Full => "full",
+            }
+            .into(),
+        );
+        if self.weak.is_some() || self.prior.is_some() {
+            let id = (cfg.raw.identifiability).get_or_insert_with(IdentifiabilityConfig::default);
+            if let Some(w) = self.weak {
+                id.weak = Some(w.into());
+            }
+            if let Some(f) = self.prior {
+                id.prior_scale = Some(PriorScale::Value(f));
+            }
+        }
+        let name = extension_name(base);
+        for e in &self.extensions {
+            let mut b = serde_yaml::Mapping::new();
+            match e {
+                Extension::Elastostatic | Extension::LostMotion => {
+                    b.insert("name".into(), name.clone().into());
+                    b.insert("type".into(), "elastostatic".into());
+                    if let Some(m) = &sel.link_masses {
+                        let p = base.resolve(m).display().to_string();
+                        b.insert("link_masses".into(), p.into());
+                    }
+                    if let Some(p) = sel.payload {
+                        b.insert("payload".into(), p.into());
+                    }
+                    if let Some(p) = &sel.series_payload {
+                        b.insert("series_payload".into(), p.clone().into());
+                    }
+                    cfg.raw
+                        .parameters
+                        .push(bound_rule(&format!("{name}.*.compliance"), COMPLIANCE_MAX));
+                    if *e == Extension::LostMotion {
+                        b.insert("lost_motion".into(), LOST_MOTION_TORQUE.into());
+                        cfg.raw.parameters.push(bound_rule(
+                            &format!("{name}.*.lost_motion"),
+                            LOST_MOTION_MAX / base.units.angle,
+                        ));
+                    }
+                }
+                Extension::Harmonics => {
+                    b.insert("name".into(), format!("{name}_harmonics").into());
+                    b.insert("type".into(), "joint-harmonics".into());
+                }
+            }
+            cfg.raw.measurements.push(b);
+        }
+        cfg
+    }
+}
+
+/// `{match: pattern, bounds: [0, max]}`.
+fn bound_rule(pattern: &str, max: f64) -> crate::params::Rule {
+    crate::params::Rule {
+        pattern: pattern.into(),
+        status: None,
+        bounds: Some([0.0, max]),
+        relative: false,
+        value: None,
+        prior: None,
+    }
+}
+
+/// The name of the extension blocks a candidate adds (`elastic`, or `auto_elastic` when the
+/// config has a block of that name).
+fn extension_name(cfg: &Config) -> String {
+    let taken = |n: &str| {
+        (cfg.raw.measurements.iter()).any(|b| b.get("name").and_then(|v| v.as_str()) == Some(n))
+    };
+    if taken("elastic") || taken("elastic_harmonics") {
+        "auto_elastic".into()
+    } else {
+        "elastic".into()
+    }
+}
+
+/// Whether a config asks for the selection: `model: auto`, or no `model:`.
+pub fn is_auto(cfg: &Config) -> bool {
+    matches!(cfg.raw.model.as_deref(), None | Some("auto"))
+}
+
+/// The block type of a measurement block.
+fn block_type(b: &serde_yaml::Mapping) -> &str {
+    b.get("type")
+        .and_then(|v| v.as_str())
+        .unwrap_or("probe-point")
+}
+
+/// Whether the config names a model extension itself (then none is searched).
+fn has_extension(cfg: &Config) -> bool {
+    (cfg.raw.measurements.iter())
+        .any(|b| matches!(block_type(b), "elastostatic" | "joint-harmonics"))
+}
+
+/// How a selection groups the data.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Grouping {
+    /// A `cross-validate` split.
+    Split(Split),
+    /// One probe-point measurement (block `block`): its poses in `k` interleaved folds, each
+    /// left-out pose scored by its distance from the fixed point (series mean) of the training
+    /// poses of its series ([`probe_pose_cv`]); the distances of the block stay in training.
+    ProbePoses {
+        /// Index of the probe-point block.
+        block: usize,
+        /// Folds.
+        k: usize,
+    },
+}
+
+impl std::fmt::Display for Grouping {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Grouping::Split(s) => write!(f, "{s}"),
+            Grouping::ProbePoses { k, .. } => write!(f, "pose={k}"),
+        }
+    }
+}
+
+/// How the data is grouped for the cross-validation: the probe-point measurements
+/// (placements) when there are several (in at most `k` interleaved folds); one probe-point
+/// measurement: `k` interleaved folds of its poses, the left-out orientations scored about the
+/// training fixed points ([`Grouping::ProbePoses`]; leaving a whole series out would drop its
+/// fixed point and the distances, a different problem than the fit on all data); tracker / pose
+/// data: its series, else `k` interleaved pose folds. `None`: fewer than 2 groups.
+pub fn grouping_for(cfg: &Config, k: usize) -> Result<Option<Grouping>, RunError> {
+    let blocks = &cfg.raw.measurements;
+    let probes: Vec<usize> = (0..blocks.len())
+        .filter(|&i| crossval::is_probe(&blocks[i]))
+        .collect();
+    if let [i] = probes[..] {
+        let poses = calibrate::fold_unit_count(cfg, i, FoldBy::Pose)?.unwrap_or(0);
+        return Ok((poses >= 2 * k).then_some(Grouping::ProbePoses { block: i, k }));
+    }
+    Ok(split_for(cfg, k)?.map(Grouping::Split))
+}
+
+/// The `cross-validate` split of [`grouping_for`] (probe-point measurements, else series of
+/// one, else tracker / pose series or poses).
+pub fn split_for(cfg: &Config, k: usize) -> Result<Option<Split>, RunError> {
+    let blocks = &cfg.raw.measurements;
+    let probes: Vec<usize> = (0..blocks.len())
+        .filter(|&i| crossval::is_probe(&blocks[i]))
+        .collect();
+    let series_of = |i: usize| -> Result<usize, RunError> {
+        match blocks[i].get("series").and_then(|v| v.as_sequence()) {
+            Some(list) => Ok(list.len()),
+            None => Ok(calibrate::fold_unit_count(cfg, i, FoldBy::Series)?.unwrap_or(0)),
+        }
+    };
+    if probes.len() > k {
+        return Ok(Some(Split::Folds(k)));
+    }
+    if probes.len() >= 2 {
+        return Ok(Some(Split::Measurement));
+    }
+    if let [i] = probes[..] {
+        return Ok((series_of(i)? >= 2).then_some(Split::Series));
+    }
+    let rows: Vec<usize> = (0..blocks.len())
+        .filter(|&i| crossval::is_row_foldable(&blocks[i]))
+        .collect();
+    if rows.is_empty() {
+        return Ok(None);
+    }
+    if rows.iter().all(|&i| series_of(i).is_ok_and(|n| n >= 2)) {
+        return Ok(Some(Split::Series));
+    }
+    for &i in &rows {
+        let poses = calibrate::fold_unit_count(cfg, i, FoldBy::Pose)?.unwrap_or(0);
+        if poses < 2 {
+            return Ok(None);
+        }
+    }
+    Ok(Some(Split::Pose(k)))
+}
+
+/// A scored candidate.
+struct Scored {
+    candidate: Candidate,
+    row: CandidateRow,
+}
+
+/// The held-out error of `cfg` by `grouping` and the refits it took.
+fn cross_validate(cfg: Config, grouping: Grouping) -> Result<(f64, usize), RunError> {
+    match grouping {
+        Grouping::ProbePoses { block, k } => probe_pose_cv(&cfg, block, k),
+        Grouping::Split(split) => {
+            let cv = crossval::run_config(cfg, split, None)?;
+            let s = &cv.settings[0];
+            let ok = s.folds.iter().all(|f| f.calibrated.consistency.is_finite());
+            if !ok {
+                return Err(RunError::Other("a fold was not scored".into()));
+            }
+            Ok((s.consistency_gmean, s.folds.len()))
+        }
+    }
+}
+
+/// K-fold cross-validation of one probe-point measurement (block `block` of `cfg`) by its
+/// poses: fold `f` refits without the poses `u % k == f` (the distances kept) and scores each
+/// left-out pose by the distance of its tool point (the refit robot and extensions) from the
+/// mean tool point of the training poses of its series, the refit's fixed point. Returns the
+/// mean of those distances over every left-out pose (m) and the refits (`k`, in parallel).
+pub fn probe_pose_cv(cfg: &Config, block: usize, k: usize) -> Result<(f64, usize), RunError> {
+    use rayon::prelude::*;
+    let b = cfg.raw.measurements.get(block).ok_or_else(|| {
+        RunError::Config(cfg.invalid(format!("measurements[{block}]: no such block")))
+    })?;
+    let name = b.get("name").and_then(|v| v.as_str()).unwrap_or_default();
+    let mut entry = serde_yaml::Mapping::new();
+    for key in [
+        "name",
+        "file",
+        "series",
+        "angle_unit",
+        "length_unit",
+        "skip_invalid",
+    ] {
+        if let Some(v) = b.get(key) {
+            entry.insert(key.into(), v.clone());
+        }
+    }
+    let folds: Vec<(f64, usize)> = (0..k)
+        .into_par_iter()
+        .map(|fold| {
+            let mut c = cfg.clone();
+            c.raw.evaluate = vec![entry.clone()];
+            c.fold = Some(crate::evaluate::RowFold {
+                measurement: block,
+                entry: 0,
+                by: FoldBy::Pose,
+                folds: k,
+                fold,
+            });
+            let run = calibrate::prepare_config(c, Some(Path::new("/nonexistent-auto")))?;
+            let out = calibrate::solve(&run, |_| {})?;
+            held_out_distances(&run, &out.x, name)
+        })
+        .collect::<Result<_, RunError>>()?;
+    let (sum, n) = (folds.iter()).fold((0.0, 0), |(s, n), &(a, m)| (s + a, n + m));
+    if n == 0 {
+        return Err(RunError::Other("no left-out pose was scored".into()));
+    }
+    Ok((sum / n as f64, k))
+}
+
+/// The sum and number of the distances of the left-out poses (`run.evaluate[0]`) from the
+/// training fixed points of their series (measurement `name` of the run) at parameters `x`.
+fn held_out_distances(run: &Run, x: &[f64], name: &str) -> Result<(f64, usize), RunError> {
+    let p = &run.problem;
+    let k = (p.instances.iter())
+        .position(|i| i.name == name)
+        .ok_or_else(|| RunError::Other(format!("measurement `{name}` not in the run")))?;
+    let pts = p.points_of(k, x);
+    let prep = p.model.prepare(&x[..p.n_kin()]);
+    let ext = p.extensions.as_ref().filter(|e| !e.list.is_empty());
+    let Some(set) = run.evaluate.first() else {
+        return Ok((0.0, 0));
+    };
+    let (mut sum, mut n) = (0.0, 0);
+    for (series, rows) in &set.series {
+        let train: Vec<usize> = (p.instances[k].measurement.groups().into_iter())
+            .filter(|g| &g.name == series)
+            .flat_map(|g| g.rows)
+            .collect();
+        if train.is_empty() {
+            continue;
+        }
+        let mean = (train.iter())
+            .map(|&r| nalgebra::Vector3::from(pts[r]))
+            .sum::<nalgebra::Vector3<f64>>()
+            / train.len() as f64;
+        let rows = match ext {
+            Some(e) => e
+                .correct_rows(&p.model, x, &set.name, series, rows)
+                .map_err(|e| RunError::Other(e.to_string()))?,
+            None => rows.clone(),
+        };
+        for q in &rows {
+            sum += (prep.pose(q).position - mean).norm();
+            n += 1;
+        }
+    }
+    Ok((sum, n))
+}
+
+/// Cross-validate each candidate (in parallel), in order.
+fn score_all(
+    base: &Config,
+    sel: &SelectionConfig,
+    grouping: Grouping,
+    candidates: Vec<Candidate>,
+) -> Vec<Scored> {
+    use rayon::prelude::*;
+    candidates
+        .into_par_iter()
+        .map(|c| {
+            let t = std::time::Instant::now();
+            let cfg = c.apply(base, sel);
+            let (held_out, fits, note) = match cross_validate(cfg, grouping) {
+                Ok((e, fits)) => (e, fits, None),
+                Err(e) => (
+                    f64::NAN,
+                    0,
+                    Some(crate::input::bound_message(&e.to_string())),
+                ),
+            };
+            let row = CandidateRow {
+                candidate: c.label(base),
+                held_out,
+                seconds: t.elapsed().as_secs_f64(),
+                fits,
+                chosen: false,
+                note,
+            };
+            Scored { candidate: c, row }
+        })
+        .collect()
+}
+
+/// The winner among `scored`: the smallest held-out error, or the simplest candidate within
+/// `tie` (relative) of it. `None` when none was scored.
+fn winner(scored: &[Scored], tie: f64) -> Option<usize> {
+    let best = (scored.iter())
+        .map(|s| s.row.held_out)
+        .filter(|e| e.is_finite())
+        .reduce(f64::min)?;
+    (0..scored.len())
+        .filter(|&i| scored[i].row.held_out <= best * (1.0 + tie))
+        .min_by_key(|&i| scored[i].candidate.complexity())
+}
+
+/// Whether the data determines some compliance of an elastostatic candidate (a joint with a
+/// gravity torque: link masses or payloads known), checked on the prepared run.
+fn supports_elastostatic(cfg: &Config) -> bool {
+    match calibrate::prepare_config(cfg.clone(), Some(Path::new("/nonexistent-auto"))) {
+        Ok(run) => (run.ident.free.iter())
+            .any(|&i| run.problem.params.params[i].name.ends_with(".compliance")),
+        Err(_) => false,
+    }
+}
+
+/// Whether a harmonics candidate has [`HARMONICS_DATA_RATIO`] residuals per estimated
+/// parameter.
+fn supports_harmonics(cfg: &Config) -> bool {
+    match calibrate::prepare_config(cfg.clone(), Some(Path::new("/nonexistent-auto"))) {
+        Ok(run) => {
+            run.problem.n_residuals as f64 >= HARMONICS_DATA_RATIO * run.ident.free.len() as f64
+        }
+        Err(_) => false,
+    }
+}
+
+/// The candidates of stage 4 (extensions) on `incumbent`, those the data supports.
+fn extension_candidates(
+    base: &Config,
+    sel: &SelectionConfig,
+    incumbent: &Candidate,
+    kind: Extension,
+) -> Option<Candidate> {
+    let allowed =
+        |name: &str| (sel.extensions.as_ref()).is_none_or(|l| l.iter().any(|e| e == name));
+    let name = match kind {
+        Extension::Elastostatic => "elastostatic",
+        Extension::LostMotion => "lost_motion",
+        Extension::Harmonics => "joint-harmonics",
+    };
+    if !allowed(name) {
+        return None;
+    }
+    let mut c = incumbent.clone();
+    c.extensions.retain(|e| *e == Extension::Harmonics);
+    if kind == Extension::Harmonics {
+        c.extensions.push(kind);
+    } else {
+        c.extensions.insert(0, kind);
+    }
+    let cfg = c.apply(base, sel);
+    let ok = match kind {
+        Extension::Harmonics => supports_harmonics(&cfg),
+        _ => supports_elastostatic(&cfg),
+    };
+    ok.then_some(c)
+}
+
+/// The outcome of [`select`]: the winner's config and the record.
+pub struct Selected {
+    /// The config of the winner (`model:` set; with its policy, prior and extension blocks).
+    pub config: Config,
+    /// The candidates table and the choice.
+    pub selection: Selection,
+    /// Warnings (the fallback).
+    pub warnings: Vec<String>,
+    /// The candidates tried, in the order of `selection.candidates`.
+    pub candidates: Vec<Candidate>,
+}
+
+/// The default priors of a config, as the report states them.
+fn priors_text(cfg: &Config) -> String {
+    let id = cfg.raw.identifiability.as_ref();
+    let on = match id.and_then(|i| i.priors.as_deref()) {
+        Some("tolerance") => true,
+        Some(_) => false,
+        None => cfg.raw.model.as_deref() == Some("full"),
+    };
+    if !on {
+        return "none (the dh model's eq. 17 unchanged)".into();
+    }
+    let scale = match id.and_then(|i| i.prior_scale.clone()) {
+        None => "1".to_string(),
+        Some(PriorScale::Value(v)) => v.to_string(),
+        Some(PriorScale::Word(w)) => w,
+    };
+    format!(
+        "at the nominal, sigma {scale} x ({} mm per joint-origin translation, {} deg per rotation and zero offset)",
+        calibrate::PRIOR_LENGTH * 1e3,
+        calibrate::PRIOR_ANGLE.to_degrees()
+    )
+}
+
+/// Above this many data rows in the probe-point CSV files of a run, the candidates are scored
+/// on an evenly spaced subsample of about this many rows ([`subsample`]).
+pub const LARGE_ROWS: usize = 20_000;
+/// Fewest rows a series keeps in the subsample.
+pub const MIN_SERIES_ROWS: usize = 8;
+
+/// The CSV files of the probe-point blocks of `cfg`: (block, `None` for `file:` or the index
+/// in `series:`, resolved path).
+fn probe_csv_files(cfg: &Config) -> Vec<(usize, Option<usize>, std::path::PathBuf)> {
+    let mut out = Vec::new();
+    let csv = |v: Option<&serde_yaml::Value>| {
+        v.and_then(|v| v.as_str())
+            .filter(|f| f.to_ascii_lowercase().ends_with(".csv"))
+            .map(|f| cfg.resolve(Path::new(f)))
+    };
+    for (i, b) in cfg.raw.measurements.iter().enumerate() {
+        if !crossval::is_probe(b) {
+            continue;
+        }
+        if let Some(p) = csv(b.get("file")) {
+            out.push((i, None, p));
+        }
+        for (k, s) in (b.get("series").and_then(|v| v.as_sequence()))
+            .into_iter()
+            .flatten()
+            .enumerate()
+        {
+            if let Some(p) = csv(s.get("file")) {
+                out.push((i, Some(k), p));
+            }
+        }
+    }
+    out
+}
+
+/// For a run with more than [`LARGE_ROWS`] rows in its probe-point CSV files: a copy of `cfg`
+/// reading evenly spaced rows of each (every `s`-th row of each series, `s` chosen for about
+/// [`LARGE_ROWS`] rows in all, at least [`MIN_SERIES_ROWS`] per series), written to `dir`, and
+/// the stride. `None` for smaller runs (or runs whose large data is not probe-point CSV).
+pub fn subsample(cfg: &Config, dir: &Path) -> Result<Option<(Config, usize)>, RunError> {
+    let files = probe_csv_files(cfg);
+    let mut texts = Vec::new();
+    for (_, _, p) in &files {
+        // unreadable data: no subsample (the run's own loading says what is wrong)
+        let Ok(t) = std::fs::read_to_string(p) else {
+            return Ok(None);
+        };
+        texts.push(t);
+    }
+    let rows: usize = texts
+        .iter()
+        .map(|t| t.lines().count().saturating_sub(1))
+        .sum();
+    if rows <= LARGE_ROWS {
+        return Ok(None);
+    }
+    let stride = rows.div_ceil(LARGE_ROWS);
+    let mut out = cfg.clone();
+    for (n, ((i, k, _), text)) in files.iter().zip(&texts).enumerate() {
+        let mut lines = text.lines();
+        let header = lines.next().unwrap_or_default();
+        let col = header.split(',').position(|c| c.trim() == "series");
+        let body: Vec<&str> = lines.filter(|l| !l.trim().is_empty()).collect();
+        let label = |l: &str| {
+            col.and_then(|c| l.split(',').nth(c))
+                .unwrap_or("")
+                .to_string()
+        };
+        let mut size = std::collections::HashMap::new();
+        for l in &body {
+            *size.entry(label(l)).or_insert(0usize) += 1;
+        }
+        let mut seen = std::collections::HashMap::new();
+        let mut s = format!("{header}\n");
+        for l in &body {
+            let key = label(l);
+            let len = size[&key];
+            let every = stride.min((len / MIN_SERIES_ROWS).max(1));
+            let c = seen.entry(key).or_insert(0usize);
+            if *c % every == 0 {
+                s.push_str(l);
+                s.push('\n');
+            }
+            *c += 1;
+        }
+        let path = dir.join(format!("subsample-{n}.csv"));
+        std::fs::write(&path, s).map_err(|e| {
+            RunError::Other(format!(
+                "model: auto: cannot write `{}`: {e}",
+                path.display()
+            ))
+        })?;
+        let value: serde_yaml::Value = path.display().to_string().into();
+        let block = &mut out.raw.measurements[*i];
+        match k {
+            None => {
+                block.insert("file".into(), value);
+            }
+            Some(k) => {
+                if let Some(m) = (block.get_mut("series").and_then(|v| v.as_sequence_mut()))
+                    .and_then(|l| l.get_mut(*k))
+                    .and_then(|s| s.as_mapping_mut())
+                {
+                    m.insert("file".into(), value);
+                }
+            }
+        }
+    }
+    Ok(Some((out, stride)))
+}
+
+/// Choose the model of an `auto` config (see the module documentation).
+pub fn select(base: &Config) -> Result<Selected, RunError> {
+    let dir = tempfile::tempdir()
+        .map_err(|e| RunError::Other(format!("model: auto: no temporary directory: {e}")))?;
+    let Some((small, stride)) = subsample(base, dir.path())? else {
+        return select_on(base, base);
+    };
+    let mut s = select_on(base, &small)?;
+    s.selection.by = format!(
+        "{} of every {stride}th row (of each series)",
+        s.selection.by
+    );
+    Ok(s)
+}
+
+/// [`select`] scoring the candidates on `data` (the config, or its [`subsample`]); the
+/// winner's config is made from `base`.
+fn select_on(base: &Config, data: &Config) -> Result<Selected, RunError> {
+    let full = base;
+    let base = data;
+    let sel = base.raw.selection.clone().unwrap_or_default();
+    let tie = sel.tie.unwrap_or(TIE);
+    let k = sel.folds.unwrap_or(MAX_FOLDS);
+    if !(tie.is_finite() && tie >= 0.0) {
+        return Err(base
+            .invalid(format!("selection.tie: must be a fraction >= 0, got {tie}"))
+            .into());
+    }
+    if k < 2 {
+        return Err(base
+            .invalid(format!("selection.folds: must be at least 2, got {k}"))
+            .into());
+    }
+    for e in sel.extensions.iter().flatten() {
+        if !["elastostatic", "lost_motion", "joint-harmonics"].contains(&e.as_str()) {
+            return Err(base
+                .invalid(format!(
+                    "selection.extensions: unknown `{}` (use elastostatic, lost_motion or joint-harmonics)",
+                    crate::input::shorten(e)
+                ))
+                .into());
+        }
+    }
+    let dh_input = base.raw.robot.dh.is_some();
+    let default = if dh_input { Model::Dh } else { Model::Full };
+    let Some(split) = grouping_for(base, k)? else {
+        return Ok(fallback(full, default));
+    };
+    let mut all: Vec<Scored> = Vec::new();
+    // stage 1: the error models at the defaults
+    let start = |m| Candidate {
+        model: m,
+        weak: None,
+        prior: None,
+        extensions: Vec::new(),
+    };
+    all.extend(score_all(
+        base,
+        &sel,
+        split,
+        vec![start(Model::Dh), start(Model::Full)],
+    ));
+    let Some(mut inc) = winner(&all, tie).map(|i| all[i].candidate.clone()) else {
+        return Ok(fallback(full, default));
+    };
+    // stage 2: the weak policy
+    let id = base.raw.identifiability.as_ref();
+    if id.and_then(|i| i.weak.as_ref()).is_none() {
+        let c: Vec<Candidate> = (POLICIES[1..].iter())
+            .map(|w| Candidate {
+                weak: Some(w),
+                ..inc.clone()
+            })
+            .collect();
+        all.extend(score_all(base, &sel, split, c));
+        inc = winner(&all, tie).map_or(inc, |i| all[i].candidate.clone());
+    }
+    // stage 3: the prior strength
+    if inc.has_priors(base) && id.and_then(|i| i.prior_scale.as_ref()).is_none() {
+        let c: Vec<Candidate> = (PRIOR_FACTORS.iter())
+            .map(|&f| Candidate {
+                prior: Some(f),
+                ..inc.clone()
+            })
+            .collect();
+        all.extend(score_all(base, &sel, split, c));
+        inc = winner(&all, tie).map_or(inc, |i| all[i].candidate.clone());
+    }
+    // stage 4: the extensions the data supports
+    if !has_extension(base) {
+        let c: Vec<Candidate> = [Extension::Elastostatic, Extension::Harmonics]
+            .into_iter()
+            .filter_map(|e| extension_candidates(base, &sel, &inc, e))
+            .collect();
+        all.extend(score_all(base, &sel, split, c));
+        inc = winner(&all, tie).map_or(inc, |i| all[i].candidate.clone());
+        if inc.extensions.contains(&Extension::Elastostatic)
+            && let Some(c) = extension_candidates(base, &sel, &inc, Extension::LostMotion)
+        {
+            all.extend(score_all(base, &sel, split, vec![c]));
+        }
+    }
+    let Some(w) = winner(&all, tie) else {
+        return Ok(fallback(full, default));
+    };
+    all[w].row.chosen = true;
+    let chosen = all[w].candidate.clone();
+    let config = chosen.apply(full, &sel);
+    Ok(Selected {
+        selection: Selection {
+            by: split.to_string(),
+            tie,
+            chosen: chosen.label(base),
+            priors: priors_text(&config),
+            candidates: all.iter().map(|s| s.row.clone()).collect(),
+            fallback: None,
+        },
+        config,
+        warnings: Vec::new(),
+        candidates: all.into_iter().map(|s| s.candidate).collect(),
+    })
+}
+
+/// The stated default without cross-validation: the config as written with the input's
+/// default model (`dh` for a DH table, `full` otherwise), and a warning.
+fn fallback(base: &Config, default: Model) -> Selected {
+    let c = Candidate {
+        model: default,
+        weak: None,
+        prior: None,
+        extensions: Vec::new(),
+    };
+    let mut config = base.clone();
+    // `model:` stays as written: the run is exactly the one of the config without `auto`
+    config.raw.model = None;
+    let why = format!(
+        "model: auto: fewer than 2 groups of data to leave out (placements, series or poses), so \
+         no candidate can be cross-validated; used the default `{}`",
+        c.label(base)
+    );
+    let priors = priors_text(&c.apply(base, &SelectionConfig::default()));
+    Selected {
+        selection: Selection {
+            by: "none".into(),
+            tie: TIE,
+            candidates: Vec::new(),
+            chosen: c.label(base),
+            fallback: Some(why.clone()),
+            priors,
+        },
+        config,
+        warnings: vec![why],
+        candidates: Vec::new(),
+    }
+}
+
+/// Prepare a run of `cfg` ([`calibrate::prepare_config`]), choosing its model first when the
+/// config asks for `auto` ([`is_auto`]); the run then carries the [`Selection`] and the
+/// published outputs are the fit of the winner on all the data.
+pub fn prepare(cfg: Config, out_override: Option<&Path>) -> Result<Run, RunError> {
+    if !is_auto(&cfg) {
+        return calibrate::prepare_config(cfg, out_override);
+    }
+    let s = match select(&cfg) {
+        Ok(s) => s,
+        Err(e) => {
+            // a config or data error: as the run without `auto` reports it
+            calibrate::prepare_config(cfg, out_override)?;
+            return Err(e);
+        }
+    };
+    let mut run = calibrate::prepare_config(s.config, out_override)?;
+    run.warnings.extend(s.warnings);
+    run.selection = Some(s.selection);
+    Ok(run)
+}
