@@ -15,7 +15,7 @@ pub struct CandidateRow {
     pub held_out: f64,
     /// Wall time of its cross-validation (s).
     pub seconds: f64,
-    /// Refits it took.
+    /// Held-out groups it was scored on (left-out placements or sets, or pose folds).
     pub fits: usize,
     /// The winner.
     pub chosen: bool,
@@ -57,7 +57,7 @@ pub fn table(s: &Selection) -> String {
         let _ = writeln!(
             out,
             "  {:<46} {:>14} {:>9} {:>5}",
-            "candidate", "held-out (mm)", "cost (s)", "fits"
+            "candidate", "held-out (mm)", "cost (s)", "groups"
         );
     }
     for c in &s.candidates {

@@ -8,7 +8,7 @@
 //! 1. the error models: `dh` (where the chain has a DH form) and `full`, at the defaults;
 //! 2. the weak policies `prior` and `estimate` against the default `hold`;
 //! 3. the prior strength (`full` model, or `priors: tolerance`): [`PRIOR_FACTORS`] times the
-//!    documented tolerances ([`crate::calibrate::priors`]) against 1x;
+//!    documented tolerances ([`crate::calibrate::PRIOR_LENGTH`], [`crate::calibrate::PRIOR_ANGLE`]) against 1x;
 //! 4. the extensions the data supports, each on the winner: `elastostatic` (where link masses or
 //!    payloads give a joint a gravity torque: its compliances are identifiable), then with lost
 //!    motion on top if it won; `joint-harmonics` (first order, every revolute joint) where the
