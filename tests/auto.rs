@@ -328,3 +328,69 @@ fn mukca_auto_against_the_best_candidate_in_hindsight_and_the_rigid_fit() {
     assert!(near >= 4, "{near} of {cases}");
     assert!(worst_gap < 1.6, "{worst_gap}");
 }
+
+#[test]
+fn the_reports_show_the_candidates_and_a_named_model_has_none() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = write_run(dir.path(), false);
+    let run = |cfg: &Path, out: &str| {
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_kincal"))
+            .args(["calibrate", cfg.to_str().unwrap(), "--out"])
+            .arg(dir.path().join(out))
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let json = std::fs::read_to_string(dir.path().join(out).join("report.json")).unwrap();
+        let md = std::fs::read_to_string(dir.path().join(out).join("report.md")).unwrap();
+        (String::from_utf8_lossy(&o.stdout).into_owned(), json, md)
+    };
+    let (stdout, json, md) = run(&path, "auto");
+    let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+    let sel = &v["model_selection"];
+    let rows = sel["candidates"].as_array().unwrap();
+    assert!(rows.len() >= 4, "{sel}");
+    assert_eq!(rows.iter().filter(|r| r["chosen"] == true).count(), 1);
+    let chosen = rows.iter().find(|r| r["chosen"] == true).unwrap();
+    assert_eq!(sel["chosen"], chosen["candidate"]);
+    // the published fit is the winner's: its error model
+    let model = if sel["chosen"].as_str().unwrap().starts_with("dh") {
+        "dh"
+    } else {
+        "full"
+    };
+    assert_eq!(v["model"], model);
+    for text in [&stdout, &md] {
+        assert!(text.contains("model selection (model: auto)"), "{text}");
+        assert!(text.contains(&format!("* {}", chosen["candidate"].as_str().unwrap())));
+    }
+    // a config that names its model: no selection, no key
+    let named = dir.path().join("named.yaml");
+    let text = std::fs::read_to_string(&path).unwrap();
+    std::fs::write(&named, format!("model: full\n{text}")).unwrap();
+    let (stdout, json, _) = run(&named, "named");
+    assert!(!json.contains("model_selection") && !stdout.contains("model selection"));
+}
+
+#[test]
+fn cross_validate_by_series_leaves_out_each_series_of_a_probe_point_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = load(&write_run(dir.path(), false));
+    cfg.raw.model = Some("dh".into());
+    let cv = kincal::crossval::run_config(cfg, kincal::crossval::Split::Series, None).unwrap();
+    let folds = &cv.settings[0].folds;
+    // 3 fixed points x 3 payloads, each series of the one `file:` left out in turn
+    assert_eq!(folds.len(), 9);
+    assert_eq!(folds[0].left_out, "points/series 1");
+    for f in folds {
+        // a left-out series of a rigid truth: its consistency about its own mean is the noise
+        // (1.596 x NOISE_MM mean distance; measured within 1.2x), far below the nominal's
+        assert!(
+            f.calibrated.consistency < 1.5 * 1.596 * NOISE_MM * 1e-3,
+            "{f:?}"
+        );
+        assert!(
+            f.nominal.consistency > 20.0 * f.calibrated.consistency,
+            "{f:?}"
+        );
+    }
+}
