@@ -114,6 +114,9 @@ pub fn markdown(r: &Report) -> String {
             "- tolerance prior scaled by {k:.3} (chosen by the evidence of the data, `prior_scale: auto`)"
         );
     }
+    if let Some(sel) = &r.model_selection {
+        let _ = writeln!(s, "\n```\n{}```\n", crate::choice::table(sel));
+    }
     if let Some(line) = crate::noise::describe(&r.noise) {
         let _ = writeln!(s, "- {line}");
     }

@@ -168,6 +168,10 @@ pub struct Report {
     /// Per camera measurement: the reprojection RMS and largest corner residual overall and
     /// per image, and the worst corners (px; [`crate::report_camera::CameraFit`]).
     pub cameras: Vec<crate::report_camera::CameraFit>,
+    /// The `model: auto` selection (candidates, held-out error in m, cost, the choice);
+    /// absent when the config names its model.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub model_selection: Option<crate::choice::Selection>,
 }
 
 /// One data row in the report.
@@ -634,6 +638,7 @@ pub fn build_with(run: &Run, out: &Outcome, points: PointSummary) -> Report {
             .collect(),
         repeats: crate::diagnose::repeat_fits(run, &out.x),
         cameras: crate::report_camera::camera_fits(run, out),
+        model_selection: run.selection.clone(),
     }
 }
 
