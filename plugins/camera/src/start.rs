@@ -14,10 +14,10 @@
 //!
 //! Every step is exact on exact data.
 
-use crate::model::{Intrinsics, Mount};
-use crate::so3::{Rigid, log, nearest_rotation};
+use crate::model::{Intrinsics, Mount, project_jacobian};
+use crate::so3::{Rigid, exp, log, nearest_rotation};
 use kincal_plugin_sdk::PluginError;
-use nalgebra::{DMatrix, DVector, Matrix3, Vector2, Vector3};
+use nalgebra::{DMatrix, DVector, Matrix3, SMatrix, Vector2, Vector3};
 
 /// Relative rotations above this angle are left out of the hand-eye pairs (near `pi` the sign
 /// of a rotation vector is ill-defined).
@@ -261,11 +261,11 @@ fn not_observable(what: &str) -> PluginError {
     ))
 }
 
-/// The camera frame `X` from the tip poses `f` and the target-in-camera poses `t` of the
-/// images: hand-eye `A X = X B` with `A = F_j^-1 F_i` (eye-in-hand) or `F_j F_i^-1`
-/// (eye-to-hand) and `B = T_j T_i^-1` (Park and Martin).
-pub fn hand_eye(f: &[Rigid], t: &[Rigid], mount: Mount) -> Result<Rigid, PluginError> {
-    let rel: Vec<(Rigid, Rigid)> = pairs(f.len())
+/// The relative motions `(A, B)` of the image pairs ([`pairs`]): `A = F_j^-1 F_i`
+/// (eye-in-hand) or `F_j F_i^-1` (eye-to-hand) of the tip poses `f`, `B = T_j T_i^-1` of the
+/// target-in-camera poses `t`.
+fn relative(f: &[Rigid], t: &[Rigid], mount: Mount) -> Vec<(Rigid, Rigid)> {
+    pairs(f.len())
         .into_iter()
         .map(|(i, j)| {
             let a = match mount {
@@ -274,7 +274,35 @@ pub fn hand_eye(f: &[Rigid], t: &[Rigid], mount: Mount) -> Result<Rigid, PluginE
             };
             (a, t[j].then(&t[i].inverse()))
         })
-        .collect();
+        .collect()
+}
+
+/// The RMS (rad) of `log A - R_X log B` over the pairs used by the hand-eye rotation, with
+/// their count.
+fn disagreement(rel: &[(Rigid, Rigid)], rx: &Matrix3<f64>) -> (f64, usize) {
+    let (mut ss, mut m) = (0.0, 0);
+    for (a, b) in rel {
+        let (la, lb) = (log(&a.r), log(&b.r));
+        if la.norm().max(lb.norm()) <= MAX_PAIR_ANGLE {
+            ss += (la - rx * lb).norm_squared();
+            m += 1;
+        }
+    }
+    ((ss / m.max(1) as f64).sqrt(), m)
+}
+
+/// The RMS disagreement (rad) of the hand-eye rotations `log A - R_X log B` of the images
+/// (tip poses `f`, target-in-camera poses `t`) for the camera rotation `rx`: what
+/// [`hand_eye`] compares with [`MAX_HAND_EYE_RMS`].
+pub fn hand_eye_rms(f: &[Rigid], t: &[Rigid], mount: Mount, rx: &Matrix3<f64>) -> f64 {
+    disagreement(&relative(f, t, mount), rx).0
+}
+
+/// The camera frame `X` from the tip poses `f` and the target-in-camera poses `t` of the
+/// images: hand-eye `A X = X B` with `A = F_j^-1 F_i` (eye-in-hand) or `F_j F_i^-1`
+/// (eye-to-hand) and `B = T_j T_i^-1` (Park and Martin).
+pub fn hand_eye(f: &[Rigid], t: &[Rigid], mount: Mount) -> Result<Rigid, PluginError> {
+    let rel = relative(f, t, mount);
     let mut h = Matrix3::zeros();
     let mut used = 0;
     for (a, b) in &rel {
@@ -301,15 +329,7 @@ pub fn hand_eye(f: &[Rigid], t: &[Rigid], mount: Mount) -> Result<Rigid, PluginE
     let d = (vt.transpose() * u.transpose()).determinant().signum();
     let rx = vt.transpose() * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, d)) * u.transpose();
     // the rotations must agree: a wrong mount leaves radians, the nominal robot mrad
-    let (mut ss, mut m) = (0.0, 0);
-    for (a, b) in &rel {
-        let (la, lb) = (log(&a.r), log(&b.r));
-        if la.norm().max(lb.norm()) <= MAX_PAIR_ANGLE {
-            ss += (la - rx * lb).norm_squared();
-            m += 1;
-        }
-    }
-    let rms = (ss / m as f64).sqrt();
+    let (rms, m) = disagreement(&rel, &rx);
     if rms > MAX_HAND_EYE_RMS {
         return Err(data(format!(
             "the images do not fit `mount: {}`: the hand-eye rotations disagree by {:.1} deg RMS over {m} image pairs (a consistent camera gives about the robot's orientation error); check `mount` (is the camera on the tip link or fixed in the cell?), the joint columns and that each image's rows carry the joints of its robot pose",
@@ -411,7 +431,121 @@ pub fn camera_poses(
         };
         poses.push(pose.ok_or_else(|| degenerate(view.names[i]))?);
     }
+    if given.is_none() {
+        return Ok(refine(view, &k, &poses));
+    }
     Ok((k, poses))
+}
+
+/// Free parameters of the intrinsics in [`refine`]: `fx, fy, cx, cy, k1, k2` (the first six of
+/// [`Intrinsics::to_array`]); `p1, p2, k3` are left to the full solve.
+const REFINED: usize = 6;
+
+/// Most Levenberg-Marquardt iterations of [`refine`] (it converges in about ten from Zhang's
+/// start on a real lens).
+const REFINE_ITERATIONS: usize = 100;
+
+/// The reprojection cost (sum of squared pixel residuals) of the images at the intrinsics `k`
+/// and target-in-camera poses `poses`, with the normal equations `J^T J`, `J^T r` of the
+/// parameters of [`refine`] (`REFINED` intrinsics, then per image a rotation increment
+/// `exp(w) R` and a translation increment); `None` when a corner is behind the camera.
+fn normal_equations(
+    view: &View<'_>,
+    k: &Intrinsics,
+    poses: &[Rigid],
+) -> Option<(f64, DMatrix<f64>, DVector<f64>)> {
+    let n = REFINED + 6 * poses.len();
+    let (mut a, mut g, mut cost) = (DMatrix::zeros(n, n), DVector::zeros(n), 0.0);
+    for (i, pose) in poses.iter().enumerate() {
+        let at = REFINED + 6 * i;
+        for (p, uv) in view.points[i].iter().zip(view.uv[i]) {
+            let rp = pose.r * p;
+            let pr = project_jacobian(k, &(rp + pose.t))?;
+            let e = pr.uv - uv;
+            cost += e.norm_squared();
+            // d X / d w = -[R p]x, d X / d t = I
+            let mut j = SMatrix::<f64, 2, 12>::zeros();
+            j.fixed_view_mut::<2, REFINED>(0, 0)
+                .copy_from(&pr.d_intrinsics.fixed_view::<2, REFINED>(0, 0));
+            j.fixed_view_mut::<2, 3>(0, 6)
+                .copy_from(&(-pr.d_point * rp.cross_matrix()));
+            j.fixed_view_mut::<2, 3>(0, 9).copy_from(&pr.d_point);
+            let jtj = j.transpose() * j;
+            let jte = j.transpose() * e;
+            let idx = |c: usize| if c < REFINED { c } else { at + c - REFINED };
+            for r in 0..12 {
+                g[idx(r)] += jte[r];
+                for c in 0..12 {
+                    a[(idx(r), idx(c))] += jtj[(r, c)];
+                }
+            }
+        }
+    }
+    Some((cost, a, g))
+}
+
+/// The intrinsics and poses moved by the step `d` of [`normal_equations`]' parameters.
+fn moved(k: &Intrinsics, poses: &[Rigid], d: &DVector<f64>) -> (Intrinsics, Vec<Rigid>) {
+    let mut x = k.to_array();
+    for (v, dv) in x.iter_mut().zip(d.iter()).take(REFINED) {
+        *v += dv;
+    }
+    let moved = (poses.iter().enumerate())
+        .map(|(i, p)| {
+            let at = REFINED + 6 * i;
+            let w = Vector3::new(d[at], d[at + 1], d[at + 2]);
+            Rigid {
+                r: exp(&w) * p.r,
+                t: p.t + Vector3::new(d[at + 3], d[at + 4], d[at + 5]),
+            }
+        })
+        .collect();
+    (Intrinsics::from_array(&x, k.width, k.height), moved)
+}
+
+/// The camera alone refined after Zhang's closed form, as OpenCV's `calibrateCamera` does:
+/// `fx, fy, cx, cy, k1, k2` and the target-in-camera pose of every image by
+/// Levenberg-Marquardt (Marquardt's diagonal scaling) on the pixel residuals, from `k` and
+/// `poses`. Zhang's start has no distortion; on a real lens that biases the per-image poses
+/// and with them the hand-eye rotations by degrees, which this removes. The start is returned
+/// unchanged when a corner is behind the camera at it; on exact undistorted data it is
+/// already the minimum (zero residuals) and stays.
+pub fn refine(view: &View<'_>, k: &Intrinsics, poses: &[Rigid]) -> (Intrinsics, Vec<Rigid>) {
+    let (mut k, mut poses) = (*k, poses.to_vec());
+    let mut mu: f64 = 1e-3;
+    for _ in 0..REFINE_ITERATIONS {
+        let Some((c0, a, g)) = normal_equations(view, &k, &poses) else {
+            break;
+        };
+        // Jacobi scaling: (S A S + mu I) y = -S g, d = S y
+        let s = a
+            .diagonal()
+            .map(|v| if v > 0.0 { 1.0 / v.sqrt() } else { 1.0 });
+        let sas = DMatrix::from_fn(a.nrows(), a.ncols(), |r, c| a[(r, c)] * s[r] * s[c]);
+        let sg = g.component_mul(&s);
+        let mut done = true;
+        while mu < 1e10 {
+            let mut m = sas.clone();
+            m.set_diagonal(&m.diagonal().add_scalar(mu));
+            let Some(y) = m.cholesky().map(|ch| ch.solve(&-&sg)) else {
+                mu *= 10.0;
+                continue;
+            };
+            let (k1, p1) = moved(&k, &poses, &y.component_mul(&s));
+            let c1 = normal_equations(view, &k1, &p1).map_or(f64::INFINITY, |e| e.0);
+            if c1 < c0 {
+                done = c0 - c1 <= 1e-12 * c0;
+                (k, poses) = (k1, p1);
+                mu = (mu / 10.0).max(1e-12);
+                break;
+            }
+            mu *= 10.0;
+        }
+        if done {
+            break;
+        }
+    }
+    (k, poses)
 }
 
 fn degenerate(image: &str) -> PluginError {

@@ -665,3 +665,108 @@ fn parameters_units_frames_and_noise() {
     assert_eq!(m.groups()[1].name, "img001");
     assert_eq!(m.residual_count(), 2 * 3 * 54);
 }
+
+/// The images of `m` as the closed-form start sees them.
+fn start_view(m: &Camera) -> crate::start::View<'_> {
+    crate::start::View {
+        points: m.images().iter().map(|i| i.points.as_slice()).collect(),
+        uv: m.images().iter().map(|i| i.uv.as_slice()).collect(),
+        names: m.images().iter().map(|i| i.name.as_str()).collect(),
+    }
+}
+
+/// The target-in-camera poses of Zhang's closed form alone (distortion 0, no refinement): the
+/// start before [`crate::start::refine`].
+fn zhang_poses(view: &crate::start::View<'_>) -> Vec<Rigid> {
+    use crate::start::{camera_poses, homography, zhang};
+    let hs: Vec<Matrix3<f64>> = (view.points.iter().zip(&view.uv))
+        .map(|(p, uv)| {
+            let src: Vec<Vector2<f64>> = p.iter().map(|q| q.xy()).collect();
+            homography(&src, uv).unwrap()
+        })
+        .collect();
+    let [fx, fy, cx, cy] = zhang(&hs, 1280, 960).unwrap();
+    let k = Intrinsics {
+        fx,
+        fy,
+        cx,
+        cy,
+        dist: [0.0; 5],
+        width: 1280,
+        height: 960,
+    };
+    camera_poses(view, true, Some(&k), 1280, 960).unwrap().1
+}
+
+#[test]
+fn distorted_lens_from_the_image_size_alone_reaches_the_answer_of_the_true_intrinsics() {
+    for mount in [Mount::EyeInHand, Mount::EyeToHand] {
+        let mut x = truth(mount);
+        x[4..9].copy_from_slice(&[-0.12, 0.05, 0.0, 0.0, 0.0]);
+        let seed = if mount == Mount::EyeInHand { 21 } else { 22 };
+        let wide = TargetModel::Grid {
+            cols: 11,
+            rows: 8,
+            square: 0.04,
+        };
+        let target = json!({"target": {"grid": [11, 8], "square": 0.04}});
+        let frames = views(mount, &x, &wide, 30, seed);
+        let (poses, t) = observe(mount, &x, &wide, &frames, 0, 0.3, seed + 2);
+        let m = camera(&block(mount, target.clone()), &t);
+        let view = start_view(&m);
+        let given = json!({"fx": x[0], "fy": x[1], "cx": x[2], "cy": x[3],
+            "distortion": &x[4..9], "width": 1280, "height": 960});
+        // the true camera rotation, and the hand-eye disagreement of the per-image poses for it
+        let rx = Rigid::of(&x[CAMERA..CAMERA + 3], &x[CAMERA + 3..CAMERA + 6]).r;
+        let rms_zhang = crate::start::hand_eye_rms(&frames, &zhang_poses(&view), mount, &rx);
+        let (k, refined) = crate::start::camera_poses(&view, true, None, 1280, 960).unwrap();
+        let rms_refined = crate::start::hand_eye_rms(&frames, &refined, mount, &rx);
+        // the noise floor: the per-image poses of the pixels undistorted by the true intrinsics
+        let kt = Intrinsics::from_array(x[..9].try_into().unwrap(), 1280, 960);
+        let true_k = crate::start::camera_poses(&view, true, Some(&kt), 1280, 960)
+            .unwrap()
+            .1;
+        let rms_true = crate::start::hand_eye_rms(&frames, &true_k, mount, &rx);
+        let cam = crate::start::hand_eye(&frames, &refined, mount).unwrap();
+        let rms_fit = crate::start::hand_eye_rms(&frames, &refined, mount, &cam.r);
+        eprintln!(
+            "{mount:?}: hand-eye disagreement {:.3} deg (Zhang alone), {:.4} deg refined ({:.4} deg at the fitted rotation), {:.4} deg with the true intrinsics; k1 {:.4}, k2 {:.4}",
+            rms_zhang.to_degrees(),
+            rms_refined.to_degrees(),
+            rms_fit.to_degrees(),
+            rms_true.to_degrees(),
+            k.dist[0],
+            k.dist[1],
+        );
+        // measured: Zhang alone 1.23 / 1.41 deg, refined 0.084 / 0.083 deg, true intrinsics
+        // 0.097 / 0.102 deg (eye-in-hand / eye-to-hand): the refined start is at the noise floor
+        // of the true intrinsics (ratio 0.86 / 0.81, guard 1.1) and 15-17x below Zhang's bias
+        assert!(
+            rms_refined < 1.1 * rms_true,
+            "{mount:?}: {rms_refined} vs {rms_true}"
+        );
+        assert!(rms_fit <= rms_refined + 1e-12, "{mount:?}: {rms_fit}");
+        assert!(
+            rms_zhang > 10.0 * rms_refined,
+            "{mount:?}: the data show no distortion bias ({rms_zhang} rad)"
+        );
+        let x0 = m.initial_own(&poses.view(false), &[0.0; 21]).unwrap();
+        let all: Vec<usize> = (0..21).collect();
+        let (x1, std) = lm(&m, &poses, x0, &all);
+        let mt = camera(
+            &block(
+                mount,
+                json!({"intrinsics": given, "target": target["target"]}),
+            ),
+            &t,
+        );
+        let xt = mt.initial_own(&poses.view(false), &[0.0; 21]).unwrap();
+        let (x2, _) = lm(&mt, &poses, xt, &all);
+        let diff = (0..21)
+            .map(|i| (x1[i] - x2[i]).abs() / std[i])
+            .fold(0.0, f64::max);
+        eprintln!("{mount:?}: the two starts' answers differ by {diff:.2e} std at most");
+        // measured 5e-8 / 2.2e-6 std (the solver's stopping tolerance)
+        assert!(diff < 1e-4, "{mount:?}: {diff} std");
+    }
+}
