@@ -31,7 +31,8 @@ pub struct IntrinsicsStart {
     /// The image size (px; 0: not given).
     pub height: u32,
     /// The start values, when given (`fx, fy, cx, cy` and the distortion), else estimated
-    /// from the data (Zhang's method, distortion 0).
+    /// from the data (Zhang's method, then `fx, fy, cx, cy, k1, k2` refined on the pixels:
+    /// [`crate::start::refine`]).
     pub given: Option<Intrinsics>,
 }
 
@@ -347,7 +348,7 @@ fn parse_intrinsics(v: Option<&Value>, base: &Path) -> Result<IntrinsicsStart, P
         (None, None, None, None) => {
             if v.get("distortion").is_some() {
                 return Err(cfg(
-                    "`intrinsics.distortion` needs fx, fy, cx, cy too (or none of them: estimated with distortion 0)".into(),
+                    "`intrinsics.distortion` needs fx, fy, cx, cy too (or none of them: estimated from the images)".into(),
                 ));
             }
             None

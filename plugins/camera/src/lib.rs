@@ -25,7 +25,8 @@
 //! (kinematic through the tip's `dpos` and `drot`).
 //!
 //! Start ([`start`]): closed form when the config gives none (per-image homography or DLT,
-//! Zhang's intrinsics, hand-eye `A X = X B`, the target frame by averaging), with the nominal
+//! Zhang's intrinsics refined with `k1, k2` and the poses on the pixels, hand-eye `A X = X B`,
+//! the target frame by averaging), with the nominal
 //! robot; the config's `intrinsics`, `extrinsics` and `target_pose` override their part.
 //!
 //! Gauge: [`Gauge::NONE`]: a known square (or point list) fixes the scale; a rigid motion of

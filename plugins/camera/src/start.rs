@@ -5,14 +5,16 @@
 //!    `z = 0`) from the homography of the target plane (normalised DLT, [`homography`]); for a
 //!    3D point list by the DLT of the projection matrix ([`dlt_pose`]);
 //! 2. when the intrinsics are not given, `fx, fy, cx, cy` from the homographies of a planar
-//!    target (Zhang's method with zero skew, [`zhang`]), the distortion starting at 0; given
-//!    intrinsics (with distortion) undistort the pixels first ([`undistort`]);
+//!    target (Zhang's method with zero skew, [`zhang`]) with the distortion at 0, then
+//!    `fx, fy, cx, cy, k1, k2` and the per-image poses refined together on the pixels
+//!    ([`refine`], as OpenCV's `calibrateCamera`); given intrinsics (with distortion)
+//!    undistort the pixels first ([`undistort`]);
 //! 3. the camera frame by hand-eye `A X = X B` over pairs of images ([`hand_eye`], Park and
 //!    Martin: the rotation from the rotation vectors by orthogonal Procrustes, then the
 //!    translation by linear least squares);
 //! 4. the target frame as the mean over the images (chordal mean of the rotations).
 //!
-//! Every step is exact on exact data.
+//! Every step is exact on exact data (the refinement leaves an exact start where it is).
 
 use crate::model::{Intrinsics, Mount, project_jacobian};
 use crate::so3::{Rigid, exp, log, nearest_rotation};
@@ -387,7 +389,7 @@ pub struct View<'a> {
 
 /// The intrinsics and the target-in-camera pose of every image: with `given` intrinsics
 /// (undistorted pixels) or else estimated from the homographies (Zhang, distortion 0; needs a
-/// planar target).
+/// planar target) and refined with `k1, k2` on the pixels ([`refine`]).
 pub fn camera_poses(
     view: &View<'_>,
     planar: bool,
@@ -449,7 +451,7 @@ const REFINE_ITERATIONS: usize = 100;
 /// and target-in-camera poses `poses`, with the normal equations `J^T J`, `J^T r` of the
 /// parameters of [`refine`] (`REFINED` intrinsics, then per image a rotation increment
 /// `exp(w) R` and a translation increment); `None` when a corner is behind the camera.
-fn normal_equations(
+pub(crate) fn normal_equations(
     view: &View<'_>,
     k: &Intrinsics,
     poses: &[Rigid],
@@ -485,7 +487,7 @@ fn normal_equations(
 }
 
 /// The intrinsics and poses moved by the step `d` of [`normal_equations`]' parameters.
-fn moved(k: &Intrinsics, poses: &[Rigid], d: &DVector<f64>) -> (Intrinsics, Vec<Rigid>) {
+pub(crate) fn moved(k: &Intrinsics, poses: &[Rigid], d: &DVector<f64>) -> (Intrinsics, Vec<Rigid>) {
     let mut x = k.to_array();
     for (v, dv) in x.iter_mut().zip(d.iter()).take(REFINED) {
         *v += dv;

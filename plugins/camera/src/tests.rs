@@ -770,3 +770,62 @@ fn distorted_lens_from_the_image_size_alone_reaches_the_answer_of_the_true_intri
         assert!(diff < 1e-4, "{mount:?}: {diff} std");
     }
 }
+
+#[test]
+fn camera_refinement_gradient_matches_central_differences_and_is_exact_on_exact_data() {
+    use crate::start::{camera_poses, moved, normal_equations, refine};
+    let mount = Mount::EyeInHand;
+    let mut x = truth(mount);
+    x[4..9].copy_from_slice(&[-0.12, 0.05, 0.0, 0.0, 0.0]);
+    let frames = views(mount, &x, &grid(), 6, 31);
+    let (_, t) = observe(mount, &x, &grid(), &frames, 0, 0.0, 33);
+    let m = camera(&block(mount, json!({})), &t);
+    let view = start_view(&m);
+    let kt = Intrinsics::from_array(x[..9].try_into().unwrap(), 1280, 960);
+    // exact data: the true intrinsics undistort to exact poses (closed_form_start_is_exact)
+    let exact = camera_poses(&view, true, Some(&kt), 1280, 960).unwrap().1;
+    // J^T r = d(cost / 2) at a point off the truth, every parameter by central differences
+    let mut k0 = kt;
+    k0.fx *= 1.01;
+    k0.cy += 3.0;
+    k0.dist[0] += 0.02;
+    let (_, a, g) = normal_equations(&view, &k0, &exact).unwrap();
+    let n = g.len();
+    let mut worst: f64 = 0.0;
+    for i in 0..n {
+        // steps ~1e-6 of each parameter's scale: px for fx..cy, 1 for k1 k2, rad / m for poses
+        let h = if i < 4 { 1e-4 } else { 1e-7 };
+        let mut d = DVector::zeros(n);
+        d[i] = h;
+        let (kp, pp) = moved(&k0, &exact, &d);
+        let (km, pm) = moved(&k0, &exact, &-d);
+        let cp = normal_equations(&view, &kp, &pp).unwrap().0;
+        let cm = normal_equations(&view, &km, &pm).unwrap().0;
+        let fd = (cp - cm) / (4.0 * h);
+        worst = worst.max((fd - g[i]).abs() / (g[i].abs() + a[(i, i)].sqrt() * 1e-3));
+    }
+    eprintln!("refinement gradient vs central differences: {worst:.1e} (relative)");
+    assert!(worst < 1e-6, "gradient off by {worst} (relative)");
+    // from Zhang's start the refinement reaches the truth on exact data
+    let (k, poses) = camera_poses(&view, true, None, 1280, 960).unwrap();
+    let (k1, p1) = refine(&view, &k, &poses);
+    // at its own minimum the refinement stays
+    for (a, b) in k1.to_array().iter().zip(k.to_array()) {
+        assert!((a - b).abs() < 1e-12 * (1.0 + b.abs()), "{a} vs {b}");
+    }
+    assert!((p1.iter().zip(&poses)).all(|(a, b)| (a.t - b.t).norm() < 1e-12));
+    let worst_k = (k.to_array().iter().zip(kt.to_array()))
+        .map(|(a, b)| (a - b).abs() / (1.0 + b.abs()))
+        .fold(0.0, f64::max);
+    eprintln!("exact data: intrinsics {worst_k:.1e} (relative) off the truth");
+    for (q, (a, b)) in k.to_array().iter().zip(kt.to_array()).enumerate() {
+        assert!(
+            (a - b).abs() < 1e-10 * (1.0 + b.abs()),
+            "intrinsic {q}: {a} vs {b}"
+        );
+    }
+    for (p, e) in poses.iter().zip(&exact) {
+        let dr = so3::log(&(p.r.transpose() * e.r)).norm();
+        assert!((p.t - e.t).norm() < 1e-9 && dr < 1e-9, "{dr} rad");
+    }
+}
