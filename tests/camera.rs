@@ -476,7 +476,7 @@ fn rigid_hand_eye(
         .unwrap();
     let s = rigid.run.problem.params.index("cam.fx").unwrap();
     // Park-Martin with the nominal robot on the per-image poses of the same pixels, undistorted
-    // with the intrinsics of the rigid fit (the run's own start used Zhang's, distortion 0)
+    // with the intrinsics of the rigid fit (the run's own start: Zhang's, refined with k1, k2 on the pixels)
     let xr = &rigid.outcome.x;
     let k = Intrinsics::from_array(xr[s..s + 9].try_into().unwrap(), 1280, 960);
     let text = std::fs::read_to_string(rp.join("corners.csv")).unwrap();
