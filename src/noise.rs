@@ -94,9 +94,12 @@ pub struct MeasurementNoise {
     /// Noise in the config's sense (m): RMS 3D point error for point measurements, the
     /// standard deviation of a residual otherwise; NaN if it could not be estimated.
     pub noise: f64,
-    /// `given` (config `noise:` a length), `repeats` (`noise: repeats`: the scatter of the
-    /// measurement's repeated shots) or `estimated` (from the residuals of an unweighted fit).
+    /// `given` (config `noise:` a length, or the noise the measurement states itself: a
+    /// camera's `pixel_sigma`), `repeats` (`noise: repeats`: the scatter of the measurement's
+    /// repeated shots) or `estimated` (from the residuals of an unweighted fit).
     pub source: &'static str,
+    /// The unit of `noise` (`m`; `px` for a camera: its residuals are pixels).
+    pub unit: &'static str,
 }
 
 /// The line that lists each measurement's noise and where it came from (terminal and
@@ -111,7 +114,10 @@ pub fn describe(noise: &[MeasurementNoise]) -> Option<String> {
                 "estimated" => "estimated from the residuals of an unweighted fit",
                 s => s,
             };
-            format!("`{}` {:.4} mm ({source})", n.measurement, n.noise * 1e3)
+            match n.unit {
+                "m" => format!("`{}` {:.4} mm ({source})", n.measurement, n.noise * 1e3),
+                u => format!("`{}` {:.4} {u} ({source})", n.measurement, n.noise),
+            }
         })
         .collect();
     Some(format!(
@@ -215,6 +221,7 @@ pub fn weights(
             measurement: inst.name.clone(),
             noise: s * per_coord,
             source,
+            unit: inst.measurement.group_unit(0).1.symbol(),
         });
     }
     let s_ref = sigma
