@@ -196,6 +196,19 @@ pub fn display_unit(unit: kincal_plugin_sdk::Unit) -> (f64, &'static str) {
     }
 }
 
+/// [`display_unit`] of a unit given by its SI symbol (`m`, `rad`, `px`; as report.json writes
+/// units); an unknown symbol is printed as it is.
+pub fn display_symbol(symbol: &str) -> (f64, &str) {
+    use kincal_plugin_sdk::Unit;
+    match [Unit::Metre, Unit::Radian, Unit::Pixel, Unit::One]
+        .into_iter()
+        .find(|u| u.symbol() == symbol)
+    {
+        Some(u) => display_unit(u),
+        None => (1.0, symbol),
+    }
+}
+
 /// The statistics of one group of residuals `r` (the measurement's residuals).
 pub fn group_stats(g: &UnitGroup, r: &[f64]) -> PointStats {
     PointStats::of(
@@ -501,4 +514,19 @@ pub fn select_table(t: &kincal_plugin_sdk::Table, rows: &[usize]) -> kincal_plug
         out.labels.insert(k.clone(), c);
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::display_symbol;
+
+    #[test]
+    fn units_by_symbol_print_as_the_reports_do() {
+        // a camera's residuals are pixels: printed as they are, not as milliradians (score once
+        // printed 0.434 px as "433.98 mrad")
+        assert_eq!(display_symbol("px"), (1.0, "px"));
+        assert_eq!(display_symbol("m"), (1e3, "mm"));
+        assert_eq!(display_symbol("rad"), (1e3, "mrad"));
+        assert_eq!(display_symbol("furlong"), (1.0, "furlong"));
+    }
 }

@@ -282,13 +282,8 @@ fn md_links(s: &mut String, r: &Report) {
 
 /// A figure in SI unit `unit` (`m`, `rad`, ...) as report.md prints it (mm, mrad), with
 /// its display unit.
-fn in_display_unit(v: f64, unit: &str) -> (String, &'static str) {
-    let (f, u) = match unit {
-        "m" => crate::evaluate::display_unit(kincal_plugin_sdk::Unit::Metre),
-        "rad" => crate::evaluate::display_unit(kincal_plugin_sdk::Unit::Radian),
-        "px" => crate::evaluate::display_unit(kincal_plugin_sdk::Unit::Pixel),
-        _ => (1.0, ""),
-    };
+fn in_display_unit(v: f64, unit: &str) -> (String, &str) {
+    let (f, u) = crate::evaluate::display_symbol(unit);
     (format!("{:.4}", v * f), u)
 }
 

@@ -351,11 +351,7 @@ pub fn table(s: &Score) -> String {
     for m in &s.measurements {
         let parts: Vec<String> = (m.units.iter())
             .map(|(u, st)| {
-                let unit = match u.as_str() {
-                    "m" => kincal_plugin_sdk::Unit::Metre,
-                    _ => kincal_plugin_sdk::Unit::Radian,
-                };
-                let (f, sym) = crate::evaluate::display_unit(unit);
+                let (f, sym) = crate::evaluate::display_symbol(u);
                 format!(
                     "{} points, RMS {:.4} {sym}, max {:.4} {sym}",
                     st.n,
