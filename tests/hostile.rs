@@ -1034,3 +1034,54 @@ fn cli_hostile_inputs_fail_cleanly_and_leave_the_output_untouched() {
         );
     }
 }
+
+// ----- camera measurements -----
+
+/// A temp dir with the UR10e DH robot, the camera example data (`data.csv`, edited by `data`)
+/// and `run.yaml`: configs/ur10e-camera.yaml without its `evaluate:` set, edited by `config`.
+fn camera_dir(config: impl Fn(&str) -> String, data: impl Fn(&str) -> String) -> tempfile::TempDir {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::copy(root("robots/ur10e.dh.yaml"), d.join("ur10e.dh.yaml")).unwrap();
+    let csv = std::fs::read_to_string(root("configs/data/ur10e-camera.csv")).unwrap();
+    std::fs::write(d.join("data.csv"), data(&csv)).unwrap();
+    let cfg = std::fs::read_to_string(root("configs/ur10e-camera.yaml")).unwrap();
+    let cfg = cfg.split("evaluate:").next().unwrap().to_string() + "output: {dir: out}\n";
+    let cfg = cfg
+        .replace("../robots/ur10e.dh.yaml", "ur10e.dh.yaml")
+        .replace("data/ur10e-camera.csv", "data.csv");
+    std::fs::write(d.join("run.yaml"), config(&cfg)).unwrap();
+    dir
+}
+
+/// `kincal check run.yaml` in `dir` must fail without a panic; its stderr.
+fn check_fails(dir: &Path) -> String {
+    let (ok, _, err) = kincal_in(dir, &["check", "run.yaml"], &[]);
+    assert!(!ok && !err.contains("panicked"), "{err}");
+    err
+}
+
+const INLINE_INTRINSICS: &str = "intrinsics: {fx: 900, fy: 900, cx: 645, cy: 480, distortion: [-0.1, 0.1, 0, 0, 0], width: 1280, height: 960}";
+
+#[test]
+fn a_camera_info_file_with_a_zero_image_size_is_an_error_naming_the_file() {
+    let dir = camera_dir(
+        |c| c.replace(INLINE_INTRINSICS, "intrinsics: {camera_info: cam.yaml}"),
+        str::to_string,
+    );
+    let info = "image_width: 0\nimage_height: 960\ncamera_matrix: {rows: 3, cols: 3, data: [900, 0, 645, 0, 900, 480, 0, 0, 1]}\ndistortion_model: plumb_bob\ndistortion_coefficients: {rows: 1, cols: 5, data: [-0.1, 0.1, 0, 0, 0]}\n";
+    std::fs::write(dir.path().join("cam.yaml"), info).unwrap();
+    let err = check_fails(dir.path());
+    assert!(
+        err.contains("cam.yaml") && err.contains("image_width") && err.contains("positive"),
+        "{err}"
+    );
+    // the same file with the size given is accepted: the case above fails for its size alone
+    std::fs::write(
+        dir.path().join("cam.yaml"),
+        info.replace("image_width: 0", "image_width: 1280"),
+    )
+    .unwrap();
+    let (ok, _, err) = kincal_in(dir.path(), &["check", "run.yaml"], &[]);
+    assert!(ok, "{err}");
+}

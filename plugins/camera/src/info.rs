@@ -80,6 +80,15 @@ pub fn parse(text: &str, path: &Path) -> Result<Intrinsics, InfoError> {
         key,
         message,
     };
+    if y.image_width == 0 || y.image_height == 0 {
+        return Err(bad(
+            "image_width",
+            format!(
+                "the image size must be positive, got {} x {} px",
+                y.image_width, y.image_height
+            ),
+        ));
+    }
     let m = &y.camera_matrix;
     if m.rows != 3 || m.cols != 3 || m.data.len() != 9 {
         return Err(bad(
@@ -270,6 +279,8 @@ projection_matrix:
         assert!(e.contains("distortion_coefficients"), "{e}");
         let e = err(&ROS.replace("image_width: 1280\n", ""));
         assert!(e.contains("c.yaml") && e.contains("image_width"), "{e}");
+        let e = err(&ROS.replace("image_width: 1280", "image_width: 0"));
+        assert!(e.contains("image_width") && e.contains("positive"), "{e}");
         let e = err(&ROS.replace("[912.5, 0, 641.25", "[-912.5, 0, 641.25"));
         assert!(e.contains("positive"), "{e}");
         let e = read(Path::new("/nonexistent/c.yaml"))
