@@ -343,8 +343,9 @@ fn request(file: &SensorPlanFile) -> Result<TrackerRequest, PlanError> {
     let cone = s.cone.map_or(DEFAULT_CONE_DEG.to_radians(), |c| c * a);
     if !(cone.is_finite() && cone > 0.0 && cone <= std::f64::consts::PI) {
         return Err(file.invalid(format!(
-            "sensor.cone: must be in (0, 180] deg, got {:?}",
-            s.cone
+            "sensor.cone: must be in (0, 180] deg, got {} {}",
+            s.cone.unwrap_or(DEFAULT_CONE_DEG),
+            units.angle_name
         )));
     }
     view.cos_cone = cone.cos();

@@ -1085,3 +1085,31 @@ fn a_camera_info_file_with_a_zero_image_size_is_an_error_naming_the_file() {
     let (ok, _, err) = kincal_in(dir.path(), &["check", "run.yaml"], &[]);
     assert!(ok, "{err}");
 }
+
+#[test]
+fn a_tracker_plan_cone_out_of_range_names_the_key_and_the_value() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::copy(
+        root("robots/ur10e.dh.yaml"),
+        dir.path().join("ur10e.dh.yaml"),
+    )
+    .unwrap();
+    let plan = std::fs::read_to_string(root("configs/plan-ur10e-targets.yaml"))
+        .unwrap()
+        .replace("../robots/ur10e.dh.yaml", "ur10e.dh.yaml");
+    for (cone, shown) in [("0", "got 0 deg"), ("720", "got 720 deg")] {
+        let p = plan.replace("cone: 60", &format!("cone: {cone}"));
+        std::fs::write(dir.path().join("plan.yaml"), p).unwrap();
+        let (ok, _, err) = kincal_in(dir.path(), &["plan", "plan.yaml", "--out", "out"], &[]);
+        assert!(!ok && !err.contains("panicked"), "{err}");
+        assert!(
+            err.contains("plan.yaml") && err.contains("sensor.cone") && err.contains(shown),
+            "cone {cone}: {err}"
+        );
+        assert!(!err.contains("Some("), "{err}");
+        assert!(
+            !dir.path().join("out").exists(),
+            "cone {cone}: wrote an output"
+        );
+    }
+}
