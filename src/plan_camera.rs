@@ -186,7 +186,11 @@ fn checked(
         return Err(invalid(file, why));
     }
     let [c, r] = s.target.grid;
-    if c < 2 || r < 2 || c * r > 10_000 || !(s.target.square.is_finite() && s.target.square > 0.0) {
+    if c < 2
+        || r < 2
+        || u64::from(c) * u64::from(r) > 10_000
+        || !(s.target.square.is_finite() && s.target.square > 0.0)
+    {
         let why =
             "sensor.target: needs grid: [cols, rows] of 2..10000 corners and a positive square";
         return Err(invalid(file, why));

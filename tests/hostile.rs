@@ -1113,3 +1113,39 @@ fn a_tracker_plan_cone_out_of_range_names_the_key_and_the_value() {
         );
     }
 }
+
+#[test]
+fn a_camera_grid_whose_corner_count_overflows_u32_is_refused_not_a_hang() {
+    // 65536 x 65536 = 2^32 corners: the product wrapped to 0 in u32 and passed the 10000 cap
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::copy(root("robots/ur10e.dh.yaml"), d.join("ur10e.dh.yaml")).unwrap();
+    std::fs::copy(
+        root("configs/sim/ur10e-paper-identified.dh.yaml"),
+        d.join("ur10e-paper-identified.dh.yaml"),
+    )
+    .unwrap();
+    let big = "grid: [65536, 65536]";
+    let sim = std::fs::read_to_string(root("configs/sim/ur10e-camera.yaml"))
+        .unwrap()
+        .replace("../../robots/ur10e.dh.yaml", "ur10e.dh.yaml")
+        .replace("grid: [9, 6]", big);
+    let plan = std::fs::read_to_string(root("configs/plan-ur10e-camera.yaml"))
+        .unwrap()
+        .replace("../robots/ur10e.dh.yaml", "ur10e.dh.yaml")
+        .replace("grid: [9, 6]", big);
+    assert!(sim.contains(big) && plan.contains(big));
+    std::fs::write(d.join("sim.yaml"), sim).unwrap();
+    std::fs::write(d.join("plan.yaml"), plan).unwrap();
+    for (cmd, file) in [("simulate", "sim.yaml"), ("plan", "plan.yaml")] {
+        let t = Instant::now();
+        let (ok, _, err) = kincal_in(d, &[cmd, file, "--out", "out"], &[]);
+        assert!(t.elapsed() < CASE_BOUND, "{cmd}: {:?}", t.elapsed());
+        assert!(!ok && !err.contains("panicked"), "{cmd}: {err}");
+        assert!(
+            err.contains(file) && err.contains("sensor.target") && err.contains("10000"),
+            "{cmd}: {err}"
+        );
+        assert!(!d.join("out").exists(), "{cmd} wrote an output");
+    }
+}

@@ -166,7 +166,7 @@ fn checked(s: &CameraSpec, l: f64, a: f64) -> Result<(Intrinsics, GridSpec), Sim
     }
     let g = (s.target_grid.clone())
         .ok_or_else(|| spec_error("sensor.target", "missing: {grid: [cols, rows], square}"))?;
-    if g.grid[0] < 2 || g.grid[1] < 2 || g.grid[0] * g.grid[1] > 10_000 {
+    if g.grid[0] < 2 || g.grid[1] < 2 || u64::from(g.grid[0]) * u64::from(g.grid[1]) > 10_000 {
         let why = "grid: [cols, rows] needs at least 2 x 2 and at most 10000 corners";
         return Err(spec_error("sensor.target", why));
     }
