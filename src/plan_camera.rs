@@ -195,8 +195,10 @@ fn checked(
             "sensor.target: needs grid: [cols, rows] of 2..10000 corners and a positive square";
         return Err(invalid(file, why));
     }
-    if !(1..=10_000).contains(&s.images) {
-        return Err(invalid(file, "sensor.images: must be in 1..=10000"));
+    if !(3..=10_000).contains(&s.images) {
+        let why =
+            "sensor.images: must be in 3..=10000 (a camera calibration needs at least 3 images)";
+        return Err(invalid(file, why));
     }
     let all = (c * r) as usize;
     let min = s.min_corners.unwrap_or(all);

@@ -1149,3 +1149,46 @@ fn a_camera_grid_whose_corner_count_overflows_u32_is_refused_not_a_hang() {
         assert!(!d.join("out").exists(), "{cmd} wrote an output");
     }
 }
+
+#[test]
+fn a_camera_plan_or_simulation_of_fewer_than_3_images_is_refused() {
+    // calibrating camera data needs 3 images: 1 or 2 made a plan or data set no run accepts
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::copy(root("robots/ur10e.dh.yaml"), d.join("ur10e.dh.yaml")).unwrap();
+    std::fs::copy(
+        root("configs/sim/ur10e-paper-identified.dh.yaml"),
+        d.join("ur10e-paper-identified.dh.yaml"),
+    )
+    .unwrap();
+    let sim = std::fs::read_to_string(root("configs/sim/ur10e-camera.yaml"))
+        .unwrap()
+        .replace("../../robots/ur10e.dh.yaml", "ur10e.dh.yaml");
+    let plan = std::fs::read_to_string(root("configs/plan-ur10e-camera.yaml"))
+        .unwrap()
+        .replace("../robots/ur10e.dh.yaml", "ur10e.dh.yaml");
+    for n in [1, 2] {
+        std::fs::write(
+            d.join("sim.yaml"),
+            sim.replace("configurations: 30", &format!("configurations: {n}")),
+        )
+        .unwrap();
+        std::fs::write(
+            d.join("plan.yaml"),
+            plan.replace("images: 30", &format!("images: {n}")),
+        )
+        .unwrap();
+        for (cmd, file, key) in [
+            ("simulate", "sim.yaml", "sensor.configurations"),
+            ("plan", "plan.yaml", "sensor.images"),
+        ] {
+            let (ok, _, err) = kincal_in(d, &[cmd, file, "--out", "out"], &[]);
+            assert!(!ok && !err.contains("panicked"), "{cmd} {n}: {err}");
+            assert!(
+                err.contains(file) && err.contains(key) && err.contains("at least 3 images"),
+                "{cmd} {n}: {err}"
+            );
+            assert!(!d.join("out").exists(), "{cmd} {n} wrote an output");
+        }
+    }
+}

@@ -148,8 +148,11 @@ fn mount_of(s: &CameraSpec) -> Result<Mount, SimulateError> {
 
 /// The keys of a camera spec, checked: intrinsics, grid, noise, distances, angle, corners.
 fn checked(s: &CameraSpec, l: f64, a: f64) -> Result<(Intrinsics, GridSpec), SimulateError> {
-    if !(1..=100_000).contains(&s.configurations) {
-        let why = format!("{} images is outside 1..=100000", s.configurations);
+    if !(3..=100_000).contains(&s.configurations) {
+        let why = format!(
+            "{} images is outside 3..=100000 (a camera calibration needs at least 3 images)",
+            s.configurations
+        );
         return Err(spec_error("sensor.configurations", why));
     }
     let k = (s.intrinsics.as_ref())
