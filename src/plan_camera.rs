@@ -186,13 +186,19 @@ fn checked(
         return Err(invalid(file, why));
     }
     let [c, r] = s.target.grid;
-    if c < 2 || r < 2 || c * r > 10_000 || !(s.target.square.is_finite() && s.target.square > 0.0) {
+    if c < 2
+        || r < 2
+        || u64::from(c) * u64::from(r) > 10_000
+        || !(s.target.square.is_finite() && s.target.square > 0.0)
+    {
         let why =
             "sensor.target: needs grid: [cols, rows] of 2..10000 corners and a positive square";
         return Err(invalid(file, why));
     }
-    if !(1..=10_000).contains(&s.images) {
-        return Err(invalid(file, "sensor.images: must be in 1..=10000"));
+    if !(3..=10_000).contains(&s.images) {
+        let why =
+            "sensor.images: must be in 3..=10000 (a camera calibration needs at least 3 images)";
+        return Err(invalid(file, why));
     }
     let all = (c * r) as usize;
     let min = s.min_corners.unwrap_or(all);

@@ -1034,3 +1034,161 @@ fn cli_hostile_inputs_fail_cleanly_and_leave_the_output_untouched() {
         );
     }
 }
+
+// ----- camera measurements -----
+
+/// A temp dir with the UR10e DH robot, the camera example data (`data.csv`, edited by `data`)
+/// and `run.yaml`: configs/ur10e-camera.yaml without its `evaluate:` set, edited by `config`.
+fn camera_dir(config: impl Fn(&str) -> String, data: impl Fn(&str) -> String) -> tempfile::TempDir {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::copy(root("robots/ur10e.dh.yaml"), d.join("ur10e.dh.yaml")).unwrap();
+    let csv = std::fs::read_to_string(root("configs/data/ur10e-camera.csv")).unwrap();
+    std::fs::write(d.join("data.csv"), data(&csv)).unwrap();
+    let cfg = std::fs::read_to_string(root("configs/ur10e-camera.yaml")).unwrap();
+    let cfg = cfg.split("evaluate:").next().unwrap().to_string() + "output: {dir: out}\n";
+    let cfg = cfg
+        .replace("../robots/ur10e.dh.yaml", "ur10e.dh.yaml")
+        .replace("data/ur10e-camera.csv", "data.csv");
+    std::fs::write(d.join("run.yaml"), config(&cfg)).unwrap();
+    dir
+}
+
+/// `kincal check run.yaml` in `dir` must fail without a panic; its stderr.
+fn check_fails(dir: &Path) -> String {
+    let (ok, _, err) = kincal_in(dir, &["check", "run.yaml"], &[]);
+    assert!(!ok && !err.contains("panicked"), "{err}");
+    err
+}
+
+const INLINE_INTRINSICS: &str = "intrinsics: {fx: 900, fy: 900, cx: 645, cy: 480, distortion: [-0.1, 0.1, 0, 0, 0], width: 1280, height: 960}";
+
+#[test]
+fn a_camera_info_file_with_a_zero_image_size_is_an_error_naming_the_file() {
+    let dir = camera_dir(
+        |c| c.replace(INLINE_INTRINSICS, "intrinsics: {camera_info: cam.yaml}"),
+        str::to_string,
+    );
+    let info = "image_width: 0\nimage_height: 960\ncamera_matrix: {rows: 3, cols: 3, data: [900, 0, 645, 0, 900, 480, 0, 0, 1]}\ndistortion_model: plumb_bob\ndistortion_coefficients: {rows: 1, cols: 5, data: [-0.1, 0.1, 0, 0, 0]}\n";
+    std::fs::write(dir.path().join("cam.yaml"), info).unwrap();
+    let err = check_fails(dir.path());
+    assert!(
+        err.contains("cam.yaml") && err.contains("image_width") && err.contains("positive"),
+        "{err}"
+    );
+    // the same file with the size given is accepted: the case above fails for its size alone
+    std::fs::write(
+        dir.path().join("cam.yaml"),
+        info.replace("image_width: 0", "image_width: 1280"),
+    )
+    .unwrap();
+    let (ok, _, err) = kincal_in(dir.path(), &["check", "run.yaml"], &[]);
+    assert!(ok, "{err}");
+}
+
+#[test]
+fn a_tracker_plan_cone_out_of_range_names_the_key_and_the_value() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::copy(
+        root("robots/ur10e.dh.yaml"),
+        dir.path().join("ur10e.dh.yaml"),
+    )
+    .unwrap();
+    let plan = std::fs::read_to_string(root("configs/plan-ur10e-targets.yaml"))
+        .unwrap()
+        .replace("../robots/ur10e.dh.yaml", "ur10e.dh.yaml");
+    for (cone, shown) in [("0", "got 0 deg"), ("720", "got 720 deg")] {
+        let p = plan.replace("cone: 60", &format!("cone: {cone}"));
+        std::fs::write(dir.path().join("plan.yaml"), p).unwrap();
+        let (ok, _, err) = kincal_in(dir.path(), &["plan", "plan.yaml", "--out", "out"], &[]);
+        assert!(!ok && !err.contains("panicked"), "{err}");
+        assert!(
+            err.contains("plan.yaml") && err.contains("sensor.cone") && err.contains(shown),
+            "cone {cone}: {err}"
+        );
+        assert!(!err.contains("Some("), "{err}");
+        assert!(
+            !dir.path().join("out").exists(),
+            "cone {cone}: wrote an output"
+        );
+    }
+}
+
+#[test]
+fn a_camera_grid_whose_corner_count_overflows_u32_is_refused_not_a_hang() {
+    // 65536 x 65536 = 2^32 corners: the product wrapped to 0 in u32 and passed the 10000 cap
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::copy(root("robots/ur10e.dh.yaml"), d.join("ur10e.dh.yaml")).unwrap();
+    std::fs::copy(
+        root("configs/sim/ur10e-paper-identified.dh.yaml"),
+        d.join("ur10e-paper-identified.dh.yaml"),
+    )
+    .unwrap();
+    let big = "grid: [65536, 65536]";
+    let sim = std::fs::read_to_string(root("configs/sim/ur10e-camera.yaml"))
+        .unwrap()
+        .replace("../../robots/ur10e.dh.yaml", "ur10e.dh.yaml")
+        .replace("grid: [9, 6]", big);
+    let plan = std::fs::read_to_string(root("configs/plan-ur10e-camera.yaml"))
+        .unwrap()
+        .replace("../robots/ur10e.dh.yaml", "ur10e.dh.yaml")
+        .replace("grid: [9, 6]", big);
+    assert!(sim.contains(big) && plan.contains(big));
+    std::fs::write(d.join("sim.yaml"), sim).unwrap();
+    std::fs::write(d.join("plan.yaml"), plan).unwrap();
+    for (cmd, file) in [("simulate", "sim.yaml"), ("plan", "plan.yaml")] {
+        let t = Instant::now();
+        let (ok, _, err) = kincal_in(d, &[cmd, file, "--out", "out"], &[]);
+        assert!(t.elapsed() < CASE_BOUND, "{cmd}: {:?}", t.elapsed());
+        assert!(!ok && !err.contains("panicked"), "{cmd}: {err}");
+        assert!(
+            err.contains(file) && err.contains("sensor.target") && err.contains("10000"),
+            "{cmd}: {err}"
+        );
+        assert!(!d.join("out").exists(), "{cmd} wrote an output");
+    }
+}
+
+#[test]
+fn a_camera_plan_or_simulation_of_fewer_than_3_images_is_refused() {
+    // calibrating camera data needs 3 images: 1 or 2 made a plan or data set no run accepts
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::copy(root("robots/ur10e.dh.yaml"), d.join("ur10e.dh.yaml")).unwrap();
+    std::fs::copy(
+        root("configs/sim/ur10e-paper-identified.dh.yaml"),
+        d.join("ur10e-paper-identified.dh.yaml"),
+    )
+    .unwrap();
+    let sim = std::fs::read_to_string(root("configs/sim/ur10e-camera.yaml"))
+        .unwrap()
+        .replace("../../robots/ur10e.dh.yaml", "ur10e.dh.yaml");
+    let plan = std::fs::read_to_string(root("configs/plan-ur10e-camera.yaml"))
+        .unwrap()
+        .replace("../robots/ur10e.dh.yaml", "ur10e.dh.yaml");
+    for n in [1, 2] {
+        std::fs::write(
+            d.join("sim.yaml"),
+            sim.replace("configurations: 30", &format!("configurations: {n}")),
+        )
+        .unwrap();
+        std::fs::write(
+            d.join("plan.yaml"),
+            plan.replace("images: 30", &format!("images: {n}")),
+        )
+        .unwrap();
+        for (cmd, file, key) in [
+            ("simulate", "sim.yaml", "sensor.configurations"),
+            ("plan", "plan.yaml", "sensor.images"),
+        ] {
+            let (ok, _, err) = kincal_in(d, &[cmd, file, "--out", "out"], &[]);
+            assert!(!ok && !err.contains("panicked"), "{cmd} {n}: {err}");
+            assert!(
+                err.contains(file) && err.contains(key) && err.contains("at least 3 images"),
+                "{cmd} {n}: {err}"
+            );
+            assert!(!d.join("out").exists(), "{cmd} {n} wrote an output");
+        }
+    }
+}

@@ -148,8 +148,11 @@ fn mount_of(s: &CameraSpec) -> Result<Mount, SimulateError> {
 
 /// The keys of a camera spec, checked: intrinsics, grid, noise, distances, angle, corners.
 fn checked(s: &CameraSpec, l: f64, a: f64) -> Result<(Intrinsics, GridSpec), SimulateError> {
-    if !(1..=100_000).contains(&s.configurations) {
-        let why = format!("{} images is outside 1..=100000", s.configurations);
+    if !(3..=100_000).contains(&s.configurations) {
+        let why = format!(
+            "{} images is outside 3..=100000 (a camera calibration needs at least 3 images)",
+            s.configurations
+        );
         return Err(spec_error("sensor.configurations", why));
     }
     let k = (s.intrinsics.as_ref())
@@ -166,7 +169,7 @@ fn checked(s: &CameraSpec, l: f64, a: f64) -> Result<(Intrinsics, GridSpec), Sim
     }
     let g = (s.target_grid.clone())
         .ok_or_else(|| spec_error("sensor.target", "missing: {grid: [cols, rows], square}"))?;
-    if g.grid[0] < 2 || g.grid[1] < 2 || g.grid[0] * g.grid[1] > 10_000 {
+    if g.grid[0] < 2 || g.grid[1] < 2 || u64::from(g.grid[0]) * u64::from(g.grid[1]) > 10_000 {
         let why = "grid: [cols, rows] needs at least 2 x 2 and at most 10000 corners";
         return Err(spec_error("sensor.target", why));
     }
