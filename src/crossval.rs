@@ -386,6 +386,7 @@ fn row_plan(cfg: &Config, by: Split) -> Result<Plan, RunError> {
                 by: what,
                 folds,
                 fold,
+                assign: None,
             };
             out.push((label, blocks.clone(), vec![e], Some(row)));
         }
@@ -428,6 +429,7 @@ fn file_series_folds(
             by: FoldBy::Series,
             folds: units,
             fold,
+            assign: None,
         };
         out.push((label, train.clone(), vec![e], Some(row)));
     }

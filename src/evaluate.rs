@@ -427,7 +427,8 @@ impl FoldBy {
 }
 
 /// A cross-validation fold over the rows of one measurement: the units (see [`FoldBy`]) are
-/// numbered in order of first appearance and unit `u` is held out when `u % folds == fold`.
+/// numbered in order of first appearance and unit `u` is held out when `u % folds == fold`
+/// (or its fold in `assign` is).
 /// Set on a [`crate::config::Config`] by cross-validation (never read from a file): the
 /// measurement block `measurement` keeps the other rows, the `evaluate:` entry `entry` these.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -442,6 +443,18 @@ pub struct RowFold {
     pub folds: usize,
     /// This fold.
     pub fold: usize,
+    /// The fold of each unit (indexed by unit); `None`: unit `u` is in fold `u % folds`.
+    pub assign: Option<std::sync::Arc<[usize]>>,
+}
+
+impl RowFold {
+    /// The fold of unit `u`.
+    pub fn fold_of(&self, u: usize) -> usize {
+        match &self.assign {
+            Some(a) => a.get(u).copied().unwrap_or(u % self.folds.max(1)),
+            None => u % self.folds.max(1),
+        }
+    }
 }
 
 /// The unit of every row by `by` (numbered from 0 in order of first appearance), or `None`

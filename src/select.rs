@@ -82,6 +82,11 @@ const POLICIES: [&str; 3] = ["hold", "prior", "estimate"];
 impl Candidate {
     /// Its label in the candidates table.
     pub fn label(&self, cfg: &Config) -> String {
+        self.label_priors(cfg, self.has_priors(cfg))
+    }
+
+    /// Its label, the tolerance priors on or off as `priors` says.
+    fn label_priors(&self, cfg: &Config, priors: bool) -> String {
         let id = cfg.raw.identifiability.as_ref();
         let weak = self
             .weak
@@ -92,7 +97,7 @@ impl Candidate {
             Model::Dh => format!("dh weak={weak}"),
             Model::Full => format!("full weak={weak}"),
         };
-        if self.has_priors(cfg) {
+        if priors {
             match (self.prior, id.and_then(|i| i.prior_scale.clone())) {
                 (Some(f), _) => s.push_str(&format!(" prior={f}x")),
                 (None, Some(PriorScale::Value(v))) => s.push_str(&format!(" prior={v}x")),
@@ -110,18 +115,17 @@ impl Candidate {
         s
     }
 
-    /// Whether the tolerance priors are on (the `full` model's default, or `priors: tolerance`).
+    /// Whether the tolerance priors are on: unless the config says `priors: none`, every
+    /// candidate has them, the `dh` model too (issue 27's priors by default: without them a
+    /// `dh` fit of one placement is free in the directions its poses barely see, and on the
+    /// MUKCa data extrapolates 1.13x worse than with them, where the in-placement folds cannot
+    /// tell; docs/model-selection.md). `model: dh` named by a config stays eq. (17) unchanged.
     fn has_priors(&self, cfg: &Config) -> bool {
-        match cfg
-            .raw
+        cfg.raw
             .identifiability
             .as_ref()
             .and_then(|i| i.priors.as_deref())
-        {
-            Some("tolerance") => true,
-            Some(_) => false,
-            None => self.model == Model::Full,
-        }
+            .is_none_or(|p| p == "tolerance")
     }
 
     /// Simplicity order (smaller is simpler): extensions, then the error model, then the weak
@@ -152,8 +156,11 @@ impl Candidate {
             }
             .into(),
         );
-        if self.weak.is_some() || self.prior.is_some() {
-            let id = (cfg.raw.identifiability).get_or_insert_with(IdentifiabilityConfig::default);
+        let id = (cfg.raw.identifiability).get_or_insert_with(IdentifiabilityConfig::default);
+        if id.priors.is_none() {
+            id.priors = Some("tolerance".into());
+        }
+        {
             if let Some(w) = self.weak {
                 id.weak = Some(w.into());
             }
@@ -248,7 +255,8 @@ fn has_extension(cfg: &Config) -> bool {
 pub enum Grouping {
     /// A `cross-validate` split.
     Split(Split),
-    /// One probe-point measurement (block `block`): its poses in `k` interleaved folds, each
+    /// One probe-point measurement (block `block`): its poses in `k` folds of contiguous
+    /// regions of each series' configurations ([`principal_blocks`]), each
     /// left-out pose scored by its distance from the fixed point (series mean) of the training
     /// poses of its series ([`probe_pose_cv`]); the distances of the block stay in training.
     ProbePoses {
@@ -270,7 +278,8 @@ impl std::fmt::Display for Grouping {
 
 /// How the data is grouped for the cross-validation: the probe-point measurements
 /// (placements) when there are several (in at most `k` interleaved folds); one probe-point
-/// measurement: `k` interleaved folds of its poses, the left-out orientations scored about the
+/// measurement: `k` folds of its poses by region of the configurations ([`principal_blocks`]),
+/// the left-out orientations scored about the
 /// training fixed points ([`Grouping::ProbePoses`]; leaving a whole series out would drop its
 /// fixed point and the distances, a different problem than the fit on all data); tracker / pose
 /// data: its series, else `k` interleaved pose folds. `None`: fewer than 2 groups.
@@ -349,7 +358,8 @@ fn cross_validate(cfg: Config, grouping: Grouping) -> Result<(f64, usize), RunEr
 }
 
 /// K-fold cross-validation of one probe-point measurement (block `block` of `cfg`) by its
-/// poses: fold `f` refits without the poses `u % k == f` (the distances kept) and scores each
+/// poses: fold `f` refits without the poses of block `f` of each series ([`fold_assignment`]:
+/// contiguous regions of the configurations; the distances kept) and scores each
 /// left-out pose by the distance of its tool point (the refit robot and extensions) from the
 /// mean tool point of the training poses of its series, the refit's fixed point. Returns the
 /// mean of those distances over every left-out pose (m) and the refits (`k`, in parallel).
@@ -372,6 +382,7 @@ pub fn probe_pose_cv(cfg: &Config, block: usize, k: usize) -> Result<(f64, usize
             entry.insert(key.into(), v.clone());
         }
     }
+    let assign = fold_assignment(cfg, block, k)?;
     let folds: Vec<(f64, usize)> = (0..k)
         .into_par_iter()
         .map(|fold| {
@@ -383,6 +394,7 @@ pub fn probe_pose_cv(cfg: &Config, block: usize, k: usize) -> Result<(f64, usize
                 by: FoldBy::Pose,
                 folds: k,
                 fold,
+                assign: assign.clone(),
             });
             let run = calibrate::prepare_config(c, Some(Path::new("/nonexistent-auto")))?;
             let out = calibrate::solve(&run, |_| {})?;
@@ -394,6 +406,83 @@ pub fn probe_pose_cv(cfg: &Config, block: usize, k: usize) -> Result<(f64, usize
         return Err(RunError::Other("no left-out pose was scored".into()));
     }
     Ok((sum / n as f64, k))
+}
+
+/// The fold of each pose unit of probe-point block `block` ([`Grouping::ProbePoses`]): within
+/// each series, the poses ordered along the first principal component of their joint vectors
+/// and cut into `k` contiguous blocks ([`principal_blocks`]); fold `f` leaves out block `f` of
+/// every series. A left-out block is a region of the configurations the refit has not seen, so
+/// the score measures extrapolation in the robot's configurations (what a new placement of the
+/// fixed points asks of the model), not interpolation between interleaved neighbours: on the
+/// MUKCa data (12 training placements, every candidate fitted and scored on the other
+/// placements) the candidates chosen this way are 0.90x the rigid fit held out where
+/// interleaved folds gave 0.96x (docs/model-selection.md). `None` without pose units.
+fn fold_assignment(
+    cfg: &Config,
+    block: usize,
+    k: usize,
+) -> Result<Option<std::sync::Arc<[usize]>>, RunError> {
+    let Some((units, q, series)) = calibrate::fold_unit_rows(cfg, block, FoldBy::Pose)? else {
+        return Ok(None);
+    };
+    let n_units = units.iter().max().map_or(0, |u| u + 1);
+    // the first row of each unit (the rows of one pose share its joint vector)
+    let mut first = vec![usize::MAX; n_units];
+    for (r, &u) in units.iter().enumerate() {
+        if first[u] == usize::MAX {
+            first[u] = r;
+        }
+    }
+    let mut names: Vec<&str> = Vec::new();
+    let mut by_series: Vec<Vec<usize>> = Vec::new();
+    for (u, &r) in first.iter().enumerate() {
+        let Some(s) = series.get(r) else { continue };
+        let i = match names.iter().position(|n| *n == s.as_str()) {
+            Some(i) => i,
+            None => {
+                names.push(s);
+                by_series.push(Vec::new());
+                names.len() - 1
+            }
+        };
+        by_series[i].push(u);
+    }
+    let mut assign: Vec<usize> = (0..n_units).map(|u| u % k).collect();
+    for us in &by_series {
+        let pts: Vec<nalgebra::DVector<f64>> = (us.iter())
+            .map(|&u| nalgebra::DVector::from_row_slice(q.row(first[u])))
+            .collect();
+        for (&u, f) in us.iter().zip(principal_blocks(&pts, k)) {
+            assign[u] = f;
+        }
+    }
+    Ok(Some(assign.into()))
+}
+
+/// The block (0..k) of each point: the points ordered by their projection on the first
+/// principal component (the direction of largest variance about their mean) and cut into `k`
+/// contiguous blocks of equal size (within one). Ties in the order keep the input order.
+pub fn principal_blocks(pts: &[nalgebra::DVector<f64>], k: usize) -> Vec<usize> {
+    let n = pts.len();
+    let Some(d) = pts.first().map(|p| p.len()) else {
+        return Vec::new();
+    };
+    let mean = pts.iter().fold(nalgebra::DVector::zeros(d), |a, p| a + p) / n as f64;
+    let mut c = nalgebra::DMatrix::zeros(d, d);
+    for p in pts {
+        let e = p - &mean;
+        c += &e * e.transpose();
+    }
+    let eig = nalgebra::SymmetricEigen::new(c);
+    let v = eig.eigenvectors.column(eig.eigenvalues.imax()).into_owned();
+    let proj: Vec<f64> = pts.iter().map(|p| (p - &mean).dot(&v)).collect();
+    let mut order: Vec<usize> = (0..n).collect();
+    order.sort_by(|&a, &b| proj[a].total_cmp(&proj[b]));
+    let mut out = vec![0; n];
+    for (rank, &j) in order.iter().enumerate() {
+        out[j] = rank * k.max(1) / n;
+    }
+    out
 }
 
 /// The sum and number of the distances of the left-out poses (`run.evaluate[0]`) from the
@@ -814,20 +903,29 @@ fn fallback(base: &Config, default: Model) -> Selected {
         extensions: Vec::new(),
     };
     let mut config = base.clone();
-    // `model:` stays as written: the run is exactly the one of the config without `auto`
+    // `model:` stays as written: the run is exactly the one of the config without `auto` (the
+    // tolerance priors only where that run has them: `full`, or `priors: tolerance`)
     config.raw.model = None;
+    let mut named = base.clone();
+    named.raw.model = Some(
+        match default {
+            Model::Dh => "dh",
+            Model::Full => "full",
+        }
+        .into(),
+    );
+    let priors = priors_text(&named);
+    let label = c.label_priors(base, !priors.starts_with("none"));
     let why = format!(
         "model: auto: fewer than 2 groups of data to leave out (placements, series or poses), so \
-         no candidate can be cross-validated; used the default `{}`",
-        c.label(base)
+         no candidate can be cross-validated; used the default `{label}`"
     );
-    let priors = priors_text(&c.apply(base, &SelectionConfig::default()));
     Selected {
         selection: Selection {
             by: "none".into(),
             tie: TIE,
             candidates: Vec::new(),
-            chosen: c.label(base),
+            chosen: label,
             fallback: Some(why.clone()),
             priors,
         },

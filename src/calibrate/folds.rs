@@ -41,7 +41,7 @@ pub(super) fn keep_fold(
 ) -> Result<(), RunError> {
     let units = units_of(cfg, key, m, fold.by)?;
     let rows: Vec<usize> = (0..units.len())
-        .filter(|&r| (units[r] % fold.folds == fold.fold) == held)
+        .filter(|&r| (fold.fold_of(units[r]) == fold.fold) == held)
         .collect();
     m.data.q = m.data.q.select(&rows);
     m.data.table = select_table(&m.data.table, &rows);
@@ -100,4 +100,27 @@ pub fn measurement_table(
     let mut m = load_measurement_data(cfg, i, block, model, &[])?;
     fold_training(cfg, i, &mut m)?;
     Ok(m.data.table)
+}
+
+/// The rows of measurement block `i` as cross-validation folds them: the unit of each row by
+/// `by` (see [`fold_units`]), the joint vectors and the series label of each row (empty labels
+/// when the data has no series). `None` when the data has no such units.
+pub fn fold_unit_rows(
+    cfg: &Config,
+    i: usize,
+    by: FoldBy,
+) -> Result<Option<(Vec<usize>, crate::data::JointRows, Vec<String>)>, RunError> {
+    let (_, model) = super::load::load_robot(cfg)?;
+    let block = cfg.raw.measurements.get(i).ok_or_else(|| {
+        RunError::Config(cfg.invalid(format!("measurements[{i}]: no such block")))
+    })?;
+    let m = load_measurement_data(cfg, i, block, &model, &[])?;
+    let Some(units) = fold_units(&m.data.table, &m.data.q, by) else {
+        return Ok(None);
+    };
+    let t = &m.data.table;
+    let series = (0..units.len())
+        .map(|r| t.series.get(r).unwrap_or_default().to_string())
+        .collect();
+    Ok(Some((units, m.data.q, series)))
 }
