@@ -7,7 +7,8 @@
 //! previous ones ([`select`]):
 //! 1. the error models: `dh` (where the chain has a DH form) and `full`, at the defaults;
 //! 2. the weak policies `prior` and `estimate` against the default `hold`;
-//! 3. the prior strength (`full` model, or `priors: tolerance`): [`PRIOR_FACTORS`] times the
+//! 3. the prior strength (every candidate has the tolerance priors, `dh` too, unless the config
+//!    says `priors: none`): [`PRIOR_FACTORS`] times the
 //!    documented tolerances ([`crate::calibrate::PRIOR_LENGTH`], [`crate::calibrate::PRIOR_ANGLE`]) against 1x;
 //! 4. the extensions the data supports, each on the winner: `elastostatic` (where link masses or
 //!    payloads give a joint a gravity torque: its compliances are identifiable), then with lost

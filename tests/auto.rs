@@ -117,7 +117,8 @@ fn a_rigid_truth_chooses_a_rigid_model() {
     assert!(chosen.extensions.is_empty(), "{}", s.selection.chosen);
     // the held-out error of the winner is near the noise bound: the mean distance of a point
     // with NOISE_MM per coordinate from its true fixed point is 1.596 x NOISE_MM (measured
-    // 0.0053 mm = 1.1x that bound; guard 1.25x)
+    // 0.0051 mm = 1.07x that bound with folds by regions of the configurations, 0.0053 mm with
+    // interleaved folds; guard 1.25x)
     let best = (s.selection.candidates.iter())
         .find(|r| r.chosen)
         .unwrap()
@@ -155,7 +156,7 @@ fn a_compliant_truth_chooses_the_elastostatic_extension_and_recovers_it() {
         .map(|r| r.held_out)
         .fold(f64::INFINITY, f64::min);
     let chosen = s.candidates.iter().find(|r| r.chosen).unwrap().held_out;
-    // measured 0.0054 mm against 0.0104 mm
+    // measured 0.0051 mm against 0.0107 mm
     assert!(chosen * 1.5 < rigid, "{chosen} vs rigid {rigid}");
     let out = calibrate::solve(&run, |_| {}).unwrap();
     assert!(out.solution.status.is_converged());
@@ -219,13 +220,13 @@ fn selection_keys_are_checked_and_named() {
     }
 }
 
-fn shared() -> PathBuf {
+pub fn shared() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/mukca")
 }
 
 /// A config training on placement `train` of `robot` (with its 50 mm distance), evaluating on
 /// the others, `extra` lines added.
-fn mukca_config(dir: &Path, robot: &str, train: &str, all: &[String], extra: &str) -> PathBuf {
+pub fn mukca_config(dir: &Path, robot: &str, train: &str, all: &[String], extra: &str) -> PathBuf {
     let d = shared();
     let d = d.display();
     let mut s = format!(
@@ -244,7 +245,7 @@ fn mukca_config(dir: &Path, robot: &str, train: &str, all: &[String], extra: &st
 
 /// Geometric mean of the held-out consistency of the final fit of `cfg` on its `evaluate:`
 /// placements (extensions applied).
-fn held_out(cfg: Config) -> f64 {
+pub fn held_out(cfg: Config) -> f64 {
     let run = calibrate::prepare_config(cfg, None).unwrap();
     let out = calibrate::solve(&run, |_| {}).unwrap();
     let ext = run.problem.extensions.as_ref();
@@ -319,14 +320,53 @@ fn mukca_auto_against_the_best_candidate_in_hindsight_and_the_rigid_fit() {
          5 % of the best in hindsight on {near}; worst {worst_gap:.3}x the best"
     );
     assert_eq!(cases, 12);
-    // Measured 2026-12-24: 7 of 12 wins, ratio 0.960, 5 of 12 within 5 % of the best in
-    // hindsight, worst 1.47x (panda_2/front_right). Below issue 27's targets (every case within
-    // 5 %, 10 of 14 wins): the poses of one placement do not predict the others well (see
-    // docs/model-selection.md). Guards: the measured levels with one case of margin.
-    assert!(gmean < 0.98, "{gmean}");
-    assert!(wins >= 6, "{wins} of {cases}");
-    assert!(near >= 4, "{near} of {cases}");
-    assert!(worst_gap < 1.6, "{worst_gap}");
+    // Measured 2026-12-24 (folds by regions of the configurations, tolerance priors on every
+    // candidate): 8 of 12 wins, ratio 0.875, 8 of 12 within 5 % of the best in hindsight, worst
+    // 1.41x (panda_2/front_right); with interleaved folds and unregularised `dh` it was 7, 0.960,
+    // 5 and 1.47x. Below issue 27's targets (every case within 5 %, 10 of 14 wins): see
+    // docs/model-selection.md. Guards: the measured levels with one case of margin.
+    assert!(gmean < 0.90, "{gmean}");
+    assert!(wins >= 7, "{wins} of {cases}");
+    assert!(near >= 7, "{near} of {cases}");
+    assert!(worst_gap < 1.5, "{worst_gap}");
+}
+
+/// Points along a line, shuffled, with a small spread across it: the blocks are the runs of
+/// consecutive positions along the line, of equal size.
+#[test]
+fn principal_blocks_cut_the_main_direction_into_contiguous_equal_blocks() {
+    use nalgebra::DVector;
+    let dir = DVector::from_vec(vec![0.3, -0.8, 0.5, 0.1]).normalize();
+    let across = DVector::from_vec(vec![0.8, 0.3, 0.0, 0.0]);
+    let order = [7, 2, 9, 0, 4, 11, 5, 1, 10, 3, 8, 6];
+    let pts: Vec<DVector<f64>> = (order.iter())
+        .map(|&t| &dir * (t as f64) + &across * (0.01 * ((t * 7 % 5) as f64 - 2.0)))
+        .collect();
+    for k in [2, 3, 4, 5] {
+        let b = select::principal_blocks(&pts, k);
+        for (i, &t) in order.iter().enumerate() {
+            // the direction's sign is arbitrary: block t*k/12 or its mirror
+            let (up, down) = (t * k / 12, (11 - t) * k / 12);
+            assert!(b[i] == up || b[i] == down, "k {k} t {t}: {b:?}");
+        }
+        let sizes: Vec<usize> = (0..k)
+            .map(|f| b.iter().filter(|&&x| x == f).count())
+            .collect();
+        assert!(
+            sizes.iter().all(|&n| n == 12 / k || n == 12 / k + 1),
+            "{sizes:?}"
+        );
+    }
+    // all blocks ascending or all descending along the line
+    let b = select::principal_blocks(&pts, 3);
+    let by_t: Vec<usize> = (0..12)
+        .map(|t| b[order.iter().position(|&o| o == t).unwrap()])
+        .collect();
+    assert!(
+        by_t == [0, 0, 0, 0, 1, 1, 1, 1, 2, 2, 2, 2]
+            || by_t == [2, 2, 2, 2, 1, 1, 1, 1, 0, 0, 0, 0],
+        "{by_t:?}"
+    );
 }
 
 #[test]
