@@ -10,8 +10,9 @@
 //!    ([`refine`], as OpenCV's `calibrateCamera`); given intrinsics (with distortion)
 //!    undistort the pixels first ([`undistort`]);
 //! 3. the camera frame by hand-eye `A X = X B` over pairs of images ([`hand_eye`], Park and
-//!    Martin: the rotation from the rotation vectors by orthogonal Procrustes, then the
-//!    translation by linear least squares);
+//!    Martin: the rotation from the rotation vectors by orthogonal Procrustes, the SDK's
+//!    [`kincal_plugin_sdk::geometry::axis_rotation`], then the translation by linear least
+//!    squares);
 //! 4. the target frame as the mean over the images (chordal mean of the rotations).
 //!
 //! Every step is exact on exact data (the refinement leaves an exact start where it is).
@@ -19,15 +20,8 @@
 use crate::model::{Intrinsics, Mount, project_jacobian};
 use crate::so3::{Rigid, exp, log, nearest_rotation};
 use kincal_plugin_sdk::PluginError;
+use kincal_plugin_sdk::geometry::{MAX_PAIR_ANGLE, axis_rotation, motion_pairs};
 use nalgebra::{DMatrix, DVector, Matrix3, SMatrix, Vector2, Vector3};
-
-/// Relative rotations above this angle are left out of the hand-eye pairs (near `pi` the sign
-/// of a rotation vector is ill-defined).
-const MAX_PAIR_ANGLE: f64 = 0.9 * std::f64::consts::PI;
-
-/// Second singular value of the hand-eye cross-covariance, relative to the first, below which
-/// the tool rotations are taken to turn about one axis only (as the pose plugin's).
-const AXIS_RATIO: f64 = 1e-3;
 
 /// RMS disagreement (rad) of the hand-eye rotations `log A - R_X log B` above which the images
 /// are taken not to fit the mount: 3 deg, far above the orientation error of a nominal robot
@@ -239,35 +233,18 @@ pub fn dlt_pose(p: &[Vector3<f64>], x: &[Vector2<f64>]) -> Option<Rigid> {
     Some(Rigid { r, t: t / scale })
 }
 
-/// The pairs `(i, j)` of `n` images used by the hand-eye step: every pair for up to 40
-/// images, else each image with a few others at fixed strides (linear in `n`).
-fn pairs(n: usize) -> Vec<(usize, usize)> {
-    if n <= 40 {
-        return (0..n)
-            .flat_map(|i| (i + 1..n).map(move |j| (i, j)))
-            .collect();
-    }
-    let mut strides = vec![1, 2, 5, 11, n / 3, n / 2];
-    strides.sort_unstable();
-    strides.dedup();
-    strides
-        .iter()
-        .filter(|&&k| k > 0 && k < n)
-        .flat_map(|&k| (0..n).map(move |i| (i, (i + k) % n)))
-        .collect()
-}
-
 fn not_observable(what: &str) -> PluginError {
     data(format!(
         "the camera frame (hand-eye) is not observable: the tool orientations of the images {what}; add images taken with the tool turned about at least two different axes (tilt the wrist as well as turning the last joint)"
     ))
 }
 
-/// The relative motions `(A, B)` of the image pairs ([`pairs`]): `A = F_j^-1 F_i`
+/// The relative motions `(A, B)` of the image pairs
+/// ([`kincal_plugin_sdk::geometry::motion_pairs`]): `A = F_j^-1 F_i`
 /// (eye-in-hand) or `F_j F_i^-1` (eye-to-hand) of the tip poses `f`, `B = T_j T_i^-1` of the
 /// target-in-camera poses `t`.
 fn relative(f: &[Rigid], t: &[Rigid], mount: Mount) -> Vec<(Rigid, Rigid)> {
-    pairs(f.len())
+    motion_pairs(f.len())
         .into_iter()
         .map(|(i, j)| {
             let a = match mount {
@@ -302,34 +279,12 @@ pub fn hand_eye_rms(f: &[Rigid], t: &[Rigid], mount: Mount, rx: &Matrix3<f64>) -
 
 /// The camera frame `X` from the tip poses `f` and the target-in-camera poses `t` of the
 /// images: hand-eye `A X = X B` with `A = F_j^-1 F_i` (eye-in-hand) or `F_j F_i^-1`
-/// (eye-to-hand) and `B = T_j T_i^-1` (Park and Martin).
+/// (eye-to-hand) and `B = T_j T_i^-1` (Park and Martin: the rotation by
+/// [`kincal_plugin_sdk::geometry::axis_rotation`], then the translation).
 pub fn hand_eye(f: &[Rigid], t: &[Rigid], mount: Mount) -> Result<Rigid, PluginError> {
     let rel = relative(f, t, mount);
-    let mut h = Matrix3::zeros();
-    let mut used = 0;
-    for (a, b) in &rel {
-        let (la, lb) = (log(&a.r), log(&b.r));
-        if la.norm().max(lb.norm()) > MAX_PAIR_ANGLE {
-            continue;
-        }
-        h += lb * la.transpose();
-        used += 1;
-    }
-    let svd = h.svd(true, true);
-    let mut sv: Vec<f64> = svd.singular_values.iter().copied().collect();
-    sv.sort_by(|x, y| y.total_cmp(x));
-    if used == 0 || sv[0] <= 1e-6 * used as f64 {
-        return Err(not_observable("do not change"));
-    }
-    if sv[1] <= AXIS_RATIO * sv[0] {
-        return Err(not_observable("change about one axis only"));
-    }
-    let (Some(u), Some(vt)) = (svd.u, svd.v_t) else {
-        return Err(not_observable("give no usable rotation pairs"));
-    };
-    // minimise sum |a - R b|^2: R = V diag(1, 1, d) U^T of H = sum b a^T = U S V^T
-    let d = (vt.transpose() * u.transpose()).determinant().signum();
-    let rx = vt.transpose() * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, d)) * u.transpose();
+    let rx = axis_rotation(rel.iter().map(|(a, b)| (log(&a.r), log(&b.r))))
+        .map_err(|e| not_observable(e.what()))?;
     // the rotations must agree: a wrong mount leaves radians, the nominal robot mrad
     let (rms, m) = disagreement(&rel, &rx);
     if rms > MAX_HAND_EYE_RMS {

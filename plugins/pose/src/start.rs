@@ -3,7 +3,8 @@
 //!
 //! 1. the marker rotation `R_m` by hand-eye `A X = X B` over pairs of poses: with
 //!    `A = F_i^-1 F_j` and `B = M_i^-1 M_j`, the rotation vectors satisfy `log A = R_m log B`,
-//!    solved as an orthogonal Procrustes problem (SVD, reflection guard);
+//!    solved as an orthogonal Procrustes problem (SVD, reflection guard: the SDK's
+//!    [`kincal_plugin_sdk::geometry::axis_rotation`]);
 //! 2. the frame rotation `R_w` as the chordal mean of `R_Mi (R_Fi R_m)^T`;
 //! 3. both translations `t_w`, `t_m` jointly by linear least squares of
 //!    `m_i = R_w (p_i + R_Fi t_m) + t_w`.
@@ -12,20 +13,11 @@
 
 use crate::so3::{chordal_mean, log};
 use kincal_plugin_sdk::PluginError;
+use kincal_plugin_sdk::geometry::{axis_rotation, motion_pairs};
 use nalgebra::{Matrix3, Matrix6, Vector3, Vector6};
 
 /// A rigid transform `(R, t)`: `x -> R x + t`.
 pub type Frame = (Matrix3<f64>, Vector3<f64>);
-
-/// Relative rotations above this angle are left out of the hand-eye pairs (near `pi` the sign
-/// of a rotation vector is ill-defined).
-const MAX_PAIR_ANGLE: f64 = 0.9 * std::f64::consts::PI;
-
-/// Second singular value of the hand-eye cross-covariance, relative to the first, below which
-/// the rotations are taken to turn about one axis only: noise of `e` rad on relative rotations
-/// of `theta` over `n` pairs gives about `e / (theta sqrt n)` (2e-5 for 0.2 mrad, 1 rad, 100
-/// pairs), a second axis turned by 5 deg about 8e-3.
-const AXIS_RATIO: f64 = 1e-3;
 
 /// The error of tool orientations that do not fix the marker rotation.
 pub fn not_observable(what: &str) -> PluginError {
@@ -34,56 +26,19 @@ pub fn not_observable(what: &str) -> PluginError {
     ))
 }
 
-/// The pairs `(i, j)` of `n` poses used by the hand-eye step: every pair for up to 40 poses,
-/// else each pose with a few others at fixed strides (linear in `n`).
-fn pairs(n: usize) -> Vec<(usize, usize)> {
-    if n <= 40 {
-        return (0..n)
-            .flat_map(|i| (i + 1..n).map(move |j| (i, j)))
-            .collect();
-    }
-    let mut strides = vec![1, 2, 5, 11, n / 3, n / 2];
-    strides.sort_unstable();
-    strides.dedup();
-    strides
-        .iter()
-        .filter(|&&k| k > 0 && k < n)
-        .flat_map(|&k| (0..n).map(move |i| (i, (i + k) % n)))
-        .collect()
-}
-
-/// The marker rotation `R_m` from the tip rotations `f` and the measured rotations `m`.
+/// The marker rotation `R_m` from the tip rotations `f` and the measured rotations `m`: the
+/// Park-Martin rotation ([`kincal_plugin_sdk::geometry::axis_rotation`]) of `log A = R_m log B`
+/// over the pose pairs of [`kincal_plugin_sdk::geometry::motion_pairs`].
 pub fn marker_rotation(
     f: &[Matrix3<f64>],
     m: &[Matrix3<f64>],
 ) -> Result<Matrix3<f64>, PluginError> {
-    let mut h = Matrix3::zeros();
-    let mut used = 0;
-    for (i, j) in pairs(f.len()) {
+    let pairs = motion_pairs(f.len()).into_iter().map(|(i, j)| {
         let a = log(&(f[i].transpose() * f[j]));
         let b = log(&(m[i].transpose() * m[j]));
-        if a.norm().max(b.norm()) > MAX_PAIR_ANGLE {
-            continue;
-        }
-        h += b * a.transpose();
-        used += 1;
-    }
-    let svd = h.svd(true, true);
-    let mut sv: Vec<f64> = svd.singular_values.iter().copied().collect();
-    sv.sort_by(|x, y| y.total_cmp(x));
-    // the first singular value is about sum(theta^2): 1 mrad over every pair is "no motion"
-    if used == 0 || sv[0] <= 1e-6 * used as f64 {
-        return Err(not_observable("do not change"));
-    }
-    if sv[1] <= AXIS_RATIO * sv[0] {
-        return Err(not_observable("change about one axis only"));
-    }
-    let (Some(u), Some(vt)) = (svd.u, svd.v_t) else {
-        return Err(not_observable("give no usable rotation pairs"));
-    };
-    // minimise sum |a - R b|^2: R = V diag(1, 1, d) U^T of H = sum b a^T = U S V^T
-    let d = (vt.transpose() * u.transpose()).determinant().signum();
-    Ok(vt.transpose() * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, d)) * u.transpose())
+        (a, b)
+    });
+    axis_rotation(pairs).map_err(|e| not_observable(e.what()))
 }
 
 /// The closed-form frame `T_w` and marker `T_m` from the tip poses `(p_i, R_Fi)` and the

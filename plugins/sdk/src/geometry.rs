@@ -1,6 +1,13 @@
-//! The one Kabsch of the project (host validation and the tracker plugin's closed-form
-//! start): the least-squares rotation and translation taking points `a` onto corresponding
-//! points `b`, from the SVD of the cross-covariance with the reflection guard.
+//! Closed-form rotations shared by the host and the plugins, each from the SVD of a
+//! cross-covariance with the reflection guard:
+//!
+//! - [`kabsch`], the one Kabsch of the project (host validation and the tracker plugin's
+//!   closed-form start): the least-squares rotation and translation taking points `a` onto
+//!   corresponding points `b`;
+//! - [`axis_rotation`], the one Park-Martin rotation (the rotation part of hand-eye `A X = X B`:
+//!   the camera plugin's camera frame, the pose plugin's marker rotation): the rotation `R`
+//!   with `a = R b` for pairs of rotation vectors `(a, b)` of relative motions, over the pairs
+//!   of [`motion_pairs`].
 
 use nalgebra::{Matrix3, Vector3};
 
@@ -56,4 +63,215 @@ pub fn rotation_rpy(roll: f64, pitch: f64, yaw: f64) -> [nalgebra::Matrix3<f64>;
     let dry = nalgebra::Matrix3::new(-sp, 0.0, cp, 0.0, 0.0, 0.0, -cp, 0.0, -sp);
     let drz = nalgebra::Matrix3::new(-sy, -cy, 0.0, cy, -sy, 0.0, 0.0, 0.0, 0.0);
     [rz * ry * rx, rz * ry * drx, rz * dry * rx, drz * ry * rx]
+}
+
+/// Relative rotations above this angle (rad) are left out of [`axis_rotation`] (near `pi` the
+/// sign of a rotation vector is ill-defined).
+pub const MAX_PAIR_ANGLE: f64 = 0.9 * std::f64::consts::PI;
+
+/// Second singular value of the cross-covariance of [`axis_rotation`], relative to the first,
+/// below which the motions are taken to turn about one axis only: noise of `e` rad on relative
+/// rotations of `theta` over `n` pairs gives about `e / (theta sqrt n)` (2e-5 for 0.2 mrad,
+/// 1 rad, 100 pairs), a second axis turned by 5 deg about 8e-3.
+pub const AXIS_RATIO: f64 = 1e-3;
+
+/// Why [`axis_rotation`] finds no rotation: the motions do not fix it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum AxisRotationError {
+    /// No pair turns (every usable pair below about 1 mrad, or no pair within
+    /// [`MAX_PAIR_ANGLE`]).
+    #[error("the motions do not turn")]
+    NoMotion,
+    /// Every pair turns about one axis (the second singular value below [`AXIS_RATIO`] of
+    /// the first): the rotation about that axis is free.
+    #[error("the motions turn about one axis only")]
+    OneAxis,
+    /// The SVD of the cross-covariance failed (non-finite input).
+    #[error("the motions give no usable rotation pairs")]
+    NoSvd,
+}
+
+impl AxisRotationError {
+    /// What the orientations do, to complete a plugin's message `the tool orientations ...`:
+    /// `do not change`, `change about one axis only`, `give no usable rotation pairs`.
+    pub fn what(&self) -> &'static str {
+        match self {
+            AxisRotationError::NoMotion => "do not change",
+            AxisRotationError::OneAxis => "change about one axis only",
+            AxisRotationError::NoSvd => "give no usable rotation pairs",
+        }
+    }
+}
+
+/// The pairs `(i, j)` of `n` poses (or images) whose relative motions a hand-eye step uses:
+/// every pair for up to 40, else each with a few others at fixed strides (linear in `n`).
+pub fn motion_pairs(n: usize) -> Vec<(usize, usize)> {
+    if n <= 40 {
+        return (0..n)
+            .flat_map(|i| (i + 1..n).map(move |j| (i, j)))
+            .collect();
+    }
+    let mut strides = vec![1, 2, 5, 11, n / 3, n / 2];
+    strides.sort_unstable();
+    strides.dedup();
+    strides
+        .iter()
+        .filter(|&&k| k > 0 && k < n)
+        .flat_map(|&k| (0..n).map(move |i| (i, (i + k) % n)))
+        .collect()
+}
+
+/// The rotation `R` of hand-eye `A X = X B` (Park and Martin 1994): the rotation vectors
+/// `(a, b) = (log R_A, log R_B)` of the relative motions satisfy `a = R b`, and `R` minimises
+/// `sum |a - R b|^2` (orthogonal Procrustes: `R = V diag(1, 1, d) U^T` of `H = sum b a^T =
+/// U S V^T`, `d = det(V U^T)` the reflection guard). Pairs with `|a|` or `|b|` above
+/// [`MAX_PAIR_ANGLE`] are left out; the rest are summed in the order given. Exact on exact
+/// data; errors when the motions do not fix `R` ([`AxisRotationError`]).
+pub fn axis_rotation(
+    pairs: impl IntoIterator<Item = (Vector3<f64>, Vector3<f64>)>,
+) -> Result<Matrix3<f64>, AxisRotationError> {
+    let mut h = Matrix3::zeros();
+    let mut used = 0;
+    for (a, b) in pairs {
+        if a.norm().max(b.norm()) > MAX_PAIR_ANGLE {
+            continue;
+        }
+        h += b * a.transpose();
+        used += 1;
+    }
+    let svd = h.svd(true, true);
+    let mut sv: Vec<f64> = svd.singular_values.iter().copied().collect();
+    sv.sort_by(|x, y| y.total_cmp(x));
+    // the first singular value is about sum(theta^2): 1 mrad over every pair is "no motion"
+    if used == 0 || sv[0] <= 1e-6 * used as f64 {
+        return Err(AxisRotationError::NoMotion);
+    }
+    if sv[1] <= AXIS_RATIO * sv[0] {
+        return Err(AxisRotationError::OneAxis);
+    }
+    let (Some(u), Some(vt)) = (svd.u, svd.v_t) else {
+        return Err(AxisRotationError::NoSvd);
+    };
+    let d = (vt.transpose() * u.transpose()).determinant().signum();
+    Ok(vt.transpose() * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, d)) * u.transpose())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Rotation3;
+
+    /// SplitMix64 with Box-Muller normals: the same numbers on every platform.
+    struct Rng(u64);
+
+    impl Rng {
+        fn uniform(&mut self) -> f64 {
+            self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+            let mut z = self.0;
+            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+            ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+        }
+        fn normal(&mut self) -> f64 {
+            let (u, v) = (self.uniform().max(1e-300), self.uniform());
+            (-2.0 * u.ln()).sqrt() * (2.0 * std::f64::consts::PI * v).cos()
+        }
+        /// A rotation vector of a uniform direction and an angle in `[lo, hi]`.
+        fn axis(&mut self, lo: f64, hi: f64) -> Vector3<f64> {
+            let d = Vector3::new(self.normal(), self.normal(), self.normal()).normalize();
+            d * (lo + (hi - lo) * self.uniform())
+        }
+    }
+
+    fn truth() -> Matrix3<f64> {
+        rotation_rpy(0.3, -0.7, 1.9)[0]
+    }
+
+    #[test]
+    fn axis_rotation_recovers_a_known_rotation_from_exact_pairs() {
+        let mut rng = Rng(7);
+        let r = truth();
+        let mut pairs: Vec<(Vector3<f64>, Vector3<f64>)> = (0..12)
+            .map(|_| {
+                let b = rng.axis(0.2, 2.5);
+                (r * b, b)
+            })
+            .collect();
+        // a pair beyond MAX_PAIR_ANGLE is left out, whatever it says
+        pairs.push((Vector3::new(0.0, 0.0, 3.0), Vector3::new(3.0, 0.0, 0.0)));
+        let est = axis_rotation(pairs).unwrap();
+        // exact data: round-off of a 3x3 SVD, ~1e-15
+        assert!((est - r).norm() < 1e-13, "{}", (est - r).norm());
+        assert!((est.determinant() - 1.0).abs() < 1e-13);
+        // two pairs on different axes are enough
+        let (b0, b1) = (Vector3::new(0.5, 0.0, 0.0), Vector3::new(0.0, 0.0, -1.0));
+        let est = axis_rotation([(r * b0, b0), (r * b1, b1)]).unwrap();
+        assert!((est - r).norm() < 1e-13);
+    }
+
+    #[test]
+    fn axis_rotation_error_under_noise_is_the_least_squares_prediction() {
+        // a = R b + e, e ~ N(0, s^2 I): to first order the error rotation vector d of
+        // exp([d]x) R has covariance s^2 (sum [c]x^T [c]x)^-1 with c = R b, so E|d|^2 is
+        // s^2 tr of that inverse; the mean of |d|^2 / E|d|^2 over 1000 trials is 1 with a
+        // standard deviation of about sqrt(2/3 / 1000) = 0.026 (|d|^2 / E ~ chi2_3 / 3;
+        // 14 seeds of 200 trials spread by 0.07 as predicted): the guard is 4 of them
+        let (s, trials, n) = (1e-3, 1000, 30);
+        let mut rng = Rng(1);
+        let r = truth();
+        let mut ratio = 0.0;
+        for _ in 0..trials {
+            let mut info = Matrix3::zeros();
+            let pairs: Vec<(Vector3<f64>, Vector3<f64>)> = (0..n)
+                .map(|_| {
+                    let b = rng.axis(0.3, 2.0);
+                    let c = r * b;
+                    info += c.cross_matrix().transpose() * c.cross_matrix();
+                    let e = Vector3::new(rng.normal(), rng.normal(), rng.normal()) * s;
+                    (c + e, b)
+                })
+                .collect();
+            let est = axis_rotation(pairs).unwrap();
+            let d = Rotation3::from_matrix_unchecked(est * r.transpose()).scaled_axis();
+            let expected = s * s * info.try_inverse().unwrap().trace();
+            ratio += d.norm_squared() / expected / trials as f64;
+        }
+        assert!(
+            (ratio - 1.0).abs() < 0.1,
+            "mean |d|^2 / prediction = {ratio}"
+        );
+    }
+
+    #[test]
+    fn axis_rotation_refuses_motions_that_do_not_fix_the_rotation() {
+        let r = truth();
+        let z = Vector3::new(0.0, 0.0, 1.0);
+        let one_axis: Vec<_> = [0.3, -0.8, 1.5]
+            .iter()
+            .map(|t| (r * z * *t, z * *t))
+            .collect();
+        assert_eq!(axis_rotation(one_axis), Err(AxisRotationError::OneAxis));
+        let tiny = Vector3::new(1e-7, 0.0, 0.0);
+        assert_eq!(
+            axis_rotation([(tiny, tiny), (tiny, tiny)]),
+            Err(AxisRotationError::NoMotion)
+        );
+        assert_eq!(axis_rotation([]), Err(AxisRotationError::NoMotion));
+        let big = Vector3::new(3.0, 0.0, 0.0);
+        assert_eq!(
+            axis_rotation([(big, big)]),
+            Err(AxisRotationError::NoMotion)
+        );
+    }
+
+    #[test]
+    fn motion_pairs_are_all_pairs_up_to_40_then_linear_strides() {
+        assert_eq!(motion_pairs(3), vec![(0, 1), (0, 2), (1, 2)]);
+        assert_eq!(motion_pairs(40).len(), 40 * 39 / 2);
+        let p = motion_pairs(100);
+        // strides 1, 2, 5, 11, 33, 50: six pairs per pose
+        assert_eq!(p.len(), 600);
+        assert!(p.iter().all(|&(i, j)| i != j && i < 100 && j < 100));
+        assert!(motion_pairs(0).is_empty() && motion_pairs(1).is_empty());
+    }
 }
