@@ -26,6 +26,7 @@ use crate::simulate::camera::{
     visible, wrap_revolute,
 };
 use crate::simulate::sensor::FrameSpec;
+use kincal_camera::config::MAX_GRID_CORNERS;
 use kincal_camera::model::{Mount, TargetModel};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use serde::Deserialize;
@@ -188,11 +189,12 @@ fn checked(
     let [c, r] = s.target.grid;
     if c < 2
         || r < 2
-        || u64::from(c) * u64::from(r) > 10_000
+        || u64::from(c) * u64::from(r) > MAX_GRID_CORNERS
         || !(s.target.square.is_finite() && s.target.square > 0.0)
     {
-        let why =
-            "sensor.target: needs grid: [cols, rows] of 2..10000 corners and a positive square";
+        let why = format!(
+            "sensor.target: needs grid: [cols, rows] of 2..{MAX_GRID_CORNERS} corners and a positive square"
+        );
         return Err(invalid(file, why));
     }
     if !(3..=10_000).contains(&s.images) {

@@ -1192,3 +1192,127 @@ fn a_camera_plan_or_simulation_of_fewer_than_3_images_is_refused() {
         }
     }
 }
+
+/// `csv` with the fields of lines `lines` (1-based, the header is line 1) edited by `f`
+/// (fields: image, six joints, corner, u, v).
+fn edit_lines(
+    csv: &str,
+    lines: std::ops::RangeInclusive<usize>,
+    f: impl Fn(&mut Vec<String>),
+) -> String {
+    let mut out = String::new();
+    for (i, l) in csv.lines().enumerate() {
+        if lines.contains(&(i + 1)) {
+            let mut fields: Vec<String> = l.split(',').map(str::to_string).collect();
+            f(&mut fields);
+            out += &fields.join(",");
+        } else {
+            out += l;
+        }
+        out.push('\n');
+    }
+    out
+}
+
+/// `kincal calibrate run.yaml` in `dir` must fail without a panic and write nothing (no `out`,
+/// no `out.failed`); its stderr.
+fn calibrate_fails_writing_nothing(dir: &Path, case: &str) -> String {
+    let (ok, _, err) = kincal_in(dir, &["calibrate", "run.yaml"], &[]);
+    assert!(!ok && !err.contains("panicked"), "{case}: {err}");
+    let written: Vec<_> = (std::fs::read_dir(dir).unwrap())
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with("out"))
+        .collect();
+    assert!(written.is_empty(), "{case}: wrote {written:?}");
+    err
+}
+
+#[test]
+fn hostile_camera_rows_fail_naming_the_file_line_and_what_to_fix() {
+    // the example data: img0 on lines 2-55, img1 on lines 56-109; a 9 x 6 grid in 1280 x 960 px
+    type Edit = fn(&mut Vec<String>);
+    let cases: [(&str, std::ops::RangeInclusive<usize>, Edit, &[&str]); 6] = [
+        // one corner row of img0 at other joints (1e-5 rad on wrist 3): not one robot pose
+        (
+            "joints",
+            3..=3,
+            |f| f[6] = "-2.307905374".into(),
+            &[
+                "data.csv:3",
+                "image `img0`",
+                "wrist_3_joint",
+                "first row at data.csv:2",
+                "1e-6",
+            ],
+        ),
+        (
+            "nan",
+            5..=5,
+            |f| f[8] = "nan".into(),
+            &["data.csv:5", "`u`"],
+        ),
+        (
+            "inf",
+            5..=5,
+            |f| f[9] = "inf".into(),
+            &["data.csv:5", "`v`"],
+        ),
+        (
+            "id beyond the grid",
+            4..=4,
+            |f| f[7] = "54".into(),
+            &["data.csv:4", "corner 54", "`target.grid`", "ids 0 to 53"],
+        ),
+        (
+            "id twice",
+            4..=4,
+            |f| f[7] = "0".into(),
+            &["data.csv:4", "corner 0 appears twice in image `img0`"],
+        ),
+        (
+            "every corner outside",
+            56..=109,
+            |f| f[8] = format!("{}", f[8].parse::<f64>().unwrap() + 2000.0),
+            &[
+                "data.csv:56",
+                "`intrinsics` width 1280",
+                "54 of the 54 corners of image `img1`",
+            ],
+        ),
+    ];
+    for (case, lines, edit, wanted) in cases {
+        let dir = camera_dir(str::to_string, |c| edit_lines(c, lines.clone(), edit));
+        let err = calibrate_fails_writing_nothing(dir.path(), case);
+        for w in wanted {
+            assert!(err.contains(w), "{case}: `{w}` not in {err}");
+        }
+    }
+    // joints within encoder noise (5e-7 rad) of the image's first row are one pose
+    let dir = camera_dir(str::to_string, |c| {
+        edit_lines(c, 3..=3, |f| f[6] = "-2.307914874".into())
+    });
+    let (ok, _, err) = kincal_in(dir.path(), &["check", "run.yaml"], &[]);
+    assert!(ok, "{err}");
+}
+
+#[test]
+fn a_camera_grid_above_10000_corners_is_refused_naming_the_key() {
+    // as simulate and plan (`sensor.target`): 200 x 51 = 10200 corners
+    let dir = camera_dir(
+        |c| c.replace("grid: [9, 6]", "grid: [200, 51]"),
+        str::to_string,
+    );
+    let err = calibrate_fails_writing_nothing(dir.path(), "grid");
+    assert!(
+        err.contains("`target.grid`") && err.contains("[200, 51]") && err.contains("at most 10000"),
+        "{err}"
+    );
+    // 100 x 100 is the cap itself: not refused for its size (the data's ids 0-53 then lie on
+    // the board's first row, which the start refuses for its own reason)
+    let dir = camera_dir(
+        |c| c.replace("grid: [9, 6]", "grid: [100, 100]"),
+        str::to_string,
+    );
+    let (ok, _, err) = kincal_in(dir.path(), &["check", "run.yaml"], &[]);
+    assert!(!err.contains("target.grid"), "{ok} {err}");
+}

@@ -161,6 +161,10 @@ pub(super) fn load_measurement_data(
     if POSE_TYPES.contains(&type_name.as_str()) {
         pose_rows(cfg, idx, block, &name, names, &mut data)?;
     }
+    if type_name == "camera" {
+        // the corner rows of one image are one robot pose
+        crate::data::poses::check_image_joints(&data, names)?;
+    }
     Ok(LoadedMeasurement {
         name,
         type_name,

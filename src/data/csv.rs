@@ -192,6 +192,25 @@ pub enum DataError {
         /// The difference, rad or m.
         dq: f64,
     },
+    /// Two corner rows of one camera image (the `image` label) have different joint vectors.
+    #[error(
+        "{file}:{line}: image `{image}`: joint `{joint}` differs by {dq:.2e} (rad or m) from the image's first row at {file}:{first_line}; the corner rows of one image are one robot pose and must carry the same joints (within {tol:e} rad or m, encoder noise): write the joints of the shot on every corner row of the image, or give rows taken at another pose their own image id",
+        tol = POSE_JOINT_TOLERANCE
+    )]
+    ImageJoints {
+        /// The file.
+        file: String,
+        /// The line of the differing row.
+        line: u64,
+        /// The line of the image's first row.
+        first_line: u64,
+        /// The image label.
+        image: String,
+        /// The joint.
+        joint: String,
+        /// The difference, rad or m.
+        dq: f64,
+    },
     /// A joint value is outside the joint's limits.
     #[error(
         "{file}:{line}: column {column}: joint `{joint}` = {value} {unit} is {} its {} limit {} {unit}",
@@ -1286,7 +1305,8 @@ pub fn near_duplicate_labels(labels: &[String]) -> Vec<Vec<String>> {
 }
 
 /// Rows of one pose differ by at most this much in every joint (rad, or m for a prismatic
-/// joint): [`crate::poses::group_poses`].
+/// joint): [`crate::poses::group_poses`]; so do the corner rows of one camera image
+/// ([`crate::poses::check_image_joints`]).
 pub const POSE_JOINT_TOLERANCE: f64 = 1e-6;
 
 /// The label column of the target of a tracker row ([`Table::labels`] key).

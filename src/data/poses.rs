@@ -1,12 +1,13 @@
 //! Rows of one robot pose ([`group_poses`]): the `pose` label of tracker and pose data, checked
 //! against the joints or made from runs of consecutive rows with the same joint vector, and the
-//! repeated shots of one target in one pose told.
+//! repeated shots of one target in one pose told; the `image` label of camera data checked
+//! against the joints ([`check_image_joints`]).
 
 use std::collections::HashMap;
 
 use kincal_plugin_sdk::{Origins, Series};
 
-use crate::csv::{DataError, JointData, POSE, POSE_JOINT_TOLERANCE, TARGET};
+use crate::csv::{DataError, IMAGE, JointData, POSE, POSE_JOINT_TOLERANCE, TARGET};
 
 /// Give every row of `data` its pose ([`kincal_plugin_sdk::Table::labels`] key [`POSE`]) and
 /// tell the repeated shots.
@@ -45,33 +46,72 @@ fn max_dq(a: &[f64], b: &[f64]) -> (f64, usize) {
         .fold((0.0, 0), |m, (j, d)| if d > m.0 { (d, j) } else { m })
 }
 
-fn check_pose_joints(
-    q: &crate::JointRows,
-    pose: &Series,
-    origin: &Origins,
-    joint_names: &[String],
-) -> Result<(), DataError> {
-    let mut first: Vec<Option<usize>> = vec![None; pose.labels().len()];
-    for (r, &g) in pose.label_indices().iter().enumerate() {
+/// The first row of `labels` whose joints differ from its label's first row by more than
+/// [`POSE_JOINT_TOLERANCE`]: `(row, first row, label, joint, difference)` (the readers refuse
+/// NaN joints).
+fn differing_row(q: &crate::JointRows, labels: &Series) -> Option<(usize, usize, u32, usize, f64)> {
+    let mut first: Vec<Option<usize>> = vec![None; labels.labels().len()];
+    for (r, &g) in labels.label_indices().iter().enumerate() {
         let Some(f) = first[g as usize] else {
             first[g as usize] = Some(r);
             continue;
         };
         let (dq, j) = max_dq(&q[r], &q[f]);
         if dq > POSE_JOINT_TOLERANCE || dq.is_nan() {
-            let at = |row: usize| origin.get(row).map(|o| (o.source, o.line.unwrap_or(0)));
-            let (file, line) = at(r).unwrap_or(("?", 0));
-            return Err(DataError::PoseJoints {
-                file: file.to_string(),
-                line: u64::from(line),
-                first_line: u64::from(at(f).map_or(0, |a| a.1)),
-                pose: pose.labels()[g as usize].clone(),
-                joint: joint_names.get(j).cloned().unwrap_or_else(|| j.to_string()),
-                dq,
-            });
+            return Some((r, f, g, j, dq));
         }
     }
-    Ok(())
+    None
+}
+
+/// `(file, line)` of row `row` (`("?", 0)` without a provenance, line 0 without a line).
+fn file_line(origin: &Origins, row: usize) -> (String, u64) {
+    origin.get(row).map_or(("?".to_string(), 0), |o| {
+        (o.source.to_string(), u64::from(o.line.unwrap_or(0)))
+    })
+}
+
+fn check_pose_joints(
+    q: &crate::JointRows,
+    pose: &Series,
+    origin: &Origins,
+    joint_names: &[String],
+) -> Result<(), DataError> {
+    let Some((r, f, g, j, dq)) = differing_row(q, pose) else {
+        return Ok(());
+    };
+    let (file, line) = file_line(origin, r);
+    Err(DataError::PoseJoints {
+        file,
+        line,
+        first_line: file_line(origin, f).1,
+        pose: pose.labels()[g as usize].clone(),
+        joint: joint_names.get(j).cloned().unwrap_or_else(|| j.to_string()),
+        dq,
+    })
+}
+
+/// The corner rows of each camera image (the [`IMAGE`] label) have the same joint vector:
+/// every joint within [`POSE_JOINT_TOLERANCE`] (SI: rad, or m for a prismatic joint; encoder
+/// noise) of the image's first row, else a [`DataError::ImageJoints`] naming the file, both
+/// lines, the image and the joint. Data without an `image` label pass.
+pub fn check_image_joints(data: &JointData, joint_names: &[String]) -> Result<(), DataError> {
+    let table = &data.table;
+    let Some(image) = table.label(IMAGE) else {
+        return Ok(());
+    };
+    let Some((r, f, g, j, dq)) = differing_row(&data.q, image) else {
+        return Ok(());
+    };
+    let (file, line) = file_line(&table.origin, r);
+    Err(DataError::ImageJoints {
+        file,
+        line,
+        first_line: file_line(&table.origin, f).1,
+        image: image.labels()[g as usize].clone(),
+        joint: joint_names.get(j).cloned().unwrap_or_else(|| j.to_string()),
+        dq,
+    })
 }
 
 /// One label per run of consecutive rows with the same joints (see [`group_poses`]) and the
@@ -213,5 +253,28 @@ mod tests {
         let q = [[0.1, 0.2], [0.5, 0.5], [0.1, 0.2 + 9e-7]];
         let mut d = data(&q, Some(&["p", "x", "p"]), None);
         assert!(group_poses(&mut d, &names()).unwrap().is_some());
+    }
+
+    #[test]
+    fn an_image_whose_corner_rows_have_other_joints_names_the_image_lines_and_joint() {
+        let q = [[0.1, 0.2], [0.1, 0.2], [0.5, 0.5], [0.1 + 3e-6, 0.2]];
+        let mut d = data(&q, None, None);
+        let img: Series = ["i0", "i0", "i1", "i0"].iter().collect();
+        d.table.labels.insert(IMAGE.to_string(), img);
+        let e = check_image_joints(&d, &names()).unwrap_err().to_string();
+        assert!(
+            e.starts_with("d.csv:5: image `i0`: joint `a` differs by 3.00e-6")
+                && e.contains("first row at d.csv:2")
+                && e.contains("within 1e-6 rad or m"),
+            "{e}"
+        );
+        // encoder noise below the tolerance passes; so do data without an image label
+        d.table.labels.clear();
+        assert!(check_image_joints(&d, &names()).is_ok());
+        let q = [[0.1, 0.2], [0.1 + 9e-7, 0.2 - 9e-7], [0.5, 0.5]];
+        let mut d = data(&q, None, None);
+        let img: Series = ["i0", "i0", "i1"].iter().collect();
+        d.table.labels.insert(IMAGE.to_string(), img);
+        assert!(check_image_joints(&d, &names()).is_ok());
     }
 }

@@ -19,6 +19,7 @@ use super::{SimulateError, spec_error};
 use crate::ik::{self, Target};
 use crate::kinematics::KinematicModel;
 use crate::rng::Rng;
+use kincal_camera::config::MAX_GRID_CORNERS;
 use kincal_camera::model::{Intrinsics, Mount, TargetModel, project};
 use nalgebra::{Isometry3, Rotation3, Translation3, UnitQuaternion, Vector2, Vector3};
 use serde::Deserialize;
@@ -169,8 +170,11 @@ fn checked(s: &CameraSpec, l: f64, a: f64) -> Result<(Intrinsics, GridSpec), Sim
     }
     let g = (s.target_grid.clone())
         .ok_or_else(|| spec_error("sensor.target", "missing: {grid: [cols, rows], square}"))?;
-    if g.grid[0] < 2 || g.grid[1] < 2 || u64::from(g.grid[0]) * u64::from(g.grid[1]) > 10_000 {
-        let why = "grid: [cols, rows] needs at least 2 x 2 and at most 10000 corners";
+    let corners = u64::from(g.grid[0]) * u64::from(g.grid[1]);
+    if g.grid[0] < 2 || g.grid[1] < 2 || corners > MAX_GRID_CORNERS {
+        let why = format!(
+            "grid: [cols, rows] needs at least 2 x 2 and at most {MAX_GRID_CORNERS} corners"
+        );
         return Err(spec_error("sensor.target", why));
     }
     if !(g.square.is_finite() && g.square * l > 0.0) {

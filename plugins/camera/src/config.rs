@@ -11,6 +11,10 @@ use serde_json::Value;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+/// The most corners of a `target.grid` (`cols * rows`), here as in `kincal simulate` and
+/// `kincal plan` (`sensor.target`): a checkerboard has tens to hundreds.
+pub const MAX_GRID_CORNERS: u64 = 10_000;
+
 /// Default `pixel_sigma` (px): the noise of one pixel coordinate.
 pub const PIXEL_SIGMA: f64 = 0.5;
 
@@ -190,9 +194,9 @@ fn parse_target(t: &Value, base: &Path, length: f64) -> Result<TargetModel, Plug
                 count(&a[0], "target.grid[0]")?,
                 count(&a[1], "target.grid[1]")?,
             );
-            if cols < 2 || rows < 2 {
+            if cols < 2 || rows < 2 || u64::from(cols) * u64::from(rows) > MAX_GRID_CORNERS {
                 return Err(cfg(format!(
-                    "`target.grid`: [{cols}, {rows}] inner corners: a grid needs at least 2 x 2"
+                    "`target.grid`: [{cols}, {rows}] inner corners: a grid needs at least 2 x 2 and at most {MAX_GRID_CORNERS} corners"
                 )));
             }
             let square = config_f64(t, "square")?.ok_or_else(|| {

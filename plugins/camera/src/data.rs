@@ -104,11 +104,11 @@ pub fn read(
                 r,
                 match target {
                     TargetModel::Grid { cols, rows, .. } => format!(
-                        "corner {id} is outside the {cols} x {rows} grid (ids 0 to {})",
+                        "corner {id} is outside the {cols} x {rows} grid of `target.grid` (ids 0 to {}, id = row * cols + col): check the board size in the config and the detector's corner numbering",
                         u64::from(*cols) * u64::from(*rows) - 1
                     ),
                     TargetModel::Points(_) => {
-                        format!("corner {id} is not in the target's point list")
+                        format!("corner {id} is not in the target's point list (`target.points`)")
                     }
                 },
             )
@@ -117,26 +117,33 @@ pub fn read(
         if !seen.insert(id) {
             return Err(data(
                 r,
-                format!("corner {id} appears twice in image `{}`", img.name),
+                format!(
+                    "corner {id} appears twice in image `{}`: a corner is detected once per image (leave the duplicate out, or give another image its own `image` id)",
+                    img.name
+                ),
             ));
         }
         let px = Vector2::new(u[r], v[r]);
         if !(px.x.is_finite() && px.y.is_finite()) {
             return Err(data(
                 r,
-                format!("the pixel ({}, {}) is not finite", px.x, px.y),
+                format!(
+                    "the pixel (u, v) = ({}, {}) of corner {id} is not finite",
+                    px.x, px.y
+                ),
             ));
         }
-        for (val, size, name) in [(px.x, width, "u"), (px.y, height, "v")] {
-            if size > 0 && !(-0.5..=f64::from(size) - 0.5).contains(&val) {
-                return Err(data(
-                    r,
-                    format!(
-                        "{name} = {val} px is outside the image (width {width}, height {height} px: {name} within [-0.5, {}])",
-                        f64::from(size) - 0.5
-                    ),
-                ));
-            }
+        if let Some((name, val)) = outside(&px, width, height) {
+            let size = if name == "u" { width } else { height };
+            let (n, out) = outside_count(idx, r, u, v, width, height);
+            return Err(data(
+                r,
+                format!(
+                    "{name} = {val} px is outside the image (`intrinsics` width {width}, height {height} px: {name} within [-0.5, {}]); {out} of the {n} corners of image `{}` are outside: check the image size in the config (or its `camera_info`) and that `u` is the column, `v` the row",
+                    f64::from(size) - 0.5,
+                    img.name
+                ),
+            ));
         }
         img.rows.end = r + 1;
         img.ids.push(id);
@@ -148,6 +155,40 @@ pub fn read(
         None => return Err(PluginError::Data("camera data has no rows".into())),
     }
     Ok(images)
+}
+
+/// The first coordinate of `px` outside the image `width x height` (`[-0.5, size - 0.5]`; a
+/// size 0 is not known and not checked), with its value.
+fn outside(px: &Vector2<f64>, width: u32, height: u32) -> Option<(&'static str, f64)> {
+    [(px.x, width, "u"), (px.y, height, "v")]
+        .into_iter()
+        .find(|(val, size, _)| *size > 0 && !(-0.5..=f64::from(*size) - 0.5).contains(val))
+        .map(|(val, _, name)| (name, val))
+}
+
+/// The corners of the image of row `r` (the consecutive rows of its label `idx[r]`) and how
+/// many of them are outside the image.
+fn outside_count(
+    idx: &[u32],
+    r: usize,
+    u: &[f64],
+    v: &[f64],
+    width: u32,
+    height: u32,
+) -> (usize, usize) {
+    let first = (0..r)
+        .rev()
+        .take_while(|&k| idx[k] == idx[r])
+        .last()
+        .unwrap_or(r);
+    let last = (r..idx.len())
+        .take_while(|&k| idx[k] == idx[r])
+        .last()
+        .unwrap_or(r);
+    let out = (first..=last)
+        .filter(|&k| outside(&Vector2::new(u[k], v[k]), width, height).is_some())
+        .count();
+    (last + 1 - first, out)
 }
 
 fn check_count(table: &Table, img: &Image) -> Result<(), PluginError> {

@@ -549,8 +549,23 @@ fn bad_input_is_an_error_naming_the_file_and_line() {
         e.contains("c.csv:62") && e.contains("u = 1279.6 px is outside the image"),
         "{e}"
     );
+    // with the count of the image's corners outside (one here)
+    assert!(
+        e.contains("1 of the ") && e.contains("corners of image"),
+        "{e}"
+    );
     let e = create_err(&cfg, &with(&t, "v", 60, -0.51));
     assert!(e.contains("c.csv:62") && e.contains("v = -0.51"), "{e}");
+    // a grid of more than MAX_GRID_CORNERS corners (as simulate and plan); the cap itself passes
+    let big = |g: [u32; 2]| block(mount, json!({"target": {"grid": g, "square": 0.03}}));
+    let e = CameraConfig::parse(&big([100, 101]))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("`target.grid`: [100, 101]") && e.contains("at most 10000 corners"),
+        "{e}"
+    );
+    assert!(CameraConfig::parse(&big([100, 100])).is_ok());
     assert!(
         CameraFactory
             .create(&cfg, &with(&t, "u", 60, 1279.5))
