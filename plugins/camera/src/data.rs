@@ -136,6 +136,12 @@ pub fn read(
         if let Some((name, val)) = outside(&px, width, height) {
             let size = if name == "u" { width } else { height };
             let (n, out) = outside_count(idx, r, u, v, width, height);
+            // 1e308 px is shown as such, not as its 309 digits
+            let val = if val.abs() < 1e9 {
+                val.to_string()
+            } else {
+                format!("{val:e}")
+            };
             return Err(data(
                 r,
                 format!(
