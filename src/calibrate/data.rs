@@ -158,19 +158,34 @@ pub(super) fn load_measurement_data(
     }
     data.warnings.extend(beyond);
     data.warnings.extend(near_duplicate_warning(&name, &data));
-    if POSE_TYPES.contains(&type_name.as_str()) {
-        pose_rows(cfg, idx, block, &name, names, &mut data)?;
-    }
-    if type_name == "camera" {
-        // the corner rows of one image are one robot pose
-        crate::data::poses::check_image_joints(&data, names)?;
-    }
+    robot_pose_rows(cfg, idx, block, &name, &type_name, names, &mut data)?;
     Ok(LoadedMeasurement {
         name,
         type_name,
         block: yaml_to_json(&serde_yaml::Value::Mapping(block.clone())),
         data,
     })
+}
+
+/// The rows of one robot pose of block `idx` (measurement `name` of type `kind`): a tracker or
+/// pose block's grouped ([`pose_rows`]), the corner rows of one camera image checked to share
+/// their joints ([`crate::data::poses::check_image_joints`]).
+fn robot_pose_rows(
+    cfg: &Config,
+    idx: usize,
+    block: &serde_yaml::Mapping,
+    name: &str,
+    kind: &str,
+    joint_names: &[String],
+    data: &mut JointData,
+) -> Result<(), RunError> {
+    if POSE_TYPES.contains(&kind) {
+        pose_rows(cfg, idx, block, name, joint_names, data)?;
+    }
+    if kind == "camera" {
+        crate::data::poses::check_image_joints(data, joint_names)?;
+    }
+    Ok(())
 }
 
 /// The measurement types whose rows are grouped into robot poses
