@@ -6,7 +6,8 @@
 //! The product of the choices is pruned greedily, each stage starting from the winner of the
 //! previous ones ([`select`]):
 //! 1. the error models: `dh` (where the chain has a DH form) and `full`, at the defaults;
-//! 2. the weak policies `prior` and `estimate` against the default `hold`;
+//! 2. the weak policies `prior` and `estimate` against the default `hold` (where the winner has weak
+//!    parameters);
 //! 3. the prior strength (every candidate has the tolerance priors, `dh` too, unless the config
 //!    says `priors: none`): [`PRIOR_FACTORS`] times the
 //!    documented tolerances ([`crate::calibrate::PRIOR_LENGTH`], [`crate::calibrate::PRIOR_ANGLE`]) against 1x;
@@ -582,6 +583,14 @@ fn supports_elastostatic(cfg: &Config) -> bool {
     }
 }
 
+/// Whether the fit of `cfg` on all its data finds weak parameters (a failed fit: true, so the
+/// policies are scored and the failure shows in the table).
+fn has_weak(cfg: &Config) -> bool {
+    let fit = calibrate::prepare_config(cfg.clone(), Some(Path::new("/nonexistent-auto")))
+        .and_then(|run| calibrate::solve(&run, |_| {}));
+    fit.map_or(true, |out| !out.weak.is_empty())
+}
+
 /// Whether a harmonics candidate has [`HARMONICS_DATA_RATIO`] residuals per estimated
 /// parameter.
 fn supports_harmonics(cfg: &Config) -> bool {
@@ -836,9 +845,10 @@ fn select_on(base: &Config, data: &Config) -> Result<Selected, RunError> {
     let Some(mut inc) = winner(&all, tie).map(|i| all[i].candidate.clone()) else {
         return Ok(fallback(full, default));
     };
-    // stage 2: the weak policy
+    // stage 2: the weak policy (only where the winner's fit has weak parameters: without any,
+    // the three policies are the same fit)
     let id = base.raw.identifiability.as_ref();
-    if id.and_then(|i| i.weak.as_ref()).is_none() {
+    if id.and_then(|i| i.weak.as_ref()).is_none() && has_weak(&inc.apply(base, &sel)) {
         let c: Vec<Candidate> = (POLICIES[1..].iter())
             .map(|w| Candidate {
                 weak: Some(w),
