@@ -181,11 +181,30 @@ pub struct Options {
     pub scale_length: Option<String>,
 }
 
+/// A dependent candidate replaces a kept one when its unit column needs a coefficient larger
+/// than this on that kept unit column ([`pivoted_qr`]'s swaps).
+///
+/// Which member of an exactly redundant group is held is the priority order's choice, and in
+/// that order a member *almost* in the span of those before it can be kept while a later,
+/// clean one is held: the kept set then carries the held direction only through the small
+/// difference of nearly parallel columns, with large coefficients. A chain whose fixed joints
+/// turn a frame by a few degrees does that (robots/humanoid9.urdf: the translation along
+/// `torso_roll`'s axis is a shoulder translation turned by the chest's 2.9 deg tilt; kept in
+/// order with the shoulder's own x and its z held, a 1 mm shoulder z error took +-20 mm of the
+/// two nearly parallel translations, which the tolerance priors and the weak analysis then
+/// refused, tests/humanoid.rs). The swap multiplies the volume of the kept unit columns by the
+/// coefficient (> 2), so the swaps end; a redundancy is exact, so they change which members
+/// are kept, never how many, and a group whose members are about equally parallel (all
+/// coefficients within 2) keeps the priority order's choice.
+pub const SWAP_COEFFICIENT: f64 = 2.0;
+
 /// Greedy Gram-Schmidt rank selection. `forced` columns enter first (dependent ones are
 /// skipped), then candidates are taken in the given priority order, each kept if its residual
 /// after projection on everything kept before is above `tol` (columns are unit-scaled, so the
 /// decision does not depend on units). Redundancies and gauges are exact, so the order only
-/// decides *which* member of a redundant group is kept, never how many.
+/// decides *which* member of a redundant group is kept, never how many. Then a dependent
+/// candidate replaces a kept one while it needs a coefficient above [`SWAP_COEFFICIENT`] on it
+/// (the largest such coefficient first; [`swap_for_conditioning`]).
 /// Returns, per candidate, `Some(rank position)` if kept or `None` if dependent.
 fn pivoted_qr(forced: &[Vec<f64>], cand: &[Vec<f64>], tol: f64) -> Vec<Option<usize>> {
     let mut basis: Vec<Vec<f64>> = Vec::new();
@@ -234,7 +253,44 @@ fn pivoted_qr(forced: &[Vec<f64>], cand: &[Vec<f64>], tol: f64) -> Vec<Option<us
             rank += 1;
         }
     }
+    swap_for_conditioning(forced, cand, tol * largest, &mut out);
     out
+}
+
+/// The swaps of [`pivoted_qr`]: while some dependent candidate (with an effect above `floor`)
+/// needs a coefficient above [`SWAP_COEFFICIENT`] on a kept candidate (unit columns, least
+/// squares over the forced and the kept ones), the largest such pair is swapped (the newcomer
+/// takes the rank position of the one it replaces).
+fn swap_for_conditioning(
+    forced: &[Vec<f64>],
+    cand: &[Vec<f64>],
+    floor: f64,
+    out: &mut [Option<usize>],
+) {
+    let forced: Vec<Vec<f64>> = forced.iter().map(|f| unit(f)).collect();
+    let units: Vec<Vec<f64>> = cand.iter().map(|c| unit(c)).collect();
+    // each swap multiplies the kept volume by more than SWAP_COEFFICIENT: a bound, not a limit
+    for _ in 0..cand.len() {
+        let kept: Vec<usize> = (0..cand.len()).filter(|&i| out[i].is_some()).collect();
+        let explainer = Explainer::new(
+            (forced.iter().chain(kept.iter().map(|&k| &units[k])))
+                .map(|v| v.as_slice())
+                .collect(),
+        );
+        let mut best: Option<(usize, usize, f64)> = None;
+        for h in (0..cand.len()).filter(|&i| out[i].is_none() && norm(&cand[i]) > floor) {
+            let coef = explainer.coefficients(&units[h]);
+            for (&k, c) in kept.iter().zip(&coef[forced.len()..]) {
+                if c.abs() > SWAP_COEFFICIENT && best.is_none_or(|b| c.abs() > b.2) {
+                    best = Some((h, k, c.abs()));
+                }
+            }
+        }
+        let Some((h, k, _)) = best else {
+            break;
+        };
+        out[h] = out[k].take();
+    }
 }
 
 /// Least-squares coefficients of targets on a fixed set of unit columns (for explaining a

@@ -34,6 +34,7 @@ mod frames;
 mod heldout;
 mod hostile;
 mod house;
+mod humanoid;
 mod jacobians;
 mod mcap;
 mod mcap_calibration;
