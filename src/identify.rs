@@ -192,11 +192,12 @@ pub struct Options {
 /// `torso_roll`'s axis is a shoulder translation turned by the chest's 2.9 deg tilt; kept in
 /// order with the shoulder's own x and its z held, a 1 mm shoulder z error took +-20 mm of the
 /// two nearly parallel translations, which the tolerance priors and the weak analysis then
-/// refused, tests/humanoid.rs). The swap multiplies the volume of the kept unit columns by the
-/// coefficient (> 2), so the swaps end; a redundancy is exact, so they change which members
-/// are kept, never how many, and a group whose members are about equally parallel (all
-/// coefficients within 2) keeps the priority order's choice.
-pub const SWAP_COEFFICIENT: f64 = 2.0;
+/// refused, tests/humanoid.rs: coefficient 20.7). The swap multiplies the volume of the kept
+/// unit columns by the coefficient, so the swaps end; a redundancy is exact, so they change
+/// which members are kept, never how many. 10 is well above the coefficients of ordinary
+/// groups (the MUKCa Pandas' complete model: 2.2 to 3.4, so their choices stay the priority
+/// order's) and an amplification no prior of the selection's 0.3x..3x grid accommodates.
+pub const SWAP_COEFFICIENT: f64 = 10.0;
 
 /// Greedy Gram-Schmidt rank selection. `forced` columns enter first (dependent ones are
 /// skipped), then candidates are taken in the given priority order, each kept if its residual
@@ -204,7 +205,7 @@ pub const SWAP_COEFFICIENT: f64 = 2.0;
 /// decision does not depend on units). Redundancies and gauges are exact, so the order only
 /// decides *which* member of a redundant group is kept, never how many. Then a dependent
 /// candidate replaces a kept one while it needs a coefficient above [`SWAP_COEFFICIENT`] on it
-/// (the largest such coefficient first; [`swap_for_conditioning`]).
+/// ([`swap_for_conditioning`]).
 /// Returns, per candidate, `Some(rank position)` if kept or `None` if dependent.
 fn pivoted_qr(forced: &[Vec<f64>], cand: &[Vec<f64>], tol: f64) -> Vec<Option<usize>> {
     let mut basis: Vec<Vec<f64>> = Vec::new();
@@ -259,8 +260,11 @@ fn pivoted_qr(forced: &[Vec<f64>], cand: &[Vec<f64>], tol: f64) -> Vec<Option<us
 
 /// The swaps of [`pivoted_qr`]: while some dependent candidate (with an effect above `floor`)
 /// needs a coefficient above [`SWAP_COEFFICIENT`] on a kept candidate (unit columns, least
-/// squares over the forced and the kept ones), the largest such pair is swapped (the newcomer
-/// takes the rank position of the one it replaces).
+/// squares over the forced and the kept ones), the first such dependent candidate (in priority
+/// order) replaces the last such kept one (it takes its rank position): the earlier members of
+/// the group stay kept, as in the priority order, and the choice does not hang on which of
+/// several large coefficients is the largest (their sizes vary with the poses, the set of large
+/// ones does not).
 fn swap_for_conditioning(
     forced: &[Vec<f64>],
     cand: &[Vec<f64>],
@@ -277,16 +281,17 @@ fn swap_for_conditioning(
                 .map(|v| v.as_slice())
                 .collect(),
         );
-        let mut best: Option<(usize, usize, f64)> = None;
-        for h in (0..cand.len()).filter(|&i| out[i].is_none() && norm(&cand[i]) > floor) {
-            let coef = explainer.coefficients(&units[h]);
-            for (&k, c) in kept.iter().zip(&coef[forced.len()..]) {
-                if c.abs() > SWAP_COEFFICIENT && best.is_none_or(|b| c.abs() > b.2) {
-                    best = Some((h, k, c.abs()));
-                }
-            }
-        }
-        let Some((h, k, _)) = best else {
+        let swap = (0..cand.len())
+            .filter(|&i| out[i].is_none() && norm(&cand[i]) > floor)
+            .find_map(|h| {
+                let coef = explainer.coefficients(&units[h]);
+                (kept.iter().zip(&coef[forced.len()..]))
+                    .filter(|(_, c)| c.abs() > SWAP_COEFFICIENT)
+                    .map(|(&k, _)| k)
+                    .last()
+                    .map(|k| (h, k))
+            });
+        let Some((h, k)) = swap else {
             break;
         };
         out[h] = out[k].take();
@@ -1119,6 +1124,27 @@ mod tests {
         assert_eq!(out[0], None, "a is in the span of the forced column");
         assert!(out[1].is_some() && out[3].is_some());
         assert_eq!(out[2], None, "c = a + b");
+    }
+
+    /// An exactly redundant group whose second member is nearly parallel to the first (3 deg):
+    /// in priority order the clean third is held and carried by the difference of the pair
+    /// (coefficient 1 / sin 3 deg = 19); the swap keeps it and holds the nearly parallel one.
+    /// A group of about equally parallel members keeps the priority order's choice.
+    #[test]
+    fn pivoted_qr_swaps_a_nearly_parallel_member_for_a_clean_one() {
+        let t = 3f64.to_radians();
+        let a = vec![1.0, 0.0, 0.0, 0.0];
+        let b = vec![t.cos(), 0.0, t.sin(), 0.0];
+        let c = vec![0.0, 0.0, 1.0, 0.0];
+        let d = vec![0.0, 1.0, 0.0, 0.0];
+        let out = pivoted_qr(&[], &[a.clone(), b, c.clone(), d.clone()], RANK_TOL);
+        assert_eq!(out.iter().filter(|o| o.is_some()).count(), 3);
+        assert_eq!(out[1], None, "{out:?}: the nearly parallel one is held");
+        assert!(out[0].is_some() && out[2].is_some() && out[3].is_some());
+        // a, d and their diagonal: coefficients 1 / sqrt(2) on each, no swap
+        let e = vec![1.0, 1.0, 0.0, 0.0];
+        let out = pivoted_qr(&[], &[a, d, e, c], RANK_TOL);
+        assert_eq!(out, vec![Some(0), Some(1), None, Some(2)]);
     }
 
     /// The rank decisions on the streamed R factor (several chunks, stacked) equal those on

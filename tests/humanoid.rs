@@ -321,7 +321,7 @@ fn the_humanoid_arm_reaches_the_noise_bound_with_every_weak_policy() {
         .map(|r| r.rms)
         .fold(f64::INFINITY, f64::min);
     // measured: auto 0.1159 mm (dh, 0.967 of the bound), best 0.1159; the default of
-    // `model: full` 0.1192 (0.994); guards 1.1x the bound, 5 % of the best
+    // `model: full` 0.1186 (0.989); guards 1.1x the bound, 5 % of the best
     assert!(auto.rms < 1.1 * bound, "auto {} vs bound {bound}", auto.rms);
     assert!(auto.rms < 1.05 * best, "auto {} vs best {best}", auto.rms);
     let hold = get("full weak=hold prior=1x");
@@ -337,7 +337,7 @@ fn the_humanoid_arm_reaches_the_noise_bound_with_every_weak_policy() {
         let r = get(l);
         assert!(r.rms < 1.1 * bound, "{l}: {} vs bound {bound}", r.rms);
         // the corrections stay physical: no pair of nearly parallel translations
-        // (measured at most 2.30 mm; before the swaps 48-69 mm without priors on such truths)
+        // (measured at most 2.32 mm; before the swaps 48-69 mm without priors on such truths)
         assert!(r.largest < 5e-3, "{l}: {} m", r.largest);
     }
 }
@@ -346,7 +346,7 @@ fn the_humanoid_arm_reaches_the_noise_bound_with_every_weak_policy() {
 /// trap the solver: the complete model without priors and the DH model (another
 /// parameterisation, from its own start) reach the same optimum (measured 0.1774 mm both, 1.48x
 /// the bound of this draw of poses). The tolerance priors then pull toward a drawing they no
-/// longer describe (1x: 0.2092 mm, 0.3x: 0.6379 mm, 3x: 0.1804 mm); `auto` scores them and
+/// longer describe (1x: 0.3467 mm, 0.3x: 1.596 mm, 3x: 0.1919 mm); `auto` scores them and
 /// picks the best in hindsight (measured: dh, 0.1774 mm; guard 5 %).
 #[test]
 fn a_poor_start_is_left_to_the_prior_strength() {
