@@ -182,7 +182,7 @@ pub struct Options {
 }
 
 /// A dependent candidate replaces a kept one when its unit column needs a coefficient larger
-/// than this on that kept unit column ([`pivoted_qr`]'s swaps).
+/// than this on that kept unit column (the swaps of the rank selection, `pivoted_qr`).
 ///
 /// Which member of an exactly redundant group is held is the priority order's choice, and in
 /// that order a member *almost* in the span of those before it can be kept while a later,
@@ -286,10 +286,9 @@ fn swap_for_conditioning(
             .find_map(|h| {
                 let coef = explainer.coefficients(&units[h]);
                 (kept.iter().zip(&coef[forced.len()..]))
-                    .filter(|(_, c)| c.abs() > SWAP_COEFFICIENT)
-                    .map(|(&k, _)| k)
-                    .last()
-                    .map(|k| (h, k))
+                    .rev()
+                    .find(|(_, c)| c.abs() > SWAP_COEFFICIENT)
+                    .map(|(&k, _)| (h, k))
             });
         let Some((h, k)) = swap else {
             break;
