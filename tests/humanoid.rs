@@ -289,8 +289,8 @@ fn noise_bound(free: usize) -> f64 {
 const IDENTIFIABLE: usize = 4 * 9 + 3;
 
 /// A truth 1 mm / 0.15 deg off the drawing at every URDF origin (fixed joints too), with larger
-/// errors in directions the 61 poses see least (the torso's narrow ranges: a 0.4 deg torso
-/// roll axis tilt, a 0.3 deg chest roll, the shoulder mount 2 mm off sideways).
+/// errors at the torso, whose joints move over narrow ranges only (a 0.4 deg tilt of the torso
+/// roll joint's origin, a 0.3 deg chest roll, the shoulder mount 2 mm off sideways).
 ///
 /// Before the rank selection's swaps (`identify::SWAP_COEFFICIENT`) the complete model held the
 /// shoulder's z translation and kept the torso roll axis translation with the shoulder's x,
