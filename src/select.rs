@@ -360,7 +360,7 @@ fn cross_validate(cfg: Config, grouping: Grouping) -> Result<(f64, usize), RunEr
 }
 
 /// K-fold cross-validation of one probe-point measurement (block `block` of `cfg`) by its
-/// poses: fold `f` refits without the poses of block `f` of each series ([`fold_assignment`]:
+/// poses: fold `f` refits without the poses of block `f` of each series ([`principal_blocks`]:
 /// contiguous regions of the configurations; the distances kept) and scores each
 /// left-out pose by the distance of its tool point (the refit robot and extensions) from the
 /// mean tool point of the training poses of its series, the refit's fixed point. Returns the
@@ -424,7 +424,9 @@ fn fold_assignment(
     block: usize,
     k: usize,
 ) -> Result<Option<std::sync::Arc<[usize]>>, RunError> {
-    let Some((units, q, series)) = calibrate::fold_unit_rows(cfg, block, FoldBy::Pose)? else {
+    let Some(calibrate::UnitRows { units, q, series }) =
+        calibrate::fold_unit_rows(cfg, block, FoldBy::Pose)?
+    else {
         return Ok(None);
     };
     let n_units = units.iter().max().map_or(0, |u| u + 1);

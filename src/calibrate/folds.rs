@@ -102,14 +102,19 @@ pub fn measurement_table(
     Ok(m.data.table)
 }
 
-/// The rows of measurement block `i` as cross-validation folds them: the unit of each row by
-/// `by` (see [`fold_units`]), the joint vectors and the series label of each row (empty labels
-/// when the data has no series). `None` when the data has no such units.
-pub fn fold_unit_rows(
-    cfg: &Config,
-    i: usize,
-    by: FoldBy,
-) -> Result<Option<(Vec<usize>, crate::data::JointRows, Vec<String>)>, RunError> {
+/// The rows of a measurement as cross-validation folds them ([`fold_unit_rows`]).
+pub struct UnitRows {
+    /// The unit of each row (see [`fold_units`]).
+    pub units: Vec<usize>,
+    /// The joint vector of each row.
+    pub q: crate::data::JointRows,
+    /// The series label of each row (empty when the data has no series).
+    pub series: Vec<String>,
+}
+
+/// The rows of measurement block `i` as cross-validation folds them by `by` ([`UnitRows`]).
+/// `None` when the data has no such units.
+pub fn fold_unit_rows(cfg: &Config, i: usize, by: FoldBy) -> Result<Option<UnitRows>, RunError> {
     let (_, model) = super::load::load_robot(cfg)?;
     let block = cfg.raw.measurements.get(i).ok_or_else(|| {
         RunError::Config(cfg.invalid(format!("measurements[{i}]: no such block")))
@@ -122,5 +127,9 @@ pub fn fold_unit_rows(
     let series = (0..units.len())
         .map(|r| t.series.get(r).unwrap_or_default().to_string())
         .collect();
-    Ok(Some((units, m.data.q, series)))
+    Ok(Some(UnitRows {
+        units,
+        q: m.data.q,
+        series,
+    }))
 }

@@ -40,7 +40,7 @@ pub use estimate::{
     uncertainty, uncertainty_at, uncertainty_of, unidentifiable_tcp_warning, uses_trust_region,
     weak_tcp_warning,
 };
-pub use folds::{fold_unit_count, fold_unit_rows, measurement_table};
+pub use folds::{UnitRows, fold_unit_count, fold_unit_rows, measurement_table};
 pub use load::{UrOutputError, build_robot, load_robot, ur_kinematics_output, zero_length};
 pub use priors::{PRIOR_ANGLE, PRIOR_LENGTH, Priored};
 
