@@ -673,9 +673,13 @@ fn priors_text(cfg: &Config) -> String {
 
 /// Above this many data rows in the probe-point CSV files of a run, the candidates are scored
 /// on an evenly spaced subsample of about this many rows ([`subsample`]).
-pub const LARGE_ROWS: usize = 20_000;
+pub const LARGE_ROWS: usize = 10_000;
 /// Fewest rows a series keeps in the subsample.
 pub const MIN_SERIES_ROWS: usize = 8;
+/// Most series of one probe-point file the subsample keeps (every s-th series beyond it, where
+/// no `distance` block names series): each series adds its own fixed point to every refit, so
+/// the candidates' cost is bounded only when the series are too.
+pub const LARGE_SERIES: usize = 100;
 
 /// The CSV files of the probe-point blocks of `cfg`: (block, `None` for `file:` or the index
 /// in `series:`, resolved path).
@@ -706,11 +710,18 @@ fn probe_csv_files(cfg: &Config) -> Vec<(usize, Option<usize>, std::path::PathBu
     out
 }
 
+/// The `series` field (column `col`) of a CSV line; "" without the column.
+fn series_label(line: &str, col: Option<usize>) -> &str {
+    col.and_then(|c| line.split(',').nth(c)).unwrap_or("")
+}
+
 /// For a run with more than [`LARGE_ROWS`] rows in its probe-point CSV files: a copy of `cfg`
 /// reading evenly spaced rows of each (every `s`-th row of each series, `s` chosen for about
-/// [`LARGE_ROWS`] rows in all, at least [`MIN_SERIES_ROWS`] per series), written to `dir`, and
-/// the stride. `None` for smaller runs (or runs whose large data is not probe-point CSV).
-pub fn subsample(cfg: &Config, dir: &Path) -> Result<Option<(Config, usize)>, RunError> {
+/// [`LARGE_ROWS`] rows in all, at least [`MIN_SERIES_ROWS`] per series; of a `file:` with more
+/// than [`LARGE_SERIES`] series, every `t`-th series, unless a block names series), written to
+/// `dir`, the row stride `s` and the series stride `t`. `None` for smaller runs (or runs whose
+/// large data is not probe-point CSV).
+pub fn subsample(cfg: &Config, dir: &Path) -> Result<Option<(Config, usize, usize)>, RunError> {
     let files = probe_csv_files(cfg);
     let mut texts = Vec::new();
     for (_, _, p) in &files {
@@ -727,27 +738,47 @@ pub fn subsample(cfg: &Config, dir: &Path) -> Result<Option<(Config, usize)>, Ru
     if rows <= LARGE_ROWS {
         return Ok(None);
     }
-    let stride = rows.div_ceil(LARGE_ROWS);
-    let mut out = cfg.clone();
-    for (n, ((i, k, _), text)) in files.iter().zip(&texts).enumerate() {
+    // series may be thinned only where no block names them (a `distance` between series)
+    let named = (cfg.raw.measurements.iter()).any(|b| b.contains_key("between"));
+    let mut parsed = Vec::new();
+    let mut kept_rows = 0;
+    let mut series_every = 1;
+    for ((_, k, _), text) in files.iter().zip(&texts) {
         let mut lines = text.lines();
         let header = lines.next().unwrap_or_default();
         let col = header.split(',').position(|c| c.trim() == "series");
         let body: Vec<&str> = lines.filter(|l| !l.trim().is_empty()).collect();
-        let label = |l: &str| {
-            col.and_then(|c| l.split(',').nth(c))
-                .unwrap_or("")
-                .to_string()
-        };
-        let mut size = std::collections::HashMap::new();
+        let label = |l| series_label(l, col);
+        let mut size: std::collections::HashMap<&str, (usize, usize)> = Default::default();
         for l in &body {
-            *size.entry(label(l)).or_insert(0usize) += 1;
+            let n = size.len();
+            size.entry(label(l)).or_insert((n, 0)).1 += 1;
         }
+        let every = match k {
+            None if !named => size.len().div_ceil(LARGE_SERIES).max(1),
+            _ => 1,
+        };
+        series_every = series_every.max(every);
+        kept_rows += (size.values())
+            .filter(|(i, _)| i % every == 0)
+            .map(|(_, n)| n)
+            .sum::<usize>();
+        parsed.push((header, body, size, every, col));
+    }
+    let stride = kept_rows.div_ceil(LARGE_ROWS).max(1);
+    let mut out = cfg.clone();
+    for (n, ((i, k, _), (header, body, size, every_series, col))) in
+        files.iter().zip(&parsed).enumerate()
+    {
+        let label = |l| series_label(l, *col);
         let mut seen = std::collections::HashMap::new();
         let mut s = format!("{header}\n");
-        for l in &body {
+        for l in body {
             let key = label(l);
-            let len = size[&key];
+            let (index, len) = size[key];
+            if index % every_series != 0 {
+                continue;
+            }
             let every = stride.min((len / MIN_SERIES_ROWS).max(1));
             let c = seen.entry(key).or_insert(0usize);
             if *c % every == 0 {
@@ -779,21 +810,27 @@ pub fn subsample(cfg: &Config, dir: &Path) -> Result<Option<(Config, usize)>, Ru
             }
         }
     }
-    Ok(Some((out, stride)))
+    Ok(Some((out, stride, series_every)))
 }
 
 /// Choose the model of an `auto` config (see the module documentation).
 pub fn select(base: &Config) -> Result<Selected, RunError> {
     let dir = tempfile::tempdir()
         .map_err(|e| RunError::Other(format!("model: auto: no temporary directory: {e}")))?;
-    let Some((small, stride)) = subsample(base, dir.path())? else {
+    let Some((small, stride, series)) = subsample(base, dir.path())? else {
         return select_on(base, base);
     };
     let mut s = select_on(base, &small)?;
-    s.selection.by = format!(
-        "{} of every {stride}th row (of each series)",
-        s.selection.by
-    );
+    s.selection.by = match series {
+        1 => format!(
+            "{} of every {stride}th row (of each series)",
+            s.selection.by
+        ),
+        _ => format!(
+            "{} of every {stride}th row of every {series}th series",
+            s.selection.by
+        ),
+    };
     Ok(s)
 }
 

@@ -434,3 +434,51 @@ fn cross_validate_by_series_leaves_out_each_series_of_a_probe_point_file() {
         );
     }
 }
+
+/// Above `LARGE_ROWS` rows the candidates see a subsample: every s-th row of each series and,
+/// of a file with more than `LARGE_SERIES` series, every t-th series; not where a `distance`
+/// block names series (it would lose the series it names).
+#[test]
+fn a_large_run_is_subsampled_by_rows_and_by_series() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("robot.dh.yaml"), UR10E_DH).unwrap();
+    let mut s = format!("series,{}\n", model().joint_names.join(","));
+    for k in 0..300 {
+        for r in 0..100 {
+            let q: Vec<String> = (0..6)
+                .map(|j| format!("{}", 0.01 * (k + r + j) as f64))
+                .collect();
+            let _ = writeln!(s, "s{k},{}", q.join(","));
+        }
+    }
+    std::fs::write(dir.path().join("probe.csv"), s).unwrap();
+    let text = "robot: {dh: robot.dh.yaml}\ntool: {xyz: [0, 0, 100]}\nmeasurements:\n  - {name: points, type: probe-point, file: probe.csv}\n";
+    let count = |extra: &str| {
+        let p = dir.path().join("run.yaml");
+        std::fs::write(&p, format!("{text}{extra}")).unwrap();
+        let out = tempfile::tempdir().unwrap();
+        let (small, stride, every) = select::subsample(&load(&p), out.path()).unwrap().unwrap();
+        let f = small.raw.measurements[0]["file"]
+            .as_str()
+            .unwrap()
+            .to_string();
+        let body = std::fs::read_to_string(f).unwrap();
+        let series: std::collections::BTreeSet<&str> = body
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').next().unwrap())
+            .collect();
+        (
+            stride,
+            every,
+            series.len(),
+            body.lines().count() - 1,
+            series.contains("s0"),
+        )
+    };
+    // 300 series: every 3rd kept (100), 10000 rows of them: every row of each
+    assert_eq!(count(""), (1, 3, 100, 10_000, true));
+    // a distance naming series: all 300 kept, every 3rd row (34 of each 100)
+    let named = "  - {name: d, type: distance, between: [points/s0, points/s1], length: 0.05}\n";
+    assert_eq!(count(named), (3, 1, 300, 300 * 34, true));
+}
