@@ -77,13 +77,21 @@ pub(super) fn fold_held_out(
 /// The number of units of measurement block `i` by `by` (cross-validation plans its folds
 /// with it), its data read as the run reads it; `None` when the data has no such labels.
 pub fn fold_unit_count(cfg: &Config, i: usize, by: FoldBy) -> Result<Option<usize>, RunError> {
-    let (_, model) = super::load::load_robot(cfg)?;
+    let rows = fold_unit_rows(cfg, i, by)?;
+    Ok(rows.map(|r| r.units.iter().max().map_or(0, |u| u + 1)))
+}
+
+/// The data of measurement block `i` as the run reads it (all its rows), or an error naming
+/// the missing block.
+fn block_data(
+    cfg: &Config,
+    i: usize,
+    model: &crate::kinematics::KinematicModel,
+) -> Result<LoadedMeasurement, RunError> {
     let block = cfg.raw.measurements.get(i).ok_or_else(|| {
         RunError::Config(cfg.invalid(format!("measurements[{i}]: no such block")))
     })?;
-    let m = load_measurement_data(cfg, i, block, &model, &[])?;
-    let units = fold_units(&m.data.table, &m.data.q, by);
-    Ok(units.map(|u| u.iter().max().map_or(0, |u| u + 1)))
+    load_measurement_data(cfg, i, block, model, &[])
 }
 
 /// The data table of measurement block `i` as the run reads it: its rows (the training rows
@@ -94,10 +102,7 @@ pub fn measurement_table(
     i: usize,
     model: &crate::kinematics::KinematicModel,
 ) -> Result<kincal_plugin_sdk::Table, RunError> {
-    let block = cfg.raw.measurements.get(i).ok_or_else(|| {
-        RunError::Config(cfg.invalid(format!("measurements[{i}]: no such block")))
-    })?;
-    let mut m = load_measurement_data(cfg, i, block, model, &[])?;
+    let mut m = block_data(cfg, i, model)?;
     fold_training(cfg, i, &mut m)?;
     Ok(m.data.table)
 }
@@ -116,10 +121,7 @@ pub struct UnitRows {
 /// `None` when the data has no such units.
 pub fn fold_unit_rows(cfg: &Config, i: usize, by: FoldBy) -> Result<Option<UnitRows>, RunError> {
     let (_, model) = super::load::load_robot(cfg)?;
-    let block = cfg.raw.measurements.get(i).ok_or_else(|| {
-        RunError::Config(cfg.invalid(format!("measurements[{i}]: no such block")))
-    })?;
-    let m = load_measurement_data(cfg, i, block, &model, &[])?;
+    let m = block_data(cfg, i, &model)?;
     let Some(units) = fold_units(&m.data.table, &m.data.q, by) else {
         return Ok(None);
     };
