@@ -220,7 +220,7 @@ impl std::fmt::Display for Split {
 
 /// The evaluate blocks of a probe-point measurement block (`file` or `series`), with the length
 /// of a distance measurement between its series, if any.
-fn as_evaluate(
+pub(crate) fn as_evaluate(
     block: &serde_yaml::Mapping,
     series_only: Option<&str>,
     length: Option<f64>,

@@ -343,10 +343,27 @@ struct Scored {
     row: CandidateRow,
 }
 
-/// The held-out error of `cfg` by `grouping` and the refits it took.
-fn cross_validate(cfg: Config, grouping: Grouping) -> Result<(f64, usize), RunError> {
-    match grouping {
-        Grouping::ProbePoses { block, k } => probe_pose_cv(&cfg, block, k),
+/// The grouping of a selection and, for [`Grouping::ProbePoses`], the fold of each pose unit
+/// ([`fold_assignment`]): computed once from the data, the same for every candidate.
+struct FoldPlan {
+    grouping: Grouping,
+    assign: Option<std::sync::Arc<[usize]>>,
+}
+
+impl FoldPlan {
+    fn new(cfg: &Config, grouping: Grouping) -> Result<FoldPlan, RunError> {
+        let assign = match grouping {
+            Grouping::ProbePoses { block, k } => fold_assignment(cfg, block, k)?,
+            Grouping::Split(_) => None,
+        };
+        Ok(FoldPlan { grouping, assign })
+    }
+}
+
+/// The held-out error of `cfg` by `plan` and the refits it took.
+fn cross_validate(cfg: Config, plan: &FoldPlan) -> Result<(f64, usize), RunError> {
+    match plan.grouping {
+        Grouping::ProbePoses { block, k } => probe_pose_folds(&cfg, block, k, plan.assign.clone()),
         Grouping::Split(split) => {
             let cv = crossval::run_config(cfg, split, None)?;
             let s = &cv.settings[0];
@@ -366,25 +383,22 @@ fn cross_validate(cfg: Config, grouping: Grouping) -> Result<(f64, usize), RunEr
 /// mean tool point of the training poses of its series, the refit's fixed point. Returns the
 /// mean of those distances over every left-out pose (m) and the refits (`k`, in parallel).
 pub fn probe_pose_cv(cfg: &Config, block: usize, k: usize) -> Result<(f64, usize), RunError> {
+    probe_pose_folds(cfg, block, k, fold_assignment(cfg, block, k)?)
+}
+
+/// [`probe_pose_cv`] with the fold of each pose unit given (`None`: `u % k`).
+fn probe_pose_folds(
+    cfg: &Config,
+    block: usize,
+    k: usize,
+    assign: Option<std::sync::Arc<[usize]>>,
+) -> Result<(f64, usize), RunError> {
     use rayon::prelude::*;
     let b = cfg.raw.measurements.get(block).ok_or_else(|| {
         RunError::Config(cfg.invalid(format!("measurements[{block}]: no such block")))
     })?;
     let name = b.get("name").and_then(|v| v.as_str()).unwrap_or_default();
-    let mut entry = serde_yaml::Mapping::new();
-    for key in [
-        "name",
-        "file",
-        "series",
-        "angle_unit",
-        "length_unit",
-        "skip_invalid",
-    ] {
-        if let Some(v) = b.get(key) {
-            entry.insert(key.into(), v.clone());
-        }
-    }
-    let assign = fold_assignment(cfg, block, k)?;
+    let entry = crossval::as_evaluate(b, None, None);
     let folds: Vec<(f64, usize)> = (0..k)
         .into_par_iter()
         .map(|fold| {
@@ -533,7 +547,7 @@ fn held_out_distances(run: &Run, x: &[f64], name: &str) -> Result<(f64, usize), 
 fn score_all(
     base: &Config,
     sel: &SelectionConfig,
-    grouping: Grouping,
+    plan: &FoldPlan,
     candidates: Vec<Candidate>,
 ) -> Vec<Scored> {
     use rayon::prelude::*;
@@ -542,7 +556,7 @@ fn score_all(
         .map(|c| {
             let t = std::time::Instant::now();
             let cfg = c.apply(base, sel);
-            let (held_out, fits, note) = match cross_validate(cfg, grouping) {
+            let (held_out, fits, note) = match cross_validate(cfg, plan) {
                 Ok((e, fits)) => (e, fits, None),
                 Err(e) => (
                     f64::NAN,
@@ -867,6 +881,7 @@ fn select_on(base: &Config, data: &Config) -> Result<Selected, RunError> {
     let Some(split) = grouping_for(base, k)? else {
         return Ok(fallback(full, default));
     };
+    let plan = FoldPlan::new(base, split)?;
     let mut all: Vec<Scored> = Vec::new();
     // stage 1: the error models at the defaults
     let start = |m| Candidate {
@@ -878,7 +893,7 @@ fn select_on(base: &Config, data: &Config) -> Result<Selected, RunError> {
     all.extend(score_all(
         base,
         &sel,
-        split,
+        &plan,
         vec![start(Model::Dh), start(Model::Full)],
     ));
     let Some(mut inc) = winner(&all, tie).map(|i| all[i].candidate.clone()) else {
@@ -894,7 +909,7 @@ fn select_on(base: &Config, data: &Config) -> Result<Selected, RunError> {
                 ..inc.clone()
             })
             .collect();
-        all.extend(score_all(base, &sel, split, c));
+        all.extend(score_all(base, &sel, &plan, c));
         inc = winner(&all, tie).map_or(inc, |i| all[i].candidate.clone());
     }
     // stage 3: the prior strength
@@ -905,7 +920,7 @@ fn select_on(base: &Config, data: &Config) -> Result<Selected, RunError> {
                 ..inc.clone()
             })
             .collect();
-        all.extend(score_all(base, &sel, split, c));
+        all.extend(score_all(base, &sel, &plan, c));
         inc = winner(&all, tie).map_or(inc, |i| all[i].candidate.clone());
     }
     // stage 4: the extensions the data supports
@@ -914,12 +929,12 @@ fn select_on(base: &Config, data: &Config) -> Result<Selected, RunError> {
             .into_iter()
             .filter_map(|e| extension_candidates(base, &sel, &inc, e))
             .collect();
-        all.extend(score_all(base, &sel, split, c));
+        all.extend(score_all(base, &sel, &plan, c));
         inc = winner(&all, tie).map_or(inc, |i| all[i].candidate.clone());
         if inc.extensions.contains(&Extension::Elastostatic)
             && let Some(c) = extension_candidates(base, &sel, &inc, Extension::LostMotion)
         {
-            all.extend(score_all(base, &sel, split, vec![c]));
+            all.extend(score_all(base, &sel, &plan, vec![c]));
         }
     }
     let Some(w) = winner(&all, tie) else {
