@@ -200,17 +200,7 @@ pub fn simulate(py: Python<'_>, spec: PathBuf, out: PathBuf) -> PyResult<String>
     let w = py
         .detach(|| kincal::publish::simulation::write_experiment(&spec, &out))
         .map_err(|e| other(Kind::Config, &e))?;
-    Ok(serde_json::json!({
-        "out": out.display().to_string(),
-        "points": w.points,
-        "poses_per_point": w.poses_per_point,
-        "rows": w.rows,
-        "sensor": w.sensor.as_ref().map(|(k, _)| k),
-        "configurations": w.sensor.as_ref().map(|(_, n)| n),
-        "config": w.config.display().to_string(),
-        "files": std::iter::once(&w.data).chain(&w.files).map(|p| p.display().to_string()).collect::<Vec<_>>(),
-    })
-    .to_string())
+    Ok(w.summary(&out).to_string())
 }
 
 /// `kincal plan SPEC [--out OUT]`: plan.json's content; the files too with `out`.

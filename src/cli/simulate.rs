@@ -16,19 +16,7 @@ pub struct Args {
 pub fn run(args: &Args, g: &Globals) -> Result<()> {
     let w = kincal::publish::simulation::write_experiment(&args.spec, &args.out)?;
     if g.json {
-        println!(
-            "{}",
-            serde_json::to_string_pretty(&serde_json::json!({
-                "out": args.out.display().to_string(),
-                "points": w.points,
-                "poses_per_point": w.poses_per_point,
-                "rows": w.rows,
-                "sensor": w.sensor.as_ref().map(|(k, _)| k),
-                "configurations": w.sensor.as_ref().map(|(_, n)| n),
-                "config": w.config.display().to_string(),
-                "files": std::iter::once(&w.data).chain(&w.files).map(|p| p.display().to_string()).collect::<Vec<_>>(),
-            }))?
-        );
+        println!("{}", serde_json::to_string_pretty(&w.summary(&args.out))?);
     } else if let (false, Some((kind, n))) = (g.quiet, &w.sensor) {
         println!(
             "simulated a {kind} at {n} configurations ({} rows) -> {}",

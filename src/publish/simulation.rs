@@ -63,6 +63,26 @@ pub struct Written {
     pub sensor: Option<(String, usize)>,
 }
 
+impl Written {
+    /// The summary `kincal simulate --json` prints (and the Python `simulate` returns) for an
+    /// experiment written into `out`.
+    pub fn summary(&self, out: &Path) -> serde_json::Value {
+        serde_json::json!({
+            "out": out.display().to_string(),
+            "points": self.points,
+            "poses_per_point": self.poses_per_point,
+            "rows": self.rows,
+            "sensor": self.sensor.as_ref().map(|(k, _)| k),
+            "configurations": self.sensor.as_ref().map(|(_, n)| n),
+            "config": self.config.display().to_string(),
+            "files": std::iter::once(&self.data)
+                .chain(&self.files)
+                .map(|p| p.display().to_string())
+                .collect::<Vec<_>>(),
+        })
+    }
+}
+
 /// `kincal simulate`: generate the experiment of the spec at `spec_path` and write it into
 /// `out` as a ready-to-run calibration: `data/probe.csv` (row by row: 10M rows are 1.2 GB of
 /// text), `truth.json`, the nominal robot (so the config is self-contained), `truth.dh.yaml`
