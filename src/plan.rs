@@ -796,7 +796,8 @@ pub fn information(
     m
 }
 
-fn log_det(m: &DMatrix<f64>) -> f64 {
+/// `log det m` of a symmetric positive definite `m` (by Cholesky); `-inf` when it is not.
+pub(crate) fn log_det(m: &DMatrix<f64>) -> f64 {
     match m.clone().cholesky() {
         Some(ch) => 2.0 * ch.l().diagonal().iter().map(|d| d.ln()).sum::<f64>(),
         None => f64::NEG_INFINITY,

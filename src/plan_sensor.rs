@@ -29,7 +29,7 @@
 use crate::config::{RobotConfig, UnitsConfig};
 use crate::kinematics::KinematicModel;
 use crate::model::dh::Units;
-use crate::plan::{JointRange, NOISE_RANGE, PlanError, joint_ranges};
+use crate::plan::{JointRange, NOISE_RANGE, PlanError, joint_ranges, log_det};
 use crate::rng::Rng;
 pub use crate::simulate::sensor::FrameSpec;
 use nalgebra::{DMatrix, Isometry3, Matrix3, Translation3, UnitQuaternion, Vector3};
@@ -473,13 +473,6 @@ pub fn tracker_jacobian(
 }
 
 /// `log det` of a symmetric positive definite matrix (Cholesky), `-inf` when it is not.
-fn log_det(m: DMatrix<f64>) -> f64 {
-    match m.cholesky() {
-        Some(c) => 2.0 * c.l().diagonal().iter().map(|v| v.ln()).sum::<f64>(),
-        None => f64::NEG_INFINITY,
-    }
-}
-
 /// The D-optimal greedy pick of `k` of the Jacobian blocks `js` (columns scaled by `scale`,
 /// ridge `ridge`): each step adds the block that raises `log det M` most,
 /// `log det(I + J M^-1 J^T)`. Returns the chosen indices in the order picked.
@@ -506,7 +499,7 @@ pub fn greedy_d_optimal(js: &[DMatrix<f64>], scale: &[f64], ridge: f64, k: usize
             .map(|i| {
                 let j = &scaled[i];
                 let g = DMatrix::identity(j.nrows(), j.nrows()) + j * &minv * j.transpose();
-                (i, log_det(g))
+                (i, log_det(&g))
             })
             .max_by(|a, b| a.1.total_cmp(&b.1));
         let Some((i, _)) = best else { break };
@@ -543,7 +536,7 @@ fn predict(
     let rank = (svd.singular_values.iter())
         .filter(|s| **s > 1e-9 * top)
         .count();
-    let log_det = log_det(ms.clone() + DMatrix::identity(n, n) * ridge);
+    let log_det = log_det(&(ms.clone() + DMatrix::identity(n, n) * ridge));
     // the pseudo-inverse on the rank found, back in unscaled units
     let pinv = ms
         .pseudo_inverse(1e-9 * top)
