@@ -113,8 +113,9 @@ impl Applied {
 
     /// Joint vectors `q + sum_e dq_e(q)` of rows outside the problem (a held-out set, joint
     /// targets) with every extension, the loads from [`ModelExtension::load`] of `set` /
-    /// `series` without a payload column; `x` holds the kinematic parameters first and the
-    /// extension parameters at their `own_start`.
+    /// `series` and each row's payload (kg; `payload[r]`, from a `payload` column; `None`:
+    /// the extension's own `payload` / `series_payload`); `x` holds the kinematic parameters
+    /// first and the extension parameters at their `own_start`.
     pub fn correct_rows(
         &self,
         model: &KinematicModel,
@@ -122,11 +123,26 @@ impl Applied {
         set: &str,
         series: &str,
         q: &[Vec<f64>],
+        payload: Option<&[f64]>,
     ) -> Result<Vec<Vec<f64>>, PluginError> {
-        self.correct_rows_with(model, x, set, series, q, None)
+        if payload.is_some_and(|p| p.len() != q.len()) {
+            return Err(PluginError::Data(format!(
+                "{} payloads for {} joint rows",
+                payload.map_or(0, <[f64]>::len),
+                q.len()
+            )));
+        }
+        let mut loads = Vec::new();
+        for a in &self.list {
+            let l: Vec<f64> = (0..q.len())
+                .map(|r| a.extension.load(set, series, payload.map(|p| p[r])))
+                .collect::<Result<_, _>>()?;
+            loads.push(l);
+        }
+        self.correct_loaded(model, x, q, &loads)
     }
 
-    /// [`Applied::correct_rows`] with a payload (kg) for every row.
+    /// [`Applied::correct_rows`] with one payload (kg) for every row.
     pub fn correct_rows_with(
         &self,
         model: &KinematicModel,
@@ -141,10 +157,21 @@ impl Applied {
             let l = a.extension.load(set, series, payload)?;
             loads.push(vec![l; q.len()]);
         }
+        self.correct_loaded(model, x, q, &loads)
+    }
+
+    /// The rows `q` corrected with the loads of each extension (`loads[e][r]`).
+    fn correct_loaded(
+        &self,
+        model: &KinematicModel,
+        x: &[f64],
+        q: &[Vec<f64>],
+        loads: &[Vec<f64>],
+    ) -> Result<Vec<Vec<f64>>, PluginError> {
         let which: Vec<(&Active, &[f64])> = self
             .list
             .iter()
-            .zip(&loads)
+            .zip(loads)
             .map(|(a, l)| (a, l.as_slice()))
             .collect();
         let prep = model.prepare(&x[..model.n_params()]);

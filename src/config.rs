@@ -226,6 +226,15 @@ pub struct SelectionConfig {
     /// `elastostatic`, `lost_motion`, `joint-harmonics`; `[]` tries none.
     #[serde(default)]
     pub extensions: Option<Vec<String>>,
+    /// Largest joint compliance of the `elastostatic` candidates (rad/(N*m), default
+    /// [`crate::select::COMPLIANCE_MAX`]): their bound and, over
+    /// [`crate::select::BOUND_SIGMAS`], their prior's sigma.
+    #[serde(default)]
+    pub compliance_max: Option<f64>,
+    /// Largest lost motion of the lost-motion candidates (config angle unit, default
+    /// [`crate::select::LOST_MOTION_MAX`] rad), as `compliance_max`.
+    #[serde(default)]
+    pub lost_motion_max: Option<f64>,
 }
 
 /// The whole run config.

@@ -13,9 +13,21 @@ pub struct EvalSet {
     pub series: Vec<(String, Vec<Vec<f64>>)>,
     /// Known distance between the means of the first two series (m).
     pub length: Option<f64>,
+    /// The payload (kg) of each row of each series (in `series` order) from a `payload`
+    /// column of the data, for the model extensions whose load depends on it; `None` without
+    /// one (then each extension's own `payload` / `series_payload`).
+    pub payload: Option<Vec<Vec<f64>>>,
 }
 
 impl EvalSet {
+    /// The payload of each row of series `i` ([`EvalSet::payload`]), if the data has them.
+    pub fn payload_of(&self, i: usize) -> Option<&[f64]> {
+        self.payload
+            .as_ref()
+            .and_then(|p| p.get(i))
+            .map(Vec::as_slice)
+    }
+
     /// Why the set cannot be scored, if it cannot: no poses, or a series with fewer than 2
     /// (a point's distance from the mean of itself is 0: a check of nothing reads as perfect).
     pub fn unusable(&self) -> Option<String> {
@@ -334,7 +346,7 @@ impl HeldOut {
                 let rows: Vec<Vec<f64>> =
                     (0..self.q.len()).map(|i| self.q.row(i).to_vec()).collect();
                 let c = e
-                    .correct_rows(model, x, &self.name, "", &rows)
+                    .correct_rows(model, x, &self.name, "", &rows, None)
                     .map_err(failed)?;
                 crate::data::JointRows::from_vecs(&c)
             }

@@ -282,7 +282,7 @@ pub fn urdf_links(src: &crate::model::urdf::UrdfSource) -> Result<Vec<LinkBody>,
 pub struct MeasurementData<'a> {
     /// Its config block.
     pub block: &'a serde_json::Value,
-    /// Its data table (series labels, `payload` column).
+    /// Its data table (series labels; the payloads are the instance's, [`crate::problem::Instance::payload`]).
     pub table: &'a Table,
 }
 
@@ -352,7 +352,7 @@ pub fn attach(
                 labels.push(l.clone());
                 labels.push(format!("{}/{l}", m.name));
             }
-            let col = table.columns.get("payload");
+            let col = m.payload.as_deref();
             let mut rows = Vec::with_capacity(m.q.len());
             for r in 0..m.q.len() {
                 let s = table.series.get(r).unwrap_or("");
@@ -636,8 +636,8 @@ pub fn evaluate_set(
         return Ok(crate::evaluate::evaluate_set(model, &x[..nk], set));
     };
     let mut corrected = set.clone();
-    for (series, rows) in corrected.series.iter_mut() {
-        *rows = ext.correct_rows(model, x, &set.name, series, rows)?;
+    for (i, (series, rows)) in corrected.series.iter_mut().enumerate() {
+        *rows = ext.correct_rows(model, x, &set.name, series, rows, set.payload_of(i))?;
     }
     Ok(crate::evaluate::evaluate_set(model, &x[..nk], &corrected))
 }

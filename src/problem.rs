@@ -20,6 +20,9 @@ pub struct Instance {
     pub q: JointRows,
     /// Provenance of each row (`file:line`, or an MCAP dwell), for reports.
     pub origin: kincal_plugin_sdk::Origins,
+    /// The payload (kg) of each row from a `payload` column of its data (`None` without one),
+    /// for scoring its rows with another model's extensions (`kincal score`).
+    pub payload: Option<Vec<f64>>,
     /// Index of its first own parameter in the run's parameter set.
     pub own_start: usize,
     /// Number of own parameters.

@@ -68,6 +68,7 @@ pub fn data_sets(run: &calibrate::Run) -> Vec<EvalSet> {
             continue;
         }
         let mut series: Vec<(String, Vec<Vec<f64>>)> = Vec::new();
+        let mut payload: Vec<Vec<f64>> = Vec::new();
         for g in inst.measurement.groups() {
             if g.stride != 3 {
                 continue;
@@ -78,12 +79,20 @@ pub fn data_sets(run: &calibrate::Run) -> Vec<EvalSet> {
             let mut rows = g.rows.clone();
             rows.sort_unstable();
             rows.dedup();
+            let rows: Vec<usize> = rows.into_iter().filter(|&r| r < inst.q.len()).collect();
             series.push((
                 g.name.clone(),
                 rows.iter()
                     .filter_map(|&r| inst.q.get(r).map(<[f64]>::to_vec))
                     .collect(),
             ));
+            if let Some(p) = &inst.payload {
+                payload.push(
+                    rows.iter()
+                        .map(|&r| p.get(r).copied().unwrap_or(0.0))
+                        .collect(),
+                );
+            }
         }
         let length = blocks.iter().find_map(|b| {
             let between = b.get("between")?.as_sequence()?;
@@ -101,6 +110,7 @@ pub fn data_sets(run: &calibrate::Run) -> Vec<EvalSet> {
             name: inst.name.clone(),
             series,
             length,
+            payload: inst.payload.as_ref().map(|_| payload),
         });
     }
     out.extend(run.evaluate.iter().cloned());
@@ -288,6 +298,7 @@ pub fn run_config(cfg: Config, models: &[ModelSpec]) -> Result<Score, ScoreError
                     })
                     .collect(),
                 length: set.length,
+                payload: set.payload.clone(),
             };
             rows.push(ScoreRow {
                 model: spec.name.clone(),

@@ -14,9 +14,13 @@
 //! 4. the extensions the data supports, each on the winner: `elastostatic` (where link masses or
 //!    payloads give a joint a gravity torque: its compliances are identifiable), then with lost
 //!    motion on top if it won; `joint-harmonics` (first order, every revolute joint) where the
-//!    residuals are at least [`HARMONICS_DATA_RATIO`] times the estimated parameters.
+//!    residuals are at least [`HARMONICS_DATA_RATIO`] times the estimated parameters; the
+//!    compliance and lost-motion candidates with their physical range as bounds and as a prior
+//!    ([`BOUND_SIGMAS`]);
+//! 5. where an extension won: the prior strength again on the winner, then lost motion on that
+//!    prior if elastostatic won without it.
 //!
-//! At most 2 + 2 + 2 + 3 = 9 candidates are scored, each by one cross-validation whose folds
+//! At most 2 + 2 + 2 + 3 + 3 = 12 candidates are scored, each by one cross-validation whose folds
 //! run in parallel (rayon, as `cross-validate`), the candidates of a stage too. A setting the
 //! config gives (`identifiability.weak`, `.priors`, `.prior_scale`, an extension block) is kept
 //! and not searched. Fewer than 2 groups to leave out: the stated default (`dh` for a DH table,
@@ -38,10 +42,17 @@ pub const PRIOR_FACTORS: [f64; 2] = [0.3, 3.0];
 /// The lost-motion smoothing torque of the lost-motion candidate (N*m, the documented value).
 pub const LOST_MOTION_TORQUE: f64 = 2.0;
 /// The physical bounds of the elastostatic candidates: compliance (rad/(N*m), 0 to 5.7
-/// deg/(kN*m)) and lost motion (rad, 0 to 3.4 arcmin), as in configs/mukca-panda2-elastic.yaml.
+/// deg/(kN*m)) and lost motion (rad, 0 to 3.4 arcmin), as in configs/mukca-panda2-elastic.yaml
+/// (the Panda's; `selection.compliance_max` / `lost_motion_max` give another arm's).
 pub const COMPLIANCE_MAX: f64 = 1.0e-4;
 /// See [`COMPLIANCE_MAX`].
 pub const LOST_MOTION_MAX: f64 = 1.0e-3;
+/// The physical range of an extension candidate's compliance and lost motion
+/// ([`COMPLIANCE_MAX`], [`LOST_MOTION_MAX`]) in standard deviations of its prior (centred on
+/// zero, the rigid arm). Without a prior, a compliance the data barely determines (a wrist joint
+/// with little gravity torque) goes to a bound: fitted to one placement of the MUKCa Pandas, 2
+/// to 4 of the 7 compliances sat at 0 or at the maximum, with standard errors above the range.
+pub const BOUND_SIGMAS: f64 = 3.0;
 /// Residuals per estimated parameter a run needs before `joint-harmonics` is a candidate.
 pub const HARMONICS_DATA_RATIO: f64 = 10.0;
 
@@ -162,13 +173,11 @@ impl Candidate {
         if id.priors.is_none() {
             id.priors = Some("tolerance".into());
         }
-        {
-            if let Some(w) = self.weak {
-                id.weak = Some(w.into());
-            }
-            if let Some(f) = self.prior {
-                id.prior_scale = Some(PriorScale::Value(f));
-            }
+        if let Some(w) = self.weak {
+            id.weak = Some(w.into());
+        }
+        if let Some(f) = self.prior {
+            id.prior_scale = Some(PriorScale::Value(f));
         }
         let name = extension_name(base);
         for e in &self.extensions {
@@ -187,14 +196,15 @@ impl Candidate {
                     if let Some(p) = &sel.series_payload {
                         b.insert("series_payload".into(), p.clone().into());
                     }
+                    let max = sel.compliance_max.unwrap_or(COMPLIANCE_MAX);
                     cfg.raw
                         .parameters
-                        .push(bound_rule(&format!("{name}.*.compliance"), COMPLIANCE_MAX));
+                        .push(bound_rule(&format!("{name}.*.compliance"), max));
                     if *e == Extension::LostMotion {
                         b.insert("lost_motion".into(), LOST_MOTION_TORQUE.into());
                         cfg.raw.parameters.push(bound_rule(
                             &format!("{name}.*.lost_motion"),
-                            LOST_MOTION_MAX / base.units.angle,
+                            (sel.lost_motion_max).unwrap_or(LOST_MOTION_MAX / base.units.angle),
                         ));
                     }
                 }
@@ -209,7 +219,9 @@ impl Candidate {
     }
 }
 
-/// `{match: pattern, bounds: [0, max]}`.
+/// `{match: pattern, bounds: [0, max], prior: {sigma: max / BOUND_SIGMAS, mean: 0}}`: the
+/// physical range as a bound and as the prior (the range [`BOUND_SIGMAS`] standard deviations
+/// of a prior centred on the rigid arm), as the tolerance priors do for the geometry.
 fn bound_rule(pattern: &str, max: f64) -> crate::params::Rule {
     crate::params::Rule {
         pattern: pattern.into(),
@@ -217,7 +229,10 @@ fn bound_rule(pattern: &str, max: f64) -> crate::params::Rule {
         bounds: Some([0.0, max]),
         relative: false,
         value: None,
-        prior: None,
+        prior: Some(crate::params::PriorSpec {
+            sigma: max / BOUND_SIGMAS,
+            mean: Some(0.0),
+        }),
     }
 }
 
@@ -517,7 +532,7 @@ fn held_out_distances(run: &Run, x: &[f64], name: &str) -> Result<(f64, usize), 
         return Ok((0.0, 0));
     };
     let (mut sum, mut n) = (0.0, 0);
-    for (series, rows) in &set.series {
+    for (i, (series, rows)) in set.series.iter().enumerate() {
         let train: Vec<usize> = (p.instances[k].measurement.groups().into_iter())
             .filter(|g| &g.name == series)
             .flat_map(|g| g.rows)
@@ -531,7 +546,7 @@ fn held_out_distances(run: &Run, x: &[f64], name: &str) -> Result<(f64, usize), 
             / train.len() as f64;
         let rows = match ext {
             Some(e) => e
-                .correct_rows(&p.model, x, &set.name, series, rows)
+                .correct_rows(&p.model, x, &set.name, series, rows, set.payload_of(i))
                 .map_err(|e| RunError::Other(e.to_string()))?,
             None => rows.clone(),
         };
@@ -670,19 +685,31 @@ fn priors_text(cfg: &Config) -> String {
         Some(_) => false,
         None => cfg.raw.model.as_deref() == Some("full"),
     };
-    if !on {
-        return "none (the dh model's eq. 17 unchanged)".into();
-    }
-    let scale = match id.and_then(|i| i.prior_scale.clone()) {
-        None => "1".to_string(),
-        Some(PriorScale::Value(v)) => v.to_string(),
-        Some(PriorScale::Word(w)) => w,
+    let mut text = if on {
+        let scale = match id.and_then(|i| i.prior_scale.clone()) {
+            None => "1".to_string(),
+            Some(PriorScale::Value(v)) => v.to_string(),
+            Some(PriorScale::Word(w)) => w,
+        };
+        format!(
+            "at the nominal, sigma {scale} x ({} mm per joint-origin translation, {} deg per rotation and zero offset)",
+            calibrate::PRIOR_LENGTH * 1e3,
+            calibrate::PRIOR_ANGLE.to_degrees()
+        )
+    } else {
+        "none (the dh model's eq. 17 unchanged)".to_string()
     };
-    format!(
-        "at the nominal, sigma {scale} x ({} mm per joint-origin translation, {} deg per rotation and zero offset)",
-        calibrate::PRIOR_LENGTH * 1e3,
-        calibrate::PRIOR_ANGLE.to_degrees()
-    )
+    // the priors of parameter rules (an extension candidate's physical range, the config's own)
+    for r in &cfg.raw.parameters {
+        if let Some(p) = &r.prior {
+            let mean = p.mean.map_or("the nominal".to_string(), |m| format!("{m}"));
+            text.push_str(&format!(
+                "; `{}` at {mean}, sigma {:.3e}",
+                r.pattern, p.sigma
+            ));
+        }
+    }
+    text
 }
 
 /// Above this many data rows in the probe-point CSV files of a run, the candidates are scored
@@ -866,6 +893,20 @@ fn select_on(base: &Config, data: &Config) -> Result<Selected, RunError> {
             .invalid(format!("selection.folds: must be at least 2, got {k}"))
             .into());
     }
+    for (key, v) in [
+        ("compliance_max", sel.compliance_max),
+        ("lost_motion_max", sel.lost_motion_max),
+    ] {
+        if let Some(v) = v
+            && !(v.is_finite() && v > 0.0)
+        {
+            return Err(base
+                .invalid(format!(
+                    "selection.{key}: must be a positive number, got {v}"
+                ))
+                .into());
+        }
+    }
     for e in sel.extensions.iter().flatten() {
         if !["elastostatic", "lost_motion", "joint-harmonics"].contains(&e.as_str()) {
             return Err(base
@@ -882,6 +923,19 @@ fn select_on(base: &Config, data: &Config) -> Result<Selected, RunError> {
         return Ok(fallback(full, default));
     };
     let plan = FoldPlan::new(base, split)?;
+    // lost motion on an elastostatic winner (not scored yet), and the winner after it
+    let with_lost_motion = |all: &mut Vec<Scored>, inc: Candidate| -> Candidate {
+        if inc.extensions != [Extension::Elastostatic] {
+            return inc;
+        }
+        let Some(c) = extension_candidates(base, &sel, &inc, Extension::LostMotion)
+            .filter(|c| !all.iter().any(|s| s.candidate == *c))
+        else {
+            return inc;
+        };
+        all.extend(score_all(base, &sel, &plan, vec![c]));
+        winner(all, tie).map_or(inc, |i| all[i].candidate.clone())
+    };
     let mut all: Vec<Scored> = Vec::new();
     // stage 1: the error models at the defaults
     let start = |m| Candidate {
@@ -913,7 +967,8 @@ fn select_on(base: &Config, data: &Config) -> Result<Selected, RunError> {
         inc = winner(&all, tie).map_or(inc, |i| all[i].candidate.clone());
     }
     // stage 3: the prior strength
-    if inc.has_priors(base) && id.and_then(|i| i.prior_scale.as_ref()).is_none() {
+    let searched_prior = inc.has_priors(base) && id.and_then(|i| i.prior_scale.as_ref()).is_none();
+    if searched_prior {
         let c: Vec<Candidate> = (PRIOR_FACTORS.iter())
             .map(|&f| Candidate {
                 prior: Some(f),
@@ -931,11 +986,22 @@ fn select_on(base: &Config, data: &Config) -> Result<Selected, RunError> {
             .collect();
         all.extend(score_all(base, &sel, &plan, c));
         inc = winner(&all, tie).map_or(inc, |i| all[i].candidate.clone());
-        if inc.extensions.contains(&Extension::Elastostatic)
-            && let Some(c) = extension_candidates(base, &sel, &inc, Extension::LostMotion)
-        {
-            all.extend(score_all(base, &sel, &plan, vec![c]));
-        }
+        inc = with_lost_motion(&mut all, inc);
+    }
+    // stage 5: the prior strength again where an extension won (stage 3 chose it on the
+    // rigid model; with a compliance fitted the geometry may need a tighter or looser prior),
+    // then lost motion on that prior if elastostatic won without it
+    if !inc.extensions.is_empty() && searched_prior {
+        let c: Vec<Candidate> = (std::iter::once(None).chain(PRIOR_FACTORS.map(Some)))
+            .map(|prior| Candidate {
+                prior,
+                ..inc.clone()
+            })
+            .filter(|c| !all.iter().any(|s| s.candidate == *c))
+            .collect();
+        all.extend(score_all(base, &sel, &plan, c));
+        inc = winner(&all, tie).map_or(inc, |i| all[i].candidate.clone());
+        with_lost_motion(&mut all, inc);
     }
     let Some(w) = winner(&all, tie) else {
         return Ok(fallback(full, default));

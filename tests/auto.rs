@@ -9,7 +9,7 @@ use kincal::calibrate::{self, Run};
 use kincal::config::Config;
 use kincal::kinematics::KinematicModel;
 use kincal::params::Unit;
-use kincal::select::{self, Extension, Grouping};
+use kincal::select::{self, Candidate, Extension, Grouping};
 use kincal::simulate::{Rng, Spec, generate_poses};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -165,6 +165,104 @@ fn a_compliant_truth_chooses_the_elastostatic_extension_and_recovers_it() {
     assert!(e < 0.15, "compliances within 15 %: worst {e}");
 }
 
+/// `column.csv`: the `probe.csv` of [`write_run`] with each row's payload (the kg its series
+/// name ends with) as a `payload` column.
+fn with_payload_column(dir: &Path) {
+    let text = std::fs::read_to_string(dir.join("probe.csv")).unwrap();
+    let mut lines = text.lines();
+    let mut column = format!("{},payload\n", lines.next().unwrap());
+    for l in lines {
+        let series = l.split(',').next().unwrap();
+        let kg = series.rsplit('_').next().unwrap();
+        column.push_str(&format!("{l},{kg}\n"));
+    }
+    std::fs::write(dir.join("column.csv"), column).unwrap();
+}
+
+/// `kincal score` applies a scored model's extensions to the config's own probe-point rows with
+/// their `payload` column, as the calibration did: a model calibrated with the payloads as a
+/// column scores as the same model calibrated with them as `series_payload` (before, the
+/// column's rows were scored unloaded).
+#[test]
+fn score_loads_the_configs_own_rows_by_their_payload_column() {
+    let dir = tempfile::tempdir().unwrap();
+    write_run(dir.path(), true);
+    with_payload_column(dir.path());
+    let mut scores = Vec::new();
+    for (file, extra) in [
+        (
+            "probe.csv",
+            ", series_payload: {p0_5: 5, p1_5: 5, p2_5: 5, p0_10: 10, p1_10: 10, p2_10: 10}",
+        ),
+        ("column.csv", ""),
+    ] {
+        let cfg = dir.path().join(format!("{file}.yaml"));
+        std::fs::write(
+            &cfg,
+            format!(
+                "robot: {{dh: robot.dh.yaml}}\nunits: {{length: mm}}\ntool: {{xyz: [2, -3, 150], init: given}}\nmodel: dh\nparameters:\n  - {{match: \"*\", status: identify}}\nsolver: {{method: lm, max_iterations: 100}}\nmeasurements:\n  - {{name: points, type: probe-point, file: {file}}}\n  - {{name: elastic, type: elastostatic{extra}}}\n"
+            ),
+        )
+        .unwrap();
+        let out_dir = dir.path().join(format!("out-{file}"));
+        let run = calibrate::prepare(&cfg, Some(&out_dir)).unwrap();
+        let out = calibrate::solve(&run, |_| {}).unwrap();
+        kincal::report::write_outputs(&run, &out, &out_dir).unwrap();
+        let spec: kincal::validate::ModelSpec =
+            format!("cal={}", out_dir.join("calibrated.dh.yaml").display())
+                .parse()
+                .unwrap();
+        let s = kincal::score::run(&cfg, &[spec]).unwrap();
+        eprintln!("{}", kincal::score::table(&s));
+        let row = s
+            .rows
+            .iter()
+            .find(|r| r.model == "cal" && r.set == "points")
+            .unwrap();
+        scores.push(row.metrics.consistency);
+    }
+    // measured: 0.0045 mm both ways; with the column's rows unloaded (before) 0.0118 mm
+    let d = (scores[0] - scores[1]).abs() / scores[0];
+    assert!(d < 1e-9, "{scores:?}");
+}
+
+/// A `payload` column loads the left-out rows of a fold as it loads the training rows: the
+/// candidates score exactly as with the same payloads given by `selection.series_payload` (before,
+/// the left-out rows of an elastostatic candidate were scored unloaded, a silent error in the
+/// extension's held-out score).
+#[test]
+fn a_payload_column_loads_the_left_out_rows_as_series_payloads_do() {
+    let dir = tempfile::tempdir().unwrap();
+    let by_series = write_run(dir.path(), true);
+    with_payload_column(dir.path());
+    let yaml = std::fs::read_to_string(&by_series).unwrap();
+    let (head, _) = yaml.split_once("selection:").unwrap();
+    let by_column = dir.path().join("column.yaml");
+    std::fs::write(
+        &by_column,
+        head.replace("file: probe.csv", "file: column.csv"),
+    )
+    .unwrap();
+    let a = select::select(&load(&by_series)).unwrap().selection;
+    let b = select::select(&load(&by_column)).unwrap().selection;
+    print(&b);
+    assert_eq!(a.chosen, b.chosen);
+    assert!(b.chosen.contains("+elastostatic"), "{}", b.chosen);
+    assert_eq!(a.candidates.len(), b.candidates.len());
+    for (x, y) in a.candidates.iter().zip(&b.candidates) {
+        assert_eq!(x.candidate, y.candidate);
+        // the same fits and scores (to rounding: the loads come by another path)
+        let d = (x.held_out - y.held_out).abs() / x.held_out;
+        assert!(
+            d < 1e-9,
+            "{}: {} vs {}",
+            x.candidate,
+            x.held_out,
+            y.held_out
+        );
+    }
+}
+
 #[test]
 fn one_group_falls_back_to_the_stated_default_with_a_warning() {
     let dir = tempfile::tempdir().unwrap();
@@ -210,6 +308,14 @@ fn selection_keys_are_checked_and_named() {
             "selection.extensions",
         ),
         ("selection: {bogus: 1}\n", "bogus"),
+        (
+            "selection: {compliance_max: 0}\n",
+            "selection.compliance_max",
+        ),
+        (
+            "selection: {lost_motion_max: .nan}\n",
+            "selection.lost_motion_max",
+        ),
     ] {
         std::fs::write(&path, format!("{text}{extra}")).unwrap();
         let e = match Config::load(&path) {
@@ -217,6 +323,51 @@ fn selection_keys_are_checked_and_named() {
             Ok(c) => select::select(&c).err().unwrap().to_string(),
         };
         assert!(e.contains(want) && e.contains("run.yaml"), "{e}");
+    }
+}
+
+/// The extension candidates carry their range as bounds and as a prior of sigma range / 3
+/// centred on the rigid arm: the Panda's by default, `selection.compliance_max` for another arm.
+#[test]
+fn the_extension_candidates_range_is_a_bound_and_a_prior() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = write_run(dir.path(), true);
+    let rules = |extra: &str| {
+        let text = std::fs::read_to_string(&path)
+            .unwrap()
+            .replace("selection: {", &format!("selection: {{{extra}"));
+        let p = dir.path().join("range.yaml");
+        std::fs::write(&p, text).unwrap();
+        let cfg = load(&p);
+        let sel = cfg.raw.selection.clone().unwrap();
+        let c = Candidate {
+            model: select::Model::Dh,
+            weak: None,
+            prior: None,
+            extensions: vec![Extension::LostMotion],
+        };
+        c.apply(&cfg, &sel).raw.parameters
+    };
+    for (extra, max) in [
+        ("", select::COMPLIANCE_MAX),
+        ("compliance_max: 3e-4, ", 3e-4),
+    ] {
+        let r = rules(extra);
+        let c = r
+            .iter()
+            .find(|r| r.pattern.ends_with(".compliance"))
+            .unwrap();
+        assert_eq!(c.bounds, Some([0.0, max]));
+        let prior = c.prior.unwrap();
+        assert_eq!(
+            (prior.mean, prior.sigma),
+            (Some(0.0), max / select::BOUND_SIGMAS)
+        );
+        let l = r
+            .iter()
+            .find(|r| r.pattern.ends_with(".lost_motion"))
+            .unwrap();
+        assert_eq!(l.bounds, Some([0.0, select::LOST_MOTION_MAX]));
     }
 }
 
@@ -320,15 +471,18 @@ fn mukca_auto_against_the_best_candidate_in_hindsight_and_the_rigid_fit() {
          5 % of the best in hindsight on {near}; worst {worst_gap:.3}x the best"
     );
     assert_eq!(cases, 12);
-    // Measured 2026-12-24 (folds by regions of the configurations, tolerance priors on every
-    // candidate): 8 of 12 wins, ratio 0.875, 8 of 12 within 5 % of the best in hindsight, worst
-    // 1.41x (panda_2/front_right); with interleaved folds and unregularised `dh` it was 7, 0.960,
+    // Measured 2026-12-24, fifth session (folds by regions of the configurations, tolerance
+    // priors on every candidate, the extensions' physical range as a prior, the prior strength
+    // searched again on an extension winner): 9 of 12 wins, ratio 0.854, 8 of 12 within 5 % of
+    // the best in hindsight, worst 1.25x (panda_2/front_right). Before the extension prior and
+    // stage 5: 8, 0.875, 8 and 1.41x; with interleaved folds and unregularised `dh`: 7, 0.960,
     // 5 and 1.47x. Below issue 27's targets (every case within 5 %, 10 of 14 wins): see
-    // docs/model-selection.md. Guards: the measured levels with one case of margin.
-    assert!(gmean < 0.90, "{gmean}");
-    assert!(wins >= 7, "{wins} of {cases}");
+    // docs/model-selection.md. Guards: one case of margin on the counts, the ratios 3 % (gmean)
+    // and 10 % (worst) above the measured.
+    assert!(gmean < 0.88, "{gmean}");
+    assert!(wins >= 8, "{wins} of {cases}");
     assert!(near >= 7, "{near} of {cases}");
-    assert!(worst_gap < 1.5, "{worst_gap}");
+    assert!(worst_gap < 1.38, "{worst_gap}");
 }
 
 /// Points along a line, shuffled, with a small spread across it: the blocks are the runs of

@@ -156,7 +156,7 @@ fn joint_harmonics_are_recovered_within_5_percent_and_unseen_ones_are_named() {
         kincal::extension::load_extensions(&file, &pr.model, None, &out.x[..nk]).unwrap();
     let q = &pr.instances[0].q.to_vecs()[..50];
     let back = applied
-        .correct_rows(&pr.model, &x2, "held-out", "", q)
+        .correct_rows(&pr.model, &x2, "held-out", "", q, None)
         .unwrap();
     let run_q = pr.effective_q(0, &out.x);
     let mut moved: f64 = 0.0;

@@ -114,6 +114,7 @@ fn problem(model: &KinematicModel, qs: &[Vec<f64>], t: &Table) -> Problem {
         measurement: factory.create(&config, t).unwrap(),
         q: JointRows::from_vecs(qs).unwrap(),
         origin: t.origin.clone(),
+        payload: None,
         own_start: 0,
         own_len: 0,
         res_start: 0,

@@ -331,6 +331,7 @@ fn held_out_baselines_use_the_tcp_start_and_empty_sets_are_refused() {
         name: "e".into(),
         series: vec![("s".into(), Vec::new())],
         length: None,
+        payload: None,
     };
     assert!(empty.unusable().unwrap().contains("no usable rows"));
     let model = kincal::kinematics::KinematicModel::from_dh(

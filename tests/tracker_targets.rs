@@ -112,6 +112,7 @@ fn problem(model: &KinematicModel, rec: &Recording) -> Problem {
         measurement: m,
         q: JointRows::from_rows(dof, rec.q.iter().map(|q| q.as_slice())).unwrap(),
         origin: table(rec).origin,
+        payload: None,
         own_start: 0,
         own_len: 0,
         res_start: 0,

@@ -518,6 +518,7 @@ fn a_robust_loss_never_down_weights_the_distance_that_holds_the_scale() {
             ("b".into(), series[1].clone()),
         ],
         length: Some(0.1),
+        payload: None,
     };
     let m = evaluate_set(&run.problem.model, &out.x[..run.problem.n_kin()], &set);
     assert!(m.distance_error.unwrap() < 0.2e-3, "{m:?}");
@@ -660,6 +661,7 @@ fn arms_of_other_makes_converge_from_poor_starts_with_data_beyond_their_limits()
                     .map(|(i, s)| (format!("h{i}"), s.clone()))
                     .collect(),
                 length: None,
+                payload: None,
             };
             let mut start = nominal.params.nominals();
             for c in 0..3 {

@@ -827,17 +827,24 @@ pub(super) fn evaluate_sets(
         })?;
         // a cross-validation fold over the rows of a probe-point block: its held-out rows
         held(i, &mut m)?;
-        let series = m
-            .data
-            .table
-            .groups()
-            .into_iter()
-            .map(|(name, rows)| (name, rows.iter().map(|&r| m.data.q[r].to_vec()).collect()))
+        let groups = m.data.table.groups();
+        let series = (groups.iter())
+            .map(|(name, rows)| {
+                let q = rows.iter().map(|&r| m.data.q[r].to_vec()).collect();
+                (name.clone(), q)
+            })
             .collect();
+        // each row's payload (a `payload` column), for the extensions that load the arm by it
+        let payload = (m.data.table.columns.get("payload")).map(|col| {
+            (groups.iter())
+                .map(|(_, rows)| rows.iter().map(|&r| col[r]).collect())
+                .collect()
+        });
         let set = EvalSet {
             name: m.name,
             series,
             length,
+            payload,
         };
         if let Some(why) = set.unusable() {
             return Err(cfg

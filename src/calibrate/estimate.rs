@@ -200,7 +200,7 @@ pub fn extension_marks(run: &Run, out: &Outcome) -> Vec<crate::extension::Mark> 
                 Some(mark(
                     Support::AtBound,
                     format!(
-                        "at its bound {} (bounds [{}, {}]): the value is the bound, not an estimate, and has no standard deviation; the data pull it beyond. Check the model behind it (for a compliance: the link masses, payload and joint) and widen the bound only if the value is physical, or fix it (`{{match: \"NAME\", status: fixed}}`)",
+                        "at its bound {} (bounds [{}, {}]): the value is the bound, not an estimate, and has no standard deviation; the data pull it beyond. Check the model behind it (for a compliance: the link masses, payload and joint) and widen the bound (a `model: auto` extension candidate's by `selection.compliance_max` / `lost_motion_max`) only if the value is physical, or fix it (`{{match: \"NAME\", status: fixed}}`)",
                         h(side),
                         h(lo),
                         h(hi)
@@ -1162,6 +1162,7 @@ pub fn probe_problem(
         measurement,
         q,
         origin: table.origin.clone(),
+        payload: None,
         own_start: 0,
         own_len: 0,
         res_start: 0,

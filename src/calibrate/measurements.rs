@@ -79,6 +79,7 @@ pub(super) fn load_measurements(
             // moved, not copied: the instance is the one owner of the joint rows from here
             q: std::mem::take(&mut m.data.q),
             origin: m.data.table.origin.clone(),
+            payload: m.data.table.columns.get("payload").cloned(),
             own_start: 0,
             own_len: 0,
             res_start: 0,

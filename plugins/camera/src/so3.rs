@@ -1,9 +1,9 @@
 //! Rotations and rigid transforms of the camera plugin: URDF rpy (the SDK's, with
 //! derivatives) and its inverse, the rotation vector (log) and exp, the nearest rotation.
 
-use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
+use nalgebra::{Matrix3, Vector3};
 
-pub use kincal_plugin_sdk::geometry::rotation_rpy;
+pub use kincal_plugin_sdk::geometry::{exp, log, nearest_rotation, rotation_rpy, rpy_of};
 
 /// A rigid transform `x -> r x + t`.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -46,38 +46,4 @@ impl Rigid {
     pub fn apply(&self, p: &Vector3<f64>) -> Vector3<f64> {
         self.r * p + self.t
     }
-}
-
-/// `(roll, pitch, yaw)` of a rotation (URDF convention, the inverse of [`rotation_rpy`]).
-pub fn rpy_of(r: &Matrix3<f64>) -> [f64; 3] {
-    let (roll, pitch, yaw) = Rotation3::from_matrix_unchecked(*r).euler_angles();
-    [roll, pitch, yaw]
-}
-
-/// The rotation vector (`|phi| <= pi`) of a rotation.
-pub fn log(r: &Matrix3<f64>) -> Vector3<f64> {
-    let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(*r));
-    let (mut w, mut v) = (q.w, q.imag());
-    if w < 0.0 {
-        w = -w;
-        v = -v;
-    }
-    let s = v.norm();
-    if s < 1e-8 {
-        return v * (2.0 / w) * (1.0 - s * s / (3.0 * w * w));
-    }
-    v * (2.0 * s.atan2(w) / s)
-}
-
-/// The rotation of a rotation vector.
-pub fn exp(v: &Vector3<f64>) -> Matrix3<f64> {
-    Rotation3::new(*v).into_inner()
-}
-
-/// The rotation nearest (Frobenius) to `m` (`None` if the SVD fails).
-pub fn nearest_rotation(m: &Matrix3<f64>) -> Option<Matrix3<f64>> {
-    let svd = m.svd(true, true);
-    let (u, vt) = (svd.u?, svd.v_t?);
-    let d = (u * vt).determinant().signum();
-    Some(u * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, d)) * vt)
 }

@@ -1,15 +1,9 @@
 //! SO(3) helpers of the pose measurement: URDF rpy with its derivatives, the rotation vector
 //! (log) of a rotation matrix, the inverse right Jacobian of the log, and the chordal mean.
 
-use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
+use nalgebra::{Matrix3, Vector3};
 
-pub use kincal_plugin_sdk::geometry::rotation_rpy;
-
-/// `(roll, pitch, yaw)` of a rotation (URDF convention, the inverse of [`rotation_rpy`]).
-pub fn rpy_of(r: &Matrix3<f64>) -> [f64; 3] {
-    let (roll, pitch, yaw) = Rotation3::from_matrix_unchecked(*r).euler_angles();
-    [roll, pitch, yaw]
-}
+pub use kincal_plugin_sdk::geometry::{log, nearest_rotation, rotation_rpy, rpy_of};
 
 /// The vector `v` of the skew matrix `[v]x` (of the antisymmetric part of `m`).
 pub fn vee(m: &Matrix3<f64>) -> Vector3<f64> {
@@ -18,23 +12,6 @@ pub fn vee(m: &Matrix3<f64>) -> Vector3<f64> {
         m[(0, 2)] - m[(2, 0)],
         m[(1, 0)] - m[(0, 1)],
     ) * 0.5
-}
-
-/// The rotation vector `phi` (axis times angle, `|phi| <= pi`) with `exp([phi]x) = r`, through
-/// the unit quaternion (accurate at small angles and near `pi`).
-pub fn log(r: &Matrix3<f64>) -> Vector3<f64> {
-    let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(*r));
-    let (mut w, mut v) = (q.w, q.imag());
-    if w < 0.0 {
-        w = -w;
-        v = -v;
-    }
-    let s = v.norm();
-    if s < 1e-8 {
-        // 2 atan2(s, w) / s = (2 / w) (1 - s^2 / (3 w^2) + ...)
-        return v * (2.0 / w) * (1.0 - s * s / (3.0 * w * w));
-    }
-    v * (2.0 * s.atan2(w) / s)
 }
 
 /// The inverse right Jacobian of SO(3) at `phi`: `log(exp([phi]x) exp([d]x)) = phi +
@@ -51,15 +28,6 @@ pub fn jr_inv(phi: &Vector3<f64>) -> Matrix3<f64> {
     Matrix3::identity() + k * 0.5 + k * k * c
 }
 
-/// The rotation nearest (Frobenius) to `m`: the projection of a sum of rotations onto SO(3),
-/// i.e. their chordal mean. `None` if the SVD fails.
-pub fn project(m: &Matrix3<f64>) -> Option<Matrix3<f64>> {
-    let svd = m.svd(true, true);
-    let (u, vt) = (svd.u?, svd.v_t?);
-    let d = (u * vt).determinant().signum();
-    Some(u * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, d)) * vt)
-}
-
 /// The chordal mean of rotations (`None` for none, or a degenerate sum).
 pub fn chordal_mean<'a>(rs: impl IntoIterator<Item = &'a Matrix3<f64>>) -> Option<Matrix3<f64>> {
     let mut sum = Matrix3::zeros();
@@ -71,12 +39,13 @@ pub fn chordal_mean<'a>(rs: impl IntoIterator<Item = &'a Matrix3<f64>>) -> Optio
     if n == 0 {
         return None;
     }
-    project(&sum)
+    nearest_rotation(&sum)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nalgebra::Rotation3;
 
     fn exp(v: Vector3<f64>) -> Matrix3<f64> {
         Rotation3::new(v).into_inner()
@@ -100,27 +69,6 @@ mod tests {
                 (rotation_rpy(a[0], a[1], a[2])[0] - rotation_rpy(b[0], b[1], b[2])[0]) / (2.0 * h);
             // central difference: truncation ~h^2/6 = 2e-13, roundoff ~1e-16/h = 1e-10
             assert!((fd - d).norm() < 1e-9, "angle {k}");
-        }
-    }
-
-    #[test]
-    fn log_inverts_exp_from_tiny_angles_to_near_pi() {
-        let axis = Vector3::new(0.3, -0.5, 0.8).normalize();
-        for t in [
-            0.0,
-            1e-12,
-            1e-9,
-            1e-6,
-            1e-3,
-            0.5,
-            2.0,
-            3.0,
-            std::f64::consts::PI - 1e-5,
-        ] {
-            let phi = axis * t;
-            let back = log(&exp(phi));
-            // relative accuracy of a rotation matrix (~1e-16) over the whole range
-            assert!((back - phi).norm() < 1e-13, "t = {t}: {back} vs {phi}");
         }
     }
 

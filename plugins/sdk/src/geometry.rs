@@ -7,9 +7,49 @@
 //! - [`axis_rotation`], the one Park-Martin rotation (the rotation part of hand-eye `A X = X B`:
 //!   the camera plugin's camera frame, the pose plugin's marker rotation): the rotation `R`
 //!   with `a = R b` for pairs of rotation vectors `(a, b)` of relative motions, over the pairs
-//!   of [`motion_pairs`].
+//!   of [`motion_pairs`];
+//! - [`nearest_rotation`] (the rotation nearest a matrix: a chordal mean, a linear start),
+//!   [`log`] / [`exp`] of SO(3) and [`rpy_of`], the inverse of [`rotation_rpy`]: one copy for
+//!   the camera and pose plugins.
 
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
+
+/// `(roll, pitch, yaw)` of a rotation (URDF convention, the inverse of [`rotation_rpy`]).
+pub fn rpy_of(r: &Matrix3<f64>) -> [f64; 3] {
+    let (roll, pitch, yaw) = Rotation3::from_matrix_unchecked(*r).euler_angles();
+    [roll, pitch, yaw]
+}
+
+/// The rotation vector `phi` (axis times angle, `|phi| <= pi`) with `exp([phi]x) = r`, through
+/// the unit quaternion (accurate at small angles and near `pi`).
+pub fn log(r: &Matrix3<f64>) -> Vector3<f64> {
+    let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(*r));
+    let (mut w, mut v) = (q.w, q.imag());
+    if w < 0.0 {
+        w = -w;
+        v = -v;
+    }
+    let s = v.norm();
+    if s < 1e-8 {
+        // 2 atan2(s, w) / s = (2 / w) (1 - s^2 / (3 w^2) + ...)
+        return v * (2.0 / w) * (1.0 - s * s / (3.0 * w * w));
+    }
+    v * (2.0 * s.atan2(w) / s)
+}
+
+/// The rotation of a rotation vector.
+pub fn exp(v: &Vector3<f64>) -> Matrix3<f64> {
+    Rotation3::new(*v).into_inner()
+}
+
+/// The rotation nearest (Frobenius) to `m`, with the reflection guard (`None` if the SVD
+/// fails): the projection of a sum of rotations onto SO(3) is their chordal mean.
+pub fn nearest_rotation(m: &Matrix3<f64>) -> Option<Matrix3<f64>> {
+    let svd = m.svd(true, true);
+    let (u, vt) = (svd.u?, svd.v_t?);
+    let d = (u * vt).determinant().signum();
+    Some(u * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, d)) * vt)
+}
 
 /// A rigid transform `b ~ R a + t` with the singular values of the cross-covariance (a
 /// degenerate, e.g. collinear, set has its second singular value ~0: one of several optimal
@@ -181,6 +221,41 @@ mod tests {
             let d = Vector3::new(self.normal(), self.normal(), self.normal()).normalize();
             d * (lo + (hi - lo) * self.uniform())
         }
+    }
+
+    #[test]
+    fn log_inverts_exp_from_tiny_angles_to_near_pi() {
+        let axis = Vector3::new(0.3, -0.5, 0.8).normalize();
+        for t in [
+            0.0,
+            1e-12,
+            1e-9,
+            1e-6,
+            1e-3,
+            0.5,
+            2.0,
+            3.0,
+            std::f64::consts::PI - 1e-5,
+        ] {
+            let phi = axis * t;
+            let back = log(&exp(&phi));
+            // relative accuracy of a rotation matrix (~1e-16) over the whole range
+            assert!((back - phi).norm() < 1e-13, "t = {t}: {back} vs {phi}");
+        }
+    }
+
+    #[test]
+    fn nearest_rotation_undoes_a_scaled_perturbation_and_refuses_a_reflection() {
+        let r = truth();
+        // a rotation scaled and slightly sheared: its polar factor is the rotation
+        let m = r * Matrix3::new(2.0, 1e-9, 0.0, 1e-9, 2.0, 0.0, 0.0, 0.0, 2.0);
+        assert!((nearest_rotation(&m).unwrap() - r).norm() < 1e-12);
+        // a reflection maps to a proper rotation (determinant +1), not to itself
+        let f = r * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, -1.0));
+        let n = nearest_rotation(&f).unwrap();
+        assert!((n.determinant() - 1.0).abs() < 1e-12);
+        let back = rpy_of(&r);
+        assert!((rotation_rpy(back[0], back[1], back[2])[0] - r).norm() < 1e-14);
     }
 
     fn truth() -> Matrix3<f64> {
