@@ -235,6 +235,11 @@ pub struct SelectionConfig {
     /// [`crate::select::LOST_MOTION_MAX`] rad), as `compliance_max`.
     #[serde(default)]
     pub lost_motion_max: Option<f64>,
+    /// Largest amplitude of the `joint-harmonics` candidate (config angle unit, default
+    /// [`crate::select::HARMONICS_MAX`] rad): over [`crate::select::BOUND_SIGMAS`], its
+    /// prior's sigma (no bound).
+    #[serde(default)]
+    pub harmonics_max: Option<f64>,
 }
 
 /// The whole run config.

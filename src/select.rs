@@ -16,7 +16,8 @@
 //!    motion on top if it won; `joint-harmonics` (first order, every revolute joint) where the
 //!    residuals are at least [`HARMONICS_DATA_RATIO`] times the estimated parameters; the
 //!    compliance and lost-motion candidates with their physical range as bounds and as a prior
-//!    ([`BOUND_SIGMAS`]);
+//!    ([`BOUND_SIGMAS`]), the harmonics candidate with its range as a prior
+//!    ([`HARMONICS_MAX`]);
 //! 5. where an extension won: the prior strength again on the winner, then lost motion on that
 //!    prior if elastostatic won without it.
 //!
@@ -47,6 +48,14 @@ pub const LOST_MOTION_TORQUE: f64 = 2.0;
 pub const COMPLIANCE_MAX: f64 = 1.0e-4;
 /// See [`COMPLIANCE_MAX`].
 pub const LOST_MOTION_MAX: f64 = 1.0e-3;
+/// The physical range of a `joint-harmonics` candidate's amplitudes (rad, 3.4 arcmin, as
+/// [`LOST_MOTION_MAX`]: the once-per-turn transmission and encoder-mounting error of a geared
+/// joint), as its prior: centred on zero, [`BOUND_SIGMAS`] standard deviations to the range,
+/// no bound (an amplitude has either sign). Without it an amplitude the data barely sees goes
+/// where the noise takes it: on the nine MUKCa panda_2 placements (configs/mukca-panda2-all.yaml)
+/// `panda_joint7.cos1` was fitted to 2.6 deg with a standard deviation of 3.1 deg (the ball
+/// is close to that joint's axis). `selection.harmonics_max` gives another arm's.
+pub const HARMONICS_MAX: f64 = 1.0e-3;
 /// The physical range of an extension candidate's compliance and lost motion
 /// ([`COMPLIANCE_MAX`], [`LOST_MOTION_MAX`]) in standard deviations of its prior (centred on
 /// zero, the rigid arm). Without a prior, a compliance the data barely determines (a wrist joint
@@ -211,6 +220,11 @@ impl Candidate {
                 Extension::Harmonics => {
                     b.insert("name".into(), format!("{name}_harmonics").into());
                     b.insert("type".into(), "joint-harmonics".into());
+                    let max = (sel.harmonics_max).unwrap_or(HARMONICS_MAX / base.units.angle);
+                    cfg.raw.parameters.push(crate::params::Rule {
+                        bounds: None,
+                        ..bound_rule(&format!("{name}_harmonics.*"), max)
+                    });
                 }
             }
             cfg.raw.measurements.push(b);
@@ -700,14 +714,15 @@ fn priors_text(cfg: &Config) -> String {
         "none (the dh model's eq. 17 unchanged)".to_string()
     };
     // the priors of parameter rules (an extension candidate's physical range, the config's own)
-    for r in &cfg.raw.parameters {
-        if let Some(p) = &r.prior {
+    let rules: Vec<String> = (cfg.raw.parameters.iter())
+        .filter_map(|r| {
+            let p = r.prior.as_ref()?;
             let mean = p.mean.map_or("the nominal".to_string(), |m| format!("{m}"));
-            text.push_str(&format!(
-                "; `{}` at {mean}, sigma {:.3e}",
-                r.pattern, p.sigma
-            ));
-        }
+            Some(format!("`{}` at {mean}, sigma {:.3e}", r.pattern, p.sigma))
+        })
+        .collect();
+    if !rules.is_empty() {
+        text.push_str(&format!("; {} (the config's units)", rules.join("; ")));
     }
     text
 }
@@ -896,6 +911,7 @@ fn select_on(base: &Config, data: &Config) -> Result<Selected, RunError> {
     for (key, v) in [
         ("compliance_max", sel.compliance_max),
         ("lost_motion_max", sel.lost_motion_max),
+        ("harmonics_max", sel.harmonics_max),
     ] {
         if let Some(v) = v
             && !(v.is_finite() && v > 0.0)

@@ -316,6 +316,10 @@ fn selection_keys_are_checked_and_named() {
             "selection: {lost_motion_max: .nan}\n",
             "selection.lost_motion_max",
         ),
+        (
+            "selection: {harmonics_max: -1e-3}\n",
+            "selection.harmonics_max",
+        ),
     ] {
         std::fs::write(&path, format!("{text}{extra}")).unwrap();
         let e = match Config::load(&path) {
@@ -635,4 +639,56 @@ fn a_large_run_is_subsampled_by_rows_and_by_series() {
     // a distance naming series: all 300 kept, every 3rd row (34 of each 100)
     let named = "  - {name: d, type: distance, between: [points/s0, points/s1], length: 0.05}\n";
     assert_eq!(count(named), (3, 1, 300, 300 * 34, true));
+}
+
+/// The `joint-harmonics` candidate carries its physical range as a prior ([`select::HARMONICS_MAX`]
+/// over [`select::BOUND_SIGMAS`], centred on zero): on the nine panda_2 placements the ball sits
+/// close to joint 7's axis, and without the prior that joint's amplitudes go where the noise
+/// takes them (3.4 deg), with it they stay at the rigid arm and the placements held out do not
+/// get worse.
+#[test]
+#[cfg_attr(
+    not(kincal_shared_data),
+    ignore = "needs ../shared/data/mukca beside the project"
+)]
+fn the_harmonics_candidate_keeps_the_amplitudes_the_data_cannot_see_at_zero() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/mukca-panda2-all.yaml");
+    let base = load(&path);
+    let sel = base.raw.selection.clone().unwrap_or_default();
+    let c = Candidate {
+        model: select::Model::Dh,
+        weak: None,
+        prior: Some(0.3),
+        extensions: vec![Extension::Harmonics],
+    };
+    let with = c.apply(&base, &sel);
+    let mut without = with.clone();
+    without
+        .raw
+        .parameters
+        .retain(|r| !r.pattern.contains("harmonics"));
+    assert_eq!(without.raw.parameters.len() + 1, with.raw.parameters.len());
+    let mut out = Vec::new();
+    for cfg in [with, without] {
+        let run = calibrate::prepare_config(cfg.clone(), None).unwrap();
+        let fit = calibrate::solve(&run, |_| {}).unwrap();
+        let largest = (run.problem.params.params.iter().zip(&fit.x))
+            .filter(|(p, _)| p.name.starts_with("elastic_harmonics."))
+            .map(|(_, v)| v.abs())
+            .fold(0.0, f64::max);
+        let cv =
+            kincal::crossval::run_config(cfg, kincal::crossval::Split::Folds(5), None).unwrap();
+        out.push((largest, cv.settings[0].consistency_gmean));
+    }
+    eprintln!(
+        "largest amplitude, held-out consistency: with the prior {:?}, without {:?}",
+        out[0], out[1]
+    );
+    // Measured 2026-12-24: with the prior the largest amplitude 0.79 mrad (0.045 deg, within
+    // the 1 mrad range), without it 60 mrad (panda_joint7.sin1); held out by placement
+    // 0.32065 mm against 0.32169 (0.9968x). Guards: the range; half the unregularised
+    // amplitude; the held-out ratio 0.2 % above the measured.
+    assert!(out[0].0 < select::HARMONICS_MAX, "{out:?}");
+    assert!(out[1].0 > 0.03, "{out:?}");
+    assert!(out[0].1 < 0.999 * out[1].1, "{out:?}");
 }
