@@ -8,6 +8,7 @@
 pub mod cancel;
 pub mod lm;
 pub mod robust;
+pub mod test_problems;
 pub mod trust_region;
 pub mod tsqr;
 

@@ -492,34 +492,7 @@ pub(super) fn scaled_norm(v: &[f64], scale: &[f64]) -> f64 {
 mod tests {
     use super::*;
 
-    /// Rosenbrock as least squares: r = (10 (y - x^2), 1 - x); minimum at (1, 1).
-    struct Rosen;
-    impl LeastSquares for Rosen {
-        fn n_params(&self) -> usize {
-            2
-        }
-        fn n_residuals(&self) -> usize {
-            2
-        }
-        fn residuals(&self, x: &[f64], r: &mut [f64]) -> Result<(), EvalError> {
-            r[0] = 10.0 * (x[1] - x[0] * x[0]);
-            r[1] = 1.0 - x[0];
-            Ok(())
-        }
-        fn jacobian(
-            &self,
-            x: &[f64],
-            r: &mut [f64],
-            j: &mut DMatrix<f64>,
-        ) -> Result<(), EvalError> {
-            self.residuals(x, r)?;
-            j[(0, 0)] = -20.0 * x[0];
-            j[(0, 1)] = 10.0;
-            j[(1, 0)] = -1.0;
-            j[(1, 1)] = 0.0;
-            Ok(())
-        }
-    }
+    use crate::test_problems::Rosenbrock as Rosen;
 
     #[test]
     fn lm_solves_rosenbrock() {

@@ -3,34 +3,8 @@
 //! test binary (its own process): the flag is process-wide, and would stop the solves of the
 //! crate's unit tests running beside it.
 
-use kincal_solver::{EvalError, LeastSquares, Status, cancel, lm, trust_region};
-use nalgebra::DMatrix;
-
-/// Rosenbrock as least squares: r = (10 (y - x^2), 1 - x); minimum at (1, 1), reached from
-/// (-1.2, 1) in about 20 iterations.
-struct Rosen;
-
-impl LeastSquares for Rosen {
-    fn n_params(&self) -> usize {
-        2
-    }
-    fn n_residuals(&self) -> usize {
-        2
-    }
-    fn residuals(&self, x: &[f64], r: &mut [f64]) -> Result<(), EvalError> {
-        r[0] = 10.0 * (x[1] - x[0] * x[0]);
-        r[1] = 1.0 - x[0];
-        Ok(())
-    }
-    fn jacobian(&self, x: &[f64], r: &mut [f64], j: &mut DMatrix<f64>) -> Result<(), EvalError> {
-        self.residuals(x, r)?;
-        j[(0, 0)] = -20.0 * x[0];
-        j[(0, 1)] = 10.0;
-        j[(1, 0)] = -1.0;
-        j[(1, 1)] = 0.0;
-        Ok(())
-    }
-}
+use kincal_solver::test_problems::Rosenbrock as Rosen;
+use kincal_solver::{Status, cancel, lm, trust_region};
 
 #[test]
 fn a_request_stops_both_solvers_between_iterations() {
