@@ -1015,6 +1015,19 @@ impl Sums {
         }
         &self.s2[s] - self.s1[s].tr_mul(&self.s1[s]) / self.count[s] as f64
     }
+
+    /// Point `s`'s mean Jacobian (3 x n; zeros without poses) and the weight `sqrt(c / (c + 1))`
+    /// of a pose added to its `c`: the centred Jacobian `(J - mean) w` is that pose's rank-3
+    /// update of the scatter.
+    fn centre(&self, s: usize, n: usize) -> (DMatrix<f64>, f64) {
+        let cnt = self.count[s] as f64;
+        let mean = if cnt > 0.0 {
+            &self.s1[s] / cnt
+        } else {
+            DMatrix::zeros(3, n)
+        };
+        (mean, (cnt / (cnt + 1.0)).sqrt())
+    }
 }
 
 /// Running sums of the fixed (existing) poses' Jacobians per point.
@@ -1103,13 +1116,7 @@ pub fn extend(
     while current.1 > target && added.iter().map(Vec::len).sum::<usize>() < max_add {
         let mut best: Option<(f64, usize, usize)> = None;
         for s in 0..k {
-            let cnt = sums.count[s] as f64;
-            let mean = if cnt > 0.0 {
-                &sums.s1[s] / cnt
-            } else {
-                DMatrix::zeros(3, n)
-            };
-            let w = (cnt / (cnt + 1.0)).sqrt();
+            let (mean, w) = sums.centre(s, n);
             for (c, j) in jac[s].iter().enumerate() {
                 if added[s].contains(&c) {
                     continue;
@@ -1183,13 +1190,7 @@ fn select(
             if chosen[s].len() >= per_point {
                 continue;
             }
-            let cnt = sums.count[s] as f64;
-            let mean = if cnt > 0.0 {
-                &sums.s1[s] / cnt
-            } else {
-                DMatrix::zeros(3, n)
-            };
-            let w = (cnt / (cnt + 1.0)).sqrt();
+            let (mean, w) = sums.centre(s, n);
             for (c, j) in jac[s].iter().enumerate() {
                 if chosen[s].contains(&c) {
                     continue;
