@@ -10,8 +10,8 @@ pub struct CandidateRow {
     /// What it is: error model, weak policy, prior scale and extensions
     /// (e.g. `full weak=hold prior=1x +elastostatic`).
     pub candidate: String,
-    /// Geometric mean of its held-out error over the folds (m; NaN when it could not be
-    /// scored).
+    /// Geometric mean of its held-out error over the folds (in [`Selection::unit`]: m, or px
+    /// for camera data; NaN when it could not be scored).
     pub held_out: f64,
     /// Wall time of its cross-validation (s).
     pub seconds: f64,
@@ -32,6 +32,9 @@ pub struct Selection {
     /// Relative tie tolerance: a candidate within it of the best held-out error counts as tied,
     /// and the simplest tied one wins.
     pub tie: f64,
+    /// The unit of the candidates' held-out errors: `m` (probe-point consistency, the left-out
+    /// RMS of tracker / pose points) or `px` (the left-out RMS of camera image points).
+    pub unit: String,
     /// Every candidate tried, in order.
     pub candidates: Vec<CandidateRow>,
     /// What the winner is (the label of the chosen candidate, or the fallback default).
@@ -42,7 +45,17 @@ pub struct Selection {
     pub priors: String,
 }
 
-/// The candidates table: one line per candidate (held-out error in mm, cost), the winner
+impl Selection {
+    /// The factor and symbol the held-out errors are shown in: mm for `m`, px for `px`.
+    pub fn display_unit(&self) -> (f64, &'static str) {
+        match self.unit.as_str() {
+            "px" => (1.0, "px"),
+            _ => (1e3, "mm"),
+        }
+    }
+}
+
+/// The candidates table: one line per candidate (held-out error in mm, or px for camera data; cost), the winner
 /// marked `*`, then the choice.
 pub fn table(s: &Selection) -> String {
     use std::fmt::Write;
@@ -53,16 +66,20 @@ pub fn table(s: &Selection) -> String {
         s.by,
         s.tie * 100.0
     );
+    let (factor, sym) = s.display_unit();
     if !s.candidates.is_empty() {
         let _ = writeln!(
             out,
             "  {:<46} {:>14} {:>9} {:>5}",
-            "candidate", "held-out (mm)", "cost (s)", "groups"
+            "candidate",
+            format!("held-out ({sym})"),
+            "cost (s)",
+            "groups"
         );
     }
     for c in &s.candidates {
         let err = if c.held_out.is_finite() {
-            format!("{:.4}", c.held_out * 1e3)
+            format!("{:.4}", c.held_out * factor)
         } else {
             "-".into()
         };
@@ -104,6 +121,7 @@ mod tests {
         let s = Selection {
             by: "series".into(),
             tie: 0.01,
+            unit: "m".into(),
             candidates: vec![row("dh", 2.5e-4, false), row("full", 2.0e-4, true)],
             chosen: "full".into(),
             fallback: None,

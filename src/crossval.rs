@@ -194,6 +194,58 @@ fn invalid(cfg: &Config, m: impl Into<String>) -> RunError {
     RunError::Config(cfg.invalid(m))
 }
 
+/// What the scores of a [`CrossValidation`] are: the left-out consistency of probe-point data
+/// (m), or the left-out RMS of a residual point of tracker / pose rows (m) or of camera
+/// images (px, when every fold is one).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ScoreUnit {
+    /// Left-out rows (tracker, pose, camera), not probe-point consistency.
+    pub rows: bool,
+    /// The scores are pixels.
+    pub pixels: bool,
+}
+
+impl ScoreUnit {
+    /// The factor from the stored score to its display unit ([`ScoreUnit::symbol`]).
+    pub fn factor(self) -> f64 {
+        if self.pixels { 1.0 } else { 1e3 }
+    }
+
+    /// The display unit: `px` or `mm`.
+    pub fn symbol(self) -> &'static str {
+        if self.pixels { "px" } else { "mm" }
+    }
+
+    /// The stored unit: `px` or `m`.
+    pub fn stored(self) -> &'static str {
+        if self.pixels { "px" } else { "m" }
+    }
+
+    /// What a score is: `left-out RMS` or `consistency`.
+    pub fn what(self) -> &'static str {
+        if self.rows {
+            "left-out RMS"
+        } else {
+            "consistency"
+        }
+    }
+}
+
+impl CrossValidation {
+    /// The unit of its scores ([`ScoreUnit`]).
+    pub fn score_unit(&self) -> ScoreUnit {
+        let mut folds = self.settings.iter().flat_map(|st| &st.folds);
+        let rows = folds.clone().all(|f| f.held_out.is_some());
+        let pixels = rows
+            && folds.all(|f| {
+                (f.held_out.as_ref())
+                    .and_then(|h| h.total.first())
+                    .is_some_and(|g| g.unit == "px")
+            });
+        ScoreUnit { rows, pixels }
+    }
+}
+
 /// The `--by` choices, for messages.
 const CHOICES: &str = "--by measurement (each probe-point measurement left out in turn; needs \
                        >= 2), --by series (each series of a `series:` list; needs >= 2 series) \
@@ -766,9 +818,8 @@ fn held_out_figures(h: &crate::evaluate::HeldOutFit) -> String {
 pub fn table(cv: &CrossValidation) -> String {
     use std::fmt::Write;
     let mut s = String::new();
-    let rows = (cv.settings.iter())
-        .flat_map(|st| &st.folds)
-        .all(|f| f.held_out.is_some());
+    let unit = cv.score_unit();
+    let rows = unit.rows;
     let _ = writeln!(
         s,
         "cross-validation by {} of {}: {}",
@@ -780,22 +831,14 @@ pub fn table(cv: &CrossValidation) -> String {
             "left-out consistency (mean distance from the series mean) and distance error, mm"
         }
     );
-    // the geometric mean of left-out pixels (camera folds) is in px, not metres
-    let pixels = rows
-        && (cv.settings.iter().flat_map(|st| &st.folds)).all(|f| {
-            f.held_out
-                .as_ref()
-                .and_then(|h| h.total.first())
-                .is_some_and(|g| g.unit == "px")
-        });
-    let (gf, gu) = if pixels { (1.0, "px") } else { (1e3, "mm") };
+    let (gf, gu) = (unit.factor(), unit.symbol());
     for (i, st) in cv.settings.iter().enumerate() {
         let _ = writeln!(
             s,
             "{} {}: geometric mean {} {:.4} {gu}, worst distance error {}",
             if i == cv.best { "*" } else { " " },
             st.setting,
-            if rows { "left-out RMS" } else { "consistency" },
+            unit.what(),
             st.consistency_gmean * gf,
             st.distance_error_max
                 .map(|d| format!("{:.4} mm", d * 1e3))

@@ -903,7 +903,8 @@ pub fn deviations_svg(title: &str, models: &[(String, Vec<f64>)]) -> Result<Stri
     render(&Spec::indexed(title, x_desc, "deviation (mm)", n, series))
 }
 
-/// Cross-validation: for every setting, the left-out consistency of each fold (mm) against the
+/// Cross-validation: for every setting, the left-out consistency of each fold (mm; for row
+/// folds their left-out RMS, mm or px: [`crate::crossval::ScoreUnit`]) against the
 /// fold index, the start model (grey) and each setting's refit; the legend gives each
 /// setting's geometric mean, the best marked with `*`. Returns an SVG (or a short error text
 /// as SVG comment if nothing is finite).
@@ -915,6 +916,8 @@ pub fn crossval_svg(cv: &crate::crossval::CrossValidation) -> String {
         RGBColor(148, 103, 189),
         RGBColor(255, 127, 14),
     ];
+    let unit = cv.score_unit();
+    let (f, sym) = (unit.factor(), unit.symbol());
     let n = cv.settings.first().map_or(0, |s| s.folds.len()).max(1);
     let idx = |v: Vec<f64>| -> Vec<(f64, f64)> {
         v.into_iter()
@@ -927,7 +930,7 @@ pub fn crossval_svg(cv: &crate::crossval::CrossValidation) -> String {
         let points = idx(first
             .folds
             .iter()
-            .map(|f| f.nominal.consistency * 1e3)
+            .map(|d| d.nominal.consistency * f)
             .collect());
         series.push(Series::new(
             "start model".into(),
@@ -939,15 +942,15 @@ pub fn crossval_svg(cv: &crate::crossval::CrossValidation) -> String {
     }
     for (k, s) in cv.settings.iter().enumerate() {
         let label = format!(
-            "{}{}: geometric mean {:.4} mm",
+            "{}{}: geometric mean {:.4} {sym}",
             if k == cv.best { "* " } else { "" },
             s.setting,
-            s.consistency_gmean * 1e3
+            s.consistency_gmean * f
         );
         let points = idx(s
             .folds
             .iter()
-            .map(|f| f.calibrated.consistency * 1e3)
+            .map(|d| d.calibrated.consistency * f)
             .collect());
         series.push(Series::new(
             label,
@@ -957,11 +960,20 @@ pub fn crossval_svg(cv: &crate::crossval::CrossValidation) -> String {
             true,
         ));
     }
-    let title = format!("cross-validation by {}: left-out consistency", cv.by);
+    let title = format!(
+        "cross-validation by {}: left-out {}",
+        cv.by,
+        unit.what().trim_start_matches("left-out ")
+    );
+    let y = if unit.rows {
+        format!("left-out RMS of a residual point, {sym}")
+    } else {
+        "consistency (mean distance from the series mean), mm".to_string()
+    };
     let spec = Spec::indexed(
         &title,
         "left-out group (see crossval.json for names)".into(),
-        "consistency (mean distance from the series mean), mm",
+        &y,
         n,
         series,
     );

@@ -237,6 +237,9 @@ pub fn render(
         ),
     );
     verdict(&mut h, report);
+    if let Some(sel) = &report.model_selection {
+        selection(&mut h, sel);
+    }
     parameters(&mut h, run, out, report);
     residuals(&mut h, report, points);
     if let Some(svg) = distances_svg {
@@ -310,6 +313,56 @@ fn num_cell(v: Option<f64>, text: impl FnOnce(f64) -> String) -> String {
         Some(v) => format!("<td data-v=\"{v:e}\">{}</td>", esc(&text(v))),
         None => "<td data-v=\"\">-</td>".into(),
     }
+}
+
+/// The `model: auto` section: how the data was split, every candidate with its held-out error
+/// (report.json's `model_selection`; `data-v` its value, m or px), the winner marked, the
+/// priors, or the fallback and why.
+fn selection(h: &mut String, s: &crate::choice::Selection) {
+    let (factor, sym) = s.display_unit();
+    let _ = write!(
+        h,
+        "<section id=\"selection\"><h2>Model selection</h2><p class=\"note\">\
+         <code>model: auto</code>: each candidate scored by {}-grouped cross-validation (the \
+         held-out error of a refit without each group); the smallest wins, ties within {:.0} % \
+         going to the simplest. Chosen: <code id=\"chosen\">{}</code>. Priors: {}.</p>",
+        esc(&s.by),
+        s.tie * 100.0,
+        esc(&s.chosen),
+        esc(&s.priors)
+    );
+    if let Some(f) = &s.fallback {
+        let _ = write!(h, "<ul class=\"warn\"><li>{}</li></ul>", esc(f));
+    }
+    if !s.candidates.is_empty() {
+        table_head(
+            h,
+            "selection-table",
+            &[
+                ("candidate", true),
+                (&format!("held-out ({sym})"), false),
+                ("cost (s)", false),
+                ("groups", false),
+                ("note", true),
+            ],
+        );
+        for c in &s.candidates {
+            let _ = write!(
+                h,
+                "<tr data-name=\"{}\"{}><td class=\"l\">{}{}</td>{}{}{}<td class=\"l\">{}</td></tr>",
+                esc(&c.candidate),
+                if c.chosen { " class=\"best\"" } else { "" },
+                esc(&c.candidate),
+                if c.chosen { " (chosen)" } else { "" },
+                num_cell(Some(c.held_out), |v| format!("{:.4}", v * factor)),
+                num_cell(Some(c.seconds), |v| format!("{v:.2}")),
+                num_cell(Some(c.fits as f64), |v| format!("{v}")),
+                esc(c.note.as_deref().unwrap_or(""))
+            );
+        }
+        h.push_str("</tbody></table>");
+    }
+    h.push_str("</section>");
 }
 
 /// A section with an inlined SVG figure (XML prolog removed).
@@ -1174,19 +1227,35 @@ pub fn render_crossval(cv: &crate::crossval::CrossValidation, svg: &str) -> Stri
             esc(env!("CARGO_PKG_VERSION"))
         ),
     );
-    let mm = |v: f64| format!("{:.4}", v * 1e3);
-    h.push_str(
-        "<section id=\"verdict\" class=\"verdict\"><h2>Verdict</h2><p class=\"note\">Each fold \
-         refits without one group and scores the fit on it: consistency is the mean distance of \
-         each left-out pose's tool point from its series mean, distance error the error of a known \
-         length, both in mm, for the start model (nominal) and the refit. The geometric mean of \
-         the left-out consistency ranks the settings (smallest is best).</p>",
-    );
+    let unit = cv.score_unit();
+    let (f, sym, what) = (unit.factor(), unit.symbol(), unit.what());
+    // the scores in their unit (px for camera folds), the distance errors in mm
+    let mm = move |v: f64| format!("{:.4}", v * f);
+    let dist = |v: f64| format!("{:.4}", v * 1e3);
+    if unit.rows {
+        let _ = write!(
+            h,
+            "<section id=\"verdict\" class=\"verdict\"><h2>Verdict</h2><p class=\"note\">Each \
+             fold refits without one group and predicts its left-out rows with the refit robot and \
+             measuring frame: the left-out RMS of a residual point ({sym}), for the start model \
+             (nominal) and the refit (the consistency columns repeat it). The geometric mean of \
+             the left-out RMS ranks the settings (smallest is best).</p>"
+        );
+    } else {
+        h.push_str(
+            "<section id=\"verdict\" class=\"verdict\"><h2>Verdict</h2><p class=\"note\">Each fold \
+             refits without one group and scores the fit on it: consistency is the mean distance of \
+             each left-out pose's tool point from its series mean, distance error the error of a known \
+             length, both in mm, for the start model (nominal) and the refit. The geometric mean of \
+             the left-out consistency ranks the settings (smallest is best).</p>",
+        );
+    }
     if let Some(best) = cv.settings.get(cv.best) {
         let _ = write!(
             h,
-            "<p class=\"big\">geometric mean left-out consistency \
-             <span id=\"gmean\" data-v=\"{:e}\">{}</span> mm{}</p>",
+            "<p class=\"big\">geometric mean left-out {} \
+             <span id=\"gmean\" data-v=\"{:e}\">{}</span> {sym}{}</p>",
+            what.trim_start_matches("left-out "),
             best.consistency_gmean,
             mm(best.consistency_gmean),
             if cv.settings.len() > 1 {
@@ -1204,7 +1273,7 @@ pub fn render_crossval(cv: &crate::crossval::CrossValidation, svg: &str) -> Stri
             "settings-table",
             &[
                 ("setting", true),
-                ("geometric mean consistency (mm)", false),
+                (&format!("geometric mean {what} ({sym})"), false),
                 ("worst distance error (mm)", false),
             ],
         );
@@ -1217,7 +1286,7 @@ pub fn render_crossval(cv: &crate::crossval::CrossValidation, svg: &str) -> Stri
                 esc(&st.setting),
                 if i == cv.best { " (best)" } else { "" },
                 num_cell(Some(st.consistency_gmean), mm),
-                num_cell(st.distance_error_max, mm)
+                num_cell(st.distance_error_max, dist)
             );
         }
         h.push_str("</tbody></table></section>");
@@ -1226,7 +1295,7 @@ pub fn render_crossval(cv: &crate::crossval::CrossValidation, svg: &str) -> Stri
     for (i, st) in cv.settings.iter().enumerate() {
         let _ = write!(
             h,
-            "<h3>{}{}: geometric mean {} mm</h3>",
+            "<h3>{}{}: geometric mean {} {sym}</h3>",
             esc(&st.setting),
             if i == cv.best && cv.settings.len() > 1 {
                 " (best)"
@@ -1259,8 +1328,8 @@ pub fn render_crossval(cv: &crate::crossval::CrossValidation, svg: &str) -> Stri
                 num_cell(Some(fold.calibrated.consistency), mm),
                 num_cell(Some(fold.nominal.rms), mm),
                 num_cell(Some(fold.calibrated.rms), mm),
-                num_cell(fold.nominal.distance_error, mm),
-                num_cell(fold.calibrated.distance_error, mm),
+                num_cell(fold.nominal.distance_error, dist),
+                num_cell(fold.calibrated.distance_error, dist),
                 esc(&fold.status)
             );
         }
@@ -1270,7 +1339,7 @@ pub fn render_crossval(cv: &crate::crossval::CrossValidation, svg: &str) -> Stri
     figure(
         &mut h,
         "chart",
-        "Left-out consistency",
+        &format!("Left-out {}", what.trim_start_matches("left-out ")),
         "crossval.svg: nominal grey, refit blue, per fold.",
         svg,
     );

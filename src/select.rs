@@ -370,6 +370,8 @@ pub fn split_for(cfg: &Config, k: usize) -> Result<Option<Split>, RunError> {
 struct Scored {
     candidate: Candidate,
     row: CandidateRow,
+    /// The unit of its held-out error (`None`: not scored).
+    unit: Option<&'static str>,
 }
 
 /// The grouping of a selection and, for [`Grouping::ProbePoses`], the fold of each pose unit
@@ -389,10 +391,14 @@ impl FoldPlan {
     }
 }
 
-/// The held-out error of `cfg` by `plan` and the refits it took.
-fn cross_validate(cfg: Config, plan: &FoldPlan) -> Result<(f64, usize), RunError> {
+/// The held-out error of `cfg` by `plan`, the refits it took and the error's unit (`m`, or
+/// `px` for camera folds: [`crossval::ScoreUnit`]).
+fn cross_validate(cfg: Config, plan: &FoldPlan) -> Result<(f64, usize, &'static str), RunError> {
     match plan.grouping {
-        Grouping::ProbePoses { block, k } => probe_pose_folds(&cfg, block, k, plan.assign.clone()),
+        Grouping::ProbePoses { block, k } => {
+            let (e, fits) = probe_pose_folds(&cfg, block, k, plan.assign.clone())?;
+            Ok((e, fits, "m"))
+        }
         Grouping::Split(split) => {
             let cv = crossval::run_config(cfg, split, None)?;
             let s = &cv.settings[0];
@@ -400,7 +406,7 @@ fn cross_validate(cfg: Config, plan: &FoldPlan) -> Result<(f64, usize), RunError
             if !ok {
                 return Err(RunError::Other("a fold was not scored".into()));
             }
-            Ok((s.consistency_gmean, s.folds.len()))
+            Ok((s.consistency_gmean, s.folds.len(), cv.score_unit().stored()))
         }
     }
 }
@@ -585,11 +591,12 @@ fn score_all(
         .map(|c| {
             let t = std::time::Instant::now();
             let cfg = c.apply(base, sel);
-            let (held_out, fits, note) = match cross_validate(cfg, plan) {
-                Ok((e, fits)) => (e, fits, None),
+            let (held_out, fits, unit, note) = match cross_validate(cfg, plan) {
+                Ok((e, fits, unit)) => (e, fits, Some(unit), None),
                 Err(e) => (
                     f64::NAN,
                     0,
+                    None,
                     Some(crate::input::bound_message(&e.to_string())),
                 ),
             };
@@ -601,7 +608,11 @@ fn score_all(
                 chosen: false,
                 note,
             };
-            Scored { candidate: c, row }
+            Scored {
+                candidate: c,
+                row,
+                unit,
+            }
         })
         .collect()
 }
@@ -1029,6 +1040,7 @@ fn select_on(base: &Config, data: &Config) -> Result<Selected, RunError> {
         selection: Selection {
             by: split.to_string(),
             tie,
+            unit: (all.iter().find_map(|s| s.unit)).unwrap_or("m").into(),
             chosen: chosen.label(base),
             priors: priors_text(&config),
             candidates: all.iter().map(|s| s.row.clone()).collect(),
@@ -1071,6 +1083,7 @@ fn fallback(base: &Config, default: Model) -> Selected {
         selection: Selection {
             by: "none".into(),
             tie: TIE,
+            unit: "m".into(),
             candidates: Vec::new(),
             chosen: label,
             fallback: Some(why.clone()),

@@ -561,12 +561,118 @@ fn the_reports_show_the_candidates_and_a_named_model_has_none() {
         assert!(text.contains("model selection (model: auto)"), "{text}");
         assert!(text.contains(&format!("* {}", chosen["candidate"].as_str().unwrap())));
     }
+    assert_eq!(sel["unit"], "m");
+    let html = std::fs::read_to_string(dir.path().join("auto/report.html")).unwrap();
+    selection_rows_match(&html, sel, 1e3);
     // a config that names its model: no selection, no key
     let named = dir.path().join("named.yaml");
     let text = std::fs::read_to_string(&path).unwrap();
     std::fs::write(&named, format!("model: full\n{text}")).unwrap();
     let (stdout, json, _) = run(&named, "named");
     assert!(!json.contains("model_selection") && !stdout.contains("model selection"));
+}
+
+/// report.html's model-selection section shows every candidate of `sel` (report.json's
+/// `model_selection`) with its held-out error (`data-v` the JSON value, the text it times
+/// `factor` to 4 decimals), the winner marked.
+fn selection_rows_match(html: &str, sel: &serde_json::Value, factor: f64) {
+    let at = html
+        .find("<section id=\"selection\">")
+        .expect("no selection section");
+    let section = &html[at..at + html[at..].find("</section>").unwrap()];
+    assert!(section.contains(&format!(
+        "<code id=\"chosen\">{}</code>",
+        sel["chosen"].as_str().unwrap()
+    )));
+    for r in sel["candidates"].as_array().unwrap() {
+        let name = r["candidate"].as_str().unwrap();
+        let row = format!("<tr data-name=\"{name}\"");
+        let i = section
+            .find(&row)
+            .unwrap_or_else(|| panic!("no row {name}: {section}"));
+        let row = &section[i..i + section[i..].find("</tr>").unwrap()];
+        let v = r["held_out"].as_f64().unwrap();
+        let cell = format!("<td data-v=\"{v:e}\">{:.4}</td>", v * factor);
+        assert!(row.contains(&cell), "{row} lacks {cell}");
+        assert_eq!(row.contains("class=\"best\""), r["chosen"] == true, "{row}");
+    }
+}
+
+/// Camera data: the candidates' held-out errors are image points' left-out RMS in px, and
+/// every output says px (the table, report.json's `unit`, report.html, and `cross-validate`'s
+/// crossval.html and crossval.svg), not the pixels times 1000 as mm.
+#[test]
+fn camera_candidates_and_folds_are_scored_in_pixels() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let text: String = (std::fs::read_to_string(root.join("configs/ur10e-camera.yaml")).unwrap())
+        .lines()
+        .filter(|l| !l.starts_with("model:") && !l.starts_with("output:"))
+        .map(|l| {
+            l.replace(
+                "file: data/",
+                &format!("file: {}/configs/data/", root.display()),
+            )
+        })
+        .map(|l| l.replace("../robots/", &format!("{}/robots/", root.display())))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    let path = dir.path().join("camera.yaml");
+    std::fs::write(&path, text).unwrap();
+    let kincal = |args: &[&str]| {
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_kincal"))
+            .args(args)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        String::from_utf8_lossy(&o.stdout).into_owned()
+    };
+    let out = dir.path().join("auto");
+    let stdout = kincal(&[
+        "calibrate",
+        path.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(stdout.contains("held-out (px)"), "{stdout}");
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    let sel = &v["model_selection"];
+    assert_eq!(sel["unit"], "px");
+    // measured 0.445 to 0.457 px (the image noise is 0.3 px per coordinate: 0.42 px per point)
+    for r in sel["candidates"].as_array().unwrap() {
+        let e = r["held_out"].as_f64().unwrap();
+        assert!((0.40..0.50).contains(&e), "{r}");
+    }
+    selection_rows_match(
+        &std::fs::read_to_string(out.join("report.html")).unwrap(),
+        sel,
+        1.0,
+    );
+    let cv = dir.path().join("cv");
+    kincal(&[
+        "cross-validate",
+        path.to_str().unwrap(),
+        "--by",
+        "image",
+        "--out",
+        cv.to_str().unwrap(),
+    ]);
+    let html = std::fs::read_to_string(cv.join("crossval.html")).unwrap();
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(cv.join("crossval.json")).unwrap()).unwrap();
+    let g = json["settings"][0]["consistency_gmean"].as_f64().unwrap();
+    let shown = format!("<span id=\"gmean\" data-v=\"{g:e}\">{g:.4}</span> px");
+    assert!(html.contains(&shown), "crossval.html lacks {shown}");
+    let svg = std::fs::read_to_string(cv.join("crossval.svg")).unwrap();
+    assert!(
+        svg.contains("left-out RMS of a residual point, px"),
+        "crossval.svg axis"
+    );
+    assert!(
+        svg.contains(&format!("geometric mean {g:.4} px")),
+        "crossval.svg legend"
+    );
 }
 
 #[test]
