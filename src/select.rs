@@ -946,8 +946,9 @@ fn select_on(base: &Config, data: &Config) -> Result<Selected, RunError> {
     }
     let dh_input = base.raw.robot.dh.is_some();
     let default = if dh_input { Model::Dh } else { Model::Full };
+    check_extension_inputs(base, &sel)?;
     let Some(split) = grouping_for(base, k)? else {
-        return Ok(fallback(full, default));
+        return no_grouping(full, base, default, sel.folds);
     };
     let plan = FoldPlan::new(base, split)?;
     // lost motion on an elastostatic winner (not scored yet), and the winner after it
@@ -978,7 +979,9 @@ fn select_on(base: &Config, data: &Config) -> Result<Selected, RunError> {
         vec![start(Model::Dh), start(Model::Full)],
     ));
     let Some(mut inc) = winner(&all, tie).map(|i| all[i].candidate.clone()) else {
-        return Ok(fallback(full, default));
+        let why = (all.iter().find_map(|s| s.row.note.clone())).unwrap_or_default();
+        let reason = format!("no candidate could be cross-validated ({why})");
+        return Ok(fallback(full, default, &reason));
     };
     // stage 2: the weak policy (only where the winner's fit has weak parameters: without any,
     // the three policies are the same fit)
@@ -1031,7 +1034,11 @@ fn select_on(base: &Config, data: &Config) -> Result<Selected, RunError> {
         with_lost_motion(&mut all, inc);
     }
     let Some(w) = winner(&all, tie) else {
-        return Ok(fallback(full, default));
+        return Ok(fallback(
+            full,
+            default,
+            "no candidate could be cross-validated",
+        ));
     };
     all[w].row.chosen = true;
     let chosen = all[w].candidate.clone();
@@ -1052,9 +1059,109 @@ fn select_on(base: &Config, data: &Config) -> Result<Selected, RunError> {
     })
 }
 
+/// Without a grouping ([`grouping_for`]): a `selection.folds` that asks for more folds than one
+/// probe-point measurement has pairs of poses is refused naming it; otherwise the stated
+/// default ([`fallback`]) with the reason.
+fn no_grouping(
+    full: &Config,
+    base: &Config,
+    default: Model,
+    folds: Option<usize>,
+) -> Result<Selected, RunError> {
+    let k = folds.unwrap_or(MAX_FOLDS);
+    let blocks = &base.raw.measurements;
+    let probes: Vec<usize> = (0..blocks.len())
+        .filter(|&i| crossval::is_probe(&blocks[i]))
+        .collect();
+    if let [i] = probes[..] {
+        let poses = calibrate::fold_unit_count(base, i, FoldBy::Pose)?.unwrap_or(0);
+        if poses >= 4 && folds.is_some() {
+            return Err(base
+                .invalid(format!(
+                    "selection.folds: {k} folds of at least 2 poses need {} poses; the \
+                     probe-point measurement has {poses}: give at most {}",
+                    2 * k,
+                    poses / 2
+                ))
+                .into());
+        }
+        if poses >= 2 {
+            let reason = format!(
+                "the probe-point measurement has {poses} poses, fewer than 2 for each of {k} \
+                 folds (`selection.folds` sets fewer)"
+            );
+            return Ok(fallback(full, default, &reason));
+        }
+    }
+    Ok(fallback(
+        full,
+        default,
+        "fewer than 2 groups of data to leave out (placements, series or poses), so no \
+         candidate can be cross-validated",
+    ))
+}
+
+/// The inputs the selection gives its `elastostatic` candidates (`selection.link_masses`,
+/// `payload`, `series_payload`), checked before anything is scored: a candidate that cannot be
+/// built from them is a config error naming the `selection` key, not a candidate silently
+/// left out. Without any of them nothing is checked (a robot without masses or payloads has no
+/// `elastostatic` candidate).
+fn check_extension_inputs(base: &Config, sel: &SelectionConfig) -> Result<(), RunError> {
+    if let Some(p) = sel.payload
+        && !(p.is_finite() && p >= 0.0)
+    {
+        return Err(base
+            .invalid(format!(
+                "selection.payload: must be a mass >= 0 kg, got {p}"
+            ))
+            .into());
+    }
+    if sel.link_masses.is_none() && sel.payload.is_none() && sel.series_payload.is_none() {
+        return Ok(());
+    }
+    let c = Candidate {
+        model: Model::Full,
+        weak: None,
+        prior: None,
+        extensions: vec![Extension::Elastostatic],
+    };
+    let cfg = c.apply(base, sel);
+    let n = base.raw.measurements.len();
+    let Err(e) = calibrate::prepare_config(cfg, Some(Path::new("/nonexistent-auto"))) else {
+        return Ok(());
+    };
+    // the message of the block the candidate adds names it by its index: name the key instead
+    let block = format!("measurements[{n}]");
+    let text = e.to_string();
+    let Some(at) = text.find(&block) else {
+        return Ok(());
+    };
+    let rest = &text[at + block.len()..];
+    // `measurements[n] (`elastic`): config: `key` must ...` -> `selection.key: must ...`
+    let rest = match rest.find("config: ") {
+        Some(i) if rest.starts_with(" (") => {
+            let msg = &rest[i + "config: ".len()..];
+            let key =
+                (msg.strip_prefix('`')).and_then(|m| m.find('`').map(|j| (&m[..j], &m[j + 1..])));
+            match key {
+                Some((key, tail)) => {
+                    format!(".{key}: {}", tail.trim_start_matches([':', ' ']))
+                }
+                None => format!(": {msg}"),
+            }
+        }
+        _ => rest.to_string(),
+    };
+    Err(base
+        .invalid(format!(
+            "selection{rest} (in the `elastostatic` candidate made from `selection`)"
+        ))
+        .into())
+}
+
 /// The stated default without cross-validation: the config as written with the input's
 /// default model (`dh` for a DH table, `full` otherwise), and a warning.
-fn fallback(base: &Config, default: Model) -> Selected {
+fn fallback(base: &Config, default: Model, reason: &str) -> Selected {
     let c = Candidate {
         model: default,
         weak: None,
@@ -1075,10 +1182,7 @@ fn fallback(base: &Config, default: Model) -> Selected {
     );
     let priors = priors_text(&named);
     let label = c.label_priors(base, !priors.starts_with("none"));
-    let why = format!(
-        "model: auto: fewer than 2 groups of data to leave out (placements, series or poses), so \
-         no candidate can be cross-validated; used the default `{label}`"
-    );
+    let why = format!("model: auto: {reason}; used the default `{label}`");
     Selected {
         selection: Selection {
             by: "none".into(),

@@ -271,6 +271,12 @@ fn one_group_falls_back_to_the_stated_default_with_a_warning() {
     let text = std::fs::read_to_string(dir.path().join("probe.csv")).unwrap();
     let few: Vec<&str> = text.lines().take(10).collect();
     std::fs::write(dir.path().join("probe.csv"), few.join("\n") + "\n").unwrap();
+    // (the payloads of the selection name series the 9 rows no longer have: refused, below)
+    let cfg = std::fs::read_to_string(&path).unwrap();
+    let without: String = (cfg.lines().filter(|l| !l.starts_with("selection:")))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    std::fs::write(&path, without).unwrap();
     let run = select::prepare(load(&path), None).unwrap();
     let s = run.selection.clone().unwrap();
     assert_eq!(s.by, "none");
@@ -279,7 +285,7 @@ fn one_group_falls_back_to_the_stated_default_with_a_warning() {
     assert!(
         run.warnings
             .iter()
-            .any(|w| w.contains("fewer than 2 groups")),
+            .any(|w| w.contains("has 9 poses, fewer than 2 for each of 5 folds")),
         "{:?}",
         run.warnings
     );
@@ -290,6 +296,20 @@ fn one_group_falls_back_to_the_stated_default_with_a_warning() {
         plain.problem.params.params.len()
     );
     assert_eq!(run.ident.free, plain.ident.free);
+    // folds the config asks for itself: refused naming the key
+    std::fs::write(
+        &path,
+        format!(
+            "{}selection: {{folds: 5}}\n",
+            std::fs::read_to_string(&path).unwrap()
+        ),
+    )
+    .unwrap();
+    let e = select::prepare(load(&path), None)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("selection.folds: 5 folds of at least 2 poses need 10 poses; the probe-point measurement has 9: give at most 4"), "{e}");
 }
 
 #[test]
@@ -319,6 +339,28 @@ fn selection_keys_are_checked_and_named() {
         (
             "selection: {harmonics_max: -1e-3}\n",
             "selection.harmonics_max",
+        ),
+        // the elastostatic candidate's inputs: refused naming the key, not a candidate left out
+        (
+            "selection: {payload: -1}\n",
+            "selection.payload: must be a mass",
+        ),
+        (
+            "selection: {link_masses: missing.yaml}\n",
+            "selection.link_masses: ",
+        ),
+        (
+            "selection: {series_payload: {nope: 5}}\n",
+            "selection.series_payload.nope: no series `nope`",
+        ),
+        (
+            "selection: {series_payload: {p0_5: -5}}\n",
+            "selection.series_payload.p0_5: must be a mass",
+        ),
+        // 135 poses: at most 67 folds of 2
+        (
+            "selection: {folds: 100}\n",
+            "selection.folds: 100 folds of at least 2 poses need 200 poses; the probe-point measurement has 135: give at most 67",
         ),
     ] {
         std::fs::write(&path, format!("{text}{extra}")).unwrap();
