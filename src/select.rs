@@ -901,12 +901,8 @@ pub fn select(base: &Config) -> Result<Selected, RunError> {
     Ok(s)
 }
 
-/// [`select`] scoring the candidates on `data` (the config, or its [`subsample`]); the
-/// winner's config is made from `base`.
-fn select_on(base: &Config, data: &Config) -> Result<Selected, RunError> {
-    let full = base;
-    let base = data;
-    let sel = base.raw.selection.clone().unwrap_or_default();
+/// The `selection` keys checked (each named in its error): the tie tolerance and the folds.
+fn check_keys(base: &Config, sel: &SelectionConfig) -> Result<(f64, usize), RunError> {
     let tie = sel.tie.unwrap_or(TIE);
     let k = sel.folds.unwrap_or(MAX_FOLDS);
     if !(tie.is_finite() && tie >= 0.0) {
@@ -944,6 +940,16 @@ fn select_on(base: &Config, data: &Config) -> Result<Selected, RunError> {
                 .into());
         }
     }
+    Ok((tie, k))
+}
+
+/// [`select`] scoring the candidates on `data` (the config, or its [`subsample`]); the
+/// winner's config is made from `base`.
+fn select_on(base: &Config, data: &Config) -> Result<Selected, RunError> {
+    let full = base;
+    let base = data;
+    let sel = base.raw.selection.clone().unwrap_or_default();
+    let (tie, k) = check_keys(base, &sel)?;
     let dh_input = base.raw.robot.dh.is_some();
     let default = if dh_input { Model::Dh } else { Model::Full };
     check_extension_inputs(base, &sel)?;
