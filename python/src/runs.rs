@@ -39,7 +39,7 @@ fn raise(f: Failure) -> PyErr {
     }
 }
 
-/// `kincal calibrate`: prepare, refuse an output directory that cannot be replaced, solve,
+/// `kincal calibrate`: prepare (the model chosen first under `model: auto`), refuse an output directory that cannot be replaced, solve,
 /// decide (the publish policy) and, with `out`, publish the set. Returns `(report.json text,
 /// {file: bytes}, dir written or None, warnings, rejection message or None, rejection kind,
 /// calibrated Robot)`.
@@ -81,7 +81,8 @@ fn calibrate_run(
     out: Option<PathBuf>,
     accept_poor_fit: bool,
 ) -> Result<Calibrated, Failure> {
-    let run = cal::prepare_config(cfg, out.as_deref()).map_err(Failure::Run)?;
+    // `model: auto` (the default without `model:`) chooses first, as `kincal calibrate` does
+    let run = kincal::select::prepare(cfg, out.as_deref()).map_err(Failure::Run)?;
     if out.is_some() {
         kincal::publish::check_targets(&run.out_dir).map_err(Failure::Publish)?;
     }

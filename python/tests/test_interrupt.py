@@ -1,6 +1,7 @@
 """Ctrl-C during a calibration: the solve stops between iterations (the library's cancel
 flag), KeyboardInterrupt is raised from calibrate, nothing is published, and the process
-exits long before the run would have ended (about 4 s uninterrupted on a 2-core machine)."""
+exits long before the run would have ended (about 6 s uninterrupted on a 2-core machine: 126,000
+rows; with 25,200 the solve stalled after 0.5 s, racing the signal)."""
 
 import signal
 import subprocess
@@ -16,7 +17,7 @@ from test_runs import probe_columns, config_dict
 import pathlib
 root = pathlib.Path(sys.argv[2])
 cols = probe_columns(root)
-k = 400  # 25200 rows
+k = 2000  # 126000 rows
 big = {h: (v * k if h == "series" else np.tile(v, k)) for h, v in cols.items()}
 rng = np.random.default_rng(0)
 for h in big:

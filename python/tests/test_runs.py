@@ -78,6 +78,26 @@ def test_calibrate_equals_the_cli(root, cli_report, tmp_path):
     same_numbers(mem.report, cli_report)
 
 
+def test_a_config_without_a_model_is_chosen_as_the_cli_chooses(root, cli, tmp_path):
+    """No `model:`: `model: auto`, as in `kincal calibrate` (the candidates, the choice and the
+    fit of the winner), not the stated default."""
+    cfg = config_dict(root, "configs/data/ur10e-probe.csv")
+    del cfg["model"]
+    cfg["robot"]["dh"] = str(root / "robots" / "ur10e.dh.yaml")
+    cfg["measurements"][0]["file"] = str(root / "configs" / "data" / "ur10e-probe.csv")
+    path = tmp_path / "auto.json"  # YAML is a superset of JSON
+    path.write_text(json.dumps(cfg))
+    out = tmp_path / "cli"
+    subprocess.run([cli, "--quiet", "calibrate", str(path), "--out", str(out)], check=True)
+    want = json.loads((out / "report.json").read_text())
+    r = kincal.calibrate(cfg, base_dir=root)
+    sel = r.report["model_selection"]
+    assert sel["chosen"] == want["model_selection"]["chosen"]
+    assert [c["candidate"] for c in sel["candidates"]] == \
+        [c["candidate"] for c in want["model_selection"]["candidates"]]
+    same_numbers(r.report, want)
+
+
 def test_arrays_equal_the_file(root, cli_report):
     cols = probe_columns(root)
     a = kincal.calibrate(config_dict(root, cols), base_dir=root)
