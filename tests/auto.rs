@@ -840,3 +840,43 @@ fn the_harmonics_candidate_keeps_the_amplitudes_the_data_cannot_see_at_zero() {
     assert!(out[1].0 > 0.03, "{out:?}");
     assert!(out[0].1 < 0.999 * out[1].1, "{out:?}");
 }
+
+/// `check` and `cross-validate` do not select: on a config without a model they say which
+/// model they fit instead (the stated default), and say nothing when the config names it.
+#[test]
+fn check_and_cross_validate_name_the_model_they_fit_for_an_auto_config() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = write_run(dir.path(), false);
+    let stderr = |args: &[&str]| {
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_kincal"))
+            .args(args)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        String::from_utf8_lossy(&o.stderr).into_owned()
+    };
+    let p = path.to_str().unwrap();
+    let out = dir.path().join("cv");
+    let cv = [
+        "cross-validate",
+        p,
+        "--by",
+        "series",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    for (args, command) in [(&["check", p][..], "check"), (&cv[..], "cross-validate")] {
+        let e = stderr(args);
+        assert!(
+            e.contains(&format!(
+                "`{command}` fits the stated default `dh` throughout"
+            )),
+            "{e}"
+        );
+    }
+    let text = std::fs::read_to_string(&path).unwrap();
+    std::fs::write(&path, format!("model: dh\n{text}")).unwrap();
+    for args in [&["check", p][..], &cv[..]] {
+        assert!(!stderr(args).contains("stated default"));
+    }
+}

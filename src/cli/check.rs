@@ -26,7 +26,11 @@ pub fn run(args: &Args, g: &Globals) -> Result<()> {
         plan: args.plan.clone(),
         target_std: args.target_std,
     };
-    let c = check::check(load_config(&args.config, g.quiet)?, &opts)?;
+    let cfg = load_config(&args.config, g.quiet)?;
+    if let Some(w) = kincal::select::unselected_note(&cfg, "check") {
+        eprintln!("warning: {w}");
+    }
+    let c = check::check(cfg, &opts)?;
     if g.json {
         print_json(&c)?;
     } else if !g.quiet {
