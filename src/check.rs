@@ -77,7 +77,9 @@ pub struct Check {
 /// [`Options::plan`] a run the observability check cannot assess is a note; with it, or with a
 /// bad [`Options::target_std`], an error.
 pub fn check(cfg: Config, opts: &Options) -> Result<Check, CheckError> {
-    let run = calibrate::prepare_config(cfg, None)?;
+    let note = cfg.unselected_note("check");
+    let mut run = calibrate::prepare_config(cfg, None)?;
+    run.warnings.extend(note);
     let mut trial = calibrate::solve(&run, |_| {})?;
     if let Some(p) = &trial.poor_fit {
         // the trial fit does not fit: say so with the causes (as `calibrate` would refuse)

@@ -413,6 +413,32 @@ impl Config {
         }
     }
 
+    /// Whether it asks for the model selection (`crate::select`): `model: auto`, or no
+    /// `model:`.
+    pub fn is_auto(&self) -> bool {
+        matches!(self.raw.model.as_deref(), None | Some("auto"))
+    }
+
+    /// What a command that does not select (`check`, `cross-validate`) fits for a config that
+    /// asks for `auto` ([`Config::is_auto`]): a warning naming the stated default it fits
+    /// instead (`dh` for a DH table, `full` otherwise). `None` when the config names its model.
+    pub fn unselected_note(&self, command: &str) -> Option<String> {
+        let default = if self.raw.robot.dh.is_some() {
+            "dh"
+        } else {
+            "full"
+        };
+        self.is_auto().then(|| {
+            format!(
+                "{}: the model is `auto` (no `model:`, or `model: auto`), chosen by `kincal \
+                 calibrate` (which prints its candidates' held-out errors); `{command}` fits the \
+                 stated default `{default}` throughout: name the model (`model: dh` or `full`) \
+                 to {command} another",
+                self.file.display()
+            )
+        })
+    }
+
     /// An error naming this config file.
     pub fn invalid(&self, message: impl Into<String>) -> ConfigError {
         ConfigError::Invalid {

@@ -188,6 +188,8 @@ pub struct CrossValidation {
     pub settings: Vec<Setting>,
     /// Index of the best setting (smallest consistency geometric mean).
     pub best: usize,
+    /// What the caller should know (a config without a model: the model the folds fit).
+    pub warnings: Vec<String>,
 }
 
 fn invalid(cfg: &Config, m: impl Into<String>) -> RunError {
@@ -722,6 +724,7 @@ pub fn run_config(
     sweep: Option<&Sweep>,
 ) -> Result<CrossValidation, RunError> {
     let config = base.file.clone();
+    let warnings = base.unselected_note("cross-validate").into_iter().collect();
     let folds = plan(&base, by)?;
     let settings: Vec<(String, f64)> = match sweep {
         None => vec![("config".into(), f64::NAN)],
@@ -788,6 +791,7 @@ pub fn run_config(
         by: by.to_string(),
         settings: out,
         best,
+        warnings,
     })
 }
 

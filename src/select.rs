@@ -263,29 +263,9 @@ fn extension_name(cfg: &Config) -> String {
     }
 }
 
-/// What a command that does not select (`check`, `cross-validate`) fits for a config that asks
-/// for `auto` ([`is_auto`]): a warning naming the stated default it fits instead (`dh` for a
-/// DH table, `full` otherwise). `None` when the config names its model.
-pub fn unselected_note(cfg: &Config, command: &str) -> Option<String> {
-    let default = if cfg.raw.robot.dh.is_some() {
-        "dh"
-    } else {
-        "full"
-    };
-    is_auto(cfg).then(|| {
-        format!(
-            "{}: the model is `auto` (no `model:`, or `model: auto`), chosen by `kincal \
-             calibrate` (which prints its candidates' held-out errors); `{command}` fits the \
-             stated default `{default}` throughout: name the model (`model: dh` or `full`) to \
-             {command} another",
-            cfg.file.display()
-        )
-    })
-}
-
 /// Whether a config asks for the selection: `model: auto`, or no `model:`.
 pub fn is_auto(cfg: &Config) -> bool {
-    matches!(cfg.raw.model.as_deref(), None | Some("auto"))
+    cfg.is_auto()
 }
 
 /// The block type of a measurement block.

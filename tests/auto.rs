@@ -847,13 +847,14 @@ fn the_harmonics_candidate_keeps_the_amplitudes_the_data_cannot_see_at_zero() {
 fn check_and_cross_validate_name_the_model_they_fit_for_an_auto_config() {
     let dir = tempfile::tempdir().unwrap();
     let path = write_run(dir.path(), false);
+    // what the command prints (check: its warnings on stdout, cross-validate: on stderr)
     let stderr = |args: &[&str]| {
         let o = std::process::Command::new(env!("CARGO_BIN_EXE_kincal"))
             .args(args)
             .output()
             .unwrap();
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-        String::from_utf8_lossy(&o.stderr).into_owned()
+        String::from_utf8_lossy(&o.stderr).into_owned() + &String::from_utf8_lossy(&o.stdout)
     };
     let p = path.to_str().unwrap();
     let out = dir.path().join("cv");
@@ -874,6 +875,20 @@ fn check_and_cross_validate_name_the_model_they_fit_for_an_auto_config() {
             "{e}"
         );
     }
+    // in the documents too: check --json's warnings, crossval.json's
+    let json: serde_json::Value = serde_json::from_str(&stderr(&["--json", "check", p])).unwrap();
+    assert!(
+        json["warnings"]
+            .to_string()
+            .contains("`check` fits the stated default")
+    );
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("crossval.json")).unwrap()).unwrap();
+    assert!(
+        json["warnings"]
+            .to_string()
+            .contains("`cross-validate` fits the stated default")
+    );
     let text = std::fs::read_to_string(&path).unwrap();
     std::fs::write(&path, format!("model: dh\n{text}")).unwrap();
     for args in [&["check", p][..], &cv[..]] {

@@ -26,11 +26,7 @@ pub fn run(args: &Args, g: &Globals) -> Result<()> {
         plan: args.plan.clone(),
         target_std: args.target_std,
     };
-    let cfg = load_config(&args.config, g.quiet)?;
-    if let Some(w) = kincal::select::unselected_note(&cfg, "check") {
-        eprintln!("warning: {w}");
-    }
-    let c = check::check(cfg, &opts)?;
+    let c = check::check(load_config(&args.config, g.quiet)?, &opts)?;
     if g.json {
         print_json(&c)?;
     } else if !g.quiet {

@@ -23,11 +23,14 @@ pub struct Args {
 }
 
 pub fn run(args: &Args, g: &Globals) -> Result<()> {
-    let cfg = load_config(&args.config, g.quiet)?;
-    if let Some(w) = kincal::select::unselected_note(&cfg, "cross-validate") {
+    let cv = crossval::run_config(
+        load_config(&args.config, g.quiet)?,
+        args.by,
+        args.sweep.as_ref(),
+    )?;
+    for w in &cv.warnings {
         eprintln!("warning: {w}");
     }
-    let cv = crossval::run_config(cfg, args.by, args.sweep.as_ref())?;
     let dir = match &args.out {
         Some(d) => d.clone(),
         None => prepare(&args.config, None, g.quiet)?.out_dir,
