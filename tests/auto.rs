@@ -895,3 +895,36 @@ fn check_and_cross_validate_name_the_model_they_fit_for_an_auto_config() {
         assert!(!stderr(args).contains("stated default"));
     }
 }
+
+/// A `payload` column of an `evaluate:` file holds masses: a negative one is refused naming the
+/// entry, the file and line, as a training row's is (before, the held-out numbers silently
+/// fell back to the kinematic model alone, said only in report.md).
+#[test]
+fn a_held_out_payload_that_is_not_a_mass_is_refused_naming_its_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = write_run(dir.path(), true);
+    with_payload_column(dir.path());
+    let text = std::fs::read_to_string(dir.path().join("column.csv")).unwrap();
+    let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
+    lines[3] = format!("{},-5", lines[3].rsplit_once(',').unwrap().0);
+    std::fs::write(dir.path().join("bad.csv"), lines.join("\n") + "\n").unwrap();
+    let yaml = std::fs::read_to_string(&path).unwrap();
+    let (head, _) = yaml.split_once("selection:").unwrap();
+    std::fs::write(
+        &path,
+        format!(
+            "model: dh\n{}  - {{name: elastic, type: elastostatic, series_payload: {{p0_5: 5, p1_5: 5, p2_5: 5, p0_10: 10, p1_10: 10, p2_10: 10}}}}\nevaluate:\n  - {{name: ho, file: bad.csv}}\n",
+            head.replace("solver:", "_solver:").split("_solver:").next().unwrap()
+        ),
+    )
+    .unwrap();
+    let e = calibrate::prepare_config(load(&path), None)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        e.contains("evaluate[0] (`ho`): ")
+            && e.contains("bad.csv:4: column `payload`: -5 kg is not a mass"),
+        "{e}"
+    );
+}

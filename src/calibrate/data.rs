@@ -834,7 +834,23 @@ pub(super) fn evaluate_sets(
                 (name.clone(), q)
             })
             .collect();
-        // each row's payload (a `payload` column), for the extensions that load the arm by it
+        // each row's payload (a `payload` column), for the extensions that load the arm by it:
+        // a mass, refused here naming the row as a training row's is
+        if let Some(col) = m.data.table.columns.get("payload")
+            && let Some(r) = (groups.iter().flat_map(|g| g.1.iter()))
+                .copied()
+                .find(|&r| !(col[r].is_finite() && col[r] >= 0.0))
+        {
+            return Err(cfg
+                .invalid(format!(
+                    "evaluate[{i}] (`{}`): {}: column `payload`: {} kg is not a mass (>= 0)",
+                    m.name,
+                    (m.data.table.origin.get(r))
+                        .map_or(format!("row {}", r + 1), |o| o.to_string()),
+                    col[r]
+                ))
+                .into());
+        }
         let payload = (m.data.table.columns.get("payload")).map(|col| {
             (groups.iter())
                 .map(|(_, rows)| rows.iter().map(|&r| col[r]).collect())
