@@ -777,29 +777,81 @@ fn probe_csv_files(cfg: &Config) -> Vec<(usize, Option<usize>, std::path::PathBu
     out
 }
 
+/// The `file:` CSV of each tracker, pose and camera block of `cfg` (row-foldable blocks,
+/// [`crossval::is_row_foldable`]): `(block, path)`.
+fn row_csv_files(cfg: &Config) -> Vec<(usize, std::path::PathBuf)> {
+    (cfg.raw.measurements.iter().enumerate())
+        .filter(|(_, b)| crossval::is_row_foldable(b))
+        .filter_map(|(i, b)| {
+            let f = b.get("file")?.as_str()?;
+            f.to_ascii_lowercase()
+                .ends_with(".csv")
+                .then(|| (i, cfg.resolve(Path::new(f))))
+        })
+        .collect()
+}
+
+/// The pose unit of each line of a tracker / pose / camera CSV body (`header` its header):
+/// the lines of one `pose` label (else one `image` label) together; without either, each
+/// line its own pose, unless a `target` column says that several lines may be one pose
+/// (then `None`: the file is not thinned). Comment lines belong to no unit (`usize::MAX`).
+fn row_units(header: &str, body: &[&str]) -> Option<Vec<usize>> {
+    let cols: Vec<&str> = header.split(',').map(str::trim).collect();
+    let key = ["pose", "image"]
+        .iter()
+        .find_map(|k| cols.iter().position(|c| c == k));
+    if key.is_none() && cols.contains(&"target") {
+        return None;
+    }
+    let mut ids: std::collections::HashMap<&str, usize> = Default::default();
+    let mut next = 0;
+    let units = body
+        .iter()
+        .map(|l| {
+            if l.trim_start().starts_with('#') {
+                return usize::MAX;
+            }
+            let label = match key {
+                Some(c) => l.split(',').nth(c).unwrap_or("").trim(),
+                None => l,
+            };
+            *ids.entry(label).or_insert_with(|| {
+                next += 1;
+                next - 1
+            })
+        })
+        .collect();
+    Some(units)
+}
+
 /// The `series` field (column `col`) of a CSV line; "" without the column.
 fn series_label(line: &str, col: Option<usize>) -> &str {
     col.and_then(|c| line.split(',').nth(c)).unwrap_or("")
 }
 
-/// For a run with more than [`LARGE_ROWS`] rows in its probe-point CSV files: a copy of `cfg`
-/// reading evenly spaced rows of each (every `s`-th row of each series, `s` chosen for about
-/// [`LARGE_ROWS`] rows in all, at least [`MIN_SERIES_ROWS`] per series; of a `file:` with more
-/// than [`LARGE_SERIES`] series, every `t`-th series, unless a block names series), written to
-/// `dir`, the row stride `s` and the series stride `t`. `None` for smaller runs (or runs whose
-/// large data is not probe-point CSV).
+/// For a run with more than [`LARGE_ROWS`] rows in its CSV files: a copy of `cfg` reading
+/// evenly spaced rows of each probe-point file (every `s`-th row of each series, `s` chosen for
+/// about [`LARGE_ROWS`] rows in all, at least [`MIN_SERIES_ROWS`] per series; of a `file:` with
+/// more than [`LARGE_SERIES`] series, every `t`-th series, unless a block names series) and
+/// every `s`-th pose of each tracker, pose and camera file (the rows of one `pose` or `image`
+/// label together, at least `4 K` poses kept: [`row_units`]), written to `dir`, the stride `s`
+/// and the series stride `t`. `None` for smaller runs (or runs whose large data is in no CSV).
 pub fn subsample(cfg: &Config, dir: &Path) -> Result<Option<(Config, usize, usize)>, RunError> {
     let files = probe_csv_files(cfg);
+    let row_files = row_csv_files(cfg);
     let mut texts = Vec::new();
-    for (_, _, p) in &files {
+    let mut row_texts = Vec::new();
+    for p in (files.iter().map(|f| &f.2)).chain(row_files.iter().map(|f| &f.1)) {
         // unreadable data: no subsample (the run's own loading says what is wrong)
         let Ok(t) = std::fs::read_to_string(p) else {
             return Ok(None);
         };
-        texts.push(t);
+        match texts.len() < files.len() {
+            true => texts.push(t),
+            false => row_texts.push(t),
+        }
     }
-    let rows: usize = texts
-        .iter()
+    let rows: usize = (texts.iter().chain(&row_texts))
         .map(|t| t.lines().count().saturating_sub(1))
         .sum();
     if rows <= LARGE_ROWS {
@@ -832,8 +884,46 @@ pub fn subsample(cfg: &Config, dir: &Path) -> Result<Option<(Config, usize, usiz
             .sum::<usize>();
         parsed.push((header, body, size, every, col));
     }
+    // tracker / pose / camera files: whole poses (images) kept, every s-th
+    let mut row_parsed = Vec::new();
+    for text in &row_texts {
+        let mut lines = text.lines();
+        let header = lines.next().unwrap_or_default();
+        let body: Vec<&str> = lines.filter(|l| !l.trim().is_empty()).collect();
+        let units = row_units(header, &body);
+        kept_rows += body.len();
+        row_parsed.push((header, body, units));
+    }
     let stride = kept_rows.div_ceil(LARGE_ROWS).max(1);
     let mut out = cfg.clone();
+    for (n, ((i, _), (header, body, units))) in row_files.iter().zip(&row_parsed).enumerate() {
+        let Some(units) = units else { continue };
+        let n_units = units
+            .iter()
+            .filter(|&&u| u != usize::MAX)
+            .max()
+            .map_or(0, |u| u + 1);
+        // at least 2 poses for each of the folds
+        let every = stride.min((n_units / (4 * MAX_FOLDS)).max(1));
+        if every == 1 {
+            continue;
+        }
+        let mut s = format!("{header}\n");
+        for (l, &u) in body.iter().zip(units) {
+            if u == usize::MAX || u % every == 0 {
+                s.push_str(l);
+                s.push('\n');
+            }
+        }
+        let path = dir.join(format!("subsample-rows-{n}.csv"));
+        std::fs::write(&path, s).map_err(|e| {
+            RunError::Other(format!(
+                "model: auto: cannot write `{}`: {e}",
+                path.display()
+            ))
+        })?;
+        out.raw.measurements[*i].insert("file".into(), path.display().to_string().into());
+    }
     for (n, ((i, k, _), (header, body, size, every_series, col))) in
         files.iter().zip(&parsed).enumerate()
     {
@@ -890,11 +980,11 @@ pub fn select(base: &Config) -> Result<Selected, RunError> {
     let mut s = select_on(base, &small)?;
     s.selection.by = match series {
         1 => format!(
-            "{} of every {stride}th row (of each series)",
+            "{} of a subsample (1 in {stride} rows or poses of each series)",
             s.selection.by
         ),
         _ => format!(
-            "{} of every {stride}th row of every {series}th series",
+            "{} of a subsample (1 in {stride} rows of 1 in {series} series)",
             s.selection.by
         ),
     };

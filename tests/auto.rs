@@ -789,6 +789,60 @@ fn a_large_run_is_subsampled_by_rows_and_by_series() {
     assert_eq!(count(named), (3, 1, 300, 300 * 34, true));
 }
 
+/// Tracker / pose / camera CSV files are thinned by whole poses: every s-th `pose` label with
+/// all its rows (else `image` label, else every s-th row), and not at all where a `target`
+/// column without `pose` may put several rows into one pose.
+#[test]
+fn a_large_pose_file_is_subsampled_by_whole_poses() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("robot.dh.yaml"), UR10E_DH).unwrap();
+    let joints = model().joint_names.join(",");
+    // 7500 poses of 2 rows (two targets): 15,000 rows
+    let mut labelled = format!("{joints},pose,target,x,y,z\n");
+    let mut unlabelled = format!("{joints},target,x,y,z\n");
+    for k in 0..7500 {
+        let q: Vec<String> = (0..6)
+            .map(|j| format!("{}", 1e-4 * (k + j) as f64))
+            .collect();
+        for t in ["a", "b"] {
+            let _ = writeln!(labelled, "{},c{k},{t},1,2,3", q.join(","));
+            let _ = writeln!(unlabelled, "{},{t},1,2,3", q.join(","));
+        }
+    }
+    std::fs::write(dir.path().join("poses.csv"), labelled).unwrap();
+    std::fs::write(dir.path().join("plain.csv"), unlabelled).unwrap();
+    let run = |file: &str| {
+        let p = dir.path().join("run.yaml");
+        std::fs::write(
+            &p,
+            format!("robot: {{dh: robot.dh.yaml}}\nmeasurements:\n  - {{name: trk, type: tracker, file: {file}}}\n"),
+        )
+        .unwrap();
+        let out = tempfile::tempdir().unwrap();
+        let (small, stride, _) = select::subsample(&load(&p), out.path()).unwrap().unwrap();
+        let f = small.raw.measurements[0]["file"]
+            .as_str()
+            .unwrap()
+            .to_string();
+        (stride, std::fs::read_to_string(dir.path().join(f)).unwrap())
+    };
+    let (stride, body) = run("poses.csv");
+    assert_eq!(stride, 2);
+    let mut per_pose: std::collections::BTreeMap<String, usize> = Default::default();
+    for l in body.lines().skip(1) {
+        *per_pose
+            .entry(l.split(',').nth(6).unwrap().to_string())
+            .or_default() += 1;
+    }
+    // every other pose, each with both of its rows
+    assert_eq!(per_pose.len(), 3750);
+    assert!(per_pose.values().all(|&n| n == 2));
+    assert!(per_pose.contains_key("c0") && !per_pose.contains_key("c1"));
+    // targets without a pose label: the file as it is
+    let (_, body) = run("plain.csv");
+    assert_eq!(body.lines().count(), 15_001);
+}
+
 /// The `joint-harmonics` candidate carries its physical range as a prior ([`select::HARMONICS_MAX`]
 /// over [`select::BOUND_SIGMAS`], centred on zero): on the nine panda_2 placements the ball sits
 /// close to joint 7's axis, and without the prior that joint's amplitudes go where the noise
