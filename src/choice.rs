@@ -29,6 +29,9 @@ pub struct Selection {
     /// How the data was split (`measurement`, `folds=K`, `series`, `pose=K`), or `none` when it
     /// could not be (then `fallback` says what was used instead).
     pub by: String,
+    /// The subsample the candidates were scored on (large data; e.g. `1 in 10 rows of 1 in 10
+    /// series`), if any: the winner's fit uses every row.
+    pub subsample: Option<String>,
     /// Relative tie tolerance: a candidate within it of the best held-out error counts as tied,
     /// and the simplest tied one wins.
     pub tie: f64,
@@ -62,8 +65,9 @@ pub fn table(s: &Selection) -> String {
     let mut out = String::new();
     let _ = writeln!(
         out,
-        "model selection (model: auto) by {}-grouped cross-validation; ties within {:.0} % go to the simplest",
+        "model selection (model: auto) by {}-grouped cross-validation{}; ties within {:.0} % go to the simplest",
         s.by,
+        (s.subsample.as_ref()).map_or(String::new(), |x| format!(" on a subsample ({x})")),
         s.tie * 100.0
     );
     let (factor, sym) = s.display_unit();
@@ -120,6 +124,7 @@ mod tests {
         };
         let s = Selection {
             by: "series".into(),
+            subsample: None,
             tie: 0.01,
             unit: "m".into(),
             candidates: vec![row("dh", 2.5e-4, false), row("full", 2.0e-4, true)],

@@ -476,15 +476,14 @@ pub fn fold_units(
     q: &crate::data::JointRows,
     by: FoldBy,
 ) -> Option<Vec<usize>> {
+    // each label's unit in order of first appearance (a hash map: linear in the rows, where a
+    // search of the labels seen was quadratic in the poses)
     let labelled = |s: &kincal_plugin_sdk::Series| -> Vec<usize> {
-        let mut seen: Vec<&str> = Vec::new();
+        let mut seen: std::collections::HashMap<&str, usize> = Default::default();
         s.iter()
-            .map(|l| match seen.iter().position(|x| *x == l) {
-                Some(u) => u,
-                None => {
-                    seen.push(l);
-                    seen.len() - 1
-                }
+            .map(|l| {
+                let n = seen.len();
+                *seen.entry(l).or_insert(n)
             })
             .collect()
     };

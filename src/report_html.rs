@@ -323,10 +323,11 @@ fn selection(h: &mut String, s: &crate::choice::Selection) {
     let _ = write!(
         h,
         "<section id=\"selection\"><h2>Model selection</h2><p class=\"note\">\
-         <code>model: auto</code>: each candidate scored by {}-grouped cross-validation (the \
+         <code>model: auto</code>: each candidate scored by {}-grouped cross-validation{} (the \
          held-out error of a refit without each group); the smallest wins, ties within {:.0} % \
          going to the simplest. Chosen: <code id=\"chosen\">{}</code>. Priors: {}.</p>",
         esc(&s.by),
+        (s.subsample.as_ref()).map_or(String::new(), |x| format!(" on a subsample ({})", esc(x))),
         s.tie * 100.0,
         esc(&s.chosen),
         esc(&s.priors)

@@ -486,18 +486,15 @@ fn fold_assignment(
             first[u] = r;
         }
     }
-    let mut names: Vec<&str> = Vec::new();
+    // the units of each series, in order of first appearance (a map: linear in the poses)
+    let mut index: std::collections::HashMap<&str, usize> = Default::default();
     let mut by_series: Vec<Vec<usize>> = Vec::new();
     for (u, &r) in first.iter().enumerate() {
         let Some(s) = series.get(r) else { continue };
-        let i = match names.iter().position(|n| *n == s.as_str()) {
-            Some(i) => i,
-            None => {
-                names.push(s);
-                by_series.push(Vec::new());
-                names.len() - 1
-            }
-        };
+        let i = *index.entry(s.as_str()).or_insert_with(|| {
+            by_series.push(Vec::new());
+            by_series.len() - 1
+        });
         by_series[i].push(u);
     }
     let mut assign: Vec<usize> = (0..n_units).map(|u| u % k).collect();
@@ -978,16 +975,10 @@ pub fn select(base: &Config) -> Result<Selected, RunError> {
         return select_on(base, base);
     };
     let mut s = select_on(base, &small)?;
-    s.selection.by = match series {
-        1 => format!(
-            "{} of a subsample (1 in {stride} rows or poses of each series)",
-            s.selection.by
-        ),
-        _ => format!(
-            "{} of a subsample (1 in {stride} rows of 1 in {series} series)",
-            s.selection.by
-        ),
-    };
+    s.selection.subsample = Some(match series {
+        1 => format!("1 in {stride} rows or poses of each series"),
+        _ => format!("1 in {stride} rows of 1 in {series} series"),
+    });
     Ok(s)
 }
 
@@ -1142,6 +1133,7 @@ fn select_on(base: &Config, data: &Config) -> Result<Selected, RunError> {
     Ok(Selected {
         selection: Selection {
             by: split.to_string(),
+            subsample: None,
             tie,
             unit: (all.iter().find_map(|s| s.unit)).unwrap_or("m").into(),
             chosen: chosen.label(base),
@@ -1282,6 +1274,7 @@ fn fallback(base: &Config, default: Model, reason: &str) -> Selected {
     Selected {
         selection: Selection {
             by: "none".into(),
+            subsample: None,
             tie: TIE,
             unit: "m".into(),
             candidates: Vec::new(),
