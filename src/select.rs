@@ -831,7 +831,7 @@ fn series_label(line: &str, col: Option<usize>) -> &str {
 /// about [`LARGE_ROWS`] rows in all, at least [`MIN_SERIES_ROWS`] per series; of a `file:` with
 /// more than [`LARGE_SERIES`] series, every `t`-th series, unless a block names series) and
 /// every `s`-th pose of each tracker, pose and camera file (the rows of one `pose` or `image`
-/// label together, at least `4 K` poses kept: [`row_units`]), written to `dir`, the stride `s`
+/// label together, at least `4 K` poses kept), written to `dir`, the stride `s`
 /// and the series stride `t`. `None` for smaller runs (or runs whose large data is in no CSV).
 pub fn subsample(cfg: &Config, dir: &Path) -> Result<Option<(Config, usize, usize)>, RunError> {
     let files = probe_csv_files(cfg);
