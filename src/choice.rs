@@ -49,12 +49,10 @@ pub struct Selection {
 }
 
 impl Selection {
-    /// The factor and symbol the held-out errors are shown in: mm for `m`, px for `px`.
-    pub fn display_unit(&self) -> (f64, &'static str) {
-        match self.unit.as_str() {
-            "px" => (1.0, "px"),
-            _ => (1e3, "mm"),
-        }
+    /// The factor and symbol the held-out errors are shown in: mm for `m`, px for `px`
+    /// ([`crate::evaluate::display_symbol`]).
+    pub fn display_unit(&self) -> (f64, &str) {
+        crate::evaluate::display_symbol(&self.unit)
     }
 }
 

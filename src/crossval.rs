@@ -210,12 +210,12 @@ pub struct ScoreUnit {
 impl ScoreUnit {
     /// The factor from the stored score to its display unit ([`ScoreUnit::symbol`]).
     pub fn factor(self) -> f64 {
-        if self.pixels { 1.0 } else { 1e3 }
+        crate::evaluate::display_symbol(self.stored()).0
     }
 
-    /// The display unit: `px` or `mm`.
+    /// The display unit: `px` or `mm` ([`crate::evaluate::display_symbol`] of the stored unit).
     pub fn symbol(self) -> &'static str {
-        if self.pixels { "px" } else { "mm" }
+        crate::evaluate::display_symbol(self.stored()).1
     }
 
     /// The stored unit: `px` or `m`.

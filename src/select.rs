@@ -315,10 +315,7 @@ impl std::fmt::Display for Grouping {
 /// fixed point and the distances, a different problem than the fit on all data); tracker / pose
 /// data: its series, else `k` interleaved pose folds. `None`: fewer than 2 groups.
 pub fn grouping_for(cfg: &Config, k: usize) -> Result<Option<Grouping>, RunError> {
-    let blocks = &cfg.raw.measurements;
-    let probes: Vec<usize> = (0..blocks.len())
-        .filter(|&i| crossval::is_probe(&blocks[i]))
-        .collect();
+    let probes = probe_blocks(cfg);
     if let [i] = probes[..] {
         let poses = calibrate::fold_unit_count(cfg, i, FoldBy::Pose)?.unwrap_or(0);
         return Ok((poses >= 2 * k).then_some(Grouping::ProbePoses { block: i, k }));
@@ -326,13 +323,18 @@ pub fn grouping_for(cfg: &Config, k: usize) -> Result<Option<Grouping>, RunError
     Ok(split_for(cfg, k)?.map(Grouping::Split))
 }
 
+/// The indices of the probe-point blocks of `cfg`.
+fn probe_blocks(cfg: &Config) -> Vec<usize> {
+    (0..cfg.raw.measurements.len())
+        .filter(|&i| crossval::is_probe(&cfg.raw.measurements[i]))
+        .collect()
+}
+
 /// The `cross-validate` split of [`grouping_for`] (probe-point measurements, else series of
 /// one, else tracker / pose series or poses).
 pub fn split_for(cfg: &Config, k: usize) -> Result<Option<Split>, RunError> {
     let blocks = &cfg.raw.measurements;
-    let probes: Vec<usize> = (0..blocks.len())
-        .filter(|&i| crossval::is_probe(&blocks[i]))
-        .collect();
+    let probes = probe_blocks(cfg);
     let series_of = |i: usize| -> Result<usize, RunError> {
         match blocks[i].get("series").and_then(|v| v.as_sequence()) {
             Some(list) => Ok(list.len()),
@@ -826,6 +828,18 @@ fn series_label(line: &str, col: Option<usize>) -> &str {
     col.and_then(|c| line.split(',').nth(c)).unwrap_or("")
 }
 
+/// Write a subsample file `name` into `dir`: its path, as a config's `file:` reads it.
+fn write_subsample(dir: &Path, name: &str, text: String) -> Result<String, RunError> {
+    let path = dir.join(name);
+    std::fs::write(&path, text).map_err(|e| {
+        RunError::Other(format!(
+            "model: auto: cannot write `{}`: {e}",
+            path.display()
+        ))
+    })?;
+    Ok(path.display().to_string())
+}
+
 /// For a run with more than [`LARGE_ROWS`] rows in its CSV files: a copy of `cfg` reading
 /// evenly spaced rows of each probe-point file (every `s`-th row of each series, `s` chosen for
 /// about [`LARGE_ROWS`] rows in all, at least [`MIN_SERIES_ROWS`] per series; of a `file:` with
@@ -836,18 +850,18 @@ fn series_label(line: &str, col: Option<usize>) -> &str {
 pub fn subsample(cfg: &Config, dir: &Path) -> Result<Option<(Config, usize, usize)>, RunError> {
     let files = probe_csv_files(cfg);
     let row_files = row_csv_files(cfg);
-    let mut texts = Vec::new();
-    let mut row_texts = Vec::new();
-    for p in (files.iter().map(|f| &f.2)).chain(row_files.iter().map(|f| &f.1)) {
-        // unreadable data: no subsample (the run's own loading says what is wrong)
-        let Ok(t) = std::fs::read_to_string(p) else {
-            return Ok(None);
-        };
-        match texts.len() < files.len() {
-            true => texts.push(t),
-            false => row_texts.push(t),
-        }
-    }
+    // unreadable data: no subsample (the run's own loading says what is wrong)
+    let read = |p: &Path| std::fs::read_to_string(p).ok();
+    let Some(texts) = files.iter().map(|f| read(&f.2)).collect::<Option<Vec<_>>>() else {
+        return Ok(None);
+    };
+    let Some(row_texts) = row_files
+        .iter()
+        .map(|f| read(&f.1))
+        .collect::<Option<Vec<_>>>()
+    else {
+        return Ok(None);
+    };
     let rows: usize = (texts.iter().chain(&row_texts))
         .map(|t| t.lines().count().saturating_sub(1))
         .sum();
@@ -912,14 +926,8 @@ pub fn subsample(cfg: &Config, dir: &Path) -> Result<Option<(Config, usize, usiz
                 s.push('\n');
             }
         }
-        let path = dir.join(format!("subsample-rows-{n}.csv"));
-        std::fs::write(&path, s).map_err(|e| {
-            RunError::Other(format!(
-                "model: auto: cannot write `{}`: {e}",
-                path.display()
-            ))
-        })?;
-        out.raw.measurements[*i].insert("file".into(), path.display().to_string().into());
+        let path = write_subsample(dir, &format!("subsample-rows-{n}.csv"), s)?;
+        out.raw.measurements[*i].insert("file".into(), path.into());
     }
     for (n, ((i, k, _), (header, body, size, every_series, col))) in
         files.iter().zip(&parsed).enumerate()
@@ -941,14 +949,8 @@ pub fn subsample(cfg: &Config, dir: &Path) -> Result<Option<(Config, usize, usiz
             }
             *c += 1;
         }
-        let path = dir.join(format!("subsample-{n}.csv"));
-        std::fs::write(&path, s).map_err(|e| {
-            RunError::Other(format!(
-                "model: auto: cannot write `{}`: {e}",
-                path.display()
-            ))
-        })?;
-        let value: serde_yaml::Value = path.display().to_string().into();
+        let value: serde_yaml::Value =
+            write_subsample(dir, &format!("subsample-{n}.csv"), s)?.into();
         let block = &mut out.raw.measurements[*i];
         match k {
             None => {
@@ -1157,10 +1159,7 @@ fn no_grouping(
     folds: Option<usize>,
 ) -> Result<Selected, RunError> {
     let k = folds.unwrap_or(MAX_FOLDS);
-    let blocks = &base.raw.measurements;
-    let probes: Vec<usize> = (0..blocks.len())
-        .filter(|&i| crossval::is_probe(&blocks[i]))
-        .collect();
+    let probes = probe_blocks(base);
     if let [i] = probes[..] {
         let poses = calibrate::fold_unit_count(base, i, FoldBy::Pose)?.unwrap_or(0);
         if poses >= 4 && folds.is_some() {

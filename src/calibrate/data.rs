@@ -836,7 +836,8 @@ pub(super) fn evaluate_sets(
             .collect();
         // each row's payload (a `payload` column), for the extensions that load the arm by it:
         // a mass, refused here naming the row as a training row's is
-        if let Some(col) = m.data.table.columns.get("payload")
+        let column = m.data.table.columns.get("payload");
+        if let Some(col) = column
             && let Some(r) = (groups.iter().flat_map(|g| g.1.iter()))
                 .copied()
                 .find(|&r| !(col[r].is_finite() && col[r] >= 0.0))
@@ -851,7 +852,7 @@ pub(super) fn evaluate_sets(
                 ))
                 .into());
         }
-        let payload = (m.data.table.columns.get("payload")).map(|col| {
+        let payload = column.map(|col| {
             (groups.iter())
                 .map(|(_, rows)| rows.iter().map(|&r| col[r]).collect())
                 .collect()
