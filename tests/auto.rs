@@ -661,14 +661,7 @@ fn camera_candidates_and_folds_are_scored_in_pixels() {
         .collect();
     let path = dir.path().join("camera.yaml");
     std::fs::write(&path, text).unwrap();
-    let kincal = |args: &[&str]| {
-        let o = std::process::Command::new(env!("CARGO_BIN_EXE_kincal"))
-            .args(args)
-            .output()
-            .unwrap();
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-        String::from_utf8_lossy(&o.stdout).into_owned()
-    };
+    let kincal = |args: &[&str]| crate::common::kincal_ok(args).0;
     let out = dir.path().join("auto");
     let stdout = kincal(&[
         "calibrate",
@@ -903,12 +896,8 @@ fn check_and_cross_validate_name_the_model_they_fit_for_an_auto_config() {
     let path = write_run(dir.path(), false);
     // what the command prints (check: its warnings on stdout, cross-validate: on stderr)
     let stderr = |args: &[&str]| {
-        let o = std::process::Command::new(env!("CARGO_BIN_EXE_kincal"))
-            .args(args)
-            .output()
-            .unwrap();
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-        String::from_utf8_lossy(&o.stderr).into_owned() + &String::from_utf8_lossy(&o.stdout)
+        let (out, err) = crate::common::kincal_ok(args);
+        err + &out
     };
     let p = path.to_str().unwrap();
     let out = dir.path().join("cv");

@@ -88,3 +88,17 @@ pub fn write_series_csv(path: &std::path::Path, names: &[String], series: &[Vec<
     }
     std::fs::write(path, csv).unwrap();
 }
+
+/// Run the `kincal` binary with `args`, asserting it succeeds: its stdout and stderr.
+pub fn kincal_ok(args: &[&str]) -> (String, String) {
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_kincal"))
+        .args(args)
+        .output()
+        .unwrap();
+    let (out, err) = (
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr),
+    );
+    assert!(o.status.success(), "kincal {args:?}: {err}");
+    (out.into_owned(), err.into_owned())
+}
