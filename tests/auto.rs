@@ -421,21 +421,38 @@ pub fn shared() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/mukca")
 }
 
-/// A config training on placement `train` of `robot` (with its 50 mm distance), evaluating on
-/// the others, `extra` lines added.
-pub fn mukca_config(dir: &Path, robot: &str, train: &str, all: &[String], extra: &str) -> PathBuf {
+/// A config training on the placements `train` of `robot` (each its own probe-point
+/// measurement with its 50 mm distance), evaluating on the placements `held`, `extra` lines
+/// added.
+pub fn mukca_config(
+    dir: &Path,
+    robot: &str,
+    train: &[&str],
+    held: &[&str],
+    extra: &str,
+) -> PathBuf {
     let d = shared();
     let d = d.display();
+    let series = |p: &str, indent: &str| {
+        format!(
+            "{indent}series:\n{indent}  - {{name: hole_0, file: {d}/{robot}/{p}/hole_0.csv}}\n{indent}  - {{name: hole_1, file: {d}/{robot}/{p}/hole_1.csv}}\n"
+        )
+    };
     let mut s = format!(
-        "robot: {{urdf: {d}/urdf/panda.urdf, base: panda_link0, tip: ball_link}}\ntool: {{xyz: [0, 0, 0]}}\n{extra}\nmeasurements:\n  - name: t0\n    type: probe-point\n    series:\n      - {{name: hole_0, file: {d}/{robot}/{train}/hole_0.csv}}\n      - {{name: hole_1, file: {d}/{robot}/{train}/hole_1.csv}}\n  - {{name: bar0, type: distance, between: [t0/hole_0, t0/hole_1], length: 0.050}}\nevaluate:\n"
+        "robot: {{urdf: {d}/urdf/panda.urdf, base: panda_link0, tip: ball_link}}\ntool: {{xyz: [0, 0, 0]}}\n{extra}\nmeasurements:\n"
     );
-    for p in all.iter().filter(|p| *p != train) {
+    for (i, p) in train.iter().enumerate() {
         let _ = write!(
             s,
-            "  - name: {p}\n    series:\n      - {{name: hole_0, file: {d}/{robot}/{p}/hole_0.csv}}\n      - {{name: hole_1, file: {d}/{robot}/{p}/hole_1.csv}}\n    length: 0.050\n"
+            "  - name: t{i}\n    type: probe-point\n{}  - {{name: bar{i}, type: distance, between: [t{i}/hole_0, t{i}/hole_1], length: 0.050}}\n",
+            series(p, "    ")
         );
     }
-    let path = dir.join(format!("{robot}-{train}.yaml"));
+    s += "evaluate:\n";
+    for p in held {
+        let _ = write!(s, "  - name: {p}\n{}    length: 0.050\n", series(p, "    "));
+    }
+    let path = dir.join(format!("{robot}-{}.yaml", train.join("+")));
     std::fs::write(&path, s).unwrap();
     path
 }
@@ -456,17 +473,41 @@ pub fn held_out(cfg: Config) -> f64 {
     (logs.iter().sum::<f64>() / logs.len() as f64).exp()
 }
 
-#[test]
-#[cfg_attr(
-    not(kincal_shared_data),
-    ignore = "needs ../shared/data/mukca beside the project"
-)]
-fn mukca_auto_against_the_best_candidate_in_hindsight_and_the_rigid_fit() {
+/// `auto` on the MUKCa cases against every candidate it tried, in hindsight, and the plain
+/// rigid fit (`model: full`).
+#[derive(Debug, Default)]
+struct Tally {
+    cases: usize,
+    /// Cases where `auto`'s choice beats the rigid fit held out.
+    wins: usize,
+    /// Cases where it is within 5 % of the best candidate in hindsight.
+    near: usize,
+    /// Sum of the logs of its held-out error over the rigid fit's.
+    log_ratio: f64,
+    /// Largest ratio of its held-out error to the best candidate's.
+    worst: f64,
+}
+
+impl Tally {
+    fn gmean(&self) -> f64 {
+        (self.log_ratio / self.cases as f64).exp()
+    }
+}
+
+fn strs(v: &[String]) -> Vec<&str> {
+    v.iter().map(String::as_str).collect()
+}
+
+/// Each case of `split` (for a robot's sorted placements: `(training, held out)` placements)
+/// on panda_1 and panda_2, `selection.link_masses` the shipped masses file.
+fn mukca_tally(split: impl Fn(&[String]) -> Vec<(Vec<String>, Vec<String>)>) -> Tally {
     let dir = tempfile::tempdir().unwrap();
     let masses = shared().join("panda-link-masses.yaml");
     let extra = format!("selection: {{link_masses: {}}}", masses.display());
-    let (mut cases, mut wins, mut log_ratio) = (0, 0, 0.0);
-    let (mut worst_gap, mut near) = (1.0f64, 0);
+    let mut t = Tally {
+        worst: 1.0,
+        ..Tally::default()
+    };
     for robot in ["panda_1", "panda_2"] {
         let mut all: Vec<String> = std::fs::read_dir(shared().join(robot))
             .unwrap()
@@ -475,8 +516,8 @@ fn mukca_auto_against_the_best_candidate_in_hindsight_and_the_rigid_fit() {
             .map(|e| e.file_name().to_string_lossy().into_owned())
             .collect();
         all.sort();
-        for train in &all {
-            let path = mukca_config(dir.path(), robot, train, &all, &extra);
+        for (train, held) in split(&all) {
+            let path = mukca_config(dir.path(), robot, &strs(&train), &strs(&held), &extra);
             let base = load(&path);
             let s = select::select(&base).unwrap();
             let sel = base.raw.selection.clone().unwrap_or_default();
@@ -484,10 +525,7 @@ fn mukca_auto_against_the_best_candidate_in_hindsight_and_the_rigid_fit() {
                 .map(|c| held_out(c.apply(&base, &sel)))
                 .collect();
             let best = scores.iter().copied().fold(f64::INFINITY, f64::min);
-            let w = s
-                .selection
-                .candidates
-                .iter()
+            let w = (s.selection.candidates.iter())
                 .position(|r| r.chosen)
                 .unwrap();
             let mut rigid_cfg = load(&path);
@@ -498,25 +536,49 @@ fn mukca_auto_against_the_best_candidate_in_hindsight_and_the_rigid_fit() {
                 eprintln!("    {:<50} hindsight {:.4} mm", r.candidate, h * 1e3);
             }
             eprintln!(
-                "{robot}/{train}: chose {} {:.4} mm, best in hindsight {:.4} mm, rigid full {:.4} mm",
+                "{robot}: trained on {}, held out {}: chose {} {:.4} mm, best in hindsight {:.4} mm, rigid full {:.4} mm",
+                train.join(" "),
+                held.join(" "),
                 s.selection.chosen,
                 scores[w] * 1e3,
                 best * 1e3,
                 rigid * 1e3
             );
-            worst_gap = worst_gap.max(scores[w] / best);
-            near += (scores[w] <= 1.05 * best) as usize;
-            cases += 1;
-            wins += (scores[w] < rigid) as usize;
-            log_ratio += (scores[w] / rigid).ln();
+            t.worst = t.worst.max(scores[w] / best);
+            t.near += (scores[w] <= 1.05 * best) as usize;
+            t.cases += 1;
+            t.wins += (scores[w] < rigid) as usize;
+            t.log_ratio += (scores[w] / rigid).ln();
         }
     }
-    let gmean = (log_ratio / cases as f64).exp();
     eprintln!(
-        "auto beats the rigid fit on {wins} of {cases}; geometric mean ratio {gmean:.3}; within \
-         5 % of the best in hindsight on {near}; worst {worst_gap:.3}x the best"
+        "auto beats the rigid fit on {} of {}; geometric mean ratio {:.3}; within 5 % of the \
+         best in hindsight on {}; worst {:.3}x the best",
+        t.wins,
+        t.cases,
+        t.gmean(),
+        t.near,
+        t.worst
     );
-    assert_eq!(cases, 12);
+    t
+}
+
+/// Issue 27's cases: each placement trained alone, scored on the other placements of its arm.
+#[test]
+#[cfg_attr(
+    not(kincal_shared_data),
+    ignore = "needs ../shared/data/mukca beside the project"
+)]
+fn mukca_auto_against_the_best_candidate_in_hindsight_and_the_rigid_fit() {
+    let t = mukca_tally(|all| {
+        (all.iter())
+            .map(|p| {
+                let others = all.iter().filter(|o| *o != p).cloned().collect();
+                (vec![p.clone()], others)
+            })
+            .collect()
+    });
+    assert_eq!(t.cases, 12);
     // Measured 2026-12-24, fifth session (folds by regions of the configurations, tolerance
     // priors on every candidate, the extensions' physical range as a prior, the prior strength
     // searched again on an extension winner): 9 of 12 wins, ratio 0.854, 8 of 12 within 5 % of
@@ -525,10 +587,38 @@ fn mukca_auto_against_the_best_candidate_in_hindsight_and_the_rigid_fit() {
     // 5 and 1.47x. Below issue 27's targets (every case within 5 %, 10 of 14 wins): see
     // docs/model-selection.md. Guards: one case of margin on the counts, the ratios 3 % (gmean)
     // and 10 % (worst) above the measured.
-    assert!(gmean < 0.88, "{gmean}");
-    assert!(wins >= 8, "{wins} of {cases}");
-    assert!(near >= 7, "{near} of {cases}");
-    assert!(worst_gap < 1.38, "{worst_gap}");
+    assert!(t.gmean() < 0.88, "{}", t.gmean());
+    assert!(t.wins >= 8, "{t:?}");
+    assert!(t.near >= 7, "{t:?}");
+    assert!(t.worst < 1.38, "{t:?}");
+}
+
+/// The same arms with the extrapolation in the training data: each placement held out, `auto`
+/// trained on all the other placements of its arm (its folds leave one placement out, so they
+/// measure what the held-out placement asks of the model).
+#[test]
+#[cfg_attr(
+    not(kincal_shared_data),
+    ignore = "needs ../shared/data/mukca beside the project"
+)]
+fn mukca_auto_trained_on_the_other_placements_is_near_the_best_in_hindsight() {
+    let t = mukca_tally(|all| {
+        (all.iter())
+            .map(|p| {
+                let others = all.iter().filter(|o| *o != p).cloned().collect();
+                (others, vec![p.clone()])
+            })
+            .collect()
+    });
+    assert_eq!(t.cases, 12);
+    // Measured 2026-12-24, seventh session: 11 of 12 wins (front_center: 0.2635 vs 0.2570 mm),
+    // ratio 0.872, 10 of 12 within 5 % of the best in hindsight (all nine of panda_2; panda_1,
+    // two placements in training, two folds: front 1.089x, right 1.074x), worst 1.089x.
+    // Guards: one case of margin on the counts, gmean 3 % and worst 5 % above the measured.
+    assert!(t.gmean() < 0.90, "{}", t.gmean());
+    assert!(t.wins >= 10, "{t:?}");
+    assert!(t.near >= 9, "{t:?}");
+    assert!(t.worst < 1.14, "{t:?}");
 }
 
 /// Points along a line, shuffled, with a small spread across it: the blocks are the runs of
