@@ -115,6 +115,8 @@ fn a_rigid_truth_chooses_a_rigid_model() {
         .map(|(c, _)| c)
         .unwrap();
     assert!(chosen.extensions.is_empty(), "{}", s.selection.chosen);
+    // a rigid choice needs no warning about other placements
+    assert!(s.warnings.is_empty(), "{:?}", s.warnings);
     // the held-out error of the winner is near the noise bound: the mean distance of a point
     // with NOISE_MM per coordinate from its true fixed point is 1.596 x NOISE_MM (measured
     // 0.0051 mm = 1.07x that bound with folds by regions of the configurations, 0.0053 mm with
@@ -150,6 +152,15 @@ fn a_compliant_truth_chooses_the_elastostatic_extension_and_recovers_it() {
     let s = run.selection.clone().unwrap();
     print(&s);
     assert!(s.chosen.contains("+elastostatic"), "{}", s.chosen);
+    // chosen on the folds of one placement: the run warns that other placements are not
+    // measured and says what to do
+    let w = (run.warnings.iter())
+        .find(|w| w.contains("pose folds of one probe-point measurement"))
+        .expect("the one-placement warning");
+    assert!(
+        w.contains(&s.chosen) && w.contains("two or more placements"),
+        "{w}"
+    );
     // the extension's held-out error beats the best rigid candidate clearly
     let rigid = (s.candidates.iter())
         .filter(|r| !r.candidate.contains('+'))
@@ -532,6 +543,9 @@ fn mukca_tally(split: impl Fn(&[String]) -> Vec<(Vec<String>, Vec<String>)>) -> 
             rigid_cfg.raw.model = Some("full".into());
             let rigid = held_out(rigid_cfg);
             print(&s.selection);
+            // several placements in training: no warning about other placements
+            let several = train.len() > 1;
+            assert!(!several || s.warnings.is_empty(), "{:?}", s.warnings);
             for (r, h) in s.selection.candidates.iter().zip(&scores) {
                 eprintln!("    {:<50} hindsight {:.4} mm", r.candidate, h * 1e3);
             }
