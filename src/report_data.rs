@@ -121,6 +121,12 @@ pub struct Report {
     /// Warnings: data beyond limits, weak parameters, diagnostics (fit vs noise, large
     /// corrections, likely outliers, strong correlations). Each says why and what to do.
     pub warnings: Vec<String>,
+    /// The warnings of [`Report::warnings`] that only the held-out evaluation found (an
+    /// `evaluate:` set the model extensions could not be applied to): the run's and the
+    /// outcome's own are shown as they arise, these only once the report is built. Not in
+    /// report.json (they are in `warnings` there).
+    #[serde(skip)]
+    pub held_out_warnings: Vec<String>,
     /// Why this result must not be used as a calibration (null when it may).
     pub refusal: Option<String>,
     /// The fit vs noise test failed by far (null when not): chi-square, dof, limit, the
@@ -606,6 +612,7 @@ pub fn build_with(run: &Run, out: &Outcome, points: PointSummary) -> Report {
             .chain(&eval_warnings)
             .cloned()
             .collect(),
+        held_out_warnings: eval_warnings,
         refusal: out.refusal.clone(),
         poor_fit: out.poor_fit.clone(),
         parameters,

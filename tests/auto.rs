@@ -678,15 +678,16 @@ fn the_reports_show_the_candidates_and_a_named_model_has_none() {
     let dir = tempfile::tempdir().unwrap();
     let path = write_run(dir.path(), false);
     let run = |cfg: &Path, out: &str| {
-        let o = std::process::Command::new(env!("CARGO_BIN_EXE_kincal"))
-            .args(["calibrate", cfg.to_str().unwrap(), "--out"])
-            .arg(dir.path().join(out))
-            .output()
-            .unwrap();
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let out_dir = dir.path().join(out);
+        let (stdout, _) = crate::common::kincal_ok(&[
+            "calibrate",
+            cfg.to_str().unwrap(),
+            "--out",
+            out_dir.to_str().unwrap(),
+        ]);
         let json = std::fs::read_to_string(dir.path().join(out).join("report.json")).unwrap();
         let md = std::fs::read_to_string(dir.path().join(out).join("report.md")).unwrap();
-        (String::from_utf8_lossy(&o.stdout).into_owned(), json, md)
+        (stdout, json, md)
     };
     let (stdout, json, md) = run(&path, "auto");
     let v: serde_json::Value = serde_json::from_str(&json).unwrap();

@@ -2,20 +2,11 @@
 //! error, a non-zero exit and nothing written.
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 const ROOT: &str = env!("CARGO_MANIFEST_DIR");
 
 fn kincal(args: &[&str]) -> (bool, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_kincal"))
-        .args(args)
-        .output()
-        .expect("runs");
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stdout).into(),
-        String::from_utf8_lossy(&out.stderr).into(),
-    )
+    crate::common::kincal_run(args, None, &[]).split()
 }
 
 /// A temp dir with the UR10e robot, the example data and a config built from `config`.

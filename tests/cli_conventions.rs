@@ -5,21 +5,11 @@
 use kincal::model::DhModel;
 use kincal::model::urdf::parse_urdf;
 use std::path::Path;
-use std::process::Command;
 
 const ROOT: &str = env!("CARGO_MANIFEST_DIR");
 
 fn kincal_in(cwd: &Path, args: &[&str]) -> (bool, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_kincal"))
-        .current_dir(cwd)
-        .args(args)
-        .output()
-        .expect("runs");
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stdout).into(),
-        String::from_utf8_lossy(&out.stderr).into(),
-    )
+    crate::common::kincal_run(args, Some(cwd), &[]).split()
 }
 
 fn root(p: &str) -> String {

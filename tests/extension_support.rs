@@ -44,13 +44,7 @@ struct Outputs {
 
 /// `kincal calibrate CFG`, then `kincal compensate` on its output directory.
 fn calibrate(dir: &Path, cfg: &Path, name: &str) -> Outputs {
-    let out = Command::new(env!("CARGO_BIN_EXE_kincal"))
-        .arg("calibrate")
-        .arg(cfg)
-        .output()
-        .unwrap();
-    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
-    assert!(out.status.success(), "calibrate failed: {stderr}");
+    let (_, stderr) = crate::common::kincal_ok(&["calibrate", cfg.to_str().unwrap()]);
     let od = dir.join(format!("out-{name}"));
     let md = std::fs::read_to_string(od.join("report.md")).unwrap();
     let json: serde_json::Value =

@@ -6,23 +6,12 @@
 use kincal::calibrate::{self, evaluate_set};
 use kincal::report;
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 const ROOT: &str = env!("CARGO_MANIFEST_DIR");
 
 /// Run the binary in `cwd`; (success, stdout, stderr).
 fn kincal(cwd: &Path, args: &[&str]) -> (bool, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_kincal"))
-        .args(args)
-        .current_dir(cwd)
-        .env_remove("KINCAL_PLUGIN_PATH")
-        .output()
-        .expect("runs");
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stdout).into(),
-        String::from_utf8_lossy(&out.stderr).into(),
-    )
+    crate::common::kincal_run(args, Some(cwd), &[]).split()
 }
 
 fn copy_dir(from: &Path, to: &Path) {

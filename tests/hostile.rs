@@ -6,7 +6,6 @@
 use std::collections::BTreeMap;
 use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::path::{Path, PathBuf};
-use std::process::Command;
 use std::time::{Duration, Instant};
 
 use kincal::data::csv::{CsvOptions, load_csv, load_series_files};
@@ -714,12 +713,9 @@ fn a_10_mb_series_label_is_not_echoed_whole() {
     let (dir, p) = run_dir(&format!(
         "{HEAD}measurements:\n  - {{name: points, file: probe.csv}}\n  - {{name: bar, type: distance, between: [points/{label}, points/p1], length: 0.05}}\n"
     ));
-    let out = Command::new(env!("CARGO_BIN_EXE_kincal"))
-        .args(["check", p.to_str().unwrap()])
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success());
+    let (ok, _, err) =
+        crate::common::kincal_run(&["check", p.to_str().unwrap()], None, &[]).split();
+    assert!(!ok);
     assert!(
         err.contains("run.yaml") && err.len() < 20_000,
         "{} bytes",
@@ -771,19 +767,7 @@ fn plugin_files_are_checked_before_dlopen() {
 }
 
 fn kincal_in(dir: &Path, args: &[&str], env: &[(&str, &Path)]) -> (bool, String, String) {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_kincal"));
-    c.current_dir(dir)
-        .args(args)
-        .env_remove("KINCAL_PLUGIN_PATH");
-    for (k, v) in env {
-        c.env(k, v);
-    }
-    let out = c.output().unwrap();
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stdout).into(),
-        String::from_utf8_lossy(&out.stderr).into(),
-    )
+    crate::common::kincal_run(args, Some(dir), env).split()
 }
 
 #[test]

@@ -243,18 +243,7 @@ fn the_shipped_elastostatic_example_beats_the_rigid_run_on_the_held_out_placemen
     let dir = tempfile::tempdir().unwrap();
     let rigid_cfg = dir.path().join("mukca-panda2-rigid.yaml");
     std::fs::write(&rigid_cfg, rigid).unwrap();
-    let kincal = |args: &[&str]| {
-        let o = std::process::Command::new(env!("CARGO_BIN_EXE_kincal"))
-            .args(args)
-            .output()
-            .unwrap();
-        assert!(
-            o.status.success(),
-            "{args:?}: {}",
-            String::from_utf8_lossy(&o.stderr)
-        );
-        o.stdout
-    };
+    let kincal = |args: &[&str]| crate::common::kincal_ok(args).0;
     let (ext_out, rigid_out) = (dir.path().join("ext"), dir.path().join("rigid"));
     kincal(&[
         "calibrate",
@@ -315,7 +304,7 @@ fn the_shipped_elastostatic_example_beats_the_rigid_run_on_the_held_out_placemen
         "--model",
         &rigid_model,
     ]);
-    let j: serde_json::Value = serde_json::from_slice(&json).unwrap();
+    let j: serde_json::Value = serde_json::from_str(&json).unwrap();
     let rows = j["rows"].as_array().unwrap();
     let get = |m: &str, s: &str| {
         (rows.iter())

@@ -18,14 +18,6 @@
 //! calibration reproduces theirs).
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
-
-fn kincal(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_kincal"))
-        .args(args)
-        .output()
-        .unwrap()
-}
 
 fn placements(data: &Path) -> Vec<String> {
     let mut p: Vec<String> = std::fs::read_dir(data)
@@ -87,13 +79,8 @@ fn score(cfg: &Path, models: &[(&str, &Path)]) -> Vec<(String, String, f64)> {
         args.push(format!("{n}={}", f.display()));
     }
     let args: Vec<&str> = args.iter().map(String::as_str).collect();
-    let out = kincal(&args);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let j: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let (out, _) = crate::common::kincal_ok(&args);
+    let j: serde_json::Value = serde_json::from_str(&out).unwrap();
     (j["rows"].as_array().unwrap().iter())
         .map(|r| {
             (
@@ -207,12 +194,7 @@ fn elastostatic_beats_the_published_calibrations_of_other_pandas_on_held_out_pla
             let out = dir.path().join(format!("{robot}-{tag}"));
             let cfg = dir.path().join(format!("{robot}-{tag}.yaml"));
             std::fs::write(&cfg, config(&urdf, &data, &train, &places, e, &out)).unwrap();
-            let o = kincal(&["calibrate", cfg.to_str().unwrap(), "--quiet"]);
-            assert!(
-                o.status.success(),
-                "{robot} {tag}: {}",
-                String::from_utf8_lossy(&o.stderr)
-            );
+            crate::common::kincal_ok(&["calibrate", cfg.to_str().unwrap(), "--quiet"]);
             dirs.push((cfg, out.join("calibrated.urdf")));
         }
         assert!(dirs[1].1.with_file_name("extensions.yaml").exists());

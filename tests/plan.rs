@@ -735,15 +735,7 @@ const ONE_BRANCH_STEP_BOUND_DEG: f64 = 150.0;
 
 /// Run the binary; (exit code, stdout, stderr).
 fn kincal(args: &[&str]) -> (i32, String, String) {
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_kincal"))
-        .args(args)
-        .output()
-        .expect("runs");
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).into(),
-        String::from_utf8_lossy(&out.stderr).into(),
-    )
+    crate::common::kincal_run(args, None, &[]).coded()
 }
 
 /// The shipped UR10e plan on another robot line (and model), in a temp dir with `files`.

@@ -15,24 +15,13 @@ use kincal_plugin_sdk::{MeasurementFactory, Output, Poses, Table};
 use nalgebra::Vector3;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 fn plugin(name: &str) -> PathBuf {
     lib_file(test_plugins_dir(), name)
 }
 
 fn kincal(args: &[&str], env: &[(&str, &Path)]) -> (bool, String, String) {
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_kincal"));
-    cmd.args(args).env_remove(plugin_host::PLUGIN_PATH_ENV);
-    for (k, v) in env {
-        cmd.env(k, v);
-    }
-    let out = cmd.output().expect("runs");
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stdout).into(),
-        String::from_utf8_lossy(&out.stderr).into(),
-    )
+    crate::common::kincal_run(args, None, env).split()
 }
 
 #[test]

@@ -288,13 +288,7 @@ fn held_out_baselines_use_the_tcp_start_and_empty_sets_are_refused() {
             data.display()
         ),
     );
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_kincal"))
-        .arg("calibrate")
-        .arg(&cfg)
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "{err}");
+    crate::common::kincal_ok(&["calibrate", cfg.to_str().unwrap()]);
     let rep: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.path().join("out/report.json")).unwrap())
             .unwrap();

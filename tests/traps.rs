@@ -9,15 +9,7 @@ const ROOT: &str = env!("CARGO_MANIFEST_DIR");
 
 /// Exit code, stdout, stderr.
 fn kincal(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_kincal"))
-        .args(args)
-        .output()
-        .expect("runs");
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).into(),
-        String::from_utf8_lossy(&out.stderr).into(),
-    )
+    crate::common::kincal_run(args, None, &[]).coded()
 }
 
 const GOOD: &str = "robot: {dh: ur10e.dh.yaml}

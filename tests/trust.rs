@@ -14,7 +14,6 @@ use kincal::params::Unit;
 use kincal::simulate::{Rng, Spec, generate_poses};
 use nalgebra::Vector3;
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -249,15 +248,7 @@ fn weak_parameters_are_held_at_their_start_and_say_why() {
 }
 
 fn kincal(args: &[&str]) -> (i32, String, String) {
-    let o = Command::new(env!("CARGO_BIN_EXE_kincal"))
-        .args(args)
-        .output()
-        .unwrap();
-    (
-        o.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&o.stdout).into_owned(),
-        String::from_utf8_lossy(&o.stderr).into_owned(),
-    )
+    crate::common::kincal_run(args, None, &[]).coded()
 }
 
 fn calibrate_cli(cfg: &Path) -> (i32, String, String) {

@@ -188,12 +188,8 @@ fn a_calibration_writes_a_ur_kinematics_file_with_the_calibrated_fk() {
     );
     std::fs::write(dir.path().join("spec.yaml"), spec).unwrap();
     let kincal = |args: &[&str]| {
-        let o = Command::new(env!("CARGO_BIN_EXE_kincal"))
-            .current_dir(dir.path())
-            .args(args)
-            .output()
-            .unwrap();
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let r = crate::common::kincal_run(args, Some(dir.path()), &[]);
+        assert!(r.ok(), "{args:?}: {}", r.err);
     };
     kincal(&["simulate", "spec.yaml", "--out", "sim", "--quiet"]);
     kincal(&["calibrate", "sim/config.yaml", "--out", "out", "--quiet"]);

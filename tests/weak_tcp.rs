@@ -12,7 +12,6 @@ use kincal::model::DhModel;
 use kincal::simulate::{Rng, Spec, generate_poses};
 use nalgebra::Vector3;
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -40,15 +39,9 @@ fn truth() -> (KinematicModel, Vec<f64>) {
 }
 
 fn kincal(args: &[&str]) -> (i32, String) {
-    let o = Command::new(env!("CARGO_BIN_EXE_kincal"))
-        .args(args)
-        .output()
-        .unwrap();
     // (`check` reports on stdout, `calibrate --quiet` warns on stderr)
-    (
-        o.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&o.stdout).into_owned() + &String::from_utf8_lossy(&o.stderr),
-    )
+    let r = crate::common::kincal_run(args, None, &[]);
+    (r.code, r.out + &r.err)
 }
 
 /// `data.csv` + `run.yaml` (nominal DH table, `tool` line as given) in `dir`.

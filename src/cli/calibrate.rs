@@ -79,14 +79,8 @@ pub fn run(args: &Args, g: &Globals) -> Result<()> {
     for w in &decision.warnings {
         eprintln!("warning: {w}");
     }
-    let printed = decision.warnings.clone();
     let published = decision.publish(&run, &outcome)?;
-    // what only the report found (a held-out set the model extensions could not be applied to)
-    let shown: Vec<&String> = (run.warnings.iter())
-        .chain(&outcome.warnings)
-        .chain(&printed)
-        .collect();
-    for w in (published.report.warnings.iter()).filter(|w| !shown.contains(w)) {
+    for w in &published.report.held_out_warnings {
         eprintln!("warning: {w}");
     }
     if g.json {

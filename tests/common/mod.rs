@@ -89,16 +89,59 @@ pub fn write_series_csv(path: &std::path::Path, names: &[String], series: &[Vec<
     std::fs::write(path, csv).unwrap();
 }
 
+/// What a run of the `kincal` binary gave.
+pub struct Ran {
+    /// Exit code (-1: ended by a signal).
+    pub code: i32,
+    /// Its stdout.
+    pub out: String,
+    /// Its stderr.
+    pub err: String,
+}
+
+impl Ran {
+    /// Whether it succeeded (exit code 0).
+    pub fn ok(&self) -> bool {
+        self.code == 0
+    }
+
+    /// `(succeeded, stdout, stderr)`.
+    pub fn split(self) -> (bool, String, String) {
+        (self.ok(), self.out, self.err)
+    }
+
+    /// `(exit code, stdout, stderr)`.
+    pub fn coded(self) -> (i32, String, String) {
+        (self.code, self.out, self.err)
+    }
+}
+
+/// Run the `kincal` binary with `args` in `cwd` (the test's own directory when `None`), the
+/// variables `env` set and `KINCAL_PLUGIN_PATH` removed (a test sees only the plugins it names).
+pub fn kincal_run(
+    args: &[&str],
+    cwd: Option<&std::path::Path>,
+    env: &[(&str, &std::path::Path)],
+) -> Ran {
+    let mut c = std::process::Command::new(env!("CARGO_BIN_EXE_kincal"));
+    c.args(args).env_remove("KINCAL_PLUGIN_PATH");
+    if let Some(d) = cwd {
+        c.current_dir(d);
+    }
+    for (k, v) in env {
+        c.env(k, v);
+    }
+    let o = c.output().expect("kincal runs");
+    Ran {
+        code: o.status.code().unwrap_or(-1),
+        out: String::from_utf8_lossy(&o.stdout).into_owned(),
+        err: String::from_utf8_lossy(&o.stderr).into_owned(),
+    }
+}
+
 /// Run the `kincal` binary with `args`, asserting it succeeds: its stdout and stderr.
 pub fn kincal_ok(args: &[&str]) -> (String, String) {
-    let o = std::process::Command::new(env!("CARGO_BIN_EXE_kincal"))
-        .args(args)
-        .output()
-        .unwrap();
-    let (out, err) = (
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr),
-    );
-    assert!(o.status.success(), "kincal {args:?}: {err}");
-    (out.into_owned(), err.into_owned())
+    let r = kincal_run(args, None, &[]);
+    assert!(r.ok(), "kincal {args:?}: {}", r.err);
+    (r.out, r.err)
 }
