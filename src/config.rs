@@ -25,6 +25,30 @@ pub enum ConfigError {
         /// What is wrong.
         message: String,
     },
+    /// A key of one block of `measurements:` is wrong (a model extension's, found when it is
+    /// created or attached), its place kept as data: `measurements[block].key: message`, or
+    /// ``measurements[block] (`name`): message`` where no single key is at fault.
+    #[error("{file}: {}", block_place(*block, name, key.as_deref(), message))]
+    Block {
+        /// File.
+        file: String,
+        /// Index of the block in `measurements:`.
+        block: usize,
+        /// The block's `name`.
+        name: String,
+        /// The key of the block at fault (`payload`, `series_payload.p1`), if one is.
+        key: Option<String>,
+        /// What is wrong.
+        message: String,
+    },
+}
+
+/// The text of a [`ConfigError::Block`] after its file.
+pub(crate) fn block_place(block: usize, name: &str, key: Option<&str>, message: &str) -> String {
+    match key {
+        Some(k) => format!("measurements[{block}].{k}: {message}"),
+        None => format!("measurements[{block}] (`{name}`): {message}"),
+    }
 }
 
 /// A value of `robot.xacro_args` that is not a scalar (the key is shortened).
@@ -444,6 +468,41 @@ impl Config {
         ConfigError::Invalid {
             file: self.file.display().to_string(),
             message: message.into(),
+        }
+    }
+
+    /// A [`ConfigError::Block`] of this config: `measurements[block]` (named `name`), its key
+    /// `key` if one is at fault.
+    pub fn invalid_block(
+        &self,
+        block: usize,
+        name: &str,
+        key: Option<&str>,
+        message: impl Into<String>,
+    ) -> ConfigError {
+        ConfigError::Block {
+            file: self.file.display().to_string(),
+            block,
+            name: name.into(),
+            key: key.map(str::to_string),
+            message: message.into(),
+        }
+    }
+
+    /// A plugin's error creating `measurements[block]` (named `name`) as a
+    /// [`ConfigError::Block`]: a config error with its key ([`PluginError::config_key`]) names
+    /// that key of the block.
+    ///
+    /// [`PluginError::config_key`]: kincal_plugin_sdk::PluginError::config_key
+    pub fn plugin_block_error(
+        &self,
+        block: usize,
+        name: &str,
+        e: &kincal_plugin_sdk::PluginError,
+    ) -> ConfigError {
+        match e.config_key() {
+            Some((key, rest)) => self.invalid_block(block, name, Some(key), rest),
+            None => self.invalid_block(block, name, None, e.to_string()),
         }
     }
 

@@ -34,11 +34,15 @@ pub enum ExtensionError {
     /// `extensions.yaml` could not be written.
     #[error("{0}")]
     Yaml(#[from] serde_yaml::Error),
-    /// A config key of an extension block is wrong.
-    #[error("{key}: {message}")]
+    /// A config key of an extension block is wrong (as [`crate::config::ConfigError::Block`]).
+    #[error("{}", crate::config::block_place(*block, name, key.as_deref(), message))]
     Invalid {
-        /// The key (`measurements[3].apply_to`, ...).
-        key: String,
+        /// Index of the extension's block in `measurements:`.
+        block: usize,
+        /// The block's name.
+        name: String,
+        /// The key at fault (`apply_to`, `series_payload.p1`), if one is.
+        key: Option<String>,
         /// What is wrong with it.
         message: String,
     },
@@ -320,20 +324,26 @@ pub fn attach(
         .collect();
     let mut list = Vec::new();
     for (ek, ext) in extensions {
-        let key = format!("measurements[{ek}].apply_to");
+        let ext_name = &problem.instances[ek].name;
+        let invalid = |key: Option<String>, message: String| ExtensionError::Invalid {
+            block: ek,
+            name: ext_name.clone(),
+            key,
+            message,
+        };
         let apply = kincal_plugin_sdk::extension::config_names(data[ek].block, "apply_to")
-            .map_err(|e| ExtensionError::Invalid {
-                key: key.clone(),
-                message: e.to_string(),
+            .map_err(|e| match e.config_key() {
+                Some((k, rest)) => invalid(Some(k.into()), rest.into()),
+                None => invalid(Some("apply_to".into()), e.to_string()),
             })?;
         if let Some(a) = &apply {
             for n in a {
                 if !(problem.instances.iter().enumerate()).any(|(k, i)| &i.name == n && !is_ext[k])
                 {
-                    return Err(ExtensionError::Invalid {
-                        key,
-                        message: format!("no measurement named `{n}`"),
-                    });
+                    return Err(invalid(
+                        Some("apply_to".into()),
+                        format!("no measurement named `{n}`"),
+                    ));
                 }
             }
         }
@@ -357,17 +367,9 @@ pub fn attach(
             for r in 0..m.q.len() {
                 let s = table.series.get(r).unwrap_or("");
                 let l = ext.load(&m.name, s, col.map(|c| c[r])).map_err(|e| {
-                    ExtensionError::Invalid {
-                        key: format!("measurements[{ek}] (`{}`)", inst.name),
-                        message: format!(
-                            "measurement `{}` row {}: {e}",
-                            m.name,
-                            table
-                                .origin
-                                .get(r)
-                                .map_or_else(|| r.to_string(), |o| o.to_string())
-                        ),
-                    }
+                    let row =
+                        (table.origin.get(r)).map_or_else(|| r.to_string(), |o| o.to_string());
+                    invalid(None, format!("measurement `{}` row {row}: {e}", m.name))
                 })?;
                 rows.push(l);
             }
@@ -381,12 +383,9 @@ pub fn attach(
                 .map(String::as_str)
                 .collect();
             shown.truncate(20);
-            return Err(ExtensionError::Invalid {
-                key: format!(
-                    "measurements[{ek}].series_payload.{}",
-                    crate::input::shorten(bad)
-                ),
-                message: format!(
+            return Err(invalid(
+                Some(format!("series_payload.{}", crate::input::shorten(bad))),
+                format!(
                     "no series `{}` in the measurements `{}` applies to (series: {})",
                     crate::input::shorten(bad),
                     inst.name,
@@ -396,7 +395,7 @@ pub fn attach(
                         shown.join(", ")
                     }
                 ),
-            });
+            ));
         }
         list.push(Active {
             index: ek,

@@ -29,7 +29,7 @@
 
 use crate::calibrate::{self, Run, RunError};
 use crate::choice::{CandidateRow, Selection};
-use crate::config::{Config, IdentifiabilityConfig, PriorScale, SelectionConfig};
+use crate::config::{Config, ConfigError, IdentifiabilityConfig, PriorScale, SelectionConfig};
 use crate::crossval::{self, Split};
 use crate::evaluate::FoldBy;
 use std::path::Path;
@@ -1237,37 +1237,25 @@ fn check_extension_inputs(base: &Config, sel: &SelectionConfig) -> Result<(), Ru
         extensions: vec![Extension::Elastostatic],
     };
     let cfg = c.apply(base, sel);
+    // the block the candidate adds is the last one: its errors are the `selection` keys' (an
+    // error elsewhere is the config's own, reported by the run as it is)
     let n = base.raw.measurements.len();
-    let Err(e) = calibrate::prepare_config(cfg, Some(Path::new("/nonexistent-auto"))) else {
-        return Ok(());
-    };
-    // the message of the block the candidate adds names it by its index: name the key instead
-    let block = format!("measurements[{n}]");
-    let text = e.to_string();
-    let Some(at) = text.find(&block) else {
-        return Ok(());
-    };
-    let rest = &text[at + block.len()..];
-    // `measurements[n] (`elastic`): config: `key` must ...` -> `selection.key: must ...`
-    let rest = match rest.find("config: ") {
-        Some(i) if rest.starts_with(" (") => {
-            let msg = &rest[i + "config: ".len()..];
-            let key =
-                (msg.strip_prefix('`')).and_then(|m| m.find('`').map(|j| (&m[..j], &m[j + 1..])));
-            match key {
-                Some((key, tail)) => {
-                    format!(".{key}: {}", tail.trim_start_matches([':', ' ']))
-                }
-                None => format!(": {msg}"),
-            }
+    match calibrate::prepare_config(cfg, Some(Path::new("/nonexistent-auto"))) {
+        Err(RunError::Config(ConfigError::Block {
+            block,
+            key,
+            message,
+            ..
+        })) if block == n => {
+            let key = key.map_or_else(String::new, |k| format!(".{k}"));
+            Err(base
+                .invalid(format!(
+                    "selection{key}: {message} (in the `elastostatic` candidate made from `selection`)"
+                ))
+                .into())
         }
-        _ => rest.to_string(),
-    };
-    Err(base
-        .invalid(format!(
-            "selection{rest} (in the `elastostatic` candidate made from `selection`)"
-        ))
-        .into())
+        _ => Ok(()),
+    }
 }
 
 /// The stated default without cross-validation: the config as written with the input's

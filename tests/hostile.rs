@@ -1288,7 +1288,7 @@ fn a_camera_grid_above_10000_corners_is_refused_naming_the_key() {
     );
     let err = calibrate_fails_writing_nothing(dir.path(), "grid");
     assert!(
-        err.contains("`target.grid`") && err.contains("[200, 51]") && err.contains("at most 10000"),
+        err.contains("measurements[0].target.grid: [200, 51]") && err.contains("at most 10000"),
         "{err}"
     );
     // 100 x 100 is the cap itself: not refused for its size (the data's ids 0-53 then lie on

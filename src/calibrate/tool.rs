@@ -47,8 +47,15 @@ pub(super) fn start_tool(
             table: &m.data.table,
         })
         .collect();
-    crate::extension::attach(&mut problem, extensions, &data)
-        .map_err(|e| cfg.invalid(e.to_string()))?;
+    crate::extension::attach(&mut problem, extensions, &data).map_err(|e| match e {
+        crate::extension::ExtensionError::Invalid {
+            block,
+            name,
+            key,
+            message,
+        } => cfg.invalid_block(block, &name, key.as_deref(), message),
+        other => cfg.invalid(other.to_string()),
+    })?;
     own_starts(cfg, &mut problem)?;
     Ok((problem, tool_start))
 }

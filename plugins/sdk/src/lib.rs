@@ -54,6 +54,27 @@ pub enum PluginError {
     Other(String),
 }
 
+impl PluginError {
+    /// The key a config error names and the rest of its message: a [`PluginError::Config`]
+    /// message starts with the key in backticks (as [`config_f64`] and [`config_str`] write it,
+    /// and as every plugin should: "`lost_motion` must be > 0, got -1"), and the host reports
+    /// it as `measurements[i].lost_motion: must be > 0, got -1`. `None` for other errors and for
+    /// a config message that does not start with a key.
+    pub fn config_key(&self) -> Option<(&str, &str)> {
+        let PluginError::Config(m) = self else {
+            return None;
+        };
+        let m = m.strip_prefix('`')?;
+        let end = m.find('`')?;
+        let (key, rest) = (&m[..end], &m[end + 1..]);
+        let ok = !key.is_empty()
+            && key
+                .chars()
+                .all(|c| c.is_alphanumeric() || "_.-[]".contains(c));
+        ok.then(|| (key, rest.trim_start_matches([':', ' '])))
+    }
+}
+
 /// Rigid transformations of the whole robot (and of everything it measures) to which a
 /// measurement type is blind. A freedom is a gauge of a run only if every measurement of
 /// the run is blind to it.
@@ -692,6 +713,29 @@ macro_rules! export_plugin {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_config_error_names_its_key_and_the_rest_of_the_message() {
+        let c = |m: &str| PluginError::Config(m.into());
+        let bad = config_f64(&serde_json::json!({"payload": "x"}), "payload").unwrap_err();
+        assert_eq!(
+            bad.config_key(),
+            Some(("payload", "must be a finite number, got \"x\""))
+        );
+        assert_eq!(
+            c("`series_payload.p0`: no series").config_key(),
+            Some(("series_payload.p0", "no series"))
+        );
+        assert_eq!(
+            c("`joints`: `j9` is not a joint").config_key(),
+            Some(("joints", "`j9` is not a joint"))
+        );
+        // no key first, a quoted phrase, or not a config error: no key
+        assert_eq!(c("the block is empty").config_key(), None);
+        assert_eq!(c("`a b` is wrong").config_key(), None);
+        assert_eq!(c("``").config_key(), None);
+        assert_eq!(PluginError::Data("`x` bad".into()).config_key(), None);
+    }
 
     #[test]
     fn groups_keep_first_appearance_order_and_every_row() {
