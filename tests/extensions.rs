@@ -255,27 +255,60 @@ fn harmonics_run(dir: &Path, block: &str, plugin: Option<&Path>) -> std::path::P
     cfg
 }
 
-#[test]
-fn a_cdylib_extension_gives_the_built_in_result_and_its_faults_are_contained() {
+/// The UR10e's DH table and 400 tracker poses of it in `dir`; the harmonics-cdylib fixture.
+fn cdylib_fixture(dir: &Path) -> std::path::PathBuf {
     let model = KinematicModel::from_dh(&dh(UR10E_DH));
-    let dir = tempfile::tempdir().unwrap();
-    std::fs::write(dir.path().join("robot.dh.yaml"), UR10E_DH).unwrap();
+    std::fs::write(dir.join("robot.dh.yaml"), UR10E_DH).unwrap();
     let mut truth = model.params.nominals();
     for (c, v) in [0.002, -0.003, 0.15].into_iter().enumerate() {
         truth[model.tool_params[c]] = v;
     }
     let mut rng = Rng::new(22);
-    write_data(
-        &dir.path().join("tracker.csv"),
-        &model,
-        &truth,
-        400,
-        &mut rng,
-    );
+    write_data(&dir.join("tracker.csv"), &model, &truth, 400, &mut rng);
+    build_plugins::lib_file(
+        build_plugins::test_plugins_dir(),
+        "kincal-test-harmonics-cdylib",
+    )
+}
+
+/// An `evaluate:` set the model extension refuses: the calibration is published, its held-out
+/// numbers are the kinematic model's alone, and it says so once, on the terminal and in
+/// report.json (before, the terminal found this warning by filtering what it had printed).
+#[test]
+fn a_held_out_set_the_extension_refuses_is_scored_rigid_with_one_warning() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let lib = build_plugins::lib_file(
         build_plugins::test_plugins_dir(),
         "kincal-test-harmonics-cdylib",
     );
+    let cfg = dir.path().join("run.yaml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "robot: {{dh: {r}/robots/ur10e.dh.yaml}}\nmodel: dh\nunits: {{length: mm, angle: deg}}\ntool: {{init: pivot}}\nplugins: [{lib}]\nmeasurements:\n  - {{name: points, type: probe-point, file: {r}/configs/data/ur10e-probe.csv}}\n  - {{name: harm, type: harmonics-cdylib, joints: [elbow_joint], orders: [1], fault: \"load:again\"}}\nevaluate:\n  - {{name: again, file: {r}/configs/data/ur10e-probe.csv}}\noutput: {{dir: out}}\n",
+            r = root.display(),
+            lib = lib.display()
+        ),
+    )
+    .unwrap();
+    let (_, err) = crate::common::kincal_ok(&["calibrate", cfg.to_str().unwrap(), "--quiet"]);
+    let said = "evaluate `again`: the model extensions could not be applied";
+    assert_eq!(err.matches(said).count(), 1, "{err}");
+    assert!(err.contains("no load for `again`"), "{err}");
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("out/report.json")).unwrap())
+            .unwrap();
+    let warned = (report["warnings"].as_array().unwrap().iter())
+        .filter(|w| w.as_str().unwrap().contains(said))
+        .count();
+    assert_eq!(warned, 1, "{report:#}");
+}
+
+#[test]
+fn a_cdylib_extension_gives_the_built_in_result_and_its_faults_are_contained() {
+    let dir = tempfile::tempdir().unwrap();
+    let lib = cdylib_fixture(dir.path());
     let joints = "joints: [shoulder_lift_joint, elbow_joint], orders: [1, 2]";
     let builtin = harmonics_run(
         dir.path(),

@@ -119,6 +119,8 @@ fn calibrate_run(
             (r.report, r.files, None, decision.verdict)
         }
     };
+    // what only the held-out evaluation found (as the CLI prints it)
+    warnings.extend(report.held_out_warnings.iter().cloned());
     let kin = &outcome.x[..run.problem.n_kin()];
     let model = &run.problem.model;
     let mut chain = model.calibrated_chain(kin);

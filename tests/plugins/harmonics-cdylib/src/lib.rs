@@ -1,6 +1,7 @@
 //! Test fixture: a third-party model extension (`harmonics-cdylib`), the built-in
 //! joint-harmonics behind the C ABI; `fault: panic` panics in `correct`, `fault: nan` returns
-//! non-finite corrections, `fault: names` reports duplicate parameter names.
+//! non-finite corrections, `fault: names` reports duplicate parameter names, `fault: load:NAME`
+//! refuses the rows of measurement (or held-out set) `NAME`.
 
 use kincal_joint_harmonics::JointHarmonicsFactory;
 use kincal_plugin_sdk::{
@@ -27,6 +28,19 @@ impl ModelExtension for Faulty {
     }
     fn has_jac_q(&self) -> bool {
         self.inner.has_jac_q()
+    }
+    fn load(
+        &self,
+        measurement: &str,
+        series: &str,
+        payload: Option<f64>,
+    ) -> Result<f64, PluginError> {
+        if self.fault.strip_prefix("load:") == Some(measurement) {
+            return Err(PluginError::Data(format!(
+                "harmonics-cdylib: no load for `{measurement}` (deliberate)"
+            )));
+        }
+        self.inner.load(measurement, series, payload)
     }
     fn correct(
         &self,
