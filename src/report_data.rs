@@ -122,7 +122,8 @@ pub struct Report {
     /// corrections, likely outliers, strong correlations). Each says why and what to do.
     pub warnings: Vec<String>,
     /// The warnings of [`Report::warnings`] that only the held-out evaluation found (an
-    /// `evaluate:` set the model extensions could not be applied to): the run's and the
+    /// `evaluate:` set the model extensions could not be applied to, or that could not be
+    /// predicted at all): the run's and the
     /// outcome's own are shown as they arise, these only once the report is built. Not in
     /// report.json (they are in `warnings` there).
     #[serde(skip)]
@@ -583,9 +584,17 @@ pub fn build_with(run: &Run, out: &Outcome, points: PointSummary) -> Report {
             }
         })
         .collect();
+    let held_out = held_out_rows(run, out);
+    for h in &held_out {
+        if let Some(e) = &h.error {
+            eval_warnings.push(format!(
+                "held-out `{}`: could not be predicted ({e}); it has no held-out numbers",
+                h.name
+            ));
+        }
+    }
     eval_warnings.dedup();
     let (fit, groups) = fit_stats(run, out);
-    let held_out = held_out_rows(run, out);
     Report {
         kincal_version: env!("CARGO_PKG_VERSION").into(),
         run_id: String::new(),

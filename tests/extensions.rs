@@ -305,6 +305,33 @@ fn a_held_out_set_the_extension_refuses_is_scored_rigid_with_one_warning() {
     assert_eq!(warned, 1, "{report:#}");
 }
 
+/// A held-out tracker set the extension refuses cannot be predicted: a warning on the terminal
+/// (with `--quiet` too) and in report.json, not only a line of the summary.
+#[test]
+fn a_held_out_tracker_set_that_cannot_be_predicted_is_a_warning() {
+    let dir = tempfile::tempdir().unwrap();
+    let lib = cdylib_fixture(dir.path());
+    let cfg = harmonics_run(
+        dir.path(),
+        "type: harmonics-cdylib, joints: [elbow_joint], orders: [1], fault: \"load:again\"",
+        Some(&lib),
+    );
+    let text = std::fs::read_to_string(&cfg).unwrap()
+        + "model: dh\nevaluate:\n  - {name: again, type: tracker, file: tracker.csv, length_unit: mm, of: tracker}\noutput: {dir: out}\n";
+    std::fs::write(&cfg, text).unwrap();
+    let (_, err) = crate::common::kincal_ok(&["calibrate", cfg.to_str().unwrap(), "--quiet"]);
+    let said = "held-out `again`: could not be predicted";
+    assert_eq!(err.matches(said).count(), 1, "{err}");
+    assert!(err.contains("no load for `again`"), "{err}");
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("out/report.json")).unwrap())
+            .unwrap();
+    let warned = (report["warnings"].as_array().unwrap().iter())
+        .filter(|w| w.as_str().unwrap().contains(said))
+        .count();
+    assert_eq!(warned, 1, "{report:#}");
+}
+
 #[test]
 fn a_cdylib_extension_gives_the_built_in_result_and_its_faults_are_contained() {
     let dir = tempfile::tempdir().unwrap();
