@@ -96,6 +96,8 @@ def test_a_config_without_a_model_is_chosen_as_the_cli_chooses(root, cli, tmp_pa
     assert [c["candidate"] for c in sel["candidates"]] == \
         [c["candidate"] for c in want["model_selection"]["candidates"]]
     same_numbers(r.report, want)
+    # the same warnings (the selection's among them), as the CLI's report lists them
+    assert sorted(r.warnings) == sorted(want["warnings"])
 
 
 def test_arrays_equal_the_file(root, cli_report):
