@@ -25,9 +25,10 @@ pub enum ConfigError {
         /// What is wrong.
         message: String,
     },
-    /// A key of one block of `measurements:` is wrong (a model extension's, found when it is
-    /// created or attached), its place kept as data: `measurements[block].key: message`, or
-    /// ``measurements[block] (`name`): message`` where no single key is at fault.
+    /// A key of one block of `measurements:` is wrong (found when its plugin or model extension
+    /// is created, or the extension attached), its place kept as data:
+    /// `measurements[block].key: message`, or ``measurements[block] (`name`): message`` where
+    /// no single key is at fault.
     #[error("{file}: {}", block_place(*block, name, key.as_deref(), message))]
     Block {
         /// File.

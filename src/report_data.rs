@@ -123,9 +123,8 @@ pub struct Report {
     pub warnings: Vec<String>,
     /// The warnings of [`Report::warnings`] that only the held-out evaluation found (an
     /// `evaluate:` set the model extensions could not be applied to, or that could not be
-    /// predicted at all): the run's and the
-    /// outcome's own are shown as they arise, these only once the report is built. Not in
-    /// report.json (they are in `warnings` there).
+    /// predicted at all): the run's and the outcome's own are shown as they arise, these only
+    /// once the report is built. Not in report.json (they are in `warnings` there).
     #[serde(skip)]
     pub held_out_warnings: Vec<String>,
     /// Why this result must not be used as a calibration (null when it may).

@@ -1164,12 +1164,13 @@ fn one_placement_warning(split: &Grouping, chosen: &Candidate, label: &str) -> O
         return None;
     }
     Some(format!(
-        "model: auto chose `{label}` on pose folds of one probe-point measurement: they measure \
-         configurations like the recorded ones, not another placement of the fixed points, where a compliance or lost motion \
-         fitted to one placement can do worse than the rigid model (on the MUKCa Pandas 0.50x to \
-         1.23x the rigid fit held out); to choose for the whole workspace, record two or more \
-         placements (each its own probe-point measurement: the folds then leave a placement \
-         out), or state `model:` and the extensions yourself"
+        "model: auto chose `{label}` on pose folds of one probe-point measurement: they \
+         measure configurations like the recorded ones, not another placement of the fixed \
+         points, where a compliance or lost motion fitted to one placement can do worse than \
+         the rigid model (on the MUKCa Pandas 0.50x to 1.23x the rigid fit held out); to choose \
+         for the whole workspace, record two or more placements (each its own probe-point \
+         measurement: the folds then leave a placement out), or state `model:` and the \
+         extensions yourself"
     ))
 }
 
