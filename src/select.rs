@@ -1155,10 +1155,11 @@ fn select_on(base: &Config, data: &Config) -> Result<Selected, RunError> {
 /// placement ([`Grouping::ProbePoses`]): those folds measure configurations like the training
 /// ones, not another placement of the fixed points, where an extension fitted to one placement
 /// can extrapolate worse than the rigid model. On the MUKCa Pandas (`tests/auto.rs`) the
-/// extension winners of one placement were 0.50x to 1.23x the rigid fit on the other placements
-/// (front_right worst); trained on the other placements of the arm (folds that leave a
-/// placement out) 0.54x to 1.03x, and within 5 % of the best candidate in hindsight on every
-/// panda_2 case.
+/// elastostatic winners of one placement were 0.50x to 1.23x the rigid fit on the other
+/// placements (front_right worst), and joint harmonics fitted to one placement 1.25x to 2.2x
+/// (docs/model-selection.md); trained on the other placements of the arm (folds that leave a
+/// placement out) the extension winners were 0.54x to 1.03x, and within 5 % of the best
+/// candidate in hindsight on every panda_2 case.
 fn one_placement_warning(split: &Grouping, chosen: &Candidate, label: &str) -> Option<String> {
     if !matches!(split, Grouping::ProbePoses { .. }) || chosen.extensions.is_empty() {
         return None;
@@ -1166,11 +1167,11 @@ fn one_placement_warning(split: &Grouping, chosen: &Candidate, label: &str) -> O
     Some(format!(
         "model: auto chose `{label}` on pose folds of one probe-point measurement: they \
          measure configurations like the recorded ones, not another placement of the fixed \
-         points, where a compliance or lost motion fitted to one placement can do worse than \
-         the rigid model (on the MUKCa Pandas 0.50x to 1.23x the rigid fit held out); to choose \
-         for the whole workspace, record two or more placements (each its own probe-point \
-         measurement: the folds then leave a placement out), or state `model:` and the \
-         extensions yourself"
+         points, where a model extension fitted to one placement can do worse than the rigid \
+         model (on the MUKCa Pandas, held out on the other placements: compliance and lost \
+         motion 0.50x to 1.23x the rigid fit, joint harmonics 1.25x to 2.2x); to choose for the \
+         whole workspace, record two or more placements (each its own probe-point measurement: \
+         the folds then leave a placement out), or state `model:` and the extensions yourself"
     ))
 }
 
