@@ -56,8 +56,8 @@ impl Selection {
     }
 }
 
-/// The candidates table: one line per candidate (held-out error in mm, or px for camera data; cost), the winner
-/// marked `*`, then the choice.
+/// The candidates table: one line per candidate (held-out error in mm, or px for camera data;
+/// cost), the winner marked `*`, then the choice.
 pub fn table(s: &Selection) -> String {
     use std::fmt::Write;
     let mut out = String::new();

@@ -26,29 +26,59 @@ pub enum ConfigError {
         message: String,
     },
     /// A key of one block of `measurements:` is wrong (found when its plugin or model extension
-    /// is created, or the extension attached), its place kept as data:
-    /// `measurements[block].key: message`, or ``measurements[block] (`name`): message`` where
-    /// no single key is at fault.
-    #[error("{file}: {}", block_place(*block, name, key.as_deref(), message))]
+    /// is created, or the extension attached), its place kept as data ([`BlockFault`]).
+    #[error("{file}: {fault}")]
     Block {
         /// File.
         file: String,
-        /// Index of the block in `measurements:`.
-        block: usize,
-        /// The block's `name`.
-        name: String,
-        /// The key of the block at fault (`payload`, `series_payload.p1`), if one is.
-        key: Option<String>,
-        /// What is wrong.
-        message: String,
+        /// The block, its key and what is wrong.
+        fault: BlockFault,
     },
 }
 
-/// The text of a [`ConfigError::Block`] after its file.
-pub(crate) fn block_place(block: usize, name: &str, key: Option<&str>, message: &str) -> String {
-    match key {
-        Some(k) => format!("measurements[{block}].{k}: {message}"),
-        None => format!("measurements[{block}] (`{name}`): {message}"),
+/// What is wrong with one block of `measurements:`, its place as data:
+/// `measurements[block].key: message`, or ``measurements[block] (`name`): message`` where no
+/// single key is at fault.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct BlockFault {
+    /// Index of the block in `measurements:`.
+    pub block: usize,
+    /// The block's `name`.
+    pub name: String,
+    /// The key of the block at fault (`payload`, `series_payload.p1`), if one is.
+    pub key: Option<String>,
+    /// What is wrong.
+    pub message: String,
+}
+
+impl std::fmt::Display for BlockFault {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let (block, message) = (self.block, &self.message);
+        match &self.key {
+            Some(k) => write!(f, "measurements[{block}].{k}: {message}"),
+            None => write!(f, "measurements[{block}] (`{}`): {message}", self.name),
+        }
+    }
+}
+
+impl std::error::Error for BlockFault {}
+
+impl BlockFault {
+    /// A plugin's error on `measurements[block]` (named `name`): a config error with its key
+    /// ([`PluginError::config_key`]) names that key of the block.
+    ///
+    /// [`PluginError::config_key`]: kincal_plugin_sdk::PluginError::config_key
+    pub fn of_plugin(block: usize, name: &str, e: &kincal_plugin_sdk::PluginError) -> BlockFault {
+        let (key, message) = match e.config_key() {
+            Some((k, rest)) => (Some(k.to_string()), rest.to_string()),
+            None => (None, e.to_string()),
+        };
+        BlockFault {
+            block,
+            name: name.into(),
+            key,
+            message,
+        }
     }
 }
 
@@ -472,38 +502,11 @@ impl Config {
         }
     }
 
-    /// A [`ConfigError::Block`] of this config: `measurements[block]` (named `name`), its key
-    /// `key` if one is at fault.
-    pub fn invalid_block(
-        &self,
-        block: usize,
-        name: &str,
-        key: Option<&str>,
-        message: impl Into<String>,
-    ) -> ConfigError {
+    /// A [`ConfigError::Block`] of this config.
+    pub fn invalid_block(&self, fault: BlockFault) -> ConfigError {
         ConfigError::Block {
             file: self.file.display().to_string(),
-            block,
-            name: name.into(),
-            key: key.map(str::to_string),
-            message: message.into(),
-        }
-    }
-
-    /// A plugin's error creating `measurements[block]` (named `name`) as a
-    /// [`ConfigError::Block`]: a config error with its key ([`PluginError::config_key`]) names
-    /// that key of the block.
-    ///
-    /// [`PluginError::config_key`]: kincal_plugin_sdk::PluginError::config_key
-    pub fn plugin_block_error(
-        &self,
-        block: usize,
-        name: &str,
-        e: &kincal_plugin_sdk::PluginError,
-    ) -> ConfigError {
-        match e.config_key() {
-            Some((key, rest)) => self.invalid_block(block, name, Some(key), rest),
-            None => self.invalid_block(block, name, None, e.to_string()),
+            fault,
         }
     }
 

@@ -34,18 +34,10 @@ pub enum ExtensionError {
     /// `extensions.yaml` could not be written.
     #[error("{0}")]
     Yaml(#[from] serde_yaml::Error),
-    /// A config key of an extension block is wrong (as [`crate::config::ConfigError::Block`]).
-    #[error("{}", crate::config::block_place(*block, name, key.as_deref(), message))]
-    Invalid {
-        /// Index of the extension's block in `measurements:`.
-        block: usize,
-        /// The block's name.
-        name: String,
-        /// The key at fault (`apply_to`, `series_payload.p1`), if one is.
-        key: Option<String>,
-        /// What is wrong with it.
-        message: String,
-    },
+    /// A config key of an extension block is wrong (the fault of a
+    /// [`crate::config::ConfigError::Block`]).
+    #[error(transparent)]
+    Invalid(crate::config::BlockFault),
 }
 
 /// How far the data supports an extension parameter's exported value (the mark of
@@ -325,11 +317,13 @@ pub fn attach(
     let mut list = Vec::new();
     for (ek, ext) in extensions {
         let ext_name = &problem.instances[ek].name;
-        let invalid = |key: Option<String>, message: String| ExtensionError::Invalid {
-            block: ek,
-            name: ext_name.clone(),
-            key,
-            message,
+        let invalid = |key: Option<String>, message: String| {
+            ExtensionError::Invalid(crate::config::BlockFault {
+                block: ek,
+                name: ext_name.clone(),
+                key,
+                message,
+            })
         };
         let apply = kincal_plugin_sdk::extension::config_names(data[ek].block, "apply_to")
             .map_err(|e| match e.config_key() {

@@ -29,7 +29,9 @@
 
 use crate::calibrate::{self, Run, RunError};
 use crate::choice::{CandidateRow, Selection};
-use crate::config::{Config, ConfigError, IdentifiabilityConfig, PriorScale, SelectionConfig};
+use crate::config::{
+    BlockFault, Config, ConfigError, IdentifiabilityConfig, PriorScale, SelectionConfig,
+};
 use crate::crossval::{self, Split};
 use crate::evaluate::FoldBy;
 use std::path::Path;
@@ -261,11 +263,6 @@ fn extension_name(cfg: &Config) -> String {
     } else {
         "elastic".into()
     }
-}
-
-/// Whether a config asks for the selection: `model: auto`, or no `model:`.
-pub fn is_auto(cfg: &Config) -> bool {
-    cfg.is_auto()
 }
 
 /// The block type of a measurement block.
@@ -1132,19 +1129,20 @@ fn select_on(base: &Config, data: &Config) -> Result<Selected, RunError> {
     all[w].row.chosen = true;
     let chosen = all[w].candidate.clone();
     let config = chosen.apply(full, &sel);
+    let label = chosen.label(base);
     Ok(Selected {
         selection: Selection {
             by: split.to_string(),
             subsample: None,
             tie,
             unit: (all.iter().find_map(|s| s.unit)).unwrap_or("m").into(),
-            chosen: chosen.label(base),
             priors: priors_text(&config),
             candidates: all.iter().map(|s| s.row.clone()).collect(),
+            chosen: label.clone(),
             fallback: None,
         },
         config,
-        warnings: one_placement_warning(&split, &chosen, &chosen.label(base))
+        warnings: one_placement_warning(&split, &chosen, &label)
             .into_iter()
             .collect(),
         candidates: all.into_iter().map(|s| s.candidate).collect(),
@@ -1244,9 +1242,13 @@ fn check_extension_inputs(base: &Config, sel: &SelectionConfig) -> Result<(), Ru
     let n = base.raw.measurements.len();
     match calibrate::prepare_config(cfg, Some(Path::new("/nonexistent-auto"))) {
         Err(RunError::Config(ConfigError::Block {
-            block,
-            key,
-            message,
+            fault:
+                BlockFault {
+                    block,
+                    key,
+                    message,
+                    ..
+                },
             ..
         })) if block == n => {
             let key = key.map_or_else(String::new, |k| format!(".{k}"));
@@ -1302,10 +1304,10 @@ fn fallback(base: &Config, default: Model, reason: &str) -> Selected {
 }
 
 /// Prepare a run of `cfg` ([`calibrate::prepare_config`]), choosing its model first when the
-/// config asks for `auto` ([`is_auto`]); the run then carries the [`Selection`] and the
+/// config asks for `auto` ([`Config::is_auto`]); the run then carries the [`Selection`] and the
 /// published outputs are the fit of the winner on all the data.
 pub fn prepare(cfg: Config, out_override: Option<&Path>) -> Result<Run, RunError> {
-    if !is_auto(&cfg) {
+    if !cfg.is_auto() {
         return calibrate::prepare_config(cfg, out_override);
     }
     let s = match select(&cfg) {

@@ -577,6 +577,16 @@ fn mukca_tally(split: impl Fn(&[String]) -> Vec<(Vec<String>, Vec<String>)>) -> 
     t
 }
 
+/// Each placement (alone) with the other placements of its arm.
+fn each_with_the_others(all: &[String]) -> Vec<(Vec<String>, Vec<String>)> {
+    (all.iter())
+        .map(|p| {
+            let others = all.iter().filter(|o| *o != p).cloned().collect();
+            (vec![p.clone()], others)
+        })
+        .collect()
+}
+
 /// Issue 27's cases: each placement trained alone, scored on the other placements of its arm.
 #[test]
 #[cfg_attr(
@@ -584,14 +594,7 @@ fn mukca_tally(split: impl Fn(&[String]) -> Vec<(Vec<String>, Vec<String>)>) -> 
     ignore = "needs ../shared/data/mukca beside the project"
 )]
 fn mukca_auto_against_the_best_candidate_in_hindsight_and_the_rigid_fit() {
-    let t = mukca_tally(|all| {
-        (all.iter())
-            .map(|p| {
-                let others = all.iter().filter(|o| *o != p).cloned().collect();
-                (vec![p.clone()], others)
-            })
-            .collect()
-    });
+    let t = mukca_tally(each_with_the_others);
     assert_eq!(t.cases, 12);
     // Measured 2026-12-24, fifth session (folds by regions of the configurations, tolerance
     // priors on every candidate, the extensions' physical range as a prior, the prior strength
@@ -617,11 +620,8 @@ fn mukca_auto_against_the_best_candidate_in_hindsight_and_the_rigid_fit() {
 )]
 fn mukca_auto_trained_on_the_other_placements_is_near_the_best_in_hindsight() {
     let t = mukca_tally(|all| {
-        (all.iter())
-            .map(|p| {
-                let others = all.iter().filter(|o| *o != p).cloned().collect();
-                (others, vec![p.clone()])
-            })
+        (each_with_the_others(all).into_iter())
+            .map(|(one, others)| (others, one))
             .collect()
     });
     assert_eq!(t.cases, 12);

@@ -265,10 +265,30 @@ fn cdylib_fixture(dir: &Path) -> std::path::PathBuf {
     }
     let mut rng = Rng::new(22);
     write_data(&dir.join("tracker.csv"), &model, &truth, 400, &mut rng);
+    harmonics_cdylib()
+}
+
+/// The harmonics-cdylib test plugin.
+fn harmonics_cdylib() -> std::path::PathBuf {
     build_plugins::lib_file(
         build_plugins::test_plugins_dir(),
         "kincal-test-harmonics-cdylib",
     )
+}
+
+/// `kincal calibrate --quiet cfg` (its `output: {dir: out}` beside it) succeeds with warning
+/// `said` once on the terminal, naming the plugin's refusal of set `again`, and once in
+/// report.json.
+fn calibrates_warning_once(cfg: &Path, said: &str) {
+    let (_, err) = crate::common::kincal_ok(&["calibrate", cfg.to_str().unwrap(), "--quiet"]);
+    assert_eq!(err.matches(said).count(), 1, "{err}");
+    assert!(err.contains("no load for `again`"), "{err}");
+    let json = std::fs::read_to_string(cfg.with_file_name("out").join("report.json")).unwrap();
+    let report: serde_json::Value = serde_json::from_str(&json).unwrap();
+    let warned = (report["warnings"].as_array().unwrap().iter())
+        .filter(|w| w.as_str().unwrap().contains(said))
+        .count();
+    assert_eq!(warned, 1, "{report:#}");
 }
 
 /// An `evaluate:` set the model extension refuses: the calibration is published, its held-out
@@ -278,10 +298,7 @@ fn cdylib_fixture(dir: &Path) -> std::path::PathBuf {
 fn a_held_out_set_the_extension_refuses_is_scored_rigid_with_one_warning() {
     let dir = tempfile::tempdir().unwrap();
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let lib = build_plugins::lib_file(
-        build_plugins::test_plugins_dir(),
-        "kincal-test-harmonics-cdylib",
-    );
+    let lib = harmonics_cdylib();
     let cfg = dir.path().join("run.yaml");
     std::fs::write(
         &cfg,
@@ -292,17 +309,10 @@ fn a_held_out_set_the_extension_refuses_is_scored_rigid_with_one_warning() {
         ),
     )
     .unwrap();
-    let (_, err) = crate::common::kincal_ok(&["calibrate", cfg.to_str().unwrap(), "--quiet"]);
-    let said = "evaluate `again`: the model extensions could not be applied";
-    assert_eq!(err.matches(said).count(), 1, "{err}");
-    assert!(err.contains("no load for `again`"), "{err}");
-    let report: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.path().join("out/report.json")).unwrap())
-            .unwrap();
-    let warned = (report["warnings"].as_array().unwrap().iter())
-        .filter(|w| w.as_str().unwrap().contains(said))
-        .count();
-    assert_eq!(warned, 1, "{report:#}");
+    calibrates_warning_once(
+        &cfg,
+        "evaluate `again`: the model extensions could not be applied",
+    );
 }
 
 /// A held-out tracker set the extension refuses cannot be predicted: a warning on the terminal
@@ -319,17 +329,7 @@ fn a_held_out_tracker_set_that_cannot_be_predicted_is_a_warning() {
     let text = std::fs::read_to_string(&cfg).unwrap()
         + "model: dh\nevaluate:\n  - {name: again, type: tracker, file: tracker.csv, length_unit: mm, of: tracker}\noutput: {dir: out}\n";
     std::fs::write(&cfg, text).unwrap();
-    let (_, err) = crate::common::kincal_ok(&["calibrate", cfg.to_str().unwrap(), "--quiet"]);
-    let said = "held-out `again`: could not be predicted";
-    assert_eq!(err.matches(said).count(), 1, "{err}");
-    assert!(err.contains("no load for `again`"), "{err}");
-    let report: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.path().join("out/report.json")).unwrap())
-            .unwrap();
-    let warned = (report["warnings"].as_array().unwrap().iter())
-        .filter(|w| w.as_str().unwrap().contains(said))
-        .count();
-    assert_eq!(warned, 1, "{report:#}");
+    calibrates_warning_once(&cfg, "held-out `again`: could not be predicted");
 }
 
 #[test]

@@ -39,10 +39,10 @@ fn raise(f: Failure) -> PyErr {
     }
 }
 
-/// `kincal calibrate`: prepare (the model chosen first under `model: auto`), refuse an output directory that cannot be replaced, solve,
-/// decide (the publish policy) and, with `out`, publish the set. Returns `(report.json text,
-/// {file: bytes}, dir written or None, warnings, rejection message or None, rejection kind,
-/// calibrated Robot)`.
+/// `kincal calibrate`: prepare (the model chosen first under `model: auto`), refuse an output
+/// directory that cannot be replaced, solve, decide (the publish policy) and, with `out`,
+/// publish the set. Returns `(report.json text, {file: bytes}, dir written or None, warnings,
+/// rejection message or None, rejection kind, calibrated Robot)`.
 #[pyfunction]
 #[pyo3(signature = (config, tables=Vec::new(), base_dir=None, out=None, accept_poor_fit=false))]
 pub fn calibrate<'py>(

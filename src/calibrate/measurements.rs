@@ -5,7 +5,7 @@
 use super::data::{LoadedMeasurement, load_measurement_data};
 use super::load::yaml_to_json;
 use crate::builtins::{HOST_KEYS, builtin_factories};
-use crate::config::Config;
+use crate::config::{BlockFault, Config};
 use crate::data::csv::JointData;
 use crate::kinematics::KinematicModel;
 use crate::problem::Instance;
@@ -145,7 +145,7 @@ pub(super) fn create_measurement(
         None => {
             let meas = factory
                 .create(&with_base_dir(cfg, &m.block), &m.data.table)
-                .map_err(|e| cfg.plugin_block_error(i, &m.name, &e))?;
+                .map_err(|e| cfg.invalid_block(BlockFault::of_plugin(i, &m.name, &e)))?;
             Ok((meas, None))
         }
     }
@@ -380,5 +380,5 @@ pub(super) fn extension_instance(
     let info = crate::extension::model_info(model, urdf, &file, &cfg.dir)
         .map_err(|e| cfg.invalid(format!("measurements[{idx}] (`{name}`): {e}")))?;
     Ok(crate::extension::create(factory, block, &info)
-        .map_err(|e| cfg.plugin_block_error(idx, name, &e))?)
+        .map_err(|e| cfg.invalid_block(BlockFault::of_plugin(idx, name, &e)))?)
 }

@@ -48,12 +48,7 @@ pub(super) fn start_tool(
         })
         .collect();
     crate::extension::attach(&mut problem, extensions, &data).map_err(|e| match e {
-        crate::extension::ExtensionError::Invalid {
-            block,
-            name,
-            key,
-            message,
-        } => cfg.invalid_block(block, &name, key.as_deref(), message),
+        crate::extension::ExtensionError::Invalid(fault) => cfg.invalid_block(fault),
         other => cfg.invalid(other.to_string()),
     })?;
     own_starts(cfg, &mut problem)?;
